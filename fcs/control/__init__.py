@@ -1,0 +1,1 @@
+"""Control laws: NDI inner loop, outer position/attitude loops, pilot-command shaping."""

@@ -1,0 +1,1 @@
+"""Ground station: setpoints, ACM timelines, failure injection, parameters, tlog recording, analysis."""
