@@ -1,0 +1,409 @@
+"""The plant's own reader of the vehicle files and of the plant-only truth override file.
+
+Written independently of the FCS's reader on purpose (DESIGN §1): a cross test elsewhere checks that the two
+agree when their parameters agree.
+
+Vehicle file (``configs/vehicles/*.toml``, docs/architecture.md §2)::
+
+    [vehicle]                 name, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
+    [[thruster]]              one per thruster, in actuator order: name, position_x_m, thrust_min_n,
+                              thrust_max_n, thrust_rate_limit_n_per_s, tilt_min_deg, tilt_max_deg,
+                              tilt_rate_limit_deg_per_s, thrust_omega_n_rad_per_s, thrust_zeta,
+                              tilt_omega_n_rad_per_s, tilt_zeta
+
+Truth override file (``configs/plant/*.toml``, plant only; the FCS never reads it), every key optional::
+
+    [truth]
+    vehicle = "paper"                 # if given, must equal the vehicle's name
+    mass_kg = 1.0                     # > 0
+    inertia_yy_kg_m2 = 2.0            # > 0
+    position_x_m = [1.1, -1.1]        # one finite value per thruster (the true signed moment arms)
+    thrust_scale = [1.0, 0.95]        # one value per thruster in (0, 2]: true thrust = scale * actuator thrust
+
+Degrees are converted to radians once, here. Every problem raises :class:`PlantConfigError` naming the file,
+the key (``thruster[0].tilt_min_deg``: the index is the 0-based position in the file's ``[[thruster]]`` list)
+and the reason; nothing is returned half-built.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "PlantConfigError",
+    "PlantVehicle",
+    "TruthOverride",
+    "load_vehicle",
+    "load_truth_override",
+    "apply_truth_override",
+    "THRUST_SCALE_MAX",
+    "TILT_LIMIT_ABS_DEG",
+]
+
+#: Largest accepted truth thrust scale (a fan twice as strong as modelled is already absurd).
+THRUST_SCALE_MAX = 2.0
+#: Tilt limits must lie within +-180 deg.
+TILT_LIMIT_ABS_DEG = 180.0
+
+_VEHICLE_KEYS = ("name", "mass_kg", "gravity_m_per_s2", "inertia_yy_kg_m2")
+_THRUSTER_KEYS = (
+    "name",
+    "position_x_m",
+    "thrust_min_n",
+    "thrust_max_n",
+    "thrust_rate_limit_n_per_s",
+    "tilt_min_deg",
+    "tilt_max_deg",
+    "tilt_rate_limit_deg_per_s",
+    "thrust_omega_n_rad_per_s",
+    "thrust_zeta",
+    "tilt_omega_n_rad_per_s",
+    "tilt_zeta",
+)
+_TRUTH_KEYS = ("vehicle", "mass_kg", "inertia_yy_kg_m2", "position_x_m", "thrust_scale")
+
+
+class PlantConfigError(ValueError):
+    """A configuration file is unreadable or invalid.
+
+    Parameters
+    ----------
+    path
+        The offending file.
+    key
+        The offending key, dotted (``thruster[1].tilt_min_deg``), or ``<file>`` / ``<toml>``.
+    reason
+        What is wrong, with the value found where there is one.
+    """
+
+    def __init__(self, path: str | Path, key: str, reason: str) -> None:
+        self.path = str(path)
+        self.key = key
+        self.reason = reason
+        super().__init__(f"{self.path}: {key}: {reason}")
+
+
+def _readonly(values: list[float] | np.ndarray) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class PlantVehicle:
+    """The plant's truth parameters, SI units, actuators ordered as u = [T_1..T_n, Gamma_1..Gamma_n].
+
+    Attributes
+    ----------
+    name
+        Vehicle name from the file.
+    mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
+        Rigid-body constants of eqs (6)-(8) (truth: the override may change mass and inertia).
+    thruster_names
+        One name per thruster, in actuator order.
+    position_x_m
+        (n,) true signed thruster positions on the body x axis (fore +), the moment arms of DESIGN §2.
+    thrust_scale
+        (n,) true thrust per unit actuator thrust (1 unless overridden): force = scale * actuator thrust.
+    u_min, u_max
+        (2n,) position limits (N, rad).
+    rate_limit
+        (2n,) symmetric rate limits (N/s, rad/s).
+    omega_n_rad_per_s, zeta
+        (2n,) second-order actuator natural frequency and damping ratio.
+    source_path
+        The vehicle file.
+    truth_path
+        The override file applied on top, or None.
+
+    All arrays are read-only.
+    """
+
+    name: str
+    mass_kg: float
+    gravity_m_per_s2: float
+    inertia_yy_kg_m2: float
+    thruster_names: tuple[str, ...]
+    position_x_m: np.ndarray
+    thrust_scale: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    rate_limit: np.ndarray
+    omega_n_rad_per_s: np.ndarray
+    zeta: np.ndarray
+    source_path: str
+    truth_path: str | None = None
+
+    @property
+    def n_thrusters(self) -> int:
+        """Number of thrusters n."""
+        return len(self.thruster_names)
+
+    @property
+    def n_actuators(self) -> int:
+        """Number of actuators 2n (a thrust and a tilt per thruster)."""
+        return 2 * len(self.thruster_names)
+
+
+@dataclass(frozen=True, eq=False)
+class TruthOverride:
+    """A parsed ``[truth]`` table; None means "keep the vehicle file's value"."""
+
+    path: str
+    vehicle: str | None = None
+    mass_kg: float | None = None
+    inertia_yy_kg_m2: float | None = None
+    position_x_m: np.ndarray | None = None
+    thrust_scale: np.ndarray | None = None
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+
+
+def _read_toml(path: Path) -> dict[str, object]:
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except OSError as error:
+        raise PlantConfigError(path, "<file>", f"cannot read: {error.strerror or error}") from error
+    except tomllib.TOMLDecodeError as error:
+        raise PlantConfigError(path, "<toml>", f"not valid TOML: {error}") from error
+
+
+def _check_keys(path: Path, where: str, table: dict[str, object], allowed: tuple[str, ...],
+                required: tuple[str, ...]) -> None:
+    for key in table:
+        if key not in allowed:
+            raise PlantConfigError(path, f"{where}{key}", f"unknown key (allowed: {', '.join(allowed)})")
+    for key in required:
+        if key not in table:
+            raise PlantConfigError(path, f"{where}{key}", "missing")
+
+
+def _number(path: Path, key: str, value: object) -> float:
+    # bool is an int subclass in Python: a bool is never a number here.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise PlantConfigError(path, key, f"must be a number (got {type(value).__name__} {value!r})")
+    number = float(value)
+    if not math.isfinite(number):
+        raise PlantConfigError(path, key, f"must be finite (got {number})")
+    return number
+
+
+def _positive(path: Path, key: str, value: object) -> float:
+    number = _number(path, key, value)
+    if number <= 0.0:
+        raise PlantConfigError(path, key, f"must be > 0 (got {number})")
+    return number
+
+
+def _name(path: Path, key: str, value: object) -> str:
+    if not isinstance(value, str):
+        raise PlantConfigError(path, key, f"must be a string (got {type(value).__name__} {value!r})")
+    if not value.strip():
+        raise PlantConfigError(path, key, "must not be empty")
+    return value
+
+
+def _table(path: Path, key: str, value: object) -> dict[str, object]:
+    if not isinstance(value, dict):
+        raise PlantConfigError(path, key, f"must be a table (got {type(value).__name__})")
+    return value
+
+
+# ------------------------------------------------------------------------------------------ vehicle file
+
+
+@dataclass(frozen=True)
+class _Thruster:
+    name: str
+    position_x_m: float
+    thrust_min_n: float
+    thrust_max_n: float
+    thrust_rate_n_per_s: float
+    tilt_min_rad: float
+    tilt_max_rad: float
+    tilt_rate_rad_per_s: float
+    thrust_omega_rad_per_s: float
+    thrust_zeta: float
+    tilt_omega_rad_per_s: float
+    tilt_zeta: float
+
+
+def _parse_thruster(path: Path, index: int, raw: object) -> _Thruster:
+    where = f"thruster[{index}]"
+    table = _table(path, where, raw)
+    _check_keys(path, f"{where}.", table, _THRUSTER_KEYS, _THRUSTER_KEYS)
+    key = f"{where}."
+    thrust_min = _number(path, key + "thrust_min_n", table["thrust_min_n"])
+    thrust_max = _number(path, key + "thrust_max_n", table["thrust_max_n"])
+    if thrust_min < 0.0:
+        raise PlantConfigError(path, key + "thrust_min_n", f"must be >= 0 (got {thrust_min})")
+    if thrust_max <= thrust_min:
+        raise PlantConfigError(path, key + "thrust_max_n",
+                               f"must be > thrust_min_n = {thrust_min} (got {thrust_max})")
+    tilt_min = _number(path, key + "tilt_min_deg", table["tilt_min_deg"])
+    tilt_max = _number(path, key + "tilt_max_deg", table["tilt_max_deg"])
+    for tilt_key, tilt in (("tilt_min_deg", tilt_min), ("tilt_max_deg", tilt_max)):
+        if abs(tilt) > TILT_LIMIT_ABS_DEG:
+            raise PlantConfigError(path, key + tilt_key,
+                                   f"must be within +-{TILT_LIMIT_ABS_DEG:g} deg (got {tilt})")
+    if tilt_min >= tilt_max:
+        raise PlantConfigError(path, key + "tilt_min_deg",
+                               f"must be < tilt_max_deg = {tilt_max} (got {tilt_min})")
+    return _Thruster(
+        name=_name(path, key + "name", table["name"]),
+        position_x_m=_number(path, key + "position_x_m", table["position_x_m"]),
+        thrust_min_n=thrust_min,
+        thrust_max_n=thrust_max,
+        thrust_rate_n_per_s=_positive(path, key + "thrust_rate_limit_n_per_s", table["thrust_rate_limit_n_per_s"]),
+        tilt_min_rad=math.radians(tilt_min),
+        tilt_max_rad=math.radians(tilt_max),
+        tilt_rate_rad_per_s=math.radians(
+            _positive(path, key + "tilt_rate_limit_deg_per_s", table["tilt_rate_limit_deg_per_s"])),
+        thrust_omega_rad_per_s=_positive(path, key + "thrust_omega_n_rad_per_s", table["thrust_omega_n_rad_per_s"]),
+        thrust_zeta=_positive(path, key + "thrust_zeta", table["thrust_zeta"]),
+        tilt_omega_rad_per_s=_positive(path, key + "tilt_omega_n_rad_per_s", table["tilt_omega_n_rad_per_s"]),
+        tilt_zeta=_positive(path, key + "tilt_zeta", table["tilt_zeta"]),
+    )
+
+
+def _parse_vehicle(path: Path, document: dict[str, object]) -> PlantVehicle:
+    _check_keys(path, "", document, ("vehicle", "thruster"), ("vehicle", "thruster"))
+    vehicle = _table(path, "vehicle", document["vehicle"])
+    _check_keys(path, "vehicle.", vehicle, _VEHICLE_KEYS, _VEHICLE_KEYS)
+    raw_thrusters = document["thruster"]
+    if not isinstance(raw_thrusters, list):
+        raise PlantConfigError(path, "thruster", "must be an array of tables ([[thruster]])")
+    if not raw_thrusters:
+        raise PlantConfigError(path, "thruster", "at least one thruster is needed")
+    thrusters = [_parse_thruster(path, index, raw) for index, raw in enumerate(raw_thrusters)]
+    seen: set[str] = set()
+    for index, thruster in enumerate(thrusters):
+        if thruster.name in seen:
+            raise PlantConfigError(path, f"thruster[{index}].name", f"duplicate thruster name {thruster.name!r}")
+        seen.add(thruster.name)
+
+    def both(thrust: str, tilt: str) -> np.ndarray:
+        return _readonly([getattr(t, thrust) for t in thrusters] + [getattr(t, tilt) for t in thrusters])
+
+    n = len(thrusters)
+    return PlantVehicle(
+        name=_name(path, "vehicle.name", vehicle["name"]),
+        mass_kg=_positive(path, "vehicle.mass_kg", vehicle["mass_kg"]),
+        gravity_m_per_s2=_positive(path, "vehicle.gravity_m_per_s2", vehicle["gravity_m_per_s2"]),
+        inertia_yy_kg_m2=_positive(path, "vehicle.inertia_yy_kg_m2", vehicle["inertia_yy_kg_m2"]),
+        thruster_names=tuple(t.name for t in thrusters),
+        position_x_m=_readonly([t.position_x_m for t in thrusters]),
+        thrust_scale=_readonly(np.ones(n)),
+        u_min=both("thrust_min_n", "tilt_min_rad"),
+        u_max=both("thrust_max_n", "tilt_max_rad"),
+        rate_limit=both("thrust_rate_n_per_s", "tilt_rate_rad_per_s"),
+        omega_n_rad_per_s=both("thrust_omega_rad_per_s", "tilt_omega_rad_per_s"),
+        zeta=both("thrust_zeta", "tilt_zeta"),
+        source_path=str(path),
+    )
+
+
+# --------------------------------------------------------------------------------------- truth override
+
+
+def _number_list(path: Path, key: str, value: object) -> np.ndarray:
+    if not isinstance(value, list):
+        raise PlantConfigError(path, key, f"must be an array of numbers (got {type(value).__name__} {value!r})")
+    if not value:
+        raise PlantConfigError(path, key, "must not be empty")
+    return _readonly([_number(path, f"{key}[{index}]", item) for index, item in enumerate(value)])
+
+
+def load_truth_override(path: str | Path) -> TruthOverride:
+    """Parse a plant-only truth override file (format in the module docstring).
+
+    Shapes are checked against a vehicle by :func:`apply_truth_override`.
+
+    Raises
+    ------
+    PlantConfigError
+        Unreadable file, missing ``[truth]`` table, unknown, wrong-typed or out-of-range key.
+    """
+    file_path = Path(path)
+    document = _read_toml(file_path)
+    _check_keys(file_path, "", document, ("truth",), ("truth",))
+    truth = _table(file_path, "truth", document["truth"])
+    _check_keys(file_path, "truth.", truth, _TRUTH_KEYS, ())
+    vehicle = _name(file_path, "truth.vehicle", truth["vehicle"]) if "vehicle" in truth else None
+    mass = _positive(file_path, "truth.mass_kg", truth["mass_kg"]) if "mass_kg" in truth else None
+    inertia = (_positive(file_path, "truth.inertia_yy_kg_m2", truth["inertia_yy_kg_m2"])
+               if "inertia_yy_kg_m2" in truth else None)
+    position = (_number_list(file_path, "truth.position_x_m", truth["position_x_m"])
+                if "position_x_m" in truth else None)
+    scale = None
+    if "thrust_scale" in truth:
+        scale = _number_list(file_path, "truth.thrust_scale", truth["thrust_scale"])
+        for index, value in enumerate(scale):
+            if not 0.0 < value <= THRUST_SCALE_MAX:
+                raise PlantConfigError(file_path, f"truth.thrust_scale[{index}]",
+                                       f"must be in (0, {THRUST_SCALE_MAX:g}] (got {value})")
+    return TruthOverride(path=str(file_path), vehicle=vehicle, mass_kg=mass, inertia_yy_kg_m2=inertia,
+                         position_x_m=position, thrust_scale=scale)
+
+
+def apply_truth_override(vehicle: PlantVehicle, override: TruthOverride) -> PlantVehicle:
+    """Return a copy of ``vehicle`` with the override's truth values applied (shapes checked).
+
+    Raises
+    ------
+    PlantConfigError
+        The override names another vehicle, or a per-thruster list does not have n values.
+    """
+    path = override.path
+    if override.vehicle is not None and override.vehicle != vehicle.name:
+        raise PlantConfigError(path, "truth.vehicle",
+                               f"is {override.vehicle!r} but the vehicle file {vehicle.source_path} "
+                               f"defines {vehicle.name!r}")
+    n = vehicle.n_thrusters
+    for key, values in (("position_x_m", override.position_x_m), ("thrust_scale", override.thrust_scale)):
+        if values is not None and values.shape != (n,):
+            raise PlantConfigError(path, f"truth.{key}",
+                                   f"has {values.size} values but vehicle {vehicle.name!r} has {n} thrusters")
+    return replace(
+        vehicle,
+        mass_kg=vehicle.mass_kg if override.mass_kg is None else override.mass_kg,
+        inertia_yy_kg_m2=(vehicle.inertia_yy_kg_m2 if override.inertia_yy_kg_m2 is None
+                          else override.inertia_yy_kg_m2),
+        position_x_m=vehicle.position_x_m if override.position_x_m is None else override.position_x_m,
+        thrust_scale=vehicle.thrust_scale if override.thrust_scale is None else override.thrust_scale,
+        truth_path=path,
+    )
+
+
+def load_vehicle(path: str | Path, truth_path: str | Path | None = None) -> PlantVehicle:
+    """Read a vehicle file, and optionally a truth override applied on top.
+
+    Parameters
+    ----------
+    path
+        ``configs/vehicles/*.toml`` (docs/architecture.md §2).
+    truth_path
+        Optional ``configs/plant/*.toml`` truth override (module docstring).
+
+    Returns
+    -------
+    PlantVehicle
+        SI units, tilt angles in rad, read-only arrays.
+
+    Raises
+    ------
+    PlantConfigError
+        Naming the file, the key and the reason.
+    """
+    file_path = Path(path)
+    vehicle = _parse_vehicle(file_path, _read_toml(file_path))
+    if truth_path is None:
+        return vehicle
+    return apply_truth_override(vehicle, load_truth_override(truth_path))
