@@ -1,0 +1,151 @@
+"""Setpoints from the ground and the timed queue that holds them until their effect time.
+
+Setpoints carry their effect time in FCS time (docs/architecture.md §5: ``time_boot_ms``, 0 = at once). The
+queue releases them in effect-time order, ties in arrival order. A setpoint that is malformed (non-finite
+field, nothing to do) is refused when it is built or pushed, and refusing changes nothing. Range checks
+against the pilot-command limits belong to the control laws, which apply a setpoint when it is due.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar, Union
+
+__all__ = [
+    "SetpointError",
+    "PositionSetpoint",
+    "VelocitySetpoint",
+    "PitchSetpoint",
+    "Setpoint",
+    "Timed",
+    "TimedQueue",
+]
+
+
+class SetpointError(ValueError):
+    """A setpoint or queue entry was refused; the reason is the message. Nothing was changed."""
+
+
+def _finite_or_none(name: str, value: float | None) -> None:
+    if value is not None and not math.isfinite(value):
+        raise SetpointError(f"{name} must be finite (got {value})")
+
+
+def _nonneg_or_none(name: str, value: float | None) -> None:
+    _finite_or_none(name, value)
+    if value is not None and value < 0.0:
+        raise SetpointError(f"{name} is a magnitude and must be >= 0 (got {value})")
+
+
+@dataclass(frozen=True)
+class PositionSetpoint:
+    """Position-mode target: x and/or altitude, optionally the ramp rate to approach each at (magnitudes)."""
+
+    x_m: float | None = None
+    h_m: float | None = None
+    x_rate_m_per_s: float | None = None
+    h_rate_m_per_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _finite_or_none("x_m", self.x_m)
+        _finite_or_none("h_m", self.h_m)
+        _nonneg_or_none("x_rate_m_per_s", self.x_rate_m_per_s)
+        _nonneg_or_none("h_rate_m_per_s", self.h_rate_m_per_s)
+        if self.x_m is None and self.h_m is None:
+            raise SetpointError("position setpoint with neither x nor altitude")
+        if self.x_m is None and self.x_rate_m_per_s is not None:
+            raise SetpointError("x ramp rate given without an x target")
+        if self.h_m is None and self.h_rate_m_per_s is not None:
+            raise SetpointError("altitude ramp rate given without an altitude target")
+
+
+@dataclass(frozen=True)
+class VelocitySetpoint:
+    """Velocity-mode target: inertial velocity (NED x-z plane: vz positive down)."""
+
+    vx_m_per_s: float
+    vz_m_per_s: float
+
+    def __post_init__(self) -> None:
+        _finite_or_none("vx_m_per_s", self.vx_m_per_s)
+        _finite_or_none("vz_m_per_s", self.vz_m_per_s)
+
+
+@dataclass(frozen=True)
+class PitchSetpoint:
+    """Pitch target, optionally the ramp rate (magnitude) to approach it at."""
+
+    theta_rad: float
+    rate_rad_per_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _finite_or_none("theta_rad", self.theta_rad)
+        _nonneg_or_none("rate_rad_per_s", self.rate_rad_per_s)
+
+
+Setpoint = Union[PositionSetpoint, VelocitySetpoint, PitchSetpoint]
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, order=True)
+class Timed(Generic[T]):
+    """A queued item with its effect time (FCS seconds) and arrival number (tie-break)."""
+
+    effect_time_s: float
+    seq: int
+    item: T = field(compare=False)
+
+
+class TimedQueue(Generic[T]):
+    """Items waiting for their effect time, released in (effect time, arrival) order.
+
+    Parameters
+    ----------
+    capacity
+        Most items held at once; a push beyond it is refused.
+    """
+
+    def __init__(self, capacity: int = 4096) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1 (got {capacity})")
+        self._capacity = capacity
+        self._heap: list[Timed[T]] = []
+        self._seq = 0
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def push(self, effect_time_s: float, item: T) -> Timed[T]:
+        """Queue ``item`` for ``effect_time_s`` (FCS s; <= now means at the next step).
+
+        Raises
+        ------
+        SetpointError
+            Non-finite or negative effect time, or the queue is full. The queue is unchanged.
+        """
+        if not math.isfinite(effect_time_s) or effect_time_s < 0.0:
+            raise SetpointError(f"effect time must be finite and >= 0 s (got {effect_time_s})")
+        if len(self._heap) >= self._capacity:
+            raise SetpointError(f"setpoint queue full ({self._capacity} waiting)")
+        entry = Timed(float(effect_time_s), self._seq, item)
+        self._seq += 1
+        heapq.heappush(self._heap, entry)
+        return entry
+
+    def pop_due(self, now_s: float) -> list[Timed[T]]:
+        """Remove and return every item with effect time <= ``now_s``, in order."""
+        due: list[Timed[T]] = []
+        while self._heap and self._heap[0].effect_time_s <= now_s:
+            due.append(heapq.heappop(self._heap))
+        return due
+
+    def peek_times_s(self) -> list[float]:
+        """Effect times of the waiting items, in release order."""
+        return [e.effect_time_s for e in sorted(self._heap)]
+
+    def clear(self) -> None:
+        """Drop everything waiting."""
+        self._heap.clear()

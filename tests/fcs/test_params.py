@@ -1,0 +1,80 @@
+"""Parameter table: list/read/set/reject; a refused set changes nothing."""
+
+import math
+
+import pytest
+
+from fcs.params import PARAM_SPECS, ParamError, ParamTable, method_code, method_name, param_id_text
+
+DEFAULTS = {
+    "CA_METHOD": 2, "CA_IMAX": 10, "CA_GAMMA": 1e6, "CA_WV_FX": 1.0, "CA_WV_FZ": 2.0, "CA_WV_M": 10.0,
+    "CA_CF_GAIN": 0.95, "NDI_K_U": 1.5, "NDI_K_W": 1.5, "NDI_K_Q": 1.5, "OUT_K_HP": 1.5, "OUT_K_HI": 0.2,
+    "OUT_K_THP": 1.5, "OUT_K_XP": 1.0, "OUT_K_XI": 0.005, "SP_QUEUED": 0,
+}
+
+
+def table() -> ParamTable:
+    return ParamTable(DEFAULTS)
+
+
+def test_list_in_index_order_with_count() -> None:
+    values = table().read_all()
+    assert [v.name for v in values] == [s.name for s in PARAM_SPECS]
+    assert [v.index for v in values] == list(range(len(PARAM_SPECS)))
+    assert all(v.count == 16 for v in values)
+    assert all(len(v.name) <= 16 for v in values)
+
+
+def test_read_by_name_and_index() -> None:
+    t = table()
+    assert t.read("CA_GAMMA").value == 1e6
+    assert t.read_index(t.read("OUT_K_HI").index).name == "OUT_K_HI"
+    with pytest.raises(ParamError):
+        t.read("NOPE")
+    with pytest.raises(ParamError):
+        t.read_index(16)
+
+
+def test_set_accepts_in_range() -> None:
+    t = table()
+    assert t.set("CA_METHOD", 3.0).value == 3.0
+    assert t.set("OUT_K_HP", 2.5).value == 2.5
+
+
+@pytest.mark.parametrize(
+    "name,value",
+    [("CA_METHOD", 4.0), ("CA_METHOD", 1.5), ("CA_IMAX", 0.0), ("CA_GAMMA", math.nan), ("CA_WV_M", math.inf),
+     ("CA_CF_GAIN", 1.01), ("NDI_K_Q", -1.0), ("SP_QUEUED", 3.0), ("UNKNOWN", 1.0)],
+)
+def test_set_rejects_and_changes_nothing(name: str, value: float) -> None:
+    t = table()
+    before = [v.value for v in t.read_all()]
+    with pytest.raises(ParamError) as err:
+        t.set(name, value)
+    assert name in str(err.value) or "unknown" in str(err.value)
+    assert [v.value for v in t.read_all()] == before
+
+
+def test_read_only_updated_by_fcs() -> None:
+    t = table()
+    t.update_read_only("SP_QUEUED", 4)
+    assert t.value("SP_QUEUED") == 4
+    with pytest.raises(ParamError):
+        t.update_read_only("CA_IMAX", 3)
+
+
+def test_initial_values_complete_and_known() -> None:
+    with pytest.raises(ParamError):
+        ParamTable({k: v for k, v in DEFAULTS.items() if k != "CA_IMAX"})
+    with pytest.raises(ParamError):
+        ParamTable({**DEFAULTS, "EXTRA": 1.0})
+
+
+def test_method_codes_and_param_id() -> None:
+    assert [method_name(method_code(m)) for m in ("pinv", "ca1", "ca2", "ca3")] == ["pinv", "ca1", "ca2", "ca3"]
+    with pytest.raises(ParamError):
+        method_name(4)
+    with pytest.raises(ParamError):
+        method_code("ca4")
+    assert param_id_text("CA_METHOD\x00\x00\x00") == "CA_METHOD"
+    assert param_id_text(b"CA_IMAX\x00") == "CA_IMAX"

@@ -1,0 +1,110 @@
+"""The control loop on the fake clock: tick times, overruns, skips; lockstep caching without sleeping."""
+
+import pytest
+
+from fcs.clock import FakeClock, LockstepClock
+from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
+
+
+def run_ticks(sched: RealTimeScheduler, clock: FakeClock, compute_s: list[float]) -> list[tuple[int, float, bool]]:
+    out = []
+    for c in compute_s:
+        tick = sched.wait_next_tick()
+        clock.advance(c)
+        overran = sched.finish_tick(tick)
+        out.append((tick.index, tick.start_s, overran))
+    return out
+
+
+def test_ticks_on_absolute_grid_no_drift() -> None:
+    clock = FakeClock(100.0)
+    sched = RealTimeScheduler(clock, period_s=0.01)
+    sched.start()
+    # Irregular compute times below the period: starts stay exactly on t0 + k*period.
+    ticks = run_ticks(sched, clock, [0.001, 0.0093, 0.0001, 0.005] * 250)
+    for k, (index, start_s, overran) in enumerate(ticks):
+        assert index == k
+        assert start_s == pytest.approx(100.0 + k * 0.01, abs=1e-9)
+        assert not overran
+    s = sched.stats.summary()
+    assert s.steps == 1000 and s.overruns == 0 and s.skipped_ticks == 0
+    assert s.period_error_max_s < 1e-9
+    assert s.compute_max_s == pytest.approx(0.0093, abs=1e-9)
+
+
+def test_overrun_detected_and_missed_ticks_skipped_not_bunched() -> None:
+    clock = FakeClock(0.0)
+    sched = RealTimeScheduler(clock, period_s=0.01)
+    sched.start()
+    ticks = run_ticks(sched, clock, [0.002, 0.035, 0.002, 0.002])
+    # tick 1 started at 0.01 and ended at 0.045: deadline 0.02 missed; ticks 2, 3, 4 (due 0.02..0.04) skipped,
+    # the loop resumes at tick 5 (0.05), never runs the missed ones back to back.
+    assert [t[0] for t in ticks] == [0, 1, 5, 6]
+    assert [t[2] for t in ticks] == [False, True, False, False]
+    assert ticks[2][1] == pytest.approx(0.05)
+    assert sched.stats.overruns == 1
+    assert sched.stats.skipped_ticks == 3
+
+
+def test_overrun_by_a_little_skips_exactly_one_tick() -> None:
+    clock = FakeClock(0.0)
+    sched = RealTimeScheduler(clock, period_s=0.01)
+    sched.start()
+    ticks = run_ticks(sched, clock, [0.0101, 0.001])
+    assert [t[0] for t in ticks] == [0, 2]
+    assert sched.stats.skipped_ticks == 1 and sched.stats.overruns == 1
+
+
+def test_finishing_exactly_at_deadline_is_not_an_overrun() -> None:
+    clock = FakeClock(0.0)
+    sched = RealTimeScheduler(clock, period_s=0.01)
+    sched.start()
+    ticks = run_ticks(sched, clock, [0.01, 0.001])
+    assert [t[2] for t in ticks] == [False, False]
+    assert [t[0] for t in ticks] == [0, 1]
+
+
+def test_finish_without_wait_is_an_error() -> None:
+    clock = FakeClock(0.0)
+    sched = RealTimeScheduler(clock, period_s=0.01)
+    sched.start()
+    tick = sched.wait_next_tick()
+    sched.finish_tick(tick)
+    with pytest.raises(RuntimeError):
+        sched.finish_tick(tick)
+    with pytest.raises(ValueError):
+        RealTimeScheduler(clock, period_s=0.0)
+
+
+def test_lockstep_one_step_per_state_duplicate_from_cache_never_sleeps() -> None:
+    clock = LockstepClock()  # its sleep_until raises: any sleep would fail the test
+    fake_timer = FakeClock()
+    sched: LockstepScheduler[str] = LockstepScheduler(clock, timer=fake_timer.now_s)
+    calls: list[float] = []
+
+    def step() -> str:
+        calls.append(clock.now_s())
+        fake_timer.advance(0.0002)
+        return f"cmd@{clock.time_usec}"
+
+    a0, fresh0 = sched.answer(0, step)
+    a0b, fresh0b = sched.answer(0, step)  # plant re-sent step 0
+    a1, fresh1 = sched.answer(10_000, step)
+    a1b, fresh1b = sched.answer(10_000, step)
+    assert (a0, fresh0, a0b, fresh0b) == ("cmd@0", True, "cmd@0", False)
+    assert (a1, fresh1, a1b, fresh1b) == ("cmd@10000", True, "cmd@10000", False)
+    assert calls == [0.0, 0.01]
+    assert sched.stats.steps == 2 and sched.stats.duplicates == 2
+    assert sched.stats.summary().compute_median_s == pytest.approx(0.0002)
+
+
+def test_stats_ring_buffer_bounded_and_ordered() -> None:
+    stats = LoopStats(capacity=4)
+    for i in range(10):
+        stats.record(float(i), -float(i))
+    assert list(stats.compute_times_s()) == [6.0, 7.0, 8.0, 9.0]
+    assert list(stats.period_errors_s()) == [-6.0, -7.0, -8.0, -9.0]
+    assert stats.steps == 10
+    assert stats.summary().compute_max_s == 9.0
+    with pytest.raises(ValueError):
+        LoopStats(capacity=0)
