@@ -1,0 +1,256 @@
+"""Onboard effector model of n vectored thrusters on the body x axis (DESIGN §2).
+
+Actuator vector ``u = [T_1..T_n, Gamma_1..Gamma_n]`` (N, rad); thruster i sits at signed ``x_i``
+(``position_x_m``), its tilt Gamma_i measured from body +x towards body -z. Virtual controls
+``tau = [F_X, F_Z, M]``:
+
+    F_X = sum T_i cos Gamma_i,   F_Z = -sum T_i sin Gamma_i,   M = sum x_i T_i sin Gamma_i
+
+(eqs 59-60 and the moment sign of eq 76; eq 61's sign is the paper's erratum). CA1's cartesian controls are
+``[Tx_1..Tx_n, Tz_1..Tz_n]`` with ``Tx = T cos Gamma``, ``Tz = T sin Gamma`` (eqs 32-33, Tz upward).
+CA3's polar virtual controls are ``p = [F_tau, Gamma_tau, M]`` (eqs 74-76 generalised to n).
+
+All functions are pure; they take the thruster positions explicitly and never modify their inputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = [
+    "cartesian_demand_to_polar",
+    "cartesian_to_polar",
+    "central_difference_jacobian",
+    "extended_thrust_matrix",
+    "polar_to_cartesian",
+    "polar_virtual_controls",
+    "polar_virtual_jacobian",
+    "tau",
+    "tau_jacobian",
+]
+
+
+def _split(u: np.ndarray, position_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    x = np.asarray(position_x_m, dtype=float)
+    u = np.asarray(u, dtype=float)
+    n = x.shape[0]
+    if u.shape != (2 * n,):
+        raise ValueError(f"u must have shape ({2 * n},) for {n} thrusters (got {u.shape})")
+    return u[:n], u[n:], x
+
+
+def tau(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
+    """Virtual controls produced by the actuators, ``tau = g(u)`` (eqs 59-60, moment as eq 76).
+
+    Parameters
+    ----------
+    u
+        ``(2n,)`` actuator vector ``[T_1..T_n, Gamma_1..Gamma_n]`` (N, rad).
+    position_x_m
+        ``(n,)`` signed thruster positions on the body x axis (m).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3,)`` ``[F_X, F_Z, M]`` (N, N, N m).
+    """
+    thrust, tilt, x = _split(u, position_x_m)
+    tz = thrust * np.sin(tilt)
+    return np.array([np.sum(thrust * np.cos(tilt)), -np.sum(tz), np.sum(x * tz)])
+
+
+def tau_jacobian(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
+    """Jacobian ``G_u = d g / d u`` (eq 67 generalised to n thrusters, DESIGN's moment sign).
+
+    Columns ``T_i``: ``[cos G_i, -sin G_i, x_i sin G_i]``; columns ``Gamma_i``:
+    ``[-T_i sin G_i, -T_i cos G_i, x_i T_i cos G_i]``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3, 2n)``.
+    """
+    thrust, tilt, x = _split(u, position_x_m)
+    c, s = np.cos(tilt), np.sin(tilt)
+    return np.block(
+        [
+            [c, -thrust * s],
+            [-s, -thrust * c],
+            [x * s, x * thrust * c],
+        ]
+    )
+
+
+def extended_thrust_matrix(position_x_m: np.ndarray) -> np.ndarray:
+    """CA1's constant effectiveness matrix B (eqs 25/27 generalised): tau = B [Tx_1..Tx_n, Tz_1..Tz_n].
+
+    Rows: ``F_X = sum Tx_i``, ``F_Z = -sum Tz_i``, ``M = sum x_i Tz_i``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3, 2n)``.
+    """
+    x = np.asarray(position_x_m, dtype=float)
+    n = x.shape[0]
+    ones, zeros = np.ones(n), np.zeros(n)
+    return np.block([[ones, zeros], [zeros, -ones], [zeros, x]])
+
+
+def polar_to_cartesian(u: np.ndarray) -> np.ndarray:
+    """``[T, Gamma] -> [Tx, Tz]`` per thruster, ``Tx = T cos Gamma``, ``Tz = T sin Gamma`` (eqs 32-33).
+
+    Parameters
+    ----------
+    u
+        ``(2n,)`` ``[T_1..T_n, Gamma_1..Gamma_n]``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(2n,)`` ``[Tx_1..Tx_n, Tz_1..Tz_n]``.
+    """
+    u = np.asarray(u, dtype=float)
+    if u.ndim != 1 or u.shape[0] % 2:
+        raise ValueError(f"u must be a vector of even length (got shape {u.shape})")
+    n = u.shape[0] // 2
+    thrust, tilt = u[:n], u[n:]
+    return np.concatenate([thrust * np.cos(tilt), thrust * np.sin(tilt)])
+
+
+def cartesian_to_polar(
+    u_cartesian: np.ndarray,
+    tilt_if_zero_rad: np.ndarray,
+    *,
+    zero_thrust_n: float = 1e-9,
+) -> np.ndarray:
+    """``[Tx, Tz] -> [T, Gamma]``: ``T = hypot(Tx, Tz)``, ``Gamma = atan2(Tz, Tx)`` (eqs 30-31).
+
+    The tilt of a thruster whose thrust is (numerically) zero is undefined; it keeps ``tilt_if_zero_rad``.
+
+    Parameters
+    ----------
+    u_cartesian
+        ``(2n,)`` ``[Tx_1..Tx_n, Tz_1..Tz_n]``.
+    tilt_if_zero_rad
+        ``(n,)`` tilt to report where ``T <= zero_thrust_n`` (typically the previous tilt).
+    zero_thrust_n
+        Threshold below which the thrust counts as zero.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(2n,)`` ``[T_1..T_n, Gamma_1..Gamma_n]``, Gamma in (-pi, pi].
+    """
+    v = np.asarray(u_cartesian, dtype=float)
+    if v.ndim != 1 or v.shape[0] % 2:
+        raise ValueError(f"u_cartesian must be a vector of even length (got shape {v.shape})")
+    n = v.shape[0] // 2
+    fallback = np.asarray(tilt_if_zero_rad, dtype=float)
+    if fallback.shape != (n,):
+        raise ValueError(f"tilt_if_zero_rad must have shape ({n},) (got {fallback.shape})")
+    tx, tz = v[:n], v[n:]
+    thrust = np.hypot(tx, tz)
+    tilt = np.where(thrust > zero_thrust_n, np.arctan2(tz, tx), fallback)
+    return np.concatenate([thrust, tilt])
+
+
+def polar_virtual_controls(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
+    """CA3's polar virtual controls ``p(u) = [F_tau, Gamma_tau, M]`` (eqs 72-76 generalised to n).
+
+    With ``S_x = sum T_i cos G_i`` and ``S_z = sum T_i sin G_i`` (= -F_Z):
+    ``F_tau = hypot(S_x, S_z)``, ``Gamma_tau = atan2(S_z, S_x)``, ``M = sum x_i T_i sin G_i``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3,)`` (N, rad, N m); Gamma_tau in (-pi, pi] (0 when the force is exactly zero).
+    """
+    thrust, tilt, x = _split(u, position_x_m)
+    tz = thrust * np.sin(tilt)
+    sx, sz = float(np.sum(thrust * np.cos(tilt))), float(np.sum(tz))
+    return np.array([np.hypot(sx, sz), np.arctan2(sz, sx), float(np.sum(x * tz))])
+
+
+def polar_virtual_jacobian(
+    u: np.ndarray,
+    position_x_m: np.ndarray,
+    *,
+    min_force_n: float = 1e-9,
+    direction_if_zero_rad: float = 0.0,
+) -> np.ndarray:
+    """Jacobian ``d p / d u`` of the polar virtual controls, derived here (eq 81 has typos).
+
+    With ``F = F_tau``, ``Gt = Gamma_tau`` and ``e_i = G_i - Gt``:
+
+    - ``dF/dT_i = cos e_i``,          ``dF/dG_i = -T_i sin e_i``
+    - ``dGt/dT_i = sin e_i / F``,     ``dGt/dG_i = T_i cos e_i / F``
+    - ``dM/dT_i = x_i sin G_i``,      ``dM/dG_i = x_i T_i cos G_i``
+
+    (for n = 2 the first two rows are eq 77's with ``d = 1/F``, ``Gamma_tau2 = G_a - G_f``, correctly signed).
+
+    Where ``F <= min_force_n`` the resultant direction is undefined: the F row is evaluated with
+    ``Gt = direction_if_zero_rad`` and the Gamma_tau row is returned as zeros.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3, 2n)``.
+    """
+    thrust, tilt, x = _split(u, position_x_m)
+    sx, sz = float(np.sum(thrust * np.cos(tilt))), float(np.sum(thrust * np.sin(tilt)))
+    force = float(np.hypot(sx, sz))
+    defined = force > min_force_n
+    direction = float(np.arctan2(sz, sx)) if defined else float(direction_if_zero_rad)
+    e = tilt - direction
+    row_f = np.concatenate([np.cos(e), -thrust * np.sin(e)])
+    if defined:
+        row_g = np.concatenate([np.sin(e), thrust * np.cos(e)]) / force
+    else:
+        row_g = np.zeros(2 * x.shape[0])
+    row_m = np.concatenate([x * np.sin(tilt), x * thrust * np.cos(tilt)])
+    return np.vstack([row_f, row_g, row_m])
+
+
+def cartesian_demand_to_polar(tau_c: np.ndarray) -> np.ndarray:
+    """Cartesian demand ``[F_X, F_Z, M]`` to polar form ``[F_tau, Gamma_tau, M]`` (section 5.4).
+
+    ``F_tau = hypot(F_X, -F_Z)``, ``Gamma_tau = atan2(-F_Z, F_X)`` (Gamma_tau = 90 deg is straight up).
+    """
+    t = np.asarray(tau_c, dtype=float)
+    if t.shape != (3,):
+        raise ValueError(f"tau_c must have shape (3,) (got {t.shape})")
+    return np.array([np.hypot(t[0], -t[1]), np.arctan2(-t[1], t[0]), t[2]])
+
+
+def central_difference_jacobian(
+    function: Callable[[np.ndarray], np.ndarray],
+    u: np.ndarray,
+    step: np.ndarray | float = 1e-6,
+) -> np.ndarray:
+    """Central finite-difference Jacobian of ``function`` at ``u`` (CA2's "numerical" linearisation).
+
+    Parameters
+    ----------
+    function
+        Map from ``(m,)`` to ``(k,)``.
+    u
+        ``(m,)`` point.
+    step
+        Scalar or ``(m,)`` perturbation per coordinate.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(k, m)``, column j = ``(f(u + h_j e_j) - f(u - h_j e_j)) / (2 h_j)``.
+    """
+    u = np.asarray(u, dtype=float)
+    steps = np.broadcast_to(np.asarray(step, dtype=float), u.shape)
+    columns = []
+    for j in range(u.shape[0]):
+        delta = np.zeros_like(u)
+        delta[j] = steps[j]
+        columns.append((np.asarray(function(u + delta)) - np.asarray(function(u - delta))) / (2.0 * steps[j]))
+    return np.column_stack(columns)
