@@ -1,0 +1,263 @@
+"""Second-order actuators with position and rate saturation, discretised exactly at the physics step.
+
+Each actuator j (ordered as u = [T_1..T_n, Gamma_1..Gamma_n]) is
+
+    x'' = omega_j^2 (u_cmd - x) - 2 zeta_j omega_j x'                     (Table 3 dynamics)
+
+with state [x, x'] and input u_cmd. The continuous model is built with python-control (``control.ss``) and
+discretised once per actuator with a zero-order hold (``control.c2d(..., method="zoh")``) at the physics step.
+The hold is exact for the commands the plant receives: the FCS sends one every 10 ms and the plant holds it
+(ZOH) over each control period, which is an integer number of physics steps.
+
+After each physics step, in this order:
+
+1. rate saturation: |x'| <= r (r the rate limit, times the SLOW factor of a failed actuator);
+2. the position change of the step is limited to r dt, so the position itself never moves faster than the
+   rate limit (without this the linear step can move the position by more than r dt while the velocity is
+   clipped only at the end of the step);
+3. position saturation: x in [x_min, x_max]; where the clamp acts, x' is zeroed;
+4. held actuators (STUCK, or OFF: see ``sitl.failures``) keep their position with x' = 0.
+
+While no limit acts (1-3 change nothing) the step is the exact ZOH discretisation. All 2n actuators are
+stepped together with the precomputed discrete matrices (one vectorised update per physics step).
+
+:meth:`ActuatorBank.advance` runs a whole control period (K physics steps, command held). It first tries the
+closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u for all k at once (powers precomputed per K); if no
+limit would act on any of the K steps this is the same trajectory as K single steps (to rounding), otherwise
+it falls back to K single steps with the saturation logic above.
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+
+__all__ = ["ActuatorBank", "discretise_second_order"]
+
+
+def discretise_second_order(omega_n_rad_per_s: float, zeta: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation of x'' = omega^2 (u - x) - 2 zeta omega x'.
+
+    Parameters
+    ----------
+    omega_n_rad_per_s
+        Natural frequency, > 0.
+    zeta
+        Damping ratio, > 0.
+    dt_s
+        Sample time, > 0.
+
+    Returns
+    -------
+    (A_d, B_d)
+        (2, 2) and (2,) arrays with [x, x']_{k+1} = A_d [x, x']_k + B_d u_k.
+    """
+    if not (omega_n_rad_per_s > 0.0 and zeta > 0.0 and dt_s > 0.0):
+        raise ValueError(f"omega_n, zeta and dt must be > 0 (got {omega_n_rad_per_s}, {zeta}, {dt_s})")
+    w = float(omega_n_rad_per_s)
+    a = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
+    b = np.array([[0.0], [w * w]])
+    continuous = control.ss(a, b, np.eye(2), np.zeros((2, 1)))
+    discrete = control.c2d(continuous, dt_s, method="zoh")
+    return np.asarray(discrete.A, dtype=float), np.asarray(discrete.B, dtype=float)[:, 0]
+
+
+def _vector(name: str, value: np.ndarray | list[float], size: int) -> np.ndarray:
+    array = np.array(value, dtype=float)
+    if array.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},) (got {array.shape})")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite (got {array})")
+    return array
+
+
+class ActuatorBank:
+    """All 2n actuators of the plant, stepped together at the physics step.
+
+    Parameters
+    ----------
+    omega_n_rad_per_s, zeta
+        (m,) second-order dynamics per actuator.
+    u_min, u_max
+        (m,) position limits.
+    rate_limit
+        (m,) symmetric rate limits (> 0).
+    dt_s
+        Physics step.
+    position, velocity
+        (m,) initial state; default: position clipped 0 into the limits, velocity 0.
+    """
+
+    def __init__(
+        self,
+        omega_n_rad_per_s: np.ndarray,
+        zeta: np.ndarray,
+        u_min: np.ndarray,
+        u_max: np.ndarray,
+        rate_limit: np.ndarray,
+        dt_s: float,
+        position: np.ndarray | None = None,
+        velocity: np.ndarray | None = None,
+    ) -> None:
+        omega = np.asarray(omega_n_rad_per_s, dtype=float)
+        if omega.ndim != 1 or omega.size == 0:
+            raise ValueError(f"omega_n_rad_per_s must be a non-empty vector (got shape {omega.shape})")
+        m = omega.size
+        self._zeta = _vector("zeta", zeta, m)
+        self._u_min = _vector("u_min", u_min, m)
+        self._u_max = _vector("u_max", u_max, m)
+        self._rate_limit = _vector("rate_limit", rate_limit, m)
+        if np.any(self._u_min >= self._u_max):
+            raise ValueError("u_min must be < u_max for every actuator")
+        if np.any(self._rate_limit <= 0.0):
+            raise ValueError("rate_limit must be > 0 for every actuator")
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be > 0 (got {dt_s})")
+        self._dt_s = float(dt_s)
+        a_d = np.empty((m, 2, 2))
+        b_d = np.empty((m, 2))
+        for j in range(m):
+            a_d[j], b_d[j] = discretise_second_order(float(omega[j]), float(self._zeta[j]), self._dt_s)
+        # Coefficient vectors for the vectorised update x+ = a11 x + a12 v + b1 u, v+ = a21 x + a22 v + b2 u.
+        self._a11, self._a12 = a_d[:, 0, 0].copy(), a_d[:, 0, 1].copy()
+        self._a21, self._a22 = a_d[:, 1, 0].copy(), a_d[:, 1, 1].copy()
+        self._b1, self._b2 = b_d[:, 0].copy(), b_d[:, 1].copy()
+        self._a_d = a_d
+        self._b_d = b_d
+        self._a_d.flags.writeable = False
+        self._b_d.flags.writeable = False
+        self._size = m
+        self._power_cache: dict[int, tuple[np.ndarray, ...]] = {}
+        if position is None:
+            position = np.clip(np.zeros(m), self._u_min, self._u_max)
+        self._position = _vector("position", position, m)
+        self._velocity = np.zeros(m) if velocity is None else _vector("velocity", velocity, m)
+
+    # ------------------------------------------------------------------------------------- read access
+
+    @property
+    def size(self) -> int:
+        """Number of actuators m."""
+        return self._size
+
+    @property
+    def dt_s(self) -> float:
+        """Physics step the matrices were discretised at."""
+        return self._dt_s
+
+    @property
+    def position(self) -> np.ndarray:
+        """(m,) actuator positions (a copy)."""
+        return self._position.copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """(m,) actuator rates (a copy)."""
+        return self._velocity.copy()
+
+    @property
+    def discrete_a(self) -> np.ndarray:
+        """(m, 2, 2) discrete state matrices (read-only)."""
+        return self._a_d
+
+    @property
+    def discrete_b(self) -> np.ndarray:
+        """(m, 2) discrete input matrices (read-only)."""
+        return self._b_d
+
+    # ------------------------------------------------------------------------------------------ update
+
+    def set_state(self, index: int, position: float, velocity: float) -> None:
+        """Overwrite one actuator's state (failure transitions); no limits applied."""
+        if not 0 <= index < self._size:
+            raise ValueError(f"actuator index must be in 0..{self._size - 1} (got {index})")
+        if not (np.isfinite(position) and np.isfinite(velocity)):
+            raise ValueError(f"state must be finite (got {position}, {velocity})")
+        self._position[index] = position
+        self._velocity[index] = velocity
+
+    def step(self, u_cmd: np.ndarray, rate_scale: np.ndarray | None = None,
+             hold: np.ndarray | None = None) -> None:
+        """Advance one physics step with ``u_cmd`` held (ZOH), then apply the limits (module docstring).
+
+        Parameters
+        ----------
+        u_cmd
+            (m,) command, assumed finite (the plant validates it).
+        rate_scale
+            (m,) factor on the rate limit (SLOW failure), default 1.
+        hold
+            (m,) bool, actuators that keep their position with zero rate (STUCK / OFF), default none.
+        """
+        x, v = self._position, self._velocity
+        x_new = self._a11 * x + self._a12 * v + self._b1 * u_cmd
+        v_new = self._a21 * x + self._a22 * v + self._b2 * u_cmd
+        rate = self._rate_limit if rate_scale is None else self._rate_limit * rate_scale
+        np.clip(v_new, -rate, rate, out=v_new)
+        max_move = rate * self._dt_s
+        x_new = x + np.clip(x_new - x, -max_move, max_move)
+        clamped = (x_new < self._u_min) | (x_new > self._u_max)
+        if clamped.any():
+            np.clip(x_new, self._u_min, self._u_max, out=x_new)
+            v_new[clamped] = 0.0
+        if hold is not None and hold.any():
+            x_new[hold] = x[hold]
+            v_new[hold] = 0.0
+        self._position = x_new
+        self._velocity = v_new
+
+    def _powers(self, count: int) -> tuple[np.ndarray, ...]:
+        """(count, m) coefficient arrays of x_k, v_k (k = 1..count) in x_0, v_0 and u, cached per count."""
+        if count not in self._power_cache:
+            m = self._size
+            phi = np.empty((count, m, 2, 2))
+            gamma = np.empty((count, m, 2))
+            phi_k = np.broadcast_to(np.eye(2), (m, 2, 2)).copy()
+            gamma_k = np.zeros((m, 2))
+            for k in range(count):
+                gamma_k = np.einsum("mij,mj->mi", self._a_d, gamma_k) + self._b_d
+                phi_k = np.einsum("mij,mjk->mik", self._a_d, phi_k)
+                phi[k], gamma[k] = phi_k, gamma_k
+            self._power_cache[count] = (phi[:, :, 0, 0].copy(), phi[:, :, 0, 1].copy(), gamma[:, :, 0].copy(),
+                                        phi[:, :, 1, 0].copy(), phi[:, :, 1, 1].copy(), gamma[:, :, 1].copy())
+        return self._power_cache[count]
+
+    def advance(self, u_cmd: np.ndarray, count: int, rate_scale: np.ndarray | None = None,
+                hold: np.ndarray | None = None) -> np.ndarray:
+        """Advance ``count`` physics steps with ``u_cmd`` held; same result as ``count`` calls of :meth:`step`.
+
+        Parameters
+        ----------
+        u_cmd, rate_scale, hold
+            As for :meth:`step`.
+        count
+            Number of physics steps, >= 1.
+
+        Returns
+        -------
+        numpy.ndarray
+            (count + 1, m) positions at the step boundaries, row 0 the position before the first step.
+        """
+        if count < 1:
+            raise ValueError(f"count must be >= 1 (got {count})")
+        x0, v0 = self._position, self._velocity
+        p11, p12, g1, p21, p22, g2 = self._powers(count)
+        x = p11 * x0 + p12 * v0 + g1 * u_cmd
+        v = p21 * x0 + p22 * v0 + g2 * u_cmd
+        held = hold is not None and hold.any()
+        if held:
+            x[:, hold] = x0[hold]
+            v[:, hold] = 0.0
+        rate = self._rate_limit if rate_scale is None else self._rate_limit * rate_scale
+        moves = np.diff(x, axis=0, prepend=x0[np.newaxis, :])
+        if (np.all(np.abs(v) <= rate) and np.all(np.abs(moves) <= rate * self._dt_s)
+                and np.all(x >= self._u_min) and np.all(x <= self._u_max)):
+            self._position = x[-1].copy()
+            self._velocity = v[-1].copy()
+            return np.vstack([x0[np.newaxis, :], x])
+        trajectory = np.empty((count + 1, self._size))
+        trajectory[0] = x0
+        for k in range(count):
+            self.step(u_cmd, rate_scale, hold)
+            trajectory[k + 1] = self._position
+        return trajectory

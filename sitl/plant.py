@@ -1,0 +1,270 @@
+"""The plant: actuators + failures + rigid body, advanced at the physics step (docs/architecture.md §4).
+
+One control period (``step``, 10 ms by default) with the command held (ZOH) is an integer number of physics
+steps (1 ms by default). Each physics step first advances the actuators (``sitl.actuators``), then maps their
+measured positions to physical values through the failures (``sitl.failures``), then integrates eqs (6)-(11)
+with RK4, the physical actuator values taken as linear in time across the step (``sitl.rigid_body``).
+
+The plant never trusts its command: it must be finite and of length 2n (otherwise ValueError and nothing
+changes), and it is clipped into the position limits on entry.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from sitl.actuators import ActuatorBank
+from sitl.config import PlantVehicle
+from sitl.failures import FailureTable, inject
+from sitl.rigid_body import STATE_SIZE, RigidBody
+
+__all__ = ["Plant", "hover_trim", "CONTROL_PERIOD_S", "HOVER_ALTITUDE_M"]
+
+_LOG = logging.getLogger(__name__)
+
+#: The FCS's control period (DESIGN §2); the physics step must divide it.
+CONTROL_PERIOD_S = 0.01
+#: Altitude of the trimmed hover of :func:`hover_trim`.
+HOVER_ALTITUDE_M = 1000.0
+_STEP_TOLERANCE = 1e-9
+
+
+def _step_count(period_s: float, step_s: float, what: str) -> int:
+    """Number of physics steps in ``period_s``; ValueError unless it is a positive integer."""
+    if not (math.isfinite(period_s) and period_s > 0.0):
+        raise ValueError(f"{what} must be finite and > 0 (got {period_s})")
+    count = round(period_s / step_s)
+    if count < 1 or abs(count * step_s - period_s) > _STEP_TOLERANCE * max(1.0, period_s):
+        raise ValueError(f"{what} = {period_s} s is not an integer multiple of the physics step {step_s} s")
+    return int(count)
+
+
+def hover_trim(vehicle: PlantVehicle) -> tuple[np.ndarray, np.ndarray]:
+    """Trimmed hover at h = 1000 m for the plant's truth parameters.
+
+    Tilts at 90 deg; thrusts T solving sum s_i T_i = m g and sum x_i s_i T_i = 0 (zero F_X, F_Z + m g and M in
+    eqs (6)-(8) at theta = 0) with minimum norm ||T||. For the paper vehicle without override this is
+    u0 = [m g / 2, m g / 2, 90 deg, 90 deg].
+
+    Parameters
+    ----------
+    vehicle
+        The plant's vehicle (truth moment arms and thrust scales are used).
+
+    Returns
+    -------
+    (state, u)
+        state = [0, 0, 0, 0, 0, -1000] and u (2n,).
+
+    Raises
+    ------
+    ValueError
+        No exact trim (e.g. all thrusters at one x), or it lies outside the thrust or tilt limits.
+    """
+    n = vehicle.n_thrusters
+    scale = vehicle.thrust_scale
+    a = np.vstack([scale, vehicle.position_x_m * scale])
+    b = np.array([vehicle.mass_kg * vehicle.gravity_m_per_s2, 0.0])
+    thrust = np.linalg.pinv(a) @ b
+    residual = a @ thrust - b
+    if np.max(np.abs(residual)) > 1e-9 * b[0]:
+        raise ValueError(f"vehicle {vehicle.name!r}: no hover trim with zero moment (residual {residual})")
+    u = np.concatenate([thrust, np.full(n, math.pi / 2.0)])
+    if np.any(u < vehicle.u_min) or np.any(u > vehicle.u_max):
+        raise ValueError(f"vehicle {vehicle.name!r}: hover trim {u} lies outside the actuator limits")
+    state = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -HOVER_ALTITUDE_M])
+    return state, u
+
+
+class Plant:
+    """The simulated vehicle.
+
+    Parameters
+    ----------
+    vehicle
+        Truth parameters (``sitl.config.load_vehicle``).
+    physics_dt_s
+        Physics step; must divide the 10 ms control period exactly.
+    initial_state
+        (6,) [u, w, q, theta, x, z]; default the hover trim state (h = 1000 m).
+    initial_u
+        (2n,) initial actuator positions (rates 0), inside the position limits; also the initial
+        ``actuator_command``. Default: the hover trim.
+
+    Raises
+    ------
+    ValueError
+        Bad physics step, or an initial value of the wrong shape, non-finite or outside the limits.
+    """
+
+    def __init__(self, vehicle: PlantVehicle, physics_dt_s: float = 0.001,
+                 initial_state: np.ndarray | None = None, initial_u: np.ndarray | None = None) -> None:
+        if not (isinstance(physics_dt_s, (int, float)) and math.isfinite(physics_dt_s) and physics_dt_s > 0.0):
+            raise ValueError(f"physics_dt_s must be finite and > 0 (got {physics_dt_s!r})")
+        _step_count(CONTROL_PERIOD_S, float(physics_dt_s), "the control period")
+        self._vehicle = vehicle
+        self._physics_dt_s = float(physics_dt_s)
+        m = vehicle.n_actuators
+        if initial_state is None or initial_u is None:
+            trim_state, trim_u = hover_trim(vehicle)
+            initial_state = trim_state if initial_state is None else initial_state
+            initial_u = trim_u if initial_u is None else initial_u
+        state = np.array(initial_state, dtype=float)
+        if state.shape != (STATE_SIZE,) or not np.all(np.isfinite(state)):
+            raise ValueError(f"initial_state must be 6 finite values (got {initial_state!r})")
+        u0 = np.array(initial_u, dtype=float)
+        if u0.shape != (m,) or not np.all(np.isfinite(u0)):
+            raise ValueError(f"initial_u must be {m} finite values (got {initial_u!r})")
+        if np.any(u0 < vehicle.u_min) or np.any(u0 > vehicle.u_max):
+            raise ValueError(f"initial_u {u0} lies outside the actuator limits [{vehicle.u_min}, {vehicle.u_max}]")
+        self._body = RigidBody(vehicle.mass_kg, vehicle.gravity_m_per_s2, vehicle.inertia_yy_kg_m2,
+                               vehicle.position_x_m, vehicle.thrust_scale)
+        self._bank = ActuatorBank(vehicle.omega_n_rad_per_s, vehicle.zeta, vehicle.u_min, vehicle.u_max,
+                                  vehicle.rate_limit, self._physics_dt_s, position=u0)
+        self._failures = FailureTable.healthy(vehicle.n_thrusters)
+        self._state = state
+        self._command = u0.copy()
+        self._physics_steps = 0
+
+    # ------------------------------------------------------------------------------------- read access
+
+    @property
+    def vehicle(self) -> PlantVehicle:
+        """The truth parameters."""
+        return self._vehicle
+
+    @property
+    def physics_dt_s(self) -> float:
+        """Physics (RK4 and actuator) step."""
+        return self._physics_dt_s
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time: physics steps taken times the physics step (no accumulated rounding)."""
+        return self._physics_steps * self._physics_dt_s
+
+    @property
+    def state(self) -> np.ndarray:
+        """(6,) [u, w, q, theta, x, z] (a copy)."""
+        return self._state.copy()
+
+    @property
+    def actuator_position(self) -> np.ndarray:
+        """(2n,) measured actuator positions, ordered as u (OFF fans read 0; WRONG reads the nominal value)."""
+        return self._bank.position
+
+    @property
+    def actuator_velocity(self) -> np.ndarray:
+        """(2n,) measured actuator rates."""
+        return self._bank.velocity
+
+    @property
+    def actuator_physical(self) -> np.ndarray:
+        """(2n,) physical actuator values the rigid body feels (differs from the reading under WRONG / OFF)."""
+        return self._failures.physical(self._bank.position, self._vehicle.u_min, self._vehicle.u_max)
+
+    @property
+    def actuator_command(self) -> np.ndarray:
+        """(2n,) the last command applied (after clipping into the position limits)."""
+        return self._command.copy()
+
+    @property
+    def failure_code(self) -> np.ndarray:
+        """(2n,) int8 MAVLink FAILURE_TYPE per actuator (0 = healthy)."""
+        return self._failures.code.copy()
+
+    @property
+    def failure_factor(self) -> np.ndarray:
+        """(2n,) WRONG / SLOW factor per actuator (1 where unused)."""
+        return self._failures.factor.copy()
+
+    def forces(self) -> np.ndarray:
+        """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2)."""
+        return self._body.forces(self.actuator_physical)
+
+    def state_derivative(self) -> np.ndarray:
+        """(6,) eqs (6)-(11) at the current state and physical actuator values."""
+        return self._body.derivative(self._state, self.forces())
+
+    # ------------------------------------------------------------------------------------------ update
+
+    def validate_command(self, u_cmd: np.ndarray) -> np.ndarray:
+        """The command as the plant will apply it: checked (2n finite values) and clipped into the limits.
+
+        Raises
+        ------
+        ValueError
+            Wrong shape or a non-finite entry.
+        """
+        m = self._vehicle.n_actuators
+        try:
+            command = np.array(u_cmd, dtype=float)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"actuator command must be {m} numbers (got {u_cmd!r})") from error
+        if command.shape != (m,):
+            raise ValueError(f"actuator command must have shape ({m},) (got {command.shape})")
+        if not np.all(np.isfinite(command)):
+            raise ValueError(f"actuator command must be finite (got {command})")
+        return np.clip(command, self._vehicle.u_min, self._vehicle.u_max)
+
+    def step(self, u_cmd: np.ndarray, dt_s: float = CONTROL_PERIOD_S) -> None:
+        """Integrate one control period with ``u_cmd`` held (ZOH).
+
+        Parameters
+        ----------
+        u_cmd
+            (2n,) actuator command [T_1..T_n, Gamma_1..Gamma_n] (N, rad); clipped into the position limits.
+        dt_s
+            Period; a positive integer multiple of the physics step.
+
+        Raises
+        ------
+        ValueError
+            Bad command or period; the plant is unchanged.
+        """
+        command = self.validate_command(u_cmd)
+        count = _step_count(float(dt_s), self._physics_dt_s, "dt_s")
+        hold = self._failures.hold_mask()
+        rate_scale = self._failures.rate_scale()
+        measured = self._bank.advance(command, count, rate_scale, hold)
+        physical = self._failures.physical(measured, self._vehicle.u_min, self._vehicle.u_max)
+        self._state = self._body.integrate(self._state, physical, self._physics_dt_s)
+        self._command = command
+        self._physics_steps += count
+
+    def inject(self, unit: str | int, kind: str | int, instance: int, factor: float = 0.0) -> tuple[int, ...]:
+        """Inject (or clear, kind OK) a physical failure now (``sitl.failures`` for what each kind does).
+
+        Parameters
+        ----------
+        unit
+            ``"thrust"`` / ``"tilt"`` (or MAVLink 101 / 102).
+        kind
+            FailureKind, its name, or its MAVLink FAILURE_TYPE number (0 OK, 1 OFF, 2 STUCK, 4 WRONG, 5 SLOW).
+        instance
+            1-based thruster number; 0 = all thrusters.
+        factor
+            WRONG: effectiveness factor in [0, 2]; SLOW: rate-limit factor in (0, 1]; unused otherwise.
+
+        Returns
+        -------
+        tuple of int
+            The actuator indices (ordered as u) affected.
+
+        Raises
+        ------
+        sitl.failures.FailureError
+            UnsupportedFailureError, FailureInstanceError or FailureFactorError; nothing is changed.
+        """
+        table, position, velocity, indices = inject(
+            self._failures, unit, kind, instance, factor, self._bank.position, self._bank.velocity,
+            self._vehicle.u_min, self._vehicle.u_max)
+        for j in indices:
+            self._bank.set_state(int(j), float(position[j]), float(velocity[j]))
+        self._failures = table
+        _LOG.info("t = %.3f s: failure %s on %s instance %d (factor %g) -> actuators %s",
+                  self.time_s, kind, unit, instance, factor, list(indices))
+        return tuple(int(j) for j in indices)

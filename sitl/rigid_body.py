@@ -1,0 +1,268 @@
+"""3-DoF planar rigid body, eqs (6)-(11), with a fixed-step RK4 integrator.
+
+State x = [u, w, q, theta, x, z] (eq 12): body velocities (x forward, z down), pitch rate, pitch angle
+(nose-up positive), inertial position (NED restricted to the x-z plane, altitude h = -z). DESIGN §2.
+
+Thruster forces (DESIGN §2), from the thrusts T_i and tilts Gamma_i the actuators actually achieve, with the
+truth thrust scale s_i and the truth moment arm x_i:
+
+    F_X =  sum s_i T_i cos Gamma_i
+    F_Z = -sum s_i T_i sin Gamma_i
+    M   =  sum x_i s_i T_i sin Gamma_i
+
+Equations of motion (derived here: body-frame Newton-Euler in the vertical plane, gravity g along inertial +z
+resolved into body axes as (-g sin theta, g cos theta)):
+
+    u'     = F_X / m - g sin theta - q w                                   (6)
+    w'     = F_Z / m + g cos theta + q u                                   (7)
+    q'     = M / I_yy                                                       (8)
+    theta' = q                                                              (9)
+    x'     = u cos theta + w sin theta                                      (10)
+    z'     = w cos theta - u sin theta                                      (11)
+
+Within one RK4 step the actuator positions are taken as linear in time between their values at the start and
+the end of the step (the plant advances the actuators first), so the forces are needed at the start, the
+midpoint (used by RK4 stages 2 and 3) and the end of the step: :func:`rk4_step` takes those three force
+vectors; :meth:`RigidBody.forces` evaluates them, vectorised over any number of points. The linear
+interpolation differs from the actuators' exact in-step trajectory by at most dt^2/8 |x''| (below 5e-4 N for a
+thrust accelerating at its limit with dt = 1 ms), far below anything the 10 ms control loop can see.
+
+:meth:`RigidBody.integrate` runs the RK4 inner loop on Python floats (unrolled, same equations as
+:func:`derivative`; the tests compare it with scipy's DOP853 on :func:`derivative`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["RigidBody", "STATE_SIZE", "derivative", "rk4_step"]
+
+#: Length of the state vector [u, w, q, theta, x, z].
+STATE_SIZE = 6
+
+
+def _derivative(u: float, w: float, q: float, theta: float, f_x: float, f_z: float, moment: float,
+                mass_kg: float, gravity_m_per_s2: float, inertia_yy_kg_m2: float) -> tuple[float, ...]:
+    """Eqs (6)-(11) on Python floats (the integrator's inner loop; x and z do not enter)."""
+    sin_t = math.sin(theta)
+    cos_t = math.cos(theta)
+    return (
+        f_x / mass_kg - gravity_m_per_s2 * sin_t - q * w,     # (6)
+        f_z / mass_kg + gravity_m_per_s2 * cos_t + q * u,     # (7)
+        moment / inertia_yy_kg_m2,                            # (8)
+        q,                                                    # (9)
+        u * cos_t + w * sin_t,                                # (10)
+        w * cos_t - u * sin_t,                                # (11)
+    )
+
+
+def derivative(state: np.ndarray, tau: np.ndarray, mass_kg: float, gravity_m_per_s2: float,
+               inertia_yy_kg_m2: float) -> np.ndarray:
+    """State derivative, eqs (6)-(11).
+
+    Parameters
+    ----------
+    state
+        (6,) [u, w, q, theta, x, z].
+    tau
+        (3,) body forces and moment [F_X, F_Z, M] (N, N, N m).
+    mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
+        Rigid-body constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        (6,) [u', w', q', theta', x', z'].
+    """
+    return np.array(_derivative(float(state[0]), float(state[1]), float(state[2]), float(state[3]),
+                                float(tau[0]), float(tau[1]), float(tau[2]),
+                                mass_kg, gravity_m_per_s2, inertia_yy_kg_m2))
+
+
+def _rk4(state: tuple[float, ...], tau_start: tuple[float, ...], tau_mid: tuple[float, ...],
+         tau_end: tuple[float, ...], dt_s: float, constants: tuple[float, float, float]) -> tuple[float, ...]:
+    """Classical RK4 on Python floats, unrolled (see :func:`rk4_step`); x and z do not enter the derivative."""
+    u, w, q, theta, x, z = state
+    mass, gravity, inertia = constants
+    h = 0.5 * dt_s
+    fx1, fz1, m1 = tau_start
+    fx2, fz2, m2 = tau_mid
+    fx4, fz4, m4 = tau_end
+    # stage 1
+    s, c = math.sin(theta), math.cos(theta)
+    du1 = fx1 / mass - gravity * s - q * w
+    dw1 = fz1 / mass + gravity * c + q * u
+    dq1 = m1 / inertia
+    dx1 = u * c + w * s
+    dz1 = w * c - u * s
+    # stage 2
+    u2, w2, q2, t2 = u + h * du1, w + h * dw1, q + h * dq1, theta + h * q
+    s, c = math.sin(t2), math.cos(t2)
+    du2 = fx2 / mass - gravity * s - q2 * w2
+    dw2 = fz2 / mass + gravity * c + q2 * u2
+    dq2 = m2 / inertia
+    dx2 = u2 * c + w2 * s
+    dz2 = w2 * c - u2 * s
+    # stage 3
+    u3, w3, q3, t3 = u + h * du2, w + h * dw2, q + h * dq2, theta + h * q2
+    s, c = math.sin(t3), math.cos(t3)
+    du3 = fx2 / mass - gravity * s - q3 * w3
+    dw3 = fz2 / mass + gravity * c + q3 * u3
+    dq3 = m2 / inertia
+    dx3 = u3 * c + w3 * s
+    dz3 = w3 * c - u3 * s
+    # stage 4
+    u4, w4, q4, t4 = u + dt_s * du3, w + dt_s * dw3, q + dt_s * dq3, theta + dt_s * q3
+    s, c = math.sin(t4), math.cos(t4)
+    du4 = fx4 / mass - gravity * s - q4 * w4
+    dw4 = fz4 / mass + gravity * c + q4 * u4
+    dq4 = m4 / inertia
+    dx4 = u4 * c + w4 * s
+    dz4 = w4 * c - u4 * s
+    k = dt_s / 6.0
+    return (
+        u + k * (du1 + 2.0 * du2 + 2.0 * du3 + du4),
+        w + k * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4),
+        q + k * (dq1 + 2.0 * dq2 + 2.0 * dq3 + dq4),
+        theta + k * (q + 2.0 * q2 + 2.0 * q3 + q4),
+        x + k * (dx1 + 2.0 * dx2 + 2.0 * dx3 + dx4),
+        z + k * (dz1 + 2.0 * dz2 + 2.0 * dz3 + dz4),
+    )
+
+
+def rk4_step(state: np.ndarray, tau_start: np.ndarray, tau_mid: np.ndarray, tau_end: np.ndarray, dt_s: float,
+             mass_kg: float, gravity_m_per_s2: float, inertia_yy_kg_m2: float) -> np.ndarray:
+    """One classical fourth-order Runge-Kutta step of eqs (6)-(11).
+
+    The forces are an explicit function of time only (the actuators do not depend on the body state), so they
+    enter as their values at t, t + dt/2 and t + dt.
+
+    Parameters
+    ----------
+    state
+        (6,) state at t.
+    tau_start, tau_mid, tau_end
+        (3,) [F_X, F_Z, M] at t, t + dt/2 and t + dt.
+    dt_s
+        Step length.
+    mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
+        Rigid-body constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        (6,) state at t + dt.
+    """
+    result = _rk4(tuple(float(s) for s in state), tuple(float(f) for f in tau_start),
+                  tuple(float(f) for f in tau_mid), tuple(float(f) for f in tau_end), float(dt_s),
+                  (float(mass_kg), float(gravity_m_per_s2), float(inertia_yy_kg_m2)))
+    return np.array(result)
+
+
+@dataclass(frozen=True, eq=False)
+class RigidBody:
+    """The plant's rigid body: constants and the thruster geometry (truth values).
+
+    Attributes
+    ----------
+    mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
+        Constants of eqs (6)-(8).
+    position_x_m
+        (n,) true signed moment arms x_i.
+    thrust_scale
+        (n,) true thrust scale s_i.
+    """
+
+    mass_kg: float
+    gravity_m_per_s2: float
+    inertia_yy_kg_m2: float
+    position_x_m: np.ndarray
+    thrust_scale: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("mass_kg", "gravity_m_per_s2", "inertia_yy_kg_m2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0 (got {value})")
+        position = np.array(self.position_x_m, dtype=float)
+        scale = np.array(self.thrust_scale, dtype=float)
+        if position.ndim != 1 or position.size == 0 or scale.shape != position.shape:
+            raise ValueError(f"position_x_m and thrust_scale must be equal-length vectors "
+                             f"(got {position.shape}, {scale.shape})")
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(scale))):
+            raise ValueError("position_x_m and thrust_scale must be finite")
+        position.flags.writeable = False
+        scale.flags.writeable = False
+        object.__setattr__(self, "position_x_m", position)
+        object.__setattr__(self, "thrust_scale", scale)
+
+    @property
+    def n_thrusters(self) -> int:
+        """Number of thrusters n."""
+        return int(self.position_x_m.size)
+
+    def forces(self, actuator: np.ndarray) -> np.ndarray:
+        """Body forces and moment [F_X, F_Z, M] from achieved actuator positions (DESIGN §2).
+
+        Parameters
+        ----------
+        actuator
+            (..., 2n) achieved positions [T_1..T_n, Gamma_1..Gamma_n] (thrusts before the truth scale s_i).
+
+        Returns
+        -------
+        numpy.ndarray
+            (..., 3) [sum s T cos G, -sum s T sin G, sum x s T sin G].
+        """
+        actuator = np.asarray(actuator, dtype=float)
+        n = self.n_thrusters
+        if actuator.shape[-1] != 2 * n:
+            raise ValueError(f"actuator must have 2n = {2 * n} entries in its last axis (got {actuator.shape})")
+        thrust = actuator[..., :n] * self.thrust_scale
+        tilt = actuator[..., n:]
+        lift = thrust * np.sin(tilt)
+        tau = np.empty(actuator.shape[:-1] + (3,))
+        tau[..., 0] = np.sum(thrust * np.cos(tilt), axis=-1)
+        tau[..., 1] = -np.sum(lift, axis=-1)
+        tau[..., 2] = lift @ self.position_x_m
+        return tau
+
+    def derivative(self, state: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Eqs (6)-(11) with this body's constants (see :func:`derivative`)."""
+        return derivative(state, tau, self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
+
+    def rk4_step(self, state: np.ndarray, tau_start: np.ndarray, tau_mid: np.ndarray, tau_end: np.ndarray,
+                 dt_s: float) -> np.ndarray:
+        """One RK4 step with this body's constants (see :func:`rk4_step`)."""
+        return rk4_step(state, tau_start, tau_mid, tau_end, dt_s,
+                        self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
+
+    def integrate(self, state: np.ndarray, actuator_nodes: np.ndarray, dt_s: float) -> np.ndarray:
+        """Integrate over consecutive RK4 steps with actuator positions linear within each step.
+
+        Parameters
+        ----------
+        state
+            (6,) state at the first node.
+        actuator_nodes
+            (K + 1, 2n) achieved actuator positions at the K + 1 step boundaries.
+        dt_s
+            Step length.
+
+        Returns
+        -------
+        numpy.ndarray
+            (6,) state at the last node.
+        """
+        nodes = np.asarray(actuator_nodes, dtype=float)
+        tau_nodes = self.forces(nodes)
+        tau_mid = self.forces(0.5 * (nodes[:-1] + nodes[1:])).tolist()
+        tau_nodes_list = tau_nodes.tolist()
+        constants = (self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
+        x = tuple(float(s) for s in state)
+        for k in range(nodes.shape[0] - 1):
+            x = _rk4(x, tau_nodes_list[k], tau_mid[k], tau_nodes_list[k + 1], dt_s, constants)
+        return np.array(x)
