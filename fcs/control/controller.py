@@ -1,0 +1,535 @@
+"""The flight controller: pilot-command shaping -> outer loops -> NDI inner loop, and its two modes.
+
+Paper §2.2.1: a hard switch selects position mode (references theta_r, x_r, h_r) or velocity mode
+(references theta_r, V_r, lambda_r). A switch never jumps the command: the new mode's references and
+integrators are initialised from the current state so that the inertial velocity demand the old mode
+produces at that state is exactly what the new mode produces:
+
+- position -> velocity: V and lambda stand at the position loops' demand (clamped into Table 2, with a
+  note; lambda = 0 below 1e-3 m/s).
+- velocity -> position: x_r, h_r := the measured x, h (no ramp), and the integral terms I_x, I_h take the
+  velocity-mode demand (vx, -vz), since with zero error and no ramp the PI output is the integral term.
+
+The pitch reference (and any pitch ramp in progress) is common to both modes and survives a switch.
+At a steady state (no ramp running) the switch changes tau_c by floating-point rounding only.
+
+The controller keeps one immutable snapshot of its memory and replaces it at the end of a successful call,
+so a call that raises (:class:`SetpointRejected`, ``ValueError``) changes nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+
+from fcs.config import FcsConfig, NdiGains, OuterGains, PilotLimits, VehicleConfig
+from fcs.control.ndi import I_Q, I_THETA, I_X, I_Z, NdiInnerLoop, check_state
+from fcs.control.outer import (
+    body_velocity_reference,
+    body_velocity_reference_rate,
+    check_outer_gains,
+    flight_path_velocity,
+    flight_path_velocity_rate,
+    pitch_rate_demand,
+    position_loop,
+)
+from fcs.control.shaping import (
+    Ramp,
+    SetpointRejected,
+    altitude_ramp,
+    clamp_reference,
+    flight_path_ramps_from_velocity_demand,
+    pitch_ramp,
+    velocity_targets,
+    x_ramp,
+)
+
+__all__ = ["ControlMode", "ControlOutput", "FlightController", "GAIN_NAMES"]
+
+_LOG = logging.getLogger(__name__)
+
+_DEG_PER_RAD = 180.0 / math.pi
+
+# Parameter name -> (gain group, field). The group is "ndi" (NdiGains) or "outer" (OuterGains).
+_GAIN_FIELDS: Mapping[str, tuple[str, str]] = MappingProxyType(
+    {
+        "NDI_K_U": ("ndi", "k_u_per_s"),
+        "NDI_K_W": ("ndi", "k_w_per_s"),
+        "NDI_K_Q": ("ndi", "k_q_per_s"),
+        "OUT_K_HP": ("outer", "k_h_p_per_s"),
+        "OUT_K_HI": ("outer", "k_h_i_per_s2"),
+        "OUT_K_THP": ("outer", "k_theta_p_per_s"),
+        "OUT_K_XP": ("outer", "k_x_p_per_s"),
+        "OUT_K_XI": ("outer", "k_x_i_per_s2"),
+    }
+)
+GAIN_NAMES: tuple[str, ...] = tuple(_GAIN_FIELDS)
+"""The gain parameter names accepted by :meth:`FlightController.set_gain` (architecture §5)."""
+
+
+class ControlMode(enum.IntEnum):
+    """Control mode; the value is the HEARTBEAT custom_mode (architecture §5)."""
+
+    POSITION = 0
+    VELOCITY = 1
+
+
+def _readonly(values: list[float]) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class ControlOutput:
+    """One control step's result. Arrays are read-only.
+
+    Attributes
+    ----------
+    tau_c
+        (3,) virtual-control demand [F_X, F_Z, M] (N, N, N m), eq. (18).
+    y_ref, y_ref_dot
+        (3,) inner-loop references [u_r, w_r, q_r] and their rates (see fcs.control.outer).
+    x_ref_m, h_ref_m
+        Shaped position references (position mode); the measured position in velocity mode.
+    vx_ref_m_per_s, vz_ref_m_per_s
+        Inertial NED velocity demand fed to the inner loop (y_ref[:2] is this, rotated into body axes).
+    theta_ref_rad
+        Shaped pitch reference.
+    q_ref_rad_per_s
+        Pitch-rate demand (= y_ref[2]).
+    mode
+        The mode that produced this output.
+    """
+
+    tau_c: np.ndarray
+    y_ref: np.ndarray
+    y_ref_dot: np.ndarray
+    x_ref_m: float
+    h_ref_m: float
+    vx_ref_m_per_s: float
+    vz_ref_m_per_s: float
+    theta_ref_rad: float
+    q_ref_rad_per_s: float
+    mode: ControlMode
+
+
+@dataclass(frozen=True)
+class _Memory:
+    """Everything the controller remembers between calls (replaced as a whole)."""
+
+    mode: ControlMode
+    time_s: float
+    x: Ramp
+    h: Ramp
+    theta: Ramp
+    airspeed: Ramp
+    flight_path: Ramp
+    x_integral_m_per_s: float
+    h_integral_m_per_s: float
+
+
+@dataclass(frozen=True)
+class _Demand:
+    """The outer loops' inertial velocity demand at one state, and what the integrators need."""
+
+    vx_m_per_s: float
+    vz_m_per_s: float
+    vx_rate_m_per_s2: float
+    vz_rate_m_per_s2: float
+    x_integral_rate_m_per_s2: float
+    h_integral_rate_m_per_s2: float
+
+
+def _check_time(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f"{name} must be a number (got {type(value).__name__})")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be finite (got {number})")
+    return number
+
+
+class FlightController:
+    """NDI flight controller of the paper (§2.2): shaping -> outer loops (§2.2.3) -> NDI (eqs 14-19).
+
+    Parameters
+    ----------
+    vehicle
+        Onboard model constants (mass_kg, gravity_m_per_s2, inertia_yy_kg_m2).
+    settings
+        ``ndi`` and ``outer`` gains and the ``pilot_limits`` of Table 2.
+
+    Notes
+    -----
+    Call :meth:`reset` before anything else. Every method that takes a state validates it (shape (6,),
+    finite) and raises ``ValueError`` otherwise; the command methods raise :class:`SetpointRejected`
+    for bad targets. Either way nothing changes.
+    """
+
+    def __init__(self, vehicle: VehicleConfig, settings: FcsConfig) -> None:
+        check_outer_gains(settings.outer)
+        self._inner = NdiInnerLoop(
+            mass_kg=float(vehicle.mass_kg),
+            gravity_m_per_s2=float(vehicle.gravity_m_per_s2),
+            inertia_yy_kg_m2=float(vehicle.inertia_yy_kg_m2),
+            gains=settings.ndi,
+        )
+        self._outer: OuterGains = settings.outer
+        self._limits: PilotLimits = settings.pilot_limits
+        self._memory: _Memory | None = None
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def inner_loop(self) -> NdiInnerLoop:
+        """The NDI inner loop in use (immutable)."""
+        return self._inner
+
+    @property
+    def mode(self) -> ControlMode:
+        """The current control mode."""
+        return self._require().mode
+
+    @property
+    def time_s(self) -> float:
+        """Controller time: the reset time plus the sum of the update steps."""
+        return self._require().time_s
+
+    # ------------------------------------------------------------------ gains
+
+    def gains(self) -> Mapping[str, float]:
+        """The current gains by parameter name (read-only mapping)."""
+        groups = {"ndi": self._inner.gains, "outer": self._outer}
+        return MappingProxyType(
+            {name: float(getattr(groups[group], field)) for name, (group, field) in _GAIN_FIELDS.items()}
+        )
+
+    def set_gain(self, name: str, value: float) -> None:
+        """Set one gain by parameter name (NDI_K_U .. OUT_K_XI).
+
+        The integral terms are stored in velocity units, so changing an integral gain never jumps the
+        demand.
+
+        Raises
+        ------
+        KeyError
+            For an unknown name.
+        ValueError
+            For a non-finite value or a value <= 0.
+        """
+        if name not in _GAIN_FIELDS:
+            raise KeyError(f"unknown gain {name!r}; known: {', '.join(GAIN_NAMES)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise ValueError(f"gain {name} must be a number (got {type(value).__name__})")
+        number = float(value)
+        if not math.isfinite(number) or number <= 0.0:
+            raise ValueError(f"gain {name} must be finite and > 0 (got {number})")
+        group, field = _GAIN_FIELDS[name]
+        if group == "ndi":
+            new_ndi: NdiGains = dataclasses.replace(self._inner.gains, **{field: number})
+            self._inner = dataclasses.replace(self._inner, gains=new_ndi)
+        else:
+            self._outer = dataclasses.replace(self._outer, **{field: number})
+        _LOG.info("gain %s set to %g", name, number)
+
+    # ------------------------------------------------------------------ reset and modes
+
+    def reset(self, state: np.ndarray, t_s: float) -> list[str]:
+        """Start (or restart) at ``state``: references := current x, h, theta; POSITION mode; integrators 0.
+
+        Returns
+        -------
+        list of str
+            A note for each reference that had to be clamped into the Table 2 limits (e.g. a pitch
+            beyond the pitch limit).
+        """
+        x = check_state(state)
+        time_s = _check_time("t_s", t_s)
+        limits = self._limits
+        h_m, notes_h = clamp_reference(
+            "altitude", -float(x[I_Z]), limits.altitude_min_m, limits.altitude_max_m, 1.0, "m"
+        )
+        theta_rad, notes_th = clamp_reference(
+            "pitch", float(x[I_THETA]), -limits.pitch_limit_rad, limits.pitch_limit_rad, _DEG_PER_RAD, "deg"
+        )
+        v_ramp, fp_ramp, notes_v = flight_path_ramps_from_velocity_demand(limits, 0.0, 0.0)
+        notes = notes_h + notes_th + notes_v
+        self._memory = _Memory(
+            mode=ControlMode.POSITION,
+            time_s=time_s,
+            x=Ramp.hold(float(x[I_X]), limits.x_rate_limit_m_per_s),
+            h=Ramp.hold(h_m, limits.climb_rate_max_m_per_s),
+            theta=Ramp.hold(theta_rad, limits.pitch_rate_limit_rad_per_s),
+            airspeed=v_ramp,
+            flight_path=fp_ramp,
+            x_integral_m_per_s=0.0,
+            h_integral_m_per_s=0.0,
+        )
+        for note in notes:
+            _LOG.warning("reset: %s", note)
+        return notes
+
+    def set_mode(self, mode: ControlMode | int, state: np.ndarray) -> list[str]:
+        """Hard switch (§2.2.1) to ``mode`` without jumping the command (see the module docstring).
+
+        Setting the current mode again changes nothing (a running ramp continues).
+
+        Returns
+        -------
+        list of str
+            Notes for references clamped into the Table 2 limits at the switch.
+
+        Raises
+        ------
+        ValueError
+            For an unknown mode or a bad state.
+        """
+        new_mode = ControlMode(mode)
+        x = check_state(state)
+        memory, notes = self._switched(self._require(), new_mode, x)
+        self._memory = memory
+        return notes
+
+    def _switched(self, memory: _Memory, new_mode: ControlMode, x: np.ndarray) -> tuple[_Memory, list[str]]:
+        if memory.mode == new_mode:
+            return memory, []
+        demand = self._demand(memory, x)
+        limits = self._limits
+        if new_mode == ControlMode.VELOCITY:
+            v_ramp, fp_ramp, notes = flight_path_ramps_from_velocity_demand(
+                limits, demand.vx_m_per_s, demand.vz_m_per_s
+            )
+            new_memory = dataclasses.replace(memory, mode=new_mode, airspeed=v_ramp, flight_path=fp_ramp)
+        else:
+            h_m, notes = clamp_reference(
+                "altitude", -float(x[I_Z]), limits.altitude_min_m, limits.altitude_max_m, 1.0, "m"
+            )
+            new_memory = dataclasses.replace(
+                memory,
+                mode=new_mode,
+                x=Ramp.hold(float(x[I_X]), limits.x_rate_limit_m_per_s),
+                h=Ramp.hold(h_m, limits.climb_rate_max_m_per_s),
+                x_integral_m_per_s=demand.vx_m_per_s,
+                h_integral_m_per_s=-demand.vz_m_per_s,
+            )
+        _LOG.info("mode %s -> %s", memory.mode.name, new_mode.name)
+        for note in notes:
+            _LOG.warning("mode switch: %s", note)
+        return new_memory, notes
+
+    # ------------------------------------------------------------------ pilot commands
+
+    def command_position(
+        self,
+        *,
+        x_m: float | None = None,
+        h_m: float | None = None,
+        x_rate_m_per_s: float | None = None,
+        h_rate_m_per_s: float | None = None,
+        state: np.ndarray,
+    ) -> list[str]:
+        """Position-mode targets: ramp x and/or h towards them at the requested rates (magnitudes).
+
+        Switches to POSITION mode first if needed (bumpless). A rate of None means the Table 2 limit;
+        a larger rate is clipped to the limit with a note. A target left None keeps its current ramp.
+
+        Returns
+        -------
+        list of str
+            One note per limit applied.
+
+        Raises
+        ------
+        SetpointRejected
+            No target given, a rate without its target, a non-finite value, an altitude outside the
+            limits, or a zero rate. Nothing changes.
+        ValueError
+            For a bad state. Nothing changes.
+        """
+        x = check_state(state)
+        if x_m is None and h_m is None:
+            raise SetpointRejected("position command without an x or altitude target: rejected")
+        if x_m is None and x_rate_m_per_s is not None:
+            raise SetpointRejected("x rate given without an x target: rejected")
+        if h_m is None and h_rate_m_per_s is not None:
+            raise SetpointRejected("altitude rate given without an altitude target: rejected")
+        memory, notes = self._switched(self._require(), ControlMode.POSITION, x)
+        if x_m is not None:
+            new_x, notes_x = x_ramp(self._limits, memory.x, x_m, x_rate_m_per_s)
+            memory = dataclasses.replace(memory, x=new_x)
+            notes += notes_x
+        if h_m is not None:
+            new_h, notes_h = altitude_ramp(self._limits, memory.h, h_m, h_rate_m_per_s)
+            memory = dataclasses.replace(memory, h=new_h)
+            notes += notes_h
+        self._memory = memory
+        for note in notes:
+            _LOG.info("position command: %s", note)
+        return notes
+
+    def command_velocity(self, *, vx_m_per_s: float, vz_m_per_s: float, state: np.ndarray) -> list[str]:
+        """Velocity-mode target from an inertial NED velocity: V = +-|v| (sign of vx), lambda = atan(-vz/vx).
+
+        Switches to VELOCITY mode first if needed (bumpless). V and lambda ramp at their Table 2 rate
+        limits. V < 0 flies backwards (ACM 2's "reverse at -5 m/s" is vx = -5, vz = 0).
+
+        Raises
+        ------
+        SetpointRejected
+            Non-finite components, V outside the airspeed limits or lambda outside the flight-path
+            limits (a vertical velocity has lambda = +-90 deg). Nothing changes.
+        """
+        x = check_state(state)
+        airspeed, flight_path = velocity_targets(self._limits, vx_m_per_s, vz_m_per_s)
+        memory, notes = self._switched(self._require(), ControlMode.VELOCITY, x)
+        memory = dataclasses.replace(
+            memory,
+            airspeed=memory.airspeed.retargeted(airspeed, self._limits.airspeed_rate_limit_m_per_s2),
+            flight_path=memory.flight_path.retargeted(flight_path, self._limits.flight_path_rate_limit_rad_per_s),
+        )
+        self._memory = memory
+        return notes
+
+    def command_pitch(self, *, theta_rad: float, rate_rad_per_s: float | None = None) -> list[str]:
+        """Pitch target: ramp theta_r towards it at the requested rate (magnitude), in either mode.
+
+        Raises
+        ------
+        SetpointRejected
+            Non-finite, |theta| above the pitch limit, or a zero rate. Nothing changes.
+        """
+        memory = self._require()
+        new_theta, notes = pitch_ramp(self._limits, memory.theta, theta_rad, rate_rad_per_s)
+        self._memory = dataclasses.replace(memory, theta=new_theta)
+        for note in notes:
+            _LOG.info("pitch command: %s", note)
+        return notes
+
+    # ------------------------------------------------------------------ the control step
+
+    def _demand(self, memory: _Memory, x: np.ndarray) -> _Demand:
+        """The current mode's inertial velocity demand and its shaped rate at state ``x``."""
+        if memory.mode == ControlMode.POSITION:
+            loop = position_loop(
+                self._outer,
+                x_ref_m=memory.x.value,
+                x_ref_rate_m_per_s=memory.x.rate_now_per_s,
+                h_ref_m=memory.h.value,
+                h_ref_rate_m_per_s=memory.h.rate_now_per_s,
+                x_integral_m_per_s=memory.x_integral_m_per_s,
+                h_integral_m_per_s=memory.h_integral_m_per_s,
+                x_m=float(x[I_X]),
+                z_m=float(x[I_Z]),
+            )
+            return _Demand(
+                vx_m_per_s=loop.vx_m_per_s,
+                vz_m_per_s=loop.vz_m_per_s,
+                vx_rate_m_per_s2=0.0,
+                vz_rate_m_per_s2=0.0,
+                x_integral_rate_m_per_s2=loop.x_integral_rate_m_per_s2,
+                h_integral_rate_m_per_s2=loop.h_integral_rate_m_per_s2,
+            )
+        airspeed, flight_path = memory.airspeed.value, memory.flight_path.value
+        vx, vz = flight_path_velocity(airspeed, flight_path)
+        vx_dot, vz_dot = flight_path_velocity_rate(
+            airspeed, flight_path, memory.airspeed.rate_now_per_s, memory.flight_path.rate_now_per_s
+        )
+        return _Demand(
+            vx_m_per_s=vx,
+            vz_m_per_s=vz,
+            vx_rate_m_per_s2=vx_dot,
+            vz_rate_m_per_s2=vz_dot,
+            x_integral_rate_m_per_s2=0.0,
+            h_integral_rate_m_per_s2=0.0,
+        )
+
+    def update(self, state: np.ndarray, dt_s: float, *, hold_integrators: bool = False) -> ControlOutput:
+        """One control step: shaping -> outer loops -> NDI (eq. 18); then the references advance by dt_s.
+
+        The output uses the references at the current time and the ramps' current rates; the ramps and
+        the integrators (forward Euler, unless ``hold_integrators``: anti-windup while the allocator is
+        saturated) then move on to the next step.
+
+        Raises
+        ------
+        ValueError
+            For a bad state or a non-finite or non-positive dt_s. Nothing changes.
+        """
+        x = check_state(state)
+        dt = _check_time("dt_s", dt_s)
+        if dt <= 0.0:
+            raise ValueError(f"dt_s must be > 0 (got {dt})")
+        memory = self._require()
+        theta = float(x[I_THETA])
+        q = float(x[I_Q])
+
+        demand = self._demand(memory, x)
+        q_ref = pitch_rate_demand(
+            self._outer,
+            theta_ref_rad=memory.theta.value,
+            theta_ref_rate_rad_per_s=memory.theta.rate_now_per_s,
+            theta_rad=theta,
+        )
+        u_ref, w_ref = body_velocity_reference(demand.vx_m_per_s, demand.vz_m_per_s, theta)
+        u_ref_dot, w_ref_dot = body_velocity_reference_rate(
+            demand.vx_m_per_s, demand.vz_m_per_s, demand.vx_rate_m_per_s2, demand.vz_rate_m_per_s2, theta, q
+        )
+        y_ref = _readonly([u_ref, w_ref, q_ref])
+        y_ref_dot = _readonly([u_ref_dot, w_ref_dot, 0.0])
+        tau_c = self._inner.virtual_control(x, y_ref, y_ref_dot)
+        tau_c.flags.writeable = False
+
+        if memory.mode == ControlMode.POSITION:
+            x_ref_m, h_ref_m = memory.x.value, memory.h.value
+        else:
+            x_ref_m, h_ref_m = float(x[I_X]), -float(x[I_Z])
+        output = ControlOutput(
+            tau_c=tau_c,
+            y_ref=y_ref,
+            y_ref_dot=y_ref_dot,
+            x_ref_m=x_ref_m,
+            h_ref_m=h_ref_m,
+            vx_ref_m_per_s=demand.vx_m_per_s,
+            vz_ref_m_per_s=demand.vz_m_per_s,
+            theta_ref_rad=memory.theta.value,
+            q_ref_rad_per_s=q_ref,
+            mode=memory.mode,
+        )
+
+        x_integral = memory.x_integral_m_per_s
+        h_integral = memory.h_integral_m_per_s
+        if memory.mode == ControlMode.POSITION and not hold_integrators:
+            x_integral += demand.x_integral_rate_m_per_s2 * dt
+            h_integral += demand.h_integral_rate_m_per_s2 * dt
+        if memory.mode == ControlMode.POSITION:
+            x_next, h_next = memory.x.advanced(dt), memory.h.advanced(dt)
+            airspeed_next, flight_path_next = memory.airspeed, memory.flight_path
+        else:
+            x_next, h_next = memory.x, memory.h
+            airspeed_next, flight_path_next = memory.airspeed.advanced(dt), memory.flight_path.advanced(dt)
+        self._memory = _Memory(
+            mode=memory.mode,
+            time_s=memory.time_s + dt,
+            x=x_next,
+            h=h_next,
+            theta=memory.theta.advanced(dt),
+            airspeed=airspeed_next,
+            flight_path=flight_path_next,
+            x_integral_m_per_s=x_integral,
+            h_integral_m_per_s=h_integral,
+        )
+        return output
+
+    def _require(self) -> _Memory:
+        if self._memory is None:
+            raise RuntimeError("FlightController.reset(state, t_s) must be called first")
+        return self._memory
+
