@@ -1,0 +1,756 @@
+"""Aircraft control manoeuvres (ACM): timeline files, their validation, and their wire messages.
+
+An ACM file (``configs/acm/*.toml``) is written by hand::
+
+    [acm]
+    name = "acm1"
+    description = "..."
+    vehicle_file = "../vehicles/paper.toml"   # relative to this file (or absolute)
+    duration_s = 80.0                          # simulated seconds
+
+    [initial]                                  # optional: the plant's initial state (default: its trimmed hover)
+    h_m = 1000.0                               # required in [initial]; u_m_per_s, w_m_per_s, q_rad_per_s,
+                                               # theta_deg, x_m default to 0
+
+    [[event]]                                  # in time order (equal times allowed)
+    t_s = 5.0
+    kind = "position"                          # position | velocity | pitch | mode | fail | clear | param
+    h_m = 1050.0
+    h_rate_m_per_s = 4.0
+
+    [final]                                    # targets checked at the end of the run, each with a tolerance
+    h_m = 1000.0
+    h_tol_m = 0.5
+
+Event kinds and their keys (every key carries its unit):
+
+- ``position``: ``x_m`` and/or ``h_m`` (altitude, h = -z); ``x_rate_m_per_s`` / ``h_rate_m_per_s`` the ramp rate
+  (magnitude) to approach each at (optional, needs its target).
+- ``velocity``: velocity mode with an inertial velocity target, either ``vx_m_per_s`` and ``vz_m_per_s`` (NED: vz
+  positive down) or ``v_m_per_s`` (signed airspeed, < 0 flies backwards) and ``lambda_deg`` (flight-path angle,
+  climb positive): vx = V cos(lambda), vz = -V sin(lambda).
+- ``pitch``: ``theta_deg``, optional ramp rate ``rate_rad_per_s`` or ``rate_deg_per_s``.
+- ``mode``: ``mode`` = "position" | "velocity" (only at t_s = 0: MAV_CMD_DO_SET_MODE carries no effect time).
+- ``fail``: ``unit`` = "thrust" | "tilt", ``type`` = "off" | "stuck" | "wrong" | "slow", ``instance`` (1-based
+  thruster number, 0 = all), ``factor`` (required for wrong: effectiveness factor in [0, 10]; slow: rate-limit
+  factor in (0, 1]), ``target`` = "physical" (default: the plant) | "fcs" (declare in the FCS only).
+- ``clear``: ``unit``, ``instance``, optional ``target``: the failure type OK.
+- ``param``: ``name``, ``value`` (only at t_s = 0: PARAM_SET carries no effect time).
+
+Timed setpoints carry their effect time in ``time_boot_ms`` (FCS time, docs/architecture.md §5) and failures in
+MAV_CMD_INJECT_FAILURE param5, so the whole timeline is uploaded before arming and two runs are identical.
+Errors name the file, the key (``event[2].h_m``) and the reason.
+
+This module also holds the ground station's own small reader of ``configs/vehicles/*.toml`` (the limits it
+checks commands against); ground/ never imports fcs/ or sitl/.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+import math  # noqa: E402
+import tomllib  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Union  # noqa: E402
+
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+FCS_SYSID = 1
+FCS_COMPID = 1
+MAX_DURATION_S = 3600.0
+MAX_ABS_X_M = 1.0e5
+MAX_ABS_H_M = 1.0e4
+MAX_RATE_M_PER_S = 50.0
+MAX_SPEED_M_PER_S = 100.0
+MAX_PITCH_RATE_RAD_PER_S = 1.0
+
+FAILURE_UNITS = {"thrust": mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, "tilt": mavlink2.FAILURE_UNIT_SYSTEM_SERVO}
+FAILURE_TYPES = {
+    "ok": mavlink2.FAILURE_TYPE_OK,
+    "off": mavlink2.FAILURE_TYPE_OFF,
+    "stuck": mavlink2.FAILURE_TYPE_STUCK,
+    "wrong": mavlink2.FAILURE_TYPE_WRONG,
+    "slow": mavlink2.FAILURE_TYPE_SLOW,
+}
+FAILURE_TARGETS = {"physical": 0, "fcs": 1}
+CUSTOM_MODES = {"position": 0, "velocity": 1}
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask bits (POSITION_TARGET_TYPEMASK).
+_IGNORE_X = mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE
+_IGNORE_Y = mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+_IGNORE_Z = mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE
+_IGNORE_VX = mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE
+_IGNORE_VY = mavlink2.POSITION_TARGET_TYPEMASK_VY_IGNORE
+_IGNORE_VZ = mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+_IGNORE_ACCEL = (
+    mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+_IGNORE_YAW = mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+# SET_ATTITUDE_TARGET type_mask: roll rate, yaw rate and throttle ignored; attitude (q) and pitch rate used.
+ATTITUDE_TYPE_MASK = (
+    mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+)
+
+
+class AcmError(ValueError):
+    """An invalid ACM or vehicle file: names the file, the key and the reason."""
+
+    def __init__(self, path: str | Path, key: str, reason: str) -> None:
+        where = f"{path}: {key}" if key else str(path)
+        super().__init__(f"{where}: {reason}")
+        self.path = str(path)
+        self.key = key
+        self.reason = reason
+
+
+# ---------------------------------------------------------------------------------------------- vehicle limits
+@dataclass(frozen=True)
+class VehicleLimits:
+    """What the ground station needs of a vehicle file (SI, ordered as u = [T_1..T_n, Gamma_1..Gamma_n])."""
+
+    name: str
+    path: Path
+    thruster_names: tuple[str, ...]
+    position_x_m: np.ndarray   # (n,)
+    u_min: np.ndarray          # (2n,)
+    u_max: np.ndarray          # (2n,)
+    rate_limit: np.ndarray     # (2n,) N/s and rad/s
+
+    @property
+    def n_thrusters(self) -> int:
+        """Number of thrusters n."""
+        return len(self.thruster_names)
+
+    @property
+    def actuator_names(self) -> tuple[str, ...]:
+        """Names of the 2n actuators: "T_<thruster>" then "Gamma_<thruster>"."""
+        return tuple(f"T_{n}" for n in self.thruster_names) + tuple(f"Gamma_{n}" for n in self.thruster_names)
+
+
+_VEHICLE_KEYS = {"name": str, "mass_kg": float, "gravity_m_per_s2": float, "inertia_yy_kg_m2": float}
+_THRUSTER_KEYS = {
+    "name": str,
+    "position_x_m": float,
+    "thrust_min_n": float,
+    "thrust_max_n": float,
+    "thrust_rate_limit_n_per_s": float,
+    "tilt_min_deg": float,
+    "tilt_max_deg": float,
+    "tilt_rate_limit_deg_per_s": float,
+    "thrust_omega_n_rad_per_s": float,
+    "thrust_zeta": float,
+    "tilt_omega_n_rad_per_s": float,
+    "tilt_zeta": float,
+}
+
+
+def load_vehicle_limits(path: str | Path) -> VehicleLimits:
+    """Read a vehicle file (docs/architecture.md §2) for its actuator limits.
+
+    Raises
+    ------
+    AcmError
+        Missing file, invalid TOML, unknown/missing/wrong-typed keys, min >= max, non-positive rate limits.
+    """
+    path = Path(path)
+    doc = _read_toml(path)
+    _only_keys(path, "", doc, {"vehicle", "thruster"})
+    if "vehicle" not in doc or not isinstance(doc["vehicle"], dict):
+        raise AcmError(path, "vehicle", "missing [vehicle] table")
+    vehicle = doc["vehicle"]
+    _only_keys(path, "vehicle", vehicle, set(_VEHICLE_KEYS))
+    for key, kind in _VEHICLE_KEYS.items():
+        _typed(path, f"vehicle.{key}", vehicle, key, kind)
+    if "thruster" not in doc or not isinstance(doc["thruster"], list) or not doc["thruster"]:
+        raise AcmError(path, "thruster", "missing [[thruster]] tables")
+    names: list[str] = []
+    x_m: list[float] = []
+    t_min: list[float] = []
+    t_max: list[float] = []
+    t_rate: list[float] = []
+    g_min: list[float] = []
+    g_max: list[float] = []
+    g_rate: list[float] = []
+    for i, thruster in enumerate(doc["thruster"]):
+        where = f"thruster[{i}]"
+        if not isinstance(thruster, dict):
+            raise AcmError(path, where, "must be a table")
+        _only_keys(path, where, thruster, set(_THRUSTER_KEYS))
+        values = {key: _typed(path, f"{where}.{key}", thruster, key, kind) for key, kind in _THRUSTER_KEYS.items()}
+        if not values["thrust_min_n"] < values["thrust_max_n"]:
+            raise AcmError(path, f"{where}.thrust_min_n", f"must be < thrust_max_n (got {values['thrust_min_n']})")
+        if not values["tilt_min_deg"] < values["tilt_max_deg"]:
+            raise AcmError(path, f"{where}.tilt_min_deg", f"must be < tilt_max_deg (got {values['tilt_min_deg']})")
+        for key in ("thrust_rate_limit_n_per_s", "tilt_rate_limit_deg_per_s"):
+            if not values[key] > 0.0:
+                raise AcmError(path, f"{where}.{key}", f"must be > 0 (got {values[key]})")
+        names.append(values["name"])
+        x_m.append(values["position_x_m"])
+        t_min.append(values["thrust_min_n"])
+        t_max.append(values["thrust_max_n"])
+        t_rate.append(values["thrust_rate_limit_n_per_s"])
+        g_min.append(math.radians(values["tilt_min_deg"]))
+        g_max.append(math.radians(values["tilt_max_deg"]))
+        g_rate.append(math.radians(values["tilt_rate_limit_deg_per_s"]))
+    return VehicleLimits(
+        name=vehicle["name"],
+        path=path,
+        thruster_names=tuple(names),
+        position_x_m=_frozen(x_m),
+        u_min=_frozen(t_min + g_min),
+        u_max=_frozen(t_max + g_max),
+        rate_limit=_frozen(t_rate + g_rate),
+    )
+
+
+def _frozen(values: list[float]) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.flags.writeable = False
+    return array
+
+
+# ---------------------------------------------------------------------------------------------- ACM model
+@dataclass(frozen=True)
+class PositionEvent:
+    """Position-mode target (x and/or altitude) with optional ramp rates."""
+
+    t_s: float
+    x_m: float | None
+    h_m: float | None
+    x_rate_m_per_s: float | None
+    h_rate_m_per_s: float | None
+
+
+@dataclass(frozen=True)
+class VelocityEvent:
+    """Velocity-mode inertial velocity target (NED: vz positive down)."""
+
+    t_s: float
+    vx_m_per_s: float
+    vz_m_per_s: float
+
+
+@dataclass(frozen=True)
+class PitchEvent:
+    """Pitch-attitude target with an optional ramp rate."""
+
+    t_s: float
+    theta_rad: float
+    rate_rad_per_s: float | None
+
+
+@dataclass(frozen=True)
+class ModeEvent:
+    """Control-mode switch (HEARTBEAT custom_mode: 0 position, 1 velocity)."""
+
+    t_s: float
+    mode: int
+
+
+@dataclass(frozen=True)
+class FailureEvent:
+    """MAV_CMD_INJECT_FAILURE (a ``clear`` event is failure_type 0 = OK)."""
+
+    t_s: float
+    unit: int            # FAILURE_UNIT_SYSTEM_MOTOR (thrust) or FAILURE_UNIT_SYSTEM_SERVO (tilt)
+    failure_type: int    # FAILURE_TYPE_*
+    instance: int        # 1-based thruster number, 0 = all
+    factor: float
+    target: int          # 0 physical (forwarded to the plant), 1 FCS only
+
+
+@dataclass(frozen=True)
+class ParamEvent:
+    """PARAM_SET before arming."""
+
+    t_s: float
+    name: str
+    value: float
+
+
+AcmEvent = Union[PositionEvent, VelocityEvent, PitchEvent, ModeEvent, FailureEvent, ParamEvent]
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """The plant's initial state (body velocities, pitch rate, pitch, position), SI."""
+
+    u_m_per_s: float
+    w_m_per_s: float
+    q_rad_per_s: float
+    theta_rad: float
+    x_m: float
+    h_m: float
+
+
+@dataclass(frozen=True)
+class FinalTarget:
+    """A final-state target with its tolerance, SI. Channels: h, x, theta, vx, vz (inertial NED)."""
+
+    channel: str
+    value: float
+    tolerance: float
+
+
+@dataclass(frozen=True)
+class Acm:
+    """A validated ACM timeline."""
+
+    name: str
+    description: str
+    path: Path
+    vehicle_file: Path
+    duration_s: float
+    initial: InitialState | None
+    events: tuple[AcmEvent, ...]
+    final: tuple[FinalTarget, ...]
+
+
+# ---------------------------------------------------------------------------------------------- parsing
+_TOP_KEYS = {"acm", "initial", "event", "final"}
+_ACM_KEYS = {"name", "description", "vehicle_file", "duration_s"}
+_INITIAL_KEYS = {"u_m_per_s", "w_m_per_s", "q_rad_per_s", "theta_deg", "x_m", "h_m"}
+_EVENT_KEYS = {
+    "position": {"x_m", "h_m", "x_rate_m_per_s", "h_rate_m_per_s"},
+    "velocity": {"vx_m_per_s", "vz_m_per_s", "v_m_per_s", "lambda_deg"},
+    "pitch": {"theta_deg", "rate_rad_per_s", "rate_deg_per_s"},
+    "mode": {"mode"},
+    "fail": {"unit", "type", "instance", "factor", "target"},
+    "clear": {"unit", "instance", "target"},
+    "param": {"name", "value"},
+}
+# Final channels: ACM key -> (channel, tolerance key, conversion to SI).
+_FINAL_KEYS = {
+    "h_m": ("h", "h_tol_m", 1.0),
+    "x_m": ("x", "x_tol_m", 1.0),
+    "theta_deg": ("theta", "theta_tol_deg", math.pi / 180.0),
+    "vx_m_per_s": ("vx", "vx_tol_m_per_s", 1.0),
+    "vz_m_per_s": ("vz", "vz_tol_m_per_s", 1.0),
+}
+
+
+def load_acm(path: str | Path) -> Acm:
+    """Parse and validate an ACM file, and check it against its vehicle file.
+
+    Raises
+    ------
+    AcmError
+        Naming file, key (``event[i].key``) and reason: invalid TOML, unknown or missing keys, wrong types,
+        unknown kinds, times that go backwards or lie outside [0, duration_s], out-of-range values.
+    """
+    path = Path(path)
+    doc = _read_toml(path)
+    _only_keys(path, "", doc, _TOP_KEYS)
+    if "acm" not in doc or not isinstance(doc["acm"], dict):
+        raise AcmError(path, "acm", "missing [acm] table")
+    head = doc["acm"]
+    _only_keys(path, "acm", head, _ACM_KEYS)
+    name = _typed(path, "acm.name", head, "name", str)
+    if not name.strip():
+        raise AcmError(path, "acm.name", "must not be empty")
+    description = _typed(path, "acm.description", head, "description", str) if "description" in head else ""
+    vehicle_ref = _typed(path, "acm.vehicle_file", head, "vehicle_file", str)
+    vehicle_file = Path(vehicle_ref) if Path(vehicle_ref).is_absolute() else (path.parent / vehicle_ref)
+    vehicle_file = Path(os.path.normpath(vehicle_file))
+    if not vehicle_file.is_file():
+        raise AcmError(path, "acm.vehicle_file", f"no such file {vehicle_file}")
+    vehicle = load_vehicle_limits(vehicle_file)
+    duration_s = _number(path, "acm.duration_s", head, "duration_s", low=0.0, high=MAX_DURATION_S, low_open=True)
+
+    initial = _parse_initial(path, doc["initial"]) if "initial" in doc else None
+
+    raw_events = doc["event"] if "event" in doc else []
+    if not isinstance(raw_events, list):
+        raise AcmError(path, "event", "must be an array of [[event]] tables")
+    events: list[AcmEvent] = []
+    last_t = 0.0
+    for i, raw in enumerate(raw_events):
+        where = f"event[{i}]"
+        if not isinstance(raw, dict):
+            raise AcmError(path, where, "must be a table")
+        event = _parse_event(path, where, raw, duration_s, vehicle)
+        if event.t_s < last_t:
+            raise AcmError(path, f"{where}.t_s", f"times must not decrease (got {event.t_s} after {last_t})")
+        last_t = event.t_s
+        events.append(event)
+
+    final = _parse_final(path, doc["final"]) if "final" in doc else ()
+    return Acm(
+        name=name,
+        description=description,
+        path=path,
+        vehicle_file=vehicle_file,
+        duration_s=duration_s,
+        initial=initial,
+        events=tuple(events),
+        final=final,
+    )
+
+
+def resolve_acm(name_or_path: str, acm_dir: Path) -> Path:
+    """An ACM given as a file path, or as a name of ``acm_dir/<name>.toml``.
+
+    Raises
+    ------
+    AcmError
+        When neither exists.
+    """
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.is_file():
+        if not candidate.is_file():
+            raise AcmError(candidate, "", "no such ACM file")
+        return candidate
+    named = acm_dir / f"{name_or_path}.toml"
+    if not named.is_file():
+        known = ", ".join(sorted(p.stem for p in acm_dir.glob("*.toml")))
+        raise AcmError(named, "", f"no ACM named {name_or_path!r} (known: {known})")
+    return named
+
+
+def _parse_initial(path: Path, raw: object) -> InitialState:
+    if not isinstance(raw, dict):
+        raise AcmError(path, "initial", "must be a table")
+    _only_keys(path, "initial", raw, _INITIAL_KEYS)
+    if "h_m" not in raw:
+        raise AcmError(path, "initial.h_m", "missing key")
+
+    def opt(key: str, high: float) -> float:
+        return _number(path, f"initial.{key}", raw, key, low=-high, high=high) if key in raw else 0.0
+
+    return InitialState(
+        u_m_per_s=opt("u_m_per_s", MAX_SPEED_M_PER_S),
+        w_m_per_s=opt("w_m_per_s", MAX_SPEED_M_PER_S),
+        q_rad_per_s=opt("q_rad_per_s", MAX_PITCH_RATE_RAD_PER_S),
+        theta_rad=math.radians(opt("theta_deg", 90.0)),
+        x_m=opt("x_m", MAX_ABS_X_M),
+        h_m=_number(path, "initial.h_m", raw, "h_m", low=-MAX_ABS_H_M, high=MAX_ABS_H_M),
+    )
+
+
+def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: VehicleLimits) -> AcmEvent:
+    if "kind" not in raw:
+        raise AcmError(path, f"{where}.kind", "missing key")
+    kind = _typed(path, f"{where}.kind", raw, "kind", str)
+    if kind not in _EVENT_KEYS:
+        raise AcmError(path, f"{where}.kind", f"unknown kind {kind!r} (known: {', '.join(_EVENT_KEYS)})")
+    _only_keys(path, where, raw, _EVENT_KEYS[kind] | {"t_s", "kind"})
+    if "t_s" not in raw:
+        raise AcmError(path, f"{where}.t_s", "missing key")
+    t_s = _number(path, f"{where}.t_s", raw, "t_s", low=0.0, high=duration_s)
+    if abs(t_s * 1000.0 - round(t_s * 1000.0)) > 1e-6:
+        raise AcmError(path, f"{where}.t_s", f"must be a whole number of milliseconds (got {t_s})")
+
+    def num(key: str, low: float, high: float, *, low_open: bool = False) -> float:
+        return _number(path, f"{where}.{key}", raw, key, low=low, high=high, low_open=low_open)
+
+    def opt(key: str, low: float, high: float, *, low_open: bool = False) -> float | None:
+        return num(key, low, high, low_open=low_open) if key in raw else None
+
+    if kind == "position":
+        x_m = opt("x_m", -MAX_ABS_X_M, MAX_ABS_X_M)
+        h_m = opt("h_m", -MAX_ABS_H_M, MAX_ABS_H_M)
+        if x_m is None and h_m is None:
+            raise AcmError(path, where, "a position event needs x_m and/or h_m")
+        x_rate = opt("x_rate_m_per_s", 0.0, MAX_RATE_M_PER_S, low_open=True)
+        h_rate = opt("h_rate_m_per_s", 0.0, MAX_RATE_M_PER_S, low_open=True)
+        if x_rate is not None and x_m is None:
+            raise AcmError(path, f"{where}.x_rate_m_per_s", "given without x_m")
+        if h_rate is not None and h_m is None:
+            raise AcmError(path, f"{where}.h_rate_m_per_s", "given without h_m")
+        return PositionEvent(t_s=t_s, x_m=x_m, h_m=h_m, x_rate_m_per_s=x_rate, h_rate_m_per_s=h_rate)
+    if kind == "velocity":
+        cartesian = "vx_m_per_s" in raw or "vz_m_per_s" in raw
+        polar = "v_m_per_s" in raw or "lambda_deg" in raw
+        if cartesian and polar:
+            raise AcmError(path, where, "give either vx_m_per_s/vz_m_per_s or v_m_per_s/lambda_deg, not both")
+        if cartesian:
+            for key in ("vx_m_per_s", "vz_m_per_s"):
+                if key not in raw:
+                    raise AcmError(path, f"{where}.{key}", "missing key")
+            vx = num("vx_m_per_s", -MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
+            vz = num("vz_m_per_s", -MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
+        else:
+            for key in ("v_m_per_s", "lambda_deg"):
+                if key not in raw:
+                    raise AcmError(path, f"{where}.{key}", "missing key")
+            v = num("v_m_per_s", -MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
+            lam = math.radians(num("lambda_deg", -90.0, 90.0))
+            vx, vz = velocity_from_polar(v, lam)
+        return VelocityEvent(t_s=t_s, vx_m_per_s=vx, vz_m_per_s=vz)
+    if kind == "pitch":
+        if "theta_deg" not in raw:
+            raise AcmError(path, f"{where}.theta_deg", "missing key")
+        theta = math.radians(num("theta_deg", -90.0, 90.0))
+        if "rate_rad_per_s" in raw and "rate_deg_per_s" in raw:
+            raise AcmError(path, where, "give rate_rad_per_s or rate_deg_per_s, not both")
+        rate = opt("rate_rad_per_s", 0.0, MAX_PITCH_RATE_RAD_PER_S, low_open=True)
+        rate_deg = opt("rate_deg_per_s", 0.0, math.degrees(MAX_PITCH_RATE_RAD_PER_S), low_open=True)
+        if rate_deg is not None:
+            rate = math.radians(rate_deg)
+        return PitchEvent(t_s=t_s, theta_rad=theta, rate_rad_per_s=rate)
+    if kind == "mode":
+        if t_s != 0.0:
+            raise AcmError(path, f"{where}.t_s", "mode events are only allowed at t_s = 0 (DO_SET_MODE is not timed)")
+        mode = _choice(path, f"{where}.mode", raw, "mode", CUSTOM_MODES)
+        return ModeEvent(t_s=t_s, mode=mode)
+    if kind == "param":
+        if t_s != 0.0:
+            raise AcmError(path, f"{where}.t_s", "param events are only allowed at t_s = 0 (PARAM_SET is not timed)")
+        name = _typed(path, f"{where}.name", raw, "name", str)
+        if not 0 < len(name) <= 16 or not name.isascii():
+            raise AcmError(path, f"{where}.name", f"must be 1..16 ASCII characters (got {name!r})")
+        value = num("value", -1.0e9, 1.0e9)
+        return ParamEvent(t_s=t_s, name=name, value=value)
+    # fail / clear
+    unit = _choice(path, f"{where}.unit", raw, "unit", FAILURE_UNITS)
+    if "instance" not in raw:
+        raise AcmError(path, f"{where}.instance", "missing key")
+    instance = _typed(path, f"{where}.instance", raw, "instance", int)
+    if not 0 <= instance <= vehicle.n_thrusters:
+        raise AcmError(
+            path,
+            f"{where}.instance",
+            f"must be 0 (all) or a thruster number 1..{vehicle.n_thrusters} of {vehicle.name} (got {instance})",
+        )
+    target = _choice(path, f"{where}.target", raw, "target", FAILURE_TARGETS) if "target" in raw else 0
+    if kind == "clear":
+        return FailureEvent(t_s=t_s, unit=unit, failure_type=FAILURE_TYPES["ok"], instance=instance, factor=0.0,
+                            target=target)
+    failure_type = _choice(path, f"{where}.type", raw, "type", {k: v for k, v in FAILURE_TYPES.items() if k != "ok"})
+    factor = 0.0
+    if failure_type == FAILURE_TYPES["wrong"]:
+        if "factor" not in raw:
+            raise AcmError(path, f"{where}.factor", "missing key (required for type wrong)")
+        factor = num("factor", 0.0, 10.0)
+    elif failure_type == FAILURE_TYPES["slow"]:
+        if "factor" not in raw:
+            raise AcmError(path, f"{where}.factor", "missing key (required for type slow)")
+        factor = num("factor", 0.0, 1.0, low_open=True)
+    elif "factor" in raw:
+        raise AcmError(path, f"{where}.factor", "only meaningful for type wrong or slow")
+    return FailureEvent(t_s=t_s, unit=unit, failure_type=failure_type, instance=instance, factor=factor,
+                        target=target)
+
+
+def _parse_final(path: Path, raw: object) -> tuple[FinalTarget, ...]:
+    if not isinstance(raw, dict):
+        raise AcmError(path, "final", "must be a table")
+    allowed = set(_FINAL_KEYS) | {tol for _, tol, _ in _FINAL_KEYS.values()}
+    _only_keys(path, "final", raw, allowed)
+    targets: list[FinalTarget] = []
+    for key, (channel, tol_key, scale) in _FINAL_KEYS.items():
+        if key not in raw and tol_key not in raw:
+            continue
+        if key not in raw:
+            raise AcmError(path, f"final.{tol_key}", f"given without final.{key}")
+        if tol_key not in raw:
+            raise AcmError(path, f"final.{key}", f"needs a tolerance final.{tol_key}")
+        value = _number(path, f"final.{key}", raw, key, low=-MAX_ABS_X_M, high=MAX_ABS_X_M)
+        tol = _number(path, f"final.{tol_key}", raw, tol_key, low=0.0, high=MAX_ABS_X_M, low_open=True)
+        targets.append(FinalTarget(channel=channel, value=value * scale, tolerance=tol * scale))
+    return tuple(targets)
+
+
+def velocity_from_polar(v_m_per_s: float, lambda_rad: float) -> tuple[float, float]:
+    """Inertial NED velocity of airspeed V along flight-path angle lambda: vx = V cos, vz = -V sin."""
+    return v_m_per_s * math.cos(lambda_rad), -v_m_per_s * math.sin(lambda_rad)
+
+
+# ---------------------------------------------------------------------------------------------- TOML helpers
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise AcmError(path, "", "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise AcmError(path, "", f"invalid TOML: {exc}") from None
+
+
+def _only_keys(path: Path, where: str, table: dict, allowed: set[str]) -> None:
+    for key in table:
+        if key not in allowed:
+            full = f"{where}.{key}" if where else key
+            raise AcmError(path, full, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _typed(path: Path, full_key: str, table: dict, key: str, kind: type) -> object:
+    if key not in table:
+        raise AcmError(path, full_key, "missing key")
+    value = table[key]
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise AcmError(path, full_key, f"must be a number (got {value!r})")
+        if not math.isfinite(value):
+            raise AcmError(path, full_key, f"must be finite (got {value!r})")
+        return float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise AcmError(path, full_key, f"must be an integer (got {value!r})")
+        return value
+    if not isinstance(value, kind):
+        raise AcmError(path, full_key, f"must be a {kind.__name__} (got {value!r})")
+    return value
+
+
+def _number(
+    path: Path, full_key: str, table: dict, key: str, *, low: float, high: float, low_open: bool = False
+) -> float:
+    value = _typed(path, full_key, table, key, float)
+    too_low = value <= low if low_open else value < low
+    if too_low or value > high:
+        bracket = "(" if low_open else "["
+        raise AcmError(path, full_key, f"must be in {bracket}{low:g}, {high:g}] (got {value:g})")
+    return value
+
+
+def _choice(path: Path, full_key: str, table: dict, key: str, choices: dict[str, int]) -> int:
+    value = _typed(path, full_key, table, key, str)
+    if value not in choices:
+        raise AcmError(path, full_key, f"must be one of {', '.join(choices)} (got {value!r})")
+    return choices[value]
+
+
+# ---------------------------------------------------------------------------------------------- wire messages
+def position_target_message(
+    *,
+    time_boot_ms: int,
+    x_m: float | None,
+    h_m: float | None,
+    x_rate_m_per_s: float | None = None,
+    h_rate_m_per_s: float | None = None,
+) -> object:
+    """SET_POSITION_TARGET_LOCAL_NED for a position-mode target (docs/architecture.md §5).
+
+    Position fields x and/or z used (z = -h); vx / vz given with a position are its ramp rate (magnitude).
+    """
+    if x_m is None and h_m is None:
+        raise ValueError("a position target needs x_m and/or h_m")
+    if x_rate_m_per_s is not None and x_m is None:
+        raise ValueError("x_rate_m_per_s given without x_m")
+    if h_rate_m_per_s is not None and h_m is None:
+        raise ValueError("h_rate_m_per_s given without h_m")
+    for label, value in (("x_rate_m_per_s", x_rate_m_per_s), ("h_rate_m_per_s", h_rate_m_per_s)):
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"{label} must be finite and > 0 (got {value})")
+    for label, value in (("x_m", x_m), ("h_m", h_m)):
+        if value is not None and not math.isfinite(value):
+            raise ValueError(f"{label} must be finite (got {value})")
+    mask = _IGNORE_Y | _IGNORE_VY | _IGNORE_ACCEL | _IGNORE_YAW
+    if x_m is None:
+        mask |= _IGNORE_X
+    if h_m is None:
+        mask |= _IGNORE_Z
+    if x_rate_m_per_s is None:
+        mask |= _IGNORE_VX
+    if h_rate_m_per_s is None:
+        mask |= _IGNORE_VZ
+    return mavlink2.MAVLink_set_position_target_local_ned_message(
+        _check_ms(time_boot_ms), FCS_SYSID, FCS_COMPID, mavlink2.MAV_FRAME_LOCAL_NED, mask,
+        x_m if x_m is not None else 0.0, 0.0, -h_m if h_m is not None else 0.0,
+        x_rate_m_per_s if x_rate_m_per_s is not None else 0.0, 0.0,
+        h_rate_m_per_s if h_rate_m_per_s is not None else 0.0,
+        0.0, 0.0, 0.0, 0.0, 0.0,
+    )
+
+
+def velocity_target_message(*, time_boot_ms: int, vx_m_per_s: float, vz_m_per_s: float) -> object:
+    """SET_POSITION_TARGET_LOCAL_NED, velocity only (positions ignored): velocity mode, inertial NED target."""
+    for label, value in (("vx_m_per_s", vx_m_per_s), ("vz_m_per_s", vz_m_per_s)):
+        if not math.isfinite(value):
+            raise ValueError(f"{label} must be finite (got {value})")
+    mask = _IGNORE_X | _IGNORE_Y | _IGNORE_Z | _IGNORE_VY | _IGNORE_ACCEL | _IGNORE_YAW
+    return mavlink2.MAVLink_set_position_target_local_ned_message(
+        _check_ms(time_boot_ms), FCS_SYSID, FCS_COMPID, mavlink2.MAV_FRAME_LOCAL_NED, mask,
+        0.0, 0.0, 0.0, vx_m_per_s, 0.0, vz_m_per_s, 0.0, 0.0, 0.0, 0.0, 0.0,
+    )
+
+
+def pitch_target_message(*, time_boot_ms: int, theta_rad: float, rate_rad_per_s: float | None) -> object:
+    """SET_ATTITUDE_TARGET: q is the pitch target, body_pitch_rate the ramp rate (rad/s).
+
+    Without a rate the pitch-rate field is flagged ignored in type_mask (the FCS then ramps at its limit).
+    """
+    if not math.isfinite(theta_rad):
+        raise ValueError(f"theta_rad must be finite (got {theta_rad})")
+    if rate_rad_per_s is not None and not (math.isfinite(rate_rad_per_s) and rate_rad_per_s > 0.0):
+        raise ValueError(f"rate_rad_per_s must be finite and > 0 (got {rate_rad_per_s})")
+    q = [math.cos(theta_rad / 2.0), 0.0, math.sin(theta_rad / 2.0), 0.0]
+    mask = ATTITUDE_TYPE_MASK
+    if rate_rad_per_s is None:
+        mask |= mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    rate = rate_rad_per_s if rate_rad_per_s is not None else 0.0
+    return mavlink2.MAVLink_set_attitude_target_message(
+        _check_ms(time_boot_ms), FCS_SYSID, FCS_COMPID, mask, q, 0.0, rate, 0.0, 0.0
+    )
+
+
+def failure_params(event: FailureEvent) -> tuple[float, ...]:
+    """MAV_CMD_INJECT_FAILURE params 1..7: unit, type, instance, factor, effect time (s), target, 0."""
+    return (float(event.unit), float(event.failure_type), float(event.instance), float(event.factor),
+            float(event.t_s), float(event.target), 0.0)
+
+
+def _check_ms(time_boot_ms: int) -> int:
+    if not isinstance(time_boot_ms, int) or not 0 <= time_boot_ms <= 0xFFFFFFFF:
+        raise ValueError(f"time_boot_ms must be an integer in 0..2^32-1 (got {time_boot_ms!r})")
+    return time_boot_ms
+
+
+def effect_time_ms(t_s: float) -> int:
+    """The time_boot_ms of an event at ``t_s`` (0 = at once)."""
+    return int(round(t_s * 1000.0))
+
+
+@dataclass(frozen=True)
+class TimedSetpoint:
+    """A setpoint message of the timeline, with the event it came from.
+
+    ``queued`` is True when the FCS holds it until its effect time (t_s > 0; at t_s = 0 it applies at once and
+    does not count in SP_QUEUED).
+    """
+
+    event_index: int
+    t_s: float
+    message: object
+    description: str
+
+    @property
+    def queued(self) -> bool:
+        """Whether the FCS queues it (effect time in the future)."""
+        return effect_time_ms(self.t_s) > 0
+
+
+def setpoint_messages(acm: Acm) -> list[TimedSetpoint]:
+    """The timeline's setpoints as wire messages (time_boot_ms = effect time), in time order."""
+    out: list[TimedSetpoint] = []
+    for i, event in enumerate(acm.events):
+        ms = effect_time_ms(event.t_s)
+        if isinstance(event, PositionEvent):
+            msg = position_target_message(
+                time_boot_ms=ms, x_m=event.x_m, h_m=event.h_m,
+                x_rate_m_per_s=event.x_rate_m_per_s, h_rate_m_per_s=event.h_rate_m_per_s,
+            )
+            parts = []
+            if event.x_m is not None:
+                parts.append(f"x {event.x_m:g} m" + (f" at {event.x_rate_m_per_s:g} m/s" if event.x_rate_m_per_s else ""))
+            if event.h_m is not None:
+                parts.append(f"h {event.h_m:g} m" + (f" at {event.h_rate_m_per_s:g} m/s" if event.h_rate_m_per_s else ""))
+            out.append(TimedSetpoint(i, event.t_s, msg, "position " + ", ".join(parts)))
+        elif isinstance(event, VelocityEvent):
+            msg = velocity_target_message(time_boot_ms=ms, vx_m_per_s=event.vx_m_per_s, vz_m_per_s=event.vz_m_per_s)
+            out.append(TimedSetpoint(i, event.t_s, msg, f"velocity vx {event.vx_m_per_s:g}, vz {event.vz_m_per_s:g} m/s"))
+        elif isinstance(event, PitchEvent):
+            msg = pitch_target_message(time_boot_ms=ms, theta_rad=event.theta_rad, rate_rad_per_s=event.rate_rad_per_s)
+            rate = f" at {event.rate_rad_per_s:g} rad/s" if event.rate_rad_per_s is not None else ""
+            out.append(TimedSetpoint(i, event.t_s, msg, f"pitch {math.degrees(event.theta_rad):g} deg{rate}"))
+    return out

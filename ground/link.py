@@ -1,0 +1,682 @@
+"""The ground-link client: a raw UDP MAVLink endpoint with its own tlog recorder.
+
+The FCS sends its ground link (``udpout``) to ``127.0.0.1:14550 + 10 N`` (docs/architecture.md §5); the ground
+station listens there (``udpin``; sysid 255, compid 190) and answers to the address the FCS's packets come from.
+It sends a HEARTBEAT at 1 Hz of wall time once the FCS is known.
+
+Everything received (every datagram, split into its MAVLink packets) and everything sent is written to the
+tlog (:mod:`ground.tlog`) by a receiver thread that does not decode telemetry: a lockstep run at maximum speed
+streams many thousands of packets per second. Only the messages the link itself needs (HEARTBEAT, COMMAND_ACK,
+PARAM_VALUE, STATUSTEXT) are decoded as they arrive; for the rest the newest raw packet of each kind is kept and
+decoded on request (:meth:`GroundLink.latest`). Lost packets are counted from MAVLink sequence gaps.
+
+Commands wait for their COMMAND_ACK, parameter requests for their PARAM_VALUE, with a timeout and retries;
+failures raise :class:`LinkError` with a message meant for a person.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+import logging  # noqa: E402
+import math  # noqa: E402
+import socket  # noqa: E402
+import struct  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from collections import deque  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+from types import TracebackType  # noqa: E402
+from typing import Callable, Sequence  # noqa: E402
+
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_datagram  # noqa: E402
+
+LOG = logging.getLogger(__name__)
+
+GROUND_SYSID = 255
+GROUND_COMPID = 190
+FCS_SYSID = 1
+FCS_COMPID = 1
+GROUND_BASE_PORT = 14550
+SIM_BASE_PORT = 14560
+INSTANCE_PORT_STEP = 10
+LOCALHOST = "127.0.0.1"
+DEFAULT_RCVBUF_BYTES = 32 << 20
+CONTROL_HISTORY = 4096
+RECV_POLL_S = 0.05
+
+# Message ids decoded as they arrive (everything else is recorded raw and decoded on request).
+_CONTROL_IDS = frozenset(
+    {
+        mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+        mavlink2.MAVLINK_MSG_ID_COMMAND_ACK,
+        mavlink2.MAVLINK_MSG_ID_PARAM_VALUE,
+        mavlink2.MAVLINK_MSG_ID_STATUSTEXT,
+    }
+)
+# Named messages: the newest one is kept per (msgid, name). Name field byte offsets in the payload.
+_NAME_SLICES = {
+    mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT: (8, 18),      # time_boot_ms u32, value i32, name char[10]
+    mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (8, 18),    # time_boot_ms u32, value f32, name char[10]
+    mavlink2.MAVLINK_MSG_ID_DEBUG_VECT: (20, 30),          # time_usec u64, x, y, z f32, name char[10]
+}
+_TIME_USEC_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, mavlink2.MAVLINK_MSG_ID_DEBUG_VECT})
+_U64 = struct.Struct("<Q")
+
+MAV_RESULT_NAMES = {value: entry.name for value, entry in mavlink2.enums["MAV_RESULT"].items()}
+MAV_CMD_NAMES = {value: entry.name for value, entry in mavlink2.enums["MAV_CMD"].items()}
+
+
+def ground_port(instance: int) -> int:
+    """Ground-link UDP port of SITL instance ``instance`` (docs/architecture.md §5)."""
+    _check_instance(instance)
+    return GROUND_BASE_PORT + INSTANCE_PORT_STEP * instance
+
+
+def sim_port(instance: int) -> int:
+    """Simulation-link UDP port of SITL instance ``instance`` (docs/architecture.md §5)."""
+    _check_instance(instance)
+    return SIM_BASE_PORT + INSTANCE_PORT_STEP * instance
+
+
+def _check_instance(instance: int) -> None:
+    if not isinstance(instance, int) or isinstance(instance, bool) or not 0 <= instance <= 5000:
+        raise ValueError(f"instance must be an integer in 0..5000 (got {instance!r})")
+
+
+class LinkError(RuntimeError):
+    """A ground-link operation failed (no FCS, no answer after retries, answer refused)."""
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Counters of one ground link."""
+
+    datagrams_received: int
+    packets_received: int
+    bad_datagrams: int
+    packets_sent: int
+    lost_packets: int
+    out_of_order_packets: int
+    tlog_records: int
+
+
+@dataclass(frozen=True)
+class ParamValue:
+    """One PARAM_VALUE answer."""
+
+    name: str
+    value: float
+    index: int
+    count: int
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    """One COMMAND_ACK answer."""
+
+    command: int
+    result: int
+
+    @property
+    def accepted(self) -> bool:
+        """True for MAV_RESULT_ACCEPTED."""
+        return self.result == mavlink2.MAV_RESULT_ACCEPTED
+
+    @property
+    def result_name(self) -> str:
+        """MAV_RESULT name of the result."""
+        return MAV_RESULT_NAMES[self.result] if self.result in MAV_RESULT_NAMES else f"MAV_RESULT {self.result}"
+
+
+@dataclass(frozen=True)
+class StatusText:
+    """One STATUSTEXT received, with the wall time it arrived."""
+
+    wall_time_s: float
+    severity: int
+    text: str
+
+
+def command_name(command: int) -> str:
+    """MAV_CMD name of a command id."""
+    return MAV_CMD_NAMES[command] if command in MAV_CMD_NAMES else f"MAV_CMD {command}"
+
+
+class GroundLink:
+    """MAVLink ground-link client (udpin on 127.0.0.1:14550 + 10 N) recording a tlog.
+
+    Parameters
+    ----------
+    instance
+        SITL instance number N (ports 14550 + 10 N).
+    port
+        Explicit listening port (overrides ``instance``).
+    tlog_path
+        Where to record the tlog; None records nothing.
+    rcvbuf_bytes
+        Receive buffer requested from the kernel (SO_RCVBUFFORCE when permitted, else SO_RCVBUF).
+    heartbeat_period_s
+        Period of the ground HEARTBEAT (wall time), sent once the FCS's address is known.
+    wall_clock_us
+        Source of the tlog timestamps (microseconds since the Unix epoch); injectable for tests.
+    """
+
+    def __init__(
+        self,
+        *,
+        instance: int = 0,
+        port: int | None = None,
+        tlog_path: str | Path | None = None,
+        rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES,
+        heartbeat_period_s: float = 1.0,
+        wall_clock_us: Callable[[], int] = lambda: time.time_ns() // 1000,
+    ) -> None:
+        if port is None:
+            port = ground_port(instance)
+        if not isinstance(port, int) or not 1 <= port <= 65535:
+            raise ValueError(f"port must be in 1..65535 (got {port!r})")
+        if not heartbeat_period_s > 0.0:
+            raise ValueError(f"heartbeat_period_s must be > 0 (got {heartbeat_period_s})")
+        self.port = port
+        self.address = f"{LOCALHOST}:{port}"
+        self._tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self._rcvbuf_bytes = rcvbuf_bytes
+        self._heartbeat_period_s = heartbeat_period_s
+        self._wall_clock_us = wall_clock_us
+        self._tx_mav = mavlink2.MAVLink(None, srcSystem=GROUND_SYSID, srcComponent=GROUND_COMPID)
+        self._rx_mav = mavlink2.MAVLink(None, srcSystem=GROUND_SYSID, srcComponent=GROUND_COMPID)
+        self._tx_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._control: deque[tuple[int, object]] = deque(maxlen=CONTROL_HISTORY)
+        self._control_count = 0
+        self._latest: dict[tuple[int, bytes], bytes] = {}
+        self._statustexts: list[StatusText] = []
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._tlog: TlogWriter | None = None
+        self._seq = SequenceTracker()
+        self._peer: tuple[str, int] | None = None
+        self._fcs_heartbeat: object | None = None
+        self._fcs_time_us = 0
+        self._datagrams = 0
+        self._bad_datagrams = 0
+        self._sent = 0
+        self._next_heartbeat_s = 0.0
+        self._rx_error: BaseException | None = None
+
+    # ------------------------------------------------------------------ life cycle
+    def start(self) -> "GroundLink":
+        """Bind the socket, open the tlog and start the receiver thread.
+
+        Raises
+        ------
+        LinkError
+            When the port cannot be bound (e.g. another ground station listens there).
+        """
+        if self._sock is not None:
+            raise LinkError("link already started")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._set_rcvbuf(sock)
+            sock.bind((LOCALHOST, self.port))
+        except OSError as exc:
+            sock.close()
+            raise LinkError(f"cannot listen on {self.address}: {exc.strerror or exc}") from None
+        sock.settimeout(RECV_POLL_S)
+        self._sock = sock
+        if self._tlog_path is not None:
+            self._tlog = TlogWriter(self._tlog_path)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._receive_loop, name=f"ground-link-{self.port}", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the receiver thread, close the socket and flush the tlog (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        if self._tlog is not None:
+            self._tlog.close()
+        with self._cond:
+            self._cond.notify_all()
+
+    def __enter__(self) -> "GroundLink":
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _set_rcvbuf(self, sock: socket.socket) -> None:
+        force = getattr(socket, "SO_RCVBUFFORCE", None)
+        if force is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, force, self._rcvbuf_bytes)
+                return
+            except OSError:
+                LOG.debug("SO_RCVBUFFORCE refused; falling back to SO_RCVBUF")
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._rcvbuf_bytes)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def stats(self) -> LinkStats:
+        """Counters so far."""
+        return LinkStats(
+            datagrams_received=self._datagrams,
+            packets_received=self._seq.packets,
+            bad_datagrams=self._bad_datagrams,
+            packets_sent=self._sent,
+            lost_packets=self._seq.lost,
+            out_of_order_packets=self._seq.out_of_order,
+            tlog_records=self._tlog.records if self._tlog is not None else 0,
+        )
+
+    @property
+    def fcs_time_s(self) -> float:
+        """Newest FCS time seen in telemetry (time_usec of ACTUATOR_OUTPUT_STATUS / DEBUG_VECT), seconds."""
+        return self._fcs_time_us * 1e-6
+
+    @property
+    def fcs_address(self) -> tuple[str, int] | None:
+        """Where the FCS's packets come from (None until the first one)."""
+        return self._peer
+
+    @property
+    def fcs_heartbeat(self) -> object | None:
+        """The newest FCS HEARTBEAT message (pymavlink object), None before the first."""
+        return self._fcs_heartbeat
+
+    def statustexts(self) -> list[StatusText]:
+        """Every STATUSTEXT received so far, oldest first."""
+        with self._cond:
+            return list(self._statustexts)
+
+    def latest(self, msg_type: str, name: str | None = None) -> object | None:
+        """Decode the newest message of ``msg_type`` (e.g. "ATTITUDE"; with ``name`` for NAMED_VALUE_INT and
+        DEBUG_VECT, e.g. ("NAMED_VALUE_INT", "CA_ITER")); None if none arrived yet."""
+        msgid = _msgid_of(msg_type)
+        key_name = name.encode("ascii") if name is not None else b""
+        if (msgid in _NAME_SLICES) != (name is not None):
+            raise ValueError(f"{msg_type}: a name is required exactly for NAMED_VALUE_* and DEBUG_VECT")
+        key = (msgid, key_name)
+        packet = self._latest[key] if key in self._latest else None
+        if packet is None:
+            return None
+        return self._rx_mav.decode(bytearray(packet))
+
+    def raise_if_failed(self) -> None:
+        """Re-raise an error that stopped the receiver thread."""
+        if self._rx_error is not None:
+            raise LinkError(f"ground-link receiver stopped: {self._rx_error}") from self._rx_error
+
+    # ------------------------------------------------------------------ receiving
+    def _receive_loop(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        try:
+            while not self._stop.is_set():
+                self._maybe_heartbeat()
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except socket.timeout:
+                    continue
+                except OSError:
+                    if self._stop.is_set():
+                        return
+                    raise
+                self._handle_datagram(data, addr)
+        except BaseException as exc:  # noqa: BLE001 - reported to the caller by raise_if_failed
+            LOG.exception("ground-link receiver failed")
+            self._rx_error = exc
+            with self._cond:
+                self._cond.notify_all()
+
+    def _handle_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        """The one dispatch place for everything received on the ground link."""
+        self._datagrams += 1
+        timestamp_us = self._wall_clock_us()
+        try:
+            packets = split_datagram(data)
+        except TlogFormatError as exc:
+            self._bad_datagrams += 1
+            LOG.debug("dropped a datagram from %s: %s", addr, exc)
+            return
+        for header, packet in packets:
+            if self._tlog is not None:
+                self._tlog.write(timestamp_us, packet)
+            self._seq.observe(header.sysid, header.compid, header.seq)
+            msgid = header.msgid
+            if header.sysid == FCS_SYSID and header.compid == FCS_COMPID and self._peer != addr:
+                if self._peer is not None:
+                    LOG.info("FCS address changed from %s to %s", self._peer, addr)
+                self._peer = addr
+            if msgid in _TIME_USEC_IDS and header.payload_length >= 8:
+                (time_us,) = _U64.unpack_from(packet, header.payload_offset)
+                if time_us > self._fcs_time_us:
+                    self._fcs_time_us = time_us
+            if msgid in _CONTROL_IDS:
+                self._handle_control(packet, header.sysid, header.compid)
+            elif msgid in _NAME_SLICES:
+                lo, hi = _NAME_SLICES[msgid]
+                payload = packet[header.payload_offset:header.payload_offset + header.payload_length]
+                name = payload[lo:hi].rstrip(b"\x00")
+                self._latest[(msgid, name)] = packet
+            else:
+                self._latest[(msgid, b"")] = packet
+
+    def _handle_control(self, packet: bytes, sysid: int, compid: int) -> None:
+        try:
+            msg = self._rx_mav.decode(bytearray(packet))
+        except Exception as exc:  # noqa: BLE001 - pymavlink raises MAVError and struct errors
+            self._bad_datagrams += 1
+            LOG.debug("undecodable control packet: %s", exc)
+            return
+        msg_type = msg.get_type()
+        if msg_type == "HEARTBEAT" and sysid == FCS_SYSID and compid == FCS_COMPID:
+            self._fcs_heartbeat = msg
+            self._latest[(mavlink2.MAVLINK_MSG_ID_HEARTBEAT, b"")] = packet
+        with self._cond:
+            if msg_type == "STATUSTEXT":
+                text = StatusText(wall_time_s=time.time(), severity=int(msg.severity), text=_text(msg.text))
+                self._statustexts.append(text)
+                LOG.info("FCS: %s", text.text)
+            self._control.append((self._control_count, msg))
+            self._control_count += 1
+            self._cond.notify_all()
+
+    def _maybe_heartbeat(self) -> None:
+        now_s = time.monotonic()
+        if now_s < self._next_heartbeat_s or self._peer is None:
+            return
+        self._next_heartbeat_s = now_s + self._heartbeat_period_s
+        self.send(
+            mavlink2.MAVLink_heartbeat_message(
+                type=mavlink2.MAV_TYPE_GCS,
+                autopilot=mavlink2.MAV_AUTOPILOT_INVALID,
+                base_mode=0,
+                custom_mode=0,
+                system_status=mavlink2.MAV_STATE_ACTIVE,
+                mavlink_version=3,
+            )
+        )
+
+    # ------------------------------------------------------------------ waiting
+    def _mark(self) -> int:
+        with self._cond:
+            return self._control_count
+
+    def _wait_control(self, predicate: Callable[[object], bool], since: int, timeout_s: float) -> object | None:
+        """The first control message received at or after mark ``since`` that satisfies ``predicate``."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                self.raise_if_failed()
+                for index, msg in self._control:
+                    if index >= since and predicate(msg):
+                        return msg
+                since = max(since, self._control_count)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or self._sock is None:
+                    return None
+                self._cond.wait(remaining)
+
+    def wait_fcs(self, timeout_s: float = 5.0) -> object:
+        """Wait for a HEARTBEAT of the FCS (sysid 1, compid 1).
+
+        Raises
+        ------
+        LinkError
+            "no FCS heartbeat on 127.0.0.1:PORT within T s".
+        """
+        if self._fcs_heartbeat is not None:
+            return self._fcs_heartbeat
+        msg = self._wait_control(
+            lambda m: m.get_type() == "HEARTBEAT"
+            and m.get_srcSystem() == FCS_SYSID
+            and m.get_srcComponent() == FCS_COMPID,
+            0,
+            timeout_s,
+        )
+        if msg is None:
+            raise LinkError(f"no FCS heartbeat on {self.address} within {timeout_s:g} s")
+        return msg
+
+    def wait_until(self, condition: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+        """Poll ``condition`` until true or ``timeout_s`` passes; return its last value."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.raise_if_failed()
+            if condition():
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            self._stop.wait(poll_s)
+
+    # ------------------------------------------------------------------ sending
+    def send(self, msg: object) -> None:
+        """Pack ``msg`` (a pymavlink message) as sysid 255 / compid 190, send it to the FCS, record it.
+
+        Raises
+        ------
+        LinkError
+            When the FCS's address is not known yet (no packet received from it).
+        """
+        peer = self._peer
+        sock = self._sock
+        if peer is None or sock is None:
+            raise LinkError(f"no FCS heartbeat on {self.address} yet: nowhere to send {msg.get_type()}")
+        with self._tx_lock:
+            packet = bytes(msg.pack(self._tx_mav))
+            self._tx_mav.seq = (self._tx_mav.seq + 1) % 256
+            sock.sendto(packet, peer)
+            self._sent += 1
+            if self._tlog is not None:
+                self._tlog.write(self._wall_clock_us(), packet)
+
+    def command_long(
+        self,
+        command: int,
+        params: Sequence[float] = (),
+        *,
+        timeout_s: float = 1.0,
+        retries: int = 3,
+    ) -> CommandAck:
+        """Send COMMAND_LONG ``command`` with up to 7 params and wait for its COMMAND_ACK.
+
+        Retries (confirmation 1, 2, ...) after ``timeout_s`` without an answer; IN_PROGRESS answers keep waiting.
+
+        Raises
+        ------
+        LinkError
+            When no COMMAND_ACK arrives after ``retries`` + 1 attempts.
+        """
+        if len(params) > 7:
+            raise ValueError(f"COMMAND_LONG has 7 params (got {len(params)})")
+        values = [float(p) for p in params] + [0.0] * (7 - len(params))
+        for attempt in range(retries + 1):
+            mark = self._mark()
+            self.send(
+                mavlink2.MAVLink_command_long_message(
+                    FCS_SYSID, FCS_COMPID, command, min(attempt, 255), *values
+                )
+            )
+            while True:
+                ack = self._wait_control(
+                    lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, mark, timeout_s
+                )
+                if ack is None:
+                    break
+                if ack.result == mavlink2.MAV_RESULT_IN_PROGRESS:
+                    mark = self._index_after(ack)
+                    continue
+                return CommandAck(command=command, result=int(ack.result))
+            LOG.debug("no COMMAND_ACK for %s (attempt %d)", command_name(command), attempt + 1)
+        raise LinkError(
+            f"no COMMAND_ACK for {command_name(command)} from the FCS at {self.address} "
+            f"after {retries + 1} attempts of {timeout_s:g} s"
+        )
+
+    def require_accepted(self, ack: CommandAck, what: str) -> None:
+        """Raise LinkError naming ``what`` and the result unless ``ack`` is ACCEPTED."""
+        if not ack.accepted:
+            reason = self._recent_reason()
+            raise LinkError(f"{what}: FCS answered {ack.result_name}{reason}")
+
+    def _index_after(self, msg: object) -> int:
+        with self._cond:
+            for index, candidate in self._control:
+                if candidate is msg:
+                    return index + 1
+            return self._control_count
+
+    def _recent_reason(self) -> str:
+        texts = self.statustexts()
+        if not texts or time.time() - texts[-1].wall_time_s > 2.0:
+            return ""
+        return f" ({texts[-1].text})"
+
+    # ------------------------------------------------------------------ parameters
+    def param_read(self, name: str, *, timeout_s: float = 1.0, retries: int = 3) -> ParamValue:
+        """PARAM_REQUEST_READ ``name`` and wait for its PARAM_VALUE.
+
+        Raises
+        ------
+        LinkError
+            When no PARAM_VALUE for ``name`` arrives after the retries.
+        """
+        param_id = _param_id(name)
+        for attempt in range(retries + 1):
+            mark = self._mark()
+            self.send(mavlink2.MAVLink_param_request_read_message(FCS_SYSID, FCS_COMPID, param_id, -1))
+            msg = self._wait_control(lambda m: _is_param(m, name), mark, timeout_s)
+            if msg is not None:
+                return _param_value(msg)
+            LOG.debug("no PARAM_VALUE for %s (attempt %d)", name, attempt + 1)
+        raise LinkError(
+            f"no PARAM_VALUE for {name} from the FCS at {self.address} after {retries + 1} attempts "
+            f"of {timeout_s:g} s"
+        )
+
+    def param_set(self, name: str, value: float, *, timeout_s: float = 1.0, retries: int = 3) -> ParamValue:
+        """PARAM_SET ``name`` = ``value`` and wait for the PARAM_VALUE echo.
+
+        Raises
+        ------
+        LinkError
+            When no answer arrives, or the FCS answers with a different value (it refused the change; the
+            message carries the FCS's STATUSTEXT reason when one arrived).
+        """
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: value must be finite (got {value})")
+        param_id = _param_id(name)
+        wanted = struct.unpack("<f", struct.pack("<f", value))[0]
+        for attempt in range(retries + 1):
+            mark = self._mark()
+            self.send(
+                mavlink2.MAVLink_param_set_message(
+                    FCS_SYSID, FCS_COMPID, param_id, float(value), mavlink2.MAV_PARAM_TYPE_REAL32
+                )
+            )
+            msg = self._wait_control(lambda m: _is_param(m, name), mark, timeout_s)
+            if msg is not None:
+                answer = _param_value(msg)
+                if answer.value != wanted:
+                    raise LinkError(
+                        f"PARAM_SET {name} = {value:g} refused: the FCS kept {answer.value:g}{self._recent_reason()}"
+                    )
+                return answer
+            LOG.debug("no PARAM_VALUE echo for %s (attempt %d)", name, attempt + 1)
+        raise LinkError(
+            f"no PARAM_VALUE for {name} from the FCS at {self.address} after {retries + 1} attempts "
+            f"of {timeout_s:g} s"
+        )
+
+    def param_list(self, *, timeout_s: float = 2.0, retries: int = 3) -> list[ParamValue]:
+        """PARAM_REQUEST_LIST; collect every parameter (missing indices re-read one by one), sorted by index.
+
+        Raises
+        ------
+        LinkError
+            When the list cannot be completed.
+        """
+        mark = self._mark()
+        self.send(mavlink2.MAVLink_param_request_list_message(FCS_SYSID, FCS_COMPID))
+        by_index: dict[int, ParamValue] = {}
+        count: int | None = None
+        deadline = time.monotonic() + timeout_s
+        while count is None or len(by_index) < count:
+            remaining = deadline - time.monotonic()
+            msg = self._wait_control(lambda m: m.get_type() == "PARAM_VALUE", mark, max(remaining, 0.0))
+            if msg is None:
+                break
+            mark = self._index_after(msg)
+            value = _param_value(msg)
+            count = value.count
+            if 0 <= value.index < value.count:
+                by_index[value.index] = value
+        if count is None:
+            raise LinkError(f"no PARAM_VALUE from the FCS at {self.address} within {timeout_s:g} s")
+        for index in range(count):
+            if index in by_index:
+                continue
+            by_index[index] = self._param_read_index(index, timeout_s=1.0, retries=retries)
+        return [by_index[i] for i in range(count)]
+
+    def _param_read_index(self, index: int, *, timeout_s: float, retries: int) -> ParamValue:
+        for _attempt in range(retries + 1):
+            mark = self._mark()
+            self.send(mavlink2.MAVLink_param_request_read_message(FCS_SYSID, FCS_COMPID, b"", index))
+            msg = self._wait_control(
+                lambda m: m.get_type() == "PARAM_VALUE" and m.param_index == index, mark, timeout_s
+            )
+            if msg is not None:
+                return _param_value(msg)
+        raise LinkError(f"no PARAM_VALUE for parameter index {index} after {retries + 1} attempts")
+
+
+def _msgid_of(msg_type: str) -> int:
+    attr = f"MAVLINK_MSG_ID_{msg_type}"
+    if not hasattr(mavlink2, attr):
+        raise ValueError(f"unknown MAVLink message type {msg_type!r}")
+    return int(getattr(mavlink2, attr))
+
+
+def _param_id(name: str) -> bytes:
+    if not isinstance(name, str) or not 0 < len(name) <= 16 or not name.isascii():
+        raise ValueError(f"parameter name must be 1..16 ASCII characters (got {name!r})")
+    return name.encode("ascii")
+
+
+def _text(value: object) -> str:
+    if isinstance(value, bytes):
+        return value.decode("ascii", errors="replace").rstrip("\x00")
+    return str(value).rstrip("\x00")
+
+
+def _is_param(msg: object, name: str) -> bool:
+    return msg.get_type() == "PARAM_VALUE" and _text(msg.param_id) == name
+
+
+def _param_value(msg: object) -> ParamValue:
+    return ParamValue(
+        name=_text(msg.param_id),
+        value=float(msg.param_value),
+        index=int(msg.param_index),
+        count=int(msg.param_count),
+    )

@@ -1,0 +1,262 @@
+"""Telemetry log (``.tlog``) writing and reading, and cheap MAVLink framing.
+
+A ``.tlog`` (DESIGN §5) is a sequence of records, each an 8-byte big-endian timestamp in microseconds
+(wall clock, Unix epoch) followed by one raw MAVLink packet, so pymavlink's ``mavlogdump.py`` and
+``mavutil.mavlink_connection(path)`` read it. pymavlink's ``setup_logfile`` does not log UDP links, so the
+ground station records every datagram it receives and every packet it sends through this module.
+
+Framing is done here without decoding payloads: a packet's length, sequence number, source and message id
+come from its header (MAVLink 1: magic 0xFE, 6-byte header; MAVLink 2: magic 0xFD, 10-byte header, optional
+13-byte signature), which is cheap enough for the many thousands of packets per second of a lockstep run at
+maximum speed. Payload decoding is left to the consumers that need it.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import BinaryIO, Iterator
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+HEADER_LEN_V1 = 6
+HEADER_LEN_V2 = 10
+CRC_LEN = 2
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+TIMESTAMP = struct.Struct(">Q")
+WRITE_BUFFER_BYTES = 1 << 20
+
+
+class TlogFormatError(ValueError):
+    """A ``.tlog`` file or a datagram that is not a sequence of whole MAVLink packets."""
+
+    def __init__(self, where: str, offset: int, reason: str) -> None:
+        super().__init__(f"{where}: byte {offset}: {reason}")
+        self.where = where
+        self.offset = offset
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class PacketHeader:
+    """The header fields of one MAVLink packet (no payload decoding)."""
+
+    version: int      # 1 or 2
+    length: int       # whole packet, bytes (header + payload + CRC [+ signature])
+    seq: int
+    sysid: int
+    compid: int
+    msgid: int
+    payload_offset: int
+    payload_length: int
+
+
+def parse_header(buf: bytes, offset: int = 0) -> PacketHeader:
+    """Parse the MAVLink header at ``buf[offset:]``.
+
+    Raises
+    ------
+    TlogFormatError
+        When the bytes there are not the start of a whole MAVLink packet.
+    """
+    available = len(buf) - offset
+    if available < 1:
+        raise TlogFormatError("packet", offset, "no bytes left")
+    magic = buf[offset]
+    if magic == MAGIC_V2:
+        if available < HEADER_LEN_V2:
+            raise TlogFormatError("packet", offset, f"truncated MAVLink 2 header ({available} bytes)")
+        payload_length = buf[offset + 1]
+        signed = bool(buf[offset + 2] & IFLAG_SIGNED)
+        length = HEADER_LEN_V2 + payload_length + CRC_LEN + (SIGNATURE_LEN if signed else 0)
+        header = PacketHeader(
+            version=2,
+            length=length,
+            seq=buf[offset + 4],
+            sysid=buf[offset + 5],
+            compid=buf[offset + 6],
+            msgid=buf[offset + 7] | (buf[offset + 8] << 8) | (buf[offset + 9] << 16),
+            payload_offset=offset + HEADER_LEN_V2,
+            payload_length=payload_length,
+        )
+    elif magic == MAGIC_V1:
+        if available < HEADER_LEN_V1:
+            raise TlogFormatError("packet", offset, f"truncated MAVLink 1 header ({available} bytes)")
+        payload_length = buf[offset + 1]
+        length = HEADER_LEN_V1 + payload_length + CRC_LEN
+        header = PacketHeader(
+            version=1,
+            length=length,
+            seq=buf[offset + 2],
+            sysid=buf[offset + 3],
+            compid=buf[offset + 4],
+            msgid=buf[offset + 5],
+            payload_offset=offset + HEADER_LEN_V1,
+            payload_length=payload_length,
+        )
+    else:
+        raise TlogFormatError("packet", offset, f"not a MAVLink magic byte (0x{magic:02X})")
+    if header.length > available:
+        raise TlogFormatError("packet", offset, f"truncated packet ({available} of {header.length} bytes)")
+    return header
+
+
+def split_datagram(data: bytes) -> list[tuple[PacketHeader, bytes]]:
+    """Split one UDP datagram into its MAVLink packets (usually exactly one).
+
+    Returns
+    -------
+    list of (header, packet)
+        Each packet's bytes with its parsed header (offsets relative to the packet's first byte).
+
+    Raises
+    ------
+    TlogFormatError
+        When the datagram is not a whole number of MAVLink packets (nothing is returned then).
+    """
+    if len(data) == 0:
+        raise TlogFormatError("datagram", 0, "empty datagram")
+    packets: list[tuple[PacketHeader, bytes]] = []
+    offset = 0
+    while offset < len(data):
+        header = parse_header(data, offset)
+        packets.append((_rebase(header, offset), bytes(data[offset:offset + header.length])))
+        offset += header.length
+    return packets
+
+
+class SequenceTracker:
+    """Count lost packets from MAVLink sequence-number gaps, per source (sysid, compid).
+
+    A gap of g (1 <= g <= 128) between consecutive packets of one source counts g lost packets. A jump
+    "backwards" (a gap above 128 modulo 256) is counted as out of order or duplicate, not as 200-odd losses:
+    on loopback UDP that only happens when a source restarts. Bursts of more than 128 consecutive lost packets
+    of one source are therefore under-counted; the step-gap count of the analysis catches those.
+    """
+
+    def __init__(self) -> None:
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self.lost = 0
+        self.out_of_order = 0
+        self.packets = 0
+
+    def observe(self, sysid: int, compid: int, seq: int) -> int:
+        """Account one packet; return the number of packets found lost just before it."""
+        self.packets += 1
+        key = (sysid, compid)
+        if key not in self._last_seq:
+            self._last_seq[key] = seq  # first packet of that source: no gap to count
+            return 0
+        last = self._last_seq[key]
+        self._last_seq[key] = seq
+        gap = (seq - last - 1) & 0xFF
+        if gap == 0:
+            return 0
+        if gap > 128:
+            self.out_of_order += 1
+            return 0
+        self.lost += gap
+        return gap
+
+
+class TlogWriter:
+    """Append-only ``.tlog`` writer, safe to call from several threads.
+
+    Records are buffered (1 MiB) and written in the caller's thread; :meth:`close` flushes.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._file: BinaryIO = open(self.path, "wb", buffering=WRITE_BUFFER_BYTES)  # noqa: SIM115
+        self._lock = threading.Lock()
+        self.records = 0
+        self._closed = False
+
+    def write(self, timestamp_us: int, packet: bytes) -> None:
+        """Write one record: 8-byte big-endian ``timestamp_us`` then the raw packet bytes."""
+        if timestamp_us < 0:
+            raise ValueError(f"timestamp_us must be >= 0 (got {timestamp_us})")
+        with self._lock:
+            if self._closed:
+                raise ValueError(f"{self.path}: write after close")
+            self._file.write(TIMESTAMP.pack(timestamp_us))
+            self._file.write(packet)
+            self.records += 1
+
+    def flush(self) -> None:
+        """Push buffered records to the file."""
+        with self._lock:
+            if not self._closed:
+                self._file.flush()
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._file.close()
+
+    def __enter__(self) -> "TlogWriter":
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class TlogRecord:
+    """One ``.tlog`` record: wall-clock timestamp and one raw MAVLink packet with its parsed header."""
+
+    timestamp_us: int
+    packet: bytes
+    header: PacketHeader
+
+
+def iter_tlog(path: str | Path) -> Iterator[TlogRecord]:
+    """Read a ``.tlog`` record by record.
+
+    Raises
+    ------
+    TlogFormatError
+        At the first record that is not a timestamp followed by a whole MAVLink packet (the message names the
+        file and the byte offset).
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    offset = 0
+    size = len(data)
+    while offset < size:
+        if size - offset < TIMESTAMP.size + 1:
+            raise TlogFormatError(str(path), offset, "truncated record")
+        (timestamp_us,) = TIMESTAMP.unpack_from(data, offset)
+        start = offset + TIMESTAMP.size
+        try:
+            header = parse_header(data, start)
+        except TlogFormatError as exc:
+            raise TlogFormatError(str(path), start, exc.reason) from None
+        packet = data[start:start + header.length]
+        yield TlogRecord(timestamp_us=timestamp_us, packet=packet, header=_rebase(header, start))
+        offset = start + header.length
+
+
+def _rebase(header: PacketHeader, start: int) -> PacketHeader:
+    """The header with its payload offset relative to the packet's own first byte."""
+    return PacketHeader(
+        version=header.version,
+        length=header.length,
+        seq=header.seq,
+        sysid=header.sysid,
+        compid=header.compid,
+        msgid=header.msgid,
+        payload_offset=header.payload_offset - start,
+        payload_length=header.payload_length,
+    )
