@@ -1,0 +1,290 @@
+"""sitl.config: both vehicle files load in SI units; the truth override applies; bad files give named errors."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl.config import PlantConfigError, apply_truth_override, load_truth_override, load_vehicle
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "vehicles" / "paper.toml"
+SIX_FAN = ROOT / "configs" / "vehicles" / "six_fan.toml"
+MISMATCH = ROOT / "configs" / "plant" / "mismatch_example.toml"
+
+
+def _value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else
+                                                          ("inf" if value > 0 else "-inf"))
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_value(item) for item in value) + "]"
+    raise TypeError(value)
+
+
+def _dump(document: dict[str, object]) -> str:
+    """A tiny TOML writer for the test documents (tables of scalars, arrays of such tables)."""
+    lines: list[str] = []
+    top = {k: v for k, v in document.items() if not isinstance(v, dict) and not (isinstance(v, list) and v)}
+    lines.extend(f"{key} = {_value(value)}" for key, value in top.items())
+    for name, table in document.items():
+        if name in top:
+            continue
+        if isinstance(table, list):
+            for entry in table:
+                lines.append(f"[[{name}]]")
+                lines.extend(f"{key} = {_value(value)}" for key, value in entry.items())
+        elif isinstance(table, dict):
+            lines.append(f"[{name}]")
+            lines.extend(f"{key} = {_value(value)}" for key, value in table.items())
+    return "\n".join(lines) + "\n"
+
+
+def _paper_document() -> dict[str, object]:
+    with PAPER.open("rb") as handle:
+        return tomllib.load(handle)
+
+
+def _write(tmp_path: Path, document: dict[str, object], name: str = "vehicle.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(_dump(document))
+    return path
+
+
+# ------------------------------------------------------------------------------------------ good files
+
+
+def test_paper_vehicle_in_si_units() -> None:
+    vehicle = load_vehicle(PAPER)
+    assert vehicle.name == "paper"
+    assert vehicle.n_thrusters == 2 and vehicle.n_actuators == 4
+    assert vehicle.thruster_names == ("canard", "wing")
+    assert (vehicle.mass_kg, vehicle.gravity_m_per_s2, vehicle.inertia_yy_kg_m2) == (1.0, 9.81, 2.0)
+    np.testing.assert_array_equal(vehicle.position_x_m, [1.0, -1.0])
+    np.testing.assert_array_equal(vehicle.thrust_scale, [1.0, 1.0])
+    np.testing.assert_allclose(vehicle.u_min, [0.0, 0.0, math.radians(-30.0), 0.0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(vehicle.u_max, [5.7, 5.7, math.radians(100.0), math.radians(100.0)],
+                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(vehicle.rate_limit, [4.0, 4.0, math.radians(30.0), math.radians(30.0)],
+                               rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(vehicle.omega_n_rad_per_s, [25.0, 25.0, 20.0, 20.0])
+    np.testing.assert_array_equal(vehicle.zeta, [1.0, 1.0, 1.0, 1.0])
+    assert vehicle.truth_path is None
+
+
+def test_six_fan_vehicle_shapes() -> None:
+    vehicle = load_vehicle(SIX_FAN)
+    assert vehicle.n_thrusters == 6
+    np.testing.assert_array_equal(vehicle.position_x_m, [1.2, 1.2, -0.6, -0.6, -0.6, -0.6])
+    for array in (vehicle.u_min, vehicle.u_max, vehicle.rate_limit, vehicle.omega_n_rad_per_s, vehicle.zeta):
+        assert array.shape == (12,)
+    np.testing.assert_allclose(vehicle.u_max[:6], 3.5)
+    np.testing.assert_allclose(vehicle.u_min[6:8], math.radians(-30.0))
+    np.testing.assert_allclose(vehicle.u_min[8:], 0.0)
+
+
+def test_arrays_are_read_only() -> None:
+    vehicle = load_vehicle(PAPER)
+    with pytest.raises(ValueError):
+        vehicle.u_max[0] = 10.0
+    with pytest.raises(ValueError):
+        vehicle.position_x_m[0] = 10.0
+
+
+def test_mismatch_example_applies_on_top() -> None:
+    nominal = load_vehicle(PAPER)
+    truth = load_vehicle(PAPER, MISMATCH)
+    np.testing.assert_allclose(truth.position_x_m, 1.1 * nominal.position_x_m, rtol=1e-15)
+    np.testing.assert_array_equal(truth.thrust_scale, [1.0, 0.95])
+    assert truth.mass_kg == nominal.mass_kg and truth.inertia_yy_kg_m2 == nominal.inertia_yy_kg_m2
+    np.testing.assert_array_equal(truth.u_max, nominal.u_max)
+    assert truth.truth_path == str(MISMATCH)
+
+
+def test_override_mass_and_inertia(tmp_path: Path) -> None:
+    path = _write(tmp_path, {"truth": {"mass_kg": 1.2, "inertia_yy_kg_m2": 2}}, "truth.toml")
+    truth = load_vehicle(PAPER, path)
+    assert truth.mass_kg == 1.2 and truth.inertia_yy_kg_m2 == 2.0
+    np.testing.assert_array_equal(truth.position_x_m, [1.0, -1.0])
+
+
+def test_empty_override_changes_nothing(tmp_path: Path) -> None:
+    path = _write(tmp_path, {"truth": {}}, "truth.toml")
+    truth = load_vehicle(SIX_FAN, path)
+    nominal = load_vehicle(SIX_FAN)
+    np.testing.assert_array_equal(truth.position_x_m, nominal.position_x_m)
+    np.testing.assert_array_equal(truth.thrust_scale, np.ones(6))
+
+
+def test_ints_are_accepted_for_floats(tmp_path: Path) -> None:
+    document = _paper_document()
+    document["vehicle"]["mass_kg"] = 2
+    assert load_vehicle(_write(tmp_path, document)).mass_kg == 2.0
+
+
+# ----------------------------------------------------------------------------------------- bad vehicles
+
+
+def _set(key: str, value: object):
+    def edit(document: dict[str, object]) -> None:
+        table, _, name = key.rpartition(".")
+        target = document["vehicle"] if table == "vehicle" else document["thruster"][int(table[9:-1])]
+        target[name] = value
+    return edit
+
+
+def _drop(key: str):
+    def edit(document: dict[str, object]) -> None:
+        table, _, name = key.rpartition(".")
+        target = document["vehicle"] if table == "vehicle" else document["thruster"][int(table[9:-1])]
+        del target[name]
+    return edit
+
+
+def _duplicate_names(document: dict[str, object]) -> None:
+    document["thruster"][1]["name"] = document["thruster"][0]["name"]
+
+
+def _no_thrusters(document: dict[str, object]) -> None:
+    document["thruster"] = []
+
+
+def _no_vehicle(document: dict[str, object]) -> None:
+    del document["vehicle"]
+
+
+def _extra_table(document: dict[str, object]) -> None:
+    document["extra"] = {"a": 1}
+
+
+BAD_VEHICLES = [
+    ("unknown vehicle key", _set("vehicle.mass_lb", 2.2), "vehicle.mass_lb", "unknown key"),
+    ("unknown thruster key", _set("thruster[1].tilt_max_rad", 1.0), "thruster[1].tilt_max_rad", "unknown key"),
+    ("missing thruster key", _drop("thruster[0].thrust_zeta"), "thruster[0].thrust_zeta", "missing"),
+    ("missing vehicle key", _drop("vehicle.inertia_yy_kg_m2"), "vehicle.inertia_yy_kg_m2", "missing"),
+    ("string for a number", _set("vehicle.mass_kg", "1.0"), "vehicle.mass_kg", "must be a number"),
+    ("bool for a number", _set("thruster[1].thrust_zeta", True), "thruster[1].thrust_zeta", "must be a number"),
+    ("number for a name", _set("thruster[0].name", 3), "thruster[0].name", "must be a string"),
+    ("empty name", _set("vehicle.name", " "), "vehicle.name", "must not be empty"),
+    ("negative mass", _set("vehicle.mass_kg", -1.0), "vehicle.mass_kg", "must be > 0"),
+    ("zero inertia", _set("vehicle.inertia_yy_kg_m2", 0.0), "vehicle.inertia_yy_kg_m2", "must be > 0"),
+    ("infinite arm", _set("thruster[0].position_x_m", math.inf), "thruster[0].position_x_m", "must be finite"),
+    ("nan gravity", _set("vehicle.gravity_m_per_s2", math.nan), "vehicle.gravity_m_per_s2", "must be finite"),
+    ("tilt min above max", _set("thruster[1].tilt_min_deg", 120.0), "thruster[1].tilt_min_deg", "must be <"),
+    ("tilt beyond 180", _set("thruster[0].tilt_max_deg", 200.0), "thruster[0].tilt_max_deg", "within"),
+    ("thrust max below min", _set("thruster[0].thrust_max_n", 0.0), "thruster[0].thrust_max_n", "must be >"),
+    ("negative thrust min", _set("thruster[0].thrust_min_n", -1.0), "thruster[0].thrust_min_n", "must be >= 0"),
+    ("zero rate limit", _set("thruster[1].tilt_rate_limit_deg_per_s", 0.0),
+     "thruster[1].tilt_rate_limit_deg_per_s", "must be > 0"),
+    ("negative omega", _set("thruster[0].thrust_omega_n_rad_per_s", -25.0),
+     "thruster[0].thrust_omega_n_rad_per_s", "must be > 0"),
+    ("zero zeta", _set("thruster[0].tilt_zeta", 0.0), "thruster[0].tilt_zeta", "must be > 0"),
+    ("duplicate names", _duplicate_names, "thruster[1].name", "duplicate"),
+    ("no thrusters", _no_thrusters, "thruster", "at least one"),
+    ("no vehicle table", _no_vehicle, "vehicle", "missing"),
+    ("unknown table", _extra_table, "extra", "unknown key"),
+]
+
+
+@pytest.mark.parametrize(("edit", "key", "reason"), [case[1:] for case in BAD_VEHICLES],
+                         ids=[case[0] for case in BAD_VEHICLES])
+def test_bad_vehicle_is_named(tmp_path: Path, edit, key: str, reason: str) -> None:
+    document = _paper_document()
+    edit(document)
+    path = _write(tmp_path, document)
+    with pytest.raises(PlantConfigError) as caught:
+        load_vehicle(path)
+    error = caught.value
+    assert error.path == str(path)
+    assert error.key == key
+    assert reason in error.reason
+    assert str(error).startswith(f"{path}: {key}: ")
+
+
+def test_error_message_format(tmp_path: Path) -> None:
+    document = _paper_document()
+    document["thruster"][1]["tilt_min_deg"] = 120.0
+    path = _write(tmp_path, document)
+    with pytest.raises(PlantConfigError, match=r"thruster\[1\]\.tilt_min_deg: must be < tilt_max_deg = 100.0 "
+                                               r"\(got 120.0\)"):
+        load_vehicle(path)
+
+
+def test_invalid_toml_and_missing_file(tmp_path: Path) -> None:
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[vehicle\nname = 'x'\n")
+    with pytest.raises(PlantConfigError) as caught:
+        load_vehicle(broken)
+    assert caught.value.key == "<toml>"
+    with pytest.raises(PlantConfigError) as caught:
+        load_vehicle(tmp_path / "absent.toml")
+    assert caught.value.key == "<file>" and "cannot read" in caught.value.reason
+
+
+def test_thruster_must_be_array_of_tables(tmp_path: Path) -> None:
+    path = tmp_path / "v.toml"
+    path.write_text('thruster = 3\n[vehicle]\nname = "x"\nmass_kg = 1\ngravity_m_per_s2 = 9.81\n'
+                    'inertia_yy_kg_m2 = 2\n')
+    with pytest.raises(PlantConfigError) as caught:
+        load_vehicle(path)
+    assert caught.value.key == "thruster"
+
+
+# ----------------------------------------------------------------------------------- bad truth overrides
+
+
+BAD_TRUTHS = [
+    ("too many arms", {"truth": {"position_x_m": [1.0, -1.0, 0.5]}}, "truth.position_x_m", "3 values"),
+    ("too few scales", {"truth": {"thrust_scale": [1.0]}}, "truth.thrust_scale", "1 values"),
+    ("unknown key", {"truth": {"noise_std": 0.1}}, "truth.noise_std", "unknown key"),
+    ("scale zero", {"truth": {"thrust_scale": [0.0, 1.0]}}, "truth.thrust_scale[0]", "must be in (0, 2]"),
+    ("scale too big", {"truth": {"thrust_scale": [1.0, 2.5]}}, "truth.thrust_scale[1]", "must be in (0, 2]"),
+    ("string in list", {"truth": {"position_x_m": [1.0, "a"]}}, "truth.position_x_m[1]", "must be a number"),
+    ("scalar for list", {"truth": {"position_x_m": 1.0}}, "truth.position_x_m", "must be an array"),
+    ("empty list", {"truth": {"thrust_scale": []}}, "truth.thrust_scale", "must not be empty"),
+    ("negative mass", {"truth": {"mass_kg": -1.0}}, "truth.mass_kg", "must be > 0"),
+    ("bool inertia", {"truth": {"inertia_yy_kg_m2": False}}, "truth.inertia_yy_kg_m2", "must be a number"),
+    ("other vehicle", {"truth": {"vehicle": "six_fan"}}, "truth.vehicle", "defines 'paper'"),
+    ("no truth table", {"other": {"mass_kg": 1.0}}, "other", "unknown key"),
+    ("truth not a table", {"truth": 3}, "truth", "must be a table"),
+]
+
+
+@pytest.mark.parametrize(("document", "key", "reason"), [case[1:] for case in BAD_TRUTHS],
+                         ids=[case[0] for case in BAD_TRUTHS])
+def test_bad_truth_override_is_named(tmp_path: Path, document: dict[str, object], key: str, reason: str) -> None:
+    path = _write(tmp_path, document, "truth.toml")
+    with pytest.raises(PlantConfigError) as caught:
+        load_vehicle(PAPER, path)
+    assert caught.value.path == str(path)
+    assert caught.value.key == key
+    assert reason in caught.value.reason
+
+
+def test_missing_truth_table(tmp_path: Path) -> None:
+    path = tmp_path / "truth.toml"
+    path.write_text("# nothing\n")
+    with pytest.raises(PlantConfigError) as caught:
+        load_truth_override(path)
+    assert (caught.value.key, caught.value.reason) == ("truth", "missing")
+
+
+def test_override_shape_checked_against_the_vehicle() -> None:
+    """The paper override has 2 values: valid for the paper vehicle, named error for six_fan."""
+    override = load_truth_override(MISMATCH)
+    apply_truth_override(load_vehicle(PAPER), override)
+    six_fan = load_vehicle(SIX_FAN)
+    with pytest.raises(PlantConfigError) as caught:
+        apply_truth_override(six_fan, override)
+    assert caught.value.path == str(MISMATCH)
+    assert caught.value.key == "truth.vehicle"  # it names the paper vehicle
