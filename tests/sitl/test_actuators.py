@@ -70,7 +70,7 @@ def test_step_response_is_the_critically_damped_closed_form() -> None:
     error_x = np.max(np.abs(positions - (start + amplitude * unit_x)))
     error_v = np.max(np.abs(velocities - amplitude * unit_v))
     assert error_x <= 1e-6 and error_v <= 1e-6
-    assert error_x <= 1e-13  # measured: a few 1e-16
+    assert error_x <= 1e-13  # measured: 1.4e-14 (rate: 1.3e-13)
     # the rate stayed inside the limits, so no limit could have acted
     assert np.all(np.abs(velocities) < 0.5 * RATE)
 
@@ -109,7 +109,7 @@ def test_ramp_response_matches_the_held_staircase() -> None:
         expected[k] = start + slope * DT_S * unit_x[k - 1:0:-1].sum(axis=0) if k > 1 else start
     error = np.max(np.abs(positions - expected))
     assert error <= 1e-6
-    assert error <= 1e-12  # measured: ~1e-15
+    assert error <= 1e-12  # measured: 5e-15
     # against the continuous ramp the held staircase lags by half a step (sanity of the comparison itself)
     t = steps * DT_S
     continuous = start + slope * (t - 2.0 / OMEGA + (2.0 / OMEGA + t) * np.exp(-OMEGA * t))
