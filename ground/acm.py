@@ -730,11 +730,21 @@ class TimedSetpoint:
         return effect_time_ms(self.t_s) > 0
 
 
-def setpoint_messages(acm: Acm) -> list[TimedSetpoint]:
-    """The timeline's setpoints as wire messages (time_boot_ms = effect time), in time order."""
+def setpoint_messages(acm: Acm, *, time_offset_s: float = 0.0) -> list[TimedSetpoint]:
+    """The timeline's setpoints as wire messages (time_boot_ms = effect time), in time order.
+
+    ``time_offset_s`` shifts every effect time (for an FCS whose clock already runs); ``TimedSetpoint.t_s`` is
+    the shifted time.
+    """
+    if not (math.isfinite(time_offset_s) and time_offset_s >= 0.0):
+        raise ValueError(f"time_offset_s must be finite and >= 0 (got {time_offset_s})")
     out: list[TimedSetpoint] = []
-    for i, event in enumerate(acm.events):
-        ms = effect_time_ms(event.t_s)
+    for i, raw_event in enumerate(acm.events):
+        if not isinstance(raw_event, (PositionEvent, VelocityEvent, PitchEvent)):
+            continue
+        t_s = raw_event.t_s + time_offset_s
+        event = raw_event
+        ms = effect_time_ms(t_s)
         if isinstance(event, PositionEvent):
             msg = position_target_message(
                 time_boot_ms=ms, x_m=event.x_m, h_m=event.h_m,
@@ -745,12 +755,12 @@ def setpoint_messages(acm: Acm) -> list[TimedSetpoint]:
                 parts.append(f"x {event.x_m:g} m" + (f" at {event.x_rate_m_per_s:g} m/s" if event.x_rate_m_per_s else ""))
             if event.h_m is not None:
                 parts.append(f"h {event.h_m:g} m" + (f" at {event.h_rate_m_per_s:g} m/s" if event.h_rate_m_per_s else ""))
-            out.append(TimedSetpoint(i, event.t_s, msg, "position " + ", ".join(parts)))
+            out.append(TimedSetpoint(i, t_s, msg, "position " + ", ".join(parts)))
         elif isinstance(event, VelocityEvent):
             msg = velocity_target_message(time_boot_ms=ms, vx_m_per_s=event.vx_m_per_s, vz_m_per_s=event.vz_m_per_s)
-            out.append(TimedSetpoint(i, event.t_s, msg, f"velocity vx {event.vx_m_per_s:g}, vz {event.vz_m_per_s:g} m/s"))
+            out.append(TimedSetpoint(i, t_s, msg, f"velocity vx {event.vx_m_per_s:g}, vz {event.vz_m_per_s:g} m/s"))
         elif isinstance(event, PitchEvent):
             msg = pitch_target_message(time_boot_ms=ms, theta_rad=event.theta_rad, rate_rad_per_s=event.rate_rad_per_s)
             rate = f" at {event.rate_rad_per_s:g} rad/s" if event.rate_rad_per_s is not None else ""
-            out.append(TimedSetpoint(i, event.t_s, msg, f"pitch {math.degrees(event.theta_rad):g} deg{rate}"))
+            out.append(TimedSetpoint(i, t_s, msg, f"pitch {math.degrees(event.theta_rad):g} deg{rate}"))
     return out

@@ -1,0 +1,186 @@
+"""Supervision of the processes a run launches (the plant and the FCS): start, watch, always stop.
+
+Each process runs in its own session (so a terminal Ctrl-C reaches only the supervisor, which then stops them
+in order), with stdout and stderr written to ``<log_dir>/<name>.log``; a crash is reported with its exit code and
+the last lines of that log. :meth:`Supervisor.stop_all` (also on leaving the ``with`` block, whatever the
+reason) sends SIGINT, then SIGTERM, then SIGKILL, waiting a bounded time after each.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Sequence
+
+LOG = logging.getLogger(__name__)
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
+TAIL_LINES = 12
+
+
+class ProcessCrashed(RuntimeError):
+    """A supervised process exited on its own (with a non-zero code, or when it should have kept running)."""
+
+    def __init__(self, name: str, returncode: int, tail: str) -> None:
+        detail = f"; last output lines:\n{tail}" if tail else " (no output)"
+        super().__init__(f"{name} exited with code {returncode}{detail}")
+        self.name = name
+        self.returncode = returncode
+        self.tail = tail
+
+
+@dataclass(frozen=True)
+class ProcessExit:
+    """How a supervised process ended."""
+
+    name: str
+    returncode: int
+    stopped_by_us: bool
+
+
+class _Child:
+    def __init__(self, name: str, popen: subprocess.Popen, log_path: Path) -> None:
+        self.name = name
+        self.popen = popen
+        self.log_path = log_path
+        self.stopped_by_us = False
+
+
+class Supervisor:
+    """Starts named processes and guarantees they are stopped.
+
+    Parameters
+    ----------
+    log_dir
+        Directory for ``<name>.log`` (created if needed).
+    stop_timeout_s
+        How long to wait after each stop signal before escalating.
+    """
+
+    def __init__(self, log_dir: str | Path, *, stop_timeout_s: float = 5.0) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._stop_timeout_s = stop_timeout_s
+        self._children: dict[str, _Child] = {}
+        self._order: list[str] = []
+
+    def start(self, name: str, argv: Sequence[str], *, cwd: str | Path | None = None,
+              env: dict[str, str] | None = None) -> None:
+        """Start ``argv`` as process ``name`` (output to ``<log_dir>/<name>.log``).
+
+        Raises
+        ------
+        ValueError
+            A name already in use.
+        OSError
+            The program cannot be started.
+        """
+        if name in self._children:
+            raise ValueError(f"a process named {name!r} is already supervised")
+        log_path = self.log_dir / f"{name}.log"
+        with open(log_path, "wb") as log_file:
+            popen = subprocess.Popen(
+                list(argv),
+                cwd=cwd,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=log_file,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        LOG.debug("started %s (pid %d): %s", name, popen.pid, " ".join(argv))
+        self._children[name] = _Child(name, popen, log_path)
+        self._order.append(name)
+
+    def pid(self, name: str) -> int:
+        """Process id of ``name``."""
+        return self._child(name).popen.pid
+
+    def poll(self, name: str) -> int | None:
+        """Exit code of ``name``, None while it runs."""
+        return self._child(name).popen.poll()
+
+    def tail(self, name: str, lines: int = TAIL_LINES) -> str:
+        """The last ``lines`` lines of ``name``'s output."""
+        path = self._child(name).log_path
+        try:
+            with open(path, "rb") as handle:
+                last = deque(handle, maxlen=lines)
+        except FileNotFoundError:
+            return ""
+        return b"".join(last).decode("utf-8", errors="replace").rstrip()
+
+    def check_running(self, *names: str) -> None:
+        """Raise :class:`ProcessCrashed` for the first of ``names`` (default: all) that is no longer running."""
+        for name in names or tuple(self._order):
+            child = self._child(name)
+            code = child.popen.poll()
+            if code is not None and not child.stopped_by_us:
+                raise ProcessCrashed(name, code, self.tail(name))
+
+    def wait(self, name: str, timeout_s: float) -> int | None:
+        """Wait up to ``timeout_s`` for ``name`` to exit; its exit code, or None if it still runs."""
+        try:
+            return self._child(name).popen.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, name: str) -> ProcessExit:
+        """Stop ``name``: SIGINT, then SIGTERM, then SIGKILL, each followed by a bounded wait."""
+        child = self._child(name)
+        popen = child.popen
+        if popen.poll() is None:
+            child.stopped_by_us = True
+            for sig in STOP_SIGNALS:
+                try:
+                    popen.send_signal(sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    popen.wait(timeout=self._stop_timeout_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    LOG.warning("%s (pid %d) still running after %s", name, popen.pid, sig.name)
+            if popen.poll() is None:  # SIGKILL cannot be ignored; this is a last resort wait
+                popen.wait()
+        return ProcessExit(name=name, returncode=int(popen.returncode), stopped_by_us=child.stopped_by_us)
+
+    def stop_all(self) -> list[ProcessExit]:
+        """Stop every process, the most recently started first."""
+        exits = []
+        for name in reversed(self._order):
+            try:
+                exits.append(self.stop(name))
+            except Exception:  # noqa: BLE001 - keep stopping the others whatever happens
+                LOG.exception("could not stop %s", name)
+        return exits
+
+    def __enter__(self) -> "Supervisor":
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop_all()
+
+    def _child(self, name: str) -> _Child:
+        if name not in self._children:
+            raise KeyError(f"no supervised process named {name!r}")
+        return self._children[name]
+
+
+def child_env() -> dict[str, str]:
+    """The environment for launched Python processes: ours, with MAVLink 2 and unbuffered output."""
+    env = dict(os.environ)
+    env["MAVLINK20"] = "1"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env

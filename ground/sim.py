@@ -1,0 +1,500 @@
+"""``vtol-sim`` (also ``python -m ground.sim``): fly an ACM in SITL, record it, analyse it, draw it.
+
+::
+
+    vtol-sim run ACM --allocator METHOD [--vehicle FILE] [--speed max|F] --out DIR
+    vtol-sim compare ACM [--methods pinv,ca1,ca2,ca3] [--vehicle FILE] [--speed max|F] --out DIR
+
+``run`` launches the plant (``python -m sitl``, lockstep, ``--log DIR/truth.npz``, ``--duration`` of the ACM) and
+the FCS (``python -m fcs --method METHOD``) on a free instance number, uploads the ACM timeline through the
+ground link before arming (timed setpoints confirmed by SP_QUEUED, failures acknowledged), arms (simulation time
+starts), shows the progress on stderr, records ``DIR/flight.tlog``, stops both processes, and writes the figures
+(:mod:`ground.figures`), ``DIR/summary.json`` and a Table 5 style table (:mod:`ground.analysis`).
+``compare`` flies each method into ``DIR/<method>/`` and adds ``DIR/compare_*.png`` and ``DIR/summary.json`` with
+all of them.
+
+The processes are always stopped (also on Ctrl-C, SIGTERM, or when one crashes: the exit code is then non-zero
+and the message names the process, its exit code and its last output lines; the full output is in
+``DIR/sitl.log`` and ``DIR/fcs.log``). Exit codes: 0 done, 1 failed run, 2 bad arguments or ACM file, 3 run done
+but ``--check`` found a violation or a missed final target, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+import random  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+from types import FrameType  # noqa: E402
+from typing import Sequence, TextIO  # noqa: E402
+
+from ground.acm import Acm, AcmError, VehicleLimits, load_acm, load_vehicle_limits, resolve_acm  # noqa: E402
+from ground.analysis import (  # noqa: E402
+    AnalysisError,
+    RunSummary,
+    format_table,
+    load_truth,
+    read_flight_log,
+    summarise,
+    write_summary_json,
+)
+from ground.figures import RunData, write_figures  # noqa: E402
+from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline  # noqa: E402
+from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port  # noqa: E402
+from ground.procs import ProcessCrashed, Supervisor, child_env  # noqa: E402
+
+LOG = logging.getLogger(__name__)
+PROG = "vtol-sim"
+REPO_ROOT = Path(__file__).resolve().parent.parent
+ACM_DIR = REPO_ROOT / "configs" / "acm"
+FCS_CONFIG = REPO_ROOT / "configs" / "fcs.toml"
+METHODS = tuple(METHOD_CODES)
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_CHECK = 3
+EXIT_INTERRUPTED = 130
+STEP_S = 0.01
+MAX_INSTANCE = 500
+
+
+class Interrupted(Exception):
+    """SIGINT / SIGTERM received: stop everything."""
+
+
+class SimError(RuntimeError):
+    """A run could not be completed (the message says why)."""
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """How to fly: pacing, instance, timeouts."""
+
+    speed: str = "max"                 # "max" or a real-time factor as text ("1", "3", ...)
+    instance: int | None = None        # None: the first free one from a random start
+    fcs_config: Path = FCS_CONFIG
+    startup_timeout_s: float = 60.0    # process start-up (imports) until the FCS heartbeat
+    stall_timeout_s: float = 30.0      # wall seconds without simulation progress
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class FlightRecord:
+    """What a flight left behind."""
+
+    out_dir: Path
+    tlog: Path
+    truth: Path
+    instance: int
+    link: LinkStats
+    wall_s: float
+    sim_s: float
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """One run: its record and its summary."""
+
+    method: str
+    record: FlightRecord
+    summary: RunSummary
+    data: RunData
+
+
+# ---------------------------------------------------------------------------------------------- processes
+def parse_speed(text: str) -> str:
+    """``max`` or a finite factor > 0, returned as the plant's ``--speed`` text."""
+    if text.strip().lower() == "max":
+        return "max"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed must be 'max' or a number > 0 (got {text!r})") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"--speed must be 'max' or a number > 0 (got {text!r})")
+    return repr(value)
+
+
+def find_free_instance(rng: random.Random | None = None) -> int:
+    """An instance number N in 1..MAX_INSTANCE whose ground and simulation ports are both free now.
+
+    Raises
+    ------
+    SimError
+        When none is free.
+    """
+    rng = rng or random.Random()
+    start = rng.randrange(1, MAX_INSTANCE + 1)
+    for offset in range(MAX_INSTANCE):
+        n = 1 + (start - 1 + offset) % MAX_INSTANCE
+        if _udp_free(ground_port(n)) and _udp_free(sim_port(n)):
+            return n
+    raise SimError(f"no free instance in 1..{MAX_INSTANCE} (ports 14550 + 10 N and 14560 + 10 N all in use)")
+
+
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path) -> list[str]:
+    """Command line of the plant (``python -m sitl``) for one run."""
+    argv = [sys.executable, "-m", "sitl", "--vehicle", str(vehicle_file), "--instance", str(instance),
+            "--mode", "lockstep", "--speed", speed, "--duration", repr(acm.duration_s), "--log", str(truth)]
+    if acm.initial is not None:
+        s = acm.initial
+        argv += ["--initial", ",".join(repr(v) for v in (s.u_m_per_s, s.w_m_per_s, s.q_rad_per_s,
+                                                          math.degrees(s.theta_rad), s.x_m, s.h_m))]
+    return argv
+
+
+def fcs_argv(vehicle_file: Path, instance: int, method: str, fcs_config: Path) -> list[str]:
+    """Command line of the FCS (``python -m fcs``) for one run."""
+    return [sys.executable, "-m", "fcs", "--config", str(fcs_config), "--vehicle", str(vehicle_file),
+            "--instance", str(instance), "--mode", "lockstep", "--method", method]
+
+
+class Progress:
+    """A one-line progress bar on stderr: simulated time and real-time factor."""
+
+    def __init__(self, label: str, duration_s: float, stream: TextIO, enabled: bool) -> None:
+        self._label = label
+        self._duration_s = duration_s
+        self._stream = stream
+        self._enabled = enabled
+        self._tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._start = time.monotonic()
+        self._last_print = -math.inf
+        self._last_decile = -1
+
+    def restart(self) -> None:
+        """Start the wall clock (at arm)."""
+        self._start = time.monotonic()
+
+    def update(self, sim_s: float) -> None:
+        """Show ``sim_s`` of ``duration_s`` (at most 5 times a second on a terminal, every 10 % otherwise)."""
+        if not self._enabled:
+            return
+        now = time.monotonic()
+        fraction = min(max(sim_s / self._duration_s, 0.0), 1.0)
+        if self._tty:
+            if now - self._last_print < 0.2:
+                return
+            self._last_print = now
+            self._stream.write("\r" + self._line(sim_s, fraction, now))
+        else:
+            decile = int(fraction * 10)
+            if decile <= self._last_decile:
+                return
+            self._last_decile = decile
+            self._stream.write(self._line(sim_s, fraction, now) + "\n")
+        self._stream.flush()
+
+    def finish(self, sim_s: float) -> None:
+        """Final line."""
+        if not self._enabled:
+            return
+        now = time.monotonic()
+        self._stream.write(("\r" if self._tty else "") + self._line(sim_s, 1.0, now) + "\n")
+        self._stream.flush()
+
+    def _line(self, sim_s: float, fraction: float, now: float) -> str:
+        wall = max(now - self._start, 1e-9)
+        width = 30
+        filled = int(round(fraction * width))
+        bar = "#" * filled + "." * (width - filled)
+        return f"{self._label} [{bar}] {sim_s:7.2f}/{self._duration_s:.2f} s sim  {sim_s / wall:6.1f}x real time"
+
+
+# ---------------------------------------------------------------------------------------------- flying
+def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = None,
+        settings: SimSettings = SimSettings(), stderr: TextIO = sys.stderr) -> FlightRecord:
+    """Launch plant and FCS, fly ``acm`` with allocator ``method``, record, and stop both processes.
+
+    Raises
+    ------
+    ProcessCrashed
+        The plant or the FCS exited on its own (name, exit code, last output lines).
+    LinkError
+        The FCS did not answer or refused part of the timeline.
+    SimError
+        The simulation stalled.
+    """
+    if method not in METHOD_CODES:
+        raise ValueError(f"unknown allocator {method!r} (known: {', '.join(METHODS)})")
+    vehicle_file = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tlog = out_dir / "flight.tlog"
+    truth = out_dir / "truth.npz"
+    truth.unlink(missing_ok=True)
+    instance = settings.instance if settings.instance is not None else find_free_instance()
+    progress = Progress(f"{acm.name}/{method}", acm.duration_s, stderr, settings.progress)
+    env = child_env()
+    start_wall = time.monotonic()
+    with Supervisor(out_dir) as procs:
+        with GroundLink(instance=instance, tlog_path=tlog) as link:
+            procs.start("sitl", plant_argv(acm, vehicle_file, instance, settings.speed, truth), cwd=REPO_ROOT, env=env)
+            procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config), cwd=REPO_ROOT, env=env)
+            _wait_heartbeat(link, procs, settings.startup_timeout_s)
+            check_method(link, method)
+            upload_timeline(link, acm, say=LOG.info)
+            arm(link)
+            progress.restart()
+            _watch(link, procs, acm, progress, settings.stall_timeout_s)
+            # The plant ended after --duration: collect the telemetry of the last steps, then stop the FCS.
+            last_step_s = acm.duration_s - STEP_S
+            link.wait_until(lambda: link.fcs_time_s >= last_step_s - 1e-6, 3.0)
+            procs.check_running("fcs")
+            progress.finish(link.fcs_time_s)
+            exit_fcs = procs.stop("fcs")
+            if exit_fcs.returncode not in (0, -signal.SIGINT, -signal.SIGTERM):
+                LOG.warning("fcs exited with code %d when stopped; see %s", exit_fcs.returncode,
+                            out_dir / "fcs.log")
+            sim_s = link.fcs_time_s
+        stats = link.stats
+    if not truth.is_file():
+        raise SimError(f"the plant wrote no truth log {truth}; see {out_dir / 'sitl.log'}")
+    return FlightRecord(out_dir=out_dir, tlog=tlog, truth=truth, instance=instance, link=stats,
+                        wall_s=time.monotonic() - start_wall, sim_s=sim_s)
+
+
+def _wait_heartbeat(link: GroundLink, procs: Supervisor, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        procs.check_running()
+        try:
+            link.wait_fcs(0.25)
+            return
+        except LinkError:
+            if time.monotonic() >= deadline:
+                raise LinkError(f"no FCS heartbeat on {link.address} within {timeout_s:g} s "
+                                f"(fcs output:\n{procs.tail('fcs')})") from None
+
+
+def _watch(link: GroundLink, procs: Supervisor, acm: Acm, progress: Progress, stall_timeout_s: float) -> None:
+    """Until the plant exits: crash checks, stall detection, progress."""
+    last_time = -1.0
+    last_change = time.monotonic()
+    while True:
+        code = procs.poll("sitl")
+        if code is not None:
+            if code != 0:
+                raise ProcessCrashed("sitl", code, procs.tail("sitl"))
+            return
+        procs.check_running("fcs")
+        link.raise_if_failed()
+        now_sim = link.fcs_time_s
+        now = time.monotonic()
+        if now_sim != last_time:
+            last_time = now_sim
+            last_change = now
+        elif now - last_change > stall_timeout_s:
+            raise SimError(f"simulation stalled at t = {now_sim:.2f} s: no progress for {stall_timeout_s:g} s "
+                           f"(sitl output:\n{procs.tail('sitl')}\nfcs output:\n{procs.tail('fcs')})")
+        progress.update(now_sim)
+        procs.wait("sitl", 0.1)
+
+
+# ---------------------------------------------------------------------------------------------- analysis
+def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord) -> tuple[RunSummary, RunData]:
+    """Summary and figure data of one recorded flight (summary.json written into its directory)."""
+    flight = read_flight_log(record.tlog, 2 * vehicle.n_thrusters)
+    truth = load_truth(record.truth)
+    summary = summarise(acm=acm, method=method, vehicle=vehicle, flight=flight, truth=truth)
+    payload = summary.to_json()
+    payload["run"] = {"instance": record.instance, "wall_s": record.wall_s, "sim_s": record.sim_s,
+                      "real_time_factor": record.sim_s / record.wall_s if record.wall_s > 0 else None,
+                      "link": {"datagrams_received": record.link.datagrams_received,
+                               "packets_received": record.link.packets_received,
+                               "packets_sent": record.link.packets_sent,
+                               "lost_packets": record.link.lost_packets,
+                               "bad_datagrams": record.link.bad_datagrams,
+                               "tlog_records": record.link.tlog_records}}
+    write_summary_json(record.out_dir / "summary.json", payload)
+    return summary, RunData(label=method, flight=flight, truth=truth)
+
+
+def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = None,
+            settings: SimSettings = SimSettings(), figures: bool = True,
+            stderr: TextIO = sys.stderr) -> RunOutcome:
+    """Fly, analyse and (optionally) draw one run into ``out_dir``."""
+    vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
+    vehicle = load_vehicle_limits(vehicle_path)
+    record = fly(acm, method, out_dir, vehicle_file=vehicle_path, settings=settings, stderr=stderr)
+    summary, data = analyse(acm, method, vehicle, record)
+    if figures:
+        write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}")
+    return RunOutcome(method=method, record=record, summary=summary, data=data)
+
+
+def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Path | None = None,
+            settings: SimSettings = SimSettings(), figures: bool = True,
+            stderr: TextIO = sys.stderr) -> tuple[list[RunOutcome], dict[str, str]]:
+    """Fly each method into ``out_dir/<method>``; shared-axes figures and one summary.json for all.
+
+    A run that fails is reported (method -> reason) and the others still fly; Ctrl-C stops everything.
+    """
+    vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
+    vehicle = load_vehicle_limits(vehicle_path)
+    outcomes: list[RunOutcome] = []
+    failures: dict[str, str] = {}
+    for method in methods:
+        try:
+            outcomes.append(run_one(acm, method, out_dir / method, vehicle_file=vehicle_path, settings=settings,
+                                    figures=figures, stderr=stderr))
+        except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
+            failures[method] = str(exc)
+            print(f"{PROG}: {acm.name}/{method} failed: {exc}", file=stderr)
+    if figures and outcomes:
+        write_figures([o.data for o in outcomes], vehicle, out_dir, title=f"{acm.name} compare", prefix="compare_")
+    payload = {
+        "acm": acm.name,
+        "vehicle": vehicle.name,
+        "methods": list(methods),
+        "runs": {o.method: o.summary.to_json() for o in outcomes},
+        "failed": failures,
+    }
+    write_summary_json(out_dir / "summary.json", payload)
+    return outcomes, failures
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+class UsageError(ValueError):
+    """Bad command-line arguments (exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _methods(text: str) -> tuple[str, ...]:
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    unknown = [m for m in methods if m not in METHOD_CODES]
+    if not methods or unknown:
+        raise argparse.ArgumentTypeError(f"--methods must be a comma list of {', '.join(METHODS)} (got {text!r})")
+    if len(set(methods)) != len(methods):
+        raise argparse.ArgumentTypeError(f"--methods lists a method twice (got {text!r})")
+    return methods
+
+
+def _instance(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})") from None
+    if not 0 <= value <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``vtol-sim`` argument parser."""
+    parser = _Parser(prog=PROG, description="Fly an ACM in SITL (plant + FCS in lockstep), record and analyse it.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name in ("run", "compare"):
+        p = sub.add_parser(name, help="fly one allocator" if name == "run" else "fly several on shared axes")
+        p.add_argument("acm", help=f"ACM name (in {ACM_DIR}) or file")
+        if name == "run":
+            p.add_argument("--allocator", choices=METHODS, required=True)
+        else:
+            p.add_argument("--methods", type=_methods, default=METHODS, help="comma list (default: all four)")
+        p.add_argument("--vehicle", type=Path, default=None, help="vehicle file (default: the ACM's)")
+        p.add_argument("--speed", type=parse_speed, default="max", help="lockstep pacing: max or a factor")
+        p.add_argument("--out", type=Path, required=True, help="output directory")
+        p.add_argument("--instance", type=_instance, default=None, help="instance N (default: a free one)")
+        p.add_argument("--fcs-config", type=Path, default=FCS_CONFIG)
+        p.add_argument("--no-figures", action="store_true")
+        p.add_argument("--no-progress", action="store_true")
+        p.add_argument("--check", action="store_true",
+                       help="exit 3 when a constraint is violated or a final target is missed")
+        p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+    return parser
+
+
+def _install_signal_handlers() -> dict[int, object]:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def _restore_signal_handlers(previous: dict[int, object]) -> None:
+    for sig, old in previous.items():
+        signal.signal(sig, old)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``vtol-sim``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    try:
+        acm = load_acm(resolve_acm(args.acm, ACM_DIR))
+        if args.vehicle is not None:
+            load_vehicle_limits(args.vehicle)
+        if not args.fcs_config.is_file():
+            raise UsageError(f"--fcs-config: no such file {args.fcs_config}")
+    except (AcmError, UsageError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    settings = SimSettings(speed=args.speed, instance=args.instance, fcs_config=args.fcs_config.resolve(),
+                           progress=not args.no_progress)
+    previous = _install_signal_handlers()
+    try:
+        if args.command == "run":
+            outcome = run_one(acm, args.allocator, args.out, vehicle_file=args.vehicle, settings=settings,
+                              figures=not args.no_figures)
+            summaries = [outcome.summary]
+            failures: dict[str, str] = {}
+        else:
+            outcomes, failures = compare(acm, args.methods, args.out, vehicle_file=args.vehicle, settings=settings,
+                                         figures=not args.no_figures)
+            summaries = [o.summary for o in outcomes]
+    except Interrupted as exc:
+        print(f"{PROG}: interrupted ({exc}); plant and FCS stopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        _restore_signal_handlers(previous)
+    if summaries:
+        print(format_table(summaries))
+        print(f"summary: {args.out / 'summary.json'}")
+    for method, reason in failures.items():
+        print(f"{PROG}: error: {acm.name}/{method}: {reason}", file=sys.stderr)
+    if failures:
+        return EXIT_FAILED
+    if args.check and any(s.violations_total > 0 or not s.final_ok for s in summaries):
+        return EXIT_CHECK
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
