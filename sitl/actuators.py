@@ -21,10 +21,10 @@ After each physics step, in this order:
 While no limit acts (1-3 change nothing) the step is the exact ZOH discretisation. All 2n actuators are
 stepped together with the precomputed discrete matrices (one vectorised update per physics step).
 
-:meth:`ActuatorBank.advance` runs a whole control period (K physics steps, command held). It first tries the
-closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u for all k at once (powers precomputed per K); if no
-limit would act on any of the K steps this is the same trajectory as K single steps (to rounding), otherwise
-it falls back to K single steps with the saturation logic above.
+:meth:`ActuatorBank.advance` runs a whole control period (K physics steps, command held). It computes the
+closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u for all k and all actuators at once (powers precomputed
+per K); for an actuator on which no limit acts during the K steps this is its trajectory (the same as K single
+steps, to rounding); the actuators a limit acts on are redone step by step with the saturation logic above.
 """
 
 from __future__ import annotations
@@ -193,12 +193,13 @@ class ActuatorBank:
         x_new = self._a11 * x + self._a12 * v + self._b1 * u_cmd
         v_new = self._a21 * x + self._a22 * v + self._b2 * u_cmd
         rate = self._rate_limit if rate_scale is None else self._rate_limit * rate_scale
-        np.clip(v_new, -rate, rate, out=v_new)
+        # np.minimum/np.maximum rather than np.clip: same result, a fraction of the call overhead
+        v_new = np.minimum(np.maximum(v_new, -rate), rate)
         max_move = rate * self._dt_s
-        x_new = x + np.clip(x_new - x, -max_move, max_move)
+        x_new = x + np.minimum(np.maximum(x_new - x, -max_move), max_move)
         clamped = (x_new < self._u_min) | (x_new > self._u_max)
         if clamped.any():
-            np.clip(x_new, self._u_min, self._u_max, out=x_new)
+            x_new = np.minimum(np.maximum(x_new, self._u_min), self._u_max)
             v_new[clamped] = 0.0
         if hold is not None and hold.any():
             x_new[hold] = x[hold]
@@ -207,24 +208,63 @@ class ActuatorBank:
         self._velocity = v_new
 
     def _powers(self, count: int) -> tuple[np.ndarray, ...]:
-        """(count, m) coefficient arrays of x_k, v_k (k = 1..count) in x_0, v_0 and u, cached per count."""
+        """(count + 1, m) coefficients of x_k, v_k (k = 0..count) in x_0, v_0 and u, cached per count.
+
+        x_k = A_d^k [x_0, v_0] + (sum_{j<k} A_d^j) B_d u: row 0 is the identity, so x_0 comes back exactly.
+        """
         if count not in self._power_cache:
             m = self._size
-            phi = np.empty((count, m, 2, 2))
-            gamma = np.empty((count, m, 2))
-            phi_k = np.broadcast_to(np.eye(2), (m, 2, 2)).copy()
-            gamma_k = np.zeros((m, 2))
+            phi = np.empty((count + 1, m, 2, 2))
+            gamma = np.empty((count + 1, m, 2))
+            phi[0] = np.eye(2)
+            gamma[0] = 0.0
             for k in range(count):
-                gamma_k = np.einsum("mij,mj->mi", self._a_d, gamma_k) + self._b_d
-                phi_k = np.einsum("mij,mjk->mik", self._a_d, phi_k)
-                phi[k], gamma[k] = phi_k, gamma_k
+                gamma[k + 1] = np.einsum("mij,mj->mi", self._a_d, gamma[k]) + self._b_d
+                phi[k + 1] = np.einsum("mij,mjk->mik", self._a_d, phi[k])
             self._power_cache[count] = (phi[:, :, 0, 0].copy(), phi[:, :, 0, 1].copy(), gamma[:, :, 0].copy(),
                                         phi[:, :, 1, 0].copy(), phi[:, :, 1, 1].copy(), gamma[:, :, 1].copy())
         return self._power_cache[count]
 
+    def _saturated_path(self, j: int, u_cmd: float, rate: float, count: int) -> tuple[list[float], list[float]]:
+        """Actuator j stepped ``count`` times with the limits of :meth:`step`, on Python floats.
+
+        The same arithmetic, in the same order, as :meth:`step` (so the same numbers); used by :meth:`advance`
+        only for the actuators a limit acts on.
+        """
+        a11, a12, b1 = float(self._a11[j]), float(self._a12[j]), float(self._b1[j])
+        a21, a22, b2 = float(self._a21[j]), float(self._a22[j]), float(self._b2[j])
+        low, high = float(self._u_min[j]), float(self._u_max[j])
+        max_move = rate * self._dt_s
+        x, v = float(self._position[j]), float(self._velocity[j])
+        xs, vs = [x], [v]
+        for _ in range(count):
+            x_new = a11 * x + a12 * v + b1 * u_cmd
+            v_new = a21 * x + a22 * v + b2 * u_cmd
+            if v_new > rate:
+                v_new = rate
+            elif v_new < -rate:
+                v_new = -rate
+            move = x_new - x
+            if move > max_move:
+                move = max_move
+            elif move < -max_move:
+                move = -max_move
+            x_new = x + move
+            if x_new < low:
+                x_new, v_new = low, 0.0
+            elif x_new > high:
+                x_new, v_new = high, 0.0
+            x, v = x_new, v_new
+            xs.append(x)
+            vs.append(v)
+        return xs, vs
+
     def advance(self, u_cmd: np.ndarray, count: int, rate_scale: np.ndarray | None = None,
                 hold: np.ndarray | None = None) -> np.ndarray:
-        """Advance ``count`` physics steps with ``u_cmd`` held; same result as ``count`` calls of :meth:`step`.
+        """Advance ``count`` physics steps with ``u_cmd`` held; the same result as ``count`` calls of :meth:`step`.
+
+        All actuators are first advanced in closed form (vectorised over actuators and steps); the few on which
+        a limit would act on any of the steps are then redone step by step with the limits.
 
         Parameters
         ----------
@@ -244,20 +284,16 @@ class ActuatorBank:
         p11, p12, g1, p21, p22, g2 = self._powers(count)
         x = p11 * x0 + p12 * v0 + g1 * u_cmd
         v = p21 * x0 + p22 * v0 + g2 * u_cmd
-        held = hold is not None and hold.any()
-        if held:
+        rate = self._rate_limit if rate_scale is None else self._rate_limit * rate_scale
+        free = ((np.abs(v) <= rate) & (x >= self._u_min) & (x <= self._u_max)).all(axis=0)
+        free &= (np.abs(x[1:] - x[:-1]) <= rate * self._dt_s).all(axis=0)
+        if hold is not None and hold.any():
             x[:, hold] = x0[hold]
             v[:, hold] = 0.0
-        rate = self._rate_limit if rate_scale is None else self._rate_limit * rate_scale
-        moves = np.diff(x, axis=0, prepend=x0[np.newaxis, :])
-        if (np.all(np.abs(v) <= rate) and np.all(np.abs(moves) <= rate * self._dt_s)
-                and np.all(x >= self._u_min) and np.all(x <= self._u_max)):
-            self._position = x[-1].copy()
-            self._velocity = v[-1].copy()
-            return np.vstack([x0[np.newaxis, :], x])
-        trajectory = np.empty((count + 1, self._size))
-        trajectory[0] = x0
-        for k in range(count):
-            self.step(u_cmd, rate_scale, hold)
-            trajectory[k + 1] = self._position
-        return trajectory
+            free |= hold
+        if not free.all():
+            for j in np.flatnonzero(~free):
+                x[:, j], v[:, j] = self._saturated_path(int(j), float(u_cmd[j]), float(rate[j]), count)
+        self._position = x[-1].copy()
+        self._velocity = v[-1].copy()
+        return x

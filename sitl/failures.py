@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import cached_property
 
 import numpy as np
 
@@ -195,13 +196,21 @@ class FailureTable:
     def _is_thrust(self) -> np.ndarray:
         return np.arange(2 * self.n_thrusters) < self.n_thrusters
 
+    @cached_property
+    def _hold(self) -> np.ndarray:
+        return _readonly((self.code == _STUCK) | (self.code == _OFF))
+
+    @cached_property
+    def _rate_scale(self) -> np.ndarray:
+        return _readonly(np.where(self.code == _SLOW, self.factor, 1.0))
+
     def hold_mask(self) -> np.ndarray:
-        """(2n,) bool: actuators that hold their position (STUCK, and OFF of either unit)."""
-        return (self.code == _STUCK) | (self.code == _OFF)
+        """(2n,) bool, read-only: actuators that hold their position (STUCK, and OFF of either unit)."""
+        return self._hold
 
     def rate_scale(self) -> np.ndarray:
-        """(2n,) factor on the rate limit (SLOW), 1 elsewhere."""
-        return np.where(self.code == _SLOW, self.factor, 1.0)
+        """(2n,) read-only factor on the rate limit (SLOW), 1 elsewhere."""
+        return self._rate_scale
 
     def physical(self, position: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
         """Physical actuator values the rigid body feels, from measured positions.

@@ -208,7 +208,7 @@ class Plant:
             raise ValueError(f"actuator command must have shape ({m},) (got {command.shape})")
         if not np.all(np.isfinite(command)):
             raise ValueError(f"actuator command must be finite (got {command})")
-        return np.clip(command, self._vehicle.u_min, self._vehicle.u_max)
+        return np.minimum(np.maximum(command, self._vehicle.u_min), self._vehicle.u_max)
 
     def step(self, u_cmd: np.ndarray, dt_s: float = CONTROL_PERIOD_S) -> None:
         """Integrate one control period with ``u_cmd`` held (ZOH).

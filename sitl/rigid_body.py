@@ -258,11 +258,12 @@ class RigidBody:
             (6,) state at the last node.
         """
         nodes = np.asarray(actuator_nodes, dtype=float)
-        tau_nodes = self.forces(nodes)
-        tau_mid = self.forces(0.5 * (nodes[:-1] + nodes[1:])).tolist()
-        tau_nodes_list = tau_nodes.tolist()
+        steps = nodes.shape[0] - 1
+        # one force evaluation for the K + 1 nodes and the K midpoints together
+        taus = self.forces(np.concatenate([nodes, 0.5 * (nodes[:-1] + nodes[1:])])).tolist()
+        tau_nodes_list, tau_mid = taus[: steps + 1], taus[steps + 1:]
         constants = (self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
         x = tuple(float(s) for s in state)
-        for k in range(nodes.shape[0] - 1):
+        for k in range(steps):
             x = _rk4(x, tau_nodes_list[k], tau_mid[k], tau_nodes_list[k + 1], dt_s, constants)
         return np.array(x)

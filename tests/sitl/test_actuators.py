@@ -134,6 +134,26 @@ def test_advance_equals_repeated_steps() -> None:
                 np.testing.assert_allclose(batch.velocity, single.velocity, rtol=0, atol=1e-10)
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.lists(st.floats(-3.0, 8.0), min_size=4, max_size=4), min_size=1, max_size=8),
+       st.lists(st.floats(0.05, 1.0), min_size=4, max_size=4), st.lists(st.booleans(), min_size=4, max_size=4),
+       st.sampled_from([1, 3, 10]))
+def test_advance_equals_repeated_steps_when_saturating(commands: list[list[float]], scale: list[float],
+                                                       hold: list[bool], count: int) -> None:
+    """The per-actuator saturated path of advance() gives the numbers of the vectorised step()."""
+    rate_scale, hold_mask = np.array(scale), np.array(hold)
+    single, batch = _bank(0.5 * (U_MIN + U_MAX)), _bank(0.5 * (U_MIN + U_MAX))
+    for command in commands:
+        u = np.array(command)
+        expected = [single.position]
+        for _ in range(count):
+            single.step(u, rate_scale, hold_mask)
+            expected.append(single.position)
+        trajectory = batch.advance(u, count, rate_scale, hold_mask)
+        np.testing.assert_allclose(trajectory, np.array(expected), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batch.velocity, single.velocity, rtol=0, atol=1e-10)
+
+
 def _assert_within_limits(previous: np.ndarray, position: np.ndarray, velocity: np.ndarray,
                           rate: np.ndarray = RATE, dt_s: float = DT_S) -> None:
     assert np.all(position >= U_MIN - LIMIT_SLACK) and np.all(position <= U_MAX + LIMIT_SLACK)
