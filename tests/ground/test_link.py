@@ -1,0 +1,204 @@
+"""The ground link against the scripted fake FCS: heartbeat both ways, acks with retries, params, the tlog it
+records (read back by pymavlink), lost-packet counting, garbage handling, and the timeline upload."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from ground.acm import load_acm  # noqa: E402
+from ground.gcs import arm, check_method, upload_timeline  # noqa: E402
+from ground.link import GroundLink, LinkError, ground_port, sim_port  # noqa: E402
+from tests.ground.test_fake_fcs import FakeFcs, Script, free_udp_port, wait_for  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+ACM1 = ROOT / "configs" / "acm" / "acm1.toml"
+STUCK = ROOT / "configs" / "acm" / "paper_tilt_stuck_acm2.toml"
+
+
+def test_ports_of_instances() -> None:
+    assert (ground_port(0), sim_port(0)) == (14550, 14560)
+    assert (ground_port(3), sim_port(3)) == (14580, 14590)
+    with pytest.raises(ValueError):
+        ground_port(-1)
+
+
+def test_no_fcs_gives_the_documented_message() -> None:
+    port = free_udp_port()
+    with GroundLink(port=port) as link:
+        with pytest.raises(LinkError, match=rf"no FCS heartbeat on 127\.0\.0\.1:{port} within 0\.2 s"):
+            link.wait_fcs(0.2)
+        with pytest.raises(LinkError, match="nowhere to send"):
+            link.param_read("CA_METHOD")
+
+
+def test_port_in_use_is_a_clear_error() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+        other.bind(("127.0.0.1", 0))
+        port = other.getsockname()[1]
+        with pytest.raises(LinkError, match=f"cannot listen on 127.0.0.1:{port}"):
+            GroundLink(port=port).start()
+
+
+def test_heartbeats_both_ways_and_params(tmp_path: Path) -> None:
+    port = free_udp_port()
+    with GroundLink(port=port, heartbeat_period_s=0.05) as link, FakeFcs(port) as fake:
+        hb = link.wait_fcs(2.0)
+        assert hb.type == mavlink2.MAV_TYPE_VTOL_TILTROTOR
+        assert link.fcs_address == fake.sock.getsockname()
+        assert wait_for(lambda: sum(m.get_type() == "HEARTBEAT" for m in fake.received) >= 2)
+        ground_hb = next(m for m in fake.received if m.get_type() == "HEARTBEAT")
+        assert (ground_hb.get_srcSystem(), ground_hb.get_srcComponent()) == (255, 190)
+        assert ground_hb.type == mavlink2.MAV_TYPE_GCS
+        assert link.param_read("CA_IMAX").value == 10.0
+        assert link.param_set("CA_IMAX", 7.0).value == 7.0
+        assert fake.params["CA_IMAX"] == 7.0
+        values = link.param_list()
+        assert [v.name for v in values] == ["CA_METHOD", "CA_IMAX", "CA_GAMMA", "SP_QUEUED"]
+        check_method(link, "ca2")
+        with pytest.raises(LinkError, match="runs allocator ca2 .*expected ca3"):
+            check_method(link, "ca3")
+
+
+def test_refused_param_set_names_the_kept_value_and_reason() -> None:
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port, Script(refuse_params=frozenset({"CA_GAMMA"}))) as fake:
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match=r"CA_GAMMA = 5 refused: the FCS kept 1e\+06 \(PARAM_SET CA_GAMMA refused"):
+            link.param_set("CA_GAMMA", 5.0)
+        assert fake.params["CA_GAMMA"] == 1.0e6
+        with pytest.raises(ValueError):
+            link.param_set("CA_GAMMA", math.nan)
+
+
+def test_command_retries_until_acknowledged() -> None:
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port, Script(drop_acks=2)) as fake:
+        link.wait_fcs(2.0)
+        arm(link)
+        assert fake.armed
+        arms = [m for m in fake.commands if m.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert [m.confirmation for m in arms] == [0, 1, 2]  # two lost acks, answered on the third attempt
+
+
+def test_command_without_ack_and_refused_command() -> None:
+    port = free_udp_port()
+    script = Script(drop_acks=100, results={mavlink2.MAV_CMD_INJECT_FAILURE: mavlink2.MAV_RESULT_UNSUPPORTED})
+    with GroundLink(port=port) as link, FakeFcs(port, script) as fake:
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match="no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM .* after 3 attempts of 0.1 s"):
+            link.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout_s=0.1, retries=2)
+        assert len(fake.commands) == 3
+        fake._drop_acks = 0
+        ack = link.command_long(mavlink2.MAV_CMD_INJECT_FAILURE, (101, 1, 1))
+        assert ack.result_name == "MAV_RESULT_UNSUPPORTED"
+        with pytest.raises(LinkError, match="thrust OFF: FCS answered MAV_RESULT_UNSUPPORTED"):
+            link.require_accepted(ack, "thrust OFF")
+
+
+def test_tlog_records_both_directions_and_pymavlink_reads_it(tmp_path: Path) -> None:
+    port = free_udp_port()
+    tlog = tmp_path / "link.tlog"
+    with GroundLink(port=port, tlog_path=tlog) as link, FakeFcs(port) as fake:
+        link.wait_fcs(2.0)
+        for k in range(50):
+            fake.telemetry(k)
+        link.param_read("CA_METHOD")
+        assert wait_for(lambda: link.fcs_time_s >= 0.49)
+        assert link.latest("NAMED_VALUE_INT", "CA_ITER").value == 2
+        assert link.latest("DEBUG_VECT", "TAU_C").y == pytest.approx(-9.81)
+        assert link.latest("ATTITUDE").pitch == pytest.approx(0.05)
+        assert link.latest("NAMED_VALUE_INT", "NOPE") is None
+        with pytest.raises(ValueError):
+            link.latest("NAMED_VALUE_INT")
+    stats = link.stats
+    assert stats.lost_packets == 0 and stats.bad_datagrams == 0
+    conn = mavutil.mavlink_connection(str(tlog))
+    counts: dict[str, int] = {}
+    ground_sent = 0
+    while True:
+        msg = conn.recv_match()
+        if msg is None:
+            break
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1  # noqa: SIM401 - counting
+        if msg.get_srcSystem() == 255:
+            ground_sent += 1
+    conn.close()
+    assert counts["ACTUATOR_OUTPUT_STATUS"] == 50 and counts["NAMED_VALUE_INT"] == 200
+    assert counts["PARAM_REQUEST_READ"] == 1 and counts["PARAM_VALUE"] == 1
+    assert ground_sent == stats.packets_sent
+    assert stats.tlog_records == stats.packets_received + stats.packets_sent
+
+
+def test_lost_packets_and_garbage_are_counted(tmp_path: Path) -> None:
+    port = free_udp_port()
+    tlog = tmp_path / "g.tlog"
+    with GroundLink(port=port, tlog_path=tlog) as link, FakeFcs(port) as fake:
+        link.wait_fcs(2.0)
+        fake.telemetry(0)
+        fake.telemetry(1, skip_seq=5)  # five sequence numbers skipped = five packets lost
+        fake.send_raw(b"\x00garbage")
+        fake.telemetry(2)
+        assert wait_for(lambda: link.fcs_time_s >= 0.02 and link.stats.bad_datagrams == 1)
+    assert link.stats.lost_packets == 5
+    # The garbage never reaches the tlog: pymavlink reads it cleanly to the end.
+    conn = mavutil.mavlink_connection(str(tlog))
+    n = 0
+    while conn.recv_match(type="ACTUATOR_OUTPUT_STATUS") is not None:
+        n += 1
+    conn.close()
+    assert n == 3
+
+
+def test_upload_timeline_confirms_each_setpoint_and_resends() -> None:
+    port = free_udp_port()
+    acm = load_acm(ACM1)
+    with GroundLink(port=port) as link, FakeFcs(port, Script(drop_setpoints=2)) as fake:
+        link.wait_fcs(2.0)
+        report = upload_timeline(link, acm)
+        assert report.setpoints_queued == 4 and report.resends == 2
+        assert [m.time_boot_ms for m in fake.queued] == [5000, 5000, 45000, 45000]
+        assert fake.params["SP_QUEUED"] == 4.0
+        climb = fake.queued[0]
+        assert climb.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and climb.z == -1050.0 and climb.vz == 4.0
+        pitch = fake.queued[1]
+        assert pitch.get_type() == "SET_ATTITUDE_TARGET" and pitch.body_pitch_rate == pytest.approx(0.01)
+
+
+def test_upload_timeline_failures_carry_their_effect_time() -> None:
+    port = free_udp_port()
+    acm = load_acm(STUCK)
+    with GroundLink(port=port) as link, FakeFcs(port) as fake:
+        link.wait_fcs(2.0)
+        report = upload_timeline(link, acm)
+        assert report.failures == 1
+        (cmd,) = [m for m in fake.commands if m.command == mavlink2.MAV_CMD_INJECT_FAILURE]
+        assert (cmd.param1, cmd.param2, cmd.param3, cmd.param5, cmd.param6) == (102, 2, 2, 10.0, 0)
+
+
+def test_upload_timeline_refuses_a_dirty_fcs_and_reports_rejections() -> None:
+    port = free_udp_port()
+    acm = load_acm(ACM1)
+    with GroundLink(port=port) as link, FakeFcs(port, Script(initial_queued=3)):
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match="already holds 3 queued setpoints"):
+            upload_timeline(link, acm)
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port, Script(reject_setpoints=True)):
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match=r"event\[0\] \(position h 1050 m at 4 m/s\) rejected by the FCS: "
+                                             "setpoint rejected: altitude out of range"):
+            upload_timeline(link, acm)
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port, Script(drop_setpoints=100)):
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match=r"not accepted: SP_QUEUED stayed at 0 after 2 attempts"):
+            upload_timeline(link, acm, retries=1)
