@@ -1,0 +1,288 @@
+"""``vtol-sitl`` (also ``python -m sitl``): run the plant as a MAVLink SITL process.
+
+Lockstep (default): the plant owns time and integrates step k only after the FCS has answered the state of
+step k; ``--speed`` paces it against the wall clock. Real time: the plant integrates on the wall clock and
+uses the newest command. See ``sitl.link`` and docs/architecture.md §4-§5.
+
+Exit codes: 0 after ``--duration`` or on SIGINT/SIGTERM (the truth log is written), 2 for bad arguments or
+configuration, 1 for other fatal errors (e.g. the socket cannot be opened). A fatal error prints one line,
+``vtol-sitl: error: <reason>``, on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+
+import numpy as np
+
+from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
+from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
+from sitl.failures import FailureKind, FailureUnit
+from sitl.link import (
+    DEFAULT_RESEND_TIMEOUT_S,
+    MAX_INSTANCE,
+    FailureQueue,
+    FailureRequest,
+    FailureRequestError,
+    LinkCounters,
+    LoopSettings,
+    PlantEndpoint,
+    make_failure_request,
+    run_lockstep,
+    run_realtime,
+    sim_url_for_instance,
+)
+from sitl.plant import Plant, hover_trim
+from sitl.truthlog import TruthLog
+
+LOGGER = logging.getLogger("sitl.cli")
+PROG = "vtol-sitl"
+DEFAULT_VEHICLE = Path(__file__).resolve().parent.parent / "configs" / "vehicles" / "paper.toml"
+EXIT_OK = 0
+EXIT_FATAL = 1
+EXIT_USAGE = 2
+UNIT_NAMES = {"thrust": FailureUnit.THRUST, "tilt": FailureUnit.TILT}
+
+
+class UsageError(ValueError):
+    """A bad command-line value (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+@dataclass(frozen=True)
+class FailureSpec:
+    """One ``--fail T:UNIT:TYPE:INSTANCE[:FACTOR]`` as parsed, before it is checked against the vehicle."""
+
+    time_s: float
+    unit: int
+    failure_type: int
+    instance: int
+    factor: float
+
+
+def parse_speed(text: str) -> float | None:
+    """``max`` -> None (no pacing); otherwise a finite real-time factor > 0."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--speed must be 'max' or a number > 0 (got {text!r})") from exc
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"--speed must be 'max' or a number > 0 (got {text!r})")
+    return value
+
+
+def _nonnegative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (got {text!r})") from exc
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (got {text!r})")
+    return value
+
+
+def _instance(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})") from exc
+    if not 0 <= value <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})")
+    return value
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number > 0 (got {text!r})") from exc
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0 (got {text!r})")
+    return value
+
+
+def parse_initial(text: str) -> np.ndarray:
+    """``"u,w,q,theta_deg,x,h"`` (m/s, m/s, rad/s, deg, m, m) -> state [u, w, q, theta, x, z] (z = -h)."""
+    parts = text.split(",")
+    if len(parts) != 6:
+        raise argparse.ArgumentTypeError(f"--initial needs 6 comma-separated values u,w,q,theta_deg,x,h (got {text!r})")
+    try:
+        u, w, q, theta_deg, x, h = (float(p) for p in parts)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--initial values must be numbers (got {text!r})") from exc
+    state = np.array([u, w, q, math.radians(theta_deg), x, -h])
+    if not np.all(np.isfinite(state)):
+        raise argparse.ArgumentTypeError(f"--initial values must be finite (got {text!r})")
+    return state
+
+
+def parse_failure(text: str) -> FailureSpec:
+    """``T:UNIT:TYPE:INSTANCE[:FACTOR]``: T sim seconds >= 0, UNIT thrust|tilt|101|102,
+    TYPE ok|off|stuck|wrong|slow or its MAVLink number, INSTANCE 1-based (0 = all), FACTOR for WRONG/SLOW."""
+    parts = text.split(":")
+    if len(parts) not in (4, 5):
+        raise argparse.ArgumentTypeError(f"--fail must be T:UNIT:TYPE:INSTANCE[:FACTOR] (got {text!r})")
+    try:
+        time_s = float(parts[0])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--fail time must be a number of seconds (got {parts[0]!r})") from exc
+    if not (math.isfinite(time_s) and time_s >= 0.0):
+        raise argparse.ArgumentTypeError(f"--fail time must be >= 0 s (got {parts[0]!r})")
+    unit_text = parts[1].strip().lower()
+    if unit_text in UNIT_NAMES:
+        unit = int(UNIT_NAMES[unit_text])
+    elif unit_text.isdigit():
+        unit = int(unit_text)
+    else:
+        raise argparse.ArgumentTypeError(f"--fail unit must be thrust, tilt, 101 or 102 (got {parts[1]!r})")
+    type_text = parts[2].strip()
+    if type_text.isdigit():
+        failure_type = int(type_text)
+    elif type_text.upper() in FailureKind.__members__:
+        failure_type = int(FailureKind[type_text.upper()])
+    else:
+        raise argparse.ArgumentTypeError(f"--fail type must be ok, off, stuck, wrong, slow or a number (got {parts[2]!r})")
+    try:
+        instance = int(parts[3])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--fail instance must be an integer (got {parts[3]!r})") from exc
+    factor = 0.0
+    if len(parts) == 5:
+        try:
+            factor = float(parts[4])
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"--fail factor must be a number (got {parts[4]!r})") from exc
+    return FailureSpec(time_s, unit, failure_type, instance, factor)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface of ``vtol-sitl``."""
+    parser = _Parser(prog=PROG, description="Plant process of the VTOL SITL stack (MAVLink 2, lockstep or real time).")
+    parser.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle file (configs/vehicles/*.toml)")
+    parser.add_argument("--truth", type=Path, default=None, help="plant-only truth override file (configs/plant/*.toml)")
+    parser.add_argument("--instance", type=_instance, default=0, help=f"instance N (0..{MAX_INSTANCE}): FCS port 14560 + 10 N")
+    parser.add_argument("--connect", default=None, help="pymavlink URL, overrides the instance default (udpout:127.0.0.1:14560)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--speed", type=parse_speed, default=1.0, help="lockstep pacing: 1 = real time, max, or a factor")
+    parser.add_argument("--duration", type=_nonnegative_seconds, default=None, help="simulated seconds (default: until stopped)")
+    parser.add_argument("--initial", type=parse_initial, default=None,
+                        help="initial state u,w,q,theta_deg,x,h (default: trimmed hover at h = 1000 m)")
+    parser.add_argument("--log", type=Path, default=None, help="truth log (.npz) to write")
+    parser.add_argument("--fail", type=parse_failure, action="append", default=[],
+                        help="T:UNIT:TYPE:INSTANCE[:FACTOR], repeatable (T in sim seconds)")
+    parser.add_argument("--physics-dt-ms", type=_positive, default=1.0, help="physics step in ms (divides 10 ms)")
+    parser.add_argument("--resend-timeout", type=_positive, default=DEFAULT_RESEND_TIMEOUT_S,
+                        help="lockstep: seconds without an answer before the state is re-sent")
+    parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+    return parser
+
+
+def failure_requests(specs: list[FailureSpec], vehicle: PlantVehicle) -> list[FailureRequest]:
+    """Check ``--fail`` specs against the vehicle, exactly as MAV_CMD_INJECT_FAILURE would be.
+
+    Raises
+    ------
+    UsageError
+        A spec the plant would not accept.
+    """
+    requests = []
+    for spec in specs:
+        try:
+            requests.append(
+                make_failure_request(
+                    spec.unit, spec.failure_type, spec.instance, spec.factor, spec.time_s, vehicle.u_min, vehicle.u_max
+                )
+            )
+        except FailureRequestError as exc:
+            raise UsageError(f"--fail {spec.time_s:g}:{spec.unit}:{spec.failure_type}:{spec.instance}: {exc}") from exc
+    return requests
+
+
+def _install_stop_handlers(stop: threading.Event) -> None:
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        LOGGER.info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
+    """Build the plant and the endpoint from parsed arguments and run until done or stopped."""
+    if args.mode == "realtime" and args.speed != 1.0:
+        raise UsageError("--speed applies to lockstep only (real time runs at 1x)")
+    url = args.connect if args.connect is not None else sim_url_for_instance(args.instance)
+    vehicle = load_vehicle(args.vehicle, args.truth)
+    trim_state, trim_u = hover_trim(vehicle)
+    initial_state = trim_state if args.initial is None else args.initial
+    plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
+    queue = FailureQueue()
+    for request in failure_requests(args.fail, vehicle):
+        queue.push(request)
+    settings = LoopSettings(
+        u_min=np.array(vehicle.u_min),
+        u_max=np.array(vehicle.u_max),
+        initial_u=np.array(trim_u),
+        duration_s=args.duration,
+        resend_timeout_s=args.resend_timeout,
+    )
+    recorder = TruthLog(args.log, vehicle) if args.log is not None else None
+    counters = LinkCounters()
+    try:
+        endpoint = PlantEndpoint(url, settings.u_min, settings.u_max, queue, counters)
+        try:
+            LOGGER.info("plant %r on %s, %s mode, speed %s", vehicle.name, url, args.mode,
+                        "max" if args.speed is None else f"{args.speed:g}")
+            clock = MonotonicClock()
+            if args.mode == "lockstep":
+                pacer = LockstepPacer(args.speed, clock)
+                run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder)
+            else:
+                run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder)
+        finally:
+            endpoint.close()
+    finally:
+        if recorder is not None:
+            recorder.close()
+        LOGGER.info("counters: %s", counters.summary())
+    return counters
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``vtol-sitl``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    logging.basicConfig(
+        level=getattr(logging, args.log_level.upper()),
+        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
+        stream=sys.stderr,
+    )
+    stop = threading.Event()
+    _install_stop_handlers(stop)
+    try:
+        run(args, stop)
+    except (PlantConfigError, UsageError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (OSError, ValueError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_FATAL
+    return EXIT_OK

@@ -1,0 +1,617 @@
+"""The plant's MAVLink endpoint on the simulation link, and its lockstep and real-time loops.
+
+Wire protocol: ``shared/DESIGN.md`` §5 and ``docs/architecture.md`` §5. Per step k (time_usec = k * 10000)
+the plant sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, ordered as u) and then
+``ODOMETRY`` (the state of step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. Every received
+message goes through :meth:`PlantEndpoint.dispatch`, the one place where inbound traffic is judged
+(future signing and fuzzing checks belong there).
+
+The physics is not in this module: the loops drive any object with the :class:`PlantLike` interface.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+import logging  # noqa: E402
+import math  # noqa: E402
+import threading  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from typing import Any, Protocol  # noqa: E402
+
+import numpy as np  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from sitl import failures  # noqa: E402
+from sitl.clock import Clock, LockstepPacer, RealTimeTicker  # noqa: E402
+from sitl.failures import FailureKind, FailureUnit  # noqa: E402
+
+LOGGER = logging.getLogger(__name__)
+
+PLANT_SYSID = 1
+PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
+FCS_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
+SIM_PORT_BASE = 14560
+PORTS_PER_INSTANCE = 10
+MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
+STEP_USEC = 10_000
+STEP_S = STEP_USEC * 1e-6
+DEFAULT_RESEND_TIMEOUT_S = 0.2
+MAX_ACTUATORS = 16  # HIL_ACTUATOR_CONTROLS.controls has 16 channels
+ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+# The contract names MAV_ESTIMATOR_TYPE_SIM, which the common dialect does not define (docs/decisions.md).
+ODOMETRY_ESTIMATOR_TYPE = mavlink2.MAV_ESTIMATOR_TYPE_UNKNOWN
+CONTROL_CLIP_TOLERANCE = 1e-6
+WAIT_SLICE_S = 0.05  # longest single wait on the socket, so a stop request is seen promptly
+
+FAILURE_UNIT_NAMES: dict[FailureUnit, str] = {FailureUnit.THRUST: "thrust", FailureUnit.TILT: "tilt"}
+
+
+def sim_url_for_instance(instance: int) -> str:
+    """Return the plant's default connection URL for instance ``instance`` (FCS port 14560 + 10 N).
+
+    Raises
+    ------
+    ValueError
+        If ``instance`` is not an integer in 0..MAX_INSTANCE.
+    """
+    if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= MAX_INSTANCE:
+        raise ValueError(f"instance must be an integer in 0..{MAX_INSTANCE}, got {instance!r}")
+    return f"udpout:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * instance}"
+
+
+class PlantLike(Protocol):
+    """What the loops need from the physics (``sitl.plant.Plant``, docs/architecture.md §4)."""
+
+    @property
+    def state(self) -> np.ndarray: ...
+
+    @property
+    def actuator_position(self) -> np.ndarray: ...
+
+    @property
+    def actuator_physical(self) -> np.ndarray: ...
+
+    @property
+    def actuator_command(self) -> np.ndarray: ...
+
+    @property
+    def failure_code(self) -> np.ndarray: ...
+
+    def step(self, u_cmd: np.ndarray, dt_s: float = 0.01) -> None: ...
+
+    def inject(self, unit: str, kind: Any, instance: int, factor: float = 0.0) -> Any: ...
+
+
+class StepRecorder(Protocol):
+    """Receives one row per integrated step (``sitl.truthlog.TruthLog`` has this interface)."""
+
+    def append(
+        self,
+        time_s: float,
+        state: np.ndarray,
+        actuator_position: np.ndarray,
+        actuator_command: np.ndarray,
+        failure_code: np.ndarray,
+        actuator_physical: np.ndarray | None = None,
+    ) -> None:
+        """Record the state sent for a step, the command it was integrated with and the failures during it."""
+        ...
+
+
+@dataclass
+class LinkCounters:
+    """What happened on the link; reported at exit."""
+
+    steps: int = 0
+    states_sent: int = 0
+    resends: int = 0
+    answers: int = 0
+    stale_answers: int = 0
+    rejected_nonfinite: int = 0
+    clipped_controls: int = 0
+    disarmed_answers: int = 0
+    bad_packets: int = 0
+    unexpected: int = 0
+    failures_accepted: int = 0
+    failures_rejected: int = 0
+    failures_applied: int = 0
+    commands_unsupported: int = 0
+
+    @property
+    def dropped(self) -> int:
+        """Every received packet that was not used: malformed, unexpected, stale or non-finite."""
+        return self.bad_packets + self.unexpected + self.stale_answers + self.rejected_nonfinite
+
+    def summary(self) -> str:
+        """One line with every counter."""
+        return (
+            f"steps={self.steps} states_sent={self.states_sent} resends={self.resends} answers={self.answers} "
+            f"dropped={self.dropped} (bad={self.bad_packets} unexpected={self.unexpected} "
+            f"stale={self.stale_answers} nonfinite={self.rejected_nonfinite}) clipped={self.clipped_controls} "
+            f"disarmed={self.disarmed_answers} failures accepted={self.failures_accepted} "
+            f"rejected={self.failures_rejected} applied={self.failures_applied} "
+            f"unsupported_commands={self.commands_unsupported}"
+        )
+
+
+@dataclass(frozen=True)
+class ActuatorAnswer:
+    """A validated ``HIL_ACTUATOR_CONTROLS``: echoed time and normalised controls (2n,)."""
+
+    time_usec: int
+    controls: np.ndarray
+    armed: bool
+
+
+@dataclass(frozen=True)
+class FailureRequest:
+    """A validated failure injection (MAV_CMD_INJECT_FAILURE or ``--fail``).
+
+    ``unit`` is ``"thrust"`` or ``"tilt"``; ``kind`` the MAVLink FAILURE_TYPE (0 OK, 1 OFF, 2 STUCK, 4 WRONG,
+    5 SLOW); ``effect_time_usec`` the simulation time it takes effect, ``None`` for at once.
+    """
+
+    unit: str
+    kind: FailureKind
+    instance: int
+    factor: float
+    effect_time_usec: int | None
+
+
+class FailureRequestError(ValueError):
+    """A failure request that cannot be accepted; ``result`` is the MAV_RESULT to answer with."""
+
+    def __init__(self, result: int, reason: str) -> None:
+        super().__init__(reason)
+        self.result = result
+
+
+def _integral(value: float) -> int | None:
+    if not math.isfinite(value) or value != math.floor(value):
+        return None
+    return int(value)
+
+
+def make_failure_request(
+    unit_code: float,
+    type_code: float,
+    instance: float,
+    factor: float,
+    effect_time_s: float,
+    u_min: np.ndarray,
+    u_max: np.ndarray,
+) -> FailureRequest:
+    """Validate MAV_CMD_INJECT_FAILURE parameters (docs/architecture.md §5) into a :class:`FailureRequest`.
+
+    The request is checked exactly as the plant will apply it, by a dry run of
+    :func:`sitl.failures.inject` on a scratch healthy table (nothing of the plant is touched).
+
+    Parameters
+    ----------
+    unit_code, type_code, instance, factor, effect_time_s : float
+        param1..param5 of the command (unit 101/102, FAILURE_TYPE, 1-based instance or 0 = all,
+        WRONG/SLOW factor, effect time in simulation seconds: NaN for at once).
+    u_min, u_max : numpy.ndarray
+        (2n,) actuator limits of the plant.
+
+    Raises
+    ------
+    FailureRequestError
+        MAV_RESULT_UNSUPPORTED for an unsupported unit or type, MAV_RESULT_DENIED for a bad instance,
+        factor or effect time.
+    """
+    unit_int = _integral(unit_code)
+    if unit_int is None:
+        raise FailureRequestError(mavlink2.MAV_RESULT_UNSUPPORTED, f"unsupported failure unit {unit_code!r}")
+    type_int = _integral(type_code)
+    if type_int is None:
+        raise FailureRequestError(mavlink2.MAV_RESULT_UNSUPPORTED, f"unsupported failure type {type_code!r}")
+    instance_int = _integral(instance)
+    if instance_int is None:
+        raise FailureRequestError(mavlink2.MAV_RESULT_DENIED, f"instance must be an integer, got {instance!r}")
+    if math.isnan(effect_time_s):
+        effect_usec: int | None = None
+    elif not math.isfinite(effect_time_s):
+        raise FailureRequestError(mavlink2.MAV_RESULT_DENIED, f"effect time must be finite or NaN, got {effect_time_s!r}")
+    else:
+        effect_usec = max(0, round(effect_time_s * 1e6))
+    n_actuators = u_min.shape[0]
+    try:
+        unit = failures.parse_unit(unit_int)
+        kind = failures.parse_kind(type_int)
+        failures.inject(
+            failures.FailureTable.healthy(n_actuators // 2),
+            unit,
+            kind,
+            instance_int,
+            float(factor),
+            np.array(u_min, dtype=float),
+            np.zeros(n_actuators),
+            u_min,
+            u_max,
+        )
+    except failures.UnsupportedFailureError as exc:
+        raise FailureRequestError(mavlink2.MAV_RESULT_UNSUPPORTED, str(exc)) from exc
+    except failures.FailureError as exc:
+        raise FailureRequestError(mavlink2.MAV_RESULT_DENIED, str(exc)) from exc
+    factor_value = float(factor) if kind in (FailureKind.WRONG, FailureKind.SLOW) else 0.0
+    return FailureRequest(FAILURE_UNIT_NAMES[unit], kind, instance_int, factor_value, effect_usec)
+
+
+@dataclass
+class FailureQueue:
+    """Accepted failure requests waiting for their effect time (simulation microseconds)."""
+
+    pending: list[FailureRequest] = field(default_factory=list)
+
+    def push(self, request: FailureRequest) -> None:
+        """Queue ``request`` (kept in arrival order)."""
+        self.pending.append(request)
+
+    def pop_due(self, step_time_usec: int) -> list[FailureRequest]:
+        """Remove and return, in arrival order, the requests due at a step starting at ``step_time_usec``
+        (effect time None or <= the step's start time)."""
+        due: list[FailureRequest] = []
+        waiting: list[FailureRequest] = []
+        for request in self.pending:
+            is_due = request.effect_time_usec is None or request.effect_time_usec <= step_time_usec
+            (due if is_due else waiting).append(request)
+        self.pending = waiting
+        return due
+
+
+def denormalise_controls(controls: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """Map normalised controls c in [-1, 1] to SI: u = u_min + (c + 1) / 2 (u_max - u_min)."""
+    return u_min + 0.5 * (np.clip(controls, -1.0, 1.0) + 1.0) * (u_max - u_min)
+
+
+class PlantEndpoint:
+    """The plant's end of the simulation link (sysid 1, compid MAV_COMP_ID_USER1).
+
+    Parameters
+    ----------
+    url : str
+        pymavlink URL, normally ``udpout:127.0.0.1:<14560 + 10 N>`` (the FCS listens with udpin).
+    u_min, u_max : numpy.ndarray
+        (2n,) the plant's actuator limits, ordered as u = [T_1..T_n, Gamma_1..Gamma_n] (failure requests are
+        validated against them).
+    queue : FailureQueue
+        Where accepted MAV_CMD_INJECT_FAILURE requests go.
+    counters : LinkCounters
+        Updated by everything the endpoint does.
+    """
+
+    def __init__(
+        self, url: str, u_min: np.ndarray, u_max: np.ndarray, queue: FailureQueue, counters: LinkCounters
+    ) -> None:
+        if not any(url.startswith(prefix) for prefix in ("udpout:", "udpin:", "udp:")):
+            raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
+        if u_min.ndim != 1 or u_min.shape != u_max.shape or u_min.shape[0] % 2:
+            raise ValueError(f"u_min and u_max must have one shape (2n,), got {u_min.shape} and {u_max.shape}")
+        if not 2 <= u_min.shape[0] <= MAX_ACTUATORS:
+            raise ValueError(f"the link carries 2..{MAX_ACTUATORS} actuators, the vehicle has {u_min.shape[0]}")
+        self._n = u_min.shape[0] // 2
+        self._u_min = u_min
+        self._u_max = u_max
+        self._queue = queue
+        self.counters = counters
+        try:
+            self._conn = mavutil.mavlink_connection(
+                url, source_system=PLANT_SYSID, source_component=PLANT_COMPID, dialect="common"
+            )
+        except (OSError, ValueError) as exc:
+            raise OSError(f"cannot open {url}: {exc}") from exc
+        self._pending_state: tuple[Any, Any] | None = None
+        self.expected_time_usec: int | None = None
+        self.answer: ActuatorAnswer | None = None
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._conn.close()
+
+    # ---------------------------------------------------------------- sending
+
+    def send_state(self, time_usec: int, state: np.ndarray, actuator_position: np.ndarray) -> None:
+        """Encode and send the state of one step: ACTUATOR_OUTPUT_STATUS, then ODOMETRY (sent last).
+
+        The messages are kept so that :meth:`resend_state` sends exactly the same content.
+        """
+        u, w, q, theta, x, z = (float(v) for v in state)
+        positions = [float(v) for v in actuator_position] + [0.0] * (32 - 2 * self._n)
+        status = self._conn.mav.actuator_output_status_encode(time_usec, 2 * self._n, positions)
+        nan21 = [math.nan] * 21
+        odometry = self._conn.mav.odometry_encode(
+            time_usec,
+            mavlink2.MAV_FRAME_LOCAL_NED,
+            mavlink2.MAV_FRAME_BODY_FRD,
+            x,
+            0.0,
+            z,
+            [math.cos(0.5 * theta), 0.0, math.sin(0.5 * theta), 0.0],
+            u,
+            0.0,
+            w,
+            0.0,
+            q,
+            0.0,
+            nan21,
+            nan21,
+            0,
+            ODOMETRY_ESTIMATOR_TYPE,
+        )
+        self._pending_state = (status, odometry)
+        self._send_pending()
+        self.counters.states_sent += 1
+
+    def resend_state(self) -> None:
+        """Send the last state again (same time_usec, same content)."""
+        if self._pending_state is None:
+            raise RuntimeError("no state has been sent yet")
+        self._send_pending()
+        self.counters.resends += 1
+
+    def _send_pending(self) -> None:
+        assert self._pending_state is not None
+        for message in self._pending_state:
+            self._conn.mav.send(message)
+
+    def _send_ack(self, command: int, result: int, target_system: int, target_component: int) -> None:
+        self._conn.mav.command_ack_send(command, result, 0, 0, target_system, target_component)
+
+    # ---------------------------------------------------------------- receiving
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for traffic, then dispatch everything that has arrived."""
+        if timeout_s > 0.0:
+            self._conn.select(timeout_s)
+        while True:
+            try:
+                message = self._conn.recv_msg()
+            except Exception as exc:  # hostile input must never end the plant: count it and go on
+                LOGGER.debug("undecodable packet dropped: %r", exc)
+                self.counters.bad_packets += 1
+                continue
+            if message is None:
+                return
+            self.dispatch(message)
+
+    def dispatch(self, message: Any) -> None:
+        """Judge one received message: the single entry point for inbound traffic."""
+        kind = message.get_type()
+        if kind == "BAD_DATA":
+            LOGGER.debug("malformed packet dropped: %s", getattr(message, "reason", "?"))
+            self.counters.bad_packets += 1
+        elif kind == "HIL_ACTUATOR_CONTROLS":
+            self._on_actuator_controls(message)
+        elif kind == "COMMAND_LONG":
+            self._on_command_long(message)
+        else:
+            LOGGER.debug("unexpected %s dropped", kind)
+            self.counters.unexpected += 1
+
+    def _on_actuator_controls(self, message: Any) -> None:
+        controls = np.asarray(message.controls[: 2 * self._n], dtype=float)
+        if not np.all(np.isfinite(controls)):
+            LOGGER.debug("non-finite HIL_ACTUATOR_CONTROLS for t=%d us rejected", message.time_usec)
+            self.counters.rejected_nonfinite += 1
+            return
+        if self.expected_time_usec is not None and message.time_usec != self.expected_time_usec:
+            LOGGER.debug("answer for t=%d us ignored (waiting for %d)", message.time_usec, self.expected_time_usec)
+            self.counters.stale_answers += 1
+            return
+        if np.any(np.abs(controls) > 1.0 + CONTROL_CLIP_TOLERANCE):
+            self.counters.clipped_controls += 1
+        armed = bool(message.mode & ARMED_FLAG)
+        if not armed:
+            self.counters.disarmed_answers += 1
+        self.counters.answers += 1
+        controls.flags.writeable = False
+        self.answer = ActuatorAnswer(int(message.time_usec), controls, armed)
+
+    def _on_command_long(self, message: Any) -> None:
+        if message.target_system not in (0, PLANT_SYSID) or message.target_component not in (0, PLANT_COMPID):
+            LOGGER.debug("COMMAND_LONG for %d/%d dropped", message.target_system, message.target_component)
+            self.counters.unexpected += 1
+            return
+        sender = (message.get_srcSystem(), message.get_srcComponent())
+        if message.command != mavlink2.MAV_CMD_INJECT_FAILURE:
+            self.counters.commands_unsupported += 1
+            self._send_ack(message.command, mavlink2.MAV_RESULT_UNSUPPORTED, *sender)
+            return
+        target = message.param6
+        if not (math.isnan(target) or target == 0.0):
+            self.counters.failures_rejected += 1
+            LOGGER.warning("INJECT_FAILURE with param6=%r (not physical) denied", target)
+            self._send_ack(message.command, mavlink2.MAV_RESULT_DENIED, *sender)
+            return
+        try:
+            request = make_failure_request(
+                message.param1, message.param2, message.param3, message.param4, message.param5,
+                self._u_min, self._u_max,
+            )
+        except FailureRequestError as exc:
+            self.counters.failures_rejected += 1
+            LOGGER.warning("INJECT_FAILURE rejected: %s", exc)
+            self._send_ack(message.command, exc.result, *sender)
+            return
+        self._queue.push(request)
+        self.counters.failures_accepted += 1
+        LOGGER.info("failure accepted: %s", request)
+        self._send_ack(message.command, mavlink2.MAV_RESULT_ACCEPTED, *sender)
+
+
+@dataclass
+class LoopSettings:
+    """What both loops share."""
+
+    u_min: np.ndarray
+    u_max: np.ndarray
+    initial_u: np.ndarray
+    duration_s: float | None = None
+    resend_timeout_s: float = DEFAULT_RESEND_TIMEOUT_S
+
+    def __post_init__(self) -> None:
+        n2 = self.u_min.shape[0]
+        for name in ("u_min", "u_max", "initial_u"):
+            value = getattr(self, name)
+            if value.shape != (n2,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"{name} must be a finite array of shape ({n2},)")
+        if n2 % 2:
+            raise ValueError(f"actuator vectors have an even length 2n, got {n2}")
+        if not np.all(self.u_max > self.u_min):
+            raise ValueError("u_max must exceed u_min for every actuator")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s >= 0.0):
+            raise ValueError(f"duration must be a finite number of seconds >= 0, got {self.duration_s!r}")
+        if not (math.isfinite(self.resend_timeout_s) and self.resend_timeout_s > 0.0):
+            raise ValueError(f"resend timeout must be > 0 s, got {self.resend_timeout_s!r}")
+
+    @property
+    def n_thrusters(self) -> int:
+        """n (the actuator vectors have 2n entries)."""
+        return self.u_min.shape[0] // 2
+
+    @property
+    def total_steps(self) -> int | None:
+        """Number of steps to integrate, None to run until stopped."""
+        if self.duration_s is None:
+            return None
+        return round(self.duration_s / STEP_S)
+
+
+def command_from_answer(answer: ActuatorAnswer, held_u: np.ndarray, settings: LoopSettings) -> np.ndarray:
+    """The SI actuator command for an answer: denormalised with the plant's own limits; when not armed,
+    every thrust command is 0 N and the tilts hold their last command (docs/architecture.md §5)."""
+    u_cmd = denormalise_controls(answer.controls, settings.u_min, settings.u_max)
+    if not answer.armed:
+        n = settings.n_thrusters
+        u_cmd[:n] = 0.0
+        u_cmd[n:] = held_u[n:]
+    return u_cmd
+
+
+def _apply_due(plant: PlantLike, queue: FailureQueue, step_time_usec: int, counters: LinkCounters) -> None:
+    for request in queue.pop_due(step_time_usec):
+        try:
+            plant.inject(request.unit, request.kind, request.instance, request.factor)
+        except ValueError as exc:
+            counters.failures_rejected += 1
+            LOGGER.error("failure %s could not be applied: %s", request, exc)
+            continue
+        counters.failures_applied += 1
+        LOGGER.info("failure applied at t=%.2f s: %s", step_time_usec * 1e-6, request)
+
+
+def _integrate(
+    plant: PlantLike,
+    u_cmd: np.ndarray,
+    time_usec: int,
+    state: np.ndarray,
+    actuator_position: np.ndarray,
+    recorder: StepRecorder | None,
+) -> None:
+    """One 10 ms step; the truth-log row holds the state as sent, the command as the plant applied it and
+    the failures in force during the step."""
+    failure_code = plant.failure_code
+    physical = plant.actuator_physical
+    plant.step(u_cmd, STEP_S)
+    if recorder is not None:
+        recorder.append(time_usec * 1e-6, state, actuator_position, plant.actuator_command, failure_code, physical)
+
+
+def run_lockstep(
+    plant: PlantLike,
+    endpoint: PlantEndpoint,
+    queue: FailureQueue,
+    settings: LoopSettings,
+    pacer: LockstepPacer,
+    clock: Clock,
+    stop: threading.Event,
+    recorder: StepRecorder | None = None,
+) -> LinkCounters:
+    """Lockstep: the plant owns time; step k is integrated only after the answer carrying its time_usec.
+
+    Each step k: apply failures due at t_k; send the state of step k; wait for the answer, re-sending the
+    same state every ``resend_timeout_s`` without one; apply failures that arrived meanwhile with an effect
+    time <= t_k (NaN or past: at once); integrate one 10 ms step with the command held. Simulation time
+    starts with the first answer (the FCS answers only once armed). Ends after ``duration_s`` of simulated
+    time or when ``stop`` is set (between steps or while waiting).
+    """
+    counters = endpoint.counters
+    total_steps = settings.total_steps
+    held_u = settings.initial_u.copy()
+    step = 0
+    while not stop.is_set() and (total_steps is None or step < total_steps):
+        time_usec = step * STEP_USEC
+        _apply_due(plant, queue, time_usec, counters)
+        pacer.wait_for_step(step)
+        state = np.array(plant.state, dtype=float)
+        actuator_position = np.array(plant.actuator_position, dtype=float)
+        endpoint.expected_time_usec = time_usec
+        endpoint.answer = None
+        endpoint.send_state(time_usec, state, actuator_position)
+        deadline_s = clock.now_s() + settings.resend_timeout_s
+        endpoint.poll(0.0)
+        while endpoint.answer is None and not stop.is_set():
+            now_s = clock.now_s()
+            if now_s >= deadline_s:
+                endpoint.resend_state()
+                deadline_s = now_s + settings.resend_timeout_s
+                continue
+            endpoint.poll(min(deadline_s - now_s, WAIT_SLICE_S))
+        answer = endpoint.answer
+        if answer is None:
+            break
+        if step == 0:
+            pacer.start(0)
+            LOGGER.info("simulation time started (first answer received)")
+        _apply_due(plant, queue, time_usec, counters)
+        u_cmd = command_from_answer(answer, held_u, settings)
+        _integrate(plant, u_cmd, time_usec, state, actuator_position, recorder)
+        held_u = u_cmd
+        step += 1
+        counters.steps = step
+    endpoint.expected_time_usec = None
+    return counters
+
+
+def run_realtime(
+    plant: PlantLike,
+    endpoint: PlantEndpoint,
+    queue: FailureQueue,
+    settings: LoopSettings,
+    ticker: RealTimeTicker,
+    stop: threading.Event,
+    recorder: StepRecorder | None = None,
+) -> LinkCounters:
+    """Real time: integrate on the wall clock with absolute 10 ms deadlines and never block on the FCS.
+
+    Each tick k: dispatch whatever has arrived; apply failures due at t_k; send the state of step k;
+    integrate with the newest valid command received (the last one held when none arrived; the initial
+    actuator positions before the first); sleep until the deadline of tick k + 1 (inside the clock).
+    """
+    counters = endpoint.counters
+    total_steps = settings.total_steps
+    held_u = settings.initial_u.copy()
+    endpoint.expected_time_usec = None
+    endpoint.answer = None
+    ticker.start()
+    step = 0
+    while not stop.is_set() and (total_steps is None or step < total_steps):
+        time_usec = step * STEP_USEC
+        endpoint.poll(0.0)
+        _apply_due(plant, queue, time_usec, counters)
+        state = np.array(plant.state, dtype=float)
+        actuator_position = np.array(plant.actuator_position, dtype=float)
+        endpoint.send_state(time_usec, state, actuator_position)
+        if endpoint.answer is not None:
+            held_u = command_from_answer(endpoint.answer, held_u, settings)
+            endpoint.answer = None
+        _integrate(plant, held_u, time_usec, state, actuator_position, recorder)
+        step += 1
+        counters.steps = step
+        ticker.wait_for_tick(step)
+    return counters
