@@ -1,0 +1,105 @@
+"""vtol-sim without the real plant/FCS: argument handling, instance choice, process command lines, and that
+the processes are stopped (and named) when the run fails."""
+
+from __future__ import annotations
+
+import io
+import random
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+
+import ground.sim as sim
+from ground.acm import load_acm
+from ground.link import LinkError, ground_port, sim_port
+from ground.procs import ProcessCrashed
+from tests.ground.test_procs import alive
+
+ROOT = Path(__file__).resolve().parents[2]
+ACM1 = ROOT / "configs" / "acm" / "acm1.toml"
+
+
+def test_speed_parsing() -> None:
+    assert sim.parse_speed("max") == "max" and sim.parse_speed("MAX") == "max"
+    assert sim.parse_speed("3") == "3.0"
+    for bad in ("0", "-1", "fast", "inf", "nan"):
+        with pytest.raises(Exception, match="--speed"):
+            sim.parse_speed(bad)
+
+
+def test_free_instance_skips_ports_in_use() -> None:
+    n = sim.find_free_instance(random.Random(1))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", sim_port(n)))
+        m = sim.find_free_instance(random.Random(1))  # same start: must step past n
+    assert m != n and 1 <= m <= sim.MAX_INSTANCE
+    assert ground_port(m) == 14550 + 10 * m
+
+
+def test_command_lines() -> None:
+    acm = load_acm(ACM1)
+    truth = Path("/tmp/x/truth.npz")
+    argv = sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth)
+    assert argv[:3] == [sys.executable, "-m", "sitl"]
+    joined = " ".join(argv)
+    assert "--instance 7" in joined and "--mode lockstep" in joined and "--speed max" in joined
+    assert "--duration 80.0" in joined and f"--log {truth}" in joined
+    assert argv[argv.index("--initial") + 1] == "0.0,0.0,0.0,0.0,0.0,1000.0"
+    fcs = sim.fcs_argv(acm.vehicle_file, 7, "ca3", sim.FCS_CONFIG)
+    assert fcs[:3] == [sys.executable, "-m", "fcs"] and fcs[fcs.index("--method") + 1] == "ca3"
+    assert fcs[fcs.index("--mode") + 1] == "lockstep" and fcs[fcs.index("--instance") + 1] == "7"
+
+
+@pytest.mark.parametrize(
+    "argv,fragment",
+    [
+        (["run", "acm1", "--out", "o"], "--allocator"),
+        (["run", "acm1", "--allocator", "ca9", "--out", "o"], "invalid choice: 'ca9'"),
+        (["run", "acm1", "--allocator", "ca1"], "--out"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--speed", "0"], "--speed"),
+        (["compare", "acm1", "--out", "o", "--methods", "ca1,ca1"], "twice"),
+        (["compare", "acm1", "--out", "o", "--methods", "ca1,foo"], "comma list"),
+        (["run", "no_such", "--allocator", "ca1", "--out", "o"], "no ACM named 'no_such'"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fcs-config", "/nonexistent.toml"], "no such file"),
+    ],
+)
+def test_usage_errors_exit_2(argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert sim.main(argv) == 2
+    assert fragment in capsys.readouterr().err
+
+
+SLEEPER = "import time; print('up', flush=True); time.sleep(120)"
+
+
+def test_crash_stops_the_other_process_and_names_the_crashed_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", "import sys; print('plant boom'); sys.exit(5)"])
+    monkeypatch.setattr(sim, "fcs_argv", lambda *a: [sys.executable, "-c", SLEEPER])
+    acm = load_acm(ACM1)
+    settings = sim.SimSettings(startup_timeout_s=20.0, progress=False)
+    with pytest.raises(ProcessCrashed) as info:
+        sim.fly(acm, "ca2", tmp_path, settings=settings, stderr=io.StringIO())
+    assert info.value.name == "sitl" and info.value.returncode == 5 and "plant boom" in str(info.value)
+    assert "up" in (tmp_path / "fcs.log").read_text()
+
+
+def test_no_heartbeat_times_out_and_stops_both(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    pids: list[int] = []
+    script = "import os, time; print(os.getpid(), flush=True); time.sleep(120)"
+    monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", script])
+    monkeypatch.setattr(sim, "fcs_argv", lambda *a: [sys.executable, "-c", script])
+    acm = load_acm(ACM1)
+    settings = sim.SimSettings(startup_timeout_s=3.0, progress=False)
+    with pytest.raises(LinkError, match="no FCS heartbeat on 127.0.0.1:.* within 3 s"):
+        sim.fly(acm, "ca1", tmp_path, settings=settings, stderr=io.StringIO())
+    for name in ("sitl", "fcs"):
+        text = (tmp_path / f"{name}.log").read_text().split()
+        if text:
+            pids.append(int(text[0]))
+    assert pids and not any(alive(pid) for pid in pids)
+
+
+def test_unknown_method_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown allocator"):
+        sim.fly(load_acm(ACM1), "lqr", tmp_path)
