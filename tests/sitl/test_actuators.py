@@ -30,6 +30,19 @@ def _bank(position: np.ndarray | None = None, omega: np.ndarray = OMEGA, zeta: n
     return ActuatorBank(omega, zeta, U_MIN, U_MAX, RATE, DT_S, position=position)
 
 
+@pytest.fixture(scope="module")
+def two_banks() -> tuple[ActuatorBank, ActuatorBank]:
+    """Built once per module (discretising costs more than a hypothesis example); reset with :func:`_reset`."""
+    return _bank(), _bank()
+
+
+def _reset(banks: tuple[ActuatorBank, ...], position: np.ndarray) -> tuple[ActuatorBank, ...]:
+    for bank in banks:
+        for j, value in enumerate(position):
+            bank.set_state(j, float(value), 0.0)
+    return banks
+
+
 def _critical_step(t: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit step response of x'' = w^2 (1 - x) - 2 w x' from rest (zeta = 1): position and rate."""
     wt = np.multiply.outer(t, omega)
@@ -117,13 +130,13 @@ def test_ramp_response_matches_the_held_staircase() -> None:
     np.testing.assert_allclose(lag, 0.5 * DT_S, rtol=0, atol=1e-3 * DT_S)  # measured: 0.5 dt + 4e-11 s
 
 
-def test_advance_equals_repeated_steps() -> None:
+def test_advance_equals_repeated_steps(two_banks) -> None:
     rng = np.random.default_rng(1)
     for count in (1, 10):
         for case in range(6):
             start = rng.uniform(U_MIN, U_MAX)
             command = rng.uniform(U_MIN, U_MAX) if case % 2 else start + rng.normal(0.0, 0.01, 4)
-            single, batch = _bank(start), _bank(start)
+            single, batch = _reset(two_banks, start)
             for _ in range(5):
                 expected = [single.position]
                 for _ in range(count):
@@ -134,15 +147,19 @@ def test_advance_equals_repeated_steps() -> None:
                 np.testing.assert_allclose(batch.velocity, single.velocity, rtol=0, atol=1e-10)
 
 
-@settings(max_examples=40, deadline=None)
-@given(st.lists(st.lists(st.floats(-3.0, 8.0), min_size=4, max_size=4), min_size=1, max_size=8),
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4),
+       st.lists(st.lists(st.floats(-3.0, 8.0), min_size=4, max_size=4), min_size=1, max_size=8),
        st.lists(st.floats(0.05, 1.0), min_size=4, max_size=4), st.lists(st.booleans(), min_size=4, max_size=4),
        st.sampled_from([1, 3, 10]))
-def test_advance_equals_repeated_steps_when_saturating(commands: list[list[float]], scale: list[float],
-                                                       hold: list[bool], count: int) -> None:
-    """The per-actuator saturated path of advance() gives the numbers of the vectorised step()."""
+def test_advance_equals_repeated_steps_when_saturating(two_banks, start: list[float], commands: list[list[float]],
+                                                       scale: list[float], hold: list[bool], count: int) -> None:
+    """The per-actuator saturated path of advance() gives the numbers of the vectorised step().
+
+    Starts anywhere in the range (often near a limit), so position and rate limits both act.
+    """
     rate_scale, hold_mask = np.array(scale), np.array(hold)
-    single, batch = _bank(0.5 * (U_MIN + U_MAX)), _bank(0.5 * (U_MIN + U_MAX))
+    single, batch = _reset(two_banks, U_MIN + np.array(start) * (U_MAX - U_MIN))
     for command in commands:
         u = np.array(command)
         expected = [single.position]
@@ -184,12 +201,18 @@ def test_big_steps_are_rate_limited_and_stay_in_range() -> None:
 
 
 def test_clamp_zeroes_the_rate() -> None:
-    bank = _bank(U_MAX - 1e-3)
-    bank.step(U_MAX + 1.0)
-    for _ in range(50):
-        bank.step(U_MAX + 1.0)
-    np.testing.assert_array_equal(bank.position, U_MAX)
-    np.testing.assert_array_equal(bank.velocity, np.zeros(4))
+    for advance in (False, True):
+        bank = _bank(U_MAX - 1e-3)
+        velocities = []
+        for _ in range(20):
+            if advance:
+                bank.advance(U_MAX + 1.0, 1)
+            else:
+                bank.step(U_MAX + 1.0)
+            velocities.append(bank.velocity)
+        np.testing.assert_array_equal(bank.position, U_MAX)
+        np.testing.assert_array_equal(bank.velocity, np.zeros(4))
+        assert np.all(np.array(velocities[-15:]) == 0.0)   # zeroed at every clamped step, not only the last
 
 
 @pytest.mark.parametrize("frequency_hz", [0.5, 5.0, 40.0])
@@ -211,8 +234,8 @@ def test_fast_sinusoids_never_exceed_the_limits(frequency_hz: float) -> None:
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.lists(st.floats(-20.0, 20.0), min_size=4, max_size=4), min_size=1, max_size=30),
        st.sampled_from([1, 10]))
-def test_random_commands_never_exceed_the_limits(commands: list[list[float]], count: int) -> None:
-    bank = _bank(0.5 * (U_MIN + U_MAX))
+def test_random_commands_never_exceed_the_limits(two_banks, commands: list[list[float]], count: int) -> None:
+    bank, _ = _reset(two_banks, 0.5 * (U_MIN + U_MAX))
     for command in commands:
         previous = bank.position
         trajectory = bank.advance(np.array(command), count)

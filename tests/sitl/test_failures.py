@@ -254,3 +254,17 @@ def test_new_injection_replaces_the_previous_one() -> None:
     plant.inject("thrust", "stuck", 1)
     assert plant.failure_code.tolist() == [2, 0, 0, 0]
     np.testing.assert_array_equal(plant.failure_factor, np.ones(4))
+
+
+def test_leaving_wrong_while_moving_keeps_the_physical_motion() -> None:
+    plant = Plant(PAPER)
+    plant.inject("tilt", "wrong", 1, 0.5)
+    command = hover_trim(PAPER)[1]
+    command[2] = 60.0 * DEG
+    _run((plant,), command, 10)
+    reading_rate = plant.actuator_velocity[2]
+    physical = plant.actuator_physical
+    assert reading_rate < -0.1
+    plant.inject("tilt", "ok", 1)
+    np.testing.assert_allclose(plant.actuator_physical, physical, atol=1e-15)
+    assert plant.actuator_velocity[2] == pytest.approx(0.5 * reading_rate, rel=1e-15)  # the physical rate
