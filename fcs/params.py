@@ -72,11 +72,11 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("NDI_K_U", 0.01, 20.0, description="NDI gain on u (1/s)"),
     ParamSpec("NDI_K_W", 0.01, 20.0, description="NDI gain on w (1/s)"),
     ParamSpec("NDI_K_Q", 0.01, 20.0, description="NDI gain on q (1/s)"),
-    ParamSpec("OUT_K_HP", 0.0, 20.0, description="altitude P gain (1/s)"),
-    ParamSpec("OUT_K_HI", 0.0, 10.0, description="altitude I gain (1/s^2)"),
-    ParamSpec("OUT_K_THP", 0.0, 20.0, description="pitch P gain (1/s)"),
-    ParamSpec("OUT_K_XP", 0.0, 20.0, description="x-position P gain (1/s)"),
-    ParamSpec("OUT_K_XI", 0.0, 10.0, description="x-position I gain (1/s^2)"),
+    ParamSpec("OUT_K_HP", 1.0e-4, 20.0, description="altitude P gain (1/s)"),
+    ParamSpec("OUT_K_HI", 1.0e-4, 10.0, description="altitude I gain (1/s^2)"),
+    ParamSpec("OUT_K_THP", 1.0e-4, 20.0, description="pitch P gain (1/s)"),
+    ParamSpec("OUT_K_XP", 1.0e-4, 20.0, description="x-position P gain (1/s)"),
+    ParamSpec("OUT_K_XI", 1.0e-4, 10.0, description="x-position I gain (1/s^2)"),
     ParamSpec("SP_QUEUED", 0, 1.0e6, integer=True, read_only=True, description="setpoints waiting"),
 )
 """Every parameter, in PARAM_VALUE index order."""

@@ -1,0 +1,315 @@
+"""FlightControlApp in-process (no I/O): guards, timed setpoints, parameters, commands, allocator switches,
+detection wiring. The plant is the project's own physics (sitl.plant), stepped in the same process."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from fcs.app import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_INJECT_FAILURE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    CommandLong,
+    FlightControlApp,
+    PlantState,
+)
+from fcs.config import load_fcs, load_vehicle
+from fcs.control import ControlMode
+from fcs.faults import Fault, actuator_fault
+from fcs.params import ParamValue
+from fcs.setpoints import PitchSetpoint, PositionSetpoint, VelocitySetpoint
+from fcs.telemetry import CommandAck, StatusText
+from sitl.config import load_vehicle as load_plant_vehicle
+from sitl.plant import Plant
+
+PAPER = "configs/vehicles/paper.toml"
+SIX_FAN = "configs/vehicles/six_fan.toml"
+DT = 0.01
+
+
+class Loop:
+    """App + plant in one process, lockstep by hand."""
+
+    def __init__(self, vehicle_path: str = PAPER, method: str | None = None, armed: bool = True) -> None:
+        self.vehicle = load_vehicle(vehicle_path)
+        self.config = load_fcs("configs/fcs.toml")
+        self.app = FlightControlApp(self.vehicle, self.config, method=method, armed=armed)
+        self.plant = Plant(load_plant_vehicle(vehicle_path))
+        self.k = 0
+        self.commands: list[np.ndarray] = []
+        self.texts: list[str] = []
+
+    def state(self) -> PlantState:
+        return PlantState(self.k * 10_000, self.plant.state.copy(), self.plant.actuator_position.copy())
+
+    def step(self, state: PlantState | None = None) -> np.ndarray:
+        out = self.app.step(state if state is not None else self.state(), self.k * DT)
+        assert out is not None
+        self.plant.step(np.array(out.command_u), DT)
+        self.commands.append(np.array(out.command_u))
+        self.texts += [m.text for m in self.app.drain_ground_messages() if isinstance(m, StatusText)]
+        self.k += 1
+        return np.array(out.command_u)
+
+    def run(self, seconds: float) -> None:
+        for _ in range(int(round(seconds / DT))):
+            self.step()
+
+    def max_rate_ratio(self) -> float:
+        c = np.array(self.commands)
+        return float(np.max(np.abs(np.diff(c, axis=0)) / (self.vehicle.rate_limit * DT)))
+
+
+def cmd(command: int, *params: float) -> CommandLong:
+    p = (list(params) + [0.0] * 7)[:7]
+    return CommandLong(command, tuple(p), 255, 190)  # type: ignore[arg-type]
+
+
+def acks(messages: list) -> list[int]:
+    return [m.result for m in messages if isinstance(m, CommandAck)]
+
+
+def test_nan_state_holds_last_command_and_raises_flag() -> None:
+    loop = Loop()
+    loop.run(0.5)
+    before = loop.commands[-1]
+    bad = loop.state()
+    bad = dataclasses.replace(bad, x=np.array([np.nan, 0, 0, 0, 0, -1000.0]))
+    held = loop.step(bad)
+    assert np.array_equal(held, before)
+    assert loop.app.faults.is_set(Fault.NONFINITE_GUARDED)
+    assert any("NONFINITE_GUARDED" in t for t in loop.texts)
+    loop.step()
+    assert not loop.app.faults.is_set(Fault.NONFINITE_GUARDED)
+
+
+class NanController:
+    """Wraps the real controller; its tau_c turns NaN on demand."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.poison = False
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+    def update(self, state, dt_s, *, hold_integrators=False):
+        out = self.inner.update(state, dt_s, hold_integrators=hold_integrators)
+        if self.poison:
+            tau = np.array([0.0, np.nan, 0.0])
+            tau.flags.writeable = False
+            out = dataclasses.replace(out, tau_c=tau)
+        return out
+
+
+class SpyAllocator:
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.seen: list[np.ndarray] = []
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+    def allocate(self, tau_c):
+        self.seen.append(np.array(tau_c, dtype=float))
+        return self.inner.allocate(tau_c)
+
+
+def test_nan_tau_never_reaches_allocator() -> None:
+    loop = Loop()
+    loop.run(0.2)
+    nan_ctl = NanController(loop.app.controller)
+    spy = SpyAllocator(loop.app.allocator)
+    loop.app.controller = nan_ctl  # type: ignore[assignment]
+    loop.app.allocator = spy  # type: ignore[assignment]
+    loop.step()
+    calls_before = len(spy.seen)
+    before = loop.commands[-1]
+    nan_ctl.poison = True
+    for _ in range(5):
+        assert np.array_equal(loop.step(), before)
+    assert len(spy.seen) == calls_before
+    assert all(np.all(np.isfinite(t)) for t in spy.seen)
+    assert loop.app.faults.is_set(Fault.NONFINITE_GUARDED)
+    nan_ctl.poison = False
+    loop.step()
+    assert len(spy.seen) == calls_before + 1 and not loop.app.faults.is_set(Fault.NONFINITE_GUARDED)
+
+
+def test_stale_state_after_three_periods_holds_command() -> None:
+    loop = Loop()
+    loop.run(0.2)
+    last = loop.commands[-1]
+    for i in range(3):
+        out = loop.app.step(None, (loop.k + i) * DT)
+        assert out is not None and np.array_equal(out.command_u, last) and not out.fresh
+        assert loop.app.faults.is_set(Fault.STATE_STALE) == (i == 2)
+    loop.k += 3
+    loop.step()
+    assert not loop.app.faults.is_set(Fault.STATE_STALE)
+
+
+def test_no_command_before_first_state() -> None:
+    app = FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"), armed=True)
+    assert app.step(None, 0.0) is None
+
+
+def test_hover_holds_and_timed_climb_applied_at_effect_time() -> None:
+    loop = Loop()
+    assert loop.app.submit(2.0, PositionSetpoint(h_m=1002.0, h_rate_m_per_s=1.0)) == []
+    assert loop.app.params.value("SP_QUEUED") == 1
+    loop.run(1.99)
+    assert abs(-loop.plant.state[5] - 1000.0) < 1e-6
+    assert loop.app.params.value("SP_QUEUED") == 1
+    loop.run(8.0)
+    assert loop.app.params.value("SP_QUEUED") == 0
+    assert abs(-loop.plant.state[5] - 1002.0) < 0.2
+    assert loop.max_rate_ratio() <= 1.0 + 1e-6
+
+
+def test_rejected_setpoint_flags_and_changes_nothing() -> None:
+    loop = Loop()
+    loop.run(0.1)
+    loop.app.submit(0.0, PositionSetpoint(h_m=1.0e6))  # beyond altitude_max_m: rejected when applied
+    loop.step()
+    assert loop.app.faults.is_set(Fault.SETPOINT_REJECTED)
+    assert any("SETPOINT_REJECTED" in t for t in loop.texts)
+    assert loop.app.last_control.h_ref_m == pytest.approx(1000.0, abs=1e-9)
+    loop.run(1.1)
+    assert not loop.app.faults.is_set(Fault.SETPOINT_REJECTED)  # latched 1 s, then cleared
+    out = loop.app.submit(math.nan, PitchSetpoint(0.01))
+    assert any(isinstance(m, StatusText) for m in out) and len(loop.app.queue) == 0
+
+
+def test_limited_pitch_rate_raises_command_limited() -> None:
+    loop = Loop()
+    loop.app.submit(0.0, PitchSetpoint(theta_rad=0.05, rate_rad_per_s=0.01))  # above Table 2's 0.4 deg/s
+    loop.step()
+    assert loop.app.faults.is_set(Fault.COMMAND_LIMITED)
+
+
+def test_allocator_switch_in_flight_respects_rate_limits() -> None:
+    loop = Loop(method="ca1")
+    loop.app.submit(0.0, VelocitySetpoint(vx_m_per_s=4.0, vz_m_per_s=0.0))
+    loop.app.submit(0.5, PitchSetpoint(theta_rad=math.radians(5.0)))
+    methods = []
+    for code in (2, 3, 0, 1):
+        loop.run(1.5)
+        answer = loop.app.param_set("CA_METHOD", float(code))
+        assert isinstance(answer[-1], ParamValue) and answer[-1].value == code
+        methods.append(loop.app.method)
+    loop.run(1.5)
+    assert methods == ["ca2", "ca3", "pinv", "ca1"]
+    assert loop.max_rate_ratio() <= 1.0 + 1e-6
+    c = np.array(loop.commands)
+    assert np.all(c >= loop.vehicle.u_min - 1e-9) and np.all(c <= loop.vehicle.u_max + 1e-9)
+
+
+def test_rebuild_params_keep_locks_and_limits() -> None:
+    loop = Loop(SIX_FAN)
+    loop.run(0.3)
+    loop.plant.inject("thrust", "off", 3)
+    loop.run(0.3)
+    assert loop.app.faults.is_set(actuator_fault(2))
+    for name, value in (("CA_GAMMA", 1.0e5), ("CA_WV_M", 20.0), ("CA_CF_GAIN", 0.9), ("CA_IMAX", 5)):
+        assert loop.app.param_set(name, value)[-1].value == pytest.approx(value)
+        loop.run(0.2)
+    assert loop.app.allocator.locks[2] == 0.0
+    assert loop.app.config.allocation.gamma == 1.0e5 and loop.app.config.allocation.i_max == 5
+    assert loop.max_rate_ratio() <= 1.0 + 1e-6
+
+
+def test_param_set_rejections_answer_unchanged_value() -> None:
+    loop = Loop()
+    for name, value in (("CA_METHOD", 7.0), ("CA_GAMMA", math.inf), ("SP_QUEUED", 2.0), ("NDI_K_Q", -1.0)):
+        before = loop.app.params.value(name)
+        out = loop.app.param_set(name, value)
+        assert isinstance(out[0], StatusText) and name in out[0].text
+        assert isinstance(out[1], ParamValue) and out[1].value == before
+    out = loop.app.param_set("NO_SUCH", 1.0)
+    assert len(out) == 1 and isinstance(out[0], StatusText)
+    assert loop.app.param_set("OUT_K_HP", 2.0)[0].value == 2.0
+    assert loop.app.controller.gains()["OUT_K_HP"] == 2.0
+    names = [p.name for p in loop.app.param_list()]
+    assert len(names) == 16 and names[0] == "CA_METHOD"
+    assert loop.app.param_read(None, 1)[0].name == "CA_IMAX"
+    assert isinstance(loop.app.param_read("NOPE", -1)[0], StatusText)
+
+
+def test_iteration_limit_flagged_and_answer_used() -> None:
+    loop = Loop(method="ca2")
+    loop.app.param_set("CA_IMAX", 1)
+    loop.app.submit(0.0, VelocitySetpoint(vx_m_per_s=-5.0, vz_m_per_s=0.0))
+    loop.app.submit(0.0, PitchSetpoint(theta_rad=math.radians(8.0), rate_rad_per_s=math.radians(0.4)))
+    seen = False
+    for _ in range(300):
+        loop.step()
+        seen |= loop.app.faults.is_set(Fault.CA_ITER_LIMIT)
+    assert seen
+    assert loop.max_rate_ratio() <= 1.0 + 1e-6
+
+
+def test_disarmed_commands_zero_thrust_and_arm_by_command() -> None:
+    loop = Loop(armed=False)
+    out = loop.app.step(loop.state(), 0.0)
+    assert out is not None and not out.armed and np.all(out.command_u[:2] == 0.0)
+    assert not loop.app.armed_once
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
+    assert loop.app.armed and loop.app.armed_once
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 3.0), plant_reachable=True)) == [2]
+    loop.k = 1
+    loop.step()  # thrust ramps up from the 0 N just sent, at the rate limit
+    assert np.all(loop.commands[-1][:2] <= 4.0 * DT + 1e-12)
+
+
+def test_commands_acked() -> None:
+    loop = Loop(SIX_FAN)
+    loop.run(0.1)
+    app = loop.app
+    assert acks(app.command(cmd(MAV_CMD_DO_SET_MODE, 1.0, 1.0), plant_reachable=True)) == [0]
+    loop.step()
+    assert app.mode is ControlMode.VELOCITY
+    assert acks(app.command(cmd(MAV_CMD_DO_SET_MODE, 1.0, 5.0), plant_reachable=True)) == [2]
+    # INJECT_FAILURE: forwarded unchanged, only when the plant is known
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 1, 2), plant_reachable=False)) == [1]
+    assert app.drain_plant_commands() == []
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 1, 2, 0, 3.5), plant_reachable=True)) == [0]
+    forwarded = app.drain_plant_commands()
+    assert len(forwarded) == 1 and forwarded[0].params[:5] == (101.0, 1.0, 2.0, 0.0, 3.5)
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 103, 1, 1), plant_reachable=True)) == [3]
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 3, 1), plant_reachable=True)) == [3]
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 1, 7), plant_reachable=True)) == [2]
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 4, 1, 0.5, 0, 1), plant_reachable=True)) == [3]
+    # FCS-only declaration and clearing (param6 = 1): never forwarded
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 1, 5, 0, 0, 1), plant_reachable=True)) == [0]
+    loop.step()
+    assert app.faults.is_set(actuator_fault(4)) and app.allocator.locks[4] == 0.0
+    assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 0, 5, 0, 0, 1), plant_reachable=True)) == [0]
+    loop.step()
+    assert not app.faults.is_set(actuator_fault(4)) and np.all(np.isnan(app.allocator.locks))
+    assert app.drain_plant_commands() == []
+    # SET_MESSAGE_INTERVAL
+    assert acks(app.command(cmd(MAV_CMD_SET_MESSAGE_INTERVAL, 30, 100_000), plant_reachable=True)) == [0]
+    assert app.rates.interval_s(30) == pytest.approx(0.1)
+    assert acks(app.command(cmd(MAV_CMD_SET_MESSAGE_INTERVAL, 24, 100_000), plant_reachable=True)) == [3]
+    assert acks(app.command(cmd(12345), plant_reachable=True)) == [3]
+
+
+def test_fan_off_detected_and_hover_kept_on_six_fan() -> None:
+    loop = Loop(SIX_FAN)
+    loop.run(0.5)
+    loop.plant.inject("thrust", "off", 4)
+    t_fail = loop.k * DT
+    declared_at = None
+    for _ in range(300):
+        loop.step()
+        if declared_at is None and loop.app.faults.is_set(actuator_fault(3)):
+            declared_at = loop.k * DT
+    assert declared_at is not None and declared_at - t_fail <= 0.3
+    assert abs(-loop.plant.state[5] - 1000.0) < 1.0 and abs(loop.plant.state[3]) < math.radians(2.0)
+    assert loop.max_rate_ratio() <= 1.0 + 1e-6
