@@ -1,6 +1,6 @@
 """``vtol-gcs`` (also ``python -m ground.gcs``): the ground station's command line.
 
-Subcommands (each takes ``--instance N``; ground link on 127.0.0.1:14550 + 10 N)::
+Subcommands (each takes ``--instance N``: ground link on 127.0.0.1:14550 + 10 N; ``--port P`` overrides it)::
 
     status [--once]                          live one-screen view (mode, armed, references, actuators, faults, CA)
     arm | disarm
@@ -342,6 +342,16 @@ def _nonnegative(text: str) -> float:
     return value
 
 
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--port must be an integer 1..65535 (got {text!r})") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"--port must be an integer 1..65535 (got {text!r})")
+    return value
+
+
 def _instance(text: str) -> int:
     try:
         value = int(text)
@@ -360,6 +370,8 @@ def _common_options(*, with_instance: bool, top: bool) -> argparse.ArgumentParse
     flags = ("--instance", "--sitl-instance") if with_instance else ("--sitl-instance",)
     common.add_argument(*flags, dest="sitl_instance", type=_instance, default=default(0),
                         help="SITL instance N (ground port 14550 + 10 N)")
+    common.add_argument("--port", type=_port, default=default(None),
+                        help="listen on this UDP port instead of the instance's (e.g. behind a MAVProxy --out)")
     common.add_argument("--timeout", type=_positive, default=default(5.0),
                         help="seconds to wait for the FCS heartbeat")
     common.add_argument("--log-level", default=default("warning"), choices=("debug", "info", "warning", "error"))
@@ -470,7 +482,7 @@ def _dispatch(args: argparse.Namespace) -> int:
     setpoint = _setpoint_message(args) if args.command == "setpoint" else None
     if args.command == "fail" and args.failure_instance < 0:
         raise UsageError("fail: --instance (the thruster) must be >= 0")
-    with GroundLink(instance=args.sitl_instance) as link:
+    with GroundLink(instance=args.sitl_instance, port=args.port) as link:
         link.wait_fcs(args.timeout)
         if args.command == "status":
             return _status(link, args)
@@ -601,7 +613,7 @@ def _param(link: GroundLink, args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    with GroundLink(instance=args.sitl_instance, tlog_path=args.file) as link:
+    with GroundLink(instance=args.sitl_instance, port=args.port, tlog_path=args.file) as link:
         print(f"recording {link.address} to {args.file} (Ctrl-C to stop)")
         start = time.monotonic()
         try:
