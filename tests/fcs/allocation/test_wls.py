@@ -1,0 +1,474 @@
+"""fcs.allocation.wls: the active-set WLS solver against an independent oracle, its API and its input checks.
+
+Oracle: scipy.optimize.lsq_linear(method="bvls") on the stacked problem A = [sqrt(gamma) Wv B; Wu],
+b = [sqrt(gamma) Wv v; Wu u_pref], locked controls removed beforehand (bvls refuses lb == ub), max_iter 200,
+status > 0 checked. In double precision bvls's final free-variable solve cannot resolve directions whose
+curvature is only Wu^2 while the gradients are ~gamma (duplicate columns, unreachable demand, gamma >= 1e8):
+where it disagrees with the solver by more than the tolerance, bvls's own active set and the solver's are
+both polished by iterative refinement with gradients computed exactly (fractions.Fraction), the feasible one
+with the lower exact cost is certified (KKT signs) and used as the reference. How often that happens is
+asserted to stay rare (it never happens on the non-degenerate families at gamma <= 1e6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import FrozenInstanceError, dataclass
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from fcs.allocation.wls import WlsResult, solve_wls
+
+U_TOL = 1e-8  # max |u - u_oracle|
+COST_TOL = 1e-12  # relative one-sided cost excess over the oracle
+
+
+@dataclass(frozen=True)
+class Problem:
+    B: np.ndarray
+    v: np.ndarray
+    umin: np.ndarray
+    umax: np.ndarray
+    Wv: np.ndarray
+    Wu: np.ndarray
+    u_pref: np.ndarray
+    gamma: float
+
+    def solve(self, u0: np.ndarray | None = None, W0: np.ndarray | None = None, i_max: int = 100) -> WlsResult:
+        m = self.B.shape[1]
+        return solve_wls(
+            self.B, self.v, self.umin, self.umax, Wv=self.Wv, Wu=self.Wu, u_pref=self.u_pref, gamma=self.gamma,
+            u0=0.5 * (self.umin + self.umax) if u0 is None else u0,
+            W0=np.zeros(m, dtype=np.int8) if W0 is None else W0, i_max=i_max,
+        )
+
+    def stacked(self) -> tuple[np.ndarray, np.ndarray]:
+        s = np.sqrt(self.gamma)
+        A = np.vstack((s * self.Wv @ self.B, self.Wu))
+        b = np.concatenate((s * self.Wv @ self.v, self.Wu @ self.u_pref))
+        return A, b
+
+    def cost(self, u: np.ndarray) -> float:
+        return float(
+            np.sum((self.Wu @ (u - self.u_pref)) ** 2) + self.gamma * np.sum((self.Wv @ (self.B @ u - self.v)) ** 2)
+        )
+
+
+# ------------------------------------------------------------------------------------------------
+# problem families (vectorised generation: one draw per quantity for the whole family)
+# ------------------------------------------------------------------------------------------------
+
+
+def _family(
+    rng: np.random.Generator,
+    count: int,
+    m: int,
+    *,
+    gammas: tuple[float, ...] = (1e6,),
+    kind: str = "random",
+    k: int = 3,
+) -> list[Problem]:
+    """``count`` problems (k x m) of realistic scale; ``kind`` adds a degeneracy to every one of them."""
+    scale = rng.uniform(0.5, 5.0, size=(count, 1, 1))
+    B = rng.normal(size=(count, k, m)) * scale
+    lo = rng.uniform(-3.0, 0.0, size=(count, m))
+    hi = lo + rng.uniform(0.05, 4.0, size=(count, m))
+    u_in = rng.uniform(lo, hi)
+    # reachable demands half the time, else a random push that is usually unreachable
+    push = rng.normal(size=(count, k)) * rng.choice([2.0, 10.0, 30.0], size=(count, 1))
+    reachable = rng.random(count) < 0.5
+    wv = rng.uniform(0.5, 10.0, size=(count, k))
+    wu = np.where(rng.random((count, 1)) < 0.3, 1.0, rng.uniform(0.5, 2.0, size=(count, m)))
+    u_pref = np.where(rng.random((count, 1)) < 0.3, 0.0, rng.uniform(lo, hi))
+    gamma = rng.choice(np.array(gammas), size=count)
+    col = rng.integers(0, m, size=count)
+    pair = np.array([rng.choice(m, size=2, replace=False) for _ in range(count)])
+    problems = []
+    for i in range(count):
+        Bi, loi, hii, wui = B[i].copy(), lo[i].copy(), hi[i].copy(), wu[i].copy()
+        if kind == "zero_column":
+            Bi[:, col[i]] = 0.0
+        elif kind == "duplicate_columns":
+            Bi[:, pair[i, 1]] = Bi[:, pair[i, 0]]
+            if i % 2 == 0:  # identical fans: equal weights too (half the family)
+                wui[pair[i, 1]] = wui[pair[i, 0]]
+        elif kind == "locked":
+            locked = rng.random(m) < 0.3
+            locked[col[i]] = True
+            loi[locked] = hii[locked] = u_in[i, locked]
+        elif kind != "unreachable" and kind != "random":
+            raise AssertionError(kind)
+        vi = Bi @ u_in[i]
+        if kind == "unreachable":
+            vi = vi + rng.normal(size=k) * 5.0 * np.abs(Bi).sum(axis=1).max()
+        elif not reachable[i]:
+            vi = vi + push[i]
+        problems.append(Problem(Bi, vi, loi, hii, np.diag(wv[i]), np.diag(wui), u_pref[i], float(gamma[i])))
+    return problems
+
+
+# ------------------------------------------------------------------------------------------------
+# the oracle and its exact-arithmetic polish
+# ------------------------------------------------------------------------------------------------
+
+
+def _bvls(p: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """bvls answer with locked controls removed, and its working set (-1/0/+1) in all m controls."""
+    A, b = p.stacked()
+    locked = p.umin == p.umax
+    u = p.umin.copy()
+    W = np.where(locked, -1, 0)
+    if (~locked).any():
+        res = lsq_linear(
+            A[:, ~locked], b - A[:, locked] @ p.umin[locked], bounds=(p.umin[~locked], p.umax[~locked]),
+            method="bvls", max_iter=200, tol=1e-14,
+        )
+        assert res.status > 0, f"bvls did not converge (status {res.status})"
+        u[~locked] = res.x
+        W[~locked] = res.active_mask.astype(int)
+    return u, W
+
+
+def _exact_multiplier_terms(p: Problem, u: np.ndarray) -> np.ndarray:
+    """A^T (b - A u) computed exactly in rational arithmetic, rounded once to float."""
+    k, m = p.B.shape
+    F = Fraction
+    B = [[F(x) for x in row] for row in p.B.tolist()]
+    Wv = [[F(x) for x in row] for row in p.Wv.tolist()]
+    Wu = [[F(x) for x in row] for row in p.Wu.tolist()]
+    uu = [F(x) for x in u.tolist()]
+    up = [F(x) for x in p.u_pref.tolist()]
+    res = [F(p.v[i]) - sum(B[i][j] * uu[j] for j in range(m)) for i in range(k)]
+    wres = [sum(Wv[i][l] * res[l] for l in range(k)) for i in range(k)]
+    wwres = [sum(Wv[l][i] * wres[l] for l in range(k)) for i in range(k)]
+    wdu = [sum(Wu[i][j] * (up[j] - uu[j]) for j in range(m)) for i in range(m)]
+    gamma = F(p.gamma)
+    return np.array(
+        [
+            float(gamma * sum(B[l][j] * wwres[l] for l in range(k)) + sum(Wu[i][j] * wdu[i] for i in range(m)))
+            for j in range(m)
+        ]
+    )
+
+
+def _exact_cost(p: Problem, u: np.ndarray) -> Fraction:
+    """||Wu (u - u_pref)||^2 + gamma ||Wv (B u - v)||^2 in rational arithmetic."""
+    F = Fraction
+    k, m = p.B.shape
+    uu = [F(x) for x in u.tolist()]
+    res = [sum(F(p.B[i, j]) * uu[j] for j in range(m)) - F(p.v[i]) for i in range(k)]
+    wres = [sum(F(p.Wv[i, l]) * res[l] for l in range(k)) for i in range(k)]
+    wdu = [sum(F(p.Wu[i, j]) * (uu[j] - F(p.u_pref[j])) for j in range(m)) for i in range(m)]
+    return sum(x * x for x in wdu) + F(p.gamma) * sum(x * x for x in wres)
+
+
+def _polish(p: Problem, u: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Refine ``u`` on the free set of ``W`` by iterative refinement with exactly computed gradients."""
+    A, _ = p.stacked()
+    H = A.T @ A
+    free = np.flatnonzero(W == 0)
+    u = u.copy()
+    for _ in range(10):
+        if free.size == 0:
+            break
+        step = np.linalg.solve(H[np.ix_(free, free)], _exact_multiplier_terms(p, u)[free])
+        u[free] += step
+        if np.all(np.abs(step) <= 1e-16 * np.maximum(1.0, np.abs(u[free]))):
+            break
+    return u
+
+
+def _certified_reference(p: Problem, candidates: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The best of the candidate active sets, each polished, by exact cost; certified as a KKT point.
+
+    Used only where bvls and the solver disagree: then bvls's own active set and the solver's are both
+    polished to full precision, and the feasible one with the lower exact cost is the reference (where
+    bvls's active set is wrong, its polished point leaves the box or costs more).
+    """
+    best: tuple[Fraction, np.ndarray, np.ndarray] | None = None
+    for u, W in candidates:
+        q = _polish(p, u, W)
+        if np.all(q >= p.umin) and np.all(q <= p.umax):
+            J = _exact_cost(p, q)
+            if best is None or J < best[0]:
+                best = (J, q, W)
+    assert best is not None, "no candidate active set gives a feasible point"
+    _, q, W = best
+    # KKT signs, to the resolution of a double-precision point: rounding u moves A^T d by ~eps |A^T A| |u|
+    A, _ = p.stacked()
+    resolution = 8 * np.finfo(float).eps * (np.abs(A).T @ (np.abs(A) @ np.abs(q)))
+    bounded = (W != 0) & (p.umin != p.umax)
+    lam = W * _exact_multiplier_terms(p, q)
+    assert np.all(lam[bounded] >= -resolution[bounded]), "reference violates the KKT sign conditions"
+    return q
+
+
+def _check_against_oracle(problems: list[Problem]) -> int:
+    """Assert agreement for every problem; return how many needed the certified reference."""
+    referred = 0
+    for n, p in enumerate(problems):
+        result = p.solve()
+        assert result.converged, f"problem {n}: not converged in {result.iterations} iterations"
+        assert np.all(result.u >= p.umin) and np.all(result.u <= p.umax), f"problem {n}: bound exceeded"
+        assert np.all(np.isfinite(result.u))
+        u_bvls, W_bvls = _bvls(p)
+        J, J_bvls = p.cost(result.u), p.cost(u_bvls)
+        assert (J - J_bvls) / max(J_bvls, np.finfo(float).tiny) <= COST_TOL, f"problem {n}: cost {J} > {J_bvls}"
+        error = np.max(np.abs(result.u - u_bvls))
+        if error > U_TOL:
+            referred += 1
+            reference = _certified_reference(p, [(u_bvls, W_bvls), (result.u, result.working_set)])
+            error = np.max(np.abs(result.u - reference))
+        assert error <= U_TOL, f"problem {n} (gamma {p.gamma:g}): |u - u_oracle| = {error:.3g}"
+    return referred
+
+
+# ------------------------------------------------------------------------------------------------
+# agreement with the oracle: 2 x 700 random + 2 x 4 x 5 x 16 degenerate = 2040 problems
+# ------------------------------------------------------------------------------------------------
+
+GAMMAS = (1e2, 1e4, 1e6, 1e8, 1e10)
+
+
+@pytest.mark.parametrize("m", [4, 12])
+def test_random_problems_agree_with_bvls(m: int) -> None:
+    rng = np.random.default_rng(20240 + m)
+    problems = _family(rng, 630, m) + _family(rng, 70, m, gammas=GAMMAS)
+    polished = _check_against_oracle(problems)
+    assert polished <= len(problems) // 100  # bvls itself is fine on non-degenerate problems
+
+
+@pytest.mark.parametrize("kind", ["zero_column", "duplicate_columns", "locked", "unreachable"])
+@pytest.mark.parametrize("m", [4, 12])
+def test_degenerate_problems_agree_with_bvls(kind: str, m: int) -> None:
+    seed = {"zero_column": 1, "duplicate_columns": 2, "locked": 3, "unreachable": 4}[kind]
+    rng = np.random.default_rng(1000 * seed + m)
+    problems = [p for gamma in GAMMAS for p in _family(rng, 16, m, gammas=(gamma,), kind=kind)]
+    polished = _check_against_oracle(problems)
+    assert polished <= len(problems) // 4
+
+
+def test_full_weighting_matrices_take_the_general_path_and_agree_with_bvls() -> None:
+    rng = np.random.default_rng(99)
+    problems = []
+    for p in _family(rng, 120, 4) + _family(rng, 120, 12):
+        m, k = p.B.shape[1], p.B.shape[0]
+        Wu = p.Wu + 0.2 * rng.normal(size=(m, m))  # nonsingular in practice (checked by the solver)
+        Wv = p.Wv + 0.5 * rng.normal(size=(k, k))
+        problems.append(Problem(p.B, p.v, p.umin, p.umax, Wv, Wu, p.u_pref, p.gamma))
+    assert _check_against_oracle(problems) <= 2
+
+
+def test_the_oracle_check_can_fail() -> None:
+    # a wrong answer (the unconstrained optimum clipped) must be caught by the same comparison
+    p = _family(np.random.default_rng(5), 1, 4, kind="unreachable")[0]
+    A, b = p.stacked()
+    clipped = np.clip(np.linalg.lstsq(A, b, rcond=None)[0], p.umin, p.umax)
+    assert np.max(np.abs(clipped - _bvls(p)[0])) > U_TOL
+
+
+# ------------------------------------------------------------------------------------------------
+# small cases with numbers worked by hand
+# ------------------------------------------------------------------------------------------------
+
+
+def _one_dimensional(v: float, umin: float, umax: float, **kw: float) -> WlsResult:
+    return solve_wls(
+        np.array([[1.0]]), np.array([v]), np.array([umin]), np.array([umax]), Wv=np.eye(1), Wu=np.eye(1),
+        u_pref=np.array([0.0]), gamma=kw.get("gamma", 1e6), u0=np.array([0.0]), W0=np.array([0]), i_max=10,
+    )
+
+
+def test_scalar_problem_numbers_and_working_set_signs() -> None:
+    # min u^2 + gamma (u - v)^2  ->  u = gamma v / (1 + gamma)
+    r = _one_dimensional(0.5, -1.0, 1.0, gamma=3.0)
+    assert r.u[0] == pytest.approx(0.375, abs=1e-15) and r.working_set.tolist() == [0] and r.converged
+    r = _one_dimensional(2.0, -1.0, 1.0)
+    assert r.u[0] == 1.0 and r.working_set.tolist() == [1]
+    r = _one_dimensional(-2.0, -1.0, 1.0)
+    assert r.u[0] == -1.0 and r.working_set.tolist() == [-1]
+    assert r.iterations == 2  # QCAT counting: the blocked step, then the optimality check
+
+
+def test_already_optimal_warm_start_takes_one_iteration() -> None:
+    p = _family(np.random.default_rng(3), 1, 4, kind="unreachable")[0]
+    first = p.solve()
+    again = p.solve(first.u, first.working_set)
+    assert again.iterations == 1 and again.converged
+    np.testing.assert_array_equal(again.working_set, first.working_set)
+    assert np.max(np.abs(again.u - first.u)) <= 1e-12
+
+
+def test_two_controls_with_priorities_follow_the_weights() -> None:
+    # two equal actuators for one demand, one capped: the other one takes the rest
+    B = np.array([[1.0, 1.0]])
+    r = solve_wls(
+        B, np.array([3.0]), np.array([0.0, 0.0]), np.array([1.0, 5.0]), Wv=np.eye(1), Wu=np.eye(2),
+        u_pref=np.zeros(2), gamma=1e8, u0=np.zeros(2), W0=np.zeros(2, dtype=np.int8), i_max=10,
+    )
+    assert r.working_set.tolist() == [1, 0]
+    assert r.u[0] == 1.0
+    assert r.u[1] == pytest.approx(2.0 * 1e8 / (1.0 + 1e8), rel=1e-14)  # min u2^2 + gamma (1 + u2 - 3)^2
+
+
+def test_zero_effectiveness_returns_the_preferred_controls_clipped() -> None:
+    m = 12
+    u_pref = np.linspace(-2.0, 2.0, m)
+    r = solve_wls(
+        np.zeros((3, m)), np.array([1.0, -2.0, 3.0]), -np.ones(m), np.ones(m), Wv=np.eye(3), Wu=np.eye(m),
+        u_pref=u_pref, gamma=1e10, u0=np.zeros(m), W0=np.zeros(m, dtype=np.int8), i_max=100,
+    )
+    assert r.converged
+    np.testing.assert_array_equal(r.u, np.clip(u_pref, -1.0, 1.0))
+
+
+def test_all_controls_locked() -> None:
+    m = 4
+    value = np.array([1.0, 2.0, 0.5, -0.5])
+    r = solve_wls(
+        np.ones((3, m)), np.array([1.0, 2.0, 3.0]), value, value, Wv=np.eye(3), Wu=np.eye(m), u_pref=np.zeros(m),
+        gamma=1e6, u0=np.zeros(m), W0=np.array([1, 0, 0, -1]), i_max=10,
+    )
+    np.testing.assert_array_equal(r.u, value)
+    assert r.converged and r.iterations == 1
+    # B u = 3 on every row >= v, and u_pref = 0 < u for most: the cost wants every control smaller, except
+    # the last one whose pull towards u_pref = 0 (+0.5) is far weaker than gamma * (sum of residuals = -3)
+    assert r.working_set.tolist() == [-1, -1, -1, -1]
+
+
+def test_locked_control_reported_on_the_side_it_is_pushed() -> None:
+    B = np.array([[1.0, 1.0]])
+    lo, hi = np.array([0.0, 0.5]), np.array([10.0, 0.5])
+    kw = dict(Wv=np.eye(1), Wu=np.eye(2), u_pref=np.zeros(2), gamma=1.0, u0=np.zeros(2), i_max=10)
+    up = solve_wls(B, np.array([5.0]), lo, hi, W0=np.array([-1, -1]), **kw)  # wants more of control 1
+    down = solve_wls(B, np.array([-5.0]), lo, hi, W0=np.array([0, 1]), **kw)  # wants less
+    assert up.working_set[1] == 1 and down.working_set[1] == -1
+    assert up.u[1] == 0.5 and down.u[1] == 0.5
+
+
+def test_result_is_frozen_and_does_not_alias_inputs() -> None:
+    p = _family(np.random.default_rng(11), 1, 4)[0]
+    u0 = 0.5 * (p.umin + p.umax)
+    W0 = np.zeros(4, dtype=np.int8)
+    snapshot = [x.copy() for x in (p.B, p.v, p.umin, p.umax, p.Wv, p.Wu, p.u_pref, u0, W0)]
+    r = p.solve(u0, W0)
+    for before, after in zip(snapshot, (p.B, p.v, p.umin, p.umax, p.Wv, p.Wu, p.u_pref, u0, W0)):
+        np.testing.assert_array_equal(before, after)  # inputs never modified
+    assert r.working_set.dtype == np.int8 and r.u.dtype == np.float64
+    assert not np.shares_memory(r.u, u0) and not np.shares_memory(r.working_set, W0)
+    with pytest.raises(FrozenInstanceError):
+        r.iterations = 3  # type: ignore[misc]
+
+
+# ------------------------------------------------------------------------------------------------
+# the iteration budget
+# ------------------------------------------------------------------------------------------------
+
+
+def _hard_problem() -> Problem:
+    """A cold start that needs several iterations (many bounds become active)."""
+    for p in _family(np.random.default_rng(17), 50, 12, kind="unreachable"):
+        if p.solve().iterations >= 5:
+            return p
+    raise AssertionError("no problem needing >= 5 iterations found")
+
+
+def test_iteration_limit_returns_a_feasible_unconverged_iterate() -> None:
+    p = _hard_problem()
+    full = p.solve()
+    for i_max in range(1, full.iterations):
+        r = p.solve(i_max=i_max)
+        assert not r.converged and r.iterations == i_max
+        assert np.all(r.u >= p.umin) and np.all(r.u <= p.umax)
+        assert set(r.working_set.tolist()) <= {-1, 0, 1}
+        on_lower, on_upper = r.working_set == -1, r.working_set == 1
+        np.testing.assert_array_equal(r.u[on_lower], p.umin[on_lower])
+        np.testing.assert_array_equal(r.u[on_upper], p.umax[on_upper])
+        assert p.cost(r.u) >= p.cost(full.u) * (1 - 1e-12)
+    assert p.solve(i_max=full.iterations).converged
+
+
+def test_zero_iterations_return_the_projected_warm_start() -> None:
+    p = _family(np.random.default_rng(23), 1, 4)[0]
+    u0 = np.array([p.umin[0] - 1.0, p.umax[1] + 1.0, 0.5 * (p.umin[2] + p.umax[2]), p.umin[3] + 0.01])
+    W0 = np.array([0, 0, 1, -1], dtype=np.int8)
+    r = p.solve(u0, W0, i_max=0)
+    assert r.iterations == 0 and not r.converged
+    np.testing.assert_array_equal(r.u, [p.umin[0], p.umax[1], p.umax[2], p.umin[3]])
+    np.testing.assert_array_equal(r.working_set, W0)
+
+
+# ------------------------------------------------------------------------------------------------
+# invalid input: a clear ValueError, nothing changed
+# ------------------------------------------------------------------------------------------------
+
+
+def _valid_kwargs() -> dict[str, object]:
+    m = 4
+    return dict(
+        B=np.arange(12.0).reshape(3, 4) / 10.0, v=np.array([0.1, -0.2, 0.3]), umin=-np.ones(m), umax=np.ones(m),
+        Wv=np.diag([1.0, 2.0, 10.0]), Wu=np.eye(m), u_pref=np.zeros(m), gamma=1e6, u0=np.zeros(m),
+        W0=np.zeros(m, dtype=np.int8), i_max=10,
+    )
+
+
+def _with(**changes: object) -> dict[str, object]:
+    kwargs = _valid_kwargs()
+    kwargs.update(changes)
+    return kwargs
+
+
+NAN_B = np.arange(12.0).reshape(3, 4)
+NAN_B[1, 2] = np.nan
+
+INVALID = {
+    "B not 2-D": (_with(B=np.ones(4)), "B must be"),
+    "v shape": (_with(v=np.ones(4)), "v must have shape"),
+    "umin shape": (_with(umin=-np.ones(3)), "umin must have shape"),
+    "Wv shape": (_with(Wv=np.eye(4)), "Wv must have shape"),
+    "Wu shape": (_with(Wu=np.eye(3)), "Wu must have shape"),
+    "W0 shape": (_with(W0=np.zeros(5, dtype=np.int8)), "W0 must have shape"),
+    "umin > umax": (_with(umin=np.array([-1.0, 2.0, -1.0, -1.0])), "umin must be <= umax"),
+    "nan in B": (_with(B=NAN_B), "B must be finite"),
+    "inf in v": (_with(v=np.array([0.0, np.inf, 0.0])), "v must be finite"),
+    "nan bound": (_with(umax=np.array([1.0, np.nan, 1.0, 1.0])), "umax must be finite"),
+    "inf bound": (_with(umin=np.array([-np.inf, -1.0, -1.0, -1.0])), "umin must be finite"),
+    "nan u0": (_with(u0=np.array([0.0, 0.0, np.nan, 0.0])), "u0 must be finite"),
+    "nan Wu": (_with(Wu=np.diag([1.0, np.nan, 1.0, 1.0])), "Wu must be finite"),
+    "gamma zero": (_with(gamma=0.0), "gamma must be"),
+    "gamma negative": (_with(gamma=-1e6), "gamma must be"),
+    "gamma nan": (_with(gamma=float("nan")), "gamma must be"),
+    "gamma inf": (_with(gamma=float("inf")), "gamma must be finite"),
+    "i_max negative": (_with(i_max=-1), "i_max must be"),
+    "i_max float": (_with(i_max=2.5), "i_max must be"),
+    "W0 entry 2": (_with(W0=np.array([0, 2, 0, 0])), "W0 entries"),
+    "W0 fractional": (_with(W0=np.array([0.0, 0.5, 0.0, 0.0])), "W0 must hold"),
+    "Wu zero diagonal": (_with(Wu=np.diag([1.0, 0.0, 1.0, 1.0])), "positive diagonal"),
+    "Wu singular": (_with(Wu=np.ones((4, 4))), "nonsingular"),
+    "tol negative": (_with(tol=-1.0), "tol must be"),
+    "B strings": (_with(B=[["a"] * 4] * 3), "B must be"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(INVALID))
+def test_invalid_input_raises_a_clear_error_and_changes_nothing(case: str) -> None:
+    kwargs, message = INVALID[case]
+    before = {name: np.array(value, copy=True) for name, value in kwargs.items() if isinstance(value, np.ndarray)}
+    with pytest.raises(ValueError, match=message):
+        solve_wls(**kwargs)  # type: ignore[arg-type]
+    for name, value in before.items():
+        np.testing.assert_array_equal(kwargs[name], value)
+
+
+def test_the_valid_baseline_of_the_invalid_cases_solves() -> None:
+    r = solve_wls(**_valid_kwargs())  # type: ignore[arg-type]
+    assert r.converged
+
+
+def test_lists_are_accepted_like_arrays() -> None:
+    kwargs = {name: (value.tolist() if isinstance(value, np.ndarray) else value) for name, value in _valid_kwargs().items()}
+    a = solve_wls(**kwargs)  # type: ignore[arg-type]
+    b = solve_wls(**_valid_kwargs())  # type: ignore[arg-type]
+    np.testing.assert_array_equal(a.u, b.u)
