@@ -30,6 +30,7 @@ import os
 
 os.environ["MAVLINK20"] = "1"
 
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
@@ -39,7 +40,8 @@ from typing import Sequence  # noqa: E402
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from ground.acm import Acm, FinalTarget, VehicleLimits  # noqa: E402
+from ground.acm import Acm, FinalTarget, ModeEvent, PositionEvent, VehicleLimits, VelocityEvent  # noqa: E402
+from ground.link import StatusTextAssembler  # noqa: E402
 from ground.tlog import SequenceTracker, iter_tlog  # noqa: E402
 
 CONTROL_PERIOD_S = 0.01          # DESIGN §2: 100 Hz; one telemetry sample per control step
@@ -229,6 +231,7 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
     pos_ref: dict[int, tuple[float, float, float, float]] = {}
     att_ref: dict[int, tuple[float, float]] = {}
     texts: list[str] = []
+    assembler = StatusTextAssembler()
     duplicates = 0
     for record in iter_tlog(path):
         header = record.header
@@ -279,7 +282,9 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
             att_ref.setdefault(_step_ms(msg.time_boot_ms),
                                (theta_ref, math.nan if rate_ignored else msg.body_pitch_rate))
         elif kind == "STATUSTEXT":
-            texts.append(_text(msg.text))
+            whole = assembler.add((header.sysid, header.compid), msg)
+            if whole is not None:
+                texts.append(whole)
     if not u_cmd:
         raise AnalysisError(f"{path}: no ACTUATOR_OUTPUT_STATUS from the FCS (sysid 1, compid 1) in the tlog")
     steps = np.array(sorted(u_cmd), dtype=np.int64)
@@ -326,6 +331,29 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
         out_of_order_packets=seq.out_of_order,
         duplicate_steps=duplicates,
     )
+
+
+def velocity_mode_mask(acm: Acm, t_s: np.ndarray) -> np.ndarray:
+    """True where the ACM has the FCS in velocity mode (from its events: velocity setpoints and mode events switch
+    to velocity mode, position setpoints back to position mode; the FCS starts in position mode)."""
+    t_s = np.asarray(t_s, dtype=float)
+    mask = np.zeros(t_s.shape, dtype=bool)
+    for event in acm.events:
+        if isinstance(event, VelocityEvent) or (isinstance(event, ModeEvent) and event.mode == 1):
+            mask[t_s >= event.t_s - 1e-9] = True
+        elif isinstance(event, PositionEvent) or (isinstance(event, ModeEvent) and event.mode == 0):
+            mask[t_s >= event.t_s - 1e-9] = False
+    return mask
+
+
+def mask_untracked_references(flight: FlightLog, acm: Acm) -> FlightLog:
+    """The flight log with the x and h references blanked (NaN) while in velocity mode, where the FCS tracks
+    velocity and flight-path angle, not position (§2.2.1)."""
+    velocity = velocity_mode_mask(acm, flight.t_s)
+    ref = flight.reference
+    blank = lambda values: np.where(velocity, np.nan, values)  # noqa: E731
+    reference = Channels(x=blank(ref.x), h=blank(ref.h), vx=ref.vx, vz=ref.vz, theta=ref.theta, q=ref.q)
+    return dataclasses.replace(flight, reference=reference)
 
 
 def _step_us(time_usec: int) -> int:

@@ -143,6 +143,33 @@ class StatusText:
     text: str
 
 
+class StatusTextAssembler:
+    """Joins chunked STATUSTEXTs (MAVLink 2: ``id`` != 0, ``chunk_seq`` 0, 1, ...; a chunk shorter than 50
+    characters ends the text). Unchunked ones (``id`` == 0) are complete at once."""
+
+    CHUNK_CHARS = 50
+
+    def __init__(self) -> None:
+        self._parts: dict[tuple[int, int, int], list[str]] = {}
+
+    def add(self, source: tuple[int, int], msg: object) -> str | None:
+        """Feed one STATUSTEXT from ``source`` (sysid, compid); the whole text when it is complete, else None."""
+        raw = msg.text if isinstance(msg.text, bytes) else str(msg.text).encode("ascii", errors="replace")
+        text = raw.rstrip(b"\x00").decode("ascii", errors="replace")
+        text_id = int(msg.id) if hasattr(msg, "id") else 0
+        if text_id == 0:
+            return text
+        key = (source[0], source[1], text_id)
+        if int(msg.chunk_seq) == 0:
+            self._parts[key] = []
+        if key not in self._parts:
+            return None  # the first chunk was lost: drop the rest of this text
+        self._parts[key].append(text)
+        if len(raw.rstrip(b"\x00")) < self.CHUNK_CHARS:
+            return "".join(self._parts.pop(key))
+        return None
+
+
 def command_name(command: int) -> str:
     """MAV_CMD name of a command id."""
     return MAV_CMD_NAMES[command] if command in MAV_CMD_NAMES else f"MAV_CMD {command}"
@@ -197,6 +224,7 @@ class GroundLink:
         self._control_count = 0
         self._latest: dict[tuple[int, bytes], bytes] = {}
         self._statustexts: list[StatusText] = []
+        self._text_assembler = StatusTextAssembler()
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -393,9 +421,11 @@ class GroundLink:
             self._latest[(mavlink2.MAVLINK_MSG_ID_HEARTBEAT, b"")] = packet
         with self._cond:
             if msg_type == "STATUSTEXT":
-                text = StatusText(wall_time_s=time.time(), severity=int(msg.severity), text=_text(msg.text))
-                self._statustexts.append(text)
-                LOG.info("FCS: %s", text.text)
+                whole = self._text_assembler.add((sysid, compid), msg)
+                if whole is not None:
+                    text = StatusText(wall_time_s=time.time(), severity=int(msg.severity), text=whole)
+                    self._statustexts.append(text)
+                    LOG.info("FCS: %s", text.text)
             self._control.append((self._control_count, msg))
             self._control_count += 1
             self._cond.notify_all()

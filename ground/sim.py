@@ -45,6 +45,7 @@ from ground.analysis import (  # noqa: E402
     RunSummary,
     format_table,
     load_truth,
+    mask_untracked_references,
     read_flight_log,
     summarise,
     write_summary_json,
@@ -313,7 +314,7 @@ def _watch(link: GroundLink, procs: Supervisor, acm: Acm, progress: Progress, st
 # ---------------------------------------------------------------------------------------------- analysis
 def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord) -> tuple[RunSummary, RunData]:
     """Summary and figure data of one recorded flight (summary.json written into its directory)."""
-    flight = read_flight_log(record.tlog, 2 * vehicle.n_thrusters)
+    flight = mask_untracked_references(read_flight_log(record.tlog, 2 * vehicle.n_thrusters), acm)
     truth = load_truth(record.truth)
     summary = summarise(acm=acm, method=method, vehicle=vehicle, flight=flight, truth=truth)
     payload = summary.to_json()

@@ -290,6 +290,23 @@ def test_moment_attainability(tmp_path: Path) -> None:
     assert result.max_error_attainable_nm == pytest.approx(2e-4, abs=1e-7)
 
 
+def test_velocity_mode_blanks_position_references(tmp_path: Path) -> None:
+    from ground.analysis import mask_untracked_references, velocity_mode_mask
+
+    acm = load_acm(ROOT / "configs" / "acm" / "decel.toml")  # velocity at 5 s and 20 s, position at 30 s
+    t = np.array([0.0, 4.99, 5.0, 25.0, 29.99, 30.0, 40.0])
+    assert velocity_mode_mask(acm, t).tolist() == [False, False, True, True, True, False, False]
+    write_synthetic_tlog(tmp_path / "f.tlog", 10)
+    flight = read_flight_log(tmp_path / "f.tlog", 4)
+    assert not np.any(np.isnan(flight.reference.h))
+    path = tmp_path / "v.toml"
+    path.write_text(f'[acm]\nname = "v"\nvehicle_file = "{PAPER.path}"\nduration_s = 1.0\n'
+                    '[[event]]\nt_s = 0.05\nkind = "velocity"\nvx_m_per_s = 1.0\nvz_m_per_s = 0.0\n')
+    masked = mask_untracked_references(flight, load_acm(path))
+    assert np.isnan(masked.reference.h).tolist() == [False] * 5 + [True] * 5
+    assert np.isnan(masked.reference.x[5:]).all() and np.array_equal(masked.reference.theta, flight.reference.theta)
+
+
 def test_no_actuator_telemetry_is_an_error(tmp_path: Path) -> None:
     path = tmp_path / "empty.tlog"
     with TlogWriter(path) as writer:

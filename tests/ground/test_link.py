@@ -202,3 +202,16 @@ def test_upload_timeline_refuses_a_dirty_fcs_and_reports_rejections() -> None:
         link.wait_fcs(2.0)
         with pytest.raises(LinkError, match=r"not accepted: SP_QUEUED stayed at 0 after 2 attempts"):
             upload_timeline(link, acm, retries=1)
+
+
+def test_chunked_statustext_is_joined() -> None:
+    from ground.link import StatusTextAssembler
+
+    asm = StatusTextAssembler()
+    text = "pitch rate 0.573 deg/s exceeds the 0.4 deg/s limit: limited to 0.4 deg/s (Table 2)"
+    chunks = [text[i:i + 50] for i in range(0, len(text), 50)]
+    msgs = [mavlink2.MAVLink_statustext_message(6, c.encode(), 7, k) for k, c in enumerate(chunks)]
+    assert asm.add((1, 1), msgs[0]) is None
+    assert asm.add((1, 1), msgs[1]) == text
+    assert asm.add((1, 1), mavlink2.MAVLink_statustext_message(6, b"short", 0, 0)) == "short"
+    assert asm.add((1, 1), msgs[1]) is None  # a continuation without its first chunk is dropped
