@@ -64,7 +64,7 @@ def check_state(state: np.ndarray) -> np.ndarray:
     array = np.asarray(state, dtype=float)
     if array.shape != (STATE_SIZE,):
         raise ValueError(f"state must have shape ({STATE_SIZE},) [u, w, q, theta, x, z] (got {array.shape})")
-    if not np.all(np.isfinite(array)):
+    if not all(map(math.isfinite, array.tolist())):
         raise ValueError(f"state must be finite (got {array.tolist()})")
     return array
 
@@ -73,7 +73,7 @@ def _check_vector3(name: str, value: np.ndarray) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != (3,):
         raise ValueError(f"{name} must have shape (3,) [u, w, q] (got {array.shape})")
-    if not np.all(np.isfinite(array)):
+    if not all(map(math.isfinite, array.tolist())):
         raise ValueError(f"{name} must be finite (got {array.tolist()})")
     return array
 
@@ -130,10 +130,12 @@ class NdiInnerLoop:
         numpy.ndarray
             ``[-g sin(theta) - q w, g cos(theta) + q u, 0]`` (m/s^2, m/s^2, rad/s^2).
         """
-        x = check_state(state)
+        u, w, q, theta = check_state(state).tolist()[:4]
+        return np.array(self._free_dynamics(u, w, q, theta))
+
+    def _free_dynamics(self, u: float, w: float, q: float, theta: float) -> tuple[float, float, float]:
         g = self.gravity_m_per_s2
-        u, w, q, theta = x[I_U], x[I_W], x[I_Q], x[I_THETA]
-        return np.array([-g * math.sin(theta) - q * w, g * math.cos(theta) + q * u, 0.0])
+        return -g * math.sin(theta) - q * w, g * math.cos(theta) + q * u, 0.0
 
     def input_gain_diagonal(self) -> np.ndarray:
         """The diagonal of G(x) of eq. (19): [1/m, 1/m, 1/I_yy] (constant for this model)."""
@@ -163,17 +165,16 @@ class NdiInnerLoop:
         ValueError
             For a wrong shape or a non-finite entry in any argument.
         """
-        x = check_state(state)
-        r = _check_vector3("y_ref", y_ref)
-        r_dot = _check_vector3("y_ref_dot", y_ref_dot)
-        y = x[[I_U, I_W, I_Q]]
-        v = self.gain_vector_per_s * (r - y)  # eq. (17), e from eq. (16)
-        y_dot_demand = -self.free_dynamics(x) + r_dot + v
-        # G is diagonal: G^-1 z = [m z_0, m z_1, I_yy z_2].
+        u, w, q, theta = check_state(state).tolist()[:4]
+        r_u, r_w, r_q = _check_vector3("y_ref", y_ref).tolist()
+        rd_u, rd_w, rd_q = _check_vector3("y_ref_dot", y_ref_dot).tolist()
+        gains = self.gains
+        f_u, f_w, f_q = self._free_dynamics(u, w, q, theta)
+        # eq. (17) v = K e with e = r - y (eq. 16); eq. (18) with G^-1 = diag(m, m, I_yy).
         return np.array(
             [
-                self.mass_kg * y_dot_demand[0],
-                self.mass_kg * y_dot_demand[1],
-                self.inertia_yy_kg_m2 * y_dot_demand[2],
+                self.mass_kg * (-f_u + rd_u + gains.k_u_per_s * (r_u - u)),
+                self.mass_kg * (-f_w + rd_w + gains.k_w_per_s * (r_w - w)),
+                self.inertia_yy_kg_m2 * (-f_q + rd_q + gains.k_q_per_s * (r_q - q)),
             ]
         )
