@@ -28,12 +28,14 @@ __all__ = [
     "VehicleConfig",
     "ALLOCATION_METHODS",
     "CA2_JACOBIANS",
+    "CA3_WEIGHTINGS",
     "load_fcs",
     "load_vehicle",
 ]
 
 ALLOCATION_METHODS: tuple[str, ...] = ("pinv", "ca1", "ca2", "ca3")
 CA2_JACOBIANS: tuple[str, ...] = ("analytic", "finite_difference")
+CA3_WEIGHTINGS: tuple[str, ...] = ("cartesian", "paper")
 
 
 class ConfigError(ValueError):
@@ -119,6 +121,8 @@ class AllocationSettings:
     """The ``[allocation]`` table (Table 4 of the paper and the allocator choice).
 
     ``wv`` is the Wv diagonal ordered as ``tau = [F_X, F_Z, M]`` (key ``wv_fx_fz_m``), read-only.
+    ``incremental_line_search`` damps CA2/CA3's increment (see ``fcs.allocation.ca2``; not in the paper);
+    ``ca3_weighting`` says how Wv weights CA3's polar rows (see ``fcs.allocation.ca3``).
     """
 
     method: str
@@ -129,6 +133,8 @@ class AllocationSettings:
     wu_tilt: float
     complementary_gain: float
     ca2_jacobian: str
+    incremental_line_search: bool = False
+    ca3_weighting: str = "cartesian"
 
 
 @dataclass(frozen=True)
@@ -242,6 +248,12 @@ class _Table:
             raise self.error(name, f"must be one of {', '.join(choices)} (got {value!r})")
         if not value.strip():
             raise self.error(name, "must not be empty")
+        return value
+
+    def boolean(self, name: str) -> bool:
+        value = self.raw(name)
+        if not isinstance(value, bool):
+            raise self.error(name, f"must be true or false (got {type(value).__name__} {value!r})")
         return value
 
     def numbers(self, name: str, *, length: int, gt: float) -> list[float]:
@@ -376,6 +388,8 @@ def _load_allocation(table: _Table) -> AllocationSettings:
         wu_tilt=table.number("wu_tilt", gt=0.0),
         complementary_gain=table.number("complementary_gain", ge=0.0, le=1.0),
         ca2_jacobian=table.string("ca2_jacobian", choices=CA2_JACOBIANS),
+        incremental_line_search=table.boolean("incremental_line_search"),
+        ca3_weighting=table.string("ca3_weighting", choices=CA3_WEIGHTINGS),
     )
     table.finish()
     return settings

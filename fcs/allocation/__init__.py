@@ -1,1 +1,44 @@
-"""Control allocation: the one active-set WLS solver and the CA1 / CA2 / CA3 / pinv transformations."""
+"""Control allocation: the one active-set WLS solver and the CA1 / CA2 / CA3 / pinv transformations.
+
+``make_allocator(method, vehicle, fcs_settings) -> Allocator``; every allocator returns an
+:class:`AllocationResult` (docs/architecture.md §3).
+"""
+
+from __future__ import annotations
+
+from fcs.allocation.base import AllocationResult, Allocator
+from fcs.allocation.ca1 import Ca1Allocator
+from fcs.allocation.ca2 import Ca2Allocator
+from fcs.allocation.ca3 import Ca3Allocator
+from fcs.allocation.pinv import PinvAllocator
+from fcs.config import ALLOCATION_METHODS, FcsConfig, VehicleConfig
+
+__all__ = ["AllocationResult", "Allocator", "make_allocator"]
+
+
+def make_allocator(method: str, vehicle: VehicleConfig, fcs_settings: FcsConfig) -> Allocator:
+    """Build the allocator ``method`` (``pinv``, ``ca1``, ``ca2`` or ``ca3``) for ``vehicle``.
+
+    Parameters
+    ----------
+    method
+        One of :data:`fcs.config.ALLOCATION_METHODS` (may differ from ``fcs_settings.allocation.method``).
+    vehicle
+        The onboard vehicle model.
+    fcs_settings
+        ``control_period_s`` and the ``[allocation]`` settings (gamma, i_max, weights, delta, CA2 Jacobian).
+
+    Raises
+    ------
+    ValueError
+        For an unknown method.
+    """
+    classes: dict[str, type[Allocator]] = {
+        "pinv": PinvAllocator,
+        "ca1": Ca1Allocator,
+        "ca2": Ca2Allocator,
+        "ca3": Ca3Allocator,
+    }
+    if method not in classes:
+        raise ValueError(f"unknown allocation method {method!r} (expected one of {', '.join(ALLOCATION_METHODS)})")
+    return classes[method](vehicle, fcs_settings)

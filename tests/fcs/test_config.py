@@ -131,6 +131,7 @@ def test_fcs_toml_loads() -> None:
     assert not a.wv.flags.writeable
     assert a.wu_thrust == 1.0 and a.wu_tilt == 1.0 and a.complementary_gain == 0.95
     assert a.ca2_jacobian == "analytic"
+    assert a.incremental_line_search is False and a.ca3_weighting == "cartesian"
     assert config.ndi.k_q_per_s == 1.5
     assert config.outer.k_x_i_per_s2 == 0.005
     assert config.pilot_limits.pitch_limit_rad == pytest.approx(math.radians(10.0))
@@ -270,6 +271,9 @@ def _mutated_fcs(edit: Any) -> dict[str, Any]:
         (lambda d: d["allocation"].__setitem__("complementary_gain", 1.5), "allocation.complementary_gain", "<= 1"),
         (lambda d: d["allocation"].__setitem__("complementary_gain", -0.1), "allocation.complementary_gain", ">= 0"),
         (lambda d: d["allocation"].__setitem__("gama", 1.0), "allocation.gama", "unknown key"),
+        (lambda d: d["allocation"].__setitem__("incremental_line_search", 1), "allocation.incremental_line_search", "true or false"),
+        (lambda d: d["allocation"].pop("incremental_line_search"), "allocation.incremental_line_search", "missing"),
+        (lambda d: d["allocation"].__setitem__("ca3_weighting", "polar"), "allocation.ca3_weighting", "must be one of cartesian, paper"),
         (lambda d: d["allocation"].pop("gamma"), "allocation.gamma", "missing"),
         (lambda d: d["timing"].__setitem__("control_period_s", 0.0), "timing.control_period_s", "> 0"),
         (lambda d: d["timing"].__setitem__("control_period_s", False), "timing.control_period_s", "must be a number"),

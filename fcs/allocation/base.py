@@ -1,0 +1,362 @@
+"""What every allocator shares: per-sample bounds, locks, the final projection, flags and residuals.
+
+An allocator (``pinv``, ``ca1``, ``ca2``, ``ca3``) differs from the others only in its *transformation*
+(:meth:`Allocator._transform`): given the demand and this sample's bounds it proposes an actuator vector.
+Everything else happens here, once:
+
+1. the *model position* ``u_model``: the previous command, except that a locked actuator sits at its lock
+   value (the FCS locks a failed actuator at its measured position, which may be far from the last command);
+2. this sample's bounds around ``u_model`` (eqs 51-54, :mod:`.limits`), a locked actuator fixed
+   (``umin = umax = lock``, zero increment);
+3. the final projection of the proposal into those bounds (needed by CA1, whose cartesian box is an
+   over-approximation of the polar limits, and by pinv, which clips); counted in :attr:`Allocator.projections`;
+4. the *command*: the projected proposal, except that a locked actuator's command moves towards its lock
+   value (clipped into the position limits) by at most ``rate * dt`` per call and then stays there, so the
+   rate guarantee holds for every actuator;
+5. flags (position / rate bound per actuator) and ``tau_achieved = g(u_model_new)`` through the onboard model.
+
+Guarantee, every call: the command is finite, inside its position limits and within ``rate * dt`` of the
+previous command (to 1e-9).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from fcs.allocation import effectors
+from fcs.allocation.limits import incremental_bounds
+from fcs.config import AllocationSettings, FcsConfig, VehicleConfig
+
+__all__ = ["AllocationResult", "Allocator", "Proposal", "Sample", "BOUND_TOL"]
+
+_LOG = logging.getLogger(__name__)
+
+BOUND_TOL = 1e-9
+"""An actuator is "at a bound" within this distance of it; a projection "moved" the answer beyond it."""
+
+
+def _frozen(array: np.ndarray, dtype: type | None = None) -> np.ndarray:
+    out = np.array(array, dtype=dtype, copy=True)
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class AllocationResult:
+    """One allocation (docs/architecture.md §3). Arrays are read-only copies.
+
+    Attributes
+    ----------
+    u
+        ``(2n,)`` actuator command ``[T_1..T_n, Gamma_1..Gamma_n]`` (N, rad): inside the position limits,
+        within ``rate * dt`` of the previous command.
+    iterations
+        Solver iterations (0 for pinv).
+    converged
+        False when the solver stopped at ``i_max`` (its answer is feasible and used).
+    solver_working_set
+        int8, the solver's own W (CA1: over ``[Tx_1..Tx_n, Tz_1..Tz_n]``, otherwise over u; zeros for pinv).
+    position_bound
+        int8 ``(2n,)``: -1 at the lower position limit, +1 at the upper, 0 otherwise (locked actuators: 0).
+    rate_bound
+        int8 ``(2n,)``: -1 at ``u_prev - rate*dt``, +1 at ``u_prev + rate*dt``, 0 otherwise or when a
+        position bound is flagged (position wins; locked actuators: 0).
+    tau_c
+        ``(3,)`` demanded ``[F_X, F_Z, M]``.
+    tau_achieved
+        ``(3,)`` ``g(u)`` through the onboard model at the new model position (locked actuators at their lock).
+    projected
+        The final projection moved the proposal by more than 1e-9.
+    """
+
+    u: np.ndarray
+    iterations: int
+    converged: bool
+    solver_working_set: np.ndarray
+    position_bound: np.ndarray
+    rate_bound: np.ndarray
+    tau_c: np.ndarray
+    tau_achieved: np.ndarray
+    projected: bool
+
+
+@dataclass(frozen=True, eq=False)
+class Sample:
+    """Everything a transformation needs for one allocation (built by :class:`Allocator`).
+
+    Attributes
+    ----------
+    tau_c
+        ``(3,)`` demand ``[F_X, F_Z, M]``.
+    u_model
+        ``(2n,)`` previous model position (previous command, locked actuators at their lock value).
+    du_lower, du_upper
+        ``(2n,)`` incremental bounds for this sample (eqs 51-54); zero for locked actuators.
+    locked
+        ``(2n,)`` bool, actuator is locked.
+    """
+
+    tau_c: np.ndarray
+    u_model: np.ndarray
+    du_lower: np.ndarray
+    du_upper: np.ndarray
+    locked: np.ndarray
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Absolute lower bounds ``u_model + du_lower``."""
+        return self.u_model + self.du_lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Absolute upper bounds ``u_model + du_upper``."""
+        return self.u_model + self.du_upper
+
+
+@dataclass(frozen=True, eq=False)
+class Proposal:
+    """A transformation's answer: the proposed absolute actuator vector, before the final projection."""
+
+    u: np.ndarray
+    iterations: int
+    converged: bool
+    solver_working_set: np.ndarray
+
+
+class Allocator(ABC):
+    """Base of the four allocators. Use :func:`fcs.allocation.make_allocator` to build one.
+
+    Parameters
+    ----------
+    vehicle
+        The onboard vehicle model (positions and limits).
+    fcs_settings
+        The FCS settings: ``control_period_s`` and the ``[allocation]`` table.
+
+    Notes
+    -----
+    Before the first :meth:`reset` the previous command is every thrust at its minimum and every tilt at
+    90 deg (clipped into its limits): fans idle, pointing up.
+    To change settings (gamma, weights, method), build a new allocator, :meth:`reset` it to the last command
+    and re-apply the locks.
+    """
+
+    method: ClassVar[str] = ""
+
+    def __init__(self, vehicle: VehicleConfig, fcs_settings: FcsConfig) -> None:
+        self._vehicle = vehicle
+        self._n = vehicle.n_thrusters
+        self._x_m = np.array(vehicle.position_x_m, dtype=float)
+        self._u_min = np.array(vehicle.u_min, dtype=float)
+        self._u_max = np.array(vehicle.u_max, dtype=float)
+        self._rate = np.array(vehicle.rate_limit, dtype=float)
+        self._dt_s = float(fcs_settings.control_period_s)
+        self._step = self._rate * self._dt_s
+        self._settings: AllocationSettings = fcs_settings.allocation
+        n = self._n
+        self._wv = np.diag(np.array(self._settings.wv, dtype=float))
+        self._wu = np.diag(np.concatenate([np.full(n, self._settings.wu_thrust), np.full(n, self._settings.wu_tilt)]))
+        self._lock = np.full(2 * n, np.nan)
+        self.projections = 0
+        """Number of calls in which the final projection moved the proposal (> 1e-9)."""
+        idle = np.concatenate([self._u_min[:n], np.full(n, math.pi / 2.0)])
+        self._u_cmd = np.clip(idle, self._u_min, self._u_max)
+        self._reset_warm_start()
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def n_actuators(self) -> int:
+        """``2n``."""
+        return 2 * self._n
+
+    @property
+    def u_previous(self) -> np.ndarray:
+        """A copy of the previous command (what the next call's rate limits are measured from)."""
+        return self._u_cmd.copy()
+
+    @property
+    def u_model(self) -> np.ndarray:
+        """A copy of the model position: the previous command with locked actuators at their lock value."""
+        return np.where(np.isnan(self._lock), self._u_cmd, self._lock)
+
+    @property
+    def locks(self) -> np.ndarray:
+        """A copy of the lock values, NaN where unlocked."""
+        return self._lock.copy()
+
+    def reset(self, u0: np.ndarray) -> None:
+        """Start from ``u0`` (the last actuator command): clipped into the position limits; clears the warm start.
+
+        Locks are kept (a failure outlives a reset).
+
+        Raises
+        ------
+        ValueError
+            If ``u0`` has the wrong shape or is not finite (nothing is changed then).
+        """
+        u = np.asarray(u0, dtype=float)
+        if u.shape != (2 * self._n,):
+            raise ValueError(f"reset: u0 must have shape ({2 * self._n},) (got {u.shape})")
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"reset: u0 must be finite (got {u.tolist()})")
+        self._u_cmd = np.clip(u, self._u_min, self._u_max)
+        self._reset_warm_start()
+
+    def set_locked(self, index: int, value_si: float | None) -> None:
+        """Lock actuator ``index`` (0..2n-1, ordered as u) at ``value_si``; ``None`` unlocks it.
+
+        From the next :meth:`allocate` on, the actuator's model position is ``value_si`` and the solver keeps
+        it fixed there; its command ramps towards ``value_si`` (clipped into the position limits) at the rate
+        limit and then stays on it. A fan OFF: its thrust locked at 0 and its tilt locked where it is.
+
+        Raises
+        ------
+        ValueError
+            If ``index`` is out of range or not an integer, or ``value_si`` is not finite (nothing changes).
+        """
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise ValueError(f"set_locked: index must be an integer (got {index!r})")
+        if not 0 <= int(index) < 2 * self._n:
+            raise ValueError(f"set_locked: index must be in 0..{2 * self._n - 1} (got {index})")
+        if value_si is None:
+            self._lock[int(index)] = np.nan
+            return
+        value = float(value_si)
+        if not math.isfinite(value):
+            raise ValueError(f"set_locked: value must be finite (got {value_si!r})")
+        self._lock[int(index)] = value
+
+    def allocate(self, tau_c: np.ndarray) -> AllocationResult:
+        """Allocate the demand ``tau_c = [F_X, F_Z, M]`` for one control period.
+
+        Raises
+        ------
+        ValueError
+            If ``tau_c`` is not a finite ``(3,)`` vector (nothing changes then).
+        """
+        demand = np.asarray(tau_c, dtype=float)
+        if demand.shape != (3,):
+            raise ValueError(f"allocate: tau_c must have shape (3,) (got {demand.shape})")
+        if not np.all(np.isfinite(demand)):
+            raise ValueError(f"allocate: tau_c must be finite (got {demand.tolist()})")
+        demand = demand.copy()
+
+        locked = ~np.isnan(self._lock)
+        u_model = np.where(locked, self._lock, self._u_cmd)
+        box_min = np.where(locked, self._lock, self._u_min)
+        box_max = np.where(locked, self._lock, self._u_max)
+        du_lower, du_upper = incremental_bounds(u_model, box_min, box_max, self._rate, self._dt_s)
+        sample = Sample(tau_c=demand, u_model=u_model, du_lower=du_lower, du_upper=du_upper, locked=locked)
+        lower, upper = sample.lower, sample.upper
+
+        proposal = self._transform(sample)
+        proposed = np.asarray(proposal.u, dtype=float)
+        sound = proposed.shape == u_model.shape and bool(np.all(np.isfinite(proposed)))
+        if not sound:
+            _LOG.warning("%s: non-finite or misshapen proposal %s; holding the model position", self.method, proposed)
+            proposed = np.where(np.isfinite(proposed), proposed, u_model) if proposed.shape == u_model.shape else u_model
+        new_model = np.clip(proposed, lower, upper)
+        projected = not sound or bool(np.max(np.abs(new_model - proposed)) > BOUND_TOL)
+        if projected:
+            self.projections += 1
+
+        previous = self._u_cmd
+        lock_target = np.clip(np.where(locked, self._lock, previous), self._u_min, self._u_max)
+        ramp = previous + np.clip(lock_target - previous, -self._step, self._step)
+        command = np.where(locked, ramp, new_model)
+        command = np.clip(command, self._u_min, self._u_max)
+
+        position_bound = np.zeros(2 * self._n, dtype=np.int8)
+        position_bound[np.abs(command - self._u_min) <= BOUND_TOL] = -1
+        position_bound[np.abs(command - self._u_max) <= BOUND_TOL] = 1
+        rate_bound = np.zeros(2 * self._n, dtype=np.int8)
+        rate_bound[np.abs(command - (previous - self._step)) <= BOUND_TOL] = -1
+        rate_bound[np.abs(command - (previous + self._step)) <= BOUND_TOL] = 1
+        rate_bound[position_bound != 0] = 0
+        position_bound[locked] = 0
+        rate_bound[locked] = 0
+
+        self._u_cmd = command
+        return AllocationResult(
+            u=_frozen(command),
+            iterations=int(proposal.iterations),
+            converged=bool(proposal.converged),
+            solver_working_set=_frozen(proposal.solver_working_set, np.int8),
+            position_bound=_frozen(position_bound),
+            rate_bound=_frozen(rate_bound),
+            tau_c=_frozen(demand),
+            tau_achieved=_frozen(effectors.tau(new_model, self._x_m)),
+            projected=projected,
+        )
+
+    # ------------------------------------------------------------------ for the transformations
+
+    @abstractmethod
+    def _transform(self, sample: Sample) -> Proposal:
+        """Propose an absolute actuator vector for ``sample`` (the final projection follows in :meth:`allocate`)."""
+
+    def _reset_warm_start(self) -> None:
+        """Forget the solver's warm start (called by ``__init__`` and :meth:`reset`)."""
+
+    def _unconstrained_cartesian(self, tau_c: np.ndarray, sample: Sample) -> np.ndarray:
+        """Minimum-norm cartesian controls meeting ``tau_c`` with the locked fans held (eq 28 with locks).
+
+        Without locks this is ``B^+ tau_c`` (eqs 28-29). A fan whose thrust is locked keeps its model position
+        (its contribution is subtracted from the demand); a fan whose tilt only is locked contributes along
+        that tilt (one unknown, its thrust); free fans contribute ``[Tx_i, Tz_i]``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(2n,)`` ``[Tx_1..Tx_n, Tz_1..Tz_n]``.
+        """
+        n = self._n
+        b = effectors.extended_thrust_matrix(self._x_m)
+        model_cartesian = effectors.polar_to_cartesian(sample.u_model)
+        thrust_locked = sample.locked[:n]
+        tilt_locked = sample.locked[n:] & ~thrust_locked
+        free = ~thrust_locked & ~tilt_locked
+        tilt = sample.u_model[n:]
+        columns = []
+        for i in np.flatnonzero(free):
+            columns.append(b[:, i])
+            columns.append(b[:, n + i])
+        for i in np.flatnonzero(tilt_locked):
+            columns.append(b[:, i] * math.cos(tilt[i]) + b[:, n + i] * math.sin(tilt[i]))
+        fixed = np.concatenate([thrust_locked, thrust_locked])
+        residual = tau_c - b[:, fixed] @ model_cartesian[fixed]
+        out = np.where(fixed, model_cartesian, 0.0)
+        if columns:
+            solution = np.linalg.pinv(np.column_stack(columns)) @ residual
+            k = 0
+            for i in np.flatnonzero(free):
+                out[i], out[n + i] = solution[k], solution[k + 1]
+                k += 2
+            for i in np.flatnonzero(tilt_locked):
+                out[i], out[n + i] = solution[k] * math.cos(tilt[i]), solution[k] * math.sin(tilt[i])
+                k += 1
+        return out
+
+    def _unconstrained_polar(self, tau_c: np.ndarray, sample: Sample) -> np.ndarray:
+        """``polar(B^+ tau_c)`` with locks (§4.6's absolute source, eqs 28-31): meets ``tau_c`` exactly via g.
+
+        Zero-thrust fans keep their model tilt; a tilt-locked fan keeps its tilt and may get a signed thrust;
+        locked entries equal the model position.
+        """
+        n = self._n
+        cartesian = self._unconstrained_cartesian(tau_c, sample)
+        polar = effectors.cartesian_to_polar(cartesian, sample.u_model[n:])
+        tilt_locked = sample.locked[n:] & ~sample.locked[:n]
+        for i in np.flatnonzero(tilt_locked):
+            g = sample.u_model[n + i]
+            polar[i] = cartesian[i] * math.cos(g) + cartesian[n + i] * math.sin(g)
+            polar[n + i] = g
+        return np.where(sample.locked, sample.u_model, polar)
+

@@ -1,0 +1,127 @@
+"""CA2: polar incremental allocation on the Jacobian of tau (section 4, Fig. 11).
+
+Per sample, around the previous model position ``u0``:
+
+1. incremental limits (eqs 51-54, base class);
+2. ``G_u = dg/du`` at ``u0`` (eq 67 generalised; analytic, or central finite differences when
+   ``ca2_jacobian = "finite_difference"``);
+3. the demand increment ``d_tau = tau_c - g(u0)``: equal to the paper's ``tau_c(k) - tau_c(k-1)`` whenever the
+   previous demand was met, and carrying no accumulated error when it was not;
+4. the §4.6 complementary filter: ``u_abs = polar(B^+ tau_c)`` (CA1's unconstrained solution, eqs 28-31),
+   ``u_cp = delta (u0 + G_u^+ d_tau) + (1 - delta) u_abs`` (eqs 68-69), ``du_pref = u_cp - u0``;
+5. WLS on the increment (eq 70, Algorithm 3) with warm start; ``u = u0 + du``.
+
+Optional damping (``[allocation] incremental_line_search = true``, not in the paper; off by default): the
+increment is scaled by the largest ``alpha`` in ``1, 1/2, .., 1/256`` (else 0) for which the WLS cost of
+eq 70 evaluated through the *nonlinear* model does not exceed its value at ``du = 0``. With a demand beyond
+the attainable set, ``d_tau`` never vanishes and the undamped linearised step overshoots the nonlinear
+optimum at the rate limit every sample (a limit cycle of +-rate*dt); the damping removes it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fcs.allocation import effectors
+from fcs.allocation.base import Allocator, Proposal, Sample
+from fcs.allocation.wls import solve_wls
+
+__all__ = ["Ca2Allocator", "IncrementalAllocator"]
+
+_FD_STEP = 1e-6
+"""Central-difference step for the finite-difference Jacobian (N and rad)."""
+
+_LINE_SEARCH_HALVINGS = 8
+"""Smallest damping factor tried by the optional line search is 2**-8."""
+
+
+class IncrementalAllocator(Allocator):
+    """The incremental scheme shared by CA2 and CA3; subclasses supply the linearisation."""
+
+    def _reset_warm_start(self) -> None:
+        self._warm_du = np.zeros(2 * self._n)
+        self._warm_w = np.zeros(2 * self._n, dtype=np.int8)
+
+    def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(G, d)``: the effectiveness at ``u_model`` and the demand increment."""
+        raise NotImplementedError
+
+    def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
+        """Nonlinear residual ``model(u) - demand`` in the rows ``G`` linearises (for the line search)."""
+        raise NotImplementedError
+
+    def _weights(self, sample: Sample) -> np.ndarray:
+        """Wv for the rows of ``G`` (CA2: ``diag(wv_fx_fz_m)`` on ``[F_X, F_Z, M]``)."""
+        return self._wv
+
+    def _damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float:
+        """Largest ``alpha = 2**-j`` (j <= 8) whose nonlinear eq-70 cost is not above the cost at 0, else 0."""
+        gamma = self._settings.gamma
+
+        def cost(step: np.ndarray) -> float:
+            primary = wv @ self._residual(sample.u_model + step, sample)
+            secondary = self._wu @ (step - du_pref)
+            return float(gamma * primary @ primary + secondary @ secondary)
+
+        at_zero = cost(np.zeros_like(du))
+        alpha = 1.0
+        for _ in range(_LINE_SEARCH_HALVINGS + 1):
+            if cost(alpha * du) <= at_zero:
+                return alpha
+            alpha *= 0.5
+        return 0.0
+
+    def _transform(self, sample: Sample) -> Proposal:
+        """Complementary-filtered preferred increment, then WLS on the increment (eq 70)."""
+        jacobian, increment = self._linearise(sample)
+        jacobian = np.array(jacobian, dtype=float)
+        jacobian[:, sample.locked] = 0.0
+        u0 = sample.u_model
+        delta = self._settings.complementary_gain
+        u_abs = self._unconstrained_polar(sample.tau_c, sample)  # §4.6 absolute source
+        u_cp = delta * (u0 + np.linalg.pinv(jacobian) @ increment) + (1.0 - delta) * u_abs  # eqs 68-69 + §4.6
+        du_pref = np.where(sample.locked, 0.0, u_cp - u0)
+        wv = self._weights(sample)
+        result = solve_wls(
+            jacobian,
+            increment,
+            sample.du_lower,
+            sample.du_upper,
+            Wv=wv,
+            Wu=self._wu,
+            u_pref=du_pref,
+            gamma=self._settings.gamma,
+            u0=self._warm_du,
+            W0=self._warm_w,
+            i_max=self._settings.i_max,
+        )
+        du = np.array(result.u, dtype=float)
+        if self._settings.incremental_line_search:
+            du = self._damping(sample, wv, du, du_pref) * du
+        self._warm_du = du
+        self._warm_w = np.array(result.working_set, dtype=np.int8)
+        return Proposal(
+            u=u0 + du,
+            iterations=result.iterations,
+            converged=result.converged,
+            solver_working_set=result.working_set,
+        )
+
+
+class Ca2Allocator(IncrementalAllocator):
+    """Incremental allocation on ``G_u = dg/du`` (eq 67) with the §4.6 drift correction."""
+
+    method = "ca2"
+
+    def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
+        """``G_u`` at the model position (eq 67) and ``d_tau = tau_c - g(u_model)``."""
+        u0 = sample.u_model
+        if self._settings.ca2_jacobian == "finite_difference":
+            jacobian = effectors.central_difference_jacobian(lambda u: effectors.tau(u, self._x_m), u0, _FD_STEP)
+        else:
+            jacobian = effectors.tau_jacobian(u0, self._x_m)
+        return jacobian, sample.tau_c - effectors.tau(u0, self._x_m)
+
+    def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
+        """``g(u) - tau_c``."""
+        return effectors.tau(u, self._x_m) - sample.tau_c

@@ -1,0 +1,90 @@
+"""CA3: polar incremental allocation on the polar virtual controls (section 5, Fig. 12).
+
+As CA2 (:mod:`.ca2`), but demand and model are ``p = [F_tau, Gamma_tau, M]`` (eqs 72-76 generalised):
+``p_c`` is the cartesian demand in polar form (section 5.4), the increment is ``d = p_c - p(u0)`` with the
+Gamma_tau difference wrapped to (-pi, pi], and the effectiveness is the analytic Jacobian ``dp/du``
+(derived in :func:`.effectors.polar_virtual_jacobian`; eq 81 has typos).
+
+Weighting of the polar rows (``[allocation] ca3_weighting``):
+
+- ``"cartesian"`` (default): the cartesian priorities ``Wv = diag(wv_fx_fz_m)`` on ``[F_X, F_Z, M]`` pulled back
+  to the polar rows through the Jacobian of ``p -> tau`` at the demand,
+  ``Wv_polar = Wv J_h(p_c)``, ``J_h = [[cos Gc, -Fc sin Gc, 0], [-sin Gc, -Fc cos Gc, 0], [0, 0, 1]]``, so that
+  ``||Wv_polar dp|| = ||Wv dtau||`` to first order: CA3 pursues the same priorities as CA1/CA2 (and the
+  Gamma_tau row loses its weight as the demanded force goes to zero);
+- ``"paper"``: ``diag(wv_fx_fz_m)`` applied to ``[F_tau, Gamma_tau, M]`` as the paper writes it (N, rad, N m).
+  At F_tau ~ 10-20 N a Gamma_tau weight of 2 per rad is only 0.1-0.2 per N of lateral force, so under
+  saturation CA3 then trades several newtons of F_X for a little F_tau (measured in the tests).
+
+When the demanded or the current resultant force is below :data:`DIRECTION_MIN_FORCE_N`, its direction is
+undefined: the Gamma_tau row and its demand increment are set to zero for that sample.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fcs.allocation import effectors
+from fcs.allocation.base import Sample
+from fcs.allocation.ca2 import IncrementalAllocator
+
+__all__ = ["Ca3Allocator", "DIRECTION_MIN_FORCE_N", "wrap_angle"]
+
+DIRECTION_MIN_FORCE_N = 1e-3
+"""Below this resultant force (demanded or current) Gamma_tau is not controlled."""
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    wrapped = math.remainder(angle_rad, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+class Ca3Allocator(IncrementalAllocator):
+    """Incremental allocation on the polar virtual controls (eqs 72-81) with the §4.6 drift correction."""
+
+    method = "ca3"
+
+    def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
+        """``dp/du`` at the model position (eqs 77-81, derived) and ``d = p_c - p(u_model)``, angle wrapped."""
+        u0 = sample.u_model
+        p_c = effectors.cartesian_demand_to_polar(sample.tau_c)
+        p_0 = effectors.polar_virtual_controls(u0, self._x_m)
+        jacobian = effectors.polar_virtual_jacobian(
+            u0, self._x_m, min_force_n=DIRECTION_MIN_FORCE_N, direction_if_zero_rad=float(p_c[1])
+        )
+        increment = p_c - p_0
+        if p_c[0] > DIRECTION_MIN_FORCE_N and p_0[0] > DIRECTION_MIN_FORCE_N:
+            increment[1] = wrap_angle(float(increment[1]))
+        else:
+            increment[1] = 0.0
+            jacobian[1, :] = 0.0
+        return jacobian, increment
+
+    def _weights(self, sample: Sample) -> np.ndarray:
+        """``Wv J_h(p_c)`` (``ca3_weighting = "cartesian"``) or ``diag(wv)`` on the polar rows (``"paper"``)."""
+        if self._settings.ca3_weighting == "paper":
+            return self._wv
+        force_n, direction_rad, _ = effectors.cartesian_demand_to_polar(sample.tau_c)
+        c, s = math.cos(direction_rad), math.sin(direction_rad)
+        polar_to_cartesian = np.array(
+            [
+                [c, -force_n * s, 0.0],
+                [-s, -force_n * c, 0.0],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        return self._wv @ polar_to_cartesian
+
+    def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
+        """``p(u) - p_c``, the Gamma_tau row wrapped (zero where a resultant force is ~0)."""
+        p_c = effectors.cartesian_demand_to_polar(sample.tau_c)
+        p = effectors.polar_virtual_controls(u, self._x_m)
+        residual = p - p_c
+        if p_c[0] > DIRECTION_MIN_FORCE_N and p[0] > DIRECTION_MIN_FORCE_N:
+            residual[1] = wrap_angle(float(residual[1]))
+        else:
+            residual[1] = 0.0
+        return residual

@@ -1,0 +1,33 @@
+"""pinv: the unprioritised baseline (DESIGN §4): one Newton step through the pseudo-inverse, then clip.
+
+``u = u_prev + G_u(u_prev)^+ (tau_c - g(u_prev))`` (eqs 67-69 applied to the remaining error); the base class
+clips the answer into the position and rate bounds. No solver, no weights.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fcs.allocation import effectors
+from fcs.allocation.base import Allocator, Proposal, Sample
+
+__all__ = ["PinvAllocator"]
+
+
+class PinvAllocator(Allocator):
+    """Pseudo-inverse of the Jacobian at the previous command, then clipping (base class)."""
+
+    method = "pinv"
+
+    def _transform(self, sample: Sample) -> Proposal:
+        """``u_model + pinv(G_u) (tau_c - g(u_model))``, locked columns removed (eqs 67-69)."""
+        jacobian = effectors.tau_jacobian(sample.u_model, self._x_m)
+        jacobian[:, sample.locked] = 0.0
+        error = sample.tau_c - effectors.tau(sample.u_model, self._x_m)
+        du = np.linalg.pinv(jacobian) @ error
+        return Proposal(
+            u=sample.u_model + du,
+            iterations=0,
+            converged=True,
+            solver_working_set=np.zeros(2 * self._n, dtype=np.int8),
+        )
