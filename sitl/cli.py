@@ -12,11 +12,13 @@ configuration, 1 for other fatal errors (e.g. the socket cannot be opened). A fa
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -40,8 +42,6 @@ from sitl.link import (
     run_realtime,
     sim_url_for_instance,
 )
-from sitl.plant import Plant, hover_trim
-from sitl.truthlog import TruthLog
 
 LOGGER = logging.getLogger("sitl.cli")
 PROG = "vtol-sitl"
@@ -212,21 +212,35 @@ def failure_requests(specs: list[FailureSpec], vehicle: PlantVehicle) -> list[Fa
     return requests
 
 
-def _install_stop_handlers(stop: threading.Event) -> None:
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM set ``stop`` (the loop then ends cleanly); the previous handlers are
+    restored on the way out."""
+
     def handler(signum: int, _frame: FrameType | None) -> None:
         LOGGER.info("signal %s: stopping", signal.Signals(signum).name)
         stop.set()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    previous = {signum: signal.signal(signum, handler) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
-    """Build the plant and the endpoint from parsed arguments and run until done or stopped."""
+    """Build the plant and the endpoint from parsed arguments and run until done, ``stop`` is set, or
+    SIGINT/SIGTERM arrives (the truth log is written in every case)."""
     if args.mode == "realtime" and args.speed != 1.0:
         raise UsageError("--speed applies to lockstep only (real time runs at 1x)")
     url = args.connect if args.connect is not None else sim_url_for_instance(args.instance)
     vehicle = load_vehicle(args.vehicle, args.truth)
+    # The physics imports python-control (about a second): imported only once the configuration is known
+    # to be good, so that a bad file is reported at once.
+    from sitl.plant import Plant, hover_trim
+    from sitl.truthlog import TruthLog
+
     trim_state, trim_u = hover_trim(vehicle)
     initial_state = trim_state if args.initial is None else args.initial
     plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
@@ -248,11 +262,12 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
             LOGGER.info("plant %r on %s, %s mode, speed %s", vehicle.name, url, args.mode,
                         "max" if args.speed is None else f"{args.speed:g}")
             clock = MonotonicClock()
-            if args.mode == "lockstep":
-                pacer = LockstepPacer(args.speed, clock)
-                run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder)
-            else:
-                run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder)
+            with stop_on_signals(stop):
+                if args.mode == "lockstep":
+                    pacer = LockstepPacer(args.speed, clock)
+                    run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder)
+                else:
+                    run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder)
         finally:
             endpoint.close()
     finally:
@@ -275,10 +290,8 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s: %(message)s",
         stream=sys.stderr,
     )
-    stop = threading.Event()
-    _install_stop_handlers(stop)
     try:
-        run(args, stop)
+        run(args, threading.Event())
     except (PlantConfigError, UsageError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -265,8 +265,38 @@ class FailureQueue:
 
 
 def denormalise_controls(controls: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-    """Map normalised controls c in [-1, 1] to SI: u = u_min + (c + 1) / 2 (u_max - u_min)."""
-    return u_min + 0.5 * (np.clip(controls, -1.0, 1.0) + 1.0) * (u_max - u_min)
+    """Map normalised controls c in [-1, 1] to SI: u = u_min + (c + 1) / 2 (u_max - u_min).
+
+    Controls outside [-1, 1] are clipped first, and the result is clipped into [u_min, u_max] (rounding).
+    """
+    u = u_min + 0.5 * (np.clip(controls, -1.0, 1.0) + 1.0) * (u_max - u_min)
+    return np.clip(u, u_min, u_max)
+
+
+class MavConnection(Protocol):
+    """The part of a pymavlink ``mavfile`` the endpoint uses."""
+
+    mav: Any
+
+    def recv_msg(self) -> Any: ...
+
+    def select(self, timeout: float) -> bool: ...
+
+    def close(self) -> None: ...
+
+
+def open_connection(url: str) -> MavConnection:
+    """Open a pymavlink connection as the plant (sysid 1, compid 25, common dialect, MAVLink 2).
+
+    Raises
+    ------
+    OSError
+        The socket cannot be opened (e.g. ``udpin`` on a port in use), naming the URL.
+    """
+    try:
+        return mavutil.mavlink_connection(url, source_system=PLANT_SYSID, source_component=PLANT_COMPID, dialect="common")
+    except (OSError, ValueError) as exc:
+        raise OSError(f"cannot open {url}: {exc}") from exc
 
 
 class PlantEndpoint:
@@ -283,12 +313,20 @@ class PlantEndpoint:
         Where accepted MAV_CMD_INJECT_FAILURE requests go.
     counters : LinkCounters
         Updated by everything the endpoint does.
+    connection : MavConnection, optional
+        An already open connection (tests, benchmarks, a future lossy proxy); ``url`` is then only a label.
     """
 
     def __init__(
-        self, url: str, u_min: np.ndarray, u_max: np.ndarray, queue: FailureQueue, counters: LinkCounters
+        self,
+        url: str,
+        u_min: np.ndarray,
+        u_max: np.ndarray,
+        queue: FailureQueue,
+        counters: LinkCounters,
+        connection: MavConnection | None = None,
     ) -> None:
-        if not any(url.startswith(prefix) for prefix in ("udpout:", "udpin:", "udp:")):
+        if connection is None and not any(url.startswith(prefix) for prefix in ("udpout:", "udpin:", "udp:")):
             raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
         if u_min.ndim != 1 or u_min.shape != u_max.shape or u_min.shape[0] % 2:
             raise ValueError(f"u_min and u_max must have one shape (2n,), got {u_min.shape} and {u_max.shape}")
@@ -299,12 +337,7 @@ class PlantEndpoint:
         self._u_max = u_max
         self._queue = queue
         self.counters = counters
-        try:
-            self._conn = mavutil.mavlink_connection(
-                url, source_system=PLANT_SYSID, source_component=PLANT_COMPID, dialect="common"
-            )
-        except (OSError, ValueError) as exc:
-            raise OSError(f"cannot open {url}: {exc}") from exc
+        self._conn = open_connection(url) if connection is None else connection
         self._pending_state: tuple[Any, Any] | None = None
         self.expected_time_usec: int | None = None
         self.answer: ActuatorAnswer | None = None
@@ -394,8 +427,8 @@ class PlantEndpoint:
             self.counters.unexpected += 1
 
     def _on_actuator_controls(self, message: Any) -> None:
-        controls = np.asarray(message.controls[: 2 * self._n], dtype=float)
-        if not np.all(np.isfinite(controls)):
+        values = message.controls[: 2 * self._n]
+        if not all(math.isfinite(value) for value in values):
             LOGGER.debug("non-finite HIL_ACTUATOR_CONTROLS for t=%d us rejected", message.time_usec)
             self.counters.rejected_nonfinite += 1
             return
@@ -403,8 +436,9 @@ class PlantEndpoint:
             LOGGER.debug("answer for t=%d us ignored (waiting for %d)", message.time_usec, self.expected_time_usec)
             self.counters.stale_answers += 1
             return
-        if np.any(np.abs(controls) > 1.0 + CONTROL_CLIP_TOLERANCE):
+        if max(abs(value) for value in values) > 1.0 + CONTROL_CLIP_TOLERANCE:
             self.counters.clipped_controls += 1
+        controls = np.array(values, dtype=float)
         armed = bool(message.mode & ARMED_FLAG)
         if not armed:
             self.counters.disarmed_answers += 1

@@ -157,6 +157,11 @@ class LockstepPeer:
         return cls(number, np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float), command_fn, conn, armed)
 
     @property
+    def answering(self) -> bool:
+        """False while the peer is silent (inside :meth:`go_silent` or ``serve(answer=False)``)."""
+        return self._answering
+
+    @property
     def n_actuators(self) -> int:
         """2n."""
         return self.u_min.shape[0]

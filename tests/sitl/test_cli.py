@@ -1,0 +1,168 @@
+"""``vtol-sitl`` / ``python -m sitl`` (sitl.cli): duration and truth log, --fail, signals, fatal errors."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl.cli import FailureSpec, build_parser, failure_requests, main, parse_failure, parse_initial, parse_speed
+from sitl.config import PlantVehicle
+from sitl.failures import FailureKind
+from sitl.link import FailureRequest
+from sitl.truthlog import load_truth_log
+from tests.sitl.conftest import PAPER_TOML, REPO, PlantProcess
+from tests.sitl.peer import STEP_USEC, LockstepPeer
+
+FLOAT32_RTOL = 1e-6
+FLOAT32_ATOL = 1e-4  # ODOMETRY is float32: 1000 m of altitude resolves to ~6e-5 m
+
+
+# ------------------------------------------------------------------------------------------ parsing
+
+
+def test_parse_speed_initial_and_failure() -> None:
+    assert parse_speed("max") is None
+    assert parse_speed("1") == 1.0
+    assert parse_speed("12.5") == 12.5
+    for bad in ("0", "-2", "inf", "nan", "fast"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_speed(bad)
+    np.testing.assert_allclose(parse_initial("1,2,0.1,10,5,100"), [1.0, 2.0, 0.1, math.radians(10.0), 5.0, -100.0])
+    for bad in ("1,2,3", "1,2,3,4,5,x", "1,2,3,4,5,nan"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_initial(bad)
+    assert parse_failure("2.5:thrust:off:1") == FailureSpec(2.5, 101, 1, 1, 0.0)
+    assert parse_failure("0:102:slow:0:0.5") == FailureSpec(0.0, 102, 5, 0, 0.5)
+    assert parse_failure("1:tilt:4:2:1.5") == FailureSpec(1.0, 102, 4, 2, 1.5)
+    for bad in ("1:thrust:off", "x:thrust:off:1", "-1:thrust:off:1", "1:rotor:off:1", "1:thrust:broken:1",
+                "1:thrust:off:one", "1:thrust:wrong:1:big", "1:thrust:off:1:2:3"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_failure(bad)
+
+
+def test_failure_specs_are_checked_against_the_vehicle(paper_vehicle: PlantVehicle) -> None:
+    assert failure_requests([FailureSpec(0.5, 101, 1, 2, 0.0)], paper_vehicle) == [
+        FailureRequest("thrust", FailureKind.OFF, 2, 0.0, 500_000)
+    ]
+    for spec in (FailureSpec(0.5, 101, 1, 3, 0.0), FailureSpec(0.5, 101, 3, 1, 0.0), FailureSpec(0.5, 103, 1, 1, 0.0),
+                 FailureSpec(0.5, 102, 5, 1, 1.5)):
+        with pytest.raises(ValueError):
+            failure_requests([spec], paper_vehicle)
+
+
+def test_defaults() -> None:
+    args = build_parser().parse_args([])
+    assert args.vehicle == PAPER_TOML
+    assert (args.instance, args.connect, args.mode, args.speed, args.duration) == (0, None, "lockstep", 1.0, None)
+    assert (args.physics_dt_ms, args.resend_timeout, args.log, args.fail) == (1.0, 0.2, None, [])
+
+
+def test_bad_arguments_exit_2_with_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv in (["--speed", "0"], ["--instance", "-1"], ["--fail", "1:thrust:off:9"], ["--mode", "warp"],
+                 ["--mode", "realtime", "--speed", "max"], ["--physics-dt-ms", "3"]):
+        code = main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code != 0, argv
+        assert len(err) == 1 and err[0].startswith("vtol-sitl: error: "), (argv, err)
+
+
+# ------------------------------------------------------------------------------------------ processes
+
+
+def _run_to_exit(peer: LockstepPeer, plant: PlantProcess, timeout_s: float = 60.0) -> int:
+    """Answer the plant until it exits; return its exit code."""
+    assert peer.serve(lambda _p: plant.process.poll() is not None, timeout_s=timeout_s), plant.stderr()
+    return plant.wait()
+
+
+def test_duration_ends_the_run_and_the_truth_log_matches_the_states_sent(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path,
+    trim_u: np.ndarray,
+) -> None:
+    log_path = tmp_path / "truth.npz"
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--duration", "1.5",
+                        "--initial", "0.5,0,0,2,0,200", "--log", str(log_path))
+    assert _run_to_exit(peer, plant) == 0, plant.stderr()
+    assert [s.time_usec for s in peer.samples] == list(np.arange(150) * STEP_USEC)
+    log = load_truth_log(log_path)
+    assert log.state.shape == (150, 6)
+    np.testing.assert_allclose(log.time_s, np.arange(150) * 0.01, rtol=0.0, atol=1e-12)
+    sent_states = np.array([s.state for s in peer.samples])
+    sent_positions = np.array([s.actuator_position for s in peer.samples])
+    np.testing.assert_allclose(log.state, sent_states, rtol=FLOAT32_RTOL, atol=FLOAT32_ATOL)
+    np.testing.assert_allclose(log.actuator_position, sent_positions, rtol=FLOAT32_RTOL, atol=1e-6)
+    np.testing.assert_allclose(log.state[0], [0.5, 0.0, 0.0, math.radians(2.0), 0.0, -200.0], atol=1e-12)
+    np.testing.assert_allclose(log.actuator_command, np.tile(trim_u, (150, 1)), atol=1e-6)  # the peer's command
+    assert np.all(log.failure_code == 0)
+    assert 0.3 < log.state[-1][4] < 0.75  # it moved forward, at most 0.5 m/s
+
+
+def test_fail_option_shows_from_exactly_its_step(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path,
+    trim_u: np.ndarray,
+) -> None:
+    log_path = tmp_path / "truth.npz"
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--duration", "0.6",
+                        "--fail", "0.3:thrust:off:1", "--fail", "0.45:tilt:stuck:2", "--log", str(log_path))
+    assert _run_to_exit(peer, plant) == 0, plant.stderr()
+    before = [s for s in peer.samples if s.time_usec < 300_000]
+    after = [s for s in peer.samples if s.time_usec >= 300_000]
+    assert len(before) == 30 and len(after) == 30
+    assert all(abs(s.actuator_position[0] - trim_u[0]) < 1e-3 for s in before)
+    assert all(s.actuator_position[0] == 0.0 for s in after)
+    log = load_truth_log(log_path)
+    code = log.failure_code
+    assert np.all(code[:30, 0] == 0) and np.all(code[30:, 0] == FailureKind.OFF)
+    assert np.all(code[:45, 3] == 0) and np.all(code[45:, 3] == FailureKind.STUCK)
+    assert np.all(code[:, [1, 2]] == 0)
+
+
+def test_sigterm_and_sigint_give_a_clean_exit_with_the_truth_log(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path
+) -> None:
+    log_path = tmp_path / "truth.npz"
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path))
+    assert peer.serve(lambda p: len(p.samples) >= 50, timeout_s=60.0), plant.stderr()
+    plant.process.send_signal(signal.SIGTERM)
+    assert _run_to_exit(peer, plant) == 0, plant.stderr()
+    log = load_truth_log(log_path)
+    assert len(peer.samples) - 1 <= log.time_s.shape[0] <= len(peer.samples)  # the last state may be unanswered
+    assert "counters: steps=" in plant.stderr()
+    # SIGINT while waiting for the first answer; --connect overrides --instance
+    quiet = make_peer()
+    waiting = start_plant("--instance", "0", "--connect", f"udpout:127.0.0.1:{14560 + 10 * quiet.instance}",
+                          "--resend-timeout", "0.05")
+    assert quiet.serve(lambda p: p.duplicates >= 2, timeout_s=60.0, answer=False), waiting.stderr()
+    waiting.process.send_signal(signal.SIGINT)
+    assert waiting.wait() == 0
+    assert [s.time_usec for s in quiet.received] == [0] * len(quiet.received)  # time never started
+    assert "steps=0" in waiting.stderr()
+
+
+def test_bad_vehicle_file_exits_non_zero_naming_the_key(tmp_path: Path) -> None:
+    text = PAPER_TOML.read_text().replace("thrust_zeta = 1.0", "thrust_zeta = -1.0", 1)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    done = subprocess.run([sys.executable, "-m", "sitl", "--vehicle", str(bad)], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode != 0
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert str(bad) in lines[0] and "thruster[0].thrust_zeta" in lines[0] and "> 0" in lines[0]
+
+
+def test_missing_vehicle_file_exits_non_zero(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--vehicle", str(tmp_path / "none.toml")]) != 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "none.toml" in lines[0] and "cannot read" in lines[0]

@@ -1,0 +1,489 @@
+"""The plant's MAVLink endpoint (sitl.link, sitl.clock): unit tests in-process, lockstep and real time over
+loopback against the scripted peer with the plant as its own process."""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+import math  # noqa: E402
+import re  # noqa: E402
+import socket  # noqa: E402
+import threading  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from sitl.clock import LockstepPacer, RealTimeTicker  # noqa: E402
+from sitl.config import PlantVehicle  # noqa: E402
+from sitl.failures import FailureKind  # noqa: E402
+from sitl.link import (  # noqa: E402
+    ActuatorAnswer,
+    FailureQueue,
+    FailureRequest,
+    FailureRequestError,
+    LinkCounters,
+    LoopSettings,
+    PlantEndpoint,
+    command_from_answer,
+    denormalise_controls,
+    make_failure_request,
+    run_lockstep,
+    sim_url_for_instance,
+)
+from tests.sitl.conftest import PlantProcess  # noqa: E402
+from tests.sitl.peer import STEP_USEC, LockstepPeer, StateSample, normalise  # noqa: E402
+
+MOTOR = mavlink2.FAILURE_UNIT_SYSTEM_MOTOR
+SERVO = mavlink2.FAILURE_UNIT_SYSTEM_SERVO
+FLOAT32_ATOL = 1e-4  # ODOMETRY carries float32: 1000 m of altitude resolves to ~6e-5 m
+
+
+class FakeClock:
+    """A monotonic clock under test control: sleeping advances it (and is recorded)."""
+
+    def __init__(self) -> None:
+        self.t_s = 100.0
+        self.sleeps: list[float] = []
+
+    def now_s(self) -> float:
+        return self.t_s
+
+    def sleep_until(self, deadline_s: float) -> None:
+        if deadline_s > self.t_s:
+            self.sleeps.append(deadline_s - self.t_s)
+            self.t_s = deadline_s
+
+
+# ------------------------------------------------------------------------------------------ unit tests
+
+
+def test_instance_ports() -> None:
+    assert sim_url_for_instance(0) == "udpout:127.0.0.1:14560"
+    assert sim_url_for_instance(3) == "udpout:127.0.0.1:14590"
+    for bad in (-1, 5098, True, 1.0):
+        with pytest.raises(ValueError):
+            sim_url_for_instance(bad)  # type: ignore[arg-type]
+
+
+def test_failure_request_validation(paper_vehicle: PlantVehicle) -> None:
+    u_min, u_max = paper_vehicle.u_min, paper_vehicle.u_max
+    request = make_failure_request(101, 1, 2, 0.0, 1.25, u_min, u_max)
+    assert request == FailureRequest("thrust", FailureKind.OFF, 2, 0.0, 1_250_000)
+    assert make_failure_request(102, 4, 0, 0.5, math.nan, u_min, u_max) == FailureRequest(
+        "tilt", FailureKind.WRONG, 0, 0.5, None
+    )
+    assert make_failure_request(101, 2, 1, 7.0, -3.0, u_min, u_max).effect_time_usec == 0  # past: at once
+    cases = [
+        ((100, 1, 1, 0.0, 0.0), mavlink2.MAV_RESULT_UNSUPPORTED),  # battery
+        ((101, 3, 1, 0.0, 0.0), mavlink2.MAV_RESULT_UNSUPPORTED),  # GARBAGE
+        ((101, 1.5, 1, 0.0, 0.0), mavlink2.MAV_RESULT_UNSUPPORTED),
+        ((math.nan, 1, 1, 0.0, 0.0), mavlink2.MAV_RESULT_UNSUPPORTED),
+        ((101, 1, 3, 0.0, 0.0), mavlink2.MAV_RESULT_DENIED),  # the paper vehicle has 2 thrusters
+        ((101, 1, -1, 0.0, 0.0), mavlink2.MAV_RESULT_DENIED),
+        ((101, 1, 0.5, 0.0, 0.0), mavlink2.MAV_RESULT_DENIED),
+        ((101, 4, 1, 3.0, 0.0), mavlink2.MAV_RESULT_DENIED),  # WRONG factor beyond 2
+        ((101, 5, 1, 0.0, 0.0), mavlink2.MAV_RESULT_DENIED),  # SLOW needs a factor in (0, 1]
+        ((101, 5, 1, math.nan, 0.0), mavlink2.MAV_RESULT_DENIED),
+        ((101, 1, 1, 0.0, math.inf), mavlink2.MAV_RESULT_DENIED),
+    ]
+    for params, result in cases:
+        with pytest.raises(FailureRequestError) as info:
+            make_failure_request(*params, u_min, u_max)
+        assert info.value.result == result, params
+
+
+def test_failure_queue_releases_in_order_at_the_first_step_at_or_after_the_effect_time() -> None:
+    queue = FailureQueue()
+    late = FailureRequest("thrust", FailureKind.OFF, 1, 0.0, 1_000_000)
+    now = FailureRequest("tilt", FailureKind.STUCK, 2, 0.0, None)
+    early = FailureRequest("thrust", FailureKind.OK, 1, 0.0, 990_000)
+    for request in (late, now, early):
+        queue.push(request)
+    assert queue.pop_due(0) == [now]
+    assert queue.pop_due(980_000) == []
+    assert queue.pop_due(990_000) == [early]
+    assert queue.pop_due(1_000_000) == [late]
+    assert queue.pending == []
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4))
+def test_denormalise_inverts_the_fcs_normalisation(paper_vehicle: PlantVehicle, fractions: list[float]) -> None:
+    u_min, u_max = np.asarray(paper_vehicle.u_min), np.asarray(paper_vehicle.u_max)
+    u = u_min + np.asarray(fractions) * (u_max - u_min)
+    back = denormalise_controls(normalise(u, u_min, u_max), u_min, u_max)
+    np.testing.assert_allclose(back, u, rtol=0.0, atol=1e-12)
+    assert np.all(back >= u_min) and np.all(back <= u_max)
+
+
+def test_out_of_range_controls_are_clipped_into_the_limits(paper_vehicle: PlantVehicle) -> None:
+    u = denormalise_controls(np.array([1.5, -7.0, 2.0, -1.0]), paper_vehicle.u_min, paper_vehicle.u_max)
+    np.testing.assert_allclose(u, [5.7, 0.0, math.radians(100.0), 0.0])
+
+
+def test_disarmed_answer_commands_zero_thrust_and_holds_the_tilts(paper_vehicle: PlantVehicle) -> None:
+    settings_ = LoopSettings(np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max), np.array([4.9, 4.9, 1.5, 1.4]))
+    held = np.array([3.0, 2.0, 1.2, 1.1])
+    answer = ActuatorAnswer(0, np.array([1.0, 1.0, 1.0, 1.0]), armed=False)
+    np.testing.assert_array_equal(command_from_answer(answer, held, settings_), [0.0, 0.0, 1.2, 1.1])
+    armed = ActuatorAnswer(0, np.array([1.0, -1.0, 1.0, -1.0]), armed=True)
+    np.testing.assert_allclose(command_from_answer(armed, held, settings_), [5.7, 0.0, math.radians(100.0), 0.0])
+
+
+def test_loop_settings_reject_bad_values(paper_vehicle: PlantVehicle) -> None:
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    trim = np.array([4.9, 4.9, 1.5, 1.5])
+    with pytest.raises(ValueError):
+        LoopSettings(u_min, u_max, trim[:3])
+    with pytest.raises(ValueError):
+        LoopSettings(u_min, u_max, trim, duration_s=-1.0)
+    with pytest.raises(ValueError):
+        LoopSettings(u_min, u_max, trim, resend_timeout_s=0.0)
+    assert LoopSettings(u_min, u_max, trim, duration_s=1.0).total_steps == 100
+    assert LoopSettings(u_min, u_max, trim).total_steps is None
+
+
+def test_pacer_paces_to_the_speed_factor_and_reanchors_after_a_stall() -> None:
+    clock = FakeClock()
+    pacer = LockstepPacer(2.0, clock)
+    pacer.start(0)
+    for step in range(1, 5):
+        pacer.wait_for_step(step)
+    assert clock.sleeps == pytest.approx([0.005] * 4)  # 10 ms steps at 2x real time
+    clock.t_s += 3.0  # the FCS went silent for 3 s
+    pacer.wait_for_step(5)
+    assert pacer.reanchors == 1
+    pacer.wait_for_step(6)
+    assert clock.sleeps[-1] == pytest.approx(0.005)  # no burst to catch up
+    unpaced_clock = FakeClock()
+    unpaced = LockstepPacer(None, unpaced_clock)
+    unpaced.start(0)
+    for step in range(100):
+        unpaced.wait_for_step(step)
+    assert unpaced_clock.sleeps == []
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError):
+            LockstepPacer(bad, clock)
+
+
+def test_ticker_keeps_absolute_deadlines() -> None:
+    clock = FakeClock()
+    ticker = RealTimeTicker(clock)
+    ticker.start()
+    start = clock.t_s
+    clock.t_s += 0.003  # work of tick 0
+    ticker.wait_for_tick(1)
+    assert clock.t_s == pytest.approx(start + 0.01)
+    clock.t_s += 0.035  # a long tick: deadlines 2, 3 and 4 are missed
+    ticker.wait_for_tick(2)
+    assert ticker.overruns == 1
+    ticker.wait_for_tick(5)
+    assert clock.t_s == pytest.approx(start + 0.05)  # back on the absolute schedule
+
+
+def _decoded(messages: list[object]) -> list[object]:
+    """Pack with a 1/1 sender and parse back, as the endpoint would receive them."""
+    sender = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    buffer = b"".join(message.pack(sender) for message in messages)
+    return parser.parse_buffer(buffer) or []
+
+
+def test_dispatch_counts_and_drops_what_it_cannot_use(paper_vehicle: PlantVehicle) -> None:
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    queue = FailureQueue()
+    counters = LinkCounters()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    endpoint = PlantEndpoint(f"udpout:127.0.0.1:{sink.getsockname()[1]}", u_min, u_max, queue, counters)
+    try:
+        endpoint.expected_time_usec = 20_000
+        good = [0.1, -0.2, 0.3, 0.4] + [0.0] * 12
+        inputs = _decoded(
+            [
+                mavlink2.MAVLink_hil_actuator_controls_message(10_000, good, 128, 1),  # stale
+                mavlink2.MAVLink_hil_actuator_controls_message(20_000, [math.nan] + good[1:], 128, 1),
+                mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),  # not for the plant
+                mavlink2.MAVLink_command_long_message(1, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, 101, 1, 1, 0, 0, 0, 0),
+                mavlink2.MAVLink_hil_actuator_controls_message(20_000, good, 0, 1),  # the answer (disarmed)
+            ]
+        )
+        assert len(inputs) == 5
+        for message in inputs:
+            endpoint.dispatch(message)
+        endpoint.dispatch(mavlink2.MAVLink_bad_data(b"\xfd\x00", "bad crc"))
+        assert (counters.stale_answers, counters.rejected_nonfinite, counters.unexpected, counters.bad_packets) == (
+            1, 1, 2, 1,
+        )
+        assert counters.dropped == 5
+        assert queue.pending == []  # the COMMAND_LONG was addressed to 1/1, not to the plant
+        assert endpoint.answer is not None and endpoint.answer.time_usec == 20_000 and not endpoint.answer.armed
+        np.testing.assert_allclose(endpoint.answer.controls, good[:4], atol=1e-7)
+    finally:
+        endpoint.close()
+        sink.close()
+
+
+def test_endpoint_rejects_bad_construction(paper_vehicle: PlantVehicle) -> None:
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    with pytest.raises(ValueError):
+        PlantEndpoint("tcp:127.0.0.1:5760", u_min, u_max, FailureQueue(), LinkCounters())
+    with pytest.raises(ValueError):
+        PlantEndpoint("udpout:127.0.0.1:14560", np.zeros(18), np.ones(18), FailureQueue(), LinkCounters())
+
+
+class ScriptedConnection:
+    """An in-process connection: the 'FCS' answers each ODOMETRY inside ``write`` unless silenced; waiting in
+    ``select`` advances a fake clock (so re-send timing is exact and nothing sleeps)."""
+
+    def __init__(self, clock: FakeClock, controls: list[float]) -> None:
+        self.mav = mavlink2.MAVLink(self, srcSystem=1, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+        self._fcs = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        self._parser = mavlink2.MAVLink(None)
+        self._clock = clock
+        self._controls = controls + [0.0] * (16 - len(controls))
+        self.inbox: list[bytes] = []
+        self.silent_until_s = -math.inf
+        self.odometry_times: list[int] = []
+        self.status_times: list[int] = []
+        self.resend_clock_s: list[float] = []
+
+    def write(self, buf: bytes) -> None:
+        for message in self._fcs.parse_buffer(buf) or []:
+            if message.get_type() == "ACTUATOR_OUTPUT_STATUS":
+                self.status_times.append(message.time_usec)
+            elif message.get_type() == "ODOMETRY":
+                if self.odometry_times and self.odometry_times[-1] == message.time_usec:
+                    self.resend_clock_s.append(self._clock.t_s)
+                self.odometry_times.append(message.time_usec)
+                if self._clock.t_s >= self.silent_until_s:
+                    answer = mavlink2.MAVLink_hil_actuator_controls_message(message.time_usec, self._controls, 128, 1)
+                    self.inbox.append(answer.pack(self._fcs))
+
+    def send_command(self, message: object) -> None:
+        self.inbox.append(message.pack(self._fcs))  # type: ignore[attr-defined]
+
+    def recv_msg(self) -> object | None:
+        if not self.inbox:
+            return None
+        return (self._parser.parse_buffer(self.inbox.pop(0)) or [None])[0]
+
+    def select(self, timeout: float) -> bool:
+        if not self.inbox:
+            self._clock.t_s += timeout
+        return bool(self.inbox)
+
+    def close(self) -> None:
+        self.inbox.clear()
+
+
+class ListRecorder:
+    """Collects truth-log rows."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def append(self, time_s: float, state: np.ndarray, actuator_position: np.ndarray, actuator_command: np.ndarray,
+               failure_code: np.ndarray, actuator_physical: np.ndarray | None = None) -> None:
+        self.rows.append((time_s, state, actuator_position, actuator_command, failure_code))
+
+
+def test_lockstep_loop_in_process_resends_on_time_and_applies_timed_failures(
+    paper_vehicle: PlantVehicle, trim_u: np.ndarray
+) -> None:
+    from sitl.plant import Plant
+
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    clock = FakeClock()
+    connection = ScriptedConnection(clock, list(normalise(trim_u, u_min, u_max)))
+    connection.silent_until_s = clock.t_s + 0.9  # the FCS is not armed for the first 0.9 s
+    queue = FailureQueue()
+    counters = LinkCounters()
+    endpoint = PlantEndpoint("scripted", u_min, u_max, queue, counters, connection=connection)
+    queue.push(FailureRequest("thrust", FailureKind.OFF, 1, 0.0, 100_000))
+    settings_ = LoopSettings(u_min, u_max, trim_u.copy(), duration_s=0.2, resend_timeout_s=0.2)
+    recorder = ListRecorder()
+    run_lockstep(Plant(paper_vehicle), endpoint, queue, settings_, LockstepPacer(None, clock), clock,
+                 threading.Event(), recorder)
+    assert counters.steps == 20
+    assert counters.resends == 5  # re-sent at 0.2, 0.4, 0.6, 0.8 and 1.0 s, answered at 1.0 s
+    np.testing.assert_allclose(np.diff([100.0] + connection.resend_clock_s), 0.2)
+    assert connection.odometry_times == [0] * 6 + [k * STEP_USEC for k in range(1, 20)]
+    assert connection.status_times == connection.odometry_times  # ACTUATOR_OUTPUT_STATUS with every state
+    assert [row[0] for row in recorder.rows] == pytest.approx([k * 0.01 for k in range(20)])
+    codes = np.array([row[4] for row in recorder.rows])
+    assert np.all(codes[:10, 0] == 0) and np.all(codes[10:, 0] == FailureKind.OFF)
+    positions = np.array([row[2] for row in recorder.rows])
+    assert np.all(positions[10:, 0] == 0.0) and np.all(positions[:10, 0] > 4.0)
+
+
+def test_lockstep_loop_stops_while_waiting_without_integrating(paper_vehicle: PlantVehicle, trim_u: np.ndarray) -> None:
+    from sitl.plant import Plant
+
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    clock = FakeClock()
+    connection = ScriptedConnection(clock, list(normalise(trim_u, u_min, u_max)))
+    connection.silent_until_s = math.inf
+    stop = threading.Event()
+    counters = LinkCounters()
+    endpoint = PlantEndpoint("scripted", u_min, u_max, FailureQueue(), counters, connection=connection)
+    original_select = connection.select
+
+    def select_then_stop(timeout: float) -> bool:
+        if counters.resends >= 3:
+            stop.set()
+        return original_select(timeout)
+
+    connection.select = select_then_stop  # type: ignore[method-assign]
+    plant = Plant(paper_vehicle)
+    state0 = plant.state
+    run_lockstep(plant, endpoint, FailureQueue(), LoopSettings(u_min, u_max, trim_u.copy()), LockstepPacer(None, clock),
+                 clock, stop)
+    assert counters.steps == 0 and counters.resends == 3
+    np.testing.assert_array_equal(plant.state, state0)
+
+
+# ------------------------------------------------------------------------------ over loopback, as processes
+
+
+def _counters(stderr: str) -> dict[str, int]:
+    """The counters of the plant's exit line ("counters: steps=.. resends=.. ...")."""
+    line = [text for text in stderr.splitlines() if "counters:" in text][-1]
+    return {key: int(value) for key, value in re.findall(r"(\w+)=(\d+)", line)}
+
+
+def _states_match(a: StateSample, b: StateSample) -> bool:
+    return a.time_usec == b.time_usec and np.array_equal(a.state, b.state) and np.array_equal(
+        a.actuator_position, b.actuator_position
+    )
+
+
+def test_lockstep_1000_steps_survive_a_silent_peer(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess]
+) -> None:
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--resend-timeout", "0.2")
+    assert peer.serve(lambda p: len(p.samples) >= 300, timeout_s=60.0), plant.stderr()
+    distinct_before = len(peer.samples)
+    received_before = len(peer.received)
+    resends, silent_s = peer.go_silent(2.0)
+    assert silent_s >= 2.0
+    assert resends >= 5  # one re-send every 0.2 s: ~10 in 2 s, never waiting forever
+    # lockstep: at most the one state already in flight is new; everything else is its re-send
+    assert len(peer.samples) - distinct_before <= 1
+    pending = peer.samples[-1]
+    silent_states = peer.received[received_before:]
+    assert len(silent_states) >= resends
+    assert all(_states_match(s, pending) for s in silent_states)  # same time_usec, same content
+    assert peer.serve(lambda p: len(p.samples) >= 1000, timeout_s=60.0), plant.stderr()
+    times = np.array([s.time_usec for s in peer.samples[:1000]])
+    np.testing.assert_array_equal(times, np.arange(1000) * STEP_USEC)
+    assert peer.gaps == 0
+    assert peer.duplicates == len(peer.received) - len(peer.samples)
+    assert peer.duplicates >= resends
+    by_time = {s.time_usec: s for s in peer.samples}
+    assert all(_states_match(s, by_time[s.time_usec]) for s in peer.received)
+    assert plant.process.poll() is None  # still running
+
+
+def test_inject_failure_over_the_link(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], trim_u: np.ndarray
+) -> None:
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max")
+    assert peer.serve(lambda p: len(p.samples) >= 5, timeout_s=60.0), plant.stderr()
+    peer.inject_failure(MOTOR, mavlink2.FAILURE_TYPE_OFF, 1, effect_time_s=0.5)
+    peer.inject_failure(MOTOR, mavlink2.FAILURE_TYPE_GARBAGE, 1, effect_time_s=0.5)
+    peer.inject_failure(SERVO, mavlink2.FAILURE_TYPE_STUCK, 3)
+    peer.send_command_long(mavlink2.MAV_CMD_DO_SET_MODE, (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert peer.serve(lambda p: len(p.samples) >= 80 and len(p.acks) >= 4, timeout_s=60.0)
+    results = [(a.command, a.result) for a in peer.acks]
+    assert results == [
+        (mavlink2.MAV_CMD_INJECT_FAILURE, mavlink2.MAV_RESULT_ACCEPTED),
+        (mavlink2.MAV_CMD_INJECT_FAILURE, mavlink2.MAV_RESULT_UNSUPPORTED),
+        (mavlink2.MAV_CMD_INJECT_FAILURE, mavlink2.MAV_RESULT_DENIED),
+        (mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_RESULT_UNSUPPORTED),
+    ]
+    assert all(a.target_system == 1 and a.target_component == 1 for a in peer.acks)
+    before = [s for s in peer.samples if s.time_usec < 500_000]
+    after = [s for s in peer.samples if s.time_usec >= 500_000]
+    assert len(before) == 50 and len(after) >= 30
+    assert all(abs(s.actuator_position[0] - trim_u[0]) < 1e-3 for s in before)  # healthy until 0.5 s
+    assert all(s.actuator_position[0] == 0.0 for s in after)  # fan 1 reads 0 N from exactly t = 0.5 s
+    assert all(abs(s.actuator_position[1] - trim_u[1]) < 1e-3 for s in peer.samples)  # fan 2 untouched
+    # half the lift is gone: the vehicle starts to sink and pitch after the failure, not before
+    assert all(abs(s.state[1]) < 1e-4 for s in before)
+    assert after[-1].state[1] > 0.05  # w (body z velocity, down) grows
+    # "at once" (NaN time): hold the plant at its pending step k, inject, wait for the ack, then answer:
+    # the failure is applied before step k is integrated, so it shows from step k + 1
+    assert peer.serve(lambda p: len(p.samples) >= 81, timeout_s=10.0, answer=False)
+    pending = peer.samples[-1]
+    peer.inject_failure(MOTOR, mavlink2.FAILURE_TYPE_OFF, 2)
+    assert peer.serve(lambda p: len(p.acks) >= 5, timeout_s=10.0, answer=False)
+    assert peer.acks[4].result == mavlink2.MAV_RESULT_ACCEPTED
+    assert peer.serve(lambda p: len(p.samples) >= 90, timeout_s=30.0)
+    assert abs(pending.actuator_position[1] - trim_u[1]) < 1e-3  # the state of step k was already sent
+    following = [s for s in peer.samples if s.time_usec > pending.time_usec]
+    assert following[0].time_usec == pending.time_usec + STEP_USEC
+    assert all(s.actuator_position[1] == 0.0 for s in following)  # from step k + 1 on
+    assert peer.gaps == 0
+
+
+def test_nonfinite_and_stale_answers_do_not_advance_lockstep(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess]
+) -> None:
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--resend-timeout", "0.05")
+    assert peer.serve(lambda p: len(p.received) >= 1, timeout_s=60.0, answer=False), plant.stderr()
+    pending = peer.received[-1].time_usec
+    assert pending == 0
+    peer.send_controls(pending, [math.nan, 0.0, 0.0, 0.0])
+    peer.send_controls(pending + STEP_USEC, [0.0, 0.0, 0.0, 0.0])
+    peer.send_controls(pending, [math.inf, 0.0, 0.0, 0.0])
+    resends_seen, _ = peer.go_silent(5.0, min_resends=3)
+    assert resends_seen >= 3
+    assert [s.time_usec for s in peer.samples] == [0]  # nothing was integrated
+    assert peer.serve(lambda p: len(p.samples) >= 3, timeout_s=30.0)  # a valid answer advances it
+    assert [s.time_usec for s in peer.samples[:3]] == [0, STEP_USEC, 2 * STEP_USEC]
+    plant.process.terminate()
+    assert plant.wait() == 0
+    counters = _counters(plant.stderr())
+    assert counters["nonfinite"] == 2
+    assert counters["stale"] >= 1
+
+
+def test_realtime_sends_states_and_uses_the_newest_command(
+    make_peer: Callable[..., LockstepPeer],
+    start_plant: Callable[..., PlantProcess],
+    paper_vehicle: PlantVehicle,
+    trim_u: np.ndarray,
+) -> None:
+    u_min, u_max = np.asarray(paper_vehicle.u_min), np.asarray(paper_vehicle.u_max)
+    old = trim_u.copy()
+    old[2] = math.radians(85.0)
+    new = trim_u.copy()
+    new[2] = math.radians(80.0)
+
+    def two_answers(sample: StateSample) -> np.ndarray:
+        # first an older command, then the newest one: the plant must use the newest
+        if peer.answering:
+            peer.send_controls(sample.time_usec, list(normalise(old, u_min, u_max)))
+        return new
+
+    peer = make_peer(two_answers)
+    plant = start_plant("--instance", str(peer.instance), "--mode", "realtime")
+    assert peer.serve(lambda p: len(p.samples) >= 5, timeout_s=60.0), plant.stderr()
+    # never blocks: states keep coming while the peer is silent
+    silent_before = len(peer.samples)
+    peer.go_silent(0.5)
+    assert len(peer.samples) > silent_before
+    target = math.radians(80.0)
+    assert peer.serve(lambda p: abs(p.samples[-1].actuator_position[2] - target) < math.radians(0.5), timeout_s=30.0)
+    assert peer.gaps == 0 and peer.duplicates == 0  # one state per 10 ms tick, never re-sent
