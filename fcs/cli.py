@@ -1,0 +1,141 @@
+"""``vtol-fcs`` (``python -m fcs``): the flight-control process.
+
+With no flags it pairs with ``vtol-sitl`` started with no flags: paper vehicle, instance 0, lockstep.
+Configuration errors print one line naming the file, the key and the reason, and exit with status 2.
+SIGINT / SIGTERM end the loop cleanly (sockets closed, counters logged).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+
+from fcs.app import FlightControlApp
+from fcs.clock import MonotonicClock
+from fcs.config import ALLOCATION_METHODS, ConfigError, load_fcs, load_vehicle
+from fcs.link import MAX_INSTANCE, FcsLinks, FcsRuntime, LinkError, MavSocket, gcs_url, parse_url, sim_url
+
+__all__ = ["main", "build_parser"]
+
+PROG = "vtol-fcs"
+_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CONFIG = _ROOT / "configs" / "fcs.toml"
+DEFAULT_VEHICLE = _ROOT / "configs" / "vehicles" / "paper.toml"
+EXIT_OK = 0
+EXIT_FATAL = 1
+EXIT_USAGE = 2
+
+LOGGER = logging.getLogger(PROG)
+
+
+class UsageError(Exception):
+    """A command-line error (exit status 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+def _instance(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"instance must be an integer (got {text!r})") from None
+    if not 0 <= value <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"instance must be in 0..{MAX_INSTANCE} (got {value})")
+    return value
+
+
+def _url(text: str) -> str:
+    try:
+        parse_url(text)
+    except LinkError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``vtol-fcs``."""
+    p = _Parser(prog=PROG, description="Flight-control process of the VTOL SITL stack (MAVLink 2).")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="FCS settings (configs/fcs.toml)")
+    p.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle file (configs/vehicles/*.toml)")
+    p.add_argument("--instance", type=_instance, default=0,
+                   help="instance N: simulation udpin 14560 + 10 N, ground udpout 14550 + 10 N")
+    p.add_argument("--sim", type=_url, default=None, help="simulation link URL (overrides --instance)")
+    p.add_argument("--gcs", type=_url, default=None, help="ground link URL (overrides --instance)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--method", choices=ALLOCATION_METHODS, default=None, help="allocator (overrides the config)")
+    p.add_argument("--armed", action="store_true", help="arm at start (lockstep: simulation time starts at once)")
+    p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+    return p
+
+
+def _install_stop_handlers(stop: threading.Event) -> None:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        del frame
+        LOGGER.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run(args: argparse.Namespace, stop: threading.Event) -> None:
+    """Load the configuration, open both links and run the loop until ``stop`` is set."""
+    vehicle = load_vehicle(args.vehicle)
+    config = load_fcs(args.config)
+    app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed)
+    sim = MavSocket(args.sim or sim_url(args.instance))
+    try:
+        gcs = MavSocket(args.gcs or gcs_url(args.instance))
+    except OSError:
+        sim.close()
+        raise
+    links = FcsLinks(app, sim, gcs)
+    runtime = FcsRuntime(links, stop)
+    LOGGER.info("vehicle %s, allocator %s, mode %s, %s", vehicle.name, app.method, args.mode,
+                "armed" if args.armed else "disarmed (arm to start)")
+    try:
+        if args.mode == "lockstep":
+            runtime.run_lockstep()
+        else:
+            runtime.run_realtime(MonotonicClock())
+    finally:
+        s = runtime.stats.summary()
+        LOGGER.info("stopped: %s; bad packets sim=%d ground=%d; steps=%d overruns=%d skipped=%d "
+                    "compute median %.0f us p99 %.0f us", links.counters.summary(), sim.bad_packets,
+                    gcs.bad_packets, s.steps, s.overruns, s.skipped_ticks, s.compute_median_s * 1e6,
+                    s.compute_p99_s * 1e6)
+        sim.close()
+        gcs.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``vtol-fcs``; returns the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()),
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
+    stop = threading.Event()
+    _install_stop_handlers(stop)
+    try:
+        run(args, stop)
+    except ConfigError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (LinkError, ValueError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_FATAL
+    return EXIT_OK

@@ -1,0 +1,589 @@
+"""The FCS's MAVLink endpoints, the one dispatch place per link, and the two runtime loops.
+
+Simulation link (``udpin:127.0.0.1:14560 + 10 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` then
+``ODOMETRY`` for each step; the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards MAV_CMD_INJECT_FAILURE.
+Ground link (``udpout:127.0.0.1:14550 + 10 N``): telemetry out; parameters, setpoints and commands in.
+
+Every received packet goes through :meth:`FcsLinks.dispatch_sim` or :meth:`FcsLinks.dispatch_ground`: the
+single place per link where inbound traffic is judged (signing and fuzzing checks belong there). Each UDP
+datagram is parsed on its own; a malformed one is dropped and counted, never fatal.
+
+Loops (:class:`FcsRuntime`):
+
+- lockstep: wait on both sockets (``select``, never a clock sleep); each new state is answered with exactly
+  one command (:class:`fcs.scheduler.LockstepScheduler`), duplicates from the cache; states are not answered
+  until the FCS has been armed once (simulation time starts at arm) but the ground link is served meanwhile.
+- real time: absolute 10 ms ticks (:class:`fcs.scheduler.RealTimeScheduler`); each tick drains both sockets,
+  steps with the newest state and sends the command.
+
+Ground link lost (no HEARTBEAT from a ground station for 3 s of wall time) only raises GROUND_LINK_LOST.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+import errno  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+import select  # noqa: E402
+import socket  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from typing import Any, Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput  # noqa: E402
+from fcs.clock import Clock, LockstepClock  # noqa: E402
+from fcs.faults import Severity  # noqa: E402
+from fcs.params import param_id_text  # noqa: E402
+from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler  # noqa: E402
+from fcs.setpoints import PitchSetpoint, PositionSetpoint, Setpoint, SetpointError, VelocitySetpoint  # noqa: E402
+from fcs.telemetry import StatusText, TelemetryEncoder  # noqa: E402
+
+__all__ = [
+    "LinkError",
+    "MavSocket",
+    "FcsLinks",
+    "FcsRuntime",
+    "LinkCounters",
+    "parse_url",
+    "sim_url",
+    "gcs_url",
+    "decode_position_target",
+    "decode_attitude_target",
+    "decode_odometry",
+    "FCS_SYSID",
+    "FCS_COMPID",
+    "PLANT_COMPID",
+]
+
+LOGGER = logging.getLogger(__name__)
+
+FCS_SYSID = 1
+FCS_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
+PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
+SIM_PORT_BASE = 14560
+GCS_PORT_BASE = 14550
+PORTS_PER_INSTANCE = 10
+MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
+GROUND_LOST_S = 3.0
+WALL_HEARTBEAT_S = 1.0
+WAIT_SLICE_S = 0.05
+MAX_DATAGRAM = 65535
+
+_TM_X, _TM_Y, _TM_Z = 1, 2, 4
+_TM_VX, _TM_VY, _TM_VZ = 8, 16, 32
+_AT_PITCH_RATE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+_AT_ATTITUDE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+
+
+class LinkError(ValueError):
+    """A bad connection URL or instance number."""
+
+
+@dataclass(frozen=True)
+class UrlSpec:
+    """``udpin:HOST:PORT`` (bind and answer whoever talks) or ``udpout:HOST:PORT`` (send there)."""
+
+    listen: bool
+    host: str
+    port: int
+
+
+def parse_url(url: str) -> UrlSpec:
+    """Parse a pymavlink-style UDP URL (``udpin:``, ``udp:`` = udpin, ``udpout:``)."""
+    parts = url.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpin", "udp", "udpout"):
+        raise LinkError(f"URL must be udpin:HOST:PORT or udpout:HOST:PORT (got {url!r})")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise LinkError(f"URL port must be an integer (got {url!r})") from None
+    if not 0 < port < 65536 or not parts[1]:
+        raise LinkError(f"URL needs a host and a port in 1..65535 (got {url!r})")
+    return UrlSpec(parts[0] != "udpout", parts[1], port)
+
+
+def _check_instance(instance: int) -> None:
+    if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= MAX_INSTANCE:
+        raise LinkError(f"instance must be an integer in 0..{MAX_INSTANCE} (got {instance!r})")
+
+
+def sim_url(instance: int) -> str:
+    """The simulation link of instance N: ``udpin:127.0.0.1:14560 + 10 N``."""
+    _check_instance(instance)
+    return f"udpin:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * instance}"
+
+
+def gcs_url(instance: int) -> str:
+    """The ground link of instance N: ``udpout:127.0.0.1:14550 + 10 N``."""
+    _check_instance(instance)
+    return f"udpout:127.0.0.1:{GCS_PORT_BASE + PORTS_PER_INSTANCE * instance}"
+
+
+class _Sink:
+    """File-like target for pymavlink's ``MAVLink.send`` (writes one datagram)."""
+
+    def __init__(self, owner: "MavSocket") -> None:
+        self._owner = owner
+
+    def write(self, data: bytes) -> None:
+        self._owner.send_bytes(bytes(data))
+
+
+class MavSocket:
+    """One UDP endpoint with a pymavlink MAVLink 2 codec (sysid 1, compid 1).
+
+    Parameters
+    ----------
+    url
+        ``udpin:HOST:PORT`` binds there and answers the last peer heard; ``udpout:HOST:PORT`` sends there from
+        an ephemeral port (and hears the answers).
+    """
+
+    def __init__(self, url: str, src_system: int = FCS_SYSID, src_component: int = FCS_COMPID) -> None:
+        self.spec = parse_url(url)
+        self.url = url
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        try:
+            if self.spec.listen:
+                self._sock.bind((self.spec.host, self.spec.port))
+                self.peer: tuple[str, int] | None = None
+            else:
+                self._sock.bind(("0.0.0.0" if self.spec.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
+                self.peer = (self.spec.host, self.spec.port)
+        except OSError:
+            self._sock.close()
+            raise
+        self.mav = mavlink2.MAVLink(_Sink(self), srcSystem=src_system, srcComponent=src_component)
+        self._src = (src_system, src_component)
+        self.received = 0
+        self.bad_packets = 0
+        self.sent = 0
+        self.send_errors = 0
+        self.unsent_no_peer = 0
+
+    def fileno(self) -> int:
+        """The socket's descriptor (for ``select``)."""
+        return self._sock.fileno()
+
+    @property
+    def has_peer(self) -> bool:
+        """Whether there is someone to send to (udpin: once a packet has been heard)."""
+        return self.peer is not None
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._sock.close()
+
+    def send(self, message: Any) -> None:
+        """Encode and send one message (dropped and counted when there is no peer yet)."""
+        self.mav.send(message)
+
+    def send_bytes(self, data: bytes) -> None:
+        """Send one datagram to the peer."""
+        if self.peer is None:
+            self.unsent_no_peer += 1
+            return
+        try:
+            self._sock.sendto(data, self.peer)
+            self.sent += 1
+        except OSError as exc:  # e.g. ECONNREFUSED from a previous datagram: count, never fatal
+            self.send_errors += 1
+            LOGGER.debug("send to %s failed: %s", self.peer, exc)
+
+    def receive(self) -> list[Any]:
+        """Every message that has arrived (non-blocking); malformed datagrams dropped and counted."""
+        out: list[Any] = []
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(MAX_DATAGRAM)
+            except BlockingIOError:
+                return out
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue  # ICMP from an earlier send: not an inbound packet
+                LOGGER.debug("receive failed: %s", exc)
+                return out
+            parser = mavlink2.MAVLink(None, srcSystem=self._src[0], srcComponent=self._src[1])
+            parser.robust_parsing = True
+            try:
+                messages = parser.parse_buffer(data) or []
+            except Exception as exc:  # hostile input must never end the FCS
+                LOGGER.debug("undecodable datagram from %s dropped: %r", addr, exc)
+                self.bad_packets += 1
+                continue
+            good = [m for m in messages if m.get_type() != "BAD_DATA"]
+            if len(good) != len(messages) or not good:
+                self.bad_packets += 1
+            if good:
+                if self.spec.listen:
+                    self.peer = addr
+                self.received += len(good)
+                out.extend(good)
+
+
+# ====================================================================== decoding (pure functions)
+
+
+def decode_odometry(msg: Any, actuator: tuple[int, np.ndarray] | None) -> PlantState:
+    """ODOMETRY (+ the ACTUATOR_OUTPUT_STATUS of the same time_usec) -> :class:`PlantState`.
+
+    theta from the pitch-only quaternion q = [cos(theta/2), 0, sin(theta/2), 0] (architecture §5).
+
+    Raises
+    ------
+    ValueError
+        Wrong frames.
+    """
+    if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED or msg.child_frame_id != mavlink2.MAV_FRAME_BODY_FRD:
+        raise ValueError(f"ODOMETRY frames {msg.frame_id}/{msg.child_frame_id}, expected LOCAL_NED/BODY_FRD")
+    q = msg.q
+    theta = 2.0 * math.atan2(float(q[2]), float(q[0]))
+    theta = math.atan2(math.sin(theta), math.cos(theta))
+    x = np.array([msg.vx, msg.vz, msg.pitchspeed, theta, msg.x, msg.z], dtype=float)
+    readings = None
+    if actuator is not None and actuator[0] == msg.time_usec:
+        readings = actuator[1]
+    return PlantState(int(msg.time_usec), x, readings)
+
+
+def decode_position_target(msg: Any) -> tuple[float, Setpoint]:
+    """SET_POSITION_TARGET_LOCAL_NED -> (effect time s, setpoint) per architecture §5.
+
+    Raises
+    ------
+    SetpointError
+        Wrong frame, nothing usable, a velocity setpoint missing vx or vz, non-finite values.
+    """
+    if msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED:
+        raise SetpointError(f"position target frame {msg.coordinate_frame} (only MAV_FRAME_LOCAL_NED)")
+    mask = int(msg.type_mask)
+    use_x, use_z = not mask & _TM_X, not mask & _TM_Z
+    use_vx, use_vz = not mask & _TM_VX, not mask & _TM_VZ
+    effect_s = msg.time_boot_ms * 1e-3
+    if use_x or use_z:
+        sp: Setpoint = PositionSetpoint(
+            x_m=float(msg.x) if use_x else None,
+            h_m=-float(msg.z) if use_z else None,
+            x_rate_m_per_s=abs(float(msg.vx)) if (use_vx and use_x) else None,
+            h_rate_m_per_s=abs(float(msg.vz)) if (use_vz and use_z) else None,
+        )
+        if (use_vx and not use_x) or (use_vz and not use_z):
+            raise SetpointError("a ramp rate (vx / vz) needs its position (x / z) in the same setpoint")
+        return effect_s, sp
+    if use_vx and use_vz:
+        return effect_s, VelocitySetpoint(vx_m_per_s=float(msg.vx), vz_m_per_s=float(msg.vz))
+    if use_vx or use_vz:
+        raise SetpointError("a velocity setpoint needs both vx and vz")
+    raise SetpointError("position target with every field ignored")
+
+
+def decode_attitude_target(msg: Any) -> tuple[float, Setpoint]:
+    """SET_ATTITUDE_TARGET -> (effect time s, pitch setpoint): pitch from q, ramp rate |body_pitch_rate|.
+
+    Raises
+    ------
+    SetpointError
+        Attitude ignored, or a non-finite / zero quaternion.
+    """
+    mask = int(msg.type_mask)
+    if mask & _AT_ATTITUDE_IGNORE:
+        raise SetpointError("attitude target with the attitude ignored")
+    q = np.array(msg.q, dtype=float)
+    norm = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan
+    if not math.isfinite(norm) or norm < 1e-6:
+        raise SetpointError(f"attitude target quaternion unusable ({q.tolist()})")
+    w, x, y, z = q / norm
+    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    rate = None if mask & _AT_PITCH_RATE_IGNORE else abs(float(msg.body_pitch_rate))
+    return msg.time_boot_ms * 1e-3, PitchSetpoint(theta_rad=theta, rate_rad_per_s=rate)
+
+
+def _addressed_to_fcs(target_system: int, target_component: int) -> bool:
+    return target_system in (0, FCS_SYSID) and target_component in (0, FCS_COMPID)
+
+
+# ====================================================================== dispatch
+
+
+@dataclass
+class LinkCounters:
+    """What happened on the links (reported at exit)."""
+
+    states: int = 0
+    gated_states: int = 0
+    answers: int = 0
+    duplicates: int = 0
+    unexpected_sim: int = 0
+    unexpected_ground: int = 0
+    refused_states: int = 0
+    ignored_not_for_us: int = 0
+
+    def summary(self) -> str:
+        """One line."""
+        return (f"states={self.states} gated={self.gated_states} answers={self.answers} "
+                f"duplicates={self.duplicates} refused_states={self.refused_states} "
+                f"unexpected sim={self.unexpected_sim} ground={self.unexpected_ground} "
+                f"not_for_us={self.ignored_not_for_us}")
+
+
+class FcsLinks:
+    """Both endpoints, the encoder and the dispatch of each link.
+
+    Parameters
+    ----------
+    app
+        The flight-control app.
+    sim, gcs
+        Simulation and ground endpoints.
+    wall
+        Wall-clock source (seconds) for the ground-link watchdog and the idle heartbeat only.
+    """
+
+    def __init__(self, app: FlightControlApp, sim: MavSocket, gcs: MavSocket,
+                 wall: Callable[[], float] = time.monotonic) -> None:
+        self.app = app
+        self.sim = sim
+        self.gcs = gcs
+        self._wall = wall
+        self.counters = LinkCounters()
+        self.encoder = TelemetryEncoder(gcs.mav, app.vehicle.u_min, app.vehicle.u_max)
+        self.sim_encoder = TelemetryEncoder(sim.mav, app.vehicle.u_min, app.vehicle.u_max)
+        self._actuator: tuple[int, np.ndarray] | None = None
+        self._m = 2 * app.vehicle.n_thrusters
+        self._start_wall = wall()
+        self._last_ground_hb_wall: float | None = None
+        self._last_heartbeat_wall = -math.inf
+        self.on_state: Callable[[PlantState], None] = lambda state: None
+        self.load_permille = 0
+
+    # ------------------------------------------------------------------ simulation link
+
+    def dispatch_sim(self, msg: Any) -> None:
+        """Judge one message from the plant: the single entry point of the simulation link."""
+        kind = msg.get_type()
+        if kind == "ACTUATOR_OUTPUT_STATUS":
+            if msg.active != self._m:
+                self.counters.unexpected_sim += 1
+                LOGGER.debug("ACTUATOR_OUTPUT_STATUS with %d actuators (expected %d) dropped", msg.active, self._m)
+                return
+            self._actuator = (int(msg.time_usec), np.array(msg.actuator[: self._m], dtype=float))
+        elif kind == "ODOMETRY":
+            try:
+                state = decode_odometry(msg, self._actuator)
+            except ValueError as exc:
+                self.counters.refused_states += 1
+                LOGGER.debug("ODOMETRY refused: %s", exc)
+                return
+            self.counters.states += 1
+            self.on_state(state)
+        elif kind == "COMMAND_ACK":
+            if msg.result != mavlink2.MAV_RESULT_ACCEPTED:
+                text = f"plant refused command {msg.command}: result {msg.result}"
+                LOGGER.warning("%s", text)
+                self.send_ground([StatusText(int(Severity.WARNING), text)])
+            else:
+                LOGGER.info("plant accepted command %d", msg.command)
+        elif kind in ("HEARTBEAT", "STATUSTEXT"):
+            return
+        else:
+            self.counters.unexpected_sim += 1
+            LOGGER.debug("unexpected %s on the simulation link dropped", kind)
+
+    def send_answer(self, out: StepOutput) -> None:
+        """HIL_ACTUATOR_CONTROLS for a step, then anything to forward to the plant."""
+        self.sim.send(self.sim_encoder.actuator_controls(out.record.state_time_usec, np.asarray(out.command_u),
+                                                         out.armed))
+        self.counters.answers += 1
+        self.flush_plant()
+
+    def flush_plant(self) -> None:
+        """Forward pending commands (MAV_CMD_INJECT_FAILURE) to the plant."""
+        for command in self.app.drain_plant_commands():
+            self.sim.send(self.sim_encoder.plant_command(command, FCS_SYSID, PLANT_COMPID))
+
+    # ------------------------------------------------------------------ ground link
+
+    def dispatch_ground(self, msg: Any) -> None:
+        """Judge one message from a ground station: the single entry point of the ground link."""
+        kind = msg.get_type()
+        app = self.app
+        if kind == "HEARTBEAT":
+            if msg.type == mavlink2.MAV_TYPE_GCS:
+                self._last_ground_hb_wall = self._wall()
+                app.set_ground_link_lost(False, "ground HEARTBEAT received")
+            return
+        if kind == "PARAM_REQUEST_LIST":
+            if self._for_us(msg):
+                self.send_ground(app.param_list())
+        elif kind == "PARAM_REQUEST_READ":
+            if self._for_us(msg):
+                self.send_ground(app.param_read(param_id_text(msg.param_id), int(msg.param_index)))
+        elif kind == "PARAM_SET":
+            if self._for_us(msg):
+                self.send_ground(app.param_set(param_id_text(msg.param_id), float(msg.param_value)))
+        elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"):
+            if not self._for_us(msg):
+                return
+            decode = decode_position_target if kind == "SET_POSITION_TARGET_LOCAL_NED" else decode_attitude_target
+            try:
+                effect_s, setpoint = decode(msg)
+            except SetpointError as exc:
+                self.send_ground(app.reject_setpoint(f"{kind} refused: {exc}"))
+                return
+            self.send_ground(app.submit(effect_s, setpoint))
+        elif kind == "COMMAND_LONG":
+            if not self._for_us(msg):
+                return
+            command = CommandLong(int(msg.command), (float(msg.param1), float(msg.param2), float(msg.param3),
+                                                     float(msg.param4), float(msg.param5), float(msg.param6),
+                                                     float(msg.param7)), msg.get_srcSystem(), msg.get_srcComponent())
+            self.send_ground(app.command(command, plant_reachable=self.sim.has_peer))
+            self.flush_plant()
+        else:
+            self.counters.unexpected_ground += 1
+            LOGGER.debug("unexpected %s on the ground link dropped", kind)
+
+    def _for_us(self, msg: Any) -> bool:
+        if _addressed_to_fcs(int(msg.target_system), int(msg.target_component)):
+            return True
+        self.counters.ignored_not_for_us += 1
+        return False
+
+    def send_ground(self, messages: list[Any]) -> None:
+        """Encode and send ground messages (records from the app)."""
+        for record in messages:
+            for msg in self.encoder.ground_message(record):
+                self.gcs.send(msg)
+
+    def send_step_telemetry(self, out: StepOutput) -> None:
+        """The streams due for one step, then the step's STATUSTEXTs."""
+        errors = self.sim.bad_packets + self.gcs.bad_packets
+        for msg in self.encoder.step(out.record, self.app.rates, self.load_permille, errors):
+            self.gcs.send(msg)
+            if msg.get_type() == "HEARTBEAT":
+                self._last_heartbeat_wall = self._wall()
+        self.send_ground(self.app.drain_ground_messages())
+
+    def housekeeping(self) -> None:
+        """Wall-time duties: heartbeat while no steps run (lockstep before arming), ground-link watchdog."""
+        now = self._wall()
+        if now - self._last_heartbeat_wall >= WALL_HEARTBEAT_S:
+            self.gcs.send(self.encoder.heartbeat(int(self.app.mode), self.app.armed))
+            self._last_heartbeat_wall = now
+        since = self._start_wall if self._last_ground_hb_wall is None else self._last_ground_hb_wall
+        if now - since > GROUND_LOST_S:
+            self.app.set_ground_link_lost(True, f"no ground HEARTBEAT for {GROUND_LOST_S:g} s")
+        self.send_ground(self.app.drain_ground_messages())
+
+    def poll(self, endpoint: MavSocket) -> None:
+        """Dispatch everything that has arrived on ``endpoint``."""
+        dispatch = self.dispatch_sim if endpoint is self.sim else self.dispatch_ground
+        for msg in endpoint.receive():
+            dispatch(msg)
+
+
+# ====================================================================== loops
+
+
+class FcsRuntime:
+    """The FCS process loop on either clock.
+
+    Parameters
+    ----------
+    links
+        Endpoints and dispatch.
+    stop
+        Set to end the loop (signal handlers, tests).
+    """
+
+    def __init__(self, links: FcsLinks, stop: threading.Event) -> None:
+        self.links = links
+        self.app = links.app
+        self.stop = stop
+        self.stats = LoopStats()
+
+    def run_lockstep(self) -> None:
+        """Lockstep: answer each state once (after the first arm), serve the ground link meanwhile."""
+        clock = LockstepClock()
+        sched: LockstepScheduler[StepOutput] = LockstepScheduler(clock, stats=self.stats)
+        links = self.links
+        period_ms = self.app.config.control_period_s * 1000.0
+
+        def on_state(state: PlantState) -> None:
+            if not self.app.armed_once:
+                links.counters.gated_states += 1
+                return
+            def step() -> StepOutput:
+                out = self.app.step(state, state.time_usec * 1e-6)
+                if out is None:
+                    raise _NoAnswer()
+                return out
+
+            try:
+                out, fresh = sched.answer(state.time_usec, step)
+            except _NoAnswer:
+                return
+            links.send_answer(out)
+            if fresh:
+                links.load_permille = int(round(self.stats.last_compute_s * 1000.0 / period_ms * 1000.0))
+                links.send_step_telemetry(out)
+            else:
+                links.counters.duplicates += 1
+
+        links.on_state = on_state
+        LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
+        while not self.stop.is_set():
+            links.housekeeping()
+            readable, _, _ = select.select([links.sim, links.gcs], [], [], WAIT_SLICE_S)
+            if links.gcs in readable:
+                links.poll(links.gcs)
+            if links.sim in readable:
+                links.poll(links.sim)
+
+    def run_realtime(self, clock: Clock) -> None:
+        """Real time: absolute 10 ms ticks; each tick uses the newest state."""
+        links = self.links
+        period = self.app.config.control_period_s
+        sched = RealTimeScheduler(clock, period_s=period, stats=self.stats)
+        newest: list[PlantState] = []
+        last_used = [-1]
+
+        def on_state(state: PlantState) -> None:
+            if newest:
+                newest[0] = state
+            else:
+                newest.append(state)
+
+        links.on_state = on_state
+        LOGGER.info("real time: simulation %s, ground %s", links.sim.url, links.gcs.url)
+        sched.start()
+        while not self.stop.is_set():
+            tick = sched.wait_next_tick()
+            t_s = tick.index * period
+            links.poll(links.gcs)
+            links.poll(links.sim)
+            state = None
+            if newest and newest[0].time_usec != last_used[0]:
+                state = newest[0]
+                last_used[0] = state.time_usec
+            out = self.app.step(state, t_s)
+            if out is not None:
+                links.send_answer(out)
+                links.send_step_telemetry(out)
+            links.housekeeping()
+            overran = sched.finish_tick(tick)
+            self.app.report_overrun(t_s, overran)
+            links.load_permille = int(round(self.stats.last_compute_s / period * 1000.0))
+
+
+class _NoAnswer(Exception):
+    """The app could not produce a command for this state (no valid state yet)."""
