@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import signal
+import socket
 import subprocess
 import sys
 from collections.abc import Callable
@@ -90,7 +91,8 @@ def test_duration_ends_the_run_and_the_truth_log_matches_the_states_sent(
     log_path = tmp_path / "truth.npz"
     peer = make_peer()
     plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--duration", "1.5",
-                        "--initial", "0.5,0,0,2,0,200", "--log", str(log_path))
+                        "--initial", "0.5,0,0,2,0,200", "--log", str(log_path),
+                        "--truth", str(REPO / "configs" / "plant" / "mismatch_example.toml"))
     assert _run_to_exit(peer, plant) == 0, plant.stderr()
     assert [s.time_usec for s in peer.samples] == list(np.arange(150) * STEP_USEC)
     log = load_truth_log(log_path)
@@ -103,7 +105,11 @@ def test_duration_ends_the_run_and_the_truth_log_matches_the_states_sent(
     np.testing.assert_allclose(log.state[0], [0.5, 0.0, 0.0, math.radians(2.0), 0.0, -200.0], atol=1e-12)
     np.testing.assert_allclose(log.actuator_command, np.tile(trim_u, (150, 1)), atol=1e-6)  # the peer's command
     assert np.all(log.failure_code == 0)
-    assert 0.3 < log.state[-1][4] < 0.75  # it moved forward, at most 0.5 m/s
+    assert 0.1 < log.state[-1][4] < 0.75  # it moved forward (0.5 m/s at the start, decelerating)
+    # the plant-only truth override is in force: its moment arms, its thrust scales, its own trim to start from
+    np.testing.assert_array_equal(log.position_x_m, [1.1, -1.1])
+    np.testing.assert_array_equal(log.thrust_scale, [1.0, 0.95])
+    np.testing.assert_allclose(log.actuator_position[0, :2], [4.905, 4.905 / 0.95], rtol=1e-9)
 
 
 def test_fail_option_shows_from_exactly_its_step(
@@ -166,3 +172,16 @@ def test_missing_vehicle_file_exits_non_zero(tmp_path: Path, capsys: pytest.Capt
     assert main(["--vehicle", str(tmp_path / "none.toml")]) != 0
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "none.toml" in lines[0] and "cannot read" in lines[0]
+
+
+def test_socket_that_cannot_be_opened_is_a_one_line_fatal_error(capsys: pytest.CaptureFixture[str]) -> None:
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: nobody else may bind it
+    holder.bind(("127.0.0.1", 0))
+    port = holder.getsockname()[1]
+    try:
+        code = main(["--connect", f"udpin:127.0.0.1:{port}", "--duration", "0", "--log-level", "error"])
+    finally:
+        holder.close()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 1
+    assert len(lines) == 1 and f"udpin:127.0.0.1:{port}" in lines[0] and "in use" in lines[0]
