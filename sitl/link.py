@@ -33,7 +33,6 @@ LOGGER = logging.getLogger(__name__)
 
 PLANT_SYSID = 1
 PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
-FCS_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
 SIM_PORT_BASE = 14560
 PORTS_PER_INSTANCE = 10
 MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
@@ -120,6 +119,7 @@ class LinkCounters:
     failures_rejected: int = 0
     failures_applied: int = 0
     commands_unsupported: int = 0
+    overruns: int = 0
 
     @property
     def dropped(self) -> int:
@@ -134,7 +134,7 @@ class LinkCounters:
             f"stale={self.stale_answers} nonfinite={self.rejected_nonfinite}) clipped={self.clipped_controls} "
             f"disarmed={self.disarmed_answers} failures accepted={self.failures_accepted} "
             f"rejected={self.failures_rejected} applied={self.failures_applied} "
-            f"unsupported_commands={self.commands_unsupported}"
+            f"unsupported_commands={self.commands_unsupported} overruns={self.overruns}"
         )
 
 
@@ -648,4 +648,5 @@ def run_realtime(
         step += 1
         counters.steps = step
         ticker.wait_for_tick(step)
+        counters.overruns = ticker.overruns
     return counters
