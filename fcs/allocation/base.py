@@ -30,7 +30,7 @@ from typing import ClassVar
 import numpy as np
 
 from fcs.allocation import effectors
-from fcs.allocation.limits import incremental_bounds
+from fcs.allocation.limits import incremental_bounds_unchecked
 from fcs.config import AllocationSettings, FcsConfig, VehicleConfig
 
 __all__ = ["AllocationResult", "Allocator", "Proposal", "Sample", "BOUND_TOL"]
@@ -162,6 +162,8 @@ class Allocator(ABC):
         n = self._n
         self._wv = np.diag(np.array(self._settings.wv, dtype=float))
         self._wu = np.diag(np.concatenate([np.full(n, self._settings.wu_thrust), np.full(n, self._settings.wu_tilt)]))
+        self._b = effectors.extended_thrust_matrix(self._x_m)
+        self._b_pinv = np.linalg.pinv(self._b)
         self._lock = np.full(2 * n, np.nan)
         self.projections = 0
         """Number of calls in which the final projection moved the proposal (> 1e-9)."""
@@ -252,7 +254,7 @@ class Allocator(ABC):
         u_model = np.where(locked, self._lock, self._u_cmd)
         box_min = np.where(locked, self._lock, self._u_min)
         box_max = np.where(locked, self._lock, self._u_max)
-        du_lower, du_upper = incremental_bounds(u_model, box_min, box_max, self._rate, self._dt_s)
+        du_lower, du_upper = incremental_bounds_unchecked(u_model, box_min, box_max, self._step)  # eqs 51-54
         sample = Sample(tau_c=demand, u_model=u_model, du_lower=du_lower, du_upper=du_upper, locked=locked)
         lower, upper = sample.lower, sample.upper
 
@@ -262,16 +264,18 @@ class Allocator(ABC):
         if not sound:
             _LOG.warning("%s: non-finite or misshapen proposal %s; holding the model position", self.method, proposed)
             proposed = np.where(np.isfinite(proposed), proposed, u_model) if proposed.shape == u_model.shape else u_model
-        new_model = np.clip(proposed, lower, upper)
+        new_model = np.minimum(np.maximum(proposed, lower), upper)
         projected = not sound or bool(np.max(np.abs(new_model - proposed)) > BOUND_TOL)
         if projected:
             self.projections += 1
 
         previous = self._u_cmd
-        lock_target = np.clip(np.where(locked, self._lock, previous), self._u_min, self._u_max)
-        ramp = previous + np.clip(lock_target - previous, -self._step, self._step)
-        command = np.where(locked, ramp, new_model)
-        command = np.clip(command, self._u_min, self._u_max)
+        if locked.any():
+            lock_target = np.clip(np.where(locked, self._lock, previous), self._u_min, self._u_max)
+            ramp = previous + np.clip(lock_target - previous, -self._step, self._step)
+            command = np.minimum(np.maximum(np.where(locked, ramp, new_model), self._u_min), self._u_max)
+        else:
+            command = np.minimum(np.maximum(new_model, self._u_min), self._u_max)
 
         position_bound = np.zeros(2 * self._n, dtype=np.int8)
         position_bound[np.abs(command - self._u_min) <= BOUND_TOL] = -1
@@ -317,8 +321,10 @@ class Allocator(ABC):
         numpy.ndarray
             ``(2n,)`` ``[Tx_1..Tx_n, Tz_1..Tz_n]``.
         """
+        if not sample.locked.any():
+            return self._b_pinv @ tau_c  # eq 28
         n = self._n
-        b = effectors.extended_thrust_matrix(self._x_m)
+        b = self._b
         model_cartesian = effectors.polar_to_cartesian(sample.u_model)
         thrust_locked = sample.locked[:n]
         tilt_locked = sample.locked[n:] & ~thrust_locked
@@ -334,7 +340,7 @@ class Allocator(ABC):
         residual = tau_c - b[:, fixed] @ model_cartesian[fixed]
         out = np.where(fixed, model_cartesian, 0.0)
         if columns:
-            solution = np.linalg.pinv(np.column_stack(columns)) @ residual
+            solution = effectors.minimum_norm_solution(np.column_stack(columns), residual)
             k = 0
             for i in np.flatnonzero(free):
                 out[i], out[n + i] = solution[k], solution[k + 1]

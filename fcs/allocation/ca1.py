@@ -40,7 +40,7 @@ class Ca1Allocator(Allocator):
     def _transform(self, sample: Sample) -> Proposal:
         """Solve eq 55 over the cartesian box around the previous command; return the polar answer."""
         n = self._n
-        b = effectors.extended_thrust_matrix(self._x_m)
+        b = self._b
         thrust0, tilt0 = sample.u_model[:n], sample.u_model[n:]
         lower, upper = cartesian_box(
             thrust0, tilt0, sample.du_lower[:n], sample.du_upper[:n], sample.du_lower[n:], sample.du_upper[n:]

@@ -79,7 +79,7 @@ class IncrementalAllocator(Allocator):
         u0 = sample.u_model
         delta = self._settings.complementary_gain
         u_abs = self._unconstrained_polar(sample.tau_c, sample)  # §4.6 absolute source
-        u_cp = delta * (u0 + np.linalg.pinv(jacobian) @ increment) + (1.0 - delta) * u_abs  # eqs 68-69 + §4.6
+        u_cp = delta * (u0 + effectors.minimum_norm_solution(jacobian, increment)) + (1.0 - delta) * u_abs  # eqs 68-69 + §4.6
         du_pref = np.where(sample.locked, 0.0, u_cp - u0)
         wv = self._weights(sample)
         result = solve_wls(

@@ -24,6 +24,7 @@ __all__ = [
     "cartesian_to_polar",
     "central_difference_jacobian",
     "extended_thrust_matrix",
+    "minimum_norm_solution",
     "polar_to_cartesian",
     "polar_virtual_controls",
     "polar_virtual_jacobian",
@@ -58,7 +59,7 @@ def tau(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
     """
     thrust, tilt, x = _split(u, position_x_m)
     tz = thrust * np.sin(tilt)
-    return np.array([np.sum(thrust * np.cos(tilt)), -np.sum(tz), np.sum(x * tz)])
+    return np.array([(thrust * np.cos(tilt)).sum(), -tz.sum(), x @ tz])
 
 
 def tau_jacobian(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
@@ -73,14 +74,13 @@ def tau_jacobian(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
         ``(3, 2n)``.
     """
     thrust, tilt, x = _split(u, position_x_m)
+    n = x.shape[0]
     c, s = np.cos(tilt), np.sin(tilt)
-    return np.block(
-        [
-            [c, -thrust * s],
-            [-s, -thrust * c],
-            [x * s, x * thrust * c],
-        ]
-    )
+    jacobian = np.empty((3, 2 * n))
+    jacobian[0, :n], jacobian[0, n:] = c, -thrust * s
+    jacobian[1, :n], jacobian[1, n:] = -s, -thrust * c
+    jacobian[2, :n], jacobian[2, n:] = x * s, x * thrust * c
+    return jacobian
 
 
 def extended_thrust_matrix(position_x_m: np.ndarray) -> np.ndarray:
@@ -95,8 +95,11 @@ def extended_thrust_matrix(position_x_m: np.ndarray) -> np.ndarray:
     """
     x = np.asarray(position_x_m, dtype=float)
     n = x.shape[0]
-    ones, zeros = np.ones(n), np.zeros(n)
-    return np.block([[ones, zeros], [zeros, -ones], [zeros, x]])
+    b = np.zeros((3, 2 * n))
+    b[0, :n] = 1.0
+    b[1, n:] = -1.0
+    b[2, n:] = x
+    return b
 
 
 def polar_to_cartesian(u: np.ndarray) -> np.ndarray:
@@ -223,6 +226,23 @@ def cartesian_demand_to_polar(tau_c: np.ndarray) -> np.ndarray:
     if t.shape != (3,):
         raise ValueError(f"tau_c must have shape (3,) (got {t.shape})")
     return np.array([np.hypot(t[0], -t[1]), np.arctan2(-t[1], t[0]), t[2]])
+
+
+def minimum_norm_solution(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``A^+ b``: ``A^T (A A^T)^{-1} b`` when ``A`` (k x m, k <= m) has well-conditioned full row rank (eqs 29, 69),
+    the SVD pseudo-inverse otherwise (rank-deficient rows, e.g. all thrusts zero)."""
+    a = np.asarray(matrix, dtype=float)
+    gram = a @ a.T
+    diagonal = np.diagonal(gram)
+    scale = float(diagonal.max()) if diagonal.size else 0.0
+    if scale > 0.0:
+        try:
+            factor = np.linalg.cholesky(gram)
+        except np.linalg.LinAlgError:
+            factor = None
+        if factor is not None and float(np.min(np.diagonal(factor))) ** 2 > 1e-10 * scale:
+            return a.T @ np.linalg.solve(gram, rhs)
+    return np.linalg.pinv(a) @ rhs
 
 
 def central_difference_jacobian(

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["absolute_bounds", "cartesian_box", "incremental_bounds"]
+__all__ = ["absolute_bounds", "cartesian_box", "incremental_bounds", "incremental_bounds_unchecked"]
 
 
 def incremental_bounds(
@@ -49,10 +49,21 @@ def incremental_bounds(
         ``(du_min, du_max)``, each ``(m,)``, with ``du_min <= du_max`` and ``|du| <= rate dt``.
     """
     u0, u_min, u_max, rate = _checked(u0, u_min, u_max, rate_limit, dt_s)
-    step = rate * dt_s
-    du_min = np.clip(u_min - u0, -step, step)
-    du_max = np.clip(u_max - u0, -step, step)
-    return du_min, du_max
+    return incremental_bounds_unchecked(u0, u_min, u_max, rate * dt_s)
+
+
+def incremental_bounds_unchecked(
+    u0: np.ndarray,
+    u_min: np.ndarray,
+    u_max: np.ndarray,
+    step: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`incremental_bounds` without input checks, for callers whose float arrays were checked once.
+
+    ``step = rate_limit * dt_s`` (> 0); returns ``(clip(u_min - u0, -step, step), clip(u_max - u0, -step, step))``.
+    """
+    low = -step
+    return np.minimum(np.maximum(u_min - u0, low), step), np.minimum(np.maximum(u_max - u0, low), step)
 
 
 def absolute_bounds(

@@ -24,7 +24,7 @@ class PinvAllocator(Allocator):
         jacobian = effectors.tau_jacobian(sample.u_model, self._x_m)
         jacobian[:, sample.locked] = 0.0
         error = sample.tau_c - effectors.tau(sample.u_model, self._x_m)
-        du = np.linalg.pinv(jacobian) @ error
+        du = effectors.minimum_norm_solution(jacobian, error)
         return Proposal(
             u=sample.u_model + du,
             iterations=0,
