@@ -41,7 +41,6 @@ from tests.sitl.peer import STEP_USEC, LockstepPeer, StateSample, normalise  # n
 
 MOTOR = mavlink2.FAILURE_UNIT_SYSTEM_MOTOR
 SERVO = mavlink2.FAILURE_UNIT_SYSTEM_SERVO
-FLOAT32_ATOL = 1e-4  # ODOMETRY carries float32: 1000 m of altitude resolves to ~6e-5 m
 
 
 class FakeClock:
