@@ -180,3 +180,16 @@ def test_bad_shapes_raise() -> None:
         ef.cartesian_demand_to_polar(np.zeros(4))
     with pytest.raises(ValueError, match="shape"):
         ef.cartesian_to_polar(np.zeros(4), np.zeros(3))
+
+
+def test_minimum_norm_solution_is_eq_69_and_falls_back_to_the_pseudo_inverse() -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        a = rng.normal(size=(3, 4))
+        b = rng.normal(size=3)
+        np.testing.assert_allclose(ef.minimum_norm_solution(a, b), np.linalg.pinv(a) @ b, atol=1e-10)
+    # rank deficient (all thrusts zero at 90 deg: the F_X row vanishes): no exception, the pinv answer
+    g = ef.tau_jacobian(np.array([0.0, 0.0, math.pi / 2, math.pi / 2]), np.array([1.0, -1.0]))
+    rhs = np.array([1.0, -2.0, 0.5])
+    np.testing.assert_allclose(ef.minimum_norm_solution(g, rhs), np.linalg.pinv(g) @ rhs, atol=1e-12)
+    np.testing.assert_array_equal(ef.minimum_norm_solution(np.zeros((3, 4)), rhs), np.zeros(4))
