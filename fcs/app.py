@@ -137,6 +137,16 @@ def _actuator_name(j: int, n: int) -> str:
     return f"T{j + 1}" if j < n else f"G{j - n + 1}"
 
 
+def _bounds_text(position_bound: np.ndarray, rate_bound: np.ndarray, n: int) -> str:
+    """e.g. ``T1 pos+, G2 rate-`` (which actuators sit at which bound), or ``no bound active``."""
+    parts = []
+    for j in np.flatnonzero((position_bound != 0) | (rate_bound != 0)):
+        p, r = int(position_bound[j]), int(rate_bound[j])
+        kind, sign = ("pos", p) if p else ("rate", r)
+        parts.append(f"{_actuator_name(int(j), n)} {kind}{'+' if sign > 0 else '-'}")
+    return ", ".join(parts) if parts else "no bound active"
+
+
 class FlightControlApp:
     """The flight-control step and the ground's requests (module docstring).
 
@@ -369,7 +379,10 @@ class FlightControlApp:
         self._text(Severity.WARNING, reason)
 
     def _apply_due(self, x: np.ndarray, t_s: float) -> None:
-        for entry in self.queue.pop_due(t_s):
+        due = self.queue.pop_due(t_s)
+        if not due:
+            return
+        for entry in due:
             item = entry.item
             if isinstance(item, (PositionSetpoint, VelocitySetpoint, PitchSetpoint)):
                 self._setpoint_count -= 1
@@ -622,20 +635,24 @@ class FlightControlApp:
         return StepOutput(_readonly(command), self._armed, record, False)
 
     def _allocator_flags(self, result: AllocationResult, t_s: float) -> None:
-        n = self._n
-        self.faults.assign(Fault.CA_ITER_LIMIT, not result.converged,
-                           f"{self.allocator.method}: i_max reached after {result.iterations} iterations", t_s)
-        bounded = np.flatnonzero((np.asarray(result.position_bound) != 0) | (np.asarray(result.rate_bound) != 0))
-        if bounded.size:
-            what = ", ".join(
-                f"{_actuator_name(int(j), n)} {'pos' if result.position_bound[j] else 'rate'}"
-                f"{'+' if (result.position_bound[j] or result.rate_bound[j]) > 0 else '-'}" for j in bounded)
-        else:
-            what = "no bound active"
-        self._saturated = bool(bounded.size)
-        self.faults.assign(Fault.CA_SATURATED, self._saturated, what, t_s)
-        self.faults.assign(Fault.CA_PROJECTED, bool(result.projected),
-                           f"{self.allocator.method}: answer pulled inside the limits", t_s)
+        """CA_ITER_LIMIT, CA_SATURATED, CA_PROJECTED from this allocation (reason texts built on changes only)."""
+        faults = self.faults
+        method = self.allocator.method
+        not_converged = not result.converged
+        if not_converged != faults.is_set(Fault.CA_ITER_LIMIT):
+            faults.assign(Fault.CA_ITER_LIMIT, not_converged,
+                          f"{method}: i_max reached ({result.iterations} iterations)" if not_converged
+                          else f"{method}: converged", t_s)
+        position_bound = np.asarray(result.position_bound)
+        rate_bound = np.asarray(result.rate_bound)
+        self._saturated = bool(position_bound.any() or rate_bound.any())
+        if self._saturated != faults.is_set(Fault.CA_SATURATED):
+            faults.assign(Fault.CA_SATURATED, self._saturated,
+                          _bounds_text(position_bound, rate_bound, self._n), t_s)
+        projected = bool(result.projected)
+        if projected != faults.is_set(Fault.CA_PROJECTED):
+            faults.assign(Fault.CA_PROJECTED, projected,
+                          f"{method}: answer pulled inside the limits" if projected else f"{method}: inside", t_s)
 
     def _detect(self, measured: np.ndarray | None, t_s: float) -> None:
         if measured is not None:

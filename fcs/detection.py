@@ -273,8 +273,10 @@ class FailureDetector:
         self._probe_step = np.where(is_thrust, s.probe_thrust_frac * np.tile(thrust_range, 2), s.probe_tilt_rad)
         self._off_meas_max = self._u_min[: self._n] + s.off_measured_max_frac * thrust_range
         self._off_pred_min = self._u_min[: self._n] + s.off_predicted_min_frac * thrust_range
+        self._slow_res = s.slow_residual_factor * self._stuck_res
         self.model = OnboardActuatorModel(vehicle, dt_s)
         self._failures: dict[int, _Failure] = {}
+        self._healthy = np.ones(m)  # 1.0 where not declared failed (diagnostics mask)
         self._off_count = np.zeros(self._n, dtype=int)
         self._stuck_count = np.zeros(m, dtype=int)
         self._slow_count = np.zeros(m, dtype=int)
@@ -293,13 +295,11 @@ class FailureDetector:
 
     def status(self, index: int) -> ActuatorStatus:
         """Declared status of actuator ``index``."""
-        f = self._failures.get(index)
-        return ActuatorStatus.HEALTHY if f is None else f.status
+        return self._failures[index].status if index in self._failures else ActuatorStatus.HEALTHY
 
     def source(self, index: int) -> str | None:
         """Who declared actuator ``index`` failed (None when healthy)."""
-        f = self._failures.get(index)
-        return None if f is None else f.source
+        return self._failures[index].source if index in self._failures else None
 
     def failed_indices(self) -> list[int]:
         """Actuators currently declared failed (any status but HEALTHY), ascending."""
@@ -360,23 +360,25 @@ class FailureDetector:
         predicted = self.model.position
         residual = meas - predicted
         self.last_residual = residual
-        delta = np.abs(meas - prev) if prev is not None else np.zeros(self._m)
+        abs_residual = np.abs(residual)
+        step = meas - prev if prev is not None else np.zeros(self._m)
         settled = self._armed_samples > self.settings.settle_samples
-        healthy = np.array([j not in self._failures for j in range(self._m)])
         if settled:
-            np.maximum(self.max_abs_residual, np.where(healthy, np.abs(residual), 0.0), out=self.max_abs_residual)
+            np.maximum(self.max_abs_residual, abs_residual * self._healthy, out=self.max_abs_residual)
         # --- counters (vectorised) ---
-        off_cond = (meas[: self._n] <= self._off_meas_max) & (predicted[: self._n] >= self._off_pred_min)
-        self._off_count = np.where(off_cond, self._off_count + 1, 0)
-        big = np.abs(residual) > self._stuck_res
-        still = delta <= self._still
-        self._stuck_count = np.where(big & still, self._stuck_count + 1, 0)
-        chasing = (~still) & (np.sign(meas - (prev if prev is not None else meas)) == np.sign(-residual))
-        slow_big = np.abs(residual) > self.settings.slow_residual_factor * self._stuck_res
-        self._slow_count = np.where(slow_big & chasing, self._slow_count + 1, 0)
-        if settled:
+        n = self._n
+        off_cond = (meas[:n] <= self._off_meas_max) & (predicted[:n] >= self._off_pred_min)
+        self._off_count = (self._off_count + 1) * off_cond
+        still = np.abs(step) <= self._still
+        self._stuck_count = (self._stuck_count + 1) * ((abs_residual > self._stuck_res) & still)
+        chasing = ~still & ((step > 0.0) == (residual < 0.0))
+        self._slow_count = (self._slow_count + 1) * ((abs_residual > self._slow_res) & chasing)
+        s = self.settings
+        if settled and (self._off_count.max() >= s.off_samples or self._stuck_count.max() >= s.stuck_samples
+                        or self._slow_count.max() >= s.slow_samples):
             events += self._declare_from_counts(meas, t_s)
-        events += self._supervise_failures(meas, residual, t_s)
+        if self._failures:
+            events += self._supervise_failures(meas, residual, t_s)
         return events
 
     def _reset_counts(self) -> None:
@@ -389,15 +391,13 @@ class FailureDetector:
         events: list[DetectionEvent] = []
         for t in np.flatnonzero(self._off_count >= s.off_samples):
             j = int(t)
-            current = self._failures.get(j)
-            if current is not None and current.status is not ActuatorStatus.SLOW:
+            if j in self._failures and self._failures[j].status is not ActuatorStatus.SLOW:
                 continue
             events.append(self._declare(j, ActuatorStatus.OFF, "detection", t_s, meas,
                                         f"reads {meas[j]:.3f} N, predicted {self.model.position[j]:.3f} N"))
         for jj in np.flatnonzero(self._stuck_count >= s.stuck_samples):
             j = int(jj)
-            current = self._failures.get(j)
-            if current is not None and current.status is not ActuatorStatus.SLOW:
+            if j in self._failures and self._failures[j].status is not ActuatorStatus.SLOW:
                 continue
             events.append(self._declare(j, ActuatorStatus.STUCK, "detection", t_s, meas,
                                         f"reads {meas[j]:.4f}, predicted {self.model.position[j]:.4f}, not moving"))
@@ -472,6 +472,7 @@ class FailureDetector:
             f.probe_origin = lock
             f.probe_value = self._probe_target(j, f)
         self._failures[j] = f
+        self._healthy[j] = 0.0
         self._stuck_count[j] = 0
         self._slow_count[j] = 0
         if j < self._n:
@@ -481,6 +482,7 @@ class FailureDetector:
 
     def _clear(self, j: int, source: str, t_s: float, meas: np.ndarray | None, reason: str) -> DetectionEvent:
         f = self._failures.pop(j)
+        self._healthy[j] = 1.0
         reseed = np.zeros(self._m, dtype=bool)
         reseed[j] = True
         if f.status is ActuatorStatus.OFF:

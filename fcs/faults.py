@@ -150,10 +150,15 @@ class FaultChange:
         return f"FAULT{sign} {self.flag.name} ({FAULT_INFO[self.flag].raiser}): {self.reason}"
 
 
-def _single(flag: Fault) -> Fault:
-    if flag not in FAULT_INFO:
+_VALID_BITS = sum(int(f) for f in Fault)
+
+
+def _single(flag: Fault) -> int:
+    """``flag`` as an int, checked to be exactly one defined bit."""
+    bit = int(flag)
+    if bit <= 0 or bit & (bit - 1) or not bit & _VALID_BITS:
         raise ValueError(f"not a single fault flag: {flag!r}")
-    return flag
+    return bit
 
 
 class FaultRegister:
@@ -164,44 +169,45 @@ class FaultRegister:
     """
 
     def __init__(self) -> None:
-        self._active: Fault = Fault(0)
-        self._reasons: dict[Fault, str] = {}
-        self._latched_until_s: dict[Fault, float] = {}
+        self._bits: int = 0
+        self._reasons: dict[int, str] = {}
+        self._latched_until_s: dict[int, float] = {}
         self._changes: list[FaultChange] = []
 
     @property
     def active(self) -> Fault:
         """The active flags."""
-        return self._active
+        return Fault(self._bits)
 
     def is_set(self, flag: Fault) -> bool:
         """Whether the single flag ``flag`` is active."""
-        return bool(self._active & _single(flag))
+        return bool(self._bits & _single(flag))
 
     def reason(self, flag: Fault) -> str | None:
         """Why ``flag`` was last raised (None when it is clear)."""
-        return self._reasons[flag] if self.is_set(flag) else None
+        bit = _single(flag)
+        return self._reasons[bit] if self._bits & bit else None
 
     def set(self, flag: Fault, reason: str, t_s: float) -> bool:
         """Raise ``flag``; return True when it changed (a change is recorded only then)."""
-        flag = _single(flag)
-        if self._active & flag:
-            self._reasons[flag] = reason
+        bit = _single(flag)
+        self._reasons[bit] = reason
+        if self._bits & bit:
             return False
-        self._active |= flag
-        self._reasons[flag] = reason
-        self._changes.append(FaultChange(flag, True, reason, t_s))
+        self._bits |= bit
+        self._changes.append(FaultChange(Fault(bit), True, reason, t_s))
         return True
 
     def clear(self, flag: Fault, reason: str, t_s: float) -> bool:
         """Clear ``flag``; return True when it changed."""
-        flag = _single(flag)
-        self._latched_until_s.pop(flag, None)
-        if not self._active & flag:
+        bit = _single(flag)
+        if self._latched_until_s:
+            self._latched_until_s.pop(bit, None)
+        if not self._bits & bit:
             return False
-        self._active &= ~flag
-        self._reasons.pop(flag, None)
-        self._changes.append(FaultChange(flag, False, reason, t_s))
+        self._bits &= ~bit
+        del self._reasons[bit]
+        self._changes.append(FaultChange(Fault(bit), False, reason, t_s))
         return True
 
     def assign(self, flag: Fault, active: bool, reason: str, t_s: float) -> bool:
@@ -213,14 +219,16 @@ class FaultRegister:
         if not (math.isfinite(hold_s) and hold_s >= 0.0):
             raise ValueError(f"hold_s must be finite and >= 0 (got {hold_s})")
         changed = self.set(flag, reason, t_s)
-        self._latched_until_s[flag] = t_s + hold_s
+        self._latched_until_s[_single(flag)] = t_s + hold_s
         return changed
 
     def expire(self, t_s: float) -> None:
         """Clear every latched flag whose hold time has passed."""
-        for flag, until_s in list(self._latched_until_s.items()):
+        if not self._latched_until_s:
+            return
+        for bit, until_s in list(self._latched_until_s.items()):
             if t_s >= until_s:
-                self.clear(flag, "latch time elapsed", t_s)
+                self.clear(Fault(bit), "latch time elapsed", t_s)
 
     def drain_changes(self) -> list[FaultChange]:
         """The changes since the last call, oldest first."""

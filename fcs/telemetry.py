@@ -182,9 +182,10 @@ class TelemetryRates:
         interval = self._interval_s[msg_id]
         if interval is None:
             return False
-        last = self._last_s.get(msg_id)
-        if last is not None and t_s < last + interval - 1e-6 and t_s >= last:
-            return False
+        if msg_id in self._last_s:
+            last = self._last_s[msg_id]
+            if last <= t_s < last + interval - 1e-6:
+                return False
         self._last_s[msg_id] = t_s
         return True
 

@@ -250,9 +250,10 @@ class Launcher:
         return self._start("fcs", "fcs", ["--instance", str(instance), "--vehicle", str(vehicle),
                                           "--log-level", "info", *extra])
 
-    def sitl(self, instance: int, vehicle: Path, duration_s: float, *extra: str) -> tuple[subprocess.Popen[bytes], Path]:
+    def sitl(self, instance: int, vehicle: Path, duration_s: float, *extra: str,
+             speed: str = "max") -> tuple[subprocess.Popen[bytes], Path]:
         truth = self.tmp / f"truth_{len(self.procs)}.npz"
-        proc = self._start("sitl", "sitl", ["--instance", str(instance), "--vehicle", str(vehicle), "--speed", "max",
+        proc = self._start("sitl", "sitl", ["--instance", str(instance), "--vehicle", str(vehicle), "--speed", speed,
                                             "--duration", str(duration_s), "--log", str(truth), "--log-level",
                                             "info", *extra])
         return proc, truth
