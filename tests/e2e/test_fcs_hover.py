@@ -2,16 +2,36 @@
 
 from __future__ import annotations
 
+import re
+import socket
+from typing import Callable
+
 import numpy as np
 import pytest
 
-from tests.e2e.conftest import PAPER, Launcher, fly
+from tests.e2e.conftest import PAPER, SIM_BASE, STEP, GroundClient, Launcher, fly
 
 pytestmark = pytest.mark.e2e
 
 
+def hostile_traffic(instance: int) -> Callable[[GroundClient], None]:
+    """Malformed datagrams to both FCS ports while flying: they must be dropped (counted), never fatal."""
+
+    def send(ground: GroundClient) -> None:
+        junk = [b"", b"\xfd", b"\xfd\x09\x00\x00\x00\xff\xbe\x00\x00\x00" + b"\x00" * 9 + b"\x00\x00",
+                bytes(range(256)), b"\xfe" * 300]
+        ground.wait(lambda rx: bool(rx.faults) and rx.faults[-1][0] >= 1000, 30.0, "FCS time 1 s")
+        assert ground.fcs_addr is not None
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for data in junk:
+                s.sendto(data, ground.fcs_addr)  # the FCS's ground-link socket
+                s.sendto(data, ("127.0.0.1", SIM_BASE + STEP * instance))  # its simulation-link socket
+
+    return send
+
+
 def test_lockstep_hover_60s(launcher: Launcher, instance: int) -> None:
-    run = fly(launcher, instance, PAPER, 60.0)
+    run = fly(launcher, instance, PAPER, 60.0, during=hostile_traffic(instance))
     t = run.truth["time_s"]
     h = -run.truth["state"][:, 5]
     assert t.size == 6000 and t[0] == 0.0 and t[-1] == pytest.approx(59.99)
@@ -21,6 +41,15 @@ def test_lockstep_hover_60s(launcher: Launcher, instance: int) -> None:
     times_ms = np.array([f[0] for f in faults])
     assert times_ms[0] == 0 and times_ms[-1] == 59990
     assert all(f[1] & 0xFFFF0000 == 0 for f in faults)  # no actuator declared failed
+    assert all(f[1] & (1 << 5) == 0 for f in faults)  # the ground client's HEARTBEATs kept the link up
+    # SIGTERM: clean exit, the junk was counted, nothing else dropped
+    fcs = next(p for name, p, _ in launcher.procs if name == "fcs")
+    fcs.terminate()
+    assert fcs.wait(timeout=10.0) == 0
+    log = (launcher.tmp / "fcs.log").read_text()
+    assert "stopped:" in log and "answers=6000" in log and "duplicates=0" in log
+    bad = re.search(r"bad packets sim=(\d+) ground=(\d+)", log)
+    assert bad is not None and int(bad.group(1)) >= 4 and int(bad.group(2)) >= 4
 
 
 def test_realtime_hover_smoke(launcher: Launcher, instance: int) -> None:

@@ -313,3 +313,16 @@ def test_fan_off_detected_and_hover_kept_on_six_fan() -> None:
     assert declared_at is not None and declared_at - t_fail <= 0.3
     assert abs(-loop.plant.state[5] - 1000.0) < 1.0 and abs(loop.plant.state[3]) < math.radians(2.0)
     assert loop.max_rate_ratio() <= 1.0 + 1e-6
+
+
+def test_cli_config_error_is_one_line_naming_file_and_key(tmp_path, capsys) -> None:
+    from fcs.cli import main
+
+    bad = tmp_path / "fcs.toml"
+    text = open("configs/fcs.toml").read().replace("i_max = 10", "i_max = -3")
+    bad.write_text(text)
+    assert main(["--config", str(bad), "--instance", "4321"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0] and "i_max" in err[0]
+    assert main(["--method", "ca9"]) == 2
+    assert main(["--instance", "-1"]) == 2

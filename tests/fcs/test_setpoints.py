@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -67,3 +69,76 @@ def test_setpoint_validation() -> None:
         VelocitySetpoint(vx_m_per_s=math.inf, vz_m_per_s=0.0)
     with pytest.raises(SetpointError):
         PitchSetpoint(theta_rad=0.1, rate_rad_per_s=math.nan)
+
+
+# ----------------------------------------------------------------------------- MAVLink decoding (fcs.link)
+
+import os  # noqa: E402
+
+os.environ["MAVLINK20"] = "1"
+
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from fcs.link import decode_attitude_target, decode_odometry, decode_position_target  # noqa: E402
+
+MAV = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+IGNORE_ALL = 0b110111111111
+
+
+def position_target(mask: int, x=0.0, z=0.0, vx=0.0, vz=0.0, t_ms=0, frame=mavlink2.MAV_FRAME_LOCAL_NED):
+    return MAV.set_position_target_local_ned_encode(t_ms, 1, 1, frame, mask, x, 0.0, z, vx, 0.0, vz,
+                                                     0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def test_position_target_decoding() -> None:
+    t, sp = decode_position_target(position_target(IGNORE_ALL & ~4 & ~32, z=-1002.0, vz=-1.5, t_ms=2500))
+    assert t == 2.5 and sp == PositionSetpoint(h_m=1002.0, h_rate_m_per_s=1.5)
+    t, sp = decode_position_target(position_target(IGNORE_ALL & ~1, x=12.0))
+    assert t == 0.0 and sp == PositionSetpoint(x_m=12.0)
+    _, sp = decode_position_target(position_target(IGNORE_ALL & ~8 & ~32, vx=-5.0, vz=0.5))
+    assert sp == VelocitySetpoint(vx_m_per_s=-5.0, vz_m_per_s=0.5)
+
+
+@pytest.mark.parametrize(
+    "msg",
+    [
+        position_target(IGNORE_ALL),  # nothing used
+        position_target(IGNORE_ALL & ~8, vx=1.0),  # velocity without vz
+        position_target(IGNORE_ALL & ~4 & ~8, z=-10.0, vx=1.0),  # x rate without x
+        position_target(IGNORE_ALL & ~4, z=math.nan),  # non-finite
+        position_target(IGNORE_ALL & ~4, z=-10.0, frame=mavlink2.MAV_FRAME_BODY_NED),
+    ],
+)
+def test_position_target_refusals(msg) -> None:
+    with pytest.raises(SetpointError):
+        decode_position_target(msg)
+
+
+def test_attitude_target_decoding() -> None:
+    half = math.radians(5.0) / 2
+    q = [math.cos(half), 0.0, math.sin(half), 0.0]
+    t, sp = decode_attitude_target(MAV.set_attitude_target_encode(1000, 1, 1, 0b01000101, q, 0, -0.01, 0, 0))
+    assert t == 1.0 and sp.theta_rad == pytest.approx(math.radians(5.0)) and sp.rate_rad_per_s == 0.01
+    _, sp = decode_attitude_target(MAV.set_attitude_target_encode(0, 1, 1, 0b01000111, q, 0, 0, 0, 0))
+    assert sp.rate_rad_per_s is None
+    with pytest.raises(SetpointError):
+        decode_attitude_target(MAV.set_attitude_target_encode(0, 1, 1, 128, q, 0, 0, 0, 0))
+    with pytest.raises(SetpointError):
+        decode_attitude_target(MAV.set_attitude_target_encode(0, 1, 1, 7, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0))
+
+
+def test_odometry_decoding_pairs_actuator_readings_by_time() -> None:
+    theta = math.radians(-7.0)
+    msg = MAV.odometry_encode(30_000, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 3.0, 0.0, -1000.0,
+                              [math.cos(theta / 2), 0.0, math.sin(theta / 2), 0.0], 1.5, 0.0, -0.2, 0.0, 0.05, 0.0,
+                              [math.nan] * 21, [math.nan] * 21, 0, 0, 100)
+    readings = np.array([1.0, 2.0, 0.5, 0.6])
+    state = decode_odometry(msg, (30_000, readings))
+    assert state.time_usec == 30_000
+    assert state.x == pytest.approx([1.5, -0.2, 0.05, theta, 3.0, -1000.0])
+    assert state.actuator_position is readings
+    assert decode_odometry(msg, (20_000, readings)).actuator_position is None
+    bad = MAV.odometry_encode(0, mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_BODY_FRD, 0, 0, 0, [1, 0, 0, 0],
+                              0, 0, 0, 0, 0, 0, [math.nan] * 21, [math.nan] * 21, 0, 0, 100)
+    with pytest.raises(ValueError):
+        decode_odometry(bad, None)
