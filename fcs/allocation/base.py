@@ -9,7 +9,8 @@ Everything else happens here, once:
 2. this sample's bounds around ``u_model`` (eqs 51-54, :mod:`.limits`), a locked actuator fixed
    (``umin = umax = lock``, zero increment);
 3. the final projection of the proposal into those bounds (needed by CA1, whose cartesian box is an
-   over-approximation of the polar limits, and by pinv, which clips); counted in :attr:`Allocator.projections`;
+   over-approximation of the polar limits, and by pinv, which clips); counted in :attr:`Allocator.projections`
+   (locked actuators are set to their lock value first, so only free actuators count);
 4. the *command*: the projected proposal, except that a locked actuator's command moves towards its lock
    value (clipped into the position limits) by at most ``rate * dt`` per call and then stays there, so the
    rate guarantee holds for every actuator;
@@ -264,6 +265,7 @@ class Allocator(ABC):
         if not sound:
             _LOG.warning("%s: non-finite or misshapen proposal %s; holding the model position", self.method, proposed)
             proposed = np.where(np.isfinite(proposed), proposed, u_model) if proposed.shape == u_model.shape else u_model
+        proposed = np.where(locked, u_model, proposed)  # a locked actuator is not the transformation's to move
         new_model = np.minimum(np.maximum(proposed, lower), upper)
         projected = not sound or bool(np.max(np.abs(new_model - proposed)) > BOUND_TOL)
         if projected:

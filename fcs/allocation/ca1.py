@@ -7,7 +7,8 @@ Per sample:
 3. its polar position+rate limits (eqs 51-54) turned into a cartesian box (eqs 35-50, four corners);
 4. WLS (eq 55, Algorithm 1) with ``u_pref = B^+ tau_c`` (eq 28), warm-started from the previous cartesian
    answer and working set;
-5. back to polar (eqs 30-31; a thrust of ~0 keeps the previous tilt).
+5. back to polar (eqs 30-31; a thrust of ~0 keeps the previous tilt; for a locked tilt the thrust is the
+   answer's component along that tilt).
 
 The box is a linearised over-approximation of the polar limits, so the polar answer can leave them; the base
 class's final projection pulls it back and counts it (:attr:`projections`, ``projected``).
@@ -34,6 +35,7 @@ class Ca1Allocator(Allocator):
     method = "ca1"
 
     def _reset_warm_start(self) -> None:
+        self._wu_cartesian = self._settings.wu_thrust * np.eye(2 * self._n)
         self._warm_u: np.ndarray | None = None
         self._warm_w = np.zeros(2 * self._n, dtype=np.int8)
 
@@ -53,7 +55,7 @@ class Ca1Allocator(Allocator):
             lower,
             upper,
             Wv=self._wv,
-            Wu=self._settings.wu_thrust * np.eye(2 * n),
+            Wu=self._wu_cartesian,
             u_pref=u_pref,
             gamma=self._settings.gamma,
             u0=warm,
@@ -63,6 +65,11 @@ class Ca1Allocator(Allocator):
         self._warm_u = np.array(result.u, dtype=float)
         self._warm_w = np.array(result.working_set, dtype=np.int8)
         polar = effectors.cartesian_to_polar(result.u, tilt0, zero_thrust_n=_ZERO_THRUST_N)  # eqs 30-31
+        tilt_locked = sample.locked[n:]
+        if tilt_locked.any():  # a stuck tilt: the thrust is the answer's component along it
+            along = result.u[:n] * np.cos(tilt0) + result.u[n:] * np.sin(tilt0)
+            polar[:n] = np.where(tilt_locked, along, polar[:n])
+            polar[n:] = np.where(tilt_locked, tilt0, polar[n:])
         return Proposal(
             u=polar,
             iterations=result.iterations,

@@ -20,6 +20,8 @@ optimum at the rate limit every sample (a limit cycle of +-rate*dt); the damping
 
 from __future__ import annotations
 
+from abc import abstractmethod
+
 import numpy as np
 
 from fcs.allocation import effectors
@@ -42,13 +44,13 @@ class IncrementalAllocator(Allocator):
         self._warm_du = np.zeros(2 * self._n)
         self._warm_w = np.zeros(2 * self._n, dtype=np.int8)
 
+    @abstractmethod
     def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
         """Return ``(G, d)``: the effectiveness at ``u_model`` and the demand increment."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """Nonlinear residual ``model(u) - demand`` in the rows ``G`` linearises (for the line search)."""
-        raise NotImplementedError
 
     def _weights(self, sample: Sample) -> np.ndarray:
         """Wv for the rows of ``G`` (CA2: ``diag(wv_fx_fz_m)`` on ``[F_X, F_Z, M]``)."""
@@ -79,7 +81,8 @@ class IncrementalAllocator(Allocator):
         u0 = sample.u_model
         delta = self._settings.complementary_gain
         u_abs = self._unconstrained_polar(sample.tau_c, sample)  # §4.6 absolute source
-        u_cp = delta * (u0 + effectors.minimum_norm_solution(jacobian, increment)) + (1.0 - delta) * u_abs  # eqs 68-69 + §4.6
+        u_incremental = u0 + effectors.minimum_norm_solution(jacobian, increment)  # eqs 68-69
+        u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter
         du_pref = np.where(sample.locked, 0.0, u_cp - u0)
         wv = self._weights(sample)
         result = solve_wls(

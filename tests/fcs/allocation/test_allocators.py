@@ -451,3 +451,19 @@ def test_ca3_paper_weighting_trades_fx_for_f_tau() -> None:
     assert cartesian[0] < 0.05
     np.testing.assert_allclose(cartesian, ca2, atol=0.05)
     assert paper[2] < 0.05 and cartesian[2] < 0.05
+
+
+def test_ca1_stuck_tilt_is_kept_exactly_by_the_transformation() -> None:
+    """A stuck tilt restricts CA1's (Tx_i, Tz_i) to one direction only approximately (the box); CA1 takes the
+    thrust along the stuck tilt, so its raw answer already has the stuck tilt exactly, and the other fans
+    follow changing (attainable) demands."""
+    allocator = _RecordingCa1(SIX_FAN, FCS)
+    allocator.reset(SIX_FAN.hover_trim())
+    stuck = math.radians(60.0)
+    allocator.set_locked(6, stuck)
+    _run(allocator, SIX_FAN, HOVER, 120)
+    for demand in ([0.5, -11.0, 0.3], [-0.5, -9.0, -0.4], [0.0, -9.81, 0.0]):
+        results = _run(allocator, SIX_FAN, np.array(demand), 60)
+        np.testing.assert_allclose(results[-1].tau_achieved, demand, atol=1e-6)
+        assert results[-1].u[6] == stuck
+    assert all(raw[6] == stuck for raw, _, _ in allocator.raw)
