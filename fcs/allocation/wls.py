@@ -120,6 +120,17 @@ class WlsResult:
     converged: bool
 
 
+@dataclass(frozen=True, slots=True)
+class _Handover:
+    """Where the scalar kernel stopped: the start of an iteration whose sub-problem needs refinement."""
+
+    u: list[float]
+    W: list[int]
+    iterations_done: int
+    freed_from: list[int]
+    pinned: list[int]
+
+
 # ----------------------------------------------------------------------------------------------------
 # input checks (cheap: shapes are attribute checks, finiteness one dot product over all floats)
 # ----------------------------------------------------------------------------------------------------
@@ -153,18 +164,19 @@ def _as_matrix(x: object) -> np.ndarray:
     return a
 
 
-def _as_working_set(x: object, m: int) -> tuple[np.ndarray, list[int]]:
-    """Return a fresh int8 copy of the warm-start working set (and its entries as a list), checked."""
+def _working_set_entries(x: object, m: int) -> list[int]:
+    """The warm-start working set as a fresh list of ints, checked to hold only -1, 0, +1."""
     a = np.asarray(x)
     if a.shape != (m,):
         raise ValueError(f"solve_wls: W0 must have shape ({m},), got {a.shape}")
     if a.dtype.kind not in "iu":
         if a.dtype.kind != "f" or not np.array_equal(a, np.round(a)):
             raise ValueError(f"solve_wls: W0 must hold the integers -1, 0, +1, got dtype {a.dtype}")
+        a = a.astype(np.int64)
     entries = a.tolist()
     if min(entries) < -1 or max(entries) > 1:
         raise ValueError(f"solve_wls: W0 entries must be -1, 0 or +1, got {entries}")
-    return a.astype(np.int8), entries
+    return entries
 
 
 def _raise_if_nonfinite(named: tuple[tuple[str, np.ndarray], ...]) -> None:
@@ -295,48 +307,92 @@ def _primal_solve(M: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return z, r - M @ z, True
 
 
-def _primal_step_diag(
-    G: np.ndarray,
-    S: np.ndarray,
+def _dual_step_diag(
+    GT: np.ndarray,
+    ST: np.ndarray,
     c: np.ndarray,
     r: np.ndarray,
-    wu: np.ndarray,
+    wu_sq: np.ndarray,
     inv_wu: np.ndarray,
     u_pref: np.ndarray,
     w: np.ndarray,
     free: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Free sub-problem (diagonal Wu) in the primal form ``(I + M^T M) z = M^T r``, M = S[:, free].
+) -> tuple[np.ndarray, np.ndarray]:
+    """Free sub-problem (diagonal Wu, more free controls than rows) in the dual form.
 
-    When the pivots show near rank deficiency the answer is refined in u-space with the gradient
-    ``G_F^T (c - G u) + Wu_F^2 (u_pref_F - u_F)`` accumulated column by column: identical columns of B
-    (hence of G) give bit-identical entries, so the direction along a duplicate pair, whose curvature is
-    only Wu^2, is resolved to rounding.
+    ``(I + M M^T) y = r``, ``z = M^T y`` with ``M^T = ST * free`` (fixed rows zeroed). When the pivots show
+    M to be nearly row-rank deficient (e.g. the six-fan vehicle with its tilts on their bounds: the
+    thrust columns span only the F_Z-M plane) the residual ``y`` may be large and ``M^T y`` loses accuracy
+    to cancellation; the answer is then refined in u-space with the gradient
+    ``G_F^T (c - G u) + Wu_F^2 (u_pref_F - u_F)`` (rows of ``GT``: identical columns of B give identical
+    entries), each correction applied through the same k x k factor by the Woodbury identity
+    ``(I + M^T M)^{-1} g = g - M^T (I + M M^T)^{-1} M g``.
 
     Returns
     -------
-    u, y, refined
-        The sub-problem solution (fixed controls as in ``w``), ``y = c - G u`` and whether it was refined.
+    u, y
+        The sub-problem solution and its scaled primary residual ``c - G u``.
     """
-    idx = free.nonzero()[0]
-    M = S[:, idx]
-    factor, cond = _factor_identity_plus(M.T @ M)
-    z = _solve_factored(factor, r @ M)
-    u = w.copy()
-    inv_wu_f = inv_wu[idx]
-    u[idx] += z * inv_wu_f
+    free_col = free[:, None]
+    MT = ST * free_col
+    factor, cond = _factor_identity_plus(MT.T @ MT)
+    y = _solve_factored(factor, r)
+    u = w + (MT @ y) * inv_wu
     if cond <= _COND_REFINE:
-        return u, r - M @ z, False
-    G_f = G[:, idx]
-    wu_sq_f = wu[idx] ** 2
-    u_pref_f = u_pref[idx]
+        return u, y
+    GT_f = GT * free_col
+    wu_sq_f = wu_sq * free
     for _ in range(_MAX_REFINE_STEPS):
-        grad = _column_sums(G_f * (c - G @ u)[:, None]) + wu_sq_f * (u_pref_f - u[idx])
-        du = _solve_factored(factor, grad * inv_wu_f) * inv_wu_f
-        u[idx] += du
-        if not np.any(np.abs(du) > 1e-15 * np.abs(u[idx])):
+        gz = (GT_f @ (c - u @ GT) + wu_sq_f * (u_pref - u)) * inv_wu
+        du = (gz - MT @ _solve_factored(factor, gz @ MT)) * inv_wu
+        u = u + du
+        if not np.any(np.abs(du) > 1e-15 * np.abs(u)):
             break
-    return u, c - G @ u, True
+    return u, c - u @ GT
+
+
+def _primal_step_diag(
+    GT: np.ndarray,
+    ST: np.ndarray,
+    c: np.ndarray,
+    r: np.ndarray,
+    wu_sq: np.ndarray,
+    inv_wu: np.ndarray,
+    u_pref: np.ndarray,
+    w: np.ndarray,
+    free: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Free sub-problem (diagonal Wu) in the primal form ``(I + M^T M) z = M^T r``, ``M^T = ST[free]``.
+
+    When the pivots show near rank deficiency (zero or duplicate columns of B, two nearly parallel tilt
+    columns at hover, gamma large) the answer is refined in u-space with the gradient
+    ``G_F^T (c - G u) + Wu_F^2 (u_pref_F - u_F)`` (rows of ``GT``: identical columns of B give
+    bit-identical entries, so the direction along a duplicate pair, whose curvature is only Wu^2, is
+    resolved to rounding).
+
+    Returns
+    -------
+    u, y
+        The sub-problem solution (fixed controls as in ``w``) and ``y = c - G u``.
+    """
+    MT = ST[free]
+    factor, cond = _factor_identity_plus(MT @ MT.T)
+    z = _solve_factored(factor, MT @ r)
+    u = w.copy()
+    inv_wu_f = inv_wu[free]
+    u[free] += z * inv_wu_f
+    if cond <= _COND_REFINE:
+        return u, r - z @ MT
+    GT_f = GT[free]
+    wu_sq_f = wu_sq[free]
+    u_pref_f = u_pref[free]
+    for _ in range(_MAX_REFINE_STEPS):
+        grad = GT_f @ (c - u @ GT) + wu_sq_f * (u_pref_f - u[free])
+        du = _solve_factored(factor, grad * inv_wu_f) * inv_wu_f
+        u[free] += du
+        if not np.any(np.abs(du) > 1e-15 * np.abs(u[free])):
+            break
+    return u, c - u @ GT
 
 
 def _free_step_general(
@@ -347,7 +403,7 @@ def _free_step_general(
     u: np.ndarray,
     free: np.ndarray,
     dual: bool,
-) -> tuple[np.ndarray, np.ndarray, bool]:
+) -> tuple[np.ndarray, np.ndarray]:
     """Free sub-problem for a full (nonsingular) Wu, the fixed controls held at ``u``.
 
     With the thin QR ``Wu[:, F] = Q R`` and ``e = Wu (u_pref - u_X)`` (u_X: u with the free entries
@@ -357,8 +413,8 @@ def _free_step_general(
 
     Returns
     -------
-    u, y, exact_structure
-        The sub-problem solution, its scaled primary residual and whether it came from the primal form.
+    u, y
+        The sub-problem solution and its scaled primary residual.
     """
     idx = free.nonzero()[0]
     u_fix = np.where(free, 0.0, u)
@@ -369,12 +425,268 @@ def _free_step_general(
     solved = _dual_solve(M, r) if dual else None
     if solved is None:
         z, y, _ = _primal_solve(M, r)
-        primal = True
     else:
         z, y = solved
-        primal = False
     u_fix[idx] = np.linalg.solve(R, z + qe)
-    return u_fix, y, primal
+    return u_fix, y
+
+
+# ----------------------------------------------------------------------------------------------------
+# the scalar kernel: k = 3 and a few controls (the paper vehicle), on Python floats
+# ----------------------------------------------------------------------------------------------------
+
+_SMALL_M: int = 8
+"""Largest m handled by :func:`_active_set_k3` (k = 3, diagonal weights): below this size a numpy call
+costs more than the arithmetic it does, so the loop runs on Python floats (same algorithm, same numerics
+as the array path; sub-problems that need refinement are handed to the array path)."""
+
+
+def _chol3_solve(
+    a00: float, a10: float, a11: float, a20: float, a21: float, a22: float, r0: float, r1: float, r2: float
+) -> tuple[float, float, float, float]:
+    """Solve the 3x3 SPD system (lower triangle given) whose pivots are >= 1; return x and a cond estimate."""
+    l00 = math.sqrt(a00)
+    l10 = a10 / l00
+    l20 = a20 / l00
+    d1 = a11 - l10 * l10
+    if d1 < 1.0:
+        d1 = 1.0
+    l11 = math.sqrt(d1)
+    l21 = (a21 - l20 * l10) / l11
+    d2 = a22 - l20 * l20 - l21 * l21
+    if d2 < 1.0:
+        d2 = 1.0
+    t0 = r0 / l00
+    t1 = (r1 - l10 * t0) / l11
+    x2 = (r2 - l20 * t0 - l21 * t1) / d2
+    x1 = (t1 - l21 * x2) / l11
+    return (t0 - l10 * x1 - l20 * x2) / l00, x1, x2, max(a00, a11, a22) / min(a00, d1, d2)
+
+
+def _active_set_k3(
+    gcols: list[list[float]],
+    scols: list[list[float]],
+    c: list[float],
+    u_pref: list[float],
+    lo: list[float],
+    hi: list[float],
+    wu_sq: list[float],
+    inv_wu: list[float],
+    u: list[float],
+    W: list[int],
+    locked: list[bool] | None,
+    i_max: int,
+) -> tuple[list[float], list[int], int, bool] | _Handover:
+    """The active-set loop of :func:`solve_wls` for k = 3, diagonal Wu and Wv, ``tol = 0``, on floats.
+
+    ``gcols[j]`` is column j of G = sqrt(gamma) Wv B, ``scols[j]`` that column divided by ``Wu_jj``. ``u``
+    and ``W`` (the projected warm start) are updated in place; ``locked`` flags the controls with
+    ``umin == umax`` (None: there are none). Returns ``(u, W, iterations, converged)``, or a
+    :class:`_Handover` when a sub-problem is nearly rank deficient: the array path, which refines, then
+    carries on from that iteration.
+    """
+    m = len(u)
+    c0, c1, c2 = c
+    freed_from = [0] * m
+    pinned = [False] * m
+    converged = False
+    iterations = 0
+    y0 = y1 = y2 = 0.0
+    for iterations in range(1, i_max + 1):
+        free = [j for j in range(m) if W[j] == 0]
+        n_free = len(free)
+        # r = c - G w, w = the fixed controls on their bounds and the free ones at u_pref
+        r0, r1, r2 = c0, c1, c2
+        for j in range(m):
+            x = u_pref[j] if W[j] == 0 else u[j]
+            g0, g1, g2 = gcols[j]
+            r0 -= g0 * x
+            r1 -= g1 * x
+            r2 -= g2 * x
+        u_opt = u[:]
+        if n_free > 3:  # dual form (I + M M^T) y = r, z = M^T y
+            a00 = a10 = a11 = a20 = a21 = a22 = 0.0
+            for j in free:
+                s0, s1, s2 = scols[j]
+                a00 += s0 * s0
+                a10 += s1 * s0
+                a11 += s1 * s1
+                a20 += s2 * s0
+                a21 += s2 * s1
+                a22 += s2 * s2
+            y0, y1, y2, cond = _chol3_solve(a00 + 1.0, a10, a11 + 1.0, a20, a21, a22 + 1.0, r0, r1, r2)
+            if cond > _COND_REFINE:
+                return _Handover(u, W, iterations - 1, freed_from, [j for j in range(m) if pinned[j]])
+            for j in free:
+                s0, s1, s2 = scols[j]
+                u_opt[j] = u_pref[j] + (s0 * y0 + s1 * y1 + s2 * y2) * inv_wu[j]
+        elif n_free == 3:  # primal form (I + M^T M) z = M^T r
+            i, j, l = free
+            p0, p1, p2 = scols[i]
+            q0, q1, q2 = scols[j]
+            s0, s1, s2 = scols[l]
+            za, zb, zc, cond = _chol3_solve(
+                1.0 + p0 * p0 + p1 * p1 + p2 * p2,
+                q0 * p0 + q1 * p1 + q2 * p2,
+                1.0 + q0 * q0 + q1 * q1 + q2 * q2,
+                s0 * p0 + s1 * p1 + s2 * p2,
+                s0 * q0 + s1 * q1 + s2 * q2,
+                1.0 + s0 * s0 + s1 * s1 + s2 * s2,
+                p0 * r0 + p1 * r1 + p2 * r2,
+                q0 * r0 + q1 * r1 + q2 * r2,
+                s0 * r0 + s1 * r1 + s2 * r2,
+            )
+            if cond > _COND_REFINE:
+                return _Handover(u, W, iterations - 1, freed_from, [j for j in range(m) if pinned[j]])
+            u_opt[i] = u_pref[i] + za * inv_wu[i]
+            u_opt[j] = u_pref[j] + zb * inv_wu[j]
+            u_opt[l] = u_pref[l] + zc * inv_wu[l]
+            y0 = r0 - (p0 * za + q0 * zb + s0 * zc)
+            y1 = r1 - (p1 * za + q1 * zb + s1 * zc)
+            y2 = r2 - (p2 * za + q2 * zb + s2 * zc)
+        elif n_free == 2:
+            i, j = free
+            p0, p1, p2 = scols[i]
+            q0, q1, q2 = scols[j]
+            a00 = 1.0 + p0 * p0 + p1 * p1 + p2 * p2
+            a10 = q0 * p0 + q1 * p1 + q2 * p2
+            a11 = 1.0 + q0 * q0 + q1 * q1 + q2 * q2
+            d1 = a11 - a10 * a10 / a00
+            if d1 < 1.0:
+                d1 = 1.0
+            if max(a00, a11) / min(a00, d1) > _COND_REFINE:
+                return _Handover(u, W, iterations - 1, freed_from, [j for j in range(m) if pinned[j]])
+            ha = p0 * r0 + p1 * r1 + p2 * r2
+            hb = q0 * r0 + q1 * r1 + q2 * r2
+            zb = (hb - a10 / a00 * ha) / d1
+            za = (ha - a10 * zb) / a00
+            u_opt[i] = u_pref[i] + za * inv_wu[i]
+            u_opt[j] = u_pref[j] + zb * inv_wu[j]
+            y0 = r0 - (p0 * za + q0 * zb)
+            y1 = r1 - (p1 * za + q1 * zb)
+            y2 = r2 - (p2 * za + q2 * zb)
+        elif n_free == 1:
+            (i,) = free
+            p0, p1, p2 = scols[i]
+            za = (p0 * r0 + p1 * r1 + p2 * r2) / (1.0 + p0 * p0 + p1 * p1 + p2 * p2)
+            u_opt[i] = u_pref[i] + za * inv_wu[i]
+            y0, y1, y2 = r0 - p0 * za, r1 - p1 * za, r2 - p2 * za
+        else:
+            y0, y1, y2 = r0, r1, r2
+
+        for j in free:
+            if u_opt[j] < lo[j] or u_opt[j] > hi[j]:
+                break
+        else:
+            j = -1
+        if j >= 0:  # infeasible: largest feasible step, the blocking bound joins W (first one on a tie)
+            alpha, i_block, side = 1.0, -1, 0
+            for j in free:
+                p = u_opt[j] - u[j]
+                if p < 0.0:
+                    d = (lo[j] - u[j]) / p
+                    if d < alpha:
+                        alpha, i_block, side = d, j, -1
+                elif p > 0.0:
+                    d = (hi[j] - u[j]) / p
+                    if d < alpha:
+                        alpha, i_block, side = d, j, 1
+            if alpha == 0.0 and freed_from[i_block] == side:
+                pinned[i_block] = True  # its multiplier was rounding noise (see the module docstring)
+            for j in free:
+                x = u[j] + alpha * (u_opt[j] - u[j])
+                u[j] = lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x)
+            u[i_block] = lo[i_block] if side < 0 else hi[i_block]
+            W[i_block] = side
+            continue
+
+        u[:] = u_opt
+        if n_free == m:
+            converged = True
+            break
+        # multipliers lambda_j = W_j (G^T y + Wu^2 (u_pref - u))_j of the controls on a bound
+        best, i_free = 0.0, -1
+        for j in range(m):
+            side = W[j]
+            if side == 0 or pinned[j] or (locked is not None and locked[j]):
+                continue
+            g0, g1, g2 = gcols[j]
+            g = g0 * y0 + g1 * y1 + g2 * y2 + wu_sq[j] * (u_pref[j] - u[j])
+            lam = g if side > 0 else -g
+            if lam < best:
+                best, i_free = lam, j
+        if i_free < 0:
+            converged = True
+            break
+        freed_from[i_free] = W[i_free]
+        W[i_free] = 0
+    if converged and locked is not None:
+        for j in range(m):
+            if locked[j]:  # reported on the side the cost pushes against (see WlsResult)
+                g0, g1, g2 = gcols[j]
+                g = g0 * y0 + g1 * y1 + g2 * y2 + wu_sq[j] * (u_pref[j] - u[j])
+                W[j] = 1 if g > 0.0 else -1
+    return u, W, iterations, converged
+
+
+def _solve_small(
+    B: np.ndarray,
+    v: np.ndarray,
+    umin: np.ndarray,
+    umax: np.ndarray,
+    wv: list[float],
+    wu: list[float],
+    u_pref: np.ndarray,
+    sqrt_gamma: float,
+    u0: np.ndarray,
+    W_entries: list[int],
+    i_max: int,
+) -> WlsResult | _Handover | None:
+    """:func:`solve_wls` for k = 3, diagonal Wu and Wv, ``tol = 0``: set-up and loop on Python floats.
+
+    Returns the result; or a :class:`_Handover` when a sub-problem needs refinement (the array path
+    carries on); or None when an input is non-finite, ``umin > umax`` somewhere or a Wu entry is not
+    positive (the array path's checks then raise the error that names it).
+    """
+    lo = umin.tolist()
+    hi = umax.tolist()
+    u0_list = u0.tolist()
+    pref = u_pref.tolist()
+    w0, w1, w2 = wv
+    w0 *= sqrt_gamma
+    w1 *= sqrt_gamma
+    w2 *= sqrt_gamma
+    wu_list = wu
+    v0, v1, v2 = v.tolist()
+    c = [w0 * v0, w1 * v1, w2 * v2]
+    gcols = [[w0 * b0, w1 * b1, w2 * b2] for b0, b1, b2 in B.T.tolist()]
+    # finiteness of every input in one sum (nan/inf propagate through the products, 0 * inf is nan)
+    probe = sum(lo + hi + u0_list + pref + c + wu_list) + sum(map(sum, gcols))
+    if not math.isfinite(probe) or min(wu_list) <= 0.0 or any(map(float.__gt__, lo, hi)):
+        return None
+    m = len(lo)
+    if wu_list.count(1.0) == m:  # Wu = I
+        scols, wu_sq, inv_wu = gcols, wu_list, wu_list
+    else:
+        inv_wu = [1.0 / x for x in wu_list]
+        wu_sq = [x * x for x in wu_list]
+        scols = [[g0 * iw, g1 * iw, g2 * iw] for (g0, g1, g2), iw in zip(gcols, inv_wu)]
+    # projection of the warm start (DESIGN §4)
+    W = W_entries[:]
+    locked = list(map(float.__eq__, lo, hi))
+    u = [lo_j if x < lo_j else (hi_j if x > hi_j else x) for x, lo_j, hi_j in zip(u0_list, lo, hi)]
+    if any(W) or any(locked):
+        for j in range(m):
+            side = W[j]
+            if locked[j] and side == 0:
+                W[j] = side = -1
+            if side:
+                u[j] = lo[j] if side < 0 else hi[j]
+    solved = _active_set_k3(gcols, scols, c, pref, lo, hi, wu_sq, inv_wu, u, W, locked if any(locked) else None, i_max)
+    if type(solved) is _Handover:
+        return solved
+    u, W, iterations, converged = solved
+    return WlsResult(np.array(u), np.array(W, np.int8), iterations, converged)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -450,18 +762,33 @@ def solve_wls(
     u0 = _as_float("u0", u0, (m,))
     Wv = _as_float("Wv", Wv, (k, k))
     Wu = _as_float("Wu", Wu, (m, m))
-    W, W_entries = _as_working_set(W0, m)
+    W_entries = _working_set_entries(W0, m)
     if isinstance(gamma, (bool, np.bool_)) or not (isinstance(gamma, (int, float, np.number)) and gamma > 0):
         raise ValueError(f"solve_wls: gamma must be a number > 0, got {gamma!r}")
+    if not math.isfinite(gamma):
+        raise ValueError(f"solve_wls: gamma must be finite, got {gamma!r}")
     if isinstance(i_max, (bool, np.bool_)) or not isinstance(i_max, (int, np.integer)) or i_max < 0:
         raise ValueError(f"solve_wls: i_max must be an integer >= 0, got {i_max!r}")
     if not (isinstance(tol, (int, float, np.floating)) and 0.0 <= tol < math.inf):
         raise ValueError(f"solve_wls: tol must be a finite number >= 0, got {tol!r}")
-
-    if not math.isfinite(gamma):
-        raise ValueError(f"solve_wls: gamma must be finite, got {gamma!r}")
+    handover = None
+    if k == 3 and m <= _SMALL_M and tol == 0.0 and i_max > 0:
+        Wv_list = Wv.ravel().tolist()
+        Wu_list = Wu.ravel().tolist()
+        # diagonal weights with nonzero diagonals (a zero or non-finite one is left to the array path)
+        if Wv_list.count(0.0) == 6 and Wu_list.count(0.0) == m * m - m:
+            small = _solve_small(
+                B, v, umin, umax, Wv_list[::4], Wu_list[:: m + 1], u_pref, math.sqrt(gamma), u0, W_entries, i_max
+            )
+            if type(small) is WlsResult:
+                return small
+            # else: a sub-problem that needs refinement (the array path carries on from there), or unusual
+            # input (non-finite, umin > umax, Wu <= 0: the checks below say which)
+            handover = small
     wu = Wu.diagonal()
+    wv = Wv.diagonal()
     diagonal = np.count_nonzero(Wu) == np.count_nonzero(wu)
+    diagonal_v = np.count_nonzero(Wv) == np.count_nonzero(wv)
     # finiteness of every float input in one product (nan/inf propagate; a huge but finite input may
     # overflow the probe, then the slow path re-checks element-wise and finds nothing)
     probe = np.concatenate((B.ravel(), v, umin, umax, u_pref, u0, Wv.ravel(), wu if diagonal else Wu.ravel()))
@@ -470,98 +797,122 @@ def solve_wls(
             (("B", B), ("v", v), ("umin", umin), ("umax", umax), ("Wv", Wv), ("Wu", Wu), ("u_pref", u_pref),
              ("u0", u0)),
         )
-    sqrt_gamma = math.sqrt(gamma)
-    sWv = Wv * sqrt_gamma
-    # rows of A for the primary objective, (k, m), formed in the same order for every column (not by
-    # BLAS), so that identical columns of B give bit-identical columns of G
-    wv = sWv.diagonal()
-    if np.count_nonzero(Wv) == np.count_nonzero(wv):
-        G = wv[:, None] * B
-    else:
-        G = _column_sums(sWv.T[:, :, None] * B[:, None, :])
-    c = sWv @ v
-    span = umax - umin
-    span_min = min(span.tolist())
-    if span_min < 0.0:
-        raise ValueError(f"solve_wls: umin must be <= umax, violated at controls {np.flatnonzero(span < 0.0).tolist()}")
+    lo = umin.tolist()
+    hi = umax.tolist()
+    bad = [j for j in range(m) if lo[j] > hi[j]]
+    if bad:
+        raise ValueError(f"solve_wls: umin must be <= umax, violated at controls {bad}")
+    wu_list = wu.tolist()
+    if diagonal and min(wu_list) <= 0.0:
+        raise ValueError("solve_wls: a diagonal Wu must have positive diagonal entries")
+    if not diagonal and np.linalg.cond(Wu) * np.finfo(np.float64).eps >= 1.0:
+        raise ValueError("solve_wls: Wu must be nonsingular")
 
-    if diagonal:
-        if min(wu.tolist()) <= 0.0:
-            raise ValueError("solve_wls: a diagonal Wu must have positive diagonal entries")
-        inv_wu = 1.0 / wu
-        S = G * inv_wu  # the sub-problem's M is S[:, free]
-        wu_sq = wu * wu
+    # ---- the stacked problem ----------------------------------------------------------------------
+    sqrt_gamma = math.sqrt(gamma)
+    # GT = G^T, G = sqrt(gamma) Wv B the primary rows of A, as an (m, k) C-ordered array: row j is column j
+    # of G, formed entry by entry, and products GT @ x are per-row dot products, so identical columns of B
+    # give bit-identical entries of G and of G^T x (the exactness the degenerate cases rely on)
+    if diagonal_v:
+        wv = wv * sqrt_gamma
+        GT = np.multiply(B.T, wv, order="C")
+        c = wv * v
     else:
-        if np.linalg.cond(Wu) * np.finfo(np.float64).eps >= 1.0:
-            raise ValueError("solve_wls: Wu must be nonsingular")
+        sWv = Wv * sqrt_gamma
+        GT = np.ascontiguousarray(_column_sums(sWv.T[:, :, None] * B[:, None, :]).T)
+        c = sWv @ v
+    if diagonal:
+        if wu_list.count(1.0) == m:  # Wu = I, the common case: z = u - u_pref
+            inv_wu = wu_sq = wu
+            ST = GT
+        else:
+            inv_wu = 1.0 / wu
+            ST = GT * inv_wu[:, None]  # the sub-problem's M^T = ST[free]
+            wu_sq = wu * wu
+    else:
         WuTWu = Wu.T @ Wu
 
     # ---- projection of the warm start (DESIGN §4) -----------------------------------------------
-    u = np.minimum(np.maximum(u0, umin), umax)
-    lock_idx = None
-    if span_min == 0.0:
-        locked = span == 0.0
-        lock_idx = locked.nonzero()[0]
-        W[locked & (W == 0)] = -1  # a locked control is on a bound whatever W0 says
-    if lock_idx is not None or any(W_entries):
-        np.copyto(u, umin, where=W < 0)
-        np.copyto(u, umax, where=W > 0)
+    lock_idx = [j for j in range(m) if lo[j] == hi[j]]
+    freed_from = [0] * m  # the bound each control was freed from during this solve (0: never)
+    pinned: list[int] = []  # controls whose negative multiplier proved to be rounding noise
+    iterations = 0
+    if handover is None:
+        u_list = [lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x) for j, x in enumerate(u0.tolist())]
+        for j in lock_idx:
+            if W_entries[j] == 0:
+                W_entries[j] = -1  # a locked control is on a bound whatever W0 says
+        for j, side in enumerate(W_entries):
+            if side:
+                u_list[j] = lo[j] if side < 0 else hi[j]
+    else:  # carry on where the scalar kernel stopped
+        u_list, W_entries, iterations = handover.u, handover.W, handover.iterations_done
+        freed_from, pinned = handover.freed_from, handover.pinned
+
+    u = np.array(u_list)
+    W = np.array(W_entries, dtype=np.int8)
     free = W == 0
+    n_free = W_entries.count(0)
 
     # ---- active-set iterations (Algorithms 2 and 4, WLS form) -------------------------------------
     converged = False
-    iterations = 0
     grad = None
-    freed_from = None  # int8 (m,): the bound each control was freed from during this solve (0: never)
-    pinned = None  # bool (m,): controls whose negative multiplier proved to be rounding noise
-    for iterations in range(1, i_max + 1):
-        n_free = int(np.count_nonzero(free))
-        exact_structure = True  # y @ G may be formed by BLAS only after a well-conditioned dual solve
+    for iterations in range(iterations + 1, i_max + 1):
         if n_free == 0:
             u_opt = u
-            y = c - G @ u
+            y = c - u @ GT
         elif diagonal:
             w = np.where(free, u_pref, u)
-            r = c - G @ w
-            solved = _dual_solve(S * free, r) if n_free > k else None
-            if solved is not None:
-                z, y = solved
-                u_opt = w + z * inv_wu
-                exact_structure = False
-            else:
-                u_opt, y, _ = _primal_step_diag(G, S, c, r, wu, inv_wu, u_pref, w, free)
+            r = c - w @ GT
+            step = _dual_step_diag if n_free > k else _primal_step_diag
+            u_opt, y = step(GT, ST, c, r, wu_sq, inv_wu, u_pref, w, free)
         else:
-            u_opt, y, exact_structure = _free_step_general(G, c, Wu, u_pref, u, free, n_free > k)
+            u_opt, y = _free_step_general(GT.T, c, Wu, u_pref, u, free, n_free > k)
 
-        if True in (u_opt < umin).tolist() or True in (u_opt > umax).tolist():
-            # infeasible: the largest feasible step, and the blocking bound joins W (fixed controls: p == 0)
-            p = u_opt - u
-            dist = np.divide(np.where(p < 0.0, umin, umax) - u, p, out=np.ones(m), where=p != 0.0)
-            i_block = int(dist.argmin())
-            side = -1 if p[i_block] < 0.0 else 1
-            if dist[i_block] == 0.0 and freed_from is not None and freed_from[i_block] == side:
-                # freed earlier, now leaving through the same bound with no progress: its multiplier
-                # was rounding noise (a negative one gives an inward step); keep it on this bound
-                if pinned is None:
-                    pinned = np.zeros(m, dtype=bool)
-                pinned[i_block] = True
-            u = np.minimum(np.maximum(u + dist[i_block] * p, umin), umax)
-            u[i_block] = umin[i_block] if side < 0 else umax[i_block]
+        opt_list = u_opt.tolist()
+        for j in range(m):
+            if opt_list[j] < lo[j] or opt_list[j] > hi[j]:
+                break
+        else:
+            j = -1
+        if j >= 0:
+            # infeasible: the largest feasible step (alpha < 1) towards u_opt, and the blocking bound joins W;
+            # fixed controls have p == 0, so only free ones can block (the first one wins a tie, as in QCAT)
+            alpha, i_block, side = 1.0, -1, 0
+            for j in range(m):
+                p = opt_list[j] - u_list[j]
+                if p < 0.0:
+                    d = (lo[j] - u_list[j]) / p
+                    if d < alpha:
+                        alpha, i_block, side = d, j, -1
+                elif p > 0.0:
+                    d = (hi[j] - u_list[j]) / p
+                    if d < alpha:
+                        alpha, i_block, side = d, j, 1
+            if alpha == 0.0 and freed_from[i_block] == side:
+                # freed earlier, now leaving through the same bound with no progress: its multiplier was
+                # rounding noise (a negative one gives an inward step); keep it on this bound
+                pinned.append(i_block)
+            for j in range(m):
+                x = u_list[j] + alpha * (opt_list[j] - u_list[j])
+                u_list[j] = lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x)
+            u_list[i_block] = lo[i_block] if side < 0 else hi[i_block]
+            u = np.array(u_list)
             W[i_block] = side
             free[i_block] = False
+            n_free -= 1
             continue
 
-        u = u_opt
+        u, u_list = u_opt, opt_list
         if n_free == m:  # nothing on a bound: no multipliers
             converged = True
             break
         # multipliers lambda = W .* (A^T d), d = b - A u = [y; Wu (u_pref - u)], y from the sub-problem
-        Gty = _column_sums(G * y[:, None]) if exact_structure else y @ G
-        grad = Gty + (wu_sq * (u_pref - u) if diagonal else WuTWu @ (u_pref - u))
+        grad = GT @ y + (wu_sq * (u_pref - u) if diagonal else WuTWu @ (u_pref - u))
         lam = W * grad
-        if lock_idx is not None:
+        if lock_idx:
             lam[lock_idx] = 0.0  # a locked control never leaves its bound
-        if pinned is not None:
+        if pinned:
             lam[pinned] = 0.0
         i_free = int(lam.argmin())
         if lam[i_free] >= 0.0:
@@ -569,23 +920,23 @@ def solve_wls(
             break
         if tol > 0.0:
             abs_u = np.abs(u)
+            abs_GT = np.abs(GT)
             if diagonal:
-                scale = np.abs(y) @ np.abs(G) + wu_sq * (np.abs(u_pref) + abs_u)
+                scale = abs_GT @ np.abs(y) + wu_sq * (np.abs(u_pref) + abs_u)
             else:
                 abs_Wu = np.abs(Wu)
-                scale = np.abs(y) @ np.abs(G) + (abs_Wu @ (np.abs(u_pref) + abs_u)) @ abs_Wu
+                scale = abs_GT @ np.abs(y) + (abs_Wu @ (np.abs(u_pref) + abs_u)) @ abs_Wu
             violated = lam < -tol * scale
             if True not in violated.tolist():
                 converged = True
                 break
             i_free = int(np.where(violated, lam, 0.0).argmin())
-        if freed_from is None:
-            freed_from = np.zeros(m, dtype=np.int8)
-        freed_from[i_free] = W[i_free]
+        freed_from[i_free] = int(W[i_free])
         W[i_free] = 0
         free[i_free] = True
+        n_free += 1
 
-    if converged and lock_idx is not None and grad is not None:
+    if converged and lock_idx and grad is not None:
         # report a locked control on the side the cost pushes against (A^T d > 0: it wants to be larger)
         W[lock_idx] = np.where(grad[lock_idx] > 0.0, 1, -1)
     return WlsResult(u=u, working_set=W, iterations=iterations, converged=converged)

@@ -1,0 +1,230 @@
+"""Benchmark the WLS allocation solver against scipy's bvls, and the allocators, on 100 Hz sequences.
+
+Run from the repository root::
+
+    python tools/bench_allocation.py          # full run (well under a minute)
+    python tools/bench_allocation.py --quick  # short run
+
+Solver section: the same seeded problems, in the same run, for 3x4 (the paper vehicle,
+configs/vehicles/paper.toml) and 3x12 (configs/vehicles/six_fan.toml). Each problem is one sample of a
+100 Hz sequence: the effectiveness G_u = d tau / d u at hover, a smooth demand that sometimes saturates,
+and the rate-limit box [u - rate dt, u + rate dt] intersected with the position limits. Three timings per
+problem, interleaved so that machine load hits all three alike:
+
+* ``solve_wls warm``: warm-started from the previous sample's (u, W), as the allocators do;
+* ``solve_wls cold``: u0 = the box midpoint, W0 = 0;
+* ``scipy bvls``: ``scipy.optimize.lsq_linear(A, b, bounds, method="bvls")`` on the stacked problem
+  (building A and b included, as solve_wls includes its own set-up).
+
+Allocator section (:func:`bench_allocators`): ``allocate()`` per method on the paper vehicle with
+configs/fcs.toml along a 100 Hz demand sequence.
+
+Times are per call, from ``time.perf_counter_ns``, after a warm-up; the table gives the median and the
+99th percentile in microseconds and the median ratio against scipy measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DT_S = 0.01
+GAMMA = 1e6
+WV_DIAG = (1.0, 2.0, 10.0)  # tau = [F_X, F_Z, M], configs/fcs.toml
+
+
+@dataclass(frozen=True)
+class SolverProblem:
+    """One sample of a 100 Hz allocation sequence, with the warm start the sequence hands it."""
+
+    B: np.ndarray
+    v: np.ndarray
+    umin: np.ndarray
+    umax: np.ndarray
+    u_pref: np.ndarray
+    Wv: np.ndarray
+    Wu: np.ndarray
+    u_prev: np.ndarray
+    W_prev: np.ndarray
+
+
+def _import_repo() -> None:
+    """Make ``fcs`` importable when the script is run from a checkout without an installed package."""
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+
+
+def demand(t_s: float, weight_n: float) -> np.ndarray:
+    """The 100 Hz demand tau_c(t) = [F_X, F_Z, M]: smooth, saturating at times (position and rate)."""
+    return np.array(
+        [2.8 * math.sin(2.0 * t_s), -weight_n + 1.0 * math.sin(1.2 * t_s), 0.8 * math.sin(1.9 * t_s)]
+    )
+
+
+def _tau(u: np.ndarray, x_m: np.ndarray) -> np.ndarray:
+    n = x_m.size
+    thrust, tilt = u[:n], u[n:]
+    return np.array(
+        [np.sum(thrust * np.cos(tilt)), -np.sum(thrust * np.sin(tilt)), np.sum(x_m * thrust * np.sin(tilt))]
+    )
+
+
+def _effectiveness(u: np.ndarray, x_m: np.ndarray) -> np.ndarray:
+    n = x_m.size
+    thrust, tilt = u[:n], u[n:]
+    s, c = np.sin(tilt), np.cos(tilt)
+    return np.array([np.r_[c, -thrust * s], np.r_[-s, -thrust * c], np.r_[x_m * s, x_m * thrust * c]])
+
+
+def solver_sequence(vehicle_file: str, steps: int) -> list[SolverProblem]:
+    """The seeded 100 Hz problem sequence for one vehicle (warm starts from solving it warm)."""
+    _import_repo()
+    from fcs.allocation.wls import solve_wls
+    from fcs.config import load_vehicle
+
+    vehicle = load_vehicle(REPO / "configs" / "vehicles" / vehicle_file)
+    x_m = np.asarray(vehicle.position_x_m, dtype=float)
+    m = 2 * x_m.size
+    u_hover = vehicle.hover_trim()
+    B = _effectiveness(u_hover, x_m)
+    weight_n = vehicle.mass_kg * vehicle.gravity_m_per_s2
+    u = u_hover.copy()
+    W = np.zeros(m, dtype=np.int8)
+    Wv, Wu = np.diag(WV_DIAG), np.eye(m)
+    problems = []
+    for i in range(steps):
+        v = demand(i * DT_S, weight_n) - _tau(u_hover, x_m) + B @ u_hover
+        lo = np.maximum(vehicle.u_min, u - vehicle.rate_limit * DT_S)
+        hi = np.minimum(vehicle.u_max, u + vehicle.rate_limit * DT_S)
+        problems.append(SolverProblem(B, v, lo, hi, u_hover, Wv, Wu, u.copy(), W.copy()))
+        result = solve_wls(B, v, lo, hi, Wv=Wv, Wu=Wu, u_pref=u_hover, gamma=GAMMA, u0=u, W0=W, i_max=10)
+        u, W = result.u, result.working_set
+    return problems
+
+
+def _summary(times_ns: list[int]) -> tuple[float, float]:
+    us = np.asarray(times_ns, dtype=float) / 1e3
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def bench_solver(problems: list[SolverProblem], passes: int) -> dict[str, tuple[float, float, float]]:
+    """Time warm, cold and bvls on every problem (interleaved); returns name -> (median, p99, mean iterations)."""
+    _import_repo()
+    from scipy.optimize import lsq_linear
+
+    from fcs.allocation.wls import solve_wls
+
+    sqrt_gamma = math.sqrt(GAMMA)
+
+    def warm(p: SolverProblem) -> int:
+        return solve_wls(
+            p.B, p.v, p.umin, p.umax, Wv=p.Wv, Wu=p.Wu, u_pref=p.u_pref, gamma=GAMMA, u0=p.u_prev, W0=p.W_prev,
+            i_max=10,
+        ).iterations
+
+    def cold(p: SolverProblem) -> int:
+        return solve_wls(
+            p.B, p.v, p.umin, p.umax, Wv=p.Wv, Wu=p.Wu, u_pref=p.u_pref, gamma=GAMMA, u0=0.5 * (p.umin + p.umax),
+            W0=np.zeros(p.umin.size, dtype=np.int8), i_max=10,
+        ).iterations
+
+    def bvls(p: SolverProblem) -> int:
+        A = np.vstack((sqrt_gamma * p.Wv @ p.B, p.Wu))
+        b = np.concatenate((sqrt_gamma * p.Wv @ p.v, p.Wu @ p.u_pref))
+        return int(lsq_linear(A, b, bounds=(p.umin, p.umax), method="bvls", max_iter=200).nit)
+
+    runners: dict[str, Callable[[SolverProblem], int]] = {
+        "solve_wls warm": warm, "solve_wls cold": cold, "scipy bvls": bvls,
+    }
+    for p in problems[: min(len(problems), 200)]:  # warm-up
+        for run in runners.values():
+            run(p)
+    times: dict[str, list[int]] = {name: [] for name in runners}
+    iterations: dict[str, list[int]] = {name: [] for name in runners}
+    clock = time.perf_counter_ns
+    for _ in range(passes):
+        for p in problems:
+            for name, run in runners.items():
+                t0 = clock()
+                its = run(p)
+                times[name].append(clock() - t0)
+                iterations[name].append(its)
+    return {name: (*_summary(times[name]), float(np.mean(iterations[name]))) for name in runners}
+
+
+def bench_allocators(steps: int, passes: int) -> dict[str, tuple[float, float, float, float]] | None:
+    """Time ``allocate()`` per method on the paper vehicle along a 100 Hz demand sequence.
+
+    Returns method -> (median us, p99 us, mean iterations, converged fraction), or None when
+    ``fcs.allocation.make_allocator`` is not available (docs/architecture.md §3 API).
+    """
+    _import_repo()
+    try:
+        from fcs.allocation import make_allocator
+    except ImportError:
+        return None
+    from fcs.config import load_fcs, load_vehicle
+
+    vehicle = load_vehicle(REPO / "configs" / "vehicles" / "paper.toml")
+    settings = load_fcs(REPO / "configs" / "fcs.toml")
+    weight_n = vehicle.mass_kg * vehicle.gravity_m_per_s2
+    demands = [demand(i * DT_S, weight_n) for i in range(steps)]
+    out = {}
+    clock = time.perf_counter_ns
+    for method in ("pinv", "ca1", "ca2", "ca3"):
+        allocator = make_allocator(method, vehicle, settings)
+        allocator.reset(vehicle.hover_trim())
+        for tau_c in demands[: min(steps, 200)]:  # warm-up
+            allocator.allocate(tau_c)
+        times: list[int] = []
+        iterations: list[int] = []
+        converged: list[bool] = []
+        for _ in range(passes):
+            allocator.reset(vehicle.hover_trim())
+            for tau_c in demands:
+                t0 = clock()
+                result = allocator.allocate(tau_c)
+                times.append(clock() - t0)
+                iterations.append(result.iterations)
+                converged.append(result.converged)
+        out[method] = (*_summary(times), float(np.mean(iterations)), float(np.mean(converged)))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short run (fewer samples, one pass)")
+    args = parser.parse_args(argv)
+    steps, passes = (300, 1) if args.quick else (2000, 3)
+
+    print(f"solver: {steps} samples of a 100 Hz sequence x {passes} passes, gamma {GAMMA:g}, i_max 10")
+    print(f"{'problem':8s} {'method':16s} {'median us':>10s} {'p99 us':>10s} {'mean iter':>10s} {'ours/scipy':>11s}")
+    for label, vehicle_file in (("3x4", "paper.toml"), ("3x12", "six_fan.toml")):
+        results = bench_solver(solver_sequence(vehicle_file, steps), passes)
+        scipy_median = results["scipy bvls"][0]
+        for name, (median, p99, its) in results.items():
+            ratio = f"{median / scipy_median:11.3f}" if name != "scipy bvls" else f"{'':11s}"
+            print(f"{label:8s} {name:16s} {median:10.1f} {p99:10.1f} {its:10.2f} {ratio}")
+
+    allocators = bench_allocators(steps, passes)
+    print()
+    if allocators is None:
+        print("allocators: skipped (fcs.allocation.make_allocator not available)")
+        return 0
+    print(f"allocators: paper vehicle, configs/fcs.toml, {steps} samples x {passes} passes, allocate() per call")
+    print(f"{'method':8s} {'median us':>10s} {'p99 us':>10s} {'mean iter':>10s} {'converged':>10s}")
+    for method, (median, p99, its, conv) in allocators.items():
+        print(f"{method:8s} {median:10.1f} {p99:10.1f} {its:10.2f} {conv:10.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
