@@ -17,13 +17,17 @@ os.environ["MAVLINK20"] = "1"
 
 import math  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
-from typing import Any, Union  # noqa: E402
+from typing import TYPE_CHECKING, Any, Union  # noqa: E402
 
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from fcs.faults import to_int32  # noqa: E402
 from fcs.params import ParamValue  # noqa: E402
+
+if TYPE_CHECKING:
+    from fcs.allocation import AllocationResult
+    from fcs.control import ControlOutput
 
 __all__ = [
     "StatusText",
@@ -105,8 +109,8 @@ class StepRecord:
     t_s: float
     state_time_usec: int
     state: np.ndarray | None  # (6,) [u, w, q, theta, x, z], None if no valid state yet
-    control: Any  # fcs.control.ControlOutput | None
-    allocation: Any  # fcs.allocation.AllocationResult | None
+    control: ControlOutput | None
+    allocation: AllocationResult | None
     command_u: np.ndarray  # (2n,) SI command sent
     armed: bool
     mode: int

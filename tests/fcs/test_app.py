@@ -326,3 +326,50 @@ def test_cli_config_error_is_one_line_naming_file_and_key(tmp_path, capsys) -> N
     assert len(err) == 1 and str(bad) in err[0] and "i_max" in err[0]
     assert main(["--method", "ca9"]) == 2
     assert main(["--instance", "-1"]) == 2
+
+
+def test_links_ground_watchdog_and_addressing() -> None:
+    """FcsLinks in-process on loopback, with a fake wall clock: GROUND_LINK_LOST after 3 s without a ground
+    HEARTBEAT (flag only), cleared by one; messages for another system are ignored and counted."""
+    import os
+    import socket
+
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from fcs.clock import FakeClock
+    from fcs.link import FcsLinks, MavSocket
+
+    def free_port() -> int:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(5.0)
+    app = FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"))
+    sim = MavSocket(f"udpin:127.0.0.1:{free_port()}")
+    gcs = MavSocket(f"udpout:127.0.0.1:{listener.getsockname()[1]}")
+    wall = FakeClock(100.0)
+    try:
+        links = FcsLinks(app, sim, gcs, wall=wall.now_s)
+        links.housekeeping()
+        data, _ = listener.recvfrom(65535)  # the idle HEARTBEAT reached the ground port
+        parser = mavlink2.MAVLink(None)
+        assert parser.parse_buffer(data)[0].get_type() == "HEARTBEAT"
+        assert not app.faults.is_set(Fault.GROUND_LINK_LOST)
+        wall.advance(3.5)
+        links.housekeeping()
+        assert app.faults.is_set(Fault.GROUND_LINK_LOST)
+        ground = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        links.dispatch_ground(ground.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        assert not app.faults.is_set(Fault.GROUND_LINK_LOST)
+        links.dispatch_ground(ground.param_set_encode(7, 1, b"CA_METHOD", 3.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+        assert links.counters.ignored_not_for_us == 1 and app.method == "ca2"
+        links.dispatch_ground(ground.param_set_encode(1, 1, b"CA_METHOD", 3.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+        assert app.method == "ca3"
+    finally:
+        sim.close()
+        gcs.close()
+        listener.close()
