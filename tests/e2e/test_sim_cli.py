@@ -1,0 +1,178 @@
+"""`python -m ground.sim run/compare` as a user runs it: files, figures, summary consistent with the tlog, and the
+processes stopped on Ctrl-C and when one crashes."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from ground.sim import find_free_instance  # noqa: E402
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "vehicles" / "paper.toml"
+FIGURES = ("states.png", "errors.png", "effectors.png", "virtual.png", "limits.png")
+SHORT_ACM = f"""
+[acm]
+name = "acm1_short"
+vehicle_file = "{PAPER}"
+duration_s = 6.0
+[initial]
+h_m = 1000.0
+[[event]]
+t_s = 1.0
+kind = "position"
+h_m = 1050.0
+h_rate_m_per_s = 4.0
+[[event]]
+t_s = 1.0
+kind = "pitch"
+theta_deg = 5.0
+rate_rad_per_s = 0.01
+[final]
+theta_deg = 0.0
+theta_tol_deg = 10.0
+"""
+
+
+def short_acm(tmp_path: Path) -> Path:
+    path = tmp_path / "acm1_short.toml"
+    path.write_text(SHORT_ACM)
+    return path
+
+
+def sim(*args: str, timeout_s: float = 400.0, **kwargs: object) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ground.sim", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout_s, **kwargs)
+
+
+def processes_of_instance(instance: int) -> list[int]:
+    """PIDs of live plant/FCS processes started with --instance N (zombies excluded)."""
+    pids = []
+    needle = f"--instance\0{instance}\0".encode()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes()
+            state = (entry / "stat").read_text().split()[2]
+        except (FileNotFoundError, ProcessLookupError, PermissionError, IndexError):
+            continue
+        if needle in cmdline + b"\0" and (b"\0sitl\0" in cmdline or b"\0fcs\0" in cmdline) and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
+def tlog_facts(path: Path) -> tuple[int, int]:
+    """(distinct ACTUATOR_OUTPUT_STATUS steps, max CA_ITER) read with pymavlink alone."""
+    conn = mavutil.mavlink_connection(str(path))
+    steps = set()
+    max_iter = -1
+    while True:
+        msg = conn.recv_match(type=["ACTUATOR_OUTPUT_STATUS", "NAMED_VALUE_INT"])
+        if msg is None:
+            break
+        if msg.get_type() == "ACTUATOR_OUTPUT_STATUS":
+            steps.add(msg.time_usec)
+        elif msg.name == "CA_ITER":
+            max_iter = max(max_iter, msg.value)
+    conn.close()
+    return len(steps), max_iter
+
+
+def check_figures(directory: Path, prefix: str = "") -> None:
+    for name in FIGURES:
+        data = (directory / f"{prefix}{name}").read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, name
+
+
+def test_run_writes_everything(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = sim("run", str(short_acm(tmp_path)), "--allocator", "ca1", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "Table 5" in result.stdout and "ca1" in result.stdout
+    assert "acm1_short/ca1 [" in result.stderr and "x real time" in result.stderr  # the progress bar
+    for name in ("flight.tlog", "truth.npz", "summary.json", "sitl.log", "fcs.log"):
+        assert (out / name).is_file(), name
+    check_figures(out)
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("acm", "method", "tracking_error_si", "constraints_activated", "max_ca_iterations", "violations",
+                "moment_priority", "final", "lost_packets", "missing_steps", "run"):
+        assert key in summary, key
+    assert summary["method"] == "ca1" and summary["acm"] == "acm1_short"
+    steps, max_iter = tlog_facts(out / "flight.tlog")
+    assert summary["samples"] == steps >= 599
+    assert summary["max_ca_iterations"] == max_iter >= 1
+    assert summary["run"]["link"]["tlog_records"] > 10 * steps
+    assert set(summary["tracking_error_si"]) == {"x", "h", "vx", "vz", "theta", "q"}
+
+
+def test_compare_all_four(tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    result = sim("compare", str(short_acm(tmp_path)), "--out", str(out), "--no-progress")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["methods"] == ["pinv", "ca1", "ca2", "ca3"] and summary["failed"] == {}
+    assert set(summary["runs"]) == {"pinv", "ca1", "ca2", "ca3"}
+    check_figures(out, "compare_")
+    for method in ("pinv", "ca1", "ca2", "ca3"):
+        run = json.loads((out / method / "summary.json").read_text())
+        assert run["method"] == method == summary["runs"][method]["method"]
+        steps, max_iter = tlog_facts(out / method / "flight.tlog")
+        assert run["samples"] == steps and run["max_ca_iterations"] == max_iter
+    assert summary["runs"]["pinv"]["max_ca_iterations"] == 0  # no solver in the baseline
+    for line in ("pinv", "ca1", "ca2", "ca3"):
+        assert f"\n{line} " in result.stdout
+
+
+def test_ctrl_c_stops_plant_and_fcs(tmp_path: Path) -> None:
+    instance = find_free_instance(random.Random())
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "ground.sim", "run", "acm1", "--allocator", "ca2", "--speed", "1",
+             "--instance", str(instance), "--out", str(tmp_path / "out"), "--no-figures"],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err,
+        )
+        try:
+            deadline = time.monotonic() + 120.0
+            while "x real time" not in err_path.read_text() and time.monotonic() < deadline:
+                assert proc.poll() is None, err_path.read_text()
+                try:  # waiting on the process doubles as the poll interval (no sleep)
+                    proc.wait(timeout=0.1)
+                except subprocess.TimeoutExpired:
+                    pass
+            assert "x real time" in err_path.read_text(), "the run never started"
+            assert processes_of_instance(instance), "plant and FCS should be running"
+            proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert code == 130, err_path.read_text()
+    assert "interrupted" in err_path.read_text()
+    assert processes_of_instance(instance) == []
+
+
+def test_crashing_fcs_is_named(tmp_path: Path) -> None:
+    bad = tmp_path / "fcs.toml"
+    bad.write_text((ROOT / "configs" / "fcs.toml").read_text().replace("i_max = 10", "i_max = -3"))
+    instance = find_free_instance(random.Random())
+    result = sim("run", str(short_acm(tmp_path)), "--allocator", "ca2", "--out", str(tmp_path / "o"),
+                 "--fcs-config", str(bad), "--instance", str(instance), "--no-progress", timeout_s=120)
+    assert result.returncode == 1
+    assert "fcs exited with code" in result.stderr and "i_max" in result.stderr
+    assert processes_of_instance(instance) == []
