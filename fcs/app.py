@@ -40,7 +40,7 @@ from fcs.control import GAIN_NAMES, ControlMode, ControlOutput, FlightController
 from fcs.detection import ActuatorStatus, DetectionEvent, DetectionSettings, FailureDetector
 from fcs.faults import Fault, FaultRegister, Severity, actuator_fault
 from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
-from fcs.setpoints import PitchSetpoint, PositionSetpoint, Setpoint, SetpointError, TimedQueue, VelocitySetpoint
+from fcs.setpoints import PitchSetpoint, PositionSetpoint, SetpointError, TimedQueue, VelocitySetpoint
 from fcs.telemetry import CommandAck, GroundMessage, PlantCommand, StatusText, StepRecord, TelemetryRates
 
 __all__ = [
