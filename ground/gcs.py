@@ -208,9 +208,20 @@ def set_mode(link: GroundLink, mode: int) -> None:
     link.require_accepted(ack, f"mode {MODE_NAMES[mode] if mode in MODE_NAMES else mode}")
 
 
-def inject_failure(link: GroundLink, event: FailureEvent) -> None:
-    """MAV_CMD_INJECT_FAILURE (param5 = effect time), acknowledged."""
-    ack = link.command_long(mavlink2.MAV_CMD_INJECT_FAILURE, failure_params(event))
+def inject_failure(link: GroundLink, event: FailureEvent, *, busy_timeout_s: float = 30.0,
+                   busy_retry_s: float = 0.2) -> None:
+    """MAV_CMD_INJECT_FAILURE (param5 = effect time), acknowledged.
+
+    MAV_RESULT_TEMPORARILY_REJECTED (e.g. the FCS has not heard the plant yet, just after start-up) is retried
+    every ``busy_retry_s`` for up to ``busy_timeout_s``; any other refusal raises at once.
+    """
+    deadline = time.monotonic() + busy_timeout_s
+    while True:
+        ack = link.command_long(mavlink2.MAV_CMD_INJECT_FAILURE, failure_params(event))
+        if ack.result != mavlink2.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() >= deadline:
+            break
+        LOG.debug("%s temporarily rejected; retrying", describe_failure(event))
+        link.wait_until(lambda: False, busy_retry_s)
     link.require_accepted(ack, describe_failure(event))
 
 

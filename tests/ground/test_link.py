@@ -215,3 +215,21 @@ def test_chunked_statustext_is_joined() -> None:
     assert asm.add((1, 1), msgs[1]) == text
     assert asm.add((1, 1), mavlink2.MAVLink_statustext_message(6, b"short", 0, 0)) == "short"
     assert asm.add((1, 1), msgs[1]) is None  # a continuation without its first chunk is dropped
+
+
+def test_temporarily_rejected_failure_is_retried() -> None:
+    from ground.acm import FailureEvent
+    from ground.gcs import inject_failure
+
+    port = free_udp_port()
+    script = Script(results={mavlink2.MAV_CMD_INJECT_FAILURE: mavlink2.MAV_RESULT_TEMPORARILY_REJECTED})
+    event = FailureEvent(t_s=5.0, unit=101, failure_type=1, instance=1, factor=0.0, target=0)
+    with GroundLink(port=port) as link, FakeFcs(port, script) as fake:
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match="MAV_RESULT_TEMPORARILY_REJECTED"):
+            inject_failure(link, event, busy_timeout_s=0.3, busy_retry_s=0.05)
+        attempts = len(fake.commands)
+        assert attempts >= 3  # retried while busy
+        fake.script.results = {}  # the plant is heard now: accepted on the next attempt
+        inject_failure(link, event, busy_timeout_s=5.0, busy_retry_s=0.05)
+        assert len(fake.commands) == attempts + 1
