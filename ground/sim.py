@@ -360,7 +360,7 @@ def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Pa
                                     figures=figures, stderr=stderr))
         except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
             failures[method] = str(exc)
-            print(f"{PROG}: {acm.name}/{method} failed: {exc}", file=stderr)
+            LOG.error("%s/%s failed: %s", acm.name, method, exc)
     if figures and outcomes:
         write_figures([o.data for o in outcomes], vehicle, out_dir, title=f"{acm.name} compare", prefix="compare_")
     payload = {

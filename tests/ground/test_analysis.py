@@ -293,8 +293,8 @@ def test_moment_attainability(tmp_path: Path) -> None:
 def test_velocity_mode_blanks_position_references(tmp_path: Path) -> None:
     from ground.analysis import mask_untracked_references, velocity_mode_mask
 
-    acm = load_acm(ROOT / "configs" / "acm" / "decel.toml")  # velocity at 5 s and 20 s, position at 30 s
-    t = np.array([0.0, 4.99, 5.0, 25.0, 29.99, 30.0, 40.0])
+    acm = load_acm(ROOT / "configs" / "acm" / "decel.toml")  # velocity at 5 s and 20 s, position at 32 s
+    t = np.array([0.0, 4.99, 5.0, 25.0, 31.99, 32.0, 40.0])
     assert velocity_mode_mask(acm, t).tolist() == [False, False, True, True, True, False, False]
     write_synthetic_tlog(tmp_path / "f.tlog", 10)
     flight = read_flight_log(tmp_path / "f.tlog", 4)

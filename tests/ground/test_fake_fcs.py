@@ -165,7 +165,8 @@ class FakeFcs:
             if self._drop_acks > 0:
                 self._drop_acks -= 1
                 return
-            result = self.script.results.get(msg.command, mavlink2.MAV_RESULT_ACCEPTED)  # noqa: SIM401 - test fake
+            results = self.script.results
+            result = results[msg.command] if msg.command in results else mavlink2.MAV_RESULT_ACCEPTED
             if result == mavlink2.MAV_RESULT_ACCEPTED:
                 if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
                     self.armed = msg.param1 == 1.0

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import socket
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -122,13 +123,13 @@ def test_tlog_records_both_directions_and_pymavlink_reads_it(tmp_path: Path) -> 
     stats = link.stats
     assert stats.lost_packets == 0 and stats.bad_datagrams == 0
     conn = mavutil.mavlink_connection(str(tlog))
-    counts: dict[str, int] = {}
+    counts: Counter[str] = Counter()
     ground_sent = 0
     while True:
         msg = conn.recv_match()
         if msg is None:
             break
-        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1  # noqa: SIM401 - counting
+        counts[msg.get_type()] += 1
         if msg.get_srcSystem() == 255:
             ground_sent += 1
     conn.close()
