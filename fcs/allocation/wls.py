@@ -77,6 +77,7 @@ into the same reduced form.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -431,6 +432,38 @@ def _free_step_general(
     return u_fix, y
 
 
+def _blocking_step(
+    u: list[float], u_opt: list[float], lo: list[float], hi: list[float], candidates: Iterable[int]
+) -> tuple[float, list[tuple[int, int]]]:
+    """The largest feasible step ``alpha < 1`` from ``u`` towards ``u_opt`` and the bounds reached at it.
+
+    QCAT adds the one blocking bound with the smallest step (the first on a tie). Here every control that
+    reaches its bound at exactly that step joins W in the same iteration: identical actuators (the six-fan
+    vehicle's fans) saturate together, and adding them one per iteration spent one iteration per fan.
+    Fixed controls have ``u_opt == u`` and never block.
+
+    Returns
+    -------
+    alpha, blocking
+        The step and ``(control, side)`` pairs, side -1 for the lower bound, +1 for the upper.
+    """
+    alpha = 1.0
+    blocking: list[tuple[int, int]] = []
+    for j in candidates:
+        p = u_opt[j] - u[j]
+        if p < 0.0:
+            d, side = (lo[j] - u[j]) / p, -1
+        elif p > 0.0:
+            d, side = (hi[j] - u[j]) / p, 1
+        else:
+            continue
+        if d < alpha:
+            alpha, blocking = d, [(j, side)]
+        elif d == alpha and blocking:
+            blocking.append((j, side))
+    return alpha, blocking
+
+
 # ----------------------------------------------------------------------------------------------------
 # the scalar kernel: k = 3 and a few controls (the paper vehicle), on Python floats
 # ----------------------------------------------------------------------------------------------------
@@ -579,25 +612,16 @@ def _active_set_k3(
                 break
         else:
             j = -1
-        if j >= 0:  # infeasible: largest feasible step, the blocking bound joins W (first one on a tie)
-            alpha, i_block, side = 1.0, -1, 0
-            for j in free:
-                p = u_opt[j] - u[j]
-                if p < 0.0:
-                    d = (lo[j] - u[j]) / p
-                    if d < alpha:
-                        alpha, i_block, side = d, j, -1
-                elif p > 0.0:
-                    d = (hi[j] - u[j]) / p
-                    if d < alpha:
-                        alpha, i_block, side = d, j, 1
-            if alpha == 0.0 and freed_from[i_block] == side:
-                pinned[i_block] = True  # its multiplier was rounding noise (see the module docstring)
+        if j >= 0:  # infeasible: the largest feasible step; the bound(s) reached at it join W
+            alpha, blocking = _blocking_step(u, u_opt, lo, hi, free)
             for j in free:
                 x = u[j] + alpha * (u_opt[j] - u[j])
                 u[j] = lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x)
-            u[i_block] = lo[i_block] if side < 0 else hi[i_block]
-            W[i_block] = side
+            for j, side in blocking:
+                if alpha == 0.0 and freed_from[j] == side:
+                    pinned[j] = True  # its multiplier was rounding noise (see the module docstring)
+                u[j] = lo[j] if side < 0 else hi[j]
+                W[j] = side
             continue
 
         u[:] = u_opt
@@ -605,7 +629,8 @@ def _active_set_k3(
             converged = True
             break
         # multipliers lambda_j = W_j (G^T y + Wu^2 (u_pref - u))_j of the controls on a bound
-        best, i_free = 0.0, -1
+        best = 0.0
+        leaving: list[int] = []  # the most negative multiplier, with its exact ties (identical actuators)
         for j in range(m):
             side = W[j]
             if side == 0 or pinned[j] or (locked is not None and locked[j]):
@@ -614,12 +639,15 @@ def _active_set_k3(
             g = g0 * y0 + g1 * y1 + g2 * y2 + wu_sq[j] * (u_pref[j] - u[j])
             lam = g if side > 0 else -g
             if lam < best:
-                best, i_free = lam, j
-        if i_free < 0:
+                best, leaving = lam, [j]
+            elif lam == best and leaving:
+                leaving.append(j)
+        if not leaving:
             converged = True
             break
-        freed_from[i_free] = W[i_free]
-        W[i_free] = 0
+        for j in leaving:
+            freed_from[j] = W[j]
+            W[j] = 0
     if converged and locked is not None:
         for j in range(m):
             if locked[j]:  # reported on the side the cost pushes against (see WlsResult)
@@ -876,31 +904,21 @@ def solve_wls(
         else:
             j = -1
         if j >= 0:
-            # infeasible: the largest feasible step (alpha < 1) towards u_opt, and the blocking bound joins W;
-            # fixed controls have p == 0, so only free ones can block (the first one wins a tie, as in QCAT)
-            alpha, i_block, side = 1.0, -1, 0
-            for j in range(m):
-                p = opt_list[j] - u_list[j]
-                if p < 0.0:
-                    d = (lo[j] - u_list[j]) / p
-                    if d < alpha:
-                        alpha, i_block, side = d, j, -1
-                elif p > 0.0:
-                    d = (hi[j] - u_list[j]) / p
-                    if d < alpha:
-                        alpha, i_block, side = d, j, 1
-            if alpha == 0.0 and freed_from[i_block] == side:
-                # freed earlier, now leaving through the same bound with no progress: its multiplier was
-                # rounding noise (a negative one gives an inward step); keep it on this bound
-                pinned.append(i_block)
+            # infeasible: the largest feasible step (alpha < 1) towards u_opt; the bound(s) reached at it join W
+            alpha, blocking = _blocking_step(u_list, opt_list, lo, hi, range(m))
             for j in range(m):
                 x = u_list[j] + alpha * (opt_list[j] - u_list[j])
                 u_list[j] = lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x)
-            u_list[i_block] = lo[i_block] if side < 0 else hi[i_block]
+            for j, side in blocking:
+                if alpha == 0.0 and freed_from[j] == side:
+                    # freed earlier, now leaving through the same bound with no progress: its multiplier
+                    # was rounding noise (a negative one gives an inward step); keep it on this bound
+                    pinned.append(j)
+                u_list[j] = lo[j] if side < 0 else hi[j]
+                W[j] = side
+                free[j] = False
+                n_free -= 1
             u = np.array(u_list)
-            W[i_block] = side
-            free[i_block] = False
-            n_free -= 1
             continue
 
         u, u_list = u_opt, opt_list
@@ -931,10 +949,12 @@ def solve_wls(
                 converged = True
                 break
             i_free = int(np.where(violated, lam, 0.0).argmin())
-        freed_from[i_free] = int(W[i_free])
-        W[i_free] = 0
-        free[i_free] = True
-        n_free += 1
+        # the most negative multiplier leaves W, with its exact ties (identical actuators leave together)
+        for j in (lam == lam[i_free]).nonzero()[0].tolist():
+            freed_from[j] = int(W[j])
+            W[j] = 0
+            free[j] = True
+            n_free += 1
 
     if converged and lock_idx and grad is not None:
         # report a locked control on the side the cost pushes against (A^T d > 0: it wants to be larger)

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
+from fcs.allocation import wls
 from fcs.allocation.wls import WlsResult, solve_wls
 
 U_TOL = 1e-8  # max |u - u_oracle|
@@ -250,6 +251,54 @@ def test_degenerate_problems_agree_with_bvls(kind: str, m: int) -> None:
     assert polished <= len(problems) // 4
 
 
+def test_eight_controls_in_the_scalar_kernel_agree_with_bvls() -> None:
+    assert wls._SMALL_M >= 8  # k = 3, m = 8 runs on the scalar kernel (dual sub-problems with 4..8 columns)
+    rng = np.random.default_rng(808)
+    assert _check_against_oracle(_family(rng, 250, 8) + _family(rng, 50, 8, gammas=GAMMAS)) == 0
+
+
+def _degenerate_mix(rng: np.random.Generator, m: int, per_case: int) -> list[Problem]:
+    kinds = ("zero_column", "duplicate_columns", "locked", "unreachable")
+    return [p for kind in kinds for gamma in GAMMAS for p in _family(rng, per_case, m, gammas=(gamma,), kind=kind)]
+
+
+def test_array_path_at_four_controls_agrees_with_bvls(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the 3x4 problems normally run on the scalar kernel: force the array path for the same families
+    monkeypatch.setattr(wls, "_SMALL_M", 0)
+    rng = np.random.default_rng(404)
+    assert _check_against_oracle(_family(rng, 250, 4) + _family(rng, 50, 4, gammas=GAMMAS)) == 0
+    _check_against_oracle(_degenerate_mix(rng, 4, 6))
+
+
+def test_scalar_kernel_and_array_path_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(505)
+    problems = _family(rng, 300, 4) + _family(rng, 100, 6, gammas=GAMMAS)
+    scalar = [p.solve() for p in problems]
+    monkeypatch.setattr(wls, "_SMALL_M", 0)
+    array = [p.solve() for p in problems]
+    for a, b in zip(scalar, array):
+        assert np.max(np.abs(a.u - b.u)) <= 1e-10
+        np.testing.assert_array_equal(a.working_set, b.working_set)
+        assert a.converged and b.converged
+
+
+def test_scalar_kernel_hands_over_rank_deficient_sub_problems(monkeypatch: pytest.MonkeyPatch) -> None:
+    # sub-problems that need refinement (duplicate / zero columns at large gamma, nearly parallel columns)
+    # are handed to the array path mid-solve; the answer must still be the optimum
+    outcomes: list[str] = []
+    kernel = wls._active_set_k3
+
+    def spy(*args: object, **kwargs: object) -> object:
+        out = kernel(*args, **kwargs)  # type: ignore[arg-type]
+        outcomes.append("handover" if isinstance(out, wls._Handover) else "done")
+        return out
+
+    monkeypatch.setattr(wls, "_active_set_k3", spy)
+    rng = np.random.default_rng(606)
+    _check_against_oracle(_degenerate_mix(rng, 4, 8))
+    assert outcomes.count("handover") >= 10 and outcomes.count("done") >= 10
+
+
 def test_full_weighting_matrices_take_the_general_path_and_agree_with_bvls() -> None:
     rng = np.random.default_rng(99)
     problems = []
@@ -388,6 +437,115 @@ def test_iteration_limit_returns_a_feasible_unconverged_iterate() -> None:
         np.testing.assert_array_equal(r.u[on_upper], p.umax[on_upper])
         assert p.cost(r.u) >= p.cost(full.u) * (1 - 1e-12)
     assert p.solve(i_max=full.iterations).converged
+
+
+@pytest.mark.parametrize("path", ["scalar", "array"])
+def test_one_iteration_is_qcats_step_from_the_projected_warm_start(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # warm start partly outside the box: iteration 1 solves the free least-squares problem from the projected
+    # point and, the solution being infeasible, moves to the largest feasible step with the blocker on its bound
+    if path == "array":
+        monkeypatch.setattr(wls, "_SMALL_M", 0)
+    rng = np.random.default_rng(31)
+    checked = 0
+    for p in _family(rng, 40, 4, kind="unreachable"):
+        u0 = np.array([p.umin[0] - 1.0, p.umax[1] + 2.0, p.umin[2] + 0.3 * (p.umax[2] - p.umin[2]), p.umax[3] + 0.5])
+        start = np.clip(u0, p.umin, p.umax)
+        A, b = p.stacked()
+        target = np.linalg.lstsq(A, b, rcond=None)[0]  # the all-free sub-problem
+        if np.all((target >= p.umin) & (target <= p.umax)):
+            continue
+        step = target - start
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(step < 0, (p.umin - start) / step, np.where(step > 0, (p.umax - start) / step, np.inf))
+        alpha = room.min()
+        expected = np.clip(start + alpha * step, p.umin, p.umax)
+        r = p.solve(u0, np.zeros(4, dtype=np.int8), i_max=1)
+        assert r.iterations == 1 and not r.converged
+        blocked = np.flatnonzero(r.working_set)
+        assert blocked.tolist() == np.flatnonzero(room == alpha).tolist()  # exact ties join W together
+        for j in blocked:
+            assert r.u[j] == (p.umin[j] if r.working_set[j] < 0 else p.umax[j])
+        assert np.max(np.abs(r.u - expected)) <= 1e-9
+        checked += 1
+    assert checked >= 10
+
+
+def test_identical_actuators_enter_and_leave_the_working_set_together() -> None:
+    # four identical columns (identical fans): they saturate at the same step and are released together
+    B = np.array([[1.0, 1.0, 1.0, 1.0, 0.0], [0.5, 0.5, 0.5, 0.5, 1.0], [0.0, 0.0, 0.0, 0.0, 1.0]])
+    lo, hi = np.full(5, -1.0), np.full(5, 1.0)
+    kw = dict(Wv=np.eye(3), Wu=np.eye(5), u_pref=np.zeros(5), gamma=1e6, i_max=10)
+    up = solve_wls(B, np.array([10.0, 2.0, 0.5]), lo, hi, u0=np.zeros(5), W0=np.zeros(5, dtype=np.int8), **kw)
+    assert up.working_set.tolist()[:4] == [1, 1, 1, 1] and up.iterations == 2  # one blocked step, one check
+    down = solve_wls(B, np.array([0.0, 0.2, 0.5]), lo, hi, u0=up.u, W0=up.working_set, **kw)
+    assert down.working_set.tolist()[:4] == [0, 0, 0, 0] and down.iterations == 2  # released together
+    assert down.converged and np.ptp(down.u[:4]) == 0.0
+
+
+@pytest.mark.parametrize("path", ["scalar", "array"])
+def test_a_zero_multiplier_on_a_bound_does_not_make_the_solver_cycle(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the unconstrained optimum sits exactly on a bound: that bound's multiplier is zero, its computed value
+    # rounding noise of either sign; freeing it on noise and re-adding it must not repeat until i_max
+    if path == "array":
+        monkeypatch.setattr(wls, "_SMALL_M", 0)
+    worst = 0
+    for m in (4, 12):
+        for gamma in (1e6, 1e10):
+            for seed in range(300):
+                rng = np.random.default_rng(seed)
+                B = rng.normal(size=(3, m)) * rng.uniform(0.5, 5.0)
+                lo, hi = rng.uniform(-2.0, -0.5, m), rng.uniform(0.5, 2.0, m)
+                u_star = rng.uniform(lo, hi)
+                j = rng.integers(m)
+                u_star[j] = hi[j]
+                W0 = np.zeros(m, dtype=np.int8)
+                W0[j] = 1
+                r = solve_wls(
+                    B, B @ u_star, lo, hi, Wv=np.diag([1.0, 2.0, 10.0]), Wu=np.eye(m), u_pref=u_star,
+                    gamma=gamma, u0=u_star, W0=W0, i_max=20,
+                )
+                assert r.converged and np.max(np.abs(r.u - u_star)) <= 1e-9
+                worst = max(worst, r.iterations)
+    assert worst <= 3
+
+
+def test_scalar_kernel_pins_a_bound_whose_multiplier_contradicts_its_step() -> None:
+    # White-box: rounding noise that makes a bound's multiplier negative while its sub-problem step points
+    # out of the box is rare in the scalar kernel, so emulate it deterministically: the kernel computes
+    # control 0's multiplier with the wrong sign (negated column in the multiplier data). Without the noise
+    # guard the kernel frees it, is blocked at once by the same bound (zero step), and repeats until i_max.
+    rng = np.random.default_rng(1)
+    m, scale = 4, 1e3
+    for _ in range(20):
+        B = rng.normal(size=(3, m))
+        u_star = rng.uniform(-0.5, 0.5, m)
+        u_star[0] = 1.2  # the unconstrained optimum lies beyond control 0's upper bound
+        G = (scale * B).T.tolist()
+        wrong = [col[:] for col in G]
+        wrong[0] = [-x for x in wrong[0]]
+        lo, hi = [-1.0] * m, [1.0] * m
+        u = np.clip(u_star, -1.0, 1.0).tolist()
+        out = wls._active_set_k3(
+            wrong, G, (scale * B @ u_star).tolist(), u_star.tolist(), lo, hi, [1.0] * m, [1.0] * m, u,
+            [1, 0, 0, 0], None, 20,
+        )
+        assert isinstance(out, tuple)
+        _, W, iterations, converged = out
+        assert converged and iterations < 20 and W[0] == 1
+
+
+@pytest.mark.parametrize("path", ["scalar", "array"])
+def test_re_solving_from_the_optimum_takes_one_iteration(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    if path == "array":
+        monkeypatch.setattr(wls, "_SMALL_M", 0)
+    rng = np.random.default_rng(77)
+    problems = _family(rng, 150, 4, gammas=GAMMAS) + _family(rng, 150, 12, gammas=GAMMAS)
+    problems += _degenerate_mix(rng, 4, 3) + _degenerate_mix(rng, 12, 3)
+    for p in problems:
+        first = p.solve()
+        again = p.solve(first.u, first.working_set)
+        assert again.converged and again.iterations == 1
+        assert np.max(np.abs(again.u - first.u)) <= 1e-10
 
 
 def test_zero_iterations_return_the_projected_warm_start() -> None:

@@ -104,6 +104,38 @@ def test_paper_vehicle_at_100_hz_needs_about_one_iteration_per_sample() -> None:
         assert np.max(np.abs(r.u - c.u)) <= WARM_TOL
 
 
+def test_six_identical_fans_at_100_hz_need_about_one_iteration_per_sample() -> None:
+    # the six-fan vehicle (configs/vehicles/six_fan.toml, written here independently): 2 canard fans at
+    # +1.2 m and 4 wing fans at -0.6 m, identical within each group, so G_u has duplicate columns
+    x_m = np.array([1.2, 1.2, -0.6, -0.6, -0.6, -0.6])
+    n = x_m.size
+    u_min = np.r_[np.zeros(n), np.radians([-30.0, -30.0, 0.0, 0.0, 0.0, 0.0])]
+    u_max = np.r_[np.full(n, 3.5), np.full(n, math.radians(100.0))]
+    rate = np.r_[np.full(n, 4.0), np.full(n, math.radians(30.0))]
+    u_hover = np.r_[np.full(n, MASS_KG * G_M_PER_S2 / n), np.full(n, math.pi / 2)]
+    s, c = np.sin(u_hover[n:]), np.cos(u_hover[n:])
+    thrust = u_hover[:n]
+    B = np.array([np.r_[c, -thrust * s], np.r_[-s, -thrust * c], np.r_[x_m * s, x_m * thrust * c]])
+    tau_hover = np.array([np.sum(thrust * c), -np.sum(thrust * s), np.sum(x_m * thrust * s)])
+    u, W = u_hover.copy(), np.zeros(2 * n, dtype=np.int8)
+    iterations, saturated = [], []
+    for i in range(1500):
+        t = i * DT_S
+        tau_c = np.array([2.8 * math.sin(2.0 * t), -MASS_KG * G_M_PER_S2 + math.sin(1.2 * t), 0.8 * math.sin(1.9 * t)])
+        v = tau_c - tau_hover + B @ u_hover
+        lo, hi = np.maximum(u_min, u - rate * DT_S), np.minimum(u_max, u + rate * DT_S)
+        kw = dict(Wv=WV, Wu=np.eye(2 * n), u_pref=u_hover, gamma=GAMMA, i_max=10)
+        warm = solve_wls(B, v, lo, hi, u0=u, W0=W, **kw)
+        cold = solve_wls(B, v, lo, hi, u0=0.5 * (lo + hi), W0=np.zeros(2 * n, dtype=np.int8), **kw)
+        assert warm.converged and np.all(warm.u >= lo) and np.all(warm.u <= hi)
+        assert np.max(np.abs(warm.u - cold.u)) <= WARM_TOL
+        iterations.append(warm.iterations)
+        saturated.append(warm.working_set.any())
+        u, W = warm.u, warm.working_set
+    assert np.mean(iterations) <= 1.2 and max(iterations) < 10
+    assert 0.1 <= np.mean(saturated) <= 0.9
+
+
 def _random_problem(rng: np.random.Generator, m: int) -> dict[str, np.ndarray | float]:
     B = rng.normal(size=(3, m)) * rng.uniform(0.5, 5.0)
     pos_lo = rng.uniform(-3.0, -1.0, size=m)
