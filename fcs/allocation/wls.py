@@ -18,14 +18,19 @@ Algorithm, as implemented
 -------------------------
 1. Project the warm start (DESIGN §4): ``u = clip(u0, umin, umax)``; every control with ``W0 != 0`` is put
    exactly on that bound; a locked control (``umin == umax``) is fixed whatever ``W0`` says.
-2. Each iteration (one pass of the loop body; iterations are counted as QCAT counts ``iter``, so an
-   already-optimal warm start takes 1): solve the unconstrained least-squares problem over the free
-   controls (``W == 0``) with the others held on their bounds. If its solution is feasible, accept it and
-   compute the multipliers ``lambda = W .* (A^T d)``, ``d = b - A u``; stop (converged) when none is
-   negative, otherwise free the control with the most negative one. If it is infeasible, take the
-   largest feasible step towards it and add the blocking bound to ``W``.
+2. Each iteration is one pass of the loop body, counted as QCAT counts ``iter`` (an already-optimal warm
+   start takes 1): solve the unconstrained least-squares problem over the free controls (``W == 0``)
+   with the others held on their bounds. If its solution is feasible, accept it and compute the
+   multipliers ``lambda = W .* (A^T d)``, ``d = b - A u``; stop (converged) when none is negative,
+   otherwise free the control with the most negative one. If it is infeasible, take the largest
+   feasible step towards it and add the blocking bound to ``W``.
 3. After ``i_max`` iterations without convergence the current iterate (always feasible) is returned with
    ``converged = False``; ``i_max = 0`` returns the projected warm start.
+
+One deviation from QCAT: controls that *tie exactly* (the same step length to their bound, or bit-equal
+most negative multipliers) join or leave ``W`` together. Exact ties come from identical actuators with
+identical states (the six-fan vehicle's fans); QCAT would spend one iteration per fan. Otherwise ties are
+measure-zero events and the behaviour is QCAT's.
 
 Sign convention of the multipliers (QCAT's, checked): with ``d = b - A u``, ``A^T d`` is minus half the
 gradient of the cost. At a lower bound (``W = -1``) the point is optimal in that coordinate when the cost
@@ -34,44 +39,50 @@ upper bound (``W = +1``) when the gradient is ``<= 0``: ``lambda_i = (A^T d)_i >
 
 Multipliers and tolerance
 -------------------------
-The multipliers are formed from the sub-problem's own scaled residual ``y`` (``d = [y; Wu (u_pref - u)]``),
-not by recomputing ``b - A u`` from the rounded ``u``: the latter cancels terms of size
-sqrt(gamma) |Wv v| and has an error ~gamma |B|^2 |du|, 1e-2 at gamma = 1e6, which hides real multipliers.
+The multipliers are formed from the sub-problem's own scaled residual ``y`` (``d = [y; Wu (u_pref - u)]``)
+rather than by recomputing ``b - A u`` from the rounded ``u``, which cancels terms of size
+sqrt(gamma) |Wv v|. ``G^T y`` is a per-row product with ``G^T`` stored row by row (formed entry by entry,
+not by BLAS), so identical columns of B give bit-identical multipliers: the direction along a duplicate
+pair, whose curvature is only Wu^2 while gradients are ~gamma, is then resolved exactly.
 
 QCAT stops when ``lambda >= -eps`` (absolute). Multipliers scale with gamma, and in degenerate problems
 (duplicate columns, unreachable demand) multipliers of order Wu^2 decide the answer while their rounding
 scale is of order gamma: no fixed relative threshold is right for both. So by default (``tol = 0``) every
-negative multiplier is acted upon, and rounding noise is recognised by its effect instead: in exact
-arithmetic freeing a control with a negative multiplier gives a step into the box, so a control freed
-earlier that immediately leaves through the same bound with a zero-length step had a noise multiplier;
-it is pinned to that bound for the rest of the solve (no add/free cycling). ``tol > 0`` additionally
-ignores multipliers with ``lambda_i >= -tol * s_i``, ``s_i = (|A|^T (|d_y| + |Wu| |u|...))_i`` the size of
-the terms that form ``(A^T d)_i``: fewer iterations near degenerate points, at some loss of optimality.
+negative multiplier is acted upon, and rounding noise is recognised by its effect: in exact arithmetic,
+freeing a control with a negative multiplier gives a step into the box, so a control freed earlier that
+leaves through the same bound with a zero-length step had a noise multiplier; it is pinned to that bound
+for the rest of the solve (no add/free cycling). ``tol > 0`` additionally ignores multipliers with
+``lambda_i >= -tol * s_i``, ``s_i = (|G|^T |y| + |Wu|^T |Wu| (|u_pref| + |u|))_i`` the size of the terms
+that form ``(A^T d)_i``: fewer iterations near degenerate points, at some loss of optimality.
 
-Numerics of the free sub-problem (diagonal Wu, the fast path)
--------------------------------------------------------------
+Numerics of the free sub-problem (diagonal Wu)
+----------------------------------------------
 With ``z = Wu_F (u_F - u_pref_F)`` and ``M = sqrt(gamma) Wv B_F Wu_F^{-1}`` the sub-problem is
 ``min ||z||^2 + ||M z - r||^2`` with ``r = sqrt(gamma) Wv (v - B w)``, ``w`` = the fixed controls on their
 bounds and the free ones at ``u_pref``. It is solved in the smaller of two forms, never through the normal
 equations of ``A`` (condition number ~gamma |B|^2 / Wu^2):
 
 * dual (more free controls than rows, the common case): ``(I + M M^T) y = r``, ``z = M^T y``; a k x k
-  solve, well conditioned (~cond(M)^2, independent of gamma) while M has full row rank; ``y`` is then the
-  residual computed directly, which is what makes the multipliers accurate;
-* primal (as many or fewer free controls than rows, or M nearly row-rank deficient):
-  ``(I + M^T M) z = M^T r``.
+  solve, well conditioned (~cond(M)^2, independent of gamma) while M has full row rank, and ``y`` is the
+  residual computed directly;
+* primal (as many or fewer free controls than rows): ``(I + M^T M) z = M^T r``.
 
 Both matrices are I + (positive semi-definite): every Cholesky pivot is >= 1 and the factorisation
-cannot break down. When the pivots reveal near rank deficiency (zero or duplicate columns of B with gamma
-large) the answer is refined iteratively in u-space with the gradient ``G_F^T (c - G u) + Wu_F^2 (u_pref_F
-- u_F)`` accumulated column by column, ``G = sqrt(gamma) Wv B`` formed entry by entry too, so identical
-columns of B give bit-identical gradient entries and the direction along a duplicate pair (curvature
-only Wu^2) is resolved to rounding. Sizes up to 3 are factorised in unrolled Python scalars: at this size
-that is far cheaper than a LAPACK call through numpy. Accuracy is established by the oracle tests
-(``tests/fcs/allocation/test_wls.py``) for gamma from 1e2 to 1e10.
+cannot break down. When the pivots reveal near rank deficiency (zero or duplicate columns of B, two nearly
+parallel tilt columns at hover, the six-fan thrust columns spanning only F_Z-M, gamma large) the answer
+is refined iteratively in u-space with the exact-structure gradient ``G_F^T (c - G u) + Wu_F^2 (u_pref_F
+- u_F)``, corrections applied through the same factor (through the k x k dual factor by the Woodbury
+identity). A full (non-diagonal) Wu takes a general path: a thin QR of ``Wu[:, F]`` turns the
+sub-problem into the same reduced form.
 
-A full (non-diagonal) Wu takes a slower general path: a thin QR of ``Wu[:, F]`` turns the sub-problem
-into the same reduced form.
+Two kernels, one algorithm
+--------------------------
+Below a few dozen numbers a numpy call costs more than the arithmetic it does, so for k = 3, diagonal
+weights, ``tol = 0`` and up to :data:`_SMALL_M` controls (the paper vehicle) the loop runs on Python floats
+(:func:`_active_set_k3`, 3x3 Cholesky unrolled); larger problems run on arrays. When the scalar kernel
+meets a sub-problem that needs refinement it hands its state over and the array path carries on from
+that iteration. Both are held to the same oracle tests (``tests/fcs/allocation/test_wls.py``: agreement
+with ``scipy.optimize.lsq_linear(method="bvls")`` to 1e-8 for gamma from 1e2 to 1e10) and to each other.
 """
 
 from __future__ import annotations
@@ -89,7 +100,7 @@ DEFAULT_TOL: float = 0.0
 
 _COND_REFINE: float = 1e5
 """Pivot-ratio estimate of the sub-problem matrix's condition number above which it is treated as nearly
-rank deficient: dual form abandoned, primal form iteratively refined."""
+rank deficient: its solution is then refined with exact-structure gradients."""
 
 _MAX_REFINE_STEPS: int = 4
 
@@ -133,7 +144,7 @@ class _Handover:
 
 
 # ----------------------------------------------------------------------------------------------------
-# input checks (cheap: shapes are attribute checks, finiteness one dot product over all floats)
+# input checks (cheap: shapes are attribute checks, finiteness one sum or dot product over all floats)
 # ----------------------------------------------------------------------------------------------------
 
 

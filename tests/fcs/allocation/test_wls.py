@@ -483,7 +483,9 @@ def test_identical_actuators_enter_and_leave_the_working_set_together() -> None:
 
 
 @pytest.mark.parametrize("path", ["scalar", "array"])
-def test_a_zero_multiplier_on_a_bound_does_not_make_the_solver_cycle(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_zero_multiplier_on_a_bound_does_not_make_the_solver_cycle(
+    path: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # the unconstrained optimum sits exactly on a bound: that bound's multiplier is zero, its computed value
     # rounding noise of either sign; freeing it on noise and re-adding it must not repeat until i_max
     if path == "array":
@@ -626,7 +628,9 @@ def test_the_valid_baseline_of_the_invalid_cases_solves() -> None:
 
 
 def test_lists_are_accepted_like_arrays() -> None:
-    kwargs = {name: (value.tolist() if isinstance(value, np.ndarray) else value) for name, value in _valid_kwargs().items()}
+    kwargs = {
+        name: (value.tolist() if isinstance(value, np.ndarray) else value) for name, value in _valid_kwargs().items()
+    }
     a = solve_wls(**kwargs)  # type: ignore[arg-type]
     b = solve_wls(**_valid_kwargs())  # type: ignore[arg-type]
     np.testing.assert_array_equal(a.u, b.u)
