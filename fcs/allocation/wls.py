@@ -105,6 +105,7 @@ rank deficient: its solution is then refined with exact-structure gradients."""
 _MAX_REFINE_STEPS: int = 4
 
 _F64 = np.dtype(np.float64)
+_I8 = np.dtype(np.int8)
 
 
 @dataclass(frozen=True, slots=True)
@@ -695,33 +696,33 @@ def _solve_small(
     w0 *= sqrt_gamma
     w1 *= sqrt_gamma
     w2 *= sqrt_gamma
-    wu_list = wu
     v0, v1, v2 = v.tolist()
     c = [w0 * v0, w1 * v1, w2 * v2]
     gcols = [[w0 * b0, w1 * b1, w2 * b2] for b0, b1, b2 in B.T.tolist()]
     # finiteness of every input in one sum (nan/inf propagate through the products, 0 * inf is nan)
-    probe = sum(lo + hi + u0_list + pref + c + wu_list) + sum(map(sum, gcols))
-    if not math.isfinite(probe) or min(wu_list) <= 0.0 or any(map(float.__gt__, lo, hi)):
+    probe = sum(lo) + sum(hi) + sum(u0_list) + sum(pref) + sum(c) + sum(wu) + sum(map(sum, gcols))
+    if not math.isfinite(probe) or min(wu) <= 0.0 or any(map(float.__gt__, lo, hi)):
         return None
     m = len(lo)
-    if wu_list.count(1.0) == m:  # Wu = I
-        scols, wu_sq, inv_wu = gcols, wu_list, wu_list
+    if wu.count(1.0) == m:  # Wu = I
+        scols, wu_sq, inv_wu = gcols, wu, wu
     else:
-        inv_wu = [1.0 / x for x in wu_list]
-        wu_sq = [x * x for x in wu_list]
+        inv_wu = [1.0 / x for x in wu]
+        wu_sq = [x * x for x in wu]
         scols = [[g0 * iw, g1 * iw, g2 * iw] for (g0, g1, g2), iw in zip(gcols, inv_wu)]
     # projection of the warm start (DESIGN §4)
-    W = W_entries[:]
-    locked = list(map(float.__eq__, lo, hi))
     u = [lo_j if x < lo_j else (hi_j if x > hi_j else x) for x, lo_j, hi_j in zip(u0_list, lo, hi)]
-    if any(W) or any(locked):
+    W = W_entries  # a fresh list, owned here
+    flags = list(map(float.__eq__, lo, hi))
+    locked = flags if True in flags else None
+    if locked is not None or any(W):
         for j in range(m):
             side = W[j]
-            if locked[j] and side == 0:
+            if locked is not None and locked[j] and side == 0:
                 W[j] = side = -1
             if side:
                 u[j] = lo[j] if side < 0 else hi[j]
-    solved = _active_set_k3(gcols, scols, c, pref, lo, hi, wu_sq, inv_wu, u, W, locked if any(locked) else None, i_max)
+    solved = _active_set_k3(gcols, scols, c, pref, lo, hi, wu_sq, inv_wu, u, W, locked, i_max)
     if type(solved) is _Handover:
         return solved
     u, W, iterations, converged = solved
@@ -791,25 +792,43 @@ def solve_wls(
         On a shape mismatch, non-finite input, ``umin > umax``, ``gamma <= 0``, a negative or non-integer
         ``i_max``, a negative ``tol``, a ``W0`` entry outside {-1, 0, +1} or a singular ``Wu``.
     """
-    # ---- checks ------------------------------------------------------------------------------------
-    B = _as_matrix(B)
+    # ---- checks (float64 arrays of the right shape pass by attribute checks alone) -------------------
+    ndarray, f64 = np.ndarray, _F64
+    if not (type(B) is ndarray and B.dtype is f64 and B.ndim == 2 and B.size):
+        B = _as_matrix(B)
     k, m = B.shape
-    v = _as_float("v", v, (k,))
-    umin = _as_float("umin", umin, (m,))
-    umax = _as_float("umax", umax, (m,))
-    u_pref = _as_float("u_pref", u_pref, (m,))
-    u0 = _as_float("u0", u0, (m,))
-    Wv = _as_float("Wv", Wv, (k, k))
-    Wu = _as_float("Wu", Wu, (m, m))
-    W_entries = _working_set_entries(W0, m)
-    if isinstance(gamma, (bool, np.bool_)) or not (isinstance(gamma, (int, float, np.number)) and gamma > 0):
-        raise ValueError(f"solve_wls: gamma must be a number > 0, got {gamma!r}")
-    if not math.isfinite(gamma):
-        raise ValueError(f"solve_wls: gamma must be finite, got {gamma!r}")
-    if isinstance(i_max, (bool, np.bool_)) or not isinstance(i_max, (int, np.integer)) or i_max < 0:
-        raise ValueError(f"solve_wls: i_max must be an integer >= 0, got {i_max!r}")
-    if not (isinstance(tol, (int, float, np.floating)) and 0.0 <= tol < math.inf):
-        raise ValueError(f"solve_wls: tol must be a finite number >= 0, got {tol!r}")
+    vec, mat_k, mat_m = (m,), (k, k), (m, m)
+    if not (type(v) is ndarray and v.dtype is f64 and v.shape == (k,)):
+        v = _as_float("v", v, (k,))
+    if not (type(umin) is ndarray and umin.dtype is f64 and umin.shape == vec):
+        umin = _as_float("umin", umin, vec)
+    if not (type(umax) is ndarray and umax.dtype is f64 and umax.shape == vec):
+        umax = _as_float("umax", umax, vec)
+    if not (type(u_pref) is ndarray and u_pref.dtype is f64 and u_pref.shape == vec):
+        u_pref = _as_float("u_pref", u_pref, vec)
+    if not (type(u0) is ndarray and u0.dtype is f64 and u0.shape == vec):
+        u0 = _as_float("u0", u0, vec)
+    if not (type(Wv) is ndarray and Wv.dtype is f64 and Wv.shape == mat_k):
+        Wv = _as_float("Wv", Wv, mat_k)
+    if not (type(Wu) is ndarray and Wu.dtype is f64 and Wu.shape == mat_m):
+        Wu = _as_float("Wu", Wu, mat_m)
+    if type(W0) is ndarray and W0.dtype is _I8 and W0.shape == vec:  # the previous result's working set
+        W_entries = W0.tolist()
+        if min(W_entries) < -1 or max(W_entries) > 1:
+            raise ValueError(f"solve_wls: W0 entries must be -1, 0 or +1, got {W_entries}")
+    else:
+        W_entries = _working_set_entries(W0, m)
+    if not (type(gamma) is float and 0.0 < gamma < math.inf):
+        if isinstance(gamma, (bool, np.bool_)) or not (isinstance(gamma, (int, float, np.number)) and gamma > 0):
+            raise ValueError(f"solve_wls: gamma must be a number > 0, got {gamma!r}")
+        if not math.isfinite(gamma):
+            raise ValueError(f"solve_wls: gamma must be finite, got {gamma!r}")
+    if not (type(i_max) is int and i_max >= 0):
+        if isinstance(i_max, (bool, np.bool_)) or not isinstance(i_max, (int, np.integer)) or i_max < 0:
+            raise ValueError(f"solve_wls: i_max must be an integer >= 0, got {i_max!r}")
+    if not (type(tol) is float and tol == 0.0):
+        if not (isinstance(tol, (int, float, np.floating)) and 0.0 <= tol < math.inf):
+            raise ValueError(f"solve_wls: tol must be a finite number >= 0, got {tol!r}")
     handover = None
     if k == 3 and m <= _SMALL_M and tol == 0.0 and i_max > 0:
         Wv_list = Wv.ravel().tolist()
