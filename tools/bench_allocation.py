@@ -199,12 +199,26 @@ def bench_allocators(steps: int, passes: int) -> dict[str, tuple[float, float, f
     return out
 
 
+def _numpy_add_us() -> float:
+    """Best-of-5 time of one small numpy operation: a yardstick for how loaded the machine is."""
+    x = np.zeros(4)
+    best = math.inf
+    clock = time.perf_counter_ns
+    for _ in range(5):
+        t0 = clock()
+        for _ in range(10000):
+            x + x
+        best = min(best, (clock() - t0) / 10000 / 1e3)
+    return best
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short run (fewer samples, one pass)")
     args = parser.parse_args(argv)
     steps, passes = (300, 1) if args.quick else (2000, 3)
 
+    print(f"machine: a numpy 4-vector add takes {_numpy_add_us():.3f} us now (numbers scale with load; ratios do not)")
     print(f"solver: {steps} samples of a 100 Hz sequence x {passes} passes, gamma {GAMMA:g}, i_max 10")
     print(f"{'problem':8s} {'method':16s} {'median us':>10s} {'p99 us':>10s} {'mean iter':>10s} {'ours/scipy':>11s}")
     for label, vehicle_file in (("3x4", "paper.toml"), ("3x12", "six_fan.toml")):
