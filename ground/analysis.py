@@ -664,6 +664,11 @@ class RunSummary:
         """Every final target met."""
         return all(check.ok for check in self.final)
 
+    @property
+    def setpoints_rejected(self) -> int:
+        """Setpoints the FCS rejected when they fell due (its STATUSTEXTs raising SETPOINT_REJECTED)."""
+        return sum(1 for text in self.statustexts if text.startswith("FAULT+ SETPOINT_REJECTED"))
+
     def to_json(self) -> dict:
         """A JSON-ready view (plain types; angles in SI like every other value, units in the key names)."""
         def viol(v: Violations | None) -> dict | None:
@@ -714,6 +719,7 @@ class RunSummary:
                 "checks": [{"channel": c.channel, "target": c.target, "actual": num(c.actual),
                             "tolerance": c.tolerance, "ok": c.ok} for c in self.final],
             },
+            "setpoints_rejected": self.setpoints_rejected,
             "lost_packets": self.lost_packets,
             "missing_steps": self.missing_steps,
             "duplicate_steps": self.duplicate_steps,

@@ -134,30 +134,32 @@ def upload_timeline(
     baseline = read_queued(link)
     if baseline != 0:
         raise LinkError(f"the FCS already holds {baseline} queued setpoints (SP_QUEUED); restart it for a clean run")
+    held = 0  # SP_QUEUED as last read (setpoints the FCS holds)
     queued = 0
     immediate = 0
     resends = 0
     for setpoint in setpoint_messages(acm, time_offset_s=time_offset_s):
         message = setpoint.message
-        effect_s = setpoint.t_s
         is_queued = setpoint.queued
         mark = len(link.statustexts())
+        # A timed setpoint must raise SP_QUEUED by exactly one. An at-once one (t = 0, before arming) is either
+        # applied at once or held for the first control step: one more or unchanged, never re-sent.
+        allowed = (held + 1,) if is_queued else (held, held + 1)
         for attempt in range(retries + 1):
             link.send(message)
             count = read_queued(link)
-            expected = queued + (1 if is_queued else 0)
-            if count == expected:
+            if count in allowed:
                 break
-            if count > expected:
-                raise LinkError(
-                    f"event[{setpoint.event_index}] ({setpoint.description}): SP_QUEUED is {count}, expected "
-                    f"{expected}: another ground station is queueing setpoints"
-                )
             rejected = _rejection(link.statustexts()[mark:])
             if rejected:
                 raise LinkError(f"event[{setpoint.event_index}] ({setpoint.description}) rejected by the FCS: {rejected}")
+            if count > max(allowed):
+                raise LinkError(
+                    f"event[{setpoint.event_index}] ({setpoint.description}): SP_QUEUED is {count}, expected "
+                    f"{max(allowed)}: another ground station is queueing setpoints"
+                )
             resends += 1
-            LOG.debug("SP_QUEUED %d < %d after event[%d]; re-sending (attempt %d)", count, expected,
+            LOG.debug("SP_QUEUED %d < %d after event[%d]; re-sending (attempt %d)", count, held + 1,
                       setpoint.event_index, attempt + 1)
         else:
             raise LinkError(
@@ -165,13 +167,14 @@ def upload_timeline(
                 f"after {retries + 1} attempts"
             )
         rejected = _rejection(link.statustexts()[mark:])
-        if rejected and not is_queued:
+        if rejected:
             raise LinkError(f"event[{setpoint.event_index}] ({setpoint.description}) rejected by the FCS: {rejected}")
+        held = count
         if is_queued:
             queued += 1
         else:
             immediate += 1
-        when = f"t = {effect_s:g} s" if is_queued else "at once"
+        when = f"t = {setpoint.t_s:g} s" if is_queued else "at once"
         say(f"event[{setpoint.event_index}]: {setpoint.description} ({when}; SP_QUEUED = {count})")
 
     failures = 0
@@ -564,15 +567,27 @@ def _setpoint_message(args: argparse.Namespace) -> tuple[object, str]:
 
 def _setpoint(link: GroundLink, args: argparse.Namespace, message: object, what: str) -> int:
     ms = message.time_boot_ms
+    before = read_queued(link)
     mark = len(link.statustexts())
     link.send(message)
     queued = read_queued(link)  # answered after the setpoint was processed (one link, in order)
+    applied = ms > 0
+    if ms == 0:
+        # An at-once setpoint may be held for the next control step; its range is judged when it applies, so
+        # wait (bounded) for the FCS to take it and watch for a rejection.
+        applied = link.wait_until(lambda: read_queued(link) <= before or bool(_rejection(link.statustexts()[mark:])),
+                                  min(args.timeout, 2.0), poll_s=0.05)
     rejected = _rejection(link.statustexts()[mark:])
     if rejected:
         print(f"error: setpoint {what} rejected by the FCS: {rejected}", file=sys.stderr)
         return EXIT_FAILED
-    when = f"t = {args.at_s:g} s" if ms > 0 else "at once"
-    print(f"setpoint {what} ({when}): processed by the FCS (SP_QUEUED = {queued})")
+    if ms > 0:
+        print(f"setpoint {what}: queued by the FCS for t = {args.at_s:g} s (SP_QUEUED = {queued}; its range is "
+              "judged when it falls due)")
+    elif applied:
+        print(f"setpoint {what}: applied by the FCS")
+    else:
+        print(f"setpoint {what}: held by the FCS for its next control step (SP_QUEUED = {queued}; not armed?)")
     return EXIT_OK
 
 

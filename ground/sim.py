@@ -16,7 +16,7 @@ all of them.
 The processes are always stopped (also on Ctrl-C, SIGTERM, or when one crashes: the exit code is then non-zero
 and the message names the process, its exit code and its last output lines; the full output is in
 ``DIR/sitl.log`` and ``DIR/fcs.log``). Exit codes: 0 done, 1 failed run, 2 bad arguments or ACM file, 3 run done
-but ``--check`` found a violation or a missed final target, 130 interrupted.
+but ``--check`` found a violation, a missed final target or a rejected setpoint, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -423,7 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--no-figures", action="store_true")
         p.add_argument("--no-progress", action="store_true")
         p.add_argument("--check", action="store_true",
-                       help="exit 3 when a constraint is violated or a final target is missed")
+                       help="exit 3 on a constraint violation, a missed final target or a rejected setpoint")
         p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     return parser
 
@@ -492,7 +492,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {acm.name}/{method}: {reason}", file=sys.stderr)
     if failures:
         return EXIT_FAILED
-    if args.check and any(s.violations_total > 0 or not s.final_ok for s in summaries):
+    for s in summaries:
+        if s.setpoints_rejected:
+            print(f"{PROG}: warning: {s.acm}/{s.method}: the FCS rejected {s.setpoints_rejected} setpoint(s) when they "
+                  "fell due (see summary.json statustexts)", file=sys.stderr)
+    if args.check and any(s.violations_total > 0 or not s.final_ok or s.setpoints_rejected for s in summaries):
         return EXIT_CHECK
     return EXIT_OK
 

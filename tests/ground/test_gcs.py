@@ -78,11 +78,11 @@ def test_setpoints(capsys: pytest.CaptureFixture[str], instance: int) -> None:
     n = str(instance)
     with FakeFcs(ground_port(instance)) as fake:
         code, out, _ = run(capsys, "setpoint", "position", "--h-m", "1010", "--rate", "2", "--at-s", "3", "--instance", n)
-        assert code == 0 and "(t = 3 s): processed by the FCS (SP_QUEUED = 1)" in out
+        assert code == 0 and "queued by the FCS for t = 3 s (SP_QUEUED = 1;" in out
         sp = fake.queued[0]
         assert sp.time_boot_ms == 3000 and sp.z == -1010.0 and sp.vz == 2.0
         code, out, _ = run(capsys, "setpoint", "velocity", "--v", "-5", "--lambda-deg", "0", "--instance", n)
-        assert code == 0 and "at once" in out
+        assert code == 0 and "applied by the FCS" in out
         assert fake.applied[-1].vx == pytest.approx(-5.0)
         code, _, _ = run(capsys, "setpoint", "pitch", "--theta-deg", "5", "--rate-deg-s", "0.4", "--instance", n)
         assert code == 0 and fake.applied[-1].get_type() == "SET_ATTITUDE_TARGET"
