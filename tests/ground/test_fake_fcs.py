@@ -33,6 +33,7 @@ class Script:
     reject_setpoints: bool = False
     heartbeat_period_s: float = 0.05
     initial_queued: int = 0
+    hold_immediate: bool = False   # queue at-once setpoints for the next control step (a lockstep FCS not armed)
 
 
 class FakeFcs:
@@ -138,7 +139,7 @@ class FakeFcs:
             if self.script.reject_setpoints:
                 self.send(mavlink2.MAVLink_statustext_message(4, b"setpoint rejected: altitude out of range"))
                 return
-            if msg.time_boot_ms > 0:
+            if msg.time_boot_ms > 0 or self.script.hold_immediate:
                 self.queued.append(msg)
                 self.params["SP_QUEUED"] = float(len(self.queued) + self.script.initial_queued)
             else:

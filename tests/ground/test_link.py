@@ -234,3 +234,20 @@ def test_temporarily_rejected_failure_is_retried() -> None:
         fake.script.results = {}  # the plant is heard now: accepted on the next attempt
         inject_failure(link, event, busy_timeout_s=5.0, busy_retry_s=0.05)
         assert len(fake.commands) == attempts + 1
+
+
+@pytest.mark.parametrize("hold", [False, True], ids=["applied-at-once", "held-for-next-step"])
+def test_upload_with_an_at_once_setpoint(tmp_path: Path, hold: bool) -> None:
+    path = tmp_path / "a.toml"
+    path.write_text(
+        f'[acm]\nname = "a"\nvehicle_file = "{ROOT / "configs" / "vehicles" / "paper.toml"}"\nduration_s = 9.0\n'
+        '[[event]]\nt_s = 0.0\nkind = "position"\nx_m = 2.0\n'
+        '[[event]]\nt_s = 5.0\nkind = "pitch"\ntheta_deg = 1.0\n'
+    )
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port, Script(hold_immediate=hold)) as fake:
+        link.wait_fcs(2.0)
+        report = upload_timeline(link, load_acm(path))
+        assert (report.setpoints_immediate, report.setpoints_queued, report.resends) == (1, 1, 0)
+        setpoints = [m for m in fake.received if m.get_type().startswith("SET_")]
+        assert [m.time_boot_ms for m in setpoints] == [0, 5000]  # each sent once
