@@ -74,6 +74,8 @@ EXIT_INTERRUPTED = 130
 METHOD_CODES = {"pinv": 0, "ca1": 1, "ca2": 2, "ca3": 3}
 MODE_NAMES = {value: name for name, value in CUSTOM_MODES.items()}
 SP_QUEUED = "SP_QUEUED"
+CLOCK_GRACE_S = 0.5
+"""How long `acm run` waits for time-stamped telemetry before treating the FCS clock as not running (s)."""
 TIMELINE_LEAD_S = 1.0
 STEP_S = 0.01
 
@@ -592,6 +594,9 @@ def _setpoint(link: GroundLink, args: argparse.Namespace, message: object, what:
 
 
 def _acm_run(link: GroundLink, acm: Acm, args: argparse.Namespace) -> int:
+    # An FCS whose clock runs streams time-stamped telemetry; give it a moment to arrive before deciding the shift
+    # (a lockstep FCS that was never armed sends none, and the wait ends after CLOCK_GRACE_S).
+    link.wait_until(lambda: link.fcs_time_s > 0.0, timeout_s=CLOCK_GRACE_S)
     offset = timeline_offset(link)
     report = upload_timeline(link, acm, time_offset_s=offset, say=print)
     print(f"{acm.name}: {report.setpoints_queued} setpoints queued, {report.failures} failures scheduled"
