@@ -429,13 +429,19 @@ class FlightController:
                 x_m=float(x[I_X]),
                 z_m=float(x[I_Z]),
             )
+            # The altitude loop's vertical-speed demand stays inside Table 2's climb/descent envelope, and its
+            # integrator stops while the demand is clipped (anti-windup): otherwise a thrust-limited climb
+            # builds an altitude error that asks for -12 m/s and an F_Z far beyond the thrusters.
+            h_dot = -loop.vz_m_per_s
+            h_dot_clipped = min(max(h_dot, -self._limits.descent_rate_max_m_per_s), self._limits.climb_rate_max_m_per_s)
+            clipped = h_dot_clipped != h_dot
             return _Demand(
                 vx_m_per_s=loop.vx_m_per_s,
-                vz_m_per_s=loop.vz_m_per_s,
+                vz_m_per_s=-h_dot_clipped,
                 vx_rate_m_per_s2=0.0,
                 vz_rate_m_per_s2=0.0,
                 x_integral_rate_m_per_s2=loop.x_integral_rate_m_per_s2,
-                h_integral_rate_m_per_s2=loop.h_integral_rate_m_per_s2,
+                h_integral_rate_m_per_s2=0.0 if clipped else loop.h_integral_rate_m_per_s2,
             )
         airspeed, flight_path = memory.airspeed.value, memory.flight_path.value
         vx, vz = flight_path_velocity(airspeed, flight_path)

@@ -188,8 +188,9 @@ def test_acm1_tracking(acm1: tuple[Log, list[list[str]]]) -> None:
     x = np.array(log.x)
     h = -x[:, 5]
     theta = x[:, 3]
-    # Measured: within 0.1 m from 22.6 s (climb ramp ends at 17.5 s) and from 74.6 s (descent ends at 70 s).
-    assert np.max(np.abs(h[log.index(25.0) : log.index(45.0)] - 1050.0)) < 0.1
+    # Measured: within 0.1 m from 26.0 s (climb ramp ends at 17.5 s; the altitude loop's climb-rate demand is
+    # held inside Table 2's 5 m/s, so it catches up on the ramp's lag at 1 m/s) and from 74.6 s (descent ends at 70 s).
+    assert np.max(np.abs(h[log.index(27.0) : log.index(45.0)] - 1050.0)) < 0.1
     assert np.max(np.abs(h[log.index(77.0) :] - 1000.0)) < 0.1
     assert abs(h[log.index(45.0)] - 1050.0) < 0.01
     assert abs(theta[log.index(30.0)] - 5.0 * DEG) < 1e-3 * DEG

@@ -178,7 +178,7 @@ def test_set_gain_rejects_unknown_names(fc: FlightController) -> None:
 
 def _state_below_reference() -> np.ndarray:
     state = HOVER.copy()
-    state[5] = -995.0  # 5 m below the 1000 m reference: a persistent altitude error
+    state[5] = -998.0  # 2 m below the 1000 m reference: a persistent altitude error (demand inside the 5 m/s climb limit)
     state[4] = -2.0  # 2 m behind the x reference
     return state
 
@@ -188,8 +188,8 @@ def test_integrators_and_hold(fc: FlightController) -> None:
     state = _state_below_reference()
     first = fc.update(state, DT)
     second = fc.update(state, DT)
-    # One step of I_h: k_hi * 5 m * 0.01 s = 0.01 m/s more climb demand; I_x: 0.005 * 2 * 0.01.
-    assert second.vz_ref_m_per_s - first.vz_ref_m_per_s == pytest.approx(-0.2 * 5.0 * DT, rel=1e-9)
+    # One step of I_h: k_hi * 2 m * 0.01 s = 0.004 m/s more climb demand; I_x: 0.005 * 2 * 0.01.
+    assert second.vz_ref_m_per_s - first.vz_ref_m_per_s == pytest.approx(-0.2 * 2.0 * DT, rel=1e-9)
     assert second.vx_ref_m_per_s - first.vx_ref_m_per_s == pytest.approx(0.005 * 2.0 * DT, rel=1e-9)
     held = [fc.update(state, DT, hold_integrators=True) for _ in range(3)]
     assert held[0].vz_ref_m_per_s == held[1].vz_ref_m_per_s == held[2].vz_ref_m_per_s
@@ -215,3 +215,18 @@ def test_setpoint_rejected_is_a_value_error_with_a_reason(fc: FlightController) 
         fc.command_position(h_m=3500.0, state=HOVER)
     assert isinstance(info.value, ValueError)
     assert "altitude 3500 m outside [-1000, 3000] m" in info.value.reason
+
+
+def test_altitude_loop_demand_stays_inside_the_climb_envelope(fc: FlightController) -> None:
+    """Far below / above the reference, the vertical-speed demand is Table 2's climb / descent limit, and the
+    altitude integrator does not wind up while clipped."""
+    far_below = HOVER.copy()
+    far_below[5] = -950.0  # 50 m below: the PI alone would ask for 75 m/s of climb
+    outs = [fc.update(far_below, DT) for _ in range(5)]
+    assert all(o.vz_ref_m_per_s == -5.0 for o in outs)  # climb_rate_max_m_per_s, NED down positive
+    far_above = HOVER.copy()
+    far_above[5] = -1050.0
+    outs = [fc.update(far_above, DT) for _ in range(5)]
+    assert all(o.vz_ref_m_per_s == 4.0 for o in outs)  # descent_rate_max_m_per_s
+    # Back at the reference the demand is zero again: nothing was integrated while clipped.
+    assert fc.update(HOVER, DT).vz_ref_m_per_s == 0.0
