@@ -11,7 +11,7 @@ Per sample, around the previous model position ``u0``:
    ``u_cp = delta (u0 + G_u^+ d_tau) + (1 - delta) u_abs`` (eqs 68-69), ``du_pref = u_cp - u0``;
 5. WLS on the increment (eq 70, Algorithm 3) with warm start; ``u = u0 + du``.
 
-Optional damping (``[allocation] incremental_line_search = true``, not in the paper; off by default): the
+Damping (``[allocation] incremental_line_search``, not in the paper; on in configs/fcs.toml): the
 increment is scaled by the largest ``alpha`` in ``1, 1/2, .., 1/256`` (else 0) for which the WLS cost of
 eq 70 evaluated through the *nonlinear* model does not exceed its value at ``du = 0``. With a demand beyond
 the attainable set, ``d_tau`` never vanishes and the undamped linearised step overshoots the nonlinear

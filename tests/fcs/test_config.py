@@ -131,7 +131,7 @@ def test_fcs_toml_loads() -> None:
     assert not a.wv.flags.writeable
     assert a.wu_thrust == 1.0 and a.wu_tilt == 1.0 and a.complementary_gain == 0.95
     assert a.ca2_jacobian == "analytic"
-    assert a.incremental_line_search is False and a.ca3_weighting == "cartesian"
+    assert a.incremental_line_search is True and a.ca3_weighting == "cartesian"
     assert config.ndi.k_q_per_s == 1.5
     assert config.outer.k_x_i_per_s2 == 0.005
     assert config.pilot_limits.pitch_limit_rad == pytest.approx(math.radians(10.0))
