@@ -48,6 +48,8 @@ from sitl.rigid_body import STATE_SIZE
 __all__ = ["TruthLog", "TruthLogData", "load_truth_log", "DEFAULT_CHUNK_ROWS"]
 
 _LOG = logging.getLogger(__name__)
+_LOG_FILE_MODE = 0o644
+"""Permissions of the written truth log (rw-r--r--), as for any other output file."""
 
 #: Rows per preallocated chunk (about 100 s of flight at 100 Hz).
 DEFAULT_CHUNK_ROWS = 10_000
@@ -225,6 +227,7 @@ class TruthLog:
                 np.savez(stream, **arrays)
                 stream.flush()
                 os.fsync(stream.fileno())
+            os.chmod(temporary, _LOG_FILE_MODE)  # mkstemp makes it 0600; a log is for everyone to read
             os.replace(temporary, self._path)
         except BaseException:
             Path(temporary).unlink(missing_ok=True)

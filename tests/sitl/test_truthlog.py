@@ -157,3 +157,17 @@ def test_missing_directory_is_refused(tmp_path: Path) -> None:
         TruthLog(tmp_path / "no" / "such" / "t.npz", PAPER)
     with pytest.raises(ValueError):
         TruthLog(tmp_path / "t.npz", PAPER, chunk_rows=0)
+
+
+def test_written_log_is_world_readable(tmp_path) -> None:
+    """mkstemp creates 0600 files; the truth log is an output for others to read (0644)."""
+    import stat
+
+    from sitl.config import load_vehicle
+    from sitl.truthlog import TruthLog
+
+    vehicle = load_vehicle("configs/vehicles/paper.toml")
+    path = tmp_path / "truth.npz"
+    log = TruthLog(path, vehicle)
+    log.close()
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
