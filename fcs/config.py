@@ -10,6 +10,7 @@ Thruster indices in error keys are 0-based, in actuator order (the order of the 
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass
@@ -206,7 +207,9 @@ class _Table:
 
     def raw(self, name: str) -> Any:
         if name not in self._data:
-            raise self.error(name, "missing")
+            near = difflib.get_close_matches(name, [k for k in self._data if k not in self._read], n=1, cutoff=0.8)
+            hint = f" (found unknown key {near[0]!r}: a typo?)" if near else ""
+            raise self.error(name, f"missing{hint}")
         self._read.add(name)
         return self._data[name]
 

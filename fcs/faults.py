@@ -145,9 +145,10 @@ class FaultChange:
         return FAULT_INFO[self.flag].severity if self.raised else Severity.INFO
 
     def text(self) -> str:
-        """Text naming the flag, what raised it and why, e.g. ``FAULT+ CA_ITER_LIMIT (allocator): ...``."""
-        sign = "+" if self.raised else "-"
-        return f"FAULT{sign} {self.flag.name} ({FAULT_INFO[self.flag].raiser}): {self.reason}"
+        """Text naming the flag, what raised it and why, e.g. ``FAULT SET CA_ITER_LIMIT (allocator): ...``
+        (``FAULT CLEARED ...`` when the flag drops)."""
+        change = "SET" if self.raised else "CLEARED"
+        return f"FAULT {change} {self.flag.name} ({FAULT_INFO[self.flag].raiser}): {self.reason}"
 
 
 _VALID_BITS = sum(int(f) for f in Fault)

@@ -667,7 +667,7 @@ class RunSummary:
     @property
     def setpoints_rejected(self) -> int:
         """Setpoints the FCS rejected when they fell due (its STATUSTEXTs raising SETPOINT_REJECTED)."""
-        return sum(1 for text in self.statustexts if text.startswith("FAULT+ SETPOINT_REJECTED"))
+        return sum(1 for text in self.statustexts if text.startswith("FAULT SET SETPOINT_REJECTED"))
 
     def to_json(self) -> dict:
         """A JSON-ready view (plain types; angles in SI like every other value, units in the key names)."""

@@ -237,7 +237,8 @@ def describe_failure(event: FailureEvent) -> str:
     target = {v: k for k, v in FAILURE_TARGETS.items()}[event.target]
     which = "all" if event.instance == 0 else str(event.instance)
     factor = f" factor {event.factor:g}" if kind in ("wrong", "slow") else ""
-    return f"{unit} {which} {kind}{factor} at t = {event.t_s:g} s ({target})"
+    when = "at once" if event.t_s <= 0.0 else f"at t = {event.t_s:g} s"
+    return f"{unit} {which} {kind}{factor} {when} ({target})"
 
 
 def check_method(link: GroundLink, method: str) -> None:

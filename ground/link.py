@@ -599,7 +599,7 @@ class GroundLink:
                 return _param_value(msg)
             LOG.debug("no PARAM_VALUE for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
-            f"no PARAM_VALUE for {name} from the FCS at {self.address} after {retries + 1} attempts "
+            f"no PARAM_VALUE for {name} (unknown parameter?) from the FCS at {self.address} after {retries + 1} attempts "
             f"of {timeout_s:g} s"
         )
 
@@ -633,7 +633,7 @@ class GroundLink:
                 return answer
             LOG.debug("no PARAM_VALUE echo for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
-            f"no PARAM_VALUE for {name} from the FCS at {self.address} after {retries + 1} attempts "
+            f"no PARAM_VALUE for {name} (unknown parameter?) from the FCS at {self.address} after {retries + 1} attempts "
             f"of {timeout_s:g} s"
         )
 

@@ -161,6 +161,11 @@ class FailureRequest:
     factor: float
     effect_time_usec: int | None
 
+    def __str__(self) -> str:
+        when = "at once" if self.effect_time_usec is None else f"at t = {self.effect_time_usec * 1e-6:g} s"
+        who = "every thruster" if self.instance == 0 else f"thruster {self.instance}"
+        return f"{self.unit} {self.kind.name} on {who} (factor {self.factor:g}) {when}"
+
 
 class FailureRequestError(ValueError):
     """A failure request that cannot be accepted; ``result`` is the MAV_RESULT to answer with."""

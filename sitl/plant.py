@@ -265,6 +265,6 @@ class Plant:
         for j in indices:
             self._bank.set_state(int(j), float(position[j]), float(velocity[j]))
         self._failures = table
-        _LOG.info("t = %.3f s: failure %s on %s instance %d (factor %g) -> actuators %s",
-                  self.time_s, kind, unit, instance, factor, list(indices))
+        _LOG.info("t = %.3f s: failure %s on %s instance %d (factor %g) -> actuator indices %s (0-based, ordered as u)",
+                  self.time_s, kind, unit, instance, factor, [int(j) for j in indices])
         return tuple(int(j) for j in indices)

@@ -300,3 +300,12 @@ def test_fcs_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
 def test_every_method_name_is_accepted(tmp_path: Path, method: str) -> None:
     path = _write(tmp_path, _mutated_fcs(lambda d: d["allocation"].__setitem__("method", method)))
     assert load_fcs(path).allocation.method == method
+
+
+def test_missing_key_names_a_likely_typo(tmp_path: Path) -> None:
+    """A typo'd key shows up as the key it should have been, 'missing', with the typo named."""
+    text = Path("configs/vehicles/paper.toml").read_text().replace("thrust_max_n = 5.7", "thrust_max_nn = 5.7", 1)
+    bad = tmp_path / "typo.toml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match=r"thruster\[0\]\.thrust_max_n: missing \(found unknown key 'thrust_max_nn'"):
+        load_vehicle(bad)

@@ -276,8 +276,8 @@ def test_summary_of_a_synthetic_run(tmp_path: Path) -> None:
     assert payload["violations"]["tlog_commands"]["position"] == 1
     assert payload["max_ca_iterations"] == 3
     assert summary.setpoints_rejected == 0
-    rejected = dataclasses.replace(summary, statustexts=("FAULT+ SETPOINT_REJECTED (app): pitch 20 deg beyond 10 deg",
-                                                         "FAULT- SETPOINT_REJECTED (app): latch time elapsed"))
+    rejected = dataclasses.replace(summary, statustexts=("FAULT SET SETPOINT_REJECTED (app): pitch 20 deg beyond 10 deg",
+                                                         "FAULT CLEARED SETPOINT_REJECTED (app): latch time elapsed"))
     assert rejected.setpoints_rejected == 1 and rejected.to_json()["setpoints_rejected"] == 1
     table = format_table([summary])
     assert "ca2" in table and "T_canard max" in table and "MISS" in table
