@@ -26,6 +26,7 @@ locks, so no command moves by more than its rate limit times dt across the switc
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import math
@@ -200,7 +201,7 @@ class FlightControlApp:
         self._last_time_usec: int = 0
         self._steps_without_state = 0
         self._saturated = False
-        self._applied_locks: list[float | None] = [None] * self._m
+        self._applied_locks: list[tuple[float | None, float | None]] = [(None, None)] * self._m  # (model, command)
         self._last_overrun_s: float | None = None
         self._now_s = 0.0
         self._ground_out: list[GroundMessage] = []
@@ -340,9 +341,9 @@ class FlightControlApp:
         """New allocator from ``new_config``: reset to the last command, locks re-applied (bumpless)."""
         new = make_allocator(new_config.allocation.method, self.vehicle, new_config)
         new.reset(self.allocator.u_previous)
-        for j, lock in enumerate(self._applied_locks):
-            if lock is not None:
-                new.set_locked(j, lock)
+        for j, (model, command) in enumerate(self._applied_locks):
+            if model is not None:
+                new.set_locked(j, model, command)
         old_method = self.allocator.method
         self.allocator = new
         self._config = new_config
@@ -358,10 +359,19 @@ class FlightControlApp:
 
         A refusal raises SETPOINT_REJECTED (latched 1 s) with a STATUSTEXT and changes nothing.
         """
+        is_setpoint = isinstance(item, (PositionSetpoint, VelocitySetpoint, PitchSetpoint))
+        if is_setpoint and self._last_valid_x is not None:
+            # Judge the range now, on a copy, so a bad setpoint is refused on receipt (the sender hears it at once)
+            # instead of when it falls due; the real application at the effect time judges it again.
+            try:
+                self._command(copy.deepcopy(self.controller), item, self._last_valid_x)
+            except (SetpointRejected, ValueError) as err:
+                self._reject_setpoint(f"setpoint rejected on receipt: {err}")
+                return self.drain_ground_messages()
         try:
             self.queue.push(effect_time_s, item)
         except SetpointError as err:
-            self._reject_setpoint(f"setpoint refused: {err}")
+            self._reject_setpoint(f"setpoint rejected: {err}")
             return self.drain_ground_messages()
         if isinstance(item, (PositionSetpoint, VelocitySetpoint, PitchSetpoint)):
             self._setpoint_count += 1
@@ -395,15 +405,21 @@ class FlightControlApp:
                 self.faults.latch(Fault.COMMAND_LIMITED, "; ".join(notes), t_s, LATCH_S)
         self._sync_queue_param()
 
-    def _apply_item(self, item: TimedItem, x: np.ndarray, t_s: float) -> list[str]:
-        c = self.controller
+    @staticmethod
+    def _command(c: FlightController, item: PositionSetpoint | VelocitySetpoint | PitchSetpoint,
+                 x: np.ndarray) -> list[str]:
+        """Hand a setpoint to controller ``c``; raises SetpointRejected (nothing changed) when out of range."""
         if isinstance(item, PositionSetpoint):
             return c.command_position(x_m=item.x_m, h_m=item.h_m, x_rate_m_per_s=item.x_rate_m_per_s,
                                       h_rate_m_per_s=item.h_rate_m_per_s, state=x)
         if isinstance(item, VelocitySetpoint):
             return c.command_velocity(vx_m_per_s=item.vx_m_per_s, vz_m_per_s=item.vz_m_per_s, state=x)
-        if isinstance(item, PitchSetpoint):
-            return c.command_pitch(theta_rad=item.theta_rad, rate_rad_per_s=item.rate_rad_per_s)
+        return c.command_pitch(theta_rad=item.theta_rad, rate_rad_per_s=item.rate_rad_per_s)
+
+    def _apply_item(self, item: TimedItem, x: np.ndarray, t_s: float) -> list[str]:
+        c = self.controller
+        if isinstance(item, (PositionSetpoint, VelocitySetpoint, PitchSetpoint)):
+            return self._command(c, item, x)
         if isinstance(item, ModeRequest):
             return c.set_mode(item.mode, x)
         if isinstance(item, FailureDeclaration):
@@ -671,11 +687,11 @@ class FlightControlApp:
         self._apply_locks(event.t_s)
 
     def _apply_locks(self, t_s: float) -> None:
-        wanted = self.detector.locks(t_s)
+        wanted = list(zip(self.detector.model_locks(t_s), self.detector.locks(t_s)))
         for j, (old, new) in enumerate(zip(self._applied_locks, wanted)):
             if old != new:
-                self.allocator.set_locked(j, new)
-        self._applied_locks = list(wanted)
+                self.allocator.set_locked(j, *new)
+        self._applied_locks = wanted
 
     def _record(self, t_s: float, state: PlantState, control: ControlOutput | None,
                 result: AllocationResult | None, command: np.ndarray) -> StepRecord:

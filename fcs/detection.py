@@ -38,9 +38,10 @@ What can and cannot be seen (limits):
 - Recovery of an OFF fan or of a STUCK actuator cannot be seen while the actuator is locked where it reads
   (a healthy fan commanded 0 N reads 0 N). So the detector *probes*: every 2 s the lock of a detected failure
   moves by a small known amount for 0.4 s (an OFF fan's thrust to 3 % of its range, a STUCK actuator by
-  3 % of the thrust range or 2 deg towards the middle of its range). The allocator knows the probe value and
-  compensates with the other actuators, so a dead actuator costs at most that small force for 0.4 s. If the
-  reading follows the probe by half its size, the failure is cleared and the actuator unlocked.
+  3 % of the thrust range or 2 deg towards the middle of its range). Only the command moves: the allocator's
+  model keeps the actuator where it reads (:meth:`ActuatorFailureDetector.model_locks`), so probing a dead
+  actuator disturbs nothing; only a recovered one gives that small force for up to 0.4 s. If the reading follows
+  the probe by half its size, the failure is cleared and the actuator unlocked.
 - Failures declared by the ground (MAV_CMD_INJECT_FAILURE with param6 = 1) are latched: no probing, no
   automatic clearing; the ground clears them (FAILURE_TYPE_OK). The ground can also clear a detected failure;
   if it persists, detection declares it again.
@@ -306,12 +307,20 @@ class FailureDetector:
         return sorted(self._failures)
 
     def locks(self, t_s: float) -> list[float | None]:
-        """The allocator lock of every actuator at time ``t_s`` (None = free), probes included."""
+        """The command each locked actuator is sent at time ``t_s`` (None = free), probes included."""
+        return self._locks(t_s, probes=True)
+
+    def model_locks(self, t_s: float) -> list[float | None]:
+        """Where the allocator's model holds each locked actuator (None = free): probes excluded, so a probe of a
+        failed actuator does not tell the model a force that is not there."""
+        return self._locks(t_s, probes=False)
+
+    def _locks(self, t_s: float, *, probes: bool) -> list[float | None]:
         out: list[float | None] = [None] * self._m
         for j, f in self._failures.items():
             if f.status is ActuatorStatus.SLOW:
                 continue
-            value = f.probe_value if self._probing(f, t_s) else f.lock_value
+            value = f.probe_value if probes and self._probing(f, t_s) else f.lock_value
             out[j] = value
         for j, f in self._failures.items():
             if f.status is ActuatorStatus.OFF and f.tilt_lock is not None:

@@ -166,6 +166,7 @@ class Allocator(ABC):
         self._b = effectors.extended_thrust_matrix(self._x_m)
         self._b_pinv = np.linalg.pinv(self._b)
         self._lock = np.full(2 * n, np.nan)
+        self._lock_command = np.full(2 * n, np.nan)
         self.projections = 0
         """Number of calls in which the final projection moved the proposal (> 1e-9)."""
         idle = np.concatenate([self._u_min[:n], np.full(n, math.pi / 2.0)])
@@ -212,12 +213,14 @@ class Allocator(ABC):
         self._u_cmd = np.clip(u, self._u_min, self._u_max)
         self._reset_warm_start()
 
-    def set_locked(self, index: int, value_si: float | None) -> None:
+    def set_locked(self, index: int, value_si: float | None, command_si: float | None = None) -> None:
         """Lock actuator ``index`` (0..2n-1, ordered as u) at ``value_si``; ``None`` unlocks it.
 
         From the next :meth:`allocate` on, the actuator's model position is ``value_si`` and the solver keeps
-        it fixed there; its command ramps towards ``value_si`` (clipped into the position limits) at the rate
-        limit and then stays on it. A fan OFF: its thrust locked at 0 and its tilt locked where it is.
+        it fixed there; its command ramps towards ``command_si`` (default ``value_si``; clipped into the position
+        limits) at the rate limit and then stays on it. A fan OFF: its thrust locked at 0 and its tilt locked
+        where it is. A different ``command_si`` is how the FCS probes a failed actuator for recovery without
+        telling the model it moved.
 
         Raises
         ------
@@ -230,11 +233,14 @@ class Allocator(ABC):
             raise ValueError(f"set_locked: index must be in 0..{2 * self._n - 1} (got {index})")
         if value_si is None:
             self._lock[int(index)] = np.nan
+            self._lock_command[int(index)] = np.nan
             return
         value = float(value_si)
-        if not math.isfinite(value):
-            raise ValueError(f"set_locked: value must be finite (got {value_si!r})")
+        command = value if command_si is None else float(command_si)
+        if not (math.isfinite(value) and math.isfinite(command)):
+            raise ValueError(f"set_locked: value and command must be finite (got {value_si!r}, {command_si!r})")
         self._lock[int(index)] = value
+        self._lock_command[int(index)] = command
 
     def allocate(self, tau_c: np.ndarray) -> AllocationResult:
         """Allocate the demand ``tau_c = [F_X, F_Z, M]`` for one control period.
@@ -273,7 +279,7 @@ class Allocator(ABC):
 
         previous = self._u_cmd
         if locked.any():
-            lock_target = np.clip(np.where(locked, self._lock, previous), self._u_min, self._u_max)
+            lock_target = np.clip(np.where(locked, self._lock_command, previous), self._u_min, self._u_max)
             ramp = previous + np.clip(lock_target - previous, -self._step, self._step)
             command = np.minimum(np.maximum(np.where(locked, ramp, new_model), self._u_min), self._u_max)
         else:

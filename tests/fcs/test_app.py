@@ -175,15 +175,27 @@ def test_hover_holds_and_timed_climb_applied_at_effect_time() -> None:
 def test_rejected_setpoint_flags_and_changes_nothing() -> None:
     loop = Loop()
     loop.run(0.1)
-    loop.app.submit(0.0, PositionSetpoint(h_m=1.0e6))  # beyond altitude_max_m: rejected when applied
+    # beyond altitude_max_m: with a state known, rejected on receipt (and never queued)
+    out = loop.app.submit(0.0, PositionSetpoint(h_m=1.0e6))
+    assert len(loop.app.queue) == 0
+    assert any(isinstance(m, StatusText) and "rejected on receipt" in m.text for m in out)
     loop.step()
     assert loop.app.faults.is_set(Fault.SETPOINT_REJECTED)
-    assert any("SETPOINT_REJECTED" in t for t in loop.texts)
     assert loop.app.last_control.h_ref_m == pytest.approx(1000.0, abs=1e-9)
     loop.run(1.1)
     assert not loop.app.faults.is_set(Fault.SETPOINT_REJECTED)  # latched 1 s, then cleared
     out = loop.app.submit(math.nan, PitchSetpoint(0.01))
     assert any(isinstance(m, StatusText) for m in out) and len(loop.app.queue) == 0
+
+
+def test_out_of_range_setpoint_queued_before_any_state_is_rejected_when_due() -> None:
+    loop = Loop()
+    loop.app.submit(0.0, PositionSetpoint(h_m=1.0e6))  # no state yet: judged when it applies
+    assert len(loop.app.queue) == 1
+    loop.step()
+    assert loop.app.faults.is_set(Fault.SETPOINT_REJECTED)
+    assert any("SETPOINT_REJECTED" in t for t in loop.texts)
+    assert loop.app.last_control.h_ref_m == pytest.approx(1000.0, abs=1e-9)
 
 
 def test_limited_pitch_rate_raises_command_limited() -> None:

@@ -415,6 +415,26 @@ def test_lock_outside_limits_and_unlock(method: str) -> None:
         np.testing.assert_allclose(results[-1].u, SIX_FAN.hover_trim(), atol=1e-3)
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_lock_with_a_separate_command_probes_without_moving_the_model(method: str) -> None:
+    """An OFF fan locked at 0 N in the model while its command is sent to a small probe thrust: the command ramps
+    to the probe at the rate limit, the model (and so tau_achieved and the other fans) still treats it as 0 N."""
+    allocator = _allocator(method, SIX_FAN)
+    allocator.set_locked(0, 0.0)
+    allocator.set_locked(6, math.pi / 2)
+    settled = _run(allocator, SIX_FAN, HOVER, 200)[-1]
+    probe = 0.105
+    allocator.set_locked(0, 0.0, probe)
+    probed = _run(allocator, SIX_FAN, HOVER, 10)
+    assert probed[0].u[0] == pytest.approx(min(probe, settled.u[0] + 0.04), abs=1e-12)
+    assert probed[-1].u[0] == pytest.approx(probe, abs=1e-12)
+    assert allocator.u_model[0] == 0.0
+    for result in probed:
+        np.testing.assert_allclose(result.u[1:6], settled.u[1:6], atol=1e-6)  # the others do not react
+    with pytest.raises(ValueError, match="set_locked"):
+        allocator.set_locked(0, 0.0, math.nan)
+
+
 # ---------------------------------------------------------------- options
 
 
