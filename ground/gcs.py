@@ -480,10 +480,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     try:
         return _dispatch(args)
-    except UsageError as exc:
+    except (UsageError, AcmError) as exc:  # bad arguments or ACM file: the same code as vtol-sim gives
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (LinkError, AcmError, ValueError) as exc:
+    except (LinkError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:

@@ -43,7 +43,7 @@ def test_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = run(capsys, "setpoint", "position", "--rate", "-1", "--h-m", "3")
     assert code == 2 and "expected a number > 0" in err
     code, _, err = run(capsys, "acm", "run", "no_such_acm", "--timeout", "0.1")
-    assert code == 1 and "no ACM named 'no_such_acm'" in err
+    assert code == 2 and "no ACM named 'no_such_acm'" in err  # as vtol-sim: a bad ACM is a usage error
 
 
 def test_arm_mode_params_and_status(capsys: pytest.CaptureFixture[str], instance: int) -> None:
