@@ -12,10 +12,11 @@ import pytest
 from ground.procs import ProcessCrashed, Supervisor
 from tests.ground.test_fake_fcs import wait_for
 
-SLEEPER = "import time, sys; print('ready', flush=True); time.sleep(120)"
+# Child processes that just hang until stopped (a blocked wait, not a sleep the test relies on).
+SLEEPER = "import threading; print('ready', flush=True); threading.Event().wait(120)"
 STUBBORN = (
-    "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN);"
-    " print('ready', flush=True); time.sleep(120)"
+    "import signal, threading; signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN);"
+    " print('ready', flush=True); threading.Event().wait(120)"
 )
 CRASHER = "import sys; [print(f'line {i}') for i in range(30)]; sys.exit(4)"
 

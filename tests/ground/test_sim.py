@@ -70,7 +70,7 @@ def test_usage_errors_exit_2(argv: list[str], fragment: str, capsys: pytest.Capt
     assert fragment in capsys.readouterr().err
 
 
-SLEEPER = "import time; print('up', flush=True); time.sleep(120)"
+SLEEPER = "import threading; print('up', flush=True); threading.Event().wait(120)"  # hangs until stopped
 
 
 def test_crash_stops_the_other_process_and_names_the_crashed_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -86,7 +86,7 @@ def test_crash_stops_the_other_process_and_names_the_crashed_one(tmp_path: Path,
 
 def test_no_heartbeat_times_out_and_stops_both(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     pids: list[int] = []
-    script = "import os, time; print(os.getpid(), flush=True); time.sleep(120)"
+    script = "import os, threading; print(os.getpid(), flush=True); threading.Event().wait(120)"
     monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", script])
     monkeypatch.setattr(sim, "fcs_argv", lambda *a: [sys.executable, "-c", script])
     acm = load_acm(ACM1)
