@@ -16,6 +16,9 @@ problem, interleaved so that machine load hits all three alike:
 * ``scipy bvls``: ``scipy.optimize.lsq_linear(A, b, bounds, method="bvls")`` on the stacked problem
   (building A and b included, as solve_wls includes its own set-up).
 
+A second table times the warm sequence and bvls each back to back (the whole sequence at once, mean per call):
+that is how the solver runs in the flight loop, with warm caches and no timer call per solve.
+
 Allocator section (:func:`bench_allocators`): ``allocate()`` per method on the paper vehicle with
 configs/fcs.toml along a 100 Hz demand sequence.
 
@@ -160,6 +163,36 @@ def bench_solver(problems: list[SolverProblem], passes: int) -> dict[str, tuple[
     return {name: (*_summary(times[name]), float(np.mean(iterations[name]))) for name in runners}
 
 
+def bench_solver_back_to_back(problems: list[SolverProblem], passes: int) -> tuple[float, float]:
+    """Mean microseconds per call of the warm sequence and of bvls, each run back to back (not interleaved).
+
+    This is how the solver runs in the flight loop: one warm solve after another on the same few arrays, so the
+    caches stay warm and there is no timer call per solve. Returns the median over passes of (warm, bvls).
+    """
+    _import_repo()
+    from scipy.optimize import lsq_linear
+
+    from fcs.allocation.wls import solve_wls
+
+    sqrt_gamma = math.sqrt(GAMMA)
+    stacked = [(np.vstack((sqrt_gamma * p.Wv @ p.B, p.Wu)), np.concatenate((sqrt_gamma * p.Wv @ p.v, p.Wu @ p.u_pref)))
+               for p in problems]
+    clock = time.perf_counter_ns
+    warm_us: list[float] = []
+    bvls_us: list[float] = []
+    for _ in range(max(passes, 3)):
+        t0 = clock()
+        for p in problems:
+            solve_wls(p.B, p.v, p.umin, p.umax, Wv=p.Wv, Wu=p.Wu, u_pref=p.u_pref, gamma=GAMMA, u0=p.u_prev,
+                      W0=p.W_prev, i_max=10)
+        warm_us.append((clock() - t0) / len(problems) / 1e3)
+        t0 = clock()
+        for p, (A, b) in zip(problems, stacked):
+            lsq_linear(A, b, bounds=(p.umin, p.umax), method="bvls", max_iter=200)
+        bvls_us.append((clock() - t0) / len(problems) / 1e3)
+    return float(np.median(warm_us)), float(np.median(bvls_us))
+
+
 def bench_allocators(steps: int, passes: int) -> dict[str, tuple[float, float, float, float]] | None:
     """Time ``allocate()`` per method on the paper vehicle along a 100 Hz demand sequence.
 
@@ -221,12 +254,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: a numpy 4-vector add takes {_numpy_add_us():.3f} us now (numbers scale with load; ratios do not)")
     print(f"solver: {steps} samples of a 100 Hz sequence x {passes} passes, gamma {GAMMA:g}, i_max 10")
     print(f"{'problem':8s} {'method':16s} {'median us':>10s} {'p99 us':>10s} {'mean iter':>10s} {'ours/scipy':>11s}")
+    sequences: list[tuple[str, float, float]] = []
     for label, vehicle_file in (("3x4", "paper.toml"), ("3x12", "six_fan.toml")):
         results = bench_solver(solver_sequence(vehicle_file, steps), passes)
         scipy_median = results["scipy bvls"][0]
         for name, (median, p99, its) in results.items():
             ratio = f"{median / scipy_median:11.3f}" if name != "scipy bvls" else f"{'':11s}"
             print(f"{label:8s} {name:16s} {median:10.1f} {p99:10.1f} {its:10.2f} {ratio}")
+        sequences.append((label, *bench_solver_back_to_back(solver_sequence(vehicle_file, steps), passes)))
+    print("back to back (the whole 100 Hz sequence timed at once, as in the flight loop; mean us per call):")
+    for label, warm_us, bvls_us in sequences:
+        print(f"{label:8s} solve_wls warm {warm_us:7.1f}   scipy bvls {bvls_us:7.1f}   ours/scipy {warm_us / bvls_us:.3f}")
 
     allocators = bench_allocators(steps, passes)
     print()
