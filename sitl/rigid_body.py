@@ -84,53 +84,16 @@ def derivative(state: np.ndarray, tau: np.ndarray, mass_kg: float, gravity_m_per
 
 def _rk4(state: tuple[float, ...], tau_start: tuple[float, ...], tau_mid: tuple[float, ...],
          tau_end: tuple[float, ...], dt_s: float, constants: tuple[float, float, float]) -> tuple[float, ...]:
-    """Classical RK4 on Python floats, unrolled (see :func:`rk4_step`); x and z do not enter the derivative."""
+    """Classical RK4 on Python floats (see :func:`rk4_step`); x and z do not enter the derivative."""
     u, w, q, theta, x, z = state
-    mass, gravity, inertia = constants
     h = 0.5 * dt_s
-    fx1, fz1, m1 = tau_start
-    fx2, fz2, m2 = tau_mid
-    fx4, fz4, m4 = tau_end
-    # stage 1
-    s, c = math.sin(theta), math.cos(theta)
-    du1 = fx1 / mass - gravity * s - q * w
-    dw1 = fz1 / mass + gravity * c + q * u
-    dq1 = m1 / inertia
-    dx1 = u * c + w * s
-    dz1 = w * c - u * s
-    # stage 2
-    u2, w2, q2, t2 = u + h * du1, w + h * dw1, q + h * dq1, theta + h * q
-    s, c = math.sin(t2), math.cos(t2)
-    du2 = fx2 / mass - gravity * s - q2 * w2
-    dw2 = fz2 / mass + gravity * c + q2 * u2
-    dq2 = m2 / inertia
-    dx2 = u2 * c + w2 * s
-    dz2 = w2 * c - u2 * s
-    # stage 3
-    u3, w3, q3, t3 = u + h * du2, w + h * dw2, q + h * dq2, theta + h * q2
-    s, c = math.sin(t3), math.cos(t3)
-    du3 = fx2 / mass - gravity * s - q3 * w3
-    dw3 = fz2 / mass + gravity * c + q3 * u3
-    dq3 = m2 / inertia
-    dx3 = u3 * c + w3 * s
-    dz3 = w3 * c - u3 * s
-    # stage 4
-    u4, w4, q4, t4 = u + dt_s * du3, w + dt_s * dw3, q + dt_s * dq3, theta + dt_s * q3
-    s, c = math.sin(t4), math.cos(t4)
-    du4 = fx4 / mass - gravity * s - q4 * w4
-    dw4 = fz4 / mass + gravity * c + q4 * u4
-    dq4 = m4 / inertia
-    dx4 = u4 * c + w4 * s
-    dz4 = w4 * c - u4 * s
+    k1 = _derivative(u, w, q, theta, *tau_start, *constants)
+    k2 = _derivative(u + h * k1[0], w + h * k1[1], q + h * k1[2], theta + h * k1[3], *tau_mid, *constants)
+    k3 = _derivative(u + h * k2[0], w + h * k2[1], q + h * k2[2], theta + h * k2[3], *tau_mid, *constants)
+    k4 = _derivative(u + dt_s * k3[0], w + dt_s * k3[1], q + dt_s * k3[2], theta + dt_s * k3[3], *tau_end,
+                     *constants)
     k = dt_s / 6.0
-    return (
-        u + k * (du1 + 2.0 * du2 + 2.0 * du3 + du4),
-        w + k * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4),
-        q + k * (dq1 + 2.0 * dq2 + 2.0 * dq3 + dq4),
-        theta + k * (q + 2.0 * q2 + 2.0 * q3 + q4),
-        x + k * (dx1 + 2.0 * dx2 + 2.0 * dx3 + dx4),
-        z + k * (dz1 + 2.0 * dz2 + 2.0 * dz3 + dz4),
-    )
+    return tuple(y + k * (a + 2.0 * b + 2.0 * c + d) for y, a, b, c, d in zip(state, k1, k2, k3, k4))
 
 
 def rk4_step(state: np.ndarray, tau_start: np.ndarray, tau_mid: np.ndarray, tau_end: np.ndarray, dt_s: float,
