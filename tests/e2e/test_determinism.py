@@ -16,32 +16,14 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 from ground.acm import load_acm  # noqa: E402
+from tests.e2e.short_acm import short_acm1  # noqa: E402
 from ground.sim import SimSettings, fly  # noqa: E402
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = ROOT / "configs" / "vehicles" / "paper.toml"
 
 # The first 8 s of ACM 1 (climb at 4 m/s and pitch-up from t = 2 s): thrust saturates, the allocator works.
-SHORT_ACM = f"""
-[acm]
-name = "acm1_short"
-vehicle_file = "{PAPER}"
-duration_s = 8.0
-[initial]
-h_m = 1000.0
-[[event]]
-t_s = 2.0
-kind = "position"
-h_m = 1050.0
-h_rate_m_per_s = 4.0
-[[event]]
-t_s = 2.0
-kind = "pitch"
-theta_deg = 5.0
-rate_rad_per_s = 0.01
-"""
+SHORT_ACM = short_acm1("acm1_short", duration_s=8.0, start_s=2.0)
 
 
 def commands_from_tlog(path: Path) -> np.ndarray:

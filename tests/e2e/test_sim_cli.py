@@ -17,34 +17,14 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from tests.e2e.short_acm import short_acm1  # noqa: E402
 from ground.sim import find_free_instance  # noqa: E402
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 
 ROOT = Path(__file__).resolve().parents[2]
-PAPER = ROOT / "configs" / "vehicles" / "paper.toml"
 FIGURES = ("states.png", "errors.png", "effectors.png", "virtual.png", "limits.png")
-SHORT_ACM = f"""
-[acm]
-name = "acm1_short"
-vehicle_file = "{PAPER}"
-duration_s = 6.0
-[initial]
-h_m = 1000.0
-[[event]]
-t_s = 1.0
-kind = "position"
-h_m = 1050.0
-h_rate_m_per_s = 4.0
-[[event]]
-t_s = 1.0
-kind = "pitch"
-theta_deg = 5.0
-rate_rad_per_s = 0.01
-[final]
-theta_deg = 0.0
-theta_tol_deg = 10.0
-"""
+SHORT_ACM = short_acm1("acm1_short", duration_s=6.0, start_s=1.0, final="theta_deg = 0.0\ntheta_tol_deg = 10.0\n")
 
 
 def short_acm(tmp_path: Path) -> Path:
