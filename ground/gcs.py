@@ -61,16 +61,15 @@ from ground.acm import (  # noqa: E402
     velocity_target_message,
 )
 from ground.analysis import decode_faults, working_set_status  # noqa: E402
+from ground.cli import (  # noqa: E402
+    EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Parser, UsageError, parse_args,
+)
 from ground.link import GroundLink, LinkError, command_name  # noqa: E402
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-gcs"
 REPO_ROOT = Path(__file__).resolve().parent.parent
 ACM_DIR = REPO_ROOT / "configs" / "acm"
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
 METHOD_CODES = {"pinv": 0, "ca1": 1, "ca2": 2, "ca3": 3}
 MODE_NAMES = {value: name for name, value in CUSTOM_MODES.items()}
 SP_QUEUED = "SP_QUEUED"
@@ -326,15 +325,6 @@ def status_snapshot(link: GroundLink) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- CLI
-class UsageError(ValueError):
-    """A bad command-line value (exit 2)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(f"{self.prog}: {message}")
-
-
 def _finite(text: str) -> float:
     try:
         value = float(text)
@@ -403,9 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
     """
     common = _common_options(with_instance=True, top=False)
     fail_common = _common_options(with_instance=False, top=False)
-    parser = _Parser(prog=PROG, description="Ground station for the VTOL SITL stack (MAVLink 2 ground link).",
+    parser = Parser(prog=PROG, description="Ground station for the VTOL SITL stack (MAVLink 2 ground link).",
                      parents=[_common_options(with_instance=True, top=True)])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     status = sub.add_parser("status", parents=[common], help="live one-screen view")
     status.add_argument("--once", action="store_true", help="print one snapshot and exit")
@@ -416,7 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("mode", choices=tuple(CUSTOM_MODES))
 
     setpoint = sub.add_parser("setpoint", parents=[common], help="send a setpoint")
-    sp = setpoint.add_subparsers(dest="kind", required=True, parser_class=_Parser)
+    sp = setpoint.add_subparsers(dest="kind", required=True, parser_class=Parser)
     pos = sp.add_parser("position", parents=[common])
     pos.add_argument("--x-m", type=_finite, default=None)
     pos.add_argument("--h-m", type=_finite, default=None)
@@ -434,13 +424,13 @@ def build_parser() -> argparse.ArgumentParser:
     pitch.add_argument("--at-s", type=_nonnegative, default=0.0)
 
     acm = sub.add_parser("acm", parents=[common], help="aircraft control manoeuvres")
-    acm_sub = acm.add_subparsers(dest="acm_command", required=True, parser_class=_Parser)
+    acm_sub = acm.add_subparsers(dest="acm_command", required=True, parser_class=Parser)
     acm_run = acm_sub.add_parser("run", parents=[common], help="upload a timeline, arm and watch it")
     acm_run.add_argument("acm", help=f"ACM name (in {ACM_DIR}) or file")
     acm_run.add_argument("--no-wait", action="store_true", help="return after arming")
 
     fail = sub.add_parser("fail", parents=[common], help="failure injection")
-    fail_sub = fail.add_subparsers(dest="fail_command", required=True, parser_class=_Parser)
+    fail_sub = fail.add_subparsers(dest="fail_command", required=True, parser_class=Parser)
     for name in ("inject", "clear"):
         p = fail_sub.add_parser(name, parents=[fail_common])
         p.add_argument("--unit", choices=tuple(FAILURE_UNITS), required=True)
@@ -453,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--fcs-only", action="store_true", help="declare/clear in the FCS only (param6 = 1)")
 
     param = sub.add_parser("param", parents=[common], help="parameters")
-    param_sub = param.add_subparsers(dest="param_command", required=True, parser_class=_Parser)
+    param_sub = param.add_subparsers(dest="param_command", required=True, parser_class=Parser)
     param_sub.add_parser("list", parents=[common])
     get = param_sub.add_parser("get", parents=[common])
     get.add_argument("name")
@@ -469,15 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``vtol-gcs``; returns the exit code."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except UsageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    args = parse_args(build_parser(), argv)
+    if isinstance(args, int):
+        return args
     try:
         return _dispatch(args)
     except (UsageError, AcmError) as exc:  # bad arguments or ACM file: the same code as vtol-sim gives

@@ -52,6 +52,9 @@ from ground.analysis import (  # noqa: E402
 )
 from ground.figures import RunData, write_figures  # noqa: E402
 from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline  # noqa: E402
+from ground.cli import (  # noqa: E402
+    EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Parser, UsageError, parse_args,
+)
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port  # noqa: E402
 from ground.procs import ProcessCrashed, Supervisor, child_env  # noqa: E402
 
@@ -61,11 +64,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 ACM_DIR = REPO_ROOT / "configs" / "acm"
 FCS_CONFIG = REPO_ROOT / "configs" / "fcs.toml"
 METHODS = tuple(METHOD_CODES)
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
 EXIT_CHECK = 3
-EXIT_INTERRUPTED = 130
 STEP_S = 0.01
 MAX_INSTANCE = 500
 
@@ -375,15 +374,6 @@ def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Pa
 
 
 # ---------------------------------------------------------------------------------------------- CLI
-class UsageError(ValueError):
-    """Bad command-line arguments (exit 2)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(f"{self.prog}: {message}")
-
-
 def _methods(text: str) -> tuple[str, ...]:
     methods = tuple(m.strip() for m in text.split(",") if m.strip())
     unknown = [m for m in methods if m not in METHOD_CODES]
@@ -406,8 +396,8 @@ def _instance(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``vtol-sim`` argument parser."""
-    parser = _Parser(prog=PROG, description="Fly an ACM in SITL (plant + FCS in lockstep), record and analyse it.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = Parser(prog=PROG, description="Fly an ACM in SITL (plant + FCS in lockstep), record and analyse it.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     for name in ("run", "compare"):
         p = sub.add_parser(name, help="fly one allocator" if name == "run" else "fly several on shared axes")
         p.add_argument("acm", help=f"ACM name (in {ACM_DIR}) or file")
@@ -446,15 +436,9 @@ def _restore_signal_handlers(previous: dict[int, object]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``vtol-sim``; returns the exit code."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except UsageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    args = parse_args(build_parser(), argv)
+    if isinstance(args, int):
+        return args
     try:
         acm = load_acm(resolve_acm(args.acm, ACM_DIR))
         if args.vehicle is not None:
