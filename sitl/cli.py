@@ -18,7 +18,7 @@ import math
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -76,43 +76,30 @@ def parse_speed(text: str) -> float | None:
     """``max`` -> None (no pacing); otherwise a finite real-time factor > 0."""
     if text.strip().lower() == "max":
         return None
+    return _checked(text, float, lambda v: v > 0.0, "--speed must be 'max' or a number > 0")
+
+
+def _checked(text: str, convert: type, ok: Callable[[float], bool], expected: str) -> float:
+    """``convert(text)`` if it is finite and ``ok``; otherwise an ArgumentTypeError saying what was ``expected``."""
     try:
-        value = float(text)
+        value = convert(text)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"--speed must be 'max' or a number > 0 (got {text!r})") from exc
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"--speed must be 'max' or a number > 0 (got {text!r})")
+        raise argparse.ArgumentTypeError(f"{expected} (got {text!r})") from exc
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"{expected} (got {text!r})")
     return value
 
 
 def _nonnegative_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (got {text!r})") from exc
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (got {text!r})")
-    return value
+    return _checked(text, float, lambda v: v >= 0.0, "expected seconds >= 0")
 
 
 def _instance(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})") from exc
-    if not 0 <= value <= MAX_INSTANCE:
-        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})")
-    return value
+    return int(_checked(text, int, lambda v: 0 <= v <= MAX_INSTANCE, f"--instance must be an integer 0..{MAX_INSTANCE}"))
 
 
 def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a number > 0 (got {text!r})") from exc
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0 (got {text!r})")
-    return value
+    return _checked(text, float, lambda v: v > 0.0, "expected a number > 0")
 
 
 def parse_initial(text: str) -> np.ndarray:
