@@ -70,6 +70,15 @@ def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str 
     ]
 
 
+def _finish(fig: plt.Figure, legend_ax: plt.Axes, bottom_axes: Sequence[plt.Axes], suptitle: str, path: Path) -> Path:
+    """The common end of every figure: a legend, time labels on the bottom row, the title, then save."""
+    legend_ax.legend(fontsize=7, loc="best")
+    for ax in bottom_axes:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(suptitle)
+    return _save(fig, path)
+
+
 def _save(fig: plt.Figure, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
@@ -95,11 +104,7 @@ def _states(runs: Sequence[RunData], path: Path, title: str) -> Path:
                         label=f"{run.label} actual")
         ax.set_ylabel(f"{CHANNEL_TITLES[channel]} [{CHANNEL_UNITS[channel]}]")
         ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="best")
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle(f"{title} - states (commanded dashed, actual solid)")
-    return _save(fig, path)
+    return _finish(fig, axes[0, 0], axes[-1], f"{title} - states (commanded dashed, actual solid)", path)
 
 
 def _errors(runs: Sequence[RunData], path: Path, title: str) -> Path:
@@ -111,11 +116,7 @@ def _errors(runs: Sequence[RunData], path: Path, title: str) -> Path:
             ax.plot(run.flight.t_s, error, color=_colour(run.label, i), lw=1.0, label=run.label)
         ax.set_ylabel(f"e_{channel} [{CHANNEL_UNITS[channel]}]")
         ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="best")
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle(f"{title} - state errors (reference - actual)")
-    return _save(fig, path)
+    return _finish(fig, axes[0, 0], axes[-1], f"{title} - state errors (reference - actual)", path)
 
 
 def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str) -> Path:
@@ -137,11 +138,7 @@ def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, titl
             ax.axhline(bound * scale, color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"{names[j]} [{unit}]")
         ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="best")
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle(f"{title} - effector commands (solid), actual (dotted), position limits (black dashed)")
-    return _save(fig, path)
+    return _finish(fig, axes[0, 0], axes[-1], f"{title} - effector commands (solid), actual (dotted), position limits (black dashed)", path)
 
 
 def _virtual(runs: Sequence[RunData], path: Path, title: str) -> Path:
@@ -154,10 +151,8 @@ def _virtual(runs: Sequence[RunData], path: Path, title: str) -> Path:
             ax.plot(run.flight.t_s, run.flight.tau_a[:, k], "-", color=colour, lw=1.0, label=f"{run.label} achieved")
         ax.set_ylabel(labels[k])
         ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=7, loc="best")
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{title} - virtual controls: demanded tau_c (dashed), achieved tau_a (solid)")
-    return _save(fig, path)
+    return _finish(fig, axes[0], [axes[-1]], f"{title} - virtual controls: demanded tau_c (dashed), achieved tau_a (solid)",
+                   path)
 
 
 def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str) -> Path:
