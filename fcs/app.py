@@ -37,12 +37,36 @@ import numpy as np
 
 from fcs.allocation import AllocationResult, Allocator, make_allocator
 from fcs.config import FcsConfig, VehicleConfig
-from fcs.control import GAIN_NAMES, ControlMode, ControlOutput, FlightController, SetpointRejected
-from fcs.detection import ActuatorStatus, DetectionEvent, DetectionSettings, FailureDetector
+from fcs.control import (
+    GAIN_NAMES,
+    ControlMode,
+    ControlOutput,
+    FlightController,
+    SetpointRejected,
+)
+from fcs.detection import (
+    ActuatorStatus,
+    DetectionEvent,
+    DetectionSettings,
+    FailureDetector,
+)
 from fcs.faults import Fault, FaultRegister, Severity, actuator_fault
 from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
-from fcs.setpoints import PitchSetpoint, PositionSetpoint, SetpointError, TimedQueue, VelocitySetpoint
-from fcs.telemetry import CommandAck, GroundMessage, PlantCommand, StatusText, StepRecord, TelemetryRates
+from fcs.setpoints import (
+    PitchSetpoint,
+    PositionSetpoint,
+    SetpointError,
+    TimedQueue,
+    VelocitySetpoint,
+)
+from fcs.telemetry import (
+    CommandAck,
+    GroundMessage,
+    PlantCommand,
+    StatusText,
+    StepRecord,
+    TelemetryRates,
+)
 
 __all__ = [
     "FlightControlApp",

@@ -18,7 +18,16 @@ from types import FrameType
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
 from fcs.config import ALLOCATION_METHODS, ConfigError, load_fcs, load_vehicle
-from fcs.link import MAX_INSTANCE, FcsLinks, FcsRuntime, LinkError, MavSocket, gcs_url, parse_url, sim_url
+from fcs.link import (
+    MAX_INSTANCE,
+    FcsLinks,
+    FcsRuntime,
+    LinkError,
+    MavSocket,
+    gcs_url,
+    parse_url,
+    sim_url,
+)
 
 __all__ = ["main", "build_parser"]
 

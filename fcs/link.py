@@ -21,30 +21,32 @@ Ground link lost (no HEARTBEAT from a ground station for 3 s of wall time) only 
 
 from __future__ import annotations
 
-import os
+import errno
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import errno  # noqa: E402
-import logging  # noqa: E402
-import math  # noqa: E402
-import select  # noqa: E402
-import socket  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from typing import Any, Callable  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput  # noqa: E402
-from fcs.clock import Clock, LockstepClock  # noqa: E402
-from fcs.faults import Severity  # noqa: E402
-from fcs.params import param_id_text  # noqa: E402
-from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler  # noqa: E402
-from fcs.setpoints import PitchSetpoint, PositionSetpoint, Setpoint, SetpointError, VelocitySetpoint  # noqa: E402
-from fcs.telemetry import StatusText, TelemetryEncoder  # noqa: E402
+from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput
+from fcs.clock import Clock, LockstepClock
+from fcs.faults import Severity
+from fcs.mav import mavlink2
+from fcs.params import param_id_text
+from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
+from fcs.setpoints import (
+    PitchSetpoint,
+    PositionSetpoint,
+    Setpoint,
+    SetpointError,
+    VelocitySetpoint,
+)
+from fcs.telemetry import StatusText, TelemetryEncoder
 
 __all__ = [
     "LinkError",

@@ -11,19 +11,15 @@ DEBUG_VECT carry the ``time_usec`` of the state they answer.
 
 from __future__ import annotations
 
-import os
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Union
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import math  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from typing import TYPE_CHECKING, Any, Union  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from fcs.faults import to_int32  # noqa: E402
-from fcs.params import ParamValue  # noqa: E402
+from fcs.faults import to_int32
+from fcs.mav import mavlink2
+from fcs.params import ParamValue
 
 if TYPE_CHECKING:
     from fcs.allocation import AllocationResult

@@ -47,18 +47,16 @@ checks commands against); ground/ never imports fcs/ or sitl/.
 
 from __future__ import annotations
 
+import math
 import os
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Union
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import math  # noqa: E402
-import tomllib  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Union  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from ground.mav import mavlink2
 
 FCS_SYSID = 1
 FCS_COMPID = 1

@@ -26,23 +26,26 @@ step's rate allowance (0.04 N, 5.2e-3 rad).
 
 from __future__ import annotations
 
-import os
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import dataclasses  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Sequence  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.acm import Acm, FinalTarget, ModeEvent, PositionEvent, VehicleLimits, VelocityEvent  # noqa: E402
-from ground.link import StatusTextAssembler  # noqa: E402
-from ground.tlog import SequenceTracker, iter_tlog  # noqa: E402
+from ground.acm import (
+    Acm,
+    FinalTarget,
+    ModeEvent,
+    PositionEvent,
+    VehicleLimits,
+    VelocityEvent,
+)
+from ground.link import StatusTextAssembler
+from ground.mav import mavlink2
+from ground.tlog import SequenceTracker, iter_tlog
 
 CONTROL_PERIOD_S = 0.01          # DESIGN §2: 100 Hz; one telemetry sample per control step
 FCS_SYSID = 1

@@ -24,23 +24,18 @@ The module also holds the ground-station operations that ``vtol-sim`` reuses: :f
 
 from __future__ import annotations
 
-import os
+import argparse
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import argparse  # noqa: E402
-import logging  # noqa: E402
-import math  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Callable, Sequence  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.acm import (  # noqa: E402
+from ground.acm import (
     CUSTOM_MODES,
     FAILURE_TARGETS,
     FAILURE_TYPES,
@@ -60,11 +55,18 @@ from ground.acm import (  # noqa: E402
     velocity_from_polar,
     velocity_target_message,
 )
-from ground.analysis import decode_faults, working_set_status  # noqa: E402
-from ground.cli import (  # noqa: E402
-    EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Parser, UsageError, parse_args,
+from ground.analysis import decode_faults, working_set_status
+from ground.cli import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    Parser,
+    UsageError,
+    parse_args,
 )
-from ground.link import GroundLink, LinkError, command_name  # noqa: E402
+from ground.link import GroundLink, LinkError, command_name
+from ground.mav import mavlink2
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-gcs"

@@ -16,25 +16,20 @@ failures raise :class:`LinkError` with a message meant for a person.
 
 from __future__ import annotations
 
-import os
+import logging
+import math
+import socket
+import struct
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Callable, Sequence
 
-os.environ["MAVLINK20"] = "1"
-
-import logging  # noqa: E402
-import math  # noqa: E402
-import socket  # noqa: E402
-import struct  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from collections import deque  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
-from types import TracebackType  # noqa: E402
-from typing import Callable, Sequence  # noqa: E402
-
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_datagram  # noqa: E402
+from ground.mav import mavlink2
+from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_datagram
 
 LOG = logging.getLogger(__name__)
 

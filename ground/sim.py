@@ -21,26 +21,29 @@ but ``--check`` found a violation, a missed final target or a rejected setpoint,
 
 from __future__ import annotations
 
-import os
+import argparse
+import logging
+import math
+import random
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Sequence, TextIO
 
-os.environ["MAVLINK20"] = "1"
-
-import argparse  # noqa: E402
-import logging  # noqa: E402
-import math  # noqa: E402
-import random  # noqa: E402
-import signal  # noqa: E402
-import socket  # noqa: E402
-import sys  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
-from types import FrameType  # noqa: E402
-from typing import Sequence, TextIO  # noqa: E402
-
-from ground.acm import Acm, AcmError, VehicleLimits, load_acm, load_vehicle_limits, resolve_acm  # noqa: E402
-from ground.analysis import (  # noqa: E402
+from ground.acm import (
+    Acm,
+    AcmError,
+    VehicleLimits,
+    load_acm,
+    load_vehicle_limits,
+    resolve_acm,
+)
+from ground.analysis import (
     AnalysisError,
     RunSummary,
     format_table,
@@ -50,13 +53,19 @@ from ground.analysis import (  # noqa: E402
     summarise,
     write_summary_json,
 )
-from ground.figures import RunData, write_figures  # noqa: E402
-from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline  # noqa: E402
-from ground.cli import (  # noqa: E402
-    EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Parser, UsageError, parse_args,
+from ground.cli import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    Parser,
+    UsageError,
+    parse_args,
 )
-from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port  # noqa: E402
-from ground.procs import ProcessCrashed, Supervisor, child_env  # noqa: E402
+from ground.figures import RunData, write_figures
+from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
+from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
+from ground.procs import ProcessCrashed, Supervisor, child_env
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-sim"

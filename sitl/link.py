@@ -11,23 +11,18 @@ The physics is not in this module: the loops drive any object with the :class:`P
 
 from __future__ import annotations
 
-import os
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import logging  # noqa: E402
-import math  # noqa: E402
-import threading  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from typing import Any, Protocol  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from sitl import failures  # noqa: E402
-from sitl.clock import Clock, LockstepPacer, RealTimeTicker  # noqa: E402
-from sitl.failures import FailureKind, FailureUnit  # noqa: E402
+from sitl import failures, mav
+from sitl.clock import Clock, LockstepPacer, RealTimeTicker
+from sitl.failures import FailureKind, FailureUnit
+from sitl.mav import mavlink2
 
 LOGGER = logging.getLogger(__name__)
 
@@ -299,7 +294,7 @@ def open_connection(url: str) -> MavConnection:
         The socket cannot be opened (e.g. ``udpin`` on a port in use), naming the URL.
     """
     try:
-        return mavutil.mavlink_connection(url, source_system=PLANT_SYSID, source_component=PLANT_COMPID, dialect="common")
+        return mav.connection(url, source_system=PLANT_SYSID, source_component=PLANT_COMPID)
     except (OSError, ValueError) as exc:
         raise OSError(f"cannot open {url}: {exc}") from exc
 

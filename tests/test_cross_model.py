@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from fcs.allocation import effectors
-from fcs.config import NdiGains, load_vehicle as load_fcs_vehicle
+from fcs.config import NdiGains
+from fcs.config import load_vehicle as load_fcs_vehicle
 from fcs.control.ndi import NdiInnerLoop
 from sitl.config import load_vehicle as load_plant_vehicle
 from sitl.plant import Plant, hover_trim

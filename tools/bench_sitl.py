@@ -15,29 +15,33 @@ Usage: ``python tools/bench_sitl.py [--steps 2000] [--runs 5] [--vehicle configs
 
 from __future__ import annotations
 
-import os
+import argparse
+import collections
+import socket
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import argparse  # noqa: E402
-import collections  # noqa: E402
-import socket  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from sitl.mav import mavlink2
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from sitl.clock import LockstepPacer, MonotonicClock  # noqa: E402
-from sitl.config import load_vehicle  # noqa: E402
-from sitl.link import STEP_S, FailureQueue, LinkCounters, LoopSettings, PlantEndpoint, run_lockstep  # noqa: E402
-from sitl.plant import Plant, hover_trim  # noqa: E402
+from sitl.clock import LockstepPacer, MonotonicClock
+from sitl.config import load_vehicle
+from sitl.link import (
+    STEP_S,
+    FailureQueue,
+    LinkCounters,
+    LoopSettings,
+    PlantEndpoint,
+    run_lockstep,
+)
+from sitl.plant import Plant, hover_trim
 
 
 class InstantConnection:

@@ -8,7 +8,12 @@ Public API (used by the FCS runtime)::
     out = fc.update(state, dt_s, hold_integrators=False)                       # -> ControlOutput
 """
 
-from fcs.control.controller import GAIN_NAMES, ControlMode, ControlOutput, FlightController
+from fcs.control.controller import (
+    GAIN_NAMES,
+    ControlMode,
+    ControlOutput,
+    FlightController,
+)
 from fcs.control.ndi import NdiInnerLoop
 from fcs.control.shaping import SetpointRejected
 

@@ -7,22 +7,20 @@ the test fails. Instances come from a free-port probe so parallel runs do not co
 from __future__ import annotations
 
 import os
+import random
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
+import pytest
 
-import random  # noqa: E402
-import socket  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any, Callable, Iterator  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from ground.mav import mavlink2
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"

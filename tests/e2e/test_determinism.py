@@ -6,18 +6,15 @@ leak into the simulation."""
 from __future__ import annotations
 
 import io
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from ground.acm import load_acm  # noqa: E402
-from tests.e2e.short_acm import short_acm1  # noqa: E402
-from ground.sim import SimSettings, fly  # noqa: E402
+from ground.acm import load_acm
+from ground.mav import tlog_reader
+from ground.sim import SimSettings, fly
+from tests.e2e.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
@@ -28,7 +25,7 @@ SHORT_ACM = short_acm1("acm1_short", duration_s=8.0, start_s=2.0)
 
 def commands_from_tlog(path: Path) -> np.ndarray:
     """(K, 4) ACTUATOR_OUTPUT_STATUS actuator values in time order, with pymavlink alone."""
-    conn = mavutil.mavlink_connection(str(path))
+    conn = tlog_reader(str(path))
     seen: dict[int, list[float]] = {}
     while True:
         msg = conn.recv_match(type="ACTUATOR_OUTPUT_STATUS")

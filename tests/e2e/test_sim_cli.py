@@ -4,7 +4,6 @@ processes stopped on Ctrl-C and when one crashes."""
 from __future__ import annotations
 
 import json
-import os
 import random
 import signal
 import subprocess
@@ -14,11 +13,9 @@ from pathlib import Path
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from tests.e2e.short_acm import short_acm1  # noqa: E402
-from ground.sim import find_free_instance  # noqa: E402
+from ground.mav import tlog_reader
+from ground.sim import find_free_instance
+from tests.e2e.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 
@@ -57,7 +54,7 @@ def processes_of_instance(instance: int) -> list[int]:
 
 def tlog_facts(path: Path) -> tuple[int, int]:
     """(distinct ACTUATOR_OUTPUT_STATUS steps, max CA_ITER) read with pymavlink alone."""
-    conn = mavutil.mavlink_connection(str(path))
+    conn = tlog_reader(str(path))
     steps = set()
     max_iter = -1
     while True:

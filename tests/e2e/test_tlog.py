@@ -7,7 +7,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import tomllib
 from collections import Counter
 from pathlib import Path
@@ -15,12 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from ground.acm import load_acm  # noqa: E402
-from tests.e2e.short_acm import short_acm1  # noqa: E402
-from ground.sim import SimSettings, run_one  # noqa: E402
+from ground.acm import load_acm
+from ground.mav import tlog_reader
+from ground.sim import SimSettings, run_one
+from tests.e2e.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
@@ -51,7 +48,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_pymavlink_counts_match_the_summary(run_dir: Path) -> None:
     summary = json.loads((run_dir / "summary.json").read_text())
-    conn = mavutil.mavlink_connection(str(run_dir / "flight.tlog"))
+    conn = tlog_reader(str(run_dir / "flight.tlog"))
     commands: dict[int, list[float]] = {}
     named: dict[str, dict[int, int]] = {"CA_ITER": {}, "CA_WSET": {}, "CA_WRATE": {}}
     while True:

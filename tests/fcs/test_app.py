@@ -343,14 +343,11 @@ def test_cli_config_error_is_one_line_naming_file_and_key(tmp_path, capsys) -> N
 def test_links_ground_watchdog_and_addressing() -> None:
     """FcsLinks in-process on loopback, with a fake wall clock: GROUND_LINK_LOST after 3 s without a ground
     HEARTBEAT (flag only), cleared by one; messages for another system are ignored and counted."""
-    import os
     import socket
-
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink.dialects.v20 import common as mavlink2
 
     from fcs.clock import FakeClock
     from fcs.link import FcsLinks, MavSocket
+    from fcs.mav import mavlink2
 
     def free_port() -> int:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

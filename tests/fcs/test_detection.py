@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from fcs.config import VehicleConfig, load_vehicle
-from fcs.detection import ActuatorStatus, DetectionEvent, DetectionSettings, FailureDetector, OnboardActuatorModel
+from fcs.detection import (
+    ActuatorStatus,
+    DetectionEvent,
+    DetectionSettings,
+    FailureDetector,
+    OnboardActuatorModel,
+)
 from sitl import failures as plant_failures
 from sitl.actuators import ActuatorBank
 

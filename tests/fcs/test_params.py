@@ -4,7 +4,14 @@ import math
 
 import pytest
 
-from fcs.params import PARAM_SPECS, ParamError, ParamTable, method_code, method_name, param_id_text
+from fcs.params import (
+    PARAM_SPECS,
+    ParamError,
+    ParamTable,
+    method_code,
+    method_name,
+    param_id_text,
+)
 
 DEFAULTS = {
     "CA_METHOD": 2, "CA_IMAX": 10, "CA_GAMMA": 1e6, "CA_WV_FX": 1.0, "CA_WV_FZ": 2.0, "CA_WV_M": 10.0,

@@ -3,12 +3,17 @@
 import math
 
 import numpy as np
-
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fcs.setpoints import PitchSetpoint, PositionSetpoint, SetpointError, TimedQueue, VelocitySetpoint
+from fcs.setpoints import (
+    PitchSetpoint,
+    PositionSetpoint,
+    SetpointError,
+    TimedQueue,
+    VelocitySetpoint,
+)
 
 
 def test_released_in_effect_time_then_arrival_order() -> None:
@@ -73,13 +78,10 @@ def test_setpoint_validation() -> None:
 
 # ----------------------------------------------------------------------------- MAVLink decoding (fcs.link)
 
-import os  # noqa: E402
 
-os.environ["MAVLINK20"] = "1"
 
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from fcs.link import decode_attitude_target, decode_odometry, decode_position_target  # noqa: E402
+from fcs.link import decode_attitude_target, decode_odometry, decode_position_target
+from fcs.mav import mavlink2
 
 MAV = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 IGNORE_ALL = 0b110111111111

@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.acm import (  # noqa: E402
+from ground.acm import (
     AcmError,
     FailureEvent,
     PitchEvent,
@@ -26,6 +22,7 @@ from ground.acm import (  # noqa: E402
     setpoint_messages,
     velocity_target_message,
 )
+from ground.mav import mavlink2
 
 ROOT = Path(__file__).resolve().parents[2]
 ACM_DIR = ROOT / "configs" / "acm"

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -14,11 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.acm import load_acm, load_vehicle_limits  # noqa: E402
-from ground.analysis import (  # noqa: E402
+from ground.acm import load_acm, load_vehicle_limits
+from ground.analysis import (
     AnalysisError,
     Channels,
     count_violations,
@@ -33,7 +29,8 @@ from ground.analysis import (  # noqa: E402
     tracking_errors,
     working_set_status,
 )
-from ground.tlog import TlogWriter  # noqa: E402
+from ground.mav import mavlink2
+from ground.tlog import TlogWriter
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = load_vehicle_limits(ROOT / "configs" / "vehicles" / "paper.toml")

@@ -9,14 +9,12 @@ STATUSTEXT, skip sequence numbers, send garbage.
 
 from __future__ import annotations
 
-import os
 import socket
 import threading
 import time
 from dataclasses import dataclass, field
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from ground.mav import mavlink2
 
 PARAMS = ("CA_METHOD", "CA_IMAX", "CA_GAMMA", "SP_QUEUED")
 

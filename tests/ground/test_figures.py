@@ -6,7 +6,11 @@ from pathlib import Path
 
 from ground.analysis import load_truth, read_flight_log
 from ground.figures import RunData, write_figures
-from tests.ground.test_analysis import PAPER, write_synthetic_tlog, write_synthetic_truth
+from tests.ground.test_analysis import (
+    PAPER,
+    write_synthetic_tlog,
+    write_synthetic_truth,
+)
 
 NAMES = ("states.png", "errors.png", "effectors.png", "virtual.png", "limits.png")
 

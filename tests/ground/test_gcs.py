@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import os
 import random
 from pathlib import Path
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.gcs import main  # noqa: E402
-from ground.link import ground_port  # noqa: E402
-from ground.sim import find_free_instance  # noqa: E402
-from tests.ground.test_fake_fcs import FakeFcs, Script, wait_for  # noqa: E402
+from ground.gcs import main
+from ground.link import ground_port
+from ground.mav import mavlink2, tlog_reader
+from ground.sim import find_free_instance
+from tests.ground.test_fake_fcs import FakeFcs, Script, wait_for
 
 
 @pytest.fixture
@@ -131,7 +127,7 @@ def test_record(capsys: pytest.CaptureFixture[str], instance: int, tmp_path: Pat
         # while the fake heartbeats (20 Hz).
         code, out, _ = run(capsys, "record", str(path), "--duration-s", "0.3", "--instance", str(instance))
         assert code == 0 and "records" in out
-    conn = mavutil.mavlink_connection(str(path))
+    conn = tlog_reader(str(path))
     beats = 0
     while conn.recv_match(type="HEARTBEAT") is not None:
         beats += 1

@@ -4,21 +4,17 @@ records (read back by pymavlink), lost-packet counting, garbage handling, and th
 from __future__ import annotations
 
 import math
-import os
 import socket
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.acm import load_acm  # noqa: E402
-from ground.gcs import arm, check_method, upload_timeline  # noqa: E402
-from ground.link import GroundLink, LinkError, ground_port, sim_port  # noqa: E402
-from tests.ground.test_fake_fcs import FakeFcs, Script, free_udp_port, wait_for  # noqa: E402
+from ground.acm import load_acm
+from ground.gcs import arm, check_method, upload_timeline
+from ground.link import GroundLink, LinkError, ground_port, sim_port
+from ground.mav import mavlink2, tlog_reader
+from tests.ground.test_fake_fcs import FakeFcs, Script, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 ACM1 = ROOT / "configs" / "acm" / "acm1.toml"
@@ -122,7 +118,7 @@ def test_tlog_records_both_directions_and_pymavlink_reads_it(tmp_path: Path) -> 
             link.latest("NAMED_VALUE_INT")
     stats = link.stats
     assert stats.lost_packets == 0 and stats.bad_datagrams == 0
-    conn = mavutil.mavlink_connection(str(tlog))
+    conn = tlog_reader(str(tlog))
     counts: Counter[str] = Counter()
     ground_sent = 0
     while True:
@@ -151,7 +147,7 @@ def test_lost_packets_and_garbage_are_counted(tmp_path: Path) -> None:
         assert wait_for(lambda: link.fcs_time_s >= 0.02 and link.stats.bad_datagrams == 1)
     assert link.stats.lost_packets == 5
     # The garbage never reaches the tlog: pymavlink reads it cleanly to the end.
-    conn = mavutil.mavlink_connection(str(tlog))
+    conn = tlog_reader(str(tlog))
     n = 0
     while conn.recv_match(type="ACTUATOR_OUTPUT_STATUS") is not None:
         n += 1

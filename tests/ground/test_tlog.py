@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import threading
 from pathlib import Path
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ground.tlog import (  # noqa: E402
+from ground.mav import mavlink2, tlog_reader
+from ground.tlog import (
     SequenceTracker,
     TlogFormatError,
     TlogWriter,
@@ -76,7 +72,7 @@ def test_round_trip_and_pymavlink_reads_it(tmp_path: Path) -> None:
     assert [r.packet for r in records] == sent
     assert [r.timestamp_us for r in records] == [1_700_000_000_000_000 + i * 1000 for i in range(300)]
     # Independent reader: pymavlink on the file.
-    conn = mavutil.mavlink_connection(str(path))
+    conn = tlog_reader(str(path))
     values = []
     while True:
         msg = conn.recv_match(type="NAMED_VALUE_INT")

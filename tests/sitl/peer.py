@@ -15,20 +15,17 @@ Usage::
 
 from __future__ import annotations
 
-import os
+import math
+import random
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
 
-import math  # noqa: E402
-import random  # noqa: E402
-import socket  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from typing import Any, Callable  # noqa: E402
-
-import numpy as np  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from sitl import mav
+from sitl.mav import mavlink2
 
 SIM_PORT_BASE = 14560
 GROUND_PORT_BASE = 14550
@@ -148,11 +145,8 @@ class LockstepPeer:
     ) -> LockstepPeer:
         """Listen on ``udpin:127.0.0.1:14560 + 10 N`` (N = ``instance`` or a free one) as the FCS (1/1)."""
         number = find_free_instance() if instance is None else instance
-        conn = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * number}",
-            source_system=1,
-            source_component=1,
-            dialect="common",
+        conn = mav.connection(
+            f"udpin:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * number}", source_system=1, source_component=1
         )
         return cls(number, np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float), command_fn, conn, armed)
 

@@ -14,7 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.cli import FailureSpec, build_parser, failure_requests, main, parse_failure, parse_initial, parse_speed
+from sitl.cli import (
+    FailureSpec,
+    build_parser,
+    failure_requests,
+    main,
+    parse_failure,
+    parse_initial,
+    parse_speed,
+)
 from sitl.config import PlantVehicle
 from sitl.failures import FailureKind
 from sitl.link import FailureRequest

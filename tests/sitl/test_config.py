@@ -9,7 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.config import PlantConfigError, apply_truth_override, load_truth_override, load_vehicle
+from sitl.config import (
+    PlantConfigError,
+    apply_truth_override,
+    load_truth_override,
+    load_vehicle,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "vehicles" / "paper.toml"

@@ -3,26 +3,21 @@ loopback against the scripted peer with the plant as its own process."""
 
 from __future__ import annotations
 
-import os
+import math
+import re
+import socket
+import threading
+from collections.abc import Callable
 
-os.environ["MAVLINK20"] = "1"
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-import math  # noqa: E402
-import re  # noqa: E402
-import socket  # noqa: E402
-import threading  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from sitl.clock import LockstepPacer, RealTimeTicker  # noqa: E402
-from sitl.config import PlantVehicle  # noqa: E402
-from sitl.failures import FailureKind  # noqa: E402
-from sitl.link import (  # noqa: E402
+from sitl.clock import LockstepPacer, RealTimeTicker
+from sitl.config import PlantVehicle
+from sitl.failures import FailureKind
+from sitl.link import (
     ActuatorAnswer,
     FailureQueue,
     FailureRequest,
@@ -36,8 +31,9 @@ from sitl.link import (  # noqa: E402
     run_lockstep,
     sim_url_for_instance,
 )
-from tests.sitl.conftest import PlantProcess  # noqa: E402
-from tests.sitl.peer import STEP_USEC, LockstepPeer, StateSample, normalise  # noqa: E402
+from sitl.mav import mavlink2
+from tests.sitl.conftest import PlantProcess
+from tests.sitl.peer import STEP_USEC, LockstepPeer, StateSample, normalise
 
 MOTOR = mavlink2.FAILURE_UNIT_SYSTEM_MOTOR
 SERVO = mavlink2.FAILURE_UNIT_SYSTEM_SERVO
