@@ -50,9 +50,9 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Union
+from typing import Sequence, Union
 
 import numpy as np
 
@@ -412,6 +412,28 @@ def resolve_acm(name_or_path: str, acm_dir: Path) -> Path:
         known = ", ".join(sorted(p.stem for p in acm_dir.glob("*.toml")))
         raise AcmError(named, "", f"no ACM named {name_or_path!r} (known: {known})")
     return named
+
+
+def failure_event(source: str | Path, where: str, keys: dict, acm: Acm, vehicle: VehicleLimits) -> FailureEvent:
+    """A ``fail`` event given outside an ACM file (``vtol-sim run --fail``, a campaign's ``[[failure]]``).
+
+    ``keys`` are those of an ACM ``fail`` event (``t_s``, ``unit``, ``type``, ``instance``, ``factor``, ``target``);
+    they are checked exactly as in a file: time within [0, duration_s] in whole milliseconds, an instance of
+    ``vehicle``, the factor its type needs.
+
+    Raises
+    ------
+    AcmError
+        Naming ``source``, the key (``<where>.instance``) and the reason.
+    """
+    event = _parse_event(Path(source), where, {**keys, "kind": "fail"}, acm.duration_s, vehicle)
+    assert isinstance(event, FailureEvent)
+    return event
+
+
+def with_events(acm: Acm, extra: Sequence[AcmEvent]) -> Acm:
+    """``acm`` with ``extra`` merged into its timeline in time order (at equal times the file's events first)."""
+    return replace(acm, events=tuple(sorted(acm.events + tuple(extra), key=lambda event: event.t_s)))
 
 
 def _parse_initial(path: Path, raw: object) -> InitialState:

@@ -2,7 +2,8 @@
 
 ::
 
-    vtol-sim run ACM --allocator METHOD [--vehicle FILE] [--speed max|F] --out DIR
+    vtol-sim run ACM --allocator METHOD [--vehicle FILE] [--speed max|F] [--truth FILE] [--seed N]
+                 [--fail T:UNIT:TYPE:INSTANCE[:FACTOR]]... --out DIR
     vtol-sim compare ACM [--methods pinv,ca1,ca2,ca3] [--vehicle FILE] [--speed max|F] --out DIR
 
 ``run`` launches the plant (``python -m sitl``, lockstep, ``--log DIR/truth.npz``, ``--duration`` of the ACM) and
@@ -10,6 +11,10 @@ the FCS (``python -m fcs --method METHOD``) on a free instance number, uploads t
 ground link before arming (timed setpoints confirmed by SP_QUEUED, failures acknowledged), arms (simulation time
 starts), shows the progress on stderr, records ``DIR/flight.tlog``, stops both processes, and writes the figures
 (:mod:`ground.figures`), ``DIR/summary.json`` and a Table 5 style table (:mod:`ground.analysis`).
+``--truth FILE`` gives the plant a truth override (model mismatch, ``configs/plant/*.toml``; the FCS never reads it);
+``--fail`` adds a physical failure to the ACM's timeline, exactly as a ``fail`` event of the file would (injected
+through the FCS at simulation time T); ``--seed N`` is the seed of the run's random draws, recorded in
+``summary.json`` (``run.seed``). A campaign run (:mod:`ground.campaign`) is reproduced alone with these three.
 ``compare`` flies each method into ``DIR/<method>/`` and adds ``DIR/compare_*.png`` and ``DIR/summary.json`` with
 all of them.
 
@@ -36,12 +41,16 @@ from types import FrameType
 from typing import Sequence, TextIO
 
 from ground.acm import (
+    FAILURE_TYPES,
+    FAILURE_UNITS,
     Acm,
     AcmError,
     VehicleLimits,
+    failure_event,
     load_acm,
     load_vehicle_limits,
     resolve_acm,
+    with_events,
 )
 from ground.analysis import (
     AnalysisError,
@@ -96,6 +105,8 @@ class SimSettings:
     startup_timeout_s: float = 60.0    # process start-up (imports) until the FCS heartbeat
     stall_timeout_s: float = 30.0      # wall seconds without simulation progress
     progress: bool = True
+    truth_override: Path | None = None  # the plant's truth override file (model mismatch), None: the vehicle file
+    seed: int | None = None            # seed of the run's random draws (recorded in summary.json)
 
 
 @dataclass(frozen=True)
@@ -161,10 +172,13 @@ def _udp_free(port: int) -> bool:
     return True
 
 
-def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path) -> list[str]:
-    """Command line of the plant (``python -m sitl``) for one run."""
+def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,
+               truth_override: Path | None = None) -> list[str]:
+    """Command line of the plant (``python -m sitl``) for one run (``truth`` is its truth log)."""
     argv = [sys.executable, "-m", "sitl", "--vehicle", str(vehicle_file), "--instance", str(instance),
             "--mode", "lockstep", "--speed", speed, "--duration", repr(acm.duration_s), "--log", str(truth)]
+    if truth_override is not None:
+        argv += ["--truth", str(truth_override)]
     if acm.initial is not None:
         s = acm.initial
         argv += ["--initial", ",".join(repr(v) for v in (s.u_m_per_s, s.w_m_per_s, s.q_rad_per_s,
@@ -257,7 +271,8 @@ def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = Non
     start_wall = time.monotonic()
     with Supervisor(out_dir) as procs:
         with GroundLink(instance=instance, tlog_path=tlog) as link:
-            procs.start("sitl", plant_argv(acm, vehicle_file, instance, settings.speed, truth), cwd=REPO_ROOT, env=env)
+            procs.start("sitl", plant_argv(acm, vehicle_file, instance, settings.speed, truth, settings.truth_override),
+                        cwd=REPO_ROOT, env=env)
             procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config), cwd=REPO_ROOT, env=env)
             _wait_heartbeat(link, procs, settings.startup_timeout_s)
             check_method(link, method)
@@ -320,7 +335,8 @@ def _watch(link: GroundLink, procs: Supervisor, acm: Acm, progress: Progress, st
 
 
 # ---------------------------------------------------------------------------------------------- analysis
-def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord) -> tuple[RunSummary, RunData]:
+def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord,
+            settings: SimSettings = SimSettings()) -> tuple[RunSummary, RunData]:
     """Summary and figure data of one recorded flight (summary.json written into its directory)."""
     flight = mask_untracked_references(read_flight_log(record.tlog, 2 * vehicle.n_thrusters), acm)
     truth = load_truth(record.truth)
@@ -328,6 +344,8 @@ def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord)
     payload = summary.to_json()
     payload["run"] = {"instance": record.instance, "wall_s": record.wall_s, "sim_s": record.sim_s,
                       "real_time_factor": record.sim_s / record.wall_s if record.wall_s > 0 else None,
+                      "seed": settings.seed,
+                      "truth_override": str(settings.truth_override) if settings.truth_override else None,
                       "link": {"datagrams_received": record.link.datagrams_received,
                                "packets_received": record.link.packets_received,
                                "packets_sent": record.link.packets_sent,
@@ -345,7 +363,7 @@ def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None =
     vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
     vehicle = load_vehicle_limits(vehicle_path)
     record = fly(acm, method, out_dir, vehicle_file=vehicle_path, settings=settings, stderr=stderr)
-    summary, data = analyse(acm, method, vehicle, record)
+    summary, data = analyse(acm, method, vehicle, record, settings)
     if figures:
         write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}")
     return RunOutcome(method=method, record=record, summary=summary, data=data)
@@ -403,6 +421,41 @@ def _instance(text: str) -> int:
     return value
 
 
+def parse_fail(text: str) -> dict[str, object]:
+    """``T:UNIT:TYPE:INSTANCE[:FACTOR]`` -> the keys of an ACM ``fail`` event (checked against the ACM later).
+
+    T in simulation seconds, UNIT thrust|tilt, TYPE off|stuck|wrong|slow, INSTANCE the 1-based thruster number
+    (0 = all), FACTOR for wrong / slow.
+    """
+    parts = text.split(":")
+    usage = f"--fail must be T:UNIT:TYPE:INSTANCE[:FACTOR] (got {text!r})"
+    if len(parts) not in (4, 5):
+        raise argparse.ArgumentTypeError(usage)
+    unit, kind = parts[1].strip().lower(), parts[2].strip().lower()
+    if unit not in FAILURE_UNITS:
+        raise argparse.ArgumentTypeError(f"--fail unit must be one of {', '.join(FAILURE_UNITS)} (got {parts[1]!r})")
+    if kind not in FAILURE_TYPES or kind == "ok":
+        known = ", ".join(k for k in FAILURE_TYPES if k != "ok")
+        raise argparse.ArgumentTypeError(f"--fail type must be one of {known} (got {parts[2]!r})")
+    try:
+        keys: dict[str, object] = {"t_s": float(parts[0]), "unit": unit, "type": kind, "instance": int(parts[3])}
+        if len(parts) == 5:
+            keys["factor"] = float(parts[4])
+    except ValueError:
+        raise argparse.ArgumentTypeError(usage) from None
+    return keys
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be an integer >= 0 (got {text!r})") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"--seed must be an integer >= 0 (got {text!r})")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``vtol-sim`` argument parser."""
     parser = Parser(prog=PROG, description="Fly an ACM in SITL (plant + FCS in lockstep), record and analyse it.")
@@ -412,6 +465,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("acm", help=f"ACM name (in {ACM_DIR}) or file")
         if name == "run":
             p.add_argument("--allocator", choices=METHODS, required=True)
+            p.add_argument("--truth", type=Path, default=None,
+                           help="the plant's truth override file (model mismatch, configs/plant/*.toml)")
+            p.add_argument("--fail", type=parse_fail, action="append", default=[],
+                           metavar="T:UNIT:TYPE:INSTANCE[:FACTOR]",
+                           help="add a physical failure at simulation time T to the ACM (repeatable)")
+            p.add_argument("--seed", type=_seed, default=None, help="seed of the run's random draws (recorded)")
         else:
             p.add_argument("--methods", type=_methods, default=METHODS, help="comma list (default: all four)")
         p.add_argument("--vehicle", type=Path, default=None, help="vehicle file (default: the ACM's)")
@@ -450,15 +509,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args
     try:
         acm = load_acm(resolve_acm(args.acm, ACM_DIR))
-        if args.vehicle is not None:
-            load_vehicle_limits(args.vehicle)
+        vehicle = load_vehicle_limits(args.vehicle if args.vehicle is not None else acm.vehicle_file)
         if not args.fcs_config.is_file():
             raise UsageError(f"--fcs-config: no such file {args.fcs_config}")
+        truth_override = getattr(args, "truth", None)
+        if truth_override is not None and not truth_override.is_file():
+            raise UsageError(f"--truth: no such file {truth_override}")
+        fails = getattr(args, "fail", [])
+        acm = with_events(acm, [failure_event(f"--fail #{i + 1}", "fail", keys, acm, vehicle)
+                                for i, keys in enumerate(fails)])
     except (AcmError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     settings = SimSettings(speed=args.speed, instance=args.instance, fcs_config=args.fcs_config.resolve(),
-                           progress=not args.no_progress)
+                           progress=not args.no_progress,
+                           truth_override=truth_override.resolve() if truth_override is not None else None,
+                           seed=getattr(args, "seed", None))
     previous = _install_signal_handlers()
     try:
         if args.command == "run":

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 import ground.sim as sim
-from ground.acm import load_acm
+from ground.acm import (FAILURE_TYPES, FAILURE_UNITS, failure_event, load_acm, load_vehicle_limits,
+                        with_events)
 from ground.link import LinkError, ground_port, sim_port
 from ground.procs import ProcessCrashed
 from tests.ground.test_procs import alive
@@ -52,6 +53,27 @@ def test_command_lines() -> None:
     assert fcs[fcs.index("--mode") + 1] == "lockstep" and fcs[fcs.index("--instance") + 1] == "7"
 
 
+def test_fail_option_is_an_acm_fail_event() -> None:
+    acm = load_acm(ACM1)
+    vehicle = load_vehicle_limits(acm.vehicle_file)
+    keys = sim.parse_fail("12.345:tilt:wrong:2:0.5")
+    assert keys == {"t_s": 12.345, "unit": "tilt", "type": "wrong", "instance": 2, "factor": 0.5}
+    event = failure_event("--fail", "fail", keys, acm, vehicle)
+    assert (event.t_s, event.unit, event.failure_type, event.instance, event.factor, event.target) == (
+        12.345, FAILURE_UNITS["tilt"], FAILURE_TYPES["wrong"], 2, 0.5, 0)
+    merged = with_events(acm, [event])
+    times = [e.t_s for e in merged.events]
+    assert times == sorted(times) and len(merged.events) == len(acm.events) + 1
+    assert merged.events[2] is event  # after the two events at 5 s, before those at 45 s
+
+
+def test_truth_override_reaches_the_plant() -> None:
+    acm = load_acm(ACM1)
+    argv = sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npz"), Path("/tmp/x/override.toml"))
+    assert argv[argv.index("--truth") + 1] == "/tmp/x/override.toml"
+    assert "--truth" not in sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npz"))
+
+
 @pytest.mark.parametrize(
     "argv,fragment",
     [
@@ -63,6 +85,14 @@ def test_command_lines() -> None:
         (["compare", "acm1", "--out", "o", "--methods", "ca1,foo"], "comma list"),
         (["run", "no_such", "--allocator", "ca1", "--out", "o"], "no ACM named 'no_such'"),
         (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fcs-config", "/nonexistent.toml"], "no such file"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--truth", "/nonexistent.toml"], "--truth: no such file"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fail", "5:thrust:off"], "T:UNIT:TYPE:INSTANCE"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fail", "5:fan:off:1"], "--fail unit"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fail", "5:thrust:ok:1"], "--fail type"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fail", "5:thrust:off:3"], "instance: must be 0"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fail", "81:thrust:off:1"], "t_s: must be in"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--fail", "5:thrust:wrong:1"], "fail.factor: missing"),
+        (["run", "acm1", "--allocator", "ca1", "--out", "o", "--seed", "-1"], "--seed"),
     ],
 )
 def test_usage_errors_exit_2(argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]) -> None:
