@@ -2,7 +2,9 @@
 
 Lockstep (default): the plant owns time and integrates step k only after the FCS has answered the state of
 step k; ``--speed`` paces it against the wall clock. Real time: the plant integrates on the wall clock and
-uses the newest command. See ``sitl.link`` and docs/architecture.md §4-§5.
+uses the newest command. See ``sitl.link`` and docs/architecture.md §4-§5. With ``--sensors FILE`` the plant
+sends noisy IMU, barometer and GPS readings (``sitl.sensors``) instead of its true state; ``--seed`` overrides
+the file's seed.
 
 Exit codes: 0 after ``--duration`` or on SIGINT/SIGTERM (the truth log is written), 2 for bad arguments or
 configuration, 1 for other fatal errors (e.g. the socket cannot be opened). A fatal error prints one line,
@@ -28,6 +30,7 @@ import numpy as np
 from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
 from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
 from sitl.failures import FailureKind, FailureUnit
+from sitl.sensors import SensorSuite, load_sensors
 from sitl.link import (
     DEFAULT_RESEND_TIMEOUT_S,
     MAX_INSTANCE,
@@ -96,6 +99,10 @@ def _nonnegative_seconds(text: str) -> float:
 
 def _instance(text: str) -> int:
     return int(_checked(text, int, lambda v: 0 <= v <= MAX_INSTANCE, f"--instance must be an integer 0..{MAX_INSTANCE}"))
+
+
+def _seed(text: str) -> int:
+    return int(_checked(text, int, lambda v: 0 <= v < 2**63, "--seed must be an integer >= 0"))
 
 
 def _positive(text: str) -> float:
@@ -174,11 +181,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--physics-dt-ms", type=_positive, default=1.0, help="physics step in ms (divides 10 ms)")
     parser.add_argument("--resend-timeout", type=_positive, default=DEFAULT_RESEND_TIMEOUT_S,
                         help="lockstep: seconds without an answer before the state is re-sent")
+    parser.add_argument("--sensors", type=Path, default=None,
+                        help="sensor file (configs/plant/sensors_default.toml): send HIL_SENSOR/HIL_GPS, not ODOMETRY")
+    parser.add_argument("--seed", type=_seed, default=None, help="sensor noise seed (overrides the sensor file's)")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     return parser
 
 
-def failure_requests(specs: list[FailureSpec], vehicle: PlantVehicle) -> list[FailureRequest]:
+def failure_requests(specs: list[FailureSpec], vehicle: PlantVehicle,
+                     gps_available: bool = False) -> list[FailureRequest]:
     """Check ``--fail`` specs against the vehicle, exactly as MAV_CMD_INJECT_FAILURE would be.
 
     Raises
@@ -191,7 +202,8 @@ def failure_requests(specs: list[FailureSpec], vehicle: PlantVehicle) -> list[Fa
         try:
             requests.append(
                 make_failure_request(
-                    spec.unit, spec.failure_type, spec.instance, spec.factor, spec.time_s, vehicle.u_min, vehicle.u_max
+                    spec.unit, spec.failure_type, spec.instance, spec.factor, spec.time_s, vehicle.u_min, vehicle.u_max,
+                    gps_available,
                 )
             )
         except FailureRequestError as exc:
@@ -223,6 +235,13 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
         raise UsageError("--speed applies to lockstep only (real time runs at 1x)")
     url = args.connect if args.connect is not None else sim_url_for_instance(args.instance)
     vehicle = load_vehicle(args.vehicle, args.truth)
+    sensor_config = None
+    if args.sensors is not None:
+        sensor_config = load_sensors(args.sensors)
+        if args.seed is not None:
+            sensor_config = sensor_config.with_seed(args.seed)
+    elif args.seed is not None:
+        raise UsageError("--seed needs --sensors (it seeds the sensor noise)")
     # The physics imports python-control (about a second): imported only once the configuration is known
     # to be good, so that a bad file is reported at once.
     from sitl.plant import Plant, hover_trim
@@ -232,8 +251,9 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
     initial_state = trim_state if args.initial is None else args.initial
     plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
     queue = FailureQueue()
-    for request in failure_requests(args.fail, vehicle):
+    for request in failure_requests(args.fail, vehicle, sensor_config is not None):
         queue.push(request)
+    sensors = None if sensor_config is None else SensorSuite(sensor_config, vehicle.gravity_m_per_s2)
     settings = LoopSettings(
         u_min=np.array(vehicle.u_min),
         u_max=np.array(vehicle.u_max),
@@ -244,17 +264,20 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
     recorder = TruthLog(args.log, vehicle) if args.log is not None else None
     counters = LinkCounters()
     try:
-        endpoint = PlantEndpoint(url, settings.u_min, settings.u_max, queue, counters)
+        endpoint = PlantEndpoint(url, settings.u_min, settings.u_max, queue, counters,
+                                 gps_available=sensors is not None)
         try:
-            LOGGER.info("plant %r on %s, %s mode, speed %s", vehicle.name, url, args.mode,
-                        "max" if args.speed is None else f"{args.speed:g}")
+            LOGGER.info("plant %r on %s, %s mode, speed %s, %s", vehicle.name, url, args.mode,
+                        "max" if args.speed is None else f"{args.speed:g}",
+                        "true state (ODOMETRY)" if sensor_config is None
+                        else f"sensors {sensor_config.path} seed {sensor_config.seed}")
             clock = MonotonicClock()
             with stop_on_signals(stop):
                 if args.mode == "lockstep":
                     pacer = LockstepPacer(args.speed, clock)
-                    run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder)
+                    run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder, sensors)
                 else:
-                    run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder)
+                    run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder, sensors)
         finally:
             endpoint.close()
     finally:

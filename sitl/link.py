@@ -2,7 +2,9 @@
 
 Wire protocol: ``shared/DESIGN.md`` §5 and ``docs/architecture.md`` §5. Per step k (time_usec = k * 10000)
 the plant sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, ordered as u) and then
-``ODOMETRY`` (the state of step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. Every received
+``ODOMETRY`` (the state of step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. With sensors
+(``sitl.sensors``) it sends ``ACTUATOR_OUTPUT_STATUS``, ``HIL_GPS`` when a fix is due, and ``HIL_SENSOR`` last
+instead of ODOMETRY (:func:`step_messages` builds a step's messages). Every received
 message goes through :meth:`PlantEndpoint.dispatch`, the one place where inbound traffic is judged
 (future signing and fuzzing checks belong there).
 
@@ -23,6 +25,7 @@ from sitl import failures, mav
 from sitl.clock import Clock, LockstepPacer, RealTimeTicker
 from sitl.failures import FailureKind, FailureUnit
 from sitl.mav import mavlink2
+from sitl.sensors import GPS_ORIGIN_LON_DEG, SensorFrame, SensorSuite
 
 LOGGER = logging.getLogger(__name__)
 
@@ -42,6 +45,12 @@ CONTROL_CLIP_TOLERANCE = 1e-6
 WAIT_SLICE_S = 0.05  # longest single wait on the socket, so a stop request is seen promptly
 
 FAILURE_UNIT_NAMES: dict[FailureUnit, str] = {FailureUnit.THRUST: "thrust", FailureUnit.TILT: "tilt"}
+GPS_UNIT = mavlink2.FAILURE_UNIT_SENSOR_GPS  # 4
+GPS_KINDS = (FailureKind.OK, FailureKind.OFF, FailureKind.WRONG)
+GPS_OFFSET_MAX_M = 1e5
+HIL_SENSOR_FIELDS = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_UPDATED_ZACC
+                     | mavlink2.HIL_SENSOR_UPDATED_YGYRO | mavlink2.HIL_SENSOR_UPDATED_ABS_PRESSURE
+                     | mavlink2.HIL_SENSOR_UPDATED_PRESSURE_ALT)
 
 
 def sim_url_for_instance(instance: int) -> str:
@@ -74,6 +83,8 @@ class PlantLike(Protocol):
 
     @property
     def failure_code(self) -> np.ndarray: ...
+
+    def state_derivative(self) -> np.ndarray: ...
 
     def step(self, u_cmd: np.ndarray, dt_s: float = 0.01) -> None: ...
 
@@ -184,6 +195,7 @@ def make_failure_request(
     effect_time_s: float,
     u_min: np.ndarray,
     u_max: np.ndarray,
+    gps_available: bool = False,
 ) -> FailureRequest:
     """Validate MAV_CMD_INJECT_FAILURE parameters (docs/architecture.md §5) into a :class:`FailureRequest`.
 
@@ -197,6 +209,9 @@ def make_failure_request(
         WRONG/SLOW factor, effect time in simulation seconds: NaN for at once).
     u_min, u_max : numpy.ndarray
         (2n,) actuator limits of the plant.
+    gps_available : bool
+        The plant runs with sensors: FAILURE_UNIT_SENSOR_GPS (4) with OK / OFF / WRONG (param4 = north offset
+        in m) is accepted as unit ``"gps"``; otherwise it is unsupported.
 
     Raises
     ------
@@ -219,6 +234,8 @@ def make_failure_request(
         raise FailureRequestError(mavlink2.MAV_RESULT_DENIED, f"effect time must be finite or NaN, got {effect_time_s!r}")
     else:
         effect_usec = max(0, round(effect_time_s * 1e6))
+    if unit_int == GPS_UNIT:
+        return _gps_request(type_int, instance_int, float(factor), effect_usec, gps_available)
     n_actuators = u_min.shape[0]
     try:
         unit = failures.parse_unit(unit_int)
@@ -240,6 +257,61 @@ def make_failure_request(
         raise FailureRequestError(mavlink2.MAV_RESULT_DENIED, str(exc)) from exc
     factor_value = float(factor) if kind in (FailureKind.WRONG, FailureKind.SLOW) else 0.0
     return FailureRequest(FAILURE_UNIT_NAMES[unit], kind, instance_int, factor_value, effect_usec)
+
+
+def _gps_request(type_int: int, instance: int, offset_m: float, effect_usec: int | None,
+                 gps_available: bool) -> FailureRequest:
+    if not gps_available:
+        raise FailureRequestError(mavlink2.MAV_RESULT_UNSUPPORTED, "GPS failure: the plant runs without sensors")
+    if type_int not in [int(kind) for kind in GPS_KINDS]:
+        raise FailureRequestError(mavlink2.MAV_RESULT_UNSUPPORTED, f"GPS failure type {type_int} unsupported "
+                                                                   "(OK 0, OFF 1, WRONG 4)")
+    if instance not in (0, 1):
+        raise FailureRequestError(mavlink2.MAV_RESULT_DENIED, f"GPS instance must be 0 or 1, got {instance}")
+    kind = FailureKind(type_int)
+    if kind == FailureKind.WRONG and not (math.isfinite(offset_m) and abs(offset_m) <= GPS_OFFSET_MAX_M):
+        raise FailureRequestError(mavlink2.MAV_RESULT_DENIED,
+                                  f"GPS offset must be finite and within +-{GPS_OFFSET_MAX_M:g} m, got {offset_m!r}")
+    return FailureRequest("gps", kind, instance, offset_m if kind == FailureKind.WRONG else 0.0, effect_usec)
+
+
+def step_messages(mav: Any, n_thrusters: int, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
+                  frame: SensorFrame | None) -> list[Any]:
+    """The messages of one step, in sending order.
+
+    Without sensors: ACTUATOR_OUTPUT_STATUS, ODOMETRY (architecture §5). With a sensor frame:
+    ACTUATOR_OUTPUT_STATUS, HIL_GPS (when a fix is due; time_usec = the time the fix is valid for), HIL_SENSOR
+    last (time_usec = the step's; it completes the step). ``mav`` is anything with pymavlink's ``*_encode``.
+    """
+    positions = [float(v) for v in actuator_position] + [0.0] * (32 - 2 * n_thrusters)
+    messages = [mav.actuator_output_status_encode(time_usec, 2 * n_thrusters, positions)]
+    if frame is not None:
+        if frame.gps is not None:
+            messages.append(_hil_gps(mav, frame))
+        imu, baro = frame.imu, frame.baro
+        messages.append(mav.hil_sensor_encode(
+            time_usec, imu.f_x_m_per_s2, 0.0, imu.f_z_m_per_s2, 0.0, imu.q_rad_per_s, 0.0, 0.0, 0.0, 0.0,
+            baro.pressure_pa * 0.01, 0.0, baro.altitude_m, 15.0, HIL_SENSOR_FIELDS, 0))
+        return messages
+    u, w, q, theta, x, z = (float(v) for v in state)
+    nan21 = [math.nan] * 21
+    messages.append(mav.odometry_encode(
+        time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, x, 0.0, z,
+        [math.cos(0.5 * theta), 0.0, math.sin(0.5 * theta), 0.0], u, 0.0, w, 0.0, q, 0.0, nan21, nan21, 0,
+        ODOMETRY_ESTIMATOR_TYPE))
+    return messages
+
+
+def _hil_gps(mav: Any, frame: SensorFrame) -> Any:
+    """HIL_GPS of a frame's fix: lat/lon about the fixed origin (degE7), alt mm, velocities cm/s."""
+    fix = frame.gps
+    assert fix is not None
+    v_n_cm = round(fix.v_north_m_per_s * 100.0)
+    v_d_cm = round(fix.v_down_m_per_s * 100.0)
+    cog_cdeg = 0 if v_n_cm >= 0 else 18000
+    return mav.hil_gps_encode(
+        fix.time_usec, 3, round(fix.latitude_deg() * 1e7), round(GPS_ORIGIN_LON_DEG * 1e7),
+        round(fix.altitude_m * 1000.0), 100, 100, min(abs(v_n_cm), 65534), v_n_cm, 0, v_d_cm, cog_cdeg, 12, 0, 0)
 
 
 @dataclass
@@ -315,6 +387,8 @@ class PlantEndpoint:
         Updated by everything the endpoint does.
     connection : MavConnection, optional
         An already open connection (tests, benchmarks, a future lossy proxy); ``url`` is then only a label.
+    gps_available : bool
+        The plant sends sensors: GPS failures are accepted (:func:`make_failure_request`).
     """
 
     def __init__(
@@ -325,6 +399,7 @@ class PlantEndpoint:
         queue: FailureQueue,
         counters: LinkCounters,
         connection: MavConnection | None = None,
+        gps_available: bool = False,
     ) -> None:
         if connection is None and not any(url.startswith(prefix) for prefix in ("udpout:", "udpin:", "udp:")):
             raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
@@ -338,7 +413,8 @@ class PlantEndpoint:
         self._queue = queue
         self.counters = counters
         self._conn = open_connection(url) if connection is None else connection
-        self._pending_state: tuple[Any, Any] | None = None
+        self._gps_available = gps_available
+        self._pending_state: tuple[Any, ...] | None = None
         self.expected_time_usec: int | None = None
         self.answer: ActuatorAnswer | None = None
 
@@ -348,35 +424,14 @@ class PlantEndpoint:
 
     # ---------------------------------------------------------------- sending
 
-    def send_state(self, time_usec: int, state: np.ndarray, actuator_position: np.ndarray) -> None:
-        """Encode and send the state of one step: ACTUATOR_OUTPUT_STATUS, then ODOMETRY (sent last).
+    def send_state(self, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
+                   frame: SensorFrame | None = None) -> None:
+        """Encode and send the messages of one step (:func:`step_messages`; the last one completes the step).
 
         The messages are kept so that :meth:`resend_state` sends exactly the same content.
         """
-        u, w, q, theta, x, z = (float(v) for v in state)
-        positions = [float(v) for v in actuator_position] + [0.0] * (32 - 2 * self._n)
-        status = self._conn.mav.actuator_output_status_encode(time_usec, 2 * self._n, positions)
-        nan21 = [math.nan] * 21
-        odometry = self._conn.mav.odometry_encode(
-            time_usec,
-            mavlink2.MAV_FRAME_LOCAL_NED,
-            mavlink2.MAV_FRAME_BODY_FRD,
-            x,
-            0.0,
-            z,
-            [math.cos(0.5 * theta), 0.0, math.sin(0.5 * theta), 0.0],
-            u,
-            0.0,
-            w,
-            0.0,
-            q,
-            0.0,
-            nan21,
-            nan21,
-            0,
-            ODOMETRY_ESTIMATOR_TYPE,
-        )
-        self._pending_state = (status, odometry)
+        self._pending_state = tuple(step_messages(self._conn.mav, self._n, time_usec, state, actuator_position,
+                                                  frame))
         self._send_pending()
         self.counters.states_sent += 1
 
@@ -465,7 +520,7 @@ class PlantEndpoint:
         try:
             request = make_failure_request(
                 message.param1, message.param2, message.param3, message.param4, message.param5,
-                self._u_min, self._u_max,
+                self._u_min, self._u_max, self._gps_available,
             )
         except FailureRequestError as exc:
             self.counters.failures_rejected += 1
@@ -527,16 +582,29 @@ def command_from_answer(answer: ActuatorAnswer, held_u: np.ndarray, settings: Lo
     return u_cmd
 
 
-def _apply_due(plant: PlantLike, queue: FailureQueue, step_time_usec: int, counters: LinkCounters) -> None:
+def _apply_due(plant: PlantLike, queue: FailureQueue, step_time_usec: int, counters: LinkCounters,
+               sensors: SensorSuite | None = None) -> None:
     for request in queue.pop_due(step_time_usec):
         try:
-            plant.inject(request.unit, request.kind, request.instance, request.factor)
+            if request.unit == "gps":
+                if sensors is None:
+                    raise ValueError("no sensors")
+                sensors.inject_gps(int(request.kind), request.factor)
+            else:
+                plant.inject(request.unit, request.kind, request.instance, request.factor)
         except ValueError as exc:
             counters.failures_rejected += 1
             LOGGER.error("failure %s could not be applied: %s", request, exc)
             continue
         counters.failures_applied += 1
         LOGGER.info("failure applied at t=%.2f s: %s", step_time_usec * 1e-6, request)
+
+
+def _frame(sensors: SensorSuite | None, step: int, plant: PlantLike, state: np.ndarray) -> SensorFrame | None:
+    """The sensor frame of a step (None without sensors); drawn once per step, before it is sent."""
+    if sensors is None:
+        return None
+    return sensors.sample(step, state, plant.state_derivative())
 
 
 def _integrate(
@@ -565,6 +633,7 @@ def run_lockstep(
     clock: Clock,
     stop: threading.Event,
     recorder: StepRecorder | None = None,
+    sensors: SensorSuite | None = None,
 ) -> LinkCounters:
     """Lockstep: the plant owns time; step k is integrated only after the answer carrying its time_usec.
 
@@ -580,13 +649,13 @@ def run_lockstep(
     step = 0
     while not stop.is_set() and (total_steps is None or step < total_steps):
         time_usec = step * STEP_USEC
-        _apply_due(plant, queue, time_usec, counters)
+        _apply_due(plant, queue, time_usec, counters, sensors)
         pacer.wait_for_step(step)
         state = np.array(plant.state, dtype=float)
         actuator_position = np.array(plant.actuator_position, dtype=float)
         endpoint.expected_time_usec = time_usec
         endpoint.answer = None
-        endpoint.send_state(time_usec, state, actuator_position)
+        endpoint.send_state(time_usec, state, actuator_position, _frame(sensors, step, plant, state))
         deadline_s = clock.now_s() + settings.resend_timeout_s
         endpoint.poll(0.0)
         while endpoint.answer is None and not stop.is_set():
@@ -602,7 +671,7 @@ def run_lockstep(
         if step == 0:
             pacer.start(0)
             LOGGER.info("simulation time started (first answer received)")
-        _apply_due(plant, queue, time_usec, counters)
+        _apply_due(plant, queue, time_usec, counters, sensors)
         u_cmd = command_from_answer(answer, held_u, settings)
         _integrate(plant, u_cmd, time_usec, state, actuator_position, recorder)
         held_u = u_cmd
@@ -620,6 +689,7 @@ def run_realtime(
     ticker: RealTimeTicker,
     stop: threading.Event,
     recorder: StepRecorder | None = None,
+    sensors: SensorSuite | None = None,
 ) -> LinkCounters:
     """Real time: integrate on the wall clock with absolute 10 ms deadlines and never block on the FCS.
 
@@ -637,10 +707,10 @@ def run_realtime(
     while not stop.is_set() and (total_steps is None or step < total_steps):
         time_usec = step * STEP_USEC
         endpoint.poll(0.0)
-        _apply_due(plant, queue, time_usec, counters)
+        _apply_due(plant, queue, time_usec, counters, sensors)
         state = np.array(plant.state, dtype=float)
         actuator_position = np.array(plant.actuator_position, dtype=float)
-        endpoint.send_state(time_usec, state, actuator_position)
+        endpoint.send_state(time_usec, state, actuator_position, _frame(sensors, step, plant, state))
         if endpoint.answer is not None:
             held_u = command_from_answer(endpoint.answer, held_u, settings)
             endpoint.answer = None

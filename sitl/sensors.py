@@ -1,0 +1,337 @@
+"""The plant's sensor models: accelerometer and gyro every step, barometer, GPS with latency (DESIGN §5).
+
+Configured by a plant-only file (``configs/plant/sensors_default.toml``; the FCS never reads it)::
+
+    [sensors]        seed                                   integer >= 0 (``vtol-sitl --seed`` overrides it)
+    [accelerometer]  noise_m_per_s2                         1-sigma white noise per 10 ms sample, each axis
+                     initial_bias_max_m_per_s2              initial bias drawn uniformly in +-this, each axis
+                     bias_random_walk_m_per_s2_per_sqrt_s   bias random walk density
+    [gyro]           noise_deg_per_s, initial_bias_max_deg_per_s, bias_random_walk_deg_per_s_per_sqrt_s
+    [barometer]      noise_m                                1-sigma white noise on the pressure altitude
+                     lag_s                                  first-order lag time constant (0 = none)
+    [gps]            rate_hz                                fix rate; must divide 100 Hz
+                     latency_steps                          10 ms steps between a fix's validity and its sending
+                     position_noise_horizontal_m, position_noise_vertical_m, velocity_noise_m_per_s
+
+Every key is required (defaults live in the file, not in the code). The IMU sits at the centre of gravity.
+
+Specific force (what an accelerometer measures), body FRD, from the rigid body's own accelerations:
+
+    a_body = (u' + q w, w' - q u)          inertial acceleration of the CG resolved in body axes, eqs (6)-(7)
+    g_body = (-g sin theta, g cos theta)   gravity resolved in body axes
+    f      = a_body - g_body               (= (F_X, F_Z) / m; at hover f_z = -g)
+
+Barometer: the true altitude through a first-order lag (time constant ``lag_s``, exact discretisation), plus
+white noise: ``pressure_alt``; ``abs_pressure`` is the ISA pressure at that altitude (hPa), eq. in :func:`isa_pressure_pa`.
+
+GPS: a fix is measured at every step k with k a multiple of 100 Hz / rate_hz (true position and NED velocity plus
+white noise) and sent ``latency_steps`` steps later with the time it is valid for. Positions are sent as
+latitude/longitude/altitude about the fixed origin :data:`GPS_ORIGIN_LAT_DEG`, :data:`GPS_ORIGIN_LON_DEG`,
+altitude 0 m, flat-earth with :data:`EARTH_RADIUS_M` (x north, the origin the FCS uses too: docs/architecture.md §5).
+A GPS failure (MAV_CMD_INJECT_FAILURE, FAILURE_UNIT_SENSOR_GPS): WRONG adds ``offset_m`` north to every fix sent
+from then on, OFF stops the fixes, OK clears.
+
+The noise comes from one ``numpy.random.Generator`` seeded from the file (or ``--seed``), drawn in a fixed order
+each step, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sitl.config import PlantConfigError, _check_keys, _number, _read_toml, _table
+
+__all__ = [
+    "AccelerometerConfig", "GyroConfig", "BarometerConfig", "GpsConfig", "SensorConfig", "load_sensors",
+    "ImuSample", "BaroSample", "GpsFix", "SensorFrame", "SensorSuite", "specific_force", "isa_pressure_pa",
+    "GPS_ORIGIN_LAT_DEG", "GPS_ORIGIN_LON_DEG", "EARTH_RADIUS_M", "STEP_S",
+]
+
+STEP_S = 0.01
+STEPS_PER_S = 100
+#: Fixed GPS origin (x north, y east, altitude 0 m at h = 0): part of the wire protocol, architecture §5.
+GPS_ORIGIN_LAT_DEG = 47.397742
+GPS_ORIGIN_LON_DEG = 8.545594
+EARTH_RADIUS_M = 6378137.0
+#: ISA sea-level pressure, temperature, lapse rate and the barometric exponent g M / (R L).
+ISA_P0_PA = 101325.0
+ISA_T0_K = 288.15
+ISA_LAPSE_K_PER_M = 0.0065
+ISA_EXPONENT = 5.25588
+
+
+def isa_pressure_pa(altitude_m: float) -> float:
+    """ISA troposphere pressure, p = p0 (1 - L h / T0)^(g M / (R L))."""
+    return ISA_P0_PA * (1.0 - ISA_LAPSE_K_PER_M * altitude_m / ISA_T0_K) ** ISA_EXPONENT
+
+
+def specific_force(state: np.ndarray, derivative: np.ndarray, gravity_m_per_s2: float) -> tuple[float, float]:
+    """Specific force along body x and z from the rigid body's state and its derivative (module docstring).
+
+    Parameters
+    ----------
+    state
+        (6,) [u, w, q, theta, x, z].
+    derivative
+        (6,) eqs (6)-(11) at that state.
+    gravity_m_per_s2
+        g.
+
+    Returns
+    -------
+    (f_x, f_z)
+        m/s^2, body FRD, gravity removed.
+    """
+    u, w, q, theta = (float(v) for v in state[:4])
+    a_x = float(derivative[0]) + q * w
+    a_z = float(derivative[1]) - q * u
+    return a_x + gravity_m_per_s2 * math.sin(theta), a_z - gravity_m_per_s2 * math.cos(theta)
+
+
+# ------------------------------------------------------------------------------------------------ config
+
+
+@dataclass(frozen=True)
+class AccelerometerConfig:
+    noise_m_per_s2: float
+    initial_bias_max_m_per_s2: float
+    bias_random_walk_m_per_s2_per_sqrt_s: float
+
+
+@dataclass(frozen=True)
+class GyroConfig:
+    noise_rad_per_s: float
+    initial_bias_max_rad_per_s: float
+    bias_random_walk_rad_per_s_per_sqrt_s: float
+
+
+@dataclass(frozen=True)
+class BarometerConfig:
+    noise_m: float
+    lag_s: float
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    rate_hz: float
+    latency_steps: int
+    position_noise_horizontal_m: float
+    position_noise_vertical_m: float
+    velocity_noise_m_per_s: float
+
+    @property
+    def period_steps(self) -> int:
+        """Steps between fixes."""
+        return round(STEPS_PER_S / self.rate_hz)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """A parsed sensor file (SI units: degrees converted here)."""
+
+    path: str
+    seed: int
+    accelerometer: AccelerometerConfig
+    gyro: GyroConfig
+    barometer: BarometerConfig
+    gps: GpsConfig
+
+    def with_seed(self, seed: int) -> SensorConfig:
+        """The same sensors with another seed."""
+        return SensorConfig(self.path, int(seed), self.accelerometer, self.gyro, self.barometer, self.gps)
+
+
+_TABLES = {
+    "sensors": ("seed",),
+    "accelerometer": ("noise_m_per_s2", "initial_bias_max_m_per_s2", "bias_random_walk_m_per_s2_per_sqrt_s"),
+    "gyro": ("noise_deg_per_s", "initial_bias_max_deg_per_s", "bias_random_walk_deg_per_s_per_sqrt_s"),
+    "barometer": ("noise_m", "lag_s"),
+    "gps": ("rate_hz", "latency_steps", "position_noise_horizontal_m", "position_noise_vertical_m",
+            "velocity_noise_m_per_s"),
+}
+
+
+def _nonnegative(path: Path, key: str, value: object) -> float:
+    number = _number(path, key, value)
+    if number < 0.0:
+        raise PlantConfigError(path, key, f"must be >= 0 (got {number})")
+    return number
+
+
+def _integer(path: Path, key: str, value: object, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise PlantConfigError(path, key, f"must be an integer (got {type(value).__name__} {value!r})")
+    if not low <= value <= high:
+        raise PlantConfigError(path, key, f"must be in {low}..{high} (got {value})")
+    return int(value)
+
+
+def load_sensors(path: str | Path) -> SensorConfig:
+    """Read a sensor file (format in the module docstring).
+
+    Raises
+    ------
+    PlantConfigError
+        Unreadable file, a missing or unknown table or key, a wrong type, or an out-of-range value.
+    """
+    file_path = Path(path)
+    document = _read_toml(file_path)
+    _check_keys(file_path, "", document, tuple(_TABLES), tuple(_TABLES))
+    tables = {}
+    for name, keys in _TABLES.items():
+        table = _table(file_path, name, document[name])
+        _check_keys(file_path, f"{name}.", table, keys, keys)
+        tables[name] = table
+    seed = _integer(file_path, "sensors.seed", tables["sensors"]["seed"], 0, 2**63 - 1)
+
+    def nonneg(table: str, key: str) -> float:
+        return _nonnegative(file_path, f"{table}.{key}", tables[table][key])
+
+    accel = AccelerometerConfig(nonneg("accelerometer", "noise_m_per_s2"),
+                                nonneg("accelerometer", "initial_bias_max_m_per_s2"),
+                                nonneg("accelerometer", "bias_random_walk_m_per_s2_per_sqrt_s"))
+    gyro = GyroConfig(math.radians(nonneg("gyro", "noise_deg_per_s")),
+                      math.radians(nonneg("gyro", "initial_bias_max_deg_per_s")),
+                      math.radians(nonneg("gyro", "bias_random_walk_deg_per_s_per_sqrt_s")))
+    baro = BarometerConfig(nonneg("barometer", "noise_m"), nonneg("barometer", "lag_s"))
+    rate = _number(file_path, "gps.rate_hz", tables["gps"]["rate_hz"])
+    if not (rate > 0.0 and abs(STEPS_PER_S / rate - round(STEPS_PER_S / rate)) < 1e-9):
+        raise PlantConfigError(file_path, "gps.rate_hz", f"must divide {STEPS_PER_S} Hz (got {rate:g})")
+    gps = GpsConfig(rate, _integer(file_path, "gps.latency_steps", tables["gps"]["latency_steps"], 0, 1000),
+                    nonneg("gps", "position_noise_horizontal_m"), nonneg("gps", "position_noise_vertical_m"),
+                    nonneg("gps", "velocity_noise_m_per_s"))
+    return SensorConfig(str(file_path), seed, accel, gyro, baro, gps)
+
+
+# ------------------------------------------------------------------------------------------------ samples
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """Specific force along body x and z (m/s^2) and pitch rate (rad/s), noise and bias included."""
+
+    f_x_m_per_s2: float
+    f_z_m_per_s2: float
+    q_rad_per_s: float
+
+
+@dataclass(frozen=True)
+class BaroSample:
+    """Barometric altitude (m, lagged and noisy) and the ISA pressure at it (Pa)."""
+
+    altitude_m: float
+    pressure_pa: float
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """One fix: valid at ``time_usec``; local north / altitude (m) and NED velocity (m/s)."""
+
+    time_usec: int
+    north_m: float
+    altitude_m: float
+    v_north_m_per_s: float
+    v_down_m_per_s: float
+
+    def latitude_deg(self) -> float:
+        """Latitude of the fix about the fixed origin (flat earth)."""
+        return GPS_ORIGIN_LAT_DEG + math.degrees(self.north_m / EARTH_RADIUS_M)
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """What the plant sends for one step: the IMU and baro of this step, a GPS fix when one is due."""
+
+    time_usec: int
+    imu: ImuSample
+    baro: BaroSample
+    gps: GpsFix | None
+
+
+class SensorSuite:
+    """The sensors of one run (state: the biases, the baro lag, the GPS latency buffer, the GPS fault).
+
+    Parameters
+    ----------
+    config
+        The sensor file, parsed.
+    gravity_m_per_s2
+        The plant's g (for the specific force).
+    """
+
+    def __init__(self, config: SensorConfig, gravity_m_per_s2: float) -> None:
+        self.config = config
+        self._g = float(gravity_m_per_s2)
+        self._rng = np.random.default_rng(config.seed)
+        a, gy = config.accelerometer, config.gyro
+        self.accel_bias_m_per_s2 = self._rng.uniform(-1.0, 1.0, 2) * a.initial_bias_max_m_per_s2
+        self.gyro_bias_rad_per_s = float(self._rng.uniform(-1.0, 1.0)) * gy.initial_bias_max_rad_per_s
+        self._baro_lag_m: float | None = None
+        self._gps_buffer: deque[GpsFix] = deque()
+        self.gps_offset_north_m = 0.0
+        self.gps_off = False
+
+    def inject_gps(self, kind: int, offset_m: float) -> None:
+        """GPS failure: 0 OK clears, 1 OFF stops the fixes, 4 WRONG adds ``offset_m`` north to every fix sent."""
+        if kind == 0:
+            self.gps_offset_north_m, self.gps_off = 0.0, False
+        elif kind == 1:
+            self.gps_off = True
+        elif kind == 4:
+            self.gps_offset_north_m = float(offset_m)
+        else:
+            raise ValueError(f"unsupported GPS failure type {kind}")
+
+    def sample(self, step: int, state: np.ndarray, derivative: np.ndarray) -> SensorFrame:
+        """The sensor frame of step ``step`` (time step * 10 ms), from the true state and its derivative.
+
+        Call once per step, in order: the biases walk, the baro lag and the GPS buffer advance.
+        """
+        cfg, rng = self.config, self._rng
+        time_usec = step * 10_000
+        # draws in a fixed order every step: accel (2), accel walk (2), gyro, gyro walk, baro
+        accel_noise = rng.standard_normal(2) * cfg.accelerometer.noise_m_per_s2
+        accel_walk = rng.standard_normal(2) * cfg.accelerometer.bias_random_walk_m_per_s2_per_sqrt_s
+        gyro_noise = float(rng.standard_normal()) * cfg.gyro.noise_rad_per_s
+        gyro_walk = float(rng.standard_normal()) * cfg.gyro.bias_random_walk_rad_per_s_per_sqrt_s
+        baro_noise = float(rng.standard_normal()) * cfg.barometer.noise_m
+
+        f_x, f_z = specific_force(state, derivative, self._g)
+        imu = ImuSample(f_x + float(self.accel_bias_m_per_s2[0] + accel_noise[0]),
+                        f_z + float(self.accel_bias_m_per_s2[1] + accel_noise[1]),
+                        float(state[2]) + self.gyro_bias_rad_per_s + gyro_noise)
+        sqrt_dt = math.sqrt(STEP_S)
+        self.accel_bias_m_per_s2 = self.accel_bias_m_per_s2 + accel_walk * sqrt_dt
+        self.gyro_bias_rad_per_s += gyro_walk * sqrt_dt
+
+        altitude = -float(state[5])
+        if self._baro_lag_m is None or cfg.barometer.lag_s == 0.0:
+            self._baro_lag_m = altitude
+        else:
+            self._baro_lag_m += (altitude - self._baro_lag_m) * (1.0 - math.exp(-STEP_S / cfg.barometer.lag_s))
+        baro_alt = self._baro_lag_m + baro_noise
+        baro = BaroSample(baro_alt, isa_pressure_pa(baro_alt))
+
+        gps = cfg.gps
+        if step % gps.period_steps == 0:
+            u, w, _, theta, x, z = (float(v) for v in state)
+            noise = rng.standard_normal(4) * np.array([gps.position_noise_horizontal_m, gps.position_noise_vertical_m,
+                                                       gps.velocity_noise_m_per_s, gps.velocity_noise_m_per_s])
+            v_n = u * math.cos(theta) + w * math.sin(theta)  # eq (10)
+            v_d = w * math.cos(theta) - u * math.sin(theta)  # eq (11)
+            self._gps_buffer.append(GpsFix(time_usec, x + float(noise[0]), -z + float(noise[1]),
+                                           v_n + float(noise[2]), v_d + float(noise[3])))
+        fix = None
+        if self._gps_buffer and self._gps_buffer[0].time_usec <= time_usec - gps.latency_steps * 10_000:
+            fix = self._gps_buffer.popleft()
+            if self.gps_off:
+                fix = None
+            elif self.gps_offset_north_m:
+                fix = GpsFix(fix.time_usec, fix.north_m + self.gps_offset_north_m, fix.altitude_m,
+                             fix.v_north_m_per_s, fix.v_down_m_per_s)
+        return SensorFrame(time_usec, imu, baro, fix)
