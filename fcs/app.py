@@ -388,7 +388,11 @@ class FlightControlApp:
             # Judge the range now, on a copy, so a bad setpoint is refused on receipt (the sender hears it at once)
             # instead of when it falls due; the real application at the effect time judges it again.
             try:
-                self._command(copy.deepcopy(self.controller), item, self._last_valid_x)
+                trial = copy.deepcopy(self.controller)
+                if not self._started:
+                    # Disarmed (real time steps before arming): judge against the references arming would set.
+                    trial.reset(self._last_valid_x, self._now_s)
+                self._command(trial, item, self._last_valid_x)
             except (SetpointRejected, ValueError) as err:
                 self._reject_setpoint(f"setpoint rejected on receipt: {err}")
                 return self.drain_ground_messages()
@@ -654,7 +658,10 @@ class FlightControlApp:
         if measured is not None:
             self.detector.observe(measured, t_s, armed=False)
         self.detector.advance(command)
-        self._last_command = command
+        if self._armed_once:
+            # Before the first arm no command reaches the plant (both clocks gate it), so none counts as sent:
+            # arming then starts the allocator from the measured positions, as in lockstep.
+            self._last_command = command
         self.faults.clear(Fault.NONFINITE_GUARDED, "state finite", t_s)
         record = self._record(t_s, state, None, None, command)
         return StepOutput(_readonly(command), False, record, True)

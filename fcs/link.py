@@ -552,7 +552,7 @@ class FcsRuntime:
                 links.poll(links.sim)
 
     def run_realtime(self, clock: Clock) -> None:
-        """Real time: absolute 10 ms ticks; each tick uses the newest state."""
+        """Real time: absolute 10 ms ticks; each tick uses the newest state; no command before the first arm."""
         links = self.links
         period = self.app.config.control_period_s
         sched = RealTimeScheduler(clock, period_s=period, stats=self.stats)
@@ -579,7 +579,10 @@ class FcsRuntime:
                 last_used[0] = state.time_usec
             out = self.app.step(state, t_s)
             if out is not None:
-                links.send_answer(out)
+                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions.md)
+                    links.send_answer(out)
+                elif state is not None:
+                    links.counters.gated_states += 1
                 links.send_step_telemetry(out)
             links.housekeeping()
             overran = sched.finish_tick(tick)

@@ -60,8 +60,11 @@ _NAME_SLICES = {
     mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (8, 18),    # time_boot_ms u32, value f32, name char[10]
     mavlink2.MAVLINK_MSG_ID_DEBUG_VECT: (20, 30),          # time_usec u64, x, y, z f32, name char[10]
 }
-_TIME_USEC_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, mavlink2.MAVLINK_MSG_ID_DEBUG_VECT})
-_U64 = struct.Struct("<Q")
+# FCS-clock stamps (time_boot_ms, the payload's first field): the FCS's time, the one timed setpoints are due on.
+# In lockstep it equals the plant's time_usec; in real time the FCS's own tick clock (started with the FCS).
+_TIME_BOOT_MS_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+                               mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+_U32 = struct.Struct("<I")
 
 MAV_RESULT_NAMES = {value: entry.name for value, entry in mavlink2.enums["MAV_RESULT"].items()}
 MAV_CMD_NAMES = {value: entry.name for value, entry in mavlink2.enums["MAV_CMD"].items()}
@@ -312,7 +315,7 @@ class GroundLink:
 
     @property
     def fcs_time_s(self) -> float:
-        """Newest FCS time seen in telemetry (time_usec of ACTUATOR_OUTPUT_STATUS / DEBUG_VECT), seconds."""
+        """Newest FCS time seen in telemetry (time_boot_ms of NAMED_VALUE_INT / ATTITUDE / LOCAL_POSITION_NED), s."""
         return self._fcs_time_us * 1e-6
 
     @property
@@ -389,8 +392,8 @@ class GroundLink:
                 if self._peer is not None:
                     LOG.info("FCS address changed from %s to %s", self._peer, addr)
                 self._peer = addr
-            if msgid in _TIME_USEC_IDS and header.payload_length >= 8:
-                (time_us,) = _U64.unpack_from(packet, header.payload_offset)
+            if msgid in _TIME_BOOT_MS_IDS and header.payload_length >= 4:
+                time_us = _U32.unpack_from(packet, header.payload_offset)[0] * 1000
                 if time_us > self._fcs_time_us:
                     self._fcs_time_us = time_us
             if msgid in _CONTROL_IDS:

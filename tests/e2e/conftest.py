@@ -248,12 +248,16 @@ class Launcher:
         return self._start("fcs", "fcs", ["--instance", str(instance), "--vehicle", str(vehicle),
                                           "--log-level", "info", *extra])
 
-    def sitl(self, instance: int, vehicle: Path, duration_s: float, *extra: str,
+    def gcs(self, *args: str) -> subprocess.Popen[bytes]:
+        """The ground station ``python -m ground.gcs ARGS`` (output in gcs.log)."""
+        return self._start("gcs", "ground.gcs", list(args))
+
+    def sitl(self, instance: int, vehicle: Path, duration_s: float | None, *extra: str,
              speed: str = "max") -> tuple[subprocess.Popen[bytes], Path]:
         truth = self.tmp / f"truth_{len(self.procs)}.npz"
+        duration = [] if duration_s is None else ["--duration", str(duration_s)]
         proc = self._start("sitl", "sitl", ["--instance", str(instance), "--vehicle", str(vehicle), "--speed", speed,
-                                            "--duration", str(duration_s), "--log", str(truth), "--log-level",
-                                            "info", *extra])
+                                            *duration, "--log", str(truth), "--log-level", "info", *extra])
         return proc, truth
 
     def wait_exit(self, proc: subprocess.Popen[bytes], timeout_s: float) -> int:

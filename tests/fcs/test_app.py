@@ -275,8 +275,20 @@ def test_disarmed_commands_zero_thrust_and_arm_by_command() -> None:
     assert loop.app.armed and loop.app.armed_once
     assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 3.0), plant_reachable=True)) == [2]
     loop.k = 1
-    loop.step()  # thrust ramps up from the 0 N just sent, at the rate limit
-    assert np.all(loop.commands[-1][:2] <= 4.0 * DT + 1e-12)
+    # Before the first arm no command reaches the plant (the answer is gated): the allocator starts from the
+    # measured positions (the plant's hover trim), not from the 0 N never sent.
+    measured = loop.plant.actuator_position.copy()
+    loop.step()
+    rate_step = loop.vehicle.rate_limit * DT
+    assert np.all(np.abs(loop.commands[-1] - measured) <= rate_step + 1e-12)
+    assert np.all(loop.commands[-1][:2] > 4.0)
+    # A disarm after that sends 0 N thrust; re-arming ramps up from it at the rate limit.
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 0.0), plant_reachable=True)) == [0]
+    loop.step()
+    assert np.all(loop.commands[-1][:2] == 0.0)
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
+    loop.step()
+    assert np.all(loop.commands[-1][:2] <= rate_step[:2] + 1e-12)
 
 
 def test_commands_acked() -> None:
@@ -382,3 +394,17 @@ def test_links_ground_watchdog_and_addressing() -> None:
         sim.close()
         gcs.close()
         listener.close()
+
+
+def test_setpoint_before_arming_in_real_time_is_judged_not_crashing() -> None:
+    """Real time steps disarmed before arming: a setpoint then is queued (or refused), never a RuntimeError."""
+    loop = Loop(armed=False)
+    loop.run(0.2)  # disarmed steps: a valid state is known, the controller has not started
+    state = loop.plant.state.copy()
+    h_m = float(-state[5])
+    assert loop.app.submit(1.0, PositionSetpoint(x_m=0.0, h_m=h_m + 10.0, x_rate_m_per_s=None,
+                                                 h_rate_m_per_s=2.0)) == []
+    assert loop.app.params.read("SP_QUEUED").value == 1.0
+    refused = loop.app.submit(1.0, PositionSetpoint(x_m=0.0, h_m=99999.0))
+    assert any("rejected on receipt" in m.text for m in refused if isinstance(m, StatusText))
+    assert loop.app.params.read("SP_QUEUED").value == 1.0
