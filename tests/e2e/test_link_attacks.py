@@ -1,0 +1,364 @@
+"""Issue 8's attacks, replayed against a signed lockstep ``vtol-sim run`` (ACM 1's climb, compressed).
+
+Two flights share one key file (session fixtures): an undisturbed one and one attacked from a third process
+(this test) at every endpoint of the run: the FCS's simulation and ground sockets, the plant's socket and the
+ground station's port (found in /proc, see tools/sim_target.py). The attacker (tools/attacks.py) sends, bounded
+and to 127.0.0.1 only: random bytes, truncated frames, MAVLink v1 frames, unknown message ids, broken
+checksums, unsigned frames with hostile fields (NaN, inf, 1e30, wrong target ids, absurd times; the v1 DISARM,
+PARAM_SET, setpoints and INJECT_FAILURE from sysid 66; ODOMETRY with time_usec = 1e12; INJECT_FAILURE straight to
+the plant; fake FCS telemetry to the ground port), badly signed frames (among them the 2^48-1 timestamp that
+locks pymavlink 2.4.50 out of a stream), replays of the undisturbed run's tlog, truncated frames each followed by
+a real packet, the same hostile fields correctly signed with the run's key, and, from a separate process, a
+100 Hz ODOMETRY stream. Pacing keeps every receive queue drained, so each forged datagram reaches its receiver.
+
+Asserted: no crash, nothing non-finite and no position or rate violation in the truth log, the same flight as
+the undisturbed run (final state and every command to 1e-6), every forged datagram counted as rejected by the
+link it was sent to, and nothing sent back to the attackers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pytest
+
+from ground.analysis import TruthLog, count_violations, float32_tolerance, load_truth
+from tests.e2e.short_acm import short_acm1
+from tools.attacks import (
+    ROLES,
+    CampaignReport,
+    Datagram,
+    Forger,
+    Sender,
+    key_from_passphrase,
+    run_campaign,
+    tlog_packets,
+    write_key_file,
+)
+from tools.sim_target import REPO, SimRun, free_instance
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
+
+DURATION_S = 6.0
+ACM_TEXT = short_acm1("acm1_attacked", duration_s=DURATION_S, start_s=1.0)
+PASSPHRASE = "link-attack-test-passphrase"
+SEED = 20261215
+FINAL_TOL = 1e-6
+STREAM_COUNT = 100
+RUN_TIMEOUT_S = 150.0
+# Until signing, pinned peers and per-datagram parsing (issue 8 items 1-2) are merged, the attacks succeed.
+NEEDS_TRUSTED_LINKS = pytest.mark.xfail(strict=True, reason="signed, pinned links not merged yet")
+
+
+@dataclass
+class Flown:
+    """One finished ``vtol-sim run``: exit code, outputs and the plant's truth log."""
+
+    code: int
+    out: Path
+    stdout: str
+    stderr: str
+    truth: TruthLog | None
+    summary: dict | None
+    fcs_log: str
+    sitl_log: str
+
+
+@dataclass
+class Attacked:
+    """The attacked flight and what the attackers did."""
+
+    flown: Flown
+    campaign: CampaignReport
+    replies: dict[str, int]
+    streams: list[dict]
+    stream_sent: int
+    flying_after_attack: bool
+    plant_pairs: int = 0
+    plan_labels: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _finish(run: SimRun, code: int) -> Flown:
+    out = run.out_dir
+    truth = load_truth(out / "truth.npz") if (out / "truth.npz").is_file() else None
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else None
+
+    def text(name: str) -> str:
+        path = out / name
+        return path.read_text(errors="replace") if path.is_file() else ""
+
+    return Flown(code, out, run.stdout, run.stderr_text(), truth, summary, text("fcs.log"), text("sitl.log"))
+
+
+@pytest.fixture(scope="session")
+def attack_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("link_attacks")
+
+
+def _vtol_sim_takes_key() -> bool:
+    """Whether ``vtol-sim run`` has ``--key`` yet (signing is being merged; until then the runs are unsigned)."""
+    help_text = subprocess.run([sys.executable, "-m", "ground.sim", "run", "--help"], cwd=REPO, capture_output=True,
+                               text=True, timeout=60).stdout
+    return "--key" in help_text
+
+
+@pytest.fixture(scope="session")
+def key_file(attack_dir: Path) -> Path | None:
+    path = write_key_file(attack_dir / "run.key", PASSPHRASE)
+    return path if _vtol_sim_takes_key() else None
+
+
+@pytest.fixture(scope="session")
+def acm_file(attack_dir: Path) -> Path:
+    path = attack_dir / "acm1_attacked.toml"
+    path.write_text(ACM_TEXT)
+    return path
+
+
+@pytest.fixture(scope="session")
+def undisturbed(attack_dir: Path, key_file: Path, acm_file: Path) -> Flown:
+    """The signed flight nobody attacks (lockstep, as fast as it goes)."""
+    with SimRun(acm_file, attack_dir / "undisturbed", key_file=key_file, instance=free_instance(),
+                speed="max") as run:
+        code = run.wait(RUN_TIMEOUT_S)
+    return _finish(run, code)
+
+
+def _plant_pairs(forger: Forger) -> list[Datagram]:
+    """Truncated frames each followed at once by a real (correctly signed) packet, for the plant."""
+    real = forger.signed_hostile("plant")
+    cut = forger.truncated("plant")
+    out: list[Datagram] = []
+    for k, packet in enumerate(real):
+        out += [cut[k % len(cut)], packet]
+    return out
+
+
+@pytest.fixture(scope="session")
+def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flown) -> Iterator[Attacked]:
+    """The same flight at real-time pace, attacked from the first simulated step on."""
+    rng = random.Random(SEED)
+    forger = Forger(rng, key_from_passphrase(PASSPHRASE))
+    replays = tlog_packets(undisturbed.out / "flight.tlog") if (undisturbed.out / "flight.tlog").is_file() else []
+    plan: dict[str, list[Datagram]] = {role: forger.corpus(role, replays=replays, random_count=48) for role in ROLES}
+    pairs = _plant_pairs(forger)
+    plan["plant"] += pairs + forger.replays_of([d for d in pairs if not d.forged])
+    streams: list[subprocess.Popen[str]] = []
+    with SimRun(acm_file, attack_dir / "attacked", key_file=key_file, instance=free_instance(rng), speed="1") as run:
+        try:
+            endpoints = run.endpoints(timeout_s=90.0)
+            run.wait_flying(timeout_s=90.0)
+            start_usec = max(0, int(round(run.sim_s * 100))) * 10_000
+            for extra in ((), ("--wrong-key",)):
+                streams.append(subprocess.Popen(
+                    [sys.executable, str(REPO / "tools" / "fuzz_links.py"), "stream", "--port", str(endpoints.fcs_sim),
+                     "--count", str(STREAM_COUNT), "--rate", "100", "--start-usec", str(start_usec), *extra],
+                    cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            ports = {role: endpoints.port(role) for role in ROLES}
+            with Sender(limit=20_000) as sender:
+                campaign = run_campaign(sender, ports, endpoints.rows, plan, batch=16)
+                stream_reports = []
+                for proc in streams:
+                    stdout, stderr = proc.communicate(timeout=60.0)
+                    assert proc.returncode == 0, stderr
+                    stream_reports.append(json.loads(stdout))
+                sender.drain_replies()
+                replies = dict(sender.replies)
+            # the stream's datagrams count against the FCS's simulation link
+            flying_after_attack = run.running and 0.0 <= run.sim_s < DURATION_S - 1.0
+            code = run.wait(RUN_TIMEOUT_S)
+        finally:
+            for proc in streams:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+    yield Attacked(_finish(run, code), campaign, replies, stream_reports,
+                   sum(r["sent"] for r in stream_reports), flying_after_attack, len(pairs),
+                   {role: [(d.category, d.label) for d in items] for role, items in plan.items()})
+
+
+# ============================================================================================ helpers
+
+
+def _violations(truth: TruthLog) -> tuple[int, int]:
+    steps = np.rint(truth.time_s / 0.01).astype(np.int64)
+    v = count_violations(truth.actuator_command, steps, truth.u_min, truth.u_max, truth.rate_limit,
+                         float32_tolerance(truth.u_min, truth.u_max))
+    return v.position, v.rate
+
+
+def _sent_labels(attacked: Attacked, role: str, category: str, needle: str) -> int:
+    labels = attacked.plan_labels[role]
+    return sum(1 for cat, label in labels if cat == category and needle in label)
+
+
+def _same_flight(attacked: Attacked, undisturbed: Flown) -> None:
+    a, u = attacked.flown.truth, undisturbed.truth
+    assert a is not None and u is not None, "a truth log is missing"
+    assert a.time_s.shape == u.time_s.shape, f"{a.time_s.shape[0]} rows attacked, {u.time_s.shape[0]} undisturbed"
+    assert np.max(np.abs(a.state[-1] - u.state[-1])) <= FINAL_TOL
+    assert np.max(np.abs(a.actuator_command - u.actuator_command)) <= FINAL_TOL
+    assert np.array_equal(a.failure_code, u.failure_code)
+
+
+# ============================================================================================ the runs
+
+
+def test_undisturbed_run_is_clean(undisturbed: Flown) -> None:
+    assert undisturbed.code == 0, undisturbed.stderr
+    assert undisturbed.truth is not None and undisturbed.truth.time_s.shape[0] == round(DURATION_S / 0.01)
+    assert _violations(undisturbed.truth) == (0, 0)
+
+
+@NEEDS_TRUSTED_LINKS
+def test_attack_reached_every_endpoint_while_flying(attacked: Attacked) -> None:
+    report = attacked.campaign
+    assert report.aborted is None and report.send_errors == 0 and report.drain_timeouts == 0
+    assert attacked.flying_after_attack, "the attack outlasted the flight (machine too slow?)"
+    for role in ROLES:
+        assert report.total(role) >= 500, role
+        assert report.drops.get(role, 0) == 0, f"the kernel dropped {report.drops[role]} datagrams on {role}"
+    assert attacked.stream_sent == 2 * STREAM_COUNT
+
+
+def test_attacked_run_completes_without_a_crash(attacked: Attacked) -> None:
+    flown = attacked.flown
+    assert flown.code == 0, flown.stderr
+    for name, text in (("fcs.log", flown.fcs_log), ("sitl.log", flown.sitl_log), ("stderr", flown.stderr)):
+        assert "Traceback" not in text, f"{name}:\n{text[-3000:]}"
+
+
+@NEEDS_TRUSTED_LINKS
+def test_truth_log_commands_finite_and_within_limits(attacked: Attacked) -> None:
+    truth = attacked.flown.truth
+    assert truth is not None
+    for name in ("state", "actuator_command", "actuator_position"):
+        assert np.all(np.isfinite(getattr(truth, name))), name
+    assert _violations(truth) == (0, 0)
+
+
+@NEEDS_TRUSTED_LINKS
+def test_attacked_flight_equals_undisturbed(attacked: Attacked, undisturbed: Flown) -> None:
+    _same_flight(attacked, undisturbed)
+
+
+@NEEDS_TRUSTED_LINKS
+def test_nothing_is_sent_back_to_the_attackers(attacked: Attacked) -> None:
+    assert attacked.replies == {}
+    for report in attacked.streams:
+        assert report["replies"] == {}, report
+
+
+# ============================================================================================ each attack
+
+
+@NEEDS_TRUSTED_LINKS
+def test_v1_disarm_from_sysid_66_is_not_obeyed(attacked: Attacked, undisturbed: Flown) -> None:
+    assert _sent_labels(attacked, "fcs_ground", "v1", "disarm_(1, 1)@66") == 1
+    assert _sent_labels(attacked, "fcs_ground", "v1", "force_disarm_(1, 1)@66") == 1
+    _same_flight(attacked, undisturbed)
+    truth = attacked.flown.truth
+    assert truth is not None and np.all(truth.actuator_command[:, :2] > 0.0)  # thrust never cut
+
+
+@NEEDS_TRUSTED_LINKS
+@pytest.mark.parametrize("needle", ["param_set_CA_METHOD", "position_target_0_900", "inject_failure_(101, 1, 1",
+                                    "attitude_target_0.966"])
+def test_commands_from_sysid_66_are_not_obeyed(attacked: Attacked, undisturbed: Flown, needle: str) -> None:
+    assert _sent_labels(attacked, "fcs_ground", "hostile", needle) >= 1
+    assert any(needle in label and label.endswith("@66") for _, label in attacked.plan_labels["fcs_ground"])
+    _same_flight(attacked, undisturbed)
+
+
+@NEEDS_TRUSTED_LINKS
+def test_odometry_time_1e12_does_not_stop_control(attacked: Attacked, undisturbed: Flown) -> None:
+    assert _sent_labels(attacked, "fcs_sim", "hostile", "odometry_time_1000000000000") == 2
+    assert _sent_labels(attacked, "fcs_sim", "signed_hostile", "odometry_time_1000000000000") == 1
+    _same_flight(attacked, undisturbed)
+    assert "STATE_STALE" not in attacked.flown.fcs_log
+
+
+@NEEDS_TRUSTED_LINKS
+def test_odometry_stream_from_a_third_process_does_not_take_over(attacked: Attacked, undisturbed: Flown) -> None:
+    assert [r["sent"] for r in attacked.streams] == [STREAM_COUNT, STREAM_COUNT]
+    for report in attacked.streams:
+        assert "HIL_ACTUATOR_CONTROLS" not in report["replies"]
+    _same_flight(attacked, undisturbed)
+
+
+@NEEDS_TRUSTED_LINKS
+def test_inject_failure_straight_to_the_plant_is_refused(attacked: Attacked, undisturbed: Flown) -> None:
+    assert _sent_labels(attacked, "plant", "hostile", "inject_failure_(101, 1, 1") == 4
+    truth = attacked.flown.truth
+    assert truth is not None and not np.any(truth.failure_code)
+    _same_flight(attacked, undisturbed)
+
+
+@NEEDS_TRUSTED_LINKS
+def test_fake_fcs_packets_do_not_corrupt_the_summary(attacked: Attacked, undisturbed: Flown) -> None:
+    assert _sent_labels(attacked, "gcs", "hostile", "actuator_status_4600000000000000000") == 2
+    a, u = attacked.flown.summary, undisturbed.summary
+    assert a is not None and u is not None
+    assert a["run"]["sim_s"] == pytest.approx(u["run"]["sim_s"], abs=1e-9)
+    for key in ("samples", "missing_steps", "max_ca_iterations", "final", "violations", "tracking_error_si"):
+        assert a[key] == u[key], key
+    assert not any("forged" in text for text in a["statustexts"])
+
+
+@NEEDS_TRUSTED_LINKS
+def test_truncated_frame_to_the_plant_does_not_swallow_the_next_packet(attacked: Attacked,
+                                                                       undisturbed: Flown) -> None:
+    assert attacked.plant_pairs >= 40
+    _same_flight(attacked, undisturbed)
+    # every real packet after a truncated frame was parsed: its later replay is known as a replay
+    counters = link_counters(attacked.flown)["plant"]
+    assert counters["replayed"] == attacked.campaign.sent["plant"]["replay"]
+
+
+@NEEDS_TRUSTED_LINKS
+def test_lockout_timestamp_does_not_lock_out_genuine_frames(attacked: Attacked, undisturbed: Flown) -> None:
+    for role in ROLES:
+        assert attacked.campaign.sent[role]["lockout"] == 256, role
+    _same_flight(attacked, undisturbed)  # the plant's and the FCS's streams kept flowing
+    a, u = attacked.flown.summary, undisturbed.summary
+    assert a is not None and u is not None and a["samples"] == u["samples"]  # and the FCS's to the ground
+
+
+# ============================================================================================ accounting
+
+
+def link_counters(flown: Flown) -> dict[str, dict[str, int]]:
+    """The rejection counters each endpoint reported at exit, by role."""
+    raise NotImplementedError("the links' exit counters are not merged yet")
+
+
+def rejected(counters: dict[str, int]) -> int:
+    return sum(counters[k] for k in ("malformed", "unknown", "unsigned", "bad_signature", "replayed"))
+
+
+@NEEDS_TRUSTED_LINKS
+def test_undisturbed_run_rejects_nothing(undisturbed: Flown) -> None:
+    for role, counters in link_counters(undisturbed).items():
+        assert rejected(counters) == 0, (role, counters)
+
+
+@NEEDS_TRUSTED_LINKS
+def test_every_forged_datagram_is_counted_as_rejected(attacked: Attacked) -> None:
+    counters = link_counters(attacked.flown)
+    for role in ROLES:
+        forged = attacked.campaign.forged[role] + (attacked.stream_sent if role == "fcs_sim" else 0)
+        assert rejected(counters[role]) == forged, (role, counters[role])
