@@ -22,6 +22,8 @@ import numpy as np
 __all__ = [
     "AllocationSettings",
     "ConfigError",
+    "EstimationSettings",
+    "ESTIMATORS",
     "FcsConfig",
     "NdiGains",
     "OuterGains",
@@ -37,6 +39,7 @@ __all__ = [
 ALLOCATION_METHODS: tuple[str, ...] = ("pinv", "ca1", "ca2", "ca3")
 CA2_JACOBIANS: tuple[str, ...] = ("analytic", "finite_difference")
 CA3_WEIGHTINGS: tuple[str, ...] = ("cartesian", "paper")
+ESTIMATORS: tuple[str, ...] = ("truth", "ekf")
 
 
 class ConfigError(ValueError):
@@ -178,14 +181,40 @@ class PilotLimits:
 
 
 @dataclass(frozen=True)
+class EstimationSettings:
+    """The ``[estimation]`` table: which state source the FCS flies on and the EKF's noise model
+    (``fcs.estimation``; 1-sigma values, ``*_deg*`` keys converted to ``*_rad*`` fields here)."""
+
+    estimator: str                                      # "truth" (plant ODOMETRY) | "ekf" (HIL_SENSOR / HIL_GPS)
+    accel_noise_m_per_s2: float                         # white noise per 10 ms sample
+    accel_model_error_m_per_s2: float                   # specific force change within a step the trapezoid misses
+    accel_bias_sigma_m_per_s2: float                    # initial bias uncertainty
+    accel_bias_random_walk_m_per_s2_per_sqrt_s: float
+    gyro_noise_rad_per_s: float
+    gyro_bias_sigma_rad_per_s: float
+    gyro_bias_random_walk_rad_per_s_per_sqrt_s: float
+    theta_initial_sigma_rad: float                      # pitch uncertainty when the filter starts (level start)
+    baro_noise_m: float
+    baro_lag_s: float
+    gps_position_noise_horizontal_m: float
+    gps_position_noise_vertical_m: float
+    gps_velocity_noise_m_per_s: float
+    gps_max_latency_s: float                            # how far back a fix may be fused (buffer and replay)
+    baro_gate_chi2: float                               # innovation gates (normalised innovation squared)
+    gps_gate_chi2: float
+
+
+@dataclass(frozen=True)
 class FcsConfig:
-    """The FCS settings file (``configs/fcs.toml``)."""
+    """The FCS settings file (``configs/fcs.toml``); ``estimation`` is None when it has no [estimation] table
+    (the FCS then flies on the plant's true state only)."""
 
     control_period_s: float
     allocation: AllocationSettings
     ndi: NdiGains
     outer: OuterGains
     pilot_limits: PilotLimits
+    estimation: EstimationSettings | None = None
 
 
 class _Table:
@@ -427,6 +456,33 @@ def _load_pilot_limits(table: _Table) -> PilotLimits:
     return limits
 
 
+def _load_estimation(table: _Table) -> EstimationSettings:
+    def rad(name: str) -> float:
+        return math.radians(table.number(name, ge=0.0))
+
+    settings = EstimationSettings(
+        estimator=table.string("estimator", choices=ESTIMATORS),
+        accel_noise_m_per_s2=table.number("accel_noise_m_per_s2", gt=0.0),
+        accel_model_error_m_per_s2=table.number("accel_model_error_m_per_s2", ge=0.0),
+        accel_bias_sigma_m_per_s2=table.number("accel_bias_sigma_m_per_s2", gt=0.0),
+        accel_bias_random_walk_m_per_s2_per_sqrt_s=table.number("accel_bias_random_walk_m_per_s2_per_sqrt_s", ge=0.0),
+        gyro_noise_rad_per_s=math.radians(table.number("gyro_noise_deg_per_s", gt=0.0)),
+        gyro_bias_sigma_rad_per_s=math.radians(table.number("gyro_bias_sigma_deg_per_s", gt=0.0)),
+        gyro_bias_random_walk_rad_per_s_per_sqrt_s=rad("gyro_bias_random_walk_deg_per_s_per_sqrt_s"),
+        theta_initial_sigma_rad=math.radians(table.number("theta_initial_sigma_deg", gt=0.0)),
+        baro_noise_m=table.number("baro_noise_m", gt=0.0),
+        baro_lag_s=table.number("baro_lag_s", ge=0.0),
+        gps_position_noise_horizontal_m=table.number("gps_position_noise_horizontal_m", gt=0.0),
+        gps_position_noise_vertical_m=table.number("gps_position_noise_vertical_m", gt=0.0),
+        gps_velocity_noise_m_per_s=table.number("gps_velocity_noise_m_per_s", gt=0.0),
+        gps_max_latency_s=table.number("gps_max_latency_s", gt=0.0, le=2.0),
+        baro_gate_chi2=table.number("baro_gate_chi2", gt=0.0),
+        gps_gate_chi2=table.number("gps_gate_chi2", gt=0.0),
+    )
+    table.finish()
+    return settings
+
+
 def load_fcs(path: str | Path) -> FcsConfig:
     """Read the FCS settings file (``configs/fcs.toml``) into an :class:`FcsConfig`.
 
@@ -470,6 +526,8 @@ def load_fcs(path: str | Path) -> FcsConfig:
     outer_table.finish()
 
     pilot_limits = _load_pilot_limits(_Table(path, "pilot_limits", root.raw("pilot_limits")))
+    estimation = (_load_estimation(_Table(path, "estimation", root.raw("estimation")))
+                  if "estimation" in root._data else None)
     root.finish()
     return FcsConfig(
         control_period_s=control_period_s,
@@ -477,4 +535,5 @@ def load_fcs(path: str | Path) -> FcsConfig:
         ndi=ndi,
         outer=outer,
         pilot_limits=pilot_limits,
+        estimation=estimation,
     )
