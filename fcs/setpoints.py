@@ -11,7 +11,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar, Union
+from typing import Callable, Generic, TypeVar, Union
 
 __all__ = [
     "SetpointError",
@@ -141,6 +141,10 @@ class TimedQueue(Generic[T]):
         while self._heap and self._heap[0].effect_time_s <= now_s:
             due.append(heapq.heappop(self._heap))
         return due
+
+    def count(self, predicate: Callable[[T], bool]) -> int:
+        """How many waiting items satisfy ``predicate``."""
+        return sum(1 for entry in self._heap if predicate(entry.item))
 
     def peek_times_s(self) -> list[float]:
         """Effect times of the waiting items, in release order."""

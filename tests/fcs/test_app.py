@@ -125,8 +125,8 @@ def test_nan_tau_never_reaches_allocator() -> None:
     loop.run(0.2)
     nan_ctl = NanController(loop.app.controller)
     spy = SpyAllocator(loop.app.allocator)
-    loop.app.controller = nan_ctl  # type: ignore[assignment]
-    loop.app.allocator = spy  # type: ignore[assignment]
+    loop.app.control.controller = nan_ctl  # type: ignore[assignment]
+    loop.app.control.allocator = spy  # type: ignore[assignment]
     loop.step()
     calls_before = len(spy.seen)
     before = loop.commands[-1]

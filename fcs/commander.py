@@ -1,0 +1,212 @@
+"""The commander: the ground's commands and setpoints, and the link's facts, turned into what the FCS does.
+
+- COMMAND_LONG: MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, MAV_CMD_SET_MESSAGE_INTERVAL and the
+  failure-injection protocol MAV_CMD_INJECT_FAILURE (forwarded to the plant, or with param6 = 1 declared in
+  the FCS only), each answered by a COMMAND_ACK;
+- setpoints: judged on receipt (on a copy of the controller) and queued for their effect time;
+- link and scheduler facts: the ground link lost (a flag), a deadline overrun (a flag, cleared after 1 s
+  without one).
+
+Whether the FCS is armed and what it flies is the control step's state (:mod:`fcs.control_step`); the
+commander decides what a request changes there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from fcs.control import ControlMode, SetpointRejected
+from fcs.control_step import SETPOINT_TYPES, ControlStep, FailureDeclaration, ModeRequest, TimedItem
+from fcs.detection import ActuatorStatus
+from fcs.faults import Fault, Severity
+from fcs.outbox import Outbox
+from fcs.setpoints import SetpointError
+from fcs.telemetry import CommandAck, GroundMessage, PlantCommand, TelemetryRates
+
+__all__ = [
+    "Commander",
+    "CommandLong",
+    "MAV_CMD_COMPONENT_ARM_DISARM",
+    "MAV_CMD_DO_SET_MODE",
+    "MAV_CMD_INJECT_FAILURE",
+    "MAV_CMD_SET_MESSAGE_INTERVAL",
+]
+
+# MAVLink numbers used here (common dialect), kept local so the commander needs no pymavlink.
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_INJECT_FAILURE = 420
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+FAILURE_UNIT_SYSTEM_MOTOR = 101
+FAILURE_UNIT_SYSTEM_SERVO = 102
+FAILURE_TYPES_FORWARDED = (0, 1, 2, 4, 5)  # OK, OFF, STUCK, WRONG, SLOW: what the plant applies
+FAILURE_TYPES_DECLARED = {1: ActuatorStatus.OFF, 2: ActuatorStatus.STUCK, 5: ActuatorStatus.SLOW}
+
+OVERRUN_HOLD_S = 1.0  # DEADLINE_OVERRUN clears after this long without an overrun
+
+
+@dataclass(frozen=True)
+class CommandLong:
+    """A COMMAND_LONG from the ground (already addressed to this FCS)."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    source_system: int
+    source_component: int
+
+
+class Commander:
+    """The ground's requests and the link's facts, acting on ``step`` (module docstring).
+
+    Parameters
+    ----------
+    step
+        The control step (armed state, controller, queue, faults).
+    outbox
+        Where notices and forwarded plant commands wait.
+    rates
+        The telemetry rates MAV_CMD_SET_MESSAGE_INTERVAL changes.
+    """
+
+    def __init__(self, step: ControlStep, outbox: Outbox, rates: TelemetryRates) -> None:
+        self._step = step
+        self._outbox = outbox
+        self._rates = rates
+        self._n = step.vehicle.n_thrusters
+        self._last_overrun_s: float | None = None
+
+    # ================================================================== COMMAND_LONG
+
+    def command(self, cmd: CommandLong, *, plant_reachable: bool) -> list[GroundMessage]:
+        """COMMAND_LONG from the ground, answered by COMMAND_ACK (plus STATUSTEXTs)."""
+        if cmd.command == MAV_CMD_COMPONENT_ARM_DISARM:
+            result = self._arm_disarm(cmd.params[0])
+        elif cmd.command == MAV_CMD_DO_SET_MODE:
+            result = self._set_mode(cmd.params[1])
+        elif cmd.command == MAV_CMD_INJECT_FAILURE:
+            result = self._inject_failure(cmd.params, plant_reachable)
+        elif cmd.command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(cmd.params[0], cmd.params[1])
+        else:
+            result = MAV_RESULT_UNSUPPORTED
+        out = self._outbox.drain_ground()
+        out.append(CommandAck(cmd.command, result, cmd.source_system, cmd.source_component))
+        return out
+
+    def arm(self, armed: bool) -> None:
+        """Arm or disarm (disarmed: every thrust commanded 0, mode bit clear)."""
+        self._step.set_armed(armed)
+
+    def _arm_disarm(self, p1: float) -> int:
+        if p1 == 1.0:
+            self.arm(True)
+        elif p1 == 0.0:
+            self.arm(False)
+        else:
+            self._outbox.text(Severity.WARNING, f"ARM_DISARM param1 must be 0 or 1 (got {p1})")
+            return MAV_RESULT_DENIED
+        return MAV_RESULT_ACCEPTED
+
+    def _set_mode(self, custom_mode: float) -> int:
+        try:
+            mode = ControlMode(int(custom_mode)) if float(custom_mode).is_integer() else None
+        except (ValueError, OverflowError):
+            mode = None
+        if mode is None:
+            self._outbox.text(Severity.WARNING, f"DO_SET_MODE: unknown custom mode {custom_mode}")
+            return MAV_RESULT_DENIED
+        self._step.queue.push(0.0, ModeRequest(mode))
+        return MAV_RESULT_ACCEPTED
+
+    def _set_interval(self, msg_id: float, interval_us: float) -> int:
+        if not (math.isfinite(msg_id) and float(msg_id).is_integer()):
+            return MAV_RESULT_DENIED
+        try:
+            self._rates.set_interval_us(int(msg_id), interval_us)
+        except KeyError:
+            return MAV_RESULT_UNSUPPORTED
+        except ValueError as err:
+            self._outbox.text(Severity.WARNING, f"SET_MESSAGE_INTERVAL refused: {err}")
+            return MAV_RESULT_DENIED
+        return MAV_RESULT_ACCEPTED
+
+    def _inject_failure(self, p: tuple[float, ...], plant_reachable: bool) -> int:
+        unit, kind, instance, target = p[0], p[1], p[2], p[5]
+        text = self._outbox.text
+        if unit not in (FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_UNIT_SYSTEM_SERVO) or kind not in FAILURE_TYPES_FORWARDED:
+            text(Severity.WARNING, f"INJECT_FAILURE unit {unit:g} type {kind:g} unsupported")
+            return MAV_RESULT_UNSUPPORTED
+        if not (math.isfinite(instance) and float(instance).is_integer() and 0 <= instance <= self._n):
+            text(Severity.WARNING, f"INJECT_FAILURE instance must be 0..{self._n} (got {instance:g})")
+            return MAV_RESULT_DENIED
+        fcs_only = target == 1.0
+        if not fcs_only and not (math.isnan(target) or target == 0.0):
+            text(Severity.WARNING, f"INJECT_FAILURE param6 must be 0 or 1 (got {target:g})")
+            return MAV_RESULT_DENIED
+        if not fcs_only:
+            if not plant_reachable:
+                text(Severity.WARNING, "INJECT_FAILURE: no plant on the simulation link yet")
+                return MAV_RESULT_TEMPORARILY_REJECTED
+            params = tuple(float(v) for v in p)
+            self._outbox.to_plant(PlantCommand(MAV_CMD_INJECT_FAILURE, params))  # type: ignore[arg-type]
+            return MAV_RESULT_ACCEPTED
+        if kind == 0:
+            status = ActuatorStatus.HEALTHY
+        elif int(kind) in FAILURE_TYPES_DECLARED:
+            status = FAILURE_TYPES_DECLARED[int(kind)]
+        else:
+            text(Severity.WARNING, f"INJECT_FAILURE type {kind:g} cannot be declared in the FCS")
+            return MAV_RESULT_UNSUPPORTED
+        offset = 0 if unit == FAILURE_UNIT_SYSTEM_MOTOR else self._n
+        thrusters = range(self._n) if instance == 0 else [int(instance) - 1]
+        effect_s = p[4] if math.isfinite(p[4]) and p[4] > 0.0 else 0.0
+        self._step.queue.push(effect_s, FailureDeclaration(tuple(offset + t for t in thrusters), status))
+        return MAV_RESULT_ACCEPTED
+
+    # ================================================================== setpoints
+
+    def submit(self, effect_time_s: float, item: TimedItem) -> list[GroundMessage]:
+        """Queue a setpoint (or mode request / FCS-only declaration) for ``effect_time_s`` (FCS s).
+
+        A setpoint is judged on receipt when a state is known (the sender hears a refusal at once); the real
+        application at the effect time judges it again. A refusal raises SETPOINT_REJECTED (latched 1 s) with
+        a STATUSTEXT and changes nothing.
+        """
+        step = self._step
+        if isinstance(item, SETPOINT_TYPES):
+            try:
+                step.judge_setpoint(item)
+            except (SetpointRejected, ValueError) as err:
+                return self.reject_setpoint(f"setpoint rejected on receipt: {err}")
+        try:
+            step.queue.push(effect_time_s, item)
+        except SetpointError as err:
+            return self.reject_setpoint(f"setpoint rejected: {err}")
+        return []
+
+    def reject_setpoint(self, reason: str) -> list[GroundMessage]:
+        """A setpoint refused (or one the link could not even decode): SETPOINT_REJECTED with ``reason``."""
+        self._step.reject_setpoint(reason)
+        return self._outbox.drain_ground()
+
+    # ================================================================== link and scheduler facts
+
+    def set_ground_link_lost(self, lost: bool, reason: str) -> None:
+        """GROUND_LINK_LOST from the link (no ground HEARTBEAT for 3 s of wall time). Flag only."""
+        self._step.faults.assign(Fault.GROUND_LINK_LOST, lost, reason, self._step.now_s)
+
+    def report_overrun(self, t_s: float, overran: bool) -> None:
+        """Real-time scheduler: the last tick overran its deadline (flag up, cleared after 1 s without)."""
+        faults = self._step.faults
+        if overran:
+            self._last_overrun_s = t_s
+            faults.set(Fault.DEADLINE_OVERRUN, f"tick ended after its deadline at {t_s:.2f} s", t_s)
+        elif self._last_overrun_s is not None and t_s - self._last_overrun_s >= OVERRUN_HOLD_S:
+            faults.clear(Fault.DEADLINE_OVERRUN, f"no overrun for {OVERRUN_HOLD_S:g} s", t_s)
+            self._last_overrun_s = None
