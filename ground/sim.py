@@ -5,6 +5,7 @@
     vtol-sim run ACM --allocator METHOD [--vehicle FILE] [--speed max|F] [--truth FILE] [--seed N]
                  [--fail T:UNIT:TYPE:INSTANCE[:FACTOR]]... --out DIR
     vtol-sim compare ACM [--methods pinv,ca1,ca2,ca3] [--vehicle FILE] [--speed max|F] --out DIR
+    vtol-sim campaign FILE --out DIR [--scheduler ADDRESS] [--workers N] [--resume] [--keep all|failed|none]
 
 ``run`` launches the plant (``python -m sitl``, lockstep, ``--log DIR/truth.npz``, ``--duration`` of the ACM) and
 the FCS (``python -m fcs --method METHOD``) on a free instance number, uploads the ACM timeline through the
@@ -16,7 +17,7 @@ starts), shows the progress on stderr, records ``DIR/flight.tlog``, stops both p
 through the FCS at simulation time T); ``--seed N`` is the seed of the run's random draws, recorded in
 ``summary.json`` (``run.seed``). A campaign run (:mod:`ground.campaign`) is reproduced alone with these three.
 ``compare`` flies each method into ``DIR/<method>/`` and adds ``DIR/compare_*.png`` and ``DIR/summary.json`` with
-all of them.
+all of them. ``campaign`` flies many runs on dask.distributed (:mod:`ground.campaign.cli`).
 
 The processes are always stopped (also on Ctrl-C, SIGTERM, or when one crashes: the exit code is then non-zero
 and the message names the process, its exit code and its last output lines; the full output is in
@@ -62,6 +63,7 @@ from ground.analysis import (
     summarise,
     write_summary_json,
 )
+from ground.campaign import cli as campaign_cli
 from ground.cli import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -483,6 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--check", action="store_true",
                        help="exit 3 on a constraint violation, a missed final target or a rejected setpoint")
         p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+    campaign_cli.add_parser(sub)
     return parser
 
 
@@ -507,6 +510,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
     if isinstance(args, int):
         return args
+    if args.command == "campaign":
+        return campaign_cli.main(args)
     try:
         acm = load_acm(resolve_acm(args.acm, ACM_DIR))
         vehicle = load_vehicle_limits(args.vehicle if args.vehicle is not None else acm.vehicle_file)

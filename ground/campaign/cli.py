@@ -1,0 +1,106 @@
+"""``vtol-sim campaign FILE --out DIR [--scheduler ADDRESS] [--workers N] [--resume] [--keep all|failed|none]``.
+
+Reads and checks the campaign file (:mod:`ground.campaign.spec`), plans its runs (:mod:`ground.campaign.plan`),
+flies those not yet done on dask.distributed (:mod:`ground.campaign.execute`), and writes ``DIR/results.parquet``,
+``DIR/results.csv``, ``DIR/runs/RUN_ID/`` and ``DIR/report.md`` with its figures (:mod:`ground.campaign.report`),
+the table and the report also when runs failed or the campaign was interrupted.
+
+Exit codes: 0 every run ok; 1 a run failed or timed out (its row says why); 2 bad arguments or campaign file
+(nothing flown); 3 every run ended but one or more failed ``--check`` (a constraint violation, a missed final
+target or a rejected setpoint); 130 interrupted (the finished runs are in the table: ``--resume`` goes on).
+
+This module imports nothing heavy at import time: ``vtol-sim run`` builds its parser from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+from typing import TextIO
+
+__all__ = ["add_parser", "main", "EXIT_CHECK"]
+
+EXIT_CHECK = 3
+KEEP_CHOICES = ("all", "failed", "none")
+
+
+def _workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--workers must be an integer >= 1 (got {text!r})") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--workers must be an integer >= 1 (got {text!r})")
+    return value
+
+
+def _scheduler(text: str) -> str:
+    if "://" not in text:
+        raise argparse.ArgumentTypeError(f"--scheduler must be an address like tcp://HOST:PORT (got {text!r})")
+    return text
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``campaign`` subcommand of ``vtol-sim``."""
+    p = sub.add_parser("campaign", help="fly a campaign (allocators x ACMs x failures x seeds) on dask.distributed")
+    p.add_argument("file", type=Path, help="campaign file (configs/campaigns/*.toml)")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--scheduler", type=_scheduler, default=None,
+                   help="an existing dask scheduler, tcp://HOST:PORT (default: a local cluster)")
+    p.add_argument("--workers", type=_workers, default=None,
+                   help="local cluster: worker processes, one thread each (default: one per core)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the runs of DIR whose status is ok or check_failed; fly the others")
+    p.add_argument("--keep", choices=KEEP_CHOICES, default="failed",
+                   help="logs, tlogs, truth logs and figures to keep per run (default: failed)")
+    p.add_argument("--dashboard", action="store_true", help="serve the dask dashboard (on a free port)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+
+
+def main(args: argparse.Namespace, stderr: TextIO = sys.stderr) -> int:
+    """Run ``vtol-sim campaign``; returns the exit code."""
+    from ground.acm import AcmError
+    from ground.campaign.execute import ExecuteOptions, execute
+    from ground.campaign.plan import plan_runs
+    from ground.campaign.report import write_report
+    from ground.campaign.results import CSV_NAME, PARQUET_NAME, ROW_NAME
+    from ground.campaign.spec import CampaignError, load_campaign
+    from ground.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+
+    out_dir: Path = args.out.resolve()
+    try:
+        if args.scheduler is not None and args.workers is not None:
+            raise CampaignError("vtol-sim campaign", "--workers", "applies to the local cluster, not to --scheduler")
+        campaign = load_campaign(args.file)
+        runs = plan_runs(campaign)
+        if not args.resume and ((out_dir / PARQUET_NAME).exists() or any((out_dir / "runs").glob(f"*/{ROW_NAME}"))):
+            raise CampaignError(out_dir, "--out", "holds a campaign's results: give --resume to go on with it, "
+                                                  "or choose another directory")
+    except (CampaignError, AcmError) as exc:
+        print(f"error: {exc}", file=stderr)
+        return EXIT_USAGE
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(args.file, out_dir / "campaign.toml")
+    options = ExecuteOptions(scheduler=args.scheduler, workers=args.workers, keep=args.keep, resume=args.resume,
+                             dashboard=args.dashboard, progress=not args.no_progress)
+    try:
+        outcome = execute(runs, out_dir, options, label=campaign.name, stderr=stderr)
+    except (ConnectionError, OSError) as exc:
+        print(f"vtol-sim campaign: error: {exc}", file=stderr)
+        return EXIT_FAILED
+    report = write_report(campaign, runs, list(outcome.rows), out_dir)
+    counts = {status: sum(1 for row in outcome.rows if row["status"] == status)
+              for status in ("ok", "check_failed", "failed", "timeout")}
+    print(f"{campaign.name}: {len(outcome.rows)} of {outcome.n_planned} runs ended ({outcome.n_resumed} kept from "
+          f"before, {outcome.n_flown} flown now): " + ", ".join(f"{k} {v}" for k, v in counts.items()), file=stderr)
+    print(f"table: {out_dir / PARQUET_NAME} ({out_dir / CSV_NAME})\nreport: {report}")
+    if outcome.interrupted:
+        return EXIT_INTERRUPTED
+    if counts["failed"] or counts["timeout"]:
+        return EXIT_FAILED
+    if counts["check_failed"]:
+        return EXIT_CHECK
+    return EXIT_OK

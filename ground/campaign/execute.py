@@ -1,0 +1,237 @@
+"""Running a campaign's runs on dask.distributed, writing each result as it arrives.
+
+By default a ``LocalCluster`` on 127.0.0.1 with one single-threaded worker process per core (``--workers N``
+to change it); ``--scheduler tcp://HOST:PORT`` uses an existing cluster (``dask scheduler`` / ``dask worker``,
+on one machine or several). Every port is chosen by the system (the scheduler's, the workers'); the dashboard
+is off unless asked for, and then on a free port too. One task per run (:func:`ground.campaign.task.execute_run`);
+a run that fails or times out is a row with its error, and a task lost with its worker is a failed row too.
+
+``DIR/runs/RUN_ID/`` always holds ``command.txt`` (the ``vtol-sim run`` command that reproduces the run) and
+``truth.toml`` (its truth override), written before anything flies, and ``row.json`` once it has ended, with the
+files kept per ``--keep``. ``--resume`` keeps the rows whose status is ``ok`` or ``check_failed`` and flies the
+others again (``failed``, ``timeout``, and the runs that never ended).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import signal
+import threading
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Callable, TextIO
+
+from ground.campaign.plan import PlannedRun
+from ground.campaign.results import ROW_NAME, make_row, read_rows, write_row, write_table
+from ground.campaign.task import RunResult, RunTask, execute_run
+
+if TYPE_CHECKING:
+    import distributed
+    import tqdm
+
+__all__ = ["ExecuteOptions", "CampaignOutcome", "execute", "DONE_STATUSES", "ALWAYS_KEPT"]
+
+LOG = logging.getLogger(__name__)
+DONE_STATUSES = ("ok", "check_failed")
+COMMAND_NAME = "command.txt"
+TRUTH_NAME = "truth.toml"
+ALWAYS_KEPT = (COMMAND_NAME, TRUTH_NAME, ROW_NAME)
+WORKER_WAIT_S = 60.0
+CLOSE_TIMEOUT_S = 30.0
+
+
+class Interrupted(Exception):
+    """SIGINT / SIGTERM while the campaign ran."""
+
+
+@dataclass(frozen=True)
+class ExecuteOptions:
+    """How to run: where, how many local workers, what to keep, resume or not, dashboard, progress bar."""
+
+    scheduler: str | None = None
+    workers: int | None = None
+    keep: str = "failed"
+    resume: bool = False
+    dashboard: bool = False
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class CampaignOutcome:
+    """The rows (plan order, finished runs only), how many were kept from before, and whether it was stopped."""
+
+    rows: tuple[dict[str, object], ...]
+    n_planned: int
+    n_resumed: int
+    n_flown: int
+    interrupted: bool
+
+
+def local_workers() -> int:
+    """One worker per core this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def prepare_run_dirs(runs: list[PlannedRun], out_dir: Path) -> None:
+    """``command.txt`` and ``truth.toml`` of every run (before anything flies)."""
+    for run in runs:
+        run_dir = out_dir / "runs" / run.run_id
+        run_dir.mkdir(parents=True, exist_ok=True)
+        truth = run_dir / TRUTH_NAME
+        truth.write_text(run.truth_toml if run.error is None else f"# no truth override: {run.error}\n")
+        (run_dir / COMMAND_NAME).write_text(run.command(truth, run_dir / "repro") + "\n")
+
+
+def _store(out_dir: Path, run: PlannedRun, row: dict[str, object], result: RunResult | None) -> None:
+    run_dir = out_dir / "runs" / run.run_id
+    for old in run_dir.iterdir():
+        if old.name not in ALWAYS_KEPT:
+            shutil.rmtree(old) if old.is_dir() else old.unlink()
+    for name, data in result.files if result is not None else ():
+        (run_dir / Path(name).name).write_bytes(data)
+    write_row(run_dir, row)
+
+
+def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, label: str,
+            stderr: TextIO) -> CampaignOutcome:
+    """Fly the runs not yet done, writing rows and the table as each run ends; the rows of all finished runs."""
+    from tqdm import tqdm
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_run_dirs(runs, out_dir)
+    by_id = {run.run_id: run for run in runs}
+    rows: dict[str, dict[str, object]] = {}
+    if options.resume:
+        rows = {rid: row for rid, row in read_rows(out_dir / "runs", by_id).items() if row["status"] in DONE_STATUSES}
+    n_resumed = len(rows)
+    pending = [run for run in runs if run.run_id not in rows]
+    for run in pending:
+        if run.error is not None:
+            rows[run.run_id] = make_row(run, None)
+            _store(out_dir, run, rows[run.run_id], None)
+    to_fly = [run for run in pending if run.error is None]
+
+    def flush() -> None:
+        write_table(out_dir, [rows[run.run_id] for run in runs if run.run_id in rows])
+
+    flush()
+    failed = sum(1 for row in rows.values() if row["status"] not in DONE_STATUSES)
+    bar = tqdm(total=len(runs), initial=len(rows), unit="run", desc=label, file=stderr, disable=not options.progress,
+               dynamic_ncols=True, postfix={"failed": failed})
+    n_flown = 0
+    interrupted = False
+    previous = _install_signal_handlers()
+    try:
+        if to_fly:
+            with _client(options, stderr) as client:
+                n_flown, failed = _fly(client, to_fly, out_dir, options, rows, flush, bar, failed)
+    except Interrupted as exc:
+        interrupted = True
+        print(f"\ncampaign interrupted ({exc}): runs stopped; the table holds the {len(rows)} finished runs",
+              file=stderr)
+    finally:
+        _restore_signal_handlers(previous)
+        bar.close()
+        flush()
+    return CampaignOutcome(rows=tuple(rows[run.run_id] for run in runs if run.run_id in rows), n_planned=len(runs),
+                           n_resumed=n_resumed, n_flown=n_flown, interrupted=interrupted)
+
+
+def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, options: ExecuteOptions,
+         rows: dict[str, dict[str, object]], flush: Callable[[], None], bar: "tqdm.tqdm",
+         failed: int) -> tuple[int, int]:
+    """Submit one task per run; store each result as it completes. (runs flown, failed rows so far)"""
+    from distributed import as_completed
+
+    token = uuid.uuid4().hex[:8]  # task keys unique on a shared scheduler, also across resumes
+    submitted = []
+    run_of: dict[str, PlannedRun] = {}
+    for run in to_fly:
+        task = RunTask(run_id=run.run_id, files=run.files, args=tuple(run.run_args()), keep=options.keep,
+                       timeout_s=run.timeout_s)
+        future = client.submit(execute_run, task, key=f"vtol-run-{run.run_id}-{token}", pure=False)
+        submitted.append(future)
+        run_of[future.key] = run
+    n_flown = 0
+    try:
+        for future in as_completed(submitted, loop=client.loop):
+            run = run_of[future.key]
+            result: RunResult | None
+            try:
+                result, error = future.result(), None
+            except Exception as exc:  # noqa: BLE001 - a lost worker or a task error is this run's failure
+                result, error = None, f"the task failed on its worker: {type(exc).__name__}: {exc}"
+            row = make_row(run, result, error=error)
+            rows[run.run_id] = row
+            _store(out_dir, run, row, result)
+            flush()
+            n_flown += 1
+            if row["status"] not in DONE_STATUSES:
+                failed += 1
+            bar.set_postfix({"failed": failed}, refresh=False)
+            bar.update(1)
+    finally:
+        client.cancel([f for f in submitted if not f.done()])
+    return n_flown, failed
+
+
+class _client:
+    """A dask Client on the given scheduler, or on a LocalCluster started (and always closed) here."""
+
+    def __init__(self, options: ExecuteOptions, stderr: TextIO) -> None:
+        self._options = options
+        self._stderr = stderr
+        self._cluster = None
+        self._client = None
+
+    def __enter__(self) -> object:
+        from distributed import Client, LocalCluster
+
+        opts = self._options
+        # dask logs every connection and worker at INFO: keep the campaign's stderr for the progress bar.
+        logging.getLogger("distributed").setLevel(max(logging.getLogger().getEffectiveLevel(), logging.ERROR))
+        if opts.scheduler is not None:
+            self._client = Client(opts.scheduler, timeout=f"{WORKER_WAIT_S}s", set_as_default=False)
+            try:
+                self._client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except TimeoutError:
+                self.__exit__(None, None, None)
+                raise ConnectionError(f"no worker joined scheduler {opts.scheduler} within {WORKER_WAIT_S:g} s")
+        else:
+            n = opts.workers or local_workers()
+            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                         scheduler_port=0, dashboard_address=":0" if opts.dashboard else None,
+                                         silence_logs=logging.ERROR)
+            self._client = Client(self._cluster, set_as_default=False)
+        if opts.dashboard:
+            print(f"dashboard: {self._client.dashboard_link}", file=self._stderr)
+        return self._client
+
+    def __exit__(self, *exc: object) -> None:
+        if self._client is not None:
+            self._client.close(timeout=CLOSE_TIMEOUT_S)
+        if self._cluster is not None:
+            self._cluster.close(timeout=CLOSE_TIMEOUT_S)
+
+
+def _install_signal_handlers() -> dict[int, object]:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def _restore_signal_handlers(previous: dict[int, object]) -> None:
+    for sig, old in previous.items():
+        signal.signal(sig, old)

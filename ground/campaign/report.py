@@ -1,0 +1,207 @@
+"""``DIR/report.md`` and its figures (``DIR/figures/*.png``) from a campaign's rows.
+
+- success rate and violations per ACM and allocator (a table);
+- per ACM and allocator, the distribution of each tracking error over the runs (box plots of the RMS and of the
+  peak of reference - actual, one panel per channel; angles in degrees);
+- the CA-iteration histogram (the largest number of active-set iterations in one step of each run, per
+  allocator; i_max = 10 is the budget);
+- the 10 worst runs, each with the exact ``vtol-sim run`` command that reproduces it. Worst first: failed and
+  timed-out runs, then those that failed ``--check``, then by the sum over the six channels of the run's RMS
+  tracking error divided by the campaign's median RMS of that channel (docs/decisions.md).
+
+matplotlib (Agg) and pandas are imported when the report is written, not before.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Sequence
+
+from ground.analysis import CHANNEL_SCALE, CHANNEL_UNITS, CHANNELS
+from ground.campaign.execute import COMMAND_NAME
+from ground.campaign.plan import PlannedRun
+from ground.campaign.results import CSV_NAME, PARQUET_NAME, table
+from ground.campaign.spec import Campaign
+
+if TYPE_CHECKING:
+    import pandas
+
+__all__ = ["write_report", "worst_runs", "REPORT_NAME", "FIGURES"]
+
+REPORT_NAME = "report.md"
+FIGURES = ("tracking_rms.png", "tracking_peak.png", "ca_iterations.png")
+N_WORST = 10
+DPI = 100
+STATUS_RANK = {"failed": 0, "timeout": 0, "check_failed": 1, "ok": 2}
+
+
+def _error_column(channel: str, stat: str) -> str:
+    return f"summary.tracking_error_si.{channel}.{stat}"
+
+
+def worst_runs(frame: "pandas.DataFrame", n: int = N_WORST) -> "pandas.DataFrame":
+    """The ``n`` worst rows with their ``score`` (see the module docstring), worst first."""
+    frame = frame.copy()
+    score = frame["status"].map(lambda s: 0.0).astype(float)
+    for channel in CHANNELS:
+        column = _error_column(channel, "rms")
+        if column not in frame:
+            continue
+        values = frame[column].astype(float)
+        median = values.median()
+        if math.isfinite(median) and median > 0.0:
+            score = score + (values / median).fillna(0.0)
+    frame["score"] = score
+    frame["rank"] = frame["status"].map(STATUS_RANK)
+    return frame.sort_values(["rank", "score", "run_id"], ascending=[True, False, True]).head(n)
+
+
+def _groups(frame: "pandas.DataFrame") -> list[tuple[str, str]]:
+    seen: list[tuple[str, str]] = []
+    for acm, allocator in zip(frame["acm"], frame["allocator"]):
+        if (acm, allocator) not in seen:
+            seen.append((acm, allocator))
+    return seen
+
+
+def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _groups(frame)
+    fig, axes = plt.subplots(2, 3, figsize=(4.0 + 1.2 * len(groups), 7.0), squeeze=False)
+    for ax, channel in zip(axes.flat, CHANNELS):
+        column = _error_column(channel, stat)
+        data, labels = [], []
+        for acm, allocator in groups:
+            rows = frame[(frame["acm"] == acm) & (frame["allocator"] == allocator)]
+            values = rows[column].dropna().astype(float) * CHANNEL_SCALE[channel] if column in rows else []
+            data.append(list(values))
+            labels.append(f"{Path(acm).stem}\n{allocator}")
+        ax.boxplot([d if d else [math.nan] for d in data], tick_labels=labels)
+        ax.set_title(f"{channel} {stat} [{CHANNEL_UNITS[channel]}]")
+        ax.tick_params(axis="x", labelsize=7)
+        ax.grid(True, axis="y", alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def _iteration_figure(frame: "pandas.DataFrame", path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    column = "summary.max_ca_iterations"
+    allocators = list(dict.fromkeys(frame["allocator"]))
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    values = frame[column].dropna().astype(int) if column in frame else []
+    top = int(max(values, default=0))
+    edges = np.arange(-0.5, top + 1.5, 1.0)
+    width = 0.8 / max(len(allocators), 1)
+    for i, allocator in enumerate(allocators):
+        rows = frame[frame["allocator"] == allocator]
+        counts, _ = np.histogram(rows[column].dropna().astype(int) if column in rows else [], bins=edges)
+        ax.bar(np.arange(top + 1) - 0.4 + width * (i + 0.5), counts, width=width, label=allocator)
+    ax.set_xlabel("largest CA iterations in one 10 ms step (per run)")
+    ax.set_ylabel("runs")
+    ax.set_xticks(range(top + 1))
+    ax.legend()
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def _success_table(frame: "pandas.DataFrame") -> list[str]:
+    lines = ["| ACM | allocator | runs | ok | check_failed | failed | timeout | success | violations cmd / truth "
+             "| runs with a violation | final targets met |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for acm, allocator in _groups(frame):
+        rows = frame[(frame["acm"] == acm) & (frame["allocator"] == allocator)]
+        counts = {s: int((rows["status"] == s).sum()) for s in ("ok", "check_failed", "failed", "timeout")}
+
+        def total(column: str) -> int:
+            return int(rows[column].fillna(0).sum()) if column in rows else 0
+
+        violated = int((rows["summary.violations.total"].fillna(0) > 0).sum()) if "summary.violations.total" in rows else 0
+        final = int((rows["summary.final.ok"] == True).sum()) if "summary.final.ok" in rows else 0  # noqa: E712
+        flown = counts["ok"] + counts["check_failed"]
+        lines.append(f"| {acm} | {allocator} | {len(rows)} | {counts['ok']} | {counts['check_failed']} | "
+                     f"{counts['failed']} | {counts['timeout']} | {100.0 * counts['ok'] / len(rows):.0f} % | "
+                     f"{total('summary.violations.tlog_commands.total')} / "
+                     f"{total('summary.violations.truth_positions.total')} | {violated} | {final} / {flown} |")
+    return lines
+
+
+def _median_table(frame: "pandas.DataFrame") -> list[str]:
+    head = " | ".join(f"{c} rms / peak [{CHANNEL_UNITS[c]}]" for c in CHANNELS)
+    lines = [f"| ACM | allocator | {head} |", "|---|---|" + "---|" * len(CHANNELS)]
+    for acm, allocator in _groups(frame):
+        rows = frame[(frame["acm"] == acm) & (frame["allocator"] == allocator)]
+        cells = []
+        for channel in CHANNELS:
+            pair = []
+            for stat in ("rms", "peak"):
+                column = _error_column(channel, stat)
+                median = rows[column].astype(float).median() if column in rows else math.nan
+                pair.append("-" if not math.isfinite(median) else f"{median * CHANNEL_SCALE[channel]:.3g}")
+            cells.append(" / ".join(pair))
+        lines.append(f"| {acm} | {allocator} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_report(campaign: Campaign, runs: Sequence[PlannedRun], rows: list[dict[str, object]], out_dir: Path) -> Path:
+    """Write ``report.md`` and ``figures/*.png`` into ``out_dir``; returns the report's path."""
+    figures = out_dir / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    path = out_dir / REPORT_NAME
+    counts = {s: sum(1 for r in rows if r["status"] == s) for s in ("ok", "check_failed", "failed", "timeout")}
+    lines = [f"# Campaign {campaign.name}", "",
+             f"{len(runs)} runs planned ({len(campaign.acms)} ACMs x {len(campaign.allocators)} allocators x "
+             f"{campaign.seeds} seeds x (1 + {len(campaign.failures)} failures)); {len(rows)} ended: "
+             + ", ".join(f"{v} {k}" for k, v in counts.items()) + ".",
+             f"Every row is in `{PARQUET_NAME}` and `{CSV_NAME}`; `runs/RUN_ID/{COMMAND_NAME}` reproduces a run.", ""]
+    if not rows:
+        path.write_text("\n".join(lines + ["No run has ended yet.", ""]))
+        return path
+    frame = table(rows)
+    flown = frame[frame["status"].isin(("ok", "check_failed"))]
+    lines += ["## Success rate and violations", "",
+              "success = status ok (flown, and `--check` found no constraint violation, no missed final target, "
+              "no rejected setpoint); violations are summed over the runs (commands in the tlog / the plant's "
+              "actual positions).", ""]
+    lines += _success_table(frame) + [""]
+    if len(flown):
+        _box_figure(flown, "rms", figures / FIGURES[0], f"{campaign.name}: RMS tracking error (reference - actual)")
+        _box_figure(flown, "peak", figures / FIGURES[1], f"{campaign.name}: peak tracking error")
+        _iteration_figure(flown, figures / FIGURES[2], f"{campaign.name}: CA iterations (i_max = 10)")
+        lines += ["## Tracking errors", "",
+                  "Each box holds the runs of one ACM and allocator (all seeds and failures); the medians:", ""]
+        lines += _median_table(flown) + ["", f"![RMS tracking errors](figures/{FIGURES[0]})", "",
+                                          f"![Peak tracking errors](figures/{FIGURES[1]})", "",
+                                          "## CA iterations", "", f"![CA iterations](figures/{FIGURES[2]})", ""]
+    worst = worst_runs(frame)
+    lines += [f"## The {len(worst)} worst runs", "",
+              "Failed and timed-out runs first, then those that failed `--check`, then by the sum over the six "
+              "channels of the RMS tracking error relative to the campaign's median.", ""]
+    for i, (_, row) in enumerate(worst.iterrows(), start=1):
+        command = (out_dir / "runs" / str(row["run_id"]) / COMMAND_NAME)
+        text = command.read_text().strip() if command.is_file() else "(no command recorded)"
+        t_fail = row.get("failure.t_s")
+        when = f" at {t_fail:g} s" if isinstance(t_fail, float) and math.isfinite(t_fail) else ""
+        lines += [f"{i}. `{row['run_id']}`: {row['status']}, score {row['score']:.3g}; {row['acm']} / "
+                  f"{row['allocator']}, seed {row['seed']}, failure {row['failure']}{when}"]
+        error = str(row["error"]) if isinstance(row["error"], str) and row["error"] else ""
+        if error:
+            lines += ["", "   ```", *[f"   {line}" for line in error.splitlines()[:8]], "   ```"]
+        lines += ["", "   ```", f"   {text}", "   ```", ""]
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,320 @@
+"""The campaign file (TOML), validated: errors name the file, the key and the reason, as the ACM files do.
+
+::
+
+    [campaign]
+    name = "allocators_under_failures"   # letters, digits, '_', '-', '.'
+    acms = ["acm1", "acm2"]              # names in configs/acm, or paths (relative to this file)
+    allocators = ["ca1", "ca2", "ca3"]   # any of pinv, ca1, ca2, ca3
+    seeds = 4                            # draws per combination: seeds 0..3
+    sensors = "none"                     # "none" (the plant's true state; see below)
+    fcs_config = "../fcs.toml"           # optional, relative to this file (default configs/fcs.toml)
+    timeout_s = 600.0                    # optional: wall seconds a run may take (default 120 + 10 x duration)
+
+    [mismatch]                           # optional: [low, high], drawn uniformly per seed into a truth override
+    mass_scale = [0.95, 1.05]            # one draw: true mass = scale x the vehicle file's
+    inertia_scale = [0.9, 1.1]           # one draw: true I_yy = scale x the vehicle file's
+    arm_scale = [0.97, 1.03]             # one draw for all moment arms: true x_i = scale x the file's x_i
+    thrust_scale = [0.95, 1.0]           # one draw per thruster: true thrust = scale x actuator thrust
+
+    [[failure]]                          # optional, repeatable: every combination also flies once per failure
+    unit = "thrust"                      # the keys of an ACM fail event (ground/acm.py): unit, type, instance,
+    type = "off"                         # factor (wrong / slow); always physical (the plant's actuator fails)
+    instance = 1
+    t_s = [5.0, 15.0]                    # a time, or [low, high]: a uniform draw per seed (whole milliseconds)
+
+An ACM that cannot be read is not an error of the campaign file: each of its runs becomes a failed row naming
+the reason (:mod:`ground.campaign.plan`). ``sensors`` accepts only ``"none"`` in this version: the plant has no
+sensor models yet, and any other value is refused with that reason.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from ground.sim import ACM_DIR, FCS_CONFIG, METHODS
+
+__all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS"]
+
+#: Largest accepted thrust scale (as the plant's truth override: (0, 2]).
+THRUST_SCALE_MAX = 2.0
+#: The other scales: a factor of 10 either way is not mismatch any more.
+SCALE_MAX = 10.0
+MAX_SEEDS = 10_000
+MAX_TIMEOUT_S = 86_400.0
+MISMATCH_KEYS = ("mass_scale", "inertia_scale", "arm_scale", "thrust_scale")
+SENSORS = ("none",)
+_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+_TOP_KEYS = {"campaign", "mismatch", "failure"}
+_CAMPAIGN_KEYS = {"name", "acms", "allocators", "seeds", "sensors", "fcs_config", "timeout_s"}
+_FAILURE_KEYS = {"unit", "type", "instance", "factor", "t_s"}
+
+
+class CampaignError(ValueError):
+    """An invalid campaign file: names the file, the key and the reason."""
+
+    def __init__(self, path: str | Path, key: str, reason: str) -> None:
+        where = f"{path}: {key}" if key else str(path)
+        super().__init__(f"{where}: {reason}")
+        self.path = str(path)
+        self.key = key
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Range:
+    """A closed interval [low, high] drawn uniformly (low == high is a constant)."""
+
+    low: float
+    high: float
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """The ``[mismatch]`` table: each range, or None when the key is absent (the vehicle file's value)."""
+
+    mass_scale: Range | None = None
+    inertia_scale: Range | None = None
+    arm_scale: Range | None = None
+    thrust_scale: Range | None = None
+
+    def ranges(self) -> dict[str, Range]:
+        """The keys given, in MISMATCH_KEYS order."""
+        return {key: getattr(self, key) for key in MISMATCH_KEYS if getattr(self, key) is not None}
+
+
+@dataclass(frozen=True)
+class FailureScenario:
+    """One ``[[failure]]``: an ACM fail event whose time may be drawn per seed."""
+
+    index: int
+    unit: str
+    type: str
+    instance: int
+    factor: float | None
+    t_s: float | Range
+
+    @property
+    def label(self) -> str:
+        """``unit:type:instance[:factor]`` (the ``--fail`` spelling without the time)."""
+        text = f"{self.unit}:{self.type}:{self.instance}"
+        return text + (f":{self.factor:g}" if self.factor is not None else "")
+
+    def event_keys(self, t_s: float) -> dict[str, object]:
+        """The keys of the ACM fail event at ``t_s`` (for :func:`ground.acm.failure_event`)."""
+        keys: dict[str, object] = {"t_s": t_s, "unit": self.unit, "type": self.type, "instance": self.instance}
+        if self.factor is not None:
+            keys["factor"] = self.factor
+        return keys
+
+    def fail_option(self, t_s: float) -> str:
+        """The ``vtol-sim run --fail`` value at ``t_s``: ``T:UNIT:TYPE:INSTANCE[:FACTOR]``."""
+        text = f"{t_s!r}:{self.unit}:{self.type}:{self.instance}"
+        return text + (f":{self.factor!r}" if self.factor is not None else "")
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A validated campaign file.
+
+    ``acms`` are the references as written; ``acm_paths`` where each resolves to (which may not exist).
+    """
+
+    name: str
+    path: Path
+    acms: tuple[str, ...]
+    acm_paths: tuple[Path, ...]
+    allocators: tuple[str, ...]
+    seeds: int
+    sensors: str
+    fcs_config: Path
+    timeout_s: float | None
+    mismatch: Mismatch
+    failures: tuple[FailureScenario, ...]
+
+    @property
+    def n_runs(self) -> int:
+        """acms x allocators x seeds x (1 + failures)."""
+        return len(self.acms) * len(self.allocators) * self.seeds * (1 + len(self.failures))
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Parse and validate a campaign file.
+
+    Raises
+    ------
+    CampaignError
+        Naming file, key (``failure[1].t_s``) and reason: invalid TOML, unknown or missing keys, wrong types,
+        out-of-range values, duplicates.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            doc = tomllib.load(handle)
+    except FileNotFoundError:
+        raise CampaignError(path, "", "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(path, "", f"invalid TOML: {exc}") from None
+    check = _Checker(path)
+    check.only(doc, "", _TOP_KEYS)
+    head = check.table(doc, "campaign")
+    check.only(head, "campaign", _CAMPAIGN_KEYS)
+    name = check.typed(head, "campaign", "name", str)
+    if not _NAME.match(name):
+        raise CampaignError(path, "campaign.name", f"must be letters, digits, '_', '-' or '.' (got {name!r})")
+    acms = check.names(head, "campaign", "acms")
+    acm_paths = tuple(resolve_acm_reference(ref, path.parent) for ref in acms)
+    stems = [p.stem for p in acm_paths]
+    for i, stem in enumerate(stems):
+        if stem in stems[:i]:
+            raise CampaignError(path, f"campaign.acms[{i}]",
+                                f"names the same ACM file name {stem!r} as acms[{stems.index(stem)}] (run ids would clash)")
+    allocators = check.names(head, "campaign", "allocators")
+    for i, method in enumerate(allocators):
+        if method not in METHODS:
+            raise CampaignError(path, f"campaign.allocators[{i}]", f"must be one of {', '.join(METHODS)} (got {method!r})")
+    seeds = check.typed(head, "campaign", "seeds", int)
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise CampaignError(path, "campaign.seeds", f"must be in 1..{MAX_SEEDS} (got {seeds})")
+    sensors = check.typed(head, "campaign", "sensors", str) if "sensors" in head else "none"
+    if sensors not in SENSORS:
+        raise CampaignError(path, "campaign.sensors",
+                            f"only {', '.join(repr(s) for s in SENSORS)} in this version: the plant has no sensor "
+                            f"models yet (got {sensors!r})")
+    fcs_config = FCS_CONFIG
+    if "fcs_config" in head:
+        fcs_config = _relative(path.parent, check.typed(head, "campaign", "fcs_config", str))
+        if not fcs_config.is_file():
+            raise CampaignError(path, "campaign.fcs_config", f"no such file {fcs_config}")
+    timeout_s = None
+    if "timeout_s" in head:
+        timeout_s = check.number(head, "campaign", "timeout_s", 0.0, MAX_TIMEOUT_S, low_open=True)
+    mismatch = _mismatch(check, doc["mismatch"]) if "mismatch" in doc else Mismatch()
+    failures = _failures(check, doc["failure"]) if "failure" in doc else ()
+    return Campaign(name=name, path=path, acms=acms, acm_paths=acm_paths, allocators=allocators, seeds=seeds,
+                    sensors=sensors, fcs_config=fcs_config, timeout_s=timeout_s, mismatch=mismatch, failures=failures)
+
+
+def resolve_acm_reference(reference: str, base_dir: Path) -> Path:
+    """A name of ``configs/acm/<name>.toml``, or a path (``*.toml`` or containing a ``/``) relative to ``base_dir``."""
+    if reference.endswith(".toml") or "/" in reference:
+        return _relative(base_dir, reference)
+    return ACM_DIR / f"{reference}.toml"
+
+
+def _relative(base_dir: Path, reference: str) -> Path:
+    candidate = Path(reference)
+    return candidate if candidate.is_absolute() else (base_dir / candidate).resolve()
+
+
+def _mismatch(check: "_Checker", raw: object) -> Mismatch:
+    if not isinstance(raw, dict):
+        raise CampaignError(check.path, "mismatch", "must be a table")
+    check.only(raw, "mismatch", set(MISMATCH_KEYS))
+    ranges = {}
+    for key in raw:
+        high = THRUST_SCALE_MAX if key == "thrust_scale" else SCALE_MAX
+        ranges[key] = check.range(raw, "mismatch", key, 0.0, high)
+    return Mismatch(**ranges)
+
+
+def _failures(check: "_Checker", raw: object) -> tuple[FailureScenario, ...]:
+    if not isinstance(raw, list) or not all(isinstance(item, dict) for item in raw):
+        raise CampaignError(check.path, "failure", "must be an array of [[failure]] tables")
+    scenarios = []
+    for i, table in enumerate(raw):
+        where = f"failure[{i}]"
+        check.only(table, where, _FAILURE_KEYS)
+        for key in ("unit", "type", "instance", "t_s"):
+            if key not in table:
+                raise CampaignError(check.path, f"{where}.{key}", "missing key")
+        t_raw = table["t_s"]
+        t_s: float | Range
+        if isinstance(t_raw, list):
+            t_s = check.range(table, where, "t_s", 0.0, math.inf, low_open=False)
+        else:
+            t_s = check.number(table, where, "t_s", 0.0, math.inf)
+        scenarios.append(FailureScenario(
+            index=i,
+            unit=check.typed(table, where, "unit", str),
+            type=check.typed(table, where, "type", str),
+            instance=check.typed(table, where, "instance", int),
+            factor=check.number(table, where, "factor", -math.inf, math.inf) if "factor" in table else None,
+            t_s=t_s,
+        ))
+    labels = [s.label for s in scenarios]
+    for i, label in enumerate(labels):
+        if label in labels[:i] and scenarios[i].t_s == scenarios[labels.index(label)].t_s:
+            raise CampaignError(check.path, f"failure[{i}]", f"repeats failure[{labels.index(label)}]")
+    return tuple(scenarios)
+
+
+class _Checker:
+    """Typed access to the tables of one file, raising :class:`CampaignError` with the full key."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def only(self, table: dict, where: str, allowed: set[str]) -> None:
+        for key in table:
+            if key not in allowed:
+                full = f"{where}.{key}" if where else key
+                raise CampaignError(self.path, full, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+    def table(self, doc: dict, key: str) -> dict:
+        if key not in doc or not isinstance(doc[key], dict):
+            raise CampaignError(self.path, key, f"missing [{key}] table")
+        return doc[key]
+
+    def typed(self, table: dict, where: str, key: str, kind: type) -> object:
+        full = f"{where}.{key}"
+        if key not in table:
+            raise CampaignError(self.path, full, "missing key")
+        value = table[key]
+        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+            raise CampaignError(self.path, full, f"must be an integer (got {value!r})")
+        if kind is str and (not isinstance(value, str) or not value.strip()):
+            raise CampaignError(self.path, full, f"must be a non-empty string (got {value!r})")
+        return value
+
+    def number(self, table: dict, where: str, key: str, low: float, high: float, *, low_open: bool = False) -> float:
+        full = f"{where}.{key}"
+        if key not in table:
+            raise CampaignError(self.path, full, "missing key")
+        value = table[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise CampaignError(self.path, full, f"must be a finite number (got {value!r})")
+        if (value <= low if low_open else value < low) or value > high:
+            bracket = "(" if low_open else "["
+            raise CampaignError(self.path, full, f"must be in {bracket}{low:g}, {high:g}] (got {value:g})")
+        return float(value)
+
+    def range(self, table: dict, where: str, key: str, low: float, high: float, *, low_open: bool = True) -> Range:
+        full = f"{where}.{key}"
+        value = table[key]
+        if not isinstance(value, list) or len(value) != 2:
+            raise CampaignError(self.path, full, f"must be [low, high] (got {value!r})")
+        pair = {"low": value[0], "high": value[1]}
+        lo = self.number(pair, full, "low", low, high, low_open=low_open)
+        hi = self.number(pair, full, "high", low, high, low_open=low_open)
+        if lo > hi:
+            raise CampaignError(self.path, full, f"low must not exceed high (got [{lo:g}, {hi:g}])")
+        return Range(lo, hi)
+
+    def names(self, table: dict, where: str, key: str) -> tuple[str, ...]:
+        full = f"{where}.{key}"
+        if key not in table:
+            raise CampaignError(self.path, full, "missing key")
+        value = table[key]
+        if not isinstance(value, list) or not value:
+            raise CampaignError(self.path, full, f"must be a non-empty list of strings (got {value!r})")
+        for i, item in enumerate(value):
+            if not isinstance(item, str) or not item.strip():
+                raise CampaignError(self.path, f"{full}[{i}]", f"must be a non-empty string (got {item!r})")
+            if item in value[:i]:
+                raise CampaignError(self.path, f"{full}[{i}]", f"repeats {item!r}")
+        return tuple(value)

@@ -1,0 +1,204 @@
+"""One campaign run on a worker: ``vtol-sim run`` as a subprocess, from file contents, its kept files sent back.
+
+The task carries the contents of the ACM (its vehicle file renamed ``vehicle.toml``), the vehicle, the FCS config
+and the truth override, never paths: the worker writes them into a fresh temporary directory of its own host,
+so no shared file system is assumed. ``vtol-sim run`` picks a free instance of this host itself (a probe of both
+ports; docs/decisions.md); when the plant or the FCS still finds a port taken (another run took it between the
+probe and the bind), the run is flown again on another instance, up to ``CLASH_ATTEMPTS`` times. With message
+signing each ``vtol-sim run`` makes its own key, so runs that share a host are isolated by key and instance.
+
+The subprocess runs in its own session and is sent SIGTERM when the worker thread that started it dies
+(``PR_SET_PDEATHSIG`` on Linux): ``vtol-sim`` then stops its plant and FCS. A run over its time budget is stopped
+the same way (SIGTERM, then SIGKILL) and reported as ``timeout``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+__all__ = ["RunTask", "RunResult", "execute_run", "STATUSES", "KEEP_CHOICES", "CLASH_ATTEMPTS"]
+
+STATUSES = ("ok", "check_failed", "failed", "timeout")
+KEEP_CHOICES = ("all", "failed", "none")
+CLASH_ATTEMPTS = 3
+EXIT_CHECK = 3           # vtol-sim run --check: a violation, a missed final target or a rejected setpoint
+STOP_TIMEOUT_S = 20.0    # after SIGTERM, before SIGKILL (vtol-sim stops two processes, each in <= 3 x 5 s)
+ERROR_LINES = 15
+LOG_NAME = "vtol-sim.log"
+SUMMARY_NAME = "summary.json"
+_CLASH_MARKERS = ("Address already in use", "EADDRINUSE", "[Errno 98]")
+_PR_SET_PDEATHSIG = 1
+_REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """What a worker needs for one run: ``files`` (name, contents) and the ``vtol-sim run`` arguments besides
+    the file paths (the names ``acm.toml``, ``fcs.toml``, ``truth.toml`` are given to ``--fcs-config`` and
+    ``--truth``, the ACM file first)."""
+
+    run_id: str
+    files: tuple[tuple[str, bytes], ...]
+    args: tuple[str, ...]
+    keep: str
+    timeout_s: float
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """How a run ended: its status, its error (empty when ok), its summary.json text and the files kept."""
+
+    run_id: str
+    status: str
+    exit_code: int | None
+    error: str
+    summary_json: str | None
+    attempts: int
+    task_wall_s: float
+    host: str
+    files: tuple[tuple[str, bytes], ...]
+
+
+def execute_run(task: RunTask) -> RunResult:
+    """Fly one run (the function a dask worker executes)."""
+    start = time.monotonic()
+    work = Path(tempfile.mkdtemp(prefix=f"vtol-campaign-{task.run_id}-"))
+    try:
+        for name, data in task.files:
+            (work / name).write_bytes(data)
+        out = work / "out"
+        argv = [sys.executable, "-m", "ground.sim", "run", str(work / "acm.toml"), *task.args[:2],
+                "--fcs-config", str(work / "fcs.toml"), "--truth", str(work / "truth.toml"), *task.args[2:],
+                "--no-progress", "--out", str(out)]
+        if task.keep != "all":
+            argv.append("--no-figures")
+        attempts = 0
+        while True:
+            attempts += 1
+            shutil.rmtree(out, ignore_errors=True)
+            code, timed_out = _run(argv, work / LOG_NAME, task.timeout_s)
+            if timed_out or code == 0 or attempts >= CLASH_ATTEMPTS or not _port_clash(work, out):
+                break
+        status = _status(code, timed_out)
+        summary_path = out / SUMMARY_NAME
+        summary_json = summary_path.read_text() if summary_path.is_file() and status in ("ok", "check_failed") else None
+        error = _error(status, code, task.timeout_s, work / LOG_NAME)
+        keep_all = task.keep == "all" or (task.keep == "failed" and status != "ok")
+        files = []
+        if summary_json is not None:
+            files.append((SUMMARY_NAME, summary_json.encode()))
+        if keep_all:
+            files.append((LOG_NAME, (work / LOG_NAME).read_bytes()))
+            if out.is_dir():
+                files += [(p.name, p.read_bytes()) for p in sorted(out.iterdir())
+                          if p.is_file() and p.name != SUMMARY_NAME]
+        return RunResult(run_id=task.run_id, status=status, exit_code=code, error=error, summary_json=summary_json,
+                         attempts=attempts, task_wall_s=time.monotonic() - start, host=socket.gethostname(),
+                         files=tuple(files))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _status(code: int | None, timed_out: bool) -> str:
+    if timed_out:
+        return "timeout"
+    if code == 0:
+        return "ok"
+    if code == EXIT_CHECK:
+        return "check_failed"
+    return "failed"
+
+
+def _error(status: str, code: int | None, timeout_s: float, log: Path) -> str:
+    if status == "ok":
+        return ""
+    lines = _tail(log, 200)
+    if status == "timeout":
+        return f"timed out after {timeout_s:g} s (stopped); last output:\n" + "\n".join(lines[-ERROR_LINES:])
+    if status == "check_failed":
+        checks = [line for line in lines if "warning" in line or "violation" in line]
+        return "--check failed: a constraint violation, a missed final target or a rejected setpoint" + (
+            "\n" + "\n".join(checks[-ERROR_LINES:]) if checks else "")
+    first = next((i for i, line in enumerate(lines) if "error:" in line), None)
+    body = lines[first:first + 40] if first is not None else lines[-ERROR_LINES:]
+    return f"vtol-sim run exited with code {code}:\n" + "\n".join(body)
+
+
+def _tail(path: Path, n: int) -> list[str]:
+    try:
+        with open(path, "rb") as handle:
+            return [line.decode("utf-8", errors="replace").rstrip() for line in deque(handle, maxlen=n)]
+    except FileNotFoundError:
+        return []
+
+
+def _port_clash(work: Path, out: Path) -> bool:
+    """Whether the run failed because a port of its instance was taken (by a run started meanwhile)."""
+    for log in (work / LOG_NAME, out / "sitl.log", out / "fcs.log"):
+        text = "\n".join(_tail(log, 60))
+        if any(marker in text for marker in _CLASH_MARKERS):
+            return True
+    return False
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO_ROOT), env.get("PYTHONPATH", "")) if p)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """A pre-exec hook that has the child sent SIGTERM when the thread that started it dies (Linux only)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    prctl = libc.prctl
+
+    def hook() -> None:
+        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+    return hook
+
+
+def _run(argv: list[str], log_path: Path, timeout_s: float) -> tuple[int | None, bool]:
+    """Run ``argv`` (output to ``log_path``); its exit code and whether it was stopped for its time budget."""
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(argv, cwd=_REPO_ROOT, env=_child_env(), stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent())
+    try:
+        return proc.wait(timeout=timeout_s), False
+    except subprocess.TimeoutExpired:
+        _stop(proc)
+        return proc.returncode, True
+    except BaseException:
+        _stop(proc)
+        raise
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGTERM (vtol-sim stops its plant and FCS), then SIGKILL of its process group."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
