@@ -125,13 +125,12 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
     failed = sum(1 for row in rows.values() if row["status"] not in DONE_STATUSES)
     bar = tqdm(total=len(runs), initial=len(rows), unit="run", desc=label, file=stderr, disable=not options.progress,
                dynamic_ncols=True, postfix={"failed": failed})
-    n_flown = 0
     interrupted = False
     previous = _install_signal_handlers()
     try:
         if to_fly:
             with _client(options, stderr) as client:
-                n_flown, failed = _fly(client, to_fly, out_dir, options, rows, flush, bar, failed)
+                _fly(client, to_fly, out_dir, options, rows, flush, bar, failed)
     except Interrupted as exc:
         interrupted = True
         print(f"\ncampaign interrupted ({exc}): runs stopped; the table holds the {len(rows)} finished runs",
@@ -141,13 +140,14 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
         bar.close()
         flush()
     return CampaignOutcome(rows=tuple(rows[run.run_id] for run in runs if run.run_id in rows), n_planned=len(runs),
-                           n_resumed=n_resumed, n_flown=n_flown, interrupted=interrupted)
+                           n_resumed=n_resumed, n_flown=sum(1 for run in to_fly if run.run_id in rows),
+                           interrupted=interrupted)
 
 
 def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, options: ExecuteOptions,
          rows: dict[str, dict[str, object]], flush: Callable[[], None], bar: "tqdm.tqdm",
-         failed: int) -> tuple[int, int]:
-    """Submit one task per run; store each result as it completes. (runs flown, failed rows so far)"""
+         failed: int) -> None:
+    """Submit one task per run; store each result as it completes (``failed``: failed rows so far)."""
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]  # task keys unique on a shared scheduler, also across resumes
@@ -159,7 +159,6 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
         future = client.submit(execute_run, task, key=f"vtol-run-{run.run_id}-{token}", pure=False)
         submitted.append(future)
         run_of[future.key] = run
-    n_flown = 0
     try:
         for future in as_completed(submitted, loop=client.loop):
             run = run_of[future.key]
@@ -172,14 +171,12 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
             rows[run.run_id] = row
             _store(out_dir, run, row, result)
             flush()
-            n_flown += 1
             if row["status"] not in DONE_STATUSES:
                 failed += 1
             bar.set_postfix({"failed": failed}, refresh=False)
             bar.update(1)
     finally:
         client.cancel([f for f in submitted if not f.done()])
-    return n_flown, failed
 
 
 class _client:

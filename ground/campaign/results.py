@@ -113,8 +113,8 @@ def table(rows: list[dict[str, object]]) -> "pandas.DataFrame":
     rest = [c for c in columns if c not in leading + mismatch + outcome + summary]
     frame = frame[leading + mismatch + outcome + rest + summary]
     for column in ("seed", "draw_seed"):
-        if column in frame:
-            frame[column] = frame[column].astype("int64")
+        frame[column] = frame[column].astype("int64")
+    frame["failure.t_s"] = frame["failure.t_s"].astype(float)  # empty (NaN) for the runs without a failure
     return frame
 
 
