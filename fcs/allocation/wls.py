@@ -75,25 +75,34 @@ is refined iteratively in u-space with the exact-structure gradient ``G_F^T (c -
 identity). A full (non-diagonal) Wu takes a general path: a thin QR of ``Wu[:, F]`` turns the
 sub-problem into the same reduced form.
 
-Two kernels, one algorithm
---------------------------
-Below a few dozen numbers a numpy call costs more than the arithmetic it does, so for k = 3, diagonal
-weights, ``tol = 0`` and up to :data:`_SMALL_M` controls (the paper vehicle) the loop runs on Python floats
-(:func:`_active_set_k3`, 3x3 Cholesky unrolled); larger problems run on arrays. When the scalar kernel
-meets a sub-problem that needs refinement it hands its state over and the array path carries on from
-that iteration. Both are held to the same oracle tests (``tests/fcs/allocation/test_wls.py``: agreement
-with ``scipy.optimize.lsq_linear(method="bvls")`` to 1e-8 for gamma from 1e2 to 1e10) and to each other.
+One algorithm, compiled or interpreted
+--------------------------------------
+The whole solve (checks, set-up, projection, iterations) is one kernel, :func:`_wls_kernel` with the
+active-set core :func:`_active_set`, written in scalar loops over flat sequences (:mod:`fcs.compiled`):
+numba compiles it (``cache=True``, one explicit signature; :func:`warm_up` loads it before a flight) and
+without numba (or with ``VTOL_NO_NUMBA=1``) the same functions run as plain Python on lists. Every size
+(k, m) and both weightings take the same code: a diagonal Wu scales the columns, a full one goes through
+a Householder QR of ``Wu[:, F]`` into the same reduced sub-problem. Both paths are held to the same oracle
+tests (``tests/fcs/allocation/test_wls.py``: agreement with ``scipy.optimize.lsq_linear(method="bvls")`` to
+1e-8 for gamma from 1e2 to 1e10) and to each other.
+
+The core, :func:`solve_stacked`, takes the primary rows already weighted (``G = sqrt(gamma) Wv B``,
+``c = sqrt(gamma) Wv v``): a formulation that stacks its own rows (per-priority weights, a lexicographic
+sequence of solves) reuses the same active-set machinery through it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import FrozenInstanceError
+from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["DEFAULT_TOL", "WlsResult", "solve_wls"]
+from fcs import compiled
+from fcs.compiled import jitable, new_floats, new_indices
+
+__all__ = ["DEFAULT_TOL", "WlsResult", "kernel_path", "solve_stacked", "solve_wls", "warm_up"]
 
 DEFAULT_TOL: float = 0.0
 """Default relative multiplier tolerance of :func:`solve_wls` (see the module docstring)."""
@@ -107,10 +116,19 @@ _MAX_REFINE_STEPS: int = 4
 _F64 = np.dtype(np.float64)
 _I8 = np.dtype(np.int8)
 
+# kernel status codes (0: solved); the wrapper turns the others into the ValueError that names the input
+_NONFINITE, _UMIN_ABOVE_UMAX, _WU_NOT_POSITIVE, _W0_RANGE, _WU_FULL, _RECHECK = 1, 2, 3, 4, 5, 6
 
-@dataclass(frozen=True, slots=True)
-class WlsResult:
-    """Result of :func:`solve_wls`.
+
+class _WlsFields(NamedTuple):
+    u: np.ndarray
+    working_set: np.ndarray
+    iterations: int
+    converged: bool
+
+
+class WlsResult(_WlsFields):
+    """Result of :func:`solve_wls` (immutable: assigning a field raises ``dataclasses.FrozenInstanceError``).
 
     Attributes
     ----------
@@ -127,25 +145,678 @@ class WlsResult:
         True when no multiplier is negative (within ``tol``); False when ``i_max`` ran out first.
     """
 
-    u: np.ndarray
-    working_set: np.ndarray
-    iterations: int
-    converged: bool
+    __slots__ = ()
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise FrozenInstanceError(f"cannot assign to field {name!r}")
 
 
-@dataclass(frozen=True, slots=True)
-class _Handover:
-    """Where the scalar kernel stopped: the start of an iteration whose sub-problem needs refinement."""
-
-    u: list[float]
-    W: list[int]
-    iterations_done: int
-    freed_from: list[int]
-    pinned: list[int]
+_new_result = tuple.__new__
 
 
 # ----------------------------------------------------------------------------------------------------
-# input checks (cheap: shapes are attribute checks, finiteness one sum or dot product over all floats)
+# the kernel: scalar loops over flat sequences (row-major k x m matrices), compiled or interpreted
+# ----------------------------------------------------------------------------------------------------
+
+
+@jitable
+def _cholesky_identity_plus(A, n):  # type: ignore[no-untyped-def]
+    """Factor ``A = I + K`` (n x n, K PSD, lower triangle read) in place into L; return a condition estimate.
+
+    Every pivot of ``I + K`` is >= 1 in exact arithmetic (a Schur complement of I + PSD is itself I + PSD),
+    so computed pivots below 1 are rounding and are lifted to 1: the factorisation cannot break down. The
+    estimate is the largest diagonal entry of ``I + K`` over the smallest squared pivot.
+    """
+    diag_max = 0.0
+    pivot_min = math.inf
+    for p in range(n):
+        app = A[p * n + p]
+        if app > diag_max:
+            diag_max = app
+        d = app
+        for q in range(p):
+            d -= A[p * n + q] * A[p * n + q]
+        if d < 1.0:
+            d = 1.0
+        if d < pivot_min:
+            pivot_min = d
+        lpp = math.sqrt(d)
+        A[p * n + p] = lpp
+        for i in range(p + 1, n):
+            s = A[i * n + p]
+            for q in range(p):
+                s -= A[i * n + q] * A[p * n + q]
+            A[i * n + p] = s / lpp
+    return diag_max / pivot_min
+
+
+@jitable
+def _cholesky_solve(L, n, x):  # type: ignore[no-untyped-def]
+    """Solve ``L L^T x = rhs`` in place (``x`` holds rhs on entry)."""
+    for i in range(n):
+        s = x[i]
+        for q in range(i):
+            s -= L[i * n + q] * x[q]
+        x[i] = s / L[i * n + i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for q in range(i + 1, n):
+            s -= L[q * n + i] * x[q]
+        x[i] = s / L[i * n + i]
+
+
+@jitable
+def _residual(k, m, G, c, u, out):  # type: ignore[no-untyped-def]
+    """``out = c - G u``, each row summed over the controls in order."""
+    for a in range(k):
+        s = c[a]
+        for j in range(m):
+            s -= G[a * m + j] * u[j]
+        out[a] = s
+
+
+@jitable
+def _diagonal_step(k, m, G, S, c, pref, wu_sq, inv_wu, u, W, F, n, u_opt, y, A, x, e, g):  # type: ignore[no-untyped-def]
+    """Free sub-problem for a diagonal Wu: ``u_opt`` (fixed controls as in ``u``) and ``y = c - G u_opt``.
+
+    With ``M = S[:, F]`` (``S = G Wu^{-1}``) and ``r = c - G w`` (w: the fixed controls on their bounds and the
+    free ones at ``u_pref``) it solves ``min ||z||^2 + ||M z - r||^2``, ``z = Wu_F (u_F - u_pref_F)``:
+
+    * dual (n > k): ``(I + M M^T) y = r``, ``z = M^T y``: ``y`` is the scaled residual, computed directly;
+    * primal (n <= k): ``(I + M^T M) z = M^T r``.
+
+    When the pivots show near rank deficiency (zero or duplicate columns of B, the six-fan thrust columns
+    spanning only F_Z-M, gamma large) the answer is refined in u-space with the exact-structure gradient
+    ``G_F^T (c - G u) + Wu_F^2 (u_pref_F - u_F)`` (identical columns of B give bit-identical entries),
+    each correction applied through the same factor (the dual one by the Woodbury identity
+    ``(I + M^T M)^{-1} h = h - M^T (I + M M^T)^{-1} M h``).
+    """
+    for j in range(m):
+        u_opt[j] = u[j]
+    for a in range(k):
+        s = c[a]
+        for j in range(m):
+            s -= G[a * m + j] * (pref[j] if W[j] == 0 else u[j])
+        y[a] = s  # r, overwritten by the residual below
+    if n > k:  # dual form
+        for a in range(k):
+            for b in range(a + 1):
+                s = 0.0
+                for p in range(n):
+                    j = F[p]
+                    s += S[a * m + j] * S[b * m + j]
+                A[a * k + b] = s + 1.0 if a == b else s
+        cond = _cholesky_identity_plus(A, k)
+        _cholesky_solve(A, k, y)
+        for p in range(n):
+            j = F[p]
+            s = 0.0
+            for a in range(k):
+                s += S[a * m + j] * y[a]
+            u_opt[j] = pref[j] + s * inv_wu[j]
+        if cond <= _COND_REFINE:
+            return
+        for _ in range(_MAX_REFINE_STEPS):
+            _residual(k, m, G, c, u_opt, e)
+            for p in range(n):
+                j = F[p]
+                s = wu_sq[j] * (pref[j] - u_opt[j])
+                t = 0.0
+                for a in range(k):
+                    t += G[a * m + j] * e[a]
+                g[p] = (t + s) * inv_wu[j]
+            for a in range(k):
+                s = 0.0
+                for p in range(n):
+                    s += S[a * m + F[p]] * g[p]
+                x[a] = s
+            _cholesky_solve(A, k, x)
+            moved = False
+            for p in range(n):
+                j = F[p]
+                s = 0.0
+                for a in range(k):
+                    s += S[a * m + j] * x[a]
+                du = (g[p] - s) * inv_wu[j]
+                u_opt[j] += du
+                if abs(du) > 1e-15 * abs(u_opt[j]):
+                    moved = True
+            if not moved:
+                break
+        _residual(k, m, G, c, u_opt, y)
+        return
+    # primal form
+    for p in range(n):
+        jp = F[p]
+        for q in range(p + 1):
+            jq = F[q]
+            s = 0.0
+            for a in range(k):
+                s += S[a * m + jp] * S[a * m + jq]
+            A[p * n + q] = s + 1.0 if p == q else s
+        s = 0.0
+        for a in range(k):
+            s += S[a * m + jp] * y[a]
+        x[p] = s
+    cond = _cholesky_identity_plus(A, n)
+    _cholesky_solve(A, n, x)
+    for p in range(n):
+        j = F[p]
+        u_opt[j] = pref[j] + x[p] * inv_wu[j]
+    if cond <= _COND_REFINE:
+        for a in range(k):
+            s = y[a]
+            for p in range(n):
+                s -= S[a * m + F[p]] * x[p]
+            y[a] = s
+        return
+    for _ in range(_MAX_REFINE_STEPS):
+        _residual(k, m, G, c, u_opt, e)
+        for p in range(n):
+            j = F[p]
+            t = 0.0
+            for a in range(k):
+                t += G[a * m + j] * e[a]
+            x[p] = (t + wu_sq[j] * (pref[j] - u_opt[j])) * inv_wu[j]
+        _cholesky_solve(A, n, x)
+        moved = False
+        for p in range(n):
+            j = F[p]
+            du = x[p] * inv_wu[j]
+            u_opt[j] += du
+            if abs(du) > 1e-15 * abs(u_opt[j]):
+                moved = True
+        if not moved:
+            break
+    _residual(k, m, G, c, u_opt, y)
+
+
+@jitable
+def _general_step(k, m, G, c, Wu, pref, u, W, F, n, u_opt, y, A, x, X, qe, M, r, z):  # type: ignore[no-untyped-def]
+    """Free sub-problem for a full (nonsingular) Wu, the fixed controls held at ``u``.
+
+    With the thin QR ``Wu[:, F] = Q R`` (Householder) and ``e = Wu (u_pref - u_X)`` (u_X: u with the free
+    entries zeroed), ``||Wu (u - u_pref)||^2 = ||R u_F - Q^T e||^2 + const``; substituting
+    ``z = R u_F - Q^T e`` gives the reduced problem ``min ||z||^2 + ||M z - r||^2`` of the diagonal case
+    with ``M = G_F R^{-1}``, ``r = c - G u_X - M Q^T e``: dual when n > k and well conditioned, else primal
+    with refinement in z. Returns the answer in ``u_opt`` and the scaled residual in ``y``.
+    """
+    # X = Wu[:, F] (m x n), e = Wu (u_pref - u_X) in qe (length m)
+    for i in range(m):
+        s = 0.0
+        for l in range(m):
+            s += Wu[i * m + l] * (pref[l] - (0.0 if W[l] == 0 else u[l]))
+        qe[i] = s
+        for p in range(n):
+            X[i * n + p] = Wu[i * m + F[p]]
+    for p in range(n):  # Householder QR; R overwrites the upper triangle of X, Q^T e overwrites qe
+        norm2 = 0.0
+        for i in range(p, m):
+            norm2 += X[i * n + p] * X[i * n + p]
+        x0 = X[p * n + p]
+        alpha = -math.sqrt(norm2) if x0 >= 0.0 else math.sqrt(norm2)
+        v0 = x0 - alpha
+        vn2 = norm2 - x0 * x0 + v0 * v0
+        if vn2 > 0.0:
+            for q in range(p + 1, n):
+                s = v0 * X[p * n + q]
+                for i in range(p + 1, m):
+                    s += X[i * n + p] * X[i * n + q]
+                f = 2.0 * s / vn2
+                X[p * n + q] -= f * v0
+                for i in range(p + 1, m):
+                    X[i * n + q] -= f * X[i * n + p]
+            s = v0 * qe[p]
+            for i in range(p + 1, m):
+                s += X[i * n + p] * qe[i]
+            f = 2.0 * s / vn2
+            qe[p] -= f * v0
+            for i in range(p + 1, m):
+                qe[i] -= f * X[i * n + p]
+        X[p * n + p] = alpha
+    # M = G_F R^{-1} (k x n, from M R = G_F) and r = c - G u_X - M qe
+    for a in range(k):
+        for q in range(n):
+            s = G[a * m + F[q]]
+            for p in range(q):
+                s -= M[a * n + p] * X[p * n + q]
+            M[a * n + q] = s / X[q * n + q]
+        s = c[a]
+        for j in range(m):
+            if W[j] != 0:
+                s -= G[a * m + j] * u[j]
+        for p in range(n):
+            s -= M[a * n + p] * qe[p]
+        r[a] = s
+    solved = False
+    if n > k:  # dual form, unless nearly row-rank deficient
+        for a in range(k):
+            for b in range(a + 1):
+                s = 0.0
+                for p in range(n):
+                    s += M[a * n + p] * M[b * n + p]
+                A[a * k + b] = s + 1.0 if a == b else s
+        if _cholesky_identity_plus(A, k) <= _COND_REFINE:
+            for a in range(k):
+                y[a] = r[a]
+            _cholesky_solve(A, k, y)
+            for p in range(n):
+                s = 0.0
+                for a in range(k):
+                    s += M[a * n + p] * y[a]
+                z[p] = s
+            solved = True
+    if not solved:  # primal form (I + M^T M) z = M^T r
+        for p in range(n):
+            for q in range(p + 1):
+                s = 0.0
+                for a in range(k):
+                    s += M[a * n + p] * M[a * n + q]
+                A[p * n + q] = s + 1.0 if p == q else s
+            s = 0.0
+            for a in range(k):
+                s += M[a * n + p] * r[a]
+            z[p] = s
+        cond = _cholesky_identity_plus(A, n)
+        _cholesky_solve(A, n, z)
+        if cond > _COND_REFINE:
+            for _ in range(_MAX_REFINE_STEPS):
+                for a in range(k):
+                    s = r[a]
+                    for p in range(n):
+                        s -= M[a * n + p] * z[p]
+                    y[a] = s
+                for p in range(n):
+                    s = 0.0
+                    for a in range(k):
+                        s += M[a * n + p] * y[a]
+                    x[p] = s - z[p]
+                _cholesky_solve(A, n, x)
+                moved = False
+                for p in range(n):
+                    z[p] += x[p]
+                    if abs(x[p]) > 1e-15 * abs(z[p]):
+                        moved = True
+                if not moved:
+                    break
+        for a in range(k):
+            s = r[a]
+            for p in range(n):
+                s -= M[a * n + p] * z[p]
+            y[a] = s
+    # u_F = R^{-1} (z + Q^T e)
+    for j in range(m):
+        u_opt[j] = u[j]
+    for p in range(n - 1, -1, -1):
+        s = z[p] + qe[p]
+        for q in range(p + 1, n):
+            s -= X[p * n + q] * x[q]
+        x[p] = s / X[p * n + p]
+        u_opt[F[p]] = x[p]
+
+
+@jitable
+def _active_set(k, m, G, S, c, pref, lo, hi, wu_sq, inv_wu, Wu, WtW, diagonal, u, W, locked, i_max, tol):  # type: ignore[no-untyped-def]
+    """The active-set loop (Algorithms 2 and 4 in WLS form) from the projected warm start ``(u, W)``.
+
+    ``G`` (k x m, row-major) holds the weighted primary rows and ``c`` their target; ``S = G Wu^{-1}`` for a
+    diagonal Wu (``wu_sq``, ``inv_wu`` its squares and inverses), otherwise ``Wu`` and ``WtW = Wu^T Wu``
+    are used. ``u`` and ``W`` are updated in place; ``locked`` flags ``umin == umax``. Returns
+    ``(iterations, converged)``.
+    """
+    size = k if k > m else m
+    full = 0 if diagonal else 1
+    ints = new_indices(5 * m)  # one allocation each for the integer and the float work arrays
+    F = ints[0:m]
+    freed = ints[m : 2 * m]
+    pinned = ints[2 * m : 3 * m]
+    blockers = ints[3 * m : 4 * m]
+    sides = ints[4 * m : 5 * m]
+    floats = new_floats(4 * m + 3 * k + size * size + 3 * size + full * (m * m + k * m))
+    u_opt = floats[0:m]
+    grad = floats[m : 2 * m]
+    lam = floats[2 * m : 3 * m]
+    qe = floats[3 * m : 4 * m]
+    o = 4 * m
+    y = floats[o : o + k]
+    e = floats[o + k : o + 2 * k]
+    r = floats[o + 2 * k : o + 3 * k]
+    o += 3 * k
+    A = floats[o : o + size * size]
+    o += size * size
+    x = floats[o : o + size]
+    g = floats[o + size : o + 2 * size]
+    z = floats[o + 2 * size : o + 3 * size]
+    o += 3 * size
+    X = floats[o : o + full * m * m]
+    M = floats[o + full * m * m : o + full * (m * m + k * m)]
+    any_locked = False
+    for j in range(m):
+        if locked[j]:
+            any_locked = True
+    converged = False
+    have_grad = False
+    iterations = 0
+    for it in range(1, i_max + 1):
+        iterations = it
+        n = 0
+        for j in range(m):
+            if W[j] == 0:
+                F[n] = j
+                n += 1
+        if n == 0:
+            for j in range(m):
+                u_opt[j] = u[j]
+            _residual(k, m, G, c, u, y)
+        elif diagonal:
+            _diagonal_step(k, m, G, S, c, pref, wu_sq, inv_wu, u, W, F, n, u_opt, y, A, x, e, g)
+        else:
+            _general_step(k, m, G, c, Wu, pref, u, W, F, n, u_opt, y, A, x, X, qe, M, r, z)
+
+        feasible = True
+        for j in range(m):
+            if u_opt[j] < lo[j] or u_opt[j] > hi[j]:
+                feasible = False
+                break
+        if not feasible:
+            # the largest feasible step (alpha < 1) towards u_opt; every bound reached at it joins W together
+            # (identical actuators saturate together; QCAT adds the first one only)
+            alpha = 1.0
+            n_block = 0
+            for j in range(m):
+                step = u_opt[j] - u[j]
+                if step < 0.0:
+                    d = (lo[j] - u[j]) / step
+                    side = -1
+                elif step > 0.0:
+                    d = (hi[j] - u[j]) / step
+                    side = 1
+                else:
+                    continue
+                if d < alpha:
+                    alpha = d
+                    blockers[0] = j
+                    sides[0] = side
+                    n_block = 1
+                elif d == alpha and n_block > 0:
+                    blockers[n_block] = j
+                    sides[n_block] = side
+                    n_block += 1
+            for j in range(m):
+                xj = u[j] + alpha * (u_opt[j] - u[j])
+                u[j] = lo[j] if xj < lo[j] else (hi[j] if xj > hi[j] else xj)
+            for b in range(n_block):
+                j = blockers[b]
+                side = sides[b]
+                if alpha == 0.0 and freed[j] == side:
+                    # freed earlier, now leaving through the same bound with no progress: its multiplier was
+                    # rounding noise (a negative one gives an inward step); keep it on this bound
+                    pinned[j] = 1
+                u[j] = lo[j] if side < 0 else hi[j]
+                W[j] = side
+            continue
+
+        for j in range(m):
+            u[j] = u_opt[j]
+        if n == m:  # nothing on a bound: no multipliers
+            converged = True
+            break
+        # multipliers lambda = W .* (A^T d), d = b - A u = [y; Wu (u_pref - u)], y from the sub-problem
+        have_grad = True
+        i_free = 0
+        for j in range(m):
+            s = 0.0
+            for a in range(k):
+                s += G[a * m + j] * y[a]
+            if diagonal:
+                s += wu_sq[j] * (pref[j] - u[j])
+            else:
+                t = 0.0
+                for l in range(m):
+                    t += WtW[j * m + l] * (pref[l] - u[l])
+                s += t
+            grad[j] = s
+            lam[j] = 0.0 if (locked[j] or pinned[j] or W[j] == 0) else (s if W[j] > 0 else -s)
+            if lam[j] < lam[i_free]:
+                i_free = j
+        if lam[i_free] >= 0.0:
+            converged = True
+            break
+        if tol > 0.0:
+            # ignore multipliers that are small against the terms that form them (module docstring)
+            i_free = -1
+            for j in range(m):
+                s = 0.0
+                for a in range(k):
+                    s += abs(G[a * m + j]) * abs(y[a])
+                if diagonal:
+                    s += wu_sq[j] * (abs(pref[j]) + abs(u[j]))
+                else:
+                    for i in range(m):
+                        t = 0.0
+                        for l in range(m):
+                            t += abs(Wu[i * m + l]) * (abs(pref[l]) + abs(u[l]))
+                        s += t * abs(Wu[i * m + j])
+                if lam[j] < -tol * s and (i_free < 0 or lam[j] < lam[i_free]):
+                    i_free = j
+            if i_free < 0:
+                converged = True
+                break
+        # the most negative multiplier leaves W, with its exact ties (identical actuators leave together)
+        leaving = lam[i_free]
+        for j in range(m):
+            if lam[j] == leaving:
+                freed[j] = W[j]
+                W[j] = 0
+    if converged and any_locked and have_grad:
+        for j in range(m):
+            if locked[j]:  # reported on the side the cost pushes against (A^T d > 0: it wants to be larger)
+                W[j] = 1 if grad[j] > 0.0 else -1
+    return iterations, converged
+
+
+def _wls_kernel(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, tol, full_wu_checked, u, W):  # type: ignore[no-untyped-def]
+    """Checks, set-up, projection and the active-set loop of :func:`solve_wls`.
+
+    Matrices come as rows (``B[i][j]``), vectors as sequences; the answer is written into ``u`` and ``W``
+    (length m). Returns ``(iterations, converged, status)``; a non-zero status names a problem with the
+    input (the module's status codes) and nothing else is meaningful then. A full Wu returns
+    :data:`_WU_FULL` unless ``full_wu_checked`` says the caller has checked it to be nonsingular.
+    """
+    k = len(v)
+    m = len(umin)
+    # ---- shapes and scalars: anything unusual goes back to the wrapper, whose checks name it -----------
+    if len(B) != k or len(Wv) != k or len(Wu) != m or len(umax) != m or len(u_pref) != m or len(u0) != m:
+        return 0, False, _RECHECK
+    if len(W0) != m or len(u) != m or len(W) != m or k < 1 or m < 1:
+        return 0, False, _RECHECK
+    for i in range(k):
+        if len(B[i]) != m or len(Wv[i]) != k:
+            return 0, False, _RECHECK
+    for j in range(m):
+        if len(Wu[j]) != m:
+            return 0, False, _RECHECK
+    if not (gamma > 0.0 and gamma < math.inf and i_max >= 0 and tol >= 0.0 and tol < math.inf):
+        return 0, False, _RECHECK
+    locked = new_indices(m)
+    # ---- checks --------------------------------------------------------------------------------------
+    for j in range(m):
+        if W0[j] < -1 or W0[j] > 1:
+            return 0, False, _W0_RANGE
+    finite = True
+    for i in range(k):
+        if not math.isfinite(v[i]):
+            finite = False
+        for j in range(m):
+            if not math.isfinite(B[i][j]):
+                finite = False
+        for l in range(k):
+            if not math.isfinite(Wv[i][l]):
+                finite = False
+    diagonal = True
+    for j in range(m):
+        if not (math.isfinite(umin[j]) and math.isfinite(umax[j]) and math.isfinite(u_pref[j])
+                and math.isfinite(u0[j])):
+            finite = False
+        for l in range(m):
+            if not math.isfinite(Wu[j][l]):
+                finite = False
+            elif l != j and Wu[j][l] != 0.0:
+                diagonal = False
+    if not finite:
+        return 0, False, _NONFINITE
+    for j in range(m):
+        if umin[j] > umax[j]:
+            return 0, False, _UMIN_ABOVE_UMAX
+    if diagonal:
+        for j in range(m):
+            if Wu[j][j] <= 0.0:
+                return 0, False, _WU_NOT_POSITIVE
+    elif not full_wu_checked:
+        return 0, False, _WU_FULL
+    # ---- the stacked problem: G = sqrt(gamma) Wv B (rows summed in order: identical columns of B give
+    # bit-identical columns of G), c = sqrt(gamma) Wv v ---------------------------------------------------
+    sqrt_gamma = math.sqrt(gamma)
+    n_wu = 1 if diagonal else m * m  # Wu and Wu^T Wu are kept only when Wu is full
+    floats = new_floats(2 * k * m + k + 2 * m + 2 * n_wu)
+    G = floats[0 : k * m]
+    S = floats[k * m : 2 * k * m]
+    c = floats[2 * k * m : 2 * k * m + k]
+    o = 2 * k * m + k
+    wu_sq = floats[o : o + m]
+    inv_wu = floats[o + m : o + 2 * m]
+    o += 2 * m
+    Wu_flat = floats[o : o + n_wu]
+    WtW = floats[o + n_wu : o + 2 * n_wu]
+    diagonal_v = True
+    for i in range(k):
+        for l in range(k):
+            if l != i and Wv[i][l] != 0.0:
+                diagonal_v = False
+    for i in range(k):
+        if diagonal_v:
+            w = Wv[i][i] * sqrt_gamma
+            c[i] = w * v[i]
+            for j in range(m):
+                G[i * m + j] = B[i][j] * w
+        else:
+            s = 0.0
+            for l in range(k):
+                s += Wv[i][l] * sqrt_gamma * v[l]
+            c[i] = s
+            for j in range(m):
+                s = 0.0
+                for l in range(k):
+                    s += Wv[i][l] * sqrt_gamma * B[l][j]
+                G[i * m + j] = s
+    if diagonal:
+        for j in range(m):
+            w = Wu[j][j]
+            wu_sq[j] = w * w
+            inv_wu[j] = 1.0 / w
+        for i in range(k):
+            for j in range(m):
+                S[i * m + j] = G[i * m + j] * inv_wu[j]
+    else:
+        for i in range(m):
+            for j in range(m):
+                Wu_flat[i * m + j] = Wu[i][j]
+                s = 0.0
+                for l in range(m):
+                    s += Wu[l][i] * Wu[l][j]
+                WtW[i * m + j] = s
+    # ---- projection of the warm start (DESIGN §4) -----------------------------------------------------
+    for j in range(m):
+        lo = umin[j]
+        hi = umax[j]
+        x = u0[j]
+        u[j] = lo if x < lo else (hi if x > hi else x)
+        side = W0[j]
+        if lo == hi:
+            locked[j] = 1
+            if side == 0:
+                side = -1  # a locked control is on a bound whatever W0 says
+        if side != 0:
+            u[j] = lo if side < 0 else hi
+        W[j] = side
+    iterations, converged = _active_set(
+        k, m, G, S, c, u_pref, umin, umax, wu_sq, inv_wu, Wu_flat, WtW, diagonal, u, W, locked, i_max, tol
+    )
+    return iterations, converged, 0
+
+
+# ----------------------------------------------------------------------------------------------------
+# compiled or interpreted
+# ----------------------------------------------------------------------------------------------------
+
+_compiled_kernel = None  # the numba dispatcher, once loaded
+
+
+def _kernel():  # type: ignore[no-untyped-def]
+    """The compiled kernel (compiled or loaded from the disk cache on first use), or None for pure Python.
+
+    It is specialised once, for the argument types :func:`solve_wls` passes (C-contiguous float64 arrays,
+    int8 working sets, Python scalars), and then closed to further compilation: an argument of another
+    layout raises TypeError and is copied into that layout (:func:`_run_kernel`), so no flight step can
+    trigger a compilation.
+    """
+    global _compiled_kernel
+    if _compiled_kernel is None and compiled.enabled():
+        kernel = compiled.compile_kernel(_wls_kernel)
+        m = 4
+        ones, f, i8 = np.ones(m), np.float64, np.int8
+        kernel(np.ones((3, m)), np.zeros(3), -ones, ones, np.eye(3), np.eye(m), 0 * ones, 0 * ones,
+               np.zeros(m, i8), 1e6, 10, 0.0, False, np.empty(m, f), np.empty(m, i8))
+        kernel.disable_compile()
+        _compiled_kernel = kernel
+    return _compiled_kernel
+
+
+def kernel_path() -> str:
+    """``"compiled"`` or ``"python"``: which path :func:`solve_wls` runs in this process."""
+    return "compiled" if compiled.enabled() else "python"
+
+
+def warm_up() -> str:
+    """Load (or compile) the kernel and run it once, so that no control step pays for it; returns the path."""
+    m = 4
+    solve_wls(
+        np.ones((3, m)), np.zeros(3), -np.ones(m), np.ones(m), Wv=np.eye(3), Wu=np.eye(m), u_pref=np.zeros(m),
+        gamma=1e6, u0=np.zeros(m), W0=np.zeros(m, dtype=np.int8), i_max=10,
+    )
+    return kernel_path()
+
+
+def _run_kernel(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, tol, full_wu_checked):  # type: ignore[no-untyped-def]
+    """Run the kernel on its path; returns ``(u, W, iterations, converged, status)``."""
+    kernel = _compiled_kernel if _compiled_kernel is not None else _kernel()
+    if kernel is None:
+        u_list, W_list = [0.0] * len(umin), [0] * len(umin)
+        iterations, converged, status = _wls_kernel(
+            B.tolist(), v.tolist(), umin.tolist(), umax.tolist(), Wv.tolist(), Wu.tolist(), u_pref.tolist(),
+            u0.tolist(), W0.tolist(), gamma, i_max, tol, full_wu_checked, u_list, W_list,
+        )
+        return np.array(u_list), np.array(W_list, dtype=np.int8), iterations, converged, status
+    m = umin.shape[0]
+    u = np.empty(m)
+    W = np.empty(m, dtype=np.int8)
+    try:
+        iterations, converged, status = kernel(
+            B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, tol, full_wu_checked, u, W
+        )
+    except TypeError:  # a non-contiguous or read-only array: copy into the layout the kernel was built for
+        def fix(a: np.ndarray) -> np.ndarray:
+            return np.require(a, requirements=("C", "W"))
+
+        iterations, converged, status = kernel(
+            fix(B), fix(v), fix(umin), fix(umax), fix(Wv), fix(Wu), fix(u_pref), fix(u0), fix(W0), float(gamma),
+            int(i_max), float(tol), bool(full_wu_checked), u, W,
+        )
+    return u, W, iterations, converged, status
+
+
+# ----------------------------------------------------------------------------------------------------
+# input checks (cheap: shapes are attribute checks; values are checked in the kernel)
 # ----------------------------------------------------------------------------------------------------
 
 
@@ -177,556 +848,38 @@ def _as_matrix(x: object) -> np.ndarray:
     return a
 
 
-def _working_set_entries(x: object, m: int) -> list[int]:
-    """The warm-start working set as a fresh list of ints, checked to hold only -1, 0, +1."""
+def _working_set(x: object, m: int) -> np.ndarray:
+    """The warm-start working set as an int8 array, checked to hold only -1, 0, +1."""
     a = np.asarray(x)
     if a.shape != (m,):
         raise ValueError(f"solve_wls: W0 must have shape ({m},), got {a.shape}")
     if a.dtype.kind not in "iu":
         if a.dtype.kind != "f" or not np.array_equal(a, np.round(a)):
             raise ValueError(f"solve_wls: W0 must hold the integers -1, 0, +1, got dtype {a.dtype}")
-        a = a.astype(np.int64)
-    entries = a.tolist()
+    entries = a.astype(np.int64).tolist()
     if min(entries) < -1 or max(entries) > 1:
         raise ValueError(f"solve_wls: W0 entries must be -1, 0 or +1, got {entries}")
-    return entries
+    return np.array(entries, dtype=np.int8)
 
 
-def _raise_if_nonfinite(named: tuple[tuple[str, np.ndarray], ...]) -> None:
-    """Slow path of the finiteness check: name the offending input (or return if all are finite)."""
-    for name, arr in named:
-        finite = np.isfinite(arr)
-        if not finite.all():
-            raise ValueError(f"solve_wls: {name} must be finite, non-finite at {np.argwhere(~finite).tolist()}")
-
-
-# ----------------------------------------------------------------------------------------------------
-# small SPD solves of (I + K) x = rhs, K symmetric positive semi-definite
-# ----------------------------------------------------------------------------------------------------
-
-
-def _factor_identity_plus(K: np.ndarray) -> tuple[object, float]:
-    """Cholesky factor of ``I + K`` and a pivot-ratio estimate of its condition number.
-
-    Every pivot of ``I + K`` (K PSD) is >= 1 in exact arithmetic (a Schur complement of I + PSD is itself
-    I + PSD), so computed pivots below 1 are rounding and are lifted to 1: the factorisation cannot
-    break down. Sizes up to 3 are unrolled in Python scalars; larger ones use LAPACK.
-
-    Returns
-    -------
-    factor : object
-        Opaque factor for :func:`_solve_factored`.
-    cond_estimate : float
-        Largest diagonal entry of ``I + K`` over the smallest pivot (a lower estimate of its condition).
-    """
-    n = K.shape[0]
-    if n == 3:
-        (a00, _, _), (a10, a11, _), (a20, a21, a22) = K.tolist()
-        a00 += 1.0
-        a11 += 1.0
-        a22 += 1.0
-        l00 = math.sqrt(a00)
-        l10 = a10 / l00
-        l20 = a20 / l00
-        d1 = a11 - l10 * l10
-        if d1 < 1.0:
-            d1 = 1.0
-        l11 = math.sqrt(d1)
-        l21 = (a21 - l20 * l10) / l11
-        d2 = a22 - l20 * l20 - l21 * l21
-        if d2 < 1.0:
-            d2 = 1.0
-        return (3, l00, l10, l20, l11, l21, math.sqrt(d2)), max(a00, a11, a22) / min(a00, d1, d2)
-    if n == 2:
-        (a00, _), (a10, a11) = K.tolist()
-        a00 += 1.0
-        a11 += 1.0
-        l00 = math.sqrt(a00)
-        l10 = a10 / l00
-        d1 = a11 - l10 * l10
-        if d1 < 1.0:
-            d1 = 1.0
-        return (2, l00, l10, math.sqrt(d1)), max(a00, a11) / min(a00, d1)
-    if n == 1:
-        return (1, float(K[0, 0]) + 1.0), 1.0
-    Kp = K + np.eye(n)
-    L = np.linalg.cholesky(Kp)  # lower triangular; solved through np.linalg.solve (rare, larger sizes)
-    return L, float(np.max(np.diagonal(Kp)) / np.min(np.diagonal(L) ** 2))
-
-
-def _solve_factored(factor: object, rhs: np.ndarray) -> np.ndarray:
-    """Solve ``(I + K) x = rhs`` with a factor from :func:`_factor_identity_plus`."""
-    if type(factor) is tuple:
-        size = factor[0]
-        if size == 3:
-            _, l00, l10, l20, l11, l21, l22 = factor
-            r0, r1, r2 = rhs.tolist()
-            t0 = r0 / l00
-            t1 = (r1 - l10 * t0) / l11
-            x2 = (r2 - l20 * t0 - l21 * t1) / l22 / l22
-            x1 = (t1 - l21 * x2) / l11
-            return np.array(((t0 - l10 * x1 - l20 * x2) / l00, x1, x2))
-        if size == 2:
-            _, l00, l10, l11 = factor
-            r0, r1 = rhs.tolist()
-            t0 = r0 / l00
-            x1 = (r1 - l10 * t0) / l11 / l11
-            return np.array(((t0 - l10 * x1) / l00, x1))
-        return rhs / factor[1]
-    return np.linalg.solve(factor.T, np.linalg.solve(factor, rhs))
-
-
-def _column_sums(P: np.ndarray) -> np.ndarray:
-    """Sum the rows of ``P`` in a fixed order per column (identical columns give identical sums)."""
-    if P.shape[0] == 3:
-        return P[0] + P[1] + P[2]
-    return np.add.reduce(P, axis=0)
-
-
-# ----------------------------------------------------------------------------------------------------
-# the free sub-problem
-# ----------------------------------------------------------------------------------------------------
-
-
-def _dual_solve(M: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Solve ``min ||z||^2 + ||M z - r||^2`` in the dual form ``(I + M M^T) y = r``, ``z = M^T y``.
-
-    Returns ``(z, y)`` with ``y = r - M z`` the scaled primary residual, computed directly (not by
-    cancellation); None when the pivots show M to be nearly row-rank deficient (then the residual may be
-    large and ``M^T y`` would lose accuracy to cancellation).
-    """
-    factor, cond = _factor_identity_plus(M @ M.T)
-    if cond > _COND_REFINE:
-        return None
-    y = _solve_factored(factor, r)
-    return y @ M, y
-
-
-def _primal_solve(M: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Solve ``min ||z||^2 + ||M z - r||^2`` as ``(I + M^T M) z = M^T r``.
-
-    Returns ``(z, y, refined)`` with ``y = r - M z``. When the pivots show near rank deficiency the solution
-    is refined with the gradient ``M^T (r - M z) - z`` accumulated column by column.
-    """
-    factor, cond = _factor_identity_plus(M.T @ M)
-    z = _solve_factored(factor, r @ M)
-    if cond <= _COND_REFINE:
-        return z, r - M @ z, False
-    for _ in range(_MAX_REFINE_STEPS):
-        dz = _solve_factored(factor, _column_sums(M * (r - M @ z)[:, None]) - z)
-        z = z + dz
-        if not np.any(np.abs(dz) > 1e-15 * np.abs(z)):
-            break
-    return z, r - M @ z, True
-
-
-def _dual_step_diag(
-    GT: np.ndarray,
-    ST: np.ndarray,
-    c: np.ndarray,
-    r: np.ndarray,
-    wu_sq: np.ndarray,
-    inv_wu: np.ndarray,
-    u_pref: np.ndarray,
-    w: np.ndarray,
-    free: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Free sub-problem (diagonal Wu, more free controls than rows) in the dual form.
-
-    ``(I + M M^T) y = r``, ``z = M^T y`` with ``M^T = ST * free`` (fixed rows zeroed). When the pivots show
-    M to be nearly row-rank deficient (e.g. the six-fan vehicle with its tilts on their bounds: the
-    thrust columns span only the F_Z-M plane) the residual ``y`` may be large and ``M^T y`` loses accuracy
-    to cancellation; the answer is then refined in u-space with the gradient
-    ``G_F^T (c - G u) + Wu_F^2 (u_pref_F - u_F)`` (rows of ``GT``: identical columns of B give identical
-    entries), each correction applied through the same k x k factor by the Woodbury identity
-    ``(I + M^T M)^{-1} g = g - M^T (I + M M^T)^{-1} M g``.
-
-    Returns
-    -------
-    u, y
-        The sub-problem solution and its scaled primary residual ``c - G u``.
-    """
-    free_col = free[:, None]
-    MT = ST * free_col
-    factor, cond = _factor_identity_plus(MT.T @ MT)
-    y = _solve_factored(factor, r)
-    u = w + (MT @ y) * inv_wu
-    if cond <= _COND_REFINE:
-        return u, y
-    GT_f = GT * free_col
-    wu_sq_f = wu_sq * free
-    for _ in range(_MAX_REFINE_STEPS):
-        gz = (GT_f @ (c - u @ GT) + wu_sq_f * (u_pref - u)) * inv_wu
-        du = (gz - MT @ _solve_factored(factor, gz @ MT)) * inv_wu
-        u = u + du
-        if not np.any(np.abs(du) > 1e-15 * np.abs(u)):
-            break
-    return u, c - u @ GT
-
-
-def _primal_step_diag(
-    GT: np.ndarray,
-    ST: np.ndarray,
-    c: np.ndarray,
-    r: np.ndarray,
-    wu_sq: np.ndarray,
-    inv_wu: np.ndarray,
-    u_pref: np.ndarray,
-    w: np.ndarray,
-    free: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Free sub-problem (diagonal Wu) in the primal form ``(I + M^T M) z = M^T r``, ``M^T = ST[free]``.
-
-    When the pivots show near rank deficiency (zero or duplicate columns of B, two nearly parallel tilt
-    columns at hover, gamma large) the answer is refined in u-space with the gradient
-    ``G_F^T (c - G u) + Wu_F^2 (u_pref_F - u_F)`` (rows of ``GT``: identical columns of B give
-    bit-identical entries, so the direction along a duplicate pair, whose curvature is only Wu^2, is
-    resolved to rounding).
-
-    Returns
-    -------
-    u, y
-        The sub-problem solution (fixed controls as in ``w``) and ``y = c - G u``.
-    """
-    MT = ST[free]
-    factor, cond = _factor_identity_plus(MT @ MT.T)
-    z = _solve_factored(factor, MT @ r)
-    u = w.copy()
-    inv_wu_f = inv_wu[free]
-    u[free] += z * inv_wu_f
-    if cond <= _COND_REFINE:
-        return u, r - z @ MT
-    GT_f = GT[free]
-    wu_sq_f = wu_sq[free]
-    u_pref_f = u_pref[free]
-    for _ in range(_MAX_REFINE_STEPS):
-        grad = GT_f @ (c - u @ GT) + wu_sq_f * (u_pref_f - u[free])
-        du = _solve_factored(factor, grad * inv_wu_f) * inv_wu_f
-        u[free] += du
-        if not np.any(np.abs(du) > 1e-15 * np.abs(u[free])):
-            break
-    return u, c - u @ GT
-
-
-def _free_step_general(
-    G: np.ndarray,
-    c: np.ndarray,
-    Wu: np.ndarray,
-    u_pref: np.ndarray,
-    u: np.ndarray,
-    free: np.ndarray,
-    dual: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Free sub-problem for a full (nonsingular) Wu, the fixed controls held at ``u``.
-
-    With the thin QR ``Wu[:, F] = Q R`` and ``e = Wu (u_pref - u_X)`` (u_X: u with the free entries
-    zeroed), ``||Wu (u - u_pref)||^2 = ||R u_F - Q^T e||^2 + const``; substituting ``z = R u_F - Q^T e``
-    gives the reduced problem ``min ||z||^2 + ||M z - r||^2`` of the diagonal path with
-    ``M = G_F R^{-1}``, ``r = c - G u_X - M Q^T e``.
-
-    Returns
-    -------
-    u, y
-        The sub-problem solution and its scaled primary residual.
-    """
-    idx = free.nonzero()[0]
-    u_fix = np.where(free, 0.0, u)
-    Q, R = np.linalg.qr(Wu[:, idx])
-    qe = Q.T @ (Wu @ (u_pref - u_fix))
-    M = np.linalg.solve(R.T, G[:, idx].T).T
-    r = c - G @ u_fix - M @ qe
-    solved = _dual_solve(M, r) if dual else None
-    if solved is None:
-        z, y, _ = _primal_solve(M, r)
-    else:
-        z, y = solved
-    u_fix[idx] = np.linalg.solve(R, z + qe)
-    return u_fix, y
-
-
-def _blocking_step(
-    u: list[float], u_opt: list[float], lo: list[float], hi: list[float], candidates: Iterable[int]
-) -> tuple[float, list[tuple[int, int]]]:
-    """The largest feasible step ``alpha < 1`` from ``u`` towards ``u_opt`` and the bounds reached at it.
-
-    QCAT adds the one blocking bound with the smallest step (the first on a tie). Here every control that
-    reaches its bound at exactly that step joins W in the same iteration: identical actuators (the six-fan
-    vehicle's fans) saturate together, and adding them one per iteration spent one iteration per fan.
-    Fixed controls have ``u_opt == u`` and never block.
-
-    Returns
-    -------
-    alpha, blocking
-        The step and ``(control, side)`` pairs, side -1 for the lower bound, +1 for the upper.
-    """
-    alpha = 1.0
-    blocking: list[tuple[int, int]] = []
-    for j in candidates:
-        p = u_opt[j] - u[j]
-        if p < 0.0:
-            d, side = (lo[j] - u[j]) / p, -1
-        elif p > 0.0:
-            d, side = (hi[j] - u[j]) / p, 1
-        else:
-            continue
-        if d < alpha:
-            alpha, blocking = d, [(j, side)]
-        elif d == alpha and blocking:
-            blocking.append((j, side))
-    return alpha, blocking
-
-
-# ----------------------------------------------------------------------------------------------------
-# the scalar kernel: k = 3 and a few controls (the paper vehicle), on Python floats
-# ----------------------------------------------------------------------------------------------------
-
-_SMALL_M: int = 8
-"""Largest m handled by :func:`_active_set_k3` (k = 3, diagonal weights): below this size a numpy call
-costs more than the arithmetic it does, so the loop runs on Python floats (same algorithm, same numerics
-as the array path; sub-problems that need refinement are handed to the array path)."""
-
-
-def _chol3_solve(
-    a00: float, a10: float, a11: float, a20: float, a21: float, a22: float, r0: float, r1: float, r2: float
-) -> tuple[float, float, float, float]:
-    """Solve the 3x3 SPD system (lower triangle given) whose pivots are >= 1; return x and a cond estimate."""
-    l00 = math.sqrt(a00)
-    l10 = a10 / l00
-    l20 = a20 / l00
-    d1 = a11 - l10 * l10
-    if d1 < 1.0:
-        d1 = 1.0
-    l11 = math.sqrt(d1)
-    l21 = (a21 - l20 * l10) / l11
-    d2 = a22 - l20 * l20 - l21 * l21
-    if d2 < 1.0:
-        d2 = 1.0
-    t0 = r0 / l00
-    t1 = (r1 - l10 * t0) / l11
-    x2 = (r2 - l20 * t0 - l21 * t1) / d2
-    x1 = (t1 - l21 * x2) / l11
-    return (t0 - l10 * x1 - l20 * x2) / l00, x1, x2, max(a00, a11, a22) / min(a00, d1, d2)
-
-
-def _active_set_k3(
-    gcols: list[list[float]],
-    scols: list[list[float]],
-    c: list[float],
-    u_pref: list[float],
-    lo: list[float],
-    hi: list[float],
-    wu_sq: list[float],
-    inv_wu: list[float],
-    u: list[float],
-    W: list[int],
-    locked: list[bool] | None,
-    i_max: int,
-) -> tuple[list[float], list[int], int, bool] | _Handover:
-    """The active-set loop of :func:`solve_wls` for k = 3, diagonal Wu and Wv, ``tol = 0``, on floats.
-
-    ``gcols[j]`` is column j of G = sqrt(gamma) Wv B, ``scols[j]`` that column divided by ``Wu_jj``. ``u``
-    and ``W`` (the projected warm start) are updated in place; ``locked`` flags the controls with
-    ``umin == umax`` (None: there are none). Returns ``(u, W, iterations, converged)``, or a
-    :class:`_Handover` when a sub-problem is nearly rank deficient: the array path, which refines, then
-    carries on from that iteration.
-    """
-    m = len(u)
-    c0, c1, c2 = c
-    freed_from = [0] * m
-    pinned = [False] * m
-    converged = False
-    iterations = 0
-    y0 = y1 = y2 = 0.0
-    for iterations in range(1, i_max + 1):
-        free = [j for j in range(m) if W[j] == 0]
-        n_free = len(free)
-        # r = c - G w, w = the fixed controls on their bounds and the free ones at u_pref
-        r0, r1, r2 = c0, c1, c2
-        for j in range(m):
-            x = u_pref[j] if W[j] == 0 else u[j]
-            g0, g1, g2 = gcols[j]
-            r0 -= g0 * x
-            r1 -= g1 * x
-            r2 -= g2 * x
-        u_opt = u[:]
-        if n_free > 3:  # dual form (I + M M^T) y = r, z = M^T y
-            a00 = a10 = a11 = a20 = a21 = a22 = 0.0
-            for j in free:
-                s0, s1, s2 = scols[j]
-                a00 += s0 * s0
-                a10 += s1 * s0
-                a11 += s1 * s1
-                a20 += s2 * s0
-                a21 += s2 * s1
-                a22 += s2 * s2
-            y0, y1, y2, cond = _chol3_solve(a00 + 1.0, a10, a11 + 1.0, a20, a21, a22 + 1.0, r0, r1, r2)
-            if cond > _COND_REFINE:
-                return _Handover(u, W, iterations - 1, freed_from, [j for j in range(m) if pinned[j]])
-            for j in free:
-                s0, s1, s2 = scols[j]
-                u_opt[j] = u_pref[j] + (s0 * y0 + s1 * y1 + s2 * y2) * inv_wu[j]
-        elif n_free == 3:  # primal form (I + M^T M) z = M^T r
-            i, j, l = free
-            p0, p1, p2 = scols[i]
-            q0, q1, q2 = scols[j]
-            s0, s1, s2 = scols[l]
-            za, zb, zc, cond = _chol3_solve(
-                1.0 + p0 * p0 + p1 * p1 + p2 * p2,
-                q0 * p0 + q1 * p1 + q2 * p2,
-                1.0 + q0 * q0 + q1 * q1 + q2 * q2,
-                s0 * p0 + s1 * p1 + s2 * p2,
-                s0 * q0 + s1 * q1 + s2 * q2,
-                1.0 + s0 * s0 + s1 * s1 + s2 * s2,
-                p0 * r0 + p1 * r1 + p2 * r2,
-                q0 * r0 + q1 * r1 + q2 * r2,
-                s0 * r0 + s1 * r1 + s2 * r2,
-            )
-            if cond > _COND_REFINE:
-                return _Handover(u, W, iterations - 1, freed_from, [j for j in range(m) if pinned[j]])
-            u_opt[i] = u_pref[i] + za * inv_wu[i]
-            u_opt[j] = u_pref[j] + zb * inv_wu[j]
-            u_opt[l] = u_pref[l] + zc * inv_wu[l]
-            y0 = r0 - (p0 * za + q0 * zb + s0 * zc)
-            y1 = r1 - (p1 * za + q1 * zb + s1 * zc)
-            y2 = r2 - (p2 * za + q2 * zb + s2 * zc)
-        elif n_free == 2:
-            i, j = free
-            p0, p1, p2 = scols[i]
-            q0, q1, q2 = scols[j]
-            a00 = 1.0 + p0 * p0 + p1 * p1 + p2 * p2
-            a10 = q0 * p0 + q1 * p1 + q2 * p2
-            a11 = 1.0 + q0 * q0 + q1 * q1 + q2 * q2
-            d1 = a11 - a10 * a10 / a00
-            if d1 < 1.0:
-                d1 = 1.0
-            if max(a00, a11) / min(a00, d1) > _COND_REFINE:
-                return _Handover(u, W, iterations - 1, freed_from, [j for j in range(m) if pinned[j]])
-            ha = p0 * r0 + p1 * r1 + p2 * r2
-            hb = q0 * r0 + q1 * r1 + q2 * r2
-            zb = (hb - a10 / a00 * ha) / d1
-            za = (ha - a10 * zb) / a00
-            u_opt[i] = u_pref[i] + za * inv_wu[i]
-            u_opt[j] = u_pref[j] + zb * inv_wu[j]
-            y0 = r0 - (p0 * za + q0 * zb)
-            y1 = r1 - (p1 * za + q1 * zb)
-            y2 = r2 - (p2 * za + q2 * zb)
-        elif n_free == 1:
-            (i,) = free
-            p0, p1, p2 = scols[i]
-            za = (p0 * r0 + p1 * r1 + p2 * r2) / (1.0 + p0 * p0 + p1 * p1 + p2 * p2)
-            u_opt[i] = u_pref[i] + za * inv_wu[i]
-            y0, y1, y2 = r0 - p0 * za, r1 - p1 * za, r2 - p2 * za
-        else:
-            y0, y1, y2 = r0, r1, r2
-
-        for j in free:
-            if u_opt[j] < lo[j] or u_opt[j] > hi[j]:
-                break
-        else:
-            j = -1
-        if j >= 0:  # infeasible: the largest feasible step; the bound(s) reached at it join W
-            alpha, blocking = _blocking_step(u, u_opt, lo, hi, free)
-            for j in free:
-                x = u[j] + alpha * (u_opt[j] - u[j])
-                u[j] = lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x)
-            for j, side in blocking:
-                if alpha == 0.0 and freed_from[j] == side:
-                    pinned[j] = True  # its multiplier was rounding noise (see the module docstring)
-                u[j] = lo[j] if side < 0 else hi[j]
-                W[j] = side
-            continue
-
-        u[:] = u_opt
-        if n_free == m:
-            converged = True
-            break
-        # multipliers lambda_j = W_j (G^T y + Wu^2 (u_pref - u))_j of the controls on a bound
-        best = 0.0
-        leaving: list[int] = []  # the most negative multiplier, with its exact ties (identical actuators)
-        for j in range(m):
-            side = W[j]
-            if side == 0 or pinned[j] or (locked is not None and locked[j]):
-                continue
-            g0, g1, g2 = gcols[j]
-            g = g0 * y0 + g1 * y1 + g2 * y2 + wu_sq[j] * (u_pref[j] - u[j])
-            lam = g if side > 0 else -g
-            if lam < best:
-                best, leaving = lam, [j]
-            elif lam == best and leaving:
-                leaving.append(j)
-        if not leaving:
-            converged = True
-            break
-        for j in leaving:
-            freed_from[j] = W[j]
-            W[j] = 0
-    if converged and locked is not None:
-        for j in range(m):
-            if locked[j]:  # reported on the side the cost pushes against (see WlsResult)
-                g0, g1, g2 = gcols[j]
-                g = g0 * y0 + g1 * y1 + g2 * y2 + wu_sq[j] * (u_pref[j] - u[j])
-                W[j] = 1 if g > 0.0 else -1
-    return u, W, iterations, converged
-
-
-def _solve_small(
-    B: np.ndarray,
-    v: np.ndarray,
-    umin: np.ndarray,
-    umax: np.ndarray,
-    wv: list[float],
-    wu: list[float],
-    u_pref: np.ndarray,
-    sqrt_gamma: float,
-    u0: np.ndarray,
-    W_entries: list[int],
-    i_max: int,
-) -> WlsResult | _Handover | None:
-    """:func:`solve_wls` for k = 3, diagonal Wu and Wv, ``tol = 0``: set-up and loop on Python floats.
-
-    Returns the result; or a :class:`_Handover` when a sub-problem needs refinement (the array path
-    carries on); or None when an input is non-finite, ``umin > umax`` somewhere or a Wu entry is not
-    positive (the array path's checks then raise the error that names it).
-    """
-    lo = umin.tolist()
-    hi = umax.tolist()
-    u0_list = u0.tolist()
-    pref = u_pref.tolist()
-    w0, w1, w2 = wv
-    w0 *= sqrt_gamma
-    w1 *= sqrt_gamma
-    w2 *= sqrt_gamma
-    v0, v1, v2 = v.tolist()
-    c = [w0 * v0, w1 * v1, w2 * v2]
-    gcols = [[w0 * b0, w1 * b1, w2 * b2] for b0, b1, b2 in B.T.tolist()]
-    # finiteness of every input in one sum (nan/inf propagate through the products, 0 * inf is nan)
-    probe = sum(lo) + sum(hi) + sum(u0_list) + sum(pref) + sum(c) + sum(wu) + sum(map(sum, gcols))
-    if not math.isfinite(probe) or min(wu) <= 0.0 or any(map(float.__gt__, lo, hi)):
-        return None
-    m = len(lo)
-    if wu.count(1.0) == m:  # Wu = I
-        scols, wu_sq, inv_wu = gcols, wu, wu
-    else:
-        inv_wu = [1.0 / x for x in wu]
-        wu_sq = [x * x for x in wu]
-        scols = [[g0 * iw, g1 * iw, g2 * iw] for (g0, g1, g2), iw in zip(gcols, inv_wu)]
-    # projection of the warm start (DESIGN §4)
-    u = [lo_j if x < lo_j else (hi_j if x > hi_j else x) for x, lo_j, hi_j in zip(u0_list, lo, hi)]
-    W = W_entries  # a fresh list, owned here
-    flags = list(map(float.__eq__, lo, hi))
-    locked = flags if True in flags else None
-    if locked is not None or any(W):
-        for j in range(m):
-            side = W[j]
-            if locked is not None and locked[j] and side == 0:
-                W[j] = side = -1
-            if side:
-                u[j] = lo[j] if side < 0 else hi[j]
-    solved = _active_set_k3(gcols, scols, c, pref, lo, hi, wu_sq, inv_wu, u, W, locked, i_max)
-    if type(solved) is _Handover:
-        return solved
-    u, W, iterations, converged = solved
-    return WlsResult(np.array(u), np.array(W, np.int8), iterations, converged)
+def _raise_for_status(
+    status: int, B: np.ndarray, v: np.ndarray, umin: np.ndarray, umax: np.ndarray, Wv: np.ndarray, Wu: np.ndarray,
+    u_pref: np.ndarray, u0: np.ndarray, W0: np.ndarray,
+) -> None:
+    """Raise the ValueError that names the input the kernel refused (``status`` > 0)."""
+    if status == _W0_RANGE:
+        raise ValueError(f"solve_wls: W0 entries must be -1, 0 or +1, got {W0.tolist()}")
+    if status == _NONFINITE:
+        for name, arr in (("B", B), ("v", v), ("umin", umin), ("umax", umax), ("Wv", Wv), ("Wu", Wu),
+                          ("u_pref", u_pref), ("u0", u0)):
+            finite = np.isfinite(arr)
+            if not finite.all():
+                raise ValueError(f"solve_wls: {name} must be finite, non-finite at {np.argwhere(~finite).tolist()}")
+    if status == _UMIN_ABOVE_UMAX:
+        raise ValueError(f"solve_wls: umin must be <= umax, violated at controls {np.flatnonzero(umin > umax).tolist()}")
+    if status == _WU_NOT_POSITIVE:
+        raise ValueError("solve_wls: a diagonal Wu must have positive diagonal entries")
+    raise AssertionError(f"solve_wls: unexpected kernel status {status}")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -792,7 +945,26 @@ def solve_wls(
         On a shape mismatch, non-finite input, ``umin > umax``, ``gamma <= 0``, a negative or non-integer
         ``i_max``, a negative ``tol``, a ``W0`` entry outside {-1, 0, +1} or a singular ``Wu``.
     """
-    # ---- checks (float64 arrays of the right shape pass by attribute checks alone) -------------------
+    kernel = _compiled_kernel
+    # fast path: the compiled kernel checks the shapes and values of the arrays it was specialised for
+    # (numba would convert other scalar types silently, so those are told apart here)
+    if kernel is not None and type(gamma) is float and type(i_max) is int and type(tol) is float:
+        try:
+            m = len(umin)
+            u = np.empty(m)
+            W = np.empty(m, dtype=np.int8)
+            iterations, converged, status = kernel(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, tol,
+                                                   False, u, W)
+        except TypeError:  # another type or layout (lists, int8 vs int64 W0, a read-only array): checked below
+            status = _RECHECK
+        if status == 0:
+            return _new_result(WlsResult, (u, W, iterations, converged))
+    return _solve_checked(B, v, umin, umax, Wv, Wu, u_pref, gamma, u0, W0, i_max, tol)
+
+
+def _solve_checked(B, v, umin, umax, Wv, Wu, u_pref, gamma, u0, W0, i_max, tol):  # type: ignore[no-untyped-def]
+    """:func:`solve_wls` with every input converted and checked first (lists, other dtypes, errors)."""
+    # ---- shapes and scalars (float64 arrays of the right shape pass by attribute checks alone) ---------
     ndarray, f64 = np.ndarray, _F64
     if not (type(B) is ndarray and B.dtype is f64 and B.ndim == 2 and B.size):
         B = _as_matrix(B)
@@ -812,181 +984,54 @@ def solve_wls(
         Wv = _as_float("Wv", Wv, mat_k)
     if not (type(Wu) is ndarray and Wu.dtype is f64 and Wu.shape == mat_m):
         Wu = _as_float("Wu", Wu, mat_m)
-    if type(W0) is ndarray and W0.dtype is _I8 and W0.shape == vec:  # the previous result's working set
-        W_entries = W0.tolist()
-        if min(W_entries) < -1 or max(W_entries) > 1:
-            raise ValueError(f"solve_wls: W0 entries must be -1, 0 or +1, got {W_entries}")
-    else:
-        W_entries = _working_set_entries(W0, m)
+    if not (type(W0) is ndarray and W0.dtype is _I8 and W0.shape == vec):  # else: not the previous result's W
+        W0 = _working_set(W0, m)
     if not (type(gamma) is float and 0.0 < gamma < math.inf):
         if isinstance(gamma, (bool, np.bool_)) or not (isinstance(gamma, (int, float, np.number)) and gamma > 0):
             raise ValueError(f"solve_wls: gamma must be a number > 0, got {gamma!r}")
         if not math.isfinite(gamma):
             raise ValueError(f"solve_wls: gamma must be finite, got {gamma!r}")
+        gamma = float(gamma)
     if not (type(i_max) is int and i_max >= 0):
         if isinstance(i_max, (bool, np.bool_)) or not isinstance(i_max, (int, np.integer)) or i_max < 0:
             raise ValueError(f"solve_wls: i_max must be an integer >= 0, got {i_max!r}")
+        i_max = int(i_max)
     if not (type(tol) is float and tol == 0.0):
         if not (isinstance(tol, (int, float, np.floating)) and 0.0 <= tol < math.inf):
             raise ValueError(f"solve_wls: tol must be a finite number >= 0, got {tol!r}")
-    handover = None
-    if k == 3 and m <= _SMALL_M and tol == 0.0 and i_max > 0:
-        Wv_list = Wv.ravel().tolist()
-        Wu_list = Wu.ravel().tolist()
-        # diagonal weights with nonzero diagonals (a zero or non-finite one is left to the array path)
-        if Wv_list.count(0.0) == 6 and Wu_list.count(0.0) == m * m - m:
-            small = _solve_small(
-                B, v, umin, umax, Wv_list[::4], Wu_list[:: m + 1], u_pref, math.sqrt(gamma), u0, W_entries, i_max
-            )
-            if type(small) is WlsResult:
-                return small
-            # else: a sub-problem that needs refinement (the array path carries on from there), or unusual
-            # input (non-finite, umin > umax, Wu <= 0: the checks below say which)
-            handover = small
-    wu = Wu.diagonal()
-    wv = Wv.diagonal()
-    diagonal = np.count_nonzero(Wu) == np.count_nonzero(wu)
-    diagonal_v = np.count_nonzero(Wv) == np.count_nonzero(wv)
-    # finiteness of every float input in one product (nan/inf propagate; a huge but finite input may
-    # overflow the probe, then the slow path re-checks element-wise and finds nothing)
-    probe = np.concatenate((B.ravel(), v, umin, umax, u_pref, u0, Wv.ravel(), wu if diagonal else Wu.ravel()))
-    if not math.isfinite(probe.dot(probe)):
-        _raise_if_nonfinite(
-            (("B", B), ("v", v), ("umin", umin), ("umax", umax), ("Wv", Wv), ("Wu", Wu), ("u_pref", u_pref),
-             ("u0", u0)),
-        )
-    lo = umin.tolist()
-    hi = umax.tolist()
-    bad = [j for j in range(m) if lo[j] > hi[j]]
-    if bad:
-        raise ValueError(f"solve_wls: umin must be <= umax, violated at controls {bad}")
-    wu_list = wu.tolist()
-    if diagonal and min(wu_list) <= 0.0:
-        raise ValueError("solve_wls: a diagonal Wu must have positive diagonal entries")
-    if not diagonal and np.linalg.cond(Wu) * np.finfo(np.float64).eps >= 1.0:
-        raise ValueError("solve_wls: Wu must be nonsingular")
+        tol = float(tol)
+    u, W, iterations, converged, status = _run_kernel(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, tol,
+                                                      False)
+    if status == _WU_FULL:  # a full Wu (rare): check it once here, then solve
+        if np.linalg.cond(Wu) * np.finfo(np.float64).eps >= 1.0:
+            raise ValueError("solve_wls: Wu must be nonsingular")
+        u, W, iterations, converged, status = _run_kernel(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max,
+                                                          tol, True)
+    if status:
+        _raise_for_status(status, B, v, umin, umax, Wv, Wu, u_pref, u0, W0)
+    return _new_result(WlsResult, (u, W, iterations, converged))
 
-    # ---- the stacked problem ----------------------------------------------------------------------
-    sqrt_gamma = math.sqrt(gamma)
-    # GT = G^T, G = sqrt(gamma) Wv B the primary rows of A, as an (m, k) C-ordered array: row j is column j
-    # of G, formed entry by entry, and products GT @ x are per-row dot products, so identical columns of B
-    # give bit-identical entries of G and of G^T x (the exactness the degenerate cases rely on)
-    if diagonal_v:
-        wv = wv * sqrt_gamma
-        GT = np.multiply(B.T, wv, order="C")
-        c = wv * v
-    else:
-        sWv = Wv * sqrt_gamma
-        GT = np.ascontiguousarray(_column_sums(sWv.T[:, :, None] * B[:, None, :]).T)
-        c = sWv @ v
-    if diagonal:
-        if wu_list.count(1.0) == m:  # Wu = I, the common case: z = u - u_pref
-            inv_wu = wu_sq = wu
-            ST = GT
-        else:
-            inv_wu = 1.0 / wu
-            ST = GT * inv_wu[:, None]  # the sub-problem's M^T = ST[free]
-            wu_sq = wu * wu
-    else:
-        WuTWu = Wu.T @ Wu
 
-    # ---- projection of the warm start (DESIGN §4) -----------------------------------------------
-    lock_idx = [j for j in range(m) if lo[j] == hi[j]]
-    freed_from = [0] * m  # the bound each control was freed from during this solve (0: never)
-    pinned: list[int] = []  # controls whose negative multiplier proved to be rounding noise
-    iterations = 0
-    if handover is None:
-        u_list = [lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x) for j, x in enumerate(u0.tolist())]
-        for j in lock_idx:
-            if W_entries[j] == 0:
-                W_entries[j] = -1  # a locked control is on a bound whatever W0 says
-        for j, side in enumerate(W_entries):
-            if side:
-                u_list[j] = lo[j] if side < 0 else hi[j]
-    else:  # carry on where the scalar kernel stopped
-        u_list, W_entries, iterations = handover.u, handover.W, handover.iterations_done
-        freed_from, pinned = handover.freed_from, handover.pinned
+def solve_stacked(
+    G: np.ndarray,
+    c: np.ndarray,
+    umin: np.ndarray,
+    umax: np.ndarray,
+    *,
+    Wu: np.ndarray,
+    u_pref: np.ndarray,
+    u0: np.ndarray,
+    W0: np.ndarray,
+    i_max: int,
+    tol: float = DEFAULT_TOL,
+) -> WlsResult:
+    """The active-set core on rows the caller has weighted: ``min ||Wu (u - u_pref)||^2 + ||G u - c||^2``.
 
-    u = np.array(u_list)
-    W = np.array(W_entries, dtype=np.int8)
-    free = W == 0
-    n_free = W_entries.count(0)
-
-    # ---- active-set iterations (Algorithms 2 and 4, WLS form) -------------------------------------
-    converged = False
-    grad = None
-    for iterations in range(iterations + 1, i_max + 1):
-        if n_free == 0:
-            u_opt = u
-            y = c - u @ GT
-        elif diagonal:
-            w = np.where(free, u_pref, u)
-            r = c - w @ GT
-            step = _dual_step_diag if n_free > k else _primal_step_diag
-            u_opt, y = step(GT, ST, c, r, wu_sq, inv_wu, u_pref, w, free)
-        else:
-            u_opt, y = _free_step_general(GT.T, c, Wu, u_pref, u, free, n_free > k)
-
-        opt_list = u_opt.tolist()
-        for j in range(m):
-            if opt_list[j] < lo[j] or opt_list[j] > hi[j]:
-                break
-        else:
-            j = -1
-        if j >= 0:
-            # infeasible: the largest feasible step (alpha < 1) towards u_opt; the bound(s) reached at it join W
-            alpha, blocking = _blocking_step(u_list, opt_list, lo, hi, range(m))
-            for j in range(m):
-                x = u_list[j] + alpha * (opt_list[j] - u_list[j])
-                u_list[j] = lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x)
-            for j, side in blocking:
-                if alpha == 0.0 and freed_from[j] == side:
-                    # freed earlier, now leaving through the same bound with no progress: its multiplier
-                    # was rounding noise (a negative one gives an inward step); keep it on this bound
-                    pinned.append(j)
-                u_list[j] = lo[j] if side < 0 else hi[j]
-                W[j] = side
-                free[j] = False
-                n_free -= 1
-            u = np.array(u_list)
-            continue
-
-        u, u_list = u_opt, opt_list
-        if n_free == m:  # nothing on a bound: no multipliers
-            converged = True
-            break
-        # multipliers lambda = W .* (A^T d), d = b - A u = [y; Wu (u_pref - u)], y from the sub-problem
-        grad = GT @ y + (wu_sq * (u_pref - u) if diagonal else WuTWu @ (u_pref - u))
-        lam = W * grad
-        if lock_idx:
-            lam[lock_idx] = 0.0  # a locked control never leaves its bound
-        if pinned:
-            lam[pinned] = 0.0
-        i_free = int(lam.argmin())
-        if lam[i_free] >= 0.0:
-            converged = True
-            break
-        if tol > 0.0:
-            abs_u = np.abs(u)
-            abs_GT = np.abs(GT)
-            if diagonal:
-                scale = abs_GT @ np.abs(y) + wu_sq * (np.abs(u_pref) + abs_u)
-            else:
-                abs_Wu = np.abs(Wu)
-                scale = abs_GT @ np.abs(y) + (abs_Wu @ (np.abs(u_pref) + abs_u)) @ abs_Wu
-            violated = lam < -tol * scale
-            if True not in violated.tolist():
-                converged = True
-                break
-            i_free = int(np.where(violated, lam, 0.0).argmin())
-        # the most negative multiplier leaves W, with its exact ties (identical actuators leave together)
-        for j in (lam == lam[i_free]).nonzero()[0].tolist():
-            freed_from[j] = int(W[j])
-            W[j] = 0
-            free[j] = True
-            n_free += 1
-
-    if converged and lock_idx and grad is not None:
-        # report a locked control on the side the cost pushes against (A^T d > 0: it wants to be larger)
-        W[lock_idx] = np.where(grad[lock_idx] > 0.0, 1, -1)
-    return WlsResult(u=u, working_set=W, iterations=iterations, converged=converged)
+    The same solve as :func:`solve_wls` with ``B = G``, ``v = c``, ``Wv = I`` and ``gamma = 1`` (exactly: no
+    rounding is added), for formulations that build their own primary rows, e.g. several priority levels
+    each scaled by its own weight, or a sequence of solves that fixes one level before the next. Arguments
+    and errors as :func:`solve_wls`.
+    """
+    G = _as_matrix(G)
+    return solve_wls(G, c, umin, umax, Wv=np.eye(G.shape[0]), Wu=Wu, u_pref=u_pref, gamma=1.0, u0=u0, W0=W0,
+                     i_max=i_max, tol=tol)

@@ -19,8 +19,22 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
+from fcs import compiled
 from fcs.allocation import wls
 from fcs.allocation.wls import WlsResult, solve_wls
+
+PATHS = ["compiled", "python"]
+
+
+def _use_path(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Run the solver on ``path``: the numba-compiled kernel or the same kernel interpreted on lists."""
+    if path == "compiled":
+        if not compiled.enabled():
+            pytest.skip("numba is not installed or is disabled")
+        return
+    monkeypatch.setenv("VTOL_NO_NUMBA", "1")
+    monkeypatch.setattr(wls, "_compiled_kernel", None)
+    assert wls.kernel_path() == "python"
 
 U_TOL = 1e-8  # max |u - u_oracle|
 COST_TOL = 1e-12  # relative one-sided cost excess over the oracle
@@ -233,8 +247,10 @@ def _check_against_oracle(problems: list[Problem]) -> int:
 GAMMAS = (1e2, 1e4, 1e6, 1e8, 1e10)
 
 
+@pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("m", [4, 12])
-def test_random_problems_agree_with_bvls(m: int) -> None:
+def test_random_problems_agree_with_bvls(m: int, path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    _use_path(path, monkeypatch)
     rng = np.random.default_rng(20240 + m)
     problems = _family(rng, 630, m) + _family(rng, 70, m, gammas=GAMMAS)
     polished = _check_against_oracle(problems)
@@ -243,7 +259,9 @@ def test_random_problems_agree_with_bvls(m: int) -> None:
 
 @pytest.mark.parametrize("kind", ["zero_column", "duplicate_columns", "locked", "unreachable"])
 @pytest.mark.parametrize("m", [4, 12])
-def test_degenerate_problems_agree_with_bvls(kind: str, m: int) -> None:
+@pytest.mark.parametrize("path", PATHS)
+def test_degenerate_problems_agree_with_bvls(kind: str, m: int, path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    _use_path(path, monkeypatch)
     seed = {"zero_column": 1, "duplicate_columns": 2, "locked": 3, "unreachable": 4}[kind]
     rng = np.random.default_rng(1000 * seed + m)
     problems = [p for gamma in GAMMAS for p in _family(rng, 16, m, gammas=(gamma,), kind=kind)]
@@ -251,8 +269,9 @@ def test_degenerate_problems_agree_with_bvls(kind: str, m: int) -> None:
     assert polished <= len(problems) // 4
 
 
-def test_eight_controls_in_the_scalar_kernel_agree_with_bvls() -> None:
-    assert wls._SMALL_M >= 8  # k = 3, m = 8 runs on the scalar kernel (dual sub-problems with 4..8 columns)
+@pytest.mark.parametrize("path", PATHS)
+def test_eight_controls_agree_with_bvls(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    _use_path(path, monkeypatch)  # k = 3, m = 8: dual sub-problems with 4..8 columns
     rng = np.random.default_rng(808)
     assert _check_against_oracle(_family(rng, 250, 8) + _family(rng, 50, 8, gammas=GAMMAS)) == 0
 
@@ -262,44 +281,47 @@ def _degenerate_mix(rng: np.random.Generator, m: int, per_case: int) -> list[Pro
     return [p for kind in kinds for gamma in GAMMAS for p in _family(rng, per_case, m, gammas=(gamma,), kind=kind)]
 
 
-def test_array_path_at_four_controls_agrees_with_bvls(monkeypatch: pytest.MonkeyPatch) -> None:
-    # the 3x4 problems normally run on the scalar kernel: force the array path for the same families
-    monkeypatch.setattr(wls, "_SMALL_M", 0)
-    rng = np.random.default_rng(404)
-    assert _check_against_oracle(_family(rng, 250, 4) + _family(rng, 50, 4, gammas=GAMMAS)) == 0
-    _check_against_oracle(_degenerate_mix(rng, 4, 6))
-
-
-def test_scalar_kernel_and_array_path_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_compiled_and_python_paths_give_identical_results(monkeypatch: pytest.MonkeyPatch) -> None:
+    # one algorithm, two executions: the same floating-point operations in the same order, so bit-identical
+    _use_path("compiled", monkeypatch)
     rng = np.random.default_rng(505)
-    problems = _family(rng, 300, 4) + _family(rng, 100, 6, gammas=GAMMAS)
-    scalar = [p.solve() for p in problems]
-    monkeypatch.setattr(wls, "_SMALL_M", 0)
-    array = [p.solve() for p in problems]
-    for a, b in zip(scalar, array):
-        assert np.max(np.abs(a.u - b.u)) <= 1e-10
+    problems = _family(rng, 300, 4) + _family(rng, 100, 6, gammas=GAMMAS) + _degenerate_mix(rng, 4, 3)
+    problems += _degenerate_mix(rng, 12, 2)
+    warm = [(0.5 * (p.umin + p.umax) + 0.3, rng.integers(-1, 2, p.umin.size).astype(np.int8)) for p in problems]
+    fast = [p.solve() for p in problems] + [p.solve(u0, W0, i_max=3) for p, (u0, W0) in zip(problems, warm)]
+    _use_path("python", monkeypatch)
+    slow = [p.solve() for p in problems] + [p.solve(u0, W0, i_max=3) for p, (u0, W0) in zip(problems, warm)]
+    for a, b in zip(fast, slow):
+        np.testing.assert_array_equal(a.u, b.u)
         np.testing.assert_array_equal(a.working_set, b.working_set)
-        assert a.converged and b.converged
+        assert (a.iterations, a.converged) == (b.iterations, b.converged)
+    assert sum(not r.converged for r in fast) >= 10  # the i_max = 3 warm starts stop early too
 
 
-def test_scalar_kernel_hands_over_rank_deficient_sub_problems(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_rank_deficient_sub_problems_are_refined_and_agree_with_bvls(monkeypatch: pytest.MonkeyPatch) -> None:
     # sub-problems that need refinement (duplicate / zero columns at large gamma, nearly parallel columns)
-    # are handed to the array path mid-solve; the answer must still be the optimum
-    outcomes: list[str] = []
-    kernel = wls._active_set_k3
+    # take the refinement branch; the answer must still be the optimum (pure path: the factor is observable)
+    _use_path("python", monkeypatch)
+    conds: list[float] = []
+    factor = wls._cholesky_identity_plus
 
-    def spy(*args: object, **kwargs: object) -> object:
-        out = kernel(*args, **kwargs)  # type: ignore[arg-type]
-        outcomes.append("handover" if isinstance(out, wls._Handover) else "done")
-        return out
+    def spy(A: list[float], n: int) -> float:
+        cond = factor(A, n)
+        conds.append(cond)
+        return cond
 
-    monkeypatch.setattr(wls, "_active_set_k3", spy)
+    monkeypatch.setattr(wls, "_cholesky_identity_plus", spy)
     rng = np.random.default_rng(606)
     _check_against_oracle(_degenerate_mix(rng, 4, 8))
-    assert outcomes.count("handover") >= 10 and outcomes.count("done") >= 10
+    refined = sum(c > wls._COND_REFINE for c in conds)
+    assert refined >= 10 and len(conds) - refined >= 10
 
 
-def test_full_weighting_matrices_take_the_general_path_and_agree_with_bvls() -> None:
+@pytest.mark.parametrize("path", PATHS)
+def test_full_weighting_matrices_take_the_general_path_and_agree_with_bvls(
+    path: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _use_path(path, monkeypatch)
     rng = np.random.default_rng(99)
     problems = []
     for p in _family(rng, 120, 4) + _family(rng, 120, 12):
@@ -439,12 +461,11 @@ def test_iteration_limit_returns_a_feasible_unconverged_iterate() -> None:
     assert p.solve(i_max=full.iterations).converged
 
 
-@pytest.mark.parametrize("path", ["scalar", "array"])
+@pytest.mark.parametrize("path", PATHS)
 def test_one_iteration_is_qcats_step_from_the_projected_warm_start(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
     # warm start partly outside the box: iteration 1 solves the free least-squares problem from the projected
     # point and, the solution being infeasible, moves to the largest feasible step with the blocker on its bound
-    if path == "array":
-        monkeypatch.setattr(wls, "_SMALL_M", 0)
+    _use_path(path, monkeypatch)
     rng = np.random.default_rng(31)
     checked = 0
     for p in _family(rng, 40, 4, kind="unreachable"):
@@ -482,14 +503,13 @@ def test_identical_actuators_enter_and_leave_the_working_set_together() -> None:
     assert down.converged and np.ptp(down.u[:4]) == 0.0
 
 
-@pytest.mark.parametrize("path", ["scalar", "array"])
+@pytest.mark.parametrize("path", PATHS)
 def test_a_zero_multiplier_on_a_bound_does_not_make_the_solver_cycle(
     path: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # the unconstrained optimum sits exactly on a bound: that bound's multiplier is zero, its computed value
     # rounding noise of either sign; freeing it on noise and re-adding it must not repeat until i_max
-    if path == "array":
-        monkeypatch.setattr(wls, "_SMALL_M", 0)
+    _use_path(path, monkeypatch)
     worst = 0
     for m in (4, 12):
         for gamma in (1e6, 1e10):
@@ -511,35 +531,34 @@ def test_a_zero_multiplier_on_a_bound_does_not_make_the_solver_cycle(
     assert worst <= 3
 
 
-def test_scalar_kernel_pins_a_bound_whose_multiplier_contradicts_its_step() -> None:
-    # White-box: rounding noise that makes a bound's multiplier negative while its sub-problem step points
-    # out of the box is rare in the scalar kernel, so emulate it deterministically: the kernel computes
-    # control 0's multiplier with the wrong sign (negated column in the multiplier data). Without the noise
-    # guard the kernel frees it, is blocked at once by the same bound (zero step), and repeats until i_max.
+def test_the_core_pins_a_bound_whose_multiplier_contradicts_its_step() -> None:
+    # White-box (the active-set core, interpreted): rounding noise that makes a bound's multiplier negative
+    # while its sub-problem step points out of the box is rare, so emulate it deterministically: the core
+    # computes control 0's multiplier with the wrong sign (negated column in the multiplier rows G, the
+    # sub-problem's S untouched). Without the noise guard it frees it, is blocked at once by the same bound
+    # (zero step), and repeats until i_max.
     rng = np.random.default_rng(1)
-    m, scale = 4, 1e3
+    m, k, scale = 4, 3, 1e3
     for _ in range(20):
-        B = rng.normal(size=(3, m))
+        B = rng.normal(size=(k, m))
         u_star = rng.uniform(-0.5, 0.5, m)
         u_star[0] = 1.2  # the unconstrained optimum lies beyond control 0's upper bound
-        G = (scale * B).T.tolist()
-        wrong = [col[:] for col in G]
-        wrong[0] = [-x for x in wrong[0]]
+        S = scale * B
+        wrong = S.copy()
+        wrong[:, 0] = -wrong[:, 0]
         lo, hi = [-1.0] * m, [1.0] * m
         u = np.clip(u_star, -1.0, 1.0).tolist()
-        out = wls._active_set_k3(
-            wrong, G, (scale * B @ u_star).tolist(), u_star.tolist(), lo, hi, [1.0] * m, [1.0] * m, u,
-            [1, 0, 0, 0], None, 20,
+        W = [1, 0, 0, 0]
+        iterations, converged = wls._active_set(
+            k, m, wrong.ravel().tolist(), S.ravel().tolist(), (S @ u_star).tolist(), u_star.tolist(), lo, hi,
+            [1.0] * m, [1.0] * m, [0.0], [0.0], True, u, W, [0] * m, 20, 0.0,
         )
-        assert isinstance(out, tuple)
-        _, W, iterations, converged = out
         assert converged and iterations < 20 and W[0] == 1
 
 
-@pytest.mark.parametrize("path", ["scalar", "array"])
+@pytest.mark.parametrize("path", PATHS)
 def test_re_solving_from_the_optimum_takes_one_iteration(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    if path == "array":
-        monkeypatch.setattr(wls, "_SMALL_M", 0)
+    _use_path(path, monkeypatch)
     rng = np.random.default_rng(77)
     problems = _family(rng, 150, 4, gammas=GAMMAS) + _family(rng, 150, 12, gammas=GAMMAS)
     problems += _degenerate_mix(rng, 4, 3) + _degenerate_mix(rng, 12, 3)

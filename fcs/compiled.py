@@ -1,0 +1,94 @@
+"""Optional compiled kernels (numba): one source, compiled when numba is there, plain Python otherwise.
+
+A kernel is written once, in the subset of Python that numba compiles and CPython runs alike: scalar loops
+over indexable sequences, ``math`` functions, and work arrays from :func:`new_floats` / :func:`new_signs` /
+:func:`new_indices` (Python lists when interpreted, numpy arrays when compiled). The pure-Python path calls
+the function itself (on lists); the compiled path calls :func:`compile_kernel`'s dispatcher (on arrays).
+Both run the same algorithm, so the tests hold them to the same oracles and to each other.
+
+numba is imported lazily, on the first :func:`compile_kernel` call, and compiled code is cached on disk
+(``cache=True``: numba's own cache next to the module, or ``NUMBA_CACHE_DIR``). Set ``VTOL_NO_NUMBA=1``
+(or numba's own ``NUMBA_DISABLE_JIT=1``) to run the pure-Python path; it also runs when numba is missing.
+See docs/decisions.md ("Compiled kernels").
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["compile_kernel", "enabled", "jitable", "new_floats", "new_indices", "new_signs"]
+
+_DISABLE_ENV = "VTOL_NO_NUMBA"
+
+
+def enabled() -> bool:
+    """True when kernels are compiled: numba is installed and neither disable variable is set."""
+    if os.environ.get(_DISABLE_ENV, "") not in ("", "0") or os.environ.get("NUMBA_DISABLE_JIT", "") not in ("", "0"):
+        return False
+    return importlib.util.find_spec("numba") is not None
+
+
+def new_floats(n: int) -> list[float]:
+    """``n`` zeros to work in (a list here; ``np.zeros(n)`` in compiled code)."""
+    return [0.0] * n
+
+
+def new_signs(n: int) -> list[int]:
+    """``n`` small-integer zeros (-1/0/+1 flags; ``np.zeros(n, np.int8)`` in compiled code)."""
+    return [0] * n
+
+
+def new_indices(n: int) -> list[int]:
+    """``n`` index zeros (``np.zeros(n, np.int64)`` in compiled code)."""
+    return [0] * n
+
+
+_HELPERS: list[Callable[..., Any]] = []
+_registered = False
+
+
+def jitable(func: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark ``func`` as a helper that compiled kernels call (registered with numba when it is loaded)."""
+    _HELPERS.append(func)
+    return func
+
+
+def _register() -> None:
+    """Teach numba the work-array constructors and every :func:`jitable` helper (once)."""
+    global _registered
+    if _registered:
+        return
+    import numpy as np
+    from numba.extending import overload, register_jitable
+
+    @overload(new_floats)
+    def _new_floats(n):  # type: ignore[no-untyped-def]
+        return lambda n: np.zeros(n)
+
+    @overload(new_signs)
+    def _new_signs(n):  # type: ignore[no-untyped-def]
+        return lambda n: np.zeros(n, np.int8)
+
+    @overload(new_indices)
+    def _new_indices(n):  # type: ignore[no-untyped-def]
+        return lambda n: np.zeros(n, np.int64)
+
+    for helper in _HELPERS:
+        register_jitable(helper)
+    _registered = True
+
+
+def compile_kernel(func: Callable[..., Any]) -> Any:
+    """The numba dispatcher of ``func`` (``cache=True``: specialisations are loaded from numba's disk cache).
+
+    The caller specialises it by calling it once with the argument types it will use, then may close it
+    with ``disable_compile()``. Raises ImportError when numba is not installed; call only when
+    :func:`enabled` is true.
+    """
+    import numba
+
+    _register()
+    return numba.njit(cache=True, nogil=True)(func)
