@@ -181,3 +181,11 @@ def test_failure_time_range_is_a_range(tmp_path: Path) -> None:
     campaign = load_campaign(write(tmp_path, GOOD))
     assert campaign.failures[0].t_s == Range(5.0, 15.0) and campaign.failures[1].t_s == 12.0
     assert campaign.failures[0].label == "thrust:wrong:1:0.7" and campaign.failures[1].label == "tilt:stuck:2"
+
+
+@pytest.mark.parametrize("name,n_runs", [("small", 12), ("paper", 96)])
+def test_shipped_campaigns_plan(name: str, n_runs: int) -> None:
+    campaign = load_campaign(ROOT / "configs" / "campaigns" / f"{name}.toml")
+    runs = plan_runs(campaign)
+    assert len(runs) == n_runs and all(r.error is None for r in runs)
+    assert {r.allocator for r in runs} == {"ca1", "ca2", "ca3"}

@@ -1,0 +1,271 @@
+"""``vtol-sim campaign`` as a user runs it, on the 12-run campaign beside this file (6 runs of a 2.5 s ACM, 6 of
+a missing ACM that fail at once): on a LocalCluster (shared by the tests), killed half-way and resumed, against
+a separately started ``dask scheduler`` with two ``dask worker`` processes, and one run reproduced alone from
+its ``command.txt``. Every process started here is stopped, also on failure; each carries a marker in its
+environment so the test can check that none outlives its campaign."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import shlex
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import pandas as pd
+import pytest
+
+from ground.analysis import CHANNELS
+from ground.campaign.plan import plan_runs
+from ground.campaign.results import comparable
+from ground.campaign.spec import load_campaign
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(900)]
+
+ROOT = Path(__file__).resolve().parents[2]
+CAMPAIGN = Path(__file__).resolve().parent / "campaign_small.toml"
+MARK = "VTOL_CAMPAIGN_TEST_MARK"
+EXIT_FAILED, EXIT_INTERRUPTED = 1, 130
+RUN_TIMEOUT_S = 600.0
+STOP_TIMEOUT_S = 30.0
+
+
+def env(mark: str) -> dict[str, str]:
+    environ = dict(os.environ)
+    environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), environ.get("PYTHONPATH", "")) if p)
+    environ[MARK] = mark
+    return environ
+
+
+def campaign_argv(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "ground.sim", "campaign", str(CAMPAIGN), "--out", str(out), "--no-progress", *extra]
+
+
+def marked_pids(mark: str) -> list[int]:
+    """Live processes whose environment carries ``mark`` (zombies excluded)."""
+    needle = f"{MARK}={mark}".encode()
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            environ = (entry / "environ").read_bytes()
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError, PermissionError, IndexError):
+            continue
+        if needle in environ.split(b"\0") and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
+def wait_gone(mark: str, timeout_s: float = STOP_TIMEOUT_S) -> None:
+    """Wait (on each process's exit, through a pidfd) until no marked process is left."""
+    deadline = time.monotonic() + timeout_s
+    for pid in marked_pids(mark):
+        try:
+            fd = os.pidfd_open(pid)
+        except ProcessLookupError:
+            continue
+        try:
+            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+        finally:
+            os.close(fd)
+        assert ready, f"process {pid} outlived its campaign: {Path(f'/proc/{pid}/cmdline').read_bytes()!r}"
+
+
+def wait_for(proc: subprocess.Popen, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll ``condition`` while ``proc`` runs (each poll waits on the process's exit for 0.25 s)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
+        try:
+            code = proc.wait(timeout=0.25)
+        except subprocess.TimeoutExpired:
+            continue
+        assert condition(), f"process exited ({code}) before {what}"
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    for proc in reversed(procs):
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in reversed(procs):
+        try:
+            proc.wait(timeout=STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=STOP_TIMEOUT_S)
+
+
+@dataclass(frozen=True)
+class Flown:
+    """A finished campaign: its exit, output directory and table."""
+
+    result: subprocess.CompletedProcess
+    out: Path
+    frame: pd.DataFrame
+
+
+def fly(out: Path, *extra: str) -> Flown:
+    mark = uuid.uuid4().hex
+    try:
+        result = subprocess.run(campaign_argv(out, *extra), cwd=ROOT, env=env(mark), capture_output=True, text=True,
+                                timeout=RUN_TIMEOUT_S)
+    finally:
+        wait_gone(mark)
+    return Flown(result, out, pd.read_parquet(out / "results.parquet"))
+
+
+@pytest.fixture(scope="session")
+def local_campaign(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    """The campaign on a LocalCluster of two single-threaded workers."""
+    return fly(tmp_path_factory.mktemp("campaign") / "local", "--workers", "2")
+
+
+def flown_rows(out: Path) -> list[Path]:
+    return sorted((out / "runs").glob("campaign_acm-*/row.json"))
+
+
+def test_local_campaign_writes_every_row_and_the_report(local_campaign: Flown) -> None:
+    result, out, frame = local_campaign.result, local_campaign.out, local_campaign.frame
+    assert result.returncode == EXIT_FAILED, result.stderr  # the missing ACM's runs failed; the others flew
+    assert "12 of 12 runs ended (0 kept from before, 6 flown now): ok 6, check_failed 0, failed 6" in result.stderr
+    runs = plan_runs(load_campaign(CAMPAIGN))
+    assert list(frame["run_id"]) == [r.run_id for r in runs] and len(frame) == 12
+    columns = {"run_id", "acm", "allocator", "seed", "failure", "failure.t_s", "draw_seed", "mismatch.mass_scale",
+               "mismatch.arm_scale", "mismatch.thrust_scale.1", "mismatch.thrust_scale.2", "status", "error",
+               "summary.max_ca_iterations", "summary.violations.tlog_commands.total",
+               "summary.violations.truth_positions.total", "summary.final.ok",
+               "summary.moment_priority.max_error_saturated_nm", "summary.run.real_time_factor", "summary.run.wall_s"}
+    columns |= {f"summary.tracking_error_si.{c}.{s}" for c in CHANNELS for s in ("rms", "peak")}
+    assert columns <= set(frame.columns), columns - set(frame.columns)
+    csv = pd.read_csv(out / "results.csv")
+    assert list(csv.columns) == list(frame.columns) and list(csv["run_id"]) == list(frame["run_id"])
+
+    flown = frame[frame["acm"] == "campaign_acm.toml"]
+    assert list(flown["status"]) == ["ok"] * 6 and set(flown["allocator"]) == {"ca1", "ca2", "ca3"}
+    assert (flown["summary.samples"] == 250).all() and (flown["summary.violations.total"] == 0).all()
+    assert flown["summary.max_ca_iterations"].between(1, 10).all()
+    for c in CHANNELS:
+        assert (flown[f"summary.tracking_error_si.{c}.peak"] >= flown[f"summary.tracking_error_si.{c}.rms"]).all()
+    failing = flown[flown["failure"] == "tilt:stuck:2"]
+    assert len(failing) == 3 and failing["failure.t_s"].between(0.8, 1.5).all()
+    draws = ["failure.t_s", "draw_seed", "mismatch.mass_scale", "mismatch.arm_scale", "mismatch.thrust_scale.1"]
+    for _, group in flown.groupby("failure"):  # every allocator flew the same draws
+        assert len(group.drop_duplicates(draws)) == 1
+    assert (flown["summary.run.seed"] == flown["draw_seed"]).all()
+
+    broken = frame[frame["acm"] == "no_such_acm.toml"]
+    assert list(broken["status"]) == ["failed"] * 6
+    assert broken["error"].str.contains("no_such_acm.toml: no such file").all()
+    assert broken["summary.max_ca_iterations"].isna().all()
+
+    for run in runs:
+        run_dir = out / "runs" / run.run_id
+        assert {"command.txt", "truth.toml", "row.json"} <= {p.name for p in run_dir.iterdir()}
+        assert json.loads((run_dir / "row.json").read_text())["status"] == frame.set_index("run_id").at[
+            run.run_id, "status"]
+        if run.error is None:  # --keep failed (default): an ok run keeps its summary, not its logs
+            assert {p.name for p in run_dir.iterdir()} == {"command.txt", "truth.toml", "row.json", "summary.json"}
+    report = (out / "report.md").read_text()
+    for figure in ("tracking_rms.png", "tracking_peak.png", "ca_iterations.png"):
+        data = (out / "figures" / figure).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000 and f"figures/{figure}" in report
+    assert "| campaign_acm.toml | ca2 | 2 | 2 | 0 | 0 | 0 | 100 % | 0 / 0 | 0 | 2 / 2 |" in report
+    assert "The 10 worst runs" in report and report.count("vtol-sim run ") == 10
+
+
+def test_command_txt_reproduces_a_run(local_campaign: Flown, tmp_path: Path) -> None:
+    frame = local_campaign.frame.set_index("run_id")
+    run_id = next(i for i in frame.index if i.startswith("campaign_acm-ca2-") and "-f0-" in i)
+    argv = shlex.split((local_campaign.out / "runs" / run_id / "command.txt").read_text())
+    assert argv[:2] == ["vtol-sim", "run"]
+    argv[argv.index("--out") + 1] = str(tmp_path / "again")
+    result = subprocess.run([sys.executable, "-m", "ground.sim", *argv[1:], "--no-figures", "--no-progress"],
+                            cwd=ROOT, env=env(uuid.uuid4().hex), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((tmp_path / "again" / "summary.json").read_text())
+    row = frame.loc[run_id]
+    for c in CHANNELS:
+        for s in ("rms", "peak"):
+            assert summary["tracking_error_si"][c][s] == row[f"summary.tracking_error_si.{c}.{s}"], (c, s)
+    assert summary["max_ca_iterations"] == row["summary.max_ca_iterations"]
+    assert summary["moment_priority"]["max_error_saturated_nm"] == row["summary.moment_priority.max_error_saturated_nm"]
+
+
+def test_resume_after_a_kill_flies_only_the_missing_runs(local_campaign: Flown, tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    mark = uuid.uuid4().hex
+    with open(tmp_path / "first.err", "wb") as err:
+        proc = subprocess.Popen(campaign_argv(out, "--workers", "2"), cwd=ROOT, env=env(mark),
+                                stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        wait_for(proc, lambda: len(flown_rows(out)) >= 2, RUN_TIMEOUT_S, "two flown runs")
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60.0) == EXIT_INTERRUPTED, (tmp_path / "first.err").read_text()
+    finally:
+        stop([proc])
+        wait_gone(mark)
+    before = {p.parent.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in flown_rows(out)}
+    assert 2 <= len(before) < 6, "the campaign was not stopped half-way"
+    partial = pd.read_parquet(out / "results.parquet")
+    assert set(before) <= set(partial["run_id"]) and len(partial) == 6 + len(before)
+
+    resumed = fly(out, "--resume", "--workers", "2")
+    assert resumed.result.returncode == EXIT_FAILED, resumed.result.stderr
+    assert (f"12 of 12 runs ended ({len(before)} kept from before, {6 - len(before)} flown now)"
+            in resumed.result.stderr)
+    for run_id, (data, mtime_ns) in before.items():  # kept, not flown again
+        path = out / "runs" / run_id / "row.json"
+        assert path.read_bytes() == data and path.stat().st_mtime_ns == mtime_ns
+    pd.testing.assert_frame_equal(comparable(resumed.frame), comparable(local_campaign.frame), check_exact=True)
+
+
+@pytest.fixture
+def dask_cluster(tmp_path: Path) -> Iterator[str]:
+    """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1, every port chosen by the system."""
+    mark = uuid.uuid4().hex
+    scheduler_file = tmp_path / "scheduler.json"
+    procs: list[subprocess.Popen] = []
+    logs = []
+    try:
+        log = open(tmp_path / "scheduler.log", "wb")
+        logs.append(log)
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+             "--no-dashboard", "--scheduler-file", str(scheduler_file)],
+            cwd=tmp_path, env=env(mark), stdout=log, stderr=subprocess.STDOUT))
+        wait_for(procs[0], scheduler_file.is_file, 120.0, "the scheduler file")
+        wait_for(procs[0], lambda: "address" in scheduler_file.read_text(), 10.0, "the scheduler address")
+        address = json.loads(scheduler_file.read_text())["address"]
+        for i in range(2):
+            log = open(tmp_path / f"worker{i}.log", "wb")
+            logs.append(log)
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "distributed.cli.dask_worker", address, "--host", "127.0.0.1", "--nthreads",
+                 "1", "--nworkers", "1", "--no-dashboard", "--name", f"worker{i}"],
+                cwd=tmp_path, env=env(mark), stdout=log, stderr=subprocess.STDOUT))
+        from distributed import Client
+
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(2, timeout=120.0)
+        yield address
+    finally:
+        stop(procs)
+        for log in logs:
+            log.close()
+        wait_gone(mark)
+
+
+def test_external_scheduler_gives_the_same_rows(local_campaign: Flown, dask_cluster: str, tmp_path: Path) -> None:
+    assert dask_cluster.startswith("tcp://127.0.0.1:")
+    remote = fly(tmp_path / "remote", "--scheduler", dask_cluster)
+    assert remote.result.returncode == EXIT_FAILED, remote.result.stderr
+    pd.testing.assert_frame_equal(comparable(remote.frame), comparable(local_campaign.frame), check_exact=True)
