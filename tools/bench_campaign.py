@@ -1,6 +1,6 @@
 """Benchmark: a 16-run campaign on a LocalCluster of two workers against one, on this machine.
 
-The campaign: the 6 s climb step (configs/acm/climb_step.toml) x pinv, CA1, CA2, CA3 x 4 seeds of model mismatch
+The campaign: the 8 s climb step (configs/acm/climb_step.toml) x pinv, CA1, CA2, CA3 x 4 seeds of model mismatch
 = 16 runs, each a whole ``vtol-sim run`` (plant, FCS and ground as three processes). ``vtol-sim campaign`` is
 timed end to end (cluster start-up, every run, table and report) with ``--workers 1`` and ``--workers 2``,
 interleaved (1, 2, 2, 1, 1, 2, ...) so that a change in the machine's load hits both alike; the medians and their
