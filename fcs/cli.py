@@ -118,9 +118,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
     finally:
         s = runtime.stats.summary()
         LOGGER.info("stopped: %s; bad packets sim=%d ground=%d; steps=%d overruns=%d skipped=%d "
-                    "compute median %.0f us p99 %.0f us, period error max %.0f us", links.counters.summary(),
-                    sim.bad_packets, gcs.bad_packets, s.steps, s.overruns, s.skipped_ticks, s.compute_median_s * 1e6,
-                    s.compute_p99_s * 1e6, s.period_error_max_s * 1e6)
+                    "compute median %.0f us p99 %.0f us max %.0f us, period error median %.0f us p99 %.0f us "
+                    "max %.0f us (whole run)", links.counters.summary(), sim.bad_packets, gcs.bad_packets, s.steps,
+                    s.overruns, s.skipped_ticks, s.compute_median_s * 1e6, s.compute_p99_s * 1e6,
+                    s.compute_max_s * 1e6, s.period_error_median_s * 1e6, s.period_error_p99_s * 1e6,
+                    s.period_error_max_s * 1e6)
         sim.close()
         gcs.close()
 

@@ -10,8 +10,9 @@ coarsely, then spins for the last fraction of a millisecond: :class:`fcs.clock.M
 deadline is the next tick's due time; a tick that ends after it is an overrun (fault DEADLINE_OVERRUN), and
 ticks whose due time has already passed are skipped (counted), never run back to back to catch up.
 
-Both record the per-step compute time and (real time) the start-time error in :class:`LoopStats`, a bounded
-ring buffer plus counters.
+Both record the per-step compute time and (real time) the start-time error in :class:`LoopStats`: counters,
+whole-run statistics (exact maxima, quantiles from 1 µs histograms) and a bounded ring buffer of the most
+recent steps.
 """
 
 from __future__ import annotations
@@ -25,14 +26,60 @@ import numpy as np
 
 from fcs.clock import Clock, LockstepClock
 
-__all__ = ["LoopStats", "LoopStatsSummary", "LockstepScheduler", "RealTimeScheduler", "Tick"]
+__all__ = ["LoopStats", "LoopStatsSummary", "LockstepScheduler", "RealTimeScheduler", "RunHistogram", "Tick"]
 
 T = TypeVar("T")
 
 
+class RunHistogram:
+    """Whole-run distribution of a non-negative duration in 1 µs bins: bounded memory, O(1) per sample.
+
+    Each bin keeps its count and its largest sample, so a quantile is reported as the largest sample in the bin
+    that holds it: never below the exact quantile, at most the bin width (1 µs) above it, and exact when the
+    samples there are equal. Samples at or beyond the last bin (:attr:`BINS` µs) share it (a quantile there is
+    the run's maximum).
+    """
+
+    BINS: int = 65536
+    """Number of 1 µs bins (the last one also holds every longer sample)."""
+
+    def __init__(self) -> None:
+        self._count = [0] * self.BINS
+        self._largest_s = [0.0] * self.BINS
+        self.samples: int = 0
+        self.max_s: float = 0.0
+
+    def add(self, value_s: float) -> None:
+        """Add one sample (seconds, >= 0; a negative one is counted as 0)."""
+        i = int(value_s * 1e6) if value_s > 0.0 else 0
+        if i >= self.BINS:
+            i = self.BINS - 1
+        self._count[i] += 1
+        if value_s > self._largest_s[i]:
+            self._largest_s[i] = value_s
+        self.samples += 1
+        if value_s > self.max_s:
+            self.max_s = value_s
+
+    def quantile_s(self, q: float) -> float:
+        """The nearest-rank ``q``-quantile (0 < q <= 1) of every sample so far (0.0 before the first)."""
+        if not 0.0 < q <= 1.0:
+            raise ValueError(f"quantile must be in (0, 1] (got {q})")
+        if self.samples == 0:
+            return 0.0
+        rank = max(1, math.ceil(q * self.samples))
+        cumulative = np.cumsum(np.asarray(self._count))
+        i = int(np.searchsorted(cumulative, rank))
+        return self._largest_s[i]
+
+
 @dataclass(frozen=True)
 class LoopStatsSummary:
-    """Counters and ring-buffer statistics of a control loop (times in seconds)."""
+    """Counters and whole-run statistics of a control loop (times in seconds; quantiles to 1 µs).
+
+    ``period_error`` is the magnitude of a tick's start-time error (actual start - due time); lockstep steps
+    record 0.
+    """
 
     steps: int
     overruns: int
@@ -41,17 +88,19 @@ class LoopStatsSummary:
     compute_median_s: float
     compute_p99_s: float
     compute_max_s: float
+    period_error_median_s: float
+    period_error_p99_s: float
     period_error_max_s: float
     last_compute_s: float
 
 
 class LoopStats:
-    """Per-step compute time and period error: a bounded ring buffer plus counters.
+    """Per-step compute time and period error: counters, whole-run histograms and a ring buffer of recent steps.
 
     Parameters
     ----------
     capacity
-        Number of most recent steps kept in the ring buffer (>= 1).
+        Number of most recent steps kept in the ring buffer (>= 1); the summary covers every step.
     """
 
     def __init__(self, capacity: int = 1024) -> None:
@@ -60,6 +109,8 @@ class LoopStats:
         self._compute_s = np.zeros(capacity)
         self._period_error_s = np.zeros(capacity)
         self._capacity = capacity
+        self._compute_hist = RunHistogram()
+        self._error_hist = RunHistogram()
         self.steps: int = 0
         self.overruns: int = 0
         self.skipped_ticks: int = 0
@@ -76,6 +127,8 @@ class LoopStats:
         i = self.steps % self._capacity
         self._compute_s[i] = compute_s
         self._period_error_s[i] = period_error_s
+        self._compute_hist.add(compute_s)
+        self._error_hist.add(abs(period_error_s))
         self.steps += 1
         self.last_compute_s = compute_s
 
@@ -95,25 +148,19 @@ class LoopStats:
         return np.concatenate([buf[i:], buf[:i]])
 
     def summary(self) -> LoopStatsSummary:
-        """Counters and statistics over the ring buffer (zeros before the first step)."""
-        compute = self.compute_times_s()
-        errors = self.period_errors_s()
-        if compute.size == 0:
-            med = p99 = cmax = emax = 0.0
-        else:
-            med = float(np.median(compute))
-            p99 = float(np.percentile(compute, 99))
-            cmax = float(compute.max())
-            emax = float(np.abs(errors).max())
+        """Counters and statistics over every step of the run (zeros before the first step)."""
+        compute, errors = self._compute_hist, self._error_hist
         return LoopStatsSummary(
             steps=self.steps,
             overruns=self.overruns,
             skipped_ticks=self.skipped_ticks,
             duplicates=self.duplicates,
-            compute_median_s=med,
-            compute_p99_s=p99,
-            compute_max_s=cmax,
-            period_error_max_s=emax,
+            compute_median_s=compute.quantile_s(0.5),
+            compute_p99_s=compute.quantile_s(0.99),
+            compute_max_s=compute.max_s,
+            period_error_median_s=errors.quantile_s(0.5),
+            period_error_p99_s=errors.quantile_s(0.99),
+            period_error_max_s=errors.max_s,
             last_compute_s=self.last_compute_s,
         )
 

@@ -1,9 +1,10 @@
 """The control loop on the fake clock: tick times, overruns, skips; lockstep caching without sleeping."""
 
+import numpy as np
 import pytest
 
 from fcs.clock import FakeClock, LockstepClock
-from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
+from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler, RunHistogram
 
 
 def run_ticks(sched: RealTimeScheduler, clock: FakeClock, compute_s: list[float]) -> list[tuple[int, float, bool]]:
@@ -108,3 +109,40 @@ def test_stats_ring_buffer_bounded_and_ordered() -> None:
     assert stats.summary().compute_max_s == 9.0
     with pytest.raises(ValueError):
         LoopStats(capacity=0)
+
+
+def test_summary_covers_the_whole_run_not_the_ring_buffer() -> None:
+    # a 12.4 ms late tick early in a long run: the ring buffer has forgotten it, the summary has not
+    stats = LoopStats(capacity=16)
+    stats.record(0.0031, 0.0124)
+    rng = np.random.default_rng(3)
+    compute = rng.uniform(50e-6, 400e-6, size=5000)
+    errors = rng.uniform(-200e-6, 300e-6, size=5000)
+    for c, e in zip(compute, errors):
+        stats.record(float(c), float(e))
+    assert 0.0124 not in stats.period_errors_s()
+    s = stats.summary()
+    assert s.steps == 5001
+    assert s.period_error_max_s == 0.0124 and s.compute_max_s == 0.0031
+    every_compute = np.r_[0.0031, compute]
+    every_error = np.abs(np.r_[0.0124, errors])
+    for value, samples, q in (
+        (s.compute_median_s, every_compute, 0.5),
+        (s.compute_p99_s, every_compute, 0.99),
+        (s.period_error_median_s, every_error, 0.5),
+        (s.period_error_p99_s, every_error, 0.99),
+    ):
+        exact = np.sort(samples)[int(np.ceil(q * samples.size)) - 1]  # nearest rank
+        assert exact <= value <= exact + 1e-6  # never below, at most the bin width above
+
+
+def test_run_histogram_quantiles_are_exact_for_equal_samples_and_hold_long_ones() -> None:
+    h = RunHistogram()
+    assert h.quantile_s(0.99) == 0.0 and h.max_s == 0.0
+    for _ in range(99):
+        h.add(0.000123)
+    h.add(1.5)  # beyond the last bin: counted there, the maximum kept exactly
+    assert h.quantile_s(0.5) == 0.000123 and h.quantile_s(0.99) == 0.000123
+    assert h.quantile_s(1.0) == 1.5 and h.max_s == 1.5 and h.samples == 100
+    with pytest.raises(ValueError):
+        h.quantile_s(0.0)
