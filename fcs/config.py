@@ -32,6 +32,7 @@ __all__ = [
     "ALLOCATION_METHODS",
     "CA2_JACOBIANS",
     "CA3_WEIGHTINGS",
+    "COMPLEMENTARY_FILTERS",
     "load_fcs",
     "load_vehicle",
 ]
@@ -40,6 +41,7 @@ ALLOCATION_METHODS: tuple[str, ...] = ("pinv", "ca1", "ca2", "ca3")
 CA2_JACOBIANS: tuple[str, ...] = ("analytic", "finite_difference")
 CA3_WEIGHTINGS: tuple[str, ...] = ("cartesian", "paper")
 ESTIMATORS: tuple[str, ...] = ("truth", "ekf")
+COMPLEMENTARY_FILTERS: tuple[str, ...] = ("before_wls", "after_wls")
 
 
 class ConfigError(ValueError):
@@ -126,7 +128,8 @@ class AllocationSettings:
 
     ``wv`` is the Wv diagonal ordered as ``tau = [F_X, F_Z, M]`` (key ``wv_fx_fz_m``), read-only.
     ``incremental_line_search`` damps CA2/CA3's increment (see ``fcs.allocation.ca2``; not in the paper);
-    ``ca3_weighting`` says how Wv weights CA3's polar rows (see ``fcs.allocation.ca3``).
+    ``ca3_weighting`` says how Wv weights CA3's polar rows (see ``fcs.allocation.ca3``);
+    ``complementary_filter`` where CA2/CA3's §4.6 drift correction sits (see ``fcs.allocation.ca2``).
     """
 
     method: str
@@ -139,6 +142,7 @@ class AllocationSettings:
     ca2_jacobian: str
     incremental_line_search: bool = False
     ca3_weighting: str = "cartesian"
+    complementary_filter: str = "before_wls"
 
 
 @dataclass(frozen=True)
@@ -422,6 +426,7 @@ def _load_allocation(table: _Table) -> AllocationSettings:
         ca2_jacobian=table.string("ca2_jacobian", choices=CA2_JACOBIANS),
         incremental_line_search=table.boolean("incremental_line_search"),
         ca3_weighting=table.string("ca3_weighting", choices=CA3_WEIGHTINGS),
+        complementary_filter=table.string("complementary_filter", choices=COMPLEMENTARY_FILTERS),
     )
     table.finish()
     return settings

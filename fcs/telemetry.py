@@ -63,7 +63,7 @@ STREAM_IDS: tuple[int, ...] = (
     MSG_NAMED_VALUE_INT,
 )
 """Streams whose rate MAV_CMD_SET_MESSAGE_INTERVAL can change (DEBUG_VECT: TAU_C and TAU_A together;
-NAMED_VALUE_INT: CA_ITER, CA_WSET, CA_WRATE, CA_CONV and FAULTS together)."""
+NAMED_VALUE_INT: CA_ITER, CA_WSET, CA_WRATE, CA_WSETC (CA1), CA_CONV and FAULTS together)."""
 
 
 @dataclass(frozen=True)
@@ -328,6 +328,9 @@ class TelemetryEncoder:
                 out.append(mav.named_value_int_encode(ms, _name10("CA_ITER"), int(alloc.iterations)))
                 out.append(mav.named_value_int_encode(ms, _name10("CA_WSET"), wset))
                 out.append(mav.named_value_int_encode(ms, _name10("CA_WRATE"), wrate))
+                if alloc.solver_space == "cartesian":  # CA1's own W over [Tx_1..Tx_n, Tz_1..Tz_n], CA_WSET's layout
+                    wsetc, _ = pack_working_set(alloc.solver_working_set, np.zeros_like(alloc.solver_working_set))
+                    out.append(mav.named_value_int_encode(ms, _name10("CA_WSETC"), wsetc))
                 out.append(mav.named_value_int_encode(ms, _name10("CA_CONV"), 1 if alloc.converged else 0))
             out.append(mav.named_value_int_encode(ms, _name10("FAULTS"), to_int32(record.faults)))
         return out

@@ -43,6 +43,7 @@ from ground.acm import (
     VehicleLimits,
     VelocityEvent,
 )
+from ground.constraints import ConstraintActivation, constraints_activated, working_set_status
 from ground.link import StatusTextAssembler
 from ground.mav import mavlink2
 from ground.tlog import SequenceTracker, iter_tlog
@@ -71,7 +72,7 @@ _ID = {
     "STATUSTEXT": mavlink2.MAVLINK_MSG_ID_STATUSTEXT,
 }
 _WANTED_IDS = frozenset(_ID.values())
-_INT_NAMES = ("CA_ITER", "CA_WSET", "CA_WRATE", "CA_CONV", "FAULTS")
+_INT_NAMES = ("CA_ITER", "CA_WSET", "CA_WRATE", "CA_WSETC", "CA_CONV", "FAULTS")
 
 
 # docs/architecture.md §6 (fcs/faults.py is the one definition; the ground knows it from the contract only).
@@ -137,6 +138,7 @@ class FlightLog:
     ca_iter: np.ndarray       # int, -1 missing
     ca_wset: np.ndarray       # int, -1 missing
     ca_wrate: np.ndarray      # int, -1 missing
+    ca_wsetc: np.ndarray      # int, -1 missing (CA1's cartesian working set; other methods send none)
     ca_conv: np.ndarray       # int, -1 missing
     faults: np.ndarray        # int, -1 missing
     actual: Channels = field(repr=False)       # actual values (SI)
@@ -325,6 +327,7 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
         ca_iter=integers(ints["CA_ITER"]),
         ca_wset=integers(ints["CA_WSET"]),
         ca_wrate=integers(ints["CA_WRATE"]),
+        ca_wsetc=integers(ints["CA_WSETC"]),
         ca_conv=integers(ints["CA_CONV"]),
         faults=integers(ints["FAULTS"]),
         actual=actual,
@@ -477,59 +480,6 @@ def tracking_errors(reference: Channels, actual: Channels) -> tuple[TrackingErro
     return tuple(out)
 
 
-@dataclass(frozen=True)
-class ConstraintActivation:
-    """One bound that the allocator's working set held at some step."""
-
-    actuator: int           # index in u
-    name: str               # e.g. "T_canard", "Gamma_wing"
-    side: str               # "upper" | "lower"
-    kind: str               # "position" | "rate"
-    samples: int
-    first_t_s: float
-    last_t_s: float
-
-    @property
-    def label(self) -> str:
-        """Compact label, e.g. "T_canard max", "Gamma_wing min rate"."""
-        side = "max" if self.side == "upper" else "min"
-        return f"{self.name} {side}" + (" rate" if self.kind == "rate" else "")
-
-
-def working_set_status(wset: np.ndarray, wrate: np.ndarray, n_actuators: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unpack CA_WSET / CA_WRATE (docs/architecture.md §5) into (K, 2n) status W_i (-1 lower, +1 upper, 0 free)
-    and (K, 2n) bool "that bound is the rate bound". Missing samples (-1) give 0 / False."""
-    wset = np.asarray(wset, dtype=np.int64)
-    wrate = np.asarray(wrate, dtype=np.int64)
-    valid_set = wset >= 0
-    valid_rate = wrate >= 0
-    status = np.zeros((wset.shape[0], n_actuators), dtype=np.int8)
-    rate = np.zeros((wset.shape[0], n_actuators), dtype=bool)
-    for i in range(n_actuators):
-        upper = valid_set & (((wset >> (2 * i)) & 0b01) != 0)
-        lower = valid_set & (((wset >> (2 * i)) & 0b10) != 0)
-        status[:, i] = np.where(upper, 1, np.where(lower, -1, 0))
-        rate[:, i] = valid_rate & (((wrate >> i) & 1) != 0) & (status[:, i] != 0)
-    return status, rate
-
-
-def constraints_activated(
-    flight: FlightLog, actuator_names: Sequence[str]
-) -> tuple[ConstraintActivation, ...]:
-    """Every (actuator, side, kind) bound held in the working set, in actuator order."""
-    status, rate = working_set_status(flight.ca_wset, flight.ca_wrate, flight.n_actuators)
-    out = []
-    for i in range(flight.n_actuators):
-        for side, value in (("upper", 1), ("lower", -1)):
-            for kind, is_rate in (("position", False), ("rate", True)):
-                hit = (status[:, i] == value) & (rate[:, i] == is_rate)
-                if hit.any():
-                    times = flight.t_s[hit]
-                    out.append(ConstraintActivation(i, actuator_names[i], side, kind, int(hit.sum()),
-                                                    float(times[0]), float(times[-1])))
-    return tuple(out)
-
-
 def moment_range(u_prev: np.ndarray, vehicle: VehicleLimits, dt_s: float = CONTROL_PERIOD_S) -> tuple[float, float]:
     """Range of the pitch moment M = sum x_i T_i sin(Gamma_i) (DESIGN §2) reachable in one step from ``u_prev``.
 
@@ -639,6 +589,7 @@ class RunSummary:
     samples: int
     tracking: tuple[TrackingError, ...]
     constraints: tuple[ConstraintActivation, ...]
+    cartesian_constraints: tuple[ConstraintActivation, ...]  # CA1's solver bounds (CA_WSETC), else empty
     max_ca_iterations: int
     ca_iteration_limit_samples: int
     violations_tlog_commands: Violations
@@ -693,11 +644,8 @@ class RunSummary:
             "samples": self.samples,
             "tracking_error_si": {t.channel: {"rms": num(t.rms), "peak": num(t.peak), "samples": t.samples}
                                   for t in self.tracking},
-            "constraints_activated": [
-                {"actuator": c.actuator, "name": c.name, "side": c.side, "kind": c.kind, "label": c.label,
-                 "samples": c.samples, "first_t_s": c.first_t_s, "last_t_s": c.last_t_s}
-                for c in self.constraints
-            ],
+            "constraints_activated": [_activation_json(c) for c in self.constraints],
+            "cartesian_constraints_activated": [_activation_json(c) for c in self.cartesian_constraints],
             "max_ca_iterations": self.max_ca_iterations,
             "ca_iteration_limit_samples": self.ca_iteration_limit_samples,
             "violations": {
@@ -728,6 +676,12 @@ class RunSummary:
             "duplicate_steps": self.duplicate_steps,
             "statustexts": list(self.statustexts),
         }
+
+
+def _activation_json(c: ConstraintActivation) -> dict:
+    return {"actuator": c.actuator, "name": c.name, "side": c.side, "kind": c.kind, "label": c.label,
+            "symbol": c.symbol, "symbol_text": c.symbol_text, "samples": c.samples, "first_t_s": c.first_t_s,
+            "last_t_s": c.last_t_s, "intervals_s": [list(pair) for pair in c.intervals]}
 
 
 def summarise(
@@ -762,6 +716,8 @@ def summarise(
         channels = truth_channels(truth)
         final_source = "truth"
     valid_iter = flight.ca_iter[flight.ca_iter >= 0]
+    actuator_bounds, cartesian_bounds = constraints_activated(
+        flight.t_s, flight.ca_wset, flight.ca_wrate, vehicle.thruster_names, vehicle.position_x_m, flight.ca_wsetc)
     # CA_ITER_LIMIT is fault bit 1 (docs/architecture.md §6).
     at_limit = int(np.sum((flight.faults >= 0) & ((flight.faults & 0b10) != 0)))
     return RunSummary(
@@ -771,7 +727,8 @@ def summarise(
         duration_s=acm.duration_s,
         samples=int(flight.step.size),
         tracking=tracking_errors(flight.reference, flight.actual),
-        constraints=constraints_activated(flight, vehicle.actuator_names),
+        constraints=actuator_bounds,
+        cartesian_constraints=cartesian_bounds,
         max_ca_iterations=int(valid_iter.max()) if valid_iter.size else -1,
         ca_iteration_limit_samples=at_limit,
         violations_tlog_commands=v_tlog,
@@ -794,12 +751,25 @@ def write_summary_json(path: str | Path, payload: dict) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- table
+PAPER_MAX_CA_ITERATIONS = {"ca1": 5, "ca2": 7, "ca3": 11}
+"""Table 5's "CA Iterations" (the same for ACM 1 and ACM 2), printed beside ours."""
+
+
+def _symbols(s: RunSummary) -> str:
+    actuator = " ".join(c.symbol_text for c in s.constraints)
+    if s.cartesian_constraints:
+        return " ".join(c.symbol_text for c in s.cartesian_constraints) + " | " + (actuator or "none")
+    return actuator or "none"
+
+
 def format_table(summaries: Sequence[RunSummary]) -> str:
-    """The summaries as a text table in the form of the paper's Table 5 (plus the numbers behind it)."""
+    """The summaries as a text table in the form of the paper's Table 5 (plus the numbers behind it), then the
+    activated constraints in the paper's notation with the intervals they were active
+    (:mod:`ground.constraints`)."""
     header = (
         f"{'CA':<5} {'ACM':<10} "
         + " ".join(f"{c + ' [' + CHANNEL_UNITS[c] + ']':>17}" for c in CHANNELS)
-        + f" {'iter':>4} {'viol cmd/truth':>14} {'lost':>5} {'final':>5}  constraints activated"
+        + f" {'iter (paper)':>12} {'viol cmd/truth':>14} {'lost':>5} {'final':>5}  constraints activated"
     )
     sub = (f"{'':<5} {'':<10} " + " ".join(f"{'rms / peak':>17}" for _ in CHANNELS))
     lines = ["Table 5 - CA approaches performance summary (tracking error = reference - actual)", header, sub,
@@ -816,9 +786,20 @@ def format_table(summaries: Sequence[RunSummary]) -> str:
         if s.violations_truth_commands is not None and s.violations_truth_positions is not None:
             truth_total = str(s.violations_truth_commands.total + s.violations_truth_positions.total)
         viol = f"{s.violations_tlog_commands.total}/{truth_total}"
-        activated = ", ".join(c.label for c in s.constraints) or "none"
+        paper = PAPER_MAX_CA_ITERATIONS.get(s.method)
+        iterations = f"{s.max_ca_iterations} ({paper if paper is not None else '-'})"
         lines.append(
             f"{s.method:<5} {s.acm:<10} " + " ".join(cells)
-            + f" {s.max_ca_iterations:>4} {viol:>14} {s.lost_packets:>5} {'ok' if s.final_ok else 'MISS':>5}  {activated}"
+            + f" {iterations:>12} {viol:>14} {s.lost_packets:>5} {'ok' if s.final_ok else 'MISS':>5}  {_symbols(s)}"
         )
+    lines.append("")
+    lines.append("Constraints activated, in the paper's notation (bar upper, underline lower, dot rate; f fore, r rear;"
+                 " CA1 first its cartesian box T_x / T_z), with the intervals they were held:")
+    for s in summaries:
+        bounds = list(s.cartesian_constraints) + list(s.constraints)
+        if not bounds:
+            lines.append(f"  {s.method:<5} {s.acm:<10} none")
+        for c in bounds:
+            lines.append(f"  {s.method:<5} {s.acm:<10} {c.symbol_text:<8} {c.label:<22} {c.samples:>6} samples  "
+                         f"{c.intervals_text()}")
     return "\n".join(lines)

@@ -63,6 +63,9 @@ class AllocationResult:
         False when the solver stopped at ``i_max`` (its answer is feasible and used).
     solver_working_set
         int8, the solver's own W (CA1: over ``[Tx_1..Tx_n, Tz_1..Tz_n]``, otherwise over u; zeros for pinv).
+    solver_space
+        What ``solver_working_set`` is over: ``"cartesian"`` (CA1, sent as CA_WSETC), ``"actuator"`` (CA2, CA3) or
+        ``"none"`` (pinv).
     position_bound
         int8 ``(2n,)``: -1 at the lower position limit, +1 at the upper, 0 otherwise (locked actuators: 0).
     rate_bound
@@ -85,6 +88,7 @@ class AllocationResult:
     tau_c: np.ndarray
     tau_achieved: np.ndarray
     projected: bool
+    solver_space: str = "actuator"
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,6 +153,8 @@ class Allocator(ABC):
     """
 
     method: ClassVar[str] = ""
+    solver_space: ClassVar[str] = "actuator"
+    """What the solver's working set is over (:attr:`AllocationResult.solver_space`)."""
 
     def __init__(self, vehicle: VehicleConfig, fcs_settings: FcsConfig) -> None:
         self._vehicle = vehicle
@@ -306,6 +312,7 @@ class Allocator(ABC):
             tau_c=_frozen(demand),
             tau_achieved=_frozen(effectors.tau(new_model, self._x_m)),
             projected=projected,
+            solver_space=self.solver_space,
         )
 
     # ------------------------------------------------------------------ for the transformations

@@ -8,10 +8,18 @@ Per sample:
 4. WLS (eq 55, Algorithm 1) with ``u_pref = B^+ tau_c`` (eq 28), warm-started from the previous cartesian
    answer and working set;
 5. back to polar (eqs 30-31; a thrust of ~0 keeps the previous tilt; for a locked tilt the thrust is the
-   answer's component along that tilt).
+   answer's component along that tilt);
+6. the return to the polar box, prioritised (not in the paper; docs/decisions.md "CA1's return to the polar
+   box"): the box of step 3 is a linearised over-approximation of the polar limits, so the polar answer can
+   leave them. When it does, it is clipped into the polar position+rate bounds and the remaining shortfall is
+   re-allocated by one WLS solve on the polar increment around the clipped point, with the exact polar bounds
+   as the box and the same Wv / gamma (eq 70's form with ``G_u`` of eq 67 at the clipped point): the result is
+   the prioritised optimum over the polar bounds to first order (the linearisation error is second order in
+   the correction, ``~T dGamma^2``), and inside them exactly. This solve shares the iteration budget: it gets
+   what step 4 left of ``i_max``; with nothing left the clipped point is used (the base class then reports no
+   projection, since the clip happened here, but ``converged`` is False).
 
-The box is a linearised over-approximation of the polar limits, so the polar answer can leave them; the base
-class's final projection pulls it back and counts it (:attr:`projections`, ``projected``).
+The base class's final projection stays as the guarantee (it moves nothing but rounding here).
 """
 
 from __future__ import annotations
@@ -19,9 +27,9 @@ from __future__ import annotations
 import numpy as np
 
 from fcs.allocation import effectors
-from fcs.allocation.base import Allocator, Proposal, Sample
+from fcs.allocation.base import BOUND_TOL, Allocator, Proposal, Sample
 from fcs.allocation.limits import cartesian_box
-from fcs.allocation.wls import solve_wls
+from fcs.allocation.wls import WlsResult, solve_wls
 
 __all__ = ["Ca1Allocator"]
 
@@ -33,16 +41,36 @@ class Ca1Allocator(Allocator):
     """Extended-thrust (cartesian) allocation: constant B, polar limits mapped to a cartesian box."""
 
     method = "ca1"
+    solver_space = "cartesian"
 
     def _reset_warm_start(self) -> None:
         self._wu_cartesian = self._settings.wu_thrust * np.eye(2 * self._n)
         self._warm_u: np.ndarray | None = None
         self._warm_w = np.zeros(2 * self._n, dtype=np.int8)
+        self.polar_corrections = 0
+        """Number of calls whose cartesian answer left the polar bounds and was re-allocated (step 6)."""
 
     def _transform(self, sample: Sample) -> Proposal:
-        """Solve eq 55 over the cartesian box around the previous command; return the polar answer."""
+        """Steps 1-6: the cartesian WLS answer in polar form, returned to the polar box with its priorities."""
+        polar, result = self._solve_cartesian(sample)
+        iterations, converged = result.iterations, result.converged
+        clipped = np.minimum(np.maximum(polar, sample.lower), sample.upper)
+        if np.max(np.abs(clipped - polar)) > BOUND_TOL:
+            self.polar_corrections += 1
+            budget = self._settings.i_max - iterations
+            polar, used, corrected = self._return_to_polar_box(sample, polar, clipped, budget)
+            iterations += used
+            converged = converged and corrected
+        return Proposal(
+            u=polar,
+            iterations=iterations,
+            converged=converged,
+            solver_working_set=result.working_set,
+        )
+
+    def _solve_cartesian(self, sample: Sample) -> tuple[np.ndarray, WlsResult]:
+        """Steps 1-5: eq 55 over the cartesian box around the previous command; its answer in polar form."""
         n = self._n
-        b = self._b
         thrust0, tilt0 = sample.u_model[:n], sample.u_model[n:]
         lower, upper = cartesian_box(
             thrust0, tilt0, sample.du_lower[:n], sample.du_upper[:n], sample.du_lower[n:], sample.du_upper[n:]
@@ -50,7 +78,7 @@ class Ca1Allocator(Allocator):
         u_pref = self._unconstrained_cartesian(sample.tau_c, sample)  # eq 28 (with locks)
         warm = effectors.polar_to_cartesian(sample.u_model) if self._warm_u is None else self._warm_u
         result = solve_wls(
-            b,
+            self._b,
             sample.tau_c,
             lower,
             upper,
@@ -70,9 +98,39 @@ class Ca1Allocator(Allocator):
             along = result.u[:n] * np.cos(tilt0) + result.u[n:] * np.sin(tilt0)
             polar[:n] = np.where(tilt_locked, along, polar[:n])
             polar[n:] = np.where(tilt_locked, tilt0, polar[n:])
-        return Proposal(
-            u=polar,
-            iterations=result.iterations,
-            converged=result.converged,
-            solver_working_set=result.working_set,
+        return np.where(sample.locked, sample.u_model, polar), result
+
+    def _return_to_polar_box(
+        self, sample: Sample, polar: np.ndarray, clipped: np.ndarray, budget: int
+    ) -> tuple[np.ndarray, int, bool]:
+        """Step 6: re-allocate the clipped answer's shortfall on the polar increment inside the polar bounds.
+
+        ``min ||Wu (du - (polar - clipped))||^2 + gamma ||Wv (G_u(clipped) du - (tau_c - g(clipped)))||^2`` over
+        ``sample.lower - clipped <= du <= sample.upper - clipped`` (eqs 67 and 70 at the clipped point); warm
+        start ``du = 0`` with the clipped coordinates on their bounds. Returns ``(u, iterations, converged)``;
+        with ``budget <= 0`` the clipped point, 0 iterations and not converged.
+        """
+        if budget <= 0:
+            return clipped, 0, False
+        jacobian = effectors.tau_jacobian(clipped, self._x_m)  # eq 67
+        jacobian[:, sample.locked] = 0.0
+        du_lower = sample.lower - clipped
+        du_upper = sample.upper - clipped
+        warm_w = np.zeros(2 * self._n, dtype=np.int8)
+        warm_w[clipped > polar] = -1  # clipped up onto its lower bound
+        warm_w[clipped < polar] = 1
+        warm_w[sample.locked] = 0
+        correction = solve_wls(
+            jacobian,
+            sample.tau_c - effectors.tau(clipped, self._x_m),
+            du_lower,
+            du_upper,
+            Wv=self._wv,
+            Wu=self._wu,
+            u_pref=np.where(sample.locked, 0.0, polar - clipped),
+            gamma=self._settings.gamma,
+            u0=np.zeros(2 * self._n),
+            W0=warm_w,
+            i_max=budget,
         )
+        return clipped + correction.u, correction.iterations, correction.converged

@@ -7,9 +7,17 @@ Per sample, around the previous model position ``u0``:
    ``ca2_jacobian = "finite_difference"``);
 3. the demand increment ``d_tau = tau_c - g(u0)``: equal to the paper's ``tau_c(k) - tau_c(k-1)`` whenever the
    previous demand was met, and carrying no accumulated error when it was not;
-4. the §4.6 complementary filter: ``u_abs = polar(B^+ tau_c)`` (CA1's unconstrained solution, eqs 28-31),
-   ``u_cp = delta (u0 + G_u^+ d_tau) + (1 - delta) u_abs`` (eqs 68-69), ``du_pref = u_cp - u0``;
-5. WLS on the increment (eq 70, Algorithm 3) with warm start; ``u = u0 + du``.
+4. the §4.6 complementary filter with ``u_abs = polar(B^+ tau_c)`` (CA1's unconstrained solution, eqs 28-31),
+   where ``[allocation] complementary_filter`` puts it:
+
+   - ``"before_wls"`` (configs/fcs.toml): it blends the WLS's preferred increment,
+     ``u_cp = delta (u0 + G_u^+ d_tau) + (1 - delta) u_abs`` (eqs 68-69), ``du_pref = u_cp - u0``; the WLS answer
+     is then used as it is, so the limits and the priorities hold by construction;
+   - ``"after_wls"`` (Fig. 11's step 5 after step 4; configs/fcs_paper.toml): ``du_pref = G_u^+ d_tau`` and the
+     WLS answer is blended, ``u = delta (u0 + du) + (1 - delta) u_abs``; the base class pulls that back inside
+     the position and rate bounds and flags it ``projected`` (CA_PROJECTED), so the limit guarantee holds, but
+     the 5 % of ``u_abs`` is unprioritised;
+5. WLS on the increment (eq 70, Algorithm 3) with warm start; ``u = u0 + du`` (before_wls).
 
 Damping (``[allocation] incremental_line_search``, not in the paper; on in configs/fcs.toml): the
 increment is scaled by the largest ``alpha`` in ``1, 1/2, .., 1/256`` (else 0) for which the WLS cost of
@@ -82,8 +90,12 @@ class IncrementalAllocator(Allocator):
         delta = self._settings.complementary_gain
         u_abs = self._unconstrained_polar(sample.tau_c, sample)  # §4.6 absolute source
         u_incremental = u0 + effectors.minimum_norm_solution(jacobian, increment)  # eqs 68-69
-        u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter
-        du_pref = np.where(sample.locked, 0.0, u_cp - u0)
+        after_wls = self._settings.complementary_filter == "after_wls"
+        if after_wls:
+            du_pref = np.where(sample.locked, 0.0, u_incremental - u0)
+        else:
+            u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter, before the WLS
+            du_pref = np.where(sample.locked, 0.0, u_cp - u0)
         wv = self._weights(sample)
         result = solve_wls(
             jacobian,
@@ -103,8 +115,11 @@ class IncrementalAllocator(Allocator):
             du = self._damping(sample, wv, du, du_pref) * du
         self._warm_du = du
         self._warm_w = np.array(result.working_set, dtype=np.int8)
+        u = u0 + du
+        if after_wls:  # §4.6 complementary filter after the WLS (Fig. 11); the base class projects and flags it
+            u = np.where(sample.locked, u0, delta * u + (1.0 - delta) * u_abs)
         return Proposal(
-            u=u0 + du,
+            u=u,
             iterations=result.iterations,
             converged=result.converged,
             solver_working_set=result.working_set,

@@ -18,6 +18,7 @@ class PinvAllocator(Allocator):
     """Pseudo-inverse of the Jacobian at the previous command, then clipping (base class)."""
 
     method = "pinv"
+    solver_space = "none"
 
     def _transform(self, sample: Sample) -> Proposal:
         """``u_model + pinv(G_u) (tau_c - g(u_model))``, locked columns removed (eqs 67-69)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import copy
 import math
 import tomllib
@@ -121,6 +123,20 @@ def test_vehicle_arrays_are_read_only_and_config_frozen() -> None:
         vehicle.mass_kg = 2.0  # type: ignore[misc]
 
 
+def test_paper_profile_differs_from_the_default_in_the_four_allocator_choices_only() -> None:
+    """configs/fcs_paper.toml is the paper as written (issue 12): everything else equal to configs/fcs.toml."""
+    default, paper = load_fcs(FCS), load_fcs(FCS.parent / "fcs_paper.toml")
+    a = paper.allocation
+    assert (a.ca2_jacobian, a.incremental_line_search, a.ca3_weighting, a.complementary_filter) == (
+        "finite_difference", False, "paper", "after_wls")
+    changed = {"ca2_jacobian", "incremental_line_search", "ca3_weighting", "complementary_filter"}
+    for name in dataclasses.asdict(default.allocation):
+        if name not in changed:
+            np.testing.assert_array_equal(getattr(a, name), getattr(default.allocation, name), err_msg=name)
+    assert (paper.ndi, paper.outer, paper.pilot_limits, paper.control_period_s) == (
+        default.ndi, default.outer, default.pilot_limits, default.control_period_s)
+
+
 def test_fcs_toml_loads() -> None:
     config = load_fcs(FCS)
     assert isinstance(config, FcsConfig)
@@ -132,6 +148,7 @@ def test_fcs_toml_loads() -> None:
     assert a.wu_thrust == 1.0 and a.wu_tilt == 1.0 and a.complementary_gain == 0.95
     assert a.ca2_jacobian == "analytic"
     assert a.incremental_line_search is True and a.ca3_weighting == "cartesian"
+    assert a.complementary_filter == "before_wls"
     assert config.ndi.k_q_per_s == 1.5
     assert config.outer.k_x_i_per_s2 == 0.005
     assert config.pilot_limits.pitch_limit_rad == pytest.approx(math.radians(10.0))
@@ -274,6 +291,9 @@ def _mutated_fcs(edit: Any) -> dict[str, Any]:
         (lambda d: d["allocation"].__setitem__("incremental_line_search", 1), "allocation.incremental_line_search", "true or false"),
         (lambda d: d["allocation"].pop("incremental_line_search"), "allocation.incremental_line_search", "missing"),
         (lambda d: d["allocation"].__setitem__("ca3_weighting", "polar"), "allocation.ca3_weighting", "must be one of cartesian, paper"),
+        (lambda d: d["allocation"].__setitem__("complementary_filter", "after"), "allocation.complementary_filter",
+         "must be one of before_wls, after_wls"),
+        (lambda d: d["allocation"].pop("complementary_filter"), "allocation.complementary_filter", "missing"),
         (lambda d: d["allocation"].pop("gamma"), "allocation.gamma", "missing"),
         (lambda d: d["timing"].__setitem__("control_period_s", 0.0), "timing.control_period_s", "> 0"),
         (lambda d: d["timing"].__setitem__("control_period_s", False), "timing.control_period_s", "must be a number"),

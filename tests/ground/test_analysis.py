@@ -154,7 +154,8 @@ def _u_of(k: int) -> np.ndarray:
 
 
 def write_synthetic_tlog(path: Path, steps: int, *, drop_steps: set[int] = frozenset(),
-                         duplicate_steps: set[int] = frozenset(), bad_step: int | None = None) -> None:
+                         duplicate_steps: set[int] = frozenset(), bad_step: int | None = None,
+                         cartesian: bool = False) -> None:
     """FCS telemetry for ``steps`` control steps (sysid 1 compid 1), with known content."""
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     ground = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -188,6 +189,8 @@ def write_synthetic_tlog(path: Path, steps: int, *, drop_steps: set[int] = froze
             put(mavlink2.MAVLink_named_value_int_message(ms, b"CA_ITER", 3 if saturated else 1))
             put(mavlink2.MAVLink_named_value_int_message(ms, b"CA_WSET", 0b0101 if saturated else 0))
             put(mavlink2.MAVLink_named_value_int_message(ms, b"CA_WRATE", 0))
+            if cartesian:  # CA1: Tz_1, Tz_2 at the top of the cartesian box while saturated
+                put(mavlink2.MAVLink_named_value_int_message(ms, b"CA_WSETC", 0b0101 << 4 if saturated else 0))
             put(mavlink2.MAVLink_named_value_int_message(ms, b"FAULTS", 4 if saturated else 0))
             put(mavlink2.MAVLink_attitude_message(ms, 0.0, math.radians(1.0), 0.0, 0.0, 0.0, 0.0))
             put(mavlink2.MAVLink_local_position_ned_message(ms, 0.1, 0.0, -1000.0 - 0.01 * k, 0.0, 0.0, -1.0))
@@ -278,6 +281,26 @@ def test_summary_of_a_synthetic_run(tmp_path: Path) -> None:
     assert rejected.setpoints_rejected == 1 and rejected.to_json()["setpoints_rejected"] == 1
     table = format_table([summary])
     assert "ca2" in table and "T_canard max" in table and "MISS" in table
+
+
+def test_ca1_cartesian_constraints_in_summary_and_table(tmp_path: Path) -> None:
+    tlog = tmp_path / "f.tlog"
+    write_synthetic_tlog(tlog, 100, cartesian=True)
+    flight = read_flight_log(tlog, 4)
+    summary = summarise(acm=load_acm(acm_file(tmp_path)), method="ca1", vehicle=PAPER, flight=flight, truth=None)
+    assert [(c.symbol, c.samples, c.intervals) for c in summary.cartesian_constraints] == [
+        ("\\bar{T}_{z,f}", 80, ((0.2, 0.99),)), ("\\bar{T}_{z,r}", 80, ((0.2, 0.99),))]
+    payload = summary.to_json()
+    assert [c["symbol"] for c in payload["cartesian_constraints_activated"]] == ["\\bar{T}_{z,f}", "\\bar{T}_{z,r}"]
+    assert payload["constraints_activated"][0]["intervals_s"] == [[0.2, 0.99]]
+    table = format_table([summary])
+    assert "5 (5)" not in table and "3 (5)" in table  # our max iterations beside the paper's
+    assert "T\u0304_z,f T\u0304_z,r | T\u0304_f T\u0304_r" in table
+    assert "Tz_canard max" in table and "0.20-0.99 s" in table
+    plain = write_synthetic_tlog(tmp_path / "g.tlog", 100)
+    ca2 = summarise(acm=load_acm(acm_file(tmp_path)), method="ca2", vehicle=PAPER,
+                    flight=read_flight_log(tmp_path / "g.tlog", 4), truth=None)
+    assert plain is None and ca2.cartesian_constraints == ()
 
 
 def test_moment_attainability(tmp_path: Path) -> None:

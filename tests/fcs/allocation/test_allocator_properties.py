@@ -30,11 +30,13 @@ def _variant(name: str) -> FcsConfig:
         "fd_jacobian": {"ca2_jacobian": "finite_difference"},
         "few_iterations": {"i_max": 1, "gamma": 1e9},
         "no_filter": {"complementary_gain": 1.0},
+        "filter_after_wls": {"complementary_filter": "after_wls"},
     }[name]
     return dataclasses.replace(FCS, allocation=dataclasses.replace(FCS.allocation, **changes))
 
 
-VARIANTS = {name: _variant(name) for name in ("default", "line_search", "ca3_paper_weights", "fd_jacobian", "few_iterations", "no_filter")}
+VARIANTS = {name: _variant(name) for name in ("default", "line_search", "ca3_paper_weights", "fd_jacobian",
+                                              "few_iterations", "no_filter", "filter_after_wls")}
 
 demand = st.tuples(st.floats(-25.0, 25.0), st.floats(-35.0, 12.0), st.floats(-12.0, 12.0))
 segment = st.tuples(demand, st.integers(1, 15))

@@ -174,9 +174,8 @@ def test_excess_with_attainable_zero_moment_meets_the_moment(
     Holds for CA1, CA3 and (paper vehicle) CA2 as written. On six_fan at [0, -23, 0] undamped CA2 wanders in
     the null space under sustained saturation (measured |M| up to 1.0e-4), so there CA2 runs with
     ``incremental_line_search`` (measured 3.9e-10). With a nonzero moment and excess in F_X only
-    ([8, -9.81, 0.5], paper) the moment is *not* met to 1e-6: soft weighting leaves 3.3e-3 (CA2), 3.1e-3 (CA3),
-    and CA1 sticks at 0.10 (its box lets a saturated fan "grow" radially, the projection undoes it, the tilt
-    never moves; pinv: 0.11) - see test_excess_in_fx_with_moment_is_only_softly_prioritised.
+    ([8, -9.81, 0.5], paper) the moment is *not* met to 1e-6: soft weighting leaves 3.3e-3 (CA1, CA2), 3.1e-3
+    (CA3; pinv: 0.11) - see test_excess_in_fx_with_moment_is_only_softly_prioritised.
     """
     settings = FCS
     if vehicle is SIX_FAN and method == "ca2" and tau_c[0] == 0.0:
@@ -196,13 +195,16 @@ def test_excess_with_attainable_zero_moment_meets_the_moment(
 
 
 def test_excess_in_fx_with_moment_is_only_softly_prioritised() -> None:
-    """[8, -9.81, 0.5] on the paper vehicle: measured mean |M| residual CA2 3.3e-3, CA3 3.1e-3, CA1 0.10, pinv 0.11."""
+    """[8, -9.81, 0.5] on the paper vehicle: measured mean |M| residual CA1 3.31e-3, CA2 3.34e-3, CA3 3.1e-3,
+    pinv 0.11. CA1 got 0.10 while it clipped its cartesian answer back into the polar box unprioritised (its box
+    let a saturated fan "grow" radially, the clip undid it, the tilt never moved); its prioritised return to the
+    polar box (ca1.py step 6) brings it to CA2's figure."""
     demand = np.array([8.0, -9.81, 0.5])
     m_res = {m: _residual(_run(_allocator(m, PAPER), PAPER, demand, 500), 50)[2] for m in METHODS}
-    for method in ("ca2", "ca3"):
+    for method in WLS_METHODS:
         assert 1e-4 < m_res[method] < 1e-2
         assert m_res[method] * 10 < m_res["pinv"]
-    assert m_res["ca1"] == pytest.approx(0.10, abs=0.01)
+    assert m_res["ca1"] <= 1.01 * m_res["ca2"]
     assert m_res["pinv"] == pytest.approx(0.11, abs=0.01)
 
 
@@ -299,37 +301,112 @@ def test_no_drift_after_saturation(method: str, vehicle: VehicleConfig, saturati
     assert distances[1.0][-1] > 5e-3
 
 
-# ---------------------------------------------------------------- CA1's final projection
+@pytest.mark.parametrize("method", ["ca2", "ca3"])
+def test_complementary_filter_after_the_wls_is_projected_into_the_limits_and_flagged(method: str) -> None:
+    """complementary_filter = "after_wls" (Fig. 11): the blended answer leaves the bounds while saturated; it is pulled
+    back inside them exactly and flagged (CA_PROJECTED), never before_wls; both return to polar(B^+ tau_c) after
+    saturation (the filter's job) and meet an attainable demand."""
+    after = _settings(complementary_filter="after_wls")
+    saturating, attainable = np.array([1.0, -12.0, 0.5]), np.array([1.0, -9.81, 0.2])
+    target = _u_abs(PAPER, attainable)
+    for settings, projects in ((after, True), (FCS, False)):
+        allocator = _allocator(method, PAPER, settings)
+        saturated = _run(allocator, PAPER, saturating, 200)  # limits asserted on every step
+        assert (sum(r.projected for r in saturated) > 100) is projects
+        assert allocator.projections == sum(r.projected for r in saturated)
+        settled = _run(allocator, PAPER, attainable, 400)
+        assert not any(r.projected for r in settled[-100:])
+        np.testing.assert_allclose(settled[-1].tau_achieved, attainable, atol=1e-6)
+        assert float(np.max(np.abs(settled[-1].u - target))) <= 1e-3
+
+
+# ---------------------------------------------------------------- CA1's return to the polar box
 
 
 class _RecordingCa1(Ca1Allocator):
-    """CA1 that keeps its raw proposals (before the final projection) and this sample's bounds."""
+    """CA1 that keeps each sample's raw cartesian answer in polar form, its final proposal and its bounds."""
 
     def _reset_warm_start(self) -> None:
         super()._reset_warm_start()
-        self.raw: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = getattr(self, "raw", [])
+        self.raw: list[np.ndarray] = getattr(self, "raw", [])
+        self.proposals: list[tuple[np.ndarray, Sample]] = getattr(self, "proposals", [])
+
+    def _solve_cartesian(self, sample: Sample) -> tuple[np.ndarray, object]:
+        polar, result = super()._solve_cartesian(sample)
+        self.raw.append(polar.copy())
+        return polar, result
 
     def _transform(self, sample: Sample) -> Proposal:
         proposal = super()._transform(sample)
-        self.raw.append((proposal.u.copy(), sample.lower, sample.upper))
+        self.proposals.append((proposal.u.copy(), sample))
         return proposal
 
 
-def test_ca1_final_projection_acts_on_a_saturating_sequence_and_keeps_limits() -> None:
+def _weighted_residual(u: np.ndarray, tau_c: np.ndarray, vehicle: VehicleConfig = PAPER) -> float:
+    wv = np.asarray(FCS.allocation.wv)
+    return float(np.linalg.norm(wv * (effectors.tau(u, vehicle.position_x_m) - tau_c)))
+
+
+def _polar_box_oracle(sample: Sample) -> np.ndarray:
+    """argmin ||Wv (g(u) - tau_c)|| over the polar position+rate box (SLSQP, tight tolerance, best of three
+    starts): the nonlinear prioritised optimum, independent of the allocator's linearisations."""
+    from scipy.optimize import minimize
+
+    wv2 = np.asarray(FCS.allocation.wv) ** 2
+    x_m = PAPER.position_x_m
+
+    def cost(u: np.ndarray) -> tuple[float, np.ndarray]:
+        error = effectors.tau(u, x_m) - sample.tau_c
+        return float(error @ (wv2 * error)), 2.0 * effectors.tau_jacobian(u, x_m).T @ (wv2 * error)
+
+    bounds = list(zip(sample.lower, sample.upper))
+    best = None
+    for start in (sample.lower, sample.upper, 0.5 * (sample.lower + sample.upper)):
+        found = minimize(cost, start, jac=True, method="SLSQP", bounds=bounds,
+                         options={"ftol": 1e-16, "maxiter": 500})
+        if best is None or found.fun < best.fun:
+            best = found
+    return best.x
+
+
+def test_ca1_returns_to_the_polar_box_with_its_priorities() -> None:
+    """On a saturating sequence the cartesian answer leaves the polar limits on most samples (the box is a linearised
+    over-approximation); CA1 re-allocates it inside them (ca1.py step 6), so nothing is left for the final
+    projection. Against the nonlinear optimum over the polar box (scipy), measured on every such sample: weighted
+    residual ||Wv (g(u) - tau_c)|| within 2e-4 relative, moment error within 3.5e-4 N m of the optimum's; the plain
+    clip of the cartesian answer (what CA1 did before) misses the optimum's moment by more than 1e-4 N m on 191 of
+    332 samples (median 1.2e-3, max 4.7e-3 N m). Both solves share i_max: at the jump back to hover the cartesian
+    solve takes 8 iterations and the return runs out of budget (that one sample is not converged)."""
     allocator = _RecordingCa1(PAPER, FCS)
     allocator.reset(PAPER.hover_trim())
     sequence = [np.array([1.0, -12.0, 0.5])] * 150 + [np.array([-1.5, -12.5, -1.2])] * 150 + [HOVER] * 100
-    projected = 0
-    for demand in sequence:
+    not_converged = []
+    for k, demand in enumerate(sequence):
         previous = allocator.u_previous
         result = allocator.allocate(demand)
         _assert_within_limits(PAPER, previous, result.u)
-        projected += result.projected
-    assert allocator.projections == projected
-    assert allocator.projections > 100
-    excess = [float(np.max(np.maximum(u - hi, lo - u))) for u, lo, hi in allocator.raw]
-    assert max(excess) > 1e-4  # the raw polar answer really left the limits (box over-approximation)
-    assert sum(e > 1e-9 for e in excess) == allocator.projections
+        assert not result.projected
+        assert result.iterations <= FCS.allocation.i_max
+        if not result.converged:
+            not_converged.append(k)
+    assert not_converged == [300]
+    assert allocator.projections == 0
+    assert allocator.polar_corrections > 300
+    left = [i for i, (u, sample) in enumerate(allocator.proposals)
+            if np.max(np.maximum(allocator.raw[i] - sample.upper, sample.lower - allocator.raw[i])) > 1e-9]
+    assert len(left) == allocator.polar_corrections
+    checked = [k for k in left if k not in not_converged][::8]
+    clip_misses = 0
+    for i in checked:
+        u, sample = allocator.proposals[i]
+        oracle = _polar_box_oracle(sample)
+        best = _weighted_residual(oracle, sample.tau_c)
+        assert _weighted_residual(u, sample.tau_c) <= best * (1 + 3e-4) + 1e-5, i
+        moment_error = lambda v: abs(effectors.tau(v, PAPER.position_x_m)[2] - sample.tau_c[2])  # noqa: E731
+        assert moment_error(u) <= moment_error(oracle) + 5e-4, i
+        clipped = np.clip(allocator.raw[i], sample.lower, sample.upper)
+        clip_misses += moment_error(clipped) > moment_error(oracle) + 1e-4
+    assert clip_misses >= len(checked) // 3
 
 
 def test_projection_counter_is_zero_when_nothing_saturates() -> None:
@@ -490,4 +567,5 @@ def test_ca1_stuck_tilt_is_kept_exactly_by_the_transformation() -> None:
         results = _run(allocator, SIX_FAN, np.array(demand), 60)
         np.testing.assert_allclose(results[-1].tau_achieved, demand, atol=1e-6)
         assert results[-1].u[6] == stuck
-    assert all(raw[6] == stuck for raw, _, _ in allocator.raw)
+    assert all(raw[6] == stuck for raw in allocator.raw)
+    assert all(u[6] == stuck for u, _ in allocator.proposals)
