@@ -14,9 +14,8 @@ Pitch priority is asserted in the two forms that are true of a WLS allocator:
   12 N (both thrusts at their limits in the climb); ACM 2 1.4e-4 / 3.4e-4 / 0.012 N m. The absolute 1e-3 N m of
   the task does not hold for these weights;
 - with the moment weight raised to 1000 (configs/acm/acm1_strict_pitch.toml, CA_WV_M) the priority is effectively
-  strict: |M_c - M_a| <= 1e-3 N m on every such step, for CA2 and CA3 (measured 1.3e-4 and 1.2e-4 N m). CA1 gets
-  4.5e-3 N m there: its cartesian box lets a thrust-saturated fan grow radially and the final polar projection
-  takes part of that back (docs/decisions.md), so it is not held to this bound.
+  strict: |M_c - M_a| <= 1e-3 N m on every such step, for CA2 and CA3 (measured 1.3e-4 and 1.2e-4 N m; CA1, since
+  it keeps its priorities back in the polar box, 3.3e-4 N m, no longer flown here).
 Run pytest with -s to see every run's numbers.
 """
 
