@@ -133,8 +133,9 @@ def test_paper_profile_differs_from_the_default_in_the_four_allocator_choices_on
     for name in dataclasses.asdict(default.allocation):
         if name not in changed:
             np.testing.assert_array_equal(getattr(a, name), getattr(default.allocation, name), err_msg=name)
-    assert (paper.ndi, paper.outer, paper.pilot_limits, paper.control_period_s) == (
-        default.ndi, default.outer, default.pilot_limits, default.control_period_s)
+    for field in dataclasses.fields(default):
+        if field.name != "allocation":
+            assert getattr(paper, field.name) == getattr(default, field.name), field.name
 
 
 def test_fcs_toml_loads() -> None:
