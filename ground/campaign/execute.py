@@ -14,6 +14,7 @@ others again (``failed``, ``timeout``, and the runs that never ended).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -23,7 +24,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING, Callable, TextIO
+from typing import TYPE_CHECKING, Callable, Iterator, TextIO
 
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import ROW_NAME, make_row, read_rows, write_row, write_table
@@ -33,7 +34,8 @@ if TYPE_CHECKING:
     import distributed
     import tqdm
 
-__all__ = ["ExecuteOptions", "CampaignOutcome", "execute", "DONE_STATUSES", "ALWAYS_KEPT"]
+__all__ = ["ExecuteOptions", "CampaignOutcome", "execute", "connect", "prepare_run_dirs", "DONE_STATUSES",
+           "ALWAYS_KEPT"]
 
 LOG = logging.getLogger(__name__)
 DONE_STATUSES = ("ok", "check_failed")
@@ -41,7 +43,6 @@ COMMAND_NAME = "command.txt"
 TRUTH_NAME = "truth.toml"
 ALWAYS_KEPT = (COMMAND_NAME, TRUTH_NAME, ROW_NAME)
 WORKER_WAIT_S = 60.0
-CLOSE_TIMEOUT_S = 30.0
 
 
 class Interrupted(Exception):
@@ -129,7 +130,7 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
     previous = _install_signal_handlers()
     try:
         if to_fly:
-            with _client(options, stderr) as client:
+            with connect(options, stderr) as client:
                 _fly(client, to_fly, out_dir, options, rows, flush, bar, failed)
     except Interrupted as exc:
         interrupted = True
@@ -179,43 +180,29 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
         client.cancel([f for f in submitted if not f.done()])
 
 
-class _client:
-    """A dask Client on the given scheduler, or on a LocalCluster started (and always closed) here."""
+@contextlib.contextmanager
+def connect(options: ExecuteOptions, stderr: TextIO) -> Iterator["distributed.Client"]:
+    """A dask Client on ``options.scheduler``, or on a LocalCluster started here; both always closed."""
+    from distributed import Client, LocalCluster
 
-    def __init__(self, options: ExecuteOptions, stderr: TextIO) -> None:
-        self._options = options
-        self._stderr = stderr
-        self._cluster = None
-        self._client = None
-
-    def __enter__(self) -> object:
-        from distributed import Client, LocalCluster
-
-        opts = self._options
-        # dask logs every connection and worker at INFO: keep the campaign's stderr for the progress bar.
-        logging.getLogger("distributed").setLevel(max(logging.getLogger().getEffectiveLevel(), logging.ERROR))
-        if opts.scheduler is not None:
-            self._client = Client(opts.scheduler, timeout=f"{WORKER_WAIT_S}s", set_as_default=False)
+    # dask logs every connection and worker at INFO: keep the campaign's stderr for the progress bar.
+    logging.getLogger("distributed").setLevel(max(logging.getLogger().getEffectiveLevel(), logging.ERROR))
+    with contextlib.ExitStack() as stack:
+        if options.scheduler is not None:
+            client = stack.enter_context(Client(options.scheduler, timeout=f"{WORKER_WAIT_S}s", set_as_default=False))
             try:
-                self._client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+                client.wait_for_workers(1, timeout=WORKER_WAIT_S)
             except TimeoutError:
-                self.__exit__(None, None, None)
-                raise ConnectionError(f"no worker joined scheduler {opts.scheduler} within {WORKER_WAIT_S:g} s")
+                raise ConnectionError(f"no worker joined scheduler {options.scheduler} within {WORKER_WAIT_S:g} s") \
+                    from None
         else:
-            n = opts.workers or local_workers()
-            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                         scheduler_port=0, dashboard_address=":0" if opts.dashboard else None,
-                                         silence_logs=logging.ERROR)
-            self._client = Client(self._cluster, set_as_default=False)
-        if opts.dashboard:
-            print(f"dashboard: {self._client.dashboard_link}", file=self._stderr)
-        return self._client
-
-    def __exit__(self, *exc: object) -> None:
-        if self._client is not None:
-            self._client.close(timeout=CLOSE_TIMEOUT_S)
-        if self._cluster is not None:
-            self._cluster.close(timeout=CLOSE_TIMEOUT_S)
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=options.workers or local_workers(), threads_per_worker=1, processes=True, host="127.0.0.1",
+                scheduler_port=0, dashboard_address=":0" if options.dashboard else None, silence_logs=logging.ERROR))
+            client = stack.enter_context(Client(cluster, set_as_default=False))
+        if options.dashboard:
+            print(f"dashboard: {client.dashboard_link}", file=stderr)
+        yield client
 
 
 def _install_signal_handlers() -> dict[int, object]:

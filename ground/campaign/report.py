@@ -121,6 +121,8 @@ def _iteration_figure(frame: "pandas.DataFrame", path: Path, title: str) -> None
 
 
 def _success_table(frame: "pandas.DataFrame") -> list[str]:
+    import pandas as pd
+
     lines = ["| ACM | allocator | runs | ok | check_failed | failed | timeout | success | violations cmd / truth "
              "| runs with a violation | final targets met |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -131,8 +133,8 @@ def _success_table(frame: "pandas.DataFrame") -> list[str]:
         def total(column: str) -> int:
             return int(rows[column].fillna(0).sum()) if column in rows else 0
 
-        violated = int((rows["summary.violations.total"].fillna(0) > 0).sum()) if "summary.violations.total" in rows else 0
-        final = int((rows["summary.final.ok"] == True).sum()) if "summary.final.ok" in rows else 0  # noqa: E712
+        violated = int((rows.get("summary.violations.total", pd.Series(dtype=float)).fillna(0) > 0).sum())
+        final = int((rows.get("summary.final.ok", pd.Series(dtype=object)) == True).sum())  # noqa: E712
         flown = counts["ok"] + counts["check_failed"]
         lines.append(f"| {acm} | {allocator} | {len(rows)} | {counts['ok']} | {counts['check_failed']} | "
                      f"{counts['failed']} | {counts['timeout']} | {100.0 * counts['ok'] / len(rows):.0f} % | "

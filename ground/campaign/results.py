@@ -25,8 +25,8 @@ from ground.campaign.task import RunResult
 if TYPE_CHECKING:
     import pandas
 
-__all__ = ["make_row", "flatten_scalars", "write_row", "read_rows", "write_table", "VARYING_COLUMNS",
-           "ROW_NAME", "PARQUET_NAME", "CSV_NAME"]
+__all__ = ["make_row", "flatten_scalars", "write_row", "read_rows", "table", "write_table", "comparable",
+           "VARYING_COLUMNS", "ROW_NAME", "PARQUET_NAME", "CSV_NAME"]
 
 ROW_NAME = "row.json"
 PARQUET_NAME = "results.parquet"
@@ -104,6 +104,8 @@ def table(rows: list[dict[str, object]]) -> "pandas.DataFrame":
     """The rows as a DataFrame, columns ordered: parameters, mismatch, outcome, summary (sorted)."""
     import pandas
 
+    if not rows:
+        return pandas.DataFrame(columns=list(_LEADING + _OUTCOME))
     frame = pandas.DataFrame(rows)
     columns = list(frame.columns)
     leading = [c for c in _LEADING if c in columns]

@@ -171,12 +171,13 @@ def load_campaign(path: str | Path) -> Campaign:
     stems = [p.stem for p in acm_paths]
     for i, stem in enumerate(stems):
         if stem in stems[:i]:
-            raise CampaignError(path, f"campaign.acms[{i}]",
-                                f"names the same ACM file name {stem!r} as acms[{stems.index(stem)}] (run ids would clash)")
+            raise CampaignError(path, f"campaign.acms[{i}]", f"names the same ACM file name {stem!r} as "
+                                f"acms[{stems.index(stem)}] (run ids would clash)")
     allocators = check.names(head, "campaign", "allocators")
     for i, method in enumerate(allocators):
         if method not in METHODS:
-            raise CampaignError(path, f"campaign.allocators[{i}]", f"must be one of {', '.join(METHODS)} (got {method!r})")
+            raise CampaignError(path, f"campaign.allocators[{i}]",
+                                f"must be one of {', '.join(METHODS)} (got {method!r})")
     seeds = check.typed(head, "campaign", "seeds", int)
     if not 1 <= seeds <= MAX_SEEDS:
         raise CampaignError(path, "campaign.seeds", f"must be in 1..{MAX_SEEDS} (got {seeds})")

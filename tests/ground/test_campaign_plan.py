@@ -189,3 +189,16 @@ def test_shipped_campaigns_plan(name: str, n_runs: int) -> None:
     runs = plan_runs(campaign)
     assert len(runs) == n_runs and all(r.error is None for r in runs)
     assert {r.allocator for r in runs} == {"ca1", "ca2", "ca3"}
+
+
+def test_vtol_sim_run_does_not_import_the_campaign_libraries() -> None:
+    """dask, pandas, pyarrow and tqdm are imported by a campaign only (start-up time of every vtol-sim run)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, ground.sim; ground.sim.build_parser().parse_args(['run', 'acm1', '--allocator', 'ca1', "
+            "'--out', 'o']); print(sorted(m for m in ('dask', 'distributed', 'pandas', 'pyarrow', 'tqdm') "
+            "if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"

@@ -94,6 +94,12 @@ def test_rows_and_table_round_trip(tmp_path: Path, planned: list) -> None:
     assert "summary.run.wall_s" not in comparable(parquet) and "summary.run.seed" in comparable(parquet)
 
 
+def test_an_empty_table_has_its_columns(tmp_path: Path) -> None:
+    write_table(tmp_path, [])
+    frame = pd.read_parquet(tmp_path / "results.parquet")
+    assert len(frame) == 0 and list(frame.columns[:3]) == ["run_id", "acm", "allocator"] and "status" in frame
+
+
 def test_rows_are_read_back_for_resume(tmp_path: Path, planned: list) -> None:
     rows = rows_of(planned)
     for row in rows[:3]:
