@@ -46,7 +46,8 @@ def fly(campaign: Path, out: Path, workers: int) -> tuple[float, float]:
                              "--workers", str(workers), "--keep", "none", "--no-progress"],
                             cwd=REPO, env=env, capture_output=True, text=True)
     wall_s = time.monotonic() - start
-    frame = pd.read_parquet(out / "results.parquet")
+    table = out / "results.parquet"
+    frame = pd.read_parquet(table) if table.is_file() else pd.DataFrame({"status": []})
     if result.returncode != 0 or len(frame) != N_RUNS or not (frame["status"] == "ok").all():
         raise SystemExit(f"campaign with {workers} worker(s) did not end with {N_RUNS} ok runs "
                          f"(exit {result.returncode}):\n{result.stderr[-3000:]}")
