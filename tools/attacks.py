@@ -331,6 +331,13 @@ class Forger:
         """The genuine sender's ids most of the time (to get past id checks), sometimes sysid 66."""
         return GENUINE_SOURCE[role] if self.rng.random() < 0.75 else (ATTACKER_SYSID, self.rng.choice((1, 25, 190)))
 
+    def _signed_source(self, role: str) -> tuple[int, int]:
+        """Who a correctly signed frame claims to be: as :meth:`_source`, but never the FCS towards the ground
+        station (whatever the FCS signs is the flight's record: a key holder speaking as the FCS is the FCS)."""
+        if role == "gcs":
+            return self.rng.choice(((ATTACKER_SYSID, 1), (1, 25), (255, 190)))
+        return self._source(role)
+
     # ------------------------------------------------------------------------------------ per category
 
     def hostile(self, role: str) -> list[Datagram]:
@@ -391,7 +398,7 @@ class Forger:
         for h in _messages_for(role, self.rng):
             if h.legit:
                 continue
-            sysid, compid = self._source(role)
+            sysid, compid = self._signed_source(role)
             out.append(Datagram(role, "signed_hostile", f"{h.label}@{sysid}",
                                 encode(h.message, sysid=sysid, compid=compid, seq=self._next_seq(), key=self.key,
                                        link_id=ATTACKER_LINK_ID, timestamp=self._next_ts()), forged=False))
@@ -658,12 +665,16 @@ RowsFn = Callable[[], "dict[str, Any]"]
 
 
 def run_campaign(sender: Sender, ports: dict[str, int], rows: RowsFn, plan: dict[str, Sequence[Datagram]], *,
-                 batch: int = 16, drain_timeout_s: float = 5.0, poll: Callable[[float], Any] | None = None,
-                 keep_labels: bool = True, report: CampaignReport | None = None) -> CampaignReport:
+                 signed_sender: Sender | None = None, batch: int = 16, drain_timeout_s: float = 5.0,
+                 poll: Callable[[float], Any] | None = None, keep_labels: bool = True,
+                 report: CampaignReport | None = None) -> CampaignReport:
     """Send every datagram of ``plan`` (role -> datagrams, in order) to its role's port, the roles interleaved
     batch by batch; after each round wait until every target's receive queue is empty again (``rows()`` gives
     each role's /proc/net/udp row, ``poll(s)`` waits a little between looks), so the receivers are never
     outrun and what is sent is what they judge. Stops early (``aborted``) when a target's socket is gone.
+
+    Correctly signed datagrams go out through ``signed_sender`` when given (a key holder may rightly be
+    answered; someone without the key never), the rest through ``sender``.
     """
     import threading  # local: only campaigns wait
 
@@ -678,7 +689,8 @@ def run_campaign(sender: Sender, ports: dict[str, int], rows: RowsFn, plan: dict
             cursors[role] += len(chunk)
             endpoint = Endpoint(role, ports[role])
             for datagram in chunk:
-                if sender.send(endpoint, datagram):
+                out = sender if datagram.forged or signed_sender is None else signed_sender
+                if out.send(endpoint, datagram):
                     report.count(role, datagram)
                     if keep_labels:
                         report.labels.setdefault(role, []).append(datagram.label)
@@ -700,6 +712,8 @@ def run_campaign(sender: Sender, ports: dict[str, int], rows: RowsFn, plan: dict
         if report.aborted:
             break
         sender.drain_replies()
+        if signed_sender is not None:
+            signed_sender.drain_replies()
     after = rows()
     for role in plan:
         if before.get(role) is not None and after.get(role) is not None:

@@ -78,11 +78,11 @@ class Attacked:
 
     flown: Flown
     campaign: CampaignReport
-    replies: dict[str, int]
+    replies: dict[str, int]          # sent back to the attacker without the key
+    signed_replies: dict[str, int]   # sent back to the key holder (allowed: it is trusted)
     streams: list[dict]
     stream_sent: int
     flying_after_attack: bool
-    plant_pairs: int = 0
     plan_labels: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
 
 
@@ -138,16 +138,6 @@ def undisturbed(attack_dir: Path, key_file: Path, acm_file: Path) -> Flown:
     return _finish(run, code)
 
 
-def _plant_pairs(forger: Forger) -> list[Datagram]:
-    """Truncated frames each followed at once by a real (correctly signed) packet, for the plant."""
-    real = forger.signed_hostile("plant")
-    cut = forger.truncated("plant")
-    out: list[Datagram] = []
-    for k, packet in enumerate(real):
-        out += [cut[k % len(cut)], packet]
-    return out
-
-
 @pytest.fixture(scope="session")
 def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flown) -> Iterator[Attacked]:
     """The same flight at real-time pace, attacked from the first simulated step on."""
@@ -155,8 +145,6 @@ def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flow
     forger = Forger(rng, key_from_passphrase(PASSPHRASE))
     replays = tlog_packets(undisturbed.out / "flight.tlog") if (undisturbed.out / "flight.tlog").is_file() else []
     plan: dict[str, list[Datagram]] = {role: forger.corpus(role, replays=replays, random_count=48) for role in ROLES}
-    pairs = _plant_pairs(forger)
-    plan["plant"] += pairs + forger.replays_of([d for d in pairs if not d.forged])
     streams: list[subprocess.Popen[str]] = []
     with SimRun(acm_file, attack_dir / "attacked", key_file=key_file, instance=free_instance(rng), speed="1") as run:
         try:
@@ -169,15 +157,16 @@ def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flow
                      "--count", str(STREAM_COUNT), "--rate", "100", "--start-usec", str(start_usec), *extra],
                     cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
             ports = {role: endpoints.port(role) for role in ROLES}
-            with Sender(limit=20_000) as sender:
-                campaign = run_campaign(sender, ports, endpoints.rows, plan, batch=16)
+            with Sender(limit=20_000) as sender, Sender(limit=1_000) as signed_sender:
+                campaign = run_campaign(sender, ports, endpoints.rows, plan, signed_sender=signed_sender, batch=16)
                 stream_reports = []
                 for proc in streams:
                     stdout, stderr = proc.communicate(timeout=60.0)
                     assert proc.returncode == 0, stderr
                     stream_reports.append(json.loads(stdout))
                 sender.drain_replies()
-                replies = dict(sender.replies)
+                signed_sender.drain_replies()
+                replies, signed_replies = dict(sender.replies), dict(signed_sender.replies)
             # the stream's datagrams count against the FCS's simulation link
             flying_after_attack = run.running and 0.0 <= run.sim_s < DURATION_S - 1.0
             code = run.wait(RUN_TIMEOUT_S)
@@ -186,8 +175,8 @@ def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flow
                 if proc.poll() is None:
                     proc.kill()
                     proc.wait()
-    yield Attacked(_finish(run, code), campaign, replies, stream_reports,
-                   sum(r["sent"] for r in stream_reports), flying_after_attack, len(pairs),
+    yield Attacked(_finish(run, code), campaign, replies, signed_replies, stream_reports,
+                   sum(r["sent"] for r in stream_reports), flying_after_attack,
                    {role: [(d.category, d.label) for d in items] for role, items in plan.items()})
 
 
@@ -259,6 +248,7 @@ def test_attacked_flight_equals_undisturbed(attacked: Attacked, undisturbed: Flo
 @NEEDS_TRUSTED_LINKS
 def test_nothing_is_sent_back_to_the_attackers(attacked: Attacked) -> None:
     assert attacked.replies == {}
+    assert "HIL_ACTUATOR_CONTROLS" not in attacked.signed_replies
     for report in attacked.streams:
         assert report["replies"] == {}, report
 
@@ -320,13 +310,14 @@ def test_fake_fcs_packets_do_not_corrupt_the_summary(attacked: Attacked, undistu
 
 
 @NEEDS_TRUSTED_LINKS
-def test_truncated_frame_to_the_plant_does_not_swallow_the_next_packet(attacked: Attacked,
-                                                                       undisturbed: Flown) -> None:
-    assert attacked.plant_pairs >= 40
+def test_truncated_frames_to_the_plant_never_cost_a_real_packet(attacked: Attacked, undisturbed: Flown) -> None:
+    assert attacked.campaign.sent["plant"]["truncated"] >= 30
     _same_flight(attacked, undisturbed)
-    # every real packet after a truncated frame was parsed: its later replay is known as a replay
-    counters = link_counters(attacked.flown)["plant"]
-    assert counters["replayed"] == attacked.campaign.sent["plant"]["replay"]
+    plant = link_counters(attacked.flown)["plant"]
+    # each attacking datagram was judged on its own (dropped as foreign before parsing), and no real packet of
+    # the FCS was spoilt by one: a plant parsing a byte stream would have found malformed frames
+    assert plant["foreign"] == attacked.campaign.total("plant")
+    assert plant["bad_packets"] == 0 and plant["dropped"] == plant["foreign"] + plant["stale_answers"]
 
 
 @NEEDS_TRUSTED_LINKS
@@ -342,23 +333,51 @@ def test_lockout_timestamp_does_not_lock_out_genuine_frames(attacked: Attacked, 
 
 
 def link_counters(flown: Flown) -> dict[str, dict[str, int]]:
-    """The rejection counters each endpoint reported at exit, by role."""
-    raise NotImplementedError("the links' exit counters are not merged yet")
+    """The rejection counters each endpoint reported (summary.json), by role."""
+    assert flown.summary is not None, flown.stderr
+    run = flown.summary["run"]
+    return {"fcs_sim": run["fcs_links"]["sim_link"], "fcs_ground": run["fcs_links"]["ground_link"],
+            "plant": run["plant_link"]["sim_link"], "gcs": run["link"]}
 
 
-def rejected(counters: dict[str, int]) -> int:
-    return sum(counters[k] for k in ("malformed", "unknown", "unsigned", "bad_signature", "replayed"))
+FCS_REJECTIONS = ("malformed", "unknown", "unsigned", "bad_signature", "replayed")
+GCS_REJECTIONS = ("bad_datagrams", "unsigned_packets", "bad_signature_packets", "replayed_packets")
 
 
 @NEEDS_TRUSTED_LINKS
 def test_undisturbed_run_rejects_nothing(undisturbed: Flown) -> None:
-    for role, counters in link_counters(undisturbed).items():
-        assert rejected(counters) == 0, (role, counters)
+    counters = link_counters(undisturbed)
+    for role in ("fcs_sim", "fcs_ground"):
+        assert {k: counters[role][k] for k in FCS_REJECTIONS + ("foreign",)} == dict.fromkeys(
+            FCS_REJECTIONS + ("foreign",), 0), role
+    assert counters["plant"]["dropped"] == counters["plant"]["stale_answers"] and counters["plant"]["foreign"] == 0
+    assert {k: counters["gcs"][k] for k in GCS_REJECTIONS} == dict.fromkeys(GCS_REJECTIONS, 0)
+    assert counters["gcs"]["foreign_packets"] == 0
 
 
 @NEEDS_TRUSTED_LINKS
-def test_every_forged_datagram_is_counted_as_rejected(attacked: Attacked) -> None:
-    counters = link_counters(attacked.flown)
-    for role in ROLES:
-        forged = attacked.campaign.forged[role] + (attacked.stream_sent if role == "fcs_sim" else 0)
-        assert rejected(counters[role]) == forged, (role, counters[role])
+@pytest.mark.parametrize("role", ["fcs_sim", "fcs_ground"])
+def test_the_fcs_counts_every_forged_datagram(attacked: Attacked, role: str) -> None:
+    sent = attacked.campaign.sent[role]
+    counters = link_counters(attacked.flown)[role]
+    stream = STREAM_COUNT if role == "fcs_sim" else 0  # one unsigned stream and one signed with a wrong key
+    assert counters["unsigned"] == sent["hostile"] + sent.get("v1", 0) + stream
+    assert counters["bad_signature"] == sent["bad_signature"] + sent["lockout"] + stream
+    assert counters["replayed"] == sent["replay"]
+    assert counters["unknown"] >= sent["unknown_id"]
+    assert counters["malformed"] >= sent["truncated"] + sent["bad_crc"]
+    empty = sum(1 for cat, label in attacked.plan_labels[role] if label == "random:0")
+    assert sum(counters[k] for k in FCS_REJECTIONS) >= attacked.campaign.forged[role] + 2 * stream - empty
+
+
+@NEEDS_TRUSTED_LINKS
+def test_the_ground_station_counts_every_forged_datagram(attacked: Attacked) -> None:
+    counters = link_counters(attacked.flown)["gcs"]
+    assert sum(counters[k] for k in GCS_REJECTIONS) == attacked.campaign.forged["gcs"]
+    assert counters["foreign_packets"] == attacked.campaign.authentic["gcs"]  # signed, but not by the FCS
+    assert counters["replayed_packets"] == attacked.campaign.sent["gcs"]["replay"]
+
+
+@NEEDS_TRUSTED_LINKS
+def test_the_plant_counts_every_datagram_from_a_stranger(attacked: Attacked) -> None:
+    assert link_counters(attacked.flown)["plant"]["foreign"] == attacked.campaign.total("plant")
