@@ -261,7 +261,7 @@ def _messages_for(role: str, rng: random.Random) -> list[Hostile]:
     elif role == "gcs":
         add("fcs_heartbeat", m.MAVLink_heartbeat_message(m.MAV_TYPE_VTOL_TILTROTOR, m.MAV_AUTOPILOT_GENERIC, 0, 0,
                                                          m.MAV_STATE_CRITICAL, 3), legit=True)
-        for t in ABSURD_TIMES_USEC + (4_600_000_000_000_000,):
+        for t in ABSURD_TIMES_USEC + (4_600_000_000_000_000_000,):  # sim_s 4.6e12, as in issue 8
             add(f"actuator_status_{t}", m.MAVLink_actuator_output_status_message(t, 4, [BIG] * 32))
             add(f"debug_vect_{t}", m.MAVLink_debug_vect_message(b"TAU_C", t, NAN, INF, BIG))
         add("faults_all", m.MAVLink_named_value_int_message(10, b"FAULTS", -1))
@@ -667,14 +667,17 @@ RowsFn = Callable[[], "dict[str, Any]"]
 def run_campaign(sender: Sender, ports: dict[str, int], rows: RowsFn, plan: dict[str, Sequence[Datagram]], *,
                  signed_sender: Sender | None = None, batch: int = 16, drain_timeout_s: float = 5.0,
                  poll: Callable[[float], Any] | None = None, keep_labels: bool = True,
-                 report: CampaignReport | None = None) -> CampaignReport:
+                 hold: Callable[[bool], Any] | None = None, report: CampaignReport | None = None) -> CampaignReport:
     """Send every datagram of ``plan`` (role -> datagrams, in order) to its role's port, the roles interleaved
     batch by batch; after each round wait until every target's receive queue is empty again (``rows()`` gives
     each role's /proc/net/udp row, ``poll(s)`` waits a little between looks), so the receivers are never
     outrun and what is sent is what they judge. Stops early (``aborted``) when a target's socket is gone.
 
     Correctly signed datagrams go out through ``signed_sender`` when given (a key holder may rightly be
-    answered; someone without the key never), the rest through ``sender``.
+    answered; someone without the key never), the rest through ``sender``. ``hold(True)`` is called before
+    each round is sent and ``hold(False)`` after it (always, also on an error): a caller can hold the
+    lockstep plant meanwhile (SIGSTOP / SIGCONT), so the flight advances only while the queues drain and
+    cannot end before the attack, however slow the machine.
     """
     import threading  # local: only campaigns wait
 
@@ -684,18 +687,24 @@ def run_campaign(sender: Sender, ports: dict[str, int], rows: RowsFn, plan: dict
     before = rows()
     cursors = {role: 0 for role in plan}
     while any(cursors[role] < len(plan[role]) for role in plan):
-        for role, items in plan.items():
-            chunk = items[cursors[role]:cursors[role] + batch]
-            cursors[role] += len(chunk)
-            endpoint = Endpoint(role, ports[role])
-            for datagram in chunk:
-                out = sender if datagram.forged or signed_sender is None else signed_sender
-                if out.send(endpoint, datagram):
-                    report.count(role, datagram)
-                    if keep_labels:
-                        report.labels.setdefault(role, []).append(datagram.label)
-                else:
-                    report.send_errors += 1
+        if hold is not None:
+            hold(True)
+        try:
+            for role, items in plan.items():
+                chunk = items[cursors[role]:cursors[role] + batch]
+                cursors[role] += len(chunk)
+                endpoint = Endpoint(role, ports[role])
+                for datagram in chunk:
+                    out = sender if datagram.forged or signed_sender is None else signed_sender
+                    if out.send(endpoint, datagram):
+                        report.count(role, datagram)
+                        if keep_labels:
+                            report.labels.setdefault(role, []).append(datagram.label)
+                    else:
+                        report.send_errors += 1
+        finally:
+            if hold is not None:
+                hold(False)
         deadline = time.monotonic() + drain_timeout_s
         while True:
             now_rows = rows()

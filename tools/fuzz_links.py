@@ -147,15 +147,21 @@ def stream_main(argv: Sequence[str]) -> int:
     parser.add_argument("--port", type=int, required=True, help="the FCS's simulation port on 127.0.0.1")
     parser.add_argument("--count", type=int, default=100)
     parser.add_argument("--rate", type=float, default=100.0, help="datagrams per second")
-    parser.add_argument("--start-usec", type=int, default=0, help="time_usec of the first state")
+    parser.add_argument("--start-usec", type=int, default=0,
+                        help="time_usec of the first state; -1: print 'ready', wait for it as a line on stdin, then "
+                             "start at once")
     parser.add_argument("--wrong-key", action="store_true", help="sign with a key that is not the run's")
     args = parser.parse_args(argv)
     if not 0 < args.count <= 100_000 or not 0 < args.rate <= 10_000:
         parser.error("--count must be in 1..100000 and --rate in (0, 10000]")
     key = key_from_passphrase("not-the-run-key") if args.wrong_key else None
     with Sender(limit=args.count) as sender:
+        start_usec = args.start_usec
+        if start_usec < 0:
+            print("ready", flush=True)
+            start_usec = int(sys.stdin.readline())
         endpoint = Endpoint("fcs_sim", args.port)
-        for data in paced(odometry_stream(args.count, args.start_usec, key=key), args.rate):
+        for data in paced(odometry_stream(args.count, start_usec, key=key), args.rate):
             sender.send(endpoint, Datagram("fcs_sim", "stream", "odometry_stream", data))
             sender.drain_replies()
         # answers would come within a step or two of the last state

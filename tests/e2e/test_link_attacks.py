@@ -9,7 +9,9 @@ PARAM_SET, setpoints and INJECT_FAILURE from sysid 66; ODOMETRY with time_usec =
 the plant; fake FCS telemetry to the ground port), badly signed frames (among them the 2^48-1 timestamp that
 locks pymavlink 2.4.50 out of a stream), replays of the undisturbed run's tlog, truncated frames each followed by
 a real packet, the same hostile fields correctly signed with the run's key, and, from a separate process, a
-100 Hz ODOMETRY stream. Pacing keeps every receive queue drained, so each forged datagram reaches its receiver.
+100 Hz ODOMETRY stream. Pacing keeps every receive queue drained, so each forged datagram reaches its receiver;
+the lockstep plant is held (SIGSTOP) while each round is fired and let go (SIGCONT) while the queues drain, so
+the flight cannot end before the attack however loaded the machine is (lockstep makes the hold invisible to it).
 
 Asserted: no crash, nothing non-finite and no position or rate violation in the truth log, the same flight as
 the undisturbed run (final state and every command to 1e-6), every forged datagram counted as rejected by the
@@ -21,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -43,19 +46,20 @@ from tools.attacks import (
     tlog_packets,
     write_key_file,
 )
-from tools.sim_target import REPO, SimRun, free_instance
+from tools.sim_target import REPO, SimRun, children, free_instance
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
 
-DURATION_S = 6.0
+DURATION_S = 4.0
 ACM_TEXT = short_acm1("acm1_attacked", duration_s=DURATION_S, start_s=1.0)
 PASSPHRASE = "link-attack-test-passphrase"
 SEED = 20261215
 FINAL_TOL = 1e-6
 STREAM_COUNT = 100
 RUN_TIMEOUT_S = 150.0
-# Until signing, pinned peers and per-datagram parsing (issue 8 items 1-2) are merged, the attacks succeed.
-NEEDS_TRUSTED_LINKS = pytest.mark.xfail(strict=True, reason="signed, pinned links not merged yet")
+# Until signing, pinned peers and per-datagram parsing (issue 8 items 1-2) and the safe disarm (item 3: a signed
+# DISARM without force is refused while airborne) are merged, the attacks succeed.
+NEEDS_TRUSTED_LINKS = pytest.mark.xfail(strict=True, reason="signed, pinned links and safe disarm not merged yet")
 
 
 @dataclass
@@ -149,25 +153,44 @@ def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flow
     with SimRun(acm_file, attack_dir / "attacked", key_file=key_file, instance=free_instance(rng), speed="1") as run:
         try:
             endpoints = run.endpoints(timeout_s=90.0)
-            run.wait_flying(timeout_s=90.0)
-            start_usec = max(0, int(round(run.sim_s * 100))) * 10_000
-            for extra in ((), ("--wrong-key",)):
+            for extra in ((), ("--wrong-key",)):  # started now, streaming from the first simulated step on
                 streams.append(subprocess.Popen(
                     [sys.executable, str(REPO / "tools" / "fuzz_links.py"), "stream", "--port", str(endpoints.fcs_sim),
-                     "--count", str(STREAM_COUNT), "--rate", "100", "--start-usec", str(start_usec), *extra],
-                    cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                     "--count", str(STREAM_COUNT), "--rate", "100", "--start-usec", "-1", *extra],
+                    cwd=REPO, env=_env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                    text=True))
+            run.wait_flying(timeout_s=90.0)
+            plant_pid = children(run.proc.pid)["sitl"]
+
+            def hold(on: bool) -> None:  # the lockstep plant waits while a round is fired (module docstring)
+                try:
+                    os.kill(plant_pid, signal.SIGSTOP if on else signal.SIGCONT)
+                except ProcessLookupError:
+                    pass  # the plant ended: the campaign sees its socket gone
+
+            hold(True)  # until both streams are ready to go
+            try:
+                start_usec = max(0, int(round(run.sim_s * 100))) * 10_000
+                for proc in streams:
+                    assert proc.stdout is not None and proc.stdin is not None
+                    assert proc.stdout.readline().strip() == "ready", proc.stderr.read() if proc.stderr else ""
+                for proc in streams:
+                    proc.stdin.write(f"{start_usec}\n")
+                    proc.stdin.flush()
+            finally:
+                hold(False)
             ports = {role: endpoints.port(role) for role in ROLES}
             with Sender(limit=20_000) as sender, Sender(limit=1_000) as signed_sender:
-                campaign = run_campaign(sender, ports, endpoints.rows, plan, signed_sender=signed_sender, batch=16)
+                campaign = run_campaign(sender, ports, endpoints.rows, plan, signed_sender=signed_sender, batch=48,
+                                        hold=hold)
                 stream_reports = []
                 for proc in streams:
-                    stdout, stderr = proc.communicate(timeout=60.0)
+                    stdout, stderr = proc.communicate(timeout=60.0)  # stdin closed: it has its line
                     assert proc.returncode == 0, stderr
                     stream_reports.append(json.loads(stdout))
                 sender.drain_replies()
                 signed_sender.drain_replies()
                 replies, signed_replies = dict(sender.replies), dict(signed_sender.replies)
-            # the stream's datagrams count against the FCS's simulation link
             flying_after_attack = run.running and 0.0 <= run.sim_s < DURATION_S - 1.0
             code = run.wait(RUN_TIMEOUT_S)
         finally:
@@ -190,9 +213,10 @@ def _violations(truth: TruthLog) -> tuple[int, int]:
     return v.position, v.rate
 
 
-def _sent_labels(attacked: Attacked, role: str, category: str, needle: str) -> int:
+def _sent_labels(attacked: Attacked, role: str, category: str, prefix: str) -> int:
+    """How many datagrams of ``category`` whose label starts with ``prefix`` were sent to ``role``."""
     labels = attacked.plan_labels[role]
-    return sum(1 for cat, label in labels if cat == category and needle in label)
+    return sum(1 for cat, label in labels if cat == category and label.startswith(prefix))
 
 
 def _same_flight(attacked: Attacked, undisturbed: Flown) -> None:
@@ -361,7 +385,9 @@ def test_the_fcs_counts_every_forged_datagram(attacked: Attacked, role: str) -> 
     sent = attacked.campaign.sent[role]
     counters = link_counters(attacked.flown)[role]
     stream = STREAM_COUNT if role == "fcs_sim" else 0  # one unsigned stream and one signed with a wrong key
-    assert counters["unsigned"] == sent["hostile"] + sent.get("v1", 0) + stream
+    unsigned = sent["hostile"] + sent.get("v1", 0) + stream
+    # with a key, anything shaped like a MAVLink 1 frame counts as unsigned, random bytes starting 0xFE too
+    assert unsigned <= counters["unsigned"] <= unsigned + sent["random"]
     assert counters["bad_signature"] == sent["bad_signature"] + sent["lockout"] + stream
     assert counters["replayed"] == sent["replay"]
     assert counters["unknown"] >= sent["unknown_id"]
