@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
-import re
+import signal
 import sys
 import tempfile
 import time
@@ -53,7 +54,7 @@ from attacks import (
     tlog_packets,
     write_key_file,
 )
-from sim_target import REPO, SimRun, free_instance
+from sim_target import REPO, SimRun, children, free_instance
 
 from ground.analysis import count_violations, float32_tolerance, load_truth
 
@@ -76,7 +77,6 @@ kind = "pitch"
 theta_deg = 5.0
 rate_rad_per_s = 0.01
 """
-_COUNTER = re.compile(r"(\w+)=(\d+)")
 
 
 def write_acm(path: Path, duration_s: float, name: str = "acm1_fuzz") -> Path:
@@ -129,13 +129,16 @@ def check_flight(truth_path: Path, reference_path: Path, completed: bool) -> Fli
                        final, command)
 
 
-def reported_counters(text: str) -> list[dict[str, int]]:
-    """Every ``name=number`` group of the log lines that report receive counters (one dict per line)."""
-    out = []
-    for line in text.splitlines():
-        if "malformed=" in line or "bad_signature=" in line or "unsigned=" in line:
-            out.append({k: int(v) for k, v in _COUNTER.findall(line)})
-    return out
+REJECTIONS = ("malformed", "unknown", "unsigned", "bad_signature", "replayed", "foreign", "bad_datagrams",
+              "foreign_packets", "unsigned_packets", "bad_signature_packets", "replayed_packets")
+HANDLER_REFUSALS = ("time_jumps", "refused_states", "not_for_us", "stale_answers", "rejected_nonfinite", "repins")
+
+
+def reported_counters(run_info: dict) -> dict[str, dict[str, int]]:
+    """The counters each endpoint reported (summary.json ``run``), by role."""
+    fcs = run_info.get("fcs_links", {})
+    return {"fcs_sim": fcs.get("sim_link", {}), "fcs_ground": fcs.get("ground_link", {}),
+            "plant": run_info.get("plant_link", {}).get("sim_link", {}), "gcs": run_info.get("link", {})}
 
 
 # ============================================================================================ the stream
@@ -209,8 +212,9 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
     passphrase = f"fuzz-{rng.getrandbits(64):016x}"
     key_file = write_key_file(out / "run.key", passphrase)
     key = key_from_passphrase(passphrase)
-    # the paced phase runs at roughly 2000-6000 datagrams/s over the four ports on a busy 2-core machine
-    duration = args.duration or max(60.0, 4 * args.per_port / 2500.0 + 4 * args.flood_s + 30.0)
+    # the plant is held while each paced round is fired, so the flight advances only while the queues drain:
+    # the floods (unpaced, the plant running) need the time
+    duration = args.duration or max(40.0, 4 * args.flood_s + 30.0)
     acm = write_acm(out / "acm1_fuzz.toml", round(duration))
     print(f"ACM 1 climb, {round(duration)} s, allocator {args.allocator}; one key for both runs", flush=True)
 
@@ -233,8 +237,17 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
         endpoints = run.endpoints(timeout_s=90.0)
         run.wait_flying(timeout_s=90.0)
         ports = {role: endpoints.port(role) for role in ROLES}
+        plant_pid = children(run.proc.pid)["sitl"] if run.proc is not None else -1
+
+        def hold(on: bool) -> None:
+            try:
+                os.kill(plant_pid, signal.SIGSTOP if on else signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+
         print("attacking " + ", ".join(f"{role} :{port}" for role, port in ports.items()), flush=True)
-        with Sender(limit=10 * args.per_port * len(ROLES) + int(args.flood_rate * args.flood_s * 4) + 10) as sender:
+        budget = 10 * args.per_port * len(ROLES) + int(args.flood_rate * args.flood_s * 4) + 10
+        with Sender(limit=budget) as sender, Sender(limit=budget) as signed_sender:
             bases = {role: forger.corpus(role, replays=replays) for role in ROLES}
             cycles = {role: corpus_cycle(forger, bases[role]) for role in ROLES}
             chunk = 2000
@@ -242,7 +255,8 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
             while sent < args.per_port and run.running and report.aborted is None:
                 n = min(chunk, args.per_port - sent)
                 plan = {role: [next(cycles[role]) for _ in range(n)] for role in ROLES}
-                run_campaign(sender, ports, endpoints.rows, plan, batch=64, keep_labels=False, report=report)
+                run_campaign(sender, ports, endpoints.rows, plan, signed_sender=signed_sender, batch=64,
+                             keep_labels=False, hold=hold, report=report)
                 sent += n
                 print(f"  paced: {sent}/{args.per_port} per port, sim t = {run.sim_s:.1f} s", flush=True)
             paced_wall = time.monotonic() - t0
@@ -257,7 +271,8 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
                     report.drops[role] = report.drops.get(role, 0) + after.drops - before.drops
                 print(f"  flood {role}: {flood_rates[role]:.0f} datagrams/s for {args.flood_s:g} s", flush=True)
             attack_done_sim_s = run.sim_s
-            replies = dict(sender.replies)
+            signed_sender.drain_replies()
+            replies = {"without the key": dict(sender.replies), "key holder": dict(signed_sender.replies)}
         code = run.wait(timeout_s=60 + 5 * duration)
     wall = time.monotonic() - t0
     completed = code == 0
@@ -268,7 +283,7 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
 
 def print_report(args: argparse.Namespace, report: CampaignReport, flood_rates: dict[str, float], check: FlightCheck,
                  code: int, wall: float, paced_wall: float, attack_done_sim_s: float, run: SimRun,
-                 replies: dict[str, int], out: Path) -> None:
+                 replies: dict[str, dict[str, int]], out: Path) -> None:
     """The per-port table and the flight verdict."""
     print()
     print(f"attacked run: exit {code}, {wall:.1f} s wall (paced phase {paced_wall:.1f} s), attack ended at sim "
@@ -279,19 +294,23 @@ def print_report(args: argparse.Namespace, report: CampaignReport, flood_rates: 
         cat_text = " ".join(f"{k}={v}" for k, v in sorted(cats.items()))
         print(f"{role:<11} {report.total(role):>9} {report.forged.get(role, 0):>9} {report.authentic.get(role, 0):>7} "
               f"{report.drops.get(role, 0):>12} {flood_rates.get(role, 0.0):>9.0f}  {cat_text}")
-    print(f"send errors {report.send_errors}, drain time-outs {report.drain_timeouts}, replies to the attacker "
-          f"{replies or 'none'}")
+    print(f"send errors {report.send_errors}, drain time-outs {report.drain_timeouts}")
+    for who, got in replies.items():
+        print(f"sent back to the attacker ({who}): {got or 'nothing'}")
     for name in ("fcs.log", "sitl.log"):
         path = out / "attacked" / name
         text = path.read_text(errors="replace") if path.is_file() else ""
-        for counters in reported_counters(text):
-            print(f"{name}: " + " ".join(f"{k}={v}" for k, v in counters.items()))
-        crashes = sum(1 for line in text.splitlines() if "Traceback" in line)
-        print(f"{name}: tracebacks {crashes}")
+        print(f"{name}: tracebacks {sum(1 for line in text.splitlines() if 'Traceback' in line)}")
     summary_path = out / "attacked" / "summary.json"
     if summary_path.is_file():
-        summary = json.loads(summary_path.read_text())
-        print(f"summary.json: sim_s {summary['run']['sim_s']}, link {summary['run']['link']}")
+        run_info = json.loads(summary_path.read_text())["run"]
+        print(f"summary.json: sim_s {run_info['sim_s']}")
+        for role, counters in reported_counters(run_info).items():
+            rejected = sum(v for k, v in counters.items() if k in REJECTIONS)
+            print(f"{role:<11} rejected {rejected:>8}: " + " ".join(f"{k}={v}" for k, v in counters.items()
+                                                                   if k in REJECTIONS + HANDLER_REFUSALS and v))
+    else:
+        print("summary.json: none (the run failed)")
     print(f"flight: completed {check.completed}, rows {check.rows}/{check.reference_rows}, non-finite {check.nonfinite}, "
           f"violations position {check.position_violations} rate {check.rate_violations}, final-state diff "
           f"{check.final_state_diff:.3g}, max command diff {check.command_diff:.3g} -> "
