@@ -1,13 +1,16 @@
 """``vtol-fcs`` (``python -m fcs``): the flight-control process.
 
 With no flags it pairs with ``vtol-sitl`` started with no flags: paper vehicle, instance 0, lockstep.
-Configuration errors print one line naming the file, the key and the reason, and exit with status 2.
-SIGINT / SIGTERM end the loop cleanly (sockets closed, counters logged).
+Configuration errors print one line naming the file, the key and the reason, and exit with status 2; a port
+that is already in use prints one line naming it and exits with status 6; other fatal errors exit with 1.
+SIGINT / SIGTERM end the loop cleanly (sockets closed, counters logged), and so does the death of the
+supervisor that passed ``--lifeline-fd`` (``fcs.lifeline``).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import signal
 import sys
@@ -18,6 +21,7 @@ from types import FrameType
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
 from fcs.config import ALLOCATION_METHODS, ConfigError, load_fcs, load_vehicle
+from fcs.lifeline import watch_lifeline
 from fcs.link import (
     MAX_INSTANCE,
     FcsLinks,
@@ -38,12 +42,26 @@ DEFAULT_VEHICLE = _ROOT / "configs" / "vehicles" / "paper.toml"
 EXIT_OK = 0
 EXIT_FATAL = 1
 EXIT_USAGE = 2
+EXIT_PORT_BUSY = 6
 
 LOGGER = logging.getLogger(PROG)
 
 
 class UsageError(Exception):
     """A command-line error (exit status 2)."""
+
+
+class PortBusy(Exception):
+    """A link's port is in use (exit status 6); the message names it."""
+
+
+def _open(what: str, url: str) -> MavSocket:
+    try:
+        return MavSocket(url)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise PortBusy(f"{what} {url}: port {parse_url(url).port} is in use") from None
+        raise
 
 
 class _Parser(argparse.ArgumentParser):
@@ -81,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--method", choices=ALLOCATION_METHODS, default=None, help="allocator (overrides the config)")
     p.add_argument("--armed", action="store_true", help="arm at start (lockstep: simulation time starts at once)")
+    p.add_argument("--lifeline-fd", type=int, default=None,
+                   help="end when this pipe reads EOF (the supervisor died; see fcs.lifeline)")
     p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     return p
 
@@ -100,10 +120,10 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
     vehicle = load_vehicle(args.vehicle)
     config = load_fcs(args.config)
     app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed)
-    sim = MavSocket(args.sim or sim_url(args.instance))
+    sim = _open("simulation link", args.sim or sim_url(args.instance))
     try:
-        gcs = MavSocket(args.gcs or gcs_url(args.instance))
-    except OSError:
+        gcs = _open("ground link", args.gcs or gcs_url(args.instance))
+    except (OSError, PortBusy):
         sim.close()
         raise
     links = FcsLinks(app, sim, gcs)
@@ -138,6 +158,12 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
     stop = threading.Event()
     _install_stop_handlers(stop)
+    if args.lifeline_fd is not None:
+        try:
+            watch_lifeline(args.lifeline_fd)
+        except ValueError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     try:
         run(args, stop)
     except ConfigError as exc:
@@ -146,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     except (LinkError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except PortBusy as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_PORT_BUSY
     except OSError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_FATAL

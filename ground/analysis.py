@@ -2,8 +2,9 @@
 
 The tlog (FCS -> ground telemetry, docs/architecture.md §5) is decoded into per-step arrays keyed by the control
 step k = FCS time / 10 ms (every telemetry time field carries FCS time, which in lockstep is simulation time).
-The truth log is the plant's own ``.npz`` (row k: state and actuator positions at k dt, command applied during
-step k). From both:
+The truth log is the plant's own ``truth.npy`` of records and ``truth.json`` of constants (format: sitl/truthlog.py;
+row k: state and actuator positions at k dt, command applied during step k), read with numpy alone, also when the
+plant was killed (every complete record, past the header's row count). From both:
 
 - tracking error per channel (x, h, vx, vz inertial NED; theta, q): RMS and peak of reference - actual;
 - constraints activated (CA_WSET / CA_WRATE: which T_i / Gamma_i, position or rate bound, upper or lower);
@@ -29,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -175,22 +177,46 @@ class TruthLog:
     rate_limit: np.ndarray
 
 
+_TRUTH_FIELDS = ("time_s", "state", "actuator_position", "actuator_command", "failure_code")
+_TRUTH_CONSTANTS = ("u_min", "u_max", "rate_limit")
+
+
+def _truth_records(path: Path) -> np.ndarray:
+    """Every complete record of the ``.npy`` (its header parsed by numpy; a partial last record ignored)."""
+    with open(path, "rb") as stream:
+        version = np.lib.format.read_magic(stream)
+        read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                       else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = read_header(stream)
+        if len(shape) != 1 or dtype.names is None:
+            raise AnalysisError(f"{path}: not a truth log (shape {shape}, dtype {dtype})")
+        rows = (os.fstat(stream.fileno()).st_size - stream.tell()) // dtype.itemsize
+        return np.fromfile(stream, dtype=dtype, count=rows)
+
+
 def load_truth(path: str | Path) -> TruthLog:
-    """Read the plant's truth log ``.npz``.
+    """Read the plant's truth log: ``truth.npy`` (records) and the ``truth.json`` beside it (constants).
 
     Raises
     ------
     AnalysisError
-        When the file lacks a key the analysis needs or the shapes disagree.
+        When a file is missing or unreadable, lacks a field the analysis needs, or the shapes disagree.
     """
     path = Path(path)
-    with np.load(path, allow_pickle=False) as data:
-        needed = ("time_s", "state", "actuator_position", "actuator_command", "failure_code",
-                  "u_min", "u_max", "rate_limit")
-        for key in needed:
-            if key not in data.files:
-                raise AnalysisError(f"{path}: truth log has no {key!r} (keys: {', '.join(data.files)})")
-        truth = TruthLog(**{key: np.array(data[key]) for key in needed})
+    meta_file = path.with_suffix(".json")
+    try:
+        records = _truth_records(path)
+        meta = json.loads(meta_file.read_text())
+    except (OSError, ValueError) as exc:
+        raise AnalysisError(f"{path}: cannot read the truth log ({exc})") from None
+    for key in _TRUTH_FIELDS:
+        if key not in records.dtype.names:
+            raise AnalysisError(f"{path}: truth log has no {key!r} (fields: {', '.join(records.dtype.names)})")
+    for key in _TRUTH_CONSTANTS:
+        if not isinstance(meta, dict) or key not in meta:
+            raise AnalysisError(f"{meta_file}: truth log constants have no {key!r}")
+    truth = TruthLog(**{key: np.array(records[key]) for key in _TRUTH_FIELDS},
+                     **{key: np.array(meta[key], dtype=float) for key in _TRUTH_CONSTANTS})
     rows = truth.time_s.shape[0]
     m = truth.u_min.shape[0]
     for key in ("actuator_position", "actuator_command", "failure_code"):

@@ -368,7 +368,7 @@ class GroundLink:
                     raise
                 self._handle_datagram(data, addr)
         except BaseException as exc:  # noqa: BLE001 - reported to the caller by raise_if_failed
-            LOG.exception("ground-link receiver failed")
+            LOG.debug("ground-link receiver failed", exc_info=True)  # raise_if_failed reports it
             self._rx_error = exc
             with self._cond:
                 self._cond.notify_all()

@@ -4,6 +4,11 @@ Each process runs in its own session (so a terminal Ctrl-C reaches only the supe
 in order), with stdout and stderr written to ``<log_dir>/<name>.log``; a crash is reported with its exit code and
 the last lines of that log. :meth:`Supervisor.stop_all` (also on leaving the ``with`` block, whatever the
 reason) sends SIGINT, then SIGTERM, then SIGKILL, waiting a bounded time after each.
+
+If the supervisor itself dies, even by SIGKILL, its processes still end: every one of them inherits the read
+end of the supervisor's *lifeline* pipe (:attr:`Supervisor.lifeline_fd`, passed on their command line as
+``--lifeline-fd``), whose write end only the supervisor holds; they stop when it reads end-of-file
+(``sitl/lifeline.py``, ``fcs/lifeline.py``; docs/decisions.md "Parent death").
 """
 
 from __future__ import annotations
@@ -69,6 +74,13 @@ class Supervisor:
         self._stop_timeout_s = stop_timeout_s
         self._children: dict[str, _Child] = {}
         self._order: list[str] = []
+        # Both ends are close-on-exec: a child gets the read end only through pass_fds, nobody the write end.
+        self._lifeline_read, self._lifeline_write = os.pipe()
+
+    @property
+    def lifeline_fd(self) -> int:
+        """The read end of the lifeline pipe, as the started processes see it (same number: pass_fds)."""
+        return self._lifeline_read
 
     def start(self, name: str, argv: Sequence[str], *, cwd: str | Path | None = None,
               env: dict[str, str] | None = None) -> None:
@@ -83,6 +95,8 @@ class Supervisor:
         """
         if name in self._children:
             raise ValueError(f"a process named {name!r} is already supervised")
+        if self._lifeline_read < 0:
+            raise RuntimeError("the supervisor is closed")
         log_path = self.log_dir / f"{name}.log"
         with open(log_path, "wb") as log_file:
             popen = subprocess.Popen(
@@ -93,6 +107,7 @@ class Supervisor:
                 stdout=log_file,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                pass_fds=(self._lifeline_read,),
             )
         LOG.debug("started %s (pid %d): %s", name, popen.pid, " ".join(argv))
         self._children[name] = _Child(name, popen, log_path)
@@ -101,6 +116,10 @@ class Supervisor:
     def pid(self, name: str) -> int:
         """Process id of ``name``."""
         return self._child(name).popen.pid
+
+    def udp_ports(self, name: str) -> set[int] | None:
+        """Local UDP ports of the sockets ``name`` has open now (Linux ``/proc``); None where that is unknown."""
+        return udp_ports_of_pid(self.pid(name))
 
     def poll(self, name: str) -> int | None:
         """Exit code of ``name``, None while it runs."""
@@ -171,6 +190,14 @@ class Supervisor:
         tb: TracebackType | None,
     ) -> None:
         self.stop_all()
+        self.close_lifeline()
+
+    def close_lifeline(self) -> None:
+        """Close both ends of the lifeline (after :meth:`stop_all`; a process still running then stops)."""
+        for fd in (self._lifeline_write, self._lifeline_read):
+            if fd >= 0:
+                os.close(fd)
+        self._lifeline_read = self._lifeline_write = -1
 
     def _child(self, name: str) -> _Child:
         if name not in self._children:
@@ -179,8 +206,39 @@ class Supervisor:
 
 
 def child_env() -> dict[str, str]:
-    """The environment for launched Python processes: ours, with MAVLink 2 and unbuffered output."""
+    """The environment for launched Python processes: ours, with unbuffered output (each package fixes its
+    MAVLink dialect itself, in its ``mav.py``)."""
     env = dict(os.environ)
-    env["MAVLINK20"] = "1"
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+def udp_ports_of_pid(pid: int) -> set[int] | None:
+    """Local ports of the UDP sockets process ``pid`` holds, from ``/proc/PID/fd`` and ``/proc/net/udp{,6}``.
+
+    None when ``/proc`` does not tell (not Linux, or the process is gone).
+    """
+    try:
+        names = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return None
+    inodes = set()
+    for fd in names:
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[len("socket:["):-1])
+    ports = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            with open(table) as handle:
+                next(handle)  # column titles
+                for line in handle:
+                    fields = line.split()
+                    if len(fields) > 9 and fields[9] in inodes:
+                        ports.add(int(fields[1].rsplit(":", 1)[1], 16))
+        except (OSError, StopIteration):
+            continue
+    return ports

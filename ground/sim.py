@@ -7,8 +7,10 @@
     vtol-sim compare ACM [--methods pinv,ca1,ca2,ca3] [--vehicle FILE] [--speed max|F] --out DIR
     vtol-sim campaign FILE --out DIR [--scheduler ADDRESS] [--workers N] [--resume] [--keep all|failed|none]
 
-``run`` launches the plant (``python -m sitl``, lockstep, ``--log DIR/truth.npz``, ``--duration`` of the ACM) and
-the FCS (``python -m fcs --method METHOD``) on a free instance number, uploads the ACM timeline through the
+``run`` locks ``DIR`` (:mod:`ground.outdir`), checks that every port of the instance is free, launches the plant
+(``python -m sitl``, lockstep, ``--log DIR/truth.npy``, ``--duration`` of the ACM) and the FCS
+(``python -m fcs --method METHOD``) on a free instance number, waits for the HEARTBEAT of the FCS it started
+(its source port must be a socket of that process) before it sends anything, uploads the ACM timeline through the
 ground link before arming (timed setpoints confirmed by SP_QUEUED, failures acknowledged), arms (simulation time
 starts), shows the progress on stderr, records ``DIR/flight.tlog``, stops both processes, and writes the figures
 (:mod:`ground.figures`), ``DIR/summary.json`` and a Table 5 style table (:mod:`ground.analysis`).
@@ -21,13 +23,18 @@ all of them. ``campaign`` flies many runs on dask.distributed (:mod:`ground.camp
 
 The processes are always stopped (also on Ctrl-C, SIGTERM, or when one crashes: the exit code is then non-zero
 and the message names the process, its exit code and its last output lines; the full output is in
-``DIR/sitl.log`` and ``DIR/fcs.log``). Exit codes: 0 done, 1 failed run, 2 bad arguments or ACM file, 3 run done
-but ``--check`` found a violation, a missed final target or a rejected setpoint, 130 interrupted.
+``DIR/sitl.log`` and ``DIR/fcs.log``); if ``vtol-sim`` itself is killed, they stop by themselves (their lifeline,
+:mod:`ground.procs`). Exit codes (:mod:`ground.cli`): 0 done, 1 failed run, 2 bad arguments or ACM file, 3 run
+done but ``--check`` found a violation, a missed final target or a rejected setpoint, 4 an output cannot be
+written (bad ``--out``, disk full; the message names the path, the files written so far are kept), 5 another run
+holds ``--out``, 6 a port of the instance is in use (the message names it), 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import logging
 import math
 import random
@@ -39,7 +46,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Sequence, TextIO
+from typing import Iterator, Sequence, TextIO
 
 from ground.acm import (
     FAILURE_TYPES,
@@ -65,9 +72,13 @@ from ground.analysis import (
 )
 from ground.campaign import cli as campaign_cli
 from ground.cli import (
+    EXIT_CHECK,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_LOCKED,
     EXIT_OK,
+    EXIT_OUTPUT,
+    EXIT_PORT_BUSY,
     EXIT_USAGE,
     Parser,
     UsageError,
@@ -76,6 +87,7 @@ from ground.cli import (
 from ground.figures import RunData, write_figures
 from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
+from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 from ground.procs import ProcessCrashed, Supervisor, child_env
 
 LOG = logging.getLogger(__name__)
@@ -84,7 +96,6 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 ACM_DIR = REPO_ROOT / "configs" / "acm"
 FCS_CONFIG = REPO_ROOT / "configs" / "fcs.toml"
 METHODS = tuple(METHOD_CODES)
-EXIT_CHECK = 3
 STEP_S = 0.01
 MAX_INSTANCE = 500
 
@@ -95,6 +106,21 @@ class Interrupted(Exception):
 
 class SimError(RuntimeError):
     """A run could not be completed (the message says why)."""
+
+
+class PortBusy(SimError):
+    """A port of the instance is in use, or a process we did not start answers there (exit 6)."""
+
+
+class OutputError(SimError):
+    """An output file cannot be written (exit 4); the message names it."""
+
+
+# Child exit codes that mean the same as ours (sitl/cli.py, fcs/cli.py): reported with that code, in one line.
+CHILD_EXIT_CODES = {EXIT_OUTPUT: OutputError, EXIT_PORT_BUSY: PortBusy}
+# errno values of a failed write that are the output's fault (not a bug): reported as exit 4.
+OUTPUT_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG, errno.EIO, errno.EACCES,
+                           errno.EPERM, errno.ENOTDIR, errno.ENOENT})
 
 
 @dataclass(frozen=True)
@@ -148,21 +174,32 @@ def parse_speed(text: str) -> str:
     return repr(value)
 
 
+def instance_ports(instance: int) -> dict[str, int]:
+    """Every UDP port instance N uses, by what uses it (the ground station binds the first, the FCS the second)."""
+    return {"ground link": ground_port(instance), "simulation link": sim_port(instance)}
+
+
+def busy_ports(instance: int) -> list[str]:
+    """The ports of ``instance`` in use now, described ("port 14560 (simulation link of instance 0)")."""
+    return [f"port {port} ({what} of instance {instance})" for what, port in instance_ports(instance).items()
+            if not _udp_free(port)]
+
+
 def find_free_instance(rng: random.Random | None = None) -> int:
-    """An instance number N in 1..MAX_INSTANCE whose ground and simulation ports are both free now.
+    """An instance number N in 1..MAX_INSTANCE whose ports (:func:`instance_ports`) are all free now.
 
     Raises
     ------
-    SimError
+    PortBusy
         When none is free.
     """
     rng = rng or random.Random()
     start = rng.randrange(1, MAX_INSTANCE + 1)
     for offset in range(MAX_INSTANCE):
         n = 1 + (start - 1 + offset) % MAX_INSTANCE
-        if _udp_free(ground_port(n)) and _udp_free(sim_port(n)):
+        if not busy_ports(n):
             return n
-    raise SimError(f"no free instance in 1..{MAX_INSTANCE} (ports 14550 + 10 N and 14560 + 10 N all in use)")
+    raise PortBusy(f"no free instance in 1..{MAX_INSTANCE} (ports 14550 + 10 N and 14560 + 10 N all in use)")
 
 
 def _udp_free(port: int) -> bool:
@@ -175,12 +212,14 @@ def _udp_free(port: int) -> bool:
 
 
 def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,
-               truth_override: Path | None = None) -> list[str]:
+               truth_override: Path | None = None, lifeline_fd: int | None = None) -> list[str]:
     """Command line of the plant (``python -m sitl``) for one run (``truth`` is its truth log)."""
     argv = [sys.executable, "-m", "sitl", "--vehicle", str(vehicle_file), "--instance", str(instance),
             "--mode", "lockstep", "--speed", speed, "--duration", repr(acm.duration_s), "--log", str(truth)]
     if truth_override is not None:
         argv += ["--truth", str(truth_override)]
+    if lifeline_fd is not None:
+        argv += ["--lifeline-fd", str(lifeline_fd)]
     if acm.initial is not None:
         s = acm.initial
         argv += ["--initial", ",".join(repr(v) for v in (s.u_m_per_s, s.w_m_per_s, s.q_rad_per_s,
@@ -188,10 +227,14 @@ def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: P
     return argv
 
 
-def fcs_argv(vehicle_file: Path, instance: int, method: str, fcs_config: Path) -> list[str]:
+def fcs_argv(vehicle_file: Path, instance: int, method: str, fcs_config: Path,
+             lifeline_fd: int | None = None) -> list[str]:
     """Command line of the FCS (``python -m fcs``) for one run."""
-    return [sys.executable, "-m", "fcs", "--config", str(fcs_config), "--vehicle", str(vehicle_file),
+    argv = [sys.executable, "-m", "fcs", "--config", str(fcs_config), "--vehicle", str(vehicle_file),
             "--instance", str(instance), "--mode", "lockstep", "--method", method]
+    if lifeline_fd is not None:
+        argv += ["--lifeline-fd", str(lifeline_fd)]
+    return argv
 
 
 class Progress:
@@ -249,10 +292,16 @@ class Progress:
 # ---------------------------------------------------------------------------------------------- flying
 def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = None,
         settings: SimSettings = SimSettings(), stderr: TextIO = sys.stderr) -> FlightRecord:
-    """Launch plant and FCS, fly ``acm`` with allocator ``method``, record, and stop both processes.
+    """Lock ``out_dir``, launch plant and FCS, fly ``acm`` with allocator ``method``, record, stop both processes.
 
     Raises
     ------
+    OutDirError, OutDirLocked
+        ``out_dir`` cannot be written, or another run holds it.
+    PortBusy
+        A port of the instance is in use, or a process we did not start answers on it.
+    OutputError
+        An output file could not be written (the files written before are kept).
     ProcessCrashed
         The plant or the FCS exited on its own (name, exit code, last output lines).
     LinkError
@@ -263,20 +312,42 @@ def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = Non
     if method not in METHOD_CODES:
         raise ValueError(f"unknown allocator {method!r} (known: {', '.join(METHODS)})")
     vehicle_file = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with OutDirLock(out_dir):
+        try:
+            return _fly_locked(acm, method, out_dir, vehicle_file, settings, stderr)
+        except LinkError as exc:
+            cause = exc.__cause__
+            if isinstance(cause, OSError) and cause.errno in OUTPUT_ERRNOS:
+                raise OutputError(f"cannot write {out_dir / 'flight.tlog'}: {cause.strerror}") from exc
+            raise
+
+
+def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settings: SimSettings,
+                stderr: TextIO) -> FlightRecord:
     tlog = out_dir / "flight.tlog"
-    truth = out_dir / "truth.npz"
-    truth.unlink(missing_ok=True)
+    truth = out_dir / "truth.npy"
+    for stale in (truth, truth.with_suffix(".json"), out_dir / "truth.npz"):
+        stale.unlink(missing_ok=True)
     instance = settings.instance if settings.instance is not None else find_free_instance()
+    busy = busy_ports(instance)
+    if busy:
+        raise PortBusy(f"{', '.join(busy)} in use: another run or a hand-started FCS holds instance {instance}")
     progress = Progress(f"{acm.name}/{method}", acm.duration_s, stderr, settings.progress)
     env = child_env()
     start_wall = time.monotonic()
     with Supervisor(out_dir) as procs:
-        with GroundLink(instance=instance, tlog_path=tlog) as link:
-            procs.start("sitl", plant_argv(acm, vehicle_file, instance, settings.speed, truth, settings.truth_override),
+        link = GroundLink(instance=instance, tlog_path=tlog)
+        try:
+            link.start()
+        except LinkError as exc:
+            raise PortBusy(str(exc)) from None
+        try:
+            procs.start("sitl", plant_argv(acm, vehicle_file, instance, settings.speed, truth, settings.truth_override,
+                                           procs.lifeline_fd), cwd=REPO_ROOT, env=env)
+            procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config, procs.lifeline_fd),
                         cwd=REPO_ROOT, env=env)
-            procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config), cwd=REPO_ROOT, env=env)
             _wait_heartbeat(link, procs, settings.startup_timeout_s)
+            _check_own_fcs(link, procs, instance)
             check_method(link, method)
             upload_timeline(link, acm, say=LOG.info)
             arm(link)
@@ -292,11 +363,37 @@ def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = Non
                 LOG.warning("fcs exited with code %d when stopped; see %s", exit_fcs.returncode,
                             out_dir / "fcs.log")
             sim_s = link.fcs_time_s
+        except BaseException:
+            try:
+                link.close()
+            except OSError as exc:  # the first error is the one to report
+                LOG.info("closing %s failed too: %s", tlog, exc)
+            raise
+        with _output_errors(tlog):
+            link.close()
         stats = link.stats
     if not truth.is_file():
         raise SimError(f"the plant wrote no truth log {truth}; see {out_dir / 'sitl.log'}")
     return FlightRecord(out_dir=out_dir, tlog=tlog, truth=truth, instance=instance, link=stats,
                         wall_s=time.monotonic() - start_wall, sim_s=sim_s)
+
+
+def _check_own_fcs(link: GroundLink, procs: Supervisor, instance: int) -> None:
+    """The FCS that answered must be the one we started: its HEARTBEAT came from one of that process's sockets.
+
+    Raises
+    ------
+    PortBusy
+        It came from elsewhere (e.g. an FCS started by hand with another ground address).
+    """
+    procs.check_running("fcs")
+    address = link.fcs_address
+    ports = procs.udp_ports("fcs")
+    if address is None or ports is None:  # no /proc: the port check before start is all we have
+        return
+    if address[1] not in ports:
+        raise PortBusy(f"the FCS heartbeat on {link.address} (instance {instance}) comes from {address[0]}:"
+                       f"{address[1]}, not from the FCS this run started: refusing to send it anything")
 
 
 def _wait_heartbeat(link: GroundLink, procs: Supervisor, timeout_s: float) -> None:
@@ -365,10 +462,24 @@ def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None =
     vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
     vehicle = load_vehicle_limits(vehicle_path)
     record = fly(acm, method, out_dir, vehicle_file=vehicle_path, settings=settings, stderr=stderr)
-    summary, data = analyse(acm, method, vehicle, record, settings)
-    if figures:
-        write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}")
+    with _output_errors(out_dir / "summary.json"):
+        summary, data = analyse(acm, method, vehicle, record, settings)
+        if figures:
+            write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}")
     return RunOutcome(method=method, record=record, summary=summary, data=data)
+
+
+@contextlib.contextmanager
+def _output_errors(path: Path) -> Iterator[None]:
+    """A write that fails for the output's sake (disk full, ...) becomes an OutputError naming the file (the
+    error's own file name if it has one, else ``path``)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno not in OUTPUT_ERRNOS:
+            raise
+        where = exc.filename if exc.filename is not None else path
+        raise OutputError(f"cannot write {where}: {exc.strerror}") from exc
 
 
 def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Path | None = None,
@@ -376,30 +487,58 @@ def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Pa
             stderr: TextIO = sys.stderr) -> tuple[list[RunOutcome], dict[str, str]]:
     """Fly each method into ``out_dir/<method>``; shared-axes figures and one summary.json for all.
 
-    A run that fails is reported (method -> reason) and the others still fly; Ctrl-C stops everything.
+    A run that fails is reported (method -> reason) and the others still fly; Ctrl-C stops everything, and so do
+    the failures that would fail every later run too (``out_dir`` locked or not writable, a busy port, an output
+    that cannot be written, a process that says so: :func:`as_run_error`). ``out_dir`` is locked throughout.
     """
     vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
     vehicle = load_vehicle_limits(vehicle_path)
     outcomes: list[RunOutcome] = []
     failures: dict[str, str] = {}
-    for method in methods:
-        try:
-            outcomes.append(run_one(acm, method, out_dir / method, vehicle_file=vehicle_path, settings=settings,
-                                    figures=figures, stderr=stderr))
-        except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
-            failures[method] = str(exc)
-            LOG.error("%s/%s failed: %s", acm.name, method, exc)
-    if figures and outcomes:
-        write_figures([o.data for o in outcomes], vehicle, out_dir, title=f"{acm.name} compare", prefix="compare_")
-    payload = {
-        "acm": acm.name,
-        "vehicle": vehicle.name,
-        "methods": list(methods),
-        "runs": {o.method: o.summary.to_json() for o in outcomes},
-        "failed": failures,
-    }
-    write_summary_json(out_dir / "summary.json", payload)
+    with OutDirLock(out_dir):
+        for method in methods:
+            try:
+                outcomes.append(run_one(acm, method, out_dir / method, vehicle_file=vehicle_path,
+                                        settings=settings, figures=figures, stderr=stderr))
+            except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
+                fatal = as_run_error(exc)
+                if isinstance(fatal, (OutputError, PortBusy)):
+                    raise fatal from exc
+                failures[method] = str(exc)
+                LOG.error("%s/%s failed: %s", acm.name, method, exc)
+        with _output_errors(out_dir / "summary.json"):
+            if figures and outcomes:
+                write_figures([o.data for o in outcomes], vehicle, out_dir, title=f"{acm.name} compare",
+                              prefix="compare_")
+            payload = {
+                "acm": acm.name,
+                "vehicle": vehicle.name,
+                "methods": list(methods),
+                "runs": {o.method: o.summary.to_json() for o in outcomes},
+                "failed": failures,
+            }
+            write_summary_json(out_dir / "summary.json", payload)
     return outcomes, failures
+
+
+def as_run_error(exc: Exception) -> Exception:
+    """A crash whose exit code means "output not writable" (4) or "port busy" (6) in the child (sitl/cli.py,
+    fcs/cli.py) as our OutputError / PortBusy carrying the child's one error line; anything else unchanged."""
+    if isinstance(exc, ProcessCrashed) and exc.returncode in CHILD_EXIT_CODES:
+        lines = [line for line in exc.tail.splitlines() if "error:" in line] or [f"exit code {exc.returncode}"]
+        return CHILD_EXIT_CODES[exc.returncode](f"{exc.name}: {lines[-1].strip()}")
+    return exc
+
+
+def exit_code_of(exc: Exception) -> int:
+    """The documented exit code for a failed run (module docstring)."""
+    if isinstance(exc, (OutputError, OutDirError)):
+        return EXIT_OUTPUT
+    if isinstance(exc, OutDirLocked):
+        return EXIT_LOCKED
+    if isinstance(exc, PortBusy):
+        return EXIT_PORT_BUSY
+    return EXIT_FAILED
 
 
 # ---------------------------------------------------------------------------------------------- CLI
@@ -544,9 +683,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Interrupted as exc:
         print(f"{PROG}: interrupted ({exc}); plant and FCS stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+    except (ProcessCrashed, LinkError, SimError, AnalysisError, OutDirError, OutDirLocked) as exc:
+        error = as_run_error(exc)
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return exit_code_of(error)
+    except OSError as exc:  # an output that could not be opened or written outside a run (e.g. the tlog)
+        if exc.errno not in OUTPUT_ERRNOS:
+            raise
+        print(f"{PROG}: error: cannot write {exc.filename or args.out}: {exc.strerror}", file=sys.stderr)
+        return EXIT_OUTPUT
     finally:
         _restore_signal_handlers(previous)
     if summaries:

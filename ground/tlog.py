@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import struct
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -29,6 +30,7 @@ SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
 TIMESTAMP = struct.Struct(">Q")
 WRITE_BUFFER_BYTES = 1 << 20
+FLUSH_INTERVAL_S = 0.5  # longest a record waits in the buffer: a killed run loses at most this much tlog
 
 
 class TlogFormatError(ValueError):
@@ -166,15 +168,19 @@ class SequenceTracker:
 class TlogWriter:
     """Append-only ``.tlog`` writer, safe to call from several threads.
 
-    Records are buffered (1 MiB) and written in the caller's thread; :meth:`close` flushes.
+    Records are buffered (1 MiB) and written in the caller's thread, at the latest ``flush_interval_s`` (on the
+    monotonic clock) after the first record of the buffer, so a process killed mid-run leaves all but the last
+    fraction of a second on disk; :meth:`close` flushes.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, flush_interval_s: float = FLUSH_INTERVAL_S) -> None:
         self.path = Path(path)
         self._file: BinaryIO = open(self.path, "wb", buffering=WRITE_BUFFER_BYTES)  # noqa: SIM115
         self._lock = threading.Lock()
         self.records = 0
         self._closed = False
+        self._flush_interval_s = flush_interval_s
+        self._flush_due_s: float | None = None
 
     def write(self, timestamp_us: int, packet: bytes) -> None:
         """Write one record: 8-byte big-endian ``timestamp_us`` then the raw packet bytes."""
@@ -186,6 +192,12 @@ class TlogWriter:
             self._file.write(TIMESTAMP.pack(timestamp_us))
             self._file.write(packet)
             self.records += 1
+            now_s = time.monotonic()
+            if self._flush_due_s is None:
+                self._flush_due_s = now_s + self._flush_interval_s
+            elif now_s >= self._flush_due_s:
+                self._flush_due_s = None
+                self._file.flush()
 
     def flush(self) -> None:
         """Push buffered records to the file."""

@@ -6,15 +6,18 @@ uses the newest command. See ``sitl.link`` and docs/architecture.md §4-§5. Wit
 sends noisy IMU, barometer and GPS readings (``sitl.sensors``) instead of its true state; ``--seed`` overrides
 the file's seed.
 
-Exit codes: 0 after ``--duration`` or on SIGINT/SIGTERM (the truth log is written), 2 for bad arguments or
-configuration, 1 for other fatal errors (e.g. the socket cannot be opened). A fatal error prints one line,
-``vtol-sitl: error: <reason>``, on stderr.
+Exit codes: 0 after ``--duration`` or on SIGINT/SIGTERM (the truth log is complete), 2 for bad arguments or
+configuration, 4 when the truth log cannot be written (bad directory, disk full: the rows written before stay
+readable, see ``sitl.truthlog``), 6 when the socket's port is in use, 1 for other fatal errors. A fatal error
+prints one line, ``vtol-sitl: error: <reason>`` (naming the file for exit 4, the URL for exit 6), on stderr.
+The plant also stops cleanly when the supervisor that passed ``--lifeline-fd`` dies (``sitl.lifeline``).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import logging
 import math
 import signal
@@ -30,6 +33,7 @@ import numpy as np
 from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
 from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
 from sitl.failures import FailureKind, FailureUnit
+from sitl.lifeline import watch_lifeline
 from sitl.sensors import SensorSuite, load_sensors
 from sitl.link import (
     DEFAULT_RESEND_TIMEOUT_S,
@@ -45,6 +49,7 @@ from sitl.link import (
     run_realtime,
     sim_url_for_instance,
 )
+from sitl.truthlog import TruthLog, TruthLogError
 
 LOGGER = logging.getLogger("sitl.cli")
 PROG = "vtol-sitl"
@@ -52,11 +57,17 @@ DEFAULT_VEHICLE = Path(__file__).resolve().parent.parent / "configs" / "vehicles
 EXIT_OK = 0
 EXIT_FATAL = 1
 EXIT_USAGE = 2
+EXIT_OUTPUT = 4
+EXIT_PORT_BUSY = 6
 UNIT_NAMES = {"thrust": FailureUnit.THRUST, "tilt": FailureUnit.TILT}
 
 
 class UsageError(ValueError):
     """A bad command-line value (exit code 2)."""
+
+
+class OutputError(RuntimeError):
+    """The truth log cannot be written (exit code 4); the message names the file."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -103,6 +114,14 @@ def _instance(text: str) -> int:
 
 def _seed(text: str) -> int:
     return int(_checked(text, int, lambda v: 0 <= v < 2**63, "--seed must be an integer >= 0"))
+
+
+def _log_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix != ".npy":
+        raise argparse.ArgumentTypeError(f"--log must name a .npy file (got {text!r}); the constants go beside it, "
+                                         "in the same name with .json")
+    return path
 
 
 def _positive(text: str) -> float:
@@ -175,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=_nonnegative_seconds, default=None, help="simulated seconds (default: until stopped)")
     parser.add_argument("--initial", type=parse_initial, default=None,
                         help="initial state u,w,q,theta_deg,x,h (default: trimmed hover at h = 1000 m)")
-    parser.add_argument("--log", type=Path, default=None, help="truth log (.npz) to write")
+    parser.add_argument("--log", type=_log_path, default=None,
+                        help="truth log to stream (.npy, plus its .json of constants; see sitl.truthlog)")
     parser.add_argument("--fail", type=parse_failure, action="append", default=[],
                         help="T:UNIT:TYPE:INSTANCE[:FACTOR], repeatable (T in sim seconds)")
     parser.add_argument("--physics-dt-ms", type=_positive, default=1.0, help="physics step in ms (divides 10 ms)")
@@ -184,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--sensors", type=Path, default=None,
                         help="sensor file (configs/plant/sensors_default.toml): send HIL_SENSOR/HIL_GPS, not ODOMETRY")
     parser.add_argument("--seed", type=_seed, default=None, help="sensor noise seed (overrides the sensor file's)")
+    parser.add_argument("--lifeline-fd", type=int, default=None,
+                        help="end when this pipe reads EOF (the supervisor died; see sitl.lifeline)")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     return parser
 
@@ -234,6 +256,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
     if args.mode == "realtime" and args.speed != 1.0:
         raise UsageError("--speed applies to lockstep only (real time runs at 1x)")
     url = args.connect if args.connect is not None else sim_url_for_instance(args.instance)
+    if args.log is not None and not args.log.parent.is_dir():
+        raise OutputError(f"cannot write the truth log {args.log}: no such directory {args.log.parent}")
     vehicle = load_vehicle(args.vehicle, args.truth)
     sensor_config = None
     if args.sensors is not None:
@@ -245,7 +269,6 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
     # The physics imports python-control (about a second): imported only once the configuration is known
     # to be good, so that a bad file is reported at once.
     from sitl.plant import Plant, hover_trim
-    from sitl.truthlog import TruthLog
 
     trim_state, trim_u = hover_trim(vehicle)
     initial_state = trim_state if args.initial is None else args.initial
@@ -261,8 +284,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
         duration_s=args.duration,
         resend_timeout_s=args.resend_timeout,
     )
-    recorder = TruthLog(args.log, vehicle) if args.log is not None else None
     counters = LinkCounters()
+    try:
+        recorder = TruthLog(args.log, vehicle) if args.log is not None else None
+    except TruthLogError as exc:
+        raise OutputError(exc.strerror) from exc
     try:
         endpoint = PlantEndpoint(url, settings.u_min, settings.u_max, queue, counters,
                                  gps_available=sensors is not None)
@@ -280,10 +306,16 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
                     run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder, sensors)
         finally:
             endpoint.close()
+    except TruthLogError as exc:
+        raise OutputError(exc.strerror) from exc
     finally:
-        if recorder is not None:
-            recorder.close()
-        LOGGER.info("counters: %s", counters.summary())
+        try:
+            if recorder is not None:
+                recorder.close()
+        except TruthLogError as exc:
+            raise OutputError(exc.strerror) from exc
+        finally:
+            LOGGER.info("counters: %s", counters.summary())
     return counters
 
 
@@ -300,12 +332,22 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s: %(message)s",
         stream=sys.stderr,
     )
+    if args.lifeline_fd is not None:
+        try:
+            watch_lifeline(args.lifeline_fd)
+        except ValueError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     try:
         run(args, threading.Event())
     except (PlantConfigError, UsageError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OutputError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_OUTPUT
     except (OSError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_FATAL
+        cause = exc if isinstance(exc, OSError) and exc.errno is not None else exc.__cause__
+        return EXIT_PORT_BUSY if isinstance(cause, OSError) and cause.errno == errno.EADDRINUSE else EXIT_FATAL
     return EXIT_OK

@@ -276,7 +276,7 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
         code = run.wait(timeout_s=60 + 5 * duration)
     wall = time.monotonic() - t0
     completed = code == 0
-    check = check_flight(out / "attacked" / "truth.npz", out / "undisturbed" / "truth.npz", completed)
+    check = check_flight(out / "attacked" / "truth.npy", out / "undisturbed" / "truth.npy", completed)
     print_report(args, report, flood_rates, check, code, wall, paced_wall, attack_done_sim_s, run, replies, out)
     return 0 if check.same else 1
 

@@ -35,6 +35,7 @@ STATUSES = ("ok", "check_failed", "failed", "timeout")
 KEEP_CHOICES = ("all", "failed", "none")
 CLASH_ATTEMPTS = 3
 EXIT_CHECK = 3           # vtol-sim run --check: a violation, a missed final target or a rejected setpoint
+EXIT_PORT_BUSY = 6       # vtol-sim: a port of the instance was in use (ground/cli.py)
 STOP_TIMEOUT_S = 20.0    # after SIGTERM, before SIGKILL (vtol-sim stops two processes, each in <= 3 x 5 s)
 ERROR_LINES = 15
 LOG_NAME = "vtol-sim.log"
@@ -90,7 +91,8 @@ def execute_run(task: RunTask) -> RunResult:
             attempts += 1
             shutil.rmtree(out, ignore_errors=True)
             code, timed_out = _run(argv, work / LOG_NAME, task.timeout_s)
-            if timed_out or code == 0 or attempts >= CLASH_ATTEMPTS or not _port_clash(work, out):
+            if timed_out or code == 0 or attempts >= CLASH_ATTEMPTS or not (code == EXIT_PORT_BUSY
+                                                                             or _port_clash(work, out)):
                 break
         status = _status(code, timed_out)
         summary_path = out / SUMMARY_NAME

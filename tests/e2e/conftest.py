@@ -6,6 +6,7 @@ the test fails. Instances come from a free-port probe so parallel runs do not co
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import random
 import socket
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 from ground.mav import mavlink2
+from sitl.truthlog import load_truth_log
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"
@@ -254,7 +256,7 @@ class Launcher:
 
     def sitl(self, instance: int, vehicle: Path, duration_s: float | None, *extra: str,
              speed: str = "max") -> tuple[subprocess.Popen[bytes], Path]:
-        truth = self.tmp / f"truth_{len(self.procs)}.npz"
+        truth = self.tmp / f"truth_{len(self.procs)}.npy"
         duration = [] if duration_s is None else ["--duration", str(duration_s)]
         proc = self._start("sitl", "sitl", ["--instance", str(instance), "--vehicle", str(vehicle), "--speed", speed,
                                             *duration, "--log", str(truth), "--log-level", "info", *extra])
@@ -340,7 +342,7 @@ def fly(launcher: Launcher, instance: int, vehicle: Path, duration_s: float, *, 
     # let the last telemetry of the run arrive: wait for the FAULTS of the final step
     final_ms = int(round((duration_s - 0.01) * 1000))
     ground.wait(lambda rx: bool(rx.faults) and rx.faults[-1][0] >= final_ms - 10, 10.0, "the last telemetry")
-    with np.load(truth_path) as data:
-        truth = {k: np.array(data[k]) for k in data.files}
+    log = load_truth_log(truth_path)
+    truth = {f.name: getattr(log, f.name) for f in dataclasses.fields(log)}
     fcs_log = (launcher.tmp / "fcs.log").read_text(errors="replace")
     return Run(ground, truth, fcs_log)

@@ -9,6 +9,7 @@ from typing import Callable
 import numpy as np
 import pytest
 
+from sitl.truthlog import load_truth_log
 from tests.e2e.conftest import PAPER, SIM_BASE, STEP, GroundClient, Launcher, fly
 
 pytestmark = pytest.mark.e2e
@@ -63,10 +64,8 @@ def test_realtime_hover_smoke(launcher: Launcher, instance: int) -> None:
     plant, truth_path = launcher.sitl(instance, PAPER, 3.0, "--mode", "realtime", speed="1")
     assert launcher.wait_exit(plant, timeout_s=30.0) == 0, launcher.logs()
     assert fcs.poll() is None
-    with np.load(truth_path) as data:
-        state = np.array(data["state"])
-        command = np.array(data["actuator_command"])
-        u_min, u_max = np.array(data["u_min"]), np.array(data["u_max"])
+    log = load_truth_log(truth_path)
+    state, command, u_min, u_max = log.state, log.actuator_command, log.u_min, log.u_max
     assert state.shape[0] == 300
     assert np.max(np.abs(-state[:, 5] - 1000.0)) < 0.01
     assert np.all(command[:, :2] > 0.5 * 4.9)  # armed thrust, not the disarmed 0 N

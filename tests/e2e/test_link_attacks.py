@@ -98,7 +98,7 @@ def _env() -> dict[str, str]:
 
 def _finish(run: SimRun, code: int) -> Flown:
     out = run.out_dir
-    truth = load_truth(out / "truth.npz") if (out / "truth.npz").is_file() else None
+    truth = load_truth(out / "truth.npy") if (out / "truth.npy").is_file() else None
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else None
 
     def text(name: str) -> str:

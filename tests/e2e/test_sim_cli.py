@@ -81,7 +81,7 @@ def test_run_writes_everything(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr
     assert "Table 5" in result.stdout and "ca1" in result.stdout
     assert "acm1_short/ca1 [" in result.stderr and "x real time" in result.stderr  # the progress bar
-    for name in ("flight.tlog", "truth.npz", "summary.json", "sitl.log", "fcs.log"):
+    for name in ("flight.tlog", "truth.npy", "summary.json", "sitl.log", "fcs.log"):
         assert (out / name).is_file(), name
     check_figures(out)
     summary = json.loads((out / "summary.json").read_text())

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 import math
 from pathlib import Path
 
@@ -210,9 +211,24 @@ def write_synthetic_truth(path: Path, steps: int) -> None:
     state[:, 4] = 0.1
     state[:, 5] = -1000.0 - 0.01 * np.arange(steps)
     state[-1, 4] = 0.3
-    np.savez(path, time_s=time_s, state=state, actuator_position=u_cmd, actuator_command=u_cmd,
-             failure_code=np.zeros((steps, 4), dtype=np.int8), u_min=np.array(PAPER.u_min),
-             u_max=np.array(PAPER.u_max), rate_limit=np.array(PAPER.rate_limit))
+    write_truth_files(path, time_s=time_s, state=state, actuator_position=u_cmd, actuator_command=u_cmd,
+                      failure_code=np.zeros((steps, 4), dtype=np.int8))
+
+
+def write_truth_files(path: Path, **columns: np.ndarray) -> None:
+    """The plant's truth-log format written with numpy and json alone: ``path`` (.npy records) + ``.json``."""
+    m = columns["actuator_command"].shape[1]
+    dtype = np.dtype([("time_s", "<f8"), ("state", "<f8", (6,)), ("actuator_position", "<f8", (m,)),
+                      ("actuator_command", "<f8", (m,)), ("failure_code", "i1", (m,)),
+                      ("actuator_physical", "<f8", (m,))])
+    records = np.zeros(columns["time_s"].shape[0], dtype=dtype)
+    for name, values in columns.items():
+        records[name] = values
+    records["actuator_physical"] = columns["actuator_position"]
+    np.save(path, records)
+    path.with_suffix(".json").write_text(json.dumps({
+        "format": "vtol-sitl-truth", "version": 1, "rows_file": path.name, "dt_s": DT,
+        "u_min": list(PAPER.u_min), "u_max": list(PAPER.u_max), "rate_limit": list(PAPER.rate_limit)}))
 
 
 def acm_file(tmp_path: Path) -> Path:
@@ -242,7 +258,7 @@ def test_flight_log_decoding(tmp_path: Path) -> None:
 
 def test_summary_of_a_synthetic_run(tmp_path: Path) -> None:
     tlog = tmp_path / "f.tlog"
-    truth = tmp_path / "truth.npz"
+    truth = tmp_path / "truth.npy"
     steps = 100
     write_synthetic_tlog(tlog, steps, bad_step=70)
     write_synthetic_truth(truth, steps)
@@ -341,8 +357,32 @@ def test_no_actuator_telemetry_is_an_error(tmp_path: Path) -> None:
         read_flight_log(path, 4)
 
 
-def test_truth_log_missing_key(tmp_path: Path) -> None:
-    path = tmp_path / "t.npz"
-    np.savez(path, time_s=np.zeros(3))
+def test_truth_log_missing_field_or_constant(tmp_path: Path) -> None:
+    path = tmp_path / "t.npy"
+    np.save(path, np.zeros(3, dtype=[("time_s", "<f8")]))
+    path.with_suffix(".json").write_text("{}")
     with pytest.raises(AnalysisError, match="no 'state'"):
         load_truth(path)
+    write_synthetic_truth(path, 5)
+    path.with_suffix(".json").write_text('{"u_min": [0, 0, 0, 0]}')
+    with pytest.raises(AnalysisError, match="no 'u_max'"):
+        load_truth(path)
+    path.with_suffix(".json").unlink()
+    with pytest.raises(AnalysisError, match="cannot read the truth log"):
+        load_truth(path)
+
+
+def test_truth_log_of_a_killed_plant_is_read_to_its_last_complete_record(tmp_path: Path) -> None:
+    path = tmp_path / "t.npy"
+    write_synthetic_truth(path, 30)
+    full = path.read_bytes()
+    header = np.lib.format.read_array_header_1_0  # the header says 30 rows; rewrite it to say 20, as after a crash
+    with open(path, "rb") as stream:
+        np.lib.format.read_magic(stream)
+        header(stream)
+        offset = stream.tell()
+    text = full[10:offset].decode("latin1").replace("(30,)", "(20,)")
+    path.write_bytes(full[:10] + text.encode("latin1") + full[offset:] + b"\0" * 7)  # and half a record more
+    assert np.load(path).shape == (20,)
+    truth = load_truth(path)
+    assert truth.time_s.shape == (30,) and truth.time_s[-1] == pytest.approx(0.29)

@@ -17,9 +17,9 @@ NAMES = ("states.png", "errors.png", "effectors.png", "virtual.png", "limits.png
 
 def test_single_and_compare_figures(tmp_path: Path) -> None:
     write_synthetic_tlog(tmp_path / "f.tlog", 120)
-    write_synthetic_truth(tmp_path / "t.npz", 120)
+    write_synthetic_truth(tmp_path / "t.npy", 120)
     flight = read_flight_log(tmp_path / "f.tlog", 4)
-    truth = load_truth(tmp_path / "t.npz")
+    truth = load_truth(tmp_path / "t.npy")
     paths = write_figures([RunData("ca2", flight, truth)], PAPER, tmp_path / "one", title="syn ca2")
     assert [p.name for p in paths] == list(NAMES)
     runs = [RunData("ca1", flight, truth), RunData("ca2", flight, None), RunData("custom", flight, truth)]

@@ -66,3 +66,36 @@ def test_names_are_unique(tmp_path: Path) -> None:
             procs.start("a", [sys.executable, "-c", "pass"])
         with pytest.raises(KeyError):
             procs.poll("b")
+
+
+# A child that blocks reading the lifeline fd given as argv[1] and reports what it saw.
+LIFELINE_READER = "import os, sys; print('ready', flush=True); data = os.read(int(sys.argv[1]), 1); print('eof' if data == b'' else 'data', flush=True)"
+
+
+def test_children_get_the_lifeline_and_see_eof_when_it_closes(tmp_path: Path) -> None:
+    procs = Supervisor(tmp_path)
+    with procs:
+        procs.start("child", [sys.executable, "-c", LIFELINE_READER, str(procs.lifeline_fd)])
+        assert wait_for(lambda: "ready" in procs.tail("child"), 20.0)
+        assert procs.poll("child") is None   # blocked: the supervisor holds the write end
+        procs.close_lifeline()               # what the kernel does when the supervisor dies
+        assert procs.wait("child", 20.0) == 0
+    assert procs.tail("child").splitlines() == ["ready", "eof"]
+    with pytest.raises(RuntimeError, match="closed"):
+        procs.start("late", [sys.executable, "-c", "pass"])
+
+
+def test_udp_ports_of_a_process(tmp_path: Path) -> None:
+    import socket
+
+    from ground.procs import udp_ports_of_pid
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        ports = udp_ports_of_pid(os.getpid())
+        if ports is None:
+            pytest.skip("no /proc")
+        assert port in ports
+    assert port not in (udp_ports_of_pid(os.getpid()) or set())
+    assert udp_ports_of_pid(2 ** 22 + 12345) is None  # no such process

@@ -41,8 +41,12 @@ def test_free_instance_skips_ports_in_use() -> None:
 
 def test_command_lines() -> None:
     acm = load_acm(ACM1)
-    truth = Path("/tmp/x/truth.npz")
+    truth = Path("/tmp/x/truth.npy")
     argv = sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth)
+    assert "--lifeline-fd" not in argv
+    with_lifeline = sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth, lifeline_fd=9)
+    assert with_lifeline[with_lifeline.index("--lifeline-fd") + 1] == "9"
+    assert sim.fcs_argv(acm.vehicle_file, 7, "ca3", sim.FCS_CONFIG, lifeline_fd=9)[-2:] == ["--lifeline-fd", "9"]
     assert argv[:3] == [sys.executable, "-m", "sitl"]
     joined = " ".join(argv)
     assert "--instance 7" in joined and "--mode lockstep" in joined and "--speed max" in joined
@@ -69,9 +73,9 @@ def test_fail_option_is_an_acm_fail_event() -> None:
 
 def test_truth_override_reaches_the_plant() -> None:
     acm = load_acm(ACM1)
-    argv = sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npz"), Path("/tmp/x/override.toml"))
+    argv = sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npy"), Path("/tmp/x/override.toml"))
     assert argv[argv.index("--truth") + 1] == "/tmp/x/override.toml"
-    assert "--truth" not in sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npz"))
+    assert "--truth" not in sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npy"))
 
 
 @pytest.mark.parametrize(
@@ -133,3 +137,25 @@ def test_no_heartbeat_times_out_and_stops_both(tmp_path: Path, monkeypatch: pyte
 def test_unknown_method_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown allocator"):
         sim.fly(load_acm(ACM1), "lqr", tmp_path)
+
+
+def test_child_exit_codes_map_to_ours_with_the_childs_one_line() -> None:
+    tail = "2026 sitl.cli INFO: counters: steps=9\nvtol-sitl: error: cannot write the truth log /o/truth.npy: No space"
+    error = sim.as_run_error(ProcessCrashed("sitl", 4, tail))
+    assert isinstance(error, sim.OutputError) and sim.exit_code_of(error) == 4
+    assert str(error) == "sitl: vtol-sitl: error: cannot write the truth log /o/truth.npy: No space"
+    busy = sim.as_run_error(ProcessCrashed("fcs", 6, "vtol-fcs: error: simulation link udpin:127.0.0.1:14570: "
+                                                     "port 14570 is in use"))
+    assert isinstance(busy, sim.PortBusy) and sim.exit_code_of(busy) == 6 and "port 14570" in str(busy)
+    crash = ProcessCrashed("fcs", 1, "Traceback ...")
+    assert sim.as_run_error(crash) is crash and sim.exit_code_of(crash) == 1
+    from ground.outdir import OutDirError, OutDirLocked
+    assert sim.exit_code_of(OutDirLocked("x")) == 5 and sim.exit_code_of(OutDirError(20, "x")) == 4
+
+
+def test_busy_ports_are_named() -> None:
+    n = sim.find_free_instance(random.Random(3))
+    assert sim.busy_ports(n) == []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", ground_port(n)))
+        assert sim.busy_ports(n) == [f"port {ground_port(n)} (ground link of instance {n})"]

@@ -85,12 +85,13 @@ def start_plant(tmp_path: Path) -> Iterator[Callable[..., PlantProcess]]:
     """Factory: start ``python -m sitl <args>``; every process is stopped at the end of the test."""
     processes: list[PlantProcess] = []
 
-    def factory(*args: str) -> PlantProcess:
+    def factory(*args: str, pass_fds: tuple[int, ...] = ()) -> PlantProcess:
         index = len(processes)
         stdout_path = tmp_path / f"plant{index}.out"
         stderr_path = tmp_path / f"plant{index}.err"
         with stdout_path.open("wb") as out, stderr_path.open("wb") as err:
-            process = subprocess.Popen([sys.executable, "-m", "sitl", *args], cwd=REPO, stdout=out, stderr=err)
+            process = subprocess.Popen([sys.executable, "-m", "sitl", *args], cwd=REPO, stdout=out, stderr=err,
+                                       pass_fds=pass_fds)
         plant = PlantProcess(process, stdout_path, stderr_path)
         processes.append(plant)
         return plant

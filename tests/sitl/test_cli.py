@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -96,7 +98,7 @@ def test_duration_ends_the_run_and_the_truth_log_matches_the_states_sent(
     make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path,
     trim_u: np.ndarray,
 ) -> None:
-    log_path = tmp_path / "truth.npz"
+    log_path = tmp_path / "truth.npy"
     peer = make_peer()
     plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--duration", "1.5",
                         "--initial", "0.5,0,0,2,0,200", "--log", str(log_path),
@@ -124,7 +126,7 @@ def test_fail_option_shows_from_exactly_its_step(
     make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path,
     trim_u: np.ndarray,
 ) -> None:
-    log_path = tmp_path / "truth.npz"
+    log_path = tmp_path / "truth.npy"
     peer = make_peer()
     plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--duration", "0.6",
                         "--fail", "0.3:thrust:off:1", "--fail", "0.45:tilt:stuck:2", "--log", str(log_path))
@@ -144,7 +146,7 @@ def test_fail_option_shows_from_exactly_its_step(
 def test_sigterm_and_sigint_give_a_clean_exit_with_the_truth_log(
     make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path
 ) -> None:
-    log_path = tmp_path / "truth.npz"
+    log_path = tmp_path / "truth.npy"
     peer = make_peer()
     plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path))
     assert peer.serve(lambda p: len(p.samples) >= 50, timeout_s=60.0), plant.stderr()
@@ -191,5 +193,72 @@ def test_socket_that_cannot_be_opened_is_a_one_line_fatal_error(capsys: pytest.C
     finally:
         holder.close()
     lines = capsys.readouterr().err.strip().splitlines()
-    assert code == 1
+    assert code == 6  # EXIT_PORT_BUSY
     assert len(lines) == 1 and f"udpin:127.0.0.1:{port}" in lines[0] and "in use" in lines[0]
+
+
+def test_sigkill_at_30_s_leaves_a_truth_log_numpy_reads_to_29_s(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path
+) -> None:
+    log_path = tmp_path / "truth.npy"
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path),
+                        "--log-level", "warning")
+    assert peer.serve(lambda p: bool(p.samples) and p.samples[-1].time_usec >= 30_000_000, timeout_s=120.0), \
+        plant.stderr()
+    plant.process.send_signal(signal.SIGKILL)
+    assert plant.wait() == -signal.SIGKILL
+    records = np.load(log_path)  # numpy alone: up to the last flush
+    assert records["time_s"][-1] >= 29.0
+    np.testing.assert_allclose(records["time_s"], np.arange(records.shape[0]) * 0.01, rtol=0, atol=1e-9)
+    assert np.all(np.isfinite(records["state"])) and abs(records["state"][-1, 5] + 1000.0) < 1.0  # hovering
+    log = load_truth_log(log_path)
+    assert log.time_s.shape[0] >= records.shape[0] and log.u_max.tolist() == [5.7, 5.7, *log.u_max[2:]]
+
+
+def test_lifeline_eof_stops_the_plant_cleanly(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path
+) -> None:
+    log_path = tmp_path / "truth.npy"
+    read_end, write_end = os.pipe()
+    peer = make_peer()
+    try:
+        plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path),
+                            "--lifeline-fd", str(read_end), pass_fds=(read_end,))
+    finally:
+        os.close(read_end)
+    assert peer.serve(lambda p: len(p.samples) >= 120, timeout_s=60.0), plant.stderr()
+    os.close(write_end)  # as if the supervisor died
+    assert _run_to_exit(peer, plant) == 0, plant.stderr()
+    assert "supervisor gone" in plant.stderr()
+    log = load_truth_log(log_path)
+    assert len(peer.samples) - 1 <= log.time_s.shape[0] <= len(peer.samples)  # complete: every answered step
+
+
+def test_bad_lifeline_and_unwritable_log_are_one_line_errors(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--lifeline-fd", "987", "--duration", "0"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--lifeline-fd 987" in lines[0]
+    missing = tmp_path / "no" / "such" / "truth.npy"
+    assert main(["--log", str(missing), "--duration", "0", "--log-level", "error"]) == 4  # EXIT_OUTPUT
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and str(missing) in lines[0] and "no such directory" in lines[0]
+    assert main(["--log", str(tmp_path / "truth.npz")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and ".npy" in lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_disk_full_exits_4_naming_the_truth_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from sitl import truthlog
+
+    def full(fd: int, data: bytes) -> int:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(truthlog.os, "write", full)
+    path = tmp_path / "truth.npy"
+    assert main(["--log", str(path), "--duration", "0", "--log-level", "error"]) == 4
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == [f"vtol-sitl: error: cannot write the truth log {path}: No space left on device"]

@@ -1,0 +1,35 @@
+"""ground.outdir: --out created and locked; a second holder is refused; bad directories name themselves."""
+
+from __future__ import annotations
+
+import fcntl
+from pathlib import Path
+
+import pytest
+
+from ground.outdir import LOCK_NAME, OutDirError, OutDirLock, OutDirLocked
+
+
+def test_lock_is_exclusive_and_released(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "b"
+    with OutDirLock(out) as first:
+        assert out.is_dir() and (out / LOCK_NAME).is_file() and first.held
+        with pytest.raises(OutDirLocked, match=str(out)):
+            OutDirLock(out).acquire()
+        with open(out / LOCK_NAME) as other:  # anyone else's flock is refused too
+            with pytest.raises(BlockingIOError):
+                fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    assert not first.held
+    with OutDirLock(out):
+        pass
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+
+
+def test_bad_out_names_the_path_and_changes_nothing(tmp_path: Path) -> None:
+    afile = tmp_path / "file"
+    afile.write_text("keep")
+    with pytest.raises(OutDirError, match=f"--out {afile}: exists and is not a directory"):
+        OutDirLock(afile).acquire()
+    with pytest.raises(OutDirError, match=f"--out {afile / 'sub'}: cannot write there"):
+        OutDirLock(afile / "sub").acquire()
+    assert afile.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
