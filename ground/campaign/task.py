@@ -106,7 +106,7 @@ def execute_run(task: RunTask) -> RunResult:
             files.append((LOG_NAME, (work / LOG_NAME).read_bytes()))
             if out.is_dir():
                 files += [(p.name, p.read_bytes()) for p in sorted(out.iterdir())
-                          if p.is_file() and p.name != SUMMARY_NAME]
+                          if p.is_file() and p.name != SUMMARY_NAME and not p.name.startswith(".")]
         return RunResult(run_id=task.run_id, status=status, exit_code=code, error=error, summary_json=summary_json,
                          attempts=attempts, task_wall_s=time.monotonic() - start, host=socket.gethostname(),
                          files=tuple(files))
