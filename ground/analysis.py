@@ -15,7 +15,13 @@ plant was killed (every complete record, past the header's row count). From both
 - the moment-priority check: while saturated, |M_c - M_achieved| (DEBUG_VECT TAU_C / TAU_A), split by whether
   the demanded moment alone was attainable within this step's position and rate bounds;
 - lost packets (MAVLink sequence gaps) and missing steps;
-- the final-state check against the ACM's [final] targets.
+- the final-state check against the ACM's [final] targets;
+- when the FCS flew on its estimator (ODOMETRY with covariances and DEBUG_FLOAT_ARRAY ``EKF_COV`` in the tlog) and
+  a truth log exists: estimate - truth per state (RMS, peak), the NEES on [x, h, u, w, theta, q] against the
+  two-sided 95 % chi-square(6) bounds, and the innovations the FCS rejected (NAMED_VALUE_INT ``EKF_REJ``).
+
+Whenever a truth log exists, tracking is judged against the truth (the plant's state), not the FCS's telemetry
+(which carries its estimate when it runs one).
 
 Float32 tolerance. The tlog's commands are float32 (ACTUATOR_OUTPUT_STATUS) and the plant's commands went
 through float32 normalised controls (HIL_ACTUATOR_CONTROLS), so a value exactly on a bound can read up to one
@@ -72,9 +78,16 @@ _ID = {
     "POSITION_TARGET_LOCAL_NED": mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
     "ATTITUDE_TARGET": mavlink2.MAVLINK_MSG_ID_ATTITUDE_TARGET,
     "STATUSTEXT": mavlink2.MAVLINK_MSG_ID_STATUSTEXT,
+    "ODOMETRY": mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+    "DEBUG_FLOAT_ARRAY": mavlink2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY,
 }
 _WANTED_IDS = frozenset(_ID.values())
-_INT_NAMES = ("CA_ITER", "CA_WSET", "CA_WRATE", "CA_WSETC", "CA_CONV", "FAULTS")
+_INT_NAMES = ("CA_ITER", "CA_WSET", "CA_WRATE", "CA_WSETC", "CA_CONV", "FAULTS", "EKF_REJ")
+#: The estimator's states as the analysis compares them (the FCS's EKF_COV covers these, in this order).
+ESTIMATION_STATES = ("x", "h", "u", "w", "theta", "q")
+ESTIMATION_UNITS = {"x": "m", "h": "m", "u": "m/s", "w": "m/s", "theta": "rad", "q": "rad/s"}
+#: Two-sided 95 % bounds of chi-square with 6 degrees of freedom.
+NEES_BOUNDS = (1.24, 14.45)
 
 
 # docs/architecture.md §6 (fcs/faults.py is the one definition; the ground knows it from the contract only).
@@ -129,6 +142,16 @@ class Channels:
 
 
 @dataclass(frozen=True, eq=False)
+class EstimateLog:
+    """The FCS's estimate per step (NaN where missing): values (K, 6) and covariance (K, 6, 6) over
+    :data:`ESTIMATION_STATES`, and the cumulative count of rejected innovations (K,) (-1 missing)."""
+
+    value: np.ndarray
+    covariance: np.ndarray
+    rejected: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class FlightLog:
     """Per-step telemetry from a tlog (NaN or -1 where a sample is missing). Arrays are (K,) unless noted."""
 
@@ -149,6 +172,7 @@ class FlightLog:
     lost_packets: int = 0
     out_of_order_packets: int = 0
     duplicate_steps: int = 0
+    estimate: EstimateLog | None = None   # None unless the FCS sent ODOMETRY with EKF_COV
 
     @property
     def n_actuators(self) -> int:
@@ -227,6 +251,26 @@ def load_truth(path: str | Path) -> TruthLog:
     return truth
 
 
+def truth_on_steps(truth: TruthLog, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The truth rows at control steps ``steps``: (K, 6) state (NaN where the truth log has no row) and a mask."""
+    truth_step = np.round(truth.time_s / CONTROL_PERIOD_S).astype(np.int64)
+    index = {int(k): i for i, k in enumerate(truth_step)}
+    out = np.full((steps.size, 6), np.nan)
+    found = np.zeros(steps.size, dtype=bool)
+    for j, k in enumerate(steps):
+        i = index.get(int(k))
+        if i is not None:
+            out[j] = truth.state[i]
+            found[j] = True
+    return out, found
+
+
+def _channels_of_states(state: np.ndarray) -> Channels:
+    u, w, q, theta, x, z = (state[:, i] for i in range(6))
+    return Channels(x=x, h=-z, vx=u * np.cos(theta) + w * np.sin(theta), vz=w * np.cos(theta) - u * np.sin(theta),
+                    theta=theta, q=q)
+
+
 def truth_channels(truth: TruthLog) -> Channels:
     """The truth state as analysis channels: x, h = -z, inertial vx, vz (eqs 10-11), theta, q."""
     u, w, q, theta, x, z = (truth.state[:, i] for i in range(6))
@@ -262,6 +306,8 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
     pos_ref: dict[int, tuple[float, float, float, float]] = {}
     att_ref: dict[int, tuple[float, float]] = {}
     texts: list[str] = []
+    odometry: dict[int, tuple[float, ...]] = {}
+    ekf_cov: dict[int, tuple[float, ...]] = {}
     assembler = StatusTextAssembler()
     duplicates = 0
     for record in iter_tlog(path):
@@ -312,6 +358,13 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
             rate_ignored = mask & mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
             att_ref.setdefault(_step_ms(msg.time_boot_ms),
                                (theta_ref, math.nan if rate_ignored else msg.body_pitch_rate))
+        elif kind == "ODOMETRY":
+            q = msg.q
+            odometry.setdefault(_step_us(msg.time_usec), (msg.x, -msg.z, msg.vx, msg.vz,
+                                                         2.0 * math.atan2(q[2], q[0]), msg.pitchspeed))
+        elif kind == "DEBUG_FLOAT_ARRAY":
+            if _text(msg.name) == "EKF_COV":
+                ekf_cov.setdefault(_step_us(msg.time_usec), tuple(msg.data[:21]))
         elif kind == "STATUSTEXT":
             whole = assembler.add((header.sysid, header.compid), msg)
             if whole is not None:
@@ -336,6 +389,15 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
                 out[k_index[k]] = value
         return out
 
+    estimate = None
+    if odometry and ekf_cov:
+        value = floats(odometry, 6)
+        upper = floats(ekf_cov, 21)
+        rows, cols = np.triu_indices(6)
+        cov = np.full((size, 6, 6), np.nan)
+        cov[:, rows, cols] = upper
+        cov[:, cols, rows] = upper
+        estimate = EstimateLog(value=value, covariance=cov, rejected=integers(ints["EKF_REJ"]))
     att_a = floats(att, 2)
     pos_a = floats(pos, 4)
     pos_r = floats(pos_ref, 4)
@@ -362,6 +424,7 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
         lost_packets=seq.lost,
         out_of_order_packets=seq.out_of_order,
         duplicate_steps=duplicates,
+        estimate=estimate,
     )
 
 
@@ -603,6 +666,68 @@ def final_checks(targets: Sequence[FinalTarget], channels: Channels) -> tuple[Fi
     return tuple(out)
 
 
+@dataclass(frozen=True)
+class EstimationSummary:
+    """Estimate - truth per state (SI), the NEES check and the innovations rejected."""
+
+    samples: int
+    rms: dict[str, float]
+    peak: dict[str, float]
+    nees_inside_fraction: float
+    nees_median: float
+    innovations_rejected: int
+
+    def to_json(self) -> dict:
+        """JSON-ready (units in the key names)."""
+        return {"samples": self.samples,
+                "rms_si": {k: _finite_or_none(v) for k, v in self.rms.items()},
+                "peak_si": {k: _finite_or_none(v) for k, v in self.peak.items()},
+                "units": dict(ESTIMATION_UNITS),
+                "nees_bounds": list(NEES_BOUNDS),
+                "nees_inside_fraction": _finite_or_none(self.nees_inside_fraction),
+                "nees_median": _finite_or_none(self.nees_median),
+                "innovations_rejected": self.innovations_rejected}
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def estimation_errors(flight: FlightLog, truth: TruthLog) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Estimate - truth (K, 6) over :data:`ESTIMATION_STATES`, the NEES (K,) and which steps have both."""
+    assert flight.estimate is not None
+    state, found = truth_on_steps(truth, flight.step)
+    u, w, q, theta, x, z = (state[:, i] for i in range(6))
+    truth6 = np.column_stack([x, -z, u, w, theta, q])
+    error = flight.estimate.value - truth6
+    error[:, 4] = (error[:, 4] + math.pi) % (2.0 * math.pi) - math.pi
+    ok = found & np.all(np.isfinite(error), axis=1) & np.all(np.isfinite(flight.estimate.covariance), axis=(1, 2))
+    nees = np.full(flight.step.size, np.nan)
+    for j in np.flatnonzero(ok):
+        try:
+            nees[j] = float(error[j] @ np.linalg.solve(flight.estimate.covariance[j], error[j]))
+        except np.linalg.LinAlgError:
+            ok[j] = False
+    return error, nees, ok
+
+
+def estimation_summary(flight: FlightLog, truth: TruthLog) -> EstimationSummary | None:
+    """:class:`EstimationSummary` of a run flown on the estimator (None when the tlog has no estimate)."""
+    if flight.estimate is None:
+        return None
+    error, nees, ok = estimation_errors(flight, truth)
+    if not ok.any():
+        return None
+    e = error[ok]
+    rms = {name: float(np.sqrt(np.mean(e[:, i] ** 2))) for i, name in enumerate(ESTIMATION_STATES)}
+    peak = {name: float(np.max(np.abs(e[:, i]))) for i, name in enumerate(ESTIMATION_STATES)}
+    n = nees[ok]
+    inside = float(np.mean((n >= NEES_BOUNDS[0]) & (n <= NEES_BOUNDS[1])))
+    rejected = flight.estimate.rejected[flight.estimate.rejected >= 0]
+    return EstimationSummary(samples=int(ok.sum()), rms=rms, peak=peak, nees_inside_fraction=inside,
+                             nees_median=float(np.median(n)), innovations_rejected=int(rejected.max()) if rejected.size else 0)
+
+
 # ---------------------------------------------------------------------------------------------- summary
 @dataclass(frozen=True)
 class RunSummary:
@@ -629,6 +754,8 @@ class RunSummary:
     duplicate_steps: int
     statustexts: tuple[str, ...]
     tolerance: tuple[float, ...]
+    tracking_source: str = "tlog"                 # "truth" when a truth log existed
+    estimation: EstimationSummary | None = None   # the FCS flew on its estimator and a truth log exists
 
     @property
     def violations_total(self) -> int:
@@ -670,6 +797,8 @@ class RunSummary:
             "samples": self.samples,
             "tracking_error_si": {t.channel: {"rms": num(t.rms), "peak": num(t.peak), "samples": t.samples}
                                   for t in self.tracking},
+            "tracking_source": self.tracking_source,
+            "estimation": None if self.estimation is None else self.estimation.to_json(),
             "constraints_activated": [_activation_json(c) for c in self.constraints],
             "cartesian_constraints_activated": [_activation_json(c) for c in self.cartesian_constraints],
             "max_ca_iterations": self.max_ca_iterations,
@@ -730,6 +859,8 @@ def summarise(
     v_truth_cmd = v_truth_pos = None
     final_source = "tlog"
     channels = flight.actual
+    tracked = flight.actual
+    estimation = None
     if truth is not None:
         if truth.actuator_command.shape[1] != m:
             raise AnalysisError(f"truth log has {truth.actuator_command.shape[1]} actuators, vehicle has {m}")
@@ -741,6 +872,9 @@ def summarise(
                                        vehicle.rate_limit, tol, exclude=failed)
         channels = truth_channels(truth)
         final_source = "truth"
+        state, _ = truth_on_steps(truth, flight.step)
+        tracked = _channels_of_states(state)
+        estimation = estimation_summary(flight, truth)
     valid_iter = flight.ca_iter[flight.ca_iter >= 0]
     actuator_bounds, cartesian_bounds = constraints_activated(
         flight.t_s, flight.ca_wset, flight.ca_wrate, vehicle.thruster_names, vehicle.position_x_m, flight.ca_wsetc)
@@ -752,7 +886,7 @@ def summarise(
         vehicle=vehicle.name,
         duration_s=acm.duration_s,
         samples=int(flight.step.size),
-        tracking=tracking_errors(flight.reference, flight.actual),
+        tracking=tracking_errors(flight.reference, tracked),
         constraints=actuator_bounds,
         cartesian_constraints=cartesian_bounds,
         max_ca_iterations=int(valid_iter.max()) if valid_iter.size else -1,
@@ -768,6 +902,8 @@ def summarise(
         duplicate_steps=flight.duplicate_steps,
         statustexts=flight.statustexts,
         tolerance=tuple(float(t) for t in tol),
+        tracking_source=final_source,
+        estimation=estimation,
     )
 
 

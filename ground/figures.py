@@ -7,7 +7,9 @@ For one run or several on shared axes (``vtol-sim compare``):
 - ``<prefix>effectors.png``: actuator commands (solid, tlog) and actual positions (dotted, truth log) with their
   position limits (Figs. 15, 19); ``<prefix>virtual.png``: virtual controls demanded (TAU_C) and achieved (TAU_A);
 - ``<prefix>limits.png``: control-limitation status per actuator, W_i = -1 (lower bound), 0, +1 (upper bound),
-  rate-bound samples marked, and the CA iterations (Figs. 16, 20).
+  rate-bound samples marked, and the CA iterations (Figs. 16, 20);
+- ``<prefix>estimation.png`` (only for runs flown on the FCS's estimator, with a truth log): truth, estimate and
+  its 3-sigma band for x, h, u, w, theta, q.
 """
 
 from __future__ import annotations
@@ -28,9 +30,12 @@ from ground.analysis import (  # noqa: E402
     CHANNEL_SCALE,
     CHANNEL_UNITS,
     CHANNELS,
+    ESTIMATION_STATES,
+    ESTIMATION_UNITS,
     FlightLog,
     TruthLog,
     truth_channels,
+    truth_on_steps,
     working_set_status,
 )
 
@@ -61,13 +66,17 @@ def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str 
         raise ValueError("no runs to draw")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return [
+    paths = [
         _states(runs, out_dir / f"{prefix}states.png", title),
         _errors(runs, out_dir / f"{prefix}errors.png", title),
         _effectors(runs, vehicle, out_dir / f"{prefix}effectors.png", title),
         _virtual(runs, out_dir / f"{prefix}virtual.png", title),
         _limits(runs, vehicle, out_dir / f"{prefix}limits.png", title),
     ]
+    estimated = [run for run in runs if run.flight.estimate is not None and run.truth is not None]
+    if estimated:
+        paths.append(_estimation(estimated, out_dir / f"{prefix}estimation.png", title))
+    return paths
 
 
 def _finish(fig: plt.Figure, legend_ax: plt.Axes, bottom_axes: Sequence[plt.Axes], suptitle: str, path: Path) -> Path:
@@ -182,3 +191,27 @@ def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: 
     axes[0].legend(fontsize=7, loc="upper right")
     fig.suptitle(f"{title} - control limitation status (+1 upper, -1 lower bound; x = rate bound) and CA iterations")
     return _save(fig, path)
+
+
+def _estimation(runs: Sequence[RunData], path: Path, title: str) -> Path:
+    """Truth (solid black), estimate (coloured) and the estimate's 3-sigma band, per estimated state."""
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    for k, (ax, name) in enumerate(zip(axes.flat, ESTIMATION_STATES)):
+        scale = 180.0 / math.pi if name in ("theta", "q") else 1.0
+        unit = {"rad": "deg", "rad/s": "deg/s"}.get(ESTIMATION_UNITS[name], ESTIMATION_UNITS[name])
+        for i, run in enumerate(runs):
+            assert run.flight.estimate is not None and run.truth is not None
+            colour = _colour(run.label, i)
+            state, _ = truth_on_steps(run.truth, run.flight.step)
+            u, w, q, theta, x, z = (state[:, j] for j in range(6))
+            truth = (x, -z, u, w, theta, q)[k]
+            value = run.flight.estimate.value[:, k]
+            sigma = np.sqrt(np.maximum(run.flight.estimate.covariance[:, k, k], 0.0))
+            t = run.flight.t_s
+            ax.fill_between(t, (value - 3 * sigma) * scale, (value + 3 * sigma) * scale, color=colour, alpha=0.2,
+                            lw=0, label=f"{run.label} 3 sigma")
+            ax.plot(t, value * scale, "-", color=colour, lw=1.0, label=f"{run.label} estimate")
+            ax.plot(t, truth * scale, "-", color="black", lw=0.8, alpha=0.8, label="truth" if i == 0 else None)
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.grid(True, alpha=0.3)
+    return _finish(fig, axes[0, 0], axes[-1], f"{title} - estimation: truth, estimate and its 3-sigma band", path)

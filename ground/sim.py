@@ -3,8 +3,9 @@
 ::
 
     vtol-sim run ACM --allocator METHOD [--vehicle FILE] [--speed max|F] [--truth FILE] [--seed N]
-                 [--fail T:UNIT:TYPE:INSTANCE[:FACTOR]]... --out DIR
-    vtol-sim compare ACM [--methods pinv,ca1,ca2,ca3] [--vehicle FILE] [--speed max|F] --out DIR
+                 [--sensors FILE|default] [--fail T:UNIT:TYPE:INSTANCE[:FACTOR]]... --out DIR
+    vtol-sim compare ACM [--methods pinv,ca1,ca2,ca3] [--vehicle FILE] [--speed max|F] [--sensors FILE|default]
+                 --out DIR
     vtol-sim campaign FILE --out DIR [--scheduler ADDRESS] [--workers N] [--resume] [--keep all|failed|none]
 
 ``run`` locks ``DIR`` (:mod:`ground.outdir`), checks that every port of the instance is free, launches the plant
@@ -18,6 +19,9 @@ starts), shows the progress on stderr, records ``DIR/flight.tlog``, stops both p
 ``--fail`` adds a physical failure to the ACM's timeline, exactly as a ``fail`` event of the file would (injected
 through the FCS at simulation time T); ``--seed N`` is the seed of the run's random draws, recorded in
 ``summary.json`` (``run.seed``). A campaign run (:mod:`ground.campaign`) is reproduced alone with these three.
+``--sensors FILE`` (``default``: ``configs/plant/sensors_default.toml``) gives the plant its sensor models (it then
+sends HIL_SENSOR / HIL_GPS, seeded by ``--seed`` when given) and starts the FCS with ``--estimator ekf``; the
+summary then has an ``estimation`` section and the figures an ``estimation.png``.
 ``compare`` flies each method into ``DIR/<method>/`` and adds ``DIR/compare_*.png`` and ``DIR/summary.json`` with
 all of them. ``campaign`` flies many runs on dask.distributed (:mod:`ground.campaign.cli`).
 
@@ -95,6 +99,7 @@ PROG = "vtol-sim"
 REPO_ROOT = Path(__file__).resolve().parent.parent
 ACM_DIR = REPO_ROOT / "configs" / "acm"
 FCS_CONFIG = REPO_ROOT / "configs" / "fcs.toml"
+DEFAULT_SENSORS = REPO_ROOT / "configs" / "plant" / "sensors_default.toml"
 METHODS = tuple(METHOD_CODES)
 STEP_S = 0.01
 MAX_INSTANCE = 500
@@ -135,6 +140,7 @@ class SimSettings:
     progress: bool = True
     truth_override: Path | None = None  # the plant's truth override file (model mismatch), None: the vehicle file
     seed: int | None = None            # seed of the run's random draws (recorded in summary.json)
+    sensors: Path | None = None        # the plant's sensor file: the FCS then flies on its EKF
 
 
 @dataclass(frozen=True)
@@ -212,14 +218,20 @@ def _udp_free(port: int) -> bool:
 
 
 def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,
-               truth_override: Path | None = None, lifeline_fd: int | None = None) -> list[str]:
-    """Command line of the plant (``python -m sitl``) for one run (``truth`` is its truth log)."""
+               truth_override: Path | None = None, lifeline_fd: int | None = None, sensors: Path | None = None,
+               seed: int | None = None) -> list[str]:
+    """Command line of the plant (``python -m sitl``) for one run (``truth`` is its truth log; ``seed`` seeds
+    the sensor noise and is passed only with ``sensors``)."""
     argv = [sys.executable, "-m", "sitl", "--vehicle", str(vehicle_file), "--instance", str(instance),
             "--mode", "lockstep", "--speed", speed, "--duration", repr(acm.duration_s), "--log", str(truth)]
     if truth_override is not None:
         argv += ["--truth", str(truth_override)]
     if lifeline_fd is not None:
         argv += ["--lifeline-fd", str(lifeline_fd)]
+    if sensors is not None:
+        argv += ["--sensors", str(sensors)]
+        if seed is not None:
+            argv += ["--seed", str(seed)]
     if acm.initial is not None:
         s = acm.initial
         argv += ["--initial", ",".join(repr(v) for v in (s.u_m_per_s, s.w_m_per_s, s.q_rad_per_s,
@@ -228,13 +240,13 @@ def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: P
 
 
 def fcs_argv(vehicle_file: Path, instance: int, method: str, fcs_config: Path,
-             lifeline_fd: int | None = None) -> list[str]:
-    """Command line of the FCS (``python -m fcs``) for one run."""
+             lifeline_fd: int | None = None, estimator: str | None = None) -> list[str]:
+    """Command line of the FCS (``python -m fcs``) for one run (``estimator`` overrides the config's)."""
     argv = [sys.executable, "-m", "fcs", "--config", str(fcs_config), "--vehicle", str(vehicle_file),
             "--instance", str(instance), "--mode", "lockstep", "--method", method]
     if lifeline_fd is not None:
         argv += ["--lifeline-fd", str(lifeline_fd)]
-    return argv
+    return argv + (["--estimator", estimator] if estimator is not None else [])
 
 
 class Progress:
@@ -343,8 +355,10 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             raise PortBusy(str(exc)) from None
         try:
             procs.start("sitl", plant_argv(acm, vehicle_file, instance, settings.speed, truth, settings.truth_override,
-                                           procs.lifeline_fd), cwd=REPO_ROOT, env=env)
-            procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config, procs.lifeline_fd),
+                                           procs.lifeline_fd, settings.sensors, settings.seed), cwd=REPO_ROOT, env=env)
+            estimator = "ekf" if settings.sensors is not None else None
+            procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config, procs.lifeline_fd,
+                                        estimator),
                         cwd=REPO_ROOT, env=env)
             _wait_heartbeat(link, procs, settings.startup_timeout_s)
             _check_own_fcs(link, procs, instance)
@@ -445,6 +459,7 @@ def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord,
                       "real_time_factor": record.sim_s / record.wall_s if record.wall_s > 0 else None,
                       "seed": settings.seed,
                       "truth_override": str(settings.truth_override) if settings.truth_override else None,
+                      "sensors": str(settings.sensors) if settings.sensors else None,
                       "link": {"datagrams_received": record.link.datagrams_received,
                                "packets_received": record.link.packets_received,
                                "packets_sent": record.link.packets_sent,
@@ -597,6 +612,13 @@ def _seed(text: str) -> int:
     return value
 
 
+def _sensors(text: str) -> Path:
+    path = DEFAULT_SENSORS if text == "default" else Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"--sensors: no such file {text!r} (or 'default')")
+    return path.resolve()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``vtol-sim`` argument parser."""
     parser = Parser(prog=PROG, description="Fly an ACM in SITL (plant + FCS in lockstep), record and analyse it.")
@@ -614,6 +636,8 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--seed", type=_seed, default=None, help="seed of the run's random draws (recorded)")
         else:
             p.add_argument("--methods", type=_methods, default=METHODS, help="comma list (default: all four)")
+        p.add_argument("--sensors", type=_sensors, default=None, metavar="FILE|default",
+                       help="the plant's sensor file (default = configs/plant/sensors_default.toml): fly on the EKF")
         p.add_argument("--vehicle", type=Path, default=None, help="vehicle file (default: the ACM's)")
         p.add_argument("--speed", type=parse_speed, default="max", help="lockstep pacing: max or a factor")
         p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -668,7 +692,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = SimSettings(speed=args.speed, instance=args.instance, fcs_config=args.fcs_config.resolve(),
                            progress=not args.no_progress,
                            truth_override=truth_override.resolve() if truth_override is not None else None,
-                           seed=getattr(args, "seed", None))
+                           seed=getattr(args, "seed", None), sensors=args.sensors)
     previous = _install_signal_handlers()
     try:
         if args.command == "run":
