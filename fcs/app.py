@@ -74,6 +74,9 @@ class FlightControlApp:
         Allocator method overriding ``config.allocation.method`` (CLI ``--method``).
     armed
         Start armed (CLI ``--armed``).
+    estimator
+        ``"truth"`` or ``"ekf"``, overriding ``[estimation] estimator`` (CLI ``--estimator``); ``"ekf"`` needs
+        the ``[estimation]`` table (ValueError otherwise).
     detection_settings
         Detection thresholds (defaults of :class:`fcs.detection.DetectionSettings`).
     """
@@ -85,8 +88,15 @@ class FlightControlApp:
         *,
         method: str | None = None,
         armed: bool = False,
+        estimator: str | None = None,
         detection_settings: DetectionSettings | None = None,
     ) -> None:
+        if estimator is not None and estimator != "truth":
+            if config.estimation is None:
+                raise ValueError(f"--estimator {estimator} needs an [estimation] table in the FCS config")
+            config = dataclasses.replace(config, estimation=dataclasses.replace(config.estimation, estimator=estimator))
+        elif estimator == "truth" and config.estimation is not None:
+            config = dataclasses.replace(config, estimation=dataclasses.replace(config.estimation, estimator="truth"))
         if method is not None:
             method_code(method)  # validates
             config = dataclasses.replace(config, allocation=dataclasses.replace(config.allocation, method=method))

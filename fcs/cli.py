@@ -20,7 +20,7 @@ from types import FrameType
 
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
-from fcs.config import ALLOCATION_METHODS, ConfigError, load_fcs, load_vehicle
+from fcs.config import ALLOCATION_METHODS, ESTIMATORS, ConfigError, load_fcs, load_vehicle
 from fcs.lifeline import watch_lifeline
 from fcs.link import (
     MAX_INSTANCE,
@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs", type=_url, default=None, help="ground link URL (overrides --instance)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--method", choices=ALLOCATION_METHODS, default=None, help="allocator (overrides the config)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=None,
+                   help="truth: fly on the plant's ODOMETRY; ekf: on the estimate from HIL_SENSOR/HIL_GPS "
+                        "(overrides [estimation] estimator)")
     p.add_argument("--armed", action="store_true", help="arm at start (lockstep: simulation time starts at once)")
     p.add_argument("--lifeline-fd", type=int, default=None,
                    help="end when this pipe reads EOF (the supervisor died; see fcs.lifeline)")
@@ -119,7 +122,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
     """Load the configuration, open both links and run the loop until ``stop`` is set."""
     vehicle = load_vehicle(args.vehicle)
     config = load_fcs(args.config)
-    app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed)
+    app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed, estimator=args.estimator)
     sim = _open("simulation link", args.sim or sim_url(args.instance))
     try:
         gcs = _open("ground link", args.gcs or gcs_url(args.instance))
@@ -128,8 +131,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
         raise
     links = FcsLinks(app, sim, gcs)
     runtime = FcsRuntime(links, stop)
-    LOGGER.info("vehicle %s, allocator %s, mode %s, %s", vehicle.name, app.method, args.mode,
-                "armed" if args.armed else "disarmed (arm to start)")
+    LOGGER.info("vehicle %s, allocator %s, mode %s, estimator %s, %s", vehicle.name, app.method, args.mode,
+                app.control.estimator_kind, "armed" if args.armed else "disarmed (arm to start)")
     try:
         if args.mode == "lockstep":
             runtime.run_lockstep()

@@ -2,6 +2,11 @@
 
 :meth:`ControlStep.step`, given the state being answered and the FCS time:
 
+0. the state source: with ``[estimation] estimator = "ekf"`` the plant sends sensors (:class:`SensorState`)
+   and the step flies on the EKF's estimate (:mod:`fcs.estimation`); with ``"truth"`` it flies on the plant's
+   ODOMETRY. A state of the other kind is refused (not answered; one ERROR STATUSTEXT says why). Until the
+   EKF has its first GPS fix the step commands the actuator readings (the vehicle holds its trim) and sends
+   no state telemetry; a GPS fix failing its gate raises ESTIMATE_REJECTED;
 1. guards: a missing / stale state (real time: none new for 3 periods), a non-positive time step, or a
    non-finite state holds the last valid command (within limits by construction: it is a command already
    sent) and raises STATE_STALE / NONFINITE_GUARDED;
@@ -34,8 +39,10 @@ from fcs.allocation import AllocationResult, Allocator, make_allocator
 from fcs.config import FcsConfig, VehicleConfig
 from fcs.control import ControlMode, ControlOutput, FlightController, SetpointRejected
 from fcs.detection import ActuatorStatus, DetectionEvent, DetectionSettings, FailureDetector
+from fcs.estimation import Estimate, StateEstimator
 from fcs.faults import Fault, FaultRegister, Severity, actuator_fault
 from fcs.outbox import Outbox
+from fcs.sensor_messages import SensorState
 from fcs.setpoints import PitchSetpoint, PositionSetpoint, TimedQueue, VelocitySetpoint
 from fcs.telemetry import StepRecord
 
@@ -66,6 +73,7 @@ class PlantState:
     time_usec: int
     x: np.ndarray  # (6,) [u, w, q, theta, x, z]
     actuator_position: np.ndarray | None  # (2n,) readings, SI, ordered as u; None if not received
+    estimate: Estimate | None = None  # set when x is the EKF's estimate (covariance, biases, flags)
 
 
 @dataclass(frozen=True)
@@ -160,6 +168,11 @@ class ControlStep:
         self.controller = FlightController(vehicle, config)
         self.allocator: Allocator = make_allocator(config.allocation.method, vehicle, config)
         self.detector = FailureDetector(vehicle, self._dt_s, detection_settings)
+        self.estimator_kind = "truth" if config.estimation is None else config.estimation.estimator
+        self.estimator: StateEstimator | None = None
+        if config.estimation is not None and self.estimator_kind == "ekf":
+            self.estimator = StateEstimator(config.estimation, vehicle.gravity_m_per_s2)
+        self._refused_kind: str | None = None
         self._armed = armed
         self._armed_once = armed
         self._started = False  # controller/allocator initialised for the current armed period
@@ -293,13 +306,22 @@ class ControlStep:
 
     # ================================================================== the control step
 
-    def step(self, state: PlantState | None, t_s: float) -> StepOutput | None:
+    def step(self, state: PlantState | SensorState | None, t_s: float) -> StepOutput | None:
         """One control step at FCS time ``t_s`` with the newest state (None: no new state this period).
 
-        Returns None while nothing can be commanded yet (no state has ever arrived).
+        Returns None while nothing can be commanded yet (no state has ever arrived), and for a state of the
+        kind this FCS does not fly on (refused).
         """
         self._now_s = t_s
         self.faults.expire(t_s)
+        if state is not None:
+            if self._refuses(state):
+                return None
+            if isinstance(state, SensorState):
+                estimated = self._estimate(state, t_s)
+                if estimated is None:
+                    return self._waiting_step(t_s, state)
+                state = estimated
         dt_s = self._dt_s if self._last_t_s is None else t_s - self._last_t_s
         if state is None:
             self._steps_without_state += 1
@@ -344,7 +366,56 @@ class ControlStep:
         record = self._record(t_s, state, control, result, command)
         return StepOutput(_readonly(command), True, record, True)
 
-    def _readings(self, state: PlantState) -> np.ndarray | None:
+    def _refuses(self, state: PlantState | SensorState) -> bool:
+        """A state of the other kind: refused, with one ERROR STATUSTEXT naming both kinds and the fix."""
+        sent = "sensors (HIL_SENSOR)" if isinstance(state, SensorState) else "its true state (ODOMETRY)"
+        if isinstance(state, SensorState) == (self.estimator is not None):
+            return False
+        if self._refused_kind != sent:
+            self._refused_kind = sent
+            fix = ("run vtol-fcs --estimator ekf" if isinstance(state, SensorState)
+                   else "start the plant with --sensors FILE, or run vtol-fcs --estimator truth")
+            text = f"state refused: the plant sends {sent} but estimator = {self.estimator_kind}: {fix}"
+            LOGGER.error("%s", text)
+            self._outbox.text(Severity.ERROR, text)
+        return True
+
+    def _estimate(self, state: SensorState, t_s: float) -> PlantState | None:
+        """The EKF's estimate of a sensor step as a :class:`PlantState` (None until the filter has started)."""
+        assert self.estimator is not None
+        try:
+            estimate = self.estimator.step(state.sensors)
+        except ValueError as exc:
+            self.faults.set(Fault.NONFINITE_GUARDED, f"sensor step refused by the estimator: {exc}", t_s)
+            return None
+        if estimate is None:
+            return None
+        if estimate.gps_glitch != self.faults.is_set(Fault.ESTIMATE_REJECTED):
+            self.faults.assign(Fault.ESTIMATE_REJECTED, estimate.gps_glitch,
+                               f"GPS fix rejected (test ratio {estimate.gps_test_ratio:.0f})" if estimate.gps_glitch
+                               else "GPS fix accepted", t_s)
+        return PlantState(state.time_usec, estimate.x, state.actuator_position, estimate)
+
+    def _waiting_step(self, t_s: float, state: SensorState) -> StepOutput | None:
+        """No estimate yet: hold the last command, else command the readings (disarmed: thrusts 0)."""
+        measured = self._readings(state)
+        if self._last_command is not None:
+            command = self._last_command
+        else:
+            base = measured if measured is not None else self.vehicle.hover_trim()
+            command = np.clip(base, self._u_min, self._u_max)
+            if not self._armed:
+                command[: self._n] = np.clip(0.0, self._u_min[: self._n], self._u_max[: self._n])
+        self.detector.advance(command)
+        if self._armed_once:
+            self._last_command = command
+        self._last_time_usec = int(state.time_usec)
+        record = StepRecord(t_s=t_s, state_time_usec=int(state.time_usec), state=None, control=None,
+                            allocation=None, command_u=_readonly(command), armed=self._armed, mode=int(self.mode),
+                            faults=int(self.faults.active))
+        return StepOutput(_readonly(command), self._armed, record, True)
+
+    def _readings(self, state: PlantState | SensorState) -> np.ndarray | None:
         if state.actuator_position is None:
             return None
         meas = np.asarray(state.actuator_position, dtype=float)
@@ -450,4 +521,4 @@ class ControlStep:
                 result: AllocationResult | None, command: np.ndarray) -> StepRecord:
         return StepRecord(t_s=t_s, state_time_usec=int(state.time_usec), state=_readonly(state.x), control=control,
                           allocation=result, command_u=_readonly(command), armed=self._armed, mode=int(self.mode),
-                          faults=int(self.faults.active))
+                          faults=int(self.faults.active), estimate=state.estimate)

@@ -101,6 +101,7 @@ class Estimate:
     gps_glitch: bool
     gps_test_ratio: float
     baro_test_ratio: float
+    innovations_rejected: int
 
 
 @dataclass
@@ -400,4 +401,5 @@ class StateEstimator:
             array.flags.writeable = False
         bias = s[[_BAX, _BAZ, _BG]].copy()
         bias.flags.writeable = False
-        return Estimate(entry.time_usec, x, cov, bias, force, self._gps_glitch, self._gps_ratio, self._baro_ratio)
+        return Estimate(entry.time_usec, x, cov, bias, force, self._gps_glitch, self._gps_ratio, self._baro_ratio,
+                        self.counters.rejected)

@@ -17,6 +17,8 @@ and why.
  6      SETPOINT_REJECTED     FCS: last setpoint non-finite or out of range (latched 1 s of FCS time)
  7      NONFINITE_GUARDED     FCS: non-finite state or tau_c; last valid command held
  8      COMMAND_LIMITED       shaping: a requested rate or value was limited to Table 2
+ 9      ESTIMATE_REJECTED     estimator: the last GPS fix failed its innovation gate (not fused); cleared
+                              when a fix passes again
  16+i   ACTUATOR_i_FAILED     detection (or the ground, MAV_CMD_INJECT_FAILURE param6 = 1): actuator i
                               (ordered as u = [T_1..T_n, Gamma_1..Gamma_n]) declared failed
 =====  ====================  ===========================================================================
@@ -57,6 +59,7 @@ class Fault(enum.IntFlag):
     SETPOINT_REJECTED = 1 << 6
     NONFINITE_GUARDED = 1 << 7
     COMMAND_LIMITED = 1 << 8
+    ESTIMATE_REJECTED = 1 << 9
     ACTUATOR_0_FAILED = 1 << 16
     ACTUATOR_1_FAILED = 1 << 17
     ACTUATOR_2_FAILED = 1 << 18
@@ -105,6 +108,7 @@ def _build_info() -> Mapping[Fault, FaultInfo]:
         Fault.SETPOINT_REJECTED: FaultInfo("fcs", "setpoint non-finite or out of range", Severity.WARNING),
         Fault.NONFINITE_GUARDED: FaultInfo("fcs", "non-finite state or tau_c, command held", Severity.ERROR),
         Fault.COMMAND_LIMITED: FaultInfo("shaping", "requested rate or value limited", Severity.NOTICE),
+        Fault.ESTIMATE_REJECTED: FaultInfo("estimator", "GPS fix failed its innovation gate", Severity.WARNING),
     }
     for i in range(MAX_ACTUATORS):
         info[Fault[f"ACTUATOR_{i}_FAILED"]] = FaultInfo(

@@ -1,7 +1,8 @@
 """The FCS's MAVLink endpoints, the one dispatch place per link, and the two runtime loops.
 
 Simulation link (``udpin:127.0.0.1:14560 + 10 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` then
-``ODOMETRY`` for each step; the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards MAV_CMD_INJECT_FAILURE.
+``ODOMETRY`` for each step (with sensors: ``HIL_GPS`` when a fix is due and ``HIL_SENSOR`` last, decoded by
+:mod:`fcs.sensor_messages`); the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards MAV_CMD_INJECT_FAILURE.
 Ground link (``udpout:127.0.0.1:14550 + 10 N``): telemetry out; parameters, setpoints and commands in.
 
 Every received packet goes through :meth:`FcsLinks.dispatch_sim` or :meth:`FcsLinks.dispatch_ground`: the
@@ -39,6 +40,7 @@ from fcs.faults import Severity
 from fcs.mav import mavlink2
 from fcs.params import param_id_text
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
+from fcs.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
 from fcs.setpoints import (
     PitchSetpoint,
     PositionSetpoint,
@@ -360,11 +362,12 @@ class FcsLinks:
         self.encoder = TelemetryEncoder(gcs.mav, app.vehicle.u_min, app.vehicle.u_max)
         self.sim_encoder = TelemetryEncoder(sim.mav, app.vehicle.u_min, app.vehicle.u_max)
         self._actuator: tuple[int, np.ndarray] | None = None
+        self._gps_fixes: list[Any] = []  # HIL_GPS fixes waiting for their step's HIL_SENSOR
         self._m = 2 * app.vehicle.n_thrusters
         self._start_wall = wall()
         self._last_ground_hb_wall: float | None = None
         self._last_heartbeat_wall = -math.inf
-        self.on_state: Callable[[PlantState], None] = lambda state: None
+        self.on_state: Callable[[PlantState | SensorState], None] = lambda state: None
         self.load_permille = 0
 
     # ------------------------------------------------------------------ simulation link
@@ -387,6 +390,8 @@ class FcsLinks:
                 return
             self.counters.states += 1
             self.on_state(state)
+        elif kind in ("HIL_GPS", "HIL_SENSOR"):
+            self._dispatch_sensor(msg)
         elif kind == "COMMAND_ACK":
             if msg.result != mavlink2.MAV_RESULT_ACCEPTED:
                 text = f"plant refused command {msg.command}: result {msg.result}"
@@ -399,6 +404,21 @@ class FcsLinks:
         else:
             self.counters.unexpected_sim += 1
             LOGGER.debug("unexpected %s on the simulation link dropped", kind)
+
+    def _dispatch_sensor(self, msg: Any) -> None:
+        """HIL_GPS waits for its step; HIL_SENSOR completes the step (with the fixes that came before it)."""
+        try:
+            if msg.get_type() == "HIL_GPS":
+                self._gps_fixes.append(decode_hil_gps(msg))
+                return
+            state = decode_hil_sensor(msg, tuple(self._gps_fixes), self._actuator)
+        except ValueError as exc:
+            self.counters.refused_states += 1
+            LOGGER.debug("%s refused: %s", msg.get_type(), exc)
+            return
+        self._gps_fixes.clear()
+        self.counters.states += 1
+        self.on_state(state)
 
     def send_answer(self, out: StepOutput) -> None:
         """HIL_ACTUATOR_CONTROLS for a step, then anything to forward to the plant."""
@@ -520,7 +540,7 @@ class FcsRuntime:
         links = self.links
         period_ms = self.app.config.control_period_s * 1000.0
 
-        def on_state(state: PlantState) -> None:
+        def on_state(state: PlantState | SensorState) -> None:
             if not self.app.armed_once:
                 links.counters.gated_states += 1
                 return
@@ -556,11 +576,13 @@ class FcsRuntime:
         links = self.links
         period = self.app.config.control_period_s
         sched = RealTimeScheduler(clock, period_s=period, stats=self.stats)
-        newest: list[PlantState] = []
+        newest: list[PlantState | SensorState] = []
         last_used = [-1]
 
-        def on_state(state: PlantState) -> None:
+        def on_state(state: PlantState | SensorState) -> None:
             if newest:
+                if newest[0].time_usec != last_used[0]:
+                    state = carry_over(newest[0], state)  # GPS fixes of a step never stepped are kept
                 newest[0] = state
             else:
                 newest.append(state)

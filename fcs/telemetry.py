@@ -24,6 +24,7 @@ from fcs.params import ParamValue
 if TYPE_CHECKING:
     from fcs.allocation import AllocationResult
     from fcs.control import ControlOutput
+    from fcs.estimation import Estimate
 
 __all__ = [
     "StatusText",
@@ -50,6 +51,11 @@ MSG_ATTITUDE_TARGET = mavlink2.MAVLINK_MSG_ID_ATTITUDE_TARGET
 MSG_ACTUATOR_OUTPUT_STATUS = mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
 MSG_DEBUG_VECT = mavlink2.MAVLINK_MSG_ID_DEBUG_VECT
 MSG_NAMED_VALUE_INT = mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT
+MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
+MSG_ESTIMATOR_STATUS = mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+ESTIMATOR_FLAGS = (mavlink2.ESTIMATOR_ATTITUDE | mavlink2.ESTIMATOR_VELOCITY_HORIZ | mavlink2.ESTIMATOR_VELOCITY_VERT
+                   | mavlink2.ESTIMATOR_POS_HORIZ_REL | mavlink2.ESTIMATOR_POS_HORIZ_ABS
+                   | mavlink2.ESTIMATOR_POS_VERT_ABS)
 
 STREAM_IDS: tuple[int, ...] = (
     MSG_HEARTBEAT,
@@ -61,9 +67,12 @@ STREAM_IDS: tuple[int, ...] = (
     MSG_ACTUATOR_OUTPUT_STATUS,
     MSG_DEBUG_VECT,
     MSG_NAMED_VALUE_INT,
+    MSG_ODOMETRY,
+    MSG_ESTIMATOR_STATUS,
 )
 """Streams whose rate MAV_CMD_SET_MESSAGE_INTERVAL can change (DEBUG_VECT: TAU_C and TAU_A together;
-NAMED_VALUE_INT: CA_ITER, CA_WSET, CA_WRATE, CA_WSETC (CA1), CA_CONV and FAULTS together)."""
+NAMED_VALUE_INT: CA_ITER, CA_WSET, CA_WRATE, CA_WSETC (CA1), CA_CONV, FAULTS (and EKF_REJ) together; ODOMETRY with
+its DEBUG_FLOAT_ARRAY EKF_COV). ODOMETRY and ESTIMATOR_STATUS are sent only when the FCS flies on its estimator."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +120,30 @@ class StepRecord:
     armed: bool
     mode: int
     faults: int
+    estimate: Estimate | None = None  # the EKF's estimate behind ``state`` (None: the plant's truth)
+
+
+def _upper_triangle(matrix: np.ndarray) -> list[float]:
+    """The 21 upper-triangular entries of a 6 x 6 matrix, row-major (MAVLink covariance layout)."""
+    rows, cols = np.triu_indices(6)
+    return [float(v) for v in matrix[rows, cols]]
+
+
+def odometry_covariances(covariance: np.ndarray) -> tuple[list[float], list[float]]:
+    """ODOMETRY pose [x, y, z, roll, pitch, yaw] and velocity [vx, vy, vz, p, q, r] covariances (21 each) from
+    the estimate's covariance over [x, h, u, w, theta, q] (z = -h; the out-of-plane axes are 0 by construction)."""
+    pose = np.zeros((6, 6))
+    sign = np.array([1.0, -1.0, 1.0])   # x, z = -h, pitch
+    index = [0, 1, 4]                   # x, h, theta in the estimate's order
+    for a, (ia, sa) in enumerate(zip(index, sign)):
+        for b, (ib, sb) in enumerate(zip(index, sign)):
+            pose[(0, 2, 4)[a], (0, 2, 4)[b]] = sa * sb * covariance[ia, ib]
+    velocity = np.zeros((6, 6))
+    vindex = [2, 3, 5]                  # u, w, q
+    for a, ia in enumerate(vindex):
+        for b, ib in enumerate(vindex):
+            velocity[(0, 2, 4)[a], (0, 2, 4)[b]] = covariance[ia, ib]
+    return _upper_triangle(pose), _upper_triangle(velocity)
 
 
 def pack_working_set(position_bound: np.ndarray, rate_bound: np.ndarray) -> tuple[int, int]:
@@ -333,4 +366,34 @@ class TelemetryEncoder:
                     out.append(mav.named_value_int_encode(ms, _name10("CA_WSETC"), wsetc))
                 out.append(mav.named_value_int_encode(ms, _name10("CA_CONV"), 1 if alloc.converged else 0))
             out.append(mav.named_value_int_encode(ms, _name10("FAULTS"), to_int32(record.faults)))
+            if record.estimate is not None:
+                rejected = min(int(record.estimate.innovations_rejected), 0x7FFFFFFF)
+                out.append(mav.named_value_int_encode(ms, _name10("EKF_REJ"), rejected))
+        if record.estimate is not None and x is not None:
+            out.extend(self._estimate(record, rates, x))
+        return out
+
+    def _estimate(self, record: StepRecord, rates: TelemetryRates, x: np.ndarray) -> list[Any]:
+        """ODOMETRY (estimate + covariances), DEBUG_FLOAT_ARRAY EKF_COV (the full 6 x 6 over [x, h, u, w, theta,
+        q], 21 upper-triangular values, for the NEES), ESTIMATOR_STATUS (flags, test ratios, accuracies)."""
+        estimate = record.estimate
+        assert estimate is not None
+        t, mav, out = record.t_s, self._mav, []
+        time_usec = int(record.state_time_usec)
+        cov = np.asarray(estimate.covariance, dtype=float)
+        if rates.due(MSG_ODOMETRY, t):
+            u, w, q, theta, xn, zn = (float(v) for v in x)
+            pose, velocity = odometry_covariances(cov)
+            out.append(mav.odometry_encode(
+                time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, xn, 0.0, zn,
+                [math.cos(0.5 * theta), 0.0, math.sin(0.5 * theta), 0.0], u, 0.0, w, 0.0, q, 0.0, pose, velocity, 0,
+                mavlink2.MAV_ESTIMATOR_TYPE_GPS_INS))
+            data = _upper_triangle(cov) + [0.0] * (58 - 21)
+            out.append(mav.debug_float_array_encode(time_usec, b"EKF_COV", 0, data))
+        if rates.due(MSG_ESTIMATOR_STATUS, t):
+            flags = ESTIMATOR_FLAGS | (mavlink2.ESTIMATOR_GPS_GLITCH if estimate.gps_glitch else 0)
+            ratio = float(min(estimate.gps_test_ratio, 1e6))
+            out.append(mav.estimator_status_encode(
+                time_usec, flags, ratio, ratio, float(min(estimate.baro_test_ratio, 1e6)), 0.0, 0.0, 0.0,
+                math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))))
         return out
