@@ -45,6 +45,8 @@ MAV_RESULT_UNSUPPORTED = 3
 MAV_RESULT_FAILED = 4
 FAILURE_UNIT_SYSTEM_MOTOR = 101
 FAILURE_UNIT_SYSTEM_SERVO = 102
+FAILURE_UNIT_SENSOR_GPS = 4
+GPS_TYPES_FORWARDED = (0, 1, 4)  # OK, OFF (no fixes), WRONG (param4 = north offset, m): the plant's sensors
 FAILURE_TYPES_FORWARDED = (0, 1, 2, 4, 5)  # OK, OFF, STUCK, WRONG, SLOW: what the plant applies
 FAILURE_TYPES_DECLARED = {1: ActuatorStatus.OFF, 2: ActuatorStatus.STUCK, 5: ActuatorStatus.SLOW}
 
@@ -139,6 +141,8 @@ class Commander:
     def _inject_failure(self, p: tuple[float, ...], plant_reachable: bool) -> int:
         unit, kind, instance, target = p[0], p[1], p[2], p[5]
         text = self._outbox.text
+        if unit == FAILURE_UNIT_SENSOR_GPS:
+            return self._inject_gps_failure(p, plant_reachable)
         if unit not in (FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_UNIT_SYSTEM_SERVO) or kind not in FAILURE_TYPES_FORWARDED:
             text(Severity.WARNING, f"INJECT_FAILURE unit {unit:g} type {kind:g} unsupported")
             return MAV_RESULT_UNSUPPORTED
@@ -167,6 +171,23 @@ class Commander:
         thrusters = range(self._n) if instance == 0 else [int(instance) - 1]
         effect_s = p[4] if math.isfinite(p[4]) and p[4] > 0.0 else 0.0
         self._step.queue.push(effect_s, FailureDeclaration(tuple(offset + t for t in thrusters), status))
+        return MAV_RESULT_ACCEPTED
+
+    def _inject_gps_failure(self, p: tuple[float, ...], plant_reachable: bool) -> int:
+        """A GPS failure is the plant's (its sensors): forwarded when the FCS flies on its estimator."""
+        text = self._outbox.text
+        kind, instance, target = p[1], p[2], p[5]
+        if self._step.estimator is None or kind not in GPS_TYPES_FORWARDED:
+            text(Severity.WARNING, f"INJECT_FAILURE GPS type {kind:g} unsupported"
+                 + (" (the FCS flies on the true state)" if self._step.estimator is None else ""))
+            return MAV_RESULT_UNSUPPORTED
+        if instance not in (0.0, 1.0) or not (math.isnan(target) or target == 0.0):
+            text(Severity.WARNING, f"INJECT_FAILURE GPS needs instance 0/1 and param6 0 (got {instance:g}, {target:g})")
+            return MAV_RESULT_DENIED
+        if not plant_reachable:
+            text(Severity.WARNING, "INJECT_FAILURE: no plant on the simulation link yet")
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        self._outbox.to_plant(PlantCommand(MAV_CMD_INJECT_FAILURE, tuple(float(v) for v in p)))  # type: ignore[arg-type]
         return MAV_RESULT_ACCEPTED
 
     # ================================================================== setpoints

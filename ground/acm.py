@@ -34,6 +34,8 @@ Event kinds and their keys (every key carries its unit):
 - ``fail``: ``unit`` = "thrust" | "tilt", ``type`` = "off" | "stuck" | "wrong" | "slow", ``instance`` (1-based
   thruster number, 0 = all), ``factor`` (required for wrong: effectiveness factor in [0, 10]; slow: rate-limit
   factor in (0, 1]), ``target`` = "physical" (default: the plant) | "fcs" (declare in the FCS only).
+  ``unit`` = "gps" (a plant with sensors): ``type`` "off" (no fixes) or "wrong" (``factor`` = north offset in m,
+  +-1e4), ``instance`` 0 or 1.
 - ``clear``: ``unit``, ``instance``, optional ``target``: the failure type OK.
 - ``param``: ``name``, ``value`` (only at t_s = 0: PARAM_SET carries no effect time).
 
@@ -67,7 +69,9 @@ MAX_RATE_M_PER_S = 50.0
 MAX_SPEED_M_PER_S = 100.0
 MAX_PITCH_RATE_RAD_PER_S = 1.0
 
-FAILURE_UNITS = {"thrust": mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, "tilt": mavlink2.FAILURE_UNIT_SYSTEM_SERVO}
+FAILURE_UNITS = {"thrust": mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, "tilt": mavlink2.FAILURE_UNIT_SYSTEM_SERVO,
+                 "gps": mavlink2.FAILURE_UNIT_SENSOR_GPS}
+GPS_OFFSET_MAX_M = 1.0e4  # a GPS "wrong" failure's factor is its north offset in m
 FAILURE_TYPES = {
     "ok": mavlink2.FAILURE_TYPE_OK,
     "off": mavlink2.FAILURE_TYPE_OFF,
@@ -535,7 +539,9 @@ def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: 
     if "instance" not in raw:
         raise AcmError(path, f"{where}.instance", "missing key")
     instance = _typed(path, f"{where}.instance", raw, "instance", int)
-    if not 0 <= instance <= vehicle.n_thrusters:
+    if unit == FAILURE_UNITS["gps"] and instance not in (0, 1):
+        raise AcmError(path, f"{where}.instance", f"must be 0 or 1 for the GPS (got {instance})")
+    if unit != FAILURE_UNITS["gps"] and not 0 <= instance <= vehicle.n_thrusters:
         raise AcmError(
             path,
             f"{where}.instance",
@@ -547,10 +553,13 @@ def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: 
                             target=target)
     failure_type = _choice(path, f"{where}.type", raw, "type", {k: v for k, v in FAILURE_TYPES.items() if k != "ok"})
     factor = 0.0
+    if unit == FAILURE_UNITS["gps"] and failure_type not in (FAILURE_TYPES["off"], FAILURE_TYPES["wrong"]):
+        raise AcmError(path, f"{where}.type", "a GPS failure is off or wrong (factor = north offset in m)")
     if failure_type == FAILURE_TYPES["wrong"]:
         if "factor" not in raw:
             raise AcmError(path, f"{where}.factor", "missing key (required for type wrong)")
-        factor = num("factor", 0.0, 10.0)
+        factor = (num("factor", -GPS_OFFSET_MAX_M, GPS_OFFSET_MAX_M) if unit == FAILURE_UNITS["gps"]
+                  else num("factor", 0.0, 10.0))
     elif failure_type == FAILURE_TYPES["slow"]:
         if "factor" not in raw:
             raise AcmError(path, f"{where}.factor", "missing key (required for type slow)")

@@ -21,7 +21,8 @@ Specific force (what an accelerometer measures), body FRD, from the rigid body's
     g_body = (-g sin theta, g cos theta)   gravity resolved in body axes
     f      = a_body - g_body               (= (F_X, F_Z) / m; at hover f_z = -g)
 
-Barometer: the true altitude through a first-order lag (time constant ``lag_s``, exact discretisation), plus
+Barometer: the true altitude through a first-order lag (time constant ``lag_s``, discretised exactly for an
+altitude linear in time between samples, so a steady climb lags by exactly ``lag_s``), plus
 white noise: ``pressure_alt``; ``abs_pressure`` is the ISA pressure at that altitude (hPa), eq. in :func:`isa_pressure_pa`.
 
 GPS: a fix is measured at every step k with k a multiple of 100 Hz / rate_hz (true position and NED velocity plus
@@ -272,6 +273,7 @@ class SensorSuite:
         self.accel_bias_m_per_s2 = self._rng.uniform(-1.0, 1.0, 2) * a.initial_bias_max_m_per_s2
         self.gyro_bias_rad_per_s = float(self._rng.uniform(-1.0, 1.0)) * gy.initial_bias_max_rad_per_s
         self._baro_lag_m: float | None = None
+        self._baro_input_m = 0.0
         self._gps_buffer: deque[GpsFix] = deque()
         self.gps_offset_north_m = 0.0
         self.gps_off = False
@@ -313,7 +315,13 @@ class SensorSuite:
         if self._baro_lag_m is None or cfg.barometer.lag_s == 0.0:
             self._baro_lag_m = altitude
         else:
-            self._baro_lag_m += (altitude - self._baro_lag_m) * (1.0 - math.exp(-STEP_S / cfg.barometer.lag_s))
+            # y' = (h - y) / tau, exact for h linear in time between samples (a climb at constant rate lags by tau)
+            tau = cfg.barometer.lag_s
+            decay = math.exp(-STEP_S / tau)
+            previous = self._baro_input_m
+            self._baro_lag_m = (decay * self._baro_lag_m + (1.0 - decay) * previous
+                                + (altitude - previous) * (1.0 - tau * (1.0 - decay) / STEP_S))
+        self._baro_input_m = altitude
         baro_alt = self._baro_lag_m + baro_noise
         baro = BaroSample(baro_alt, isa_pressure_pa(baro_alt))
 

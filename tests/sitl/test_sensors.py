@@ -139,12 +139,14 @@ def test_gps_fix_is_sent_after_its_latency_with_the_time_it_is_valid_for(config:
         assert fix.v_down_m_per_s == pytest.approx(0.5 * math.cos(theta) - 2.0 * math.sin(theta))
 
 
-def test_baro_lags_a_step_in_altitude_by_its_time_constant(config: SensorConfig) -> None:
+def test_baro_lags_a_steady_climb_by_its_time_constant(config: SensorConfig) -> None:
     suite = SensorSuite(_quiet(config), G)
-    suite.sample(0, np.array([0, 0, 0, 0, 0, -1000.0]), np.zeros(6))
-    out = [suite.sample(k, np.array([0, 0, 0, 0, 0, -1001.0]), np.zeros(6)).baro.altitude_m for k in range(1, 6)]
-    # tau = 50 ms: after 50 ms the lag has covered 1 - 1/e of the step
-    assert out[4] == pytest.approx(1000.0 + 1.0 - math.exp(-1.0), abs=1e-9)
+    out = [suite.sample(k, np.array([0, 0, 0, 0, 0, -1000.0 - 0.04 * k]), np.zeros(6)).baro.altitude_m
+           for k in range(200)]  # climbing at 4 m/s
+    # y' = (h - y) / tau: after the transient the baro reads the altitude of tau = 50 ms earlier
+    assert out[-1] == pytest.approx(1000.0 + 0.04 * 199 - 4.0 * config.barometer.lag_s, abs=1e-9)
+    # and the transient from a standing start is the lag's: y = h - v tau (1 - exp(-t / tau)) at t = 50 ms
+    assert out[5] == pytest.approx(1000.0 + 0.2 - 4.0 * 0.05 * (1.0 - math.exp(-1.0)), abs=1e-9)
 
 
 def test_same_seed_same_readings_other_seed_other_noise(config: SensorConfig) -> None:

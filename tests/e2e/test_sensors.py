@@ -1,0 +1,87 @@
+"""Sensors in the loop, end to end: the plant sends HIL_SENSOR / HIL_GPS, the FCS flies on its EKF, vtol-sim
+judges the estimate and the tracking against the truth log.
+
+One flight of a short ACM 1 (paper vehicle, CA2, default sensors, seed 7) with a 50 m GPS jump from 6 s to 9 s is
+shared by the assertions (module fixture); a second, 4 s flight of the same ACM and seed checks determinism. The full ACM 1
+and ACM 2 x CA1/CA2/CA3 table is ``tools/sensors_table.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground.acm import load_acm, load_vehicle_limits
+from ground.analysis import read_flight_log
+from ground.sim import DEFAULT_SENSORS, RunOutcome, SimSettings, run_one
+from tests.e2e.short_acm import short_acm1
+
+pytestmark = pytest.mark.e2e
+
+JUMP = """
+[[event]]
+t_s = 6.0
+kind = "fail"
+unit = "gps"
+type = "wrong"
+instance = 0
+factor = 50.0
+[[event]]
+t_s = 9.0
+kind = "clear"
+unit = "gps"
+instance = 0
+"""
+FINAL = "h_m = 1050.0\nh_tol_m = 60.0\n"
+
+
+def _fly(tmp: Path, name: str, duration_s: float) -> RunOutcome:
+    acm_file = tmp / f"{name}.toml"
+    acm_file.write_text(short_acm1(name, duration_s=duration_s, start_s=2.0) + (JUMP if duration_s > 9.0 else ""))
+    acm = load_acm(acm_file)
+    settings = SimSettings(progress=False, sensors=DEFAULT_SENSORS, seed=7)
+    return run_one(acm, "ca2", tmp / name, settings=settings, figures=name == "first")
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunOutcome, RunOutcome]:
+    tmp = tmp_path_factory.mktemp("sensors")
+    return _fly(tmp, "first", 14.0), _fly(tmp, "again", 4.0)  # the same ACM up to 4 s (the jump comes later)
+
+
+def test_flies_on_the_estimate_within_the_issue_numbers(flights: tuple[RunOutcome, RunOutcome]) -> None:
+    summary = flights[0].summary
+    assert summary.violations_total == 0
+    assert summary.tracking_source == "truth"
+    est = summary.estimation
+    assert est is not None and est.samples >= 1380  # 14 s, the filter starts at the first fix (0.1 s)
+    assert est.rms["x"] <= 0.3 and est.rms["h"] <= 0.2
+    assert est.rms["u"] <= 0.05 and est.rms["w"] <= 0.05
+    assert math.degrees(est.rms["theta"]) <= 0.15
+    assert est.nees_inside_fraction >= 0.9
+    assert (flights[0].record.out_dir / "estimation.png").is_file()
+
+
+def test_the_50_m_gps_jump_is_rejected_flagged_and_not_flown(flights: tuple[RunOutcome, RunOutcome]) -> None:
+    outcome = flights[0]
+    summary = outcome.summary
+    # fixes sent from 6.0 s to 8.9 s carry the offset: 30 rejected, then fixes pass again
+    assert summary.estimation is not None and summary.estimation.innovations_rejected == 30
+    assert any(t.startswith("FAULT SET ESTIMATE_REJECTED") for t in summary.statustexts)
+    assert any(t.startswith("FAULT CLEARED ESTIMATE_REJECTED") for t in summary.statustexts)
+    truth = outcome.data.truth
+    assert truth is not None
+    assert np.max(np.abs(truth.state[:, 4])) < 0.5  # x: the vehicle never chased the 50 m
+
+
+def test_same_seed_same_commands(flights: tuple[RunOutcome, RunOutcome]) -> None:
+    vehicle = load_vehicle_limits(Path(__file__).resolve().parents[2] / "configs" / "vehicles" / "paper.toml")
+    a, b = (read_flight_log(o.record.tlog, 2 * vehicle.n_thrusters) for o in flights)
+    k = b.step.size
+    assert k >= 390 and np.array_equal(a.step[:k], b.step)
+    np.testing.assert_array_equal(a.u_cmd[:k], b.u_cmd)
+    assert a.estimate is not None and b.estimate is not None
+    np.testing.assert_array_equal(a.estimate.value[:k], b.estimate.value)
