@@ -4,8 +4,10 @@ Each actuator j (ordered as u = [T_1..T_n, Gamma_1..Gamma_n]) is
 
     x'' = omega_j^2 (u_cmd - x) - 2 zeta_j omega_j x'                     (Table 3 dynamics)
 
-with state [x, x'] and input u_cmd. The continuous model is built with python-control (``control.ss``) and
-discretised once per actuator with a zero-order hold (``control.c2d(..., method="zoh")``) at the physics step.
+with state [x, x'] and input u_cmd. The continuous model is discretised once per actuator with a zero-order
+hold at the physics step: the matrix exponential of the augmented matrix ``[[A, B], [0, 0]] dt``, exactly as
+``scipy.signal.cont2discrete(..., method="zoh")`` (and through it python-control's ``c2d``) computes it
+(tests/sitl/test_actuators.py holds the two to 1e-12; importing python-control cost the plant 1.3-2 s).
 The hold is exact for the commands the plant receives: the FCS sends one every 10 ms and the plant holds it
 (ZOH) over each control period, which is an integer number of physics steps.
 
@@ -29,8 +31,8 @@ steps, to rounding); the actuators a limit acts on are redone step by step with 
 
 from __future__ import annotations
 
-import control
 import numpy as np
+from scipy.linalg import expm
 
 __all__ = ["ActuatorBank", "discretise_second_order"]
 
@@ -55,11 +57,9 @@ def discretise_second_order(omega_n_rad_per_s: float, zeta: float, dt_s: float) 
     if not (omega_n_rad_per_s > 0.0 and zeta > 0.0 and dt_s > 0.0):
         raise ValueError(f"omega_n, zeta and dt must be > 0 (got {omega_n_rad_per_s}, {zeta}, {dt_s})")
     w = float(omega_n_rad_per_s)
-    a = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
-    b = np.array([[0.0], [w * w]])
-    continuous = control.ss(a, b, np.eye(2), np.zeros((2, 1)))
-    discrete = control.c2d(continuous, dt_s, method="zoh")
-    return np.asarray(discrete.A, dtype=float), np.asarray(discrete.B, dtype=float)[:, 0]
+    augmented = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * zeta * w, w * w], [0.0, 0.0, 0.0]])
+    hold = expm(dt_s * augmented)
+    return np.array(hold[:2, :2]), np.array(hold[:2, 2])
 
 
 def _vector(name: str, value: np.ndarray | list[float], size: int) -> np.ndarray:

@@ -60,6 +60,18 @@ def test_discretisation_is_the_exact_zoh() -> None:
         np.testing.assert_allclose(b_d, exact[:2, 2], rtol=0, atol=1e-13)
 
 
+def test_discretisation_matches_python_control() -> None:
+    # the plant used python-control's c2d(ss(A, B, I, 0), dt, "zoh") before; the closed form must match it
+    control = pytest.importorskip("control")
+    for omega, zeta in ((25.0, 1.0), (20.0, 0.7), (3.0, 2.0), (60.0, 0.3)):
+        a = np.array([[0.0, 1.0], [-omega**2, -2.0 * zeta * omega]])
+        b = np.array([[0.0], [omega**2]])
+        reference = control.c2d(control.ss(a, b, np.eye(2), np.zeros((2, 1))), DT_S, method="zoh")
+        a_d, b_d = discretise_second_order(omega, zeta, DT_S)
+        np.testing.assert_allclose(a_d, reference.A, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b_d, np.asarray(reference.B)[:, 0], rtol=0, atol=1e-12)
+
+
 def test_matrices_are_precomputed_per_actuator() -> None:
     bank = _bank()
     assert bank.discrete_a.shape == (4, 2, 2) and bank.discrete_b.shape == (4, 2)
