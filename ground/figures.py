@@ -17,16 +17,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ground.acm import VehicleLimits  # noqa: E402
-from ground.analysis import (  # noqa: E402
+from ground.acm import VehicleLimits
+from ground.analysis import (
     CHANNEL_SCALE,
     CHANNEL_UNITS,
     CHANNELS,
@@ -39,11 +35,25 @@ from ground.analysis import (  # noqa: E402
     working_set_status,
 )
 
+if TYPE_CHECKING:
+    import matplotlib.pyplot as plt
+
 DPI = 110
 COLOURS = {"pinv": "tab:gray", "ca1": "tab:blue", "ca2": "tab:green", "ca3": "tab:red"}
 FALLBACK_COLOURS = ("tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 CHANNEL_TITLES = {"x": "x", "h": "altitude h", "vx": "v_x (NED)", "vz": "v_z (NED, down)", "theta": "pitch theta",
                   "q": "pitch rate q"}
+
+
+def _pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend, imported when the first figure is drawn (not with this module:
+    ``vtol-sim run --no-figures`` and the campaign runs never pay its ~1 s import)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as pyplot
+
+    return pyplot
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,12 +101,12 @@ def _finish(fig: plt.Figure, legend_ax: plt.Axes, bottom_axes: Sequence[plt.Axes
 def _save(fig: plt.Figure, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
 
 
 def _states(runs: Sequence[RunData], path: Path, title: str) -> Path:
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
         for i, run in enumerate(runs):
@@ -117,7 +127,7 @@ def _states(runs: Sequence[RunData], path: Path, title: str) -> Path:
 
 
 def _errors(runs: Sequence[RunData], path: Path, title: str) -> Path:
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
         for i, run in enumerate(runs):
@@ -130,7 +140,7 @@ def _errors(runs: Sequence[RunData], path: Path, title: str) -> Path:
 
 def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str) -> Path:
     n = vehicle.n_thrusters
-    fig, axes = plt.subplots(2, n, figsize=(max(5.5 * n, 11), 7), sharex=True, squeeze=False)
+    fig, axes = _pyplot().subplots(2, n, figsize=(max(5.5 * n, 11), 7), sharex=True, squeeze=False)
     names = vehicle.actuator_names
     for j in range(2 * n):
         ax = axes[j // n, j % n]
@@ -151,7 +161,7 @@ def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, titl
 
 
 def _virtual(runs: Sequence[RunData], path: Path, title: str) -> Path:
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig, axes = _pyplot().subplots(3, 1, figsize=(10, 8), sharex=True)
     labels = ("F_X [N]", "F_Z [N]", "M [N m]")
     for k, ax in enumerate(axes):
         for i, run in enumerate(runs):
@@ -166,7 +176,7 @@ def _virtual(runs: Sequence[RunData], path: Path, title: str) -> Path:
 
 def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str) -> Path:
     m = 2 * vehicle.n_thrusters
-    fig, axes = plt.subplots(m + 1, 1, figsize=(10, 1.4 * (m + 1) + 1.5), sharex=True)
+    fig, axes = _pyplot().subplots(m + 1, 1, figsize=(10, 1.4 * (m + 1) + 1.5), sharex=True)
     names = vehicle.actuator_names
     offsets = np.linspace(-0.12, 0.12, len(runs)) if len(runs) > 1 else np.zeros(1)
     for i, run in enumerate(runs):

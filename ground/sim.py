@@ -154,6 +154,10 @@ class FlightRecord:
     link: LinkStats
     wall_s: float
     sim_s: float
+    arm_wall_s: float = 0.0
+    """Wall seconds from launching the processes to the arm command being accepted."""
+    flight_wall_s: float = 0.0
+    """Wall seconds from arming to the last step's telemetry."""
 
 
 @dataclass(frozen=True)
@@ -365,11 +369,16 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             check_method(link, method)
             upload_timeline(link, acm, say=LOG.info)
             arm(link)
+            armed_wall = time.monotonic()
             progress.restart()
             _watch(link, procs, acm, progress, settings.stall_timeout_s)
             # The plant ended after --duration: collect the telemetry of the last steps, then stop the FCS.
             last_step_s = acm.duration_s - STEP_S
             link.wait_until(lambda: link.fcs_time_s >= last_step_s - 1e-6, 3.0)
+            flight_wall_s = time.monotonic() - armed_wall
+            LOG.info("launch to arm %.3f s; %d steps in %.3f s from arm (%.0f steps/s)", armed_wall - start_wall,
+                     round(link.fcs_time_s / STEP_S) + 1, flight_wall_s,
+                     (round(link.fcs_time_s / STEP_S) + 1) / max(flight_wall_s, 1e-9))
             procs.check_running("fcs")
             progress.finish(link.fcs_time_s)
             exit_fcs = procs.stop("fcs")
@@ -389,7 +398,8 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
     if not truth.is_file():
         raise SimError(f"the plant wrote no truth log {truth}; see {out_dir / 'sitl.log'}")
     return FlightRecord(out_dir=out_dir, tlog=tlog, truth=truth, instance=instance, link=stats,
-                        wall_s=time.monotonic() - start_wall, sim_s=sim_s)
+                        wall_s=time.monotonic() - start_wall, sim_s=sim_s, arm_wall_s=armed_wall - start_wall,
+                        flight_wall_s=flight_wall_s)
 
 
 def _check_own_fcs(link: GroundLink, procs: Supervisor, instance: int) -> None:

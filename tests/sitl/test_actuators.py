@@ -63,7 +63,7 @@ def test_discretisation_is_the_exact_zoh() -> None:
 def test_discretisation_matches_python_control() -> None:
     # the plant used python-control's c2d(ss(A, B, I, 0), dt, "zoh") before; the closed form must match it
     control = pytest.importorskip("control")
-    for omega, zeta in ((25.0, 1.0), (20.0, 0.7), (3.0, 2.0), (60.0, 0.3)):
+    for omega, zeta in ((25.0, 1.0), (20.0, 0.7), (3.0, 2.0), (60.0, 0.3), (25.0, 0.999999), (25.0, 1.000001)):
         a = np.array([[0.0, 1.0], [-omega**2, -2.0 * zeta * omega]])
         b = np.array([[0.0], [omega**2]])
         reference = control.c2d(control.ss(a, b, np.eye(2), np.zeros((2, 1))), DT_S, method="zoh")
