@@ -5,9 +5,11 @@ Each actuator j (ordered as u = [T_1..T_n, Gamma_1..Gamma_n]) is
     x'' = omega_j^2 (u_cmd - x) - 2 zeta_j omega_j x'                     (Table 3 dynamics)
 
 with state [x, x'] and input u_cmd. The continuous model is discretised once per actuator with a zero-order
-hold at the physics step, in closed form (:func:`discretise_second_order`): the same matrices as python-control's
-``c2d(..., method="zoh")`` and scipy's matrix exponential to rounding (tests/sitl/test_actuators.py holds them
-to 1e-12; importing python-control cost the plant 1.3-2 s at every start, scipy.linalg 0.3-0.6 s).
+hold at the physics step: the matrix exponential of the augmented matrix ``[[A, B], [0, 0]] dt``, exactly as
+``scipy.signal.cont2discrete(..., method="zoh")`` (and through it python-control's ``c2d``) computes it
+(tests/sitl/test_actuators.py holds the two to 1e-12; importing python-control cost the plant 1.3-2 s). A
+closed form of the 2x2 exponential agrees to 1e-16 but not bit for bit, and that is enough to change the
+printed digits of pinv's Table 5 row on ACM 1: the plant keeps the exact same matrices.
 The hold is exact for the commands the plant receives: the FCS sends one every 10 ms and the plant holds it
 (ZOH) over each control period, which is an integer number of physics steps.
 
@@ -31,21 +33,14 @@ steps, to rounding); the actuators a limit acts on are redone step by step with 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+from scipy.linalg import expm
 
 __all__ = ["ActuatorBank", "discretise_second_order"]
 
 
 def discretise_second_order(omega_n_rad_per_s: float, zeta: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretisation of x'' = omega^2 (u - x) - 2 zeta omega x', in closed form.
-
-    With ``z = [x - u, x']`` (u held) the model is ``z' = A z``, ``A = [[0, 1], [-w^2, -2 zeta w]]``, so
-    ``A_d = exp(A dt) = e^{-a dt} [[c + a s, s], [-w^2 s, c - a s]]`` with ``a = zeta w`` and, for
-    ``w_d = w sqrt(|1 - zeta^2|)``: ``c = cos(w_d dt)``, ``s = sin(w_d dt) / w_d`` (underdamped),
-    ``c = 1``, ``s = dt`` (critically damped), ``c = cosh(w_d dt)``, ``s = sinh(w_d dt) / w_d`` (overdamped);
-    and ``B_d = [1 - A_d[0, 0], -A_d[1, 0]]`` (the held input is the equilibrium).
+    """Zero-order-hold discretisation of x'' = omega^2 (u - x) - 2 zeta omega x'.
 
     Parameters
     ----------
@@ -63,19 +58,10 @@ def discretise_second_order(omega_n_rad_per_s: float, zeta: float, dt_s: float) 
     """
     if not (omega_n_rad_per_s > 0.0 and zeta > 0.0 and dt_s > 0.0):
         raise ValueError(f"omega_n, zeta and dt must be > 0 (got {omega_n_rad_per_s}, {zeta}, {dt_s})")
-    w, zeta, dt = float(omega_n_rad_per_s), float(zeta), float(dt_s)
-    a = zeta * w
-    if zeta < 1.0:
-        wd = w * math.sqrt(1.0 - zeta * zeta)
-        c, s = math.cos(wd * dt), math.sin(wd * dt) / wd
-    elif zeta == 1.0:
-        c, s = 1.0, dt
-    else:
-        wd = w * math.sqrt(zeta * zeta - 1.0)
-        c, s = math.cosh(wd * dt), math.sinh(wd * dt) / wd
-    decay = math.exp(-a * dt)
-    a_d = decay * np.array([[c + a * s, s], [-w * w * s, c - a * s]])
-    return a_d, np.array([1.0 - a_d[0, 0], -a_d[1, 0]])
+    w = float(omega_n_rad_per_s)
+    augmented = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * zeta * w, w * w], [0.0, 0.0, 0.0]])
+    hold = expm(dt_s * augmented)
+    return np.array(hold[:2, :2]), np.array(hold[:2, 2])
 
 
 def _vector(name: str, value: np.ndarray | list[float], size: int) -> np.ndarray:
