@@ -152,6 +152,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``vtol-fcs``; returns the exit status."""
+    stop = threading.Event()
+    _install_stop_handlers(stop)  # first: a signal during start-up then ends the process cleanly, no traceback
     try:
         args = build_parser().parse_args(argv)
     except UsageError as exc:
@@ -159,8 +161,6 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
-    stop = threading.Event()
-    _install_stop_handlers(stop)
     if args.lifeline_fd is not None:
         try:
             watch_lifeline(args.lifeline_fd)

@@ -10,7 +10,6 @@ Thruster indices in error keys are 0-based, in actuator order (the order of the 
 
 from __future__ import annotations
 
-import difflib
 import math
 import tomllib
 from dataclasses import dataclass
@@ -221,14 +220,30 @@ class FcsConfig:
     estimation: EstimationSettings | None = None
 
 
+_THRUSTER_KEYS = ("name", "position_x_m", "thrust_min_n", "thrust_max_n", "thrust_rate_limit_n_per_s", "tilt_min_deg",
+                  "tilt_max_deg", "tilt_rate_limit_deg_per_s", "thrust_omega_n_rad_per_s", "thrust_zeta",
+                  "tilt_omega_n_rad_per_s", "tilt_zeta")
+_ALLOCATION_KEYS = ("method", "gamma", "i_max", "wv_fx_fz_m", "wu_thrust", "wu_tilt", "complementary_gain",
+                    "ca2_jacobian", "incremental_line_search", "ca3_weighting")
+_OUTER_KEYS = ("k_h_p_per_s", "k_h_i_per_s2", "k_theta_p_per_s", "k_x_p_per_s", "k_x_i_per_s2")
+_PILOT_LIMIT_KEYS = ("airspeed_min_m_per_s", "airspeed_max_m_per_s", "airspeed_rate_limit_m_per_s2",
+                     "flight_path_min_deg", "flight_path_max_deg", "flight_path_rate_limit_deg_per_s",
+                     "pitch_limit_deg", "pitch_rate_limit_deg_per_s", "altitude_min_m", "altitude_max_m",
+                     "climb_rate_max_m_per_s", "descent_rate_max_m_per_s", "x_rate_limit_m_per_s")
+
+
 class _Table:
     """One TOML table being read: typed getters that name file and key, and a check for unknown keys."""
 
-    def __init__(self, path: str | Path, prefix: str, data: Any) -> None:
+    def __init__(self, path: str | Path, prefix: str, data: Any, allowed: tuple[str, ...] | None) -> None:
         self.path = path
         self.prefix = prefix
         if not isinstance(data, dict):
             raise ConfigError(path, prefix, f"must be a table (got {type(data).__name__})")
+        self._allowed = allowed  # None: the keys the loader reads (checked by finish())
+        for name in data if allowed is not None else ():  # unknown keys first, worded as the plant and the ground
+            if name not in allowed:
+                raise self.error(name, f"unknown key (allowed: {', '.join(sorted(allowed))})")
         self._data: dict[str, Any] = data
         self._read: set[str] = set()
 
@@ -240,9 +255,7 @@ class _Table:
 
     def raw(self, name: str) -> Any:
         if name not in self._data:
-            near = difflib.get_close_matches(name, [k for k in self._data if k not in self._read], n=1, cutoff=0.8)
-            hint = f" (found unknown key {near[0]!r}: a typo?)" if near else ""
-            raise self.error(name, f"missing{hint}")
+            raise self.error(name, "missing")
         self._read.add(name)
         return self._data[name]
 
@@ -314,8 +327,10 @@ class _Table:
 
     def finish(self) -> None:
         unknown = sorted(set(self._data) - self._read)
-        if unknown:
-            raise self.error(unknown[0], "unknown key")
+        if unknown and self._allowed is None:
+            raise self.error(unknown[0], f"unknown key (allowed: {', '.join(sorted(self._read))})")
+        if unknown:  # an allowed key the loader did not read: a bug of the loader, not of the file
+            raise AssertionError(f"{self.path}: {self.key(unknown[0])} allowed but never read")
 
 
 def _read_toml(path: str | Path) -> dict[str, Any]:
@@ -347,8 +362,8 @@ def load_vehicle(path: str | Path) -> VehicleConfig:
         Naming the file, the key and the reason, for any unknown, missing, mistyped, out-of-range or
         inconsistent key.
     """
-    root = _Table(path, "", _read_toml(path))
-    vehicle = _Table(path, "vehicle", root.raw("vehicle"))
+    root = _Table(path, "", _read_toml(path), ("vehicle", "thruster"))
+    vehicle = _Table(path, "vehicle", root.raw("vehicle"), ("name", "mass_kg", "gravity_m_per_s2", "inertia_yy_kg_m2"))
     name = vehicle.string("name")
     mass_kg = vehicle.number("mass_kg", gt=0.0)
     gravity = vehicle.number("gravity_m_per_s2", gt=0.0)
@@ -375,7 +390,7 @@ def load_vehicle(path: str | Path) -> VehicleConfig:
     tilt_omega: list[float] = []
     tilt_zeta: list[float] = []
     for i, data in enumerate(thrusters):
-        table = _Table(path, f"thruster[{i}]", data)
+        table = _Table(path, f"thruster[{i}]", data, _THRUSTER_KEYS)
         thruster_name = table.string("name")
         if thruster_name in names:
             raise table.error("name", f"duplicate thruster name {thruster_name!r}")
@@ -506,13 +521,13 @@ def load_fcs(path: str | Path) -> FcsConfig:
     ConfigError
         Naming the file, the key and the reason, for any unknown, missing, mistyped or out-of-range key.
     """
-    root = _Table(path, "", _read_toml(path))
-    timing = _Table(path, "timing", root.raw("timing"))
+    root = _Table(path, "", _read_toml(path), ("timing", "allocation", "ndi", "outer", "pilot_limits", "estimation"))
+    timing = _Table(path, "timing", root.raw("timing"), ("control_period_s",))
     control_period_s = timing.number("control_period_s", gt=0.0)
     timing.finish()
-    allocation = _load_allocation(_Table(path, "allocation", root.raw("allocation")))
+    allocation = _load_allocation(_Table(path, "allocation", root.raw("allocation"), _ALLOCATION_KEYS))
 
-    ndi_table = _Table(path, "ndi", root.raw("ndi"))
+    ndi_table = _Table(path, "ndi", root.raw("ndi"), ("k_u_per_s", "k_w_per_s", "k_q_per_s"))
     ndi = NdiGains(
         k_u_per_s=ndi_table.number("k_u_per_s", gt=0.0),
         k_w_per_s=ndi_table.number("k_w_per_s", gt=0.0),
@@ -520,7 +535,7 @@ def load_fcs(path: str | Path) -> FcsConfig:
     )
     ndi_table.finish()
 
-    outer_table = _Table(path, "outer", root.raw("outer"))
+    outer_table = _Table(path, "outer", root.raw("outer"), _OUTER_KEYS)
     outer = OuterGains(
         k_h_p_per_s=outer_table.number("k_h_p_per_s", gt=0.0),
         k_h_i_per_s2=outer_table.number("k_h_i_per_s2", ge=0.0),
@@ -530,8 +545,8 @@ def load_fcs(path: str | Path) -> FcsConfig:
     )
     outer_table.finish()
 
-    pilot_limits = _load_pilot_limits(_Table(path, "pilot_limits", root.raw("pilot_limits")))
-    estimation = (_load_estimation(_Table(path, "estimation", root.raw("estimation")))
+    pilot_limits = _load_pilot_limits(_Table(path, "pilot_limits", root.raw("pilot_limits"), _PILOT_LIMIT_KEYS))
+    estimation = (_load_estimation(_Table(path, "estimation", root.raw("estimation"), None))
                   if "estimation" in root._data else None)
     root.finish()
     return FcsConfig(

@@ -4,7 +4,8 @@
 PARAM_REQUEST_READ and PARAM_SET and makes a change effective: a gain retunes the controller, an allocation
 parameter (CA_METHOD, CA_IMAX, CA_GAMMA, CA_WV_*, CA_CF_GAIN) rebuilds the allocator bumplessly
 (:meth:`fcs.control_step.ControlStep.rebuild_allocator`). A refused change changes nothing and is answered with
-the unchanged value and a STATUSTEXT giving the reason. SP_QUEUED (read-only) is the number of setpoints waiting.
+the unchanged value and a STATUSTEXT giving the reason. SP_QUEUED (read-only) is the number of setpoints waiting;
+LIM_* (read-only) are the Table 2 setpoint ranges in force (:mod:`fcs.limits`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from fcs.config import AllocationSettings
 from fcs.control import GAIN_NAMES
 from fcs.control_step import SETPOINT_TYPES, ControlStep
 from fcs.faults import Severity
+from fcs.limits import limit_params
 from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
 from fcs.telemetry import GroundMessage, StatusText
 
@@ -87,6 +89,7 @@ class ParamService:
         }
         for name in GAIN_NAMES:
             values[name] = float(gains[name])
+        values.update(limit_params(self._step.config.pilot_limits))  # read-only LIM_*: the ranges judged
         return values
 
     def list(self) -> list[ParamValue]:

@@ -78,6 +78,14 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("OUT_K_XP", 1.0e-4, 20.0, description="x-position P gain (1/s)"),
     ParamSpec("OUT_K_XI", 1.0e-4, 10.0, description="x-position I gain (1/s^2)"),
     ParamSpec("SP_QUEUED", 0, 1.0e6, integer=True, read_only=True, description="setpoints waiting"),
+    # The Table 2 setpoint ranges in force (configs/fcs.toml), published so a ground station can check first.
+    ParamSpec("LIM_ALT_MIN_M", -1.0e6, 1.0e6, read_only=True, description="lowest altitude setpoint (m)"),
+    ParamSpec("LIM_ALT_MAX_M", -1.0e6, 1.0e6, read_only=True, description="highest altitude setpoint (m)"),
+    ParamSpec("LIM_PITCH_DEG", 0.0, 90.0, read_only=True, description="largest |pitch| setpoint (deg)"),
+    ParamSpec("LIM_V_MIN", -1.0e6, 1.0e6, read_only=True, description="lowest airspeed setpoint (m/s)"),
+    ParamSpec("LIM_V_MAX", -1.0e6, 1.0e6, read_only=True, description="highest airspeed setpoint (m/s)"),
+    ParamSpec("LIM_FPA_MIN_DEG", -90.0, 90.0, read_only=True, description="lowest flight-path angle (deg)"),
+    ParamSpec("LIM_FPA_MAX_DEG", -90.0, 90.0, read_only=True, description="highest flight-path angle (deg)"),
 )
 """Every parameter, in PARAM_VALUE index order."""
 

@@ -32,8 +32,8 @@ Event kinds and their keys (every key carries its unit):
 - ``pitch``: ``theta_deg``, optional ramp rate ``rate_rad_per_s`` or ``rate_deg_per_s``.
 - ``mode``: ``mode`` = "position" | "velocity" (only at t_s = 0: MAV_CMD_DO_SET_MODE carries no effect time).
 - ``fail``: ``unit`` = "thrust" | "tilt", ``type`` = "off" | "stuck" | "wrong" | "slow", ``instance`` (1-based
-  thruster number, 0 = all), ``factor`` (required for wrong: effectiveness factor in [0, 10]; slow: rate-limit
-  factor in (0, 1]), ``target`` = "physical" (default: the plant) | "fcs" (declare in the FCS only).
+  thruster number, 0 = all), ``factor`` (required for wrong: effectiveness factor in [0, 2], the plant's range;
+  slow: rate-limit factor in (0, 1]), ``target`` = "physical" (default: the plant) | "fcs" (declare in the FCS only).
   ``unit`` = "gps" (a plant with sensors): ``type`` "off" (no fixes) or "wrong" (``factor`` = north offset in m,
   +-1e4), ``instance`` 0 or 1.
 - ``clear``: ``unit``, ``instance``, optional ``target``: the failure type OK.
@@ -407,9 +407,14 @@ def resolve_acm(name_or_path: str, acm_dir: Path) -> Path:
         When neither exists.
     """
     candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.is_file():
+    if candidate.suffix or len(candidate.parts) > 1 or candidate.is_file():  # a path, not a name
         if not candidate.is_file():
-            raise AcmError(candidate, "", "no such ACM file")
+            hint = ""
+            if candidate.with_suffix(".toml").is_file():
+                hint = f" (did you mean {candidate.with_suffix('.toml')}?)"
+            elif candidate.suffix != ".toml":
+                hint = " (ACM files end in .toml)"
+            raise AcmError(candidate, "", f"no such ACM file{hint}")
         return candidate
     named = acm_dir / f"{name_or_path}.toml"
     if not named.is_file():
@@ -559,7 +564,7 @@ def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: 
         if "factor" not in raw:
             raise AcmError(path, f"{where}.factor", "missing key (required for type wrong)")
         factor = (num("factor", -GPS_OFFSET_MAX_M, GPS_OFFSET_MAX_M) if unit == FAILURE_UNITS["gps"]
-                  else num("factor", 0.0, 10.0))
+                  else num("factor", 0.0, 2.0))
     elif failure_type == FAILURE_TYPES["slow"]:
         if "factor" not in raw:
             raise AcmError(path, f"{where}.factor", "missing key (required for type slow)")

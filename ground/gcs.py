@@ -27,7 +27,9 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,9 +44,13 @@ from ground.acm import (
     FAILURE_UNITS,
     Acm,
     AcmError,
+    AcmEvent,
     FailureEvent,
     ModeEvent,
     ParamEvent,
+    PitchEvent,
+    PositionEvent,
+    VelocityEvent,
     effect_time_ms,
     failure_params,
     load_acm,
@@ -65,6 +71,7 @@ from ground.cli import (
     UsageError,
     parse_args,
 )
+from ground.limits import SetpointLimits, first_problem, from_params, setpoint_problem
 from ground.link import GroundLink, LinkError, command_name
 from ground.mav import mavlink2
 
@@ -78,6 +85,8 @@ SP_QUEUED = "SP_QUEUED"
 CLOCK_GRACE_S = 0.5
 """How long `acm run` waits for time-stamped telemetry before treating the FCS clock as not running (s)."""
 TIMELINE_LEAD_S = 1.0
+LINK_LOST_S = 2.0
+"""`status` marks the view stale after this long without a packet from the FCS (it heartbeats at 1 Hz at least)."""
 STEP_S = 0.01
 
 
@@ -242,6 +251,17 @@ def describe_failure(event: FailureEvent) -> str:
     return f"{unit} {which} {kind}{factor} {when} ({target})"
 
 
+def fcs_limits(link: GroundLink) -> SetpointLimits:
+    """The setpoint ranges the FCS publishes (read-only LIM_* parameters).
+
+    Raises
+    ------
+    LinkError
+        When the FCS does not answer them.
+    """
+    return from_params(lambda name: link.param_read(name).value)
+
+
 def check_method(link: GroundLink, method: str) -> None:
     """Confirm the FCS runs allocator ``method`` (CA_METHOD).
 
@@ -267,10 +287,15 @@ def timeline_offset(link: GroundLink) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- status view
-def status_snapshot(link: GroundLink) -> str:
-    """One screen of the FCS's state, from the newest telemetry."""
+def status_snapshot(link: GroundLink, *, link_lost_s: float = LINK_LOST_S) -> str:
+    """One screen of the FCS's state, from the newest telemetry (marked stale after ``link_lost_s`` of silence)."""
+    silent_s = link.fcs_silent_s
     lines = [f"FCS at {link.fcs_address[0]}:{link.fcs_address[1]}" if link.fcs_address else "FCS: not seen",
              f"FCS time: {link.fcs_time_s:.2f} s"]
+    if silent_s is not None and silent_s > link_lost_s:
+        # Everything below is the last thing heard, not the FCS's state now.
+        lines[0] += f"   LINK LOST: nothing from the FCS for {silent_s:.1f} s (values below are stale)"
+
     hb = link.fcs_heartbeat
     if hb is not None:
         mode = MODE_NAMES[hb.custom_mode] if hb.custom_mode in MODE_NAMES else f"custom {hb.custom_mode}"
@@ -438,7 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--unit", choices=tuple(FAILURE_UNITS), required=True)
         if name == "inject":
             p.add_argument("--type", choices=tuple(k for k in FAILURE_TYPES if k != "ok"), required=True)
-            p.add_argument("--factor", type=_finite, default=0.0)
+            p.add_argument("--factor", type=_finite, default=None,
+                           help="wrong: effectiveness factor in [0, 2]; slow: rate-limit factor in (0, 1] (required for both)")
         p.add_argument("--instance", dest="failure_instance", type=int, required=True,
                        help="1-based thruster number, 0 = all")
         p.add_argument("--at-s", type=_nonnegative, default=0.0, help="effect time in simulation seconds (0 = now)")
@@ -459,11 +485,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    del signum, frame
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``vtol-gcs``; returns the exit code."""
     args = parse_args(build_parser(), argv)
     if isinstance(args, int):
         return args
+    if threading.current_thread() is not threading.main_thread():
+        return _run(args)
+    # SIGTERM ends a command as Ctrl-C does: `record` closes its tlog (valid to the last record) and exits 0.
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return _run(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return _dispatch(args)
     except (UsageError, AcmError) as exc:  # bad arguments or ACM file: the same code as vtol-sim gives
@@ -483,8 +525,18 @@ def _dispatch(args: argparse.Namespace) -> int:
     # Validate everything that can be validated before touching the link.
     acm = load_acm(resolve_acm(args.acm, ACM_DIR)) if args.command == "acm" else None
     setpoint = _setpoint_message(args) if args.command == "setpoint" else None
+    # (setpoints and ACMs are checked against the FCS's published limits once the link is up, before sending)
     if args.command == "fail" and args.failure_instance < 0:
         raise UsageError("fail: --instance (the thruster) must be >= 0")
+    if args.command == "fail" and args.fail_command == "inject":
+        if args.type in ("wrong", "slow") and args.factor is None:
+            raise UsageError(f"fail inject --type {args.type} needs --factor (the plant has no default for it)")
+        if args.type not in ("wrong", "slow") and args.factor is not None:
+            raise UsageError(f"fail inject --type {args.type} takes no --factor")
+        if args.type == "wrong" and not 0.0 <= args.factor <= 2.0:
+            raise UsageError(f"fail inject --type wrong: --factor must be in [0, 2] (got {args.factor:g})")
+        if args.type == "slow" and not 0.0 < args.factor <= 1.0:
+            raise UsageError(f"fail inject --type slow: --factor must be in (0, 1] (got {args.factor:g})")
     with GroundLink(instance=args.sitl_instance, port=args.port) as link:
         link.wait_fcs(args.timeout)
         if args.command == "status":
@@ -498,8 +550,15 @@ def _dispatch(args: argparse.Namespace) -> int:
             print(f"mode {args.mode}: accepted")
             return EXIT_OK
         if args.command == "setpoint":
-            return _setpoint(link, args, *setpoint)
+            message, what, event = setpoint
+            reason = setpoint_problem(fcs_limits(link), event)
+            if reason is not None:
+                raise UsageError(f"setpoint {what}: {reason}: the FCS would refuse it; nothing sent")
+            return _setpoint(link, args, message, what)
         if args.command == "acm":
+            problem = first_problem(acm, fcs_limits(link))
+            if problem is not None:
+                raise UsageError(f"{problem}: the FCS would refuse it; nothing sent")
             return _acm_run(link, acm, args)
         if args.command == "fail":
             return _fail(link, args)
@@ -519,8 +578,9 @@ def _status(link: GroundLink, args: argparse.Namespace) -> int:
         time.sleep(args.period)
 
 
-def _setpoint_message(args: argparse.Namespace) -> tuple[object, str]:
-    """The setpoint message of ``vtol-gcs setpoint ...`` and its description (UsageError when incomplete)."""
+def _setpoint_message(args: argparse.Namespace) -> tuple[object, str, AcmEvent]:
+    """The setpoint message of ``vtol-gcs setpoint ...``, its description and the same setpoint as an ACM event
+    (for the limit check); UsageError when incomplete."""
     ms = effect_time_ms(args.at_s)
     if args.kind == "position":
         if args.x_m is None and args.h_m is None:
@@ -532,6 +592,8 @@ def _setpoint_message(args: argparse.Namespace) -> tuple[object, str]:
         )
         what = "position" + (f" x {args.x_m:g} m" if args.x_m is not None else "") + (
             f" h {args.h_m:g} m" if args.h_m is not None else "")
+        event: AcmEvent = PositionEvent(t_s=args.at_s, x_m=args.x_m, h_m=args.h_m, x_rate_m_per_s=None,
+                                        h_rate_m_per_s=None)
     elif args.kind == "velocity":
         polar = args.v is not None or args.lambda_deg is not None
         cartesian = args.vx is not None or args.vz is not None
@@ -547,11 +609,13 @@ def _setpoint_message(args: argparse.Namespace) -> tuple[object, str]:
             vx, vz = args.vx, args.vz
         message = velocity_target_message(time_boot_ms=ms, vx_m_per_s=vx, vz_m_per_s=vz)
         what = f"velocity vx {vx:g} m/s vz {vz:g} m/s"
+        event = VelocityEvent(t_s=args.at_s, vx_m_per_s=vx, vz_m_per_s=vz)
     else:
         rate = math.radians(args.rate_deg_s) if args.rate_deg_s is not None else None
         message = pitch_target_message(time_boot_ms=ms, theta_rad=math.radians(args.theta_deg), rate_rad_per_s=rate)
         what = f"pitch {args.theta_deg:g} deg"
-    return message, what
+        event = PitchEvent(t_s=args.at_s, theta_rad=math.radians(args.theta_deg), rate_rad_per_s=rate)
+    return message, what, event
 
 
 def _setpoint(link: GroundLink, args: argparse.Namespace, message: object, what: str) -> int:
@@ -606,7 +670,7 @@ def _acm_run(link: GroundLink, acm: Acm, args: argparse.Namespace) -> int:
 
 def _fail(link: GroundLink, args: argparse.Namespace) -> int:
     failure_type = FAILURE_TYPES[args.type] if args.fail_command == "inject" else FAILURE_TYPES["ok"]
-    factor = args.factor if args.fail_command == "inject" else 0.0
+    factor = args.factor if args.fail_command == "inject" and args.factor is not None else 0.0
     event = FailureEvent(
         t_s=args.at_s, unit=FAILURE_UNITS[args.unit], failure_type=failure_type,
         instance=args.failure_instance, factor=factor, target=1 if args.fcs_only else 0,

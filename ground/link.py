@@ -231,6 +231,7 @@ class GroundLink:
         self._peer: tuple[str, int] | None = None
         self._fcs_heartbeat: object | None = None
         self._fcs_time_us = 0
+        self._fcs_heard_s: float | None = None  # time.monotonic() of the last packet from the FCS
         self._datagrams = 0
         self._bad_datagrams = 0
         self._sent = 0
@@ -319,6 +320,12 @@ class GroundLink:
         return self._fcs_time_us * 1e-6
 
     @property
+    def fcs_silent_s(self) -> float | None:
+        """Wall seconds since the last packet from the FCS (None before the first)."""
+        heard = self._fcs_heard_s
+        return None if heard is None else time.monotonic() - heard
+
+    @property
     def fcs_address(self) -> tuple[str, int] | None:
         """Where the FCS's packets come from (None until the first one)."""
         return self._peer
@@ -392,6 +399,8 @@ class GroundLink:
                 if self._peer is not None:
                     LOG.info("FCS address changed from %s to %s", self._peer, addr)
                 self._peer = addr
+            if header.sysid == FCS_SYSID and header.compid == FCS_COMPID:
+                self._fcs_heard_s = time.monotonic()
             if msgid in _TIME_BOOT_MS_IDS and header.payload_length >= 4:
                 time_us = _U32.unpack_from(packet, header.payload_offset)[0] * 1000
                 if time_us > self._fcs_time_us:
@@ -556,9 +565,14 @@ class GroundLink:
                 return CommandAck(command=command, result=int(ack.result))
             LOG.debug("no COMMAND_ACK for %s (attempt %d)", command_name(command), attempt + 1)
         raise LinkError(
-            f"no COMMAND_ACK for {command_name(command)} from the FCS at {self.address} "
+            f"no COMMAND_ACK for {command_name(command)} from {self._fcs_where()} "
             f"after {retries + 1} attempts of {timeout_s:g} s"
         )
+
+    def _fcs_where(self) -> str:
+        """The FCS named by its address (where its packets come from), for error messages."""
+        peer = self._peer
+        return f"the FCS at {peer[0]}:{peer[1]}" if peer is not None else f"the FCS (not heard on {self.address})"
 
     def require_accepted(self, ack: CommandAck, what: str) -> None:
         """Raise LinkError naming ``what`` and the result unless ``ack`` is ACCEPTED."""
@@ -597,8 +611,8 @@ class GroundLink:
                 return _param_value(msg)
             LOG.debug("no PARAM_VALUE for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
-            f"no PARAM_VALUE for {name} (unknown parameter?) from the FCS at {self.address} after {retries + 1} attempts "
-            f"of {timeout_s:g} s"
+            f"no PARAM_VALUE for {name} (unknown parameter?) from {self._fcs_where()} after {retries + 1} attempts "
+            f"of {timeout_s:g} s{self._recent_reason()}"
         )
 
     def param_set(self, name: str, value: float, *, timeout_s: float = 1.0, retries: int = 3) -> ParamValue:
@@ -631,8 +645,8 @@ class GroundLink:
                 return answer
             LOG.debug("no PARAM_VALUE echo for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
-            f"no PARAM_VALUE for {name} (unknown parameter?) from the FCS at {self.address} after {retries + 1} attempts "
-            f"of {timeout_s:g} s"
+            f"no PARAM_VALUE for {name} (unknown parameter?) from {self._fcs_where()} after {retries + 1} attempts "
+            f"of {timeout_s:g} s{self._recent_reason()}"
         )
 
     def param_list(self, *, timeout_s: float = 2.0, retries: int = 3) -> list[ParamValue]:
@@ -659,7 +673,7 @@ class GroundLink:
             if 0 <= value.index < value.count:
                 by_index[value.index] = value
         if count is None:
-            raise LinkError(f"no PARAM_VALUE from the FCS at {self.address} within {timeout_s:g} s")
+            raise LinkError(f"no PARAM_VALUE from {self._fcs_where()} within {timeout_s:g} s")
         for index in range(count):
             if index in by_index:
                 continue

@@ -91,6 +91,7 @@ from ground.cli import (
 from ground.figures import RunData, write_figures
 from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
+from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 from ground.procs import ProcessCrashed, Supervisor, child_env
 
@@ -690,13 +691,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         vehicle = load_vehicle_limits(args.vehicle if args.vehicle is not None else acm.vehicle_file)
         if not args.fcs_config.is_file():
             raise UsageError(f"--fcs-config: no such file {args.fcs_config}")
+        # The FCS's own loader judges --fcs-config, and the ACM against its limits, before any process starts.
+        limits = from_fcs_config(args.fcs_config, args.vehicle if args.vehicle is not None else acm.vehicle_file)
         truth_override = getattr(args, "truth", None)
         if truth_override is not None and not truth_override.is_file():
             raise UsageError(f"--truth: no such file {truth_override}")
         fails = getattr(args, "fail", [])
         acm = with_events(acm, [failure_event(f"--fail #{i + 1}", "fail", keys, acm, vehicle)
                                 for i, keys in enumerate(fails)])
-    except (AcmError, UsageError) as exc:
+        problem = first_problem(acm, limits)
+        if problem is not None:
+            raise UsageError(f"{problem}: the FCS would refuse it")
+    except (AcmError, UsageError, LimitsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     settings = SimSettings(speed=args.speed, instance=args.instance, fcs_config=args.fcs_config.resolve(),

@@ -1,8 +1,17 @@
 """``python -m sitl``: the same as ``vtol-sitl`` (``sitl.cli.main``)."""
 
+import signal
 import sys
 
-from sitl.cli import main
+
+def _main() -> int:
+    from sitl.cli import main
+
+    return main()
+
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Until the CLI has installed its stop handlers, SIGINT ends the process quietly (as SIGTERM does), instead of a
+    # KeyboardInterrupt traceback from whatever module was importing (vtol-sim stopping a process still starting).
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    sys.exit(_main())

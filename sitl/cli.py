@@ -21,6 +21,7 @@ import errno
 import logging
 import math
 import signal
+import socket
 import sys
 import threading
 from collections.abc import Callable, Iterator
@@ -250,6 +251,37 @@ def stop_on_signals(stop: threading.Event) -> Iterator[None]:
             signal.signal(signum, old)
 
 
+class InstanceBusy(OSError):
+    """Another vtol-sitl already serves this FCS address (two plants would answer one FCS)."""
+
+
+@contextlib.contextmanager
+def instance_claim(url: str) -> Iterator[None]:
+    """Hold the plant's claim on the FCS address ``url`` while inside: a second ``vtol-sitl`` for the same
+    address refuses to start (an abstract-namespace Unix socket: released by the kernel when the process ends,
+    however it ends; where the platform has none, nothing is claimed).
+
+    Raises
+    ------
+    InstanceBusy
+        When another process holds the claim.
+    """
+    claim = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) if hasattr(socket, "AF_UNIX") else None
+    try:
+        if claim is not None and sys.platform.startswith("linux"):
+            try:
+                claim.bind("\0vtol-sitl " + url)
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:
+                    raise
+                raise InstanceBusy(f"another vtol-sitl already runs for the FCS at {url} (the same --instance): "
+                                   "stop it first, or use another --instance") from None
+        yield
+    finally:
+        if claim is not None:
+            claim.close()
+
+
 def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
     """Build the plant and the endpoint from parsed arguments and run until done, ``stop`` is set, or
     SIGINT/SIGTERM arrives (the truth log is written in every case)."""
@@ -258,6 +290,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
     url = args.connect if args.connect is not None else sim_url_for_instance(args.instance)
     if args.log is not None and not args.log.parent.is_dir():
         raise OutputError(f"cannot write the truth log {args.log}: no such directory {args.log.parent}")
+    with instance_claim(url):
+        return _run(args, stop, url)
+
+
+def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCounters:
     vehicle = load_vehicle(args.vehicle, args.truth)
     sensor_config = None
     if args.sensors is not None:
@@ -338,14 +375,19 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f"{PROG}: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
+    stop = threading.Event()
     try:
-        run(args, threading.Event())
+        with stop_on_signals(stop):  # from here on a signal only ends the loop (no traceback during start-up)
+            run(args, stop)
     except (PlantConfigError, UsageError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OutputError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_OUTPUT
+    except InstanceBusy as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_PORT_BUSY
     except (OSError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         cause = exc if isinstance(exc, OSError) and exc.errno is not None else exc.__cause__

@@ -179,7 +179,7 @@ def _check_keys(path: Path, where: str, table: dict[str, object], allowed: tuple
                 required: tuple[str, ...]) -> None:
     for key in table:
         if key not in allowed:
-            raise PlantConfigError(path, f"{where}{key}", f"unknown key (allowed: {', '.join(allowed)})")
+            raise PlantConfigError(path, f"{where}{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
     for key in required:
         if key not in table:
             raise PlantConfigError(path, f"{where}{key}", "missing")

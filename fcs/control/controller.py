@@ -6,7 +6,7 @@ integrators are initialised from the current state so that the inertial velocity
 produces at that state is exactly what the new mode produces:
 
 - position -> velocity: V and lambda stand at the position loops' demand (clamped into Table 2, with a
-  note; lambda = 0 below 1e-3 m/s).
+  note; lambda = 0 below 0.05 m/s, where a hover's demand points anywhere).
 - velocity -> position: x_r, h_r := the measured x, h (no ramp), and the integral terms I_x, I_h take the
   velocity-mode demand (vx, -vz), since with zero error and no ramp the PI output is the integral term.
 

@@ -39,9 +39,11 @@ LIMIT_RELATIVE_TOLERANCE = 1e-9
 """A requested value or rate this close (relative) to a limit counts as on the limit: it is set exactly
 to the limit without a note (a degree -> radian round trip must not produce "0.4 exceeds 0.4")."""
 
-LOW_SPEED_FLIGHT_PATH_M_PER_S = 1e-3
-"""Below this speed the flight-path angle of a velocity is undefined; it is taken as 0 when velocity-mode
-references are initialised from a velocity demand (bump at most 2e-3 m/s in the velocity demand)."""
+LOW_SPEED_FLIGHT_PATH_M_PER_S = 0.05
+"""Below this speed the flight-path angle of a velocity demand is noise (a hover's few mm/s of vertical demand
+point it anywhere, 89.6 deg was seen); it is taken as 0 when velocity-mode references are initialised from a
+velocity demand, without a note (bump at most 0.05 m/s in the velocity demand, about one 10 ms step of the
+4 m/s^2 airspeed ramp). docs/decisions.md, "Control laws, mode switch"."""
 
 
 class SetpointRejected(ValueError):

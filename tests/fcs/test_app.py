@@ -238,7 +238,8 @@ def test_rebuild_params_keep_locks_and_limits() -> None:
 
 def test_param_set_rejections_answer_unchanged_value() -> None:
     loop = Loop()
-    for name, value in (("CA_METHOD", 7.0), ("CA_GAMMA", math.inf), ("SP_QUEUED", 2.0), ("NDI_K_Q", -1.0)):
+    for name, value in (("CA_METHOD", 7.0), ("CA_GAMMA", math.inf), ("SP_QUEUED", 2.0), ("NDI_K_Q", -1.0),
+                        ("LIM_ALT_MAX_M", 99999.0)):
         before = loop.app.params.value(name)
         out = loop.app.param_set(name, value)
         assert isinstance(out[0], StatusText) and name in out[0].text
@@ -248,9 +249,12 @@ def test_param_set_rejections_answer_unchanged_value() -> None:
     assert loop.app.param_set("OUT_K_HP", 2.0)[0].value == 2.0
     assert loop.app.controller.gains()["OUT_K_HP"] == 2.0
     names = [p.name for p in loop.app.param_list()]
-    assert len(names) == 16 and names[0] == "CA_METHOD"
+    assert len(names) == 23 and names[0] == "CA_METHOD"
     assert loop.app.param_read(None, 1)[0].name == "CA_IMAX"
     assert isinstance(loop.app.param_read("NOPE", -1)[0], StatusText)
+    # the published limits are the ones judged: config's altitude range, pitch 10 deg
+    assert loop.app.params.value("LIM_ALT_MAX_M") == loop.config.pilot_limits.altitude_max_m == 3000.0
+    assert loop.app.params.value("LIM_PITCH_DEG") == pytest.approx(10.0, abs=1e-12)
 
 
 def test_iteration_limit_flagged_and_answer_used() -> None:

@@ -323,10 +323,10 @@ def test_every_method_name_is_accepted(tmp_path: Path, method: str) -> None:
     assert load_fcs(path).allocation.method == method
 
 
-def test_missing_key_names_a_likely_typo(tmp_path: Path) -> None:
-    """A typo'd key shows up as the key it should have been, 'missing', with the typo named."""
+def test_unknown_key_named_with_the_allowed_ones(tmp_path: Path) -> None:
+    """A typo'd key is named as unknown, with the allowed keys (the plant and the ground station word it so too)."""
     text = Path("configs/vehicles/paper.toml").read_text().replace("thrust_max_n = 5.7", "thrust_max_nn = 5.7", 1)
     bad = tmp_path / "typo.toml"
     bad.write_text(text)
-    with pytest.raises(ConfigError, match=r"thruster\[0\]\.thrust_max_n: missing \(found unknown key 'thrust_max_nn'"):
+    with pytest.raises(ConfigError, match=r"thruster\[0\]\.thrust_max_nn: unknown key \(allowed: name, position_x_m, thrust_max_n, "):
         load_vehicle(bad)

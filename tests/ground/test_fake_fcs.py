@@ -16,7 +16,10 @@ from dataclasses import dataclass, field
 
 from ground.mav import mavlink2
 
-PARAMS = ("CA_METHOD", "CA_IMAX", "CA_GAMMA", "SP_QUEUED")
+LIMITS = {"LIM_ALT_MIN_M": -1000.0, "LIM_ALT_MAX_M": 3000.0, "LIM_PITCH_DEG": 10.0, "LIM_V_MIN": -5.0,
+          "LIM_V_MAX": 80.0, "LIM_FPA_MIN_DEG": -2.0, "LIM_FPA_MAX_DEG": 4.0}  # configs/fcs.toml's, as the FCS's
+PARAMS = ("CA_METHOD", "CA_IMAX", "CA_GAMMA", "SP_QUEUED", *LIMITS)
+READ_ONLY = ("SP_QUEUED", *LIMITS)
 
 
 @dataclass
@@ -46,7 +49,7 @@ class FakeFcs:
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.02)
         self.params = {"CA_METHOD": self.script.method_code, "CA_IMAX": 10.0, "CA_GAMMA": 1.0e6,
-                       "SP_QUEUED": float(self.script.initial_queued)}
+                       "SP_QUEUED": float(self.script.initial_queued), **LIMITS}
         self.queued: list[object] = []
         self.applied: list[object] = []
         self.commands: list[object] = []
@@ -148,12 +151,16 @@ class FakeFcs:
                 name = PARAMS[msg.param_index]
             if name in self.params:
                 self._param_value(name)
+            else:  # as the FCS: a STATUSTEXT (in 50-character chunks), no PARAM_VALUE
+                text = f"PARAM_REQUEST_READ refused: unknown parameter {name!r}".encode()
+                for seq, start in enumerate(range(0, len(text) + 1, 50)):
+                    self.send(mavlink2.MAVLink_statustext_message(4, text[start:start + 50], 7, seq))
         elif kind == "PARAM_REQUEST_LIST":
             for name in PARAMS:
                 self._param_value(name)
         elif kind == "PARAM_SET":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            if name in self.script.refuse_params or name == "SP_QUEUED":
+            if name in self.script.refuse_params or name in READ_ONLY:
                 self.send(mavlink2.MAVLink_statustext_message(4, f"PARAM_SET {name} refused: read-only".encode()))
             elif name in self.params:
                 self.params[name] = msg.param_value

@@ -54,7 +54,7 @@ def test_arm_mode_params_and_status(capsys: pytest.CaptureFixture[str], instance
         code, out, _ = run(capsys, "param", "set", "CA_IMAX", "6", "--instance", n)
         assert code == 0 and "CA_IMAX = 6: accepted" in out and fake.params["CA_IMAX"] == 6.0
         code, out, _ = run(capsys, "param", "list", "--instance", n)
-        assert code == 0 and out.splitlines()[0].split() == ["CA_METHOD", "2"] and len(out.splitlines()) == 4
+        assert code == 0 and out.splitlines()[0].split() == ["CA_METHOD", "2"] and len(out.splitlines()) == 11
         code, _, err = run(capsys, "param", "set", "SP_QUEUED", "3", "--instance", n)
         assert code == 1 and "refused" in err
         fake.streaming = True
@@ -84,7 +84,7 @@ def test_setpoints(capsys: pytest.CaptureFixture[str], instance: int) -> None:
         assert code == 0 and fake.applied[-1].get_type() == "SET_ATTITUDE_TARGET"
     instance2 = find_free_instance(random.Random())
     with FakeFcs(ground_port(instance2), Script(reject_setpoints=True)):
-        code, _, err = run(capsys, "setpoint", "position", "--h-m", "99999", "--instance", str(instance2))
+        code, _, err = run(capsys, "setpoint", "position", "--h-m", "1010", "--instance", str(instance2))
         assert code == 1 and "rejected by the FCS: setpoint rejected: altitude out of range" in err
 
 

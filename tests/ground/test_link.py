@@ -14,7 +14,7 @@ from ground.acm import load_acm
 from ground.gcs import arm, check_method, upload_timeline
 from ground.link import GroundLink, LinkError, ground_port, sim_port
 from ground.mav import mavlink2, tlog_reader
-from tests.ground.test_fake_fcs import FakeFcs, Script, free_udp_port, wait_for
+from tests.ground.test_fake_fcs import PARAMS, FakeFcs, Script, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 ACM1 = ROOT / "configs" / "acm" / "acm1.toml"
@@ -59,7 +59,7 @@ def test_heartbeats_both_ways_and_params(tmp_path: Path) -> None:
         assert link.param_set("CA_IMAX", 7.0).value == 7.0
         assert fake.params["CA_IMAX"] == 7.0
         values = link.param_list()
-        assert [v.name for v in values] == ["CA_METHOD", "CA_IMAX", "CA_GAMMA", "SP_QUEUED"]
+        assert [v.name for v in values] == list(PARAMS)
         check_method(link, "ca2")
         with pytest.raises(LinkError, match="runs allocator ca2 .*expected ca3"):
             check_method(link, "ca3")

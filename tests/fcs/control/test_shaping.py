@@ -193,6 +193,15 @@ def test_initial_flight_path_clamped_with_note(limits: PilotLimits) -> None:
     assert v_ramp.value == -5.0 and "airspeed" in notes[0]
 
 
+@pytest.mark.parametrize("vx, vz", [(1.3e-5, -3e-3), (-2e-4, 0.02), (0.03, 0.035)])
+def test_hover_demand_switches_to_velocity_without_a_note(limits: PilotLimits, vx: float, vz: float) -> None:
+    """A hover's velocity demand is a few mm/s in any direction: its angle (89.6 deg for the first) is noise, so
+    the switch to velocity mode takes lambda = 0 and raises no COMMAND_LIMITED note; the bump stays < 0.05 m/s."""
+    v_ramp, fp_ramp, notes = flight_path_ramps_from_velocity_demand(limits, vx, vz)
+    assert notes == [] and fp_ramp.value == 0.0
+    assert math.hypot(v_ramp.value - vx, vz) < 0.05
+
+
 # ---------------------------------------------------------------- the controller's shaping behaviour
 
 

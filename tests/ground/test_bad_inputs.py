@@ -1,0 +1,211 @@
+"""Every bad input a new user met (issue: the stack as MAVLink users meet it): its exit code and its one-line
+message, for `python -m ground.gcs` (against the scripted fake FCS) and `vtol-sim` (refused before any process
+starts), plus the one wording of an unknown configuration key in all three programs."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ground.gcs import main as gcs_main
+from ground.gcs import status_snapshot
+from ground.link import GroundLink, ground_port
+from ground.mav import tlog_reader
+from ground.sim import find_free_instance
+from ground.sim import main as sim_main
+from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for
+
+REPO = Path(__file__).resolve().parents[2]
+PAPER = REPO / "configs" / "vehicles" / "paper.toml"
+
+
+@pytest.fixture
+def instance() -> int:
+    return find_free_instance(random.Random())
+
+
+def gcs(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = gcs_main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def acm_file(tmp_path: Path, h_m: float, theta_deg: float = 2.0) -> Path:
+    path = tmp_path / "bad.toml"
+    path.write_text(f"""
+[acm]
+name = "bad"
+vehicle_file = "{PAPER}"
+duration_s = 10.0
+[[event]]
+t_s = 1.0
+kind = "position"
+h_m = 1010.0
+[[event]]
+t_s = 2.0
+kind = "position"
+h_m = {h_m}
+[[event]]
+t_s = 3.0
+kind = "pitch"
+theta_deg = {theta_deg}
+""")
+    return path
+
+
+# ------------------------------------------------------------------------------------------- the FCS's limits
+def test_gcs_setpoint_outside_the_published_limits_exits_2_and_sends_nothing(
+        capsys: pytest.CaptureFixture[str], instance: int) -> None:
+    with FakeFcs(ground_port(instance)) as fake:
+        code, _, err = gcs(capsys, "setpoint", "position", "--h-m", "99999", "--instance", str(instance))
+        assert code == 2
+        assert one_line(err) == ("error: setpoint position h 99999 m: altitude 99999 m outside [-1000, 3000] m (the "
+                                 "FCS's LIM_* parameters): the FCS would refuse it; nothing sent")
+        code, _, err = gcs(capsys, "setpoint", "pitch", "--theta-deg", "12", "--instance", str(instance))
+        assert code == 2 and "pitch 12 deg outside [-10, 10] deg" in one_line(err)
+        code, _, err = gcs(capsys, "setpoint", "velocity", "--vx", "0", "--vz", "-3", "--instance", str(instance))
+        assert code == 2 and "flight-path angle 90 deg outside [-2, 4] deg" in one_line(err)
+        code, _, err = gcs(capsys, "setpoint", "velocity", "--v", "90", "--lambda-deg", "0", "--instance", str(instance))
+        assert code == 2 and "airspeed 90 m/s outside [-5, 80] m/s" in one_line(err)
+        assert fake.queued == [] and fake.applied == []
+        code, _, _ = gcs(capsys, "setpoint", "position", "--h-m", "3000", "--instance", str(instance))
+        assert code == 0 and len(fake.applied) == 1  # on the limit: allowed
+
+
+def test_gcs_acm_outside_the_limits_exits_2_before_uploading(capsys: pytest.CaptureFixture[str], instance: int,
+                                                             tmp_path: Path) -> None:
+    path = acm_file(tmp_path, h_m=5000.0, theta_deg=11.0)
+    with FakeFcs(ground_port(instance)) as fake:
+        code, _, err = gcs(capsys, "acm", "run", str(path), "--instance", str(instance))
+        assert code == 2
+        assert one_line(err) == (f"error: {path}: event[1] (position at t = 2 s): altitude 5000 m outside [-1000, 3000]"
+                                 " m (the FCS's LIM_* parameters) (and 1 more): the FCS would refuse it; nothing sent")
+        assert fake.queued == [] and not fake.armed
+
+
+def test_sim_acm_outside_the_fcs_config_exits_2_before_any_process(capsys: pytest.CaptureFixture[str],
+                                                                  tmp_path: Path) -> None:
+    path = acm_file(tmp_path, h_m=5000.0)
+    code = sim_main(["run", str(path), "--allocator", "ca2", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert one_line(err) == (f"error: {path}: event[1] (position at t = 2 s): altitude 5000 m outside [-1000, 3000] m "
+                             f"({REPO / 'configs' / 'fcs.toml'}): the FCS would refuse it")
+    assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------------------------------- vtol-sim arguments
+def test_sim_fcs_config_typo_exits_2_up_front(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    bad = tmp_path / "fcs.toml"
+    bad.write_text((REPO / "configs" / "fcs.toml").read_text().replace("k_u_per_s", "k_uu_per_s", 1))
+    code = sim_main(["run", "acm1", "--allocator", "ca2", "--fcs-config", str(bad), "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"error: --fcs-config: {bad}: ndi.k_uu_per_s: unknown key (allowed: k_q_per_s, k_u_per_s, k_w_per_s)")
+    assert not (tmp_path / "out").exists()
+
+
+def test_sim_acm_path_with_a_wrong_suffix(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(REPO)
+    code = sim_main(["run", "configs/acm/acm1.tom", "--allocator", "ca2", "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert one_line(capsys.readouterr().err) == (
+        "error: configs/acm/acm1.tom: no such ACM file (did you mean configs/acm/acm1.toml?)")
+
+
+# ------------------------------------------------------------------------------------------- vtol-gcs commands
+@pytest.mark.parametrize("argv, message", [
+    (["--type", "wrong"], "error: fail inject --type wrong needs --factor (the plant has no default for it)"),
+    (["--type", "slow"], "error: fail inject --type slow needs --factor (the plant has no default for it)"),
+    (["--type", "off", "--factor", "0.5"], "error: fail inject --type off takes no --factor"),
+    (["--type", "wrong", "--factor", "3"], "error: fail inject --type wrong: --factor must be in [0, 2] (got 3)"),
+])
+def test_fail_inject_factor_checked_before_sending(capsys: pytest.CaptureFixture[str], argv: list[str],
+                                                   message: str) -> None:
+    code, _, err = gcs(capsys, "--port", str(free_udp_port()), "fail", "inject", "--unit", "tilt", "--instance", "1",
+                       *argv)
+    assert code == 2 and one_line(err) == message
+
+
+def test_param_get_unknown_names_the_fcs_address_and_its_reason(capsys: pytest.CaptureFixture[str],
+                                                                instance: int) -> None:
+    with FakeFcs(ground_port(instance)) as fake:
+        fcs_port = fake.sock.getsockname()[1]
+        code, _, err = gcs(capsys, "param", "get", "NOPE", "--instance", str(instance))
+    line = one_line(err)
+    assert code == 1
+    assert f"from the FCS at 127.0.0.1:{fcs_port} after 4 attempts" in line
+    assert f":{ground_port(instance)}" not in line  # not the ground's own port
+    assert line.endswith("(PARAM_REQUEST_READ refused: unknown parameter 'NOPE')")
+
+
+def test_status_marks_a_silent_fcs_as_link_lost(instance: int) -> None:
+    with GroundLink(instance=instance) as link:
+        with FakeFcs(ground_port(instance)) as fake:
+            fake.streaming = True
+            link.wait_fcs(5.0)
+            assert wait_for(lambda: link.fcs_time_s > 0.05)
+            assert "LINK LOST" not in status_snapshot(link)
+        # the fake has stopped: nothing more arrives; once the silence passes the threshold the view says so
+        assert wait_for(lambda: (link.fcs_silent_s or 0.0) > 0.3)
+        snapshot = status_snapshot(link, link_lost_s=0.3)
+        first = snapshot.splitlines()[0]
+        assert "LINK LOST: nothing from the FCS for" in first and "(values below are stale)" in first
+
+
+def test_record_stopped_by_sigterm_leaves_a_valid_tlog(tmp_path: Path) -> None:
+    port = free_udp_port()
+    tlog = tmp_path / "flight.tlog"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    with FakeFcs(port) as fake:
+        fake.streaming = True
+        proc = subprocess.Popen([sys.executable, "-m", "ground.gcs", "record", str(tlog), "--port", str(port)],
+                                cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            # the recorder heartbeats once it has heard the FCS: from then on it is recording
+            assert wait_for(lambda: any(m.get_type() == "HEARTBEAT" for m in fake.received), 30.0)
+            proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 0, err
+    assert tlog.stat().st_size > 0
+    records = int(out.strip().splitlines()[-1].split(": ")[1].split()[0])
+    conn = tlog_reader(str(tlog))
+    count = 0
+    while conn.recv_match() is not None:
+        count += 1
+    conn.close()
+    assert count >= records > 0  # (the receiver may log one more record between the count and the close)
+
+
+# ------------------------------------------------------------------------------------------- config-key wording
+def test_unknown_config_key_worded_one_way_in_the_three_programs(capsys: pytest.CaptureFixture[str],
+                                                                 tmp_path: Path) -> None:
+    from fcs.cli import main as fcs_main
+    from sitl.cli import main as sitl_main
+
+    bad = tmp_path / "vehicle.toml"
+    bad.write_text(PAPER.read_text().replace("mass_kg", "mas_kg", 1))
+    expected = (f"{bad}: vehicle.mas_kg: unknown key (allowed: gravity_m_per_s2, inertia_yy_kg_m2, mass_kg, name)")
+    assert fcs_main(["--vehicle", str(bad), "--instance", "4999"]) == 2
+    assert one_line(capsys.readouterr().err) == f"vtol-fcs: error: {expected}"
+    assert sitl_main(["--vehicle", str(bad), "--instance", "4999"]) == 2
+    assert one_line(capsys.readouterr().err) == f"vtol-sitl: error: {expected}"
+    assert sim_main(["run", "acm1", "--allocator", "ca2", "--vehicle", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert one_line(capsys.readouterr().err) == f"error: {expected}"
