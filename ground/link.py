@@ -17,6 +17,7 @@ failures raise :class:`LinkError` with a message meant for a person.
 from __future__ import annotations
 
 import logging
+import errno
 import math
 import socket
 import struct
@@ -255,7 +256,9 @@ class GroundLink:
             sock.bind((LOCALHOST, self.port))
         except OSError as exc:
             sock.close()
-            raise LinkError(f"cannot listen on {self.address}: {exc.strerror or exc}") from None
+            busy = " (another ground station listens there: vtol-gcs record or status, MAVProxy, QGroundControl?)"
+            raise LinkError(f"cannot listen on {self.address}: {exc.strerror or exc}"
+                            f"{busy if exc.errno == errno.EADDRINUSE else ''}") from None
         sock.settimeout(RECV_POLL_S)
         self._sock = sock
         if self._tlog_path is not None:

@@ -209,3 +209,12 @@ def test_unknown_config_key_worded_one_way_in_the_three_programs(capsys: pytest.
     assert one_line(capsys.readouterr().err) == f"vtol-sitl: error: {expected}"
     assert sim_main(["run", "acm1", "--allocator", "ca2", "--vehicle", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert one_line(capsys.readouterr().err) == f"error: {expected}"
+
+
+def test_a_busy_ground_port_is_named_with_the_likely_holder(capsys: pytest.CaptureFixture[str], instance: int) -> None:
+    with GroundLink(instance=instance):  # e.g. a `record` running
+        code, _, err = gcs(capsys, "arm", "--instance", str(instance))
+    assert code == 1
+    assert one_line(err) == (f"error: cannot listen on 127.0.0.1:{ground_port(instance)}: Address already in use "
+                             "(another ground station listens there: vtol-gcs record or status, MAVProxy, "
+                             "QGroundControl?)")
