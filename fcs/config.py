@@ -10,6 +10,7 @@ Thruster indices in error keys are 0-based, in actuator order (the order of the 
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass
@@ -223,8 +224,6 @@ class FcsConfig:
 _THRUSTER_KEYS = ("name", "position_x_m", "thrust_min_n", "thrust_max_n", "thrust_rate_limit_n_per_s", "tilt_min_deg",
                   "tilt_max_deg", "tilt_rate_limit_deg_per_s", "thrust_omega_n_rad_per_s", "thrust_zeta",
                   "tilt_omega_n_rad_per_s", "tilt_zeta")
-_ALLOCATION_KEYS = ("method", "gamma", "i_max", "wv_fx_fz_m", "wu_thrust", "wu_tilt", "complementary_gain",
-                    "ca2_jacobian", "incremental_line_search", "ca3_weighting")
 _OUTER_KEYS = ("k_h_p_per_s", "k_h_i_per_s2", "k_theta_p_per_s", "k_x_p_per_s", "k_x_i_per_s2")
 _PILOT_LIMIT_KEYS = ("airspeed_min_m_per_s", "airspeed_max_m_per_s", "airspeed_rate_limit_m_per_s2",
                      "flight_path_min_deg", "flight_path_max_deg", "flight_path_rate_limit_deg_per_s",
@@ -240,7 +239,8 @@ class _Table:
         self.prefix = prefix
         if not isinstance(data, dict):
             raise ConfigError(path, prefix, f"must be a table (got {type(data).__name__})")
-        self._allowed = allowed  # None: the keys the loader reads (checked by finish())
+        # None: the keys the loader reads, checked by finish() (tables whose keys other work still adds to)
+        self._allowed = allowed
         for name in data if allowed is not None else ():  # unknown keys first, worded as the plant and the ground
             if name not in allowed:
                 raise self.error(name, f"unknown key (allowed: {', '.join(sorted(allowed))})")
@@ -255,6 +255,9 @@ class _Table:
 
     def raw(self, name: str) -> Any:
         if name not in self._data:
+            near = difflib.get_close_matches(name, [k for k in self._data if k not in self._read], n=1, cutoff=0.8)
+            if near and self._allowed is None:  # a table read lazily: the likely typo is named
+                raise self.error(near[0], f"unknown key (did you mean {name!r}?)")
             raise self.error(name, "missing")
         self._read.add(name)
         return self._data[name]
@@ -525,7 +528,7 @@ def load_fcs(path: str | Path) -> FcsConfig:
     timing = _Table(path, "timing", root.raw("timing"), ("control_period_s",))
     control_period_s = timing.number("control_period_s", gt=0.0)
     timing.finish()
-    allocation = _load_allocation(_Table(path, "allocation", root.raw("allocation"), _ALLOCATION_KEYS))
+    allocation = _load_allocation(_Table(path, "allocation", root.raw("allocation"), None))
 
     ndi_table = _Table(path, "ndi", root.raw("ndi"), ("k_u_per_s", "k_w_per_s", "k_q_per_s"))
     ndi = NdiGains(

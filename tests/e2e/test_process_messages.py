@@ -1,5 +1,5 @@
 """The plant's and the FCS's own messages for a user's mistakes, and quiet stops: a second process on a busy
-instance is refused with the port named (exit 1, one line); a SIGINT while a process is still starting up (as
+instance is refused with the port named (exit 6, one line); a SIGINT while a process is still starting up (as
 vtol-sim sends when a run ends early) leaves no KeyboardInterrupt traceback in its log."""
 
 from __future__ import annotations
@@ -47,16 +47,15 @@ def test_second_plant_and_second_fcs_on_one_instance_are_refused(launcher: Launc
     launcher.fcs(instance, PAPER)
     wait_for(lambda: log_has(launcher, "sitl", "plant 'paper' on") and log_has(launcher, "fcs", "lockstep:"),
              START_TIMEOUT_S, "the plant and the FCS to start")
+    port = SIM_BASE + STEP * instance
     second = run_second("sitl", "--instance", str(instance))
-    assert second.returncode == 1
+    assert second.returncode == 6  # as a busy port (docs/decisions.md, exit codes)
     assert second.stderr.strip() == (
-        f"vtol-sitl: error: another vtol-sitl already runs for the FCS at udpout:127.0.0.1:{SIM_BASE + STEP * instance}"
+        f"vtol-sitl: error: another vtol-sitl already runs for the FCS at udpout:127.0.0.1:{port}"
         " (the same --instance): stop it first, or use another --instance")
     second = run_second("fcs", "--instance", str(instance))
-    assert second.returncode == 1
-    assert second.stderr.strip() == (
-        f"vtol-fcs: error: simulation link udpin:127.0.0.1:{SIM_BASE + STEP * instance}: Address already in use "
-        "(another vtol-fcs on this instance?)")
+    assert second.returncode == 6
+    assert second.stderr.strip() == f"vtol-fcs: error: simulation link udpin:127.0.0.1:{port}: port {port} is in use"
     assert GCS_BASE + STEP * instance != SIM_BASE + STEP * instance
 
 
