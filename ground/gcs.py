@@ -533,7 +533,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             raise UsageError(f"fail inject --type {args.type} needs --factor (the plant has no default for it)")
         if args.type not in ("wrong", "slow") and args.factor is not None:
             raise UsageError(f"fail inject --type {args.type} takes no --factor")
-        if args.type == "wrong" and not 0.0 <= args.factor <= 2.0:
+        if args.type == "wrong" and args.unit != "gps" and not 0.0 <= args.factor <= 2.0:
             raise UsageError(f"fail inject --type wrong: --factor must be in [0, 2] (got {args.factor:g})")
         if args.type == "slow" and not 0.0 < args.factor <= 1.0:
             raise UsageError(f"fail inject --type slow: --factor must be in (0, 1] (got {args.factor:g})")
