@@ -214,7 +214,8 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
     key = key_from_passphrase(passphrase)
     # the plant is held while each paced round is fired, so the flight advances only while the queues drain:
     # the floods (unpaced, the plant running) need the time
-    duration = args.duration or max(40.0, 4 * args.flood_s + 30.0)
+    # (measured: about 2 simulated steps per paced round of 4 x 64 datagrams)
+    duration = args.duration or max(40.0, 4 * args.flood_s + 30.0 + 4 * args.per_port / 10_000)
     acm = write_acm(out / "acm1_fuzz.toml", round(duration))
     print(f"ACM 1 climb, {round(duration)} s, allocator {args.allocator}; one key for both runs", flush=True)
 
@@ -317,7 +318,12 @@ def print_report(args: argparse.Namespace, report: CampaignReport, flood_rates: 
           f"{'SAME as undisturbed' if check.same else 'DIFFERENT'}")
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)  # unwinds the ``with`` blocks: the runs are stopped, the plant let go
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "stream":
         return stream_main(argv[1:])
