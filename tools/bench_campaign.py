@@ -48,8 +48,10 @@ def fly(campaign: Path, out: Path, workers: int) -> tuple[float, float]:
     wall_s = time.monotonic() - start
     table = out / "results.parquet"
     frame = pd.read_parquet(table) if table.is_file() else pd.DataFrame({"status": []})
-    if result.returncode != 0 or len(frame) != N_RUNS or not (frame["status"] == "ok").all():
-        raise SystemExit(f"campaign with {workers} worker(s) did not end with {N_RUNS} ok runs "
+    # Every run must have flown to its end; a missed final target under mismatch (check_failed, exit 3) is a result.
+    flown = frame["status"].isin(("ok", "check_failed"))
+    if result.returncode not in (0, 3) or len(frame) != N_RUNS or not flown.all():
+        raise SystemExit(f"campaign with {workers} worker(s) did not fly {N_RUNS} runs to their end "
                          f"(exit {result.returncode}):\n{result.stderr[-3000:]}")
     return wall_s, float(frame["summary.run.wall_s"].median())
 

@@ -78,9 +78,9 @@ class PlannedRun:
 
     def command(self, truth_file: Path, out_dir: Path) -> str:
         """The exact ``vtol-sim run`` command that flies this run alone (same inputs, same results)."""
-        argv = ["vtol-sim", "run", str(self.acm_path), *self.run_args()[:2]]
-        argv += ["--fcs-config", str(self.fcs_config), "--truth", str(truth_file), *self.run_args()[2:]]
-        return shlex.join(argv + ["--out", str(out_dir)])
+        argv = ["vtol-sim", "run", str(self.acm_path), *self.run_args()[:2], "--fcs-config", str(self.fcs_config),
+                "--truth", str(truth_file)]
+        return shlex.join(argv + self.run_args()[2:] + ["--out", str(out_dir)])
 
 
 def draw_seed_material(campaign: Campaign, acm: str, seed: int, failure: FailureScenario | None) -> str:

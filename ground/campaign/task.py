@@ -41,15 +41,17 @@ ERROR_LINES = 15
 LOG_NAME = "vtol-sim.log"
 SUMMARY_NAME = "summary.json"
 _CLASH_MARKERS = ("Address already in use", "EADDRINUSE", "[Errno 98]")
+#: The files a task may carry besides the ACM, and the ``vtol-sim run`` option each is given to.
+FILE_OPTIONS = (("fcs.toml", "--fcs-config"), ("truth.toml", "--truth"), ("sensors.toml", "--sensors"))
+ACM_FILE = "acm.toml"
 _PR_SET_PDEATHSIG = 1
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)
 class RunTask:
-    """What a worker needs for one run: ``files`` (name, contents) and the ``vtol-sim run`` arguments besides
-    the file paths (the names ``acm.toml``, ``fcs.toml``, ``truth.toml`` are given to ``--fcs-config`` and
-    ``--truth``, the ACM file first)."""
+    """What a worker needs for one run: ``files`` (name, contents: ``acm.toml``, its ``vehicle.toml``, and those
+    of FILE_OPTIONS) and the other ``vtol-sim run`` arguments (``--allocator METHOD`` first)."""
 
     run_id: str
     files: tuple[tuple[str, bytes], ...]
@@ -81,9 +83,10 @@ def execute_run(task: RunTask) -> RunResult:
         for name, data in task.files:
             (work / name).write_bytes(data)
         out = work / "out"
-        argv = [sys.executable, "-m", "ground.sim", "run", str(work / "acm.toml"), *task.args[:2],
-                "--fcs-config", str(work / "fcs.toml"), "--truth", str(work / "truth.toml"), *task.args[2:],
-                "--no-progress", "--out", str(out)]
+        carried = {name for name, _ in task.files}
+        file_args = [arg for name, option in FILE_OPTIONS if name in carried for arg in (option, str(work / name))]
+        argv = [sys.executable, "-m", "ground.sim", "run", str(work / ACM_FILE), *task.args[:2], *file_args,
+                *task.args[2:], "--no-progress", "--out", str(out)]
         if task.keep != "all":
             argv.append("--no-figures")
         attempts = 0
