@@ -3,9 +3,10 @@
 The task carries the contents of the ACM (its vehicle file renamed ``vehicle.toml``), the vehicle, the FCS config
 and the truth override, never paths: the worker writes them into a fresh temporary directory of its own host,
 so no shared file system is assumed. ``vtol-sim run`` picks a free instance of this host itself (a probe of both
-ports; docs/decisions.md); when the plant or the FCS still finds a port taken (another run took it between the
-probe and the bind), the run is flown again on another instance, up to ``CLASH_ATTEMPTS`` times. With message
-signing each ``vtol-sim run`` makes its own key, so runs that share a host are isolated by key and instance.
+ports; docs/decisions.md); when a port is still found taken (another run took it between the probe and the bind:
+``vtol-sim run`` exits 6, or a process's log says EADDRINUSE), the run is flown again on another instance, up to
+``CLASH_ATTEMPTS`` times. With message signing each ``vtol-sim run`` makes its own key, so runs that share a host
+are isolated by key and instance.
 
 The subprocess runs in its own session and is sent SIGTERM when the worker thread that started it dies
 (``PR_SET_PDEATHSIG`` on Linux): ``vtol-sim`` then stops its plant and FCS. A run over its time budget is stopped
@@ -94,8 +95,7 @@ def execute_run(task: RunTask) -> RunResult:
             attempts += 1
             shutil.rmtree(out, ignore_errors=True)
             code, timed_out = _run(argv, work / LOG_NAME, task.timeout_s)
-            if timed_out or code == 0 or attempts >= CLASH_ATTEMPTS or not (code == EXIT_PORT_BUSY
-                                                                             or _port_clash(work, out)):
+            if timed_out or code == 0 or attempts >= CLASH_ATTEMPTS or not _port_clash(code, work, out):
                 break
         status = _status(code, timed_out)
         summary_path = out / SUMMARY_NAME
@@ -150,8 +150,10 @@ def _tail(path: Path, n: int) -> list[str]:
         return []
 
 
-def _port_clash(work: Path, out: Path) -> bool:
+def _port_clash(code: int | None, work: Path, out: Path) -> bool:
     """Whether the run failed because a port of its instance was taken (by a run started meanwhile)."""
+    if code == EXIT_PORT_BUSY:
+        return True
     for log in (work / LOG_NAME, out / "sitl.log", out / "fcs.log"):
         text = "\n".join(_tail(log, 60))
         if any(marker in text for marker in _CLASH_MARKERS):

@@ -180,3 +180,15 @@ def test_a_port_clash_is_flown_again(monkeypatch: pytest.MonkeyPatch) -> None:
     assert got.status == "failed" and got.attempts == CLASH_ATTEMPTS == len(calls)
     assert all("--instance" not in argv for argv in calls)  # each attempt lets vtol-sim probe a free instance
     assert math.isfinite(got.task_wall_s)
+
+
+def test_exit_6_port_busy_is_flown_again_until_it_flies(monkeypatch: pytest.MonkeyPatch) -> None:
+    codes = iter([6, 6, 0])
+
+    def busy_then_ok(argv: list[str], log: Path, timeout_s: float) -> tuple[int | None, bool]:
+        log.write_text("vtol-sim: error: ground port 14600 in use\n")
+        return next(codes), False
+
+    monkeypatch.setattr(task_module, "_run", busy_then_ok)
+    got = execute_run(RunTask(run_id="r3", files=(), args=("--allocator", "ca1"), keep="none", timeout_s=5.0))
+    assert got.status == "ok" and got.attempts == 3 and got.error == ""
