@@ -4,7 +4,8 @@ draws, the file contents its task carries and the ``vtol-sim run`` command that 
 Draws: a run's seed material is (campaign name, ACM reference, seed index, failure index), never the allocator,
 so every allocator flies the same truth override and failure time. Each drawn quantity has its own stream
 (SHA-256 of the material and the quantity's name seeds a numpy Generator), so adding a ``[mismatch]`` key leaves
-the other draws as they were. ``draw_seed`` (32 bits of the same hash) is the run's ``vtol-sim run --seed``.
+the other draws as they were. ``draw_seed`` (32 bits of the same hash) is the run's ``vtol-sim run --seed``: with
+``sensors``, the seed of the plant's sensor noise.
 
 ``run_id`` = ``<acm file stem>-<allocator>-s<seed>-<nofail|f<failure index>>-<8 hex>``: readable, and the hash
 covers everything the run depends on (campaign name, ACM reference, allocator, seed, failure scenario, mismatch
@@ -37,6 +38,7 @@ WORKER_ACM = "acm.toml"
 WORKER_VEHICLE = "vehicle.toml"
 WORKER_FCS_CONFIG = "fcs.toml"
 WORKER_TRUTH = "truth.toml"
+WORKER_SENSORS = "sensors.toml"
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,7 @@ class PlannedRun:
     mismatch: tuple[tuple[str, float], ...]
     truth_toml: str
     fcs_config: Path
+    sensors_file: Path | None
     timeout_s: float
     error: str | None
     files: tuple[tuple[str, bytes], ...]
@@ -80,6 +83,8 @@ class PlannedRun:
         """The exact ``vtol-sim run`` command that flies this run alone (same inputs, same results)."""
         argv = ["vtol-sim", "run", str(self.acm_path), *self.run_args()[:2], "--fcs-config", str(self.fcs_config),
                 "--truth", str(truth_file)]
+        if self.sensors_file is not None:
+            argv += ["--sensors", str(self.sensors_file)]
         return shlex.join(argv + self.run_args()[2:] + ["--out", str(out_dir)])
 
 
@@ -179,6 +184,7 @@ def plan_runs(campaign: Campaign) -> list[PlannedRun]:
         A failure scenario that an ACM cannot hold (time beyond its duration, a thruster its vehicle lacks, ...).
     """
     fcs_bytes = campaign.fcs_config.read_bytes()
+    sensors_files = ((WORKER_SENSORS, campaign.sensors_file.read_bytes()),) if campaign.sensors_file else ()
     runs: list[PlannedRun] = []
     for acm_ref, acm_path in zip(campaign.acms, campaign.acm_paths):
         inputs: _AcmInputs | None
@@ -207,17 +213,20 @@ def plan_runs(campaign: Campaign) -> list[PlannedRun]:
                         None if failure is None else dataclasses.asdict(failure),
                         {k: dataclasses.asdict(v) for k, v in campaign.mismatch.ranges().items()},
                         campaign.sensors, inputs.digest if inputs is not None else None, _sha(fcs_bytes),
+                        [_sha(data) for _, data in sensors_files],
                     ], sort_keys=True, default=str)
                     tag = "nofail" if failure is None else f"f{failure.index}"
                     run_id = f"{acm_path.stem}-{allocator}-s{seed}-{tag}-{_sha(identity.encode())[:8]}"
                     files: tuple[tuple[str, bytes], ...] = ()
                     if inputs is not None:
                         files = ((WORKER_ACM, inputs.worker_acm), (WORKER_VEHICLE, inputs.vehicle),
-                                 (WORKER_FCS_CONFIG, fcs_bytes), (WORKER_TRUTH, truth_toml.encode()))
+                                 (WORKER_FCS_CONFIG, fcs_bytes), (WORKER_TRUTH, truth_toml.encode()),
+                                 *sensors_files)
                     runs.append(PlannedRun(
                         index=len(runs), run_id=run_id, acm=acm_ref, acm_path=acm_path, allocator=allocator,
                         seed=seed, draw_seed=draw_seed, failure=failure, failure_t_s=failure_t_s, mismatch=mismatch,
-                        truth_toml=truth_toml, fcs_config=campaign.fcs_config, timeout_s=timeout_s, error=error,
+                        truth_toml=truth_toml, fcs_config=campaign.fcs_config, sensors_file=campaign.sensors_file,
+                        timeout_s=timeout_s, error=error,
                         files=files,
                     ))
     assert len(runs) == campaign.n_runs and len({r.run_id for r in runs}) == len(runs)

@@ -36,7 +36,7 @@ _LEADING = ("run_id", "acm", "allocator", "seed", "failure", "failure.t_s", "dra
 _OUTCOME = ("status", "error", "exit_code", "attempts", "task_wall_s", "host")
 #: Columns that depend on the machine, the moment or the worker's temporary paths, not on the run's inputs.
 VARYING_COLUMNS = ("attempts", "task_wall_s", "host", "summary.run.instance", "summary.run.wall_s",
-                   "summary.run.real_time_factor", "summary.run.truth_override")
+                   "summary.run.real_time_factor", "summary.run.truth_override", "summary.run.sensors")
 VARYING_PREFIXES = ("summary.run.link.",)
 
 

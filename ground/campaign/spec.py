@@ -7,7 +7,9 @@
     acms = ["acm1", "acm2"]              # names in configs/acm, or paths (relative to this file)
     allocators = ["ca1", "ca2", "ca3"]   # any of pinv, ca1, ca2, ca3
     seeds = 4                            # draws per combination: seeds 0..3
-    sensors = "none"                     # "none" (the plant's true state; see below)
+    sensors = "none"                     # "none" (the FCS gets the true state), "default" or a sensor file
+                                         # (configs/plant/sensors_*.toml, relative to this file): the plant's
+                                         # sensors, seeded per run, and the FCS on its EKF
     fcs_config = "../fcs.toml"           # optional, relative to this file (default configs/fcs.toml)
     timeout_s = 600.0                    # optional: wall seconds a run may take (default 120 + 10 x duration)
 
@@ -24,8 +26,7 @@
     t_s = [5.0, 15.0]                    # a time, or [low, high]: a uniform draw per seed (whole milliseconds)
 
 An ACM that cannot be read is not an error of the campaign file: each of its runs becomes a failed row naming
-the reason (:mod:`ground.campaign.plan`). ``sensors`` accepts only ``"none"`` in this version: the plant has no
-sensor models yet, and any other value is refused with that reason.
+the reason (:mod:`ground.campaign.plan`).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ground.sim import ACM_DIR, FCS_CONFIG, METHODS
+from ground.sim import ACM_DIR, DEFAULT_SENSORS, FCS_CONFIG, METHODS
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS"]
 
@@ -47,7 +48,6 @@ SCALE_MAX = 10.0
 MAX_SEEDS = 10_000
 MAX_TIMEOUT_S = 86_400.0
 MISMATCH_KEYS = ("mass_scale", "inertia_scale", "arm_scale", "thrust_scale")
-SENSORS = ("none",)
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 _TOP_KEYS = {"campaign", "mismatch", "failure"}
 _CAMPAIGN_KEYS = {"name", "acms", "allocators", "seeds", "sensors", "fcs_config", "timeout_s"}
@@ -131,6 +131,7 @@ class Campaign:
     allocators: tuple[str, ...]
     seeds: int
     sensors: str
+    sensors_file: Path | None
     fcs_config: Path
     timeout_s: float | None
     mismatch: Mismatch
@@ -182,10 +183,12 @@ def load_campaign(path: str | Path) -> Campaign:
     if not 1 <= seeds <= MAX_SEEDS:
         raise CampaignError(path, "campaign.seeds", f"must be in 1..{MAX_SEEDS} (got {seeds})")
     sensors = check.typed(head, "campaign", "sensors", str) if "sensors" in head else "none"
-    if sensors not in SENSORS:
-        raise CampaignError(path, "campaign.sensors",
-                            f"only {', '.join(repr(s) for s in SENSORS)} in this version: the plant has no sensor "
-                            f"models yet (got {sensors!r})")
+    sensors_file = None
+    if sensors != "none":
+        sensors_file = DEFAULT_SENSORS if sensors == "default" else _relative(path.parent, sensors)
+        if not sensors_file.is_file():
+            raise CampaignError(path, "campaign.sensors", f"must be 'none', 'default' or a sensor file (no such file "
+                                                          f"{sensors_file})")
     fcs_config = FCS_CONFIG
     if "fcs_config" in head:
         fcs_config = _relative(path.parent, check.typed(head, "campaign", "fcs_config", str))
@@ -197,7 +200,7 @@ def load_campaign(path: str | Path) -> Campaign:
     mismatch = _mismatch(check, doc["mismatch"]) if "mismatch" in doc else Mismatch()
     failures = _failures(check, doc["failure"]) if "failure" in doc else ()
     return Campaign(name=name, path=path, acms=acms, acm_paths=acm_paths, allocators=allocators, seeds=seeds,
-                    sensors=sensors, fcs_config=fcs_config, timeout_s=timeout_s, mismatch=mismatch, failures=failures)
+                    sensors=sensors, sensors_file=sensors_file, fcs_config=fcs_config, timeout_s=timeout_s, mismatch=mismatch, failures=failures)
 
 
 def resolve_acm_reference(reference: str, base_dir: Path) -> Path:

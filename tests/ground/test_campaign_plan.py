@@ -140,7 +140,7 @@ def test_an_unreadable_acm_makes_failed_runs_not_an_error(tmp_path: Path) -> Non
         (('acms = ["acm1", "paper_tilt_stuck_acm2"]', 'acms = []'), "campaign.acms", "non-empty list"),
         (('acms = ["acm1", "paper_tilt_stuck_acm2"]', 'acms = ["acm1", "x/acm1.toml"]'), "campaign.acms[1]",
          "same ACM file name"),
-        (('seeds = 3', 'seeds = 3\nsensors = "default"'), "campaign.sensors", "only 'none'"),
+        (('seeds = 3', 'seeds = 3\nsensors = "gps.toml"'), "campaign.sensors", "no such file"),
         (('seeds = 3', 'seeds = 3\nspeed = 2'), "campaign.speed", "unknown key"),
         (('seeds = 3', 'seeds = 3\nfcs_config = "nope.toml"'), "campaign.fcs_config", "no such file"),
         (('seeds = 3', 'seeds = 3\ntimeout_s = 0'), "campaign.timeout_s", "(0, 86400]"),
@@ -202,3 +202,17 @@ def test_vtol_sim_run_does_not_import_the_campaign_libraries() -> None:
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
+
+
+def test_sensors_file_travels_with_the_run_and_its_command(tmp_path: Path) -> None:
+    sensors = ROOT / "configs" / "plant" / "sensors_default.toml"
+    runs = plan_runs(load_campaign(write(tmp_path, GOOD.replace("seeds = 3", 'seeds = 3\nsensors = "default"'))))
+    for run in runs[:3]:
+        assert dict(run.files)["sensors.toml"] == sensors.read_bytes() and run.sensors_file == sensors
+        argv = run.command(tmp_path / "truth.toml", tmp_path / "repro").split()
+        assert argv[argv.index("--sensors") + 1] == str(sensors)
+        args = build_parser().parse_args(argv[1:])
+        assert args.sensors == sensors and args.seed == run.draw_seed
+    none = plan_runs(load_campaign(write(tmp_path, GOOD, "none.toml")))
+    assert all("sensors.toml" not in dict(r.files) and r.sensors_file is None for r in none)
+    assert not {r.run_id for r in none} & {r.run_id for r in runs}  # the sensors are part of a run's identity
