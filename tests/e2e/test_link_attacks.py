@@ -142,6 +142,15 @@ def undisturbed(attack_dir: Path, key_file: Path, acm_file: Path) -> Flown:
     return _finish(run, code)
 
 
+def _truncated_then_real(forger: Forger) -> list[Datagram]:
+    """For the plant: truncated frames, each followed at once by a real (correctly signed) packet."""
+    cut = forger.truncated("plant")
+    out: list[Datagram] = []
+    for k, real in enumerate(forger.signed_hostile("plant")):
+        out += [cut[k % len(cut)], real]
+    return out
+
+
 @pytest.fixture(scope="session")
 def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flown) -> Iterator[Attacked]:
     """The same flight at real-time pace, attacked from the first simulated step on."""
@@ -149,6 +158,8 @@ def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flow
     forger = Forger(rng, key_from_passphrase(PASSPHRASE))
     replays = tlog_packets(undisturbed.out / "flight.tlog") if (undisturbed.out / "flight.tlog").is_file() else []
     plan: dict[str, list[Datagram]] = {role: forger.corpus(role, replays=replays, random_count=48) for role in ROLES}
+    pairs = _truncated_then_real(forger)
+    plan["plant"] += pairs + forger.replays_of([d for d in pairs if not d.forged])
     streams: list[subprocess.Popen[str]] = []
     with SimRun(acm_file, attack_dir / "attacked", key_file=key_file, instance=free_instance(rng), speed="1") as run:
         try:
@@ -335,13 +346,13 @@ def test_fake_fcs_packets_do_not_corrupt_the_summary(attacked: Attacked, undistu
 
 @NEEDS_TRUSTED_LINKS
 def test_truncated_frames_to_the_plant_never_cost_a_real_packet(attacked: Attacked, undisturbed: Flown) -> None:
-    assert attacked.campaign.sent["plant"]["truncated"] >= 30
+    assert _sent_labels(attacked, "plant", "truncated", "") >= 90
     _same_flight(attacked, undisturbed)
     plant = link_counters(attacked.flown)["plant"]
-    # each attacking datagram was judged on its own (dropped as foreign before parsing), and no real packet of
-    # the FCS was spoilt by one: a plant parsing a byte stream would have found malformed frames
-    assert plant["foreign"] == attacked.campaign.total("plant")
-    assert plant["bad_packets"] == 0 and plant["dropped"] == plant["foreign"] + plant["stale_answers"]
+    # every real packet sent straight after a truncated frame was read whole: its signature passed (then the
+    # stranger was refused) and its later replay was known as a replay
+    assert plant["foreign"] == attacked.campaign.authentic["plant"]
+    assert plant["replayed"] == attacked.campaign.sent["plant"]["replay"]
 
 
 @NEEDS_TRUSTED_LINKS
@@ -371,17 +382,17 @@ GCS_REJECTIONS = ("bad_datagrams", "unsigned_packets", "bad_signature_packets", 
 @NEEDS_TRUSTED_LINKS
 def test_undisturbed_run_rejects_nothing(undisturbed: Flown) -> None:
     counters = link_counters(undisturbed)
-    for role in ("fcs_sim", "fcs_ground"):
+    for role in ("fcs_sim", "fcs_ground", "plant"):
         assert {k: counters[role][k] for k in FCS_REJECTIONS + ("foreign",)} == dict.fromkeys(
             FCS_REJECTIONS + ("foreign",), 0), role
-    assert counters["plant"]["dropped"] == counters["plant"]["stale_answers"] and counters["plant"]["foreign"] == 0
+    assert counters["plant"]["dropped"] == counters["plant"]["stale_answers"]  # late answers to re-sent states
     assert {k: counters["gcs"][k] for k in GCS_REJECTIONS} == dict.fromkeys(GCS_REJECTIONS, 0)
     assert counters["gcs"]["foreign_packets"] == 0
 
 
 @NEEDS_TRUSTED_LINKS
-@pytest.mark.parametrize("role", ["fcs_sim", "fcs_ground"])
-def test_the_fcs_counts_every_forged_datagram(attacked: Attacked, role: str) -> None:
+@pytest.mark.parametrize("role", ["fcs_sim", "fcs_ground", "plant"])
+def test_the_fcs_and_the_plant_count_every_forged_datagram(attacked: Attacked, role: str) -> None:
     sent = attacked.campaign.sent[role]
     counters = link_counters(attacked.flown)[role]
     stream = STREAM_COUNT if role == "fcs_sim" else 0  # one unsigned stream and one signed with a wrong key
@@ -394,6 +405,8 @@ def test_the_fcs_counts_every_forged_datagram(attacked: Attacked, role: str) -> 
     assert counters["malformed"] >= sent["truncated"] + sent["bad_crc"]
     empty = sum(1 for cat, label in attacked.plan_labels[role] if label == "random:0")
     assert sum(counters[k] for k in FCS_REJECTIONS) >= attacked.campaign.forged[role] + 2 * stream - empty
+    if role != "fcs_sim":  # signed by a stranger (on the simulation link a signed frame of the plant's re-pins)
+        assert counters["foreign"] == attacked.campaign.authentic[role]
 
 
 @NEEDS_TRUSTED_LINKS
@@ -402,8 +415,3 @@ def test_the_ground_station_counts_every_forged_datagram(attacked: Attacked) -> 
     assert sum(counters[k] for k in GCS_REJECTIONS) == attacked.campaign.forged["gcs"]
     assert counters["foreign_packets"] == attacked.campaign.authentic["gcs"]  # signed, but not by the FCS
     assert counters["replayed_packets"] == attacked.campaign.sent["gcs"]["replay"]
-
-
-@NEEDS_TRUSTED_LINKS
-def test_the_plant_counts_every_datagram_from_a_stranger(attacked: Attacked) -> None:
-    assert link_counters(attacked.flown)["plant"]["foreign"] == attacked.campaign.total("plant")
