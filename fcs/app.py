@@ -40,6 +40,7 @@ from fcs.control_step import (
     TimedItem,
 )
 from fcs.detection import DetectionSettings, FailureDetector
+from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import FaultRegister
 from fcs.outbox import Outbox
 from fcs.param_service import ParamService
@@ -77,6 +78,9 @@ class FlightControlApp:
     estimator
         ``"truth"`` or ``"ekf"``, overriding ``[estimation] estimator`` (CLI ``--estimator``); ``"ekf"`` needs
         the ``[estimation]`` table (ValueError otherwise).
+    realtime
+        The FCS runs in real time (CLI ``--mode realtime``): a ground-link loss then engages the position hold
+        (in lockstep it only raises GROUND_LINK_LOST; :mod:`fcs.failsafe`).
     detection_settings
         Detection thresholds (defaults of :class:`fcs.detection.DetectionSettings`).
     """
@@ -89,6 +93,7 @@ class FlightControlApp:
         method: str | None = None,
         armed: bool = False,
         estimator: str | None = None,
+        realtime: bool = False,
         detection_settings: DetectionSettings | None = None,
     ) -> None:
         if estimator is not None and estimator != "truth":
@@ -107,8 +112,10 @@ class FlightControlApp:
         self.rates = TelemetryRates(default_interval_s=float(config.control_period_s))
         self.control = ControlStep(vehicle, config, faults=self.faults, outbox=self.outbox, queue=self.queue,
                                    armed=armed, detection_settings=detection_settings)
-        self.commander = Commander(self.control, self.outbox, self.rates)
-        self.parameters = ParamService(self.control)
+        self.gcs_watchdog = GroundLinkWatchdog()
+        self.commander = Commander(self.control, self.outbox, self.rates, watchdog=self.gcs_watchdog,
+                                   realtime=realtime)
+        self.parameters = ParamService(self.control, self.gcs_watchdog)
 
     # ================================================================== what the step holds
 
@@ -136,6 +143,11 @@ class FlightControlApp:
     def armed(self) -> bool:
         """Whether the commands are armed."""
         return self.control.armed
+
+    @property
+    def disarming(self) -> bool:
+        """Whether a forced disarm is ramping the thrusts down."""
+        return self.control.disarming
 
     @property
     def armed_once(self) -> bool:
@@ -202,9 +214,13 @@ class FlightControlApp:
         """A setpoint the link could not even decode: SETPOINT_REJECTED with ``reason``."""
         return self.commander.reject_setpoint(reason)
 
-    def set_ground_link_lost(self, lost: bool, reason: str) -> None:
-        """GROUND_LINK_LOST from the link (flag only)."""
-        self.commander.set_ground_link_lost(lost, reason)
+    def ground_heartbeat(self, now_s: float) -> None:
+        """A ground HEARTBEAT at ``now_s`` of the FCS's monotonic clock (:mod:`fcs.failsafe`)."""
+        self.commander.ground_heartbeat(now_s)
+
+    def watch_ground_link(self, now_s: float) -> None:
+        """The ground-link watchdog at ``now_s`` (monotonic): GROUND_LINK_LOST and, in real time, the hold."""
+        self.commander.watch_ground_link(now_s)
 
     def report_overrun(self, t_s: float, overran: bool) -> None:
         """Real-time scheduler: whether the last tick overran its deadline."""

@@ -122,7 +122,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
     """Load the configuration, open both links and run the loop until ``stop`` is set."""
     vehicle = load_vehicle(args.vehicle)
     config = load_fcs(args.config)
-    app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed, estimator=args.estimator)
+    app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed, estimator=args.estimator,
+                           realtime=args.mode == "realtime")
     sim = _open("simulation link", args.sim or sim_url(args.instance))
     try:
         gcs = _open("ground link", args.gcs or gcs_url(args.instance))

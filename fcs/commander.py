@@ -4,8 +4,10 @@
   failure-injection protocol MAV_CMD_INJECT_FAILURE (forwarded to the plant, or with param6 = 1 declared in
   the FCS only), each answered by a COMMAND_ACK;
 - setpoints: judged on receipt (on a copy of the controller) and queued for their effect time;
-- link and scheduler facts: the ground link lost (a flag), a deadline overrun (a flag, cleared after 1 s
-  without one).
+- link and scheduler facts: ground HEARTBEATs and the ground-link watchdog (GROUND_LINK_LOST; in real time the
+  position-hold failsafe), a deadline overrun (a flag, cleared after 1 s without one).
+
+The failsafes (forced disarm only, ground-link loss) are described in :mod:`fcs.failsafe`.
 
 Whether the FCS is armed and what it flies is the control step's state (:mod:`fcs.control_step`); the
 commander decides what a request changes there.
@@ -13,12 +15,14 @@ commander decides what a request changes there.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
 from fcs.control import ControlMode, SetpointRejected
-from fcs.control_step import SETPOINT_TYPES, ControlStep, FailureDeclaration, ModeRequest, TimedItem
+from fcs.control_step import SETPOINT_TYPES, ControlStep, FailureDeclaration, ModeRequest, PositionHold, TimedItem
 from fcs.detection import ActuatorStatus
+from fcs.failsafe import FORCE_DISARM_MAGIC, GroundLinkWatchdog, LinkChange
 from fcs.faults import Fault, Severity
 from fcs.outbox import Outbox
 from fcs.setpoints import SetpointError
@@ -52,6 +56,8 @@ FAILURE_TYPES_DECLARED = {1: ActuatorStatus.OFF, 2: ActuatorStatus.STUCK, 5: Act
 
 OVERRUN_HOLD_S = 1.0  # DEADLINE_OVERRUN clears after this long without an overrun
 
+LOGGER = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True)
 class CommandLong:
@@ -74,21 +80,30 @@ class Commander:
         Where notices and forwarded plant commands wait.
     rates
         The telemetry rates MAV_CMD_SET_MESSAGE_INTERVAL changes.
+    watchdog
+        The ground-link watchdog (its timeout is the parameter FS_GCS_TIMEOUT_S).
+    realtime
+        Whether the FCS runs in real time (only then does a ground-link loss engage the position hold).
     """
 
-    def __init__(self, step: ControlStep, outbox: Outbox, rates: TelemetryRates) -> None:
+    def __init__(self, step: ControlStep, outbox: Outbox, rates: TelemetryRates, *,
+                 watchdog: GroundLinkWatchdog | None = None, realtime: bool = False) -> None:
         self._step = step
         self._outbox = outbox
         self._rates = rates
         self._n = step.vehicle.n_thrusters
         self._last_overrun_s: float | None = None
+        self.watchdog = watchdog if watchdog is not None else GroundLinkWatchdog()
+        self.realtime = realtime
+        self._hold_pending = False  # this loss of the ground link still owes a position hold
+        self._hold_deferred_told = False
 
     # ================================================================== COMMAND_LONG
 
     def command(self, cmd: CommandLong, *, plant_reachable: bool) -> list[GroundMessage]:
         """COMMAND_LONG from the ground, answered by COMMAND_ACK (plus STATUSTEXTs)."""
         if cmd.command == MAV_CMD_COMPONENT_ARM_DISARM:
-            result = self._arm_disarm(cmd.params[0])
+            result = self._arm_disarm(cmd.params[0], cmd.params[1])
         elif cmd.command == MAV_CMD_DO_SET_MODE:
             result = self._set_mode(cmd.params[1])
         elif cmd.command == MAV_CMD_INJECT_FAILURE:
@@ -102,13 +117,20 @@ class Commander:
         return out
 
     def arm(self, armed: bool) -> None:
-        """Arm or disarm (disarmed: every thrust commanded 0, mode bit clear)."""
-        self._step.set_armed(armed)
+        """Arm, or disarm safely: in flight (armed) the thrusts ramp to 0 at their rate limits first."""
+        if armed:
+            self._step.set_armed(True)
+        else:
+            self._step.begin_disarm()
 
-    def _arm_disarm(self, p1: float) -> int:
+    def _arm_disarm(self, p1: float, p2: float) -> int:
         if p1 == 1.0:
             self.arm(True)
         elif p1 == 0.0:
+            if self._step.armed and p2 != FORCE_DISARM_MAGIC:
+                self._outbox.text(Severity.WARNING, "disarm refused: armed in flight (param2 = 21196 forces it: "
+                                  "the thrusts then ramp to 0 at their rate limits)")
+                return MAV_RESULT_DENIED
             self.arm(False)
         else:
             self._outbox.text(Severity.WARNING, f"ARM_DISARM param1 must be 0 or 1 (got {p1})")
@@ -209,6 +231,9 @@ class Commander:
             step.queue.push(effect_time_s, item)
         except SetpointError as err:
             return self.reject_setpoint(f"setpoint rejected: {err}")
+        if isinstance(item, SETPOINT_TYPES) and step.faults.clear(Fault.FAILSAFE_HOLD, "new setpoint from the ground",
+                                                                  step.now_s):
+            return self._outbox.drain_ground()
         return []
 
     def reject_setpoint(self, reason: str) -> list[GroundMessage]:
@@ -218,9 +243,42 @@ class Commander:
 
     # ================================================================== link and scheduler facts
 
-    def set_ground_link_lost(self, lost: bool, reason: str) -> None:
-        """GROUND_LINK_LOST from the link (no ground HEARTBEAT for 3 s of wall time). Flag only."""
-        self._step.faults.assign(Fault.GROUND_LINK_LOST, lost, reason, self._step.now_s)
+    def ground_heartbeat(self, now_s: float) -> None:
+        """A ground HEARTBEAT at ``now_s`` (the FCS's monotonic clock): GROUND_LINK_LOST clears (a hold stays)."""
+        if self.watchdog.heartbeat(now_s) is LinkChange.BACK:
+            self._hold_pending = False
+            self._step.faults.clear(Fault.GROUND_LINK_LOST, "ground HEARTBEAT received", self._step.now_s)
+
+    def watch_ground_link(self, now_s: float) -> None:
+        """The ground-link watchdog at ``now_s`` (monotonic): GROUND_LINK_LOST, and in real time the hold.
+
+        The position hold engages once per loss, only while armed (not disarming) and only when no uploaded
+        setpoint is still waiting for its effect time (an uploaded timeline flies on; the hold follows once it
+        is done, should the link still be lost then).
+        """
+        step = self._step
+        if self.watchdog.check(now_s) is LinkChange.LOST:
+            self._hold_pending = self.realtime
+            self._hold_deferred_told = False
+            step.faults.set(Fault.GROUND_LINK_LOST, f"no ground HEARTBEAT for {self.watchdog.timeout_s:g} s",
+                            step.now_s)
+        if not self._hold_pending:
+            return
+        if not step.armed or step.disarming:
+            self._hold_pending = False
+            return
+        waiting = step.queue.count(lambda item: isinstance(item, SETPOINT_TYPES))
+        if waiting:
+            if not self._hold_deferred_told:
+                self._hold_deferred_told = True
+                LOGGER.warning("ground link lost: %d uploaded setpoint(s) still queued; the hold waits for them",
+                               waiting)
+            return
+        self._hold_pending = False
+        silence_s = self.watchdog.silence_s(now_s)
+        reason = f"ground link lost for {silence_s:.1f} s: holding position until the ground sends a setpoint"
+        step.faults.set(Fault.FAILSAFE_HOLD, reason, step.now_s)
+        step.queue.push(0.0, PositionHold(reason))
 
     def report_overrun(self, t_s: float, overran: bool) -> None:
         """Real-time scheduler: the last tick overran its deadline (flag up, cleared after 1 s without)."""

@@ -20,6 +20,11 @@
    allocator (from the next allocation on);
 7. the command (disarmed: every thrust 0, tilts held, mode bit clear) and a :class:`~fcs.telemetry.StepRecord`.
 
+A forced disarm (:meth:`ControlStep.begin_disarm`, :mod:`fcs.failsafe`) replaces 2-7 by a ramp: every thrust
+steps down by its rate limit times dt per step, tilts hold the last command, the mode bit stays set (fault
+DISARMING) until every thrust command is 0, and only then the FCS is disarmed. A :class:`PositionHold` (the
+ground-link failsafe) makes the current position the position reference at the next step.
+
 Allocator changes in flight (:meth:`ControlStep.rebuild_allocator`): a new allocator is built, reset to the
 last command and given the current locks, so no command moves by more than its rate limit times dt across the
 switch.
@@ -52,6 +57,7 @@ __all__ = [
     "StepOutput",
     "FailureDeclaration",
     "ModeRequest",
+    "PositionHold",
     "TimedItem",
     "SETPOINT_TYPES",
     "LATCH_S",
@@ -91,8 +97,15 @@ class ModeRequest:
     mode: ControlMode
 
 
+@dataclass(frozen=True)
+class PositionHold:
+    """The ground-link failsafe (:mod:`fcs.failsafe`): hold position at the state of the step it applies at."""
+
+    reason: str
+
+
 Setpoint = Union[PositionSetpoint, VelocitySetpoint, PitchSetpoint]
-TimedItem = Union[PositionSetpoint, VelocitySetpoint, PitchSetpoint, ModeRequest, FailureDeclaration]
+TimedItem = Union[PositionSetpoint, VelocitySetpoint, PitchSetpoint, ModeRequest, FailureDeclaration, PositionHold]
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,6 +175,9 @@ class ControlStep:
         self._dt_s = float(config.control_period_s)
         self._u_min = np.asarray(vehicle.u_min, dtype=float)
         self._u_max = np.asarray(vehicle.u_max, dtype=float)
+        self._rate_step = np.asarray(vehicle.rate_limit, dtype=float) * self._dt_s
+        self._thrust_floor = np.maximum(self._u_min[: self._n], 0.0)  # where a disarm ramp ends
+        self._disarming = False
         self.faults = faults
         self._outbox = outbox
         self.queue = queue
@@ -195,6 +211,11 @@ class ControlStep:
         return self._armed
 
     @property
+    def disarming(self) -> bool:
+        """Whether a forced disarm is ramping the thrusts down (still armed until they reach 0)."""
+        return self._disarming
+
+    @property
     def armed_once(self) -> bool:
         """Whether the FCS has been armed at least once (the lockstep answer gate, architecture §5)."""
         return self._armed_once
@@ -225,7 +246,14 @@ class ControlStep:
         return None if self._last_command is None else self._last_command.copy()
 
     def set_armed(self, armed: bool) -> None:
-        """Arm or disarm (disarmed: every thrust commanded 0, mode bit clear). The commander decides whether."""
+        """Arm or disarm at once (disarmed: every thrust commanded 0, mode bit clear). The commander decides
+        whether; a disarm in flight goes through :meth:`begin_disarm`. Arming during a disarm ramp ends the ramp
+        and control resumes from the last command (references := the state then)."""
+        if armed and self._disarming:
+            self._disarming = False
+            self._started = False
+            self.faults.clear(Fault.DISARMING, "re-armed: control resumes from the last command", self._now_s)
+            return
         if armed == self._armed:
             return
         self._armed = armed
@@ -233,6 +261,22 @@ class ControlStep:
             self._armed_once = True
         self._started = False
         self._outbox.text(Severity.NOTICE, "armed" if armed else "disarmed: thrust 0")
+
+    def begin_disarm(self) -> None:
+        """Forced disarm: ramp every thrust to 0 at its rate limit, then disarm (module docstring).
+
+        Before any command was sent the ramp starts from the measured actuator positions of the next state (the
+        plant holds its initial actuators until it hears a command); with every thrust already at 0 it disarms
+        at once.
+        """
+        if not self._armed or self._disarming:
+            return
+        if self._last_command is not None and not np.any(self._last_command[: self._n] > self._thrust_floor):
+            self.set_armed(False)
+            return
+        self._disarming = True
+        self.faults.set(Fault.DISARMING, "forced disarm: thrusts ramping to 0 at their rate limits, armed until "
+                        "then", self._now_s)
 
     def rebuild_allocator(self, new_config: FcsConfig) -> None:
         """New allocator from ``new_config``: reset to the last command, locks re-applied (bumpless)."""
@@ -293,6 +337,10 @@ class ControlStep:
             return self._command(c, item, x)
         if isinstance(item, ModeRequest):
             return c.set_mode(item.mode, x)
+        if isinstance(item, PositionHold):
+            if c.mode is not ControlMode.POSITION:
+                return c.set_mode(ControlMode.POSITION, x)  # x_r, h_r := the measured position
+            return c.command_position(x_m=float(x[4]), h_m=float(-x[5]), state=x)
         if isinstance(item, FailureDeclaration):
             for j in item.indices:
                 if item.status is ActuatorStatus.HEALTHY:
@@ -344,6 +392,8 @@ class ControlStep:
 
         if not self._armed:
             return self._disarmed_step(t_s, state, x, measured)
+        if self._disarming:
+            return self._disarm_ramp_step(t_s, state, measured)
         if not self._started:
             self._start(x, t_s, measured)
 
@@ -458,6 +508,25 @@ class ControlStep:
         self.faults.clear(Fault.NONFINITE_GUARDED, "state finite", t_s)
         record = self._record(t_s, state, None, None, command)
         return StepOutput(_readonly(command), False, record, True)
+
+    def _disarm_ramp_step(self, t_s: float, state: PlantState, measured: np.ndarray | None) -> StepOutput:
+        """One step of a forced disarm: thrusts down by rate x dt (never below 0), tilts held; disarmed at 0."""
+        if self._last_command is not None:
+            last = self._last_command
+        else:  # nothing sent yet: ramp from where the actuators are, as arming would start from there
+            last = np.clip(measured if measured is not None else self.vehicle.hover_trim(), self._u_min, self._u_max)
+        thrust = np.maximum(last[: self._n] - self._rate_step[: self._n], self._thrust_floor)
+        command = np.concatenate([thrust, last[self._n:]])
+        if measured is not None:
+            self.detector.observe(measured, t_s, armed=False)  # a ramp is no failure evidence
+        self.detector.advance(command)
+        self._last_command = command
+        if np.all(thrust <= self._thrust_floor):
+            self._disarming = False
+            self.faults.clear(Fault.DISARMING, "every thrust at 0", t_s)
+            self.set_armed(False)
+        record = self._record(t_s, state, None, None, command)
+        return StepOutput(_readonly(command), self._armed, record, True)
 
     def _hold(self, t_s: float, state: PlantState | None, observe: np.ndarray | None = None) -> StepOutput | None:
         """Hold the last valid command (it was sent before, so it is within every limit)."""

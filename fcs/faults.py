@@ -13,12 +13,17 @@ and why.
  2      CA_SATURATED          allocator: some actuator at a position or rate bound
  3      CA_PROJECTED          allocator: the final projection moved the answer into the limits
  4      STATE_STALE           FCS: no new state within 3 periods (real time); last command held
- 5      GROUND_LINK_LOST      FCS link: no ground HEARTBEAT for 3 s of wall time (flag only)
+ 5      GROUND_LINK_LOST      FCS link: no ground HEARTBEAT for FS_GCS_TIMEOUT_S of the monotonic clock
+                              after one was heard (fcs.failsafe); cleared by the next HEARTBEAT
  6      SETPOINT_REJECTED     FCS: last setpoint non-finite or out of range (latched 1 s of FCS time)
  7      NONFINITE_GUARDED     FCS: non-finite state or tau_c; last valid command held
  8      COMMAND_LIMITED       shaping: a requested rate or value was limited to Table 2
  9      ESTIMATE_REJECTED     estimator: the last GPS fix failed its innovation gate (not fused); cleared
                               when a fix passes again
+ 10     FAILSAFE_HOLD         failsafe: ground link lost in real time with no setpoint waiting: holding
+                              position at the state then (cleared by the ground's next setpoint)
+ 11     DISARMING             forced disarm: thrusts ramping down to 0 at their rate limits (armed bit set
+                              until every thrust is 0)
  16+i   ACTUATOR_i_FAILED     detection (or the ground, MAV_CMD_INJECT_FAILURE param6 = 1): actuator i
                               (ordered as u = [T_1..T_n, Gamma_1..Gamma_n]) declared failed
 =====  ====================  ===========================================================================
@@ -60,6 +65,8 @@ class Fault(enum.IntFlag):
     NONFINITE_GUARDED = 1 << 7
     COMMAND_LIMITED = 1 << 8
     ESTIMATE_REJECTED = 1 << 9
+    FAILSAFE_HOLD = 1 << 10
+    DISARMING = 1 << 11
     ACTUATOR_0_FAILED = 1 << 16
     ACTUATOR_1_FAILED = 1 << 17
     ACTUATOR_2_FAILED = 1 << 18
@@ -104,11 +111,13 @@ def _build_info() -> Mapping[Fault, FaultInfo]:
         Fault.CA_SATURATED: FaultInfo("allocator", "an actuator at a position or rate bound", Severity.INFO),
         Fault.CA_PROJECTED: FaultInfo("allocator", "final projection moved the answer", Severity.INFO),
         Fault.STATE_STALE: FaultInfo("fcs", "no new state within 3 periods", Severity.WARNING),
-        Fault.GROUND_LINK_LOST: FaultInfo("link", "no ground HEARTBEAT for 3 s", Severity.WARNING),
+        Fault.GROUND_LINK_LOST: FaultInfo("link", "no ground HEARTBEAT for FS_GCS_TIMEOUT_S", Severity.WARNING),
         Fault.SETPOINT_REJECTED: FaultInfo("fcs", "setpoint non-finite or out of range", Severity.WARNING),
         Fault.NONFINITE_GUARDED: FaultInfo("fcs", "non-finite state or tau_c, command held", Severity.ERROR),
         Fault.COMMAND_LIMITED: FaultInfo("shaping", "requested rate or value limited", Severity.NOTICE),
         Fault.ESTIMATE_REJECTED: FaultInfo("estimator", "GPS fix failed its innovation gate", Severity.WARNING),
+        Fault.FAILSAFE_HOLD: FaultInfo("failsafe", "ground link lost: holding position", Severity.CRITICAL),
+        Fault.DISARMING: FaultInfo("failsafe", "forced disarm: thrusts ramping to 0", Severity.CRITICAL),
     }
     for i in range(MAX_ACTUATORS):
         info[Fault[f"ACTUATOR_{i}_FAILED"]] = FaultInfo(

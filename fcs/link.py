@@ -17,7 +17,8 @@ Loops (:class:`FcsRuntime`):
 - real time: absolute 10 ms ticks (:class:`fcs.scheduler.RealTimeScheduler`); each tick drains both sockets,
   steps with the newest state and sends the command.
 
-Ground link lost (no HEARTBEAT from a ground station for 3 s of wall time) only raises GROUND_LINK_LOST.
+Ground link lost (no HEARTBEAT from a ground station for FS_GCS_TIMEOUT_S of the monotonic clock, after one was
+heard): GROUND_LINK_LOST, and in real time the position-hold failsafe (:mod:`fcs.failsafe`).
 """
 
 from __future__ import annotations
@@ -76,7 +77,6 @@ SIM_PORT_BASE = 14560
 GCS_PORT_BASE = 14550
 PORTS_PER_INSTANCE = 10
 MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
-GROUND_LOST_S = 3.0
 WALL_HEARTBEAT_S = 1.0
 WAIT_SLICE_S = 0.05
 MAX_DATAGRAM = 65535
@@ -364,8 +364,6 @@ class FcsLinks:
         self._actuator: tuple[int, np.ndarray] | None = None
         self._gps_fixes: list[Any] = []  # HIL_GPS fixes waiting for their step's HIL_SENSOR
         self._m = 2 * app.vehicle.n_thrusters
-        self._start_wall = wall()
-        self._last_ground_hb_wall: float | None = None
         self._last_heartbeat_wall = -math.inf
         self.on_state: Callable[[PlantState | SensorState], None] = lambda state: None
         self.load_permille = 0
@@ -440,8 +438,7 @@ class FcsLinks:
         app = self.app
         if kind == "HEARTBEAT":
             if msg.type == mavlink2.MAV_TYPE_GCS:
-                self._last_ground_hb_wall = self._wall()
-                app.set_ground_link_lost(False, "ground HEARTBEAT received")
+                app.ground_heartbeat(self._wall())
             return
         if kind == "PARAM_REQUEST_LIST":
             if self._for_us(msg):
@@ -501,9 +498,7 @@ class FcsLinks:
         if now - self._last_heartbeat_wall >= WALL_HEARTBEAT_S:
             self.gcs.send(self.encoder.heartbeat(int(self.app.mode), self.app.armed))
             self._last_heartbeat_wall = now
-        since = self._start_wall if self._last_ground_hb_wall is None else self._last_ground_hb_wall
-        if now - since > GROUND_LOST_S:
-            self.app.set_ground_link_lost(True, f"no ground HEARTBEAT for {GROUND_LOST_S:g} s")
+        self.app.watch_ground_link(now)
         self.send_ground(self.app.drain_ground_messages())
 
     def poll(self, endpoint: MavSocket) -> None:

@@ -6,6 +6,7 @@ parameter (CA_METHOD, CA_IMAX, CA_GAMMA, CA_WV_*, CA_CF_GAIN) rebuilds the alloc
 (:meth:`fcs.control_step.ControlStep.rebuild_allocator`). A refused change changes nothing and is answered with
 the unchanged value and a STATUSTEXT giving the reason. SP_QUEUED (read-only) is the number of setpoints waiting;
 LIM_* (read-only) are the Table 2 setpoint ranges in force (:mod:`fcs.limits`).
+FS_GCS_TIMEOUT_S is the ground-link watchdog's timeout (:mod:`fcs.failsafe`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from fcs.config import AllocationSettings
 from fcs.control import GAIN_NAMES
 from fcs.control_step import SETPOINT_TYPES, ControlStep
+from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import Severity
 from fcs.limits import limit_params
 from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
@@ -62,10 +64,13 @@ class ParamService:
     ----------
     step
         The control step whose controller and allocator the parameters tune.
+    watchdog
+        The ground-link watchdog whose timeout FS_GCS_TIMEOUT_S sets.
     """
 
-    def __init__(self, step: ControlStep) -> None:
+    def __init__(self, step: ControlStep, watchdog: GroundLinkWatchdog) -> None:
         self._step = step
+        self._watchdog = watchdog
         self._table = ParamTable(self._initial_values())
 
     @property
@@ -85,6 +90,7 @@ class ParamService:
             "CA_WV_FZ": float(a.wv[1]),
             "CA_WV_M": float(a.wv[2]),
             "CA_CF_GAIN": float(a.complementary_gain),
+            "FS_GCS_TIMEOUT_S": float(self._watchdog.timeout_s),
             "SP_QUEUED": 0.0,
         }
         for name in GAIN_NAMES:
@@ -126,6 +132,9 @@ class ParamService:
         step = self._step
         if name in GAIN_NAMES:
             step.controller.set_gain(name, value)
+            return
+        if name == "FS_GCS_TIMEOUT_S":
+            self._watchdog.timeout_s = value
             return
         if name not in _ALLOCATION_CHANGES:
             raise ParamError(f"{name}: no effect defined")

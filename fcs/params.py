@@ -77,6 +77,8 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("OUT_K_THP", 1.0e-4, 20.0, description="pitch P gain (1/s)"),
     ParamSpec("OUT_K_XP", 1.0e-4, 20.0, description="x-position P gain (1/s)"),
     ParamSpec("OUT_K_XI", 1.0e-4, 10.0, description="x-position I gain (1/s^2)"),
+    ParamSpec("FS_GCS_TIMEOUT_S", 0.5, 3600.0,
+              description="ground link lost after this long without a ground HEARTBEAT (s; fcs.failsafe)"),
     ParamSpec("SP_QUEUED", 0, 1.0e6, integer=True, read_only=True, description="setpoints waiting"),
     # The Table 2 setpoint ranges in force (configs/fcs.toml), published so a ground station can check first.
     ParamSpec("LIM_ALT_MIN_M", -1.0e6, 1.0e6, read_only=True, description="lowest altitude setpoint (m)"),

@@ -3,7 +3,7 @@
 Subcommands (each takes ``--instance N``: ground link on 127.0.0.1:14550 + 10 N; ``--port P`` overrides it)::
 
     status [--once]                          live one-screen view (mode, armed, references, actuators, faults, CA)
-    arm | disarm
+    arm | disarm [--force]                   in flight the FCS refuses a disarm unless forced (thrusts ramp to 0)
     mode position|velocity
     setpoint position [--x-m X] [--h-m H] [--rate R] [--at-s T]
     setpoint velocity (--v V --lambda-deg L | --vx VX --vz VZ) [--at-s T]
@@ -209,10 +209,18 @@ def _rejection(texts: Sequence[object]) -> str:
     return ""
 
 
-def arm(link: GroundLink, armed: bool = True) -> None:
-    """MAV_CMD_COMPONENT_ARM_DISARM, acknowledged (in lockstep, simulation time starts at arm)."""
-    ack = link.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if armed else 0.0,))
-    link.require_accepted(ack, "arm" if armed else "disarm")
+FORCE_DISARM_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 forcing a disarm (MAVLink convention)
+
+
+def arm(link: GroundLink, armed: bool = True, *, force: bool = False) -> None:
+    """MAV_CMD_COMPONENT_ARM_DISARM, acknowledged (in lockstep, simulation time starts at arm).
+
+    The FCS refuses a disarm while armed (the vehicle is airborne) unless ``force``: it then ramps the thrusts to
+    0 at their rate limits before it disarms.
+    """
+    params = (1.0,) if armed else (0.0, FORCE_DISARM_MAGIC if force else 0.0)
+    ack = link.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, params)
+    link.require_accepted(ack, "arm" if armed else "disarm" + (" --force" if force else ""))
 
 
 def set_mode(link: GroundLink, mode: int) -> None:
@@ -428,7 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--once", action="store_true", help="print one snapshot and exit")
     status.add_argument("--period", type=_positive, default=0.5, help="refresh period, s")
     sub.add_parser("arm", parents=[common], help="arm (lockstep: simulation time starts)")
-    sub.add_parser("disarm", parents=[common], help="disarm (thrust 0)")
+    disarm = sub.add_parser("disarm", parents=[common], help="disarm (refused in flight unless --force)")
+    disarm.add_argument("--force", action="store_true",
+                        help="force it in flight: the FCS ramps every thrust to 0 at its rate limit, then disarms")
     mode = sub.add_parser("mode", parents=[common], help="switch control mode")
     mode.add_argument("mode", choices=tuple(CUSTOM_MODES))
 
@@ -542,7 +552,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         if args.command == "status":
             return _status(link, args)
         if args.command in ("arm", "disarm"):
-            arm(link, args.command == "arm")
+            arm(link, args.command == "arm", force=args.command == "disarm" and args.force)
             print(f"{args.command}: accepted")
             return EXIT_OK
         if args.command == "mode":

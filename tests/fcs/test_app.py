@@ -249,7 +249,7 @@ def test_param_set_rejections_answer_unchanged_value() -> None:
     assert loop.app.param_set("OUT_K_HP", 2.0)[0].value == 2.0
     assert loop.app.controller.gains()["OUT_K_HP"] == 2.0
     names = [p.name for p in loop.app.param_list()]
-    assert len(names) == 23 and names[0] == "CA_METHOD"
+    assert len(names) == 24 and names[0] == "CA_METHOD" and "FS_GCS_TIMEOUT_S" in names
     assert loop.app.param_read(None, 1)[0].name == "CA_IMAX"
     assert isinstance(loop.app.param_read("NOPE", -1)[0], StatusText)
     # the published limits are the ones judged: config's altitude range, pitch 10 deg
@@ -286,10 +286,14 @@ def test_disarmed_commands_zero_thrust_and_arm_by_command() -> None:
     rate_step = loop.vehicle.rate_limit * DT
     assert np.all(np.abs(loop.commands[-1] - measured) <= rate_step + 1e-12)
     assert np.all(loop.commands[-1][:2] > 4.0)
-    # A disarm after that sends 0 N thrust; re-arming ramps up from it at the rate limit.
-    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 0.0), plant_reachable=True)) == [0]
-    loop.step()
-    assert np.all(loop.commands[-1][:2] == 0.0)
+    # In flight a plain disarm is refused; a forced one (param2 = 21196) ramps the thrusts to 0 N, then disarms;
+    # re-arming ramps up from 0 N at the rate limit.
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 0.0), plant_reachable=True)) == [2]
+    assert loop.app.armed
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0), plant_reachable=True)) == [0]
+    while loop.app.armed:
+        loop.step()
+    assert np.all(loop.commands[-1][:2] == 0.0) and loop.max_rate_ratio() <= 1.0 + 1e-9
     assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
     loop.step()
     assert np.all(loop.commands[-1][:2] <= rate_step[:2] + 1e-12)
@@ -357,8 +361,9 @@ def test_cli_config_error_is_one_line_naming_file_and_key(tmp_path, capsys) -> N
 
 
 def test_links_ground_watchdog_and_addressing() -> None:
-    """FcsLinks in-process on loopback, with a fake wall clock: GROUND_LINK_LOST after 3 s without a ground
-    HEARTBEAT (flag only), cleared by one; messages for another system are ignored and counted."""
+    """FcsLinks in-process on loopback, with a fake monotonic clock: no GROUND_LINK_LOST before a ground HEARTBEAT
+    was heard; after one, GROUND_LINK_LOST once FS_GCS_TIMEOUT_S (5 s) passes without another, cleared by the next
+    (lockstep app: flag only); messages for another system are ignored and counted."""
     import socket
 
     from fcs.clock import FakeClock
@@ -384,11 +389,19 @@ def test_links_ground_watchdog_and_addressing() -> None:
         parser = mavlink2.MAVLink(None)
         assert parser.parse_buffer(data)[0].get_type() == "HEARTBEAT"
         assert not app.faults.is_set(Fault.GROUND_LINK_LOST)
-        wall.advance(3.5)
+        wall.advance(60.0)
         links.housekeeping()
-        assert app.faults.is_set(Fault.GROUND_LINK_LOST)
+        assert not app.faults.is_set(Fault.GROUND_LINK_LOST)  # never heard: nothing to lose
         ground = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-        links.dispatch_ground(ground.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        heartbeat = ground.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        links.dispatch_ground(heartbeat)
+        wall.advance(4.9)
+        links.housekeeping()
+        assert not app.faults.is_set(Fault.GROUND_LINK_LOST)
+        wall.advance(0.2)
+        links.housekeeping()
+        assert app.faults.is_set(Fault.GROUND_LINK_LOST) and not app.faults.is_set(Fault.FAILSAFE_HOLD)
+        links.dispatch_ground(heartbeat)
         assert not app.faults.is_set(Fault.GROUND_LINK_LOST)
         links.dispatch_ground(ground.param_set_encode(7, 1, b"CA_METHOD", 3.0, mavlink2.MAV_PARAM_TYPE_REAL32))
         assert links.counters.ignored_not_for_us == 1 and app.method == "ca2"

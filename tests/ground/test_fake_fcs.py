@@ -173,6 +173,10 @@ class FakeFcs:
                 return
             results = self.script.results
             result = results[msg.command] if msg.command in results else mavlink2.MAV_RESULT_ACCEPTED
+            if (msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0.0 and self.armed
+                    and msg.param2 != 21196.0):  # as the FCS: no disarm in flight unless forced
+                self.send(mavlink2.MAVLink_statustext_message(4, b"disarm refused: armed in flight"))
+                result = mavlink2.MAV_RESULT_DENIED
             if result == mavlink2.MAV_RESULT_ACCEPTED:
                 if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
                     self.armed = msg.param1 == 1.0

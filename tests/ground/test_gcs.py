@@ -66,8 +66,10 @@ def test_arm_mode_params_and_status(capsys: pytest.CaptureFixture[str], instance
         assert "CA iterations: 2" in out
         assert "working set (T..., Gamma...; r = rate bound): +r 0 0 0" in out
         assert "faults: CA_SATURATED, ACTUATOR_1_FAILED" in out
-        code, out, _ = run(capsys, "disarm", "--instance", n)
-        assert code == 0 and not fake.armed
+        code, out, err = run(capsys, "disarm", "--instance", n)
+        assert code == 1 and fake.armed and "DENIED" in err and "disarm refused: armed in flight" in err
+        code, out, _ = run(capsys, "disarm", "--force", "--instance", n)
+        assert code == 0 and not fake.armed and fake.commands[-1].param2 == 21196.0
 
 
 def test_setpoints(capsys: pytest.CaptureFixture[str], instance: int) -> None:
