@@ -7,7 +7,8 @@ the table and the report also when runs failed or the campaign was interrupted.
 
 Exit codes: 0 every run ok; 1 a run failed or timed out (its row says why); 2 bad arguments or campaign file
 (nothing flown); 3 every run ended but one or more failed ``--check`` (a constraint violation, a missed final
-target or a rejected setpoint); 130 interrupted (the finished runs are in the table: ``--resume`` goes on).
+target or a rejected setpoint); 4 ``--out`` cannot be created or written; 5 another campaign holds ``--out`` (its
+lock, :mod:`ground.outdir`); 130 interrupted (the finished runs are in the table: ``--resume`` goes on).
 
 This module imports nothing heavy at import time: ``vtol-sim run`` builds its parser from it.
 """
@@ -68,7 +69,8 @@ def main(args: argparse.Namespace, stderr: TextIO = sys.stderr) -> int:
     from ground.campaign.report import write_report
     from ground.campaign.results import CSV_NAME, PARQUET_NAME, ROW_NAME
     from ground.campaign.spec import CampaignError, load_campaign
-    from ground.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+    from ground.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_OK, EXIT_OUTPUT, EXIT_USAGE
+    from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 
     out_dir: Path = args.out.resolve()
     try:
@@ -82,15 +84,23 @@ def main(args: argparse.Namespace, stderr: TextIO = sys.stderr) -> int:
     except (CampaignError, AcmError) as exc:
         print(f"error: {exc}", file=stderr)
         return EXIT_USAGE
-    out_dir.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(args.file, out_dir / "campaign.toml")
-    options = ExecuteOptions(scheduler=args.scheduler, workers=args.workers, keep=args.keep, resume=args.resume,
-                             dashboard=args.dashboard, progress=not args.no_progress)
+    # One campaign per --out at a time; the kernel drops the lock with the process, so --resume after a kill
+    # never meets a stale one (ground/outdir.py).
+    lock = OutDirLock(out_dir)
     try:
-        outcome = execute(runs, out_dir, options, label=campaign.name, stderr=stderr)
-    except (ConnectionError, OSError) as exc:
+        lock.acquire()
+    except (OutDirError, OutDirLocked) as exc:
         print(f"vtol-sim campaign: error: {exc}", file=stderr)
-        return EXIT_FAILED
+        return EXIT_OUTPUT if isinstance(exc, OutDirError) else EXIT_LOCKED
+    with lock:
+        shutil.copyfile(args.file, out_dir / "campaign.toml")
+        options = ExecuteOptions(scheduler=args.scheduler, workers=args.workers, keep=args.keep, resume=args.resume,
+                                 dashboard=args.dashboard, progress=not args.no_progress)
+        try:
+            outcome = execute(runs, out_dir, options, label=campaign.name, stderr=stderr)
+        except (ConnectionError, OSError) as exc:
+            print(f"vtol-sim campaign: error: {exc}", file=stderr)
+            return EXIT_FAILED
     report = write_report(campaign, runs, list(outcome.rows), out_dir)
     counts = {status: sum(1 for row in outcome.rows if row["status"] == status)
               for status in ("ok", "check_failed", "failed", "timeout")}

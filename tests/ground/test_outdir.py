@@ -33,3 +33,20 @@ def test_bad_out_names_the_path_and_changes_nothing(tmp_path: Path) -> None:
     with pytest.raises(OutDirError, match=f"--out {afile / 'sub'}: cannot write there"):
         OutDirLock(afile / "sub").acquire()
     assert afile.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_a_campaign_into_a_locked_out_exits_5_before_flying(tmp_path: Path) -> None:
+    import io
+
+    from ground.campaign import cli as campaign_cli
+    from ground.sim import build_parser
+
+    campaign = Path(__file__).resolve().parents[1] / "e2e" / "campaign_small.toml"
+    out = tmp_path / "out"
+    args = build_parser().parse_args(["campaign", str(campaign), "--out", str(out), "--no-progress"])
+    err = io.StringIO()
+    with OutDirLock(out):
+        assert campaign_cli.main(args, stderr=err) == 5
+    lines = err.getvalue().strip().splitlines()
+    assert len(lines) == 1 and str(out) in lines[0] and "another run" in lines[0]
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing copied, nothing flown
