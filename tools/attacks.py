@@ -207,10 +207,8 @@ def _messages_for(role: str, rng: random.Random) -> list[Hostile]:
     elif role == "fcs_ground":
         for target in ((tgt_sys, tgt_comp), (0, 0), (ATTACKER_SYSID, 1), (tgt_sys, 66)):
             for_us = target in ((tgt_sys, tgt_comp), (0, 0))
-            # a DISARM without force is obeyed today (issue 8 item 3, the safe disarm, refuses it while armed and
-            # airborne: then it is hostile for everyone, and signed too)
-            add(f"disarm_{target}", cmd(*target, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0),
-                legit=for_us)
+            # a DISARM without force is refused in flight (the safe disarm), signed or not
+            add(f"disarm_{target}", cmd(*target, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
             add(f"force_disarm_{target}", cmd(*target, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),
                 legit=for_us)
         for params, legit in (((101, 1, 1, 0, NAN), True), ((102, 2, 2, 0, 0.0), True), ((101, 4, 0, 0.5, 0.0), True),

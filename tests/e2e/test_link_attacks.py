@@ -57,9 +57,8 @@ SEED = 20261215
 FINAL_TOL = 1e-6
 STREAM_COUNT = 100
 RUN_TIMEOUT_S = 150.0
-# Until signing, pinned peers and per-datagram parsing (issue 8 items 1-2) and the safe disarm (item 3: a signed
-# DISARM without force is refused while airborne) are merged, the attacks succeed.
-NEEDS_TRUSTED_LINKS = pytest.mark.xfail(strict=True, reason="signed, pinned links and safe disarm not merged yet")
+# Until signing, pinned peers and per-datagram parsing (issue 8 items 1-2) are merged, the attacks succeed.
+NEEDS_TRUSTED_LINKS = pytest.mark.xfail(strict=True, reason="signed, pinned links not merged yet")
 
 
 @dataclass
@@ -298,6 +297,15 @@ def test_v1_disarm_from_sysid_66_is_not_obeyed(attacked: Attacked, undisturbed: 
     _same_flight(attacked, undisturbed)
     truth = attacked.flown.truth
     assert truth is not None and np.all(truth.actuator_command[:, :2] > 0.0)  # thrust never cut
+
+
+@NEEDS_TRUSTED_LINKS
+def test_a_signed_disarm_without_force_is_refused_in_flight(attacked: Attacked, undisturbed: Flown) -> None:
+    assert _sent_labels(attacked, "fcs_ground", "signed_hostile", "disarm_(1, 1)@") == 1
+    assert _sent_labels(attacked, "fcs_ground", "signed_hostile", "disarm_(0, 0)@") == 1
+    _same_flight(attacked, undisturbed)
+    truth = attacked.flown.truth
+    assert truth is not None and np.all(truth.actuator_command[:, :2] > 0.0)
 
 
 @NEEDS_TRUSTED_LINKS
