@@ -206,6 +206,12 @@ class EstimationSettings:
     gps_max_latency_s: float                            # how far back a fix may be fused (buffer and replay)
     baro_gate_chi2: float                               # innovation gates (normalised innovation squared)
     gps_gate_chi2: float
+    effectiveness_threshold: float                      # WRONG below this thrust effectiveness (fcs.effectiveness)
+    effectiveness_hold_s: float                         # ... for this long
+    effectiveness_walk_per_sqrt_s: float                # random walk of the effectiveness filter
+    probe_trigger: float                                # probe co-located fans when their mean falls below this
+    probe_amplitude_n: float                            # zero-sum probe thrust amplitude
+    probe_slot_s: float                                 # duration of one probe pattern
 
 
 @dataclass(frozen=True)
@@ -501,6 +507,12 @@ def _load_estimation(table: _Table) -> EstimationSettings:
         gps_max_latency_s=table.number("gps_max_latency_s", gt=0.0, le=2.0),
         baro_gate_chi2=table.number("baro_gate_chi2", gt=0.0),
         gps_gate_chi2=table.number("gps_gate_chi2", gt=0.0),
+        effectiveness_threshold=table.number("effectiveness_threshold", gt=0.0, le=1.0),
+        effectiveness_hold_s=table.number("effectiveness_hold_s", ge=0.0),
+        effectiveness_walk_per_sqrt_s=table.number("effectiveness_walk_per_sqrt_s", ge=0.0),
+        probe_trigger=table.number("probe_trigger", gt=0.0, le=1.0),
+        probe_amplitude_n=table.number("probe_amplitude_n", ge=0.0),
+        probe_slot_s=table.number("probe_slot_s", gt=0.0),
     )
     table.finish()
     return settings

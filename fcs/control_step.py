@@ -44,6 +44,7 @@ from fcs.allocation import AllocationResult, Allocator, make_allocator
 from fcs.config import FcsConfig, VehicleConfig
 from fcs.control import ControlMode, ControlOutput, FlightController, SetpointRejected
 from fcs.detection import ActuatorStatus, DetectionEvent, DetectionSettings, FailureDetector
+from fcs.effectiveness import Declaration, EffectivenessEstimator, ScaledAllocator
 from fcs.estimation import Estimate, StateEstimator
 from fcs.faults import Fault, FaultRegister, Severity, actuator_fault
 from fcs.outbox import Outbox
@@ -68,6 +69,7 @@ LOGGER = logging.getLogger(__name__)
 
 STALE_PERIODS = 3  # STATE_STALE after this many steps without a new state (architecture §6)
 LATCH_S = 1.0  # SETPOINT_REJECTED and COMMAND_LIMITED stay up this long (FCS time)
+EFFECTIVENESS_UPDATE = 0.01  # a declared thrust's effectiveness goes to the allocator again when it moves this much
 
 SETPOINT_TYPES = (PositionSetpoint, VelocitySetpoint, PitchSetpoint)
 
@@ -183,12 +185,19 @@ class ControlStep:
         self.queue = queue
         self.controller = FlightController(vehicle, config)
         self.allocator: Allocator = make_allocator(config.allocation.method, vehicle, config)
+        self._effectiveness = np.ones(self._n)  # handed to the allocator (declared WRONG thrusts < 1)
+        self._probing = False                   # the allocator keeps room for probe offsets
+        self._allocator_stale = False           # the effectiveness handed to the allocator changed
+        self._probe_offset = np.zeros(self._n)   # probe offsets in the last command (not the allocator's)
         self.detector = FailureDetector(vehicle, self._dt_s, detection_settings)
         self.estimator_kind = "truth" if config.estimation is None else config.estimation.estimator
         self.estimator: StateEstimator | None = None
         if config.estimation is not None and self.estimator_kind == "ekf":
             self.estimator = StateEstimator(config.estimation, vehicle.gravity_m_per_s2)
         self._refused_kind: str | None = None
+        self.effectiveness: EffectivenessEstimator | None = None
+        if self.estimator is not None and config.estimation is not None:
+            self.effectiveness = EffectivenessEstimator(vehicle, config.estimation, self._dt_s)
         self._armed = armed
         self._armed_once = armed
         self._started = False  # controller/allocator initialised for the current armed period
@@ -278,10 +287,23 @@ class ControlStep:
         self.faults.set(Fault.DISARMING, "forced disarm: thrusts ramping to 0 at their rate limits, armed until "
                         "then", self._now_s)
 
+    def _make_allocator(self, config: FcsConfig) -> Allocator:
+        """The allocator for ``config``: over effective thrusts when some thrust is declared WRONG or a probe
+        needs room (:class:`fcs.effectiveness.ScaledAllocator`), else the plain one."""
+        margins = (self.effectiveness.probe_margins() if self.effectiveness is not None and self._probing
+                   else (np.zeros(self._n), np.zeros(self._n)))
+        if np.all(self._effectiveness == 1.0) and not self._probing:
+            return make_allocator(config.allocation.method, self.vehicle, config)
+        return ScaledAllocator(config.allocation.method, self.vehicle, config, self._effectiveness,  # type: ignore[return-value]
+                               *margins)
+
     def rebuild_allocator(self, new_config: FcsConfig) -> None:
         """New allocator from ``new_config``: reset to the last command, locks re-applied (bumpless)."""
-        new = make_allocator(new_config.allocation.method, self.vehicle, new_config)
-        new.reset(self.allocator.u_previous)
+        new = self._make_allocator(new_config)
+        if self._last_command is None:
+            new.reset(self.allocator.u_previous)
+        else:  # the allocation sent last: the command without its probe offsets
+            new.reset(self._last_command - np.concatenate([self._probe_offset, np.zeros(self._n)]))
         for j, (model, command) in enumerate(self._applied_locks):
             if model is not None:
                 new.set_locked(j, model, command)
@@ -405,9 +427,17 @@ class ControlStep:
             return self._hold(t_s, state, observe=measured)
         self.faults.clear(Fault.NONFINITE_GUARDED, "state and tau_c finite", t_s)
 
+        self._probe_allocator(t_s)
         result = self.allocator.allocate(tau_c)
         self._allocator_flags(result, t_s)
         command = np.array(result.u, dtype=float)
+        if self.effectiveness is not None:
+            self._probe_offset = self.effectiveness.probe_offsets(t_s)
+            command[: self._n] += self._probe_offset
+            if state.estimate is not None and measured is not None:
+                for declaration in self.effectiveness.update(measured, state.estimate.specific_force,
+                                                             float(state.estimate.x[2]), t_s):
+                    self._declare_wrong(declaration)
         self._detect(measured, t_s)
         self.detector.advance(command)
         self._last_command = command
@@ -464,6 +494,37 @@ class ControlStep:
                             allocation=None, command_u=_readonly(command), armed=self._armed, mode=int(self.mode),
                             faults=int(self.faults.active))
         return StepOutput(_readonly(command), self._armed, record, True)
+
+    def _probe_allocator(self, t_s: float) -> None:
+        """Before an allocation: hand the allocator a changed effectiveness, give it room for a probe when one
+        starts, take the room back when it has ended (bumpless: reset to the command sent last)."""
+        if self.effectiveness is None:
+            return
+        estimate = self.effectiveness.e
+        for j in np.flatnonzero(self.effectiveness.declared):
+            if abs(estimate[j] - self._effectiveness[j]) > EFFECTIVENESS_UPDATE:  # follow the estimate once declared
+                self._effectiveness[j] = max(float(estimate[j]), 0.05)
+                self._allocator_stale = True
+                LOGGER.info("t=%.2f %s effectiveness %.3f to the allocator", t_s, actuator_name(int(j), self._n),
+                            self._effectiveness[j])
+        wanted = self.effectiveness.probe_group is not None
+        if wanted != self._probing or self._allocator_stale:
+            started = wanted and not self._probing
+            self._probing = wanted
+            self._allocator_stale = False
+            self.rebuild_allocator(self._config)
+            if started:
+                assert self.effectiveness is not None
+                members = [actuator_name(j, self._n) for j in self.effectiveness.probe_group or ()]
+                self._outbox.text(Severity.INFO, f"probing {', '.join(members)} (zero-sum thrust pattern)")
+
+    def _declare_wrong(self, declaration: Declaration) -> None:
+        """A thrust declared WRONG: its fault bit and STATUSTEXT; the allocator takes its effectiveness."""
+        j = declaration.index
+        self.faults.set(actuator_fault(j), f"{actuator_name(j, self._n)} WRONG (effectiveness): {declaration.reason}",
+                        declaration.t_s)
+        self._effectiveness[j] = max(declaration.effectiveness, 0.05)
+        self._allocator_stale = True  # rebuilt before the next allocation, from the command sent now
 
     def _readings(self, state: PlantState | SensorState) -> np.ndarray | None:
         if state.actuator_position is None:

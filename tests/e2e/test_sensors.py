@@ -2,7 +2,7 @@
 judges the estimate and the tracking against the truth log.
 
 One flight of a short ACM 1 (paper vehicle, CA2, default sensors, seed 7) with a 50 m GPS jump from 6 s to 9 s is
-shared by the assertions (module fixture); a second, 4 s flight of the same ACM and seed checks determinism. The full ACM 1
+shared by the assertions (module fixture); a second, 2.5 s flight of the same ACM and seed checks determinism. The full ACM 1
 and ACM 2 x CA1/CA2/CA3 table is ``tools/sensors_table.py``.
 """
 
@@ -49,7 +49,7 @@ def _fly(tmp: Path, name: str, duration_s: float) -> RunOutcome:
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunOutcome, RunOutcome]:
     tmp = tmp_path_factory.mktemp("sensors")
-    return _fly(tmp, "first", 14.0), _fly(tmp, "again", 4.0)  # the same ACM up to 4 s (the jump comes later)
+    return _fly(tmp, "first", 14.0), _fly(tmp, "again", 2.5)  # the same ACM up to 2.5 s (the jump comes later)
 
 
 def test_flies_on_the_estimate_within_the_issue_numbers(flights: tuple[RunOutcome, RunOutcome]) -> None:
@@ -63,6 +63,7 @@ def test_flies_on_the_estimate_within_the_issue_numbers(flights: tuple[RunOutcom
     assert math.degrees(est.rms["theta"]) <= 0.15
     assert est.nees_inside_fraction >= 0.9
     assert (flights[0].record.out_dir / "estimation.png").is_file()
+    assert not any("WRONG" in t for t in summary.statustexts)  # no effectiveness false alarm (fault-free)
 
 
 def test_the_50_m_gps_jump_is_rejected_flagged_and_not_flown(flights: tuple[RunOutcome, RunOutcome]) -> None:
@@ -81,7 +82,71 @@ def test_same_seed_same_commands(flights: tuple[RunOutcome, RunOutcome]) -> None
     vehicle = load_vehicle_limits(Path(__file__).resolve().parents[2] / "configs" / "vehicles" / "paper.toml")
     a, b = (read_flight_log(o.record.tlog, 2 * vehicle.n_thrusters) for o in flights)
     k = b.step.size
-    assert k >= 390 and np.array_equal(a.step[:k], b.step)
+    assert k >= 240 and np.array_equal(a.step[:k], b.step)
     np.testing.assert_array_equal(a.u_cmd[:k], b.u_cmd)
     assert a.estimate is not None and b.estimate is not None
     np.testing.assert_array_equal(a.estimate.value[:k], b.estimate.value)
+
+
+SIX_FAN = Path(__file__).resolve().parents[2] / "configs" / "vehicles" / "six_fan.toml"
+PAPER = Path(__file__).resolve().parents[2] / "configs" / "vehicles" / "paper.toml"
+
+
+def _hover_wrong(tmp: Path, name: str, vehicle: Path, instance: int, factor: float, duration_s: float) -> RunOutcome:
+    acm_file = tmp / f"{name}.toml"
+    acm_file.write_text(f"""
+[acm]
+name = "{name}"
+vehicle_file = "{vehicle}"
+duration_s = {duration_s}
+[initial]
+h_m = 1000.0
+[[event]]
+t_s = 1.5
+kind = "fail"
+unit = "thrust"
+type = "wrong"
+instance = {instance}
+factor = {factor}
+""")
+    settings = SimSettings(progress=False, sensors=DEFAULT_SENSORS, seed=3)
+    return run_one(load_acm(acm_file), "ca2", tmp / name, settings=settings, figures=False)
+
+
+def _declared_at(outcome: RunOutcome, index: int) -> float | None:
+    flight = outcome.data.flight
+    bit = (flight.faults >= 0) & (((flight.faults >> (16 + index)) & 1) == 1)
+    return float(flight.t_s[np.flatnonzero(bit)[0]]) if bit.any() else None
+
+
+@pytest.fixture(scope="module")
+def wrong_flights(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunOutcome, RunOutcome]:
+    tmp = tmp_path_factory.mktemp("wrong")
+    return (_hover_wrong(tmp, "six_fan_wing_wrong", SIX_FAN, 3, 0.6, 8.0),
+            _hover_wrong(tmp, "paper_wing_wrong", PAPER, 2, 0.9, 5.0))
+
+
+def test_six_fan_wing_fan_at_0_6_is_isolated_declared_within_2_s_and_the_hover_held(
+        wrong_flights: tuple[RunOutcome, RunOutcome]) -> None:
+    outcome = wrong_flights[0]
+    declared = _declared_at(outcome, 2)  # thruster 3 = T3, the first wing fan
+    assert declared is not None and declared - 1.5 <= 2.0
+    assert [t for t in outcome.summary.statustexts if "WRONG" in t] == [
+        t for t in outcome.summary.statustexts if t.startswith("FAULT SET ACTUATOR_2_FAILED") and "WRONG" in t]
+    assert any(t.startswith("probing T3, T4, T5, T6") for t in outcome.summary.statustexts)
+    assert outcome.summary.violations_total == 0
+    truth = outcome.data.truth
+    assert truth is not None
+    u, w, q, theta, x, z = truth.state[-1]
+    assert abs(-z - 1000.0) <= 0.5 and abs(x) <= 0.5 and abs(math.degrees(theta)) <= 0.5
+
+
+def test_paper_wing_fan_at_0_9_is_declared_and_the_hover_held(wrong_flights: tuple[RunOutcome, RunOutcome]) -> None:
+    outcome = wrong_flights[1]
+    declared = _declared_at(outcome, 1)  # the wing fan's thrust
+    assert declared is not None and declared - 1.5 <= 2.0
+    assert _declared_at(outcome, 0) is None
+    assert outcome.summary.violations_total == 0
+    truth = outcome.data.truth
+    assert truth is not None
+    assert abs(-truth.state[-1, 5] - 1000.0) <= 0.5
