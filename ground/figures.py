@@ -205,7 +205,7 @@ def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: 
 
 def _estimation(runs: Sequence[RunData], path: Path, title: str) -> Path:
     """Truth (solid black), estimate (coloured) and the estimate's 3-sigma band, per estimated state."""
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
     for k, (ax, name) in enumerate(zip(axes.flat, ESTIMATION_STATES)):
         scale = 180.0 / math.pi if name in ("theta", "q") else 1.0
         unit = {"rad": "deg", "rad/s": "deg/s"}.get(ESTIMATION_UNITS[name], ESTIMATION_UNITS[name])
