@@ -158,6 +158,9 @@ class TruthLog:
         self._vehicle = vehicle
         self._dtype = record_dtype(vehicle.n_actuators)
         self._buffer = np.zeros(int(flush_rows), dtype=self._dtype)
+        # Field views of the buffer: a row goes in as plain ndarray assignments (a record's own fields are slower).
+        self._time_s, self._state, self._position, self._command, self._code, self._physical = (
+            self._buffer[name] for name in self._dtype.names)
         self._fill = 0
         self._rows = 0          # rows appended (buffered or written)
         self._rows_written = 0  # rows in the file and in its header
@@ -257,13 +260,13 @@ class TruthLog:
         code_row = np.asarray(failure_code)
         if code_row.shape != (m,) or not np.issubdtype(code_row.dtype, np.integer):
             raise ValueError(f"failure_code must be {m} integers (got {code_row!r})")
-        record = self._buffer[self._fill]
-        record["time_s"] = time_value
-        record["state"] = state_row
-        record["actuator_position"] = position_row
-        record["actuator_command"] = command_row
-        record["failure_code"] = code_row
-        record["actuator_physical"] = physical_row
+        i = self._fill
+        self._time_s[i] = time_value
+        self._state[i] = state_row
+        self._position[i] = position_row
+        self._command[i] = command_row
+        self._code[i] = code_row
+        self._physical[i] = physical_row
         self._fill += 1
         self._rows += 1
         if self._fill == self._buffer.shape[0]:
