@@ -1,0 +1,392 @@
+"""MAVLink 2 on the wire for the plant: framing, signing and a codec built from pymavlink's own message tables.
+
+Why and where (docs/decisions.md, "Wire codec and signing"): pymavlink's ``MAVLink`` object parses a byte
+stream one character at a time and records a signed stream's timestamp before it checks the signature; this
+module frames whole UDP datagrams, checks the CRC, then the signature, and only then the stream's timestamp.
+Every message is encoded and decoded with the tables pymavlink generates for it (``unpacker`` -- its
+``struct.Struct`` --, ``orders``, ``lengths``, ``crc_extra``, ``fieldnames``), so the bytes on the wire are
+pymavlink's (tests check both directions, signed and unsigned).
+
+API (the same in ``fcs/wire.py``; ``ground/wire.py`` has the key and signature parts only):
+
+- ``load_key(path) -> bytes``: a key file (one passphrase line, mode 0600) -> SHA-256 key (MAVProxy's
+  ``signing key PASSPHRASE``).
+- ``Codec(sysid, compid, key=None, link_id=0)``: ``encode(cls, *values)`` / ``pack(message)`` -> one frame
+  (``bytes``; sequence number and signing timestamp advance by one); ``parse(datagram) -> list[Frame]``,
+  everything rejected is counted in ``codec.rx`` (:class:`RxCounters`).
+- ``Frame``: header fields, ``fields()`` (values in pymavlink's constructor order) and ``message()`` (a
+  pymavlink message object).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import operator
+import os
+import stat
+import struct
+import time
+from dataclasses import dataclass, fields as dc_fields
+from pathlib import Path
+from typing import Any, Callable
+
+from sitl.mav import mavlink2
+
+__all__ = ["KeyFileError", "load_key", "mavutil_timestamp", "RxCounters", "Frame", "Codec", "MessageCodec",
+           "crc16"]
+
+MAGIC_V2 = 0xFD
+MAGIC_V1 = 0xFE
+IFLAG_SIGNED = 0x01
+HEADER_V2_LEN = 10
+HEADER_V1_LEN = 6
+SIGNATURE_LEN = 13
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_LINK_TS = struct.Struct("<BQ")  # link id + 8-byte timestamp, of which 6 go on the wire
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
+NEW_STREAM_SLACK = 60 * 100_000    # a new stream may start up to 60 s (10 us units) behind our own clock
+
+try:  # fastcrc (a declared dependency) is the C CRC pymavlink also uses when present
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+
+    def crc16(data: bytes) -> int:
+        """CRC-16/MCRF4XX (MAVLink's X.25 checksum) of ``data``."""
+        return _mcrf4xx(data, 0xFFFF)
+except ImportError:  # pragma: no cover - the same answer, slower
+    from pymavlink.generator.mavcrc import x25crc_slow
+
+    def crc16(data: bytes) -> int:
+        """CRC-16/MCRF4XX (MAVLink's X.25 checksum) of ``data``."""
+        return x25crc_slow(data).crc
+
+
+# ====================================================================== keys and signing
+
+
+class KeyFileError(ValueError):
+    """A key file that cannot be used (the message names the file and the reason)."""
+
+
+def load_key(path: str | Path) -> bytes:
+    """Read a signing key file: its first line is the passphrase; the key is SHA-256 of its ASCII bytes.
+
+    The convention of MAVProxy's ``signing key PASSPHRASE``. The line's trailing ``\\n`` or ``\\r\\n`` is
+    stripped; the passphrase must be printable ASCII without spaces. The file must have mode 0600 (read and
+    write for its owner only).
+
+    Raises
+    ------
+    KeyFileError
+        Missing or unreadable file, wrong mode, empty or non-printable passphrase (names file and reason).
+    """
+    p = Path(path)
+    try:
+        mode = stat.S_IMODE(os.stat(p).st_mode)
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise KeyFileError(f"{p}: cannot read key file: {exc.strerror or exc}") from None
+    if mode != 0o600:
+        raise KeyFileError(f"{p}: key file must have mode 0600 (has {mode:04o}): chmod 600 {p}")
+    line = raw.split(b"\n", 1)[0]
+    if line.endswith(b"\r"):
+        line = line[:-1]
+    if not line:
+        raise KeyFileError(f"{p}: the first line (the passphrase) is empty")
+    if not all(0x21 <= b <= 0x7E for b in line):
+        raise KeyFileError(f"{p}: the passphrase must be printable ASCII without spaces")
+    return hashlib.sha256(line).digest()
+
+
+def mavutil_timestamp(wall_s: float | None = None) -> int:
+    """A signing timestamp as mavutil starts one: 10 us units since 2015-01-01 UTC, from the wall clock."""
+    now = max(time.time() if wall_s is None else wall_s, SIGNING_EPOCH_UNIX_S)
+    return int((now - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+@dataclass
+class RxCounters:
+    """What a :class:`Codec` dropped while parsing (per link)."""
+
+    datagrams: int = 0
+    frames: int = 0
+    malformed: int = 0      # truncated frames, bytes that are no frame, CRC errors
+    unknown: int = 0        # message ids the dialect does not know (CRC cannot be checked)
+    unsigned: int = 0       # a key is set and the frame carries no signature (MAVLink 1 included)
+    bad_signature: int = 0
+    replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's
+
+    @property
+    def rejected_signing(self) -> int:
+        """Frames refused by the signing rules (unsigned, badly signed, replayed)."""
+        return self.unsigned + self.bad_signature + self.replayed
+
+    def summary(self) -> str:
+        """One line with every counter."""
+        return " ".join(f"{f.name}={getattr(self, f.name)}" for f in dc_fields(self))
+
+
+class Frame:
+    """One accepted MAVLink frame: header fields, the (zero-padded) payload and the raw bytes."""
+
+    __slots__ = ("msgid", "seq", "sysid", "compid", "signed", "raw", "payload", "codec")
+
+    def __init__(self, msgid: int, seq: int, sysid: int, compid: int, signed: bool, raw: bytes,
+                 payload: bytes, codec: "MessageCodec") -> None:
+        self.msgid = msgid
+        self.seq = seq
+        self.sysid = sysid
+        self.compid = compid
+        self.signed = signed
+        self.raw = raw
+        self.payload = payload
+        self.codec = codec
+
+    @property
+    def name(self) -> str:
+        """The message name (``"ODOMETRY"``)."""
+        return self.codec.name
+
+    def fields(self) -> tuple[Any, ...]:
+        """The field values in pymavlink's constructor order (``fieldnames``)."""
+        return self.codec.decode(self.payload)
+
+    def message(self) -> Any:
+        """The pymavlink message object (``get_type``, ``get_srcSystem``... work as after pymavlink's decode)."""
+        msg = self.codec.cls(*self.fields())
+        msg._header = mavlink2.MAVLink_header(self.msgid, IFLAG_SIGNED if self.signed else 0, 0,
+                                              len(self.payload), self.seq, self.sysid, self.compid)
+        msg._signed = self.signed
+        return msg
+
+
+class MessageCodec:
+    """Encoder and decoder of one message class, from the tables pymavlink generated for it.
+
+    ``encode(*values)`` takes the values in pymavlink's constructor order (``cls.fieldnames``; arrays as
+    sequences, char arrays as bytes) and returns the payload as pymavlink sends it (MAVLink 2: trailing
+    zero bytes trimmed, at least one byte). ``decode(payload)`` is the inverse (char arrays stripped of
+    trailing NULs, arrays as tuples).
+    """
+
+    def __init__(self, cls: type) -> None:
+        self.cls = cls
+        self.name: str = cls.msgname
+        self.msgid: int = cls.id
+        self.crc_extra: int = cls.crc_extra
+        self.struct: struct.Struct = cls.unpacker
+        self.size: int = cls.unpacker.size
+        lengths = list(cls.lengths)                    # struct items per wire-ordered field
+        starts = [sum(lengths[:j]) for j in range(len(lengths))]
+        wire_to_field = [0] * len(cls.orders)          # orders[i] = wire position of fieldnames[i]
+        for i, j in enumerate(cls.orders):
+            wire_to_field[j] = i
+        self._arrays = tuple(lengths[j] > 1 for j in range(len(lengths)))
+        self._to_wire = operator.itemgetter(*wire_to_field) if len(wire_to_field) > 1 else (lambda v: (v[0],))
+        self._has_arrays = any(self._arrays)
+        self._gather = tuple((starts[j], lengths[j]) for j in cls.orders)
+        self._strings = tuple(i for i, kind in enumerate(cls.fieldtypes) if kind == "char")
+
+    def encode(self, *values: Any) -> bytes:
+        """Payload bytes of the message with these field values (constructor order)."""
+        wire = self._to_wire(values)
+        if self._has_arrays:
+            flat: list[Any] = []
+            for value, is_array in zip(wire, self._arrays):
+                if is_array:
+                    flat.extend(value)
+                else:
+                    flat.append(value)
+            payload = self.struct.pack(*flat)
+        else:
+            payload = self.struct.pack(*wire)
+        return payload.rstrip(b"\x00") or payload[:1]
+
+    def decode(self, payload: bytes) -> tuple[Any, ...]:
+        """Field values (constructor order) of a payload (shorter ones are zero-padded, longer cut)."""
+        size = self.size
+        if len(payload) != size:
+            payload = (payload + bytes(size - len(payload))) if len(payload) < size else payload[:size]
+        t = self.struct.unpack(payload)
+        if not self._has_arrays and not self._strings:
+            return tuple(t[start] for start, _ in self._gather)
+        out = [t[start] if n == 1 else t[start:start + n] for start, n in self._gather]
+        for i in self._strings:
+            out[i] = out[i].rstrip(b"\x00")
+        return tuple(out)
+
+
+def _field_value(message: Any, name: str) -> Any:
+    """A message object's field as pymavlink packs it (char arrays: the raw bytes pymavlink keeps)."""
+    raw = getattr(message, f"_{name}_raw", None)
+    value = getattr(message, name) if raw is None else raw
+    return value.encode("ascii") if isinstance(value, str) else value
+
+
+class Codec:
+    """Frames, signs and parses MAVLink 2 for one endpoint (source ``sysid``/``compid``).
+
+    Parameters
+    ----------
+    sysid, compid
+        Source ids of every frame sent.
+    key
+        32-byte signing key (:func:`load_key`), or None for unsigned traffic. With a key every frame sent is
+        signed, and every frame received must carry a valid signature whose timestamp is newer than the last
+        one of its (sysid, compid, link id) stream.
+    link_id
+        Signing link id of the frames sent.
+    wall_s
+        Wall clock (seconds since the Unix epoch) giving the first outgoing signing timestamp (mavutil's rule).
+    """
+
+    def __init__(self, sysid: int, compid: int, key: bytes | None = None, link_id: int = 0,
+                 wall_s: Callable[[], float] = time.time) -> None:
+        if key is not None and len(key) != 32:
+            raise ValueError(f"a signing key has 32 bytes (got {len(key)})")
+        self.sysid = sysid
+        self.compid = compid
+        self.key = key
+        self.link_id = link_id
+        self.seq = 0
+        self.timestamp = mavutil_timestamp(wall_s())
+        self.rx = RxCounters()
+        self._streams: dict[tuple[int, int, int], int] = {}
+        self._codecs: dict[int, MessageCodec] = {}
+
+    def codec(self, msgid: int) -> MessageCodec | None:
+        """The :class:`MessageCodec` of ``msgid`` (built on first use), None for an id the dialect lacks."""
+        c = self._codecs.get(msgid)
+        if c is None:
+            cls = mavlink2.mavlink_map.get(msgid)
+            if cls is None:
+                return None
+            c = self._codecs[msgid] = MessageCodec(cls)
+        return c
+
+    # ------------------------------------------------------------------ sending
+
+    def encode(self, cls: type, *values: Any) -> bytes:
+        """One frame of message class ``cls`` (e.g. ``mavlink2.MAVLink_odometry_message``) with these field
+        values in its constructor order; signed when there is a key."""
+        c = self.codec(cls.id)
+        assert c is not None
+        return self.frame(c, c.encode(*values))
+
+    def pack(self, message: Any) -> bytes:
+        """One frame of a pymavlink message object (fresh sequence number and signature)."""
+        c = self.codec(type(message).id)
+        assert c is not None
+        return self.frame(c, c.encode(*(_field_value(message, name) for name in c.cls.fieldnames)))
+
+    def frame(self, c: MessageCodec, payload: bytes) -> bytes:
+        """Header + payload + CRC (+ signature) of one frame."""
+        msgid = c.msgid
+        key = self.key
+        header = _HEADER_V2.pack(MAGIC_V2, len(payload), IFLAG_SIGNED if key is not None else 0, 0, self.seq,
+                                 self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16)
+        self.seq = (self.seq + 1) & 0xFF
+        body = header + payload
+        out = body + _CRC.pack(crc16(body[1:] + bytes((c.crc_extra,))))
+        if key is None:
+            return out
+        out += _LINK_TS.pack(self.link_id, self.timestamp)[:7]
+        self.timestamp += 1
+        return out + hashlib.sha256(key + out).digest()[:6]
+
+    # ------------------------------------------------------------------ receiving
+
+    def parse(self, data: bytes) -> list[Frame]:
+        """Every acceptable frame of one UDP datagram, in order; the rest is dropped and counted in ``rx``.
+
+        A truncated or corrupt frame costs only the rest of its own datagram, never the next datagram.
+        """
+        rx = self.rx
+        rx.datagrams += 1
+        out: list[Frame] = []
+        n = len(data)
+        i = 0
+        while i < n:
+            magic = data[i]
+            if magic == MAGIC_V2:
+                if n - i < HEADER_V2_LEN:
+                    rx.malformed += 1
+                    break
+                plen = data[i + 1]
+                signed = bool(data[i + 2] & IFLAG_SIGNED)
+                end = i + HEADER_V2_LEN + plen + 2
+                if signed:
+                    end += SIGNATURE_LEN
+                if end > n:
+                    rx.malformed += 1
+                    break
+                raw = bytes(data[i:end])
+                i = end
+                frame = self._accept_v2(raw, plen, signed)
+            elif magic == MAGIC_V1:
+                if n - i < HEADER_V1_LEN:
+                    rx.malformed += 1
+                    break
+                end = i + HEADER_V1_LEN + data[i + 1] + 2
+                if end > n:
+                    rx.malformed += 1
+                    break
+                raw = bytes(data[i:end])
+                i = end
+                frame = self._accept_v1(raw)
+            else:
+                rx.malformed += 1
+                nxt = [k for k in (data.find(b"\xfd", i), data.find(b"\xfe", i)) if k >= 0]
+                if not nxt:
+                    break
+                i = min(nxt)
+                continue
+            if frame is not None:
+                rx.frames += 1
+                out.append(frame)
+        return out
+
+    def _accept_v2(self, raw: bytes, plen: int, signed: bool) -> Frame | None:
+        rx = self.rx
+        msgid = raw[7] | (raw[8] << 8) | (raw[9] << 16)
+        c = self.codec(msgid)
+        if c is None:
+            rx.unknown += 1
+            return None
+        crc_at = HEADER_V2_LEN + plen
+        if _CRC.unpack_from(raw, crc_at)[0] != crc16(raw[1:crc_at] + bytes((c.crc_extra,))):
+            rx.malformed += 1
+            return None
+        sysid, compid = raw[5], raw[6]
+        if self.key is not None:
+            if not signed:
+                rx.unsigned += 1
+                return None
+            if hashlib.sha256(self.key + raw[:-6]).digest()[:6] != raw[-6:]:
+                rx.bad_signature += 1
+                return None
+            # Only a genuine signature may move the stream's timestamp (pymavlink 2.4.50 moves it first).
+            link_id = raw[-13]
+            stamp = int.from_bytes(raw[-12:-6], "little")
+            stream = (sysid, compid, link_id)
+            last = self._streams.get(stream)
+            if (stamp <= last) if last is not None else (stamp + NEW_STREAM_SLACK < self.timestamp):
+                rx.replayed += 1
+                return None
+            self._streams[stream] = stamp
+        return Frame(msgid, raw[4], sysid, compid, signed, raw, raw[HEADER_V2_LEN:crc_at], c)
+
+    def _accept_v1(self, raw: bytes) -> Frame | None:
+        rx = self.rx
+        if self.key is not None:
+            rx.unsigned += 1
+            return None
+        c = self.codec(raw[5])
+        if c is None:
+            rx.unknown += 1
+            return None
+        crc_at = HEADER_V1_LEN + raw[1]
+        if _CRC.unpack_from(raw, crc_at)[0] != crc16(raw[1:crc_at] + bytes((c.crc_extra,))):
+            rx.malformed += 1
+            return None
+        return Frame(raw[5], raw[2], raw[3], raw[4], False, raw, raw[HEADER_V1_LEN:crc_at], c)

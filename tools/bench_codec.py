@@ -1,0 +1,77 @@
+"""Encode / decode time of the hot sim-link messages: the wire codec (fcs/wire.py, sitl/wire.py) vs pymavlink.
+
+Each figure is the median over ``--repeats`` runs of ``--number`` calls, in microseconds per message, and
+the ratio pymavlink / ours measured in the same run. Signed (a 32-byte key) and unsigned.
+
+    python tools/bench_codec.py [--number 5000] [--repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import timeit
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402  (after the path set-up, a script)
+
+from fcs.wire import Codec  # noqa: E402
+
+KEY = bytes(range(32))
+NAN21 = [math.nan] * 21
+MESSAGES = {
+    "ODOMETRY": (mavlink2.MAVLink_odometry_message,
+                 (10_000, 1, 12, 1.5, 0.0, -1000.0, [1.0, 0.0, 0.01, 0.0], 0.5, 0.0, -0.1, 0.0, 0.02, 0.0,
+                  NAN21, NAN21, 0, 0, 0)),
+    "ACTUATOR_OUTPUT_STATUS": (mavlink2.MAVLink_actuator_output_status_message,
+                               (10_000, 4, [2.5, 2.4, 1.5, 1.6] + [0.0] * 28)),
+    "HIL_ACTUATOR_CONTROLS": (mavlink2.MAVLink_hil_actuator_controls_message,
+                              (10_000, [0.1, -0.2, 0.3, 0.4] + [0.0] * 12, 128, 1)),
+    "HIL_SENSOR": (mavlink2.MAVLink_hil_sensor_message,
+                   (10_000, 0.1, 0.0, -9.8, 0.0, 0.01, 0.0, 0.2, 0.0, 0.4, 898.0, 0.0, 1000.0, 20.0, 0x1FFF, 0)),
+    "DEBUG_VECT": (mavlink2.MAVLink_debug_vect_message, (b"TAU_C", 10_000, 1.0, -9.8, 0.1)),
+}
+
+
+def _median_us(fn, number: int, repeats: int) -> float:
+    return statistics.median(timeit.repeat(fn, number=number, repeat=repeats)) / number * 1e6
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--number", type=int, default=5000)
+    parser.add_argument("--repeats", type=int, default=7)
+    args = parser.parse_args(argv)
+    print(f"{'message':24s} {'signing':8s} {'encode ours':>11s} {'pymavlink':>10s} {'ratio':>6s} "
+          f"{'decode ours':>11s} {'pymavlink':>10s} {'ratio':>6s}   (us per message, medians)")
+    for signed in (False, True):
+        key = KEY if signed else None
+        for name, (cls, values) in MESSAGES.items():
+            tx = Codec(1, 25, key=key)
+            mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=25)
+            reader = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+            if key is not None:
+                for m in (mav, reader):
+                    m.signing.secret_key = key
+                    m.signing.link_id = 0
+                    m.signing.timestamp = tx.timestamp
+                mav.signing.sign_outgoing = True
+            enc_ours = _median_us(lambda: tx.encode(cls, *values), args.number, args.repeats)
+            enc_theirs = _median_us(lambda: cls(*values).pack(mav), args.number, args.repeats)
+            # a fresh frame per decode (signed: increasing timestamps, never a replay), made beforehand
+            frames = iter([tx.encode(cls, *values) for _ in range(2 * (args.repeats + 1) * args.number)])
+            rx = Codec(1, 1, key=key)
+            assert rx.parse(next(frames))[0].message().get_type() == reader.parse_buffer(next(frames))[0].get_type()
+            dec_ours = _median_us(lambda: rx.parse(next(frames))[0].message(), args.number, args.repeats)
+            dec_theirs = _median_us(lambda: reader.parse_buffer(next(frames))[0], args.number, args.repeats)
+            print(f"{name:24s} {'signed' if signed else 'unsigned':8s} {enc_ours:11.2f} {enc_theirs:10.2f} "
+                  f"{enc_theirs / enc_ours:6.1f} {dec_ours:11.2f} {dec_theirs:10.2f} {dec_theirs / dec_ours:6.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
