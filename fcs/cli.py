@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import json
 import logging
 import signal
 import sys
@@ -24,6 +25,8 @@ from fcs.config import ALLOCATION_METHODS, ESTIMATORS, ConfigError, load_fcs, lo
 from fcs.lifeline import watch_lifeline
 from fcs.link import (
     MAX_INSTANCE,
+    PLANT_COMPID,
+    PLANT_SYSID,
     FcsLinks,
     FcsRuntime,
     LinkError,
@@ -32,6 +35,7 @@ from fcs.link import (
     parse_url,
     sim_url,
 )
+from fcs.wire import KeyFileError, load_key
 
 __all__ = ["main", "build_parser"]
 
@@ -55,9 +59,10 @@ class PortBusy(Exception):
     """A link's port is in use (exit status 6); the message names it."""
 
 
-def _open(what: str, url: str) -> MavSocket:
+def _open(what: str, url: str, key: bytes | None = None,
+          accept_ids: frozenset[tuple[int, int]] | None = None) -> MavSocket:
     try:
-        return MavSocket(url)
+        return MavSocket(url, key=key, accept_ids=accept_ids)
     except OSError as exc:
         if exc.errno == errno.EADDRINUSE:
             raise PortBusy(f"{what} {url}: port {parse_url(url).port} is in use") from None
@@ -104,6 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--armed", action="store_true", help="arm at start (lockstep: simulation time starts at once)")
     p.add_argument("--lifeline-fd", type=int, default=None,
                    help="end when this pipe reads EOF (the supervisor died; see fcs.lifeline)")
+    p.add_argument("--key", type=Path, default=None,
+                   help="MAVLink 2 signing key file (first line the passphrase, mode 0600): sign everything, accept "
+                        "only frames signed with it on both links")
+    p.add_argument("--stats", type=Path, default=None, help="write the link counters to this JSON file at exit")
     p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     return p
 
@@ -122,11 +131,15 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
     """Load the configuration, open both links and run the loop until ``stop`` is set."""
     vehicle = load_vehicle(args.vehicle)
     config = load_fcs(args.config)
+    key = load_key(args.key) if args.key is not None else None
     app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed, estimator=args.estimator,
                            realtime=args.mode == "realtime")
-    sim = _open("simulation link", args.sim or sim_url(args.instance))
+    if key is None:
+        LOGGER.warning("no --key: the links are not signed (any local process can command this FCS)")
+    sim = _open("simulation link", args.sim or sim_url(args.instance), key=key,
+                accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
     try:
-        gcs = _open("ground link", args.gcs or gcs_url(args.instance))
+        gcs = _open("ground link", args.gcs or gcs_url(args.instance), key=key)
     except (OSError, PortBusy):
         sim.close()
         raise
@@ -141,12 +154,21 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
             runtime.run_realtime(MonotonicClock())
     finally:
         s = runtime.stats.summary()
+        report = links.report()
         LOGGER.info("stopped: %s; bad packets sim=%d ground=%d; steps=%d overruns=%d skipped=%d "
                     "compute median %.0f us p99 %.0f us max %.0f us, period error median %.0f us p99 %.0f us "
                     "max %.0f us (whole run)", links.counters.summary(), sim.bad_packets, gcs.bad_packets, s.steps,
                     s.overruns, s.skipped_ticks, s.compute_median_s * 1e6, s.compute_p99_s * 1e6,
                     s.compute_max_s * 1e6, s.period_error_median_s * 1e6, s.period_error_p99_s * 1e6,
                     s.period_error_max_s * 1e6)
+        LOGGER.info("links: sim %s; ground %s; rejected %d",
+                    " ".join(f"{k}={v}" for k, v in report["sim_link"].items()),
+                    " ".join(f"{k}={v}" for k, v in report["ground_link"].items()), report["rejected"])
+        if args.stats is not None:
+            try:
+                args.stats.write_text(json.dumps(report, indent=1) + "\n")
+            except OSError as exc:
+                LOGGER.error("cannot write %s: %s", args.stats, exc.strerror or exc)
         sim.close()
         gcs.close()
 
@@ -170,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
     try:
         run(args, stop)
-    except ConfigError as exc:
+    except (ConfigError, KeyFileError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (LinkError, ValueError) as exc:

@@ -50,6 +50,7 @@ from fcs.setpoints import (
     VelocitySetpoint,
 )
 from fcs.telemetry import StatusText, TelemetryEncoder
+from fcs.wire import Codec
 
 __all__ = [
     "LinkError",
@@ -65,6 +66,7 @@ __all__ = [
     "decode_odometry",
     "FCS_SYSID",
     "FCS_COMPID",
+    "PLANT_SYSID",
     "PLANT_COMPID",
 ]
 
@@ -72,14 +74,18 @@ LOGGER = logging.getLogger(__name__)
 
 FCS_SYSID = 1
 FCS_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
+PLANT_SYSID = 1
 PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
 SIM_PORT_BASE = 14560
 GCS_PORT_BASE = 14550
 PORTS_PER_INSTANCE = 10
 MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
+REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
+REJECT_REPORT_S = 5.0  # wall seconds between two STATUSTEXTs about refused traffic
 WALL_HEARTBEAT_S = 1.0
 WAIT_SLICE_S = 0.05
 MAX_DATAGRAM = 65535
+MAX_PACKED_BYTES = 1400  # several frames per datagram up to this (one step's telemetry fits)
 
 _TM_X, _TM_Y, _TM_Z = 1, 2, 4
 _TM_VX, _TM_VY, _TM_VZ = 8, 16, 32
@@ -131,27 +137,26 @@ def gcs_url(instance: int) -> str:
     return f"udpout:127.0.0.1:{GCS_PORT_BASE + PORTS_PER_INSTANCE * instance}"
 
 
-class _Sink:
-    """File-like target for pymavlink's ``MAVLink.send`` (writes one datagram)."""
-
-    def __init__(self, owner: "MavSocket") -> None:
-        self._owner = owner
-
-    def write(self, data: bytes) -> None:
-        self._owner.send_bytes(bytes(data))
-
-
 class MavSocket:
-    """One UDP endpoint with a pymavlink MAVLink 2 codec (sysid 1, compid 1).
+    """One UDP endpoint of the FCS with the wire codec (:mod:`fcs.wire`; sysid 1, compid 1).
+
+    The peer is pinned: ``udpout`` sends to (and hears only) its configured address; ``udpin`` pins the first
+    address whose datagram carries a frame from ``accept_ids``. Datagrams from any other address are dropped
+    and counted (``foreign``) unless they carry a frame signed with the key, which re-pins (a peer restarted
+    on a new port). Every datagram is parsed on its own; with a key only signed, fresh frames pass.
 
     Parameters
     ----------
     url
-        ``udpin:HOST:PORT`` binds there and answers the last peer heard; ``udpout:HOST:PORT`` sends there from
-        an ephemeral port (and hears the answers).
+        ``udpin:HOST:PORT`` or ``udpout:HOST:PORT``.
+    key
+        32-byte signing key (:func:`fcs.wire.load_key`), None for unsigned traffic.
+    accept_ids
+        (sysid, compid) pairs whose frames are taken; None takes every sender (the ground link).
     """
 
-    def __init__(self, url: str, src_system: int = FCS_SYSID, src_component: int = FCS_COMPID) -> None:
+    def __init__(self, url: str, src_system: int = FCS_SYSID, src_component: int = FCS_COMPID,
+                 key: bytes | None = None, accept_ids: frozenset[tuple[int, int]] | None = None) -> None:
         self.spec = parse_url(url)
         self.url = url
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -162,21 +167,39 @@ class MavSocket:
                 self.peer: tuple[str, int] | None = None
             else:
                 self._sock.bind(("0.0.0.0" if self.spec.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
-                self.peer = (self.spec.host, self.spec.port)
+                self.peer = (socket.gethostbyname(self.spec.host), self.spec.port)
         except OSError:
             self._sock.close()
             raise
-        self.mav = mavlink2.MAVLink(_Sink(self), srcSystem=src_system, srcComponent=src_component)
-        self._src = (src_system, src_component)
+        self.codec = Codec(src_system, src_component, key=key)
+        self.accept_ids = accept_ids
         self.received = 0
-        self.bad_packets = 0
         self.sent = 0
         self.send_errors = 0
         self.unsent_no_peer = 0
+        self.foreign = 0
+        self.repins = 0
+        self.lost_frames = 0
+        self._last_seq: dict[tuple[int, int], int] = {}
+
+    @property
+    def bad_packets(self) -> int:
+        """Malformed frames and unknown message ids (every refused frame is in ``codec.rx``)."""
+        return self.codec.rx.malformed + self.codec.rx.unknown
+
+    @property
+    def rejected(self) -> int:
+        """Frames refused: foreign, unsigned, badly signed or replayed (malformed ones not included)."""
+        return self.foreign + self.codec.rx.rejected_signing
 
     def fileno(self) -> int:
         """The socket's descriptor (for ``select``)."""
         return self._sock.fileno()
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """Where this endpoint's socket is bound (``udpout``: its ephemeral port)."""
+        return self._sock.getsockname()
 
     @property
     def has_peer(self) -> bool:
@@ -188,11 +211,24 @@ class MavSocket:
         self._sock.close()
 
     def send(self, message: Any) -> None:
-        """Encode and send one message (dropped and counted when there is no peer yet)."""
-        self.mav.send(message)
+        """Encode (and sign) one pymavlink message and send it as its own datagram."""
+        self.send_bytes(self.codec.pack(message))
+
+    def send_all(self, messages: list[Any]) -> None:
+        """Encode several messages and send them packed into as few datagrams as fit (usually one)."""
+        if not messages:
+            return
+        chunk = b""
+        for message in messages:
+            frame = self.codec.pack(message)
+            if chunk and len(chunk) + len(frame) > MAX_PACKED_BYTES:
+                self.send_bytes(chunk)
+                chunk = b""
+            chunk += frame
+        self.send_bytes(chunk)
 
     def send_bytes(self, data: bytes) -> None:
-        """Send one datagram to the peer."""
+        """Send one datagram to the peer (dropped and counted when there is no peer yet)."""
         if self.peer is None:
             self.unsent_no_peer += 1
             return
@@ -204,7 +240,7 @@ class MavSocket:
             LOGGER.debug("send to %s failed: %s", self.peer, exc)
 
     def receive(self) -> list[Any]:
-        """Every message that has arrived (non-blocking); malformed datagrams dropped and counted."""
+        """Every acceptable message that has arrived (non-blocking), as pymavlink message objects."""
         out: list[Any] = []
         while True:
             try:
@@ -216,22 +252,46 @@ class MavSocket:
                     continue  # ICMP from an earlier send: not an inbound packet
                 LOGGER.debug("receive failed: %s", exc)
                 return out
-            parser = mavlink2.MAVLink(None, srcSystem=self._src[0], srcComponent=self._src[1])
-            parser.robust_parsing = True
-            try:
-                messages = parser.parse_buffer(data) or []
-            except Exception as exc:  # hostile input must never end the FCS
-                LOGGER.debug("undecodable datagram from %s dropped: %r", addr, exc)
-                self.bad_packets += 1
+            frames = self.codec.parse(data)
+            if self.accept_ids is not None:
+                kept = [f for f in frames if (f.sysid, f.compid) in self.accept_ids]
+                self.foreign += len(frames) - len(kept)
+                frames = kept
+            if not frames:
                 continue
-            good = [m for m in messages if m.get_type() != "BAD_DATA"]
-            if len(good) != len(messages) or not good:
-                self.bad_packets += 1
-            if good:
-                if self.spec.listen:
-                    self.peer = addr
-                self.received += len(good)
-                out.extend(good)
+            if addr != self.peer:
+                if self.peer is None:
+                    LOGGER.info("%s: peer pinned at %s:%d", self.url, *addr)
+                elif self.codec.key is not None:
+                    self.repins += 1
+                    LOGGER.warning("%s: peer re-pinned from %s:%d to %s:%d by a signed message", self.url,
+                                   *self.peer, *addr)
+                else:
+                    self.foreign += len(frames)
+                    LOGGER.debug("datagram from %s dropped (peer pinned at %s)", addr, self.peer)
+                    continue
+                self.peer = addr
+            for frame in frames:
+                source = (frame.sysid, frame.compid)
+                last = self._last_seq.get(source)
+                if last is not None:
+                    self.lost_frames += (frame.seq - last - 1) & 0xFF
+                self._last_seq[source] = frame.seq
+            self.received += len(frames)
+            out.extend(frame.message() for frame in frames)
+
+    def drop_rate_comm(self) -> int:
+        """Frames lost (sequence gaps) per 10 000 frames expected, as SYS_STATUS drop_rate_comm."""
+        expected = self.received + self.lost_frames
+        return 0 if expected == 0 else min(10000, round(10000 * self.lost_frames / expected))
+
+    def report(self) -> dict[str, int]:
+        """Every counter of this endpoint by name (exit summary, ``--stats``)."""
+        rx = self.codec.rx
+        return {"received": self.received, "sent": self.sent, "send_errors": self.send_errors,
+                "foreign": self.foreign, "repins": self.repins, "lost_frames": self.lost_frames,
+                "malformed": rx.malformed, "unknown": rx.unknown, "unsigned": rx.unsigned,
+                "bad_signature": rx.bad_signature, "replayed": rx.replayed}
 
 
 # ====================================================================== decoding (pure functions)
@@ -330,11 +390,12 @@ class LinkCounters:
     unexpected_ground: int = 0
     refused_states: int = 0
     ignored_not_for_us: int = 0
+    time_jumps: int = 0
 
     def summary(self) -> str:
         """One line."""
         return (f"states={self.states} gated={self.gated_states} answers={self.answers} "
-                f"duplicates={self.duplicates} refused_states={self.refused_states} "
+                f"duplicates={self.duplicates} refused_states={self.refused_states} time_jumps={self.time_jumps} "
                 f"unexpected sim={self.unexpected_sim} ground={self.unexpected_ground} "
                 f"not_for_us={self.ignored_not_for_us}")
 
@@ -359,8 +420,11 @@ class FcsLinks:
         self.gcs = gcs
         self._wall = wall
         self.counters = LinkCounters()
-        self.encoder = TelemetryEncoder(gcs.mav, app.vehicle.u_min, app.vehicle.u_max)
-        self.sim_encoder = TelemetryEncoder(sim.mav, app.vehicle.u_min, app.vehicle.u_max)
+        factory = mavlink2.MAVLink(None, srcSystem=FCS_SYSID, srcComponent=FCS_COMPID)  # message objects only
+        self.encoder = TelemetryEncoder(factory, app.vehicle.u_min, app.vehicle.u_max)
+        self.sim_encoder = TelemetryEncoder(factory, app.vehicle.u_min, app.vehicle.u_max)
+        self._reported_rejections = 0
+        self._last_rejection_report_wall = -math.inf
         self._actuator: tuple[int, np.ndarray] | None = None
         self._gps_fixes: list[Any] = []  # HIL_GPS fixes waiting for their step's HIL_SENSOR
         self._m = 2 * app.vehicle.n_thrusters
@@ -419,16 +483,18 @@ class FcsLinks:
         self.on_state(state)
 
     def send_answer(self, out: StepOutput) -> None:
-        """HIL_ACTUATOR_CONTROLS for a step, then anything to forward to the plant."""
-        self.sim.send(self.sim_encoder.actuator_controls(out.record.state_time_usec, np.asarray(out.command_u),
-                                                         out.armed))
+        """HIL_ACTUATOR_CONTROLS for a step and anything to forward to the plant, in one datagram (encoded
+        and signed afresh each time, a re-sent answer too)."""
+        answer = self.sim_encoder.actuator_controls(out.record.state_time_usec, np.asarray(out.command_u), out.armed)
+        self.sim.send_all([answer] + self._plant_commands())
         self.counters.answers += 1
-        self.flush_plant()
 
     def flush_plant(self) -> None:
         """Forward pending commands (MAV_CMD_INJECT_FAILURE) to the plant."""
-        for command in self.app.drain_plant_commands():
-            self.sim.send(self.sim_encoder.plant_command(command, FCS_SYSID, PLANT_COMPID))
+        self.sim.send_all(self._plant_commands())
+
+    def _plant_commands(self) -> list[Any]:
+        return [self.sim_encoder.plant_command(c, FCS_SYSID, PLANT_COMPID) for c in self.app.drain_plant_commands()]
 
     # ------------------------------------------------------------------ ground link
 
@@ -478,19 +544,47 @@ class FcsLinks:
         return False
 
     def send_ground(self, messages: list[Any]) -> None:
-        """Encode and send ground messages (records from the app)."""
-        for record in messages:
-            for msg in self.encoder.ground_message(record):
-                self.gcs.send(msg)
+        """Encode and send ground messages (records from the app), packed into one datagram."""
+        self.gcs.send_all(self._ground_messages(messages))
+
+    def _ground_messages(self, records: list[Any]) -> list[Any]:
+        return [msg for record in records for msg in self.encoder.ground_message(record)]
 
     def send_step_telemetry(self, out: StepOutput) -> None:
-        """The streams due for one step, then the step's STATUSTEXTs."""
+        """The streams due for one step and the step's STATUSTEXTs: one datagram."""
         errors = self.sim.bad_packets + self.gcs.bad_packets
-        for msg in self.encoder.step(out.record, self.app.rates, self.load_permille, errors):
-            self.gcs.send(msg)
-            if msg.get_type() == "HEARTBEAT":
-                self._last_heartbeat_wall = self._wall()
-        self.send_ground(self.app.drain_ground_messages())
+        messages = self.encoder.step(out.record, self.app.rates, self.load_permille, errors,
+                                     self.sim.drop_rate_comm())
+        if messages and messages[0].get_type() == "HEARTBEAT":
+            self._last_heartbeat_wall = self._wall()
+        self.gcs.send_all(messages + self._ground_messages(self.app.drain_ground_messages()))
+
+    def rejected(self) -> int:
+        """Everything refused on both links: foreign, unsigned, badly signed, replayed, time jumps."""
+        return self.sim.rejected + self.gcs.rejected + self.counters.time_jumps
+
+    def report(self) -> dict[str, Any]:
+        """Counters of both links by name (exit summary, ``--stats``)."""
+        return {"sim_link": {**self.sim.report(), "states": self.counters.states,
+                             "duplicates": self.counters.duplicates, "time_jumps": self.counters.time_jumps,
+                             "refused_states": self.counters.refused_states, "answers": self.counters.answers,
+                             "drop_rate_comm": self.sim.drop_rate_comm()},
+                "ground_link": {**self.gcs.report(), "not_for_us": self.counters.ignored_not_for_us},
+                "rejected": self.rejected()}
+
+    def _report_rejections(self, now: float) -> None:
+        """A STATUSTEXT when something was refused since the last one, at most every REJECT_REPORT_S."""
+        total = self.rejected()
+        if total == self._reported_rejections or now - self._last_rejection_report_wall < REJECT_REPORT_S:
+            return
+        self._reported_rejections = total
+        self._last_rejection_report_wall = now
+        sim, gcs = self.sim.codec.rx, self.gcs.codec.rx
+        text = (f"LINK rejected: sim foreign {self.sim.foreign} unsigned {sim.unsigned} badsig {sim.bad_signature} "
+                f"replay {sim.replayed} jumps {self.counters.time_jumps}; ground foreign {self.gcs.foreign} "
+                f"unsigned {gcs.unsigned} badsig {gcs.bad_signature} replay {gcs.replayed}")
+        LOGGER.warning("%s", text)
+        self.gcs.send_all(self.encoder.status_text(StatusText(int(Severity.WARNING), text)))
 
     def housekeeping(self) -> None:
         """Wall-time duties: heartbeat while no steps run (lockstep before arming), ground-link watchdog."""
@@ -499,6 +593,7 @@ class FcsLinks:
             self.gcs.send(self.encoder.heartbeat(int(self.app.mode), self.app.armed))
             self._last_heartbeat_wall = now
         self.app.watch_ground_link(now)
+        self._report_rejections(now)
         self.send_ground(self.app.drain_ground_messages())
 
     def poll(self, endpoint: MavSocket) -> None:
@@ -535,10 +630,18 @@ class FcsRuntime:
         links = self.links
         period_ms = self.app.config.control_period_s * 1000.0
 
+        period_usec = int(round(self.app.config.control_period_s * 1e6))
+
         def on_state(state: PlantState | SensorState) -> None:
             if not self.app.armed_once:
                 links.counters.gated_states += 1
                 return
+            last = sched.cached_time_usec
+            if last is not None and state.time_usec != last and state.time_usec != last + period_usec:
+                links.counters.time_jumps += 1  # lockstep: a re-send or exactly one period later, nothing else
+                LOGGER.debug("state at t=%d us dropped (last answered %d us)", state.time_usec, last)
+                return
+
             def step() -> StepOutput:
                 out = self.app.step(state, state.time_usec * 1e-6)
                 if out is None:
@@ -576,6 +679,10 @@ class FcsRuntime:
 
         def on_state(state: PlantState | SensorState) -> None:
             if newest:
+                if state.time_usec > newest[0].time_usec + REALTIME_JUMP_USEC:
+                    links.counters.time_jumps += 1
+                    LOGGER.debug("state at t=%d us dropped (newest %d us)", state.time_usec, newest[0].time_usec)
+                    return
                 if newest[0].time_usec != last_used[0]:
                     state = carry_over(newest[0], state)  # GPS fixes of a step never stepped are kept
                 newest[0] = state

@@ -309,8 +309,13 @@ class TelemetryEncoder:
             return [self.param_value(message)]
         raise TypeError(f"not a ground message: {message!r}")
 
-    def step(self, record: StepRecord, rates: TelemetryRates, load_permille: int, errors_comm: int) -> list[Any]:
-        """The streams due at ``record.t_s`` for one control step."""
+    def step(self, record: StepRecord, rates: TelemetryRates, load_permille: int, errors_comm: int,
+             drop_rate_comm: int = 0) -> list[Any]:
+        """The streams due at ``record.t_s`` for one control step (HEARTBEAT first when due).
+
+        SYS_STATUS carries ``errors_comm`` (malformed datagrams) and ``drop_rate_comm`` (simulation-link frames
+        lost, per 10 000).
+        """
         t = record.t_s
         ms = _time_boot_ms(t)
         out: list[Any] = []
@@ -318,7 +323,8 @@ class TelemetryEncoder:
         if rates.due(MSG_HEARTBEAT, t):
             out.append(self.heartbeat(record.mode, record.armed))
         if rates.due(MSG_SYS_STATUS, t):
-            out.append(mav.sys_status_encode(0, 0, 0, max(0, min(int(load_permille), 1000)), 0xFFFF, -1, -1, 0,
+            out.append(mav.sys_status_encode(0, 0, 0, max(0, min(int(load_permille), 1000)), 0xFFFF, -1, -1,
+                                             max(0, min(int(drop_rate_comm), 10000)),
                                              max(0, min(int(errors_comm), 0xFFFF)), 0, 0, 0, 0))
         x = record.state
         if x is not None:

@@ -74,6 +74,7 @@ from ground.cli import (
 from ground.limits import SetpointLimits, first_problem, from_params, setpoint_problem
 from ground.link import GroundLink, LinkError, command_name
 from ground.mav import mavlink2
+from ground.wire import KeyFileError, load_key
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-gcs"
@@ -416,6 +417,8 @@ def _common_options(*, with_instance: bool, top: bool) -> argparse.ArgumentParse
                         help="listen on this UDP port instead of the instance's (e.g. behind a MAVProxy --out)")
     common.add_argument("--timeout", type=_positive, default=default(5.0),
                         help="seconds to wait for the FCS heartbeat")
+    common.add_argument("--key", type=Path, default=default(None),
+                        help="MAVLink 2 signing key file of the FCS (passphrase line, mode 0600)")
     common.add_argument("--log-level", default=default("warning"), choices=("debug", "info", "warning", "error"))
     return common
 
@@ -529,6 +532,17 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
 
 
+def _key(args: argparse.Namespace) -> bytes | None:
+    """The signing key of ``--key`` (a bad file is a usage error naming it); None without, after a warning."""
+    if args.key is None:
+        LOG.warning("no --key: the ground link is not signed")
+        return None
+    try:
+        return load_key(args.key)
+    except KeyFileError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "record":
         return _record(args)
@@ -547,7 +561,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             raise UsageError(f"fail inject --type wrong: --factor must be in [0, 2] (got {args.factor:g})")
         if args.type == "slow" and not 0.0 < args.factor <= 1.0:
             raise UsageError(f"fail inject --type slow: --factor must be in (0, 1] (got {args.factor:g})")
-    with GroundLink(instance=args.sitl_instance, port=args.port) as link:
+    with GroundLink(instance=args.sitl_instance, port=args.port, key=_key(args)) as link:
         link.wait_fcs(args.timeout)
         if args.command == "status":
             return _status(link, args)
@@ -705,7 +719,7 @@ def _param(link: GroundLink, args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    with GroundLink(instance=args.sitl_instance, port=args.port, tlog_path=args.file) as link:
+    with GroundLink(instance=args.sitl_instance, port=args.port, tlog_path=args.file, key=_key(args)) as link:
         print(f"recording {link.address} to {args.file} (Ctrl-C to stop)")
         start = time.monotonic()
         try:

@@ -31,6 +31,7 @@ from typing import Callable, Sequence
 
 from ground.mav import mavlink2
 from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_datagram
+from ground.wire import Verifier, setup_signing
 
 LOG = logging.getLogger(__name__)
 
@@ -103,6 +104,15 @@ class LinkStats:
     lost_packets: int
     out_of_order_packets: int
     tlog_records: int
+    foreign_packets: int = 0       # not from the pinned FCS (other ids, or another address without a signature)
+    unsigned_packets: int = 0      # with a key
+    bad_signature_packets: int = 0
+    replayed_packets: int = 0
+
+    @property
+    def rejected_packets(self) -> int:
+        """Every packet refused by pinning or signing."""
+        return self.foreign_packets + self.unsigned_packets + self.bad_signature_packets + self.replayed_packets
 
 
 @dataclass(frozen=True)
@@ -191,6 +201,12 @@ class GroundLink:
         Period of the ground HEARTBEAT (wall time), sent once the FCS's address is known.
     wall_clock_us
         Source of the tlog timestamps (microseconds since the Unix epoch); injectable for tests.
+    key
+        32-byte MAVLink 2 signing key (:func:`ground.wire.load_key`): everything sent is signed, and only packets
+        signed with it are taken (checked before anything else, the signature before the replay timestamp).
+
+    Only the FCS (sysid 1, compid 1) is heard, from the address of its first packet; a later packet from another
+    address re-pins only when it is signed with the key. Everything refused is counted and never recorded.
     """
 
     def __init__(
@@ -202,6 +218,7 @@ class GroundLink:
         rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES,
         heartbeat_period_s: float = 1.0,
         wall_clock_us: Callable[[], int] = lambda: time.time_ns() // 1000,
+        key: bytes | None = None,
     ) -> None:
         if port is None:
             port = ground_port(instance)
@@ -217,6 +234,10 @@ class GroundLink:
         self._wall_clock_us = wall_clock_us
         self._tx_mav = mavlink2.MAVLink(None, srcSystem=GROUND_SYSID, srcComponent=GROUND_COMPID)
         self._rx_mav = mavlink2.MAVLink(None, srcSystem=GROUND_SYSID, srcComponent=GROUND_COMPID)
+        self._verifier = Verifier(key) if key is not None else None
+        if key is not None:
+            setup_signing(self._tx_mav, key)
+        self._foreign = 0
         self._tx_lock = threading.Lock()
         self._cond = threading.Condition()
         self._control: deque[tuple[int, object]] = deque(maxlen=CONTROL_HISTORY)
@@ -315,6 +336,10 @@ class GroundLink:
             lost_packets=self._seq.lost,
             out_of_order_packets=self._seq.out_of_order,
             tlog_records=self._tlog.records if self._tlog is not None else 0,
+            foreign_packets=self._foreign,
+            unsigned_packets=self._verifier.rx.unsigned if self._verifier is not None else 0,
+            bad_signature_packets=self._verifier.rx.bad_signature if self._verifier is not None else 0,
+            replayed_packets=self._verifier.rx.replayed if self._verifier is not None else 0,
         )
 
     @property
@@ -394,16 +419,23 @@ class GroundLink:
             LOG.debug("dropped a datagram from %s: %s", addr, exc)
             return
         for header, packet in packets:
+            if self._verifier is not None and not self._verifier.accept(packet):
+                continue
+            if header.sysid != FCS_SYSID or header.compid != FCS_COMPID:
+                self._foreign += 1
+                continue
+            if self._peer != addr:
+                if self._peer is not None and self._verifier is None:
+                    self._foreign += 1  # unsigned: the FCS's address is pinned at its first packet
+                    continue
+                if self._peer is not None:
+                    LOG.warning("FCS re-pinned from %s to %s by a signed packet", self._peer, addr)
+                self._peer = addr
             if self._tlog is not None:
                 self._tlog.write(timestamp_us, packet)
             self._seq.observe(header.sysid, header.compid, header.seq)
             msgid = header.msgid
-            if header.sysid == FCS_SYSID and header.compid == FCS_COMPID and self._peer != addr:
-                if self._peer is not None:
-                    LOG.info("FCS address changed from %s to %s", self._peer, addr)
-                self._peer = addr
-            if header.sysid == FCS_SYSID and header.compid == FCS_COMPID:
-                self._fcs_heard_s = time.monotonic()
+            self._fcs_heard_s = time.monotonic()
             if msgid in _TIME_BOOT_MS_IDS and header.payload_length >= 4:
                 time_us = _U32.unpack_from(packet, header.payload_offset)[0] * 1000
                 if time_us > self._fcs_time_us:

@@ -39,15 +39,19 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import json
 import logging
 import math
+import os
 import random
+import secrets
 import signal
 import socket
 import sys
+import tempfile
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Iterator, Sequence, TextIO
@@ -94,6 +98,7 @@ from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 from ground.procs import ProcessCrashed, Supervisor, child_env
+from ground.wire import KeyFileError, load_key
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-sim"
@@ -142,6 +147,9 @@ class SimSettings:
     truth_override: Path | None = None  # the plant's truth override file (model mismatch), None: the vehicle file
     seed: int | None = None            # seed of the run's random draws (recorded in summary.json)
     sensors: Path | None = None        # the plant's sensor file: the FCS then flies on its EKF
+    key_file: Path | None = None       # signing key file; None: a fresh random key for each run
+    sim_loss: float = 0.0              # fraction of simulation-link datagrams the plant drops (each direction)
+    loss_seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -159,6 +167,7 @@ class FlightRecord:
     """Wall seconds from launching the processes to the arm command being accepted."""
     flight_wall_s: float = 0.0
     """Wall seconds from arming to the last step's telemetry."""
+    process_links: dict = field(default_factory=dict)  # the plant's and the FCS's --stats (link counters)
 
 
 @dataclass(frozen=True)
@@ -224,9 +233,10 @@ def _udp_free(port: int) -> bool:
 
 def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,
                truth_override: Path | None = None, lifeline_fd: int | None = None, sensors: Path | None = None,
-               seed: int | None = None) -> list[str]:
+               seed: int | None = None, key_file: Path | None = None, stats: Path | None = None) -> list[str]:
     """Command line of the plant (``python -m sitl``) for one run (``truth`` is its truth log; ``seed`` seeds
-    the sensor noise and is passed only with ``sensors``)."""
+    the sensor noise and is passed only with ``sensors``; ``key_file`` signs the link, ``stats`` gets the plant's
+    link counters at exit)."""
     argv = [sys.executable, "-m", "sitl", "--vehicle", str(vehicle_file), "--instance", str(instance),
             "--mode", "lockstep", "--speed", speed, "--duration", repr(acm.duration_s), "--log", str(truth)]
     if truth_override is not None:
@@ -237,6 +247,7 @@ def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: P
         argv += ["--sensors", str(sensors)]
         if seed is not None:
             argv += ["--seed", str(seed)]
+    argv += _link_options(key_file, stats)
     if acm.initial is not None:
         s = acm.initial
         argv += ["--initial", ",".join(repr(v) for v in (s.u_m_per_s, s.w_m_per_s, s.q_rad_per_s,
@@ -245,13 +256,44 @@ def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: P
 
 
 def fcs_argv(vehicle_file: Path, instance: int, method: str, fcs_config: Path,
-             lifeline_fd: int | None = None, estimator: str | None = None) -> list[str]:
+             lifeline_fd: int | None = None, estimator: str | None = None, key_file: Path | None = None,
+             stats: Path | None = None) -> list[str]:
     """Command line of the FCS (``python -m fcs``) for one run (``estimator`` overrides the config's)."""
     argv = [sys.executable, "-m", "fcs", "--config", str(fcs_config), "--vehicle", str(vehicle_file),
             "--instance", str(instance), "--mode", "lockstep", "--method", method]
     if lifeline_fd is not None:
         argv += ["--lifeline-fd", str(lifeline_fd)]
-    return argv + (["--estimator", estimator] if estimator is not None else [])
+    return argv + (["--estimator", estimator] if estimator is not None else []) + _link_options(key_file, stats)
+
+
+def _link_options(key_file: Path | None, stats: Path | None) -> list[str]:
+    return (["--key", str(key_file)] if key_file is not None else []) + (
+        ["--stats", str(stats)] if stats is not None else [])
+
+
+@contextlib.contextmanager
+def run_key(key_file: Path | None) -> Iterator[Path]:
+    """The signing key file of one run: ``key_file`` when given, else a fresh random passphrase in a new
+    0600 file (never printed), deleted when the run ends."""
+    if key_file is not None:
+        load_key(key_file)  # refused now (mode, content) rather than by both children
+        yield key_file
+        return
+    fd, name = tempfile.mkstemp(prefix="vtol-sim-key-")  # mode 0600
+    path = Path(name)
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(secrets.token_urlsafe(32) + "\n")
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def _read_stats(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
 
 
 class Progress:
@@ -352,18 +394,24 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
     progress = Progress(f"{acm.name}/{method}", acm.duration_s, stderr, settings.progress)
     env = child_env()
     start_wall = time.monotonic()
-    with Supervisor(out_dir) as procs:
-        link = GroundLink(instance=instance, tlog_path=tlog)
+    stats = {"sitl": out_dir / "sitl_stats.json", "fcs": out_dir / "fcs_stats.json"}
+    for path in stats.values():
+        path.unlink(missing_ok=True)
+    with run_key(settings.key_file) as key_file, Supervisor(out_dir) as procs:
+        link = GroundLink(instance=instance, tlog_path=tlog, key=load_key(key_file))
         try:
             link.start()
         except LinkError as exc:
             raise PortBusy(str(exc)) from None
         try:
-            procs.start("sitl", plant_argv(acm, vehicle_file, instance, settings.speed, truth, settings.truth_override,
-                                           procs.lifeline_fd, settings.sensors, settings.seed), cwd=REPO_ROOT, env=env)
+            plant = plant_argv(acm, vehicle_file, instance, settings.speed, truth, settings.truth_override,
+                               procs.lifeline_fd, settings.sensors, settings.seed, key_file, stats["sitl"])
+            if settings.sim_loss > 0.0:
+                plant += ["--sim-loss", repr(settings.sim_loss), "--loss-seed", str(settings.loss_seed)]
+            procs.start("sitl", plant, cwd=REPO_ROOT, env=env)
             estimator = "ekf" if settings.sensors is not None else None
             procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config, procs.lifeline_fd,
-                                        estimator),
+                                        estimator, key_file, stats["fcs"]),
                         cwd=REPO_ROOT, env=env)
             _wait_heartbeat(link, procs, settings.startup_timeout_s)
             _check_own_fcs(link, procs, instance)
@@ -395,12 +443,13 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             raise
         with _output_errors(tlog):
             link.close()
-        stats = link.stats
+        link_stats = link.stats
     if not truth.is_file():
         raise SimError(f"the plant wrote no truth log {truth}; see {out_dir / 'sitl.log'}")
-    return FlightRecord(out_dir=out_dir, tlog=tlog, truth=truth, instance=instance, link=stats,
+    return FlightRecord(out_dir=out_dir, tlog=tlog, truth=truth, instance=instance, link=link_stats,
                         wall_s=time.monotonic() - start_wall, sim_s=sim_s, arm_wall_s=armed_wall - start_wall,
-                        flight_wall_s=flight_wall_s)
+                        flight_wall_s=flight_wall_s,
+                        process_links={name: _read_stats(path) for name, path in stats.items()})
 
 
 def _check_own_fcs(link: GroundLink, procs: Supervisor, instance: int) -> None:
@@ -476,7 +525,14 @@ def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord,
                                "packets_sent": record.link.packets_sent,
                                "lost_packets": record.link.lost_packets,
                                "bad_datagrams": record.link.bad_datagrams,
-                               "tlog_records": record.link.tlog_records}}
+                               "tlog_records": record.link.tlog_records,
+                               "foreign_packets": record.link.foreign_packets,
+                               "unsigned_packets": record.link.unsigned_packets,
+                               "bad_signature_packets": record.link.bad_signature_packets,
+                               "replayed_packets": record.link.replayed_packets,
+                               "rejected_packets": record.link.rejected_packets},
+                      "fcs_links": record.process_links.get("fcs", {}),
+                      "plant_link": record.process_links.get("sitl", {})}
     write_summary_json(record.out_dir / "summary.json", payload)
     return summary, RunData(label=method, flight=flight, truth=truth)
 
@@ -578,6 +634,16 @@ def _methods(text: str) -> tuple[str, ...]:
     return methods
 
 
+def _loss(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--sim-loss must be a fraction in [0, 1) (got {text!r})") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"--sim-loss must be a fraction in [0, 1) (got {text!r})")
+    return value
+
+
 def _instance(text: str) -> int:
     try:
         value = int(text)
@@ -658,6 +724,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--no-progress", action="store_true")
         p.add_argument("--check", action="store_true",
                        help="exit 3 on a constraint violation, a missed final target or a rejected setpoint")
+        p.add_argument("--sim-loss", type=_loss, default=0.0,
+                       help="drop this fraction of the simulation-link datagrams in both directions (lockstep re-sends)")
+        p.add_argument("--loss-seed", type=int, default=0, help="seed of the --sim-loss draws")
+        p.add_argument("--key", type=Path, default=None,
+                       help="signing key file (passphrase line, mode 0600); default: a fresh random key per run")
         p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     campaign_cli.add_parser(sub)
     return parser
@@ -702,13 +773,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         problem = first_problem(acm, limits)
         if problem is not None:
             raise UsageError(f"{problem}: the FCS would refuse it")
-    except (AcmError, UsageError, LimitsError) as exc:
+        key_file = getattr(args, "key", None)
+        if key_file is not None:
+            load_key(key_file)
+    except (AcmError, UsageError, LimitsError, KeyFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     settings = SimSettings(speed=args.speed, instance=args.instance, fcs_config=args.fcs_config.resolve(),
                            progress=not args.no_progress,
                            truth_override=truth_override.resolve() if truth_override is not None else None,
-                           seed=getattr(args, "seed", None), sensors=args.sensors)
+                           seed=getattr(args, "seed", None), sensors=args.sensors,
+                           key_file=key_file.resolve() if key_file is not None else None,
+                           sim_loss=getattr(args, "sim_loss", 0.0), loss_seed=getattr(args, "loss_seed", 0))
     previous = _install_signal_handlers()
     try:
         if args.command == "run":

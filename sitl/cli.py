@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import json
 import logging
 import math
 import signal
@@ -36,15 +37,19 @@ from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
 from sitl.failures import FailureKind, FailureUnit
 from sitl.lifeline import watch_lifeline
 from sitl.sensors import SensorSuite, load_sensors
+from sitl.wire import KeyFileError, load_key
 from sitl.link import (
+    DEFAULT_RESEND_MIN_S,
     DEFAULT_RESEND_TIMEOUT_S,
     MAX_INSTANCE,
     FailureQueue,
     FailureRequest,
     FailureRequestError,
     LinkCounters,
+    LossyTransport,
     LoopSettings,
     PlantEndpoint,
+    UdpTransport,
     make_failure_request,
     run_lockstep,
     run_realtime,
@@ -125,6 +130,10 @@ def _log_path(text: str) -> Path:
     return path
 
 
+def _loss(text: str) -> float:
+    return _checked(text, float, lambda v: 0.0 <= v < 1.0, "--sim-loss must be a fraction in [0, 1)")
+
+
 def _positive(text: str) -> float:
     return _checked(text, float, lambda v: v > 0.0, "expected a number > 0")
 
@@ -201,7 +210,19 @@ def build_parser() -> argparse.ArgumentParser:
                         help="T:UNIT:TYPE:INSTANCE[:FACTOR], repeatable (T in sim seconds)")
     parser.add_argument("--physics-dt-ms", type=_positive, default=1.0, help="physics step in ms (divides 10 ms)")
     parser.add_argument("--resend-timeout", type=_positive, default=DEFAULT_RESEND_TIMEOUT_S,
-                        help="lockstep: seconds without an answer before the state is re-sent")
+                        help="lockstep: the longest wait in seconds before the state is re-sent (the timeout "
+                             "follows the measured round trip, doubling per re-send up to this)")
+    parser.add_argument("--resend-min", type=_positive, default=DEFAULT_RESEND_MIN_S,
+                        help="lockstep: the shortest re-send timeout in seconds")
+    parser.add_argument("--key", type=Path, default=None,
+                        help="MAVLink 2 signing key file (first line the passphrase, mode 0600): sign everything, "
+                             "accept only frames signed with it")
+    parser.add_argument("--allow-inject", action="store_true",
+                        help="take MAV_CMD_INJECT_FAILURE from any sender, not only the FCS (tests)")
+    parser.add_argument("--sim-loss", type=_loss, default=0.0,
+                        help="drop this fraction of the simulation-link datagrams in both directions (tests)")
+    parser.add_argument("--loss-seed", type=int, default=0, help="seed of the --sim-loss draws")
+    parser.add_argument("--stats", type=Path, default=None, help="write the link counters to this JSON file at exit")
     parser.add_argument("--sensors", type=Path, default=None,
                         help="sensor file (configs/plant/sensors_default.toml): send HIL_SENSOR/HIL_GPS, not ODOMETRY")
     parser.add_argument("--seed", type=_seed, default=None, help="sensor noise seed (overrides the sensor file's)")
@@ -295,6 +316,9 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
 
 
 def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCounters:
+    if args.resend_min > args.resend_timeout:
+        raise UsageError(f"--resend-min {args.resend_min:g} exceeds --resend-timeout {args.resend_timeout:g}")
+    key = load_key(args.key) if args.key is not None else None
     vehicle = load_vehicle(args.vehicle, args.truth)
     sensor_config = None
     if args.sensors is not None:
@@ -320,6 +344,7 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
         initial_u=np.array(trim_u),
         duration_s=args.duration,
         resend_timeout_s=args.resend_timeout,
+        resend_min_s=args.resend_min,
     )
     counters = LinkCounters()
     try:
@@ -327,7 +352,13 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
     except TruthLogError as exc:
         raise OutputError(exc.strerror) from exc
     try:
-        endpoint = PlantEndpoint(url, settings.u_min, settings.u_max, queue, counters,
+        if key is None:
+            LOGGER.warning("no --key: the simulation link is not signed (any local process can talk to the plant)")
+        transport: UdpTransport | LossyTransport = UdpTransport(url)
+        if args.sim_loss > 0.0:
+            transport = LossyTransport(transport, args.sim_loss, args.loss_seed)
+        endpoint = PlantEndpoint(url, settings.u_min, settings.u_max, queue, counters, transport=transport, key=key,
+                                 allow_inject=args.allow_inject,
                                  gps_available=sensors is not None)
         try:
             LOGGER.info("plant %r on %s, %s mode, speed %s, %s", vehicle.name, url, args.mode,
@@ -353,7 +384,17 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
             raise OutputError(exc.strerror) from exc
         finally:
             LOGGER.info("counters: %s", counters.summary())
+            if args.stats is not None:
+                write_stats(args.stats, counters)
     return counters
+
+
+def write_stats(path: Path, counters: LinkCounters) -> None:
+    """The link counters as JSON (``--stats``); a write error is logged, never fatal at exit."""
+    try:
+        path.write_text(json.dumps({"sim_link": counters.as_dict()}, indent=1) + "\n")
+    except OSError as exc:
+        LOGGER.error("cannot write %s: %s", path, exc.strerror or exc)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -379,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with stop_on_signals(stop):  # from here on a signal only ends the loop (no traceback during start-up)
             run(args, stop)
-    except (PlantConfigError, UsageError) as exc:
+    except (PlantConfigError, UsageError, KeyFileError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OutputError as exc:

@@ -13,30 +13,42 @@ The physics is not in this module: the loops drive any object with the :class:`P
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
+import random
+import select
+import socket
 import threading
+import collections
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from sitl import failures, mav
+from sitl import failures
 from sitl.clock import Clock, LockstepPacer, RealTimeTicker
 from sitl.failures import FailureKind, FailureUnit
 from sitl.mav import mavlink2
 from sitl.sensors import GPS_ORIGIN_LON_DEG, SensorFrame, SensorSuite
+from sitl.wire import Codec
 
 LOGGER = logging.getLogger(__name__)
 
 PLANT_SYSID = 1
 PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
+FCS_SYSID = 1
+FCS_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
+MAX_DATAGRAM = 65535
 SIM_PORT_BASE = 14560
 PORTS_PER_INSTANCE = 10
 MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
 STEP_USEC = 10_000
 STEP_S = STEP_USEC * 1e-6
-DEFAULT_RESEND_TIMEOUT_S = 0.2
+DEFAULT_RESEND_TIMEOUT_S = 0.2   # the longest wait before a re-send (backing off from a slow or absent FCS)
+DEFAULT_RESEND_MIN_S = 0.001     # the shortest: a loopback round trip is well below it
+INITIAL_RESEND_S = 0.02          # before the first round trip has been measured
 MAX_ACTUATORS = 16  # HIL_ACTUATOR_CONTROLS.controls has 16 channels
 ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 # The contract names MAV_ESTIMATOR_TYPE_SIM, which the common dialect does not define (docs/decisions.md).
@@ -126,22 +138,46 @@ class LinkCounters:
     failures_applied: int = 0
     commands_unsupported: int = 0
     overruns: int = 0
+    foreign: int = 0          # datagrams from another address than the FCS's, frames from other ids
+    unsigned: int = 0         # with a key: frames without a signature
+    bad_signature: int = 0    # with a key: frames whose signature does not match
+    replayed: int = 0         # with a key: frames whose signing timestamp is not newer than their stream's
+    loss_dropped_out: int = 0  # --sim-loss: datagrams not sent
+    loss_dropped_in: int = 0   # --sim-loss: datagrams not taken
+    run_wall_us: int = 0       # lockstep: wall time from the first answer to the last step (steps/s = steps / it)
+
+    @property
+    def rejected_signing(self) -> int:
+        """Frames refused by the signing rules."""
+        return self.unsigned + self.bad_signature + self.replayed
 
     @property
     def dropped(self) -> int:
-        """Every received packet that was not used: malformed, unexpected, stale or non-finite."""
-        return self.bad_packets + self.unexpected + self.stale_answers + self.rejected_nonfinite
+        """Every received packet that was not used: malformed, unexpected, stale, non-finite, foreign or
+        refused by the signing rules."""
+        return (self.bad_packets + self.unexpected + self.stale_answers + self.rejected_nonfinite + self.foreign
+                + self.rejected_signing)
 
     def summary(self) -> str:
         """One line with every counter."""
         return (
             f"steps={self.steps} states_sent={self.states_sent} resends={self.resends} answers={self.answers} "
             f"dropped={self.dropped} (bad={self.bad_packets} unexpected={self.unexpected} "
-            f"stale={self.stale_answers} nonfinite={self.rejected_nonfinite}) clipped={self.clipped_controls} "
+            f"stale={self.stale_answers} nonfinite={self.rejected_nonfinite} foreign={self.foreign} "
+            f"unsigned={self.unsigned} bad_signature={self.bad_signature} replayed={self.replayed}) "
+            f"clipped={self.clipped_controls} "
             f"disarmed={self.disarmed_answers} failures accepted={self.failures_accepted} "
             f"rejected={self.failures_rejected} applied={self.failures_applied} "
-            f"unsupported_commands={self.commands_unsupported} overruns={self.overruns}"
+            f"unsupported_commands={self.commands_unsupported} overruns={self.overruns} "
+            f"loss_dropped out={self.loss_dropped_out} in={self.loss_dropped_in}"
         )
+
+    def as_dict(self) -> dict[str, int]:
+        """Every counter by name (the ``--stats`` file)."""
+        out = {f.name: int(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        out["dropped"] = self.dropped
+        out["rejected_signing"] = self.rejected_signing
+        return out
 
 
 @dataclass(frozen=True)
@@ -345,39 +381,150 @@ def denormalise_controls(controls: np.ndarray, u_min: np.ndarray, u_max: np.ndar
     return np.clip(u, u_min, u_max)
 
 
-class MavConnection(Protocol):
-    """The part of a pymavlink ``mavfile`` the endpoint uses."""
+class Transport(Protocol):
+    """One datagram socket of the simulation link (:class:`UdpTransport`; tests plug in their own).
 
-    mav: Any
+    ``peer`` is where datagrams go and the only address datagrams are taken from (None: a ``udpin``
+    transport that has not heard anyone yet).
+    """
 
-    def recv_msg(self) -> Any: ...
+    peer: tuple[str, int] | None
 
-    def select(self, timeout: float) -> bool: ...
+    def send(self, data: bytes) -> None: ...
+
+    def receive(self) -> tuple[bytes, tuple[str, int]] | None: ...
+
+    def wait(self, timeout_s: float) -> bool: ...
 
     def close(self) -> None: ...
 
 
-def open_connection(url: str) -> MavConnection:
-    """Open a pymavlink connection as the plant (sysid 1, compid 25, common dialect, MAVLink 2).
+class UdpTransport:
+    """A plain non-blocking UDP socket: ``udpout:HOST:PORT`` sends there (and hears the answers),
+    ``udpin:HOST:PORT`` binds there and answers the peer pinned by :class:`PlantEndpoint`.
 
     Raises
     ------
     OSError
         The socket cannot be opened (e.g. ``udpin`` on a port in use), naming the URL.
+    ValueError
+        A URL that is not ``udpout:``, ``udpin:`` or ``udp:`` HOST:PORT.
     """
-    try:
-        return mav.connection(url, source_system=PLANT_SYSID, source_component=PLANT_COMPID)
-    except (OSError, ValueError) as exc:
-        raise OSError(f"cannot open {url}: {exc}") from exc
+
+    def __init__(self, url: str) -> None:
+        parts = url.split(":")
+        if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp") or not parts[2].isdigit():
+            raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
+        address = (parts[1], int(parts[2]))
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.setblocking(False)
+            if parts[0] == "udpout":
+                self._sock.bind(("127.0.0.1" if parts[1] in ("127.0.0.1", "localhost") else "0.0.0.0", 0))
+                self.peer: tuple[str, int] | None = (socket.gethostbyname(parts[1]), address[1])
+            else:
+                self._sock.bind(address)
+                self.peer = None
+        except OSError as exc:
+            self._sock.close()
+            raise OSError(f"cannot open {url}: {exc.strerror or exc}") from exc
+        self.send_errors = 0
+
+    def fileno(self) -> int:
+        """The socket's descriptor."""
+        return self._sock.fileno()
+
+    def send(self, data: bytes) -> None:
+        """One datagram to the peer (dropped when there is none yet; a refused send is counted, never fatal)."""
+        if self.peer is None:
+            return
+        try:
+            self._sock.sendto(data, self.peer)
+        except OSError:
+            self.send_errors += 1
+
+    def receive(self) -> tuple[bytes, tuple[str, int]] | None:
+        """The next datagram and its source address, None when nothing is waiting."""
+        while True:
+            try:
+                return self._sock.recvfrom(MAX_DATAGRAM)
+            except BlockingIOError:
+                return None
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue  # ICMP from an earlier send: not a datagram
+                return None
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a datagram; whether one is waiting."""
+        readable, _, _ = select.select([self._sock], [], [], max(timeout_s, 0.0))
+        return bool(readable)
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._sock.close()
+
+
+class LossyTransport:
+    """``--sim-loss P --loss-seed N``: drops a seeded fraction P of the datagrams in both directions.
+
+    The draws come from one ``random.Random(seed)`` in the order datagrams are sent and received, so a run's
+    losses are reproducible as far as the order of events is.
+    """
+
+    def __init__(self, inner: Transport, loss: float, seed: int) -> None:
+        if not 0.0 <= loss < 1.0:
+            raise ValueError(f"loss fraction must be in [0, 1), got {loss!r}")
+        self._inner = inner
+        self._loss = loss
+        self._rng = random.Random(seed)
+        self.dropped_out = 0
+        self.dropped_in = 0
+
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        """The inner transport's peer."""
+        return self._inner.peer
+
+    @peer.setter
+    def peer(self, value: tuple[str, int] | None) -> None:
+        self._inner.peer = value
+
+    def send(self, data: bytes) -> None:
+        """Send, unless this datagram is drawn lost."""
+        if self._rng.random() < self._loss:
+            self.dropped_out += 1
+            return
+        self._inner.send(data)
+
+    def receive(self) -> tuple[bytes, tuple[str, int]] | None:
+        """The next datagram not drawn lost."""
+        while True:
+            got = self._inner.receive()
+            if got is None or self._rng.random() >= self._loss:
+                return got
+            self.dropped_in += 1
+
+    def wait(self, timeout_s: float) -> bool:
+        """The inner transport's wait."""
+        return self._inner.wait(timeout_s)
+
+    def close(self) -> None:
+        """Close the inner transport."""
+        self._inner.close()
 
 
 class PlantEndpoint:
     """The plant's end of the simulation link (sysid 1, compid MAV_COMP_ID_USER1).
 
+    Only the FCS is heard: datagrams from any address but the transport's peer, and frames from any ids but the
+    FCS's (1/1), are dropped and counted; with a key every unsigned, badly signed or replayed frame too
+    (:mod:`sitl.wire`). MAV_CMD_INJECT_FAILURE is taken only from the FCS unless ``allow_inject`` (tests).
+
     Parameters
     ----------
     url : str
-        pymavlink URL, normally ``udpout:127.0.0.1:<14560 + 10 N>`` (the FCS listens with udpin).
+        ``udpout:127.0.0.1:<14560 + 10 N>`` (the FCS listens with udpin), or ``udpin:HOST:PORT``.
     u_min, u_max : numpy.ndarray
         (2n,) the plant's actuator limits, ordered as u = [T_1..T_n, Gamma_1..Gamma_n] (failure requests are
         validated against them).
@@ -385,8 +532,12 @@ class PlantEndpoint:
         Where accepted MAV_CMD_INJECT_FAILURE requests go.
     counters : LinkCounters
         Updated by everything the endpoint does.
-    connection : MavConnection, optional
-        An already open connection (tests, benchmarks, a future lossy proxy); ``url`` is then only a label.
+    transport : Transport, optional
+        An already open transport (tests, benchmarks); ``url`` is then only a label.
+    key : bytes, optional
+        32-byte signing key: sign everything, accept only frames signed with it.
+    allow_inject : bool
+        Accept MAV_CMD_INJECT_FAILURE from any sender that reaches the socket (today's behaviour, for tests).
     gps_available : bool
         The plant sends sensors: GPS failures are accepted (:func:`make_failure_request`).
     """
@@ -398,10 +549,12 @@ class PlantEndpoint:
         u_max: np.ndarray,
         queue: FailureQueue,
         counters: LinkCounters,
-        connection: MavConnection | None = None,
+        transport: Transport | None = None,
+        key: bytes | None = None,
+        allow_inject: bool = False,
         gps_available: bool = False,
     ) -> None:
-        if connection is None and not any(url.startswith(prefix) for prefix in ("udpout:", "udpin:", "udp:")):
+        if transport is None and not any(url.startswith(prefix) for prefix in ("udpout:", "udpin:", "udp:")):
             raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
         if u_min.ndim != 1 or u_min.shape != u_max.shape or u_min.shape[0] % 2:
             raise ValueError(f"u_min and u_max must have one shape (2n,), got {u_min.shape} and {u_max.shape}")
@@ -412,7 +565,10 @@ class PlantEndpoint:
         self._u_max = u_max
         self._queue = queue
         self.counters = counters
-        self._conn = open_connection(url) if connection is None else connection
+        self.allow_inject = allow_inject
+        self.transport: Transport = UdpTransport(url) if transport is None else transport
+        self.codec = Codec(PLANT_SYSID, PLANT_COMPID, key=key)
+        self._factory = mavlink2.MAVLink(None, srcSystem=PLANT_SYSID, srcComponent=PLANT_COMPID)  # objects only
         self._gps_available = gps_available
         self._pending_state: tuple[Any, ...] | None = None
         self.expected_time_usec: int | None = None
@@ -420,17 +576,18 @@ class PlantEndpoint:
 
     def close(self) -> None:
         """Close the socket."""
-        self._conn.close()
+        self.transport.close()
 
     # ---------------------------------------------------------------- sending
 
     def send_state(self, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
                    frame: SensorFrame | None = None) -> None:
-        """Encode and send the messages of one step (:func:`step_messages`; the last one completes the step).
+        """Send the messages of one step (:func:`step_messages`; the last one completes the step) as one datagram.
 
-        The messages are kept so that :meth:`resend_state` sends exactly the same content.
+        The values are kept so that :meth:`resend_state` sends exactly the same content (re-encoded and
+        re-signed: a fresh sequence number and signing timestamp).
         """
-        self._pending_state = tuple(step_messages(self._conn.mav, self._n, time_usec, state, actuator_position,
+        self._pending_state = tuple(step_messages(self._factory, self._n, time_usec, state, actuator_position,
                                                   frame))
         self._send_pending()
         self.counters.states_sent += 1
@@ -444,36 +601,55 @@ class PlantEndpoint:
 
     def _send_pending(self) -> None:
         assert self._pending_state is not None
-        for message in self._pending_state:
-            self._conn.mav.send(message)
+        pack = self.codec.pack  # a fresh sequence number and signature each time, a re-send too
+        self.transport.send(b"".join(pack(message) for message in self._pending_state))
 
     def _send_ack(self, command: int, result: int, target_system: int, target_component: int) -> None:
-        self._conn.mav.command_ack_send(command, result, 0, 0, target_system, target_component)
+        self.transport.send(self.codec.encode(mavlink2.MAVLink_command_ack_message, command, result, 0, 0,
+                                              target_system, target_component))
 
     # ---------------------------------------------------------------- receiving
 
     def poll(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for traffic, then dispatch everything that has arrived."""
+        """Wait up to ``timeout_s`` for traffic, then dispatch everything that has arrived (each datagram on
+        its own: a truncated or corrupt frame never costs the next datagram)."""
+        transport = self.transport
         if timeout_s > 0.0:
-            self._conn.select(timeout_s)
+            transport.wait(timeout_s)
         while True:
-            try:
-                message = self._conn.recv_msg()
-            except Exception as exc:  # hostile input must never end the plant: count it and go on
-                LOGGER.debug("undecodable packet dropped: %r", exc)
-                self.counters.bad_packets += 1
-                continue
-            if message is None:
+            got = transport.receive()
+            if got is None:
                 return
-            self.dispatch(message)
+            data, address = got
+            pinned = transport.peer
+            from_fcs_address = pinned is None or address == pinned
+            if not from_fcs_address and not self.allow_inject:
+                self.counters.foreign += 1
+                LOGGER.debug("datagram from %s dropped (the FCS is %s)", address, pinned)
+                continue
+            for frame in self.codec.parse(data):
+                from_fcs = from_fcs_address and (frame.sysid, frame.compid) == (FCS_SYSID, FCS_COMPID)
+                if not from_fcs and not (self.allow_inject and frame.msgid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG):
+                    self.counters.foreign += 1
+                    continue
+                if from_fcs and pinned is None:
+                    transport.peer = pinned = address  # udpin: the first frame of the FCS pins its address
+                    LOGGER.info("FCS pinned at %s", address)
+                self.dispatch(frame.message())
+            self.sync_counters()
+
+    def sync_counters(self) -> None:
+        """Copy the codec's and the lossy transport's counts into ``counters``."""
+        rx, c = self.codec.rx, self.counters
+        c.bad_packets = rx.malformed + rx.unknown
+        c.unsigned, c.bad_signature, c.replayed = rx.unsigned, rx.bad_signature, rx.replayed
+        if isinstance(self.transport, LossyTransport):
+            c.loss_dropped_out, c.loss_dropped_in = self.transport.dropped_out, self.transport.dropped_in
 
     def dispatch(self, message: Any) -> None:
         """Judge one received message: the single entry point for inbound traffic."""
         kind = message.get_type()
-        if kind == "BAD_DATA":
-            LOGGER.debug("malformed packet dropped: %s", getattr(message, "reason", "?"))
-            self.counters.bad_packets += 1
-        elif kind == "HIL_ACTUATOR_CONTROLS":
+        if kind == "HIL_ACTUATOR_CONTROLS":
             self._on_actuator_controls(message)
         elif kind == "COMMAND_LONG":
             self._on_command_long(message)
@@ -542,6 +718,7 @@ class LoopSettings:
     initial_u: np.ndarray
     duration_s: float | None = None
     resend_timeout_s: float = DEFAULT_RESEND_TIMEOUT_S
+    resend_min_s: float = DEFAULT_RESEND_MIN_S
 
     def __post_init__(self) -> None:
         n2 = self.u_min.shape[0]
@@ -557,6 +734,9 @@ class LoopSettings:
             raise ValueError(f"duration must be a finite number of seconds >= 0, got {self.duration_s!r}")
         if not (math.isfinite(self.resend_timeout_s) and self.resend_timeout_s > 0.0):
             raise ValueError(f"resend timeout must be > 0 s, got {self.resend_timeout_s!r}")
+        if not (math.isfinite(self.resend_min_s) and 0.0 < self.resend_min_s <= self.resend_timeout_s):
+            raise ValueError(f"the shortest resend timeout must be in (0, {self.resend_timeout_s:g}] s, "
+                             f"got {self.resend_min_s!r}")
 
     @property
     def n_thrusters(self) -> int:
@@ -569,6 +749,35 @@ class LoopSettings:
         if self.duration_s is None:
             return None
         return round(self.duration_s / STEP_S)
+
+
+class ResendTimer:
+    """The lockstep re-send timeout, matched to the link (docs/decisions.md, "Lockstep under loss").
+
+    RTO = ``factor`` x the median of the last ``window`` state -> answer round trips, clamped into
+    [``min_s``, ``max_s``]; the n-th re-send of one state waits RTO * 2^n (at most ``max_s``), so a slow or absent
+    FCS is asked ever less often. Round trips of re-sent states are not sampled (Karn's rule). A median, not
+    RFC 6298's mean + 4 deviations: on a loaded machine the round trips are heavy-tailed (scheduling), and a
+    timeout set by the tail makes every lost datagram cost many steps; a late answer only costs a duplicate.
+    """
+
+    def __init__(self, min_s: float, max_s: float, initial_s: float = INITIAL_RESEND_S, factor: float = 2.0,
+                 window: int = 32) -> None:
+        self.min_s = min_s
+        self.max_s = max_s
+        self.factor = factor
+        self._rtts: collections.deque[float] = collections.deque(maxlen=window)
+        self.rto_s = min(max(initial_s, min_s), max_s)
+
+    def timeout_s(self, attempt: int) -> float:
+        """How long to wait after the ``attempt``-th send of a state (0 = the first)."""
+        return min(self.rto_s * (1 << min(attempt, 16)), self.max_s)
+
+    def sample(self, rtt_s: float) -> None:
+        """A round trip of a state answered at its first send."""
+        self._rtts.append(rtt_s)
+        ordered = sorted(self._rtts)
+        self.rto_s = min(max(self.factor * ordered[len(ordered) // 2], self.min_s), self.max_s)
 
 
 def command_from_answer(answer: ActuatorAnswer, held_u: np.ndarray, settings: LoopSettings) -> np.ndarray:
@@ -638,7 +847,8 @@ def run_lockstep(
     """Lockstep: the plant owns time; step k is integrated only after the answer carrying its time_usec.
 
     Each step k: apply failures due at t_k; send the state of step k; wait for the answer, re-sending the
-    same state every ``resend_timeout_s`` without one; apply failures that arrived meanwhile with an effect
+    same state after the :class:`ResendTimer`'s timeout (a few ms on loopback, backing off up to
+    ``resend_timeout_s``); apply failures that arrived meanwhile with an effect
     time <= t_k (NaN or past: at once); integrate one 10 ms step with the command held. Simulation time
     starts with the first answer (the FCS answers only once armed). Ends after ``duration_s`` of simulated
     time or when ``stop`` is set (between steps or while waiting).
@@ -646,6 +856,8 @@ def run_lockstep(
     counters = endpoint.counters
     total_steps = settings.total_steps
     held_u = settings.initial_u.copy()
+    timer = ResendTimer(settings.resend_min_s, settings.resend_timeout_s)
+    started_s = clock.now_s()
     step = 0
     while not stop.is_set() and (total_steps is None or step < total_steps):
         time_usec = step * STEP_USEC
@@ -656,20 +868,26 @@ def run_lockstep(
         endpoint.expected_time_usec = time_usec
         endpoint.answer = None
         endpoint.send_state(time_usec, state, actuator_position, _frame(sensors, step, plant, state))
-        deadline_s = clock.now_s() + settings.resend_timeout_s
+        sent_s = clock.now_s()
+        attempt = 0
+        deadline_s = sent_s + timer.timeout_s(attempt)
         endpoint.poll(0.0)
         while endpoint.answer is None and not stop.is_set():
             now_s = clock.now_s()
             if now_s >= deadline_s:
                 endpoint.resend_state()
-                deadline_s = now_s + settings.resend_timeout_s
+                attempt += 1
+                deadline_s = now_s + timer.timeout_s(attempt)
                 continue
             endpoint.poll(min(deadline_s - now_s, WAIT_SLICE_S))
         answer = endpoint.answer
+        if answer is not None and attempt == 0 and step > 0:
+            timer.sample(clock.now_s() - sent_s)
         if answer is None:
             break
         if step == 0:
             pacer.start(0)
+            started_s = clock.now_s()
             LOGGER.info("simulation time started (first answer received)")
         _apply_due(plant, queue, time_usec, counters, sensors)
         u_cmd = command_from_answer(answer, held_u, settings)
@@ -677,7 +895,10 @@ def run_lockstep(
         held_u = u_cmd
         step += 1
         counters.steps = step
+    if step > 0:
+        counters.run_wall_us = int(round((clock.now_s() - started_s) * 1e6))
     endpoint.expected_time_usec = None
+    endpoint.sync_counters()
     return counters
 
 
@@ -719,4 +940,5 @@ def run_realtime(
         counters.steps = step
         ticker.wait_for_tick(step)
         counters.overruns = ticker.overruns
+    endpoint.sync_counters()
     return counters

@@ -44,31 +44,27 @@ from sitl.link import (
 from sitl.plant import Plant, hover_trim
 
 
-class InstantConnection:
-    """A connection whose peer answers inside ``write``: each ODOMETRY gets its HIL_ACTUATOR_CONTROLS at once."""
+class InstantTransport:
+    """A transport whose peer answers inside ``send``: each ODOMETRY gets its HIL_ACTUATOR_CONTROLS at once."""
+
+    peer = ("127.0.0.1", 14560)
 
     def __init__(self, controls: list[float]) -> None:
-        self.mav = mavlink2.MAVLink(self, srcSystem=1, srcComponent=mavlink2.MAV_COMP_ID_USER1)
         self._peer = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         self._peer.robust_parsing = True
-        self._parser = mavlink2.MAVLink(None)
-        self._parser.robust_parsing = True
         self._controls = controls + [0.0] * (16 - len(controls))
         self._inbox: collections.deque[bytes] = collections.deque()
 
-    def write(self, buf: bytes) -> None:
-        for message in self._peer.parse_buffer(buf) or []:
+    def send(self, data: bytes) -> None:
+        for message in self._peer.parse_buffer(data) or []:
             if message.get_type() == "ODOMETRY":
                 answer = mavlink2.MAVLink_hil_actuator_controls_message(message.time_usec, self._controls, 128, 1)
                 self._inbox.append(answer.pack(self._peer))
 
-    def recv_msg(self) -> object | None:
-        if not self._inbox:
-            return None
-        messages = self._parser.parse_buffer(self._inbox.popleft()) or []
-        return messages[0] if messages else None
+    def receive(self) -> tuple[bytes, tuple[str, int]] | None:
+        return (self._inbox.popleft(), self.peer) if self._inbox else None
 
-    def select(self, timeout: float) -> bool:
+    def wait(self, timeout_s: float) -> bool:
         return bool(self._inbox)
 
     def close(self) -> None:
@@ -122,7 +118,7 @@ def lockstep_rtf(vehicle_path: Path, steps: int, loopback: bool) -> float:
         peer.start()
         endpoint = PlantEndpoint(f"udpout:127.0.0.1:{peer.port}", u_min, u_max, queue, LinkCounters())
     else:
-        endpoint = PlantEndpoint("instant", u_min, u_max, queue, LinkCounters(), connection=InstantConnection(controls))
+        endpoint = PlantEndpoint("instant", u_min, u_max, queue, LinkCounters(), transport=InstantTransport(controls))
     settings = LoopSettings(u_min, u_max, np.array(trim_u), duration_s=steps * STEP_S)
     clock = MonotonicClock()
     try:

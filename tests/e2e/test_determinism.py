@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.acm import load_acm
+from ground.acm import Acm, load_acm
 from ground.mav import tlog_reader
-from ground.sim import SimSettings, fly
+from ground.sim import FlightRecord, SimSettings, fly
 from tests.e2e.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
@@ -36,14 +36,24 @@ def commands_from_tlog(path: Path) -> np.ndarray:
     return np.array([seen[t] for t in sorted(seen)])
 
 
-def test_two_speeds_identical_commands(tmp_path: Path) -> None:
-    acm_path = tmp_path / "short.toml"
+@pytest.fixture(scope="module")
+def short_acm(tmp_path_factory: pytest.TempPathFactory) -> Acm:
+    acm_path = tmp_path_factory.mktemp("acm") / "short.toml"
     acm_path.write_text(SHORT_ACM)
-    acm = load_acm(acm_path)
-    records = []
-    for speed in ("max", "2.0"):
-        records.append(fly(acm, "ca2", tmp_path / f"speed_{speed}", settings=SimSettings(speed=speed, progress=False),
-                           stderr=io.StringIO()))
+    return load_acm(acm_path)
+
+
+@pytest.fixture(scope="module")
+def lossless(short_acm: Acm, tmp_path_factory: pytest.TempPathFactory) -> FlightRecord:
+    """The short ACM at maximum speed, no loss (shared by the tests below)."""
+    return fly(short_acm, "ca2", tmp_path_factory.mktemp("speed_max"), settings=SimSettings(progress=False),
+               stderr=io.StringIO())
+
+
+def test_two_speeds_identical_commands(short_acm: Acm, lossless: FlightRecord, tmp_path: Path) -> None:
+    acm = short_acm
+    records = [lossless, fly(acm, "ca2", tmp_path / "speed_2", settings=SimSettings(speed="2.0", progress=False),
+                             stderr=io.StringIO())]
     truths = [np.load(r.truth) for r in records]
     a, b = (t["actuator_command"] for t in truths)
     assert a.shape == b.shape and a.shape[0] >= 799
@@ -57,3 +67,28 @@ def test_two_speeds_identical_commands(tmp_path: Path) -> None:
     # For the record (not asserted: no wall-clock asserts): the real-time factors of the two runs.
     print(f"\nreal-time factors: max {records[0].sim_s / records[0].wall_s:.1f}x, "
           f"paced {records[1].sim_s / records[1].wall_s:.1f}x")
+
+
+def test_twenty_percent_sim_link_loss_flies_the_same_commands(short_acm: Acm, lossless: FlightRecord,
+                                                              tmp_path: Path) -> None:
+    """Lockstep under 20 % loss each way: re-sends fill every gap, so the flight is the lossless one, bit for bit;
+    the losses are counted by the plant (re-sends) and seen by the FCS (lost frames, SYS_STATUS drop_rate_comm)."""
+    lossy = fly(short_acm, "ca2", tmp_path / "loss20", settings=SimSettings(progress=False, sim_loss=0.2, loss_seed=3),
+                stderr=io.StringIO())
+    a, b = (np.load(r.truth) for r in (lossless, lossy))
+    assert a["actuator_command"].shape == b["actuator_command"].shape
+    assert np.array_equal(a["actuator_command"], b["actuator_command"])
+    assert np.array_equal(a["state"], b["state"])
+    plant = lossy.process_links["sitl"]["sim_link"]
+    fcs = lossy.process_links["fcs"]["sim_link"]
+    steps = plant["steps"]
+    assert steps == a["actuator_command"].shape[0]
+    # about 20 % of the datagrams each way were dropped, and each loss cost a re-send
+    assert 0.1 * steps < plant["loss_dropped_out"] < 0.3 * (steps + plant["resends"])
+    assert 0.1 * steps < plant["loss_dropped_in"] < 0.3 * (steps + plant["resends"])
+    assert plant["resends"] >= plant["loss_dropped_out"] + plant["loss_dropped_in"] - 5
+    assert fcs["lost_frames"] >= plant["loss_dropped_out"]  # sequence gaps seen by the FCS
+    assert fcs["duplicates"] >= 0.5 * plant["loss_dropped_in"]  # lost answers: the state came again
+    assert fcs["drop_rate_comm"] > 1000  # > 10 % in SYS_STATUS units (1/10 000)
+    clean = lossless.process_links["sitl"]["sim_link"]
+    assert clean["loss_dropped_out"] == clean["loss_dropped_in"] == 0

@@ -247,3 +247,65 @@ def test_upload_with_an_at_once_setpoint(tmp_path: Path, hold: bool) -> None:
         assert (report.setpoints_immediate, report.setpoints_queued, report.resends) == (1, 1, 0)
         setpoints = [m for m in fake.received if m.get_type().startswith("SET_")]
         assert [m.time_boot_ms for m in setpoints] == [0, 5000]  # each sent once
+
+
+def _fcs_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+def _fcs_mav(key: bytes | None = None) -> object:
+    from ground.wire import setup_signing
+
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    if key is not None:
+        setup_signing(mav, key)
+    return mav
+
+
+def _status(mav: object, time_usec: int) -> bytes:
+    return mavlink2.MAVLink_actuator_output_status_message(time_usec, 4, [0.0] * 32).pack(mav)
+
+
+def test_telemetry_only_from_the_pinned_fcs_unsigned(tmp_path: Path) -> None:
+    """A fake FCS on another address (the 'sim_s 4.6e12' attack) is dropped, counted and not recorded."""
+    port = free_udp_port()
+    tlog = tmp_path / "t.tlog"
+    real, fake = _fcs_socket(), _fcs_socket()
+    try:
+        with GroundLink(port=port, tlog_path=tlog) as link:
+            real.sendto(_status(_fcs_mav(), 1_000_000), ("127.0.0.1", port))
+            assert link.wait_until(lambda: link.fcs_time_s == 1.0, 5.0)
+            fake.sendto(_status(_fcs_mav(), 4_600_000_000_000_000), ("127.0.0.1", port))
+            other_ids = mavlink2.MAVLink(None, srcSystem=66, srcComponent=1)
+            real.sendto(_status(other_ids, 5_000_000), ("127.0.0.1", port))
+            real.sendto(_status(_fcs_mav(), 2_000_000), ("127.0.0.1", port))
+            assert link.wait_until(lambda: link.fcs_time_s == 2.0, 5.0)
+            stats = link.stats
+        assert stats.foreign_packets == 2 and stats.packets_received == 2
+        assert stats.tlog_records == stats.packets_received + stats.packets_sent  # the fakes are not recorded
+    finally:
+        real.close()
+        fake.close()
+
+
+def test_with_a_key_only_signed_packets_count_and_a_signed_one_re_pins() -> None:
+    key = bytes(range(32))
+    port = free_udp_port()
+    a, b = _fcs_socket(), _fcs_socket()
+    try:
+        with GroundLink(port=port, key=key) as link:
+            signed = _fcs_mav(key)
+            a.sendto(_status(signed, 1_000_000), ("127.0.0.1", port))
+            assert link.wait_until(lambda: link.fcs_time_s == 1.0, 5.0)
+            a.sendto(_status(_fcs_mav(), 9_000_000), ("127.0.0.1", port))        # unsigned
+            a.sendto(_status(_fcs_mav(bytes(32)), 9_000_000), ("127.0.0.1", port))  # wrong key
+            b.sendto(_status(signed, 3_000_000), ("127.0.0.1", port))           # the FCS restarted elsewhere
+            assert link.wait_until(lambda: link.fcs_time_s == 3.0, 5.0)
+            assert link.fcs_address == b.getsockname()
+            stats = link.stats
+        assert (stats.unsigned_packets, stats.bad_signature_packets, stats.foreign_packets) == (1, 1, 0)
+    finally:
+        a.close()
+        b.close()

@@ -213,17 +213,96 @@ def test_dispatch_counts_and_drops_what_it_cannot_use(paper_vehicle: PlantVehicl
         assert len(inputs) == 5
         for message in inputs:
             endpoint.dispatch(message)
-        endpoint.dispatch(mavlink2.MAVLink_bad_data(b"\xfd\x00", "bad crc"))
-        assert (counters.stale_answers, counters.rejected_nonfinite, counters.unexpected, counters.bad_packets) == (
-            1, 1, 2, 1,
-        )
-        assert counters.dropped == 5
+        assert (counters.stale_answers, counters.rejected_nonfinite, counters.unexpected) == (1, 1, 2)
+        assert counters.dropped == 4
         assert queue.pending == []  # the COMMAND_LONG was addressed to 1/1, not to the plant
         assert endpoint.answer is not None and endpoint.answer.time_usec == 20_000 and not endpoint.answer.armed
         np.testing.assert_allclose(endpoint.answer.controls, good[:4], atol=1e-7)
     finally:
         endpoint.close()
         sink.close()
+
+
+class InboxTransport:
+    """Datagrams handed to the endpoint as if they came from ``address``; what it sends is kept."""
+
+    peer = ("127.0.0.1", 14560)
+
+    def __init__(self) -> None:
+        self.inbox: list[tuple[bytes, tuple[str, int]]] = []
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def receive(self) -> tuple[bytes, tuple[str, int]] | None:
+        return self.inbox.pop(0) if self.inbox else None
+
+    def wait(self, timeout_s: float) -> bool:
+        return bool(self.inbox)
+
+    def close(self) -> None:
+        self.inbox.clear()
+
+
+def _frame(message: object, sysid: int = 1, compid: int = 1, key: bytes | None = None) -> bytes:
+    from sitl.wire import Codec
+
+    return Codec(sysid, compid, key=key).pack(message)
+
+
+def _controls(time_usec: int) -> object:
+    return mavlink2.MAVLink_hil_actuator_controls_message(time_usec, [0.5] * 4 + [0.0] * 12, 128, 1)
+
+
+def _inject(sysid: int = 1, compid: int = 1) -> object:
+    return mavlink2.MAVLink_command_long_message(1, 25, mavlink2.MAV_CMD_INJECT_FAILURE, 0, 101, 1, 1, 0,
+                                                math.nan, 0, 0)
+
+
+def test_only_the_fcs_is_heard_and_each_datagram_is_parsed_on_its_own(paper_vehicle: PlantVehicle) -> None:
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    queue, counters, transport = FailureQueue(), LinkCounters(), InboxTransport()
+    endpoint = PlantEndpoint("inbox", u_min, u_max, queue, counters, transport=transport)
+    endpoint.expected_time_usec = 10_000
+    fcs, other = transport.peer, ("127.0.0.1", 40000)
+    transport.inbox += [
+        (_frame(_controls(10_000))[:-3], fcs),                   # truncated: costs only its own datagram
+        (_frame(_controls(10_000)), other),                      # right ids, wrong address
+        (_frame(_controls(10_000), sysid=66), fcs),              # wrong ids
+        (_frame(_inject(), sysid=66), fcs),                      # an injection from a third party
+        (_frame(_inject()), other),
+        (_frame(_controls(10_000)), fcs),                        # the answer
+    ]
+    endpoint.poll(0.0)
+    assert (counters.bad_packets, counters.foreign, counters.answers, counters.failures_accepted) == (1, 4, 1, 0)
+    assert queue.pending == []
+    # --allow-inject: direct injection (tests) from anyone that reaches the socket; answers still only the FCS's
+    endpoint.allow_inject = True
+    transport.inbox += [(_frame(_inject(), sysid=66), other), (_frame(_controls(10_000), sysid=66), fcs)]
+    endpoint.poll(0.0)
+    assert counters.failures_accepted == 1 and counters.foreign == 5 and counters.answers == 1
+
+
+def test_with_a_key_only_signed_fcs_frames_are_taken(paper_vehicle: PlantVehicle) -> None:
+    key = bytes(range(32))
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    queue, counters, transport = FailureQueue(), LinkCounters(), InboxTransport()
+    endpoint = PlantEndpoint("inbox", u_min, u_max, queue, counters, transport=transport, key=key)
+    endpoint.expected_time_usec = 10_000
+    signed = _frame(_controls(10_000), key=key)
+    transport.inbox += [(_frame(_controls(10_000)), transport.peer), (_frame(_inject(), key=bytes(32)), transport.peer),
+                        (signed, transport.peer), (signed, transport.peer)]
+    endpoint.poll(0.0)
+    assert (counters.unsigned, counters.bad_signature, counters.replayed, counters.answers) == (1, 1, 1, 1)
+    endpoint.send_state(10_000, np.zeros(6), np.zeros(4))
+    endpoint.resend_state()
+    first, again = transport.sent
+    assert first != again and first[2] & 1 and again[2] & 1  # a re-send is re-encoded and re-signed
+    parser = mavlink2.MAVLink(None)
+    a, b = parser.parse_buffer(first), parser.parse_buffer(again)
+    assert [m.get_type() for m in a] == ["ACTUATOR_OUTPUT_STATUS", "ODOMETRY"]  # one datagram per state
+    assert [m.get_payload() for m in a] == [m.get_payload() for m in b]  # the same content
 
 
 def test_endpoint_rejects_bad_construction(paper_vehicle: PlantVehicle) -> None:
@@ -234,24 +313,28 @@ def test_endpoint_rejects_bad_construction(paper_vehicle: PlantVehicle) -> None:
         PlantEndpoint("udpout:127.0.0.1:14560", np.zeros(18), np.ones(18), FailureQueue(), LinkCounters())
 
 
-class ScriptedConnection:
-    """An in-process connection: the 'FCS' answers each ODOMETRY inside ``write`` unless silenced; waiting in
-    ``select`` advances a fake clock (so re-send timing is exact and nothing sleeps)."""
+class ScriptedTransport:
+    """An in-process transport: the 'FCS' answers each ODOMETRY inside ``send`` unless silenced; waiting
+    advances a fake clock (so re-send timing is exact and nothing sleeps)."""
 
-    def __init__(self, clock: FakeClock, controls: list[float]) -> None:
-        self.mav = mavlink2.MAVLink(self, srcSystem=1, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+    peer = ("127.0.0.1", 14560)
+
+    def __init__(self, clock: FakeClock, controls: list[float], rtt_s: float = 0.0) -> None:
         self._fcs = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         self._parser = mavlink2.MAVLink(None)
         self._clock = clock
         self._controls = controls + [0.0] * (16 - len(controls))
+        self.rtt_s = rtt_s
         self.inbox: list[bytes] = []
         self.silent_until_s = -math.inf
         self.odometry_times: list[int] = []
         self.status_times: list[int] = []
         self.resend_clock_s: list[float] = []
+        self.datagrams = 0
 
-    def write(self, buf: bytes) -> None:
-        for message in self._fcs.parse_buffer(buf) or []:
+    def send(self, data: bytes) -> None:
+        self.datagrams += 1
+        for message in self._fcs.parse_buffer(data) or []:
             if message.get_type() == "ACTUATOR_OUTPUT_STATUS":
                 self.status_times.append(message.time_usec)
             elif message.get_type() == "ODOMETRY":
@@ -265,14 +348,16 @@ class ScriptedConnection:
     def send_command(self, message: object) -> None:
         self.inbox.append(message.pack(self._fcs))  # type: ignore[attr-defined]
 
-    def recv_msg(self) -> object | None:
+    def receive(self) -> tuple[bytes, tuple[str, int]] | None:
         if not self.inbox:
             return None
-        return (self._parser.parse_buffer(self.inbox.pop(0)) or [None])[0]
+        return self.inbox.pop(0), self.peer
 
-    def select(self, timeout: float) -> bool:
+    def wait(self, timeout_s: float) -> bool:
         if not self.inbox:
-            self._clock.t_s += timeout
+            self._clock.t_s += timeout_s
+        else:
+            self._clock.t_s += self.rtt_s
         return bool(self.inbox)
 
     def close(self) -> None:
@@ -297,13 +382,13 @@ def test_lockstep_loop_in_process_resends_on_time_and_applies_timed_failures(
 
     u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
     clock = FakeClock()
-    connection = ScriptedConnection(clock, list(normalise(trim_u, u_min, u_max)))
+    connection = ScriptedTransport(clock, list(normalise(trim_u, u_min, u_max)))
     connection.silent_until_s = clock.t_s + 0.9  # the FCS is not armed for the first 0.9 s
     queue = FailureQueue()
     counters = LinkCounters()
-    endpoint = PlantEndpoint("scripted", u_min, u_max, queue, counters, connection=connection)
+    endpoint = PlantEndpoint("scripted", u_min, u_max, queue, counters, transport=connection)
     queue.push(FailureRequest("thrust", FailureKind.OFF, 1, 0.0, 100_000))
-    settings_ = LoopSettings(u_min, u_max, trim_u.copy(), duration_s=0.2, resend_timeout_s=0.2)
+    settings_ = LoopSettings(u_min, u_max, trim_u.copy(), duration_s=0.2, resend_timeout_s=0.2, resend_min_s=0.2)
     recorder = ListRecorder()
     run_lockstep(Plant(paper_vehicle), endpoint, queue, settings_, LockstepPacer(None, clock), clock,
                  threading.Event(), recorder)
@@ -324,19 +409,19 @@ def test_lockstep_loop_stops_while_waiting_without_integrating(paper_vehicle: Pl
 
     u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
     clock = FakeClock()
-    connection = ScriptedConnection(clock, list(normalise(trim_u, u_min, u_max)))
+    connection = ScriptedTransport(clock, list(normalise(trim_u, u_min, u_max)))
     connection.silent_until_s = math.inf
     stop = threading.Event()
     counters = LinkCounters()
-    endpoint = PlantEndpoint("scripted", u_min, u_max, FailureQueue(), counters, connection=connection)
-    original_select = connection.select
+    endpoint = PlantEndpoint("scripted", u_min, u_max, FailureQueue(), counters, transport=connection)
+    original_wait = connection.wait
 
-    def select_then_stop(timeout: float) -> bool:
+    def wait_then_stop(timeout_s: float) -> bool:
         if counters.resends >= 3:
             stop.set()
-        return original_select(timeout)
+        return original_wait(timeout_s)
 
-    connection.select = select_then_stop  # type: ignore[method-assign]
+    connection.wait = wait_then_stop  # type: ignore[method-assign]
     plant = Plant(paper_vehicle)
     state0 = plant.state
     run_lockstep(plant, endpoint, FailureQueue(), LoopSettings(u_min, u_max, trim_u.copy()), LockstepPacer(None, clock),
@@ -482,3 +567,48 @@ def test_realtime_sends_states_and_uses_the_newest_command(
     target = math.radians(80.0)
     assert peer.serve(lambda p: abs(p.samples[-1].actuator_position[2] - target) < math.radians(0.5), timeout_s=30.0)
     assert peer.gaps == 0 and peer.duplicates == 0  # one state per 10 ms tick, never re-sent
+
+
+def test_resend_timer_follows_the_round_trip_and_backs_off() -> None:
+    from sitl.link import ResendTimer
+
+    timer = ResendTimer(min_s=0.001, max_s=0.2, initial_s=0.02)
+    assert timer.timeout_s(0) == 0.02  # nothing measured yet
+    for rtt in [0.0004] * 20 + [0.05] * 5:  # a loopback round trip with a heavy tail (scheduling)
+        timer.sample(rtt)
+    assert timer.timeout_s(0) == pytest.approx(0.001)  # 2 x 0.4 ms, clamped to the 1 ms floor
+    for rtt in [0.003] * 32:
+        timer.sample(rtt)
+    assert timer.timeout_s(0) == pytest.approx(0.006)
+    assert [timer.timeout_s(n) for n in range(1, 4)] == pytest.approx([0.012, 0.024, 0.048])
+    assert timer.timeout_s(10) == 0.2  # a silent FCS is asked every 0.2 s at most
+
+
+def _lossy_run(vehicle: PlantVehicle, trim_u: np.ndarray, seed: int) -> tuple[LinkCounters, float]:
+    from sitl.link import LossyTransport
+    from sitl.plant import Plant
+
+    u_min, u_max = np.array(vehicle.u_min), np.array(vehicle.u_max)
+    clock = FakeClock()
+    inner = ScriptedTransport(clock, list(normalise(trim_u, u_min, u_max)), rtt_s=0.0005)
+    counters = LinkCounters()
+    endpoint = PlantEndpoint("scripted", u_min, u_max, FailureQueue(), counters,
+                             transport=LossyTransport(inner, 0.2, seed=seed))
+    start_s = clock.t_s
+    run_lockstep(Plant(vehicle), endpoint, FailureQueue(), LoopSettings(u_min, u_max, trim_u.copy(), duration_s=2.0),
+                 LockstepPacer(None, clock), clock, threading.Event())
+    return counters, clock.t_s - start_s
+
+
+def test_lockstep_recovers_a_lost_state_after_about_one_round_trip(paper_vehicle: PlantVehicle,
+                                                                 trim_u: np.ndarray) -> None:
+    counters, waited_s = _lossy_run(paper_vehicle, trim_u, seed=1)
+    assert counters.steps == 200
+    lost = counters.loss_dropped_out + counters.loss_dropped_in
+    assert 40 <= lost <= 120  # ~20 % of ~2 x 250 datagrams
+    assert counters.resends >= lost
+    # every loss cost a few ms (2 x the 0.5 ms round trip, then doubling), not the 0.2 s ceiling
+    assert waited_s < 0.02 + 200 * 0.0005 + lost * 0.01
+    again, _ = _lossy_run(paper_vehicle, trim_u, seed=1)  # the same seed: the same losses
+    assert (again.loss_dropped_out, again.loss_dropped_in, again.resends) == (
+        counters.loss_dropped_out, counters.loss_dropped_in, counters.resends)

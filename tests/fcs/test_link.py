@@ -1,0 +1,139 @@
+"""The FCS's links (fcs/link.py) in-process on loopback: pinned peers, signing, state plausibility, one
+datagram per step per direction. The lockstep loop runs in a thread; every wait is on a socket with a timeout."""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+from fcs.app import FlightControlApp
+from fcs.config import load_fcs, load_vehicle
+from fcs.link import PLANT_COMPID, PLANT_SYSID, FcsLinks, FcsRuntime, MavSocket
+from fcs.mav import mavlink2
+from fcs.wire import Codec
+
+PAPER = "configs/vehicles/paper.toml"
+KEY = bytes(range(32))
+NAN21 = [math.nan] * 21
+
+
+def _socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(5.0)
+    return s
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Rig:
+    """A lockstep FCS in a thread, a 'plant' socket and a 'ground' socket."""
+
+    links: FcsLinks
+    plant: socket.socket
+    ground: socket.socket
+    sim_address: tuple[str, int]
+    plant_codec: Codec
+
+    def state(self, time_usec: int, codec: Codec | None = None) -> bytes:
+        c = codec or self.plant_codec
+        status = c.encode(mavlink2.MAVLink_actuator_output_status_message, time_usec, 4, [2.5, 2.5, 1.57, 1.57] + [0.0] * 28)
+        odometry = c.encode(mavlink2.MAVLink_odometry_message, time_usec, mavlink2.MAV_FRAME_LOCAL_NED,
+                            mavlink2.MAV_FRAME_BODY_FRD, 0.0, 0.0, -1000.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0,
+                            0.0, 0.0, NAN21, NAN21, 0, 0, 0)
+        return status + odometry
+
+    def answer(self, sock: socket.socket | None = None) -> list[object]:
+        """The messages of the next datagram the FCS sends to ``sock`` (the plant by default)."""
+        data, _ = (sock or self.plant).recvfrom(65535)
+        return mavlink2.MAVLink(None).parse_buffer(data) or []
+
+
+@pytest.fixture(params=[None, KEY], ids=["unsigned", "signed"])
+def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    key = request.param
+    ground = _socket()
+    sim_port = _free_port()
+    app = FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"), armed=True)
+    sim = MavSocket(f"udpin:127.0.0.1:{sim_port}", key=key, accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
+    gcs = MavSocket(f"udpout:127.0.0.1:{ground.getsockname()[1]}", key=key)
+    links = FcsLinks(app, sim, gcs)
+    stop = threading.Event()
+    thread = threading.Thread(target=FcsRuntime(links, stop).run_lockstep, daemon=True)
+    thread.start()
+    plant = _socket()
+    try:
+        yield Rig(links, plant, ground, ("127.0.0.1", sim_port), Codec(PLANT_SYSID, PLANT_COMPID, key=key))
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+        sim.close()
+        gcs.close()
+        plant.close()
+        ground.close()
+    assert not thread.is_alive()
+
+
+def _time(messages: list[object]) -> int:
+    (answer,) = [m for m in messages if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+    return int(answer.time_usec)
+
+
+def test_one_datagram_per_step_each_way_pinned_plant_and_time_jumps_dropped(rig: Rig) -> None:
+    rig.plant.sendto(rig.state(0), rig.sim_address)
+    first = rig.answer()
+    assert [m.get_type() for m in first] == ["HIL_ACTUATOR_CONTROLS"] and _time(first) == 0
+    telemetry = rig.answer(rig.ground)
+    while [m.get_type() for m in telemetry] == ["HEARTBEAT"]:  # the idle heartbeat of wall time
+        telemetry = rig.answer(rig.ground)
+    # the step's whole telemetry in one datagram
+    kinds = [m.get_type() for m in telemetry]
+    assert {"HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS", "DEBUG_VECT"} <= set(kinds)
+    assert len(kinds) >= 10
+    # a third process sending valid states (right ids, another address): dropped, never answered
+    intruder = _socket()
+    try:
+        intruder.sendto(rig.state(10_000, Codec(PLANT_SYSID, PLANT_COMPID)), rig.sim_address)
+        # the plant's re-send is answered from the cache; then a jump of 1e12 us is dropped; then step 1
+        rig.plant.sendto(rig.state(0), rig.sim_address)
+        assert _time(rig.answer()) == 0
+        rig.plant.sendto(rig.state(10**12), rig.sim_address)
+        rig.plant.sendto(rig.state(10_000), rig.sim_address)
+        assert _time(rig.answer()) == 10_000
+        intruder.settimeout(0.2)
+        with pytest.raises(TimeoutError):
+            intruder.recvfrom(65535)  # commands only ever go to the pinned plant
+    finally:
+        intruder.close()
+    counters = rig.links.counters
+    assert counters.time_jumps == 1 and counters.duplicates == 1 and counters.answers == 3
+    assert rig.links.sim.rejected == 2  # the intruder's status + odometry (foreign, or unsigned with a key)
+
+
+@pytest.mark.parametrize("rig", [KEY], ids=["signed"], indirect=True)
+def test_with_a_key_unsigned_states_and_commands_change_nothing(rig: Rig) -> None:
+    forger = Codec(PLANT_SYSID, PLANT_COMPID)  # right ids, right address, no key
+    rig.plant.sendto(rig.state(0, forger), rig.sim_address)
+    rig.plant.sendto(rig.state(0), rig.sim_address)
+    assert _time(rig.answer()) == 0
+    ground = Codec(255, 190)
+    disarm = ground.pack(mavlink2.MAVLink_command_long_message(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                               0, 21196, 0, 0, 0, 0, 0))
+    rig.answer(rig.ground)
+    rig.ground.sendto(disarm, rig.links.gcs.local_address)
+    rig.plant.sendto(rig.state(10_000), rig.sim_address)
+    answer = [m for m in rig.answer() if m.get_type() == "HIL_ACTUATOR_CONTROLS"][0]
+    assert answer.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # still armed
+    assert rig.links.app.armed
+    assert rig.links.sim.codec.rx.unsigned == 2  # the forged status + odometry
+    assert rig.links.gcs.codec.rx.unsigned == 1  # the forged DISARM
