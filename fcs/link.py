@@ -1,13 +1,16 @@
 """The FCS's MAVLink endpoints, the one dispatch place per link, and the two runtime loops.
 
-Simulation link (``udpin:127.0.0.1:14560 + 10 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` then
+Simulation link (``udpin:127.0.0.1:14560 + 10 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` and
 ``ODOMETRY`` for each step (with sensors: ``HIL_GPS`` when a fix is due and ``HIL_SENSOR`` last, decoded by
-:mod:`fcs.sensor_messages`); the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards MAV_CMD_INJECT_FAILURE.
-Ground link (``udpout:127.0.0.1:14550 + 10 N``): telemetry out; parameters, setpoints and commands in.
+:mod:`fcs.sensor_messages`), one datagram; the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards
+MAV_CMD_INJECT_FAILURE, one datagram. Ground link (``udpout:127.0.0.1:14550 + 10 N``): each step's telemetry in
+one datagram out; parameters, setpoints and commands in.
 
-Every received packet goes through :meth:`FcsLinks.dispatch_sim` or :meth:`FcsLinks.dispatch_ground`: the
-single place per link where inbound traffic is judged (signing and fuzzing checks belong there). Each UDP
-datagram is parsed on its own; a malformed one is dropped and counted, never fatal.
+Framing, signing and decoding are :mod:`fcs.wire`'s; each UDP datagram is parsed on its own, and what cannot be
+used is dropped and counted, never fatal. :class:`MavSocket` pins its peer (docs/decisions.md, "Pinned peers");
+every accepted message then goes through :meth:`FcsLinks.dispatch_sim` or :meth:`FcsLinks.dispatch_ground`, the
+single place per link where inbound traffic is judged. A lockstep state whose time is neither a re-send nor one
+period on, or a real-time state more than 1 s ahead, is dropped (``time_jumps``).
 
 Loops (:class:`FcsRuntime`):
 
