@@ -436,8 +436,10 @@ class GroundLink:
             self._seq.observe(header.sysid, header.compid, header.seq)
             msgid = header.msgid
             self._fcs_heard_s = time.monotonic()
-            if msgid in _TIME_BOOT_MS_IDS and header.payload_length >= 4:
-                time_us = _U32.unpack_from(packet, header.payload_offset)[0] * 1000
+            if msgid in _TIME_BOOT_MS_IDS:
+                # MAVLink 2 trims trailing zero bytes: pad before reading time_boot_ms (the first 4 bytes)
+                stamp = packet[header.payload_offset:header.payload_offset + min(header.payload_length, 4)]
+                time_us = _U32.unpack(stamp + bytes(4 - len(stamp)))[0] * 1000
                 if time_us > self._fcs_time_us:
                     self._fcs_time_us = time_us
             if msgid in _CONTROL_IDS:

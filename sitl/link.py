@@ -138,7 +138,9 @@ class LinkCounters:
     failures_applied: int = 0
     commands_unsupported: int = 0
     overruns: int = 0
-    foreign: int = 0          # datagrams from another address than the FCS's, frames from other ids
+    foreign: int = 0          # frames from another address than the FCS's, or from other ids
+    malformed: int = 0        # truncated or corrupt frames, bytes that are no frame (bad_packets = + unknown)
+    unknown: int = 0          # message ids the dialect does not know
     unsigned: int = 0         # with a key: frames without a signature
     bad_signature: int = 0    # with a key: frames whose signature does not match
     replayed: int = 0         # with a key: frames whose signing timestamp is not newer than their stream's
@@ -623,14 +625,13 @@ class PlantEndpoint:
             data, address = got
             pinned = transport.peer
             from_fcs_address = pinned is None or address == pinned
-            if not from_fcs_address and not self.allow_inject:
-                self.counters.foreign += 1
-                LOGGER.debug("datagram from %s dropped (the FCS is %s)", address, pinned)
-                continue
-            for frame in self.codec.parse(data):
+            frames = self.codec.parse(data)  # signing first: a forged frame counts as such from any address
+            for frame in frames:
                 from_fcs = from_fcs_address and (frame.sysid, frame.compid) == (FCS_SYSID, FCS_COMPID)
                 if not from_fcs and not (self.allow_inject and frame.msgid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG):
                     self.counters.foreign += 1
+                    LOGGER.debug("frame from %s ids %d/%d dropped (the FCS is %s)", address, frame.sysid,
+                                 frame.compid, pinned)
                     continue
                 if from_fcs and pinned is None:
                     transport.peer = pinned = address  # udpin: the first frame of the FCS pins its address
@@ -642,6 +643,7 @@ class PlantEndpoint:
         """Copy the codec's and the lossy transport's counts into ``counters``."""
         rx, c = self.codec.rx, self.counters
         c.bad_packets = rx.malformed + rx.unknown
+        c.malformed, c.unknown = rx.malformed, rx.unknown
         c.unsigned, c.bad_signature, c.replayed = rx.unsigned, rx.bad_signature, rx.replayed
         if isinstance(self.transport, LossyTransport):
             c.loss_dropped_out, c.loss_dropped_in = self.transport.dropped_out, self.transport.dropped_in

@@ -265,7 +265,8 @@ def _fcs_mav(key: bytes | None = None) -> object:
 
 
 def _status(mav: object, time_usec: int) -> bytes:
-    return mavlink2.MAVLink_actuator_output_status_message(time_usec, 4, [0.0] * 32).pack(mav)
+    """An ATTITUDE stamped ``time_usec`` (FCS time, in ms on the wire)."""
+    return mavlink2.MAVLink_attitude_message(min(time_usec // 1000, 2**32 - 1), 0, 0, 0, 0, 0, 0).pack(mav)
 
 
 def test_telemetry_only_from_the_pinned_fcs_unsigned(tmp_path: Path) -> None:
@@ -277,7 +278,7 @@ def test_telemetry_only_from_the_pinned_fcs_unsigned(tmp_path: Path) -> None:
         with GroundLink(port=port, tlog_path=tlog) as link:
             real.sendto(_status(_fcs_mav(), 1_000_000), ("127.0.0.1", port))
             assert link.wait_until(lambda: link.fcs_time_s == 1.0, 5.0)
-            fake.sendto(_status(_fcs_mav(), 4_600_000_000_000_000), ("127.0.0.1", port))
+            fake.sendto(_status(_fcs_mav(), 4_000_000_000_000), ("127.0.0.1", port))
             other_ids = mavlink2.MAVLink(None, srcSystem=66, srcComponent=1)
             real.sendto(_status(other_ids, 5_000_000), ("127.0.0.1", port))
             real.sendto(_status(_fcs_mav(), 2_000_000), ("127.0.0.1", port))

@@ -35,7 +35,7 @@ from sitl.sensors import (
     specific_force,
 )
 from tests.sitl.peer import normalise
-from tests.sitl.test_link import FakeClock, ScriptedConnection
+from tests.sitl.test_link import FakeClock, ScriptedTransport
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT = REPO / "configs" / "plant" / "sensors_default.toml"
@@ -240,15 +240,15 @@ def test_step_messages_order_and_content(config: SensorConfig, paper_vehicle: Pl
     assert [m.get_type() for m in odometry] == ["ACTUATOR_OUTPUT_STATUS", "ODOMETRY"]
 
 
-class _SensorPeer(ScriptedConnection):
+class _SensorPeer(ScriptedTransport):
     """Answers each HIL_SENSOR (the message that completes a step) and records the step's message types."""
 
     def __init__(self, clock: FakeClock, controls: list[float]) -> None:
         super().__init__(clock, controls)
         self.types: list[str] = []
 
-    def write(self, buf: bytes) -> None:
-        for message in self._fcs.parse_buffer(buf) or []:
+    def send(self, data: bytes) -> None:
+        for message in self._fcs.parse_buffer(data) or []:
             self.types.append(message.get_type())
             if message.get_type() == "HIL_SENSOR":
                 answer = mavlink2.MAVLink_hil_actuator_controls_message(message.time_usec, self._controls, 128, 1)
@@ -261,7 +261,7 @@ def test_lockstep_with_sensors_sends_hil_sensor_last_and_no_odometry(paper_vehic
     clock = FakeClock()
     peer = _SensorPeer(clock, list(normalise(trim_u, u_min, u_max)))
     queue = FailureQueue()
-    endpoint = PlantEndpoint("scripted", u_min, u_max, queue, LinkCounters(), connection=peer, gps_available=True)
+    endpoint = PlantEndpoint("scripted", u_min, u_max, queue, LinkCounters(), transport=peer, gps_available=True)
     queue.push(FailureRequest("gps", FailureKind.WRONG, 0, 50.0, 150_000))
     suite = SensorSuite(config, paper_vehicle.gravity_m_per_s2)
     run_lockstep(Plant(paper_vehicle), endpoint, queue, LoopSettings(u_min, u_max, trim_u.copy(), duration_s=0.3),
