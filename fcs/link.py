@@ -277,7 +277,7 @@ class MavSocket:
             for frame in frames:
                 source = (frame.sysid, frame.compid)
                 last = self._last_seq.get(source)
-                if last is not None:
+                if last is not None and frame.seq != last:  # the same number again: a sender not counting
                     self.lost_frames += (frame.seq - last - 1) & 0xFF
                 self._last_seq[source] = frame.seq
             self.received += len(frames)

@@ -186,6 +186,7 @@ class MessageCodec:
         self._has_arrays = any(self._arrays)
         self._gather = tuple((starts[j], lengths[j]) for j in cls.orders)
         self._strings = tuple(i for i, kind in enumerate(cls.fieldtypes) if kind == "char")
+        self._getter: Callable[[Any], tuple[Any, ...]] | None = None
 
     def encode(self, *values: Any) -> bytes:
         """Payload bytes of the message with these field values (constructor order)."""
@@ -202,6 +203,19 @@ class MessageCodec:
             payload = self.struct.pack(*wire)
         return payload.rstrip(b"\x00") or payload[:1]
 
+    def values_of(self, message: Any) -> tuple[Any, ...]:
+        """A message object's field values (constructor order) as pymavlink packs them: char arrays from the
+        raw bytes pymavlink keeps beside their text (``_<name>_raw``) when it does, else encoded as ASCII."""
+        if self._getter is None:
+            names = [f"_{n}_raw" if i in self._strings and hasattr(message, f"_{n}_raw") else n
+                     for i, n in enumerate(self.cls.fieldnames)]
+            getter = operator.attrgetter(*names)
+            self._getter = getter if len(names) > 1 else (lambda m: (getter(m),))
+        values = self._getter(message)
+        if self._strings:
+            values = tuple(v.encode("ascii") if isinstance(v, str) else v for v in values)
+        return values
+
     def decode(self, payload: bytes) -> tuple[Any, ...]:
         """Field values (constructor order) of a payload (shorter ones are zero-padded, longer cut)."""
         size = self.size
@@ -214,13 +228,6 @@ class MessageCodec:
         for i in self._strings:
             out[i] = out[i].rstrip(b"\x00")
         return tuple(out)
-
-
-def _field_value(message: Any, name: str) -> Any:
-    """A message object's field as pymavlink packs it (char arrays: the raw bytes pymavlink keeps)."""
-    raw = getattr(message, f"_{name}_raw", None)
-    value = getattr(message, name) if raw is None else raw
-    return value.encode("ascii") if isinstance(value, str) else value
 
 
 class Codec:
@@ -277,7 +284,7 @@ class Codec:
         """One frame of a pymavlink message object (fresh sequence number and signature)."""
         c = self.codec(type(message).id)
         assert c is not None
-        return self.frame(c, c.encode(*(_field_value(message, name) for name in c.cls.fieldnames)))
+        return self.frame(c, c.encode(*c.values_of(message)))
 
     def frame(self, c: MessageCodec, payload: bytes) -> bytes:
         """Header + payload + CRC (+ signature) of one frame."""

@@ -70,6 +70,28 @@ def main(argv: list[str] | None = None) -> int:
             dec_theirs = _median_us(lambda: reader.parse_buffer(next(frames))[0], args.number, args.repeats)
             print(f"{name:24s} {'signed' if signed else 'unsigned':8s} {enc_ours:11.2f} {enc_theirs:10.2f} "
                   f"{enc_theirs / enc_ours:6.1f} {dec_ours:11.2f} {dec_theirs:10.2f} {dec_theirs / dec_ours:6.1f}")
+    # one step of FCS -> ground telemetry (13 messages), packed from pymavlink message objects as the FCS does
+    f = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    step = [f.heartbeat_encode(22, 0, 129, 0, 4), f.sys_status_encode(0, 0, 0, 60, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0),
+            f.attitude_encode(1000, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0),
+            f.local_position_ned_encode(1000, 1.0, 0.0, -1000.0, 0.5, 0.0, -0.1),
+            f.position_target_local_ned_encode(1000, 1, 0b110111000000, 1.0, 0.0, -1000.0, 0.5, 0.0, -0.1, 0, 0, 0,
+                                               0, 0),
+            f.attitude_target_encode(1000, 7, [1.0, 0.0, 0.02, 0.0], 0.0, 0.01, 0.0, 0.0),
+            f.actuator_output_status_encode(10_000, 4, [2.5, 2.4, 1.5, 1.6] + [0.0] * 28),
+            f.debug_vect_encode(b"TAU_C", 10_000, 1.0, -9.8, 0.1), f.debug_vect_encode(b"TAU_A", 10_000, 1.0, -9.8, 0.1)]
+    step += [f.named_value_int_encode(1000, name, 3) for name in (b"CA_ITER", b"CA_WSET", b"CA_WRATE", b"CA_CONV",
+                                                                  b"FAULTS")]
+    for signed in (False, True):
+        key = KEY if signed else None
+        tx = Codec(1, 1, key=key)
+        mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        if key is not None:
+            mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = key, True, tx.timestamp
+        ours = _median_us(lambda: b"".join(tx.pack(m) for m in step), max(args.number // 10, 1), args.repeats)
+        theirs = _median_us(lambda: [m.pack(mav) for m in step], max(args.number // 10, 1), args.repeats)
+        print(f"{'telemetry step (14 msgs)':24s} {'signed' if signed else 'unsigned':8s} {ours:11.2f} {theirs:10.2f} "
+              f"{theirs / ours:6.1f}   (pack from message objects, us per step)")
     return 0
 
 

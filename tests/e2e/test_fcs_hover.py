@@ -48,7 +48,12 @@ def test_lockstep_hover_60s(launcher: Launcher, instance: int) -> None:
     fcs.terminate()
     assert fcs.wait(timeout=10.0) == 0
     log = (launcher.tmp / "fcs.log").read_text()
-    assert "stopped:" in log and "answers=6000" in log and "duplicates=0" in log
+    stopped = re.search(r"stopped: states=(\d+) .*? answers=(\d+) duplicates=(\d+) .*?time_jumps=(\d+)", log)
+    assert stopped is not None, log
+    states, answers, duplicates, jumps = (int(g) for g in stopped.groups())
+    # every step answered once fresh; a re-send the plant made while waiting (its timeout follows the round
+    # trip, so a busy machine causes a few) is answered again from the cache, and nothing jumps
+    assert answers - duplicates == 6000 and jumps == 0 and states >= answers
     bad = re.search(r"bad packets sim=(\d+) ground=(\d+)", log)
     assert bad is not None and int(bad.group(1)) >= 4 and int(bad.group(2)) >= 4
 
