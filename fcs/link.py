@@ -84,6 +84,7 @@ GCS_PORT_BASE = 14550
 PORTS_PER_INSTANCE = 10
 MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
+REPIN_SILENCE_S = 1.0  # wall seconds of silence of the pinned peer before a signed frame may re-pin (udpin)
 REJECT_REPORT_S = 5.0  # wall seconds between two STATUSTEXTs about refused traffic
 WALL_HEARTBEAT_S = 1.0
 WAIT_SLICE_S = 0.05
@@ -145,8 +146,10 @@ class MavSocket:
 
     The peer is pinned: ``udpout`` sends to (and hears only) its configured address; ``udpin`` pins the first
     address whose datagram carries a frame from ``accept_ids``. Datagrams from any other address are dropped
-    and counted (``foreign``) unless they carry a frame signed with the key, which re-pins (a peer restarted
-    on a new port). Every datagram is parsed on its own; with a key only signed, fresh frames pass.
+    and counted (``foreign``); a ``udpin`` socket with a key re-pins to a new address only by a frame signed
+    with it, and only after the pinned peer has been silent for REPIN_SILENCE_S (a peer restarted on a new
+    port), so a key holder on another port cannot take a live link over. Every datagram is parsed on its own;
+    with a key only signed, fresh frames pass.
 
     Parameters
     ----------
@@ -159,7 +162,8 @@ class MavSocket:
     """
 
     def __init__(self, url: str, src_system: int = FCS_SYSID, src_component: int = FCS_COMPID,
-                 key: bytes | None = None, accept_ids: frozenset[tuple[int, int]] | None = None) -> None:
+                 key: bytes | None = None, accept_ids: frozenset[tuple[int, int]] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.spec = parse_url(url)
         self.url = url
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -184,6 +188,8 @@ class MavSocket:
         self.repins = 0
         self.lost_frames = 0
         self._last_seq: dict[tuple[int, int], int] = {}
+        self._clock = clock
+        self._peer_heard_s = -math.inf
 
     @property
     def bad_packets(self) -> int:
@@ -262,18 +268,20 @@ class MavSocket:
                 frames = kept
             if not frames:
                 continue
+            now = self._clock()
             if addr != self.peer:
                 if self.peer is None:
                     LOGGER.info("%s: peer pinned at %s:%d", self.url, *addr)
-                elif self.codec.key is not None:
+                elif self.spec.listen and self.codec.key is not None and now - self._peer_heard_s >= REPIN_SILENCE_S:
                     self.repins += 1
-                    LOGGER.warning("%s: peer re-pinned from %s:%d to %s:%d by a signed message", self.url,
-                                   *self.peer, *addr)
+                    LOGGER.warning("%s: peer re-pinned from %s:%d to %s:%d by a signed message (the old one silent "
+                                   "for %.1f s)", self.url, *self.peer, *addr, now - self._peer_heard_s)
                 else:
                     self.foreign += len(frames)
                     LOGGER.debug("datagram from %s dropped (peer pinned at %s)", addr, self.peer)
                     continue
                 self.peer = addr
+            self._peer_heard_s = now
             for frame in frames:
                 source = (frame.sysid, frame.compid)
                 last = self._last_seq.get(source)

@@ -46,6 +46,7 @@ LOCALHOST = "127.0.0.1"
 DEFAULT_RCVBUF_BYTES = 32 << 20
 CONTROL_HISTORY = 4096
 RECV_POLL_S = 0.05
+REPIN_SILENCE_S = 1.0  # a signed FCS packet from a new address re-pins only after this much silence of the old
 
 # Message ids decoded as they arrive (everything else is recorded raw and decoded on request).
 _CONTROL_IDS = frozenset(
@@ -205,8 +206,12 @@ class GroundLink:
         32-byte MAVLink 2 signing key (:func:`ground.wire.load_key`): everything sent is signed, and only packets
         signed with it are taken (checked before anything else, the signature before the replay timestamp).
 
-    Only the FCS (sysid 1, compid 1) is heard, from the address of its first packet; a later packet from another
-    address re-pins only when it is signed with the key. Everything refused is counted and never recorded.
+    repin_silence_s
+        With a key, a signed FCS packet from a new address re-pins only after the pinned one has been silent this
+        long (an FCS restarted on a new port); a key holder elsewhere cannot take a live link over.
+
+    Only the FCS (sysid 1, compid 1) is heard, from the address of its first packet. Everything refused is counted
+    and never recorded.
     """
 
     def __init__(
@@ -219,6 +224,7 @@ class GroundLink:
         heartbeat_period_s: float = 1.0,
         wall_clock_us: Callable[[], int] = lambda: time.time_ns() // 1000,
         key: bytes | None = None,
+        repin_silence_s: float = REPIN_SILENCE_S,
     ) -> None:
         if port is None:
             port = ground_port(instance)
@@ -235,6 +241,7 @@ class GroundLink:
         self._tx_mav = mavlink2.MAVLink(None, srcSystem=GROUND_SYSID, srcComponent=GROUND_COMPID)
         self._rx_mav = mavlink2.MAVLink(None, srcSystem=GROUND_SYSID, srcComponent=GROUND_COMPID)
         self._verifier = Verifier(key) if key is not None else None
+        self._repin_silence_s = repin_silence_s
         if key is not None:
             setup_signing(self._tx_mav, key)
         self._foreign = 0
@@ -425,8 +432,10 @@ class GroundLink:
                 self._foreign += 1
                 continue
             if self._peer != addr:
-                if self._peer is not None and self._verifier is None:
-                    self._foreign += 1  # unsigned: the FCS's address is pinned at its first packet
+                if self._peer is not None and (self._verifier is None
+                                               or time.monotonic() - self._fcs_heard_s < self._repin_silence_s):
+                    # pinned at the FCS's first packet; a signed one re-pins only once the old address is silent
+                    self._foreign += 1
                     continue
                 if self._peer is not None:
                     LOG.warning("FCS re-pinned from %s to %s by a signed packet", self._peer, addr)

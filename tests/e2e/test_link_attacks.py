@@ -57,8 +57,6 @@ SEED = 20261215
 FINAL_TOL = 1e-6
 STREAM_COUNT = 100
 RUN_TIMEOUT_S = 150.0
-# Until signing, pinned peers and per-datagram parsing (issue 8 items 1-2) are merged, the attacks succeed.
-NEEDS_TRUSTED_LINKS = pytest.mark.xfail(strict=True, reason="signed, pinned links not merged yet")
 
 
 @dataclass
@@ -247,7 +245,6 @@ def test_undisturbed_run_is_clean(undisturbed: Flown) -> None:
     assert _violations(undisturbed.truth) == (0, 0)
 
 
-@NEEDS_TRUSTED_LINKS
 def test_attack_reached_every_endpoint_while_flying(attacked: Attacked) -> None:
     report = attacked.campaign
     assert report.aborted is None and report.send_errors == 0 and report.drain_timeouts == 0
@@ -265,7 +262,6 @@ def test_attacked_run_completes_without_a_crash(attacked: Attacked) -> None:
         assert "Traceback" not in text, f"{name}:\n{text[-3000:]}"
 
 
-@NEEDS_TRUSTED_LINKS
 def test_truth_log_commands_finite_and_within_limits(attacked: Attacked) -> None:
     truth = attacked.flown.truth
     assert truth is not None
@@ -274,12 +270,10 @@ def test_truth_log_commands_finite_and_within_limits(attacked: Attacked) -> None
     assert _violations(truth) == (0, 0)
 
 
-@NEEDS_TRUSTED_LINKS
 def test_attacked_flight_equals_undisturbed(attacked: Attacked, undisturbed: Flown) -> None:
     _same_flight(attacked, undisturbed)
 
 
-@NEEDS_TRUSTED_LINKS
 def test_nothing_is_sent_back_to_the_attackers(attacked: Attacked) -> None:
     assert attacked.replies == {}
     assert "HIL_ACTUATOR_CONTROLS" not in attacked.signed_replies
@@ -290,7 +284,6 @@ def test_nothing_is_sent_back_to_the_attackers(attacked: Attacked) -> None:
 # ============================================================================================ each attack
 
 
-@NEEDS_TRUSTED_LINKS
 def test_v1_disarm_from_sysid_66_is_not_obeyed(attacked: Attacked, undisturbed: Flown) -> None:
     assert _sent_labels(attacked, "fcs_ground", "v1", "disarm_(1, 1)@66") == 1
     assert _sent_labels(attacked, "fcs_ground", "v1", "force_disarm_(1, 1)@66") == 1
@@ -299,7 +292,6 @@ def test_v1_disarm_from_sysid_66_is_not_obeyed(attacked: Attacked, undisturbed: 
     assert truth is not None and np.all(truth.actuator_command[:, :2] > 0.0)  # thrust never cut
 
 
-@NEEDS_TRUSTED_LINKS
 def test_a_signed_disarm_without_force_is_refused_in_flight(attacked: Attacked, undisturbed: Flown) -> None:
     assert _sent_labels(attacked, "fcs_ground", "signed_hostile", "disarm_(1, 1)@") == 1
     assert _sent_labels(attacked, "fcs_ground", "signed_hostile", "disarm_(0, 0)@") == 1
@@ -308,7 +300,6 @@ def test_a_signed_disarm_without_force_is_refused_in_flight(attacked: Attacked, 
     assert truth is not None and np.all(truth.actuator_command[:, :2] > 0.0)
 
 
-@NEEDS_TRUSTED_LINKS
 @pytest.mark.parametrize("needle", ["param_set_CA_METHOD", "position_target_0_900", "inject_failure_(101, 1, 1",
                                     "attitude_target_0.966"])
 def test_commands_from_sysid_66_are_not_obeyed(attacked: Attacked, undisturbed: Flown, needle: str) -> None:
@@ -317,7 +308,6 @@ def test_commands_from_sysid_66_are_not_obeyed(attacked: Attacked, undisturbed: 
     _same_flight(attacked, undisturbed)
 
 
-@NEEDS_TRUSTED_LINKS
 def test_odometry_time_1e12_does_not_stop_control(attacked: Attacked, undisturbed: Flown) -> None:
     assert _sent_labels(attacked, "fcs_sim", "hostile", "odometry_time_1000000000000") == 2
     assert _sent_labels(attacked, "fcs_sim", "signed_hostile", "odometry_time_1000000000000") == 1
@@ -325,7 +315,6 @@ def test_odometry_time_1e12_does_not_stop_control(attacked: Attacked, undisturbe
     assert "STATE_STALE" not in attacked.flown.fcs_log
 
 
-@NEEDS_TRUSTED_LINKS
 def test_odometry_stream_from_a_third_process_does_not_take_over(attacked: Attacked, undisturbed: Flown) -> None:
     assert [r["sent"] for r in attacked.streams] == [STREAM_COUNT, STREAM_COUNT]
     for report in attacked.streams:
@@ -333,7 +322,6 @@ def test_odometry_stream_from_a_third_process_does_not_take_over(attacked: Attac
     _same_flight(attacked, undisturbed)
 
 
-@NEEDS_TRUSTED_LINKS
 def test_inject_failure_straight_to_the_plant_is_refused(attacked: Attacked, undisturbed: Flown) -> None:
     assert _sent_labels(attacked, "plant", "hostile", "inject_failure_(101, 1, 1") == 4
     truth = attacked.flown.truth
@@ -341,7 +329,6 @@ def test_inject_failure_straight_to_the_plant_is_refused(attacked: Attacked, und
     _same_flight(attacked, undisturbed)
 
 
-@NEEDS_TRUSTED_LINKS
 def test_fake_fcs_packets_do_not_corrupt_the_summary(attacked: Attacked, undisturbed: Flown) -> None:
     assert _sent_labels(attacked, "gcs", "hostile", "actuator_status_4600000000000000000") == 2
     a, u = attacked.flown.summary, undisturbed.summary
@@ -352,7 +339,6 @@ def test_fake_fcs_packets_do_not_corrupt_the_summary(attacked: Attacked, undistu
     assert not any("forged" in text for text in a["statustexts"])
 
 
-@NEEDS_TRUSTED_LINKS
 def test_truncated_frames_to_the_plant_never_cost_a_real_packet(attacked: Attacked, undisturbed: Flown) -> None:
     assert _sent_labels(attacked, "plant", "truncated", "") >= 90
     _same_flight(attacked, undisturbed)
@@ -363,7 +349,6 @@ def test_truncated_frames_to_the_plant_never_cost_a_real_packet(attacked: Attack
     assert plant["replayed"] == attacked.campaign.sent["plant"]["replay"]
 
 
-@NEEDS_TRUSTED_LINKS
 def test_lockout_timestamp_does_not_lock_out_genuine_frames(attacked: Attacked, undisturbed: Flown) -> None:
     for role in ROLES:
         assert attacked.campaign.sent[role]["lockout"] == 256, role
@@ -387,7 +372,6 @@ FCS_REJECTIONS = ("malformed", "unknown", "unsigned", "bad_signature", "replayed
 GCS_REJECTIONS = ("bad_datagrams", "unsigned_packets", "bad_signature_packets", "replayed_packets")
 
 
-@NEEDS_TRUSTED_LINKS
 def test_undisturbed_run_rejects_nothing(undisturbed: Flown) -> None:
     counters = link_counters(undisturbed)
     for role in ("fcs_sim", "fcs_ground", "plant"):
@@ -398,7 +382,6 @@ def test_undisturbed_run_rejects_nothing(undisturbed: Flown) -> None:
     assert counters["gcs"]["foreign_packets"] == 0
 
 
-@NEEDS_TRUSTED_LINKS
 @pytest.mark.parametrize("role", ["fcs_sim", "fcs_ground", "plant"])
 def test_the_fcs_and_the_plant_count_every_forged_datagram(attacked: Attacked, role: str) -> None:
     sent = attacked.campaign.sent[role]
@@ -417,7 +400,6 @@ def test_the_fcs_and_the_plant_count_every_forged_datagram(attacked: Attacked, r
         assert counters["foreign"] == attacked.campaign.authentic[role]
 
 
-@NEEDS_TRUSTED_LINKS
 def test_the_ground_station_counts_every_forged_datagram(attacked: Attacked) -> None:
     counters = link_counters(attacked.flown)["gcs"]
     assert sum(counters[k] for k in GCS_REJECTIONS) == attacked.campaign.forged["gcs"]

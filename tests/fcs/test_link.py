@@ -4,6 +4,7 @@ datagram per step per direction. The lockstep loop runs in a thread; every wait 
 from __future__ import annotations
 
 import math
+import select
 import socket
 import threading
 from collections.abc import Iterator
@@ -137,3 +138,35 @@ def test_with_a_key_unsigned_states_and_commands_change_nothing(rig: Rig) -> Non
     assert rig.links.app.armed
     assert rig.links.sim.codec.rx.unsigned == 2  # the forged status + odometry
     assert rig.links.gcs.codec.rx.unsigned == 1  # the forged DISARM
+
+
+def test_a_signed_plant_frame_re_pins_only_after_the_pinned_plant_went_silent() -> None:
+    from fcs.clock import FakeClock
+
+    clock = FakeClock(100.0)
+    port = _free_port()
+    sim = MavSocket(f"udpin:127.0.0.1:{port}", key=KEY, accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}),
+                    clock=clock.now_s)
+    old, new = _socket(), _socket()
+    codec = Codec(PLANT_SYSID, PLANT_COMPID, key=KEY)
+    heartbeat = (mavlink2.MAVLink_heartbeat_message, 6, 8, 0, 0, 3, 3)
+
+    def deliver(sock: socket.socket) -> list[object]:
+        sock.sendto(codec.encode(*heartbeat), ("127.0.0.1", port))
+        got: list[object] = []
+        for _ in range(500):  # the datagram is on loopback already; bounded polling, no sleep
+            got = sim.receive()
+            if got or sim.foreign:
+                return got
+            select.select([sim], [], [], 0.01)
+        return got
+
+    try:
+        assert len(deliver(old)) == 1 and sim.peer == old.getsockname()
+        assert deliver(new) == [] and sim.foreign == 1 and sim.peer == old.getsockname()  # the plant is live
+        clock.advance(1.5)
+        assert len(deliver(new)) == 1 and sim.peer == new.getsockname() and sim.repins == 1  # it restarted
+    finally:
+        sim.close()
+        old.close()
+        new.close()

@@ -291,22 +291,31 @@ def test_telemetry_only_from_the_pinned_fcs_unsigned(tmp_path: Path) -> None:
         fake.close()
 
 
-def test_with_a_key_only_signed_packets_count_and_a_signed_one_re_pins() -> None:
+@pytest.mark.parametrize("silence_s", [1.0, 0.0], ids=["live_fcs", "fcs_silent"])
+def test_with_a_key_only_signed_packets_count_and_a_signed_one_re_pins_a_silent_fcs(silence_s: float) -> None:
     key = bytes(range(32))
     port = free_udp_port()
     a, b = _fcs_socket(), _fcs_socket()
     try:
-        with GroundLink(port=port, key=key) as link:
+        with GroundLink(port=port, key=key, repin_silence_s=silence_s) as link:
             signed = _fcs_mav(key)
             a.sendto(_status(signed, 1_000_000), ("127.0.0.1", port))
             assert link.wait_until(lambda: link.fcs_time_s == 1.0, 5.0)
             a.sendto(_status(_fcs_mav(), 9_000_000), ("127.0.0.1", port))        # unsigned
             a.sendto(_status(_fcs_mav(bytes(32)), 9_000_000), ("127.0.0.1", port))  # wrong key
-            b.sendto(_status(signed, 3_000_000), ("127.0.0.1", port))           # the FCS restarted elsewhere
-            assert link.wait_until(lambda: link.fcs_time_s == 3.0, 5.0)
-            assert link.fcs_address == b.getsockname()
+            b.sendto(_status(signed, 3_000_000), ("127.0.0.1", port))           # signed, from elsewhere
+            if silence_s > 0.0:
+                assert link.wait_until(lambda: link.stats.foreign_packets == 1, 5.0)
+            else:
+                assert link.wait_until(lambda: link.fcs_time_s == 3.0, 5.0)
             stats = link.stats
-        assert (stats.unsigned_packets, stats.bad_signature_packets, stats.foreign_packets) == (1, 1, 0)
+            if silence_s > 0.0:  # the pinned FCS is alive: the other address is refused
+                assert link.fcs_address == a.getsockname() and link.fcs_time_s == 1.0
+                assert stats.foreign_packets == 1
+            else:  # the FCS restarted elsewhere: re-pinned by the signed packet
+                assert link.fcs_address == b.getsockname() and link.fcs_time_s == 3.0
+                assert stats.foreign_packets == 0
+        assert (stats.unsigned_packets, stats.bad_signature_packets) == (1, 1)
     finally:
         a.close()
         b.close()
