@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import json
 import os
 import shutil
 import signal
@@ -100,7 +101,7 @@ def execute_run(task: RunTask) -> RunResult:
         status = _status(code, timed_out)
         summary_path = out / SUMMARY_NAME
         summary_json = summary_path.read_text() if summary_path.is_file() and status in ("ok", "check_failed") else None
-        error = _error(status, code, task.timeout_s, work / LOG_NAME)
+        error = _error(status, code, task.timeout_s, work / LOG_NAME, summary_json)
         keep_all = task.keep == "all" or (task.keep == "failed" and status != "ok")
         files = []
         if summary_json is not None:
@@ -127,19 +128,36 @@ def _status(code: int | None, timed_out: bool) -> str:
     return "failed"
 
 
-def _error(status: str, code: int | None, timeout_s: float, log: Path) -> str:
+def _error(status: str, code: int | None, timeout_s: float, log: Path, summary_json: str | None) -> str:
     if status == "ok":
         return ""
     lines = _tail(log, 200)
     if status == "timeout":
         return f"timed out after {timeout_s:g} s (stopped); last output:\n" + "\n".join(lines[-ERROR_LINES:])
     if status == "check_failed":
-        checks = [line for line in lines if "warning" in line or "violation" in line]
-        return "--check failed: a constraint violation, a missed final target or a rejected setpoint" + (
-            "\n" + "\n".join(checks[-ERROR_LINES:]) if checks else "")
+        return "--check failed: " + (_check_reasons(summary_json) or "see the run's summary.json")
     first = next((i for i, line in enumerate(lines) if "error:" in line), None)
     body = lines[first:first + 40] if first is not None else lines[-ERROR_LINES:]
     return f"vtol-sim run exited with code {code}:\n" + "\n".join(body)
+
+
+def _check_reasons(summary_json: str | None) -> str:
+    """What ``--check`` found, from the run's summary.json: violations, missed final targets, rejected setpoints."""
+    if summary_json is None:
+        return ""
+    summary = json.loads(summary_json)
+    reasons = []
+    violations = summary["violations"]["total"]
+    if violations:
+        reasons.append(f"{violations} constraint violation(s)")
+    for check in summary["final"]["checks"]:
+        if not check["ok"]:
+            reasons.append(f"final {check['channel']} = {check['actual']:.6g}, target {check['target']:.6g} "
+                           f"+- {check['tolerance']:.6g} (SI)")
+    rejected = summary["setpoints_rejected"]
+    if rejected:
+        reasons.append(f"{rejected} setpoint(s) rejected when they fell due")
+    return "; ".join(reasons)
 
 
 def _tail(path: Path, n: int) -> list[str]:

@@ -258,6 +258,13 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
             client.wait_for_workers(2, timeout=120.0)
         yield address
     finally:
+        # Idle now: no graceful shutdown needed. SIGKILL every process of this cluster (the scheduler, the nannies
+        # and the worker processes they spawned, found by the marker), then reap ours.
+        for pid in marked_pids(mark):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         stop(procs)
         for log in logs:
             log.close()

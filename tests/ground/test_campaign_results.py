@@ -35,7 +35,9 @@ def summary(theta_peak: float, iterations: int, violations: int = 0) -> dict:
     return {"acm": "acm1", "method": "ca1", "tracking_error_si": channels, "max_ca_iterations": iterations,
             "violations": {"total": violations, "tlog_commands": {"total": violations, "per_actuator_rate": [0, 1]},
                            "truth_positions": {"total": 0}},
-            "final": {"ok": violations == 0, "checks": []}, "constraints_activated": [{"name": "T"}],
+            "final": {"ok": violations == 0, "checks": [{"channel": "h", "target": 1005.0, "actual": 1003.25,
+                                                          "tolerance": 1.0, "ok": violations == 0}]},
+            "setpoints_rejected": 0, "constraints_activated": [{"name": "T"}],
             "run": {"wall_s": 12.5, "instance": 7, "seed": 3, "truth_override": None, "link": {"lost_packets": 0}}}
 
 
@@ -165,6 +167,22 @@ def test_status_follows_the_exit_code(monkeypatch: pytest.MonkeyPatch, code: int
         assert got.error.startswith("vtol-sim run exited with code 1") and "the plant stopped" in got.error
     if timed_out:
         assert got.error.startswith("timed out after 9 s")
+    if status == "check_failed":  # the fake summary met its final target: --check found nothing it names
+        assert got.error == "--check failed: see the run's summary.json"
+
+
+def test_check_failed_names_what_the_check_found(monkeypatch: pytest.MonkeyPatch) -> None:
+    def fake_run(argv: list[str], log: Path, timeout_s: float) -> tuple[int | None, bool]:
+        out = Path(argv[argv.index("--out") + 1])
+        out.mkdir()
+        (out / "summary.json").write_text(json.dumps(summary(0.1, 4, violations=2)))
+        log.write_text("")
+        return 3, False
+
+    monkeypatch.setattr(task_module, "_run", fake_run)
+    got = execute_run(RunTask(run_id="r4", files=(), args=("--allocator", "ca1"), keep="none", timeout_s=5.0))
+    assert got.status == "check_failed"
+    assert got.error == "--check failed: 2 constraint violation(s); final h = 1003.25, target 1005 +- 1 (SI)"
 
 
 def test_a_port_clash_is_flown_again(monkeypatch: pytest.MonkeyPatch) -> None:
