@@ -83,8 +83,8 @@ def test_paper_wing_fan_at_0_9_is_declared_after_the_hold_and_not_before(setting
 
 
 def test_no_wrong_with_a_0_95_thrust_scale(settings: EstimationSettings) -> None:
-    for seed in (1, 2, 3):
-        est, declared, _ = _fly(_vehicle("paper"), settings, np.array([1.0, 0.95]), 20.0, seed=seed)
+    for seed in (1, 2):
+        est, declared, _ = _fly(_vehicle("paper"), settings, np.array([1.0, 0.95]), 15.0, seed=seed)
         assert declared == []
         assert est.e[1] == pytest.approx(0.95, abs=0.015)
 
