@@ -187,3 +187,26 @@ def test_estimation_table_errors_name_file_key_and_reason(tmp_path: Path) -> Non
     without = tmp_path / "no_estimation.toml"
     without.write_text(text.split("[estimation]")[0])
     assert load_fcs(without).estimation is None
+
+
+def test_the_fcs_refuses_a_plant_of_the_other_kind_and_says_what_to_change() -> None:
+    from fcs.app import FlightControlApp, PlantState
+    from fcs.config import load_vehicle
+    from fcs.sensor_messages import SensorState
+    from fcs.telemetry import StatusText
+
+    vehicle = load_vehicle(REPO / "configs" / "vehicles" / "paper.toml")
+    config = load_fcs(REPO / "configs" / "fcs.toml")
+    truth_state = PlantState(0, np.array([0.0, 0.0, 0.0, 0.0, 0.0, -1000.0]), vehicle.hover_trim())
+    sensor_state = SensorState(0, SensorStep(0, ImuSample(0.0, -G, 0.0), 1000.0), vehicle.hover_trim())
+    for estimator, wrong, fix in (("ekf", truth_state, "--sensors"), ("truth", sensor_state, "--estimator ekf")):
+        app = FlightControlApp(vehicle, config, armed=True, estimator=estimator)
+        assert app.step(wrong, 0.0) is None and app.step(wrong, 0.01) is None  # never answered
+        texts = [m.text for m in app.drain_ground_messages() if isinstance(m, StatusText) and "refused" in m.text]
+        assert len(texts) == 1 and fix in texts[0] and f"estimator = {estimator}" in texts[0]
+    ekf = FlightControlApp(vehicle, config, armed=True, estimator="ekf")
+    out = ekf.step(sensor_state, 0.0)  # no GPS fix yet: the readings are held, no state telemetry
+    assert out is not None and out.record.state is None
+    np.testing.assert_allclose(out.command_u, vehicle.hover_trim())
+    with pytest.raises(ValueError, match="needs an \\[estimation\\] table"):
+        FlightControlApp(vehicle, replace(config, estimation=None), estimator="ekf")
