@@ -19,8 +19,10 @@ $(STAMP): pyproject.toml | $(BIN)/python
 demo: $(STAMP)
 	$(BIN)/python -m ground.sim compare acm1 --out out
 
+# Two workers (the machine this is built for has 2 cores); one test file per worker at a time, so a flight
+# shared by a file's tests through a session- or module-scoped fixture is flown once (docs/decisions.md).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python tools/bench_allocation.py
