@@ -16,8 +16,9 @@ packet signed and every received signature checked by pymavlink.
 
 The stack: ``vtol-sim run acm1 --allocator A --no-figures`` as a subprocess, its rate read from its own log line
 ("launch to arm X s; N steps in Y s from arm"): steps per second from the arm command to the last step's
-telemetry. Each round measures the floor right before each allocator's run, so load hits both alike; the table
-gives medians over rounds and the ratio stack / floor (issue target for ca2: >= 0.5), plus launch-to-arm.
+telemetry. Each round measures the floor right before and right after each allocator's run (their geometric mean
+is that run's floor), so load hits both alike; the table gives medians over rounds and the ratio stack / floor
+(issue target for ca2: >= 0.5), plus launch-to-arm.
 """
 
 from __future__ import annotations
@@ -208,8 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, list[StackRun]] = {a: [] for a in allocators}
     for r in range(args.rounds):
         for allocator in allocators:
-            floors[allocator].append(measure_floor(args.floor_steps, signed))
+            before = measure_floor(args.floor_steps, signed)
             runs[allocator].append(measure_stack(allocator, args.acm))
+            floors[allocator].append(math.sqrt(before * measure_floor(args.floor_steps, signed)))
             f, s = floors[allocator][-1], runs[allocator][-1]
             print(f"  round {r + 1} {allocator:5s} floor {f:8.0f} steps/s   stack {s.steps_per_s:7.0f} steps/s   "
                   f"ratio {s.steps_per_s / f:.3f}   launch to arm {s.launch_to_arm_s:.2f} s", flush=True)
