@@ -20,9 +20,11 @@ demo: $(STAMP)
 	$(BIN)/python -m ground.sim compare acm1 --out out
 
 # Two workers (the machine this is built for has 2 cores); one test file per worker at a time, so a flight
-# shared by a file's tests through a session- or module-scoped fixture is flown once (docs/decisions.md).
+# shared by a file's tests through a session- or module-scoped fixture is flown once (docs/decisions.md). Flights
+# paced by the wall clock run afterwards, alone, so the other worker's load does not eat their 10 ms ticks.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not realtime"
+	$(BIN)/python -m pytest -q -m realtime
 
 bench: $(STAMP)
 	$(BIN)/python tools/bench_allocation.py

@@ -58,6 +58,7 @@ def test_lockstep_hover_60s(launcher: Launcher, instance: int) -> None:
     assert bad is not None and int(bad.group(1)) >= 4 and int(bad.group(2)) >= 4
 
 
+@pytest.mark.realtime
 def test_realtime_hover_smoke(launcher: Launcher, instance: int) -> None:
     """Both processes on their own 10 ms wall-clock deadlines: the FCS uses the newest state and the hover holds.
 

@@ -18,7 +18,7 @@ from ground.acm import load_acm
 from ground.analysis import final_checks, load_truth, truth_channels
 from tests.e2e.conftest import PAPER, Launcher
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 ACM_DURATION_S = 8.0
 GCS_TIMEOUT_S = 60.0
