@@ -13,6 +13,9 @@ $(BIN)/python:
 
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	# MAVProxy for tests/e2e/test_mavproxy.py, without its GUI dependencies (opencv, vtk); the test extra has
+	# the three it needs (pyserial, defusedxml, pynmeagps)
+	$(BIN)/python -m pip install --quiet --no-deps mavproxy==1.8.75
 	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
 	touch $(STAMP)
 

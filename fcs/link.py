@@ -42,6 +42,7 @@ from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput
 from fcs.clock import Clock, LockstepClock
 from fcs.faults import Severity
 from fcs.mav import mavlink2
+from fcs.mav_services import is_version_request
 from fcs.params import param_id_text
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
@@ -52,7 +53,7 @@ from fcs.setpoints import (
     SetpointError,
     VelocitySetpoint,
 )
-from fcs.telemetry import StatusText, TelemetryEncoder
+from fcs.telemetry import CommandAck, StatusText, TelemetryEncoder
 from fcs.wire import Codec
 
 __all__ = [
@@ -432,7 +433,8 @@ class FcsLinks:
         self._wall = wall
         self.counters = LinkCounters()
         factory = mavlink2.MAVLink(None, srcSystem=FCS_SYSID, srcComponent=FCS_COMPID)  # message objects only
-        self.encoder = TelemetryEncoder(factory, app.vehicle.u_min, app.vehicle.u_max)
+        self.encoder = TelemetryEncoder(factory, app.vehicle.u_min, app.vehicle.u_max,
+                                        has_sensors=app.control.estimator_kind == "ekf")
         self.sim_encoder = TelemetryEncoder(factory, app.vehicle.u_min, app.vehicle.u_max)
         self._reported_rejections = 0
         self._last_rejection_report_wall = -math.inf
@@ -536,6 +538,13 @@ class FcsLinks:
                 self.send_ground(app.reject_setpoint(f"{kind} refused: {exc}"))
                 return
             self.send_ground(app.submit(effect_s, setpoint))
+        elif kind == "FILE_TRANSFER_PROTOCOL":  # no file server: a NAK, so the ground falls back to PARAM_* at once
+            if _addressed_to_fcs(int(msg.target_system), int(msg.target_component)):
+                self.gcs.send(self.encoder.ftp_nak(msg.payload, msg.get_srcSystem(), msg.get_srcComponent()))
+        elif kind == "COMMAND_LONG" and is_version_request(int(msg.command), float(msg.param1)):
+            if self._for_us(msg):
+                self.gcs.send(self.encoder.autopilot_version())
+                self.send_ground([CommandAck(int(msg.command), 0, msg.get_srcSystem(), msg.get_srcComponent())])
         elif kind == "COMMAND_LONG":
             if not self._for_us(msg):
                 return

@@ -19,6 +19,7 @@ import numpy as np
 
 from fcs.faults import to_int32
 from fcs.mav import mavlink2
+from fcs.mav_services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
 from fcs.params import ParamValue
 
 if TYPE_CHECKING:
@@ -244,14 +245,28 @@ class TelemetryEncoder:
         A pymavlink ``MAVLink`` instance (only its ``*_encode`` methods are used).
     u_min, u_max
         (2n,) actuator position limits (for HIL_ACTUATOR_CONTROLS normalisation).
+    has_sensors
+        The FCS reads the plant's sensors (``estimator = "ekf"``): SYS_STATUS reports IMU, baro and GPS present.
     """
 
-    def __init__(self, mav: mavlink2.MAVLink, u_min: np.ndarray, u_max: np.ndarray) -> None:
+    def __init__(self, mav: mavlink2.MAVLink, u_min: np.ndarray, u_max: np.ndarray, *,
+                 has_sensors: bool = False) -> None:
         self._mav = mav
+        self.has_sensors = has_sensors
         self._u_min = np.asarray(u_min, dtype=float)
         self._u_max = np.asarray(u_max, dtype=float)
         self._m = self._u_min.size
         self._text_id = 0
+
+    def autopilot_version(self) -> Any:
+        """AUTOPILOT_VERSION: the capabilities this FCS has (:data:`fcs.mav_services.CAPABILITIES`)."""
+        return self._mav.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                  0, 0, 0)
+
+    def ftp_nak(self, request_payload: Any, target_system: int, target_component: int) -> Any:
+        """FILE_TRANSFER_PROTOCOL NAK answering a MAVFTP request (the FCS has no file server)."""
+        return self._mav.file_transfer_protocol_encode(0, target_system, target_component,
+                                                       ftp_nak_payload(request_payload))
 
     # ------------------------------------------------------------------ simulation link
 
@@ -323,8 +338,10 @@ class TelemetryEncoder:
         if rates.due(MSG_HEARTBEAT, t):
             out.append(self.heartbeat(record.mode, record.armed))
         if rates.due(MSG_SYS_STATUS, t):
-            out.append(mav.sys_status_encode(0, 0, 0, max(0, min(int(load_permille), 1000)), 0xFFFF, -1, -1,
-                                             max(0, min(int(drop_rate_comm), 10000)),
+            present, enabled, health = sensor_bits(has_sensors=self.has_sensors, armed=record.armed,
+                                                   faults=int(record.faults))
+            out.append(mav.sys_status_encode(present, enabled, health, max(0, min(int(load_permille), 1000)), 0xFFFF,
+                                             -1, -1, max(0, min(int(drop_rate_comm), 10000)),
                                              max(0, min(int(errors_comm), 0xFFFF)), 0, 0, 0, 0))
         x = record.state
         if x is not None:
