@@ -15,7 +15,7 @@ from tests.e2e.mavproxy_harness import MavProxyFactory, mavproxy  # noqa: F401 -
 pytestmark = pytest.mark.e2e
 
 CAPABILITIES = 8192 | 2 | 128 | 64  # MAVLINK2 | PARAM_FLOAT | SET_POSITION_TARGET_LOCAL_NED | SET_ATTITUDE_TARGET
-N_PARAMS = 23
+N_PARAMS = 23  # at least: CA_*, NDI_K_*, OUT_K_*, SP_QUEUED, LIM_*
 STREAMS = (1, 30, 32, 83, 85, 250, 252, 375)  # SYS_STATUS, ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET,
 # POSITION_TARGET_LOCAL_NED, DEBUG_VECT, NAMED_VALUE_INT, ACTUATOR_OUTPUT_STATUS
 T = 30.0  # seconds: generous bounds for a loaded 2-core machine; the checks are on what arrives, not when
@@ -30,7 +30,8 @@ def test_mavproxy_console(launcher: Launcher, instance: int, mavproxy: MavProxyF
         mark = proxy.send(f"long SET_MESSAGE_INTERVAL {msg_id} 100000")
         proxy.expect(r"SET_MESSAGE_INTERVAL: ACCEPTED", T, since=mark)
     mark = proxy.send("param fetch")
-    proxy.expect(rf"Received {N_PARAMS} parameters", T, since=mark)
+    received = proxy.expect(r"Received (\d+) parameters", T, since=mark)
+    assert int(received.group(1)) >= N_PARAMS  # the whole table (others may add parameters)
     assert not [line for line in proxy.output(mark) if "FTP: request timed out" in line]
 
     proxy.send("param set CA_IMAX 6")
