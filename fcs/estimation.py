@@ -343,6 +343,7 @@ class StateEstimator:
         entry = self._buffer[index]
         if not self._initialised:
             self._start(index, fix)
+            index = 0  # the steps before the fix's own were dropped
         else:
             assert entry.s is not None and entry.p is not None
             self._kf.x = entry.s.reshape(8, 1)

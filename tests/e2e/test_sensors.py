@@ -57,7 +57,7 @@ def test_flies_on_the_estimate_within_the_issue_numbers(flights: tuple[RunOutcom
     assert summary.violations_total == 0
     assert summary.tracking_source == "truth"
     est = summary.estimation
-    assert est is not None and est.samples >= 1380  # 14 s, the filter starts at the first fix (0.1 s)
+    assert est is not None and est.samples >= 1300  # 14 s; control starts once x and h are known to 0.2 m
     assert est.rms["x"] <= 0.3 and est.rms["h"] <= 0.2
     assert est.rms["u"] <= 0.05 and est.rms["w"] <= 0.05
     assert math.degrees(est.rms["theta"]) <= 0.15

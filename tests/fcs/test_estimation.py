@@ -210,3 +210,17 @@ def test_the_fcs_refuses_a_plant_of_the_other_kind_and_says_what_to_change() -> 
     np.testing.assert_allclose(out.command_u, vehicle.hover_trim())
     with pytest.raises(ValueError, match="needs an \\[estimation\\] table"):
         FlightControlApp(vehicle, replace(config, estimation=None), estimator="ekf")
+
+
+def test_the_filter_starts_at_a_fix_that_comes_after_earlier_sensor_steps(settings: EstimationSettings) -> None:
+    # real time: the FCS may hear sensor steps from before the first fix's own step
+    estimator = StateEstimator(settings, G)
+    imu = ImuSample(0.0, -G, 0.0)
+    for k in range(5):
+        assert estimator.step(SensorStep(k * 10_000, imu, 100.0)) is None
+    estimate = None
+    for k in range(5, 12):
+        fixes = (GpsFix(20_000, 3.0, 100.0, 0.0, 0.0),) if k == 11 else ()
+        estimate = estimator.step(SensorStep(k * 10_000, imu, 100.0, fixes))
+    assert estimate is not None and estimate.time_usec == 110_000 and estimate.x[4] == pytest.approx(3.0, abs=0.01)
+    assert estimator.counters.replayed_steps == 9  # from the fix's step (20 ms) to the present (110 ms)
