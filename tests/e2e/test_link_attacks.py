@@ -110,17 +110,10 @@ def attack_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("link_attacks")
 
 
-def _vtol_sim_takes_key() -> bool:
-    """Whether ``vtol-sim run`` has ``--key`` yet (signing is being merged; until then the runs are unsigned)."""
-    help_text = subprocess.run([sys.executable, "-m", "ground.sim", "run", "--help"], cwd=REPO, capture_output=True,
-                               text=True, timeout=60).stdout
-    return "--key" in help_text
-
-
 @pytest.fixture(scope="session")
-def key_file(attack_dir: Path) -> Path | None:
-    path = write_key_file(attack_dir / "run.key", PASSPHRASE)
-    return path if _vtol_sim_takes_key() else None
+def key_file(attack_dir: Path) -> Path:
+    """One key file for both flights (so the undisturbed flight's tlog is a genuine record to replay)."""
+    return write_key_file(attack_dir / "run.key", PASSPHRASE)
 
 
 @pytest.fixture(scope="session")
