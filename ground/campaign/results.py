@@ -34,10 +34,11 @@ CSV_NAME = "results.csv"
 SUMMARY_PREFIX = "summary."
 _LEADING = ("run_id", "acm", "allocator", "seed", "failure", "failure.t_s", "draw_seed")
 _OUTCOME = ("status", "error", "exit_code", "attempts", "task_wall_s", "host")
-#: Columns that depend on the machine, the moment or the worker's temporary paths, not on the run's inputs.
-VARYING_COLUMNS = ("attempts", "task_wall_s", "host", "summary.run.instance", "summary.run.wall_s",
-                   "summary.run.real_time_factor", "summary.run.truth_override", "summary.run.sensors")
-VARYING_PREFIXES = ("summary.run.link.",)
+#: Columns that depend on the machine, the moment or the worker's temporary paths, not on the run's inputs: the
+#: task's facts and summary.json's ``run`` section (instance, timings, link counters with their wall-clock
+#: heartbeats and re-sends, file paths).
+VARYING_COLUMNS = ("attempts", "task_wall_s", "host")
+VARYING_PREFIXES = ("summary.run.",)
 
 
 def flatten_scalars(tree: object, prefix: str = "") -> dict[str, object]:
@@ -129,7 +130,7 @@ def write_table(out_dir: Path, rows: list[dict[str, object]]) -> "pandas.DataFra
 
 
 def comparable(frame: "pandas.DataFrame") -> "pandas.DataFrame":
-    """``frame`` without the columns that vary between identical runs (timings, hosts, instances), by run_id."""
+    """``frame`` without the columns that vary between identical runs (VARYING_*), sorted by run_id."""
     drop = [c for c in frame.columns if c in VARYING_COLUMNS or c.startswith(VARYING_PREFIXES)]
     return frame.drop(columns=drop).sort_values("run_id").reset_index(drop=True)
 

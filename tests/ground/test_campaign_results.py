@@ -93,7 +93,8 @@ def test_rows_and_table_round_trip(tmp_path: Path, planned: list) -> None:
     numbers = comparable(parquet).select_dtypes("number")
     pd.testing.assert_frame_equal(numbers, comparable(csv)[numbers.columns], check_dtype=False)
     assert comparable(parquet)["error"].fillna("").tolist() == comparable(csv)["error"].fillna("").tolist()
-    assert "summary.run.wall_s" not in comparable(parquet) and "summary.run.seed" in comparable(parquet)
+    assert not any(c.startswith("summary.run.") or c == "task_wall_s" for c in comparable(parquet))
+    assert "summary.tracking_error_si.theta.peak" in comparable(parquet) and "draw_seed" in comparable(parquet)
 
 
 def test_an_empty_table_has_its_columns(tmp_path: Path) -> None:
