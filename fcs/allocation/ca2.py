@@ -19,11 +19,9 @@ Per sample, around the previous model position ``u0``:
      the 5 % of ``u_abs`` is unprioritised;
 5. WLS on the increment (eq 70, Algorithm 3) with warm start; ``u = u0 + du`` (before_wls).
 
-Damping (``[allocation] incremental_line_search``, not in the paper; on in configs/fcs.toml): the
-increment is scaled by the largest ``alpha`` in ``1, 1/2, .., 1/256`` (else 0) for which the WLS cost of
-eq 70 evaluated through the *nonlinear* model does not exceed its value at ``du = 0``. With a demand beyond
-the attainable set, ``d_tau`` never vanishes and the undamped linearised step overshoots the nonlinear
-optimum at the rate limit every sample (a limit cycle of +-rate*dt); the damping removes it.
+Damping (``[allocation] incremental_line_search``, not in the paper): the increment is scaled by the largest
+``alpha`` in ``1, 1/2, .., 1/256`` (else 0) for which the WLS cost of eq 70 evaluated through the *nonlinear*
+model does not exceed its value at ``du = 0``. Why, and where it is on: docs/decisions.md, "Allocation, damping".
 """
 
 from __future__ import annotations
