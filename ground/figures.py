@@ -10,6 +10,11 @@ For one run or several on shared axes (``vtol-sim compare``):
   rate-bound samples marked, and the CA iterations (Figs. 16, 20);
 - ``<prefix>estimation.png`` (only for runs flown on the FCS's estimator, with a truth log): truth, estimate and
   its 3-sigma band for x, h, u, w, theta, q.
+
+Every time axis carries the ACM's events (:func:`event_markers`): a dotted vertical line at each event time and
+its label. With several runs the methods share one legend above the panels (a figure legend, so every panel
+is read with it), and in the limitation-status figure each method has a lane of its own, so that one method's
+chatter cannot paint over another's status.
 """
 
 from __future__ import annotations
@@ -21,7 +26,19 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from ground.acm import VehicleLimits
+from ground.acm import (
+    CUSTOM_MODES,
+    FAILURE_TYPES,
+    FAILURE_UNITS,
+    Acm,
+    FailureEvent,
+    ModeEvent,
+    ParamEvent,
+    PitchEvent,
+    PositionEvent,
+    VehicleLimits,
+    VelocityEvent,
+)
 from ground.analysis import (
     CHANNEL_SCALE,
     CHANNEL_UNITS,
@@ -56,6 +73,49 @@ def _pyplot() -> Any:
     return pyplot
 
 
+EVENT_COLOUR = "0.35"
+Events = Sequence[tuple[float, str]]
+"""(time s, label) per marker, in time order."""
+
+
+def _event_label(event: object) -> str:
+    if isinstance(event, PositionEvent):
+        parts = [f"x {event.x_m:g} m" if event.x_m is not None else "", f"h {event.h_m:g} m" if event.h_m is not None else ""]
+        return "position " + ", ".join(p for p in parts if p)
+    if isinstance(event, VelocityEvent):
+        return f"velocity vx {event.vx_m_per_s:g}, vz {event.vz_m_per_s:g} m/s"
+    if isinstance(event, PitchEvent):
+        return f"pitch {math.degrees(event.theta_rad):g} deg"
+    if isinstance(event, ModeEvent):
+        names = {v: k for k, v in CUSTOM_MODES.items()}
+        return f"mode {names.get(event.mode, event.mode)}"
+    if isinstance(event, FailureEvent):
+        unit = {v: k for k, v in FAILURE_UNITS.items()}.get(event.unit, str(event.unit))
+        kind = {v: k for k, v in FAILURE_TYPES.items()}.get(event.failure_type, str(event.failure_type))
+        which = "all" if event.instance == 0 else str(event.instance)
+        return f"{unit} {which} {'cleared' if kind == 'ok' else kind}" + (" (FCS)" if event.target == 1 else "")
+    if isinstance(event, ParamEvent):
+        return f"{event.name} = {event.value:g}"
+    return type(event).__name__
+
+
+def event_markers(acm: Acm) -> list[tuple[float, str]]:
+    """The ACM's events as figure markers: one per event time, the labels of simultaneous events joined."""
+    by_time: dict[float, list[str]] = {}
+    for event in acm.events:
+        by_time.setdefault(float(event.t_s), []).append(_event_label(event))
+    return [(t, "; ".join(labels)) for t, labels in sorted(by_time.items())]
+
+
+def _mark_events(axes: Sequence[plt.Axes], events: Events) -> None:
+    """A dotted line at each event time on every time axis, with its label at the top of the axis."""
+    for ax in axes:
+        for t_s, label in events:
+            ax.axvline(t_s, color=EVENT_COLOUR, ls=":", lw=0.9, zorder=0.5)
+            ax.text(t_s, 0.98, f" {t_s:g} s: {label}", transform=ax.get_xaxis_transform(), rotation=90,
+                    va="top", ha="right", fontsize=6, color=EVENT_COLOUR, clip_on=True)
+
+
 @dataclass(frozen=True, eq=False)
 class RunData:
     """One run to draw: a label (the allocator), its telemetry and, when recorded, its truth log."""
@@ -70,42 +130,56 @@ def _colour(label: str, index: int) -> str:
 
 
 def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str | Path, *, title: str,
-                  prefix: str = "") -> list[Path]:
-    """Draw every figure for ``runs`` (one or several on shared axes) into ``out_dir``; return the paths."""
+                  prefix: str = "", events: Events = ()) -> list[Path]:
+    """Draw every figure for ``runs`` (one or several on shared axes) into ``out_dir``; return the paths.
+
+    ``events`` (:func:`event_markers` of the ACM flown) are marked on every time axis.
+    """
     if not runs:
         raise ValueError("no runs to draw")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [
-        _states(runs, out_dir / f"{prefix}states.png", title),
-        _errors(runs, out_dir / f"{prefix}errors.png", title),
-        _effectors(runs, vehicle, out_dir / f"{prefix}effectors.png", title),
-        _virtual(runs, out_dir / f"{prefix}virtual.png", title),
-        _limits(runs, vehicle, out_dir / f"{prefix}limits.png", title),
+        _states(runs, out_dir / f"{prefix}states.png", title, events),
+        _errors(runs, out_dir / f"{prefix}errors.png", title, events),
+        _effectors(runs, vehicle, out_dir / f"{prefix}effectors.png", title, events),
+        _virtual(runs, out_dir / f"{prefix}virtual.png", title, events),
+        _limits(runs, vehicle, out_dir / f"{prefix}limits.png", title, events),
     ]
     estimated = [run for run in runs if run.flight.estimate is not None and run.truth is not None]
     if estimated:
-        paths.append(_estimation(estimated, out_dir / f"{prefix}estimation.png", title))
+        paths.append(_estimation(estimated, out_dir / f"{prefix}estimation.png", title, events))
     return paths
 
 
-def _finish(fig: plt.Figure, legend_ax: plt.Axes, bottom_axes: Sequence[plt.Axes], suptitle: str, path: Path) -> Path:
-    """The common end of every figure: a legend, time labels on the bottom row, the title, then save."""
-    legend_ax.legend(fontsize=7, loc="best")
+def _finish(fig: plt.Figure, legend_ax: plt.Axes, bottom_axes: Sequence[plt.Axes], suptitle: str, path: Path,
+            events: Events = (), *, n_runs: int = 1) -> Path:
+    """The common end of every figure: event markers on every axis, a legend (one run: in ``legend_ax``;
+    several: one figure legend above the panels, for all of them), time labels on the bottom row, the title."""
+    _mark_events(fig.axes, events)
     for ax in bottom_axes:
         ax.set_xlabel("time [s]")
+    if n_runs > 1:
+        handles, labels = legend_ax.get_legend_handles_labels()
+        fig.suptitle(suptitle, y=0.995)
+        fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.965), ncol=min(len(labels), 4),
+                   fontsize=7, frameon=False)
+        return _save(fig, path, top=0.90)
+    legend_ax.legend(fontsize=7, loc="best")
     fig.suptitle(suptitle)
     return _save(fig, path)
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: plt.Figure, path: Path, top: float | None = None) -> Path:
     fig.tight_layout()
+    if top is not None:  # room for the figure legend under the title
+        fig.subplots_adjust(top=top)
     fig.savefig(path, dpi=DPI)
     _pyplot().close(fig)
     return path
 
 
-def _states(runs: Sequence[RunData], path: Path, title: str) -> Path:
+def _states(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
     fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
@@ -123,10 +197,11 @@ def _states(runs: Sequence[RunData], path: Path, title: str) -> Path:
                         label=f"{run.label} actual")
         ax.set_ylabel(f"{CHANNEL_TITLES[channel]} [{CHANNEL_UNITS[channel]}]")
         ax.grid(True, alpha=0.3)
-    return _finish(fig, axes[0, 0], axes[-1], f"{title} - states (commanded dashed, actual solid)", path)
+    return _finish(fig, axes[0, 0], axes[-1], f"{title} - states (commanded dashed, actual solid)", path, events,
+                   n_runs=len(runs))
 
 
-def _errors(runs: Sequence[RunData], path: Path, title: str) -> Path:
+def _errors(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
     fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
@@ -135,10 +210,12 @@ def _errors(runs: Sequence[RunData], path: Path, title: str) -> Path:
             ax.plot(run.flight.t_s, error, color=_colour(run.label, i), lw=1.0, label=run.label)
         ax.set_ylabel(f"e_{channel} [{CHANNEL_UNITS[channel]}]")
         ax.grid(True, alpha=0.3)
-    return _finish(fig, axes[0, 0], axes[-1], f"{title} - state errors (reference - actual)", path)
+    return _finish(fig, axes[0, 0], axes[-1], f"{title} - state errors (reference - actual)", path, events,
+                   n_runs=len(runs))
 
 
-def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str) -> Path:
+def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str,
+               events: Events = ()) -> Path:
     n = vehicle.n_thrusters
     fig, axes = _pyplot().subplots(2, n, figsize=(max(5.5 * n, 11), 7), sharex=True, squeeze=False)
     names = vehicle.actuator_names
@@ -157,10 +234,12 @@ def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, titl
             ax.axhline(bound * scale, color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"{names[j]} [{unit}]")
         ax.grid(True, alpha=0.3)
-    return _finish(fig, axes[0, 0], axes[-1], f"{title} - effector commands (solid), actual (dotted), position limits (black dashed)", path)
+    return _finish(fig, axes[0, 0], axes[-1],
+                   f"{title} - effector commands (solid), actual (dotted), position limits (black dashed)", path, events,
+                   n_runs=len(runs))
 
 
-def _virtual(runs: Sequence[RunData], path: Path, title: str) -> Path:
+def _virtual(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
     fig, axes = _pyplot().subplots(3, 1, figsize=(10, 8), sharex=True)
     labels = ("F_X [N]", "F_Z [N]", "M [N m]")
     for k, ax in enumerate(axes):
@@ -171,39 +250,58 @@ def _virtual(runs: Sequence[RunData], path: Path, title: str) -> Path:
         ax.set_ylabel(labels[k])
         ax.grid(True, alpha=0.3)
     return _finish(fig, axes[0], [axes[-1]], f"{title} - virtual controls: demanded tau_c (dashed), achieved tau_a (solid)",
-                   path)
+                   path, events, n_runs=len(runs))
 
 
-def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str) -> Path:
+def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str,
+            events: Events = ()) -> Path:
+    """Limitation status W_i per actuator (+1 upper, -1 lower bound, x = rate bound) and the CA iterations.
+
+    One run: W_i on -1..+1. Several: each method in a lane of its own (lane k centred on -k, W_i drawn at
+    -k + 0.35 W_i, the lane labelled with the method), so one method's chatter never hides another's status.
+    """
     m = 2 * vehicle.n_thrusters
-    fig, axes = _pyplot().subplots(m + 1, 1, figsize=(10, 1.4 * (m + 1) + 1.5), sharex=True)
+    k_runs = len(runs)
+    lane_h = 1.4 if k_runs == 1 else 0.75 + 0.55 * k_runs
+    fig, axes = _pyplot().subplots(m + 1, 1, figsize=(10, lane_h * m + 2.5), sharex=True)
     names = vehicle.actuator_names
-    offsets = np.linspace(-0.12, 0.12, len(runs)) if len(runs) > 1 else np.zeros(1)
+    amplitude = 1.0 if k_runs == 1 else 0.35
     for i, run in enumerate(runs):
         colour = _colour(run.label, i)
+        centre = 0.0 if k_runs == 1 else -float(i)
         status, rate = working_set_status(run.flight.ca_wset, run.flight.ca_wrate, m)
         for j in range(m):
             ax = axes[j]
-            ax.step(run.flight.t_s, status[:, j] + offsets[i], where="post", color=colour, lw=1.0, label=run.label)
+            ax.step(run.flight.t_s, centre + amplitude * status[:, j], where="post", color=colour, lw=0.9,
+                    label=run.label)
             marked = rate[:, j]
             if marked.any():
-                ax.plot(run.flight.t_s[marked], status[marked, j] + offsets[i], "x", color=colour, ms=3)
+                ax.plot(run.flight.t_s[marked], centre + amplitude * status[marked, j], "x", color=colour, ms=3)
         iters = np.where(run.flight.ca_iter >= 0, run.flight.ca_iter, np.nan)
-        axes[m].step(run.flight.t_s, iters, where="post", color=colour, lw=1.0, label=run.label)
+        axes[m].step(run.flight.t_s, iters, where="post", color=colour, lw=1.0, alpha=0.8 if k_runs > 1 else 1.0,
+                     label=run.label)
     for j in range(m):
-        axes[j].set_ylim(-1.4, 1.4)
-        axes[j].set_yticks([-1, 0, 1])
+        if k_runs == 1:
+            axes[j].set_ylim(-1.4, 1.4)
+            axes[j].set_yticks([-1, 0, 1])
+        else:
+            axes[j].set_ylim(-(k_runs - 1) - 0.6, 0.6)
+            axes[j].set_yticks([-float(i) for i in range(k_runs)])
+            axes[j].set_yticklabels([run.label for run in runs], fontsize=7)
+            for i in range(1, k_runs):
+                axes[j].axhline(-i + 0.5, color="0.8", lw=0.6)
         axes[j].set_ylabel(f"W {names[j]}", fontsize=8)
-        axes[j].grid(True, alpha=0.3)
+        axes[j].grid(True, axis="x", alpha=0.3)
     axes[m].set_ylabel("CA_iter")
     axes[m].grid(True, alpha=0.3)
-    axes[m].set_xlabel("time [s]")
-    axes[0].legend(fontsize=7, loc="upper right")
-    fig.suptitle(f"{title} - control limitation status (+1 upper, -1 lower bound; x = rate bound) and CA iterations")
-    return _save(fig, path)
+    how = ("+1 upper, -1 lower bound" if k_runs == 1
+           else "one lane per method: up = upper bound, down = lower bound, centre = free")
+    return _finish(fig, axes[0], [axes[m]],
+                   f"{title} - control limitation status and CA iterations\n({how}; x = rate bound)", path, events,
+                   n_runs=k_runs)
 
 
-def _estimation(runs: Sequence[RunData], path: Path, title: str) -> Path:
+def _estimation(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
     """Truth (solid black), estimate (coloured) and the estimate's 3-sigma band, per estimated state."""
     fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
     for k, (ax, name) in enumerate(zip(axes.flat, ESTIMATION_STATES)):
@@ -224,4 +322,5 @@ def _estimation(runs: Sequence[RunData], path: Path, title: str) -> Path:
             ax.plot(t, truth * scale, "-", color="black", lw=0.8, alpha=0.8, label="truth" if i == 0 else None)
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(True, alpha=0.3)
-    return _finish(fig, axes[0, 0], axes[-1], f"{title} - estimation: truth, estimate and its 3-sigma band", path)
+    return _finish(fig, axes[0, 0], axes[-1], f"{title} - estimation: truth, estimate and its 3-sigma band", path,
+                   events, n_runs=len(runs))

@@ -92,7 +92,7 @@ from ground.cli import (
     UsageError,
     parse_args,
 )
-from ground.figures import RunData, write_figures
+from ground.figures import RunData, event_markers, write_figures
 from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.limits import LimitsError, first_problem, from_fcs_config
@@ -547,7 +547,7 @@ def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None =
     with _output_errors(out_dir / "summary.json"):
         summary, data = analyse(acm, method, vehicle, record, settings)
         if figures:
-            write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}")
+            write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}", events=event_markers(acm))
     return RunOutcome(method=method, record=record, summary=summary, data=data)
 
 
@@ -591,7 +591,7 @@ def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Pa
         with _output_errors(out_dir / "summary.json"):
             if figures and outcomes:
                 write_figures([o.data for o in outcomes], vehicle, out_dir, title=f"{acm.name} compare",
-                              prefix="compare_")
+                              prefix="compare_", events=event_markers(acm))
             payload = {
                 "acm": acm.name,
                 "vehicle": vehicle.name,
