@@ -54,7 +54,7 @@ import os
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Sequence, Union
+from typing import Callable, Sequence, Union
 
 import numpy as np
 
@@ -321,15 +321,6 @@ class Acm:
 _TOP_KEYS = {"acm", "initial", "event", "final"}
 _ACM_KEYS = {"name", "description", "vehicle_file", "duration_s"}
 _INITIAL_KEYS = {"u_m_per_s", "w_m_per_s", "q_rad_per_s", "theta_deg", "x_m", "h_m"}
-_EVENT_KEYS = {
-    "position": {"x_m", "h_m", "x_rate_m_per_s", "h_rate_m_per_s"},
-    "velocity": {"vx_m_per_s", "vz_m_per_s", "v_m_per_s", "lambda_deg"},
-    "pitch": {"theta_deg", "rate_rad_per_s", "rate_deg_per_s"},
-    "mode": {"mode"},
-    "fail": {"unit", "type", "instance", "factor", "target"},
-    "clear": {"unit", "instance", "target"},
-    "param": {"name", "value"},
-}
 # Final channels: ACM key -> (channel, tolerance key, conversion to SI).
 _FINAL_KEYS = {
     "h_m": ("h", "h_tol_m", 1.0),
@@ -465,114 +456,190 @@ def _parse_initial(path: Path, raw: object) -> InitialState:
     )
 
 
+@dataclass(frozen=True)
+class _Num:
+    """A number key: its range (``low_open``: low excluded) and the factor to SI (degrees -> rad)."""
+
+    low: float
+    high: float
+    low_open: bool = False
+    to_si: float = 1.0
+
+
+_Spec = Union[_Num, dict, type, None]
+"""How a key is read: a number (:class:`_Num`), a choice (name -> code), a type (``str``, ``int``), or ``None``:
+read by the kind's builder (a range that depends on other keys, e.g. a failure's factor)."""
+
+
+@dataclass(frozen=True)
+class _EventReader:
+    """One event being read: the file, where (``event[i]``), the raw table and its time; for the builders."""
+
+    path: Path
+    where: str
+    raw: dict
+    t_s: float
+    vehicle: VehicleLimits
+
+    def error(self, key: str | None, reason: str) -> AcmError:
+        return AcmError(self.path, f"{self.where}.{key}" if key else self.where, reason)
+
+    def num(self, key: str, spec: _Num) -> float:
+        value = _number(self.path, f"{self.where}.{key}", self.raw, key, low=spec.low, high=spec.high,
+                        low_open=spec.low_open)
+        return value * spec.to_si
+
+    def read(self, key: str, spec: _Spec) -> object:
+        if isinstance(spec, _Num):
+            return self.num(key, spec)
+        if isinstance(spec, dict):
+            return _choice(self.path, f"{self.where}.{key}", self.raw, key, spec)
+        return _typed(self.path, f"{self.where}.{key}", self.raw, key, spec)
+
+    def need(self, *keys: str) -> None:
+        for key in keys:
+            if key not in self.raw:
+                raise self.error(key, "missing key")
+
+    def exclusive(self, first: tuple[str, ...], second: tuple[str, ...], reason: str) -> bool:
+        """Whether a key of ``first`` is given; both groups at once is an error (``reason``)."""
+        a, b = (any(key in self.raw for key in group) for group in (first, second))
+        if a and b:
+            raise self.error(None, reason)
+        return a
+
+
+@dataclass(frozen=True)
+class _EventKind:
+    """What an event kind allows (key -> how it is read), which keys it needs, whether it must be at t = 0 (and
+    why), and the builder that applies the rules between keys and makes the event from the values read."""
+
+    keys: dict[str, _Spec]
+    required: tuple[str, ...]
+    build: Callable[[_EventReader, dict[str, object]], AcmEvent]
+    at_zero_only: str = ""
+
+
+def _build_position(r: _EventReader, v: dict[str, object]) -> AcmEvent:
+    if v["x_m"] is None and v["h_m"] is None:
+        raise r.error(None, "a position event needs x_m and/or h_m")
+    for rate, target in (("x_rate_m_per_s", "x_m"), ("h_rate_m_per_s", "h_m")):
+        if v[rate] is not None and v[target] is None:
+            raise r.error(rate, f"given without {target}")
+    return PositionEvent(t_s=r.t_s, x_m=v["x_m"], h_m=v["h_m"], x_rate_m_per_s=v["x_rate_m_per_s"],
+                         h_rate_m_per_s=v["h_rate_m_per_s"])
+
+
+def _build_velocity(r: _EventReader, v: dict[str, object]) -> AcmEvent:
+    cartesian = r.exclusive(("vx_m_per_s", "vz_m_per_s"), ("v_m_per_s", "lambda_deg"),
+                            "give either vx_m_per_s/vz_m_per_s or v_m_per_s/lambda_deg, not both")
+    if cartesian:
+        r.need("vx_m_per_s", "vz_m_per_s")
+        return VelocityEvent(t_s=r.t_s, vx_m_per_s=v["vx_m_per_s"], vz_m_per_s=v["vz_m_per_s"])
+    r.need("v_m_per_s", "lambda_deg")
+    vx, vz = velocity_from_polar(v["v_m_per_s"], v["lambda_deg"])
+    return VelocityEvent(t_s=r.t_s, vx_m_per_s=vx, vz_m_per_s=vz)
+
+
+def _build_pitch(r: _EventReader, v: dict[str, object]) -> AcmEvent:
+    r.exclusive(("rate_rad_per_s",), ("rate_deg_per_s",), "give rate_rad_per_s or rate_deg_per_s, not both")
+    rate = v["rate_rad_per_s"] if v["rate_deg_per_s"] is None else v["rate_deg_per_s"]
+    return PitchEvent(t_s=r.t_s, theta_rad=v["theta_deg"], rate_rad_per_s=rate)
+
+
+def _build_param(r: _EventReader, v: dict[str, object]) -> AcmEvent:
+    name = v["name"]
+    if not 0 < len(name) <= 16 or not name.isascii():
+        raise r.error("name", f"must be 1..16 ASCII characters (got {name!r})")
+    return ParamEvent(t_s=r.t_s, name=name, value=v["value"])
+
+
+def _failure_target(r: _EventReader, v: dict[str, object]) -> tuple[int, int, int]:
+    """unit, instance (checked against the vehicle, or 0/1 for the GPS) and target of a fail / clear event."""
+    unit, instance = v["unit"], v["instance"]
+    if unit == FAILURE_UNITS["gps"] and instance not in (0, 1):
+        raise r.error("instance", f"must be 0 or 1 for the GPS (got {instance})")
+    if unit != FAILURE_UNITS["gps"] and not 0 <= instance <= r.vehicle.n_thrusters:
+        raise r.error("instance", f"must be 0 (all) or a thruster number 1..{r.vehicle.n_thrusters} of "
+                                  f"{r.vehicle.name} (got {instance})")
+    return unit, instance, (0 if v["target"] is None else v["target"])
+
+
+# The factor each failure type needs (none: the key is refused); the GPS's WRONG factor is an offset in m.
+_FACTORS = {"wrong": _Num(0.0, 2.0), "slow": _Num(0.0, 1.0, low_open=True)}
+_GPS_FACTORS = {"wrong": _Num(-GPS_OFFSET_MAX_M, GPS_OFFSET_MAX_M)}
+
+
+def _build_fail(r: _EventReader, v: dict[str, object]) -> AcmEvent:
+    unit, instance, target = _failure_target(r, v)
+    kind = {code: name for name, code in FAILURE_TYPES.items()}[v["type"]]
+    gps = unit == FAILURE_UNITS["gps"]
+    if gps and kind not in ("off", "wrong"):
+        raise r.error("type", "a GPS failure is off or wrong (factor = north offset in m)")
+    factors = _GPS_FACTORS if gps else _FACTORS
+    if kind in factors:
+        if "factor" not in r.raw:
+            raise r.error("factor", f"missing key (required for type {kind})")
+        factor = r.num("factor", factors[kind])
+    elif "factor" in r.raw:
+        raise r.error("factor", "only meaningful for type wrong or slow")
+    else:
+        factor = 0.0
+    return FailureEvent(t_s=r.t_s, unit=unit, failure_type=v["type"], instance=instance, factor=factor, target=target)
+
+
+def _build_clear(r: _EventReader, v: dict[str, object]) -> AcmEvent:
+    unit, instance, target = _failure_target(r, v)
+    return FailureEvent(t_s=r.t_s, unit=unit, failure_type=FAILURE_TYPES["ok"], instance=instance, factor=0.0,
+                        target=target)
+
+
+_DEG = math.pi / 180.0
+_RATE = _Num(0.0, MAX_RATE_M_PER_S, low_open=True)
+_SPEED = _Num(-MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
+_FAILURE_KEYS: dict[str, _Spec] = {"unit": FAILURE_UNITS, "instance": int, "target": FAILURE_TARGETS}
+_EVENT_KINDS: dict[str, _EventKind] = {
+    "position": _EventKind({"x_m": _Num(-MAX_ABS_X_M, MAX_ABS_X_M), "h_m": _Num(-MAX_ABS_H_M, MAX_ABS_H_M),
+                            "x_rate_m_per_s": _RATE, "h_rate_m_per_s": _RATE}, (), _build_position),
+    "velocity": _EventKind({"vx_m_per_s": _SPEED, "vz_m_per_s": _SPEED, "v_m_per_s": _SPEED,
+                            "lambda_deg": _Num(-90.0, 90.0, to_si=_DEG)}, (), _build_velocity),
+    "pitch": _EventKind({"theta_deg": _Num(-90.0, 90.0, to_si=_DEG),
+                         "rate_rad_per_s": _Num(0.0, MAX_PITCH_RATE_RAD_PER_S, low_open=True),
+                         "rate_deg_per_s": _Num(0.0, math.degrees(MAX_PITCH_RATE_RAD_PER_S), low_open=True,
+                                                to_si=_DEG)},
+                        ("theta_deg",), _build_pitch),
+    "mode": _EventKind({"mode": CUSTOM_MODES}, ("mode",), lambda r, v: ModeEvent(t_s=r.t_s, mode=v["mode"]),
+                       at_zero_only="mode events are only allowed at t_s = 0 (DO_SET_MODE is not timed)"),
+    "fail": _EventKind({**_FAILURE_KEYS, "type": {k: c for k, c in FAILURE_TYPES.items() if k != "ok"},
+                        "factor": None}, ("unit", "instance", "type"), _build_fail),
+    "clear": _EventKind(_FAILURE_KEYS, ("unit", "instance"), _build_clear),
+    "param": _EventKind({"name": str, "value": _Num(-1.0e9, 1.0e9)}, ("name", "value"), _build_param,
+                        at_zero_only="param events are only allowed at t_s = 0 (PARAM_SET is not timed)"),
+}
+"""Every ACM event kind: its keys and how each is read, the keys it needs, and its builder (module docstring)."""
+
+
 def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: VehicleLimits) -> AcmEvent:
+    """One ``[[event]]`` table, read by its kind's entry in :data:`_EVENT_KINDS`."""
     if "kind" not in raw:
         raise AcmError(path, f"{where}.kind", "missing key")
-    kind = _typed(path, f"{where}.kind", raw, "kind", str)
-    if kind not in _EVENT_KEYS:
-        raise AcmError(path, f"{where}.kind", f"unknown kind {kind!r} (known: {', '.join(_EVENT_KEYS)})")
-    _only_keys(path, where, raw, _EVENT_KEYS[kind] | {"t_s", "kind"})
+    name = _typed(path, f"{where}.kind", raw, "kind", str)
+    if name not in _EVENT_KINDS:
+        raise AcmError(path, f"{where}.kind", f"unknown kind {name!r} (known: {', '.join(_EVENT_KINDS)})")
+    kind = _EVENT_KINDS[name]
+    _only_keys(path, where, raw, set(kind.keys) | {"t_s", "kind"})
     if "t_s" not in raw:
         raise AcmError(path, f"{where}.t_s", "missing key")
     t_s = _number(path, f"{where}.t_s", raw, "t_s", low=0.0, high=duration_s)
     if abs(t_s * 1000.0 - round(t_s * 1000.0)) > 1e-6:
         raise AcmError(path, f"{where}.t_s", f"must be a whole number of milliseconds (got {t_s})")
-
-    def num(key: str, low: float, high: float, *, low_open: bool = False) -> float:
-        return _number(path, f"{where}.{key}", raw, key, low=low, high=high, low_open=low_open)
-
-    def opt(key: str, low: float, high: float, *, low_open: bool = False) -> float | None:
-        return num(key, low, high, low_open=low_open) if key in raw else None
-
-    if kind == "position":
-        x_m = opt("x_m", -MAX_ABS_X_M, MAX_ABS_X_M)
-        h_m = opt("h_m", -MAX_ABS_H_M, MAX_ABS_H_M)
-        if x_m is None and h_m is None:
-            raise AcmError(path, where, "a position event needs x_m and/or h_m")
-        x_rate = opt("x_rate_m_per_s", 0.0, MAX_RATE_M_PER_S, low_open=True)
-        h_rate = opt("h_rate_m_per_s", 0.0, MAX_RATE_M_PER_S, low_open=True)
-        if x_rate is not None and x_m is None:
-            raise AcmError(path, f"{where}.x_rate_m_per_s", "given without x_m")
-        if h_rate is not None and h_m is None:
-            raise AcmError(path, f"{where}.h_rate_m_per_s", "given without h_m")
-        return PositionEvent(t_s=t_s, x_m=x_m, h_m=h_m, x_rate_m_per_s=x_rate, h_rate_m_per_s=h_rate)
-    if kind == "velocity":
-        cartesian = "vx_m_per_s" in raw or "vz_m_per_s" in raw
-        polar = "v_m_per_s" in raw or "lambda_deg" in raw
-        if cartesian and polar:
-            raise AcmError(path, where, "give either vx_m_per_s/vz_m_per_s or v_m_per_s/lambda_deg, not both")
-        if cartesian:
-            for key in ("vx_m_per_s", "vz_m_per_s"):
-                if key not in raw:
-                    raise AcmError(path, f"{where}.{key}", "missing key")
-            vx = num("vx_m_per_s", -MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
-            vz = num("vz_m_per_s", -MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
-        else:
-            for key in ("v_m_per_s", "lambda_deg"):
-                if key not in raw:
-                    raise AcmError(path, f"{where}.{key}", "missing key")
-            v = num("v_m_per_s", -MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
-            lam = math.radians(num("lambda_deg", -90.0, 90.0))
-            vx, vz = velocity_from_polar(v, lam)
-        return VelocityEvent(t_s=t_s, vx_m_per_s=vx, vz_m_per_s=vz)
-    if kind == "pitch":
-        if "theta_deg" not in raw:
-            raise AcmError(path, f"{where}.theta_deg", "missing key")
-        theta = math.radians(num("theta_deg", -90.0, 90.0))
-        if "rate_rad_per_s" in raw and "rate_deg_per_s" in raw:
-            raise AcmError(path, where, "give rate_rad_per_s or rate_deg_per_s, not both")
-        rate = opt("rate_rad_per_s", 0.0, MAX_PITCH_RATE_RAD_PER_S, low_open=True)
-        rate_deg = opt("rate_deg_per_s", 0.0, math.degrees(MAX_PITCH_RATE_RAD_PER_S), low_open=True)
-        if rate_deg is not None:
-            rate = math.radians(rate_deg)
-        return PitchEvent(t_s=t_s, theta_rad=theta, rate_rad_per_s=rate)
-    if kind == "mode":
-        if t_s != 0.0:
-            raise AcmError(path, f"{where}.t_s", "mode events are only allowed at t_s = 0 (DO_SET_MODE is not timed)")
-        mode = _choice(path, f"{where}.mode", raw, "mode", CUSTOM_MODES)
-        return ModeEvent(t_s=t_s, mode=mode)
-    if kind == "param":
-        if t_s != 0.0:
-            raise AcmError(path, f"{where}.t_s", "param events are only allowed at t_s = 0 (PARAM_SET is not timed)")
-        name = _typed(path, f"{where}.name", raw, "name", str)
-        if not 0 < len(name) <= 16 or not name.isascii():
-            raise AcmError(path, f"{where}.name", f"must be 1..16 ASCII characters (got {name!r})")
-        value = num("value", -1.0e9, 1.0e9)
-        return ParamEvent(t_s=t_s, name=name, value=value)
-    # fail / clear
-    unit = _choice(path, f"{where}.unit", raw, "unit", FAILURE_UNITS)
-    if "instance" not in raw:
-        raise AcmError(path, f"{where}.instance", "missing key")
-    instance = _typed(path, f"{where}.instance", raw, "instance", int)
-    if unit == FAILURE_UNITS["gps"] and instance not in (0, 1):
-        raise AcmError(path, f"{where}.instance", f"must be 0 or 1 for the GPS (got {instance})")
-    if unit != FAILURE_UNITS["gps"] and not 0 <= instance <= vehicle.n_thrusters:
-        raise AcmError(
-            path,
-            f"{where}.instance",
-            f"must be 0 (all) or a thruster number 1..{vehicle.n_thrusters} of {vehicle.name} (got {instance})",
-        )
-    target = _choice(path, f"{where}.target", raw, "target", FAILURE_TARGETS) if "target" in raw else 0
-    if kind == "clear":
-        return FailureEvent(t_s=t_s, unit=unit, failure_type=FAILURE_TYPES["ok"], instance=instance, factor=0.0,
-                            target=target)
-    failure_type = _choice(path, f"{where}.type", raw, "type", {k: v for k, v in FAILURE_TYPES.items() if k != "ok"})
-    factor = 0.0
-    if unit == FAILURE_UNITS["gps"] and failure_type not in (FAILURE_TYPES["off"], FAILURE_TYPES["wrong"]):
-        raise AcmError(path, f"{where}.type", "a GPS failure is off or wrong (factor = north offset in m)")
-    if failure_type == FAILURE_TYPES["wrong"]:
-        if "factor" not in raw:
-            raise AcmError(path, f"{where}.factor", "missing key (required for type wrong)")
-        factor = (num("factor", -GPS_OFFSET_MAX_M, GPS_OFFSET_MAX_M) if unit == FAILURE_UNITS["gps"]
-                  else num("factor", 0.0, 2.0))
-    elif failure_type == FAILURE_TYPES["slow"]:
-        if "factor" not in raw:
-            raise AcmError(path, f"{where}.factor", "missing key (required for type slow)")
-        factor = num("factor", 0.0, 1.0, low_open=True)
-    elif "factor" in raw:
-        raise AcmError(path, f"{where}.factor", "only meaningful for type wrong or slow")
-    return FailureEvent(t_s=t_s, unit=unit, failure_type=failure_type, instance=instance, factor=factor,
-                        target=target)
+    if kind.at_zero_only and t_s != 0.0:
+        raise AcmError(path, f"{where}.t_s", kind.at_zero_only)
+    reader = _EventReader(path, where, raw, t_s, vehicle)
+    reader.need(*kind.required)
+    values = {key: reader.read(key, spec) if key in raw and spec is not None else None
+              for key, spec in kind.keys.items()}
+    return kind.build(reader, values)
 
 
 def _parse_final(path: Path, raw: object) -> tuple[FinalTarget, ...]:
