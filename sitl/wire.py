@@ -312,6 +312,8 @@ class Codec:
         rx.datagrams += 1
         out: list[Frame] = []
         n = len(data)
+        if n == 0:
+            rx.malformed += 1  # an empty datagram carries no frame: dropped and counted like any broken one
         i = 0
         while i < n:
             magic = data[i]

@@ -118,6 +118,8 @@ def test_several_frames_per_datagram_and_truncation_costs_only_its_own_datagram(
     assert [f.fields()[3] for f in rx.parse(nxt)] == [4]  # the next datagram is whole
     assert [f.fields()[3] for f in rx.parse(b"\x00junk" + nxt[:3] + b"\xfd\xfd")] == []
     assert rx.rx.malformed >= 2
+    before = rx.rx.malformed
+    assert rx.parse(b"") == [] and rx.rx.malformed == before + 1  # an empty datagram is counted too
 
 
 @pytest.mark.parametrize("wire", CODECS, ids=lambda m: m.__name__)

@@ -420,9 +420,10 @@ class Forger:
         return [Datagram(role, "replay", f"tlog_replay:{p[7] | p[8] << 8 | p[9] << 16}", p) for p in chosen]
 
     def random_bytes(self, role: str, count: int) -> list[Datagram]:
-        """Random datagrams of 0..300 bytes, half of them starting with a MAVLink magic byte."""
-        out = []
-        for _ in range(count):
+        """An empty datagram, the two magic bytes alone, then random datagrams of 0..300 bytes, half of them
+        starting with a MAVLink magic byte (``count`` in all)."""
+        out = [Datagram(role, "random", f"random:{len(d)}", d) for d in (b"", b"\xfd", b"\xfe")[:count]]
+        for _ in range(count - len(out)):
             data = bytearray(self.rng.randbytes(self.rng.randrange(0, 301)))
             if data and self.rng.random() < 0.5:
                 data[0] = self.rng.choice((mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1))

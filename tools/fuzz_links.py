@@ -214,8 +214,8 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
     key = key_from_passphrase(passphrase)
     # the plant is held while each paced round is fired, so the flight advances only while the queues drain:
     # the floods (unpaced, the plant running) need the time
-    # (measured: about 2 simulated steps per paced round of 4 x 64 datagrams)
-    duration = args.duration or max(40.0, 4 * args.flood_s + 30.0 + 4 * args.per_port / 10_000)
+    # (measured: 2-4 simulated steps per paced round of 4 x 64 datagrams)
+    duration = args.duration or max(40.0, 4 * args.flood_s + 30.0 + 8 * args.per_port / 10_000)
     acm = write_acm(out / "acm1_fuzz.toml", round(duration))
     print(f"ACM 1 climb, {round(duration)} s, allocator {args.allocator}; one key for both runs", flush=True)
 

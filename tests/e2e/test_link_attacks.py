@@ -387,8 +387,7 @@ def test_the_fcs_and_the_plant_count_every_forged_datagram(attacked: Attacked, r
     assert counters["replayed"] == sent["replay"]
     assert counters["unknown"] >= sent["unknown_id"]
     assert counters["malformed"] >= sent["truncated"] + sent["bad_crc"]
-    empty = sum(1 for cat, label in attacked.plan_labels[role] if label == "random:0")
-    assert sum(counters[k] for k in FCS_REJECTIONS) >= attacked.campaign.forged[role] + 2 * stream - empty
+    assert sum(counters[k] for k in FCS_REJECTIONS) >= attacked.campaign.forged[role] + 2 * stream
     if role != "fcs_sim":  # signed by a stranger (on the simulation link a signed frame of the plant's re-pins)
         assert counters["foreign"] == attacked.campaign.authentic[role]
 
