@@ -1,6 +1,8 @@
 """The README's three-terminal flow in real time: plant and FCS both ``--mode realtime``, then the ground station
 (``python -m ground.gcs acm run FILE``, a process of its own) uploads a short ACM to the running FCS, arms and
-watches it to its end. The final targets are checked on the plant's truth log.
+watches it to its end; then the by-hand steps in flight: the ground-loss failsafe holds once no ground station is
+heard (real time), a plain disarm is refused, `disarm --force` ramps the thrusts down and disarms. The final
+targets are checked on the plant's truth log, in the hold before the forced disarm.
 
 Real time is not lockstep: the numbers asserted are tolerances a 10 ms wall-clock loop meets on a loaded machine,
 not timing. Every wait is bounded (process exit with a timeout).
@@ -53,6 +55,20 @@ vz_tol_m_per_s = 0.2
     return path
 
 
+def forced_disarm_start(truth) -> int:  # noqa: ANN001 - ground.analysis.TruthLog
+    """The row where the trailing forced-disarm ramp begins: the last row whose total thrust command is still
+    within 3 % of the flight's typical (median) total; the ramp then falls to 0 at 4 N/s per fan."""
+    n = truth.u_min.size // 2
+    total = truth.actuator_command[:, :n].sum(axis=1)
+    typical = float(np.median(total[total > 1.0]))
+    return int(np.flatnonzero(total >= 0.97 * typical)[-1])
+
+
+def gcs_ok(launcher: Launcher, *args: str) -> bool:
+    """Run one vtol-gcs command (bounded); True when it exits 0."""
+    return launcher.wait_exit(launcher.gcs(*args), timeout_s=GCS_TIMEOUT_S) == 0
+
+
 def test_realtime_three_terminal_acm(launcher: Launcher, instance: int, tmp_path: Path) -> None:
     acm_path = short_realtime_acm(tmp_path / "rt_short.toml")
     acm = load_acm(acm_path)
@@ -71,6 +87,24 @@ def test_realtime_three_terminal_acm(launcher: Launcher, instance: int, tmp_path
     code = launcher.wait_exit(gcs, timeout_s=GCS_TIMEOUT_S)
     gcs_log = (launcher.tmp / "gcs.log").read_text(errors="replace")
     assert code == 0, launcher.logs()
+    # The README's other by-hand steps, in flight: no ground station for > 1 s -> the ground-loss failsafe holds
+    # (real time); a plain disarm is refused in flight; `disarm --force` ramps the thrusts down and disarms.
+    assert gcs_ok(launcher, "param", "set", "FS_GCS_TIMEOUT_S", "1", "--instance", str(instance))  # failsafe soon
+    for _ in range(STATUS_TRIES):
+        status = launcher.gcs("status", "--once", "--instance", str(instance), "--timeout", "20")
+        assert launcher.wait_exit(status, timeout_s=GCS_TIMEOUT_S) == 0, launcher.logs()
+        if "FAILSAFE_HOLD" in (launcher.tmp / "gcs.log").read_text(errors="replace"):
+            break
+    assert "FAILSAFE_HOLD" in (launcher.tmp / "gcs.log").read_text(errors="replace"), launcher.logs()
+    refused = launcher.gcs("disarm", "--instance", str(instance))
+    assert launcher.wait_exit(refused, timeout_s=GCS_TIMEOUT_S) == 1
+    assert "MAV_RESULT_DENIED" in (launcher.tmp / "gcs.log").read_text(errors="replace")
+    assert gcs_ok(launcher, "disarm", "--force", "--instance", str(instance))
+    for _ in range(STATUS_TRIES):  # the thrusts ramp to 0 at 4 N/s, then the FCS reports disarmed
+        assert gcs_ok(launcher, "status", "--once", "--instance", str(instance), "--timeout", "20")
+        if "armed: no" in (launcher.tmp / "gcs.log").read_text(errors="replace"):
+            break
+    assert "armed: no" in (launcher.tmp / "gcs.log").read_text(errors="replace"), launcher.logs()
     assert fcs.poll() is None, f"FCS died\n{launcher.logs()}"
     done = re.search(r"rt_short: done at FCS time ([0-9.]+) s", gcs_log)
     shift = re.search(r"timeline shifted by ([0-9.]+) s", gcs_log)
@@ -83,10 +117,14 @@ def test_realtime_three_terminal_acm(launcher: Launcher, instance: int, tmp_path
     fcs_log = (launcher.tmp / "fcs.log").read_text(errors="replace")
     assert "Traceback" not in fcs_log and "RuntimeError" not in fcs_log
     truth = load_truth(truth_path)
-    channels = truth_channels(truth)
-    for check in final_checks(acm.final, channels):
-        assert check.ok, f"{check.channel}: {check.actual:.4f} not within {check.tolerance} of {check.target}"
-    # the vehicle held its hover until armed (no fall while the ground uploaded), and no command left its limits
-    h = channels.h
-    assert np.min(h) > 1000.0 - 0.1 and np.max(h) < 1003.0 + 1.0  # overshoot of the 3 m step < 1 m
     assert np.all(truth.actuator_command >= truth.u_min - 1e-9) and np.all(truth.actuator_command <= truth.u_max + 1e-9)
+    k = forced_disarm_start(truth)
+    assert np.all(truth.actuator_command[-1, :2] == 0.0) and k < truth.time_s.size - 10  # the ramp to 0 N is there
+    flown = truth_channels(truth)
+    channels = type(flown)(**{name: flown[name][:k] for name in ("x", "h", "vx", "vz", "theta", "q")})
+    for check in final_checks(acm.final, channels):  # the hold before the forced disarm: the ACM's final state
+        assert check.ok, f"{check.channel}: {check.actual:.4f} not within {check.tolerance} of {check.target}"
+    # the vehicle held its hover until armed (no fall while the ground uploaded)
+    h = channels.h
+    climb = int(np.argmax(h > 1000.1))
+    assert climb > 0 and np.min(h[:climb]) > 1000.0 - 0.1 and np.max(h) < 1003.0 + 1.0  # overshoot < 1 m
