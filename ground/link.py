@@ -4,8 +4,10 @@ The FCS sends its ground link (``udpout``) to ``127.0.0.1:14550 + 10 N`` (docs/a
 station listens there (``udpin``; sysid 255, compid 190) and answers to the address the FCS's packets come from.
 It sends a HEARTBEAT at 1 Hz of wall time once the FCS is known.
 
-Everything received (every datagram, split into its MAVLink packets) and everything sent is written to the
-tlog (:mod:`ground.tlog`) by a receiver thread that does not decode telemetry: a lockstep run at maximum speed
+Only the FCS is heard (sysid 1, compid 1, from the address of its first packet; with a key only packets
+signed with it, the signature checked before the replay timestamp: :mod:`ground.wire`); what is refused is
+counted and never recorded. Everything accepted (every datagram, split into its MAVLink packets) and everything
+sent is written to the tlog (:mod:`ground.tlog`) by a receiver thread that does not decode telemetry: a lockstep run at maximum speed
 streams many thousands of packets per second. Only the messages the link itself needs (HEARTBEAT, COMMAND_ACK,
 PARAM_VALUE, STATUSTEXT) are decoded as they arrive; for the rest the newest raw packet of each kind is kept and
 decoded on request (:meth:`GroundLink.latest`). Lost packets are counted from MAVLink sequence gaps.

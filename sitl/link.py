@@ -4,9 +4,12 @@ Wire protocol: ``shared/DESIGN.md`` §5 and ``docs/architecture.md`` §5. Per st
 the plant sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, ordered as u) and then
 ``ODOMETRY`` (the state of step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. With sensors
 (``sitl.sensors``) it sends ``ACTUATOR_OUTPUT_STATUS``, ``HIL_GPS`` when a fix is due, and ``HIL_SENSOR`` last
-instead of ODOMETRY (:func:`step_messages` builds a step's messages). Every received
-message goes through :meth:`PlantEndpoint.dispatch`, the one place where inbound traffic is judged
-(future signing and fuzzing checks belong there).
+instead of ODOMETRY (:func:`step_messages` builds a step's messages), all of a step in one datagram. Framing,
+signing and decoding are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`UdpTransport`); each
+datagram is parsed on its own, only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"),
+and every accepted message goes through :meth:`PlantEndpoint.dispatch`, the one place where inbound traffic is
+judged. A lockstep state is re-sent after :class:`ResendTimer`'s timeout; :class:`LossyTransport` is
+``--sim-loss``.
 
 The physics is not in this module: the loops drive any object with the :class:`PlantLike` interface.
 """
