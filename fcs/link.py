@@ -90,6 +90,15 @@ REJECT_REPORT_S = 5.0  # wall seconds between two STATUSTEXTs about refused traf
 WALL_HEARTBEAT_S = 1.0
 WAIT_SLICE_S = 0.05
 MAX_DATAGRAM = 65535
+HOT_MESSAGES = (  # the codecs built at start: the simulation link both ways, the per-step ground telemetry
+    mavlink2.MAVLink_actuator_output_status_message, mavlink2.MAVLink_odometry_message,
+    mavlink2.MAVLink_hil_sensor_message, mavlink2.MAVLink_hil_gps_message,
+    mavlink2.MAVLink_hil_actuator_controls_message, mavlink2.MAVLink_command_long_message,
+    mavlink2.MAVLink_command_ack_message, mavlink2.MAVLink_heartbeat_message, mavlink2.MAVLink_sys_status_message,
+    mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_local_position_ned_message,
+    mavlink2.MAVLink_position_target_local_ned_message, mavlink2.MAVLink_attitude_target_message,
+    mavlink2.MAVLink_debug_vect_message, mavlink2.MAVLink_named_value_int_message,
+    mavlink2.MAVLink_statustext_message)
 MAX_PACKED_BYTES = 1400  # several frames per datagram up to this (one step's telemetry fits)
 
 _TM_X, _TM_Y, _TM_Z = 1, 2, 4
@@ -180,6 +189,7 @@ class MavSocket:
             self._sock.close()
             raise
         self.codec = Codec(src_system, src_component, key=key)
+        self.codec.prepare(*HOT_MESSAGES)
         self.accept_ids = accept_ids
         self.received = 0
         self.sent = 0

@@ -44,6 +44,11 @@ PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
 FCS_SYSID = 1
 FCS_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
 MAX_DATAGRAM = 65535
+SIM_LINK_MESSAGES = (  # the codec's hot set on the simulation link, both directions
+    mavlink2.MAVLink_actuator_output_status_message, mavlink2.MAVLink_odometry_message,
+    mavlink2.MAVLink_hil_sensor_message, mavlink2.MAVLink_hil_gps_message,
+    mavlink2.MAVLink_hil_actuator_controls_message, mavlink2.MAVLink_command_long_message,
+    mavlink2.MAVLink_command_ack_message)
 SIM_PORT_BASE = 14560
 PORTS_PER_INSTANCE = 10
 MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
@@ -573,6 +578,7 @@ class PlantEndpoint:
         self.allow_inject = allow_inject
         self.transport: Transport = UdpTransport(url) if transport is None else transport
         self.codec = Codec(PLANT_SYSID, PLANT_COMPID, key=key)
+        self.codec.prepare(*SIM_LINK_MESSAGES)
         self._factory = mavlink2.MAVLink(None, srcSystem=PLANT_SYSID, srcComponent=PLANT_COMPID)  # objects only
         self._gps_available = gps_available
         self._pending_state: tuple[Any, ...] | None = None

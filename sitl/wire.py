@@ -271,6 +271,11 @@ class Codec:
             c = self._codecs[msgid] = MessageCodec(cls)
         return c
 
+    def prepare(self, *classes: type) -> None:
+        """Build the :class:`MessageCodec` of these message classes now (the hot ones), not on first use."""
+        for cls in classes:
+            self.codec(cls.id)
+
     # ------------------------------------------------------------------ sending
 
     def encode(self, cls: type, *values: Any) -> bytes:
