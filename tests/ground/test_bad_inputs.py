@@ -5,7 +5,6 @@ starts), plus the one wording of an unknown configuration key in all three progr
 from __future__ import annotations
 
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -13,27 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from ground.gcs import main as gcs_main
 from ground.gcs import status_snapshot
 from ground.link import GroundLink, ground_port
 from ground.mav import tlog_reader
-from ground.sim import find_free_instance
 from ground.sim import main as sim_main
 from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for
+from tests.ground.test_gcs import instance  # noqa: F401 - the fixture
+from tests.ground.test_gcs import run as gcs
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"
-
-
-@pytest.fixture
-def instance() -> int:
-    return find_free_instance(random.Random())
-
-
-def gcs(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    code = gcs_main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def one_line(err: str) -> str:
