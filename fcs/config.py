@@ -206,6 +206,7 @@ class EstimationSettings:
     gps_velocity_noise_m_per_s: float
     gps_max_latency_s: float                            # how far back a fix may be fused (buffer and replay)
     start_sigma_m: float                                # control starts once x and h are known this well
+    start_sigma_theta_rad: float                        # ... and theta this well
     baro_gate_chi2: float                               # innovation gates (normalised innovation squared)
     gps_gate_chi2: float
     effectiveness_threshold: float                      # WRONG below this thrust effectiveness (fcs.effectiveness)
@@ -508,6 +509,7 @@ def _load_estimation(table: _Table) -> EstimationSettings:
         gps_velocity_noise_m_per_s=table.number("gps_velocity_noise_m_per_s", gt=0.0),
         gps_max_latency_s=table.number("gps_max_latency_s", gt=0.0, le=2.0),
         start_sigma_m=table.number("start_sigma_m", gt=0.0),
+        start_sigma_theta_rad=math.radians(table.number("start_sigma_theta_deg", gt=0.0)),
         baro_gate_chi2=table.number("baro_gate_chi2", gt=0.0),
         gps_gate_chi2=table.number("gps_gate_chi2", gt=0.0),
         effectiveness_threshold=table.number("effectiveness_threshold", gt=0.0, le=1.0),

@@ -5,7 +5,8 @@
 0. the state source: with ``[estimation] estimator = "ekf"`` the plant sends sensors (:class:`SensorState`)
    and the step flies on the EKF's estimate (:mod:`fcs.estimation`); with ``"truth"`` it flies on the plant's
    ODOMETRY. A state of the other kind is refused (not answered; one ERROR STATUSTEXT says why). Until the
-   EKF has its first GPS fix, and armed until it knows x and h to ``start_sigma_m``, the step commands the
+   EKF has its first GPS fix, and armed until it knows x and h to ``start_sigma_m`` and theta to
+   ``start_sigma_theta_deg``, the step commands the
    actuator readings (the vehicle holds its trim) and sends no state telemetry; a GPS fix failing its gate raises ESTIMATE_REJECTED;
 1. guards: a missing / stale state (real time: none new for 3 periods), a non-positive time step, or a
    non-finite state holds the last valid command (within limits by construction: it is a command already
@@ -69,7 +70,7 @@ LOGGER = logging.getLogger(__name__)
 
 STALE_PERIODS = 3  # STATE_STALE after this many steps without a new state (architecture §6)
 LATCH_S = 1.0  # SETPOINT_REJECTED and COMMAND_LIMITED stay up this long (FCS time)
-EFFECTIVENESS_UPDATE = 0.01  # a declared thrust's effectiveness goes to the allocator again when it moves this much
+EFFECTIVENESS_UPDATE = 0.004  # a declared thrust's effectiveness goes to the allocator again when it moves this much
 
 SETPOINT_TYPES = (PositionSetpoint, VelocitySetpoint, PitchSetpoint)
 
@@ -472,8 +473,9 @@ class ControlStep:
             return None
         if not self._started and self._armed and self._config.estimation is not None:
             limit = self._config.estimation.start_sigma_m ** 2
-            if estimate.covariance[0, 0] > limit or estimate.covariance[1, 1] > limit:
-                return None  # the references would start from a position known only to the first fix's noise
+            if (estimate.covariance[0, 0] > limit or estimate.covariance[1, 1] > limit
+                    or estimate.covariance[4, 4] > self._config.estimation.start_sigma_theta_rad ** 2):
+                return None  # the references would start from a state known only to the first fixes' noise
         if estimate.gps_glitch != self.faults.is_set(Fault.ESTIMATE_REJECTED):
             self.faults.assign(Fault.ESTIMATE_REJECTED, estimate.gps_glitch,
                                f"GPS fix rejected (test ratio {estimate.gps_test_ratio:.0f})" if estimate.gps_glitch

@@ -57,7 +57,7 @@ def test_flies_on_the_estimate_within_the_issue_numbers(flights: tuple[RunOutcom
     assert summary.violations_total == 0
     assert summary.tracking_source == "truth"
     est = summary.estimation
-    assert est is not None and est.samples >= 1300  # 14 s; control starts once x and h are known to 0.2 m
+    assert est is not None and est.samples >= 1200  # 14 s; control starts once x, h, theta are known well
     assert est.rms["x"] <= 0.3 and est.rms["h"] <= 0.2
     assert est.rms["u"] <= 0.05 and est.rms["w"] <= 0.05
     assert math.degrees(est.rms["theta"]) <= 0.15
@@ -102,7 +102,7 @@ duration_s = {duration_s}
 [initial]
 h_m = 1000.0
 [[event]]
-t_s = 1.5
+t_s = 2.5
 kind = "fail"
 unit = "thrust"
 type = "wrong"
@@ -122,15 +122,15 @@ def _declared_at(outcome: RunOutcome, index: int) -> float | None:
 @pytest.fixture(scope="module")
 def wrong_flights(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunOutcome, RunOutcome]:
     tmp = tmp_path_factory.mktemp("wrong")
-    return (_hover_wrong(tmp, "six_fan_wing_wrong", SIX_FAN, 3, 0.6, 8.0),
-            _hover_wrong(tmp, "paper_wing_wrong", PAPER, 2, 0.9, 5.0))
+    return (_hover_wrong(tmp, "six_fan_wing_wrong", SIX_FAN, 3, 0.6, 11.0),
+            _hover_wrong(tmp, "paper_wing_wrong", PAPER, 2, 0.9, 6.0))
 
 
 def test_six_fan_wing_fan_at_0_6_is_isolated_declared_within_2_s_and_the_hover_held(
         wrong_flights: tuple[RunOutcome, RunOutcome]) -> None:
     outcome = wrong_flights[0]
     declared = _declared_at(outcome, 2)  # thruster 3 = T3, the first wing fan
-    assert declared is not None and declared - 1.5 <= 2.0
+    assert declared is not None and declared - 2.5 <= 2.0
     assert [t for t in outcome.summary.statustexts if "WRONG" in t] == [
         t for t in outcome.summary.statustexts if t.startswith("FAULT SET ACTUATOR_2_FAILED") and "WRONG" in t]
     assert any(t.startswith("probing T3, T4, T5, T6") for t in outcome.summary.statustexts)
@@ -144,7 +144,7 @@ def test_six_fan_wing_fan_at_0_6_is_isolated_declared_within_2_s_and_the_hover_h
 def test_paper_wing_fan_at_0_9_is_declared_and_the_hover_held(wrong_flights: tuple[RunOutcome, RunOutcome]) -> None:
     outcome = wrong_flights[1]
     declared = _declared_at(outcome, 1)  # the wing fan's thrust
-    assert declared is not None and declared - 1.5 <= 2.0
+    assert declared is not None and declared - 2.5 <= 2.0
     assert _declared_at(outcome, 0) is None
     assert outcome.summary.violations_total == 0
     truth = outcome.data.truth
