@@ -17,6 +17,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	# the three it needs (pyserial, defusedxml, pynmeagps)
 	$(BIN)/python -m pip install --quiet --no-deps mavproxy==1.8.75
 	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
+	$(BIN)/python -c 'from sitl.rigid_body import warm_up; print("plant RK4 kernel:", warm_up())'
 	touch $(STAMP)
 
 demo: $(STAMP)

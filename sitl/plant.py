@@ -19,7 +19,7 @@ import numpy as np
 from sitl.actuators import ActuatorBank
 from sitl.config import PlantVehicle
 from sitl.failures import FailureTable, inject
-from sitl.rigid_body import STATE_SIZE, RigidBody
+from sitl.rigid_body import STATE_SIZE, RigidBody, warm_up
 
 __all__ = ["Plant", "hover_trim", "CONTROL_PERIOD_S", "HOVER_ALTITUDE_M"]
 
@@ -122,6 +122,7 @@ class Plant:
             raise ValueError(f"initial_u {u0} lies outside the actuator limits [{vehicle.u_min}, {vehicle.u_max}]")
         self._body = RigidBody(vehicle.mass_kg, vehicle.gravity_m_per_s2, vehicle.inertia_yy_kg_m2,
                                vehicle.position_x_m, vehicle.thrust_scale)
+        warm_up()  # the RK4 kernel is loaded here, never in a physics step
         self._bank = ActuatorBank(vehicle.omega_n_rad_per_s, vehicle.zeta, vehicle.u_min, vehicle.u_max,
                                   vehicle.rate_limit, self._physics_dt_s, position=u0)
         self._failures = FailureTable.healthy(vehicle.n_thrusters)

@@ -27,8 +27,10 @@ vectors; :meth:`RigidBody.forces` evaluates them, vectorised over any number of 
 interpolation differs from the actuators' exact in-step trajectory by at most dt^2/8 |x''| (below 5e-4 N for a
 thrust accelerating at its limit with dt = 1 ms), far below anything the 10 ms control loop can see.
 
-:meth:`RigidBody.integrate` runs the RK4 inner loop on Python floats (unrolled, same equations as
-:func:`derivative`; the tests compare it with scipy's DOP853 on :func:`derivative`).
+:meth:`RigidBody.integrate` runs the RK4 inner loop (:func:`_integrate_loop`, unrolled on scalars, same equations as
+:func:`derivative`; the tests compare it with scipy's DOP853 on :func:`derivative`) compiled by numba when it is
+installed (:mod:`sitl.compiled`), interpreted otherwise: the same floating-point operations in the same order
+(the tests hold the two bit-identical).
 """
 
 from __future__ import annotations
@@ -38,7 +40,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RigidBody", "STATE_SIZE", "derivative", "rk4_step"]
+from sitl import compiled
+
+__all__ = ["RigidBody", "STATE_SIZE", "derivative", "rk4_step", "warm_up"]
 
 #: Length of the state vector [u, w, q, theta, x, z].
 STATE_SIZE = 6
@@ -94,6 +98,41 @@ def _rk4(state: tuple[float, ...], tau_start: tuple[float, ...], tau_mid: tuple[
                      *constants)
     k = dt_s / 6.0
     return tuple(y + k * (a + 2.0 * b + 2.0 * c + d) for y, a, b, c, d in zip(state, k1, k2, k3, k4))
+
+
+def _integrate_loop(x0, taus, steps, dt_s, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2):  # type: ignore[no-untyped-def]
+    """``steps`` RK4 steps of :func:`_rk4` from ``x0`` (6 floats); ``taus`` holds the forces at the steps + 1 nodes
+    followed by those at the steps midpoints (rows of 3). Written for numba and CPython alike (scalars only)."""
+    u, w, q, theta, x, z = x0[0], x0[1], x0[2], x0[3], x0[4], x0[5]
+    h = 0.5 * dt_s
+    k = dt_s / 6.0
+    for i in range(steps):
+        a0, a1, a2 = taus[i][0], taus[i][1], taus[i][2]
+        b0, b1, b2 = taus[steps + 1 + i][0], taus[steps + 1 + i][1], taus[steps + 1 + i][2]
+        c0, c1, c2 = taus[i + 1][0], taus[i + 1][1], taus[i + 1][2]
+        k1 = _derivative(u, w, q, theta, a0, a1, a2, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2)
+        k2 = _derivative(u + h * k1[0], w + h * k1[1], q + h * k1[2], theta + h * k1[3], b0, b1, b2, mass_kg,
+                         gravity_m_per_s2, inertia_yy_kg_m2)
+        k3 = _derivative(u + h * k2[0], w + h * k2[1], q + h * k2[2], theta + h * k2[3], b0, b1, b2, mass_kg,
+                         gravity_m_per_s2, inertia_yy_kg_m2)
+        k4 = _derivative(u + dt_s * k3[0], w + dt_s * k3[1], q + dt_s * k3[2], theta + dt_s * k3[3], c0, c1, c2,
+                         mass_kg, gravity_m_per_s2, inertia_yy_kg_m2)
+        u = u + k * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        w = w + k * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        q = q + k * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        theta = theta + k * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        x = x + k * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        z = z + k * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+    return u, w, q, theta, x, z
+
+
+def warm_up() -> str:
+    """Load (or compile) the RK4 kernel now, so the first physics step does not pay for it; returns the path."""
+    kernel = compiled.compiled(_integrate_loop, _derivative)
+    if kernel is None:
+        return "python"
+    kernel(np.zeros(6), np.zeros((3, 3)), 1, 0.001, 1.0, 9.81, 1.0)
+    return "compiled"
 
 
 def rk4_step(state: np.ndarray, tau_start: np.ndarray, tau_mid: np.ndarray, tau_end: np.ndarray, dt_s: float,
@@ -223,10 +262,12 @@ class RigidBody:
         nodes = np.asarray(actuator_nodes, dtype=float)
         steps = nodes.shape[0] - 1
         # one force evaluation for the K + 1 nodes and the K midpoints together
-        taus = self.forces(np.concatenate([nodes, 0.5 * (nodes[:-1] + nodes[1:])])).tolist()
-        tau_nodes_list, tau_mid = taus[: steps + 1], taus[steps + 1:]
-        constants = (self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
-        x = tuple(float(s) for s in state)
-        for k in range(steps):
-            x = _rk4(x, tau_nodes_list[k], tau_mid[k], tau_nodes_list[k + 1], dt_s, constants)
+        taus = self.forces(np.concatenate([nodes, 0.5 * (nodes[:-1] + nodes[1:])]))
+        kernel = compiled.compiled(_integrate_loop, _derivative)
+        if kernel is None:
+            x = _integrate_loop(np.asarray(state, dtype=float).tolist(), taus.tolist(), steps, float(dt_s),
+                                self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
+        else:
+            x = kernel(np.ascontiguousarray(state, dtype=float), taus, steps, float(dt_s), float(self.mass_kg),
+                       float(self.gravity_m_per_s2), float(self.inertia_yy_kg_m2))
         return np.array(x)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from fcs.allocation.wls import warm_up
+from fcs.allocation import wls
+from sitl import rigid_body
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _solver_kernel_loaded() -> None:
-    """Load (on a fresh checkout: compile and cache) the WLS kernel once, before any test starts an FCS process."""
-    warm_up()
+def _kernels_loaded() -> None:
+    """Load (on a fresh checkout: compile and cache) the compiled kernels once, before any test starts a process."""
+    wls.warm_up()
+    rigid_body.warm_up()

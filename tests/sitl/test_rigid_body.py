@@ -182,3 +182,19 @@ def test_bad_bodies_and_shapes_are_refused() -> None:
         RigidBody(1.0, G, 2.0, np.array([np.nan]), np.array([1.0]))
     with pytest.raises(ValueError):
         PAPER.forces(np.zeros(6))
+
+
+def test_compiled_and_interpreted_rk4_loops_are_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the plant's RK4 loop is one source run by numba or by CPython: the same operations in the same order
+    from sitl import compiled, rigid_body
+
+    if not compiled.enabled():
+        pytest.skip("numba is not installed or is disabled")
+    body = rigid_body.RigidBody(1.3, 9.81, 0.2, np.array([0.8, -1.1]), np.array([1.0, 0.9]))
+    rng = np.random.default_rng(12)
+    cases = [(rng.normal(size=6), np.abs(rng.normal(size=(11, 4))) * 3.0) for _ in range(200)]
+    fast = [body.integrate(state, nodes, 0.001) for state, nodes in cases]
+    monkeypatch.setenv("VTOL_NO_NUMBA", "1")
+    slow = [body.integrate(state, nodes, 0.001) for state, nodes in cases]
+    for a, b in zip(fast, slow):
+        np.testing.assert_array_equal(a, b)
