@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean kernels
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -16,17 +16,21 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	# MAVProxy for tests/e2e/test_mavproxy.py, without its GUI dependencies (opencv, vtk); the test extra has
 	# the three it needs (pyserial, defusedxml, pynmeagps)
 	$(BIN)/python -m pip install --quiet --no-deps mavproxy==1.8.75
-	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
-	$(BIN)/python -c 'from sitl.rigid_body import warm_up; print("plant RK4 kernel:", warm_up())'
 	touch $(STAMP)
 
-demo: $(STAMP)
+# The compiled kernels are loaded (compiled, when a source changed since the last build) before the processes
+# start: a cold numba cache costs the first FCS 30-80 s, close to vtol-sim's 60 s start-up timeout.
+kernels: $(STAMP)
+	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
+	$(BIN)/python -c 'from sitl.rigid_body import warm_up; print("plant RK4 kernel:", warm_up())'
+
+demo: kernels
 	$(BIN)/python -m ground.sim compare acm1 --out out
 
 # Two workers (the machine this is built for has 2 cores); one test file per worker at a time, so a flight
 # shared by a file's tests through a session- or module-scoped fixture is flown once (docs/decisions.md). Flights
 # paced by the wall clock run afterwards, alone, so the other worker's load does not eat their 10 ms ticks.
-test: $(STAMP)
+test: kernels
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not realtime"
 	$(BIN)/python -m pytest -q -m realtime
 
