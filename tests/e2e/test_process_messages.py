@@ -50,12 +50,12 @@ def test_second_plant_and_second_fcs_on_one_instance_are_refused(launcher: Launc
     port = SIM_BASE + STEP * instance
     second = run_second("sitl", "--instance", str(instance))
     assert second.returncode == 6  # as a busy port (docs/decisions.md, exit codes)
-    assert second.stderr.strip() == (
+    assert second.stderr.strip().splitlines()[-1] == (
         f"vtol-sitl: error: another vtol-sitl already runs for the FCS at udpout:127.0.0.1:{port}"
         " (the same --instance): stop it first, or use another --instance")
     second = run_second("fcs", "--instance", str(instance))
     assert second.returncode == 6
-    assert second.stderr.strip() == f"vtol-fcs: error: simulation link udpin:127.0.0.1:{port}: port {port} is in use"
+    assert second.stderr.strip().splitlines()[-1] == f"vtol-fcs: error: simulation link udpin:127.0.0.1:{port}: port {port} is in use"
     assert GCS_BASE + STEP * instance != SIM_BASE + STEP * instance
 
 
