@@ -107,13 +107,16 @@ class MavProxy:
             return list(self.lines[since:])
 
     def close(self) -> None:
+        """Stop MAVProxy (it keeps no state here, --no-state): SIGTERM, and SIGKILL if it lingers."""
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
+                self.proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:  # its module threads can outlive SIGTERM for ~10 s
                 self.proc.kill()
                 self.proc.wait(timeout=10)
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
         self._reader.join(timeout=5)
         self._log.close()
 
