@@ -33,6 +33,8 @@ __all__ = [
     "CA2_JACOBIANS",
     "CA3_WEIGHTINGS",
     "COMPLEMENTARY_FILTERS",
+    "PRIORITIES",
+    "STRICT_CHANNELS",
     "load_fcs",
     "load_vehicle",
 ]
@@ -42,6 +44,8 @@ CA2_JACOBIANS: tuple[str, ...] = ("analytic", "finite_difference")
 CA3_WEIGHTINGS: tuple[str, ...] = ("cartesian", "paper")
 ESTIMATORS: tuple[str, ...] = ("truth", "ekf")
 COMPLEMENTARY_FILTERS: tuple[str, ...] = ("before_wls", "after_wls")
+PRIORITIES: tuple[str, ...] = ("weighted", "strict")
+STRICT_CHANNELS: tuple[str, ...] = ("M", "F_Z", "F_X")
 
 
 class ConfigError(ValueError):
@@ -130,7 +134,9 @@ class AllocationSettings:
     ``incremental_line_search`` damps CA2/CA3's increment (not in the paper; docs/decisions.md, "Allocation,
     damping"; False here = the paper, configs/fcs.toml sets it);
     ``ca3_weighting`` says how Wv weights CA3's polar rows (see ``fcs.allocation.ca3``);
-    ``complementary_filter`` where CA2/CA3's §4.6 drift correction sits (see ``fcs.allocation.ca2``).
+    ``complementary_filter`` where CA2/CA3's §4.6 drift correction sits (see ``fcs.allocation.ca2``);
+    ``priority`` is ``"weighted"`` (the paper's Wv) or ``"strict"`` (sequential levels in ``strict_order``, a
+    permutation of ``("M", "F_Z", "F_X")``; see ``fcs.allocation.priority``).
     """
 
     method: str
@@ -144,6 +150,8 @@ class AllocationSettings:
     incremental_line_search: bool = False
     ca3_weighting: str = "cartesian"
     complementary_filter: str = "before_wls"
+    priority: str = "weighted"
+    strict_order: tuple[str, ...] = STRICT_CHANNELS
 
 
 @dataclass(frozen=True)
@@ -333,6 +341,14 @@ class _Table:
             out.append(item)
         return out
 
+    def permutation(self, name: str, items: tuple[str, ...]) -> tuple[str, ...]:
+        value = self.raw(name)
+        if not isinstance(value, list) or not all(isinstance(item, str) for item in value):
+            raise self.error(name, f"must be an array of the strings {', '.join(items)} (got {value!r})")
+        if sorted(value) != sorted(items):
+            raise self.error(name, f"must list each of {', '.join(items)} once (got {value!r})")
+        return tuple(value)
+
     def less_than(self, low_name: str, low: float, high_name: str, high: float) -> None:
         if not low < high:
             raise self.error(low_name, f"must be < {high_name} (got {low} >= {high})")
@@ -454,6 +470,8 @@ def _load_allocation(table: _Table) -> AllocationSettings:
         incremental_line_search=table.boolean("incremental_line_search"),
         ca3_weighting=table.string("ca3_weighting", choices=CA3_WEIGHTINGS),
         complementary_filter=table.string("complementary_filter", choices=COMPLEMENTARY_FILTERS),
+        priority=table.string("priority", choices=PRIORITIES),
+        strict_order=table.permutation("strict_order", STRICT_CHANNELS),
     )
     table.finish()
     return settings

@@ -32,9 +32,11 @@ import numpy as np
 
 from fcs.allocation import effectors
 from fcs.allocation.limits import incremental_bounds_unchecked
+from fcs.allocation.priority import channel_order, solve_strict
+from fcs.allocation.wls import solve_wls
 from fcs.config import AllocationSettings, FcsConfig, VehicleConfig
 
-__all__ = ["AllocationResult", "Allocator", "Proposal", "Sample", "BOUND_TOL"]
+__all__ = ["AllocationResult", "Allocator", "Proposal", "Sample", "Solved", "BOUND_TOL"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -77,6 +79,9 @@ class AllocationResult:
         ``(3,)`` ``g(u)`` through the onboard model at the new model position (locked actuators at their lock).
     projected
         The final projection moved the proposal by more than 1e-9.
+    level_iterations
+        Strict priority: the iterations spent on each level, in ``strict_order`` (they sum to ``iterations``);
+        empty for weighted priority and pinv.
     """
 
     u: np.ndarray
@@ -89,6 +94,7 @@ class AllocationResult:
     tau_achieved: np.ndarray
     projected: bool
     solver_space: str = "actuator"
+    level_iterations: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,6 +138,18 @@ class Proposal:
     iterations: int
     converged: bool
     solver_working_set: np.ndarray
+    level_iterations: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class Solved:
+    """One call of :meth:`Allocator._solve`: the solver's answer, weighted or strict."""
+
+    u: np.ndarray
+    working_set: np.ndarray
+    iterations: int
+    converged: bool
+    level_iterations: tuple[int, ...]
 
 
 class Allocator(ABC):
@@ -168,6 +186,7 @@ class Allocator(ABC):
         self._settings: AllocationSettings = fcs_settings.allocation
         n = self._n
         self._wv = np.diag(np.array(self._settings.wv, dtype=float))
+        self._strict_order = channel_order(self._settings.strict_order)
         self._wu = np.diag(np.concatenate([np.full(n, self._settings.wu_thrust), np.full(n, self._settings.wu_tilt)]))
         self._b = effectors.extended_thrust_matrix(self._x_m)
         self._b_pinv = np.linalg.pinv(self._b)
@@ -177,6 +196,7 @@ class Allocator(ABC):
         """Number of calls in which the final projection moved the proposal (> 1e-9)."""
         idle = np.concatenate([self._u_min[:n], np.full(n, math.pi / 2.0)])
         self._u_cmd = np.clip(idle, self._u_min, self._u_max)
+        self._strict_starts: dict[str, tuple[tuple[np.ndarray, np.ndarray], ...]] = {}
         self._reset_warm_start()
 
     # ------------------------------------------------------------------ public API
@@ -217,6 +237,7 @@ class Allocator(ABC):
         if not np.all(np.isfinite(u)):
             raise ValueError(f"reset: u0 must be finite (got {u.tolist()})")
         self._u_cmd = np.clip(u, self._u_min, self._u_max)
+        self._strict_starts = {}
         self._reset_warm_start()
 
     def set_locked(self, index: int, value_si: float | None, command_si: float | None = None) -> None:
@@ -282,6 +303,8 @@ class Allocator(ABC):
         projected = not sound or bool(np.max(np.abs(new_model - proposed)) > BOUND_TOL)
         if projected:
             self.projections += 1
+        if self._settings.priority == "strict" and self.method != "pinv":
+            new_model = self._hold_first_level(new_model, sample)
 
         previous = self._u_cmd
         if locked.any():
@@ -313,9 +336,38 @@ class Allocator(ABC):
             tau_achieved=_frozen(effectors.tau(new_model, self._x_m)),
             projected=projected,
             solver_space=self.solver_space,
+            level_iterations=tuple(int(i) for i in proposal.level_iterations),
         )
 
     # ------------------------------------------------------------------ for the transformations
+
+    def _hold_first_level(self, u: np.ndarray, sample: Sample) -> np.ndarray:
+        """Strict priority: one Newton step on the first level's residual through the nonlinear model.
+
+        The levels are solved on a linear(ised) model; through ``g`` the first channel then misses its target by the
+        step's second-order term (up to ~1e-4 N m for a full tilt-rate step). The minimum-norm change of the controls
+        strictly inside their bounds that cancels ``tau_c_1 - g_1(u)`` to first order, shortened to stay inside
+        them, brings it to ~1e-10 and moves the lower levels by a second-order amount. Nothing happens when the
+        level cannot move (no control inside its bounds affects it) or is met already (1e-12). Only with an
+        attainable first level may the residual be cancelled, so the step is taken only if it reduces it.
+        """
+        row = self._strict_order[0]
+        error = float(sample.tau_c[row] - effectors.tau(u, self._x_m)[row])
+        if abs(error) <= 1e-12:
+            return u
+        lower, upper = sample.lower, sample.upper
+        inside = (u > lower + BOUND_TOL) & (u < upper - BOUND_TOL) & ~sample.locked
+        gradient = np.where(inside, effectors.tau_jacobian(u, self._x_m)[row], 0.0)
+        norm2 = float(gradient @ gradient)
+        if norm2 <= 1e-18:
+            return u
+        step = gradient * (error / norm2)
+        room = np.where(step > 0, upper - u, np.where(step < 0, lower - u, np.inf))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.where(step != 0, room / step, np.inf)
+        candidate = np.minimum(np.maximum(u + min(1.0, float(np.min(ratios))) * step, lower), upper)
+        new_error = float(sample.tau_c[row] - effectors.tau(candidate, self._x_m)[row])
+        return candidate if abs(new_error) < abs(error) else u
 
     @abstractmethod
     def _transform(self, sample: Sample) -> Proposal:
@@ -323,6 +375,44 @@ class Allocator(ABC):
 
     def _reset_warm_start(self) -> None:
         """Forget the solver's warm start (called by ``__init__`` and :meth:`reset`)."""
+
+    def _solve(
+        self,
+        effectiveness: np.ndarray,
+        demand: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        *,
+        wv: np.ndarray,
+        channel_map: np.ndarray | None,
+        wu: np.ndarray,
+        u_pref: np.ndarray,
+        u0: np.ndarray,
+        W0: np.ndarray,
+        i_max: int,
+        memory: str = "",
+    ) -> Solved:
+        """The one solve of every allocator: ``[allocation] priority`` picks the formulation.
+
+        ``"weighted"``: eq 55/70, ``min ||Wu (u - u_pref)||^2 + gamma ||wv (effectiveness u - demand)||^2``.
+        ``"strict"``: the channels ``channel_map @ effectiveness`` (``[F_X, F_Z, M]`` rows; ``None`` = they are the
+        rows already) solved level by level in ``strict_order`` (:func:`.priority.solve_strict`), ``wv`` unused.
+        Both over ``lower <= u <= upper`` with the warm start ``(u0, W0)`` and at most ``i_max`` iterations; strict
+        priority warm-starts each of its calls where the same call (``memory`` names the solve) ended last sample,
+        ``(u0, W0)`` the first time after a reset.
+        """
+        if self._settings.priority == "strict":
+            rows = effectiveness if channel_map is None else channel_map @ effectiveness
+            targets = demand if channel_map is None else channel_map @ demand
+            starts = self._strict_starts.get(memory) or ((u0, W0),) * (len(self._strict_order) + 1)
+            strict = solve_strict(rows, targets, lower, upper, order=self._strict_order, Wu=wu, u_pref=u_pref,
+                                  starts=starts, i_max=i_max)
+            self._strict_starts[memory] = strict.starts
+            return Solved(strict.u, strict.working_set, strict.iterations, strict.converged, strict.level_iterations)
+        result = solve_wls(effectiveness, demand, lower, upper, Wv=wv, Wu=wu, u_pref=u_pref,
+                           gamma=self._settings.gamma, u0=u0, W0=W0, i_max=i_max)
+        return Solved(np.asarray(result.u, dtype=float), np.asarray(result.working_set, dtype=np.int8),
+                      int(result.iterations), bool(result.converged), ())
 
     def _unconstrained_cartesian(self, tau_c: np.ndarray, sample: Sample) -> np.ndarray:
         """Minimum-norm cartesian controls meeting ``tau_c`` with the locked fans held (eq 28 with locks).

@@ -27,9 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from fcs.allocation import effectors
-from fcs.allocation.base import BOUND_TOL, Allocator, Proposal, Sample
+from fcs.allocation.base import BOUND_TOL, Allocator, Proposal, Sample, Solved
 from fcs.allocation.limits import cartesian_box
-from fcs.allocation.wls import WlsResult, solve_wls
 
 __all__ = ["Ca1Allocator"]
 
@@ -53,22 +52,26 @@ class Ca1Allocator(Allocator):
     def _transform(self, sample: Sample) -> Proposal:
         """Steps 1-6: the cartesian WLS answer in polar form, returned to the polar box with its priorities."""
         polar, result = self._solve_cartesian(sample)
-        iterations, converged = result.iterations, result.converged
+        iterations, converged, levels = result.iterations, result.converged, result.level_iterations
         clipped = np.minimum(np.maximum(polar, sample.lower), sample.upper)
         if np.max(np.abs(clipped - polar)) > BOUND_TOL:
             self.polar_corrections += 1
-            budget = self._settings.i_max - iterations
-            polar, used, corrected = self._return_to_polar_box(sample, polar, clipped, budget)
-            iterations += used
-            converged = converged and corrected
+            polar, correction = self._return_to_polar_box(sample, polar, clipped, self._settings.i_max - iterations)
+            if correction is None:
+                converged = False
+            else:
+                iterations += correction.iterations
+                converged = converged and correction.converged
+                levels = tuple(a + b for a, b in zip(levels, correction.level_iterations))
         return Proposal(
             u=polar,
             iterations=iterations,
             converged=converged,
             solver_working_set=result.working_set,
+            level_iterations=levels,
         )
 
-    def _solve_cartesian(self, sample: Sample) -> tuple[np.ndarray, WlsResult]:
+    def _solve_cartesian(self, sample: Sample) -> tuple[np.ndarray, Solved]:
         """Steps 1-5: eq 55 over the cartesian box around the previous command; its answer in polar form."""
         n = self._n
         thrust0, tilt0 = sample.u_model[:n], sample.u_model[n:]
@@ -77,19 +80,9 @@ class Ca1Allocator(Allocator):
         )
         u_pref = self._unconstrained_cartesian(sample.tau_c, sample)  # eq 28 (with locks)
         warm = effectors.polar_to_cartesian(sample.u_model) if self._warm_u is None else self._warm_u
-        result = solve_wls(
-            self._b,
-            sample.tau_c,
-            lower,
-            upper,
-            Wv=self._wv,
-            Wu=self._wu_cartesian,
-            u_pref=u_pref,
-            gamma=self._settings.gamma,
-            u0=warm,
-            W0=self._warm_w,
-            i_max=self._settings.i_max,
-        )
+        result = self._solve(self._b, sample.tau_c, lower, upper, wv=self._wv, channel_map=None,
+                             wu=self._wu_cartesian, u_pref=u_pref, u0=warm, W0=self._warm_w, i_max=self._settings.i_max,
+                             memory="cartesian")
         self._warm_u = np.array(result.u, dtype=float)
         self._warm_w = np.array(result.working_set, dtype=np.int8)
         polar = effectors.cartesian_to_polar(result.u, tilt0, zero_thrust_n=_ZERO_THRUST_N)  # eqs 30-31
@@ -102,16 +95,16 @@ class Ca1Allocator(Allocator):
 
     def _return_to_polar_box(
         self, sample: Sample, polar: np.ndarray, clipped: np.ndarray, budget: int
-    ) -> tuple[np.ndarray, int, bool]:
+    ) -> tuple[np.ndarray, Solved | None]:
         """Step 6: re-allocate the clipped answer's shortfall on the polar increment inside the polar bounds.
 
         ``min ||Wu (du - (polar - clipped))||^2 + gamma ||Wv (G_u(clipped) du - (tau_c - g(clipped)))||^2`` over
         ``sample.lower - clipped <= du <= sample.upper - clipped`` (eqs 67 and 70 at the clipped point); warm
-        start ``du = 0`` with the clipped coordinates on their bounds. Returns ``(u, iterations, converged)``;
-        with ``budget <= 0`` the clipped point, 0 iterations and not converged.
+        start ``du = 0`` with the clipped coordinates on their bounds (strict priority: the same levels). Returns
+        ``(u, the solve)``; with ``budget <= 0`` the clipped point and None.
         """
         if budget <= 0:
-            return clipped, 0, False
+            return clipped, None
         jacobian = effectors.tau_jacobian(clipped, self._x_m)  # eq 67
         jacobian[:, sample.locked] = 0.0
         du_lower = sample.lower - clipped
@@ -120,17 +113,8 @@ class Ca1Allocator(Allocator):
         warm_w[clipped > polar] = -1  # clipped up onto its lower bound
         warm_w[clipped < polar] = 1
         warm_w[sample.locked] = 0
-        correction = solve_wls(
-            jacobian,
-            sample.tau_c - effectors.tau(clipped, self._x_m),
-            du_lower,
-            du_upper,
-            Wv=self._wv,
-            Wu=self._wu,
-            u_pref=np.where(sample.locked, 0.0, polar - clipped),
-            gamma=self._settings.gamma,
-            u0=np.zeros(2 * self._n),
-            W0=warm_w,
-            i_max=budget,
-        )
-        return clipped + correction.u, correction.iterations, correction.converged
+        correction = self._solve(jacobian, sample.tau_c - effectors.tau(clipped, self._x_m), du_lower, du_upper,
+                                 wv=self._wv, channel_map=None, wu=self._wu,
+                                 u_pref=np.where(sample.locked, 0.0, polar - clipped), u0=np.zeros(2 * self._n),
+                                 W0=warm_w, i_max=budget, memory="polar")
+        return clipped + correction.u, correction

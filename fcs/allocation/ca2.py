@@ -32,7 +32,6 @@ import numpy as np
 
 from fcs.allocation import effectors
 from fcs.allocation.base import Allocator, Proposal, Sample
-from fcs.allocation.wls import solve_wls
 
 __all__ = ["Ca2Allocator", "IncrementalAllocator"]
 
@@ -42,11 +41,17 @@ _FD_STEP = 1e-6
 _LINE_SEARCH_HALVINGS = 8
 """Smallest damping factor tried by the optional line search is 2**-8."""
 
+_LEXICOGRAPHIC_TOL = 1e-12
+"""Strict priority's line search: residual changes below this (N, N m) are rounding."""
+
 
 class IncrementalAllocator(Allocator):
     """The incremental scheme shared by CA2 and CA3; subclasses supply the linearisation."""
 
     def _reset_warm_start(self) -> None:
+        thrust_max = float(np.max(np.abs(np.concatenate([self._u_min[: self._n], self._u_max[: self._n]]))))
+        # bounds on the Hessian norms of F_X, F_Z, M wrt u (per fan [[0, -+sin], [-+sin, -+T cos]], M times x)
+        self._curvature = np.array([1.0, 1.0, float(np.max(np.abs(self._x_m)))]) * (thrust_max + 1.0)
         self._warm_du = np.zeros(2 * self._n)
         self._warm_w = np.zeros(2 * self._n, dtype=np.int8)
 
@@ -58,23 +63,62 @@ class IncrementalAllocator(Allocator):
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """Nonlinear residual ``model(u) - demand`` in the rows ``G`` linearises (for the line search)."""
 
+    def _channel_map(self, sample: Sample) -> np.ndarray | None:
+        """The map from the rows of ``G`` to the channels ``[F_X, F_Z, M]`` (CA2: they are; None)."""
+        return None
+
     def _weights(self, sample: Sample) -> np.ndarray:
         """Wv for the rows of ``G`` (CA2: ``diag(wv_fx_fz_m)`` on ``[F_X, F_Z, M]``)."""
         return self._wv
 
     def _damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float:
-        """Largest ``alpha = 2**-j`` (j <= 8) whose nonlinear eq-70 cost is not above the cost at 0, else 0."""
-        gamma = self._settings.gamma
+        """Largest ``alpha = 2**-j`` (j <= 8) whose nonlinear cost is not above the cost at 0, else 0.
 
-        def cost(step: np.ndarray) -> float:
-            primary = wv @ self._residual(sample.u_model + step, sample)
-            secondary = self._wu @ (step - du_pref)
-            return float(gamma * primary @ primary + secondary @ secondary)
+        Weighted priority: the eq-70 cost. Strict priority: ``|g(u) - tau_c|`` of each channel through the nonlinear
+        model compared level by level down ``strict_order``, then the effort: a step is taken when the first level
+        that changes by more than the step's own second-order term (``curvature |step|^2 / 2``, the part the
+        linearisation cannot see) improves and none above it got worse by more than that. So a level that cannot
+        be met (a thrust-limited F_Z whose best tilt is a smooth maximum) stops at its maximum instead of
+        stepping across it at the rate limit every sample, and the levels above stay within the linearisation
+        error of the step, which vanishes as the steps do.
+        """
+        if self._settings.priority == "strict":
+            order = list(self._strict_order)
+            curvature = self._curvature[order]
 
-        at_zero = cost(np.zeros_like(du))
+            def errors(step: np.ndarray) -> np.ndarray:
+                return np.abs(effectors.tau(sample.u_model + step, self._x_m) - sample.tau_c)[order]
+
+            def effort(step: np.ndarray) -> float:
+                e = self._wu @ (step - du_pref)
+                return float(e @ e)
+
+            at_zero, effort_zero = errors(np.zeros_like(du)), effort(np.zeros_like(du))
+
+            def acceptable(step: np.ndarray) -> bool:
+                slack = 0.5 * curvature * float(step @ step) + _LEXICOGRAPHIC_TOL
+                for new, old, tol in zip(errors(step), at_zero, slack):
+                    if new < old - tol:
+                        return True  # a real gain at this level, the ones above within the step's curvature
+                    if new > old + tol:
+                        return False
+                return effort(step) <= effort_zero + _LEXICOGRAPHIC_TOL
+        else:
+            gamma = self._settings.gamma
+
+            def weighted(step: np.ndarray) -> float:
+                primary = wv @ self._residual(sample.u_model + step, sample)
+                secondary = self._wu @ (step - du_pref)
+                return float(gamma * primary @ primary + secondary @ secondary)
+
+            reference = weighted(np.zeros_like(du))
+
+            def acceptable(step: np.ndarray) -> bool:
+                return weighted(step) <= reference
+
         alpha = 1.0
         for _ in range(_LINE_SEARCH_HALVINGS + 1):
-            if cost(alpha * du) <= at_zero:
+            if acceptable(alpha * du):
                 return alpha
             alpha *= 0.5
         return 0.0
@@ -94,23 +138,12 @@ class IncrementalAllocator(Allocator):
         else:
             u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter, before the WLS
             du_pref = np.where(sample.locked, 0.0, u_cp - u0)
-        wv = self._weights(sample)
-        result = solve_wls(
-            jacobian,
-            increment,
-            sample.du_lower,
-            sample.du_upper,
-            Wv=wv,
-            Wu=self._wu,
-            u_pref=du_pref,
-            gamma=self._settings.gamma,
-            u0=self._warm_du,
-            W0=self._warm_w,
-            i_max=self._settings.i_max,
-        )
+        result = self._solve(jacobian, increment, sample.du_lower, sample.du_upper, wv=self._weights(sample),
+                             channel_map=self._channel_map(sample), wu=self._wu, u_pref=du_pref, u0=self._warm_du,
+                             W0=self._warm_w, i_max=self._settings.i_max)
         du = np.array(result.u, dtype=float)
         if self._settings.incremental_line_search:
-            du = self._damping(sample, wv, du, du_pref) * du
+            du = self._damping(sample, self._weights(sample), du, du_pref) * du
         self._warm_du = du
         self._warm_w = np.array(result.working_set, dtype=np.int8)
         u = u0 + du
@@ -121,6 +154,7 @@ class IncrementalAllocator(Allocator):
             iterations=result.iterations,
             converged=result.converged,
             solver_working_set=result.working_set,
+            level_iterations=result.level_iterations,
         )
 
 

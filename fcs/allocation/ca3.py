@@ -63,20 +63,23 @@ class Ca3Allocator(IncrementalAllocator):
             jacobian[1, :] = 0.0
         return jacobian, increment
 
-    def _weights(self, sample: Sample) -> np.ndarray:
-        """``Wv J_h(p_c)`` (``ca3_weighting = "cartesian"``) or ``diag(wv)`` on the polar rows (``"paper"``)."""
-        if self._settings.ca3_weighting == "paper":
-            return self._wv
+    def _channel_map(self, sample: Sample) -> np.ndarray:
+        """``J_h(p_c) = d tau / d p`` at the demand: the polar rows' first-order effect on ``[F_X, F_Z, M]``."""
         force_n, direction_rad, _ = effectors.cartesian_demand_to_polar(sample.tau_c)
         c, s = math.cos(direction_rad), math.sin(direction_rad)
-        polar_to_cartesian = np.array(
+        return np.array(
             [
                 [c, -force_n * s, 0.0],
                 [-s, -force_n * c, 0.0],
                 [0.0, 0.0, 1.0],
             ]
         )
-        return self._wv @ polar_to_cartesian
+
+    def _weights(self, sample: Sample) -> np.ndarray:
+        """``Wv J_h(p_c)`` (``ca3_weighting = "cartesian"``) or ``diag(wv)`` on the polar rows (``"paper"``)."""
+        if self._settings.ca3_weighting == "paper":
+            return self._wv
+        return self._wv @ self._channel_map(sample)
 
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """``p(u) - p_c``, the Gamma_tau row wrapped (zero where a resultant force is ~0)."""
