@@ -2,7 +2,7 @@
 
 :mod:`fcs.params` holds the names, ranges and values; this module answers PARAM_REQUEST_LIST,
 PARAM_REQUEST_READ and PARAM_SET and makes a change effective: a gain retunes the controller, an allocation
-parameter (CA_METHOD, CA_IMAX, CA_GAMMA, CA_WV_*, CA_CF_GAIN) rebuilds the allocator bumplessly
+parameter (CA_METHOD, CA_IMAX, CA_GAMMA, CA_WV_*, CA_CF_GAIN, CA_PRIORITY) rebuilds the allocator bumplessly
 (:meth:`fcs.control_step.ControlStep.rebuild_allocator`). A refused change changes nothing and is answered with
 the unchanged value and a STATUSTEXT giving the reason. SP_QUEUED (read-only) is the number of setpoints waiting;
 LIM_* (read-only) are the Table 2 setpoint ranges in force (:mod:`fcs.limits`).
@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from fcs.config import AllocationSettings
+from fcs.config import PRIORITIES, AllocationSettings
 from fcs.control import GAIN_NAMES
 from fcs.control_step import SETPOINT_TYPES, ControlStep
 from fcs.failsafe import GroundLinkWatchdog
@@ -53,6 +53,7 @@ _ALLOCATION_CHANGES = {
     "CA_WV_FX": _with_wv(0),
     "CA_WV_FZ": _with_wv(1),
     "CA_WV_M": _with_wv(2),
+    "CA_PRIORITY": lambda a, v: dataclasses.replace(a, priority=PRIORITIES[int(v)]),
 }
 """Allocation parameter -> the allocation settings with that value (a new allocator is built from them)."""
 
@@ -90,6 +91,7 @@ class ParamService:
             "CA_WV_FZ": float(a.wv[1]),
             "CA_WV_M": float(a.wv[2]),
             "CA_CF_GAIN": float(a.complementary_gain),
+            "CA_PRIORITY": float(PRIORITIES.index(a.priority)),
             "FS_GCS_TIMEOUT_S": float(self._watchdog.timeout_s),
             "SP_QUEUED": 0.0,
         }

@@ -69,6 +69,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("CA_WV_FZ", 1.0e-3, 1.0e3, description="Wv entry of F_Z"),
     ParamSpec("CA_WV_M", 1.0e-3, 1.0e3, description="Wv entry of the pitch moment M"),
     ParamSpec("CA_CF_GAIN", 0.0, 1.0, description="CA2/CA3 complementary-filter gain"),
+    ParamSpec("CA_PRIORITY", 0, 1, integer=True, description="priority: 0 weighted (Wv), 1 strict (strict_order)"),
     ParamSpec("NDI_K_U", 0.01, 20.0, description="NDI gain on u (1/s)"),
     ParamSpec("NDI_K_W", 0.01, 20.0, description="NDI gain on w (1/s)"),
     ParamSpec("NDI_K_Q", 0.01, 20.0, description="NDI gain on q (1/s)"),

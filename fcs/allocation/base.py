@@ -196,7 +196,7 @@ class Allocator(ABC):
         """Number of calls in which the final projection moved the proposal (> 1e-9)."""
         idle = np.concatenate([self._u_min[:n], np.full(n, math.pi / 2.0)])
         self._u_cmd = np.clip(idle, self._u_min, self._u_max)
-        self._strict_starts: dict[str, tuple[tuple[np.ndarray, np.ndarray], ...]] = {}
+        self._strict_starts: dict[str, tuple[tuple[tuple[np.ndarray, np.ndarray], ...], bool]] = {}
         self._reset_warm_start()
 
     # ------------------------------------------------------------------ public API
@@ -345,19 +345,22 @@ class Allocator(ABC):
         """Strict priority: one Newton step on the first level's residual through the nonlinear model.
 
         The levels are solved on a linear(ised) model; through ``g`` the first channel then misses its target by the
-        step's second-order term (up to ~1e-4 N m for a full tilt-rate step). The minimum-norm change of the controls
-        strictly inside their bounds that cancels ``tau_c_1 - g_1(u)`` to first order, shortened to stay inside
-        them, brings it to ~1e-10 and moves the lower levels by a second-order amount. Nothing happens when the
-        level cannot move (no control inside its bounds affects it) or is met already (1e-12). Only with an
-        attainable first level may the residual be cancelled, so the step is taken only if it reduces it.
+        step's second-order term (up to ~1e-4 N m for a full tilt-rate step), or by more when the iteration budget ran
+        out before the level was solved. The minimum-norm change of the controls that can move the right way
+        (not on the bound they would move against) that cancels ``tau_c_1 - g_1(u)`` to first order, shortened to
+        stay inside the bounds, brings it to ~1e-10 (or as far as the bounds allow) and moves the lower levels by a
+        second-order amount. Nothing happens when the level is met already (1e-12) or cannot move; the step is
+        taken only if it reduces the residual.
         """
         row = self._strict_order[0]
         error = float(sample.tau_c[row] - effectors.tau(u, self._x_m)[row])
         if abs(error) <= 1e-12:
             return u
         lower, upper = sample.lower, sample.upper
-        inside = (u > lower + BOUND_TOL) & (u < upper - BOUND_TOL) & ~sample.locked
-        gradient = np.where(inside, effectors.tau_jacobian(u, self._x_m)[row], 0.0)
+        gradient = effectors.tau_jacobian(u, self._x_m)[row]
+        direction = gradient * error  # the way each control would move
+        can_move = np.where(direction > 0, u < upper - BOUND_TOL, u > lower + BOUND_TOL) & ~sample.locked
+        gradient = np.where(can_move, gradient, 0.0)
         norm2 = float(gradient @ gradient)
         if norm2 <= 1e-18:
             return u
@@ -404,10 +407,10 @@ class Allocator(ABC):
         if self._settings.priority == "strict":
             rows = effectiveness if channel_map is None else channel_map @ effectiveness
             targets = demand if channel_map is None else channel_map @ demand
-            starts = self._strict_starts.get(memory) or ((u0, W0),) * (len(self._strict_order) + 1)
+            starts, met = self._strict_starts.get(memory) or (((u0, W0),) * (len(self._strict_order) + 1), True)
             strict = solve_strict(rows, targets, lower, upper, order=self._strict_order, Wu=wu, u_pref=u_pref,
-                                  starts=starts, i_max=i_max)
-            self._strict_starts[memory] = strict.starts
+                                  starts=starts, i_max=i_max, all_first=met)
+            self._strict_starts[memory] = (strict.starts, strict.met)
             return Solved(strict.u, strict.working_set, strict.iterations, strict.converged, strict.level_iterations)
         result = solve_wls(effectiveness, demand, lower, upper, Wv=wv, Wu=wu, u_pref=u_pref,
                            gamma=self._settings.gamma, u0=u0, W0=W0, i_max=i_max)

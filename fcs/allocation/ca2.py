@@ -63,9 +63,9 @@ class IncrementalAllocator(Allocator):
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """Nonlinear residual ``model(u) - demand`` in the rows ``G`` linearises (for the line search)."""
 
-    def _channel_map(self, sample: Sample) -> np.ndarray | None:
-        """The map from the rows of ``G`` to the channels ``[F_X, F_Z, M]`` (CA2: they are; None)."""
-        return None
+    def _strict_channels(self, sample: Sample, jacobian: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Strict priority's rows and targets on the channels ``[F_X, F_Z, M]`` (CA2: ``G_u`` and ``d_tau``)."""
+        return jacobian, increment
 
     def _weights(self, sample: Sample) -> np.ndarray:
         """Wv for the rows of ``G`` (CA2: ``diag(wv_fx_fz_m)`` on ``[F_X, F_Z, M]``)."""
@@ -138,9 +138,12 @@ class IncrementalAllocator(Allocator):
         else:
             u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter, before the WLS
             du_pref = np.where(sample.locked, 0.0, u_cp - u0)
-        result = self._solve(jacobian, increment, sample.du_lower, sample.du_upper, wv=self._weights(sample),
-                             channel_map=self._channel_map(sample), wu=self._wu, u_pref=du_pref, u0=self._warm_du,
-                             W0=self._warm_w, i_max=self._settings.i_max)
+        rows, targets = (jacobian, increment)
+        if self._settings.priority == "strict":
+            rows, targets = self._strict_channels(sample, jacobian, increment)
+        result = self._solve(rows, targets, sample.du_lower, sample.du_upper, wv=self._weights(sample),
+                             channel_map=None, wu=self._wu, u_pref=du_pref, u0=self._warm_du, W0=self._warm_w,
+                             i_max=self._settings.i_max)
         du = np.array(result.u, dtype=float)
         if self._settings.incremental_line_search:
             du = self._damping(sample, self._weights(sample), du, du_pref) * du

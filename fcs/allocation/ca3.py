@@ -36,6 +36,13 @@ DIRECTION_MIN_FORCE_N = 1e-3
 """Below this resultant force (demanded or current) Gamma_tau is not controlled."""
 
 
+def _polar_to_cartesian(point: np.ndarray) -> np.ndarray:
+    """``J_h = d tau / d p`` at ``p = [F_tau, Gamma_tau, M]``: the polar rows' first-order effect on [F_X, F_Z, M]."""
+    force_n, direction_rad = float(point[0]), float(point[1])
+    c, s = math.cos(direction_rad), math.sin(direction_rad)
+    return np.array([[c, -force_n * s, 0.0], [-s, -force_n * c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def wrap_angle(angle_rad: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     wrapped = math.remainder(angle_rad, 2.0 * math.pi)
@@ -63,23 +70,25 @@ class Ca3Allocator(IncrementalAllocator):
             jacobian[1, :] = 0.0
         return jacobian, increment
 
-    def _channel_map(self, sample: Sample) -> np.ndarray:
-        """``J_h(p_c) = d tau / d p`` at the demand: the polar rows' first-order effect on ``[F_X, F_Z, M]``."""
-        force_n, direction_rad, _ = effectors.cartesian_demand_to_polar(sample.tau_c)
-        c, s = math.cos(direction_rad), math.sin(direction_rad)
-        return np.array(
-            [
-                [c, -force_n * s, 0.0],
-                [-s, -force_n * c, 0.0],
-                [0.0, 0.0, 1.0],
-            ]
-        )
-
     def _weights(self, sample: Sample) -> np.ndarray:
         """``Wv J_h(p_c)`` (``ca3_weighting = "cartesian"``) or ``diag(wv)`` on the polar rows (``"paper"``)."""
         if self._settings.ca3_weighting == "paper":
             return self._wv
-        return self._wv @ self._channel_map(sample)
+        return self._wv @ _polar_to_cartesian(effectors.cartesian_demand_to_polar(sample.tau_c))
+
+    def _strict_channels(self, sample: Sample, jacobian: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Strict priority's levels are on ``[F_X, F_Z, M]``: the polar rows taken back to them through
+        ``J_h = d tau / d p`` at the current polar point (so the rows are ``J_h(p(u0)) dp/du``, by the chain rule
+        the Jacobian of tau), and the targets the cartesian error ``tau_c - g(u0)``. Mapping through ``J_h`` at the
+        demand instead (as the cartesian weighting does) moves the fixed point away from the levels' optimum under
+        saturation, where the demand is far from the attainable set (measured: F_Z short by 2.0 N instead of 0.44 N
+        at [8.1, -11.8, 0] on the paper vehicle)."""
+        point = effectors.polar_virtual_controls(sample.u_model, self._x_m)
+        rows = _polar_to_cartesian(point) @ jacobian
+        if point[0] <= DIRECTION_MIN_FORCE_N:  # no direction: Gamma_tau's row is zero, use the cartesian Jacobian
+            rows = effectors.tau_jacobian(sample.u_model, self._x_m)
+            rows[:, sample.locked] = 0.0
+        return rows, sample.tau_c - effectors.tau(sample.u_model, self._x_m)
 
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """``p(u) - p_c``, the Gamma_tau row wrapped (zero where a resultant force is ~0)."""

@@ -11,8 +11,8 @@ idea, one channel per level)::
 
 where ``b_j`` is the row of the (linearised) effectiveness for channel j and ``v_j`` its demand.
 
-Every level is one warm-started call of the WLS core (:func:`fcs.allocation.wls.solve_wls` with ``Wv = I`` and
-``gamma = 1`` on rows weighted here), the effort term always present: the held levels weighted :data:`HOLD_WEIGHT`,
+Every level is one warm-started call of the WLS core (:func:`fcs.allocation.wls.solve_stacked`: the active-set
+loop of every allocator, on rows weighted here), the effort term always present: the held levels weighted :data:`HOLD_WEIGHT`,
 the current level :data:`LEVEL_WEIGHT` (squared 1e10 and 1e6: inside the range the core is tested for), so the
 last level's solve is also the effort level. Weights alone hold a level only approximately (to about
 ``(LEVEL_WEIGHT / HOLD_WEIGHT)^2`` of the next level's residual) and meet an attainable level to about
@@ -25,10 +25,10 @@ reached in one step. When it cannot be done on that working set (the held weight
 little to flip a bound), the level is solved again with the held weight raised :data:`RETRY_FACTOR`-fold, and
 failing that it keeps the previous level's answer: the levels above stay exact, this one is not improved.
 
-First of all, one call with every channel at :data:`LEVEL_WEIGHT`, completed the same way with all three levels as
-equalities: when that meets every channel (nothing saturates: the common case in flight) it is already the
-lexicographic optimum, the minimum effort with ``B u = v``, and costs what the weighted solve costs; its
-iterations are counted in the first level.
+First of all (unless the caller knows the previous sample saturated), one call with every channel at
+:data:`LEVEL_WEIGHT`, completed the same way with all three levels as equalities: when that meets every channel
+(nothing saturates: the common case in flight) it is already the lexicographic optimum, the minimum effort with
+``B u = v``, and costs what the weighted solve costs; its iterations are counted in the first level.
 
 One iteration budget ``i_max`` is shared by all calls, in order; the iterations spent are reported per level
 (:attr:`StrictResult.level_iterations`). When the budget runs out the last iterate (feasible) is returned with
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcs.allocation.wls import solve_wls
+from fcs.allocation.wls import solve_stacked
 
 __all__ = ["CHANNELS", "HOLD_WEIGHT", "LEVEL_WEIGHT", "MET_TOL", "StrictResult", "channel_order", "solve_strict"]
 
@@ -89,6 +89,8 @@ class StrictResult:
         effort minimisation); 0 for levels not reached.
     starts
         Where each call ended (the warm starts for the next sample's calls); a call not made keeps its start.
+    met
+        Every channel met its demand (to :data:`MET_TOL`): nothing saturated.
     """
 
     u: np.ndarray
@@ -97,6 +99,7 @@ class StrictResult:
     converged: bool
     level_iterations: tuple[int, ...]
     starts: tuple[tuple[np.ndarray, np.ndarray], ...]
+    met: bool
 
 
 def _movable(rows: np.ndarray, free: np.ndarray) -> bool:
@@ -115,8 +118,9 @@ def _complete(u: np.ndarray, working_set: np.ndarray, rows: np.ndarray, targets:
     """``min ||Wu (u - u_pref)||`` over the free controls of ``working_set`` subject to ``rows u = targets``, the
     others fixed where ``u`` has them; None when that leaves the bounds or the equalities cannot be met."""
     free = working_set == 0
-    if not free.any():
-        return None
+    scale = 1.0 + float(np.max(np.abs(targets)))
+    if not free.any():  # a vertex of the box: it meets the equalities or it does not
+        return u if np.max(np.abs(rows @ u - targets)) <= 1e-9 * scale else None
     fixed_part = rows[:, ~free] @ u[~free]
     e = rows[:, free]
     wu = Wu[np.ix_(free, free)]
@@ -127,7 +131,6 @@ def _complete(u: np.ndarray, working_set: np.ndarray, rows: np.ndarray, targets:
     multipliers, *_ = np.linalg.lstsq(e @ d_inv @ e.T, rhs, rcond=None)
     candidate = u.copy()
     candidate[free] = pref + d_inv @ e.T @ multipliers
-    scale = 1.0 + float(np.max(np.abs(targets)))
     if np.max(np.abs(rows @ candidate - targets)) > 1e-9 * scale:
         return None  # the free controls cannot meet every equality (dependent rows)
     if np.any(candidate < umin - _BOUND_SLACK) or np.any(candidate > umax + _BOUND_SLACK):
@@ -149,8 +152,8 @@ class _Budget:
 
     def solve(self, rows: np.ndarray, targets: np.ndarray, weights: np.ndarray) -> int:
         """One warm-started core call on ``weights * (rows u - targets)``; returns the iterations it took."""
-        result = solve_wls(rows * weights[:, None], targets * weights, self.umin, self.umax, Wv=np.eye(len(weights)),
-                           Wu=self.Wu, u_pref=self.u_pref, gamma=1.0, u0=self.u, W0=self.working_set, i_max=self.left)
+        result = solve_stacked(rows * weights[:, None], targets * weights, self.umin, self.umax, Wu=self.Wu,
+                               u_pref=self.u_pref, u0=self.u, W0=self.working_set, i_max=self.left)
         self.u = np.asarray(result.u, dtype=float)
         self.working_set = np.asarray(result.working_set, dtype=np.int8)
         self.left -= result.iterations
@@ -169,6 +172,7 @@ def solve_strict(
     u_pref: np.ndarray,
     starts: Sequence[tuple[np.ndarray, np.ndarray]],
     i_max: int,
+    all_first: bool = True,
 ) -> StrictResult:
     """Lexicographic least squares over the box ``umin <= u <= umax`` (module docstring).
 
@@ -188,6 +192,9 @@ def solve_strict(
         Warm start ``(u, W)`` of each call: the all-channels call, then each level (``len(order) + 1``); pass the
         previous sample's :attr:`StrictResult.starts` (each call's answer) so that each call starts from where the
         same call ended last time (one iteration when nothing changed). The core projects them into the bounds.
+    all_first
+        Begin with the all-channels call (pass the previous sample's :attr:`StrictResult.met`: while saturated it
+        would only spend iterations before the first level).
     i_max
         Iteration budget shared by every call of the core (>= 1).
     """
@@ -202,12 +209,14 @@ def solve_strict(
     spent = [0] * len(order)
     rows_all = B[list(order)]
     demand = v[list(order)]
-    spent[0] = state.solve(rows_all, demand, np.full(len(order), LEVEL_WEIGHT))
-    ends[0] = (state.u, state.working_set)
-    if state.converged and np.all(np.abs(rows_all @ state.u - demand) <= MET_TOL):
-        completed = _complete(state.u, state.working_set, rows_all, demand, Wu, u_pref, state.umin, state.umax)
-        if completed is not None:
-            return StrictResult(completed, state.working_set, i_max - state.left, True, tuple(spent), tuple(ends))
+    if all_first:
+        spent[0] = state.solve(rows_all, demand, np.full(len(order), LEVEL_WEIGHT))
+        ends[0] = (state.u, state.working_set)
+        if state.converged and np.all(np.abs(rows_all @ state.u - demand) <= MET_TOL):
+            completed = _complete(state.u, state.working_set, rows_all, demand, Wu, u_pref, state.umin, state.umax)
+            if completed is not None:
+                return StrictResult(completed, state.working_set, i_max - state.left, True, tuple(spent),
+                                    tuple(ends), True)
     achieved: list[float] = []
     for level, row in enumerate(order):
         rows = rows_all[: level + 1]
@@ -234,4 +243,6 @@ def solve_strict(
         if not state.converged:
             break
         achieved.append(float(B[row] @ state.u))
-    return StrictResult(state.u, state.working_set, i_max - state.left, state.converged, tuple(spent), tuple(ends))
+    met = bool(np.all(np.abs(rows_all @ state.u - demand) <= MET_TOL))
+    return StrictResult(state.u, state.working_set, i_max - state.left, state.converged, tuple(spent), tuple(ends),
+                        met)

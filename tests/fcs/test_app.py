@@ -222,6 +222,32 @@ def test_allocator_switch_in_flight_respects_rate_limits() -> None:
     assert np.all(c >= loop.vehicle.u_min - 1e-9) and np.all(c <= loop.vehicle.u_max + 1e-9)
 
 
+@pytest.mark.parametrize("method", ["ca1", "ca2", "ca3"])
+def test_priority_switch_in_flight_is_bumpless(method: str) -> None:
+    """CA_PRIORITY 0 -> 1 -> 0 during a thrust-saturating climb: the rate limits hold across both switches, the
+    commanded moment moves by no more than the rate-limited actuators allow in one step, strict answers carry the
+    iterations per level (summing to the total, within i_max) and meet the moment; weighted ones carry none."""
+    loop = Loop(method=method)
+    loop.app.submit(0.0, PositionSetpoint(h_m=1050.0, h_rate_m_per_s=4.0))
+    loop.app.submit(0.0, PitchSetpoint(theta_rad=math.radians(5.0)))
+    loop.run(1.0)
+    assert loop.app.last_allocation.position_bound[:2].tolist() == [1, 1]  # both thrusts at their limit
+    levels = {}
+    for code in (1, 0):
+        assert loop.app.param_set("CA_PRIORITY", float(code))[-1].value == code
+        assert loop.app.config.allocation.priority == ("strict" if code else "weighted")
+        results = []
+        for _ in range(50):
+            loop.step()
+            results.append(loop.app.last_allocation)
+        levels[code] = [r.level_iterations for r in results]
+        if code:
+            assert all(len(li) == 3 and sum(li) == r.iterations <= 10 for li, r in zip(levels[code], results))
+            assert max(abs(r.tau_c[2] - r.tau_achieved[2]) for r in results[10:]) <= 1e-6
+    assert all(li == () for li in levels[0])
+    assert loop.max_rate_ratio() <= 1.0 + 1e-6
+
+
 def test_rebuild_params_keep_locks_and_limits() -> None:
     loop = Loop(SIX_FAN)
     loop.run(0.3)

@@ -15,8 +15,8 @@ from fcs.params import (
 
 DEFAULTS = {
     "CA_METHOD": 2, "CA_IMAX": 10, "CA_GAMMA": 1e6, "CA_WV_FX": 1.0, "CA_WV_FZ": 2.0, "CA_WV_M": 10.0,
-    "CA_CF_GAIN": 0.95, "NDI_K_U": 1.5, "NDI_K_W": 1.5, "NDI_K_Q": 1.5, "OUT_K_HP": 1.5, "OUT_K_HI": 0.2,
-    "OUT_K_THP": 1.5, "OUT_K_XP": 1.0, "OUT_K_XI": 0.005, "FS_GCS_TIMEOUT_S": 5.0, "SP_QUEUED": 0,
+    "CA_CF_GAIN": 0.95, "CA_PRIORITY": 0, "NDI_K_U": 1.5, "NDI_K_W": 1.5, "NDI_K_Q": 1.5, "OUT_K_HP": 1.5,
+    "OUT_K_HI": 0.2, "OUT_K_THP": 1.5, "OUT_K_XP": 1.0, "OUT_K_XI": 0.005, "FS_GCS_TIMEOUT_S": 5.0, "SP_QUEUED": 0,
     "LIM_ALT_MIN_M": -1000.0, "LIM_ALT_MAX_M": 3000.0, "LIM_PITCH_DEG": 10.0, "LIM_V_MIN": -5.0, "LIM_V_MAX": 80.0,
     "LIM_FPA_MIN_DEG": -2.0, "LIM_FPA_MAX_DEG": 4.0,
 }
