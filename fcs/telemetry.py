@@ -162,6 +162,15 @@ def pack_working_set(position_bound: np.ndarray, rate_bound: np.ndarray) -> tupl
     return wset, wrate
 
 
+def pack_level_iterations(level_iterations: tuple[int, ...]) -> int:
+    """CA_ITERL (architecture §5): strict priority's iterations per level, 8 bits each, the first level in bits 0-7
+    (each clipped to 255; i_max <= 100)."""
+    word = 0
+    for level, count in enumerate(level_iterations[:3]):
+        word |= min(int(count), 255) << (8 * level)
+    return word
+
+
 def normalise_controls(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
     """HIL_ACTUATOR_CONTROLS controls: ``2 (u - umin) / (umax - umin) - 1`` (architecture §5)."""
     return 2.0 * (np.asarray(u, dtype=float) - u_min) / (u_max - u_min) - 1.0
@@ -384,6 +393,9 @@ class TelemetryEncoder:
                 out.append(mav.named_value_int_encode(ms, _name10("CA_ITER"), int(alloc.iterations)))
                 out.append(mav.named_value_int_encode(ms, _name10("CA_WSET"), wset))
                 out.append(mav.named_value_int_encode(ms, _name10("CA_WRATE"), wrate))
+                if alloc.level_iterations:  # strict priority: 8 bits per level, first level lowest
+                    out.append(mav.named_value_int_encode(ms, _name10("CA_ITERL"), pack_level_iterations(
+                        alloc.level_iterations)))
                 if alloc.solver_space == "cartesian":  # CA1's own W over [Tx_1..Tx_n, Tz_1..Tz_n], CA_WSET's layout
                     wsetc, _ = pack_working_set(alloc.solver_working_set, np.zeros_like(alloc.solver_working_set))
                     out.append(mav.named_value_int_encode(ms, _name10("CA_WSETC"), wsetc))

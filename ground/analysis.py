@@ -82,7 +82,7 @@ _ID = {
     "DEBUG_FLOAT_ARRAY": mavlink2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY,
 }
 _WANTED_IDS = frozenset(_ID.values())
-_INT_NAMES = ("CA_ITER", "CA_WSET", "CA_WRATE", "CA_WSETC", "CA_CONV", "FAULTS", "EKF_REJ")
+_INT_NAMES = ("CA_ITER", "CA_ITERL", "CA_WSET", "CA_WRATE", "CA_WSETC", "CA_CONV", "FAULTS", "EKF_REJ")
 #: The estimator's states as the analysis compares them (the FCS's EKF_COV covers these, in this order).
 ESTIMATION_STATES = ("x", "h", "u", "w", "theta", "q")
 ESTIMATION_UNITS = {"x": "m", "h": "m", "u": "m/s", "w": "m/s", "theta": "rad", "q": "rad/s"}
@@ -164,6 +164,7 @@ class FlightLog:
     tau_c: np.ndarray         # (K, 3) demanded [F_X, F_Z, M] (DEBUG_VECT TAU_C)
     tau_a: np.ndarray         # (K, 3) achieved through the onboard model (DEBUG_VECT TAU_A)
     ca_iter: np.ndarray       # int, -1 missing
+    ca_iterl: np.ndarray      # int, -1 missing (strict priority: iterations per level, 8 bits each)
     ca_wset: np.ndarray       # int, -1 missing
     ca_wrate: np.ndarray      # int, -1 missing
     ca_wsetc: np.ndarray      # int, -1 missing (CA1's cartesian working set; other methods send none)
@@ -416,6 +417,7 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
         tau_c=floats(tau["TAU_C"], 3),
         tau_a=floats(tau["TAU_A"], 3),
         ca_iter=integers(ints["CA_ITER"]),
+        ca_iterl=integers(ints["CA_ITERL"]),
         ca_wset=integers(ints["CA_WSET"]),
         ca_wrate=integers(ints["CA_WRATE"]),
         ca_wsetc=integers(ints["CA_WSETC"]),
@@ -644,6 +646,32 @@ def moment_priority(flight: FlightLog, vehicle: VehicleLimits) -> MomentPriority
 
 
 @dataclass(frozen=True)
+class LevelIterations:
+    """How strict priority spent the iteration budget: per level (in strict_order), over the samples with CA_ITERL."""
+
+    samples: int
+    max_iterations: tuple[int, ...]
+    mean_iterations: tuple[float, ...]
+    share: tuple[float, ...]  # each level's part of all iterations spent
+
+
+def level_iterations(word: np.ndarray, levels: int = 3) -> LevelIterations | None:
+    """Unpack CA_ITERL (8 bits per level, the first level lowest); None when the run sent none (weighted)."""
+    word = np.asarray(word, dtype=np.int64)
+    valid = word >= 0
+    if not valid.any():
+        return None
+    counts = np.stack([(word[valid] >> (8 * level)) & 0xFF for level in range(levels)], axis=1)
+    total = float(counts.sum())
+    return LevelIterations(
+        samples=int(valid.sum()),
+        max_iterations=tuple(int(c) for c in counts.max(axis=0)),
+        mean_iterations=tuple(float(c) for c in counts.mean(axis=0)),
+        share=tuple(float(c) / total if total else 0.0 for c in counts.sum(axis=0)),
+    )
+
+
+@dataclass(frozen=True)
 class FinalCheck:
     """One final target checked at the last sample."""
 
@@ -746,6 +774,7 @@ class RunSummary:
     cartesian_constraints: tuple[ConstraintActivation, ...]  # CA1's solver bounds (CA_WSETC), else empty
     max_ca_iterations: int
     ca_iteration_limit_samples: int
+    level_iterations: "LevelIterations | None"
     violations_tlog_commands: Violations
     violations_truth_commands: Violations | None
     violations_truth_positions: Violations | None
@@ -806,6 +835,12 @@ class RunSummary:
             "cartesian_constraints_activated": [_activation_json(c) for c in self.cartesian_constraints],
             "max_ca_iterations": self.max_ca_iterations,
             "ca_iteration_limit_samples": self.ca_iteration_limit_samples,
+            "strict_levels": None if self.level_iterations is None else {
+                "samples": self.level_iterations.samples,
+                "max_iterations": list(self.level_iterations.max_iterations),
+                "mean_iterations": list(self.level_iterations.mean_iterations),
+                "share_of_iterations": list(self.level_iterations.share),
+            },
             "violations": {
                 "tlog_commands": viol(self.violations_tlog_commands),
                 "truth_commands": viol(self.violations_truth_commands),
@@ -894,6 +929,7 @@ def summarise(
         cartesian_constraints=cartesian_bounds,
         max_ca_iterations=int(valid_iter.max()) if valid_iter.size else -1,
         ca_iteration_limit_samples=at_limit,
+        level_iterations=level_iterations(flight.ca_iterl),
         violations_tlog_commands=v_tlog,
         violations_truth_commands=v_truth_cmd,
         violations_truth_positions=v_truth_pos,
@@ -957,6 +993,15 @@ def format_table(summaries: Sequence[RunSummary]) -> str:
             f"{s.method:<5} {s.acm:<10} " + " ".join(cells)
             + f" {iterations:>12} {viol:>14} {s.lost_packets:>5} {'ok' if s.final_ok else 'MISS':>5}  {_symbols(s)}"
         )
+    strict = [s for s in summaries if s.level_iterations is not None]
+    if strict:
+        lines.append("")
+        lines.append("Strict priority, the iteration budget per level (levels in strict_order; max / mean per step, share):")
+        for s in strict:
+            li = s.level_iterations
+            parts = ", ".join(f"level {k + 1} {mx} / {mean:.2f} ({share:.0%})" for k, (mx, mean, share)
+                              in enumerate(zip(li.max_iterations, li.mean_iterations, li.share)))
+            lines.append(f"  {s.method:<5} {s.acm:<10} {parts}; steps at i_max: {s.ca_iteration_limit_samples}")
     lines.append("")
     lines.append("Constraints activated, in the paper's notation (bar upper, underline lower, dot rate; f fore, r rear;"
                  " CA1 first its cartesian box T_x / T_z), with the intervals they were held:")

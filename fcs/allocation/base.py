@@ -43,6 +43,9 @@ _LOG = logging.getLogger(__name__)
 BOUND_TOL = 1e-9
 """An actuator is "at a bound" within this distance of it; a projection "moved" the answer beyond it."""
 
+_HOLD_PASSES = 4
+"""Strict priority: Newton passes on the first level's residual at most (see Allocator._hold_first_level)."""
+
 
 def _frozen(array: np.ndarray, dtype: type | None = None) -> np.ndarray:
     out = np.array(array, dtype=dtype, copy=True)
@@ -349,28 +352,33 @@ class Allocator(ABC):
         out before the level was solved. The minimum-norm change of the controls that can move the right way
         (not on the bound they would move against) that cancels ``tau_c_1 - g_1(u)`` to first order, shortened to
         stay inside the bounds, brings it to ~1e-10 (or as far as the bounds allow) and moves the lower levels by a
-        second-order amount. Nothing happens when the level is met already (1e-12) or cannot move; the step is
+        second-order amount; a pass that a bound stops is followed by another over the controls still free (up to
+        :data:`_HOLD_PASSES`). Nothing happens when the level is met already (1e-12) or cannot move; a pass is
         taken only if it reduces the residual.
         """
         row = self._strict_order[0]
-        error = float(sample.tau_c[row] - effectors.tau(u, self._x_m)[row])
-        if abs(error) <= 1e-12:
-            return u
         lower, upper = sample.lower, sample.upper
-        gradient = effectors.tau_jacobian(u, self._x_m)[row]
-        direction = gradient * error  # the way each control would move
-        can_move = np.where(direction > 0, u < upper - BOUND_TOL, u > lower + BOUND_TOL) & ~sample.locked
-        gradient = np.where(can_move, gradient, 0.0)
-        norm2 = float(gradient @ gradient)
-        if norm2 <= 1e-18:
-            return u
-        step = gradient * (error / norm2)
-        room = np.where(step > 0, upper - u, np.where(step < 0, lower - u, np.inf))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratios = np.where(step != 0, room / step, np.inf)
-        candidate = np.minimum(np.maximum(u + min(1.0, float(np.min(ratios))) * step, lower), upper)
-        new_error = float(sample.tau_c[row] - effectors.tau(candidate, self._x_m)[row])
-        return candidate if abs(new_error) < abs(error) else u
+        error = float(sample.tau_c[row] - effectors.tau(u, self._x_m)[row])
+        for _ in range(_HOLD_PASSES):  # a pass stopped by a bound frees the next pass to use the other controls
+            if abs(error) <= 1e-12:
+                break
+            gradient = effectors.tau_jacobian(u, self._x_m)[row]
+            direction = gradient * error  # the way each control would move
+            can_move = np.where(direction > 0, u < upper - BOUND_TOL, u > lower + BOUND_TOL) & ~sample.locked
+            gradient = np.where(can_move, gradient, 0.0)
+            norm2 = float(gradient @ gradient)
+            if norm2 <= 1e-18:
+                break
+            step = gradient * (error / norm2)
+            room = np.where(step > 0, upper - u, np.where(step < 0, lower - u, np.inf))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratios = np.where(step != 0, room / step, np.inf)
+            candidate = np.minimum(np.maximum(u + min(1.0, float(np.min(ratios))) * step, lower), upper)
+            new_error = float(sample.tau_c[row] - effectors.tau(candidate, self._x_m)[row])
+            if abs(new_error) >= abs(error):
+                break
+            u, error = candidate, new_error
+        return u
 
     @abstractmethod
     def _transform(self, sample: Sample) -> Proposal:

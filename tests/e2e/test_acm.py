@@ -13,9 +13,10 @@ Pitch priority is asserted in the two forms that are true of a WLS allocator:
   + 1e-3 N m. Measured max |M_c - M_a|: ACM 1 0.045 / 0.040 / 0.050 N m (ca1 / ca2 / ca3) beside F_Z shortfalls of
   12 N (both thrusts at their limits in the climb); ACM 2 1.4e-4 / 3.4e-4 / 0.012 N m. The absolute 1e-3 N m of
   the task does not hold for these weights;
-- with the moment weight raised to 1000 (configs/acm/acm1_strict_pitch.toml, CA_WV_M) the priority is effectively
-  strict: |M_c - M_a| <= 1e-3 N m on every such step, for CA2 and CA3 (measured 1.3e-4 and 1.2e-4 N m; CA1, since
-  it keeps its priorities back in the polar box, 3.3e-4 N m, no longer flown here).
+- with strict priority (configs/acm/acm1_strict.toml, CA_PRIORITY = 1: M first, then F_Z, then F_X, each level
+  minimised with the ones before held; fcs/allocation/priority.py): |M_c - M_a| <= 1e-3 N m on every such step,
+  for CA1, CA2 and CA3. (The earlier stand-in, the moment weight raised to 1000 in acm1_strict_pitch.toml, gave
+  1.3e-4 / 1.2e-4 N m for CA2 / CA3 and 3.3e-4 N m for CA1.)
 Run pytest with -s to see every run's numbers.
 """
 
@@ -36,7 +37,8 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 ROOT = Path(__file__).resolve().parents[2]
 ACM_DIR = ROOT / "configs" / "acm"
 CASES = [(acm, method) for acm in ("acm1", "acm2") for method in ("ca1", "ca2", "ca3")]
-STRICT_CASES = [("acm1_strict_pitch", method) for method in ("ca2", "ca3")]
+STRICT_CASES = [("acm1_strict", method) for method in ("ca1", "ca2", "ca3")]
+I_MAX = 10  # configs/fcs.toml
 MOMENT_BOUND_NM = 1e-3
 WV_FX_FZ_M = (1.0, 2.0, 10.0)  # configs/fcs.toml, the paper's eq (82)
 
@@ -121,9 +123,17 @@ def test_pitch_moment_keeps_soft_priority_while_saturated(outcome: RunOutcome) -
     )
 
 
-def test_strict_pitch_weight_meets_the_moment_while_saturated(strict_outcome: RunOutcome) -> None:
+def test_strict_priority_meets_the_moment_while_saturated(strict_outcome: RunOutcome) -> None:
+    """ACM 1 with CA_PRIORITY = 1 (configs/acm/acm1_strict.toml): |M_c - M_a| <= 1e-3 N m on every saturated step
+    where the moment alone was attainable, no violation, the iteration budget never exceeded (the steps that reach
+    it are counted and printed with the iterations spent per level)."""
     s = strict_outcome.summary
     m = s.moment
+    levels = s.level_iterations
+    print(f"[{s.acm}/{s.method}] strict: max |M_c - M_a| attainable {m.max_error_attainable_nm:.3g} N m over "
+          f"{m.attainable_samples} steps (all saturated {m.max_error_saturated_nm:.3g}); max iter {s.max_ca_iterations}, "
+          f"steps at i_max {s.ca_iteration_limit_samples}; per level max {levels.max_iterations} mean "
+          f"{tuple(round(x, 2) for x in levels.mean_iterations)} share {tuple(round(x, 2) for x in levels.share)}")
     assert m.attainable_samples > 0, "ACM 1 saturates the thrusts in the climb"
     assert m.max_error_attainable_nm <= MOMENT_BOUND_NM, (
         f"max |M_c - M_a| = {m.max_error_attainable_nm:.3g} N m over {m.attainable_samples} saturated steps "
@@ -131,7 +141,8 @@ def test_strict_pitch_weight_meets_the_moment_while_saturated(strict_outcome: Ru
     )
     assert s.violations_tlog_commands.total == 0 and s.violations_truth_commands.total == 0
     assert s.violations_truth_positions.total == 0
-    assert 1 <= s.max_ca_iterations <= 10
+    assert 1 <= s.max_ca_iterations <= I_MAX
+    assert levels is not None and levels.samples >= s.samples - 1 and max(levels.max_iterations) <= I_MAX
     assert all(c.ok for c in s.final), s.final
 
 

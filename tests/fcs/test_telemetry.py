@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from pathlib import Path
 
 import numpy as np
@@ -10,15 +12,15 @@ import pytest
 from fcs.allocation import make_allocator
 from fcs.config import load_fcs, load_vehicle
 from fcs.mav import mavlink2
-from fcs.telemetry import StepRecord, TelemetryEncoder, TelemetryRates, pack_working_set
+from fcs.telemetry import StepRecord, TelemetryEncoder, TelemetryRates, pack_level_iterations, pack_working_set
 
 ROOT = Path(__file__).resolve().parents[2]
 FCS = load_fcs(ROOT / "configs" / "fcs.toml")
 
 
-def _named_ints(method: str, vehicle_file: str, demand: list[float]) -> tuple[dict[str, int], object]:
+def _named_ints(method: str, vehicle_file: str, demand: list[float], settings: object = FCS) -> tuple[dict[str, int], object]:
     vehicle = load_vehicle(ROOT / "configs" / "vehicles" / vehicle_file)
-    allocator = make_allocator(method, vehicle, FCS)
+    allocator = make_allocator(method, vehicle, settings)
     allocator.reset(vehicle.hover_trim())
     for _ in range(100):
         result = allocator.allocate(np.array(demand))
@@ -50,3 +52,14 @@ def test_other_methods_send_no_ca_wsetc(method: str) -> None:
     assert "CA_WSETC" not in named
     assert {"CA_ITER", "CA_WSET", "CA_WRATE", "CA_CONV", "FAULTS"} <= set(named)
     assert result.solver_space == ("none" if method == "pinv" else "actuator")
+
+
+@pytest.mark.parametrize("method", ["ca1", "ca2", "ca3"])
+def test_strict_priority_sends_the_iterations_per_level(method: str) -> None:
+    strict = dataclasses.replace(FCS, allocation=dataclasses.replace(FCS.allocation, priority="strict"))
+    named, result = _named_ints(method, "paper.toml", [1.0, -13.0, 0.3], strict)
+    levels = result.level_iterations
+    assert len(levels) == 3 and sum(levels) == result.iterations == named["CA_ITER"]
+    assert named["CA_ITERL"] == levels[0] | levels[1] << 8 | levels[2] << 16 == pack_level_iterations(levels)
+    weighted, _ = _named_ints(method, "paper.toml", [1.0, -13.0, 0.3])
+    assert "CA_ITERL" not in weighted

@@ -58,3 +58,14 @@ def test_constraints_from_packed_working_sets() -> None:
     ]
     _, none = constraints_activated(t, wset, wrate, ("canard", "wing"), (1.0, -1.0), np.full(300, -1))
     assert none == ()
+
+
+def test_strict_level_iterations_unpacked() -> None:
+    from ground.analysis import level_iterations
+
+    word = np.array([-1, 3 | 1 << 8 | 2 << 16, 1 | 1 << 8 | 1 << 16, 5 | 4 << 8])
+    li = level_iterations(word)
+    assert li.samples == 3 and li.max_iterations == (5, 4, 2)
+    np.testing.assert_allclose(li.mean_iterations, (3.0, 2.0, 1.0))
+    np.testing.assert_allclose(li.share, (9 / 18, 6 / 18, 3 / 18))
+    assert level_iterations(np.full(4, -1)) is None
