@@ -53,7 +53,17 @@ def strict_outcome(request: pytest.FixtureRequest, tmp_path_factory: pytest.Temp
     return _fly(*request.param, tmp_path_factory)
 
 
+_FLOWN: dict[tuple[str, str], RunOutcome] = {}
+"""Each ACM x method is flown once per session; the fixtures and the cross-method test share it."""
+
+
 def _fly(acm_name: str, method: str, tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
+    if (acm_name, method) not in _FLOWN:
+        _FLOWN[(acm_name, method)] = _fly_once(acm_name, method, tmp_path_factory)
+    return _FLOWN[(acm_name, method)]
+
+
+def _fly_once(acm_name: str, method: str, tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
     out = tmp_path_factory.mktemp(f"{acm_name}_{method}")
     acm = load_acm(ACM_DIR / f"{acm_name}.toml")
     result = run_one(acm, method, out, settings=SimSettings(progress=False), figures=False, stderr=io.StringIO())
@@ -144,6 +154,16 @@ def test_strict_priority_meets_the_moment_while_saturated(strict_outcome: RunOut
     assert 1 <= s.max_ca_iterations <= I_MAX
     assert levels is not None and levels.samples >= s.samples - 1 and max(levels.max_iterations) <= I_MAX
     assert all(c.ok for c in s.final), s.final
+
+
+def test_ca1_keeps_its_priority_as_well_as_ca2(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """ACM 1, default weights: CA1's largest |M_c - M_a| over the saturated steps is no larger than CA2's (measured
+    0.0784 vs 0.0787 N m; 0.091 vs 0.079 N m measured while CA1 clipped its cartesian answer back into the polar
+    box unprioritised)."""
+    ca1 = _fly("acm1", "ca1", tmp_path_factory).summary.moment
+    ca2 = _fly("acm1", "ca2", tmp_path_factory).summary.moment
+    assert ca1.saturated_samples > 500 and ca2.saturated_samples > 500
+    assert ca1.max_error_saturated_nm <= ca2.max_error_saturated_nm, (ca1, ca2)
 
 
 def test_summary_json_written(outcome: RunOutcome) -> None:

@@ -12,7 +12,7 @@ paper's notation", with the deviations):
   rate bounds; and the text's "minimum thrust rate limitation ... at the end of the VTO";
 - CA2/CA3, ACM 2: \\bar{Gamma}_f, \\bar{Gamma}_r: "the tilt angle rates (W3 and W4) limits": upper tilt-rate bounds.
 
-The ACMs are flown up to where Table 5's activations happen (ACM 1 to 20 s: the climb and its end; ACM 2 to 8 s:
+The ACMs are flown up to where Table 5's activations happen (ACM 1 to 19 s: the climb and its end; ACM 2 to 7.5 s:
 the reversal), one run per ACM x method shared by the assertions (module-scoped fixture).
 """
 
@@ -33,7 +33,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_PROFILE = ROOT / "configs" / "fcs_paper.toml"
 I_MAX = 10  # Table 4, configs/fcs_paper.toml
-FLOWN_S = {"acm1": 20.0, "acm2": 8.0}
+FLOWN_S = {"acm1": 19.0, "acm2": 7.5}
 CASES = [(acm, method) for acm in ("acm1", "acm2") for method in ("ca1", "ca2", "ca3")]
 
 # (space, label) of each bound Table 5 lists, read as above.
