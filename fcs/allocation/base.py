@@ -395,7 +395,6 @@ class Allocator(ABC):
         upper: np.ndarray,
         *,
         wv: np.ndarray,
-        channel_map: np.ndarray | None,
         wu: np.ndarray,
         u_pref: np.ndarray,
         u0: np.ndarray,
@@ -406,17 +405,15 @@ class Allocator(ABC):
         """The one solve of every allocator: ``[allocation] priority`` picks the formulation.
 
         ``"weighted"``: eq 55/70, ``min ||Wu (u - u_pref)||^2 + gamma ||wv (effectiveness u - demand)||^2``.
-        ``"strict"``: the channels ``channel_map @ effectiveness`` (``[F_X, F_Z, M]`` rows; ``None`` = they are the
-        rows already) solved level by level in ``strict_order`` (:func:`.priority.solve_strict`), ``wv`` unused.
+        ``"strict"``: the rows of ``effectiveness`` and ``demand`` are the channels ``[F_X, F_Z, M]``, solved level
+        by level in ``strict_order`` (:func:`.priority.solve_strict`), ``wv`` unused.
         Both over ``lower <= u <= upper`` with the warm start ``(u0, W0)`` and at most ``i_max`` iterations; strict
         priority warm-starts each of its calls where the same call (``memory`` names the solve) ended last sample,
         ``(u0, W0)`` the first time after a reset.
         """
         if self._settings.priority == "strict":
-            rows = effectiveness if channel_map is None else channel_map @ effectiveness
-            targets = demand if channel_map is None else channel_map @ demand
             starts, met = self._strict_starts.get(memory) or (((u0, W0),) * (len(self._strict_order) + 1), True)
-            strict = solve_strict(rows, targets, lower, upper, order=self._strict_order, Wu=wu, u_pref=u_pref,
+            strict = solve_strict(effectiveness, demand, lower, upper, order=self._strict_order, Wu=wu, u_pref=u_pref,
                                   starts=starts, i_max=i_max, all_first=met)
             self._strict_starts[memory] = (strict.starts, strict.met)
             return Solved(strict.u, strict.working_set, strict.iterations, strict.converged, strict.level_iterations)

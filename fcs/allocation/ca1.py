@@ -80,7 +80,7 @@ class Ca1Allocator(Allocator):
         )
         u_pref = self._unconstrained_cartesian(sample.tau_c, sample)  # eq 28 (with locks)
         warm = effectors.polar_to_cartesian(sample.u_model) if self._warm_u is None else self._warm_u
-        result = self._solve(self._b, sample.tau_c, lower, upper, wv=self._wv, channel_map=None,
+        result = self._solve(self._b, sample.tau_c, lower, upper, wv=self._wv,
                              wu=self._wu_cartesian, u_pref=u_pref, u0=warm, W0=self._warm_w, i_max=self._settings.i_max,
                              memory="cartesian")
         self._warm_u = np.array(result.u, dtype=float)
@@ -114,7 +114,7 @@ class Ca1Allocator(Allocator):
         warm_w[clipped < polar] = 1
         warm_w[sample.locked] = 0
         correction = self._solve(jacobian, sample.tau_c - effectors.tau(clipped, self._x_m), du_lower, du_upper,
-                                 wv=self._wv, channel_map=None, wu=self._wu,
+                                 wv=self._wv, wu=self._wu,
                                  u_pref=np.where(sample.locked, 0.0, polar - clipped), u0=np.zeros(2 * self._n),
                                  W0=warm_w, i_max=budget, memory="polar")
         return clipped + correction.u, correction

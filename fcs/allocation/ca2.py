@@ -142,7 +142,7 @@ class IncrementalAllocator(Allocator):
         if self._settings.priority == "strict":
             rows, targets = self._strict_channels(sample, jacobian, increment)
         result = self._solve(rows, targets, sample.du_lower, sample.du_upper, wv=self._weights(sample),
-                             channel_map=None, wu=self._wu, u_pref=du_pref, u0=self._warm_du, W0=self._warm_w,
+                             wu=self._wu, u_pref=du_pref, u0=self._warm_du, W0=self._warm_w,
                              i_max=self._settings.i_max)
         du = np.array(result.u, dtype=float)
         if self._settings.incremental_line_search:
