@@ -275,7 +275,7 @@ def test_param_set_rejections_answer_unchanged_value() -> None:
     assert loop.app.param_set("OUT_K_HP", 2.0)[0].value == 2.0
     assert loop.app.controller.gains()["OUT_K_HP"] == 2.0
     names = [p.name for p in loop.app.param_list()]
-    assert len(names) == 24 and names[0] == "CA_METHOD" and "FS_GCS_TIMEOUT_S" in names
+    assert len(names) == 25 and names[0] == "CA_METHOD" and {"FS_GCS_TIMEOUT_S", "CA_PRIORITY"} <= set(names)
     assert loop.app.param_read(None, 1)[0].name == "CA_IMAX"
     assert isinstance(loop.app.param_read("NOPE", -1)[0], StatusText)
     # the published limits are the ones judged: config's altitude range, pitch 10 deg

@@ -30,7 +30,7 @@ def test_list_in_index_order_with_count() -> None:
     values = table().read_all()
     assert [v.name for v in values] == [s.name for s in PARAM_SPECS]
     assert [v.index for v in values] == list(range(len(PARAM_SPECS)))
-    assert all(v.count == 24 for v in values)
+    assert all(v.count == 25 for v in values)
     assert all(len(v.name) <= 16 for v in values)
 
 
