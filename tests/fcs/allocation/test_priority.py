@@ -161,8 +161,8 @@ def _demands(vehicle: VehicleConfig, seed: int) -> list[np.ndarray]:
 def test_strict_meets_the_moment_first_then_f_z(method: str, vehicle: VehicleConfig) -> None:
     """Demands beyond the thrust and tilt authority, settled: |M_c - M_achieved| <= 1e-6 N m whenever M alone was
     attainable within the step's bounds; where the weighted solution meets M too, strict's F_Z residual is no
-    larger than the weighted one's (to 1e-6 N). Measured on these demands (both vehicles): max |M_c - M_a| 4e-9
-    (CA1) .. 9e-7 N m; the weighted solutions miss M by 0.03-0.5 N m except at M = 0."""
+    larger than the weighted one's (to 1e-6 N). Measured on these demands (both vehicles, every method): max
+    |M_c - M_a| 1.6e-15 N m; the weighted solutions miss M by 0.024-0.079 N m except at M = 0."""
     attained = 0
     for demand in _demands(vehicle, 11 + vehicle.n_thrusters):
         strict, attainable = _settle(method, vehicle, demand, "strict")
