@@ -103,8 +103,8 @@ ATTITUDE_TYPE_MASK = (
 )
 
 
-class AcmError(ValueError):
-    """An invalid ACM or vehicle file: names the file, the key and the reason."""
+class FileKeyError(ValueError):
+    """An invalid ground-side file (ACM, vehicle, campaign): the message names the file, the key and the reason."""
 
     def __init__(self, path: str | Path, key: str, reason: str) -> None:
         where = f"{path}: {key}" if key else str(path)
@@ -112,6 +112,10 @@ class AcmError(ValueError):
         self.path = str(path)
         self.key = key
         self.reason = reason
+
+
+class AcmError(FileKeyError):
+    """An invalid ACM or vehicle file: names the file, the key and the reason."""
 
 
 # ---------------------------------------------------------------------------------------------- vehicle limits

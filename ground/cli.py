@@ -4,9 +4,13 @@ argument parsing with logging set up (``vtol-gcs`` and ``vtol-sim``)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import signal
 import sys
-from typing import Sequence
+import threading
+from types import FrameType
+from typing import Iterator, Sequence
 
 __all__ = ["EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_CHECK", "EXIT_OUTPUT", "EXIT_LOCKED", "EXIT_PORT_BUSY",
            "EXIT_INTERRUPTED", "UsageError", "Parser", "parse_args"]
@@ -49,3 +53,28 @@ def parse_args(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> a
         return int(exc.code or 0)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     return args
+
+
+class Interrupted(Exception):
+    """SIGINT / SIGTERM received while a command ran (the signal's name is the message): stop everything."""
+
+
+@contextlib.contextmanager
+def signals_interrupt() -> Iterator[None]:
+    """Inside the block SIGINT and SIGTERM raise :class:`Interrupted`; the previous handlers come back after.
+
+    Outside the main thread (where Python cannot install handlers) nothing is installed.
+    """
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -49,11 +49,9 @@ import signal
 import socket
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import Iterator, Sequence, TextIO
 
 from ground.acm import (
@@ -88,14 +86,16 @@ from ground.cli import (
     EXIT_OUTPUT,
     EXIT_PORT_BUSY,
     EXIT_USAGE,
+    Interrupted,
     Parser,
     UsageError,
     parse_args,
+    signals_interrupt,
 )
 from ground.figures import RunData, event_markers, write_figures
 from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
-from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.limits import LimitsError, first_problem, from_fcs_config
+from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 from ground.procs import ProcessCrashed, Supervisor, child_env
 from ground.wire import KeyFileError, load_key
@@ -109,10 +109,6 @@ DEFAULT_SENSORS = REPO_ROOT / "configs" / "plant" / "sensors_default.toml"
 METHODS = tuple(METHOD_CODES)
 STEP_S = 0.01
 MAX_INSTANCE = 500
-
-
-class Interrupted(Exception):
-    """SIGINT / SIGTERM received: stop everything."""
 
 
 class SimError(RuntimeError):
@@ -734,22 +730,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _install_signal_handlers() -> dict[int, object]:
-    def handler(signum: int, frame: FrameType | None) -> None:
-        raise Interrupted(signal.Signals(signum).name)
-
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, handler)
-    return previous
-
-
-def _restore_signal_handlers(previous: dict[int, object]) -> None:
-    for sig, old in previous.items():
-        signal.signal(sig, old)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``vtol-sim``; returns the exit code."""
     args = parse_args(build_parser(), argv)
@@ -785,31 +765,29 @@ def main(argv: Sequence[str] | None = None) -> int:
                            seed=getattr(args, "seed", None), sensors=args.sensors,
                            key_file=key_file.resolve() if key_file is not None else None,
                            sim_loss=getattr(args, "sim_loss", 0.0), loss_seed=getattr(args, "loss_seed", 0))
-    previous = _install_signal_handlers()
-    try:
-        if args.command == "run":
-            outcome = run_one(acm, args.allocator, args.out, vehicle_file=args.vehicle, settings=settings,
-                              figures=not args.no_figures)
-            summaries = [outcome.summary]
-            failures: dict[str, str] = {}
-        else:
-            outcomes, failures = compare(acm, args.methods, args.out, vehicle_file=args.vehicle, settings=settings,
-                                         figures=not args.no_figures)
-            summaries = [o.summary for o in outcomes]
-    except Interrupted as exc:
-        print(f"{PROG}: interrupted ({exc}); plant and FCS stopped", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except (ProcessCrashed, LinkError, SimError, AnalysisError, OutDirError, OutDirLocked) as exc:
-        error = as_run_error(exc)
-        print(f"{PROG}: error: {error}", file=sys.stderr)
-        return exit_code_of(error)
-    except OSError as exc:  # an output that could not be opened or written outside a run (e.g. the tlog)
-        if exc.errno not in OUTPUT_ERRNOS:
-            raise
-        print(f"{PROG}: error: cannot write {exc.filename or args.out}: {exc.strerror}", file=sys.stderr)
-        return EXIT_OUTPUT
-    finally:
-        _restore_signal_handlers(previous)
+    with signals_interrupt():
+        try:
+            if args.command == "run":
+                outcome = run_one(acm, args.allocator, args.out, vehicle_file=args.vehicle, settings=settings,
+                                  figures=not args.no_figures)
+                summaries = [outcome.summary]
+                failures: dict[str, str] = {}
+            else:
+                outcomes, failures = compare(acm, args.methods, args.out, vehicle_file=args.vehicle, settings=settings,
+                                             figures=not args.no_figures)
+                summaries = [o.summary for o in outcomes]
+        except Interrupted as exc:
+            print(f"{PROG}: interrupted ({exc}); plant and FCS stopped", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except (ProcessCrashed, LinkError, SimError, AnalysisError, OutDirError, OutDirLocked) as exc:
+            error = as_run_error(exc)
+            print(f"{PROG}: error: {error}", file=sys.stderr)
+            return exit_code_of(error)
+        except OSError as exc:  # an output that could not be opened or written outside a run (e.g. the tlog)
+            if exc.errno not in OUTPUT_ERRNOS:
+                raise
+            print(f"{PROG}: error: cannot write {exc.filename or args.out}: {exc.strerror}", file=sys.stderr)
+            return EXIT_OUTPUT
     if summaries:
         print(format_table(summaries))
         print(f"summary: {args.out / 'summary.json'}")

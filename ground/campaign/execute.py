@@ -18,17 +18,15 @@ import contextlib
 import logging
 import os
 import shutil
-import signal
-import threading
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING, Callable, Iterator, TextIO
 
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import ROW_NAME, make_row, read_rows, write_row, write_table
 from ground.campaign.task import RunResult, RunTask, execute_run
+from ground.cli import Interrupted, signals_interrupt
 
 if TYPE_CHECKING:
     import distributed
@@ -43,10 +41,6 @@ COMMAND_NAME = "command.txt"
 TRUTH_NAME = "truth.toml"
 ALWAYS_KEPT = (COMMAND_NAME, TRUTH_NAME, ROW_NAME)
 WORKER_WAIT_S = 60.0
-
-
-class Interrupted(Exception):
-    """SIGINT / SIGTERM while the campaign ran."""
 
 
 @dataclass(frozen=True)
@@ -127,19 +121,18 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
     bar = tqdm(total=len(runs), initial=len(rows), unit="run", desc=label, file=stderr, disable=not options.progress,
                dynamic_ncols=True, postfix={"failed": failed})
     interrupted = False
-    previous = _install_signal_handlers()
-    try:
-        if to_fly:
-            with connect(options, stderr) as client:
-                _fly(client, to_fly, out_dir, options, rows, flush, bar, failed)
-    except Interrupted as exc:
-        interrupted = True
-        print(f"\ncampaign interrupted ({exc}): runs stopped; the table holds the {len(rows)} finished runs",
-              file=stderr)
-    finally:
-        _restore_signal_handlers(previous)
-        bar.close()
-        flush()
+    with signals_interrupt():
+        try:
+            if to_fly:
+                with connect(options, stderr) as client:
+                    _fly(client, to_fly, out_dir, options, rows, flush, bar, failed)
+        except Interrupted as exc:
+            interrupted = True
+            print(f"\ncampaign interrupted ({exc}): runs stopped; the table holds the {len(rows)} finished runs",
+                  file=stderr)
+        finally:
+            bar.close()
+            flush()
     return CampaignOutcome(rows=tuple(rows[run.run_id] for run in runs if run.run_id in rows), n_planned=len(runs),
                            n_resumed=n_resumed, n_flown=sum(1 for run in to_fly if run.run_id in rows),
                            interrupted=interrupted)
@@ -205,17 +198,3 @@ def connect(options: ExecuteOptions, stderr: TextIO) -> Iterator["distributed.Cl
         yield client
 
 
-def _install_signal_handlers() -> dict[int, object]:
-    def handler(signum: int, frame: FrameType | None) -> None:
-        raise Interrupted(signal.Signals(signum).name)
-
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, handler)
-    return previous
-
-
-def _restore_signal_handlers(previous: dict[int, object]) -> None:
-    for sig, old in previous.items():
-        signal.signal(sig, old)

@@ -37,6 +37,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from ground.acm import FileKeyError
 from ground.sim import ACM_DIR, DEFAULT_SENSORS, FCS_CONFIG, METHODS
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS"]
@@ -54,15 +55,8 @@ _CAMPAIGN_KEYS = {"name", "acms", "allocators", "seeds", "sensors", "fcs_config"
 _FAILURE_KEYS = {"unit", "type", "instance", "factor", "t_s"}
 
 
-class CampaignError(ValueError):
+class CampaignError(FileKeyError):
     """An invalid campaign file: names the file, the key and the reason."""
-
-    def __init__(self, path: str | Path, key: str, reason: str) -> None:
-        where = f"{path}: {key}" if key else str(path)
-        super().__init__(f"{where}: {reason}")
-        self.path = str(path)
-        self.key = key
-        self.reason = reason
 
 
 @dataclass(frozen=True)
