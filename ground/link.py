@@ -48,6 +48,8 @@ LOCALHOST = "127.0.0.1"
 DEFAULT_RCVBUF_BYTES = 32 << 20
 CONTROL_HISTORY = 4096
 RECV_POLL_S = 0.05
+_MAVLINK2_MAGIC = 0xFD
+_IFLAG_SIGNED = 0x01  # MAVLink 2 incompat_flags: the packet carries a signature
 REPIN_SILENCE_S = 1.0  # a signed FCS packet from a new address re-pins only after this much silence of the old
 
 # Message ids decoded as they arrive (everything else is recorded raw and decoded on request).
@@ -260,6 +262,7 @@ class GroundLink:
         self._tlog: TlogWriter | None = None
         self._seq = SequenceTracker()
         self._peer: tuple[str, int] | None = None
+        self._fcs_signs = False  # a signed FCS packet arrived while this link has no key (for error messages)
         self._fcs_heartbeat: object | None = None
         self._fcs_time_us = 0
         self._fcs_heard_s: float | None = None  # time.monotonic() of the last packet from the FCS
@@ -442,6 +445,8 @@ class GroundLink:
                 if self._peer is not None:
                     LOG.warning("FCS re-pinned from %s to %s by a signed packet", self._peer, addr)
                 self._peer = addr
+            if self._verifier is None and packet[0] == _MAVLINK2_MAGIC and packet[2] & _IFLAG_SIGNED:
+                self._fcs_signs = True
             if self._tlog is not None:
                 self._tlog.write(timestamp_us, packet)
             self._seq.observe(header.sysid, header.compid, header.seq)
@@ -620,7 +625,12 @@ class GroundLink:
     def _fcs_where(self) -> str:
         """The FCS named by its address (where its packets come from), for error messages."""
         peer = self._peer
-        return f"the FCS at {peer[0]}:{peer[1]}" if peer is not None else f"the FCS (not heard on {self.address})"
+        if peer is None:
+            return f"the FCS (not heard on {self.address})"
+        where = f"the FCS at {peer[0]}:{peer[1]}"
+        if self._fcs_signs:
+            where += " (it signs its link and drops what is not signed: give this command the FCS's --key)"
+        return where
 
     def require_accepted(self, ack: CommandAck, what: str) -> None:
         """Raise LinkError naming ``what`` and the result unless ``ack`` is ACCEPTED."""

@@ -319,3 +319,24 @@ def test_with_a_key_only_signed_packets_count_and_a_signed_one_re_pins_a_silent_
     finally:
         a.close()
         b.close()
+
+
+def test_a_keyless_ground_station_facing_a_signed_fcs_is_told_to_give_the_key() -> None:
+    """A signed FCS drops what an unsigned ground station sends, so its commands time out: the error says why."""
+    port = free_udp_port()
+    fcs = _fcs_socket()
+    try:
+        with GroundLink(port=port) as link:
+            fcs.sendto(_status(_fcs_mav(bytes(range(32))), 1_000_000), ("127.0.0.1", port))
+            assert link.wait_until(lambda: link.fcs_time_s == 1.0, 5.0)  # signed telemetry is readable
+            with pytest.raises(LinkError, match=r"no COMMAND_ACK .* \(it signs its link .* give this command the "
+                                                r"FCS's --key\)"):
+                link.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout_s=0.05, retries=0)
+        with GroundLink(port=port) as link:  # an unsigned FCS: no such hint
+            fcs.sendto(_status(_fcs_mav(), 1_000_000), ("127.0.0.1", port))
+            assert link.wait_until(lambda: link.fcs_time_s == 1.0, 5.0)
+            with pytest.raises(LinkError) as err:
+                link.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout_s=0.05, retries=0)
+            assert "--key" not in str(err.value)
+    finally:
+        fcs.close()
