@@ -10,7 +10,7 @@ import signal
 import sys
 import threading
 from types import FrameType
-from typing import Iterator, Sequence
+from typing import Callable, Iterator, Sequence
 
 __all__ = ["EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_CHECK", "EXIT_OUTPUT", "EXIT_LOCKED", "EXIT_PORT_BUSY",
            "EXIT_INTERRUPTED", "UsageError", "Parser", "parse_args"]
@@ -78,3 +78,20 @@ def signals_interrupt() -> Iterator[None]:
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+
+
+def integer_option(flag: str, low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse ``type`` for ``flag``: an integer in ``[low, high]`` (no upper bound when ``high`` is None),
+    refused with ``FLAG must be an integer LOW..HIGH (got TEXT)`` (or ``>= LOW``)."""
+    bounds = f">= {low}" if high is None else f"{low}..{high}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer {bounds} (got {text!r})")
+        return value
+
+    return parse

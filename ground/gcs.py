@@ -69,6 +69,7 @@ from ground.cli import (
     EXIT_USAGE,
     Parser,
     UsageError,
+    integer_option,
     parse_args,
 )
 from ground.limits import SetpointLimits, first_problem, from_params, setpoint_problem
@@ -385,24 +386,10 @@ def _nonnegative(text: str) -> float:
     return value
 
 
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--port must be an integer 1..65535 (got {text!r})") from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"--port must be an integer 1..65535 (got {text!r})")
-    return value
+_port = integer_option("--port", 1, 65535)
 
 
-def _instance(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..5000 (got {text!r})") from None
-    if not 0 <= value <= 5000:
-        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..5000 (got {text!r})")
-    return value
+_instance = integer_option("--instance", 0, 5000)
 
 
 def _common_options(*, with_instance: bool, top: bool) -> argparse.ArgumentParser:

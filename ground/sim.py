@@ -89,6 +89,7 @@ from ground.cli import (
     Interrupted,
     Parser,
     UsageError,
+    integer_option,
     parse_args,
     signals_interrupt,
 )
@@ -640,14 +641,7 @@ def _loss(text: str) -> float:
     return value
 
 
-def _instance(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})") from None
-    if not 0 <= value <= MAX_INSTANCE:
-        raise argparse.ArgumentTypeError(f"--instance must be an integer 0..{MAX_INSTANCE} (got {text!r})")
-    return value
+_instance = integer_option("--instance", 0, MAX_INSTANCE)
 
 
 def parse_fail(text: str) -> dict[str, object]:
@@ -675,14 +669,7 @@ def parse_fail(text: str) -> dict[str, object]:
     return keys
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be an integer >= 0 (got {text!r})") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"--seed must be an integer >= 0 (got {text!r})")
-    return value
+_seed = integer_option("--seed", 0)
 
 
 def _sensors(text: str) -> Path:

@@ -21,20 +21,15 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
+from ground.cli import integer_option
+
 __all__ = ["add_parser", "main", "EXIT_CHECK"]
 
 EXIT_CHECK = 3
 KEEP_CHOICES = ("all", "failed", "none")
 
 
-def _workers(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--workers must be an integer >= 1 (got {text!r})") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--workers must be an integer >= 1 (got {text!r})")
-    return value
+_workers = integer_option("--workers", 1)
 
 
 def _scheduler(text: str) -> str:
@@ -69,7 +64,14 @@ def main(args: argparse.Namespace, stderr: TextIO = sys.stderr) -> int:
     from ground.campaign.report import write_report
     from ground.campaign.results import CSV_NAME, PARQUET_NAME, ROW_NAME
     from ground.campaign.spec import CampaignError, load_campaign
-    from ground.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_OK, EXIT_OUTPUT, EXIT_USAGE
+    from ground.cli import (
+        EXIT_FAILED,
+        EXIT_INTERRUPTED,
+        EXIT_LOCKED,
+        EXIT_OK,
+        EXIT_OUTPUT,
+        EXIT_USAGE,
+    )
     from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 
     out_dir: Path = args.out.resolve()
