@@ -347,7 +347,7 @@ class Progress:
 
 # ---------------------------------------------------------------------------------------------- flying
 def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = None,
-        settings: SimSettings = SimSettings(), stderr: TextIO = sys.stderr) -> FlightRecord:
+        settings: SimSettings = SimSettings(), stderr: TextIO | None = None) -> FlightRecord:
     """Lock ``out_dir``, launch plant and FCS, fly ``acm`` with allocator ``method``, record, stop both processes.
 
     Raises
@@ -370,7 +370,7 @@ def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = Non
     vehicle_file = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
     with OutDirLock(out_dir):
         try:
-            return _fly_locked(acm, method, out_dir, vehicle_file, settings, stderr)
+            return _fly_locked(acm, method, out_dir, vehicle_file, settings, sys.stderr if stderr is None else stderr)
         except LinkError as exc:
             cause = exc.__cause__
             if isinstance(cause, OSError) and cause.errno in OUTPUT_ERRNOS:
@@ -536,7 +536,7 @@ def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord,
 
 def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = None,
             settings: SimSettings = SimSettings(), figures: bool = True,
-            stderr: TextIO = sys.stderr) -> RunOutcome:
+            stderr: TextIO | None = None) -> RunOutcome:
     """Fly, analyse and (optionally) draw one run into ``out_dir``."""
     vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
     vehicle = load_vehicle_limits(vehicle_path)
@@ -563,7 +563,7 @@ def _output_errors(path: Path) -> Iterator[None]:
 
 def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Path | None = None,
             settings: SimSettings = SimSettings(), figures: bool = True,
-            stderr: TextIO = sys.stderr) -> tuple[list[RunOutcome], dict[str, str]]:
+            stderr: TextIO | None = None) -> tuple[list[RunOutcome], dict[str, str]]:
     """Fly each method into ``out_dir/<method>``; shared-axes figures and one summary.json for all.
 
     A run that fails is reported (method -> reason) and the others still fly; Ctrl-C stops everything, and so do

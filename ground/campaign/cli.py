@@ -56,7 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
 
 
-def main(args: argparse.Namespace, stderr: TextIO = sys.stderr) -> int:
+def main(args: argparse.Namespace, stderr: TextIO | None = None) -> int:
     """Run ``vtol-sim campaign``; returns the exit code."""
     from ground.acm import AcmError
     from ground.campaign.execute import ExecuteOptions, execute
@@ -73,6 +73,8 @@ def main(args: argparse.Namespace, stderr: TextIO = sys.stderr) -> int:
         EXIT_USAGE,
     )
     from ground.outdir import OutDirError, OutDirLock, OutDirLocked
+
+    stderr = sys.stderr if stderr is None else stderr  # the stream of the call, not of the import
 
     out_dir: Path = args.out.resolve()
     try:
