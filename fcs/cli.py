@@ -10,6 +10,7 @@ supervisor that passed ``--lifeline-fd`` (``fcs.lifeline``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import errno
 import json
 import logging
@@ -112,7 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key", type=Path, default=None,
                    help="MAVLink 2 signing key file (first line the passphrase, mode 0600): sign everything, accept "
                         "only frames signed with it on both links")
-    p.add_argument("--stats", type=Path, default=None, help="write the link counters to this JSON file at exit")
+    p.add_argument("--stats", type=Path, default=None,
+                   help="write the link counters and the whole-run loop statistics to this JSON file at exit")
     p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     return p
 
@@ -165,6 +167,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
                     " ".join(f"{k}={v}" for k, v in report["sim_link"].items()),
                     " ".join(f"{k}={v}" for k, v in report["ground_link"].items()), report["rejected"])
         if args.stats is not None:
+            report["loop"] = dataclasses.asdict(s)  # the whole-run scheduler statistics (seconds)
             try:
                 args.stats.write_text(json.dumps(report, indent=1) + "\n")
             except OSError as exc:

@@ -1,0 +1,160 @@
+"""Real-time benchmark: the FCS's 10 ms loop in ``--mode realtime`` over a whole ACM, beside a bare sleeper.
+
+Run from the repository root::
+
+    python tools/bench_realtime.py                      # ACM 1 (80 s) with ca2
+    python tools/bench_realtime.py --method ca3 --acm configs/acm/climb_step.toml
+
+The README's three-terminal flow, scripted: the plant (``python -m sitl --mode realtime --speed 1``) and the FCS
+(``python -m fcs --mode realtime``) on a free instance, then the ground station (``python -m ground.gcs acm run
+FILE``) uploads the ACM, arms and watches it to its end; the FCS is then stopped and its ``--stats`` file gives the
+whole-run loop statistics (every tick from start to stop, not a window): ticks, overruns, skipped ticks, compute
+time and period (start-time) error median / p99 / max.
+
+The peer, in the same run: a process of this script (``--role sleeper``) that does nothing but wait for absolute
+10 ms deadlines with the FCS's own clock (``fcs.clock.MonotonicClock``: sleep, then spin the last 0.8 ms) for as
+long as the FCS runs. Its period errors are the machine's own (timer slack, preemption by the other processes);
+the ratio FCS / sleeper says how much of the FCS's jitter is its own. Issue target: FCS period error p99 <= 0.5 ms
+with no overruns, on a quiet machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from tools.sim_target import free_instance  # noqa: E402
+
+PAPER = REPO / "configs" / "vehicles" / "paper.toml"
+PERIOD_S = 0.01
+STATUS_TRIES = 20
+COMMAND_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 15.0
+
+
+def sleeper(out: Path, stop_file: Path) -> None:
+    """The peer: absolute 10 ms deadlines on the FCS's clock until ``stop_file`` exists; errors to ``out``."""
+    from fcs.clock import MonotonicClock
+
+    clock = MonotonicClock()
+    errors_s: list[float] = []
+    t0 = clock.now_s() + PERIOD_S
+    k = 0
+    while True:
+        due = t0 + k * PERIOD_S
+        clock.sleep_until(due)
+        error = clock.now_s() - due
+        errors_s.append(error)
+        k += 1
+        if error > PERIOD_S:  # skip the missed ticks, as the FCS's scheduler does
+            k = int((clock.now_s() - t0) / PERIOD_S) + 1
+        if k % 100 == 0 and stop_file.exists():
+            break
+    out.write_text(json.dumps({"errors_s": errors_s}))
+
+
+def quantile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+def run(args: argparse.Namespace) -> int:
+    work = Path(tempfile.mkdtemp(prefix="bench_realtime_"))
+    instance = free_instance()
+    stop_file = work / "stop"
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+        with open(work / f"{name}.log", "wb") as log:
+            proc = subprocess.Popen([sys.executable, *argv], cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        procs.append(proc)
+        return proc
+
+    def gcs(*argv: str) -> tuple[int, str]:
+        proc = start("gcs", ["-m", "ground.gcs", *argv, "--instance", str(instance), "--timeout", "20"])
+        code = proc.wait(timeout=args.acm_timeout_s)
+        return code, (work / "gcs.log").read_text(errors="replace")
+
+    try:
+        peer = start("sleeper", [__file__, "--role", "sleeper", "--peer-out", str(work / "sleeper.json"),
+                                 "--stop-file", str(stop_file)])
+        plant = start("sitl", ["-m", "sitl", "--instance", str(instance), "--vehicle", str(PAPER), "--mode",
+                               "realtime", "--speed", "1", "--log", str(work / "truth.npy")])
+        fcs = start("fcs", ["-m", "fcs", "--instance", str(instance), "--vehicle", str(PAPER), "--mode", "realtime",
+                            "--method", args.method, "--stats", str(work / "fcs_stats.json")])
+        for _ in range(STATUS_TRIES):  # the FCS answers and the plant's states show (both may still be starting)
+            code, text = gcs("status", "--once")
+            if code == 0 and "actuators: T [N]" in text:
+                break
+        else:
+            raise RuntimeError(f"the FCS did not come up; logs in {work}")
+        code, text = gcs("acm", "run", str(args.acm))
+        if code != 0:
+            raise RuntimeError(f"acm run exited {code}; logs in {work}\n{text[-2000:]}")
+        fcs.terminate()
+        fcs.wait(timeout=STOP_TIMEOUT_S)
+        stop_file.touch()
+        peer.wait(timeout=STOP_TIMEOUT_S)
+        plant.terminate()
+        plant.wait(timeout=STOP_TIMEOUT_S)
+    finally:
+        stop_file.touch()
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    loop = json.loads((work / "fcs_stats.json").read_text())["loop"]
+    errors = json.loads((work / "sleeper.json").read_text())["errors_s"]
+    peer_p50, peer_p99, peer_max = (statistics.median(errors), quantile(errors, 0.99), max(errors))
+    print(f"FCS --mode realtime, {args.method}, {args.acm.name} flown by the ground station; whole run "
+          f"({loop['steps']} ticks); peer: a bare sleeper on the same clock, same time")
+    print(f"{'':10s} {'ticks':>7s} {'overruns':>8s} {'skipped':>7s} {'err p50 us':>10s} {'err p99 us':>10s} "
+          f"{'err max us':>10s} {'compute p50/p99/max us':>24s}")
+    print(f"{'FCS':10s} {loop['steps']:7d} {loop['overruns']:8d} {loop['skipped_ticks']:7d} "
+          f"{loop['period_error_median_s'] * 1e6:10.0f} {loop['period_error_p99_s'] * 1e6:10.0f} "
+          f"{loop['period_error_max_s'] * 1e6:10.0f} "
+          f"{loop['compute_median_s'] * 1e6:8.0f}/{loop['compute_p99_s'] * 1e6:.0f}/{loop['compute_max_s'] * 1e6:.0f}")
+    print(f"{'sleeper':10s} {len(errors):7d} {'-':>8s} {'-':>7s} {peer_p50 * 1e6:10.0f} {peer_p99 * 1e6:10.0f} "
+          f"{peer_max * 1e6:10.0f}")
+    ratio = loop["period_error_p99_s"] / peer_p99 if peer_p99 > 0 else float("inf")
+    print(f"period error p99 FCS / sleeper: {ratio:.2f}   (target: FCS p99 <= 500 us, 0 overruns)")
+    print(f"logs: {work}")
+    return 0
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--acm", type=Path, default=REPO / "configs" / "acm" / "acm1.toml")
+    p.add_argument("--method", default="ca2", choices=("pinv", "ca1", "ca2", "ca3"))
+    p.add_argument("--acm-timeout-s", type=float, default=300.0, help="bound on each ground-station command")
+    p.add_argument("--role", default="bench", choices=("bench", "sleeper"), help=argparse.SUPPRESS)
+    p.add_argument("--peer-out", type=Path, help=argparse.SUPPRESS)
+    p.add_argument("--stop-file", type=Path, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.role == "sleeper":
+        sleeper(args.peer_out, args.stop_file)
+        return 0
+    started = time.monotonic()
+    code = run(args)
+    print(f"({time.monotonic() - started:.0f} s)")
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
