@@ -1,24 +1,41 @@
 """Benchmark one FCS control step (FlightControlApp.step) against one solve_wls call, in the same run.
 
-Run from the repository root::
+Run from the repository root, with the project's environment (``make kernels`` first, so no step pays for the
+solver kernel's compilation)::
 
-    python tools/bench_fcs.py            # paper vehicle, every allocator, 2000 steps each
-    python tools/bench_fcs.py --quick    # 500 steps
-    python tools/bench_fcs.py --vehicle configs/vehicles/six_fan.toml --method ca2
+    .venv/bin/python tools/bench_fcs.py            # paper vehicle, every allocator and case, 2000 steps each
+    .venv/bin/python tools/bench_fcs.py --quick    # 500 steps
+    .venv/bin/python tools/bench_fcs.py --case truth --method ca2
+    .venv/bin/python tools/bench_fcs.py --vehicle configs/vehicles/six_fan.toml --method ca2
+
+Three cases per allocator, each flown from its own fresh FCS and plant:
+
+``truth``
+    the truth-fed estimator (the plant's state, as ODOMETRY carries it) and weighted priority (the paper's Wv):
+    the figure issue 9 judges (p99 <= 300 us);
+``ekf``
+    the FCS flying on the plant's sensors through its EKF, as ``vtol-sim run --sensors default`` does: the plant
+    samples ``configs/plant/sensors_default.toml`` (``--seed``) and the FCS gets each step's IMU, baro and GPS fixes
+    (handed over in process, without the wire's quantisation). The steps before control starts (the FCS holds
+    its trim until the EKF knows the position) are flown but not timed;
+``strict``
+    the truth-fed estimator with strict (sequential) priority, ``[allocation] priority = "strict"`` (pinv has no
+    priority: not flown).
 
 Each allocator flies the same manoeuvre (forward 4 m/s, pitch 5 deg, reverse, climb: rate and position bounds
 are hit) closed loop in-process with the project's plant (sitl.plant, not timed); every FlightControlApp step
-(guards, setpoints, control laws, allocation, detection, telemetry record; outboxes drained) is timed with
-``time.perf_counter_ns``. Interleaved with
-each step, one ``solve_wls`` call on that step's problem (G_u at the previous command, the step's tau_c, the
-rate-limit box inside the position limits, warm start from the previous answer) is timed, so machine load hits
-both alike. The table gives median and 99th percentile (microseconds), the median as a fraction of the 10 ms
-budget, and the ratio step / solve.
+(guards, estimator, setpoints, control laws, allocation, detection, telemetry record; outboxes drained) is timed
+with ``time.perf_counter_ns``. Interleaved with each step, one ``solve_wls`` call on that step's problem (G_u at
+the previous command, the step's tau_c, the rate-limit box inside the position limits, warm start from the
+previous answer, weighted in every case) is timed, so machine load hits both alike. The table gives median and
+99th percentile (microseconds), the median as a fraction of the 10 ms budget, and the ratio step / solve (quote
+the ratios on a shared machine: the p99 columns there are mostly preemption).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -34,39 +51,82 @@ from fcs.allocation.effectors import tau_jacobian  # noqa: E402
 from fcs.allocation.wls import solve_wls  # noqa: E402
 from fcs.app import FlightControlApp, PlantState  # noqa: E402
 from fcs.config import load_fcs, load_vehicle  # noqa: E402
+from fcs.estimation import GpsFix, ImuSample, SensorStep  # noqa: E402
+from fcs.sensor_messages import SensorState  # noqa: E402
 from fcs.setpoints import PitchSetpoint, VelocitySetpoint  # noqa: E402
 from sitl.config import load_vehicle as load_plant_vehicle  # noqa: E402
 from sitl.plant import Plant  # noqa: E402
+from sitl.sensors import SensorFrame, SensorSuite, load_sensors  # noqa: E402
 
 BUDGET_S = 0.01
+CASES = ("truth", "ekf", "strict")
+SENSORS = REPO / "configs" / "plant" / "sensors_default.toml"
+START_LIMIT_STEPS = 3000  # the EKF case: control must start within 30 s of sensor data
 
 
-def manoeuvre(app: FlightControlApp) -> None:
-    """Timed setpoints of the benchmark flight (Table 2 limits respected)."""
-    app.submit(0.5, VelocitySetpoint(vx_m_per_s=4.0, vz_m_per_s=0.0))
-    app.submit(1.0, PitchSetpoint(theta_rad=math.radians(5.0)))
-    app.submit(8.0, VelocitySetpoint(vx_m_per_s=-3.0, vz_m_per_s=0.0))
-    app.submit(14.0, VelocitySetpoint(vx_m_per_s=2.0, vz_m_per_s=-0.1))
+def manoeuvre(app: FlightControlApp, t0_s: float = 0.0) -> None:
+    """Timed setpoints of the benchmark flight (Table 2 limits respected), from FCS time ``t0_s`` on."""
+    app.submit(t0_s + 0.5, VelocitySetpoint(vx_m_per_s=4.0, vz_m_per_s=0.0))
+    app.submit(t0_s + 1.0, PitchSetpoint(theta_rad=math.radians(5.0)))
+    app.submit(t0_s + 8.0, VelocitySetpoint(vx_m_per_s=-3.0, vz_m_per_s=0.0))
+    app.submit(t0_s + 14.0, VelocitySetpoint(vx_m_per_s=2.0, vz_m_per_s=-0.1))
 
 
-def bench(vehicle_path: Path, config_path: Path, method: str, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Fly ``steps`` closed-loop steps with ``method``; per-step app times and interleaved solve_wls times (s)."""
+def sensor_state(frame: SensorFrame, actuator_position: np.ndarray) -> SensorState:
+    """The FCS's view of one plant sensor frame (what the link decodes from HIL_SENSOR / HIL_GPS, unquantised)."""
+    fixes = () if frame.gps is None else (GpsFix(frame.gps.time_usec, frame.gps.north_m, frame.gps.altitude_m,
+                                                 frame.gps.v_north_m_per_s, frame.gps.v_down_m_per_s),)
+    imu = ImuSample(frame.imu.f_x_m_per_s2, frame.imu.f_z_m_per_s2, frame.imu.q_rad_per_s)
+    return SensorState(frame.time_usec, SensorStep(frame.time_usec, imu, frame.baro.altitude_m, fixes),
+                       actuator_position)
+
+
+def bench(vehicle_path: Path, config_path: Path, method: str, steps: int, case: str = "truth",
+          seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Fly ``steps`` timed closed-loop steps with ``method`` in ``case`` (module docstring); per-step app times
+    and interleaved solve_wls times (s)."""
     vehicle = load_vehicle(vehicle_path)
     config = load_fcs(config_path)
-    app = FlightControlApp(vehicle, config, method=method, armed=True)
-    manoeuvre(app)
-    plant = Plant(load_plant_vehicle(vehicle_path))
+    if case == "strict":
+        config = dataclasses.replace(config, allocation=dataclasses.replace(config.allocation, priority="strict"))
+    app = FlightControlApp(vehicle, config, method=method, armed=True, estimator="ekf" if case == "ekf" else "truth")
+    plant_vehicle = load_plant_vehicle(vehicle_path)
+    plant = Plant(plant_vehicle)
+    sensors = None
+    if case == "ekf":
+        sensor_config = load_sensors(SENSORS)
+        sensors = SensorSuite(sensor_config if seed is None else sensor_config.with_seed(seed),
+                              plant_vehicle.gravity_m_per_s2)
+    k = 0
+
+    def state_of_step() -> PlantState | SensorState:
+        if sensors is None:
+            return PlantState(k * 10_000, plant.state.copy(), plant.actuator_position.copy())
+        frame = sensors.sample(k, plant.state, plant.state_derivative())
+        return sensor_state(frame, plant.actuator_position.copy())
+
+    while case == "ekf" and app.last_control is None:  # the EKF settles; the FCS holds its trim (not timed)
+        if k >= START_LIMIT_STEPS:
+            raise RuntimeError(f"{method}: control did not start within {START_LIMIT_STEPS} sensor steps")
+        out = app.step(state_of_step(), k * 0.01)
+        app.drain_ground_messages()
+        app.drain_plant_commands()
+        assert out is not None
+        plant.step(np.array(out.command_u), 0.01)
+        k += 1
+    manoeuvre(app, k * 0.01)
+
     a = config.allocation
     n = vehicle.n_thrusters
     wv = np.diag(np.asarray(a.wv, dtype=float))
     wu = np.diag(np.concatenate([np.full(n, a.wu_thrust), np.full(n, a.wu_tilt)]))
     step_limit = np.asarray(vehicle.rate_limit) * config.control_period_s
-    u_prev = vehicle.hover_trim()
+    u_prev = vehicle.hover_trim() if app.last_command is None else app.last_command
     w_prev = np.zeros(2 * n, dtype=np.int8)
     app_s = np.empty(steps)
     wls_s = np.empty(steps)
-    for k in range(steps):
-        state = PlantState(k * 10_000, plant.state.copy(), plant.actuator_position.copy())
+    for i in range(steps):
+        state = state_of_step()
         t0 = time.perf_counter_ns()
         out = app.step(state, k * 0.01)
         app.drain_ground_messages()
@@ -83,8 +143,9 @@ def bench(vehicle_path: Path, config_path: Path, method: str, steps: int) -> tup
         u_prev = np.array(out.command_u)
         w_prev = np.asarray(result.working_set, dtype=np.int8)
         plant.step(u_prev, 0.01)
-        app_s[k] = (t1 - t0) * 1e-9
-        wls_s[k] = (t3 - t2) * 1e-9
+        app_s[i] = (t1 - t0) * 1e-9
+        wls_s[i] = (t3 - t2) * 1e-9
+        k += 1
     return app_s, wls_s
 
 
@@ -93,21 +154,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--vehicle", type=Path, default=REPO / "configs" / "vehicles" / "paper.toml")
     parser.add_argument("--config", type=Path, default=REPO / "configs" / "fcs.toml")
     parser.add_argument("--method", choices=("pinv", "ca1", "ca2", "ca3", "all"), default="all")
+    parser.add_argument("--case", choices=(*CASES, "all"), default="all")
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=None, help="sensor seed of the ekf case (default: the file's)")
     parser.add_argument("--quick", action="store_true", help="500 steps")
     args = parser.parse_args(argv)
     steps = 500 if args.quick else args.steps
     warmup = min(100, steps // 5)
     methods = ("pinv", "ca1", "ca2", "ca3") if args.method == "all" else (args.method,)
-    print(f"vehicle {args.vehicle.name}, {steps} steps (first {warmup} dropped as warm-up), budget 10 ms")
-    print(f"{'method':6s} {'step med us':>11s} {'step p99 us':>11s} {'% budget':>8s} "
+    cases = CASES if args.case == "all" else (args.case,)
+    print(f"vehicle {args.vehicle.name}, {steps} steps (first {warmup} dropped as warm-up), budget 10 ms; "
+          f"truth = truth-fed, weighted priority; ekf = on sensors; strict = truth-fed, strict priority")
+    print(f"{'method':6s} {'case':6s} {'step med us':>11s} {'step p99 us':>11s} {'% budget':>8s} "
           f"{'wls med us':>10s} {'wls p99 us':>10s} {'step/wls':>8s}")
     for method in methods:
-        app_s, wls_s = bench(args.vehicle, args.config, method, steps)
-        a, w = app_s[warmup:] * 1e6, wls_s[warmup:] * 1e6
-        a_med, w_med = float(np.median(a)), float(np.median(w))
-        print(f"{method:6s} {a_med:11.1f} {np.percentile(a, 99):11.1f} {100 * a_med * 1e-6 / BUDGET_S:7.2f}% "
-              f"{w_med:10.1f} {np.percentile(w, 99):10.1f} {a_med / w_med:8.1f}")
+        for case in cases:
+            if case == "strict" and method == "pinv":
+                print(f"{method:6s} {case:6s} {'(pinv has no priority: not flown)':>40s}")
+                continue
+            app_s, wls_s = bench(args.vehicle, args.config, method, steps, case, args.seed)
+            a, w = app_s[warmup:] * 1e6, wls_s[warmup:] * 1e6
+            a_med, w_med = float(np.median(a)), float(np.median(w))
+            print(f"{method:6s} {case:6s} {a_med:11.1f} {np.percentile(a, 99):11.1f} "
+                  f"{100 * a_med * 1e-6 / BUDGET_S:7.2f}% {w_med:10.1f} {np.percentile(w, 99):10.1f} "
+                  f"{a_med / w_med:8.1f}")
     return 0
 
 
