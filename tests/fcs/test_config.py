@@ -3,74 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
-
-import copy
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import tomli_w
 
 from fcs.config import ConfigError, FcsConfig, VehicleConfig, load_fcs, load_vehicle
-
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = ROOT / "configs" / "vehicles" / "paper.toml"
-SIX_FAN = ROOT / "configs" / "vehicles" / "six_fan.toml"
-FCS = ROOT / "configs" / "fcs.toml"
-
-
-def _value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {_value(v)}" for k, v in value.items()) + "}"
-    raise TypeError(value)
-
-
-def _is_table(value: Any) -> bool:
-    return isinstance(value, dict) or (isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value))
-
-
-def _dump(data: dict[str, Any]) -> str:
-    """A minimal TOML writer for the shapes of our config files (tables and arrays of tables)."""
-    lines: list[str] = []
-    for key, value in data.items():
-        if not _is_table(value):
-            lines.append(f"{key} = {_value(value)}")
-    for key, value in data.items():
-        if isinstance(value, dict):
-            lines.append(f"[{key}]")
-            lines.extend(f"{k} = {_value(v)}" for k, v in value.items())
-        elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-            for table in value:
-                lines.append(f"[[{key}]]")
-                lines.extend(f"{k} = {_value(v)}" for k, v in table.items())
-    return "\n".join(lines) + "\n"
-
-
-def _original(path: Path) -> dict[str, Any]:
-    with open(path, "rb") as stream:
-        return tomllib.load(stream)
-
-
-def _write(tmp_path: Path, data: dict[str, Any], name: str = "x.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(_dump(data))
-    return path
+from tests.paths import FCS_TOML as FCS
+from tests.paths import PAPER_TOML as PAPER
+from tests.paths import SIX_FAN_TOML as SIX_FAN
+from tests.toml_files import mutated, read_toml, write_toml
 
 
 def _expect(loader: Any, path: Path, key: str, fragment: str) -> ConfigError:
@@ -160,9 +105,9 @@ def test_fcs_toml_loads() -> None:
 
 def test_roundtrip_writer_reproduces_the_files(tmp_path: Path) -> None:
     # the mutation tests below rely on this writer: unmodified data must load to the same values
-    vehicle = load_vehicle(_write(tmp_path, _original(SIX_FAN)))
+    vehicle = load_vehicle(write_toml(tmp_path, read_toml(SIX_FAN)))
     np.testing.assert_array_equal(vehicle.u_max, load_vehicle(SIX_FAN).u_max)
-    assert load_fcs(_write(tmp_path, _original(FCS), "f.toml")).pilot_limits == load_fcs(FCS).pilot_limits
+    assert load_fcs(write_toml(tmp_path, read_toml(FCS), "f.toml")).pilot_limits == load_fcs(FCS).pilot_limits
 
 
 # ---------------------------------------------------------------- file-level errors
@@ -180,12 +125,6 @@ def test_invalid_toml(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- vehicle errors
-
-
-def _mutated_vehicle(edit: Any) -> dict[str, Any]:
-    data = copy.deepcopy(_original(PAPER))
-    edit(data)
-    return data
 
 
 @pytest.mark.parametrize(
@@ -226,49 +165,43 @@ def _mutated_vehicle(edit: Any) -> dict[str, Any]:
     ],
 )
 def test_vehicle_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
-    path = _write(tmp_path, _mutated_vehicle(edit))
+    path = write_toml(tmp_path, mutated(PAPER, edit))
     _expect(load_vehicle, path, key, fragment)
 
 
 def test_thruster_not_an_array_of_tables(tmp_path: Path) -> None:
     path = tmp_path / "v.toml"
-    path.write_text("thruster = 3\n" + _dump({"vehicle": _original(PAPER)["vehicle"]}))
+    path.write_text("thruster = 3\n" + tomli_w.dumps({"vehicle": read_toml(PAPER)["vehicle"]}))
     _expect(load_vehicle, path, "thruster", "array of tables")
 
 
 def test_error_message_format(tmp_path: Path) -> None:
-    path = _write(tmp_path, _mutated_vehicle(lambda d: d["thruster"][1].__setitem__("tilt_min_deg", 120.0)))
+    path = write_toml(tmp_path, mutated(PAPER, lambda d: d["thruster"][1].__setitem__("tilt_min_deg", 120.0)))
     with pytest.raises(ConfigError) as info:
         load_vehicle(path)
     assert str(info.value) == f"{path}: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0 >= 100.0)"
 
 
 def test_ints_are_accepted_for_floats(tmp_path: Path) -> None:
-    data = _mutated_vehicle(lambda d: d["vehicle"].__setitem__("mass_kg", 2))
-    vehicle = load_vehicle(_write(tmp_path, data))
+    data = mutated(PAPER, lambda d: d["vehicle"].__setitem__("mass_kg", 2))
+    vehicle = load_vehicle(write_toml(tmp_path, data))
     assert vehicle.mass_kg == 2.0 and isinstance(vehicle.mass_kg, float)
 
 
 def test_single_thruster_vehicle_loads(tmp_path: Path) -> None:
-    data = _mutated_vehicle(lambda d: d.__setitem__("thruster", d["thruster"][:1]))
-    vehicle = load_vehicle(_write(tmp_path, data))
+    data = mutated(PAPER, lambda d: d.__setitem__("thruster", d["thruster"][:1]))
+    vehicle = load_vehicle(write_toml(tmp_path, data))
     assert vehicle.n_thrusters == 1 and vehicle.u_min.shape == (2,)
 
 
 def test_hover_trim_outside_limits_raises(tmp_path: Path) -> None:
-    data = _mutated_vehicle(lambda d: d["vehicle"].__setitem__("mass_kg", 2.0))  # needs 9.81 N per fan > 5.7
-    vehicle = load_vehicle(_write(tmp_path, data))
+    data = mutated(PAPER, lambda d: d["vehicle"].__setitem__("mass_kg", 2.0))  # needs 9.81 N per fan > 5.7
+    vehicle = load_vehicle(write_toml(tmp_path, data))
     with pytest.raises(ValueError, match="outside the position limits"):
         vehicle.hover_trim()
 
 
 # ---------------------------------------------------------------- fcs.toml errors
-
-
-def _mutated_fcs(edit: Any) -> dict[str, Any]:
-    data = copy.deepcopy(_original(FCS))
-    edit(data)
-    return data
 
 
 @pytest.mark.parametrize(
@@ -313,13 +246,13 @@ def _mutated_fcs(edit: Any) -> dict[str, Any]:
     ],
 )
 def test_fcs_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
-    path = _write(tmp_path, _mutated_fcs(edit))
+    path = write_toml(tmp_path, mutated(FCS, edit))
     _expect(load_fcs, path, key, fragment)
 
 
 @pytest.mark.parametrize("method", ["pinv", "ca1", "ca2", "ca3"])
 def test_every_method_name_is_accepted(tmp_path: Path, method: str) -> None:
-    path = _write(tmp_path, _mutated_fcs(lambda d: d["allocation"].__setitem__("method", method)))
+    path = write_toml(tmp_path, mutated(FCS, lambda d: d["allocation"].__setitem__("method", method)))
     assert load_fcs(path).allocation.method == method
 
 

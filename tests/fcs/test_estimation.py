@@ -21,19 +21,12 @@ G = 9.81
 NEES_LOW, NEES_HIGH = 1.24, 14.45  # two-sided 95 % chi-square(6)
 
 
-@pytest.fixture(scope="module")
-def settings() -> EstimationSettings:
-    estimation = load_fcs(REPO / "configs" / "fcs.toml").estimation
-    assert estimation is not None
-    return estimation
-
-
-def test_one_predict_and_one_baro_update_match_a_hand_derivation(settings: EstimationSettings) -> None:
-    dt, tau = 0.01, settings.baro_lag_s
+def test_one_predict_and_one_baro_update_match_a_hand_derivation(estimation: EstimationSettings) -> None:
+    dt, tau = 0.01, estimation.baro_lag_s
     s0 = np.array([0.0, 100.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # x, h, u, w, theta, b_ax, b_az, b_g
     p0 = np.diag([0.25, 0.04, 0.01, 0.01, 1e-4, 1e-4, 1e-4, 1e-6])
     imu = ImuSample(0.5, -G, 0.0)  # 0.5 m/s^2 forward, level, not pitching: the same at both ends of the step
-    estimator = StateEstimator(settings, G)
+    estimator = StateEstimator(estimation, G)
     estimator.initialise(0, imu, 100.0, s0, p0)
     estimate = estimator.step(SensorStep(10_000, imu, 100.02))
     assert estimate is not None
@@ -49,14 +42,14 @@ def test_one_predict_and_one_baro_update_match_a_hand_derivation(settings: Estim
     a[4, 7] = -1.0                 # theta' = omega - b_g
     f = np.eye(8) + dt * a + 0.5 * dt * dt * a @ a
     q = np.zeros(8)
-    q[2] = q[3] = (settings.accel_noise_m_per_s2 ** 2 + settings.accel_model_error_m_per_s2 ** 2) * dt * dt
-    q[4] = (settings.gyro_noise_rad_per_s * dt) ** 2
-    q[5] = q[6] = settings.accel_bias_random_walk_m_per_s2_per_sqrt_s ** 2 * dt
-    q[7] = settings.gyro_bias_random_walk_rad_per_s_per_sqrt_s ** 2 * dt
+    q[2] = q[3] = (estimation.accel_noise_m_per_s2 ** 2 + estimation.accel_model_error_m_per_s2 ** 2) * dt * dt
+    q[4] = (estimation.gyro_noise_rad_per_s * dt) ** 2
+    q[5] = q[6] = estimation.accel_bias_random_walk_m_per_s2_per_sqrt_s ** 2 * dt
+    q[7] = estimation.gyro_bias_random_walk_rad_per_s_per_sqrt_s ** 2 * dt
     p_pred = f @ p0 @ f.T + np.diag(q)
     # baro: z = h - tau (u sin theta - w cos theta); H = [0, 1, 0, tau, -tau u, 0, 0, 0] at theta = 0
     h_row = np.array([0.0, 1.0, 0.0, tau, -tau * 1.005, 0.0, 0.0, 0.0])
-    r = settings.baro_noise_m ** 2
+    r = estimation.baro_noise_m ** 2
     gain = p_pred @ h_row / (h_row @ p_pred @ h_row + r)
     s_post = s_pred + gain * (100.02 - 100.0)
     joseph = np.eye(8) - np.outer(gain, h_row)
@@ -66,7 +59,7 @@ def test_one_predict_and_one_baro_update_match_a_hand_derivation(settings: Estim
     np.testing.assert_allclose(estimate.x, expected_x, rtol=0.0, atol=1e-12)
     idx = [0, 1, 2, 3, 4]
     np.testing.assert_allclose(estimate.covariance[:5, :5], p_post[np.ix_(idx, idx)], rtol=1e-10, atol=1e-15)
-    assert estimate.covariance[5, 5] == pytest.approx(p_post[7, 7] + settings.gyro_noise_rad_per_s ** 2, rel=1e-12)
+    assert estimate.covariance[5, 5] == pytest.approx(p_post[7, 7] + estimation.gyro_noise_rad_per_s ** 2, rel=1e-12)
     np.testing.assert_allclose(estimate.covariance[5, :5], -p_post[7, idx], rtol=1e-10, atol=1e-18)
     assert s_post[1] > 100.0 and p_post[1, 1] < p_pred[1, 1]  # the update pulled h up and shrank its variance
 
@@ -80,7 +73,7 @@ class HoverRun:
     final_glitch: bool
 
 
-def _fly_hover(settings: EstimationSettings, seconds: float, seed: int,
+def _fly_hover(estimation: EstimationSettings, seconds: float, seed: int,
                gps_offset: tuple[float, float] | None = None) -> HoverRun:
     """Paper vehicle hovering under a PD loop on the truth; the estimator fed from the plant's sensors."""
     from sitl.config import load_vehicle
@@ -92,7 +85,7 @@ def _fly_hover(settings: EstimationSettings, seconds: float, seed: int,
     plant = Plant(vehicle)
     suite = SensorSuite(load_sensors(REPO / "configs" / "plant" / "sensors_default.toml").with_seed(seed),
                         vehicle.gravity_m_per_s2)
-    estimator = StateEstimator(settings, vehicle.gravity_m_per_s2)
+    estimator = StateEstimator(estimation, vehicle.gravity_m_per_s2)
     errors, nees, first = [], [], -1
     estimate = None
     for k in range(int(round(seconds * 100))):
@@ -126,8 +119,8 @@ def _fly_hover(settings: EstimationSettings, seconds: float, seed: int,
 
 
 @pytest.fixture(scope="module")
-def hover(settings: EstimationSettings) -> HoverRun:
-    return _fly_hover(settings, 60.0, seed=1)
+def hover(estimation: EstimationSettings) -> HoverRun:
+    return _fly_hover(estimation, 60.0, seed=1)
 
 
 def test_hover_60_s_tracks_the_truth_within_the_issue_numbers(hover: HoverRun) -> None:
@@ -148,21 +141,21 @@ def test_filter_starts_at_the_first_fix_and_replays_the_latency(hover: HoverRun)
     assert counters.replayed_steps == 10 * 599  # every fix replays the 10 steps since its validity
 
 
-def test_a_50_m_gps_jump_is_rejected_flagged_and_not_followed(settings: EstimationSettings) -> None:
-    run = _fly_hover(settings, 8.0, seed=2, gps_offset=(4.0, 50.0))
+def test_a_50_m_gps_jump_is_rejected_flagged_and_not_followed(estimation: EstimationSettings) -> None:
+    run = _fly_hover(estimation, 8.0, seed=2, gps_offset=(4.0, 50.0))
     assert run.final_glitch
     counters = run.estimator.counters
     assert counters.gps_rejected == 40 and counters.gps_accepted == 39  # fixes sent from 4 s on (valid 3.9 s) are off
     assert np.max(np.abs(run.errors[:, 0])) < 0.5  # x never followed the jump
 
 
-def test_fixes_older_than_the_buffer_are_dropped(settings: EstimationSettings) -> None:
-    run = _fly_hover(replace(settings, gps_max_latency_s=0.05), 0.5, seed=1)
+def test_fixes_older_than_the_buffer_are_dropped(estimation: EstimationSettings) -> None:
+    run = _fly_hover(replace(estimation, gps_max_latency_s=0.05), 0.5, seed=1)
     assert run.first_estimate_step == -1 and run.estimator.counters.gps_too_old == 4
 
 
-def test_bad_samples_are_refused_and_change_nothing(settings: EstimationSettings) -> None:
-    estimator = StateEstimator(settings, G)
+def test_bad_samples_are_refused_and_change_nothing(estimation: EstimationSettings) -> None:
+    estimator = StateEstimator(estimation, G)
     imu = ImuSample(0.0, -G, 0.0)
     estimator.step(SensorStep(0, imu, 100.0))
     with pytest.raises(ValueError, match="non-finite"):
@@ -212,9 +205,9 @@ def test_the_fcs_refuses_a_plant_of_the_other_kind_and_says_what_to_change() -> 
         FlightControlApp(vehicle, replace(config, estimation=None), estimator="ekf")
 
 
-def test_the_filter_starts_at_a_fix_that_comes_after_earlier_sensor_steps(settings: EstimationSettings) -> None:
+def test_the_filter_starts_at_a_fix_that_comes_after_earlier_sensor_steps(estimation: EstimationSettings) -> None:
     # real time: the FCS may hear sensor steps from before the first fix's own step
-    estimator = StateEstimator(settings, G)
+    estimator = StateEstimator(estimation, G)
     imu = ImuSample(0.0, -G, 0.0)
     for k in range(5):
         assert estimator.step(SensorStep(k * 10_000, imu, 100.0)) is None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -15,55 +14,12 @@ from sitl.config import (
     load_truth_override,
     load_vehicle,
 )
+from tests.paths import CONFIGS
+from tests.paths import PAPER_TOML as PAPER
+from tests.paths import SIX_FAN_TOML as SIX_FAN
+from tests.toml_files import read_toml, write_toml
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = ROOT / "configs" / "vehicles" / "paper.toml"
-SIX_FAN = ROOT / "configs" / "vehicles" / "six_fan.toml"
-MISMATCH = ROOT / "configs" / "plant" / "mismatch_example.toml"
-
-
-def _value(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else
-                                                          ("inf" if value > 0 else "-inf"))
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_value(item) for item in value) + "]"
-    raise TypeError(value)
-
-
-def _dump(document: dict[str, object]) -> str:
-    """A tiny TOML writer for the test documents (tables of scalars, arrays of such tables)."""
-    lines: list[str] = []
-    top = {k: v for k, v in document.items() if not isinstance(v, dict) and not (isinstance(v, list) and v)}
-    lines.extend(f"{key} = {_value(value)}" for key, value in top.items())
-    for name, table in document.items():
-        if name in top:
-            continue
-        if isinstance(table, list):
-            for entry in table:
-                lines.append(f"[[{name}]]")
-                lines.extend(f"{key} = {_value(value)}" for key, value in entry.items())
-        elif isinstance(table, dict):
-            lines.append(f"[{name}]")
-            lines.extend(f"{key} = {_value(value)}" for key, value in table.items())
-    return "\n".join(lines) + "\n"
-
-
-def _paper_document() -> dict[str, object]:
-    with PAPER.open("rb") as handle:
-        return tomllib.load(handle)
-
-
-def _write(tmp_path: Path, document: dict[str, object], name: str = "vehicle.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(_dump(document))
-    return path
+MISMATCH = CONFIGS / "plant" / "mismatch_example.toml"
 
 
 # ------------------------------------------------------------------------------------------ good files
@@ -117,14 +73,14 @@ def test_mismatch_example_applies_on_top() -> None:
 
 
 def test_override_mass_and_inertia(tmp_path: Path) -> None:
-    path = _write(tmp_path, {"truth": {"mass_kg": 1.2, "inertia_yy_kg_m2": 2}}, "truth.toml")
+    path = write_toml(tmp_path, {"truth": {"mass_kg": 1.2, "inertia_yy_kg_m2": 2}}, "truth.toml")
     truth = load_vehicle(PAPER, path)
     assert truth.mass_kg == 1.2 and truth.inertia_yy_kg_m2 == 2.0
     np.testing.assert_array_equal(truth.position_x_m, [1.0, -1.0])
 
 
 def test_empty_override_changes_nothing(tmp_path: Path) -> None:
-    path = _write(tmp_path, {"truth": {}}, "truth.toml")
+    path = write_toml(tmp_path, {"truth": {}}, "truth.toml")
     truth = load_vehicle(SIX_FAN, path)
     nominal = load_vehicle(SIX_FAN)
     np.testing.assert_array_equal(truth.position_x_m, nominal.position_x_m)
@@ -132,9 +88,9 @@ def test_empty_override_changes_nothing(tmp_path: Path) -> None:
 
 
 def test_ints_are_accepted_for_floats(tmp_path: Path) -> None:
-    document = _paper_document()
+    document = read_toml(PAPER)
     document["vehicle"]["mass_kg"] = 2
-    assert load_vehicle(_write(tmp_path, document)).mass_kg == 2.0
+    assert load_vehicle(write_toml(tmp_path, document)).mass_kg == 2.0
 
 
 # ----------------------------------------------------------------------------------------- bad vehicles
@@ -204,9 +160,9 @@ BAD_VEHICLES = [
 @pytest.mark.parametrize(("edit", "key", "reason"), [case[1:] for case in BAD_VEHICLES],
                          ids=[case[0] for case in BAD_VEHICLES])
 def test_bad_vehicle_is_named(tmp_path: Path, edit, key: str, reason: str) -> None:
-    document = _paper_document()
+    document = read_toml(PAPER)
     edit(document)
-    path = _write(tmp_path, document)
+    path = write_toml(tmp_path, document)
     with pytest.raises(PlantConfigError) as caught:
         load_vehicle(path)
     error = caught.value
@@ -217,9 +173,9 @@ def test_bad_vehicle_is_named(tmp_path: Path, edit, key: str, reason: str) -> No
 
 
 def test_error_message_format(tmp_path: Path) -> None:
-    document = _paper_document()
+    document = read_toml(PAPER)
     document["thruster"][1]["tilt_min_deg"] = 120.0
-    path = _write(tmp_path, document)
+    path = write_toml(tmp_path, document)
     with pytest.raises(PlantConfigError, match=r"thruster\[1\]\.tilt_min_deg: must be < tilt_max_deg = 100.0 "
                                                r"\(got 120.0\)"):
         load_vehicle(path)
@@ -268,7 +224,7 @@ BAD_TRUTHS = [
 @pytest.mark.parametrize(("document", "key", "reason"), [case[1:] for case in BAD_TRUTHS],
                          ids=[case[0] for case in BAD_TRUTHS])
 def test_bad_truth_override_is_named(tmp_path: Path, document: dict[str, object], key: str, reason: str) -> None:
-    path = _write(tmp_path, document, "truth.toml")
+    path = write_toml(tmp_path, document, "truth.toml")
     with pytest.raises(PlantConfigError) as caught:
         load_vehicle(PAPER, path)
     assert caught.value.path == str(path)

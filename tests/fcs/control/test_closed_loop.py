@@ -9,27 +9,14 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from fcs.config import FcsConfig, VehicleConfig, load_fcs, load_vehicle
+from fcs.config import FcsConfig, VehicleConfig
 from fcs.control import ControlMode, ControlOutput, FlightController
 
-ROOT = Path(__file__).resolve().parents[3]
 DT = 0.01
 DEG = math.pi / 180.0
-
-
-@pytest.fixture(scope="module")
-def vehicle() -> VehicleConfig:
-    return load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
-
-
-@pytest.fixture(scope="module")
-def settings() -> FcsConfig:
-    return load_fcs(ROOT / "configs" / "fcs.toml")
 
 
 @dataclass
@@ -113,9 +100,9 @@ def fly(fc: FlightController, plant: IdealPlant, duration_s: float, events: dict
         plant.step(out.tau_c)
 
 
-def test_hover_holds_position_exactly(vehicle: VehicleConfig, settings: FcsConfig) -> None:
+def test_hover_holds_position_exactly(vehicle: VehicleConfig, fcs_settings: FcsConfig) -> None:
     plant = hover_plant(vehicle)
-    fc = FlightController(vehicle, settings)
+    fc = FlightController(vehicle, fcs_settings)
     fc.reset(plant.x, 0.0)
     x0 = plant.x.copy()
     log = Log()
@@ -140,9 +127,9 @@ def acm1_events(notes: list[list[str]]) -> dict[int, object]:
 
 
 @pytest.fixture(scope="module")
-def acm1(vehicle: VehicleConfig, settings: FcsConfig) -> tuple[Log, list[list[str]]]:
+def acm1(vehicle: VehicleConfig, fcs_settings: FcsConfig) -> tuple[Log, list[list[str]]]:
     plant = hover_plant(vehicle)
-    fc = FlightController(vehicle, settings)
+    fc = FlightController(vehicle, fcs_settings)
     fc.reset(plant.x, 0.0)
     notes: list[list[str]] = []
     log = Log()
@@ -205,10 +192,10 @@ def test_acm1_tracking(acm1: tuple[Log, list[list[str]]]) -> None:
     assert np.max(np.abs(x[:, 4])) < 0.01
 
 
-def test_acm2_velocity_mode_reverse(vehicle: VehicleConfig, settings: FcsConfig) -> None:
+def test_acm2_velocity_mode_reverse(vehicle: VehicleConfig, fcs_settings: FcsConfig) -> None:
     """Paper §6.2: from hover, reverse at -5 m/s and pitch to 5 deg at t = 5 s, pitch back at 20 s."""
     plant = hover_plant(vehicle)
-    fc = FlightController(vehicle, settings)
+    fc = FlightController(vehicle, fcs_settings)
     fc.reset(plant.x, 0.0)
 
     def reverse(fc: FlightController, x: np.ndarray) -> None:
@@ -250,9 +237,9 @@ BUMP_BOUND_N = 1e-9
 """Bound on the tau_c jump of a mode switch at a steady state (rounding only)."""
 
 
-def test_bumpless_switch_position_to_velocity_at_hover(vehicle: VehicleConfig, settings: FcsConfig) -> None:
+def test_bumpless_switch_position_to_velocity_at_hover(vehicle: VehicleConfig, fcs_settings: FcsConfig) -> None:
     plant = hover_plant(vehicle)
-    fc = FlightController(vehicle, settings)
+    fc = FlightController(vehicle, fcs_settings)
     fc.reset(plant.x, 0.0)
     fly(fc, plant, 2.0, {}, Log())
     bump_tau, bump_y = _steady_switch_bump(fc, plant.x, ControlMode.VELOCITY)
@@ -261,14 +248,14 @@ def test_bumpless_switch_position_to_velocity_at_hover(vehicle: VehicleConfig, s
 
 @pytest.mark.parametrize("plant_mass_kg", [1.0, 1.2])
 def test_bumpless_switch_velocity_to_position_in_cruise(
-    vehicle: VehicleConfig, settings: FcsConfig, plant_mass_kg: float
+    vehicle: VehicleConfig, fcs_settings: FcsConfig, plant_mass_kg: float
 ) -> None:
     """Steady backwards cruise at -5 m/s, then POSITION: x, h held from here, the integral terms take the
     velocity demand. With a 20 % heavier plant the velocity mode (no integrator) tracks with an error, so
     an initialisation from the measured velocity would jump tau_c by m K |error|; the demand-based one
     does not."""
     plant = hover_plant(vehicle, mass_kg=plant_mass_kg)
-    fc = FlightController(vehicle, settings)
+    fc = FlightController(vehicle, fcs_settings)
     fc.reset(plant.x, 0.0)
     log = Log()
     fly(fc, plant, 30.0, {0: lambda fc, x: fc.command_velocity(vx_m_per_s=-5.0, vz_m_per_s=0.0, state=x)}, log)
@@ -285,12 +272,12 @@ def test_bumpless_switch_velocity_to_position_in_cruise(
 
 
 def test_switch_during_a_ramp_jumps_only_by_the_lost_feedforward(
-    vehicle: VehicleConfig, settings: FcsConfig
+    vehicle: VehicleConfig, fcs_settings: FcsConfig
 ) -> None:
     """Switching while V still ramps (at 4 m/s^2) loses only the shaped acceleration feed-forward:
     |delta tau_c| <= m * 4 m/s^2 (plus rounding), and y_ref does not jump at all."""
     plant = hover_plant(vehicle)
-    fc = FlightController(vehicle, settings)
+    fc = FlightController(vehicle, fcs_settings)
     fc.reset(plant.x, 0.0)
     fly(fc, plant, 0.5, {0: lambda fc, x: fc.command_velocity(vx_m_per_s=-5.0, vz_m_per_s=0.0, state=x)}, Log())
     reference = copy.deepcopy(fc)
@@ -301,9 +288,9 @@ def test_switch_during_a_ramp_jumps_only_by_the_lost_feedforward(
     assert np.max(np.abs(a.tau_c - b.tau_c)) <= vehicle.mass_kg * 4.0 + 1e-9
 
 
-def _scripted_run(vehicle: VehicleConfig, settings: FcsConfig) -> list[ControlOutput]:
+def _scripted_run(vehicle: VehicleConfig, fcs_settings: FcsConfig) -> list[ControlOutput]:
     plant = hover_plant(vehicle)
-    fc = FlightController(vehicle, settings)
+    fc = FlightController(vehicle, fcs_settings)
     fc.reset(plant.x, 0.0)
     log = Log()
     events = acm1_events([])
@@ -314,9 +301,9 @@ def _scripted_run(vehicle: VehicleConfig, settings: FcsConfig) -> list[ControlOu
     return log.out
 
 
-def test_determinism_bitwise(vehicle: VehicleConfig, settings: FcsConfig) -> None:
-    first = _scripted_run(vehicle, settings)
-    second = _scripted_run(vehicle, settings)
+def test_determinism_bitwise(vehicle: VehicleConfig, fcs_settings: FcsConfig) -> None:
+    first = _scripted_run(vehicle, fcs_settings)
+    second = _scripted_run(vehicle, fcs_settings)
     assert len(first) == len(second) == 3000
     for a, b in zip(first, second):
         for name in ("tau_c", "y_ref", "y_ref_dot"):

@@ -4,28 +4,16 @@ from __future__ import annotations
 
 import copy
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fcs.config import FcsConfig, VehicleConfig, load_fcs, load_vehicle
+from fcs.config import FcsConfig, VehicleConfig
 from fcs.control import GAIN_NAMES, ControlMode, FlightController, SetpointRejected
 
-ROOT = Path(__file__).resolve().parents[3]
 DEG = math.pi / 180.0
 DT = 0.01
 HOVER = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -1000.0])
-
-
-@pytest.fixture(scope="module")
-def vehicle() -> VehicleConfig:
-    return load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
-
-
-@pytest.fixture(scope="module")
-def fcs_settings() -> FcsConfig:
-    return load_fcs(ROOT / "configs" / "fcs.toml")
 
 
 @pytest.fixture

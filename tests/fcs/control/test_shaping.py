@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import copy
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fcs.config import FcsConfig, PilotLimits, VehicleConfig, load_fcs, load_vehicle
+from fcs.config import FcsConfig, PilotLimits, VehicleConfig
 from fcs.control import ControlMode, ControlOutput, FlightController, SetpointRejected
 from fcs.control.outer import flight_path_velocity
 from fcs.control.shaping import (
@@ -24,25 +23,14 @@ from fcs.control.shaping import (
     x_ramp,
 )
 
-ROOT = Path(__file__).resolve().parents[3]
 DEG = math.pi / 180.0
 DT = 0.01
 HOVER = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -1000.0])
 
 
 @pytest.fixture(scope="module")
-def fcs_settings() -> FcsConfig:
-    return load_fcs(ROOT / "configs" / "fcs.toml")
-
-
-@pytest.fixture(scope="module")
 def limits(fcs_settings: FcsConfig) -> PilotLimits:
     return fcs_settings.pilot_limits
-
-
-@pytest.fixture(scope="module")
-def vehicle() -> VehicleConfig:
-    return load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
 
 
 # ---------------------------------------------------------------------------------------------- Ramp
@@ -300,11 +288,11 @@ _operation = st.one_of(
 
 @settings(max_examples=40, deadline=None)
 @given(operations=st.lists(_operation, min_size=1, max_size=12))
-def test_random_command_sequences_never_exceed_the_limits(operations: list[tuple]) -> None:
+def test_random_command_sequences_never_exceed_the_limits(
+    vehicle: VehicleConfig, fcs_settings: FcsConfig, operations: list[tuple]
+) -> None:
     """Whatever is commanded, every shaped reference stays inside Table 2 and moves no faster than its
     rate limit; every command either succeeds or raises SetpointRejected and changes nothing."""
-    fcs_settings = load_fcs(ROOT / "configs" / "fcs.toml")
-    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
     lim = fcs_settings.pilot_limits
     fc = FlightController(vehicle, fcs_settings)
     fc.reset(HOVER, 0.0)
