@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from fcs.allocation import effectors
-from fcs.config import NdiGains
+from fcs.config import NdiGains, VehicleConfig
 from fcs.config import load_vehicle as load_fcs_vehicle
 from fcs.control.ndi import NdiInnerLoop
+from sitl.config import PlantVehicle
 from sitl.config import load_vehicle as load_plant_vehicle
 from sitl.plant import Plant, hover_trim
 from sitl.rigid_body import RigidBody
@@ -20,10 +21,19 @@ from sitl.rigid_body import RigidBody
 VEHICLES = ["configs/vehicles/paper.toml", "configs/vehicles/six_fan.toml"]
 
 
-@pytest.mark.parametrize("path", VEHICLES)
-def test_configs_read_alike(path: str) -> None:
-    onboard = load_fcs_vehicle(path)
-    truth = load_plant_vehicle(path)
+@pytest.fixture(scope="module", params=VEHICLES)
+def models(request: pytest.FixtureRequest) -> tuple[VehicleConfig, PlantVehicle]:
+    """One vehicle file as the FCS reads it (its onboard model) and as the plant reads it (the truth)."""
+    return load_fcs_vehicle(request.param), load_plant_vehicle(request.param)
+
+
+def _rigid_body(truth: PlantVehicle) -> RigidBody:
+    return RigidBody(truth.mass_kg, truth.gravity_m_per_s2, truth.inertia_yy_kg_m2, truth.position_x_m,
+                     truth.thrust_scale)
+
+
+def test_configs_read_alike(models: tuple[VehicleConfig, PlantVehicle]) -> None:
+    onboard, truth = models
     assert onboard.thruster_names == truth.thruster_names
     for name in ("u_min", "u_max", "rate_limit", "omega_n_rad_per_s", "zeta", "position_x_m"):
         np.testing.assert_array_equal(getattr(onboard, name), getattr(truth, name), err_msg=name)
@@ -31,12 +41,9 @@ def test_configs_read_alike(path: str) -> None:
         truth.mass_kg, truth.gravity_m_per_s2, truth.inertia_yy_kg_m2)
 
 
-@pytest.mark.parametrize("path", VEHICLES)
-def test_effector_model_matches_plant_forces(path: str) -> None:
-    onboard = load_fcs_vehicle(path)
-    truth = load_plant_vehicle(path)
-    body = RigidBody(truth.mass_kg, truth.gravity_m_per_s2, truth.inertia_yy_kg_m2,
-                     truth.position_x_m, truth.thrust_scale)
+def test_effector_model_matches_plant_forces(models: tuple[VehicleConfig, PlantVehicle]) -> None:
+    onboard, truth = models
+    body = _rigid_body(truth)
     rng = np.random.default_rng(7)
     u = rng.uniform(onboard.u_min, onboard.u_max, size=(500, onboard.u_min.size))
     tau_plant = body.forces(u)
@@ -44,13 +51,10 @@ def test_effector_model_matches_plant_forces(path: str) -> None:
     np.testing.assert_allclose(tau_onboard, tau_plant, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("path", VEHICLES)
-def test_ndi_model_matches_plant_dynamics(path: str) -> None:
+def test_ndi_model_matches_plant_dynamics(models: tuple[VehicleConfig, PlantVehicle]) -> None:
     """The NDI model's y_dot = F(x) + G tau equals the plant's eqs (6)-(8) at random states and forces."""
-    onboard = load_fcs_vehicle(path)
-    truth = load_plant_vehicle(path)
-    body = RigidBody(truth.mass_kg, truth.gravity_m_per_s2, truth.inertia_yy_kg_m2,
-                     truth.position_x_m, truth.thrust_scale)
+    onboard, truth = models
+    body = _rigid_body(truth)
     ndi = NdiInnerLoop(onboard.mass_kg, onboard.gravity_m_per_s2, onboard.inertia_yy_kg_m2,
                        NdiGains(k_u_per_s=1.5, k_w_per_s=1.5, k_q_per_s=1.5))
     rng = np.random.default_rng(11)
@@ -62,10 +66,8 @@ def test_ndi_model_matches_plant_dynamics(path: str) -> None:
         np.testing.assert_allclose(y_dot_model, y_dot_plant, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("path", VEHICLES)
-def test_hover_trims_agree(path: str) -> None:
-    onboard = load_fcs_vehicle(path)
-    truth = load_plant_vehicle(path)
+def test_hover_trims_agree(models: tuple[VehicleConfig, PlantVehicle]) -> None:
+    onboard, truth = models
     _, u_plant = hover_trim(truth)
     np.testing.assert_allclose(onboard.hover_trim(), u_plant, rtol=0, atol=1e-12)
     plant = Plant(truth)

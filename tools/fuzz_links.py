@@ -54,35 +54,17 @@ from attacks import (
     tlog_packets,
     write_key_file,
 )
-from sim_target import REPO, SimRun, children, free_instance
+from short_acm import short_acm1
+from sim_target import SimRun, children, free_instance
 
 from ground.analysis import count_violations, float32_tolerance, load_truth
 
 FINAL_TOL = 1e-6
-ACM_TEMPLATE = """
-[acm]
-name = "{name}"
-vehicle_file = "{vehicle}"
-duration_s = {duration_s}
-[initial]
-h_m = 1000.0
-[[event]]
-t_s = 1.0
-kind = "position"
-h_m = 1050.0
-h_rate_m_per_s = 4.0
-[[event]]
-t_s = 1.0
-kind = "pitch"
-theta_deg = 5.0
-rate_rad_per_s = 0.01
-"""
 
 
 def write_acm(path: Path, duration_s: float, name: str = "acm1_fuzz") -> Path:
     """ACM 1's climb and pitch-up (from 1 s) for ``duration_s`` seconds, as a file."""
-    path.write_text(ACM_TEMPLATE.format(name=name, vehicle=REPO / "configs" / "vehicles" / "paper.toml",
-                                        duration_s=duration_s))
+    path.write_text(short_acm1(name, duration_s=duration_s, start_s=1.0))
     return path
 
 

@@ -24,7 +24,7 @@ import pytest
 
 from ground.outdir import LOCK_NAME
 from ground.sim import find_free_instance, ground_port, sim_port
-from tests.e2e.short_acm import short_acm1
+from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 

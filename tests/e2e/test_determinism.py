@@ -14,7 +14,7 @@ import pytest
 from ground.acm import Acm, load_acm
 from ground.mav import tlog_reader
 from ground.sim import FlightRecord, SimSettings, fly
-from tests.e2e.short_acm import short_acm1
+from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 

@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 
 from ground.analysis import TruthLog, count_violations, float32_tolerance, load_truth
-from tests.e2e.short_acm import short_acm1
+from tools.short_acm import short_acm1
 from tools.attacks import (
     ROLES,
     CampaignReport,

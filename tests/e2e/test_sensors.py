@@ -17,7 +17,8 @@ import pytest
 from ground.acm import load_acm, load_vehicle_limits
 from ground.analysis import read_flight_log
 from ground.sim import DEFAULT_SENSORS, RunOutcome, SimSettings, run_one
-from tests.e2e.short_acm import short_acm1
+from tests.paths import PAPER_TOML, SIX_FAN_TOML
+from tools.short_acm import hover_acm, short_acm1
 
 pytestmark = pytest.mark.e2e
 
@@ -79,7 +80,7 @@ def test_the_50_m_gps_jump_is_rejected_flagged_and_not_flown(flights: tuple[RunO
 
 
 def test_same_seed_same_commands(flights: tuple[RunOutcome, RunOutcome]) -> None:
-    vehicle = load_vehicle_limits(Path(__file__).resolve().parents[2] / "configs" / "vehicles" / "paper.toml")
+    vehicle = load_vehicle_limits(PAPER_TOML)
     a, b = (read_flight_log(o.record.tlog, 2 * vehicle.n_thrusters) for o in flights)
     k = b.step.size
     assert k >= 240 and np.array_equal(a.step[:k], b.step)
@@ -88,27 +89,16 @@ def test_same_seed_same_commands(flights: tuple[RunOutcome, RunOutcome]) -> None
     np.testing.assert_array_equal(a.estimate.value[:k], b.estimate.value)
 
 
-SIX_FAN = Path(__file__).resolve().parents[2] / "configs" / "vehicles" / "six_fan.toml"
-PAPER = Path(__file__).resolve().parents[2] / "configs" / "vehicles" / "paper.toml"
-
-
 def _hover_wrong(tmp: Path, name: str, vehicle: Path, instance: int, factor: float, duration_s: float) -> RunOutcome:
     acm_file = tmp / f"{name}.toml"
-    acm_file.write_text(f"""
-[acm]
-name = "{name}"
-vehicle_file = "{vehicle}"
-duration_s = {duration_s}
-[initial]
-h_m = 1000.0
-[[event]]
+    acm_file.write_text(hover_acm(name, duration_s=duration_s, vehicle=vehicle, events=f"""[[event]]
 t_s = 2.5
 kind = "fail"
 unit = "thrust"
 type = "wrong"
 instance = {instance}
 factor = {factor}
-""")
+"""))
     settings = SimSettings(progress=False, sensors=DEFAULT_SENSORS, seed=3)
     return run_one(load_acm(acm_file), "ca2", tmp / name, settings=settings, figures=False)
 
@@ -122,8 +112,8 @@ def _declared_at(outcome: RunOutcome, index: int) -> float | None:
 @pytest.fixture(scope="module")
 def wrong_flights(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunOutcome, RunOutcome]:
     tmp = tmp_path_factory.mktemp("wrong")
-    return (_hover_wrong(tmp, "six_fan_wing_wrong", SIX_FAN, 3, 0.6, 11.0),
-            _hover_wrong(tmp, "paper_wing_wrong", PAPER, 2, 0.9, 6.0))
+    return (_hover_wrong(tmp, "six_fan_wing_wrong", SIX_FAN_TOML, 3, 0.6, 11.0),
+            _hover_wrong(tmp, "paper_wing_wrong", PAPER_TOML, 2, 0.9, 6.0))
 
 
 def test_six_fan_wing_fan_at_0_6_is_isolated_declared_within_2_s_and_the_hover_held(

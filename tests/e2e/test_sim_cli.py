@@ -15,7 +15,7 @@ import pytest
 
 from ground.mav import tlog_reader
 from ground.sim import find_free_instance
-from tests.e2e.short_acm import short_acm1
+from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 

@@ -17,7 +17,7 @@ import pytest
 from ground.acm import load_acm
 from ground.mav import tlog_reader
 from ground.sim import SimSettings, run_one
-from tests.e2e.short_acm import short_acm1
+from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 

@@ -140,6 +140,12 @@ def hover(v: VehicleConfig, n_steps: int) -> np.ndarray:
     return np.tile(v.hover_trim(), (n_steps, 1))
 
 
+def at_hover(path: str) -> tuple[VehicleConfig, Bench, FailureDetector]:
+    """The vehicle of ``path``, its actuators resting at the hover trim and a fresh detector for them."""
+    v = load_vehicle(path)
+    return v, Bench(v, v.hover_trim()), FailureDetector(v, DT_S)
+
+
 def test_fan_off_declared_within_300ms_and_reconfigured() -> None:
     v = load_vehicle(SIX_FAN)
     for fan in range(1, v.n_thrusters + 1):
@@ -175,9 +181,7 @@ def test_stuck_tilt_invisible_while_held_then_declared_within_300ms_of_the_manoe
 
 
 def test_stuck_thrust_declared_and_lock_follows_measurement() -> None:
-    v = load_vehicle(SIX_FAN)
-    bench = Bench(v, v.hover_trim())
-    detector = FailureDetector(v, DT_S)
+    v, bench, detector = at_hover(SIX_FAN)
     targets = hover(v, 200)
     targets[60:, 2] = 3.0  # ramp up at 4 N/s
     events, _ = fly(detector, bench, targets, events_at={50: ("thrust", "stuck", 3)})
@@ -187,10 +191,8 @@ def test_stuck_thrust_declared_and_lock_follows_measurement() -> None:
 
 
 def test_slow_flagged_without_lock_then_cleared() -> None:
-    v = load_vehicle(PAPER)
+    v, bench, detector = at_hover(PAPER)
     n = v.n_thrusters
-    bench = Bench(v, v.hover_trim())
-    detector = FailureDetector(v, DT_S)
     targets = hover(v, 800)
     targets[100:250, n + 1] = math.radians(20.0)
     targets[250:, n + 1] = math.radians(90.0)
@@ -204,10 +206,8 @@ def test_slow_flagged_without_lock_then_cleared() -> None:
 
 
 def test_off_fan_recovery_seen_by_probe_only_when_it_really_recovers() -> None:
-    v = load_vehicle(SIX_FAN)
+    v, bench, detector = at_hover(SIX_FAN)
     s = DetectionSettings()
-    bench = Bench(v, v.hover_trim())
-    detector = FailureDetector(v, DT_S)
     # fan 1 off at 0.5 s; still off through two probes; physically recovered at 5.0 s
     events, sent = fly(detector, bench, hover(v, 900), events_at={50: ("thrust", "off", 1), 500: ("thrust", "ok", 1)})
     declared = [e for e in events if e.declared]
@@ -223,10 +223,8 @@ def test_off_fan_recovery_seen_by_probe_only_when_it_really_recovers() -> None:
 
 
 def test_stuck_recovery_by_probe() -> None:
-    v = load_vehicle(PAPER)
+    v, bench, detector = at_hover(PAPER)
     n = v.n_thrusters
-    bench = Bench(v, v.hover_trim())
-    detector = FailureDetector(v, DT_S)
     targets = hover(v, 700)
     targets[100:, n] = math.radians(70.0)
     events, _ = fly(detector, bench, targets, events_at={50: ("tilt", "stuck", 1), 300: ("tilt", "ok", 1)})
@@ -235,9 +233,7 @@ def test_stuck_recovery_by_probe() -> None:
 
 
 def test_ground_declaration_latched_and_cleared_by_ground() -> None:
-    v = load_vehicle(SIX_FAN)
-    bench = Bench(v, v.hover_trim())
-    detector = FailureDetector(v, DT_S)
+    v, bench, detector = at_hover(SIX_FAN)
     fly(detector, bench, hover(v, 10))
     e = detector.declare(4, ActuatorStatus.OFF, 0.1)
     assert (e.source, e.status) == ("ground", ActuatorStatus.OFF)
@@ -253,8 +249,6 @@ def test_ground_declaration_latched_and_cleared_by_ground() -> None:
 
 
 def test_disarmed_suspends_detection() -> None:
-    v = load_vehicle(SIX_FAN)
-    bench = Bench(v, v.hover_trim())
-    detector = FailureDetector(v, DT_S)
+    v, bench, detector = at_hover(SIX_FAN)
     events, _ = fly(detector, bench, hover(v, 100), events_at={10: ("thrust", "off", 2)}, armed=False)
     assert events == []

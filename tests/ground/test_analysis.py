@@ -32,9 +32,9 @@ from ground.analysis import (
 )
 from ground.mav import mavlink2
 from ground.tlog import TlogWriter
+from tests.paths import CONFIGS, PAPER_TOML
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = load_vehicle_limits(ROOT / "configs" / "vehicles" / "paper.toml")
+PAPER = load_vehicle_limits(PAPER_TOML)
 DT = 0.01
 
 
@@ -334,7 +334,7 @@ def test_moment_attainability(tmp_path: Path) -> None:
 def test_velocity_mode_blanks_position_references(tmp_path: Path) -> None:
     from ground.analysis import mask_untracked_references, velocity_mode_mask
 
-    acm = load_acm(ROOT / "configs" / "acm" / "decel.toml")  # velocity at 5 s and 20 s, position at 32 s
+    acm = load_acm(CONFIGS / "acm" / "decel.toml")  # velocity at 5 s and 20 s, position at 32 s
     t = np.array([0.0, 4.99, 5.0, 25.0, 31.99, 32.0, 40.0])
     assert velocity_mode_mask(acm, t).tolist() == [False, False, True, True, True, False, False]
     write_synthetic_tlog(tmp_path / "f.tlog", 10)

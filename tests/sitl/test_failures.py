@@ -6,7 +6,6 @@ Physics checks run a failed plant beside a healthy twin fed the same commands.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,10 +25,10 @@ from sitl.failures import (
 )
 from sitl.plant import Plant, hover_trim
 from sitl.rigid_body import RigidBody
+from tests.paths import PAPER_TOML, SIX_FAN_TOML
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
-SIX_FAN = load_vehicle(ROOT / "configs" / "vehicles" / "six_fan.toml")
+PAPER = load_vehicle(PAPER_TOML)
+SIX_FAN = load_vehicle(SIX_FAN_TOML)
 BODY = RigidBody(PAPER.mass_kg, PAPER.gravity_m_per_s2, PAPER.inertia_yy_kg_m2, PAPER.position_x_m,
                  PAPER.thrust_scale)
 DEG = math.pi / 180.0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,14 +11,20 @@ from hypothesis import strategies as st
 
 from fcs.allocation import effectors as ef
 from fcs.config import VehicleConfig, load_vehicle
+from tests.paths import vehicle_toml
 
-ROOT = Path(__file__).resolve().parents[3]
-VEHICLES = {name: load_vehicle(ROOT / "configs" / "vehicles" / f"{name}.toml") for name in ("paper", "six_fan")}
+VEHICLES = {name: load_vehicle(vehicle_toml(name)) for name in ("paper", "six_fan")}
 N_POINTS = 250
 
 
 def _random_admissible(vehicle: VehicleConfig, rng: np.random.Generator, count: int) -> np.ndarray:
     return rng.uniform(vehicle.u_min, vehicle.u_max, size=(count, vehicle.u_min.shape[0]))
+
+
+def _arms_and_points(name: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The moment arms of vehicle ``name`` and N_POINTS admissible actuator vectors drawn with ``seed``."""
+    vehicle = VEHICLES[name]
+    return vehicle.position_x_m, _random_admissible(vehicle, np.random.default_rng(seed), N_POINTS)
 
 
 def _fd(function, u: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -65,20 +70,16 @@ def test_tau_jacobian_known_values_at_hover() -> None:
 
 @pytest.mark.parametrize("name", ["paper", "six_fan"])
 def test_tau_jacobian_matches_finite_differences(name: str) -> None:
-    vehicle = VEHICLES[name]
-    x = vehicle.position_x_m
-    rng = np.random.default_rng(1)
-    for u in _random_admissible(vehicle, rng, N_POINTS):
+    x, points = _arms_and_points(name, 1)
+    for u in points:
         _assert_close_relative(ef.tau_jacobian(u, x), _fd(lambda v: ef.tau(v, x), u))
 
 
 @pytest.mark.parametrize("name", ["paper", "six_fan"])
 def test_polar_virtual_jacobian_matches_finite_differences(name: str) -> None:
-    vehicle = VEHICLES[name]
-    x = vehicle.position_x_m
-    rng = np.random.default_rng(2)
+    x, points = _arms_and_points(name, 2)
     worst = 0.0
-    for u in _random_admissible(vehicle, rng, N_POINTS):
+    for u in points:
         analytic = ef.polar_virtual_jacobian(u, x)
         numeric = _fd(lambda v: ef.polar_virtual_controls(v, x), u)
         _assert_close_relative(analytic, numeric)
@@ -88,10 +89,8 @@ def test_polar_virtual_jacobian_matches_finite_differences(name: str) -> None:
 
 @pytest.mark.parametrize("name", ["paper", "six_fan"])
 def test_module_finite_difference_helper_matches_analytic(name: str) -> None:
-    vehicle = VEHICLES[name]
-    x = vehicle.position_x_m
-    rng = np.random.default_rng(3)
-    for u in _random_admissible(vehicle, rng, N_POINTS):
+    x, points = _arms_and_points(name, 3)
+    for u in points:
         _assert_close_relative(ef.tau_jacobian(u, x), ef.central_difference_jacobian(lambda v: ef.tau(v, x), u))
 
 
