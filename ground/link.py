@@ -47,7 +47,7 @@ INSTANCE_PORT_STEP = 10
 LOCALHOST = "127.0.0.1"
 DEFAULT_RCVBUF_BYTES = 32 << 20
 CONTROL_HISTORY = 4096
-RECV_POLL_S = 0.05
+DRAIN_PERIOD_S = 0.005  # the receiver sleeps this long when the socket is empty (docs/decisions.md "Ground receiver")
 _MAVLINK2_MAGIC = 0xFD
 _IFLAG_SIGNED = 0x01  # MAVLink 2 incompat_flags: the packet carries a signature
 REPIN_SILENCE_S = 1.0  # a signed FCS packet from a new address re-pins only after this much silence of the old
@@ -292,7 +292,7 @@ class GroundLink:
             busy = " (another ground station listens there: vtol-gcs record or status, MAVProxy, QGroundControl?)"
             raise LinkError(f"cannot listen on {self.address}: {exc.strerror or exc}"
                             f"{busy if exc.errno == errno.EADDRINUSE else ''}") from None
-        sock.settimeout(RECV_POLL_S)
+        sock.setblocking(False)  # drained by the receiver thread, which sleeps instead of waiting on the socket
         self._sock = sock
         if self._tlog_path is not None:
             self._tlog = TlogWriter(self._tlog_path)
@@ -407,7 +407,9 @@ class GroundLink:
                 self._maybe_heartbeat()
                 try:
                     data, addr = sock.recvfrom(65535)
-                except socket.timeout:
+                except BlockingIOError:
+                    # empty: sleep rather than wait on the socket, so the FCS's sends never have a waiter to wake
+                    self._stop.wait(DRAIN_PERIOD_S)
                     continue
                 except OSError:
                     if self._stop.is_set():
