@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import socket
 import subprocess
 from collections import deque
 from dataclasses import dataclass
@@ -213,8 +214,18 @@ def child_env() -> dict[str, str]:
     return env
 
 
-def udp_ports_of_pid(pid: int) -> set[int] | None:
-    """Local ports of the UDP sockets process ``pid`` holds, from ``/proc/PID/fd`` and ``/proc/net/udp{,6}``.
+def udp_port_free(port: int) -> bool:
+    """Whether UDP ``port`` on 127.0.0.1 can be bound now (no SO_REUSEADDR: anyone holding it makes it busy)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def socket_inodes(pid: int) -> set[int] | None:
+    """Inodes of the sockets process ``pid`` holds open, from ``/proc/PID/fd`` (the ``socket:[INODE]`` links).
 
     None when ``/proc`` does not tell (not Linux, or the process is gone).
     """
@@ -229,7 +240,18 @@ def udp_ports_of_pid(pid: int) -> set[int] | None:
         except OSError:
             continue
         if target.startswith("socket:["):
-            inodes.add(target[len("socket:["):-1])
+            inodes.add(int(target[len("socket:["):-1]))
+    return inodes
+
+
+def udp_ports_of_pid(pid: int) -> set[int] | None:
+    """Local ports of the UDP sockets process ``pid`` holds, from ``/proc/PID/fd`` and ``/proc/net/udp{,6}``.
+
+    None when ``/proc`` does not tell (not Linux, or the process is gone).
+    """
+    inodes = socket_inodes(pid)
+    if inodes is None:
+        return None
     ports = set()
     for table in ("/proc/net/udp", "/proc/net/udp6"):
         try:
@@ -237,7 +259,7 @@ def udp_ports_of_pid(pid: int) -> set[int] | None:
                 next(handle)  # column titles
                 for line in handle:
                     fields = line.split()
-                    if len(fields) > 9 and fields[9] in inodes:
+                    if len(fields) > 9 and fields[9].isdigit() and int(fields[9]) in inodes:
                         ports.add(int(fields[1].rsplit(":", 1)[1], 16))
         except (OSError, StopIteration):
             continue

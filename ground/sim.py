@@ -46,7 +46,6 @@ import os
 import random
 import secrets
 import signal
-import socket
 import sys
 import tempfile
 import time
@@ -55,10 +54,12 @@ from pathlib import Path
 from typing import Iterator, Sequence, TextIO
 
 from ground.acm import (
+    ACM_DIR,
     FAILURE_TYPES,
     FAILURE_UNITS,
     Acm,
     AcmError,
+    REPO_ROOT,
     VehicleLimits,
     failure_event,
     load_acm,
@@ -98,13 +99,11 @@ from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
 from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.outdir import OutDirError, OutDirLock, OutDirLocked
-from ground.procs import ProcessCrashed, Supervisor, child_env
+from ground.procs import ProcessCrashed, Supervisor, child_env, udp_port_free
 from ground.wire import KeyFileError, load_key
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-sim"
-REPO_ROOT = Path(__file__).resolve().parent.parent
-ACM_DIR = REPO_ROOT / "configs" / "acm"
 FCS_CONFIG = REPO_ROOT / "configs" / "fcs.toml"
 DEFAULT_SENSORS = REPO_ROOT / "configs" / "plant" / "sensors_default.toml"
 METHODS = tuple(METHOD_CODES)
@@ -199,11 +198,13 @@ def instance_ports(instance: int) -> dict[str, int]:
 def busy_ports(instance: int) -> list[str]:
     """The ports of ``instance`` in use now, described ("port 14560 (simulation link of instance 0)")."""
     return [f"port {port} ({what} of instance {instance})" for what, port in instance_ports(instance).items()
-            if not _udp_free(port)]
+            if not udp_port_free(port)]
 
 
-def find_free_instance(rng: random.Random | None = None) -> int:
-    """An instance number N in 1..MAX_INSTANCE whose ports (:func:`instance_ports`) are all free now.
+def find_free_instance(rng: random.Random | None = None, *, low: int = 1, high: int = MAX_INSTANCE) -> int:
+    """An instance number N in ``low..high`` whose ports (:func:`instance_ports`) are all free now: the search
+    starts at a random N and steps through the range. The default range is the one ``vtol-sim`` picks from; tests
+    and tools that start processes themselves pass their own.
 
     Raises
     ------
@@ -211,21 +212,13 @@ def find_free_instance(rng: random.Random | None = None) -> int:
         When none is free.
     """
     rng = rng or random.Random()
-    start = rng.randrange(1, MAX_INSTANCE + 1)
-    for offset in range(MAX_INSTANCE):
-        n = 1 + (start - 1 + offset) % MAX_INSTANCE
+    count = high - low + 1
+    start = rng.randrange(count)
+    for offset in range(count):
+        n = low + (start + offset) % count
         if not busy_ports(n):
             return n
-    raise PortBusy(f"no free instance in 1..{MAX_INSTANCE} (ports 14550 + 10 N and 14560 + 10 N all in use)")
-
-
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        try:
-            sock.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
+    raise PortBusy(f"no free instance in {low}..{high} (ports 14550 + 10 N and 14560 + 10 N all in use)")
 
 
 def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,

@@ -55,9 +55,10 @@ from attacks import (
     write_key_file,
 )
 from short_acm import short_acm1
-from sim_target import SimRun, children, free_instance
+from sim_target import SimRun, children
 
 from ground.analysis import count_violations, float32_tolerance, load_truth
+from ground.sim import find_free_instance
 
 FINAL_TOL = 1e-6
 
@@ -202,7 +203,7 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
     print(f"ACM 1 climb, {round(duration)} s, allocator {args.allocator}; one key for both runs", flush=True)
 
     t0 = time.monotonic()
-    with SimRun(acm, out / "undisturbed", key_file=key_file, instance=free_instance(rng), speed="max",
+    with SimRun(acm, out / "undisturbed", key_file=key_file, instance=find_free_instance(rng), speed="max",
                 allocator=args.allocator) as ref:
         ref_code = ref.wait(timeout_s=60 + 5 * duration)
     print(f"undisturbed run: exit {ref_code}, {time.monotonic() - t0:.1f} s wall", flush=True)
@@ -215,7 +216,7 @@ def fuzz(out: Path, args: argparse.Namespace) -> int:
     report = CampaignReport()
     flood_rates: dict[str, float] = {}
     t0 = time.monotonic()
-    with SimRun(acm, out / "attacked", key_file=key_file, instance=free_instance(rng), speed=args.speed,
+    with SimRun(acm, out / "attacked", key_file=key_file, instance=find_free_instance(rng), speed=args.speed,
                 allocator=args.allocator) as run:
         endpoints = run.endpoints(timeout_s=90.0)
         run.wait_flying(timeout_s=90.0)

@@ -15,10 +15,8 @@ stderr is not a terminal): waiting is on those lines or on the process, with tim
 from __future__ import annotations
 
 import os
-import random
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,9 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
+from ground.link import ground_port, sim_port
+from ground.procs import socket_inodes
+
 REPO = Path(__file__).resolve().parents[1]
-SIM_BASE, GCS_BASE, STEP = 14560, 14550, 10
-MAX_INSTANCE = 500
 STOP_TIMEOUT_S = 10.0
 _PROGRESS = re.compile(r"\]\s+(-?\d+(?:\.\d+)?)/(\d+(?:\.\d+)?) s sim")
 
@@ -58,23 +57,6 @@ def udp_rows() -> dict[int, SocketRow]:
     return rows
 
 
-def socket_inodes(pid: int) -> list[int]:
-    """Inodes of the sockets process ``pid`` holds open."""
-    out = []
-    try:
-        entries = os.listdir(f"/proc/{pid}/fd")
-    except OSError:
-        return out
-    for entry in entries:
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{entry}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            out.append(int(target[8:-1]))
-    return out
-
-
 def children(pid: int) -> dict[str, int]:
     """The live plant (``sitl``) and FCS (``fcs``) children of process ``pid``, by name."""
     found: dict[str, int] = {}
@@ -95,26 +77,6 @@ def children(pid: int) -> dict[str, int]:
             if b"-m" in argv and name.encode() in argv:
                 found[name] = int(entry)
     return found
-
-
-def port_free(port: int) -> bool:
-    """Whether a UDP port on 127.0.0.1 can be bound now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        try:
-            sock.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_instance(rng: random.Random | None = None) -> int:
-    """An instance N in 1..MAX_INSTANCE whose ground and simulation ports are free now."""
-    rng = rng or random.Random()
-    for _ in range(400):
-        n = rng.randrange(1, MAX_INSTANCE + 1)
-        if port_free(GCS_BASE + STEP * n) and port_free(SIM_BASE + STEP * n):
-            return n
-    raise RuntimeError("no free instance")
 
 
 @dataclass(frozen=True)
@@ -280,8 +242,8 @@ class SimRun:
     def endpoints(self, timeout_s: float = 30.0) -> Endpoints:
         """The four endpoints, once both children hold their sockets."""
         assert self.proc is not None
-        fcs_sim = SIM_BASE + STEP * self.instance
-        gcs = GCS_BASE + STEP * self.instance
+        fcs_sim = sim_port(self.instance)
+        gcs = ground_port(self.instance)
         found: Endpoints | None = None
 
         def look() -> bool:
@@ -290,9 +252,9 @@ class SimRun:
             if "sitl" not in kids or "fcs" not in kids:
                 return False
             table = udp_rows()
-            fcs_rows = [table[i] for i in socket_inodes(kids["fcs"]) if i in table]
-            plant_rows = [table[i] for i in socket_inodes(kids["sitl"]) if i in table]
-            gcs_rows = [table[i] for i in socket_inodes(self.proc.pid) if i in table and table[i].port == gcs]
+            fcs_rows = [table[i] for i in socket_inodes(kids["fcs"]) or () if i in table]
+            plant_rows = [table[i] for i in socket_inodes(kids["sitl"]) or () if i in table]
+            gcs_rows = [table[i] for i in socket_inodes(self.proc.pid) or () if i in table and table[i].port == gcs]
             sim_rows = [r for r in fcs_rows if r.port == fcs_sim]
             ground_rows = [r for r in fcs_rows if r.port not in (0, fcs_sim, gcs)]
             plant = [r for r in plant_rows if r.port not in (0, fcs_sim, gcs)]

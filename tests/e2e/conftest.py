@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import random
 import socket
 import subprocess
 import sys
@@ -22,6 +21,7 @@ import numpy as np
 import pytest
 
 from ground.mav import mavlink2
+from ground.sim import find_free_instance
 from sitl.truthlog import load_truth_log
 
 REPO = Path(__file__).resolve().parents[2]
@@ -40,25 +40,9 @@ NOISY_STREAMS = (
 )
 
 
-def _port_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def free_instance() -> int:
-    """An instance N whose simulation and ground ports are both free right now."""
-    rng = random.Random()
-    for _ in range(200):
-        n = rng.randrange(100, 5000)
-        if _port_free(SIM_BASE + STEP * n) and _port_free(GCS_BASE + STEP * n):
-            return n
-    raise RuntimeError("no free instance found")
+    """An instance N whose simulation and ground ports are both free right now (above vtol-sim's own range)."""
+    return find_free_instance(low=100, high=4999)
 
 
 @dataclass

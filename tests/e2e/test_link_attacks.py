@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 
 from ground.analysis import TruthLog, count_violations, float32_tolerance, load_truth
-from tools.short_acm import short_acm1
+from ground.sim import find_free_instance
 from tools.attacks import (
     ROLES,
     CampaignReport,
@@ -46,7 +46,8 @@ from tools.attacks import (
     tlog_packets,
     write_key_file,
 )
-from tools.sim_target import REPO, SimRun, children, free_instance
+from tools.short_acm import short_acm1
+from tools.sim_target import REPO, SimRun, children
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
 
@@ -126,7 +127,7 @@ def acm_file(attack_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def undisturbed(attack_dir: Path, key_file: Path, acm_file: Path) -> Flown:
     """The signed flight nobody attacks (lockstep, as fast as it goes)."""
-    with SimRun(acm_file, attack_dir / "undisturbed", key_file=key_file, instance=free_instance(),
+    with SimRun(acm_file, attack_dir / "undisturbed", key_file=key_file, instance=find_free_instance(),
                 speed="max") as run:
         code = run.wait(RUN_TIMEOUT_S)
     return _finish(run, code)
@@ -151,7 +152,7 @@ def attacked(attack_dir: Path, key_file: Path, acm_file: Path, undisturbed: Flow
     pairs = _truncated_then_real(forger)
     plan["plant"] += pairs + forger.replays_of([d for d in pairs if not d.forged])
     streams: list[subprocess.Popen[str]] = []
-    with SimRun(acm_file, attack_dir / "attacked", key_file=key_file, instance=free_instance(rng), speed="1") as run:
+    with SimRun(acm_file, attack_dir / "attacked", key_file=key_file, instance=find_free_instance(rng), speed="1") as run:
         try:
             endpoints = run.endpoints(timeout_s=90.0)
             for extra in ((), ("--wrong-key",)):  # started now, streaming from the first simulated step on

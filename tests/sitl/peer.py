@@ -16,20 +16,17 @@ Usage::
 from __future__ import annotations
 
 import math
-import random
-import socket
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
+from ground.link import sim_port
+from ground.sim import find_free_instance
 from sitl import mav
 from sitl.mav import mavlink2
 
-SIM_PORT_BASE = 14560
-GROUND_PORT_BASE = 14550
-PORTS_PER_INSTANCE = 10
 STEP_USEC = 10_000
 PLANT_SYSID = 1
 PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1
@@ -63,29 +60,6 @@ def constant_command(u_si: np.ndarray) -> CommandFn:
 def normalise(u_si: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
     """SI -> HIL_ACTUATOR_CONTROLS: c = 2 (u - umin) / (umax - umin) - 1 (docs/architecture.md §5)."""
     return 2.0 * (np.asarray(u_si, dtype=float) - u_min) / (u_max - u_min) - 1.0
-
-
-def _port_is_free(port: int) -> bool:
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        probe.bind(("127.0.0.1", port))  # no SO_REUSEADDR: fails if anyone has the port
-    except OSError:
-        return False
-    finally:
-        probe.close()
-    return True
-
-
-def find_free_instance(rng: random.Random | None = None, low: int = 200, high: int = 5000) -> int:
-    """An instance number N whose simulation and ground ports (14560 + 10 N, 14550 + 10 N) are free now."""
-    chooser = rng if rng is not None else random.Random()
-    for _ in range(200):
-        instance = chooser.randrange(low, high)
-        if _port_is_free(SIM_PORT_BASE + PORTS_PER_INSTANCE * instance) and _port_is_free(
-            GROUND_PORT_BASE + PORTS_PER_INSTANCE * instance
-        ):
-            return instance
-    raise RuntimeError("no free instance found")
 
 
 def decode_odometry(message: Any) -> np.ndarray:
@@ -144,9 +118,9 @@ class LockstepPeer:
         armed: bool = True,
     ) -> LockstepPeer:
         """Listen on ``udpin:127.0.0.1:14560 + 10 N`` (N = ``instance`` or a free one) as the FCS (1/1)."""
-        number = find_free_instance() if instance is None else instance
+        number = find_free_instance(low=200, high=4999) if instance is None else instance
         conn = mav.connection(
-            f"udpin:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * number}", source_system=1, source_component=1
+            f"udpin:127.0.0.1:{sim_port(number)}", source_system=1, source_component=1
         )
         return cls(number, np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float), command_fn, conn, armed)
 
