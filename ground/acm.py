@@ -60,6 +60,9 @@ import numpy as np
 
 from ground.mav import mavlink2
 
+REPO_ROOT = Path(__file__).resolve().parent.parent
+#: Where an ACM given by its name is found (``vtol-sim run acm1``, ``vtol-gcs acm run acm1``; :func:`resolve_acm`).
+ACM_DIR = REPO_ROOT / "configs" / "acm"
 FCS_SYSID = 1
 FCS_COMPID = 1
 MAX_DURATION_S = 3600.0

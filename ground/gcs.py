@@ -38,6 +38,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ground.acm import (
+    ACM_DIR,
     CUSTOM_MODES,
     FAILURE_TARGETS,
     FAILURE_TYPES,
@@ -79,8 +80,6 @@ from ground.wire import KeyFileError, load_key
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-gcs"
-REPO_ROOT = Path(__file__).resolve().parent.parent
-ACM_DIR = REPO_ROOT / "configs" / "acm"
 METHOD_CODES = {"pinv": 0, "ca1": 1, "ca2": 2, "ca3": 3}
 MODE_NAMES = {value: name for name, value in CUSTOM_MODES.items()}
 SP_QUEUED = "SP_QUEUED"

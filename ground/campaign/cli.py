@@ -21,12 +21,10 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
-from ground.cli import integer_option
+from ground.campaign.task import KEEP_CHOICES
+from ground.cli import EXIT_CHECK, integer_option
 
 __all__ = ["add_parser", "main", "EXIT_CHECK"]
-
-EXIT_CHECK = 3
-KEEP_CHOICES = ("all", "failed", "none")
 
 
 _workers = integer_option("--workers", 1)

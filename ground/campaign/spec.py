@@ -37,8 +37,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ground.acm import FileKeyError
-from ground.sim import ACM_DIR, DEFAULT_SENSORS, FCS_CONFIG, METHODS
+from ground.acm import ACM_DIR, FileKeyError
+from ground.sim import DEFAULT_SENSORS, FCS_CONFIG, METHODS
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS"]
 

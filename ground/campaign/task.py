@@ -31,13 +31,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from ground.cli import EXIT_CHECK, EXIT_PORT_BUSY
+from ground.procs import child_env
+
 __all__ = ["RunTask", "RunResult", "execute_run", "STATUSES", "KEEP_CHOICES", "CLASH_ATTEMPTS"]
 
 STATUSES = ("ok", "check_failed", "failed", "timeout")
 KEEP_CHOICES = ("all", "failed", "none")
 CLASH_ATTEMPTS = 3
-EXIT_CHECK = 3           # vtol-sim run --check: a violation, a missed final target or a rejected setpoint
-EXIT_PORT_BUSY = 6       # vtol-sim: a port of the instance was in use (ground/cli.py)
 STOP_TIMEOUT_S = 20.0    # after SIGTERM, before SIGKILL (vtol-sim stops two processes, each in <= 3 x 5 s)
 ERROR_LINES = 15
 LOG_NAME = "vtol-sim.log"
@@ -180,9 +181,8 @@ def _port_clash(code: int | None, work: Path, out: Path) -> bool:
 
 
 def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
+    env = child_env()
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO_ROOT), env.get("PYTHONPATH", "")) if p)
-    env["PYTHONUNBUFFERED"] = "1"
     return env
 
 
