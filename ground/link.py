@@ -28,9 +28,9 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import Callable, Sequence
 
+from ground.closing import Closing
 from ground.mav import mavlink2
 from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_datagram
 from ground.wire import Verifier, setup_signing
@@ -189,7 +189,7 @@ def command_name(command: int) -> str:
     return MAV_CMD_NAMES[command] if command in MAV_CMD_NAMES else f"MAV_CMD {command}"
 
 
-class GroundLink:
+class GroundLink(Closing):
     """MAVLink ground-link client (udpin on 127.0.0.1:14550 + 10 N) recording a tlog.
 
     Parameters
@@ -317,14 +317,6 @@ class GroundLink:
 
     def __enter__(self) -> "GroundLink":
         return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _set_rcvbuf(self, sock: socket.socket) -> None:
         force = getattr(socket, "SO_RCVBUFFORCE", None)

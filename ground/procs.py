@@ -21,8 +21,9 @@ import subprocess
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import Sequence
+
+from ground.closing import Closing
 
 LOG = logging.getLogger(__name__)
 
@@ -58,7 +59,7 @@ class _Child:
         self.stopped_by_us = False
 
 
-class Supervisor:
+class Supervisor(Closing):
     """Starts named processes and guarantees they are stopped.
 
     Parameters
@@ -181,15 +182,8 @@ class Supervisor:
                 LOG.exception("could not stop %s", name)
         return exits
 
-    def __enter__(self) -> "Supervisor":
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def close(self) -> None:
+        """Stop every process (:meth:`stop_all`) and close the lifeline: what leaving the ``with`` block does."""
         self.stop_all()
         self.close_lifeline()
 

@@ -18,8 +18,9 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import BinaryIO, Iterator
+
+from ground.closing import Closing
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -165,7 +166,7 @@ class SequenceTracker:
         return gap
 
 
-class TlogWriter:
+class TlogWriter(Closing):
     """Append-only ``.tlog`` writer, safe to call from several threads.
 
     Records are buffered (1 MiB) and written in the caller's thread, at the latest ``flush_interval_s`` (on the
@@ -211,17 +212,6 @@ class TlogWriter:
             if not self._closed:
                 self._closed = True
                 self._file.close()
-
-    def __enter__(self) -> "TlogWriter":
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 @dataclass(frozen=True)

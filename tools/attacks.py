@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
+from ground.closing import Closing
 from ground.mav import mavlink2
 
 __all__ = [
@@ -520,7 +521,7 @@ class Endpoint:
             raise ValueError(f"port must be in 1..65535 (got {self.port})")
 
 
-class Sender:
+class Sender(Closing):
     """Sends datagrams from one ephemeral 127.0.0.1 socket and counts what it sent (never anything but
     127.0.0.1, never more than ``limit`` datagrams in its life)."""
 
@@ -581,12 +582,6 @@ class Sender:
     def close(self) -> None:
         """Close the socket."""
         self._sock.close()
-
-    def __enter__(self) -> "Sender":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def interleave(groups: Sequence[Sequence[Datagram]], rng: random.Random) -> Iterator[Datagram]:
