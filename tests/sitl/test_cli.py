@@ -88,6 +88,16 @@ def test_bad_arguments_exit_2_with_one_line(capsys: pytest.CaptureFixture[str]) 
 # ------------------------------------------------------------------------------------------ processes
 
 
+def _logging_plant(make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], log_path: Path,
+                   *options: str, pass_fds: tuple[int, ...] = ()) -> tuple[LockstepPeer, PlantProcess]:
+    """A scripted peer, and a plant on its instance at full speed writing its truth log to ``log_path``, started
+    with ``options`` besides (``pass_fds``: descriptors the plant inherits)."""
+    peer = make_peer()
+    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path), *options,
+                        pass_fds=pass_fds)
+    return peer, plant
+
+
 def _run_to_exit(peer: LockstepPeer, plant: PlantProcess, timeout_s: float = 60.0) -> int:
     """Answer the plant until it exits; return its exit code."""
     assert peer.serve(lambda _p: plant.process.poll() is not None, timeout_s=timeout_s), plant.stderr()
@@ -99,10 +109,8 @@ def test_duration_ends_the_run_and_the_truth_log_matches_the_states_sent(
     trim_u: np.ndarray,
 ) -> None:
     log_path = tmp_path / "truth.npy"
-    peer = make_peer()
-    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--duration", "1.5",
-                        "--initial", "0.5,0,0,2,0,200", "--log", str(log_path),
-                        "--truth", str(REPO / "configs" / "plant" / "mismatch_example.toml"))
+    peer, plant = _logging_plant(make_peer, start_plant, log_path, "--duration", "1.5", "--initial", "0.5,0,0,2,0,200",
+                                 "--truth", str(REPO / "configs" / "plant" / "mismatch_example.toml"))
     assert _run_to_exit(peer, plant) == 0, plant.stderr()
     assert [s.time_usec for s in peer.samples] == list(np.arange(150) * STEP_USEC)
     log = load_truth_log(log_path)
@@ -127,9 +135,8 @@ def test_fail_option_shows_from_exactly_its_step(
     trim_u: np.ndarray,
 ) -> None:
     log_path = tmp_path / "truth.npy"
-    peer = make_peer()
-    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--duration", "0.6",
-                        "--fail", "0.3:thrust:off:1", "--fail", "0.45:tilt:stuck:2", "--log", str(log_path))
+    peer, plant = _logging_plant(make_peer, start_plant, log_path, "--duration", "0.6",
+                                 "--fail", "0.3:thrust:off:1", "--fail", "0.45:tilt:stuck:2")
     assert _run_to_exit(peer, plant) == 0, plant.stderr()
     before = [s for s in peer.samples if s.time_usec < 300_000]
     after = [s for s in peer.samples if s.time_usec >= 300_000]
@@ -147,8 +154,7 @@ def test_sigterm_and_sigint_give_a_clean_exit_with_the_truth_log(
     make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path
 ) -> None:
     log_path = tmp_path / "truth.npy"
-    peer = make_peer()
-    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path))
+    peer, plant = _logging_plant(make_peer, start_plant, log_path)
     assert peer.serve(lambda p: len(p.samples) >= 50, timeout_s=60.0), plant.stderr()
     plant.process.send_signal(signal.SIGTERM)
     assert _run_to_exit(peer, plant) == 0, plant.stderr()
@@ -201,9 +207,7 @@ def test_sigkill_at_30_s_leaves_a_truth_log_numpy_reads_to_29_s(
     make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path
 ) -> None:
     log_path = tmp_path / "truth.npy"
-    peer = make_peer()
-    plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path),
-                        "--log-level", "warning")
+    peer, plant = _logging_plant(make_peer, start_plant, log_path, "--log-level", "warning")
     assert peer.serve(lambda p: bool(p.samples) and p.samples[-1].time_usec >= 30_000_000, timeout_s=120.0), \
         plant.stderr()
     plant.process.send_signal(signal.SIGKILL)
@@ -221,10 +225,9 @@ def test_lifeline_eof_stops_the_plant_cleanly(
 ) -> None:
     log_path = tmp_path / "truth.npy"
     read_end, write_end = os.pipe()
-    peer = make_peer()
     try:
-        plant = start_plant("--instance", str(peer.instance), "--speed", "max", "--log", str(log_path),
-                            "--lifeline-fd", str(read_end), pass_fds=(read_end,))
+        peer, plant = _logging_plant(make_peer, start_plant, log_path, "--lifeline-fd", str(read_end),
+                                     pass_fds=(read_end,))
     finally:
         os.close(read_end)
     assert peer.serve(lambda p: len(p.samples) >= 120, timeout_s=60.0), plant.stderr()
