@@ -51,13 +51,13 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence, Union
 
 import numpy as np
 
+from ground.filekeys import FileKeyError, FileKeys
 from ground.mav import mavlink2
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -104,17 +104,6 @@ ATTITUDE_TYPE_MASK = (
     | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
     | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
 )
-
-
-class FileKeyError(ValueError):
-    """An invalid ground-side file (ACM, vehicle, campaign): the message names the file, the key and the reason."""
-
-    def __init__(self, path: str | Path, key: str, reason: str) -> None:
-        where = f"{path}: {key}" if key else str(path)
-        super().__init__(f"{where}: {reason}")
-        self.path = str(path)
-        self.key = key
-        self.reason = reason
 
 
 class AcmError(FileKeyError):
@@ -171,12 +160,11 @@ def load_vehicle_limits(path: str | Path) -> VehicleLimits:
         Missing file, invalid TOML, unknown/missing/wrong-typed keys, min >= max, non-positive rate limits.
     """
     path = Path(path)
-    doc = _read_toml(path)
-    _only_keys(path, "", doc, {"vehicle", "thruster"})
-    if "vehicle" not in doc or not isinstance(doc["vehicle"], dict):
-        raise AcmError(path, "vehicle", "missing [vehicle] table")
-    vehicle = doc["vehicle"]
-    _only_keys(path, "vehicle", vehicle, set(_VEHICLE_KEYS))
+    keys = _keys(path)
+    doc = keys.read()
+    keys.only(doc, "", {"vehicle", "thruster"})
+    vehicle = keys.table(doc, "vehicle")
+    keys.only(vehicle, "vehicle", set(_VEHICLE_KEYS))
     for key, kind in _VEHICLE_KEYS.items():
         _typed(path, f"vehicle.{key}", vehicle, key, kind)
     if "thruster" not in doc or not isinstance(doc["thruster"], list) or not doc["thruster"]:
@@ -191,9 +179,7 @@ def load_vehicle_limits(path: str | Path) -> VehicleLimits:
     g_rate: list[float] = []
     for i, thruster in enumerate(doc["thruster"]):
         where = f"thruster[{i}]"
-        if not isinstance(thruster, dict):
-            raise AcmError(path, where, "must be a table")
-        _only_keys(path, where, thruster, set(_THRUSTER_KEYS))
+        keys.checked_table(thruster, where, set(_THRUSTER_KEYS))
         values = {key: _typed(path, f"{where}.{key}", thruster, key, kind) for key, kind in _THRUSTER_KEYS.items()}
         if not values["thrust_min_n"] < values["thrust_max_n"]:
             raise AcmError(path, f"{where}.thrust_min_n", f"must be < thrust_max_n (got {values['thrust_min_n']})")
@@ -348,12 +334,11 @@ def load_acm(path: str | Path) -> Acm:
         unknown kinds, times that go backwards or lie outside [0, duration_s], out-of-range values.
     """
     path = Path(path)
-    doc = _read_toml(path)
-    _only_keys(path, "", doc, _TOP_KEYS)
-    if "acm" not in doc or not isinstance(doc["acm"], dict):
-        raise AcmError(path, "acm", "missing [acm] table")
-    head = doc["acm"]
-    _only_keys(path, "acm", head, _ACM_KEYS)
+    keys = _keys(path)
+    doc = keys.read()
+    keys.only(doc, "", _TOP_KEYS)
+    head = keys.table(doc, "acm")
+    keys.only(head, "acm", _ACM_KEYS)
     name = _typed(path, "acm.name", head, "name", str)
     if not name.strip():
         raise AcmError(path, "acm.name", "must not be empty")
@@ -444,11 +429,8 @@ def with_events(acm: Acm, extra: Sequence[AcmEvent]) -> Acm:
 
 
 def _parse_initial(path: Path, raw: object) -> InitialState:
-    if not isinstance(raw, dict):
-        raise AcmError(path, "initial", "must be a table")
-    _only_keys(path, "initial", raw, _INITIAL_KEYS)
-    if "h_m" not in raw:
-        raise AcmError(path, "initial.h_m", "missing key")
+    _keys(path).checked_table(raw, "initial", _INITIAL_KEYS)
+    _keys(path).present(raw, "initial.h_m", "h_m")
 
     def opt(key: str, high: float) -> float:
         return _number(path, f"initial.{key}", raw, key, low=-high, high=high) if key in raw else 0.0
@@ -628,15 +610,11 @@ _EVENT_KINDS: dict[str, _EventKind] = {
 
 def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: VehicleLimits) -> AcmEvent:
     """One ``[[event]]`` table, read by its kind's entry in :data:`_EVENT_KINDS`."""
-    if "kind" not in raw:
-        raise AcmError(path, f"{where}.kind", "missing key")
     name = _typed(path, f"{where}.kind", raw, "kind", str)
     if name not in _EVENT_KINDS:
         raise AcmError(path, f"{where}.kind", f"unknown kind {name!r} (known: {', '.join(_EVENT_KINDS)})")
     kind = _EVENT_KINDS[name]
-    _only_keys(path, where, raw, set(kind.keys) | {"t_s", "kind"})
-    if "t_s" not in raw:
-        raise AcmError(path, f"{where}.t_s", "missing key")
+    _keys(path).only(raw, where, set(kind.keys) | {"t_s", "kind"})
     t_s = _number(path, f"{where}.t_s", raw, "t_s", low=0.0, high=duration_s)
     if abs(t_s * 1000.0 - round(t_s * 1000.0)) > 1e-6:
         raise AcmError(path, f"{where}.t_s", f"must be a whole number of milliseconds (got {t_s})")
@@ -650,10 +628,8 @@ def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: 
 
 
 def _parse_final(path: Path, raw: object) -> tuple[FinalTarget, ...]:
-    if not isinstance(raw, dict):
-        raise AcmError(path, "final", "must be a table")
     allowed = set(_FINAL_KEYS) | {tol for _, tol, _ in _FINAL_KEYS.values()}
-    _only_keys(path, "final", raw, allowed)
+    _keys(path).checked_table(raw, "final", allowed)
     targets: list[FinalTarget] = []
     for key, (channel, tol_key, scale) in _FINAL_KEYS.items():
         if key not in raw and tol_key not in raw:
@@ -674,27 +650,13 @@ def velocity_from_polar(v_m_per_s: float, lambda_rad: float) -> tuple[float, flo
 
 
 # ---------------------------------------------------------------------------------------------- TOML helpers
-def _read_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as handle:
-            return tomllib.load(handle)
-    except FileNotFoundError:
-        raise AcmError(path, "", "no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise AcmError(path, "", f"invalid TOML: {exc}") from None
-
-
-def _only_keys(path: Path, where: str, table: dict, allowed: set[str]) -> None:
-    for key in table:
-        if key not in allowed:
-            full = f"{where}.{key}" if where else key
-            raise AcmError(path, full, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+def _keys(path: Path) -> FileKeys:
+    return FileKeys(path, AcmError)
 
 
 def _typed(path: Path, full_key: str, table: dict, key: str, kind: type) -> object:
-    if key not in table:
-        raise AcmError(path, full_key, "missing key")
-    value = table[key]
+    keys = _keys(path)
+    value = keys.present(table, full_key, key)
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise AcmError(path, full_key, f"must be a number (got {value!r})")
@@ -702,9 +664,7 @@ def _typed(path: Path, full_key: str, table: dict, key: str, kind: type) -> obje
             raise AcmError(path, full_key, f"must be finite (got {value!r})")
         return float(value)
     if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise AcmError(path, full_key, f"must be an integer (got {value!r})")
-        return value
+        return keys.integer(full_key, value)
     if not isinstance(value, kind):
         raise AcmError(path, full_key, f"must be a {kind.__name__} (got {value!r})")
     return value
@@ -714,11 +674,7 @@ def _number(
     path: Path, full_key: str, table: dict, key: str, *, low: float, high: float, low_open: bool = False
 ) -> float:
     value = _typed(path, full_key, table, key, float)
-    too_low = value <= low if low_open else value < low
-    if too_low or value > high:
-        bracket = "(" if low_open else "["
-        raise AcmError(path, full_key, f"must be in {bracket}{low:g}, {high:g}] (got {value:g})")
-    return value
+    return _keys(path).in_range(full_key, value, low, high, low_open=low_open)
 
 
 def _choice(path: Path, full_key: str, table: dict, key: str, choices: dict[str, int]) -> int:

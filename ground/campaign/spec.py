@@ -33,11 +33,11 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ground.acm import ACM_DIR, FileKeyError
+from ground.acm import ACM_DIR
+from ground.filekeys import FileKeyError, FileKeys
 from ground.sim import DEFAULT_SENSORS, FCS_CONFIG, METHODS
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS"]
@@ -147,14 +147,8 @@ def load_campaign(path: str | Path) -> Campaign:
         out-of-range values, duplicates.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as handle:
-            doc = tomllib.load(handle)
-    except FileNotFoundError:
-        raise CampaignError(path, "", "no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(path, "", f"invalid TOML: {exc}") from None
     check = _Checker(path)
+    doc = check.read()
     check.only(doc, "", _TOP_KEYS)
     head = check.table(doc, "campaign")
     check.only(head, "campaign", _CAMPAIGN_KEYS)
@@ -210,9 +204,7 @@ def _relative(base_dir: Path, reference: str) -> Path:
 
 
 def _mismatch(check: "_Checker", raw: object) -> Mismatch:
-    if not isinstance(raw, dict):
-        raise CampaignError(check.path, "mismatch", "must be a table")
-    check.only(raw, "mismatch", set(MISMATCH_KEYS))
+    check.checked_table(raw, "mismatch", set(MISMATCH_KEYS))
     ranges = {}
     for key in raw:
         high = THRUST_SCALE_MAX if key == "thrust_scale" else SCALE_MAX
@@ -228,8 +220,7 @@ def _failures(check: "_Checker", raw: object) -> tuple[FailureScenario, ...]:
         where = f"failure[{i}]"
         check.only(table, where, _FAILURE_KEYS)
         for key in ("unit", "type", "instance", "t_s"):
-            if key not in table:
-                raise CampaignError(check.path, f"{where}.{key}", "missing key")
+            check.present(table, f"{where}.{key}", key)
         t_raw = table["t_s"]
         t_s: float | Range
         if isinstance(t_raw, list):
@@ -251,45 +242,28 @@ def _failures(check: "_Checker", raw: object) -> tuple[FailureScenario, ...]:
     return tuple(scenarios)
 
 
-class _Checker:
-    """Typed access to the tables of one file, raising :class:`CampaignError` with the full key."""
+class _Checker(FileKeys):
+    """Typed access to the tables of one campaign file, raising :class:`CampaignError` with the full key (the
+    checks worded as in every ground file come from :class:`ground.filekeys.FileKeys`)."""
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def only(self, table: dict, where: str, allowed: set[str]) -> None:
-        for key in table:
-            if key not in allowed:
-                full = f"{where}.{key}" if where else key
-                raise CampaignError(self.path, full, f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-    def table(self, doc: dict, key: str) -> dict:
-        if key not in doc or not isinstance(doc[key], dict):
-            raise CampaignError(self.path, key, f"missing [{key}] table")
-        return doc[key]
+        super().__init__(path, CampaignError)
 
     def typed(self, table: dict, where: str, key: str, kind: type) -> object:
         full = f"{where}.{key}"
-        if key not in table:
-            raise CampaignError(self.path, full, "missing key")
-        value = table[key]
-        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
-            raise CampaignError(self.path, full, f"must be an integer (got {value!r})")
+        value = self.present(table, full, key)
+        if kind is int:
+            return self.integer(full, value)
         if kind is str and (not isinstance(value, str) or not value.strip()):
             raise CampaignError(self.path, full, f"must be a non-empty string (got {value!r})")
         return value
 
     def number(self, table: dict, where: str, key: str, low: float, high: float, *, low_open: bool = False) -> float:
         full = f"{where}.{key}"
-        if key not in table:
-            raise CampaignError(self.path, full, "missing key")
-        value = table[key]
+        value = self.present(table, full, key)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise CampaignError(self.path, full, f"must be a finite number (got {value!r})")
-        if (value <= low if low_open else value < low) or value > high:
-            bracket = "(" if low_open else "["
-            raise CampaignError(self.path, full, f"must be in {bracket}{low:g}, {high:g}] (got {value:g})")
-        return float(value)
+        return float(self.in_range(full, value, low, high, low_open=low_open))
 
     def range(self, table: dict, where: str, key: str, low: float, high: float, *, low_open: bool = True) -> Range:
         full = f"{where}.{key}"
@@ -305,9 +279,7 @@ class _Checker:
 
     def names(self, table: dict, where: str, key: str) -> tuple[str, ...]:
         full = f"{where}.{key}"
-        if key not in table:
-            raise CampaignError(self.path, full, "missing key")
-        value = table[key]
+        value = self.present(table, full, key)
         if not isinstance(value, list) or not value:
             raise CampaignError(self.path, full, f"must be a non-empty list of strings (got {value!r})")
         for i, item in enumerate(value):
