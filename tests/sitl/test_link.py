@@ -28,31 +28,15 @@ from sitl.link import (
     command_from_answer,
     denormalise_controls,
     make_failure_request,
-    run_lockstep,
     sim_url_for_instance,
 )
 from sitl.mav import mavlink2
 from tests.sitl.conftest import PlantProcess
+from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
 from tests.sitl.peer import STEP_USEC, LockstepPeer, StateSample, normalise
 
 MOTOR = mavlink2.FAILURE_UNIT_SYSTEM_MOTOR
 SERVO = mavlink2.FAILURE_UNIT_SYSTEM_SERVO
-
-
-class FakeClock:
-    """A monotonic clock under test control: sleeping advances it (and is recorded)."""
-
-    def __init__(self) -> None:
-        self.t_s = 100.0
-        self.sleeps: list[float] = []
-
-    def now_s(self) -> float:
-        return self.t_s
-
-    def sleep_until(self, deadline_s: float) -> None:
-        if deadline_s > self.t_s:
-            self.sleeps.append(deadline_s - self.t_s)
-            self.t_s = deadline_s
 
 
 # ------------------------------------------------------------------------------------------ unit tests
@@ -313,57 +297,6 @@ def test_endpoint_rejects_bad_construction(paper_vehicle: PlantVehicle) -> None:
         PlantEndpoint("udpout:127.0.0.1:14560", np.zeros(18), np.ones(18), FailureQueue(), LinkCounters())
 
 
-class ScriptedTransport:
-    """An in-process transport: the 'FCS' answers each ODOMETRY inside ``send`` unless silenced; waiting
-    advances a fake clock (so re-send timing is exact and nothing sleeps)."""
-
-    peer = ("127.0.0.1", 14560)
-
-    def __init__(self, clock: FakeClock, controls: list[float], rtt_s: float = 0.0) -> None:
-        self._fcs = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-        self._parser = mavlink2.MAVLink(None)
-        self._clock = clock
-        self._controls = controls + [0.0] * (16 - len(controls))
-        self.rtt_s = rtt_s
-        self.inbox: list[bytes] = []
-        self.silent_until_s = -math.inf
-        self.odometry_times: list[int] = []
-        self.status_times: list[int] = []
-        self.resend_clock_s: list[float] = []
-        self.datagrams = 0
-
-    def send(self, data: bytes) -> None:
-        self.datagrams += 1
-        for message in self._fcs.parse_buffer(data) or []:
-            if message.get_type() == "ACTUATOR_OUTPUT_STATUS":
-                self.status_times.append(message.time_usec)
-            elif message.get_type() == "ODOMETRY":
-                if self.odometry_times and self.odometry_times[-1] == message.time_usec:
-                    self.resend_clock_s.append(self._clock.t_s)
-                self.odometry_times.append(message.time_usec)
-                if self._clock.t_s >= self.silent_until_s:
-                    answer = mavlink2.MAVLink_hil_actuator_controls_message(message.time_usec, self._controls, 128, 1)
-                    self.inbox.append(answer.pack(self._fcs))
-
-    def send_command(self, message: object) -> None:
-        self.inbox.append(message.pack(self._fcs))  # type: ignore[attr-defined]
-
-    def receive(self) -> tuple[bytes, tuple[str, int]] | None:
-        if not self.inbox:
-            return None
-        return self.inbox.pop(0), self.peer
-
-    def wait(self, timeout_s: float) -> bool:
-        if not self.inbox:
-            self._clock.t_s += timeout_s
-        else:
-            self._clock.t_s += self.rtt_s
-        return bool(self.inbox)
-
-    def close(self) -> None:
-        self.inbox.clear()
-
-
 class ListRecorder:
     """Collects truth-log rows."""
 
@@ -378,20 +311,15 @@ class ListRecorder:
 def test_lockstep_loop_in_process_resends_on_time_and_applies_timed_failures(
     paper_vehicle: PlantVehicle, trim_u: np.ndarray
 ) -> None:
-    from sitl.plant import Plant
-
     u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
     clock = FakeClock()
     connection = ScriptedTransport(clock, list(normalise(trim_u, u_min, u_max)))
     connection.silent_until_s = clock.t_s + 0.9  # the FCS is not armed for the first 0.9 s
     queue = FailureQueue()
-    counters = LinkCounters()
-    endpoint = PlantEndpoint("scripted", u_min, u_max, queue, counters, transport=connection)
     queue.push(FailureRequest("thrust", FailureKind.OFF, 1, 0.0, 100_000))
     settings_ = LoopSettings(u_min, u_max, trim_u.copy(), duration_s=0.2, resend_timeout_s=0.2, resend_min_s=0.2)
     recorder = ListRecorder()
-    run_lockstep(Plant(paper_vehicle), endpoint, queue, settings_, LockstepPacer(None, clock), clock,
-                 threading.Event(), recorder)
+    counters = run_in_process(paper_vehicle, connection, clock, settings_, queue=queue, recorder=recorder)
     assert counters.steps == 20
     assert counters.resends == 5  # re-sent at 0.2, 0.4, 0.6, 0.8 and 1.0 s, answered at 1.0 s
     np.testing.assert_allclose(np.diff([100.0] + connection.resend_clock_s), 0.2)
@@ -413,7 +341,6 @@ def test_lockstep_loop_stops_while_waiting_without_integrating(paper_vehicle: Pl
     connection.silent_until_s = math.inf
     stop = threading.Event()
     counters = LinkCounters()
-    endpoint = PlantEndpoint("scripted", u_min, u_max, FailureQueue(), counters, transport=connection)
     original_wait = connection.wait
 
     def wait_then_stop(timeout_s: float) -> bool:
@@ -424,8 +351,8 @@ def test_lockstep_loop_stops_while_waiting_without_integrating(paper_vehicle: Pl
     connection.wait = wait_then_stop  # type: ignore[method-assign]
     plant = Plant(paper_vehicle)
     state0 = plant.state
-    run_lockstep(plant, endpoint, FailureQueue(), LoopSettings(u_min, u_max, trim_u.copy()), LockstepPacer(None, clock),
-                 clock, stop)
+    run_in_process(paper_vehicle, connection, clock, LoopSettings(u_min, u_max, trim_u.copy()), counters=counters,
+                   stop=stop, plant=plant)
     assert counters.steps == 0 and counters.resends == 3
     np.testing.assert_array_equal(plant.state, state0)
 
@@ -586,17 +513,13 @@ def test_resend_timer_follows_the_round_trip_and_backs_off() -> None:
 
 def _lossy_run(vehicle: PlantVehicle, trim_u: np.ndarray, seed: int) -> tuple[LinkCounters, float]:
     from sitl.link import LossyTransport
-    from sitl.plant import Plant
 
     u_min, u_max = np.array(vehicle.u_min), np.array(vehicle.u_max)
     clock = FakeClock()
     inner = ScriptedTransport(clock, list(normalise(trim_u, u_min, u_max)), rtt_s=0.0005)
-    counters = LinkCounters()
-    endpoint = PlantEndpoint("scripted", u_min, u_max, FailureQueue(), counters,
-                             transport=LossyTransport(inner, 0.2, seed=seed))
     start_s = clock.t_s
-    run_lockstep(Plant(vehicle), endpoint, FailureQueue(), LoopSettings(u_min, u_max, trim_u.copy(), duration_s=2.0),
-                 LockstepPacer(None, clock), clock, threading.Event())
+    counters = run_in_process(vehicle, LossyTransport(inner, 0.2, seed=seed), clock,
+                              LoopSettings(u_min, u_max, trim_u.copy(), duration_s=2.0))
     return counters, clock.t_s - start_s
 
 

@@ -3,24 +3,19 @@
 from __future__ import annotations
 
 import math
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sitl.clock import LockstepPacer
 from sitl.config import PlantConfigError, PlantVehicle
 from sitl.failures import FailureKind
 from sitl.link import (
     FailureQueue,
     FailureRequest,
     FailureRequestError,
-    LinkCounters,
     LoopSettings,
-    PlantEndpoint,
     make_failure_request,
-    run_lockstep,
     step_messages,
 )
 from sitl.mav import mavlink2
@@ -35,7 +30,7 @@ from sitl.sensors import (
     specific_force,
 )
 from tests.sitl.peer import normalise
-from tests.sitl.test_link import FakeClock, ScriptedTransport
+from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT = REPO / "configs" / "plant" / "sensors_default.toml"
@@ -261,11 +256,10 @@ def test_lockstep_with_sensors_sends_hil_sensor_last_and_no_odometry(paper_vehic
     clock = FakeClock()
     peer = _SensorPeer(clock, list(normalise(trim_u, u_min, u_max)))
     queue = FailureQueue()
-    endpoint = PlantEndpoint("scripted", u_min, u_max, queue, LinkCounters(), transport=peer, gps_available=True)
     queue.push(FailureRequest("gps", FailureKind.WRONG, 0, 50.0, 150_000))
     suite = SensorSuite(config, paper_vehicle.gravity_m_per_s2)
-    run_lockstep(Plant(paper_vehicle), endpoint, queue, LoopSettings(u_min, u_max, trim_u.copy(), duration_s=0.3),
-                 LockstepPacer(None, clock), clock, threading.Event(), None, suite)
+    run_in_process(paper_vehicle, peer, clock, LoopSettings(u_min, u_max, trim_u.copy(), duration_s=0.3), queue=queue,
+                   sensors=suite, gps_available=True)
     assert "ODOMETRY" not in peer.types
     assert peer.types.count("HIL_SENSOR") == 30 and peer.types.count("HIL_GPS") == 2  # fixes at 0.1 and 0.2 s
     steps = " ".join(peer.types).split("HIL_SENSOR")
