@@ -128,6 +128,7 @@ class OnboardActuatorModel:
 
     def __init__(self, vehicle: VehicleLimits, dt_s: float) -> None:
         m = 2 * vehicle.n_thrusters
+        self._m = m
         self._u_min = np.asarray(vehicle.u_min, dtype=float).copy()
         self._u_max = np.asarray(vehicle.u_max, dtype=float).copy()
         self._rate = np.asarray(vehicle.rate_limit, dtype=float).copy()
@@ -138,11 +139,30 @@ class OnboardActuatorModel:
             a[j], b[j] = discretise_second_order_zoh(
                 float(vehicle.omega_n_rad_per_s[j]), float(vehicle.zeta[j]), self._dt_s
             )
-        self._a11, self._a12 = a[:, 0, 0].copy(), a[:, 0, 1].copy()
-        self._a21, self._a22 = a[:, 1, 0].copy(), a[:, 1, 1].copy()
-        self._b1, self._b2 = b[:, 0].copy(), b[:, 1].copy()
-        self.position = np.clip(np.zeros(m), self._u_min, self._u_max)
-        self.velocity = np.zeros(m)
+        # Per actuator, as Python floats: the step runs on 2n scalars, where numpy's per-call cost is most of the
+        # work (each element sees the same IEEE operations in the same order as the array form would)
+        self._coefficients = tuple(zip(
+            a[:, 0, 0].tolist(), a[:, 0, 1].tolist(), a[:, 1, 0].tolist(), a[:, 1, 1].tolist(),
+            b[:, 0].tolist(), b[:, 1].tolist(), self._rate.tolist(), (-self._rate).tolist(),
+            (self._rate * self._dt_s).tolist(), (-(self._rate * self._dt_s)).tolist(),
+            self._u_min.tolist(), self._u_max.tolist(),
+        ))
+        self._position = np.clip(np.zeros(m), self._u_min, self._u_max).tolist()
+        self._velocity = [0.0] * m
+
+    @property
+    def position(self) -> np.ndarray:
+        """(2n,) predicted positions (a copy)."""
+        return np.array(self._position)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """(2n,) predicted rates (a copy)."""
+        return np.array(self._velocity)
+
+    def position_values(self) -> list[float]:
+        """The predicted positions as floats (the model's own list: read, do not change)."""
+        return self._position
 
     def seed(self, position: np.ndarray, velocity: np.ndarray | None = None, mask: np.ndarray | None = None) -> None:
         """Set the model state (all actuators, or those in ``mask``) from readings."""
@@ -150,26 +170,50 @@ class OnboardActuatorModel:
         vel = np.zeros_like(pos) if velocity is None else np.clip(np.asarray(velocity, dtype=float),
                                                                   -self._rate, self._rate)
         if mask is None:
-            self.position = pos.copy()
-            self.velocity = vel.copy()
+            self._position = pos.tolist()
+            self._velocity = vel.tolist()
         else:
-            self.position[mask] = pos[mask]
-            self.velocity[mask] = vel[mask]
+            for j in np.flatnonzero(mask).tolist():
+                self._position[j] = float(pos[j])
+                self._velocity[j] = float(vel[j])
 
-    def step(self, command: np.ndarray) -> None:
-        """Advance one control period with ``command`` held (ZOH), then the rate and position limits."""
-        x, v = self.position, self.velocity
-        x_new = self._a11 * x + self._a12 * v + self._b1 * command
-        v_new = self._a21 * x + self._a22 * v + self._b2 * command
-        np.clip(v_new, -self._rate, self._rate, out=v_new)
-        max_move = self._rate * self._dt_s
-        x_new = x + np.clip(x_new - x, -max_move, max_move)
-        clamped = (x_new < self._u_min) | (x_new > self._u_max)
-        if clamped.any():
-            np.clip(x_new, self._u_min, self._u_max, out=x_new)
-            v_new[clamped] = 0.0
-        self.position = x_new
-        self.velocity = v_new
+    def step(self, command: np.ndarray | list[float]) -> None:
+        """Advance one control period with ``command`` held (ZOH), then the rate and position limits.
+
+        Per actuator: ``x+ = a11 x + a12 v + b1 u``, ``v+ = a21 x + a22 v + b2 u``, v+ clipped to the rate, the
+        position change to rate * dt; when any position leaves its limits, every position is clipped into them
+        and the rate of each one that left is zeroed (as numpy's clip: a value on a bound stays as it is).
+        """
+        values = np.asarray(command, dtype=float).tolist() if isinstance(command, np.ndarray) else command
+        positions: list[float] = []
+        velocities: list[float] = []
+        clamped = False
+        for (a11, a12, a21, a22, b1, b2, rate, rate_neg, move, move_neg, low, high), x, v, u in zip(
+                self._coefficients, self._position, self._velocity, values):
+            x_new = a11 * x + a12 * v + b1 * u
+            v_new = a21 * x + a22 * v + b2 * u
+            if v_new < rate_neg:
+                v_new = rate_neg
+            elif v_new > rate:
+                v_new = rate
+            change = x_new - x
+            if change < move_neg:
+                change = move_neg
+            elif change > move:
+                change = move
+            x_new = x + change
+            if x_new < low or x_new > high:
+                clamped = True
+            positions.append(x_new)
+            velocities.append(v_new)
+        if clamped:
+            for j, (*_, low, high) in enumerate(self._coefficients):
+                if positions[j] < low:
+                    positions[j], velocities[j] = low, 0.0
+                elif positions[j] > high:
+                    positions[j], velocities[j] = high, 0.0
+        self._position = positions
+        self._velocity = velocities
 
 
 @dataclass(frozen=True)
@@ -275,17 +319,20 @@ class FailureDetector:
         self._off_meas_max = self._u_min[: self._n] + s.off_measured_max_frac * thrust_range
         self._off_pred_min = self._u_min[: self._n] + s.off_predicted_min_frac * thrust_range
         self._slow_res = s.slow_residual_factor * self._stuck_res
+        # the per-step comparison runs on Python floats (2n scalars: numpy's per-call cost would be most of it)
+        self._off_thresholds = tuple(zip(self._off_meas_max.tolist(), self._off_pred_min.tolist()))
+        self._thresholds = tuple(zip(self._still.tolist(), self._stuck_res.tolist(), self._slow_res.tolist()))
         self.model = OnboardActuatorModel(vehicle, dt_s)
         self._failures: dict[int, _Failure] = {}
-        self._healthy = np.ones(m)  # 1.0 where not declared failed (diagnostics mask)
-        self._off_count = np.zeros(self._n, dtype=int)
-        self._stuck_count = np.zeros(m, dtype=int)
-        self._slow_count = np.zeros(m, dtype=int)
-        self._last_measured: np.ndarray | None = None
+        self._healthy = [1.0] * m  # 1.0 where not declared failed (diagnostics mask)
+        self._off_count = [0] * self._n
+        self._stuck_count = [0] * m
+        self._slow_count = [0] * m
+        self._last_measured: list[float] | None = None
         self._armed_samples = 0
         self._seeded = False
-        self.last_residual = np.zeros(m)
-        self.max_abs_residual = np.zeros(m)  # over healthy, armed, settled samples (diagnostics)
+        self._last_residual = [0.0] * m
+        self._max_abs_residual = [0.0] * m  # over healthy, armed, settled samples (diagnostics)
 
     # ------------------------------------------------------------------ queries
 
@@ -293,6 +340,21 @@ class FailureDetector:
     def size(self) -> int:
         """Number of actuators 2n."""
         return self._m
+
+    @property
+    def last_residual(self) -> np.ndarray:
+        """(2n,) reading minus prediction of the last armed sample (a copy)."""
+        return np.array(self._last_residual)
+
+    @property
+    def max_abs_residual(self) -> np.ndarray:
+        """(2n,) largest |residual| over the healthy, armed, settled samples so far (a copy; diagnostics)."""
+        return np.array(self._max_abs_residual)
+
+    @property
+    def any_failed(self) -> bool:
+        """Whether any actuator is declared failed (any status but HEALTHY)."""
+        return bool(self._failures)
 
     def status(self, index: int) -> ActuatorStatus:
         """Declared status of actuator ``index``."""
@@ -337,7 +399,7 @@ class FailureDetector:
     def advance(self, command: np.ndarray) -> None:
         """Propagate the model with the command sent this step (it predicts the next readings)."""
         if self._seeded:
-            self.model.step(np.asarray(command, dtype=float))
+            self.model.step(np.asarray(command, dtype=float).tolist())
 
     def observe(self, measured: np.ndarray, t_s: float, armed: bool) -> list[DetectionEvent]:
         """Compare the readings of this step with the prediction; return declarations and clearings.
@@ -352,13 +414,14 @@ class FailureDetector:
             Whether the commands reach the actuators (disarmed: suspended, model re-seeded).
         """
         meas = np.asarray(measured, dtype=float)
-        if meas.shape != (self._m,) or not np.all(np.isfinite(meas)):
+        values = meas.tolist() if meas.shape == (self._m,) else None
+        if values is None or not all(map(math.isfinite, values)):
             LOGGER.debug("actuator readings unusable (shape %s): detection skipped", meas.shape)
             return []
         prev = self._last_measured
-        self._last_measured = meas.copy()
+        self._last_measured = values
         if not armed or not self._seeded:
-            velocity = None if prev is None else (meas - prev) / self._dt_s
+            velocity = None if prev is None else (meas - np.array(prev)) / self._dt_s
             self.model.seed(meas, velocity)
             self._seeded = True
             self._armed_samples = 0 if not armed else 1
@@ -366,59 +429,63 @@ class FailureDetector:
             return []
         self._armed_samples += 1
         events: list[DetectionEvent] = []
-        predicted = self.model.position
-        residual = meas - predicted
-        self.last_residual = residual
-        abs_residual = np.abs(residual)
-        step = meas - prev if prev is not None else np.zeros(self._m)
-        settled = self._armed_samples > self.settings.settle_samples
-        if settled:
-            np.maximum(self.max_abs_residual, abs_residual * self._healthy, out=self.max_abs_residual)
-        # --- counters (vectorised) ---
-        n = self._n
-        off_cond = (meas[:n] <= self._off_meas_max) & (predicted[:n] >= self._off_pred_min)
-        self._off_count = (self._off_count + 1) * off_cond
-        still = np.abs(step) <= self._still
-        self._stuck_count = (self._stuck_count + 1) * ((abs_residual > self._stuck_res) & still)
-        chasing = ~still & ((step > 0.0) == (residual < 0.0))
-        self._slow_count = (self._slow_count + 1) * ((abs_residual > self._slow_res) & chasing)
+        predicted = self.model.position_values()
+        residual = [a - b for a, b in zip(values, predicted)]
+        self._last_residual = residual
+        step = [a - b for a, b in zip(values, prev)] if prev is not None else [0.0] * self._m
         s = self.settings
-        if settled and (self._off_count.max() >= s.off_samples or self._stuck_count.max() >= s.stuck_samples
-                        or self._slow_count.max() >= s.slow_samples):
+        settled = self._armed_samples > s.settle_samples
+        if settled:
+            peak = self._max_abs_residual
+            for j, (r, healthy) in enumerate(zip(residual, self._healthy)):
+                r = abs(r) * healthy
+                if r > peak[j]:
+                    peak[j] = r
+        # --- counters: +1 while the condition holds, 0 when it does not ---
+        off_count = self._off_count
+        for j, (off_max, predicted_min) in enumerate(self._off_thresholds):
+            off_count[j] = off_count[j] + 1 if values[j] <= off_max and predicted[j] >= predicted_min else 0
+        stuck_count, slow_count = self._stuck_count, self._slow_count
+        for j, (still_max, stuck_res, slow_res) in enumerate(self._thresholds):
+            r, change = residual[j], step[j]
+            abs_r = abs(r)
+            still = abs(change) <= still_max
+            stuck_count[j] = stuck_count[j] + 1 if abs_r > stuck_res and still else 0
+            chasing = not still and (change > 0.0) == (r < 0.0)
+            slow_count[j] = slow_count[j] + 1 if abs_r > slow_res and chasing else 0
+        if settled and (max(off_count) >= s.off_samples or max(stuck_count) >= s.stuck_samples
+                        or max(slow_count) >= s.slow_samples):
             events += self._declare_from_counts(meas, t_s)
         if self._failures:
             events += self._supervise_failures(meas, residual, t_s)
         return events
 
     def _reset_counts(self) -> None:
-        self._off_count[:] = 0
-        self._stuck_count[:] = 0
-        self._slow_count[:] = 0
+        self._off_count = [0] * self._n
+        self._stuck_count = [0] * self._m
+        self._slow_count = [0] * self._m
 
     def _declare_from_counts(self, meas: np.ndarray, t_s: float) -> list[DetectionEvent]:
         s = self.settings
         events: list[DetectionEvent] = []
-        for t in np.flatnonzero(self._off_count >= s.off_samples):
-            j = int(t)
+        for j in [t for t, count in enumerate(self._off_count) if count >= s.off_samples]:
             if j in self._failures and self._failures[j].status is not ActuatorStatus.SLOW:
                 continue
             events.append(self._declare(j, ActuatorStatus.OFF, "detection", t_s, meas,
                                         f"reads {meas[j]:.3f} N, predicted {self.model.position[j]:.3f} N"))
-        for jj in np.flatnonzero(self._stuck_count >= s.stuck_samples):
-            j = int(jj)
+        for j in [t for t, count in enumerate(self._stuck_count) if count >= s.stuck_samples]:
             if j in self._failures and self._failures[j].status is not ActuatorStatus.SLOW:
                 continue
             events.append(self._declare(j, ActuatorStatus.STUCK, "detection", t_s, meas,
                                         f"reads {meas[j]:.4f}, predicted {self.model.position[j]:.4f}, not moving"))
-        for jj in np.flatnonzero(self._slow_count >= s.slow_samples):
-            j = int(jj)
+        for j in [t for t, count in enumerate(self._slow_count) if count >= s.slow_samples]:
             if j in self._failures:
                 continue
             events.append(self._declare(j, ActuatorStatus.SLOW, "detection", t_s, meas,
                                         f"lags the model by {meas[j] - self.model.position[j]:+.4f}"))
         return events
 
-    def _supervise_failures(self, meas: np.ndarray, residual: np.ndarray, t_s: float) -> list[DetectionEvent]:
+    def _supervise_failures(self, meas: np.ndarray, residual: list[float], t_s: float) -> list[DetectionEvent]:
         s = self.settings
         events: list[DetectionEvent] = []
         for j, f in list(self._failures.items()):
@@ -461,7 +528,7 @@ class FailureDetector:
 
     # ------------------------------------------------------------------ declarations
 
-    def _declare(self, j: int, status: ActuatorStatus, source: str, t_s: float, meas: np.ndarray | None,
+    def _declare(self, j: int, status: ActuatorStatus, source: str, t_s: float, meas: np.ndarray | list[float] | None,
                  reason: str) -> DetectionEvent:
         if status is ActuatorStatus.OFF and j >= self._n:
             status = ActuatorStatus.STUCK  # an unpowered servo holds where it is
@@ -489,7 +556,7 @@ class FailureDetector:
         LOGGER.warning("actuator %d declared %s by %s at t=%.2f s: %s", j, status.name, source, t_s, reason)
         return DetectionEvent(j, status, True, source, t_s, reason)
 
-    def _clear(self, j: int, source: str, t_s: float, meas: np.ndarray | None, reason: str) -> DetectionEvent:
+    def _clear(self, j: int, source: str, t_s: float, meas: np.ndarray | list[float] | None, reason: str) -> DetectionEvent:
         f = self._failures.pop(j)
         self._healthy[j] = 1.0
         reseed = np.zeros(self._m, dtype=bool)
@@ -498,8 +565,9 @@ class FailureDetector:
             reseed[self._n + j] = True
         if meas is not None:
             self.model.seed(meas, np.zeros(self._m), mask=reseed)
-        self._stuck_count[reseed] = 0
-        self._slow_count[reseed] = 0
+        for k in np.flatnonzero(reseed).tolist():
+            self._stuck_count[k] = 0
+            self._slow_count[k] = 0
         if j < self._n:
             self._off_count[j] = 0
         LOGGER.warning("actuator %d cleared (%s) by %s at t=%.2f s: %s", j, f.status.name, source, t_s, reason)
