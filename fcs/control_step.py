@@ -127,6 +127,21 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` itself, made read-only: for an array this module created and nothing else holds, so that the command
+    sent, its record and the last command can share it without copies."""
+    a.flags.writeable = False
+    return a
+
+
+def _finite_values(a: np.ndarray, shape: tuple[int, ...]) -> list[float] | None:
+    """The entries of float array ``a`` as floats, or None unless it has ``shape`` and every entry is finite."""
+    if a.shape != shape:
+        return None
+    values = a.tolist()
+    return values if all(map(math.isfinite, values)) else None
+
+
 def actuator_name(j: int, n: int) -> str:
     """``T1``.. for thrusts, ``G1``.. for tilts (actuator index ``j`` of ``2 n``)."""
     return f"T{j + 1}" if j < n else f"G{j - n + 1}"
@@ -209,6 +224,7 @@ class ControlStep:
         self._steps_without_state = 0
         self._saturated = False
         self._applied_locks: list[tuple[float | None, float | None]] = [(None, None)] * self._m  # (model, command)
+        self._locks_applied = False  # some entry of _applied_locks is not (None, None)
         self._now_s = 0.0
         self.last_control: ControlOutput | None = None
         self.last_allocation: AllocationResult | None = None
@@ -401,29 +417,29 @@ class ControlStep:
             return self._hold(t_s, None)
         self._steps_without_state = 0
         self._last_time_usec = int(state.time_usec)
-        x = np.asarray(state.x, dtype=float)
-        if x.shape != (6,) or not np.all(np.isfinite(x)):
+        x = np.array(state.x, dtype=float)  # this step's own copy: the controller's input, its record, the last valid
+        if _finite_values(x, (6,)) is None:
             self.faults.set(Fault.NONFINITE_GUARDED, f"non-finite state at {t_s:.2f} s", t_s)
             return self._hold(t_s, state)
         if self._last_t_s is not None and dt_s <= 0.0:
             self.faults.set(Fault.STATE_STALE, f"time did not advance ({dt_s:+.3f} s)", t_s)
             return self._hold(t_s, state)
         self.faults.clear(Fault.STATE_STALE, "new state", t_s)
-        self._last_valid_x = x.copy()
+        self._last_valid_x = _frozen(x)
         self._last_t_s = t_s
         measured = self._readings(state)
 
         if not self._armed:
             return self._disarmed_step(t_s, state, x, measured)
         if self._disarming:
-            return self._disarm_ramp_step(t_s, state, measured)
+            return self._disarm_ramp_step(t_s, state, x, measured)
         if not self._started:
             self._start(x, t_s, measured)
 
         self._apply_due(x, t_s)
         control = self.controller.update(x, max(dt_s, 1e-6), hold_integrators=self._saturated)
         tau_c = np.asarray(control.tau_c, dtype=float)
-        if tau_c.shape != (3,) or not np.all(np.isfinite(tau_c)):
+        if _finite_values(tau_c, (3,)) is None:
             self.faults.set(Fault.NONFINITE_GUARDED, f"non-finite tau_c {tau_c.tolist()}", t_s)
             return self._hold(t_s, state, observe=measured)
         self.faults.clear(Fault.NONFINITE_GUARDED, "state and tau_c finite", t_s)
@@ -441,17 +457,17 @@ class ControlStep:
                     self._declare_wrong(declaration)
         self._detect(measured, t_s)
         self.detector.advance(command)
-        self._last_command = command
+        self._last_command = _frozen(command)
         self.last_control = control
         self.last_allocation = result
-        record = self._record(t_s, state, control, result, command)
-        return StepOutput(_readonly(command), True, record, True)
+        record = self._record(t_s, state, x, control, result, command)
+        return StepOutput(command, True, record, True)
 
     def _refuses(self, state: PlantState | SensorState) -> bool:
         """A state of the other kind: refused, with one ERROR STATUSTEXT naming both kinds and the fix."""
-        sent = "sensors (HIL_SENSOR)" if isinstance(state, SensorState) else "its true state (ODOMETRY)"
         if isinstance(state, SensorState) == (self.estimator is not None):
             return False
+        sent = "sensors (HIL_SENSOR)" if isinstance(state, SensorState) else "its true state (ODOMETRY)"
         if self._refused_kind != sent:
             self._refused_kind = sent
             fix = ("run vtol-fcs --estimator ekf" if isinstance(state, SensorState)
@@ -492,14 +508,15 @@ class ControlStep:
             command = np.clip(base, self._u_min, self._u_max)
             if not self._armed:
                 command[: self._n] = np.clip(0.0, self._u_min[: self._n], self._u_max[: self._n])
+            _frozen(command)
         self.detector.advance(command)
         if self._armed_once:
             self._last_command = command
         self._last_time_usec = int(state.time_usec)
         record = StepRecord(t_s=t_s, state_time_usec=int(state.time_usec), state=None, control=None,
-                            allocation=None, command_u=_readonly(command), armed=self._armed, mode=int(self.mode),
-                            faults=int(self.faults.active))
-        return StepOutput(_readonly(command), self._armed, record, True)
+                            allocation=None, command_u=command, armed=self._armed, mode=int(self.mode),
+                            faults=self.faults.bits)
+        return StepOutput(command, self._armed, record, True)
 
     def _probe_allocator(self, t_s: float) -> None:
         """Before an allocation: hand the allocator a changed effectiveness, give it room for a probe when one
@@ -536,9 +553,7 @@ class ControlStep:
         if state.actuator_position is None:
             return None
         meas = np.asarray(state.actuator_position, dtype=float)
-        if meas.shape != (self._m,) or not np.all(np.isfinite(meas)):
-            return None
-        return meas
+        return None if _finite_values(meas, (self._m,)) is None else meas
 
     def _start(self, x: np.ndarray, t_s: float, measured: np.ndarray | None) -> None:
         """Arming (or the first armed state): references := state, allocator from the last command sent."""
@@ -573,10 +588,11 @@ class ControlStep:
             # arming then starts the allocator from the measured positions, as in lockstep.
             self._last_command = command
         self.faults.clear(Fault.NONFINITE_GUARDED, "state finite", t_s)
-        record = self._record(t_s, state, None, None, command)
-        return StepOutput(_readonly(command), False, record, True)
+        record = self._record(t_s, state, x, None, None, _frozen(command))
+        return StepOutput(command, False, record, True)
 
-    def _disarm_ramp_step(self, t_s: float, state: PlantState, measured: np.ndarray | None) -> StepOutput:
+    def _disarm_ramp_step(self, t_s: float, state: PlantState, x: np.ndarray,
+                          measured: np.ndarray | None) -> StepOutput:
         """One step of a forced disarm: thrusts down by rate x dt (never below 0), tilts held; disarmed at 0."""
         if self._last_command is not None:
             last = self._last_command
@@ -587,28 +603,27 @@ class ControlStep:
         if measured is not None:
             self.detector.observe(measured, t_s, armed=False)  # a ramp is no failure evidence
         self.detector.advance(command)
-        self._last_command = command
+        self._last_command = _frozen(command)
         if np.all(thrust <= self._thrust_floor):
             self._disarming = False
             self.faults.clear(Fault.DISARMING, "every thrust at 0", t_s)
             self.set_armed(False)
-        record = self._record(t_s, state, None, None, command)
-        return StepOutput(_readonly(command), self._armed, record, True)
+        record = self._record(t_s, state, x, None, None, command)
+        return StepOutput(command, self._armed, record, True)
 
     def _hold(self, t_s: float, state: PlantState | None, observe: np.ndarray | None = None) -> StepOutput | None:
         """Hold the last valid command (it was sent before, so it is within every limit)."""
         if self._last_command is None:
             return None
-        command = self._last_command
+        command = self._last_command  # read-only, like every command this module keeps
         if observe is not None:
             self._detect(observe, t_s)
         self.detector.advance(command)
         time_usec = self._last_time_usec if state is None else int(state.time_usec)
-        x = self._last_valid_x
-        record = StepRecord(t_s=t_s, state_time_usec=time_usec, state=None if x is None else _readonly(x),
-                            control=None, allocation=None, command_u=_readonly(command), armed=self._armed,
-                            mode=int(self.mode), faults=int(self.faults.active))
-        return StepOutput(_readonly(command), self._armed, record, False)
+        record = StepRecord(t_s=t_s, state_time_usec=time_usec, state=self._last_valid_x, control=None,
+                            allocation=None, command_u=command, armed=self._armed, mode=int(self.mode),
+                            faults=self.faults.bits)
+        return StepOutput(command, self._armed, record, False)
 
     def _allocator_flags(self, result: AllocationResult, t_s: float) -> None:
         """CA_ITER_LIMIT, CA_SATURATED, CA_PROJECTED from this allocation (reason texts built on changes only)."""
@@ -621,7 +636,7 @@ class ControlStep:
                           else f"{method}: converged", t_s)
         position_bound = np.asarray(result.position_bound)
         rate_bound = np.asarray(result.rate_bound)
-        self._saturated = bool(position_bound.any() or rate_bound.any())
+        self._saturated = bool(np.count_nonzero(position_bound) or np.count_nonzero(rate_bound))
         if self._saturated != faults.is_set(Fault.CA_SATURATED):
             faults.assign(Fault.CA_SATURATED, self._saturated,
                           _bounds_text(position_bound, rate_bound, self._n), t_s)
@@ -647,14 +662,18 @@ class ControlStep:
         self._apply_locks(event.t_s)
 
     def _apply_locks(self, t_s: float) -> None:
+        if not self._locks_applied and not self.detector.any_failed:
+            return  # nothing locked, nothing to lock
         wanted = list(zip(self.detector.model_locks(t_s), self.detector.locks(t_s)))
+        self._locks_applied = any(lock != (None, None) for lock in wanted)
         for j, (old, new) in enumerate(zip(self._applied_locks, wanted)):
             if old != new:
                 self.allocator.set_locked(j, *new)
         self._applied_locks = wanted
 
-    def _record(self, t_s: float, state: PlantState, control: ControlOutput | None,
+    def _record(self, t_s: float, state: PlantState, x: np.ndarray, control: ControlOutput | None,
                 result: AllocationResult | None, command: np.ndarray) -> StepRecord:
-        return StepRecord(t_s=t_s, state_time_usec=int(state.time_usec), state=_readonly(state.x), control=control,
-                          allocation=result, command_u=_readonly(command), armed=self._armed, mode=int(self.mode),
-                          faults=int(self.faults.active), estimate=state.estimate)
+        """The step's record; ``x`` (the state's values) and ``command`` are this step's read-only arrays."""
+        return StepRecord(t_s=t_s, state_time_usec=int(state.time_usec), state=x, control=control,
+                          allocation=result, command_u=command, armed=self._armed, mode=int(self.mode),
+                          faults=self.faults.bits, estimate=state.estimate)

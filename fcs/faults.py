@@ -193,6 +193,11 @@ class FaultRegister:
         """The active flags."""
         return Fault(self._bits)
 
+    @property
+    def bits(self) -> int:
+        """The active flags as an int (``int(active)`` without building the flag: the per-step record's value)."""
+        return self._bits
+
     def is_set(self, flag: Fault) -> bool:
         """Whether the single flag ``flag`` is active."""
         return bool(self._bits & _single(flag))

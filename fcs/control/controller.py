@@ -26,11 +26,12 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import NamedTuple
 
 import numpy as np
 
 from fcs.config import FcsConfig, NdiGains, OuterGains, PilotLimits, VehicleConfig
-from fcs.control.ndi import I_Q, I_THETA, I_X, I_Z, NdiInnerLoop, check_state
+from fcs.control.ndi import I_THETA, I_X, I_Z, NdiInnerLoop, check_state, state_values
 from fcs.control.outer import (
     body_velocity_reference,
     body_velocity_reference_rate,
@@ -81,7 +82,7 @@ class ControlMode(enum.IntEnum):
     VELOCITY = 1
 
 
-def _readonly(values: list[float]) -> np.ndarray:
+def _readonly(values: list[float] | tuple[float, ...]) -> np.ndarray:
     array = np.array(values, dtype=float)
     array.flags.writeable = False
     return array
@@ -136,8 +137,7 @@ class _Memory:
     h_integral_m_per_s: float
 
 
-@dataclass(frozen=True)
-class _Demand:
+class _Demand(NamedTuple):
     """The outer loops' inertial velocity demand at one state, and what the integrators need."""
 
     vx_m_per_s: float
@@ -301,7 +301,7 @@ class FlightController:
     def _switched(self, memory: _Memory, new_mode: ControlMode, x: np.ndarray) -> tuple[_Memory, list[str]]:
         if memory.mode == new_mode:
             return memory, []
-        demand = self._demand(memory, x)
+        demand = self._demand(memory, float(x[I_X]), float(x[I_Z]))
         limits = self._limits
         if new_mode == ControlMode.VELOCITY:
             v_ramp, fp_ramp, notes = flight_path_ramps_from_velocity_demand(
@@ -415,8 +415,8 @@ class FlightController:
 
     # ------------------------------------------------------------------ the control step
 
-    def _demand(self, memory: _Memory, x: np.ndarray) -> _Demand:
-        """The current mode's inertial velocity demand and its shaped rate at state ``x``."""
+    def _demand(self, memory: _Memory, x_m: float, z_m: float) -> _Demand:
+        """The current mode's inertial velocity demand and its shaped rate at the position ``x_m``, ``z_m``."""
         if memory.mode == ControlMode.POSITION:
             loop = position_loop(
                 self._outer,
@@ -426,8 +426,8 @@ class FlightController:
                 h_ref_rate_m_per_s=memory.h.rate_now_per_s,
                 x_integral_m_per_s=memory.x_integral_m_per_s,
                 h_integral_m_per_s=memory.h_integral_m_per_s,
-                x_m=float(x[I_X]),
-                z_m=float(x[I_Z]),
+                x_m=x_m,
+                z_m=z_m,
             )
             # The altitude loop's vertical-speed demand stays inside Table 2's climb/descent envelope, and its
             # integrator stops while the demand is clipped (anti-windup): otherwise a thrust-limited climb
@@ -469,15 +469,13 @@ class FlightController:
         ValueError
             For a bad state or a non-finite or non-positive dt_s. Nothing changes.
         """
-        x = check_state(state)
+        u, w, q, theta, x_m, z_m = state_values(np.asarray(state, dtype=float))
         dt = _check_time("dt_s", dt_s)
         if dt <= 0.0:
             raise ValueError(f"dt_s must be > 0 (got {dt})")
         memory = self._require()
-        theta = float(x[I_THETA])
-        q = float(x[I_Q])
 
-        demand = self._demand(memory, x)
+        demand = self._demand(memory, x_m, z_m)
         q_ref = pitch_rate_demand(
             self._outer,
             theta_ref_rad=memory.theta.value,
@@ -490,13 +488,13 @@ class FlightController:
         )
         y_ref = _readonly([u_ref, w_ref, q_ref])
         y_ref_dot = _readonly([u_ref_dot, w_ref_dot, 0.0])
-        tau_c = self._inner.virtual_control(x, y_ref, y_ref_dot)
-        tau_c.flags.writeable = False
+        tau_c = _readonly(self._inner.virtual_control_values(u, w, q, theta, u_ref, w_ref, q_ref,
+                                                             u_ref_dot, w_ref_dot, 0.0))
 
         if memory.mode == ControlMode.POSITION:
             x_ref_m, h_ref_m = memory.x.value, memory.h.value
         else:
-            x_ref_m, h_ref_m = float(x[I_X]), -float(x[I_Z])
+            x_ref_m, h_ref_m = x_m, -z_m
         output = ControlOutput(
             tau_c=tau_c,
             y_ref=y_ref,

@@ -41,6 +41,7 @@ __all__ = [
     "NdiInnerLoop",
     "check_state",
     "check_gains_positive",
+    "state_values",
 ]
 
 STATE_SIZE = 6
@@ -62,11 +63,24 @@ def check_state(state: np.ndarray) -> np.ndarray:
         If the shape is not (6,) or an entry is NaN or infinite.
     """
     array = np.asarray(state, dtype=float)
+    state_values(array)
+    return array
+
+
+def state_values(array: np.ndarray) -> list[float]:
+    """The entries of a float array ``state`` as floats, checked as :func:`check_state` checks them.
+
+    Raises
+    ------
+    ValueError
+        If the shape is not (6,) or an entry is NaN or infinite.
+    """
     if array.shape != (STATE_SIZE,):
         raise ValueError(f"state must have shape ({STATE_SIZE},) [u, w, q, theta, x, z] (got {array.shape})")
-    if not all(map(math.isfinite, array.tolist())):
-        raise ValueError(f"state must be finite (got {array.tolist()})")
-    return array
+    values = array.tolist()
+    if not all(map(math.isfinite, values)):
+        raise ValueError(f"state must be finite (got {values})")
+    return values
 
 
 def _check_vector3(name: str, value: np.ndarray) -> np.ndarray:
@@ -168,13 +182,16 @@ class NdiInnerLoop:
         u, w, q, theta = check_state(state).tolist()[:4]
         r_u, r_w, r_q = _check_vector3("y_ref", y_ref).tolist()
         rd_u, rd_w, rd_q = _check_vector3("y_ref_dot", y_ref_dot).tolist()
+        return np.array(self.virtual_control_values(u, w, q, theta, r_u, r_w, r_q, rd_u, rd_w, rd_q))
+
+    def virtual_control_values(self, u: float, w: float, q: float, theta: float, r_u: float, r_w: float,
+                               r_q: float, rd_u: float, rd_w: float, rd_q: float) -> tuple[float, float, float]:
+        """:meth:`virtual_control` on checked floats (y = [u, w, q], theta, r, r_dot): ``(F_X, F_Z, M)``, eq. (18)."""
         gains = self.gains
         f_u, f_w, f_q = self._free_dynamics(u, w, q, theta)
         # eq. (17) v = K e with e = r - y (eq. 16); eq. (18) with G^-1 = diag(m, m, I_yy).
-        return np.array(
-            [
-                self.mass_kg * (-f_u + rd_u + gains.k_u_per_s * (r_u - u)),
-                self.mass_kg * (-f_w + rd_w + gains.k_w_per_s * (r_w - w)),
-                self.inertia_yy_kg_m2 * (-f_q + rd_q + gains.k_q_per_s * (r_q - q)),
-            ]
+        return (
+            self.mass_kg * (-f_u + rd_u + gains.k_u_per_s * (r_u - u)),
+            self.mass_kg * (-f_w + rd_w + gains.k_w_per_s * (r_w - w)),
+            self.inertia_yy_kg_m2 * (-f_q + rd_q + gains.k_q_per_s * (r_q - q)),
         )

@@ -41,7 +41,7 @@ identical in both modes at a steady state, which keeps the mode switch bumpless.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from fcs.config import OuterGains
 
@@ -126,8 +126,7 @@ def flight_path_velocity_rate(
     return vx_dot, vz_dot
 
 
-@dataclass(frozen=True)
-class PositionLoopOutput:
+class PositionLoopOutput(NamedTuple):
     """Position-mode outer-loop result for one step.
 
     Attributes

@@ -97,14 +97,24 @@ class Ramp:
         return 0.0
 
     def advanced(self, dt_s: float) -> Ramp:
-        """The ramp ``dt_s`` later: moved by at most ``rate_per_s * dt_s``, landing exactly on the target."""
+        """The ramp ``dt_s`` later: moved by at most ``rate_per_s * dt_s``, landing exactly on the target.
+
+        A ramp on its target (the same float, sign of zero included) is its own successor; a moving one needs no
+        new checks (its target and rate are this ramp's, its value a finite step from a finite one)."""
+        value, target = self.value, self.target
+        if value == target and math.copysign(1.0, value) == math.copysign(1.0, target):
+            return self
         max_step = self.rate_per_s * dt_s
-        remaining = self.target - self.value
+        remaining = target - value
         if abs(remaining) <= max_step:
-            value = self.target
+            value = target
         else:
-            value = self.value + math.copysign(max_step, remaining)
-        return Ramp(value=value, target=self.target, rate_per_s=self.rate_per_s)
+            value = value + math.copysign(max_step, remaining)
+        ramp = object.__new__(Ramp)
+        object.__setattr__(ramp, "value", value)
+        object.__setattr__(ramp, "target", target)
+        object.__setattr__(ramp, "rate_per_s", self.rate_per_s)
+        return ramp
 
     def retargeted(self, target: float, rate_per_s: float) -> Ramp:
         """The same value heading for a new target at a new rate."""
