@@ -524,7 +524,8 @@ class ControlStep:
         if self.effectiveness is None:
             return
         estimate = self.effectiveness.e
-        for j in np.flatnonzero(self.effectiveness.declared):
+        declared = self.effectiveness.declared
+        for j in (np.flatnonzero(declared) if np.count_nonzero(declared) else ()):
             if abs(estimate[j] - self._effectiveness[j]) > EFFECTIVENESS_UPDATE:  # follow the estimate once declared
                 self._effectiveness[j] = max(float(estimate[j]), 0.05)
                 self._allocator_stale = True

@@ -103,6 +103,7 @@ class EffectivenessEstimator:
         self._dt = float(dt_s)
         self.e = np.ones(n)
         self.p = np.eye(n) * PRIOR_SIGMA ** 2
+        self._walk = np.eye(n) * settings.effectiveness_walk_per_sqrt_s ** 2 * self._dt  # random walk per step
         accel = settings.accel_noise_m_per_s2
         self._r_force = (self._mass * accel) ** 2
         qdot = math.sqrt(2.0) * settings.gyro_noise_rad_per_s / self._dt
@@ -137,8 +138,7 @@ class EffectivenessEstimator:
         n = self._n
         thrust = np.asarray(readings[:n], dtype=float)
         tilt = np.asarray(readings[n:], dtype=float)
-        walk = self._settings.effectiveness_walk_per_sqrt_s
-        self.p = self.p + np.eye(n) * walk ** 2 * self._dt
+        self.p = self.p + self._walk
         lift = thrust * np.sin(tilt)
         self._scalar_update(thrust * np.cos(tilt), self._mass * float(specific_force[0]), self._r_force)
         z = self._scalar_update(-lift, self._mass * float(specific_force[1]), self._r_force)

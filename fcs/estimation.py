@@ -426,15 +426,14 @@ class StateEstimator:
         st = self.settings
         q = entry.imu.q_rad_per_s - s[_BG]
         cov = np.empty((6, 6))
-        idx = [_X, _H, _U, _W, _TH]
-        cov[:5, :5] = p[np.ix_(idx, idx)]
-        cov[5, :5] = cov[:5, 5] = -p[_BG, idx]
+        cov[:5, :5] = p[:5, :5]  # x, h, u, w, theta: the filter's first five states, in this order
+        cov[5, :5] = cov[:5, 5] = -p[_BG, :5]
         cov[5, 5] = p[_BG, _BG] + st.gyro_noise_rad_per_s ** 2
         x = np.array([s[_U], s[_W], q, s[_TH], s[_X], -s[_H]])
         force = np.array([entry.imu.f_x_m_per_s2 - s[_BAX], entry.imu.f_z_m_per_s2 - s[_BAZ]])
         for array in (x, cov, force):
             array.flags.writeable = False
-        bias = s[[_BAX, _BAZ, _BG]].copy()
+        bias = s[_BAX:_BG + 1].copy()
         bias.flags.writeable = False
         return Estimate(entry.time_usec, x, cov, bias, force, self._gps_glitch, self._gps_ratio, self._baro_ratio,
                         self.counters.rejected)

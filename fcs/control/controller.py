@@ -122,9 +122,8 @@ class ControlOutput:
     mode: ControlMode
 
 
-@dataclass(frozen=True)
-class _Memory:
-    """Everything the controller remembers between calls (replaced as a whole)."""
+class _Memory(NamedTuple):
+    """Everything the controller remembers between calls (replaced as a whole; immutable)."""
 
     mode: ControlMode
     time_s: float
@@ -307,13 +306,12 @@ class FlightController:
             v_ramp, fp_ramp, notes = flight_path_ramps_from_velocity_demand(
                 limits, demand.vx_m_per_s, demand.vz_m_per_s
             )
-            new_memory = dataclasses.replace(memory, mode=new_mode, airspeed=v_ramp, flight_path=fp_ramp)
+            new_memory = memory._replace(mode=new_mode, airspeed=v_ramp, flight_path=fp_ramp)
         else:
             h_m, notes = clamp_reference(
                 "altitude", -float(x[I_Z]), limits.altitude_min_m, limits.altitude_max_m, 1.0, "m"
             )
-            new_memory = dataclasses.replace(
-                memory,
+            new_memory = memory._replace(
                 mode=new_mode,
                 x=Ramp.hold(float(x[I_X]), limits.x_rate_limit_m_per_s),
                 h=Ramp.hold(h_m, limits.climb_rate_max_m_per_s),
@@ -364,11 +362,11 @@ class FlightController:
         memory, notes = self._switched(self._require(), ControlMode.POSITION, x)
         if x_m is not None:
             new_x, notes_x = x_ramp(self._limits, memory.x, x_m, x_rate_m_per_s)
-            memory = dataclasses.replace(memory, x=new_x)
+            memory = memory._replace(x=new_x)
             notes += notes_x
         if h_m is not None:
             new_h, notes_h = altitude_ramp(self._limits, memory.h, h_m, h_rate_m_per_s)
-            memory = dataclasses.replace(memory, h=new_h)
+            memory = memory._replace(h=new_h)
             notes += notes_h
         self._memory = memory
         for note in notes:
@@ -390,8 +388,7 @@ class FlightController:
         x = check_state(state)
         airspeed, flight_path = velocity_targets(self._limits, vx_m_per_s, vz_m_per_s)
         memory, notes = self._switched(self._require(), ControlMode.VELOCITY, x)
-        memory = dataclasses.replace(
-            memory,
+        memory = memory._replace(
             airspeed=memory.airspeed.retargeted(airspeed, self._limits.airspeed_rate_limit_m_per_s2),
             flight_path=memory.flight_path.retargeted(flight_path, self._limits.flight_path_rate_limit_rad_per_s),
         )
@@ -408,7 +405,7 @@ class FlightController:
         """
         memory = self._require()
         new_theta, notes = pitch_ramp(self._limits, memory.theta, theta_rad, rate_rad_per_s)
-        self._memory = dataclasses.replace(memory, theta=new_theta)
+        self._memory = memory._replace(theta=new_theta)
         for note in notes:
             _LOG.info("pitch command: %s", note)
         return notes
