@@ -7,6 +7,7 @@ solver kernel's compilation)::
     .venv/bin/python tools/bench_fcs.py --quick    # 500 steps
     .venv/bin/python tools/bench_fcs.py --case truth --method ca2
     .venv/bin/python tools/bench_fcs.py --vehicle configs/vehicles/six_fan.toml --method ca2
+    .venv/bin/python tools/bench_fcs.py --split    # also the allocate() median and the rest of the step
 
 Three cases per allocator, each flown from its own fresh FCS and plant:
 
@@ -29,7 +30,9 @@ with ``time.perf_counter_ns``. Interleaved with each step, one ``solve_wls`` cal
 the previous command, the step's tau_c, the rate-limit box inside the position limits, warm start from the
 previous answer, weighted in every case) is timed, so machine load hits both alike. The table gives median and
 99th percentile (microseconds), the median as a fraction of the 10 ms budget, and the ratio step / solve (quote
-the ratios on a shared machine: the p99 columns there are mostly preemption).
+the ratios on a shared machine: the p99 columns there are mostly preemption). ``--split`` also times each
+``allocate()`` call inside the step (a wrapper around the running allocator's method) and prints its median and
+the median of the rest of the step (step minus its allocation: estimator, control laws, detection, bookkeeping).
 """
 
 from __future__ import annotations
@@ -81,10 +84,36 @@ def sensor_state(frame: SensorFrame, actuator_position: np.ndarray) -> SensorSta
                        actuator_position)
 
 
+class AllocationTimer:
+    """Times ``allocate()`` of whichever allocator the app runs (it is rebuilt on some parameter changes)."""
+
+    def __init__(self, app: FlightControlApp) -> None:
+        self._app = app
+        self._wrapped: object = None
+        self.last_ns = 0
+
+    def arm(self) -> None:
+        """Wrap the running allocator's ``allocate`` (once per allocator) and zero the last time."""
+        allocator = self._app.control.allocator
+        self.last_ns = 0
+        if allocator is self._wrapped:
+            return
+        allocate = allocator.allocate
+
+        def timed(tau_c: np.ndarray) -> object:
+            t0 = time.perf_counter_ns()
+            result = allocate(tau_c)
+            self.last_ns += time.perf_counter_ns() - t0
+            return result
+
+        allocator.allocate = timed  # type: ignore[method-assign]
+        self._wrapped = allocator
+
+
 def bench(vehicle_path: Path, config_path: Path, method: str, steps: int, case: str = "truth",
-          seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Fly ``steps`` timed closed-loop steps with ``method`` in ``case`` (module docstring); per-step app times
-    and interleaved solve_wls times (s)."""
+          seed: int | None = None, split: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fly ``steps`` timed closed-loop steps with ``method`` in ``case`` (module docstring); per-step app times,
+    interleaved solve_wls times and (``split``) the allocate() times inside the steps (s; zeros without)."""
     vehicle = load_vehicle(vehicle_path)
     config = load_fcs(config_path)
     if case == "strict":
@@ -125,8 +154,12 @@ def bench(vehicle_path: Path, config_path: Path, method: str, steps: int, case: 
     w_prev = np.zeros(2 * n, dtype=np.int8)
     app_s = np.empty(steps)
     wls_s = np.empty(steps)
+    alloc_s = np.zeros(steps)
+    timer = AllocationTimer(app) if split else None
     for i in range(steps):
         state = state_of_step()
+        if timer is not None:
+            timer.arm()
         t0 = time.perf_counter_ns()
         out = app.step(state, k * 0.01)
         app.drain_ground_messages()
@@ -145,8 +178,10 @@ def bench(vehicle_path: Path, config_path: Path, method: str, steps: int, case: 
         plant.step(u_prev, 0.01)
         app_s[i] = (t1 - t0) * 1e-9
         wls_s[i] = (t3 - t2) * 1e-9
+        if timer is not None:
+            alloc_s[i] = timer.last_ns * 1e-9
         k += 1
-    return app_s, wls_s
+    return app_s, wls_s, alloc_s
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -158,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=None, help="sensor seed of the ekf case (default: the file's)")
     parser.add_argument("--quick", action="store_true", help="500 steps")
+    parser.add_argument("--split", action="store_true", help="also time allocate() inside the step")
     args = parser.parse_args(argv)
     steps = 500 if args.quick else args.steps
     warmup = min(100, steps // 5)
@@ -166,18 +202,20 @@ def main(argv: list[str] | None = None) -> int:
     print(f"vehicle {args.vehicle.name}, {steps} steps (first {warmup} dropped as warm-up), budget 10 ms; "
           f"truth = truth-fed, weighted priority; ekf = on sensors; strict = truth-fed, strict priority")
     print(f"{'method':6s} {'case':6s} {'step med us':>11s} {'step p99 us':>11s} {'% budget':>8s} "
-          f"{'wls med us':>10s} {'wls p99 us':>10s} {'step/wls':>8s}")
+          f"{'wls med us':>10s} {'wls p99 us':>10s} {'step/wls':>8s}"
+          + (f" {'alloc med us':>12s} {'rest med us':>11s}" if args.split else ""))
     for method in methods:
         for case in cases:
             if case == "strict" and method == "pinv":
                 print(f"{method:6s} {case:6s} {'(pinv has no priority: not flown)':>40s}")
                 continue
-            app_s, wls_s = bench(args.vehicle, args.config, method, steps, case, args.seed)
-            a, w = app_s[warmup:] * 1e6, wls_s[warmup:] * 1e6
+            app_s, wls_s, alloc_s = bench(args.vehicle, args.config, method, steps, case, args.seed, args.split)
+            a, w, al = app_s[warmup:] * 1e6, wls_s[warmup:] * 1e6, alloc_s[warmup:] * 1e6
             a_med, w_med = float(np.median(a)), float(np.median(w))
+            split = f" {np.median(al):12.1f} {np.median(a - al):11.1f}" if args.split else ""
             print(f"{method:6s} {case:6s} {a_med:11.1f} {np.percentile(a, 99):11.1f} "
                   f"{100 * a_med * 1e-6 / BUDGET_S:7.2f}% {w_med:10.1f} {np.percentile(w, 99):10.1f} "
-                  f"{a_med / w_med:8.1f}")
+                  f"{a_med / w_med:8.1f}{split}")
     return 0
 
 
