@@ -1,4 +1,4 @@
-"""The FCS's state estimator: an extended Kalman filter on the planar kinematics, driven by the IMU.
+"""The FCS's state estimator: an extended Kalman filter (filterpy) on the planar kinematics, driven by the IMU.
 
 Filter state (8): s = [x, h, u, w, theta, b_ax, b_az, b_g] (north position, altitude, body velocities, pitch,
 accelerometer biases along body x and z, gyro bias). The IMU is the input, not a measurement (the usual
@@ -14,7 +14,7 @@ strapdown arrangement); with f the measured specific force and omega the measure
 
 propagated from step k-1 to step k by Heun's method (trapezoid) with the IMU samples of both steps, the
 covariance by F = I + dt A + dt^2 A^2 / 2 (A = d s'/d s at step k-1, derived by hand in :func:`jacobian`) and
-P <- F P F^T + Q (:func:`ekf_predict_covariance`). Updates (:func:`ekf_update`, Joseph form):
+P <- F P F^T + Q (filterpy's ``predict``). Updates (filterpy's ``update``):
 
 - barometer every step: z = h - tau h' (a first-order lag of time constant tau, to first order), R = sigma_b^2;
 - GPS when a fix arrives: z = [x, h, u cos theta + w sin theta, w cos theta - u sin theta] at the time the fix is
@@ -28,9 +28,8 @@ pitch rate is q = omega - b_g with variance P_bg + sigma_g^2 and covariance -P_b
 
 Until the first GPS fix the filter is not initialised (:meth:`StateEstimator.step` returns None); it starts at
 the fix's own step from its position and velocity (theta 0 with ``theta_initial_sigma``, biases 0) and replays
-to the present. The predict and update are filterpy's ``ExtendedKalmanFilter`` equations written out, the same
-numpy operations in the same order (the same bits; tests/fcs/test_estimation.py holds them to filterpy), without
-its per-call bookkeeping and its import. Which filter and why: docs/decisions.md.
+to the present. filterpy is imported when the first estimator is built, not with this module (start-up time).
+Which filter and why: docs/decisions.md.
 """
 
 from __future__ import annotations
@@ -38,8 +37,9 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
+
 import numpy as np
-import scipy.linalg
 
 from fcs.config import EstimationSettings
 
@@ -186,45 +186,19 @@ class _Entry:
     gps_fused: list[GpsFix] = field(default_factory=list)
 
 
-def ekf_predict_covariance(p: np.ndarray, f: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """P <- F P F^T + Q: filterpy's ``ExtendedKalmanFilter.predict`` covariance line, the same numpy operations in
-    the same order (so the same bits)."""
-    return np.dot(f, p).dot(f.T) + q
+def _filter_class() -> type:
+    """filterpy's ExtendedKalmanFilter with the nonlinear propagation (imported here: start-up time)."""
+    from filterpy.kalman import ExtendedKalmanFilter
 
+    class PlanarEkf(ExtendedKalmanFilter):  # type: ignore[misc]
+        """``predict`` propagates the covariance with ``F`` and ``Q``; the state comes from ``next_x``."""
 
-def ekf_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, jac: np.ndarray, hx: np.ndarray, r: np.ndarray,
-               identity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The EKF update of filterpy's ``ExtendedKalmanFilter.update`` (Joseph form), the same numpy operations in the
-    same order, without its bookkeeping (copies of z, the prior and the posterior; argument checks).
+        next_x: np.ndarray
 
-    Parameters
-    ----------
-    x, p
-        State (k, 1) and covariance (k, k) before the update.
-    z, hx
-        Measurement and its prediction, (d, 1).
-    jac
-        Measurement Jacobian H (d, k).
-    r
-        Measurement covariance (d, d).
-    identity
-        I_k.
+        def predict_x(self, u: Any = 0) -> None:
+            self.x = self.next_x
 
-    Returns
-    -------
-    (x, p)
-        ``x + K (z - hx)`` and ``(I - K H) P (I - K H)^T + K R K^T`` with ``K = P H^T (H P H^T + R)^-1``.
-    """
-    pht = np.dot(p, jac.T)
-    s = np.dot(jac, pht) + r
-    # a 1 x 1 inverse is the reciprocal (scipy's inv returns exactly 1 / s there); larger ones go to scipy's inv,
-    # as in filterpy
-    si = 1.0 / s if s.shape == (1, 1) else scipy.linalg.inv(s)
-    k = pht.dot(si)
-    x = x + np.dot(k, np.subtract(z, hx))
-    i_kh = identity - np.dot(k, jac)
-    p = np.dot(i_kh, p).dot(i_kh.T) + np.dot(k, r).dot(k.T)
-    return x, p
+    return PlanarEkf
 
 
 class StateEstimator:
@@ -241,9 +215,7 @@ class StateEstimator:
     def __init__(self, settings: EstimationSettings, gravity_m_per_s2: float) -> None:
         self.settings = settings
         self._g = float(gravity_m_per_s2)
-        self._x = np.zeros((8, 1))  # the filter's working state and covariance (filterpy's x and P)
-        self._p = np.eye(8)
-        self._identity = np.eye(8)
+        self._kf = _filter_class()(dim_x=8, dim_z=1)
         self._noise: tuple[float, np.ndarray] | None = None  # (dt, Q) of the last propagation
         self._buffer: deque[_Entry] = deque(maxlen=int(math.ceil(settings.gps_max_latency_s / 0.01)) + 2)
         self._initialised = False
@@ -296,20 +268,24 @@ class StateEstimator:
     def _advance(self, previous: _Entry, entry: _Entry) -> None:
         """Predict from ``previous`` to ``entry`` and update with its baro (and any GPS fused there)."""
         assert previous.s is not None and previous.p is not None
+        kf = self._kf
         dt = (entry.time_usec - previous.time_usec) * 1e-6
         s0 = previous.s
         a, b = previous.imu, entry.imu
         k1 = derivative(s0, a.f_x_m_per_s2, a.f_z_m_per_s2, a.q_rad_per_s, self._g)
         k2 = derivative(s0 + dt * k1, b.f_x_m_per_s2, b.f_z_m_per_s2, b.q_rad_per_s, self._g)
         jac = jacobian(s0, a.q_rad_per_s, self._g)
-        f = self._identity + dt * jac + 0.5 * dt * dt * (jac @ jac)
-        self._p = ekf_predict_covariance(previous.p, f, self._process_noise(dt))
-        self._x = (s0 + 0.5 * dt * (k1 + k2)).reshape(8, 1)
+        kf.x = s0.reshape(8, 1)
+        kf.P = previous.p
+        kf.F = np.eye(8) + dt * jac + 0.5 * dt * dt * (jac @ jac)
+        kf.Q = self._process_noise(dt)
+        kf.next_x = (s0 + 0.5 * dt * (k1 + k2)).reshape(8, 1)
+        kf.predict()
         self._update_baro(entry)
         for fix in entry.gps_fused:
             self._update_gps(fix)
-        entry.s = self._x.reshape(8).copy()
-        entry.p = self._p  # a new array of its own (never changed in place)
+        entry.s = kf.x.reshape(8).copy()
+        entry.p = kf.P.copy()
 
     def _process_noise(self, dt: float) -> np.ndarray:
         """Q of a propagation over ``dt`` (the last one is kept: every step but a skipped one has the same dt)."""
@@ -329,10 +305,10 @@ class StateEstimator:
 
     def _gated_update(self, z: np.ndarray, hx: np.ndarray, jac: np.ndarray, r: np.ndarray,
                       gate_chi2: float) -> tuple[bool, float]:
-        """The EKF update (:func:`ekf_update`) unless the normalised innovation squared exceeds the gate;
-        (accepted, test ratio)."""
+        """filterpy's update unless the normalised innovation squared exceeds the gate; (accepted, test ratio)."""
+        kf = self._kf
         innovation = z - hx
-        s = jac @ self._p @ jac.T + r
+        s = jac @ kf.P @ jac.T + r
         if z.size == 1:  # y s^-1 y of one measurement (np.linalg.solve's 1 x 1 answer is y / s, to the bit)
             y = float(innovation[0])
             nis = y * (y / float(s[0, 0]))
@@ -341,12 +317,13 @@ class StateEstimator:
         ratio = nis / gate_chi2
         if ratio > 1.0:
             return False, ratio
-        self._x, self._p = ekf_update(self._x, self._p, z.reshape(-1, 1), jac, hx.reshape(-1, 1), r, self._identity)
+        kf.dim_z = z.size
+        kf.update(z.reshape(-1, 1), lambda _x: jac, lambda _x: hx.reshape(-1, 1), R=r)
         return True, ratio
 
     def _update_baro(self, entry: _Entry) -> None:
         st = self.settings
-        hx, jac = _baro_model(self._x.reshape(8), st.baro_lag_s)
+        hx, jac = _baro_model(self._kf.x.reshape(8), st.baro_lag_s)
         ok, self._baro_ratio = self._gated_update(np.array([entry.baro_altitude_m]), hx, jac,
                                                   np.array([[st.baro_noise_m ** 2]]), st.baro_gate_chi2)
         if ok:
@@ -356,7 +333,7 @@ class StateEstimator:
 
     def _update_gps(self, fix: GpsFix) -> bool:
         st = self.settings
-        hx, jac = _gps_model(self._x.reshape(8))
+        hx, jac = _gps_model(self._kf.x.reshape(8))
         velocity_var = st.gps_velocity_noise_m_per_s ** 2 + 0.01 ** 2 / 12.0  # cm/s on the wire
         r = np.diag([st.gps_position_noise_horizontal_m ** 2, st.gps_position_noise_vertical_m ** 2,
                      velocity_var, velocity_var])
@@ -380,14 +357,14 @@ class StateEstimator:
             index = 0  # the steps before the fix's own were dropped
         else:
             assert entry.s is not None and entry.p is not None
-            self._x = entry.s.reshape(8, 1)
-            self._p = entry.p
+            self._kf.x = entry.s.reshape(8, 1)
+            self._kf.P = entry.p
             if self._update_gps(fix):
                 self.counters.gps_accepted += 1
                 self._gps_glitch = False
                 entry.gps_fused.append(fix)
-                entry.s = self._x.reshape(8).copy()
-                entry.p = self._p
+                entry.s = self._kf.x.reshape(8).copy()
+                entry.p = self._kf.P.copy()
             else:
                 self.counters.gps_rejected += 1
                 self._gps_glitch = True
@@ -411,11 +388,11 @@ class StateEstimator:
         speed2 = fix.v_north_m_per_s ** 2 + fix.v_down_m_per_s ** 2
         p0[_U, _U] += speed2 * st.theta_initial_sigma_rad ** 2
         p0[_W, _W] += speed2 * st.theta_initial_sigma_rad ** 2
-        self._x = s0.reshape(8, 1)
-        self._p = p0
+        self._kf.x = s0.reshape(8, 1)
+        self._kf.P = p0
         self._update_baro(entry)
-        entry.s = self._x.reshape(8).copy()
-        entry.p = self._p.copy()
+        entry.s = self._kf.x.reshape(8).copy()
+        entry.p = self._kf.P.copy()
         entry.gps_fused.append(fix)
         self._initialised = True
         self.counters.gps_accepted += 1

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from fcs.config import ConfigError, EstimationSettings, load_fcs
-from fcs.estimation import GpsFix, ImuSample, SensorStep, StateEstimator, ekf_predict_covariance, ekf_update
+from fcs.estimation import GpsFix, ImuSample, SensorStep, StateEstimator
 
 REPO = Path(__file__).resolve().parents[2]
 G = 9.81
@@ -62,34 +62,6 @@ def test_one_predict_and_one_baro_update_match_a_hand_derivation(estimation: Est
     assert estimate.covariance[5, 5] == pytest.approx(p_post[7, 7] + estimation.gyro_noise_rad_per_s ** 2, rel=1e-12)
     np.testing.assert_allclose(estimate.covariance[5, :5], -p_post[7, idx], rtol=1e-10, atol=1e-18)
     assert s_post[1] > 100.0 and p_post[1, 1] < p_pred[1, 1]  # the update pulled h up and shrank its variance
-
-
-@pytest.mark.parametrize("dim_z", [1, 4])  # the baro's and the GPS's updates
-def test_predict_and_update_give_filterpys_numbers_to_the_bit(dim_z: int) -> None:
-    """The filter's predict and update are filterpy's ExtendedKalmanFilter equations written out (docs/decisions.md,
-    "Estimator"): on random well-conditioned problems, every bit of x and P is filterpy's."""
-    from filterpy.kalman import ExtendedKalmanFilter
-
-    rng = np.random.default_rng(dim_z)
-    for _ in range(50):
-        root = rng.normal(size=(8, 8))
-        p = root @ root.T + 0.1 * np.eye(8)
-        f = np.eye(8) + 0.01 * rng.normal(size=(8, 8))
-        q = np.diag(rng.uniform(1e-8, 1e-4, 8))
-        x = rng.normal(size=(8, 1))
-        jac = rng.normal(size=(dim_z, 8))
-        hx = rng.normal(size=(dim_z, 1))
-        z = hx + rng.normal(size=(dim_z, 1))
-        r = np.diag(rng.uniform(0.01, 1.0, dim_z))
-        kf = ExtendedKalmanFilter(dim_x=8, dim_z=dim_z)
-        kf.x, kf.P, kf.F, kf.Q = x.copy(), p.copy(), f, q
-        kf.predict()  # x := F x (unused below: the estimator propagates its state itself)
-        kf.x = x.copy()
-        kf.update(z, lambda _x: jac, lambda _x: hx, R=r)
-        p_pred = ekf_predict_covariance(p, f, q)
-        x_post, p_post = ekf_update(x, p_pred, z, jac, hx, r, np.eye(8))
-        assert x_post.tobytes() == kf.x.tobytes()
-        assert p_post.tobytes() == kf.P.tobytes()
 
 
 @dataclass
