@@ -53,7 +53,7 @@ from fcs.setpoints import (
     SetpointError,
     VelocitySetpoint,
 )
-from fcs.telemetry import CommandAck, StatusText, TelemetryEncoder
+from fcs.telemetry import CommandAck, Outgoing, StatusText, TelemetryEncoder
 from fcs.wire import Codec
 
 __all__ = [
@@ -230,17 +230,21 @@ class MavSocket:
         """Close the socket."""
         self._sock.close()
 
-    def send(self, message: Any) -> None:
-        """Encode (and sign) one pymavlink message and send it as its own datagram."""
-        self.send_bytes(self.codec.pack(message))
+    def send(self, message: Outgoing) -> None:
+        """Encode (and sign) one ``(cls, values)`` message (:data:`fcs.telemetry.Outgoing`) as its own datagram."""
+        self.send_bytes(self.codec.encode_values(*message))
 
-    def send_all(self, messages: list[Any]) -> None:
+    def send_all(self, messages: list[Outgoing]) -> None:
         """Encode several messages and send them packed into as few datagrams as fit (usually one)."""
         if not messages:
             return
+        frames = self.codec.encode_all(messages)
+        data = b"".join(frames)
+        if len(data) <= MAX_PACKED_BYTES:
+            self.send_bytes(data)
+            return
         chunk = b""
-        for message in messages:
-            frame = self.codec.pack(message)
+        for frame in frames:
             if chunk and len(chunk) + len(frame) > MAX_PACKED_BYTES:
                 self.send_bytes(chunk)
                 chunk = b""
@@ -442,10 +446,9 @@ class FcsLinks:
         self.gcs = gcs
         self._wall = wall
         self.counters = LinkCounters()
-        factory = mavlink2.MAVLink(None, srcSystem=FCS_SYSID, srcComponent=FCS_COMPID)  # message objects only
-        self.encoder = TelemetryEncoder(factory, app.vehicle.u_min, app.vehicle.u_max,
+        self.encoder = TelemetryEncoder(app.vehicle.u_min, app.vehicle.u_max,
                                         has_sensors=app.control.estimator_kind == "ekf")
-        self.sim_encoder = TelemetryEncoder(factory, app.vehicle.u_min, app.vehicle.u_max)
+        self.sim_encoder = TelemetryEncoder(app.vehicle.u_min, app.vehicle.u_max)
         self._reported_rejections = 0
         self._last_rejection_report_wall = -math.inf
         self._actuator: tuple[int, np.ndarray] | None = None
@@ -516,7 +519,7 @@ class FcsLinks:
         """Forward pending commands (MAV_CMD_INJECT_FAILURE) to the plant."""
         self.sim.send_all(self._plant_commands())
 
-    def _plant_commands(self) -> list[Any]:
+    def _plant_commands(self) -> list[Outgoing]:
         return [self.sim_encoder.plant_command(c, FCS_SYSID, PLANT_COMPID) for c in self.app.drain_plant_commands()]
 
     # ------------------------------------------------------------------ ground link
@@ -577,7 +580,7 @@ class FcsLinks:
         """Encode and send ground messages (records from the app), packed into one datagram."""
         self.gcs.send_all(self._ground_messages(messages))
 
-    def _ground_messages(self, records: list[Any]) -> list[Any]:
+    def _ground_messages(self, records: list[Any]) -> list[Outgoing]:
         return [msg for record in records for msg in self.encoder.ground_message(record)]
 
     def send_step_telemetry(self, out: StepOutput) -> None:
@@ -585,7 +588,7 @@ class FcsLinks:
         errors = self.sim.bad_packets + self.gcs.bad_packets
         messages = self.encoder.step(out.record, self.app.rates, self.load_permille, errors,
                                      self.sim.drop_rate_comm())
-        if messages and messages[0].get_type() == "HEARTBEAT":
+        if messages and messages[0][0] is mavlink2.MAVLink_heartbeat_message:
             self._last_heartbeat_wall = self._wall()
         self.gcs.send_all(messages + self._ground_messages(self.app.drain_ground_messages()))
 

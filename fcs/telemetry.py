@@ -2,8 +2,9 @@
 
 The app (:mod:`fcs.app`) produces records (:class:`StepRecord`, :class:`StatusText`, :class:`CommandAck`,
 :class:`PlantCommand`, :class:`fcs.params.ParamValue`) without any I/O; :class:`TelemetryEncoder` turns them
-into pymavlink messages; :class:`TelemetryRates` decides, in FCS time, which streams are due (100 Hz by
-default, HEARTBEAT 1 Hz, each changeable by MAV_CMD_SET_MESSAGE_INTERVAL).
+into ``(cls, values)`` messages (:data:`Outgoing`) that the link's codec frames without building pymavlink message
+objects; :class:`TelemetryRates` decides, in FCS time, which streams are due (100 Hz by default, HEARTBEAT 1 Hz,
+each changeable by MAV_CMD_SET_MESSAGE_INTERVAL).
 
 Every time field is FCS time (lockstep: the simulation time of the state answered); ACTUATOR_OUTPUT_STATUS and
 DEBUG_VECT carry the ``time_usec`` of the state they answer.
@@ -35,6 +36,8 @@ __all__ = [
     "GroundMessage",
     "TelemetryRates",
     "TelemetryEncoder",
+    "Outgoing",
+    "heartbeat_values",
     "STREAM_IDS",
     "pack_working_set",
     "normalise_controls",
@@ -151,7 +154,7 @@ def pack_working_set(position_bound: np.ndarray, rate_bound: np.ndarray) -> tupl
     """CA_WSET and CA_WRATE (architecture §5): 2 bits per actuator i (01 upper, 10 lower), rate bit i."""
     wset = 0
     wrate = 0
-    for i, (p, r) in enumerate(zip(np.asarray(position_bound), np.asarray(rate_bound))):
+    for i, (p, r) in enumerate(zip(np.asarray(position_bound).tolist(), np.asarray(rate_bound).tolist())):
         bound = int(p) if p != 0 else int(r)
         if bound > 0:
             wset |= 1 << (2 * i)
@@ -245,85 +248,121 @@ def _name10(text: str) -> bytes:
     return text.encode("ascii")[:10]
 
 
+Outgoing = tuple[type, tuple[Any, ...]]
+"""One message to send: its pymavlink class and its field values in the class's constructor order (``fieldnames``;
+arrays as sequences, char arrays as bytes), every field given. The link's codec (:meth:`fcs.wire.Codec.encode_values`)
+frames it; no pymavlink message object is built on the way (``cls(*values)`` is the same message)."""
+
+_HEARTBEAT = mavlink2.MAVLink_heartbeat_message
+_SYS_STATUS = mavlink2.MAVLink_sys_status_message
+_ATTITUDE = mavlink2.MAVLink_attitude_message
+_LOCAL_POSITION_NED = mavlink2.MAVLink_local_position_ned_message
+_POSITION_TARGET_LOCAL_NED = mavlink2.MAVLink_position_target_local_ned_message
+_ATTITUDE_TARGET = mavlink2.MAVLink_attitude_target_message
+_ACTUATOR_OUTPUT_STATUS = mavlink2.MAVLink_actuator_output_status_message
+_DEBUG_VECT = mavlink2.MAVLink_debug_vect_message
+_NAMED_VALUE_INT = mavlink2.MAVLink_named_value_int_message
+_ODOMETRY = mavlink2.MAVLink_odometry_message
+_DEBUG_FLOAT_ARRAY = mavlink2.MAVLink_debug_float_array_message
+_ESTIMATOR_STATUS = mavlink2.MAVLink_estimator_status_message
+_STATUSTEXT = mavlink2.MAVLink_statustext_message
+_COMMAND_ACK = mavlink2.MAVLink_command_ack_message
+_PARAM_VALUE = mavlink2.MAVLink_param_value_message
+_HIL_ACTUATOR_CONTROLS = mavlink2.MAVLink_hil_actuator_controls_message
+_COMMAND_LONG = mavlink2.MAVLink_command_long_message
+_AUTOPILOT_VERSION = mavlink2.MAVLink_autopilot_version_message
+_FILE_TRANSFER_PROTOCOL = mavlink2.MAVLink_file_transfer_protocol_message
+_MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version (pymavlink's default)
+_POSITION_TARGET_MASK = 0b110111000000  # position and velocity given; acceleration, force, yaw and yaw rate ignored
+_ATTITUDE_TARGET_MASK = (mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                         | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+                         | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+_TAU_C, _TAU_A = _name10("TAU_C"), _name10("TAU_A")
+_CA_ITER, _CA_WSET, _CA_WRATE, _CA_ITERL = _name10("CA_ITER"), _name10("CA_WSET"), _name10("CA_WRATE"), _name10("CA_ITERL")
+_CA_WSETC, _CA_CONV, _FAULTS, _EKF_REJ = _name10("CA_WSETC"), _name10("CA_CONV"), _name10("FAULTS"), _name10("EKF_REJ")
+
+
+def heartbeat_values(mode: int, armed: bool, system_status: int | None = None) -> tuple[int, ...]:
+    """HEARTBEAT fields: VTOL tiltrotor, generic autopilot, custom_mode = FCS mode; ``system_status`` ACTIVE when
+    armed, else STANDBY, unless given (MAV_STATE_BOOT while the process starts)."""
+    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if armed:
+        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    if system_status is None:
+        system_status = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
+    return (mavlink2.MAV_TYPE_VTOL_TILTROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, base, int(mode), system_status,
+            _MAVLINK_VERSION)
+
+
 class TelemetryEncoder:
-    """Build the FCS's MAVLink messages (pymavlink MAVLink 2, common dialect).
+    """The FCS's MAVLink messages (MAVLink 2, common dialect) as :data:`Outgoing` ``(cls, values)`` pairs.
 
     Parameters
     ----------
-    mav
-        A pymavlink ``MAVLink`` instance (only its ``*_encode`` methods are used).
     u_min, u_max
         (2n,) actuator position limits (for HIL_ACTUATOR_CONTROLS normalisation).
     has_sensors
         The FCS reads the plant's sensors (``estimator = "ekf"``): SYS_STATUS reports IMU, baro and GPS present.
     """
 
-    def __init__(self, mav: mavlink2.MAVLink, u_min: np.ndarray, u_max: np.ndarray, *,
-                 has_sensors: bool = False) -> None:
-        self._mav = mav
+    def __init__(self, u_min: np.ndarray, u_max: np.ndarray, *, has_sensors: bool = False) -> None:
         self.has_sensors = has_sensors
         self._u_min = np.asarray(u_min, dtype=float)
         self._u_max = np.asarray(u_max, dtype=float)
         self._m = self._u_min.size
         self._text_id = 0
+        self._zeros16 = [0.0] * (16 - self._m)
+        self._zeros32 = [0.0] * (32 - self._m)
 
-    def autopilot_version(self) -> Any:
+    def autopilot_version(self) -> Outgoing:
         """AUTOPILOT_VERSION: the capabilities this FCS has (:data:`fcs.mav_services.CAPABILITIES`)."""
-        return self._mav.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                  0, 0, 0)
+        return _AUTOPILOT_VERSION, (CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0,
+                                    [0] * 18)
 
-    def ftp_nak(self, request_payload: Any, target_system: int, target_component: int) -> Any:
+    def ftp_nak(self, request_payload: Any, target_system: int, target_component: int) -> Outgoing:
         """FILE_TRANSFER_PROTOCOL NAK answering a MAVFTP request (the FCS has no file server)."""
-        return self._mav.file_transfer_protocol_encode(0, target_system, target_component,
-                                                       ftp_nak_payload(request_payload))
+        return _FILE_TRANSFER_PROTOCOL, (0, target_system, target_component, ftp_nak_payload(request_payload))
 
     # ------------------------------------------------------------------ simulation link
 
-    def actuator_controls(self, time_usec: int, command_u: np.ndarray, armed: bool) -> Any:
+    def actuator_controls(self, time_usec: int, command_u: np.ndarray, armed: bool) -> Outgoing:
         """HIL_ACTUATOR_CONTROLS answering the state ``time_usec`` (mode 128 when armed, flags 1 = lockstep)."""
-        controls = np.zeros(16)
-        controls[: self._m] = np.clip(normalise_controls(command_u, self._u_min, self._u_max), -1.0, 1.0)
+        controls = np.clip(normalise_controls(command_u, self._u_min, self._u_max), -1.0, 1.0).tolist()
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        return self._mav.hil_actuator_controls_encode(int(time_usec), [float(c) for c in controls], mode, 1)
+        return _HIL_ACTUATOR_CONTROLS, (int(time_usec), controls + self._zeros16, mode, 1)
 
-    def plant_command(self, command: PlantCommand, target_system: int, target_component: int) -> Any:
+    def plant_command(self, command: PlantCommand, target_system: int, target_component: int) -> Outgoing:
         """COMMAND_LONG forwarded to the plant."""
-        return self._mav.command_long_encode(target_system, target_component, command.command, 0, *command.params)
+        return _COMMAND_LONG, (target_system, target_component, command.command, 0, *command.params)
 
     # ------------------------------------------------------------------ ground link
 
-    def heartbeat(self, mode: int, armed: bool) -> Any:
-        """HEARTBEAT: VTOL tiltrotor, generic autopilot, custom_mode = FCS mode."""
-        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if armed:
-            base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-        status = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
-        return self._mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_VTOL_TILTROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, base, int(mode), status
-        )
+    def heartbeat(self, mode: int, armed: bool) -> Outgoing:
+        """HEARTBEAT (:func:`heartbeat_values`)."""
+        return _HEARTBEAT, heartbeat_values(mode, armed)
 
-    def status_text(self, status: StatusText) -> list[Any]:
+    def status_text(self, status: StatusText) -> list[Outgoing]:
         """STATUSTEXT, chunked by 50 characters (MAVLink 2 id / chunk_seq) when longer."""
         raw = status.text.encode("ascii", errors="replace")
+        severity = int(status.severity)
         if len(raw) <= STATUSTEXT_CHUNK:
-            return [self._mav.statustext_encode(int(status.severity), raw, 0, 0)]
+            return [(_STATUSTEXT, (severity, raw, 0, 0))]
         self._text_id = self._text_id % 0xFFFF + 1
         chunks = [raw[i : i + STATUSTEXT_CHUNK] for i in range(0, len(raw), STATUSTEXT_CHUNK)]
         if len(chunks[-1]) == STATUSTEXT_CHUNK:
             chunks.append(b"")  # a final short chunk ends the text
-        return [self._mav.statustext_encode(int(status.severity), c, self._text_id, k) for k, c in enumerate(chunks)]
+        return [(_STATUSTEXT, (severity, c, self._text_id, k)) for k, c in enumerate(chunks)]
 
-    def command_ack(self, ack: CommandAck) -> Any:
+    def command_ack(self, ack: CommandAck) -> Outgoing:
         """COMMAND_ACK."""
-        return self._mav.command_ack_encode(ack.command, ack.result, 0, 0, ack.target_system, ack.target_component)
+        return _COMMAND_ACK, (ack.command, ack.result, 0, 0, ack.target_system, ack.target_component)
 
-    def param_value(self, value: ParamValue) -> Any:
+    def param_value(self, value: ParamValue) -> Outgoing:
         """PARAM_VALUE (REAL32)."""
-        return self._mav.param_value_encode(
-            _name16(value.name), float(value.value), mavlink2.MAV_PARAM_TYPE_REAL32, value.count, value.index
-        )
+        return _PARAM_VALUE, (_name16(value.name), float(value.value), mavlink2.MAV_PARAM_TYPE_REAL32, value.count,
+                              value.index)
 
-    def ground_message(self, message: GroundMessage) -> list[Any]:
+    def ground_message(self, message: GroundMessage) -> list[Outgoing]:
         """Encode any :data:`GroundMessage`."""
         if isinstance(message, StatusText):
             return self.status_text(message)
@@ -334,7 +373,7 @@ class TelemetryEncoder:
         raise TypeError(f"not a ground message: {message!r}")
 
     def step(self, record: StepRecord, rates: TelemetryRates, load_permille: int, errors_comm: int,
-             drop_rate_comm: int = 0) -> list[Any]:
+             drop_rate_comm: int = 0) -> list[Outgoing]:
         """The streams due at ``record.t_s`` for one control step (HEARTBEAT first when due).
 
         SYS_STATUS carries ``errors_comm`` (malformed datagrams) and ``drop_rate_comm`` (simulation-link frames
@@ -342,93 +381,85 @@ class TelemetryEncoder:
         """
         t = record.t_s
         ms = _time_boot_ms(t)
-        out: list[Any] = []
-        mav = self._mav
-        if rates.due(MSG_HEARTBEAT, t):
-            out.append(self.heartbeat(record.mode, record.armed))
-        if rates.due(MSG_SYS_STATUS, t):
+        out: list[Outgoing] = []
+        due = rates.due
+        if due(MSG_HEARTBEAT, t):
+            out.append((_HEARTBEAT, heartbeat_values(record.mode, record.armed)))
+        if due(MSG_SYS_STATUS, t):
             present, enabled, health = sensor_bits(has_sensors=self.has_sensors, armed=record.armed,
                                                    faults=int(record.faults))
-            out.append(mav.sys_status_encode(present, enabled, health, max(0, min(int(load_permille), 1000)), 0xFFFF,
-                                             -1, -1, max(0, min(int(drop_rate_comm), 10000)),
-                                             max(0, min(int(errors_comm), 0xFFFF)), 0, 0, 0, 0))
+            out.append((_SYS_STATUS, (present, enabled, health, max(0, min(int(load_permille), 1000)), 0xFFFF, -1, -1,
+                                      max(0, min(int(drop_rate_comm), 10000)), max(0, min(int(errors_comm), 0xFFFF)),
+                                      0, 0, 0, 0, 0, 0, 0)))
         x = record.state
         if x is not None:
-            u, w, q, theta, xn, zn = (float(v) for v in x)
-            if rates.due(MSG_ATTITUDE, t):
-                out.append(mav.attitude_encode(ms, 0.0, theta, 0.0, 0.0, q, 0.0))
-            if rates.due(MSG_LOCAL_POSITION_NED, t):
+            u, w, q, theta, xn, zn = x.tolist()
+            if due(MSG_ATTITUDE, t):
+                out.append((_ATTITUDE, (ms, 0.0, theta, 0.0, 0.0, q, 0.0)))
+            if due(MSG_LOCAL_POSITION_NED, t):
                 c, s = math.cos(theta), math.sin(theta)
-                out.append(mav.local_position_ned_encode(ms, xn, 0.0, zn, c * u + s * w, 0.0, -s * u + c * w))
+                out.append((_LOCAL_POSITION_NED, (ms, xn, 0.0, zn, c * u + s * w, 0.0, -s * u + c * w)))
         ctl = record.control
         if ctl is not None:
-            if rates.due(MSG_POSITION_TARGET_LOCAL_NED, t):
-                # position and velocity given; acceleration, force, yaw and yaw rate ignored
-                mask = 0b110111000000
-                out.append(mav.position_target_local_ned_encode(
-                    ms, mavlink2.MAV_FRAME_LOCAL_NED, mask, float(ctl.x_ref_m), 0.0, -float(ctl.h_ref_m),
-                    float(ctl.vx_ref_m_per_s), 0.0, float(ctl.vz_ref_m_per_s), 0.0, 0.0, 0.0, 0.0, 0.0))
-            if rates.due(MSG_ATTITUDE_TARGET, t):
+            if due(MSG_POSITION_TARGET_LOCAL_NED, t):
+                out.append((_POSITION_TARGET_LOCAL_NED, (
+                    ms, mavlink2.MAV_FRAME_LOCAL_NED, _POSITION_TARGET_MASK, float(ctl.x_ref_m), 0.0,
+                    -float(ctl.h_ref_m), float(ctl.vx_ref_m_per_s), 0.0, float(ctl.vz_ref_m_per_s), 0.0, 0.0, 0.0, 0.0,
+                    0.0)))
+            if due(MSG_ATTITUDE_TARGET, t):
                 half = 0.5 * float(ctl.theta_ref_rad)
-                mask = (mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                        | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-                        | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
-                out.append(mav.attitude_target_encode(
-                    ms, mask, [math.cos(half), 0.0, math.sin(half), 0.0], 0.0, float(ctl.q_ref_rad_per_s), 0.0, 0.0))
-        if rates.due(MSG_ACTUATOR_OUTPUT_STATUS, t):
-            values = np.zeros(32)
-            values[: self._m] = record.command_u
-            out.append(mav.actuator_output_status_encode(int(record.state_time_usec), self._m,
-                                                         [float(v) for v in values]))
+                out.append((_ATTITUDE_TARGET, (ms, _ATTITUDE_TARGET_MASK, [math.cos(half), 0.0, math.sin(half), 0.0],
+                                               0.0, float(ctl.q_ref_rad_per_s), 0.0, 0.0)))
+        time_usec = int(record.state_time_usec)
+        if due(MSG_ACTUATOR_OUTPUT_STATUS, t):
+            out.append((_ACTUATOR_OUTPUT_STATUS, (time_usec, self._m,
+                                                  np.asarray(record.command_u, dtype=float).tolist() + self._zeros32)))
         alloc = record.allocation
-        if alloc is not None and rates.due(MSG_DEBUG_VECT, t):
-            tc, ta = alloc.tau_c, alloc.tau_achieved
-            out.append(mav.debug_vect_encode(_name10("TAU_C"), int(record.state_time_usec),
-                                             float(tc[0]), float(tc[1]), float(tc[2])))
-            out.append(mav.debug_vect_encode(_name10("TAU_A"), int(record.state_time_usec),
-                                             float(ta[0]), float(ta[1]), float(ta[2])))
-        if rates.due(MSG_NAMED_VALUE_INT, t):
+        if alloc is not None and due(MSG_DEBUG_VECT, t):
+            tc, ta = alloc.tau_c.tolist(), alloc.tau_achieved.tolist()
+            out.append((_DEBUG_VECT, (_TAU_C, time_usec, tc[0], tc[1], tc[2])))
+            out.append((_DEBUG_VECT, (_TAU_A, time_usec, ta[0], ta[1], ta[2])))
+        if due(MSG_NAMED_VALUE_INT, t):
             if alloc is not None:
                 wset, wrate = pack_working_set(alloc.position_bound, alloc.rate_bound)
-                out.append(mav.named_value_int_encode(ms, _name10("CA_ITER"), int(alloc.iterations)))
-                out.append(mav.named_value_int_encode(ms, _name10("CA_WSET"), wset))
-                out.append(mav.named_value_int_encode(ms, _name10("CA_WRATE"), wrate))
+                out.append((_NAMED_VALUE_INT, (ms, _CA_ITER, int(alloc.iterations))))
+                out.append((_NAMED_VALUE_INT, (ms, _CA_WSET, wset)))
+                out.append((_NAMED_VALUE_INT, (ms, _CA_WRATE, wrate)))
                 if alloc.level_iterations:  # strict priority: 8 bits per level, first level lowest
-                    out.append(mav.named_value_int_encode(ms, _name10("CA_ITERL"), pack_level_iterations(
-                        alloc.level_iterations)))
+                    out.append((_NAMED_VALUE_INT, (ms, _CA_ITERL, pack_level_iterations(alloc.level_iterations))))
                 if alloc.solver_space == "cartesian":  # CA1's own W over [Tx_1..Tx_n, Tz_1..Tz_n], CA_WSET's layout
                     wsetc, _ = pack_working_set(alloc.solver_working_set, np.zeros_like(alloc.solver_working_set))
-                    out.append(mav.named_value_int_encode(ms, _name10("CA_WSETC"), wsetc))
-                out.append(mav.named_value_int_encode(ms, _name10("CA_CONV"), 1 if alloc.converged else 0))
-            out.append(mav.named_value_int_encode(ms, _name10("FAULTS"), to_int32(record.faults)))
+                    out.append((_NAMED_VALUE_INT, (ms, _CA_WSETC, wsetc)))
+                out.append((_NAMED_VALUE_INT, (ms, _CA_CONV, 1 if alloc.converged else 0)))
+            out.append((_NAMED_VALUE_INT, (ms, _FAULTS, to_int32(record.faults))))
             if record.estimate is not None:
                 rejected = min(int(record.estimate.innovations_rejected), 0x7FFFFFFF)
-                out.append(mav.named_value_int_encode(ms, _name10("EKF_REJ"), rejected))
+                out.append((_NAMED_VALUE_INT, (ms, _EKF_REJ, rejected)))
         if record.estimate is not None and x is not None:
             out.extend(self._estimate(record, rates, x))
         return out
 
-    def _estimate(self, record: StepRecord, rates: TelemetryRates, x: np.ndarray) -> list[Any]:
+    def _estimate(self, record: StepRecord, rates: TelemetryRates, x: np.ndarray) -> list[Outgoing]:
         """ODOMETRY (estimate + covariances), DEBUG_FLOAT_ARRAY EKF_COV (the full 6 x 6 over [x, h, u, w, theta,
         q], 21 upper-triangular values, for the NEES), ESTIMATOR_STATUS (flags, test ratios, accuracies)."""
         estimate = record.estimate
         assert estimate is not None
-        t, mav, out = record.t_s, self._mav, []
+        t, out = record.t_s, []
         time_usec = int(record.state_time_usec)
         cov = np.asarray(estimate.covariance, dtype=float)
         if rates.due(MSG_ODOMETRY, t):
             u, w, q, theta, xn, zn = (float(v) for v in x)
             pose, velocity = odometry_covariances(cov)
-            out.append(mav.odometry_encode(
+            out.append((_ODOMETRY, (
                 time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, xn, 0.0, zn,
                 [math.cos(0.5 * theta), 0.0, math.sin(0.5 * theta), 0.0], u, 0.0, w, 0.0, q, 0.0, pose, velocity, 0,
-                mavlink2.MAV_ESTIMATOR_TYPE_GPS_INS))
+                mavlink2.MAV_ESTIMATOR_TYPE_GPS_INS, 0)))
             data = _upper_triangle(cov) + [0.0] * (58 - 21)
-            out.append(mav.debug_float_array_encode(time_usec, b"EKF_COV", 0, data))
+            out.append((_DEBUG_FLOAT_ARRAY, (time_usec, b"EKF_COV", 0, data)))
         if rates.due(MSG_ESTIMATOR_STATUS, t):
             flags = ESTIMATOR_FLAGS | (mavlink2.ESTIMATOR_GPS_GLITCH if estimate.gps_glitch else 0)
             ratio = float(min(estimate.gps_test_ratio, 1e6))
-            out.append(mav.estimator_status_encode(
+            out.append((_ESTIMATOR_STATUS, (
                 time_usec, flags, ratio, ratio, float(min(estimate.baro_test_ratio, 1e6)), 0.0, 0.0, 0.0,
-                math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))))
+                math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0)))))
         return out

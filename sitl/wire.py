@@ -11,9 +11,11 @@ API (the same in ``fcs/wire.py``; ``ground/wire.py`` has the key and signature p
 
 - ``load_key(path) -> bytes``: a key file (one passphrase line, mode 0600) -> SHA-256 key (MAVProxy's
   ``signing key PASSPHRASE``).
-- ``Codec(sysid, compid, key=None, link_id=0)``: ``encode(cls, *values)`` / ``pack(message)`` -> one frame
-  (``bytes``; sequence number and signing timestamp advance by one); ``parse(datagram) -> list[Frame]``,
-  everything rejected is counted in ``codec.rx`` (:class:`RxCounters`).
+- ``Codec(sysid, compid, key=None, link_id=0)``: ``encode(cls, *values)`` / ``encode_values(cls, values)`` /
+  ``pack(message)`` -> one frame (``bytes``; sequence number and signing timestamp advance by one);
+  ``encode_all([(cls, values), ...])`` -> the frames of several; ``parse(datagram) -> list[Frame]``, everything
+  rejected is counted in ``codec.rx`` (:class:`RxCounters`). The per-step paths encode from values (each message's
+  precompiled ``struct`` packer, :attr:`MessageCodec.pack_values`): no pymavlink message object is built.
 - ``Frame``: header fields, ``fields()`` (values in pymavlink's constructor order) and ``message()`` (a
   pymavlink message object).
 """
@@ -21,6 +23,7 @@ API (the same in ``fcs/wire.py``; ``ground/wire.py`` has the key and signature p
 from __future__ import annotations
 
 import hashlib
+from hashlib import sha256
 import operator
 import os
 import stat
@@ -28,7 +31,7 @@ import struct
 import time
 from dataclasses import dataclass, fields as dc_fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 from sitl.mav import mavlink2
 
@@ -41,7 +44,7 @@ IFLAG_SIGNED = 0x01
 HEADER_V2_LEN = 10
 HEADER_V1_LEN = 6
 SIGNATURE_LEN = 13
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_HEADER_V2_START = struct.Struct("<BBBBB")  # magic, length, incompat flags, compat flags, sequence
 _CRC = struct.Struct("<H")
 _LINK_TS = struct.Struct("<BQ")  # link id + 8-byte timestamp, of which 6 go on the wire
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
@@ -187,20 +190,37 @@ class MessageCodec:
         self._gather = tuple((starts[j], lengths[j]) for j in cls.orders)
         self._strings = tuple(i for i, kind in enumerate(cls.fieldtypes) if kind == "char")
         self._getter: Callable[[Any], tuple[Any, ...]] | None = None
+        # what the frame of this message needs besides the payload: its id (3 bytes) and the CRC extra byte
+        self.msgid_bytes = bytes((self.msgid & 0xFF, (self.msgid >> 8) & 0xFF, self.msgid >> 16))
+        self.crc_extra_byte = bytes((self.crc_extra,))
+        self.pack_values: Callable[[tuple[Any, ...]], bytes] = self._packer()
 
-    def encode(self, *values: Any) -> bytes:
-        """Payload bytes of the message with these field values (constructor order)."""
-        wire = self._to_wire(values)
-        if self._has_arrays:
+    def _packer(self) -> Callable[[tuple[Any, ...]], bytes]:
+        """The payload packer of this message: values (constructor order) -> struct-packed, wire order, untrimmed.
+
+        Without arrays, one ``itemgetter`` puts the values in wire order for one ``struct.pack``; with arrays, each
+        field is taken whole or spread (``flat``) in wire order first.
+        """
+        pack = self.struct.pack
+        to_wire = self._to_wire
+        if not self._has_arrays:
+            return lambda values: pack(*to_wire(values))
+        arrays = self._arrays
+
+        def pack_with_arrays(values: tuple[Any, ...]) -> bytes:
             flat: list[Any] = []
-            for value, is_array in zip(wire, self._arrays):
+            for value, is_array in zip(to_wire(values), arrays):
                 if is_array:
                     flat.extend(value)
                 else:
                     flat.append(value)
-            payload = self.struct.pack(*flat)
-        else:
-            payload = self.struct.pack(*wire)
+            return pack(*flat)
+
+        return pack_with_arrays
+
+    def encode(self, *values: Any) -> bytes:
+        """Payload bytes of the message with these field values (constructor order)."""
+        payload = self.pack_values(values)
         return payload.rstrip(b"\x00") or payload[:1]
 
     def values_of(self, message: Any) -> tuple[Any, ...]:
@@ -260,6 +280,8 @@ class Codec:
         self.rx = RxCounters()
         self._streams: dict[tuple[int, int, int], int] = {}
         self._codecs: dict[int, MessageCodec] = {}
+        self._ids = bytes((sysid, compid))
+        self._incompat_flags = IFLAG_SIGNED if key is not None else 0
 
     def codec(self, msgid: int) -> MessageCodec | None:
         """The :class:`MessageCodec` of ``msgid`` (built on first use), None for an id the dialect lacks."""
@@ -281,9 +303,19 @@ class Codec:
     def encode(self, cls: type, *values: Any) -> bytes:
         """One frame of message class ``cls`` (e.g. ``mavlink2.MAVLink_odometry_message``) with these field
         values in its constructor order; signed when there is a key."""
-        c = self.codec(cls.id)
+        return self.encode_values(cls, values)
+
+    def encode_values(self, cls: type, values: tuple[Any, ...]) -> bytes:
+        """:meth:`encode` with the field values as one tuple (constructor order): no message object is built."""
+        c = self._codecs.get(cls.id) or self.codec(cls.id)
         assert c is not None
-        return self.frame(c, c.encode(*values))
+        payload = c.pack_values(values)
+        return self.frame(c, payload.rstrip(b"\x00") or payload[:1])
+
+    def encode_all(self, messages: Iterable[tuple[type, tuple[Any, ...]]]) -> list[bytes]:
+        """The frames of several ``(cls, values)`` messages, in order (:meth:`encode_values` each)."""
+        encode = self.encode_values
+        return [encode(cls, values) for cls, values in messages]
 
     def pack(self, message: Any) -> bytes:
         """One frame of a pymavlink message object (fresh sequence number and signature)."""
@@ -293,18 +325,17 @@ class Codec:
 
     def frame(self, c: MessageCodec, payload: bytes) -> bytes:
         """Header + payload + CRC (+ signature) of one frame."""
-        msgid = c.msgid
         key = self.key
-        header = _HEADER_V2.pack(MAGIC_V2, len(payload), IFLAG_SIGNED if key is not None else 0, 0, self.seq,
-                                 self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16)
-        self.seq = (self.seq + 1) & 0xFF
-        body = header + payload
-        out = body + _CRC.pack(crc16(body[1:] + bytes((c.crc_extra,))))
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        body = _HEADER_V2_START.pack(MAGIC_V2, len(payload), self._incompat_flags, 0, seq) + self._ids \
+            + c.msgid_bytes + payload
+        out = body + _CRC.pack(crc16(body[1:] + c.crc_extra_byte))
         if key is None:
             return out
         out += _LINK_TS.pack(self.link_id, self.timestamp)[:7]
         self.timestamp += 1
-        return out + hashlib.sha256(key + out).digest()[:6]
+        return out + sha256(key + out).digest()[:6]
 
     # ------------------------------------------------------------------ receiving
 
@@ -376,7 +407,7 @@ class Codec:
             if not signed:
                 rx.unsigned += 1
                 return None
-            if hashlib.sha256(self.key + raw[:-6]).digest()[:6] != raw[-6:]:
+            if sha256(self.key + raw[:-6]).digest()[:6] != raw[-6:]:
                 rx.bad_signature += 1
                 return None
             # Only a genuine signature may move the stream's timestamp (pymavlink 2.4.50 moves it first).

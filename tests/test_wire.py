@@ -80,6 +80,8 @@ def test_every_message_is_byte_identical_to_pymavlink_both_ways(wire: ModuleType
     mav = _pymavlink(1, 25, key, codec.timestamp, link_id=3)
     reader = mavlink2.MAVLink(None, 255, 190)  # pymavlink decodes (unsigned reader: signature not checked)
     checker = wire.Codec(255, 190, key=key)
+    from_values = wire.Codec(1, 25, key=key, link_id=3)  # the per-step path: no message object
+    from_values.timestamp = codec.timestamp
     for cls in CLASSES:
         for _ in range(2):
             msg = random_message(cls, rng)
@@ -87,6 +89,8 @@ def test_every_message_is_byte_identical_to_pymavlink_both_ways(wire: ModuleType
             theirs = msg.pack(mav)
             mav.seq = (mav.seq + 1) % 256
             assert ours == theirs, cls.msgname
+            values = codec.codec(cls.id).values_of(msg)
+            assert from_values.encode_values(cls, values) == theirs, cls.msgname
             # pymavlink decodes our bytes into the same fields, and we decode pymavlink's
             _same_fields(msg, reader.decode(bytearray(ours)))
             (frame,) = checker.parse(theirs)

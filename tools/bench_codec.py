@@ -1,7 +1,9 @@
 """Encode / decode time of the hot sim-link messages: the wire codec (fcs/wire.py, sitl/wire.py) vs pymavlink.
 
 Each figure is the median over ``--repeats`` runs of ``--number`` calls, in microseconds per message, and
-the ratio pymavlink / ours measured in the same run. Signed (a 32-byte key) and unsigned.
+the ratio pymavlink / ours measured in the same run. Signed (a 32-byte key) and unsigned. Last, one step of the
+FCS's ground telemetry framed from values (``Codec.encode_all``, the FCS's path), from pymavlink message objects
+through the codec (``Codec.pack``, the FCS's path before), and by pymavlink itself.
 
     python tools/bench_codec.py [--number 5000] [--repeats 7]
 """
@@ -70,28 +72,36 @@ def main(argv: list[str] | None = None) -> int:
             dec_theirs = _median_us(lambda: reader.parse_buffer(next(frames))[0], args.number, args.repeats)
             print(f"{name:24s} {'signed' if signed else 'unsigned':8s} {enc_ours:11.2f} {enc_theirs:10.2f} "
                   f"{enc_theirs / enc_ours:6.1f} {dec_ours:11.2f} {dec_theirs:10.2f} {dec_theirs / dec_ours:6.1f}")
-    # one step of FCS -> ground telemetry (13 messages), packed from pymavlink message objects as the FCS does
-    f = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    step = [f.heartbeat_encode(22, 0, 129, 0, 4), f.sys_status_encode(0, 0, 0, 60, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0),
-            f.attitude_encode(1000, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0),
-            f.local_position_ned_encode(1000, 1.0, 0.0, -1000.0, 0.5, 0.0, -0.1),
-            f.position_target_local_ned_encode(1000, 1, 0b110111000000, 1.0, 0.0, -1000.0, 0.5, 0.0, -0.1, 0, 0, 0,
-                                               0, 0),
-            f.attitude_target_encode(1000, 7, [1.0, 0.0, 0.02, 0.0], 0.0, 0.01, 0.0, 0.0),
-            f.actuator_output_status_encode(10_000, 4, [2.5, 2.4, 1.5, 1.6] + [0.0] * 28),
-            f.debug_vect_encode(b"TAU_C", 10_000, 1.0, -9.8, 0.1), f.debug_vect_encode(b"TAU_A", 10_000, 1.0, -9.8, 0.1)]
-    step += [f.named_value_int_encode(1000, name, 3) for name in (b"CA_ITER", b"CA_WSET", b"CA_WRATE", b"CA_CONV",
-                                                                  b"FAULTS")]
+    # one step of FCS -> ground telemetry (14 messages) as (cls, values) pairs, as fcs.telemetry makes them
+    step = [(mavlink2.MAVLink_heartbeat_message, (22, 0, 129, 0, 4, 3)),
+            (mavlink2.MAVLink_sys_status_message, (0, 0, 0, 60, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
+            (mavlink2.MAVLink_attitude_message, (1000, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0)),
+            (mavlink2.MAVLink_local_position_ned_message, (1000, 1.0, 0.0, -1000.0, 0.5, 0.0, -0.1)),
+            (mavlink2.MAVLink_position_target_local_ned_message,
+             (1000, 1, 0b110111000000, 1.0, 0.0, -1000.0, 0.5, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0)),
+            (mavlink2.MAVLink_attitude_target_message, (1000, 7, [1.0, 0.0, 0.02, 0.0], 0.0, 0.01, 0.0, 0.0)),
+            (mavlink2.MAVLink_actuator_output_status_message, (10_000, 4, [2.5, 2.4, 1.5, 1.6] + [0.0] * 28)),
+            (mavlink2.MAVLink_debug_vect_message, (b"TAU_C", 10_000, 1.0, -9.8, 0.1)),
+            (mavlink2.MAVLink_debug_vect_message, (b"TAU_A", 10_000, 1.0, -9.8, 0.1))]
+    step += [(mavlink2.MAVLink_named_value_int_message, (1000, name, 3))
+             for name in (b"CA_ITER", b"CA_WSET", b"CA_WRATE", b"CA_CONV", b"FAULTS")]
+    number = max(args.number // 10, 1)
+    print(f"{'telemetry step':24s} {'signing':8s} {'from values':>11s} {'objects':>10s} {'ratio':>6s} "
+          f"{'pymavlink':>10s} {'ratio':>6s}   (us per step of {len(step)} messages, medians)")
     for signed in (False, True):
         key = KEY if signed else None
         tx = Codec(1, 1, key=key)
         mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         if key is not None:
-            mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = key, True, tx.timestamp
-        ours = _median_us(lambda: b"".join(tx.pack(m) for m in step), max(args.number // 10, 1), args.repeats)
-        theirs = _median_us(lambda: [m.pack(mav) for m in step], max(args.number // 10, 1), args.repeats)
-        print(f"{'telemetry step (14 msgs)':24s} {'signed' if signed else 'unsigned':8s} {ours:11.2f} {theirs:10.2f} "
-              f"{theirs / ours:6.1f}   (pack from message objects, us per step)")
+            mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = key, True, 0
+        for frame, (cls, values) in zip(Codec(1, 1, key=key, wall_s=lambda: 0.0).encode_all(step), step):
+            assert frame == cls(*values).pack(mav)  # the same bytes (pymavlink's seq and timestamp kept in step)
+            mav.seq += 1
+        ours = _median_us(lambda: b"".join(tx.encode_all(step)), number, args.repeats)
+        objects = _median_us(lambda: b"".join([tx.pack(cls(*values)) for cls, values in step]), number, args.repeats)
+        theirs = _median_us(lambda: b"".join([cls(*values).pack(mav) for cls, values in step]), number, args.repeats)
+        print(f"{'':24s} {'signed' if signed else 'unsigned':8s} {ours:11.2f} {objects:10.2f} {objects / ours:6.1f} "
+              f"{theirs:10.2f} {theirs / ours:6.1f}")
     return 0
 
 

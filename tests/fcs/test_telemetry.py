@@ -1,4 +1,5 @@
-"""Ground telemetry of the allocation: CA_WSET / CA_WRATE for every method, CA_WSETC (CA1's cartesian working set)."""
+"""Ground telemetry of the allocation: CA_WSET / CA_WRATE for every method, CA_WSETC (CA1's cartesian working set);
+every message the FCS sends framed by its codec from values, byte-identical to pymavlink, signed and unsigned."""
 
 from __future__ import annotations
 
@@ -10,9 +11,24 @@ import numpy as np
 import pytest
 
 from fcs.allocation import make_allocator
+from fcs.app import FlightControlApp
 from fcs.config import load_fcs, load_vehicle
+from fcs.control_step import PlantState
+from fcs.estimation import Estimate
 from fcs.mav import mavlink2
-from fcs.telemetry import StepRecord, TelemetryEncoder, TelemetryRates, pack_level_iterations, pack_working_set
+from fcs.params import ParamValue
+from fcs.telemetry import (
+    MSG_ATTITUDE,
+    CommandAck,
+    PlantCommand,
+    StatusText,
+    StepRecord,
+    TelemetryEncoder,
+    TelemetryRates,
+    pack_level_iterations,
+    pack_working_set,
+)
+from fcs.wire import Codec
 
 ROOT = Path(__file__).resolve().parents[2]
 FCS = load_fcs(ROOT / "configs" / "fcs.toml")
@@ -26,8 +42,8 @@ def _named_ints(method: str, vehicle_file: str, demand: list[float], settings: o
         result = allocator.allocate(np.array(demand))
     record = StepRecord(t_s=1.0, state_time_usec=1_000_000, state=None, control=None, allocation=result,
                         command_u=result.u, armed=True, mode=0, faults=0)
-    encoder = TelemetryEncoder(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), vehicle.u_min, vehicle.u_max)
-    messages = encoder.step(record, TelemetryRates(), 0, 0)
+    encoder = TelemetryEncoder(vehicle.u_min, vehicle.u_max)
+    messages = [cls(*values) for cls, values in encoder.step(record, TelemetryRates(), 0, 0)]
     named = {m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00"): m.value
              for m in messages if m.get_type() == "NAMED_VALUE_INT"}
     return named, result
@@ -63,3 +79,94 @@ def test_strict_priority_sends_the_iterations_per_level(method: str) -> None:
     assert named["CA_ITERL"] == levels[0] | levels[1] << 8 | levels[2] << 16 == pack_level_iterations(levels)
     weighted, _ = _named_ints(method, "paper.toml", [1.0, -13.0, 0.3])
     assert "CA_ITERL" not in weighted
+
+
+# ---------------------------------------------------------------------- every message sent, against pymavlink
+
+
+def _flown_records(method: str) -> list[StepRecord]:
+    """Records of a few real control steps from hover (armed), the last one with an EKF estimate attached."""
+    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
+    app = FlightControlApp(vehicle, FCS, method=method, armed=True)
+    records = []
+    for k in range(3):
+        state = PlantState(10_000 * k, np.array([0.1, -0.2, 0.01, 0.05 * k, 1.0, -10.0]), vehicle.hover_trim())
+        out = app.step(state, 0.01 * k)
+        assert out is not None
+        records.append(out.record)
+    covariance = np.diag([1.0, 2.0, 0.1, 0.2, 0.01, 0.02]) + 0.001
+    estimate = Estimate(time_usec=20_000, x=records[-1].state, covariance=covariance, bias=np.zeros(3),
+                        specific_force=np.zeros(2), gps_glitch=True, gps_test_ratio=0.5, baro_test_ratio=2.0e7,
+                        innovations_rejected=3)
+    return records + [dataclasses.replace(records[-1], estimate=estimate, faults=0x80000001)]
+
+
+def _everything_sent(method: str) -> list[tuple[type, tuple]]:
+    """Every kind of message the FCS sends, from the encoders the link uses (ground and simulation link)."""
+    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
+    encoder = TelemetryEncoder(vehicle.u_min, vehicle.u_max, has_sensors=True)
+    rates = TelemetryRates()
+    out: list[tuple[type, tuple]] = []
+    for record in _flown_records(method):
+        out += encoder.step(record, rates, 1234, 7, 42)
+        out.append(encoder.actuator_controls(record.state_time_usec, record.command_u, record.armed))
+    out += encoder.status_text(StatusText(4, "short"))
+    out += encoder.status_text(StatusText(6, "x" * 120))  # chunked: id and chunk_seq
+    out += encoder.status_text(StatusText(6, "y" * 100))  # a full last chunk: an empty one ends the text
+    out.append(encoder.command_ack(CommandAck(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 255, 190)))
+    out.append(encoder.param_value(ParamValue("CA_GAMMA", 1e6, 3, 20)))
+    out.append(encoder.autopilot_version())
+    out.append(encoder.ftp_nak([1, 0, 0, 5, 2, 0, 0, 0, 0, 0, 0, 0], 255, 190))
+    out.append(encoder.plant_command(PlantCommand(mavlink2.MAV_CMD_INJECT_FAILURE, (102.0, 2.0, 1.0, 0, 0, 0, 0)),
+                                     1, 25))
+    out.append(encoder.heartbeat(3, False))
+    return out
+
+
+@pytest.mark.parametrize("key", [None, bytes(range(32))], ids=["unsigned", "signed"])
+@pytest.mark.parametrize("method", ["ca1", "ca2"])
+def test_every_message_the_fcs_sends_is_framed_from_values_as_pymavlink_frames_it(method: str,
+                                                                                 key: bytes | None) -> None:
+    messages = _everything_sent(method)
+    kinds = {cls.msgname for cls, _ in messages}
+    assert kinds >= {"HEARTBEAT", "SYS_STATUS", "ATTITUDE", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED",
+                     "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS", "DEBUG_VECT", "NAMED_VALUE_INT", "ODOMETRY",
+                     "DEBUG_FLOAT_ARRAY", "ESTIMATOR_STATUS", "STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE",
+                     "AUTOPILOT_VERSION", "FILE_TRANSFER_PROTOCOL", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG"}
+    codec = Codec(1, 1, key=key, link_id=2)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    if key is not None:
+        mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+        mav.signing.link_id, mav.signing.timestamp = 2, codec.timestamp
+    frames = codec.encode_all(messages)
+    for (cls, values), frame in zip(messages, frames, strict=True):
+        assert len(values) == len(cls.fieldnames), cls.msgname  # every field given, extensions too
+        message = cls(*values)
+        assert frame == message.pack(mav), cls.msgname
+        mav.seq = (mav.seq + 1) % 256
+    # what pymavlink reads back is what was meant
+    reader = mavlink2.MAVLink(None)
+    decoded = [reader.decode(bytearray(f)) for f in frames]
+    heartbeat = decoded[[m.get_type() for m in decoded].index("HEARTBEAT")]
+    assert (heartbeat.type, heartbeat.autopilot, heartbeat.mavlink_version) == (
+        mavlink2.MAV_TYPE_VTOL_TILTROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, 3)
+    status = decoded[[m.get_type() for m in decoded].index("SYS_STATUS")]
+    assert (status.load, status.errors_comm, status.drop_rate_comm) == (1000, 7, 42)  # load clipped to 100 %
+    texts = [m for m in decoded if m.get_type() == "STATUSTEXT"]
+    assert [(m.id, m.chunk_seq) for m in texts] == [(0, 0), (1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2)]
+    odometry = [m for m in decoded if m.get_type() == "ODOMETRY"][-1]
+    assert odometry.estimator_type == mavlink2.MAV_ESTIMATOR_TYPE_GPS_INS
+    assert odometry.pose_covariance[0] == pytest.approx(1.001, rel=1e-7)  # float32 on the wire
+
+
+def test_a_step_sends_each_stream_once_and_set_message_interval_silences_one() -> None:
+    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
+    encoder = TelemetryEncoder(vehicle.u_min, vehicle.u_max)
+    record = _flown_records("ca2")[0]
+    rates = TelemetryRates()
+    first = [cls.msgname for cls, _ in encoder.step(record, rates, 0, 0)]
+    assert first[0] == "HEARTBEAT" and first.count("DEBUG_VECT") == 2 and first.count("ATTITUDE") == 1
+    rates.set_interval_us(MSG_ATTITUDE, -1)
+    later = dataclasses.replace(record, t_s=record.t_s + 0.01)
+    second = [cls.msgname for cls, _ in encoder.step(later, rates, 0, 0)]
+    assert "ATTITUDE" not in second and "HEARTBEAT" not in second and "LOCAL_POSITION_NED" in second
