@@ -32,7 +32,7 @@ from typing import Callable, Sequence
 
 from ground.closing import Closing
 from ground.mav import mavlink2
-from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_datagram
+from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_packets
 from ground.wire import Verifier, setup_signing
 
 LOG = logging.getLogger(__name__)
@@ -415,23 +415,31 @@ class GroundLink(Closing):
                 self._cond.notify_all()
 
     def _handle_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        """The one dispatch place for everything received on the ground link."""
+        """The one dispatch place for everything received on the ground link.
+
+        Per packet: the signature (with a key) before anything else, then the source ids and the pinned address;
+        what passes is recorded (one tlog write per datagram), sequence-counted and kept raw (decoded on request),
+        or decoded at once for the few messages the link itself needs (:data:`_CONTROL_IDS`).
+        """
         self._datagrams += 1
         timestamp_us = self._wall_clock_us()
         try:
-            packets = split_datagram(data)
+            packets = split_packets(data)
         except TlogFormatError as exc:
             self._bad_datagrams += 1
             LOG.debug("dropped a datagram from %s: %s", addr, exc)
             return
-        for header, packet in packets:
-            if self._verifier is not None and not self._verifier.accept(packet):
+        verifier = self._verifier
+        accepted: list[bytes] = []
+        for packet in packets:
+            if verifier is not None and not verifier.accept(packet):
                 continue
-            if header.sysid != FCS_SYSID or header.compid != FCS_COMPID:
+            v2 = packet[0] == _MAVLINK2_MAGIC  # else MAVLink 1 (split_packets takes only the two magics)
+            if ((packet[5], packet[6]) if v2 else (packet[3], packet[4])) != (FCS_SYSID, FCS_COMPID):
                 self._foreign += 1
                 continue
             if self._peer != addr:
-                if self._peer is not None and (self._verifier is None
+                if self._peer is not None and (verifier is None
                                                or time.monotonic() - self._fcs_heard_s < self._repin_silence_s):
                     # pinned at the FCS's first packet; a signed one re-pins only once the old address is silent
                     self._foreign += 1
@@ -439,28 +447,39 @@ class GroundLink(Closing):
                 if self._peer is not None:
                     LOG.warning("FCS re-pinned from %s to %s by a signed packet", self._peer, addr)
                 self._peer = addr
-            if self._verifier is None and packet[0] == _MAVLINK2_MAGIC and packet[2] & _IFLAG_SIGNED:
+            if verifier is None and v2 and packet[2] & _IFLAG_SIGNED:
                 self._fcs_signs = True
-            if self._tlog is not None:
-                self._tlog.write(timestamp_us, packet)
-            self._seq.observe(header.sysid, header.compid, header.seq)
-            msgid = header.msgid
-            self._fcs_heard_s = time.monotonic()
+            accepted.append(packet)
+        if not accepted:
+            return
+        if self._tlog is not None:
+            self._tlog.write_records(timestamp_us, accepted)  # recorded before anything acts on them
+        self._fcs_heard_s = time.monotonic()
+        latest = self._latest
+        observe = self._seq.observe
+        for packet in accepted:
+            if packet[0] == _MAVLINK2_MAGIC:
+                msgid = packet[7] | (packet[8] << 8) | (packet[9] << 16)
+                observe(FCS_SYSID, FCS_COMPID, packet[4])
+                payload_offset = 10
+            else:
+                msgid = packet[5]
+                observe(FCS_SYSID, FCS_COMPID, packet[2])
+                payload_offset = 6
             if msgid in _TIME_BOOT_MS_IDS:
                 # MAVLink 2 trims trailing zero bytes: pad before reading time_boot_ms (the first 4 bytes)
-                stamp = packet[header.payload_offset:header.payload_offset + min(header.payload_length, 4)]
+                stamp = packet[payload_offset:payload_offset + min(packet[1], 4)]
                 time_us = _U32.unpack(stamp + bytes(4 - len(stamp)))[0] * 1000
                 if time_us > self._fcs_time_us:
                     self._fcs_time_us = time_us
             if msgid in _CONTROL_IDS:
-                self._handle_control(packet, header.sysid, header.compid)
+                self._handle_control(packet, FCS_SYSID, FCS_COMPID)
             elif msgid in _NAME_SLICES:
                 lo, hi = _NAME_SLICES[msgid]
-                payload = packet[header.payload_offset:header.payload_offset + header.payload_length]
-                name = payload[lo:hi].rstrip(b"\x00")
-                self._latest[(msgid, name)] = packet
+                payload = packet[payload_offset:payload_offset + packet[1]]
+                latest[(msgid, payload[lo:hi].rstrip(b"\x00"))] = packet
             else:
-                self._latest[(msgid, b"")] = packet
+                latest[(msgid, b"")] = packet
 
     def _handle_control(self, packet: bytes, sysid: int, compid: int) -> None:
         try:

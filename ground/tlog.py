@@ -18,7 +18,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Iterator, NamedTuple, Sequence
 
 from ground.closing import Closing
 
@@ -44,9 +44,8 @@ class TlogFormatError(ValueError):
         self.reason = reason
 
 
-@dataclass(frozen=True)
-class PacketHeader:
-    """The header fields of one MAVLink packet (no payload decoding)."""
+class PacketHeader(NamedTuple):
+    """The header fields of one MAVLink packet (no payload decoding; a named tuple: cheap to make per packet)."""
 
     version: int      # 1 or 2
     length: int       # whole packet, bytes (header + payload + CRC [+ signature])
@@ -121,14 +120,37 @@ def split_datagram(data: bytes) -> list[tuple[PacketHeader, bytes]]:
     TlogFormatError
         When the datagram is not a whole number of MAVLink packets (nothing is returned then).
     """
-    if len(data) == 0:
+    return [(parse_header(packet), packet) for packet in split_packets(data)]
+
+
+def split_packets(data: bytes) -> list[bytes]:
+    """The MAVLink packets of one UDP datagram, as bytes, framed from their headers' lengths only (the receiver's
+    per-datagram path: no header object is made; :func:`split_datagram` gives the headers too).
+
+    Raises
+    ------
+    TlogFormatError
+        When the datagram is not a whole number of MAVLink packets (nothing is returned then).
+    """
+    size = len(data)
+    if size == 0:
         raise TlogFormatError("datagram", 0, "empty datagram")
-    packets: list[tuple[PacketHeader, bytes]] = []
+    packets: list[bytes] = []
     offset = 0
-    while offset < len(data):
-        header = parse_header(data, offset)
-        packets.append((_rebase(header, offset), bytes(data[offset:offset + header.length])))
-        offset += header.length
+    while offset < size:
+        magic = data[offset]
+        available = size - offset
+        if magic == MAGIC_V2 and available >= HEADER_LEN_V2:
+            length = HEADER_LEN_V2 + data[offset + 1] + CRC_LEN + (SIGNATURE_LEN if data[offset + 2] & IFLAG_SIGNED else 0)
+        elif magic == MAGIC_V1 and available >= HEADER_LEN_V1:
+            length = HEADER_LEN_V1 + data[offset + 1] + CRC_LEN
+        else:
+            parse_header(data, offset)  # raises, naming what is wrong
+            raise AssertionError("unreachable")  # pragma: no cover
+        if length > available:
+            raise TlogFormatError("datagram", offset, f"truncated packet ({available} of {length} bytes)")
+        packets.append(bytes(data[offset:offset + length]))
+        offset += length
     return packets
 
 
@@ -185,14 +207,22 @@ class TlogWriter(Closing):
 
     def write(self, timestamp_us: int, packet: bytes) -> None:
         """Write one record: 8-byte big-endian ``timestamp_us`` then the raw packet bytes."""
+        self.write_records(timestamp_us, (packet,))
+
+    def write_records(self, timestamp_us: int, packets: Sequence[bytes]) -> None:
+        """Write one record per packet, all with the same ``timestamp_us`` (the packets of one datagram), in one
+        buffered write."""
         if timestamp_us < 0:
             raise ValueError(f"timestamp_us must be >= 0 (got {timestamp_us})")
+        if not packets:
+            return
+        stamp = TIMESTAMP.pack(timestamp_us)
+        data = stamp + stamp.join(packets)
         with self._lock:
             if self._closed:
                 raise ValueError(f"{self.path}: write after close")
-            self._file.write(TIMESTAMP.pack(timestamp_us))
-            self._file.write(packet)
-            self.records += 1
+            self._file.write(data)
+            self.records += len(packets)
             now_s = time.monotonic()
             if self._flush_due_s is None:
                 self._flush_due_s = now_s + self._flush_interval_s
@@ -252,13 +282,4 @@ def iter_tlog(path: str | Path) -> Iterator[TlogRecord]:
 
 def _rebase(header: PacketHeader, start: int) -> PacketHeader:
     """The header with its payload offset relative to the packet's own first byte."""
-    return PacketHeader(
-        version=header.version,
-        length=header.length,
-        seq=header.seq,
-        sysid=header.sysid,
-        compid=header.compid,
-        msgid=header.msgid,
-        payload_offset=header.payload_offset - start,
-        payload_length=header.payload_length,
-    )
+    return header._replace(payload_offset=header.payload_offset - start)

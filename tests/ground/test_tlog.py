@@ -15,6 +15,7 @@ from ground.tlog import (
     iter_tlog,
     parse_header,
     split_datagram,
+    split_packets,
 )
 
 
@@ -44,21 +45,46 @@ def test_header_of_v2_and_v1_packets() -> None:
     [(b"", "empty"), (b"\x00\x01\x02", "not a MAVLink magic"), (b"\xfd\x09\x00", "truncated MAVLink 2 header")],
 )
 def test_bad_datagrams_are_refused(data: bytes, reason: str) -> None:
-    with pytest.raises(TlogFormatError, match=reason):
-        split_datagram(data)
+    for split in (split_datagram, split_packets):
+        with pytest.raises(TlogFormatError, match=reason):
+            split(data)
 
 
 def test_truncated_packet_is_refused() -> None:
     (pkt,) = packets(1)
-    with pytest.raises(TlogFormatError, match="truncated packet"):
-        split_datagram(pkt[:-3])
+    for split in (split_datagram, split_packets):
+        with pytest.raises(TlogFormatError, match="truncated packet"):
+            split(pkt[:-3])
+        with pytest.raises(TlogFormatError, match="truncated packet"):
+            split(pkt + pkt[:-1])  # the whole first packet does not save the datagram
 
 
 def test_datagram_with_two_packets_splits() -> None:
     a, b = packets(2)
-    parts = split_datagram(a + b)
-    assert [p for _, p in parts] == [a, b]
-    assert [h.seq for h, _ in parts] == [0, 1]
+    v1 = bytes([0xFE, 2, 5, 1, 1, 0, 0xAA, 0xBB, 0x00, 0x00])
+    signed = mavlink2.MAVLink(None, 1, 1)
+    signed.signing.secret_key, signed.signing.sign_outgoing = bytes(32), True
+    c = bytes(mavlink2.MAVLink_named_value_int_message(0, b"CA_ITER", 1).pack(signed))
+    parts = split_datagram(a + v1 + c + b)
+    assert [p for _, p in parts] == [a, v1, c, b] == split_packets(a + v1 + c + b)
+    assert [h.seq for h, _ in parts] == [0, 5, 0, 1] and [h.length for h, _ in parts] == [len(a), 10, len(c), len(b)]
+
+
+def test_the_records_of_one_datagram_are_written_at_once_and_read_back_one_per_packet(tmp_path: Path) -> None:
+    path = tmp_path / "d.tlog"
+    sent = packets(5)
+    with TlogWriter(path) as writer:
+        writer.write_records(1_000, sent[:3])
+        writer.write_records(2_000, [])
+        writer.write(3_000, sent[3])
+        writer.write_records(4_000, sent[4:])
+        assert writer.records == 5
+    records = list(iter_tlog(path))
+    assert [(r.timestamp_us, r.packet) for r in records] == [(1_000, sent[0]), (1_000, sent[1]), (1_000, sent[2]),
+                                                             (3_000, sent[3]), (4_000, sent[4])]
+    assert [r.header.payload_offset for r in records] == [10] * 5
+    with TlogWriter(tmp_path / "e.tlog") as writer, pytest.raises(ValueError, match="timestamp_us"):
+        writer.write_records(-1, sent[:1])
 
 
 def test_round_trip_and_pymavlink_reads_it(tmp_path: Path) -> None:
