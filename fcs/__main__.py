@@ -1,17 +1,24 @@
-"""``python -m fcs``: the flight-control process (same as ``vtol-fcs``)."""
+"""``python -m fcs``: the flight-control process (same as ``vtol-fcs``).
+
+The first HEARTBEAT (MAV_STATE_BOOT) goes out before anything heavy is imported (:mod:`fcs.heartbeat`).
+"""
 
 import signal
 import sys
 
 
-def _main() -> int:
-    from fcs.cli import main
-
-    return main()
-
-
-if __name__ == "__main__":
+def main() -> int:
+    """Send the start-up HEARTBEAT, then run ``fcs.cli.main`` (which takes the links over)."""
     # Until the CLI has installed its stop handlers, SIGINT ends the process quietly (as SIGTERM does), instead of a
     # KeyboardInterrupt traceback from whatever module was importing (vtol-sim stopping a process still starting).
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-    sys.exit(_main())
+    from fcs.heartbeat import BootHeartbeat
+
+    boot = BootHeartbeat.start(sys.argv[1:])
+    from fcs.cli import main as cli_main
+
+    return cli_main(boot=boot)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -23,6 +23,7 @@ from types import FrameType
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
 from fcs.config import ALLOCATION_METHODS, ESTIMATORS, ConfigError, load_fcs, load_vehicle
+from fcs.heartbeat import BootHeartbeat, OpenedLink
 from fcs.lifeline import watch_lifeline
 from fcs.link import (
     MAX_INSTANCE,
@@ -61,9 +62,9 @@ class PortBusy(Exception):
 
 
 def _open(what: str, url: str, key: bytes | None = None,
-          accept_ids: frozenset[tuple[int, int]] | None = None) -> MavSocket:
+          accept_ids: frozenset[tuple[int, int]] | None = None, opened: OpenedLink | None = None) -> MavSocket:
     try:
-        return MavSocket(url, key=key, accept_ids=accept_ids)
+        return MavSocket(url, key=key, accept_ids=accept_ids, opened=opened)
     except OSError as exc:
         if exc.errno == errno.EADDRINUSE:
             raise PortBusy(f"{what} {url}: port {parse_url(url).port} is in use") from None
@@ -129,8 +130,9 @@ def _install_stop_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
-def run(args: argparse.Namespace, stop: threading.Event) -> None:
-    """Load the configuration, open both links and run the loop until ``stop`` is set."""
+def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | None = None) -> None:
+    """Load the configuration, open both links (the ground link taken over from ``boot`` when it sent the
+    start-up HEARTBEATs there) and run the loop until ``stop`` is set."""
     vehicle = load_vehicle(args.vehicle)
     config = load_fcs(args.config)
     key = load_key(args.key) if args.key is not None else None
@@ -140,8 +142,9 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
         LOGGER.warning("no --key: the links are not signed (any local process can command this FCS)")
     sim = _open("simulation link", args.sim or sim_url(args.instance), key=key,
                 accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
+    url = args.gcs or gcs_url(args.instance)
     try:
-        gcs = _open("ground link", args.gcs or gcs_url(args.instance), key=key)
+        gcs = _open("ground link", url, key=key, opened=boot.take(url, key) if boot is not None else None)
     except (OSError, PortBusy):
         sim.close()
         raise
@@ -176,8 +179,17 @@ def run(args: argparse.Namespace, stop: threading.Event) -> None:
         gcs.close()
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``vtol-fcs``; returns the exit status."""
+def main(argv: list[str] | None = None, boot: BootHeartbeat | None = None) -> int:
+    """Entry point of ``vtol-fcs``; returns the exit status. ``boot``: the start-up HEARTBEAT already sending on
+    the ground link (``python -m fcs``), stopped here whatever happens."""
+    try:
+        return _main(argv, boot)
+    finally:
+        if boot is not None:
+            boot.stop()
+
+
+def _main(argv: list[str] | None, boot: BootHeartbeat | None) -> int:
     stop = threading.Event()
     _install_stop_handlers(stop)  # first: a signal during start-up then ends the process cleanly, no traceback
     try:
@@ -194,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{PROG}: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
     try:
-        run(args, stop)
+        run(args, stop, boot)
     except (ConfigError, KeyFileError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -38,9 +38,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fcs.addresses import MAX_INSTANCE, LinkError, UrlSpec, gcs_url, open_udp, parse_url, sim_url
 from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput
 from fcs.clock import Clock, LockstepClock
 from fcs.faults import Severity
+from fcs.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
 from fcs.mav import mavlink2
 from fcs.mav_services import is_version_request
 from fcs.params import param_id_text
@@ -76,14 +78,8 @@ __all__ = [
 
 LOGGER = logging.getLogger(__name__)
 
-FCS_SYSID = 1
-FCS_COMPID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
 PLANT_SYSID = 1
 PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
-SIM_PORT_BASE = 14560
-GCS_PORT_BASE = 14550
-PORTS_PER_INSTANCE = 10
-MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
 REPIN_SILENCE_S = 1.0  # wall seconds of silence of the pinned peer before a signed frame may re-pin (udpin)
 REJECT_REPORT_S = 5.0  # wall seconds between two STATUSTEXTs about refused traffic
@@ -107,50 +103,6 @@ _AT_PITCH_RATE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
 _AT_ATTITUDE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
 
-class LinkError(ValueError):
-    """A bad connection URL or instance number."""
-
-
-@dataclass(frozen=True)
-class UrlSpec:
-    """``udpin:HOST:PORT`` (bind and answer whoever talks) or ``udpout:HOST:PORT`` (send there)."""
-
-    listen: bool
-    host: str
-    port: int
-
-
-def parse_url(url: str) -> UrlSpec:
-    """Parse a pymavlink-style UDP URL (``udpin:``, ``udp:`` = udpin, ``udpout:``)."""
-    parts = url.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpin", "udp", "udpout"):
-        raise LinkError(f"URL must be udpin:HOST:PORT or udpout:HOST:PORT (got {url!r})")
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise LinkError(f"URL port must be an integer (got {url!r})") from None
-    if not 0 < port < 65536 or not parts[1]:
-        raise LinkError(f"URL needs a host and a port in 1..65535 (got {url!r})")
-    return UrlSpec(parts[0] != "udpout", parts[1], port)
-
-
-def _check_instance(instance: int) -> None:
-    if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= MAX_INSTANCE:
-        raise LinkError(f"instance must be an integer in 0..{MAX_INSTANCE} (got {instance!r})")
-
-
-def sim_url(instance: int) -> str:
-    """The simulation link of instance N: ``udpin:127.0.0.1:14560 + 10 N``."""
-    _check_instance(instance)
-    return f"udpin:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * instance}"
-
-
-def gcs_url(instance: int) -> str:
-    """The ground link of instance N: ``udpout:127.0.0.1:14550 + 10 N``."""
-    _check_instance(instance)
-    return f"udpout:127.0.0.1:{GCS_PORT_BASE + PORTS_PER_INSTANCE * instance}"
-
-
 class MavSocket:
     """One UDP endpoint of the FCS with the wire codec (:mod:`fcs.wire`; sysid 1, compid 1).
 
@@ -169,26 +121,22 @@ class MavSocket:
         32-byte signing key (:func:`fcs.wire.load_key`), None for unsigned traffic.
     accept_ids
         (sysid, compid) pairs whose frames are taken; None takes every sender (the ground link).
+    opened
+        An endpoint already open for ``url`` with its codec (:meth:`fcs.heartbeat.BootHeartbeat.take`), taken
+        over instead of opening a new one.
     """
 
     def __init__(self, url: str, src_system: int = FCS_SYSID, src_component: int = FCS_COMPID,
                  key: bytes | None = None, accept_ids: frozenset[tuple[int, int]] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, opened: OpenedLink | None = None) -> None:
         self.spec = parse_url(url)
         self.url = url
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setblocking(False)
-        try:
-            if self.spec.listen:
-                self._sock.bind((self.spec.host, self.spec.port))
-                self.peer: tuple[str, int] | None = None
-            else:
-                self._sock.bind(("0.0.0.0" if self.spec.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
-                self.peer = (socket.gethostbyname(self.spec.host), self.spec.port)
-        except OSError:
-            self._sock.close()
-            raise
-        self.codec = Codec(src_system, src_component, key=key)
+        if opened is None:
+            self._sock, self.peer = open_udp(self.spec)
+            self.codec = Codec(src_system, src_component, key=key)
+        else:  # the socket and codec that sent the start-up HEARTBEATs (fcs.heartbeat): same address, same streams
+            self._sock, self.peer = opened.sock, opened.peer
+            self.codec = opened.codec
         self.codec.prepare(*HOT_MESSAGES)
         self.accept_ids = accept_ids
         self.received = 0

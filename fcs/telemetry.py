@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, Union
 import numpy as np
 
 from fcs.faults import to_int32
+from fcs.heartbeat import heartbeat_values
 from fcs.mav import mavlink2
 from fcs.mav_services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
 from fcs.params import ParamValue
@@ -37,7 +38,6 @@ __all__ = [
     "TelemetryRates",
     "TelemetryEncoder",
     "Outgoing",
-    "heartbeat_values",
     "STREAM_IDS",
     "pack_working_set",
     "normalise_controls",
@@ -272,7 +272,6 @@ _HIL_ACTUATOR_CONTROLS = mavlink2.MAVLink_hil_actuator_controls_message
 _COMMAND_LONG = mavlink2.MAVLink_command_long_message
 _AUTOPILOT_VERSION = mavlink2.MAVLink_autopilot_version_message
 _FILE_TRANSFER_PROTOCOL = mavlink2.MAVLink_file_transfer_protocol_message
-_MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version (pymavlink's default)
 _POSITION_TARGET_MASK = 0b110111000000  # position and velocity given; acceleration, force, yaw and yaw rate ignored
 _ATTITUDE_TARGET_MASK = (mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                          | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
@@ -280,18 +279,6 @@ _ATTITUDE_TARGET_MASK = (mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
 _TAU_C, _TAU_A = _name10("TAU_C"), _name10("TAU_A")
 _CA_ITER, _CA_WSET, _CA_WRATE, _CA_ITERL = _name10("CA_ITER"), _name10("CA_WSET"), _name10("CA_WRATE"), _name10("CA_ITERL")
 _CA_WSETC, _CA_CONV, _FAULTS, _EKF_REJ = _name10("CA_WSETC"), _name10("CA_CONV"), _name10("FAULTS"), _name10("EKF_REJ")
-
-
-def heartbeat_values(mode: int, armed: bool, system_status: int | None = None) -> tuple[int, ...]:
-    """HEARTBEAT fields: VTOL tiltrotor, generic autopilot, custom_mode = FCS mode; ``system_status`` ACTIVE when
-    armed, else STANDBY, unless given (MAV_STATE_BOOT while the process starts)."""
-    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    if armed:
-        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    if system_status is None:
-        system_status = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
-    return (mavlink2.MAV_TYPE_VTOL_TILTROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, base, int(mode), system_status,
-            _MAVLINK_VERSION)
 
 
 class TelemetryEncoder:

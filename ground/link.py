@@ -540,24 +540,27 @@ class GroundLink(Closing):
                 self._cond.wait(remaining)
 
     def wait_fcs(self, timeout_s: float = 5.0) -> object:
-        """Wait for a HEARTBEAT of the FCS (sysid 1, compid 1).
+        """Wait for a HEARTBEAT of the FCS (sysid 1, compid 1) that says it is ready: any system_status but
+        MAV_STATE_BOOT (the FCS announces itself with BOOT while it starts, :mod:`fcs.heartbeat`).
 
         Raises
         ------
         LinkError
-            "no FCS heartbeat on 127.0.0.1:PORT within T s".
+            "no FCS heartbeat on 127.0.0.1:PORT within T s" (or "... the FCS is still starting" after BOOT ones).
         """
-        if self._fcs_heartbeat is not None:
+        if _ready(self._fcs_heartbeat):
             return self._fcs_heartbeat
         msg = self._wait_control(
             lambda m: m.get_type() == "HEARTBEAT"
             and m.get_srcSystem() == FCS_SYSID
-            and m.get_srcComponent() == FCS_COMPID,
+            and m.get_srcComponent() == FCS_COMPID
+            and _ready(m),
             0,
             timeout_s,
         )
         if msg is None:
-            raise LinkError(f"no FCS heartbeat on {self.address} within {timeout_s:g} s")
+            booting = " (the FCS is still starting: its HEARTBEAT says MAV_STATE_BOOT)" if self._fcs_heartbeat else ""
+            raise LinkError(f"no FCS heartbeat on {self.address} within {timeout_s:g} s{booting}")
         return msg
 
     def wait_until(self, condition: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
@@ -761,6 +764,11 @@ class GroundLink(Closing):
             if msg is not None:
                 return _param_value(msg)
         raise LinkError(f"no PARAM_VALUE for parameter index {index} after {retries + 1} attempts")
+
+
+def _ready(heartbeat: object | None) -> bool:
+    """A HEARTBEAT of a system that has started (not MAV_STATE_BOOT)."""
+    return heartbeat is not None and heartbeat.system_status != mavlink2.MAV_STATE_BOOT
 
 
 def _msgid_of(msg_type: str) -> int:
