@@ -95,6 +95,9 @@ HOT_MESSAGES = (  # the codecs built at start: the simulation link both ways, th
     mavlink2.MAVLink_position_target_local_ned_message, mavlink2.MAVLink_attitude_target_message,
     mavlink2.MAVLink_debug_vect_message, mavlink2.MAVLink_named_value_int_message,
     mavlink2.MAVLink_statustext_message)
+RECORD_IDS = frozenset({  # read by field only (no header methods): received as named tuples, not message objects
+    mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink2.MAVLINK_MSG_ID_HIL_SENSOR, mavlink2.MAVLINK_MSG_ID_HIL_GPS})
 MAX_PACKED_BYTES = 1400  # several frames per datagram up to this (one step's telemetry fits)
 
 _TM_X, _TM_Y, _TM_Z = 1, 2, 4
@@ -212,7 +215,9 @@ class MavSocket:
             LOGGER.debug("send to %s failed: %s", self.peer, exc)
 
     def receive(self) -> list[Any]:
-        """Every acceptable message that has arrived (non-blocking), as pymavlink message objects."""
+        """Every acceptable message that has arrived (non-blocking): the plant's per-step messages
+        (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`fcs.wire.Frame.record`), the rest as pymavlink
+        message objects."""
         out: list[Any] = []
         while True:
             try:
@@ -252,7 +257,7 @@ class MavSocket:
                     self.lost_frames += (frame.seq - last - 1) & 0xFF
                 self._last_seq[source] = frame.seq
             self.received += len(frames)
-            out.extend(frame.message() for frame in frames)
+            out.extend(frame.record() if frame.msgid in RECORD_IDS else frame.message() for frame in frames)
 
     def drop_rate_comm(self) -> int:
         """Frames lost (sequence gaps) per 10 000 frames expected, as SYS_STATUS drop_rate_comm."""

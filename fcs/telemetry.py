@@ -298,6 +298,8 @@ class TelemetryEncoder:
         self._u_max = np.asarray(u_max, dtype=float)
         self._m = self._u_min.size
         self._text_id = 0
+        self._u_min_list = self._u_min.tolist()
+        self._span_list = (self._u_max - self._u_min).tolist()
         self._zeros16 = [0.0] * (16 - self._m)
         self._zeros32 = [0.0] * (32 - self._m)
 
@@ -314,7 +316,12 @@ class TelemetryEncoder:
 
     def actuator_controls(self, time_usec: int, command_u: np.ndarray, armed: bool) -> Outgoing:
         """HIL_ACTUATOR_CONTROLS answering the state ``time_usec`` (mode 128 when armed, flags 1 = lockstep)."""
-        controls = np.clip(normalise_controls(command_u, self._u_min, self._u_max), -1.0, 1.0).tolist()
+        # normalise_controls + np.clip(-1, 1) in scalars: the same operations in the same order, so the same
+        # IEEE results (a NaN stays NaN, as through np.clip), without four small numpy calls per step
+        controls = []
+        for u, u_min, span in zip(np.asarray(command_u, dtype=float).tolist(), self._u_min_list, self._span_list):
+            c = 2.0 * (u - u_min) / span - 1.0
+            controls.append(-1.0 if c < -1.0 else 1.0 if c > 1.0 else c)
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         return _HIL_ACTUATOR_CONTROLS, (int(time_usec), controls + self._zeros16, mode, 1)
 

@@ -16,8 +16,8 @@ API (the same in ``sitl/wire.py``; ``ground/wire.py`` has the key and signature 
   ``encode_all([(cls, values), ...])`` -> the frames of several; ``parse(datagram) -> list[Frame]``, everything
   rejected is counted in ``codec.rx`` (:class:`RxCounters`). The per-step paths encode from values (each message's
   precompiled ``struct`` packer, :attr:`MessageCodec.pack_values`): no pymavlink message object is built.
-- ``Frame``: header fields, ``fields()`` (values in pymavlink's constructor order) and ``message()`` (a
-  pymavlink message object).
+- ``Frame``: header fields, ``fields()`` (values in pymavlink's constructor order), ``record()`` (the same as a
+  named tuple with ``get_type()``: the cheap view of the hot paths) and ``message()`` (a pymavlink message object).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import os
 import stat
 import struct
 import time
+from collections import namedtuple
 from dataclasses import dataclass, fields as dc_fields
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -154,6 +155,11 @@ class Frame:
         """The field values in pymavlink's constructor order (``fieldnames``)."""
         return self.codec.decode(self.payload)
 
+    def record(self) -> Any:
+        """The fields as a named tuple (``record.time_usec``, ``record.get_type()``): what the hot paths read
+        instead of a pymavlink message object (no header methods; use :meth:`message` for those)."""
+        return self.codec.record_type._make(self.codec.decode(self.payload))
+
     def message(self) -> Any:
         """The pymavlink message object (``get_type``, ``get_srcSystem``... work as after pymavlink's decode)."""
         msg = self.codec.cls(*self.fields())
@@ -161,6 +167,13 @@ class Frame:
                                               len(self.payload), self.seq, self.sysid, self.compid)
         msg._signed = self.signed
         return msg
+
+
+def _record_type(cls: type) -> type:
+    """A named tuple of ``cls``'s fields (constructor order) whose ``get_type()`` is the message name."""
+    base = namedtuple(cls.msgname.title().replace("_", "") + "Fields", cls.fieldnames, rename=True)  # type: ignore[misc]
+    name = cls.msgname
+    return type(base.__name__, (base,), {"__slots__": (), "get_type": lambda self: name})
 
 
 class MessageCodec:
@@ -190,6 +203,7 @@ class MessageCodec:
         self._gather = tuple((starts[j], lengths[j]) for j in cls.orders)
         self._strings = tuple(i for i, kind in enumerate(cls.fieldtypes) if kind == "char")
         self._getter: Callable[[Any], tuple[Any, ...]] | None = None
+        self.record_type = _record_type(cls)
         # what the frame of this message needs besides the payload: its id (3 bytes) and the CRC extra byte
         self.msgid_bytes = bytes((self.msgid & 0xFF, (self.msgid >> 8) & 0xFF, self.msgid >> 16))
         self.crc_extra_byte = bytes((self.crc_extra,))

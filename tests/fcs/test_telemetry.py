@@ -170,3 +170,22 @@ def test_a_step_sends_each_stream_once_and_set_message_interval_silences_one() -
     later = dataclasses.replace(record, t_s=record.t_s + 0.01)
     second = [cls.msgname for cls, _ in encoder.step(later, rates, 0, 0)]
     assert "ATTITUDE" not in second and "HEARTBEAT" not in second and "LOCAL_POSITION_NED" in second
+
+
+def test_the_plant_commands_are_normalised_and_clipped_exactly_as_by_numpy() -> None:
+    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "six_fan.toml")
+    encoder = TelemetryEncoder(vehicle.u_min, vehicle.u_max)
+    rng = np.random.default_rng(5)
+    span = vehicle.u_max - vehicle.u_min
+    for k in range(200):  # inside, on and beyond the limits; a NaN passes as NaN
+        u = vehicle.u_min + span * rng.uniform(-0.2, 1.2, span.size)
+        if k % 50 == 0:
+            u[k % span.size] = np.nan
+        if k % 7 == 0:
+            u = np.where(rng.uniform(size=span.size) < 0.5, vehicle.u_min, vehicle.u_max)
+        cls, (time_usec, controls, mode, flags) = encoder.actuator_controls(10_000 * k, u, k % 2 == 0)
+        expected = np.zeros(16)
+        expected[:span.size] = np.clip(2.0 * (u - vehicle.u_min) / (vehicle.u_max - vehicle.u_min) - 1.0, -1.0, 1.0)
+        assert np.array_equal(np.array(controls), expected, equal_nan=True)
+        assert np.array(controls).tobytes() == expected.tobytes()  # bit for bit, signed zeros and NaN included
+        assert (cls.msgname, time_usec, mode, flags) == ("HIL_ACTUATOR_CONTROLS", 10_000 * k, 128 * (k % 2 == 0), 1)
