@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from fcs.arrays import readonly_floats
+
 __all__ = [
     "AllocationSettings",
     "ConfigError",
@@ -67,12 +69,6 @@ class ConfigError(ValueError):
         self.reason = reason
         where = f"{self.path}: {key}" if key else self.path
         super().__init__(f"{where}: {reason}")
-
-
-def _readonly(values: list[float]) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -448,12 +444,12 @@ def load_vehicle(path: str | Path) -> VehicleConfig:
         gravity_m_per_s2=gravity,
         inertia_yy_kg_m2=inertia,
         thruster_names=tuple(names),
-        position_x_m=_readonly(position_x_m),
-        u_min=_readonly(thrust_min + tilt_min),
-        u_max=_readonly(thrust_max + tilt_max),
-        rate_limit=_readonly(thrust_rate + tilt_rate),
-        omega_n_rad_per_s=_readonly(thrust_omega + tilt_omega),
-        zeta=_readonly(thrust_zeta + tilt_zeta),
+        position_x_m=readonly_floats(position_x_m),
+        u_min=readonly_floats(thrust_min + tilt_min),
+        u_max=readonly_floats(thrust_max + tilt_max),
+        rate_limit=readonly_floats(thrust_rate + tilt_rate),
+        omega_n_rad_per_s=readonly_floats(thrust_omega + tilt_omega),
+        zeta=readonly_floats(thrust_zeta + tilt_zeta),
     )
 
 
@@ -462,7 +458,7 @@ def _load_allocation(table: _Table) -> AllocationSettings:
         method=table.string("method", choices=ALLOCATION_METHODS),
         gamma=table.number("gamma", gt=0.0),
         i_max=table.integer("i_max", ge=1),
-        wv=_readonly(table.numbers("wv_fx_fz_m", length=3, gt=0.0)),
+        wv=readonly_floats(table.numbers("wv_fx_fz_m", length=3, gt=0.0)),
         wu_thrust=table.number("wu_thrust", gt=0.0),
         wu_tilt=table.number("wu_tilt", gt=0.0),
         complementary_gain=table.number("complementary_gain", ge=0.0, le=1.0),

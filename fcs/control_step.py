@@ -121,12 +121,6 @@ class StepOutput:
     fresh: bool  # False when the command was held (a guard acted, or disarmed before any command)
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.flags.writeable = False
-    return out
-
-
 def _frozen(a: np.ndarray) -> np.ndarray:
     """``a`` itself, made read-only: for an array this module created and nothing else holds, so that the command
     sent, its record and the last command can share it without copies."""

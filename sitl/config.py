@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl.arrays import readonly
+
 __all__ = [
     "PlantConfigError",
     "PlantVehicle",
@@ -86,12 +88,6 @@ class PlantConfigError(ValueError):
         self.key = key
         self.reason = reason
         super().__init__(f"{self.path}: {key}: {reason}")
-
-
-def _readonly(values: list[float] | np.ndarray) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -290,7 +286,7 @@ def _parse_vehicle(path: Path, document: dict[str, object]) -> PlantVehicle:
         seen.add(thruster.name)
 
     def both(thrust: str, tilt: str) -> np.ndarray:
-        return _readonly([getattr(t, thrust) for t in thrusters] + [getattr(t, tilt) for t in thrusters])
+        return readonly([getattr(t, thrust) for t in thrusters] + [getattr(t, tilt) for t in thrusters], float)
 
     n = len(thrusters)
     return PlantVehicle(
@@ -299,8 +295,8 @@ def _parse_vehicle(path: Path, document: dict[str, object]) -> PlantVehicle:
         gravity_m_per_s2=_positive(path, "vehicle.gravity_m_per_s2", vehicle["gravity_m_per_s2"]),
         inertia_yy_kg_m2=_positive(path, "vehicle.inertia_yy_kg_m2", vehicle["inertia_yy_kg_m2"]),
         thruster_names=tuple(t.name for t in thrusters),
-        position_x_m=_readonly([t.position_x_m for t in thrusters]),
-        thrust_scale=_readonly(np.ones(n)),
+        position_x_m=readonly([t.position_x_m for t in thrusters], float),
+        thrust_scale=readonly(np.ones(n)),
         u_min=both("thrust_min_n", "tilt_min_rad"),
         u_max=both("thrust_max_n", "tilt_max_rad"),
         rate_limit=both("thrust_rate_n_per_s", "tilt_rate_rad_per_s"),
@@ -318,7 +314,7 @@ def _number_list(path: Path, key: str, value: object) -> np.ndarray:
         raise PlantConfigError(path, key, f"must be an array of numbers (got {type(value).__name__} {value!r})")
     if not value:
         raise PlantConfigError(path, key, "must not be empty")
-    return _readonly([_number(path, f"{key}[{index}]", item) for index, item in enumerate(value)])
+    return readonly([_number(path, f"{key}[{index}]", item) for index, item in enumerate(value)], float)
 
 
 def load_truth_override(path: str | Path) -> TruthOverride:

@@ -39,6 +39,8 @@ from functools import cached_property
 
 import numpy as np
 
+from sitl.arrays import readonly
+
 __all__ = [
     "FailureKind",
     "FailureUnit",
@@ -158,11 +160,6 @@ def _check_factor(kind: FailureKind, factor: float) -> float:
     return value
 
 
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
-
-
 @dataclass(frozen=True, eq=False)
 class FailureTable:
     """The failure of every actuator (immutable; :func:`inject` returns a new table).
@@ -190,19 +187,19 @@ class FailureTable:
         if n_thrusters < 1:
             raise ValueError(f"n_thrusters must be >= 1 (got {n_thrusters})")
         m = 2 * n_thrusters
-        return cls(n_thrusters, _readonly(np.zeros(m, dtype=np.int8)), _readonly(np.ones(m)),
-                   _readonly(np.zeros(m)))
+        return cls(n_thrusters, readonly(np.zeros(m, dtype=np.int8)), readonly(np.ones(m)),
+                   readonly(np.zeros(m)))
 
     def _is_thrust(self) -> np.ndarray:
         return np.arange(2 * self.n_thrusters) < self.n_thrusters
 
     @cached_property
     def _hold(self) -> np.ndarray:
-        return _readonly((self.code == _STUCK) | (self.code == _OFF))
+        return readonly((self.code == _STUCK) | (self.code == _OFF))
 
     @cached_property
     def _rate_scale(self) -> np.ndarray:
-        return _readonly(np.where(self.code == _SLOW, self.factor, 1.0))
+        return readonly(np.where(self.code == _SLOW, self.factor, 1.0))
 
     def hold_mask(self) -> np.ndarray:
         """(2n,) bool, read-only: actuators that hold their position (STUCK, and OFF of either unit)."""
@@ -299,5 +296,5 @@ def inject(
         code[j] = int(kind_value)
         factors[j] = factor_value
         anchor[j] = new_position[j]
-    new_table = FailureTable(table.n_thrusters, _readonly(code), _readonly(factors), _readonly(anchor))
+    new_table = FailureTable(table.n_thrusters, readonly(code), readonly(factors), readonly(anchor))
     return new_table, new_position, new_velocity, indices

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from fcs.arrays import readonly_floats
 from fcs.config import FcsConfig, NdiGains, OuterGains, PilotLimits, VehicleConfig
 from fcs.control.ndi import I_THETA, I_X, I_Z, NdiInnerLoop, check_state, state_values
 from fcs.control.outer import (
@@ -80,12 +81,6 @@ class ControlMode(enum.IntEnum):
 
     POSITION = 0
     VELOCITY = 1
-
-
-def _readonly(values: list[float] | tuple[float, ...]) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -483,9 +478,9 @@ class FlightController:
         u_ref_dot, w_ref_dot = body_velocity_reference_rate(
             demand.vx_m_per_s, demand.vz_m_per_s, demand.vx_rate_m_per_s2, demand.vz_rate_m_per_s2, theta, q
         )
-        y_ref = _readonly([u_ref, w_ref, q_ref])
-        y_ref_dot = _readonly([u_ref_dot, w_ref_dot, 0.0])
-        tau_c = _readonly(self._inner.virtual_control_values(u, w, q, theta, u_ref, w_ref, q_ref,
+        y_ref = readonly_floats([u_ref, w_ref, q_ref])
+        y_ref_dot = readonly_floats([u_ref_dot, w_ref_dot, 0.0])
+        tau_c = readonly_floats(self._inner.virtual_control_values(u, w, q, theta, u_ref, w_ref, q_ref,
                                                              u_ref_dot, w_ref_dot, 0.0))
 
         if memory.mode == ControlMode.POSITION:
