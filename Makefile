@@ -22,6 +22,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 # start: a cold numba cache costs the first FCS 30-80 s, close to vtol-sim's 60 s start-up timeout.
 kernels: $(STAMP)
 	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
+	$(BIN)/python -c 'from fcs.allocation.kernels import warm_up; print("allocation kernels:", warm_up())'
 	$(BIN)/python -c 'from sitl.rigid_body import warm_up; print("plant RK4 kernel:", warm_up())'
 
 demo: kernels

@@ -15,11 +15,13 @@ See docs/decisions.md ("Compiled kernels").
 from __future__ import annotations
 
 import importlib.util
+import math
 import os
 from collections.abc import Callable
+from fractions import Fraction
 from typing import Any
 
-__all__ = ["compile_kernel", "enabled", "jitable", "new_floats", "new_indices", "new_signs"]
+__all__ = ["compile_kernel", "enabled", "fma", "jitable", "new_floats", "new_indices", "new_signs"]
 
 _DISABLE_ENV = "VTOL_NO_NUMBA"
 
@@ -46,6 +48,18 @@ def new_indices(n: int) -> list[int]:
     return [0] * n
 
 
+def fma(a: float, b: float, c: float) -> float:
+    """``a * b + c`` rounded once (IEEE 754 fusedMultiplyAdd; the hardware instruction in compiled code).
+
+    BLAS dot products (numpy's ``x @ y`` on float64 vectors) accumulate with it, so a kernel that must give
+    numpy's bits for a dot product chains ``acc = fma(x_i, y_i, acc)`` from ``acc = 0.0``. Here, interpreted,
+    it is computed exactly with fractions (slow, exact); non-finite operands follow plain float arithmetic.
+    """
+    if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+        return float(Fraction(a) * Fraction(b) + Fraction(c))
+    return a * b + c
+
+
 _HELPERS: list[Callable[..., Any]] = []
 _registered = False
 
@@ -57,12 +71,34 @@ def jitable(func: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def _register() -> None:
-    """Teach numba the work-array constructors and every :func:`jitable` helper (once)."""
+    """Teach numba the work-array constructors and fma (once) and every :func:`jitable` helper (each once)."""
     global _registered
-    if _registered:
-        return
+    from numba.extending import register_jitable
+
+    if not _registered:
+        _register_overloads()
+        _registered = True
+    while _HELPERS:
+        register_jitable(_HELPERS.pop(0))
+
+
+def _register_overloads() -> None:
     import numpy as np
-    from numba.extending import overload, register_jitable
+    from numba.core import types
+    from numba.extending import intrinsic, overload
+
+    @intrinsic
+    def _fused_multiply_add(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+        signature = types.float64(types.float64, types.float64, types.float64)
+
+        def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+            return builder.fma(*args)  # llvm.fma.f64: one rounding, the FMA instruction where the CPU has it
+
+        return signature, codegen
+
+    @overload(fma)
+    def _fma(a, b, c):  # type: ignore[no-untyped-def]
+        return lambda a, b, c: _fused_multiply_add(float(a), float(b), float(c))
 
     @overload(new_floats)
     def _new_floats(n):  # type: ignore[no-untyped-def]
@@ -75,10 +111,6 @@ def _register() -> None:
     @overload(new_indices)
     def _new_indices(n):  # type: ignore[no-untyped-def]
         return lambda n: np.zeros(n, np.int64)
-
-    for helper in _HELPERS:
-        register_jitable(helper)
-    _registered = True
 
 
 def compile_kernel(func: Callable[..., Any]) -> Any:

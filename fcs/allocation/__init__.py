@@ -11,6 +11,7 @@ from fcs.allocation.ca1 import Ca1Allocator
 from fcs.allocation.ca2 import Ca2Allocator
 from fcs.allocation.ca3 import Ca3Allocator
 from fcs.allocation.pinv import PinvAllocator
+from fcs.allocation import kernels
 from fcs.allocation.wls import warm_up
 from fcs.config import ALLOCATION_METHODS, FcsConfig, VehicleConfig
 
@@ -34,8 +35,9 @@ def make_allocator(method: str, vehicle: VehicleConfig, fcs_settings: FcsConfig)
     ValueError
         For an unknown method.
 
-    Building a WLS allocator loads the solver's compiled kernel (:func:`fcs.allocation.wls.warm_up`), so
-    that it happens here, before a flight, and never in a control step.
+    Building an allocator loads the allocation kernels (:func:`fcs.allocation.kernels.warm_up`) and, for a WLS
+    allocator, the solver's compiled kernel (:func:`fcs.allocation.wls.warm_up`), so that it happens here, before a
+    flight, and never in a control step.
     """
     classes: dict[str, type[Allocator]] = {
         "pinv": PinvAllocator,
@@ -45,6 +47,7 @@ def make_allocator(method: str, vehicle: VehicleConfig, fcs_settings: FcsConfig)
     }
     if method not in classes:
         raise ValueError(f"unknown allocation method {method!r} (expected one of {', '.join(ALLOCATION_METHODS)})")
+    kernels.warm_up()
     allocator = classes[method](vehicle, fcs_settings)
     if method != "pinv":
         warm_up()

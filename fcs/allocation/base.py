@@ -26,12 +26,12 @@ import logging
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from fcs.allocation import effectors
-from fcs.allocation.limits import incremental_bounds_unchecked
+from fcs.allocation import effectors, kernels
+from fcs.allocation.kernels import BOUND_TOL
 from fcs.allocation.priority import channel_order, solve_strict
 from fcs.allocation.wls import solve_wls
 from fcs.config import AllocationSettings, FcsConfig, VehicleConfig
@@ -40,8 +40,6 @@ __all__ = ["AllocationResult", "Allocator", "Proposal", "Sample", "Solved", "BOU
 
 _LOG = logging.getLogger(__name__)
 
-BOUND_TOL = 1e-9
-"""An actuator is "at a bound" within this distance of it; a projection "moved" the answer beyond it."""
 
 _HOLD_PASSES = 4
 """Strict priority: Newton passes on the first level's residual at most (see Allocator._hold_first_level)."""
@@ -51,6 +49,13 @@ def _frozen(array: np.ndarray, dtype: type | None = None) -> np.ndarray:
     out = np.array(array, dtype=dtype, copy=True)
     out.flags.writeable = False
     return out
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """``array`` (made by this call, referenced nowhere else) marked read-only, or a read-only view when the
+    allocator keeps the array itself (its kernels take it writeable)."""
+    array.flags.writeable = False
+    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,8 +105,7 @@ class AllocationResult:
     level_iterations: tuple[int, ...] = ()
 
 
-@dataclass(frozen=True, eq=False)
-class Sample:
+class Sample(NamedTuple):
     """Everything a transformation needs for one allocation (built by :class:`Allocator`).
 
     Attributes
@@ -114,6 +118,10 @@ class Sample:
         ``(2n,)`` incremental bounds for this sample (eqs 51-54); zero for locked actuators.
     locked
         ``(2n,)`` bool, actuator is locked.
+    lower, upper
+        ``(2n,)`` absolute bounds ``u_model + du_lower``, ``u_model + du_upper``.
+    any_locked
+        Whether any actuator is locked (``locked.any()``).
     """
 
     tau_c: np.ndarray
@@ -121,20 +129,12 @@ class Sample:
     du_lower: np.ndarray
     du_upper: np.ndarray
     locked: np.ndarray
-
-    @property
-    def lower(self) -> np.ndarray:
-        """Absolute lower bounds ``u_model + du_lower``."""
-        return self.u_model + self.du_lower
-
-    @property
-    def upper(self) -> np.ndarray:
-        """Absolute upper bounds ``u_model + du_upper``."""
-        return self.u_model + self.du_upper
+    lower: np.ndarray
+    upper: np.ndarray
+    any_locked: bool
 
 
-@dataclass(frozen=True, eq=False)
-class Proposal:
+class Proposal(NamedTuple):
     """A transformation's answer: the proposed absolute actuator vector, before the final projection."""
 
     u: np.ndarray
@@ -144,8 +144,7 @@ class Proposal:
     level_iterations: tuple[int, ...] = ()
 
 
-@dataclass(frozen=True, eq=False)
-class Solved:
+class Solved(NamedTuple):
     """One call of :meth:`Allocator._solve`: the solver's answer, weighted or strict."""
 
     u: np.ndarray
@@ -191,6 +190,9 @@ class Allocator(ABC):
         self._wv = np.diag(np.array(self._settings.wv, dtype=float))
         self._strict_order = channel_order(self._settings.strict_order)
         self._wu = np.diag(np.concatenate([np.full(n, self._settings.wu_thrust), np.full(n, self._settings.wu_tilt)]))
+        self._wv_diagonal = np.array(self._settings.wv, dtype=float)
+        self._wu_diagonal = np.ascontiguousarray(np.diagonal(self._wu))
+        self._kernels = kernels.load()
         self._b = effectors.extended_thrust_matrix(self._x_m)
         self._b_pinv = np.linalg.pinv(self._b)
         self._lock = np.full(2 * n, np.nan)
@@ -280,63 +282,54 @@ class Allocator(ABC):
         ValueError
             If ``tau_c`` is not a finite ``(3,)`` vector (nothing changes then).
         """
-        demand = np.asarray(tau_c, dtype=float)
+        demand = np.array(tau_c, dtype=float)  # a copy: the result's tau_c
         if demand.shape != (3,):
             raise ValueError(f"allocate: tau_c must have shape (3,) (got {demand.shape})")
-        if not np.all(np.isfinite(demand)):
+        f_x, f_z, moment = demand.tolist()
+        if not (math.isfinite(f_x) and math.isfinite(f_z) and math.isfinite(moment)):
             raise ValueError(f"allocate: tau_c must be finite (got {demand.tolist()})")
-        demand = demand.copy()
 
-        locked = ~np.isnan(self._lock)
-        u_model = np.where(locked, self._lock, self._u_cmd)
-        box_min = np.where(locked, self._lock, self._u_min)
-        box_max = np.where(locked, self._lock, self._u_max)
-        du_lower, du_upper = incremental_bounds_unchecked(u_model, box_min, box_max, self._step)  # eqs 51-54
-        sample = Sample(tau_c=demand, u_model=u_model, du_lower=du_lower, du_upper=du_upper, locked=locked)
-        lower, upper = sample.lower, sample.upper
+        k = self._kernels
+        m = 2 * self._n
+        bounds = np.empty((5, m))
+        locked = np.empty(m, dtype=bool)
+        any_locked = k["sample_kernel"](self._u_cmd, self._lock, self._u_min, self._u_max, self._step, bounds,
+                                        locked)  # eqs 51-54
+        u_model, du_lower, du_upper, lower, upper = bounds
+        sample = Sample(demand, u_model, du_lower, du_upper, locked, lower, upper, any_locked)
 
         proposal = self._transform(sample)
         proposed = np.asarray(proposal.u, dtype=float)
-        sound = proposed.shape == u_model.shape and bool(np.all(np.isfinite(proposed)))
-        if not sound:
+        new_model = np.empty(m)
+        if proposed.shape == (m,):
+            code = k["project_kernel"](np.ascontiguousarray(proposed), u_model, lower, upper, locked, new_model)
+        else:
+            code = 2
+            k["project_kernel"](u_model, u_model, lower, upper, locked, new_model)
+        if code == 2:
             _LOG.warning("%s: non-finite or misshapen proposal %s; holding the model position", self.method, proposed)
-            proposed = np.where(np.isfinite(proposed), proposed, u_model) if proposed.shape == u_model.shape else u_model
-        proposed = np.where(locked, u_model, proposed)  # a locked actuator is not the transformation's to move
-        new_model = np.minimum(np.maximum(proposed, lower), upper)
-        projected = not sound or bool(np.max(np.abs(new_model - proposed)) > BOUND_TOL)
+        projected = code != 0  # a locked actuator is not the transformation's to move
         if projected:
             self.projections += 1
         if self._settings.priority == "strict" and self.method != "pinv":
-            new_model = self._hold_first_level(new_model, sample)
+            new_model = np.ascontiguousarray(self._hold_first_level(new_model, sample), dtype=float)
 
-        previous = self._u_cmd
-        if locked.any():
-            lock_target = np.clip(np.where(locked, self._lock_command, previous), self._u_min, self._u_max)
-            ramp = previous + np.clip(lock_target - previous, -self._step, self._step)
-            command = np.minimum(np.maximum(np.where(locked, ramp, new_model), self._u_min), self._u_max)
-        else:
-            command = np.minimum(np.maximum(new_model, self._u_min), self._u_max)
-
-        position_bound = np.zeros(2 * self._n, dtype=np.int8)
-        position_bound[np.abs(command - self._u_min) <= BOUND_TOL] = -1
-        position_bound[np.abs(command - self._u_max) <= BOUND_TOL] = 1
-        rate_bound = np.zeros(2 * self._n, dtype=np.int8)
-        rate_bound[np.abs(command - (previous - self._step)) <= BOUND_TOL] = -1
-        rate_bound[np.abs(command - (previous + self._step)) <= BOUND_TOL] = 1
-        rate_bound[position_bound != 0] = 0
-        position_bound[locked] = 0
-        rate_bound[locked] = 0
-
+        command = np.empty(m)
+        position_bound = np.empty(m, dtype=np.int8)
+        rate_bound = np.empty(m, dtype=np.int8)
+        tau_achieved = np.empty(3)
+        k["finish_kernel"](new_model, self._u_cmd, locked, any_locked, self._lock_command, self._u_min, self._u_max,
+                           self._step, self._x_m, command, position_bound, rate_bound, tau_achieved)
         self._u_cmd = command
         return AllocationResult(
-            u=_frozen(command),
+            u=_read_only(command.view()),
             iterations=int(proposal.iterations),
             converged=bool(proposal.converged),
             solver_working_set=_frozen(proposal.solver_working_set, np.int8),
-            position_bound=_frozen(position_bound),
-            rate_bound=_frozen(rate_bound),
-            tau_c=_frozen(demand),
-            tau_achieved=_frozen(effectors.tau(new_model, self._x_m)),
+            position_bound=_read_only(position_bound),
+            rate_bound=_read_only(rate_bound),
+            tau_c=_read_only(demand),
+            tau_achieved=_read_only(tau_achieved),
             projected=projected,
             solver_space=self.solver_space,
             level_iterations=tuple(int(i) for i in proposal.level_iterations),
@@ -434,7 +427,7 @@ class Allocator(ABC):
         numpy.ndarray
             ``(2n,)`` ``[Tx_1..Tx_n, Tz_1..Tz_n]``.
         """
-        if not sample.locked.any():
+        if not sample.any_locked:
             return self._b_pinv @ tau_c  # eq 28
         n = self._n
         b = self._b
@@ -471,7 +464,9 @@ class Allocator(ABC):
         """
         n = self._n
         cartesian = self._unconstrained_cartesian(tau_c, sample)
-        polar = effectors.cartesian_to_polar(cartesian, sample.u_model[n:])
+        polar = effectors.cartesian_to_polar_unchecked(cartesian, n, sample.u_model[n:], 1e-9)
+        if not sample.any_locked:
+            return polar
         tilt_locked = sample.locked[n:] & ~sample.locked[:n]
         for i in np.flatnonzero(tilt_locked):
             g = sample.u_model[n + i]

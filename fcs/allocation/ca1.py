@@ -28,7 +28,7 @@ import numpy as np
 
 from fcs.allocation import effectors
 from fcs.allocation.base import BOUND_TOL, Allocator, Proposal, Sample, Solved
-from fcs.allocation.limits import cartesian_box
+from fcs.allocation.limits import cartesian_box_unchecked
 
 __all__ = ["Ca1Allocator"]
 
@@ -75,7 +75,7 @@ class Ca1Allocator(Allocator):
         """Steps 1-5: eq 55 over the cartesian box around the previous command; its answer in polar form."""
         n = self._n
         thrust0, tilt0 = sample.u_model[:n], sample.u_model[n:]
-        lower, upper = cartesian_box(
+        lower, upper = cartesian_box_unchecked(  # eqs 35-50
             thrust0, tilt0, sample.du_lower[:n], sample.du_upper[:n], sample.du_lower[n:], sample.du_upper[n:]
         )
         u_pref = self._unconstrained_cartesian(sample.tau_c, sample)  # eq 28 (with locks)
@@ -83,9 +83,11 @@ class Ca1Allocator(Allocator):
         result = self._solve(self._b, sample.tau_c, lower, upper, wv=self._wv,
                              wu=self._wu_cartesian, u_pref=u_pref, u0=warm, W0=self._warm_w, i_max=self._settings.i_max,
                              memory="cartesian")
-        self._warm_u = np.array(result.u, dtype=float)
-        self._warm_w = np.array(result.working_set, dtype=np.int8)
-        polar = effectors.cartesian_to_polar(result.u, tilt0, zero_thrust_n=_ZERO_THRUST_N)  # eqs 30-31
+        self._warm_u = result.u  # new arrays, never changed in place
+        self._warm_w = result.working_set
+        polar = effectors.cartesian_to_polar_unchecked(result.u, n, tilt0, _ZERO_THRUST_N)  # eqs 30-31
+        if not sample.any_locked:
+            return polar, result
         tilt_locked = sample.locked[n:]
         if tilt_locked.any():  # a stuck tilt: the thrust is the answer's component along it
             along = result.u[:n] * np.cos(tilt0) + result.u[n:] * np.sin(tilt0)

@@ -104,6 +104,9 @@ class IncrementalAllocator(Allocator):
                         return False
                 return effort(step) <= effort_zero + _LEXICOGRAPHIC_TOL
         else:
+            alpha = self._weighted_damping(sample, wv, du, du_pref)
+            if alpha is not None:
+                return alpha
             gamma = self._settings.gamma
 
             def weighted(step: np.ndarray) -> float:
@@ -123,32 +126,40 @@ class IncrementalAllocator(Allocator):
             alpha *= 0.5
         return 0.0
 
+    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float | None:
+        """The weighted-priority :meth:`_damping` in one kernel where the scheme allows it, else None (generic path)."""
+        return None
+
     def _transform(self, sample: Sample) -> Proposal:
         """Complementary-filtered preferred increment, then WLS on the increment (eq 70)."""
         jacobian, increment = self._linearise(sample)
-        jacobian = np.array(jacobian, dtype=float)
-        jacobian[:, sample.locked] = 0.0
+        if sample.any_locked:
+            jacobian = np.array(jacobian, dtype=float)
+            jacobian[:, sample.locked] = 0.0
         u0 = sample.u_model
         delta = self._settings.complementary_gain
         u_abs = self._unconstrained_polar(sample.tau_c, sample)  # §4.6 absolute source
         u_incremental = u0 + effectors.minimum_norm_solution(jacobian, increment)  # eqs 68-69
         after_wls = self._settings.complementary_filter == "after_wls"
         if after_wls:
-            du_pref = np.where(sample.locked, 0.0, u_incremental - u0)
+            du_pref = u_incremental - u0
         else:
             u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter, before the WLS
-            du_pref = np.where(sample.locked, 0.0, u_cp - u0)
+            du_pref = u_cp - u0
+        if sample.any_locked:
+            du_pref = np.where(sample.locked, 0.0, du_pref)
         rows, targets = (jacobian, increment)
         if self._settings.priority == "strict":
             rows, targets = self._strict_channels(sample, jacobian, increment)
-        result = self._solve(rows, targets, sample.du_lower, sample.du_upper, wv=self._weights(sample),
+        wv = self._weights(sample)
+        result = self._solve(rows, targets, sample.du_lower, sample.du_upper, wv=wv,
                              wu=self._wu, u_pref=du_pref, u0=self._warm_du, W0=self._warm_w,
                              i_max=self._settings.i_max)
-        du = np.array(result.u, dtype=float)
+        du = result.u  # a new array (never changed in place)
         if self._settings.incremental_line_search:
-            du = self._damping(sample, self._weights(sample), du, du_pref) * du
+            du = self._damping(sample, wv, du, du_pref) * du
         self._warm_du = du
-        self._warm_w = np.array(result.working_set, dtype=np.int8)
+        self._warm_w = result.working_set
         u = u0 + du
         if after_wls:  # §4.6 complementary filter after the WLS (Fig. 11); the base class projects and flags it
             u = np.where(sample.locked, u0, delta * u + (1.0 - delta) * u_abs)
@@ -171,9 +182,19 @@ class Ca2Allocator(IncrementalAllocator):
         u0 = sample.u_model
         if self._settings.ca2_jacobian == "finite_difference":
             jacobian = effectors.central_difference_jacobian(lambda u: effectors.tau(u, self._x_m), u0, _FD_STEP)
-        else:
-            jacobian = effectors.tau_jacobian(u0, self._x_m)
-        return jacobian, sample.tau_c - effectors.tau(u0, self._x_m)
+            return jacobian, sample.tau_c - effectors.tau(u0, self._x_m)
+        jacobian = np.empty((3, 2 * self._n))
+        tau0 = np.empty(3)
+        self._kernels["linearise_kernel"](u0, self._x_m, jacobian, tau0)
+        return jacobian, sample.tau_c - tau0
+
+    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float | None:
+        """The eq-70 line search in one kernel (``Wv`` and ``Wu`` diagonal, the residual ``g(u) - tau_c``)."""
+        if wv is not self._wv:
+            return None
+        return self._kernels["weighted_damping_kernel"](
+            sample.u_model, np.ascontiguousarray(du, dtype=float), du_pref, sample.tau_c, self._wv_diagonal,
+            self._wu_diagonal, float(self._settings.gamma), self._x_m, _LINE_SEARCH_HALVINGS)
 
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """``g(u) - tau_c``."""

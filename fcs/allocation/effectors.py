@@ -18,10 +18,14 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from numpy.linalg import _umath_linalg
+
+from fcs.allocation import kernels
 
 __all__ = [
     "cartesian_demand_to_polar",
     "cartesian_to_polar",
+    "cartesian_to_polar_unchecked",
     "central_difference_jacobian",
     "extended_thrust_matrix",
     "minimum_norm_solution",
@@ -58,8 +62,9 @@ def tau(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
         ``(3,)`` ``[F_X, F_Z, M]`` (N, N, N m).
     """
     thrust, tilt, x = _split(u, position_x_m)
-    tz = thrust * np.sin(tilt)
-    return np.array([(thrust * np.cos(tilt)).sum(), -tz.sum(), x @ tz])
+    out = np.empty(3)
+    kernels.load()["tau_kernel"](np.ascontiguousarray(u, dtype=float), np.ascontiguousarray(x), out)
+    return out
 
 
 def tau_jacobian(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
@@ -73,14 +78,17 @@ def tau_jacobian(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
     numpy.ndarray
         ``(3, 2n)``.
     """
-    thrust, tilt, x = _split(u, position_x_m)
-    n = x.shape[0]
-    c, s = np.cos(tilt), np.sin(tilt)
-    jacobian = np.empty((3, 2 * n))
-    jacobian[0, :n], jacobian[0, n:] = c, -thrust * s
-    jacobian[1, :n], jacobian[1, n:] = -s, -thrust * c
-    jacobian[2, :n], jacobian[2, n:] = x * s, x * thrust * c
+    jacobian, _ = tau_and_jacobian(u, position_x_m)
     return jacobian
+
+
+def tau_and_jacobian(u: np.ndarray, position_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(tau_jacobian(u, x), tau(u, x))`` in one pass (the linearisation of CA2 and pinv, eqs 59-60 and 67)."""
+    thrust, tilt, x = _split(u, position_x_m)
+    jacobian = np.empty((3, 2 * x.shape[0]))
+    out = np.empty(3)
+    kernels.load()["linearise_kernel"](np.ascontiguousarray(u, dtype=float), np.ascontiguousarray(x), jacobian, out)
+    return jacobian, out
 
 
 def extended_thrust_matrix(position_x_m: np.ndarray) -> np.ndarray:
@@ -154,9 +162,16 @@ def cartesian_to_polar(
     fallback = np.asarray(tilt_if_zero_rad, dtype=float)
     if fallback.shape != (n,):
         raise ValueError(f"tilt_if_zero_rad must have shape ({n},) (got {fallback.shape})")
-    tx, tz = v[:n], v[n:]
+    return cartesian_to_polar_unchecked(v, n, fallback, zero_thrust_n)
+
+
+def cartesian_to_polar_unchecked(
+    u_cartesian: np.ndarray, n: int, tilt_if_zero_rad: np.ndarray, zero_thrust_n: float
+) -> np.ndarray:
+    """:func:`cartesian_to_polar` without input checks, for float arrays of the right shapes (``n`` thrusters)."""
+    tx, tz = u_cartesian[:n], u_cartesian[n:]
     thrust = np.hypot(tx, tz)
-    tilt = np.where(thrust > zero_thrust_n, np.arctan2(tz, tx), fallback)
+    tilt = np.where(thrust > zero_thrust_n, np.arctan2(tz, tx), tilt_if_zero_rad)
     return np.concatenate([thrust, tilt])
 
 
@@ -232,6 +247,12 @@ def minimum_norm_solution(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """``A^+ b``: ``A^T (A A^T)^{-1} b`` when ``A`` (k x m, k <= m) has well-conditioned full row rank (eqs 29, 69),
     the SVD pseudo-inverse otherwise (rank-deficient rows, e.g. all thrusts zero)."""
     a = np.asarray(matrix, dtype=float)
+    if a.ndim == 2 and 0 < a.shape[0] <= a.shape[1]:
+        gram = np.empty((a.shape[0], a.shape[0]))
+        _, clearly_full_rank = kernels.load()["gram_kernel"](np.ascontiguousarray(a), gram)
+        b = np.asarray(rhs, dtype=float)
+        if clearly_full_rank and b.shape == (a.shape[0],):  # the Cholesky test below passes by a wide margin:
+            return a.T @ _umath_linalg.solve1(gram, b, signature="dd->d")  # np.linalg.solve's LAPACK call
     gram = a @ a.T
     diagonal = np.diagonal(gram)
     scale = float(diagonal.max()) if diagonal.size else 0.0

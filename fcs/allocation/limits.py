@@ -14,7 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["absolute_bounds", "cartesian_box", "incremental_bounds", "incremental_bounds_unchecked"]
+from fcs.allocation import kernels
+
+__all__ = ["absolute_bounds", "cartesian_box", "cartesian_box_unchecked", "incremental_bounds",
+           "incremental_bounds_unchecked"]
 
 
 def incremental_bounds(
@@ -60,10 +63,16 @@ def incremental_bounds_unchecked(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`incremental_bounds` without input checks, for callers whose float arrays were checked once.
 
-    ``step = rate_limit * dt_s`` (> 0); returns ``(clip(u_min - u0, -step, step), clip(u_max - u0, -step, step))``.
+    ``step = rate_limit * dt_s`` (> 0); returns ``(clip(u_min - u0, -step, step), clip(u_max - u0, -step, step))``
+    (computed by :func:`fcs.allocation.kernels.sample_kernel`, which the allocators call with their locks).
     """
-    low = -step
-    return np.minimum(np.maximum(u_min - u0, low), step), np.minimum(np.maximum(u_max - u0, low), step)
+    u0 = np.ascontiguousarray(u0, dtype=float)
+    m = u0.shape[0]
+    bounds = np.empty((5, m))
+    kernels.load()["sample_kernel"](u0, np.full(m, np.nan), np.ascontiguousarray(u_min, dtype=float),
+                                    np.ascontiguousarray(u_max, dtype=float), np.ascontiguousarray(step, dtype=float),
+                                    bounds, np.empty(m, dtype=bool))
+    return bounds[1], bounds[2]
 
 
 def absolute_bounds(
@@ -111,18 +120,24 @@ def cartesian_box(
     arrays = [np.asarray(a, dtype=float) for a in (d_thrust_min_n, d_thrust_max_n, d_tilt_min_rad, d_tilt_max_rad)]
     if t0.ndim != 1 or g0.shape != t0.shape or any(a.shape != t0.shape for a in arrays):
         raise ValueError("cartesian_box: all inputs must be vectors of the same length")
-    dt_lo, dt_hi, dg_lo, dg_hi = arrays
-    c, s = np.cos(g0), np.sin(g0)
-    tx0, tz0 = t0 * c, t0 * s
-    corners_x = []
-    corners_z = []
-    for d_t in (dt_lo, dt_hi):
-        for d_g in (dg_lo, dg_hi):
-            corners_x.append(tx0 + d_t * c - d_g * t0 * s)  # eqs 35, 37
-            corners_z.append(tz0 + d_t * s + d_g * t0 * c)  # eqs 36, 38
-    cx, cz = np.vstack(corners_x), np.vstack(corners_z)
-    lower = np.concatenate([cx.min(axis=0), cz.min(axis=0)])  # eqs 39, 41
-    upper = np.concatenate([cx.max(axis=0), cz.max(axis=0)])  # eqs 40, 42
+    return cartesian_box_unchecked(t0, g0, *(np.ascontiguousarray(a) for a in arrays))
+
+
+def cartesian_box_unchecked(
+    thrust0_n: np.ndarray,
+    tilt0_rad: np.ndarray,
+    d_thrust_min_n: np.ndarray,
+    d_thrust_max_n: np.ndarray,
+    d_tilt_min_rad: np.ndarray,
+    d_tilt_max_rad: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cartesian_box` without input checks, for float64 vectors of one length (each corner per axis:
+    ``Tx0 + dT cos G0 - dG T0 sin G0`` and ``Tz0 + dT sin G0 + dG T0 cos G0``, eqs 35-38; min/max, eqs 39-42;
+    computed by :func:`fcs.allocation.kernels.cartesian_box_kernel`)."""
+    n = thrust0_n.shape[0]
+    lower, upper = np.empty(2 * n), np.empty(2 * n)
+    kernels.load()["cartesian_box_kernel"](np.ascontiguousarray(thrust0_n), np.ascontiguousarray(tilt0_rad),
+                                           d_thrust_min_n, d_thrust_max_n, d_tilt_min_rad, d_tilt_max_rad, lower, upper)
     return lower, upper
 
 

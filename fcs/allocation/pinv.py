@@ -22,9 +22,12 @@ class PinvAllocator(Allocator):
 
     def _transform(self, sample: Sample) -> Proposal:
         """``u_model + pinv(G_u) (tau_c - g(u_model))``, locked columns removed (eqs 67-69)."""
-        jacobian = effectors.tau_jacobian(sample.u_model, self._x_m)
-        jacobian[:, sample.locked] = 0.0
-        error = sample.tau_c - effectors.tau(sample.u_model, self._x_m)
+        jacobian = np.empty((3, 2 * self._n))
+        tau0 = np.empty(3)
+        self._kernels["linearise_kernel"](sample.u_model, self._x_m, jacobian, tau0)
+        if sample.any_locked:
+            jacobian[:, sample.locked] = 0.0
+        error = sample.tau_c - tau0
         du = effectors.minimum_norm_solution(jacobian, error)
         return Proposal(
             u=sample.u_model + du,

@@ -1,0 +1,201 @@
+"""The allocation kernels give numpy's bits: each against the numpy expression it replaced, compiled and interpreted.
+
+The flown numbers must not move (docs/decisions.md, "Allocation kernels"), so the comparison is byte for byte on
+seeded random inputs that include zero thrusts (signed zeros), locked actuators, bounds met exactly and the paper
+and six-fan sizes. The interpreted path is the kernel functions themselves (what ``VTOL_NO_NUMBA=1`` runs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fcs import compiled
+from fcs.allocation import kernels
+
+TOL = kernels.BOUND_TOL
+PATHS = ["python"] + (["compiled"] if compiled.enabled() else [])
+
+
+@pytest.fixture(params=PATHS)
+def k(request: pytest.FixtureRequest) -> dict[str, object]:
+    if request.param == "compiled":
+        return kernels.load()
+    return {f.__name__: f for f in kernels._KERNELS}
+
+
+def same(a: object, b: object) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def cases(count: int, seed: int = 3):
+    rng = np.random.default_rng(seed)
+    for i in range(count):
+        n = (2, 6, 1, 3)[i % 4]
+        thrust = rng.uniform(0.0, 20.0, n) * (rng.uniform(size=n) > 0.2)
+        thrust[rng.uniform(size=n) < 0.1] *= -1.0  # -0.0 and negative thrusts
+        tilt = rng.uniform(-0.5, math.pi, n)
+        tilt[rng.uniform(size=n) < 0.1] = -0.0
+        yield n, np.concatenate([thrust, tilt]), rng.normal(0.0, 0.3, n), rng
+
+
+def numpy_tau(u: np.ndarray, x: np.ndarray) -> np.ndarray:
+    n = x.shape[0]
+    thrust, tilt = u[:n], u[n:]
+    tz = thrust * np.sin(tilt)
+    return np.array([(thrust * np.cos(tilt)).sum(), -tz.sum(), x @ tz])
+
+
+def test_fma_is_rounded_once() -> None:
+    a, b = 1.0 + 2.0**-30, 1.0 - 2.0**-30
+    assert compiled.fma(a, b, -1.0) == -(2.0**-60)  # a * b rounds to 1.0 in two steps, and the difference is lost
+    assert a * b - 1.0 == 0.0
+
+
+def test_sum_and_dot_follow_numpy() -> None:
+    rng = np.random.default_rng(1)
+    for size in list(range(0, 41)) + [127, 128, 200]:
+        a = rng.normal(size=size) * 10.0 ** rng.uniform(-3, 3, size)
+        b = rng.normal(size=size)
+        if size <= 128:  # numpy recurses beyond 128 terms, the kernel does not (fans are fewer)
+            assert same(kernels.add_reduce(a, 0, size), a.sum()), size
+        if size < 16:
+            assert same(kernels.dot(a, 0, b, 0, size), a @ b), size
+    assert same(kernels.add_reduce(np.array([-0.0, -0.0]), 0, 2), np.array([-0.0, -0.0]).sum())
+
+
+def test_tau_and_jacobian(k: dict) -> None:
+    for n, u, x, _ in cases(400):
+        out = np.empty(3)
+        k["tau_kernel"](u, x, out)
+        assert same(out, numpy_tau(u, x))
+        jacobian, tau_out = np.empty((3, 2 * n)), np.empty(3)
+        k["linearise_kernel"](u, x, jacobian, tau_out)
+        thrust, tilt = u[:n], u[n:]
+        c, s = np.cos(tilt), np.sin(tilt)
+        expected = np.empty((3, 2 * n))
+        expected[0, :n], expected[0, n:] = c, -thrust * s
+        expected[1, :n], expected[1, n:] = -s, -thrust * c
+        expected[2, :n], expected[2, n:] = x * s, x * thrust * c
+        assert same(jacobian, expected) and same(tau_out, out)
+
+
+def test_gram_and_its_rank_check(k: dict) -> None:
+    for n, u, x, rng in cases(300):
+        a = np.empty((3, 2 * n))
+        k["linearise_kernel"](u, x, a, np.empty(3))
+        a[:, rng.uniform(size=2 * n) < 0.2] = 0.0
+        gram = np.empty((3, 3))
+        scale, clearly = k["gram_kernel"](a, gram)
+        assert same(gram, a @ a.T)
+        assert scale == float(np.diagonal(a @ a.T).max())
+        if clearly:  # then numpy's Cholesky test passes
+            factor = np.linalg.cholesky(a @ a.T)
+            assert float(np.min(np.diagonal(factor))) ** 2 > 1e-10 * scale
+    gram = np.empty((3, 3))
+    assert k["gram_kernel"](np.zeros((3, 4)), gram) == (0.0, False)
+    assert k["gram_kernel"](np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), gram)[1] is False  # rank 2
+
+
+def test_sample_project_and_finish(k: dict) -> None:
+    for n, u, x, rng in cases(300):
+        m = 2 * n
+        u_min = -rng.uniform(0.0, 2.0, m)
+        u_max = rng.uniform(0.0, 2.0, m)
+        step = rng.uniform(0.01, 0.5, m)
+        u_cmd = np.clip(rng.normal(0.0, 1.5, m), u_min - 0.3, u_max + 0.3)
+        u_cmd[rng.uniform(size=m) < 0.2] = u_max[0]
+        lock = np.where(rng.uniform(size=m) < 0.25, rng.normal(size=m), np.nan)
+        lock_command = np.where(np.isnan(lock), np.nan, rng.normal(size=m))
+        bounds, locked = np.empty((5, m)), np.empty(m, dtype=bool)
+        any_locked = k["sample_kernel"](u_cmd, lock, u_min, u_max, step, bounds, locked)
+        is_locked = ~np.isnan(lock)
+        u_model = np.where(is_locked, lock, u_cmd)
+        box_min, box_max = np.where(is_locked, lock, u_min), np.where(is_locked, lock, u_max)
+        du_lo = np.minimum(np.maximum(box_min - u_model, -step), step)
+        du_hi = np.minimum(np.maximum(box_max - u_model, -step), step)
+        assert any_locked == bool(is_locked.any()) and same(locked, is_locked)
+        assert same(bounds, np.vstack([u_model, du_lo, du_hi, u_model + du_lo, u_model + du_hi]))
+        lower, upper = u_model + du_lo, u_model + du_hi
+
+        proposed = u_model + rng.normal(0.0, 0.3, m)
+        proposed[rng.uniform(size=m) < 0.2] = lower[0]
+        if rng.uniform() < 0.1:
+            proposed[0] = np.nan
+        out = np.empty(m)
+        code = k["project_kernel"](proposed, u_model, lower, upper, locked, out)
+        sound = bool(np.all(np.isfinite(proposed)))
+        held = np.where(is_locked, u_model, np.where(np.isfinite(proposed), proposed, u_model))
+        expected = np.minimum(np.maximum(held, lower), upper)
+        assert same(out, expected)
+        assert code == (2 if not sound else int(bool(np.max(np.abs(expected - held)) > TOL)))
+
+        command, pos, rate, tau_out = np.empty(m), np.empty(m, np.int8), np.empty(m, np.int8), np.empty(3)
+        k["finish_kernel"](expected, u_cmd, locked, any_locked, lock_command, u_min, u_max, step, x, command, pos,
+                           rate, tau_out)
+        target = np.clip(np.where(is_locked, lock_command, u_cmd), u_min, u_max)
+        ramp = u_cmd + np.clip(target - u_cmd, -step, step)
+        want = np.minimum(np.maximum(np.where(is_locked, ramp, expected), u_min), u_max)
+        want_pos = np.zeros(m, dtype=np.int8)
+        want_pos[np.abs(want - u_min) <= TOL] = -1
+        want_pos[np.abs(want - u_max) <= TOL] = 1
+        want_rate = np.zeros(m, dtype=np.int8)
+        want_rate[np.abs(want - (u_cmd - step)) <= TOL] = -1
+        want_rate[np.abs(want - (u_cmd + step)) <= TOL] = 1
+        want_rate[want_pos != 0] = 0
+        want_pos[is_locked] = 0
+        want_rate[is_locked] = 0
+        assert same(command, want) and same(pos, want_pos) and same(rate, want_rate)
+        assert same(tau_out, numpy_tau(expected, x))
+
+
+def test_weighted_damping(k: dict) -> None:
+    gamma = 1e6
+    for n, u, x, rng in cases(200):
+        m = 2 * n
+        du = rng.normal(0.0, 0.2, m)
+        du_pref = rng.normal(0.0, 0.2, m)
+        tau_c = numpy_tau(u + rng.normal(0.0, 0.1, m), x)
+        wv, wu = rng.uniform(0.5, 10.0, 3), rng.uniform(0.5, 3.0, m)
+        Wv, Wu = np.diag(wv), np.diag(wu)
+
+        def cost(step: np.ndarray) -> float:  # ca2.IncrementalAllocator._damping's weighted cost
+            primary = Wv @ (numpy_tau(u + step, x) - tau_c)
+            secondary = Wu @ (step - du_pref)
+            return float(gamma * primary @ primary + secondary @ secondary)
+
+        reference, alpha, expected = cost(np.zeros_like(du)), 1.0, 0.0
+        for _ in range(9):
+            if cost(alpha * du) <= reference:
+                expected = alpha
+                break
+            alpha *= 0.5
+        assert k["weighted_damping_kernel"](u, du, du_pref, tau_c, wv, wu, gamma, x, 8) == expected
+
+
+def test_cartesian_box(k: dict) -> None:
+    for n, u, _, rng in cases(300):
+        t0, g0 = u[:n], u[n:]
+        d = [rng.uniform(-0.3, 0.0, n), rng.uniform(0.0, 0.3, n), rng.uniform(-0.1, 0.0, n), rng.uniform(0.0, 0.1, n)]
+        for a in d:
+            a[rng.uniform(size=n) < 0.2] = 0.0
+        lower, upper = np.empty(2 * n), np.empty(2 * n)
+        k["cartesian_box_kernel"](t0, g0, *d, lower, upper)
+        c, s = np.cos(g0), np.sin(g0)
+        cx = np.vstack([t0 * c + d_t * c - d_g * t0 * s for d_t in d[:2] for d_g in d[2:]])
+        cz = np.vstack([t0 * s + d_t * s + d_g * t0 * c for d_t in d[:2] for d_g in d[2:]])
+        assert same(lower, np.concatenate([cx.min(axis=0), cz.min(axis=0)]))
+        assert same(upper, np.concatenate([cx.max(axis=0), cz.max(axis=0)]))
+
+
+def test_compiled_kernels_take_read_only_inputs() -> None:
+    if not compiled.enabled():
+        pytest.skip("numba not available")
+    u, x = np.array([10.0, 11.0, 1.5, 1.6]), np.array([0.3, -0.4])
+    u.flags.writeable = False
+    out = np.empty(3)
+    kernels.load()["tau_kernel"](u, x, out)  # a mix of read-only and writeable inputs: no compilation needed
+    assert same(out, numpy_tau(u, x))
