@@ -28,7 +28,6 @@ import numpy as np
 
 from fcs.allocation import effectors
 from fcs.allocation.base import BOUND_TOL, Allocator, Proposal, Sample, Solved
-from fcs.allocation.limits import cartesian_box_unchecked
 
 __all__ = ["Ca1Allocator"]
 
@@ -75,9 +74,10 @@ class Ca1Allocator(Allocator):
         """Steps 1-5: eq 55 over the cartesian box around the previous command; its answer in polar form."""
         n = self._n
         thrust0, tilt0 = sample.u_model[:n], sample.u_model[n:]
-        lower, upper = cartesian_box_unchecked(  # eqs 35-50
-            thrust0, tilt0, sample.du_lower[:n], sample.du_upper[:n], sample.du_lower[n:], sample.du_upper[n:]
-        )
+        lower, upper = np.empty(2 * n), np.empty(2 * n)
+        self._kernels["cartesian_box_kernel"](  # eqs 35-50 (limits.cartesian_box)
+            thrust0, tilt0, sample.du_lower[:n], sample.du_upper[:n], sample.du_lower[n:], sample.du_upper[n:], lower,
+            upper)
         u_pref = self._unconstrained_cartesian(sample.tau_c, sample)  # eq 28 (with locks)
         warm = effectors.polar_to_cartesian(sample.u_model) if self._warm_u is None else self._warm_u
         result = self._solve(self._b, sample.tau_c, lower, upper, wv=self._wv,

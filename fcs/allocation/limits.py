@@ -16,8 +16,7 @@ import numpy as np
 
 from fcs.allocation import kernels
 
-__all__ = ["absolute_bounds", "cartesian_box", "cartesian_box_unchecked", "incremental_bounds",
-           "incremental_bounds_unchecked"]
+__all__ = ["absolute_bounds", "cartesian_box", "incremental_bounds", "incremental_bounds_unchecked"]
 
 
 def incremental_bounds(
@@ -120,24 +119,9 @@ def cartesian_box(
     arrays = [np.asarray(a, dtype=float) for a in (d_thrust_min_n, d_thrust_max_n, d_tilt_min_rad, d_tilt_max_rad)]
     if t0.ndim != 1 or g0.shape != t0.shape or any(a.shape != t0.shape for a in arrays):
         raise ValueError("cartesian_box: all inputs must be vectors of the same length")
-    return cartesian_box_unchecked(t0, g0, *(np.ascontiguousarray(a) for a in arrays))
-
-
-def cartesian_box_unchecked(
-    thrust0_n: np.ndarray,
-    tilt0_rad: np.ndarray,
-    d_thrust_min_n: np.ndarray,
-    d_thrust_max_n: np.ndarray,
-    d_tilt_min_rad: np.ndarray,
-    d_tilt_max_rad: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`cartesian_box` without input checks, for float64 vectors of one length (each corner per axis:
-    ``Tx0 + dT cos G0 - dG T0 sin G0`` and ``Tz0 + dT sin G0 + dG T0 cos G0``, eqs 35-38; min/max, eqs 39-42;
-    computed by :func:`fcs.allocation.kernels.cartesian_box_kernel`)."""
-    n = thrust0_n.shape[0]
-    lower, upper = np.empty(2 * n), np.empty(2 * n)
-    kernels.load()["cartesian_box_kernel"](np.ascontiguousarray(thrust0_n), np.ascontiguousarray(tilt0_rad),
-                                           d_thrust_min_n, d_thrust_max_n, d_tilt_min_rad, d_tilt_max_rad, lower, upper)
+    lower, upper = np.empty(2 * t0.shape[0]), np.empty(2 * t0.shape[0])
+    kernels.load()["cartesian_box_kernel"](  # the corners in scalar form (the kernel CA1 calls)
+        np.ascontiguousarray(t0), np.ascontiguousarray(g0), *(np.ascontiguousarray(a) for a in arrays), lower, upper)
     return lower, upper
 
 
