@@ -189,34 +189,32 @@ def main(argv: list[str] | None = None, boot: BootHeartbeat | None = None) -> in
             boot.stop()
 
 
+def _error(exc: BaseException, code: int) -> int:
+    """Print ``exc`` as the one-line error on stderr; ``code``, the exit code it gives."""
+    print(f"{PROG}: error: {exc}", file=sys.stderr)
+    return code
+
+
 def _main(argv: list[str] | None, boot: BootHeartbeat | None) -> int:
     stop = threading.Event()
     _install_stop_handlers(stop)  # first: a signal during start-up then ends the process cleanly, no traceback
     try:
         args = build_parser().parse_args(argv)
     except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return _error(exc, EXIT_USAGE)
     logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
     if args.lifeline_fd is not None:
         try:
             watch_lifeline(args.lifeline_fd)
         except ValueError as exc:
-            print(f"{PROG}: error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
+            return _error(exc, EXIT_USAGE)
     try:
         run(args, stop, boot)
-    except (ConfigError, KeyFileError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except (LinkError, ValueError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    except (ConfigError, KeyFileError, LinkError, ValueError) as exc:
+        return _error(exc, EXIT_USAGE)
     except PortBusy as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_PORT_BUSY
+        return _error(exc, EXIT_PORT_BUSY)
     except OSError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_FATAL
+        return _error(exc, EXIT_FATAL)
     return EXIT_OK
