@@ -161,10 +161,7 @@ def load_vehicle_limits(path: str | Path) -> VehicleLimits:
     """
     path = Path(path)
     keys = _keys(path)
-    doc = keys.read()
-    keys.only(doc, "", {"vehicle", "thruster"})
-    vehicle = keys.table(doc, "vehicle")
-    keys.only(vehicle, "vehicle", set(_VEHICLE_KEYS))
+    doc, vehicle = keys.document({"vehicle", "thruster"}, "vehicle", set(_VEHICLE_KEYS))
     for key, kind in _VEHICLE_KEYS.items():
         _typed(path, f"vehicle.{key}", vehicle, key, kind)
     if "thruster" not in doc or not isinstance(doc["thruster"], list) or not doc["thruster"]:
@@ -334,11 +331,7 @@ def load_acm(path: str | Path) -> Acm:
         unknown kinds, times that go backwards or lie outside [0, duration_s], out-of-range values.
     """
     path = Path(path)
-    keys = _keys(path)
-    doc = keys.read()
-    keys.only(doc, "", _TOP_KEYS)
-    head = keys.table(doc, "acm")
-    keys.only(head, "acm", _ACM_KEYS)
+    doc, head = _keys(path).document(_TOP_KEYS, "acm", _ACM_KEYS)
     name = _typed(path, "acm.name", head, "name", str)
     if not name.strip():
         raise AcmError(path, "acm.name", "must not be empty")

@@ -51,6 +51,15 @@ class FileKeys:
         except tomllib.TOMLDecodeError as exc:
             raise self.fail("", f"invalid TOML: {exc}") from None
 
+    def document(self, top_keys: set[str], head: str, head_keys: set[str]) -> tuple[dict, dict]:
+        """The file's document, with only ``top_keys`` at the top, and its ``[head]`` table, which must be there
+        with only ``head_keys``."""
+        doc = self.read()
+        self.only(doc, "", top_keys)
+        table = self.table(doc, head)
+        self.only(table, head, head_keys)
+        return doc, table
+
     def only(self, table: dict, where: str, allowed: set[str]) -> None:
         """Every key of ``table`` (the table at ``where``; empty: the top level) is one of ``allowed``."""
         for key in table:

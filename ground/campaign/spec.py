@@ -148,10 +148,7 @@ def load_campaign(path: str | Path) -> Campaign:
     """
     path = Path(path)
     check = _Checker(path)
-    doc = check.read()
-    check.only(doc, "", _TOP_KEYS)
-    head = check.table(doc, "campaign")
-    check.only(head, "campaign", _CAMPAIGN_KEYS)
+    doc, head = check.document(_TOP_KEYS, "campaign", _CAMPAIGN_KEYS)
     name = check.typed(head, "campaign", "name", str)
     if not _NAME.match(name):
         raise CampaignError(path, "campaign.name", f"must be letters, digits, '_', '-' or '.' (got {name!r})")
