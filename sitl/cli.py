@@ -36,7 +36,8 @@ from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
 from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
 from sitl.failures import FailureKind, FailureUnit
 from sitl.lifeline import watch_lifeline
-from sitl.sensors import SensorSuite, load_sensors
+from sitl.mav import mavlink2
+from sitl.sensors import SensorConfig, SensorSuite, load_sensors
 from sitl.wire import KeyFileError, load_key
 from sitl.link import (
     DEFAULT_RESEND_MIN_S,
@@ -56,6 +57,10 @@ from sitl.link import (
     sim_url_for_instance,
 )
 from sitl.truthlog import TruthLog, TruthLogError
+
+BOOT_HEARTBEAT = (mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_BOOT, 3)
+"""The plant's start-up HEARTBEAT (type, autopilot, base_mode, custom_mode, system_status, mavlink_version): a
+simulator, not an autopilot, booting."""
 
 LOGGER = logging.getLogger("sitl.cli")
 PROG = "vtol-sitl"
@@ -327,6 +332,29 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
             sensor_config = sensor_config.with_seed(args.seed)
     elif args.seed is not None:
         raise UsageError("--seed needs --sensors (it seeds the sensor noise)")
+    counters = LinkCounters()
+    queue = FailureQueue()
+    if key is None:
+        LOGGER.warning("no --key: the simulation link is not signed (any local process can talk to the plant)")
+    udp = UdpTransport(url)
+    transport: UdpTransport | LossyTransport = udp
+    if args.sim_loss > 0.0:
+        transport = LossyTransport(udp, args.sim_loss, args.loss_seed)
+    endpoint = PlantEndpoint(url, np.array(vehicle.u_min), np.array(vehicle.u_max), queue, counters,
+                             transport=transport, key=key, allow_inject=args.allow_inject,
+                             gps_available=sensor_config is not None)
+    try:
+        # The first HEARTBEAT (MAV_STATE_BOOT) before the physics is imported (docs/decisions.md, "Start-up
+        # HEARTBEAT"); past the loss model, whose seeded draws stay those of the step traffic.
+        udp.send(endpoint.codec.encode_values(mavlink2.MAVLink_heartbeat_message, BOOT_HEARTBEAT))
+        return _fly(args, stop, url, vehicle, sensor_config, endpoint, queue, counters)
+    finally:
+        endpoint.close()
+
+
+def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: PlantVehicle,
+         sensor_config: SensorConfig | None, endpoint: PlantEndpoint, queue: FailureQueue,
+         counters: LinkCounters) -> LinkCounters:
     # The physics imports python-control (about a second): imported only once the configuration is known
     # to be good, so that a bad file is reported at once.
     from sitl.plant import Plant, hover_trim
@@ -334,7 +362,6 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
     trim_state, trim_u = hover_trim(vehicle)
     initial_state = trim_state if args.initial is None else args.initial
     plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
-    queue = FailureQueue()
     for request in failure_requests(args.fail, vehicle, sensor_config is not None):
         queue.push(request)
     sensors = None if sensor_config is None else SensorSuite(sensor_config, vehicle.gravity_m_per_s2)
@@ -346,34 +373,22 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
         resend_timeout_s=args.resend_timeout,
         resend_min_s=args.resend_min,
     )
-    counters = LinkCounters()
     try:
         recorder = TruthLog(args.log, vehicle) if args.log is not None else None
     except TruthLogError as exc:
         raise OutputError(exc.strerror) from exc
     try:
-        if key is None:
-            LOGGER.warning("no --key: the simulation link is not signed (any local process can talk to the plant)")
-        transport: UdpTransport | LossyTransport = UdpTransport(url)
-        if args.sim_loss > 0.0:
-            transport = LossyTransport(transport, args.sim_loss, args.loss_seed)
-        endpoint = PlantEndpoint(url, settings.u_min, settings.u_max, queue, counters, transport=transport, key=key,
-                                 allow_inject=args.allow_inject,
-                                 gps_available=sensors is not None)
-        try:
-            LOGGER.info("plant %r on %s, %s mode, speed %s, %s", vehicle.name, url, args.mode,
-                        "max" if args.speed is None else f"{args.speed:g}",
-                        "true state (ODOMETRY)" if sensor_config is None
-                        else f"sensors {sensor_config.path} seed {sensor_config.seed}")
-            clock = MonotonicClock()
-            with stop_on_signals(stop):
-                if args.mode == "lockstep":
-                    pacer = LockstepPacer(args.speed, clock)
-                    run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder, sensors)
-                else:
-                    run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder, sensors)
-        finally:
-            endpoint.close()
+        LOGGER.info("plant %r on %s, %s mode, speed %s, %s", vehicle.name, url, args.mode,
+                    "max" if args.speed is None else f"{args.speed:g}",
+                    "true state (ODOMETRY)" if sensor_config is None
+                    else f"sensors {sensor_config.path} seed {sensor_config.seed}")
+        clock = MonotonicClock()
+        with stop_on_signals(stop):
+            if args.mode == "lockstep":
+                pacer = LockstepPacer(args.speed, clock)
+                run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder, sensors)
+            else:
+                run_realtime(plant, endpoint, queue, settings, RealTimeTicker(clock), stop, recorder, sensors)
     except TruthLogError as exc:
         raise OutputError(exc.strerror) from exc
     finally:

@@ -28,6 +28,7 @@ from sitl.cli import (
 from sitl.config import PlantVehicle
 from sitl.failures import FailureKind
 from sitl.link import FailureRequest
+from sitl.mav import mavlink2
 from sitl.truthlog import load_truth_log
 from tests.sitl.conftest import PAPER_TOML, REPO, PlantProcess
 from tests.sitl.peer import STEP_USEC, LockstepPeer
@@ -128,6 +129,19 @@ def test_duration_ends_the_run_and_the_truth_log_matches_the_states_sent(
     np.testing.assert_array_equal(log.position_x_m, [1.1, -1.1])
     np.testing.assert_array_equal(log.thrust_scale, [1.0, 0.95])
     np.testing.assert_allclose(log.actuator_position[0, :2], [4.905, 4.905 / 0.95], rtol=1e-9)
+
+
+def test_the_first_thing_the_plant_sends_is_a_boot_heartbeat(
+    make_peer: Callable[..., LockstepPeer], start_plant: Callable[..., PlantProcess], tmp_path: Path,
+) -> None:
+    """Sent before the physics is imported (sitl/cli.py): sequence number 0 of the plant's stream, MAV_STATE_BOOT."""
+    peer, plant = _logging_plant(make_peer, start_plant, tmp_path / "truth.npy", "--duration", "0.05")
+    assert _run_to_exit(peer, plant) == 0, plant.stderr()
+    (heartbeat,) = [m for m in peer.other if m.get_type() == "HEARTBEAT"]
+    assert (heartbeat.get_srcSystem(), heartbeat.get_srcComponent(), heartbeat.get_seq()) == (1, 25, 0)
+    assert (heartbeat.type, heartbeat.autopilot, heartbeat.system_status) == (
+        mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_INVALID, mavlink2.MAV_STATE_BOOT)
+    assert [s.time_usec for s in peer.samples] == [0, STEP_USEC, 2 * STEP_USEC, 3 * STEP_USEC, 4 * STEP_USEC]
 
 
 def test_fail_option_shows_from_exactly_its_step(
