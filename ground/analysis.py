@@ -52,6 +52,7 @@ from ground.acm import (
     VelocityEvent,
 )
 from ground.constraints import ConstraintActivation, constraints_activated, working_set_status
+from ground.decode import PacketDecoder
 from ground.link import StatusTextAssembler
 from ground.mav import mavlink2
 from ground.tlog import SequenceTracker, iter_tlog
@@ -300,7 +301,7 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
     AnalysisError
         When the tlog has no ACTUATOR_OUTPUT_STATUS from the FCS.
     """
-    mav = mavlink2.MAVLink(None)
+    decoder = PacketDecoder()  # fields as named tuples: no pymavlink message object per packet
     seq = SequenceTracker()
     u_cmd: dict[int, np.ndarray] = {}
     tau: dict[str, dict[int, tuple[float, float, float]]] = {"TAU_C": {}, "TAU_A": {}}
@@ -321,9 +322,8 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
         seq.observe(header.sysid, header.compid, header.seq)
         if header.msgid not in _WANTED_IDS:
             continue
-        try:
-            msg = mav.decode(bytearray(record.packet))
-        except Exception:  # noqa: BLE001 - a corrupt packet is skipped (pymavlink raises MAVError/struct.error)
+        msg = decoder.decode(record.packet)
+        if msg is None:  # a corrupt packet (bad CRC) is skipped
             continue
         kind = msg.get_type()
         if kind == "ACTUATOR_OUTPUT_STATUS":

@@ -16,7 +16,6 @@ from __future__ import annotations
 import struct
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Iterator, NamedTuple, Sequence
 
@@ -57,8 +56,8 @@ class PacketHeader(NamedTuple):
     payload_length: int
 
 
-def parse_header(buf: bytes, offset: int = 0) -> PacketHeader:
-    """Parse the MAVLink header at ``buf[offset:]``.
+def parse_header(buf: bytes, offset: int = 0, origin: int = 0) -> PacketHeader:
+    """Parse the MAVLink header at ``buf[offset:]`` (``payload_offset`` counted from ``buf[origin]``).
 
     Raises
     ------
@@ -82,7 +81,7 @@ def parse_header(buf: bytes, offset: int = 0) -> PacketHeader:
             sysid=buf[offset + 5],
             compid=buf[offset + 6],
             msgid=buf[offset + 7] | (buf[offset + 8] << 8) | (buf[offset + 9] << 16),
-            payload_offset=offset + HEADER_LEN_V2,
+            payload_offset=offset - origin + HEADER_LEN_V2,
             payload_length=payload_length,
         )
     elif magic == MAGIC_V1:
@@ -97,7 +96,7 @@ def parse_header(buf: bytes, offset: int = 0) -> PacketHeader:
             sysid=buf[offset + 3],
             compid=buf[offset + 4],
             msgid=buf[offset + 5],
-            payload_offset=offset + HEADER_LEN_V1,
+            payload_offset=offset - origin + HEADER_LEN_V1,
             payload_length=payload_length,
         )
     else:
@@ -244,8 +243,7 @@ class TlogWriter(Closing):
                 self._file.close()
 
 
-@dataclass(frozen=True)
-class TlogRecord:
+class TlogRecord(NamedTuple):
     """One ``.tlog`` record: wall-clock timestamp and one raw MAVLink packet with its parsed header."""
 
     timestamp_us: int
@@ -272,14 +270,9 @@ def iter_tlog(path: str | Path) -> Iterator[TlogRecord]:
         (timestamp_us,) = TIMESTAMP.unpack_from(data, offset)
         start = offset + TIMESTAMP.size
         try:
-            header = parse_header(data, start)
+            header = parse_header(data, start, start)  # payload offset from the packet's own first byte
         except TlogFormatError as exc:
             raise TlogFormatError(str(path), start, exc.reason) from None
         packet = data[start:start + header.length]
-        yield TlogRecord(timestamp_us=timestamp_us, packet=packet, header=_rebase(header, start))
+        yield TlogRecord(timestamp_us, packet, header)
         offset = start + header.length
-
-
-def _rebase(header: PacketHeader, start: int) -> PacketHeader:
-    """The header with its payload offset relative to the packet's own first byte."""
-    return header._replace(payload_offset=header.payload_offset - start)
