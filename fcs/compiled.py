@@ -21,7 +21,7 @@ from collections.abc import Callable
 from fractions import Fraction
 from typing import Any
 
-__all__ = ["compile_kernel", "enabled", "fma", "jitable", "new_floats", "new_indices", "new_signs"]
+__all__ = ["compile_kernel", "enabled", "fma", "hypot", "jitable", "new_floats", "new_indices", "new_signs"]
 
 _DISABLE_ENV = "VTOL_NO_NUMBA"
 
@@ -58,6 +58,14 @@ def fma(a: float, b: float, c: float) -> float:
     if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
         return float(Fraction(a) * Fraction(b) + Fraction(c))
     return a * b + c
+
+
+def hypot(a: float, b: float) -> float:
+    """``sqrt(a^2 + b^2)`` as the C library computes it (numpy's ``np.hypot`` and numba's ``math.hypot``; CPython's
+    own ``math.hypot`` rounds differently in about 1 case in 100)."""
+    import numpy as np
+
+    return float(np.hypot(a, b))
 
 
 _HELPERS: list[Callable[..., Any]] = []
@@ -99,6 +107,10 @@ def _register_overloads() -> None:
     @overload(fma)
     def _fma(a, b, c):  # type: ignore[no-untyped-def]
         return lambda a, b, c: _fused_multiply_add(float(a), float(b), float(c))
+
+    @overload(hypot)
+    def _hypot(a, b):  # type: ignore[no-untyped-def]
+        return lambda a, b: math.hypot(a, b)  # the C library's hypot in compiled code
 
     @overload(new_floats)
     def _new_floats(n):  # type: ignore[no-untyped-def]

@@ -90,7 +90,7 @@ class IncrementalAllocator(Allocator):
                 return np.abs(effectors.tau(sample.u_model + step, self._x_m) - sample.tau_c)[order]
 
             def effort(step: np.ndarray) -> float:
-                e = self._wu @ (step - du_pref)
+                e = self._wu_diagonal * (step - du_pref)  # = Wu @ (step - du_pref), Wu diagonal
                 return float(e @ e)
 
             at_zero, effort_zero = errors(np.zeros_like(du)), effort(np.zeros_like(du))
@@ -111,7 +111,7 @@ class IncrementalAllocator(Allocator):
 
             def weighted(step: np.ndarray) -> float:
                 primary = wv @ self._residual(sample.u_model + step, sample)
-                secondary = self._wu @ (step - du_pref)
+                secondary = self._wu_diagonal * (step - du_pref)  # = Wu @ (step - du_pref), Wu diagonal
                 return float(gamma * primary @ primary + secondary @ secondary)
 
             reference = weighted(np.zeros_like(du))

@@ -53,13 +53,14 @@ class Ca3Allocator(IncrementalAllocator):
     """Incremental allocation on the polar virtual controls (eqs 72-81) with the §4.6 drift correction."""
 
     method = "ca3"
+    _demand_polar: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+    """The last sample's ``(tau_c, p_c)`` (see :meth:`_polar_demand`)."""
 
     def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
         """``dp/du`` at the model position (eqs 77-81, derived) and ``d = p_c - p(u_model)``, angle wrapped."""
         u0 = sample.u_model
-        p_c = effectors.cartesian_demand_to_polar(sample.tau_c)
-        p_0 = effectors.polar_virtual_controls(u0, self._x_m)
-        jacobian = effectors.polar_virtual_jacobian(
+        p_c = self._polar_demand(sample)
+        p_0, jacobian = effectors.polar_virtual_point_and_jacobian(
             u0, self._x_m, min_force_n=DIRECTION_MIN_FORCE_N, direction_if_zero_rad=float(p_c[1])
         )
         increment = p_c - p_0
@@ -70,11 +71,19 @@ class Ca3Allocator(IncrementalAllocator):
             jacobian[1, :] = 0.0
         return jacobian, increment
 
+    def _polar_demand(self, sample: Sample) -> np.ndarray:
+        """``p_c``, the demand in polar form (section 5.4), computed once per sample (read, never changed)."""
+        cached_tau, p_c = self._demand_polar
+        if cached_tau is not sample.tau_c:
+            p_c = effectors.cartesian_demand_to_polar(sample.tau_c)
+            self._demand_polar = (sample.tau_c, p_c)
+        return p_c
+
     def _weights(self, sample: Sample) -> np.ndarray:
         """``Wv J_h(p_c)`` (``ca3_weighting = "cartesian"``) or ``diag(wv)`` on the polar rows (``"paper"``)."""
         if self._settings.ca3_weighting == "paper":
             return self._wv
-        return self._wv @ _polar_to_cartesian(effectors.cartesian_demand_to_polar(sample.tau_c))
+        return self._wv @ _polar_to_cartesian(self._polar_demand(sample))
 
     def _strict_channels(self, sample: Sample, jacobian: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Strict priority's levels are on ``[F_X, F_Z, M]``: the polar rows taken back to them through
@@ -92,7 +101,7 @@ class Ca3Allocator(IncrementalAllocator):
 
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """``p(u) - p_c``, the Gamma_tau row wrapped (zero where a resultant force is ~0)."""
-        p_c = effectors.cartesian_demand_to_polar(sample.tau_c)
+        p_c = self._polar_demand(sample)
         p = effectors.polar_virtual_controls(u, self._x_m)
         residual = p - p_c
         if p_c[0] > DIRECTION_MIN_FORCE_N and p[0] > DIRECTION_MIN_FORCE_N:

@@ -32,6 +32,7 @@ __all__ = [
     "polar_to_cartesian",
     "polar_virtual_controls",
     "polar_virtual_jacobian",
+    "polar_virtual_point_and_jacobian",
     "tau",
     "tau_jacobian",
 ]
@@ -186,10 +187,16 @@ def polar_virtual_controls(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarra
     numpy.ndarray
         ``(3,)`` (N, rad, N m); Gamma_tau in (-pi, pi] (0 when the force is exactly zero).
     """
-    thrust, tilt, x = _split(u, position_x_m)
-    tz = thrust * np.sin(tilt)
-    sx, sz = float(np.sum(thrust * np.cos(tilt))), float(np.sum(tz))
-    return np.array([np.hypot(sx, sz), np.arctan2(sz, sx), float(np.sum(x * tz))])
+    _, _, x = _split(u, position_x_m)
+    return _polar_point(np.ascontiguousarray(u, dtype=float), np.ascontiguousarray(x))[0]
+
+
+def _polar_point(u: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(p(u), |S|)`` for float64 arrays (the sums and hypot in a kernel, numpy's arctan2)."""
+    sums = np.empty(4)
+    kernels.load()["polar_sums_kernel"](u, x, sums)
+    sx, sz, moment, force = sums.tolist()
+    return np.array([force, np.arctan2(sz, sx), moment]), force
 
 
 def polar_virtual_jacobian(
@@ -217,19 +224,27 @@ def polar_virtual_jacobian(
     numpy.ndarray
         ``(3, 2n)``.
     """
-    thrust, tilt, x = _split(u, position_x_m)
-    sx, sz = float(np.sum(thrust * np.cos(tilt))), float(np.sum(thrust * np.sin(tilt)))
-    force = float(np.hypot(sx, sz))
+    return polar_virtual_point_and_jacobian(u, position_x_m, min_force_n=min_force_n,
+                                            direction_if_zero_rad=direction_if_zero_rad)[1]
+
+
+def polar_virtual_point_and_jacobian(
+    u: np.ndarray,
+    position_x_m: np.ndarray,
+    *,
+    min_force_n: float = 1e-9,
+    direction_if_zero_rad: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(polar_virtual_controls(u, x), polar_virtual_jacobian(u, x, ...))`` from one evaluation of the sums."""
+    _, _, x = _split(u, position_x_m)
+    u = np.ascontiguousarray(u, dtype=float)
+    x = np.ascontiguousarray(x)
+    point, force = _polar_point(u, x)
     defined = force > min_force_n
-    direction = float(np.arctan2(sz, sx)) if defined else float(direction_if_zero_rad)
-    e = tilt - direction
-    row_f = np.concatenate([np.cos(e), -thrust * np.sin(e)])
-    if defined:
-        row_g = np.concatenate([np.sin(e), thrust * np.cos(e)]) / force
-    else:
-        row_g = np.zeros(2 * x.shape[0])
-    row_m = np.concatenate([x * np.sin(tilt), x * thrust * np.cos(tilt)])
-    return np.vstack([row_f, row_g, row_m])
+    direction = float(point[1]) if defined else float(direction_if_zero_rad)
+    jacobian = np.empty((3, 2 * x.shape[0]))
+    kernels.load()["polar_rows_kernel"](u, x, direction, force, defined, jacobian)
+    return point, jacobian
 
 
 def cartesian_demand_to_polar(tau_c: np.ndarray) -> np.ndarray:

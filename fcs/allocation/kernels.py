@@ -7,7 +7,7 @@ kernels replace numpy expressions of the allocators and give the same bits, beca
 operations in the same order (docs/decisions.md, "Allocation kernels"):
 
 - elementwise ``+ - * /``, ``sin``, ``cos``, ``hypot``: the same operations (numpy's float64 sin/cos/hypot are
-  libm's here, as numba's are; tested);
+  libm's here, as numba's are; tested; :func:`fcs.compiled.hypot`: CPython's ``math.hypot`` is not libm's);
 - ``np.sum`` / ``ndarray.sum`` of a float64 vector: ``0.0 +`` numpy's pairwise sum (:func:`add_reduce`);
 - ``x @ y`` of two float64 vectors (BLAS ddot) and the entries of ``A @ A.T``: a fused-multiply-add chain from 0.0
   (:func:`dot`, :func:`fcs.compiled.fma`), for fewer than 16 terms (up to 7 fans; beyond, BLAS blocks the sum);
@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fcs import compiled
-from fcs.compiled import fma, jitable, new_floats
+from fcs.compiled import fma, hypot, jitable, new_floats
 
 __all__ = ["add_reduce", "dot", "load", "warm_up"]
 
@@ -334,12 +334,55 @@ def cartesian_box_kernel(t0, g0, dt_lo, dt_hi, dg_lo, dg_hi, lower, upper):  # t
         upper[n + i] = hi_z
 
 
+def polar_sums_kernel(u, x, out):  # type: ignore[no-untyped-def]
+    """CA3's sums (:func:`fcs.allocation.effectors.polar_virtual_controls`): ``out = [S_x, S_z, M, hypot(S_x, S_z)]``,
+    ``S_x = sum T cos G``, ``S_z = sum T sin G``, ``M = sum x T sin G`` (each a numpy sum of the products)."""
+    n = len(x)
+    work = new_floats(3 * n)
+    for i in range(n):
+        thrust = u[i]
+        tilt = u[n + i]
+        work[i] = thrust * math.cos(tilt)
+        tz = thrust * math.sin(tilt)
+        work[n + i] = tz
+        work[2 * n + i] = x[i] * tz
+    sx = add_reduce(work, 0, n)
+    sz = add_reduce(work, n, n)
+    out[0] = sx
+    out[1] = sz
+    out[2] = add_reduce(work, 2 * n, n)
+    out[3] = hypot(sx, sz)
+
+
+def polar_rows_kernel(u, x, direction, force, defined, jacobian):  # type: ignore[no-untyped-def]
+    """``dp/du`` (3 x 2n, :func:`fcs.allocation.effectors.polar_virtual_jacobian`) given the resultant's direction
+    and size; the Gamma_tau row is zero unless ``defined``."""
+    n = len(x)
+    for i in range(n):
+        thrust = u[i]
+        tilt = u[n + i]
+        e = tilt - direction
+        ce = math.cos(e)
+        se = math.sin(e)
+        jacobian[0, i] = ce
+        jacobian[0, n + i] = -thrust * se
+        if defined:
+            jacobian[1, i] = se / force
+            jacobian[1, n + i] = thrust * ce / force
+        else:
+            jacobian[1, i] = 0.0
+            jacobian[1, n + i] = 0.0
+        jacobian[2, i] = x[i] * math.sin(tilt)
+        jacobian[2, n + i] = x[i] * thrust * math.cos(tilt)
+
+
 # ----------------------------------------------------------------------------------------------------
 # compiled or interpreted
 # ----------------------------------------------------------------------------------------------------
 
 _KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, gram_kernel, sample_kernel, project_kernel,
-                                            finish_kernel, weighted_damping_kernel, cartesian_box_kernel)
+                                            finish_kernel, weighted_damping_kernel, cartesian_box_kernel,
+                                            polar_sums_kernel, polar_rows_kernel)
 _loaded: dict[str, Any] = {}
 
 
@@ -367,6 +410,8 @@ def _examples(m: int, frozen: bool) -> dict[str, tuple[Any, ...]]:
                           np.empty(m, np.int8), np.empty(3)),
         "weighted_damping_kernel": (v(), v(), v(), v(3), v(3), v(), 1e6, v(n), 8),
         "cartesian_box_kernel": (v(n), v(n), v(n), v(n), v(n), v(n), np.empty(m), np.empty(m)),
+        "polar_sums_kernel": (v(), v(n), np.empty(4)),
+        "polar_rows_kernel": (v(), v(n), 0.5, 2.0, True, np.empty((3, m))),
     }
 
 

@@ -199,3 +199,22 @@ def test_compiled_kernels_take_read_only_inputs() -> None:
     out = np.empty(3)
     kernels.load()["tau_kernel"](u, x, out)  # a mix of read-only and writeable inputs: no compilation needed
     assert same(out, numpy_tau(u, x))
+
+
+def test_polar_virtual_controls_and_jacobian(k: dict) -> None:
+    for n, u, x, rng in cases(300):
+        thrust, tilt = u[:n], u[n:]
+        sums = np.empty(4)
+        k["polar_sums_kernel"](u, x, sums)
+        tz = thrust * np.sin(tilt)
+        sx, sz = float(np.sum(thrust * np.cos(tilt))), float(np.sum(tz))
+        assert same(sums, np.array([sx, sz, float(np.sum(x * tz)), np.hypot(sx, sz)]))
+        direction, force = float(np.arctan2(sz, sx)), float(np.hypot(sx, sz))
+        defined = force > 1e-9 and bool(rng.uniform() < 0.8)  # as polar_virtual_jacobian calls it
+        jacobian = np.empty((3, 2 * n))
+        k["polar_rows_kernel"](u, x, direction, force, defined, jacobian)
+        e = tilt - direction
+        row_g = np.concatenate([np.sin(e), thrust * np.cos(e)]) / force if defined else np.zeros(2 * n)
+        expected = np.vstack([np.concatenate([np.cos(e), -thrust * np.sin(e)]), row_g,
+                              np.concatenate([x * np.sin(tilt), x * thrust * np.cos(tilt)])])
+        assert same(jacobian, expected)
