@@ -124,7 +124,7 @@ class StepOutput:
 def _frozen(a: np.ndarray) -> np.ndarray:
     """``a`` itself, made read-only: for an array this module created and nothing else holds, so that the command
     sent, its record and the last command can share it without copies."""
-    a.flags.writeable = False
+    a.setflags(write=False)  # (cheaper than the flags object)
     return a
 
 

@@ -217,6 +217,12 @@ class StateEstimator:
         self._g = float(gravity_m_per_s2)
         self._kf = _filter_class()(dim_x=8, dim_z=1)
         self._noise: tuple[float, np.ndarray] | None = None  # (dt, Q) of the last propagation
+        velocity_var = settings.gps_velocity_noise_m_per_s ** 2 + 0.01 ** 2 / 12.0  # cm/s on the wire
+        self._r_baro = np.array([[settings.baro_noise_m ** 2]])  # measurement covariances (read-only: shared)
+        self._r_gps = np.diag([settings.gps_position_noise_horizontal_m ** 2,
+                               settings.gps_position_noise_vertical_m ** 2, velocity_var, velocity_var])
+        self._r_baro.setflags(write=False)
+        self._r_gps.setflags(write=False)
         self._buffer: deque[_Entry] = deque(maxlen=int(math.ceil(settings.gps_max_latency_s / 0.01)) + 2)
         self._initialised = False
         self.counters = EstimatorCounters()
@@ -324,8 +330,8 @@ class StateEstimator:
     def _update_baro(self, entry: _Entry) -> None:
         st = self.settings
         hx, jac = _baro_model(self._kf.x.reshape(8), st.baro_lag_s)
-        ok, self._baro_ratio = self._gated_update(np.array([entry.baro_altitude_m]), hx, jac,
-                                                  np.array([[st.baro_noise_m ** 2]]), st.baro_gate_chi2)
+        ok, self._baro_ratio = self._gated_update(np.array([entry.baro_altitude_m]), hx, jac, self._r_baro,
+                                                  st.baro_gate_chi2)
         if ok:
             self.counters.baro_accepted += 1
         else:
@@ -334,11 +340,8 @@ class StateEstimator:
     def _update_gps(self, fix: GpsFix) -> bool:
         st = self.settings
         hx, jac = _gps_model(self._kf.x.reshape(8))
-        velocity_var = st.gps_velocity_noise_m_per_s ** 2 + 0.01 ** 2 / 12.0  # cm/s on the wire
-        r = np.diag([st.gps_position_noise_horizontal_m ** 2, st.gps_position_noise_vertical_m ** 2,
-                     velocity_var, velocity_var])
         z = np.array([fix.north_m, fix.altitude_m, fix.v_north_m_per_s, fix.v_down_m_per_s])
-        ok, self._gps_ratio = self._gated_update(z, hx, jac, r, st.gps_gate_chi2)
+        ok, self._gps_ratio = self._gated_update(z, hx, jac, self._r_gps, st.gps_gate_chi2)
         return ok
 
     def _take_gps(self, fix: GpsFix) -> None:
@@ -401,16 +404,17 @@ class StateEstimator:
         assert entry.s is not None and entry.p is not None
         s, p = entry.s, entry.p
         st = self.settings
-        q = entry.imu.q_rad_per_s - s[_BG]
+        values = s.tolist()  # the same floats as s[i], without a numpy scalar each
+        q = entry.imu.q_rad_per_s - values[_BG]
         cov = np.empty((6, 6))
         cov[:5, :5] = p[:5, :5]  # x, h, u, w, theta: the filter's first five states, in this order
         cov[5, :5] = cov[:5, 5] = -p[_BG, :5]
         cov[5, 5] = p[_BG, _BG] + st.gyro_noise_rad_per_s ** 2
-        x = np.array([s[_U], s[_W], q, s[_TH], s[_X], -s[_H]])
-        force = np.array([entry.imu.f_x_m_per_s2 - s[_BAX], entry.imu.f_z_m_per_s2 - s[_BAZ]])
+        x = np.array([values[_U], values[_W], q, values[_TH], values[_X], -values[_H]])
+        force = np.array([entry.imu.f_x_m_per_s2 - values[_BAX], entry.imu.f_z_m_per_s2 - values[_BAZ]])
         for array in (x, cov, force):
-            array.flags.writeable = False
+            array.setflags(write=False)
         bias = s[_BAX:_BG + 1].copy()
-        bias.flags.writeable = False
+        bias.setflags(write=False)
         return Estimate(entry.time_usec, x, cov, bias, force, self._gps_glitch, self._gps_ratio, self._baro_ratio,
                         self.counters.rejected)
