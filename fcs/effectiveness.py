@@ -125,11 +125,12 @@ class EffectivenessEstimator:
 
     def _scalar_update(self, h: np.ndarray, y: float, r: float) -> float:
         """One scalar Kalman update; returns the normalised innovation."""
-        s = float(h @ self.p @ h) + r
+        hp = h @ self.p  # h^T P, used twice (the same product both times)
+        s = float(hp @ h) + r
         innovation = y - float(h @ self.e)
         gain = self.p @ h / s
         self.e = self.e + gain * innovation
-        self.p = self.p - np.outer(gain, h @ self.p)
+        self.p = self.p - np.outer(gain, hp)
         return innovation / math.sqrt(s)
 
     def update(self, readings: np.ndarray, specific_force: np.ndarray, q_rad_per_s: float,
