@@ -20,7 +20,8 @@ A second table times the warm sequence and bvls each back to back (the whole seq
 that is how the solver runs in the flight loop, with warm caches and no timer call per solve.
 
 Allocator section (:func:`bench_allocators`): ``allocate()`` per method on the paper vehicle with
-configs/fcs.toml along a 100 Hz demand sequence.
+configs/fcs.toml along a 100 Hz demand sequence, and its median as a multiple of the warm 3x4 solve's median
+measured above in the same run (what the allocator costs around its solve).
 
 Times are per call, from ``time.perf_counter_ns``, after a warm-up; the table gives the median and the
 99th percentile in microseconds and the median ratio against scipy measured in the same run.
@@ -258,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     for label, vehicle_file in (("3x4", "paper.toml"), ("3x12", "six_fan.toml")):
         results = bench_solver(solver_sequence(vehicle_file, steps), passes)
         scipy_median = results["scipy bvls"][0]
+        if label == "3x4":
+            warm_3x4_us = results["solve_wls warm"][0]
         for name, (median, p99, its) in results.items():
             ratio = f"{median / scipy_median:11.3f}" if name != "scipy bvls" else f"{'':11s}"
             print(f"{label:8s} {name:16s} {median:10.1f} {p99:10.1f} {its:10.2f} {ratio}")
@@ -272,9 +275,10 @@ def main(argv: list[str] | None = None) -> int:
         print("allocators: skipped (fcs.allocation.make_allocator not available)")
         return 0
     print(f"allocators: paper vehicle, configs/fcs.toml, {steps} samples x {passes} passes, allocate() per call")
-    print(f"{'method':8s} {'median us':>10s} {'p99 us':>10s} {'mean iter':>10s} {'converged':>10s}")
+    print(f"{'method':8s} {'median us':>10s} {'p99 us':>10s} {'mean iter':>10s} {'converged':>10s} "
+          f"{'x 3x4 warm solve':>17s}")
     for method, (median, p99, its, conv) in allocators.items():
-        print(f"{method:8s} {median:10.1f} {p99:10.1f} {its:10.2f} {conv:10.3f}")
+        print(f"{method:8s} {median:10.1f} {p99:10.1f} {its:10.2f} {conv:10.3f} {median / warm_3x4_us:17.1f}")
     return 0
 
 

@@ -107,16 +107,17 @@ class Ca1Allocator(Allocator):
         """
         if budget <= 0:
             return clipped, None
-        jacobian = effectors.tau_jacobian(clipped, self._x_m)  # eq 67
-        jacobian[:, sample.locked] = 0.0
+        jacobian, tau_clipped = effectors.tau_and_jacobian(clipped, self._x_m)  # eq 67 and g(clipped)
         du_lower = sample.lower - clipped
         du_upper = sample.upper - clipped
         warm_w = np.zeros(2 * self._n, dtype=np.int8)
         warm_w[clipped > polar] = -1  # clipped up onto its lower bound
         warm_w[clipped < polar] = 1
-        warm_w[sample.locked] = 0
-        correction = self._solve(jacobian, sample.tau_c - effectors.tau(clipped, self._x_m), du_lower, du_upper,
-                                 wv=self._wv, wu=self._wu,
-                                 u_pref=np.where(sample.locked, 0.0, polar - clipped), u0=np.zeros(2 * self._n),
-                                 W0=warm_w, i_max=budget, memory="polar")
+        u_pref = polar - clipped
+        if sample.any_locked:
+            jacobian[:, sample.locked] = 0.0
+            warm_w[sample.locked] = 0
+            u_pref = np.where(sample.locked, 0.0, u_pref)
+        correction = self._solve(jacobian, sample.tau_c - tau_clipped, du_lower, du_upper, wv=self._wv, wu=self._wu,
+                                 u_pref=u_pref, u0=np.zeros(2 * self._n), W0=warm_w, i_max=budget, memory="polar")
         return clipped + correction.u, correction
