@@ -8,6 +8,7 @@ and six-fan sizes. The interpreted path is the kernel functions themselves (what
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ import pytest
 from fcs import compiled
 from fcs.allocation import kernels
 
+ROOT = Path(__file__).resolve().parents[3]
 TOL = kernels.BOUND_TOL
 PATHS = ["python"] + (["compiled"] if compiled.enabled() else [])
 
@@ -218,3 +220,34 @@ def test_polar_virtual_controls_and_jacobian(k: dict) -> None:
         expected = np.vstack([np.concatenate([np.cos(e), -thrust * np.sin(e)]), row_g,
                               np.concatenate([x * np.sin(tilt), x * thrust * np.cos(tilt)])])
         assert same(jacobian, expected)
+
+
+@pytest.mark.skipif(not compiled.enabled(), reason="numba not available")
+@pytest.mark.parametrize("method", ["pinv", "ca1", "ca2", "ca3"])
+def test_allocators_fly_the_same_bits_on_both_paths(method: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A saturating sequence with a stuck tilt from sample 60: every result field byte for byte, the interpreted
+    kernels (what VTOL_NO_NUMBA=1 runs) against the compiled ones."""
+    from fcs.allocation import make_allocator
+    from fcs.config import load_fcs, load_vehicle
+
+    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
+    settings = load_fcs(ROOT / "configs" / "fcs.toml")
+    weight_n = vehicle.mass_kg * vehicle.gravity_m_per_s2
+
+    def fly() -> list[tuple[object, ...]]:
+        allocator = make_allocator(method, vehicle, settings)
+        allocator.reset(vehicle.hover_trim())
+        rows = []
+        for i in range(120):
+            t = 0.01 * i
+            if i == 60:
+                allocator.set_locked(2, float(allocator.u_model[2]))
+            r = allocator.allocate(np.array([6.0 * math.sin(3.0 * t), -1.3 * weight_n * (1.0 + 0.3 * math.sin(t)),
+                                             2.0 * math.sin(2.0 * t)]))
+            rows.append((r.u.tobytes(), r.iterations, r.converged, r.solver_working_set.tobytes(),
+                         r.position_bound.tobytes(), r.rate_bound.tobytes(), r.tau_achieved.tobytes(), r.projected))
+        return rows
+
+    compiled_rows = fly()
+    monkeypatch.setattr(kernels, "_loaded", {f.__name__: f for f in kernels._KERNELS})
+    assert fly() == compiled_rows
