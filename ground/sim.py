@@ -137,7 +137,8 @@ class SimSettings:
     speed: str = "max"                 # "max" or a real-time factor as text ("1", "3", ...)
     instance: int | None = None        # None: the first free one from a random start
     fcs_config: Path = FCS_CONFIG
-    startup_timeout_s: float = 60.0    # process start-up (imports) until the FCS heartbeat
+    startup_timeout_s: float = 60.0    # process start-up until the FCS's first heartbeat (BOOT comes in < 1 s)
+    boot_timeout_s: float = 300.0      # ... until its ready heartbeat, while BOOT ones come (a cold kernel cache)
     stall_timeout_s: float = 30.0      # wall seconds without simulation progress
     progress: bool = True
     truth_override: Path | None = None  # the plant's truth override file (model mismatch), None: the vehicle file
@@ -403,7 +404,7 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config, procs.lifeline_fd,
                                         estimator, key_file, stats["fcs"]),
                         cwd=REPO_ROOT, env=env)
-            _wait_heartbeat(link, procs, settings.startup_timeout_s)
+            _wait_heartbeat(link, procs, settings.startup_timeout_s, settings.boot_timeout_s, stderr)
             _check_own_fcs(link, procs, instance)
             check_method(link, method)
             upload_timeline(link, acm, say=LOG.info)
@@ -460,16 +461,32 @@ def _check_own_fcs(link: GroundLink, procs: Supervisor, instance: int) -> None:
                        f"{address[1]}, not from the FCS this run started: refusing to send it anything")
 
 
-def _wait_heartbeat(link: GroundLink, procs: Supervisor, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
+BOOT_NOTICE_S = 10.0  # a still-starting FCS is mentioned once after this long (compiling its kernels?)
+
+
+def _wait_heartbeat(link: GroundLink, procs: Supervisor, timeout_s: float, boot_timeout_s: float,
+                    stderr: TextIO) -> None:
+    """Until the FCS's ready HEARTBEAT: ``timeout_s`` for a first one; while it announces MAV_STATE_BOOT (alive,
+    still loading: a cold numba cache compiles for a minute or more), up to ``boot_timeout_s`` in all."""
+    start = time.monotonic()
+    noticed = False
     while True:
         procs.check_running()
         try:
             link.wait_fcs(0.25)
             return
         except LinkError:
-            if time.monotonic() >= deadline:
-                raise LinkError(f"no FCS heartbeat on {link.address} within {timeout_s:g} s "
+            waited = time.monotonic() - start
+            booting = link.fcs_heartbeat is not None
+            if booting and not noticed and waited >= BOOT_NOTICE_S:
+                noticed = True
+                print(f"vtol-sim: the FCS is still starting after {waited:.0f} s (MAV_STATE_BOOT; compiling its "
+                      f"kernels on a cold cache takes a minute or more: `make kernels` does it once); waiting up to "
+                      f"{boot_timeout_s:g} s", file=stderr)
+            limit = boot_timeout_s if booting else timeout_s
+            if waited >= limit:
+                still = " (the FCS is still starting: its HEARTBEATs say MAV_STATE_BOOT)" if booting else ""
+                raise LinkError(f"no FCS heartbeat on {link.address} within {limit:g} s{still} "
                                 f"(fcs output:\n{procs.tail('fcs')})") from None
 
 

@@ -134,6 +134,26 @@ def test_no_heartbeat_times_out_and_stops_both(tmp_path: Path, monkeypatch: pyte
     assert pids and not any(alive(pid) for pid in pids)
 
 
+# The FCS's own start-up HEARTBEAT (fcs.heartbeat.BootHeartbeat, as ``python -m fcs`` starts it), then never ready:
+# an FCS stuck loading (e.g. compiling its kernels on a cold cache).
+BOOTING = ("import sys, threading; from fcs.heartbeat import BootHeartbeat; "
+           "print('boot', BootHeartbeat.start(sys.argv[1:]) is not None, flush=True); threading.Event().wait(120)")
+
+
+def test_a_booting_fcs_is_waited_for_longer_and_named_still_starting(tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    real_fcs_argv = sim.fcs_argv
+    monkeypatch.setattr(sim, "fcs_argv", lambda *a, **k: [sys.executable, "-c", BOOTING, *real_fcs_argv(*a, **k)[3:]])
+    monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", SLEEPER])
+    monkeypatch.setattr(sim, "BOOT_NOTICE_S", 1.0)
+    settings = sim.SimSettings(startup_timeout_s=2.0, boot_timeout_s=4.0, progress=False)
+    err = io.StringIO()
+    with pytest.raises(LinkError, match=r"within 4 s \(the FCS is still starting: its HEARTBEATs say MAV_STATE_BOOT\)"):
+        sim.fly(load_acm(ACM1), "ca2", tmp_path, settings=settings, stderr=err)
+    assert "boot True" in (tmp_path / "fcs.log").read_text()
+    assert "the FCS is still starting after" in err.getvalue() and "waiting up to 4 s" in err.getvalue()
+
+
 def test_unknown_method_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown allocator"):
         sim.fly(load_acm(ACM1), "lqr", tmp_path)
