@@ -24,6 +24,7 @@ kernels: $(STAMP)
 	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
 	$(BIN)/python -c 'from fcs.allocation.kernels import warm_up; print("allocation kernels:", warm_up())'
 	$(BIN)/python -c 'from sitl.rigid_body import warm_up; print("plant RK4 kernel:", warm_up())'
+	$(BIN)/python -c 'from sitl.step_kernel import warm_up; print("plant period kernel:", warm_up())'
 
 demo: kernels
 	$(BIN)/python -m ground.sim compare acm1 --out out

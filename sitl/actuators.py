@@ -28,13 +28,17 @@ stepped together with the precomputed discrete matrices (one vectorised update p
 :meth:`ActuatorBank.advance` runs a whole control period (K physics steps, command held). It computes the
 closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u for all k and all actuators at once (powers precomputed
 per K); for an actuator on which no limit acts during the K steps this is its trajectory (the same as K single
-steps, to rounding); the actuators a limit acts on are redone step by step with the saturation logic above.
+steps, to rounding); the actuators a limit acts on are redone step by step with the saturation logic above. That
+loop is :func:`sitl.step_kernel.advance_actuators`, scalar code compiled by numba (interpreted without it), which
+the plant's whole-period kernel runs too.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import expm
+
+from sitl import step_kernel
 
 __all__ = ["ActuatorBank", "discretise_second_order"]
 
@@ -124,12 +128,14 @@ class ActuatorBank:
         self._a11, self._a12 = a_d[:, 0, 0].copy(), a_d[:, 0, 1].copy()
         self._a21, self._a22 = a_d[:, 1, 0].copy(), a_d[:, 1, 1].copy()
         self._b1, self._b2 = b_d[:, 0].copy(), b_d[:, 1].copy()
+        self._coeffs = np.ascontiguousarray(np.stack([self._a11, self._a12, self._b1, self._a21, self._a22, self._b2]))
         self._a_d = a_d
         self._b_d = b_d
         self._a_d.flags.writeable = False
         self._b_d.flags.writeable = False
         self._size = m
-        self._power_cache: dict[int, tuple[np.ndarray, ...]] = {}
+        self._power_cache: dict[int, np.ndarray] = {}
+        self._bounds = np.ascontiguousarray(np.stack([self._u_min, self._u_max, self._rate_limit]))
         if position is None:
             position = np.clip(np.zeros(m), self._u_min, self._u_max)
         self._position = _vector("position", position, m)
@@ -206,13 +212,14 @@ class ActuatorBank:
         if hold is not None and hold.any():
             x_new[hold] = x[hold]
             v_new[hold] = 0.0
-        self._position = x_new
-        self._velocity = v_new
+        self._position[:] = x_new  # in place: the arrays of period_arrays() stay the bank's
+        self._velocity[:] = v_new
 
-    def _powers(self, count: int) -> tuple[np.ndarray, ...]:
-        """(count + 1, m) coefficients of x_k, v_k (k = 0..count) in x_0, v_0 and u, cached per count.
+    def _powers(self, count: int) -> np.ndarray:
+        """(6, count + 1, m) coefficients of x_k, v_k (k = 0..count) in x_0, v_0 and u, cached per count.
 
-        x_k = A_d^k [x_0, v_0] + (sum_{j<k} A_d^j) B_d u: row 0 is the identity, so x_0 comes back exactly.
+        x_k = A_d^k [x_0, v_0] + (sum_{j<k} A_d^j) B_d u: row 0 is the identity, so x_0 comes back exactly. The six
+        rows are those of :attr:`_coeffs` (a11, a12, b1, a21, a22, b2) raised to step k.
         """
         if count not in self._power_cache:
             m = self._size
@@ -223,50 +230,23 @@ class ActuatorBank:
             for k in range(count):
                 gamma[k + 1] = np.einsum("mij,mj->mi", self._a_d, gamma[k]) + self._b_d
                 phi[k + 1] = np.einsum("mij,mjk->mik", self._a_d, phi[k])
-            self._power_cache[count] = (phi[:, :, 0, 0].copy(), phi[:, :, 0, 1].copy(), gamma[:, :, 0].copy(),
-                                        phi[:, :, 1, 0].copy(), phi[:, :, 1, 1].copy(), gamma[:, :, 1].copy())
+            self._power_cache[count] = np.ascontiguousarray(np.stack(
+                [phi[:, :, 0, 0], phi[:, :, 0, 1], gamma[:, :, 0], phi[:, :, 1, 0], phi[:, :, 1, 1], gamma[:, :, 1]]))
         return self._power_cache[count]
 
-    def _saturated_path(self, j: int, u_cmd: float, rate: float, count: int) -> tuple[list[float], list[float]]:
-        """Actuator j stepped ``count`` times with the limits of :meth:`step`, on Python floats.
-
-        The same arithmetic, in the same order, as :meth:`step` (so the same numbers); used by :meth:`advance`
-        only for the actuators a limit acts on.
-        """
-        a11, a12, b1 = float(self._a11[j]), float(self._a12[j]), float(self._b1[j])
-        a21, a22, b2 = float(self._a21[j]), float(self._a22[j]), float(self._b2[j])
-        low, high = float(self._u_min[j]), float(self._u_max[j])
-        max_move = rate * self._dt_s
-        x, v = float(self._position[j]), float(self._velocity[j])
-        xs, vs = [x], [v]
-        for _ in range(count):
-            x_new = a11 * x + a12 * v + b1 * u_cmd
-            v_new = a21 * x + a22 * v + b2 * u_cmd
-            if v_new > rate:
-                v_new = rate
-            elif v_new < -rate:
-                v_new = -rate
-            move = x_new - x
-            if move > max_move:
-                move = max_move
-            elif move < -max_move:
-                move = -max_move
-            x_new = x + move
-            if x_new < low:
-                x_new, v_new = low, 0.0
-            elif x_new > high:
-                x_new, v_new = high, 0.0
-            x, v = x_new, v_new
-            xs.append(x)
-            vs.append(v)
-        return xs, vs
+    def period_arrays(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What :func:`sitl.step_kernel.period_kernel` reads for ``count`` steps: bounds (3, m), one-step
+        coefficients (6, m), their powers (6, count + 1, m), and the bank's own position and velocity (m,), which
+        the kernel overwrites with the state after the period."""
+        return self._bounds, self._coeffs, self._powers(count), self._position, self._velocity
 
     def advance(self, u_cmd: np.ndarray, count: int, rate_scale: np.ndarray | None = None,
                 hold: np.ndarray | None = None) -> np.ndarray:
         """Advance ``count`` physics steps with ``u_cmd`` held; the same result as ``count`` calls of :meth:`step`.
 
-        All actuators are first advanced in closed form (vectorised over actuators and steps); the few on which
-        a limit would act on any of the steps are then redone step by step with the limits.
+        All actuators are first advanced in closed form; the few on which a limit would act on any of the steps
+        are then redone step by step with the limits (:func:`sitl.step_kernel.advance_actuators`, compiled when
+        numba is there).
 
         Parameters
         ----------
@@ -282,20 +262,11 @@ class ActuatorBank:
         """
         if count < 1:
             raise ValueError(f"count must be >= 1 (got {count})")
-        x0, v0 = self._position, self._velocity
-        p11, p12, g1, p21, p22, g2 = self._powers(count)
-        x = p11 * x0 + p12 * v0 + g1 * u_cmd
-        v = p21 * x0 + p22 * v0 + g2 * u_cmd
-        rate = self._rate_limit if rate_scale is None else self._rate_limit * rate_scale
-        free = ((np.abs(v) <= rate) & (x >= self._u_min) & (x <= self._u_max)).all(axis=0)
-        free &= (np.abs(x[1:] - x[:-1]) <= rate * self._dt_s).all(axis=0)
-        if hold is not None and hold.any():
-            x[:, hold] = x0[hold]
-            v[:, hold] = 0.0
-            free |= hold
-        if not free.all():
-            for j in np.flatnonzero(~free):
-                x[:, j], v[:, j] = self._saturated_path(int(j), float(u_cmd[j]), float(rate[j]), count)
-        self._position = x[-1].copy()
-        self._velocity = v[-1].copy()
-        return x
+        m = self._size
+        xs, vs = np.empty((count + 1, m)), np.empty((count + 1, m))
+        scale = np.ones(m) if rate_scale is None else np.ascontiguousarray(rate_scale, dtype=float)
+        held = np.zeros(m) if hold is None else np.ascontiguousarray(hold, dtype=float)
+        step_kernel.actuators()(np.ascontiguousarray(u_cmd, dtype=float), int(count), self._dt_s, self._bounds,
+                                self._coeffs, self._powers(count), scale, held, self._position, self._velocity,
+                                xs, vs)
+        return xs

@@ -9,6 +9,7 @@ interpreted path.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import os
 from collections.abc import Callable
@@ -24,6 +25,12 @@ def enabled() -> bool:
     for name in ("VTOL_NO_NUMBA", "NUMBA_DISABLE_JIT"):
         if os.environ.get(name, "") not in ("", "0"):
             return False
+    return _numba_installed()
+
+
+@functools.cache
+def _numba_installed() -> bool:
+    """Whether numba can be imported (looked up once per process: a look-up costs microseconds, every step asks)."""
     return importlib.util.find_spec("numba") is not None
 
 

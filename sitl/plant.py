@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from sitl import step_kernel
 from sitl.actuators import ActuatorBank
 from sitl.config import PlantVehicle
 from sitl.failures import FailureTable, inject
@@ -122,13 +123,16 @@ class Plant:
             raise ValueError(f"initial_u {u0} lies outside the actuator limits [{vehicle.u_min}, {vehicle.u_max}]")
         self._body = RigidBody(vehicle.mass_kg, vehicle.gravity_m_per_s2, vehicle.inertia_yy_kg_m2,
                                vehicle.position_x_m, vehicle.thrust_scale)
-        warm_up()  # the RK4 kernel is loaded here, never in a physics step
+        warm_up()  # the kernels are loaded here, never in a physics step
+        step_kernel.warm_up()
         self._bank = ActuatorBank(vehicle.omega_n_rad_per_s, vehicle.zeta, vehicle.u_min, vehicle.u_max,
                                   vehicle.rate_limit, self._physics_dt_s, position=u0)
-        self._failures = FailureTable.healthy(vehicle.n_thrusters)
         self._state = state
         self._command = u0.copy()
         self._physics_steps = 0
+        self._thrust_scale = np.array(vehicle.thrust_scale, dtype=float)
+        self._set_failures(FailureTable.healthy(vehicle.n_thrusters))
+        self._period = _PeriodBuffers(m, vehicle.n_thrusters, 0)
 
     # ------------------------------------------------------------------------------------- read access
 
@@ -192,6 +196,11 @@ class Plant:
 
     # ------------------------------------------------------------------------------------------ update
 
+    def _set_failures(self, table: FailureTable) -> None:
+        """Install a failure table and the (3, 2n) code / factor / anchor array the period kernel reads."""
+        self._failures = table
+        self._fail = np.ascontiguousarray(np.stack([table.code.astype(float), table.factor, table.anchor]))
+
     def validate_command(self, u_cmd: np.ndarray) -> np.ndarray:
         """The command as the plant will apply it: checked (2n finite values) and clipped into the limits.
 
@@ -214,6 +223,9 @@ class Plant:
     def step(self, u_cmd: np.ndarray, dt_s: float = CONTROL_PERIOD_S) -> None:
         """Integrate one control period with ``u_cmd`` held (ZOH).
 
+        The command is checked and clipped as :meth:`validate_command` does; the actuators, the failures and the
+        forces of the whole period are one kernel (:mod:`sitl.step_kernel`), then the RK4 loop (:mod:`sitl.rigid_body`).
+
         Parameters
         ----------
         u_cmd
@@ -226,13 +238,26 @@ class Plant:
         ValueError
             Bad command or period; the plant is unchanged.
         """
-        command = self.validate_command(u_cmd)
-        count = _step_count(float(dt_s), self._physics_dt_s, "dt_s")
-        hold = self._failures.hold_mask()
-        rate_scale = self._failures.rate_scale()
-        measured = self._bank.advance(command, count, rate_scale, hold)
-        physical = self._failures.physical(measured, self._vehicle.u_min, self._vehicle.u_max)
-        self._state = self._body.integrate(self._state, physical, self._physics_dt_s)
+        m = self._vehicle.n_actuators
+        try:
+            command = np.array(u_cmd, dtype=float)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"actuator command must be {m} numbers (got {u_cmd!r})") from error
+        if command.shape != (m,):
+            raise ValueError(f"actuator command must have shape ({m},) (got {command.shape})")
+        period = self._period
+        if dt_s != period.dt_s:
+            count = _step_count(float(dt_s), self._physics_dt_s, "dt_s")
+            period = self._period = _PeriodBuffers(m, self._vehicle.n_thrusters, count, dt_s)
+        count = period.count
+        bounds, coeffs, powers, position, velocity = self._bank.period_arrays(count)
+        if not period.kernel(command, count, self._physics_dt_s, bounds, coeffs, powers, self._fail,
+                             self._thrust_scale, position, velocity, period.xs, period.vs, period.nodes, period.taus,
+                             period.lift, period.cosines):
+            raise ValueError(f"actuator command must be finite (got {command})")
+        # the moment as RigidBody.forces computes it (a BLAS product: step_kernel's docstring)
+        period.taus[:, 2] = period.lift @ self._body.position_x_m
+        self._state = self._body.integrate_forces(self._state, period.taus, count, self._physics_dt_s)
         self._command = command
         self._physics_steps += count
 
@@ -265,7 +290,22 @@ class Plant:
             self._vehicle.u_min, self._vehicle.u_max)
         for j in indices:
             self._bank.set_state(int(j), float(position[j]), float(velocity[j]))
-        self._failures = table
+        self._set_failures(table)
         _LOG.info("t = %.3f s: failure %s on %s instance %d (factor %g) -> actuator indices %s (0-based, ordered as u)",
                   self.time_s, kind, unit, instance, factor, [int(j) for j in indices])
         return tuple(int(j) for j in indices)
+
+
+class _PeriodBuffers:
+    """The kernel and the work arrays of one control period of ``count`` physics steps (reused every step)."""
+
+    def __init__(self, m: int, n: int, count: int, dt_s: float = math.nan) -> None:
+        self.kernel = step_kernel.period()
+        self.count = count
+        self.dt_s = dt_s  # NaN until the first step: never equal, so the first step computes the count
+        self.xs = np.empty((count + 1, m))
+        self.vs = np.empty((count + 1, m))
+        self.nodes = np.empty((2 * count + 1, m))
+        self.taus = np.empty((2 * count + 1, 3))
+        self.lift = np.empty((2 * count + 1, n))
+        self.cosines = np.empty((2 * count + 1, n))

@@ -260,14 +260,35 @@ class RigidBody:
             (6,) state at the last node.
         """
         nodes = np.asarray(actuator_nodes, dtype=float)
-        steps = nodes.shape[0] - 1
         # one force evaluation for the K + 1 nodes and the K midpoints together
         taus = self.forces(np.concatenate([nodes, 0.5 * (nodes[:-1] + nodes[1:])]))
+        return self.integrate_forces(state, taus, nodes.shape[0] - 1, dt_s)
+
+    def integrate_forces(self, state: np.ndarray, taus: np.ndarray, steps: int, dt_s: float) -> np.ndarray:
+        """``steps`` RK4 steps from the forces at the step boundaries and midpoints (what :meth:`integrate` and
+        the plant's period kernel, :mod:`sitl.step_kernel`, compute).
+
+        Parameters
+        ----------
+        state
+            (6,) state at the first node.
+        taus
+            (2 steps + 1, 3) [F_X, F_Z, M] at the steps + 1 boundaries, then at the steps midpoints.
+        steps
+            Number of RK4 steps.
+        dt_s
+            Step length.
+
+        Returns
+        -------
+        numpy.ndarray
+            (6,) state at the last node.
+        """
         kernel = compiled.compiled(_integrate_loop, _derivative)
         if kernel is None:
-            x = _integrate_loop(np.asarray(state, dtype=float).tolist(), taus.tolist(), steps, float(dt_s),
-                                self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
+            x = _integrate_loop(np.asarray(state, dtype=float).tolist(), np.asarray(taus, dtype=float).tolist(),
+                                steps, float(dt_s), self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
         else:
-            x = kernel(np.ascontiguousarray(state, dtype=float), taus, steps, float(dt_s), float(self.mass_kg),
-                       float(self.gravity_m_per_s2), float(self.inertia_yy_kg_m2))
+            x = kernel(np.ascontiguousarray(state, dtype=float), np.ascontiguousarray(taus, dtype=float), steps,
+                       float(dt_s), float(self.mass_kg), float(self.gravity_m_per_s2), float(self.inertia_yy_kg_m2))
         return np.array(x)

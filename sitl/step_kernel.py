@@ -1,0 +1,262 @@
+"""The plant's per-period arithmetic as one scalar kernel: actuators, failures and thruster forces.
+
+One control period of :meth:`sitl.plant.Plant.step` (K physics steps, the command held) is, before the RK4
+loop (:mod:`sitl.rigid_body`):
+
+1. the command checked finite and clipped into the position limits;
+2. every actuator advanced K steps: the closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u, redone step by step
+   with the limits of :meth:`sitl.actuators.ActuatorBank.step` where a limit acts, held where the actuator is
+   STUCK or OFF (:mod:`sitl.actuators` for the model, :func:`advance_actuators` here);
+3. the measured positions at the K + 1 nodes mapped to the physical values the body feels
+   (:meth:`sitl.failures.FailureTable.physical`);
+4. the forces [F_X, F_Z] and the lifts s_i T_i sin Gamma_i at the K + 1 nodes and the K midpoints (DESIGN §2,
+   :meth:`sitl.rigid_body.RigidBody.forces`); the moment M = lift . x_i is left to the caller (a BLAS matrix-vector
+   product, see below).
+
+Written once, in the subset of Python that numba compiles and CPython runs alike (:mod:`sitl.compiled`; all of it in
+this one file, so numba's cache, which watches the file of the function it compiles, never serves a stale kernel).
+It repeats, operation for operation, the numpy code it replaced, so a run flies the same bits
+(tests/sitl/test_step_kernel.py holds it to the vectorised references ``ActuatorBank.step``, ``FailureTable.physical``
+and ``RigidBody.forces``, compiled and interpreted):
+
+- element-wise products and sums in numpy's order: ``a * b + c * d + e * f`` is ((a b) + (c d)) + (e f);
+- ``np.maximum`` / ``np.minimum`` / ``np.clip`` on finite values: a tie (0.0 against -0.0) gives the second
+  operand (:func:`_maximum`, :func:`_minimum`);
+- ``np.sum`` over a short last axis: 0.0 + a_0 + a_1 + ... in order below 8 terms, numpy's pairwise sum from 8 on
+  (:func:`_row_sum`);
+- the moment stays ``lift @ x`` in numpy: OpenBLAS's matrix-vector product fuses multiply-adds (0.1 of the
+  paper vehicle's rows differ in the last bit from a plain scalar sum when the arms are not +-1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl import compiled
+
+__all__ = ["advance_actuators", "period", "period_kernel", "warm_up", "FAIL_ROWS", "BOUND_ROWS"]
+
+#: Rows of the ``bounds`` array: u_min, u_max, rate limit (each (m,)).
+BOUND_ROWS = 3
+#: Rows of the ``fail`` array: FAILURE_TYPE code (as a float), WRONG / SLOW factor, anchor (each (m,)).
+FAIL_ROWS = 3
+# MAVLink FAILURE_TYPE values (sitl.failures.FailureKind), repeated as plain numbers for the kernel.
+_OFF = 1.0
+_STUCK = 2.0
+_WRONG = 4.0
+_SLOW = 5.0
+
+
+def _maximum(a: float, b: float) -> float:
+    """``np.maximum(a, b)`` of two finite floats (a tie gives b, as numpy's does)."""
+    return a if a > b else b
+
+
+def _minimum(a: float, b: float) -> float:
+    """``np.minimum(a, b)`` of two finite floats (a tie gives b, as numpy's does)."""
+    return a if a < b else b
+
+
+def _row_sum(values, row, start, count):  # type: ignore[no-untyped-def]
+    """``np.sum(values[row, start:start + count])`` over a short last axis, in numpy's order (module docstring)."""
+    if count < 8:
+        total = 0.0
+        for i in range(count):
+            total = total + values[row, start + i]
+        return total
+    r0, r1, r2, r3 = values[row, start], values[row, start + 1], values[row, start + 2], values[row, start + 3]
+    r4, r5, r6, r7 = values[row, start + 4], values[row, start + 5], values[row, start + 6], values[row, start + 7]
+    i = 8
+    while i < count - count % 8:
+        r0 = r0 + values[row, start + i]
+        r1 = r1 + values[row, start + i + 1]
+        r2 = r2 + values[row, start + i + 2]
+        r3 = r3 + values[row, start + i + 3]
+        r4 = r4 + values[row, start + i + 4]
+        r5 = r5 + values[row, start + i + 5]
+        r6 = r6 + values[row, start + i + 6]
+        r7 = r7 + values[row, start + i + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < count:
+        total = total + values[row, start + i]
+        i += 1
+    return 0.0 + total
+
+
+def _limited_path(j, x, v, u, coeffs, rate, max_move, low, high, count, xs, vs):  # type: ignore[no-untyped-def]
+    """Actuator j stepped ``count`` times with the limits of ``ActuatorBank.step``, in its order: rate, move per
+    step, position (the clamp zeroes the rate); rows 0..count of column j of ``xs`` and ``vs``."""
+    a11, a12, b1, a21, a22, b2 = coeffs[0, j], coeffs[1, j], coeffs[2, j], coeffs[3, j], coeffs[4, j], coeffs[5, j]
+    xs[0, j] = x
+    vs[0, j] = v
+    for k in range(count):
+        x_new = a11 * x + a12 * v + b1 * u
+        v_new = a21 * x + a22 * v + b2 * u
+        if v_new > rate:
+            v_new = rate
+        elif v_new < -rate:
+            v_new = -rate
+        move = x_new - x
+        if move > max_move:
+            move = max_move
+        elif move < -max_move:
+            move = -max_move
+        x_new = x + move
+        if x_new < low:
+            x_new, v_new = low, 0.0
+        elif x_new > high:
+            x_new, v_new = high, 0.0
+        x, v = x_new, v_new
+        xs[k + 1, j] = x
+        vs[k + 1, j] = v
+
+
+def advance_actuators(u_cmd, count, dt_s, bounds, coeffs, powers, rate_scale, hold, position, velocity,
+                      xs, vs):  # type: ignore[no-untyped-def]
+    """``count`` physics steps of every actuator with ``u_cmd`` held (:meth:`sitl.actuators.ActuatorBank.advance`).
+
+    Parameters
+    ----------
+    u_cmd : (m,) finite command.
+    count : physics steps, >= 1.
+    dt_s : physics step.
+    bounds : (3, m) u_min, u_max, rate limit.
+    coeffs : (6, m) a11, a12, b1, a21, a22, b2 of the one-step discretisation.
+    powers : (6, count + 1, m) the same coefficients of x_k, v_k in x_0, v_0 and u for k = 0..count.
+    rate_scale : (m,) factor on the rate limit (SLOW).
+    hold : (m,) nonzero where the actuator keeps its position with zero rate (STUCK, OFF).
+    position, velocity : (m,) state, overwritten with the state after the last step.
+    xs, vs : (count + 1, m) out: positions and rates at the step boundaries, row 0 before the first step.
+    """
+    m = position.shape[0]
+    for j in range(m):
+        x0 = position[j]
+        v0 = velocity[j]
+        u = u_cmd[j]
+        rate = bounds[2, j] * rate_scale[j]
+        max_move = rate * dt_s
+        low = bounds[0, j]
+        high = bounds[1, j]
+        free = True
+        previous = 0.0
+        for k in range(count + 1):
+            x = powers[0, k, j] * x0 + powers[1, k, j] * v0 + powers[2, k, j] * u
+            v = powers[3, k, j] * x0 + powers[4, k, j] * v0 + powers[5, k, j] * u
+            xs[k, j] = x
+            vs[k, j] = v
+            if not (abs(v) <= rate and x >= low and x <= high):
+                free = False
+            if k > 0 and not abs(x - previous) <= max_move:
+                free = False
+            previous = x
+        if hold[j] != 0:
+            for k in range(count + 1):
+                xs[k, j] = x0
+                vs[k, j] = 0.0
+        elif not free:
+            _limited_path(j, x0, v0, u, coeffs, rate, max_move, low, high, count, xs, vs)
+        position[j] = xs[count, j]
+        velocity[j] = vs[count, j]
+
+
+def _physical(j, x, n_thrusters, bounds, fail):  # type: ignore[no-untyped-def]
+    """The physical value of actuator j at measured position x (:meth:`sitl.failures.FailureTable.physical`)."""
+    code = fail[0, j]
+    gain = 1.0
+    if j < n_thrusters:
+        if code == _WRONG:
+            gain = fail[1, j]
+        if code == _OFF:
+            gain = 0.0
+    value = x * gain
+    if j >= n_thrusters and code == _WRONG:
+        anchor = fail[2, j]
+        value = _minimum(_maximum(anchor + fail[1, j] * (x - anchor), bounds[0, j]), bounds[1, j])
+    return value
+
+
+def _forces_row(row, nodes, n_thrusters, thrust_scale, taus, lift, cosines):  # type: ignore[no-untyped-def]
+    """F_X, F_Z into ``taus[row, :2]`` and the lifts into ``lift[row]`` from the physical values ``nodes[row]``."""
+    for i in range(n_thrusters):
+        thrust = nodes[row, i] * thrust_scale[i]
+        tilt = nodes[row, n_thrusters + i]
+        lift[row, i] = thrust * math.sin(tilt)
+        cosines[row, i] = thrust * math.cos(tilt)
+    taus[row, 0] = _row_sum(cosines, row, 0, n_thrusters)
+    taus[row, 1] = -_row_sum(lift, row, 0, n_thrusters)
+
+
+def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_scale, position, velocity,
+                  xs, vs, nodes, taus, lift, cosines):  # type: ignore[no-untyped-def]
+    """One control period before the RK4 loop (module docstring, steps 1-4); False (and nothing changed) when the
+    command is not finite.
+
+    Parameters
+    ----------
+    command : (m,) the command; clipped in place into the position limits.
+    count, dt_s, bounds, coeffs, powers, position, velocity, xs, vs : as for :func:`advance_actuators`.
+    fail : (3, m) failure code, factor, anchor (``FAIL_ROWS``).
+    thrust_scale : (n,) truth thrust scale.
+    nodes : (2 count + 1, m) out: physical actuator values at the count + 1 nodes, then at the count midpoints.
+    taus : (2 count + 1, 3) out: F_X, F_Z at the same points (column 2 is the caller's, ``lift @ x``).
+    lift, cosines : (2 count + 1, n) out: s_i T_i sin Gamma_i and s_i T_i cos Gamma_i at the same points.
+    """
+    m = command.shape[0]
+    n = m // 2
+    for j in range(m):
+        if not math.isfinite(command[j]):
+            return False
+    for j in range(m):
+        command[j] = _minimum(_maximum(command[j], bounds[0, j]), bounds[1, j])
+    rate_scale = np.empty(m)
+    hold = np.zeros(m)
+    for j in range(m):
+        rate_scale[j] = fail[1, j] if fail[0, j] == _SLOW else 1.0
+        if fail[0, j] == _STUCK or fail[0, j] == _OFF:
+            hold[j] = 1.0
+    advance_actuators(command, count, dt_s, bounds, coeffs, powers, rate_scale, hold, position, velocity, xs, vs)
+    for k in range(count + 1):
+        for j in range(m):
+            nodes[k, j] = _physical(j, xs[k, j], n, bounds, fail)
+    for k in range(count):
+        for j in range(m):
+            nodes[count + 1 + k, j] = 0.5 * (nodes[k, j] + nodes[k + 1, j])
+    for row in range(2 * count + 1):
+        _forces_row(row, nodes, n, thrust_scale, taus, lift, cosines)
+    return True
+
+
+_HELPERS = (_maximum, _minimum, _row_sum, _limited_path, advance_actuators, _physical, _forces_row)
+
+
+def period():  # type: ignore[no-untyped-def]
+    """:func:`period_kernel` compiled (numba), or the function itself on the interpreted path."""
+    kernel = compiled.compiled(period_kernel, *_HELPERS)
+    return period_kernel if kernel is None else kernel
+
+
+def actuators():  # type: ignore[no-untyped-def]
+    """:func:`advance_actuators` compiled (numba), or the function itself on the interpreted path."""
+    kernel = compiled.compiled(advance_actuators, _limited_path)
+    return advance_actuators if kernel is None else kernel
+
+
+def warm_up() -> str:
+    """Load (or compile) both kernels now, so no physics step pays for it; returns ``"compiled"`` or ``"python"``."""
+    if not compiled.enabled():
+        return "python"
+    m, n, count = 4, 2, 1
+    bounds = np.ones((BOUND_ROWS, m))
+    bounds[0] = 0.0
+    coeffs, powers = np.zeros((6, m)), np.zeros((6, count + 1, m))
+    position, velocity = np.zeros(m), np.zeros(m)
+    xs, vs = np.zeros((count + 1, m)), np.zeros((count + 1, m))
+    period()(np.zeros(m), count, 0.001, bounds, coeffs, powers, np.zeros((FAIL_ROWS, m)), np.ones(n), position,
+             velocity, xs, vs, np.zeros((2 * count + 1, m)), np.zeros((2 * count + 1, 3)),
+             np.zeros((2 * count + 1, n)), np.zeros((2 * count + 1, n)))
+    actuators()(np.zeros(m), count, 0.001, bounds, coeffs, powers, np.ones(m), np.zeros(m), position, velocity,
+                xs, vs)
+    return "compiled"
