@@ -4,11 +4,12 @@ Wire protocol: ``shared/DESIGN.md`` §5 and ``docs/architecture.md`` §5. Per st
 the plant sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, ordered as u) and then
 ``ODOMETRY`` (the state of step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. With sensors
 (``sitl.sensors``) it sends ``ACTUATOR_OUTPUT_STATUS``, ``HIL_GPS`` when a fix is due, and ``HIL_SENSOR`` last
-instead of ODOMETRY (:func:`step_messages` builds a step's messages), all of a step in one datagram. Framing,
-signing and decoding are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`UdpTransport`); each
-datagram is parsed on its own, only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"),
-and every accepted message goes through :meth:`PlantEndpoint.dispatch`, the one place where inbound traffic is
-judged. A lockstep state is re-sent after :class:`ResendTimer`'s timeout; :class:`LossyTransport` is
+instead of ODOMETRY (:func:`step_values` gives a step's messages as field values, encoded straight into frames;
+:func:`step_messages` the same as pymavlink objects), all of a step in one datagram. Framing, signing and decoding
+are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`UdpTransport`); each datagram is parsed on its own,
+only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"), and every accepted frame goes through
+:meth:`PlantEndpoint.dispatch_frame` (a pymavlink object through :meth:`PlantEndpoint.dispatch`): the handlers
+behind those two are the one place where inbound traffic is judged. A lockstep state is re-sent after :class:`ResendTimer`'s timeout; :class:`LossyTransport` is
 ``--sim-loss``.
 
 The physics is not in this module: the loops drive any object with the :class:`PlantLike` interface.
@@ -35,7 +36,7 @@ from sitl.clock import Clock, LockstepPacer, RealTimeTicker
 from sitl.failures import FailureKind, FailureUnit
 from sitl.mav import mavlink2
 from sitl.sensors import GPS_ORIGIN_LON_DEG, SensorFrame, SensorSuite
-from sitl.wire import Codec
+from sitl.wire import Codec, Frame
 
 LOGGER = logging.getLogger(__name__)
 
@@ -321,43 +322,53 @@ def _gps_request(type_int: int, instance: int, offset_m: float, effect_usec: int
     return FailureRequest("gps", kind, instance, offset_m if kind == FailureKind.WRONG else 0.0, effect_usec)
 
 
-def step_messages(mav: Any, n_thrusters: int, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
-                  frame: SensorFrame | None) -> list[Any]:
-    """The messages of one step, in sending order.
+def step_values(n_thrusters: int, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
+                frame: SensorFrame | None) -> list[tuple[type, tuple[Any, ...]]]:
+    """The messages of one step, in sending order, as (pymavlink message class, field values in its constructor
+    order, extension fields included: what :meth:`sitl.wire.Codec.encode` takes).
 
     Without sensors: ACTUATOR_OUTPUT_STATUS, ODOMETRY (architecture §5). With a sensor frame:
     ACTUATOR_OUTPUT_STATUS, HIL_GPS (when a fix is due; time_usec = the time the fix is valid for), HIL_SENSOR
-    last (time_usec = the step's; it completes the step). ``mav`` is anything with pymavlink's ``*_encode``.
+    last (time_usec = the step's; it completes the step).
     """
-    positions = [float(v) for v in actuator_position] + [0.0] * (32 - 2 * n_thrusters)
-    messages = [mav.actuator_output_status_encode(time_usec, 2 * n_thrusters, positions)]
+    positions = np.asarray(actuator_position, dtype=float).tolist() + [0.0] * (32 - 2 * n_thrusters)
+    messages: list[tuple[type, tuple[Any, ...]]] = [
+        (mavlink2.MAVLink_actuator_output_status_message, (time_usec, 2 * n_thrusters, positions))]
     if frame is not None:
         if frame.gps is not None:
-            messages.append(_hil_gps(mav, frame))
+            messages.append((mavlink2.MAVLink_hil_gps_message, _hil_gps(frame)))
         imu, baro = frame.imu, frame.baro
-        messages.append(mav.hil_sensor_encode(
+        messages.append((mavlink2.MAVLink_hil_sensor_message, (
             time_usec, imu.f_x_m_per_s2, 0.0, imu.f_z_m_per_s2, 0.0, imu.q_rad_per_s, 0.0, 0.0, 0.0, 0.0,
-            baro.pressure_pa * 0.01, 0.0, baro.altitude_m, 15.0, HIL_SENSOR_FIELDS, 0))
+            baro.pressure_pa * 0.01, 0.0, baro.altitude_m, 15.0, HIL_SENSOR_FIELDS, 0)))
         return messages
-    u, w, q, theta, x, z = (float(v) for v in state)
-    nan21 = [math.nan] * 21
-    messages.append(mav.odometry_encode(
+    u, w, q, theta, x, z = np.asarray(state, dtype=float).tolist()
+    messages.append((mavlink2.MAVLink_odometry_message, (
         time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, x, 0.0, z,
-        [math.cos(0.5 * theta), 0.0, math.sin(0.5 * theta), 0.0], u, 0.0, w, 0.0, q, 0.0, nan21, nan21, 0,
-        ODOMETRY_ESTIMATOR_TYPE))
+        [math.cos(0.5 * theta), 0.0, math.sin(0.5 * theta), 0.0], u, 0.0, w, 0.0, q, 0.0, _NAN21, _NAN21, 0,
+        ODOMETRY_ESTIMATOR_TYPE, 0)))
     return messages
 
 
-def _hil_gps(mav: Any, frame: SensorFrame) -> Any:
-    """HIL_GPS of a frame's fix: lat/lon about the fixed origin (degE7), alt mm, velocities cm/s."""
+_NAN21 = (math.nan,) * 21  # ODOMETRY's unknown covariances
+
+
+def step_messages(mav: Any, n_thrusters: int, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
+                  frame: SensorFrame | None) -> list[Any]:
+    """The messages of :func:`step_values` as pymavlink objects; ``mav`` is anything with pymavlink's ``*_encode``."""
+    return [getattr(mav, f"{cls.msgname.lower()}_encode")(*values)
+            for cls, values in step_values(n_thrusters, time_usec, state, actuator_position, frame)]
+
+
+def _hil_gps(frame: SensorFrame) -> tuple[Any, ...]:
+    """HIL_GPS field values of a frame's fix: lat/lon about the fixed origin (degE7), alt mm, velocities cm/s."""
     fix = frame.gps
     assert fix is not None
     v_n_cm = round(fix.v_north_m_per_s * 100.0)
     v_d_cm = round(fix.v_down_m_per_s * 100.0)
     cog_cdeg = 0 if v_n_cm >= 0 else 18000
-    return mav.hil_gps_encode(
-        fix.time_usec, 3, round(fix.latitude_deg() * 1e7), round(GPS_ORIGIN_LON_DEG * 1e7),
-        round(fix.altitude_m * 1000.0), 100, 100, min(abs(v_n_cm), 65534), v_n_cm, 0, v_d_cm, cog_cdeg, 12, 0, 0)
+    return (fix.time_usec, 3, round(fix.latitude_deg() * 1e7), round(GPS_ORIGIN_LON_DEG * 1e7),
+            round(fix.altitude_m * 1000.0), 100, 100, min(abs(v_n_cm), 65534), v_n_cm, 0, v_d_cm, cog_cdeg, 12, 0, 0)
 
 
 @dataclass
@@ -373,6 +384,8 @@ class FailureQueue:
     def pop_due(self, step_time_usec: int) -> list[FailureRequest]:
         """Remove and return, in arrival order, the requests due at a step starting at ``step_time_usec``
         (effect time None or <= the step's start time)."""
+        if not self.pending:
+            return []
         due: list[FailureRequest] = []
         waiting: list[FailureRequest] = []
         for request in self.pending:
@@ -386,9 +399,17 @@ def denormalise_controls(controls: np.ndarray, u_min: np.ndarray, u_max: np.ndar
     """Map normalised controls c in [-1, 1] to SI: u = u_min + (c + 1) / 2 (u_max - u_min).
 
     Controls outside [-1, 1] are clipped first, and the result is clipped into [u_min, u_max] (rounding).
+    On Python floats (a few actuators: a fraction of the cost of numpy's calls), with numpy's ``np.clip`` rule
+    for ties (the bound wins), so the result is the bits of ``np.clip`` on the arrays.
     """
-    u = u_min + 0.5 * (np.clip(controls, -1.0, 1.0) + 1.0) * (u_max - u_min)
-    return np.clip(u, u_min, u_max)
+    out = []
+    for c, low, high in zip(np.asarray(controls, dtype=float).tolist(), u_min.tolist(), u_max.tolist()):
+        c = c if c > -1.0 else -1.0
+        c = c if c < 1.0 else 1.0
+        u = low + 0.5 * (c + 1.0) * (high - low)
+        u = u if u > low else low
+        out.append(u if u < high else high)
+    return np.array(out)
 
 
 class Transport(Protocol):
@@ -579,9 +600,8 @@ class PlantEndpoint:
         self.transport: Transport = UdpTransport(url) if transport is None else transport
         self.codec = Codec(PLANT_SYSID, PLANT_COMPID, key=key)
         self.codec.prepare(*SIM_LINK_MESSAGES)
-        self._factory = mavlink2.MAVLink(None, srcSystem=PLANT_SYSID, srcComponent=PLANT_COMPID)  # objects only
         self._gps_available = gps_available
-        self._pending_state: tuple[Any, ...] | None = None
+        self._pending_state: list[tuple[type, tuple[Any, ...]]] | None = None
         self.expected_time_usec: int | None = None
         self.answer: ActuatorAnswer | None = None
 
@@ -593,13 +613,12 @@ class PlantEndpoint:
 
     def send_state(self, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
                    frame: SensorFrame | None = None) -> None:
-        """Send the messages of one step (:func:`step_messages`; the last one completes the step) as one datagram.
+        """Send the messages of one step (:func:`step_values`; the last one completes the step) as one datagram.
 
         The values are kept so that :meth:`resend_state` sends exactly the same content (re-encoded and
         re-signed: a fresh sequence number and signing timestamp).
         """
-        self._pending_state = tuple(step_messages(self._factory, self._n, time_usec, state, actuator_position,
-                                                  frame))
+        self._pending_state = step_values(self._n, time_usec, state, actuator_position, frame)
         self._send_pending()
         self.counters.states_sent += 1
 
@@ -612,8 +631,8 @@ class PlantEndpoint:
 
     def _send_pending(self) -> None:
         assert self._pending_state is not None
-        pack = self.codec.pack  # a fresh sequence number and signature each time, a re-send too
-        self.transport.send(b"".join(pack(message) for message in self._pending_state))
+        encode = self.codec.encode  # a fresh sequence number and signature each time, a re-send too
+        self.transport.send(b"".join([encode(cls, *values) for cls, values in self._pending_state]))
 
     def _send_ack(self, command: int, result: int, target_system: int, target_component: int) -> None:
         self.transport.send(self.codec.encode(mavlink2.MAVLink_command_ack_message, command, result, 0, 0,
@@ -645,7 +664,7 @@ class PlantEndpoint:
                 if from_fcs and pinned is None:
                     transport.peer = pinned = address  # udpin: the first frame of the FCS pins its address
                     LOGGER.info("FCS pinned at %s", address)
-                self.dispatch(frame.message())
+                self.dispatch_frame(frame)
             self.sync_counters()
 
     def sync_counters(self) -> None:
@@ -657,36 +676,45 @@ class PlantEndpoint:
         if isinstance(self.transport, LossyTransport):
             c.loss_dropped_out, c.loss_dropped_in = self.transport.dropped_out, self.transport.dropped_in
 
+    def dispatch_frame(self, frame: Frame) -> None:
+        """Judge one received frame: the entry point for inbound traffic (the per-step answer is read from the
+        frame's field values, without building a pymavlink object)."""
+        if frame.msgid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            time_usec, controls, mode, _ = frame.fields()
+            self._on_actuator_controls(time_usec, controls, mode)
+        else:
+            self.dispatch(frame.message())
+
     def dispatch(self, message: Any) -> None:
-        """Judge one received message: the single entry point for inbound traffic."""
+        """Judge one received pymavlink message (the handlers of :meth:`dispatch_frame`)."""
         kind = message.get_type()
         if kind == "HIL_ACTUATOR_CONTROLS":
-            self._on_actuator_controls(message)
+            self._on_actuator_controls(message.time_usec, message.controls, message.mode)
         elif kind == "COMMAND_LONG":
             self._on_command_long(message)
         else:
             LOGGER.debug("unexpected %s dropped", kind)
             self.counters.unexpected += 1
 
-    def _on_actuator_controls(self, message: Any) -> None:
-        values = message.controls[: 2 * self._n]
-        if not all(math.isfinite(value) for value in values):
-            LOGGER.debug("non-finite HIL_ACTUATOR_CONTROLS for t=%d us rejected", message.time_usec)
+    def _on_actuator_controls(self, time_usec: int, all_controls: Any, mode: int) -> None:
+        values = all_controls[: 2 * self._n]
+        if not all(map(math.isfinite, values)):
+            LOGGER.debug("non-finite HIL_ACTUATOR_CONTROLS for t=%d us rejected", time_usec)
             self.counters.rejected_nonfinite += 1
             return
-        if self.expected_time_usec is not None and message.time_usec != self.expected_time_usec:
-            LOGGER.debug("answer for t=%d us ignored (waiting for %d)", message.time_usec, self.expected_time_usec)
+        if self.expected_time_usec is not None and time_usec != self.expected_time_usec:
+            LOGGER.debug("answer for t=%d us ignored (waiting for %d)", time_usec, self.expected_time_usec)
             self.counters.stale_answers += 1
             return
-        if max(abs(value) for value in values) > 1.0 + CONTROL_CLIP_TOLERANCE:
+        if max(map(abs, values)) > 1.0 + CONTROL_CLIP_TOLERANCE:
             self.counters.clipped_controls += 1
         controls = np.array(values, dtype=float)
-        armed = bool(message.mode & ARMED_FLAG)
+        armed = bool(mode & ARMED_FLAG)
         if not armed:
             self.counters.disarmed_answers += 1
         self.counters.answers += 1
         controls.flags.writeable = False
-        self.answer = ActuatorAnswer(int(message.time_usec), controls, armed)
+        self.answer = ActuatorAnswer(int(time_usec), controls, armed)
 
     def _on_command_long(self, message: Any) -> None:
         if message.target_system not in (0, PLANT_SYSID) or message.target_component not in (0, PLANT_COMPID):
@@ -882,7 +910,7 @@ def run_lockstep(
         sent_s = clock.now_s()
         attempt = 0
         deadline_s = sent_s + timer.timeout_s(attempt)
-        endpoint.poll(0.0)
+        # no poll(0.0) first: the first wait returns at once when something is there, and dispatches the same
         while endpoint.answer is None and not stop.is_set():
             now_s = clock.now_s()
             if now_s >= deadline_s:

@@ -20,7 +20,7 @@ from sitl import step_kernel
 from sitl.actuators import ActuatorBank
 from sitl.config import PlantVehicle
 from sitl.failures import FailureTable, inject
-from sitl.rigid_body import STATE_SIZE, RigidBody, warm_up
+from sitl.rigid_body import STATE_SIZE, RigidBody, integrator, warm_up
 
 __all__ = ["Plant", "hover_trim", "CONTROL_PERIOD_S", "HOVER_ALTITUDE_M"]
 
@@ -131,8 +131,10 @@ class Plant:
         self._command = u0.copy()
         self._physics_steps = 0
         self._thrust_scale = np.array(vehicle.thrust_scale, dtype=float)
+        self._constants = (float(vehicle.mass_kg), float(vehicle.gravity_m_per_s2), float(vehicle.inertia_yy_kg_m2))
         self._set_failures(FailureTable.healthy(vehicle.n_thrusters))
         self._period = _PeriodBuffers(m, vehicle.n_thrusters, 0)
+        self._physical = self._failures.physical(self._bank.position, vehicle.u_min, vehicle.u_max)
 
     # ------------------------------------------------------------------------------------- read access
 
@@ -169,7 +171,7 @@ class Plant:
     @property
     def actuator_physical(self) -> np.ndarray:
         """(2n,) physical actuator values the rigid body feels (differs from the reading under WRONG / OFF)."""
-        return self._failures.physical(self._bank.position, self._vehicle.u_min, self._vehicle.u_max)
+        return self._physical.copy()
 
     @property
     def actuator_command(self) -> np.ndarray:
@@ -257,7 +259,8 @@ class Plant:
             raise ValueError(f"actuator command must be finite (got {command})")
         # the moment as RigidBody.forces computes it (a BLAS product: step_kernel's docstring)
         period.taus[:, 2] = period.lift @ self._body.position_x_m
-        self._state = self._body.integrate_forces(self._state, period.taus, count, self._physics_dt_s)
+        self._state = np.array(period.rk4(self._state, period.taus, count, self._physics_dt_s, *self._constants))
+        self._physical = period.nodes[count].copy()  # FailureTable.physical of the new position (the kernel's)
         self._command = command
         self._physics_steps += count
 
@@ -291,6 +294,7 @@ class Plant:
         for j in indices:
             self._bank.set_state(int(j), float(position[j]), float(velocity[j]))
         self._set_failures(table)
+        self._physical = table.physical(self._bank.position, self._vehicle.u_min, self._vehicle.u_max)
         _LOG.info("t = %.3f s: failure %s on %s instance %d (factor %g) -> actuator indices %s (0-based, ordered as u)",
                   self.time_s, kind, unit, instance, factor, [int(j) for j in indices])
         return tuple(int(j) for j in indices)
@@ -301,6 +305,7 @@ class _PeriodBuffers:
 
     def __init__(self, m: int, n: int, count: int, dt_s: float = math.nan) -> None:
         self.kernel = step_kernel.period()
+        self.rk4 = integrator()
         self.count = count
         self.dt_s = dt_s  # NaN until the first step: never equal, so the first step computes the count
         self.xs = np.empty((count + 1, m))

@@ -36,13 +36,14 @@ installed (:mod:`sitl.compiled`), interpreted otherwise: the same floating-point
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from sitl import compiled
 
-__all__ = ["RigidBody", "STATE_SIZE", "derivative", "rk4_step", "warm_up"]
+__all__ = ["RigidBody", "STATE_SIZE", "derivative", "integrator", "rk4_step", "warm_up"]
 
 #: Length of the state vector [u, w, q, theta, x, z].
 STATE_SIZE = 6
@@ -284,11 +285,21 @@ class RigidBody:
         numpy.ndarray
             (6,) state at the last node.
         """
-        kernel = compiled.compiled(_integrate_loop, _derivative)
-        if kernel is None:
-            x = _integrate_loop(np.asarray(state, dtype=float).tolist(), np.asarray(taus, dtype=float).tolist(),
-                                steps, float(dt_s), self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2)
-        else:
-            x = kernel(np.ascontiguousarray(state, dtype=float), np.ascontiguousarray(taus, dtype=float), steps,
-                       float(dt_s), float(self.mass_kg), float(self.gravity_m_per_s2), float(self.inertia_yy_kg_m2))
-        return np.array(x)
+        return np.array(integrator()(np.ascontiguousarray(state, dtype=float), np.ascontiguousarray(taus, dtype=float),
+                                     steps, float(dt_s), float(self.mass_kg), float(self.gravity_m_per_s2),
+                                     float(self.inertia_yy_kg_m2)))
+
+
+def integrator() -> Callable[..., tuple[float, ...]]:
+    """The RK4 loop :func:`_integrate_loop` compiled (numba), or a call of it on Python lists when interpreted (the
+    fast form for CPython); arguments (state (6,), taus (2 steps + 1, 3), steps, dt_s, mass, g, I_yy), all floats
+    and float64 arrays."""
+    kernel = compiled.compiled(_integrate_loop, _derivative)
+    if kernel is not None:
+        return kernel  # type: ignore[no-any-return]
+
+    def interpreted(state, taus, steps, dt_s, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2):  # type: ignore[no-untyped-def]
+        return _integrate_loop(state.tolist(), taus.tolist(), steps, dt_s, mass_kg, gravity_m_per_s2,
+                               inertia_yy_kg_m2)
+
+    return interpreted

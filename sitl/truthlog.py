@@ -258,7 +258,7 @@ class TruthLog:
         physical_row = position_row if actuator_physical is None else _row("actuator_physical",
                                                                            actuator_physical, (m,))
         code_row = np.asarray(failure_code)
-        if code_row.shape != (m,) or not np.issubdtype(code_row.dtype, np.integer):
+        if code_row.shape != (m,) or code_row.dtype.kind not in "iu":  # signed or unsigned integers
             raise ValueError(f"failure_code must be {m} integers (got {code_row!r})")
         i = self._fill
         self._time_s[i] = time_value

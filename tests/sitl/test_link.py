@@ -106,6 +106,18 @@ def test_out_of_range_controls_are_clipped_into_the_limits(paper_vehicle: PlantV
     np.testing.assert_allclose(u, [5.7, 0.0, math.radians(100.0), 0.0])
 
 
+def test_denormalise_gives_the_bits_of_numpy_clip(paper_vehicle: PlantVehicle) -> None:
+    """The float loop is numpy's formula to the bit, ties at the bounds (the bound wins) and signed zeros included."""
+    u_min, u_max = np.asarray(paper_vehicle.u_min), np.asarray(paper_vehicle.u_max)
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        controls = rng.uniform(-1.5, 1.5, 4)
+        edge = rng.random(4) < 0.3
+        controls[edge] = rng.choice([-1.0, 1.0, 0.0, -0.0, 1.0 + 1e-16, -1.0 - 2e-16], int(edge.sum()))
+        numpy_u = np.clip(u_min + 0.5 * (np.clip(controls, -1.0, 1.0) + 1.0) * (u_max - u_min), u_min, u_max)
+        assert denormalise_controls(controls, u_min, u_max).tobytes() == numpy_u.tobytes()
+
+
 def test_disarmed_answer_commands_zero_thrust_and_holds_the_tilts(paper_vehicle: PlantVehicle) -> None:
     settings_ = LoopSettings(np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max), np.array([4.9, 4.9, 1.5, 1.4]))
     held = np.array([3.0, 2.0, 1.2, 1.1])
@@ -287,6 +299,40 @@ def test_with_a_key_only_signed_fcs_frames_are_taken(paper_vehicle: PlantVehicle
     a, b = parser.parse_buffer(first), parser.parse_buffer(again)
     assert [m.get_type() for m in a] == ["ACTUATOR_OUTPUT_STATUS", "ODOMETRY"]  # one datagram per state
     assert [m.get_payload() for m in a] == [m.get_payload() for m in b]  # the same content
+
+
+@pytest.mark.parametrize("with_sensors", [False, True])
+def test_a_state_datagram_is_pymavlinks_bytes(paper_vehicle: PlantVehicle, with_sensors: bool) -> None:
+    """send_state encodes the field values of step_values straight into frames: the bytes pymavlink packs from the
+    message objects of step_messages (same sequence numbers), with and without a GPS fix in the step."""
+    from sitl.link import step_messages
+    from sitl.sensors import BaroSample, GpsFix, ImuSample, SensorFrame
+
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    transport = InboxTransport()
+    endpoint = PlantEndpoint("inbox", u_min, u_max, FailureQueue(), LinkCounters(), transport=transport)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=mavlink2.MAV_COMP_ID_USER1)
+
+    def packed(step: int, frame: SensorFrame | None) -> bytes:
+        frames = []
+        for message in step_messages(mav, 2, step * 10_000, state + step, position, frame):
+            frames.append(message.pack(mav))
+            mav.seq = (mav.seq + 1) % 256  # pymavlink advances it in send(), the codec per frame
+        return b"".join(frames)
+
+    state = np.array([1.25, -0.5, 0.03, 0.2, 12.0, -1000.5])
+    position = np.array([4.9, 4.8, 1.55, 1.45])
+    expected = []
+    for step in range(3):
+        frame = None
+        if with_sensors:
+            fix = GpsFix(step * 10_000 - 20_000, 12.3, 1000.4, 1.1, -0.2) if step == 2 else None
+            frame = SensorFrame(step * 10_000, ImuSample(0.1, -9.8, 0.01), BaroSample(1000.2, 89874.5), fix)
+        endpoint.send_state(step * 10_000, state + step, position, frame)
+        expected.append(packed(step, frame))
+    endpoint.resend_state()
+    expected.append(packed(2, frame))
+    assert transport.sent == expected
 
 
 def test_endpoint_rejects_bad_construction(paper_vehicle: PlantVehicle) -> None:
