@@ -203,6 +203,17 @@ class Plant:
         self._failures = table
         self._fail = np.ascontiguousarray(np.stack([table.code.astype(float), table.factor, table.anchor]))
 
+    def _command_array(self, u_cmd: np.ndarray) -> np.ndarray:
+        """A float copy of the command; ValueError unless it is 2n numbers."""
+        m = self._vehicle.n_actuators
+        try:
+            command = np.array(u_cmd, dtype=float)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"actuator command must be {m} numbers (got {u_cmd!r})") from error
+        if command.shape != (m,):
+            raise ValueError(f"actuator command must have shape ({m},) (got {command.shape})")
+        return command
+
     def validate_command(self, u_cmd: np.ndarray) -> np.ndarray:
         """The command as the plant will apply it: checked (2n finite values) and clipped into the limits.
 
@@ -211,13 +222,7 @@ class Plant:
         ValueError
             Wrong shape or a non-finite entry.
         """
-        m = self._vehicle.n_actuators
-        try:
-            command = np.array(u_cmd, dtype=float)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"actuator command must be {m} numbers (got {u_cmd!r})") from error
-        if command.shape != (m,):
-            raise ValueError(f"actuator command must have shape ({m},) (got {command.shape})")
+        command = self._command_array(u_cmd)
         if not np.all(np.isfinite(command)):
             raise ValueError(f"actuator command must be finite (got {command})")
         return np.minimum(np.maximum(command, self._vehicle.u_min), self._vehicle.u_max)
@@ -240,13 +245,8 @@ class Plant:
         ValueError
             Bad command or period; the plant is unchanged.
         """
-        m = self._vehicle.n_actuators
-        try:
-            command = np.array(u_cmd, dtype=float)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"actuator command must be {m} numbers (got {u_cmd!r})") from error
-        if command.shape != (m,):
-            raise ValueError(f"actuator command must have shape ({m},) (got {command.shape})")
+        command = self._command_array(u_cmd)
+        m = command.shape[0]
         period = self._period
         if dt_s != period.dt_s:
             count = _step_count(float(dt_s), self._physics_dt_s, "dt_s")

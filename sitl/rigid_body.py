@@ -266,25 +266,9 @@ class RigidBody:
         return self.integrate_forces(state, taus, nodes.shape[0] - 1, dt_s)
 
     def integrate_forces(self, state: np.ndarray, taus: np.ndarray, steps: int, dt_s: float) -> np.ndarray:
-        """``steps`` RK4 steps from the forces at the step boundaries and midpoints (what :meth:`integrate` and
-        the plant's period kernel, :mod:`sitl.step_kernel`, compute).
-
-        Parameters
-        ----------
-        state
-            (6,) state at the first node.
-        taus
-            (2 steps + 1, 3) [F_X, F_Z, M] at the steps + 1 boundaries, then at the steps midpoints.
-        steps
-            Number of RK4 steps.
-        dt_s
-            Step length.
-
-        Returns
-        -------
-        numpy.ndarray
-            (6,) state at the last node.
-        """
+        """:meth:`integrate` from the forces instead of the actuator nodes: ``taus`` (2 steps + 1, 3) holds
+        [F_X, F_Z, M] at the steps + 1 boundaries, then at the steps midpoints (what :meth:`integrate` and the
+        plant's period kernel, :mod:`sitl.step_kernel`, compute); returns the (6,) state after ``steps`` RK4 steps."""
         return np.array(integrator()(np.ascontiguousarray(state, dtype=float), np.ascontiguousarray(taus, dtype=float),
                                      steps, float(dt_s), float(self.mass_kg), float(self.gravity_m_per_s2),
                                      float(self.inertia_yy_kg_m2)))
