@@ -631,8 +631,8 @@ class PlantEndpoint:
 
     def _send_pending(self) -> None:
         assert self._pending_state is not None
-        encode = self.codec.encode  # a fresh sequence number and signature each time, a re-send too
-        self.transport.send(b"".join([encode(cls, *values) for cls, values in self._pending_state]))
+        # a fresh sequence number and signature each time, a re-send too
+        self.transport.send(b"".join(self.codec.encode_all(self._pending_state)))
 
     def _send_ack(self, command: int, result: int, target_system: int, target_component: int) -> None:
         self.transport.send(self.codec.encode(mavlink2.MAVLink_command_ack_message, command, result, 0, 0,
