@@ -134,6 +134,7 @@ class Plant:
         self._constants = (float(vehicle.mass_kg), float(vehicle.gravity_m_per_s2), float(vehicle.inertia_yy_kg_m2))
         self._set_failures(FailureTable.healthy(vehicle.n_thrusters))
         self._period = _PeriodBuffers(m, vehicle.n_thrusters, 0)
+        self._point = _PointBuffers(m, vehicle.n_thrusters)
         self._physical = self._failures.physical(self._bank.position, vehicle.u_min, vehicle.u_max)
 
     # ------------------------------------------------------------------------------------- read access
@@ -189,8 +190,15 @@ class Plant:
         return self._failures.factor.copy()
 
     def forces(self) -> np.ndarray:
-        """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2)."""
-        return self._body.forces(self.actuator_physical)
+        """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2): ``RigidBody.forces`` of them, its
+        sums by the period kernel's code (:mod:`sitl.step_kernel`), its moment numpy's dot of the lifts."""
+        point = self._point
+        point.nodes[0] = self._physical
+        point.kernel(0, point.nodes, self._vehicle.n_thrusters, self._thrust_scale, point.taus, point.lift,
+                     point.cosines)
+        tau = point.taus[0].copy()
+        tau[2] = point.lift[0] @ self._body.position_x_m
+        return tau
 
     def state_derivative(self) -> np.ndarray:
         """(6,) eqs (6)-(11) at the current state and physical actuator values."""
@@ -314,3 +322,14 @@ class _PeriodBuffers:
         self.taus = np.empty((2 * count + 1, 3))
         self.lift = np.empty((2 * count + 1, n))
         self.cosines = np.empty((2 * count + 1, n))
+
+
+class _PointBuffers:
+    """The kernel and the work arrays of :meth:`Plant.forces` (one point)."""
+
+    def __init__(self, m: int, n: int) -> None:
+        self.kernel = step_kernel.point_forces()
+        self.nodes = np.empty((1, m))
+        self.taus = np.empty((1, 3))
+        self.lift = np.empty((1, n))
+        self.cosines = np.empty((1, n))

@@ -296,19 +296,21 @@ class SensorSuite:
         """
         cfg, rng = self.config, self._rng
         time_usec = step * 10_000
-        # draws in a fixed order every step: accel (2), accel walk (2), gyro, gyro walk, baro
-        accel_noise = rng.standard_normal(2) * cfg.accelerometer.noise_m_per_s2
-        accel_walk = rng.standard_normal(2) * cfg.accelerometer.bias_random_walk_m_per_s2_per_sqrt_s
-        gyro_noise = float(rng.standard_normal()) * cfg.gyro.noise_rad_per_s
-        gyro_walk = float(rng.standard_normal()) * cfg.gyro.bias_random_walk_rad_per_s_per_sqrt_s
-        baro_noise = float(rng.standard_normal()) * cfg.barometer.noise_m
+        # draws in a fixed order every step: accel (2), accel walk (2), gyro, gyro walk, baro: one call of 7 (the
+        # generator gives the same numbers as five calls of 2, 2, 1, 1, 1), then on Python floats
+        accel, gyro = cfg.accelerometer, cfg.gyro
+        a_x, a_z, walk_x, walk_z, gyro_draw, gyro_walk_draw, baro_draw = rng.standard_normal(7).tolist()
+        gyro_noise = gyro_draw * gyro.noise_rad_per_s
+        gyro_walk = gyro_walk_draw * gyro.bias_random_walk_rad_per_s_per_sqrt_s
+        baro_noise = baro_draw * cfg.barometer.noise_m
 
         f_x, f_z = specific_force(state, derivative, self._g)
-        imu = ImuSample(f_x + float(self.accel_bias_m_per_s2[0] + accel_noise[0]),
-                        f_z + float(self.accel_bias_m_per_s2[1] + accel_noise[1]),
+        bias_x, bias_z = self.accel_bias_m_per_s2.tolist()
+        imu = ImuSample(f_x + (bias_x + a_x * accel.noise_m_per_s2), f_z + (bias_z + a_z * accel.noise_m_per_s2),
                         float(state[2]) + self.gyro_bias_rad_per_s + gyro_noise)
         sqrt_dt = math.sqrt(STEP_S)
-        self.accel_bias_m_per_s2 = self.accel_bias_m_per_s2 + accel_walk * sqrt_dt
+        walk = accel.bias_random_walk_m_per_s2_per_sqrt_s
+        self.accel_bias_m_per_s2 = np.array([bias_x + (walk_x * walk) * sqrt_dt, bias_z + (walk_z * walk) * sqrt_dt])
         self.gyro_bias_rad_per_s += gyro_walk * sqrt_dt
 
         altitude = -float(state[5])

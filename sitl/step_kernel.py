@@ -36,7 +36,8 @@ import numpy as np
 
 from sitl import compiled
 
-__all__ = ["advance_actuators", "period", "period_kernel", "warm_up", "FAIL_ROWS", "BOUND_ROWS"]
+__all__ = ["advance_actuators", "actuators", "period", "period_kernel", "point_forces", "warm_up", "FAIL_ROWS",
+           "BOUND_ROWS"]
 
 #: Rows of the ``bounds`` array: u_min, u_max, rate limit (each (m,)).
 BOUND_ROWS = 3
@@ -238,6 +239,13 @@ def period():  # type: ignore[no-untyped-def]
     return period_kernel if kernel is None else kernel
 
 
+def point_forces():  # type: ignore[no-untyped-def]
+    """:func:`_forces_row` compiled (numba), or the function itself on the interpreted path: the forces at one
+    point (``Plant.forces``, what the sensors' specific force needs every step)."""
+    kernel = compiled.compiled(_forces_row, _row_sum)
+    return _forces_row if kernel is None else kernel
+
+
 def actuators():  # type: ignore[no-untyped-def]
     """:func:`advance_actuators` compiled (numba), or the function itself on the interpreted path."""
     kernel = compiled.compiled(advance_actuators, _limited_path)
@@ -245,7 +253,7 @@ def actuators():  # type: ignore[no-untyped-def]
 
 
 def warm_up() -> str:
-    """Load (or compile) both kernels now, so no physics step pays for it; returns ``"compiled"`` or ``"python"``."""
+    """Load (or compile) the kernels now, so no physics step pays for it; returns ``"compiled"`` or ``"python"``."""
     if not compiled.enabled():
         return "python"
     m, n, count = 4, 2, 1
@@ -259,4 +267,5 @@ def warm_up() -> str:
              np.zeros((2 * count + 1, n)), np.zeros((2 * count + 1, n)))
     actuators()(np.zeros(m), count, 0.001, bounds, coeffs, powers, np.ones(m), np.zeros(m), position, velocity,
                 xs, vs)
+    point_forces()(0, np.zeros((1, m)), n, np.ones(n), np.zeros((1, 3)), np.zeros((1, n)), np.zeros((1, n)))
     return "compiled"

@@ -142,7 +142,8 @@ def test_forces_equal_rigid_body_forces_for_any_thruster_count(path: str, n_thru
     assert taus.tobytes() == body.forces(nodes).tobytes()
 
 
-def test_the_plant_step_is_the_same_on_both_paths(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_plant_step_and_forces_are_the_same_on_both_paths(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Plant.step and Plant.forces (RigidBody.forces of the physical values, bit for bit), compiled and interpreted."""
     if not compiled.enabled():
         pytest.skip("numba is not installed")
     vehicle = load_vehicle(VEHICLES[1])
@@ -157,7 +158,9 @@ def test_the_plant_step_is_the_same_on_both_paths(monkeypatch: pytest.MonkeyPatc
             if k == 30:
                 plant.inject("thrust", "slow", 0, 0.3)
             plant.step(rng.uniform(vehicle.u_min - 0.2, vehicle.u_max + 0.2))
-            rows.append(np.concatenate([plant.state, plant.actuator_position, plant.actuator_physical]))
+            forces = plant.forces()
+            assert forces.tobytes() == plant._body.forces(plant.actuator_physical).tobytes()
+            rows.append(np.concatenate([plant.state, plant.actuator_position, plant.actuator_physical, forces]))
         return np.array(rows).tobytes()
 
     fast = fly()
