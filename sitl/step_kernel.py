@@ -35,6 +35,7 @@ import math
 import numpy as np
 
 from sitl import compiled
+from sitl.failures import FailureKind
 
 __all__ = ["advance_actuators", "actuators", "period", "period_kernel", "point_forces", "warm_up", "FAIL_ROWS",
            "BOUND_ROWS"]
@@ -43,11 +44,9 @@ __all__ = ["advance_actuators", "actuators", "period", "period_kernel", "point_f
 BOUND_ROWS = 3
 #: Rows of the ``fail`` array: FAILURE_TYPE code (as a float), WRONG / SLOW factor, anchor (each (m,)).
 FAIL_ROWS = 3
-# MAVLink FAILURE_TYPE values (sitl.failures.FailureKind), repeated as plain numbers for the kernel.
-_OFF = 1.0
-_STUCK = 2.0
-_WRONG = 4.0
-_SLOW = 5.0
+# MAVLink FAILURE_TYPE values OFF, STUCK, WRONG, SLOW (sitl.failures.FailureKind) as the floats of the fail array
+_OFF, _STUCK, _WRONG, _SLOW = (float(kind) for kind in (FailureKind.OFF, FailureKind.STUCK, FailureKind.WRONG,
+                                                        FailureKind.SLOW))
 
 
 def _maximum(a: float, b: float) -> float:
