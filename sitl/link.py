@@ -9,8 +9,8 @@ instead of ODOMETRY (:func:`step_values` gives a step's messages as field values
 are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`UdpTransport`); each datagram is parsed on its own,
 only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"), and every accepted frame goes through
 :meth:`PlantEndpoint.dispatch_frame` (a pymavlink object through :meth:`PlantEndpoint.dispatch`): the handlers
-behind those two are the one place where inbound traffic is judged. A lockstep state is re-sent after :class:`ResendTimer`'s timeout; :class:`LossyTransport` is
-``--sim-loss``.
+behind those two are the one place where inbound traffic is judged. A lockstep state is re-sent after
+:class:`ResendTimer`'s timeout; :class:`LossyTransport` is ``--sim-loss``.
 
 The physics is not in this module: the loops drive any object with the :class:`PlantLike` interface.
 """
@@ -325,7 +325,7 @@ def _gps_request(type_int: int, instance: int, offset_m: float, effect_usec: int
 def step_values(n_thrusters: int, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
                 frame: SensorFrame | None) -> list[tuple[type, tuple[Any, ...]]]:
     """The messages of one step, in sending order, as (pymavlink message class, field values in its constructor
-    order, extension fields included: what :meth:`sitl.wire.Codec.encode` takes).
+    order, extension fields included: what :meth:`sitl.wire.Codec.encode_all` takes).
 
     Without sensors: ACTUATOR_OUTPUT_STATUS, ODOMETRY (architecture §5). With a sensor frame:
     ACTUATOR_OUTPUT_STATUS, HIL_GPS (when a fix is due; time_usec = the time the fix is valid for), HIL_SENSOR

@@ -282,8 +282,7 @@ def integrator() -> Callable[..., tuple[float, ...]]:
     if kernel is not None:
         return kernel  # type: ignore[no-any-return]
 
-    def interpreted(state, taus, steps, dt_s, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2):  # type: ignore[no-untyped-def]
-        return _integrate_loop(state.tolist(), taus.tolist(), steps, dt_s, mass_kg, gravity_m_per_s2,
-                               inertia_yy_kg_m2)
+    def interpreted(state, taus, steps, dt_s, *constants):  # type: ignore[no-untyped-def]
+        return _integrate_loop(state.tolist(), taus.tolist(), steps, dt_s, *constants)
 
     return interpreted

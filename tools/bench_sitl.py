@@ -160,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         peer.append(peer_us(args.steps))
         physics.append(physics_us(args.vehicle, args.steps))
     p, q, r = statistics.median(plant), statistics.median(peer), statistics.median(physics)
-    print(f"vehicle {args.vehicle.name}, {args.steps} lockstep steps of 10 ms, CPU per step, median of {args.runs} runs")
+    print(f"vehicle {args.vehicle.name}, {args.steps} lockstep steps of 10 ms, CPU per step, "
+          f"median of {args.runs} runs")
     print(f"plant (lockstep loop, signed, truth log): {p:7.1f} us  ({min(plant):.1f}-{max(plant):.1f})")
     print(f"peer (pymavlink plant end, no physics):   {q:7.1f} us  ({min(peer):.1f}-{max(peer):.1f})")
     print(f"physics alone (Plant.step):               {r:7.1f} us  ({min(physics):.1f}-{max(physics):.1f})")
