@@ -37,10 +37,12 @@ One iteration budget ``i_max`` is shared by all calls, in order; the iterations 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.linalg import LinAlgError, _umath_linalg
 
 from fcs.allocation.wls import solve_stacked
 
@@ -102,6 +104,30 @@ class StrictResult:
     met: bool
 
 
+def _lstsq_failed(error: str, flag: int) -> None:
+    raise LinAlgError("SVD did not converge in Linear Least Squares")
+
+
+def _singular(error: str, flag: int) -> None:
+    raise LinAlgError("Singular matrix")
+
+
+def _lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.lstsq(a, b, rcond=None)[0]`` for a float64 ``(m, n)`` matrix (m >= 1) and ``(m,)`` vector: the
+    same LAPACK call with the same cut-off and error handling, without the wrapper's generic conversions."""
+    m, n = a.shape
+    with np.errstate(call=_lstsq_failed, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        x, _, _, _ = _umath_linalg.lstsq(a, b[:, np.newaxis], np.finfo(np.float64).eps * max(n, m),
+                                         signature="ddd->ddid")
+    return x[:, 0].copy()
+
+
+def _inv(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv(a)`` for a float64 square matrix: the same LAPACK call and error handling."""
+    with np.errstate(call=_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.inv(a, signature="d->d")
+
+
 def _movable(rows: np.ndarray, free: np.ndarray) -> bool:
     """Whether the free controls can change the last of ``rows`` with the others (held) unchanged: the last row's
     free part has a component off the span of the held rows' free parts. If not, the level's residual is already
@@ -109,8 +135,8 @@ def _movable(rows: np.ndarray, free: np.ndarray) -> bool:
     last = rows[-1, free]
     held = rows[:-1, free]
     if held.shape[0] and last.size:
-        last = last - held.T @ np.linalg.lstsq(held.T, last, rcond=None)[0]
-    return bool(np.linalg.norm(last) > _MOVABLE)
+        last = last - held.T @ _lstsq(held.T, last)
+    return math.sqrt(float(last @ last)) > _MOVABLE  # np.linalg.norm(last)
 
 
 def _complete(u: np.ndarray, working_set: np.ndarray, rows: np.ndarray, targets: np.ndarray, Wu: np.ndarray,
@@ -123,12 +149,12 @@ def _complete(u: np.ndarray, working_set: np.ndarray, rows: np.ndarray, targets:
         return u if np.max(np.abs(rows @ u - targets)) <= 1e-9 * scale else None
     fixed_part = rows[:, ~free] @ u[~free]
     e = rows[:, free]
-    wu = Wu[np.ix_(free, free)]
-    wu_inv = np.linalg.inv(wu)
+    wu = Wu[free][:, free]
+    wu_inv = _inv(wu)
     d_inv = wu_inv @ wu_inv.T
     pref = u_pref[free]
     rhs = targets - fixed_part - e @ pref
-    multipliers, *_ = np.linalg.lstsq(e @ d_inv @ e.T, rhs, rcond=None)
+    multipliers = _lstsq(e @ d_inv @ e.T, rhs)
     candidate = u.copy()
     candidate[free] = pref + d_inv @ e.T @ multipliers
     if np.max(np.abs(rows @ candidate - targets)) > 1e-9 * scale:
