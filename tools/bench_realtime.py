@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from tools.sim_target import free_instance  # noqa: E402
+from ground.sim import find_free_instance  # noqa: E402
 
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"
 PERIOD_S = 0.01
@@ -70,7 +70,7 @@ def quantile(values: list[float], q: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_realtime_"))
-    instance = free_instance()
+    instance = find_free_instance(low=100, high=4999)  # above vtol-sim's own range (docs/decisions.md)
     stop_file = work / "stop"
     procs: list[subprocess.Popen[bytes]] = []
 
