@@ -76,6 +76,19 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+MAX_SPIN_US = 10_000
+
+
+def _spin_us(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--spin-us must be an integer (got {text!r})") from None
+    if not 0 <= value <= MAX_SPIN_US:
+        raise argparse.ArgumentTypeError(f"--spin-us must be in 0..{MAX_SPIN_US} (got {value})")
+    return value
+
+
 def _instance(text: str) -> int:
     try:
         value = int(text)
@@ -104,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim", type=_url, default=None, help="simulation link URL (overrides --instance)")
     p.add_argument("--gcs", type=_url, default=None, help="ground link URL (overrides --instance)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--spin-us", type=_spin_us, default=0,
+                   help="lockstep: busy-poll the links this many microseconds before blocking (0 = block at once; "
+                        "docs/decisions.md, Lockstep busy-poll)")
     p.add_argument("--method", choices=ALLOCATION_METHODS, default=None, help="allocator (overrides the config)")
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
                    help="truth: fly on the plant's ODOMETRY; ekf: on the estimate from HIL_SENSOR/HIL_GPS "
@@ -149,7 +165,7 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
         sim.close()
         raise
     links = FcsLinks(app, sim, gcs)
-    runtime = FcsRuntime(links, stop)
+    runtime = FcsRuntime(links, stop, spin_s=args.spin_us * 1e-6)
     LOGGER.info("vehicle %s, allocator %s, mode %s, estimator %s, %s", vehicle.name, app.method, args.mode,
                 app.control.estimator_kind, "armed" if args.armed else "disarmed (arm to start)")
     try:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import errno
 import logging
 import math
+import os
 import select
 import socket
 import threading
@@ -85,6 +86,17 @@ REPIN_SILENCE_S = 1.0  # wall seconds of silence of the pinned peer before a sig
 REJECT_REPORT_S = 5.0  # wall seconds between two STATUSTEXTs about refused traffic
 WALL_HEARTBEAT_S = 1.0
 WAIT_SLICE_S = 0.05
+
+
+def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
+    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions.md
+    "Lockstep busy-poll"); the readable ones, or [] once the window has passed with none."""
+    end_s = time.perf_counter() + spin_s
+    while True:
+        readable, _, _ = select.select(readers, [], [], 0.0)
+        if readable or time.perf_counter() >= end_s:
+            return readable
+        os.sched_yield()  # a runnable process on this core (the plant, another run) goes first
 MAX_DATAGRAM = 65535
 HOT_MESSAGES = (  # the codecs built at start: the simulation link both ways, the per-step ground telemetry
     mavlink2.MAVLink_actuator_output_status_message, mavlink2.MAVLink_odometry_message,
@@ -603,11 +615,12 @@ class FcsRuntime:
         Set to end the loop (signal handlers, tests).
     """
 
-    def __init__(self, links: FcsLinks, stop: threading.Event) -> None:
+    def __init__(self, links: FcsLinks, stop: threading.Event, spin_s: float = 0.0) -> None:
         self.links = links
         self.app = links.app
         self.stop = stop
         self.stats = LoopStats()
+        self.spin_s = spin_s  # lockstep: busy-poll this long before blocking (0: block at once)
 
     def run_lockstep(self) -> None:
         """Lockstep: answer each state once (after the first arm), serve the ground link meanwhile."""
@@ -649,7 +662,10 @@ class FcsRuntime:
         LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
         while not self.stop.is_set():
             links.housekeeping()
-            readable, _, _ = select.select([links.sim, links.gcs], [], [], WAIT_SLICE_S)
+            readers = [links.sim, links.gcs]
+            readable = spin_select(readers, self.spin_s) if self.spin_s > 0.0 else []
+            if not readable:
+                readable, _, _ = select.select(readers, [], [], WAIT_SLICE_S)
             if links.gcs in readable:
                 links.poll(links.gcs)
             if links.sim in readable:

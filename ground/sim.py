@@ -146,6 +146,7 @@ class SimSettings:
     sensors: Path | None = None        # the plant's sensor file: the FCS then flies on its EKF
     key_file: Path | None = None       # signing key file; None: a fresh random key for each run
     sim_loss: float = 0.0              # fraction of simulation-link datagrams the plant drops (each direction)
+    spin_us: int = 0                   # lockstep busy-poll window of the plant and the FCS (0: they block)
     loss_seed: int = 0
 
 
@@ -399,10 +400,11 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
                                procs.lifeline_fd, settings.sensors, settings.seed, key_file, stats["sitl"])
             if settings.sim_loss > 0.0:
                 plant += ["--sim-loss", repr(settings.sim_loss), "--loss-seed", str(settings.loss_seed)]
-            procs.start("sitl", plant, cwd=REPO_ROOT, env=env)
+            spin = ["--spin-us", str(settings.spin_us)] if settings.spin_us else []
+            procs.start("sitl", plant + spin, cwd=REPO_ROOT, env=env)
             estimator = "ekf" if settings.sensors is not None else None
             procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config, procs.lifeline_fd,
-                                        estimator, key_file, stats["fcs"]),
+                                        estimator, key_file, stats["fcs"]) + spin,
                         cwd=REPO_ROOT, env=env)
             _wait_heartbeat(link, procs, settings.startup_timeout_s, settings.boot_timeout_s, stderr)
             _check_own_fcs(link, procs, instance)
@@ -680,6 +682,8 @@ def parse_fail(text: str) -> dict[str, object]:
 
 
 _seed = integer_option("--seed", 0)
+_spin_us = integer_option("--spin-us", 0, 10_000)
+DEFAULT_SPIN_US = 1000  # vtol-sim run / compare: one run on the machine (campaigns pass 0, docs/decisions.md)
 
 
 def _sensors(text: str) -> Path:
@@ -710,6 +714,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the plant's sensor file (default = configs/plant/sensors_default.toml): fly on the EKF")
         p.add_argument("--vehicle", type=Path, default=None, help="vehicle file (default: the ACM's)")
         p.add_argument("--speed", type=parse_speed, default="max", help="lockstep pacing: max or a factor")
+        p.add_argument("--spin-us", type=_spin_us, default=DEFAULT_SPIN_US,
+                       help="lockstep: the plant and the FCS busy-poll this many microseconds before blocking "
+                            f"(default {DEFAULT_SPIN_US}; 0 = block at once, for runs sharing the cores)")
         p.add_argument("--out", type=Path, required=True, help="output directory")
         p.add_argument("--instance", type=_instance, default=None, help="instance N (default: a free one)")
         p.add_argument("--fcs-config", type=Path, default=FCS_CONFIG)
@@ -761,7 +768,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                            truth_override=truth_override.resolve() if truth_override is not None else None,
                            seed=getattr(args, "seed", None), sensors=args.sensors,
                            key_file=key_file.resolve() if key_file is not None else None,
-                           sim_loss=getattr(args, "sim_loss", 0.0), loss_seed=getattr(args, "loss_seed", 0))
+                           sim_loss=getattr(args, "sim_loss", 0.0), loss_seed=getattr(args, "loss_seed", 0),
+                           spin_us=args.spin_us)
     with signals_interrupt():
         try:
             if args.command == "run":

@@ -139,6 +139,13 @@ def _loss(text: str) -> float:
     return _checked(text, float, lambda v: 0.0 <= v < 1.0, "--sim-loss must be a fraction in [0, 1)")
 
 
+MAX_SPIN_US = 10_000
+
+
+def _spin_us(text: str) -> int:
+    return int(_checked(text, int, lambda v: 0 <= v <= MAX_SPIN_US, f"--spin-us must be an integer 0..{MAX_SPIN_US}"))
+
+
 def _positive(text: str) -> float:
     return _checked(text, float, lambda v: v > 0.0, "expected a number > 0")
 
@@ -217,6 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resend-timeout", type=_positive, default=DEFAULT_RESEND_TIMEOUT_S,
                         help="lockstep: the longest wait in seconds before the state is re-sent (the timeout "
                              "follows the measured round trip, doubling per re-send up to this)")
+    parser.add_argument("--spin-us", type=_spin_us, default=0,
+                        help="lockstep: busy-poll for the FCS's answer this many microseconds before blocking "
+                             "(0 = block at once; docs/decisions.md, Lockstep busy-poll)")
     parser.add_argument("--resend-min", type=_positive, default=DEFAULT_RESEND_MIN_S,
                         help="lockstep: the shortest re-send timeout in seconds")
     parser.add_argument("--key", type=Path, default=None,
@@ -336,7 +346,7 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
     queue = FailureQueue()
     if key is None:
         LOGGER.warning("no --key: the simulation link is not signed (any local process can talk to the plant)")
-    udp = UdpTransport(url)
+    udp = UdpTransport(url, spin_s=args.spin_us * 1e-6 if args.mode == "lockstep" else 0.0)
     transport: UdpTransport | LossyTransport = udp
     if args.sim_loss > 0.0:
         transport = LossyTransport(udp, args.sim_loss, args.loss_seed)

@@ -20,10 +20,12 @@ from __future__ import annotations
 import errno
 import logging
 import math
+import os
 import random
 import select
 import socket
 import threading
+import time
 import collections
 import dataclasses
 from dataclasses import dataclass, field
@@ -442,7 +444,8 @@ class UdpTransport:
         A URL that is not ``udpout:``, ``udpin:`` or ``udp:`` HOST:PORT.
     """
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, spin_s: float = 0.0) -> None:
+        self._spin_s = spin_s  # lockstep: busy-poll this long in wait() before blocking (docs/decisions.md)
         parts = url.split(":")
         if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp") or not parts[2].isdigit():
             raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
@@ -487,8 +490,21 @@ class UdpTransport:
                 return None
 
     def wait(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for a datagram; whether one is waiting."""
-        readable, _, _ = select.select([self._sock], [], [], max(timeout_s, 0.0))
+        """Wait up to ``timeout_s`` for a datagram; whether one is waiting. With a busy-poll window, poll
+        without blocking for up to that long first (a blocked process costs its peer a wake-up per datagram)."""
+        timeout_s = max(timeout_s, 0.0)
+        if self._spin_s > 0.0:
+            start_s = time.perf_counter()
+            end_s = start_s + min(self._spin_s, timeout_s)
+            while True:
+                if select.select([self._sock], [], [], 0.0)[0]:
+                    return True
+                now_s = time.perf_counter()
+                if now_s >= end_s:
+                    break
+                os.sched_yield()  # a runnable process on this core (the FCS, another run) goes first
+            timeout_s = max(0.0, timeout_s - (now_s - start_s))
+        readable, _, _ = select.select([self._sock], [], [], timeout_s)
         return bool(readable)
 
     def close(self) -> None:

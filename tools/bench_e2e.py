@@ -18,7 +18,9 @@ The stack: ``vtol-sim run acm1 --allocator A --no-figures`` as a subprocess, its
 ("launch to arm X s; N steps in Y s from arm"): steps per second from the arm command to the last step's
 telemetry. Each round measures the floor right before and right after each allocator's run (their geometric mean
 is that run's floor), so load hits both alike; the table gives medians over rounds and the ratio stack / floor
-(issue target for ca2: >= 0.5), plus launch-to-arm.
+(issue target for ca2: >= 0.5), plus launch-to-arm. The stack runs with vtol-sim's default lockstep busy-poll
+window (``--spin-us``, docs/decisions.md "Lockstep busy-poll"); the floor blocks in pymavlink's receive, as a bare
+ping-pong does. ``--spin-us 0`` measures the stack blocking the same way.
 """
 
 from __future__ import annotations
@@ -160,11 +162,11 @@ class StackRun:
     wall_s: float
 
 
-def measure_stack(allocator: str, acm: str) -> StackRun:
-    """One ``vtol-sim run ACM --allocator A --no-figures`` (its own output directory, removed afterwards)."""
+def measure_stack(allocator: str, acm: str, extra: list[str]) -> StackRun:
+    """One ``vtol-sim run ACM --allocator A --no-figures [EXTRA]`` (its own output directory, removed afterwards)."""
     with tempfile.TemporaryDirectory(prefix="bench_e2e_") as out:
         argv = [sys.executable, "-m", "ground.sim", "run", acm, "--allocator", allocator, "--no-figures",
-                "--no-progress", "--log-level", "info", "--out", out]
+                "--no-progress", "--log-level", "info", *extra, "--out", out]
         t0 = time.monotonic()
         proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=1800)
         wall = time.monotonic() - t0
@@ -184,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--floor-steps", type=int, default=FLOOR_STEPS)
     parser.add_argument("--sign", choices=("auto", "on", "off"), default="auto",
                         help="sign the floor's packets (auto: when the stack signs its links)")
+    parser.add_argument("--spin-us", type=int, default=None,
+                        help="pass --spin-us to vtol-sim run (default: vtol-sim's own; 0: the stack blocks at once)")
     parser.add_argument("--role", choices=("plant", "fcs"), help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--steps", type=int, default=FLOOR_STEPS, help=argparse.SUPPRESS)
@@ -204,13 +208,15 @@ def main(argv: list[str] | None = None) -> int:
     signed = stack_signs() if args.sign == "auto" else args.sign == "on"
     print(f"floor: 2 processes, pymavlink, ACTUATOR_OUTPUT_STATUS+ODOMETRY / HIL_ACTUATOR_CONTROLS, one datagram "
           f"each way, {'signed' if signed else 'unsigned'}, {args.floor_steps} steps; stack: vtol-sim run "
-          f"{args.acm} --no-figures; {args.rounds} round(s)")
+          f"{args.acm} --no-figures{' --spin-us ' + str(args.spin_us) if args.spin_us is not None else ''}; "
+          f"{args.rounds} round(s)")
+    extra = [] if args.spin_us is None else ["--spin-us", str(args.spin_us)]
     floors: dict[str, list[float]] = {a: [] for a in allocators}
     runs: dict[str, list[StackRun]] = {a: [] for a in allocators}
     for r in range(args.rounds):
         for allocator in allocators:
             before = measure_floor(args.floor_steps, signed)
-            runs[allocator].append(measure_stack(allocator, args.acm))
+            runs[allocator].append(measure_stack(allocator, args.acm, extra))
             floors[allocator].append(math.sqrt(before * measure_floor(args.floor_steps, signed)))
             f, s = floors[allocator][-1], runs[allocator][-1]
             print(f"  round {r + 1} {allocator:5s} floor {f:8.0f} steps/s   stack {s.steps_per_s:7.0f} steps/s   "

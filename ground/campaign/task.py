@@ -89,7 +89,7 @@ def execute_run(task: RunTask) -> RunResult:
         carried = {name for name, _ in task.files}
         file_args = [arg for name, option in FILE_OPTIONS if name in carried for arg in (option, str(work / name))]
         argv = [sys.executable, "-m", "ground.sim", "run", str(work / ACM_FILE), *task.args[:2], *file_args,
-                *task.args[2:], "--no-progress", "--out", str(out)]
+                *task.args[2:], "--no-progress", "--spin-us", "0", "--out", str(out)]  # runs share the cores
         if task.keep != "all":
             argv.append("--no-figures")
         attempts = 0

@@ -32,6 +32,13 @@ def test_bad_lifeline_fd_is_a_usage_error(capsys: pytest.CaptureFixture[str]) ->
     assert len(lines) == 1 and "--lifeline-fd 987: not an open file descriptor" in lines[0]
 
 
+@pytest.mark.parametrize("value", ["-1", "10001", "fast"])
+def test_a_bad_busy_poll_window_is_a_usage_error(value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--spin-us", value, "--log-level", "error"]) == EXIT_USAGE
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--spin-us must be" in lines[0]
+
+
 def test_the_first_thing_sent_is_a_boot_heartbeat_then_the_loop_goes_on_from_the_same_socket() -> None:
     """``python -m fcs`` announces itself (MAV_STATE_BOOT) before its heavy imports, then, from the same address with
     the sequence numbers going on, the STANDBY HEARTBEAT of the running loop (fcs/heartbeat.py)."""

@@ -79,7 +79,8 @@ def test_defaults() -> None:
 
 def test_bad_arguments_exit_2_with_one_line(capsys: pytest.CaptureFixture[str]) -> None:
     for argv in (["--speed", "0"], ["--instance", "-1"], ["--fail", "1:thrust:off:9"], ["--mode", "warp"],
-                 ["--mode", "realtime", "--speed", "max"], ["--physics-dt-ms", "3"]):
+                 ["--mode", "realtime", "--speed", "max"], ["--physics-dt-ms", "3"], ["--spin-us", "-1"],
+                 ["--spin-us", "10001"], ["--spin-us", "fast"]):
         code = main(argv)
         err = capsys.readouterr().err.strip().splitlines()
         assert code != 0, argv
