@@ -11,9 +11,9 @@ from fcs.link import spin_select
 from sitl.link import UdpTransport
 
 
-def _send_later(port: int, delay_s: float) -> threading.Thread:
+def _send_from_a_thread(port: int) -> threading.Thread:
+    """One datagram to ``port`` from another thread, started now (it lands while the caller waits, or before)."""
     def send() -> None:
-        time.sleep(delay_s)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.sendto(b"x", ("127.0.0.1", port))
     thread = threading.Thread(target=send)
@@ -26,7 +26,7 @@ def test_plant_wait_sees_a_datagram_within_its_spin_window_and_times_out_without
     port = transport._sock.getsockname()[1]
     try:
         assert transport.wait(0.0) is False  # a zero timeout never spins
-        sender = _send_later(port, 0.01)
+        sender = _send_from_a_thread(port)
         assert transport.wait(2.0) is True
         sender.join()
         assert transport._sock.recvfrom(16)[0] == b"x"
@@ -42,6 +42,6 @@ def test_fcs_spin_select_returns_the_readable_socket_or_nothing_after_its_window
         a.bind(("127.0.0.1", 0))
         b.bind(("127.0.0.1", 0))
         assert spin_select([a, b], 0.001) == []
-        sender = _send_later(b.getsockname()[1], 0.01)
+        sender = _send_from_a_thread(b.getsockname()[1])
         assert spin_select([a, b], 2.0) == [b]
         sender.join()
