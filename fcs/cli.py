@@ -19,6 +19,7 @@ import sys
 import threading
 from pathlib import Path
 from types import FrameType
+from typing import Callable
 
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
@@ -79,24 +80,21 @@ class _Parser(argparse.ArgumentParser):
 MAX_SPIN_US = 10_000
 
 
-def _spin_us(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--spin-us must be an integer (got {text!r})") from None
-    if not 0 <= value <= MAX_SPIN_US:
-        raise argparse.ArgumentTypeError(f"--spin-us must be in 0..{MAX_SPIN_US} (got {value})")
-    return value
+def _bounded_int(name: str, high: int) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in 0..``high``, refused as "NAME must be an integer / in 0..HIGH"."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer (got {text!r})") from None
+        if not 0 <= value <= high:
+            raise argparse.ArgumentTypeError(f"{name} must be in 0..{high} (got {value})")
+        return value
+    return parse
 
 
-def _instance(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"instance must be an integer (got {text!r})") from None
-    if not 0 <= value <= MAX_INSTANCE:
-        raise argparse.ArgumentTypeError(f"instance must be in 0..{MAX_INSTANCE} (got {value})")
-    return value
+_spin_us = _bounded_int("--spin-us", MAX_SPIN_US)
+_instance = _bounded_int("instance", MAX_INSTANCE)
 
 
 def _url(text: str) -> str:
