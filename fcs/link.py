@@ -660,9 +660,9 @@ class FcsRuntime:
 
         links.on_state = on_state
         LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
+        readers = [links.sim, links.gcs]
         while not self.stop.is_set():
             links.housekeeping()
-            readers = [links.sim, links.gcs]
             readable = spin_select(readers, self.spin_s) if self.spin_s > 0.0 else []
             if not readable:
                 readable, _, _ = select.select(readers, [], [], WAIT_SLICE_S)

@@ -225,7 +225,8 @@ def find_free_instance(rng: random.Random | None = None, *, low: int = 1, high: 
 
 def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,
                truth_override: Path | None = None, lifeline_fd: int | None = None, sensors: Path | None = None,
-               seed: int | None = None, key_file: Path | None = None, stats: Path | None = None) -> list[str]:
+               seed: int | None = None, key_file: Path | None = None, stats: Path | None = None,
+               spin_us: int = 0) -> list[str]:
     """Command line of the plant (``python -m sitl``) for one run (``truth`` is its truth log; ``seed`` seeds
     the sensor noise and is passed only with ``sensors``; ``key_file`` signs the link, ``stats`` gets the plant's
     link counters at exit)."""
@@ -239,7 +240,7 @@ def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: P
         argv += ["--sensors", str(sensors)]
         if seed is not None:
             argv += ["--seed", str(seed)]
-    argv += _link_options(key_file, stats)
+    argv += _link_options(key_file, stats, spin_us)
     if acm.initial is not None:
         s = acm.initial
         argv += ["--initial", ",".join(repr(v) for v in (s.u_m_per_s, s.w_m_per_s, s.q_rad_per_s,
@@ -249,18 +250,19 @@ def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: P
 
 def fcs_argv(vehicle_file: Path, instance: int, method: str, fcs_config: Path,
              lifeline_fd: int | None = None, estimator: str | None = None, key_file: Path | None = None,
-             stats: Path | None = None) -> list[str]:
+             stats: Path | None = None, spin_us: int = 0) -> list[str]:
     """Command line of the FCS (``python -m fcs``) for one run (``estimator`` overrides the config's)."""
     argv = [sys.executable, "-m", "fcs", "--config", str(fcs_config), "--vehicle", str(vehicle_file),
             "--instance", str(instance), "--mode", "lockstep", "--method", method]
     if lifeline_fd is not None:
         argv += ["--lifeline-fd", str(lifeline_fd)]
-    return argv + (["--estimator", estimator] if estimator is not None else []) + _link_options(key_file, stats)
+    argv += ["--estimator", estimator] if estimator is not None else []
+    return argv + _link_options(key_file, stats, spin_us)
 
 
-def _link_options(key_file: Path | None, stats: Path | None) -> list[str]:
+def _link_options(key_file: Path | None, stats: Path | None, spin_us: int) -> list[str]:
     return (["--key", str(key_file)] if key_file is not None else []) + (
-        ["--stats", str(stats)] if stats is not None else [])
+        ["--stats", str(stats)] if stats is not None else []) + (["--spin-us", str(spin_us)] if spin_us else [])
 
 
 @contextlib.contextmanager
@@ -397,14 +399,14 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             raise PortBusy(str(exc)) from None
         try:
             plant = plant_argv(acm, vehicle_file, instance, settings.speed, truth, settings.truth_override,
-                               procs.lifeline_fd, settings.sensors, settings.seed, key_file, stats["sitl"])
+                               procs.lifeline_fd, settings.sensors, settings.seed, key_file, stats["sitl"],
+                               settings.spin_us)
             if settings.sim_loss > 0.0:
                 plant += ["--sim-loss", repr(settings.sim_loss), "--loss-seed", str(settings.loss_seed)]
-            spin = ["--spin-us", str(settings.spin_us)] if settings.spin_us else []
-            procs.start("sitl", plant + spin, cwd=REPO_ROOT, env=env)
+            procs.start("sitl", plant, cwd=REPO_ROOT, env=env)
             estimator = "ekf" if settings.sensors is not None else None
             procs.start("fcs", fcs_argv(vehicle_file, instance, method, settings.fcs_config, procs.lifeline_fd,
-                                        estimator, key_file, stats["fcs"]) + spin,
+                                        estimator, key_file, stats["fcs"], settings.spin_us),
                         cwd=REPO_ROOT, env=env)
             _wait_heartbeat(link, procs, settings.startup_timeout_s, settings.boot_timeout_s, stderr)
             _check_own_fcs(link, procs, instance)

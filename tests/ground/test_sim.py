@@ -107,6 +107,17 @@ def test_usage_errors_exit_2(argv: list[str], fragment: str, capsys: pytest.Capt
 SLEEPER = "import threading; print('up', flush=True); threading.Event().wait(120)"  # hangs until stopped
 
 
+def test_both_processes_get_the_busy_poll_window_only_when_one_is_set() -> None:
+    acm = load_acm(ACM1)
+    truth = Path("/tmp/x/truth.npy")
+    for argv in (sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth, spin_us=1000),
+                 sim.fcs_argv(acm.vehicle_file, 7, "ca2", sim.FCS_CONFIG, spin_us=1000)):
+        assert argv[argv.index("--spin-us") + 1] == "1000"
+    for argv in (sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth),
+                 sim.fcs_argv(acm.vehicle_file, 7, "ca2", sim.FCS_CONFIG)):
+        assert "--spin-us" not in argv
+
+
 def test_crash_stops_the_other_process_and_names_the_crashed_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", "import sys; print('plant boom'); sys.exit(5)"])
     monkeypatch.setattr(sim, "fcs_argv", lambda *a: [sys.executable, "-c", SLEEPER])
