@@ -33,12 +33,12 @@ import numpy as np
 from fcs.allocation import effectors
 from fcs.allocation.base import Allocator, Proposal, Sample
 
-__all__ = ["Ca2Allocator", "IncrementalAllocator"]
+__all__ = ["Ca2Allocator", "IncrementalAllocator", "LINE_SEARCH_HALVINGS"]
 
 _FD_STEP = 1e-6
 """Central-difference step for the finite-difference Jacobian (N and rad)."""
 
-_LINE_SEARCH_HALVINGS = 8
+LINE_SEARCH_HALVINGS = 8
 """Smallest damping factor tried by the optional line search is 2**-8."""
 
 _LEXICOGRAPHIC_TOL = 1e-12
@@ -120,7 +120,7 @@ class IncrementalAllocator(Allocator):
                 return weighted(step) <= reference
 
         alpha = 1.0
-        for _ in range(_LINE_SEARCH_HALVINGS + 1):
+        for _ in range(LINE_SEARCH_HALVINGS + 1):
             if acceptable(alpha * du):
                 return alpha
             alpha *= 0.5
@@ -194,7 +194,7 @@ class Ca2Allocator(IncrementalAllocator):
             return None
         return self._kernels["weighted_damping_kernel"](
             sample.u_model, np.ascontiguousarray(du, dtype=float), du_pref, sample.tau_c, self._wv_diagonal,
-            self._wu_diagonal, float(self._settings.gamma), self._x_m, _LINE_SEARCH_HALVINGS)
+            self._wu_diagonal, float(self._settings.gamma), self._x_m, LINE_SEARCH_HALVINGS)
 
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """``g(u) - tau_c``."""

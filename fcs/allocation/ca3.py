@@ -28,7 +28,7 @@ import numpy as np
 
 from fcs.allocation import effectors
 from fcs.allocation.base import Sample
-from fcs.allocation.ca2 import IncrementalAllocator
+from fcs.allocation.ca2 import LINE_SEARCH_HALVINGS, IncrementalAllocator
 
 __all__ = ["Ca3Allocator", "DIRECTION_MIN_FORCE_N", "wrap_angle"]
 
@@ -98,6 +98,19 @@ class Ca3Allocator(IncrementalAllocator):
             rows = effectors.tau_jacobian(sample.u_model, self._x_m)
             rows[:, sample.locked] = 0.0
         return rows, sample.tau_c - effectors.tau(sample.u_model, self._x_m)
+
+    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float | None:
+        """The eq-70 line search on the polar residual in two kernels around one numpy ``arctan2`` of every
+        candidate's direction (numpy's own arctan2, as :meth:`_residual` takes it; the same bits as the generic
+        path, tested); None (the generic path) in the case the kernel does not cover."""
+        sums = np.empty((5, LINE_SEARCH_HALVINGS + 2))
+        self._kernels["polar_steps_kernel"](sample.u_model, np.ascontiguousarray(du, dtype=float), du_pref,
+                                            self._wu_diagonal, self._x_m, LINE_SEARCH_HALVINGS, sums)
+        directions = np.arctan2(sums[1], sums[0])
+        alpha = self._kernels["polar_damping_kernel"](sums, directions, self._polar_demand(sample),
+                                                      np.ascontiguousarray(wv, dtype=float),
+                                                      float(self._settings.gamma), DIRECTION_MIN_FORCE_N)
+        return None if alpha < 0.0 else alpha
 
     def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
         """``p(u) - p_c``, the Gamma_tau row wrapped (zero where a resultant force is ~0)."""

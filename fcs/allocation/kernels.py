@@ -376,13 +376,101 @@ def polar_rows_kernel(u, x, direction, force, defined, jacobian):  # type: ignor
         jacobian[2, n + i] = x[i] * thrust * math.cos(tilt)
 
 
+@jitable
+def wrap_angle(a):  # type: ignore[no-untyped-def]
+    """:func:`fcs.allocation.ca3.wrap_angle` (``math.remainder(a, 2 pi)`` into (-pi, pi]) for ``|a| <= 2 pi``, where
+    it is exact: ``a - 2 pi`` (or ``a + 2 pi``) beyond ``pi`` is exact by Sterbenz's lemma, and ``|a| = pi`` is the
+    half-way case ``remainder`` rounds to an even quotient (0); a zero result keeps the sign of ``a``. Returns NaN for ``|a| > 2 pi`` (not a difference of
+    two angles in [-pi, pi]; the caller then takes the general path)."""
+    full = 2.0 * math.pi
+    if a > full or a < -full:
+        return math.nan
+    if a > math.pi:
+        a = a - full
+    elif a < -math.pi:
+        a = a + full
+        if a == 0.0:
+            a = -0.0  # remainder's zero has the sign of its argument (-2 pi)
+    return math.pi if a == -math.pi else a
+
+
+def polar_steps_kernel(u_model, du, du_pref, wu, x, halvings, sums):  # type: ignore[no-untyped-def]
+    """CA3's line-search candidates (:meth:`fcs.allocation.ca3.Ca3Allocator._weighted_damping`): column 0 the zero
+    step, column ``j + 1`` the step ``2**-j du`` (``j <= halvings``); per candidate ``u = u_model + step`` the rows
+    of ``sums`` (5 x (halvings + 2)): ``S_x``, ``S_z``, ``M``, ``hypot(S_x, S_z)`` (:func:`polar_sums_kernel`) and
+    ``|Wu (step - du_pref)|^2`` (``Wu = diag(wu)``, numpy's dot)."""
+    n = len(x)
+    m = 2 * n
+    point = new_floats(2 * m)
+    work = new_floats(3 * n)
+    alpha = 1.0
+    for c in range(halvings + 2):
+        for j in range(m):
+            step = 0.0 if c == 0 else alpha * du[j]
+            point[j] = u_model[j] + step
+            point[m + j] = wu[j] * (step - du_pref[j])
+        for i in range(n):
+            thrust = point[i]
+            tilt = point[n + i]
+            work[i] = thrust * math.cos(tilt)
+            tz = thrust * math.sin(tilt)
+            work[n + i] = tz
+            work[2 * n + i] = x[i] * tz
+        sx = add_reduce(work, 0, n)
+        sz = add_reduce(work, n, n)
+        sums[0, c] = sx
+        sums[1, c] = sz
+        sums[2, c] = add_reduce(work, 2 * n, n)
+        sums[3, c] = hypot(sx, sz)
+        sums[4, c] = dot(point, m, point, m, m)
+        if c > 0:
+            alpha *= 0.5
+
+
+def polar_damping_kernel(sums, directions, p_c, wv, gamma, min_force):  # type: ignore[no-untyped-def]
+    """CA3's weighted line search on :func:`polar_steps_kernel`'s candidates and their directions
+    ``Gamma_tau = arctan2(S_z, S_x)`` (numpy's, taken by the caller): the eq-70 cost
+    ``gamma (Wv r) . (Wv r) + |Wu (step - du_pref)|^2`` with the polar residual ``r = p(u) - p_c``
+    (:meth:`fcs.allocation.ca3.Ca3Allocator._residual`: Gamma_tau's entry wrapped, 0 where a force is at most
+    ``min_force``) and the full 3 x 3 ``Wv`` (``Wv @ r`` as BLAS gemv forms it for 3 x 3:
+    ``fma(w_2, r_2, fma(w_0, r_0, w_1 r_1))`` per row). Returns the largest ``alpha = 2**-j`` whose cost is not
+    above the zero step's, 0.0 when none is, or -1.0 when an angle difference is outside [-2 pi, 2 pi]."""
+    candidates = sums.shape[1]
+    reference = 0.0
+    alpha = 1.0
+    for c in range(candidates):
+        force = sums[3, c]
+        r0 = force - p_c[0]
+        r1 = directions[c] - p_c[1]
+        r2 = sums[2, c] - p_c[2]
+        if p_c[0] > min_force and force > min_force:
+            r1 = wrap_angle(r1)
+            if math.isnan(r1):
+                return -1.0
+        else:
+            r1 = 0.0
+        cost = 0.0
+        for i in range(3):
+            primary = fma(wv[i, 2], r2, fma(wv[i, 0], r0, wv[i, 1] * r1))
+            cost = fma(gamma * primary, primary, cost)
+        cost = cost + sums[4, c]
+        if c == 0:
+            reference = cost
+        else:
+            if cost <= reference:
+                return alpha
+            alpha *= 0.5
+    return 0.0
+
+
 # ----------------------------------------------------------------------------------------------------
 # compiled or interpreted
 # ----------------------------------------------------------------------------------------------------
 
 _KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, gram_kernel, sample_kernel, project_kernel,
                                             finish_kernel, weighted_damping_kernel, cartesian_box_kernel,
-                                            polar_sums_kernel, polar_rows_kernel)
+                                            polar_sums_kernel, polar_rows_kernel, polar_steps_kernel,
+                                            polar_damping_kernel)
 _loaded: dict[str, Any] = {}
 
 
@@ -392,6 +480,11 @@ def _examples(m: int, frozen: bool) -> dict[str, tuple[Any, ...]]:
 
     def v(size: int = m) -> np.ndarray:
         a = np.ones(size)
+        a.flags.writeable = not frozen
+        return a
+
+    def matrix(shape: tuple[int, int]) -> np.ndarray:
+        a = np.ones(shape)
         a.flags.writeable = not frozen
         return a
 
@@ -412,6 +505,8 @@ def _examples(m: int, frozen: bool) -> dict[str, tuple[Any, ...]]:
         "cartesian_box_kernel": (v(n), v(n), v(n), v(n), v(n), v(n), np.empty(m), np.empty(m)),
         "polar_sums_kernel": (v(), v(n), np.empty(4)),
         "polar_rows_kernel": (v(), v(n), 0.5, 2.0, True, np.empty((3, m))),
+        "polar_steps_kernel": (v(), v(), v(), v(), v(n), 8, np.empty((5, 10))),
+        "polar_damping_kernel": (matrix((5, 10)), v(10), v(3), matrix((3, 3)), 1e6, 1e-3),
     }
 
 

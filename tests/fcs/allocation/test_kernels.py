@@ -222,6 +222,65 @@ def test_polar_virtual_controls_and_jacobian(k: dict) -> None:
         assert same(jacobian, expected)
 
 
+def test_wrap_angle_is_remainder_on_angle_differences() -> None:
+    from fcs.allocation.ca3 import wrap_angle
+
+    rng = np.random.default_rng(11)
+    full = 2.0 * math.pi
+    edges = [0.0, -0.0, math.pi, -math.pi, full, -full, math.nextafter(math.pi, 4.0), math.nextafter(-math.pi, -4.0),
+             math.nextafter(full, 0.0), math.nextafter(-full, 0.0), 1e-300, -1e-300]
+    for a in edges + rng.uniform(-full, full, 20_000).tolist():
+        assert same(kernels.wrap_angle(a), wrap_angle(a)), a
+    assert math.isnan(kernels.wrap_angle(math.nextafter(full, 7.0)))
+    assert math.isnan(kernels.wrap_angle(-7.0))
+
+
+def test_polar_damping(k: dict) -> None:
+    """CA3's line search (:meth:`fcs.allocation.ca3.Ca3Allocator._weighted_damping`): the two kernels around numpy's
+    arctan2 against the generic path (ca2.IncrementalAllocator._damping's weighted cost on ca3's polar residual)."""
+    from fcs.allocation import effectors
+    from fcs.allocation.ca3 import DIRECTION_MIN_FORCE_N, wrap_angle
+
+    gamma = 1e6
+    taken = {"1": 0, "<1": 0, "0": 0}
+    for i, (n, u, x, rng) in enumerate(cases(400, seed=5)):
+        m = 2 * n
+        du = rng.normal(0.0, (0.2, 0.02, 0.002)[i % 3], m)
+        du_pref = rng.normal(0.0, 0.2, m)
+        p_c = effectors.cartesian_demand_to_polar(numpy_tau(u + rng.normal(0.0, 0.05, m), x))
+        if i % 7 == 0:
+            p_c[0] = 0.0  # no demanded direction
+        wv = np.diag(rng.uniform(0.5, 10.0, 3))
+        if i % 2:  # the cartesian weighting's full matrix (Wv J_h at the demand)
+            c, s = math.cos(p_c[1]), math.sin(p_c[1])
+            wv = wv @ np.array([[c, -p_c[0] * s, 0.0], [-s, -p_c[0] * c, 0.0], [0.0, 0.0, 1.0]])
+        wu = rng.uniform(0.5, 3.0, m)
+
+        def cost(step: np.ndarray) -> float:
+            p = effectors.polar_virtual_controls(u + step, x)
+            residual = p - p_c
+            if p_c[0] > DIRECTION_MIN_FORCE_N and p[0] > DIRECTION_MIN_FORCE_N:
+                residual[1] = wrap_angle(float(residual[1]))
+            else:
+                residual[1] = 0.0
+            primary = wv @ residual
+            secondary = np.diag(wu) @ (step - du_pref)
+            return float(gamma * primary @ primary + secondary @ secondary)
+
+        reference, alpha, expected = cost(np.zeros_like(du)), 1.0, 0.0
+        for _ in range(9):
+            if cost(alpha * du) <= reference:
+                expected = alpha
+                break
+            alpha *= 0.5
+        sums = np.empty((5, 10))
+        k["polar_steps_kernel"](u, du, du_pref, wu, x, 8, sums)
+        got = k["polar_damping_kernel"](sums, np.arctan2(sums[1], sums[0]), p_c, wv, gamma, DIRECTION_MIN_FORCE_N)
+        assert got == expected, (i, got, expected)
+        taken["1" if got == 1.0 else "0" if got == 0.0 else "<1"] += 1
+    assert min(taken.values()) >= 20, taken  # every outcome of the search is exercised
+
+
 @pytest.mark.skipif(not compiled.enabled(), reason="numba not available")
 @pytest.mark.parametrize("method", ["pinv", "ca1", "ca2", "ca3"])
 def test_allocators_fly_the_same_bits_on_both_paths(method: str, monkeypatch: pytest.MonkeyPatch) -> None:
