@@ -14,8 +14,10 @@ operations in the same order (docs/decisions.md, "Allocation kernels"):
 - ``np.maximum(a, b)`` / ``np.minimum(a, b)``: ``b`` on ties (+0 / -0), ``np.clip``: the argument on ties;
 - a product with a diagonal matrix (``np.diag(w) @ r``): ``w * r`` (the zeros add exact zeros).
 
-What stays numpy, called by the allocators between kernels: ``arctan2`` (numpy's own, not libm's), products with
-full matrices (BLAS gemv's summation order), the LAPACK factorisations and solves.
+- a 3 x 3 matrix times a vector (BLAS gemv): ``fma(w_2, r_2, fma(w_0, r_0, w_1 r_1))`` per row.
+
+What stays numpy, called by the allocators between kernels: ``arctan2`` (numpy's own, not libm's; a vector call
+gives the scalar calls' bits), larger matrix products, the LAPACK factorisations and solves.
 """
 
 from __future__ import annotations
