@@ -476,29 +476,25 @@ _KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, gram_k
 _loaded: dict[str, Any] = {}
 
 
-def _examples(m: int, frozen: bool) -> dict[str, tuple[Any, ...]]:
-    """One call of each kernel with the argument types the allocators pass (inputs read-only when ``frozen``)."""
+def _examples(m: int) -> dict[str, tuple[Any, ...]]:
+    """One call of each kernel with the argument types the allocators pass, every input read-only (the one
+    specialisation :func:`load` makes; writeable inputs convert to it)."""
     n = m // 2
 
-    def v(size: int = m) -> np.ndarray:
+    def v(size: int | tuple[int, int] = m) -> np.ndarray:
         a = np.ones(size)
-        a.flags.writeable = not frozen
-        return a
-
-    def matrix(shape: tuple[int, int]) -> np.ndarray:
-        a = np.ones(shape)
-        a.flags.writeable = not frozen
+        a.flags.writeable = False
         return a
 
     def flags() -> np.ndarray:
         a = np.zeros(m, dtype=bool)
-        a.flags.writeable = not frozen
+        a.flags.writeable = False
         return a
 
     return {
         "tau_kernel": (v(), v(n), np.empty(3)),
         "linearise_kernel": (v(), v(n), np.empty((3, m)), np.empty(3)),
-        "gram_kernel": (np.ones((3, m)), np.empty((3, 3))),
+        "gram_kernel": (v((3, m)), np.empty((3, 3))),
         "sample_kernel": (v(), v(), v(), v(), v(), np.empty((5, m)), np.empty(m, dtype=bool)),
         "project_kernel": (v(), v(), v(), v(), flags(), np.empty(m)),
         "finish_kernel": (v(), v(), flags(), False, v(), v(), v(), v(), v(n), np.empty(m), np.empty(m, np.int8),
@@ -508,20 +504,24 @@ def _examples(m: int, frozen: bool) -> dict[str, tuple[Any, ...]]:
         "polar_sums_kernel": (v(), v(n), np.empty(4)),
         "polar_rows_kernel": (v(), v(n), 0.5, 2.0, True, np.empty((3, m))),
         "polar_steps_kernel": (v(), v(), v(), v(), v(n), 8, np.empty((5, 10))),
-        "polar_damping_kernel": (matrix((5, 10)), v(10), v(3), matrix((3, 3)), 1e6, 1e-3),
+        "polar_damping_kernel": (v((5, 10)), v(10), v(3), v((3, 3)), 1e6, 1e-3),
     }
 
 
 def load() -> dict[str, Any]:
-    """Name -> kernel: numba dispatchers (compiled or loaded from the disk cache on the first call, specialised for
-    the allocators' argument types, writeable and read-only, then closed to compilation), or the functions
-    themselves when kernels are interpreted."""
+    """Name -> kernel: numba dispatchers (loaded from the disk cache, or compiled, on the first call), each
+    specialised once, for the allocators' argument types with read-only inputs, then closed to compilation; or
+    the functions themselves when kernels are interpreted.
+
+    One specialisation serves every mix of read-only and writeable inputs: a closed dispatcher converts a
+    writeable array argument to the read-only array type (a safe conversion in numba; the same machine code
+    reads it), so a second, writeable specialisation would only cost its cache load at start-up
+    (docs/decisions.md, "One read-only specialisation per kernel")."""
     if not _loaded:
         if compiled.enabled():
             kernels = {f.__name__: compiled.compile_kernel(f) for f in _KERNELS}
-            for frozen in (False, True):
-                for name, args in _examples(4, frozen).items():
-                    kernels[name](*args)
+            for name, args in _examples(4).items():
+                kernels[name](*args)
             for kernel in kernels.values():
                 kernel.disable_compile()
             _loaded.update(kernels)

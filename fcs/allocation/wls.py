@@ -755,21 +755,21 @@ _compiled_kernel = None  # the numba dispatcher, once loaded
 def _kernel():  # type: ignore[no-untyped-def]
     """The compiled kernel (compiled or loaded from the disk cache on first use), or None for pure Python.
 
-    It is specialised twice, for the argument types :func:`solve_wls` passes (C-contiguous float64 arrays,
-    int8 working sets, Python scalars), writeable and read-only (numba converts any mix of the two to the
-    read-only one), and then closed to further compilation: an argument of another layout raises TypeError
-    and is copied into the right one (:func:`_run_kernel`), so no flight step can trigger a compilation.
+    It is specialised once, for the argument types :func:`solve_wls` passes (C-contiguous float64 arrays,
+    int8 working sets, Python scalars) with read-only inputs (numba converts a writeable array, or any mix of the
+    two, to the read-only type; docs/decisions.md, "One read-only specialisation per kernel"), and then closed to
+    further compilation: an argument of another layout raises TypeError and is copied into the right one
+    (:func:`_run_kernel`), so no flight step can trigger a compilation.
     """
     global _compiled_kernel
     if _compiled_kernel is None and compiled.enabled():
         kernel = compiled.compile_kernel(_wls_kernel)
         m = 4
-        for frozen in (False, True):  # writeable inputs (exact match), read-only ones (any mix converts to it)
-            inputs = [np.ones((3, m)), np.zeros(3), -np.ones(m), np.ones(m), np.eye(3), np.eye(m), np.zeros(m),
-                      np.zeros(m), np.zeros(m, np.int8)]
-            for a in inputs:
-                a.flags.writeable = not frozen
-            kernel(*inputs, 1e6, 10, 0.0, False, np.empty(m), np.empty(m, np.int8))
+        inputs = [np.ones((3, m)), np.zeros(3), -np.ones(m), np.ones(m), np.eye(3), np.eye(m), np.zeros(m),
+                  np.zeros(m), np.zeros(m, np.int8)]
+        for a in inputs:
+            a.flags.writeable = False
+        kernel(*inputs, 1e6, 10, 0.0, False, np.empty(m), np.empty(m, np.int8))
         kernel.disable_compile()
         _compiled_kernel = kernel
     return _compiled_kernel

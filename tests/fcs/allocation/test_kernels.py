@@ -203,6 +203,49 @@ def test_compiled_kernels_take_read_only_inputs() -> None:
     assert same(out, numpy_tau(u, x))
 
 
+def _drawn_like(template: object, rng: np.random.Generator) -> object:
+    """A seeded array of ``template``'s shape, dtype and flags (scalars as they are)."""
+    if not isinstance(template, np.ndarray):
+        return template
+    if template.dtype == bool:
+        drawn = rng.uniform(size=template.shape) > 0.5
+    elif template.dtype == np.int8:
+        drawn = rng.integers(-1, 2, template.shape).astype(np.int8)
+    else:
+        drawn = rng.uniform(-3.0, 3.0, template.shape)
+    drawn.flags.writeable = template.flags.writeable
+    return drawn
+
+
+@pytest.mark.parametrize("m", [4, 12])
+def test_one_read_only_specialisation_serves_writeable_read_only_and_mixed_inputs_alike(m: int) -> None:
+    """load() specialises each kernel once, with read-only inputs (docs/decisions.md, "One read-only
+    specialisation per kernel"): the allocators pass writeable inputs, read-only ones and mixes of both, and each
+    gives the same return value and outputs, byte for byte, without adding a specialisation."""
+    if not compiled.enabled():
+        pytest.skip("numba not available")
+    from numba.core import types
+
+    loaded = kernels.load()
+    rng = np.random.default_rng(29)
+    for name, template in kernels._examples(m).items():
+        kernel = loaded[name]
+        (signature,) = kernel.signatures
+        inputs = [i for i, a in enumerate(template) if isinstance(a, np.ndarray) and not a.flags.writeable]
+        assert inputs, name
+        assert all(isinstance(signature[i], types.Array) and not signature[i].mutable for i in inputs), name
+        drawn = [_drawn_like(a, rng) for a in template]
+        results = []
+        for mode in ("read-only", "writeable", "mixed"):
+            args = [a.copy() if isinstance(a, np.ndarray) else a for a in drawn]  # copies are writeable
+            for j, i in enumerate(inputs):
+                args[i].flags.writeable = mode == "writeable" or (mode == "mixed" and j % 2 == 1)
+            returned = kernel(*args)
+            results.append((returned, [a.tobytes() for a in args if isinstance(a, np.ndarray)]))
+        assert results[0] == results[1] == results[2], name
+        assert len(kernel.signatures) == 1, name
+
+
 def test_polar_virtual_controls_and_jacobian(k: dict) -> None:
     for n, u, x, rng in cases(300):
         thrust, tilt = u[:n], u[n:]

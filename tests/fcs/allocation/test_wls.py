@@ -298,6 +298,38 @@ def test_compiled_and_python_paths_give_identical_results(monkeypatch: pytest.Mo
     assert sum(not r.converged for r in fast) >= 10  # the i_max = 3 warm starts stop early too
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.flags.writeable = False
+    return a
+
+
+def test_one_read_only_specialisation_serves_writeable_and_read_only_inputs_alike(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled kernel is specialised once, with read-only inputs (docs/decisions.md, "One read-only
+    specialisation per kernel"): writeable inputs (converted by numba), read-only ones and a mix give the same
+    bytes, and no call adds a specialisation."""
+    _use_path("compiled", monkeypatch)
+    from numba.core import types
+
+    kernel = wls._kernel()
+    (signature,) = kernel.signatures
+    assert all(not t.mutable for t in signature[:9] if isinstance(t, types.Array))  # the nine array inputs
+    rng = np.random.default_rng(77)
+    problems = _family(rng, 60, 4) + _family(rng, 20, 12, gammas=GAMMAS) + _degenerate_mix(rng, 4, 2)
+    for p in problems:
+        assert p.B.flags.writeable and p.umin.flags.writeable
+        frozen = Problem(*(_read_only(getattr(p, f)) for f in ("B", "v", "umin", "umax", "Wv", "Wu", "u_pref")),
+                         gamma=p.gamma)
+        mixed = Problem(_read_only(p.B), p.v, _read_only(p.umin), p.umax, _read_only(p.Wv), p.Wu, p.u_pref, p.gamma)
+        results = [q.solve() for q in (p, frozen, mixed)]
+        for r in results[1:]:
+            assert r.u.tobytes() == results[0].u.tobytes()
+            assert r.working_set.tobytes() == results[0].working_set.tobytes()
+            assert (r.iterations, r.converged) == (results[0].iterations, results[0].converged)
+    assert len(kernel.signatures) == 1
+
+
 def test_rank_deficient_sub_problems_are_refined_and_agree_with_bvls(monkeypatch: pytest.MonkeyPatch) -> None:
     # sub-problems that need refinement (duplicate / zero columns at large gamma, nearly parallel columns)
     # take the refinement branch; the answer must still be the optimum (pure path: the factor is observable)
