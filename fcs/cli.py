@@ -25,6 +25,7 @@ from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
 from fcs.config import ALLOCATION_METHODS, ESTIMATORS, ConfigError, load_fcs, load_vehicle
 from fcs.heartbeat import BootHeartbeat, OpenedLink
+from fcs import startup
 from fcs.lifeline import watch_lifeline
 from fcs.link import (
     MAX_INSTANCE,
@@ -164,8 +165,10 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
         raise
     links = FcsLinks(app, sim, gcs)
     runtime = FcsRuntime(links, stop, spin_s=args.spin_us * 1e-6)
+    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (fcs/startup.py)
     LOGGER.info("vehicle %s, allocator %s, mode %s, estimator %s, %s", vehicle.name, app.method, args.mode,
                 app.control.estimator_kind, "armed" if args.armed else "disarmed (arm to start)")
+    LOGGER.info("start-up: %.2f s CPU, %d objects frozen", started.cpu_s, started.frozen_objects)
     try:
         if args.mode == "lockstep":
             runtime.run_lockstep()
@@ -185,6 +188,7 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
                     " ".join(f"{k}={v}" for k, v in report["ground_link"].items()), report["rejected"])
         if args.stats is not None:
             report["loop"] = dataclasses.asdict(s)  # the whole-run scheduler statistics (seconds)
+            report["start_up"] = started.as_dict()
             try:
                 args.stats.write_text(json.dumps(report, indent=1) + "\n")
             except OSError as exc:

@@ -35,6 +35,7 @@ import numpy as np
 from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
 from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
 from sitl.failures import FailureKind, FailureUnit
+from sitl import startup
 from sitl.lifeline import watch_lifeline
 from sitl.mav import mavlink2
 from sitl.sensors import SensorConfig, SensorSuite, load_sensors
@@ -365,8 +366,8 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
 def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: PlantVehicle,
          sensor_config: SensorConfig | None, endpoint: PlantEndpoint, queue: FailureQueue,
          counters: LinkCounters) -> LinkCounters:
-    # The physics imports python-control (about a second): imported only once the configuration is known
-    # to be good, so that a bad file is reported at once.
+    # The physics imports scipy and numba and loads its compiled kernels (about half a second of CPU): only once
+    # the configuration is known to be good, so that a bad file is reported at once.
     from sitl.plant import Plant, hover_trim
 
     trim_state, trim_u = hover_trim(vehicle)
@@ -387,11 +388,13 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
         recorder = TruthLog(args.log, vehicle) if args.log is not None else None
     except TruthLogError as exc:
         raise OutputError(exc.strerror) from exc
+    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (sitl/startup.py)
     try:
         LOGGER.info("plant %r on %s, %s mode, speed %s, %s", vehicle.name, url, args.mode,
                     "max" if args.speed is None else f"{args.speed:g}",
                     "true state (ODOMETRY)" if sensor_config is None
                     else f"sensors {sensor_config.path} seed {sensor_config.seed}")
+        LOGGER.info("start-up: %.2f s CPU, %d objects frozen", started.cpu_s, started.frozen_objects)
         clock = MonotonicClock()
         with stop_on_signals(stop):
             if args.mode == "lockstep":
@@ -410,14 +413,18 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
         finally:
             LOGGER.info("counters: %s", counters.summary())
             if args.stats is not None:
-                write_stats(args.stats, counters)
+                write_stats(args.stats, counters, started)
     return counters
 
 
-def write_stats(path: Path, counters: LinkCounters) -> None:
-    """The link counters as JSON (``--stats``); a write error is logged, never fatal at exit."""
+def write_stats(path: Path, counters: LinkCounters, started: startup.StartUp | None = None) -> None:
+    """The link counters, and what the start-up cost (:mod:`sitl.startup`), as JSON (``--stats``); a write error is
+    logged, never fatal at exit."""
+    report: dict[str, object] = {"sim_link": counters.as_dict()}
+    if started is not None:
+        report["start_up"] = started.as_dict()
     try:
-        path.write_text(json.dumps({"sim_link": counters.as_dict()}, indent=1) + "\n")
+        path.write_text(json.dumps(report, indent=1) + "\n")
     except OSError as exc:
         LOGGER.error("cannot write %s: %s", path, exc.strerror or exc)
 

@@ -92,3 +92,13 @@ def test_twenty_percent_sim_link_loss_flies_the_same_commands(short_acm: Acm, lo
     assert fcs["drop_rate_comm"] > 1000  # > 10 % in SYS_STATUS units (1/10 000)
     clean = lossless.process_links["sitl"]["sim_link"]
     assert clean["loss_dropped_out"] == clean["loss_dropped_in"] == 0
+
+
+def test_both_processes_froze_their_start_up_before_the_loop(lossless: FlightRecord) -> None:
+    """fcs/startup.py, sitl/startup.py: when its loop starts each process has frozen everything alive (its
+    configuration, code and loaded kernels) out of the garbage collector's reach, so a full collection during the
+    flight traverses only what the loop keeps: at the end of the flight a small fraction of the frozen objects."""
+    for name in ("fcs", "sitl"):
+        started = lossless.process_links[name]["start_up"]
+        assert started["cpu_s"] > 0.0, name
+        assert 0 < started["tracked_objects_at_exit"] * 20 < started["frozen_objects"], (name, started)

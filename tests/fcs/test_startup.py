@@ -1,0 +1,53 @@
+"""The end of the FCS's start-up (fcs/startup.py): every object alive then is frozen out of the collector's reach,
+what the loop makes afterwards is still collected, and the start-up CPU is the process's own."""
+
+from __future__ import annotations
+
+import gc
+import time
+import weakref
+from collections.abc import Iterator
+
+import pytest
+
+from fcs import startup
+
+
+class _Node:
+    """A container the collector tracks (and can put in a reference cycle)."""
+
+    def __init__(self) -> None:
+        self.other: _Node | None = None
+
+
+@pytest.fixture
+def frozen_world() -> Iterator[None]:
+    """The test process's objects are unfrozen again afterwards (finish() is meant to run once per process)."""
+    assert gc.get_freeze_count() == 0
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
+def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected(frozen_world: None) -> None:
+    long_lived = [_Node() for _ in range(2000)]  # stands for the configuration, the control code, the kernels
+    tracked_before = len(gc.get_objects())
+    started = startup.finish()
+    assert started.frozen_objects == gc.get_freeze_count() >= tracked_before >= len(long_lived)
+    # A full collection now traverses none of them: the collector's generations hold only what came after.
+    reachable = {id(o) for o in gc.get_objects()}
+    assert not any(id(node) in reachable for node in long_lived)
+    # A reference cycle made by the loop is still found and freed by a full collection.
+    a, b = _Node(), _Node()
+    a.other, b.other = b, a
+    gone = weakref.ref(a)
+    del a, b
+    gc.collect()
+    assert gone() is None
+    # The start-up CPU is this process's user + system time up to the freeze.
+    assert 0.0 < started.cpu_s <= time.process_time() + 0.02  # rusage and process_time tick differently
+    report = started.as_dict()
+    assert report["frozen_objects"] == started.frozen_objects and report["cpu_s"] == started.cpu_s
+    # At exit the collector tracks only the few objects made since the freeze (this test's), not the start-up's.
+    assert 0 < report["tracked_objects_at_exit"] < len(long_lived) / 100
