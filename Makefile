@@ -19,8 +19,11 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 # The compiled kernels are loaded (compiled, when a source changed since the last build) before the processes
-# start: a cold numba cache costs the first FCS 30-80 s, close to vtol-sim's 60 s start-up timeout.
+# start: a cold numba cache costs the first FCS about 12 s of CPU (much more wall time on a loaded machine).
+# The packages' bytecode is written here too: where PYTHONDONTWRITEBYTECODE is set, Python never writes it, and every
+# process would compile its sources again at start-up (about 0.04 s of CPU per process; docs/decisions.md).
 kernels: $(STAMP)
+	$(BIN)/python -m compileall -q fcs sitl ground tools
 	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
 	$(BIN)/python -c 'from fcs.allocation.kernels import warm_up; print("allocation kernels:", warm_up())'
 	$(BIN)/python -c 'from sitl.rigid_body import warm_up; print("plant RK4 kernel:", warm_up())'
