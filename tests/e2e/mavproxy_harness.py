@@ -107,16 +107,19 @@ class MavProxy:
             return list(self.lines[since:])
 
     def close(self) -> None:
-        """Stop MAVProxy (it keeps no state here, --no-state): SIGTERM, and SIGKILL if it lingers."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=2)
-            except subprocess.TimeoutExpired:  # its module threads can outlive SIGTERM for ~10 s
-                self.proc.kill()
-                self.proc.wait(timeout=10)
+        """Stop MAVProxy (it keeps no state here, --no-state): end of its console input, which it takes as "quit"
+        (0.3 s); SIGKILL if it lingers. (SIGTERM only sets its stop flag while its main thread stays blocked
+        reading the console: it never exited by it, the kill came after a 2 s wait.)"""
         if self.proc.stdin is not None:
-            self.proc.stdin.close()
+            try:
+                self.proc.stdin.close()
+            except OSError:  # it has gone already (broken pipe)
+                pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
         self._reader.join(timeout=5)
         self._log.close()
 
