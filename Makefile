@@ -24,20 +24,23 @@ $(STAMP): pyproject.toml | $(BIN)/python
 # process would compile its sources again at start-up (about 0.04 s of CPU per process; docs/decisions.md).
 kernels: $(STAMP)
 	$(BIN)/python -m compileall -q fcs sitl ground tools
-	$(BIN)/python -c 'from fcs.allocation.wls import warm_up; print("WLS solver kernel:", warm_up())'
-	$(BIN)/python -c 'from fcs.allocation.kernels import warm_up; print("allocation kernels:", warm_up())'
-	$(BIN)/python -c 'from sitl.rigid_body import warm_up; print("plant RK4 kernel:", warm_up())'
-	$(BIN)/python -c 'from sitl.step_kernel import warm_up; print("plant period kernel:", warm_up())'
+	$(BIN)/python -c 'from fcs.allocation import wls, kernels; from sitl import rigid_body, step_kernel; \
+		print("WLS solver kernel:", wls.warm_up()); print("allocation kernels:", kernels.warm_up()); \
+		print("plant RK4 kernel:", rigid_body.warm_up()); print("plant period kernel:", step_kernel.warm_up())'
 
 demo: kernels
 	$(BIN)/python -m ground.sim compare acm1 --out out
 
-# Two workers (the machine this is built for has 2 cores); one test file per worker at a time, so a flight
-# shared by a file's tests through a session- or module-scoped fixture is flown once (docs/decisions.md). Flights
-# paced by the wall clock run afterwards, alone, so the other worker's load does not eat their 10 ms ticks.
+# Two workers (the machine this is built for has 2 cores), fed work units longest first: the tests that share a
+# flight (a module- or session-scoped fixture) are one unit, so it is flown once; every other test is a unit of
+# its own (tests/conftest.py, docs/decisions.md). Flights paced by the wall clock run afterwards, two at a time,
+# without the lockstep flights beside them. The test modules' bytecode is written as well (the packages' by
+# `kernels`): where PYTHONDONTWRITEBYTECODE is set, each pytest process rewrote the asserts of every test module
+# again (~3 s of CPU per process; docs/decisions.md).
+PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
 test: kernels
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not realtime"
-	$(BIN)/python -m pytest -q -m realtime
+	$(PYTEST) -m "not realtime"
+	$(PYTEST) -m realtime
 
 bench: $(STAMP)
 	$(BIN)/python tools/bench_allocation.py

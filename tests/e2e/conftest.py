@@ -30,6 +30,11 @@ SIX_FAN = REPO / "configs" / "vehicles" / "six_fan.toml"
 SIM_BASE, GCS_BASE, STEP = 14560, 14550, 10
 STOP_TIMEOUT_S = 5.0
 
+# `make test` runs the flights paced by the wall clock (marker realtime) two at a time after the rest: the short ones
+# one after another on one worker (this group), beside the three-terminal flight of test_realtime.py, which takes
+# about as long alone. (As units of their own, xdist's two units per worker put a short one behind the long one.)
+SHORT_REALTIME = pytest.mark.xdist_group("short-realtime-flights")
+
 # Streams the ground client does not need in a run (cheaper runs); see GroundClient.quiet().
 NOISY_STREAMS = (
     mavlink2.MAVLINK_MSG_ID_SYS_STATUS,

@@ -1,6 +1,6 @@
 """End to end in lockstep: ACM 1 and ACM 2 of the paper (§6) flown by the real plant and FCS processes through the
-ground station, with CA1, CA2 and CA3. Each ACM x method runs once (module-scoped fixture); vtol-sim stops the
-processes whatever happens.
+ground station, with CA1, CA2 and CA3. Each ACM x method runs once per session (a module-scoped fixture over one
+flight shared by the xdist workers, tests/shared.py); vtol-sim stops the processes whatever happens.
 
 Asserted: no position or rate violation in the commands (tlog) nor in the plant's truth; at most 10 CA
 iterations; the ACM's final targets (altitude and x within 0.5 m, pitch within 0.2 deg; ACM 2: velocity instead
@@ -31,6 +31,7 @@ import pytest
 
 from ground.acm import load_acm
 from ground.sim import RunOutcome, SimSettings, run_one
+from tests.shared import session_value
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 
@@ -53,14 +54,11 @@ def strict_outcome(request: pytest.FixtureRequest, tmp_path_factory: pytest.Temp
     return _fly(*request.param, tmp_path_factory)
 
 
-_FLOWN: dict[tuple[str, str], RunOutcome] = {}
-"""Each ACM x method is flown once per session; the fixtures and the cross-method test share it."""
-
-
 def _fly(acm_name: str, method: str, tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
-    if (acm_name, method) not in _FLOWN:
-        _FLOWN[(acm_name, method)] = _fly_once(acm_name, method, tmp_path_factory)
-    return _FLOWN[(acm_name, method)]
+    """Each ACM x method is flown once per session, whichever xdist worker asks first; the fixtures and the
+    cross-method test share it (tests/shared.py)."""
+    return session_value(tmp_path_factory, f"acm-{acm_name}-{method}",
+                         lambda: _fly_once(acm_name, method, tmp_path_factory))
 
 
 def _fly_once(acm_name: str, method: str, tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:

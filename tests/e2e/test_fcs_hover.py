@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from sitl.truthlog import load_truth_log
-from tests.e2e.conftest import PAPER, SIM_BASE, STEP, GroundClient, Launcher, fly
+from tests.e2e.conftest import PAPER, SHORT_REALTIME, SIM_BASE, STEP, GroundClient, Launcher, fly
 
 pytestmark = pytest.mark.e2e
 
@@ -59,6 +59,7 @@ def test_lockstep_hover_60s(launcher: Launcher, instance: int) -> None:
 
 
 @pytest.mark.realtime
+@SHORT_REALTIME
 def test_realtime_hover_smoke(launcher: Launcher, instance: int) -> None:
     """Both processes on their own 10 ms wall-clock deadlines: the FCS uses the newest state and the hover holds.
 

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import pytest
 
-from tests.e2e.conftest import GCS_BASE, SIX_FAN, STEP, Launcher
+from tests.e2e.conftest import GCS_BASE, SHORT_REALTIME, SIX_FAN, STEP, Launcher
 from tests.e2e.test_process_messages import wait_for
 from tests.e2e.mavproxy_harness import MavProxyFactory, mavproxy  # noqa: F401 - the fixture
 
-pytestmark = [pytest.mark.e2e, pytest.mark.realtime]  # the plant paced to the wall clock (--speed 1)
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime, SHORT_REALTIME]  # the plant paced to the wall clock (--speed 1)
 
 CAPABILITIES = 8192 | 2 | 128 | 64  # MAVLINK2 | PARAM_FLOAT | SET_POSITION_TARGET_LOCAL_NED | SET_ATTITUDE_TARGET
 N_PARAMS = 23  # at least: CA_*, NDI_K_*, OUT_K_*, SP_QUEUED, LIM_*

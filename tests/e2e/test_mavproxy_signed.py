@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.e2e.conftest import GCS_BASE, SIX_FAN, STEP, Launcher
+from tests.e2e.conftest import GCS_BASE, SHORT_REALTIME, SIX_FAN, STEP, Launcher
 from tests.e2e.mavproxy_harness import MavProxyFactory, mavproxy  # noqa: F401 - the fixture
 
-pytestmark = [pytest.mark.e2e, pytest.mark.realtime]  # the plant paced to the wall clock (--speed 1)
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime, SHORT_REALTIME]  # the plant paced to the wall clock (--speed 1)
 
 PASSPHRASE = "mavproxy-signed-test"
 T = 30.0  # seconds: generous bounds for a loaded 2-core machine; the checks are on what arrives, not when
