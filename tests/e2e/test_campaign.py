@@ -1,8 +1,9 @@
 """``vtol-sim campaign`` as a user runs it, on the 12-run campaign beside this file (6 runs of a 2.5 s ACM, 6 of
-a missing ACM that fail at once): on a LocalCluster (shared by the tests), killed half-way and resumed, against
-a separately started ``dask scheduler`` with two ``dask worker`` processes, and one run reproduced alone from
-its ``command.txt``. Every process started here is stopped, also on failure; each carries a marker in its
-environment so the test can check that none outlives its campaign."""
+a missing ACM that fail at once): on a LocalCluster (flown once per session, whichever xdist worker asks first:
+tests/shared.py), killed half-way on a LocalCluster and resumed on a separately started ``dask scheduler`` with
+two ``dask worker`` processes (the rows then equal the uninterrupted campaign's, whichever cluster flew them), and
+one run reproduced alone from its ``command.txt``. Every process started here is stopped, also on failure; each
+carries a marker in its environment so the test can check that none outlives its campaign."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from ground.analysis import CHANNELS
 from ground.campaign.plan import plan_runs
 from ground.campaign.results import comparable
 from ground.campaign.spec import load_campaign
+from tests.shared import session_value
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(900)]
 
@@ -125,8 +127,9 @@ def fly(out: Path, *extra: str) -> Flown:
 
 @pytest.fixture(scope="session")
 def local_campaign(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    """The campaign on a LocalCluster of two single-threaded workers."""
-    return fly(tmp_path_factory.mktemp("campaign") / "local", "--workers", "2")
+    """The campaign on a LocalCluster of two single-threaded workers, flown once in the session."""
+    return session_value(tmp_path_factory, "campaign-local",
+                         lambda: fly(tmp_path_factory.mktemp("campaign") / "local", "--workers", "2"))
 
 
 def flown_rows(out: Path) -> list[Path]:
@@ -200,7 +203,11 @@ def test_command_txt_reproduces_a_run(local_campaign: Flown, tmp_path: Path) -> 
     assert summary["moment_priority"]["max_error_saturated_nm"] == row["summary.moment_priority.max_error_saturated_nm"]
 
 
-def test_resume_after_a_kill_flies_only_the_missing_runs(local_campaign: Flown, tmp_path: Path) -> None:
+def test_resume_after_a_kill_on_an_external_scheduler_flies_only_the_missing_runs(
+        request: pytest.FixtureRequest, tmp_path: Path) -> None:
+    """Killed half-way (SIGINT) on a LocalCluster, then resumed with ``--scheduler`` on a separately started cluster:
+    the kept rows are not flown again, and the table equals the uninterrupted local campaign's exactly (the rows the
+    external cluster flew included)."""
     out = tmp_path / "killed"
     mark = uuid.uuid4().hex
     with open(tmp_path / "first.err", "wb") as err:
@@ -218,13 +225,16 @@ def test_resume_after_a_kill_flies_only_the_missing_runs(local_campaign: Flown, 
     partial = pd.read_parquet(out / "results.parquet")
     assert set(before) <= set(partial["run_id"]) and len(partial) == 6 + len(before)
 
-    resumed = fly(out, "--resume", "--workers", "2")
+    cluster = request.getfixturevalue("dask_cluster")
+    assert cluster.startswith("tcp://127.0.0.1:")
+    resumed = fly(out, "--resume", "--scheduler", cluster)
     assert resumed.result.returncode == EXIT_FAILED, resumed.result.stderr
     assert (f"12 of 12 runs ended ({len(before)} kept from before, {6 - len(before)} flown now)"
             in resumed.result.stderr)
     for run_id, (data, mtime_ns) in before.items():  # kept, not flown again
         path = out / "runs" / run_id / "row.json"
         assert path.read_bytes() == data and path.stat().st_mtime_ns == mtime_ns
+    local_campaign: Flown = request.getfixturevalue("local_campaign")  # after flying: the other worker's, maybe
     pd.testing.assert_frame_equal(comparable(resumed.frame), comparable(local_campaign.frame), check_exact=True)
 
 
@@ -269,10 +279,3 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
         for log in logs:
             log.close()
         wait_gone(mark)
-
-
-def test_external_scheduler_gives_the_same_rows(local_campaign: Flown, dask_cluster: str, tmp_path: Path) -> None:
-    assert dask_cluster.startswith("tcp://127.0.0.1:")
-    remote = fly(tmp_path / "remote", "--scheduler", dask_cluster)
-    assert remote.result.returncode == EXIT_FAILED, remote.result.stderr
-    pd.testing.assert_frame_equal(comparable(remote.frame), comparable(local_campaign.frame), check_exact=True)
