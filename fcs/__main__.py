@@ -1,10 +1,13 @@
 """``python -m fcs``: the flight-control process (same as ``vtol-fcs``).
 
-The first HEARTBEAT (MAV_STATE_BOOT) goes out before anything heavy is imported (:mod:`fcs.heartbeat`).
+The first HEARTBEAT (MAV_STATE_BOOT) goes out before anything heavy is imported (:mod:`fcs.heartbeat`); the
+garbage collector waits until the loop starts (:mod:`fcs.startup`).
 """
 
 import signal
 import sys
+
+from fcs import startup
 
 
 def main() -> int:
@@ -12,12 +15,13 @@ def main() -> int:
     # Until the CLI has installed its stop handlers, SIGINT ends the process quietly (as SIGTERM does), instead of a
     # KeyboardInterrupt traceback from whatever module was importing (vtol-sim stopping a process still starting).
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-    from fcs.heartbeat import BootHeartbeat
+    with startup.paused():  # no garbage collection until the loop starts (fcs/startup.py)
+        from fcs.heartbeat import BootHeartbeat
 
-    boot = BootHeartbeat.start(sys.argv[1:])
-    from fcs.cli import main as cli_main
+        boot = BootHeartbeat.start(sys.argv[1:])
+        from fcs.cli import main as cli_main
 
-    return cli_main(boot=boot)
+        return cli_main(boot=boot)
 
 
 if __name__ == "__main__":

@@ -168,7 +168,8 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
     started = startup.finish()  # everything built: the start-up objects frozen out of the collector (fcs/startup.py)
     LOGGER.info("vehicle %s, allocator %s, mode %s, estimator %s, %s", vehicle.name, app.method, args.mode,
                 app.control.estimator_kind, "armed" if args.armed else "disarmed (arm to start)")
-    LOGGER.info("start-up: %.2f s CPU, %d objects frozen", started.cpu_s, started.frozen_objects)
+    LOGGER.info("start-up: %.2f s CPU, %d objects frozen, %d collections", started.cpu_s, started.frozen_objects,
+                started.collections)
     try:
         if args.mode == "lockstep":
             runtime.run_lockstep()

@@ -5,37 +5,71 @@ both links are built, just before the loop's first step. Everything alive then l
 120 000 objects, most of them numba's typing and code objects). ``gc.freeze()`` moves them all to the
 interpreter's permanent generation, which no collection traverses: a full (generation 2) collection of them costs
 70-100 ms of CPU on this machine, a real-time overrun whenever the interpreter decides to run one during the loop;
-after the freeze it traverses only what the loop itself keeps (microseconds). There is no collection before the
-freeze (it would cost that same 70-100 ms once per process, for a few start-up cycles). docs/decisions.md,
-"Frozen start-up objects".
+after the freeze it traverses only what the loop itself keeps (microseconds).
+
+Nor does the collector run during the start-up: :func:`paused` (``python -m fcs`` and ``vtol-fcs`` from their
+first line, before the heavy imports) disables it and :func:`finish` enables it again after the freeze. The start-up
+makes its objects to keep them: with the collector running it examined them again and again (about 270
+collections, two of them full) for about 0.07 s of CPU per process and found almost nothing to free (about 1 100
+objects in cycles, now frozen with the rest). docs/decisions.md, "Frozen start-up objects".
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import resource
+from collections.abc import Iterator
 from dataclasses import dataclass
 
-__all__ = ["StartUp", "finish"]
+__all__ = ["StartUp", "finish", "paused"]
 
 
 @dataclass(frozen=True)
 class StartUp:
     """What :func:`finish` measured: the process's CPU seconds (user + system) from launch to the end of its
-    start-up, and how many objects the collector then froze (``gc.get_freeze_count()``)."""
+    start-up, how many objects the collector then froze (``gc.get_freeze_count()``), and how many collections
+    (all generations) ran since :func:`paused` was entered (since the process started when it was not)."""
 
     cpu_s: float
     frozen_objects: int
+    collections: int
 
     def as_dict(self) -> dict[str, float | int]:
         """The ``start_up`` entry of the ``--stats`` file, written at exit: also how many objects the collector
         tracks then (what a full collection at the end of the run traverses, the frozen ones not counted)."""
-        return {"cpu_s": self.cpu_s, "frozen_objects": self.frozen_objects,
+        return {"cpu_s": self.cpu_s, "frozen_objects": self.frozen_objects, "collections": self.collections,
                 "tracked_objects_at_exit": len(gc.get_objects())}
 
 
+_collections_before = 0  # collections run when paused() was last entered
+
+
+def _collections() -> int:
+    return sum(generation["collections"] for generation in gc.get_stats())
+
+
+@contextlib.contextmanager
+def paused() -> Iterator[None]:
+    """No cyclic garbage collection until :func:`finish` (``gc.disable()``); on leaving, the collector is enabled
+    again if it was when entered (a start-up that failed, or a command line run inside another program)."""
+    global _collections_before
+    enabled = gc.isenabled()
+    gc.disable()
+    _collections_before = _collections()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def finish() -> StartUp:
-    """Freeze every object tracked by the garbage collector now (``gc.freeze()``) and read the start-up CPU."""
+    """Freeze every object tracked by the garbage collector now (``gc.freeze()``), enable the collector for the loop
+    (paused by :func:`paused` during the start-up) and read the start-up CPU."""
+    collections = _collections() - _collections_before
     gc.freeze()
+    gc.enable()
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    return StartUp(cpu_s=usage.ru_utime + usage.ru_stime, frozen_objects=gc.get_freeze_count())
+    return StartUp(cpu_s=usage.ru_utime + usage.ru_stime, frozen_objects=gc.get_freeze_count(),
+                   collections=collections)

@@ -3,11 +3,14 @@
 import signal
 import sys
 
+from sitl import startup
+
 
 def _main() -> int:
-    from sitl.cli import main
+    with startup.paused():  # no garbage collection until the loop starts (sitl/startup.py)
+        from sitl.cli import main
 
-    return main()
+        return main()
 
 
 if __name__ == "__main__":

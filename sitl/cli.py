@@ -394,7 +394,8 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
                     "max" if args.speed is None else f"{args.speed:g}",
                     "true state (ODOMETRY)" if sensor_config is None
                     else f"sensors {sensor_config.path} seed {sensor_config.seed}")
-        LOGGER.info("start-up: %.2f s CPU, %d objects frozen", started.cpu_s, started.frozen_objects)
+        LOGGER.info("start-up: %.2f s CPU, %d objects frozen, %d collections", started.cpu_s,
+                    started.frozen_objects, started.collections)
         clock = MonotonicClock()
         with stop_on_signals(stop):
             if args.mode == "lockstep":
@@ -430,7 +431,13 @@ def write_stats(path: Path, counters: LinkCounters, started: startup.StartUp | N
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``vtol-sitl``; returns the exit code."""
+    """Entry point of ``vtol-sitl``; returns the exit code. No garbage collection until the loop starts
+    (:mod:`sitl.startup`; ``python -m sitl`` pauses it from its first line)."""
+    with startup.paused():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

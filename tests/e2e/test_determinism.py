@@ -95,10 +95,11 @@ def test_twenty_percent_sim_link_loss_flies_the_same_commands(short_acm: Acm, lo
 
 
 def test_both_processes_froze_their_start_up_before_the_loop(lossless: FlightRecord) -> None:
-    """fcs/startup.py, sitl/startup.py: when its loop starts each process has frozen everything alive (its
-    configuration, code and loaded kernels) out of the garbage collector's reach, so a full collection during the
-    flight traverses only what the loop keeps: at the end of the flight a small fraction of the frozen objects."""
+    """fcs/startup.py, sitl/startup.py: no collection ran during either process's start-up, and when its loop starts
+    each has frozen everything alive (its configuration, code and loaded kernels) out of the garbage collector's
+    reach, so a full collection during the flight traverses only what the loop keeps: at the end of the flight a
+    small fraction of the frozen objects."""
     for name in ("fcs", "sitl"):
         started = lossless.process_links[name]["start_up"]
-        assert started["cpu_s"] > 0.0, name
+        assert started["cpu_s"] > 0.0 and started["collections"] == 0, (name, started)
         assert 0 < started["tracked_objects_at_exit"] * 20 < started["frozen_objects"], (name, started)

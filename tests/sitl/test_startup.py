@@ -22,12 +22,15 @@ class _Node:
 
 @pytest.fixture
 def frozen_world() -> Iterator[None]:
-    """The test process's objects are unfrozen again afterwards (finish() is meant to run once per process)."""
-    assert gc.get_freeze_count() == 0
+    """Nothing frozen before (an in-process command line test may have reached finish() in this worker) and the
+    objects unfrozen, the collector enabled, afterwards: finish() is meant to run once per process."""
+    gc.unfreeze()
+    assert gc.isenabled()
     try:
         yield
     finally:
         gc.unfreeze()
+        gc.enable()
 
 
 def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected(frozen_world: None) -> None:
@@ -51,3 +54,31 @@ def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected
     assert report["frozen_objects"] == started.frozen_objects and report["cpu_s"] == started.cpu_s
     # At exit the collector tracks only the few objects made since the freeze (this test's), not the start-up's.
     assert 0 < report["tracked_objects_at_exit"] < len(long_lived) / 100
+
+
+def test_no_collection_runs_while_the_start_up_is_paused_and_the_loop_has_the_collector(frozen_world: None) -> None:
+    before = sum(g["collections"] for g in gc.get_stats())
+    with startup.paused():
+        assert not gc.isenabled()
+        garbage = []
+        for _ in range(20 * gc.get_threshold()[0]):  # enough allocations for many young collections
+            a, b = _Node(), _Node()
+            a.other, b.other = b, a
+            garbage.append(weakref.ref(a))
+            del a, b
+        assert sum(g["collections"] for g in gc.get_stats()) == before
+        assert all(ref() is not None for ref in garbage)  # nothing collected them
+        started = startup.finish()
+        assert gc.isenabled() and started.collections == 0 and started.as_dict()["collections"] == 0
+    assert gc.isenabled()
+
+
+def test_a_failed_start_up_leaves_the_collector_as_it_was(frozen_world: None) -> None:
+    with pytest.raises(RuntimeError, match="bad config"):
+        with startup.paused():
+            raise RuntimeError("bad config")
+    assert gc.isenabled()
+    gc.disable()  # a host program that runs without the collector keeps it off
+    with startup.paused():
+        pass
+    assert not gc.isenabled()
