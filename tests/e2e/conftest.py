@@ -210,6 +210,29 @@ class GroundClient:
         self._sock.close()
 
 
+def listen_until(instance: int, predicate: Callable[[Any], bool], timeout_s: float, what: str) -> None:
+    """Listen on the ground port of ``instance``, sending nothing, until a MAVLink message from the FCS satisfies
+    ``predicate``; fail after ``timeout_s``. Unlike a ground station (``vtol-gcs status``, GroundClient), a silent
+    listener lets the FCS's ground-link-loss failsafe run out."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(("127.0.0.1", GCS_BASE + STEP * instance))
+        parser = mavlink2.MAVLink(None)
+        parser.robust_parsing = True
+        deadline = time.monotonic() + timeout_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            sock.settimeout(remaining)
+            try:
+                data = sock.recv(65535)
+            except socket.timeout:
+                break
+            if any(predicate(msg) for msg in parser.parse_buffer(data) or []):
+                return
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    finally:
+        sock.close()
+
+
 class Launcher:
     """Starts the processes of one test and stops them all at the end (see the ``launcher`` fixture)."""
 

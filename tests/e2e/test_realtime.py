@@ -18,13 +18,15 @@ import pytest
 
 from ground.acm import load_acm
 from ground.analysis import final_checks, load_truth, truth_channels
-from tests.e2e.conftest import PAPER, Launcher
+from tests.e2e.conftest import PAPER, Launcher, listen_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
 ACM_DURATION_S = 8.0
 GCS_TIMEOUT_S = 60.0
 STATUS_TRIES = 10
+FAILSAFE_HOLD_BIT = 1 << 10  # fcs/faults.py, in the FAULTS report
+MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
 def short_realtime_acm(path: Path) -> Path:
@@ -90,6 +92,10 @@ def test_realtime_three_terminal_acm(launcher: Launcher, instance: int, tmp_path
     # The README's other by-hand steps, in flight: no ground station for > 1 s -> the ground-loss failsafe holds
     # (real time); a plain disarm is refused in flight; `disarm --force` ramps the thrusts down and disarms.
     assert gcs_ok(launcher, "param", "set", "FS_GCS_TIMEOUT_S", "1", "--instance", str(instance))  # failsafe soon
+    # no ground station now (a silent listener; each `status` is a ground station the FCS hears, which would hold
+    # the failsafe off for as long as it runs) until the FCS reports the hold, then `status` shows it
+    listen_until(instance, lambda m: m.get_type() == "NAMED_VALUE_INT" and m.name == "FAULTS"
+                 and m.value & FAILSAFE_HOLD_BIT, GCS_TIMEOUT_S, "the FAILSAFE_HOLD fault")
     for _ in range(STATUS_TRIES):
         status = launcher.gcs("status", "--once", "--instance", str(instance), "--timeout", "20")
         assert launcher.wait_exit(status, timeout_s=GCS_TIMEOUT_S) == 0, launcher.logs()
@@ -100,7 +106,10 @@ def test_realtime_three_terminal_acm(launcher: Launcher, instance: int, tmp_path
     assert launcher.wait_exit(refused, timeout_s=GCS_TIMEOUT_S) == 1
     assert "MAV_RESULT_DENIED" in (launcher.tmp / "gcs.log").read_text(errors="replace")
     assert gcs_ok(launcher, "disarm", "--force", "--instance", str(instance))
-    for _ in range(STATUS_TRIES):  # the thrusts ramp to 0 at 4 N/s, then the FCS reports disarmed
+    # the thrusts ramp to 0 at 4 N/s, then the FCS's HEARTBEAT says disarmed, and so does `status`
+    listen_until(instance, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+                 and not m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED, GCS_TIMEOUT_S, "a disarmed HEARTBEAT")
+    for _ in range(STATUS_TRIES):
         assert gcs_ok(launcher, "status", "--once", "--instance", str(instance), "--timeout", "20")
         if "armed: no" in (launcher.tmp / "gcs.log").read_text(errors="replace"):
             break
