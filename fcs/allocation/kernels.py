@@ -516,14 +516,18 @@ def load() -> dict[str, Any]:
     One specialisation serves every mix of read-only and writeable inputs: a closed dispatcher converts a
     writeable array argument to the read-only array type (a safe conversion in numba; the same machine code
     reads it), so a second, writeable specialisation would only cost its cache load at start-up
-    (docs/decisions.md, "One read-only specialisation per kernel")."""
+    (docs/decisions.md, "One read-only specialisation per kernel"). Each is also called once with writeable inputs
+    here: numba looks a conversion up on its first use (20-80 us), which would otherwise fall in a control step."""
     if not _loaded:
         if compiled.enabled():
             kernels = {f.__name__: compiled.compile_kernel(f) for f in _KERNELS}
-            for name, args in _examples(4).items():
+            examples = _examples(4)
+            for name, args in examples.items():
                 kernels[name](*args)
             for kernel in kernels.values():
                 kernel.disable_compile()
+            for name, args in examples.items():  # numba finds and registers the writeable -> read-only conversion
+                kernels[name](*(np.array(a) if isinstance(a, np.ndarray) else a for a in args))  # now, not in a step
             _loaded.update(kernels)
         else:
             _loaded.update({f.__name__: f for f in _KERNELS})

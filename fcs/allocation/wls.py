@@ -771,6 +771,8 @@ def _kernel():  # type: ignore[no-untyped-def]
             a.flags.writeable = False
         kernel(*inputs, 1e6, 10, 0.0, False, np.empty(m), np.empty(m, np.int8))
         kernel.disable_compile()
+        # Writeable inputs once, now: numba registers their conversion on first use (tens of us), not in a step.
+        kernel(*(np.array(a) for a in inputs), 1e6, 10, 0.0, False, np.empty(m), np.empty(m, np.int8))
         _compiled_kernel = kernel
     return _compiled_kernel
 

@@ -8,6 +8,9 @@ and six-fan sizes. The interpreted path is the kernel functions themselves (what
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -244,6 +247,35 @@ def test_one_read_only_specialisation_serves_writeable_read_only_and_mixed_input
             results.append((returned, [a.tobytes() for a in args if isinstance(a, np.ndarray)]))
         assert results[0] == results[1] == results[2], name
         assert len(kernel.signatures) == 1, name
+
+
+_CONVERSIONS_AFTER_LOAD = """
+import numba, numpy as np
+from fcs.allocation import kernels, wls
+loaded = kernels.load()
+solver = wls._kernel()
+missing = []
+for kernel, template in [(loaded[name], args) for name, args in kernels._examples(4).items()] + [
+        (solver, [np.ones((3, 4)), np.zeros(3), np.zeros(4, np.int8)])]:
+    (signature,) = kernel.signatures
+    for a in template:
+        if isinstance(a, np.ndarray) and not a.flags.writeable or kernel is solver:
+            formal = next(t for t in signature if t == numba.typeof(a) or t == numba.typeof(a).copy(readonly=True))
+            if kernel.typingctx.tm.check_compatible(numba.typeof(np.array(a)), formal) is None:
+                missing.append((kernel.__name__, str(formal)))
+print(missing)
+"""
+
+
+def test_load_registers_the_writeable_conversions_before_any_step() -> None:
+    """numba looks up the writeable -> read-only conversion on a type's first converting call (20-80 us): load() and
+    the solver's loader make that call, so in a fresh process every writeable input type is registered before the
+    first control step (docs/decisions.md, "One read-only specialisation per kernel")."""
+    if not compiled.enabled():
+        pytest.skip("numba not available")
+    done = subprocess.run([sys.executable, "-c", _CONVERSIONS_AFTER_LOAD], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=600, check=True)
+    assert done.stdout.strip() == "[]", done.stdout + done.stderr
 
 
 def test_polar_virtual_controls_and_jacobian(k: dict) -> None:
