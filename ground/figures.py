@@ -19,6 +19,7 @@ chatter cannot paint over another's status.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,24 +54,52 @@ from ground.analysis import (
 )
 
 if TYPE_CHECKING:
-    import matplotlib.pyplot as plt
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+LOG = logging.getLogger(__name__)
 
 DPI = 110
+"""The figures' resolution: the Figure is made at it, so the one draw is the PNG's."""
+PNG_COMPRESS_LEVEL = 3
+"""zlib level of the PNG (lossless at any level): 3 encodes in about 3/4 of the default 6's time, files ~5 % larger."""
 COLOURS = {"pinv": "tab:gray", "ca1": "tab:blue", "ca2": "tab:green", "ca3": "tab:red"}
 FALLBACK_COLOURS = ("tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 CHANNEL_TITLES = {"x": "x", "h": "altitude h", "vx": "v_x (NED)", "vz": "v_z (NED, down)", "theta": "pitch theta",
                   "q": "pitch rate q"}
 
+# The fixed layout, in inches (docs/decisions.md "Figures: one draw on a fixed layout"): room for y tick labels of
+# up to 6 characters and the y label on the left of every column, the x tick labels and "time [s]" under the bottom
+# row, a y offset text between rows. The title and the compare legend above are measured (two artists, cheap).
+# A figure whose labels do not fit (checked after its draw) is laid out by matplotlib's tight_layout instead.
+LEFT_IN = 1.0
+RIGHT_IN = 0.2
+BOTTOM_IN = 0.62
+COLUMN_GAP_IN = 1.0
+ROW_GAP_IN = 0.24
+TITLE_TOP_IN = 0.08
+TITLE_GAP_IN = 0.06
+TOP_GAP_IN = 0.2
+"""Between the title (or the legend under it) and the top row: the top y tick label's upper half, an offset text."""
+FALLBACK_TOP_GAP_IN = 0.2
+"""With tight_layout: between the lowest of the title and the figure legend and the top row."""
+FIT_PAD_PX = 1.0
+"""Extents closer than this (pixels) count as touching, not overlapping."""
 
-def _pyplot() -> Any:
-    """matplotlib.pyplot on the Agg backend, imported when the first figure is drawn (not with this module:
-    ``vtol-sim run --no-figures`` and the campaign runs never pay its ~1 s import)."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as pyplot
+def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, squeeze: bool = True) -> tuple[Figure, Any]:
+    """A Figure of its own on an Agg canvas at :data:`DPI` (no pyplot: no global figure registry, no backend
+    selection) and its grid of Axes sharing the time axis, as ``pyplot.subplots`` returns them.
 
-    return pyplot
+    matplotlib is imported here, when the first figure is drawn, not with this module: ``vtol-sim run
+    --no-figures`` and the campaign runs never pay its import.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, sharex=True, squeeze=squeeze)
 
 
 EVENT_COLOUR = "0.35"
@@ -107,7 +136,7 @@ def event_markers(acm: Acm) -> list[tuple[float, str]]:
     return [(t, "; ".join(labels)) for t, labels in sorted(by_time.items())]
 
 
-def _mark_events(axes: Sequence[plt.Axes], events: Events) -> None:
+def _mark_events(axes: Sequence[Axes], events: Events) -> None:
     """A dotted line at each event time on every time axis, with its label at the top of the axis."""
     for ax in axes:
         for t_s, label in events:
@@ -152,35 +181,124 @@ def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str 
     return paths
 
 
-def _finish(fig: plt.Figure, legend_ax: plt.Axes, bottom_axes: Sequence[plt.Axes], suptitle: str, path: Path,
+def _finish(fig: Figure, legend_ax: Axes, bottom_axes: Sequence[Axes], suptitle: str, path: Path,
             events: Events = (), *, n_runs: int = 1) -> Path:
     """The common end of every figure: event markers on every axis, a legend (one run: in ``legend_ax``;
     several: one figure legend above the panels, for all of them), time labels on the bottom row, the title."""
     _mark_events(fig.axes, events)
     for ax in bottom_axes:
         ax.set_xlabel("time [s]")
+    height_in = fig.get_figheight()
+    title = fig.suptitle(suptitle, y=1.0 - TITLE_TOP_IN / height_in, va="top")
+    renderer = fig.canvas.get_renderer()
+    top_in = TITLE_TOP_IN + title.get_window_extent(renderer).height / fig.dpi
     if n_runs > 1:
         handles, labels = legend_ax.get_legend_handles_labels()
-        fig.suptitle(suptitle, y=0.995)
-        fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.965), ncol=min(len(labels), 4),
-                   fontsize=7, frameon=False)
-        return _save(fig, path, top=0.90)
-    legend_ax.legend(fontsize=7, loc="best")
-    fig.suptitle(suptitle)
+        legend = fig.legend(handles, labels, loc="upper center",
+                            bbox_to_anchor=(0.5, 1.0 - (top_in + TITLE_GAP_IN) / height_in),
+                            ncol=min(len(labels), 4), fontsize=7, frameon=False)
+        top_in += TITLE_GAP_IN + legend.get_window_extent(renderer).height / fig.dpi
+    else:
+        legend_ax.legend(fontsize=7, loc="best")
+    _layout(fig, top_in + TOP_GAP_IN)
     return _save(fig, path)
 
 
-def _save(fig: plt.Figure, path: Path, top: float | None = None) -> Path:
-    fig.tight_layout()
-    if top is not None:  # room for the figure legend under the title
-        fig.subplots_adjust(top=top)
-    fig.savefig(path, dpi=DPI)
-    _pyplot().close(fig)
+def _layout(fig: Figure, top_in: float) -> None:
+    """The fixed layout: the margins and gaps of :data:`LEFT_IN` ... in inches, ``top_in`` above the top row."""
+    width_in, height_in = fig.get_size_inches()
+    nrows, ncols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    axes_width_in = (width_in - LEFT_IN - RIGHT_IN - (ncols - 1) * COLUMN_GAP_IN) / ncols
+    axes_height_in = (height_in - top_in - BOTTOM_IN - (nrows - 1) * ROW_GAP_IN) / nrows
+    fig.subplots_adjust(left=LEFT_IN / width_in, right=1.0 - RIGHT_IN / width_in, bottom=BOTTOM_IN / height_in,
+                        top=1.0 - top_in / height_in, wspace=COLUMN_GAP_IN / axes_width_in,
+                        hspace=ROW_GAP_IN / axes_height_in)
+
+
+def misfits(fig: Figure) -> list[str]:
+    """What of a drawn figure does not fit its layout: a label, tick label, offset text, the title or the legend
+    outside the figure; a y label over the panel on its left; an offset text, the title or the legend over a
+    panel (the panel taken half a tick label higher, where its top y tick label reaches) or over each other.
+
+    Read from the positions of the last draw (its text extents are cached), so it costs little next to the draw.
+    """
+    from matplotlib.transforms import Bbox
+
+    renderer = fig.canvas.get_renderer()
+    frame = fig.bbox.padded(FIT_PAD_PX)
+    problems: list[str] = []
+
+    def inside(box: Bbox, what: str) -> None:
+        if not (frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1):
+            problems.append(f"{what} outside the figure")
+
+    def overlap(a: Bbox, b: Bbox) -> bool:
+        return (a.x0 < b.x1 - FIT_PAD_PX and b.x0 < a.x1 - FIT_PAD_PX and a.y0 < b.y1 - FIT_PAD_PX
+                and b.y0 < a.y1 - FIT_PAD_PX)
+
+    grid = {(ax.get_subplotspec().rowspan.start, ax.get_subplotspec().colspan.start): ax for ax in fig.axes}
+    offsets: list[tuple[Axes, str, Bbox]] = []
+    panels: list[tuple[Axes, str, Bbox]] = []
+    for (row, col), ax in grid.items():
+        name = repr(ax.get_ylabel() or f"panel {row},{col}")
+        label = ax.yaxis.label
+        if label.get_visible() and label.get_text():
+            box = label.get_window_extent(renderer)
+            inside(box, f"y label {name}")
+            left = grid.get((row, col - 1))
+            if left is not None and box.x0 < left.bbox.x1 - FIT_PAD_PX:
+                problems.append(f"y label {name} over the panel on its left")
+        for axis in (ax.xaxis, ax.yaxis):
+            if axis.offsetText.get_visible() and axis.offsetText.get_text():
+                box = axis.offsetText.get_window_extent(renderer)
+                inside(box, f"offset text of {name}")
+                offsets.append((ax, name, box))
+        if ax.get_subplotspec().is_last_row():
+            if ax.xaxis.label.get_text():
+                inside(ax.xaxis.label.get_window_extent(renderer), f"x label of {name}")
+            low, high = sorted(ax.get_xlim())
+            for tick in ax.xaxis.get_major_ticks():
+                if low <= tick.get_loc() <= high and tick.label1.get_visible() and tick.label1.get_text():
+                    inside(tick.label1.get_window_extent(renderer), f"x tick label of {name}")
+        ticks = ax.yaxis.get_major_ticks()
+        reach_px = 0.5 * ticks[0].label1.get_fontsize() * fig.dpi / 72.0 if ticks else 0.0
+        panels.append((ax, name, Bbox.from_extents(ax.bbox.x0, ax.bbox.y0, ax.bbox.x1, ax.bbox.y1 + reach_px)))
+    tops = [(f"title {t.get_text()[:40]!r}", t.get_window_extent(renderer)) for t in fig.texts if t.get_text()]
+    tops += [("figure legend", legend.get_window_extent(renderer)) for legend in fig.legends]
+    for k, (what, box) in enumerate(tops):
+        inside(box, what)
+        problems += [f"{what} over the {other}" for other, other_box in tops[k + 1:] if overlap(box, other_box)]
+        problems += [f"{what} over the panel {name}" for _, name, panel in panels if overlap(box, panel)]
+    for ax, name, box in offsets:
+        problems += [f"offset text of {name} over the panel {other}" for other_ax, other, panel in panels
+                     if other_ax is not ax and overlap(box, panel)]
+        problems += [f"offset text of {name} over the {what}" for what, top in tops if overlap(box, top)]
+    return problems
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    """Draw ``fig`` once on its fixed layout and write the pixels of that draw as the PNG (``savefig`` would draw
+    again); a figure whose labels do not fit (:func:`misfits`) is laid out by ``tight_layout`` and drawn again."""
+    import matplotlib.image
+
+    fig.canvas.draw()
+    problems = misfits(fig)
+    if problems:
+        LOG.info("%s: %s; laid out by tight_layout", path.name, problems[0])
+        fig.tight_layout()  # it leaves room for the title, not for a figure legend under it
+        renderer = fig.canvas.get_renderer()
+        above_px = [artist.get_window_extent(renderer).y0 for artist in [*fig.texts, *fig.legends]]
+        if above_px:
+            top_px = min(above_px) - FALLBACK_TOP_GAP_IN * fig.dpi
+            fig.subplots_adjust(top=min(fig.subplotpars.top, top_px / fig.bbox.height))
+        fig.canvas.draw()
+    matplotlib.image.imsave(path, np.asarray(fig.canvas.buffer_rgba()), format="png", dpi=DPI,
+                            pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return path
 
 
 def _states(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
-    fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    fig, axes = _figure(3, 2, (11, 8.5))
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
         for i, run in enumerate(runs):
@@ -202,7 +320,7 @@ def _states(runs: Sequence[RunData], path: Path, title: str, events: Events = ()
 
 
 def _errors(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
-    fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    fig, axes = _figure(3, 2, (11, 8.5))
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
         for i, run in enumerate(runs):
@@ -217,7 +335,7 @@ def _errors(runs: Sequence[RunData], path: Path, title: str, events: Events = ()
 def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str,
                events: Events = ()) -> Path:
     n = vehicle.n_thrusters
-    fig, axes = _pyplot().subplots(2, n, figsize=(max(5.5 * n, 11), 7), sharex=True, squeeze=False)
+    fig, axes = _figure(2, n, (max(5.5 * n, 11), 7), squeeze=False)
     names = vehicle.actuator_names
     for j in range(2 * n):
         ax = axes[j // n, j % n]
@@ -240,7 +358,7 @@ def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, titl
 
 
 def _virtual(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
-    fig, axes = _pyplot().subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig, axes = _figure(3, 1, (10, 8))
     labels = ("F_X [N]", "F_Z [N]", "M [N m]")
     for k, ax in enumerate(axes):
         for i, run in enumerate(runs):
@@ -263,7 +381,7 @@ def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: 
     m = 2 * vehicle.n_thrusters
     k_runs = len(runs)
     lane_h = 1.4 if k_runs == 1 else 0.75 + 0.55 * k_runs
-    fig, axes = _pyplot().subplots(m + 1, 1, figsize=(10, lane_h * m + 2.5), sharex=True)
+    fig, axes = _figure(m + 1, 1, (10, lane_h * m + 2.5))
     names = vehicle.actuator_names
     amplitude = 1.0 if k_runs == 1 else 0.35
     for i, run in enumerate(runs):
@@ -303,7 +421,7 @@ def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: 
 
 def _estimation(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
     """Truth (solid black), estimate (coloured) and the estimate's 3-sigma band, per estimated state."""
-    fig, axes = _pyplot().subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    fig, axes = _figure(3, 2, (11, 8.5))
     for k, (ax, name) in enumerate(zip(axes.flat, ESTIMATION_STATES)):
         scale = 180.0 / math.pi if name in ("theta", "q") else 1.0
         unit = {"rad": "deg", "rad/s": "deg/s"}.get(ESTIMATION_UNITS[name], ESTIMATION_UNITS[name])

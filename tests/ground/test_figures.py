@@ -4,8 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import logging
+
+import pytest
+
 from ground.analysis import load_truth, read_flight_log
-from ground.figures import RunData, write_figures
+from ground.figures import RunData, misfits, write_figures
 from tests.ground.test_analysis import (
     PAPER,
     write_synthetic_tlog,
@@ -37,10 +41,9 @@ def _captured(monkeypatch, tmp_path: Path, runs, events, prefix: str = "") -> di
     kept: dict[str, object] = {}
     real_save = figures._save
 
-    def save(fig, path, top=None):  # noqa: ANN001, ANN202
+    def save(fig, path):  # noqa: ANN001, ANN202
         kept[path.name] = fig
-        fig.canvas.draw()  # text positions settle as in the PNG
-        return real_save(fig, path, top)
+        return real_save(fig, path)  # drawn there: text positions as in the PNG
 
     monkeypatch.setattr(figures, "_save", save)
     write_figures(runs, PAPER, tmp_path, title="syn", prefix=prefix, events=events)
@@ -88,3 +91,78 @@ def test_event_markers_of_acm1() -> None:
     markers = event_markers(load_acm(Path(__file__).resolve().parents[2] / "configs" / "acm" / "acm1.toml"))
     assert [t for t, _ in markers] == [5.0, 45.0]
     assert markers[0][1] == "position h 1050 m; pitch 5 deg"
+
+
+def _overlap(a, b, pad_px: float = 0.5) -> bool:  # noqa: ANN001
+    return a.x0 < b.x1 - pad_px and b.x0 < a.x1 - pad_px and a.y0 < b.y1 - pad_px and b.y0 < a.y1 - pad_px
+
+
+def assert_nothing_clipped_or_overlapping(name: str, fig) -> None:  # noqa: ANN001
+    """matplotlib's own measure of every panel's decorations (the tight bounding box tight_layout works from:
+    tick labels, axis labels, offset texts): each panel's inside the figure, no two overlapping, and the title
+    and the figure legend inside the figure, clear of every panel and of each other."""
+    renderer = fig.canvas.get_renderer()
+    frame = fig.bbox.padded(1.0)
+    boxes = [(ax.get_ylabel(), ax.get_tightbbox(renderer)) for ax in fig.axes]
+    boxes += [(f"text {t.get_text()[:20]!r}", t.get_window_extent(renderer)) for t in fig.texts]
+    boxes += [("figure legend", legend.get_window_extent(renderer)) for legend in fig.legends]
+    for k, (what, box) in enumerate(boxes):
+        assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1, (name, what)
+        for other, other_box in boxes[k + 1:]:
+            assert not _overlap(box, other_box), (name, what, other)
+
+
+def _synthetic(tmp_path: Path) -> tuple[list[RunData], list[RunData]]:
+    write_synthetic_tlog(tmp_path / "f.tlog", 120)
+    write_synthetic_truth(tmp_path / "t.npy", 120)
+    flight = read_flight_log(tmp_path / "f.tlog", 4)
+    truth = load_truth(tmp_path / "t.npy")
+    one = [RunData("ca2", flight, truth)]
+    four = [RunData("pinv", flight, truth), RunData("ca1", flight, None), RunData("ca2", flight, truth),
+            RunData("custom", flight, truth)]
+    return one, four
+
+
+EVENTS = [(0.5, "position h 1010 m; pitch 2 deg"), (0.8, "thrust 1 off")]
+
+
+def test_the_fixed_layout_fits_every_figure(tmp_path: Path, monkeypatch, caplog) -> None:  # noqa: ANN001
+    """One run and four: every figure keeps the fixed layout (no tight_layout fallback) and nothing is clipped
+    or overlaps, by matplotlib's own bounding boxes."""
+    import ground.figures as figures
+
+    one, four = _synthetic(tmp_path)
+    caplog.set_level(logging.INFO, logger="ground.figures")
+    figs = _captured(monkeypatch, tmp_path / "one", one, EVENTS)
+    figs |= _captured(monkeypatch, tmp_path / "four", four, EVENTS, "compare_")
+    assert len(figs) == 10 and not caplog.records, [r.getMessage() for r in caplog.records]
+    for name, fig in figs.items():
+        width_in, height_in = fig.get_size_inches()
+        assert fig.subplotpars.left * width_in == pytest.approx(figures.LEFT_IN), name
+        assert (1.0 - fig.subplotpars.right) * width_in == pytest.approx(figures.RIGHT_IN), name
+        assert fig.subplotpars.bottom * height_in == pytest.approx(figures.BOTTOM_IN), name
+        assert misfits(fig) == [], name
+        assert_nothing_clipped_or_overlapping(name, fig)
+
+
+@pytest.mark.parametrize("squeeze", [{"LEFT_IN": 0.15, "COLUMN_GAP_IN": 0.15}, {"TOP_GAP_IN": -0.4}],
+                         ids=["labels_off_the_left", "title_over_the_panels"])
+def test_a_layout_that_does_not_fit_is_found_and_laid_out_tightly(tmp_path: Path, monkeypatch, caplog,  # noqa: ANN001
+                                                                   squeeze: dict[str, float]) -> None:
+    """Margins too small for the labels (y labels off the figure or over the panel on their left; the title and
+    the legend over the top panels): misfits names it, and the figure is laid out by tight_layout instead."""
+    import ground.figures as figures
+
+    one, four = _synthetic(tmp_path)
+    for key, value in squeeze.items():
+        monkeypatch.setattr(figures, key, value)
+    caplog.set_level(logging.INFO, logger="ground.figures")
+    figs = _captured(monkeypatch, tmp_path / "one", one, EVENTS)
+    figs |= _captured(monkeypatch, tmp_path / "four", four, EVENTS, "compare_")
+    fallen_back = {r.getMessage().split(":")[0] for r in caplog.records if "laid out by tight_layout" in r.getMessage()}
+    assert fallen_back == set(figs), sorted(fallen_back)
+    for name, fig in figs.items():
+        assert misfits(fig) == [], name
+        assert_nothing_clipped_or_overlapping(name, fig)
+        data = (tmp_path / ("four" if name.startswith("compare_") else "one") / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, name
