@@ -19,6 +19,7 @@ chatter cannot paint over another's status.
 
 from __future__ import annotations
 
+import contextvars
 import logging
 import math
 from dataclasses import dataclass
@@ -87,19 +88,80 @@ FIT_PAD_PX = 1.0
 """Extents closer than this (pixels) count as touching, not overlapping."""
 
 
-def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, squeeze: bool = True) -> tuple[Figure, Any]:
+class FigurePool:
+    """Figures kept after their PNG is written, each to draw the next figure of its kind on: its Axes, their ticks
+    and its canvas are built once (about a third of a figure's first draw), the artists of the last figure are
+    removed and the data limits reset (:func:`_reset`). ``vtol-sim compare`` passes one pool to its five
+    :func:`write_figures` calls (each run's set and the compare set). Figures drawn on a kept figure are the same
+    pixels as on a new one (tests/ground/test_figures.py)."""
+
+    def __init__(self) -> None:
+        self._free: dict[tuple[Any, ...], list[tuple[Figure, Any]]] = {}
+        self._kinds: dict[int, tuple[Any, ...]] = {}
+
+    def take(self, kind: tuple[Any, ...]) -> tuple[Figure, Any] | None:
+        free = self._free.get(kind)
+        if not free:
+            return None
+        fig, axes = free.pop()
+        _reset(fig)
+        return fig, axes
+
+    def keep(self, kind: tuple[Any, ...], fig: Figure, axes: Any) -> None:
+        self._kinds[id(fig)] = kind
+        self._free.setdefault(kind, []).append((fig, axes))
+
+
+TIME_SERIES = "3x2 time series"
+"""The kind of states, errors and estimation: the same grid, labels and grid lines, so they share kept figures."""
+
+_POOL: contextvars.ContextVar[FigurePool | None] = contextvars.ContextVar("figure_pool", default=None)
+_KIND: contextvars.ContextVar[dict[int, tuple[tuple[Any, ...], Any]]] = contextvars.ContextVar("figure_kind")
+
+
+def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str,
+            squeeze: bool = True) -> tuple[Figure, Any]:
     """A Figure of its own on an Agg canvas at :data:`DPI` (no pyplot: no global figure registry, no backend
-    selection) and its grid of Axes sharing the time axis, as ``pyplot.subplots`` returns them.
+    selection) and its grid of Axes sharing the time axis, as ``pyplot.subplots`` returns them; one of the
+    current :class:`FigurePool`'s figures of this ``kind`` (the drawing function, or :data:`TIME_SERIES`) and
+    geometry when it has one.
 
     matplotlib is imported here, when the first figure is drawn, not with this module: ``vtol-sim run
     --no-figures`` and the campaign runs never pay its import.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    pool = _POOL.get()
+    key = (kind, nrows, ncols, tuple(figsize), squeeze)
+    kept = pool.take(key) if pool is not None else None
+    if kept is None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
-    fig = Figure(figsize=figsize, dpi=DPI)
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(nrows, ncols, sharex=True, squeeze=squeeze)
+        fig = Figure(figsize=figsize, dpi=DPI)
+        FigureCanvasAgg(fig)
+        kept = fig, fig.subplots(nrows, ncols, sharex=True, squeeze=squeeze)
+    if pool is not None:
+        _KIND.get()[id(kept[0])] = (key, kept[1])
+    return kept
+
+
+def _reset(fig: Figure) -> None:
+    """Back to the figure its drawing function starts from: no artists of the last figure, no legends, data
+    limits empty and autoscaled, default y locator and formatter, no labels. The Axes and their ticks stay."""
+    from matplotlib.ticker import AutoLocator, ScalarFormatter
+
+    for legend in list(fig.legends):
+        legend.remove()
+    for ax in fig.axes:
+        for artist in [*ax.lines, *ax.collections, *ax.texts, *ax.patches]:
+            artist.remove()
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+        ax.set_ylabel("")
+        ax.set_xlabel("")
+        ax.relim()
+        ax.set_autoscale_on(True)
+        ax.yaxis.set_major_locator(AutoLocator())
+        ax.yaxis.set_major_formatter(ScalarFormatter())
 
 
 EVENT_COLOUR = "0.35"
@@ -159,15 +221,26 @@ def _colour(label: str, index: int) -> str:
 
 
 def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str | Path, *, title: str,
-                  prefix: str = "", events: Events = ()) -> list[Path]:
+                  prefix: str = "", events: Events = (), pool: FigurePool | None = None) -> list[Path]:
     """Draw every figure for ``runs`` (one or several on shared axes) into ``out_dir``; return the paths.
 
-    ``events`` (:func:`event_markers` of the ACM flown) are marked on every time axis.
+    ``events`` (:func:`event_markers` of the ACM flown) are marked on every time axis. With a ``pool``, each
+    figure is drawn on a kept figure of its kind when the pool has one, and kept there after its PNG is written.
     """
     if not runs:
         raise ValueError("no runs to draw")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    tokens = _POOL.set(pool), _KIND.set({})
+    try:
+        return _write_all(runs, vehicle, out_dir, title, prefix, events)
+    finally:
+        _POOL.reset(tokens[0])
+        _KIND.reset(tokens[1])
+
+
+def _write_all(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: Path, title: str, prefix: str,
+               events: Events) -> list[Path]:
     paths = [
         _states(runs, out_dir / f"{prefix}states.png", title, events),
         _errors(runs, out_dir / f"{prefix}errors.png", title, events),
@@ -201,7 +274,12 @@ def _finish(fig: Figure, legend_ax: Axes, bottom_axes: Sequence[Axes], suptitle:
     else:
         legend_ax.legend(fontsize=7, loc="best")
     _layout(fig, top_in + TOP_GAP_IN)
-    return _save(fig, path)
+    _save(fig, path)
+    pool = _POOL.get()
+    if pool is not None:
+        key, axes = _KIND.get().pop(id(fig))
+        pool.keep(key, fig, axes)
+    return path
 
 
 def _layout(fig: Figure, top_in: float) -> None:
@@ -298,7 +376,7 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def _states(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
-    fig, axes = _figure(3, 2, (11, 8.5))
+    fig, axes = _figure(3, 2, (11, 8.5), kind=TIME_SERIES)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
         for i, run in enumerate(runs):
@@ -320,7 +398,7 @@ def _states(runs: Sequence[RunData], path: Path, title: str, events: Events = ()
 
 
 def _errors(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
-    fig, axes = _figure(3, 2, (11, 8.5))
+    fig, axes = _figure(3, 2, (11, 8.5), kind=TIME_SERIES)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
         for i, run in enumerate(runs):
@@ -335,7 +413,7 @@ def _errors(runs: Sequence[RunData], path: Path, title: str, events: Events = ()
 def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str,
                events: Events = ()) -> Path:
     n = vehicle.n_thrusters
-    fig, axes = _figure(2, n, (max(5.5 * n, 11), 7), squeeze=False)
+    fig, axes = _figure(2, n, (max(5.5 * n, 11), 7), kind="effectors", squeeze=False)
     names = vehicle.actuator_names
     for j in range(2 * n):
         ax = axes[j // n, j % n]
@@ -358,7 +436,7 @@ def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, titl
 
 
 def _virtual(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
-    fig, axes = _figure(3, 1, (10, 8))
+    fig, axes = _figure(3, 1, (10, 8), kind="virtual")
     labels = ("F_X [N]", "F_Z [N]", "M [N m]")
     for k, ax in enumerate(axes):
         for i, run in enumerate(runs):
@@ -381,7 +459,7 @@ def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: 
     m = 2 * vehicle.n_thrusters
     k_runs = len(runs)
     lane_h = 1.4 if k_runs == 1 else 0.75 + 0.55 * k_runs
-    fig, axes = _figure(m + 1, 1, (10, lane_h * m + 2.5))
+    fig, axes = _figure(m + 1, 1, (10, lane_h * m + 2.5), kind="limits")
     names = vehicle.actuator_names
     amplitude = 1.0 if k_runs == 1 else 0.35
     for i, run in enumerate(runs):
@@ -421,7 +499,7 @@ def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: 
 
 def _estimation(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:
     """Truth (solid black), estimate (coloured) and the estimate's 3-sigma band, per estimated state."""
-    fig, axes = _figure(3, 2, (11, 8.5))
+    fig, axes = _figure(3, 2, (11, 8.5), kind=TIME_SERIES)
     for k, (ax, name) in enumerate(zip(axes.flat, ESTIMATION_STATES)):
         scale = 180.0 / math.pi if name in ("theta", "q") else 1.0
         unit = {"rad": "deg", "rad/s": "deg/s"}.get(ESTIMATION_UNITS[name], ESTIMATION_UNITS[name])

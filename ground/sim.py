@@ -94,7 +94,7 @@ from ground.cli import (
     parse_args,
     signals_interrupt,
 )
-from ground.figures import RunData, event_markers, write_figures
+from ground.figures import FigurePool, RunData, event_markers, write_figures
 from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
 from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
@@ -550,15 +550,17 @@ def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord,
 
 def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = None,
             settings: SimSettings = SimSettings(), figures: bool = True,
-            stderr: TextIO | None = None) -> RunOutcome:
-    """Fly, analyse and (optionally) draw one run into ``out_dir``."""
+            stderr: TextIO | None = None, figure_pool: FigurePool | None = None) -> RunOutcome:
+    """Fly, analyse and (optionally) draw one run into ``out_dir`` (on ``figure_pool``'s kept figures: a compare
+    draws its runs' and its own figures on one pool; by default the run's own)."""
     vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
     vehicle = load_vehicle_limits(vehicle_path)
     record = fly(acm, method, out_dir, vehicle_file=vehicle_path, settings=settings, stderr=stderr)
     with _output_errors(out_dir / "summary.json"):
         summary, data = analyse(acm, method, vehicle, record, settings)
         if figures:
-            write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}", events=event_markers(acm))
+            write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}", events=event_markers(acm),
+                          pool=figure_pool if figure_pool is not None else FigurePool())
     return RunOutcome(method=method, record=record, summary=summary, data=data)
 
 
@@ -588,11 +590,12 @@ def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Pa
     vehicle = load_vehicle_limits(vehicle_path)
     outcomes: list[RunOutcome] = []
     failures: dict[str, str] = {}
+    pool = FigurePool()
     with OutDirLock(out_dir):
         for method in methods:
             try:
                 outcomes.append(run_one(acm, method, out_dir / method, vehicle_file=vehicle_path,
-                                        settings=settings, figures=figures, stderr=stderr))
+                                        settings=settings, figures=figures, stderr=stderr, figure_pool=pool))
             except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
                 fatal = as_run_error(exc)
                 if isinstance(fatal, (OutputError, PortBusy)):
@@ -602,7 +605,7 @@ def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Pa
         with _output_errors(out_dir / "summary.json"):
             if figures and outcomes:
                 write_figures([o.data for o in outcomes], vehicle, out_dir, title=f"{acm.name} compare",
-                              prefix="compare_", events=event_markers(acm))
+                              prefix="compare_", events=event_markers(acm), pool=pool)
             payload = {
                 "acm": acm.name,
                 "vehicle": vehicle.name,

@@ -10,8 +10,9 @@ Run from the repository root::
 Three figure sets, each drawn from the same logs by both paths:
 
 - ``one run``: the five PNGs of ``vtol-sim run ACM --allocator ca2`` (the ca2 run of the compare);
-- ``compare``: the five ``compare_*.png`` of the four runs on shared axes;
-- ``compare cmd``: what ``vtol-sim compare`` draws in all, the four runs' own sets and the compare set (25 PNGs).
+- ``compare``: the five ``compare_*.png`` of the four runs on shared axes (alone, on a new FigurePool);
+- ``compare cmd``: what ``vtol-sim compare`` draws in all, the four runs' own sets and the compare set (25 PNGs),
+  on one FigurePool as ``vtol-sim compare`` draws them.
 
 The peer is the same drawing code (``ground.figures``' panels, lines, labels, legends and event markers) with
 the path matplotlib's documentation shows and this project used before (docs/decisions.md "Figures: one draw on a
@@ -72,7 +73,7 @@ class Peer:
 
         import ground.figures as figures
 
-        def figure(nrows: int, ncols: int, figsize: tuple[float, float], *, squeeze: bool = True) -> Any:
+        def figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str, squeeze: bool = True) -> Any:
             return pyplot.subplots(nrows, ncols, figsize=figsize, sharex=True, squeeze=squeeze)
 
         def save(fig: Any, path: Path) -> Path:
@@ -93,22 +94,32 @@ class Peer:
         figures._figure, figures._save = self._saved
 
 
-def figure_sets(acm: Any, vehicle: Any, runs: Sequence[Any], out: Path) -> dict[str, Callable[[], None]]:
-    from ground.figures import event_markers, write_figures
+def figure_sets(acm: Any, vehicle: Any, runs: Sequence[Any], out: Path, *,
+                peer: bool = False) -> dict[str, Callable[[], None]]:
+    """The three figure sets, on FigurePools as ``vtol-sim`` draws them: a new pool per ``vtol-sim run``, one pool
+    for the five calls of a ``vtol-sim compare`` (none for the peer: matplotlib's default path makes every figure
+    anew)."""
+    from ground.figures import FigurePool, event_markers, write_figures
 
     events = event_markers(acm)
     by_method = {run.label: run for run in runs}
 
-    def one() -> None:
-        write_figures([by_method["ca2"]], vehicle, out / "one", title=f"{acm.name} ca2", events=events)
+    def new_pool() -> FigurePool | None:
+        return None if peer else FigurePool()
 
-    def compare() -> None:
-        write_figures(runs, vehicle, out, title=f"{acm.name} compare", prefix="compare_", events=events)
+    def one() -> None:
+        write_figures([by_method["ca2"]], vehicle, out / "one", title=f"{acm.name} ca2", events=events,
+                      pool=new_pool())
+
+    def compare(pool: FigurePool | None = None) -> None:
+        write_figures(runs, vehicle, out, title=f"{acm.name} compare", prefix="compare_", events=events,
+                      pool=pool if pool is not None else new_pool())
 
     def compare_cmd() -> None:
+        pool = new_pool()
         for run in runs:
-            write_figures([run], vehicle, out / run.label, title=f"{acm.name} {run.label}", events=events)
-        compare()
+            write_figures([run], vehicle, out / run.label, title=f"{acm.name} {run.label}", events=events, pool=pool)
+        compare(pool)
 
     return {"one run": one, "compare": compare, "compare cmd": compare_cmd}
 
@@ -116,7 +127,7 @@ def figure_sets(acm: Any, vehicle: Any, runs: Sequence[Any], out: Path) -> dict[
 def cold_child(args: argparse.Namespace) -> None:
     """One figure set in this fresh process: the logs are read first, then matplotlib's import and the set."""
     acm, vehicle, runs = load_runs(args.logs, args.acm)
-    draw = figure_sets(acm, vehicle, runs, args.out)[args.set]
+    draw = figure_sets(acm, vehicle, runs, args.out, peer=args.path == "peer")[args.set]
     before = cpu_s()
     if args.path == "peer":
         with Peer():
@@ -157,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                        cwd=REPO, check=True, capture_output=True, text=True)
                 cold[path].append(float(child.stdout.split()[-1]))
         ours_sets = figure_sets(acm, vehicle, runs, out / "ours")
-        peer_sets = figure_sets(acm, vehicle, runs, out / "peer")
+        peer_sets = figure_sets(acm, vehicle, runs, out / "peer", peer=True)
         ours_sets["one run"]()  # matplotlib imported, fonts loaded: warm from here on
         with Peer():
             peer_sets["one run"]()

@@ -9,7 +9,7 @@ import logging
 import pytest
 
 from ground.analysis import load_truth, read_flight_log
-from ground.figures import RunData, misfits, write_figures
+from ground.figures import FigurePool, RunData, misfits, write_figures
 from tests.ground.test_analysis import (
     PAPER,
     write_synthetic_tlog,
@@ -166,3 +166,26 @@ def test_a_layout_that_does_not_fit_is_found_and_laid_out_tightly(tmp_path: Path
         assert_nothing_clipped_or_overlapping(name, fig)
         data = (tmp_path / ("four" if name.startswith("compare_") else "one") / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, name
+
+
+def test_figures_drawn_on_kept_figures_are_the_same_pixels(tmp_path: Path) -> None:
+    """A FigurePool's figures, after other figures of their kind (other runs, labels, events, truth or none), give
+    the PNGs of new figures pixel for pixel: nothing of the last figure is left (errors are drawn on the states
+    figure of the same call too)."""
+    import numpy as np
+    from matplotlib.image import imread
+
+    one, four = _synthetic(tmp_path)
+    fresh = write_figures(one, PAPER, tmp_path / "fresh", title="syn", events=EVENTS)
+    fresh += write_figures(four, PAPER, tmp_path / "fresh", title="syn compare", prefix="compare_", events=EVENTS)
+    pool = FigurePool()
+    other = [RunData("ca1", one[0].flight, None)]
+    write_figures(other, PAPER, tmp_path / "other", title="other run", events=[(0.3, "mode velocity")], pool=pool)
+    write_figures(four[::-1], PAPER, tmp_path / "other", title="other compare", prefix="compare_", pool=pool)
+    kept = write_figures(one, PAPER, tmp_path / "kept", title="syn", events=EVENTS, pool=pool)
+    kept += write_figures(four, PAPER, tmp_path / "kept", title="syn compare", prefix="compare_", events=EVENTS,
+                          pool=pool)
+    assert [p.name for p in kept] == [p.name for p in fresh]
+    for new, reused in zip(fresh, kept):
+        a, b = imread(new), imread(reused)
+        assert a.shape == b.shape and np.array_equal(a, b), (new.name, int((a != b).any(axis=-1).sum()))
