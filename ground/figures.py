@@ -63,7 +63,8 @@ LOG = logging.getLogger(__name__)
 DPI = 110
 """The figures' resolution: the Figure is made at it, so the one draw is the PNG's."""
 PNG_COMPRESS_LEVEL = 3
-"""zlib level of the PNG (lossless at any level): 3 encodes in about 3/4 of the default 6's time, files ~5 % larger."""
+"""zlib level of the PNG (lossless at any level): 3 encodes in about 3/4 of the default 6's time. The PNG is RGB:
+the figures are opaque (white face), and without the alpha channel it encodes in 5/6 of the time, ~10 % smaller."""
 COLOURS = {"pinv": "tab:gray", "ca1": "tab:blue", "ca2": "tab:green", "ca3": "tab:red"}
 FALLBACK_COLOURS = ("tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 CHANNEL_TITLES = {"x": "x", "h": "altitude h", "vx": "v_x (NED)", "vz": "v_z (NED, down)", "theta": "pitch theta",
@@ -357,7 +358,7 @@ def misfits(fig: Figure) -> list[str]:
 def _save(fig: Figure, path: Path) -> Path:
     """Draw ``fig`` once on its fixed layout and write the pixels of that draw as the PNG (``savefig`` would draw
     again); a figure whose labels do not fit (:func:`misfits`) is laid out by ``tight_layout`` and drawn again."""
-    import matplotlib.image
+    from PIL import Image
 
     fig.canvas.draw()
     problems = misfits(fig)
@@ -370,8 +371,9 @@ def _save(fig: Figure, path: Path) -> Path:
             top_px = min(above_px) - FALLBACK_TOP_GAP_IN * fig.dpi
             fig.subplots_adjust(top=min(fig.subplotpars.top, top_px / fig.bbox.height))
         fig.canvas.draw()
-    matplotlib.image.imsave(path, np.asarray(fig.canvas.buffer_rgba()), format="png", dpi=DPI,
-                            pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    width_px, height_px = fig.canvas.get_width_height()
+    image = Image.frombuffer("RGBA", (width_px, height_px), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+    image.convert("RGB").save(path, format="png", compress_level=PNG_COMPRESS_LEVEL, dpi=(DPI, DPI))
     return path
 
 
