@@ -20,9 +20,11 @@ from sitl import rigid_body
 
 # Seconds a test file, or one test function of it (all its parameters together), took on this machine (both
 # workers busy, `pytest --durations=0`). Only the order they give matters: a unit's cost is the share of its tests
-# of their function's or file's figure; what is not listed counts as 0 and runs after everything listed.
+# of their function's or file's figure; an unlisted test counts UNLISTED_E2E_S if it is marked e2e (it starts
+# processes), else 0 (it runs after everything listed). List a new slow file here.
 COST_S = {
-    "tests/e2e/test_acm.py": 158,
+    "tests/e2e/test_acm.py::test_strict_priority_meets_the_moment_while_saturated": 51,
+    "tests/e2e/test_acm.py": 70,
     "tests/e2e/test_campaign.py": 136,
     "tests/e2e/test_sim_cli.py::test_compare_all_four": 68,
     "tests/e2e/test_sim_cli.py::test_run_writes_everything": 25,
@@ -65,6 +67,7 @@ COST_S = {
     "tests/e2e/test_mavproxy.py": 9,
     "tests/e2e/test_mavproxy_signed.py": 9,
 }
+UNLISTED_E2E_S = 3.0
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -138,9 +141,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         tokens = set(_shared_fixtures(item)) or {item.nodeid}
         built.setdefault(key, set()).update(tokens)
         unit_built.setdefault((units[i], key), set()).update(tokens)
+    e2e_keys = {_cost_key(item) for item in items if item.get_closest_marker("e2e") is not None}
     unit_cost: dict[str, float] = {}
     for (unit, key), tokens in unit_built.items():
-        unit_cost[unit] = unit_cost.get(unit, 0.0) + COST_S.get(key, 0.0) * len(tokens) / len(built[key])
+        if key in COST_S:
+            cost = COST_S[key] * len(tokens) / len(built[key])
+        else:
+            cost = UNLISTED_E2E_S * len(tokens) if key in e2e_keys else 0.0
+        unit_cost[unit] = unit_cost.get(unit, 0.0) + cost
     unit_first: dict[str, int] = {}
     for i, item in enumerate(items):
         if item.get_closest_marker("xdist_group") is None:
