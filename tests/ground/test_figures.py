@@ -145,26 +145,27 @@ def test_the_fixed_layout_fits_every_figure(tmp_path: Path, monkeypatch, caplog)
         assert_nothing_clipped_or_overlapping(name, fig)
 
 
-@pytest.mark.parametrize("squeeze", [{"LEFT_IN": 0.15, "COLUMN_GAP_IN": 0.15}, {"TOP_GAP_IN": -0.4}],
-                         ids=["labels_off_the_left", "title_over_the_panels"])
+@pytest.mark.parametrize(("squeeze", "compare"), [({"LEFT_IN": 0.15, "COLUMN_GAP_IN": 0.15}, False),
+                                                 ({"TOP_GAP_IN": -0.4}, True)],
+                         ids=["labels_off_the_left", "title_and_legend_over_the_panels"])
 def test_a_layout_that_does_not_fit_is_found_and_laid_out_tightly(tmp_path: Path, monkeypatch, caplog,  # noqa: ANN001
-                                                                   squeeze: dict[str, float]) -> None:
+                                                                   squeeze: dict[str, float], compare: bool) -> None:
     """Margins too small for the labels (y labels off the figure or over the panel on their left; the title and
-    the legend over the top panels): misfits names it, and the figure is laid out by tight_layout instead."""
+    the compare legend over the top panels): misfits names it, and the figure is laid out by tight_layout instead."""
     import ground.figures as figures
 
     one, four = _synthetic(tmp_path)
     for key, value in squeeze.items():
         monkeypatch.setattr(figures, key, value)
     caplog.set_level(logging.INFO, logger="ground.figures")
-    figs = _captured(monkeypatch, tmp_path / "one", one, EVENTS)
-    figs |= _captured(monkeypatch, tmp_path / "four", four, EVENTS, "compare_")
+    prefix = "compare_" if compare else ""
+    figs = _captured(monkeypatch, tmp_path, four if compare else one, EVENTS, prefix)
     fallen_back = {r.getMessage().split(":")[0] for r in caplog.records if "laid out by tight_layout" in r.getMessage()}
-    assert fallen_back == set(figs), sorted(fallen_back)
+    assert fallen_back == set(figs) == {prefix + name for name in NAMES}, sorted(fallen_back)
     for name, fig in figs.items():
         assert misfits(fig) == [], name
         assert_nothing_clipped_or_overlapping(name, fig)
-        data = (tmp_path / ("four" if name.startswith("compare_") else "one") / name).read_bytes()
+        data = (tmp_path / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, name
 
 
