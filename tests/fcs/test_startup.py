@@ -53,7 +53,7 @@ def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected
     report = started.as_dict()
     assert report["frozen_objects"] == started.frozen_objects and report["cpu_s"] == started.cpu_s
     # At exit the collector tracks only the few objects made since the freeze (this test's), not the start-up's.
-    assert 0 < report["tracked_objects_at_exit"] < len(long_lived) / 100
+    assert 0 < report["tracked_objects_at_exit"] < started.frozen_objects / 100
 
 
 def test_no_collection_runs_while_the_start_up_is_paused_and_the_loop_has_the_collector(frozen_world: None) -> None:
