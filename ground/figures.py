@@ -24,7 +24,7 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
@@ -98,26 +98,32 @@ class FigurePool:
 
     def __init__(self) -> None:
         self._free: dict[tuple[Any, ...], list[tuple[Figure, Any]]] = {}
-        self._kinds: dict[int, tuple[Any, ...]] = {}
+        self._lent: dict[int, tuple[tuple[Any, ...], Figure, Any]] = {}
 
-    def take(self, kind: tuple[Any, ...]) -> tuple[Figure, Any] | None:
+    def figure(self, kind: tuple[Any, ...], make: Callable[[], tuple[Figure, Any]]) -> tuple[Figure, Any]:
+        """A kept figure of ``kind``, reset, or a new one from ``make``; lent until :meth:`give_back`."""
         free = self._free.get(kind)
-        if not free:
-            return None
-        fig, axes = free.pop()
-        _reset(fig)
+        if free:
+            fig, axes = free.pop()
+            _reset(fig)
+        else:
+            fig, axes = make()
+        self._lent[id(fig)] = (kind, fig, axes)
         return fig, axes
 
-    def keep(self, kind: tuple[Any, ...], fig: Figure, axes: Any) -> None:
-        self._kinds[id(fig)] = kind
-        self._free.setdefault(kind, []).append((fig, axes))
+    def give_back(self, fig: Figure) -> None:
+        """Keep ``fig`` (its PNG written) for the next figure of its kind; a figure not lent by the pool is ignored."""
+        lent = self._lent.pop(id(fig), None)
+        if lent is not None:
+            kind, fig, axes = lent
+            self._free.setdefault(kind, []).append((fig, axes))
 
 
 TIME_SERIES = "3x2 time series"
 """The kind of states, errors and estimation: the same grid, labels and grid lines, so they share kept figures."""
 
 _POOL: contextvars.ContextVar[FigurePool | None] = contextvars.ContextVar("figure_pool", default=None)
-_KIND: contextvars.ContextVar[dict[int, tuple[tuple[Any, ...], Any]]] = contextvars.ContextVar("figure_kind")
+"""The pool of the :func:`write_figures` call in progress (None: every figure new)."""
 
 
 def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str,
@@ -130,19 +136,17 @@ def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str,
     matplotlib is imported here, when the first figure is drawn, not with this module: ``vtol-sim run
     --no-figures`` and the campaign runs never pay its import.
     """
-    pool = _POOL.get()
-    key = (kind, nrows, ncols, tuple(figsize), squeeze)
-    kept = pool.take(key) if pool is not None else None
-    if kept is None:
+
+    def make() -> tuple[Figure, Any]:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
         fig = Figure(figsize=figsize, dpi=DPI)
         FigureCanvasAgg(fig)
-        kept = fig, fig.subplots(nrows, ncols, sharex=True, squeeze=squeeze)
-    if pool is not None:
-        _KIND.get()[id(kept[0])] = (key, kept[1])
-    return kept
+        return fig, fig.subplots(nrows, ncols, sharex=True, squeeze=squeeze)
+
+    pool = _POOL.get()
+    return pool.figure((kind, nrows, ncols, tuple(figsize), squeeze), make) if pool is not None else make()
 
 
 def _reset(fig: Figure) -> None:
@@ -232,12 +236,11 @@ def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str 
         raise ValueError("no runs to draw")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tokens = _POOL.set(pool), _KIND.set({})
+    token = _POOL.set(pool)
     try:
         return _write_all(runs, vehicle, out_dir, title, prefix, events)
     finally:
-        _POOL.reset(tokens[0])
-        _KIND.reset(tokens[1])
+        _POOL.reset(token)
 
 
 def _write_all(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: Path, title: str, prefix: str,
@@ -278,8 +281,7 @@ def _finish(fig: Figure, legend_ax: Axes, bottom_axes: Sequence[Axes], suptitle:
     _save(fig, path)
     pool = _POOL.get()
     if pool is not None:
-        key, axes = _KIND.get().pop(id(fig))
-        pool.keep(key, fig, axes)
+        pool.give_back(fig)
     return path
 
 
