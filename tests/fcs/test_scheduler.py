@@ -65,6 +65,26 @@ def test_finishing_exactly_at_deadline_is_not_an_overrun() -> None:
     assert [t[0] for t in ticks] == [0, 1]
 
 
+class _TickingClock(FakeClock):
+    """A fake clock that moves 1 us at every reading, as a real one does between two calls."""
+
+    def now_s(self) -> float:
+        self.advance(1e-6)
+        return super().now_s()
+
+
+def test_a_grid_anchored_now_is_already_late_one_anchored_a_period_ahead_is_not() -> None:
+    clock = _TickingClock(0.0)
+    sched = RealTimeScheduler(clock, period_s=0.01)
+    sched.start()  # tick 0 due "now": past by the time it is waited for (why the FCS anchors a period ahead)
+    assert sched.wait_next_tick().index == 1 and sched.stats.skipped_ticks == 1
+    clock = _TickingClock(0.0)
+    sched = RealTimeScheduler(clock, period_s=0.01)
+    sched.start(clock.now_s() + 0.01)  # as fcs.link.FcsRuntime.run_realtime starts it
+    ticks = run_ticks(sched, clock, [0.001] * 100)
+    assert [t[0] for t in ticks] == list(range(100)) and sched.stats.skipped_ticks == 0
+
+
 def test_finish_without_wait_is_an_error() -> None:
     clock = FakeClock(0.0)
     sched = RealTimeScheduler(clock, period_s=0.01)
