@@ -475,13 +475,15 @@ def test_inject_failure_over_the_link(
     assert all(abs(s.state[1]) < 1e-4 for s in before)
     assert after[-1].state[1] > 0.05  # w (body z velocity, down) grows
     # "at once" (NaN time): hold the plant at its pending step k, inject, wait for the ack, then answer:
-    # the failure is applied before step k is integrated, so it shows from step k + 1
-    assert peer.serve(lambda p: len(p.samples) >= 81, timeout_s=10.0, answer=False)
+    # the failure is applied before step k is integrated, so it shows from step k + 1. Counted from the samples
+    # there are now: a serve answers each state as it drains the socket, so it can run on past its condition
+    answered = len(peer.samples)
+    assert peer.serve(lambda p: len(p.samples) > answered, timeout_s=10.0, answer=False)
     pending = peer.samples[-1]
     peer.inject_failure(MOTOR, mavlink2.FAILURE_TYPE_OFF, 2)
     assert peer.serve(lambda p: len(p.acks) >= 5, timeout_s=10.0, answer=False)
     assert peer.acks[4].result == mavlink2.MAV_RESULT_ACCEPTED
-    assert peer.serve(lambda p: len(p.samples) >= 90, timeout_s=30.0)
+    assert peer.serve(lambda p: len(p.samples) >= answered + 10, timeout_s=30.0)
     assert abs(pending.actuator_position[1] - trim_u[1]) < 1e-3  # the state of step k was already sent
     following = [s for s in peer.samples if s.time_usec > pending.time_usec]
     assert following[0].time_usec == pending.time_usec + STEP_USEC
