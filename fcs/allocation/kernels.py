@@ -336,11 +336,11 @@ def cartesian_box_kernel(t0, g0, dt_lo, dt_hi, dg_lo, dg_hi, lower, upper):  # t
         upper[n + i] = hi_z
 
 
-def polar_sums_kernel(u, x, out):  # type: ignore[no-untyped-def]
-    """CA3's sums (:func:`fcs.allocation.effectors.polar_virtual_controls`): ``out = [S_x, S_z, M, hypot(S_x, S_z)]``,
-    ``S_x = sum T cos G``, ``S_z = sum T sin G``, ``M = sum x T sin G`` (each a numpy sum of the products)."""
+@jitable
+def polar_resultant(u, x, work):  # type: ignore[no-untyped-def]
+    """``(S_x, S_z, M)`` of the point ``u`` (n thrusts, then n tilts; only its first 2n entries are read), each a
+    numpy sum of the products (:func:`polar_sums_kernel`); ``work`` holds 3n floats."""
     n = len(x)
-    work = new_floats(3 * n)
     for i in range(n):
         thrust = u[i]
         tilt = u[n + i]
@@ -348,11 +348,16 @@ def polar_sums_kernel(u, x, out):  # type: ignore[no-untyped-def]
         tz = thrust * math.sin(tilt)
         work[n + i] = tz
         work[2 * n + i] = x[i] * tz
-    sx = add_reduce(work, 0, n)
-    sz = add_reduce(work, n, n)
+    return add_reduce(work, 0, n), add_reduce(work, n, n), add_reduce(work, 2 * n, n)
+
+
+def polar_sums_kernel(u, x, out):  # type: ignore[no-untyped-def]
+    """CA3's sums (:func:`fcs.allocation.effectors.polar_virtual_controls`): ``out = [S_x, S_z, M, hypot(S_x, S_z)]``,
+    ``S_x = sum T cos G``, ``S_z = sum T sin G``, ``M = sum x T sin G`` (each a numpy sum of the products)."""
+    sx, sz, moment = polar_resultant(u, x, new_floats(3 * len(x)))
     out[0] = sx
     out[1] = sz
-    out[2] = add_reduce(work, 2 * n, n)
+    out[2] = moment
     out[3] = hypot(sx, sz)
 
 
@@ -411,18 +416,10 @@ def polar_steps_kernel(u_model, du, du_pref, wu, x, halvings, sums):  # type: ig
             step = 0.0 if c == 0 else alpha * du[j]
             point[j] = u_model[j] + step
             point[m + j] = wu[j] * (step - du_pref[j])
-        for i in range(n):
-            thrust = point[i]
-            tilt = point[n + i]
-            work[i] = thrust * math.cos(tilt)
-            tz = thrust * math.sin(tilt)
-            work[n + i] = tz
-            work[2 * n + i] = x[i] * tz
-        sx = add_reduce(work, 0, n)
-        sz = add_reduce(work, n, n)
+        sx, sz, moment = polar_resultant(point, x, work)
         sums[0, c] = sx
         sums[1, c] = sz
-        sums[2, c] = add_reduce(work, 2 * n, n)
+        sums[2, c] = moment
         sums[3, c] = hypot(sx, sz)
         sums[4, c] = dot(point, m, point, m, m)
         if c > 0:

@@ -54,6 +54,17 @@ def numpy_tau(u: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.array([(thrust * np.cos(tilt)).sum(), -tz.sum(), x @ tz])
 
 
+def first_step_not_worse(cost, du: np.ndarray, halvings: int) -> float:  # type: ignore[no-untyped-def]
+    """The line search the damping kernels replace, written out: the largest ``2**-j`` (``j <= halvings``) whose
+    step ``2**-j du`` costs no more than the zero step; 0.0 when none does."""
+    reference, alpha = cost(np.zeros_like(du)), 1.0
+    for _ in range(halvings + 1):
+        if cost(alpha * du) <= reference:
+            return alpha
+        alpha *= 0.5
+    return 0.0
+
+
 def test_fma_is_rounded_once() -> None:
     a, b = 1.0 + 2.0**-30, 1.0 - 2.0**-30
     assert compiled.fma(a, b, -1.0) == -(2.0**-60)  # a * b rounds to 1.0 in two steps, and the difference is lost
@@ -172,12 +183,7 @@ def test_weighted_damping(k: dict) -> None:
             secondary = Wu @ (step - du_pref)
             return float(gamma * primary @ primary + secondary @ secondary)
 
-        reference, alpha, expected = cost(np.zeros_like(du)), 1.0, 0.0
-        for _ in range(9):
-            if cost(alpha * du) <= reference:
-                expected = alpha
-                break
-            alpha *= 0.5
+        expected = first_step_not_worse(cost, du, halvings=8)
         assert k["weighted_damping_kernel"](u, du, du_pref, tau_c, wv, wu, gamma, x, 8) == expected
 
 
@@ -342,12 +348,7 @@ def test_polar_damping(k: dict) -> None:
             secondary = np.diag(wu) @ (step - du_pref)
             return float(gamma * primary @ primary + secondary @ secondary)
 
-        reference, alpha, expected = cost(np.zeros_like(du)), 1.0, 0.0
-        for _ in range(9):
-            if cost(alpha * du) <= reference:
-                expected = alpha
-                break
-            alpha *= 0.5
+        expected = first_step_not_worse(cost, du, halvings=8)
         sums = np.empty((5, 10))
         k["polar_steps_kernel"](u, du, du_pref, wu, x, 8, sums)
         got = k["polar_damping_kernel"](sums, np.arctan2(sums[1], sums[0]), p_c, wv, gamma, DIRECTION_MIN_FORCE_N)
