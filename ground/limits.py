@@ -132,15 +132,19 @@ def from_fcs_config(config: Path, vehicle: Path, *, timeout_s: float = 60.0,
     LimitsError
         With the FCS's one-line reason when it refuses the file (an unknown key, a missing file, ...).
     """
+    source = str(config)
+    # The loader runs in the repository (cwd): a relative name is the caller's, so both are resolved here, for the
+    # key and for the loader alike
+    config, vehicle = Path(config).resolve(), Path(vehicle).resolve()
     stored: Path | None = None
     if cache_dir is not None:
         try:
-            stored = cache_dir / f"{cache_key(Path(config), Path(vehicle))}.json"
+            stored = cache_dir / f"{cache_key(config, vehicle)}.json"
         except OSError:
             stored = None  # an unreadable file: the loader says what is wrong with it
         values = _cached(stored) if stored is not None else None
         if values is not None:
-            return _from_values(values, str(config))
+            return _from_values(values, source)
     env = dict(os.environ)
     env["PYTHONPATH"] = str(_REPO) + os.pathsep + env.get("PYTHONPATH", "")
     done = subprocess.run([sys.executable, "-m", "fcs.limits", "--config", str(config), "--vehicle", str(vehicle)],
@@ -152,7 +156,7 @@ def from_fcs_config(config: Path, vehicle: Path, *, timeout_s: float = 60.0,
         values = json.loads(done.stdout)
     except json.JSONDecodeError as exc:
         raise LimitsError(f"python -m fcs.limits printed no JSON: {exc}") from None
-    limits = _from_values(values, str(config))
+    limits = _from_values(values, source)
     if stored is not None:
         _store(stored, {name: float(values[name]) for name in LIMIT_PARAMS})
     return limits

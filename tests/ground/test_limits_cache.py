@@ -94,3 +94,19 @@ def test_a_refused_file_is_not_cached_and_a_damaged_entry_is_replaced(tmp_path: 
         assert limits._cached(entry) is not None  # written again, whole
     assert len(counted) == 5
     assert sorted(p.name for p in cache.iterdir()) == [entry.name]  # no temporary files left behind
+
+
+def test_a_relative_name_is_the_callers_file_for_the_key_and_the_loader(tmp_path: Path,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The loader runs in the repository: a relative ``configs/fcs.toml`` given from elsewhere is still the file
+    there, not the repository's own of that name (whose 3000 m it would otherwise answer, and cache)."""
+    mine = tmp_path / "configs" / "fcs.toml"
+    mine.parent.mkdir()
+    mine.write_text(_config(tmp_path, "higher.toml", altitude_max_m=3500.0).read_text())
+    monkeypatch.chdir(tmp_path)
+    relative = Path("configs") / "fcs.toml"
+    assert (REPO / relative).is_file()  # the name the loader would have found in its own directory
+    assert from_fcs_config(relative, PAPER_TOML, cache_dir=None).altitude_max_m == 3500.0
+    cached = from_fcs_config(relative, PAPER_TOML, cache_dir=tmp_path / "cache")
+    assert cached.altitude_max_m == 3500.0 and cached.source == str(relative)
+    assert from_fcs_config(REPO / relative, PAPER_TOML, cache_dir=tmp_path / "cache").altitude_max_m == 3000.0
