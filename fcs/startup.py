@@ -2,7 +2,7 @@
 
 :func:`finish` runs once, when the configuration, the control code, the allocator with its compiled kernels and
 both links are built, just before the loop's first step. Everything alive then lives as long as the process (about
-120 000 objects, most of them numba's typing and code objects). ``gc.freeze()`` moves them all to the
+175 000 objects, most of them numba's typing and code objects). ``gc.freeze()`` moves them all to the
 interpreter's permanent generation, which no collection traverses: a full (generation 2) collection of them costs
 70-100 ms of CPU on this machine, a real-time overrun whenever the interpreter decides to run one during the loop;
 after the freeze it traverses only what the loop itself keeps (microseconds).
@@ -43,6 +43,7 @@ class StartUp:
 
 
 _collections_before = 0  # collections run when paused() was last entered
+_enabled_before = True  # the collector's state when paused() was last entered (on, when it never was)
 
 
 def _collections() -> int:
@@ -53,8 +54,8 @@ def _collections() -> int:
 def paused() -> Iterator[None]:
     """No cyclic garbage collection until :func:`finish` (``gc.disable()``); on leaving, the collector is enabled
     again if it was when entered (a start-up that failed, or a command line run inside another program)."""
-    global _collections_before
-    enabled = gc.isenabled()
+    global _collections_before, _enabled_before
+    enabled = _enabled_before = gc.isenabled()
     gc.disable()
     _collections_before = _collections()
     try:
@@ -66,10 +67,13 @@ def paused() -> Iterator[None]:
 
 def finish() -> StartUp:
     """Freeze every object tracked by the garbage collector now (``gc.freeze()``), enable the collector for the loop
-    (paused by :func:`paused` during the start-up) and read the start-up CPU."""
+    (paused by :func:`paused` during the start-up; left off when it was off before :func:`paused`, as in a host
+    program that runs without it) and read the start-up CPU. The freeze is not undone: it is meant to happen once
+    per process (a command line run inside another program leaves that program's objects of the moment frozen)."""
     collections = _collections() - _collections_before
     gc.freeze()
-    gc.enable()
+    if _enabled_before:
+        gc.enable()
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return StartUp(cpu_s=usage.ru_utime + usage.ru_stime, frozen_objects=gc.get_freeze_count(),
                    collections=collections)

@@ -2,14 +2,14 @@
 
 :func:`finish` runs once, when the vehicle, the physics with its compiled kernels, the sensors, the truth log and
 the link are built, just before the loop's first step (the FCS does the same: fcs/startup.py; the packages never
-import one another). Everything alive then lives as long as the process (about 115 000 objects, most of them
+import one another). Everything alive then lives as long as the process (about 175 000 objects, most of them
 numba's typing and code objects). ``gc.freeze()`` moves them all to the interpreter's permanent generation,
 which no collection traverses: a full (generation 2) collection of them costs 70-100 ms of CPU on this machine, a
 real-time overrun whenever the interpreter decides to run one during the loop; after the freeze it traverses only
 what the loop itself keeps (microseconds).
 
-Nor does the collector run during the start-up: :func:`paused` (``python -m sitl`` and ``vtol-sitl``, before the
-heavy imports) disables it and :func:`finish` enables it again after the freeze. The start-up makes its objects to
+Nor does the collector run during the start-up: :func:`paused` (``python -m sitl`` from its first line, before the
+heavy imports; ``vtol-sitl`` once its module is imported) disables it and :func:`finish` enables it again after the freeze. The start-up makes its objects to
 keep them: with the collector running it examined them again and again (about 260 collections, two of them full)
 for about 0.07 s of CPU per process and found almost nothing to free (about 1 100 objects in cycles, now frozen
 with the rest). docs/decisions.md, "Frozen start-up objects".
@@ -44,6 +44,7 @@ class StartUp:
 
 
 _collections_before = 0  # collections run when paused() was last entered
+_enabled_before = True  # the collector's state when paused() was last entered (on, when it never was)
 
 
 def _collections() -> int:
@@ -54,8 +55,8 @@ def _collections() -> int:
 def paused() -> Iterator[None]:
     """No cyclic garbage collection until :func:`finish` (``gc.disable()``); on leaving, the collector is enabled
     again if it was when entered (a start-up that failed, or a command line run inside another program)."""
-    global _collections_before
-    enabled = gc.isenabled()
+    global _collections_before, _enabled_before
+    enabled = _enabled_before = gc.isenabled()
     gc.disable()
     _collections_before = _collections()
     try:
@@ -67,10 +68,13 @@ def paused() -> Iterator[None]:
 
 def finish() -> StartUp:
     """Freeze every object tracked by the garbage collector now (``gc.freeze()``), enable the collector for the loop
-    (paused by :func:`paused` during the start-up) and read the start-up CPU."""
+    (paused by :func:`paused` during the start-up; left off when it was off before :func:`paused`, as in a host
+    program that runs without it) and read the start-up CPU. The freeze is not undone: it is meant to happen once
+    per process (a command line run inside another program leaves that program's objects of the moment frozen)."""
     collections = _collections() - _collections_before
     gc.freeze()
-    gc.enable()
+    if _enabled_before:
+        gc.enable()
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return StartUp(cpu_s=usage.ru_utime + usage.ru_stime, frozen_objects=gc.get_freeze_count(),
                    collections=collections)

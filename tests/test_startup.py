@@ -89,9 +89,13 @@ def test_a_failed_start_up_leaves_the_collector_as_it_was(startup: ModuleType, f
         with startup.paused():
             raise RuntimeError("bad config")
     assert gc.isenabled()
-    gc.disable()  # a host program that runs without the collector keeps it off
+    gc.disable()  # a host program that runs without the collector keeps it off, also through a whole start-up
     with startup.paused():
         pass
+    assert not gc.isenabled()
+    with startup.paused():
+        startup.finish()
+        assert not gc.isenabled()
     assert not gc.isenabled()
 
 
