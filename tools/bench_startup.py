@@ -27,6 +27,7 @@ import argparse
 import os
 import re
 import resource
+import select
 import signal
 import statistics
 import subprocess
@@ -39,6 +40,7 @@ REPO = Path(__file__).resolve().parents[1]
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 READY = {"fcs": re.compile(rb"fcs INFO: vehicle .*, allocator "), "sitl": re.compile(rb"sitl.cli INFO: plant ")}
 READY_TIMEOUT_S = 600.0  # a cold numba cache compiles every kernel (tens of seconds on a loaded machine)
+SIM_TIMEOUT_S = 300.0  # one 0.5 s hover run, launch included
 
 
 def _env(cache_dir: Path | None) -> dict[str, str]:
@@ -70,12 +72,15 @@ def start_to_ready(role: str, cache_dir: Path | None) -> float:
     try:
         deadline = time.monotonic() + READY_TIMEOUT_S
         seen = b""
-        for line in proc.stderr:
-            seen += line
-            if READY[role].search(line):
-                return _cpu_s(proc.pid)
-            if time.monotonic() > deadline:
+        fd = proc.stderr.fileno()
+        while True:  # the log read as it comes (select: a silent, stuck process still meets the deadline)
+            readable, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+            chunk = os.read(fd, 65536) if readable else b""
+            if not chunk:  # the deadline passed, or the process closed its stderr (it ended)
                 break
+            seen += chunk
+            if READY[role].search(seen):
+                return _cpu_s(proc.pid)
         raise RuntimeError(f"{role} did not get ready (exit {proc.poll()}):\n{seen.decode(errors='replace')[-2000:]}")
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -101,15 +106,29 @@ def sim_run(work: Path, acm: Path) -> tuple[float, float, float]:
     argv = [sys.executable, "-m", "ground.sim", "run", str(acm), "--allocator", "ca2", "--no-figures",
             "--no-progress", "--out", str(out), "--log-level", "info"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    proc = subprocess.Popen(argv, cwd=REPO, env=_env(None), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    own = 0.0
-    while proc.poll() is None:
+    with tempfile.TemporaryFile() as log:  # a file, not a pipe: a chatty run can never block on a full pipe
+        proc = subprocess.Popen(argv, cwd=REPO, env=_env(None), stdout=log, stderr=subprocess.STDOUT)
+        own = 0.0
         try:
-            own = _cpu_s(proc.pid)
-        except (OSError, IndexError):
-            pass
-        time.sleep(0.02)  # polling the CPU counter of a running process (a benchmark, not a test)
-    text = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
+            deadline = time.monotonic() + SIM_TIMEOUT_S
+            while proc.poll() is None:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"vtol-sim run did not end within {SIM_TIMEOUT_S:.0f} s")
+                try:
+                    own = _cpu_s(proc.pid)
+                except (OSError, IndexError):
+                    pass
+                time.sleep(0.02)  # polling the CPU counter of a running process (a benchmark, not a test)
+        finally:
+            if proc.poll() is None:  # an error or Ctrl-C here: vtol-sim stops the plant and the FCS it started
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        log.seek(0)
+        text = log.read().decode(errors="replace")
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     m = re.search(r"launch to arm ([0-9.]+) s", text)
     if proc.returncode != 0 or m is None:

@@ -23,7 +23,10 @@ run is what a developer waits for; the machine's load moves it, so quote a quiet
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import re
+import signal
 import shutil
 import subprocess
 import sys
@@ -42,12 +45,22 @@ def run(argv: list[str], cwd: Path, what: str, timeout_s: float = SUITE_TIMEOUT_
         allowed: tuple[int, ...] = (0,)) -> tuple[float, str]:
     """Run ``argv`` in ``cwd``; its wall time and output. Fails with the output's tail on another exit code."""
     start = time.perf_counter()
-    proc = subprocess.run(argv, cwd=cwd, capture_output=True, text=True, timeout=timeout_s)
+    # a session of its own: on a timeout or Ctrl-C the whole group goes (make, pytest, its workers and whatever
+    # they started), not make alone
+    proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    try:
+        output, _ = proc.communicate(timeout=timeout_s)
+    except BaseException:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
     wall_s = time.perf_counter() - start
     if proc.returncode not in allowed:
-        tail = "\n".join((proc.stdout + proc.stderr).splitlines()[-20:])
+        tail = "\n".join(output.splitlines()[-20:])
         raise SystemExit(f"bench_suite: {what} exited {proc.returncode}:\n{tail}")
-    return wall_s, proc.stdout + proc.stderr
+    return wall_s, output
 
 
 def passed(output: str) -> int:
