@@ -693,9 +693,7 @@ class FcsRuntime:
 
         links.on_state = on_state
         LOGGER.info("real time: simulation %s, ground %s", links.sim.url, links.gcs.url)
-        # Tick 0 one period ahead: anchored at "now", it would already be microseconds past when first waited for,
-        # and be counted as a skipped tick in every run.
-        sched.start(clock.now_s() + period)
+        sched.start()  # tick 0 due one period from now (fcs/scheduler.py)
         while not self.stop.is_set():
             tick = sched.wait_next_tick()
             t_s = tick.index * period

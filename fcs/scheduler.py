@@ -269,8 +269,9 @@ class RealTimeScheduler:
         return self._t0_s
 
     def start(self, t0_s: float | None = None) -> None:
-        """Anchor the tick grid: tick 0 is due at ``t0_s`` (now when omitted)."""
-        self._t0_s = self._clock.now_s() if t0_s is None else float(t0_s)
+        """Anchor the tick grid: tick 0 is due at ``t0_s``; when omitted, one period from now (anchored at "now"
+        itself, tick 0 would already be microseconds past when first waited for, a skipped tick in every run)."""
+        self._t0_s = self._clock.now_s() + self._period_s if t0_s is None else float(t0_s)
         self._next_index = 0
         self._current = None
 

@@ -20,7 +20,7 @@ def run_ticks(sched: RealTimeScheduler, clock: FakeClock, compute_s: list[float]
 def test_ticks_on_absolute_grid_no_drift() -> None:
     clock = FakeClock(100.0)
     sched = RealTimeScheduler(clock, period_s=0.01)
-    sched.start()
+    sched.start(100.0)
     # Irregular compute times below the period: starts stay exactly on t0 + k*period.
     ticks = run_ticks(sched, clock, [0.001, 0.0093, 0.0001, 0.005] * 250)
     for k, (index, start_s, overran) in enumerate(ticks):
@@ -36,7 +36,7 @@ def test_ticks_on_absolute_grid_no_drift() -> None:
 def test_overrun_detected_and_missed_ticks_skipped_not_bunched() -> None:
     clock = FakeClock(0.0)
     sched = RealTimeScheduler(clock, period_s=0.01)
-    sched.start()
+    sched.start(0.0)
     ticks = run_ticks(sched, clock, [0.002, 0.035, 0.002, 0.002])
     # tick 1 started at 0.01 and ended at 0.045: deadline 0.02 missed; ticks 2, 3, 4 (due 0.02..0.04) skipped,
     # the loop resumes at tick 5 (0.05), never runs the missed ones back to back.
@@ -73,14 +73,14 @@ class _TickingClock(FakeClock):
         return super().now_s()
 
 
-def test_a_grid_anchored_now_is_already_late_one_anchored_a_period_ahead_is_not() -> None:
+def test_a_grid_anchored_now_is_already_late_the_default_a_period_ahead_is_not() -> None:
     clock = _TickingClock(0.0)
     sched = RealTimeScheduler(clock, period_s=0.01)
-    sched.start()  # tick 0 due "now": past by the time it is waited for (why the FCS anchors a period ahead)
+    sched.start(clock.now_s())  # tick 0 due "now": past by the time it is waited for (why the default is not)
     assert sched.wait_next_tick().index == 1 and sched.stats.skipped_ticks == 1
     clock = _TickingClock(0.0)
     sched = RealTimeScheduler(clock, period_s=0.01)
-    sched.start(clock.now_s() + 0.01)  # as fcs.link.FcsRuntime.run_realtime starts it
+    sched.start()  # the default, one period ahead, as fcs.link.FcsRuntime.run_realtime starts it
     ticks = run_ticks(sched, clock, [0.001] * 100)
     assert [t[0] for t in ticks] == list(range(100)) and sched.stats.skipped_ticks == 0
 
