@@ -51,7 +51,7 @@ from sitl.config import PlantVehicle
 from sitl.link import STEP_S
 from sitl.rigid_body import STATE_SIZE
 
-if TYPE_CHECKING:  # the physics imports python-control; the log needs only its interface
+if TYPE_CHECKING:  # the physics imports scipy and numba; the log needs only its interface
     from sitl.plant import Plant
 
 __all__ = ["TruthLog", "TruthLogData", "TruthLogError", "load_truth_log", "read_records", "record_dtype", "meta_path",
