@@ -45,7 +45,7 @@ from fcs.clock import Clock, LockstepClock
 from fcs.faults import Severity
 from fcs.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
 from fcs.mav import mavlink2
-from fcs.mav_services import is_version_request
+from fcs.mav_services import requested_message
 from fcs.params import param_id_text
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
@@ -519,10 +519,12 @@ class FcsLinks:
         elif kind == "FILE_TRANSFER_PROTOCOL":  # no file server: a NAK, so the ground falls back to PARAM_* at once
             if _addressed_to_fcs(int(msg.target_system), int(msg.target_component)):
                 self.gcs.send(self.encoder.ftp_nak(msg.payload, msg.get_srcSystem(), msg.get_srcComponent()))
-        elif kind == "COMMAND_LONG" and is_version_request(int(msg.command), float(msg.param1)):
-            if self._for_us(msg):
-                self.gcs.send(self.encoder.autopilot_version())
-                self.send_ground([CommandAck(int(msg.command), 0, msg.get_srcSystem(), msg.get_srcComponent())])
+        elif kind == "COMMAND_LONG" and (wanted := requested_message(int(msg.command), float(msg.param1))) is not None:
+            if self._for_us(msg):  # the message, then its ACCEPTED, in one datagram
+                reply = (self.encoder.autopilot_version() if wanted == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                         else self.sys_status())
+                ack = CommandAck(int(msg.command), 0, msg.get_srcSystem(), msg.get_srcComponent())
+                self.gcs.send_all([reply] + self._ground_messages([ack]))
         elif kind == "COMMAND_LONG":
             if not self._for_us(msg):
                 return
@@ -548,11 +550,18 @@ class FcsLinks:
     def _ground_messages(self, records: list[Any]) -> list[Outgoing]:
         return [msg for record in records for msg in self.encoder.ground_message(record)]
 
+    def sys_status(self) -> Outgoing:
+        """SYS_STATUS now (MAV_CMD_REQUEST_MESSAGE; the motor outputs healthy once a plant has been heard)."""
+        return self.encoder.sys_status(armed=self.app.armed, faults=self.app.faults.bits,
+                                       load_permille=self.load_permille,
+                                       errors_comm=self.sim.bad_packets + self.gcs.bad_packets,
+                                       drop_rate_comm=self.sim.drop_rate_comm(), plant_reachable=self.sim.has_peer)
+
     def send_step_telemetry(self, out: StepOutput) -> None:
         """The streams due for one step and the step's STATUSTEXTs: one datagram."""
         errors = self.sim.bad_packets + self.gcs.bad_packets
         messages = self.encoder.step(out.record, self.app.rates, self.load_permille, errors,
-                                     self.sim.drop_rate_comm())
+                                     self.sim.drop_rate_comm(), plant_reachable=self.sim.has_peer)
         if messages and messages[0][0] is mavlink2.MAVLink_heartbeat_message:
             self._last_heartbeat_wall = self._wall()
         self.gcs.send_all(messages + self._ground_messages(self.app.drain_ground_messages()))

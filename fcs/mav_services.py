@@ -5,10 +5,15 @@
   *enabled* = the sensors and the AHRS always, the control loops and motor outputs while armed; *health* = every
   bit healthy unless a fault says otherwise (a bit the FCS does not have is reported healthy, as ArduPilot and PX4
   do, so a ground station does not read "fence breach" into a fence this vehicle has not got): the AHRS unhealthy
-  on STATE_STALE / NONFINITE_GUARDED / ESTIMATE_REJECTED, the motor outputs on any ACTUATOR_i_FAILED, the control
-  loops on CA_ITER_LIMIT.
-- AUTOPILOT_VERSION (:func:`CAPABILITIES`), answered to MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES and to
-  MAV_CMD_REQUEST_MESSAGE(148): MAVLINK2, PARAM_FLOAT, SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET; not FTP.
+  on STATE_STALE / NONFINITE_GUARDED / ESTIMATE_REJECTED, the motor outputs on any ACTUATOR_i_FAILED and while no
+  plant has been heard on the simulation link (the outputs reach nothing yet, and a failure to forward to the plant
+  is refused TEMPORARILY_REJECTED: what ``vtol-sim`` waits for before it uploads such failures), the control loops on
+  CA_ITER_LIMIT.
+- One-shot requests (:func:`requested_message`): AUTOPILOT_VERSION (:data:`CAPABILITIES`), answered to
+  MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES and to MAV_CMD_REQUEST_MESSAGE(148): MAVLINK2, PARAM_FLOAT,
+  SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET; not FTP. SYS_STATUS, answered to MAV_CMD_REQUEST_MESSAGE(1) at
+  any time (in lockstep before the first arm the only way to get one: the streams run on FCS time, which starts at
+  arm). Each is sent before its COMMAND_ACK, in the same datagram.
 - MAVFTP (FILE_TRANSFER_PROTOCOL): every request is answered with a NAK, error UnknownCommand
   (:func:`ftp_nak_payload`), so MAVProxy and QGroundControl fall back to the parameter protocol at once instead of
   waiting for their FTP time-outs.
@@ -23,7 +28,7 @@ import struct
 from fcs.faults import Fault
 from fcs.mav import mavlink2
 
-__all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "ftp_nak_payload", "is_version_request", "sensor_bits"]
+__all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "ftp_nak_payload", "requested_message", "sensor_bits"]
 
 CAPABILITIES = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
@@ -47,14 +52,15 @@ FTP_OP_NAK = 129
 FTP_ERR_UNKNOWN_COMMAND = 7
 
 
-def sensor_bits(*, has_sensors: bool, armed: bool, faults: int) -> tuple[int, int, int]:
-    """SYS_STATUS ``onboard_control_sensors_present``, ``_enabled`` and ``_health`` (module docstring)."""
+def sensor_bits(*, has_sensors: bool, armed: bool, faults: int, plant_reachable: bool) -> tuple[int, int, int]:
+    """SYS_STATUS ``onboard_control_sensors_present``, ``_enabled`` and ``_health`` (module docstring);
+    ``plant_reachable``: a plant has been heard on the simulation link."""
     present = _CONTROL | _MOTORS | _AHRS | (_SENSORS if has_sensors else 0)
     enabled = _AHRS | (_SENSORS if has_sensors else 0) | ((_CONTROL | _MOTORS) if armed else 0)
     health = _ALL
     if faults & _ESTIMATE_FAULTS:
         health &= ~_AHRS
-    if faults & _ACTUATOR_FAULTS:
+    if faults & _ACTUATOR_FAULTS or not plant_reachable:
         health &= ~_MOTORS
     if faults & int(Fault.CA_ITER_LIMIT):
         health &= ~_CONTROL
@@ -72,8 +78,17 @@ def ftp_nak_payload(request: bytes | bytearray | list[int]) -> list[int]:
     return list((header + bytes([FTP_ERR_UNKNOWN_COMMAND])).ljust(251, b"\x00"))
 
 
-def is_version_request(command: int, param1: float) -> bool:
-    """COMMAND_LONG asking for AUTOPILOT_VERSION (REQUEST_AUTOPILOT_CAPABILITIES, or REQUEST_MESSAGE(148))."""
+_REQUESTABLE = (mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
+
+
+def requested_message(command: int, param1: float) -> int | None:
+    """The id of the message a COMMAND_LONG asks for, when it is one the FCS answers at once (module docstring):
+    AUTOPILOT_VERSION (REQUEST_AUTOPILOT_CAPABILITIES, or REQUEST_MESSAGE(148)) or SYS_STATUS (REQUEST_MESSAGE(1));
+    None otherwise (the commander answers any other REQUEST_MESSAGE UNSUPPORTED)."""
     if command == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-        return True
-    return command == mavlink2.MAV_CMD_REQUEST_MESSAGE and param1 == float(mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        return mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+    if command == mavlink2.MAV_CMD_REQUEST_MESSAGE:
+        for msg_id in _REQUESTABLE:
+            if param1 == float(msg_id):
+                return msg_id
+    return None

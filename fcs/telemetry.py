@@ -366,12 +366,22 @@ class TelemetryEncoder:
             return [self.param_value(message)]
         raise TypeError(f"not a ground message: {message!r}")
 
+    def sys_status(self, *, armed: bool, faults: int, load_permille: int, errors_comm: int, drop_rate_comm: int,
+                   plant_reachable: bool) -> Outgoing:
+        """SYS_STATUS: the sensor bits (:func:`fcs.mav_services.sensor_bits`), ``load_permille`` of the 10 ms budget,
+        ``errors_comm`` (malformed datagrams) and ``drop_rate_comm`` (simulation-link frames lost, per 10 000)."""
+        present, enabled, health = sensor_bits(has_sensors=self.has_sensors, armed=armed, faults=int(faults),
+                                               plant_reachable=plant_reachable)
+        return _SYS_STATUS, (present, enabled, health, max(0, min(int(load_permille), 1000)), 0xFFFF, -1, -1,
+                             max(0, min(int(drop_rate_comm), 10000)), max(0, min(int(errors_comm), 0xFFFF)),
+                             0, 0, 0, 0, 0, 0, 0)
+
     def step(self, record: StepRecord, rates: TelemetryRates, load_permille: int, errors_comm: int,
-             drop_rate_comm: int = 0) -> list[Outgoing]:
+             drop_rate_comm: int = 0, *, plant_reachable: bool) -> list[Outgoing]:
         """The streams due at ``record.t_s`` for one control step (HEARTBEAT first when due).
 
-        SYS_STATUS carries ``errors_comm`` (malformed datagrams) and ``drop_rate_comm`` (simulation-link frames
-        lost, per 10 000).
+        SYS_STATUS (:meth:`sys_status`) carries ``load_permille``, ``errors_comm``, ``drop_rate_comm`` and, in the
+        motor outputs' health, ``plant_reachable`` (a plant has been heard on the simulation link).
         """
         t = record.t_s
         ms = _time_boot_ms(t)
@@ -380,11 +390,9 @@ class TelemetryEncoder:
         if due(MSG_HEARTBEAT, t):
             out.append((_HEARTBEAT, heartbeat_values(record.mode, record.armed)))
         if due(MSG_SYS_STATUS, t):
-            present, enabled, health = sensor_bits(has_sensors=self.has_sensors, armed=record.armed,
-                                                   faults=int(record.faults))
-            out.append((_SYS_STATUS, (present, enabled, health, max(0, min(int(load_permille), 1000)), 0xFFFF, -1, -1,
-                                      max(0, min(int(drop_rate_comm), 10000)), max(0, min(int(errors_comm), 0xFFFF)),
-                                      0, 0, 0, 0, 0, 0, 0)))
+            out.append(self.sys_status(armed=record.armed, faults=record.faults, load_permille=load_permille,
+                                       errors_comm=errors_comm, drop_rate_comm=drop_rate_comm,
+                                       plant_reachable=plant_reachable))
         x = record.state
         if x is not None:
             u, w, q, theta, xn, zn = x.tolist()

@@ -170,3 +170,46 @@ def test_a_signed_plant_frame_re_pins_only_after_the_pinned_plant_went_silent() 
         sim.close()
         old.close()
         new.close()
+
+
+@pytest.mark.parametrize("rig", [None], ids=["unsigned"], indirect=True)
+def test_sys_status_on_request_says_whether_a_plant_is_heard_as_the_failure_protocol_does(rig: Rig) -> None:
+    """MAV_CMD_REQUEST_MESSAGE(SYS_STATUS) is answered at once, before any step (SYS_STATUS then its ACK, one
+    datagram): the motor outputs are unhealthy exactly while a forwarded failure would be TEMPORARILY_REJECTED."""
+    ground = Codec(255, 190)
+    motors = mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+
+    def command(number: int, *params: float) -> list[object]:
+        """Send COMMAND_LONG ``number``; the messages of the datagram that carries its COMMAND_ACK."""
+        values = (list(params) + [0.0] * 7)[:7]
+        rig.ground.sendto(ground.pack(mavlink2.MAVLink_command_long_message(1, 1, number, 0, *values)),
+                          rig.links.gcs.local_address)
+        for _ in range(100):  # idle heartbeats and step telemetry may come first
+            messages = rig.answer(rig.ground)
+            if any(m.get_type() == "COMMAND_ACK" and m.command == number for m in messages):
+                return messages
+        raise AssertionError(f"no COMMAND_ACK for {number}")
+
+    def status() -> object:
+        messages = [m for m in command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
+                    if m.get_type() != "HEARTBEAT"]
+        assert [m.get_type() for m in messages] == ["SYS_STATUS", "COMMAND_ACK"]
+        assert messages[1].result == mavlink2.MAV_RESULT_ACCEPTED
+        return messages[0]
+
+    stuck = (102.0, 2.0, 2.0, 0.0, 10.0, 0.0)  # tilt 2 STUCK at t = 10 s, in the plant
+    assert not status().onboard_control_sensors_health & motors  # no plant yet
+    refused = command(mavlink2.MAV_CMD_INJECT_FAILURE, *stuck)
+    assert [m.result for m in refused if m.get_type() == "COMMAND_ACK"] == [mavlink2.MAV_RESULT_TEMPORARILY_REJECTED]
+    text = "".join(m.text for m in refused if m.get_type() == "STATUSTEXT")  # 50-character chunks
+    assert text == "INJECT_FAILURE: no plant on the simulation link yet"
+    rig.plant.sendto(rig.state(0), rig.sim_address)
+    assert _time(rig.answer()) == 0  # the plant is heard (and answered): its address is pinned
+    assert status().onboard_control_sensors_health & motors
+    accepted = command(mavlink2.MAV_CMD_INJECT_FAILURE, *stuck)
+    assert [m.result for m in accepted if m.get_type() == "COMMAND_ACK"] == [mavlink2.MAV_RESULT_ACCEPTED]
+    forwarded = [m for m in rig.answer() if m.get_type() == "COMMAND_LONG"]
+    assert [(m.command, m.param1, m.param3) for m in forwarded] == [(mavlink2.MAV_CMD_INJECT_FAILURE, 102.0, 2.0)]
+    version = [m.get_type() for m in command(mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                                             mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION) if m.get_type() != "HEARTBEAT"]
+    assert version == ["AUTOPILOT_VERSION", "COMMAND_ACK"]

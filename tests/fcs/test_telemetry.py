@@ -43,7 +43,7 @@ def _named_ints(method: str, vehicle_file: str, demand: list[float], settings: o
     record = StepRecord(t_s=1.0, state_time_usec=1_000_000, state=None, control=None, allocation=result,
                         command_u=result.u, armed=True, mode=0, faults=0)
     encoder = TelemetryEncoder(vehicle.u_min, vehicle.u_max)
-    messages = [cls(*values) for cls, values in encoder.step(record, TelemetryRates(), 0, 0)]
+    messages = [cls(*values) for cls, values in encoder.step(record, TelemetryRates(), 0, 0, plant_reachable=True)]
     named = {m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00"): m.value
              for m in messages if m.get_type() == "NAMED_VALUE_INT"}
     return named, result
@@ -108,7 +108,7 @@ def _everything_sent(method: str) -> list[tuple[type, tuple]]:
     rates = TelemetryRates()
     out: list[tuple[type, tuple]] = []
     for record in _flown_records(method):
-        out += encoder.step(record, rates, 1234, 7, 42)
+        out += encoder.step(record, rates, 1234, 7, 42, plant_reachable=True)
         out.append(encoder.actuator_controls(record.state_time_usec, record.command_u, record.armed))
     out += encoder.status_text(StatusText(4, "short"))
     out += encoder.status_text(StatusText(6, "x" * 120))  # chunked: id and chunk_seq
@@ -164,11 +164,11 @@ def test_a_step_sends_each_stream_once_and_set_message_interval_silences_one() -
     encoder = TelemetryEncoder(vehicle.u_min, vehicle.u_max)
     record = _flown_records("ca2")[0]
     rates = TelemetryRates()
-    first = [cls.msgname for cls, _ in encoder.step(record, rates, 0, 0)]
+    first = [cls.msgname for cls, _ in encoder.step(record, rates, 0, 0, plant_reachable=True)]
     assert first[0] == "HEARTBEAT" and first.count("DEBUG_VECT") == 2 and first.count("ATTITUDE") == 1
     rates.set_interval_us(MSG_ATTITUDE, -1)
     later = dataclasses.replace(record, t_s=record.t_s + 0.01)
-    second = [cls.msgname for cls, _ in encoder.step(later, rates, 0, 0)]
+    second = [cls.msgname for cls, _ in encoder.step(later, rates, 0, 0, plant_reachable=True)]
     assert "ATTITUDE" not in second and "HEARTBEAT" not in second and "LOCAL_POSITION_NED" in second
 
 
