@@ -416,6 +416,11 @@ def failure_event(source: str | Path, where: str, keys: dict, acm: Acm, vehicle:
     return event
 
 
+def plant_failures(acm: Acm) -> tuple[FailureEvent, ...]:
+    """The ``fail`` / ``clear`` events the FCS forwards to the plant (target physical; not the FCS-only ones)."""
+    return tuple(e for e in acm.events if isinstance(e, FailureEvent) and e.target == FAILURE_TARGETS["physical"])
+
+
 def with_events(acm: Acm, extra: Sequence[AcmEvent]) -> Acm:
     """``acm`` with ``extra`` merged into its timeline in time order (at equal times the file's events first)."""
     return replace(acm, events=tuple(sorted(acm.events + tuple(extra), key=lambda event: event.t_s)))

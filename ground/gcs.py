@@ -19,7 +19,7 @@ answers only after it has processed the setpoint) with a timeout and retries, pr
 non-zero with the reason on failure (exit 1; 2 for bad arguments; 130 when interrupted).
 
 The module also holds the ground-station operations that ``vtol-sim`` reuses: :func:`upload_timeline`,
-:func:`arm`, :func:`check_method`.
+:func:`arm`, :func:`check_method`, :func:`wait_plant`.
 """
 
 from __future__ import annotations
@@ -247,6 +247,47 @@ def inject_failure(link: GroundLink, event: FailureEvent, *, busy_timeout_s: flo
         LOG.debug("%s temporarily rejected; retrying", describe_failure(event))
         link.wait_until(lambda: False, busy_retry_s)
     link.require_accepted(ack, describe_failure(event))
+
+
+PLANT_POLL_S = 0.01
+"""How often :func:`wait_plant` asks the FCS again (s): the most the wait adds once the plant is up."""
+
+
+def wait_plant(link: GroundLink, timeout_s: float, *, poll_s: float = PLANT_POLL_S,
+               alive: Callable[[], None] = lambda: None) -> int:
+    """Until the FCS hears the plant on the simulation link: its SYS_STATUS (MAV_CMD_REQUEST_MESSAGE) reports the
+    motor outputs (MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS) healthy. Asked every ``poll_s`` for up to ``timeout_s``;
+    ``alive()`` runs before each request (``vtol-sim``: it raises when a process has died). Returns the number of
+    requests.
+
+    Until then the FCS answers a failure it forwards to the plant TEMPORARILY_REJECTED, with a STATUSTEXT;
+    waiting first makes the upload go the same way in every run (docs/decisions.md, "Plant before failures"). Meant
+    for an FCS that has not flown yet: before the first arm nothing else clears that bit (failure detection runs
+    only while armed).
+
+    Raises
+    ------
+    LinkError
+        The bit still clear after ``timeout_s`` (the message says what was waited for), or the request refused or
+        not answered.
+    """
+    if not (math.isfinite(timeout_s) and timeout_s >= 0.0) or not poll_s > 0.0:
+        raise ValueError(f"timeout_s must be finite and >= 0 and poll_s > 0 (got {timeout_s}, {poll_s})")
+    motors = mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    deadline = time.monotonic() + timeout_s
+    requests = 0
+    while True:
+        alive()
+        status = link.request_message("SYS_STATUS")
+        requests += 1
+        if status.onboard_control_sensors_health & motors:
+            return requests
+        if time.monotonic() >= deadline:
+            raise LinkError(
+                f"the FCS has not heard the plant on the simulation link within {timeout_s:g} s (its SYS_STATUS "
+                "reports the motor outputs, MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, unhealthy after "
+                f"{requests} requests): the failures of the timeline are forwarded to the plant")
+        link.wait_until(lambda: False, poll_s, poll_s=poll_s)
 
 
 def describe_failure(event: FailureEvent) -> str:

@@ -654,6 +654,26 @@ class GroundLink(Closing):
             reason = self._recent_reason()
             raise LinkError(f"{what}: FCS answered {ack.result_name}{reason}")
 
+    def request_message(self, msg_type: str, *, timeout_s: float = 1.0, retries: int = 3) -> object:
+        """MAV_CMD_REQUEST_MESSAGE for one ``msg_type`` (e.g. "SYS_STATUS"), acknowledged: the message it brought.
+
+        The FCS sends the message before its COMMAND_ACK, in one datagram, so once the ACK is in the newest message
+        of that kind is the answer (or one the FCS streamed after it).
+
+        Raises
+        ------
+        LinkError
+            No COMMAND_ACK, a refusal (e.g. UNSUPPORTED from an FCS that does not answer this request), or an
+            ACCEPTED without the message.
+        """
+        ack = self.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, (float(_msgid_of(msg_type)),),
+                                timeout_s=timeout_s, retries=retries)
+        self.require_accepted(ack, f"REQUEST_MESSAGE {msg_type}")
+        msg = self.latest(msg_type)
+        if msg is None:
+            raise LinkError(f"REQUEST_MESSAGE {msg_type}: {self._fcs_where()} acknowledged it but sent no {msg_type}")
+        return msg
+
     def _index_after(self, msg: object) -> int:
         with self._cond:
             for index, candidate in self._control:

@@ -17,6 +17,7 @@ from ground.acm import (
     load_acm,
     load_vehicle_limits,
     pitch_target_message,
+    plant_failures,
     position_target_message,
     resolve_acm,
     setpoint_messages,
@@ -89,6 +90,20 @@ def test_failure_scenarios_name_their_vehicles() -> None:
     stuck = load_acm(ACM_DIR / "paper_tilt_stuck_acm2.toml")
     fails = [e for e in stuck.events if isinstance(e, FailureEvent)]
     assert fails == [FailureEvent(t_s=10.0, unit=102, failure_type=2, instance=2, factor=0.0, target=0)]
+
+
+def test_plant_failures_are_the_physical_fail_and_clear_events(tmp_path: Path) -> None:
+    """What vtol-sim waits for the plant before uploading: the events the FCS forwards, not its own declarations."""
+    stuck = load_acm(ACM_DIR / "paper_tilt_stuck_acm2.toml")
+    assert plant_failures(stuck) == tuple(e for e in stuck.events if isinstance(e, FailureEvent))
+    assert plant_failures(load_acm(ACM_DIR / "acm1.toml")) == ()
+    path = tmp_path / "declared.toml"
+    path.write_text(f'[acm]\nname = "d"\nvehicle_file = "{PAPER}"\nduration_s = 9.0\n'
+                    '[[event]]\nt_s = 1.0\nkind = "fail"\nunit = "thrust"\ntype = "off"\ninstance = 1\n'
+                    'target = "fcs"\n'
+                    '[[event]]\nt_s = 2.0\nkind = "clear"\nunit = "thrust"\ninstance = 1\n')
+    declared, cleared = load_acm(path).events
+    assert declared.target == 1 and plant_failures(load_acm(path)) == (cleared,)  # the clear goes to the plant
 
 
 def test_resolve_by_name_or_path(tmp_path: Path) -> None:

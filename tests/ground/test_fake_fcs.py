@@ -1,10 +1,11 @@
 """A scripted fake FCS for the ground-station tests (imported by test_link.py and test_gcs.py), and its self-tests.
 
 It behaves like the FCS's ground link (docs/architecture.md §5) as far as the ground station can see: it sends to
-the ground port from an ephemeral port (``udpout``), heartbeats, answers PARAM_* and COMMAND_LONG, queues timed
-setpoints (SP_QUEUED), and can stream telemetry. Scripted misbehaviour: drop the first N setpoints, drop the
-first N COMMAND_ACKs, answer a command with a chosen result, refuse a PARAM_SET, reject setpoints with a
-STATUSTEXT, skip sequence numbers, send garbage.
+the ground port from an ephemeral port (``udpout``), heartbeats, answers PARAM_* and COMMAND_LONG (a SYS_STATUS
+before the ACK of MAV_CMD_REQUEST_MESSAGE 1), queues timed setpoints (SP_QUEUED), and can stream telemetry.
+Scripted misbehaviour: drop the first N setpoints, drop the first N COMMAND_ACKs, answer a command with a chosen
+result, refuse a PARAM_SET, reject setpoints with a STATUSTEXT, skip sequence numbers, send garbage, report no
+plant on the simulation link for the first N SYS_STATUS requests.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class Script:
     heartbeat_period_s: float = 0.05
     initial_queued: int = 0
     hold_immediate: bool = False   # queue at-once setpoints for the next control step (a lockstep FCS not armed)
+    plant_after_requests: int | None = 0  # SYS_STATUS requests answered "no plant" before it is heard (None: all)
 
 
 class FakeFcs:
@@ -56,6 +58,7 @@ class FakeFcs:
         self.received: list[object] = []
         self.armed = False
         self.mode = 0
+        self.status_requests = 0  # MAV_CMD_REQUEST_MESSAGE(SYS_STATUS) answered
         self.streaming = False   # True: one step of telemetry per receive poll (about 50 Hz)
         self._k = 0
         self._drop_setpoints = self.script.drop_setpoints
@@ -83,6 +86,21 @@ class FakeFcs:
                 self.sock.sendto(data, self.ground)
             except OSError:
                 pass
+
+    def send_together(self, *messages: object) -> None:
+        """Several messages in one datagram, in order (as the FCS sends a requested message and its ACK)."""
+        with self._lock:
+            data = b""
+            for msg in messages:
+                data += bytes(msg.pack(self.mav))
+                self.mav.seq = (self.mav.seq + 1) % 256
+            self.sock.sendto(data, self.ground)
+
+    def sys_status(self) -> object:
+        """SYS_STATUS as the FCS fills it: every bit healthy, the motor outputs once the plant is heard."""
+        heard = self.script.plant_after_requests is not None and self.status_requests > self.script.plant_after_requests
+        health = 0xFFFFFFFF & ~(0 if heard else mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+        return mavlink2.MAVLink_sys_status_message(0x20FC00, 0x200000, health, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0)
 
     def send_raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.ground)
@@ -182,7 +200,13 @@ class FakeFcs:
                     self.armed = msg.param1 == 1.0
                 elif msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
                     self.mode = int(msg.param2)
-            self.send(mavlink2.MAVLink_command_ack_message(msg.command, result, 0, 0, 255, 190))
+            ack = mavlink2.MAVLink_command_ack_message(msg.command, result, 0, 0, 255, 190)
+            if (result == mavlink2.MAV_RESULT_ACCEPTED and msg.command == mavlink2.MAV_CMD_REQUEST_MESSAGE
+                    and msg.param1 == mavlink2.MAVLINK_MSG_ID_SYS_STATUS):
+                self.status_requests += 1
+                self.send_together(self.sys_status(), ack)
+                return
+            self.send(ack)
 
     def _param_value(self, name: str) -> None:
         self.send(mavlink2.MAVLink_param_value_message(name.encode(), self.params[name],

@@ -232,6 +232,52 @@ def test_temporarily_rejected_failure_is_retried() -> None:
         assert len(fake.commands) == attempts + 1
 
 
+def test_wait_plant_asks_for_sys_status_until_the_motor_outputs_are_healthy() -> None:
+    from ground.gcs import wait_plant
+
+    port = free_udp_port()
+    checks: list[int] = []
+    with GroundLink(port=port) as link, FakeFcs(port, Script(plant_after_requests=3)) as fake:
+        link.wait_fcs(2.0)
+        assert wait_plant(link, 30.0, poll_s=0.005, alive=lambda: checks.append(1)) == 4  # 3 without the plant
+        requests = [m for m in fake.commands if m.command == mavlink2.MAV_CMD_REQUEST_MESSAGE]
+        assert [m.param1 for m in requests] == [mavlink2.MAVLINK_MSG_ID_SYS_STATUS] * 4 and len(checks) == 4
+        assert link.request_message("SYS_STATUS").onboard_control_sensors_health == 0xFFFFFFFF
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port) as fake:  # the plant already heard: one request
+        link.wait_fcs(2.0)
+        assert wait_plant(link, 30.0) == 1 and fake.status_requests == 1
+
+
+def test_wait_plant_fails_clearly() -> None:
+    from ground.gcs import wait_plant
+
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port, Script(plant_after_requests=None)) as fake:
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match=r"the FCS has not heard the plant on the simulation link within 0.1 s "
+                                            r"\(its SYS_STATUS reports the motor outputs, "
+                                            r"MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, unhealthy after \d+ requests\)"):
+            wait_plant(link, 0.1, poll_s=0.01)
+        assert fake.status_requests >= 1
+        dead = RuntimeError("the plant exited")
+
+        def crashed() -> None:
+            raise dead
+
+        with pytest.raises(RuntimeError) as info:  # a process that died ends the wait at once
+            wait_plant(link, 30.0, alive=crashed)
+        assert info.value is dead
+        with pytest.raises(ValueError, match="timeout_s must be finite"):
+            wait_plant(link, math.nan)
+    port = free_udp_port()
+    script = Script(results={mavlink2.MAV_CMD_REQUEST_MESSAGE: mavlink2.MAV_RESULT_UNSUPPORTED})
+    with GroundLink(port=port) as link, FakeFcs(port, script):  # an FCS that does not answer the request
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match="REQUEST_MESSAGE SYS_STATUS: FCS answered MAV_RESULT_UNSUPPORTED"):
+            wait_plant(link, 30.0)
+
+
 @pytest.mark.parametrize("hold", [False, True], ids=["applied-at-once", "held-for-next-step"])
 def test_upload_with_an_at_once_setpoint(tmp_path: Path, hold: bool) -> None:
     path = tmp_path / "a.toml"
