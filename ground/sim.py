@@ -64,6 +64,7 @@ from ground.acm import (
     failure_event,
     load_acm,
     load_vehicle_limits,
+    plant_failures,
     resolve_acm,
     with_events,
 )
@@ -95,7 +96,7 @@ from ground.cli import (
     signals_interrupt,
 )
 from ground.figures import FigurePool, RunData, event_markers, write_figures
-from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline
+from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline, wait_plant
 from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.outdir import OutDirError, OutDirLock, OutDirLocked
@@ -411,6 +412,8 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             _wait_heartbeat(link, procs, settings.startup_timeout_s, settings.boot_timeout_s, stderr)
             _check_own_fcs(link, procs, instance)
             check_method(link, method)
+            if plant_failures(acm):
+                _wait_plant(link, procs, settings.startup_timeout_s)
             upload_timeline(link, acm, say=LOG.info)
             arm(link)
             armed_wall = time.monotonic()
@@ -463,6 +466,25 @@ def _check_own_fcs(link: GroundLink, procs: Supervisor, instance: int) -> None:
     if address[1] not in ports:
         raise PortBusy(f"the FCS heartbeat on {link.address} (instance {instance}) comes from {address[0]}:"
                        f"{address[1]}, not from the FCS this run started: refusing to send it anything")
+
+
+def _wait_plant(link: GroundLink, procs: Supervisor, timeout_s: float) -> None:
+    """Before a timeline with failures the FCS forwards to the plant: until the FCS hears the plant
+    (:func:`ground.gcs.wait_plant`), so that every run uploads them the same way (accepted at the first attempt).
+
+    Raises
+    ------
+    LinkError
+        Not within ``timeout_s`` (the message ends with the plant's last output lines).
+    ProcessCrashed
+        The plant or the FCS exited meanwhile.
+    """
+    start = time.monotonic()
+    try:
+        requests = wait_plant(link, timeout_s, alive=procs.check_running)
+    except LinkError as exc:
+        raise LinkError(f"{exc} (sitl output:\n{procs.tail('sitl')})") from None
+    LOG.info("the FCS hears the plant (%d SYS_STATUS requests, %.3f s)", requests, time.monotonic() - start)
 
 
 BOOT_NOTICE_S = 10.0  # a still-starting FCS is mentioned once after this long (compiling its kernels?)

@@ -8,6 +8,7 @@ and ACM 2 x CA1/CA2/CA3 table is ``tools/sensors_table.py``.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -77,6 +78,23 @@ def test_the_50_m_gps_jump_is_rejected_flagged_and_not_flown(flights: tuple[RunO
     truth = outcome.data.truth
     assert truth is not None
     assert np.max(np.abs(truth.state[:, 4])) < 0.5  # x: the vehicle never chased the 50 m
+
+
+def _no_plant_texts(outcome: RunOutcome) -> list[str]:
+    """The FCS's "no plant on the simulation link yet" refusals in the run's summary.json (vtol-sim waits for the
+    plant before it uploads failures the FCS forwards, so there are none; before, about half the runs had one)."""
+    texts = json.loads((outcome.record.out_dir / "summary.json").read_text())["statustexts"]
+    assert texts, "no STATUSTEXT in summary.json at all"
+    return [text for text in texts if "no plant on the simulation link" in text]
+
+
+def test_the_gps_failure_is_uploaded_once_the_fcs_hears_the_plant(flights: tuple[RunOutcome, RunOutcome]) -> None:
+    assert _no_plant_texts(flights[0]) == []
+
+
+def test_the_thrust_failures_are_uploaded_once_the_fcs_hears_the_plant(
+        wrong_flights: tuple[RunOutcome, RunOutcome]) -> None:
+    assert [_no_plant_texts(outcome) for outcome in wrong_flights] == [[], []]
 
 
 def test_same_seed_same_commands(flights: tuple[RunOutcome, RunOutcome]) -> None:
