@@ -62,6 +62,7 @@ def paused() -> Iterator[None]:
     try:
         yield
     finally:
+        _enabled_before = True  # a finish() outside a pause enables the collector
         if enabled:
             gc.enable()
 

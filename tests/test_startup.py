@@ -46,8 +46,13 @@ def frozen_world() -> Iterator[None]:
 
 def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected(startup: ModuleType, frozen_world: None) -> None:
     long_lived = [_Node() for _ in range(2000)]  # stands for the configuration or the vehicle, the kernels
+    # The earlier tests' garbage collected now, and no collection until the freeze (as in the paused start-up):
+    # a collection in between would free some of what was counted (seen in the full suite: 9 fewer frozen)
+    gc.collect()
+    gc.disable()
     tracked_before = len(gc.get_objects())
     started = startup.finish()
+    assert gc.isenabled()
     assert started.frozen_objects == gc.get_freeze_count() >= tracked_before >= len(long_lived)
     # A full collection now traverses none of them: the collector's generations hold only what came after.
     reachable = {id(o) for o in gc.get_objects()}
@@ -97,6 +102,8 @@ def test_a_failed_start_up_leaves_the_collector_as_it_was(startup: ModuleType, f
         startup.finish()
         assert not gc.isenabled()
     assert not gc.isenabled()
+    startup.finish()  # outside any pause (that one has ended): the collector is enabled for the loop
+    assert gc.isenabled()
 
 
 def test_the_two_copies_are_one_module_but_for_their_docstrings() -> None:
