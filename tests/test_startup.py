@@ -53,7 +53,10 @@ def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected
     tracked_before = len(gc.get_objects())
     started = startup.finish()
     assert gc.isenabled()
-    assert started.frozen_objects == gc.get_freeze_count() >= tracked_before >= len(long_lived)
+    # Everything tracked then is frozen: the count within 1 % of the one just before (another thread of the process,
+    # e.g. a pytest-xdist worker's channel, may free or make a few objects in between), and every long-lived one
+    assert started.frozen_objects == gc.get_freeze_count() >= len(long_lived)
+    assert abs(started.frozen_objects - tracked_before) <= tracked_before // 100
     # A full collection now traverses none of them: the collector's generations hold only what came after.
     reachable = {id(o) for o in gc.get_objects()}
     assert not any(id(node) in reachable for node in long_lived)
