@@ -64,6 +64,16 @@ def _free_instance() -> int:
     return find_free_instance(low=4000, high=4999)  # above vtol-sim's range (docs/decisions.md)
 
 
+def _stop(proc: subprocess.Popen, signum: int) -> None:
+    """Stop ``proc`` with ``signum``; SIGKILL after 30 s."""
+    proc.send_signal(signum)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def start_to_ready(role: str, cache_dir: Path | None) -> float:
     """CPU seconds of one ``python -m ROLE`` process from launch to its ready line (then it is stopped)."""
     argv = [sys.executable, "-m", role, "--instance", str(_free_instance()), "--log-level", "info"]
@@ -83,12 +93,7 @@ def start_to_ready(role: str, cache_dir: Path | None) -> float:
                 return _cpu_s(proc.pid)
         raise RuntimeError(f"{role} did not get ready (exit {proc.poll()}):\n{seen.decode(errors='replace')[-2000:]}")
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        _stop(proc, signal.SIGTERM)
         proc.stderr.close()
 
 
@@ -121,12 +126,7 @@ def sim_run(work: Path, acm: Path) -> tuple[float, float, float]:
                 time.sleep(0.02)  # polling the CPU counter of a running process (a benchmark, not a test)
         finally:
             if proc.poll() is None:  # an error or Ctrl-C here: vtol-sim stops the plant and the FCS it started
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+                _stop(proc, signal.SIGINT)
         log.seek(0)
         text = log.read().decode(errors="replace")
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
