@@ -86,17 +86,6 @@ REPIN_SILENCE_S = 1.0  # wall seconds of silence of the pinned peer before a sig
 REJECT_REPORT_S = 5.0  # wall seconds between two STATUSTEXTs about refused traffic
 WALL_HEARTBEAT_S = 1.0
 WAIT_SLICE_S = 0.05
-
-
-def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
-    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions.md
-    "Lockstep busy-poll"); the readable ones, or [] once the window has passed with none."""
-    end_s = time.perf_counter() + spin_s
-    while True:
-        readable, _, _ = select.select(readers, [], [], 0.0)
-        if readable or time.perf_counter() >= end_s:
-            return readable
-        os.sched_yield()  # a runnable process on this core (the plant, another run) goes first
 MAX_DATAGRAM = 65535
 HOT_MESSAGES = (  # the codecs built at start: the simulation link both ways, the per-step ground telemetry
     mavlink2.MAVLink_actuator_output_status_message, mavlink2.MAVLink_odometry_message,
@@ -116,6 +105,17 @@ _TM_X, _TM_Y, _TM_Z = 1, 2, 4
 _TM_VX, _TM_VY, _TM_VZ = 8, 16, 32
 _AT_PITCH_RATE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
 _AT_ATTITUDE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+
+
+def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
+    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions.md
+    "Lockstep busy-poll"); the readable ones, or [] once the window has passed with none."""
+    end_s = time.perf_counter() + spin_s
+    while True:
+        readable, _, _ = select.select(readers, [], [], 0.0)
+        if readable or time.perf_counter() >= end_s:
+            return readable
+        os.sched_yield()  # a runnable process on this core (the plant, another run) goes first
 
 
 class MavSocket:
