@@ -1,6 +1,7 @@
-"""fcs.allocation.wls: the active-set WLS solver against an independent oracle, its API and its input checks.
+"""fcs.allocation.wls: the compiled active-set WLS solver against two oracles, its API and its input checks.
 
-Oracle: scipy.optimize.lsq_linear(method="bvls") on the stacked problem A = [sqrt(gamma) Wv B; Wu],
+Oracles: the numpy reference (fcs.allocation.wls_reference, QCAT's wls_alloc transcribed: the specification),
+at gamma <= 1e6 where its double-precision b - A u resolves the answer; and scipy.optimize.lsq_linear(method="bvls") on the stacked problem A = [sqrt(gamma) Wv B; Wu],
 b = [sqrt(gamma) Wv v; Wu u_pref], locked controls removed beforehand (bvls refuses lb == ub), max_iter 200,
 status > 0 checked. In double precision bvls's final free-variable solve cannot resolve directions whose
 curvature is only Wu^2 while the gradients are ~gamma (duplicate columns, unreachable demand, gamma >= 1e8):
@@ -12,8 +13,14 @@ asserted to stay rare (it never happens on the non-degenerate families at gamma 
 
 from __future__ import annotations
 
-from dataclasses import FrozenInstanceError, dataclass
+import hashlib
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
 from fractions import Fraction
+from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -22,6 +29,7 @@ from scipy.optimize import lsq_linear
 from fcs import compiled
 from fcs.allocation import wls
 from fcs.allocation.wls import WlsResult, solve_wls
+from fcs.allocation.wls_reference import wls_alloc
 
 PATHS = ["compiled", "python"]
 
@@ -51,9 +59,10 @@ class Problem:
     u_pref: np.ndarray
     gamma: float
 
-    def solve(self, u0: np.ndarray | None = None, W0: np.ndarray | None = None, i_max: int = 100) -> WlsResult:
+    def solve(self, u0: np.ndarray | None = None, W0: np.ndarray | None = None, i_max: int = 100,
+              solver: Callable[..., WlsResult] = solve_wls) -> WlsResult:
         m = self.B.shape[1]
-        return solve_wls(
+        return solver(
             self.B, self.v, self.umin, self.umax, Wv=self.Wv, Wu=self.Wu, u_pref=self.u_pref, gamma=self.gamma,
             u0=0.5 * (self.umin + self.umax) if u0 is None else u0,
             W0=np.zeros(m, dtype=np.int8) if W0 is None else W0, i_max=i_max,
@@ -335,33 +344,36 @@ def test_rank_deficient_sub_problems_are_refined_and_agree_with_bvls(monkeypatch
     # take the refinement branch; the answer must still be the optimum (pure path: the factor is observable)
     _use_path("python", monkeypatch)
     conds: list[float] = []
-    factor = wls._cholesky_identity_plus
+    factor = wls._factor
 
     def spy(A: list[float], n: int) -> float:
         cond = factor(A, n)
         conds.append(cond)
         return cond
 
-    monkeypatch.setattr(wls, "_cholesky_identity_plus", spy)
+    monkeypatch.setattr(wls, "_factor", spy)
     rng = np.random.default_rng(606)
     _check_against_oracle(_degenerate_mix(rng, 4, 8))
     refined = sum(c > wls._COND_REFINE for c in conds)
     assert refined >= 10 and len(conds) - refined >= 10
 
 
+def test_a_full_control_weighting_is_refused() -> None:
+    # flight's Wu is diagonal (fcs/config.py: one weight per thrust and per tilt control); a full one has no path
+    p = _family(np.random.default_rng(99), 1, 4)[0]
+    full = p.Wu + 0.2 * np.random.default_rng(1).normal(size=(4, 4))
+    with pytest.raises(ValueError, match="Wu must be diagonal"):
+        solve_wls(p.B, p.v, p.umin, p.umax, Wv=p.Wv, Wu=full, u_pref=p.u_pref, gamma=p.gamma, u0=p.umin,
+                  W0=np.zeros(4, np.int8), i_max=10)
+
+
 @pytest.mark.parametrize("path", PATHS)
-def test_full_weighting_matrices_take_the_general_path_and_agree_with_bvls(
-    path: str, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_a_full_virtual_control_weighting_agrees_with_bvls(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
     _use_path(path, monkeypatch)
-    rng = np.random.default_rng(99)
-    problems = []
-    for p in _family(rng, 120, 4) + _family(rng, 120, 12):
-        m, k = p.B.shape[1], p.B.shape[0]
-        Wu = p.Wu + 0.2 * rng.normal(size=(m, m))  # nonsingular in practice (checked by the solver)
-        Wv = p.Wv + 0.5 * rng.normal(size=(k, k))
-        problems.append(Problem(p.B, p.v, p.umin, p.umax, Wv, Wu, p.u_pref, p.gamma))
-    assert _check_against_oracle(problems) <= 2
+    rng = np.random.default_rng(98)
+    problems = [Problem(p.B, p.v, p.umin, p.umax, p.Wv + 0.5 * rng.normal(size=(3, 3)), p.Wu, p.u_pref, p.gamma)
+                for p in _family(rng, 60, 4) + _family(rng, 60, 12)]
+    assert _check_against_oracle(problems) <= 1
 
 
 def test_the_oracle_check_can_fail() -> None:
@@ -370,6 +382,139 @@ def test_the_oracle_check_can_fail() -> None:
     A, b = p.stacked()
     clipped = np.clip(np.linalg.lstsq(A, b, rcond=None)[0], p.umin, p.umax)
     assert np.max(np.abs(clipped - _bvls(p)[0])) > U_TOL
+
+
+# ------------------------------------------------------------------------------------------------
+# the reference solver (the specification): itself against bvls, and the compiled solver against it
+# ------------------------------------------------------------------------------------------------
+
+REF_GAMMAS = (1e2, 1e4, 1e6)  # where the reference's b - A u resolves the answer (module docstring there)
+REF_TOL = {"random": 1e-9, "locked": 1e-9, "unreachable": 1e-9, "zero_column": 1e-8, "duplicate_columns": 1e-6}
+"""max |u - u_reference| at gamma <= 1e6 (paper scale): duplicate columns leave the reference about
+sqrt(gamma) |B| / Wu times the rounding of b - A u in the direction only Wu decides (measured: 1.4e-7 at 1e6)."""
+
+
+def test_the_reference_agrees_with_bvls() -> None:
+    rng = np.random.default_rng(4040)
+    problems = [p for m in (4, 12) for gamma in REF_GAMMAS for p in _family(rng, 40, m, gammas=(gamma,))]
+    for n, p in enumerate(problems):
+        r = p.solve(solver=wls_alloc)
+        assert r.converged and np.all(r.u >= p.umin) and np.all(r.u <= p.umax), n
+        assert np.max(np.abs(r.u - _bvls(p)[0])) <= 1e-8, n
+
+
+@pytest.mark.parametrize("kind", sorted(REF_TOL))
+@pytest.mark.parametrize("m", [4, 12])  # the paper vehicle's 2 fans, the six-fan vehicle
+def test_the_solver_follows_the_reference(kind: str, m: int) -> None:
+    rng = np.random.default_rng(50 * m + sorted(REF_TOL).index(kind))
+    problems = [p for gamma in REF_GAMMAS for p in _family(rng, 60, m, gammas=(gamma,), kind=kind)]
+    same_path = 0
+    for n, p in enumerate(problems):
+        ours, ref = p.solve(), p.solve(solver=wls_alloc)
+        assert ours.converged and ref.converged, n
+        assert np.max(np.abs(ours.u - ref.u)) <= REF_TOL[kind], f"problem {n} (gamma {p.gamma:g})"
+        same_path += np.array_equal(ours.working_set, ref.working_set) and ours.iterations == ref.iterations
+    assert same_path >= 0.98 * len(problems)  # QCAT's path: the same working sets, iteration by iteration
+
+
+def test_the_solver_follows_the_reference_from_warm_starts_in_moving_bounds() -> None:
+    # the allocators' case: each sample's bounds are a rate box around the last answer, shifted, within the
+    # position box; the warm start (last u and W) must be projected, and both solvers do it
+    rng = np.random.default_rng(4242)
+    compared = 0
+    for trial in range(40):
+        p = _family(rng, 1, 4 if trial % 2 else 12, gammas=REF_GAMMAS, kind=("random", "locked")[trial % 4 == 0])[0]
+        m = p.umin.size
+        u, W = 0.5 * (p.umin + p.umax), np.zeros(m, dtype=np.int8)
+        rate = rng.uniform(0.05, 1.0, size=m)
+        for _ in range(10):
+            shift = rng.uniform(-1.0, 1.0, size=m) * rate
+            lo = np.minimum(np.maximum(p.umin, u - rate + shift), p.umax)
+            hi = np.maximum(np.minimum(p.umax, u + rate + shift), lo)
+            q = Problem(p.B, p.v + rng.normal(size=3) * 0.5, lo, hi, p.Wv, p.Wu, p.u_pref, p.gamma)
+            ours, ref = q.solve(u, W), q.solve(u, W, solver=wls_alloc)
+            assert ours.converged and ref.converged
+            assert np.all(ours.u >= lo) and np.all(ours.u <= hi)
+            assert np.max(np.abs(ours.u - ref.u)) <= 1e-9
+            compared += ours.iterations == ref.iterations
+            u, W = ours.u, ours.working_set
+    assert compared >= 0.98 * 400
+
+
+def test_the_reference_stops_at_i_max_inside_the_bounds() -> None:
+    p = _hard_problem()
+    full = p.solve(solver=wls_alloc)
+    assert full.converged
+    for i_max in range(0, full.iterations):
+        r, ours = p.solve(i_max=i_max, solver=wls_alloc), p.solve(i_max=i_max)
+        assert not r.converged and r.iterations == i_max and np.all(r.u >= p.umin) and np.all(r.u <= p.umax)
+        np.testing.assert_array_equal(r.working_set, ours.working_set)  # the same path, step by step
+        assert np.max(np.abs(r.u - ours.u)) <= 1e-9
+
+
+def test_identical_co_located_fans_follow_the_reference_in_fewer_iterations() -> None:
+    # six_fan.toml at 100 Hz (written here independently): 2 identical canard fans at +1.2 m, 4 identical wing
+    # fans at -0.6 m, so G_u has duplicate columns and, at hover, its thrust columns span only F_Z-M
+    x_m = np.array([1.2, 1.2, -0.6, -0.6, -0.6, -0.6])
+    u_min = np.r_[np.zeros(6), np.radians([-30.0, -30.0, 0.0, 0.0, 0.0, 0.0])]
+    u_max = np.r_[np.full(6, 3.5), np.full(6, np.radians(100.0))]
+    rate = np.r_[np.full(6, 4.0), np.full(6, np.radians(30.0))]
+    u_hover = np.r_[np.full(6, 9.81 / 6), np.full(6, np.pi / 2)]
+    thrust, s, c = u_hover[:6], np.sin(u_hover[6:]), np.cos(u_hover[6:])
+    B = np.array([np.r_[c, -thrust * s], np.r_[-s, -thrust * c], np.r_[x_m * s, x_m * thrust * c]])
+    kw = dict(Wv=np.diag([1.0, 2.0, 10.0]), Wu=np.eye(12), u_pref=u_hover, gamma=1e6)
+    u, W = u_hover.copy(), np.zeros(12, dtype=np.int8)
+    its, ref_its, saturated = [], [], 0
+    for i in range(600):
+        t = 0.01 * i
+        v = np.array([2.8 * np.sin(2.0 * t), np.sin(1.2 * t), 0.8 * np.sin(1.9 * t)]) + B @ u_hover
+        lo, hi = np.maximum(u_min, u - 0.01 * rate), np.minimum(u_max, u + 0.01 * rate)
+        ours = solve_wls(B, v, lo, hi, u0=u, W0=W, i_max=10, **kw)
+        ref = wls_alloc(B, v, lo, hi, u0=u, W0=W, i_max=100, **kw)
+        assert ours.converged and ref.converged
+        assert np.max(np.abs(ours.u - ref.u)) <= 1e-6
+        for group in ((0, 1), (2, 3, 4, 5), (6, 7), (8, 9, 10, 11)):  # identical fans stay bit-identical
+            assert np.ptp(ours.u[list(group)]) == 0.0
+        its.append(ours.iterations)
+        ref_its.append(ref.iterations)
+        saturated += bool(ours.working_set.any())
+        u, W = ours.u, ours.working_set
+    assert saturated >= 60
+    assert np.all(np.array(its) <= np.array(ref_its)) and sum(its) < sum(ref_its)  # ties join and leave W together
+
+
+# ------------------------------------------------------------------------------------------------
+# determinism: the same inputs give the same bits, here and in a fresh process
+# ------------------------------------------------------------------------------------------------
+
+_DIGEST = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_wls import _digest
+print(_digest())
+"""
+
+
+def _digest() -> str:
+    """SHA-256 over the bytes of a seeded set of solves (degenerate families and warm starts included)."""
+    rng = np.random.default_rng(2718)
+    problems = _family(rng, 100, 4, gammas=GAMMAS) + _family(rng, 60, 12, gammas=GAMMAS) + _degenerate_mix(rng, 4, 2)
+    digest = hashlib.sha256()
+    for p in problems:
+        for r in (p.solve(), p.solve(p.umax, np.ones(p.umin.size, np.int8), i_max=3)):
+            digest.update(r.u.tobytes() + r.working_set.tobytes() + bytes([r.iterations, r.converged]))
+    return digest.hexdigest()
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_the_same_inputs_give_the_same_bits_in_a_fresh_process(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    _use_path(path, monkeypatch)
+    here = _digest()
+    assert _digest() == here
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[3])}
+    done = subprocess.run([sys.executable, "-c", _DIGEST.format(tests=str(Path(__file__).parent))], env=env,
+                          capture_output=True, text=True, timeout=600, check=True)
+    assert done.stdout.strip() == here, done.stderr
 
 
 # ------------------------------------------------------------------------------------------------
@@ -461,7 +606,7 @@ def test_result_is_frozen_and_does_not_alias_inputs() -> None:
         np.testing.assert_array_equal(before, after)  # inputs never modified
     assert r.working_set.dtype == np.int8 and r.u.dtype == np.float64
     assert not np.shares_memory(r.u, u0) and not np.shares_memory(r.working_set, W0)
-    with pytest.raises(FrozenInstanceError):
+    with pytest.raises(AttributeError):
         r.iterations = 3  # type: ignore[misc]
 
 
@@ -563,29 +708,35 @@ def test_a_zero_multiplier_on_a_bound_does_not_make_the_solver_cycle(
     assert worst <= 3
 
 
-def test_the_core_pins_a_bound_whose_multiplier_contradicts_its_step() -> None:
-    # White-box (the active-set core, interpreted): rounding noise that makes a bound's multiplier negative
-    # while its sub-problem step points out of the box is rare, so emulate it deterministically: the core
-    # computes control 0's multiplier with the wrong sign (negated column in the multiplier rows G, the
-    # sub-problem's S untouched). Without the noise guard it frees it, is blocked at once by the same bound
-    # (zero step), and repeats until i_max.
+def test_a_noise_multiplier_is_pinned_instead_of_cycling(monkeypatch: pytest.MonkeyPatch) -> None:
+    # White-box (interpreted path): rounding noise that makes a bound's multiplier negative while its sub-problem
+    # step points out of the box is rare, so emulate it deterministically: after every sub-problem the scaled
+    # residual y, which the multipliers are formed from, is nudged so that control 0's multiplier reads -1e-9
+    # (the sub-problem's answer untouched). Control 0 is freed, blocked at once by the same bound (zero step),
+    # and pinned there; without the pin it would repeat that until i_max.
+    _use_path("python", monkeypatch)
+    real = wls._sub_problem
+
+    def noisy(k, m, G, S, c, pref, wu, u, W, F, n, u_opt, y, A, x, h):  # type: ignore[no-untyped-def]
+        real(k, m, G, S, c, pref, wu, u, W, F, n, u_opt, y, A, x, h)
+        if W[0] != 0:
+            grad = wu[0] * wu[0] * (pref[0] - u_opt[0]) + sum(G[a * m] * y[a] for a in range(k))
+            shift = (-1e-9 * W[0] - grad) / sum(G[a * m] ** 2 for a in range(k))
+            for a in range(k):
+                y[a] += shift * G[a * m]
+
+    monkeypatch.setattr(wls, "_sub_problem", noisy)
     rng = np.random.default_rng(1)
-    m, k, scale = 4, 3, 1e3
+    checked = 0
     for _ in range(20):
-        B = rng.normal(size=(k, m))
-        u_star = rng.uniform(-0.5, 0.5, m)
+        B = rng.normal(size=(3, 4))
+        u_star = rng.uniform(-0.5, 0.5, 4)
         u_star[0] = 1.2  # the unconstrained optimum lies beyond control 0's upper bound
-        S = scale * B
-        wrong = S.copy()
-        wrong[:, 0] = -wrong[:, 0]
-        lo, hi = [-1.0] * m, [1.0] * m
-        u = np.clip(u_star, -1.0, 1.0).tolist()
-        W = [1, 0, 0, 0]
-        iterations, converged = wls._active_set(
-            k, m, wrong.ravel().tolist(), S.ravel().tolist(), (S @ u_star).tolist(), u_star.tolist(), lo, hi,
-            [1.0] * m, [1.0] * m, [0.0], [0.0], True, u, W, [0] * m, 20, 0.0,
-        )
-        assert converged and iterations < 20 and W[0] == 1
+        kw = dict(Wv=np.eye(3), Wu=np.eye(4), u_pref=u_star, gamma=1e6, i_max=20)
+        r = solve_wls(B, B @ u_star, -np.ones(4), np.ones(4), u0=np.clip(u_star, -1, 1), W0=np.array([1, 0, 0, 0]), **kw)
+        assert r.converged and r.iterations < 20 and r.working_set[0] == 1
+        checked += r.iterations >= 3  # freed once, blocked at a zero step, then the check
+    assert checked >= 10
 
 
 @pytest.mark.parametrize("path", PATHS)
@@ -635,11 +786,11 @@ NAN_B = np.arange(12.0).reshape(3, 4)
 NAN_B[1, 2] = np.nan
 
 INVALID = {
-    "B not 2-D": (_with(B=np.ones(4)), "B must be"),
-    "v shape": (_with(v=np.ones(4)), "v must have shape"),
-    "umin shape": (_with(umin=-np.ones(3)), "umin must have shape"),
-    "Wv shape": (_with(Wv=np.eye(4)), "Wv must have shape"),
-    "Wu shape": (_with(Wu=np.eye(3)), "Wu must have shape"),
+    "B not 2-D": (_with(B=np.ones(4)), "B must be a non-empty"),
+    "v shape": (_with(v=np.ones(4)), "v has the wrong shape"),
+    "umin shape": (_with(umin=-np.ones(3)), "umin has the wrong shape"),
+    "Wv shape": (_with(Wv=np.eye(4)), "Wv has the wrong shape"),
+    "Wu shape": (_with(Wu=np.eye(3)), "Wu has the wrong shape"),
     "W0 shape": (_with(W0=np.zeros(5, dtype=np.int8)), "W0 must have shape"),
     "umin > umax": (_with(umin=np.array([-1.0, 2.0, -1.0, -1.0])), "umin must be <= umax"),
     "nan in B": (_with(B=NAN_B), "B must be finite"),
@@ -651,15 +802,17 @@ INVALID = {
     "gamma zero": (_with(gamma=0.0), "gamma must be"),
     "gamma negative": (_with(gamma=-1e6), "gamma must be"),
     "gamma nan": (_with(gamma=float("nan")), "gamma must be"),
-    "gamma inf": (_with(gamma=float("inf")), "gamma must be finite"),
+    "gamma inf": (_with(gamma=float("inf")), "gamma must be a finite"),
     "i_max negative": (_with(i_max=-1), "i_max must be"),
     "i_max float": (_with(i_max=2.5), "i_max must be"),
-    "W0 entry 2": (_with(W0=np.array([0, 2, 0, 0])), "W0 entries"),
-    "W0 fractional": (_with(W0=np.array([0.0, 0.5, 0.0, 0.0])), "W0 must hold"),
+    "W0 entry 2": (_with(W0=np.array([0, 2, 0, 0])), "W0 must have .* entries -1, 0, \\+1"),
+    "W0 fractional": (_with(W0=np.array([0.0, 0.5, 0.0, 0.0])), "W0 must have .* entries -1, 0, \\+1"),
+    "W0 booleans": (_with(W0=np.array([True, False, False, False])), "W0 must have"),
     "Wu zero diagonal": (_with(Wu=np.diag([1.0, 0.0, 1.0, 1.0])), "positive diagonal"),
-    "Wu singular": (_with(Wu=np.ones((4, 4))), "nonsingular"),
-    "tol negative": (_with(tol=-1.0), "tol must be"),
-    "B strings": (_with(B=[["a"] * 4] * 3), "B must be"),
+    "Wu full": (_with(Wu=np.ones((4, 4))), "Wu must be diagonal"),
+    "B strings": (_with(B=[["a"] * 4] * 3), "B must be a real array"),
+    "gamma string": (_with(gamma="1e6"), "gamma must be"),
+    "i_max bool": (_with(i_max=True), "i_max must be"),
 }
 
 
