@@ -1,35 +1,35 @@
 """The one active-set weighted-least-squares (WLS) solver of every allocator (DESIGN §4).
 
-Eq. (55) (CA1) or (70) (CA2/CA3; the strict priority levels through :func:`solve_stacked`): minimise
+Eq. (55) (CA1) or (70) (CA2/CA3; strict priority levels through :func:`solve_stacked`): minimise
 ``||Wu (u - u_pref)||^2 + gamma ||Wv (B u - v)||^2`` over ``umin <= u <= umax``, i.e. ``min ||A u - b||`` with
 ``A = [sqrt(gamma) Wv B; Wu]``, ``b = [sqrt(gamma) Wv v; Wu u_pref]`` (eqs. (56)-(57) with sqrt(gamma)), by QCAT's
-``wls_alloc``: :func:`fcs.allocation.wls_reference.wls_alloc` is its numpy transcription, the specification and
-the tests' oracle. Wu is diagonal and positive (a weight per thrust and per tilt control, fcs/config.py).
+``wls_alloc``, whose numpy transcription :func:`fcs.allocation.wls_reference.wls_alloc` is the specification and
+an oracle. Wu is diagonal and positive (a weight per thrust and per tilt control, fcs/config.py).
 
 What the numerics need, and why. With ``G = sqrt(gamma) Wv B``, ``c = sqrt(gamma) Wv v``, F the n free controls,
-``M = G_F Wu_F^-1``, ``z = Wu_F (u_F - u_pref_F)`` and ``r = c - G w`` (w: the fixed controls on their bounds, the
-free ones at u_pref), an iteration's sub-problem is ``min ||z||^2 + ||M z - r||^2``.
+``M = G_F Wu_F^-1``, ``z = Wu_F (u_F - u_pref_F)``, ``r = c - G w`` (w: fixed controls on their bounds, free ones at
+u_pref), the sub-problem is ``min ||z||^2 + ||M z - r||^2``.
 
 * Dual and primal forms, never A's normal equations (condition ~gamma |B|^2 / Wu^2): the smaller Gram matrix,
-  dual ``(I + M M^T) y = r, z = M^T y`` if n > k (usual), else primal ``(I + M^T M) z = M^T r``. Its eigenvalues
-  are M's ``1 + sigma_i^2`` alone (condition ~cond(M)^2 whatever gamma; the larger adds unit ones beside
-  ~gamma), and Cholesky pivots of I + PSD are >= 1 (no breakdown). The dual gives the scaled residual
-  ``y = c - G u``, which the multipliers are formed from, without cancelling terms of size sqrt(gamma) |Wv v|.
-* Near rank deficiency: identical co-located fans (six_fan.toml: duplicate columns; at hover its thrust
-  columns span only F_Z-M), zero columns, large gamma. The Gram matrix then has eigenvalues ~1 beside ~gamma
-  and its solve loses ~log10(gamma) digits just where only Wu decides (how identical fans share). A pivot
-  ratio above 1e5 detects it; up to 4 steps of iterative refinement follow, on the residual ``e = c - G u``
-  formed in u (dual ``e - y``, primal ``M^T e - z``). Products are summed over rows in order, so identical
-  columns give bit-identical answers and multipliers: identical fans stay identical and reach or leave bounds
-  in exact ties, which join or leave W together (QCAT: one per iteration; the six-fan sequence hit i_max).
-* Multipliers within noise are pinned: multipliers scale with gamma, those deciding degenerate cases with
-  Wu^2, so no threshold fits both (nor QCAT's -eps). Every negative one is acted on and noise is known by its
-  effect: freeing a truly negative multiplier steps into the box, so a control freed earlier that leaves
-  through the same bound at a zero step had noise; it stays there for the rest of the solve (no add/free cycle).
+  dual ``(I + M M^T) y = r, z = M^T y`` if n > k (usual), else primal ``(I + M^T M) z = M^T r``, has M's
+  eigenvalues ``1 + sigma_i^2`` alone (condition ~cond(M)^2 whatever gamma; the larger adds unit ones beside
+  ~gamma); Cholesky pivots of I + PSD are >= 1. The dual gives the scaled residual ``y = c - G u`` that the
+  multipliers are formed from, without cancelling terms of size sqrt(gamma) |Wv v|.
+* Near rank deficiency: identical co-located fans (six_fan.toml: duplicate columns; at hover its thrust columns
+  span only F_Z-M), zero columns, large gamma. The Gram matrix has eigenvalues ~1 beside ~gamma, and its solve
+  loses ~log10(gamma) digits just where only Wu decides (how identical fans share). A pivot ratio above 1e5
+  detects it; up to 4 refinement steps follow on the residual ``e = c - G u`` formed in u (dual ``e - y``,
+  primal ``M^T e - z`` as ``(G^T e + Wu^2 (u_pref - u)) / Wu``). Sums run over rows in order, G^T e before the Wu
+  term, so identical columns give bit-identical answers and multipliers whatever their weights: identical fans
+  stay identical and reach or leave bounds in exact ties, which join or leave W together (QCAT takes one per
+  iteration: the six-fan sequence hit i_max).
+* Multipliers within noise are pinned: multipliers scale with gamma, those deciding degenerate cases with Wu^2,
+  so no threshold fits both (nor QCAT's -eps). Every negative one is acted on; noise is known by its effect:
+  freeing a truly negative multiplier steps into the box, so a control freed earlier that leaves through the
+  same bound at a zero step had noise, and stays on that bound for the rest of the solve (no add/free cycle).
 
-A locked control (``umin == umax``) is never freed; converged, it is reported on the side the cost pushes
-against. One source (:mod:`fcs.compiled`): numba compiles :func:`_wls_kernel` once, for read-only float64 arrays
-and int8 working sets (:func:`warm_up`, before a flight), then closes it; without numba it runs on lists.
+Locked controls (``umin == umax``) are never freed; converged, they are reported on the side the cost pushes
+against. numba compiles :func:`_wls_kernel` once (:func:`warm_up`), else it runs on lists (:mod:`fcs.compiled`).
 """
 
 from __future__ import annotations
@@ -44,14 +44,12 @@ from fcs.compiled import jitable, new_floats, new_indices
 
 __all__ = ["WlsResult", "kernel_path", "solve_stacked", "solve_wls", "warm_up"]
 
-_COND_REFINE = 1e5  # pivot-ratio condition estimate above which a sub-problem's solve is refined
-_MAX_REFINE_STEPS = 4
+_COND_REFINE, _MAX_REFINE_STEPS = 1e5, 4  # a pivot-ratio condition estimate above which a solve is refined, steps
 
 
 class WlsResult(NamedTuple):
-    """``u`` (m,): inside ``[umin, umax]`` exactly; ``working_set`` (m,) int8: -1 at the lower bound, +1 at the upper,
-    0 free; ``iterations``: passes of the loop (QCAT's ``iter``: 1 for an optimal warm start, 0 for ``i_max = 0``);
-    ``converged``: no multiplier negative (False: ``i_max`` ran out). Immutable (a named tuple)."""
+    """``u`` (m,) inside ``[umin, umax]`` exactly; ``working_set`` (m,) int8 (-1 lower bound, +1 upper, 0 free);
+    ``iterations``: loop passes (QCAT's ``iter``; 1: an optimal warm start); ``converged``: no negative multiplier."""
 
     u: np.ndarray
     working_set: np.ndarray
@@ -107,9 +105,8 @@ def _residual(k, m, G, c, u, y):  # type: ignore[no-untyped-def]
 
 @jitable
 def _sub_problem(k, m, G, S, c, pref, wu, u, W, F, n, u_opt, y, A, x, h):  # type: ignore[no-untyped-def]
-    """The free controls' (``F[:n]``) least-squares optimum into ``u_opt`` (the others as in ``u``) and the scaled
-    residual ``y = c - G u_opt``; ``S = G Wu^-1``, ``M = S[:, F]``. Iterative refinement from w: its first step is
-    the dual or primal solve, up to 4 more follow when the pivots show near rank deficiency."""
+    """The free controls' (``F[:n]``) optimum into ``u_opt`` (the others as in ``u``), ``y = c - G u_opt``;
+    ``M = S[:, F]``, ``S = G Wu^-1``. Refinement from w, its first step the dual or primal solve (module docstring)."""
     dual = n > k
     size = k if dual else n
     for i in range(size):  # lower triangle of I + M M^T (dual: sums over the free controls) or I + M^T M (rows)
@@ -131,9 +128,9 @@ def _sub_problem(k, m, G, S, c, pref, wu, u, W, F, n, u_opt, y, A, x, h):  # typ
             _solve(A, k, x)
             for a in range(k):
                 y[a] += x[a]
-        for p in range(n):  # dual: dz = M^T dy; primal: (I + M^T M) dz = M^T e - z, as (G^T e + Wu^2 (u_pref - u)) / Wu
-            s = 0.0  # (G^T e first: bit-equal for identical columns of B, so the small term that tells them apart
-            for a in range(k):  # is not lost in its rounding, whatever their weights)
+        for p in range(n):  # dual: dz = M^T dy; primal: (I + M^T M) dz = M^T e - z (G^T e first, then Wu)
+            s = 0.0
+            for a in range(k):
                 s += G[a * m + F[p]] * x[a]
             h[p] = (s if dual else s + wu[F[p]] * wu[F[p]] * (pref[F[p]] - u_opt[F[p]])) / wu[F[p]]
         if not dual:
@@ -150,20 +147,19 @@ def _sub_problem(k, m, G, S, c, pref, wu, u, W, F, n, u_opt, y, A, x, h):  # typ
 
 
 def _wls_kernel(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W):  # type: ignore[no-untyped-def]
-    """Checks, set-up, projection and active-set loop of :func:`solve_wls`, into ``u`` and ``W``; returns
-    (iterations, converged, valid). Not valid: nothing was solved (the wrapper's checks say why)."""
+    """Checks, set-up, projection and loop of :func:`solve_wls` into ``u``, ``W``: (iterations, converged, valid)."""
     k, m = len(v), len(umin)
     if not (k >= 1 and m >= 1 and len(B) == k and len(B[0]) == m and len(Wv) == k and len(Wv[0]) == k
             and len(Wu) == m and len(Wu[0]) == m and len(umax) == m and len(u_pref) == m and len(u0) == m
             and len(W0) == m and len(u) == m and len(W) == m and 0.0 < gamma < math.inf and i_max >= 0):
         return 0, False, False
     km, size = k * m, max(k, m)  # one float and one integer work array, cut into the named ones
-    floats, ints = new_floats(2 * km + 3 * k + 5 * m + size * size), new_indices(5 * m)
+    floats, ints = new_floats(2 * km + 3 * k + 5 * m + size * size), new_indices(4 * m)
     G, S, c, y, x, o = floats[:km], floats[km:][:km], floats[2 * km:][:k], floats[2 * km + k:][:k], \
         floats[2 * km + 2 * k:][:k], 2 * km + 3 * k
     wu, u_opt, grad, lam, h, A = floats[o:][:m], floats[o + m:][:m], floats[o + 2 * m:][:m], \
         floats[o + 3 * m:][:m], floats[o + 4 * m:][:m], floats[o + 5 * m:]
-    F, freed, pinned, entering, locked = ints[:m], ints[m:][:m], ints[2 * m:][:m], ints[3 * m:][:m], ints[4 * m:]
+    F, freed, pinned, locked = ints[:m], ints[m:][:m], ints[2 * m:][:m], ints[3 * m:]
     valid, sqrt_gamma = True, math.sqrt(gamma)  # every input is checked as it is read
     for j in range(m):
         valid = valid and math.isfinite(umin[j]) and math.isfinite(umax[j]) and umin[j] <= umax[j]
@@ -200,23 +196,20 @@ def _wls_kernel(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W):  
                 F[n] = j
                 n += 1
         _sub_problem(k, m, G, S, c, u_pref, wu, u, W, F, n, u_opt, y, A, x, h)
-        feasible = True
-        for j in range(m):
+        feasible, alpha = True, 1.0
+        for j in range(m):  # lam holds here the step length to the bound each control meets first
+            step = u_opt[j] - u[j]
             feasible = feasible and umin[j] <= u_opt[j] <= umax[j]
+            lam[j] = math.inf if step == 0.0 else ((umax[j] if step > 0.0 else umin[j]) - u[j]) / step
+            alpha = min(alpha, lam[j])
         if not feasible:  # the largest feasible step; every bound reached at it joins W (exact ties together)
-            alpha = 1.0
             for j in range(m):
-                step = u_opt[j] - u[j]
-                entering[j] = 0 if step == 0.0 else (1 if step > 0.0 else -1)
-                lam[j] = math.inf if step == 0.0 else ((umax[j] if step > 0.0 else umin[j]) - u[j]) / step
-                alpha = min(alpha, lam[j])  # (lam holds the step lengths here)
-            for j in range(m):
+                side = 1 if u_opt[j] > u[j] else -1
                 u[j] = min(max(u[j] + alpha * (u_opt[j] - u[j]), umin[j]), umax[j])
                 if lam[j] == alpha:
-                    if alpha == 0.0 and freed[j] == entering[j]:
+                    if alpha == 0.0 and freed[j] == side:
                         pinned[j] = 1  # freed, then out through the same bound at no progress: noise multiplier
-                    u[j] = umin[j] if entering[j] < 0 else umax[j]
-                    W[j] = entering[j]
+                    u[j], W[j] = (umin[j] if side < 0 else umax[j]), side
             continue
         for j in range(m):
             u[j] = u_opt[j]
@@ -247,8 +240,7 @@ _compiled_kernel = None  # the numba dispatcher once loaded (a cache of compiled
 
 
 def _kernel():  # type: ignore[no-untyped-def]
-    """The compiled kernel, specialised once for read-only inputs and closed to compilation (docs/decisions.md,
-    "One read-only specialisation per kernel"), or None where kernels run interpreted."""
+    """The compiled kernel, specialised once (read-only inputs; docs/decisions.md) and closed, or None (interpreted)."""
     global _compiled_kernel
     if _compiled_kernel is None and compiled.enabled():
         kernel = compiled.compile_kernel(_wls_kernel)
@@ -288,10 +280,7 @@ def solve_wls(
     gamma, i_max : weight of the primary objective (> 0; the paper's 1e6) and the iteration budget (>= 0).
     u0, W0 : (m,) warm start (any point) and working set (entries -1, 0, +1), projected onto the bounds.
 
-    Raises
-    ------
-    ValueError
-        Naming the input: a shape, a non-finite entry, ``umin > umax``, ``Wu``, ``W0``, ``gamma`` or ``i_max``.
+    A ValueError names the input that is wrong: a shape, a non-finite entry, ``umin > umax``, ``Wu``, ``W0``, ...
     """
     kernel = _compiled_kernel
     if kernel is not None and type(gamma) is float and type(i_max) is int:  # numba would convert other scalars
@@ -328,16 +317,14 @@ def _solve_checked(B, v, umin, umax, Wv, Wu, u_pref, gamma, u0, W0, i_max):  # t
         raise ValueError("solve_wls: Wu must be diagonal with positive diagonal entries")
     if W0.shape != (m,) or W0.dtype.kind not in "iuf" or not np.all(np.isin(W0, (-1, 0, 1))):
         raise ValueError(f"solve_wls: W0 must have shape ({m},) and entries -1, 0, +1, got {W0.tolist()}")
-    if isinstance(gamma, (bool, np.bool_)) or not isinstance(gamma, (int, float, np.number)) or not 0 < gamma < math.inf:
+    if type(gamma) not in (int, float) and not isinstance(gamma, (np.integer, np.floating)) or not 0 < gamma < math.inf:
         raise ValueError(f"solve_wls: gamma must be a finite number > 0, got {gamma!r}")
-    if isinstance(i_max, (bool, np.bool_)) or not isinstance(i_max, (int, np.integer)) or i_max < 0:
+    if type(i_max) is not int and not isinstance(i_max, np.integer) or i_max < 0:
         raise ValueError(f"solve_wls: i_max must be an integer >= 0, got {i_max!r}")
-    args = (*a.values(), W0.astype(np.int8), float(gamma), int(i_max))
-    kernel = _kernel()
+    args, kernel = (*a.values(), W0.astype(np.int8), float(gamma), int(i_max)), _kernel()
     if kernel is not None:
         u, W = np.empty(m), np.empty(m, np.int8)
-        iterations, converged, _ = kernel(*args, u, W)
-        return WlsResult(u, W, iterations, converged)
+        return WlsResult(u, W, *kernel(*args, u, W)[:2])
     u_list, W_list = [0.0] * m, [0] * m
     iterations, converged, _ = _wls_kernel(*(x.tolist() for x in args[:9]), *args[9:], u_list, W_list)
     return WlsResult(np.array(u_list), np.array(W_list, dtype=np.int8), iterations, converged)

@@ -1,12 +1,10 @@
 """QCAT's ``wls_alloc`` (Härkegård) in plain numpy: the specification of :func:`fcs.allocation.wls.solve_wls`.
 
-Line for line the MATLAB loop, with what DESIGN §4 adds: the warm start is projected onto the new bounds
-first (QCAT's is not: once bounds move it gives wrong or out-of-bounds answers), and a locked control
-(``umin == umax``) is never freed (QCAT would free and re-add it until ``i_max``); converged, it is reported on
-the side the cost pushes against. QCAT stops at ``lambda >= -eps``; here a multiplier within the rounding of
-``A^T (b - A u)`` counts as zero, so an optimum on a bound is not freed and re-added until ``i_max``. That
-rounding grows with gamma (~1e-5 at gamma 1e6 on the paper's scale): this is the spec, and an oracle at
-flight's gamma; the compiled solver's docstring says what it does for degenerate problems at any gamma.
+The MATLAB loop line for line, with what DESIGN §4 adds: the warm start is projected onto the new bounds first,
+and locked controls (``umin == umax``) are never freed (reported, converged, on the side the cost pushes against).
+QCAT stops at ``lambda >= -eps``; here a multiplier within the rounding of ``A^T (b - A u)`` counts as zero (no
+free/re-add cycle until ``i_max``). That rounding grows with gamma (~1e-5 at 1e6 on the paper's scale): an oracle
+at flight's gamma; the compiled solver's docstring says what it does for degenerate problems at any gamma.
 """
 
 from __future__ import annotations
