@@ -1,14 +1,15 @@
 """fcs.allocation.wls: the compiled active-set WLS solver against two oracles, its API and its input checks.
 
 Oracles: the numpy reference (fcs.allocation.wls_reference, QCAT's wls_alloc transcribed: the specification),
-at gamma <= 1e6 where its double-precision b - A u resolves the answer; and scipy.optimize.lsq_linear(method="bvls") on the stacked problem A = [sqrt(gamma) Wv B; Wu],
-b = [sqrt(gamma) Wv v; Wu u_pref], locked controls removed beforehand (bvls refuses lb == ub), max_iter 200,
-status > 0 checked. In double precision bvls's final free-variable solve cannot resolve directions whose
-curvature is only Wu^2 while the gradients are ~gamma (duplicate columns, unreachable demand, gamma >= 1e8):
-where it disagrees with the solver by more than the tolerance, bvls's own active set and the solver's are
-both polished by iterative refinement with gradients computed exactly (fractions.Fraction), the feasible one
-with the lower exact cost is certified (KKT signs) and used as the reference. How often that happens is
-asserted to stay rare (it never happens on the non-degenerate families at gamma <= 1e6).
+at gamma <= 1e6 where its double-precision b - A u resolves the answer; and scipy.optimize.lsq_linear(method=
+"bvls") on the stacked problem A = [sqrt(gamma) Wv B; Wu], b = [sqrt(gamma) Wv v; Wu u_pref], locked controls
+removed beforehand (bvls refuses lb == ub), max_iter 200, status > 0 checked. In double precision bvls's final
+free-variable solve cannot resolve directions whose curvature is only Wu^2 while the gradients are ~gamma
+(duplicate columns, unreachable demand, gamma >= 1e8): where it disagrees with the solver by more than the
+tolerance, bvls's own active set and the solver's are both polished by iterative refinement with gradients
+computed exactly (fractions.Fraction), the feasible one with the lower exact cost is certified (KKT signs) and
+used as the reference. How often that happens is asserted to stay rare (it never happens on the
+non-degenerate families at gamma <= 1e6). Compiled and interpreted runs are held to the same bits (tolerance 0).
 """
 
 from __future__ import annotations
@@ -733,7 +734,8 @@ def test_a_noise_multiplier_is_pinned_instead_of_cycling(monkeypatch: pytest.Mon
         u_star = rng.uniform(-0.5, 0.5, 4)
         u_star[0] = 1.2  # the unconstrained optimum lies beyond control 0's upper bound
         kw = dict(Wv=np.eye(3), Wu=np.eye(4), u_pref=u_star, gamma=1e6, i_max=20)
-        r = solve_wls(B, B @ u_star, -np.ones(4), np.ones(4), u0=np.clip(u_star, -1, 1), W0=np.array([1, 0, 0, 0]), **kw)
+        r = solve_wls(B, B @ u_star, -np.ones(4), np.ones(4), u0=np.clip(u_star, -1, 1), W0=np.array([1, 0, 0, 0]),
+                      **kw)
         assert r.converged and r.iterations < 20 and r.working_set[0] == 1
         checked += r.iterations >= 3  # freed once, blocked at a zero step, then the check
     assert checked >= 10
