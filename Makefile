@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 # The packages' bytecode is written here too: where PYTHONDONTWRITEBYTECODE is set, Python never writes it, and every
 # process would compile its sources again at start-up (about 0.04 s of CPU per process; docs/decisions.md).
 kernels: $(STAMP)
-	$(BIN)/python -m compileall -q fcs sitl ground tools
+	$(BIN)/python -m compileall -q plumbing fcs sitl ground tools
 	$(BIN)/python -c 'from fcs.allocation import wls, kernels; from sitl import rigid_body, step_kernel; \
 		print("WLS solver kernel:", wls.warm_up()); print("allocation kernels:", kernels.warm_up()); \
 		print("plant RK4 kernel:", rigid_body.warm_up()); print("plant period kernel:", step_kernel.warm_up())'

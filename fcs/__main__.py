@@ -1,13 +1,13 @@
 """``python -m fcs``: the flight-control process (same as ``vtol-fcs``).
 
 The first HEARTBEAT (MAV_STATE_BOOT) goes out before anything heavy is imported (:mod:`fcs.heartbeat`); the
-garbage collector waits until the loop starts (:mod:`fcs.startup`).
+garbage collector waits until the loop starts (:mod:`plumbing.startup`).
 """
 
 import signal
 import sys
 
-from fcs import startup
+from plumbing import startup
 
 
 def main() -> int:
@@ -15,7 +15,7 @@ def main() -> int:
     # Until the CLI has installed its stop handlers, SIGINT ends the process quietly (as SIGTERM does), instead of a
     # KeyboardInterrupt traceback from whatever module was importing (vtol-sim stopping a process still starting).
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-    with startup.paused():  # no garbage collection until the loop starts (fcs/startup.py)
+    with startup.paused():  # no garbage collection until the loop starts (plumbing/startup.py)
         from fcs.heartbeat import BootHeartbeat
 
         boot = BootHeartbeat.start(sys.argv[1:])

@@ -1,4 +1,5 @@
-"""Where the FCS's links are: pymavlink-style UDP URLs, the ports of instance N, and opening one UDP endpoint.
+"""Where the FCS's links are: pymavlink-style UDP URLs, those of instance N (its ports: :mod:`plumbing.ports`), and
+opening one UDP endpoint.
 
 Kept apart from :mod:`fcs.link` (and free of numpy and the control code) so that the start-up HEARTBEAT
 (:mod:`fcs.heartbeat`) can open the ground link before the heavy imports.
@@ -9,12 +10,9 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass
 
-__all__ = ["LinkError", "UrlSpec", "parse_url", "sim_url", "gcs_url", "open_udp", "MAX_INSTANCE"]
+from plumbing.ports import InstancePorts, instance_ports
 
-SIM_PORT_BASE = 14560
-GCS_PORT_BASE = 14550
-PORTS_PER_INSTANCE = 10
-MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
+__all__ = ["LinkError", "UrlSpec", "parse_url", "sim_url", "gcs_url", "open_udp"]
 
 
 class LinkError(ValueError):
@@ -44,21 +42,21 @@ def parse_url(url: str) -> UrlSpec:
     return UrlSpec(parts[0] != "udpout", parts[1], port)
 
 
-def _check_instance(instance: int) -> None:
-    if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= MAX_INSTANCE:
-        raise LinkError(f"instance must be an integer in 0..{MAX_INSTANCE} (got {instance!r})")
+def _ports(instance: int) -> InstancePorts:
+    try:
+        return instance_ports(instance)
+    except ValueError as exc:
+        raise LinkError(str(exc)) from None
 
 
 def sim_url(instance: int) -> str:
-    """The simulation link of instance N: ``udpin:127.0.0.1:14560 + 10 N``."""
-    _check_instance(instance)
-    return f"udpin:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * instance}"
+    """The simulation link of instance N: ``udpin:127.0.0.1:14560 + 20 N``."""
+    return f"udpin:127.0.0.1:{_ports(instance).sim}"
 
 
 def gcs_url(instance: int) -> str:
-    """The ground link of instance N: ``udpout:127.0.0.1:14550 + 10 N``."""
-    _check_instance(instance)
-    return f"udpout:127.0.0.1:{GCS_PORT_BASE + PORTS_PER_INSTANCE * instance}"
+    """The ground link of instance N: ``udpout:127.0.0.1:14550 + 20 N``."""
+    return f"udpout:127.0.0.1:{_ports(instance).ground}"
 
 
 def open_udp(spec: UrlSpec) -> tuple[socket.socket, tuple[str, int] | None]:

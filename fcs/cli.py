@@ -4,7 +4,7 @@ With no flags it pairs with ``vtol-sitl`` started with no flags: paper vehicle, 
 Configuration errors print one line naming the file, the key and the reason, and exit with status 2; a port
 that is already in use prints one line naming it and exits with status 6; other fatal errors exit with 1.
 SIGINT / SIGTERM end the loop cleanly (sockets closed, counters logged), and so does the death of the
-supervisor that passed ``--lifeline-fd`` (``fcs.lifeline``).
+supervisor that passed ``--lifeline-fd`` (``plumbing.lifeline``).
 """
 
 from __future__ import annotations
@@ -23,12 +23,11 @@ from typing import Callable
 
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
-from fcs.config import ALLOCATION_METHODS, ESTIMATORS, ConfigError, load_fcs, load_vehicle
+from fcs.config import ESTIMATORS, ConfigError, load_fcs, load_vehicle
 from fcs.heartbeat import BootHeartbeat, OpenedLink
-from fcs import startup
-from fcs.lifeline import watch_lifeline
+from plumbing import startup
+from plumbing.lifeline import watch_lifeline
 from fcs.link import (
-    MAX_INSTANCE,
     PLANT_COMPID,
     PLANT_SYSID,
     FcsLinks,
@@ -39,7 +38,10 @@ from fcs.link import (
     parse_url,
     sim_url,
 )
-from fcs.wire import KeyFileError, load_key
+from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_PORT_BUSY, EXIT_USAGE
+from plumbing.keys import KeyFileError, load_key
+from plumbing.methods import METHOD_NAMES
+from plumbing.ports import MAX_INSTANCE
 
 __all__ = ["main", "build_parser"]
 
@@ -47,10 +49,6 @@ PROG = "vtol-fcs"
 _ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = _ROOT / "configs" / "fcs.toml"
 DEFAULT_VEHICLE = _ROOT / "configs" / "vehicles" / "paper.toml"
-EXIT_OK = 0
-EXIT_FATAL = 1
-EXIT_USAGE = 2
-EXIT_PORT_BUSY = 6
 
 LOGGER = logging.getLogger(PROG)
 
@@ -112,20 +110,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="FCS settings (configs/fcs.toml)")
     p.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle file (configs/vehicles/*.toml)")
     p.add_argument("--instance", type=_instance, default=0,
-                   help="instance N: simulation udpin 14560 + 10 N, ground udpout 14550 + 10 N")
+                   help="instance N: simulation udpin 14560 + 20 N, ground udpout 14550 + 20 N")
     p.add_argument("--sim", type=_url, default=None, help="simulation link URL (overrides --instance)")
     p.add_argument("--gcs", type=_url, default=None, help="ground link URL (overrides --instance)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--spin-us", type=_spin_us, default=0,
                    help="lockstep: busy-poll the links this many microseconds before blocking (0 = block at once; "
                         "docs/decisions.md, Lockstep busy-poll)")
-    p.add_argument("--method", choices=ALLOCATION_METHODS, default=None, help="allocator (overrides the config)")
+    p.add_argument("--method", choices=METHOD_NAMES, default=None, help="allocator (overrides the config)")
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
                    help="truth: fly on the plant's ODOMETRY; ekf: on the estimate from HIL_SENSOR/HIL_GPS "
                         "(overrides [estimation] estimator)")
     p.add_argument("--armed", action="store_true", help="arm at start (lockstep: simulation time starts at once)")
     p.add_argument("--lifeline-fd", type=int, default=None,
-                   help="end when this pipe reads EOF (the supervisor died; see fcs.lifeline)")
+                   help="end when this pipe reads EOF (the supervisor died; see plumbing.lifeline)")
     p.add_argument("--key", type=Path, default=None,
                    help="MAVLink 2 signing key file (first line the passphrase, mode 0600): sign everything, accept "
                         "only frames signed with it on both links")
@@ -165,7 +163,7 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
         raise
     links = FcsLinks(app, sim, gcs)
     runtime = FcsRuntime(links, stop, spin_s=args.spin_us * 1e-6)
-    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (fcs/startup.py)
+    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (plumbing/startup.py)
     LOGGER.info("vehicle %s, allocator %s, mode %s, estimator %s, %s", vehicle.name, app.method, args.mode,
                 app.control.estimator_kind, "armed" if args.armed else "disarmed (arm to start)")
     LOGGER.info("start-up: %.2f s CPU, %d objects frozen, %d collections", started.cpu_s, started.frozen_objects,
@@ -235,5 +233,5 @@ def _main(argv: list[str] | None, boot: BootHeartbeat | None) -> int:
     except PortBusy as exc:
         return _error(exc, EXIT_PORT_BUSY)
     except OSError as exc:
-        return _error(exc, EXIT_FATAL)
+        return _error(exc, EXIT_FAILED)
     return EXIT_OK

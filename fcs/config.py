@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from fcs.arrays import readonly_floats
+from plumbing.methods import METHOD_NAMES
 
 __all__ = [
     "AllocationSettings",
@@ -31,7 +32,6 @@ __all__ = [
     "OuterGains",
     "PilotLimits",
     "VehicleConfig",
-    "ALLOCATION_METHODS",
     "CA2_JACOBIANS",
     "CA3_WEIGHTINGS",
     "COMPLEMENTARY_FILTERS",
@@ -41,7 +41,6 @@ __all__ = [
     "load_vehicle",
 ]
 
-ALLOCATION_METHODS: tuple[str, ...] = ("pinv", "ca1", "ca2", "ca3")
 CA2_JACOBIANS: tuple[str, ...] = ("analytic", "finite_difference")
 CA3_WEIGHTINGS: tuple[str, ...] = ("cartesian", "paper")
 ESTIMATORS: tuple[str, ...] = ("truth", "ekf")
@@ -455,7 +454,7 @@ def load_vehicle(path: str | Path) -> VehicleConfig:
 
 def _load_allocation(table: _Table) -> AllocationSettings:
     settings = AllocationSettings(
-        method=table.string("method", choices=ALLOCATION_METHODS),
+        method=table.string("method", choices=METHOD_NAMES),
         gamma=table.number("gamma", gt=0.0),
         i_max=table.integer("i_max", ge=1),
         wv=readonly_floats(table.numbers("wv_fx_fz_m", length=3, gt=0.0)),

@@ -1,12 +1,12 @@
 """The FCS's MAVLink endpoints, the one dispatch place per link, and the two runtime loops.
 
-Simulation link (``udpin:127.0.0.1:14560 + 10 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` and
+Simulation link (``udpin:127.0.0.1:14560 + 20 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` and
 ``ODOMETRY`` for each step (with sensors: ``HIL_GPS`` when a fix is due and ``HIL_SENSOR`` last, decoded by
 :mod:`fcs.sensor_messages`), one datagram; the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards
-MAV_CMD_INJECT_FAILURE, one datagram. Ground link (``udpout:127.0.0.1:14550 + 10 N``): each step's telemetry in
+MAV_CMD_INJECT_FAILURE, one datagram. Ground link (``udpout:127.0.0.1:14550 + 20 N``): each step's telemetry in
 one datagram out; parameters, setpoints and commands in.
 
-Framing, signing and decoding are :mod:`fcs.wire`'s; each UDP datagram is parsed on its own, and what cannot be
+Framing, signing and decoding are :mod:`plumbing.wire`'s; each UDP datagram is parsed on its own, and what cannot be
 used is dropped and counted, never fatal. :class:`MavSocket` pins its peer (docs/decisions.md, "Pinned peers");
 every accepted message then goes through :meth:`FcsLinks.dispatch_sim` or :meth:`FcsLinks.dispatch_ground`, the
 single place per link where inbound traffic is judged. A lockstep state whose time is neither a re-send nor one
@@ -39,12 +39,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fcs.addresses import MAX_INSTANCE, LinkError, UrlSpec, gcs_url, open_udp, parse_url, sim_url
+from fcs.addresses import LinkError, UrlSpec, gcs_url, open_udp, parse_url, sim_url
 from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput
 from fcs.clock import Clock, LockstepClock
 from fcs.faults import Severity
 from fcs.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 from fcs.mav_services import requested_message
 from fcs.params import param_id_text
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
@@ -57,7 +57,7 @@ from fcs.setpoints import (
     VelocitySetpoint,
 )
 from fcs.telemetry import CommandAck, Outgoing, StatusText, TelemetryEncoder
-from fcs.wire import Codec
+from plumbing.wire import Codec
 
 __all__ = [
     "LinkError",
@@ -119,7 +119,7 @@ def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
 
 
 class MavSocket:
-    """One UDP endpoint of the FCS with the wire codec (:mod:`fcs.wire`; sysid 1, compid 1).
+    """One UDP endpoint of the FCS with the wire codec (:mod:`plumbing.wire`; sysid 1, compid 1).
 
     The peer is pinned: ``udpout`` sends to (and hears only) its configured address; ``udpin`` pins the first
     address whose datagram carries a frame from ``accept_ids``. Datagrams from any other address are dropped
@@ -133,7 +133,7 @@ class MavSocket:
     url
         ``udpin:HOST:PORT`` or ``udpout:HOST:PORT``.
     key
-        32-byte signing key (:func:`fcs.wire.load_key`), None for unsigned traffic.
+        32-byte signing key (:func:`plumbing.keys.load_key`), None for unsigned traffic.
     accept_ids
         (sysid, compid) pairs whose frames are taken; None takes every sender (the ground link).
     opened
@@ -228,7 +228,7 @@ class MavSocket:
 
     def receive(self) -> list[Any]:
         """Every acceptable message that has arrived (non-blocking): the plant's per-step messages
-        (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`fcs.wire.Frame.record`), the rest as pymavlink
+        (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`plumbing.wire.Frame.record`), the rest as pymavlink
         message objects."""
         out: list[Any] = []
         while True:

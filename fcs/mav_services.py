@@ -26,7 +26,7 @@ from __future__ import annotations
 import struct
 
 from fcs.faults import Fault
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 __all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "ftp_nak_payload", "requested_message", "sensor_bits"]
 

@@ -14,35 +14,32 @@ from typing import Mapping
 
 import numpy as np
 
+from plumbing.methods import METHOD_BY_CODE, METHOD_CODES, METHOD_NAMES
+
 __all__ = [
     "ParamError",
     "ParamSpec",
     "ParamValue",
     "ParamTable",
     "PARAM_SPECS",
-    "METHOD_CODES",
     "method_code",
     "method_name",
     "param_id_text",
 ]
 
-METHOD_CODES: tuple[str, ...] = ("pinv", "ca1", "ca2", "ca3")
-"""CA_METHOD value -> allocator method name (0 pinv, 1 ca1, 2 ca2, 3 ca3)."""
-
-
 def method_code(method: str) -> int:
-    """CA_METHOD code of an allocator method name."""
+    """CA_METHOD code of an allocator method name (:mod:`plumbing.methods`)."""
     if method not in METHOD_CODES:
-        raise ParamError(f"unknown allocator method {method!r} (one of {', '.join(METHOD_CODES)})")
-    return METHOD_CODES.index(method)
+        raise ParamError(f"unknown allocator method {method!r} (one of {', '.join(METHOD_NAMES)})")
+    return METHOD_CODES[method]
 
 
 def method_name(code: float) -> str:
-    """Allocator method name of a CA_METHOD code."""
+    """Allocator method name of a CA_METHOD code (:mod:`plumbing.methods`)."""
     i = int(code)
-    if i != code or not 0 <= i < len(METHOD_CODES):
-        raise ParamError(f"CA_METHOD must be one of 0..{len(METHOD_CODES) - 1} (got {code})")
-    return METHOD_CODES[i]
+    if i != code or i not in METHOD_BY_CODE:
+        raise ParamError(f"CA_METHOD must be one of {min(METHOD_BY_CODE)}..{max(METHOD_BY_CODE)} (got {code})")
+    return METHOD_BY_CODE[i]
 
 
 class ParamError(ValueError):
@@ -62,7 +59,8 @@ class ParamSpec:
 
 
 PARAM_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("CA_METHOD", 0, 3, integer=True, description="allocator: 0 pinv, 1 ca1, 2 ca2, 3 ca3"),
+    ParamSpec("CA_METHOD", min(METHOD_BY_CODE), max(METHOD_BY_CODE), integer=True,
+              description="allocator: " + ", ".join(f"{code} {name}" for code, name in METHOD_BY_CODE.items())),
     ParamSpec("CA_IMAX", 1, 100, integer=True, description="active-set iteration budget i_max"),
     ParamSpec("CA_GAMMA", 1.0, 1.0e9, description="primary-objective weight gamma"),
     ParamSpec("CA_WV_FX", 1.0e-3, 1.0e3, description="Wv entry of F_X"),

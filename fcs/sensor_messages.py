@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from fcs.estimation import GpsFix, ImuSample, SensorStep
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 __all__ = ["SensorState", "carry_over", "decode_hil_sensor", "decode_hil_gps", "GPS_ORIGIN_LAT_DEG", "EARTH_RADIUS_M",
            "REQUIRED_FIELDS"]

@@ -20,7 +20,7 @@ import numpy as np
 
 from fcs.faults import to_int32
 from fcs.heartbeat import heartbeat_values
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 from fcs.mav_services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
 from fcs.params import ParamValue
 
@@ -250,7 +250,7 @@ def _name10(text: str) -> bytes:
 
 Outgoing = tuple[type, tuple[Any, ...]]
 """One message to send: its pymavlink class and its field values in the class's constructor order (``fieldnames``;
-arrays as sequences, char arrays as bytes), every field given. The link's codec (:meth:`fcs.wire.Codec.encode_values`)
+arrays as sequences, char arrays as bytes), every field given. The link's codec (:meth:`plumbing.wire.Codec.encode_values`)
 frames it; no pymavlink message object is built on the way (``cls(*values)`` is the same message)."""
 
 _HEARTBEAT = mavlink2.MAVLink_heartbeat_message

@@ -58,7 +58,7 @@ from typing import Callable, Sequence, Union
 import numpy as np
 
 from ground.filekeys import FileKeyError, FileKeys
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Where an ACM given by its name is found (``vtol-sim run acm1``, ``vtol-gcs acm run acm1``; :func:`resolve_acm`).

@@ -54,7 +54,7 @@ from ground.acm import (
 from ground.constraints import ConstraintActivation, constraints_activated, working_set_status
 from ground.decode import PacketDecoder
 from ground.link import StatusTextAssembler
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 from ground.tlog import SequenceTracker, iter_tlog
 
 CONTROL_PERIOD_S = 0.01          # DESIGN §2: 100 Hz; one telemetry sample per control step

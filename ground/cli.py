@@ -1,4 +1,4 @@
-"""What the ground's command-line programs share: exit codes, the usage error, the parser that raises it, and
+"""What the ground's command-line programs share: the usage error, the parser that raises it, and
 argument parsing with logging set up (``vtol-gcs`` and ``vtol-sim``)."""
 
 from __future__ import annotations
@@ -12,17 +12,9 @@ import threading
 from types import FrameType
 from typing import Callable, Iterator, Sequence
 
-__all__ = ["EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_CHECK", "EXIT_OUTPUT", "EXIT_LOCKED", "EXIT_PORT_BUSY",
-           "EXIT_INTERRUPTED", "UsageError", "Parser", "parse_args"]
+from plumbing.exits import EXIT_USAGE
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_CHECK = 3        # vtol-sim --check: a violation, a missed final target or a rejected setpoint
-EXIT_OUTPUT = 4       # an output cannot be written (bad --out, disk full); the message names the path
-EXIT_LOCKED = 5       # vtol-sim: another run holds --out
-EXIT_PORT_BUSY = 6    # a port of the instance is in use; the message names the port
-EXIT_INTERRUPTED = 130
+__all__ = ["UsageError", "Parser", "parse_args"]
 
 
 class UsageError(ValueError):

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 
 from fastcrc.crc16 import mcrf4xx
 
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 __all__ = ["PacketDecoder"]
 

@@ -1,6 +1,6 @@
 """``vtol-gcs`` (also ``python -m ground.gcs``): the ground station's command line.
 
-Subcommands (each takes ``--instance N``: ground link on 127.0.0.1:14550 + 10 N; ``--port P`` overrides it)::
+Subcommands (each takes ``--instance N``: ground link on 127.0.0.1:14550 + 20 N; ``--port P`` overrides it)::
 
     status [--once]                          live one-screen view (mode, armed, references, actuators, faults, CA)
     arm | disarm [--force]                   in flight the FCS refuses a disarm unless forced (thrusts ramp to 0)
@@ -64,10 +64,6 @@ from ground.acm import (
 )
 from ground.analysis import decode_faults, working_set_status
 from ground.cli import (
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_OK,
-    EXIT_USAGE,
     Parser,
     UsageError,
     integer_option,
@@ -75,12 +71,14 @@ from ground.cli import (
 )
 from ground.limits import SetpointLimits, first_problem, from_params, setpoint_problem
 from ground.link import GroundLink, LinkError, command_name
-from ground.mav import mavlink2
-from ground.wire import KeyFileError, load_key
+from plumbing.dialect import mavlink2
+from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from plumbing.keys import KeyFileError, load_key
+from plumbing.methods import METHOD_BY_CODE, METHOD_CODES
+from plumbing.ports import MAX_INSTANCE
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-gcs"
-METHOD_CODES = {"pinv": 0, "ca1": 1, "ca2": 2, "ca3": 3}
 MODE_NAMES = {value: name for name, value in CUSTOM_MODES.items()}
 SP_QUEUED = "SP_QUEUED"
 CLOCK_GRACE_S = 0.5
@@ -322,8 +320,7 @@ def check_method(link: GroundLink, method: str) -> None:
     """
     code = int(round(link.param_read("CA_METHOD").value))
     if code != METHOD_CODES[method]:
-        names = {v: k for k, v in METHOD_CODES.items()}
-        actual = names[code] if code in names else str(code)
+        actual = METHOD_BY_CODE[code] if code in METHOD_BY_CODE else str(code)
         raise LinkError(f"the FCS runs allocator {actual} (CA_METHOD = {code}), expected {method}")
 
 
@@ -429,7 +426,7 @@ def _nonnegative(text: str) -> float:
 _port = integer_option("--port", 1, 65535)
 
 
-_instance = integer_option("--instance", 0, 5000)
+_instance = integer_option("--instance", 0, MAX_INSTANCE)
 
 
 def _common_options(*, with_instance: bool, top: bool) -> argparse.ArgumentParser:
@@ -439,7 +436,7 @@ def _common_options(*, with_instance: bool, top: bool) -> argparse.ArgumentParse
     default = (lambda value: value) if top else (lambda value: argparse.SUPPRESS)
     flags = ("--instance", "--sitl-instance") if with_instance else ("--sitl-instance",)
     common.add_argument(*flags, dest="sitl_instance", type=_instance, default=default(0),
-                        help="SITL instance N (ground port 14550 + 10 N)")
+                        help="SITL instance N (ground port 14550 + 20 N)")
     common.add_argument("--port", type=_port, default=default(None),
                         help="listen on this UDP port instead of the instance's (e.g. behind a MAVProxy --out)")
     common.add_argument("--timeout", type=_positive, default=default(5.0),

@@ -1,11 +1,11 @@
 """The ground-link client: a raw UDP MAVLink endpoint with its own tlog recorder.
 
-The FCS sends its ground link (``udpout``) to ``127.0.0.1:14550 + 10 N`` (docs/architecture.md §5); the ground
+The FCS sends its ground link (``udpout``) to ``127.0.0.1:14550 + 20 N`` (docs/architecture.md §5); the ground
 station listens there (``udpin``; sysid 255, compid 190) and answers to the address the FCS's packets come from.
 It sends a HEARTBEAT at 1 Hz of wall time once the FCS is known.
 
 Only the FCS is heard (sysid 1, compid 1, from the address of its first packet; with a key only packets
-signed with it, the signature checked before the replay timestamp: :mod:`ground.wire`); what is refused is
+signed with it, the signature checked before the replay timestamp: :mod:`plumbing.signing`); what is refused is
 counted and never recorded. Everything accepted (every datagram, split into its MAVLink packets) and everything
 sent is written to the tlog (:mod:`ground.tlog`) by a receiver thread that does not decode telemetry: a lockstep run at maximum speed
 streams many thousands of packets per second. Only the messages the link itself needs (HEARTBEAT, COMMAND_ACK,
@@ -31,9 +31,10 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from ground.closing import Closing
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_packets
-from ground.wire import Verifier, setup_signing
+from plumbing.ports import instance_ports
+from plumbing.signing import Verifier, setup_signing
 
 LOG = logging.getLogger(__name__)
 
@@ -41,9 +42,6 @@ GROUND_SYSID = 255
 GROUND_COMPID = 190
 FCS_SYSID = 1
 FCS_COMPID = 1
-GROUND_BASE_PORT = 14550
-SIM_BASE_PORT = 14560
-INSTANCE_PORT_STEP = 10
 LOCALHOST = "127.0.0.1"
 DEFAULT_RCVBUF_BYTES = 32 << 20
 CONTROL_HISTORY = 4096
@@ -78,20 +76,13 @@ MAV_CMD_NAMES = {value: entry.name for value, entry in mavlink2.enums["MAV_CMD"]
 
 
 def ground_port(instance: int) -> int:
-    """Ground-link UDP port of SITL instance ``instance`` (docs/architecture.md §5)."""
-    _check_instance(instance)
-    return GROUND_BASE_PORT + INSTANCE_PORT_STEP * instance
+    """Ground-link UDP port of SITL instance ``instance`` (:func:`plumbing.ports.instance_ports`)."""
+    return instance_ports(instance).ground
 
 
 def sim_port(instance: int) -> int:
-    """Simulation-link UDP port of SITL instance ``instance`` (docs/architecture.md §5)."""
-    _check_instance(instance)
-    return SIM_BASE_PORT + INSTANCE_PORT_STEP * instance
-
-
-def _check_instance(instance: int) -> None:
-    if not isinstance(instance, int) or isinstance(instance, bool) or not 0 <= instance <= 5000:
-        raise ValueError(f"instance must be an integer in 0..5000 (got {instance!r})")
+    """Simulation-link UDP port of SITL instance ``instance`` (:func:`plumbing.ports.instance_ports`)."""
+    return instance_ports(instance).sim
 
 
 class LinkError(RuntimeError):
@@ -190,12 +181,12 @@ def command_name(command: int) -> str:
 
 
 class GroundLink(Closing):
-    """MAVLink ground-link client (udpin on 127.0.0.1:14550 + 10 N) recording a tlog.
+    """MAVLink ground-link client (udpin on 127.0.0.1:14550 + 20 N) recording a tlog.
 
     Parameters
     ----------
     instance
-        SITL instance number N (ports 14550 + 10 N).
+        SITL instance number N (ports 14550 + 20 N).
     port
         Explicit listening port (overrides ``instance``).
     tlog_path
@@ -207,7 +198,7 @@ class GroundLink(Closing):
     wall_clock_us
         Source of the tlog timestamps (microseconds since the Unix epoch); injectable for tests.
     key
-        32-byte MAVLink 2 signing key (:func:`ground.wire.load_key`): everything sent is signed, and only packets
+        32-byte MAVLink 2 signing key (:func:`plumbing.keys.load_key`): everything sent is signed, and only packets
         signed with it are taken (checked before anything else, the signature before the replay timestamp).
 
     repin_silence_s

@@ -80,14 +80,6 @@ from ground.analysis import (
 )
 from ground.campaign import cli as campaign_cli
 from ground.cli import (
-    EXIT_CHECK,
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_LOCKED,
-    EXIT_OK,
-    EXIT_OUTPUT,
-    EXIT_PORT_BUSY,
-    EXIT_USAGE,
     Interrupted,
     Parser,
     UsageError,
@@ -96,12 +88,23 @@ from ground.cli import (
     signals_interrupt,
 )
 from ground.figures import FigurePool, RunData, event_markers, write_figures
-from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline, wait_plant
+from ground.gcs import arm, check_method, upload_timeline, wait_plant
 from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 from ground.procs import ProcessCrashed, Supervisor, child_env, udp_port_free
-from ground.wire import KeyFileError, load_key
+from plumbing.exits import (
+    EXIT_CHECK,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_LOCKED,
+    EXIT_OK,
+    EXIT_OUTPUT,
+    EXIT_PORT_BUSY,
+    EXIT_USAGE,
+)
+from plumbing.keys import KeyFileError, load_key
+from plumbing.methods import METHOD_CODES
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-sim"
@@ -221,7 +224,7 @@ def find_free_instance(rng: random.Random | None = None, *, low: int = 1, high: 
         n = low + (start + offset) % count
         if not busy_ports(n):
             return n
-    raise PortBusy(f"no free instance in {low}..{high} (ports 14550 + 10 N and 14560 + 10 N all in use)")
+    raise PortBusy(f"no free instance in {low}..{high} (ports 14550 + 20 N and 14560 + 20 N all in use)")
 
 
 def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,

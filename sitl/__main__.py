@@ -3,11 +3,11 @@
 import signal
 import sys
 
-from sitl import startup
+from plumbing import startup
 
 
 def _main() -> int:
-    with startup.paused():  # no garbage collection until the loop starts (sitl/startup.py)
+    with startup.paused():  # no garbage collection until the loop starts (plumbing/startup.py)
         from sitl.cli import main
 
         return main()

@@ -10,7 +10,7 @@ Exit codes: 0 after ``--duration`` or on SIGINT/SIGTERM (the truth log is comple
 configuration, 4 when the truth log cannot be written (bad directory, disk full: the rows written before stay
 readable, see ``sitl.truthlog``), 6 when the socket's port is in use, 1 for other fatal errors. A fatal error
 prints one line, ``vtol-sitl: error: <reason>`` (naming the file for exit 4, the URL for exit 6), on stderr.
-The plant also stops cleanly when the supervisor that passed ``--lifeline-fd`` dies (``sitl.lifeline``).
+The plant also stops cleanly when the supervisor that passed ``--lifeline-fd`` dies (``plumbing.lifeline``).
 """
 
 from __future__ import annotations
@@ -35,15 +35,16 @@ import numpy as np
 from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
 from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
 from sitl.failures import FailureKind, FailureUnit
-from sitl import startup
-from sitl.lifeline import watch_lifeline
-from sitl.mav import mavlink2
+from plumbing import startup
+from plumbing.lifeline import watch_lifeline
+from plumbing.dialect import mavlink2
 from sitl.sensors import SensorConfig, SensorSuite, load_sensors
-from sitl.wire import KeyFileError, load_key
+from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_OUTPUT, EXIT_PORT_BUSY, EXIT_USAGE
+from plumbing.keys import KeyFileError, load_key
+from plumbing.ports import MAX_INSTANCE
 from sitl.link import (
     DEFAULT_RESEND_MIN_S,
     DEFAULT_RESEND_TIMEOUT_S,
-    MAX_INSTANCE,
     FailureQueue,
     FailureRequest,
     FailureRequestError,
@@ -66,11 +67,6 @@ simulator, not an autopilot, booting."""
 LOGGER = logging.getLogger("sitl.cli")
 PROG = "vtol-sitl"
 DEFAULT_VEHICLE = Path(__file__).resolve().parent.parent / "configs" / "vehicles" / "paper.toml"
-EXIT_OK = 0
-EXIT_FATAL = 1
-EXIT_USAGE = 2
-EXIT_OUTPUT = 4
-EXIT_PORT_BUSY = 6
 UNIT_NAMES = {"thrust": FailureUnit.THRUST, "tilt": FailureUnit.TILT}
 
 
@@ -210,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Plant process of the VTOL SITL stack (MAVLink 2, lockstep or real time).")
     parser.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle file (configs/vehicles/*.toml)")
     parser.add_argument("--truth", type=Path, default=None, help="plant-only truth override file (configs/plant/*.toml)")
-    parser.add_argument("--instance", type=_instance, default=0, help=f"instance N (0..{MAX_INSTANCE}): FCS port 14560 + 10 N")
+    parser.add_argument("--instance", type=_instance, default=0, help=f"instance N (0..{MAX_INSTANCE}): FCS port 14560 + 20 N")
     parser.add_argument("--connect", default=None, help="pymavlink URL, overrides the instance default (udpout:127.0.0.1:14560)")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--speed", type=parse_speed, default=1.0, help="lockstep pacing: 1 = real time, max, or a factor")
@@ -243,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="sensor file (configs/plant/sensors_default.toml): send HIL_SENSOR/HIL_GPS, not ODOMETRY")
     parser.add_argument("--seed", type=_seed, default=None, help="sensor noise seed (overrides the sensor file's)")
     parser.add_argument("--lifeline-fd", type=int, default=None,
-                        help="end when this pipe reads EOF (the supervisor died; see sitl.lifeline)")
+                        help="end when this pipe reads EOF (the supervisor died; see plumbing.lifeline)")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     return parser
 
@@ -388,7 +384,7 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
         recorder = TruthLog(args.log, vehicle) if args.log is not None else None
     except TruthLogError as exc:
         raise OutputError(exc.strerror) from exc
-    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (sitl/startup.py)
+    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (plumbing/startup.py)
     try:
         LOGGER.info("plant %r on %s, %s mode, speed %s, %s", vehicle.name, url, args.mode,
                     "max" if args.speed is None else f"{args.speed:g}",
@@ -419,7 +415,7 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
 
 
 def write_stats(path: Path, counters: LinkCounters, started: startup.StartUp | None = None) -> None:
-    """The link counters, and what the start-up cost (:mod:`sitl.startup`), as JSON (``--stats``); a write error is
+    """The link counters, and what the start-up cost (:mod:`plumbing.startup`), as JSON (``--stats``); a write error is
     logged, never fatal at exit."""
     report: dict[str, object] = {"sim_link": counters.as_dict()}
     if started is not None:
@@ -432,7 +428,7 @@ def write_stats(path: Path, counters: LinkCounters, started: startup.StartUp | N
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``vtol-sitl``; returns the exit code. No garbage collection until the loop starts
-    (:mod:`sitl.startup`; ``python -m sitl`` pauses it from its first line)."""
+    (:mod:`plumbing.startup`; ``python -m sitl`` pauses it from its first line)."""
     with startup.paused():
         return _main(argv)
 
@@ -471,5 +467,5 @@ def _main(argv: list[str] | None) -> int:
     except (OSError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         cause = exc if isinstance(exc, OSError) and exc.errno is not None else exc.__cause__
-        return EXIT_PORT_BUSY if isinstance(cause, OSError) and cause.errno == errno.EADDRINUSE else EXIT_FATAL
+        return EXIT_PORT_BUSY if isinstance(cause, OSError) and cause.errno == errno.EADDRINUSE else EXIT_FAILED
     return EXIT_OK

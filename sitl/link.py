@@ -6,7 +6,7 @@ the plant sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, order
 (``sitl.sensors``) it sends ``ACTUATOR_OUTPUT_STATUS``, ``HIL_GPS`` when a fix is due, and ``HIL_SENSOR`` last
 instead of ODOMETRY (:func:`step_values` gives a step's messages as field values, encoded straight into frames;
 :func:`step_messages` the same as pymavlink objects), all of a step in one datagram. Framing, signing and decoding
-are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`UdpTransport`); each datagram is parsed on its own,
+are :mod:`plumbing.wire`'s, on a plain non-blocking socket (:class:`UdpTransport`); each datagram is parsed on its own,
 only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"), and every accepted frame goes through
 :meth:`PlantEndpoint.dispatch_frame` (a pymavlink object through :meth:`PlantEndpoint.dispatch`): the handlers
 behind those two are the one place where inbound traffic is judged. A lockstep state is re-sent after
@@ -36,9 +36,10 @@ import numpy as np
 from sitl import failures
 from sitl.clock import Clock, LockstepPacer, RealTimeTicker
 from sitl.failures import FailureKind, FailureUnit
-from sitl.mav import mavlink2
+from plumbing.dialect import mavlink2
 from sitl.sensors import GPS_ORIGIN_LON_DEG, SensorFrame, SensorSuite
-from sitl.wire import Codec, Frame
+from plumbing.ports import instance_ports
+from plumbing.wire import Codec, Frame
 
 LOGGER = logging.getLogger(__name__)
 
@@ -52,9 +53,6 @@ SIM_LINK_MESSAGES = (  # the codec's hot set on the simulation link, both direct
     mavlink2.MAVLink_hil_sensor_message, mavlink2.MAVLink_hil_gps_message,
     mavlink2.MAVLink_hil_actuator_controls_message, mavlink2.MAVLink_command_long_message,
     mavlink2.MAVLink_command_ack_message)
-SIM_PORT_BASE = 14560
-PORTS_PER_INSTANCE = 10
-MAX_INSTANCE = (65535 - SIM_PORT_BASE) // PORTS_PER_INSTANCE
 STEP_USEC = 10_000
 STEP_S = STEP_USEC * 1e-6
 DEFAULT_RESEND_TIMEOUT_S = 0.2   # the longest wait before a re-send (backing off from a slow or absent FCS)
@@ -77,16 +75,14 @@ HIL_SENSOR_FIELDS = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_UPDA
 
 
 def sim_url_for_instance(instance: int) -> str:
-    """Return the plant's default connection URL for instance ``instance`` (FCS port 14560 + 10 N).
+    """Return the plant's default connection URL for instance ``instance`` (FCS port 14560 + 20 N).
 
     Raises
     ------
     ValueError
-        If ``instance`` is not an integer in 0..MAX_INSTANCE.
+        If ``instance`` is not an integer in 0..MAX_INSTANCE (:mod:`plumbing.ports`).
     """
-    if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= MAX_INSTANCE:
-        raise ValueError(f"instance must be an integer in 0..{MAX_INSTANCE}, got {instance!r}")
-    return f"udpout:127.0.0.1:{SIM_PORT_BASE + PORTS_PER_INSTANCE * instance}"
+    return f"udpout:127.0.0.1:{instance_ports(instance).sim}"
 
 
 class PlantLike(Protocol):
@@ -327,7 +323,7 @@ def _gps_request(type_int: int, instance: int, offset_m: float, effect_usec: int
 def step_values(n_thrusters: int, time_usec: int, state: np.ndarray, actuator_position: np.ndarray,
                 frame: SensorFrame | None) -> list[tuple[type, tuple[Any, ...]]]:
     """The messages of one step, in sending order, as (pymavlink message class, field values in its constructor
-    order, extension fields included: what :meth:`sitl.wire.Codec.encode_all` takes).
+    order, extension fields included: what :meth:`plumbing.wire.Codec.encode_all` takes).
 
     Without sensors: ACTUATOR_OUTPUT_STATUS, ODOMETRY (architecture §5). With a sensor frame:
     ACTUATOR_OUTPUT_STATUS, HIL_GPS (when a fix is due; time_usec = the time the fix is valid for), HIL_SENSOR
@@ -566,12 +562,12 @@ class PlantEndpoint:
 
     Only the FCS is heard: datagrams from any address but the transport's peer, and frames from any ids but the
     FCS's (1/1), are dropped and counted; with a key every unsigned, badly signed or replayed frame too
-    (:mod:`sitl.wire`). MAV_CMD_INJECT_FAILURE is taken only from the FCS unless ``allow_inject`` (tests).
+    (:mod:`plumbing.wire`). MAV_CMD_INJECT_FAILURE is taken only from the FCS unless ``allow_inject`` (tests).
 
     Parameters
     ----------
     url : str
-        ``udpout:127.0.0.1:<14560 + 10 N>`` (the FCS listens with udpin), or ``udpin:HOST:PORT``.
+        ``udpout:127.0.0.1:<14560 + 20 N>`` (the FCS listens with udpin), or ``udpin:HOST:PORT``.
     u_min, u_max : numpy.ndarray
         (2n,) the plant's actuator limits, ordered as u = [T_1..T_n, Gamma_1..Gamma_n] (failure requests are
         validated against them).

@@ -29,7 +29,7 @@ thrust accelerating at its limit with dt = 1 ms), far below anything the 10 ms c
 
 :meth:`RigidBody.integrate` runs the RK4 inner loop (:func:`_integrate_loop`, unrolled on scalars, same equations as
 :func:`derivative`; the tests compare it with scipy's DOP853 on :func:`derivative`) compiled by numba when it is
-installed (:mod:`sitl.compiled`), interpreted otherwise: the same floating-point operations in the same order
+installed (:mod:`plumbing.compiled`), interpreted otherwise: the same floating-point operations in the same order
 (the tests hold the two bit-identical).
 """
 
@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl import compiled
+from plumbing import compiled
 
 __all__ = ["RigidBody", "STATE_SIZE", "derivative", "integrator", "rk4_step", "warm_up"]
 

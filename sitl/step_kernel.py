@@ -13,7 +13,7 @@ loop (:mod:`sitl.rigid_body`):
    :meth:`sitl.rigid_body.RigidBody.forces`); the moment M = lift . x_i is left to the caller (a BLAS matrix-vector
    product, see below).
 
-Written once, in the subset of Python that numba compiles and CPython runs alike (:mod:`sitl.compiled`; all of it in
+Written once, in the subset of Python that numba compiles and CPython runs alike (:mod:`plumbing.compiled`; all of it in
 this one file, so numba's cache, which watches the file of the function it compiles, never serves a stale kernel).
 It repeats, operation for operation, the numpy code it replaced, so a run flies the same bits
 (tests/sitl/test_step_kernel.py holds it to the vectorised references ``ActuatorBank.step``, ``FailureTable.physical``
@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from sitl import compiled
+from plumbing import compiled
 from sitl.failures import FailureKind
 
 __all__ = ["advance_actuators", "actuators", "period", "period_kernel", "point_forces", "warm_up", "FAIL_ROWS",

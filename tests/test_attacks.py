@@ -9,7 +9,7 @@ import struct
 
 import pytest
 
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 from tools.attacks import (
     LOCKOUT_TIMESTAMP,
     ROLES,

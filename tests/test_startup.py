@@ -1,21 +1,16 @@
-"""The end of the FCS's and the plant's start-up (fcs/startup.py, sitl/startup.py: one module in each package, which
-never import one another): every object alive then is frozen out of the collector's reach, what the loop makes
-afterwards is still collected, and the start-up CPU is the process's own. Each test runs on both copies, and the
-copies must not drift."""
+"""The end of the FCS's and the plant's start-up (plumbing/startup.py): every object alive then is frozen out of the
+collector's reach, what the loop makes afterwards is still collected, and the start-up CPU is the process's own."""
 
 from __future__ import annotations
 
 import gc
-import importlib
 import time
 import weakref
 from collections.abc import Iterator
-from pathlib import Path
-from types import ModuleType
 
 import pytest
 
-PACKAGES = ("fcs", "sitl")
+from plumbing import startup
 
 
 class _Node:
@@ -23,12 +18,6 @@ class _Node:
 
     def __init__(self) -> None:
         self.other: _Node | None = None
-
-
-@pytest.fixture(params=PACKAGES)
-def startup(request: pytest.FixtureRequest) -> ModuleType:
-    """The package's start-up module."""
-    return importlib.import_module(f"{request.param}.startup")
 
 
 @pytest.fixture
@@ -44,7 +33,7 @@ def frozen_world() -> Iterator[None]:
         gc.enable()
 
 
-def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected(startup: ModuleType, frozen_world: None) -> None:
+def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected(frozen_world: None) -> None:
     long_lived = [_Node() for _ in range(2000)]  # stands for the configuration or the vehicle, the kernels
     # The earlier tests' garbage collected now, and no collection until the freeze (as in the paused start-up):
     # a collection in between would free some of what was counted (seen in the full suite: 9 fewer frozen)
@@ -75,7 +64,7 @@ def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected
     assert 0 < report["tracked_objects_at_exit"] < started.frozen_objects / 100
 
 
-def test_no_collection_runs_while_the_start_up_is_paused_and_the_loop_has_the_collector(startup: ModuleType, frozen_world: None) -> None:
+def test_no_collection_runs_while_the_start_up_is_paused_and_the_loop_has_the_collector(frozen_world: None) -> None:
     before = sum(g["collections"] for g in gc.get_stats())
     with startup.paused():
         assert not gc.isenabled()
@@ -92,7 +81,7 @@ def test_no_collection_runs_while_the_start_up_is_paused_and_the_loop_has_the_co
     assert gc.isenabled()
 
 
-def test_a_failed_start_up_leaves_the_collector_as_it_was(startup: ModuleType, frozen_world: None) -> None:
+def test_a_failed_start_up_leaves_the_collector_as_it_was(frozen_world: None) -> None:
     with pytest.raises(RuntimeError, match="bad config"):
         with startup.paused():
             raise RuntimeError("bad config")
@@ -107,10 +96,3 @@ def test_a_failed_start_up_leaves_the_collector_as_it_was(startup: ModuleType, f
     assert not gc.isenabled()
     startup.finish()  # outside any pause (that one has ended): the collector is enabled for the loop
     assert gc.isenabled()
-
-
-def test_the_two_copies_are_one_module_but_for_their_docstrings() -> None:
-    """The FCS and the plant cannot share a module (DESIGN §1); their copies must not drift (docs/decisions.md)."""
-    root = Path(__file__).resolve().parents[1]
-    bodies = [(root / pkg / "startup.py").read_text().split('"""', 2)[2] for pkg in PACKAGES]  # after the docstring
-    assert bodies[0] == bodies[1]

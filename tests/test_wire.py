@@ -1,5 +1,5 @@
-"""The wire codecs (fcs/wire.py, sitl/wire.py) against pymavlink, both ways, signed and unsigned, and the
-signing rules of all three packages (ground/wire.py has the key and signature parts)."""
+"""The wire codec (plumbing/wire.py) against pymavlink, both ways, signed and unsigned, and the signing rules of
+the codec, of the ground's packet check (plumbing/signing.py) and of key files (plumbing/keys.py)."""
 
 from __future__ import annotations
 
@@ -8,17 +8,12 @@ import os
 import random
 import struct
 from pathlib import Path
-from types import ModuleType
 
 import pytest
-from pymavlink.dialects.v20 import common as mavlink2
 
-import fcs.wire as fcs_wire
-import ground.wire as ground_wire
-import sitl.wire as sitl_wire
+from plumbing import keys, signing, wire
+from plumbing.dialect import mavlink2
 
-CODECS = [fcs_wire, sitl_wire]
-ALL = [fcs_wire, sitl_wire, ground_wire]
 KEY = bytes(range(32))
 CLASSES = sorted(mavlink2.mavlink_map.values(), key=lambda c: c.id)
 
@@ -73,8 +68,7 @@ def _same_fields(a: object, b: object) -> None:
 
 
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
-@pytest.mark.parametrize("wire", CODECS, ids=lambda m: m.__name__)
-def test_every_message_is_byte_identical_to_pymavlink_both_ways(wire: ModuleType, key: bytes | None) -> None:
+def test_every_message_is_byte_identical_to_pymavlink_both_ways(key: bytes | None) -> None:
     rng = random.Random(7)
     codec = wire.Codec(1, 25, key=key, link_id=3)
     mav = _pymavlink(1, 25, key, codec.timestamp, link_id=3)
@@ -99,8 +93,7 @@ def test_every_message_is_byte_identical_to_pymavlink_both_ways(wire: ModuleType
     assert checker.rx.frames == 2 * len(CLASSES) and checker.rx.rejected_signing == 0
 
 
-@pytest.mark.parametrize("wire", CODECS, ids=lambda m: m.__name__)
-def test_encode_from_values_equals_pack_and_pymavlink(wire: ModuleType) -> None:
+def test_encode_from_values_equals_pack_and_pymavlink() -> None:
     codec = wire.Codec(1, 1, key=KEY)
     mav = _pymavlink(1, 1, KEY, codec.timestamp)
     controls = [0.25 * k - 1.0 for k in range(16)]
@@ -109,8 +102,7 @@ def test_encode_from_values_equals_pack_and_pymavlink(wire: ModuleType) -> None:
     assert codec.timestamp == mav.signing.timestamp  # +1 per packet, as pymavlink
 
 
-@pytest.mark.parametrize("wire", CODECS, ids=lambda m: m.__name__)
-def test_several_frames_per_datagram_and_truncation_costs_only_its_own_datagram(wire: ModuleType) -> None:
+def test_several_frames_per_datagram_and_truncation_costs_only_its_own_datagram() -> None:
     tx = wire.Codec(1, 25, key=KEY)
     rx = wire.Codec(1, 1, key=KEY)
     frames = [tx.encode(mavlink2.MAVLink_heartbeat_message, 6, 8, 0, k, 3, 3) for k in range(3)]
@@ -126,8 +118,7 @@ def test_several_frames_per_datagram_and_truncation_costs_only_its_own_datagram(
     assert rx.parse(b"") == [] and rx.rx.malformed == before + 1  # an empty datagram is counted too
 
 
-@pytest.mark.parametrize("wire", CODECS, ids=lambda m: m.__name__)
-def test_with_a_key_unsigned_bad_v1_and_replayed_frames_are_dropped_and_counted(wire: ModuleType) -> None:
+def test_with_a_key_unsigned_bad_v1_and_replayed_frames_are_dropped_and_counted() -> None:
     good = wire.Codec(1, 25, key=KEY)
     plain = wire.Codec(1, 25)
     wrong = wire.Codec(1, 25, key=bytes(32))
@@ -153,16 +144,16 @@ def _forge_timestamp(frame: bytes, stamp: int) -> bytes:
     return frame[:-12] + stamp.to_bytes(6, "little") + frame[-6:]
 
 
-@pytest.mark.parametrize("wire", ALL, ids=lambda m: m.__name__)
-def test_a_badly_signed_frame_with_timestamp_2_48_minus_1_never_locks_the_stream_out(wire: ModuleType) -> None:
+@pytest.mark.parametrize("checker", ["codec", "verifier"])
+def test_a_badly_signed_frame_with_timestamp_2_48_minus_1_never_locks_the_stream_out(checker: str) -> None:
     """pymavlink 2.4.50 records the timestamp before checking the signature: one forged frame with the
     largest timestamp then locks out every later genuine frame of the stream. Ours checks first."""
-    tx = fcs_wire.Codec(1, 25, key=KEY)
+    tx = wire.Codec(1, 25, key=KEY)
     hb = (mavlink2.MAVLink_heartbeat_message, 6, 8, 0, 0, 3, 3)
     genuine = [tx.encode(*hb) for _ in range(3)]
     forged = _forge_timestamp(genuine[0], 2**48 - 1)
-    verifier = wire.Codec(1, 1, key=KEY) if wire is not ground_wire else wire.Verifier(KEY)
-    accept = (lambda raw: len(verifier.parse(raw)) == 1) if wire is not ground_wire else verifier.accept
+    verifier = wire.Codec(1, 1, key=KEY) if checker == "codec" else signing.Verifier(KEY)
+    accept = (lambda raw: len(verifier.parse(raw)) == 1) if checker == "codec" else verifier.accept
     assert accept(genuine[0])
     assert not accept(forged)
     assert accept(genuine[1]) and accept(genuine[2])
@@ -177,40 +168,27 @@ def test_a_badly_signed_frame_with_timestamp_2_48_minus_1_never_locks_the_stream
         victim.decode(bytearray(genuine[1]))
 
 
-@pytest.mark.parametrize("wire", ALL, ids=lambda m: m.__name__)
-def test_outgoing_timestamp_follows_mavutil(wire: ModuleType) -> None:
+def test_outgoing_timestamp_follows_mavutil() -> None:
     wall = 1_700_000_000.25
-    assert wire.mavutil_timestamp(wall) == int((wall - 1420070400) * 100_000)
-    assert wire.mavutil_timestamp(0.0) == 0
+    assert keys.mavutil_timestamp(wall) == int((wall - 1420070400) * 100_000)
+    assert keys.mavutil_timestamp(0.0) == 0
 
 
-@pytest.mark.parametrize("wire", ALL, ids=lambda m: m.__name__)
-def test_key_file_rules(wire: ModuleType, tmp_path: Path) -> None:
+def test_key_file_rules(tmp_path: Path) -> None:
     import hashlib
 
     good = tmp_path / "key"
     good.write_bytes(b"s3cret-pass\r\nignored\n")
     good.chmod(0o600)
-    assert wire.load_key(good) == hashlib.sha256(b"s3cret-pass").digest()
+    assert keys.load_key(good) == hashlib.sha256(b"s3cret-pass").digest()
     good.chmod(0o644)
-    with pytest.raises(wire.KeyFileError, match=r"key.*0600"):
-        wire.load_key(good)
+    with pytest.raises(keys.KeyFileError, match=r"key.*0600"):
+        keys.load_key(good)
     for body, reason in ((b"\n", "empty"), (b"two words\n", "printable"), (b"caf\xc3\xa9\n", "printable")):
         bad = tmp_path / f"bad{len(body)}"
         bad.write_bytes(body)
         os.chmod(bad, 0o600)
-        with pytest.raises(wire.KeyFileError, match=reason):
-            wire.load_key(bad)
-    with pytest.raises(wire.KeyFileError, match="missing"):
-        wire.load_key(tmp_path / "missing")
-
-
-def test_fcs_and_sitl_codecs_are_one_file_but_for_their_dialect_import() -> None:
-    """The two packages cannot share a module; their copies must not drift (docs/decisions.md)."""
-    root = Path(__file__).resolve().parents[1]
-
-    def body(pkg: str) -> list[str]:
-        text = (root / pkg / "wire.py").read_text().split('"""', 2)[2]  # after the module docstring
-        return [line for line in text.splitlines() if line != f"from {pkg}.mav import mavlink2"]
-
-    assert body("fcs") == body("sitl")
+        with pytest.raises(keys.KeyFileError, match=reason):
+            keys.load_key(bad)
+    with pytest.raises(keys.KeyFileError, match="missing"):
+        keys.load_key(tmp_path / "missing")

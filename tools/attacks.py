@@ -8,10 +8,10 @@ Endpoints (roles) and whom a datagram pretends to come from:
 ========== ============================================ ==========================================
 role        where it goes                                pretends to be
 ========== ============================================ ==========================================
-fcs_sim     the FCS's simulation port (14560 + 10 N)      the plant (sysid 1, compid 25) or others
+fcs_sim     the FCS's simulation port (14560 + 20 N)      the plant (sysid 1, compid 25) or others
 fcs_ground  the FCS's ground socket (its ephemeral port)  a ground station (255/190) or sysid 66
 plant       the plant's socket (its ephemeral port)       the FCS (1/1) or sysid 66
-gcs         the ground station's port (14550 + 10 N)      the FCS (1/1)
+gcs         the ground station's port (14550 + 20 N)      the FCS (1/1)
 ========== ============================================ ==========================================
 
 Categories (:data:`CATEGORIES`): random bytes, truncated frames, MAVLink v1 frames, unknown message ids with a
@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from ground.closing import Closing
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 __all__ = [
     "CATEGORIES",

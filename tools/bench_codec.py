@@ -19,9 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402  (after the path set-up, a script)
+from plumbing.dialect import mavlink2  # noqa: E402  (after the path set-up, a script)
 
-from fcs.wire import Codec  # noqa: E402
+from plumbing.wire import Codec  # noqa: E402
 
 KEY = bytes(range(32))
 NAN21 = [math.nan] * 21

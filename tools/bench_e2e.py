@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import os
 import re
 import secrets
 import socket
@@ -58,8 +57,7 @@ def stack_signs() -> bool:
 
 # ---------------------------------------------------------------------------------------------- the floor
 def _endpoint(key: bytes | None, src_system: int, src_component: int):  # type: ignore[no-untyped-def]
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink.dialects.v20 import common as mavlink2
+    from plumbing.dialect import mavlink2
 
     mav = mavlink2.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
     mav.robust_parsing = True

@@ -26,9 +26,9 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from fcs.wire import Codec  # noqa: E402
+from plumbing.wire import Codec  # noqa: E402
 from ground.link import GroundLink  # noqa: E402
-from ground.mav import mavlink2  # noqa: E402
+from plumbing.dialect import mavlink2  # noqa: E402
 
 KEY = bytes(range(32))
 FCS_ADDRESS = ("127.0.0.1", 9)  # the address the datagrams "come from" (discard port: the link's heartbeat goes nowhere)

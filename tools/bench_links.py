@@ -24,15 +24,18 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+from plumbing.ports import MAX_INSTANCE, instance_ports  # noqa: E402
+
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"
 CASES = (("unsigned", False, 0.0), ("signed", True, 0.0), ("signed 5% loss", True, 0.05),
          ("signed 20% loss", True, 0.2))
 
 
 def _free_instance() -> int:
-    for n in range(600, 5000, 7):
+    for n in range(600, MAX_INSTANCE + 1, 7):
         ok = True
-        for port in (14560 + 10 * n, 14550 + 10 * n):
+        for port in instance_ports(n).by_use().values():
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 try:
                     s.bind(("127.0.0.1", port))

@@ -34,6 +34,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from ground.sim import find_free_instance  # noqa: E402
+from plumbing.ports import MAX_INSTANCE  # noqa: E402
 
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"
 PERIOD_S = 0.01
@@ -70,7 +71,7 @@ def quantile(values: list[float], q: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_realtime_"))
-    instance = find_free_instance(low=100, high=4999)  # above vtol-sim's own range (docs/decisions.md)
+    instance = find_free_instance(low=100, high=MAX_INSTANCE)  # above vtol-sim's own range (docs/decisions.md)
     stop_file = work / "stop"
     procs: list[subprocess.Popen[bytes]] = []
 

@@ -4,7 +4,7 @@ Three figures, CPU time per 10 ms step (``time.process_time``; median of ``--run
 
 - plant: the plant's own lockstep loop (``sitl.link.run_lockstep``, unpaced), signed as the stack signs, writing its
   truth log, against an FCS stand-in inside the transport that answers each state at once through the wire codec
-  (``sitl.wire``); the stand-in's own CPU is timed and taken off, so the figure is the plant's: framing and
+  (``plumbing.wire``); the stand-in's own CPU is timed and taken off, so the figure is the plant's: framing and
   signing, dispatch, denormalisation, physics, truth log (no socket: the kernel's share is the same for any
   implementation);
 - peer: one end of ``tools/bench_e2e.py``'s floor per step, without socket either: the step's
@@ -39,10 +39,11 @@ from sitl.clock import LockstepPacer, MonotonicClock
 from sitl.config import load_vehicle
 from sitl.link import (STEP_S, FailureQueue, LinkCounters, LoopSettings, PlantEndpoint, run_lockstep,
                        step_messages)
-from sitl.mav import mavlink2
+from plumbing.dialect import mavlink2
 from sitl.plant import Plant, hover_trim
 from sitl.truthlog import TruthLog
-from sitl.wire import Codec, mavutil_timestamp
+from plumbing.keys import mavutil_timestamp
+from plumbing.wire import Codec
 
 KEY = bytes(range(32))
 _TIME_USEC = struct.Struct("<Q")  # the first field on the wire of ODOMETRY and HIL_SENSOR

@@ -60,8 +60,9 @@ def _cpu_s(pid: int) -> float:
 def _free_instance() -> int:
     sys.path.insert(0, str(REPO))
     from ground.sim import find_free_instance
+    from plumbing.ports import MAX_INSTANCE
 
-    return find_free_instance(low=4000, high=4999)  # above vtol-sim's range (docs/decisions.md)
+    return find_free_instance(low=2000, high=MAX_INSTANCE)  # above vtol-sim's range (docs/decisions.md)
 
 
 def _stop(proc: subprocess.Popen, signum: int) -> None:

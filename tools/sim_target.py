@@ -3,7 +3,7 @@
 Used by the link-attack tests (``tests/e2e/test_link_attacks.py``) and ``tools/fuzz_links.py``. The run is started
 as a user starts it (``python -m ground.sim run ACM --allocator METHOD --key FILE --out DIR``), on an instance
 whose ports are free. Its endpoints are found from outside, as any local process could find them, in ``/proc``
-(Linux): the FCS's simulation port (14560 + 10 N) and the ground station's port (14550 + 10 N) are fixed; the
+(Linux): the FCS's simulation port (14560 + 20 N) and the ground station's port (14550 + 20 N) are fixed; the
 plant's socket and the FCS's ground socket are ephemeral and read from the processes' open sockets. The same
 ``/proc/net/udp`` rows give each socket's receive queue and the datagrams the kernel dropped on it (a full
 receive buffer), so what an endpoint was sent can be told apart from what it was given.

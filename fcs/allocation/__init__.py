@@ -13,7 +13,8 @@ from fcs.allocation.ca3 import Ca3Allocator
 from fcs.allocation.pinv import PinvAllocator
 from fcs.allocation import kernels
 from fcs.allocation.wls import warm_up
-from fcs.config import ALLOCATION_METHODS, FcsConfig, VehicleConfig
+from fcs.config import FcsConfig, VehicleConfig
+from plumbing.methods import METHOD_NAMES
 
 __all__ = ["AllocationResult", "Allocator", "make_allocator"]
 
@@ -24,7 +25,7 @@ def make_allocator(method: str, vehicle: VehicleConfig, fcs_settings: FcsConfig)
     Parameters
     ----------
     method
-        One of :data:`fcs.config.ALLOCATION_METHODS` (may differ from ``fcs_settings.allocation.method``).
+        One of :data:`plumbing.methods.METHOD_NAMES` (may differ from ``fcs_settings.allocation.method``).
     vehicle
         The onboard vehicle model.
     fcs_settings
@@ -46,7 +47,7 @@ def make_allocator(method: str, vehicle: VehicleConfig, fcs_settings: FcsConfig)
         "ca3": Ca3Allocator,
     }
     if method not in classes:
-        raise ValueError(f"unknown allocation method {method!r} (expected one of {', '.join(ALLOCATION_METHODS)})")
+        raise ValueError(f"unknown allocation method {method!r} (expected one of {', '.join(METHOD_NAMES)})")
     kernels.warm_up()
     allocator = classes[method](vehicle, fcs_settings)
     if method != "pinv":

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from fcs import compiled
-from fcs.compiled import fma, hypot, jitable, new_floats
+from plumbing import compiled
+from plumbing.compiled import fma, hypot, jitable, new_floats
 
 __all__ = ["add_reduce", "dot", "load", "warm_up"]
 

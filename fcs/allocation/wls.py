@@ -99,8 +99,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fcs import compiled
-from fcs.compiled import jitable, new_floats, new_indices
+from plumbing import compiled
+from plumbing.compiled import jitable, new_floats, new_indices
 
 __all__ = ["DEFAULT_TOL", "WlsResult", "kernel_path", "solve_stacked", "solve_wls", "warm_up"]
 

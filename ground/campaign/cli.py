@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import TextIO
 
 from ground.campaign.task import KEEP_CHOICES
-from ground.cli import EXIT_CHECK, integer_option
+from ground.cli import integer_option
+from plumbing.exits import EXIT_CHECK
 
 __all__ = ["add_parser", "main", "EXIT_CHECK"]
 
@@ -62,14 +63,7 @@ def main(args: argparse.Namespace, stderr: TextIO | None = None) -> int:
     from ground.campaign.report import write_report
     from ground.campaign.results import CSV_NAME, PARQUET_NAME, ROW_NAME
     from ground.campaign.spec import CampaignError, load_campaign
-    from ground.cli import (
-        EXIT_FAILED,
-        EXIT_INTERRUPTED,
-        EXIT_LOCKED,
-        EXIT_OK,
-        EXIT_OUTPUT,
-        EXIT_USAGE,
-    )
+    from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_OK, EXIT_OUTPUT, EXIT_USAGE
     from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 
     stderr = sys.stderr if stderr is None else stderr  # the stream of the call, not of the import

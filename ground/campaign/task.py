@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from ground.cli import EXIT_CHECK, EXIT_PORT_BUSY
+from plumbing.exits import EXIT_CHECK, EXIT_PORT_BUSY
 from ground.procs import child_env
 
 __all__ = ["RunTask", "RunResult", "execute_run", "STATUSES", "KEEP_CHOICES", "CLASH_ATTEMPTS"]

@@ -20,14 +20,15 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
+from plumbing.ports import MAX_INSTANCE
 from ground.sim import find_free_instance
 from sitl.truthlog import load_truth_log
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"
 SIX_FAN = REPO / "configs" / "vehicles" / "six_fan.toml"
-SIM_BASE, GCS_BASE, STEP = 14560, 14550, 10
+SIM_BASE, GCS_BASE, STEP = 14560, 14550, 20
 STOP_TIMEOUT_S = 5.0
 
 # `make test` runs the flights paced by the wall clock (marker realtime) two at a time after the rest: the short ones
@@ -47,7 +48,7 @@ NOISY_STREAMS = (
 
 def free_instance() -> int:
     """An instance N whose simulation and ground ports are both free right now (above vtol-sim's own range)."""
-    return find_free_instance(low=100, high=4999)
+    return find_free_instance(low=100, high=MAX_INSTANCE)
 
 
 @dataclass

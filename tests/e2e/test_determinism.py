@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ground.acm import Acm, load_acm
-from ground.mav import tlog_reader
+from plumbing.dialect import tlog_reader
 from ground.sim import FlightRecord, SimSettings, fly
 from tools.short_acm import short_acm1
 
@@ -95,7 +95,7 @@ def test_twenty_percent_sim_link_loss_flies_the_same_commands(short_acm: Acm, lo
 
 
 def test_both_processes_froze_their_start_up_before_the_loop(lossless: FlightRecord) -> None:
-    """fcs/startup.py, sitl/startup.py: no collection ran during either process's start-up, and when its loop starts
+    """plumbing/startup.py: no collection ran during either process's start-up, and when its loop starts
     each has frozen everything alive (its configuration, code and loaded kernels) out of the garbage collector's
     reach, so a full collection during the flight traverses only what the loop keeps: at the end of the flight a
     small fraction of the frozen objects."""

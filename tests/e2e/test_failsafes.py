@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import common as mavlink2
+from plumbing.dialect import mavlink2
 
 from ground.analysis import count_violations, float32_tolerance
 from tests.e2e.conftest import PAPER, GroundClient, Launcher, fly

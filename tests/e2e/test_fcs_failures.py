@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import common as mavlink2
+from plumbing.dialect import mavlink2
 
 from tests.e2e.conftest import PAPER, SIX_FAN, GroundClient, Launcher, Run, fly
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from ground.mav import tlog_reader
+from plumbing.dialect import tlog_reader
 from ground.sim import find_free_instance
 from tools.short_acm import short_acm1
 

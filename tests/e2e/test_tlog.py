@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ground.acm import load_acm
-from ground.mav import tlog_reader
+from plumbing.dialect import tlog_reader
 from ground.sim import SimSettings, run_one
 from tools.short_acm import short_acm1
 

@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from fcs.cli import EXIT_PORT_BUSY, EXIT_USAGE, main
+from fcs.cli import main
+from plumbing.exits import EXIT_PORT_BUSY, EXIT_USAGE
 from fcs.heartbeat import BootHeartbeat
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 
 def test_busy_simulation_port_exits_6_naming_it(capsys: pytest.CaptureFixture[str]) -> None:

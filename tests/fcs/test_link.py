@@ -15,8 +15,8 @@ import pytest
 from fcs.app import FlightControlApp
 from fcs.config import load_fcs, load_vehicle
 from fcs.link import PLANT_COMPID, PLANT_SYSID, FcsLinks, FcsRuntime, MavSocket
-from fcs.mav import mavlink2
-from fcs.wire import Codec
+from plumbing.dialect import mavlink2
+from plumbing.wire import Codec
 
 PAPER = "configs/vehicles/paper.toml"
 KEY = bytes(range(32))

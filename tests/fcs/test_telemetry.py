@@ -15,7 +15,7 @@ from fcs.app import FlightControlApp
 from fcs.config import load_fcs, load_vehicle
 from fcs.control_step import PlantState
 from fcs.estimation import Estimate
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 from fcs.params import ParamValue
 from fcs.telemetry import (
     MSG_ATTITUDE,
@@ -28,7 +28,7 @@ from fcs.telemetry import (
     pack_level_iterations,
     pack_working_set,
 )
-from fcs.wire import Codec
+from plumbing.wire import Codec
 
 ROOT = Path(__file__).resolve().parents[2]
 FCS = load_fcs(ROOT / "configs" / "fcs.toml")

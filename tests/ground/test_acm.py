@@ -23,7 +23,7 @@ from ground.acm import (
     setpoint_messages,
     velocity_target_message,
 )
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 ROOT = Path(__file__).resolve().parents[2]
 ACM_DIR = ROOT / "configs" / "acm"

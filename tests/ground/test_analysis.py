@@ -30,7 +30,7 @@ from ground.analysis import (
     tracking_errors,
     working_set_status,
 )
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 from ground.tlog import TlogWriter
 from tests.paths import CONFIGS, PAPER_TOML
 

@@ -14,7 +14,7 @@ import pytest
 
 from ground.gcs import status_snapshot
 from ground.link import GroundLink, ground_port
-from ground.mav import tlog_reader
+from plumbing.dialect import tlog_reader
 from ground.sim import main as sim_main
 from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for
 from tests.ground.test_gcs import instance  # noqa: F401 - the fixture
@@ -191,9 +191,9 @@ def test_unknown_config_key_worded_one_way_in_the_three_programs(capsys: pytest.
     bad = tmp_path / "vehicle.toml"
     bad.write_text(PAPER.read_text().replace("mass_kg", "mas_kg", 1))
     expected = (f"{bad}: vehicle.mas_kg: unknown key (allowed: gravity_m_per_s2, inertia_yy_kg_m2, mass_kg, name)")
-    assert fcs_main(["--vehicle", str(bad), "--instance", "4999"]) == 2
+    assert fcs_main(["--vehicle", str(bad), "--instance", "2548"]) == 2
     assert one_line(capsys.readouterr().err) == f"vtol-fcs: error: {expected}"
-    assert sitl_main(["--vehicle", str(bad), "--instance", "4999"]) == 2
+    assert sitl_main(["--vehicle", str(bad), "--instance", "2548"]) == 2
     assert one_line(capsys.readouterr().err) == f"vtol-sitl: error: {expected}"
     assert sim_main(["run", "acm1", "--allocator", "ca2", "--vehicle", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert one_line(capsys.readouterr().err) == f"error: {expected}"

@@ -9,7 +9,7 @@ import random
 import pytest
 
 from ground.decode import PacketDecoder
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 from tests.test_wire import CLASSES, random_message
 
 

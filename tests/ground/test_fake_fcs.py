@@ -15,7 +15,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from ground.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 LIMITS = {"LIM_ALT_MIN_M": -1000.0, "LIM_ALT_MAX_M": 3000.0, "LIM_PITCH_DEG": 10.0, "LIM_V_MIN": -5.0,
           "LIM_V_MAX": 80.0, "LIM_FPA_MIN_DEG": -2.0, "LIM_FPA_MAX_DEG": 4.0}  # configs/fcs.toml's, as the FCS's

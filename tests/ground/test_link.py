@@ -13,7 +13,7 @@ import pytest
 from ground.acm import load_acm
 from ground.gcs import arm, check_method, upload_timeline
 from ground.link import GroundLink, LinkError, ground_port, sim_port
-from ground.mav import mavlink2, tlog_reader
+from plumbing.dialect import mavlink2, tlog_reader
 from tests.ground.test_fake_fcs import PARAMS, FakeFcs, Script, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -23,7 +23,7 @@ STUCK = ROOT / "configs" / "acm" / "paper_tilt_stuck_acm2.toml"
 
 def test_ports_of_instances() -> None:
     assert (ground_port(0), sim_port(0)) == (14550, 14560)
-    assert (ground_port(3), sim_port(3)) == (14580, 14590)
+    assert (ground_port(3), sim_port(3)) == (14610, 14620)
     with pytest.raises(ValueError):
         ground_port(-1)
 
@@ -302,7 +302,7 @@ def _fcs_socket() -> socket.socket:
 
 
 def _fcs_mav(key: bytes | None = None) -> object:
-    from ground.wire import setup_signing
+    from plumbing.signing import setup_signing
 
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     if key is not None:

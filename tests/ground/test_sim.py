@@ -36,7 +36,7 @@ def test_free_instance_skips_ports_in_use() -> None:
         busy.bind(("127.0.0.1", sim_port(n)))
         m = sim.find_free_instance(random.Random(1))  # same start: must step past n
     assert m != n and 1 <= m <= sim.MAX_INSTANCE
-    assert ground_port(m) == 14550 + 10 * m
+    assert ground_port(m) == 14550 + 20 * m
 
 
 def test_command_lines() -> None:

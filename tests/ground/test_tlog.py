@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from ground.mav import mavlink2, tlog_reader
+from plumbing.dialect import mavlink2, tlog_reader
 from ground.tlog import (
     SequenceTracker,
     TlogFormatError,

@@ -11,7 +11,7 @@ import numpy as np
 from sitl.clock import LockstepPacer
 from sitl.config import PlantVehicle
 from sitl.link import FailureQueue, LinkCounters, LoopSettings, PlantEndpoint, StepRecorder, run_lockstep
-from sitl.mav import mavlink2
+from plumbing.dialect import mavlink2
 from sitl.plant import Plant
 from sitl.sensors import SensorSuite
 

@@ -24,8 +24,9 @@ import numpy as np
 
 from ground.link import sim_port
 from ground.sim import find_free_instance
-from sitl import mav
-from sitl.mav import mavlink2
+from plumbing import dialect
+from plumbing.dialect import mavlink2
+from plumbing.ports import MAX_INSTANCE
 
 STEP_USEC = 10_000
 PLANT_SYSID = 1
@@ -117,9 +118,9 @@ class LockstepPeer:
         instance: int | None = None,
         armed: bool = True,
     ) -> LockstepPeer:
-        """Listen on ``udpin:127.0.0.1:14560 + 10 N`` (N = ``instance`` or a free one) as the FCS (1/1)."""
-        number = find_free_instance(low=200, high=4999) if instance is None else instance
-        conn = mav.connection(
+        """Listen on ``udpin:127.0.0.1:14560 + 20 N`` (N = ``instance`` or a free one) as the FCS (1/1)."""
+        number = find_free_instance(low=200, high=MAX_INSTANCE) if instance is None else instance
+        conn = dialect.connection(
             f"udpin:127.0.0.1:{sim_port(number)}", source_system=1, source_component=1
         )
         return cls(number, np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float), command_fn, conn, armed)

@@ -28,7 +28,7 @@ from sitl.cli import (
 from sitl.config import PlantVehicle
 from sitl.failures import FailureKind
 from sitl.link import FailureRequest
-from sitl.mav import mavlink2
+from plumbing.dialect import mavlink2
 from sitl.truthlog import load_truth_log
 from tests.sitl.conftest import PAPER_TOML, REPO, PlantProcess
 from tests.sitl.peer import STEP_USEC, LockstepPeer
@@ -178,7 +178,7 @@ def test_sigterm_and_sigint_give_a_clean_exit_with_the_truth_log(
     assert "counters: steps=" in plant.stderr()
     # SIGINT while waiting for the first answer; --connect overrides --instance
     quiet = make_peer()
-    waiting = start_plant("--instance", "0", "--connect", f"udpout:127.0.0.1:{14560 + 10 * quiet.instance}",
+    waiting = start_plant("--instance", "0", "--connect", f"udpout:127.0.0.1:{14560 + 20 * quiet.instance}",
                           "--resend-timeout", "0.05")
     assert quiet.serve(lambda p: p.duplicates >= 2, timeout_s=60.0, answer=False), waiting.stderr()
     waiting.process.send_signal(signal.SIGINT)

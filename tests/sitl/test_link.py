@@ -30,7 +30,7 @@ from sitl.link import (
     make_failure_request,
     sim_url_for_instance,
 )
-from sitl.mav import mavlink2
+from plumbing.dialect import mavlink2
 from tests.sitl.conftest import PlantProcess
 from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
 from tests.sitl.peer import STEP_USEC, LockstepPeer, StateSample, normalise
@@ -44,8 +44,8 @@ SERVO = mavlink2.FAILURE_UNIT_SYSTEM_SERVO
 
 def test_instance_ports() -> None:
     assert sim_url_for_instance(0) == "udpout:127.0.0.1:14560"
-    assert sim_url_for_instance(3) == "udpout:127.0.0.1:14590"
-    for bad in (-1, 5098, True, 1.0):
+    assert sim_url_for_instance(3) == "udpout:127.0.0.1:14620"
+    for bad in (-1, 2549, True, 1.0):
         with pytest.raises(ValueError):
             sim_url_for_instance(bad)  # type: ignore[arg-type]
 
@@ -242,7 +242,7 @@ class InboxTransport:
 
 
 def _frame(message: object, sysid: int = 1, compid: int = 1, key: bytes | None = None) -> bytes:
-    from sitl.wire import Codec
+    from plumbing.wire import Codec
 
     return Codec(sysid, compid, key=key).pack(message)
 

@@ -186,7 +186,8 @@ def test_bad_bodies_and_shapes_are_refused() -> None:
 
 def test_compiled_and_interpreted_rk4_loops_are_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
     # the plant's RK4 loop is one source run by numba or by CPython: the same operations in the same order
-    from sitl import compiled, rigid_body
+    from plumbing import compiled
+    from sitl import rigid_body
 
     if not compiled.enabled():
         pytest.skip("numba is not installed or is disabled")

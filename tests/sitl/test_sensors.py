@@ -18,7 +18,7 @@ from sitl.link import (
     make_failure_request,
     step_messages,
 )
-from sitl.mav import mavlink2
+from plumbing.dialect import mavlink2
 from sitl.plant import Plant
 from sitl.sensors import (
     EARTH_RADIUS_M,
@@ -269,7 +269,8 @@ def test_lockstep_with_sensors_sends_hil_sensor_last_and_no_odometry(paper_vehic
 
 def test_cli_refuses_a_seed_without_sensors_and_a_bad_sensor_file(tmp_path: Path,
                                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    from sitl.cli import EXIT_USAGE, main
+    from plumbing.exits import EXIT_USAGE
+    from sitl.cli import main
 
     assert main(["--seed", "3", "--duration", "0"]) == EXIT_USAGE
     assert "--seed needs --sensors" in capsys.readouterr().err

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl import compiled, step_kernel
+from plumbing import compiled
+from sitl import step_kernel
 from sitl.actuators import ActuatorBank
 from sitl.config import load_vehicle
 from sitl.failures import FailureTable, inject

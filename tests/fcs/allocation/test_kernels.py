@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcs import compiled
+from plumbing import compiled
 from fcs.allocation import kernels
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -3,7 +3,7 @@
 The supervisor (``vtol-sim``) makes a pipe, keeps its write end and hands the read end to this process. Only the
 supervisor holds the write end, so the read end reads end-of-file exactly when the supervisor is gone, however
 it ended (the kernel closes a dead process's descriptors). A daemon thread blocks on that read; on EOF it sends
-this process SIGTERM (the normal stop: the loop ends and the sockets are closed) and, should the process
+this process SIGTERM (the normal stop: the loop ends, the sockets are closed, the plant's truth log is completed) and, should the process
 still run :data:`GRACE_S` later, ends it with :data:`EXIT_ORPHANED`. A supervisor that died before this process
 started is seen the same way (the read returns EOF at once), so there is no window to miss. docs/decisions.md
 ("Parent death") says why a pipe and not ``prctl(PR_SET_PDEATHSIG)``.
@@ -17,11 +17,12 @@ import signal
 import stat
 import threading
 
+from plumbing.exits import EXIT_ORPHANED
+
 __all__ = ["watch_lifeline", "check_lifeline_fd", "GRACE_S", "EXIT_ORPHANED"]
 
 LOGGER = logging.getLogger(__name__)
 GRACE_S = 10.0
-EXIT_ORPHANED = 1
 
 
 def check_lifeline_fd(fd: int) -> None:

@@ -1,17 +1,20 @@
-"""The end of the FCS's start-up: the long-lived objects frozen out of the garbage collector, the start-up CPU.
+"""The end of a process's start-up (the FCS's and the plant's): the long-lived objects frozen out of the garbage
+collector, the start-up CPU.
 
-:func:`finish` runs once, when the configuration, the control code, the allocator with its compiled kernels and
-both links are built, just before the loop's first step. Everything alive then lives as long as the process (about
-175 000 objects, most of them numba's typing and code objects). ``gc.freeze()`` moves them all to the
+:func:`finish` runs once, just before the loop's first step: in the FCS when the configuration, the control code,
+the allocator with its compiled kernels and both links are built; in the plant when the vehicle, the physics with its
+compiled kernels, the sensors, the truth log and the link are. Everything alive then lives as long as the process
+(about 175 000 objects, most of them numba's typing and code objects). ``gc.freeze()`` moves them all to the
 interpreter's permanent generation, which no collection traverses: a full (generation 2) collection of them costs
 70-100 ms of CPU on this machine, a real-time overrun whenever the interpreter decides to run one during the loop;
 after the freeze it traverses only what the loop itself keeps (microseconds).
 
-Nor does the collector run during the start-up: :func:`paused` (``python -m fcs`` and ``vtol-fcs`` from their
-first line, before the heavy imports) disables it and :func:`finish` enables it again after the freeze. The start-up
-makes its objects to keep them: with the collector running it examined them again and again (about 270
-collections, two of them full) for about 0.07 s of CPU per process and found almost nothing to free (about 1 100
-objects in cycles, now frozen with the rest). docs/decisions.md, "Frozen start-up objects".
+Nor does the collector run during the start-up: :func:`paused` (``python -m fcs``, ``vtol-fcs`` and ``python -m
+sitl`` from their first line, before the heavy imports; ``vtol-sitl`` once its module is imported) disables it and
+:func:`finish` enables it again after the freeze. The start-up makes its objects to keep them: with the collector
+running it examined them again and again (about 260-270 collections, two of them full) for about 0.07 s of CPU per
+process and found almost nothing to free (about 1 100 objects in cycles, now frozen with the rest).
+docs/decisions.md, "Frozen start-up objects".
 """
 
 from __future__ import annotations

@@ -1,10 +1,13 @@
-"""Optional compiled kernels (numba): one source, compiled when numba is there, plain Python otherwise.
+"""Optional compiled kernels (numba) of the FCS and the plant: one source, compiled when numba is there, plain Python
+otherwise.
 
 A kernel is written once, in the subset of Python that numba compiles and CPython runs alike: scalar loops
 over indexable sequences, ``math`` functions, and work arrays from :func:`new_floats` / :func:`new_signs` /
 :func:`new_indices` (Python lists when interpreted, numpy arrays when compiled). The pure-Python path calls
 the function itself (on lists); the compiled path calls :func:`compile_kernel`'s dispatcher (on arrays).
-Both run the same algorithm, so the tests hold them to the same oracles and to each other.
+Both run the same algorithm, so the tests hold them to the same oracles and to each other. :func:`compiled` is the
+plant's form of the same: the dispatcher of a kernel and the helpers it calls, built once, or None on the
+interpreted path (the caller then runs the function itself).
 
 numba is imported lazily, on the first :func:`compile_kernel` call, and compiled code is cached on disk
 (``cache=True``: numba's own cache next to the module, or ``NUMBA_CACHE_DIR``). Set ``VTOL_NO_NUMBA=1``
@@ -14,6 +17,7 @@ See docs/decisions.md ("Compiled kernels").
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import math
 import os
@@ -21,15 +25,23 @@ from collections.abc import Callable
 from fractions import Fraction
 from typing import Any
 
-__all__ = ["compile_kernel", "enabled", "fma", "hypot", "jitable", "new_floats", "new_indices", "new_signs"]
+__all__ = ["compile_kernel", "compiled", "enabled", "fma", "hypot", "jitable", "new_floats", "new_indices",
+           "new_signs"]
 
 _DISABLE_ENV = "VTOL_NO_NUMBA"
 
 
 def enabled() -> bool:
-    """True when kernels are compiled: numba is installed and neither disable variable is set."""
+    """True when kernels are compiled: numba is installed and neither disable variable is set (read at each call)."""
     if os.environ.get(_DISABLE_ENV, "") not in ("", "0") or os.environ.get("NUMBA_DISABLE_JIT", "") not in ("", "0"):
         return False
+    return _numba_installed()
+
+
+@functools.cache
+def _numba_installed() -> bool:
+    """Whether numba can be imported (looked up once per process: a look-up costs microseconds, the plant asks every
+    step)."""
     return importlib.util.find_spec("numba") is not None
 
 
@@ -136,3 +148,18 @@ def compile_kernel(func: Callable[..., Any]) -> Any:
 
     _register()
     return numba.njit(cache=True, nogil=True)(func)
+
+
+_dispatchers: dict[Callable[..., Any], Any] = {}  # kernel -> its dispatcher, built once per process by compiled()
+
+
+def compiled(func: Callable[..., Any], *helpers: Callable[..., Any]) -> Any:
+    """The numba dispatcher of ``func`` (its ``helpers`` registered with it; built once, then the same), or None on
+    the interpreted path (:func:`enabled` false: the caller runs ``func`` itself)."""
+    if not enabled():
+        return None
+    if func not in _dispatchers:
+        for helper in helpers:
+            jitable(helper)
+        _dispatchers[func] = compile_kernel(func)
+    return _dispatchers[func]

@@ -1,4 +1,5 @@
-"""MAVLink 2 on the wire for the FCS: framing, signing and a codec built from pymavlink's own message tables.
+"""MAVLink 2 on the wire for the FCS and the plant: framing, signing and a codec built from pymavlink's message
+tables.
 
 Why and where (docs/decisions.md, "Wire codec and signing"): pymavlink's ``MAVLink`` object parses a byte
 stream one character at a time and records a signed stream's timestamp before it checks the signature; this
@@ -7,10 +8,9 @@ Every message is encoded and decoded with the tables pymavlink generates for it 
 ``struct.Struct`` --, ``orders``, ``lengths``, ``crc_extra``, ``fieldnames``), so the bytes on the wire are
 pymavlink's (tests check both directions, signed and unsigned).
 
-API (the same in ``sitl/wire.py``; ``ground/wire.py`` has the key and signature parts only):
+API (key files and signing timestamps: :mod:`plumbing.keys`; the ground station's check of whole packets, which
+needs no codec: :mod:`plumbing.signing`):
 
-- ``load_key(path) -> bytes``: a key file (one passphrase line, mode 0600) -> SHA-256 key (MAVProxy's
-  ``signing key PASSPHRASE``).
 - ``Codec(sysid, compid, key=None, link_id=0)``: ``encode(cls, *values)`` / ``encode_values(cls, values)`` /
   ``pack(message)`` -> one frame (``bytes``; sequence number and signing timestamp advance by one);
   ``encode_all([(cls, values), ...])`` -> the frames of several; ``parse(datagram) -> list[Frame]``, everything
@@ -22,22 +22,18 @@ API (the same in ``sitl/wire.py``; ``ground/wire.py`` has the key and signature 
 
 from __future__ import annotations
 
-import hashlib
 from hashlib import sha256
 import operator
-import os
-import stat
 import struct
 import time
 from collections import namedtuple
 from dataclasses import dataclass, fields as dc_fields
-from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
+from plumbing.keys import NEW_STREAM_SLACK, mavutil_timestamp
 
-__all__ = ["KeyFileError", "load_key", "mavutil_timestamp", "RxCounters", "Frame", "Codec", "MessageCodec",
-           "crc16"]
+__all__ = ["RxCounters", "Frame", "Codec", "MessageCodec", "crc16"]
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -48,8 +44,6 @@ SIGNATURE_LEN = 13
 _HEADER_V2_START = struct.Struct("<BBBBB")  # magic, length, incompat flags, compat flags, sequence
 _CRC = struct.Struct("<H")
 _LINK_TS = struct.Struct("<BQ")  # link id + 8-byte timestamp, of which 6 go on the wire
-SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
-NEW_STREAM_SLACK = 60 * 100_000    # a new stream may start up to 60 s (10 us units) behind our own clock
 
 try:  # fastcrc (a declared dependency) is the C CRC pymavlink also uses when present
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -63,49 +57,6 @@ except ImportError:  # pragma: no cover - the same answer, slower
     def crc16(data: bytes) -> int:
         """CRC-16/MCRF4XX (MAVLink's X.25 checksum) of ``data``."""
         return x25crc_slow(data).crc
-
-
-# ====================================================================== keys and signing
-
-
-class KeyFileError(ValueError):
-    """A key file that cannot be used (the message names the file and the reason)."""
-
-
-def load_key(path: str | Path) -> bytes:
-    """Read a signing key file: its first line is the passphrase; the key is SHA-256 of its ASCII bytes.
-
-    The convention of MAVProxy's ``signing key PASSPHRASE``. The line's trailing ``\\n`` or ``\\r\\n`` is
-    stripped; the passphrase must be printable ASCII without spaces. The file must have mode 0600 (read and
-    write for its owner only).
-
-    Raises
-    ------
-    KeyFileError
-        Missing or unreadable file, wrong mode, empty or non-printable passphrase (names file and reason).
-    """
-    p = Path(path)
-    try:
-        mode = stat.S_IMODE(os.stat(p).st_mode)
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise KeyFileError(f"{p}: cannot read key file: {exc.strerror or exc}") from None
-    if mode != 0o600:
-        raise KeyFileError(f"{p}: key file must have mode 0600 (has {mode:04o}): chmod 600 {p}")
-    line = raw.split(b"\n", 1)[0]
-    if line.endswith(b"\r"):
-        line = line[:-1]
-    if not line:
-        raise KeyFileError(f"{p}: the first line (the passphrase) is empty")
-    if not all(0x21 <= b <= 0x7E for b in line):
-        raise KeyFileError(f"{p}: the passphrase must be printable ASCII without spaces")
-    return hashlib.sha256(line).digest()
-
-
-def mavutil_timestamp(wall_s: float | None = None) -> int:
-    """A signing timestamp as mavutil starts one: 10 us units since 2015-01-01 UTC, from the wall clock."""
-    now = max(time.time() if wall_s is None else wall_s, SIGNING_EPOCH_UNIX_S)
-    return int((now - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
 @dataclass
@@ -272,7 +223,7 @@ class Codec:
     sysid, compid
         Source ids of every frame sent.
     key
-        32-byte signing key (:func:`load_key`), or None for unsigned traffic. With a key every frame sent is
+        32-byte signing key (:func:`plumbing.keys.load_key`), or None for unsigned traffic. With a key every frame sent is
         signed, and every frame received must carry a valid signature whose timestamp is newer than the last
         one of its (sysid, compid, link id) stream.
     link_id

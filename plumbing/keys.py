@@ -1,0 +1,59 @@
+"""Signing key files and signing timestamps, as MAVProxy and mavutil make them (DESIGN §5).
+
+A key file holds one passphrase line and has mode 0600; the key is SHA-256 of the passphrase (MAVProxy's
+``signing key PASSPHRASE``). Signing timestamps come from the wall clock, never simulation time (mavutil's rule).
+The codec (:mod:`plumbing.wire`) and the ground's signature check (:mod:`plumbing.signing`) use both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import stat
+import time
+from pathlib import Path
+
+__all__ = ["KeyFileError", "load_key", "mavutil_timestamp", "SIGNING_EPOCH_UNIX_S", "NEW_STREAM_SLACK"]
+
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
+NEW_STREAM_SLACK = 60 * 100_000    # a new stream may start up to 60 s (10 us units) behind our own clock
+
+
+class KeyFileError(ValueError):
+    """A key file that cannot be used (the message names the file and the reason)."""
+
+
+def load_key(path: str | Path) -> bytes:
+    """Read a signing key file: its first line is the passphrase; the key is SHA-256 of its ASCII bytes.
+
+    The convention of MAVProxy's ``signing key PASSPHRASE``. The line's trailing ``\\n`` or ``\\r\\n`` is
+    stripped; the passphrase must be printable ASCII without spaces. The file must have mode 0600 (read and
+    write for its owner only).
+
+    Raises
+    ------
+    KeyFileError
+        Missing or unreadable file, wrong mode, empty or non-printable passphrase (names file and reason).
+    """
+    p = Path(path)
+    try:
+        mode = stat.S_IMODE(os.stat(p).st_mode)
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise KeyFileError(f"{p}: cannot read key file: {exc.strerror or exc}") from None
+    if mode != 0o600:
+        raise KeyFileError(f"{p}: key file must have mode 0600 (has {mode:04o}): chmod 600 {p}")
+    line = raw.split(b"\n", 1)[0]
+    if line.endswith(b"\r"):
+        line = line[:-1]
+    if not line:
+        raise KeyFileError(f"{p}: the first line (the passphrase) is empty")
+    if not all(0x21 <= b <= 0x7E for b in line):
+        raise KeyFileError(f"{p}: the passphrase must be printable ASCII without spaces")
+    return hashlib.sha256(line).digest()
+
+
+def mavutil_timestamp(wall_s: float | None = None) -> int:
+    """A signing timestamp as mavutil starts one: 10 us units since 2015-01-01 UTC, from the wall clock."""
+    now = max(time.time() if wall_s is None else wall_s, SIGNING_EPOCH_UNIX_S)
+    return int((now - SIGNING_EPOCH_UNIX_S) * 100_000)
