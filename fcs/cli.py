@@ -23,7 +23,7 @@ from typing import Callable
 
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
-from fcs.config import ESTIMATORS, ConfigError, load_fcs, load_vehicle
+from fcs.config import ESTIMATORS, load_fcs, load_vehicle
 from fcs.heartbeat import BootHeartbeat, OpenedLink
 from plumbing import startup
 from plumbing.lifeline import watch_lifeline
@@ -42,6 +42,7 @@ from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_PORT_BUSY, EXIT_USAGE
 from plumbing.keys import KeyFileError, load_key
 from plumbing.methods import METHOD_NAMES
 from plumbing.ports import MAX_INSTANCE
+from plumbing.tables import ConfigError
 
 __all__ = ["main", "build_parser"]
 

@@ -1,30 +1,28 @@
-"""The FCS's configuration reader: vehicle files and the FCS settings file (DESIGN §3, architecture §2).
+"""The FCS's configuration: its onboard vehicle model and the FCS settings file (DESIGN §3, architecture §2).
 
-Each file is read once (in ``main``) into frozen dataclasses. Degrees are converted to radians here and
-nowhere else. Unknown keys, missing keys, wrong types, out-of-range values and inconsistent shapes are all
-rejected with a :class:`ConfigError` that names the file, the key and the reason, e.g.
-``configs/x.toml: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0)``.
-
-Thruster indices in error keys are 0-based, in actuator order (the order of the ``[[thruster]]`` tables).
+Each file is read once (in ``main``) into frozen dataclasses: the vehicle file by :mod:`plumbing.vehicle` (the one
+reader; :class:`VehicleConfig` is the FCS's own model built from it), the settings file here, with the table reader
+of :mod:`plumbing.tables`. Degrees are converted to radians on reading and nowhere else. Unknown keys, missing
+keys, wrong types, out-of-range values and inconsistent shapes are all rejected with a
+:class:`~plumbing.tables.ConfigError` that names the file, the key and the reason, e.g.
+``configs/x.toml: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0 >= 100.0)``.
 """
 
 from __future__ import annotations
 
-import difflib
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from fcs.arrays import readonly_floats
 from plumbing.methods import METHOD_NAMES
+from plumbing.tables import ConfigError, Table, read_toml
+from plumbing.vehicle import load_vehicle_file
 
 __all__ = [
     "AllocationSettings",
-    "ConfigError",
     "EstimationSettings",
     "ESTIMATORS",
     "FcsConfig",
@@ -47,27 +45,6 @@ ESTIMATORS: tuple[str, ...] = ("truth", "ekf")
 COMPLEMENTARY_FILTERS: tuple[str, ...] = ("before_wls", "after_wls")
 PRIORITIES: tuple[str, ...] = ("weighted", "strict")
 STRICT_CHANNELS: tuple[str, ...] = ("M", "F_Z", "F_X")
-
-
-class ConfigError(ValueError):
-    """A configuration file is unreadable, or a key in it is unknown, missing, mistyped or out of range.
-
-    Parameters
-    ----------
-    path
-        The file, as given to the loader.
-    key
-        Dotted key, e.g. ``thruster[1].tilt_min_deg``; empty when the file as a whole is at fault.
-    reason
-        What is wrong, including the offending value where there is one.
-    """
-
-    def __init__(self, path: str | Path, key: str, reason: str) -> None:
-        self.path = str(path)
-        self.key = key
-        self.reason = reason
-        where = f"{self.path}: {key}" if key else self.path
-        super().__init__(f"{where}: {reason}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -233,9 +210,6 @@ class FcsConfig:
     estimation: EstimationSettings | None = None
 
 
-_THRUSTER_KEYS = ("name", "position_x_m", "thrust_min_n", "thrust_max_n", "thrust_rate_limit_n_per_s", "tilt_min_deg",
-                  "tilt_max_deg", "tilt_rate_limit_deg_per_s", "thrust_omega_n_rad_per_s", "thrust_zeta",
-                  "tilt_omega_n_rad_per_s", "tilt_zeta")
 _OUTER_KEYS = ("k_h_p_per_s", "k_h_i_per_s2", "k_theta_p_per_s", "k_x_p_per_s", "k_x_i_per_s2")
 _PILOT_LIMIT_KEYS = ("airspeed_min_m_per_s", "airspeed_max_m_per_s", "airspeed_rate_limit_m_per_s2",
                      "flight_path_min_deg", "flight_path_max_deg", "flight_path_rate_limit_deg_per_s",
@@ -243,131 +217,8 @@ _PILOT_LIMIT_KEYS = ("airspeed_min_m_per_s", "airspeed_max_m_per_s", "airspeed_r
                      "climb_rate_max_m_per_s", "descent_rate_max_m_per_s", "x_rate_limit_m_per_s")
 
 
-class _Table:
-    """One TOML table being read: typed getters that name file and key, and a check for unknown keys."""
-
-    def __init__(self, path: str | Path, prefix: str, data: Any, allowed: tuple[str, ...] | None) -> None:
-        self.path = path
-        self.prefix = prefix
-        if not isinstance(data, dict):
-            raise ConfigError(path, prefix, f"must be a table (got {type(data).__name__})")
-        # None: the keys the loader reads, checked by finish() (tables whose keys other work still adds to)
-        self._allowed = allowed
-        for name in data if allowed is not None else ():  # unknown keys first, worded as the plant and the ground
-            if name not in allowed:
-                raise self.error(name, f"unknown key (allowed: {', '.join(sorted(allowed))})")
-        self._data: dict[str, Any] = data
-        self._read: set[str] = set()
-
-    def key(self, name: str) -> str:
-        return f"{self.prefix}.{name}" if self.prefix else name
-
-    def error(self, name: str, reason: str) -> ConfigError:
-        return ConfigError(self.path, self.key(name), reason)
-
-    def raw(self, name: str) -> Any:
-        if name not in self._data:
-            near = difflib.get_close_matches(name, [k for k in self._data if k not in self._read], n=1, cutoff=0.8)
-            if near and self._allowed is None:  # a table read lazily: the likely typo is named
-                raise self.error(near[0], f"unknown key (did you mean {name!r}?)")
-            raise self.error(name, "missing")
-        self._read.add(name)
-        return self._data[name]
-
-    def number(
-        self,
-        name: str,
-        *,
-        gt: float | None = None,
-        ge: float | None = None,
-        le: float | None = None,
-    ) -> float:
-        value = self.raw(name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(name, f"must be a number (got {type(value).__name__} {value!r})")
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.error(name, f"must be finite (got {value})")
-        if gt is not None and not value > gt:
-            raise self.error(name, f"must be > {gt} (got {value})")
-        if ge is not None and not value >= ge:
-            raise self.error(name, f"must be >= {ge} (got {value})")
-        if le is not None and not value <= le:
-            raise self.error(name, f"must be <= {le} (got {value})")
-        return value
-
-    def integer(self, name: str, *, ge: int) -> int:
-        value = self.raw(name)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(name, f"must be an integer (got {type(value).__name__} {value!r})")
-        if value < ge:
-            raise self.error(name, f"must be >= {ge} (got {value})")
-        return value
-
-    def string(self, name: str, *, choices: tuple[str, ...] | None = None) -> str:
-        value = self.raw(name)
-        if not isinstance(value, str):
-            raise self.error(name, f"must be a string (got {type(value).__name__} {value!r})")
-        if choices is not None and value not in choices:
-            raise self.error(name, f"must be one of {', '.join(choices)} (got {value!r})")
-        if not value.strip():
-            raise self.error(name, "must not be empty")
-        return value
-
-    def boolean(self, name: str) -> bool:
-        value = self.raw(name)
-        if not isinstance(value, bool):
-            raise self.error(name, f"must be true or false (got {type(value).__name__} {value!r})")
-        return value
-
-    def numbers(self, name: str, *, length: int, gt: float) -> list[float]:
-        value = self.raw(name)
-        if not isinstance(value, list):
-            raise self.error(name, f"must be an array of {length} numbers (got {type(value).__name__})")
-        if len(value) != length:
-            raise self.error(name, f"must have length {length} (got {len(value)})")
-        out: list[float] = []
-        for i, item in enumerate(value):
-            if isinstance(item, bool) or not isinstance(item, (int, float)):
-                raise self.error(name, f"element {i} must be a number (got {type(item).__name__} {item!r})")
-            item = float(item)
-            if not math.isfinite(item) or not item > gt:
-                raise self.error(name, f"element {i} must be finite and > {gt} (got {item})")
-            out.append(item)
-        return out
-
-    def permutation(self, name: str, items: tuple[str, ...]) -> tuple[str, ...]:
-        value = self.raw(name)
-        if not isinstance(value, list) or not all(isinstance(item, str) for item in value):
-            raise self.error(name, f"must be an array of the strings {', '.join(items)} (got {value!r})")
-        if sorted(value) != sorted(items):
-            raise self.error(name, f"must list each of {', '.join(items)} once (got {value!r})")
-        return tuple(value)
-
-    def less_than(self, low_name: str, low: float, high_name: str, high: float) -> None:
-        if not low < high:
-            raise self.error(low_name, f"must be < {high_name} (got {low} >= {high})")
-
-    def finish(self) -> None:
-        unknown = sorted(set(self._data) - self._read)
-        if unknown and self._allowed is None:
-            raise self.error(unknown[0], f"unknown key (allowed: {', '.join(sorted(self._read))})")
-        if unknown:  # an allowed key the loader did not read: a bug of the loader, not of the file
-            raise AssertionError(f"{self.path}: {self.key(unknown[0])} allowed but never read")
-
-
-def _read_toml(path: str | Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as stream:
-            return tomllib.load(stream)
-    except OSError as exc:
-        raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "", f"invalid TOML ({exc})") from exc
-
-
 def load_vehicle(path: str | Path) -> VehicleConfig:
-    """Read a vehicle file (``configs/vehicles/*.toml``) into a :class:`VehicleConfig`.
+    """Read a vehicle file (``configs/vehicles/*.toml``, :mod:`plumbing.vehicle`) into the onboard model.
 
     Parameters
     ----------
@@ -385,74 +236,23 @@ def load_vehicle(path: str | Path) -> VehicleConfig:
         Naming the file, the key and the reason, for any unknown, missing, mistyped, out-of-range or
         inconsistent key.
     """
-    root = _Table(path, "", _read_toml(path), ("vehicle", "thruster"))
-    vehicle = _Table(path, "vehicle", root.raw("vehicle"), ("name", "mass_kg", "gravity_m_per_s2", "inertia_yy_kg_m2"))
-    name = vehicle.string("name")
-    mass_kg = vehicle.number("mass_kg", gt=0.0)
-    gravity = vehicle.number("gravity_m_per_s2", gt=0.0)
-    inertia = vehicle.number("inertia_yy_kg_m2", gt=0.0)
-    vehicle.finish()
-
-    thrusters = root.raw("thruster")
-    if not isinstance(thrusters, list):
-        raise root.error("thruster", f"must be an array of tables (got {type(thrusters).__name__})")
-    if len(thrusters) < 1:
-        raise root.error("thruster", "at least one thruster is required")
-    root.finish()
-
-    names: list[str] = []
-    position_x_m: list[float] = []
-    thrust_min: list[float] = []
-    thrust_max: list[float] = []
-    thrust_rate: list[float] = []
-    tilt_min: list[float] = []
-    tilt_max: list[float] = []
-    tilt_rate: list[float] = []
-    thrust_omega: list[float] = []
-    thrust_zeta: list[float] = []
-    tilt_omega: list[float] = []
-    tilt_zeta: list[float] = []
-    for i, data in enumerate(thrusters):
-        table = _Table(path, f"thruster[{i}]", data, _THRUSTER_KEYS)
-        thruster_name = table.string("name")
-        if thruster_name in names:
-            raise table.error("name", f"duplicate thruster name {thruster_name!r}")
-        names.append(thruster_name)
-        position_x_m.append(table.number("position_x_m"))
-        t_min = table.number("thrust_min_n", ge=0.0)
-        t_max = table.number("thrust_max_n", gt=0.0)
-        table.less_than("thrust_min_n", t_min, "thrust_max_n", t_max)
-        thrust_min.append(t_min)
-        thrust_max.append(t_max)
-        thrust_rate.append(table.number("thrust_rate_limit_n_per_s", gt=0.0))
-        g_min = table.number("tilt_min_deg", ge=-180.0, le=180.0)
-        g_max = table.number("tilt_max_deg", ge=-180.0, le=180.0)
-        table.less_than("tilt_min_deg", g_min, "tilt_max_deg", g_max)
-        tilt_min.append(math.radians(g_min))
-        tilt_max.append(math.radians(g_max))
-        tilt_rate.append(math.radians(table.number("tilt_rate_limit_deg_per_s", gt=0.0)))
-        thrust_omega.append(table.number("thrust_omega_n_rad_per_s", gt=0.0))
-        thrust_zeta.append(table.number("thrust_zeta", gt=0.0))
-        tilt_omega.append(table.number("tilt_omega_n_rad_per_s", gt=0.0))
-        tilt_zeta.append(table.number("tilt_zeta", gt=0.0))
-        table.finish()
-
+    read = load_vehicle_file(path)
     return VehicleConfig(
-        name=name,
-        mass_kg=mass_kg,
-        gravity_m_per_s2=gravity,
-        inertia_yy_kg_m2=inertia,
-        thruster_names=tuple(names),
-        position_x_m=readonly_floats(position_x_m),
-        u_min=readonly_floats(thrust_min + tilt_min),
-        u_max=readonly_floats(thrust_max + tilt_max),
-        rate_limit=readonly_floats(thrust_rate + tilt_rate),
-        omega_n_rad_per_s=readonly_floats(thrust_omega + tilt_omega),
-        zeta=readonly_floats(thrust_zeta + tilt_zeta),
+        name=read.name,
+        mass_kg=read.mass_kg,
+        gravity_m_per_s2=read.gravity_m_per_s2,
+        inertia_yy_kg_m2=read.inertia_yy_kg_m2,
+        thruster_names=read.thruster_names,
+        position_x_m=read.position_x_m,
+        u_min=read.u_min,
+        u_max=read.u_max,
+        rate_limit=read.rate_limit,
+        omega_n_rad_per_s=read.omega_n_rad_per_s,
+        zeta=read.zeta,
     )
 
 
-def _load_allocation(table: _Table) -> AllocationSettings:
+def _load_allocation(table: Table) -> AllocationSettings:
     settings = AllocationSettings(
         method=table.string("method", choices=METHOD_NAMES),
         gamma=table.number("gamma", gt=0.0),
@@ -472,7 +272,7 @@ def _load_allocation(table: _Table) -> AllocationSettings:
     return settings
 
 
-def _load_pilot_limits(table: _Table) -> PilotLimits:
+def _load_pilot_limits(table: Table) -> PilotLimits:
     airspeed_min = table.number("airspeed_min_m_per_s")
     airspeed_max = table.number("airspeed_max_m_per_s")
     table.less_than("airspeed_min_m_per_s", airspeed_min, "airspeed_max_m_per_s", airspeed_max)
@@ -501,7 +301,7 @@ def _load_pilot_limits(table: _Table) -> PilotLimits:
     return limits
 
 
-def _load_estimation(table: _Table) -> EstimationSettings:
+def _load_estimation(table: Table) -> EstimationSettings:
     def rad(name: str) -> float:
         return math.radians(table.number(name, ge=0.0))
 
@@ -554,13 +354,13 @@ def load_fcs(path: str | Path) -> FcsConfig:
     ConfigError
         Naming the file, the key and the reason, for any unknown, missing, mistyped or out-of-range key.
     """
-    root = _Table(path, "", _read_toml(path), ("timing", "allocation", "ndi", "outer", "pilot_limits", "estimation"))
-    timing = _Table(path, "timing", root.raw("timing"), ("control_period_s",))
+    root = Table(path, "", read_toml(path), ("timing", "allocation", "ndi", "outer", "pilot_limits", "estimation"))
+    timing = Table(path, "timing", root.raw("timing"), ("control_period_s",))
     control_period_s = timing.number("control_period_s", gt=0.0)
     timing.finish()
-    allocation = _load_allocation(_Table(path, "allocation", root.raw("allocation"), None))
+    allocation = _load_allocation(Table(path, "allocation", root.raw("allocation"), None))
 
-    ndi_table = _Table(path, "ndi", root.raw("ndi"), ("k_u_per_s", "k_w_per_s", "k_q_per_s"))
+    ndi_table = Table(path, "ndi", root.raw("ndi"), ("k_u_per_s", "k_w_per_s", "k_q_per_s"))
     ndi = NdiGains(
         k_u_per_s=ndi_table.number("k_u_per_s", gt=0.0),
         k_w_per_s=ndi_table.number("k_w_per_s", gt=0.0),
@@ -568,7 +368,7 @@ def load_fcs(path: str | Path) -> FcsConfig:
     )
     ndi_table.finish()
 
-    outer_table = _Table(path, "outer", root.raw("outer"), _OUTER_KEYS)
+    outer_table = Table(path, "outer", root.raw("outer"), _OUTER_KEYS)
     outer = OuterGains(
         k_h_p_per_s=outer_table.number("k_h_p_per_s", gt=0.0),
         k_h_i_per_s2=outer_table.number("k_h_i_per_s2", ge=0.0),
@@ -578,9 +378,9 @@ def load_fcs(path: str | Path) -> FcsConfig:
     )
     outer_table.finish()
 
-    pilot_limits = _load_pilot_limits(_Table(path, "pilot_limits", root.raw("pilot_limits"), _PILOT_LIMIT_KEYS))
-    estimation = (_load_estimation(_Table(path, "estimation", root.raw("estimation"), None))
-                  if "estimation" in root._data else None)
+    pilot_limits = _load_pilot_limits(Table(path, "pilot_limits", root.raw("pilot_limits"), _PILOT_LIMIT_KEYS))
+    estimation = (_load_estimation(Table(path, "estimation", root.raw("estimation"), None))
+                  if root.has("estimation") else None)
     root.finish()
     return FcsConfig(
         control_period_s=control_period_s,

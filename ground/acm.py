@@ -43,8 +43,8 @@ Timed setpoints carry their effect time in ``time_boot_ms`` (FCS time, docs/arch
 MAV_CMD_INJECT_FAILURE param5, so the whole timeline is uploaded before arming and two runs are identical.
 Errors name the file, the key (``event[2].h_m``) and the reason.
 
-This module also holds the ground station's own small reader of ``configs/vehicles/*.toml`` (the limits it
-checks commands against); ground/ never imports fcs/ or sitl/.
+The vehicle file (the limits commands are checked against) is read by :mod:`plumbing.vehicle`; ground/ never
+imports fcs/ or sitl/.
 """
 
 from __future__ import annotations
@@ -55,10 +55,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence, Union
 
-import numpy as np
-
 from ground.filekeys import FileKeyError, FileKeys
 from plumbing.dialect import mavlink2
+from plumbing.tables import ConfigError
+from plumbing.vehicle import VehicleFile, load_vehicle_file
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Where an ACM given by its name is found (``vtol-sim run acm1``, ``vtol-gcs acm run acm1``; :func:`resolve_acm`).
@@ -111,103 +111,19 @@ class AcmError(FileKeyError):
 
 
 # ---------------------------------------------------------------------------------------------- vehicle limits
-@dataclass(frozen=True)
-class VehicleLimits:
-    """What the ground station needs of a vehicle file (SI, ordered as u = [T_1..T_n, Gamma_1..Gamma_n])."""
-
-    name: str
-    path: Path
-    thruster_names: tuple[str, ...]
-    position_x_m: np.ndarray   # (n,)
-    u_min: np.ndarray          # (2n,)
-    u_max: np.ndarray          # (2n,)
-    rate_limit: np.ndarray     # (2n,) N/s and rad/s
-
-    @property
-    def n_thrusters(self) -> int:
-        """Number of thrusters n."""
-        return len(self.thruster_names)
-
-    @property
-    def actuator_names(self) -> tuple[str, ...]:
-        """Names of the 2n actuators: "T_<thruster>" then "Gamma_<thruster>"."""
-        return tuple(f"T_{n}" for n in self.thruster_names) + tuple(f"Gamma_{n}" for n in self.thruster_names)
-
-
-_VEHICLE_KEYS = {"name": str, "mass_kg": float, "gravity_m_per_s2": float, "inertia_yy_kg_m2": float}
-_THRUSTER_KEYS = {
-    "name": str,
-    "position_x_m": float,
-    "thrust_min_n": float,
-    "thrust_max_n": float,
-    "thrust_rate_limit_n_per_s": float,
-    "tilt_min_deg": float,
-    "tilt_max_deg": float,
-    "tilt_rate_limit_deg_per_s": float,
-    "thrust_omega_n_rad_per_s": float,
-    "thrust_zeta": float,
-    "tilt_omega_n_rad_per_s": float,
-    "tilt_zeta": float,
-}
-
-
-def load_vehicle_limits(path: str | Path) -> VehicleLimits:
-    """Read a vehicle file (docs/architecture.md §2) for its actuator limits.
+def load_vehicle_limits(path: str | Path) -> VehicleFile:
+    """Read a vehicle file (:mod:`plumbing.vehicle`, the one reader) for its actuator limits.
 
     Raises
     ------
     AcmError
-        Missing file, invalid TOML, unknown/missing/wrong-typed keys, min >= max, non-positive rate limits.
+        Missing file, invalid TOML, unknown/missing/wrong-typed keys, min >= max, non-positive rate limits
+        (the reader's file, key and reason).
     """
-    path = Path(path)
-    keys = _keys(path)
-    doc, vehicle = keys.document({"vehicle", "thruster"}, "vehicle", set(_VEHICLE_KEYS))
-    for key, kind in _VEHICLE_KEYS.items():
-        _typed(path, f"vehicle.{key}", vehicle, key, kind)
-    if "thruster" not in doc or not isinstance(doc["thruster"], list) or not doc["thruster"]:
-        raise AcmError(path, "thruster", "missing [[thruster]] tables")
-    names: list[str] = []
-    x_m: list[float] = []
-    t_min: list[float] = []
-    t_max: list[float] = []
-    t_rate: list[float] = []
-    g_min: list[float] = []
-    g_max: list[float] = []
-    g_rate: list[float] = []
-    for i, thruster in enumerate(doc["thruster"]):
-        where = f"thruster[{i}]"
-        keys.checked_table(thruster, where, set(_THRUSTER_KEYS))
-        values = {key: _typed(path, f"{where}.{key}", thruster, key, kind) for key, kind in _THRUSTER_KEYS.items()}
-        if not values["thrust_min_n"] < values["thrust_max_n"]:
-            raise AcmError(path, f"{where}.thrust_min_n", f"must be < thrust_max_n (got {values['thrust_min_n']})")
-        if not values["tilt_min_deg"] < values["tilt_max_deg"]:
-            raise AcmError(path, f"{where}.tilt_min_deg", f"must be < tilt_max_deg (got {values['tilt_min_deg']})")
-        for key in ("thrust_rate_limit_n_per_s", "tilt_rate_limit_deg_per_s"):
-            if not values[key] > 0.0:
-                raise AcmError(path, f"{where}.{key}", f"must be > 0 (got {values[key]})")
-        names.append(values["name"])
-        x_m.append(values["position_x_m"])
-        t_min.append(values["thrust_min_n"])
-        t_max.append(values["thrust_max_n"])
-        t_rate.append(values["thrust_rate_limit_n_per_s"])
-        g_min.append(math.radians(values["tilt_min_deg"]))
-        g_max.append(math.radians(values["tilt_max_deg"]))
-        g_rate.append(math.radians(values["tilt_rate_limit_deg_per_s"]))
-    return VehicleLimits(
-        name=vehicle["name"],
-        path=path,
-        thruster_names=tuple(names),
-        position_x_m=_frozen(x_m),
-        u_min=_frozen(t_min + g_min),
-        u_max=_frozen(t_max + g_max),
-        rate_limit=_frozen(t_rate + g_rate),
-    )
-
-
-def _frozen(values: list[float]) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.flags.writeable = False
-    return array
+    try:
+        return load_vehicle_file(path)
+    except ConfigError as exc:
+        raise AcmError(exc.path, exc.key, exc.reason) from None
 
 
 # ---------------------------------------------------------------------------------------------- ACM model
@@ -399,7 +315,7 @@ def resolve_acm(name_or_path: str, acm_dir: Path) -> Path:
     return named
 
 
-def failure_event(source: str | Path, where: str, keys: dict, acm: Acm, vehicle: VehicleLimits) -> FailureEvent:
+def failure_event(source: str | Path, where: str, keys: dict, acm: Acm, vehicle: VehicleFile) -> FailureEvent:
     """A ``fail`` event given outside an ACM file (``vtol-sim run --fail``, a campaign's ``[[failure]]``).
 
     ``keys`` are those of an ACM ``fail`` event (``t_s``, ``unit``, ``type``, ``instance``, ``factor``, ``target``);
@@ -466,7 +382,7 @@ class _EventReader:
     where: str
     raw: dict
     t_s: float
-    vehicle: VehicleLimits
+    vehicle: VehicleFile
 
     def error(self, key: str | None, reason: str) -> AcmError:
         return AcmError(self.path, f"{self.where}.{key}" if key else self.where, reason)
@@ -606,7 +522,7 @@ _EVENT_KINDS: dict[str, _EventKind] = {
 """Every ACM event kind: its keys and how each is read, the keys it needs, and its builder (module docstring)."""
 
 
-def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: VehicleLimits) -> AcmEvent:
+def _parse_event(path: Path, where: str, raw: dict, duration_s: float, vehicle: VehicleFile) -> AcmEvent:
     """One ``[[event]]`` table, read by its kind's entry in :data:`_EVENT_KINDS`."""
     name = _typed(path, f"{where}.kind", raw, "kind", str)
     if name not in _EVENT_KINDS:

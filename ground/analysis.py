@@ -48,13 +48,13 @@ from ground.acm import (
     FinalTarget,
     ModeEvent,
     PositionEvent,
-    VehicleLimits,
     VelocityEvent,
 )
 from ground.constraints import ConstraintActivation, constraints_activated, working_set_status
 from ground.decode import PacketDecoder
 from ground.link import StatusTextAssembler
 from plumbing.dialect import mavlink2
+from plumbing.vehicle import VehicleFile as VehicleLimits
 from ground.tlog import SequenceTracker, iter_tlog
 
 CONTROL_PERIOD_S = 0.01          # DESIGN §2: 100 Hz; one telemetry sample per control step

@@ -38,7 +38,6 @@ from ground.acm import (
     ParamEvent,
     PitchEvent,
     PositionEvent,
-    VehicleLimits,
     VelocityEvent,
 )
 from ground.analysis import (
@@ -53,6 +52,7 @@ from ground.analysis import (
     truth_on_steps,
     working_set_status,
 )
+from plumbing.vehicle import VehicleFile as VehicleLimits
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

@@ -60,7 +60,6 @@ from ground.acm import (
     Acm,
     AcmError,
     REPO_ROOT,
-    VehicleLimits,
     failure_event,
     load_acm,
     load_vehicle_limits,
@@ -105,6 +104,7 @@ from plumbing.exits import (
 )
 from plumbing.keys import KeyFileError, load_key
 from plumbing.methods import METHOD_CODES
+from plumbing.vehicle import VehicleFile as VehicleLimits
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-sim"

@@ -42,6 +42,7 @@ from sitl.sensors import SensorConfig, SensorSuite, load_sensors
 from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_OUTPUT, EXIT_PORT_BUSY, EXIT_USAGE
 from plumbing.keys import KeyFileError, load_key
 from plumbing.ports import MAX_INSTANCE
+from plumbing.tables import ConfigError
 from sitl.link import (
     DEFAULT_RESEND_MIN_S,
     DEFAULT_RESEND_TIMEOUT_S,
@@ -455,7 +456,7 @@ def _main(argv: list[str] | None) -> int:
     try:
         with stop_on_signals(stop):  # from here on a signal only ends the loop (no traceback during start-up)
             run(args, stop)
-    except (PlantConfigError, UsageError, KeyFileError) as exc:
+    except (ConfigError, PlantConfigError, UsageError, KeyFileError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OutputError as exc:

@@ -1,15 +1,8 @@
-"""The plant's own reader of the vehicle files and of the plant-only truth override file.
+"""The plant's truth parameters: the vehicle file's values (read by :mod:`plumbing.vehicle`, the one reader) and
+the plant-only truth override file applied on top.
 
-Written independently of the FCS's reader on purpose (DESIGN §1): a cross test elsewhere checks that the two
-agree when their parameters agree.
-
-Vehicle file (``configs/vehicles/*.toml``, docs/architecture.md §2)::
-
-    [vehicle]                 name, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
-    [[thruster]]              one per thruster, in actuator order: name, position_x_m, thrust_min_n,
-                              thrust_max_n, thrust_rate_limit_n_per_s, tilt_min_deg, tilt_max_deg,
-                              tilt_rate_limit_deg_per_s, thrust_omega_n_rad_per_s, thrust_zeta,
-                              tilt_omega_n_rad_per_s, tilt_zeta
+The physics built from them is written independently of the FCS's onboard model on purpose (DESIGN §1): a cross
+test checks that the two agree when their parameters agree. Reading the same vehicle file is not a model.
 
 Truth override file (``configs/plant/*.toml``, plant only; the FCS never reads it), every key optional::
 
@@ -20,9 +13,8 @@ Truth override file (``configs/plant/*.toml``, plant only; the FCS never reads i
     position_x_m = [1.1, -1.1]        # one finite value per thruster (the true signed moment arms)
     thrust_scale = [1.0, 0.95]        # one value per thruster in (0, 2]: true thrust = scale * actuator thrust
 
-Degrees are converted to radians once, here. Every problem raises :class:`PlantConfigError` naming the file,
-the key (``thruster[0].tilt_min_deg``: the index is the 0-based position in the file's ``[[thruster]]`` list)
-and the reason; nothing is returned half-built.
+A bad vehicle file raises :class:`~plumbing.tables.ConfigError`, a bad override file :class:`PlantConfigError`;
+both name the file, the key and the reason; nothing is returned half-built.
 """
 
 from __future__ import annotations
@@ -34,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from plumbing.vehicle import VehicleFile, load_vehicle_file
 from sitl.arrays import readonly
 
 __all__ = [
@@ -44,29 +37,10 @@ __all__ = [
     "load_truth_override",
     "apply_truth_override",
     "THRUST_SCALE_MAX",
-    "TILT_LIMIT_ABS_DEG",
 ]
 
 #: Largest accepted truth thrust scale (a fan twice as strong as modelled is already absurd).
 THRUST_SCALE_MAX = 2.0
-#: Tilt limits must lie within +-180 deg.
-TILT_LIMIT_ABS_DEG = 180.0
-
-_VEHICLE_KEYS = ("name", "mass_kg", "gravity_m_per_s2", "inertia_yy_kg_m2")
-_THRUSTER_KEYS = (
-    "name",
-    "position_x_m",
-    "thrust_min_n",
-    "thrust_max_n",
-    "thrust_rate_limit_n_per_s",
-    "tilt_min_deg",
-    "tilt_max_deg",
-    "tilt_rate_limit_deg_per_s",
-    "thrust_omega_n_rad_per_s",
-    "thrust_zeta",
-    "tilt_omega_n_rad_per_s",
-    "tilt_zeta",
-)
 _TRUTH_KEYS = ("vehicle", "mass_kg", "inertia_yy_kg_m2", "position_x_m", "thrust_scale")
 
 
@@ -215,94 +189,22 @@ def _table(path: Path, key: str, value: object) -> dict[str, object]:
 # ------------------------------------------------------------------------------------------ vehicle file
 
 
-@dataclass(frozen=True)
-class _Thruster:
-    name: str
-    position_x_m: float
-    thrust_min_n: float
-    thrust_max_n: float
-    thrust_rate_n_per_s: float
-    tilt_min_rad: float
-    tilt_max_rad: float
-    tilt_rate_rad_per_s: float
-    thrust_omega_rad_per_s: float
-    thrust_zeta: float
-    tilt_omega_rad_per_s: float
-    tilt_zeta: float
-
-
-def _parse_thruster(path: Path, index: int, raw: object) -> _Thruster:
-    where = f"thruster[{index}]"
-    table = _table(path, where, raw)
-    _check_keys(path, f"{where}.", table, _THRUSTER_KEYS, _THRUSTER_KEYS)
-    key = f"{where}."
-    thrust_min = _number(path, key + "thrust_min_n", table["thrust_min_n"])
-    thrust_max = _number(path, key + "thrust_max_n", table["thrust_max_n"])
-    if thrust_min < 0.0:
-        raise PlantConfigError(path, key + "thrust_min_n", f"must be >= 0 (got {thrust_min})")
-    if thrust_max <= thrust_min:
-        raise PlantConfigError(path, key + "thrust_max_n",
-                               f"must be > thrust_min_n = {thrust_min} (got {thrust_max})")
-    tilt_min = _number(path, key + "tilt_min_deg", table["tilt_min_deg"])
-    tilt_max = _number(path, key + "tilt_max_deg", table["tilt_max_deg"])
-    for tilt_key, tilt in (("tilt_min_deg", tilt_min), ("tilt_max_deg", tilt_max)):
-        if abs(tilt) > TILT_LIMIT_ABS_DEG:
-            raise PlantConfigError(path, key + tilt_key,
-                                   f"must be within +-{TILT_LIMIT_ABS_DEG:g} deg (got {tilt})")
-    if tilt_min >= tilt_max:
-        raise PlantConfigError(path, key + "tilt_min_deg",
-                               f"must be < tilt_max_deg = {tilt_max} (got {tilt_min})")
-    return _Thruster(
-        name=_name(path, key + "name", table["name"]),
-        position_x_m=_number(path, key + "position_x_m", table["position_x_m"]),
-        thrust_min_n=thrust_min,
-        thrust_max_n=thrust_max,
-        thrust_rate_n_per_s=_positive(path, key + "thrust_rate_limit_n_per_s", table["thrust_rate_limit_n_per_s"]),
-        tilt_min_rad=math.radians(tilt_min),
-        tilt_max_rad=math.radians(tilt_max),
-        tilt_rate_rad_per_s=math.radians(
-            _positive(path, key + "tilt_rate_limit_deg_per_s", table["tilt_rate_limit_deg_per_s"])),
-        thrust_omega_rad_per_s=_positive(path, key + "thrust_omega_n_rad_per_s", table["thrust_omega_n_rad_per_s"]),
-        thrust_zeta=_positive(path, key + "thrust_zeta", table["thrust_zeta"]),
-        tilt_omega_rad_per_s=_positive(path, key + "tilt_omega_n_rad_per_s", table["tilt_omega_n_rad_per_s"]),
-        tilt_zeta=_positive(path, key + "tilt_zeta", table["tilt_zeta"]),
-    )
-
-
-def _parse_vehicle(path: Path, document: dict[str, object]) -> PlantVehicle:
-    _check_keys(path, "", document, ("vehicle", "thruster"), ("vehicle", "thruster"))
-    vehicle = _table(path, "vehicle", document["vehicle"])
-    _check_keys(path, "vehicle.", vehicle, _VEHICLE_KEYS, _VEHICLE_KEYS)
-    raw_thrusters = document["thruster"]
-    if not isinstance(raw_thrusters, list):
-        raise PlantConfigError(path, "thruster", "must be an array of tables ([[thruster]])")
-    if not raw_thrusters:
-        raise PlantConfigError(path, "thruster", "at least one thruster is needed")
-    thrusters = [_parse_thruster(path, index, raw) for index, raw in enumerate(raw_thrusters)]
-    seen: set[str] = set()
-    for index, thruster in enumerate(thrusters):
-        if thruster.name in seen:
-            raise PlantConfigError(path, f"thruster[{index}].name", f"duplicate thruster name {thruster.name!r}")
-        seen.add(thruster.name)
-
-    def both(thrust: str, tilt: str) -> np.ndarray:
-        return readonly([getattr(t, thrust) for t in thrusters] + [getattr(t, tilt) for t in thrusters], float)
-
-    n = len(thrusters)
+def _from_file(read: VehicleFile) -> PlantVehicle:
+    """The plant's truth parameters as the vehicle file gives them (every thrust scale 1)."""
     return PlantVehicle(
-        name=_name(path, "vehicle.name", vehicle["name"]),
-        mass_kg=_positive(path, "vehicle.mass_kg", vehicle["mass_kg"]),
-        gravity_m_per_s2=_positive(path, "vehicle.gravity_m_per_s2", vehicle["gravity_m_per_s2"]),
-        inertia_yy_kg_m2=_positive(path, "vehicle.inertia_yy_kg_m2", vehicle["inertia_yy_kg_m2"]),
-        thruster_names=tuple(t.name for t in thrusters),
-        position_x_m=readonly([t.position_x_m for t in thrusters], float),
-        thrust_scale=readonly(np.ones(n)),
-        u_min=both("thrust_min_n", "tilt_min_rad"),
-        u_max=both("thrust_max_n", "tilt_max_rad"),
-        rate_limit=both("thrust_rate_n_per_s", "tilt_rate_rad_per_s"),
-        omega_n_rad_per_s=both("thrust_omega_rad_per_s", "tilt_omega_rad_per_s"),
-        zeta=both("thrust_zeta", "tilt_zeta"),
-        source_path=str(path),
+        name=read.name,
+        mass_kg=read.mass_kg,
+        gravity_m_per_s2=read.gravity_m_per_s2,
+        inertia_yy_kg_m2=read.inertia_yy_kg_m2,
+        thruster_names=read.thruster_names,
+        position_x_m=read.position_x_m,
+        thrust_scale=readonly(np.ones(read.n_thrusters)),
+        u_min=read.u_min,
+        u_max=read.u_max,
+        rate_limit=read.rate_limit,
+        omega_n_rad_per_s=read.omega_n_rad_per_s,
+        zeta=read.zeta,
+        source_path=str(read.path),
     )
 
 
@@ -395,11 +297,12 @@ def load_vehicle(path: str | Path, truth_path: str | Path | None = None) -> Plan
 
     Raises
     ------
+    ConfigError
+        A bad vehicle file (:mod:`plumbing.vehicle`), naming the file, the key and the reason.
     PlantConfigError
-        Naming the file, the key and the reason.
+        A bad override file, naming the file, the key and the reason.
     """
-    file_path = Path(path)
-    vehicle = _parse_vehicle(file_path, _read_toml(file_path))
+    vehicle = _from_file(load_vehicle_file(path))
     if truth_path is None:
         return vehicle
     return apply_truth_override(vehicle, load_truth_override(truth_path))

@@ -64,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the demo and print the table."""
     _import_repo()
     from fcs.allocation import make_allocator
-    from fcs.config import ConfigError, load_fcs, load_vehicle
+    from fcs.config import load_fcs, load_vehicle
+    from plumbing.tables import ConfigError
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--vehicle", default=str(REPO / "configs" / "vehicles" / "paper.toml"))

@@ -131,7 +131,6 @@ def _read_acm(campaign: Campaign, path: Path) -> _AcmInputs:
     vehicle_bytes = acm.vehicle_file.read_bytes()
     doc = tomllib.loads(acm_bytes.decode())
     doc["acm"]["vehicle_file"] = WORKER_VEHICLE
-    head = tomllib.loads(vehicle_bytes.decode())["vehicle"]
     for failure in campaign.failures:
         # Check a failure against this ACM as an ACM fail event is checked (both ends of a drawn time).
         ends = (failure.t_s.low, failure.t_s.high) if isinstance(failure.t_s, Range) else (failure.t_s,)
@@ -140,8 +139,8 @@ def _read_acm(campaign: Campaign, path: Path) -> _AcmInputs:
                 failure_event(campaign.path, f"failure[{failure.index}]", failure.event_keys(t_s), acm, vehicle)
             except AcmError as exc:
                 raise CampaignError(campaign.path, exc.key, f"{exc.reason} (for ACM {path})") from None
-    return _AcmInputs(duration_s=acm.duration_s, vehicle_name=vehicle.name, mass_kg=float(head["mass_kg"]),
-                      inertia_yy_kg_m2=float(head["inertia_yy_kg_m2"]),
+    return _AcmInputs(duration_s=acm.duration_s, vehicle_name=vehicle.name, mass_kg=vehicle.mass_kg,
+                      inertia_yy_kg_m2=vehicle.inertia_yy_kg_m2,
                       position_x_m=tuple(float(x) for x in vehicle.position_x_m),
                       worker_acm=tomli_w.dumps(doc).encode(), vehicle=vehicle_bytes,
                       digest=_sha(acm_bytes + b"\0" + vehicle_bytes))

@@ -1,4 +1,5 @@
-"""fcs.config: both vehicles and fcs.toml load; every class of bad input is rejected naming file, key, reason."""
+"""fcs.config: the onboard model of both vehicles and fcs.toml load; every class of bad fcs.toml is rejected naming
+file, key, reason (the vehicle file's errors: tests/test_vehicle.py)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-import tomli_w
 
-from fcs.config import ConfigError, FcsConfig, VehicleConfig, load_fcs, load_vehicle
+from fcs.config import FcsConfig, VehicleConfig, load_fcs, load_vehicle
+from plumbing.tables import ConfigError
 from tests.paths import FCS_TOML as FCS
 from tests.paths import PAPER_TOML as PAPER
 from tests.paths import SIX_FAN_TOML as SIX_FAN
@@ -105,93 +106,16 @@ def test_fcs_toml_loads() -> None:
 
 def test_roundtrip_writer_reproduces_the_files(tmp_path: Path) -> None:
     # the mutation tests below rely on this writer: unmodified data must load to the same values
-    vehicle = load_vehicle(write_toml(tmp_path, read_toml(SIX_FAN)))
-    np.testing.assert_array_equal(vehicle.u_max, load_vehicle(SIX_FAN).u_max)
     assert load_fcs(write_toml(tmp_path, read_toml(FCS), "f.toml")).pilot_limits == load_fcs(FCS).pilot_limits
 
 
-# ---------------------------------------------------------------- file-level errors
-
-
-def test_missing_file(tmp_path: Path) -> None:
-    _expect(load_vehicle, tmp_path / "nope.toml", "", "cannot read")
+# ---------------------------------------------------------------- file-level errors (the vehicle file's: tests/test_vehicle.py)
 
 
 def test_invalid_toml(tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[vehicle\nname = 1\n")
-    _expect(load_vehicle, path, "", "invalid TOML")
     _expect(load_fcs, path, "", "invalid TOML")
-
-
-# ---------------------------------------------------------------- vehicle errors
-
-
-@pytest.mark.parametrize(
-    ("edit", "key", "fragment"),
-    [
-        # unknown keys
-        (lambda d: d["vehicle"].__setitem__("mass_lb", 2.0), "vehicle.mass_lb", "unknown key"),
-        (lambda d: d["thruster"][1].__setitem__("tilt_max_rad", 1.0), "thruster[1].tilt_max_rad", "unknown key"),
-        (lambda d: d.__setitem__("extra", {"a": 1}), "extra", "unknown key"),
-        # missing keys
-        (lambda d: d["vehicle"].pop("mass_kg"), "vehicle.mass_kg", "missing"),
-        (lambda d: d["thruster"][0].pop("thrust_rate_limit_n_per_s"), "thruster[0].thrust_rate_limit_n_per_s", "missing"),
-        (lambda d: d.pop("vehicle"), "vehicle", "missing"),
-        (lambda d: d.pop("thruster"), "thruster", "missing"),
-        # wrong types (bool is not a number; strings are not numbers)
-        (lambda d: d["vehicle"].__setitem__("mass_kg", True), "vehicle.mass_kg", "must be a number"),
-        (lambda d: d["thruster"][0].__setitem__("thrust_max_n", "5.7"), "thruster[0].thrust_max_n", "must be a number"),
-        (lambda d: d["thruster"][1].__setitem__("name", 3), "thruster[1].name", "must be a string"),
-        (lambda d: d.__setitem__("vehicle", 3), "vehicle", "must be a table"),
-        # out of range
-        (lambda d: d["vehicle"].__setitem__("mass_kg", 0.0), "vehicle.mass_kg", "must be > 0"),
-        (lambda d: d["vehicle"].__setitem__("mass_kg", -1.0), "vehicle.mass_kg", "must be > 0"),
-        (lambda d: d["vehicle"].__setitem__("inertia_yy_kg_m2", 0), "vehicle.inertia_yy_kg_m2", "must be > 0"),
-        (lambda d: d["vehicle"].__setitem__("gravity_m_per_s2", float("nan")), "vehicle.gravity_m_per_s2", "finite"),
-        (lambda d: d["thruster"][0].__setitem__("position_x_m", float("inf")), "thruster[0].position_x_m", "finite"),
-        (lambda d: d["thruster"][1].__setitem__("tilt_min_deg", 120.0), "thruster[1].tilt_min_deg", "must be < tilt_max_deg"),
-        (lambda d: d["thruster"][0].__setitem__("thrust_min_n", 5.7), "thruster[0].thrust_min_n", "must be < thrust_max_n"),
-        (lambda d: d["thruster"][0].__setitem__("thrust_min_n", -1.0), "thruster[0].thrust_min_n", "must be >= 0"),
-        (lambda d: d["thruster"][0].__setitem__("tilt_max_deg", 270.0), "thruster[0].tilt_max_deg", "must be <= 180"),
-        (lambda d: d["thruster"][0].__setitem__("thrust_rate_limit_n_per_s", 0.0), "thruster[0].thrust_rate_limit_n_per_s", "> 0"),
-        (lambda d: d["thruster"][1].__setitem__("tilt_rate_limit_deg_per_s", -30.0), "thruster[1].tilt_rate_limit_deg_per_s", "> 0"),
-        (lambda d: d["thruster"][0].__setitem__("thrust_zeta", 0.0), "thruster[0].thrust_zeta", "> 0"),
-        (lambda d: d["thruster"][1].__setitem__("tilt_omega_n_rad_per_s", 0.0), "thruster[1].tilt_omega_n_rad_per_s", "> 0"),
-        # inconsistent shapes
-        (lambda d: d.__setitem__("thruster", []), "thruster", "at least one thruster"),
-        (lambda d: d["thruster"][1].__setitem__("name", "canard"), "thruster[1].name", "duplicate"),
-        (lambda d: d["thruster"][1].__setitem__("name", "  "), "thruster[1].name", "empty"),
-    ],
-)
-def test_vehicle_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
-    path = write_toml(tmp_path, mutated(PAPER, edit))
-    _expect(load_vehicle, path, key, fragment)
-
-
-def test_thruster_not_an_array_of_tables(tmp_path: Path) -> None:
-    path = tmp_path / "v.toml"
-    path.write_text("thruster = 3\n" + tomli_w.dumps({"vehicle": read_toml(PAPER)["vehicle"]}))
-    _expect(load_vehicle, path, "thruster", "array of tables")
-
-
-def test_error_message_format(tmp_path: Path) -> None:
-    path = write_toml(tmp_path, mutated(PAPER, lambda d: d["thruster"][1].__setitem__("tilt_min_deg", 120.0)))
-    with pytest.raises(ConfigError) as info:
-        load_vehicle(path)
-    assert str(info.value) == f"{path}: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0 >= 100.0)"
-
-
-def test_ints_are_accepted_for_floats(tmp_path: Path) -> None:
-    data = mutated(PAPER, lambda d: d["vehicle"].__setitem__("mass_kg", 2))
-    vehicle = load_vehicle(write_toml(tmp_path, data))
-    assert vehicle.mass_kg == 2.0 and isinstance(vehicle.mass_kg, float)
-
-
-def test_single_thruster_vehicle_loads(tmp_path: Path) -> None:
-    data = mutated(PAPER, lambda d: d.__setitem__("thruster", d["thruster"][:1]))
-    vehicle = load_vehicle(write_toml(tmp_path, data))
-    assert vehicle.n_thrusters == 1 and vehicle.u_min.shape == (2,)
 
 
 def test_hover_trim_outside_limits_raises(tmp_path: Path) -> None:
@@ -254,12 +178,3 @@ def test_fcs_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
 def test_every_method_name_is_accepted(tmp_path: Path, method: str) -> None:
     path = write_toml(tmp_path, mutated(FCS, lambda d: d["allocation"].__setitem__("method", method)))
     assert load_fcs(path).allocation.method == method
-
-
-def test_unknown_key_named_with_the_allowed_ones(tmp_path: Path) -> None:
-    """A typo'd key is named as unknown, with the allowed keys (the plant and the ground station word it so too)."""
-    text = Path("configs/vehicles/paper.toml").read_text().replace("thrust_max_n = 5.7", "thrust_max_nn = 5.7", 1)
-    bad = tmp_path / "typo.toml"
-    bad.write_text(text)
-    with pytest.raises(ConfigError, match=r"thruster\[0\]\.thrust_max_nn: unknown key \(allowed: name, position_x_m, thrust_max_n, "):
-        load_vehicle(bad)

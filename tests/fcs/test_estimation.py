@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcs.config import ConfigError, EstimationSettings, load_fcs
+from fcs.config import EstimationSettings, load_fcs
+from plumbing.tables import ConfigError
 from fcs.estimation import GpsFix, ImuSample, SensorStep, StateEstimator
 
 REPO = Path(__file__).resolve().parents[2]

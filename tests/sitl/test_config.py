@@ -1,4 +1,5 @@
-"""sitl.config: both vehicle files load in SI units; the truth override applies; bad files give named errors."""
+"""sitl.config: both vehicles' truth in SI units; the truth override applies; bad override files give named errors
+(the vehicle file's errors: tests/test_vehicle.py)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from sitl.config import (
 from tests.paths import CONFIGS
 from tests.paths import PAPER_TOML as PAPER
 from tests.paths import SIX_FAN_TOML as SIX_FAN
-from tests.toml_files import read_toml, write_toml
+from tests.toml_files import write_toml
 
 MISMATCH = CONFIGS / "plant" / "mismatch_example.toml"
 
@@ -85,120 +86,6 @@ def test_empty_override_changes_nothing(tmp_path: Path) -> None:
     nominal = load_vehicle(SIX_FAN)
     np.testing.assert_array_equal(truth.position_x_m, nominal.position_x_m)
     np.testing.assert_array_equal(truth.thrust_scale, np.ones(6))
-
-
-def test_ints_are_accepted_for_floats(tmp_path: Path) -> None:
-    document = read_toml(PAPER)
-    document["vehicle"]["mass_kg"] = 2
-    assert load_vehicle(write_toml(tmp_path, document)).mass_kg == 2.0
-
-
-# ----------------------------------------------------------------------------------------- bad vehicles
-
-
-def _set(key: str, value: object):
-    def edit(document: dict[str, object]) -> None:
-        table, _, name = key.rpartition(".")
-        target = document["vehicle"] if table == "vehicle" else document["thruster"][int(table[9:-1])]
-        target[name] = value
-    return edit
-
-
-def _drop(key: str):
-    def edit(document: dict[str, object]) -> None:
-        table, _, name = key.rpartition(".")
-        target = document["vehicle"] if table == "vehicle" else document["thruster"][int(table[9:-1])]
-        del target[name]
-    return edit
-
-
-def _duplicate_names(document: dict[str, object]) -> None:
-    document["thruster"][1]["name"] = document["thruster"][0]["name"]
-
-
-def _no_thrusters(document: dict[str, object]) -> None:
-    document["thruster"] = []
-
-
-def _no_vehicle(document: dict[str, object]) -> None:
-    del document["vehicle"]
-
-
-def _extra_table(document: dict[str, object]) -> None:
-    document["extra"] = {"a": 1}
-
-
-BAD_VEHICLES = [
-    ("unknown vehicle key", _set("vehicle.mass_lb", 2.2), "vehicle.mass_lb", "unknown key"),
-    ("unknown thruster key", _set("thruster[1].tilt_max_rad", 1.0), "thruster[1].tilt_max_rad", "unknown key"),
-    ("missing thruster key", _drop("thruster[0].thrust_zeta"), "thruster[0].thrust_zeta", "missing"),
-    ("missing vehicle key", _drop("vehicle.inertia_yy_kg_m2"), "vehicle.inertia_yy_kg_m2", "missing"),
-    ("string for a number", _set("vehicle.mass_kg", "1.0"), "vehicle.mass_kg", "must be a number"),
-    ("bool for a number", _set("thruster[1].thrust_zeta", True), "thruster[1].thrust_zeta", "must be a number"),
-    ("number for a name", _set("thruster[0].name", 3), "thruster[0].name", "must be a string"),
-    ("empty name", _set("vehicle.name", " "), "vehicle.name", "must not be empty"),
-    ("negative mass", _set("vehicle.mass_kg", -1.0), "vehicle.mass_kg", "must be > 0"),
-    ("zero inertia", _set("vehicle.inertia_yy_kg_m2", 0.0), "vehicle.inertia_yy_kg_m2", "must be > 0"),
-    ("infinite arm", _set("thruster[0].position_x_m", math.inf), "thruster[0].position_x_m", "must be finite"),
-    ("nan gravity", _set("vehicle.gravity_m_per_s2", math.nan), "vehicle.gravity_m_per_s2", "must be finite"),
-    ("tilt min above max", _set("thruster[1].tilt_min_deg", 120.0), "thruster[1].tilt_min_deg", "must be <"),
-    ("tilt beyond 180", _set("thruster[0].tilt_max_deg", 200.0), "thruster[0].tilt_max_deg", "within"),
-    ("thrust max below min", _set("thruster[0].thrust_max_n", 0.0), "thruster[0].thrust_max_n", "must be >"),
-    ("negative thrust min", _set("thruster[0].thrust_min_n", -1.0), "thruster[0].thrust_min_n", "must be >= 0"),
-    ("zero rate limit", _set("thruster[1].tilt_rate_limit_deg_per_s", 0.0),
-     "thruster[1].tilt_rate_limit_deg_per_s", "must be > 0"),
-    ("negative omega", _set("thruster[0].thrust_omega_n_rad_per_s", -25.0),
-     "thruster[0].thrust_omega_n_rad_per_s", "must be > 0"),
-    ("zero zeta", _set("thruster[0].tilt_zeta", 0.0), "thruster[0].tilt_zeta", "must be > 0"),
-    ("duplicate names", _duplicate_names, "thruster[1].name", "duplicate"),
-    ("no thrusters", _no_thrusters, "thruster", "at least one"),
-    ("no vehicle table", _no_vehicle, "vehicle", "missing"),
-    ("unknown table", _extra_table, "extra", "unknown key"),
-]
-
-
-@pytest.mark.parametrize(("edit", "key", "reason"), [case[1:] for case in BAD_VEHICLES],
-                         ids=[case[0] for case in BAD_VEHICLES])
-def test_bad_vehicle_is_named(tmp_path: Path, edit, key: str, reason: str) -> None:
-    document = read_toml(PAPER)
-    edit(document)
-    path = write_toml(tmp_path, document)
-    with pytest.raises(PlantConfigError) as caught:
-        load_vehicle(path)
-    error = caught.value
-    assert error.path == str(path)
-    assert error.key == key
-    assert reason in error.reason
-    assert str(error).startswith(f"{path}: {key}: ")
-
-
-def test_error_message_format(tmp_path: Path) -> None:
-    document = read_toml(PAPER)
-    document["thruster"][1]["tilt_min_deg"] = 120.0
-    path = write_toml(tmp_path, document)
-    with pytest.raises(PlantConfigError, match=r"thruster\[1\]\.tilt_min_deg: must be < tilt_max_deg = 100.0 "
-                                               r"\(got 120.0\)"):
-        load_vehicle(path)
-
-
-def test_invalid_toml_and_missing_file(tmp_path: Path) -> None:
-    broken = tmp_path / "broken.toml"
-    broken.write_text("[vehicle\nname = 'x'\n")
-    with pytest.raises(PlantConfigError) as caught:
-        load_vehicle(broken)
-    assert caught.value.key == "<toml>"
-    with pytest.raises(PlantConfigError) as caught:
-        load_vehicle(tmp_path / "absent.toml")
-    assert caught.value.key == "<file>" and "cannot read" in caught.value.reason
-
-
-def test_thruster_must_be_array_of_tables(tmp_path: Path) -> None:
-    path = tmp_path / "v.toml"
-    path.write_text('thruster = 3\n[vehicle]\nname = "x"\nmass_kg = 1\ngravity_m_per_s2 = 9.81\n'
-                    'inertia_yy_kg_m2 = 2\n')
-    with pytest.raises(PlantConfigError) as caught:
-        load_vehicle(path)
-    assert caught.value.key == "thruster"
 
 
 # ----------------------------------------------------------------------------------- bad truth overrides

@@ -1,0 +1,170 @@
+"""The vehicle file (``configs/vehicles/*.toml``, docs/architecture.md §2): its schema and its one reader.
+
+::
+
+    [vehicle]                 name, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
+    [[thruster]]              one per thruster, in actuator order: name, position_x_m, thrust_min_n,
+                              thrust_max_n, thrust_rate_limit_n_per_s, tilt_min_deg, tilt_max_deg,
+                              tilt_rate_limit_deg_per_s, thrust_omega_n_rad_per_s, thrust_zeta,
+                              tilt_omega_n_rad_per_s, tilt_zeta
+
+:func:`load_vehicle_file` reads it once into a frozen :class:`VehicleFile`: SI units, degrees converted to radians
+here and nowhere else, actuator arrays ordered as ``u = [T_1..T_n, Gamma_1..Gamma_n]`` (DESIGN §2). Unknown,
+missing, mistyped, out-of-range and inconsistent keys raise :class:`~plumbing.tables.ConfigError` naming the file,
+the key (``thruster[1].tilt_min_deg``: 0-based, in actuator order) and the reason.
+
+Reading a file is not a model (DESIGN §1): the FCS's onboard model (``fcs.config.VehicleConfig``) and the plant's
+physics (``sitl.config.PlantVehicle``, which may apply a truth override) are each built from these values by their
+own code, and the ground station checks commands against the limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from plumbing.tables import Table, read_toml
+
+__all__ = ["VehicleFile", "load_vehicle_file", "VEHICLE_KEYS", "THRUSTER_KEYS"]
+
+VEHICLE_KEYS = ("name", "mass_kg", "gravity_m_per_s2", "inertia_yy_kg_m2")
+THRUSTER_KEYS = ("name", "position_x_m", "thrust_min_n", "thrust_max_n", "thrust_rate_limit_n_per_s", "tilt_min_deg",
+                 "tilt_max_deg", "tilt_rate_limit_deg_per_s", "thrust_omega_n_rad_per_s", "thrust_zeta",
+                 "tilt_omega_n_rad_per_s", "tilt_zeta")
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleFile:
+    """A vehicle file's values (SI units, tilts in rad); the arrays are read-only.
+
+    Attributes
+    ----------
+    path
+        The file, as given to :func:`load_vehicle_file`.
+    name, mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
+        The ``[vehicle]`` table.
+    thruster_names
+        One name per thruster, in actuator order.
+    position_x_m
+        (n,) signed thruster positions on the body x axis (fore +), the moment arms of DESIGN §2.
+    u_min, u_max
+        (2n,) position limits (N, rad).
+    rate_limit
+        (2n,) symmetric rate limits (N/s, rad/s).
+    omega_n_rad_per_s, zeta
+        (2n,) second-order actuator natural frequency and damping ratio.
+    """
+
+    path: Path
+    name: str
+    mass_kg: float
+    gravity_m_per_s2: float
+    inertia_yy_kg_m2: float
+    thruster_names: tuple[str, ...]
+    position_x_m: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    rate_limit: np.ndarray
+    omega_n_rad_per_s: np.ndarray
+    zeta: np.ndarray
+
+    @property
+    def n_thrusters(self) -> int:
+        """Number of thrusters n (the actuator vector has 2n entries)."""
+        return len(self.thruster_names)
+
+    @property
+    def n_actuators(self) -> int:
+        """Number of actuators 2n (a thrust and a tilt per thruster)."""
+        return 2 * len(self.thruster_names)
+
+    @property
+    def actuator_names(self) -> tuple[str, ...]:
+        """Names of the 2n actuators: "T_<thruster>" then "Gamma_<thruster>"."""
+        return tuple(f"T_{n}" for n in self.thruster_names) + tuple(f"Gamma_{n}" for n in self.thruster_names)
+
+
+def _readonly(values: list[float]) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+def load_vehicle_file(path: str | Path) -> VehicleFile:
+    """Read a vehicle file (schema in the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, the key and the reason, for any unknown, missing, mistyped, out-of-range or
+        inconsistent key, and for a file that cannot be read or is no TOML.
+    """
+    root = Table(path, "", read_toml(path), ("vehicle", "thruster"))
+    vehicle = Table(path, "vehicle", root.raw("vehicle"), VEHICLE_KEYS)
+    name = vehicle.string("name")
+    mass_kg = vehicle.number("mass_kg", gt=0.0)
+    gravity = vehicle.number("gravity_m_per_s2", gt=0.0)
+    inertia = vehicle.number("inertia_yy_kg_m2", gt=0.0)
+    vehicle.finish()
+
+    thrusters = root.raw("thruster")
+    if not isinstance(thrusters, list):
+        raise root.error("thruster", f"must be an array of tables (got {type(thrusters).__name__})")
+    if len(thrusters) < 1:
+        raise root.error("thruster", "at least one thruster is required")
+    root.finish()
+
+    names: list[str] = []
+    position_x_m: list[float] = []
+    thrust_min: list[float] = []
+    thrust_max: list[float] = []
+    thrust_rate: list[float] = []
+    tilt_min: list[float] = []
+    tilt_max: list[float] = []
+    tilt_rate: list[float] = []
+    thrust_omega: list[float] = []
+    thrust_zeta: list[float] = []
+    tilt_omega: list[float] = []
+    tilt_zeta: list[float] = []
+    for i, data in enumerate(thrusters):
+        table = Table(path, f"thruster[{i}]", data, THRUSTER_KEYS)
+        thruster_name = table.string("name")
+        if thruster_name in names:
+            raise table.error("name", f"duplicate thruster name {thruster_name!r}")
+        names.append(thruster_name)
+        position_x_m.append(table.number("position_x_m"))
+        t_min = table.number("thrust_min_n", ge=0.0)
+        t_max = table.number("thrust_max_n", gt=0.0)
+        table.less_than("thrust_min_n", t_min, "thrust_max_n", t_max)
+        thrust_min.append(t_min)
+        thrust_max.append(t_max)
+        thrust_rate.append(table.number("thrust_rate_limit_n_per_s", gt=0.0))
+        g_min = table.number("tilt_min_deg", ge=-180.0, le=180.0)
+        g_max = table.number("tilt_max_deg", ge=-180.0, le=180.0)
+        table.less_than("tilt_min_deg", g_min, "tilt_max_deg", g_max)
+        tilt_min.append(math.radians(g_min))
+        tilt_max.append(math.radians(g_max))
+        tilt_rate.append(math.radians(table.number("tilt_rate_limit_deg_per_s", gt=0.0)))
+        thrust_omega.append(table.number("thrust_omega_n_rad_per_s", gt=0.0))
+        thrust_zeta.append(table.number("thrust_zeta", gt=0.0))
+        tilt_omega.append(table.number("tilt_omega_n_rad_per_s", gt=0.0))
+        tilt_zeta.append(table.number("tilt_zeta", gt=0.0))
+        table.finish()
+
+    return VehicleFile(
+        path=Path(path),
+        name=name,
+        mass_kg=mass_kg,
+        gravity_m_per_s2=gravity,
+        inertia_yy_kg_m2=inertia,
+        thruster_names=tuple(names),
+        position_x_m=_readonly(position_x_m),
+        u_min=_readonly(thrust_min + tilt_min),
+        u_max=_readonly(thrust_max + tilt_max),
+        rate_limit=_readonly(thrust_rate + tilt_rate),
+        omega_n_rad_per_s=_readonly(thrust_omega + tilt_omega),
+        zeta=_readonly(thrust_zeta + tilt_zeta),
+    )

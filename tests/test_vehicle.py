@@ -1,0 +1,172 @@
+"""plumbing.vehicle: the one reader of the vehicle files. Both vehicles load in SI units into read-only arrays, every
+class of bad input is refused naming file, key and reason, and the FCS's model, the plant's truth and the ground's
+limits are the file's values."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import tomli_w
+
+from plumbing.tables import ConfigError
+from plumbing.vehicle import VehicleFile, load_vehicle_file
+from tests.paths import PAPER_TOML as PAPER
+from tests.paths import SIX_FAN_TOML as SIX_FAN
+from tests.toml_files import mutated, read_toml, write_toml
+
+
+def _expect(loader: Any, path: Path, key: str, fragment: str) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        loader(path)
+    error = info.value
+    assert error.path == str(path)
+    assert error.key == key
+    assert fragment in error.reason, error.reason
+    assert str(error).startswith(f"{path}: {key}: " if key else f"{path}: ")
+    return error
+
+
+# ---------------------------------------------------------------- the real files
+
+
+def test_paper_vehicle_in_si_units() -> None:
+    vehicle = load_vehicle_file(PAPER)
+    assert isinstance(vehicle, VehicleFile) and vehicle.path == PAPER
+    assert vehicle.name == "paper" and vehicle.n_thrusters == 2 and vehicle.n_actuators == 4
+    assert vehicle.thruster_names == ("canard", "wing")
+    assert vehicle.actuator_names == ("T_canard", "T_wing", "Gamma_canard", "Gamma_wing")
+    np.testing.assert_array_equal(vehicle.position_x_m, [1.0, -1.0])
+    np.testing.assert_array_equal(vehicle.u_min, [0.0, 0.0, math.radians(-30.0), 0.0])
+    np.testing.assert_array_equal(vehicle.u_max, [5.7, 5.7, math.radians(100.0), math.radians(100.0)])
+    np.testing.assert_array_equal(vehicle.rate_limit, [4.0, 4.0, math.radians(30.0), math.radians(30.0)])
+    np.testing.assert_array_equal(vehicle.omega_n_rad_per_s, [25.0, 25.0, 20.0, 20.0])
+    np.testing.assert_array_equal(vehicle.zeta, [1.0] * 4)
+    assert (vehicle.mass_kg, vehicle.gravity_m_per_s2, vehicle.inertia_yy_kg_m2) == (1.0, 9.81, 2.0)
+
+
+def test_six_fan_shapes_and_read_only_arrays() -> None:
+    vehicle = load_vehicle_file(SIX_FAN)
+    assert vehicle.n_thrusters == 6 and vehicle.position_x_m.shape == (6,)
+    for array in (vehicle.u_min, vehicle.u_max, vehicle.rate_limit, vehicle.omega_n_rad_per_s, vehicle.zeta):
+        assert array.shape == (12,) and array.dtype == np.float64
+        with pytest.raises(ValueError):
+            array[0] = 1.0
+    with pytest.raises(AttributeError):
+        vehicle.mass_kg = 2.0  # type: ignore[misc]
+
+
+def test_the_three_processes_take_the_files_values() -> None:
+    """The FCS's onboard model, the plant's truth (no override) and the ground's limits are built from one read."""
+    from fcs.config import load_vehicle as fcs_vehicle
+    from ground.acm import load_vehicle_limits
+    from sitl.config import load_vehicle as plant_vehicle
+
+    for path in (PAPER, SIX_FAN):
+        read = load_vehicle_file(path)
+        fcs, plant, ground = fcs_vehicle(path), plant_vehicle(path), load_vehicle_limits(path)
+        for name in ("position_x_m", "u_min", "u_max", "rate_limit", "omega_n_rad_per_s", "zeta"):
+            for built in (fcs, plant, ground):
+                np.testing.assert_array_equal(getattr(built, name), getattr(read, name), err_msg=name)
+        for name in ("name", "mass_kg", "gravity_m_per_s2", "inertia_yy_kg_m2", "thruster_names"):
+            assert getattr(fcs, name) == getattr(plant, name) == getattr(ground, name) == getattr(read, name)
+        np.testing.assert_array_equal(plant.thrust_scale, np.ones(read.n_thrusters))
+
+
+def test_ints_are_accepted_for_floats(tmp_path: Path) -> None:
+    vehicle = load_vehicle_file(write_toml(tmp_path, mutated(PAPER, lambda d: d["vehicle"].__setitem__("mass_kg", 2))))
+    assert vehicle.mass_kg == 2.0 and isinstance(vehicle.mass_kg, float)
+
+
+def test_single_thruster_vehicle_loads(tmp_path: Path) -> None:
+    vehicle = load_vehicle_file(write_toml(tmp_path, mutated(PAPER, lambda d: d.__setitem__("thruster", d["thruster"][:1]))))
+    assert vehicle.n_thrusters == 1 and vehicle.u_min.shape == (2,)
+
+
+def test_roundtrip_writer_reproduces_the_file(tmp_path: Path) -> None:
+    # the mutation tests below rely on this writer: unmodified data must load to the same values
+    again = load_vehicle_file(write_toml(tmp_path, read_toml(SIX_FAN)))
+    np.testing.assert_array_equal(again.u_max, load_vehicle_file(SIX_FAN).u_max)
+
+
+# ---------------------------------------------------------------- file-level errors
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    _expect(load_vehicle_file, tmp_path / "nope.toml", "", "cannot read")
+
+
+def test_invalid_toml(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[vehicle\nname = 1\n")
+    _expect(load_vehicle_file, path, "", "invalid TOML")
+
+
+# ---------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    ("edit", "key", "fragment"),
+    [
+        # unknown keys
+        (lambda d: d["vehicle"].__setitem__("mass_lb", 2.0), "vehicle.mass_lb", "unknown key"),
+        (lambda d: d["thruster"][1].__setitem__("tilt_max_rad", 1.0), "thruster[1].tilt_max_rad", "unknown key"),
+        (lambda d: d.__setitem__("extra", {"a": 1}), "extra", "unknown key"),
+        # missing keys
+        (lambda d: d["vehicle"].pop("mass_kg"), "vehicle.mass_kg", "missing"),
+        (lambda d: d["thruster"][0].pop("thrust_rate_limit_n_per_s"), "thruster[0].thrust_rate_limit_n_per_s", "missing"),
+        (lambda d: d.pop("vehicle"), "vehicle", "missing"),
+        (lambda d: d.pop("thruster"), "thruster", "missing"),
+        # wrong types (bool is not a number; strings are not numbers)
+        (lambda d: d["vehicle"].__setitem__("mass_kg", True), "vehicle.mass_kg", "must be a number"),
+        (lambda d: d["thruster"][0].__setitem__("thrust_max_n", "5.7"), "thruster[0].thrust_max_n", "must be a number"),
+        (lambda d: d["thruster"][1].__setitem__("name", 3), "thruster[1].name", "must be a string"),
+        (lambda d: d.__setitem__("vehicle", 3), "vehicle", "must be a table"),
+        # out of range
+        (lambda d: d["vehicle"].__setitem__("mass_kg", 0.0), "vehicle.mass_kg", "must be > 0"),
+        (lambda d: d["vehicle"].__setitem__("mass_kg", -1.0), "vehicle.mass_kg", "must be > 0"),
+        (lambda d: d["vehicle"].__setitem__("inertia_yy_kg_m2", 0), "vehicle.inertia_yy_kg_m2", "must be > 0"),
+        (lambda d: d["vehicle"].__setitem__("gravity_m_per_s2", float("nan")), "vehicle.gravity_m_per_s2", "finite"),
+        (lambda d: d["thruster"][0].__setitem__("position_x_m", float("inf")), "thruster[0].position_x_m", "finite"),
+        (lambda d: d["thruster"][1].__setitem__("tilt_min_deg", 120.0), "thruster[1].tilt_min_deg", "must be < tilt_max_deg"),
+        (lambda d: d["thruster"][0].__setitem__("thrust_min_n", 5.7), "thruster[0].thrust_min_n", "must be < thrust_max_n"),
+        (lambda d: d["thruster"][0].__setitem__("thrust_min_n", -1.0), "thruster[0].thrust_min_n", "must be >= 0"),
+        (lambda d: d["thruster"][0].__setitem__("tilt_max_deg", 270.0), "thruster[0].tilt_max_deg", "must be <= 180"),
+        (lambda d: d["thruster"][0].__setitem__("thrust_rate_limit_n_per_s", 0.0), "thruster[0].thrust_rate_limit_n_per_s", "> 0"),
+        (lambda d: d["thruster"][1].__setitem__("tilt_rate_limit_deg_per_s", -30.0), "thruster[1].tilt_rate_limit_deg_per_s", "> 0"),
+        (lambda d: d["thruster"][0].__setitem__("thrust_zeta", 0.0), "thruster[0].thrust_zeta", "> 0"),
+        (lambda d: d["thruster"][1].__setitem__("tilt_omega_n_rad_per_s", 0.0), "thruster[1].tilt_omega_n_rad_per_s", "> 0"),
+        # inconsistent shapes
+        (lambda d: d.__setitem__("thruster", []), "thruster", "at least one thruster"),
+        (lambda d: d["thruster"][1].__setitem__("name", "canard"), "thruster[1].name", "duplicate"),
+        (lambda d: d["thruster"][1].__setitem__("name", "  "), "thruster[1].name", "empty"),
+    ],
+)
+def test_vehicle_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
+    path = write_toml(tmp_path, mutated(PAPER, edit))
+    _expect(load_vehicle_file, path, key, fragment)
+
+
+def test_thruster_not_an_array_of_tables(tmp_path: Path) -> None:
+    path = tmp_path / "v.toml"
+    path.write_text("thruster = 3\n" + tomli_w.dumps({"vehicle": read_toml(PAPER)["vehicle"]}))
+    _expect(load_vehicle_file, path, "thruster", "array of tables")
+
+
+def test_error_message_format(tmp_path: Path) -> None:
+    path = write_toml(tmp_path, mutated(PAPER, lambda d: d["thruster"][1].__setitem__("tilt_min_deg", 120.0)))
+    with pytest.raises(ConfigError) as info:
+        load_vehicle_file(path)
+    assert str(info.value) == f"{path}: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0 >= 100.0)"
+
+
+def test_unknown_key_named_with_the_allowed_ones(tmp_path: Path) -> None:
+    """A typo'd key is named as unknown, with the allowed keys (in the FCS, the plant and the ground alike)."""
+    text = Path("configs/vehicles/paper.toml").read_text().replace("thrust_max_n = 5.7", "thrust_max_nn = 5.7", 1)
+    bad = tmp_path / "typo.toml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match=r"thruster\[0\]\.thrust_max_nn: unknown key \(allowed: name, position_x_m, thrust_max_n, "):
+        load_vehicle_file(bad)
