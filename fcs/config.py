@@ -18,6 +18,7 @@ import numpy as np
 
 from fcs.arrays import readonly_floats
 from plumbing.methods import METHOD_NAMES
+from plumbing.pilot_limits import PILOT_LIMIT_KEYS, PilotLimits, read_pilot_limits
 from plumbing.tables import ConfigError, Table, read_toml
 from plumbing.vehicle import load_vehicle_file
 
@@ -28,7 +29,6 @@ __all__ = [
     "FcsConfig",
     "NdiGains",
     "OuterGains",
-    "PilotLimits",
     "VehicleConfig",
     "CA2_JACOBIANS",
     "CA3_WEIGHTINGS",
@@ -147,25 +147,6 @@ class OuterGains:
 
 
 @dataclass(frozen=True)
-class PilotLimits:
-    """The ``[pilot_limits]`` table; ``*_deg`` keys are converted to ``*_rad`` fields here."""
-
-    airspeed_min_m_per_s: float
-    airspeed_max_m_per_s: float
-    airspeed_rate_limit_m_per_s2: float
-    flight_path_min_rad: float
-    flight_path_max_rad: float
-    flight_path_rate_limit_rad_per_s: float
-    pitch_limit_rad: float
-    pitch_rate_limit_rad_per_s: float
-    altitude_min_m: float
-    altitude_max_m: float
-    climb_rate_max_m_per_s: float
-    descent_rate_max_m_per_s: float
-    x_rate_limit_m_per_s: float
-
-
-@dataclass(frozen=True)
 class EstimationSettings:
     """The ``[estimation]`` table: which state source the FCS flies on and the EKF's noise model
     (``fcs.estimation``; 1-sigma values, ``*_deg*`` keys converted to ``*_rad*`` fields here)."""
@@ -211,10 +192,6 @@ class FcsConfig:
 
 
 _OUTER_KEYS = ("k_h_p_per_s", "k_h_i_per_s2", "k_theta_p_per_s", "k_x_p_per_s", "k_x_i_per_s2")
-_PILOT_LIMIT_KEYS = ("airspeed_min_m_per_s", "airspeed_max_m_per_s", "airspeed_rate_limit_m_per_s2",
-                     "flight_path_min_deg", "flight_path_max_deg", "flight_path_rate_limit_deg_per_s",
-                     "pitch_limit_deg", "pitch_rate_limit_deg_per_s", "altitude_min_m", "altitude_max_m",
-                     "climb_rate_max_m_per_s", "descent_rate_max_m_per_s", "x_rate_limit_m_per_s")
 
 
 def load_vehicle(path: str | Path) -> VehicleConfig:
@@ -270,35 +247,6 @@ def _load_allocation(table: Table) -> AllocationSettings:
     )
     table.finish()
     return settings
-
-
-def _load_pilot_limits(table: Table) -> PilotLimits:
-    airspeed_min = table.number("airspeed_min_m_per_s")
-    airspeed_max = table.number("airspeed_max_m_per_s")
-    table.less_than("airspeed_min_m_per_s", airspeed_min, "airspeed_max_m_per_s", airspeed_max)
-    fp_min = table.number("flight_path_min_deg", ge=-90.0, le=90.0)
-    fp_max = table.number("flight_path_max_deg", ge=-90.0, le=90.0)
-    table.less_than("flight_path_min_deg", fp_min, "flight_path_max_deg", fp_max)
-    altitude_min = table.number("altitude_min_m")
-    altitude_max = table.number("altitude_max_m")
-    table.less_than("altitude_min_m", altitude_min, "altitude_max_m", altitude_max)
-    limits = PilotLimits(
-        airspeed_min_m_per_s=airspeed_min,
-        airspeed_max_m_per_s=airspeed_max,
-        airspeed_rate_limit_m_per_s2=table.number("airspeed_rate_limit_m_per_s2", gt=0.0),
-        flight_path_min_rad=math.radians(fp_min),
-        flight_path_max_rad=math.radians(fp_max),
-        flight_path_rate_limit_rad_per_s=math.radians(table.number("flight_path_rate_limit_deg_per_s", gt=0.0)),
-        pitch_limit_rad=math.radians(table.number("pitch_limit_deg", gt=0.0, le=90.0)),
-        pitch_rate_limit_rad_per_s=math.radians(table.number("pitch_rate_limit_deg_per_s", gt=0.0)),
-        altitude_min_m=altitude_min,
-        altitude_max_m=altitude_max,
-        climb_rate_max_m_per_s=table.number("climb_rate_max_m_per_s", gt=0.0),
-        descent_rate_max_m_per_s=table.number("descent_rate_max_m_per_s", gt=0.0),
-        x_rate_limit_m_per_s=table.number("x_rate_limit_m_per_s", gt=0.0),
-    )
-    table.finish()
-    return limits
 
 
 def _load_estimation(table: Table) -> EstimationSettings:
@@ -378,7 +326,7 @@ def load_fcs(path: str | Path) -> FcsConfig:
     )
     outer_table.finish()
 
-    pilot_limits = _load_pilot_limits(Table(path, "pilot_limits", root.raw("pilot_limits"), _PILOT_LIMIT_KEYS))
+    pilot_limits = read_pilot_limits(Table(path, "pilot_limits", root.raw("pilot_limits"), PILOT_LIMIT_KEYS))
     estimation = (_load_estimation(Table(path, "estimation", root.raw("estimation"), None))
                   if root.has("estimation") else None)
     root.finish()

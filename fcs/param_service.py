@@ -5,7 +5,7 @@ PARAM_REQUEST_READ and PARAM_SET and makes a change effective: a gain retunes th
 parameter (CA_METHOD, CA_IMAX, CA_GAMMA, CA_WV_*, CA_CF_GAIN, CA_PRIORITY) rebuilds the allocator bumplessly
 (:meth:`fcs.control_step.ControlStep.rebuild_allocator`). A refused change changes nothing and is answered with
 the unchanged value and a STATUSTEXT giving the reason. SP_QUEUED (read-only) is the number of setpoints waiting;
-LIM_* (read-only) are the Table 2 setpoint ranges in force (:mod:`fcs.limits`).
+LIM_* (read-only) are the Table 2 setpoint ranges in force (:mod:`plumbing.pilot_limits`).
 FS_GCS_TIMEOUT_S is the ground-link watchdog's timeout (:mod:`fcs.failsafe`).
 """
 
@@ -22,9 +22,9 @@ from fcs.control import GAIN_NAMES
 from fcs.control_step import SETPOINT_TYPES, ControlStep
 from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import Severity
-from fcs.limits import limit_params
 from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
 from fcs.telemetry import GroundMessage, StatusText
+from plumbing.pilot_limits import limit_params
 
 __all__ = ["ParamService"]
 

@@ -15,6 +15,7 @@ from typing import Mapping
 import numpy as np
 
 from plumbing.methods import METHOD_BY_CODE, METHOD_CODES, METHOD_NAMES
+from plumbing.pilot_limits import LIMIT_PARAMS
 
 __all__ = [
     "ParamError",
@@ -80,13 +81,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               description="ground link lost after this long without a ground HEARTBEAT (s; fcs.failsafe)"),
     ParamSpec("SP_QUEUED", 0, 1.0e6, integer=True, read_only=True, description="setpoints waiting"),
     # The Table 2 setpoint ranges in force (configs/fcs.toml), published so a ground station can check first.
-    ParamSpec("LIM_ALT_MIN_M", -1.0e6, 1.0e6, read_only=True, description="lowest altitude setpoint (m)"),
-    ParamSpec("LIM_ALT_MAX_M", -1.0e6, 1.0e6, read_only=True, description="highest altitude setpoint (m)"),
-    ParamSpec("LIM_PITCH_DEG", 0.0, 90.0, read_only=True, description="largest |pitch| setpoint (deg)"),
-    ParamSpec("LIM_V_MIN", -1.0e6, 1.0e6, read_only=True, description="lowest airspeed setpoint (m/s)"),
-    ParamSpec("LIM_V_MAX", -1.0e6, 1.0e6, read_only=True, description="highest airspeed setpoint (m/s)"),
-    ParamSpec("LIM_FPA_MIN_DEG", -90.0, 90.0, read_only=True, description="lowest flight-path angle (deg)"),
-    ParamSpec("LIM_FPA_MAX_DEG", -90.0, 90.0, read_only=True, description="highest flight-path angle (deg)"),
+    *(ParamSpec(p.name, p.min_value, p.max_value, read_only=True, description=p.description) for p in LIMIT_PARAMS),
 )
 """Every parameter, in PARAM_VALUE index order."""
 

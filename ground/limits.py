@@ -4,47 +4,33 @@ The FCS still enforces its Table 2 limits (it refuses an out-of-range setpoint w
 them first so that a bad setpoint or ACM fails before anything flies, with the reason (docs/decisions.md,
 "Setpoint limits on the ground side"). Where the ranges come from:
 
-- ``vtol-sim``: from the FCS config file it passes to the FCS, read by the FCS's own loader
-  (``python -m fcs.limits``, a process: the packages never import one another), which also refuses a bad
-  ``--fcs-config`` before any process starts. Its answer for a good file is cached by content
-  (:func:`cache_key`: the two files, the FCS's sources, the interpreter), so the loader runs once per distinct
-  input, not once per run (docs/decisions.md, "FCS limits cached by content");
-- ``vtol-gcs``: from the read-only ``LIM_*`` parameters the FCS publishes.
+- ``vtol-sim``: from the FCS config file it passes to the FCS, its ``[pilot_limits]`` read by the reader the FCS
+  reads them with (:func:`plumbing.pilot_limits.load_pilot_limits`), which also refuses a bad ``[pilot_limits]``
+  before any process starts;
+- ``vtol-gcs``: from the read-only ``LIM_*`` parameters the FCS publishes (:data:`plumbing.pilot_limits.LIMIT_NAMES`).
 
 Rates are not checked: the FCS clips a ramp rate to its limit (with a note) rather than refusing it.
 """
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
-import json
 import math
-import os
-import subprocess
-import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 from ground.acm import Acm, AcmEvent, PitchEvent, PositionEvent, VelocityEvent
+from plumbing.pilot_limits import LIMIT_NAMES, limit_params, load_pilot_limits
+from plumbing.tables import ConfigError
 
-__all__ = ["CACHE_DIR", "LIMIT_PARAMS", "LimitsError", "SetpointLimits", "cache_key", "check_acm", "first_problem",
-           "from_fcs_config", "from_params", "setpoint_problem"]
+__all__ = ["LimitsError", "SetpointLimits", "check_acm", "first_problem", "from_fcs_config", "from_params",
+           "setpoint_problem"]
 
-LIMIT_PARAMS = ("LIM_ALT_MIN_M", "LIM_ALT_MAX_M", "LIM_PITCH_DEG", "LIM_V_MIN", "LIM_V_MAX", "LIM_FPA_MIN_DEG",
-                "LIM_FPA_MAX_DEG")
-"""The read-only parameters the FCS publishes its setpoint ranges under (fcs/limits.py)."""
-
-_REPO = Path(__file__).resolve().parent.parent
-CACHE_DIR = Path(__file__).resolve().parent / "__pycache__" / "fcs_limits"
-"""Where :func:`from_fcs_config` keeps the loader's answers, one JSON file per :func:`cache_key`."""
 _TOLERANCE = 1e-9  # relative, as the FCS's own range check (a limit given in degrees survives the round trip)
 
 
 class LimitsError(ValueError):
-    """The FCS config could not be read (the message is the FCS's one line), or the limits are malformed."""
+    """The FCS config's pilot limits could not be read (the reader's one line), or the limits are malformed."""
 
 
 @dataclass(frozen=True)
@@ -62,104 +48,34 @@ class SetpointLimits:
 
 
 def _from_values(values: dict[str, float], source: str) -> SetpointLimits:
-    missing = [name for name in LIMIT_PARAMS if name not in values]
+    missing = [name for name in LIMIT_NAMES if name not in values]
     if missing:
         raise LimitsError(f"{source}: no {', '.join(missing)}")
-    v = [float(values[name]) for name in LIMIT_PARAMS]
+    v = [float(values[name]) for name in LIMIT_NAMES]
     if not all(math.isfinite(x) for x in v):
-        raise LimitsError(f"{source}: non-finite limit in {dict(zip(LIMIT_PARAMS, v))}")
+        raise LimitsError(f"{source}: non-finite limit in {dict(zip(LIMIT_NAMES, v))}")
     return SetpointLimits(*v, source=source)
 
 
 def from_params(read: Callable[[str], float], source: str = "the FCS's LIM_* parameters") -> SetpointLimits:
     """The limits from the FCS's read-only ``LIM_*`` parameters (``read(name)`` returns a value)."""
-    return _from_values({name: read(name) for name in LIMIT_PARAMS}, source)
+    return _from_values({name: read(name) for name in LIMIT_NAMES}, source)
 
 
-def cache_key(config: Path, vehicle: Path, sources: Path = _REPO / "fcs") -> str:
-    """What the FCS's loader answers for ``config`` and ``vehicle`` depends on: the bytes of both files, every
-    Python source of the FCS package under ``sources`` (name and bytes), and the interpreter that runs it; the
-    SHA-256 of all of them, in hex. Raises OSError when a file cannot be read."""
-    digest = hashlib.sha256()
-    for part in (sys.executable, sys.version, config.read_bytes(), vehicle.read_bytes()):
-        data = part.encode() if isinstance(part, str) else part
-        digest.update(len(data).to_bytes(8, "little") + data)
-    for path in sorted(sources.rglob("*.py")):
-        for data in (path.relative_to(sources).as_posix().encode(), path.read_bytes()):
-            digest.update(len(data).to_bytes(8, "little") + data)
-    return digest.hexdigest()
-
-
-def _cached(path: Path) -> dict[str, float] | None:
-    """The values stored at ``path``, or None when there are none or they are not a complete set of finite limits
-    (then the loader runs and the file is written again)."""
-    try:
-        values = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(values, dict) or set(values) != set(LIMIT_PARAMS):
-        return None
-    if not all(isinstance(values[name], float) and math.isfinite(values[name]) for name in LIMIT_PARAMS):
-        return None
-    return values
-
-
-def _store(path: Path, values: dict[str, float]) -> None:
-    """Write ``values`` to ``path`` atomically (a temporary file renamed over it, so a reader never sees half of
-    it); a cache that cannot be written is only a cache: nothing is raised."""
-    temporary: str | None = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
-        with os.fdopen(fd, "w") as stream:
-            json.dump(values, stream)
-        os.replace(temporary, path)
-    except OSError:
-        if temporary is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(temporary)
-
-
-def from_fcs_config(config: Path, vehicle: Path, *, timeout_s: float = 60.0,
-                    cache_dir: Path | None = CACHE_DIR) -> SetpointLimits:
-    """The limits of FCS config ``config``, read by the FCS's loader (``python -m fcs.limits``).
-
-    A good file's answer is kept in ``cache_dir`` under its :func:`cache_key` and read from there while nothing it
-    depends on changes (None: always run the loader). A file the loader refuses is never cached.
+def from_fcs_config(config: str | Path) -> SetpointLimits:
+    """The limits of FCS config ``config`` (its ``[pilot_limits]``, read as the FCS reads them, in this process).
 
     Raises
     ------
     LimitsError
-        With the FCS's one-line reason when it refuses the file (an unknown key, a missing file, ...).
+        ``--fcs-config: `` and the reader's one-line reason when it refuses the file (a missing file, invalid TOML,
+        an unknown or out-of-range key in ``[pilot_limits]``, ...).
     """
-    source = str(config)
-    # The loader runs in the repository (cwd): a relative name is the caller's, so both are resolved here, for the
-    # key and for the loader alike
-    config, vehicle = Path(config).resolve(), Path(vehicle).resolve()
-    stored: Path | None = None
-    if cache_dir is not None:
-        try:
-            stored = cache_dir / f"{cache_key(config, vehicle)}.json"
-        except OSError:
-            stored = None  # an unreadable file: the loader says what is wrong with it
-        values = _cached(stored) if stored is not None else None
-        if values is not None:
-            return _from_values(values, source)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(_REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    done = subprocess.run([sys.executable, "-m", "fcs.limits", "--config", str(config), "--vehicle", str(vehicle)],
-                          capture_output=True, text=True, timeout=timeout_s, env=env, cwd=_REPO, check=False)
-    if done.returncode != 0:
-        lines = done.stderr.strip().splitlines()
-        raise LimitsError(f"--fcs-config: {lines[-1]}" if lines else f"python -m fcs.limits exited {done.returncode}")
     try:
-        values = json.loads(done.stdout)
-    except json.JSONDecodeError as exc:
-        raise LimitsError(f"python -m fcs.limits printed no JSON: {exc}") from None
-    limits = _from_values(values, source)
-    if stored is not None:
-        _store(stored, {name: float(values[name]) for name in LIMIT_PARAMS})
-    return limits
+        pilot_limits = load_pilot_limits(config)
+    except ConfigError as exc:
+        raise LimitsError(f"--fcs-config: {exc}") from None
+    return _from_values(limit_params(pilot_limits), str(config))
 
 
 def _outside(value: float, low: float, high: float) -> bool:

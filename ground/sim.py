@@ -776,8 +776,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         vehicle = load_vehicle_limits(args.vehicle if args.vehicle is not None else acm.vehicle_file)
         if not args.fcs_config.is_file():
             raise UsageError(f"--fcs-config: no such file {args.fcs_config}")
-        # The FCS's own loader judges --fcs-config, and the ACM against its limits, before any process starts.
-        limits = from_fcs_config(args.fcs_config, args.vehicle if args.vehicle is not None else acm.vehicle_file)
+        # --fcs-config's pilot limits (read as the FCS reads them) judge the ACM before any process starts.
+        limits = from_fcs_config(args.fcs_config)
         truth_override = getattr(args, "truth", None)
         if truth_override is not None and not truth_override.is_file():
             raise UsageError(f"--truth: no such file {truth_override}")

@@ -379,7 +379,7 @@ def test_cli_config_error_is_one_line_naming_file_and_key(tmp_path, capsys) -> N
     bad = tmp_path / "fcs.toml"
     text = open("configs/fcs.toml").read().replace("i_max = 10", "i_max = -3")
     bad.write_text(text)
-    assert main(["--config", str(bad), "--instance", "4321"]) == 2
+    assert main(["--config", str(bad), "--instance", "2321"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0] and "i_max" in err[0]
     assert main(["--method", "ca9"]) == 2

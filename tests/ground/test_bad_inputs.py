@@ -15,6 +15,7 @@ import pytest
 from ground.gcs import status_snapshot
 from ground.link import GroundLink, ground_port
 from plumbing.dialect import tlog_reader
+from plumbing.pilot_limits import PILOT_LIMIT_KEYS
 from ground.sim import main as sim_main
 from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for
 from tests.ground.test_gcs import instance  # noqa: F401 - the fixture
@@ -97,11 +98,12 @@ def test_sim_acm_outside_the_fcs_config_exits_2_before_any_process(capsys: pytes
 # ------------------------------------------------------------------------------------------- vtol-sim arguments
 def test_sim_fcs_config_typo_exits_2_up_front(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     bad = tmp_path / "fcs.toml"
-    bad.write_text((REPO / "configs" / "fcs.toml").read_text().replace("k_u_per_s", "k_uu_per_s", 1))
+    bad.write_text((REPO / "configs" / "fcs.toml").read_text().replace("pitch_limit_deg", "pitch_limit_dg", 1))
     code = sim_main(["run", "acm1", "--allocator", "ca2", "--fcs-config", str(bad), "--out", str(tmp_path / "out")])
     assert code == 2
+    allowed = ", ".join(sorted(PILOT_LIMIT_KEYS))
     assert one_line(capsys.readouterr().err) == (
-        f"error: --fcs-config: {bad}: ndi.k_uu_per_s: unknown key (allowed: k_q_per_s, k_u_per_s, k_w_per_s)")
+        f"error: --fcs-config: {bad}: pilot_limits.pitch_limit_dg: unknown key (allowed: {allowed})")
     assert not (tmp_path / "out").exists()
 
 

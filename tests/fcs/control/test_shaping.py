@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fcs.config import FcsConfig, PilotLimits, VehicleConfig
+from fcs.config import FcsConfig, VehicleConfig
+from plumbing.pilot_limits import PilotLimits
 from fcs.control import ControlMode, ControlOutput, FlightController, SetpointRejected
 from fcs.control.outer import flight_path_velocity
 from fcs.control.shaping import (
