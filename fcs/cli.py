@@ -164,7 +164,7 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
         raise
     links = FcsLinks(app, sim, gcs)
     runtime = FcsRuntime(links, stop, spin_s=args.spin_us * 1e-6)
-    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (plumbing/startup.py)
+    started = startup.finish()  # everything built: start-up objects frozen out of the collector (plumbing/startup.py)
     LOGGER.info("vehicle %s, allocator %s, mode %s, estimator %s, %s", vehicle.name, app.method, args.mode,
                 app.control.estimator_kind, "armed" if args.armed else "disarmed (arm to start)")
     LOGGER.info("start-up: %.2f s CPU, %d objects frozen, %d collections", started.cpu_s, started.frozen_objects,

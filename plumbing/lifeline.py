@@ -3,10 +3,10 @@
 The supervisor (``vtol-sim``) makes a pipe, keeps its write end and hands the read end to this process. Only the
 supervisor holds the write end, so the read end reads end-of-file exactly when the supervisor is gone, however
 it ended (the kernel closes a dead process's descriptors). A daemon thread blocks on that read; on EOF it sends
-this process SIGTERM (the normal stop: the loop ends, the sockets are closed, the plant's truth log is completed) and, should the process
-still run :data:`GRACE_S` later, ends it with :data:`EXIT_ORPHANED`. A supervisor that died before this process
-started is seen the same way (the read returns EOF at once), so there is no window to miss. docs/decisions.md
-("Parent death") says why a pipe and not ``prctl(PR_SET_PDEATHSIG)``.
+this process SIGTERM (the normal stop: the loop ends, the sockets are closed, the plant's truth log is completed)
+and, should the process still run :data:`GRACE_S` later, ends it with :data:`EXIT_ORPHANED`. A supervisor that
+died before this process started is seen the same way (the read returns EOF at once), so there is no window to
+miss. docs/decisions.md ("Parent death") says why a pipe and not ``prctl(PR_SET_PDEATHSIG)``.
 """
 
 from __future__ import annotations

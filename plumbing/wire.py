@@ -223,9 +223,9 @@ class Codec:
     sysid, compid
         Source ids of every frame sent.
     key
-        32-byte signing key (:func:`plumbing.keys.load_key`), or None for unsigned traffic. With a key every frame sent is
-        signed, and every frame received must carry a valid signature whose timestamp is newer than the last
-        one of its (sysid, compid, link id) stream.
+        32-byte signing key (:func:`plumbing.keys.load_key`), or None for unsigned traffic. With a key every frame
+        sent is signed, and every frame received must carry a valid signature whose timestamp is newer than the
+        last one of its (sysid, compid, link id) stream.
     link_id
         Signing link id of the frames sent.
     wall_s

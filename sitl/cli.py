@@ -385,7 +385,7 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
         recorder = TruthLog(args.log, vehicle) if args.log is not None else None
     except TruthLogError as exc:
         raise OutputError(exc.strerror) from exc
-    started = startup.finish()  # everything built: the start-up objects frozen out of the collector (plumbing/startup.py)
+    started = startup.finish()  # everything built: start-up objects frozen out of the collector (plumbing/startup.py)
     try:
         LOGGER.info("plant %r on %s, %s mode, speed %s, %s", vehicle.name, url, args.mode,
                     "max" if args.speed is None else f"{args.speed:g}",

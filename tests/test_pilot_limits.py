@@ -42,7 +42,8 @@ def test_the_fcs_publishes_every_limit_under_its_one_name() -> None:
     [
         (lambda d: d.pop("pilot_limits"), "pilot_limits", "missing"),
         (lambda d: d.__setitem__("pilot_limit", d.pop("pilot_limits")), "pilot_limit", "did you mean 'pilot_limits'"),
-        (lambda d: d["pilot_limits"].__setitem__("pitch_limit_rad", 0.1), "pilot_limits.pitch_limit_rad", "unknown key"),
+        (lambda d: d["pilot_limits"].__setitem__("pitch_limit_rad", 0.1), "pilot_limits.pitch_limit_rad",
+         "unknown key"),
         (lambda d: d["pilot_limits"].pop("altitude_max_m"), "pilot_limits.altitude_max_m", "missing"),
         (lambda d: d["pilot_limits"].__setitem__("pitch_limit_deg", 95.0), "pilot_limits.pitch_limit_deg", "<= 90"),
         (lambda d: d["pilot_limits"].__setitem__("airspeed_min_m_per_s", 90.0), "pilot_limits.airspeed_min_m_per_s",

@@ -1,4 +1,4 @@
-"""Encode / decode time of the hot sim-link messages: the wire codec (fcs/wire.py, sitl/wire.py) vs pymavlink.
+"""Encode / decode time of the hot sim-link messages: the wire codec (plumbing/wire.py) vs pymavlink.
 
 Each figure is the median over ``--repeats`` runs of ``--number`` calls, in microseconds per message, and
 the ratio pymavlink / ours measured in the same run. Signed (a 32-byte key) and unsigned. Last, one step of the

@@ -109,7 +109,7 @@ def test_roundtrip_writer_reproduces_the_files(tmp_path: Path) -> None:
     assert load_fcs(write_toml(tmp_path, read_toml(FCS), "f.toml")).pilot_limits == load_fcs(FCS).pilot_limits
 
 
-# ---------------------------------------------------------------- file-level errors (the vehicle file's: tests/test_vehicle.py)
+# ---------------------------------------------------------------- file-level errors (the vehicle's: tests/test_vehicle.py)
 
 
 def test_invalid_toml(tmp_path: Path) -> None:
