@@ -14,35 +14,33 @@ from typing import Mapping
 
 import numpy as np
 
+from plumbing.methods import METHOD_BY_CODE, METHOD_CODES, METHOD_NAMES
+from plumbing.pilot_limits import LIMIT_PARAMS
+
 __all__ = [
     "ParamError",
     "ParamSpec",
     "ParamValue",
     "ParamTable",
     "PARAM_SPECS",
-    "METHOD_CODES",
     "method_code",
     "method_name",
     "param_id_text",
 ]
 
-METHOD_CODES: tuple[str, ...] = ("pinv", "ca1", "ca2", "ca3")
-"""CA_METHOD value -> allocator method name (0 pinv, 1 ca1, 2 ca2, 3 ca3)."""
-
-
 def method_code(method: str) -> int:
-    """CA_METHOD code of an allocator method name."""
+    """CA_METHOD code of an allocator method name (:mod:`plumbing.methods`)."""
     if method not in METHOD_CODES:
-        raise ParamError(f"unknown allocator method {method!r} (one of {', '.join(METHOD_CODES)})")
-    return METHOD_CODES.index(method)
+        raise ParamError(f"unknown allocator method {method!r} (one of {', '.join(METHOD_NAMES)})")
+    return METHOD_CODES[method]
 
 
 def method_name(code: float) -> str:
-    """Allocator method name of a CA_METHOD code."""
+    """Allocator method name of a CA_METHOD code (:mod:`plumbing.methods`)."""
     i = int(code)
-    if i != code or not 0 <= i < len(METHOD_CODES):
-        raise ParamError(f"CA_METHOD must be one of 0..{len(METHOD_CODES) - 1} (got {code})")
-    return METHOD_CODES[i]
+    if i != code or i not in METHOD_BY_CODE:
+        raise ParamError(f"CA_METHOD must be one of {min(METHOD_BY_CODE)}..{max(METHOD_BY_CODE)} (got {code})")
+    return METHOD_BY_CODE[i]
 
 
 class ParamError(ValueError):
@@ -62,7 +60,8 @@ class ParamSpec:
 
 
 PARAM_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("CA_METHOD", 0, 3, integer=True, description="allocator: 0 pinv, 1 ca1, 2 ca2, 3 ca3"),
+    ParamSpec("CA_METHOD", min(METHOD_BY_CODE), max(METHOD_BY_CODE), integer=True,
+              description="allocator: " + ", ".join(f"{code} {name}" for code, name in METHOD_BY_CODE.items())),
     ParamSpec("CA_IMAX", 1, 100, integer=True, description="active-set iteration budget i_max"),
     ParamSpec("CA_GAMMA", 1.0, 1.0e9, description="primary-objective weight gamma"),
     ParamSpec("CA_WV_FX", 1.0e-3, 1.0e3, description="Wv entry of F_X"),
@@ -82,13 +81,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               description="ground link lost after this long without a ground HEARTBEAT (s; fcs.failsafe)"),
     ParamSpec("SP_QUEUED", 0, 1.0e6, integer=True, read_only=True, description="setpoints waiting"),
     # The Table 2 setpoint ranges in force (configs/fcs.toml), published so a ground station can check first.
-    ParamSpec("LIM_ALT_MIN_M", -1.0e6, 1.0e6, read_only=True, description="lowest altitude setpoint (m)"),
-    ParamSpec("LIM_ALT_MAX_M", -1.0e6, 1.0e6, read_only=True, description="highest altitude setpoint (m)"),
-    ParamSpec("LIM_PITCH_DEG", 0.0, 90.0, read_only=True, description="largest |pitch| setpoint (deg)"),
-    ParamSpec("LIM_V_MIN", -1.0e6, 1.0e6, read_only=True, description="lowest airspeed setpoint (m/s)"),
-    ParamSpec("LIM_V_MAX", -1.0e6, 1.0e6, read_only=True, description="highest airspeed setpoint (m/s)"),
-    ParamSpec("LIM_FPA_MIN_DEG", -90.0, 90.0, read_only=True, description="lowest flight-path angle (deg)"),
-    ParamSpec("LIM_FPA_MAX_DEG", -90.0, 90.0, read_only=True, description="highest flight-path angle (deg)"),
+    *(ParamSpec(p.name, p.min_value, p.max_value, read_only=True, description=p.description) for p in LIMIT_PARAMS),
 )
 """Every parameter, in PARAM_VALUE index order."""
 

@@ -60,7 +60,6 @@ from ground.acm import (
     Acm,
     AcmError,
     REPO_ROOT,
-    VehicleLimits,
     failure_event,
     load_acm,
     load_vehicle_limits,
@@ -80,14 +79,6 @@ from ground.analysis import (
 )
 from ground.campaign import cli as campaign_cli
 from ground.cli import (
-    EXIT_CHECK,
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_LOCKED,
-    EXIT_OK,
-    EXIT_OUTPUT,
-    EXIT_PORT_BUSY,
-    EXIT_USAGE,
     Interrupted,
     Parser,
     UsageError,
@@ -96,12 +87,24 @@ from ground.cli import (
     signals_interrupt,
 )
 from ground.figures import FigurePool, RunData, event_markers, write_figures
-from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline, wait_plant
+from ground.gcs import arm, check_method, upload_timeline, wait_plant
 from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.link import GroundLink, LinkError, LinkStats, ground_port, sim_port
 from ground.outdir import OutDirError, OutDirLock, OutDirLocked
 from ground.procs import ProcessCrashed, Supervisor, child_env, udp_port_free
-from ground.wire import KeyFileError, load_key
+from plumbing.exits import (
+    EXIT_CHECK,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_LOCKED,
+    EXIT_OK,
+    EXIT_OUTPUT,
+    EXIT_PORT_BUSY,
+    EXIT_USAGE,
+)
+from plumbing.keys import KeyFileError, load_key
+from plumbing.methods import METHOD_CODES
+from plumbing.vehicle import VehicleFile as VehicleLimits
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-sim"
@@ -221,7 +224,7 @@ def find_free_instance(rng: random.Random | None = None, *, low: int = 1, high: 
         n = low + (start + offset) % count
         if not busy_ports(n):
             return n
-    raise PortBusy(f"no free instance in {low}..{high} (ports 14550 + 10 N and 14560 + 10 N all in use)")
+    raise PortBusy(f"no free instance in {low}..{high} (ports 14550 + 20 N and 14560 + 20 N all in use)")
 
 
 def plant_argv(acm: Acm, vehicle_file: Path, instance: int, speed: str, truth: Path,
@@ -773,8 +776,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         vehicle = load_vehicle_limits(args.vehicle if args.vehicle is not None else acm.vehicle_file)
         if not args.fcs_config.is_file():
             raise UsageError(f"--fcs-config: no such file {args.fcs_config}")
-        # The FCS's own loader judges --fcs-config, and the ACM against its limits, before any process starts.
-        limits = from_fcs_config(args.fcs_config, args.vehicle if args.vehicle is not None else acm.vehicle_file)
+        # --fcs-config's pilot limits (read as the FCS reads them) judge the ACM before any process starts.
+        limits = from_fcs_config(args.fcs_config)
         truth_override = getattr(args, "truth", None)
         if truth_override is not None and not truth_override.is_file():
             raise UsageError(f"--truth: no such file {truth_override}")

@@ -1,4 +1,4 @@
-"""Encode / decode time of the hot sim-link messages: the wire codec (fcs/wire.py, sitl/wire.py) vs pymavlink.
+"""Encode / decode time of the hot sim-link messages: the wire codec (plumbing/wire.py) vs pymavlink.
 
 Each figure is the median over ``--repeats`` runs of ``--number`` calls, in microseconds per message, and
 the ratio pymavlink / ours measured in the same run. Signed (a 32-byte key) and unsigned. Last, one step of the
@@ -19,9 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402  (after the path set-up, a script)
+from plumbing.dialect import mavlink2  # noqa: E402  (after the path set-up, a script)
 
-from fcs.wire import Codec  # noqa: E402
+from plumbing.wire import Codec  # noqa: E402
 
 KEY = bytes(range(32))
 NAN21 = [math.nan] * 21

@@ -379,7 +379,7 @@ def test_cli_config_error_is_one_line_naming_file_and_key(tmp_path, capsys) -> N
     bad = tmp_path / "fcs.toml"
     text = open("configs/fcs.toml").read().replace("i_max = 10", "i_max = -3")
     bad.write_text(text)
-    assert main(["--config", str(bad), "--instance", "4321"]) == 2
+    assert main(["--config", str(bad), "--instance", "2321"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0] and "i_max" in err[0]
     assert main(["--method", "ca9"]) == 2
@@ -394,7 +394,7 @@ def test_links_ground_watchdog_and_addressing() -> None:
 
     from fcs.clock import FakeClock
     from fcs.link import FcsLinks, MavSocket
-    from fcs.mav import mavlink2
+    from plumbing.dialect import mavlink2
 
     def free_port() -> int:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
