@@ -16,7 +16,7 @@ def main() -> int:
     # KeyboardInterrupt traceback from whatever module was importing (vtol-sim stopping a process still starting).
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     with startup.paused():  # no garbage collection until the loop starts (fcs/startup.py)
-        from fcs.heartbeat import BootHeartbeat
+        from fcs.mavlink.heartbeat import BootHeartbeat
 
         boot = BootHeartbeat.start(sys.argv[1:])
         from fcs.cli import main as cli_main

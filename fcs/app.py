@@ -21,7 +21,7 @@ import dataclasses
 import numpy as np
 
 from fcs.allocation import AllocationResult, Allocator
-from fcs.commander import (
+from fcs.mavlink.commander import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_INJECT_FAILURE,
@@ -42,11 +42,11 @@ from fcs.control_step import (
 from fcs.detection import DetectionSettings, FailureDetector
 from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import FaultRegister
-from fcs.outbox import Outbox
-from fcs.param_service import ParamService
+from fcs.mavlink.outbox import Outbox
+from fcs.mavlink.param_service import ParamService
 from fcs.params import ParamTable, ParamValue, method_code
 from fcs.setpoints import TimedQueue
-from fcs.telemetry import GroundMessage, PlantCommand, TelemetryRates
+from fcs.mavlink.telemetry import GroundMessage, PlantCommand, TelemetryRates
 
 __all__ = [
     "FlightControlApp",

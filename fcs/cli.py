@@ -24,10 +24,10 @@ from typing import Callable
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
 from fcs.config import ALLOCATION_METHODS, ESTIMATORS, ConfigError, load_fcs, load_vehicle
-from fcs.heartbeat import BootHeartbeat, OpenedLink
+from fcs.mavlink.heartbeat import BootHeartbeat, OpenedLink
 from fcs import startup
 from fcs.lifeline import watch_lifeline
-from fcs.link import (
+from fcs.mavlink.link import (
     MAX_INSTANCE,
     PLANT_COMPID,
     PLANT_SYSID,

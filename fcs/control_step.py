@@ -48,10 +48,10 @@ from fcs.detection import ActuatorStatus, DetectionEvent, DetectionSettings, Fai
 from fcs.effectiveness import Declaration, EffectivenessEstimator, ScaledAllocator
 from fcs.estimation import Estimate, StateEstimator
 from fcs.faults import Fault, FaultRegister, Severity, actuator_fault
-from fcs.outbox import Outbox
-from fcs.sensor_messages import SensorState
+from fcs.mavlink.outbox import Outbox
+from fcs.mavlink.sensor_messages import SensorState
 from fcs.setpoints import PitchSetpoint, PositionSetpoint, TimedQueue, VelocitySetpoint
-from fcs.telemetry import StepRecord
+from fcs.mavlink.telemetry import StepRecord
 
 __all__ = [
     "ControlStep",

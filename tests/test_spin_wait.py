@@ -7,7 +7,7 @@ import socket
 import threading
 import time
 
-from fcs.link import spin_select
+from fcs.mavlink.link import spin_select
 from sitl.link import UdpTransport
 
 

@@ -23,7 +23,7 @@ from fcs.control import ControlMode
 from fcs.faults import Fault, actuator_fault
 from fcs.params import ParamValue
 from fcs.setpoints import PitchSetpoint, PositionSetpoint, VelocitySetpoint
-from fcs.telemetry import CommandAck, StatusText
+from fcs.mavlink.telemetry import CommandAck, StatusText
 from sitl.config import load_vehicle as load_plant_vehicle
 from sitl.plant import Plant
 
@@ -393,7 +393,7 @@ def test_links_ground_watchdog_and_addressing() -> None:
     import socket
 
     from fcs.clock import FakeClock
-    from fcs.link import FcsLinks, MavSocket
+    from fcs.mavlink.link import FcsLinks, MavSocket
     from fcs.mav import mavlink2
 
     def free_port() -> int:

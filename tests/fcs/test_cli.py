@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from fcs.cli import EXIT_PORT_BUSY, EXIT_USAGE, main
-from fcs.heartbeat import BootHeartbeat
+from fcs.mavlink.heartbeat import BootHeartbeat
 from fcs.mav import mavlink2
 
 

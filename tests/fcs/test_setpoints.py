@@ -80,7 +80,7 @@ def test_setpoint_validation() -> None:
 
 
 
-from fcs.link import decode_attitude_target, decode_odometry, decode_position_target
+from fcs.mavlink.link import decode_attitude_target, decode_odometry, decode_position_target
 from fcs.mav import mavlink2
 
 MAV = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -17,7 +17,7 @@ from fcs.control_step import PlantState
 from fcs.estimation import Estimate
 from fcs.mav import mavlink2
 from fcs.params import ParamValue
-from fcs.telemetry import (
+from fcs.mavlink.telemetry import (
     MSG_ATTITUDE,
     CommandAck,
     PlantCommand,

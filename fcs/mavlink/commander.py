@@ -24,9 +24,9 @@ from fcs.control_step import SETPOINT_TYPES, ControlStep, FailureDeclaration, Mo
 from fcs.detection import ActuatorStatus
 from fcs.failsafe import FORCE_DISARM_MAGIC, GroundLinkWatchdog, LinkChange
 from fcs.faults import Fault, Severity
-from fcs.outbox import Outbox
+from fcs.mavlink.outbox import Outbox
 from fcs.setpoints import SetpointError
-from fcs.telemetry import CommandAck, GroundMessage, PlantCommand, TelemetryRates
+from fcs.mavlink.telemetry import CommandAck, GroundMessage, PlantCommand, TelemetryRates
 
 __all__ = [
     "Commander",

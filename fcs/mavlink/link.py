@@ -39,16 +39,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fcs.addresses import MAX_INSTANCE, LinkError, UrlSpec, gcs_url, open_udp, parse_url, sim_url
+from fcs.mavlink.addresses import MAX_INSTANCE, LinkError, UrlSpec, gcs_url, open_udp, parse_url, sim_url
 from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput
 from fcs.clock import Clock, LockstepClock
 from fcs.faults import Severity
-from fcs.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
+from fcs.mavlink.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
 from fcs.mav import mavlink2
-from fcs.mav_services import requested_message
+from fcs.mavlink.services import requested_message
 from fcs.params import param_id_text
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
-from fcs.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
+from fcs.mavlink.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
 from fcs.setpoints import (
     PitchSetpoint,
     PositionSetpoint,
@@ -56,7 +56,7 @@ from fcs.setpoints import (
     SetpointError,
     VelocitySetpoint,
 )
-from fcs.telemetry import CommandAck, Outgoing, StatusText, TelemetryEncoder
+from fcs.mavlink.telemetry import CommandAck, Outgoing, StatusText, TelemetryEncoder
 from fcs.wire import Codec
 
 __all__ = [

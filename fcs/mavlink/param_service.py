@@ -24,7 +24,7 @@ from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import Severity
 from fcs.limits import limit_params
 from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
-from fcs.telemetry import GroundMessage, StatusText
+from fcs.mavlink.telemetry import GroundMessage, StatusText
 
 __all__ = ["ParamService"]
 

@@ -19,9 +19,9 @@ from typing import TYPE_CHECKING, Any, Union
 import numpy as np
 
 from fcs.faults import to_int32
-from fcs.heartbeat import heartbeat_values
+from fcs.mavlink.heartbeat import heartbeat_values
 from fcs.mav import mavlink2
-from fcs.mav_services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
+from fcs.mavlink.services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
 from fcs.params import ParamValue
 
 if TYPE_CHECKING:

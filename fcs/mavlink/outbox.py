@@ -9,7 +9,7 @@ after them, so the ground reads cause before consequence.
 from __future__ import annotations
 
 from fcs.faults import FaultRegister, Severity
-from fcs.telemetry import GroundMessage, PlantCommand, StatusText
+from fcs.mavlink.telemetry import GroundMessage, PlantCommand, StatusText
 
 __all__ = ["Outbox"]
 

@@ -21,7 +21,7 @@ import socket
 import threading
 from dataclasses import dataclass
 
-from fcs.addresses import LinkError, gcs_url, open_udp, parse_url, sim_url
+from fcs.mavlink.addresses import LinkError, gcs_url, open_udp, parse_url, sim_url
 from fcs.mav import mavlink2
 from fcs.wire import Codec, KeyFileError, load_key
 
