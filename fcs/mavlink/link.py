@@ -48,7 +48,7 @@ from plumbing.dialect import mavlink2
 from fcs.mav_services import requested_message
 from fcs.params import param_id_text
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
-from fcs.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
+from fcs.mavlink.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
 from fcs.setpoints import (
     PitchSetpoint,
     PositionSetpoint,
