@@ -1,6 +1,6 @@
 """``python -m fcs``: the flight-control process (same as ``vtol-fcs``).
 
-The first HEARTBEAT (MAV_STATE_BOOT) goes out before anything heavy is imported (:mod:`fcs.heartbeat`); the
+The first HEARTBEAT (MAV_STATE_BOOT) goes out before anything heavy is imported (:mod:`fcs.mavlink.heartbeat`); the
 garbage collector waits until the loop starts (:mod:`plumbing.startup`).
 """
 
@@ -16,7 +16,7 @@ def main() -> int:
     # KeyboardInterrupt traceback from whatever module was importing (vtol-sim stopping a process still starting).
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     with startup.paused():  # no garbage collection until the loop starts (plumbing/startup.py)
-        from fcs.heartbeat import BootHeartbeat
+        from fcs.mavlink.heartbeat import BootHeartbeat
 
         boot = BootHeartbeat.start(sys.argv[1:])
         from fcs.cli import main as cli_main

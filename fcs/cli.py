@@ -24,10 +24,10 @@ from typing import Callable
 from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
 from fcs.config import ESTIMATORS, load_fcs, load_vehicle
-from fcs.heartbeat import BootHeartbeat, OpenedLink
+from fcs.mavlink.heartbeat import BootHeartbeat, OpenedLink
 from plumbing import startup
 from plumbing.lifeline import watch_lifeline
-from fcs.link import (
+from fcs.mavlink.link import (
     PLANT_COMPID,
     PLANT_SYSID,
     FcsLinks,

@@ -19,7 +19,7 @@
    CA_SATURATED and CA_PROJECTED;
 6. actuator failure detection (:mod:`fcs.detection`) on the readings of this state; its locks go to the
    allocator (from the next allocation on);
-7. the command (disarmed: every thrust 0, tilts held, mode bit clear) and a :class:`~fcs.telemetry.StepRecord`.
+7. the command (disarmed: every thrust 0, tilts held, mode bit clear) and a :class:`~fcs.mavlink.telemetry.StepRecord`.
 
 A forced disarm (:meth:`ControlStep.begin_disarm`, :mod:`fcs.failsafe`) replaces 2-7 by a ramp: every thrust
 steps down by its rate limit times dt per step, tilts hold the last command, the mode bit stays set (fault

@@ -532,7 +532,7 @@ class GroundLink(Closing):
 
     def wait_fcs(self, timeout_s: float = 5.0) -> object:
         """Wait for a HEARTBEAT of the FCS (sysid 1, compid 1) that says it is ready: any system_status but
-        MAV_STATE_BOOT (the FCS announces itself with BOOT while it starts, :mod:`fcs.heartbeat`).
+        MAV_STATE_BOOT (the FCS announces itself with BOOT while it starts, :mod:`fcs.mavlink.heartbeat`).
 
         Raises
         ------

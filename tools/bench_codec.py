@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
             dec_theirs = _median_us(lambda: reader.parse_buffer(next(frames))[0], args.number, args.repeats)
             print(f"{name:24s} {'signed' if signed else 'unsigned':8s} {enc_ours:11.2f} {enc_theirs:10.2f} "
                   f"{enc_theirs / enc_ours:6.1f} {dec_ours:11.2f} {dec_theirs:10.2f} {dec_theirs / dec_ours:6.1f}")
-    # one step of FCS -> ground telemetry (14 messages) as (cls, values) pairs, as fcs.telemetry makes them
+    # one step of FCS -> ground telemetry (14 messages) as (cls, values) pairs, as fcs.mavlink.telemetry makes them
     step = [(mavlink2.MAVLink_heartbeat_message, (22, 0, 129, 0, 4, 3)),
             (mavlink2.MAVLink_sys_status_message, (0, 0, 0, 60, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
             (mavlink2.MAVLink_attitude_message, (1000, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0)),

@@ -2,7 +2,7 @@
 
 Simulation link (``udpin:127.0.0.1:14560 + 20 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` and
 ``ODOMETRY`` for each step (with sensors: ``HIL_GPS`` when a fix is due and ``HIL_SENSOR`` last, decoded by
-:mod:`fcs.sensor_messages`), one datagram; the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards
+:mod:`fcs.mavlink.sensor_messages`), one datagram; the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards
 MAV_CMD_INJECT_FAILURE, one datagram. Ground link (``udpout:127.0.0.1:14550 + 20 N``): each step's telemetry in
 one datagram out; parameters, setpoints and commands in.
 
@@ -39,13 +39,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fcs.addresses import LinkError, UrlSpec, gcs_url, open_udp, parse_url, sim_url
+from fcs.mavlink.addresses import LinkError, UrlSpec, gcs_url, open_udp, parse_url, sim_url
 from fcs.app import CommandLong, FlightControlApp, PlantState, StepOutput
 from fcs.clock import Clock, LockstepClock
 from fcs.faults import Severity
-from fcs.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
+from fcs.mavlink.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
 from plumbing.dialect import mavlink2
-from fcs.mav_services import requested_message
+from fcs.mavlink.services import requested_message
 from fcs.params import param_id_text
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.mavlink.sensor_messages import SensorState, carry_over, decode_hil_gps, decode_hil_sensor
@@ -56,7 +56,7 @@ from fcs.setpoints import (
     SetpointError,
     VelocitySetpoint,
 )
-from fcs.telemetry import CommandAck, Outgoing, StatusText, TelemetryEncoder
+from fcs.mavlink.telemetry import CommandAck, Outgoing, StatusText, TelemetryEncoder
 from plumbing.wire import Codec
 
 __all__ = [
@@ -137,7 +137,7 @@ class MavSocket:
     accept_ids
         (sysid, compid) pairs whose frames are taken; None takes every sender (the ground link).
     opened
-        An endpoint already open for ``url`` with its codec (:meth:`fcs.heartbeat.BootHeartbeat.take`), taken
+        An endpoint already open for ``url`` with its codec (:meth:`fcs.mavlink.heartbeat.BootHeartbeat.take`), taken
         over instead of opening a new one.
     """
 
@@ -149,7 +149,7 @@ class MavSocket:
         if opened is None:
             self._sock, self.peer = open_udp(self.spec)
             self.codec = Codec(src_system, src_component, key=key)
-        else:  # the socket and codec that sent the start-up HEARTBEATs (fcs.heartbeat): same address, same streams
+        else:  # the socket and codec that sent the start-up HEARTBEATs (fcs.mavlink.heartbeat): same address, same streams
             self._sock, self.peer = opened.sock, opened.peer
             self.codec = opened.codec
         self.codec.prepare(*HOT_MESSAGES)
@@ -194,7 +194,7 @@ class MavSocket:
         self._sock.close()
 
     def send(self, message: Outgoing) -> None:
-        """Encode (and sign) one ``(cls, values)`` message (:data:`fcs.telemetry.Outgoing`) as its own datagram."""
+        """Encode (and sign) one ``(cls, values)`` message (:data:`fcs.mavlink.telemetry.Outgoing`) as its own datagram."""
         self.send_bytes(self.codec.encode_values(*message))
 
     def send_all(self, messages: list[Outgoing]) -> None:

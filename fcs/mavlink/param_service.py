@@ -23,7 +23,7 @@ from fcs.control_step import SETPOINT_TYPES, ControlStep
 from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import Severity
 from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
-from fcs.telemetry import GroundMessage, StatusText
+from fcs.mavlink.telemetry import GroundMessage, StatusText
 from plumbing.pilot_limits import limit_params
 
 __all__ = ["ParamService"]

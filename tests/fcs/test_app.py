@@ -393,7 +393,7 @@ def test_links_ground_watchdog_and_addressing() -> None:
     import socket
 
     from fcs.clock import FakeClock
-    from fcs.link import FcsLinks, MavSocket
+    from fcs.mavlink.link import FcsLinks, MavSocket
     from plumbing.dialect import mavlink2
 
     def free_port() -> int:

@@ -13,7 +13,7 @@ import pytest
 
 from fcs.cli import main
 from plumbing.exits import EXIT_PORT_BUSY, EXIT_USAGE
-from fcs.heartbeat import BootHeartbeat
+from fcs.mavlink.heartbeat import BootHeartbeat
 from plumbing.dialect import mavlink2
 
 

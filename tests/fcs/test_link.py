@@ -14,7 +14,7 @@ import pytest
 
 from fcs.app import FlightControlApp
 from fcs.config import load_fcs, load_vehicle
-from fcs.link import PLANT_COMPID, PLANT_SYSID, FcsLinks, FcsRuntime, MavSocket
+from fcs.mavlink.link import PLANT_COMPID, PLANT_SYSID, FcsLinks, FcsRuntime, MavSocket
 from plumbing.dialect import mavlink2
 from plumbing.wire import Codec
 

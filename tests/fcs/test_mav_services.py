@@ -8,7 +8,7 @@ import pytest
 
 from fcs.faults import Fault, actuator_fault
 from plumbing.dialect import mavlink2
-from fcs.mav_services import CAPABILITIES, ftp_nak_payload, requested_message, sensor_bits
+from fcs.mavlink.services import CAPABILITIES, ftp_nak_payload, requested_message, sensor_bits
 
 AHRS = mavlink2.MAV_SYS_STATUS_AHRS
 MOTORS = mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
