@@ -27,18 +27,10 @@ from fcs.config import ALLOCATION_METHODS, ESTIMATORS, ConfigError, load_fcs, lo
 from fcs.mavlink.heartbeat import BootHeartbeat, OpenedLink
 from fcs import startup
 from fcs.lifeline import watch_lifeline
-from fcs.mavlink.link import (
-    MAX_INSTANCE,
-    PLANT_COMPID,
-    PLANT_SYSID,
-    FcsLinks,
-    FcsRuntime,
-    LinkError,
-    MavSocket,
-    gcs_url,
-    parse_url,
-    sim_url,
-)
+from fcs.mavlink.addresses import MAX_INSTANCE, LinkError, gcs_url, parse_url, sim_url
+from fcs.mavlink.endpoint import PLANT_COMPID, PLANT_SYSID, MavSocket
+from fcs.mavlink.link import FcsLinks
+from fcs.mavlink.runtime import FcsRuntime
 from fcs.wire import KeyFileError, load_key
 
 __all__ = ["main", "build_parser"]

@@ -7,7 +7,7 @@ import socket
 import threading
 import time
 
-from fcs.mavlink.link import spin_select
+from fcs.mavlink.runtime import spin_select
 from sitl.link import UdpTransport
 
 

@@ -393,7 +393,8 @@ def test_links_ground_watchdog_and_addressing() -> None:
     import socket
 
     from fcs.clock import FakeClock
-    from fcs.mavlink.link import FcsLinks, MavSocket
+    from fcs.mavlink.endpoint import MavSocket
+    from fcs.mavlink.link import FcsLinks
     from fcs.mav import mavlink2
 
     def free_port() -> int:

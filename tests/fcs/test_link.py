@@ -1,5 +1,6 @@
-"""The FCS's links (fcs/link.py) in-process on loopback: pinned peers, signing, state plausibility, one
-datagram per step per direction. The lockstep loop runs in a thread; every wait is on a socket with a timeout."""
+"""The FCS's links (fcs/mavlink/: link.py, endpoint.py, runtime.py) in-process on loopback: pinned peers, signing,
+state plausibility, one datagram per step per direction. The lockstep loop runs in a thread; every wait is on a
+socket with a timeout."""
 
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ import pytest
 
 from fcs.app import FlightControlApp
 from fcs.config import load_fcs, load_vehicle
-from fcs.mavlink.link import PLANT_COMPID, PLANT_SYSID, FcsLinks, FcsRuntime, MavSocket
+from fcs.mavlink.endpoint import PLANT_COMPID, PLANT_SYSID, MavSocket
+from fcs.mavlink.link import FcsLinks
+from fcs.mavlink.runtime import FcsRuntime
 from fcs.mav import mavlink2
 from fcs.wire import Codec
 

@@ -76,11 +76,11 @@ def test_setpoint_validation() -> None:
         PitchSetpoint(theta_rad=0.1, rate_rad_per_s=math.nan)
 
 
-# ----------------------------------------------------------------------------- MAVLink decoding (fcs.link)
+# ----------------------------------------------------------------------------- MAVLink decoding (fcs.mavlink.decoding)
 
 
 
-from fcs.mavlink.link import decode_attitude_target, decode_odometry, decode_position_target
+from fcs.mavlink.decoding import decode_attitude_target, decode_odometry, decode_position_target
 from fcs.mav import mavlink2
 
 MAV = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -1,0 +1,160 @@
+"""The FCS process loop on either clock: what drives the links and the control step.
+
+- lockstep: wait on both sockets (``select``, never a clock sleep); each new state is answered with exactly
+  one command (:class:`fcs.scheduler.LockstepScheduler`), duplicates from the cache; states are not answered
+  until the FCS has been armed once (simulation time starts at arm) but the ground link is served meanwhile.
+  A state whose time is neither a re-send nor one period on is dropped (``time_jumps``).
+- real time: absolute 10 ms ticks (:class:`fcs.scheduler.RealTimeScheduler`); each tick drains both sockets,
+  steps with the newest state and sends the command. A state more than 1 s ahead is dropped (``time_jumps``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import threading
+import time
+from typing import Any
+
+from fcs.app import StepOutput
+from fcs.clock import Clock, LockstepClock
+from fcs.control_step import PlantState
+from fcs.mavlink.link import FcsLinks
+from fcs.mavlink.sensor_messages import SensorState, carry_over
+from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
+
+__all__ = ["FcsRuntime", "spin_select"]
+
+LOGGER = logging.getLogger(__name__)
+
+REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
+WAIT_SLICE_S = 0.05
+
+
+def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
+    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions.md
+    "Lockstep busy-poll"); the readable ones, or [] once the window has passed with none."""
+    end_s = time.perf_counter() + spin_s
+    while True:
+        readable, _, _ = select.select(readers, [], [], 0.0)
+        if readable or time.perf_counter() >= end_s:
+            return readable
+        os.sched_yield()  # a runnable process on this core (the plant, another run) goes first
+
+
+
+class FcsRuntime:
+    """The FCS process loop on either clock.
+
+    Parameters
+    ----------
+    links
+        Endpoints and dispatch.
+    stop
+        Set to end the loop (signal handlers, tests).
+    """
+
+    def __init__(self, links: FcsLinks, stop: threading.Event, spin_s: float = 0.0) -> None:
+        self.links = links
+        self.app = links.app
+        self.stop = stop
+        self.stats = LoopStats()
+        self.spin_s = spin_s  # lockstep: busy-poll this long before blocking (0: block at once)
+
+    def run_lockstep(self) -> None:
+        """Lockstep: answer each state once (after the first arm), serve the ground link meanwhile."""
+        clock = LockstepClock()
+        sched: LockstepScheduler[StepOutput] = LockstepScheduler(clock, stats=self.stats)
+        links = self.links
+        period_ms = self.app.config.control_period_s * 1000.0
+
+        period_usec = int(round(self.app.config.control_period_s * 1e6))
+
+        def on_state(state: PlantState | SensorState) -> None:
+            if not self.app.armed_once:
+                links.counters.gated_states += 1
+                return
+            last = sched.cached_time_usec
+            if last is not None and state.time_usec != last and state.time_usec != last + period_usec:
+                links.counters.time_jumps += 1  # lockstep: a re-send or exactly one period later, nothing else
+                LOGGER.debug("state at t=%d us dropped (last answered %d us)", state.time_usec, last)
+                return
+
+            def step() -> StepOutput:
+                out = self.app.step(state, state.time_usec * 1e-6)
+                if out is None:
+                    raise _NoAnswer()
+                return out
+
+            try:
+                out, fresh = sched.answer(state.time_usec, step)
+            except _NoAnswer:
+                return
+            links.send_answer(out)
+            if fresh:
+                links.load_permille = int(round(self.stats.last_compute_s * 1000.0 / period_ms * 1000.0))
+                links.send_step_telemetry(out)
+            else:
+                links.counters.duplicates += 1
+
+        links.on_state = on_state
+        LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
+        readers = [links.sim, links.gcs]
+        while not self.stop.is_set():
+            links.housekeeping()
+            readable = spin_select(readers, self.spin_s) if self.spin_s > 0.0 else []
+            if not readable:
+                readable, _, _ = select.select(readers, [], [], WAIT_SLICE_S)
+            if links.gcs in readable:
+                links.poll(links.gcs)
+            if links.sim in readable:
+                links.poll(links.sim)
+
+    def run_realtime(self, clock: Clock) -> None:
+        """Real time: absolute 10 ms ticks; each tick uses the newest state; no command before the first arm."""
+        links = self.links
+        period = self.app.config.control_period_s
+        sched = RealTimeScheduler(clock, period_s=period, stats=self.stats)
+        newest: list[PlantState | SensorState] = []
+        last_used = [-1]
+
+        def on_state(state: PlantState | SensorState) -> None:
+            if newest:
+                if state.time_usec > newest[0].time_usec + REALTIME_JUMP_USEC:
+                    links.counters.time_jumps += 1
+                    LOGGER.debug("state at t=%d us dropped (newest %d us)", state.time_usec, newest[0].time_usec)
+                    return
+                if newest[0].time_usec != last_used[0]:
+                    state = carry_over(newest[0], state)  # GPS fixes of a step never stepped are kept
+                newest[0] = state
+            else:
+                newest.append(state)
+
+        links.on_state = on_state
+        LOGGER.info("real time: simulation %s, ground %s", links.sim.url, links.gcs.url)
+        sched.start()  # tick 0 due one period from now (fcs/scheduler.py)
+        while not self.stop.is_set():
+            tick = sched.wait_next_tick()
+            t_s = tick.index * period
+            links.poll(links.gcs)
+            links.poll(links.sim)
+            state = None
+            if newest and newest[0].time_usec != last_used[0]:
+                state = newest[0]
+                last_used[0] = state.time_usec
+            out = self.app.step(state, t_s)
+            if out is not None:
+                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions.md)
+                    links.send_answer(out)
+                elif state is not None:
+                    links.counters.gated_states += 1
+                links.send_step_telemetry(out)
+            links.housekeeping()
+            overran = sched.finish_tick(tick)
+            self.app.report_overrun(t_s, overran)
+            links.load_permille = int(round(self.stats.last_compute_s / period * 1000.0))
+
+
+class _NoAnswer(Exception):
+    """The app could not produce a command for this state (no valid state yet)."""
