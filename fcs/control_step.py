@@ -42,10 +42,11 @@ from typing import Union
 import numpy as np
 
 from fcs.allocation import AllocationResult, Allocator, make_allocator
+from fcs.allocation.scaled import ScaledAllocator
 from fcs.config import FcsConfig, VehicleConfig
 from fcs.control import ControlMode, ControlOutput, FlightController, SetpointRejected
 from fcs.detection import ActuatorStatus, DetectionEvent, DetectionSettings, FailureDetector
-from fcs.effectiveness import Declaration, EffectivenessEstimator, ScaledAllocator
+from fcs.effectiveness import Declaration, EffectivenessEstimator
 from fcs.estimation import Estimate, StateEstimator
 from fcs.faults import Fault, FaultRegister, Severity, actuator_fault
 from fcs.mavlink.outbox import Outbox
@@ -300,13 +301,12 @@ class ControlStep:
 
     def _make_allocator(self, config: FcsConfig) -> Allocator:
         """The allocator for ``config``: over effective thrusts when some thrust is declared WRONG or a probe
-        needs room (:class:`fcs.effectiveness.ScaledAllocator`), else the plain one."""
+        needs room (:class:`fcs.allocation.scaled.ScaledAllocator`), else the plain one."""
         margins = (self.effectiveness.probe_margins() if self.effectiveness is not None and self._probing
                    else (np.zeros(self._n), np.zeros(self._n)))
         if np.all(self._effectiveness == 1.0) and not self._probing:
             return make_allocator(config.allocation.method, self.vehicle, config)
-        return ScaledAllocator(config.allocation.method, self.vehicle, config, self._effectiveness,  # type: ignore[return-value]
-                               *margins)
+        return ScaledAllocator(config.allocation.method, self.vehicle, config, self._effectiveness, *margins)
 
     def rebuild_allocator(self, new_config: FcsConfig) -> None:
         """New allocator from ``new_config``: reset to the last command, locks re-applied (bumpless)."""

@@ -22,17 +22,16 @@ A sin^2(pi t / d), A = ``probe_amplitude_n``: the rows of a Hadamard matrix but 
 size g is a power of 2 (every fan moves by +-A in every slot: 3 slots of 4 fans), else +A on one member and
 -A/(g-1) on the others, member by member. A group still unresolved after a probe is probed again (at most
 :data:`MAX_PROBES` times after each change). The pattern lies in the allocation's null space (same x, same tilt: no force or moment
-change when the fans are equal); with a weak fan the vehicle feels (1 - e) A at most. :class:`ScaledAllocator`
-makes room for it: the probed thrusts' position box shrinks by A and their rate limit by the pattern's largest
-slope, so command = allocation + pattern stays within every limit.
+change when the fans are equal); with a weak fan the vehicle feels (1 - e) A at most. The allocator
+(:class:`fcs.allocation.scaled.ScaledAllocator`) makes room for it: the probed thrusts' position box shrinks by A
+and their rate limit by the pattern's largest slope, so command = allocation + pattern stays within every limit.
 
-A declared thrust's effectiveness goes to the allocator (:class:`ScaledAllocator`: it allocates the effective
-thrust e T, so the command is what the fan really needs).
+A declared thrust's effectiveness goes to the allocator (:class:`fcs.allocation.scaled.ScaledAllocator`: it
+allocates the effective thrust e T, so the command is what the fan really needs).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -40,10 +39,9 @@ import logging
 
 import numpy as np
 
-from fcs.allocation import AllocationResult, Allocator, make_allocator
-from fcs.config import EstimationSettings, FcsConfig, VehicleConfig
+from fcs.config import EstimationSettings, VehicleConfig
 
-__all__ = ["EffectivenessEstimator", "ScaledAllocator", "Declaration", "co_located_groups", "ISOLATION_SIGMA"]
+__all__ = ["EffectivenessEstimator", "Declaration", "co_located_groups", "ISOLATION_SIGMA"]
 
 LOGGER = logging.getLogger(__name__)
 ISOLATION_SIGMA = 0.03  # std of e_j - mean(others in its group) below which e_j is told apart
@@ -283,59 +281,3 @@ class EffectivenessEstimator:
         out[list(group)] = st.probe_amplitude_n * math.sin(math.pi * phase) ** 2 * patterns[slot]
         return out
 
-
-class ScaledAllocator:
-    """An allocator over effective thrusts e_j T_j, with room for probe offsets (module docstring).
-
-    Parameters
-    ----------
-    method, vehicle, config
-        As for :func:`fcs.allocation.make_allocator`.
-    effectiveness
-        (n,) e_j in (0, 1] handed to the allocation.
-    position_margin_n, rate_margin_n_per_s
-        (n,) how much of each thrust's box and rate limit is kept for probe offsets.
-    """
-
-    def __init__(self, method: str, vehicle: VehicleConfig, config: FcsConfig, effectiveness: np.ndarray,
-                 position_margin_n: np.ndarray, rate_margin_n_per_s: np.ndarray) -> None:
-        n = vehicle.n_thrusters
-        e = np.asarray(effectiveness, dtype=float)
-        u_min, u_max, rate = (np.array(a, dtype=float) for a in (vehicle.u_min, vehicle.u_max, vehicle.rate_limit))
-        u_min[:n] = e * (u_min[:n] + position_margin_n)
-        u_max[:n] = e * (u_max[:n] - position_margin_n)
-        rate[:n] = e * (rate[:n] - rate_margin_n_per_s)
-        for array in (u_min, u_max, rate):
-            array.flags.writeable = False
-        scaled = dataclasses.replace(vehicle, u_min=u_min, u_max=u_max, rate_limit=rate)
-        self._inner = make_allocator(method, scaled, config)
-        self._scale = np.concatenate([e, np.ones(n)])
-        self.effectiveness = e.copy()
-
-    @property
-    def method(self) -> str:
-        """The inner allocator's method."""
-        return self._inner.method
-
-    @property
-    def u_previous(self) -> np.ndarray:
-        """The previous command in actuator units."""
-        return self._inner.u_previous / self._scale
-
-    def reset(self, u0: np.ndarray) -> None:
-        """Start from the last command (actuator units)."""
-        self._inner.reset(np.asarray(u0, dtype=float) * self._scale)
-
-    def set_locked(self, index: int, value_si: float | None, command_si: float | None = None) -> None:
-        """Lock in actuator units (scaled to effective thrust inside)."""
-        k = self._scale[index]
-        self._inner.set_locked(index, None if value_si is None else value_si * k,
-                               None if command_si is None else command_si * k)
-
-    def allocate(self, tau_c: np.ndarray) -> AllocationResult:
-        """The inner allocation, its command back in actuator units (tau_achieved: with the effectiveness)."""
-        result = self._inner.allocate(tau_c)
-        return dataclasses.replace(result, u=result.u / self._scale)
-
-    def __getattr__(self, name: str) -> object:
-        return getattr(self._inner, name)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from fcs.config import EstimationSettings, FcsConfig, VehicleConfig, load_vehicle
-from fcs.effectiveness import EffectivenessEstimator, ScaledAllocator, co_located_groups
+from fcs.allocation.scaled import ScaledAllocator
+from fcs.effectiveness import EffectivenessEstimator, co_located_groups
 from tests.paths import vehicle_toml
 
 DT = 0.01
