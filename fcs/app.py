@@ -4,10 +4,10 @@ The app is the one object the link talks to. It owns nothing of its own; each co
 
 - :mod:`fcs.control_step`: the control step (guards, timed setpoints, outer loops and NDI, allocation,
   failure detection, the command and its record) and the armed state;
-- :mod:`fcs.commander`: COMMAND_LONG (arming, modes, message intervals, the failure-injection protocol),
+- :mod:`fcs.mavlink.commander`: COMMAND_LONG (arming, modes, message intervals, the failure-injection protocol),
   setpoints on receipt, the link's and the scheduler's facts;
-- :mod:`fcs.param_service`: the parameter protocol and what each change does;
-- :mod:`fcs.outbox`: what waits to be sent (fault STATUSTEXTs, notices, commands forwarded to the plant).
+- :mod:`fcs.mavlink.param_service`: the parameter protocol and what each change does;
+- :mod:`fcs.mavlink.outbox`: what waits to be sent (fault STATUSTEXTs, notices, commands forwarded to the plant).
 
 Ground requests are methods that return the messages to send back. Messages produced by a step wait in
 :meth:`FlightControlApp.drain_ground_messages`; failure injections to forward wait in
@@ -199,7 +199,7 @@ class FlightControlApp:
         return self.outbox.drain_plant()
 
     def command(self, cmd: CommandLong, *, plant_reachable: bool) -> list[GroundMessage]:
-        """COMMAND_LONG from the ground (:meth:`fcs.commander.Commander.command`)."""
+        """COMMAND_LONG from the ground (:meth:`fcs.mavlink.commander.Commander.command`)."""
         return self.commander.command(cmd, plant_reachable=plant_reachable)
 
     def arm(self, armed: bool) -> None:
@@ -207,7 +207,7 @@ class FlightControlApp:
         self.commander.arm(armed)
 
     def submit(self, effect_time_s: float, item: TimedItem) -> list[GroundMessage]:
-        """Queue a setpoint, mode request or FCS-only declaration (:meth:`fcs.commander.Commander.submit`)."""
+        """Queue a setpoint, mode request or FCS-only declaration (:meth:`fcs.mavlink.commander.Commander.submit`)."""
         return self.commander.submit(effect_time_s, item)
 
     def reject_setpoint(self, reason: str) -> list[GroundMessage]:
@@ -235,5 +235,5 @@ class FlightControlApp:
         return self.parameters.read(name, index)
 
     def param_set(self, name: str, value: float) -> list[GroundMessage]:
-        """PARAM_SET: apply and answer PARAM_VALUE (:meth:`fcs.param_service.ParamService.set`)."""
+        """PARAM_SET: apply and answer PARAM_VALUE (:meth:`fcs.mavlink.param_service.ParamService.set`)."""
         return self.parameters.set(name, value)

@@ -1,7 +1,7 @@
 """Where the FCS's links are: pymavlink-style UDP URLs, the ports of instance N, and opening one UDP endpoint.
 
-Kept apart from :mod:`fcs.link` (and free of numpy and the control code) so that the start-up HEARTBEAT
-(:mod:`fcs.heartbeat`) can open the ground link before the heavy imports.
+Kept apart from :mod:`fcs.mavlink.endpoint` (and free of numpy and the control code) so that the start-up HEARTBEAT
+(:mod:`fcs.mavlink.heartbeat`) can open the ground link before the heavy imports.
 """
 
 from __future__ import annotations

@@ -304,7 +304,7 @@ class TelemetryEncoder:
         self._zeros32 = [0.0] * (32 - self._m)
 
     def autopilot_version(self) -> Outgoing:
-        """AUTOPILOT_VERSION: the capabilities this FCS has (:data:`fcs.mav_services.CAPABILITIES`)."""
+        """AUTOPILOT_VERSION: the capabilities this FCS has (:data:`fcs.mavlink.services.CAPABILITIES`)."""
         return _AUTOPILOT_VERSION, (CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0,
                                     [0] * 18)
 
@@ -368,7 +368,7 @@ class TelemetryEncoder:
 
     def sys_status(self, *, armed: bool, faults: int, load_permille: int, errors_comm: int, drop_rate_comm: int,
                    plant_reachable: bool) -> Outgoing:
-        """SYS_STATUS: the sensor bits (:func:`fcs.mav_services.sensor_bits`), ``load_permille`` of the 10 ms budget,
+        """SYS_STATUS: the sensor bits (:func:`.services.sensor_bits`), ``load_permille`` of the 10 ms budget,
         ``errors_comm`` (malformed datagrams) and ``drop_rate_comm`` (simulation-link frames lost, per 10 000)."""
         present, enabled, health = sensor_bits(has_sensors=self.has_sensors, armed=armed, faults=int(faults),
                                                plant_reachable=plant_reachable)

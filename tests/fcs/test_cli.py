@@ -41,7 +41,7 @@ def test_a_bad_busy_poll_window_is_a_usage_error(value: str, capsys: pytest.Capt
 
 def test_the_first_thing_sent_is_a_boot_heartbeat_then_the_loop_goes_on_from_the_same_socket() -> None:
     """``python -m fcs`` announces itself (MAV_STATE_BOOT) before its heavy imports, then, from the same address with
-    the sequence numbers going on, the STANDBY HEARTBEAT of the running loop (fcs/heartbeat.py)."""
+    the sequence numbers going on, the STANDBY HEARTBEAT of the running loop (fcs/mavlink/heartbeat.py)."""
     ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ground.bind(("127.0.0.1", 0))
     ground.settimeout(60.0)  # a cold kernel cache may take this long before the loop runs

@@ -80,7 +80,7 @@ def test_a_grid_anchored_now_is_already_late_the_default_a_period_ahead_is_not()
     assert sched.wait_next_tick().index == 1 and sched.stats.skipped_ticks == 1
     clock = _TickingClock(0.0)
     sched = RealTimeScheduler(clock, period_s=0.01)
-    sched.start()  # the default, one period ahead, as fcs.link.FcsRuntime.run_realtime starts it
+    sched.start()  # the default, one period ahead, as fcs.mavlink.runtime.FcsRuntime.run_realtime starts it
     ticks = run_ticks(sched, clock, [0.001] * 100)
     assert [t[0] for t in ticks] == list(range(100)) and sched.stats.skipped_ticks == 0
 

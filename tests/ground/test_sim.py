@@ -145,7 +145,7 @@ def test_no_heartbeat_times_out_and_stops_both(tmp_path: Path, monkeypatch: pyte
     assert pids and not any(alive(pid) for pid in pids)
 
 
-# The FCS's own start-up HEARTBEAT (fcs.heartbeat.BootHeartbeat, as ``python -m fcs`` starts it), then never ready:
+# The FCS's own start-up HEARTBEAT (fcs/mavlink/heartbeat.py, as ``python -m fcs`` starts it), then never ready:
 # an FCS stuck loading (e.g. compiling its kernels on a cold cache).
 BOOTING = ("import sys, threading; from fcs.mavlink.heartbeat import BootHeartbeat; "
            "print('boot', BootHeartbeat.start(sys.argv[1:]) is not None, flush=True); threading.Event().wait(120)")
