@@ -35,7 +35,6 @@ from fcs.effectiveness import EffectivenessEstimator
 from fcs.estimation import StateEstimator
 from fcs.faults import FaultRegister
 from fcs.mavlink.outbox import Outbox
-from fcs.mavlink.sensor_messages import SensorState
 from fcs.setpoints import TimedQueue
 from fcs.step.allocation import AllocationStage
 from fcs.step.context import StepContext, actuator_name
@@ -52,7 +51,7 @@ from fcs.step.guidance import (
     TimedItem,
 )
 from fcs.step.output import Recorder, StepOutput, frozen
-from fcs.step.state_source import PlantState, StateSource
+from fcs.step.state_source import PlantState, SensorState, StateSource
 
 __all__ = [
     "ControlStep",

@@ -25,13 +25,13 @@ from typing import Any, Callable
 import numpy as np
 
 from fcs.app import CommandLong, FlightControlApp, StepOutput
-from fcs.control_step import PlantState
+from fcs.step.state_source import PlantState, SensorState
 from fcs.faults import Severity
 from fcs.mav import mavlink2
 from fcs.mavlink.decoding import addressed_to_fcs, decode_attitude_target, decode_odometry, decode_position_target
 from fcs.mavlink.endpoint import PLANT_COMPID, MavSocket
 from fcs.mavlink.heartbeat import FCS_SYSID
-from fcs.mavlink.sensor_messages import SensorState, decode_hil_gps, decode_hil_sensor
+from fcs.mavlink.sensor_messages import decode_hil_gps, decode_hil_sensor
 from fcs.mavlink.services import requested_message
 from fcs.mavlink.telemetry import CommandAck, Outgoing, StatusText, TelemetryEncoder
 from fcs.params import param_id_text

@@ -19,10 +19,10 @@ from typing import Any
 
 from fcs.app import StepOutput
 from fcs.clock import Clock, LockstepClock
-from fcs.control_step import PlantState
 from fcs.mavlink.link import FcsLinks
-from fcs.mavlink.sensor_messages import SensorState, carry_over
+from fcs.mavlink.sensor_messages import carry_over
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
+from fcs.step.state_source import PlantState, SensorState
 
 __all__ = ["FcsRuntime", "spin_select"]
 

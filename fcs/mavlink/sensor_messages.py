@@ -8,15 +8,15 @@ with :data:`EARTH_RADIUS_M`, altitude 0 m at h = 0); velocities are cm/s.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from fcs.estimation import GpsFix, ImuSample, SensorStep
 from fcs.mav import mavlink2
+from fcs.step.state_source import SensorState
 
-__all__ = ["SensorState", "carry_over", "decode_hil_sensor", "decode_hil_gps", "GPS_ORIGIN_LAT_DEG", "EARTH_RADIUS_M",
+__all__ = ["carry_over", "decode_hil_sensor", "decode_hil_gps", "GPS_ORIGIN_LAT_DEG", "EARTH_RADIUS_M",
            "REQUIRED_FIELDS"]
 
 #: Wire-protocol constants (architecture §5; the plant has its own copy).
@@ -24,15 +24,6 @@ GPS_ORIGIN_LAT_DEG = 47.397742
 EARTH_RADIUS_M = 6378137.0
 REQUIRED_FIELDS = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_UPDATED_ZACC
                    | mavlink2.HIL_SENSOR_UPDATED_YGYRO | mavlink2.HIL_SENSOR_UPDATED_PRESSURE_ALT)
-
-
-@dataclass(frozen=True, eq=False)
-class SensorState:
-    """One step from a plant with sensors: its sensors and the ACTUATOR_OUTPUT_STATUS of the same step."""
-
-    time_usec: int
-    sensors: SensorStep
-    actuator_position: np.ndarray | None
 
 
 def decode_hil_gps(msg: Any) -> GpsFix:

@@ -17,11 +17,10 @@ import math
 import numpy as np
 
 from fcs.faults import Fault, Severity
-from fcs.mavlink.sensor_messages import SensorState
 from fcs.step.context import StepContext
 from fcs.step.detection import DetectionStage
 from fcs.step.output import Recorder, StepOutput, frozen
-from fcs.step.state_source import PlantState, finite_values
+from fcs.step.state_source import PlantState, SensorState, finite_values
 
 __all__ = ["Guards", "STALE_PERIODS"]
 

@@ -1,6 +1,6 @@
 """The state source: what the control step flies on, the plant's truth (ODOMETRY) or the EKF's estimate.
 
-With ``[estimation] estimator = "ekf"`` the plant sends sensors (:class:`~fcs.mavlink.sensor_messages.SensorState`)
+With ``[estimation] estimator = "ekf"`` the plant sends sensors (:class:`SensorState`)
 and the step flies on the EKF's estimate (:mod:`fcs.estimation`); with ``"truth"`` it flies on the plant's ODOMETRY.
 A state of the other kind is refused (not answered; one ERROR STATUSTEXT says why). Until the EKF has its first GPS
 fix, and armed until it knows x and h to ``start_sigma_m`` and theta to ``start_sigma_theta_deg``, there is no
@@ -16,12 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcs.config import EstimationSettings
-from fcs.estimation import Estimate, StateEstimator
+from fcs.estimation import Estimate, SensorStep, StateEstimator
 from fcs.faults import Fault, Severity
-from fcs.mavlink.sensor_messages import SensorState
 from fcs.step.context import StepContext
 
-__all__ = ["PlantState", "StateSource", "finite_values"]
+__all__ = ["PlantState", "SensorState", "StateSource", "finite_values"]
 
 LOGGER = logging.getLogger(__name__)
 
@@ -34,6 +33,16 @@ class PlantState:
     x: np.ndarray  # (6,) [u, w, q, theta, x, z]
     actuator_position: np.ndarray | None  # (2n,) readings, SI, ordered as u; None if not received
     estimate: Estimate | None = None  # set when x is the EKF's estimate (covariance, biases, flags)
+
+
+@dataclass(frozen=True, eq=False)
+class SensorState:
+    """One step from a plant with sensors: its sensors and the ACTUATOR_OUTPUT_STATUS of the same step
+    (decoded by :mod:`fcs.mavlink.sensor_messages`)."""
+
+    time_usec: int
+    sensors: SensorStep
+    actuator_position: np.ndarray | None
 
 
 def finite_values(a: np.ndarray, shape: tuple[int, ...]) -> list[float] | None:

@@ -185,7 +185,7 @@ def test_estimation_table_errors_name_file_key_and_reason(tmp_path: Path) -> Non
 def test_the_fcs_refuses_a_plant_of_the_other_kind_and_says_what_to_change() -> None:
     from fcs.app import FlightControlApp, PlantState
     from fcs.config import load_vehicle
-    from fcs.mavlink.sensor_messages import SensorState
+    from fcs.step.state_source import SensorState
     from fcs.mavlink.telemetry import StatusText
 
     vehicle = load_vehicle(REPO / "configs" / "vehicles" / "paper.toml")

@@ -1,4 +1,5 @@
-"""The import graph of fcs/: no cycle, and the control code needs nothing of the MAVLink adapter but its records.
+"""The import graph of fcs/: no cycle, and the control code needs nothing of the MAVLink adapter but its outbox
+and records.
 
 The graph is read from the sources (module-level imports; imports inside functions and ``if TYPE_CHECKING:`` blocks
 are lazy by intent and left out). ``from package import name`` is an edge to the submodule ``package.name`` when
@@ -102,13 +103,13 @@ def test_fcs_has_no_import_cycle() -> None:
     assert find_cycle(graph) is None
 
 
-def test_the_control_code_imports_no_link_encoder_or_commander() -> None:
-    """The step's stages may use the adapter's records (outbox, StepRecord, SensorState), never its I/O, encoding
-    or request handling."""
+def test_the_control_code_imports_of_the_mavlink_adapter_only_its_outbox_and_records() -> None:
+    """The step's stages may write to the outbox and make the step's record (fcs.mavlink.outbox, .telemetry), never
+    use the adapter's links, decoding, commander or parameters."""
     graph = import_graph()
     control = [name for name in graph if name == "fcs.control_step" or name.startswith(("fcs.step", "fcs.control",
                                                                                           "fcs.allocation"))]
-    adapter_io = {"fcs.mavlink.link", "fcs.mavlink.runtime", "fcs.mavlink.endpoint", "fcs.mavlink.decoding",
-                  "fcs.mavlink.commander", "fcs.mavlink.param_service", "fcs.mavlink.heartbeat"}
+    allowed = {"fcs.mavlink.outbox", "fcs.mavlink.telemetry"}
     assert len(control) >= 20
-    assert {name: sorted(graph[name] & adapter_io) for name in control if graph[name] & adapter_io} == {}
+    assert {name: sorted(t for t in graph[name] if t.startswith("fcs.mavlink") and t not in allowed)
+            for name in control if any(t.startswith("fcs.mavlink") and t not in allowed for t in graph[name])} == {}
