@@ -76,12 +76,12 @@ def test_setpoint_validation() -> None:
         PitchSetpoint(theta_rad=0.1, rate_rad_per_s=math.nan)
 
 
-# ----------------------------------------------------------------------------- MAVLink decoding (fcs.mavlink.link)
+# ----------------------------------------------------------------------------- MAVLink decoding (fcs.mavlink.decoding)
 
 
 
-from fcs.mavlink.link import decode_attitude_target, decode_odometry, decode_position_target
-from plumbing.dialect import mavlink2
+from fcs.mavlink.decoding import decode_attitude_target, decode_odometry, decode_position_target
+from fcs.mav import mavlink2
 
 MAV = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 IGNORE_ALL = 0b110111111111
