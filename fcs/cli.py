@@ -25,13 +25,17 @@ from fcs.app import FlightControlApp
 from fcs.clock import MonotonicClock
 from fcs.config import ESTIMATORS, load_fcs, load_vehicle
 from fcs.mavlink.heartbeat import BootHeartbeat, OpenedLink
-from fcs import startup
-from fcs.lifeline import watch_lifeline
-from fcs.mavlink.addresses import MAX_INSTANCE, LinkError, gcs_url, parse_url, sim_url
+from fcs.mavlink.addresses import LinkError, gcs_url, parse_url, sim_url
 from fcs.mavlink.endpoint import PLANT_COMPID, PLANT_SYSID, MavSocket
 from fcs.mavlink.link import FcsLinks
 from fcs.mavlink.runtime import FcsRuntime
-from fcs.wire import KeyFileError, load_key
+from plumbing import startup
+from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_PORT_BUSY, EXIT_USAGE
+from plumbing.keys import KeyFileError, load_key
+from plumbing.lifeline import watch_lifeline
+from plumbing.methods import METHOD_NAMES
+from plumbing.ports import MAX_INSTANCE
+from plumbing.tables import ConfigError
 
 __all__ = ["main", "build_parser"]
 

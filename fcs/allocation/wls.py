@@ -29,7 +29,7 @@ u_pref), the sub-problem is ``min ||z||^2 + ||M z - r||^2``.
   same bound at a zero step had noise, and stays on that bound for the rest of the solve (no add/free cycle).
 
 Locked controls (``umin == umax``) are never freed; converged, they are reported on the side the cost pushes
-against. numba compiles :func:`_wls_kernel` once (:func:`warm_up`), else it runs on lists (:mod:`fcs.compiled`).
+against. numba compiles :func:`_wls_kernel` once (:func:`warm_up`), else it runs on lists (:mod:`plumbing.compiled`).
 """
 
 from __future__ import annotations

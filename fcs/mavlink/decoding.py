@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from fcs.control_step import PlantState
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 from fcs.mavlink.heartbeat import FCS_COMPID, FCS_SYSID
 from fcs.setpoints import PitchSetpoint, PositionSetpoint, Setpoint, SetpointError, VelocitySetpoint
 

@@ -1,6 +1,6 @@
 """One UDP endpoint of the FCS with the wire codec: pinned peer, signing, one parse per datagram, counters.
 
-Framing, signing and decoding are :mod:`fcs.wire`'s; each UDP datagram is parsed on its own, and what cannot be
+Framing, signing and decoding are :mod:`plumbing.wire`'s; each UDP datagram is parsed on its own, and what cannot be
 used is dropped and counted, never fatal. :class:`MavSocket` pins its peer (docs/decisions.md, "Pinned peers").
 """
 
@@ -12,11 +12,11 @@ import math
 import time
 from typing import Any, Callable
 
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 from fcs.mavlink.addresses import open_udp, parse_url
 from fcs.mavlink.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
 from fcs.mavlink.telemetry import Outgoing
-from fcs.wire import Codec
+from plumbing.wire import Codec
 
 __all__ = ["MavSocket", "PLANT_SYSID", "PLANT_COMPID", "MAX_PACKED_BYTES"]
 
@@ -42,7 +42,7 @@ MAX_PACKED_BYTES = 1400  # several frames per datagram up to this (one step's te
 
 
 class MavSocket:
-    """One UDP endpoint of the FCS with the wire codec (:mod:`fcs.wire`; sysid 1, compid 1).
+    """One UDP endpoint of the FCS with the wire codec (:mod:`plumbing.wire`; sysid 1, compid 1).
 
     The peer is pinned: ``udpout`` sends to (and hears only) its configured address; ``udpin`` pins the first
     address whose datagram carries a frame from ``accept_ids``. Datagrams from any other address are dropped
@@ -56,7 +56,7 @@ class MavSocket:
     url
         ``udpin:HOST:PORT`` or ``udpout:HOST:PORT``.
     key
-        32-byte signing key (:func:`fcs.wire.load_key`), None for unsigned traffic.
+        32-byte signing key (:func:`plumbing.keys.load_key`), None for unsigned traffic.
     accept_ids
         (sysid, compid) pairs whose frames are taken; None takes every sender (the ground link).
     opened
@@ -151,7 +151,7 @@ class MavSocket:
 
     def receive(self) -> list[Any]:
         """Every acceptable message that has arrived (non-blocking): the plant's per-step messages
-        (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`fcs.wire.Frame.record`), the rest as pymavlink
+        (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`plumbing.wire.Frame.record`), the rest as pymavlink
         message objects."""
         out: list[Any] = []
         while True:

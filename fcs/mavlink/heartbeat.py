@@ -3,7 +3,7 @@
 :func:`heartbeat_values` is the one definition of the FCS's HEARTBEAT fields (the telemetry's 1 Hz stream uses it
 too). :class:`BootHeartbeat` is what ``python -m fcs`` does first (``fcs/__main__.py``): from the command line it
 reads only where the links are and how they are signed (``--instance``, ``--sim``, ``--gcs``, ``--key``), opens
-the ground link (:func:`fcs.mavlink.addresses.open_udp`, with a codec of :mod:`fcs.wire`) and sends a HEARTBEAT with
+the ground link (:func:`fcs.mavlink.addresses.open_udp`, with a codec of :mod:`plumbing.wire`) and sends a HEARTBEAT with
 system_status MAV_STATE_BOOT at once, then every second from a thread, while the configuration, the control code
 and the compiled kernels load. The FCS then takes the open socket and its codec over (:meth:`BootHeartbeat.take`):
 the ground station has pinned that address, and the sequence numbers and signing timestamps go on. A ground

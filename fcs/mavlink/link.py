@@ -3,7 +3,7 @@
 Simulation link (``udpin:127.0.0.1:14560 + 20 N``): the plant sends ``ACTUATOR_OUTPUT_STATUS`` and
 ``ODOMETRY`` for each step (with sensors: ``HIL_GPS`` when a fix is due and ``HIL_SENSOR`` last, decoded by
 :mod:`fcs.mavlink.sensor_messages`), one datagram; the FCS answers ``HIL_ACTUATOR_CONTROLS`` and forwards
-MAV_CMD_INJECT_FAILURE, one datagram. Ground link (``udpout:127.0.0.1:14550 + 10 N``): each step's telemetry in
+MAV_CMD_INJECT_FAILURE, one datagram. Ground link (``udpout:127.0.0.1:14550 + 20 N``): each step's telemetry in
 one datagram out; parameters, setpoints and commands in.
 
 Each endpoint is a :class:`fcs.mavlink.endpoint.MavSocket` (pinned peer, signing); every accepted message then goes
@@ -27,7 +27,7 @@ import numpy as np
 from fcs.app import CommandLong, FlightControlApp, StepOutput
 from fcs.step.state_source import PlantState, SensorState
 from fcs.faults import Severity
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 from fcs.mavlink.decoding import addressed_to_fcs, decode_attitude_target, decode_odometry, decode_position_target
 from fcs.mavlink.endpoint import PLANT_COMPID, MavSocket
 from fcs.mavlink.heartbeat import FCS_SYSID

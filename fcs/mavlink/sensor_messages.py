@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from fcs.estimation import GpsFix, ImuSample, SensorStep
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 from fcs.step.state_source import SensorState
 
 __all__ = ["carry_over", "decode_hil_sensor", "decode_hil_gps", "GPS_ORIGIN_LAT_DEG", "EARTH_RADIUS_M",

@@ -395,7 +395,7 @@ def test_links_ground_watchdog_and_addressing() -> None:
     from fcs.clock import FakeClock
     from fcs.mavlink.endpoint import MavSocket
     from fcs.mavlink.link import FcsLinks
-    from fcs.mav import mavlink2
+    from plumbing.dialect import mavlink2
 
     def free_port() -> int:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

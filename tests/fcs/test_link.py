@@ -18,8 +18,8 @@ from fcs.config import load_fcs, load_vehicle
 from fcs.mavlink.endpoint import PLANT_COMPID, PLANT_SYSID, MavSocket
 from fcs.mavlink.link import FcsLinks
 from fcs.mavlink.runtime import FcsRuntime
-from fcs.mav import mavlink2
-from fcs.wire import Codec
+from plumbing.dialect import mavlink2
+from plumbing.wire import Codec
 
 PAPER = "configs/vehicles/paper.toml"
 KEY = bytes(range(32))

@@ -81,7 +81,7 @@ def test_setpoint_validation() -> None:
 
 
 from fcs.mavlink.decoding import decode_attitude_target, decode_odometry, decode_position_target
-from fcs.mav import mavlink2
+from plumbing.dialect import mavlink2
 
 MAV = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 IGNORE_ALL = 0b110111111111

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from fcs import compiled
+from plumbing import compiled
 from fcs.allocation import wls
 from fcs.allocation.wls import WlsResult, solve_wls
 from fcs.allocation.wls_reference import wls_alloc
