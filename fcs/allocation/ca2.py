@@ -59,10 +59,6 @@ class IncrementalAllocator(Allocator):
     def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
         """Return ``(G, d)``: the effectiveness at ``u_model`` and the demand increment."""
 
-    @abstractmethod
-    def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
-        """Nonlinear residual ``model(u) - demand`` in the rows ``G`` linearises (for the line search)."""
-
     def _strict_channels(self, sample: Sample, jacobian: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Strict priority's rows and targets on the channels ``[F_X, F_Z, M]`` (CA2: ``G_u`` and ``d_tau``)."""
         return jacobian, increment
@@ -82,42 +78,28 @@ class IncrementalAllocator(Allocator):
         stepping across it at the rate limit every sample, and the levels above stay within the linearisation
         error of the step, which vanishes as the steps do.
         """
-        if self._settings.priority == "strict":
-            order = list(self._strict_order)
-            curvature = self._curvature[order]
+        if self._settings.priority != "strict":
+            return self._weighted_damping(sample, wv, du, du_pref)
+        order = list(self._strict_order)
+        curvature = self._curvature[order]
 
-            def errors(step: np.ndarray) -> np.ndarray:
-                return np.abs(effectors.tau(sample.u_model + step, self._x_m) - sample.tau_c)[order]
+        def errors(step: np.ndarray) -> np.ndarray:
+            return np.abs(effectors.tau(sample.u_model + step, self._x_m) - sample.tau_c)[order]
 
-            def effort(step: np.ndarray) -> float:
-                e = self._wu_diagonal * (step - du_pref)  # = Wu @ (step - du_pref), Wu diagonal
-                return float(e @ e)
+        def effort(step: np.ndarray) -> float:
+            e = self._wu_diagonal * (step - du_pref)  # = Wu @ (step - du_pref), Wu diagonal
+            return float(e @ e)
 
-            at_zero, effort_zero = errors(np.zeros_like(du)), effort(np.zeros_like(du))
+        at_zero, effort_zero = errors(np.zeros_like(du)), effort(np.zeros_like(du))
 
-            def acceptable(step: np.ndarray) -> bool:
-                slack = 0.5 * curvature * float(step @ step) + _LEXICOGRAPHIC_TOL
-                for new, old, tol in zip(errors(step), at_zero, slack):
-                    if new < old - tol:
-                        return True  # a real gain at this level, the ones above within the step's curvature
-                    if new > old + tol:
-                        return False
-                return effort(step) <= effort_zero + _LEXICOGRAPHIC_TOL
-        else:
-            alpha = self._weighted_damping(sample, wv, du, du_pref)
-            if alpha is not None:
-                return alpha
-            gamma = self._settings.gamma
-
-            def weighted(step: np.ndarray) -> float:
-                primary = wv @ self._residual(sample.u_model + step, sample)
-                secondary = self._wu_diagonal * (step - du_pref)  # = Wu @ (step - du_pref), Wu diagonal
-                return float(gamma * primary @ primary + secondary @ secondary)
-
-            reference = weighted(np.zeros_like(du))
-
-            def acceptable(step: np.ndarray) -> bool:
-                return weighted(step) <= reference
+        def acceptable(step: np.ndarray) -> bool:
+            slack = 0.5 * curvature * float(step @ step) + _LEXICOGRAPHIC_TOL
+            for new, old, tol in zip(errors(step), at_zero, slack):
+                if new < old - tol:
+                    return True  # a real gain at this level, the ones above within the step's curvature
+                if new > old + tol:
+                    return False
+            return effort(step) <= effort_zero + _LEXICOGRAPHIC_TOL
 
         alpha = 1.0
         for _ in range(LINE_SEARCH_HALVINGS + 1):
@@ -126,9 +108,9 @@ class IncrementalAllocator(Allocator):
             alpha *= 0.5
         return 0.0
 
-    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float | None:
-        """The weighted-priority :meth:`_damping` in one kernel where the scheme allows it, else None (generic path)."""
-        return None
+    @abstractmethod
+    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float:
+        """The weighted-priority :meth:`_damping`: the eq-70 cost through the nonlinear model, in one kernel."""
 
     def _transform(self, sample: Sample) -> Proposal:
         """Complementary-filtered preferred increment, then WLS on the increment (eq 70)."""
@@ -188,14 +170,9 @@ class Ca2Allocator(IncrementalAllocator):
         self._kernels["linearise_kernel"](u0, self._x_m, jacobian, tau0)
         return jacobian, sample.tau_c - tau0
 
-    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float | None:
-        """The eq-70 line search in one kernel (``Wv`` and ``Wu`` diagonal, the residual ``g(u) - tau_c``)."""
-        if wv is not self._wv:
-            return None
+    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float:
+        """The eq-70 line search on the residual ``g(u) - tau_c`` with CA2's diagonal ``Wv`` and ``Wu``
+        (:func:`fcs.allocation.kernels.weighted_damping_kernel`)."""
         return self._kernels["weighted_damping_kernel"](
             sample.u_model, np.ascontiguousarray(du, dtype=float), du_pref, sample.tau_c, self._wv_diagonal,
             self._wu_diagonal, float(self._settings.gamma), self._x_m, LINE_SEARCH_HALVINGS)
-
-    def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
-        """``g(u) - tau_c``."""
-        return effectors.tau(u, self._x_m) - sample.tau_c

@@ -29,6 +29,7 @@ import numpy as np
 from fcs.allocation import effectors
 from fcs.allocation.base import Sample
 from fcs.allocation.ca2 import LINE_SEARCH_HALVINGS, IncrementalAllocator
+from fcs.allocation.kernels import wrap_angle
 
 __all__ = ["Ca3Allocator", "DIRECTION_MIN_FORCE_N", "wrap_angle"]
 
@@ -41,12 +42,6 @@ def _polar_to_cartesian(point: np.ndarray) -> np.ndarray:
     force_n, direction_rad = float(point[0]), float(point[1])
     c, s = math.cos(direction_rad), math.sin(direction_rad)
     return np.array([[c, -force_n * s, 0.0], [-s, -force_n * c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    wrapped = math.remainder(angle_rad, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 class Ca3Allocator(IncrementalAllocator):
@@ -99,26 +94,11 @@ class Ca3Allocator(IncrementalAllocator):
             rows[:, sample.locked] = 0.0
         return rows, sample.tau_c - effectors.tau(sample.u_model, self._x_m)
 
-    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float | None:
-        """The eq-70 line search on the polar residual in two kernels around one numpy ``arctan2`` of every
-        candidate's direction (numpy's own arctan2, as :meth:`_residual` takes it; the same bits as the generic
-        path, tested); None (the generic path) in the case the kernel does not cover."""
-        sums = np.empty((5, LINE_SEARCH_HALVINGS + 2))
-        self._kernels["polar_steps_kernel"](sample.u_model, np.ascontiguousarray(du, dtype=float), du_pref,
-                                            self._wu_diagonal, self._x_m, LINE_SEARCH_HALVINGS, sums)
-        directions = np.arctan2(sums[1], sums[0])
-        alpha = self._kernels["polar_damping_kernel"](sums, directions, self._polar_demand(sample),
-                                                      np.ascontiguousarray(wv, dtype=float),
-                                                      float(self._settings.gamma), DIRECTION_MIN_FORCE_N)
-        return None if alpha < 0.0 else alpha
-
-    def _residual(self, u: np.ndarray, sample: Sample) -> np.ndarray:
-        """``p(u) - p_c``, the Gamma_tau row wrapped (zero where a resultant force is ~0)."""
-        p_c = self._polar_demand(sample)
-        p = effectors.polar_virtual_controls(u, self._x_m)
-        residual = p - p_c
-        if p_c[0] > DIRECTION_MIN_FORCE_N and p[0] > DIRECTION_MIN_FORCE_N:
-            residual[1] = wrap_angle(float(residual[1]))
-        else:
-            residual[1] = 0.0
-        return residual
+    def _weighted_damping(self, sample: Sample, wv: np.ndarray, du: np.ndarray, du_pref: np.ndarray) -> float:
+        """The eq-70 line search on the polar residual ``p(u) - p_c`` (Gamma_tau's entry wrapped, zero where a
+        resultant force is ~0) with the full 3 x 3 ``Wv`` of :meth:`_weights`
+        (:func:`fcs.allocation.kernels.polar_damping_kernel`)."""
+        return self._kernels["polar_damping_kernel"](
+            sample.u_model, np.ascontiguousarray(du, dtype=float), du_pref, self._wu_diagonal, self._x_m,
+            self._polar_demand(sample), np.ascontiguousarray(wv, dtype=float), float(self._settings.gamma),
+            DIRECTION_MIN_FORCE_N, LINE_SEARCH_HALVINGS)

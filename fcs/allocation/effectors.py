@@ -18,7 +18,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numpy.linalg import _umath_linalg
 
 from fcs.allocation import kernels
 
@@ -192,11 +191,10 @@ def polar_virtual_controls(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarra
 
 
 def _polar_point(u: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, float]:
-    """``(p(u), |S|)`` for float64 arrays (the sums and hypot in a kernel, numpy's arctan2)."""
-    sums = np.empty(4)
-    kernels.load()["polar_sums_kernel"](u, x, sums)
-    sx, sz, moment, force = sums.tolist()
-    return np.array([force, np.arctan2(sz, sx), moment]), force
+    """``(p(u), F_tau)`` for float64 arrays (:func:`fcs.allocation.kernels.polar_sums_kernel`)."""
+    point = np.empty(3)
+    kernels.load()["polar_sums_kernel"](u, x, point)
+    return point, float(point[0])
 
 
 def polar_virtual_jacobian(
@@ -266,8 +264,8 @@ def minimum_norm_solution(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         gram = np.empty((a.shape[0], a.shape[0]))
         _, clearly_full_rank = kernels.load()["gram_kernel"](np.ascontiguousarray(a), gram)
         b = np.asarray(rhs, dtype=float)
-        if clearly_full_rank and b.shape == (a.shape[0],):  # the Cholesky test below passes by a wide margin:
-            return a.T @ _umath_linalg.solve1(gram, b, signature="dd->d")  # np.linalg.solve's LAPACK call
+        if clearly_full_rank and b.shape == (a.shape[0],):  # the Cholesky test below passes by a wide margin
+            return a.T @ np.linalg.solve(gram, b)
     gram = a @ a.T
     diagonal = np.diagonal(gram)
     scale = float(diagonal.max()) if diagonal.size else 0.0

@@ -42,7 +42,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.linalg import LinAlgError, _umath_linalg
 
 from fcs.allocation.wls import solve_stacked
 
@@ -104,30 +103,6 @@ class StrictResult:
     met: bool
 
 
-def _lstsq_failed(error: str, flag: int) -> None:
-    raise LinAlgError("SVD did not converge in Linear Least Squares")
-
-
-def _singular(error: str, flag: int) -> None:
-    raise LinAlgError("Singular matrix")
-
-
-def _lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.linalg.lstsq(a, b, rcond=None)[0]`` for a float64 ``(m, n)`` matrix (m >= 1) and ``(m,)`` vector: the
-    same LAPACK call with the same cut-off and error handling, without the wrapper's generic conversions."""
-    m, n = a.shape
-    with np.errstate(call=_lstsq_failed, invalid="call", over="ignore", divide="ignore", under="ignore"):
-        x, _, _, _ = _umath_linalg.lstsq(a, b[:, np.newaxis], np.finfo(np.float64).eps * max(n, m),
-                                         signature="ddd->ddid")
-    return x[:, 0].copy()
-
-
-def _inv(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.inv(a)`` for a float64 square matrix: the same LAPACK call and error handling."""
-    with np.errstate(call=_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
-        return _umath_linalg.inv(a, signature="d->d")
-
-
 def _movable(rows: np.ndarray, free: np.ndarray) -> bool:
     """Whether the free controls can change the last of ``rows`` with the others (held) unchanged: the last row's
     free part has a component off the span of the held rows' free parts. If not, the level's residual is already
@@ -135,8 +110,8 @@ def _movable(rows: np.ndarray, free: np.ndarray) -> bool:
     last = rows[-1, free]
     held = rows[:-1, free]
     if held.shape[0] and last.size:
-        last = last - held.T @ _lstsq(held.T, last)
-    return math.sqrt(float(last @ last)) > _MOVABLE  # np.linalg.norm(last)
+        last = last - held.T @ np.linalg.lstsq(held.T, last, rcond=None)[0]
+    return float(np.linalg.norm(last)) > _MOVABLE
 
 
 def _complete(u: np.ndarray, working_set: np.ndarray, rows: np.ndarray, targets: np.ndarray, Wu: np.ndarray,
@@ -150,11 +125,11 @@ def _complete(u: np.ndarray, working_set: np.ndarray, rows: np.ndarray, targets:
     fixed_part = rows[:, ~free] @ u[~free]
     e = rows[:, free]
     wu = Wu[free][:, free]
-    wu_inv = _inv(wu)
+    wu_inv = np.linalg.inv(wu)
     d_inv = wu_inv @ wu_inv.T
     pref = u_pref[free]
     rhs = targets - fixed_part - e @ pref
-    multipliers = _lstsq(e @ d_inv @ e.T, rhs)
+    multipliers = np.linalg.lstsq(e @ d_inv @ e.T, rhs, rcond=None)[0]
     candidate = u.copy()
     candidate[free] = pref + d_inv @ e.T @ multipliers
     if np.max(np.abs(rows @ candidate - targets)) > 1e-9 * scale:
