@@ -22,15 +22,14 @@ After each physics step, in this order:
 3. position saturation: x in [x_min, x_max]; where the clamp acts, x' is zeroed;
 4. held actuators (STUCK, or OFF: see ``sitl.failures``) keep their position with x' = 0.
 
-While no limit acts (1-3 change nothing) the step is the exact ZOH discretisation. All 2n actuators are
-stepped together with the precomputed discrete matrices (one vectorised update per physics step).
+While no limit acts (1-3 change nothing) the step is the exact ZOH discretisation.
 
-:meth:`ActuatorBank.advance` runs a whole control period (K physics steps, command held). It computes the
-closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u for all k and all actuators at once (powers precomputed
-per K); for an actuator on which no limit acts during the K steps this is its trajectory (the same as K single
-steps, to rounding); the actuators a limit acts on are redone step by step with the saturation logic above. That
-loop is :func:`sitl.step_kernel.advance_actuators`, scalar code compiled by numba (interpreted without it), which
-the plant's whole-period kernel runs too.
+:meth:`ActuatorBank.advance` runs K physics steps with the command held (K = 1: one step). It computes the
+closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u for all k and all actuators (powers precomputed per K); for an
+actuator on which no limit acts during the K steps this is its trajectory (the same as K single steps, to
+rounding); the actuators a limit acts on are redone step by step with the saturation logic above. That is
+:func:`sitl.step_kernel.advance_actuators`, the one implementation of the model's steps (scalar code compiled by
+numba, interpreted without it), which the plant's whole-period kernel runs too.
 """
 
 from __future__ import annotations
@@ -124,11 +123,9 @@ class ActuatorBank:
         b_d = np.empty((m, 2))
         for j in range(m):
             a_d[j], b_d[j] = discretise_second_order(float(omega[j]), float(self._zeta[j]), self._dt_s)
-        # Coefficient vectors for the vectorised update x+ = a11 x + a12 v + b1 u, v+ = a21 x + a22 v + b2 u.
-        self._a11, self._a12 = a_d[:, 0, 0].copy(), a_d[:, 0, 1].copy()
-        self._a21, self._a22 = a_d[:, 1, 0].copy(), a_d[:, 1, 1].copy()
-        self._b1, self._b2 = b_d[:, 0].copy(), b_d[:, 1].copy()
-        self._coeffs = np.ascontiguousarray(np.stack([self._a11, self._a12, self._b1, self._a21, self._a22, self._b2]))
+        # One step's coefficients: x+ = a11 x + a12 v + b1 u, v+ = a21 x + a22 v + b2 u.
+        self._coeffs = np.ascontiguousarray(np.stack([a_d[:, 0, 0], a_d[:, 0, 1], b_d[:, 0], a_d[:, 1, 0],
+                                                      a_d[:, 1, 1], b_d[:, 1]]))
         self._a_d = a_d
         self._b_d = b_d
         self._a_d.flags.writeable = False
@@ -184,37 +181,6 @@ class ActuatorBank:
         self._position[index] = position
         self._velocity[index] = velocity
 
-    def step(self, u_cmd: np.ndarray, rate_scale: np.ndarray | None = None,
-             hold: np.ndarray | None = None) -> None:
-        """Advance one physics step with ``u_cmd`` held (ZOH), then apply the limits (module docstring).
-
-        Parameters
-        ----------
-        u_cmd
-            (m,) command, assumed finite (the plant validates it).
-        rate_scale
-            (m,) factor on the rate limit (SLOW failure), default 1.
-        hold
-            (m,) bool, actuators that keep their position with zero rate (STUCK / OFF), default none.
-        """
-        x, v = self._position, self._velocity
-        x_new = self._a11 * x + self._a12 * v + self._b1 * u_cmd
-        v_new = self._a21 * x + self._a22 * v + self._b2 * u_cmd
-        rate = self._rate_limit if rate_scale is None else self._rate_limit * rate_scale
-        # np.minimum/np.maximum rather than np.clip: same result, a fraction of the call overhead
-        v_new = np.minimum(np.maximum(v_new, -rate), rate)
-        max_move = rate * self._dt_s
-        x_new = x + np.minimum(np.maximum(x_new - x, -max_move), max_move)
-        clamped = (x_new < self._u_min) | (x_new > self._u_max)
-        if clamped.any():
-            x_new = np.minimum(np.maximum(x_new, self._u_min), self._u_max)
-            v_new[clamped] = 0.0
-        if hold is not None and hold.any():
-            x_new[hold] = x[hold]
-            v_new[hold] = 0.0
-        self._position[:] = x_new  # in place: the arrays of period_arrays() stay the bank's
-        self._velocity[:] = v_new
-
     def _powers(self, count: int) -> np.ndarray:
         """(6, count + 1, m) coefficients of x_k, v_k (k = 0..count) in x_0, v_0 and u, cached per count.
 
@@ -242,7 +208,7 @@ class ActuatorBank:
 
     def advance(self, u_cmd: np.ndarray, count: int, rate_scale: np.ndarray | None = None,
                 hold: np.ndarray | None = None) -> np.ndarray:
-        """Advance ``count`` physics steps with ``u_cmd`` held; the same result as ``count`` calls of :meth:`step`.
+        """Advance ``count`` physics steps with ``u_cmd`` held (module docstring: ZOH, then the limits, per step).
 
         All actuators are first advanced in closed form; the few on which a limit would act on any of the steps
         are then redone step by step with the limits (:func:`sitl.step_kernel.advance_actuators`, compiled when
@@ -250,8 +216,12 @@ class ActuatorBank:
 
         Parameters
         ----------
-        u_cmd, rate_scale, hold
-            As for :meth:`step`.
+        u_cmd
+            (m,) command, assumed finite (the plant validates it).
+        rate_scale
+            (m,) factor on the rate limit (SLOW failure), default 1.
+        hold
+            (m,) bool, actuators that keep their position with zero rate (STUCK / OFF), default none.
         count
             Number of physics steps, >= 1.
 

@@ -131,6 +131,7 @@ class Plant:
         self._command = u0.copy()
         self._physics_steps = 0
         self._thrust_scale = np.array(vehicle.thrust_scale, dtype=float)
+        self._position_x = np.array(vehicle.position_x_m, dtype=float)
         self._constants = (float(vehicle.mass_kg), float(vehicle.gravity_m_per_s2), float(vehicle.inertia_yy_kg_m2))
         self._set_failures(FailureTable.healthy(vehicle.n_thrusters))
         self._period = _PeriodBuffers(m, vehicle.n_thrusters, 0)
@@ -190,15 +191,11 @@ class Plant:
         return self._failures.factor.copy()
 
     def forces(self) -> np.ndarray:
-        """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2): ``RigidBody.forces`` of them, its
-        sums by the period kernel's code (:mod:`sitl.step_kernel`), its moment numpy's dot of the lifts."""
+        """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2, :func:`sitl.step_kernel.forces_row`)."""
         point = self._point
         point.nodes[0] = self._physical
-        point.kernel(0, point.nodes, self._vehicle.n_thrusters, self._thrust_scale, point.taus, point.lift,
-                     point.cosines)
-        tau = point.taus[0].copy()
-        tau[2] = point.lift[0] @ self._body.position_x_m
-        return tau
+        point.kernel(0, point.nodes, self._vehicle.n_thrusters, self._thrust_scale, self._position_x, point.taus)
+        return point.taus[0].copy()
 
     def state_derivative(self) -> np.ndarray:
         """(6,) eqs (6)-(11) at the current state and physical actuator values."""
@@ -262,11 +259,9 @@ class Plant:
         count = period.count
         bounds, coeffs, powers, position, velocity = self._bank.period_arrays(count)
         if not period.kernel(command, count, self._physics_dt_s, bounds, coeffs, powers, self._fail,
-                             self._thrust_scale, position, velocity, period.xs, period.vs, period.nodes, period.taus,
-                             period.lift, period.cosines):
+                             self._thrust_scale, self._position_x, position, velocity, period.xs, period.vs,
+                             period.nodes, period.taus):
             raise ValueError(f"actuator command must be finite (got {command})")
-        # the moment as RigidBody.forces computes it (a BLAS product: step_kernel's docstring)
-        period.taus[:, 2] = period.lift @ self._body.position_x_m
         self._state = np.array(period.rk4(self._state, period.taus, count, self._physics_dt_s, *self._constants))
         self._physical = period.nodes[count].copy()  # FailureTable.physical of the new position (the kernel's)
         self._command = command
@@ -320,8 +315,6 @@ class _PeriodBuffers:
         self.vs = np.empty((count + 1, m))
         self.nodes = np.empty((2 * count + 1, m))
         self.taus = np.empty((2 * count + 1, 3))
-        self.lift = np.empty((2 * count + 1, n))
-        self.cosines = np.empty((2 * count + 1, n))
 
 
 class _PointBuffers:
@@ -331,5 +324,3 @@ class _PointBuffers:
         self.kernel = step_kernel.point_forces()
         self.nodes = np.empty((1, m))
         self.taus = np.empty((1, 3))
-        self.lift = np.empty((1, n))
-        self.cosines = np.empty((1, n))

@@ -23,14 +23,15 @@ resolved into body axes as (-g sin theta, g cos theta)):
 Within one RK4 step the actuator positions are taken as linear in time between their values at the start and
 the end of the step (the plant advances the actuators first), so the forces are needed at the start, the
 midpoint (used by RK4 stages 2 and 3) and the end of the step: :func:`rk4_step` takes those three force
-vectors; :meth:`RigidBody.forces` evaluates them, vectorised over any number of points. The linear
+vectors; :meth:`RigidBody.forces` evaluates them at any number of points (the plant's force kernel,
+:func:`sitl.step_kernel.forces_row`). The linear
 interpolation differs from the actuators' exact in-step trajectory by at most dt^2/8 |x''| (below 5e-4 N for a
 thrust accelerating at its limit with dt = 1 ms), far below anything the 10 ms control loop can see.
 
 :meth:`RigidBody.integrate` runs the RK4 inner loop (:func:`_integrate_loop`, unrolled on scalars, same equations as
 :func:`derivative`; the tests compare it with scipy's DOP853 on :func:`derivative`) compiled by numba when it is
-installed (:mod:`sitl.compiled`), interpreted otherwise: the same floating-point operations in the same order
-(the tests hold the two bit-identical).
+installed (:mod:`sitl.compiled`), interpreted otherwise: one source (the tests hold the two within 1e-12 of each
+other, and each to its own bits run after run).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl import compiled
+from sitl import compiled, step_kernel
 
 __all__ = ["RigidBody", "STATE_SIZE", "derivative", "integrator", "rk4_step", "warm_up"]
 
@@ -224,14 +225,12 @@ class RigidBody:
         n = self.n_thrusters
         if actuator.shape[-1] != 2 * n:
             raise ValueError(f"actuator must have 2n = {2 * n} entries in its last axis (got {actuator.shape})")
-        thrust = actuator[..., :n] * self.thrust_scale
-        tilt = actuator[..., n:]
-        lift = thrust * np.sin(tilt)
-        tau = np.empty(actuator.shape[:-1] + (3,))
-        tau[..., 0] = np.sum(thrust * np.cos(tilt), axis=-1)
-        tau[..., 1] = -np.sum(lift, axis=-1)
-        tau[..., 2] = lift @ self.position_x_m
-        return tau
+        nodes = np.ascontiguousarray(actuator.reshape(-1, 2 * n))
+        taus = np.empty((nodes.shape[0], 3))
+        kernel = step_kernel.point_forces()
+        for row in range(nodes.shape[0]):
+            kernel(row, nodes, n, self.thrust_scale, self.position_x_m, taus)
+        return taus.reshape(actuator.shape[:-1] + (3,))
 
     def derivative(self, state: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Eqs (6)-(11) with this body's constants (see :func:`derivative`)."""

@@ -3,29 +3,20 @@
 One control period of :meth:`sitl.plant.Plant.step` (K physics steps, the command held) is, before the RK4
 loop (:mod:`sitl.rigid_body`):
 
-1. the command checked finite and clipped into the position limits;
+1. the command checked finite and limited to the position limits;
 2. every actuator advanced K steps: the closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u, redone step by step
-   with the limits of :meth:`sitl.actuators.ActuatorBank.step` where a limit acts, held where the actuator is
-   STUCK or OFF (:mod:`sitl.actuators` for the model, :func:`advance_actuators` here);
+   with the limits (:mod:`sitl.actuators` for the model) where a limit acts, held where the actuator is STUCK or
+   OFF (:func:`advance_actuators`);
 3. the measured positions at the K + 1 nodes mapped to the physical values the body feels
    (:meth:`sitl.failures.FailureTable.physical`);
-4. the forces [F_X, F_Z] and the lifts s_i T_i sin Gamma_i at the K + 1 nodes and the K midpoints (DESIGN §2,
-   :meth:`sitl.rigid_body.RigidBody.forces`); the moment M = lift . x_i is left to the caller (a BLAS matrix-vector
-   product, see below).
+4. the forces and moment [F_X, F_Z, M] = [sum s T cos G, -sum s T sin G, sum x s T sin G] at the K + 1 nodes and
+   the K midpoints (DESIGN §2, :func:`forces_row`).
 
 Written once, in the subset of Python that numba compiles and CPython runs alike (:mod:`sitl.compiled`; all of it in
 this one file, so numba's cache, which watches the file of the function it compiles, never serves a stale kernel).
-It repeats, operation for operation, the numpy code it replaced, so a run flies the same bits
-(tests/sitl/test_step_kernel.py holds it to the vectorised references ``ActuatorBank.step``, ``FailureTable.physical``
-and ``RigidBody.forces``, compiled and interpreted):
-
-- element-wise products and sums in numpy's order: ``a * b + c * d + e * f`` is ((a b) + (c d)) + (e f);
-- ``np.maximum`` / ``np.minimum`` / ``np.clip`` on finite values: a tie (0.0 against -0.0) gives the second
-  operand (:func:`_maximum`, :func:`_minimum`);
-- ``np.sum`` over a short last axis: 0.0 + a_0 + a_1 + ... in order below 8 terms, numpy's pairwise sum from 8 on
-  (:func:`_row_sum`);
-- the moment stays ``lift @ x`` in numpy: OpenBLAS's matrix-vector product fuses multiply-adds (0.1 of the
-  paper vehicle's rows differ in the last bit from a plain scalar sum when the arms are not +-1).
+These kernels are the plant's only implementation of what they compute (:class:`sitl.actuators.ActuatorBank` and
+:meth:`sitl.rigid_body.RigidBody.forces` call them); sums are plain sequential loops. The tests hold them to
+independent oracles (the closed-form step response, ``solve_ivp``, the force closed form) with tolerances.
 """
 
 from __future__ import annotations
@@ -37,8 +28,8 @@ import numpy as np
 from sitl import compiled
 from sitl.failures import FailureKind
 
-__all__ = ["advance_actuators", "actuators", "period", "period_kernel", "point_forces", "warm_up", "FAIL_ROWS",
-           "BOUND_ROWS"]
+__all__ = ["advance_actuators", "actuators", "forces_row", "period", "period_kernel", "point_forces", "warm_up",
+           "FAIL_ROWS", "BOUND_ROWS"]
 
 #: Rows of the ``bounds`` array: u_min, u_max, rate limit (each (m,)).
 BOUND_ROWS = 3
@@ -49,45 +40,8 @@ _OFF, _STUCK, _WRONG, _SLOW = (float(kind) for kind in (FailureKind.OFF, Failure
                                                         FailureKind.SLOW))
 
 
-def _maximum(a: float, b: float) -> float:
-    """``np.maximum(a, b)`` of two finite floats (a tie gives b, as numpy's does)."""
-    return a if a > b else b
-
-
-def _minimum(a: float, b: float) -> float:
-    """``np.minimum(a, b)`` of two finite floats (a tie gives b, as numpy's does)."""
-    return a if a < b else b
-
-
-def _row_sum(values, row, start, count):  # type: ignore[no-untyped-def]
-    """``np.sum(values[row, start:start + count])`` over a short last axis, in numpy's order (module docstring)."""
-    if count < 8:
-        total = 0.0
-        for i in range(count):
-            total = total + values[row, start + i]
-        return total
-    r0, r1, r2, r3 = values[row, start], values[row, start + 1], values[row, start + 2], values[row, start + 3]
-    r4, r5, r6, r7 = values[row, start + 4], values[row, start + 5], values[row, start + 6], values[row, start + 7]
-    i = 8
-    while i < count - count % 8:
-        r0 = r0 + values[row, start + i]
-        r1 = r1 + values[row, start + i + 1]
-        r2 = r2 + values[row, start + i + 2]
-        r3 = r3 + values[row, start + i + 3]
-        r4 = r4 + values[row, start + i + 4]
-        r5 = r5 + values[row, start + i + 5]
-        r6 = r6 + values[row, start + i + 6]
-        r7 = r7 + values[row, start + i + 7]
-        i += 8
-    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < count:
-        total = total + values[row, start + i]
-        i += 1
-    return 0.0 + total
-
-
 def _limited_path(j, x, v, u, coeffs, rate, max_move, low, high, count, xs, vs):  # type: ignore[no-untyped-def]
-    """Actuator j stepped ``count`` times with the limits of ``ActuatorBank.step``, in its order: rate, move per
+    """Actuator j stepped ``count`` times with the limits (:mod:`sitl.actuators`), in their order: rate, move per
     step, position (the clamp zeroes the rate); rows 0..count of column j of ``xs`` and ``vs``."""
     a11, a12, b1, a21, a22, b2 = coeffs[0, j], coeffs[1, j], coeffs[2, j], coeffs[3, j], coeffs[4, j], coeffs[5, j]
     xs[0, j] = x
@@ -174,23 +128,30 @@ def _physical(j, x, n_thrusters, bounds, fail):  # type: ignore[no-untyped-def]
     value = x * gain
     if j >= n_thrusters and code == _WRONG:
         anchor = fail[2, j]
-        value = _minimum(_maximum(anchor + fail[1, j] * (x - anchor), bounds[0, j]), bounds[1, j])
+        value = min(max(anchor + fail[1, j] * (x - anchor), bounds[0, j]), bounds[1, j])
     return value
 
 
-def _forces_row(row, nodes, n_thrusters, thrust_scale, taus, lift, cosines):  # type: ignore[no-untyped-def]
-    """F_X, F_Z into ``taus[row, :2]`` and the lifts into ``lift[row]`` from the physical values ``nodes[row]``."""
+def forces_row(row, nodes, n_thrusters, thrust_scale, position_x, taus):  # type: ignore[no-untyped-def]
+    """``taus[row] = [sum s T cos G, -sum s T sin G, sum x s T sin G]`` (DESIGN §2) from the physical actuator values
+    ``nodes[row]`` (thrusts before the truth scale ``s``)."""
+    f_x = 0.0
+    lift = 0.0
+    moment = 0.0
     for i in range(n_thrusters):
         thrust = nodes[row, i] * thrust_scale[i]
         tilt = nodes[row, n_thrusters + i]
-        lift[row, i] = thrust * math.sin(tilt)
-        cosines[row, i] = thrust * math.cos(tilt)
-    taus[row, 0] = _row_sum(cosines, row, 0, n_thrusters)
-    taus[row, 1] = -_row_sum(lift, row, 0, n_thrusters)
+        f_x += thrust * math.cos(tilt)
+        t_z = thrust * math.sin(tilt)
+        lift += t_z
+        moment += position_x[i] * t_z
+    taus[row, 0] = f_x
+    taus[row, 1] = -lift
+    taus[row, 2] = moment
 
 
-def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_scale, position, velocity,
-                  xs, vs, nodes, taus, lift, cosines):  # type: ignore[no-untyped-def]
+def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_scale, position_x, position, velocity,
+                  xs, vs, nodes, taus):  # type: ignore[no-untyped-def]
     """One control period before the RK4 loop (module docstring, steps 1-4); False (and nothing changed) when the
     command is not finite.
 
@@ -200,9 +161,9 @@ def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_sca
     count, dt_s, bounds, coeffs, powers, position, velocity, xs, vs : as for :func:`advance_actuators`.
     fail : (3, m) failure code, factor, anchor (``FAIL_ROWS``).
     thrust_scale : (n,) truth thrust scale.
+    position_x : (n,) thruster positions on the body x axis.
     nodes : (2 count + 1, m) out: physical actuator values at the count + 1 nodes, then at the count midpoints.
-    taus : (2 count + 1, 3) out: F_X, F_Z at the same points (column 2 is the caller's, ``lift @ x``).
-    lift, cosines : (2 count + 1, n) out: s_i T_i sin Gamma_i and s_i T_i cos Gamma_i at the same points.
+    taus : (2 count + 1, 3) out: F_X, F_Z, M at the same points.
     """
     m = command.shape[0]
     n = m // 2
@@ -210,7 +171,7 @@ def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_sca
         if not math.isfinite(command[j]):
             return False
     for j in range(m):
-        command[j] = _minimum(_maximum(command[j], bounds[0, j]), bounds[1, j])
+        command[j] = min(max(command[j], bounds[0, j]), bounds[1, j])
     rate_scale = np.empty(m)
     hold = np.zeros(m)
     for j in range(m):
@@ -225,11 +186,11 @@ def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_sca
         for j in range(m):
             nodes[count + 1 + k, j] = 0.5 * (nodes[k, j] + nodes[k + 1, j])
     for row in range(2 * count + 1):
-        _forces_row(row, nodes, n, thrust_scale, taus, lift, cosines)
+        forces_row(row, nodes, n, thrust_scale, position_x, taus)
     return True
 
 
-_HELPERS = (_maximum, _minimum, _row_sum, _limited_path, advance_actuators, _physical, _forces_row)
+_HELPERS = (_limited_path, advance_actuators, _physical, forces_row)
 
 
 def period():  # type: ignore[no-untyped-def]
@@ -239,10 +200,10 @@ def period():  # type: ignore[no-untyped-def]
 
 
 def point_forces():  # type: ignore[no-untyped-def]
-    """:func:`_forces_row` compiled (numba), or the function itself on the interpreted path: the forces at one
-    point (``Plant.forces``, what the sensors' specific force needs every step)."""
-    kernel = compiled.compiled(_forces_row, _row_sum)
-    return _forces_row if kernel is None else kernel
+    """:func:`forces_row` compiled (numba), or the function itself on the interpreted path: the forces at one
+    point (``Plant.forces``, what the sensors' specific force needs every step; ``RigidBody.forces``)."""
+    kernel = compiled.compiled(forces_row)
+    return forces_row if kernel is None else kernel
 
 
 def actuators():  # type: ignore[no-untyped-def]
@@ -261,10 +222,9 @@ def warm_up() -> str:
     coeffs, powers = np.zeros((6, m)), np.zeros((6, count + 1, m))
     position, velocity = np.zeros(m), np.zeros(m)
     xs, vs = np.zeros((count + 1, m)), np.zeros((count + 1, m))
-    period()(np.zeros(m), count, 0.001, bounds, coeffs, powers, np.zeros((FAIL_ROWS, m)), np.ones(n), position,
-             velocity, xs, vs, np.zeros((2 * count + 1, m)), np.zeros((2 * count + 1, 3)),
-             np.zeros((2 * count + 1, n)), np.zeros((2 * count + 1, n)))
+    period()(np.zeros(m), count, 0.001, bounds, coeffs, powers, np.zeros((FAIL_ROWS, m)), np.ones(n), np.ones(n),
+             position, velocity, xs, vs, np.zeros((2 * count + 1, m)), np.zeros((2 * count + 1, 3)))
     actuators()(np.zeros(m), count, 0.001, bounds, coeffs, powers, np.ones(m), np.zeros(m), position, velocity,
                 xs, vs)
-    point_forces()(0, np.zeros((1, m)), n, np.ones(n), np.zeros((1, 3)), np.zeros((1, n)), np.zeros((1, n)))
+    point_forces()(0, np.zeros((1, m)), n, np.ones(n), np.ones(n), np.zeros((1, 3)))
     return "compiled"

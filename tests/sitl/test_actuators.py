@@ -89,7 +89,7 @@ def test_step_response_is_the_critically_damped_closed_form() -> None:
     velocities = np.empty((steps + 1, 4))
     positions[0], velocities[0] = bank.position, bank.velocity
     for k in range(steps):
-        bank.step(start + amplitude)
+        bank.advance(start + amplitude, 1)
         positions[k + 1], velocities[k + 1] = bank.position, bank.velocity
     unit_x, unit_v = _critical_step(np.arange(steps + 1) * DT_S, OMEGA)
     error_x = np.max(np.abs(positions - (start + amplitude * unit_x)))
@@ -107,7 +107,7 @@ def test_underdamped_step_response() -> None:
     t = np.arange(1, steps + 1) * DT_S
     positions = np.empty(steps)
     for k in range(steps):
-        bank.step(np.array([0.1]))
+        bank.advance(np.array([0.1]), 1)
         positions[k] = bank.position[0]
     wd = omega[0] * math.sqrt(1.0 - zeta[0] ** 2)
     sigma = zeta[0] * omega[0]
@@ -124,7 +124,7 @@ def test_ramp_response_matches_the_held_staircase() -> None:
     positions = np.empty((steps + 1, 4))
     positions[0] = bank.position
     for k in range(steps):
-        bank.step(start + slope * (k * DT_S))
+        bank.advance(start + slope * (k * DT_S), 1)
         positions[k + 1] = bank.position
     # u_j = start + slope j dt on [t_j, t_j+1): increments slope dt at t_1, t_2, ...; x(t_K) = start + sum
     unit_x, _ = _critical_step(np.arange(steps + 1) * DT_S, OMEGA)
@@ -152,7 +152,7 @@ def test_advance_equals_repeated_steps(two_banks) -> None:
             for _ in range(5):
                 expected = [single.position]
                 for _ in range(count):
-                    single.step(command)
+                    single.advance(command, 1)
                     expected.append(single.position)
                 trajectory = batch.advance(command, count)
                 np.testing.assert_allclose(trajectory, np.array(expected), rtol=0, atol=1e-12)
@@ -166,7 +166,7 @@ def test_advance_equals_repeated_steps(two_banks) -> None:
        st.sampled_from([1, 3, 10]))
 def test_advance_equals_repeated_steps_when_saturating(two_banks, start: list[float], commands: list[list[float]],
                                                        scale: list[float], hold: list[bool], count: int) -> None:
-    """The per-actuator saturated path of advance() gives the numbers of the vectorised step().
+    """The per-actuator saturated path of advance(u, K) gives the numbers of K calls of advance(u, 1).
 
     Starts anywhere in the range (often near a limit), so position and rate limits both act.
     """
@@ -176,7 +176,7 @@ def test_advance_equals_repeated_steps_when_saturating(two_banks, start: list[fl
         u = np.array(command)
         expected = [single.position]
         for _ in range(count):
-            single.step(u, rate_scale, hold_mask)
+            single.advance(u, 1, rate_scale, hold_mask)
             expected.append(single.position)
         trajectory = batch.advance(u, count, rate_scale, hold_mask)
         np.testing.assert_allclose(trajectory, np.array(expected), rtol=0, atol=1e-12)
@@ -195,7 +195,7 @@ def test_big_steps_are_rate_limited_and_stay_in_range() -> None:
     positions, velocities = [bank.position], [bank.velocity]
     for command in (U_MAX + 10.0, U_MIN - 10.0, U_MAX, U_MIN):
         for _ in range(5000):
-            bank.step(command)
+            bank.advance(command, 1)
             positions.append(bank.position)
             velocities.append(bank.velocity)
     history = np.array(positions)
@@ -213,18 +213,14 @@ def test_big_steps_are_rate_limited_and_stay_in_range() -> None:
 
 
 def test_clamp_zeroes_the_rate() -> None:
-    for advance in (False, True):
-        bank = _bank(U_MAX - 1e-3)
-        velocities = []
-        for _ in range(20):
-            if advance:
-                bank.advance(U_MAX + 1.0, 1)
-            else:
-                bank.step(U_MAX + 1.0)
-            velocities.append(bank.velocity)
-        np.testing.assert_array_equal(bank.position, U_MAX)
-        np.testing.assert_array_equal(bank.velocity, np.zeros(4))
-        assert np.all(np.array(velocities[-15:]) == 0.0)   # zeroed at every clamped step, not only the last
+    bank = _bank(U_MAX - 1e-3)
+    velocities = []
+    for _ in range(20):
+        bank.advance(U_MAX + 1.0, 1)
+        velocities.append(bank.velocity)
+    np.testing.assert_array_equal(bank.position, U_MAX)
+    np.testing.assert_array_equal(bank.velocity, np.zeros(4))
+    assert np.all(np.array(velocities[-15:]) == 0.0)   # zeroed at every clamped step, not only the last
 
 
 @pytest.mark.parametrize("frequency_hz", [0.5, 5.0, 40.0])
@@ -236,7 +232,7 @@ def test_fast_sinusoids_never_exceed_the_limits(frequency_hz: float) -> None:
     for k in range(3000):
         previous = bank.position
         t = k * DT_S
-        bank.step(centre + amplitude * np.sin(2.0 * math.pi * frequency_hz * t + np.arange(4)))
+        bank.advance(centre + amplitude * np.sin(2.0 * math.pi * frequency_hz * t + np.arange(4)), 1)
         _assert_within_limits(previous, bank.position, bank.velocity)
         max_rate = np.maximum(max_rate, np.abs(bank.velocity))
     if frequency_hz >= 5.0:
@@ -266,7 +262,7 @@ def test_rate_scale_and_hold() -> None:
     positions = [bank.position]
     for _ in range(400):
         previous = bank.position
-        bank.step(U_MAX, rate_scale=scale, hold=hold)
+        bank.advance(U_MAX, 1, rate_scale=scale, hold=hold)
         _assert_within_limits(previous, bank.position, bank.velocity, rate=RATE * scale)
         positions.append(bank.position)
     history = np.array(positions)

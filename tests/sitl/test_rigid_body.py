@@ -184,8 +184,9 @@ def test_bad_bodies_and_shapes_are_refused() -> None:
         PAPER.forces(np.zeros(6))
 
 
-def test_compiled_and_interpreted_rk4_loops_are_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
-    # the plant's RK4 loop is one source run by numba or by CPython: the same operations in the same order
+def test_compiled_and_interpreted_rk4_loops_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the plant's RK4 loop and forces are one source run by numba or by CPython: the two agree within 1e-12 of the
+    # state's size (their libm calls may round apart), and each repeats its own bits
     from sitl import compiled, rigid_body
 
     if not compiled.enabled():
@@ -194,7 +195,8 @@ def test_compiled_and_interpreted_rk4_loops_are_bit_identical(monkeypatch: pytes
     rng = np.random.default_rng(12)
     cases = [(rng.normal(size=6), np.abs(rng.normal(size=(11, 4))) * 3.0) for _ in range(200)]
     fast = [body.integrate(state, nodes, 0.001) for state, nodes in cases]
+    assert all(body.integrate(s, n, 0.001).tobytes() == f.tobytes() for (s, n), f in zip(cases, fast))
     monkeypatch.setenv("VTOL_NO_NUMBA", "1")
     slow = [body.integrate(state, nodes, 0.001) for state, nodes in cases]
     for a, b in zip(fast, slow):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

@@ -1,11 +1,15 @@
-"""The plant's period kernel (sitl.step_kernel) against the vectorised numpy references, bit for bit.
+"""The plant's period kernel (sitl.step_kernel) against independent oracles, compiled and interpreted.
 
-``Plant.step`` runs the actuators, the failures and the forces of a control period as one scalar kernel; it must
-give exactly the numbers of ``ActuatorBank.step`` (repeated), ``FailureTable.physical`` and ``RigidBody.forces``
-(what the plant computed before the kernel existed), compiled by numba and interpreted alike.
+``Plant.step`` runs the actuators, the failures and the forces of a control period as one scalar kernel. The oracles
+here: the actuator model written out step by step in the test (ZOH step, then rate, move and position limits, held
+actuators kept), ``FailureTable.physical`` (its own numpy implementation of the failures), and the force closed form
+of DESIGN §2 summed exactly (``math.fsum``). The kernel's closed form over K steps and its sequential sums round
+differently from these, so everything is held to tolerances (stated at each assert), never to bit patterns.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -15,11 +19,12 @@ from sitl.actuators import ActuatorBank
 from sitl.config import load_vehicle
 from sitl.failures import FailureTable, inject
 from sitl.plant import Plant
-from sitl.rigid_body import RigidBody
 from tests.sitl.conftest import REPO
 
 VEHICLES = [REPO / "configs" / "vehicles" / "paper.toml", REPO / "configs" / "vehicles" / "six_fan.toml"]
 PATHS = ["compiled", "interpreted"]
+STATE_TOL = 1e-12
+"""Actuator positions (N, rad) and rates after up to 20 steps: the closed form and the step loop agree to ~1e-15."""
 
 
 @pytest.fixture(params=PATHS)
@@ -43,44 +48,42 @@ def _failure_table(vehicle, rng: np.random.Generator, position: np.ndarray) -> F
     return table
 
 
-def _vectorised_advance(vehicle, bank: ActuatorBank, command: np.ndarray, count: int, rate_scale: np.ndarray,
-                        hold: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ActuatorBank.advance as numpy computed it before the kernel: the closed form for all actuators and steps
-    at once, the actuators a limit acts on redone by repeated ActuatorBank.step (a bank of that one actuator)."""
-    bounds, _, powers, x0, v0 = (a.copy() for a in bank.period_arrays(count))
-    p11, p12, g1, p21, p22, g2 = powers
-    x = p11 * x0 + p12 * v0 + g1 * command
-    v = p21 * x0 + p22 * v0 + g2 * command
-    rate = bounds[2] * rate_scale
-    free = ((np.abs(v) <= rate) & (x >= bounds[0]) & (x <= bounds[1])).all(axis=0)
-    free &= (np.abs(x[1:] - x[:-1]) <= rate * bank.dt_s).all(axis=0)
-    x[:, hold] = x0[hold]
-    v[:, hold] = 0.0
-    for j in np.flatnonzero(~(free | hold)):
-        one = slice(j, j + 1)
-        single = ActuatorBank(vehicle.omega_n_rad_per_s[one], vehicle.zeta[one], bounds[0, one], bounds[1, one],
-                              rate[one], bank.dt_s, position=x0[one], velocity=v0[one])
-        for k in range(count):
-            single.step(command[one])
-            x[k + 1, j], v[k + 1, j] = single.position[0], single.velocity[0]
-    return np.stack([x[-1], v[-1]]), x
+def oracle_steps(a_d: np.ndarray, b_d: np.ndarray, low: float, high: float, rate: float, dt_s: float, x: float,
+                 v: float, u: float, count: int, held: bool) -> list[float]:
+    """The actuator model (sitl.actuators' docstring) one step at a time: positions at the count + 1 boundaries."""
+    xs = [x]
+    for _ in range(count):
+        if held:
+            v = 0.0
+        else:
+            x_new = a_d[0, 0] * x + a_d[0, 1] * v + b_d[0] * u
+            v = min(max(a_d[1, 0] * x + a_d[1, 1] * v + b_d[1] * u, -rate), rate)
+            x_new = x + min(max(x_new - x, -rate * dt_s), rate * dt_s)
+            if not low <= x_new <= high:
+                x_new, v = min(max(x_new, low), high), 0.0
+            x = x_new
+        xs.append(x)
+    return xs + [v]
 
 
-def _reference_period(vehicle, bank: ActuatorBank, table: FailureTable, body: RigidBody, command: np.ndarray,
-                      count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The numpy period: clip, the vectorised advance, FailureTable.physical, RigidBody.forces."""
-    command = np.minimum(np.maximum(command, vehicle.u_min), vehicle.u_max)
-    state, xs = _vectorised_advance(vehicle, bank, command, count, table.rate_scale(), table.hold_mask())
-    physical = table.physical(xs, vehicle.u_min, vehicle.u_max)
-    return state, physical, body.forces(np.concatenate([physical, 0.5 * (physical[:-1] + physical[1:])]))
+def oracle_forces(nodes: np.ndarray, position_x: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[sum s T cos G, -sum s T sin G, sum x s T sin G] per row, exactly rounded, and each sum's magnitude."""
+    n = position_x.shape[0]
+    value, size = np.empty((nodes.shape[0], 3)), np.empty((nodes.shape[0], 3))
+    for r, row in enumerate(nodes):
+        thrust = row[:n] * scale
+        terms = [thrust * np.cos(row[n:]), thrust * np.sin(row[n:]), position_x * thrust * np.sin(row[n:])]
+        value[r] = [math.fsum(terms[0]), -math.fsum(terms[1]), math.fsum(terms[2])]
+        size[r] = [math.fsum(np.abs(t)) for t in terms]
+    return value, size
 
 
 @pytest.mark.parametrize("vehicle_path", VEHICLES, ids=lambda p: p.stem)
-def test_period_kernel_equals_the_numpy_references(path: str, vehicle_path) -> None:
+def test_period_kernel_against_the_model_written_out(path: str, vehicle_path) -> None:
     vehicle = load_vehicle(vehicle_path)
     m, n = vehicle.n_actuators, vehicle.n_thrusters
-    body = RigidBody(vehicle.mass_kg, vehicle.gravity_m_per_s2, vehicle.inertia_yy_kg_m2,
-                     vehicle.position_x_m * np.linspace(0.7, 1.3, n), vehicle.thrust_scale * np.linspace(0.9, 1.1, n))
+    position_x = vehicle.position_x_m * np.linspace(0.7, 1.3, n)
+    scale = vehicle.thrust_scale * np.linspace(0.9, 1.1, n)
     rng = np.random.default_rng(11)
     kernel = step_kernel.period()
     assert (kernel is step_kernel.period_kernel) == (path == "interpreted")
@@ -90,24 +93,32 @@ def test_period_kernel_equals_the_numpy_references(path: str, vehicle_path) -> N
         start = rng.uniform(vehicle.u_min, vehicle.u_max)
         table = _failure_table(vehicle, rng, start)
         args = (vehicle.omega_n_rad_per_s, vehicle.zeta, vehicle.u_min, vehicle.u_max, vehicle.rate_limit, 0.001)
-        velocity = rng.uniform(-1.0, 1.0, m) * vehicle.rate_limit
-        bank = ActuatorBank(*args, position=start, velocity=velocity)
+        velocity0 = rng.uniform(-1.0, 1.0, m) * vehicle.rate_limit
+        bank = ActuatorBank(*args, position=start, velocity=velocity0)
         command = rng.uniform(vehicle.u_min - 1.0, vehicle.u_max + 1.0) if trial % 2 else start + rng.normal(0, 0.01, m)
-        state, physical, taus = _reference_period(vehicle, bank, table, body, command, count)
+        clipped = np.minimum(np.maximum(command, vehicle.u_min), vehicle.u_max)
 
-        bounds, coeffs, powers, position, velocity_now = bank.period_arrays(count)
+        bounds, coeffs, powers, position, velocity = bank.period_arrays(count)
         fail = np.ascontiguousarray(np.stack([table.code.astype(float), table.factor, table.anchor]))
         xs, vs = np.empty((count + 1, m)), np.empty((count + 1, m))
         nodes, out = np.empty((2 * count + 1, m)), np.empty((2 * count + 1, 3))
-        lift, cosines = np.empty((2 * count + 1, n)), np.empty((2 * count + 1, n))
         applied = command.copy()
-        assert kernel(applied, count, 0.001, bounds, coeffs, powers, fail, np.array(body.thrust_scale), position,
-                      velocity_now, xs, vs, nodes, out, lift, cosines)
-        out[:, 2] = lift @ body.position_x_m
-        assert applied.tobytes() == np.minimum(np.maximum(command, vehicle.u_min), vehicle.u_max).tobytes()
-        assert np.stack([bank.position, bank.velocity]).tobytes() == state.tobytes()
-        assert nodes[: count + 1].tobytes() == physical.tobytes()
-        assert out.tobytes() == taus.tobytes()
+        assert kernel(applied, count, 0.001, bounds, coeffs, powers, fail, scale, position_x, position, velocity,
+                      xs, vs, nodes, out)
+        assert applied.tolist() == clipped.tolist()  # a clamp: exact
+
+        rate, held = vehicle.rate_limit * table.rate_scale(), table.hold_mask()
+        for j in range(m):
+            expected = oracle_steps(bank.discrete_a[j], bank.discrete_b[j], vehicle.u_min[j], vehicle.u_max[j],
+                                    rate[j], 0.001, start[j], velocity0[j], clipped[j], count, bool(held[j]))
+            assert np.max(np.abs(xs[:, j] - expected[:-1])) <= STATE_TOL, (trial, j)
+            assert abs(bank.position[j] - expected[-2]) <= STATE_TOL
+            assert abs(bank.velocity[j] - expected[-1]) <= STATE_TOL * 1e3  # rates are ~1e3 larger than positions
+        physical = table.physical(xs, vehicle.u_min, vehicle.u_max)
+        assert np.max(np.abs(nodes[: count + 1] - physical)) <= 1e-15 * (1.0 + np.max(np.abs(physical)))
+        assert np.allclose(nodes[count + 1:], 0.5 * (nodes[:count] + nodes[1:count + 1]), rtol=0.0, atol=1e-15)
+        value, size = oracle_forces(nodes, position_x, scale)
+        assert np.all(np.abs(out - value) <= 1e-14 * size + 1e-300)
         limited += int(np.any(np.abs(xs[1:] - xs[:-1]) >= bounds[2] * 0.001 * (1 - 1e-12)))
     assert limited > 5  # the rate- and position-limited paths were exercised, not only the closed form
 
@@ -120,35 +131,44 @@ def test_non_finite_command_changes_nothing(path: str) -> None:
     command = np.array([1.0, np.nan, 1.0, 1.0])
     nodes = np.full((21, 4), 7.0)
     assert not step_kernel.period()(command, 10, 0.001, bounds, coeffs, powers, np.zeros((3, 4)), np.ones(2),
-                                    position, velocity, np.zeros((11, 4)), np.zeros((11, 4)), nodes,
-                                    np.zeros((21, 3)), np.zeros((21, 2)), np.zeros((21, 2)))
+                                    np.array([1.0, -1.0]), position, velocity, np.zeros((11, 4)), np.zeros((11, 4)),
+                                    nodes, np.zeros((21, 3)))
     assert np.isnan(command[1]) and command[0] == 1.0
     assert bank.position.tolist() == (vehicle.u_min + 0.5).tolist() and np.all(nodes == 7.0)
 
 
 @pytest.mark.parametrize("n_thrusters", range(1, 19))
-def test_forces_equal_rigid_body_forces_for_any_thruster_count(path: str, n_thrusters: int) -> None:
-    """numpy's sum order changes at 8 terms (pairwise): the kernel's row sum follows it, signed zeros included."""
+def test_forces_against_the_closed_form_for_any_thruster_count(path: str, n_thrusters: int) -> None:
+    """Any number of thrusters alike (the wire carries 8; the kernel has no ceiling): within 1e-14 of each sum's
+    magnitude of the exactly rounded closed form, over thrusts spanning 18 orders of magnitude."""
     rng = np.random.default_rng(n_thrusters)
-    body = RigidBody(1.0, 9.81, 2.0, rng.uniform(-1.5, 1.5, n_thrusters), rng.uniform(0.5, 1.5, n_thrusters))
+    position_x, scale = rng.uniform(-1.5, 1.5, n_thrusters), rng.uniform(0.5, 1.5, n_thrusters)
     nodes = np.concatenate([rng.uniform(0.0, 6.0, (21, n_thrusters)) * rng.choice([1e-9, 1.0, 1e9], (21, n_thrusters)),
                             rng.uniform(-0.6, 1.8, (21, n_thrusters))], axis=1)
-    nodes[0, :n_thrusters] = -0.0  # every lift and cosine a negative zero: numpy's sum gives +0.0
+    nodes[0, :n_thrusters] = -0.0
     nodes[0, n_thrusters:] = 0.5
-    taus, lift, cosines = np.empty((21, 3)), np.empty((21, n_thrusters)), np.empty((21, n_thrusters))
+    taus = np.empty((21, 3))
+    kernel = step_kernel.point_forces()
     for row in range(21):
-        step_kernel._forces_row(row, nodes, n_thrusters, np.array(body.thrust_scale), taus, lift, cosines)
-    taus[:, 2] = lift @ body.position_x_m
-    assert taus.tobytes() == body.forces(nodes).tobytes()
+        kernel(row, nodes, n_thrusters, scale, position_x, taus)
+    value, size = oracle_forces(nodes, position_x, scale)
+    assert np.all(np.abs(taus - value) <= 1e-14 * size + 1e-300)
+    assert taus[0].tolist() == [0.0, 0.0, 0.0]  # no thrust, no force
+    hover = np.concatenate([np.full(n_thrusters, 2.0), np.full(n_thrusters, math.pi / 2)])[None, :]
+    kernel(0, hover, n_thrusters, np.ones(n_thrusters), position_x, taus)  # hand-worked: every fan 2 N straight up
+    assert taus[0, 1] == pytest.approx(-2.0 * n_thrusters, rel=1e-15)
+    assert taus[0, 2] == pytest.approx(2.0 * math.fsum(position_x), abs=1e-14 * n_thrusters)
+    assert abs(taus[0, 0]) <= 1e-15 * n_thrusters
 
 
-def test_the_plant_step_and_forces_are_the_same_on_both_paths(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Plant.step and Plant.forces (RigidBody.forces of the physical values, bit for bit), compiled and interpreted."""
+def test_the_plant_flies_alike_on_both_paths_and_each_path_repeats_its_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Plant.step and Plant.forces, compiled and interpreted: each path bit-identical run to run (determinism); the two
+    within 1e-9 of each other (their libm calls may round apart) over 60 steps with failures injected."""
     if not compiled.enabled():
         pytest.skip("numba is not installed")
     vehicle = load_vehicle(VEHICLES[1])
 
-    def fly() -> bytes:
+    def fly() -> np.ndarray:
         plant = Plant(vehicle)
         rng = np.random.default_rng(5)
         rows = []
@@ -159,10 +179,14 @@ def test_the_plant_step_and_forces_are_the_same_on_both_paths(monkeypatch: pytes
                 plant.inject("thrust", "slow", 0, 0.3)
             plant.step(rng.uniform(vehicle.u_min - 0.2, vehicle.u_max + 0.2))
             forces = plant.forces()
-            assert forces.tobytes() == plant._body.forces(plant.actuator_physical).tobytes()
+            value, size = oracle_forces(plant.actuator_physical[None, :], vehicle.position_x_m, vehicle.thrust_scale)
+            assert np.all(np.abs(forces - value[0]) <= 1e-14 * size[0] + 1e-300)
             rows.append(np.concatenate([plant.state, plant.actuator_position, plant.actuator_physical, forces]))
-        return np.array(rows).tobytes()
+        return np.array(rows)
 
     fast = fly()
+    assert fly().tobytes() == fast.tobytes()
     monkeypatch.setenv("VTOL_NO_NUMBA", "1")
-    assert fly() == fast
+    slow = fly()
+    assert fly().tobytes() == slow.tobytes()
+    assert np.max(np.abs(slow - fast)) <= 1e-9
