@@ -230,3 +230,27 @@ def test_limits_never_exceeded_through_the_plant(commands: list[list[float]]) ->
         assert np.all(np.abs(position - previous) <= PAPER.rate_limit * 0.01 + 1e-12)
         assert np.all(np.abs(plant.actuator_velocity) <= PAPER.rate_limit + 1e-12)
         assert np.all(np.isfinite(plant.state))
+
+
+def test_an_eight_fan_plant_trims_and_holds_like_any_other(tmp_path: Path) -> None:
+    """8 fans, 16 actuators (all the wire carries), built from the six-fan vehicle's shapes: the hover trim gives no
+    acceleration over 200 periods, and a fan switched off costs exactly its lift and moment."""
+    text = (ROOT / "configs" / "vehicles" / "six_fan.toml").read_text()
+    header, *fans = text.split("[[thruster]]")
+    body = [fans[0].replace('"canard_left"', f'"canard_{i}"') for i in (1, 2)]
+    body += [fans[2].replace('"wing_1"', f'"wing_{i}"').replace("position_x_m = -0.6", "position_x_m = -0.4")
+             for i in range(1, 7)]
+    path = tmp_path / "eight_fan.toml"
+    path.write_text(header + "".join(f"[[thruster]]{b}" for b in body))
+    vehicle = load_vehicle(path)
+    assert vehicle.n_thrusters == 8 and vehicle.n_actuators == 16
+    state, u = hover_trim(vehicle)
+    plant = Plant(vehicle)
+    for _ in range(200):
+        plant.step(u)
+    assert np.max(np.abs(plant.state_derivative()[:3])) <= 1e-12
+    np.testing.assert_allclose(plant.state, state, rtol=0, atol=1e-12)
+    before = plant.forces()
+    plant.inject("thrust", "off", 8, 0.0)
+    lost = u[7] * math.sin(u[15])
+    np.testing.assert_allclose(plant.forces() - before, [0.0, lost, 0.4 * lost], rtol=0, atol=1e-12)  # x = -0.4 m

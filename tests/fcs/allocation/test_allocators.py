@@ -569,3 +569,43 @@ def test_ca1_stuck_tilt_is_kept_exactly_by_the_transformation() -> None:
         assert results[-1].u[6] == stuck
     assert all(raw[6] == stuck for raw in allocator.raw)
     assert all(u[6] == stuck for u, _ in allocator.proposals)
+
+
+def _eight_fan(tmp_path: Path) -> VehicleConfig:
+    """The six-fan vehicle's shapes (configs/vehicles/six_fan.toml) grown to the wire's 8 fans, 16 actuators: its two
+    canard fans at x = +1.2 m and six wing fans at x = -0.4 m (hover trim with equal thrusts: 2 * 1.2 = 6 * 0.4)."""
+    text = (ROOT / "configs" / "vehicles" / "six_fan.toml").read_text()
+    header, *fans = text.split("[[thruster]]")
+    canard, wing = fans[0], fans[2]
+    body = [canard.replace('"canard_left"', f'"canard_{i}"') for i in (1, 2)]
+    body += [wing.replace('"wing_1"', f'"wing_{i}"').replace("position_x_m = -0.6", "position_x_m = -0.4")
+             for i in range(1, 7)]
+    path = tmp_path / "eight_fan.toml"
+    path.write_text(header.replace('name = "six_fan"', 'name = "eight_fan"') + "".join(f"[[thruster]]{b}" for b in body))
+    vehicle = load_vehicle(path)
+    assert vehicle.n_thrusters == 8 and vehicle.u_min.shape == (16,)
+    return vehicle
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_an_eight_fan_vehicle_allocates_within_limits_like_any_other(method: str, tmp_path: Path) -> None:
+    """8 fans (16 actuators, all the wire carries) work as 2 and 6 do: every command inside the position limits and
+    within rate * dt of the previous one; a hover demand met (1e-6), a pitch-and-climb demand met after the rates
+    allow, and a canard fan locked off mid-run still leaves the hover met by the other seven."""
+    vehicle = _eight_fan(tmp_path)
+    weight = vehicle.mass_kg * vehicle.gravity_m_per_s2
+    allocator = _allocator(method, vehicle)
+    hover = np.array([0.0, -weight, 0.0])
+    results = _run(allocator, vehicle, hover, 20)
+    assert np.max(np.abs(results[-1].tau_achieved - hover)) <= 1e-6
+    manoeuvre = np.array([1.0, -1.3 * weight, 0.5])
+    results = _run(allocator, vehicle, manoeuvre, 200)
+    if method != "pinv":  # pinv clips its Newton step: it gets close, the solvers meet it
+        assert np.max(np.abs(results[-1].tau_achieved - manoeuvre)) <= 1e-6, results[-1].tau_achieved
+    else:
+        assert np.max(np.abs(results[-1].tau_achieved - manoeuvre)) <= 0.05, results[-1].tau_achieved
+    allocator.set_locked(0, 0.0)  # canard fan 1 off: its thrust locked at 0
+    results = _run(allocator, vehicle, hover, 300)
+    assert results[-1].u[0] == 0.0
+    if method != "pinv":
+        assert np.max(np.abs(results[-1].tau_achieved - hover)) <= 1e-6, results[-1].tau_achieved
