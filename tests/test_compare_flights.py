@@ -87,3 +87,18 @@ def test_main_exits_non_zero_on_a_breach_and_on_a_missing_run(tmp_path: Path, ca
     (tmp_path / "summary.json").write_text(json.dumps(payload))
     assert cf.main([str(STORED), str(tmp_path)]) == 1
     assert cf.main([str(tmp_path / "nothing"), str(tmp_path)]) == 2
+
+
+def test_strict_priority_runs_hold_x_and_vx_to_ten_percent_and_the_rest_to_one() -> None:
+    base = copy.deepcopy(_base())
+    base["strict_levels"] = {"samples": 8000}
+    new = copy.deepcopy(base)
+    new["tracking_error_si"]["x"]["rms"] *= 1.09
+    new["tracking_error_si"]["vx"]["peak"] *= 0.91
+    verdicts = {r.column: r.ok for r in cf.compare_run(base, new)}
+    assert verdicts["x rms"] and verdicts["vx peak"]
+    new["tracking_error_si"]["x"]["rms"] = base["tracking_error_si"]["x"]["rms"] * 1.11
+    new["tracking_error_si"]["h"]["rms"] *= 1.02
+    verdicts = {r.column: r.ok for r in cf.compare_run(base, new)}
+    assert not verdicts["x rms"] and not verdicts["h rms"]
+    assert not _verdicts(new)["x rms"]  # the same figures against a weighted-priority base: 1 %

@@ -9,7 +9,8 @@ and one holding them all); runs are matched by (ACM, method). A change of arithm
 library's rounding) moves a flight by far more than its own size in the last digits, so the comparison is not
 bit for bit but column by column:
 
-- tracking error RMS and peak per channel: ``|new - base| <= max(REL_TOL |base|, ABS_FLOOR[channel])``;
+- tracking error RMS and peak per channel: ``|new - base| <= max(REL_TOL |base|, ABS_FLOOR[channel])``
+  (strict-priority runs: x and vx to :data:`STRICT_REL_TOL`);
 - maximum CA iterations: within +-1 (:data:`ITERATION_TOL`);
 - activated constraints: the sets equal, except for constraints held only in intervals shorter than
   :data:`SHORT_INTERVAL_S` (a bound touched for a few samples may come or go);
@@ -35,6 +36,12 @@ ABS_FLOOR = {"x": 1e-4, "h": 1e-4, "vx": 1e-4, "vz": 1e-4, "theta": 1e-5, "q": 1
 """... or within this (SI: m, m/s, rad, rad/s), whichever is larger: errors near zero (a channel held still) move by
 more than 1 % of themselves for a rounding change; 1e-4 m, 1e-4 m/s and 1e-5 rad (5.7e-4 deg) are below every digit
 Table 5 prints for the ACMs here."""
+
+STRICT_REL_TOL = {"x": 0.10, "vx": 0.10}
+"""Strict priority (a run whose summary has ``strict_levels``): F_X is the last level, what the saturated levels above
+leave of it, and the x / vx tracking it gives is ill-conditioned: the same code flew ACM 1 strict with CA3 to an x RMS
+of 0.561 m or 0.603 m depending only on which OpenBLAS kernel ran (OPENBLAS_CORETYPE unset or Haswell), 7.5 % apart.
+These two columns of strict runs are held to 10 %; every other column of them to :data:`REL_TOL`."""
 
 ITERATION_TOL = 1
 """Maximum CA iterations may differ by one."""
@@ -68,31 +75,32 @@ def load_runs(location: Path) -> dict[tuple[str, str], dict]:
     return runs
 
 
-def _figure_ok(base: float | None, new: float | None, floor: float) -> tuple[bool, float]:
+def _figure_ok(base: float | None, new: float | None, rel: float, floor: float) -> tuple[bool, float]:
     if base is None or new is None:
         return base is None and new is None, math.nan
-    tol = max(REL_TOL * abs(base), floor)
+    tol = max(rel * abs(base), floor)
     return abs(new - base) <= tol, tol
 
 
 def _significant(constraints: Iterable[Mapping]) -> set[tuple[str, str]]:
     """Constraints held in at least one interval of :data:`SHORT_INTERVAL_S` or longer."""
-    return {(c.get("kind", ""), c["label"]) for c in constraints
-            if any(b - a >= SHORT_INTERVAL_S for a, b in c["intervals_s"])}
+    return {(c["kind"], c["label"]) for c in constraints if any(b - a >= SHORT_INTERVAL_S for a, b in c["intervals_s"])}
 
 
 def _labels(constraints: Iterable[Mapping]) -> set[tuple[str, str]]:
-    return {(c.get("kind", ""), c["label"]) for c in constraints}
+    return {(c["kind"], c["label"]) for c in constraints}
 
 
 def compare_run(base: Mapping, new: Mapping) -> list[Row]:
     """The rows of one run (Table 5's columns and the checks listed in the module docstring)."""
     acm, method = base["acm"], base["method"]
     rows = []
+    strict = base["strict_levels"] is not None
     for channel, figures in base["tracking_error_si"].items():
-        other = new["tracking_error_si"].get(channel, {"rms": None, "peak": None})
+        other = new["tracking_error_si"][channel]
+        rel = STRICT_REL_TOL.get(channel, REL_TOL) if strict else REL_TOL
         for kind in ("rms", "peak"):
-            ok, tol = _figure_ok(figures[kind], other[kind], ABS_FLOOR[channel])
+            ok, tol = _figure_ok(figures[kind], other[kind], rel, ABS_FLOOR[channel])
             rows.append(Row(acm, method, f"{channel} {kind}", f"{figures[kind]:.6g}" if figures[kind] is not None
                             else "-", f"{other[kind]:.6g}" if other[kind] is not None else "-", f"{tol:.2g}", ok))
     b_iter, n_iter = int(base["max_ca_iterations"]), int(new["max_ca_iterations"])

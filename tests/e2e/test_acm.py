@@ -32,6 +32,7 @@ import pytest
 from ground.acm import load_acm
 from ground.sim import RunOutcome, SimSettings, run_one
 from tests.shared import session_value
+from tools.compare_flights import compare_run, format_rows, load_runs
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 
@@ -80,6 +81,21 @@ def _fly_once(acm_name: str, method: str, tmp_path_factory: pytest.TempPathFacto
           f"max F_Z shortfall {m.max_fz_error_saturated_n:.3g} N, F_X {m.max_fx_error_saturated_n:.3g} N")
     print(f"[{acm_name}/{method}] constraints: " + ", ".join(c.label for c in s.constraints))
     return result
+
+
+TABLE5_89CEF61 = ROOT / "tests" / "data" / "table5_89cef61.json"
+
+
+def test_table5_agrees_with_89cef61_within_the_stated_tolerances(outcome: RunOutcome) -> None:
+    """ACM 1's Table 5 figures (``vtol-sim compare acm1``, stored from commit 89cef61) within the tolerances of
+    tools/compare_flights.py: 1 % (with a small absolute floor) on every RMS and peak, iterations +-1, the same
+    activated constraints outside intervals shorter than 0.1 s, no violation added, final targets met. Changes of
+    arithmetic move flights by far more than their last digits; these are what must not move."""
+    if outcome.summary.acm != "acm1":
+        pytest.skip("the stored figures are ACM 1's")
+    base = load_runs(TABLE5_89CEF61)[("acm1", outcome.summary.method)]
+    rows = compare_run(base, outcome.summary.to_json())
+    assert all(r.ok for r in rows), format_rows(rows)
 
 
 def test_no_constraint_violations(outcome: RunOutcome) -> None:
