@@ -86,16 +86,18 @@ def _fly_once(acm_name: str, method: str, tmp_path_factory: pytest.TempPathFacto
 TABLE5_89CEF61 = ROOT / "tests" / "data" / "table5_89cef61.json"
 
 
-def test_table5_agrees_with_89cef61_within_the_stated_tolerances(outcome: RunOutcome) -> None:
+@pytest.mark.parametrize("method", ["ca1", "ca2", "ca3"])
+def test_table5_agrees_with_89cef61_within_the_stated_tolerances(method: str,
+                                                                 tmp_path_factory: pytest.TempPathFactory) -> None:
     """ACM 1's Table 5 figures (``vtol-sim compare acm1``, stored from commit 89cef61) within the tolerances of
     tools/compare_flights.py: 1 % (with a small absolute floor) on every RMS and peak, iterations +-1, the same
-    activated constraints outside intervals shorter than 0.1 s, no violation added, final targets met. Changes of
-    arithmetic move flights by far more than their last digits; these are what must not move."""
-    if outcome.summary.acm != "acm1":
-        pytest.skip("the stored figures are ACM 1's")
-    base = load_runs(TABLE5_89CEF61)[("acm1", outcome.summary.method)]
-    rows = compare_run(base, outcome.summary.to_json())
-    assert all(r.ok for r in rows), format_rows(rows)
+    activated constraints outside intervals shorter than 0.1 s, no violation added, final targets met. A change of
+    arithmetic moves a flight by far more than its last digits; these are what must not move. The session's own
+    ACM 1 flights (:func:`_fly`), no new one; pinv's stored row is compared by the tool, not flown here."""
+    summary = _fly("acm1", method, tmp_path_factory).summary
+    base = load_runs(TABLE5_89CEF61)[("acm1", method)]
+    rows = compare_run(base, summary.to_json())
+    assert len(rows) == 17 and all(r.ok for r in rows), format_rows(rows)  # 6 channels x 2, 5 more columns
 
 
 def test_no_constraint_violations(outcome: RunOutcome) -> None:
