@@ -103,3 +103,20 @@ def test_both_processes_froze_their_start_up_before_the_loop(lossless: FlightRec
         started = lossless.process_links[name]["start_up"]
         assert started["cpu_s"] > 0.0 and started["collections"] == 0, (name, started)
         assert 0 < started["tracked_objects_at_exit"] * 20 < started["frozen_objects"], (name, started)
+
+
+def test_two_speeds_identical_commands_on_the_interpreted_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same promise with every kernel interpreted (VTOL_NO_NUMBA=1 in both processes): bit-identical commands and
+    states at two speeds. (The interpreted path is not the compiled one's bits: the two agree within tolerances,
+    tests/fcs/allocation/test_kernels.py and tests/sitl/test_step_kernel.py.)"""
+    monkeypatch.setenv("VTOL_NO_NUMBA", "1")
+    acm_path = tmp_path / "short_interpreted.toml"
+    acm_path.write_text(short_acm1("acm1_short_interpreted", duration_s=4.0, start_s=1.0))
+    acm = load_acm(acm_path)
+    records = [fly(acm, "ca2", tmp_path / f"speed_{speed}", settings=SimSettings(speed=speed, progress=False),
+                   stderr=io.StringIO()) for speed in ("max", "2.0")]
+    a, b = (np.load(r.truth) for r in records)
+    assert a["actuator_command"].shape == b["actuator_command"].shape and a["actuator_command"].shape[0] >= 399
+    assert np.array_equal(a["actuator_command"], b["actuator_command"])
+    assert np.array_equal(a["state"], b["state"])
+    assert np.ptp(a["actuator_command"][:, 0]) > 0.5  # the commands moved
