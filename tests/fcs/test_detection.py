@@ -44,8 +44,7 @@ class Bench:
     def step(self, command: np.ndarray) -> np.ndarray:
         self.history.append(command.copy())
         applied = self.history.pop(0)
-        for _ in range(10):
-            self.bank.step(applied, self.table.rate_scale(), self.table.hold_mask())
+        self.bank.advance(applied, 10, self.table.rate_scale(), self.table.hold_mask())  # 10 steps of 1 ms
         return self.bank.position
 
 
