@@ -191,7 +191,8 @@ class Plant:
         return self._failures.factor.copy()
 
     def forces(self) -> np.ndarray:
-        """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2, :func:`sitl.step_kernel.forces_row`)."""
+        """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2,
+        :func:`sitl.step_kernel.forces_row`)."""
         point = self._point
         point.nodes[0] = self._physical
         point.kernel(0, point.nodes, self._vehicle.n_thrusters, self._thrust_scale, self._position_x, point.taus)

@@ -217,8 +217,9 @@ def finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, 
 
 @jitable
 def _weighted_cost(u_model, du, alpha, du_pref, tau_c, wv, wu, gamma, x, point, tau_point):  # type: ignore[no-untyped-def]
-    """The eq-70 cost of the step ``alpha du`` through the nonlinear model: ``gamma |Wv r|^2 + |Wu (step - du_pref)|^2``,
-    ``r = g(u_model + step) - tau_c``, with diagonal ``Wv = diag(wv)`` and ``Wu = diag(wu)``."""
+    """The eq-70 cost of the step ``alpha du`` through the nonlinear model,
+    ``gamma |Wv r|^2 + |Wu (step - du_pref)|^2`` with ``r = g(u_model + step) - tau_c``, ``Wv = diag(wv)``,
+    ``Wu = diag(wu)``."""
     secondary = 0.0
     for j in range(len(u_model)):
         step = alpha * du[j]
