@@ -19,14 +19,11 @@ from __future__ import annotations
 
 import functools
 import importlib.util
-import math
 import os
 from collections.abc import Callable
-from fractions import Fraction
 from typing import Any
 
-__all__ = ["compile_kernel", "compiled", "enabled", "fma", "hypot", "jitable", "new_floats", "new_indices",
-           "new_signs"]
+__all__ = ["compile_kernel", "compiled", "enabled", "jitable", "new_floats", "new_indices", "new_signs"]
 
 _DISABLE_ENV = "VTOL_NO_NUMBA"
 
@@ -60,26 +57,6 @@ def new_indices(n: int) -> list[int]:
     return [0] * n
 
 
-def fma(a: float, b: float, c: float) -> float:
-    """``a * b + c`` rounded once (IEEE 754 fusedMultiplyAdd; the hardware instruction in compiled code).
-
-    BLAS dot products (numpy's ``x @ y`` on float64 vectors) accumulate with it, so a kernel that must give
-    numpy's bits for a dot product chains ``acc = fma(x_i, y_i, acc)`` from ``acc = 0.0``. Here, interpreted,
-    it is computed exactly with fractions (slow, exact); non-finite operands follow plain float arithmetic.
-    """
-    if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
-        return float(Fraction(a) * Fraction(b) + Fraction(c))
-    return a * b + c
-
-
-def hypot(a: float, b: float) -> float:
-    """``sqrt(a^2 + b^2)`` as the C library computes it (numpy's ``np.hypot`` and numba's ``math.hypot``; CPython's
-    own ``math.hypot`` rounds differently in about 1 case in 100)."""
-    import numpy as np
-
-    return float(np.hypot(a, b))
-
-
 _HELPERS: list[Callable[..., Any]] = []
 _registered = False
 
@@ -91,7 +68,7 @@ def jitable(func: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def _register() -> None:
-    """Teach numba the work-array constructors and fma (once) and every :func:`jitable` helper (each once)."""
+    """Teach numba the work-array constructors (once) and every :func:`jitable` helper (each once)."""
     global _registered
     from numba.extending import register_jitable
 
@@ -104,25 +81,7 @@ def _register() -> None:
 
 def _register_overloads() -> None:
     import numpy as np
-    from numba.core import types
-    from numba.extending import intrinsic, overload
-
-    @intrinsic
-    def _fused_multiply_add(typingctx, a, b, c):  # type: ignore[no-untyped-def]
-        signature = types.float64(types.float64, types.float64, types.float64)
-
-        def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
-            return builder.fma(*args)  # llvm.fma.f64: one rounding, the FMA instruction where the CPU has it
-
-        return signature, codegen
-
-    @overload(fma)
-    def _fma(a, b, c):  # type: ignore[no-untyped-def]
-        return lambda a, b, c: _fused_multiply_add(float(a), float(b), float(c))
-
-    @overload(hypot)
-    def _hypot(a, b):  # type: ignore[no-untyped-def]
-        return lambda a, b: math.hypot(a, b)  # the C library's hypot in compiled code
+    from numba.extending import overload
 
     @overload(new_floats)
     def _new_floats(n):  # type: ignore[no-untyped-def]
