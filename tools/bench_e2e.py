@@ -51,7 +51,7 @@ STACK_LINE = re.compile(r"launch to arm ([0-9.]+) s; (\d+) steps in ([0-9.]+) s 
 
 def stack_signs() -> bool:
     """Whether ``vtol-sim run`` signs its links (it has a signing-key setting)."""
-    from ground.sim import SimSettings
+    from ground.launch import SimSettings
 
     return any("key" in f.name for f in dataclasses.fields(SimSettings))
 

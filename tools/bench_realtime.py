@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from ground.sim import find_free_instance  # noqa: E402
+from ground.launch import find_free_instance  # noqa: E402
 
 PAPER = REPO / "configs" / "vehicles" / "paper.toml"
 PERIOD_S = 0.01

@@ -59,7 +59,7 @@ def _cpu_s(pid: int) -> float:
 
 def _free_instance() -> int:
     sys.path.insert(0, str(REPO))
-    from ground.sim import find_free_instance
+    from ground.launch import find_free_instance
 
     return find_free_instance(low=4000, high=4999)  # above vtol-sim's range (docs/decisions.md)
 

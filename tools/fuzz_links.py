@@ -58,7 +58,7 @@ from short_acm import short_acm1
 from sim_target import SimRun, children
 
 from ground.analysis import count_violations, float32_tolerance, load_truth
-from ground.sim import find_free_instance
+from ground.launch import find_free_instance
 
 FINAL_TOL = 1e-6
 

@@ -17,8 +17,10 @@ import math
 import sys
 from pathlib import Path
 
+from ground.acm import ACM_DIR
 from ground.acm import load_acm, resolve_acm
-from ground.sim import ACM_DIR, DEFAULT_SENSORS, SimSettings, run_one
+from ground.launch import DEFAULT_SENSORS, SimSettings
+from ground.runs import run_one
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -38,7 +38,7 @@ from pathlib import Path
 
 from ground.acm import ACM_DIR
 from ground.filekeys import FileKeyError, FileKeys
-from ground.sim import DEFAULT_SENSORS, FCS_CONFIG, METHODS
+from ground.launch import DEFAULT_SENSORS, FCS_CONFIG, METHODS
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS"]
 

@@ -20,8 +20,8 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
+from ground.launch import find_free_instance
 from ground.mav import mavlink2
-from ground.sim import find_free_instance
 from sitl.truthlog import load_truth_log
 
 REPO = Path(__file__).resolve().parents[2]

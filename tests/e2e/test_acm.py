@@ -30,7 +30,8 @@ from pathlib import Path
 import pytest
 
 from ground.acm import load_acm
-from ground.sim import RunOutcome, SimSettings, run_one
+from ground.launch import SimSettings
+from ground.runs import RunOutcome, run_one
 from tests.shared import session_value
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]

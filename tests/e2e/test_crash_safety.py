@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ground.launch import find_free_instance
+from ground.link import ground_port, sim_port
 from ground.outdir import LOCK_NAME
-from ground.sim import find_free_instance, ground_port, sim_port
 from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from ground.acm import Acm, load_acm
+from ground.flight import FlightRecord, fly
+from ground.launch import SimSettings
 from ground.mav import tlog_reader
-from ground.sim import FlightRecord, SimSettings, fly
 from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]

@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 
 from ground.analysis import TruthLog, count_violations, float32_tolerance, load_truth
-from ground.sim import find_free_instance
+from ground.launch import find_free_instance
 from tools.attacks import (
     ROLES,
     CampaignReport,

@@ -17,7 +17,8 @@ import pytest
 
 from ground.acm import load_acm, load_vehicle_limits
 from ground.analysis import read_flight_log
-from ground.sim import DEFAULT_SENSORS, RunOutcome, SimSettings, run_one
+from ground.launch import DEFAULT_SENSORS, SimSettings
+from ground.runs import RunOutcome, run_one
 from tests.paths import PAPER_TOML, SIX_FAN_TOML
 from tools.short_acm import hover_acm, short_acm1
 

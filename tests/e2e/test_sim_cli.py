@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from ground.launch import find_free_instance
 from ground.mav import tlog_reader
-from ground.sim import find_free_instance
 from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]

@@ -26,7 +26,8 @@ import pytest
 
 from ground.acm import load_acm
 from ground.analysis import PAPER_MAX_CA_ITERATIONS
-from ground.sim import RunOutcome, SimSettings, run_one
+from ground.launch import SimSettings
+from ground.runs import RunOutcome, run_one
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]
 

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from ground.acm import load_acm
+from ground.launch import SimSettings
 from ground.mav import tlog_reader
-from ground.sim import SimSettings, run_one
+from ground.runs import run_one
 from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]

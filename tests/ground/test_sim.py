@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+import ground.flight as flight
+import ground.launch as launch
 import ground.sim as sim
 from ground.acm import (FAILURE_TYPES, FAILURE_UNITS, failure_event, load_acm, load_vehicle_limits,
                         with_events)
@@ -31,28 +33,28 @@ def test_speed_parsing() -> None:
 
 
 def test_free_instance_skips_ports_in_use() -> None:
-    n = sim.find_free_instance(random.Random(1))
+    n = launch.find_free_instance(random.Random(1))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", sim_port(n)))
-        m = sim.find_free_instance(random.Random(1))  # same start: must step past n
-    assert m != n and 1 <= m <= sim.MAX_INSTANCE
+        m = launch.find_free_instance(random.Random(1))  # same start: must step past n
+    assert m != n and 1 <= m <= launch.MAX_INSTANCE
     assert ground_port(m) == 14550 + 10 * m
 
 
 def test_command_lines() -> None:
     acm = load_acm(ACM1)
     truth = Path("/tmp/x/truth.npy")
-    argv = sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth)
+    argv = launch.plant_argv(acm, acm.vehicle_file, 7, "max", truth)
     assert "--lifeline-fd" not in argv
-    with_lifeline = sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth, lifeline_fd=9)
+    with_lifeline = launch.plant_argv(acm, acm.vehicle_file, 7, "max", truth, lifeline_fd=9)
     assert with_lifeline[with_lifeline.index("--lifeline-fd") + 1] == "9"
-    assert sim.fcs_argv(acm.vehicle_file, 7, "ca3", sim.FCS_CONFIG, lifeline_fd=9)[-2:] == ["--lifeline-fd", "9"]
+    assert launch.fcs_argv(acm.vehicle_file, 7, "ca3", launch.FCS_CONFIG, lifeline_fd=9)[-2:] == ["--lifeline-fd", "9"]
     assert argv[:3] == [sys.executable, "-m", "sitl"]
     joined = " ".join(argv)
     assert "--instance 7" in joined and "--mode lockstep" in joined and "--speed max" in joined
     assert "--duration 80.0" in joined and f"--log {truth}" in joined
     assert argv[argv.index("--initial") + 1] == "0.0,0.0,0.0,0.0,0.0,1000.0"
-    fcs = sim.fcs_argv(acm.vehicle_file, 7, "ca3", sim.FCS_CONFIG)
+    fcs = launch.fcs_argv(acm.vehicle_file, 7, "ca3", launch.FCS_CONFIG)
     assert fcs[:3] == [sys.executable, "-m", "fcs"] and fcs[fcs.index("--method") + 1] == "ca3"
     assert fcs[fcs.index("--mode") + 1] == "lockstep" and fcs[fcs.index("--instance") + 1] == "7"
 
@@ -73,9 +75,9 @@ def test_fail_option_is_an_acm_fail_event() -> None:
 
 def test_truth_override_reaches_the_plant() -> None:
     acm = load_acm(ACM1)
-    argv = sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npy"), Path("/tmp/x/override.toml"))
+    argv = launch.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npy"), Path("/tmp/x/override.toml"))
     assert argv[argv.index("--truth") + 1] == "/tmp/x/override.toml"
-    assert "--truth" not in sim.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npy"))
+    assert "--truth" not in launch.plant_argv(acm, acm.vehicle_file, 7, "max", Path("/tmp/x/truth.npy"))
 
 
 @pytest.mark.parametrize(
@@ -110,21 +112,21 @@ SLEEPER = "import threading; print('up', flush=True); threading.Event().wait(120
 def test_both_processes_get_the_busy_poll_window_only_when_one_is_set() -> None:
     acm = load_acm(ACM1)
     truth = Path("/tmp/x/truth.npy")
-    for argv in (sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth, spin_us=1000),
-                 sim.fcs_argv(acm.vehicle_file, 7, "ca2", sim.FCS_CONFIG, spin_us=1000)):
+    for argv in (launch.plant_argv(acm, acm.vehicle_file, 7, "max", truth, spin_us=1000),
+                 launch.fcs_argv(acm.vehicle_file, 7, "ca2", launch.FCS_CONFIG, spin_us=1000)):
         assert argv[argv.index("--spin-us") + 1] == "1000"
-    for argv in (sim.plant_argv(acm, acm.vehicle_file, 7, "max", truth),
-                 sim.fcs_argv(acm.vehicle_file, 7, "ca2", sim.FCS_CONFIG)):
+    for argv in (launch.plant_argv(acm, acm.vehicle_file, 7, "max", truth),
+                 launch.fcs_argv(acm.vehicle_file, 7, "ca2", launch.FCS_CONFIG)):
         assert "--spin-us" not in argv
 
 
 def test_crash_stops_the_other_process_and_names_the_crashed_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", "import sys; print('plant boom'); sys.exit(5)"])
-    monkeypatch.setattr(sim, "fcs_argv", lambda *a: [sys.executable, "-c", SLEEPER])
+    monkeypatch.setattr(flight, "plant_argv", lambda *a: [sys.executable, "-c", "import sys; print('plant boom'); sys.exit(5)"])
+    monkeypatch.setattr(flight, "fcs_argv", lambda *a: [sys.executable, "-c", SLEEPER])
     acm = load_acm(ACM1)
-    settings = sim.SimSettings(startup_timeout_s=20.0, progress=False)
+    settings = launch.SimSettings(startup_timeout_s=20.0, progress=False)
     with pytest.raises(ProcessCrashed) as info:
-        sim.fly(acm, "ca2", tmp_path, settings=settings, stderr=io.StringIO())
+        flight.fly(acm, "ca2", tmp_path, settings=settings, stderr=io.StringIO())
     assert info.value.name == "sitl" and info.value.returncode == 5 and "plant boom" in str(info.value)
     assert "up" in (tmp_path / "fcs.log").read_text()
 
@@ -132,12 +134,12 @@ def test_crash_stops_the_other_process_and_names_the_crashed_one(tmp_path: Path,
 def test_no_heartbeat_times_out_and_stops_both(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     pids: list[int] = []
     script = "import os, threading; print(os.getpid(), flush=True); threading.Event().wait(120)"
-    monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", script])
-    monkeypatch.setattr(sim, "fcs_argv", lambda *a: [sys.executable, "-c", script])
+    monkeypatch.setattr(flight, "plant_argv", lambda *a: [sys.executable, "-c", script])
+    monkeypatch.setattr(flight, "fcs_argv", lambda *a: [sys.executable, "-c", script])
     acm = load_acm(ACM1)
-    settings = sim.SimSettings(startup_timeout_s=3.0, progress=False)
+    settings = launch.SimSettings(startup_timeout_s=3.0, progress=False)
     with pytest.raises(LinkError, match="no FCS heartbeat on 127.0.0.1:.* within 3 s"):
-        sim.fly(acm, "ca1", tmp_path, settings=settings, stderr=io.StringIO())
+        flight.fly(acm, "ca1", tmp_path, settings=settings, stderr=io.StringIO())
     for name in ("sitl", "fcs"):
         text = (tmp_path / f"{name}.log").read_text().split()
         if text:
@@ -153,40 +155,40 @@ BOOTING = ("import sys, threading; from fcs.heartbeat import BootHeartbeat; "
 
 def test_a_booting_fcs_is_waited_for_longer_and_named_still_starting(tmp_path: Path,
                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
-    real_fcs_argv = sim.fcs_argv
-    monkeypatch.setattr(sim, "fcs_argv", lambda *a, **k: [sys.executable, "-c", BOOTING, *real_fcs_argv(*a, **k)[3:]])
-    monkeypatch.setattr(sim, "plant_argv", lambda *a: [sys.executable, "-c", SLEEPER])
-    monkeypatch.setattr(sim, "BOOT_NOTICE_S", 1.0)
-    settings = sim.SimSettings(startup_timeout_s=2.0, boot_timeout_s=4.0, progress=False)
+    real_fcs_argv = launch.fcs_argv
+    monkeypatch.setattr(flight, "fcs_argv", lambda *a, **k: [sys.executable, "-c", BOOTING, *real_fcs_argv(*a, **k)[3:]])
+    monkeypatch.setattr(flight, "plant_argv", lambda *a: [sys.executable, "-c", SLEEPER])
+    monkeypatch.setattr(flight, "BOOT_NOTICE_S", 1.0)
+    settings = launch.SimSettings(startup_timeout_s=2.0, boot_timeout_s=4.0, progress=False)
     err = io.StringIO()
     with pytest.raises(LinkError, match=r"within 4 s \(the FCS is still starting: its HEARTBEATs say MAV_STATE_BOOT\)"):
-        sim.fly(load_acm(ACM1), "ca2", tmp_path, settings=settings, stderr=err)
+        flight.fly(load_acm(ACM1), "ca2", tmp_path, settings=settings, stderr=err)
     assert "boot True" in (tmp_path / "fcs.log").read_text()
     assert "the FCS is still starting after" in err.getvalue() and "waiting up to 4 s" in err.getvalue()
 
 
 def test_unknown_method_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown allocator"):
-        sim.fly(load_acm(ACM1), "lqr", tmp_path)
+        flight.fly(load_acm(ACM1), "lqr", tmp_path)
 
 
 def test_child_exit_codes_map_to_ours_with_the_childs_one_line() -> None:
     tail = "2026 sitl.cli INFO: counters: steps=9\nvtol-sitl: error: cannot write the truth log /o/truth.npy: No space"
-    error = sim.as_run_error(ProcessCrashed("sitl", 4, tail))
-    assert isinstance(error, sim.OutputError) and sim.exit_code_of(error) == 4
+    error = launch.as_run_error(ProcessCrashed("sitl", 4, tail))
+    assert isinstance(error, launch.OutputError) and launch.exit_code_of(error) == 4
     assert str(error) == "sitl: vtol-sitl: error: cannot write the truth log /o/truth.npy: No space"
-    busy = sim.as_run_error(ProcessCrashed("fcs", 6, "vtol-fcs: error: simulation link udpin:127.0.0.1:14570: "
+    busy = launch.as_run_error(ProcessCrashed("fcs", 6, "vtol-fcs: error: simulation link udpin:127.0.0.1:14570: "
                                                      "port 14570 is in use"))
-    assert isinstance(busy, sim.PortBusy) and sim.exit_code_of(busy) == 6 and "port 14570" in str(busy)
+    assert isinstance(busy, launch.PortBusy) and launch.exit_code_of(busy) == 6 and "port 14570" in str(busy)
     crash = ProcessCrashed("fcs", 1, "Traceback ...")
-    assert sim.as_run_error(crash) is crash and sim.exit_code_of(crash) == 1
+    assert launch.as_run_error(crash) is crash and launch.exit_code_of(crash) == 1
     from ground.outdir import OutDirError, OutDirLocked
-    assert sim.exit_code_of(OutDirLocked("x")) == 5 and sim.exit_code_of(OutDirError(20, "x")) == 4
+    assert launch.exit_code_of(OutDirLocked("x")) == 5 and launch.exit_code_of(OutDirError(20, "x")) == 4
 
 
 def test_busy_ports_are_named() -> None:
-    n = sim.find_free_instance(random.Random(3))
-    assert sim.busy_ports(n) == []
+    n = launch.find_free_instance(random.Random(3))
+    assert launch.busy_ports(n) == []
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", ground_port(n)))
-        assert sim.busy_ports(n) == [f"port {ground_port(n)} (ground link of instance {n})"]
+        assert launch.busy_ports(n) == [f"port {ground_port(n)} (ground link of instance {n})"]

@@ -22,8 +22,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ground.launch import find_free_instance
 from ground.link import sim_port
-from ground.sim import find_free_instance
 from sitl import mav
 from sitl.mav import mavlink2
 

@@ -1,0 +1,124 @@
+"""A run and a comparison of ``vtol-sim``: fly (:mod:`ground.flight`), analyse into ``summary.json``
+(:mod:`ground.analysis`) and draw (:mod:`ground.figures`), one method or several on shared axes."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence, TextIO
+
+from ground.acm import Acm, VehicleLimits, load_vehicle_limits
+from ground.analysis import (
+    AnalysisError,
+    RunSummary,
+    load_truth,
+    mask_untracked_references,
+    read_flight_log,
+    summarise,
+    write_summary_json,
+)
+from ground.figures import FigurePool, RunData, event_markers, write_figures
+from ground.flight import FlightRecord, fly
+from ground.launch import OutputError, PortBusy, SimError, SimSettings, _output_errors, as_run_error
+from ground.link import LinkError
+from ground.outdir import OutDirLock
+from ground.procs import ProcessCrashed
+
+LOG = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """One run: its record and its summary."""
+
+    method: str
+    record: FlightRecord
+    summary: RunSummary
+    data: RunData
+
+
+# ---------------------------------------------------------------------------------------------- analysis
+def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord,
+            settings: SimSettings = SimSettings()) -> tuple[RunSummary, RunData]:
+    """Summary and figure data of one recorded flight (summary.json written into its directory)."""
+    flight = mask_untracked_references(read_flight_log(record.tlog, 2 * vehicle.n_thrusters), acm)
+    truth = load_truth(record.truth)
+    summary = summarise(acm=acm, method=method, vehicle=vehicle, flight=flight, truth=truth)
+    payload = summary.to_json()
+    payload["run"] = {"instance": record.instance, "wall_s": record.wall_s, "sim_s": record.sim_s,
+                      "real_time_factor": record.sim_s / record.wall_s if record.wall_s > 0 else None,
+                      "seed": settings.seed,
+                      "truth_override": str(settings.truth_override) if settings.truth_override else None,
+                      "sensors": str(settings.sensors) if settings.sensors else None,
+                      "link": {"datagrams_received": record.link.datagrams_received,
+                               "packets_received": record.link.packets_received,
+                               "packets_sent": record.link.packets_sent,
+                               "lost_packets": record.link.lost_packets,
+                               "bad_datagrams": record.link.bad_datagrams,
+                               "tlog_records": record.link.tlog_records,
+                               "foreign_packets": record.link.foreign_packets,
+                               "unsigned_packets": record.link.unsigned_packets,
+                               "bad_signature_packets": record.link.bad_signature_packets,
+                               "replayed_packets": record.link.replayed_packets,
+                               "rejected_packets": record.link.rejected_packets},
+                      "fcs_links": record.process_links.get("fcs", {}),
+                      "plant_link": record.process_links.get("sitl", {})}
+    write_summary_json(record.out_dir / "summary.json", payload)
+    return summary, RunData(label=method, flight=flight, truth=truth)
+
+
+def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = None,
+            settings: SimSettings = SimSettings(), figures: bool = True,
+            stderr: TextIO | None = None, figure_pool: FigurePool | None = None) -> RunOutcome:
+    """Fly, analyse and (optionally) draw one run into ``out_dir`` (on ``figure_pool``'s kept figures: a compare
+    draws its runs' and its own figures on one pool; by default the run's own)."""
+    vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
+    vehicle = load_vehicle_limits(vehicle_path)
+    record = fly(acm, method, out_dir, vehicle_file=vehicle_path, settings=settings, stderr=stderr)
+    with _output_errors(out_dir / "summary.json"):
+        summary, data = analyse(acm, method, vehicle, record, settings)
+        if figures:
+            write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}", events=event_markers(acm),
+                          pool=figure_pool if figure_pool is not None else FigurePool())
+    return RunOutcome(method=method, record=record, summary=summary, data=data)
+
+
+def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Path | None = None,
+            settings: SimSettings = SimSettings(), figures: bool = True,
+            stderr: TextIO | None = None) -> tuple[list[RunOutcome], dict[str, str]]:
+    """Fly each method into ``out_dir/<method>``; shared-axes figures and one summary.json for all.
+
+    A run that fails is reported (method -> reason) and the others still fly; Ctrl-C stops everything, and so do
+    the failures that would fail every later run too (``out_dir`` locked or not writable, a busy port, an output
+    that cannot be written, a process that says so: :func:`as_run_error`). ``out_dir`` is locked throughout.
+    """
+    vehicle_path = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
+    vehicle = load_vehicle_limits(vehicle_path)
+    outcomes: list[RunOutcome] = []
+    failures: dict[str, str] = {}
+    pool = FigurePool()
+    with OutDirLock(out_dir):
+        for method in methods:
+            try:
+                outcomes.append(run_one(acm, method, out_dir / method, vehicle_file=vehicle_path,
+                                        settings=settings, figures=figures, stderr=stderr, figure_pool=pool))
+            except (ProcessCrashed, LinkError, SimError, AnalysisError) as exc:
+                fatal = as_run_error(exc)
+                if isinstance(fatal, (OutputError, PortBusy)):
+                    raise fatal from exc
+                failures[method] = str(exc)
+                LOG.error("%s/%s failed: %s", acm.name, method, exc)
+        with _output_errors(out_dir / "summary.json"):
+            if figures and outcomes:
+                write_figures([o.data for o in outcomes], vehicle, out_dir, title=f"{acm.name} compare",
+                              prefix="compare_", events=event_markers(acm), pool=pool)
+            payload = {
+                "acm": acm.name,
+                "vehicle": vehicle.name,
+                "methods": list(methods),
+                "runs": {o.method: o.summary.to_json() for o in outcomes},
+                "failed": failures,
+            }
+            write_summary_json(out_dir / "summary.json", payload)
+    return outcomes, failures
