@@ -41,18 +41,10 @@ from ground.acm import (
     VehicleLimits,
     VelocityEvent,
 )
-from ground.analysis import (
-    CHANNEL_SCALE,
-    CHANNEL_UNITS,
-    CHANNELS,
-    ESTIMATION_STATES,
-    ESTIMATION_UNITS,
-    FlightLog,
-    TruthLog,
-    truth_channels,
-    truth_on_steps,
-    working_set_status,
-)
+from ground.constraints import working_set_status
+from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS, ESTIMATION_STATES, FlightLog
+from ground.metrics import ESTIMATION_UNITS
+from ground.truthlog import TruthLog, truth_channels, truth_on_steps
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

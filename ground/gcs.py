@@ -62,7 +62,8 @@ from ground.acm import (
     velocity_from_polar,
     velocity_target_message,
 )
-from ground.analysis import decode_faults, working_set_status
+from ground.constraints import working_set_status
+from ground.faults import decode_faults
 from ground.cli import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,

@@ -9,21 +9,15 @@ from pathlib import Path
 from typing import Sequence, TextIO
 
 from ground.acm import Acm, VehicleLimits, load_vehicle_limits
-from ground.analysis import (
-    AnalysisError,
-    RunSummary,
-    load_truth,
-    mask_untracked_references,
-    read_flight_log,
-    summarise,
-    write_summary_json,
-)
+from ground.analysis import RunSummary, summarise, write_summary_json
 from ground.figures import FigurePool, RunData, event_markers, write_figures
 from ground.flight import FlightRecord, fly
+from ground.flightlog import AnalysisError, mask_untracked_references, read_flight_log
 from ground.launch import OutputError, PortBusy, SimError, SimSettings, _output_errors, as_run_error
 from ground.link import LinkError
 from ground.outdir import OutDirLock
 from ground.procs import ProcessCrashed
+from ground.truthlog import load_truth
 
 LOG = logging.getLogger(__name__)
 

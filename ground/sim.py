@@ -53,8 +53,9 @@ from ground.acm import (
     resolve_acm,
     with_events,
 )
-from ground.analysis import AnalysisError, format_table
+from ground.analysis import format_table
 from ground.campaign import cli as campaign_cli
+from ground.flightlog import AnalysisError
 from ground.cli import (
     EXIT_CHECK,
     EXIT_FAILED,

@@ -49,7 +49,8 @@ def cpu_s() -> float:
 def load_runs(logs: Path, acm_name: str) -> tuple[Any, Any, list[Any]]:
     """The ACM, its vehicle limits and the four runs' figure data, read as ``vtol-sim`` reads them."""
     from ground.acm import load_acm, load_vehicle_limits
-    from ground.analysis import load_truth, mask_untracked_references, read_flight_log
+    from ground.flightlog import mask_untracked_references, read_flight_log
+    from ground.truthlog import load_truth
     from ground.figures import RunData
 
     acm = load_acm(REPO / "configs" / "acm" / f"{acm_name}.toml")

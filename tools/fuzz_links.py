@@ -57,8 +57,9 @@ from attacks import (
 from short_acm import short_acm1
 from sim_target import SimRun, children
 
-from ground.analysis import count_violations, float32_tolerance, load_truth
 from ground.launch import find_free_instance
+from ground.metrics import count_violations, float32_tolerance
+from ground.truthlog import load_truth
 
 FINAL_TOL = 1e-6
 

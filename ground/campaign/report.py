@@ -18,11 +18,11 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
-from ground.analysis import CHANNEL_SCALE, CHANNEL_UNITS, CHANNELS
 from ground.campaign.execute import COMMAND_NAME
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import CSV_NAME, PARQUET_NAME, table
 from ground.campaign.spec import Campaign
+from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS
 
 if TYPE_CHECKING:
     import pandas

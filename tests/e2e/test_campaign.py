@@ -23,10 +23,10 @@ from typing import Callable, Iterator
 import pandas as pd
 import pytest
 
-from ground.analysis import CHANNELS
 from ground.campaign.plan import plan_runs
 from ground.campaign.results import comparable
 from ground.campaign.spec import load_campaign
+from ground.flightlog import CHANNELS
 from tests.shared import session_value
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(900)]

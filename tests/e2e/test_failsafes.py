@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from ground.analysis import count_violations, float32_tolerance
+from ground.metrics import count_violations, float32_tolerance
 from tests.e2e.conftest import PAPER, GroundClient, Launcher, fly
 
 pytestmark = pytest.mark.e2e

@@ -33,8 +33,9 @@ from typing import Iterator
 import numpy as np
 import pytest
 
-from ground.analysis import TruthLog, count_violations, float32_tolerance, load_truth
 from ground.launch import find_free_instance
+from ground.metrics import count_violations, float32_tolerance
+from ground.truthlog import TruthLog, load_truth
 from tools.attacks import (
     ROLES,
     CampaignReport,

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from ground.acm import load_acm
-from ground.analysis import final_checks, load_truth, truth_channels
+from ground.metrics import final_checks
+from ground.truthlog import load_truth, truth_channels
 from tests.e2e.conftest import PAPER, Launcher, listen_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
@@ -57,7 +58,7 @@ vz_tol_m_per_s = 0.2
     return path
 
 
-def forced_disarm_start(truth) -> int:  # noqa: ANN001 - ground.analysis.TruthLog
+def forced_disarm_start(truth) -> int:  # noqa: ANN001 - ground.truthlog.TruthLog
     """The row where the trailing forced-disarm ramp begins: the last row whose total thrust command is still
     within 3 % of the flight's typical (median) total; the ramp then falls to 0 at 4 N/s per fan."""
     n = truth.u_min.size // 2

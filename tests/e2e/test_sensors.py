@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from ground.acm import load_acm, load_vehicle_limits
-from ground.analysis import read_flight_log
+from ground.flightlog import read_flight_log
 from ground.launch import DEFAULT_SENSORS, SimSettings
 from ground.runs import RunOutcome, run_one
 from tests.paths import PAPER_TOML, SIX_FAN_TOML

@@ -65,7 +65,7 @@ def test_pymavlink_counts_match_the_summary(run_dir: Path) -> None:
     conn.close()
 
     lo, hi, rate = limits()
-    # Tolerance: two float32 roundings of the actuator's range (documented in ground/analysis.py).
+    # Tolerance: two float32 roundings of the actuator's range (documented in ground/metrics.py).
     eps32 = float(np.finfo(np.float32).eps)
     tol = [2 * max(float(np.spacing(np.float32(max(abs(a), abs(b))))), eps32 * (b - a) / 2) + 1e-9
            for a, b in zip(lo, hi)]

@@ -15,23 +15,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ground.acm import load_acm, load_vehicle_limits
-from ground.analysis import (
-    AnalysisError,
-    Channels,
-    count_violations,
-    decode_faults,
-    float32_tolerance,
-    format_table,
-    load_truth,
-    moment_priority,
-    moment_range,
-    read_flight_log,
-    summarise,
-    tracking_errors,
-    working_set_status,
-)
+from ground.analysis import format_table, summarise
+from ground.constraints import working_set_status
+from ground.faults import decode_faults
+from ground.flightlog import AnalysisError, Channels, read_flight_log
 from ground.mav import mavlink2
+from ground.metrics import count_violations, float32_tolerance, moment_priority, moment_range, tracking_errors
 from ground.tlog import TlogWriter
+from ground.truthlog import load_truth
 from tests.paths import CONFIGS, PAPER_TOML
 
 PAPER = load_vehicle_limits(PAPER_TOML)
@@ -332,7 +323,7 @@ def test_moment_attainability(tmp_path: Path) -> None:
 
 
 def test_velocity_mode_blanks_position_references(tmp_path: Path) -> None:
-    from ground.analysis import mask_untracked_references, velocity_mode_mask
+    from ground.flightlog import mask_untracked_references, velocity_mode_mask
 
     acm = load_acm(CONFIGS / "acm" / "decel.toml")  # velocity at 5 s and 20 s, position at 32 s
     t = np.array([0.0, 4.99, 5.0, 25.0, 31.99, 32.0, 40.0])

@@ -61,7 +61,7 @@ def test_constraints_from_packed_working_sets() -> None:
 
 
 def test_strict_level_iterations_unpacked() -> None:
-    from ground.analysis import level_iterations
+    from ground.metrics import level_iterations
 
     word = np.array([-1, 3 | 1 << 8 | 2 << 16, 1 | 1 << 8 | 1 << 16, 5 | 4 << 8])
     li = level_iterations(word)

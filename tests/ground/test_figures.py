@@ -8,8 +8,9 @@ import logging
 
 import pytest
 
-from ground.analysis import load_truth, read_flight_log
 from ground.figures import FigurePool, RunData, misfits, write_figures
+from ground.flightlog import read_flight_log
+from ground.truthlog import load_truth
 from tests.ground.test_analysis import (
     PAPER,
     write_synthetic_tlog,
