@@ -39,27 +39,27 @@ import numpy as np
 
 from ground.acm import (
     ACM_DIR,
+    Acm,
+    AcmError,
+    AcmEvent,
     CUSTOM_MODES,
     FAILURE_TARGETS,
     FAILURE_TYPES,
     FAILURE_UNITS,
-    Acm,
-    AcmError,
-    AcmEvent,
     FailureEvent,
     ModeEvent,
     ParamEvent,
     PitchEvent,
     PositionEvent,
     VelocityEvent,
+)
+from ground.acm_file import load_acm, resolve_acm, velocity_from_polar
+from ground.acm_messages import (
     effect_time_ms,
     failure_params,
-    load_acm,
     pitch_target_message,
     position_target_message,
-    resolve_acm,
     setpoint_messages,
-    velocity_from_polar,
     velocity_target_message,
 )
 from ground.constraints import working_set_status

@@ -42,17 +42,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from ground.acm import (
-    ACM_DIR,
-    FAILURE_TYPES,
-    FAILURE_UNITS,
-    AcmError,
-    failure_event,
-    load_acm,
-    load_vehicle_limits,
-    resolve_acm,
-    with_events,
-)
+from ground.acm import ACM_DIR, AcmError, FAILURE_TYPES, FAILURE_UNITS, load_vehicle_limits, with_events
+from ground.acm_file import failure_event, load_acm, resolve_acm
 from ground.analysis import format_table
 from ground.campaign import cli as campaign_cli
 from ground.flightlog import AnalysisError

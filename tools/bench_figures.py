@@ -48,7 +48,8 @@ def cpu_s() -> float:
 
 def load_runs(logs: Path, acm_name: str) -> tuple[Any, Any, list[Any]]:
     """The ACM, its vehicle limits and the four runs' figure data, read as ``vtol-sim`` reads them."""
-    from ground.acm import load_acm, load_vehicle_limits
+    from ground.acm import load_vehicle_limits
+    from ground.acm_file import load_acm
     from ground.flightlog import mask_untracked_references, read_flight_log
     from ground.truthlog import load_truth
     from ground.figures import RunData

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from ground.acm import ACM_DIR
-from ground.acm import load_acm, resolve_acm
+from ground.acm_file import load_acm, resolve_acm
 from ground.launch import DEFAULT_SENSORS, SimSettings
 from ground.runs import run_one
 

@@ -27,7 +27,8 @@ import numpy as np
 
 import tomli_w
 
-from ground.acm import AcmError, failure_event, load_acm, load_vehicle_limits
+from ground.acm import AcmError, load_vehicle_limits
+from ground.acm_file import failure_event, load_acm
 from ground.campaign.spec import Campaign, CampaignError, FailureScenario, Range
 
 __all__ = ["PlannedRun", "plan_runs", "draw_seed_material", "DEFAULT_TIMEOUT_BASE_S", "DEFAULT_TIMEOUT_PER_SIM_S"]

@@ -99,7 +99,7 @@ class FailureScenario:
         return text + (f":{self.factor:g}" if self.factor is not None else "")
 
     def event_keys(self, t_s: float) -> dict[str, object]:
-        """The keys of the ACM fail event at ``t_s`` (for :func:`ground.acm.failure_event`)."""
+        """The keys of the ACM fail event at ``t_s`` (for :func:`ground.acm_file.failure_event`)."""
         keys: dict[str, object] = {"t_s": t_s, "unit": self.unit, "type": self.type, "instance": self.instance}
         if self.factor is not None:
             keys["factor"] = self.factor

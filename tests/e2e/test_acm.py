@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-from ground.acm import load_acm
+from ground.acm_file import load_acm
 from ground.launch import SimSettings
 from ground.runs import RunOutcome, run_one
 from tests.shared import session_value

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.acm import Acm, load_acm
+from ground.acm import Acm
+from ground.acm_file import load_acm
 from ground.flight import FlightRecord, fly
 from ground.launch import SimSettings
 from ground.mav import tlog_reader

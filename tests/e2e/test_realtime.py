@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.acm import load_acm
+from ground.acm_file import load_acm
 from ground.metrics import final_checks
 from ground.truthlog import load_truth, truth_channels
 from tests.e2e.conftest import PAPER, Launcher, listen_until

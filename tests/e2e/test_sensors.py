@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.acm import load_acm, load_vehicle_limits
+from ground.acm import load_vehicle_limits
+from ground.acm_file import load_acm
 from ground.flightlog import read_flight_log
 from ground.launch import DEFAULT_SENSORS, SimSettings
 from ground.runs import RunOutcome, run_one

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.acm import load_acm
+from ground.acm_file import load_acm
 from ground.launch import SimSettings
 from ground.mav import tlog_reader
 from ground.runs import run_one

@@ -14,12 +14,13 @@ from ground.acm import (
     PitchEvent,
     PositionEvent,
     VelocityEvent,
-    load_acm,
     load_vehicle_limits,
-    pitch_target_message,
     plant_failures,
+)
+from ground.acm_file import load_acm, resolve_acm
+from ground.acm_messages import (
+    pitch_target_message,
     position_target_message,
-    resolve_acm,
     setpoint_messages,
     velocity_target_message,
 )

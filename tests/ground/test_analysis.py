@@ -14,7 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ground.acm import load_acm, load_vehicle_limits
+from ground.acm import load_vehicle_limits
+from ground.acm_file import load_acm
 from ground.analysis import format_table, summarise
 from ground.constraints import working_set_status
 from ground.faults import decode_faults

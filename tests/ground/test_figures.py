@@ -86,7 +86,7 @@ def test_compare_figures_share_one_legend_and_limits_have_a_lane_per_method(tmp_
 
 
 def test_event_markers_of_acm1() -> None:
-    from ground.acm import load_acm
+    from ground.acm_file import load_acm
     from ground.figures import event_markers
 
     markers = event_markers(load_acm(Path(__file__).resolve().parents[2] / "configs" / "acm" / "acm1.toml"))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from ground.acm import load_acm
+from ground.acm_file import load_acm
 from ground.gcs import arm, check_method, upload_timeline
 from ground.link import GroundLink, LinkError, ground_port, sim_port
 from ground.mav import mavlink2, tlog_reader
