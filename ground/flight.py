@@ -29,7 +29,8 @@ from ground.launch import (
     plant_argv,
     run_key,
 )
-from ground.link import GroundLink, LinkError, LinkStats
+from ground.link import GroundLink
+from ground.link_messages import LinkError, LinkStats
 from ground.outdir import OutDirLock
 from ground.procs import ProcessCrashed, Supervisor, child_env
 from ground.wire import load_key

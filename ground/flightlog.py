@@ -14,7 +14,7 @@ import numpy as np
 
 from ground.acm import Acm, ModeEvent, PositionEvent, VelocityEvent
 from ground.decode import PacketDecoder
-from ground.link import StatusTextAssembler
+from ground.link_messages import StatusTextAssembler
 from ground.mav import mavlink2
 from ground.tlog import SequenceTracker, iter_tlog
 

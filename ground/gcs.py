@@ -75,7 +75,8 @@ from ground.cli import (
     parse_args,
 )
 from ground.limits import SetpointLimits, first_problem, from_params, setpoint_problem
-from ground.link import GroundLink, LinkError, command_name
+from ground.link import GroundLink
+from ground.link_messages import LinkError, command_name
 from ground.mav import mavlink2
 from ground.wire import KeyFileError, load_key
 

@@ -18,8 +18,8 @@ from typing import Iterator
 from ground.acm import Acm, REPO_ROOT
 from ground.cli import EXIT_FAILED, EXIT_LOCKED, EXIT_OUTPUT, EXIT_PORT_BUSY
 from ground.gcs import METHOD_CODES
-from ground.link import ground_port, sim_port
 from ground.outdir import OutDirError, OutDirLocked
+from ground.ports import ground_port, sim_port
 from ground.procs import ProcessCrashed, udp_port_free
 from ground.wire import load_key
 

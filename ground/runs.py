@@ -14,7 +14,7 @@ from ground.figures import FigurePool, RunData, event_markers, write_figures
 from ground.flight import FlightRecord, fly
 from ground.flightlog import AnalysisError, mask_untracked_references, read_flight_log
 from ground.launch import OutputError, PortBusy, SimError, SimSettings, _output_errors, as_run_error
-from ground.link import LinkError
+from ground.link_messages import LinkError
 from ground.outdir import OutDirLock
 from ground.procs import ProcessCrashed
 from ground.truthlog import load_truth

@@ -74,7 +74,7 @@ from ground.launch import (
     exit_code_of,
 )
 from ground.limits import LimitsError, first_problem, from_fcs_config
-from ground.link import LinkError
+from ground.link_messages import LinkError
 from ground.outdir import OutDirError, OutDirLocked
 from ground.procs import ProcessCrashed
 from ground.runs import compare, run_one

@@ -1,6 +1,6 @@
 """MAVLink 2 signing for the ground station: key files, outgoing signing, the signature-first check.
 
-The ground link does not decode telemetry as it arrives (:mod:`ground.link`), so it needs no codec: it
+The ground link does not decode telemetry as it arrives (:mod:`ground.link_endpoint`), so it needs no codec: it
 splits datagrams with :func:`ground.tlog.split_packets`, checks each packet's signature here, and signs what
 it sends with pymavlink's own ``sign_packet`` (set up by :func:`setup_signing`). The rules are those of
 ``fcs/wire.py`` and ``sitl/wire.py`` (docs/decisions.md, "Wire codec and signing"): the signature is checked

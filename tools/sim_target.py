@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from ground.link import ground_port, sim_port
+from ground.ports import ground_port, sim_port
 from ground.procs import socket_inodes
 
 REPO = Path(__file__).resolve().parents[1]

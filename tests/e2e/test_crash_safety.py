@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 from ground.launch import find_free_instance
-from ground.link import ground_port, sim_port
 from ground.outdir import LOCK_NAME
+from ground.ports import ground_port, sim_port
 from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]

@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 
 from ground.gcs import status_snapshot
-from ground.link import GroundLink, ground_port
+from ground.link import GroundLink
 from ground.mav import tlog_reader
+from ground.ports import ground_port
 from ground.sim import main as sim_main
 from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for
 from tests.ground.test_gcs import instance  # noqa: F401 - the fixture

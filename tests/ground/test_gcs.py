@@ -9,8 +9,8 @@ import pytest
 
 from ground.gcs import main
 from ground.launch import find_free_instance
-from ground.link import ground_port
 from ground.mav import mavlink2, tlog_reader
+from ground.ports import ground_port
 from tests.ground.test_fake_fcs import FakeFcs, Script, wait_for
 
 

@@ -12,8 +12,10 @@ import pytest
 
 from ground.acm_file import load_acm
 from ground.gcs import arm, check_method, upload_timeline
-from ground.link import GroundLink, LinkError, ground_port, sim_port
+from ground.link import GroundLink
+from ground.link_messages import LinkError
 from ground.mav import mavlink2, tlog_reader
+from ground.ports import ground_port, sim_port
 from tests.ground.test_fake_fcs import PARAMS, FakeFcs, Script, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -202,7 +204,7 @@ def test_upload_timeline_refuses_a_dirty_fcs_and_reports_rejections() -> None:
 
 
 def test_chunked_statustext_is_joined() -> None:
-    from ground.link import StatusTextAssembler
+    from ground.link_messages import StatusTextAssembler
 
     asm = StatusTextAssembler()
     text = "pitch rate 0.573 deg/s exceeds the 0.4 deg/s limit: limited to 0.4 deg/s (Table 2)"

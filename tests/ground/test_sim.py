@@ -16,7 +16,8 @@ import ground.launch as launch
 import ground.sim as sim
 from ground.acm import FAILURE_TYPES, FAILURE_UNITS, load_vehicle_limits, with_events
 from ground.acm_file import failure_event, load_acm
-from ground.link import LinkError, ground_port, sim_port
+from ground.link_messages import LinkError
+from ground.ports import ground_port, sim_port
 from ground.procs import ProcessCrashed
 from tests.ground.test_procs import alive
 

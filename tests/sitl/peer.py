@@ -23,7 +23,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ground.launch import find_free_instance
-from ground.link import sim_port
+from ground.ports import sim_port
 from sitl import mav
 from sitl.mav import mavlink2
 
