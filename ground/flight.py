@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import TextIO
 
 from ground.acm import Acm, REPO_ROOT, plant_failures
-from ground.gcs import METHOD_CODES, arm, check_method, upload_timeline, wait_plant
+from ground.gcs import METHOD_CODES, check_method
+from ground.operations import arm, upload_timeline, wait_plant
 from ground.launch import (
     METHODS,
     OUTPUT_ERRNOS,

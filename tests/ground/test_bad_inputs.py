@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from ground.gcs import status_snapshot
 from ground.link import GroundLink
 from ground.mav import tlog_reader
+from ground.operations import status_snapshot
 from ground.ports import ground_port
 from ground.sim import main as sim_main
 from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for

@@ -11,10 +11,11 @@ from pathlib import Path
 import pytest
 
 from ground.acm_file import load_acm
-from ground.gcs import arm, check_method, upload_timeline
+from ground.gcs import check_method
 from ground.link import GroundLink
 from ground.link_messages import LinkError
 from ground.mav import mavlink2, tlog_reader
+from ground.operations import arm, upload_timeline
 from ground.ports import ground_port, sim_port
 from tests.ground.test_fake_fcs import PARAMS, FakeFcs, Script, free_udp_port, wait_for
 
@@ -218,7 +219,7 @@ def test_chunked_statustext_is_joined() -> None:
 
 def test_temporarily_rejected_failure_is_retried() -> None:
     from ground.acm import FailureEvent
-    from ground.gcs import inject_failure
+    from ground.operations import inject_failure
 
     port = free_udp_port()
     script = Script(results={mavlink2.MAV_CMD_INJECT_FAILURE: mavlink2.MAV_RESULT_TEMPORARILY_REJECTED})
@@ -235,7 +236,7 @@ def test_temporarily_rejected_failure_is_retried() -> None:
 
 
 def test_wait_plant_asks_for_sys_status_until_the_motor_outputs_are_healthy() -> None:
-    from ground.gcs import wait_plant
+    from ground.operations import wait_plant
 
     port = free_udp_port()
     checks: list[int] = []
@@ -252,7 +253,7 @@ def test_wait_plant_asks_for_sys_status_until_the_motor_outputs_are_healthy() ->
 
 
 def test_wait_plant_fails_clearly() -> None:
-    from ground.gcs import wait_plant
+    from ground.operations import wait_plant
 
     port = free_udp_port()
     with GroundLink(port=port) as link, FakeFcs(port, Script(plant_after_requests=None)) as fake:
