@@ -40,23 +40,10 @@ from sitl.lifeline import watch_lifeline
 from sitl.mav import mavlink2
 from sitl.sensors import SensorConfig, SensorSuite, load_sensors
 from sitl.wire import KeyFileError, load_key
-from sitl.link import (
-    DEFAULT_RESEND_MIN_S,
-    DEFAULT_RESEND_TIMEOUT_S,
-    MAX_INSTANCE,
-    FailureQueue,
-    FailureRequest,
-    FailureRequestError,
-    LinkCounters,
-    LossyTransport,
-    LoopSettings,
-    PlantEndpoint,
-    UdpTransport,
-    make_failure_request,
-    run_lockstep,
-    run_realtime,
-    sim_url_for_instance,
-)
+from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestError, make_failure_request
+from sitl.link import LinkCounters, MAX_INSTANCE, PlantEndpoint, sim_url_for_instance
+from sitl.loops import DEFAULT_RESEND_MIN_S, DEFAULT_RESEND_TIMEOUT_S, LoopSettings, run_lockstep, run_realtime
+from sitl.transport import LossyTransport, UdpTransport
 from sitl.truthlog import TruthLog, TruthLogError
 
 BOOT_HEARTBEAT = (mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_BOOT, 3)

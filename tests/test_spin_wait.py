@@ -8,7 +8,7 @@ import threading
 import time
 
 from fcs.link import spin_select
-from sitl.link import UdpTransport
+from sitl.transport import UdpTransport
 
 
 def _send_from_a_thread(port: int) -> threading.Thread:

@@ -82,7 +82,7 @@ def role_plant(port: int, steps: int, key: bytes | None) -> None:
     """The plant's end: send one step's messages in one datagram, wait for the answer; print steps/s."""
     import numpy as np
 
-    from sitl.link import step_messages
+    from sitl.step_messages import step_messages
 
     mav = _endpoint(key, 1, 25)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

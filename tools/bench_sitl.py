@@ -37,10 +37,12 @@ sys.path.insert(0, str(REPO))
 
 from sitl.clock import LockstepPacer, MonotonicClock
 from sitl.config import load_vehicle
-from sitl.link import (STEP_S, FailureQueue, LinkCounters, LoopSettings, PlantEndpoint, run_lockstep,
-                       step_messages)
+from sitl.failure_requests import FailureQueue
+from sitl.link import LinkCounters, PlantEndpoint, STEP_S
+from sitl.loops import LoopSettings, run_lockstep
 from sitl.mav import mavlink2
 from sitl.plant import Plant, hover_trim
+from sitl.step_messages import step_messages
 from sitl.truthlog import TruthLog
 from sitl.wire import Codec, mavutil_timestamp
 

@@ -10,7 +10,9 @@ import numpy as np
 
 from sitl.clock import LockstepPacer
 from sitl.config import PlantVehicle
-from sitl.link import FailureQueue, LinkCounters, LoopSettings, PlantEndpoint, StepRecorder, run_lockstep
+from sitl.failure_requests import FailureQueue
+from sitl.link import LinkCounters, PlantEndpoint
+from sitl.loops import LoopSettings, StepRecorder, run_lockstep
 from sitl.mav import mavlink2
 from sitl.plant import Plant
 from sitl.sensors import SensorSuite

@@ -26,8 +26,8 @@ from sitl.cli import (
     parse_speed,
 )
 from sitl.config import PlantVehicle
+from sitl.failure_requests import FailureRequest
 from sitl.failures import FailureKind
-from sitl.link import FailureRequest
 from sitl.mav import mavlink2
 from sitl.truthlog import load_truth_log
 from tests.sitl.conftest import PAPER_TOML, REPO, PlantProcess

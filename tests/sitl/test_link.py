@@ -16,20 +16,10 @@ from hypothesis import strategies as st
 
 from sitl.clock import LockstepPacer, RealTimeTicker
 from sitl.config import PlantVehicle
+from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestError, make_failure_request
 from sitl.failures import FailureKind
-from sitl.link import (
-    ActuatorAnswer,
-    FailureQueue,
-    FailureRequest,
-    FailureRequestError,
-    LinkCounters,
-    LoopSettings,
-    PlantEndpoint,
-    command_from_answer,
-    denormalise_controls,
-    make_failure_request,
-    sim_url_for_instance,
-)
+from sitl.link import ActuatorAnswer, LinkCounters, PlantEndpoint, denormalise_controls, sim_url_for_instance
+from sitl.loops import LoopSettings, command_from_answer
 from sitl.mav import mavlink2
 from tests.sitl.conftest import PlantProcess
 from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
@@ -305,7 +295,7 @@ def test_with_a_key_only_signed_fcs_frames_are_taken(paper_vehicle: PlantVehicle
 def test_a_state_datagram_is_pymavlinks_bytes(paper_vehicle: PlantVehicle, with_sensors: bool) -> None:
     """send_state encodes the field values of step_values straight into frames: the bytes pymavlink packs from the
     message objects of step_messages (same sequence numbers), with and without a GPS fix in the step."""
-    from sitl.link import step_messages
+    from sitl.step_messages import step_messages
     from sitl.sensors import BaroSample, GpsFix, ImuSample, SensorFrame
 
     u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
@@ -545,7 +535,7 @@ def test_realtime_sends_states_and_uses_the_newest_command(
 
 
 def test_resend_timer_follows_the_round_trip_and_backs_off() -> None:
-    from sitl.link import ResendTimer
+    from sitl.loops import ResendTimer
 
     timer = ResendTimer(min_s=0.001, max_s=0.2, initial_s=0.02)
     assert timer.timeout_s(0) == 0.02  # nothing measured yet
@@ -560,7 +550,7 @@ def test_resend_timer_follows_the_round_trip_and_backs_off() -> None:
 
 
 def _lossy_run(vehicle: PlantVehicle, trim_u: np.ndarray, seed: int) -> tuple[LinkCounters, float]:
-    from sitl.link import LossyTransport
+    from sitl.transport import LossyTransport
 
     u_min, u_max = np.array(vehicle.u_min), np.array(vehicle.u_max)
     clock = FakeClock()

@@ -9,17 +9,12 @@ import numpy as np
 import pytest
 
 from sitl.config import PlantConfigError, PlantVehicle
+from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestError, make_failure_request
 from sitl.failures import FailureKind
-from sitl.link import (
-    FailureQueue,
-    FailureRequest,
-    FailureRequestError,
-    LoopSettings,
-    make_failure_request,
-    step_messages,
-)
+from sitl.loops import LoopSettings
 from sitl.mav import mavlink2
 from sitl.plant import Plant
+from sitl.step_messages import step_messages
 from sitl.sensors import (
     EARTH_RADIUS_M,
     GPS_ORIGIN_LAT_DEG,
@@ -29,8 +24,8 @@ from sitl.sensors import (
     load_sensors,
     specific_force,
 )
-from tests.sitl.peer import normalise
 from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
+from tests.sitl.peer import normalise
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT = REPO / "configs" / "plant" / "sensors_default.toml"
