@@ -244,7 +244,7 @@ def _check_own_fcs(link: GroundLink, procs: Supervisor, instance: int) -> None:
 
 def _wait_plant(link: GroundLink, procs: Supervisor, timeout_s: float) -> None:
     """Before a timeline with failures the FCS forwards to the plant: until the FCS hears the plant
-    (:func:`ground.gcs.wait_plant`), so that every run uploads them the same way (accepted at the first attempt).
+    (:func:`ground.operations.wait_plant`), so that every run uploads them the same way (accepted at the first attempt).
 
     Raises
     ------

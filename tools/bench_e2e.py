@@ -8,7 +8,7 @@ Run from the repository root::
 
 The floor: two processes (this script with ``--role plant`` / ``--role fcs``) exchange, through pymavlink on
 127.0.0.1 UDP, the message set the stack sends per lockstep step on the simulation link: the plant's
-ACTUATOR_OUTPUT_STATUS + ODOMETRY (built by ``sitl.link.step_messages``, the plant's own function) in one
+ACTUATOR_OUTPUT_STATUS + ODOMETRY (built by ``sitl.step_messages.step_messages``, the plant's own function) in one
 datagram, the FCS's HIL_ACTUATOR_CONTROLS in one datagram back; both ends encode and parse every packet with
 pymavlink (``MAVLink.parse_buffer``), nothing else happens per step. When the stack signs its links
 (``vtol-sim run`` has a signing key setting), the floor signs too: MAVLink 2 signing with a random key, every

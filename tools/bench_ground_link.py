@@ -1,4 +1,4 @@
-"""CPU per datagram of the vtol-sim ground receiver (ground/link.py) against pymavlink parsing the same datagrams.
+"""CPU per datagram of the vtol-sim ground receiver (ground/link_endpoint.py) against pymavlink parsing the same datagrams.
 
 Run from the repository root::
 

@@ -2,7 +2,7 @@
 
 Three figures, CPU time per 10 ms step (``time.process_time``; median of ``--runs``):
 
-- plant: the plant's own lockstep loop (``sitl.link.run_lockstep``, unpaced), signed as the stack signs, writing its
+- plant: the plant's own lockstep loop (``sitl.loops.run_lockstep``, unpaced), signed as the stack signs, writing its
   truth log, against an FCS stand-in inside the transport that answers each state at once through the wire codec
   (``sitl.wire``); the stand-in's own CPU is timed and taken off, so the figure is the plant's: framing and
   signing, dispatch, denormalisation, physics, truth log (no socket: the kernel's share is the same for any

@@ -20,7 +20,7 @@
     thrust_scale = [0.95, 1.0]           # one draw per thruster: true thrust = scale x actuator thrust
 
     [[failure]]                          # optional, repeatable: every combination also flies once per failure
-    unit = "thrust"                      # the keys of an ACM fail event (ground/acm.py): unit, type, instance,
+    unit = "thrust"                      # the keys of an ACM fail event (ground/acm_file.py): unit, type, instance,
     type = "off"                         # factor (wrong / slow); always physical (the plant's actuator fails)
     instance = 1
     t_s = [5.0, 15.0]                    # a time, or [low, high]: a uniform draw per seed (whole milliseconds)

@@ -99,7 +99,7 @@ def run_in_process(
     gps_available: bool = False,
     plant: Plant | None = None,
 ) -> LinkCounters:
-    """Run :func:`sitl.link.run_lockstep` for ``plant`` (default: a fresh plant of ``vehicle``) against
+    """Run :func:`sitl.loops.run_lockstep` for ``plant`` (default: a fresh plant of ``vehicle``) against
     ``transport``, paced by ``clock``, until ``settings.duration_s`` or ``stop``; the link's counters.
 
     ``queue`` and ``counters`` are the endpoint's (made here when not given).

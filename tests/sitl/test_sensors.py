@@ -1,4 +1,4 @@
-"""The plant's sensor models (sitl.sensors) and the sensor messages of a step (sitl.link.step_messages)."""
+"""The plant's sensor models (sitl.sensors) and the sensor messages of a step (sitl.step_messages.step_messages)."""
 
 from __future__ import annotations
 
@@ -24,8 +24,8 @@ from sitl.sensors import (
     load_sensors,
     specific_force,
 )
-from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
 from tests.sitl.peer import normalise
+from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT = REPO / "configs" / "plant" / "sensors_default.toml"
