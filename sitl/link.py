@@ -1,16 +1,17 @@
 """The plant's MAVLink endpoint on the simulation link (its loops: :mod:`sitl.loops`).
 
-Wire protocol: ``shared/DESIGN.md`` §5 and ``docs/architecture.md`` §5. Per step k (time_usec = k * 10000)
-the plant sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, ordered as u) and then
-``ODOMETRY`` (the state of step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. With sensors
-(``sitl.sensors``) it sends ``ACTUATOR_OUTPUT_STATUS``, ``HIL_GPS`` when a fix is due, and ``HIL_SENSOR`` last
-instead of ODOMETRY (:func:`sitl.step_messages.step_values` gives a step's messages as field values, encoded straight into frames;
-:func:`sitl.step_messages.step_messages` the same as pymavlink objects), all of a step in one datagram. Framing, signing and decoding
-are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`sitl.transport.UdpTransport`); each datagram is parsed on its own,
-only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"), and every accepted frame goes through
-:meth:`PlantEndpoint.dispatch_frame` (a pymavlink object through :meth:`PlantEndpoint.dispatch`): the handlers
-behind those two are the one place where inbound traffic is judged. A lockstep state is re-sent after
-:class:`sitl.loops.ResendTimer`'s timeout; :class:`sitl.transport.LossyTransport` is ``--sim-loss``.
+Wire protocol: ``shared/DESIGN.md`` §5 and ``docs/architecture.md`` §5. Per step k (time_usec = k * 10000) the plant
+sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, ordered as u) and then ``ODOMETRY`` (the state of
+step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. With sensors (``sitl.sensors``) it sends
+``ACTUATOR_OUTPUT_STATUS``, ``HIL_GPS`` when a fix is due, and ``HIL_SENSOR`` last instead of ODOMETRY
+(:func:`sitl.step_messages.step_values` gives a step's messages as field values, encoded straight into frames;
+:func:`sitl.step_messages.step_messages` the same as pymavlink objects), all of a step in one datagram. Framing,
+signing and decoding are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`sitl.transport.UdpTransport`);
+each datagram is parsed on its own, only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"),
+and every accepted frame goes through :meth:`PlantEndpoint.dispatch_frame` (a pymavlink object through
+:meth:`PlantEndpoint.dispatch`): the handlers behind those two are the one place where inbound traffic is judged. A
+lockstep state is re-sent after :class:`sitl.loops.ResendTimer`'s timeout; :class:`sitl.transport.LossyTransport` is
+``--sim-loss``.
 
 The physics is not in this module: the loops drive any object with the :class:`sitl.loops.PlantLike` interface.
 """

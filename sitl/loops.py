@@ -19,6 +19,7 @@ from sitl.link import ActuatorAnswer, LinkCounters, PlantEndpoint, STEP_S, STEP_
 from sitl.sensors import SensorFrame, SensorSuite
 
 LOGGER = logging.getLogger(__name__)
+
 DEFAULT_RESEND_TIMEOUT_S = 0.2   # the longest wait before a re-send (backing off from a slow or absent FCS)
 DEFAULT_RESEND_MIN_S = 0.001     # the shortest: a loopback round trip is well below it
 INITIAL_RESEND_S = 0.02          # before the first round trip has been measured
