@@ -19,7 +19,7 @@ import numpy as np
 from fcs.arrays import readonly_floats
 from plumbing.methods import METHOD_NAMES
 from plumbing.pilot_limits import PILOT_LIMIT_KEYS, PilotLimits, read_pilot_limits
-from plumbing.tables import ConfigError, Table, read_toml
+from plumbing.tables import Table, read_toml
 from plumbing.vehicle import load_vehicle_file
 
 __all__ = [

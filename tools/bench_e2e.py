@@ -8,7 +8,7 @@ Run from the repository root::
 
 The floor: two processes (this script with ``--role plant`` / ``--role fcs``) exchange, through pymavlink on
 127.0.0.1 UDP, the message set the stack sends per lockstep step on the simulation link: the plant's
-ACTUATOR_OUTPUT_STATUS + ODOMETRY (built by ``sitl.link.step_messages``, the plant's own function) in one
+ACTUATOR_OUTPUT_STATUS + ODOMETRY (built by ``sitl.step_messages.step_messages``, the plant's own function) in one
 datagram, the FCS's HIL_ACTUATOR_CONTROLS in one datagram back; both ends encode and parse every packet with
 pymavlink (``MAVLink.parse_buffer``), nothing else happens per step. When the stack signs its links
 (``vtol-sim run`` has a signing key setting), the floor signs too: MAVLink 2 signing with a random key, every
@@ -50,7 +50,7 @@ STACK_LINE = re.compile(r"launch to arm ([0-9.]+) s; (\d+) steps in ([0-9.]+) s 
 
 def stack_signs() -> bool:
     """Whether ``vtol-sim run`` signs its links (it has a signing-key setting)."""
-    from ground.sim import SimSettings
+    from ground.launch import SimSettings
 
     return any("key" in f.name for f in dataclasses.fields(SimSettings))
 
@@ -80,7 +80,7 @@ def role_plant(port: int, steps: int, key: bytes | None) -> None:
     """The plant's end: send one step's messages in one datagram, wait for the answer; print steps/s."""
     import numpy as np
 
-    from sitl.link import step_messages
+    from sitl.step_messages import step_messages
 
     mav = _endpoint(key, 1, 25)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

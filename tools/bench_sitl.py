@@ -2,7 +2,7 @@
 
 Three figures, CPU time per 10 ms step (``time.process_time``; median of ``--runs``):
 
-- plant: the plant's own lockstep loop (``sitl.link.run_lockstep``, unpaced), signed as the stack signs, writing its
+- plant: the plant's own lockstep loop (``sitl.loops.run_lockstep``, unpaced), signed as the stack signs, writing its
   truth log, against an FCS stand-in inside the transport that answers each state at once through the wire codec
   (``plumbing.wire``); the stand-in's own CPU is timed and taken off, so the figure is the plant's: framing and
   signing, dispatch, denormalisation, physics, truth log (no socket: the kernel's share is the same for any
@@ -37,10 +37,12 @@ sys.path.insert(0, str(REPO))
 
 from sitl.clock import LockstepPacer, MonotonicClock
 from sitl.config import load_vehicle
-from sitl.link import (STEP_S, FailureQueue, LinkCounters, LoopSettings, PlantEndpoint, run_lockstep,
-                       step_messages)
+from sitl.failure_requests import FailureQueue
+from sitl.link import LinkCounters, PlantEndpoint, STEP_S
+from sitl.loops import LoopSettings, run_lockstep
 from plumbing.dialect import mavlink2
 from sitl.plant import Plant, hover_trim
+from sitl.step_messages import step_messages
 from sitl.truthlog import TruthLog
 from plumbing.keys import mavutil_timestamp
 from plumbing.wire import Codec

@@ -37,7 +37,6 @@ One iteration budget ``i_max`` is shared by all calls, in order; the iterations 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 

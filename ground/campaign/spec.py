@@ -20,7 +20,7 @@
     thrust_scale = [0.95, 1.0]           # one draw per thruster: true thrust = scale x actuator thrust
 
     [[failure]]                          # optional, repeatable: every combination also flies once per failure
-    unit = "thrust"                      # the keys of an ACM fail event (ground/acm.py): unit, type, instance,
+    unit = "thrust"                      # the keys of an ACM fail event (ground/acm_file.py): unit, type, instance,
     type = "off"                         # factor (wrong / slow); always physical (the plant's actuator fails)
     instance = 1
     t_s = [5.0, 15.0]                    # a time, or [low, high]: a uniform draw per seed (whole milliseconds)
@@ -38,7 +38,7 @@ from pathlib import Path
 
 from ground.acm import ACM_DIR
 from ground.filekeys import FileKeyError, FileKeys
-from ground.sim import DEFAULT_SENSORS, FCS_CONFIG, METHODS
+from ground.launch import DEFAULT_SENSORS, FCS_CONFIG, METHODS
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS"]
 
@@ -99,7 +99,7 @@ class FailureScenario:
         return text + (f":{self.factor:g}" if self.factor is not None else "")
 
     def event_keys(self, t_s: float) -> dict[str, object]:
-        """The keys of the ACM fail event at ``t_s`` (for :func:`ground.acm.failure_event`)."""
+        """The keys of the ACM fail event at ``t_s`` (for :func:`ground.acm_file.failure_event`)."""
         keys: dict[str, object] = {"t_s": t_s, "unit": self.unit, "type": self.type, "instance": self.instance}
         if self.factor is not None:
             keys["factor"] = self.factor

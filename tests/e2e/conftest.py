@@ -20,9 +20,9 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
+from ground.launch import find_free_instance
 from plumbing.dialect import mavlink2
 from plumbing.ports import MAX_INSTANCE
-from ground.sim import find_free_instance
 from sitl.truthlog import load_truth_log
 
 REPO = Path(__file__).resolve().parents[2]

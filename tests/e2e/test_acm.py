@@ -29,8 +29,9 @@ from pathlib import Path
 
 import pytest
 
-from ground.acm import load_acm
-from ground.sim import RunOutcome, SimSettings, run_one
+from ground.acm_file import load_acm
+from ground.launch import SimSettings
+from ground.runs import RunOutcome, run_one
 from tests.shared import session_value
 from tools.compare_flights import compare_run, format_rows, load_runs
 

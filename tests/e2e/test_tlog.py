@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.acm import load_acm
+from ground.acm_file import load_acm
+from ground.launch import SimSettings
 from plumbing.dialect import tlog_reader
-from ground.sim import SimSettings, run_one
+from ground.runs import run_one
 from tools.short_acm import short_acm1
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
@@ -64,7 +65,7 @@ def test_pymavlink_counts_match_the_summary(run_dir: Path) -> None:
     conn.close()
 
     lo, hi, rate = limits()
-    # Tolerance: two float32 roundings of the actuator's range (documented in ground/analysis.py).
+    # Tolerance: two float32 roundings of the actuator's range (documented in ground/metrics.py).
     eps32 = float(np.finfo(np.float32).eps)
     tol = [2 * max(float(np.spacing(np.float32(max(abs(a), abs(b))))), eps32 * (b - a) / 2) + 1e-9
            for a, b in zip(lo, hi)]

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from ground.gcs import status_snapshot
-from ground.link import GroundLink, ground_port
+from ground.link import GroundLink
 from plumbing.dialect import tlog_reader
+from ground.operations import status_snapshot
+from ground.ports import ground_port
 from plumbing.pilot_limits import PILOT_LIMIT_KEYS
 from ground.sim import main as sim_main
 from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for

@@ -10,10 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from ground.acm import load_acm
-from ground.gcs import arm, check_method, upload_timeline
-from ground.link import GroundLink, LinkError, ground_port, sim_port
+from ground.acm_file import load_acm
+from ground.gcs import check_method
+from ground.link import GroundLink
+from ground.link_messages import LinkError
 from plumbing.dialect import mavlink2, tlog_reader
+from ground.operations import arm, upload_timeline
+from ground.ports import ground_port, sim_port
 from tests.ground.test_fake_fcs import PARAMS, FakeFcs, Script, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -202,7 +205,7 @@ def test_upload_timeline_refuses_a_dirty_fcs_and_reports_rejections() -> None:
 
 
 def test_chunked_statustext_is_joined() -> None:
-    from ground.link import StatusTextAssembler
+    from ground.link_messages import StatusTextAssembler
 
     asm = StatusTextAssembler()
     text = "pitch rate 0.573 deg/s exceeds the 0.4 deg/s limit: limited to 0.4 deg/s (Table 2)"
@@ -216,7 +219,7 @@ def test_chunked_statustext_is_joined() -> None:
 
 def test_temporarily_rejected_failure_is_retried() -> None:
     from ground.acm import FailureEvent
-    from ground.gcs import inject_failure
+    from ground.operations import inject_failure
 
     port = free_udp_port()
     script = Script(results={mavlink2.MAV_CMD_INJECT_FAILURE: mavlink2.MAV_RESULT_TEMPORARILY_REJECTED})
@@ -233,7 +236,7 @@ def test_temporarily_rejected_failure_is_retried() -> None:
 
 
 def test_wait_plant_asks_for_sys_status_until_the_motor_outputs_are_healthy() -> None:
-    from ground.gcs import wait_plant
+    from ground.operations import wait_plant
 
     port = free_udp_port()
     checks: list[int] = []
@@ -250,7 +253,7 @@ def test_wait_plant_asks_for_sys_status_until_the_motor_outputs_are_healthy() ->
 
 
 def test_wait_plant_fails_clearly() -> None:
-    from ground.gcs import wait_plant
+    from ground.operations import wait_plant
 
     port = free_udp_port()
     with GroundLink(port=port) as link, FakeFcs(port, Script(plant_after_requests=None)) as fake:

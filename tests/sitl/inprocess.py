@@ -10,7 +10,9 @@ import numpy as np
 
 from sitl.clock import LockstepPacer
 from sitl.config import PlantVehicle
-from sitl.link import FailureQueue, LinkCounters, LoopSettings, PlantEndpoint, StepRecorder, run_lockstep
+from sitl.failure_requests import FailureQueue
+from sitl.link import LinkCounters, PlantEndpoint
+from sitl.loops import LoopSettings, StepRecorder, run_lockstep
 from plumbing.dialect import mavlink2
 from sitl.plant import Plant
 from sitl.sensors import SensorSuite
@@ -97,7 +99,7 @@ def run_in_process(
     gps_available: bool = False,
     plant: Plant | None = None,
 ) -> LinkCounters:
-    """Run :func:`sitl.link.run_lockstep` for ``plant`` (default: a fresh plant of ``vehicle``) against
+    """Run :func:`sitl.loops.run_lockstep` for ``plant`` (default: a fresh plant of ``vehicle``) against
     ``transport``, paced by ``clock``, until ``settings.duration_s`` or ``stop``; the link's counters.
 
     ``queue`` and ``counters`` are the endpoint's (made here when not given).

@@ -22,8 +22,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ground.link import sim_port
-from ground.sim import find_free_instance
+from ground.launch import find_free_instance
+from ground.ports import sim_port
 from plumbing import dialect
 from plumbing.dialect import mavlink2
 from plumbing.ports import MAX_INSTANCE

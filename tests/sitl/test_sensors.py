@@ -1,4 +1,4 @@
-"""The plant's sensor models (sitl.sensors) and the sensor messages of a step (sitl.link.step_messages)."""
+"""The plant's sensor models (sitl.sensors) and the sensor messages of a step (sitl.step_messages.step_messages)."""
 
 from __future__ import annotations
 
@@ -9,17 +9,12 @@ import numpy as np
 import pytest
 
 from sitl.config import PlantConfigError, PlantVehicle
+from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestError, make_failure_request
 from sitl.failures import FailureKind
-from sitl.link import (
-    FailureQueue,
-    FailureRequest,
-    FailureRequestError,
-    LoopSettings,
-    make_failure_request,
-    step_messages,
-)
+from sitl.loops import LoopSettings
 from plumbing.dialect import mavlink2
 from sitl.plant import Plant
+from sitl.step_messages import step_messages
 from sitl.sensors import (
     EARTH_RADIUS_M,
     GPS_ORIGIN_LAT_DEG,
