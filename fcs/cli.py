@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--spin-us", type=_spin_us, default=0,
                    help="lockstep: busy-poll the links this many microseconds before blocking (0 = block at once; "
-                        "docs/decisions.md, Lockstep busy-poll)")
+                        "docs/decisions/wire.md WIR-15)")
     p.add_argument("--method", choices=ALLOCATION_METHODS, default=None, help="allocator (overrides the config)")
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
                    help="truth: fly on the plant's ODOMETRY; ekf: on the estimate from HIL_SENSOR/HIL_GPS "

@@ -9,7 +9,7 @@ Both run the same algorithm, so the tests hold them to the same oracles and to e
 numba is imported lazily, on the first :func:`compile_kernel` call, and compiled code is cached on disk
 (``cache=True``: numba's own cache next to the module, or ``NUMBA_CACHE_DIR``). Set ``VTOL_NO_NUMBA=1``
 (or numba's own ``NUMBA_DISABLE_JIT=1``) to run the pure-Python path; it also runs when numba is missing.
-See docs/decisions.md ("Compiled kernels").
+See docs/decisions/solver.md SOL-6.
 """
 
 from __future__ import annotations

@@ -127,8 +127,8 @@ class AllocationSettings:
     """The ``[allocation]`` table (Table 4 of the paper and the allocator choice).
 
     ``wv`` is the Wv diagonal ordered as ``tau = [F_X, F_Z, M]`` (key ``wv_fx_fz_m``), read-only.
-    ``incremental_line_search`` damps CA2/CA3's increment (not in the paper; docs/decisions.md, "Allocation,
-    damping"; False here = the paper, configs/fcs.toml sets it);
+    ``incremental_line_search`` damps CA2/CA3's increment (not in the paper; docs/decisions/allocators.md
+    ALL-3; False here = the paper, configs/fcs.toml sets it);
     ``ca3_weighting`` says how Wv weights CA3's polar rows (see ``fcs.allocation.ca3``);
     ``complementary_filter`` where CA2/CA3's §4.6 drift correction sits (see ``fcs.allocation.ca2``);
     ``priority`` is ``"weighted"`` (the paper's Wv) or ``"strict"`` (sequential levels in ``strict_order``, a

@@ -9,7 +9,7 @@ actuator reads (``ACTUATOR_OUTPUT_STATUS``) one period later; the residual is ``
 Because the FCS's commands already respect the position limits and move by at most rate * dt per period,
 the actuators' saturations hardly ever act, and the 10 ms model then equals the plant's 1 ms one exactly
 (both discretise the same linear system under the same held command). The residual of a healthy actuator is
-therefore tiny in lockstep (numbers in ``tests/fcs/test_detection.py`` and docs/decisions.md); thresholds sit
+therefore tiny in lockstep (numbers in ``tests/fcs/test_detection.py`` and docs/decisions/fcs-loop.md FCS-8); thresholds sit
 well above it and above the one-period timing slack of real-time mode.
 
 What is declared (each within 0.3 s of becoming visible; :class:`DetectionSettings` holds the numbers):

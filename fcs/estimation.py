@@ -29,7 +29,7 @@ pitch rate is q = omega - b_g with variance P_bg + sigma_g^2 and covariance -P_b
 Until the first GPS fix the filter is not initialised (:meth:`StateEstimator.step` returns None); it starts at
 the fix's own step from its position and velocity (theta 0 with ``theta_initial_sigma``, biases 0) and replays
 to the present. filterpy is imported when the first estimator is built, not with this module (start-up time).
-Which filter and why: docs/decisions.md.
+Which filter and why: docs/decisions/fcs-loop.md FCS-22.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ Two of them (the README's "Failsafes" lists them all, with the plant-side guards
   GROUND_LINK_LOST. In real time, if no uploaded setpoint is still waiting for its effect time, the FCS then holds
   position at the state of the next step (fault bit FAILSAFE_HOLD, STATUSTEXT); the link coming back clears
   GROUND_LINK_LOST but not the hold, which ends when the ground sends a new setpoint. In lockstep only the flag
-  is raised: lockstep commands never depend on the wall clock (docs/decisions.md "Failsafes").
+  is raised: lockstep commands never depend on the wall clock (docs/decisions/fcs-loop.md FCS-18).
 
 This module holds the decision logic, free of I/O and of any clock of its own (times are passed in), so it is
 tested with a fake clock.

@@ -10,7 +10,7 @@ the ground station has pinned that address, and the sequence numbers and signing
 station waits for a HEARTBEAT that is not MAV_STATE_BOOT before it talks to the FCS (``ground.link``).
 
 Anything unusual (a bad option, an unreadable key, a port that cannot be opened, a ``udpin`` ground link with no
-peer yet) sends nothing: the normal start-up then reports it as before. docs/decisions.md, "Start-up HEARTBEAT".
+peer yet) sends nothing: the normal start-up then reports it as before. docs/decisions/wire.md WIR-9.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ class BootHeartbeat:
 
     The simulation port is probed first (bound and released): an FCS whose instance is taken by another one
     announces nothing, and fails at its normal start as before. It is not kept bound: a plant heard before the
-    FCS's loop runs would change what the start-up looks like to the ground (docs/decisions.md).
+    FCS's loop runs would change what the start-up looks like to the ground (docs/decisions/wire.md WIR-9).
 
     Parameters
     ----------

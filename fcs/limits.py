@@ -3,7 +3,7 @@
 ``python -m fcs.limits --config FILE --vehicle FILE`` loads both files exactly as ``vtol-fcs`` does and prints
 these ranges as one JSON object (exit 0), or the one-line configuration error (exit 2): ``vtol-sim`` runs it
 before it starts any process, so a bad ``--fcs-config`` is refused up front and an ACM outside the limits is
-refused before it flies (docs/decisions.md, "Setpoint limits on the ground side").
+refused before it flies (docs/decisions/ground.md GND-3).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ MAV_CMD_INJECT_FAILURE, one datagram. Ground link (``udpout:127.0.0.1:14550 + 10
 one datagram out; parameters, setpoints and commands in.
 
 Framing, signing and decoding are :mod:`fcs.wire`'s; each UDP datagram is parsed on its own, and what cannot be
-used is dropped and counted, never fatal. :class:`MavSocket` pins its peer (docs/decisions.md, "Pinned peers");
+used is dropped and counted, never fatal. :class:`MavSocket` pins its peer (docs/decisions/wire.md WIR-11);
 every accepted message then goes through :meth:`FcsLinks.dispatch_sim` or :meth:`FcsLinks.dispatch_ground`, the
 single place per link where inbound traffic is judged. A lockstep state whose time is neither a re-send nor one
 period on, or a real-time state more than 1 s ahead, is dropped (``time_jumps``).
@@ -108,8 +108,8 @@ _AT_ATTITUDE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
 
 def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
-    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions.md
-    "Lockstep busy-poll"); the readable ones, or [] once the window has passed with none."""
+    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions/wire.md
+    WIR-15); the readable ones, or [] once the window has passed with none."""
     end_s = time.perf_counter() + spin_s
     while True:
         readable, _, _ = select.select(readers, [], [], 0.0)
@@ -714,7 +714,7 @@ class FcsRuntime:
                 last_used[0] = state.time_usec
             out = self.app.step(state, t_s)
             if out is not None:
-                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions.md)
+                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions/fcs-loop.md FCS-15)
                     links.send_answer(out)
                 elif state is not None:
                     links.counters.gated_states += 1

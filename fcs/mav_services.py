@@ -18,7 +18,7 @@
   (:func:`ftp_nak_payload`), so MAVProxy and QGroundControl fall back to the parameter protocol at once instead of
   waiting for their FTP time-outs.
 
-docs/decisions.md, "MAVLink ecosystem".
+docs/decisions/wire.md WIR-17.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Nor does the collector run during the start-up: :func:`paused` (``python -m fcs`
 first line, before the heavy imports) disables it and :func:`finish` enables it again after the freeze. The start-up
 makes its objects to keep them: with the collector running it examined them again and again (about 270
 collections, two of them full) for about 0.07 s of CPU per process and found almost nothing to free (about 1 100
-objects in cycles, now frozen with the rest). docs/decisions.md, "Frozen start-up objects".
+objects in cycles, now frozen with the rest). docs/decisions/fcs-loop.md FCS-21.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Two working sets reach the ground (docs/architecture.md §5): ``CA_WSET`` / ``CA
 solver's own working set over ``[Tx_1..Tx_n, Tz_1..Tz_n]`` with CA_WSET's bit layout (2 bits per control, 01 upper,
 10 lower). The cartesian bounds are the combined position+rate box of eqs 39-42, so they have no rate/position kind.
 
-Notation (docs/decisions.md "Table 5 in the paper's notation"): an upper bound is barred, a lower one underlined,
+Notation (docs/decisions/errata.md ERR-7): an upper bound is barred, a lower one underlined,
 a rate bound dotted (eqs 51-54: ``\\dot{\\bar{T}}``); the subscript names the thruster ``f`` (fore, x > 0) or ``r``
 (rear, x < 0), numbered in actuator order when a side has several (six_fan: f1, f2, r1..r4), preceded by the axis
 for CA1's cartesian controls. So the paper's ``\\bar{T}_{z,f}`` is CA1's upper Tz bound of the canard fan, and

@@ -70,7 +70,7 @@ FALLBACK_COLOURS = ("tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:ol
 CHANNEL_TITLES = {"x": "x", "h": "altitude h", "vx": "v_x (NED)", "vz": "v_z (NED, down)", "theta": "pitch theta",
                   "q": "pitch rate q"}
 
-# The fixed layout, in inches (docs/decisions.md "Figures: one draw on a fixed layout"): room for y tick labels of
+# The fixed layout, in inches (docs/decisions/ground.md GND-8): room for y tick labels of
 # up to 6 characters and the y label on the left of every column, the x tick labels and "time [s]" under the bottom
 # row, a y offset text between rows. The title and the compare legend above are measured (two artists, cheap).
 # A figure whose labels do not fit (checked after its draw) is laid out by matplotlib's tight_layout instead.

@@ -261,7 +261,7 @@ def wait_plant(link: GroundLink, timeout_s: float, *, poll_s: float = PLANT_POLL
     requests.
 
     Until then the FCS answers a failure it forwards to the plant TEMPORARILY_REJECTED, with a STATUSTEXT;
-    waiting first makes the upload go the same way in every run (docs/decisions.md, "Plant before failures"). Meant
+    waiting first makes the upload go the same way in every run (docs/decisions/ground.md GND-6). Meant
     for an FCS that has not flown yet: before the first arm nothing else clears that bit (failure detection runs
     only while armed).
 

@@ -1,14 +1,14 @@
 """The FCS's setpoint ranges on the ground side: setpoints and ACM files are checked before they are sent.
 
 The FCS still enforces its Table 2 limits (it refuses an out-of-range setpoint with a reason); the ground checks
-them first so that a bad setpoint or ACM fails before anything flies, with the reason (docs/decisions.md,
-"Setpoint limits on the ground side"). Where the ranges come from:
+them first so that a bad setpoint or ACM fails before anything flies, with the reason (docs/decisions/ground.md
+GND-3). Where the ranges come from:
 
 - ``vtol-sim``: from the FCS config file it passes to the FCS, read by the FCS's own loader
   (``python -m fcs.limits``, a process: the packages never import one another), which also refuses a bad
   ``--fcs-config`` before any process starts. Its answer for a good file is cached by content
   (:func:`cache_key`: the two files, the FCS's sources, the interpreter), so the loader runs once per distinct
-  input, not once per run (docs/decisions.md, "FCS limits cached by content");
+  input, not once per run (docs/decisions/ground.md GND-4);
 - ``vtol-gcs``: from the read-only ``LIM_*`` parameters the FCS publishes.
 
 Rates are not checked: the FCS clips a ramp rate to its limit (with a note) rather than refusing it.
@@ -182,7 +182,7 @@ def setpoint_problem(limits: SetpointLimits, event: AcmEvent) -> str | None:
         vx, vz = event.vx_m_per_s, event.vz_m_per_s
         if vx == 0.0 and vz == 0.0:
             return None
-        sign = 1.0 if vx >= 0.0 else -1.0  # as the FCS: V = sign(vx) |v|, lambda = atan(-vz / |vx|) (decisions.md)
+        sign = 1.0 if vx >= 0.0 else -1.0  # as the FCS: V = sign(vx) |v|, lambda = atan(-vz / |vx|) (docs/decisions/fcs-loop.md FCS-3)
         airspeed = sign * math.hypot(vx, vz)
         flight_path_deg = math.degrees(math.atan2(-vz * sign, abs(vx)))
         if _outside(airspeed, limits.airspeed_min_m_per_s, limits.airspeed_max_m_per_s):

@@ -5,7 +5,7 @@ the kernel drops it when that process ends however it ends (SIGKILL included), s
 stale lock, while two live runs can never write into one directory. The lock file stays in the directory
 (deleting a lock file that another process may be opening would let two runs hold "the" lock at once).
 Failures are :class:`OutDirError` (cannot create or write: exit 4) and :class:`OutDirLocked` (another run holds
-it: exit 5), each naming the directory (docs/decisions.md "Output directory lock").
+it: exit 5), each naming the directory (docs/decisions/ground.md GND-12).
 """
 
 from __future__ import annotations

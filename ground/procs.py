@@ -8,7 +8,7 @@ reason) sends SIGINT, then SIGTERM, then SIGKILL, waiting a bounded time after e
 If the supervisor itself dies, even by SIGKILL, its processes still end: every one of them inherits the read
 end of the supervisor's *lifeline* pipe (:attr:`Supervisor.lifeline_fd`, passed on their command line as
 ``--lifeline-fd``), whose write end only the supervisor holds; they stop when it reads end-of-file
-(``sitl/lifeline.py``, ``fcs/lifeline.py``; docs/decisions.md "Parent death").
+(``sitl/lifeline.py``, ``fcs/lifeline.py``; docs/decisions/ground.md GND-11).
 """
 
 from __future__ import annotations

@@ -710,7 +710,7 @@ def parse_fail(text: str) -> dict[str, object]:
 
 _seed = integer_option("--seed", 0)
 _spin_us = integer_option("--spin-us", 0, 10_000)
-DEFAULT_SPIN_US = 1000  # vtol-sim run / compare: one run on the machine (campaigns pass 0, docs/decisions.md)
+DEFAULT_SPIN_US = 1000  # vtol-sim run / compare: one run on the machine (campaigns pass 0, docs/decisions/wire.md WIR-15)
 
 
 def _sensors(text: str) -> Path:

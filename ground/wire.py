@@ -3,7 +3,7 @@
 The ground link does not decode telemetry as it arrives (:mod:`ground.link`), so it needs no codec: it
 splits datagrams with :func:`ground.tlog.split_packets`, checks each packet's signature here, and signs what
 it sends with pymavlink's own ``sign_packet`` (set up by :func:`setup_signing`). The rules are those of
-``fcs/wire.py`` and ``sitl/wire.py`` (docs/decisions.md, "Wire codec and signing"): the signature is checked
+``fcs/wire.py`` and ``sitl/wire.py`` (docs/decisions/wire.md WIR-8): the signature is checked
 before the stream's timestamp is compared and advanced, never the other way round as in pymavlink 2.4.50.
 """
 

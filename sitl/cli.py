@@ -227,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "follows the measured round trip, doubling per re-send up to this)")
     parser.add_argument("--spin-us", type=_spin_us, default=0,
                         help="lockstep: busy-poll for the FCS's answer this many microseconds before blocking "
-                             "(0 = block at once; docs/decisions.md, Lockstep busy-poll)")
+                             "(0 = block at once; docs/decisions/wire.md WIR-15)")
     parser.add_argument("--resend-min", type=_positive, default=DEFAULT_RESEND_MIN_S,
                         help="lockstep: the shortest re-send timeout in seconds")
     parser.add_argument("--key", type=Path, default=None,
@@ -355,8 +355,8 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
                              transport=transport, key=key, allow_inject=args.allow_inject,
                              gps_available=sensor_config is not None)
     try:
-        # The first HEARTBEAT (MAV_STATE_BOOT) before the physics is imported (docs/decisions.md, "Start-up
-        # HEARTBEAT"); past the loss model, whose seeded draws stay those of the step traffic.
+        # The first HEARTBEAT (MAV_STATE_BOOT) before the physics is imported (docs/decisions/wire.md
+        # WIR-9); past the loss model, whose seeded draws stay those of the step traffic.
         udp.send(endpoint.codec.encode_values(mavlink2.MAVLink_heartbeat_message, BOOT_HEARTBEAT))
         return _fly(args, stop, url, vehicle, sensor_config, endpoint, queue, counters)
     finally:

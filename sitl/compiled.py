@@ -1,7 +1,7 @@
 """Optional compiled kernels for the plant (numba): one source, compiled when numba is there, plain Python otherwise.
 
-The plant's counterpart of ``fcs/compiled.py`` (the packages never import one another; docs/decisions.md,
-"Compiled kernels"): a kernel is written once in the subset of Python that numba compiles and CPython runs
+The plant's counterpart of ``fcs/compiled.py`` (the packages never import one another; docs/decisions/solver.md
+SOL-6): a kernel is written once in the subset of Python that numba compiles and CPython runs
 alike; :func:`compiled` returns its numba dispatcher (``cache=True``, imported and loaded on first use) or None,
 and the caller then runs the function itself. ``VTOL_NO_NUMBA=1`` (or ``NUMBA_DISABLE_JIT=1``) forces the
 interpreted path.

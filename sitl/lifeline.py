@@ -5,8 +5,8 @@ supervisor holds the write end, so the read end reads end-of-file exactly when t
 it ended (the kernel closes a dead process's descriptors). A daemon thread blocks on that read; on EOF it sends
 this process SIGTERM (the normal stop: the loop ends and the truth log is completed) and, should the process
 still run :data:`GRACE_S` later, ends it with :data:`EXIT_ORPHANED`. A supervisor that died before this process
-started is seen the same way (the read returns EOF at once), so there is no window to miss. docs/decisions.md
-("Parent death") says why a pipe and not ``prctl(PR_SET_PDEATHSIG)``.
+started is seen the same way (the read returns EOF at once), so there is no window to miss. docs/decisions/ground.md
+GND-11 says why a pipe and not ``prctl(PR_SET_PDEATHSIG)``.
 """
 
 from __future__ import annotations

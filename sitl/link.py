@@ -7,7 +7,7 @@ the plant sends ``ACTUATOR_OUTPUT_STATUS`` (actual actuator positions, SI, order
 instead of ODOMETRY (:func:`step_values` gives a step's messages as field values, encoded straight into frames;
 :func:`step_messages` the same as pymavlink objects), all of a step in one datagram. Framing, signing and decoding
 are :mod:`sitl.wire`'s, on a plain non-blocking socket (:class:`UdpTransport`); each datagram is parsed on its own,
-only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"), and every accepted frame goes through
+only the FCS's address and ids are heard (docs/decisions/wire.md WIR-11), and every accepted frame goes through
 :meth:`PlantEndpoint.dispatch_frame` (a pymavlink object through :meth:`PlantEndpoint.dispatch`): the handlers
 behind those two are the one place where inbound traffic is judged. A lockstep state is re-sent after
 :class:`ResendTimer`'s timeout; :class:`LossyTransport` is ``--sim-loss``.
@@ -62,7 +62,7 @@ DEFAULT_RESEND_MIN_S = 0.001     # the shortest: a loopback round trip is well b
 INITIAL_RESEND_S = 0.02          # before the first round trip has been measured
 MAX_ACTUATORS = 16  # HIL_ACTUATOR_CONTROLS.controls has 16 channels
 ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # 128
-# The contract names MAV_ESTIMATOR_TYPE_SIM, which the common dialect does not define (docs/decisions.md).
+# The contract names MAV_ESTIMATOR_TYPE_SIM, which the common dialect does not define (docs/decisions/wire.md WIR-2).
 ODOMETRY_ESTIMATOR_TYPE = mavlink2.MAV_ESTIMATOR_TYPE_UNKNOWN
 CONTROL_CLIP_TOLERANCE = 1e-6
 WAIT_SLICE_S = 0.05  # longest single wait on the socket, so a stop request is seen promptly
@@ -445,7 +445,7 @@ class UdpTransport:
     """
 
     def __init__(self, url: str, spin_s: float = 0.0) -> None:
-        self._spin_s = spin_s  # lockstep: busy-poll this long in wait() before blocking (docs/decisions.md)
+        self._spin_s = spin_s  # lockstep: busy-poll this long in wait() before blocking (docs/decisions/wire.md WIR-15)
         parts = url.split(":")
         if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp") or not parts[2].isdigit():
             raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
@@ -807,7 +807,7 @@ class LoopSettings:
 
 
 class ResendTimer:
-    """The lockstep re-send timeout, matched to the link (docs/decisions.md, "Lockstep under loss").
+    """The lockstep re-send timeout, matched to the link (docs/decisions/wire.md WIR-16).
 
     RTO = ``factor`` x the median of the last ``window`` state -> answer round trips, clamped into
     [``min_s``, ``max_s``]; the n-th re-send of one state waits RTO * 2^n (at most ``max_s``), so a slow or absent

@@ -1,6 +1,6 @@
 """Session set-up shared by every test directory, and how ``make test`` spreads the tests over its two workers.
 
-Work units (pytest-xdist ``--dist loadgroup``, docs/decisions.md "make test: two workers, work units"): a test
+Work units (pytest-xdist ``--dist loadgroup``, docs/decisions/build.md BLD-3): a test
 belongs with the tests that share a module-, class- or session-scoped fixture of its own file (one value of a
 parametrized one: each flown case is a unit of its own); a test that shares none is a unit by itself; a test
 marked ``xdist_group`` by hand belongs to that group. Units are

@@ -1,4 +1,4 @@
-"""The lockstep busy-poll window (docs/decisions.md "Lockstep busy-poll"): the plant's and the FCS's waits see a
+"""The lockstep busy-poll window (docs/decisions/wire.md WIR-15): the plant's and the FCS's waits see a
 datagram that arrives inside the window without blocking, and with none they still wait out their timeout."""
 
 from __future__ import annotations

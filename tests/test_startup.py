@@ -110,7 +110,7 @@ def test_a_failed_start_up_leaves_the_collector_as_it_was(startup: ModuleType, f
 
 
 def test_the_two_copies_are_one_module_but_for_their_docstrings() -> None:
-    """The FCS and the plant cannot share a module (DESIGN §1); their copies must not drift (docs/decisions.md)."""
+    """The FCS and the plant cannot share a module (DESIGN §1); their copies must not drift (docs/decisions/build.md BLD-1)."""
     root = Path(__file__).resolve().parents[1]
     bodies = [(root / pkg / "startup.py").read_text().split('"""', 2)[2] for pkg in PACKAGES]  # after the docstring
     assert bodies[0] == bodies[1]

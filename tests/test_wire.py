@@ -206,7 +206,7 @@ def test_key_file_rules(wire: ModuleType, tmp_path: Path) -> None:
 
 
 def test_fcs_and_sitl_codecs_are_one_file_but_for_their_dialect_import() -> None:
-    """The two packages cannot share a module; their copies must not drift (docs/decisions.md)."""
+    """The two packages cannot share a module; their copies must not drift (docs/decisions/build.md BLD-1)."""
     root = Path(__file__).resolve().parents[1]
 
     def body(pkg: str) -> list[str]:

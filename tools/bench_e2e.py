@@ -19,7 +19,7 @@ The stack: ``vtol-sim run acm1 --allocator A --no-figures`` as a subprocess, its
 telemetry. Each round measures the floor right before and right after each allocator's run (their geometric mean
 is that run's floor), so load hits both alike; the table gives medians over rounds and the ratio stack / floor
 (issue target for ca2: >= 0.5), plus launch-to-arm. The stack runs with vtol-sim's default lockstep busy-poll
-window (``--spin-us``, docs/decisions.md "Lockstep busy-poll"); the floor blocks in pymavlink's receive, as a bare
+window (``--spin-us``, docs/decisions/wire.md WIR-15); the floor blocks in pymavlink's receive, as a bare
 ping-pong does. ``--spin-us 0`` measures the stack blocking the same way.
 """
 

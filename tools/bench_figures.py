@@ -15,8 +15,8 @@ Three figure sets, each drawn from the same logs by both paths:
   on one FigurePool as ``vtol-sim compare`` draws them.
 
 The peer is the same drawing code (``ground.figures``' panels, lines, labels, legends and event markers) with
-the path matplotlib's documentation shows and this project used before (docs/decisions.md "Figures: one draw on a
-fixed layout"): a ``pyplot`` figure at the default 100 dpi, ``tight_layout``, ``savefig`` at 110 dpi (which draws
+the path matplotlib's documentation shows and this project used before (docs/decisions/ground.md
+GND-8): a ``pyplot`` figure at the default 100 dpi, ``tight_layout``, ``savefig`` at 110 dpi (which draws
 the figure again at that dpi) with the default PNG compression. "warm" is the median CPU of ``--repeat`` sets in
 this process, ours and the peer's alternating so load hits both alike; "cold" is a fresh process per set, with
 its matplotlib import and first font loads, as ``vtol-sim run`` pays them (the median of ``--cold`` processes).

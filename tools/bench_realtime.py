@@ -70,7 +70,7 @@ def quantile(values: list[float], q: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_realtime_"))
-    instance = find_free_instance(low=100, high=4999)  # above vtol-sim's own range (docs/decisions.md)
+    instance = find_free_instance(low=100, high=4999)  # above vtol-sim's own range (docs/decisions/ground.md GND-13)
     stop_file = work / "stop"
     procs: list[subprocess.Popen[bytes]] = []
 

@@ -61,7 +61,7 @@ def _free_instance() -> int:
     sys.path.insert(0, str(REPO))
     from ground.sim import find_free_instance
 
-    return find_free_instance(low=4000, high=4999)  # above vtol-sim's range (docs/decisions.md)
+    return find_free_instance(low=4000, high=4999)  # above vtol-sim's range (docs/decisions/ground.md GND-13)
 
 
 def _stop(proc: subprocess.Popen, signum: int) -> None:

@@ -9,8 +9,8 @@ Per sample:
    answer and working set;
 5. back to polar (eqs 30-31; a thrust of ~0 keeps the previous tilt; for a locked tilt the thrust is the
    answer's component along that tilt);
-6. the return to the polar box, prioritised (not in the paper; docs/decisions.md "CA1's return to the polar
-   box"): the box of step 3 is a linearised over-approximation of the polar limits, so the polar answer can
+6. the return to the polar box, prioritised (not in the paper; docs/decisions/allocators.md
+   ALL-5): the box of step 3 is a linearised over-approximation of the polar limits, so the polar answer can
    leave them. When it does, it is clipped into the polar position+rate bounds and the remaining shortfall is
    re-allocated by one WLS solve on the polar increment around the clipped point, with the exact polar bounds
    as the box and the same Wv / gamma (eq 70's form with ``G_u`` of eq 67 at the clipped point): the result is

@@ -21,7 +21,7 @@ Per sample, around the previous model position ``u0``:
 
 Damping (``[allocation] incremental_line_search``, not in the paper): the increment is scaled by the largest
 ``alpha`` in ``1, 1/2, .., 1/256`` (else 0) for which the WLS cost of eq 70 evaluated through the *nonlinear*
-model does not exceed its value at ``du = 0``. Why, and where it is on: docs/decisions.md, "Allocation, damping".
+model does not exceed its value at ``du = 0``. Why, and where it is on: docs/decisions/allocators.md ALL-3.
 """
 
 from __future__ import annotations

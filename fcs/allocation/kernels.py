@@ -4,7 +4,7 @@ Each kernel is written once in the subset of Python that numba compiles and CPyt
 (:mod:`fcs.compiled`); :func:`load` returns the compiled dispatcher (numba, ``cache=True``, specialised in
 :func:`warm_up` and then closed to compilation) or the function itself (``VTOL_NO_NUMBA=1`` or no numba). The
 kernels replace numpy expressions of the allocators and give the same bits, because they perform the same IEEE
-operations in the same order (docs/decisions.md, "Allocation kernels"):
+operations in the same order (docs/decisions/allocators.md ALL-9):
 
 - elementwise ``+ - * /``, ``sin``, ``cos``, ``hypot``: the same operations (numpy's float64 sin/cos/hypot are
   libm's here, as numba's are; tested; :func:`fcs.compiled.hypot`: CPython's ``math.hypot`` is not libm's);
@@ -513,7 +513,7 @@ def load() -> dict[str, Any]:
     One specialisation serves every mix of read-only and writeable inputs: a closed dispatcher converts a
     writeable array argument to the read-only array type (a safe conversion in numba; the same machine code
     reads it), so a second, writeable specialisation would only cost its cache load at start-up
-    (docs/decisions.md, "One read-only specialisation per kernel"). Each is also called once with writeable inputs
+    (docs/decisions/solver.md SOL-7). Each is also called once with writeable inputs
     here: numba looks a conversion up on its first use (20-80 us), which would otherwise fall in a control step."""
     if not _loaded:
         if compiled.enabled():

@@ -757,7 +757,7 @@ def _kernel():  # type: ignore[no-untyped-def]
 
     It is specialised once, for the argument types :func:`solve_wls` passes (C-contiguous float64 arrays,
     int8 working sets, Python scalars) with read-only inputs (numba converts a writeable array, or any mix of the
-    two, to the read-only type; docs/decisions.md, "One read-only specialisation per kernel"), and then closed to
+    two, to the read-only type; docs/decisions/solver.md SOL-7), and then closed to
     further compilation: an argument of another layout raises TypeError and is copied into the right one
     (:func:`_run_kernel`), so no flight step can trigger a compilation.
     """

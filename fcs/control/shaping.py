@@ -5,7 +5,7 @@ stops exactly on it. A command sets a new target and rate; the target must lie i
 (otherwise :class:`SetpointRejected`, and nothing changes); a requested rate above the limit is clipped to
 the limit and a note says so. Without a requested rate the ramp runs at the limit.
 
-Limits (docs/decisions.md for how Table 2 is read): altitude ``altitude_min_m..altitude_max_m``, climb at
+Limits (docs/decisions/errata.md for how Table 2 is read): altitude ``altitude_min_m..altitude_max_m``, climb at
 most ``climb_rate_max_m_per_s`` and descent at most ``descent_rate_max_m_per_s``; pitch within
 ``+-pitch_limit_rad`` at most ``pitch_rate_limit_rad_per_s``; x ramps at most ``x_rate_limit_m_per_s``
 (x itself is unlimited); airspeed V (signed, V < 0 flies backwards) within
@@ -43,7 +43,7 @@ LOW_SPEED_FLIGHT_PATH_M_PER_S = 0.05
 """Below this speed the flight-path angle of a velocity demand is noise (a hover's few mm/s of vertical demand
 point it anywhere, 89.6 deg was seen); it is taken as 0 when velocity-mode references are initialised from a
 velocity demand, without a note (bump at most 0.05 m/s in the velocity demand, about one 10 ms step of the
-4 m/s^2 airspeed ramp). docs/decisions.md, "Control laws, mode switch"."""
+4 m/s^2 airspeed ramp). docs/decisions/fcs-loop.md FCS-2."""
 
 
 class SetpointRejected(ValueError):

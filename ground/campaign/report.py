@@ -7,7 +7,7 @@
   allocator; i_max = 10 is the budget);
 - the 10 worst runs, each with the exact ``vtol-sim run`` command that reproduces it. Worst first: failed and
   timed-out runs, then those that failed ``--check``, then by the sum over the six channels of the run's RMS
-  tracking error divided by the campaign's median RMS of that channel (docs/decisions.md).
+  tracking error divided by the campaign's median RMS of that channel (docs/decisions/ground.md GND-24).
 
 matplotlib (Agg) and pandas are imported when the report is written, not before.
 """

@@ -3,7 +3,7 @@
 The task carries the contents of the ACM (its vehicle file renamed ``vehicle.toml``), the vehicle, the FCS config
 and the truth override, never paths: the worker writes them into a fresh temporary directory of its own host,
 so no shared file system is assumed. ``vtol-sim run`` picks a free instance of this host itself (a probe of both
-ports; docs/decisions.md); when a port is still found taken (another run took it between the probe and the bind:
+ports; docs/decisions/ground.md GND-23); when a port is still found taken (another run took it between the probe and the bind:
 ``vtol-sim run`` exits 6, or a process's log says EADDRINUSE), the run is flown again on another instance, up to
 ``CLASH_ATTEMPTS`` times. With message signing each ``vtol-sim run`` makes its own key, so runs that share a host
 are isolated by key and instance.

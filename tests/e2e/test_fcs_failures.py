@@ -3,7 +3,7 @@
 - six_fan: any single fan OFF at hover is declared within 0.3 s; then altitude within 1 m and pitch within
   2 deg for 30 s. A canard fan is the tight case (the other canard fan then needs 3.27 of its 3.5 N): with the
   paper's Table 2 gains and 4 N/s thrust rate limits its recovery transient exceeds those bounds (it does even
-  when the failure is declared at the very instant it happens, see docs/decisions.md); for the two canard fans
+  when the failure is declared at the very instant it happens, see docs/decisions/fcs-loop.md FCS-17); for the two canard fans
   the bounds are asserted from 5 s after the failure on, and the transient has its own measured bound.
 - paper: a tilt STUCK at 90 deg is invisible at hover and declared within 0.3 s of the commands moving it (an
   x manoeuvre); pitch stays within 2 deg. One thrust OFF is not recoverable on that vehicle: the FCS declares

@@ -1,7 +1,7 @@
 """MAVProxy 1.8.75 as a second ground station, driven through its console (stdin), against the plant and the
 FCS in lockstep paced to real time: it finds the FCS, fetches the parameters at once (the FCS NAKs MAVFTP, so
 MAVProxy falls back to the parameter protocol without waiting for its FTP time-outs), sets one, reads
-AUTOPILOT_VERSION, arms, switches mode (velocity = MAVProxy's CIRCLE, docs/decisions.md) and injects a failure
+AUTOPILOT_VERSION, arms, switches mode (velocity = MAVProxy's CIRCLE, docs/decisions/wire.md WIR-17) and injects a failure
 the FCS then reports. SYS_STATUS says what the FCS has (no "fence breach")."""
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ def test_second_plant_and_second_fcs_on_one_instance_are_refused(launcher: Launc
              START_TIMEOUT_S, "the plant and the FCS to start")
     port = SIM_BASE + STEP * instance
     second = run_second("sitl", "--instance", str(instance))
-    assert second.returncode == 6  # as a busy port (docs/decisions.md, exit codes)
+    assert second.returncode == 6  # as a busy port (docs/decisions/ground.md GND-14)
     assert second.stderr.strip().splitlines()[-1] == (
         f"vtol-sitl: error: another vtol-sitl already runs for the FCS at udpout:127.0.0.1:{port}"
         " (the same --instance): stop it first, or use another --instance")

@@ -2,8 +2,8 @@
 constraints the paper lists as activated are activated, nothing is violated, and our maximum CA iterations are
 reported beside the paper's 5 / 7 / 11 (printed with -s; asserted only against i_max).
 
-The paper's accents are read with its §6.1/§6.2 text, which names side and kind (docs/decisions.md "Table 5 in the
-paper's notation", with the deviations):
+The paper's accents are read with its §6.1/§6.2 text, which names side and kind (docs/decisions/errata.md
+ERR-7, with the deviations):
 - CA1, ACM 1: \\bar{T}_{z,f}, \\bar{T}_{z,r}: the top of CA1's cartesian box in Tz (CA_WSETC);
 - CA1, ACM 2: the table prints \\bar{T}_{x,f}, \\bar{T}_{x,r}, the text "u_x,f and u_x,a lower limit": flying
   backwards needs F_X < 0, so the lower Tx bounds are checked;

@@ -54,7 +54,7 @@ def test_acm1_is_the_paper_section_6_1() -> None:
     assert descend == PositionEvent(t_s=45.0, x_m=None, h_m=1000.0, x_rate_m_per_s=None, h_rate_m_per_s=2.0)
     assert pitch_down == PitchEvent(t_s=45.0, theta_rad=0.0, rate_rad_per_s=0.01)
     # 50 m at 4 m/s = 12.5 s (the paper's "for 12.5 s"), 50 m at 2 m/s = 25 s; pitch limited to 0.4 deg/s
-    # (docs/decisions.md) ends at 45 + 12.5 = 57.5 s: the run must last beyond 70 s to settle.
+    # (docs/decisions/errata.md ERR-4) ends at 45 + 12.5 = 57.5 s: the run must last beyond 70 s to settle.
     assert acm.duration_s >= 75.0
     final = {t.channel: (t.value, t.tolerance) for t in acm.final}
     assert final["h"] == (1000.0, 0.5) and final["x"] == (0.0, 0.5)

@@ -1,5 +1,5 @@
 """vtol-sim's setpoint limits come from the FCS's own loader (``python -m fcs.limits``), cached by content
-(ground/limits.py, docs/decisions.md "FCS limits cached by content"): the same inputs give the loader's answer
+(ground/limits.py, docs/decisions/ground.md GND-4): the same inputs give the loader's answer
 without a process, any change in what the answer depends on runs the loader again, a refused file is never cached."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The allocation kernels give numpy's bits: each against the numpy expression it replaced, compiled and interpreted.
 
-The flown numbers must not move (docs/decisions.md, "Allocation kernels"), so the comparison is byte for byte on
+The flown numbers must not move (docs/decisions/allocators.md ALL-9), so the comparison is byte for byte on
 seeded random inputs that include zero thrusts (signed zeros), locked actuators, bounds met exactly and the paper
 and six-fan sizes. The interpreted path is the kernel functions themselves (what ``VTOL_NO_NUMBA=1`` runs).
 """
@@ -228,8 +228,8 @@ def _drawn_like(template: object, rng: np.random.Generator) -> object:
 
 @pytest.mark.parametrize("m", [4, 12])
 def test_one_read_only_specialisation_serves_writeable_read_only_and_mixed_inputs_alike(m: int) -> None:
-    """load() specialises each kernel once, with read-only inputs (docs/decisions.md, "One read-only
-    specialisation per kernel"): the allocators pass writeable inputs, read-only ones and mixes of both, and each
+    """load() specialises each kernel once, with read-only inputs (docs/decisions/solver.md
+    SOL-7): the allocators pass writeable inputs, read-only ones and mixes of both, and each
     gives the same return value and outputs, byte for byte, without adding a specialisation."""
     if not compiled.enabled():
         pytest.skip("numba not available")
@@ -276,7 +276,7 @@ print(missing)
 def test_load_registers_the_writeable_conversions_before_any_step() -> None:
     """numba looks up the writeable -> read-only conversion on a type's first converting call (20-80 us): load() and
     the solver's loader make that call, so in a fresh process every writeable input type is registered before the
-    first control step (docs/decisions.md, "One read-only specialisation per kernel")."""
+    first control step (docs/decisions/solver.md SOL-7)."""
     if not compiled.enabled():
         pytest.skip("numba not available")
     done = subprocess.run([sys.executable, "-c", _CONVERSIONS_AFTER_LOAD], capture_output=True, text=True, cwd=ROOT,

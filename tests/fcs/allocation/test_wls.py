@@ -306,8 +306,8 @@ def _read_only(a: np.ndarray) -> np.ndarray:
 
 def test_one_read_only_specialisation_serves_writeable_and_read_only_inputs_alike(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """The compiled kernel is specialised once, with read-only inputs (docs/decisions.md, "One read-only
-    specialisation per kernel"): writeable inputs (converted by numba), read-only ones and a mix give the same
+    """The compiled kernel is specialised once, with read-only inputs (docs/decisions/solver.md
+    SOL-7): writeable inputs (converted by numba), read-only ones and a mix give the same
     bytes, and no call adds a specialisation."""
     _use_path("compiled", monkeypatch)
     from numba.core import types
