@@ -1,0 +1,119 @@
+"""The decision pages (docs/decisions/) and their citations: every `docs/decisions/PAGE.md ID` citation in the
+tree names a heading of that page, every page is at most 450 lines, ids are unique and every entry's status is
+`current` or `replaced by` an existing id (docs/decisions/README.md describes the scheme)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from tests.paths import REPO as ROOT
+
+DECISIONS = ROOT / "docs" / "decisions"
+PREFIXES = {"errata": "ERR", "solver": "SOL", "allocators": "ALL", "plant": "PLT", "fcs-loop": "FCS", "wire": "WIR",
+            "ground": "GND", "build": "BLD"}
+MAX_LINES = 450
+HEADING = re.compile(r"^### (?P<id>[A-Z]{3}-[0-9]+) \S", re.M)
+STATUS = re.compile(r"^Status: (?P<status>.*)$", re.M)
+ID = r"(?:" + "|".join(PREFIXES.values()) + r")-[1-9][0-9]*"
+# `docs/decisions/PAGE.md ID`, the page and the id possibly on two lines (a comment's `#` between them)
+CITATION = re.compile(r"docs/decisions/(?P<page>[a-z-]+)\.md`?(?:[ \t]*\n[ \t]*(?:#[ \t]*)?|[ \t]+)(?P<id>" + ID + ")")
+PAGE_ONLY = re.compile(r"docs/decisions/(?P<page>[a-z-]+)\.md")
+CITING = ["fcs", "sitl", "ground", "tools", "tests", "docs", "configs", "README.md", "Makefile"]
+SUFFIXES = {".py", ".md", ".toml"}
+
+
+def pages() -> dict[str, str]:
+    return {p.stem: p.read_text() for p in sorted(DECISIONS.glob("*.md")) if p.name != "README.md"}
+
+
+def entries(text: str) -> list[tuple[str, str]]:
+    """(id, status) of every entry of a page, in order; the status line is the first line after the heading."""
+    found = []
+    for m in HEADING.finditer(text):
+        after = text[text.index("\n", m.end()):].lstrip("\n")
+        status = STATUS.match(after)
+        found.append((m.group("id"), status.group("status") if status else ""))
+    return found
+
+
+def headings() -> dict[str, set[str]]:
+    return {page: {i for i, _ in entries(text)} for page, text in pages().items()}
+
+
+def citing_files() -> list[Path]:
+    out = []
+    for name in CITING:
+        path = ROOT / name
+        if path.is_file():
+            out.append(path)
+            continue
+        out += [p for p in sorted(path.rglob("*")) if p.is_file() and p.suffix in SUFFIXES
+                and "__pycache__" not in p.parts]
+    return out
+
+
+def test_the_pages_are_the_topics_and_each_is_at_most_450_lines() -> None:
+    assert set(pages()) == set(PREFIXES)
+    lengths = {page: text.count("\n") for page, text in pages().items()}
+    assert max(lengths.values()) <= MAX_LINES, lengths
+
+
+def test_ids_are_unique_numbered_in_order_and_carry_their_page_prefix() -> None:
+    seen: set[str] = set()
+    for page, text in pages().items():
+        ids = [i for i, _ in entries(text)]
+        assert ids, page
+        assert all(i.startswith(PREFIXES[page] + "-") for i in ids), (page, ids)
+        numbers = [int(i.split("-")[1]) for i in ids]
+        assert numbers == list(range(1, len(ids) + 1)), (page, numbers)
+        assert not seen & set(ids)
+        seen |= set(ids)
+    assert len(seen) >= 100  # the 106 entries of the former single log, and more
+
+
+def test_every_status_is_current_or_replaced_by_an_existing_other_id() -> None:
+    known = set().union(*headings().values())
+    for page, text in pages().items():
+        for ident, status in entries(text):
+            if status == "current":
+                continue
+            m = re.fullmatch(r"replaced by (" + ID + ")", status)
+            assert m, (page, ident, status)
+            assert m.group(1) in known and m.group(1) != ident, (page, ident, status)
+
+
+def test_every_citation_in_the_tree_names_a_heading_of_its_page() -> None:
+    known = headings()
+    checked = 0
+    for path in citing_files():
+        text = path.read_text()
+        for m in PAGE_ONLY.finditer(text):
+            assert m.group("page") in known, f"{path.relative_to(ROOT)}: {m.group(0)}"
+        for m in CITATION.finditer(text):
+            where = f"{path.relative_to(ROOT)}:{text.count(chr(10), 0, m.start()) + 1}"
+            assert m.group("id") in known[m.group("page")], f"{where}: {m.group('page')}.md has no {m.group('id')}"
+            checked += 1
+    assert checked >= 60
+
+
+def test_ids_named_inside_the_pages_exist() -> None:
+    known = headings()
+    every = set().union(*known.values())
+    for page, text in pages().items():
+        for m in re.finditer(r"(?:(?P<page>[a-z-]+)\.md )?\b(?P<id>" + ID + r")\b", text):
+            target = m.group("page")
+            if target in known:
+                assert m.group("id") in known[target], (page, m.group(0))
+            else:
+                assert m.group("id") in every, (page, m.group(0))
+
+
+@pytest.mark.parametrize("name", CITING)
+def test_no_citation_of_the_former_single_log_is_left(name: str) -> None:
+    old = re.compile(r"(?<![\w/])(?:docs/)?decisions" + re.escape(".md"))
+    paths = [ROOT / name] if (ROOT / name).is_file() else [p for p in citing_files() if p.is_relative_to(ROOT / name)]
+    left = [f"{p.relative_to(ROOT)}:{p.read_text().count(chr(10), 0, m.start()) + 1}"
+            for p in paths for m in old.finditer(p.read_text())]
+    assert not left
