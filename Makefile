@@ -19,9 +19,9 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 # The compiled kernels are loaded (compiled, when a source changed since the last build) before the processes
-# start: a cold numba cache costs the first FCS about 12 s of CPU (much more wall time on a loaded machine).
+# start: a cold numba cache costs the first FCS many seconds of CPU (docs/performance.md, "Start-up").
 # The packages' bytecode is written here too: where PYTHONDONTWRITEBYTECODE is set, Python never writes it, and every
-# process would compile its sources again at start-up (about 0.04 s of CPU per process; docs/decisions/build.md BLD-2).
+# process would compile its sources again at start-up (docs/decisions/build.md BLD-2).
 kernels: $(STAMP)
 	$(BIN)/python -m compileall -q fcs sitl ground tools
 	$(BIN)/python -c 'from fcs.allocation import wls, kernels; from sitl import rigid_body, step_kernel; \
@@ -36,7 +36,7 @@ demo: kernels
 # its own (tests/conftest.py, docs/decisions/build.md BLD-3). Flights paced by the wall clock run afterwards, two at a time,
 # without the lockstep flights beside them. The test modules' bytecode is written as well (the packages' by
 # `kernels`): where PYTHONDONTWRITEBYTECODE is set, each pytest process rewrote the asserts of every test module
-# again (~3 s of CPU per process; docs/decisions/build.md BLD-4).
+# again (docs/decisions/build.md BLD-4).
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
 test: kernels
 	$(PYTEST) -m "not realtime"

@@ -366,7 +366,7 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
 def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: PlantVehicle,
          sensor_config: SensorConfig | None, endpoint: PlantEndpoint, queue: FailureQueue,
          counters: LinkCounters) -> LinkCounters:
-    # The physics imports scipy and numba and loads its compiled kernels (about half a second of CPU): only once
+    # The physics imports scipy and numba and loads its compiled kernels (docs/performance.md, "Start-up"): only once
     # the configuration is known to be good, so that a bad file is reported at once.
     from sitl.plant import Plant, hover_trim
 

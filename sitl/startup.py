@@ -4,15 +4,15 @@
 the link are built, just before the loop's first step (the FCS does the same: fcs/startup.py; the packages never
 import one another). Everything alive then lives as long as the process (about 175 000 objects, most of them
 numba's typing and code objects). ``gc.freeze()`` moves them all to the interpreter's permanent generation,
-which no collection traverses: a full (generation 2) collection of them costs 70-100 ms of CPU on this machine, a
-real-time overrun whenever the interpreter decides to run one during the loop; after the freeze it traverses only
-what the loop itself keeps (microseconds).
+which no collection traverses: a full (generation 2) collection of them costs several control periods of CPU, a
+real-time overrun whenever the interpreter runs one in the loop (docs/performance.md, "Start-up"); after the freeze
+it traverses only what the loop itself keeps (microseconds).
 
 Nor does the collector run during the start-up: :func:`paused` (``python -m sitl`` from its first line, before the
 heavy imports; ``vtol-sitl`` once its module is imported) disables it and :func:`finish` enables it again after the freeze. The start-up makes its objects to
 keep them: with the collector running it examined them again and again (about 260 collections, two of them full)
-for about 0.07 s of CPU per process and found almost nothing to free (about 1 100 objects in cycles, now frozen
-with the rest). docs/decisions/fcs-loop.md FCS-21.
+for CPU the loop never gets back (docs/performance.md, "Start-up") and found almost nothing to free (about 1 100
+objects in cycles, now frozen with the rest). docs/decisions/fcs-loop.md FCS-21.
 """
 
 from __future__ import annotations

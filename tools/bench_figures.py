@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python tools/bench_figures.py                  # flies vtol-sim compare acm1 --no-figures once (~45 s), then
+    python tools/bench_figures.py                  # flies vtol-sim compare acm1 --no-figures once, then
                                                    # draws from its logs
     python tools/bench_figures.py --logs DIR       # the logs of an earlier `vtol-sim compare ACM --out DIR`
     python tools/bench_figures.py --repeat 7       # warm sets per path (medians quoted)

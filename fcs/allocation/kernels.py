@@ -514,7 +514,8 @@ def load() -> dict[str, Any]:
     writeable array argument to the read-only array type (a safe conversion in numba; the same machine code
     reads it), so a second, writeable specialisation would only cost its cache load at start-up
     (docs/decisions/solver.md SOL-7). Each is also called once with writeable inputs
-    here: numba looks a conversion up on its first use (20-80 us), which would otherwise fall in a control step."""
+    here: numba looks a conversion up on its first use (docs/performance.md, "Start-up"), which would otherwise
+    fall in a control step."""
     if not _loaded:
         if compiled.enabled():
             kernels = {f.__name__: compiled.compile_kernel(f) for f in _KERNELS}

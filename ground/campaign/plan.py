@@ -33,7 +33,7 @@ from ground.campaign.spec import Campaign, CampaignError, FailureScenario, Range
 __all__ = ["PlannedRun", "plan_runs", "draw_seed_material", "DEFAULT_TIMEOUT_BASE_S", "DEFAULT_TIMEOUT_PER_SIM_S"]
 
 DEFAULT_TIMEOUT_BASE_S = 120.0      # process start-up, upload, analysis, on a loaded machine
-DEFAULT_TIMEOUT_PER_SIM_S = 10.0    # wall seconds per simulated second (the stack runs at ~6x real time)
+DEFAULT_TIMEOUT_PER_SIM_S = 10.0    # wall seconds per simulated second, a wide margin (docs/performance.md, "End to end")
 WORKER_ACM = "acm.toml"
 WORKER_VEHICLE = "vehicle.toml"
 WORKER_FCS_CONFIG = "fcs.toml"

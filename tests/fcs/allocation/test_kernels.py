@@ -274,9 +274,9 @@ print(missing)
 
 
 def test_load_registers_the_writeable_conversions_before_any_step() -> None:
-    """numba looks up the writeable -> read-only conversion on a type's first converting call (20-80 us): load() and
-    the solver's loader make that call, so in a fresh process every writeable input type is registered before the
-    first control step (docs/decisions/solver.md SOL-7)."""
+    """numba looks up the writeable -> read-only conversion on a type's first converting call
+    (docs/performance.md, "Start-up"): load() and the solver's loader make that call, so in a fresh process every
+    writeable input type is registered before the first control step (docs/decisions/solver.md SOL-7)."""
     if not compiled.enabled():
         pytest.skip("numba not available")
     done = subprocess.run([sys.executable, "-c", _CONVERSIONS_AFTER_LOAD], capture_output=True, text=True, cwd=ROOT,
