@@ -117,3 +117,14 @@ def test_no_citation_of_the_former_single_log_is_left(name: str) -> None:
     left = [f"{p.relative_to(ROOT)}:{p.read_text().count(chr(10), 0, m.start()) + 1}"
             for p in paths for m in old.finditer(p.read_text())]
     assert not left
+
+
+def test_every_pointer_to_a_performance_section_names_a_section() -> None:
+    sections = set(re.findall(r"^## (.+)$", (ROOT / "docs" / "performance.md").read_text(), re.M))
+    pointer = re.compile(r'docs/performance\.md, "(?P<section>[^"]+)"')
+    found = 0
+    for path in citing_files():
+        for m in pointer.finditer(path.read_text()):
+            assert m.group("section") in sections, f"{path.relative_to(ROOT)}: {m.group(0)}"
+            found += 1
+    assert found >= 5
