@@ -7,7 +7,7 @@ step k is complete), and takes ``HIL_ACTUATOR_CONTROLS`` back. With sensors (``s
 (:func:`sitl.step_messages.step_values` gives a step's messages as field values, encoded straight into frames;
 :func:`sitl.step_messages.step_messages` the same as pymavlink objects), all of a step in one datagram. Framing,
 signing and decoding are :mod:`plumbing.wire`'s, on a plain non-blocking socket (:class:`sitl.transport.UdpTransport`);
-each datagram is parsed on its own, only the FCS's address and ids are heard (docs/decisions.md, "Pinned peers"),
+each datagram is parsed on its own, only the FCS's address and ids are heard (docs/decisions/wire.md WIR-11),
 and every accepted frame goes through :meth:`PlantEndpoint.dispatch_frame` (a pymavlink object through
 :meth:`PlantEndpoint.dispatch`): the handlers behind those two are the one place where inbound traffic is judged. A
 lockstep state is re-sent after :class:`sitl.loops.ResendTimer`'s timeout; :class:`sitl.transport.LossyTransport` is

@@ -110,7 +110,7 @@ class LoopSettings:
 
 
 class ResendTimer:
-    """The lockstep re-send timeout, matched to the link (docs/decisions.md, "Lockstep under loss").
+    """The lockstep re-send timeout, matched to the link (docs/decisions/wire.md WIR-16).
 
     RTO = ``factor`` x the median of the last ``window`` state -> answer round trips, clamped into
     [``min_s``, ``max_s``]; the n-th re-send of one state waits RTO * 2^n (at most ``max_s``), so a slow or absent

@@ -12,7 +12,7 @@ import numpy as np
 from plumbing.dialect import mavlink2
 from sitl.sensors import GPS_ORIGIN_LON_DEG, SensorFrame
 
-# The contract names MAV_ESTIMATOR_TYPE_SIM, which the common dialect does not define (docs/decisions.md).
+# The contract names MAV_ESTIMATOR_TYPE_SIM, which the common dialect does not define (docs/decisions/wire.md WIR-2).
 ODOMETRY_ESTIMATOR_TYPE = mavlink2.MAV_ESTIMATOR_TYPE_UNKNOWN
 HIL_SENSOR_FIELDS = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_UPDATED_ZACC
                      | mavlink2.HIL_SENSOR_UPDATED_YGYRO | mavlink2.HIL_SENSOR_UPDATED_ABS_PRESSURE

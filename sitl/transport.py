@@ -46,7 +46,7 @@ class UdpTransport:
     """
 
     def __init__(self, url: str, spin_s: float = 0.0) -> None:
-        self._spin_s = spin_s  # lockstep: busy-poll this long in wait() before blocking (docs/decisions.md)
+        self._spin_s = spin_s  # lockstep: busy-poll this long in wait() before blocking (docs/decisions/wire.md WIR-15)
         parts = url.split(":")
         if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp") or not parts[2].isdigit():
             raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")

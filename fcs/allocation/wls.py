@@ -240,7 +240,7 @@ _compiled_kernel = None  # the numba dispatcher once loaded (a cache of compiled
 
 
 def _kernel():  # type: ignore[no-untyped-def]
-    """The compiled kernel, specialised once (read-only inputs; docs/decisions.md) and closed, or None (interpreted)."""
+    """The compiled kernel, specialised once (read-only inputs; docs/decisions/solver.md SOL-7) and closed, or None (interpreted)."""
     global _compiled_kernel
     if _compiled_kernel is None and compiled.enabled():
         kernel = compiled.compile_kernel(_wls_kernel)

@@ -1,7 +1,7 @@
 """One UDP endpoint of the FCS with the wire codec: pinned peer, signing, one parse per datagram, counters.
 
 Framing, signing and decoding are :mod:`plumbing.wire`'s; each UDP datagram is parsed on its own, and what cannot be
-used is dropped and counted, never fatal. :class:`MavSocket` pins its peer (docs/decisions.md, "Pinned peers").
+used is dropped and counted, never fatal. :class:`MavSocket` pins its peer (docs/decisions/wire.md WIR-11).
 """
 
 from __future__ import annotations

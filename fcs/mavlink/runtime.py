@@ -33,8 +33,8 @@ WAIT_SLICE_S = 0.05
 
 
 def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
-    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions.md
-    "Lockstep busy-poll"); the readable ones, or [] once the window has passed with none."""
+    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions/wire.md
+    WIR-15); the readable ones, or [] once the window has passed with none."""
     end_s = time.perf_counter() + spin_s
     while True:
         readable, _, _ = select.select(readers, [], [], 0.0)
@@ -145,7 +145,7 @@ class FcsRuntime:
                 last_used[0] = state.time_usec
             out = self.app.step(state, t_s)
             if out is not None:
-                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions.md)
+                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions/wire.md WIR-1)
                     links.send_answer(out)
                 elif state is not None:
                     links.counters.gated_states += 1
