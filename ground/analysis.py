@@ -50,7 +50,7 @@ from ground.metrics import (
     tracking_errors,
 )
 from ground.truthlog import TruthLog, _channels_of_states, truth_channels, truth_on_steps
-from plumbing.vehicle import VehicleFile as VehicleLimits
+from plumbing.vehicle import VehicleFile
 
 
 # ---------------------------------------------------------------------------------------------- summary
@@ -175,7 +175,7 @@ def summarise(
     *,
     acm: Acm,
     method: str,
-    vehicle: VehicleLimits,
+    vehicle: VehicleFile,
     flight: FlightLog,
     truth: TruthLog | None,
     lost_packets: int | None = None,

@@ -44,7 +44,7 @@ from ground.constraints import working_set_status
 from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS, ESTIMATION_STATES, FlightLog
 from ground.metrics import ESTIMATION_UNITS
 from ground.truthlog import TruthLog, truth_channels, truth_on_steps
-from plumbing.vehicle import VehicleFile as VehicleLimits
+from plumbing.vehicle import VehicleFile
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -217,7 +217,7 @@ def _colour(label: str, index: int) -> str:
     return COLOURS[label] if label in COLOURS else FALLBACK_COLOURS[index % len(FALLBACK_COLOURS)]
 
 
-def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str | Path, *, title: str,
+def write_figures(runs: Sequence[RunData], vehicle: VehicleFile, out_dir: str | Path, *, title: str,
                   prefix: str = "", events: Events = (), pool: FigurePool | None = None) -> list[Path]:
     """Draw every figure for ``runs`` (one or several on shared axes) into ``out_dir``; return the paths.
 
@@ -235,7 +235,7 @@ def write_figures(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: str 
         _POOL.reset(token)
 
 
-def _write_all(runs: Sequence[RunData], vehicle: VehicleLimits, out_dir: Path, title: str, prefix: str,
+def _write_all(runs: Sequence[RunData], vehicle: VehicleFile, out_dir: Path, title: str, prefix: str,
                events: Events) -> list[Path]:
     paths = [
         _states(runs, out_dir / f"{prefix}states.png", title, events),
@@ -406,7 +406,7 @@ def _errors(runs: Sequence[RunData], path: Path, title: str, events: Events = ()
                    n_runs=len(runs))
 
 
-def _effectors(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str,
+def _effectors(runs: Sequence[RunData], vehicle: VehicleFile, path: Path, title: str,
                events: Events = ()) -> Path:
     n = vehicle.n_thrusters
     fig, axes = _figure(2, n, (max(5.5 * n, 11), 7), kind="effectors", squeeze=False)
@@ -445,7 +445,7 @@ def _virtual(runs: Sequence[RunData], path: Path, title: str, events: Events = (
                    path, events, n_runs=len(runs))
 
 
-def _limits(runs: Sequence[RunData], vehicle: VehicleLimits, path: Path, title: str,
+def _limits(runs: Sequence[RunData], vehicle: VehicleFile, path: Path, title: str,
             events: Events = ()) -> Path:
     """Limitation status W_i per actuator (+1 upper, -1 lower bound, x = rate bound) and the CA iterations.
 

@@ -17,7 +17,8 @@ from typing import Sequence
 
 import numpy as np
 
-from ground.acm import FinalTarget, VehicleLimits
+from ground.acm import FinalTarget
+from plumbing.vehicle import VehicleFile
 from ground.faults import ACTUATOR_FAILED_BIT0
 from ground.flightlog import CHANNELS, CONTROL_PERIOD_S, Channels, ESTIMATION_STATES, FlightLog
 from ground.truthlog import TruthLog, truth_on_steps
@@ -135,7 +136,7 @@ def tracking_errors(reference: Channels, actual: Channels) -> tuple[TrackingErro
     return tuple(out)
 
 
-def moment_range(u_prev: np.ndarray, vehicle: VehicleLimits, dt_s: float = CONTROL_PERIOD_S) -> tuple[float, float]:
+def moment_range(u_prev: np.ndarray, vehicle: VehicleFile, dt_s: float = CONTROL_PERIOD_S) -> tuple[float, float]:
     """Range of the pitch moment M = sum x_i T_i sin(Gamma_i) (DESIGN §2) reachable in one step from ``u_prev``.
 
     Each thruster's box is its position limits intersected with u_prev +- rate dt. M is separable over
@@ -170,7 +171,7 @@ class MomentPriority:
     max_fx_error_saturated_n: float
 
 
-def moment_priority(flight: FlightLog, vehicle: VehicleLimits) -> MomentPriority:
+def moment_priority(flight: FlightLog, vehicle: VehicleFile) -> MomentPriority:
     """The pitch-moment priority check of the task (DESIGN §4: Wv = diag(1, 2, 10), moment first).
 
     A sample counts when it is saturated (CA_WSET != 0), both TAU_C and TAU_A are present, the previous step's

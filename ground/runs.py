@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence, TextIO
 
-from ground.acm import Acm, VehicleLimits, load_vehicle_limits
+from ground.acm import Acm, load_vehicle_limits
+from plumbing.vehicle import VehicleFile
 from ground.analysis import RunSummary, summarise, write_summary_json
 from ground.figures import FigurePool, RunData, event_markers, write_figures
 from ground.flight import FlightRecord, fly
@@ -33,7 +34,7 @@ class RunOutcome:
 
 
 # ---------------------------------------------------------------------------------------------- analysis
-def analyse(acm: Acm, method: str, vehicle: VehicleLimits, record: FlightRecord,
+def analyse(acm: Acm, method: str, vehicle: VehicleFile, record: FlightRecord,
             settings: SimSettings = SimSettings()) -> tuple[RunSummary, RunData]:
     """Summary and figure data of one recorded flight (summary.json written into its directory)."""
     flight = mask_untracked_references(read_flight_log(record.tlog, 2 * vehicle.n_thrusters), acm)
