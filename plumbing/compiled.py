@@ -12,7 +12,7 @@ interpreted path (the caller then runs the function itself).
 numba is imported lazily, on the first :func:`compile_kernel` call, and compiled code is cached on disk
 (``cache=True``: numba's own cache next to the module, or ``NUMBA_CACHE_DIR``). Set ``VTOL_NO_NUMBA=1``
 (or numba's own ``NUMBA_DISABLE_JIT=1``) to run the pure-Python path; it also runs when numba is missing.
-See docs/decisions/solver.md SOL-6.
+See docs/decisions/solver.md SOL-10.
 """
 
 from __future__ import annotations

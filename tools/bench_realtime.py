@@ -71,7 +71,7 @@ def quantile(values: list[float], q: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_realtime_"))
-    instance = find_free_instance(low=100, high=MAX_INSTANCE)  # above vtol-sim's own range (docs/decisions/ground.md GND-13)
+    instance = find_free_instance(low=100, high=MAX_INSTANCE)  # above vtol-sim's own range (docs/decisions/ground.md GND-26)
     stop_file = work / "stop"
     procs: list[subprocess.Popen[bytes]] = []
 

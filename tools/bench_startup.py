@@ -62,7 +62,7 @@ def _free_instance() -> int:
     from ground.launch import find_free_instance
     from plumbing.ports import MAX_INSTANCE
 
-    return find_free_instance(low=2000, high=MAX_INSTANCE)  # above vtol-sim's range (docs/decisions/ground.md GND-13)
+    return find_free_instance(low=2000, high=MAX_INSTANCE)  # above vtol-sim's range (docs/decisions/ground.md GND-26)
 
 
 def _stop(proc: subprocess.Popen, signum: int) -> None:
