@@ -1,26 +1,36 @@
 """The FCS's configuration: its onboard vehicle model and the FCS settings file (DESIGN §3, architecture §2).
 
-Each file is read once (in ``main``) into frozen dataclasses: the vehicle file by :mod:`plumbing.vehicle` (the one
-reader; :class:`VehicleConfig` is the FCS's own model built from it), the settings file here, with the table reader
-of :mod:`plumbing.tables`. Degrees are converted to radians on reading and nowhere else. Unknown keys, missing
-keys, wrong types, out-of-range values and inconsistent shapes are all rejected with a
-:class:`~plumbing.tables.ConfigError` that names the file, the key and the reason, e.g.
-``configs/x.toml: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0 >= 100.0)``.
+Each file is read once (in ``main``) into frozen dataclasses, by the one reader of each: the vehicle file by
+:mod:`plumbing.vehicle` (:class:`VehicleConfig` is the FCS's own model built from it), the settings file by
+:mod:`plumbing.fcs_settings` (the ground station runs the same reader on the file before it starts the FCS).
+Both refuse a bad file with a :class:`~plumbing.tables.ConfigError` that names the file, the key and the reason,
+e.g. ``configs/x.toml: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0 >= 100.0)``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
-from fcs.arrays import readonly_floats
-from plumbing.methods import METHOD_NAMES
-from plumbing.pilot_limits import PILOT_LIMIT_KEYS, PilotLimits, read_pilot_limits
-from plumbing.tables import Table, read_toml
-from plumbing.vehicle import load_vehicle_file
+from plumbing.fcs_settings import (
+    CA2_JACOBIANS,
+    CA3_WEIGHTINGS,
+    COMPLEMENTARY_FILTERS,
+    ESTIMATORS,
+    PRIORITIES,
+    STRICT_CHANNELS,
+    AllocationSettings,
+    EstimationSettings,
+    FcsConfig,
+    NdiGains,
+    OuterGains,
+    load_fcs_settings,
+)
+from plumbing.pilot_limits import PilotLimits
+from plumbing.vehicle import VehicleFile, load_vehicle_file
 
 __all__ = [
     "AllocationSettings",
@@ -29,6 +39,7 @@ __all__ = [
     "FcsConfig",
     "NdiGains",
     "OuterGains",
+    "PilotLimits",
     "VehicleConfig",
     "CA2_JACOBIANS",
     "CA3_WEIGHTINGS",
@@ -39,37 +50,12 @@ __all__ = [
     "load_vehicle",
 ]
 
-CA2_JACOBIANS: tuple[str, ...] = ("analytic", "finite_difference")
-CA3_WEIGHTINGS: tuple[str, ...] = ("cartesian", "paper")
-ESTIMATORS: tuple[str, ...] = ("truth", "ekf")
-COMPLEMENTARY_FILTERS: tuple[str, ...] = ("before_wls", "after_wls")
-PRIORITIES: tuple[str, ...] = ("weighted", "strict")
-STRICT_CHANNELS: tuple[str, ...] = ("M", "F_Z", "F_X")
-
 
 @dataclass(frozen=True, eq=False)
-class VehicleConfig:
-    """The onboard vehicle model: mass properties and the thrusters' positions and limits (SI units).
-
-    Arrays are read-only and ordered as ``u = [T_1..T_n, Gamma_1..Gamma_n]`` (DESIGN §2).
-    """
-
-    name: str
-    mass_kg: float
-    gravity_m_per_s2: float
-    inertia_yy_kg_m2: float
-    thruster_names: tuple[str, ...]
-    position_x_m: np.ndarray
-    u_min: np.ndarray
-    u_max: np.ndarray
-    rate_limit: np.ndarray
-    omega_n_rad_per_s: np.ndarray
-    zeta: np.ndarray
-
-    @property
-    def n_thrusters(self) -> int:
-        """Number of thrusters n (the actuator vector has 2n entries)."""
-        return len(self.thruster_names)
+class VehicleConfig(VehicleFile):
+    """The onboard vehicle model: the vehicle file's values (:class:`~plumbing.vehicle.VehicleFile`: mass
+    properties, the thrusters' positions and limits in SI units, read-only arrays ordered as
+    ``u = [T_1..T_n, Gamma_1..Gamma_n]``, DESIGN §2) and what the FCS derives from them."""
 
     def hover_trim(self) -> np.ndarray:
         """Hover trim: every tilt at 90 deg, thrusts the minimum-norm solution of weight and zero moment.
@@ -98,102 +84,6 @@ class VehicleConfig:
         return u
 
 
-@dataclass(frozen=True, eq=False)
-class AllocationSettings:
-    """The ``[allocation]`` table (Table 4 of the paper and the allocator choice).
-
-    ``wv`` is the Wv diagonal ordered as ``tau = [F_X, F_Z, M]`` (key ``wv_fx_fz_m``), read-only.
-    ``incremental_line_search`` damps CA2/CA3's increment (not in the paper; docs/decisions/allocators.md
-    ALL-3; False here = the paper, configs/fcs.toml sets it);
-    ``ca3_weighting`` says how Wv weights CA3's polar rows (see ``fcs.allocation.ca3``);
-    ``complementary_filter`` where CA2/CA3's §4.6 drift correction sits (see ``fcs.allocation.ca2``);
-    ``priority`` is ``"weighted"`` (the paper's Wv) or ``"strict"`` (sequential levels in ``strict_order``, a
-    permutation of ``("M", "F_Z", "F_X")``; see ``fcs.allocation.priority``).
-    """
-
-    method: str
-    gamma: float
-    i_max: int
-    wv: np.ndarray
-    wu_thrust: float
-    wu_tilt: float
-    complementary_gain: float
-    ca2_jacobian: str
-    incremental_line_search: bool = False
-    ca3_weighting: str = "cartesian"
-    complementary_filter: str = "before_wls"
-    priority: str = "weighted"
-    strict_order: tuple[str, ...] = STRICT_CHANNELS
-
-
-@dataclass(frozen=True)
-class NdiGains:
-    """The ``[ndi]`` table: inner-loop gains on y = [u, w, q] (Table 2)."""
-
-    k_u_per_s: float
-    k_w_per_s: float
-    k_q_per_s: float
-
-
-@dataclass(frozen=True)
-class OuterGains:
-    """The ``[outer]`` table: outer-loop gains (section 2.2.3, Table 2)."""
-
-    k_h_p_per_s: float
-    k_h_i_per_s2: float
-    k_theta_p_per_s: float
-    k_x_p_per_s: float
-    k_x_i_per_s2: float
-
-
-@dataclass(frozen=True)
-class EstimationSettings:
-    """The ``[estimation]`` table: which state source the FCS flies on and the EKF's noise model
-    (``fcs.estimation``; 1-sigma values, ``*_deg*`` keys converted to ``*_rad*`` fields here)."""
-
-    estimator: str                                      # "truth" (plant ODOMETRY) | "ekf" (HIL_SENSOR / HIL_GPS)
-    accel_noise_m_per_s2: float                         # white noise per 10 ms sample
-    accel_model_error_m_per_s2: float                   # specific force change within a step the trapezoid misses
-    accel_bias_sigma_m_per_s2: float                    # initial bias uncertainty
-    accel_bias_random_walk_m_per_s2_per_sqrt_s: float
-    gyro_noise_rad_per_s: float
-    gyro_bias_sigma_rad_per_s: float
-    gyro_bias_random_walk_rad_per_s_per_sqrt_s: float
-    theta_initial_sigma_rad: float                      # pitch uncertainty when the filter starts (level start)
-    baro_noise_m: float
-    baro_lag_s: float
-    gps_position_noise_horizontal_m: float
-    gps_position_noise_vertical_m: float
-    gps_velocity_noise_m_per_s: float
-    gps_max_latency_s: float                            # how far back a fix may be fused (buffer and replay)
-    start_sigma_m: float                                # control starts once x and h are known this well
-    start_sigma_theta_rad: float                        # ... and theta this well
-    baro_gate_chi2: float                               # innovation gates (normalised innovation squared)
-    gps_gate_chi2: float
-    effectiveness_threshold: float                      # WRONG below this thrust effectiveness (fcs.effectiveness)
-    effectiveness_hold_s: float                         # ... for this long
-    effectiveness_walk_per_sqrt_s: float                # random walk of the effectiveness filter
-    probe_trigger: float                                # probe co-located fans when their mean falls below this
-    probe_amplitude_n: float                            # zero-sum probe thrust amplitude
-    probe_slot_s: float                                 # duration of one probe pattern
-
-
-@dataclass(frozen=True)
-class FcsConfig:
-    """The FCS settings file (``configs/fcs.toml``); ``estimation`` is None when it has no [estimation] table
-    (the FCS then flies on the plant's true state only)."""
-
-    control_period_s: float
-    allocation: AllocationSettings
-    ndi: NdiGains
-    outer: OuterGains
-    pilot_limits: PilotLimits
-    estimation: EstimationSettings | None = None
-
-
-_OUTER_KEYS = ("k_h_p_per_s", "k_h_i_per_s2", "k_theta_p_per_s", "k_x_p_per_s", "k_x_i_per_s2")
-
-
 def load_vehicle(path: str | Path) -> VehicleConfig:
     """Read a vehicle file (``configs/vehicles/*.toml``, :mod:`plumbing.vehicle`) into the onboard model.
 
@@ -214,83 +104,11 @@ def load_vehicle(path: str | Path) -> VehicleConfig:
         inconsistent key.
     """
     read = load_vehicle_file(path)
-    return VehicleConfig(
-        name=read.name,
-        mass_kg=read.mass_kg,
-        gravity_m_per_s2=read.gravity_m_per_s2,
-        inertia_yy_kg_m2=read.inertia_yy_kg_m2,
-        thruster_names=read.thruster_names,
-        position_x_m=read.position_x_m,
-        u_min=read.u_min,
-        u_max=read.u_max,
-        rate_limit=read.rate_limit,
-        omega_n_rad_per_s=read.omega_n_rad_per_s,
-        zeta=read.zeta,
-    )
-
-
-def _load_allocation(table: Table) -> AllocationSettings:
-    settings = AllocationSettings(
-        method=table.string("method", choices=METHOD_NAMES),
-        gamma=table.number("gamma", gt=0.0),
-        i_max=table.integer("i_max", ge=1),
-        wv=readonly_floats(table.numbers("wv_fx_fz_m", length=3, gt=0.0)),
-        wu_thrust=table.number("wu_thrust", gt=0.0),
-        wu_tilt=table.number("wu_tilt", gt=0.0),
-        complementary_gain=table.number("complementary_gain", ge=0.0, le=1.0),
-        ca2_jacobian=table.string("ca2_jacobian", choices=CA2_JACOBIANS),
-        incremental_line_search=table.boolean("incremental_line_search"),
-        ca3_weighting=table.string("ca3_weighting", choices=CA3_WEIGHTINGS),
-        complementary_filter=table.string("complementary_filter", choices=COMPLEMENTARY_FILTERS),
-        priority=table.string("priority", choices=PRIORITIES),
-        strict_order=table.permutation("strict_order", STRICT_CHANNELS),
-    )
-    table.finish()
-    return settings
-
-
-def _load_estimation(table: Table) -> EstimationSettings:
-    def rad(name: str) -> float:
-        return math.radians(table.number(name, ge=0.0))
-
-    settings = EstimationSettings(
-        estimator=table.string("estimator", choices=ESTIMATORS),
-        accel_noise_m_per_s2=table.number("accel_noise_m_per_s2", gt=0.0),
-        accel_model_error_m_per_s2=table.number("accel_model_error_m_per_s2", ge=0.0),
-        accel_bias_sigma_m_per_s2=table.number("accel_bias_sigma_m_per_s2", gt=0.0),
-        accel_bias_random_walk_m_per_s2_per_sqrt_s=table.number("accel_bias_random_walk_m_per_s2_per_sqrt_s", ge=0.0),
-        gyro_noise_rad_per_s=math.radians(table.number("gyro_noise_deg_per_s", gt=0.0)),
-        gyro_bias_sigma_rad_per_s=math.radians(table.number("gyro_bias_sigma_deg_per_s", gt=0.0)),
-        gyro_bias_random_walk_rad_per_s_per_sqrt_s=rad("gyro_bias_random_walk_deg_per_s_per_sqrt_s"),
-        theta_initial_sigma_rad=math.radians(table.number("theta_initial_sigma_deg", gt=0.0)),
-        baro_noise_m=table.number("baro_noise_m", gt=0.0),
-        baro_lag_s=table.number("baro_lag_s", ge=0.0),
-        gps_position_noise_horizontal_m=table.number("gps_position_noise_horizontal_m", gt=0.0),
-        gps_position_noise_vertical_m=table.number("gps_position_noise_vertical_m", gt=0.0),
-        gps_velocity_noise_m_per_s=table.number("gps_velocity_noise_m_per_s", gt=0.0),
-        gps_max_latency_s=table.number("gps_max_latency_s", gt=0.0, le=2.0),
-        start_sigma_m=table.number("start_sigma_m", gt=0.0),
-        start_sigma_theta_rad=math.radians(table.number("start_sigma_theta_deg", gt=0.0)),
-        baro_gate_chi2=table.number("baro_gate_chi2", gt=0.0),
-        gps_gate_chi2=table.number("gps_gate_chi2", gt=0.0),
-        effectiveness_threshold=table.number("effectiveness_threshold", gt=0.0, le=1.0),
-        effectiveness_hold_s=table.number("effectiveness_hold_s", ge=0.0),
-        effectiveness_walk_per_sqrt_s=table.number("effectiveness_walk_per_sqrt_s", ge=0.0),
-        probe_trigger=table.number("probe_trigger", gt=0.0, le=1.0),
-        probe_amplitude_n=table.number("probe_amplitude_n", ge=0.0),
-        probe_slot_s=table.number("probe_slot_s", gt=0.0),
-    )
-    table.finish()
-    return settings
+    return VehicleConfig(**{field.name: getattr(read, field.name) for field in fields(VehicleFile)})
 
 
 def load_fcs(path: str | Path) -> FcsConfig:
-    """Read the FCS settings file (``configs/fcs.toml``) into an :class:`FcsConfig`.
-
-    Parameters
-    ----------
-    path
-        The TOML file with tables ``[timing]``, ``[allocation]``, ``[ndi]``, ``[outer]``, ``[pilot_limits]``.
+    """Read the FCS settings file (``configs/fcs.toml``; schema and errors: :mod:`plumbing.fcs_settings`).
 
     Returns
     -------
@@ -302,39 +120,4 @@ def load_fcs(path: str | Path) -> FcsConfig:
     ConfigError
         Naming the file, the key and the reason, for any unknown, missing, mistyped or out-of-range key.
     """
-    root = Table(path, "", read_toml(path), ("timing", "allocation", "ndi", "outer", "pilot_limits", "estimation"))
-    timing = Table(path, "timing", root.raw("timing"), ("control_period_s",))
-    control_period_s = timing.number("control_period_s", gt=0.0)
-    timing.finish()
-    allocation = _load_allocation(Table(path, "allocation", root.raw("allocation"), None))
-
-    ndi_table = Table(path, "ndi", root.raw("ndi"), ("k_u_per_s", "k_w_per_s", "k_q_per_s"))
-    ndi = NdiGains(
-        k_u_per_s=ndi_table.number("k_u_per_s", gt=0.0),
-        k_w_per_s=ndi_table.number("k_w_per_s", gt=0.0),
-        k_q_per_s=ndi_table.number("k_q_per_s", gt=0.0),
-    )
-    ndi_table.finish()
-
-    outer_table = Table(path, "outer", root.raw("outer"), _OUTER_KEYS)
-    outer = OuterGains(
-        k_h_p_per_s=outer_table.number("k_h_p_per_s", gt=0.0),
-        k_h_i_per_s2=outer_table.number("k_h_i_per_s2", ge=0.0),
-        k_theta_p_per_s=outer_table.number("k_theta_p_per_s", gt=0.0),
-        k_x_p_per_s=outer_table.number("k_x_p_per_s", gt=0.0),
-        k_x_i_per_s2=outer_table.number("k_x_i_per_s2", ge=0.0),
-    )
-    outer_table.finish()
-
-    pilot_limits = read_pilot_limits(Table(path, "pilot_limits", root.raw("pilot_limits"), PILOT_LIMIT_KEYS))
-    estimation = (_load_estimation(Table(path, "estimation", root.raw("estimation"), None))
-                  if root.has("estimation") else None)
-    root.finish()
-    return FcsConfig(
-        control_period_s=control_period_s,
-        allocation=allocation,
-        ndi=ndi,
-        outer=outer,
-        pilot_limits=pilot_limits,
-        estimation=estimation,
-    )
+    return load_fcs_settings(path)

@@ -4,9 +4,9 @@ The FCS still enforces its Table 2 limits (it refuses an out-of-range setpoint w
 them first so that a bad setpoint or ACM fails before anything flies, with the reason (docs/decisions/ground.md
 GND-3). Where the ranges come from:
 
-- ``vtol-sim``: from the FCS config file it passes to the FCS, its ``[pilot_limits]`` read by the reader the FCS
-  reads them with (:func:`plumbing.pilot_limits.load_pilot_limits`), which also refuses a bad ``[pilot_limits]``
-  before any process starts;
+- ``vtol-sim``: from the FCS config file it passes to the FCS, read whole by the reader the FCS reads it with
+  (:func:`plumbing.fcs_settings.load_fcs_settings`), which refuses a bad key in any of its tables before any
+  process starts, worded as the FCS words it;
 - ``vtol-gcs``: from the read-only ``LIM_*`` parameters the FCS publishes (:data:`plumbing.pilot_limits.LIMIT_NAMES`).
 
 Rates are not checked: the FCS clips a ramp rate to its limit (with a note) rather than refusing it.
@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from ground.acm import Acm, AcmEvent, PitchEvent, PositionEvent, VelocityEvent
-from plumbing.pilot_limits import LIMIT_NAMES, limit_params, load_pilot_limits
+from plumbing.fcs_settings import load_fcs_settings
+from plumbing.pilot_limits import LIMIT_NAMES, limit_params
 from plumbing.tables import ConfigError
 
 __all__ = ["LimitsError", "SetpointLimits", "check_acm", "first_problem", "from_fcs_config", "from_params",
@@ -30,7 +31,7 @@ _TOLERANCE = 1e-9  # relative, as the FCS's own range check (a limit given in de
 
 
 class LimitsError(ValueError):
-    """The FCS config's pilot limits could not be read (the reader's one line), or the limits are malformed."""
+    """The FCS config could not be read (the reader's one line), or the limits are malformed."""
 
 
 @dataclass(frozen=True)
@@ -63,19 +64,20 @@ def from_params(read: Callable[[str], float], source: str = "the FCS's LIM_* par
 
 
 def from_fcs_config(config: str | Path) -> SetpointLimits:
-    """The limits of FCS config ``config`` (its ``[pilot_limits]``, read as the FCS reads them, in this process).
+    """The limits of FCS config ``config`` (its ``[pilot_limits]``), the whole file read as the FCS reads it, in this
+    process.
 
     Raises
     ------
     LimitsError
         ``--fcs-config: `` and the reader's one-line reason when it refuses the file (a missing file, invalid TOML,
-        an unknown or out-of-range key in ``[pilot_limits]``, ...).
+        an unknown, missing, mistyped or out-of-range key in any table: ``[ndi]``, ``[allocation]``, ...).
     """
     try:
-        pilot_limits = load_pilot_limits(config)
+        settings = load_fcs_settings(config)
     except ConfigError as exc:
         raise LimitsError(f"--fcs-config: {exc}") from None
-    return _from_values(limit_params(pilot_limits), str(config))
+    return _from_values(limit_params(settings.pilot_limits), str(config))
 
 
 def _outside(value: float, low: float, high: float) -> bool:

@@ -3,19 +3,18 @@
 The FCS enforces these setpoint ranges (it refuses a setpoint outside them, with the reason) and publishes them as
 read-only parameters (:data:`LIMIT_PARAMS`: names, ranges and what each is, written here once). The ground station
 checks setpoints and ACM files against the same ranges before it sends anything: ``vtol-sim`` reads them from the
-``--fcs-config`` it passes to the FCS (:func:`load_pilot_limits`, refusing a bad ``[pilot_limits]`` before any
-process starts), ``vtol-gcs`` from the FCS's ``LIM_*`` parameters.
+``--fcs-config`` it passes to the FCS (:func:`plumbing.fcs_settings.load_fcs_settings`, refusing a bad file before
+any process starts), ``vtol-gcs`` from the FCS's ``LIM_*`` parameters.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
-from plumbing.tables import Table, read_toml
+from plumbing.tables import Table
 
-__all__ = ["PilotLimits", "PILOT_LIMIT_KEYS", "read_pilot_limits", "load_pilot_limits", "LimitParam", "LIMIT_PARAMS",
+__all__ = ["PilotLimits", "PILOT_LIMIT_KEYS", "read_pilot_limits", "LimitParam", "LIMIT_PARAMS",
            "LIMIT_NAMES", "limit_params"]
 
 PILOT_LIMIT_KEYS = ("airspeed_min_m_per_s", "airspeed_max_m_per_s", "airspeed_rate_limit_m_per_s2",
@@ -71,19 +70,6 @@ def read_pilot_limits(table: Table) -> PilotLimits:
     )
     table.finish()
     return limits
-
-
-def load_pilot_limits(path: str | Path) -> PilotLimits:
-    """The ``[pilot_limits]`` table of an FCS settings file (``configs/fcs.toml``); its other tables are the FCS's.
-
-    Raises
-    ------
-    ConfigError
-        Unreadable file, invalid TOML, no ``[pilot_limits]`` table, or a bad key in it (file, key and reason, worded
-        as the FCS words them).
-    """
-    root = Table(path, "", read_toml(path), None)
-    return read_pilot_limits(Table(path, "pilot_limits", root.raw("pilot_limits"), PILOT_LIMIT_KEYS))
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """Reading a TOML settings file table by table: typed getters whose every error names the file, the key and the
 reason (``configs/x.toml: thruster[1].tilt_min_deg: must be < tilt_max_deg (got 120.0 >= 100.0)``).
 
-The vehicle file's reader (:mod:`plumbing.vehicle`), the FCS settings file's (``fcs.config``) and its pilot limits'
-(:mod:`plumbing.pilot_limits`) are written with it, so the three word their errors alike.
+The vehicle file's reader (:mod:`plumbing.vehicle`), the FCS settings file's (:mod:`plumbing.fcs_settings`) and its
+pilot limits' (:mod:`plumbing.pilot_limits`) are written with it, so the three word their errors alike.
 """
 
 from __future__ import annotations
@@ -11,9 +11,11 @@ import difflib
 import math
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
-__all__ = ["ConfigError", "Table", "read_toml"]
+import numpy as np
+
+__all__ = ["ConfigError", "Table", "read_toml", "readonly_floats"]
 
 
 class ConfigError(ValueError):
@@ -162,3 +164,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "", f"invalid TOML ({exc})") from exc
+
+
+def readonly_floats(values: Iterable[float]) -> np.ndarray:
+    """A read-only float64 array of values read from a file (a copy: the settings read stay as read)."""
+    array = np.array(values, dtype=float)
+    array.setflags(write=False)
+    return array

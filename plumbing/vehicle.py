@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plumbing.tables import Table, read_toml
+from plumbing.tables import Table, read_toml, readonly_floats
 
 __all__ = ["VehicleFile", "load_vehicle_file", "VEHICLE_KEYS", "THRUSTER_KEYS"]
 
@@ -85,12 +85,6 @@ class VehicleFile:
     def actuator_names(self) -> tuple[str, ...]:
         """Names of the 2n actuators: "T_<thruster>" then "Gamma_<thruster>"."""
         return tuple(f"T_{n}" for n in self.thruster_names) + tuple(f"Gamma_{n}" for n in self.thruster_names)
-
-
-def _readonly(values: list[float]) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.setflags(write=False)
-    return array
 
 
 def load_vehicle_file(path: str | Path) -> VehicleFile:
@@ -161,10 +155,10 @@ def load_vehicle_file(path: str | Path) -> VehicleFile:
         gravity_m_per_s2=gravity,
         inertia_yy_kg_m2=inertia,
         thruster_names=tuple(names),
-        position_x_m=_readonly(position_x_m),
-        u_min=_readonly(thrust_min + tilt_min),
-        u_max=_readonly(thrust_max + tilt_max),
-        rate_limit=_readonly(thrust_rate + tilt_rate),
-        omega_n_rad_per_s=_readonly(thrust_omega + tilt_omega),
-        zeta=_readonly(thrust_zeta + tilt_zeta),
+        position_x_m=readonly_floats(position_x_m),
+        u_min=readonly_floats(thrust_min + tilt_min),
+        u_max=readonly_floats(thrust_max + tilt_max),
+        rate_limit=readonly_floats(thrust_rate + tilt_rate),
+        omega_n_rad_per_s=readonly_floats(thrust_omega + tilt_omega),
+        zeta=readonly_floats(thrust_zeta + tilt_zeta),
     )

@@ -1,4 +1,4 @@
-"""plumbing.vehicle: the one reader of the vehicle files. Both vehicles load in SI units into read-only arrays, every
+"""plumbing.vehicle: the one reader of the vehicle files (and the file-level errors of both readers). Both vehicles load in SI units into read-only arrays, every
 class of bad input is refused naming file, key and reason, and the FCS's model, the plant's truth and the ground's
 limits are the file's values."""
 
@@ -12,22 +12,12 @@ import numpy as np
 import pytest
 import tomli_w
 
+from plumbing.fcs_settings import load_fcs_settings
 from plumbing.tables import ConfigError
 from plumbing.vehicle import VehicleFile, load_vehicle_file
 from tests.paths import PAPER_TOML as PAPER
 from tests.paths import SIX_FAN_TOML as SIX_FAN
-from tests.toml_files import mutated, read_toml, write_toml
-
-
-def _expect(loader: Any, path: Path, key: str, fragment: str) -> ConfigError:
-    with pytest.raises(ConfigError) as info:
-        loader(path)
-    error = info.value
-    assert error.path == str(path)
-    assert error.key == key
-    assert fragment in error.reason, error.reason
-    assert str(error).startswith(f"{path}: {key}: " if key else f"{path}: ")
-    return error
+from tests.toml_files import expect_config_error, mutated, read_toml, write_toml
 
 
 # ---------------------------------------------------------------- the real files
@@ -92,17 +82,19 @@ def test_roundtrip_writer_reproduces_the_file(tmp_path: Path) -> None:
     np.testing.assert_array_equal(again.u_max, load_vehicle_file(SIX_FAN).u_max)
 
 
-# ---------------------------------------------------------------- file-level errors
+# ---------------------------------------------------------------- file-level errors (the vehicle's and fcs.toml's reader)
 
 
-def test_missing_file(tmp_path: Path) -> None:
-    _expect(load_vehicle_file, tmp_path / "nope.toml", "", "cannot read")
+@pytest.mark.parametrize("loader", [load_vehicle_file, load_fcs_settings], ids=["vehicle", "fcs_settings"])
+def test_missing_file(tmp_path: Path, loader: Any) -> None:
+    expect_config_error(loader, tmp_path / "nope.toml", "", "cannot read")
 
 
-def test_invalid_toml(tmp_path: Path) -> None:
+@pytest.mark.parametrize("loader", [load_vehicle_file, load_fcs_settings], ids=["vehicle", "fcs_settings"])
+def test_invalid_toml(tmp_path: Path, loader: Any) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[vehicle\nname = 1\n")
-    _expect(load_vehicle_file, path, "", "invalid TOML")
+    expect_config_error(loader, path, "", "invalid TOML")
 
 
 # ---------------------------------------------------------------- errors
@@ -147,13 +139,13 @@ def test_invalid_toml(tmp_path: Path) -> None:
 )
 def test_vehicle_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
     path = write_toml(tmp_path, mutated(PAPER, edit))
-    _expect(load_vehicle_file, path, key, fragment)
+    expect_config_error(load_vehicle_file, path, key, fragment)
 
 
 def test_thruster_not_an_array_of_tables(tmp_path: Path) -> None:
     path = tmp_path / "v.toml"
     path.write_text("thruster = 3\n" + tomli_w.dumps({"vehicle": read_toml(PAPER)["vehicle"]}))
-    _expect(load_vehicle_file, path, "thruster", "array of tables")
+    expect_config_error(load_vehicle_file, path, "thruster", "array of tables")
 
 
 def test_error_message_format(tmp_path: Path) -> None:

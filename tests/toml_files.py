@@ -8,7 +8,10 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
+import pytest
 import tomli_w
+
+from plumbing.tables import ConfigError
 
 
 def read_toml(path: Path) -> dict[str, Any]:
@@ -29,3 +32,16 @@ def mutated(path: Path, edit: Callable[[dict[str, Any]], object]) -> dict[str, A
     document = copy.deepcopy(read_toml(path))
     edit(document)
     return document
+
+
+def expect_config_error(loader: Callable[[Path], object], path: Path, key: str, fragment: str) -> ConfigError:
+    """The :class:`ConfigError` ``loader(path)`` raises, checked to name ``path`` and ``key`` and to give a reason
+    containing ``fragment``, worded ``<path>: <key>: <reason>`` (``<path>: <reason>`` when ``key`` is empty)."""
+    with pytest.raises(ConfigError) as info:
+        loader(path)
+    error = info.value
+    assert error.path == str(path)
+    assert error.key == key
+    assert fragment in error.reason, error.reason
+    assert str(error) == (f"{path}: {key}: {error.reason}" if key else f"{path}: {error.reason}")
+    return error

@@ -145,15 +145,13 @@ def test_ctrl_c_stops_plant_and_fcs(tmp_path: Path) -> None:
 
 
 def test_bad_fcs_config_is_refused_before_any_process(tmp_path: Path) -> None:
-    """Bad pilot limits in --fcs-config are judged up front (exit 2), as the FCS judges them, not after the
-    processes start; a process crashing during a run is named by tests/ground/test_sim.py."""
+    """A bad --fcs-config is judged by the FCS's own reader up front (exit 2), not after the processes start;
+    a process crashing during a run is named by tests/ground/test_sim.py."""
     bad = tmp_path / "fcs.toml"
-    text = (ROOT / "configs" / "fcs.toml").read_text()
-    bad.write_text(text.replace("pitch_limit_deg = 10.0", "pitch_limit_deg = -3.0"))
+    bad.write_text((ROOT / "configs" / "fcs.toml").read_text().replace("i_max = 10", "i_max = -3"))
     instance = find_free_instance(random.Random())
     result = sim("run", str(short_acm(tmp_path)), "--allocator", "ca2", "--out", str(tmp_path / "o"),
                  "--fcs-config", str(bad), "--instance", str(instance), "--no-progress", timeout_s=120)
     assert result.returncode == 2
-    expected = f"error: --fcs-config: {bad}: pilot_limits.pitch_limit_deg: must be > 0.0 (got -3.0)"
-    assert result.stderr.strip() == expected
+    assert result.stderr.strip() == f"error: --fcs-config: {bad}: allocation.i_max: must be >= 1 (got -3)"
     assert processes_of_instance(instance) == [] and not (tmp_path / "o").exists()

@@ -1,58 +1,36 @@
-"""fcs.config: the onboard model of both vehicles and fcs.toml load; every class of bad fcs.toml is rejected naming
-file, key, reason (the vehicle file's errors: tests/test_vehicle.py)."""
+"""fcs.config: the onboard model of both vehicles, built from the one vehicle reader (its values and errors:
+tests/test_vehicle.py), and its hover trim; fcs.toml's reader and its errors: tests/test_fcs_settings.py."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from fcs.config import FcsConfig, VehicleConfig, load_fcs, load_vehicle
-from plumbing.tables import ConfigError
-from tests.paths import FCS_TOML as FCS
+from fcs.config import VehicleConfig, load_vehicle
+from plumbing.vehicle import VehicleFile
 from tests.paths import PAPER_TOML as PAPER
 from tests.paths import SIX_FAN_TOML as SIX_FAN
-from tests.toml_files import mutated, read_toml, write_toml
+from tests.toml_files import mutated, write_toml
 
 
-def _expect(loader: Any, path: Path, key: str, fragment: str) -> ConfigError:
-    with pytest.raises(ConfigError) as info:
-        loader(path)
-    error = info.value
-    assert error.path == str(path)
-    assert error.key == key
-    assert fragment in error.reason, error.reason
-    assert str(error).startswith(f"{path}: {key}: " if key else f"{path}: ")
-    return error
-
-
-# ---------------------------------------------------------------- the real files
-
-
-def test_paper_vehicle_loads_in_si_units() -> None:
+def test_the_onboard_model_is_the_vehicle_file_read() -> None:
     vehicle = load_vehicle(PAPER)
-    assert isinstance(vehicle, VehicleConfig)
-    assert vehicle.name == "paper"
-    assert vehicle.n_thrusters == 2
-    assert vehicle.thruster_names == ("canard", "wing")
-    np.testing.assert_allclose(vehicle.position_x_m, [1.0, -1.0])
-    np.testing.assert_allclose(vehicle.u_min, [0.0, 0.0, math.radians(-30.0), 0.0])
-    np.testing.assert_allclose(vehicle.u_max, [5.7, 5.7, math.radians(100.0), math.radians(100.0)])
-    np.testing.assert_allclose(vehicle.rate_limit, [4.0, 4.0, math.radians(30.0), math.radians(30.0)])
-    np.testing.assert_allclose(vehicle.omega_n_rad_per_s, [25.0, 25.0, 20.0, 20.0])
-    np.testing.assert_allclose(vehicle.zeta, [1.0] * 4)
-    assert vehicle.mass_kg == 1.0 and vehicle.gravity_m_per_s2 == 9.81 and vehicle.inertia_yy_kg_m2 == 2.0
-    np.testing.assert_allclose(vehicle.hover_trim(), [4.905, 4.905, math.pi / 2, math.pi / 2], atol=1e-12)
+    assert isinstance(vehicle, VehicleConfig) and isinstance(vehicle, VehicleFile) and vehicle.path == PAPER
+    with pytest.raises(ValueError):
+        vehicle.u_max[0] = 10.0
+    with pytest.raises(AttributeError):
+        vehicle.mass_kg = 2.0  # type: ignore[misc]
 
 
-def test_six_fan_loads_and_hover_trim_is_1_635_n_per_fan() -> None:
+def test_paper_hover_trim_is_half_the_weight_per_thruster_at_90_deg() -> None:
+    np.testing.assert_allclose(load_vehicle(PAPER).hover_trim(), [4.905, 4.905, math.pi / 2, math.pi / 2], atol=1e-12)
+
+
+def test_six_fan_hover_trim_is_1_635_n_per_fan() -> None:
     vehicle = load_vehicle(SIX_FAN)
-    assert vehicle.n_thrusters == 6
-    assert vehicle.u_min.shape == (12,) and vehicle.u_max.shape == (12,) and vehicle.rate_limit.shape == (12,)
     trim = vehicle.hover_trim()
     np.testing.assert_allclose(trim[:6], 1.635, atol=1e-12)
     np.testing.assert_allclose(trim[6:], math.pi / 2, atol=1e-15)
@@ -61,120 +39,8 @@ def test_six_fan_loads_and_hover_trim_is_1_635_n_per_fan() -> None:
     assert abs(float(vehicle.position_x_m @ trim[:6])) < 1e-12
 
 
-def test_vehicle_arrays_are_read_only_and_config_frozen() -> None:
-    vehicle = load_vehicle(PAPER)
-    with pytest.raises(ValueError):
-        vehicle.u_max[0] = 10.0
-    with pytest.raises(AttributeError):
-        vehicle.mass_kg = 2.0  # type: ignore[misc]
-
-
-def test_paper_profile_differs_from_the_default_in_the_four_allocator_choices_only() -> None:
-    """configs/fcs_paper.toml is the paper as written (issue 12): everything else equal to configs/fcs.toml."""
-    default, paper = load_fcs(FCS), load_fcs(FCS.parent / "fcs_paper.toml")
-    a = paper.allocation
-    assert (a.ca2_jacobian, a.incremental_line_search, a.ca3_weighting, a.complementary_filter) == (
-        "finite_difference", False, "paper", "after_wls")
-    changed = {"ca2_jacobian", "incremental_line_search", "ca3_weighting", "complementary_filter"}
-    for name in dataclasses.asdict(default.allocation):
-        if name not in changed:
-            np.testing.assert_array_equal(getattr(a, name), getattr(default.allocation, name), err_msg=name)
-    for field in dataclasses.fields(default):
-        if field.name != "allocation":
-            assert getattr(paper, field.name) == getattr(default, field.name), field.name
-
-
-def test_fcs_toml_loads() -> None:
-    config = load_fcs(FCS)
-    assert isinstance(config, FcsConfig)
-    assert config.control_period_s == 0.01
-    a = config.allocation
-    assert a.method == "ca2" and a.gamma == 1e6 and a.i_max == 10
-    np.testing.assert_allclose(a.wv, [1.0, 2.0, 10.0])
-    assert not a.wv.flags.writeable
-    assert a.wu_thrust == 1.0 and a.wu_tilt == 1.0 and a.complementary_gain == 0.95
-    assert a.ca2_jacobian == "analytic"
-    assert a.incremental_line_search is True and a.ca3_weighting == "cartesian"
-    assert a.complementary_filter == "before_wls"
-    assert config.ndi.k_q_per_s == 1.5
-    assert config.outer.k_x_i_per_s2 == 0.005
-    assert config.pilot_limits.pitch_limit_rad == pytest.approx(math.radians(10.0))
-    assert config.pilot_limits.pitch_rate_limit_rad_per_s == pytest.approx(math.radians(0.4))
-    assert config.pilot_limits.flight_path_min_rad == pytest.approx(math.radians(-2.0))
-    assert config.pilot_limits.altitude_max_m == 3000.0
-
-
-def test_roundtrip_writer_reproduces_the_files(tmp_path: Path) -> None:
-    # the mutation tests below rely on this writer: unmodified data must load to the same values
-    assert load_fcs(write_toml(tmp_path, read_toml(FCS), "f.toml")).pilot_limits == load_fcs(FCS).pilot_limits
-
-
-# ---------------------------------------------------------------- file-level errors (the vehicle's: tests/test_vehicle.py)
-
-
-def test_invalid_toml(tmp_path: Path) -> None:
-    path = tmp_path / "bad.toml"
-    path.write_text("[vehicle\nname = 1\n")
-    _expect(load_fcs, path, "", "invalid TOML")
-
-
 def test_hover_trim_outside_limits_raises(tmp_path: Path) -> None:
     data = mutated(PAPER, lambda d: d["vehicle"].__setitem__("mass_kg", 2.0))  # needs 9.81 N per fan > 5.7
     vehicle = load_vehicle(write_toml(tmp_path, data))
     with pytest.raises(ValueError, match="outside the position limits"):
         vehicle.hover_trim()
-
-
-# ---------------------------------------------------------------- fcs.toml errors
-
-
-@pytest.mark.parametrize(
-    ("edit", "key", "fragment"),
-    [
-        (lambda d: d["allocation"].__setitem__("method", "ca4"), "allocation.method", "must be one of pinv, ca1, ca2, ca3"),
-        (lambda d: d["allocation"].__setitem__("ca2_jacobian", "numeric"), "allocation.ca2_jacobian", "must be one of"),
-        (lambda d: d["allocation"].__setitem__("gamma", 0.0), "allocation.gamma", "> 0"),
-        (lambda d: d["allocation"].__setitem__("i_max", 0), "allocation.i_max", ">= 1"),
-        (lambda d: d["allocation"].__setitem__("i_max", 10.0), "allocation.i_max", "must be an integer"),
-        (lambda d: d["allocation"].__setitem__("i_max", True), "allocation.i_max", "must be an integer"),
-        (lambda d: d["allocation"].__setitem__("wv_fx_fz_m", [1.0, 2.0]), "allocation.wv_fx_fz_m", "length 3"),
-        (lambda d: d["allocation"].__setitem__("wv_fx_fz_m", [1.0, 0.0, 10.0]), "allocation.wv_fx_fz_m", "element 1"),
-        (lambda d: d["allocation"].__setitem__("wv_fx_fz_m", [1.0, True, 10.0]), "allocation.wv_fx_fz_m", "element 1 must be a number"),
-        (lambda d: d["allocation"].__setitem__("wv_fx_fz_m", 1.0), "allocation.wv_fx_fz_m", "array of 3"),
-        (lambda d: d["allocation"].__setitem__("wu_tilt", -1.0), "allocation.wu_tilt", "> 0"),
-        (lambda d: d["allocation"].__setitem__("wu_thrust", 0.0), "allocation.wu_thrust", "> 0"),
-        (lambda d: d["allocation"].__setitem__("complementary_gain", 1.5), "allocation.complementary_gain", "<= 1"),
-        (lambda d: d["allocation"].__setitem__("complementary_gain", -0.1), "allocation.complementary_gain", ">= 0"),
-        (lambda d: d["allocation"].__setitem__("gama", 1.0), "allocation.gama", "unknown key"),
-        (lambda d: d["allocation"].__setitem__("incremental_line_search", 1), "allocation.incremental_line_search", "true or false"),
-        (lambda d: d["allocation"].pop("incremental_line_search"), "allocation.incremental_line_search", "missing"),
-        (lambda d: d["allocation"].__setitem__("ca3_weighting", "polar"), "allocation.ca3_weighting", "must be one of cartesian, paper"),
-        (lambda d: d["allocation"].__setitem__("complementary_filter", "after"), "allocation.complementary_filter",
-         "must be one of before_wls, after_wls"),
-        (lambda d: d["allocation"].pop("complementary_filter"), "allocation.complementary_filter", "missing"),
-        (lambda d: d["allocation"].pop("gamma"), "allocation.gamma", "missing"),
-        (lambda d: d["timing"].__setitem__("control_period_s", 0.0), "timing.control_period_s", "> 0"),
-        (lambda d: d["timing"].__setitem__("control_period_s", False), "timing.control_period_s", "must be a number"),
-        (lambda d: d.pop("ndi"), "ndi", "missing"),
-        (lambda d: d["ndi"].__setitem__("k_q_per_s", 0.0), "ndi.k_q_per_s", "> 0"),
-        (lambda d: d["outer"].__setitem__("k_h_i_per_s2", -0.2), "outer.k_h_i_per_s2", ">= 0"),
-        (lambda d: d["outer"].__setitem__("k_theta_p_per_s", "1.5"), "outer.k_theta_p_per_s", "must be a number"),
-        (lambda d: d["pilot_limits"].__setitem__("airspeed_min_m_per_s", 90.0), "pilot_limits.airspeed_min_m_per_s", "must be < airspeed_max_m_per_s"),
-        (lambda d: d["pilot_limits"].__setitem__("flight_path_min_deg", 5.0), "pilot_limits.flight_path_min_deg", "must be < flight_path_max_deg"),
-        (lambda d: d["pilot_limits"].__setitem__("altitude_max_m", -2000.0), "pilot_limits.altitude_min_m", "must be < altitude_max_m"),
-        (lambda d: d["pilot_limits"].__setitem__("pitch_rate_limit_deg_per_s", 0.0), "pilot_limits.pitch_rate_limit_deg_per_s", "> 0"),
-        (lambda d: d["pilot_limits"].__setitem__("climb_rate_max_m_per_s", -5.0), "pilot_limits.climb_rate_max_m_per_s", "> 0"),
-        (lambda d: d["pilot_limits"].__setitem__("pitch_limit_deg", 0.0), "pilot_limits.pitch_limit_deg", "> 0"),
-        (lambda d: d["pilot_limits"].__setitem__("pitch_limit_rad", 0.1), "pilot_limits.pitch_limit_rad", "unknown key"),
-        (lambda d: d.__setitem__("plant", {"seed": 1}), "plant", "unknown key"),
-    ],
-)
-def test_fcs_errors(tmp_path: Path, edit: Any, key: str, fragment: str) -> None:
-    path = write_toml(tmp_path, mutated(FCS, edit))
-    _expect(load_fcs, path, key, fragment)
-
-
-@pytest.mark.parametrize("method", ["pinv", "ca1", "ca2", "ca3"])
-def test_every_method_name_is_accepted(tmp_path: Path, method: str) -> None:
-    path = write_toml(tmp_path, mutated(FCS, lambda d: d["allocation"].__setitem__("method", method)))
-    assert load_fcs(path).allocation.method == method

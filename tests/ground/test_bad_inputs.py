@@ -12,11 +12,13 @@ from pathlib import Path
 
 import pytest
 
+from fcs.config import load_fcs
 from ground.link import GroundLink
 from plumbing.dialect import tlog_reader
 from ground.operations import status_snapshot
 from ground.ports import ground_port
 from plumbing.pilot_limits import PILOT_LIMIT_KEYS
+from plumbing.tables import ConfigError
 from ground.sim import main as sim_main
 from tests.ground.test_fake_fcs import FakeFcs, free_udp_port, wait_for
 from tests.ground.test_gcs import instance  # noqa: F401 - the fixture
@@ -97,14 +99,23 @@ def test_sim_acm_outside_the_fcs_config_exits_2_before_any_process(capsys: pytes
 
 
 # ------------------------------------------------------------------------------------------- vtol-sim arguments
-def test_sim_fcs_config_typo_exits_2_up_front(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("k_u_per_s", "k_uu_per_s", "ndi.k_uu_per_s: unknown key (allowed: k_q_per_s, k_u_per_s, k_w_per_s)"),
+    ("i_max = 10", "i_max = -3", "allocation.i_max: must be >= 1 (got -3)"),
+    ("pitch_limit_deg", "pitch_limit_dg",
+     f"pilot_limits.pitch_limit_dg: unknown key (allowed: {', '.join(sorted(PILOT_LIMIT_KEYS))})"),
+], ids=["ndi", "allocation", "pilot_limits"])
+def test_sim_fcs_config_typo_exits_2_up_front(capsys: pytest.CaptureFixture[str], tmp_path: Path, old: str, new: str,
+                                              message: str) -> None:
+    """A bad key in any table of --fcs-config is refused before anything starts, worded as the FCS words it."""
     bad = tmp_path / "fcs.toml"
-    bad.write_text((REPO / "configs" / "fcs.toml").read_text().replace("pitch_limit_deg", "pitch_limit_dg", 1))
+    bad.write_text((REPO / "configs" / "fcs.toml").read_text().replace(old, new, 1))
     code = sim_main(["run", "acm1", "--allocator", "ca2", "--fcs-config", str(bad), "--out", str(tmp_path / "out")])
     assert code == 2
-    allowed = ", ".join(sorted(PILOT_LIMIT_KEYS))
-    assert one_line(capsys.readouterr().err) == (
-        f"error: --fcs-config: {bad}: pilot_limits.pitch_limit_dg: unknown key (allowed: {allowed})")
+    assert one_line(capsys.readouterr().err) == f"error: --fcs-config: {bad}: {message}"
+    with pytest.raises(ConfigError) as fcs_refusal:  # the FCS's own loader, word for word
+        load_fcs(bad)
+    assert str(fcs_refusal.value) == f"{bad}: {message}"
     assert not (tmp_path / "out").exists()
 
 
