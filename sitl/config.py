@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -65,59 +65,27 @@ class PlantConfigError(ValueError):
 
 
 @dataclass(frozen=True, eq=False)
-class PlantVehicle:
-    """The plant's truth parameters, SI units, actuators ordered as u = [T_1..T_n, Gamma_1..Gamma_n].
+class PlantVehicle(VehicleFile):
+    """The plant's truth parameters: the vehicle file's values (:class:`~plumbing.vehicle.VehicleFile`: SI units,
+    read-only arrays, actuators ordered as u = [T_1..T_n, Gamma_1..Gamma_n]) with a truth override applied on top.
 
     Attributes
     ----------
-    name
-        Vehicle name from the file.
-    mass_kg, gravity_m_per_s2, inertia_yy_kg_m2
-        Rigid-body constants of eqs (6)-(8) (truth: the override may change mass and inertia).
-    thruster_names
-        One name per thruster, in actuator order.
-    position_x_m
-        (n,) true signed thruster positions on the body x axis (fore +), the moment arms of DESIGN §2.
+    mass_kg, inertia_yy_kg_m2, position_x_m
+        Truth: the override may change them (the true signed moment arms of DESIGN §2, eqs (6)-(8)).
     thrust_scale
         (n,) true thrust per unit actuator thrust (1 unless overridden): force = scale * actuator thrust.
-    u_min, u_max
-        (2n,) position limits (N, rad).
-    rate_limit
-        (2n,) symmetric rate limits (N/s, rad/s).
-    omega_n_rad_per_s, zeta
-        (2n,) second-order actuator natural frequency and damping ratio.
-    source_path
-        The vehicle file.
     truth_path
         The override file applied on top, or None.
-
-    All arrays are read-only.
     """
 
-    name: str
-    mass_kg: float
-    gravity_m_per_s2: float
-    inertia_yy_kg_m2: float
-    thruster_names: tuple[str, ...]
-    position_x_m: np.ndarray
     thrust_scale: np.ndarray
-    u_min: np.ndarray
-    u_max: np.ndarray
-    rate_limit: np.ndarray
-    omega_n_rad_per_s: np.ndarray
-    zeta: np.ndarray
-    source_path: str
     truth_path: str | None = None
 
     @property
-    def n_thrusters(self) -> int:
-        """Number of thrusters n."""
-        return len(self.thruster_names)
-
-    @property
-    def n_actuators(self) -> int:
-        """Number of actuators 2n (a thrust and a tilt per thruster)."""
-        return 2 * len(self.thruster_names)
+    def source_path(self) -> str:
+        """The vehicle file."""
+        return str(self.path)
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,21 +159,8 @@ def _table(path: Path, key: str, value: object) -> dict[str, object]:
 
 def _from_file(read: VehicleFile) -> PlantVehicle:
     """The plant's truth parameters as the vehicle file gives them (every thrust scale 1)."""
-    return PlantVehicle(
-        name=read.name,
-        mass_kg=read.mass_kg,
-        gravity_m_per_s2=read.gravity_m_per_s2,
-        inertia_yy_kg_m2=read.inertia_yy_kg_m2,
-        thruster_names=read.thruster_names,
-        position_x_m=read.position_x_m,
-        thrust_scale=readonly(np.ones(read.n_thrusters)),
-        u_min=read.u_min,
-        u_max=read.u_max,
-        rate_limit=read.rate_limit,
-        omega_n_rad_per_s=read.omega_n_rad_per_s,
-        zeta=read.zeta,
-        source_path=str(read.path),
-    )
+    values = {field.name: getattr(read, field.name) for field in fields(VehicleFile)}
+    return PlantVehicle(**values, thrust_scale=readonly(np.ones(read.n_thrusters)))
 
 
 # --------------------------------------------------------------------------------------- truth override

@@ -1,14 +1,14 @@
-"""sitl.config: both vehicles' truth in SI units; the truth override applies; bad override files give named errors
+"""sitl.config: both vehicles' truth is the vehicle file read; the truth override applies; bad override files give named errors
 (the vehicle file's errors: tests/test_vehicle.py)."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from plumbing.vehicle import VehicleFile
 from sitl.config import (
     PlantConfigError,
     apply_truth_override,
@@ -26,41 +26,14 @@ MISMATCH = CONFIGS / "plant" / "mismatch_example.toml"
 # ------------------------------------------------------------------------------------------ good files
 
 
-def test_paper_vehicle_in_si_units() -> None:
-    vehicle = load_vehicle(PAPER)
-    assert vehicle.name == "paper"
-    assert vehicle.n_thrusters == 2 and vehicle.n_actuators == 4
-    assert vehicle.thruster_names == ("canard", "wing")
-    assert (vehicle.mass_kg, vehicle.gravity_m_per_s2, vehicle.inertia_yy_kg_m2) == (1.0, 9.81, 2.0)
-    np.testing.assert_array_equal(vehicle.position_x_m, [1.0, -1.0])
-    np.testing.assert_array_equal(vehicle.thrust_scale, [1.0, 1.0])
-    np.testing.assert_allclose(vehicle.u_min, [0.0, 0.0, math.radians(-30.0), 0.0], rtol=0, atol=1e-15)
-    np.testing.assert_allclose(vehicle.u_max, [5.7, 5.7, math.radians(100.0), math.radians(100.0)],
-                               rtol=0, atol=1e-15)
-    np.testing.assert_allclose(vehicle.rate_limit, [4.0, 4.0, math.radians(30.0), math.radians(30.0)],
-                               rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(vehicle.omega_n_rad_per_s, [25.0, 25.0, 20.0, 20.0])
-    np.testing.assert_array_equal(vehicle.zeta, [1.0, 1.0, 1.0, 1.0])
-    assert vehicle.truth_path is None
-
-
-def test_six_fan_vehicle_shapes() -> None:
-    vehicle = load_vehicle(SIX_FAN)
-    assert vehicle.n_thrusters == 6
-    np.testing.assert_array_equal(vehicle.position_x_m, [1.2, 1.2, -0.6, -0.6, -0.6, -0.6])
-    for array in (vehicle.u_min, vehicle.u_max, vehicle.rate_limit, vehicle.omega_n_rad_per_s, vehicle.zeta):
-        assert array.shape == (12,)
-    np.testing.assert_allclose(vehicle.u_max[:6], 3.5)
-    np.testing.assert_allclose(vehicle.u_min[6:8], math.radians(-30.0))
-    np.testing.assert_allclose(vehicle.u_min[8:], 0.0)
-
-
-def test_arrays_are_read_only() -> None:
-    vehicle = load_vehicle(PAPER)
-    with pytest.raises(ValueError):
-        vehicle.u_max[0] = 10.0
-    with pytest.raises(ValueError):
-        vehicle.position_x_m[0] = 10.0
+def test_without_override_the_truth_is_the_vehicle_file_read() -> None:
+    """The values themselves: tests/test_vehicle.py (the FCS, the plant and the ground take the file's values)."""
+    for path, n in ((PAPER, 2), (SIX_FAN, 6)):
+        vehicle = load_vehicle(path)
+        assert isinstance(vehicle, VehicleFile) and vehicle.source_path == str(path) and vehicle.truth_path is None
+        np.testing.assert_array_equal(vehicle.thrust_scale, np.ones(n))
+        with pytest.raises(ValueError):
+            vehicle.thrust_scale[0] = 2.0
 
 
 def test_mismatch_example_applies_on_top() -> None:
