@@ -32,23 +32,9 @@ from plumbing.fcs_settings import (
 from plumbing.pilot_limits import PilotLimits
 from plumbing.vehicle import VehicleFile, load_vehicle_file
 
-__all__ = [
-    "AllocationSettings",
-    "EstimationSettings",
-    "ESTIMATORS",
-    "FcsConfig",
-    "NdiGains",
-    "OuterGains",
-    "PilotLimits",
-    "VehicleConfig",
-    "CA2_JACOBIANS",
-    "CA3_WEIGHTINGS",
-    "COMPLEMENTARY_FILTERS",
-    "PRIORITIES",
-    "STRICT_CHANNELS",
-    "load_fcs",
-    "load_vehicle",
-]
+__all__ = ["AllocationSettings", "EstimationSettings", "ESTIMATORS", "FcsConfig", "NdiGains", "OuterGains",
+           "PilotLimits", "VehicleConfig", "CA2_JACOBIANS", "CA3_WEIGHTINGS", "COMPLEMENTARY_FILTERS", "PRIORITIES",
+           "STRICT_CHANNELS", "load_fcs", "load_vehicle"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,39 +71,15 @@ class VehicleConfig(VehicleFile):
 
 
 def load_vehicle(path: str | Path) -> VehicleConfig:
-    """Read a vehicle file (``configs/vehicles/*.toml``, :mod:`plumbing.vehicle`) into the onboard model.
-
-    Parameters
-    ----------
-    path
-        The TOML file: a ``[vehicle]`` table and one ``[[thruster]]`` table per thruster, in actuator order.
-
-    Returns
-    -------
-    VehicleConfig
-        SI units; tilts in rad.
-
-    Raises
-    ------
-    ConfigError
-        Naming the file, the key and the reason, for any unknown, missing, mistyped, out-of-range or
-        inconsistent key.
-    """
+    """Read a vehicle file (``configs/vehicles/*.toml``) with its one reader,
+    :func:`plumbing.vehicle.load_vehicle_file` (schema, SI units and the :class:`~plumbing.tables.ConfigError`
+    naming file, key and reason there), into the onboard model."""
     read = load_vehicle_file(path)
     return VehicleConfig(**{field.name: getattr(read, field.name) for field in fields(VehicleFile)})
 
 
 def load_fcs(path: str | Path) -> FcsConfig:
-    """Read the FCS settings file (``configs/fcs.toml``; schema and errors: :mod:`plumbing.fcs_settings`).
-
-    Returns
-    -------
-    FcsConfig
-        SI units; angles in rad.
-
-    Raises
-    ------
-    ConfigError
-        Naming the file, the key and the reason, for any unknown, missing, mistyped or out-of-range key.
-    """
+    """Read the FCS settings file (``configs/fcs.toml``) with its one reader,
+    :func:`plumbing.fcs_settings.load_fcs_settings` (schema, units and the :class:`~plumbing.tables.ConfigError`
+    naming file, key and reason there)."""
     return load_fcs_settings(path)

@@ -212,7 +212,7 @@ def load_fcs_settings(path: str | Path) -> FcsConfig:
     Parameters
     ----------
     path
-        The TOML file with tables ``[timing]``, ``[allocation]``, ``[ndi]``, ``[outer]``, ``[pilot_limits]``.
+        The TOML file (schema in the module docstring).
 
     Returns
     -------
@@ -252,11 +252,5 @@ def load_fcs_settings(path: str | Path) -> FcsConfig:
     estimation = (_load_estimation(Table(path, "estimation", root.raw("estimation"), None))
                   if root.has("estimation") else None)
     root.finish()
-    return FcsConfig(
-        control_period_s=control_period_s,
-        allocation=allocation,
-        ndi=ndi,
-        outer=outer,
-        pilot_limits=pilot_limits,
-        estimation=estimation,
-    )
+    return FcsConfig(control_period_s=control_period_s, allocation=allocation, ndi=ndi, outer=outer,
+                     pilot_limits=pilot_limits, estimation=estimation)

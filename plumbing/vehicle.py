@@ -87,6 +87,32 @@ class VehicleFile:
         return tuple(f"T_{n}" for n in self.thruster_names) + tuple(f"Gamma_{n}" for n in self.thruster_names)
 
 
+@dataclass(frozen=True)
+class _Actuator:
+    """One actuator of a thruster as read (its thrust or its tilt), SI units."""
+
+    minimum: float
+    maximum: float
+    rate_limit: float
+    omega_n_rad_per_s: float
+    zeta: float
+
+
+def _thrust(table: Table) -> _Actuator:
+    low, high = table.number("thrust_min_n", ge=0.0), table.number("thrust_max_n", gt=0.0)
+    table.less_than("thrust_min_n", low, "thrust_max_n", high)
+    return _Actuator(low, high, table.number("thrust_rate_limit_n_per_s", gt=0.0),
+                     table.number("thrust_omega_n_rad_per_s", gt=0.0), table.number("thrust_zeta", gt=0.0))
+
+
+def _tilt(table: Table) -> _Actuator:
+    low, high = table.number("tilt_min_deg", ge=-180.0, le=180.0), table.number("tilt_max_deg", ge=-180.0, le=180.0)
+    table.less_than("tilt_min_deg", low, "tilt_max_deg", high)
+    rate = table.number("tilt_rate_limit_deg_per_s", gt=0.0)
+    return _Actuator(math.radians(low), math.radians(high), math.radians(rate),
+                     table.number("tilt_omega_n_rad_per_s", gt=0.0), table.number("tilt_zeta", gt=0.0))
+
+
 def load_vehicle_file(path: str | Path) -> VehicleFile:
     """Read a vehicle file (schema in the module docstring).
 
@@ -113,16 +139,8 @@ def load_vehicle_file(path: str | Path) -> VehicleFile:
 
     names: list[str] = []
     position_x_m: list[float] = []
-    thrust_min: list[float] = []
-    thrust_max: list[float] = []
-    thrust_rate: list[float] = []
-    tilt_min: list[float] = []
-    tilt_max: list[float] = []
-    tilt_rate: list[float] = []
-    thrust_omega: list[float] = []
-    thrust_zeta: list[float] = []
-    tilt_omega: list[float] = []
-    tilt_zeta: list[float] = []
+    thrusts: list[_Actuator] = []
+    tilts: list[_Actuator] = []
     for i, data in enumerate(thrusters):
         table = Table(path, f"thruster[{i}]", data, THRUSTER_KEYS)
         thruster_name = table.string("name")
@@ -130,24 +148,11 @@ def load_vehicle_file(path: str | Path) -> VehicleFile:
             raise table.error("name", f"duplicate thruster name {thruster_name!r}")
         names.append(thruster_name)
         position_x_m.append(table.number("position_x_m"))
-        t_min = table.number("thrust_min_n", ge=0.0)
-        t_max = table.number("thrust_max_n", gt=0.0)
-        table.less_than("thrust_min_n", t_min, "thrust_max_n", t_max)
-        thrust_min.append(t_min)
-        thrust_max.append(t_max)
-        thrust_rate.append(table.number("thrust_rate_limit_n_per_s", gt=0.0))
-        g_min = table.number("tilt_min_deg", ge=-180.0, le=180.0)
-        g_max = table.number("tilt_max_deg", ge=-180.0, le=180.0)
-        table.less_than("tilt_min_deg", g_min, "tilt_max_deg", g_max)
-        tilt_min.append(math.radians(g_min))
-        tilt_max.append(math.radians(g_max))
-        tilt_rate.append(math.radians(table.number("tilt_rate_limit_deg_per_s", gt=0.0)))
-        thrust_omega.append(table.number("thrust_omega_n_rad_per_s", gt=0.0))
-        thrust_zeta.append(table.number("thrust_zeta", gt=0.0))
-        tilt_omega.append(table.number("tilt_omega_n_rad_per_s", gt=0.0))
-        tilt_zeta.append(table.number("tilt_zeta", gt=0.0))
+        thrusts.append(_thrust(table))
+        tilts.append(_tilt(table))
         table.finish()
 
+    actuators = thrusts + tilts  # u = [T_1..T_n, Gamma_1..Gamma_n]
     return VehicleFile(
         path=Path(path),
         name=name,
@@ -156,9 +161,9 @@ def load_vehicle_file(path: str | Path) -> VehicleFile:
         inertia_yy_kg_m2=inertia,
         thruster_names=tuple(names),
         position_x_m=readonly_floats(position_x_m),
-        u_min=readonly_floats(thrust_min + tilt_min),
-        u_max=readonly_floats(thrust_max + tilt_max),
-        rate_limit=readonly_floats(thrust_rate + tilt_rate),
-        omega_n_rad_per_s=readonly_floats(thrust_omega + tilt_omega),
-        zeta=readonly_floats(thrust_zeta + tilt_zeta),
+        u_min=readonly_floats([actuator.minimum for actuator in actuators]),
+        u_max=readonly_floats([actuator.maximum for actuator in actuators]),
+        rate_limit=readonly_floats([actuator.rate_limit for actuator in actuators]),
+        omega_n_rad_per_s=readonly_floats([actuator.omega_n_rad_per_s for actuator in actuators]),
+        zeta=readonly_floats([actuator.zeta for actuator in actuators]),
     )

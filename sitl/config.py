@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from plumbing.tables import ConfigError
 from plumbing.vehicle import VehicleFile, load_vehicle_file
 from sitl.arrays import readonly
 
@@ -44,24 +45,10 @@ THRUST_SCALE_MAX = 2.0
 _TRUTH_KEYS = ("vehicle", "mass_kg", "inertia_yy_kg_m2", "position_x_m", "thrust_scale")
 
 
-class PlantConfigError(ValueError):
-    """A configuration file is unreadable or invalid.
-
-    Parameters
-    ----------
-    path
-        The offending file.
-    key
-        The offending key, dotted (``thruster[1].tilt_min_deg``), or ``<file>`` / ``<toml>``.
-    reason
-        What is wrong, with the value found where there is one.
-    """
-
-    def __init__(self, path: str | Path, key: str, reason: str) -> None:
-        self.path = str(path)
-        self.key = key
-        self.reason = reason
-        super().__init__(f"{self.path}: {key}: {reason}")
+class PlantConfigError(ConfigError):
+    """A plant-only file (truth override, sensor config) is unreadable or invalid: file, key and reason as
+    :class:`~plumbing.tables.ConfigError` words them; the key is dotted (``truth.thrust_scale[0]``), or ``<file>`` /
+    ``<toml>`` when the file as a whole is at fault."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -60,7 +60,8 @@ def test_fcs_toml_loads() -> None:
 
 def test_roundtrip_writer_reproduces_the_files(tmp_path: Path) -> None:
     # the mutation tests below rely on this writer: unmodified data must load to the same values
-    assert load_fcs_settings(write_toml(tmp_path, read_toml(FCS), "f.toml")).pilot_limits == load_fcs_settings(FCS).pilot_limits
+    again = load_fcs_settings(write_toml(tmp_path, read_toml(FCS), "f.toml"))
+    assert repr(again) == repr(load_fcs_settings(FCS))
 
 
 @pytest.mark.parametrize(

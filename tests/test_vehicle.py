@@ -1,6 +1,6 @@
-"""plumbing.vehicle: the one reader of the vehicle files (and the file-level errors of both readers). Both vehicles load in SI units into read-only arrays, every
+"""plumbing.vehicle: the one reader of the vehicle files. Both vehicles load in SI units into read-only arrays, every
 class of bad input is refused naming file, key and reason, and the FCS's model, the plant's truth and the ground's
-limits are the file's values."""
+limits are the file's values; and the file-level errors of both readers (this one and plumbing.fcs_settings)."""
 
 from __future__ import annotations
 
@@ -82,7 +82,7 @@ def test_roundtrip_writer_reproduces_the_file(tmp_path: Path) -> None:
     np.testing.assert_array_equal(again.u_max, load_vehicle_file(SIX_FAN).u_max)
 
 
-# ---------------------------------------------------------------- file-level errors (the vehicle's and fcs.toml's reader)
+# ---------------------------------------------------------------- file-level errors, both readers
 
 
 @pytest.mark.parametrize("loader", [load_vehicle_file, load_fcs_settings], ids=["vehicle", "fcs_settings"])
