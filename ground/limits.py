@@ -2,7 +2,7 @@
 
 The FCS still enforces its Table 2 limits (it refuses an out-of-range setpoint with a reason); the ground checks
 them first so that a bad setpoint or ACM fails before anything flies, with the reason (docs/decisions/ground.md
-GND-3). Where the ranges come from:
+GND-27). Where the ranges come from:
 
 - ``vtol-sim``: from the FCS config file it passes to the FCS, read whole by the reader the FCS reads it with
   (:func:`plumbing.fcs_settings.load_fcs_settings`), which refuses a bad key in any of its tables before any
