@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcs.arrays import readonly_floats
+from plumbing.arrays import readonly_floats
 from plumbing.methods import METHOD_NAMES
 from plumbing.pilot_limits import PILOT_LIMIT_KEYS, PilotLimits, read_pilot_limits
 from plumbing.tables import Table, read_toml

@@ -7,6 +7,7 @@
 - :mod:`plumbing.lifeline`, :mod:`plumbing.startup`: a child process's lifeline to its supervisor, the end of
   its start-up (frozen long-lived objects, the start-up CPU).
 - :mod:`plumbing.compiled`: the optional compiled-kernel mechanism (numba, or plain Python).
+- :mod:`plumbing.arrays`: read-only arrays, made one way for the FCS and the plant.
 - :mod:`plumbing.vehicle`: the vehicle-file schema and its one reader.
 - :mod:`plumbing.pilot_limits`: the reader of fcs.toml's ``[pilot_limits]`` and the ``LIM_*`` names.
 - :mod:`plumbing.methods`: the built-in allocator methods and their ``CA_METHOD`` codes.

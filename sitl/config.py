@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from plumbing.vehicle import VehicleFile, load_vehicle_file
-from sitl.arrays import readonly
+from plumbing.arrays import readonly
 
 __all__ = [
     "PlantConfigError",

@@ -39,7 +39,7 @@ from functools import cached_property
 
 import numpy as np
 
-from sitl.arrays import readonly
+from plumbing.arrays import readonly
 
 __all__ = [
     "FailureKind",

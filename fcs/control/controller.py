@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fcs.arrays import readonly_floats
+from plumbing.arrays import readonly_floats
 from fcs.config import FcsConfig, NdiGains, OuterGains, VehicleConfig
 from plumbing.pilot_limits import PilotLimits
 from fcs.control.ndi import I_THETA, I_X, I_Z, NdiInnerLoop, check_state, state_values
