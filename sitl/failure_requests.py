@@ -114,8 +114,7 @@ def make_failure_request(
             float(factor),
             np.array(u_min, dtype=float),
             np.zeros(n_actuators),
-            u_min,
-            u_max,
+            np.array(u_min, dtype=float),  # healthy: the physical values are the readings
         )
     except failures.UnsupportedFailureError as exc:
         raise FailureRequestError(mavlink2.MAV_RESULT_UNSUPPORTED, str(exc)) from exc

@@ -6,7 +6,8 @@ FAILURE_UNIT_SYSTEM_MOTOR (101, a thrust) and FAILURE_UNIT_SYSTEM_SERVO (102, a 
 
 Each actuator has an internal state (the actuator's own position and rate, stepped by ``sitl.actuators``);
 that position is what the plant *measures* and reports (ACTUATOR_OUTPUT_STATUS). The *physical* value the rigid
-body feels is derived from it by :meth:`FailureTable.physical`. What each failure does:
+body feels is derived from it by the plant's kernel (:func:`sitl.step_kernel.physical_rows`, from this table's code,
+factor and anchor). What each failure does:
 
 OFF, thrust
     The fan produces 0 N and its measured thrust reads 0: its state is set to 0 (rate 0) and held there.
@@ -79,7 +80,6 @@ class FailureUnit(IntEnum):
 
 _OFF = int(FailureKind.OFF)
 _STUCK = int(FailureKind.STUCK)
-_WRONG = int(FailureKind.WRONG)
 _SLOW = int(FailureKind.SLOW)
 
 
@@ -190,9 +190,6 @@ class FailureTable:
         return cls(n_thrusters, readonly(np.zeros(m, dtype=np.int8)), readonly(np.ones(m)),
                    readonly(np.zeros(m)))
 
-    def _is_thrust(self) -> np.ndarray:
-        return np.arange(2 * self.n_thrusters) < self.n_thrusters
-
     @cached_property
     def _hold(self) -> np.ndarray:
         return readonly((self.code == _STUCK) | (self.code == _OFF))
@@ -209,35 +206,6 @@ class FailureTable:
         """(2n,) read-only factor on the rate limit (SLOW), 1 elsewhere."""
         return self._rate_scale
 
-    def physical(self, position: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-        """Physical actuator values the rigid body feels, from measured positions.
-
-        Parameters
-        ----------
-        position
-            (..., 2n) measured (internal) actuator positions.
-        u_min, u_max
-            (2n,) position limits (a WRONG tilt's physical angle is clipped into them).
-
-        Returns
-        -------
-        numpy.ndarray
-            (..., 2n): thrust times 0 (OFF) or k (WRONG); WRONG tilts scaled about their anchor.
-        """
-        position = np.asarray(position, dtype=float)
-        if not self.code.any():
-            return position.copy()
-        wrong = self.code == _WRONG
-        thrust = self._is_thrust()
-        gain = np.where(thrust & wrong, self.factor, 1.0)
-        gain = np.where(thrust & (self.code == _OFF), 0.0, gain)
-        result = position * gain
-        wrong_tilt = wrong & ~thrust
-        if wrong_tilt.any():
-            scaled = np.clip(self.anchor + self.factor * (position - self.anchor), u_min, u_max)
-            result = np.where(wrong_tilt, scaled, result)
-        return result
-
 
 def inject(
     table: FailureTable,
@@ -247,8 +215,7 @@ def inject(
     factor: float,
     position: np.ndarray,
     velocity: np.ndarray,
-    u_min: np.ndarray,
-    u_max: np.ndarray,
+    physical: np.ndarray,
 ) -> tuple[FailureTable, np.ndarray, np.ndarray, np.ndarray]:
     """Apply one injection request (module docstring) and return the new failure table and actuator state.
 
@@ -261,8 +228,9 @@ def inject(
         1-based thruster (0 = all), WRONG / SLOW factor (ignored for other types).
     position, velocity
         (2n,) current measured actuator state.
-    u_min, u_max
-        (2n,) position limits.
+    physical
+        (2n,) the physical values of ``position`` under ``table`` (:func:`sitl.step_kernel.physical_rows`): where a
+        WRONG tilt resumes from.
 
     Returns
     -------
@@ -279,7 +247,7 @@ def inject(
     indices = target_indices(unit_value, instance, table.n_thrusters)
     factor_value = _check_factor(kind_value, factor)
     # Resume from where the actuator physically is (only a WRONG tilt differs from its reading).
-    physical_now = table.physical(position, u_min, u_max)
+    physical_now = np.asarray(physical, dtype=float)
     new_position = np.array(position, dtype=float)
     new_velocity = np.array(velocity, dtype=float)
     code = table.code.copy()

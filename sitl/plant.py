@@ -136,7 +136,9 @@ class Plant:
         self._set_failures(FailureTable.healthy(vehicle.n_thrusters))
         self._period = _PeriodBuffers(m, vehicle.n_thrusters, 0)
         self._point = _PointBuffers(m, vehicle.n_thrusters)
-        self._physical = self._failures.physical(self._bank.position, vehicle.u_min, vehicle.u_max)
+        self._bounds = np.ascontiguousarray(np.stack([vehicle.u_min, vehicle.u_max]), dtype=float)
+        self._physical_kernel = step_kernel.physical()
+        self._physical = self._physical_now()
 
     # ------------------------------------------------------------------------------------- read access
 
@@ -209,6 +211,14 @@ class Plant:
         self._failures = table
         self._fail = np.ascontiguousarray(np.stack([table.code.astype(float), table.factor, table.anchor]))
 
+    def _physical_now(self) -> np.ndarray:
+        """(2n,) the physical values of the measured positions now, under the installed failures
+        (:func:`sitl.step_kernel.physical_rows`)."""
+        position = self._bank.position.reshape(1, -1)
+        out = np.empty_like(position)
+        self._physical_kernel(position, 1, self._vehicle.n_thrusters, self._bounds, self._fail, out)
+        return out[0]
+
     def _command_array(self, u_cmd: np.ndarray) -> np.ndarray:
         """A float copy of the command; ValueError unless it is 2n numbers."""
         m = self._vehicle.n_actuators
@@ -264,7 +274,7 @@ class Plant:
                              period.nodes, period.taus):
             raise ValueError(f"actuator command must be finite (got {command})")
         self._state = np.array(period.rk4(self._state, period.taus, count, self._physics_dt_s, *self._constants))
-        self._physical = period.nodes[count].copy()  # FailureTable.physical of the new position (the kernel's)
+        self._physical = period.nodes[count].copy()  # the physical values of the new position (the kernel's)
         self._command = command
         self._physics_steps += count
 
@@ -293,12 +303,11 @@ class Plant:
             UnsupportedFailureError, FailureInstanceError or FailureFactorError; nothing is changed.
         """
         table, position, velocity, indices = inject(
-            self._failures, unit, kind, instance, factor, self._bank.position, self._bank.velocity,
-            self._vehicle.u_min, self._vehicle.u_max)
+            self._failures, unit, kind, instance, factor, self._bank.position, self._bank.velocity, self._physical)
         for j in indices:
             self._bank.set_state(int(j), float(position[j]), float(velocity[j]))
         self._set_failures(table)
-        self._physical = table.physical(self._bank.position, self._vehicle.u_min, self._vehicle.u_max)
+        self._physical = self._physical_now()
         _LOG.info("t = %.3f s: failure %s on %s instance %d (factor %g) -> actuator indices %s (0-based, ordered as u)",
                   self.time_s, kind, unit, instance, factor, [int(j) for j in indices])
         return tuple(int(j) for j in indices)

@@ -7,16 +7,17 @@ loop (:mod:`sitl.rigid_body`):
 2. every actuator advanced K steps: the closed form x_k = A_d^k x_0 + (sum_{j<k} A_d^j) B_d u, redone step by step
    with the limits (:mod:`sitl.actuators` for the model) where a limit acts, held where the actuator is STUCK or
    OFF (:func:`advance_actuators`);
-3. the measured positions at the K + 1 nodes mapped to the physical values the body feels
-   (:meth:`sitl.failures.FailureTable.physical`);
+3. the measured positions at the K + 1 nodes mapped to the physical values the body feels (:func:`physical_rows`,
+   what each failure does: :mod:`sitl.failures`);
 4. the forces and moment [F_X, F_Z, M] = [sum s T cos G, -sum s T sin G, sum x s T sin G] at the K + 1 nodes and
    the K midpoints (DESIGN §2, :func:`forces_row`).
 
 Written once, in the subset of Python that numba compiles and CPython runs alike (:mod:`plumbing.compiled`; all of it in
 this one file, so numba's cache, which watches the file of the function it compiles, never serves a stale kernel).
-These kernels are the plant's only implementation of what they compute (:class:`sitl.actuators.ActuatorBank` and
-:meth:`sitl.rigid_body.RigidBody.forces` call them); sums are plain sequential loops. The tests hold them to
-independent oracles (the closed-form step response, ``solve_ivp``, the force closed form) with tolerances.
+These kernels are the plant's only implementation of what they compute (:class:`sitl.actuators.ActuatorBank`,
+:meth:`sitl.rigid_body.RigidBody.forces` and :class:`sitl.plant.Plant` call them); sums are plain sequential loops.
+The tests hold them to independent oracles (the closed-form step response, ``solve_ivp``, the force closed form,
+hand-worked failure cases) with tolerances.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ import numpy as np
 from plumbing import compiled
 from sitl.failures import FailureKind
 
-__all__ = ["advance_actuators", "actuators", "forces_row", "period", "period_kernel", "point_forces", "warm_up",
-           "FAIL_ROWS", "BOUND_ROWS"]
+__all__ = ["advance_actuators", "actuators", "forces_row", "period", "period_kernel", "physical", "physical_rows",
+           "point_forces", "warm_up", "FAIL_ROWS", "BOUND_ROWS"]
 
 #: Rows of the ``bounds`` array: u_min, u_max, rate limit (each (m,)).
 BOUND_ROWS = 3
@@ -117,7 +118,8 @@ def advance_actuators(u_cmd, count, dt_s, bounds, coeffs, powers, rate_scale, ho
 
 
 def _physical(j, x, n_thrusters, bounds, fail):  # type: ignore[no-untyped-def]
-    """The physical value of actuator j at measured position x (:meth:`sitl.failures.FailureTable.physical`)."""
+    """The physical value of actuator j at measured position x (:mod:`sitl.failures` for what each failure does):
+    a thrust times 0 (OFF) or k (WRONG); a WRONG tilt scaled about its anchor and clipped into the tilt limits."""
     code = fail[0, j]
     gain = 1.0
     if j < n_thrusters:
@@ -130,6 +132,24 @@ def _physical(j, x, n_thrusters, bounds, fail):  # type: ignore[no-untyped-def]
         anchor = fail[2, j]
         value = min(max(anchor + fail[1, j] * (x - anchor), bounds[0, j]), bounds[1, j])
     return value
+
+
+def physical_rows(xs, rows, n_thrusters, bounds, fail, out):  # type: ignore[no-untyped-def]
+    """``out[k, j]`` = the physical value of actuator j at measured position ``xs[k, j]``, for rows k < ``rows``.
+
+    Parameters
+    ----------
+    xs : (>= rows, m) measured actuator positions.
+    rows : rows to map.
+    n_thrusters : n (actuators 0..n-1 are thrusts, n..2n-1 tilts).
+    bounds : (>= 2, m) u_min, u_max (a WRONG tilt is clipped into them).
+    fail : (3, m) failure code, factor, anchor (``FAIL_ROWS``).
+    out : (>= rows, m) out.
+    """
+    m = xs.shape[1]
+    for k in range(rows):
+        for j in range(m):
+            out[k, j] = _physical(j, xs[k, j], n_thrusters, bounds, fail)
 
 
 def forces_row(row, nodes, n_thrusters, thrust_scale, position_x, taus):  # type: ignore[no-untyped-def]
@@ -179,9 +199,7 @@ def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_sca
         if fail[0, j] == _STUCK or fail[0, j] == _OFF:
             hold[j] = 1.0
     advance_actuators(command, count, dt_s, bounds, coeffs, powers, rate_scale, hold, position, velocity, xs, vs)
-    for k in range(count + 1):
-        for j in range(m):
-            nodes[k, j] = _physical(j, xs[k, j], n, bounds, fail)
+    physical_rows(xs, count + 1, n, bounds, fail, nodes)
     for k in range(count):
         for j in range(m):
             nodes[count + 1 + k, j] = 0.5 * (nodes[k, j] + nodes[k + 1, j])
@@ -190,7 +208,7 @@ def period_kernel(command, count, dt_s, bounds, coeffs, powers, fail, thrust_sca
     return True
 
 
-_HELPERS = (_limited_path, advance_actuators, _physical, forces_row)
+_HELPERS = (_limited_path, advance_actuators, _physical, physical_rows, forces_row)
 
 
 def period():  # type: ignore[no-untyped-def]
@@ -204,6 +222,13 @@ def point_forces():  # type: ignore[no-untyped-def]
     point (``Plant.forces``, what the sensors' specific force needs every step; ``RigidBody.forces``)."""
     kernel = compiled.compiled(forces_row)
     return forces_row if kernel is None else kernel
+
+
+def physical():  # type: ignore[no-untyped-def]
+    """:func:`physical_rows` compiled (numba), or the function itself on the interpreted path: the physical values
+    the body feels when the plant starts and after an injection (``Plant``)."""
+    kernel = compiled.compiled(physical_rows, _physical)
+    return physical_rows if kernel is None else kernel
 
 
 def actuators():  # type: ignore[no-untyped-def]
@@ -227,4 +252,5 @@ def warm_up() -> str:
     actuators()(np.zeros(m), count, 0.001, bounds, coeffs, powers, np.ones(m), np.zeros(m), position, velocity,
                 xs, vs)
     point_forces()(0, np.zeros((1, m)), n, np.ones(n), np.ones(n), np.zeros((1, 3)))
+    physical()(np.zeros((1, m)), 1, n, bounds, np.zeros((FAIL_ROWS, m)), np.zeros((1, m)))
     return "compiled"

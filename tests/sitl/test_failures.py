@@ -103,8 +103,7 @@ def test_inject_is_pure() -> None:
     table = FailureTable.healthy(2)
     position = np.array([4.0, 5.0, 1.0, 1.5])
     velocity = np.array([0.5, 0.1, 0.2, 0.0])
-    new_table, new_position, new_velocity, indices = inject(table, 101, 1, 0, 0.0, position, velocity,
-                                                            PAPER.u_min, PAPER.u_max)
+    new_table, new_position, new_velocity, indices = inject(table, 101, 1, 0, 0.0, position, velocity, position)
     assert table.code.tolist() == [0, 0, 0, 0]                           # old table untouched
     assert new_table.code.tolist() == [1, 1, 0, 0]
     assert new_position.tolist() == [0.0, 0.0, 1.0, 1.5] and position.tolist() == [4.0, 5.0, 1.0, 1.5]

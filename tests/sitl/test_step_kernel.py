@@ -2,8 +2,8 @@
 
 ``Plant.step`` runs the actuators, the failures and the forces of a control period as one scalar kernel. The oracles
 here: the actuator model written out step by step in the test (ZOH step, then rate, move and position limits, held
-actuators kept), ``FailureTable.physical`` (its own numpy implementation of the failures), and the force closed form
-of DESIGN §2 summed exactly (``math.fsum``). The kernel's closed form over K steps and its sequential sums round
+actuators kept), the failures as sitl.failures' docstring states them (worked by hand per kind and unit, and written
+out element by element), and the force closed form of DESIGN §2 summed exactly (``math.fsum``). The kernel's closed form over K steps and its sequential sums round
 differently from these, so everything is held to tolerances (stated at each assert), never to bit patterns.
 """
 
@@ -18,7 +18,7 @@ from plumbing import compiled
 from sitl import step_kernel
 from sitl.actuators import ActuatorBank
 from sitl.config import load_vehicle
-from sitl.failures import FailureTable, inject
+from sitl.failures import FailureKind, FailureTable, inject
 from sitl.plant import Plant
 from tests.sitl.conftest import REPO
 
@@ -38,14 +38,32 @@ def path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str
     return str(request.param)
 
 
+def oracle_physical(table: FailureTable, xs: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """sitl.failures' docstring, one element at a time: an OFF fan gives 0, a WRONG fan k times its reading, a WRONG
+    tilt anchor + k (reading - anchor) clipped into its limits; everything else (STUCK, SLOW, OFF tilt) its reading."""
+    out = np.array(xs, dtype=float)
+    n = table.n_thrusters
+    for index in np.ndindex(*out.shape):
+        j, x = index[-1], float(out[index])
+        code, k, anchor = int(table.code[j]), float(table.factor[j]), float(table.anchor[j])
+        if j < n and code == FailureKind.OFF:
+            out[index] = 0.0
+        elif j < n and code == FailureKind.WRONG:
+            out[index] = k * x
+        elif j >= n and code == FailureKind.WRONG:
+            out[index] = min(max(anchor + k * (x - anchor), float(u_min[j])), float(u_max[j]))
+    return out
+
+
 def _failure_table(vehicle, rng: np.random.Generator, position: np.ndarray) -> FailureTable:
     """A table with a random failure on a random actuator of each unit (or none)."""
     table = FailureTable.healthy(vehicle.n_thrusters)
     for unit in ("thrust", "tilt"):
         kind = rng.choice(["ok", "off", "stuck", "wrong", "slow"])
         factor = {"wrong": rng.uniform(0.0, 2.0), "slow": rng.uniform(0.1, 1.0)}.get(str(kind), 0.0)
+        physical = oracle_physical(table, position, vehicle.u_min, vehicle.u_max)
         table, position, _, _ = inject(table, unit, str(kind), int(rng.integers(0, vehicle.n_thrusters + 1)),
-                                       float(factor), position, np.zeros_like(position), vehicle.u_min, vehicle.u_max)
+                                       float(factor), position, np.zeros_like(position), physical)
     return table
 
 
@@ -115,7 +133,7 @@ def test_period_kernel_against_the_model_written_out(path: str, vehicle_path) ->
             assert np.max(np.abs(xs[:, j] - expected[:-1])) <= STATE_TOL, (trial, j)
             assert abs(bank.position[j] - expected[-2]) <= STATE_TOL
             assert abs(bank.velocity[j] - expected[-1]) <= STATE_TOL * 1e3  # rates are ~1e3 larger than positions
-        physical = table.physical(xs, vehicle.u_min, vehicle.u_max)
+        physical = oracle_physical(table, xs, vehicle.u_min, vehicle.u_max)
         assert np.max(np.abs(nodes[: count + 1] - physical)) <= 1e-15 * (1.0 + np.max(np.abs(physical)))
         assert np.allclose(nodes[count + 1:], 0.5 * (nodes[:count] + nodes[1:count + 1]), rtol=0.0, atol=1e-15)
         value, size = oracle_forces(nodes, position_x, scale)
@@ -136,6 +154,63 @@ def test_non_finite_command_changes_nothing(path: str) -> None:
                                     nodes, np.zeros((21, 3)))
     assert np.isnan(command[1]) and command[0] == 1.0
     assert bank.position.tolist() == (vehicle.u_min + 0.5).tolist() and np.all(nodes == 7.0)
+
+
+# Hand-worked failure cases on the paper's vehicle (u = [T_f, T_a, Gamma_f, Gamma_a]; tilt limits -30..100 deg and
+# 0..100 deg), all at the reading [3.0, 2.5, 1.0, 0.3]: (FAILURE_TYPE per actuator, factor, anchor, physical values).
+READING = [3.0, 2.5, 1.0, 0.3]
+TOP = math.radians(100.0)
+HAND_CASES = {
+    "healthy": ([0, 0, 0, 0], [1, 1, 1, 1], [0, 0, 0, 0], [3.0, 2.5, 1.0, 0.3]),
+    "off thrust 1": ([1, 0, 0, 0], [1, 1, 1, 1], [0, 0, 0, 0], [0.0, 2.5, 1.0, 0.3]),
+    "off tilt 2 (held, felt as read)": ([0, 0, 0, 1], [1, 1, 1, 1], [0, 0, 0, 0.3], [3.0, 2.5, 1.0, 0.3]),
+    "stuck thrust 2, tilt 1": ([0, 2, 2, 0], [1, 1, 1, 1], [0, 2.5, 1.0, 0], [3.0, 2.5, 1.0, 0.3]),
+    "wrong thrust 2 k 0.5": ([0, 4, 0, 0], [1, 0.5, 1, 1], [0, 2.0, 0, 0], [3.0, 1.25, 1.0, 0.3]),
+    "wrong thrust 1 k 0": ([4, 0, 0, 0], [0.0, 1, 1, 1], [2.0, 0, 0, 0], [0.0, 2.5, 1.0, 0.3]),
+    "wrong tilt 2 k 0.5 about 1.0": ([0, 0, 0, 4], [1, 1, 1, 0.5], [0, 0, 0, 1.0], [3.0, 2.5, 1.0, 0.65]),
+    "wrong tilt 1 k 2 about 0.1, above 100 deg": ([0, 0, 4, 0], [1, 1, 2.0, 1], [0, 0, 0.1, 0], [3.0, 2.5, TOP, 0.3]),
+    "wrong tilt 2 k 2 about 1.0, below 0": ([0, 0, 0, 4], [1, 1, 1, 2.0], [0, 0, 0, 1.0], [3.0, 2.5, 1.0, 0.0]),
+    "slow thrust 1, tilt 2": ([5, 0, 0, 5], [0.3, 1, 1, 0.3], [3.0, 0, 0, 0.3], [3.0, 2.5, 1.0, 0.3]),
+    "off thrust 2, wrong tilt 1 k 0.5 about 0": ([0, 1, 4, 0], [1, 1, 0.5, 1], [0, 0, 0.0, 0], [3.0, 0.0, 0.5, 0.3]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HAND_CASES))
+def test_physical_values_of_each_failure_worked_by_hand(path: str, case: str) -> None:
+    code, factor, anchor, expected = HAND_CASES[case]
+    vehicle = load_vehicle(VEHICLES[0])
+    bounds = np.ascontiguousarray(np.stack([vehicle.u_min, vehicle.u_max]))
+    fail = np.array([code, factor, anchor], dtype=float)
+    out = np.full((2, 4), 7.0)
+    kernel = step_kernel.physical()
+    assert (kernel is step_kernel.physical_rows) == (path == "interpreted")
+    kernel(np.array([READING, READING]), 1, 2, bounds, fail, out)
+    assert np.max(np.abs(out[0] - expected)) <= 1e-15  # the clipped ends and the products by 0, 0.5, 1 are exact
+    assert [out[0, j] for j in range(4) if expected[j] in (0.0, TOP) or code[j] in (0, 1, 2, 5)] == [
+        expected[j] for j in range(4) if expected[j] in (0.0, TOP) or code[j] in (0, 1, 2, 5)]
+    assert out[1].tolist() == [7.0] * 4  # only the rows asked for are written
+
+
+def test_physical_values_compiled_and_interpreted_agree() -> None:
+    if not compiled.enabled():
+        pytest.skip("numba is not installed or is disabled")
+    vehicle = load_vehicle(VEHICLES[1])
+    m, n = vehicle.n_actuators, vehicle.n_thrusters
+    bounds = np.ascontiguousarray(np.stack([vehicle.u_min, vehicle.u_max]))
+    rng = np.random.default_rng(21)
+    kernel = step_kernel.physical()
+    assert kernel is not step_kernel.physical_rows
+    for _ in range(50):
+        xs = rng.uniform(vehicle.u_min, vehicle.u_max, (8, m))
+        fail = np.stack([rng.choice([0.0, 1.0, 2.0, 4.0, 5.0], m), rng.uniform(0.0, 2.0, m),
+                         rng.uniform(vehicle.u_min, vehicle.u_max)])
+        fast, slow = np.empty((8, m)), np.empty((8, m))
+        kernel(xs, 8, n, bounds, fail, fast)
+        step_kernel.physical_rows(xs, 8, n, bounds, fail, slow)
+        assert np.max(np.abs(fast - slow)) <= 1e-15 * (1.0 + np.max(np.abs(slow)))
+        table = FailureTable(n, fail[0].astype(np.int8), fail[1], fail[2])
+        assert np.max(np.abs(slow - oracle_physical(table, xs, vehicle.u_min, vehicle.u_max))) <= 1e-15 * (
+            1.0 + np.max(np.abs(slow)))
 
 
 @pytest.mark.parametrize("n_thrusters", range(1, 19))
