@@ -138,9 +138,8 @@ class ActuatorAnswer:
 def denormalise_controls(controls: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
     """Map normalised controls c in [-1, 1] to SI: u = u_min + (c + 1) / 2 (u_max - u_min).
 
-    Controls outside [-1, 1] are clipped first, and the result is clipped into [u_min, u_max] (rounding).
-    On Python floats (a few actuators: a fraction of the cost of numpy's calls), with numpy's ``np.clip`` rule
-    for ties (the bound wins), so the result is the bits of ``np.clip`` on the arrays.
+    Controls outside [-1, 1] are clipped first, and the result is clipped into [u_min, u_max] (rounding), so -1 gives
+    u_min and 1 gives u_max exactly. On Python floats (a few actuators: a fraction of the cost of numpy's calls).
     """
     out = []
     for c, low, high in zip(np.asarray(controls, dtype=float).tolist(), u_min.tolist(), u_max.tolist()):

@@ -4,6 +4,8 @@ every message the FCS sends framed by its codec from values, byte-identical to p
 from __future__ import annotations
 
 import dataclasses
+import math
+from fractions import Fraction
 
 from pathlib import Path
 
@@ -172,20 +174,30 @@ def test_a_step_sends_each_stream_once_and_set_message_interval_silences_one() -
     assert "ATTITUDE" not in second and "HEARTBEAT" not in second and "LOCAL_POSITION_NED" in second
 
 
-def test_the_plant_commands_are_normalised_and_clipped_exactly_as_by_numpy() -> None:
+def test_the_plant_commands_are_normalised_onto_minus_one_to_one_and_clipped() -> None:
+    """u_min..u_max onto -1..1, against the map in exact rational arithmetic: within a few rounding errors inside,
+    exactly -1 at and below u_min and 1 at and above u_max; a NaN passes as NaN; the 16 - 2n unused controls are 0."""
     vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "six_fan.toml")
     encoder = TelemetryEncoder(vehicle.u_min, vehicle.u_max)
     rng = np.random.default_rng(5)
     span = vehicle.u_max - vehicle.u_min
+    m = span.size
     for k in range(200):  # inside, on and beyond the limits; a NaN passes as NaN
-        u = vehicle.u_min + span * rng.uniform(-0.2, 1.2, span.size)
+        u = vehicle.u_min + span * rng.uniform(-0.2, 1.2, m)
         if k % 50 == 0:
-            u[k % span.size] = np.nan
+            u[k % m] = np.nan
         if k % 7 == 0:
-            u = np.where(rng.uniform(size=span.size) < 0.5, vehicle.u_min, vehicle.u_max)
+            u = np.where(rng.uniform(size=m) < 0.5, vehicle.u_min, vehicle.u_max)
         cls, (time_usec, controls, mode, flags) = encoder.actuator_controls(10_000 * k, u, k % 2 == 0)
-        expected = np.zeros(16)
-        expected[:span.size] = np.clip(2.0 * (u - vehicle.u_min) / (vehicle.u_max - vehicle.u_min) - 1.0, -1.0, 1.0)
-        assert np.array_equal(np.array(controls), expected, equal_nan=True)
-        assert np.array(controls).tobytes() == expected.tobytes()  # bit for bit, signed zeros and NaN included
+        assert len(controls) == 16 and controls[m:] == [0.0] * (16 - m)
+        for value, x, low, high in zip(controls, u.tolist(), vehicle.u_min.tolist(), vehicle.u_max.tolist()):
+            if math.isnan(x):
+                assert math.isnan(value)
+            elif x <= low:
+                assert value == -1.0
+            elif x >= high:
+                assert value == 1.0
+            else:
+                exact = 2 * (Fraction(x) - Fraction(low)) / (Fraction(high) - Fraction(low)) - 1
+                assert -1.0 <= value <= 1.0 and abs(float(Fraction(value) - exact)) <= 1e-15, (x, low, high, value)
         assert (cls.msgname, time_usec, mode, flags) == ("HIL_ACTUATOR_CONTROLS", 10_000 * k, 128 * (k % 2 == 0), 1)

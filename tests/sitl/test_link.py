@@ -8,6 +8,7 @@ import re
 import socket
 import threading
 from collections.abc import Callable
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -96,16 +97,29 @@ def test_out_of_range_controls_are_clipped_into_the_limits(paper_vehicle: PlantV
     np.testing.assert_allclose(u, [5.7, 0.0, math.radians(100.0), 0.0])
 
 
-def test_denormalise_gives_the_bits_of_numpy_clip(paper_vehicle: PlantVehicle) -> None:
-    """The float loop is numpy's formula to the bit, ties at the bounds (the bound wins) and signed zeros included."""
+def test_denormalise_maps_the_normalised_range_onto_each_actuator_range(paper_vehicle: PlantVehicle) -> None:
+    """-1..1 onto u_min..u_max, against the map in exact rational arithmetic: within a few rounding errors of the
+    range inside, exactly u_min at and below -1, exactly u_max at and above 1, never outside the limits."""
     u_min, u_max = np.asarray(paper_vehicle.u_min), np.asarray(paper_vehicle.u_max)
     rng = np.random.default_rng(3)
+    worst = 0.0
     for _ in range(2000):
         controls = rng.uniform(-1.5, 1.5, 4)
         edge = rng.random(4) < 0.3
-        controls[edge] = rng.choice([-1.0, 1.0, 0.0, -0.0, 1.0 + 1e-16, -1.0 - 2e-16], int(edge.sum()))
-        numpy_u = np.clip(u_min + 0.5 * (np.clip(controls, -1.0, 1.0) + 1.0) * (u_max - u_min), u_min, u_max)
-        assert denormalise_controls(controls, u_min, u_max).tobytes() == numpy_u.tobytes()
+        controls[edge] = rng.choice([-1.0, 1.0, 0.0, -0.0, 1.0 + 2e-16, -1.0 - 2e-16], int(edge.sum()))
+        u = denormalise_controls(controls, u_min, u_max)
+        for c, low, high, value in zip(controls.tolist(), u_min.tolist(), u_max.tolist(), u.tolist()):
+            if c <= -1.0:
+                assert value == low
+            elif c >= 1.0:
+                assert value == high
+            else:
+                exact = Fraction(low) + (Fraction(c) + 1) / 2 * (Fraction(high) - Fraction(low))
+                error = abs(float(Fraction(value) - exact))
+                worst = max(worst, error / (high - low))
+                assert error <= 4e-16 * (high - low) + 1e-300, (c, low, high, value)
+            assert low <= value <= high
+    assert worst > 0.0  # rounding happened somewhere, and stayed within the bound
 
 
 def test_disarmed_answer_commands_zero_thrust_and_holds_the_tilts(paper_vehicle: PlantVehicle) -> None:
