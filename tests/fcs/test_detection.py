@@ -36,8 +36,8 @@ class Bench:
 
     def inject(self, unit: str, kind: str, instance: int, factor: float = 0.0) -> None:
         pos, vel = self.bank.position, self.bank.velocity
-        self.table, pos, vel, idx = plant_failures.inject(self.table, unit, kind, instance, factor, pos, vel,
-                                                          self.v.u_min, self.v.u_max)
+        # the physical values are the readings: no WRONG tilt is injected here (the one failure they differ under)
+        self.table, pos, vel, idx = plant_failures.inject(self.table, unit, kind, instance, factor, pos, vel, pos)
         for j in range(pos.size):
             self.bank.set_state(j, pos[j], vel[j])
 
