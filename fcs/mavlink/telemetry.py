@@ -40,7 +40,6 @@ __all__ = [
     "Outgoing",
     "STREAM_IDS",
     "pack_working_set",
-    "normalise_controls",
     "STATUSTEXT_CHUNK",
 ]
 
@@ -172,11 +171,6 @@ def pack_level_iterations(level_iterations: tuple[int, ...]) -> int:
     for level, count in enumerate(level_iterations[:3]):
         word |= min(int(count), 255) << (8 * level)
     return word
-
-
-def normalise_controls(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-    """HIL_ACTUATOR_CONTROLS controls: ``2 (u - umin) / (umax - umin) - 1`` (architecture §5)."""
-    return 2.0 * (np.asarray(u, dtype=float) - u_min) / (u_max - u_min) - 1.0
 
 
 class TelemetryRates:
@@ -316,8 +310,8 @@ class TelemetryEncoder:
 
     def actuator_controls(self, time_usec: int, command_u: np.ndarray, armed: bool) -> Outgoing:
         """HIL_ACTUATOR_CONTROLS answering the state ``time_usec`` (mode 128 when armed, flags 1 = lockstep)."""
-        # normalise_controls + np.clip(-1, 1) in scalars: the same operations in the same order, so the same
-        # IEEE results (a NaN stays NaN, as through np.clip), without four small numpy calls per step
+        # c = 2 (u - u_min) / (u_max - u_min) - 1 clipped into [-1, 1] (DESIGN §5), -1 and 1 exact at the limits, a NaN
+        # passed through; on Python floats, without four small numpy calls per step
         controls = []
         for u, u_min, span in zip(np.asarray(command_u, dtype=float).tolist(), self._u_min_list, self._span_list):
             c = 2.0 * (u - u_min) / span - 1.0
