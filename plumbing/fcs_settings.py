@@ -30,7 +30,8 @@ import numpy as np
 
 from plumbing.methods import METHOD_NAMES
 from plumbing.pilot_limits import PILOT_LIMIT_KEYS, PilotLimits, read_pilot_limits
-from plumbing.tables import Table, read_toml, readonly_floats
+from plumbing.arrays import readonly_floats
+from plumbing.tables import Table, read_toml
 
 __all__ = [
     "AllocationSettings",

@@ -11,11 +11,9 @@ import difflib
 import math
 import tomllib
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
-import numpy as np
-
-__all__ = ["ConfigError", "Table", "read_toml", "readonly_floats"]
+__all__ = ["ConfigError", "Table", "read_toml"]
 
 
 class ConfigError(ValueError):
@@ -164,10 +162,3 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "", f"invalid TOML ({exc})") from exc
-
-
-def readonly_floats(values: Iterable[float]) -> np.ndarray:
-    """A read-only float64 array of values read from a file (a copy: the settings read stay as read)."""
-    array = np.array(values, dtype=float)
-    array.setflags(write=False)
-    return array

@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from plumbing.tables import Table, read_toml, readonly_floats
+from plumbing.arrays import readonly_floats
+from plumbing.tables import Table, read_toml
 
 __all__ = ["VehicleFile", "load_vehicle_file", "VEHICLE_KEYS", "THRUSTER_KEYS"]
 

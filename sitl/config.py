@@ -28,7 +28,7 @@ import numpy as np
 
 from plumbing.tables import ConfigError
 from plumbing.vehicle import VehicleFile, load_vehicle_file
-from sitl.arrays import readonly
+from plumbing.arrays import readonly
 
 __all__ = [
     "PlantConfigError",
