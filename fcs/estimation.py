@@ -315,7 +315,7 @@ class StateEstimator:
         kf = self._kf
         innovation = z - hx
         s = jac @ kf.P @ jac.T + r
-        if z.size == 1:  # y s^-1 y of one measurement (np.linalg.solve's 1 x 1 answer is y / s, to the bit)
+        if z.size == 1:  # y s^-1 y of one measurement, without a LAPACK call for a 1 x 1 system
             y = float(innovation[0])
             nis = y * (y / float(s[0, 0]))
         else:
