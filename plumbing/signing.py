@@ -15,7 +15,7 @@ from typing import Any
 
 from plumbing.keys import NEW_STREAM_SLACK, mavutil_timestamp
 
-__all__ = ["SigningCounters", "Verifier", "setup_signing"]
+__all__ = ["SigningCounters", "SigningTally", "Verifier", "setup_signing"]
 
 MAGIC_V2 = 0xFD
 IFLAG_SIGNED = 0x01
@@ -32,22 +32,33 @@ def setup_signing(mav: Any, key: bytes, link_id: int = 0) -> None:
     mav.signing.timestamp = mavutil_timestamp()
 
 
-@dataclass
-class SigningCounters:
-    """Packets refused by the signing rules (a :class:`Verifier`'s)."""
+class SigningTally:
+    """What counter dataclasses with ``unsigned``, ``bad_signature`` and ``replayed`` fields share.
 
-    unsigned: int = 0       # no signature (MAVLink 1 included)
-    bad_signature: int = 0
-    replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's
+    Here :class:`SigningCounters` and :class:`plumbing.wire.RxCounters` (the codec's) use it.
+    """
+
+    unsigned: int
+    bad_signature: int
+    replayed: int
 
     @property
     def rejected_signing(self) -> int:
-        """Every packet refused by the signing rules."""
+        """Every packet refused by the signing rules (unsigned, badly signed, replayed)."""
         return self.unsigned + self.bad_signature + self.replayed
 
     def summary(self) -> str:
         """One line with every counter."""
         return " ".join(f"{f.name}={getattr(self, f.name)}" for f in dc_fields(self))
+
+
+@dataclass
+class SigningCounters(SigningTally):
+    """Packets refused by the signing rules (a :class:`Verifier`'s)."""
+
+    unsigned: int = 0       # no signature (MAVLink 1 included)
+    bad_signature: int = 0
+    replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's
 
 
 class Verifier:

@@ -27,11 +27,12 @@ import operator
 import struct
 import time
 from collections import namedtuple
-from dataclasses import dataclass, fields as dc_fields
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
 from plumbing.dialect import mavlink2
 from plumbing.keys import NEW_STREAM_SLACK, mavutil_timestamp
+from plumbing.signing import SigningTally
 
 __all__ = ["RxCounters", "Frame", "Codec", "MessageCodec", "crc16"]
 
@@ -60,7 +61,7 @@ except ImportError:  # pragma: no cover - the same answer, slower
 
 
 @dataclass
-class RxCounters:
+class RxCounters(SigningTally):
     """What a :class:`Codec` dropped while parsing (per link)."""
 
     datagrams: int = 0
@@ -70,15 +71,6 @@ class RxCounters:
     unsigned: int = 0       # a key is set and the frame carries no signature (MAVLink 1 included)
     bad_signature: int = 0
     replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's
-
-    @property
-    def rejected_signing(self) -> int:
-        """Frames refused by the signing rules (unsigned, badly signed, replayed)."""
-        return self.unsigned + self.bad_signature + self.replayed
-
-    def summary(self) -> str:
-        """One line with every counter."""
-        return " ".join(f"{f.name}={getattr(self, f.name)}" for f in dc_fields(self))
 
 
 class Frame:
