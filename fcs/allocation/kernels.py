@@ -216,16 +216,24 @@ def finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, 
 
 
 @jitable
-def _weighted_cost(u_model, du, alpha, du_pref, tau_c, wv, wu, gamma, x, point, tau_point):  # type: ignore[no-untyped-def]
-    """The eq-70 cost of the step ``alpha du`` through the nonlinear model,
-    ``gamma |Wv r|^2 + |Wu (step - du_pref)|^2`` with ``r = g(u_model + step) - tau_c``, ``Wv = diag(wv)``,
-    ``Wu = diag(wu)``."""
+def _trial_point(u_model, du, alpha, du_pref, wu, point):  # type: ignore[no-untyped-def]
+    """``point = u_model + alpha du`` and the line search's secondary cost ``|Wu (alpha du - du_pref)|^2``,
+    ``Wu = diag(wu)`` (the eq-70 term both damping kernels share)."""
     secondary = 0.0
     for j in range(len(u_model)):
         step = alpha * du[j]
         point[j] = u_model[j] + step
         e = wu[j] * (step - du_pref[j])
         secondary += e * e
+    return secondary
+
+
+@jitable
+def _weighted_cost(u_model, du, alpha, du_pref, tau_c, wv, wu, gamma, x, point, tau_point):  # type: ignore[no-untyped-def]
+    """The eq-70 cost of the step ``alpha du`` through the nonlinear model,
+    ``gamma |Wv r|^2 + |Wu (step - du_pref)|^2`` with ``r = g(u_model + step) - tau_c``, ``Wv = diag(wv)``,
+    ``Wu = diag(wu)``."""
+    secondary = _trial_point(u_model, du, alpha, du_pref, wu, point)
     _tau_into(point, x, len(x), tau_point)
     primary = 0.0
     for i in range(3):
@@ -322,12 +330,7 @@ def _polar_cost(u_model, du, alpha, du_pref, wu, x, p_c, wv, gamma, min_force, p
     """The eq-70 cost of the step ``alpha du`` on CA3's polar residual ``r = p(u_model + step) - p_c``
     (:meth:`fcs.allocation.ca3.Ca3Allocator._residual`: Gamma_tau's entry wrapped, 0 where a force is at most
     ``min_force``): ``gamma |Wv r|^2 + |Wu (step - du_pref)|^2``, ``Wv`` a full 3 x 3 matrix, ``Wu = diag(wu)``."""
-    secondary = 0.0
-    for j in range(len(u_model)):
-        step = alpha * du[j]
-        point[j] = u_model[j] + step
-        e = wu[j] * (step - du_pref[j])
-        secondary += e * e
+    secondary = _trial_point(u_model, du, alpha, du_pref, wu, point)
     _polar_into(point, x, p)
     r0 = p[0] - p_c[0]
     r1 = 0.0
