@@ -130,6 +130,11 @@ def _finite(name: str, value: object) -> float:
     return number
 
 
+def _flight_path_limits(limits: PilotLimits) -> tuple[float, float, float, str]:
+    """The flight-path angle's limits as the checks take them: low, high (rad), display scale and unit (deg)."""
+    return limits.flight_path_min_rad, limits.flight_path_max_rad, 180.0 / math.pi, "deg"
+
+
 def _in_range(name: str, value: float, low: float, high: float, scale: float, unit: str) -> float:
     """Check low <= value <= high (within LIMIT_RELATIVE_TOLERANCE) and return value clamped exactly into it."""
     tolerance = LIMIT_RELATIVE_TOLERANCE * max(abs(low), abs(high), 1.0)
@@ -235,14 +240,7 @@ def velocity_targets(limits: PilotLimits, vx_m_per_s: object, vz_m_per_s: object
     airspeed = _in_range(
         "airspeed", airspeed, limits.airspeed_min_m_per_s, limits.airspeed_max_m_per_s, 1.0, "m/s"
     )
-    flight_path = _in_range(
-        "flight-path angle",
-        flight_path,
-        limits.flight_path_min_rad,
-        limits.flight_path_max_rad,
-        180.0 / math.pi,
-        "deg",
-    )
+    flight_path = _in_range("flight-path angle", flight_path, *_flight_path_limits(limits))
     return airspeed, flight_path
 
 
@@ -271,14 +269,7 @@ def flight_path_ramps_from_velocity_demand(
     airspeed, notes_v = clamp_reference(
         "airspeed", airspeed, limits.airspeed_min_m_per_s, limits.airspeed_max_m_per_s, 1.0, "m/s"
     )
-    flight_path, notes_fp = clamp_reference(
-        "flight-path angle",
-        flight_path,
-        limits.flight_path_min_rad,
-        limits.flight_path_max_rad,
-        180.0 / math.pi,
-        "deg",
-    )
+    flight_path, notes_fp = clamp_reference("flight-path angle", flight_path, *_flight_path_limits(limits))
     v_ramp = Ramp.hold(airspeed, limits.airspeed_rate_limit_m_per_s2)
     fp_ramp = Ramp.hold(flight_path, limits.flight_path_rate_limit_rad_per_s)
     return v_ramp, fp_ramp, notes_v + notes_fp
