@@ -71,36 +71,29 @@ def parse_header(buf: bytes, offset: int = 0, origin: int = 0) -> PacketHeader:
     if magic == MAGIC_V2:
         if available < HEADER_LEN_V2:
             raise TlogFormatError("packet", offset, f"truncated MAVLink 2 header ({available} bytes)")
-        payload_length = buf[offset + 1]
+        version, header_length, seq_at = 2, HEADER_LEN_V2, offset + 4
         signed = bool(buf[offset + 2] & IFLAG_SIGNED)
-        length = HEADER_LEN_V2 + payload_length + CRC_LEN + (SIGNATURE_LEN if signed else 0)
-        header = PacketHeader(
-            version=2,
-            length=length,
-            seq=buf[offset + 4],
-            sysid=buf[offset + 5],
-            compid=buf[offset + 6],
-            msgid=buf[offset + 7] | (buf[offset + 8] << 8) | (buf[offset + 9] << 16),
-            payload_offset=offset - origin + HEADER_LEN_V2,
-            payload_length=payload_length,
-        )
+        trailer_length = CRC_LEN + (SIGNATURE_LEN if signed else 0)
+        msgid = buf[offset + 7] | (buf[offset + 8] << 8) | (buf[offset + 9] << 16)
     elif magic == MAGIC_V1:
         if available < HEADER_LEN_V1:
             raise TlogFormatError("packet", offset, f"truncated MAVLink 1 header ({available} bytes)")
-        payload_length = buf[offset + 1]
-        length = HEADER_LEN_V1 + payload_length + CRC_LEN
-        header = PacketHeader(
-            version=1,
-            length=length,
-            seq=buf[offset + 2],
-            sysid=buf[offset + 3],
-            compid=buf[offset + 4],
-            msgid=buf[offset + 5],
-            payload_offset=offset - origin + HEADER_LEN_V1,
-            payload_length=payload_length,
-        )
+        version, header_length, seq_at = 1, HEADER_LEN_V1, offset + 2
+        trailer_length = CRC_LEN
+        msgid = buf[offset + 5]
     else:
         raise TlogFormatError("packet", offset, f"not a MAVLink magic byte (0x{magic:02X})")
+    payload_length = buf[offset + 1]
+    header = PacketHeader(
+        version=version,
+        length=header_length + payload_length + trailer_length,
+        seq=buf[seq_at],
+        sysid=buf[seq_at + 1],
+        compid=buf[seq_at + 2],
+        msgid=msgid,
+        payload_offset=offset - origin + header_length,
+        payload_length=payload_length,
+    )
     if header.length > available:
         raise TlogFormatError("packet", offset, f"truncated packet ({available} of {header.length} bytes)")
     return header
