@@ -44,9 +44,10 @@ from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import FaultRegister
 from fcs.mavlink.outbox import Outbox
 from fcs.mavlink.param_service import ParamService
-from fcs.params import ParamTable, ParamValue, method_code
+from fcs.params import ParamTable, method_code
 from fcs.setpoints import TimedQueue
 from fcs.mavlink.telemetry import GroundMessage, PlantCommand, TelemetryRates
+from plumbing.dialect import ParamValue
 
 __all__ = [
     "FlightControlApp",

@@ -14,13 +14,13 @@ from typing import Mapping
 
 import numpy as np
 
+from plumbing.dialect import ParamValue
 from plumbing.methods import METHOD_BY_CODE, METHOD_CODES, METHOD_NAMES
 from plumbing.pilot_limits import LIMIT_PARAMS
 
 __all__ = [
     "ParamError",
     "ParamSpec",
-    "ParamValue",
     "ParamTable",
     "PARAM_SPECS",
     "method_code",
@@ -91,16 +91,6 @@ def param_id_text(raw: str | bytes) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", errors="replace")
     return raw.split("\x00", 1)[0]
-
-
-@dataclass(frozen=True)
-class ParamValue:
-    """One PARAM_VALUE answer."""
-
-    name: str
-    value: float
-    index: int
-    count: int
 
 
 class ParamTable:

@@ -13,8 +13,8 @@ import time
 from typing import Sequence
 
 from ground.link_endpoint import FCS_COMPID, FCS_SYSID, LinkEndpoint, _msgid_of
-from ground.link_messages import CommandAck, LinkError, ParamValue, command_name
-from plumbing.dialect import mavlink2
+from ground.link_messages import CommandAck, LinkError, command_name
+from plumbing.dialect import ParamValue, mavlink2
 
 LOG = logging.getLogger(__name__)
 

@@ -38,16 +38,6 @@ class LinkStats:
 
 
 @dataclass(frozen=True)
-class ParamValue:
-    """One PARAM_VALUE answer."""
-
-    name: str
-    value: float
-    index: int
-    count: int
-
-
-@dataclass(frozen=True)
 class CommandAck:
     """One COMMAND_ACK answer."""
 

@@ -9,12 +9,13 @@ dialect from the ``MAVLINK20`` environment variable when a connection is made (`
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["mavlink2", "connection", "tlog_reader"]
+__all__ = ["ParamValue", "mavlink2", "connection", "tlog_reader"]
 
 
 def connection(url: str, **kwargs: Any) -> Any:
@@ -28,3 +29,13 @@ def connection(url: str, **kwargs: Any) -> Any:
 def tlog_reader(path: str | Path) -> Any:
     """``mavutil.mavlink_connection`` on a tlog, decoding MAVLink 2 (the way other MAVLink tools read it)."""
     return connection(str(path))
+
+
+@dataclass(frozen=True)
+class ParamValue:
+    """One PARAM_VALUE answer (what the FCS's parameter table sends and the ground link hears)."""
+
+    name: str
+    value: float
+    index: int
+    count: int

@@ -22,8 +22,9 @@ from fcs.control import GAIN_NAMES
 from fcs.control_step import SETPOINT_TYPES, ControlStep
 from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import Severity
-from fcs.params import ParamError, ParamTable, ParamValue, method_code, method_name
+from fcs.params import ParamError, ParamTable, method_code, method_name
 from fcs.mavlink.telemetry import GroundMessage, StatusText
+from plumbing.dialect import ParamValue
 from plumbing.pilot_limits import limit_params
 
 __all__ = ["ParamService"]

@@ -1,7 +1,7 @@
 """What the FCS sends, as typed records, and their MAVLink encoding (DESIGN §5, docs/architecture.md §5).
 
 The app (:mod:`fcs.app`) produces records (:class:`StepRecord`, :class:`StatusText`, :class:`CommandAck`,
-:class:`PlantCommand`, :class:`fcs.params.ParamValue`) without any I/O; :class:`TelemetryEncoder` turns them
+:class:`PlantCommand`, :class:`plumbing.dialect.ParamValue`) without any I/O; :class:`TelemetryEncoder` turns them
 into ``(cls, values)`` messages (:data:`Outgoing`) that the link's codec frames without building pymavlink message
 objects; :class:`TelemetryRates` decides, in FCS time, which streams are due (100 Hz by default, HEARTBEAT 1 Hz,
 each changeable by MAV_CMD_SET_MESSAGE_INTERVAL).
@@ -20,9 +20,8 @@ import numpy as np
 
 from fcs.faults import to_int32
 from fcs.mavlink.heartbeat import heartbeat_values
-from plumbing.dialect import mavlink2
+from plumbing.dialect import ParamValue, mavlink2
 from fcs.mavlink.services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
-from fcs.params import ParamValue
 
 if TYPE_CHECKING:
     from fcs.allocation import AllocationResult

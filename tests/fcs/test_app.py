@@ -21,7 +21,7 @@ from fcs.app import (
 from fcs.config import load_fcs, load_vehicle
 from fcs.control import ControlMode
 from fcs.faults import Fault, actuator_fault
-from fcs.params import ParamValue
+from plumbing.dialect import ParamValue
 from fcs.setpoints import PitchSetpoint, PositionSetpoint, VelocitySetpoint
 from fcs.mavlink.telemetry import CommandAck, StatusText
 from sitl.config import load_vehicle as load_plant_vehicle

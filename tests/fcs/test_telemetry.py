@@ -15,8 +15,7 @@ from fcs.app import FlightControlApp
 from fcs.config import load_fcs, load_vehicle
 from fcs.control_step import PlantState
 from fcs.estimation import Estimate
-from plumbing.dialect import mavlink2
-from fcs.params import ParamValue
+from plumbing.dialect import ParamValue, mavlink2
 from fcs.mavlink.telemetry import (
     MSG_ATTITUDE,
     CommandAck,
