@@ -42,9 +42,10 @@ from typing import Any
 import numpy as np
 
 from fcs.config import EstimationSettings
+from plumbing.sensor_values import GpsFix, ImuSample
 
 __all__ = [
-    "ImuSample", "GpsFix", "SensorStep", "Estimate", "EstimatorCounters", "StateEstimator", "derivative",
+    "SensorStep", "Estimate", "EstimatorCounters", "StateEstimator", "derivative",
     "jacobian", "EKF_STATES", "NEES_STATES",
 ]
 
@@ -52,26 +53,6 @@ EKF_STATES = ("x", "h", "u", "w", "theta", "b_ax", "b_az", "b_g")
 #: The states of :attr:`Estimate.covariance` (the NEES of the analysis is taken over them).
 NEES_STATES = ("x", "h", "u", "w", "theta", "q")
 _X, _H, _U, _W, _TH, _BAX, _BAZ, _BG = range(8)
-
-
-@dataclass(frozen=True)
-class ImuSample:
-    """Specific force along body x and z (m/s^2, FRD, gravity removed) and the pitch rate (rad/s)."""
-
-    f_x_m_per_s2: float
-    f_z_m_per_s2: float
-    q_rad_per_s: float
-
-
-@dataclass(frozen=True)
-class GpsFix:
-    """A GPS fix valid at ``time_usec``: north and altitude (m), NED velocity north and down (m/s)."""
-
-    time_usec: int
-    north_m: float
-    altitude_m: float
-    v_north_m_per_s: float
-    v_down_m_per_s: float
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,8 @@ white noise: ``pressure_alt``; ``abs_pressure`` is the ISA pressure at that alti
 
 GPS: a fix is measured at every step k with k a multiple of 100 Hz / rate_hz (true position and NED velocity plus
 white noise) and sent ``latency_steps`` steps later with the time it is valid for. Positions are sent as
-latitude/longitude/altitude about the fixed origin :data:`GPS_ORIGIN_LAT_DEG`, :data:`GPS_ORIGIN_LON_DEG`,
-altitude 0 m, flat-earth with :data:`EARTH_RADIUS_M` (x north, the origin the FCS uses too: docs/architecture.md §5).
+latitude/longitude/altitude about the fixed origin of :mod:`plumbing.sensor_values`,
+altitude 0 m, flat-earth (x north, the origin the FCS uses too: docs/architecture.md §5).
 A GPS failure (MAV_CMD_INJECT_FAILURE, FAILURE_UNIT_SENSOR_GPS): WRONG adds ``offset_m`` north to every fix sent
 from then on, OFF stops the fixes, OK clears.
 
@@ -45,20 +45,16 @@ from pathlib import Path
 
 import numpy as np
 
+from plumbing.sensor_values import GpsFix, ImuSample
 from sitl.config import PlantConfigError, _check_keys, _number, _read_toml, _table
 
 __all__ = [
     "AccelerometerConfig", "GyroConfig", "BarometerConfig", "GpsConfig", "SensorConfig", "load_sensors",
-    "ImuSample", "BaroSample", "GpsFix", "SensorFrame", "SensorSuite", "specific_force", "isa_pressure_pa",
-    "GPS_ORIGIN_LAT_DEG", "GPS_ORIGIN_LON_DEG", "EARTH_RADIUS_M", "STEP_S",
+    "BaroSample", "SensorFrame", "SensorSuite", "specific_force", "isa_pressure_pa", "STEP_S",
 ]
 
 STEP_S = 0.01
 STEPS_PER_S = 100
-#: Fixed GPS origin (x north, y east, altitude 0 m at h = 0): part of the wire protocol, architecture §5.
-GPS_ORIGIN_LAT_DEG = 47.397742
-GPS_ORIGIN_LON_DEG = 8.545594
-EARTH_RADIUS_M = 6378137.0
 #: ISA sea-level pressure, temperature, lapse rate and the barometric exponent g M / (R L).
 ISA_P0_PA = 101325.0
 ISA_T0_K = 288.15
@@ -213,35 +209,11 @@ def load_sensors(path: str | Path) -> SensorConfig:
 
 
 @dataclass(frozen=True)
-class ImuSample:
-    """Specific force along body x and z (m/s^2) and pitch rate (rad/s), noise and bias included."""
-
-    f_x_m_per_s2: float
-    f_z_m_per_s2: float
-    q_rad_per_s: float
-
-
-@dataclass(frozen=True)
 class BaroSample:
     """Barometric altitude (m, lagged and noisy) and the ISA pressure at it (Pa)."""
 
     altitude_m: float
     pressure_pa: float
-
-
-@dataclass(frozen=True)
-class GpsFix:
-    """One fix: valid at ``time_usec``; local north / altitude (m) and NED velocity (m/s)."""
-
-    time_usec: int
-    north_m: float
-    altitude_m: float
-    v_north_m_per_s: float
-    v_down_m_per_s: float
-
-    def latitude_deg(self) -> float:
-        """Latitude of the fix about the fixed origin (flat earth)."""
-        return GPS_ORIGIN_LAT_DEG + math.degrees(self.north_m / EARTH_RADIUS_M)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 
 from plumbing.dialect import mavlink2
-from sitl.sensors import GPS_ORIGIN_LON_DEG, SensorFrame
+from plumbing.sensor_values import GPS_ORIGIN_LON_DEG
+from sitl.sensors import SensorFrame
 
 # The contract names MAV_ESTIMATOR_TYPE_SIM, which the common dialect does not define (docs/decisions/wire.md WIR-2).
 ODOMETRY_ESTIMATOR_TYPE = mavlink2.MAV_ESTIMATOR_TYPE_UNKNOWN

@@ -18,7 +18,8 @@ import numpy as np
 
 from fcs.allocation import make_allocator
 from fcs.config import load_fcs, load_vehicle
-from fcs.estimation import GpsFix, ImuSample, SensorStep, StateEstimator
+from fcs.estimation import SensorStep, StateEstimator
+from plumbing.sensor_values import GpsFix, ImuSample
 
 REPO = Path(__file__).resolve().parents[1]
 

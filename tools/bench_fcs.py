@@ -54,7 +54,8 @@ from fcs.allocation.effectors import tau_jacobian  # noqa: E402
 from fcs.allocation.wls import solve_wls  # noqa: E402
 from fcs.app import FlightControlApp, PlantState  # noqa: E402
 from fcs.config import load_fcs, load_vehicle  # noqa: E402
-from fcs.estimation import GpsFix, ImuSample, SensorStep  # noqa: E402
+from fcs.estimation import SensorStep  # noqa: E402
+from plumbing.sensor_values import GpsFix, ImuSample  # noqa: E402
 from fcs.step.state_source import SensorState  # noqa: E402
 from fcs.setpoints import PitchSetpoint, VelocitySetpoint  # noqa: E402
 from sitl.config import load_vehicle as load_plant_vehicle  # noqa: E402

@@ -1,27 +1,23 @@
 """Decoding of the plant's sensor messages (HIL_SENSOR, HIL_GPS; docs/architecture.md §5) for the estimator.
 
 Pure functions: the link hands each message here and gets the estimator's types back. HIL_GPS positions are
-latitude/longitude/altitude about the fixed origin of the wire protocol (:data:`GPS_ORIGIN_LAT_DEG`, flat earth
-with :data:`EARTH_RADIUS_M`, altitude 0 m at h = 0); velocities are cm/s.
+latitude/longitude/altitude about the fixed origin of the wire protocol (:mod:`plumbing.sensor_values`, flat
+earth, altitude 0 m at h = 0); velocities are cm/s.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
-from fcs.estimation import GpsFix, ImuSample, SensorStep
+from fcs.estimation import SensorStep
 from plumbing.dialect import mavlink2
+from plumbing.sensor_values import GpsFix, ImuSample, north_m_of_latitude
 from fcs.step.state_source import SensorState
 
-__all__ = ["carry_over", "decode_hil_sensor", "decode_hil_gps", "GPS_ORIGIN_LAT_DEG", "EARTH_RADIUS_M",
-           "REQUIRED_FIELDS"]
+__all__ = ["carry_over", "decode_hil_sensor", "decode_hil_gps", "REQUIRED_FIELDS"]
 
-#: Wire-protocol constants (architecture §5; the plant has its own copy).
-GPS_ORIGIN_LAT_DEG = 47.397742
-EARTH_RADIUS_M = 6378137.0
 REQUIRED_FIELDS = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_UPDATED_ZACC
                    | mavlink2.HIL_SENSOR_UPDATED_YGYRO | mavlink2.HIL_SENSOR_UPDATED_PRESSURE_ALT)
 
@@ -36,8 +32,7 @@ def decode_hil_gps(msg: Any) -> GpsFix:
     """
     if int(msg.fix_type) < 3:
         raise ValueError(f"HIL_GPS without a 3D fix (fix_type {msg.fix_type})")
-    north = math.radians(msg.lat * 1e-7 - GPS_ORIGIN_LAT_DEG) * EARTH_RADIUS_M
-    return GpsFix(int(msg.time_usec), north, msg.alt * 1e-3, msg.vn * 0.01, msg.vd * 0.01)
+    return GpsFix(int(msg.time_usec), north_m_of_latitude(msg.lat * 1e-7), msg.alt * 1e-3, msg.vn * 0.01, msg.vd * 0.01)
 
 
 def decode_hil_sensor(msg: Any, fixes: tuple[GpsFix, ...], actuator: tuple[int, np.ndarray] | None) -> SensorState:

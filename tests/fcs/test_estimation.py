@@ -15,7 +15,8 @@ import pytest
 
 from fcs.config import EstimationSettings, load_fcs
 from plumbing.tables import ConfigError
-from fcs.estimation import GpsFix, ImuSample, SensorStep, StateEstimator
+from fcs.estimation import SensorStep, StateEstimator
+from plumbing.sensor_values import GpsFix, ImuSample
 
 REPO = Path(__file__).resolve().parents[2]
 G = 9.81

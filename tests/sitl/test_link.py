@@ -296,7 +296,8 @@ def test_a_state_datagram_is_pymavlinks_bytes(paper_vehicle: PlantVehicle, with_
     """send_state encodes the field values of step_values straight into frames: the bytes pymavlink packs from the
     message objects of step_messages (same sequence numbers), with and without a GPS fix in the step."""
     from sitl.step_messages import step_messages
-    from sitl.sensors import BaroSample, GpsFix, ImuSample, SensorFrame
+    from plumbing.sensor_values import GpsFix, ImuSample
+    from sitl.sensors import BaroSample, SensorFrame
 
     u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
     transport = InboxTransport()

@@ -15,9 +15,8 @@ from sitl.loops import LoopSettings
 from plumbing.dialect import mavlink2
 from sitl.plant import Plant
 from sitl.step_messages import step_messages
+from plumbing.sensor_values import EARTH_RADIUS_M, GPS_ORIGIN_LAT_DEG
 from sitl.sensors import (
-    EARTH_RADIUS_M,
-    GPS_ORIGIN_LAT_DEG,
     SensorConfig,
     SensorSuite,
     isa_pressure_pa,
