@@ -3,7 +3,6 @@
 - :func:`incremental_bounds`: eqs 51-54, ``dU_max = min(u_max - u0, rate dt)``,
   ``dU_min = max(u_min - u0, -rate dt)``, made well defined when ``u0`` lies outside the position box
   (both bounds then move towards the box at the rate limit).
-- :func:`absolute_bounds`: the same as absolute bounds ``u0 + dU``.
 - :func:`cartesian_box`: CA1's polar -> cartesian box (eqs 35-50), read as the four corners
   ``(dT in {min, max}) x (dGamma in {min, max})`` of the linearisation eqs 35-38 around ``(T0, Gamma0)``
   (DESIGN: eqs 43-50 mix up dT and dGamma). It is an over-approximation: its answers must be projected
@@ -16,7 +15,7 @@ import numpy as np
 
 from fcs.allocation import kernels
 
-__all__ = ["absolute_bounds", "cartesian_box", "incremental_bounds", "incremental_bounds_unchecked"]
+__all__ = ["cartesian_box", "incremental_bounds", "incremental_bounds_unchecked"]
 
 
 def incremental_bounds(
@@ -72,19 +71,6 @@ def incremental_bounds_unchecked(
                                     np.ascontiguousarray(u_max, dtype=float), np.ascontiguousarray(step, dtype=float),
                                     bounds, np.empty(m, dtype=bool))
     return bounds[1], bounds[2]
-
-
-def absolute_bounds(
-    u0: np.ndarray,
-    u_min: np.ndarray,
-    u_max: np.ndarray,
-    rate_limit: np.ndarray,
-    dt_s: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Absolute bounds ``(u0 + du_min, u0 + du_max)`` of :func:`incremental_bounds` (eqs 51-54)."""
-    du_min, du_max = incremental_bounds(u0, u_min, u_max, rate_limit, dt_s)
-    u0 = np.asarray(u0, dtype=float)
-    return u0 + du_min, u0 + du_max
 
 
 def cartesian_box(

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fcs.allocation.limits import absolute_bounds, cartesian_box, incremental_bounds
+from fcs.allocation.limits import cartesian_box, incremental_bounds
 
 DT = 0.01
 T_MAX = 5.7
@@ -62,9 +62,7 @@ def test_tilt_bounds_vector_form_and_absolute_bounds() -> None:
     du_min, du_max = incremental_bounds(u0, u_min, u_max, rate, DT)
     np.testing.assert_allclose(du_max, [0.04, 0.01, math.radians(0.1), G_RATE * DT], atol=1e-12)
     np.testing.assert_allclose(du_min, [-0.04, -0.04, -G_RATE * DT, -math.radians(0.1)], atol=1e-12)
-    lo, hi = absolute_bounds(u0, u_min, u_max, rate, DT)
-    np.testing.assert_allclose(lo, u0 + du_min)
-    np.testing.assert_allclose(hi, u0 + du_max)
+    lo, hi = u0 + du_min, u0 + du_max  # the absolute bounds stay inside the position box
     assert np.all(lo >= u_min - 1e-12) and np.all(hi <= u_max + 1e-12)
 
 
