@@ -1,11 +1,14 @@
-"""``DIR/report.md`` and its figures (``DIR/figures/*.png``) from a campaign's rows.
+"""``DIR/report.md`` and its figures (``DIR/figures/*.png``), with ``DIR/verdict.json``, from a campaign's rows.
 
+- the verdict first (:mod:`ground.campaign.verdict`, :mod:`ground.campaign.ranking`): the overall ranking, per
+  metric the medians and the paired comparisons with the reference allocator, the success rates with their
+  Wilson intervals; then the failures attributed to their causes and draws;
 - success rate and violations per ACM and allocator (a table);
 - per ACM and allocator, the distribution of each tracking error over the runs (box plots of the RMS and of the
   peak of reference - actual, one panel per channel; angles in degrees);
 - the CA-iteration histogram (the largest number of active-set iterations in one step of each run, per
   allocator; i_max = 10 is the budget);
-- the 10 worst runs, each with the exact ``vtol-sim run`` command that reproduces it. Worst first: failed and
+- the worst runs (at most a third of the runs, at most 10), each with the exact ``vtol-sim run`` command that reproduces it. Worst first: failed and
   timed-out runs, then those that failed ``--check``, then by the sum over the six channels of the run's RMS
   tracking error divided by the campaign's median RMS of that channel (docs/decisions/ground.md GND-24).
 
@@ -19,9 +22,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from ground.campaign.execute import COMMAND_NAME
+from ground.campaign.ranking import failure_lines, ranking_lines
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import CSV_NAME, PARQUET_NAME, table
 from ground.campaign.spec import Campaign
+from ground.campaign.verdict import DEFAULT_METRICS, VERDICT_NAME, verdict, write_verdict
 from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS
 
 if TYPE_CHECKING:
@@ -40,8 +45,10 @@ def _error_column(channel: str, stat: str) -> str:
     return f"summary.tracking_error_si.{channel}.{stat}"
 
 
-def worst_runs(frame: "pandas.DataFrame", n: int = N_WORST) -> "pandas.DataFrame":
-    """The ``n`` worst rows with their ``score`` (see the module docstring), worst first."""
+def worst_runs(frame: "pandas.DataFrame", n: int | None = None) -> "pandas.DataFrame":
+    """The ``n`` worst rows (default: a third of the runs, at most N_WORST) with their ``score`` (see the module
+    docstring), worst first."""
+    n = min(N_WORST, len(frame) // 3) if n is None else n
     frame = frame.copy()
     score = frame["status"].map(lambda s: 0.0).astype(float)
     for channel in CHANNELS:
@@ -161,7 +168,7 @@ def _median_table(frame: "pandas.DataFrame") -> list[str]:
 
 
 def write_report(campaign: Campaign, runs: Sequence[PlannedRun], rows: list[dict[str, object]], out_dir: Path) -> Path:
-    """Write ``report.md`` and ``figures/*.png`` into ``out_dir``; returns the report's path."""
+    """Write ``report.md``, ``figures/*.png`` and ``verdict.json`` into ``out_dir``; returns the report's path."""
     figures = out_dir / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     path = out_dir / REPORT_NAME
@@ -170,12 +177,18 @@ def write_report(campaign: Campaign, runs: Sequence[PlannedRun], rows: list[dict
              f"{len(runs)} runs planned ({len(campaign.acms)} ACMs x {len(campaign.allocators)} allocators x "
              f"{campaign.seeds} seeds x (1 + {len(campaign.failures)} failures)); {len(rows)} ended: "
              + ", ".join(f"{v} {k}" for k, v in counts.items()) + ".",
-             f"Every row is in `{PARQUET_NAME}` and `{CSV_NAME}`; `runs/RUN_ID/{COMMAND_NAME}` reproduces a run.", ""]
+             f"Every row is in `{PARQUET_NAME}` and `{CSV_NAME}`, the verdict in `{VERDICT_NAME}`; "
+             f"`runs/RUN_ID/{COMMAND_NAME}` reproduces a run.", ""]
     if not rows:
+        (out_dir / VERDICT_NAME).unlink(missing_ok=True)
         path.write_text("\n".join(lines + ["No run has ended yet.", ""]))
         return path
     frame = table(rows)
     flown = frame[frame["status"].isin(("ok", "check_failed"))]
+    tree = verdict(frame, campaign=campaign.name, allocators=campaign.allocators,
+                   reference=campaign.reference or None, metrics=campaign.metrics or DEFAULT_METRICS)
+    write_verdict(out_dir, tree)
+    lines += ranking_lines(tree) + failure_lines(frame)
     lines += ["## Success rate and violations", "",
               "success = status ok (flown, and `--check` found no constraint violation, no missed final target, "
               "no rejected setpoint); violations are summed over the runs (commands in the tlog / the plant's "

@@ -25,6 +25,12 @@
     instance = 1
     t_s = [5.0, 15.0]                    # a time, or [low, high]: a uniform draw per seed (whole milliseconds)
 
+    [report]                             # optional: the verdict (verdict.json, report.md's ranking)
+    reference = "ca1"                    # the allocator the others are compared with (default: allocators[0])
+    metrics = ["theta.rms", "x.peak"]    # names of ground.campaign.verdict.METRICS or summary.* columns of
+                                         # results.csv (default: every tracking RMS and peak, the moment error
+                                         # while saturated, the CA iterations)
+
 An ACM that cannot be read is not an error of the campaign file: each of its runs becomes a failed row naming
 the reason (:mod:`ground.campaign.plan`).
 """
@@ -50,7 +56,8 @@ MAX_SEEDS = 10_000
 MAX_TIMEOUT_S = 86_400.0
 MISMATCH_KEYS = ("mass_scale", "inertia_scale", "arm_scale", "thrust_scale")
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
-_TOP_KEYS = {"campaign", "mismatch", "failure"}
+_TOP_KEYS = {"campaign", "mismatch", "failure", "report"}
+_REPORT_KEYS = {"reference", "metrics"}
 _CAMPAIGN_KEYS = {"name", "acms", "allocators", "seeds", "sensors", "fcs_config", "timeout_s"}
 _FAILURE_KEYS = {"unit", "type", "instance", "factor", "t_s"}
 
@@ -130,6 +137,8 @@ class Campaign:
     timeout_s: float | None
     mismatch: Mismatch
     failures: tuple[FailureScenario, ...]
+    reference: str = ""                  # [report] reference: the allocators' first unless given
+    metrics: tuple[str, ...] = ()        # [report] metrics: ground.campaign.verdict.DEFAULT_METRICS unless given
 
     @property
     def n_runs(self) -> int:
@@ -184,8 +193,28 @@ def load_campaign(path: str | Path) -> Campaign:
         timeout_s = check.number(head, "campaign", "timeout_s", 0.0, MAX_TIMEOUT_S, low_open=True)
     mismatch = _mismatch(check, doc["mismatch"]) if "mismatch" in doc else Mismatch()
     failures = _failures(check, doc["failure"]) if "failure" in doc else ()
+    reference, metrics = _report(check, doc["report"] if "report" in doc else {}, allocators)
     return Campaign(name=name, path=path, acms=acms, acm_paths=acm_paths, allocators=allocators, seeds=seeds,
-                    sensors=sensors, sensors_file=sensors_file, fcs_config=fcs_config, timeout_s=timeout_s, mismatch=mismatch, failures=failures)
+                    sensors=sensors, sensors_file=sensors_file, fcs_config=fcs_config, timeout_s=timeout_s,
+                    mismatch=mismatch, failures=failures, reference=reference, metrics=metrics)
+
+
+def _report(check: "_Checker", raw: object, allocators: tuple[str, ...]) -> tuple[str, tuple[str, ...]]:
+    from ground.campaign.verdict import DEFAULT_METRICS, metric
+
+    check.checked_table(raw, "report", _REPORT_KEYS)
+    reference = check.typed(raw, "report", "reference", str) if "reference" in raw else allocators[0]
+    if reference not in allocators:
+        raise CampaignError(check.path, "report.reference",
+                            f"must be one of campaign.allocators ({', '.join(allocators)}) (got {reference!r})")
+    metrics = check.names(raw, "report", "metrics") if "metrics" in raw else DEFAULT_METRICS
+    for i, name in enumerate(metrics):
+        try:
+            metric(name)
+        except KeyError:
+            raise CampaignError(check.path, f"report.metrics[{i}]", f"must be a known metric or a summary.* column "
+                                                                    f"of results.csv (got {name!r})") from None
+    return reference, tuple(metrics)
 
 
 def resolve_acm_reference(reference: str, base_dir: Path) -> Path:

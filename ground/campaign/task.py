@@ -146,6 +146,8 @@ def _check_reasons(summary_json: str | None) -> str:
     """What ``--check`` found, from the run's summary.json: violations, missed final targets, rejected setpoints."""
     if summary_json is None:
         return ""
+    from ground.flightlog import CHANNEL_SCALE, CHANNEL_UNITS  # the units users read (degrees for angles)
+
     summary = json.loads(summary_json)
     reasons = []
     violations = summary["violations"]["total"]
@@ -153,8 +155,10 @@ def _check_reasons(summary_json: str | None) -> str:
         reasons.append(f"{violations} constraint violation(s)")
     for check in summary["final"]["checks"]:
         if not check["ok"]:
-            reasons.append(f"final {check['channel']} = {check['actual']:.6g}, target {check['target']:.6g} "
-                           f"+- {check['tolerance']:.6g} (SI)")
+            scale, unit = CHANNEL_SCALE.get(check["channel"], 1.0), CHANNEL_UNITS.get(check["channel"], "(SI)")
+            actual = "NaN" if check["actual"] is None else f"{check['actual'] * scale:.6g}"
+            reasons.append(f"final {check['channel']} = {actual} {unit}, target {check['target'] * scale:.6g} "
+                           f"+- {check['tolerance'] * scale:.6g} {unit}")
     rejected = summary["setpoints_rejected"]
     if rejected:
         reasons.append(f"{rejected} setpoint(s) rejected when they fell due")

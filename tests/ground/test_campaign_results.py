@@ -116,7 +116,8 @@ def test_rows_are_read_back_for_resume(tmp_path: Path, planned: list) -> None:
 
 def test_worst_runs_first_and_report_written(tmp_path: Path, planned: list) -> None:
     rows = rows_of(planned)
-    worst = worst_runs(write_table(tmp_path, rows))
+    worst = worst_runs(write_table(tmp_path, rows), n=8)
+    assert len(worst_runs(write_table(tmp_path, rows))) == 2  # a third of the 8 runs, rounded down
     statuses = list(worst["status"])
     assert statuses[:4] == ["failed"] * 4 and statuses[4] == "check_failed"
     scores = list(worst["score"][5:])
@@ -133,7 +134,9 @@ def test_worst_runs_first_and_report_written(tmp_path: Path, planned: list) -> N
         assert f"(figures/{figure})" in text
     assert "| acm1 | ca3 | 2 | 1 | 1 | 0 | 0 | 50 % | 4 / 0 | 1 | 1 / 2 |" in text
     assert "| gone.toml | ca3 | 2 | 0 | 0 | 2 | 0 | 0 % |" in text
-    assert text.count("vtol-sim run ") == 8 and "The 8 worst runs" in text
+    assert text.count("vtol-sim run ") == 2 and "The 2 worst runs" in text
+    assert text.index("## Ranking") < text.index("## Failures") < text.index("## Success rate")
+    assert (tmp_path / "verdict.json").is_file()
 
 
 def _write(path: Path, text: str) -> Path:
@@ -176,14 +179,18 @@ def test_check_failed_names_what_the_check_found(monkeypatch: pytest.MonkeyPatch
     def fake_run(argv: list[str], log: Path, timeout_s: float) -> tuple[int | None, bool]:
         out = Path(argv[argv.index("--out") + 1])
         out.mkdir()
-        (out / "summary.json").write_text(json.dumps(summary(0.1, 4, violations=2)))
+        tree = summary(0.1, 4, violations=2)
+        tree["final"]["checks"].append({"channel": "theta", "target": 0.0, "actual": math.radians(2.5),
+                                        "tolerance": math.radians(1.0), "ok": False})
+        (out / "summary.json").write_text(json.dumps(tree))
         log.write_text("")
         return 3, False
 
     monkeypatch.setattr(task_module, "_run", fake_run)
     got = execute_run(RunTask(run_id="r4", files=(), args=("--allocator", "ca1"), keep="none", timeout_s=5.0))
     assert got.status == "check_failed"
-    assert got.error == "--check failed: 2 constraint violation(s); final h = 1003.25, target 1005 +- 1 (SI)"
+    assert got.error == ("--check failed: 2 constraint violation(s); final h = 1003.25 m, target 1005 +- 1 m; "
+                         "final theta = 2.5 deg, target 0 +- 1 deg")  # the units users read
 
 
 def test_a_port_clash_is_flown_again(monkeypatch: pytest.MonkeyPatch) -> None:
