@@ -2,12 +2,16 @@
 a missing ACM that fail at once): on a LocalCluster (flown once per session, whichever xdist worker asks first:
 tests/shared.py), killed half-way on a LocalCluster and resumed on a separately started ``dask scheduler`` with
 two ``dask worker`` processes (the rows then equal the uninterrupted campaign's, whichever cluster flew them), and
-one run reproduced alone from its ``command.txt``. Every process started here is stopped, also on failure; each
-carries a marker in its environment so the test can check that none outlives its campaign."""
+one run reproduced alone from its ``command.txt``; its verdict.json is recomputed from its results.csv by the
+documented recipe (docs/campaign-verdict.md) with numpy and scipy alone. Every process started here is stopped,
+also on failure; each carries a marker in its environment so the test can check that none outlives its campaign."""
 
 from __future__ import annotations
 
+import csv
+import hashlib
 import json
+import math
 import os
 import select
 import shlex
@@ -20,8 +24,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
+import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 
 from ground.campaign.plan import plan_runs
 from ground.campaign.results import comparable
@@ -182,7 +188,109 @@ def test_local_campaign_writes_every_row_and_the_report(local_campaign: Flown) -
         data = (out / "figures" / figure).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000 and f"figures/{figure}" in report
     assert "| campaign_acm.toml | ca2 | 2 | 2 | 0 | 0 | 0 | 100 % | 0 / 0 | 0 | 2 / 2 |" in report
-    assert "The 10 worst runs" in report and report.count("vtol-sim run ") == 10
+    assert "The 4 worst runs" in report and report.count("vtol-sim run ") == 4  # a third of the 12 runs
+    assert report.index("## Ranking") < report.index("## Failures") < report.index("## Success rate")
+    assert "Failed by every allocator" in report and "no_such_acm.toml / seed 0 / none (nothing flew)" in report
+    assert "too few pairs for a verdict" in report  # 2 pairs per comparison: no verdict printed
+
+
+def _recomputed_verdict(out: Path, name: str, allocators: list[str], columns: list[str]) -> dict:
+    """verdict.json's numbers from results.csv by docs/campaign-verdict.md's recipe: the csv module, numpy and
+    scipy, none of the project's code."""
+    with open(out / "results.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    flown = [r for r in rows if r["status"] in ("ok", "check_failed")]
+    acms = list(dict.fromkeys(r["acm"] for r in rows))
+    seed = int.from_bytes(hashlib.sha256(name.encode("utf-8")).digest()[:8], "big")
+
+    def value(row: dict, column: str) -> float:
+        return float(row[column]) if row.get(column, "") != "" else math.nan
+
+    def figures(acm: str | None, column: str, allocator: str) -> dict:
+        mine = [r for r in flown if r["allocator"] == allocator and acm in (None, r["acm"])]
+        values = [v for v in (value(r, column) for r in mine) if not math.isnan(v)]
+        entry: dict = {"median": float(np.median(values)) if values else None}
+        if allocator == allocators[0]:
+            return entry
+        ref = {(r["acm"], r["failure"], int(r["seed"])): value(r, column) for r in flown
+               if r["allocator"] == allocators[0] and acm in (None, r["acm"])}
+        pairs = sorted(((r["acm"], r["failure"], int(r["seed"])), value(r, column)) for r in mine
+                       if (r["acm"], r["failure"], int(r["seed"])) in ref)
+        complete = [(v, ref[k]) for k, v in pairs if not (math.isnan(v) or math.isnan(ref[k]))]
+        d = np.array([a - b for a, b in complete])
+        entry.update(n_pairs=len(d), n_missing=len(pairs) - len(d), paired_median_difference=None, ci95=None,
+                     wilcoxon_p=None)
+        if len(d):
+            rng = np.random.default_rng(seed)
+            entry["paired_median_difference"] = float(np.median(d))
+            entry["ci95"] = list(np.percentile(np.median(d[rng.integers(0, len(d), (10_000, len(d)))], axis=1),
+                                               [2.5, 97.5]))
+            if np.any(d != 0):
+                entry["wilcoxon_p"] = stats.wilcoxon(d, zero_method="wilcox", correction=False,
+                                                     method="approx").pvalue
+        return entry
+
+    results = {c: {a: {**figures(None, c, a), "per_acm": {acm: figures(acm, c, a) for acm in acms}}
+                   for a in allocators} for c in columns}
+    success = {}
+    for a in allocators:
+        mine = [r for r in rows if r["allocator"] == a]
+        ok = sum(r["status"] == "ok" for r in mine)
+        ci = stats.binomtest(ok, len(mine)).proportion_ci(0.95, method="wilson")
+        success[a] = {"runs": len(mine), "ok": ok, "wilson95": [ci.low, ci.high]}
+    ranks = {}
+    for c in columns:
+        medians = [results[c][a]["median"] for a in allocators]
+        have = [i for i, m in enumerate(medians) if m is not None]
+        r = np.full(len(allocators), len(have) + (len(allocators) - len(have) + 1) / 2)
+        r[have] = stats.rankdata([medians[i] for i in have], method="average")
+        ranks[c] = dict(zip(allocators, r))
+    mean_rank = {a: np.mean([ranks[c][a] for c in columns]) for a in allocators}
+    overall = dict(zip(allocators, stats.rankdata([mean_rank[a] for a in allocators], method="average")))
+    return {"results": results, "success": success, "ranks": ranks, "mean_rank": mean_rank, "overall": overall}
+
+
+def test_verdict_json_is_recomputed_from_results_csv(local_campaign: Flown) -> None:
+    out = local_campaign.out
+    verdict = json.loads((out / "verdict.json").read_text())
+    campaign = load_campaign(CAMPAIGN)
+    allocators = list(campaign.allocators)
+    assert verdict["version"] == 1 and verdict["reference"] == "ca1" and verdict["allocators"] == allocators
+    columns = [m["column"] for m in verdict["metrics"]]
+    assert len(columns) == 14 and "summary.tracking_error_si.theta.rms" in columns
+    assert "summary.moment_priority.max_error_saturated_nm" in columns and "summary.max_ca_iterations" in columns
+    again = _recomputed_verdict(out, campaign.name, allocators, columns)
+    close = {"rel": 1e-12, "abs": 1e-15}
+    p_values = []
+    for m in verdict["metrics"]:
+        for a in allocators:
+            got, want = verdict["results"][m["name"]][a], again["results"][m["column"]][a]
+            for g, w in [(got, want), *((got["per_acm"][acm], want["per_acm"][acm]) for acm in want["per_acm"])]:
+                for key, expected in w.items():
+                    if key == "per_acm":
+                        continue
+                    if expected is None:
+                        assert g[key] is None, (m["name"], a, key)
+                    else:
+                        assert g[key] == pytest.approx(expected, **close), (m["name"], a, key)
+                if g.get("wilcoxon_p") is not None:
+                    p_values.append(g)
+    pooled = verdict["results"]["theta.rms"]["ca2"]
+    assert pooled["n_pairs"] == 2 and pooled["n_missing"] == 0  # the two draws of the ACM that flew
+    assert verdict["results"]["theta.rms"]["ca2"]["per_acm"]["no_such_acm.toml"]["n_pairs"] == 0
+    ordered = sorted(p_values, key=lambda e: e["wilcoxon_p"])
+    holm = np.maximum.accumulate([min(1.0, (len(ordered) - i) * e["wilcoxon_p"]) for i, e in enumerate(ordered)])
+    assert [e["holm_p"] for e in ordered] == pytest.approx(list(holm), rel=1e-12)
+    assert all(e["significant"] == (h <= 0.05) for e, h in zip(ordered, holm))
+    for a in allocators:
+        s = verdict["success"][a]
+        assert (s["runs"], s["ok"]) == (again["success"][a]["runs"], again["success"][a]["ok"]) == (4, 2)
+        assert s["wilson95"] == pytest.approx(again["success"][a]["wilson95"], abs=1e-12)
+    for m in verdict["metrics"]:
+        got = {r["allocator"]: r["rank"] for r in verdict["ranking"]["per_metric"][m["name"]]}
+        assert got == pytest.approx(again["ranks"][m["column"]]), m["name"]
+    overall = {r["allocator"]: (r["mean_rank"], r["rank"]) for r in verdict["ranking"]["overall"]}
+    assert overall == {a: pytest.approx((again["mean_rank"][a], again["overall"][a])) for a in allocators}
 
 
 def test_command_txt_reproduces_a_run(local_campaign: Flown, tmp_path: Path) -> None:
