@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextvars
 import logging
 import math
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
@@ -213,8 +214,14 @@ class RunData:
     truth: TruthLog | None
 
 
-def _colour(label: str, index: int) -> str:
-    return COLOURS[label] if label in COLOURS else FALLBACK_COLOURS[index % len(FALLBACK_COLOURS)]
+def allocator_colour(name: str) -> str:
+    """The colour of an allocator (or any run label) in every figure the project draws: the runs', the compares',
+    the campaigns'. Mapped from the name, never from a position in a list, so one allocator keeps its colour
+    across figures; a name outside COLOURS (a plugin's) gets FALLBACK_COLOURS[crc32(name) % 6], stable across
+    processes and runs."""
+    if name in COLOURS:
+        return COLOURS[name]
+    return FALLBACK_COLOURS[zlib.crc32(name.encode("utf-8")) % len(FALLBACK_COLOURS)]
 
 
 def write_figures(runs: Sequence[RunData], vehicle: VehicleFile, out_dir: str | Path, *, title: str,
@@ -375,8 +382,8 @@ def _states(runs: Sequence[RunData], path: Path, title: str, events: Events = ()
     fig, axes = _figure(3, 2, (11, 8.5), kind=TIME_SERIES)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
-        for i, run in enumerate(runs):
-            colour = _colour(run.label, i)
+        for run in runs:
+            colour = allocator_colour(run.label)
             ref = run.flight.reference[channel]
             if np.any(np.isfinite(ref)):
                 ax.plot(run.flight.t_s, ref * scale, "--", color=colour, lw=1.0, alpha=0.8,
@@ -397,9 +404,9 @@ def _errors(runs: Sequence[RunData], path: Path, title: str, events: Events = ()
     fig, axes = _figure(3, 2, (11, 8.5), kind=TIME_SERIES)
     for ax, channel in zip(axes.flat, CHANNELS):
         scale = CHANNEL_SCALE[channel]
-        for i, run in enumerate(runs):
+        for run in runs:
             error = (run.flight.reference[channel] - run.flight.actual[channel]) * scale
-            ax.plot(run.flight.t_s, error, color=_colour(run.label, i), lw=1.0, label=run.label)
+            ax.plot(run.flight.t_s, error, color=allocator_colour(run.label), lw=1.0, label=run.label)
         ax.set_ylabel(f"e_{channel} [{CHANNEL_UNITS[channel]}]")
         ax.grid(True, alpha=0.3)
     return _finish(fig, axes[0, 0], axes[-1], f"{title} - state errors (reference - actual)", path, events,
@@ -415,8 +422,8 @@ def _effectors(runs: Sequence[RunData], vehicle: VehicleFile, path: Path, title:
         ax = axes[j // n, j % n]
         scale = 1.0 if j < n else 180.0 / math.pi
         unit = "N" if j < n else "deg"
-        for i, run in enumerate(runs):
-            colour = _colour(run.label, i)
+        for run in runs:
+            colour = allocator_colour(run.label)
             ax.plot(run.flight.t_s, run.flight.u_cmd[:, j] * scale, "-", color=colour, lw=1.1,
                     label=f"{run.label} command")
             if run.truth is not None:
@@ -435,8 +442,8 @@ def _virtual(runs: Sequence[RunData], path: Path, title: str, events: Events = (
     fig, axes = _figure(3, 1, (10, 8), kind="virtual")
     labels = ("F_X [N]", "F_Z [N]", "M [N m]")
     for k, ax in enumerate(axes):
-        for i, run in enumerate(runs):
-            colour = _colour(run.label, i)
+        for run in runs:
+            colour = allocator_colour(run.label)
             ax.plot(run.flight.t_s, run.flight.tau_c[:, k], "--", color=colour, lw=1.0, label=f"{run.label} demanded")
             ax.plot(run.flight.t_s, run.flight.tau_a[:, k], "-", color=colour, lw=1.0, label=f"{run.label} achieved")
         ax.set_ylabel(labels[k])
@@ -459,7 +466,7 @@ def _limits(runs: Sequence[RunData], vehicle: VehicleFile, path: Path, title: st
     names = vehicle.actuator_names
     amplitude = 1.0 if k_runs == 1 else 0.35
     for i, run in enumerate(runs):
-        colour = _colour(run.label, i)
+        colour = allocator_colour(run.label)
         centre = 0.0 if k_runs == 1 else -float(i)
         status, rate = working_set_status(run.flight.ca_wset, run.flight.ca_wrate, m)
         for j in range(m):
@@ -501,7 +508,7 @@ def _estimation(runs: Sequence[RunData], path: Path, title: str, events: Events 
         unit = {"rad": "deg", "rad/s": "deg/s"}.get(ESTIMATION_UNITS[name], ESTIMATION_UNITS[name])
         for i, run in enumerate(runs):
             assert run.flight.estimate is not None and run.truth is not None
-            colour = _colour(run.label, i)
+            colour = allocator_colour(run.label)
             state, _ = truth_on_steps(run.truth, run.flight.step)
             u, w, q, theta, x, z = (state[:, j] for j in range(6))
             truth = (x, -z, u, w, theta, q)[k]

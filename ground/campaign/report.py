@@ -30,6 +30,7 @@ from ground.campaign.verdict import DEFAULT_METRICS, VERDICT_NAME, verdict, writ
 from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS
 
 if TYPE_CHECKING:
+    import matplotlib.axes
     import pandas
 
 __all__ = ["write_report", "worst_runs", "REPORT_NAME", "FIGURES"]
@@ -72,6 +73,23 @@ def _groups(frame: "pandas.DataFrame") -> list[tuple[str, str]]:
     return seen
 
 
+def _box_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame", column: str, scale: float) -> None:
+    """One box per ACM and allocator, each in its allocator's colour (ground.figures.allocator_colour)."""
+    from ground.figures import allocator_colour
+
+    data, labels, colours = [], [], []
+    for acm, allocator in _groups(frame):
+        rows = frame[(frame["acm"] == acm) & (frame["allocator"] == allocator)]
+        values = rows[column].dropna().astype(float) * scale if column in rows else []
+        data.append(list(values))
+        labels.append(f"{Path(acm).stem}\n{allocator}")
+        colours.append(allocator_colour(allocator))
+    boxes = ax.boxplot([d if d else [math.nan] for d in data], tick_labels=labels, patch_artist=True)
+    for box, colour in zip(boxes["boxes"], colours):
+        box.set_facecolor(colour)
+        box.set_alpha(0.6)
+
+
 def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) -> None:
     import matplotlib
 
@@ -81,14 +99,7 @@ def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) ->
     groups = _groups(frame)
     fig, axes = plt.subplots(2, 3, figsize=(4.0 + 1.2 * len(groups), 7.0), squeeze=False)
     for ax, channel in zip(axes.flat, CHANNELS):
-        column = _error_column(channel, stat)
-        data, labels = [], []
-        for acm, allocator in groups:
-            rows = frame[(frame["acm"] == acm) & (frame["allocator"] == allocator)]
-            values = rows[column].dropna().astype(float) * CHANNEL_SCALE[channel] if column in rows else []
-            data.append(list(values))
-            labels.append(f"{Path(acm).stem}\n{allocator}")
-        ax.boxplot([d if d else [math.nan] for d in data], tick_labels=labels)
+        _box_axes(ax, frame, _error_column(channel, stat), CHANNEL_SCALE[channel])
         ax.set_title(f"{channel} {stat} [{CHANNEL_UNITS[channel]}]")
         ax.tick_params(axis="x", labelsize=7)
         ax.grid(True, axis="y", alpha=0.3)
@@ -98,27 +109,38 @@ def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) ->
     plt.close(fig)
 
 
+def _iteration_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame") -> None:
+    """Runs per largest iteration count, a bar per allocator in its colour; integer ticks on both axes."""
+    import numpy as np
+    from matplotlib.ticker import MaxNLocator
+
+    from ground.figures import allocator_colour
+
+    column = "summary.max_ca_iterations"
+    allocators = list(dict.fromkeys(frame["allocator"]))
+    values = frame[column].dropna().astype(int) if column in frame else []
+    top = int(max(values, default=0))
+    edges = np.arange(-0.5, top + 1.5, 1.0)  # one bin per integer count
+    width = 0.8 / max(len(allocators), 1)
+    for i, allocator in enumerate(allocators):
+        rows = frame[frame["allocator"] == allocator]
+        counts, _ = np.histogram(rows[column].dropna().astype(int) if column in rows else [], bins=edges)
+        ax.bar(np.arange(top + 1) - 0.4 + width * (i + 0.5), counts, width=width, label=allocator,
+               color=allocator_colour(allocator))
+    ax.set_xticks(range(top + 1))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # runs are counted: no half runs on the axis
+
+
 def _iteration_figure(frame: "pandas.DataFrame", path: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    column = "summary.max_ca_iterations"
-    allocators = list(dict.fromkeys(frame["allocator"]))
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    values = frame[column].dropna().astype(int) if column in frame else []
-    top = int(max(values, default=0))
-    edges = np.arange(-0.5, top + 1.5, 1.0)
-    width = 0.8 / max(len(allocators), 1)
-    for i, allocator in enumerate(allocators):
-        rows = frame[frame["allocator"] == allocator]
-        counts, _ = np.histogram(rows[column].dropna().astype(int) if column in rows else [], bins=edges)
-        ax.bar(np.arange(top + 1) - 0.4 + width * (i + 0.5), counts, width=width, label=allocator)
+    _iteration_axes(ax, frame)
     ax.set_xlabel("largest CA iterations in one 10 ms step (per run)")
     ax.set_ylabel("runs")
-    ax.set_xticks(range(top + 1))
     ax.legend()
     ax.grid(True, axis="y", alpha=0.3)
     ax.set_title(title)

@@ -227,3 +227,35 @@ def test_report_table_defaults_and_choices(tmp_path: Path) -> None:
     path.write_text(CAMPAIGN + '[report]\nreference = "ca3"\nmetrics = ["q.peak", "summary.samples"]\n')
     campaign = load_campaign(path)
     assert campaign.reference == "ca3" and campaign.metrics == ("q.peak", "summary.samples")
+
+
+def test_one_colour_per_allocator_from_its_name_and_integer_counts() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.colors import to_rgba
+    from matplotlib.figure import Figure
+
+    from ground.campaign.report import _box_axes, _iteration_axes
+    from ground.figures import COLOURS, FALLBACK_COLOURS, allocator_colour
+
+    assert allocator_colour("ca2") == COLOURS["ca2"] == "tab:green"
+    assert allocator_colour("my_plugin") == FALLBACK_COLOURS[__import__("zlib").crc32(b"my_plugin") % 6]
+    frame = table()
+    frame.loc[frame["allocator"] == "ca3", ["status", ITER]] = ["ok", 7]
+    frame.loc[frame["allocator"] == "ca3", COLUMN] = 0.2
+    for order in (["ca1", "ca2", "ca3", "pinv"], ["pinv", "ca3", "ca2", "ca1"]):  # not from a list's position
+        shuffled = pd.concat([frame[frame["allocator"] == a] for a in order], ignore_index=True)
+        ax = Figure().add_subplot()
+        _iteration_axes(ax, shuffled)
+        bars = {c.get_label(): c.patches[0].get_facecolor() for c in ax.containers}
+        assert bars == {a: to_rgba(allocator_colour(a)) for a in order}
+        heights = sorted({p.get_height() for c in ax.containers for p in c.patches})
+        assert heights == [0, 10]  # every run of an allocator in one integer bin
+        ticks = ax.yaxis.get_major_locator().tick_values(0, 3)
+        assert all(float(t).is_integer() for t in ticks)
+        assert list(ax.get_xticks()) == list(range(8))
+        ax = Figure().add_subplot()
+        _box_axes(ax, shuffled, COLUMN, 1.0)
+        faces = [p.get_facecolor()[:3] for p in ax.patches]
+        assert faces == [to_rgba(allocator_colour(a))[:3] for a in order]
