@@ -21,7 +21,7 @@ import shutil
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, TextIO
+from typing import TYPE_CHECKING, Callable, Iterable, Iterator, TextIO
 
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import ROW_NAME, make_row, read_rows, write_row, write_table
@@ -32,8 +32,8 @@ if TYPE_CHECKING:
     import distributed
     import tqdm
 
-__all__ = ["ExecuteOptions", "CampaignOutcome", "execute", "connect", "prepare_run_dirs", "DONE_STATUSES",
-           "ALWAYS_KEPT"]
+__all__ = ["ExecuteOptions", "CampaignOutcome", "execute", "connect", "prepare_run_dirs", "progress_counts",
+           "advance", "DONE_STATUSES", "ALWAYS_KEPT"]
 
 LOG = logging.getLogger(__name__)
 DONE_STATUSES = ("ok", "check_failed")
@@ -117,15 +117,14 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
         write_table(out_dir, [rows[run.run_id] for run in runs if run.run_id in rows])
 
     flush()
-    failed = sum(1 for row in rows.values() if row["status"] not in DONE_STATUSES)
     bar = tqdm(total=len(runs), initial=len(rows), unit="run", desc=label, file=stderr, disable=not options.progress,
-               dynamic_ncols=True, postfix={"failed": failed})
+               dynamic_ncols=True, postfix=progress_counts(rows.values()))
     interrupted = False
     with signals_interrupt():
         try:
             if to_fly:
                 with connect(options, stderr) as client:
-                    _fly(client, to_fly, out_dir, options, rows, flush, bar, failed)
+                    _fly(client, to_fly, out_dir, options, rows, flush, bar)
         except Interrupted as exc:
             interrupted = True
             print(f"\ncampaign interrupted ({exc}): runs stopped; the table holds the {len(rows)} finished runs",
@@ -139,9 +138,8 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
 
 
 def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, options: ExecuteOptions,
-         rows: dict[str, dict[str, object]], flush: Callable[[], None], bar: "tqdm.tqdm",
-         failed: int) -> None:
-    """Submit one task per run; store each result as it completes (``failed``: failed rows so far)."""
+         rows: dict[str, dict[str, object]], flush: Callable[[], None], bar: "tqdm.tqdm") -> None:
+    """Submit one task per run; store each result as it completes, the bar's counts following every row."""
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]  # task keys unique on a shared scheduler, also across resumes
@@ -165,12 +163,22 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
             rows[run.run_id] = row
             _store(out_dir, run, row, result)
             flush()
-            if row["status"] not in DONE_STATUSES:
-                failed += 1
-            bar.set_postfix({"failed": failed}, refresh=False)
-            bar.update(1)
+            advance(bar, rows.values())
     finally:
         client.cancel([f for f in submitted if not f.done()])
+
+
+def progress_counts(rows: Iterable[dict[str, object]]) -> dict[str, int]:
+    """The progress bar's counts of the rows so far: ``failed`` (failed or timed out) and ``check_failed``."""
+    statuses = [row["status"] for row in rows]
+    return {"failed": sum(s in ("failed", "timeout") for s in statuses),
+            "check_failed": sum(s == "check_failed" for s in statuses)}
+
+
+def advance(bar: "tqdm.tqdm", rows: Iterable[dict[str, object]]) -> None:
+    """One more run ended: the bar's counts as they are now, and its step (drawn with them)."""
+    bar.set_postfix(progress_counts(rows), refresh=False)
+    bar.update(1)
 
 
 @contextlib.contextmanager

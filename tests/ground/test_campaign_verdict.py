@@ -259,3 +259,24 @@ def test_one_colour_per_allocator_from_its_name_and_integer_counts() -> None:
         _box_axes(ax, shuffled, COLUMN, 1.0)
         faces = [p.get_facecolor()[:3] for p in ax.patches]
         assert faces == [to_rgba(allocator_colour(a))[:3] for a in order]
+
+
+def test_the_progress_bar_counts_failures_and_check_failures_as_they_happen() -> None:
+    import io
+
+    from tqdm import tqdm
+
+    from ground.campaign.execute import advance, progress_counts
+
+    stream = io.StringIO()
+    rows: list[dict] = [{"status": "failed"}]  # a planning failure, there before anything flies
+    bar = tqdm(total=4, initial=1, file=stream, mininterval=0, miniters=1, postfix=progress_counts(rows))
+    shown = []
+    for status in ("check_failed", "ok", "timeout"):
+        rows.append({"status": status})
+        advance(bar, rows)
+        shown.append(stream.getvalue().rsplit("\r", 1)[-1])
+    bar.close()
+    assert "failed=1, check_failed=1" in shown[0] and "2/4" in shown[0]
+    assert "failed=1, check_failed=1" in shown[1] and "3/4" in shown[1]
+    assert "failed=2, check_failed=1" in shown[2] and "4/4" in shown[2]
