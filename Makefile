@@ -28,8 +28,9 @@ kernels: $(STAMP)
 		print("WLS solver kernel:", wls.warm_up()); print("allocation kernels:", kernels.warm_up()); \
 		print("plant RK4 kernel:", rigid_body.warm_up()); print("plant period kernel:", step_kernel.warm_up())'
 
+# `make demo INSTANCES=40-49` keeps the demo's runs inside those instance numbers (their ports).
 demo: kernels
-	$(BIN)/python -m ground.sim compare acm1 --out out
+	$(BIN)/python -m ground.sim compare acm1 --out out $(if $(INSTANCES),--instances $(INSTANCES))
 
 # Two workers (the machine this is built for has 2 cores), fed work units longest first: the tests that share a
 # flight (a module- or session-scoped fixture) are one unit, so it is flown once; every other test is a unit of

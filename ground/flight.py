@@ -156,7 +156,8 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
     truth = out_dir / "truth.npy"
     for stale in (truth, truth.with_suffix(".json"), out_dir / "truth.npz"):
         stale.unlink(missing_ok=True)
-    instance = settings.instance if settings.instance is not None else find_free_instance()
+    instance = settings.instance if settings.instance is not None else find_free_instance(
+        low=settings.instances[0], high=settings.instances[1])
     busy = busy_ports(instance)
     if busy:
         raise PortBusy(f"{', '.join(busy)} in use: another run or a hand-started FCS holds instance {instance}")

@@ -54,6 +54,7 @@ class SimSettings:
 
     speed: str = "max"                 # "max" or a real-time factor as text ("1", "3", ...)
     instance: int | None = None        # None: the first free one from a random start
+    instances: tuple[int, int] = (1, MAX_INSTANCE)  # where a free one is looked for (--instances A-B)
     fcs_config: Path = FCS_CONFIG
     startup_timeout_s: float = 60.0    # process start-up until the FCS's first heartbeat (BOOT comes in < 1 s)
     boot_timeout_s: float = 300.0      # ... until its ready heartbeat, while BOOT ones come (a cold kernel cache)
@@ -77,6 +78,34 @@ def busy_ports(instance: int) -> list[str]:
     """The ports of ``instance`` in use now, described ("port 14560 (simulation link of instance 0)")."""
     return [f"port {port} ({what} of instance {instance})" for what, port in instance_ports(instance).items()
             if not udp_port_free(port)]
+
+
+def instance_range(text: str) -> tuple[int, int]:
+    """``A-B`` (or ``N``) -> (A, B), 0 <= A <= B <= MAX_INSTANCE: the instance numbers a run may take.
+
+    Raises
+    ------
+    ValueError
+        Naming the expected form and the text.
+    """
+    low, sep, high = text.partition("-")
+    try:
+        bounds = (int(low), int(high if sep else low))
+    except ValueError:
+        bounds = None
+    if bounds is None or not 0 <= bounds[0] <= bounds[1] <= MAX_INSTANCE:
+        raise ValueError(f"--instances must be A-B with 0 <= A <= B <= {MAX_INSTANCE} (got {text!r})")
+    return bounds
+
+
+def instances_argument(text: str) -> tuple[int, int]:
+    """The argparse ``type`` of ``--instances`` (vtol-sim run, compare, campaign): :func:`instance_range`."""
+    import argparse
+
+    try:
+        return instance_range(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def find_free_instance(rng: random.Random | None = None, *, low: int = 1, high: int = MAX_INSTANCE) -> int:

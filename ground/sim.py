@@ -3,10 +3,14 @@
 ::
 
     vtol-sim run ACM --allocator METHOD [--vehicle FILE] [--speed max|F] [--truth FILE] [--seed N]
-                 [--sensors FILE|default] [--fail T:UNIT:TYPE:INSTANCE[:FACTOR]]... --out DIR
+                 [--sensors FILE|default] [--fail T:UNIT:TYPE:INSTANCE[:FACTOR]]... [--instances A-B] --out DIR
     vtol-sim compare ACM [--methods pinv,ca1,ca2,ca3] [--vehicle FILE] [--speed max|F] [--sensors FILE|default]
-                 --out DIR
+                 [--instances A-B] --out DIR
     vtol-sim campaign FILE --out DIR [--scheduler ADDRESS] [--workers N] [--resume] [--keep all|failed|none]
+                 [--instances A-B]
+
+``--instances A-B`` keeps the runs inside instance numbers A..B (ports 14550 + 20 N, 14560 + 20 N), e.g. beside
+other users of the host's ports; ``--instance N`` takes exactly N.
 
 ``run`` locks ``DIR`` (:mod:`ground.outdir`), checks that every port of the instance is free, launches the plant
 (``python -m sitl``, lockstep, ``--log DIR/truth.npy``, ``--duration`` of the ACM) and the FCS
@@ -67,6 +71,7 @@ from ground.launch import (
     SimSettings,
     as_run_error,
     exit_code_of,
+    instances_argument,
 )
 from ground.limits import LimitsError, first_problem, from_fcs_config
 from ground.link_messages import LinkError
@@ -177,7 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="lockstep: the plant and the FCS busy-poll this many microseconds before blocking "
                             f"(default {DEFAULT_SPIN_US}; 0 = block at once, for runs sharing the cores)")
         p.add_argument("--out", type=Path, required=True, help="output directory")
-        p.add_argument("--instance", type=_instance, default=None, help="instance N (default: a free one)")
+        where = p.add_mutually_exclusive_group()
+        where.add_argument("--instance", type=_instance, default=None, help="instance N (default: a free one)")
+        where.add_argument("--instances", type=instances_argument, default=None, metavar="A-B",
+                           help=f"a free instance in A..B (default 1..{MAX_INSTANCE})")
         p.add_argument("--fcs-config", type=Path, default=FCS_CONFIG)
         p.add_argument("--no-figures", action="store_true")
         p.add_argument("--no-progress", action="store_true")
@@ -223,6 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     settings = SimSettings(speed=args.speed, instance=args.instance, fcs_config=args.fcs_config.resolve(),
+                           instances=args.instances or SimSettings.instances,
                            progress=not args.no_progress,
                            truth_override=truth_override.resolve() if truth_override is not None else None,
                            seed=getattr(args, "seed", None), sensors=args.sensors,

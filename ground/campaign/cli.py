@@ -1,4 +1,5 @@
-"""``vtol-sim campaign FILE --out DIR [--scheduler ADDRESS] [--workers N] [--resume] [--keep all|failed|none]``.
+"""``vtol-sim campaign FILE --out DIR [--scheduler ADDRESS] [--workers N] [--resume] [--keep all|failed|none]
+[--instances A-B]`` (every run on a free instance in A..B of its host).
 
 Reads and checks the campaign file (:mod:`ground.campaign.spec`), plans its runs (:mod:`ground.campaign.plan`),
 flies those not yet done on dask.distributed (:mod:`ground.campaign.execute`), and writes ``DIR/results.parquet``,
@@ -23,6 +24,7 @@ from typing import TextIO
 
 from ground.campaign.task import KEEP_CHOICES
 from ground.cli import integer_option
+from ground.launch import MAX_INSTANCE, instances_argument
 from plumbing.exits import EXIT_CHECK
 
 __all__ = ["add_parser", "main", "EXIT_CHECK"]
@@ -50,6 +52,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="keep the runs of DIR whose status is ok or check_failed; fly the others")
     p.add_argument("--keep", choices=KEEP_CHOICES, default="failed",
                    help="logs, tlogs, truth logs and figures to keep per run (default: failed)")
+    p.add_argument("--instances", type=instances_argument, default=None, metavar="A-B",
+                   help=f"fly every run on a free instance in A..B of its host (default 1..{MAX_INSTANCE})")
     p.add_argument("--dashboard", action="store_true", help="serve the dask dashboard (on a free port)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
@@ -91,7 +95,7 @@ def main(args: argparse.Namespace, stderr: TextIO | None = None) -> int:
     with lock:
         shutil.copyfile(args.file, out_dir / "campaign.toml")
         options = ExecuteOptions(scheduler=args.scheduler, workers=args.workers, keep=args.keep, resume=args.resume,
-                                 dashboard=args.dashboard, progress=not args.no_progress)
+                                 dashboard=args.dashboard, progress=not args.no_progress, instances=args.instances)
         try:
             outcome = execute(runs, out_dir, options, label=campaign.name, stderr=stderr)
         except (ConnectionError, OSError) as exc:

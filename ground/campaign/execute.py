@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     import tqdm
 
 __all__ = ["ExecuteOptions", "CampaignOutcome", "execute", "connect", "prepare_run_dirs", "progress_counts",
-           "advance", "DONE_STATUSES", "ALWAYS_KEPT"]
+           "advance", "run_task", "DONE_STATUSES", "ALWAYS_KEPT"]
 
 LOG = logging.getLogger(__name__)
 DONE_STATUSES = ("ok", "check_failed")
@@ -53,6 +53,7 @@ class ExecuteOptions:
     resume: bool = False
     dashboard: bool = False
     progress: bool = True
+    instances: tuple[int, int] | None = None  # --instances A-B, passed to every vtol-sim run
 
 
 @dataclass(frozen=True)
@@ -146,8 +147,7 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
     submitted = []
     run_of: dict[str, PlannedRun] = {}
     for run in to_fly:
-        task = RunTask(run_id=run.run_id, files=run.files, args=tuple(run.run_args()), keep=options.keep,
-                       timeout_s=run.timeout_s)
+        task = run_task(run, options)
         future = client.submit(execute_run, task, key=f"vtol-run-{run.run_id}-{token}", pure=False)
         submitted.append(future)
         run_of[future.key] = run
@@ -166,6 +166,14 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
             advance(bar, rows.values())
     finally:
         client.cancel([f for f in submitted if not f.done()])
+
+
+def run_task(run: PlannedRun, options: ExecuteOptions) -> RunTask:
+    """The worker's task of ``run``: its files and ``vtol-sim run`` arguments (with ``--instances`` when given)."""
+    args = tuple(run.run_args())
+    if options.instances is not None:
+        args += ("--instances", f"{options.instances[0]}-{options.instances[1]}")
+    return RunTask(run_id=run.run_id, files=run.files, args=args, keep=options.keep, timeout_s=run.timeout_s)
 
 
 def progress_counts(rows: Iterable[dict[str, object]]) -> dict[str, int]:
