@@ -43,6 +43,7 @@ MARK = "VTOL_CAMPAIGN_TEST_MARK"
 EXIT_FAILED, EXIT_INTERRUPTED = 1, 130
 RUN_TIMEOUT_S = 600.0
 STOP_TIMEOUT_S = 30.0
+INSTANCES = (200, 499)  # --instances of the local campaign: every run must fly on one of these
 
 
 def env(mark: str) -> dict[str, str]:
@@ -133,9 +134,10 @@ def fly(out: Path, *extra: str) -> Flown:
 
 @pytest.fixture(scope="session")
 def local_campaign(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    """The campaign on a LocalCluster of two single-threaded workers, flown once in the session."""
+    """The campaign on a LocalCluster of two single-threaded workers, flown once in the session, inside INSTANCES."""
     return session_value(tmp_path_factory, "campaign-local",
-                         lambda: fly(tmp_path_factory.mktemp("campaign") / "local", "--workers", "2"))
+                         lambda: fly(tmp_path_factory.mktemp("campaign") / "local", "--workers", "2",
+                                     "--instances", f"{INSTANCES[0]}-{INSTANCES[1]}"))
 
 
 def flown_rows(out: Path) -> list[Path]:
@@ -170,6 +172,7 @@ def test_local_campaign_writes_every_row_and_the_report(local_campaign: Flown) -
     for _, group in flown.groupby("failure"):  # every allocator flew the same draws
         assert len(group.drop_duplicates(draws)) == 1
     assert (flown["summary.run.seed"] == flown["draw_seed"]).all()
+    assert flown["summary.run.instance"].between(*INSTANCES).all(), list(flown["summary.run.instance"])
 
     broken = frame[frame["acm"] == "no_such_acm.toml"]
     assert list(broken["status"]) == ["failed"] * 6
