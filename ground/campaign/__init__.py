@@ -11,6 +11,9 @@
   bar, writing each result as it arrives, ``--resume``;
 - :mod:`ground.campaign.results`: rows (every scalar leaf of summary.json as a dotted column) and the table
   (``results.parquet``, ``results.csv``);
+- :mod:`ground.campaign.verdict`: ``verdict.json``, the paired comparisons against a reference allocator and the
+  rankings (docs/campaign-verdict.md);
+- :mod:`ground.campaign.ranking`: the sections report.md leads with (ranking, success, failures by cause);
 - :mod:`ground.campaign.report`: ``report.md`` and its figures.
 
 Nothing here is imported by ``vtol-sim run``: dask, pandas, pyarrow and tqdm are imported only by a campaign.
