@@ -32,7 +32,9 @@ __all__ = ["Metric", "METRICS", "DEFAULT_METRICS", "metric", "verdict", "write_v
 VERDICT_NAME = "verdict.json"
 VERSION = 1
 FLOWN = ("ok", "check_failed")
-PAIR_KEYS = ("acm", "failure", "seed")
+#: A draw: the same for every allocator (ground.campaign.plan); ``draw_seed`` tells apart two failures of one label
+#: at different times.
+PAIR_KEYS = ("acm", "failure", "seed", "draw_seed")
 RESAMPLES = 10_000
 ALPHA = 0.05
 #: With this many pairs or fewer, the exact signed-rank test cannot fall below 5 % (its smallest two-sided p with 5

@@ -215,10 +215,10 @@ def _recomputed_verdict(out: Path, name: str, allocators: list[str], columns: li
         entry: dict = {"median": float(np.median(values)) if values else None}
         if allocator == allocators[0]:
             return entry
-        ref = {(r["acm"], r["failure"], int(r["seed"])): value(r, column) for r in flown
+        ref = {(r["acm"], r["failure"], int(r["seed"]), int(r["draw_seed"])): value(r, column) for r in flown
                if r["allocator"] == allocators[0] and acm in (None, r["acm"])}
-        pairs = sorted(((r["acm"], r["failure"], int(r["seed"])), value(r, column)) for r in mine
-                       if (r["acm"], r["failure"], int(r["seed"])) in ref)
+        pairs = sorted(((r["acm"], r["failure"], int(r["seed"]), int(r["draw_seed"])), value(r, column)) for r in mine
+                       if (r["acm"], r["failure"], int(r["seed"]), int(r["draw_seed"])) in ref)
         complete = [(v, ref[k]) for k, v in pairs if not (math.isnan(v) or math.isnan(ref[k]))]
         d = np.array([a - b for a, b in complete])
         entry.update(n_pairs=len(d), n_missing=len(pairs) - len(d), paired_median_difference=None, ci95=None,

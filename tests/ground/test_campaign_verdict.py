@@ -27,7 +27,7 @@ DIFF = np.array([-0.01, -0.02, 0.0, -0.03, -0.01, 0.02, -0.02, -0.04, -0.05, -0.
 def row(allocator: str, seed: int, status: str, value: float, iterations: float, acm: str = "acm1",
         failure: str = "none") -> dict:
     return {"run_id": f"{acm}-{allocator}-s{seed}-{failure}", "acm": acm, "allocator": allocator, "seed": seed,
-            "failure": failure, "status": status, "error": "" if status == "ok" else "boom", COLUMN: value,
+            "failure": failure, "draw_seed": 1000 + seed, "status": status, "error": "" if status == "ok" else "boom", COLUMN: value,
             ITER: iterations}
 
 
@@ -161,6 +161,8 @@ def test_too_few_pairs_get_no_verdict_in_the_report() -> None:
     text = "\n".join(ranking_lines(tree))
     assert "too few pairs for a verdict" in text and "| ca2 | 1 | " in text
     assert text.startswith("## Ranking") and "ca2 (1.50)" in text
+    assert "### theta.rms [deg]" in text and "| ca1 | 2.5 | 6.3 | reference |" in text  # 0.11 rad in degrees
+    assert "| ca2 | 1 | 5.73 | -0.573 [" in text  # median 0.1 rad; paired median -0.01 rad
 
 
 def test_reference_is_chosen_and_checked() -> None:
@@ -280,3 +282,14 @@ def test_the_progress_bar_counts_failures_and_check_failures_as_they_happen() ->
     assert "failed=1, check_failed=1" in shown[0] and "2/4" in shown[0]
     assert "failed=1, check_failed=1" in shown[1] and "3/4" in shown[1]
     assert "failed=2, check_failed=1" in shown[2] and "4/4" in shown[2]
+
+
+def test_two_failures_of_one_label_pair_by_their_draw_not_crosswise() -> None:
+    rows = []
+    for k, (ref, d) in enumerate(((0.10, 0.01), (0.30, 0.02))):  # tilt:stuck:2 at two drawn times
+        for allocator, value in (("ca1", ref), ("ca2", ref + d)):
+            rows.append({**row(allocator, 0, "ok", value, 3, failure="tilt:stuck:2"), "draw_seed": 7 + k})
+    tree = verdict(pd.DataFrame(rows), campaign="c", allocators=["ca1", "ca2"], metrics=("theta.rms",))
+    entry = tree["results"]["theta.rms"]["ca2"]
+    assert entry["n_pairs"] == 2  # a cross product would make 4, with differences -0.19 and 0.21
+    assert entry["paired_median_difference"] == pytest.approx(0.015, abs=1e-12)
