@@ -38,6 +38,16 @@ def _verdict_cell(entry: dict) -> str:
     return "significant" if entry["significant"] else "not significant"
 
 
+def _row(label: str, rank: str, entry: dict, reference: bool, scale: float) -> str:
+    if reference:
+        return f"| {label} | {rank} | {_g(entry['median'], scale)} | reference | | | |"
+    ci = entry["ci95"]
+    interval = f" [{_g(ci[0], scale)}, {_g(ci[1], scale)}]" if ci else ""
+    return (f"| {label} | {rank} | {_g(entry['median'], scale)} | {_g(entry['paired_median_difference'], scale)}"
+            f"{interval} | {entry['n_pairs']} ({entry['n_missing']}) | {_g(entry['wilcoxon_p'])} | "
+            f"{_verdict_cell(entry)} |")
+
+
 def ranking_lines(tree: dict) -> list[str]:
     """The "Ranking" section: the overall ranking, then per metric a table against the reference, then success."""
     reference = tree["reference"]
@@ -60,16 +70,11 @@ def ranking_lines(tree: dict) -> list[str]:
                   f"| allocator | rank | median | vs {reference}: paired median difference [95 % CI] | pairs "
                   f"(missing) | p | Holm 5 % |", "|---|---|---|---|---|---|---|"]
         for allocator in tree["allocators"]:
-            entry = per[allocator]
-            if allocator == reference:
-                lines.append(f"| {allocator} | {_g(ranks[allocator])} | {_g(entry['median'], m['scale'])} | "
-                             f"reference | | | |")
-                continue
-            ci = entry["ci95"]
-            interval = f" [{_g(ci[0], m['scale'])}, {_g(ci[1], m['scale'])}]" if ci else ""
-            lines.append(f"| {allocator} | {_g(ranks[allocator])} | {_g(entry['median'], m['scale'])} | "
-                         f"{_g(entry['paired_median_difference'], m['scale'])}{interval} | {entry['n_pairs']} "
-                         f"({entry['n_missing']}) | {_g(entry['wilcoxon_p'])} | {_verdict_cell(entry)} |")
+            lines.append(_row(allocator, _g(ranks[allocator]), per[allocator], allocator == reference, m["scale"]))
+        if len(tree["acms"]) > 1:  # the same figures per ACM
+            for acm in tree["acms"]:
+                lines += [_row(f"{allocator} on {acm}", "", per[allocator]["per_acm"][acm], allocator == reference,
+                               m["scale"]) for allocator in tree["allocators"]]
         lines.append("")
     lines += ["### Success", "", "status ok per allocator (every ACM, seed and failure), with the Wilson score "
               "interval (95 %):", "", "| allocator | runs | ok | success | Wilson 95 % |", "|---|---|---|---|---|"]

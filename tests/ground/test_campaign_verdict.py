@@ -150,6 +150,12 @@ def test_holm_over_every_comparison_with_a_p_value_pooled_and_per_acm() -> None:
     for e, a in zip(tested, adjusted):
         assert e["holm_p"] == pytest.approx(a, rel=1e-12) and e["significant"] == (a <= 0.05)
     assert tree["results"]["theta.rms"]["ca2"]["n_pairs"] == 20
+    text = "\n".join(ranking_lines(tree))  # pooled rows, then the same per ACM
+    pooled = tree["results"]["theta.rms"]["ca2"]
+    assert f"| ca2 | 1 | 5.73 | -1.15 [" in text and "| 20 (0) | " in text
+    assert "| ca2 on acm2 |  | 5.73 | -1.15 [" in text and "| 10 (0) | " in text
+    assert "| ca1 on acm1 |  | 6.59 | reference" in text and "| ca3 on acm2 |  | - | - | 0 (0) | - | no pairs |" in text
+    assert pooled["significant"] is True and "| significant |" in text
 
 
 def test_too_few_pairs_get_no_verdict_in_the_report() -> None:
