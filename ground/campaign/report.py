@@ -1,11 +1,14 @@
-"""``DIR/report.md`` and its figures (``DIR/figures/*.png``) from a campaign's rows.
+"""``DIR/report.md`` and its figures (``DIR/figures/*.png``), with ``DIR/verdict.json``, from a campaign's rows.
 
+- the verdict first (:mod:`ground.campaign.verdict`, :mod:`ground.campaign.ranking`): the overall ranking, per
+  metric the medians and the paired comparisons with the reference allocator, the success rates with their
+  Wilson intervals; then the failures attributed to their causes and draws;
 - success rate and violations per ACM and allocator (a table);
 - per ACM and allocator, the distribution of each tracking error over the runs (box plots of the RMS and of the
   peak of reference - actual, one panel per channel; angles in degrees);
 - the CA-iteration histogram (the largest number of active-set iterations in one step of each run, per
   allocator; i_max = 10 is the budget);
-- the 10 worst runs, each with the exact ``vtol-sim run`` command that reproduces it. Worst first: failed and
+- the worst runs (at most a third of the runs, at most 10), each with the exact ``vtol-sim run`` command that reproduces it. Worst first: failed and
   timed-out runs, then those that failed ``--check``, then by the sum over the six channels of the run's RMS
   tracking error divided by the campaign's median RMS of that channel (docs/decisions/ground.md GND-24).
 
@@ -19,12 +22,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from ground.campaign.execute import COMMAND_NAME
+from ground.campaign.ranking import failure_lines, ranking_lines
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import CSV_NAME, PARQUET_NAME, table
 from ground.campaign.spec import Campaign
+from ground.campaign.verdict import DEFAULT_METRICS, VERDICT_NAME, verdict, write_verdict
 from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS
 
 if TYPE_CHECKING:
+    import matplotlib.axes
     import pandas
 
 __all__ = ["write_report", "worst_runs", "REPORT_NAME", "FIGURES"]
@@ -40,8 +46,10 @@ def _error_column(channel: str, stat: str) -> str:
     return f"summary.tracking_error_si.{channel}.{stat}"
 
 
-def worst_runs(frame: "pandas.DataFrame", n: int = N_WORST) -> "pandas.DataFrame":
-    """The ``n`` worst rows with their ``score`` (see the module docstring), worst first."""
+def worst_runs(frame: "pandas.DataFrame", n: int | None = None) -> "pandas.DataFrame":
+    """The ``n`` worst rows (default: a third of the runs, at most N_WORST) with their ``score`` (see the module
+    docstring), worst first."""
+    n = min(N_WORST, len(frame) // 3) if n is None else n
     frame = frame.copy()
     score = frame["status"].map(lambda s: 0.0).astype(float)
     for channel in CHANNELS:
@@ -65,6 +73,23 @@ def _groups(frame: "pandas.DataFrame") -> list[tuple[str, str]]:
     return seen
 
 
+def _box_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame", column: str, scale: float) -> None:
+    """One box per ACM and allocator, each in its allocator's colour (ground.figures.allocator_colour)."""
+    from ground.figures import allocator_colour
+
+    data, labels, colours = [], [], []
+    for acm, allocator in _groups(frame):
+        rows = frame[(frame["acm"] == acm) & (frame["allocator"] == allocator)]
+        values = rows[column].dropna().astype(float) * scale if column in rows else []
+        data.append(list(values))
+        labels.append(f"{Path(acm).stem}\n{allocator}")
+        colours.append(allocator_colour(allocator))
+    boxes = ax.boxplot([d if d else [math.nan] for d in data], tick_labels=labels, patch_artist=True)
+    for box, colour in zip(boxes["boxes"], colours):
+        box.set_facecolor(colour)
+        box.set_alpha(0.6)
+
+
 def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) -> None:
     import matplotlib
 
@@ -74,14 +99,7 @@ def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) ->
     groups = _groups(frame)
     fig, axes = plt.subplots(2, 3, figsize=(4.0 + 1.2 * len(groups), 7.0), squeeze=False)
     for ax, channel in zip(axes.flat, CHANNELS):
-        column = _error_column(channel, stat)
-        data, labels = [], []
-        for acm, allocator in groups:
-            rows = frame[(frame["acm"] == acm) & (frame["allocator"] == allocator)]
-            values = rows[column].dropna().astype(float) * CHANNEL_SCALE[channel] if column in rows else []
-            data.append(list(values))
-            labels.append(f"{Path(acm).stem}\n{allocator}")
-        ax.boxplot([d if d else [math.nan] for d in data], tick_labels=labels)
+        _box_axes(ax, frame, _error_column(channel, stat), CHANNEL_SCALE[channel])
         ax.set_title(f"{channel} {stat} [{CHANNEL_UNITS[channel]}]")
         ax.tick_params(axis="x", labelsize=7)
         ax.grid(True, axis="y", alpha=0.3)
@@ -91,27 +109,38 @@ def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) ->
     plt.close(fig)
 
 
+def _iteration_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame") -> None:
+    """Runs per largest iteration count, a bar per allocator in its colour; integer ticks on both axes."""
+    import numpy as np
+    from matplotlib.ticker import MaxNLocator
+
+    from ground.figures import allocator_colour
+
+    column = "summary.max_ca_iterations"
+    allocators = list(dict.fromkeys(frame["allocator"]))
+    values = frame[column].dropna().astype(int) if column in frame else []
+    top = int(max(values, default=0))
+    edges = np.arange(-0.5, top + 1.5, 1.0)  # one bin per integer count
+    width = 0.8 / max(len(allocators), 1)
+    for i, allocator in enumerate(allocators):
+        rows = frame[frame["allocator"] == allocator]
+        counts, _ = np.histogram(rows[column].dropna().astype(int) if column in rows else [], bins=edges)
+        ax.bar(np.arange(top + 1) - 0.4 + width * (i + 0.5), counts, width=width, label=allocator,
+               color=allocator_colour(allocator))
+    ax.set_xticks(range(top + 1))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # runs are counted: no half runs on the axis
+
+
 def _iteration_figure(frame: "pandas.DataFrame", path: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    column = "summary.max_ca_iterations"
-    allocators = list(dict.fromkeys(frame["allocator"]))
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    values = frame[column].dropna().astype(int) if column in frame else []
-    top = int(max(values, default=0))
-    edges = np.arange(-0.5, top + 1.5, 1.0)
-    width = 0.8 / max(len(allocators), 1)
-    for i, allocator in enumerate(allocators):
-        rows = frame[frame["allocator"] == allocator]
-        counts, _ = np.histogram(rows[column].dropna().astype(int) if column in rows else [], bins=edges)
-        ax.bar(np.arange(top + 1) - 0.4 + width * (i + 0.5), counts, width=width, label=allocator)
+    _iteration_axes(ax, frame)
     ax.set_xlabel("largest CA iterations in one 10 ms step (per run)")
     ax.set_ylabel("runs")
-    ax.set_xticks(range(top + 1))
     ax.legend()
     ax.grid(True, axis="y", alpha=0.3)
     ax.set_title(title)
@@ -161,7 +190,7 @@ def _median_table(frame: "pandas.DataFrame") -> list[str]:
 
 
 def write_report(campaign: Campaign, runs: Sequence[PlannedRun], rows: list[dict[str, object]], out_dir: Path) -> Path:
-    """Write ``report.md`` and ``figures/*.png`` into ``out_dir``; returns the report's path."""
+    """Write ``report.md``, ``figures/*.png`` and ``verdict.json`` into ``out_dir``; returns the report's path."""
     figures = out_dir / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     path = out_dir / REPORT_NAME
@@ -170,12 +199,18 @@ def write_report(campaign: Campaign, runs: Sequence[PlannedRun], rows: list[dict
              f"{len(runs)} runs planned ({len(campaign.acms)} ACMs x {len(campaign.allocators)} allocators x "
              f"{campaign.seeds} seeds x (1 + {len(campaign.failures)} failures)); {len(rows)} ended: "
              + ", ".join(f"{v} {k}" for k, v in counts.items()) + ".",
-             f"Every row is in `{PARQUET_NAME}` and `{CSV_NAME}`; `runs/RUN_ID/{COMMAND_NAME}` reproduces a run.", ""]
+             f"Every row is in `{PARQUET_NAME}` and `{CSV_NAME}`, the verdict in `{VERDICT_NAME}`; "
+             f"`runs/RUN_ID/{COMMAND_NAME}` reproduces a run.", ""]
     if not rows:
+        (out_dir / VERDICT_NAME).unlink(missing_ok=True)
         path.write_text("\n".join(lines + ["No run has ended yet.", ""]))
         return path
     frame = table(rows)
     flown = frame[frame["status"].isin(("ok", "check_failed"))]
+    tree = verdict(frame, campaign=campaign.name, allocators=campaign.allocators,
+                   reference=campaign.reference or None, metrics=campaign.metrics or DEFAULT_METRICS)
+    write_verdict(out_dir, tree)
+    lines += ranking_lines(tree) + failure_lines(frame)
     lines += ["## Success rate and violations", "",
               "success = status ok (flown, and `--check` found no constraint violation, no missed final target, "
               "no rejected setpoint); violations are summed over the runs (commands in the tlog / the plant's "
