@@ -17,10 +17,8 @@ Ground requests are methods that return the messages to send back. Messages prod
 from __future__ import annotations
 
 import dataclasses
+from operator import attrgetter
 
-import numpy as np
-
-from fcs.allocation import AllocationResult, Allocator
 from fcs.mavlink.commander import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
@@ -30,7 +28,6 @@ from fcs.mavlink.commander import (
     CommandLong,
 )
 from fcs.config import FcsConfig, VehicleConfig
-from fcs.control import ControlMode, ControlOutput, FlightController
 from fcs.control_step import (
     ControlStep,
     FailureDeclaration,
@@ -39,12 +36,12 @@ from fcs.control_step import (
     StepOutput,
     TimedItem,
 )
-from fcs.detection import DetectionSettings, FailureDetector
+from fcs.detection import DetectionSettings
 from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import FaultRegister
 from fcs.mavlink.outbox import Outbox
 from fcs.mavlink.param_service import ParamService
-from fcs.params import ParamTable, method_code
+from fcs.params import method_code
 from fcs.setpoints import TimedQueue
 from fcs.mavlink.telemetry import GroundMessage, PlantCommand, TelemetryRates
 from plumbing.dialect import ParamValue
@@ -118,72 +115,26 @@ class FlightControlApp:
                                    realtime=realtime)
         self.parameters = ParamService(self.control, self.gcs_watchdog)
 
-    # ================================================================== what the step holds
+    # ================================================================== what the step holds (read-only views)
 
-    @property
-    def controller(self) -> FlightController:
-        """The outer loops and the NDI law."""
-        return self.control.controller
-
-    @property
-    def allocator(self) -> Allocator:
-        """The running allocator (replaced when an allocation parameter changes)."""
-        return self.control.allocator
-
-    @property
-    def detector(self) -> FailureDetector:
-        """The actuator failure detector."""
-        return self.control.detector
-
-    @property
-    def params(self) -> ParamTable:
-        """The parameter table (names, ranges, current values)."""
-        return self.parameters.table
-
-    @property
-    def armed(self) -> bool:
-        """Whether the commands are armed."""
-        return self.control.armed
-
-    @property
-    def disarming(self) -> bool:
-        """Whether a forced disarm is ramping the thrusts down."""
-        return self.control.disarming
-
-    @property
-    def armed_once(self) -> bool:
-        """Whether the FCS has been armed at least once (the lockstep answer gate, architecture §5)."""
-        return self.control.armed_once
-
-    @property
-    def method(self) -> str:
-        """The running allocator method."""
-        return self.control.method
-
-    @property
-    def mode(self) -> ControlMode:
-        """The control mode (POSITION before the controller has started)."""
-        return self.control.mode
-
-    @property
-    def config(self) -> FcsConfig:
-        """The settings in force (allocation changes by parameter included)."""
-        return self.control.config
-
-    @property
-    def last_command(self) -> np.ndarray | None:
-        """A copy of the last command sent (SI), None before the first."""
-        return self.control.last_command
-
-    @property
-    def last_control(self) -> ControlOutput | None:
-        """The controller's output of the latest armed step."""
-        return self.control.last_control
-
-    @property
-    def last_allocation(self) -> AllocationResult | None:
-        """The allocation of the latest armed step."""
-        return self.control.last_allocation
+    controller = property(attrgetter("control.controller"), doc="The outer loops and the NDI law.")
+    allocator = property(attrgetter("control.allocator"),
+                         doc="The running allocator (replaced when an allocation parameter changes).")
+    detector = property(attrgetter("control.detector"), doc="The actuator failure detector.")
+    params = property(attrgetter("parameters.table"), doc="The parameter table (names, ranges, current values).")
+    armed = property(attrgetter("control.armed"), doc="Whether the commands are armed.")
+    disarming = property(attrgetter("control.disarming"), doc="Whether a forced disarm is ramping the thrusts down.")
+    armed_once = property(attrgetter("control.armed_once"), doc="Whether the FCS has been armed at least once (the "
+                                                                "lockstep answer gate, architecture §5).")
+    method = property(attrgetter("control.method"), doc="The running allocator method.")
+    mode = property(attrgetter("control.mode"), doc="The control mode (POSITION before the controller has started).")
+    config = property(attrgetter("control.config"),
+                      doc="The settings in force (allocation changes by parameter included).")
+    last_command = property(attrgetter("control.last_command"),
+                            doc="A copy of the last command sent (SI), None before the first.")
+    last_control = property(attrgetter("control.last_control"),
+                            doc="The controller's output of the latest armed step.")
+    last_allocation = property(attrgetter("control.last_allocation"), doc="The allocation of the latest armed step.")
 
     # ================================================================== the link's entry points
 

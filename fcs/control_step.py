@@ -24,15 +24,14 @@ the next step. Allocator changes in flight (:meth:`ControlStep.rebuild_allocator
 from __future__ import annotations
 
 import logging
+from operator import attrgetter
 
 import numpy as np
 
 from fcs.allocation import AllocationResult, Allocator
 from fcs.config import FcsConfig, VehicleConfig
-from fcs.control import ControlMode, ControlOutput, FlightController
-from fcs.detection import DetectionSettings, FailureDetector
-from fcs.effectiveness import EffectivenessEstimator
-from fcs.estimation import StateEstimator
+from fcs.control import ControlOutput, FlightController
+from fcs.detection import DetectionSettings
 from fcs.faults import FaultRegister
 from fcs.mavlink.outbox import Outbox
 from fcs.setpoints import TimedQueue
@@ -111,42 +110,23 @@ class ControlStep:
         self.last_control: ControlOutput | None = None
         self.last_allocation: AllocationResult | None = None
 
-    # ================================================================== state
+    # ================================================================== state (read-only views of the stages)
 
-    @property
-    def armed(self) -> bool:
-        """Whether the commands are armed."""
-        return self._ctx.armed
-
-    @property
-    def disarming(self) -> bool:
-        """Whether a forced disarm is ramping the thrusts down (still armed until they reach 0)."""
-        return self._ctx.disarming
-
-    @property
-    def armed_once(self) -> bool:
-        """Whether the FCS has been armed at least once (the lockstep answer gate, architecture §5)."""
-        return self._ctx.armed_once
-
-    @property
-    def method(self) -> str:
-        """The running allocator method."""
-        return self._allocation.allocator.method
-
-    @property
-    def mode(self) -> ControlMode:
-        """The control mode (POSITION before the controller has started)."""
-        return self._guidance.mode
-
-    @property
-    def config(self) -> FcsConfig:
-        """The settings in force (allocation changes by parameter included)."""
-        return self._ctx.config
-
-    @property
-    def now_s(self) -> float:
-        """FCS time of the latest step."""
-        return self._ctx.now_s
+    armed = property(attrgetter("_ctx.armed"), doc="Whether the commands are armed.")
+    disarming = property(attrgetter("_ctx.disarming"),
+                         doc="Whether a forced disarm is ramping the thrusts down (still armed until they reach 0).")
+    armed_once = property(attrgetter("_ctx.armed_once"), doc="Whether the FCS has been armed at least once (the "
+                                                             "lockstep answer gate, architecture §5).")
+    method = property(attrgetter("_allocation.allocator.method"), doc="The running allocator method.")
+    mode = property(attrgetter("_guidance.mode"), doc="The control mode (POSITION before the controller has started).")
+    config = property(attrgetter("_ctx.config"),
+                      doc="The settings in force (allocation changes by parameter included).")
+    now_s = property(attrgetter("_ctx.now_s"), doc="FCS time of the latest step.")
+    detector = property(attrgetter("_detection.detector"), doc="The actuator failure detector.")
+    estimator_kind = property(attrgetter("_source.kind"), doc='``"truth"`` or ``"ekf"``: what the step flies on.')
+    estimator = property(attrgetter("_source.estimator"), doc="The EKF (None when flying on the truth).")
+    effectiveness = property(attrgetter("_allocation.effectiveness"),
+                             doc="The thrust-effectiveness estimator (with the EKF only).")
 
     @property
     def last_command(self) -> np.ndarray | None:
@@ -171,26 +151,6 @@ class ControlStep:
     @allocator.setter
     def allocator(self, allocator: Allocator) -> None:
         self._allocation.allocator = allocator
-
-    @property
-    def detector(self) -> FailureDetector:
-        """The actuator failure detector."""
-        return self._detection.detector
-
-    @property
-    def estimator_kind(self) -> str:
-        """``"truth"`` or ``"ekf"``: what the step flies on."""
-        return self._source.kind
-
-    @property
-    def estimator(self) -> StateEstimator | None:
-        """The EKF (None when flying on the truth)."""
-        return self._source.estimator
-
-    @property
-    def effectiveness(self) -> EffectivenessEstimator | None:
-        """The thrust-effectiveness estimator (with the EKF only)."""
-        return self._allocation.effectiveness
 
     def set_armed(self, armed: bool) -> None:
         """Arm or disarm at once (:meth:`fcs.step.guards.Guards.set_armed`)."""
