@@ -60,15 +60,19 @@ __all__ = [
 ]
 
 
+def _step_view(name: str, doc: str | None = None) -> property:
+    """A read-only property of the app: the control step's attribute ``name`` (``app.control.<name>``), with the
+    control step's docstring for it unless ``doc`` is given."""
+    return property(attrgetter(f"control.{name}"), doc=getattr(ControlStep, name).__doc__ if doc is None else doc)
+
+
 class FlightControlApp:
     """The control step, the commander and the parameters of one FCS (module docstring).
 
     Parameters
     ----------
-    vehicle
-        Onboard vehicle model.
-    config
-        FCS settings (gains, allocation, pilot limits, control period).
+    vehicle, config
+        Onboard vehicle model and FCS settings (gains, allocation, pilot limits, control period).
     method
         Allocator method overriding ``config.allocation.method`` (CLI ``--method``).
     armed
@@ -83,17 +87,9 @@ class FlightControlApp:
         Detection thresholds (defaults of :class:`fcs.detection.DetectionSettings`).
     """
 
-    def __init__(
-        self,
-        vehicle: VehicleConfig,
-        config: FcsConfig,
-        *,
-        method: str | None = None,
-        armed: bool = False,
-        estimator: str | None = None,
-        realtime: bool = False,
-        detection_settings: DetectionSettings | None = None,
-    ) -> None:
+    def __init__(self, vehicle: VehicleConfig, config: FcsConfig, *, method: str | None = None, armed: bool = False,
+                 estimator: str | None = None, realtime: bool = False,
+                 detection_settings: DetectionSettings | None = None) -> None:
         if estimator is not None and estimator != "truth":
             if config.estimation is None:
                 raise ValueError(f"--estimator {estimator} needs an [estimation] table in the FCS config")
@@ -115,26 +111,21 @@ class FlightControlApp:
                                    realtime=realtime)
         self.parameters = ParamService(self.control, self.gcs_watchdog)
 
-    # ================================================================== what the step holds (read-only views)
+    # ================================================================== what the step holds (read-only)
 
-    controller = property(attrgetter("control.controller"), doc="The outer loops and the NDI law.")
-    allocator = property(attrgetter("control.allocator"),
-                         doc="The running allocator (replaced when an allocation parameter changes).")
-    detector = property(attrgetter("control.detector"), doc="The actuator failure detector.")
+    controller = _step_view("controller")
+    allocator = _step_view("allocator")
+    detector = _step_view("detector")
+    armed = _step_view("armed")
+    disarming = _step_view("disarming")
+    armed_once = _step_view("armed_once")
+    method = _step_view("method")
+    mode = _step_view("mode")
+    config = _step_view("config")
+    last_command = _step_view("last_command")
+    last_control = _step_view("last_control", "The controller's output of the latest armed step.")
+    last_allocation = _step_view("last_allocation", "The allocation of the latest armed step.")
     params = property(attrgetter("parameters.table"), doc="The parameter table (names, ranges, current values).")
-    armed = property(attrgetter("control.armed"), doc="Whether the commands are armed.")
-    disarming = property(attrgetter("control.disarming"), doc="Whether a forced disarm is ramping the thrusts down.")
-    armed_once = property(attrgetter("control.armed_once"), doc="Whether the FCS has been armed at least once (the "
-                                                                "lockstep answer gate, architecture §5).")
-    method = property(attrgetter("control.method"), doc="The running allocator method.")
-    mode = property(attrgetter("control.mode"), doc="The control mode (POSITION before the controller has started).")
-    config = property(attrgetter("control.config"),
-                      doc="The settings in force (allocation changes by parameter included).")
-    last_command = property(attrgetter("control.last_command"),
-                            doc="A copy of the last command sent (SI), None before the first.")
-    last_control = property(attrgetter("control.last_control"),
-                            doc="The controller's output of the latest armed step.")
-    last_allocation = property(attrgetter("control.last_allocation"), doc="The allocation of the latest armed step.")
 
     # ================================================================== the link's entry points
 

@@ -28,9 +28,9 @@ from operator import attrgetter
 
 import numpy as np
 
-from fcs.allocation import AllocationResult, Allocator
+from fcs.allocation import AllocationResult
 from fcs.config import FcsConfig, VehicleConfig
-from fcs.control import ControlOutput, FlightController
+from fcs.control import ControlOutput
 from fcs.detection import DetectionSettings
 from fcs.faults import FaultRegister
 from fcs.mavlink.outbox import Outbox
@@ -66,6 +66,13 @@ __all__ = [
 ]
 
 LOGGER = logging.getLogger(__name__)
+
+
+def _stage_attribute(stage: str, name: str, doc: str) -> property:
+    """A property of the step that reads and sets the stage ``self.<stage>``'s attribute ``name`` (a test may swap
+    in a stand-in)."""
+    return property(attrgetter(f"{stage}.{name}"), lambda step, value: setattr(getattr(step, stage), name, value),
+                    doc=doc)
 
 
 class ControlStep:
@@ -134,23 +141,9 @@ class ControlStep:
         last = self._ctx.last_command
         return None if last is None else last.copy()
 
-    @property
-    def controller(self) -> FlightController:
-        """The outer loops and the NDI law."""
-        return self._guidance.controller
-
-    @controller.setter
-    def controller(self, controller: FlightController) -> None:
-        self._guidance.controller = controller
-
-    @property
-    def allocator(self) -> Allocator:
-        """The running allocator (replaced when an allocation parameter changes or the effectiveness does)."""
-        return self._allocation.allocator
-
-    @allocator.setter
-    def allocator(self, allocator: Allocator) -> None:
-        self._allocation.allocator = allocator
+    controller = _stage_attribute("_guidance", "controller", "The outer loops and the NDI law.")
+    allocator = _stage_attribute("_allocation", "allocator", "The running allocator (replaced when an allocation "
+                                                             "parameter changes or the effectiveness does).")
 
     def set_armed(self, armed: bool) -> None:
         """Arm or disarm at once (:meth:`fcs.step.guards.Guards.set_armed`)."""
