@@ -34,6 +34,8 @@ numba, interpreted without it), which the plant's whole-period kernel runs too.
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -140,35 +142,12 @@ class ActuatorBank:
 
     # ------------------------------------------------------------------------------------- read access
 
-    @property
-    def size(self) -> int:
-        """Number of actuators m."""
-        return self._size
-
-    @property
-    def dt_s(self) -> float:
-        """Physics step the matrices were discretised at."""
-        return self._dt_s
-
-    @property
-    def position(self) -> np.ndarray:
-        """(m,) actuator positions (a copy)."""
-        return self._position.copy()
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """(m,) actuator rates (a copy)."""
-        return self._velocity.copy()
-
-    @property
-    def discrete_a(self) -> np.ndarray:
-        """(m, 2, 2) discrete state matrices (read-only)."""
-        return self._a_d
-
-    @property
-    def discrete_b(self) -> np.ndarray:
-        """(m, 2) discrete input matrices (read-only)."""
-        return self._b_d
+    size = property(attrgetter("_size"), doc="Number of actuators m.")
+    dt_s = property(attrgetter("_dt_s"), doc="Physics step the matrices were discretised at.")
+    position = property(lambda bank: bank._position.copy(), doc="(m,) actuator positions (a copy).")
+    velocity = property(lambda bank: bank._velocity.copy(), doc="(m,) actuator rates (a copy).")
+    discrete_a = property(attrgetter("_a_d"), doc="(m, 2, 2) discrete state matrices (read-only).")
+    discrete_b = property(attrgetter("_b_d"), doc="(m, 2) discrete input matrices (read-only).")
 
     # ------------------------------------------------------------------------------------------ update
 

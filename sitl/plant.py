@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+from operator import attrgetter
 
 import numpy as np
 
@@ -142,55 +143,27 @@ class Plant:
 
     # ------------------------------------------------------------------------------------- read access
 
-    @property
-    def vehicle(self) -> PlantVehicle:
-        """The truth parameters."""
-        return self._vehicle
-
-    @property
-    def physics_dt_s(self) -> float:
-        """Physics (RK4 and actuator) step."""
-        return self._physics_dt_s
+    vehicle = property(attrgetter("_vehicle"), doc="The truth parameters.")
+    physics_dt_s = property(attrgetter("_physics_dt_s"), doc="Physics (RK4 and actuator) step.")
 
     @property
     def time_s(self) -> float:
         """Simulation time: physics steps taken times the physics step (no accumulated rounding)."""
         return self._physics_steps * self._physics_dt_s
 
-    @property
-    def state(self) -> np.ndarray:
-        """(6,) [u, w, q, theta, x, z] (a copy)."""
-        return self._state.copy()
-
-    @property
-    def actuator_position(self) -> np.ndarray:
-        """(2n,) measured actuator positions, ordered as u (OFF fans read 0; WRONG reads the nominal value)."""
-        return self._bank.position
-
-    @property
-    def actuator_velocity(self) -> np.ndarray:
-        """(2n,) measured actuator rates."""
-        return self._bank.velocity
-
-    @property
-    def actuator_physical(self) -> np.ndarray:
-        """(2n,) physical actuator values the rigid body feels (differs from the reading under WRONG / OFF)."""
-        return self._physical.copy()
-
-    @property
-    def actuator_command(self) -> np.ndarray:
-        """(2n,) the last command applied (after clipping into the position limits)."""
-        return self._command.copy()
-
-    @property
-    def failure_code(self) -> np.ndarray:
-        """(2n,) int8 MAVLink FAILURE_TYPE per actuator (0 = healthy)."""
-        return self._failures.code.copy()
-
-    @property
-    def failure_factor(self) -> np.ndarray:
-        """(2n,) WRONG / SLOW factor per actuator (1 where unused)."""
-        return self._failures.factor.copy()
+    state = property(lambda plant: plant._state.copy(), doc="(6,) [u, w, q, theta, x, z] (a copy).")
+    actuator_position = property(attrgetter("_bank.position"), doc="(2n,) measured actuator positions, ordered as u "
+                                                                   "(OFF fans read 0; WRONG reads the nominal value).")
+    actuator_velocity = property(attrgetter("_bank.velocity"), doc="(2n,) measured actuator rates.")
+    actuator_physical = property(lambda plant: plant._physical.copy(),
+                                 doc="(2n,) physical actuator values the rigid body feels (differs from the reading "
+                                     "under WRONG / OFF).")
+    actuator_command = property(lambda plant: plant._command.copy(),
+                                doc="(2n,) the last command applied (after clipping into the position limits).")
+    failure_code = property(lambda plant: plant._failures.code.copy(),
+                            doc="(2n,) int8 MAVLink FAILURE_TYPE per actuator (0 = healthy).")
+    failure_factor = property(lambda plant: plant._failures.factor.copy(),
+                              doc="(2n,) WRONG / SLOW factor per actuator (1 where unused).")
 
     def forces(self) -> np.ndarray:
         """(3,) [F_X, F_Z, M] from the physical actuator values now (DESIGN §2,

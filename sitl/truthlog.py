@@ -41,6 +41,7 @@ import json
 import logging
 import os
 from dataclasses import dataclass
+from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
@@ -178,25 +179,10 @@ class TruthLog:
             os.close(self._fd)
             raise self._error(exc) from exc
 
-    @property
-    def path(self) -> Path:
-        """The records file."""
-        return self._path
-
-    @property
-    def rows(self) -> int:
-        """Rows appended so far."""
-        return self._rows
-
-    @property
-    def rows_written(self) -> int:
-        """Rows in the file (what ``numpy.load`` reads now)."""
-        return self._rows_written
-
-    @property
-    def closed(self) -> bool:
-        """True once the file is complete and closed."""
-        return self._closed
+    path = property(attrgetter("_path"), doc="The records file.")
+    rows = property(attrgetter("_rows"), doc="Rows appended so far.")
+    rows_written = property(attrgetter("_rows_written"), doc="Rows in the file (what ``numpy.load`` reads now).")
+    closed = property(attrgetter("_closed"), doc="True once the file is complete and closed.")
 
     def _error(self, exc: OSError, path: Path | None = None) -> TruthLogError:
         target = self._path if path is None else path
