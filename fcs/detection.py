@@ -55,6 +55,7 @@ import enum
 import logging
 import math
 from dataclasses import dataclass
+from operator import attrgetter
 from typing import Protocol
 
 import numpy as np
@@ -150,15 +151,8 @@ class OnboardActuatorModel:
         self._position = np.clip(np.zeros(m), self._u_min, self._u_max).tolist()
         self._velocity = [0.0] * m
 
-    @property
-    def position(self) -> np.ndarray:
-        """(2n,) predicted positions (a copy)."""
-        return np.array(self._position)
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """(2n,) predicted rates (a copy)."""
-        return np.array(self._velocity)
+    position = property(lambda model: np.array(model._position), doc="(2n,) predicted positions (a copy).")
+    velocity = property(lambda model: np.array(model._velocity), doc="(2n,) predicted rates (a copy).")
 
     def position_values(self) -> list[float]:
         """The predicted positions as floats (the model's own list: read, do not change)."""
@@ -336,20 +330,12 @@ class FailureDetector:
 
     # ------------------------------------------------------------------ queries
 
-    @property
-    def size(self) -> int:
-        """Number of actuators 2n."""
-        return self._m
-
-    @property
-    def last_residual(self) -> np.ndarray:
-        """(2n,) reading minus prediction of the last armed sample (a copy)."""
-        return np.array(self._last_residual)
-
-    @property
-    def max_abs_residual(self) -> np.ndarray:
-        """(2n,) largest |residual| over the healthy, armed, settled samples so far (a copy; diagnostics)."""
-        return np.array(self._max_abs_residual)
+    size = property(attrgetter("_m"), doc="Number of actuators 2n.")
+    last_residual = property(lambda detector: np.array(detector._last_residual),
+                             doc="(2n,) reading minus prediction of the last armed sample (a copy).")
+    max_abs_residual = property(lambda detector: np.array(detector._max_abs_residual),
+                                doc="(2n,) largest |residual| over the healthy, armed, settled samples so far (a "
+                                    "copy; diagnostics).")
 
     @property
     def any_failed(self) -> bool:
