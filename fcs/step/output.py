@@ -34,15 +34,9 @@ def frozen(a: np.ndarray) -> np.ndarray:
 
 
 class Recorder:
-    """Builds the step's :class:`StepRecord`: armed state, mode and fault bits as they are when it is made.
-
-    Parameters
-    ----------
-    context
-        The stages' shared state (armed, faults).
-    mode
-        The control mode now (POSITION before the controller has started).
-    """
+    """Builds the step's :class:`StepRecord`: armed state, mode and fault bits as they are when it is made, read
+    from ``context`` (the stages' shared state) and ``mode`` (the control mode now; POSITION before the controller
+    has started)."""
 
     def __init__(self, context: StepContext, mode: Callable[[], ControlMode]) -> None:
         self._ctx = context
