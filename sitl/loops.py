@@ -191,17 +191,9 @@ def _integrate(
         recorder.append(time_usec * 1e-6, state, actuator_position, plant.actuator_command, failure_code, physical)
 
 
-def run_lockstep(
-    plant: PlantLike,
-    endpoint: PlantEndpoint,
-    queue: FailureQueue,
-    settings: LoopSettings,
-    pacer: LockstepPacer,
-    clock: Clock,
-    stop: threading.Event,
-    recorder: StepRecorder | None = None,
-    sensors: SensorSuite | None = None,
-) -> LinkCounters:
+def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue, settings: LoopSettings,
+                 pacer: LockstepPacer, clock: Clock, stop: threading.Event, recorder: StepRecorder | None = None,
+                 sensors: SensorSuite | None = None) -> LinkCounters:
     """Lockstep: the plant owns time; step k is integrated only after the answer carrying its time_usec.
 
     Each step k: apply failures due at t_k; send the state of step k; wait for the answer, re-sending the
@@ -260,16 +252,9 @@ def run_lockstep(
     return counters
 
 
-def run_realtime(
-    plant: PlantLike,
-    endpoint: PlantEndpoint,
-    queue: FailureQueue,
-    settings: LoopSettings,
-    ticker: RealTimeTicker,
-    stop: threading.Event,
-    recorder: StepRecorder | None = None,
-    sensors: SensorSuite | None = None,
-) -> LinkCounters:
+def run_realtime(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue, settings: LoopSettings,
+                 ticker: RealTimeTicker, stop: threading.Event, recorder: StepRecorder | None = None,
+                 sensors: SensorSuite | None = None) -> LinkCounters:
     """Real time: integrate on the wall clock with absolute 10 ms deadlines and never block on the FCS.
 
     Each tick k: dispatch whatever has arrived; apply failures due at t_k; send the state of step k;
