@@ -452,3 +452,22 @@ def test_setpoint_before_arming_in_real_time_is_judged_not_crashing() -> None:
     refused = loop.app.submit(1.0, PositionSetpoint(x_m=0.0, h_m=99999.0))
     assert any("rejected on receipt" in m.text for m in refused if isinstance(m, StatusText))
     assert loop.app.params.read("SP_QUEUED").value == 1.0
+
+
+def test_the_apps_views_of_the_step_are_read_only_and_follow_it() -> None:
+    loop = Loop(armed=False)
+    app = loop.app
+    assert (app.armed, app.disarming, app.method, app.last_command) == (False, False, "ca2", None)
+    assert type(app).detector.__doc__ == type(app.control).detector.__doc__ == "The actuator failure detector."
+    with pytest.raises(AttributeError):
+        app.armed = True  # type: ignore[misc]
+    loop.app.control.set_armed(True)
+    loop.run(0.05)
+    assert app.armed and app.last_command is not None and app.last_command.shape == (4,)
+    np.testing.assert_array_equal(app.last_command, loop.commands[-1])
+    assert app.last_command is not app.control.last_command  # each read is its own copy
+    stand_in = object()
+    app.control.allocator = stand_in  # type: ignore[assignment]  # the step's swappable stages take a stand-in ...
+    assert app.allocator is stand_in is app.control._allocation.allocator  # ... and the app reads it
+    app.control.controller = stand_in  # type: ignore[assignment]
+    assert app.controller is stand_in is app.control._guidance.controller
