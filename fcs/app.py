@@ -17,10 +17,8 @@ Ground requests are methods that return the messages to send back. Messages prod
 from __future__ import annotations
 
 import dataclasses
+from operator import attrgetter
 
-import numpy as np
-
-from fcs.allocation import AllocationResult, Allocator
 from fcs.mavlink.commander import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
@@ -30,7 +28,6 @@ from fcs.mavlink.commander import (
     CommandLong,
 )
 from fcs.config import FcsConfig, VehicleConfig
-from fcs.control import ControlMode, ControlOutput, FlightController
 from fcs.control_step import (
     ControlStep,
     FailureDeclaration,
@@ -39,12 +36,12 @@ from fcs.control_step import (
     StepOutput,
     TimedItem,
 )
-from fcs.detection import DetectionSettings, FailureDetector
+from fcs.detection import DetectionSettings
 from fcs.failsafe import GroundLinkWatchdog
 from fcs.faults import FaultRegister
 from fcs.mavlink.outbox import Outbox
 from fcs.mavlink.param_service import ParamService
-from fcs.params import ParamTable, method_code
+from fcs.params import method_code
 from fcs.setpoints import TimedQueue
 from fcs.mavlink.telemetry import GroundMessage, PlantCommand, TelemetryRates
 from plumbing.dialect import ParamValue
@@ -63,15 +60,19 @@ __all__ = [
 ]
 
 
+def _step_view(name: str, doc: str | None = None) -> property:
+    """A read-only property of the app: the control step's attribute ``name`` (``app.control.<name>``), with the
+    control step's docstring for it unless ``doc`` is given."""
+    return property(attrgetter(f"control.{name}"), doc=getattr(ControlStep, name).__doc__ if doc is None else doc)
+
+
 class FlightControlApp:
     """The control step, the commander and the parameters of one FCS (module docstring).
 
     Parameters
     ----------
-    vehicle
-        Onboard vehicle model.
-    config
-        FCS settings (gains, allocation, pilot limits, control period).
+    vehicle, config
+        Onboard vehicle model and FCS settings (gains, allocation, pilot limits, control period).
     method
         Allocator method overriding ``config.allocation.method`` (CLI ``--method``).
     armed
@@ -86,17 +87,9 @@ class FlightControlApp:
         Detection thresholds (defaults of :class:`fcs.detection.DetectionSettings`).
     """
 
-    def __init__(
-        self,
-        vehicle: VehicleConfig,
-        config: FcsConfig,
-        *,
-        method: str | None = None,
-        armed: bool = False,
-        estimator: str | None = None,
-        realtime: bool = False,
-        detection_settings: DetectionSettings | None = None,
-    ) -> None:
+    def __init__(self, vehicle: VehicleConfig, config: FcsConfig, *, method: str | None = None, armed: bool = False,
+                 estimator: str | None = None, realtime: bool = False,
+                 detection_settings: DetectionSettings | None = None) -> None:
         if estimator is not None and estimator != "truth":
             if config.estimation is None:
                 raise ValueError(f"--estimator {estimator} needs an [estimation] table in the FCS config")
@@ -118,72 +111,21 @@ class FlightControlApp:
                                    realtime=realtime)
         self.parameters = ParamService(self.control, self.gcs_watchdog)
 
-    # ================================================================== what the step holds
+    # ================================================================== what the step holds (read-only)
 
-    @property
-    def controller(self) -> FlightController:
-        """The outer loops and the NDI law."""
-        return self.control.controller
-
-    @property
-    def allocator(self) -> Allocator:
-        """The running allocator (replaced when an allocation parameter changes)."""
-        return self.control.allocator
-
-    @property
-    def detector(self) -> FailureDetector:
-        """The actuator failure detector."""
-        return self.control.detector
-
-    @property
-    def params(self) -> ParamTable:
-        """The parameter table (names, ranges, current values)."""
-        return self.parameters.table
-
-    @property
-    def armed(self) -> bool:
-        """Whether the commands are armed."""
-        return self.control.armed
-
-    @property
-    def disarming(self) -> bool:
-        """Whether a forced disarm is ramping the thrusts down."""
-        return self.control.disarming
-
-    @property
-    def armed_once(self) -> bool:
-        """Whether the FCS has been armed at least once (the lockstep answer gate, architecture §5)."""
-        return self.control.armed_once
-
-    @property
-    def method(self) -> str:
-        """The running allocator method."""
-        return self.control.method
-
-    @property
-    def mode(self) -> ControlMode:
-        """The control mode (POSITION before the controller has started)."""
-        return self.control.mode
-
-    @property
-    def config(self) -> FcsConfig:
-        """The settings in force (allocation changes by parameter included)."""
-        return self.control.config
-
-    @property
-    def last_command(self) -> np.ndarray | None:
-        """A copy of the last command sent (SI), None before the first."""
-        return self.control.last_command
-
-    @property
-    def last_control(self) -> ControlOutput | None:
-        """The controller's output of the latest armed step."""
-        return self.control.last_control
-
-    @property
-    def last_allocation(self) -> AllocationResult | None:
-        """The allocation of the latest armed step."""
-        return self.control.last_allocation
+    controller = _step_view("controller")
+    allocator = _step_view("allocator")
+    detector = _step_view("detector")
+    armed = _step_view("armed")
+    disarming = _step_view("disarming")
+    armed_once = _step_view("armed_once")
+    method = _step_view("method")
+    mode = _step_view("mode")
+    config = _step_view("config")
+    last_command = _step_view("last_command")
+    last_control = _step_view("last_control", "The controller's output of the latest armed step.")
+    last_allocation = _step_view("last_allocation", "The allocation of the latest armed step.")
+    params = property(attrgetter("parameters.table"), doc="The parameter table (names, ranges, current values).")
 
     # ================================================================== the link's entry points
 
