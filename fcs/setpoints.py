@@ -21,7 +21,11 @@ __all__ = [
     "Setpoint",
     "Timed",
     "TimedQueue",
+    "MAX_EFFECT_AHEAD_S",
 ]
+
+MAX_EFFECT_AHEAD_S = 3600.0
+"""How far ahead of the FCS's time an uploaded effect time may lie (s); later ones are refused on receipt."""
 
 
 class SetpointError(ValueError):
@@ -105,21 +109,32 @@ class TimedQueue(Generic[T]):
     Parameters
     ----------
     capacity
-        Most items held at once; a push beyond it is refused.
+        Most items the ground may have waiting at once; a push beyond it is refused.
+    reserve
+        Further slots only the FCS's own items (``own=True``: the failsafe's position hold) may take, so a
+        queue the ground has filled never refuses them.
     """
 
-    def __init__(self, capacity: int = 4096) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1 (got {capacity})")
+    def __init__(self, capacity: int = 4096, reserve: int = 4) -> None:
+        if capacity < 1 or reserve < 0:
+            raise ValueError(f"capacity must be >= 1 and reserve >= 0 (got {capacity}, {reserve})")
         self._capacity = capacity
+        self._reserve = reserve
         self._heap: list[Timed[T]] = []
         self._seq = 0
+
+    @property
+    def capacity(self) -> int:
+        """Most items the ground may have waiting at once."""
+        return self._capacity
 
     def __len__(self) -> int:
         return len(self._heap)
 
-    def push(self, effect_time_s: float, item: T) -> Timed[T]:
+    def push(self, effect_time_s: float, item: T, *, own: bool = False) -> Timed[T]:
         """Queue ``item`` for ``effect_time_s`` (FCS s; <= now means at the next step).
+
+        ``own`` marks the FCS's own items, which may also take the reserved slots.
 
         Raises
         ------
@@ -128,8 +143,9 @@ class TimedQueue(Generic[T]):
         """
         if not math.isfinite(effect_time_s) or effect_time_s < 0.0:
             raise SetpointError(f"effect time must be finite and >= 0 s (got {effect_time_s})")
-        if len(self._heap) >= self._capacity:
-            raise SetpointError(f"setpoint queue full ({self._capacity} waiting)")
+        bound = self._capacity + (self._reserve if own else 0)
+        if len(self._heap) >= bound:
+            raise SetpointError(f"setpoint queue full ({len(self._heap)} waiting)")
         entry = Timed(float(effect_time_s), self._seq, item)
         self._seq += 1
         heapq.heappush(self._heap, entry)
@@ -142,9 +158,9 @@ class TimedQueue(Generic[T]):
             due.append(heapq.heappop(self._heap))
         return due
 
-    def count(self, predicate: Callable[[T], bool]) -> int:
-        """How many waiting items satisfy ``predicate``."""
-        return sum(1 for entry in self._heap if predicate(entry.item))
+    def count(self, predicate: Callable[[T], bool], due_by_s: float = math.inf) -> int:
+        """How many waiting items satisfy ``predicate`` (of those due at or before ``due_by_s``)."""
+        return sum(1 for entry in self._heap if entry.effect_time_s <= due_by_s and predicate(entry.item))
 
     def peek_times_s(self) -> list[float]:
         """Effect times of the waiting items, in release order."""

@@ -25,7 +25,7 @@ from fcs.detection import ActuatorStatus
 from fcs.failsafe import FORCE_DISARM_MAGIC, GroundLinkWatchdog, LinkChange
 from fcs.faults import Fault, Severity
 from fcs.mavlink.outbox import Outbox
-from fcs.setpoints import SetpointError
+from fcs.setpoints import MAX_EFFECT_AHEAD_S, SetpointError
 from fcs.mavlink.telemetry import CommandAck, GroundMessage, PlantCommand, TelemetryRates
 
 __all__ = [
@@ -55,6 +55,7 @@ FAILURE_TYPES_FORWARDED = (0, 1, 2, 4, 5)  # OK, OFF, STUCK, WRONG, SLOW: what t
 FAILURE_TYPES_DECLARED = {1: ActuatorStatus.OFF, 2: ActuatorStatus.STUCK, 5: ActuatorStatus.SLOW}
 
 OVERRUN_HOLD_S = 1.0  # DEADLINE_OVERRUN clears after this long without an overrun
+HOLD_WAITS_FOR_S = 30.0  # the ground-loss hold waits only for uploaded setpoints due within this (FCS s)
 
 LOGGER = logging.getLogger(__name__)
 
@@ -145,7 +146,11 @@ class Commander:
         if mode is None:
             self._outbox.text(Severity.WARNING, f"DO_SET_MODE: unknown custom mode {custom_mode}")
             return MAV_RESULT_DENIED
-        self._step.queue.push(0.0, ModeRequest(mode))
+        try:
+            self._step.queue.push(0.0, ModeRequest(mode))
+        except SetpointError as err:
+            self._outbox.text(Severity.WARNING, f"DO_SET_MODE refused: {err}")
+            return MAV_RESULT_TEMPORARILY_REJECTED
         return MAV_RESULT_ACCEPTED
 
     def _set_interval(self, msg_id: float, interval_us: float) -> int:
@@ -192,8 +197,22 @@ class Commander:
         offset = 0 if unit == FAILURE_UNIT_SYSTEM_MOTOR else self._n
         thrusters = range(self._n) if instance == 0 else [int(instance) - 1]
         effect_s = p[4] if math.isfinite(p[4]) and p[4] > 0.0 else 0.0
-        self._step.queue.push(effect_s, FailureDeclaration(tuple(offset + t for t in thrusters), status))
+        if (ahead := self._too_far_ahead(effect_s)) is not None:
+            text(Severity.WARNING, f"INJECT_FAILURE refused: {ahead}")
+            return MAV_RESULT_DENIED
+        try:
+            self._step.queue.push(effect_s, FailureDeclaration(tuple(offset + t for t in thrusters), status))
+        except SetpointError as err:
+            text(Severity.WARNING, f"INJECT_FAILURE refused: {err}")
+            return MAV_RESULT_TEMPORARILY_REJECTED
         return MAV_RESULT_ACCEPTED
+
+    def _too_far_ahead(self, effect_time_s: float) -> str | None:
+        """Why an effect time lies too far ahead (more than MAX_EFFECT_AHEAD_S past the FCS's now), or None."""
+        if effect_time_s > self._step.now_s + MAX_EFFECT_AHEAD_S:
+            return (f"effect time {effect_time_s:g} s is more than {MAX_EFFECT_AHEAD_S:g} s ahead of "
+                    f"{self._step.now_s:g} s")
+        return None
 
     def _inject_gps_failure(self, p: tuple[float, ...], plant_reachable: bool) -> int:
         """A GPS failure is the plant's (its sensors): forwarded when the FCS flies on its estimator."""
@@ -222,6 +241,8 @@ class Commander:
         a STATUSTEXT and changes nothing.
         """
         step = self._step
+        if (ahead := self._too_far_ahead(effect_time_s)) is not None:
+            return self.reject_setpoint(f"setpoint rejected: {ahead}")
         if isinstance(item, SETPOINT_TYPES):
             try:
                 step.judge_setpoint(item)
@@ -253,8 +274,9 @@ class Commander:
         """The ground-link watchdog at ``now_s`` (monotonic): GROUND_LINK_LOST, and in real time the hold.
 
         The position hold engages once per loss, only while armed (not disarming) and only when no uploaded
-        setpoint is still waiting for its effect time (an uploaded timeline flies on; the hold follows once it
-        is done, should the link still be lost then).
+        setpoint is due within HOLD_WAITS_FOR_S (an uploaded timeline flies on; the hold follows once it
+        is done, should the link still be lost then; a far-future setpoint does not defer it). The hold is the
+        FCS's own item: it takes a reserved slot of the queue, so a queue the ground filled cannot refuse it.
         """
         step = self._step
         if self.watchdog.check(now_s) is LinkChange.LOST:
@@ -267,7 +289,7 @@ class Commander:
         if not step.armed or step.disarming:
             self._hold_pending = False
             return
-        waiting = step.queue.count(lambda item: isinstance(item, SETPOINT_TYPES))
+        waiting = step.queue.count(lambda item: isinstance(item, SETPOINT_TYPES), step.now_s + HOLD_WAITS_FOR_S)
         if waiting:
             if not self._hold_deferred_told:
                 self._hold_deferred_told = True
@@ -278,7 +300,8 @@ class Commander:
         silence_s = self.watchdog.silence_s(now_s)
         reason = f"ground link lost for {silence_s:.1f} s: holding position until the ground sends a setpoint"
         step.faults.set(Fault.FAILSAFE_HOLD, reason, step.now_s)
-        step.queue.push(0.0, PositionHold(reason))
+        if not step.queue.count(lambda item: isinstance(item, PositionHold)):  # at most one waits
+            step.queue.push(0.0, PositionHold(reason), own=True)
 
     def report_overrun(self, t_s: float, overran: bool) -> None:
         """Real-time scheduler: the last tick overran its deadline (flag up, cleared after 1 s without)."""
