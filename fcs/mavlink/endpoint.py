@@ -26,6 +26,8 @@ PLANT_SYSID = 1
 PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
 REPIN_SILENCE_S = 1.0  # wall seconds of silence of the pinned peer before a signed frame may re-pin (udpin)
 MAX_DATAGRAM = 65535
+MAX_ACCEPTED_DATAGRAM = 4096  # bytes: ours pack to MAX_PACKED_BYTES, MAVProxy/QGC send one frame a datagram
+MAX_FRAMES_PER_POLL = 32  # the most messages one receive() hands on: a flood waits in the socket, one tick's work bounded
 HOT_MESSAGES = (  # the codecs built at start: the simulation link both ways, the per-step ground telemetry
     mavlink2.MAVLink_actuator_output_status_message, mavlink2.MAVLink_odometry_message,
     mavlink2.MAVLink_hil_sensor_message, mavlink2.MAVLink_hil_gps_message,
@@ -84,7 +86,9 @@ class MavSocket:
         self.foreign = 0
         self.repins = 0
         self.lost_frames = 0
+        self.oversize = 0
         self._last_seq: dict[tuple[int, int], int] = {}
+        self._pending: list[Any] = []  # accepted messages beyond one poll's budget, handed on by the next
         self._clock = clock
         self._peer_heard_s = -math.inf
 
@@ -96,7 +100,12 @@ class MavSocket:
     @property
     def rejected(self) -> int:
         """Frames refused: foreign, unsigned, badly signed or replayed (malformed ones not included)."""
-        return self.foreign + self.codec.rx.rejected_signing
+        return self.foreign + self.oversize + self.codec.rx.rejected_signing
+
+    @property
+    def pending(self) -> bool:
+        """Whether accepted messages beyond the last poll's budget wait (the socket may not be readable)."""
+        return bool(self._pending)
 
     def fileno(self) -> int:
         """The socket's descriptor (for ``select``)."""
@@ -149,12 +158,17 @@ class MavSocket:
             self.send_errors += 1
             LOGGER.debug("send to %s failed: %s", self.peer, exc)
 
-    def receive(self) -> list[Any]:
-        """Every acceptable message that has arrived (non-blocking): the plant's per-step messages
-        (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`plumbing.wire.Frame.record`), the rest as pymavlink
-        message objects."""
-        out: list[Any] = []
-        while True:
+    def receive(self, max_messages: int = MAX_FRAMES_PER_POLL) -> list[Any]:
+        """The acceptable messages that have arrived (non-blocking), at most ``max_messages``: the plant's
+        per-step messages (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`plumbing.wire.Frame.record`),
+        the rest as pymavlink message objects.
+
+        The work of one call is bounded: it stops reading once ``max_messages`` are in hand (the rest of the last
+        datagram waits for the next call, later datagrams in the socket), and a datagram longer than
+        MAX_ACCEPTED_DATAGRAM is dropped unparsed (``oversize``)."""
+        out = self._pending[:max_messages]
+        del self._pending[:max_messages]
+        while len(out) < max_messages:
             try:
                 data, addr = self._sock.recvfrom(MAX_DATAGRAM)
             except BlockingIOError:
@@ -164,6 +178,9 @@ class MavSocket:
                     continue  # ICMP from an earlier send: not an inbound packet
                 LOGGER.debug("receive failed: %s", exc)
                 return out
+            if len(data) > MAX_ACCEPTED_DATAGRAM:
+                self.oversize += 1
+                continue
             frames = self.codec.parse(data)
             if self.accept_ids is not None:
                 kept = [f for f in frames if (f.sysid, f.compid) in self.accept_ids]
@@ -193,6 +210,8 @@ class MavSocket:
                 self._last_seq[source] = frame.seq
             self.received += len(frames)
             out.extend(frame.record() if frame.msgid in RECORD_IDS else frame.message() for frame in frames)
+        self._pending = out[max_messages:]
+        return out[:max_messages]
 
     def drop_rate_comm(self) -> int:
         """Frames lost (sequence gaps) per 10 000 frames expected, as SYS_STATUS drop_rate_comm."""
@@ -203,6 +222,6 @@ class MavSocket:
         """Every counter of this endpoint by name (exit summary, ``--stats``)."""
         rx = self.codec.rx
         return {"received": self.received, "sent": self.sent, "send_errors": self.send_errors,
-                "foreign": self.foreign, "repins": self.repins, "lost_frames": self.lost_frames,
+                "foreign": self.foreign, "oversize": self.oversize, "repins": self.repins, "lost_frames": self.lost_frames,
                 "malformed": rx.malformed, "unknown": rx.unknown, "unsigned": rx.unsigned,
                 "bad_signature": rx.bad_signature, "replayed": rx.replayed}

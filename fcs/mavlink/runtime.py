@@ -103,7 +103,9 @@ class FcsRuntime:
         readers = [links.sim, links.gcs]
         while not self.stop.is_set():
             links.housekeeping()
-            readable = spin_select(readers, self.spin_s) if self.spin_s > 0.0 else []
+            readable = [r for r in readers if r.pending]  # a poll's budget left these: no select would tell
+            if not readable and self.spin_s > 0.0:
+                readable = spin_select(readers, self.spin_s)
             if not readable:
                 readable, _, _ = select.select(readers, [], [], WAIT_SLICE_S)
             if links.gcs in readable:

@@ -93,3 +93,43 @@ def test_a_setpoint_due_soon_still_defers_the_hold() -> None:
     app.submit(0.5 + HOLD_WAITS_FOR_S - 1.0, CLIMB)
     app.watch_ground_link(10.0)
     assert app.faults.is_set(Fault.GROUND_LINK_LOST) and not app.faults.is_set(Fault.FAILSAFE_HOLD)
+
+
+def test_a_flood_of_valid_frames_is_handed_on_a_bounded_batch_per_poll_and_none_is_lost() -> None:
+    import select
+    import socket
+
+    from fcs.mavlink.endpoint import MAX_ACCEPTED_DATAGRAM, MAX_FRAMES_PER_POLL, MavSocket
+    from plumbing.dialect import mavlink2
+    from plumbing.wire import Codec
+
+    key = bytes(range(32))
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    fcs = MavSocket(f"udpin:127.0.0.1:{port}", key=key)
+    ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ground.bind(("127.0.0.1", 0))
+    codec = Codec(255, 190, key=key)
+    heartbeat = (mavlink2.MAVLink_heartbeat_message, 6, 8, 0, 0, 4, 3)
+    try:
+        sent = 0
+        for _ in range(40):                       # 40 datagrams of 10 signed HEARTBEATs each
+            ground.sendto(b"".join(codec.encode(*heartbeat) for _ in range(10)), ("127.0.0.1", port))
+            sent += 10
+        ground.sendto(b"".join(codec.encode(*heartbeat) for _ in range(MAX_ACCEPTED_DATAGRAM // 20)),
+                      ("127.0.0.1", port))            # one datagram too long: dropped unparsed
+        select.select([fcs], [], [], 5.0)
+        batches = []
+        for _ in range(200):                      # bounded: the datagrams are on loopback already
+            got = fcs.receive()
+            if not got and not fcs.pending and not select.select([fcs], [], [], 0.05)[0]:
+                break
+            batches.append(len(got))
+        assert max(batches) == MAX_FRAMES_PER_POLL and all(b <= MAX_FRAMES_PER_POLL for b in batches)
+        assert sum(batches) == sent == fcs.received and fcs.oversize == 1
+        assert fcs.codec.rx.replayed == 0 and fcs.rejected == 1
+    finally:
+        fcs.close()
+        ground.close()
