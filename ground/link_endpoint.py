@@ -30,7 +30,7 @@ from ground.link_messages import LinkError, LinkStats, StatusText, StatusTextAss
 from plumbing.dialect import mavlink2
 from ground.ports import ground_port
 from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_packets
-from plumbing.signing import Verifier, setup_signing
+from plumbing.signing import Verifier, refresh_timestamp, setup_signing
 
 LOG = logging.getLogger(__name__)
 
@@ -311,18 +311,20 @@ class LinkEndpoint(Closing):
         verifier = self._verifier
         accepted: list[bytes] = []
         for packet in packets:
-            if verifier is not None and not verifier.accept(packet):
+            if verifier is not None and not verifier.check(packet):  # its stream moves once every check passed
                 continue
             v2 = packet[0] == _MAVLINK2_MAGIC  # else MAVLink 1 (split_packets takes only the two magics)
             if ((packet[5], packet[6]) if v2 else (packet[3], packet[4])) != (FCS_SYSID, FCS_COMPID):
                 self._foreign += 1
                 continue
+            if self._peer != addr and self._peer is not None and (
+                    verifier is None or time.monotonic() - self._fcs_heard_s < self._repin_silence_s):
+                # pinned at the FCS's first packet; a signed one re-pins only once the old address is silent
+                self._foreign += 1
+                continue
+            if verifier is not None and not verifier.commit(packet):
+                continue
             if self._peer != addr:
-                if self._peer is not None and (verifier is None
-                                               or time.monotonic() - self._fcs_heard_s < self._repin_silence_s):
-                    # pinned at the FCS's first packet; a signed one re-pins only once the old address is silent
-                    self._foreign += 1
-                    continue
                 if self._peer is not None:
                     LOG.warning("FCS re-pinned from %s to %s by a signed packet", self._peer, addr)
                 self._peer = addr
@@ -467,6 +469,8 @@ class LinkEndpoint(Closing):
         if peer is None or sock is None:
             raise LinkError(f"no FCS heartbeat on {self.address} yet: nowhere to send {msg.get_type()}")
         with self._tx_lock:
+            if self._verifier is not None:
+                refresh_timestamp(self._tx_mav)  # the signing clock follows the wall clock (a long-lived station)
             packet = bytes(msg.pack(self._tx_mav))
             self._tx_mav.seq = (self._tx_mav.seq + 1) % 256
             sock.sendto(packet, peer)

@@ -13,10 +13,12 @@ import stat
 import time
 from pathlib import Path
 
-__all__ = ["KeyFileError", "load_key", "mavutil_timestamp", "SIGNING_EPOCH_UNIX_S", "NEW_STREAM_SLACK"]
+__all__ = ["KeyFileError", "load_key", "mavutil_timestamp", "SIGNING_EPOCH_UNIX_S", "NEW_STREAM_SLACK",
+           "MAX_STREAMS"]
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
 NEW_STREAM_SLACK = 60 * 100_000    # a new stream may start up to 60 s (10 us units) behind our own clock
+MAX_STREAMS = 64  # (sysid, compid, link id) streams whose timestamps a receiver remembers; a new one beyond is refused
 
 
 class KeyFileError(ValueError):

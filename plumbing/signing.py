@@ -10,12 +10,15 @@ the other way round as in pymavlink 2.4.50. Key files: :mod:`plumbing.keys`.
 from __future__ import annotations
 
 import hashlib
+import time
 from dataclasses import dataclass, fields as dc_fields
 from typing import Any
 
-from plumbing.keys import NEW_STREAM_SLACK, mavutil_timestamp
+from typing import Callable
 
-__all__ = ["SigningCounters", "Verifier", "setup_signing"]
+from plumbing.keys import MAX_STREAMS, NEW_STREAM_SLACK, mavutil_timestamp
+
+__all__ = ["SigningCounters", "Verifier", "setup_signing", "refresh_timestamp"]
 
 MAGIC_V2 = 0xFD
 IFLAG_SIGNED = 0x01
@@ -32,18 +35,26 @@ def setup_signing(mav: Any, key: bytes, link_id: int = 0) -> None:
     mav.signing.timestamp = mavutil_timestamp()
 
 
+def refresh_timestamp(mav: Any, wall_s: Callable[[], float] = time.time) -> None:
+    """Bring ``mav``'s outgoing signing timestamp up to the wall clock (never back): pymavlink only adds one per
+    packet, so a long-lived sender would fall behind and look like a replay to a peer started later."""
+    mav.signing.timestamp = max(mav.signing.timestamp, mavutil_timestamp(wall_s()))
+
+
 @dataclass
 class SigningCounters:
     """Packets refused by the signing rules (a :class:`Verifier`'s)."""
 
     unsigned: int = 0       # no signature (MAVLink 1 included)
     bad_signature: int = 0
-    replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's
+    replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's (a new stream:
+    #                         more than one minute behind the local signing clock)
+    streams_full: int = 0   # a valid signature opening a stream beyond MAX_STREAMS
 
     @property
     def rejected_signing(self) -> int:
         """Every packet refused by the signing rules."""
-        return self.unsigned + self.bad_signature + self.replayed
+        return self.unsigned + self.bad_signature + self.replayed + self.streams_full
 
     def summary(self) -> str:
         """One line with every counter."""
@@ -57,29 +68,54 @@ class Verifier:
     ----------
     key
         32-byte signing key.
+    wall_s
+        Wall clock (seconds since the Unix epoch): the local signing clock a new stream is judged against.
+
+    A stream's timestamp advances only for a packet that passed every check: a caller that also judges the
+    sender's ids and address calls :meth:`check` first and :meth:`commit` once the packet is kept;
+    :meth:`accept` is both for a caller with nothing more to judge.
     """
 
-    def __init__(self, key: bytes) -> None:
+    def __init__(self, key: bytes, wall_s: Callable[[], float] = time.time) -> None:
         if len(key) != 32:
             raise ValueError(f"a signing key has 32 bytes (got {len(key)})")
         self.key = key
         self.rx = SigningCounters()
         self._streams: dict[tuple[int, int, int], int] = {}
-        self._own_timestamp = mavutil_timestamp()
+        self._wall_s = wall_s
 
     def accept(self, packet: bytes) -> bool:
-        """Whether one whole packet (header to signature) is signed with the key and not a replay."""
+        """Whether one whole packet (header to signature) is signed with the key and not a replay (its stream
+        then advanced)."""
+        return self.check(packet) and self.commit(packet)
+
+    def check(self, packet: bytes) -> bool:
+        """Whether one whole packet is signed with the key and fresh; changes no stream."""
         if packet[0] != MAGIC_V2 or not packet[2] & IFLAG_SIGNED or len(packet) < 25:
             self.rx.unsigned += 1
             return False
         if hashlib.sha256(self.key + packet[:-6]).digest()[:6] != packet[-6:]:
             self.rx.bad_signature += 1
             return False
-        stream = (packet[5], packet[6], packet[-13])
-        stamp = int.from_bytes(packet[-12:-6], "little")
-        last = self._streams.get(stream)
-        if (stamp <= last) if last is not None else (stamp + NEW_STREAM_SLACK < self._own_timestamp):
-            self.rx.replayed += 1
+        return self._fresh(packet)
+
+    def commit(self, packet: bytes) -> bool:
+        """Advance a checked packet's stream to its timestamp, if still fresh (a packet checked twice is not)."""
+        if not self._fresh(packet):
             return False
-        self._streams[stream] = stamp
+        self._streams[(packet[5], packet[6], packet[-13])] = int.from_bytes(packet[-12:-6], "little")
         return True
+
+    def _fresh(self, packet: bytes) -> bool:
+        stamp = int.from_bytes(packet[-12:-6], "little")
+        last = self._streams.get((packet[5], packet[6], packet[-13]))
+        if last is not None:
+            if stamp > last:
+                return True
+        elif len(self._streams) >= MAX_STREAMS:
+            self.rx.streams_full += 1
+            return False
+        elif stamp + NEW_STREAM_SLACK >= mavutil_timestamp(self._wall_s()):
+            return True
+        self.rx.replayed += 1
+        return False

@@ -14,7 +14,11 @@ needs no codec: :mod:`plumbing.signing`):
 - ``Codec(sysid, compid, key=None, link_id=0)``: ``encode(cls, *values)`` / ``encode_values(cls, values)`` /
   ``pack(message)`` -> one frame (``bytes``; sequence number and signing timestamp advance by one);
   ``encode_all([(cls, values), ...])`` -> the frames of several; ``parse(datagram) -> list[Frame]``, everything
-  rejected is counted in ``codec.rx`` (:class:`RxCounters`). The per-step paths encode from values (each message's
+  rejected is counted in ``codec.rx`` (:class:`RxCounters`). Replay rules as MAVLink's signing specification
+  gives them: a stream's timestamp advances only for a frame that passed every check, so an endpoint that also
+  judges the sender's address and ids parses with ``commit=False`` and calls ``commit(frame)`` for each frame it
+  keeps; a new stream is taken only with a timestamp at most one minute behind the local signing clock (the wall
+  clock, never behind the last timestamp used); at most MAX_STREAMS streams are remembered. The per-step paths encode from values (each message's
   precompiled ``struct`` packer, :attr:`MessageCodec.pack_values`): no pymavlink message object is built.
 - ``Frame``: header fields, ``fields()`` (values in pymavlink's constructor order), ``record()`` (the same as a
   named tuple with ``get_type()``: the cheap view of the hot paths) and ``message()`` (a pymavlink message object).
@@ -31,7 +35,7 @@ from dataclasses import dataclass, fields as dc_fields
 from typing import Any, Callable, Iterable
 
 from plumbing.dialect import mavlink2
-from plumbing.keys import NEW_STREAM_SLACK, mavutil_timestamp
+from plumbing.keys import MAX_STREAMS, NEW_STREAM_SLACK, mavutil_timestamp
 
 __all__ = ["RxCounters", "Frame", "Codec", "MessageCodec", "crc16"]
 
@@ -69,12 +73,14 @@ class RxCounters:
     unknown: int = 0        # message ids the dialect does not know (CRC cannot be checked)
     unsigned: int = 0       # a key is set and the frame carries no signature (MAVLink 1 included)
     bad_signature: int = 0
-    replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's
+    replayed: int = 0       # a valid signature whose timestamp is not newer than its stream's (or, for a new
+    #                         stream, more than one minute behind the local signing clock)
+    streams_full: int = 0   # a valid signature opening a stream beyond MAX_STREAMS
 
     @property
     def rejected_signing(self) -> int:
-        """Frames refused by the signing rules (unsigned, badly signed, replayed)."""
-        return self.unsigned + self.bad_signature + self.replayed
+        """Frames refused by the signing rules (unsigned, badly signed, replayed, streams full)."""
+        return self.unsigned + self.bad_signature + self.replayed + self.streams_full
 
     def summary(self) -> str:
         """One line with every counter."""
@@ -225,11 +231,12 @@ class Codec:
     key
         32-byte signing key (:func:`plumbing.keys.load_key`), or None for unsigned traffic. With a key every frame
         sent is signed, and every frame received must carry a valid signature whose timestamp is newer than the
-        last one of its (sysid, compid, link id) stream.
+        last one of its (sysid, compid, link id) stream (a new stream: at most one minute behind
+        :meth:`local_timestamp`).
     link_id
         Signing link id of the frames sent.
     wall_s
-        Wall clock (seconds since the Unix epoch) giving the first outgoing signing timestamp (mavutil's rule).
+        Wall clock (seconds since the Unix epoch) of the signing timestamps (mavutil's rule); injectable for tests.
     """
 
     def __init__(self, sysid: int, compid: int, key: bytes | None = None, link_id: int = 0,
@@ -241,7 +248,8 @@ class Codec:
         self.key = key
         self.link_id = link_id
         self.seq = 0
-        self.timestamp = mavutil_timestamp(wall_s())
+        self._wall_s = wall_s
+        self.timestamp = mavutil_timestamp(wall_s())  # the least timestamp the next signed frame may carry
         self.rx = RxCounters()
         self._streams: dict[tuple[int, int, int], int] = {}
         self._codecs: dict[int, MessageCodec] = {}
@@ -298,16 +306,24 @@ class Codec:
         out = body + _CRC.pack(crc16(body[1:] + c.crc_extra_byte))
         if key is None:
             return out
-        out += _LINK_TS.pack(self.link_id, self.timestamp)[:7]
-        self.timestamp += 1
+        stamp = self.local_timestamp()
+        out += _LINK_TS.pack(self.link_id, stamp)[:7]
+        self.timestamp = stamp + 1
         return out + sha256(key + out).digest()[:6]
+
+    def local_timestamp(self) -> int:
+        """The local signing clock: 10 us units since 2015-01-01 from the wall clock, never behind the last
+        timestamp used (MAVLink's signing specification)."""
+        return max(self.timestamp, mavutil_timestamp(self._wall_s()))
 
     # ------------------------------------------------------------------ receiving
 
-    def parse(self, data: bytes) -> list[Frame]:
+    def parse(self, data: bytes, commit: bool = True) -> list[Frame]:
         """Every acceptable frame of one UDP datagram, in order; the rest is dropped and counted in ``rx``.
 
-        A truncated or corrupt frame costs only the rest of its own datagram, never the next datagram.
+        A truncated or corrupt frame costs only the rest of its own datagram, never the next datagram. With
+        ``commit=False`` no stream's timestamp moves: the caller judges the frames further and calls
+        :meth:`commit` for each one it keeps (a frame that fails any check changes no state).
         """
         rx = self.rx
         rx.datagrams += 1
@@ -332,7 +348,7 @@ class Codec:
                     break
                 raw = bytes(data[i:end])
                 i = end
-                frame = self._accept_v2(raw, plen, signed)
+                frame = self._accept_v2(raw, plen, signed, commit)
             elif magic == MAGIC_V1:
                 if n - i < HEADER_V1_LEN:
                     rx.malformed += 1
@@ -356,7 +372,34 @@ class Codec:
                 out.append(frame)
         return out
 
-    def _accept_v2(self, raw: bytes, plen: int, signed: bool) -> Frame | None:
+    def commit(self, frame: Frame) -> bool:
+        """Advance ``frame``'s stream to its timestamp if it is still fresh (False, counted ``replayed``, if an
+        earlier committed frame took it); always True without a key."""
+        if self.key is None or not frame.signed:
+            return True
+        raw = frame.raw
+        stream = (frame.sysid, frame.compid, raw[-13])
+        stamp = int.from_bytes(raw[-12:-6], "little")
+        if not self._fresh(stream, stamp):
+            return False
+        self._streams[stream] = stamp
+        return True
+
+    def _fresh(self, stream: tuple[int, int, int], stamp: int) -> bool:
+        """Whether ``stamp`` may advance ``stream`` (refusals counted)."""
+        last = self._streams.get(stream)
+        if last is not None:
+            if stamp > last:
+                return True
+        elif len(self._streams) >= MAX_STREAMS:
+            self.rx.streams_full += 1
+            return False
+        elif stamp + NEW_STREAM_SLACK >= self.local_timestamp():
+            return True
+        self.rx.replayed += 1
+        return False
+
+    def _accept_v2(self, raw: bytes, plen: int, signed: bool, commit: bool = True) -> Frame | None:
         rx = self.rx
         msgid = raw[7] | (raw[8] << 8) | (raw[9] << 16)
         c = self.codec(msgid)
@@ -376,14 +419,12 @@ class Codec:
                 rx.bad_signature += 1
                 return None
             # Only a genuine signature may move the stream's timestamp (pymavlink 2.4.50 moves it first).
-            link_id = raw[-13]
+            stream = (sysid, compid, raw[-13])
             stamp = int.from_bytes(raw[-12:-6], "little")
-            stream = (sysid, compid, link_id)
-            last = self._streams.get(stream)
-            if (stamp <= last) if last is not None else (stamp + NEW_STREAM_SLACK < self.timestamp):
-                rx.replayed += 1
+            if not self._fresh(stream, stamp):
                 return None
-            self._streams[stream] = stamp
+            if commit:
+                self._streams[stream] = stamp
         return Frame(msgid, raw[4], sysid, compid, signed, raw, raw[HEADER_V2_LEN:crc_at], c)
 
     def _accept_v1(self, raw: bytes) -> Frame | None:

@@ -260,13 +260,15 @@ class PlantEndpoint:
             data, address = got
             pinned = transport.peer
             from_fcs_address = pinned is None or address == pinned
-            frames = self.codec.parse(data)  # signing first: a forged frame counts as such from any address
+            frames = self.codec.parse(data, commit=False)  # signing first: a forged frame counts from any address
             for frame in frames:
                 from_fcs = from_fcs_address and (frame.sysid, frame.compid) == (FCS_SYSID, FCS_COMPID)
                 if not from_fcs and not (self.allow_inject and frame.msgid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG):
                     self.counters.foreign += 1
                     LOGGER.debug("frame from %s ids %d/%d dropped (the FCS is %s)", address, frame.sysid,
                                  frame.compid, pinned)
+                    continue
+                if not self.codec.commit(frame):  # its stream moves only now, every check passed
                     continue
                 if from_fcs and pinned is None:
                     transport.peer = pinned = address  # udpin: the first frame of the FCS pins its address

@@ -15,6 +15,11 @@ from plumbing import keys, signing, wire
 from plumbing.dialect import mavlink2
 
 KEY = bytes(range(32))
+FROZEN_S = 1.75e9  # a wall clock that stands still: the signing timestamps then advance by one per frame only
+
+
+def _frozen() -> float:
+    return FROZEN_S
 CLASSES = sorted(mavlink2.mavlink_map.values(), key=lambda c: c.id)
 
 _INT_RANGES = {"uint8_t": (0, 255), "int8_t": (-128, 127), "uint16_t": (0, 65535), "int16_t": (-32768, 32767),
@@ -70,11 +75,11 @@ def _same_fields(a: object, b: object) -> None:
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
 def test_every_message_is_byte_identical_to_pymavlink_both_ways(key: bytes | None) -> None:
     rng = random.Random(7)
-    codec = wire.Codec(1, 25, key=key, link_id=3)
+    codec = wire.Codec(1, 25, key=key, link_id=3, wall_s=_frozen)
     mav = _pymavlink(1, 25, key, codec.timestamp, link_id=3)
     reader = mavlink2.MAVLink(None, 255, 190)  # pymavlink decodes (unsigned reader: signature not checked)
-    checker = wire.Codec(255, 190, key=key)
-    from_values = wire.Codec(1, 25, key=key, link_id=3)  # the per-step path: no message object
+    checker = wire.Codec(255, 190, key=key, wall_s=_frozen)
+    from_values = wire.Codec(1, 25, key=key, link_id=3, wall_s=_frozen)  # the per-step path: no message object
     from_values.timestamp = codec.timestamp
     for cls in CLASSES:
         for _ in range(2):
@@ -94,7 +99,7 @@ def test_every_message_is_byte_identical_to_pymavlink_both_ways(key: bytes | Non
 
 
 def test_encode_from_values_equals_pack_and_pymavlink() -> None:
-    codec = wire.Codec(1, 1, key=KEY)
+    codec = wire.Codec(1, 1, key=KEY, wall_s=_frozen)
     mav = _pymavlink(1, 1, KEY, codec.timestamp)
     controls = [0.25 * k - 1.0 for k in range(16)]
     ours = codec.encode(mavlink2.MAVLink_hil_actuator_controls_message, 10_000, controls, 128, 1)

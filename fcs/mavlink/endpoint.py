@@ -181,7 +181,7 @@ class MavSocket:
             if len(data) > MAX_ACCEPTED_DATAGRAM:
                 self.oversize += 1
                 continue
-            frames = self.codec.parse(data)
+            frames = self.codec.parse(data, commit=False)  # streams advance below, for the frames kept
             if self.accept_ids is not None:
                 kept = [f for f in frames if (f.sysid, f.compid) in self.accept_ids]
                 self.foreign += len(frames) - len(kept)
@@ -189,17 +189,22 @@ class MavSocket:
             if not frames:
                 continue
             now = self._clock()
-            if addr != self.peer:
+            new_peer = addr != self.peer
+            if new_peer and self.peer is not None and not (
+                    self.spec.listen and self.codec.key is not None and now - self._peer_heard_s >= REPIN_SILENCE_S):
+                self.foreign += len(frames)
+                LOGGER.debug("datagram from %s dropped (peer pinned at %s)", addr, self.peer)
+                continue
+            frames = [f for f in frames if self.codec.commit(f)]  # every check passed: now the timestamps move
+            if not frames:
+                continue
+            if new_peer:
                 if self.peer is None:
                     LOGGER.info("%s: peer pinned at %s:%d", self.url, *addr)
-                elif self.spec.listen and self.codec.key is not None and now - self._peer_heard_s >= REPIN_SILENCE_S:
+                else:
                     self.repins += 1
                     LOGGER.warning("%s: peer re-pinned from %s:%d to %s:%d by a signed message (the old one silent "
                                    "for %.1f s)", self.url, *self.peer, *addr, now - self._peer_heard_s)
-                else:
-                    self.foreign += len(frames)
-                    LOGGER.debug("datagram from %s dropped (peer pinned at %s)", addr, self.peer)
-                    continue
                 self.peer = addr
             self._peer_heard_s = now
             for frame in frames:
