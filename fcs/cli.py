@@ -31,7 +31,7 @@ from fcs.mavlink.link import FcsLinks
 from fcs.mavlink.runtime import FcsRuntime
 from plumbing import startup
 from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_PORT_BUSY, EXIT_USAGE
-from plumbing.keys import KeyFileError, load_key
+from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.lifeline import watch_lifeline
 from plumbing.methods import METHOD_NAMES
 from plumbing.ports import MAX_INSTANCE
@@ -143,6 +143,8 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
     vehicle = load_vehicle(args.vehicle)
     config = load_fcs(args.config)
     key = load_key(args.key) if args.key is not None else None
+    if key is not None:
+        private_outputs()  # a signed run's stats are the owner's only
     app = FlightControlApp(vehicle, config, method=args.method, armed=args.armed, estimator=args.estimator,
                            realtime=args.mode == "realtime")
     if key is None:

@@ -73,7 +73,7 @@ from ground.operations import (
 )
 from plumbing.dialect import mavlink2
 from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-from plumbing.keys import KeyFileError, load_key
+from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.methods import METHOD_BY_CODE, METHOD_CODES
 from plumbing.ports import MAX_INSTANCE
 
@@ -261,9 +261,11 @@ def _key(args: argparse.Namespace) -> bytes | None:
         LOG.warning("no --key: the ground link is not signed")
         return None
     try:
-        return load_key(args.key)
+        key = load_key(args.key)
     except KeyFileError as exc:
         raise UsageError(str(exc)) from None
+    private_outputs()  # a signed station's tlog is the owner's only
+    return key
 
 
 def _dispatch(args: argparse.Namespace) -> int:

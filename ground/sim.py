@@ -73,7 +73,7 @@ from ground.link_messages import LinkError
 from ground.outdir import OutDirError, OutDirLocked
 from ground.procs import ProcessCrashed
 from ground.runs import compare, run_one
-from plumbing.keys import KeyFileError, load_key
+from plumbing.keys import KeyFileError, load_key, private_outputs
 
 PROG = "vtol-sim"
 
@@ -219,6 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         key_file = getattr(args, "key", None)
         if key_file is not None:
             load_key(key_file)
+        private_outputs()  # every run is signed (a fresh key when none is given): its outputs are the owner's only
     except (AcmError, UsageError, LimitsError, KeyFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -14,11 +14,21 @@ import time
 from pathlib import Path
 
 __all__ = ["KeyFileError", "load_key", "mavutil_timestamp", "SIGNING_EPOCH_UNIX_S", "NEW_STREAM_SLACK",
-           "MAX_STREAMS"]
+           "MAX_STREAMS", "PRIVATE_UMASK", "private_outputs"]
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
 NEW_STREAM_SLACK = 60 * 100_000    # a new stream may start up to 60 s (10 us units) behind our own clock
 MAX_STREAMS = 64  # (sysid, compid, link id) streams whose timestamps a receiver remembers; a new one beyond is refused
+
+
+PRIVATE_UMASK = 0o077  # a signed run's files: read and write for their owner only (mode 0600)
+
+
+def private_outputs() -> None:
+    """Make every file this process creates from now on private (umask 077, so mode 0600): a signed run's tlog,
+    truth log, summaries and stats hold signed frames a local reader could replay. Called by the programs once
+    they have loaded a key, never by the library on its own."""
+    os.umask(PRIVATE_UMASK)
 
 
 class KeyFileError(ValueError):

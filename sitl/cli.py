@@ -44,7 +44,7 @@ from sitl.link import LinkCounters, PlantEndpoint, sim_url_for_instance
 from sitl.loops import DEFAULT_RESEND_MIN_S, DEFAULT_RESEND_TIMEOUT_S, LoopSettings, run_lockstep, run_realtime
 from sitl.transport import LossyTransport, UdpTransport
 from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_OUTPUT, EXIT_PORT_BUSY, EXIT_USAGE
-from plumbing.keys import KeyFileError, load_key
+from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.ports import MAX_INSTANCE
 from plumbing.tables import ConfigError
 from sitl.truthlog import TruthLog, TruthLogError
@@ -320,6 +320,8 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
     if args.resend_min > args.resend_timeout:
         raise UsageError(f"--resend-min {args.resend_min:g} exceeds --resend-timeout {args.resend_timeout:g}")
     key = load_key(args.key) if args.key is not None else None
+    if key is not None:
+        private_outputs()  # a signed run's truth log and stats are the owner's only
     vehicle = load_vehicle(args.vehicle, args.truth)
     sensor_config = None
     if args.sensors is not None:
@@ -370,7 +372,7 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
         resend_min_s=args.resend_min,
     )
     try:
-        recorder = TruthLog(args.log, vehicle) if args.log is not None else None
+        recorder = TruthLog(args.log, vehicle, private=args.key is not None) if args.log is not None else None
     except TruthLogError as exc:
         raise OutputError(exc.strerror) from exc
     started = startup.finish()  # everything built: start-up objects frozen out of the collector (plumbing/startup.py)

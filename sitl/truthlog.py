@@ -60,6 +60,8 @@ __all__ = ["TruthLog", "TruthLogData", "TruthLogError", "load_truth_log", "read_
 _LOG = logging.getLogger(__name__)
 _LOG_FILE_MODE = 0o644
 """Permissions of the written files (rw-r--r--), as for any other output file."""
+_PRIVATE_FILE_MODE = 0o600
+"""Permissions of a signed run's files (rw-------)."""
 
 #: Records buffered in memory before they are appended to the file (0.5 s of flight at 100 Hz).
 DEFAULT_FLUSH_ROWS = 50
@@ -147,10 +149,12 @@ class TruthLog:
         The files cannot be created.
     """
 
-    def __init__(self, path: str | Path, vehicle: PlantVehicle, flush_rows: int = DEFAULT_FLUSH_ROWS) -> None:
+    def __init__(self, path: str | Path, vehicle: PlantVehicle, flush_rows: int = DEFAULT_FLUSH_ROWS,
+                 private: bool = False) -> None:
         if flush_rows < 1:
             raise ValueError(f"flush_rows must be >= 1 (got {flush_rows})")
         self._path = Path(path)
+        self._mode = _PRIVATE_FILE_MODE if private else _LOG_FILE_MODE  # private: a signed run's (owner only)
         if self._path.suffix != ".npy":
             raise ValueError(f"truth log {self._path} must end in .npy")
         if not self._path.parent.is_dir():
@@ -168,11 +172,11 @@ class TruthLog:
         self._failed = False
         self._write_meta(int(flush_rows))
         try:
-            self._fd = os.open(self._path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, _LOG_FILE_MODE)
+            self._fd = os.open(self._path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, self._mode)
         except OSError as exc:
             raise self._error(exc) from exc
         try:
-            os.fchmod(self._fd, _LOG_FILE_MODE)  # whatever the umask: a log is for everyone to read
+            os.fchmod(self._fd, self._mode)  # whatever the umask: a log is for everyone to read, a signed one not
             self._write_all(_header(self._dtype, 0))
         except OSError as exc:
             os.close(self._fd)
@@ -222,7 +226,7 @@ class TruthLog:
         temporary = target.with_name(f".{target.name}.tmp")
         try:
             temporary.write_text(json.dumps(meta, indent=1) + "\n")
-            os.chmod(temporary, _LOG_FILE_MODE)
+            os.chmod(temporary, self._mode)
             os.replace(temporary, target)
         except OSError as exc:
             temporary.unlink(missing_ok=True)

@@ -124,3 +124,23 @@ def test_a_replayed_later_frame_from_another_port_does_not_lock_the_pinned_peer_
         fcs.close()
         plant.close()
         attacker.close()
+
+
+def test_a_signed_run_writes_private_files(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import os
+    import stat
+
+    from plumbing.keys import PRIVATE_UMASK, private_outputs
+    from sitl.config import load_vehicle
+    from sitl.truthlog import TruthLog, meta_path
+
+    old = os.umask(0o022)
+    try:
+        private_outputs()
+        assert os.umask(0o022) == PRIVATE_UMASK == 0o077
+        os.umask(0o022)                           # the truth log sets its mode whatever the umask
+        path = tmp_path / "truth.npy"
+        TruthLog(path, load_vehicle("configs/vehicles/paper.toml"), private=True).close()
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600 and stat.S_IMODE(meta_path(path).stat().st_mode) == 0o600
