@@ -27,7 +27,7 @@ PLANT_COMPID = mavlink2.MAV_COMP_ID_USER1  # 25
 REPIN_SILENCE_S = 1.0  # wall seconds of silence of the pinned peer before a signed frame may re-pin (udpin)
 MAX_DATAGRAM = 65535
 MAX_ACCEPTED_DATAGRAM = 4096  # bytes: ours pack to MAX_PACKED_BYTES, MAVProxy/QGC send one frame a datagram
-MAX_FRAMES_PER_POLL = 32  # the most messages one receive() hands on: a flood waits in the socket, one tick's work bounded
+MAX_FRAMES_PER_POLL = 32  # the most messages (and datagrams read) of one receive(): a flood waits in the socket
 HOT_MESSAGES = (  # the codecs built at start: the simulation link both ways, the per-step ground telemetry
     mavlink2.MAVLink_actuator_output_status_message, mavlink2.MAVLink_odometry_message,
     mavlink2.MAVLink_hil_sensor_message, mavlink2.MAVLink_hil_gps_message,
@@ -163,12 +163,14 @@ class MavSocket:
         per-step messages (:data:`RECORD_IDS`) as named tuples of their fields (:meth:`plumbing.wire.Frame.record`),
         the rest as pymavlink message objects.
 
-        The work of one call is bounded: it stops reading once ``max_messages`` are in hand (the rest of the last
-        datagram waits for the next call, later datagrams in the socket), and a datagram longer than
-        MAX_ACCEPTED_DATAGRAM is dropped unparsed (``oversize``)."""
+        The work of one call is bounded: it stops once ``max_messages`` are in hand (the rest of the last
+        datagram waits for the next call, later datagrams in the socket) or ``max_messages`` datagrams were read
+        (refused ones too), and a datagram longer than MAX_ACCEPTED_DATAGRAM is dropped unparsed (``oversize``)."""
         out = self._pending[:max_messages]
         del self._pending[:max_messages]
-        while len(out) < max_messages:
+        reads = 0
+        while len(out) < max_messages and reads < max_messages:
+            reads += 1
             try:
                 data, addr = self._sock.recvfrom(MAX_DATAGRAM)
             except BlockingIOError:

@@ -29,7 +29,7 @@ from fcs.step.state_source import PlantState, SensorState
 from fcs.faults import Severity
 from plumbing.dialect import mavlink2
 from fcs.mavlink.decoding import addressed_to_fcs, decode_attitude_target, decode_odometry, decode_position_target
-from fcs.mavlink.endpoint import PLANT_COMPID, MavSocket
+from fcs.mavlink.endpoint import MAX_FRAMES_PER_POLL, PLANT_COMPID, MavSocket
 from fcs.mavlink.heartbeat import FCS_SYSID
 from fcs.mavlink.sensor_messages import decode_hil_gps, decode_hil_sensor
 from fcs.mavlink.services import requested_message
@@ -58,11 +58,13 @@ class LinkCounters:
     refused_states: int = 0
     ignored_not_for_us: int = 0
     time_jumps: int = 0
+    resyncs: int = 0  # real time: a jump confirmed by the next state, taken (fcs.mavlink.runtime.NewestState)
 
     def summary(self) -> str:
         """One line."""
         return (f"states={self.states} gated={self.gated_states} answers={self.answers} "
                 f"duplicates={self.duplicates} refused_states={self.refused_states} time_jumps={self.time_jumps} "
+                f"resyncs={self.resyncs} "
                 f"unexpected sim={self.unexpected_sim} ground={self.unexpected_ground} "
                 f"not_for_us={self.ignored_not_for_us}")
 
@@ -250,6 +252,7 @@ class FcsLinks:
         """Counters of both links by name (exit summary, ``--stats``)."""
         return {"sim_link": {**self.sim.report(), "states": self.counters.states,
                              "duplicates": self.counters.duplicates, "time_jumps": self.counters.time_jumps,
+                             "resyncs": self.counters.resyncs,
                              "refused_states": self.counters.refused_states, "answers": self.counters.answers,
                              "drop_rate_comm": self.sim.drop_rate_comm()},
                 "ground_link": {**self.gcs.report(), "not_for_us": self.counters.ignored_not_for_us},
@@ -279,8 +282,8 @@ class FcsLinks:
         self._report_rejections(now)
         self.send_ground(self.app.drain_ground_messages())
 
-    def poll(self, endpoint: MavSocket) -> None:
-        """Dispatch everything that has arrived on ``endpoint``."""
+    def poll(self, endpoint: MavSocket, budget: int = MAX_FRAMES_PER_POLL) -> None:
+        """Dispatch what has arrived on ``endpoint``, at most ``budget`` messages (the rest waits)."""
         dispatch = self.dispatch_sim if endpoint is self.sim else self.dispatch_ground
-        for msg in endpoint.receive():
+        for msg in endpoint.receive(budget):
             dispatch(msg)

@@ -5,7 +5,10 @@
   until the FCS has been armed once (simulation time starts at arm) but the ground link is served meanwhile.
   A state whose time is neither a re-send nor one period on is dropped (``time_jumps``).
 - real time: absolute 10 ms ticks (:class:`fcs.scheduler.RealTimeScheduler`); each tick drains both sockets,
-  steps with the newest state and sends the command. A state more than 1 s ahead is dropped (``time_jumps``).
+  steps with the newest state and sends the command (:class:`NewestState`). A lone state more than 1 s ahead of
+  the newest is dropped (``time_jumps``); the next one that follows it within 1 s confirms the jump (a stall of
+  the FCS or of the plant, lost datagrams) and the FCS re-synchronises to it (``resyncs``, a STATUSTEXT), so
+  no gap can wedge it.
 """
 
 from __future__ import annotations
@@ -19,16 +22,19 @@ from typing import Any
 
 from fcs.app import StepOutput
 from fcs.clock import Clock, LockstepClock
+from fcs.faults import Severity
 from fcs.mavlink.link import FcsLinks
+from fcs.mavlink.telemetry import StatusText
 from fcs.mavlink.sensor_messages import carry_over
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.step.state_source import PlantState, SensorState
 
-__all__ = ["FcsRuntime", "spin_select"]
+__all__ = ["FcsRuntime", "NewestState", "spin_select"]
 
 LOGGER = logging.getLogger(__name__)
 
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
+REALTIME_SIM_BUDGET = 512  # real time: messages per tick from the (pinned) plant: a stall's backlog drains in one tick
 WAIT_SLICE_S = 0.05
 
 
@@ -42,6 +48,49 @@ def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
             return readable
         os.sched_yield()  # a runnable process on this core (the plant, another run) goes first
 
+
+
+class NewestState:
+    """Real time: the newest state from the plant, and the rule that re-synchronises after a gap.
+
+    A state more than ``jump_usec`` ahead of the newest is held, not taken (one outlier changes nothing); the
+    next state that follows the held one by at most ``jump_usec`` confirms it and is taken: a re-sync. A rule
+    that two consecutive states satisfy cannot wedge the FCS, whatever the gap.
+    """
+
+    def __init__(self, jump_usec: int = REALTIME_JUMP_USEC) -> None:
+        self._jump_usec = jump_usec
+        self._newest: PlantState | SensorState | None = None
+        self._held: PlantState | SensorState | None = None  # a jump waiting for the state that confirms it
+        self._last_used = -1
+
+    def offer(self, state: PlantState | SensorState) -> int | None:
+        """Take ``state`` (None), drop it as a lone jump (0), or re-sync to it (the gap in us)."""
+        newest = self._newest
+        if newest is None:
+            self._newest = state
+            return None
+        if state.time_usec > newest.time_usec + self._jump_usec:
+            held = self._held
+            if held is None or not 0 < state.time_usec - held.time_usec <= self._jump_usec:
+                self._held = state
+                return 0
+            self._held = None
+            self._newest = carry_over(held, state)  # type: ignore[assignment]
+            return state.time_usec - newest.time_usec
+        self._held = None
+        if newest.time_usec != self._last_used:
+            state = carry_over(newest, state)  # type: ignore[assignment]  # GPS fixes of a step never stepped
+        self._newest = state
+        return None
+
+    def take(self) -> PlantState | SensorState | None:
+        """The newest state if it has not been stepped yet (it is then marked used), else None."""
+        state = self._newest
+        if state is None or state.time_usec == self._last_used:
+            return None
+        self._last_used = state.time_usec
+        return state
 
 
 class FcsRuntime:
@@ -118,20 +167,19 @@ class FcsRuntime:
         links = self.links
         period = self.app.config.control_period_s
         sched = RealTimeScheduler(clock, period_s=period, stats=self.stats)
-        newest: list[PlantState | SensorState] = []
-        last_used = [-1]
+        newest = NewestState()
 
         def on_state(state: PlantState | SensorState) -> None:
-            if newest:
-                if state.time_usec > newest[0].time_usec + REALTIME_JUMP_USEC:
-                    links.counters.time_jumps += 1
-                    LOGGER.debug("state at t=%d us dropped (newest %d us)", state.time_usec, newest[0].time_usec)
-                    return
-                if newest[0].time_usec != last_used[0]:
-                    state = carry_over(newest[0], state)  # GPS fixes of a step never stepped are kept
-                newest[0] = state
-            else:
-                newest.append(state)
+            gap_usec = newest.offer(state)
+            if gap_usec == 0:
+                links.counters.time_jumps += 1
+                LOGGER.debug("state at t=%d us held (more than 1 s ahead of the newest)", state.time_usec)
+            elif gap_usec is not None:
+                links.counters.resyncs += 1
+                text = (f"real time re-synchronised: the plant's state jumped {gap_usec * 1e-6:.2f} s "
+                        f"(a stall or lost datagrams); flying on the newest")
+                LOGGER.warning("%s", text)
+                links.send_ground([StatusText(int(Severity.WARNING), text)])
 
         links.on_state = on_state
         LOGGER.info("real time: simulation %s, ground %s", links.sim.url, links.gcs.url)
@@ -140,11 +188,8 @@ class FcsRuntime:
             tick = sched.wait_next_tick()
             t_s = tick.index * period
             links.poll(links.gcs)
-            links.poll(links.sim)
-            state = None
-            if newest and newest[0].time_usec != last_used[0]:
-                state = newest[0]
-                last_used[0] = state.time_usec
+            links.poll(links.sim, REALTIME_SIM_BUDGET)
+            state = newest.take()
             out = self.app.step(state, t_s)
             if out is not None:
                 if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions/wire.md WIR-1)

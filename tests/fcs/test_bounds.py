@@ -130,6 +130,11 @@ def test_a_flood_of_valid_frames_is_handed_on_a_bounded_batch_per_poll_and_none_
         assert max(batches) == MAX_FRAMES_PER_POLL and all(b <= MAX_FRAMES_PER_POLL for b in batches)
         assert sum(batches) == sent == fcs.received and fcs.oversize == 1
         assert fcs.codec.rx.replayed == 0 and fcs.rejected == 1
+        forged = Codec(255, 190, key=bytes(32))   # the wrong key: every frame refused, yet each costs a read
+        for _ in range(3 * MAX_FRAMES_PER_POLL):
+            ground.sendto(forged.encode(*heartbeat), ("127.0.0.1", port))
+        select.select([fcs], [], [], 5.0)
+        assert fcs.receive() == [] and fcs.codec.rx.bad_signature == MAX_FRAMES_PER_POLL  # one poll's reads only
     finally:
         fcs.close()
         ground.close()
