@@ -60,6 +60,7 @@ from ground.link import GroundLink
 from ground.link_messages import LinkError, command_name
 from ground.operations import (
     STEP_S,
+    FlightWatch,
     _rejection,
     arm,
     describe_failure,
@@ -67,6 +68,7 @@ from ground.operations import (
     inject_failure,
     read_queued,
     set_mode,
+    state_stale,
     status_snapshot,
     timeline_offset,
     upload_timeline,
@@ -408,10 +410,16 @@ def _acm_run(link: GroundLink, acm: Acm, args: argparse.Namespace) -> int:
     if args.no_wait:
         return EXIT_OK
     end_s = offset + acm.duration_s
+    watch = FlightWatch(args.timeout, time.monotonic())
     while link.fcs_time_s < end_s - STEP_S:
         sys.stderr.write(f"\r{acm.name}: FCS time {link.fcs_time_s:7.2f} / {end_s:.2f} s")
         sys.stderr.flush()
         link.wait_until(lambda: False, 0.25)
+        lost = watch.check(time.monotonic(), link.fcs_silent_s, link.fcs_time_s, state_stale(link))
+        if lost is not None:
+            sys.stderr.write("\n")
+            print(f"error: {acm.name}: {lost}", file=sys.stderr)
+            return EXIT_FAILED
     sys.stderr.write("\n")
     print(f"{acm.name}: done at FCS time {link.fcs_time_s:.2f} s")
     return EXIT_OK

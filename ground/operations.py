@@ -332,3 +332,45 @@ def status_snapshot(link: GroundLink, *, link_lost_s: float = LINK_LOST_S) -> st
     for text in texts:
         lines.append(f"statustext: {text.text}")
     return "\n".join(lines)
+
+
+class FlightWatch:
+    """While a flight is watched: what was lost, if anything, judged on the station's monotonic clock.
+
+    Lost when, for longer than ``timeout_s``: no packet came from the FCS (it died or hangs), or the FCS's clock
+    stood still while it was heard (no plant: a lockstep FCS steps only on the plant's states), or the FCS
+    reported STATE_STALE (real time: no usable plant state). Times are passed in, so it is tested without a clock.
+    """
+
+    def __init__(self, timeout_s: float, now_s: float) -> None:
+        if not (math.isfinite(timeout_s) and timeout_s > 0.0):
+            raise ValueError(f"timeout_s must be finite and > 0 (got {timeout_s})")
+        self.timeout_s = timeout_s
+        self._fcs_time_s = -math.inf
+        self._clock_moved_s = now_s
+        self._stale_since_s: float | None = None
+
+    def check(self, now_s: float, fcs_silent_s: float | None, fcs_time_s: float, stale: bool) -> str | None:
+        """What was lost (one line naming it), or None while the flight goes on."""
+        if fcs_silent_s is not None and fcs_silent_s > self.timeout_s:
+            return f"lost the FCS: no packet from it for {fcs_silent_s:.1f} s (--timeout {self.timeout_s:g} s)"
+        if fcs_time_s > self._fcs_time_s:
+            self._fcs_time_s = fcs_time_s
+            self._clock_moved_s = now_s
+        elif now_s - self._clock_moved_s > self.timeout_s:
+            return (f"lost the plant: the FCS's clock stood at {fcs_time_s:.2f} s for {now_s - self._clock_moved_s:.1f}"
+                    f" s while the FCS was heard (no plant on its simulation link?)")
+        if not stale:
+            self._stale_since_s = None
+        elif self._stale_since_s is None:
+            self._stale_since_s = now_s
+        elif now_s - self._stale_since_s > self.timeout_s:
+            return (f"lost the plant's state: the FCS has reported STATE_STALE for {now_s - self._stale_since_s:.1f}"
+                    f" s (no usable state from the plant)")
+        return None
+
+
+def state_stale(link: GroundLink) -> bool:
+    """Whether the FCS's newest FAULTS carries STATE_STALE."""
+    faults = link.latest("NAMED_VALUE_INT", "FAULTS")
+    return faults is not None and "STATE_STALE" in decode_faults(faults.value)
