@@ -222,6 +222,13 @@ def _sent_labels(attacked: Attacked, role: str, category: str, prefix: str) -> i
     return sum(1 for cat, label in labels if cat == category and label.startswith(prefix))
 
 
+def _replays(attacked: Attacked, role: str) -> tuple[int, int]:
+    """Replays sent to ``role``: (of the stranger's signed frames sent just before, of the undisturbed run's tlog).
+    A stranger's signed frame moves no stream (plumbing/wire.py), so its replay is refused as foreign again; the
+    tlog's are older than the genuine streams: replayed."""
+    return (_sent_labels(attacked, role, "replay", "replay:"), _sent_labels(attacked, role, "replay", "tlog_replay:"))
+
+
 def _same_flight(attacked: Attacked, undisturbed: Flown) -> None:
     a, u = attacked.flown.truth, undisturbed.truth
     assert a is not None and u is not None, "a truth log is missing"
@@ -339,9 +346,10 @@ def test_truncated_frames_to_the_plant_never_cost_a_real_packet(attacked: Attack
     _same_flight(attacked, undisturbed)
     plant = link_counters(attacked.flown)["plant"]
     # every real packet sent straight after a truncated frame was read whole: its signature passed (then the
-    # stranger was refused) and its later replay was known as a replay
-    assert plant["foreign"] == attacked.campaign.authentic["plant"]
-    assert plant["replayed"] == attacked.campaign.sent["plant"]["replay"]
+    # stranger was refused), and so was its later replay (a refused frame moves no stream)
+    of_strangers, of_tlog = _replays(attacked, "plant")
+    assert plant["foreign"] == attacked.campaign.authentic["plant"] + of_strangers
+    assert plant["replayed"] == of_tlog
 
 
 def test_lockout_timestamp_does_not_lock_out_genuine_frames(attacked: Attacked, undisturbed: Flown) -> None:
@@ -386,16 +394,18 @@ def test_the_fcs_and_the_plant_count_every_forged_datagram(attacked: Attacked, r
     # with a key, anything shaped like a MAVLink 1 frame counts as unsigned, random bytes starting 0xFE too
     assert unsigned <= counters["unsigned"] <= unsigned + sent["random"]
     assert counters["bad_signature"] == sent["bad_signature"] + sent["lockout"] + stream
-    assert counters["replayed"] == sent["replay"]
+    of_strangers, of_tlog = _replays(attacked, role)
+    assert counters["replayed"] == of_tlog
     assert counters["unknown"] >= sent["unknown_id"]
     assert counters["malformed"] >= sent["truncated"] + sent["bad_crc"]
-    assert sum(counters[k] for k in FCS_REJECTIONS) >= attacked.campaign.forged[role] + 2 * stream
+    assert sum(counters[k] for k in FCS_REJECTIONS) + of_strangers >= attacked.campaign.forged[role] + 2 * stream
     if role != "fcs_sim":  # signed by a stranger (on the simulation link a signed frame of the plant's re-pins)
-        assert counters["foreign"] == attacked.campaign.authentic[role]
+        assert counters["foreign"] == attacked.campaign.authentic[role] + of_strangers
 
 
 def test_the_ground_station_counts_every_forged_datagram(attacked: Attacked) -> None:
     counters = link_counters(attacked.flown)["gcs"]
-    assert sum(counters[k] for k in GCS_REJECTIONS) == attacked.campaign.forged["gcs"]
-    assert counters["foreign_packets"] == attacked.campaign.authentic["gcs"]  # signed, but not by the FCS
-    assert counters["replayed_packets"] == attacked.campaign.sent["gcs"]["replay"]
+    of_strangers, of_tlog = _replays(attacked, "gcs")
+    assert sum(counters[k] for k in GCS_REJECTIONS) + of_strangers == attacked.campaign.forged["gcs"]
+    assert counters["foreign_packets"] == attacked.campaign.authentic["gcs"] + of_strangers  # signed, not by the FCS
+    assert counters["replayed_packets"] == of_tlog
