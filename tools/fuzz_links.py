@@ -113,7 +113,8 @@ def check_flight(truth_path: Path, reference_path: Path, completed: bool) -> Fli
                        final, command)
 
 
-REJECTIONS = ("malformed", "unknown", "unsigned", "bad_signature", "replayed", "foreign", "bad_datagrams",
+REJECTIONS = ("malformed", "unknown", "unsigned", "bad_signature", "replayed", "streams_full", "oversize", "foreign",
+              "bad_datagrams",
               "foreign_packets", "unsigned_packets", "bad_signature_packets", "replayed_packets")
 HANDLER_REFUSALS = ("time_jumps", "refused_states", "not_for_us", "stale_answers", "rejected_nonfinite", "repins")
 
