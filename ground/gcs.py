@@ -60,6 +60,7 @@ from ground.link import GroundLink
 from ground.link_messages import LinkError, command_name
 from ground.operations import (
     STEP_S,
+    FlightWatch,
     _rejection,
     arm,
     describe_failure,
@@ -67,13 +68,14 @@ from ground.operations import (
     inject_failure,
     read_queued,
     set_mode,
+    state_stale,
     status_snapshot,
     timeline_offset,
     upload_timeline,
 )
 from plumbing.dialect import mavlink2
 from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-from plumbing.keys import KeyFileError, load_key
+from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.methods import METHOD_BY_CODE, METHOD_CODES
 from plumbing.ports import MAX_INSTANCE
 
@@ -261,9 +263,11 @@ def _key(args: argparse.Namespace) -> bytes | None:
         LOG.warning("no --key: the ground link is not signed")
         return None
     try:
-        return load_key(args.key)
+        key = load_key(args.key)
     except KeyFileError as exc:
         raise UsageError(str(exc)) from None
+    private_outputs()  # a signed station's tlog is the owner's only
+    return key
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -406,10 +410,16 @@ def _acm_run(link: GroundLink, acm: Acm, args: argparse.Namespace) -> int:
     if args.no_wait:
         return EXIT_OK
     end_s = offset + acm.duration_s
+    watch = FlightWatch(args.timeout, time.monotonic())
     while link.fcs_time_s < end_s - STEP_S:
         sys.stderr.write(f"\r{acm.name}: FCS time {link.fcs_time_s:7.2f} / {end_s:.2f} s")
         sys.stderr.flush()
         link.wait_until(lambda: False, 0.25)
+        lost = watch.check(time.monotonic(), link.fcs_silent_s, link.fcs_time_s, state_stale(link))
+        if lost is not None:
+            sys.stderr.write("\n")
+            print(f"error: {acm.name}: {lost}", file=sys.stderr)
+            return EXIT_FAILED
     sys.stderr.write("\n")
     print(f"{acm.name}: done at FCS time {link.fcs_time_s:.2f} s")
     return EXIT_OK
