@@ -3,7 +3,7 @@
 The ground link does not decode telemetry as it arrives (``ground.link``), so it needs no codec: it splits
 datagrams into packets, checks each packet's signature here, and signs what it sends with pymavlink's own
 ``sign_packet`` (set up by :func:`setup_signing`). The rules are the codec's (:mod:`plumbing.wire`; docs/decisions/wire.md
-WIR-8): the signature is checked before the stream's timestamp is compared and advanced, never
+WIR-19): the signature is checked before the stream's timestamp is compared and advanced, never
 the other way round as in pymavlink 2.4.50. Key files: :mod:`plumbing.keys`.
 """
 

@@ -1,7 +1,7 @@
 """MAVLink 2 on the wire for the FCS and the plant: framing, signing and a codec built from pymavlink's message
 tables.
 
-Why and where (docs/decisions/wire.md WIR-8): pymavlink's ``MAVLink`` object parses a byte
+Why and where (docs/decisions/wire.md WIR-19): pymavlink's ``MAVLink`` object parses a byte
 stream one character at a time and records a signed stream's timestamp before it checks the signature; this
 module frames whole UDP datagrams, checks the CRC, then the signature, and only then the stream's timestamp.
 Every message is encoded and decoded with the tables pymavlink generates for it (``unpacker`` -- its
