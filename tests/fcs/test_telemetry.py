@@ -134,7 +134,8 @@ def test_every_message_the_fcs_sends_is_framed_from_values_as_pymavlink_frames_i
                      "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS", "DEBUG_VECT", "NAMED_VALUE_INT", "ODOMETRY",
                      "DEBUG_FLOAT_ARRAY", "ESTIMATOR_STATUS", "STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE",
                      "AUTOPILOT_VERSION", "FILE_TRANSFER_PROTOCOL", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG"}
-    codec = Codec(1, 1, key=key, link_id=2)
+    # a wall clock that stands still: the codec's signing timestamps then advance by one per frame, as pymavlink's
+    codec = Codec(1, 1, key=key, link_id=2, wall_s=lambda: 1.75e9)
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     if key is not None:
         mav.signing.secret_key, mav.signing.sign_outgoing = key, True
