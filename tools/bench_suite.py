@@ -37,7 +37,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 FIRST_VERSION = "efbc3ff"
 SUITE_TIMEOUT_S = 3600.0
-SUMMARY = re.compile(r"^=*\s*(\d+) passed\b.* in [0-9.]+s", re.MULTILINE)
+SUMMARY = re.compile(r"^=*\s*(?:\d+ failed, )?(\d+) passed\b.* in [0-9.]+s", re.MULTILINE)
+FAILED = re.compile(r"^=*\s*(\d+) failed\b.* in [0-9.]+s", re.MULTILINE)
+TESTS_FAILED = 1  # pytest's exit code when some tests failed
 NO_TESTS_SELECTED = 5  # pytest's exit code when a marker expression selects none of the given ids
 
 
@@ -61,6 +63,11 @@ def run(argv: list[str], cwd: Path, what: str, timeout_s: float = SUITE_TIMEOUT_
         tail = "\n".join(output.splitlines()[-20:])
         raise SystemExit(f"bench_suite: {what} exited {proc.returncode}:\n{tail}")
     return wall_s, output
+
+
+def failed(output: str) -> int:
+    """The failed tests of pytest's summary lines in ``output`` ("N failed, M passed ... in T s"), summed."""
+    return sum(int(m.group(1)) for m in FAILED.finditer(output))
 
 
 def passed(output: str) -> int:
@@ -87,9 +94,9 @@ def node_ids(tree: Path) -> list[str]:
     return [line.strip() for line in out.splitlines() if "::" in line]
 
 
-def pytest_commands() -> list[str]:
-    """``make test``'s pytest command lines, as make would run them here."""
-    _, out = run(["make", "-s", "-n", "test"], REPO, "make -n test")
+def pytest_commands(tree: Path = REPO) -> list[str]:
+    """``make test``'s pytest command lines, as make would run them in ``tree``."""
+    _, out = run(["make", "-s", "-n", "test"], tree, "make -n test")
     commands = [line for line in out.splitlines() if " -m pytest " in line]
     if not commands:
         raise SystemExit("bench_suite: make -n test shows no pytest command")
@@ -113,9 +120,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"earlier commit {args.base}: {len(base_ids)} tests; this tree: {len(ours)}; "
               f"by the same id in both: {len(common)} ({len(base_ids) - len(common)} gone or renamed)", flush=True)
 
-        base_s, out = run(["make", "-s", "test"], tree, f"make test of {args.base}")
-        base_n = passed(out)
-        print(f"earlier suite (its make test):             {base_s:7.1f} s  {base_n} passed", flush=True)
+        # the earlier suite as its make test runs it, every pytest command of it even when one has failing tests
+        # (a suite that fails on this machine is still timed whole; its failures are counted and printed)
+        base_s, _ = run(["make", "-s", "kernels"], tree, f"make kernels of {args.base}")
+        base_n = base_failed = 0
+        for command in pytest_commands(tree):
+            wall_s, out = run(["bash", "-c", command], tree, f"make test of {args.base}", allowed=(0, TESTS_FAILED))
+            base_s += wall_s
+            base_n += passed(out)
+            base_failed += failed(out)
+        print(f"earlier suite (its make test):             {base_s:7.1f} s  {base_n} passed, {base_failed} failed",
+              flush=True)
         now_s, out = run(["make", "-s", "test"], REPO, "make test")
         now_n = passed(out)
         print(f"this suite (make test):                    {now_s:7.1f} s  {now_n} passed", flush=True)
