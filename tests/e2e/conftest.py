@@ -306,6 +306,23 @@ class Launcher:
                 proc.wait(timeout=STOP_TIMEOUT_S)
 
 
+def start_realtime_climb(launcher: Launcher, instance: int, gcs_timeout_s: float,
+                         timeout_s: float) -> tuple[subprocess.Popen, Path, subprocess.Popen, subprocess.Popen]:
+    """Plant and FCS both ``--mode realtime`` on the paper vehicle, then ``vtol-gcs acm run climb_step``, returned
+    once the ground station has armed: (plant, its truth log, FCS, ground station). Every wait is bounded."""
+    plant, truth_path = launcher.sitl(instance, PAPER, None, "--mode", "realtime", speed="1")
+    fcs = launcher.fcs(instance, PAPER, "--mode", "realtime", "--method", "ca2")
+    listen_until(instance, lambda m: m.get_type() == "ACTUATOR_OUTPUT_STATUS", timeout_s, "the FCS's telemetry")
+    gcs = launcher.gcs("acm", "run", str(REPO / "configs/acm/climb_step.toml"), "--instance", str(instance),
+                       "--timeout", f"{gcs_timeout_s:g}")
+    for _ in range(int(timeout_s / 0.2)):         # until the station has armed (bounded waits on its process)
+        if "armed" in (launcher.tmp / "gcs.log").read_text(errors="replace"):
+            return plant, truth_path, fcs, gcs
+        with pytest.raises(subprocess.TimeoutExpired):
+            gcs.wait(timeout=0.2)
+    raise AssertionError(f"the ground station never armed\n{launcher.logs()}")
+
+
 @pytest.fixture
 def launcher(tmp_path: Path) -> Iterator[Launcher]:
     """Process launcher; every process it started is stopped at teardown, pass or fail."""

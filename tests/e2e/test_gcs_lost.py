@@ -4,12 +4,11 @@
 from __future__ import annotations
 
 import signal
-import subprocess
 from pathlib import Path
 
 import pytest
 
-from tests.e2e.conftest import PAPER, Launcher, listen_until
+from tests.e2e.conftest import Launcher, start_realtime_climb
 
 pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
@@ -22,18 +21,7 @@ TIMEOUT_S = 60.0
                                                ("plant", "lost the plant")])
 def test_acm_run_exits_1_naming_what_was_killed_mid_climb(launcher: Launcher, instance: int, victim: str,
                                                           named: str) -> None:
-    plant, _ = launcher.sitl(instance, PAPER, None, "--mode", "realtime", speed="1")
-    fcs = launcher.fcs(instance, PAPER, "--mode", "realtime", "--method", "ca2")
-    listen_until(instance, lambda m: m.get_type() == "ACTUATOR_OUTPUT_STATUS", TIMEOUT_S, "the FCS's telemetry")
-    gcs = launcher.gcs("acm", "run", str(REPO / "configs/acm/climb_step.toml"), "--instance", str(instance),
-                       "--timeout", str(GCS_TIMEOUT_S))
-    for _ in range(int(TIMEOUT_S / 0.2)):         # until the station has armed (bounded waits on its process)
-        if "armed" in (launcher.tmp / "gcs.log").read_text(errors="replace"):
-            break
-        with pytest.raises(subprocess.TimeoutExpired):
-            gcs.wait(timeout=0.2)
-    else:
-        raise AssertionError(f"the ground station never armed\n{launcher.logs()}")
+    plant, _, fcs, gcs = start_realtime_climb(launcher, instance, GCS_TIMEOUT_S, TIMEOUT_S)
     killed = fcs if victim == "fcs" else plant
     killed.send_signal(signal.SIGKILL)
     assert killed.wait(timeout=10.0) == -signal.SIGKILL

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from ground.truthlog import load_truth, truth_channels
-from tests.e2e.conftest import PAPER, Launcher, listen_until
+from tests.e2e.conftest import Launcher, start_realtime_climb
 
 pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
 
@@ -25,18 +25,7 @@ TIMEOUT_S = 60.0
 
 def test_a_3_s_sigstop_of_a_realtime_fcs_re_synchronises_and_the_climb_ends_at_its_target(
         launcher: Launcher, instance: int) -> None:
-    plant, truth_path = launcher.sitl(instance, PAPER, None, "--mode", "realtime", speed="1")
-    fcs = launcher.fcs(instance, PAPER, "--mode", "realtime", "--method", "ca2")
-    listen_until(instance, lambda m: m.get_type() == "ACTUATOR_OUTPUT_STATUS", TIMEOUT_S, "the FCS's telemetry")
-    gcs = launcher.gcs("acm", "run", str(REPO / "configs/acm/climb_step.toml"), "--instance", str(instance),
-                       "--timeout", "20")
-    for _ in range(int(TIMEOUT_S / 0.2)):         # until the station has armed (bounded waits on its process)
-        if "armed" in (launcher.tmp / "gcs.log").read_text(errors="replace"):
-            break
-        with pytest.raises(subprocess.TimeoutExpired):
-            gcs.wait(timeout=0.2)
-    else:
-        raise AssertionError(f"the ground station never armed\n{launcher.logs()}")
+    plant, truth_path, fcs, gcs = start_realtime_climb(launcher, instance, 20.0, TIMEOUT_S)
     with pytest.raises(subprocess.TimeoutExpired):
         gcs.wait(timeout=1.5)                     # into the climb (it starts 1 s after the upload)
     fcs.send_signal(signal.SIGSTOP)
