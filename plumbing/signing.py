@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from plumbing.keys import MAX_STREAMS, NEW_STREAM_SLACK, mavutil_timestamp
 
-__all__ = ["SigningCounters", "SigningTally", "Verifier", "refresh_timestamp", "setup_signing"]
+__all__ = ["SigningCounters", "SigningTally", "Verifier", "fresh_timestamp", "refresh_timestamp", "setup_signing"]
 
 MAGIC_V2 = 0xFD
 IFLAG_SIGNED = 0x01
@@ -58,6 +58,26 @@ class SigningTally:
     def summary(self) -> str:
         """One line with every counter."""
         return " ".join(f"{f.name}={getattr(self, f.name)}" for f in dc_fields(self))
+
+
+def fresh_timestamp(streams: dict[tuple[int, int, int], int], stream: tuple[int, int, int], stamp: int,
+                    local_timestamp: Callable[[], int], rx: SigningTally) -> bool:
+    """The replay rule of MAVLink signing: whether ``stamp`` may advance ``stream`` (sysid, compid, link id).
+
+    A known stream only forwards; a new one is taken only while fewer than MAX_STREAMS are remembered and only at
+    most one minute (NEW_STREAM_SLACK) behind ``local_timestamp()``. A refusal is counted in ``rx`` (``streams_full``
+    or ``replayed``); nothing is stored here: the caller commits the stamp once every other check has passed."""
+    last = streams.get(stream)
+    if last is not None:
+        if stamp > last:
+            return True
+    elif len(streams) >= MAX_STREAMS:
+        rx.streams_full += 1
+        return False
+    elif stamp + NEW_STREAM_SLACK >= local_timestamp():
+        return True
+    rx.replayed += 1
+    return False
 
 
 @dataclass
@@ -117,15 +137,6 @@ class Verifier:
         return True
 
     def _fresh(self, packet: bytes) -> bool:
-        stamp = int.from_bytes(packet[-12:-6], "little")
-        last = self._streams.get((packet[5], packet[6], packet[-13]))
-        if last is not None:
-            if stamp > last:
-                return True
-        elif len(self._streams) >= MAX_STREAMS:
-            self.rx.streams_full += 1
-            return False
-        elif stamp + NEW_STREAM_SLACK >= mavutil_timestamp(self._wall_s()):
-            return True
-        self.rx.replayed += 1
-        return False
+        return fresh_timestamp(self._streams, (packet[5], packet[6], packet[-13]),
+                               int.from_bytes(packet[-12:-6], "little"),
+                               lambda: mavutil_timestamp(self._wall_s()), self.rx)

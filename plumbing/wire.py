@@ -35,8 +35,8 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
 from plumbing.dialect import mavlink2
-from plumbing.keys import MAX_STREAMS, NEW_STREAM_SLACK, mavutil_timestamp
-from plumbing.signing import SigningTally
+from plumbing.keys import mavutil_timestamp
+from plumbing.signing import SigningTally, fresh_timestamp
 
 __all__ = ["RxCounters", "Frame", "Codec", "MessageCodec", "crc16"]
 
@@ -378,18 +378,8 @@ class Codec:
         return True
 
     def _fresh(self, stream: tuple[int, int, int], stamp: int) -> bool:
-        """Whether ``stamp`` may advance ``stream`` (refusals counted)."""
-        last = self._streams.get(stream)
-        if last is not None:
-            if stamp > last:
-                return True
-        elif len(self._streams) >= MAX_STREAMS:
-            self.rx.streams_full += 1
-            return False
-        elif stamp + NEW_STREAM_SLACK >= self.local_timestamp():
-            return True
-        self.rx.replayed += 1
-        return False
+        """Whether ``stamp`` may advance ``stream`` (refusals counted; :func:`plumbing.signing.fresh_timestamp`)."""
+        return fresh_timestamp(self._streams, stream, stamp, self.local_timestamp, self.rx)
 
     def _accept_v2(self, raw: bytes, plen: int, signed: bool, commit: bool = True) -> Frame | None:
         rx = self.rx
