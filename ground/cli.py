@@ -51,22 +51,39 @@ class Interrupted(Exception):
     """SIGINT / SIGTERM received while a command ran (the signal's name is the message): stop everything."""
 
 
+class InterruptFlag:
+    """The signal received inside :func:`signals_interrupt`, if any. The handler's raise is lost when the signal
+    lands in code whose exceptions Python ignores (a garbage collector callback, such as dask's), so a long loop
+    also calls :meth:`check` between its steps."""
+
+    def __init__(self) -> None:
+        self.name: str | None = None
+
+    def check(self) -> None:
+        """Raise :class:`Interrupted` if a signal was received (whether or not its own raise got through)."""
+        if self.name is not None:
+            raise Interrupted(self.name)
+
+
 @contextlib.contextmanager
-def signals_interrupt() -> Iterator[None]:
-    """Inside the block SIGINT and SIGTERM raise :class:`Interrupted`; the previous handlers come back after.
+def signals_interrupt() -> Iterator[InterruptFlag]:
+    """Inside the block SIGINT and SIGTERM raise :class:`Interrupted` (and set the flag it yields); the previous
+    handlers come back after.
 
     Outside the main thread (where Python cannot install handlers) nothing is installed.
     """
+    received = InterruptFlag()
 
     def handler(signum: int, frame: FrameType | None) -> None:
-        raise Interrupted(signal.Signals(signum).name)
+        received.name = signal.Signals(signum).name
+        raise Interrupted(received.name)
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, handler)
     try:
-        yield
+        yield received
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Callable, Iterable, Iterator, TextIO
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import ROW_NAME, make_row, read_rows, write_row, write_table
 from ground.campaign.task import RunResult, RunTask, execute_run
-from ground.cli import Interrupted, signals_interrupt
+from ground.cli import InterruptFlag, Interrupted, signals_interrupt
 
 if TYPE_CHECKING:
     import distributed
@@ -121,11 +121,11 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
     bar = tqdm(total=len(runs), initial=len(rows), unit="run", desc=label, file=stderr, disable=not options.progress,
                dynamic_ncols=True, postfix=progress_counts(rows.values()))
     interrupted = False
-    with signals_interrupt():
+    with signals_interrupt() as received:
         try:
             if to_fly:
                 with connect(options, stderr) as client:
-                    _fly(client, to_fly, out_dir, options, rows, flush, bar)
+                    _fly(client, to_fly, out_dir, options, rows, flush, bar, received)
         except Interrupted as exc:
             interrupted = True
             print(f"\ncampaign interrupted ({exc}): runs stopped; the table holds the {len(rows)} finished runs",
@@ -139,7 +139,8 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
 
 
 def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, options: ExecuteOptions,
-         rows: dict[str, dict[str, object]], flush: Callable[[], None], bar: "tqdm.tqdm") -> None:
+         rows: dict[str, dict[str, object]], flush: Callable[[], None], bar: "tqdm.tqdm",
+         received: InterruptFlag) -> None:
     """Submit one task per run; store each result as it completes, the bar's counts following every row."""
     from distributed import as_completed
 
@@ -153,6 +154,7 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
         run_of[future.key] = run
     try:
         for future in as_completed(submitted, loop=client.loop):
+            received.check()  # a signal whose raise a callback swallowed stops the campaign here
             run = run_of[future.key]
             result: RunResult | None
             try:
