@@ -13,8 +13,11 @@ produces at that state is exactly what the new mode produces:
 The pitch reference (and any pitch ramp in progress) is common to both modes and survives a switch.
 At a steady state (no ramp running) the switch changes tau_c by floating-point rounding only.
 
-The controller keeps one immutable snapshot of its memory and replaces it at the end of a successful call,
-so a call that raises (:class:`SetpointRejected`, ``ValueError``) changes nothing.
+The controller's memory is its mode and one flat float array (time, ramps, integral terms: the layout of
+:mod:`fcs.control.kernels`), which the control step's kernel moves on in place; the rare events (reset, commands,
+mode switches, the hold) read it as a :class:`_Memory` of :class:`~fcs.control.shaping.Ramp` and store a new one.
+Either way it changes only at the end of a call, after every check, so a call that raises
+(:class:`SetpointRejected`, ``ValueError``) changes nothing.
 """
 
 from __future__ import annotations
@@ -30,20 +33,24 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plumbing.arrays import readonly_floats
 from fcs.config import FcsConfig, NdiGains, OuterGains, VehicleConfig
 from plumbing.pilot_limits import PilotLimits
-from fcs.control.ndi import I_THETA, I_X, I_Z, NdiInnerLoop, check_state, state_values
-from fcs.control.outer import (
-    body_velocity_reference,
-    body_velocity_reference_rate,
-    check_outer_gains,
-    flight_path_velocity,
-    flight_path_velocity_rate,
+from fcs.control import kernels
+from fcs.control.kernels import (
+    AIRSPEED_RAMP,
+    FLIGHT_PATH_RAMP,
+    H_INTEGRAL,
+    H_RAMP,
+    MEMORY_SIZE,
+    OUT_SIZE,
+    THETA_RAMP,
+    TIME,
+    X_INTEGRAL,
+    X_RAMP,
     inertial_velocity_ned,
-    pitch_rate_demand,
-    position_loop,
 )
+from fcs.control.ndi import I_THETA, I_X, I_Z, STATE_SIZE, NdiInnerLoop, check_state, state_values
+from fcs.control.outer import check_outer_gains
 from fcs.control.shaping import (
     Ramp,
     SetpointRejected,
@@ -144,6 +151,44 @@ class _Demand(NamedTuple):
     h_integral_rate_m_per_s2: float
 
 
+_RAMPS = (("x", X_RAMP), ("h", H_RAMP), ("theta", THETA_RAMP), ("airspeed", AIRSPEED_RAMP),
+          ("flight_path", FLIGHT_PATH_RAMP))
+
+
+def _packed(memory: _Memory) -> np.ndarray:
+    """``memory`` (all but its mode) as the kernel's flat array (:mod:`fcs.control.kernels`' layout)."""
+    flat = np.empty(MEMORY_SIZE)
+    flat[TIME] = memory.time_s
+    for name, index in _RAMPS:
+        ramp = getattr(memory, name)
+        flat[index:index + 3] = (ramp.value, ramp.target, ramp.rate_per_s)
+    flat[X_INTEGRAL] = memory.x_integral_m_per_s
+    flat[H_INTEGRAL] = memory.h_integral_m_per_s
+    return flat
+
+
+def _unpacked(mode: ControlMode, flat: np.ndarray) -> _Memory:
+    """The :class:`_Memory` of ``mode`` and the flat array ``flat`` (the inverse of :func:`_packed`)."""
+    values = flat.tolist()
+    ramps = {name: Ramp(value=values[index], target=values[index + 1], rate_per_s=values[index + 2])
+             for name, index in _RAMPS}
+    return _Memory(mode=mode, time_s=values[TIME], x_integral_m_per_s=values[X_INTEGRAL],
+                   h_integral_m_per_s=values[H_INTEGRAL], **ramps)
+
+
+def _params(inner: NdiInnerLoop, outer: OuterGains, limits: PilotLimits) -> np.ndarray:
+    """The kernel's constants (gains, the onboard model, the demand's Table 2 clips), read-only."""
+    ndi = inner.gains
+    params = np.array([ndi.k_u_per_s, ndi.k_w_per_s, ndi.k_q_per_s, outer.k_h_p_per_s, outer.k_h_i_per_s2,
+                       outer.k_theta_p_per_s, outer.k_x_p_per_s, outer.k_x_i_per_s2, inner.mass_kg,
+                       inner.gravity_m_per_s2, inner.inertia_yy_kg_m2, limits.descent_rate_max_m_per_s,
+                       limits.climb_rate_max_m_per_s, limits.airspeed_min_m_per_s, limits.airspeed_max_m_per_s],
+                      dtype=float)
+    assert params.shape == (kernels.PARAMS_SIZE,)
+    params.setflags(write=False)
+    return params
+
+
 def _check_time(name: str, value: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise ValueError(f"{name} must be a number (got {type(value).__name__})")
@@ -180,7 +225,10 @@ class FlightController:
         )
         self._outer: OuterGains = settings.outer
         self._limits: PilotLimits = settings.pilot_limits
-        self._memory: _Memory | None = None
+        self._params = _params(self._inner, self._outer, self._limits)
+        self._mode = ControlMode.POSITION
+        self._flat: np.ndarray | None = None  # the memory but its mode (module docstring); None before reset
+        kernels.warm_up()  # the control step's kernel is loaded when the controller is built, never in a step
 
     # ------------------------------------------------------------------ properties
 
@@ -192,12 +240,13 @@ class FlightController:
     @property
     def mode(self) -> ControlMode:
         """The current control mode."""
-        return self._require().mode
+        self._require_flat()
+        return self._mode
 
     @property
     def time_s(self) -> float:
         """Controller time: the reset time plus the sum of the update steps."""
-        return self._require().time_s
+        return float(self._require_flat()[TIME])
 
     # ------------------------------------------------------------------ gains
 
@@ -234,6 +283,7 @@ class FlightController:
             self._inner = dataclasses.replace(self._inner, gains=new_ndi)
         else:
             self._outer = dataclasses.replace(self._outer, **{field: number})
+        self._params = _params(self._inner, self._outer, self._limits)
         _LOG.info("gain %s set to %g", name, number)
 
     # ------------------------------------------------------------------ reset and modes
@@ -265,7 +315,7 @@ class FlightController:
             float(x[0]), float(x[1]), float(x[I_THETA]))
         v_ramp, fp_ramp, notes_v = flight_path_ramps_from_velocity_demand(limits, vx, vz)
         notes = notes_h + notes_th + notes_v
-        self._memory = _Memory(
+        self._store(_Memory(
             mode=mode,
             time_s=time_s,
             x=Ramp.hold(float(x[I_X]), limits.x_rate_limit_m_per_s),
@@ -275,7 +325,7 @@ class FlightController:
             flight_path=fp_ramp,
             x_integral_m_per_s=0.0,
             h_integral_m_per_s=0.0,
-        )
+        ))
         for note in notes:
             _LOG.warning("reset: %s", note)
         return notes
@@ -298,7 +348,7 @@ class FlightController:
         new_mode = ControlMode(mode)
         x = check_state(state)
         memory, notes = self._switched(self._require(), new_mode, x)
-        self._memory = memory
+        self._store(memory)
         return notes
 
     def hold(self, state: np.ndarray) -> list[str]:
@@ -318,13 +368,13 @@ class FlightController:
         )
         if memory.mode != ControlMode.POSITION:
             _LOG.info("mode %s -> %s (hold)", memory.mode.name, ControlMode.POSITION.name)
-        self._memory = memory._replace(
+        self._store(memory._replace(
             mode=ControlMode.POSITION,
             x=Ramp.hold(float(x[I_X]), limits.x_rate_limit_m_per_s),
             h=Ramp.hold(h_m, limits.climb_rate_max_m_per_s),
             x_integral_m_per_s=0.0,
             h_integral_m_per_s=memory.h_integral_m_per_s if memory.mode == ControlMode.POSITION else 0.0,
-        )
+        ))
         return notes
 
     def _switched(self, memory: _Memory, new_mode: ControlMode, x: np.ndarray) -> tuple[_Memory, list[str]]:
@@ -398,7 +448,7 @@ class FlightController:
             new_h, notes_h = altitude_ramp(self._limits, memory.h, h_m, h_rate_m_per_s)
             memory = memory._replace(h=new_h)
             notes += notes_h
-        self._memory = memory
+        self._store(memory)
         for note in notes:
             _LOG.info("position command: %s", note)
         return notes
@@ -422,7 +472,7 @@ class FlightController:
             airspeed=memory.airspeed.retargeted(airspeed, self._limits.airspeed_rate_limit_m_per_s2),
             flight_path=memory.flight_path.retargeted(flight_path, self._limits.flight_path_rate_limit_rad_per_s),
         )
-        self._memory = memory
+        self._store(memory)
         return notes
 
     def command_pitch(self, *, theta_rad: float, rate_rad_per_s: float | None = None) -> list[str]:
@@ -435,7 +485,7 @@ class FlightController:
         """
         memory = self._require()
         new_theta, notes = pitch_ramp(self._limits, memory.theta, theta_rad, rate_rad_per_s)
-        self._memory = memory._replace(theta=new_theta)
+        self._store(memory._replace(theta=new_theta))
         for note in notes:
             _LOG.info("pitch command: %s", note)
         return notes
@@ -443,128 +493,69 @@ class FlightController:
     # ------------------------------------------------------------------ the control step
 
     def _demand(self, memory: _Memory, x_m: float, z_m: float) -> _Demand:
-        """The current mode's inertial velocity demand and its shaped rate at the position ``x_m``, ``z_m``."""
-        if memory.mode == ControlMode.POSITION:
-            loop = position_loop(
-                self._outer,
-                x_ref_m=memory.x.value,
-                x_ref_rate_m_per_s=memory.x.rate_now_per_s,
-                h_ref_m=memory.h.value,
-                h_ref_rate_m_per_s=memory.h.rate_now_per_s,
-                x_integral_m_per_s=memory.x_integral_m_per_s,
-                h_integral_m_per_s=memory.h_integral_m_per_s,
-                x_m=x_m,
-                z_m=z_m,
-            )
-            # The altitude loop's vertical-speed demand stays inside Table 2's climb/descent envelope, and its
-            # integrator stops while the demand is clipped (anti-windup): otherwise a thrust-limited climb
-            # builds an altitude error that asks for -12 m/s and an F_Z far beyond the thrusters.
-            # Likewise the horizontal demand stays inside the airspeed range (LIM_V_MIN..LIM_V_MAX), its integrator
-            # stopped while clipped: a hold taken from a moving state asked for -27.8 m/s against LIM_V_MIN = -5.
-            limits = self._limits
-            h_dot = -loop.vz_m_per_s
-            h_dot_clipped = min(max(h_dot, -limits.descent_rate_max_m_per_s), limits.climb_rate_max_m_per_s)
-            clipped = h_dot_clipped != h_dot
-            vx_clipped = min(max(loop.vx_m_per_s, limits.airspeed_min_m_per_s), limits.airspeed_max_m_per_s)
-            return _Demand(
-                vx_m_per_s=vx_clipped,
-                vz_m_per_s=-h_dot_clipped,
-                vx_rate_m_per_s2=0.0,
-                vz_rate_m_per_s2=0.0,
-                x_integral_rate_m_per_s2=0.0 if vx_clipped != loop.vx_m_per_s else loop.x_integral_rate_m_per_s2,
-                h_integral_rate_m_per_s2=0.0 if clipped else loop.h_integral_rate_m_per_s2,
-            )
-        airspeed, flight_path = memory.airspeed.value, memory.flight_path.value
-        vx, vz = flight_path_velocity(airspeed, flight_path)
-        vx_dot, vz_dot = flight_path_velocity_rate(
-            airspeed, flight_path, memory.airspeed.rate_now_per_s, memory.flight_path.rate_now_per_s
-        )
-        return _Demand(
-            vx_m_per_s=vx,
-            vz_m_per_s=vz,
-            vx_rate_m_per_s2=vx_dot,
-            vz_rate_m_per_s2=vz_dot,
-            x_integral_rate_m_per_s2=0.0,
-            h_integral_rate_m_per_s2=0.0,
-        )
+        """The current mode's inertial velocity demand and its shaped rate at the position ``x_m``, ``z_m``
+        (:func:`fcs.control.kernels.demand_values`, the control step's own).
+
+        In position mode the altitude loop's vertical-speed demand stays inside Table 2's climb/descent envelope,
+        and its integrator stops while the demand is clipped (anti-windup): otherwise a thrust-limited climb builds
+        an altitude error that asks for -12 m/s and an F_Z far beyond the thrusters. Likewise the horizontal demand
+        stays inside the airspeed range (LIM_V_MIN..LIM_V_MAX), its integrator stopped while clipped: a hold taken
+        from a moving state asked for -27.8 m/s against LIM_V_MIN = -5."""
+        position = memory.mode == ControlMode.POSITION
+        return _Demand(*kernels.demand_values(position, _packed(memory).tolist(), self._params.tolist(), x_m, z_m))
 
     def update(self, state: np.ndarray, dt_s: float, *, hold_integrators: bool = False) -> ControlOutput:
         """One control step: shaping -> outer loops -> NDI (eq. 18); then the references advance by dt_s.
 
         The output uses the references at the current time and the ramps' current rates; the ramps and
         the integrators (forward Euler, unless ``hold_integrators``: anti-windup while the allocator is
-        saturated) then move on to the next step.
+        saturated) then move on to the next step. The arithmetic is one kernel call
+        (:func:`fcs.control.kernels.update_kernel`).
 
         Raises
         ------
         ValueError
             For a bad state or a non-finite or non-positive dt_s. Nothing changes.
         """
-        u, w, q, theta, x_m, z_m = state_values(np.asarray(state, dtype=float))
+        x = np.ascontiguousarray(state, dtype=float)
+        if x.shape != (STATE_SIZE,):
+            state_values(x)  # raises the shape's error
         dt = _check_time("dt_s", dt_s)
         if dt <= 0.0:
             raise ValueError(f"dt_s must be > 0 (got {dt})")
-        memory = self._require()
-
-        demand = self._demand(memory, x_m, z_m)
-        q_ref = pitch_rate_demand(
-            self._outer,
-            theta_ref_rad=memory.theta.value,
-            theta_ref_rate_rad_per_s=memory.theta.rate_now_per_s,
-            theta_rad=theta,
-        )
-        u_ref, w_ref = body_velocity_reference(demand.vx_m_per_s, demand.vz_m_per_s, theta)
-        u_ref_dot, w_ref_dot = body_velocity_reference_rate(
-            demand.vx_m_per_s, demand.vz_m_per_s, demand.vx_rate_m_per_s2, demand.vz_rate_m_per_s2, theta, q
-        )
-        y_ref = readonly_floats([u_ref, w_ref, q_ref])
-        y_ref_dot = readonly_floats([u_ref_dot, w_ref_dot, 0.0])
-        tau_c = readonly_floats(self._inner.virtual_control_values(u, w, q, theta, u_ref, w_ref, q_ref,
-                                                             u_ref_dot, w_ref_dot, 0.0))
-
-        if memory.mode == ControlMode.POSITION:
-            x_ref_m, h_ref_m = memory.x.value, memory.h.value
-        else:
-            x_ref_m, h_ref_m = x_m, -z_m
-        output = ControlOutput(
-            tau_c=tau_c,
-            y_ref=y_ref,
-            y_ref_dot=y_ref_dot,
-            x_ref_m=x_ref_m,
-            h_ref_m=h_ref_m,
-            vx_ref_m_per_s=demand.vx_m_per_s,
-            vz_ref_m_per_s=demand.vz_m_per_s,
-            theta_ref_rad=memory.theta.value,
-            q_ref_rad_per_s=q_ref,
-            mode=memory.mode,
+        flat = self._require_flat()
+        mode = self._mode
+        out = np.empty(OUT_SIZE)
+        if not kernels.run_update(x, mode == ControlMode.POSITION, bool(hold_integrators), dt, flat, self._params,
+                                  out):
+            state_values(x)  # raises the non-finite entry's error
+        out.setflags(write=False)  # tau_c, y_ref and y_ref_dot are read-only views of it
+        values = out.tolist()
+        return ControlOutput(
+            tau_c=out[kernels.TAU_C:kernels.TAU_C + 3],
+            y_ref=out[kernels.Y_REF:kernels.Y_REF + 3],
+            y_ref_dot=out[kernels.Y_REF_DOT:kernels.Y_REF_DOT + 3],
+            x_ref_m=values[kernels.X_REF],
+            h_ref_m=values[kernels.H_REF],
+            vx_ref_m_per_s=values[kernels.VX_REF],
+            vz_ref_m_per_s=values[kernels.VZ_REF],
+            theta_ref_rad=values[kernels.THETA_REF],
+            q_ref_rad_per_s=values[kernels.Q_REF],
+            mode=mode,
         )
 
-        x_integral = memory.x_integral_m_per_s
-        h_integral = memory.h_integral_m_per_s
-        if memory.mode == ControlMode.POSITION and not hold_integrators:
-            x_integral += demand.x_integral_rate_m_per_s2 * dt
-            h_integral += demand.h_integral_rate_m_per_s2 * dt
-        if memory.mode == ControlMode.POSITION:
-            x_next, h_next = memory.x.advanced(dt), memory.h.advanced(dt)
-            airspeed_next, flight_path_next = memory.airspeed, memory.flight_path
-        else:
-            x_next, h_next = memory.x, memory.h
-            airspeed_next, flight_path_next = memory.airspeed.advanced(dt), memory.flight_path.advanced(dt)
-        self._memory = _Memory(
-            mode=memory.mode,
-            time_s=memory.time_s + dt,
-            x=x_next,
-            h=h_next,
-            theta=memory.theta.advanced(dt),
-            airspeed=airspeed_next,
-            flight_path=flight_path_next,
-            x_integral_m_per_s=x_integral,
-            h_integral_m_per_s=h_integral,
-        )
-        return output
+    # ------------------------------------------------------------------ memory
+
+    def _require_flat(self) -> np.ndarray:
+        if self._flat is None:
+            raise RuntimeError("FlightController.reset(state, t_s) must be called first")
+        return self._flat
 
     def _require(self) -> _Memory:
-        if self._memory is None:
-            raise RuntimeError("FlightController.reset(state, t_s) must be called first")
-        return self._memory
+        """The memory as a :class:`_Memory` (for the rare events)."""
+        return _unpacked(self._mode, self._require_flat())
 
+    def _store(self, memory: _Memory) -> None:
+        """Replace the memory with ``memory`` (a new flat array: a copy of the controller keeps its own)."""
+        self._flat = _packed(memory)
+        self._mode = memory.mode

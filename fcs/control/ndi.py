@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fcs.config import NdiGains
+from fcs.control.kernels import free_dynamics_values, ndi_values
 
 __all__ = [
     "STATE_SIZE",
@@ -145,11 +146,7 @@ class NdiInnerLoop:
             ``[-g sin(theta) - q w, g cos(theta) + q u, 0]`` (m/s^2, m/s^2, rad/s^2).
         """
         u, w, q, theta = check_state(state).tolist()[:4]
-        return np.array(self._free_dynamics(u, w, q, theta))
-
-    def _free_dynamics(self, u: float, w: float, q: float, theta: float) -> tuple[float, float, float]:
-        g = self.gravity_m_per_s2
-        return -g * math.sin(theta) - q * w, g * math.cos(theta) + q * u, 0.0
+        return np.array(free_dynamics_values(self.gravity_m_per_s2, u, w, q, theta))
 
     def input_gain_diagonal(self) -> np.ndarray:
         """The diagonal of G(x) of eq. (19): [1/m, 1/m, 1/I_yy] (constant for this model)."""
@@ -186,12 +183,8 @@ class NdiInnerLoop:
 
     def virtual_control_values(self, u: float, w: float, q: float, theta: float, r_u: float, r_w: float,
                                r_q: float, rd_u: float, rd_w: float, rd_q: float) -> tuple[float, float, float]:
-        """:meth:`virtual_control` on checked floats (y = [u, w, q], theta, r, r_dot): ``(F_X, F_Z, M)``, eq. (18)."""
+        """:meth:`virtual_control` on checked floats (y = [u, w, q], theta, r, r_dot): ``(F_X, F_Z, M)``, eq. (18)
+        (:func:`fcs.control.kernels.ndi_values`)."""
         gains = self.gains
-        f_u, f_w, f_q = self._free_dynamics(u, w, q, theta)
-        # eq. (17) v = K e with e = r - y (eq. 16); eq. (18) with G^-1 = diag(m, m, I_yy).
-        return (
-            self.mass_kg * (-f_u + rd_u + gains.k_u_per_s * (r_u - u)),
-            self.mass_kg * (-f_w + rd_w + gains.k_w_per_s * (r_w - w)),
-            self.inertia_yy_kg_m2 * (-f_q + rd_q + gains.k_q_per_s * (r_q - q)),
-        )
+        return ndi_values(self.mass_kg, self.gravity_m_per_s2, self.inertia_yy_kg_m2, gains.k_u_per_s,
+                          gains.k_w_per_s, gains.k_q_per_s, u, w, q, theta, r_u, r_w, r_q, rd_u, rd_w, rd_q)

@@ -36,6 +36,9 @@ with (vx_d_dot, vz_d_dot) = 0 in position mode (the ramp rates are constant betw
 velocity mode, the derivative of (V cos(lambda), -V sin(lambda)) at the shaped rates V_dot, lambda_dot.
 It is bounded (products of bounded references, rates and the measured q), continuous in the state, and
 identical in both modes at a steady state, which keeps the mode switch bumpless.
+
+The scalar laws are written once, in :mod:`fcs.control.kernels` (the control step's kernel calls them there); this
+module gives them with the gains objects.
 """
 
 from __future__ import annotations
@@ -44,6 +47,15 @@ import math
 from typing import NamedTuple
 
 from fcs.config import OuterGains
+from fcs.control.kernels import (
+    body_velocity_reference,
+    body_velocity_reference_rate,
+    flight_path_velocity,
+    flight_path_velocity_rate,
+    inertial_velocity_ned,
+    pitch_rate_value,
+    position_loop_values,
+)
 
 __all__ = [
     "PositionLoopOutput",
@@ -68,62 +80,6 @@ def check_outer_gains(gains: OuterGains) -> None:
         if not low_ok:
             bound = ">= 0" if name.endswith("_i_per_s2") else "> 0"
             raise ValueError(f"outer gain {name} must be {bound} (got {value!r})")
-
-
-def inertial_velocity_ned(u_m_per_s: float, w_m_per_s: float, theta_rad: float) -> tuple[float, float]:
-    """Inertial NED velocity (x_dot, z_dot) from the body velocities, eqs (10)-(11)."""
-    c, s = math.cos(theta_rad), math.sin(theta_rad)
-    return u_m_per_s * c + w_m_per_s * s, w_m_per_s * c - u_m_per_s * s
-
-
-def body_velocity_reference(vx_m_per_s: float, vz_m_per_s: float, theta_rad: float) -> tuple[float, float]:
-    """Body references (u_r, w_r) for an inertial NED velocity demand: the inverse (transpose) of eqs (10)-(11)."""
-    c, s = math.cos(theta_rad), math.sin(theta_rad)
-    return vx_m_per_s * c - vz_m_per_s * s, vx_m_per_s * s + vz_m_per_s * c
-
-
-def body_velocity_reference_rate(
-    vx_m_per_s: float,
-    vz_m_per_s: float,
-    vx_rate_m_per_s2: float,
-    vz_rate_m_per_s2: float,
-    theta_rad: float,
-    q_rad_per_s: float,
-) -> tuple[float, float]:
-    """Time derivative of :func:`body_velocity_reference` with theta_dot = q (eq. 9).
-
-    Returns
-    -------
-    tuple of float
-        ``(u_r_dot, w_r_dot)`` in m/s^2.
-    """
-    c, s = math.cos(theta_rad), math.sin(theta_rad)
-    u_r = vx_m_per_s * c - vz_m_per_s * s
-    w_r = vx_m_per_s * s + vz_m_per_s * c
-    u_r_dot = vx_rate_m_per_s2 * c - vz_rate_m_per_s2 * s - q_rad_per_s * w_r
-    w_r_dot = vx_rate_m_per_s2 * s + vz_rate_m_per_s2 * c + q_rad_per_s * u_r
-    return u_r_dot, w_r_dot
-
-
-def flight_path_velocity(airspeed_m_per_s: float, flight_path_rad: float) -> tuple[float, float]:
-    """Velocity-mode inertial NED demand: vx = V cos(lambda), vz = -V sin(lambda) (V signed; V < 0 backwards)."""
-    return (
-        airspeed_m_per_s * math.cos(flight_path_rad),
-        -airspeed_m_per_s * math.sin(flight_path_rad),
-    )
-
-
-def flight_path_velocity_rate(
-    airspeed_m_per_s: float,
-    flight_path_rad: float,
-    airspeed_rate_m_per_s2: float,
-    flight_path_rate_rad_per_s: float,
-) -> tuple[float, float]:
-    """Time derivative of :func:`flight_path_velocity` at the shaped rates V_dot and lambda_dot."""
-    c, s = math.cos(flight_path_rad), math.sin(flight_path_rad)
-    vx_dot = airspeed_rate_m_per_s2 * c - airspeed_m_per_s * s * flight_path_rate_rad_per_s
-    vz_dot = -airspeed_rate_m_per_s2 * s - airspeed_m_per_s * c * flight_path_rate_rad_per_s
-    return vx_dot, vz_dot
 
 
 class PositionLoopOutput(NamedTuple):
@@ -170,21 +126,15 @@ def position_loop(
     x_m, z_m
         Measured position (NED).
     """
-    h_m = -z_m
-    e_x_m = x_ref_m - x_m
-    e_h_m = h_ref_m - h_m
-    vx = x_ref_rate_m_per_s + gains.k_x_p_per_s * e_x_m + x_integral_m_per_s
-    h_dot = h_ref_rate_m_per_s + gains.k_h_p_per_s * e_h_m + h_integral_m_per_s
-    return PositionLoopOutput(
-        vx_m_per_s=vx,
-        vz_m_per_s=-h_dot,
-        x_integral_rate_m_per_s2=gains.k_x_i_per_s2 * e_x_m,
-        h_integral_rate_m_per_s2=gains.k_h_i_per_s2 * e_h_m,
-    )
+    vx, vz, x_integral_rate, h_integral_rate = position_loop_values(
+        gains.k_x_p_per_s, gains.k_x_i_per_s2, gains.k_h_p_per_s, gains.k_h_i_per_s2, x_ref_m, x_ref_rate_m_per_s,
+        h_ref_m, h_ref_rate_m_per_s, x_integral_m_per_s, h_integral_m_per_s, x_m, z_m)
+    return PositionLoopOutput(vx_m_per_s=vx, vz_m_per_s=vz, x_integral_rate_m_per_s2=x_integral_rate,
+                              h_integral_rate_m_per_s2=h_integral_rate)
 
 
 def pitch_rate_demand(
     gains: OuterGains, *, theta_ref_rad: float, theta_ref_rate_rad_per_s: float, theta_rad: float
 ) -> float:
     """Pitch P loop with the shaped pitch-rate feed-forward: q_r = theta_dot_ff + k_thp (theta_r - theta)."""
-    return theta_ref_rate_rad_per_s + gains.k_theta_p_per_s * (theta_ref_rad - theta_rad)
+    return pitch_rate_value(gains.k_theta_p_per_s, theta_ref_rad, theta_ref_rate_rad_per_s, theta_rad)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from numbers import Real
 
 from fcs.config import PilotLimits
+from fcs.control.kernels import ramp_advanced_value, ramp_rate_now
 
 __all__ = [
     "LIMIT_RELATIVE_TOLERANCE",
@@ -89,29 +90,21 @@ class Ramp:
 
     @property
     def rate_now_per_s(self) -> float:
-        """The ramp's current rate (its right derivative): +-rate while moving, 0 on the target."""
-        if self.target > self.value:
-            return self.rate_per_s
-        if self.target < self.value:
-            return -self.rate_per_s
-        return 0.0
+        """The ramp's current rate (its right derivative): +-rate while moving, 0 on the target
+        (:func:`fcs.control.kernels.ramp_rate_now`)."""
+        return ramp_rate_now(self.value, self.target, self.rate_per_s)
 
     def advanced(self, dt_s: float) -> Ramp:
         """The ramp ``dt_s`` later: moved by at most ``rate_per_s * dt_s``, landing exactly on the target.
 
         A ramp on its target (the same float, sign of zero included) is its own successor; a moving one needs no
-        new checks (its target and rate are this ramp's, its value a finite step from a finite one)."""
+        new checks (its target and rate are this ramp's, its value a finite step from a finite one). The step is
+        :func:`fcs.control.kernels.ramp_advanced_value`'s."""
         value, target = self.value, self.target
         if value == target and math.copysign(1.0, value) == math.copysign(1.0, target):
             return self
-        max_step = self.rate_per_s * dt_s
-        remaining = target - value
-        if abs(remaining) <= max_step:
-            value = target
-        else:
-            value = value + math.copysign(max_step, remaining)
         ramp = object.__new__(Ramp)
-        object.__setattr__(ramp, "value", value)
+        object.__setattr__(ramp, "value", ramp_advanced_value(value, target, self.rate_per_s, dt_s))
         object.__setattr__(ramp, "target", target)
         object.__setattr__(ramp, "rate_per_s", self.rate_per_s)
         return ramp
