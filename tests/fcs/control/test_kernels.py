@@ -271,3 +271,19 @@ def test_a_refused_update_changes_nothing(path: str, vehicle: VehicleConfig, fcs
     assert not strided.flags.c_contiguous
     np.testing.assert_array_equal(fc.update(strided, DT).tau_c, twin.update(x, DT).tau_c)
     assert fc._require() == twin._require() != before
+
+
+def test_the_kernel_is_loaded_with_the_controller_and_closed(vehicle: VehicleConfig, fcs_settings: FcsConfig) -> None:
+    """Built, the controller has the compiled kernel loaded (no step pays for it), one specialisation, closed to
+    compilation: a writeable or read-only state, writeable memory, read-only constants all take it."""
+    if not compiled.enabled():
+        pytest.skip("numba is not installed or is disabled")
+    fc = FlightController(vehicle, fcs_settings)
+    kernel = kernels._compiled_kernel
+    assert kernel is not None and kernels.kernel_path() == "compiled" and len(kernel.signatures) == 1
+    x = np.array([1.0, 0.0, 0.0, 0.0, 0.0, -1000.0])
+    fc.reset(x, 0.0)
+    fc.update(x, DT)
+    x.setflags(write=False)
+    fc.update(x, DT)
+    assert len(kernel.signatures) == 1
