@@ -12,7 +12,7 @@ whole-run loop statistics (every tick from start to stop, not a window): ticks, 
 time and period (start-time) error median / p99 / max.
 
 The peer, in the same run: a process of this script (``--role sleeper``) that does nothing but wait for absolute
-10 ms deadlines with the FCS's own clock (``fcs.clock.MonotonicClock``: sleep, then spin the last 0.8 ms) for as
+10 ms deadlines with the FCS's own clock (``fcs.clock.MonotonicClock``: it sleeps, no spin) for as
 long as the FCS runs. Its period errors are the machine's own (timer slack, preemption by the other processes);
 the ratio FCS / sleeper says how much of the FCS's jitter is its own. Issue target: FCS period error p99 <= 0.5 ms
 with no overruns, on a quiet machine.
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -33,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from fcs.tick_parts import ENV_VAR  # noqa: E402
 from ground.launch import find_free_instance  # noqa: E402
 from plumbing.methods import METHOD_NAMES  # noqa: E402
 from plumbing.ports import MAX_INSTANCE  # noqa: E402
@@ -65,6 +67,12 @@ def sleeper(out: Path, stop_file: Path) -> None:
     out.write_text(json.dumps({"errors_s": errors_s}))
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def quantile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
@@ -76,9 +84,10 @@ def run(args: argparse.Namespace) -> int:
     stop_file = work / "stop"
     procs: list[subprocess.Popen[bytes]] = []
 
-    def start(name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+    def start(name: str, argv: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
         with open(work / f"{name}.log", "wb") as log:
-            proc = subprocess.Popen([sys.executable, *argv], cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen([sys.executable, *argv], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                    env=env)
         procs.append(proc)
         return proc
 
@@ -93,14 +102,17 @@ def run(args: argparse.Namespace) -> int:
         plant = start("sitl", ["-m", "sitl", "--instance", str(instance), "--vehicle", str(PAPER), "--mode",
                                "realtime", "--speed", "1", "--log", str(work / "truth.npy")])
         fcs = start("fcs", ["-m", "fcs", "--instance", str(instance), "--vehicle", str(PAPER), "--mode", "realtime",
-                            "--method", args.method, "--stats", str(work / "fcs_stats.json")])
+                            "--method", args.method, "--stats", str(work / "fcs_stats.json")],
+                    env={**os.environ, ENV_VAR: str(work / "tick_parts.json")})
         for _ in range(STATUS_TRIES):  # the FCS answers and the plant's states show (both may still be starting)
             code, text = gcs("status", "--once")
             if code == 0 and "actuators: T [N]" in text:
                 break
         else:
             raise RuntimeError(f"the FCS did not come up; logs in {work}")
+        flight = [cpu_s(fcs.pid), cpu_s(plant.pid), time.monotonic()]
         code, text = gcs("acm", "run", str(args.acm))
+        flight = [cpu_s(fcs.pid) - flight[0], cpu_s(plant.pid) - flight[1], time.monotonic() - flight[2]]
         if code != 0:
             raise RuntimeError(f"acm run exited {code}; logs in {work}\n{text[-2000:]}")
         fcs.terminate()
@@ -136,6 +148,16 @@ def run(args: argparse.Namespace) -> int:
           f"{peer_max * 1e6:10.0f}")
     ratio = loop["period_error_p99_s"] / peer_p99 if peer_p99 > 0 else float("inf")
     print(f"period error p99 FCS / sleeper: {ratio:.2f}   (target: FCS p99 <= 500 us, 0 overruns)")
+    print(f"CPU share during the flight ({flight[2]:.1f} s wall, /proc): FCS {flight[0] / flight[2]:.1%} of a core, "
+          f"plant {flight[1] / flight[2]:.1%}   (target: FCS <= 10 %)")
+    parts = json.loads((work / "tick_parts.json").read_text())
+    print(f"FCS tick by part, whole run ({parts['ticks']} ticks), us; the FCS's own CPU over its loop: "
+          f"{parts['process_cpu_share']:.1%}")
+    print(f"{'part':24s} {'wall p50':>9s} {'wall p99':>9s} {'wall mean':>9s} {'cpu p50':>9s} {'cpu p99':>9s} "
+          f"{'cpu mean':>9s}")
+    for name, v in parts["parts_us"].items():
+        print(f"{name:24s} {v['wall_p50']:9.1f} {v['wall_p99']:9.1f} {v['wall_mean']:9.1f} {v['cpu_p50']:9.1f} "
+              f"{v['cpu_p99']:9.1f} {v['cpu_mean']:9.1f}")
     print(f"logs: {work}")
     return 0
 

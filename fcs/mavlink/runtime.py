@@ -28,6 +28,7 @@ from fcs.mavlink.telemetry import StatusText
 from fcs.mavlink.sensor_messages import carry_over
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.step.state_source import PlantState, SensorState
+from fcs.tick_parts import TickParts
 
 __all__ = ["FcsRuntime", "NewestState", "spin_select"]
 
@@ -36,6 +37,7 @@ LOGGER = logging.getLogger(__name__)
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
 REALTIME_SIM_BUDGET = 512  # real time: messages per tick from the (pinned) plant: a stall's backlog drains in one tick
 WAIT_SLICE_S = 0.05
+TICK_PARTS = ("wait", "poll ground", "poll sim", "step", "answer", "telemetry", "housekeeping", "finish")
 
 
 def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
@@ -183,24 +185,44 @@ class FcsRuntime:
 
         links.on_state = on_state
         LOGGER.info("real time: simulation %s, ground %s", links.sim.url, links.gcs.url)
+        parts = TickParts.from_environment(TICK_PARTS)
+        mark = parts.mark if parts is not None else _no_mark
         sched.start()  # tick 0 due one period from now (fcs/scheduler.py)
-        while not self.stop.is_set():
-            tick = sched.wait_next_tick()
-            t_s = tick.index * period
-            links.poll(links.gcs)
-            links.poll(links.sim, REALTIME_SIM_BUDGET)
-            state = newest.take()
-            out = self.app.step(state, t_s)
-            if out is not None:
-                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions/wire.md WIR-1)
-                    links.send_answer(out)
-                elif state is not None:
-                    links.counters.gated_states += 1
-                links.send_step_telemetry(out)
-            links.housekeeping()
-            overran = sched.finish_tick(tick)
-            self.app.report_overrun(t_s, overran)
-            links.load_permille = int(round(self.stats.last_compute_s / period * 1000.0))
+        try:
+            while not self.stop.is_set():
+                tick = sched.wait_next_tick()
+                mark()
+                t_s = tick.index * period
+                links.poll(links.gcs)
+                mark()
+                links.poll(links.sim, REALTIME_SIM_BUDGET)
+                mark()
+                state = newest.take()
+                out = self.app.step(state, t_s)
+                mark()
+                if out is not None:
+                    if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions/wire.md WIR-1)
+                        links.send_answer(out)
+                    elif state is not None:
+                        links.counters.gated_states += 1
+                    mark()
+                    links.send_step_telemetry(out)
+                else:
+                    mark()
+                mark()
+                links.housekeeping()
+                mark()
+                overran = sched.finish_tick(tick)
+                self.app.report_overrun(t_s, overran)
+                links.load_permille = int(round(self.stats.last_compute_s / period * 1000.0))
+                mark()
+        finally:
+            if parts is not None:
+                parts.write()
+
+
+def _no_mark() -> None:
+    """Tick parts not measured (:mod:`fcs.tick_parts`)."""
 
 
 class _NoAnswer(Exception):
