@@ -12,11 +12,13 @@ Three clocks share one small interface, :class:`Clock`:
 
 from __future__ import annotations
 
+import ctypes
 import math
+import sys
 import time
 from typing import Protocol
 
-__all__ = ["Clock", "LockstepClock", "MonotonicClock", "FakeClock", "ClockError"]
+__all__ = ["Clock", "LockstepClock", "MonotonicClock", "FakeClock", "ClockError", "set_timer_slack"]
 
 
 class ClockError(RuntimeError):
@@ -82,15 +84,18 @@ class MonotonicClock:
     Parameters
     ----------
     spin_s
-        ``sleep_until`` sleeps (coarse, OS timer) until ``spin_s`` before the target, then busy-waits for
-        the rest, so the wake-up error is well below the OS timer slack (docs/architecture.md §7: jitter < 0.2 ms).
+        ``sleep_until`` sleeps (OS timer) until ``spin_s`` before the target, then busy-waits for the rest.
+        0 (the default): it only sleeps, with the sleeping thread's timer slack set to
+        :data:`TIMER_SLACK_NS` (Linux; the default 50 us slack is added to every wake-up), so a 10 ms loop spends
+        no CPU time waiting (a 0.8 ms spin was 8 % of a core) and wakes about 0.07 ms late on a quiet machine.
     """
 
-    def __init__(self, spin_s: float = 0.0008) -> None:
+    def __init__(self, spin_s: float = 0.0) -> None:
         if not (math.isfinite(spin_s) and spin_s >= 0.0):
             raise ClockError(f"spin_s must be finite and >= 0 (got {spin_s})")
         self._spin_s = spin_s
         self._t0_s: float = time.perf_counter()
+        self._slack_set = False
 
     def now_s(self) -> float:
         """Seconds since the clock was created."""
@@ -98,11 +103,31 @@ class MonotonicClock:
 
     def sleep_until(self, t_s: float) -> None:
         """Sleep until ``spin_s`` before ``t_s``, then spin until ``t_s``; returns at once if it has passed."""
+        if not self._slack_set:
+            self._slack_set = True
+            set_timer_slack(TIMER_SLACK_NS)
         coarse_s = t_s - self._spin_s - self.now_s()
         if coarse_s > 0.0:
             time.sleep(coarse_s)
         while self.now_s() < t_s:
             pass
+
+
+TIMER_SLACK_NS = 1000
+"""The real-time clock's timer slack: how late the kernel may wake a sleeping thread to merge wake-ups."""
+
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack(slack_ns: int) -> bool:
+    """Set the calling thread's timer slack (Linux ``prctl(PR_SET_TIMERSLACK)``); False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(_PR_SET_TIMERSLACK, int(slack_ns), 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 class FakeClock:
