@@ -8,7 +8,8 @@
   steps with the newest state and sends the command (:class:`NewestState`). A lone state more than 1 s ahead of
   the newest is dropped (``time_jumps``); the next one that follows it within 1 s confirms the jump (a stall of
   the FCS or of the plant, lost datagrams) and the FCS re-synchronises to it (``resyncs``, a STATUSTEXT), so
-  no gap can wedge it.
+  no gap can wedge it. A tick receives only on the sockets one ``select`` finds readable; the wall-time
+  housekeeping runs every 10th tick (and on every tick without a step).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ LOGGER = logging.getLogger(__name__)
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
 REALTIME_SIM_BUDGET = 512  # real time: messages per tick from the (pinned) plant: a stall's backlog drains in one tick
 WAIT_SLICE_S = 0.05
+REALTIME_HOUSEKEEPING_TICKS = 10  # real time: the wall-time duties (heartbeat, ground watchdog, reports) at 10 Hz
 TICK_PARTS = ("wait", "poll ground", "poll sim", "step", "answer", "telemetry", "housekeeping", "finish")
 
 
@@ -187,15 +189,20 @@ class FcsRuntime:
         LOGGER.info("real time: simulation %s, ground %s", links.sim.url, links.gcs.url)
         parts = TickParts.from_environment(TICK_PARTS)
         mark = parts.mark if parts is not None else _no_mark
+        readers = [links.sim, links.gcs]
+        housekeeping_due = 0  # tick index of the next housekeeping
         sched.start()  # tick 0 due one period from now (fcs/scheduler.py)
         try:
             while not self.stop.is_set():
                 tick = sched.wait_next_tick()
                 mark()
                 t_s = tick.index * period
-                links.poll(links.gcs)
+                readable = _readable(readers)
+                if links.gcs in readable:
+                    links.poll(links.gcs)
                 mark()
-                links.poll(links.sim, REALTIME_SIM_BUDGET)
+                if links.sim in readable:
+                    links.poll(links.sim, REALTIME_SIM_BUDGET)
                 mark()
                 state = newest.take()
                 out = self.app.step(state, t_s)
@@ -210,7 +217,9 @@ class FcsRuntime:
                 else:
                     mark()
                 mark()
-                links.housekeeping()
+                if out is None or tick.index >= housekeeping_due:  # with no step telemetry, every tick
+                    links.housekeeping()
+                    housekeeping_due = tick.index + REALTIME_HOUSEKEEPING_TICKS
                 mark()
                 overran = sched.finish_tick(tick)
                 self.app.report_overrun(t_s, overran)
@@ -219,6 +228,13 @@ class FcsRuntime:
         finally:
             if parts is not None:
                 parts.write()
+
+
+def _readable(readers: list[Any]) -> list[Any]:
+    """The endpoints with something to dispatch: a poll's leftovers, or the socket readable now (one ``select``
+    for both, so an empty socket costs no receive call)."""
+    readable, _, _ = select.select(readers, [], [], 0.0)
+    return readable + [r for r in readers if r.pending and r not in readable]
 
 
 def _no_mark() -> None:
