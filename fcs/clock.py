@@ -12,13 +12,13 @@ Three clocks share one small interface, :class:`Clock`:
 
 from __future__ import annotations
 
-import ctypes
 import math
-import sys
 import time
 from typing import Protocol
 
-__all__ = ["Clock", "LockstepClock", "MonotonicClock", "FakeClock", "ClockError", "set_timer_slack"]
+from plumbing.timer_slack import TIMER_SLACK_NS, set_timer_slack
+
+__all__ = ["Clock", "LockstepClock", "MonotonicClock", "FakeClock", "ClockError", "TIMER_SLACK_NS"]
 
 
 class ClockError(RuntimeError):
@@ -85,9 +85,9 @@ class MonotonicClock:
     ----------
     spin_s
         ``sleep_until`` sleeps (OS timer) until ``spin_s`` before the target, then busy-waits for the rest.
-        0 (the default): it only sleeps, with the sleeping thread's timer slack set to
-        :data:`TIMER_SLACK_NS` (Linux; the default 50 us slack is added to every wake-up), so a 10 ms loop spends
-        no CPU time waiting (a 0.8 ms spin was 8 % of a core) and wakes about 0.07 ms late on a quiet machine.
+        0 (the default): it only sleeps, the sleeping thread's timer slack set to
+        :data:`plumbing.timer_slack.TIMER_SLACK_NS` (Linux's default 50 us is added to every wake-up), so a 10 ms
+        loop spends no CPU time waiting (a 0.8 ms spin was 8 % of a core) and wakes ~0.07 ms late, unloaded.
     """
 
     def __init__(self, spin_s: float = 0.0) -> None:
@@ -111,23 +111,6 @@ class MonotonicClock:
             time.sleep(coarse_s)
         while self.now_s() < t_s:
             pass
-
-
-TIMER_SLACK_NS = 1000
-"""The real-time clock's timer slack: how late the kernel may wake a sleeping thread to merge wake-ups."""
-
-_PR_SET_TIMERSLACK = 29
-
-
-def set_timer_slack(slack_ns: int) -> bool:
-    """Set the calling thread's timer slack (Linux ``prctl(PR_SET_TIMERSLACK)``); False where unsupported."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return int(libc.prctl(_PR_SET_TIMERSLACK, int(slack_ns), 0, 0, 0)) == 0
-    except (OSError, AttributeError):
-        return False
 
 
 class FakeClock:

@@ -13,6 +13,8 @@ import math
 import time
 from typing import Protocol
 
+from plumbing.timer_slack import TIMER_SLACK_NS, set_timer_slack
+
 
 class Clock(Protocol):
     """A monotonic time source that can sleep until an absolute deadline."""
@@ -27,7 +29,11 @@ class Clock(Protocol):
 
 
 class MonotonicClock:
-    """The real-time clock: ``time.monotonic`` and an absolute-deadline sleep."""
+    """The real-time clock: ``time.monotonic`` and an absolute-deadline sleep (the sleeping thread's timer slack
+    set to :data:`plumbing.timer_slack.TIMER_SLACK_NS` on the first sleep, not Linux's default 50 us)."""
+
+    def __init__(self) -> None:
+        self._slack_set = False
 
     def now_s(self) -> float:
         """Return ``time.monotonic()`` in seconds."""
@@ -35,6 +41,9 @@ class MonotonicClock:
 
     def sleep_until(self, deadline_s: float) -> None:
         """Sleep until the absolute monotonic time ``deadline_s`` (no-op if it has passed)."""
+        if not self._slack_set:
+            self._slack_set = True
+            set_timer_slack(TIMER_SLACK_NS)
         remaining_s = deadline_s - time.monotonic()
         if remaining_s > 0.0:
             time.sleep(remaining_s)

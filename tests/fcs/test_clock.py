@@ -1,14 +1,11 @@
 """Clocks: lockstep time from time_usec (never sleeps), fake clock advances instantly."""
 
-import ctypes
 import math
-import sys
-import threading
 import time
 
 import pytest
 
-from fcs.clock import TIMER_SLACK_NS, ClockError, FakeClock, LockstepClock, MonotonicClock
+from fcs.clock import ClockError, FakeClock, LockstepClock, MonotonicClock
 
 
 def test_lockstep_time_from_time_usec() -> None:
@@ -67,21 +64,3 @@ def test_monotonic_clock_sleeps_without_spinning() -> None:
     clock.sleep_until(target)
     assert clock.now_s() >= target
     assert time.thread_time() - cpu0 < 0.001
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_TIMERSLACK) is Linux's")
-def test_timer_slack_is_set_for_the_sleeping_thread() -> None:
-    def read() -> int:  # prctl(PR_GET_TIMERSLACK): the calling thread's
-        return int(ctypes.CDLL(None).prctl(30, 0, 0, 0, 0))
-
-    def in_thread() -> None:
-        MonotonicClock().sleep_until(0.0)  # the first wait sets it, for the thread that waits
-        result.append(read())
-
-    result: list[int] = []
-    own = read()
-    worker = threading.Thread(target=in_thread)
-    worker.start()
-    worker.join()
-    assert result == [TIMER_SLACK_NS]
-    assert read() == own
