@@ -281,6 +281,21 @@ class RealTimeScheduler:
             raise RuntimeError("RealTimeScheduler.start() was not called")
         return self._t0_s + index * self._period_s
 
+    @property
+    def next_due_s(self) -> float:
+        """Due time of the next tick to wait for (before any skipping :meth:`wait_next_tick` may do)."""
+        return self.due_s(self._next_index)
+
+    def shift(self, offset_s: float) -> None:
+        """Move the whole grid by ``offset_s`` (|offset| < one period; later when positive), between ticks: the
+        phase of the ticks changes, their indices (FCS time) and the period do not."""
+        if self._current is not None:
+            raise RuntimeError("shift() during a tick")
+        if not (math.isfinite(offset_s) and abs(offset_s) < self._period_s):
+            raise ValueError(f"a shift must be finite and shorter than one period (got {offset_s})")
+        self.due_s(0)  # started
+        self._t0_s += offset_s  # type: ignore[operator]
+
     def wait_next_tick(self) -> Tick:
         """Sleep until the next tick is due and return it.
 

@@ -43,6 +43,11 @@ class TickParts:
         self._started_process = time.process_time_ns()
         self._wall.append(self._started_wall)
         self._cpu.append(time.thread_time_ns())
+        self.counts: dict[str, int] = {}
+
+    def count(self, name: str) -> None:
+        """One more of ``name`` (reported with the parts)."""
+        self.counts[name] = self.counts.get(name, 0) + 1
 
     @classmethod
     def from_environment(cls, names: tuple[str, ...]) -> TickParts | None:
@@ -69,7 +74,7 @@ class TickParts:
         parts["tick (all but the wait)"] = _stats(wall[:, work].sum(axis=1), cpu[:, work].sum(axis=1))
         elapsed_ns = time.perf_counter_ns() - self._started_wall
         process_ns = time.process_time_ns() - self._started_process
-        return {"ticks": ticks, "parts_us": parts, "loop_wall_s": elapsed_ns * 1e-9,
+        return {"ticks": ticks, "parts_us": parts, "counts": self.counts, "loop_wall_s": elapsed_ns * 1e-9,
                 "process_cpu_s": process_ns * 1e-9, "process_cpu_share": process_ns / max(elapsed_ns, 1)}
 
     def write(self) -> None:

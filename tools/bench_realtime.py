@@ -158,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     for name, v in parts["parts_us"].items():
         print(f"{name:24s} {v['wall_p50']:9.1f} {v['wall_p99']:9.1f} {v['wall_mean']:9.1f} {v['cpu_p50']:9.1f} "
               f"{v['cpu_p99']:9.1f} {v['cpu_mean']:9.1f}")
+    print("counts: " + ", ".join(f"{k} {v}" for k, v in parts["counts"].items()))
     print(f"logs: {work}")
     return 0
 

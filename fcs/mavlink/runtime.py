@@ -9,7 +9,8 @@
   the newest is dropped (``time_jumps``); the next one that follows it within 1 s confirms the jump (a stall of
   the FCS or of the plant, lost datagrams) and the FCS re-synchronises to it (``resyncs``, a STATUSTEXT), so
   no gap can wedge it. A tick receives only on the sockets one ``select`` finds readable; the wall-time
-  housekeeping runs every 10th tick (and on every tick without a step).
+  housekeeping runs every 10th tick (and on every tick without a step). The tick grid follows the plant's
+  states so they arrive just before each tick (:mod:`fcs.phase`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from fcs.mavlink.telemetry import StatusText
 from fcs.mavlink.sensor_messages import carry_over
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.step.state_source import PlantState, SensorState
+from fcs.phase import LEAD_S, SAMPLES, PhaseLock
 from fcs.tick_parts import TickParts
 
 __all__ = ["FcsRuntime", "NewestState", "spin_select"]
@@ -191,9 +193,12 @@ class FcsRuntime:
         mark = parts.mark if parts is not None else _no_mark
         readers = [links.sim, links.gcs]
         housekeeping_due = 0  # tick index of the next housekeeping
+        phase = PhaseLock(period)
         sched.start()  # tick 0 due one period from now (fcs/scheduler.py)
         try:
             while not self.stop.is_set():
+                if phase.sampling(due_s := sched.next_due_s):
+                    _follow_plant(phase, sched, clock, links.sim, due_s)
                 tick = sched.wait_next_tick()
                 mark()
                 t_s = tick.index * period
@@ -205,6 +210,8 @@ class FcsRuntime:
                     links.poll(links.sim, REALTIME_SIM_BUDGET)
                 mark()
                 state = newest.take()
+                if parts is not None:
+                    parts.count("ticks without a new state" if state is None else "ticks with a new state")
                 out = self.app.step(state, t_s)
                 mark()
                 if out is not None:
@@ -227,7 +234,27 @@ class FcsRuntime:
                 mark()
         finally:
             if parts is not None:
+                parts.counts["phase shifts"] = phase.shifts
                 parts.write()
+
+
+def _follow_plant(phase: PhaseLock, sched: RealTimeScheduler, clock: Clock, sim: Any, due_s: float) -> None:
+    """Wait (``select``) for the plant's state until the tick due at ``due_s``; from its arrival, the phase lock may
+    move the tick grid (:mod:`fcs.phase`). The rest of the wait is the scheduler's."""
+    timeout_s = due_s - clock.now_s()
+    if timeout_s <= 0.0:
+        return
+    readable, _, _ = select.select([sim], [], [], timeout_s)
+    if not readable:
+        return
+    arrived_s = clock.now_s()
+    shift_s = phase.sample(due_s, due_s - arrived_s)
+    if shift_s is not None and due_s + shift_s > clock.now_s():
+        sched.shift(shift_s)
+        phase.shifts += 1
+        LOGGER.info("real time: tick grid moved %+.2f ms: the plant's states arrived %.2f ms before the tick "
+                    "(median of %d, spread %.2f ms), now %.1f ms", shift_s * 1e3, phase.last_median_s * 1e3,
+                    SAMPLES, phase.last_spread_s * 1e3, LEAD_S * 1e3)
 
 
 def _readable(readers: list[Any]) -> list[Any]:
