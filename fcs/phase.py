@@ -7,7 +7,7 @@ the next one finds two states. Every :data:`RESAMPLE_S` the FCS waits for :data:
 of its waits (an early wake-up each; the rest of the wait is the clock's sleep), measures how long before each
 tick it arrived (a state already there when the wait began arrived during the tick: the wait's start is taken),
 and moves its tick grid (:meth:`fcs.scheduler.RealTimeScheduler.shift`) so that the median arrival is
-:data:`LEAD_S` before the tick. The indices (FCS time) and the period never change; one grid serves both
+:data:`LEAD_S` before the tick, unless the arrivals scatter wider than :data:`MAX_SPREAD_S`. The indices (FCS time) and the period never change; one grid serves both
 processes' clocks, so the phase holds until the plant restarts or stalls.
 """
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import statistics
 
-__all__ = ["LEAD_S", "PhaseLock", "RESAMPLE_S", "SAMPLES", "TOLERANCE_S"]
+__all__ = ["LEAD_S", "MAX_SPREAD_S", "PhaseLock", "RESAMPLE_S", "SAMPLES", "TOLERANCE_S"]
 
 LEAD_S = 0.001
 """How long before the FCS's tick the plant's state should arrive (its wake-up jitter, 0.1 ms unloaded)."""
@@ -26,6 +26,9 @@ SAMPLES = 8
 """Arrivals per estimate."""
 RESAMPLE_S = 5.0
 """Time between two estimates."""
+MAX_SPREAD_S = 0.002
+"""No shift when the middle half of an estimate's arrivals spreads wider (a loaded machine: the plant's
+wake-ups scatter by milliseconds, and a shift would only follow the noise)."""
 
 
 class PhaseLock:
@@ -35,12 +38,12 @@ class PhaseLock:
     ----------
     period_s
         The control period (both processes').
-    lead_s, tolerance_s, samples, resample_s
-        :data:`LEAD_S`, :data:`TOLERANCE_S`, :data:`SAMPLES`, :data:`RESAMPLE_S`.
+    lead_s, tolerance_s, samples, resample_s, max_spread_s
+        :data:`LEAD_S`, :data:`TOLERANCE_S`, :data:`SAMPLES`, :data:`RESAMPLE_S`, :data:`MAX_SPREAD_S`.
     """
 
     def __init__(self, period_s: float, lead_s: float = LEAD_S, tolerance_s: float = TOLERANCE_S,
-                 samples: int = SAMPLES, resample_s: float = RESAMPLE_S) -> None:
+                 samples: int = SAMPLES, resample_s: float = RESAMPLE_S, max_spread_s: float = MAX_SPREAD_S) -> None:
         if not (math.isfinite(period_s) and period_s > 0.0 and 0.0 <= lead_s < period_s / 2
                 and 0.0 <= tolerance_s < period_s / 2 and samples >= 1 and resample_s >= 0.0):
             raise ValueError("phase lock: period > 0, lead and tolerance in [0, period / 2), samples >= 1")
@@ -49,9 +52,11 @@ class PhaseLock:
         self._tolerance_s = tolerance_s
         self._samples = samples
         self._resample_s = resample_s
+        self._max_spread_s = max_spread_s
         self._gaps_s: list[float] = []
         self._window_s = -math.inf  # due time from which the next estimate's arrivals are waited for
         self.shifts = 0  # counted by the loop that applies them
+        self.unsteady = 0  # estimates left unused: the arrivals scattered more than max_spread_s
         self.last_median_s = math.nan  # the last estimate's median arrival before the tick, and its spread
         self.last_spread_s = math.nan
 
@@ -71,7 +76,12 @@ class PhaseLock:
         first = gaps[0]  # the arrivals' phase is circular: unwrap them around the first
         unwrapped = [first + self._wrap(g - first) for g in gaps]
         median = statistics.median(unwrapped)
-        self.last_median_s, self.last_spread_s = median, max(unwrapped) - min(unwrapped)
+        ordered = sorted(unwrapped)
+        self.last_median_s = median
+        self.last_spread_s = ordered[(3 * len(ordered)) // 4] - ordered[len(ordered) // 4]  # ~ interquartile
+        if self.last_spread_s > self._max_spread_s:
+            self.unsteady += 1  # a loaded machine: the plant's wake-ups scatter by more than a shift would fix
+            return None
         shift = self._wrap(self._lead_s - median)
         return None if abs(shift) <= self._tolerance_s else shift
 

@@ -235,6 +235,7 @@ class FcsRuntime:
         finally:
             if parts is not None:
                 parts.counts["phase shifts"] = phase.shifts
+                parts.counts["phase estimates too scattered"] = phase.unsteady
                 parts.write()
 
 

@@ -20,10 +20,11 @@ def estimate(lock: PhaseLock, gaps: list[float], due_s: float = 1.0) -> float | 
 
 
 def test_shift_puts_the_median_arrival_lead_before_the_tick() -> None:
-    lock = PhaseLock(P, lead_s=0.001, tolerance_s=0.0004, samples=3, resample_s=5.0)
-    # arrivals 4 ms before the tick (one outlier at 9 ms): the tick moves 3 ms earlier
-    assert estimate(lock, [0.004, 0.009, 0.0041]) == pytest.approx(0.001 - 0.0041)
-    assert lock.last_median_s == pytest.approx(0.0041) and lock.last_spread_s == pytest.approx(0.005)
+    lock = PhaseLock(P, lead_s=0.001, tolerance_s=0.0004, samples=5, resample_s=5.0)
+    # arrivals ~4 ms before the tick (one outlier at 9 ms): the tick moves 3.1 ms earlier
+    assert estimate(lock, [0.004, 0.009, 0.0041, 0.0042, 0.0040]) == pytest.approx(0.001 - 0.0041)
+    # the spread: sorted[3 n // 4] - sorted[n // 4], the outlier outside it
+    assert lock.last_median_s == pytest.approx(0.0041) and lock.last_spread_s == pytest.approx(0.0042 - 0.0040)
     assert not lock.sampling(5.99) and lock.sampling(6.0)  # the next estimate 5 s on
 
 
@@ -43,6 +44,13 @@ def test_within_the_tolerance_no_shift() -> None:
     lock = PhaseLock(P, lead_s=0.001, tolerance_s=0.0004, samples=2)
     assert estimate(lock, [0.0012, 0.0013]) is None
     assert not math.isnan(lock.last_median_s)
+
+
+def test_scattered_arrivals_no_shift() -> None:
+    lock = PhaseLock(P, lead_s=0.001, samples=4, max_spread_s=0.002)
+    # sorted 1, 3, 6, 8 ms: sorted[3] - sorted[1] = 5 ms, over 2 ms
+    assert estimate(lock, [0.003, 0.008, 0.001, 0.006]) is None
+    assert lock.unsteady == 1 and lock.last_spread_s == pytest.approx(0.008 - 0.003)
 
 
 def test_bad_settings_refused() -> None:
