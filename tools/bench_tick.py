@@ -107,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'wait before the step':22s} {'wall med':>9s} {'wall p99':>9s} {'cpu med':>9s} {'cpu p99':>9s} "
           f"{'wall/none':>10s} {'cpu/none':>9s}")
     for name, (wall, cpu) in results.items():
+        if wall.size == 0:  # e.g. no spin kept its CPU on a loaded machine
+            print(f"{name:22s} {'-':>9s}")
+            continue
         print(f"{name:22s} {np.median(wall):9.1f} {np.percentile(wall, 99):9.1f} {np.median(cpu):9.1f} "
               f"{np.percentile(cpu, 99):9.1f} {np.median(wall) / base_wall:10.2f} {np.median(cpu) / base_cpu:9.2f}")
     return 0
