@@ -106,8 +106,8 @@ class LoopStats:
     def __init__(self, capacity: int = 1024) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1 (got {capacity})")
-        self._compute_s = np.zeros(capacity)
-        self._period_error_s = np.zeros(capacity)
+        self._compute_s = [0.0] * capacity  # lists, not arrays: a numpy item store costs ~9 us more CPU after a sleep
+        self._period_error_s = [0.0] * capacity
         self._capacity = capacity
         self._compute_hist = RunHistogram()
         self._error_hist = RunHistogram()
@@ -140,12 +140,12 @@ class LoopStats:
         """The buffered start-time errors (actual start - due time), oldest first (a copy)."""
         return self._ordered(self._period_error_s)
 
-    def _ordered(self, buf: np.ndarray) -> np.ndarray:
+    def _ordered(self, buf: list[float]) -> np.ndarray:
         n = min(self.steps, self._capacity)
         if self.steps <= self._capacity:
-            return buf[:n].copy()
+            return np.array(buf[:n], dtype=float)
         i = self.steps % self._capacity
-        return np.concatenate([buf[i:], buf[:i]])
+        return np.array(buf[i:] + buf[:i], dtype=float)
 
     def summary(self) -> LoopStatsSummary:
         """Counters and statistics over every step of the run (zeros before the first step)."""

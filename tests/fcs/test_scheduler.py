@@ -121,7 +121,10 @@ def test_lockstep_one_step_per_state_duplicate_from_cache_never_sleeps() -> None
 
 def test_stats_ring_buffer_bounded_and_ordered() -> None:
     stats = LoopStats(capacity=4)
-    for i in range(10):
+    stats.record(0.0, -0.0)
+    stats.record(1.0, -1.0)
+    assert isinstance(stats.compute_times_s(), np.ndarray) and list(stats.compute_times_s()) == [0.0, 1.0]
+    for i in range(2, 10):
         stats.record(float(i), -float(i))
     assert list(stats.compute_times_s()) == [6.0, 7.0, 8.0, 9.0]
     assert list(stats.period_errors_s()) == [-6.0, -7.0, -8.0, -9.0]
