@@ -16,6 +16,12 @@ The peer, in the same run: a process of this script (``--role sleeper``) that do
 long as the FCS runs. Its period errors are the machine's own (timer slack, preemption by the other processes);
 the ratio FCS / sleeper says how much of the FCS's jitter is its own. Issue target: FCS period error p99 <= 0.5 ms
 with no overruns, on a quiet machine.
+
+Also printed: the FCS's and the plant's CPU share during the flight (their CPU time from /proc over the flight's
+wall time; issue target FCS <= 10 % of a core), and the FCS's tick split by part (``VTOL_TICK_PARTS``,
+:mod:`fcs.tick_parts`): wall and thread CPU time per part (the wait, both polls, the step, the answer, the step
+telemetry, housekeeping, the scheduler's finish), whole run, with the ticks that found no new state and the
+phase lock's shifts (:mod:`fcs.phase`). The compute figure is the sum of the parts after the wait.
 """
 
 from __future__ import annotations
