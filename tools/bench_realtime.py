@@ -21,7 +21,8 @@ Also printed: the FCS's and the plant's CPU share during the flight (their CPU t
 wall time; issue target FCS <= 10 % of a core), and the FCS's tick split by part (``VTOL_TICK_PARTS``,
 :mod:`fcs.tick_parts`): wall and thread CPU time per part (the wait, both polls, the step, the answer, the step
 telemetry, housekeeping, the scheduler's finish), whole run, with the ticks that found no new state and the
-phase lock's shifts (:mod:`fcs.phase`). The compute figure is the sum of the parts after the wait.
+phase lock's shifts (:mod:`fcs.phase`). The parts after the wait add up to the compute figure (and the few
+operations after finish_tick).
 """
 
 from __future__ import annotations
