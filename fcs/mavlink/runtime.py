@@ -219,10 +219,9 @@ class FcsRuntime:
                         links.send_answer(out)
                     elif state is not None:
                         links.counters.gated_states += 1
-                    mark()
+                mark()
+                if out is not None:
                     links.send_step_telemetry(out)
-                else:
-                    mark()
                 mark()
                 if out is None or tick.index >= housekeeping_due:  # with no step telemetry, every tick
                     links.housekeeping()
