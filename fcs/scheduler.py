@@ -5,10 +5,11 @@ command; the FCS time is the state's ``time_usec``; a duplicate state (same ``ti
 plant after its resend timeout) is answered from the cache without a second control step. It never sleeps.
 
 Real time (:class:`RealTimeScheduler`): tick k is due at ``t0 + k * period`` on the clock (absolute
-deadlines, so no drift accumulates). The scheduler sleeps until the tick is due (the real-time clock sleeps
-coarsely, then spins for the last fraction of a millisecond: :class:`fcs.clock.MonotonicClock`). A tick's
-deadline is the next tick's due time; a tick that ends after it is an overrun (fault DEADLINE_OVERRUN), and
-ticks whose due time has already passed are skipped (counted), never run back to back to catch up.
+deadlines, so no drift accumulates). The scheduler sleeps until the tick is due (the real-time clock only
+sleeps, with a 1 us timer slack: :class:`fcs.clock.MonotonicClock`). A tick's deadline is the next tick's due
+time; a tick that ends after it is an overrun (fault DEADLINE_OVERRUN), and ticks whose due time has already
+passed are skipped (counted), never run back to back to catch up. The grid may be moved by less than a period
+between ticks (:meth:`RealTimeScheduler.shift`, the phase lock of :mod:`fcs.phase`); indices never change.
 
 Both record the per-step compute time and (real time) the start-time error in :class:`LoopStats`: counters,
 whole-run statistics (exact maxima, quantiles from 1 µs histograms) and a bounded ring buffer of the most
