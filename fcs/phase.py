@@ -7,8 +7,9 @@ the next one finds two states. Every :data:`RESAMPLE_S` the FCS waits for :data:
 of its waits (an early wake-up each; the rest of the wait is the clock's sleep), measures how long before each
 tick it arrived (a state already there when the wait began arrived during the tick: the wait's start is taken),
 and moves its tick grid (:meth:`fcs.scheduler.RealTimeScheduler.shift`) so that the median arrival is
-:data:`LEAD_S` before the tick, unless the arrivals scatter wider than :data:`MAX_SPREAD_S`. The indices (FCS time) and the period never change; one grid serves both
-processes' clocks, so the phase holds until the plant restarts or stalls.
+:data:`LEAD_S` before the tick, unless the arrivals scatter wider than :data:`MAX_SPREAD_S`. The indices
+(FCS time) and the period never change; one clock serves both processes, so the phase holds until the plant
+restarts or stalls.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import statistics
 __all__ = ["LEAD_S", "MAX_SPREAD_S", "PhaseLock", "RESAMPLE_S", "SAMPLES", "TOLERANCE_S"]
 
 LEAD_S = 0.001
-"""How long before the FCS's tick the plant's state should arrive (its wake-up jitter, 0.1 ms unloaded)."""
+"""How long before the FCS's tick the plant's state should arrive (a margin for the plant's wake-up, median
+~0.07 ms late with a 1 us timer slack, more under load)."""
 TOLERANCE_S = 0.0004
 """No shift while the median arrival is within this of :data:`LEAD_S` before the tick."""
 SAMPLES = 8
