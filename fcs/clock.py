@@ -16,7 +16,9 @@ import math
 import time
 from typing import Protocol
 
-__all__ = ["Clock", "LockstepClock", "MonotonicClock", "FakeClock", "ClockError"]
+from plumbing.timer_slack import TIMER_SLACK_NS, set_timer_slack
+
+__all__ = ["Clock", "LockstepClock", "MonotonicClock", "FakeClock", "ClockError", "TIMER_SLACK_NS"]
 
 
 class ClockError(RuntimeError):
@@ -82,15 +84,18 @@ class MonotonicClock:
     Parameters
     ----------
     spin_s
-        ``sleep_until`` sleeps (coarse, OS timer) until ``spin_s`` before the target, then busy-waits for
-        the rest, so the wake-up error is well below the OS timer slack (docs/architecture.md §7: jitter < 0.2 ms).
+        ``sleep_until`` sleeps (OS timer) until ``spin_s`` before the target, then busy-waits for the rest.
+        0 (the default): it only sleeps, the sleeping thread's timer slack set to
+        :data:`plumbing.timer_slack.TIMER_SLACK_NS` (Linux's default 50 us is added to every wake-up), so a 10 ms
+        loop spends no CPU time waiting (a 0.8 ms spin was 8 % of a core) and wakes ~0.07 ms late, unloaded.
     """
 
-    def __init__(self, spin_s: float = 0.0008) -> None:
+    def __init__(self, spin_s: float = 0.0) -> None:
         if not (math.isfinite(spin_s) and spin_s >= 0.0):
             raise ClockError(f"spin_s must be finite and >= 0 (got {spin_s})")
         self._spin_s = spin_s
         self._t0_s: float = time.perf_counter()
+        self._slack_set = False
 
     def now_s(self) -> float:
         """Seconds since the clock was created."""
@@ -98,6 +103,9 @@ class MonotonicClock:
 
     def sleep_until(self, t_s: float) -> None:
         """Sleep until ``spin_s`` before ``t_s``, then spin until ``t_s``; returns at once if it has passed."""
+        if not self._slack_set:
+            self._slack_set = True
+            set_timer_slack(TIMER_SLACK_NS)
         coarse_s = t_s - self._spin_s - self.now_s()
         if coarse_s > 0.0:
             time.sleep(coarse_s)

@@ -5,10 +5,11 @@ command; the FCS time is the state's ``time_usec``; a duplicate state (same ``ti
 plant after its resend timeout) is answered from the cache without a second control step. It never sleeps.
 
 Real time (:class:`RealTimeScheduler`): tick k is due at ``t0 + k * period`` on the clock (absolute
-deadlines, so no drift accumulates). The scheduler sleeps until the tick is due (the real-time clock sleeps
-coarsely, then spins for the last fraction of a millisecond: :class:`fcs.clock.MonotonicClock`). A tick's
-deadline is the next tick's due time; a tick that ends after it is an overrun (fault DEADLINE_OVERRUN), and
-ticks whose due time has already passed are skipped (counted), never run back to back to catch up.
+deadlines, so no drift accumulates). The scheduler sleeps until the tick is due (the real-time clock only
+sleeps, with a 1 us timer slack: :class:`fcs.clock.MonotonicClock`). A tick's deadline is the next tick's due
+time; a tick that ends after it is an overrun (fault DEADLINE_OVERRUN), and ticks whose due time has already
+passed are skipped (counted), never run back to back to catch up. The grid may be moved by less than a period
+between ticks (:meth:`RealTimeScheduler.shift`, the phase lock of :mod:`fcs.phase`); indices never change.
 
 Both record the per-step compute time and (real time) the start-time error in :class:`LoopStats`: counters,
 whole-run statistics (exact maxima, quantiles from 1 µs histograms) and a bounded ring buffer of the most
@@ -106,8 +107,8 @@ class LoopStats:
     def __init__(self, capacity: int = 1024) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1 (got {capacity})")
-        self._compute_s = np.zeros(capacity)
-        self._period_error_s = np.zeros(capacity)
+        self._compute_s = [0.0] * capacity  # lists, not arrays: a numpy item store costs ~9 us more CPU after a sleep
+        self._period_error_s = [0.0] * capacity
         self._capacity = capacity
         self._compute_hist = RunHistogram()
         self._error_hist = RunHistogram()
@@ -140,12 +141,12 @@ class LoopStats:
         """The buffered start-time errors (actual start - due time), oldest first (a copy)."""
         return self._ordered(self._period_error_s)
 
-    def _ordered(self, buf: np.ndarray) -> np.ndarray:
+    def _ordered(self, buf: list[float]) -> np.ndarray:
         n = min(self.steps, self._capacity)
         if self.steps <= self._capacity:
-            return buf[:n].copy()
+            return np.array(buf[:n], dtype=float)
         i = self.steps % self._capacity
-        return np.concatenate([buf[i:], buf[:i]])
+        return np.array(buf[i:] + buf[:i], dtype=float)
 
     def summary(self) -> LoopStatsSummary:
         """Counters and statistics over every step of the run (zeros before the first step)."""
@@ -280,6 +281,21 @@ class RealTimeScheduler:
         if self._t0_s is None:
             raise RuntimeError("RealTimeScheduler.start() was not called")
         return self._t0_s + index * self._period_s
+
+    @property
+    def next_due_s(self) -> float:
+        """Due time of the next tick to wait for (before any skipping :meth:`wait_next_tick` may do)."""
+        return self.due_s(self._next_index)
+
+    def shift(self, offset_s: float) -> None:
+        """Move the whole grid by ``offset_s`` (|offset| < one period; later when positive), between ticks: the
+        phase of the ticks changes, their indices (FCS time) and the period do not."""
+        if self._current is not None:
+            raise RuntimeError("shift() during a tick")
+        if not (math.isfinite(offset_s) and abs(offset_s) < self._period_s):
+            raise ValueError(f"a shift must be finite and shorter than one period (got {offset_s})")
+        self.due_s(0)  # started
+        self._t0_s += offset_s  # type: ignore[operator]
 
     def wait_next_tick(self) -> Tick:
         """Sleep until the next tick is due and return it.

@@ -8,7 +8,9 @@
   steps with the newest state and sends the command (:class:`NewestState`). A lone state more than 1 s ahead of
   the newest is dropped (``time_jumps``); the next one that follows it within 1 s confirms the jump (a stall of
   the FCS or of the plant, lost datagrams) and the FCS re-synchronises to it (``resyncs``, a STATUSTEXT), so
-  no gap can wedge it.
+  no gap can wedge it. A tick receives only on the sockets one ``select`` finds readable; the wall-time
+  housekeeping runs every 10th tick (and on every tick without a step). The tick grid follows the plant's
+  states so they arrive just before each tick (:mod:`fcs.phase`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from fcs.mavlink.telemetry import StatusText
 from fcs.mavlink.sensor_messages import carry_over
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.step.state_source import PlantState, SensorState
+from fcs.phase import LEAD_S, SAMPLES, PhaseLock
+from fcs.tick_parts import TickParts
 
 __all__ = ["FcsRuntime", "NewestState", "spin_select"]
 
@@ -36,6 +40,8 @@ LOGGER = logging.getLogger(__name__)
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
 REALTIME_SIM_BUDGET = 512  # real time: messages per tick from the (pinned) plant: a stall's backlog drains in one tick
 WAIT_SLICE_S = 0.05
+REALTIME_HOUSEKEEPING_TICKS = 10  # real time: the wall-time duties (heartbeat, ground watchdog, reports) at 10 Hz
+TICK_PARTS = ("wait", "poll ground", "poll sim", "step", "answer", "telemetry", "housekeeping", "finish")
 
 
 def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
@@ -183,24 +189,83 @@ class FcsRuntime:
 
         links.on_state = on_state
         LOGGER.info("real time: simulation %s, ground %s", links.sim.url, links.gcs.url)
+        parts = TickParts.from_environment(TICK_PARTS)
+        mark = parts.mark if parts is not None else _no_mark
+        readers = [links.sim, links.gcs]
+        housekeeping_due = 0  # tick index of the next housekeeping
+        phase = PhaseLock(period)
         sched.start()  # tick 0 due one period from now (fcs/scheduler.py)
-        while not self.stop.is_set():
-            tick = sched.wait_next_tick()
-            t_s = tick.index * period
-            links.poll(links.gcs)
-            links.poll(links.sim, REALTIME_SIM_BUDGET)
-            state = newest.take()
-            out = self.app.step(state, t_s)
-            if out is not None:
-                if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions/wire.md WIR-1)
-                    links.send_answer(out)
-                elif state is not None:
-                    links.counters.gated_states += 1
-                links.send_step_telemetry(out)
-            links.housekeeping()
-            overran = sched.finish_tick(tick)
-            self.app.report_overrun(t_s, overran)
-            links.load_permille = int(round(self.stats.last_compute_s / period * 1000.0))
+        try:
+            while not self.stop.is_set():
+                if phase.sampling(due_s := sched.next_due_s):
+                    _follow_plant(phase, sched, clock, links.sim, due_s)
+                tick = sched.wait_next_tick()
+                mark()
+                t_s = tick.index * period
+                readable = _readable(readers)
+                if links.gcs in readable:
+                    links.poll(links.gcs)
+                mark()
+                if links.sim in readable:
+                    links.poll(links.sim, REALTIME_SIM_BUDGET)
+                mark()
+                state = newest.take()
+                if parts is not None:
+                    parts.count("ticks without a new state" if state is None else "ticks with a new state")
+                out = self.app.step(state, t_s)
+                mark()
+                if out is not None:
+                    if self.app.armed_once:  # as in lockstep, no command before the first arm (docs/decisions/wire.md WIR-1)
+                        links.send_answer(out)
+                    elif state is not None:
+                        links.counters.gated_states += 1
+                mark()
+                if out is not None:
+                    links.send_step_telemetry(out)
+                mark()
+                if out is None or tick.index >= housekeeping_due:  # with no step telemetry, every tick
+                    links.housekeeping()
+                    housekeeping_due = tick.index + REALTIME_HOUSEKEEPING_TICKS
+                mark()
+                overran = sched.finish_tick(tick)
+                self.app.report_overrun(t_s, overran)
+                links.load_permille = int(round(self.stats.last_compute_s / period * 1000.0))
+                mark()
+        finally:
+            if parts is not None:
+                parts.counts["phase shifts"] = phase.shifts
+                parts.counts["phase estimates too scattered"] = phase.unsteady
+                parts.write()
+
+
+def _follow_plant(phase: PhaseLock, sched: RealTimeScheduler, clock: Clock, sim: Any, due_s: float) -> None:
+    """Wait (``select``) for the plant's state until the tick due at ``due_s``; from its arrival, the phase lock may
+    move the tick grid (:mod:`fcs.phase`). The rest of the wait is the scheduler's."""
+    timeout_s = due_s - clock.now_s()
+    if timeout_s <= 0.0:
+        return
+    readable, _, _ = select.select([sim], [], [], timeout_s)
+    if not readable:
+        return
+    arrived_s = clock.now_s()
+    shift_s = phase.sample(due_s, due_s - arrived_s)
+    if shift_s is not None and due_s + shift_s > clock.now_s():
+        sched.shift(shift_s)
+        phase.shifts += 1
+        LOGGER.info("real time: tick grid moved %+.2f ms: the plant's states arrived %.2f ms before the tick "
+                    "(median of %d, spread %.2f ms), now %.1f ms", shift_s * 1e3, phase.last_median_s * 1e3,
+                    SAMPLES, phase.last_spread_s * 1e3, LEAD_S * 1e3)
+
+
+def _readable(readers: list[Any]) -> list[Any]:
+    """The endpoints with something to dispatch: a poll's leftovers, or the socket readable now (one ``select``
+    for both, so an empty socket costs no receive call)."""
+    readable, _, _ = select.select(readers, [], [], 0.0)
+    return readable + [r for r in readers if r.pending and r not in readable]
+
+
+def _no_mark() -> None:
+    """Tick parts not measured (:mod:`fcs.tick_parts`)."""
 
 
 class _NoAnswer(Exception):

@@ -1,6 +1,7 @@
 """Clocks: lockstep time from time_usec (never sleeps), fake clock advances instantly."""
 
 import math
+import time
 
 import pytest
 
@@ -52,3 +53,14 @@ def test_monotonic_clock_past_target_returns_at_once() -> None:
     assert clock.now_s() >= t
     with pytest.raises(ClockError):
         MonotonicClock(spin_s=-1.0)
+
+
+def test_monotonic_clock_sleeps_without_spinning() -> None:
+    """The default clock waits in the OS: a 30 ms wait costs the thread well under 1 ms of CPU, and it wakes on
+    time or after (never before)."""
+    clock = MonotonicClock()
+    target = clock.now_s() + 0.03
+    cpu0 = time.thread_time()
+    clock.sleep_until(target)
+    assert clock.now_s() >= target
+    assert time.thread_time() - cpu0 < 0.001
