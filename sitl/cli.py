@@ -43,6 +43,7 @@ from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestEr
 from sitl.link import LinkCounters, PlantEndpoint, sim_url_for_instance
 from sitl.loops import DEFAULT_RESEND_MIN_S, DEFAULT_RESEND_TIMEOUT_S, LoopSettings, run_lockstep, run_realtime
 from sitl.transport import LossyTransport, UdpTransport
+from plumbing.affinity import pin_lockstep
 from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_OUTPUT, EXIT_PORT_BUSY, EXIT_USAGE
 from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.ports import MAX_INSTANCE
@@ -386,6 +387,8 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
         clock = MonotonicClock()
         with stop_on_signals(stop):
             if args.mode == "lockstep":
+                if args.spin_us > 0:  # busy-polling: one run on the machine, the FCS on another core (plumbing/affinity.py)
+                    pin_lockstep("plant", int(url.rsplit(":", 1)[1]))
                 pacer = LockstepPacer(args.speed, clock)
                 run_lockstep(plant, endpoint, queue, settings, pacer, clock, stop, recorder, sensors)
             else:

@@ -28,6 +28,7 @@ from fcs.mavlink.telemetry import StatusText
 from fcs.mavlink.sensor_messages import carry_over
 from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.step.state_source import PlantState, SensorState
+from plumbing.affinity import pin_lockstep
 
 __all__ = ["FcsRuntime", "NewestState", "spin_select"]
 
@@ -148,6 +149,8 @@ class FcsRuntime:
                 links.counters.duplicates += 1
 
         links.on_state = on_state
+        if self.spin_s > 0.0:  # busy-polling: one run on the machine, the plant on another core (plumbing/affinity.py)
+            pin_lockstep("fcs", links.sim.spec.port)
         LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
         readers = [links.sim, links.gcs]
         while not self.stop.is_set():

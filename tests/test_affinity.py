@@ -1,0 +1,54 @@
+"""Lockstep CPU affinity (plumbing/affinity.py): which core each process of a run takes, and when none."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from plumbing import affinity
+from plumbing.ports import instance_ports
+
+
+@pytest.mark.parametrize("instance", [0, 1, 7, 42])
+def test_the_fcs_and_the_plant_of_a_run_take_different_cores_and_instances_spread(instance: int) -> None:
+    port = instance_ports(instance).sim
+    for cores in ({0, 1}, {0, 1, 2, 3}):
+        fcs = affinity.lockstep_core("fcs", port, cores, len(cores))
+        plant = affinity.lockstep_core("plant", port, cores, len(cores))
+        assert fcs in cores and plant in cores and fcs != plant
+    two = {0, 1}
+    neighbour = instance_ports(instance + 1).sim
+    assert affinity.lockstep_core("fcs", port, two, 2) != affinity.lockstep_core("fcs", neighbour, two, 2)
+
+
+def test_nothing_is_pinned_on_one_core_or_when_affinity_was_already_restricted() -> None:
+    port = instance_ports(0).sim
+    assert affinity.lockstep_core("fcs", port, {0}, 1) is None
+    assert affinity.lockstep_core("plant", port, {3}, 4) is None  # taskset, a cgroup: someone chose
+    assert affinity.lockstep_core("fcs", port, {0, 1}, None) is None
+
+
+def test_the_opt_out_and_a_restricted_process_leave_affinity_as_it_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[set[int]] = []
+    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cores: calls.append(set(cores)), raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setenv(affinity.ENV, "1")
+    assert affinity.pin_lockstep("fcs", instance_ports(0).sim) is None and not calls
+    monkeypatch.delenv(affinity.ENV)
+    core = affinity.pin_lockstep("plant", instance_ports(0).sim)
+    assert core is not None and calls == [{core}]
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)  # two of four allowed: restricted
+    assert affinity.pin_lockstep("fcs", instance_ports(0).sim) is None and len(calls) == 1
+
+
+def test_a_refused_pin_runs_unpinned(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(pid: int, cores: set[int]) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setaffinity", refuse, raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.delenv(affinity.ENV, raising=False)
+    assert affinity.pin_lockstep("fcs", instance_ports(0).sim) is None
