@@ -174,21 +174,27 @@ def _frame(sensors: SensorSuite | None, step: int, plant: PlantLike, state: np.n
     return sensors.sample(step, state, plant.state_derivative())
 
 
+TruthRow = tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
 def _integrate(
     plant: PlantLike,
     u_cmd: np.ndarray,
     time_usec: int,
     state: np.ndarray,
     actuator_position: np.ndarray,
-    recorder: StepRecorder | None,
-) -> None:
-    """One 10 ms step; the truth-log row holds the state as sent, the command as the plant applied it and
-    the failures in force during the step."""
+) -> TruthRow:
+    """One 10 ms step; its truth-log row (:meth:`StepRecorder.append`'s arguments, copies): the state as sent,
+    the command as the plant applied it and the failures in force during the step."""
     failure_code = plant.failure_code
     physical = plant.actuator_physical
     plant.step(u_cmd, STEP_S)
-    if recorder is not None:
-        recorder.append(time_usec * 1e-6, state, actuator_position, plant.actuator_command, failure_code, physical)
+    return time_usec * 1e-6, state, actuator_position, plant.actuator_command, failure_code, physical
+
+
+def _record(recorder: StepRecorder | None, row: TruthRow | None) -> None:
+    if row is not None and recorder is not None:
+        recorder.append(*row)
 
 
 def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue, settings: LoopSettings,
@@ -201,7 +207,8 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
     ``resend_timeout_s``); apply failures that arrived meanwhile with an effect
     time <= t_k (NaN or past: at once); integrate one 10 ms step with the command held. Simulation time
     starts with the first answer (the FCS answers only once armed). Ends after ``duration_s`` of simulated
-    time or when ``stop`` is set (between steps or while waiting).
+    time or when ``stop`` is set (between steps or while waiting). Step k's truth-log row is written right after
+    the state of step k + 1 has been sent (while the FCS computes; at the end for the last step).
     """
     counters = endpoint.counters
     total_steps = settings.total_steps
@@ -209,6 +216,7 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
     timer = ResendTimer(settings.resend_min_s, settings.resend_timeout_s)
     started_s = clock.now_s()
     step = 0
+    row: TruthRow | None = None  # the last step's truth-log row, written once the next state is on its way
     while not stop.is_set() and (total_steps is None or step < total_steps):
         time_usec = step * STEP_USEC
         _apply_due(plant, queue, time_usec, counters, sensors)
@@ -219,6 +227,8 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
         endpoint.answer = None
         endpoint.send_state(time_usec, state, actuator_position, _frame(sensors, step, plant, state))
         sent_s = clock.now_s()
+        _record(recorder, row)  # while the FCS computes: off the lockstep's critical path
+        row = None
         attempt = 0
         deadline_s = sent_s + timer.timeout_s(attempt)
         # no poll(0.0) first: the first wait returns at once when something is there, and dispatches the same
@@ -241,10 +251,11 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
             LOGGER.info("simulation time started (first answer received)")
         _apply_due(plant, queue, time_usec, counters, sensors)
         u_cmd = command_from_answer(answer, held_u, settings)
-        _integrate(plant, u_cmd, time_usec, state, actuator_position, recorder)
+        row = _integrate(plant, u_cmd, time_usec, state, actuator_position)
         held_u = u_cmd
         step += 1
         counters.steps = step
+    _record(recorder, row)
     if step > 0:
         counters.run_wall_us = int(round((clock.now_s() - started_s) * 1e6))
     endpoint.expected_time_usec = None
@@ -278,7 +289,9 @@ def run_realtime(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
         if endpoint.answer is not None:
             held_u = command_from_answer(endpoint.answer, held_u, settings)
             endpoint.answer = None
-        _integrate(plant, held_u, time_usec, state, actuator_position, recorder)
+        row = _integrate(plant, held_u, time_usec, state, actuator_position)
+        if recorder is not None:
+            recorder.append(*row)
         step += 1
         counters.steps = step
         ticker.wait_for_tick(step)
