@@ -10,7 +10,9 @@ process's own, taken from what both know: the simulation link's port (instance N
 14560 + 20 N). Slot ``port // 20`` puts the FCS on core ``slot % n`` and the plant on core ``(slot + 1) % n`` of
 the ``n`` cores allowed, so runs of consecutive (or random) instances spread over the cores. Nothing is pinned when
 the machine has one core, when the process's affinity is already restricted (the user, ``taskset``, a container
-quota or a campaign chose), on a platform without ``os.sched_setaffinity``, or when ``VTOL_NO_AFFINITY=1``.
+quota or a campaign chose), when the machine is busy (a one-minute load average of ``cores - 1`` or more: a pinned
+process cannot move to the core another program leaves idle, measured 10-20 % slower at load 13 on 2 cores), on a
+platform without ``os.sched_setaffinity``, or when ``VTOL_NO_AFFINITY=1``.
 """
 
 from __future__ import annotations
@@ -27,13 +29,15 @@ ROLES = {"fcs": 0, "plant": 1}
 _SLOT_STRIDE = 20  # plumbing/ports.py PORT_STRIDE: one slot per instance
 
 
-def lockstep_core(role: str, sim_port: int, allowed: set[int], cpu_count: int | None) -> int | None:
+def lockstep_core(role: str, sim_port: int, allowed: set[int], cpu_count: int | None,
+                  load: float = 0.0) -> int | None:
     """The core ``role`` ("fcs" or "plant") of the run on ``sim_port`` is pinned to, or None to leave it free.
 
-    ``allowed`` is the process's affinity now, ``cpu_count`` the machine's cores: a set narrower than the machine
-    was chosen by someone (left as it is), and one core leaves nothing to choose.
+    ``allowed`` is the process's affinity now, ``cpu_count`` the machine's cores, ``load`` its one-minute load
+    average: a set narrower than the machine was chosen by someone (left as it is), one core leaves nothing to
+    choose, and on a busy machine the kernel places better than a fixed core.
     """
-    if cpu_count is None or cpu_count < 2 or len(allowed) != cpu_count:
+    if cpu_count is None or cpu_count < 2 or len(allowed) != cpu_count or load >= cpu_count - 1:
         return None
     cores = sorted(allowed)
     return cores[(sim_port // _SLOT_STRIDE + ROLES[role]) % len(cores)]
@@ -43,7 +47,8 @@ def pin_lockstep(role: str, sim_port: int) -> int | None:
     """Pin this process as :func:`lockstep_core` says (unless ``VTOL_NO_AFFINITY=1``); the core, or None."""
     if os.environ.get(ENV, "") not in ("", "0") or not hasattr(os, "sched_setaffinity"):
         return None
-    core = lockstep_core(role, sim_port, os.sched_getaffinity(0), os.cpu_count())
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    core = lockstep_core(role, sim_port, os.sched_getaffinity(0), os.cpu_count(), load)
     if core is None:
         return None
     try:

@@ -27,6 +27,9 @@ def test_nothing_is_pinned_on_one_core_or_when_affinity_was_already_restricted()
     assert affinity.lockstep_core("fcs", port, {0}, 1) is None
     assert affinity.lockstep_core("plant", port, {3}, 4) is None  # taskset, a cgroup: someone chose
     assert affinity.lockstep_core("fcs", port, {0, 1}, None) is None
+    assert affinity.lockstep_core("fcs", port, {0, 1}, 2, load=0.5) is not None
+    assert affinity.lockstep_core("fcs", port, {0, 1}, 2, load=1.0) is None  # busy: the kernel places better
+    assert affinity.lockstep_core("fcs", port, {0, 1, 2, 3}, 4, load=2.5) is not None
 
 
 def test_the_opt_out_and_a_restricted_process_leave_affinity_as_it_is(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -34,6 +37,7 @@ def test_the_opt_out_and_a_restricted_process_leave_affinity_as_it_is(monkeypatc
     monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cores: calls.append(set(cores)), raising=False)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.2, 0.2))
     monkeypatch.setenv(affinity.ENV, "1")
     assert affinity.pin_lockstep("fcs", instance_ports(0).sim) is None and not calls
     monkeypatch.delenv(affinity.ENV)
@@ -50,5 +54,6 @@ def test_a_refused_pin_runs_unpinned(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(os, "sched_setaffinity", refuse, raising=False)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.2, 0.2))
     monkeypatch.delenv(affinity.ENV, raising=False)
     assert affinity.pin_lockstep("fcs", instance_ports(0).sim) is None
