@@ -3,6 +3,8 @@
 - lockstep: wait on both sockets (``select``, never a clock sleep); each new state is answered with exactly
   one command (:class:`fcs.scheduler.LockstepScheduler`), duplicates from the cache; states are not answered
   until the FCS has been armed once (simulation time starts at arm) but the ground link is served meanwhile.
+  The wall-time duties (:meth:`FcsLinks.housekeeping`: idle heartbeat, ground watchdog, rejection reports) run
+  at most every HOUSEKEEPING_PERIOD_S, not once per state (~8 us each, a few steps' worth per period).
   A state whose time is neither a re-send nor one period on is dropped (``time_jumps``).
 - real time: absolute 10 ms ticks (:class:`fcs.scheduler.RealTimeScheduler`); each tick drains both sockets,
   steps with the newest state and sends the command (:class:`NewestState`). A lone state more than 1 s ahead of
@@ -37,6 +39,7 @@ LOGGER = logging.getLogger(__name__)
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
 REALTIME_SIM_BUDGET = 512  # real time: messages per tick from the (pinned) plant: a stall's backlog drains in one tick
 WAIT_SLICE_S = 0.05
+HOUSEKEEPING_PERIOD_S = 0.005  # lockstep: links.housekeeping at most this often (its duties are on a 1 s scale)
 
 
 def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
@@ -153,8 +156,12 @@ class FcsRuntime:
             pin_lockstep("fcs", links.sim.spec.port)
         LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
         readers = [links.sim, links.gcs]
+        housekeeping_due_s = 0.0
         while not self.stop.is_set():
-            links.housekeeping()
+            now_s = time.perf_counter()
+            if now_s >= housekeeping_due_s:  # wall-time duties: not before each of ~3 000 states a second
+                links.housekeeping()
+                housekeeping_due_s = now_s + HOUSEKEEPING_PERIOD_S
             readable = [r for r in readers if r.pending]  # a poll's budget left these: no select would tell
             if not readable and self.spin_s > 0.0:
                 readable = spin_select(readers, self.spin_s)

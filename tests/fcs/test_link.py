@@ -8,6 +8,7 @@ import math
 import select
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -298,3 +299,26 @@ def test_badly_signed_frames_from_a_peer_never_heard_are_called_a_wrong_key_at_o
         plant.close()
         station.close()
         ground.close()
+
+
+def test_lockstep_housekeeping_runs_on_its_wall_period_not_once_per_state(rig: Rig) -> None:
+    from fcs.mavlink.runtime import HOUSEKEEPING_PERIOD_S
+
+    calls: list[float] = []
+    housekeeping = rig.links.housekeeping
+
+    def counted() -> None:
+        calls.append(time.perf_counter())
+        housekeeping()
+
+    rig.links.housekeeping = counted  # type: ignore[method-assign]
+    start = time.perf_counter()
+    steps = 200
+    for k in range(steps):
+        rig.plant.sendto(rig.state(k * 10_000), rig.sim_address)
+        assert _time(rig.answer()) == k * 10_000
+    elapsed = time.perf_counter() - start
+    during = len(calls)
+    assert during <= elapsed / HOUSEKEEPING_PERIOD_S + 2 and during < steps
+    time.sleep(0.2)  # idle: the loop wakes on its wait slice and keeps its wall-time duties
+    assert len(calls) > during
