@@ -3,6 +3,8 @@
 - lockstep: wait on both sockets (``select``, never a clock sleep); each new state is answered with exactly
   one command (:class:`fcs.scheduler.LockstepScheduler`), duplicates from the cache; states are not answered
   until the FCS has been armed once (simulation time starts at arm) but the ground link is served meanwhile.
+  The wall-time duties (:meth:`FcsLinks.housekeeping`: idle heartbeat, ground watchdog, rejection reports) run
+  at most every HOUSEKEEPING_PERIOD_S, not once per state (~8 us each, a few steps' worth per period).
   A state whose time is neither a re-send nor one period on is dropped (``time_jumps``).
 - real time: absolute 10 ms ticks (:class:`fcs.scheduler.RealTimeScheduler`); each tick drains both sockets,
   steps with the newest state and sends the command (:class:`NewestState`). A lone state more than 1 s ahead of
@@ -32,6 +34,7 @@ from fcs.scheduler import LockstepScheduler, LoopStats, RealTimeScheduler
 from fcs.step.state_source import PlantState, SensorState
 from fcs.phase import LEAD_S, SAMPLES, PhaseLock
 from fcs.tick_parts import TickParts
+from plumbing.affinity import pin_lockstep
 
 __all__ = ["FcsRuntime", "NewestState", "spin_select"]
 
@@ -42,6 +45,7 @@ REALTIME_SIM_BUDGET = 512  # real time: messages per tick from the (pinned) plan
 WAIT_SLICE_S = 0.05
 REALTIME_HOUSEKEEPING_TICKS = 10  # real time: the wall-time duties (heartbeat, ground watchdog, reports) at 10 Hz
 TICK_PARTS = ("wait", "poll ground", "poll sim", "step", "answer", "telemetry", "housekeeping", "finish")
+HOUSEKEEPING_PERIOD_S = 0.005  # lockstep: links.housekeeping at most this often (its duties are on a 1 s scale)
 
 
 def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
@@ -154,10 +158,16 @@ class FcsRuntime:
                 links.counters.duplicates += 1
 
         links.on_state = on_state
+        if self.spin_s > 0.0:  # busy-polling: one run on the machine, the plant on another core (plumbing/affinity.py)
+            pin_lockstep("fcs", links.sim.spec.port)
         LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
         readers = [links.sim, links.gcs]
+        housekeeping_due_s = 0.0
         while not self.stop.is_set():
-            links.housekeeping()
+            now_s = time.perf_counter()
+            if now_s >= housekeeping_due_s:  # wall-time duties: not before each of ~3 000 states a second
+                links.housekeeping()
+                housekeeping_due_s = now_s + HOUSEKEEPING_PERIOD_S
             readable = [r for r in readers if r.pending]  # a poll's budget left these: no select would tell
             if not readable and self.spin_s > 0.0:
                 readable = spin_select(readers, self.spin_s)
