@@ -17,12 +17,15 @@ from sitl.clock import Clock, LockstepPacer, RealTimeTicker
 from sitl.failure_requests import FailureQueue
 from sitl.link import ActuatorAnswer, LinkCounters, PlantEndpoint, STEP_S, STEP_USEC, denormalise_controls
 from sitl.sensors import SensorFrame, SensorSuite
+from plumbing.step_trace import StepTrace
 
 LOGGER = logging.getLogger(__name__)
 
 DEFAULT_RESEND_TIMEOUT_S = 0.2   # the longest wait before a re-send (backing off from a slow or absent FCS)
 DEFAULT_RESEND_MIN_S = 0.001     # the shortest: a loopback round trip is well below it
 INITIAL_RESEND_S = 0.02          # before the first round trip has been measured
+TRACE_POINTS = ("state ready", "state sent", "answer in", "re-sent")  # lockstep (plumbing/step_trace.py)
+STATE_READY, STATE_SENT, ANSWER_IN, RESENT = range(len(TRACE_POINTS))
 WAIT_SLICE_S = 0.05  # longest single wait on the socket, so a stop request is seen promptly
 
 
@@ -217,6 +220,7 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
     started_s = clock.now_s()
     step = 0
     row: TruthRow | None = None  # the last step's truth-log row, written once the next state is on its way
+    trace = StepTrace.from_environment("plant", TRACE_POINTS)
     while not stop.is_set() and (total_steps is None or step < total_steps):
         time_usec = step * STEP_USEC
         _apply_due(plant, queue, time_usec, counters, sensors)
@@ -225,7 +229,11 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
         actuator_position = np.array(plant.actuator_position, dtype=float)
         endpoint.expected_time_usec = time_usec
         endpoint.answer = None
+        if trace is not None:
+            trace.mark(STATE_READY)
         endpoint.send_state(time_usec, state, actuator_position, _frame(sensors, step, plant, state))
+        if trace is not None:
+            trace.mark(STATE_SENT)
         sent_s = clock.now_s()
         _record(recorder, row)  # while the FCS computes: off the lockstep's critical path
         row = None
@@ -236,10 +244,14 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
             now_s = clock.now_s()
             if now_s >= deadline_s:
                 endpoint.resend_state()
+                if trace is not None:
+                    trace.mark(RESENT)
                 attempt += 1
                 deadline_s = now_s + timer.timeout_s(attempt)
                 continue
             endpoint.poll(min(deadline_s - now_s, WAIT_SLICE_S))
+        if trace is not None:
+            trace.mark(ANSWER_IN)
         answer = endpoint.answer
         if answer is not None and attempt == 0 and step > 0:
             timer.sample(clock.now_s() - sent_s)
@@ -256,6 +268,8 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
         step += 1
         counters.steps = step
     _record(recorder, row)
+    if trace is not None:
+        trace.write()
     if step > 0:
         counters.run_wall_us = int(round((clock.now_s() - started_s) * 1e6))
     endpoint.expected_time_usec = None

@@ -35,6 +35,7 @@ from fcs.step.state_source import PlantState, SensorState
 from fcs.phase import LEAD_S, SAMPLES, PhaseLock
 from fcs.tick_parts import TickParts
 from plumbing.affinity import pin_lockstep
+from plumbing.step_trace import StepTrace
 
 __all__ = ["FcsRuntime", "NewestState", "spin_select"]
 
@@ -46,6 +47,8 @@ WAIT_SLICE_S = 0.05
 REALTIME_HOUSEKEEPING_TICKS = 10  # real time: the wall-time duties (heartbeat, ground watchdog, reports) at 10 Hz
 TICK_PARTS = ("wait", "poll ground", "poll sim", "step", "answer", "telemetry", "housekeeping", "finish")
 HOUSEKEEPING_PERIOD_S = 0.005  # lockstep: links.housekeeping at most this often (its duties are on a 1 s scale)
+TRACE_POINTS = ("state in", "stepped", "answered", "telemetry sent", "waiting")  # lockstep (plumbing/step_trace.py)
+STATE_IN, STEPPED, ANSWERED, TELEMETRY_SENT, WAITING = range(len(TRACE_POINTS))
 
 
 def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
@@ -129,8 +132,11 @@ class FcsRuntime:
         period_ms = self.app.config.control_period_s * 1000.0
 
         period_usec = int(round(self.app.config.control_period_s * 1e6))
+        trace = StepTrace.from_environment("fcs", TRACE_POINTS)
 
         def on_state(state: PlantState | SensorState) -> None:
+            if trace is not None:
+                trace.mark(STATE_IN)
             if not self.app.armed_once:
                 links.counters.gated_states += 1
                 return
@@ -150,10 +156,16 @@ class FcsRuntime:
                 out, fresh = sched.answer(state.time_usec, step)
             except _NoAnswer:
                 return
+            if trace is not None:
+                trace.mark(STEPPED)
             links.send_answer(out)
+            if trace is not None:
+                trace.mark(ANSWERED)
             if fresh:
                 links.load_permille = int(round(self.stats.last_compute_s * 1000.0 / period_ms * 1000.0))
                 links.send_step_telemetry(out)
+                if trace is not None:
+                    trace.mark(TELEMETRY_SENT)
             else:
                 links.counters.duplicates += 1
 
@@ -168,6 +180,8 @@ class FcsRuntime:
             if now_s >= housekeeping_due_s:  # wall-time duties: not before each of ~3 000 states a second
                 links.housekeeping()
                 housekeeping_due_s = now_s + HOUSEKEEPING_PERIOD_S
+            if trace is not None:
+                trace.mark(WAITING)
             readable = [r for r in readers if r.pending]  # a poll's budget left these: no select would tell
             if not readable and self.spin_s > 0.0:
                 readable = spin_select(readers, self.spin_s)
@@ -177,6 +191,8 @@ class FcsRuntime:
                 links.poll(links.gcs)
             if links.sim in readable:
                 links.poll(links.sim)
+        if trace is not None:
+            trace.write()
 
     def run_realtime(self, clock: Clock) -> None:
         """Real time: absolute 10 ms ticks; each tick uses the newest state; no command before the first arm."""
