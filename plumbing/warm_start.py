@@ -190,24 +190,43 @@ def launch(socket_path: str | Path, argv: Sequence[str], *, cwd: str | Path | No
 
 class WarmServer:
     """A server started here (a fresh ``python -m plumbing.warm_start``), ended with :meth:`close` or when this
-    process dies (the server's stdin is a pipe only this process writes)."""
+    process dies (the server's stdin is a pipe only this process writes).
+
+    The constructor waits until the server is ready unless ``wait=False``: the server then imports its modules
+    while its starter goes on, and :meth:`wait_ready` (which :meth:`launch` calls) waits for it."""
 
     def __init__(self, preload: Sequence[str], *, env: dict[str, str] | None = None, cwd: str | Path | None = None,
-                 ready_timeout_s: float = 300.0, log: str | Path | None = None) -> None:
+                 ready_timeout_s: float = 300.0, log: str | Path | None = None, wait: bool = True) -> None:
         self._dir = tempfile.mkdtemp(prefix="vtol-warm-")  # mode 0700: only this user reaches the socket
         self.socket_path = os.path.join(self._dir, "server.sock")
+        self._preload = list(preload)
+        self._ready_deadline = time.monotonic() + ready_timeout_s
+        self._ready_timeout_s = ready_timeout_s
+        self._ready = False
         log_file = open(log if log is not None else os.devnull, "ab")
         with log_file:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "plumbing.warm_start", "--socket", self.socket_path, "--remove-dir", *preload],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log_file, cwd=cwd, env=env,
                 start_new_session=True)
-        ready, _, _ = select.select([self._proc.stdout], [], [], ready_timeout_s)
-        line = self._proc.stdout.readline().decode(errors="replace").strip() if ready else ""
+        if wait:
+            self.wait_ready()
+
+    def wait_ready(self) -> None:
+        """Wait until the server says it is ready (within ``ready_timeout_s`` of its start); raises
+        :class:`WarmStartError` (the server closed) when it does not."""
+        if self._ready:
+            return
+        remaining = max(0.0, self._ready_deadline - time.monotonic())
+        line = ""
+        if self._proc.stdout is not None and not self._proc.stdout.closed:
+            ready, _, _ = select.select([self._proc.stdout], [], [], remaining)
+            line = self._proc.stdout.readline().decode(errors="replace").strip() if ready else ""
         if line != READY:
             self.close()
-            raise WarmStartError(f"the warm start server did not become ready within {ready_timeout_s:g} s "
-                                 f"(preload {list(preload)!r}; said {line!r})")
+            raise WarmStartError(f"the warm start server did not become ready within {self._ready_timeout_s:g} s "
+                                 f"(preload {self._preload!r}; said {line!r})")
+        self._ready = True
 
     @property
     def pid(self) -> int:
@@ -217,7 +236,8 @@ class WarmServer:
         return self._proc.poll() is None
 
     def launch(self, argv: Sequence[str], **options: object) -> WarmChild:
-        """:func:`launch` through this server."""
+        """:func:`launch` through this server (once it is ready)."""
+        self.wait_ready()
         return launch(self.socket_path, argv, **options)  # type: ignore[arg-type]
 
     def close(self, timeout_s: float = STOP_GRACE_S + 10.0) -> None:

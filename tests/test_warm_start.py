@@ -153,3 +153,23 @@ def test_children_stop_when_the_server_ends(tmp_path: Path) -> None:
     finally:
         os.close(read)
         os.close(write)
+
+
+def test_a_server_not_waited_for_is_ready_at_its_first_launch(tmp_path: Path) -> None:
+    """``wait=False``: the constructor returns at once, the server imports meanwhile, ``launch`` waits for it."""
+    (tmp_path / "warm_probe.py").write_text(PROGRAM)
+    (tmp_path / "warm_probe_preloaded.py").write_text("import time\ntime.sleep(1.0)\n")
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    with warm_start.WarmServer(["warm_probe_preloaded"], env=env, cwd=tmp_path, ready_timeout_s=60.0,
+                               wait=False) as srv:
+        child, log = _launch(srv, tmp_path, "exit", "3")
+        assert child.wait(timeout=30) == 3 and "preloaded True" in log.read_text()
+        srv.wait_ready()  # ready once: a second wait returns at once
+
+
+def test_a_server_that_cannot_preload_is_refused_when_waited_for(tmp_path: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    srv = warm_start.WarmServer(["no_such_module_here"], env=env, cwd=tmp_path, ready_timeout_s=60.0, wait=False)
+    with pytest.raises(warm_start.WarmStartError, match="did not become ready"):
+        srv.wait_ready()
+    assert not srv.alive() and not Path(srv.socket_path).parent.exists()

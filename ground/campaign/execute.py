@@ -1,7 +1,10 @@
 """Running a campaign's runs on dask.distributed, writing each result as it arrives.
 
-By default a ``LocalCluster`` on 127.0.0.1 with one single-threaded worker process per core (``--workers N``
-to change it); ``--scheduler tcp://HOST:PORT`` uses an existing cluster (``dask scheduler`` / ``dask worker``,
+By default a ``LocalCluster`` in this process with one single-threaded worker per core (``--workers N`` to
+change it): its workers are threads of the campaign's process, since a task only starts a ``vtol-sim run`` and
+waits on it, and the runs' processes are forked by one warm start server that this process starts before it
+imports dask (:func:`ground.campaign.task.start_warm_server`); a stopped campaign stops the runs they fly
+(:func:`ground.campaign.task.stop_runs`). ``--scheduler tcp://HOST:PORT`` uses an existing cluster (``dask scheduler`` / ``dask worker``,
 on one machine or several). Every port is chosen by the system (the scheduler's, the workers'); the dashboard
 is off unless asked for, and then on a free port too. One task per run (:func:`ground.campaign.task.execute_run`);
 a run that fails or times out is a row with its error, and a task lost with its worker is a failed row too.
@@ -28,7 +31,7 @@ from typing import TYPE_CHECKING, Callable, Iterable, Iterator, TextIO
 from ground.campaign.output import CampaignOutputError, output_errors, write_bytes, write_text
 from ground.campaign.plan import PlannedRun
 from ground.campaign.results import ROW_NAME, make_row, read_rows, write_row, write_table
-from ground.campaign.task import RunResult, RunTask, execute_run
+from ground.campaign.task import RunResult, RunTask, accept_runs, execute_run, start_warm_server, stop_runs
 from ground.cli import InterruptFlag, Interrupted, signals_interrupt
 
 if TYPE_CHECKING:
@@ -129,6 +132,8 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
     def flush() -> None:
         write_table(out_dir, [rows[run.run_id] for run in runs if run.run_id in rows])
 
+    if to_fly and options.scheduler is None and not options.cold_start:
+        start_warm_server()  # the workers are threads of this process (connect): it imports while dask starts
     if to_fly:
         import distributed  # noqa: F401 - here, before while_flying's thread imports anything (connect's import)
     if while_flying is not None:
@@ -142,7 +147,6 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
         try:
             if to_fly:
                 with connect(options, stderr) as client:
-                    flush()
                     _fly(client, to_fly, out_dir, options, rows, flush, bar, received)
         except Interrupted as exc:
             interrupted = True
@@ -163,7 +167,8 @@ def execute(runs: list[PlannedRun], out_dir: Path, options: ExecuteOptions, *, l
 def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, options: ExecuteOptions,
          rows: dict[str, dict[str, object]], flush: Callable[[], None], bar: "tqdm.tqdm",
          received: InterruptFlag) -> None:
-    """Submit one task per run; store each result as it completes, the bar's counts following every row."""
+    """Submit one task per run, then write the first table while they fly; store each result as it completes,
+    the bar's counts following every row."""
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]  # task keys unique on a shared scheduler, also across resumes
@@ -174,6 +179,7 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
         future = client.submit(execute_run, task, key=f"vtol-run-{run.run_id}-{token}", pure=False)
         submitted.append(future)
         run_of[future.key] = run
+    flush()
     flushed = time.monotonic()
     try:
         for future in as_completed(submitted, loop=client.loop):
@@ -233,10 +239,14 @@ def connect(options: ExecuteOptions, stderr: TextIO) -> Iterator["distributed.Cl
                 raise ConnectionError(f"no worker joined scheduler {options.scheduler} within {WORKER_WAIT_S:g} s") \
                     from None
         else:
+            # The workers are threads of this process: a task only waits on its `vtol-sim run` (task.py), and
+            # no worker process has to start and import dask and the task's modules again.
+            accept_runs()
             cluster = stack.enter_context(LocalCluster(
-                n_workers=options.workers or local_workers(), threads_per_worker=1, processes=True, host="127.0.0.1",
-                scheduler_port=0, dashboard_address=":0" if options.dashboard else None, silence_logs=logging.ERROR))
+                n_workers=options.workers or local_workers(), threads_per_worker=1, processes=False,
+                dashboard_address=":0" if options.dashboard else None, silence_logs=logging.ERROR))
             client = stack.enter_context(Client(cluster, set_as_default=False))
+            stack.callback(stop_runs)  # first on the way out: a stopped campaign's runs stop with it
         if options.dashboard:
             print(f"dashboard: {client.dashboard_link}", file=stderr)
         yield client

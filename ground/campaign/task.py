@@ -14,7 +14,8 @@ The subprocess runs in its own session and is sent SIGTERM when the worker threa
 the same way (SIGTERM, then SIGKILL) and reported as ``timeout``.
 
 Warm start: each worker process keeps one warm start server (:mod:`plumbing.warm_start`, started on its first
-run as a fresh process, never a fork of the multithreaded worker) that has imported ``vtol-sim``, the plant and
+run as a fresh process, never a fork of the multithreaded worker; a local campaign, whose workers are threads of
+its own process, starts it before its cluster: :func:`start_warm_server`) that has imported ``vtol-sim``, the plant and
 the FCS and loaded their kernels (``ground.launch.WARM_PRELOAD``). A run's ``vtol-sim run`` is a fresh fork of it,
 and so are its plant and FCS (``VTOL_WARM_START`` in its environment; ``ground.procs.Supervisor``): the same
 command lines, files, keys and instances as the cold path, without their start-ups. The server ends with its
@@ -50,7 +51,8 @@ from plumbing.exits import EXIT_CHECK, EXIT_PORT_BUSY
 from ground.launch import WARM_PRELOAD
 from ground.procs import child_env
 
-__all__ = ["RunTask", "RunResult", "execute_run", "remove_stale_work", "STATUSES", "KEEP_CHOICES", "CLASH_ATTEMPTS",
+__all__ = ["RunTask", "RunResult", "execute_run", "remove_stale_work", "start_warm_server", "stop_runs",
+           "accept_runs", "STATUSES", "KEEP_CHOICES", "CLASH_ATTEMPTS",
            "WORK_PREFIX"]
 
 STATUSES = ("ok", "check_failed", "failed", "timeout")
@@ -70,6 +72,9 @@ _REPO_ROOT = Path(__file__).resolve().parents[2]
 LOG = logging.getLogger(__name__)
 _warm_lock = threading.Lock()
 _warm_server: warm_start.WarmServer | None = None
+_runs_lock = threading.Lock()
+_runs: dict[int, "subprocess.Popen | warm_start.WarmChild"] = {}  # pid -> the vtol-sim run a task waits on
+_stopping = threading.Event()  # set by stop_runs: no further run starts in this process until accept_runs
 
 
 @dataclass(frozen=True)
@@ -254,27 +259,73 @@ def _die_with_parent() -> Callable[[], None] | None:
     return hook
 
 
-def _server() -> warm_start.WarmServer | None:
-    """This worker's warm start server, started on first use (again if it died); None if it cannot start."""
+def start_warm_server() -> None:
+    """Start this process's warm start server now without waiting for it (it imports while the caller goes on:
+    a local campaign calls this before it imports dask and starts its cluster, whose workers run in this process);
+    nothing if one runs already, or when :data:`warm_start.COLD_ENV` asks for fresh processes."""
+    if not warm_start.cold_start_requested():
+        _server(wait=False)
+
+
+def _server(wait: bool = True) -> warm_start.WarmServer | None:
+    """This process's warm start server, started on first use (again if it died), ready unless ``not wait``;
+    None if it cannot start."""
     global _warm_server
     with _warm_lock:
         if _warm_server is not None and not _warm_server.alive():
             _warm_server.close()
             _warm_server = None
-        if _warm_server is None:
-            try:
-                _warm_server = warm_start.WarmServer(WARM_PRELOAD, env=_child_env(), cwd=_REPO_ROOT)
+        try:
+            if _warm_server is None:
+                _warm_server = warm_start.WarmServer(WARM_PRELOAD, env=_child_env(), cwd=_REPO_ROOT, wait=False)
                 atexit.register(_warm_server.close)  # its socket's directory too (its stdin's EOF ends it anyway)
-            except OSError as exc:
-                LOG.warning("no warm start on this worker (%s): its runs start their processes afresh", exc)
-                return None
+            if wait:
+                _warm_server.wait_ready()
+        except OSError as exc:
+            LOG.warning("no warm start on this worker (%s): its runs start their processes afresh", exc)
+            _warm_server = None
         return _warm_server
 
 
+def accept_runs() -> None:
+    """Let tasks of this process start runs again (after :func:`stop_runs`)."""
+    _stopping.clear()
+
+
+def stop_runs() -> None:
+    """SIGTERM to every ``vtol-sim run`` the tasks of this process fly (each stops its plant and FCS, and its task
+    ends as it does), and no further run starts until :func:`accept_runs`: what ends the runs of workers that are
+    threads of this process (a local campaign's, ground/campaign/execute.py) when the campaign stops."""
+    with _runs_lock:
+        _stopping.set()
+        pids = list(_runs)
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+
+
 def _run(argv: list[str], log_path: Path, timeout_s: float, warm: bool = False) -> tuple[int | None, bool]:
-    """Run ``argv`` (output to ``log_path``), forked by this worker's warm start server if ``warm``; its exit
-    code and whether it was stopped for its time budget."""
+    """Run ``argv`` (output to ``log_path``), forked by this process's warm start server if ``warm``; its exit
+    code and whether it was stopped for its time budget (a run not started after :func:`stop_runs`: exit code
+    None)."""
     server = _server() if warm and not warm_start.cold_start_requested() else None
+    with _runs_lock:
+        if _stopping.is_set():
+            return None, False
+        proc = _start(argv, log_path, server)
+        _runs[proc.pid] = proc
+    try:
+        return _wait(proc, timeout_s)
+    finally:
+        with _runs_lock:
+            _runs.pop(proc.pid, None)
+
+
+def _start(argv: list[str], log_path: Path, server: warm_start.WarmServer | None,
+           ) -> "subprocess.Popen | warm_start.WarmChild":
+    """``argv`` started, output to ``log_path``: forked by ``server``, or afresh (no server, or it refused)."""
     with open(log_path, "wb") as log:
         proc: subprocess.Popen | warm_start.WarmChild | None = None
         if server is not None:
@@ -289,6 +340,11 @@ def _run(argv: list[str], log_path: Path, timeout_s: float, warm: bool = False) 
             proc = subprocess.Popen(argv, cwd=_REPO_ROOT, env=_child_env(), stdin=subprocess.DEVNULL, stdout=log,
                                     stderr=subprocess.STDOUT, start_new_session=True,
                                     preexec_fn=_die_with_parent())
+    return proc
+
+
+def _wait(proc: "subprocess.Popen | warm_start.WarmChild", timeout_s: float) -> tuple[int | None, bool]:
+    """Its exit code and whether it was stopped for its time budget (``timeout_s``)."""
     try:
         return proc.wait(timeout=timeout_s), False
     except subprocess.TimeoutExpired:
