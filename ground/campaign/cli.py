@@ -19,6 +19,7 @@ This module imports nothing heavy at import time: ``vtol-sim run`` builds its pa
 from __future__ import annotations
 
 import argparse
+import gc
 import shutil
 import sys
 from pathlib import Path
@@ -66,6 +67,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace, stderr: TextIO | None = None) -> int:
     """Run ``vtol-sim campaign``; returns the exit code."""
+    stderr = sys.stderr if stderr is None else stderr  # the stream of the call, not of the import
+    try:
+        return _main(args, stderr)
+    finally:
+        # What is left of a campaign is its process's end: Python's finalization would run its garbage collections
+        # over the ~180 000 objects dask, pandas, matplotlib and scipy hold (3.2-4.0 s on the shared 2-core
+        # machine, 0.4 s frozen). They are alive until the end anyway; frozen, the system takes them back.
+        gc.freeze()
+
+
+def _main(args: argparse.Namespace, stderr: TextIO) -> int:
     from ground.acm import AcmError
     from ground.campaign.execute import ExecuteOptions, execute
     from ground.campaign.output import CampaignOutputError, atomic_write
@@ -75,8 +87,6 @@ def main(args: argparse.Namespace, stderr: TextIO | None = None) -> int:
     from ground.campaign.spec import CampaignError, load_campaign
     from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_OK, EXIT_OUTPUT, EXIT_USAGE
     from ground.outdir import OutDirError, OutDirLock, OutDirLocked
-
-    stderr = sys.stderr if stderr is None else stderr  # the stream of the call, not of the import
 
     out_dir: Path = args.out.resolve()
     try:
