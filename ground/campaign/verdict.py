@@ -99,20 +99,33 @@ def _wilson(ok: int, runs: int) -> list[float] | None:
     return [max(0.0, centre - half), min(1.0, centre + half)]
 
 
-def _paired(frame: "pandas.DataFrame", column: str, allocator: str, reference: str) -> tuple["numpy.ndarray", int]:
-    """The differences allocator - reference over the draws both flew, in PAIR_KEYS order; and how many pairs were
-    dropped because a value is missing."""
-    import numpy as np
-
+def _pairs(frame: "pandas.DataFrame", allocator: str, reference: str, columns: Sequence[str]) -> "pandas.DataFrame":
+    """The draws both ``allocator`` and ``reference`` flew, in PAIR_KEYS order: each of ``columns`` (those of the
+    frame) for the allocator and, as ``COLUMN.ref``, for the reference. The pairing is the same for every column:
+    one merge serves all of a verdict's metrics."""
     flown = frame[frame["status"].isin(FLOWN)]
     keys = list(PAIR_KEYS)
-    mine = flown[flown["allocator"] == allocator][keys + [column]]
-    ref = flown[flown["allocator"] == reference][keys + [column]]
-    pairs = mine.merge(ref, on=keys, suffixes=("", ".ref")).sort_values(keys, kind="stable")
+    read = keys + [c for c in dict.fromkeys(columns) if c in frame.columns and c not in PAIR_KEYS]
+    mine = flown[flown["allocator"] == allocator][read]
+    ref = flown[flown["allocator"] == reference][read]
+    return mine.merge(ref, on=keys, suffixes=("", ".ref")).sort_values(keys, kind="stable")
+
+
+def _differences(pairs: "pandas.DataFrame", column: str) -> tuple["numpy.ndarray", int]:
+    """The differences allocator - reference of ``column`` over :func:`_pairs`; and how many pairs were dropped
+    because a value is missing."""
+    import numpy as np
+
     values = pairs[[column, column + ".ref"]].astype(float)
     complete = values.notna().all(axis=1)
     d = (values[column] - values[column + ".ref"])[complete].to_numpy(dtype=float)
     return np.asarray(d), int((~complete).sum())
+
+
+def _paired(frame: "pandas.DataFrame", column: str, allocator: str, reference: str) -> tuple["numpy.ndarray", int]:
+    """The differences allocator - reference over the draws both flew, in PAIR_KEYS order; and how many pairs were
+    dropped because a value is missing."""
+    return _differences(_pairs(frame, allocator, reference, [column]), column)
 
 
 def _compare(d: "numpy.ndarray", n_missing: int, seed: int) -> dict[str, object]:
@@ -184,11 +197,19 @@ def verdict(frame: "pandas.DataFrame", *, campaign: str, allocators: Sequence[st
         values = rows[column].dropna().astype(float) if column in rows else []
         return float(np.median(values)) if len(values) else None
 
-    def figures(rows: "pandas.DataFrame", m: Metric, allocator: str) -> dict[str, object]:
-        mine = rows[(rows["allocator"] == allocator) & rows["status"].isin(FLOWN)]
-        entry: dict[str, object] = {"median": median(mine, m.column)}
+    # The selections every metric reads, made once: the rows of all ACMs (None) and of each, the flown rows of
+    # each allocator there, and the pairs of each allocator with the reference (one merge for all the metrics).
+    subsets = {None: frame, **{acm: frame[frame["acm"] == acm] for acm in acms}}
+    columns = [m.column for m in chosen]
+    mine = {(acm, a): rows[(rows["allocator"] == a) & rows["status"].isin(FLOWN)]
+            for acm, rows in subsets.items() for a in allocators}
+    pairs = {(acm, a): _pairs(rows, a, reference, columns)
+             for acm, rows in subsets.items() for a in allocators if a != reference}
+
+    def figures(acm: str | None, m: Metric, allocator: str) -> dict[str, object]:
+        entry: dict[str, object] = {"median": median(mine[acm, allocator], m.column)}
         if allocator != reference:
-            paired = _paired(rows, m.column, allocator, reference) if m.column in rows else (np.zeros(0), 0)
+            paired = _differences(pairs[acm, allocator], m.column) if m.column in frame else (np.zeros(0), 0)
             entry.update(_compare(*paired, seed))
         return entry
 
@@ -197,8 +218,8 @@ def verdict(frame: "pandas.DataFrame", *, campaign: str, allocators: Sequence[st
     for m in chosen:
         per_allocator = {}
         for allocator in allocators:
-            pooled = figures(frame, m, allocator)
-            per_acm = {acm: figures(frame[frame["acm"] == acm], m, allocator) for acm in acms}
+            pooled = figures(None, m, allocator)
+            per_acm = {acm: figures(acm, m, allocator) for acm in acms}
             pooled["per_acm"] = per_acm
             per_allocator[allocator] = pooled
             if allocator != reference:

@@ -299,3 +299,18 @@ def test_two_failures_of_one_label_pair_by_their_draw_not_crosswise() -> None:
     entry = tree["results"]["theta.rms"]["ca2"]
     assert entry["n_pairs"] == 2  # a cross product would make 4, with differences -0.19 and 0.21
     assert entry["paired_median_difference"] == pytest.approx(0.015, abs=1e-12)
+
+
+def test_a_value_missing_in_one_metric_leaves_the_pairs_of_the_others() -> None:
+    """The pairing is made once for every metric (verdict._pairs): a value missing in one column drops that pair
+    there only; a run not flown drops its pair from every metric."""
+    frame = table()
+    ca2 = frame["allocator"] == "ca2"
+    frame.loc[ca2 & (frame["seed"] == 0), COLUMN] = math.nan
+    frame.loc[ca2 & (frame["seed"] == 1), "status"] = "timeout"
+    results = compute(frame)["results"]
+    theta, iterations = results["theta.rms"]["ca2"], results["ca_iterations"]["ca2"]
+    assert (theta["n_pairs"], theta["n_missing"]) == (8, 1)
+    assert (iterations["n_pairs"], iterations["n_missing"]) == (9, 0)
+    assert iterations["paired_median_difference"] == 0.0 and iterations["wilcoxon_p"] is None
+    assert theta["per_acm"]["acm1"]["n_pairs"] == 8 and iterations["per_acm"]["acm1"]["n_pairs"] == 9
