@@ -4,8 +4,8 @@ By default a ``LocalCluster`` in this process with one single-threaded worker pe
 change it): its workers are threads of the campaign's process, since a task only starts a ``vtol-sim run`` and
 waits on it, and the runs' processes are forked by one warm start server that this process starts before it
 imports dask (:func:`ground.campaign.task.start_warm_server`); a stopped campaign stops the runs they fly
-(:func:`ground.campaign.task.stop_runs`). ``--scheduler tcp://HOST:PORT`` uses an existing cluster (``dask scheduler`` / ``dask worker``,
-on one machine or several). Every port is chosen by the system (the scheduler's, the workers'); the dashboard
+(:func:`ground.campaign.task.stop_runs`). ``--scheduler tcp://HOST:PORT`` uses an existing cluster
+(``dask scheduler`` / ``dask worker``, on one machine or several). Every port is chosen by the system (the scheduler's, the workers'); the dashboard
 is off unless asked for, and then on a free port too. One task per run (:func:`ground.campaign.task.execute_run`);
 a run that fails or times out is a row with its error, and a task lost with its worker is a failed row too.
 
