@@ -5,8 +5,8 @@ change it): its workers are threads of the campaign's process, since a task only
 waits on it, and the runs' processes are forked by one warm start server that this process starts before it
 imports dask (:func:`ground.campaign.task.start_warm_server`); a stopped campaign stops the runs they fly
 (:func:`ground.campaign.task.stop_runs`). ``--scheduler tcp://HOST:PORT`` uses an existing cluster
-(``dask scheduler`` / ``dask worker``, on one machine or several). Every port is chosen by the system (the scheduler's, the workers'); the dashboard
-is off unless asked for, and then on a free port too. One task per run (:func:`ground.campaign.task.execute_run`);
+(``dask scheduler`` / ``dask worker``, on one machine or several). Every port is chosen by the system (the
+scheduler's, the workers'); the dashboard is off unless asked for, and then on a free port too. One task per run (:func:`ground.campaign.task.execute_run`);
 a run that fails or times out is a row with its error, and a task lost with its worker is a failed row too.
 
 ``DIR/runs/RUN_ID/`` always holds ``command.txt`` (the ``vtol-sim run`` command that reproduces the run) and
