@@ -349,25 +349,26 @@ class LinkEndpoint(Closing):
         for packet in packets:
             if verifier is not None:
                 bad_before = verifier.rx.bad_signature
-                if not verifier.check(packet):  # its stream moves once every check passed
+                screened = verifier.screen(packet)  # its stream moves once every check passed (advance below)
+                if screened is None:
                     self._count_refused_heartbeat(packet, verifier.rx.bad_signature > bad_before)
                     continue
             v2 = packet[0] == _MAVLINK2_MAGIC  # else MAVLink 1 (split_packets takes only the two magics)
             if ((packet[5], packet[6]) if v2 else (packet[3], packet[4])) != (FCS_SYSID, FCS_COMPID):
                 self._foreign += 1
                 continue
-            if self._peer != addr and self._peer is not None and (
-                    verifier is None or time.monotonic() - self._fcs_heard_s < self._repin_silence_s):
-                # pinned at the FCS's first packet; a signed one re-pins only once the old address is silent
-                self._foreign += 1
-                continue
-            if verifier is not None and not verifier.commit(packet):
-                continue
-            if self._peer != addr:
+            if addr != self._peer:
+                if self._peer is not None and (
+                        verifier is None or time.monotonic() - self._fcs_heard_s < self._repin_silence_s):
+                    # pinned at the FCS's first packet; a signed one re-pins only once the old address is silent
+                    self._foreign += 1
+                    continue
                 if self._peer is not None:
                     LOG.warning("FCS re-pinned from %s to %s by a signed packet", self._peer, addr)
                 self._peer = addr
-            if verifier is None and v2 and packet[2] & _IFLAG_SIGNED:
+            if verifier is not None:
+                verifier.advance(*screened)  # nothing moved a stream since its screen: this packet's is still fresh
+            elif v2 and packet[2] & _IFLAG_SIGNED:
                 self._fcs_signs = True
             accepted.append(packet)
         if not accepted:
@@ -378,15 +379,15 @@ class LinkEndpoint(Closing):
             tap.write_records(timestamp_us, accepted)
         self._fcs_heard_s = time.monotonic()
         latest = self._latest
-        observe = self._seq.observe
+        seqs: list[int] = []
         for packet in accepted:
             if packet[0] == _MAVLINK2_MAGIC:
                 msgid = packet[7] | (packet[8] << 8) | (packet[9] << 16)
-                observe(FCS_SYSID, FCS_COMPID, packet[4])
+                seqs.append(packet[4])
                 payload_offset = 10
             else:
                 msgid = packet[5]
-                observe(FCS_SYSID, FCS_COMPID, packet[2])
+                seqs.append(packet[2])
                 payload_offset = 6
             if msgid in _TIME_BOOT_MS_IDS:
                 # MAVLink 2 trims trailing zero bytes: pad before reading time_boot_ms (the first 4 bytes)
@@ -395,13 +396,16 @@ class LinkEndpoint(Closing):
                 if time_us > self._fcs_time_us:
                     self._fcs_time_us = time_us
             if msgid in _CONTROL_IDS:
+                self._seq.observe_all(FCS_SYSID, FCS_COMPID, seqs)  # counted before a waiter is woken
+                seqs = []
                 self._handle_control(packet, FCS_SYSID, FCS_COMPID)
             elif msgid in _NAME_SLICES:
                 lo, hi = _NAME_SLICES[msgid]
-                payload = packet[payload_offset:payload_offset + packet[1]]
-                latest[(msgid, payload[lo:hi].rstrip(b"\x00"))] = packet
+                name = packet[payload_offset + lo:payload_offset + min(hi, packet[1])].rstrip(b"\x00")
+                latest[(msgid, name)] = packet
             else:
                 latest[(msgid, b"")] = packet
+        self._seq.observe_all(FCS_SYSID, FCS_COMPID, seqs)
 
     def _count_refused_heartbeat(self, packet: bytes, bad_signature: bool) -> None:
         """Count an FCS HEARTBEAT the signature check refused: signed with another key (``bad_signature``), or not

@@ -163,21 +163,27 @@ class SequenceTracker:
 
     def observe(self, sysid: int, compid: int, seq: int) -> int:
         """Account one packet; return the number of packets found lost just before it."""
-        self.packets += 1
+        return self.observe_all(sysid, compid, (seq,))
+
+    def observe_all(self, sysid: int, compid: int, seqs: Sequence[int]) -> int:
+        """Account packets of one source, in order (a datagram's: one call); return the packets found lost."""
+        if not seqs:
+            return 0
         key = (sysid, compid)
-        if key not in self._last_seq:
-            self._last_seq[key] = seq  # first packet of that source: no gap to count
-            return 0
-        last = self._last_seq[key]
-        self._last_seq[key] = seq
-        gap = (seq - last - 1) & 0xFF
-        if gap == 0:
-            return 0
-        if gap > 128:
-            self.out_of_order += 1
-            return 0
-        self.lost += gap
-        return gap
+        last = self._last_seq.get(key)
+        found = 0
+        for seq in seqs:
+            if last is not None:
+                gap = (seq - last - 1) & 0xFF
+                if gap > 128:
+                    self.out_of_order += 1
+                else:
+                    found += gap
+            last = seq  # the first packet of a source has no gap to count
+        self._last_seq[key] = last
+        self.packets += len(seqs)
+        self.lost += found
+        return found
 
 
 class TlogWriter(Closing):

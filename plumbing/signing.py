@@ -113,6 +113,7 @@ class Verifier:
         self.rx = SigningCounters()
         self._streams: dict[tuple[int, int, int], int] = {}
         self._wall_s = wall_s
+        self._keyed = hashlib.sha256(key)  # copied per packet: the key is hashed in once, not per packet
 
     def accept(self, packet: bytes) -> bool:
         """Whether one whole packet (header to signature) is signed with the key and not a replay (its stream
@@ -121,13 +122,29 @@ class Verifier:
 
     def check(self, packet: bytes) -> bool:
         """Whether one whole packet is signed with the key and fresh; changes no stream."""
+        return self.screen(packet) is not None
+
+    def screen(self, packet: bytes) -> tuple[tuple[int, int, int], int] | None:
+        """:meth:`check` giving what :meth:`advance` needs of a packet that passed: its stream (sysid, compid,
+        link id) and timestamp; None (counted) for one that did not."""
         if packet[0] != MAGIC_V2 or not packet[2] & IFLAG_SIGNED or len(packet) < 25:
             self.rx.unsigned += 1
-            return False
-        if hashlib.sha256(self.key + packet[:-6]).digest()[:6] != packet[-6:]:
+            return None
+        digest = self._keyed.copy()
+        digest.update(packet[:-6])
+        if digest.digest()[:6] != packet[-6:]:
             self.rx.bad_signature += 1
-            return False
-        return self._fresh(packet)
+            return None
+        stream = (packet[5], packet[6], packet[-13])
+        stamp = int.from_bytes(packet[-12:-6], "little")
+        if not fresh_timestamp(self._streams, stream, stamp, self._local_timestamp, self.rx):
+            return None
+        return stream, stamp
+
+    def advance(self, stream: tuple[int, int, int], stamp: int) -> None:
+        """Move ``stream`` to ``stamp``, as :meth:`screen` gave them for a packet kept since (no stream moved in
+        between: :meth:`commit` checks again where one may have)."""
+        self._streams[stream] = stamp
 
     def commit(self, packet: bytes) -> bool:
         """Advance a checked packet's stream to its timestamp, if still fresh (a packet checked twice is not)."""
@@ -138,5 +155,7 @@ class Verifier:
 
     def _fresh(self, packet: bytes) -> bool:
         return fresh_timestamp(self._streams, (packet[5], packet[6], packet[-13]),
-                               int.from_bytes(packet[-12:-6], "little"),
-                               lambda: mavutil_timestamp(self._wall_s()), self.rx)
+                               int.from_bytes(packet[-12:-6], "little"), self._local_timestamp, self.rx)
+
+    def _local_timestamp(self) -> int:
+        return mavutil_timestamp(self._wall_s())

@@ -144,3 +144,23 @@ def test_a_signed_run_writes_private_files(tmp_path) -> None:  # type: ignore[no
     finally:
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o600 and stat.S_IMODE(meta_path(path).stat().st_mode) == 0o600
+
+
+def test_screen_and_advance_decide_as_check_and_commit() -> None:
+    wall = Wall(T0)
+    screened, checked = signing.Verifier(KEY, wall_s=wall), signing.Verifier(KEY, wall_s=wall)
+    fresh = wire.Codec(1, 25, key=KEY, wall_s=wall)
+    old = wire.Codec(1, 26, key=KEY, wall_s=Wall(T0 - 61.0)).encode(*HB)     # a new stream too far behind
+    wrong = wire.Codec(1, 25, key=bytes(32), wall_s=wall).encode(*HB)       # another key
+    unsigned = wire.Codec(1, 25, wall_s=wall).encode(*HB)
+    first = fresh.encode(*HB)
+    packets = [first, first, fresh.encode(*HB), old, wrong, unsigned, fresh.encode(*HB), first]
+    for packet in packets:
+        got = screened.screen(packet)
+        assert (got is not None) == checked.check(packet)
+        if got is not None:
+            assert got == ((packet[5], packet[6], packet[-13]), _stamp(packet))
+            screened.advance(*got)
+            assert checked.commit(packet)
+    assert screened.rx == checked.rx and screened.rx.replayed == 3 and screened.rx.bad_signature == 1
+    assert screened._streams == checked._streams

@@ -152,3 +152,21 @@ def test_sequence_gaps_count_lost_packets() -> None:
     tracker.observe(2, 1, 100)  # another source starts its own count
     tracker.observe(2, 1, 102)
     assert tracker.lost == 6 and tracker.packets == 10
+
+
+def test_observe_all_counts_a_datagram_as_observe_counts_its_packets_one_by_one() -> None:
+    import random
+
+    rng = random.Random(7)
+    batched, single = SequenceTracker(), SequenceTracker()
+    seq = 0
+    for _ in range(300):
+        seqs = []
+        for _ in range(rng.randint(0, 20)):
+            seq = (seq + rng.choice([1, 1, 1, 2, 5, 0, 200, 129, 128])) & 0xFF  # in order, gaps, repeats, jumps back
+            seqs.append(seq)
+        source = rng.choice([(1, 1), (1, 2)])
+        found = batched.observe_all(*source, seqs)
+        assert found == sum(single.observe(*source, s) for s in seqs)
+    assert (batched.lost, batched.out_of_order, batched.packets) == (single.lost, single.out_of_order, single.packets)
+    assert batched.lost > 0 and batched.out_of_order > 0
