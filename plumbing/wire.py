@@ -248,6 +248,7 @@ class Codec:
         self._senders: dict[type, tuple[Callable[[tuple[Any, ...]], bytes], bytes, bytes]] = {}
         self._ids = bytes((sysid, compid))
         self._incompat_flags = IFLAG_SIGNED if key is not None else 0
+        self._keyed = sha256(key) if key is not None else None  # copied per frame signed: the key hashed in once
 
     def codec(self, msgid: int) -> MessageCodec | None:
         """The :class:`MessageCodec` of ``msgid`` (built on first use), None for an id the dialect lacks."""
@@ -288,26 +289,28 @@ class Codec:
         header = _HEADER_V2_CORE.pack
         crc_pack = _CRC.pack
         flags = self._incompat_flags
-        key = self.key
+        keyed = self._keyed
         wall = self._wall_s
         link = bytes((self.link_id,))
         seq = self.seq
         timestamp = self.timestamp
         for cls, values in messages:
-            sender = senders.get(cls) or self._sender(cls)
-            payload = sender[0](values)
+            pack_values, ids, crc_extra = senders.get(cls) or self._sender(cls)
+            payload = pack_values(values)
             payload = payload.rstrip(b"\x00") or payload[:1]
-            core = header(len(payload), flags, 0, seq) + sender[1] + payload
+            core = header(len(payload), flags, 0, seq) + ids + payload
             seq = (seq + 1) & 0xFF
-            frame = _MAGIC_V2_BYTE + core + crc_pack(_crc(core + sender[2], 0xFFFF))
-            if key is not None:
+            frame = _MAGIC_V2_BYTE + core + crc_pack(_crc(core + crc_extra, 0xFFFF))
+            if keyed is not None:
                 now = wall()  # mavutil_timestamp(now), inline: 10 us units since 2015-01-01, never before it
                 stamp = int((now - SIGNING_EPOCH_UNIX_S) * 100_000) if now > SIGNING_EPOCH_UNIX_S else 0
                 if stamp < timestamp:
                     stamp = timestamp
                 frame += link + (stamp & _STAMP_MASK).to_bytes(6, "little")
                 timestamp = stamp + 1
-                frame += sha256(key + frame).digest()[:6]
+                signature = keyed.copy()  # sha256(key + frame)
+                signature.update(frame)
+                frame += signature.digest()[:6]
             append(frame)
         self.seq = seq
         self.timestamp = timestamp
@@ -332,13 +335,14 @@ class Codec:
         self.seq = (seq + 1) & 0xFF
         core = _HEADER_V2_CORE.pack(len(payload), self._incompat_flags, 0, seq) + self._ids + c.msgid_bytes + payload
         out = _MAGIC_V2_BYTE + core + _CRC.pack(_crc(core + c.crc_extra_byte, 0xFFFF))
-        key = self.key
-        if key is None:
+        if self._keyed is None:
             return out
         stamp = self.local_timestamp()
         out += bytes((self.link_id,)) + (stamp & _STAMP_MASK).to_bytes(6, "little")
         self.timestamp = stamp + 1
-        return out + sha256(key + out).digest()[:6]
+        signature = self._keyed.copy()  # sha256(key + frame)
+        signature.update(out)
+        return out + signature.digest()[:6]
 
     def local_timestamp(self) -> int:
         """The local signing clock: 10 us units since 2015-01-01 from the wall clock, never behind the last
