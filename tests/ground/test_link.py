@@ -389,3 +389,50 @@ def test_a_keyless_ground_station_facing_a_signed_fcs_is_told_to_give_the_key() 
             assert "--key" not in str(err.value)
     finally:
         fcs.close()
+
+
+@pytest.mark.parametrize("yielding", [True, False], ids=["yield_per_datagram", "burst"])
+def test_the_receiver_records_a_stream_byte_for_byte_whether_it_yields_or_drains_in_bursts(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, yielding: bool) -> None:
+    """Every packet accepted is in the tlog, in order, the same bytes (timestamps from an injected clock); what
+    is refused (a replayed datagram, a packet of another key) is counted and never recorded."""
+    import ground.link_endpoint as endpoint
+    from plumbing.wire import Codec
+
+    monkeypatch.setattr(endpoint, "YIELD_AFTER_DATAGRAM", yielding)
+    key = bytes(range(32))
+    fcs, stranger = Codec(1, 1, key=key), Codec(1, 1, key=bytes(32))
+    datagrams = []
+    for k in range(300):
+        ms = 10 * k
+        step = [(mavlink2.MAVLink_attitude_message, (ms, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0))]
+        step += [(mavlink2.MAVLink_named_value_int_message, (ms, name, k)) for name in (b"CA_ITER", b"FAULTS")]
+        datagrams.append(b"".join(fcs.encode_all(step)))
+    expected = [bytes(p) for d in datagrams for p in _packets(d)]
+    sent = datagrams[:100] + [datagrams[50], stranger.encode_all([(mavlink2.MAVLink_attitude_message,
+                                                                  (1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))])[0]]
+    sent += datagrams[100:]
+    port = free_udp_port()
+    tlog = tmp_path / "r.tlog"
+    sock = _fcs_socket()
+    try:
+        with GroundLink(port=port, tlog_path=tlog, key=key, wall_clock_us=lambda: 1_700_000_000_000_000) as link:
+            for data in sent:
+                sock.sendto(data, ("127.0.0.1", port))
+            assert link.wait_until(lambda: link.fcs_time_s >= 2.985, 10.0)
+            stats = link.stats
+    finally:
+        sock.close()
+    from ground.tlog import iter_tlog
+
+    records = [r for r in iter_tlog(tlog) if r.header.sysid == 1]  # the ground's own HEARTBEATs aside
+    assert [r.packet for r in records] == expected
+    assert {r.timestamp_us for r in records} == {1_700_000_000_000_000}
+    assert (stats.packets_received, stats.lost_packets, stats.replayed_packets, stats.bad_signature_packets) == (
+        900, 0, 3, 1)
+
+
+def _packets(datagram: bytes) -> list[bytes]:
+    from ground.tlog import split_packets
+
+    return split_packets(datagram)
