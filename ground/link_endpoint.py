@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import errno
-import os
 import socket
 import struct
 import threading
@@ -43,9 +42,6 @@ LOCALHOST = "127.0.0.1"
 DEFAULT_RCVBUF_BYTES = 32 << 20
 CONTROL_HISTORY = 4096
 DRAIN_PERIOD_S = 0.005  # the receiver sleeps this long when the socket is empty (docs/decisions/ground.md GND-10)
-YIELD_AFTER_DATAGRAM = True
-"""The receiver yields its core after each datagram it handled (tools/bench_ground_stall.py sets it False to measure
-the receiver that drained a backlog in one burst)."""
 _MAVLINK2_MAGIC = 0xFD
 _IFLAG_SIGNED = 0x01  # MAVLink 2 incompat_flags: the packet carries a signature
 REPIN_SILENCE_S = 1.0  # a signed FCS packet from a new address re-pins only after this much silence of the old
@@ -75,7 +71,6 @@ _NAME_SLICES = {
 _TIME_BOOT_MS_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                                mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
 _U32 = struct.Struct("<I")
-_sched_yield = getattr(os, "sched_yield", lambda: time.sleep(0))  # POSIX; elsewhere a zero sleep releases the core
 
 
 class LinkEndpoint(Closing):
@@ -328,10 +323,6 @@ class LinkEndpoint(Closing):
                         return
                     raise
                 self._handle_datagram(data, addr)
-                if YIELD_AFTER_DATAGRAM:
-                    # the core back to a flight process waiting for it (a lockstep one spins in sched_yield while
-                    # it waits for its peer) after each datagram, not after a whole backlog of DRAIN_PERIOD_S
-                    _sched_yield()
         except BaseException as exc:  # noqa: BLE001 - reported to the caller by raise_if_failed
             LOG.debug("ground-link receiver failed", exc_info=True)  # raise_if_failed reports it
             self._rx_error = exc
