@@ -42,6 +42,7 @@ LOCALHOST = "127.0.0.1"
 DEFAULT_RCVBUF_BYTES = 32 << 20
 CONTROL_HISTORY = 4096
 DRAIN_PERIOD_S = 0.005  # the receiver sleeps this long when the socket is empty (docs/decisions/ground.md GND-10)
+CLOSE_DRAIN_S = 2.0  # at close, the receiver records what is queued in the socket for at most this long
 _MAVLINK2_MAGIC = 0xFD
 _IFLAG_SIGNED = 0x01  # MAVLink 2 incompat_flags: the packet carries a signature
 REPIN_SILENCE_S = 1.0  # a signed FCS packet from a new address re-pins only after this much silence of the old
@@ -189,7 +190,8 @@ class LinkEndpoint(Closing):
         return self
 
     def close(self) -> None:
-        """Stop the receiver thread, close the socket and flush the tlog (idempotent)."""
+        """Stop the receiver thread once it has recorded what is queued in the socket (at most CLOSE_DRAIN_S), close
+        the socket and flush the tlog (idempotent)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
@@ -309,12 +311,21 @@ class LinkEndpoint(Closing):
     def _receive_loop(self) -> None:
         sock = self._sock
         assert sock is not None
+        drain_until_s: float | None = None  # once close() asked: what arrived before is still recorded
         try:
-            while not self._stop.is_set():
-                self._maybe_heartbeat()
+            while True:
+                if drain_until_s is None:
+                    if self._stop.is_set():
+                        drain_until_s = time.monotonic() + CLOSE_DRAIN_S
+                    else:
+                        self._maybe_heartbeat()
+                elif time.monotonic() > drain_until_s:
+                    return
                 try:
                     data, addr = sock.recvfrom(65535)
                 except BlockingIOError:
+                    if drain_until_s is not None:
+                        return
                     # empty: sleep rather than wait on the socket, so the FCS's sends never have a waiter to wake
                     self._stop.wait(DRAIN_PERIOD_S)
                     continue

@@ -391,15 +391,13 @@ def test_a_keyless_ground_station_facing_a_signed_fcs_is_told_to_give_the_key() 
         fcs.close()
 
 
-@pytest.mark.parametrize("yielding", [True, False], ids=["yield_per_datagram", "burst"])
-def test_the_receiver_records_a_stream_byte_for_byte_whether_it_yields_or_drains_in_bursts(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, yielding: bool) -> None:
-    """Every packet accepted is in the tlog, in order, the same bytes (timestamps from an injected clock); what
-    is refused (a replayed datagram, a packet of another key) is counted and never recorded."""
-    import ground.link_endpoint as endpoint
+def test_the_receiver_records_a_signed_stream_packet_for_packet_and_what_arrived_before_close(
+        tmp_path: Path) -> None:
+    """Every packet accepted is in the tlog, in order, the same bytes (timestamps from an injected clock), those
+    still queued in the socket when the link closes too; what is refused (a replayed datagram, a packet of
+    another key) is counted and never recorded."""
     from plumbing.wire import Codec
 
-    monkeypatch.setattr(endpoint, "YIELD_AFTER_DATAGRAM", yielding)
     key = bytes(range(32))
     fcs, stranger = Codec(1, 1, key=key), Codec(1, 1, key=bytes(32))
     datagrams = []
@@ -418,11 +416,11 @@ def test_the_receiver_records_a_stream_byte_for_byte_whether_it_yields_or_drains
     try:
         with GroundLink(port=port, tlog_path=tlog, key=key, wall_clock_us=lambda: 1_700_000_000_000_000) as link:
             for data in sent:
-                sock.sendto(data, ("127.0.0.1", port))
-            assert link.wait_until(lambda: link.fcs_time_s >= 2.985, 10.0)
-            stats = link.stats
+                sock.sendto(data, ("127.0.0.1", port))  # closed at once: the receiver may not have drained them yet
+        stats = link.stats
     finally:
         sock.close()
+    assert link.fcs_time_s == pytest.approx(2.99)
     from ground.tlog import iter_tlog
 
     records = [r for r in iter_tlog(tlog) if r.header.sysid == 1]  # the ground's own HEARTBEATs aside
