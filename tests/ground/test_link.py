@@ -389,3 +389,48 @@ def test_a_keyless_ground_station_facing_a_signed_fcs_is_told_to_give_the_key() 
             assert "--key" not in str(err.value)
     finally:
         fcs.close()
+
+
+def test_the_receiver_records_a_signed_stream_packet_for_packet_and_what_arrived_before_close(
+        tmp_path: Path) -> None:
+    """Every packet accepted is in the tlog, in order, the same bytes (timestamps from an injected clock), those
+    still queued in the socket when the link closes too; what is refused (a replayed datagram, a packet of
+    another key) is counted and never recorded."""
+    from plumbing.wire import Codec
+
+    key = bytes(range(32))
+    fcs, stranger = Codec(1, 1, key=key), Codec(1, 1, key=bytes(32))
+    datagrams = []
+    for k in range(300):
+        ms = 10 * k
+        step = [(mavlink2.MAVLink_attitude_message, (ms, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0))]
+        step += [(mavlink2.MAVLink_named_value_int_message, (ms, name, k)) for name in (b"CA_ITER", b"FAULTS")]
+        datagrams.append(b"".join(fcs.encode_all(step)))
+    expected = [bytes(p) for d in datagrams for p in _packets(d)]
+    sent = datagrams[:100] + [datagrams[50], stranger.encode_all([(mavlink2.MAVLink_attitude_message,
+                                                                  (1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))])[0]]
+    sent += datagrams[100:]
+    port = free_udp_port()
+    tlog = tmp_path / "r.tlog"
+    sock = _fcs_socket()
+    try:
+        with GroundLink(port=port, tlog_path=tlog, key=key, wall_clock_us=lambda: 1_700_000_000_000_000) as link:
+            for data in sent:
+                sock.sendto(data, ("127.0.0.1", port))  # closed at once: the receiver may not have drained them yet
+        stats = link.stats
+    finally:
+        sock.close()
+    assert link.fcs_time_s == pytest.approx(2.99)
+    from ground.tlog import iter_tlog
+
+    records = [r for r in iter_tlog(tlog) if r.header.sysid == 1]  # the ground's own HEARTBEATs aside
+    assert [r.packet for r in records] == expected
+    assert {r.timestamp_us for r in records} == {1_700_000_000_000_000}
+    assert (stats.packets_received, stats.lost_packets, stats.replayed_packets, stats.bad_signature_packets) == (
+        900, 0, 3, 1)
+
+
+def _packets(datagram: bytes) -> list[bytes]:
+    from ground.tlog import split_packets
+
+    return split_packets(datagram)
