@@ -22,13 +22,8 @@ class PinvAllocator(Allocator):
 
     def propose(self, sample: Sample) -> Proposal:
         """``u_model + pinv(G_u) (tau_c - g(u_model))``, locked columns removed (eqs 67-69)."""
-        jacobian = np.empty((3, 2 * self._n))
-        tau0 = np.empty(3)
-        self._kernels["linearise_kernel"](sample.u_model, self._x_m, jacobian, tau0)
-        if sample.any_locked:
-            jacobian[:, sample.locked] = 0.0
-        error = sample.tau_c - tau0
-        du = effectors.minimum_norm_solution(jacobian, error)
+        # the sample's own linearisation (the base class computes G_u, locked columns zero, and d_tau every step)
+        du = effectors.minimum_norm_solution(sample.effectiveness, sample.d_tau)
         return Proposal(
             u=sample.u_model + du,
             iterations=0,
