@@ -260,12 +260,11 @@ def minimum_norm_solution(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """``A^+ b``: ``A^T (A A^T)^{-1} b`` when ``A`` (k x m, k <= m) has well-conditioned full row rank (eqs 29, 69),
     the SVD pseudo-inverse otherwise (rank-deficient rows, e.g. all thrusts zero)."""
     a = np.asarray(matrix, dtype=float)
-    if a.ndim == 2 and 0 < a.shape[0] <= a.shape[1]:
-        gram = np.empty((a.shape[0], a.shape[0]))
-        _, clearly_full_rank = kernels.load()["gram_kernel"](np.ascontiguousarray(a), gram)
-        b = np.asarray(rhs, dtype=float)
-        if clearly_full_rank and b.shape == (a.shape[0],):  # the Cholesky test below passes by a wide margin
-            return a.T @ np.linalg.solve(gram, b)
+    b = np.asarray(rhs, dtype=float)
+    if a.ndim == 2 and 0 < a.shape[0] <= a.shape[1] and b.shape == (a.shape[0],):
+        out = np.empty(a.shape[1])
+        if kernels.load()["minimum_norm_kernel"](np.ascontiguousarray(a), np.ascontiguousarray(b), out):
+            return out  # full row rank by a wide margin (the Cholesky test below would pass)
     gram = a @ a.T
     diagonal = np.diagonal(gram)
     scale = float(diagonal.max()) if diagonal.size else 0.0

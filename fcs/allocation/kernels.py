@@ -91,39 +91,57 @@ def linearise_kernel(u, x, jacobian, tau_out):  # type: ignore[no-untyped-def]
     _tau_into(u, x, n, tau_out)
 
 
-def gram_kernel(a, gram):  # type: ignore[no-untyped-def]
-    """``gram = a @ a.T`` (k x k) and a pivot check: returns the largest diagonal entry (``scale``) and whether a
-    plain Cholesky factorisation of ``gram`` has every squared pivot above ``1e-6 scale`` (then the caller solves
-    with ``gram`` directly; near the decision threshold of :func:`fcs.allocation.effectors.minimum_norm_solution`
-    it takes the checked path)."""
+def minimum_norm_kernel(a, b, out):  # type: ignore[no-untyped-def]
+    """``out = a^T (a a^T)^-1 b`` (eqs 29, 69: the minimum-norm solution of ``a x = b``, ``a`` k x m, k <= m) by a
+    plain Cholesky factorisation ``a a^T = L L^T`` and two triangular solves, when every squared pivot of the
+    factorisation is above ``1e-6`` times the largest diagonal entry of ``a a^T``; returns whether it was (else
+    ``out`` is untouched and the caller takes the checked path of
+    :func:`fcs.allocation.effectors.minimum_norm_solution`, which decides with a wider threshold)."""
     k = a.shape[0]
     m = a.shape[1]
+    gram = new_floats(k * k)
     scale = 0.0
     for i in range(k):
         for j in range(k):
             acc = 0.0
             for p in range(m):
                 acc += a[i, p] * a[j, p]
-            gram[i, j] = acc
-        if gram[i, i] > scale:
-            scale = gram[i, i]
+            gram[i * k + j] = acc
+        if gram[i * k + i] > scale:
+            scale = gram[i * k + i]
     if not scale > 0.0:
-        return scale, False
+        return False
     factor = new_floats(k * k)
     for p in range(k):
-        d = gram[p, p]
+        d = gram[p * k + p]
         for q in range(p):
             d -= factor[p * k + q] * factor[p * k + q]
         if not d > 1e-6 * scale:
-            return scale, False
+            return False
         root = math.sqrt(d)
         factor[p * k + p] = root
         for i in range(p + 1, k):
-            s = gram[i, p]
+            s = gram[i * k + p]
             for q in range(p):
                 s -= factor[i * k + q] * factor[p * k + q]
             factor[i * k + p] = s / root
-    return scale, True
+    y = new_floats(k)
+    for i in range(k):  # L z = b
+        s = b[i]
+        for q in range(i):
+            s -= factor[i * k + q] * y[q]
+        y[i] = s / factor[i * k + i]
+    for i in range(k - 1, -1, -1):  # L^T y = z
+        s = y[i]
+        for q in range(i + 1, k):
+            s -= factor[q * k + i] * y[q]
+        y[i] = s / factor[i * k + i]
+    for p in range(m):
+        acc = 0.0
+        for i in range(k):
+            acc += a[i, p] * y[i]
+        out[p] = acc
+    return True
 
 
 def sample_kernel(u_cmd, lock, u_min, u_max, step, bounds, locked):  # type: ignore[no-untyped-def]
@@ -363,7 +381,7 @@ def polar_damping_kernel(u_model, du, du_pref, wu, x, p_c, wv, gamma, min_force,
 # compiled or interpreted
 # ----------------------------------------------------------------------------------------------------
 
-_KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, gram_kernel, sample_kernel, project_kernel,
+_KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, minimum_norm_kernel, sample_kernel, project_kernel,
                                             finish_kernel, weighted_damping_kernel, cartesian_box_kernel,
                                             polar_sums_kernel, polar_rows_kernel, polar_damping_kernel,
                                             scaling_kernel, direct_kernel)
@@ -388,7 +406,7 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
     return {
         "tau_kernel": (v(), v(n), np.empty(3)),
         "linearise_kernel": (v(), v(n), np.empty((3, m)), np.empty(3)),
-        "gram_kernel": (v((3, m)), np.empty((3, 3))),
+        "minimum_norm_kernel": (v((3, m)), v(3), np.empty(m)),
         "sample_kernel": (v(), v(), v(), v(), v(), np.empty((5, m)), np.empty(m, dtype=bool)),
         "project_kernel": (v(), v(), v(), v(), flags(), np.empty(m)),
         "finish_kernel": (v(), v(), flags(), False, v(), v(), v(), v(), v(n), np.empty(m), np.empty(m, np.int8),

@@ -120,26 +120,42 @@ def test_jacobian_against_finite_differences(k: dict) -> None:
         assert np.max(np.abs(jacobian - expected)) <= FD_TOL, np.max(np.abs(jacobian - expected))
 
 
-def test_gram_and_its_rank_check(k: dict) -> None:
+MIN_NORM_TOL = 1e-8
+"""The minimum-norm kernel against numpy's SVD pseudo-inverse, relative to ``|a^+| |b|``: the kernel answers only
+when every squared Cholesky pivot of ``a a^T`` exceeds 1e-6 of its largest diagonal entry, so ``cond(a a^T)`` is at
+most ~1e6 there and both sides err by ~1e6 ulps at worst (2e-10); 1e-8 leaves room and catches any wrong term."""
+
+
+def test_minimum_norm_kernel_is_the_pseudo_inverse_and_its_rank_check(k: dict) -> None:
+    answered = 0
     for n, u, x, rng in cases(300):
         a = np.empty((3, 2 * n))
         k["linearise_kernel"](u, x, a, np.empty(3))
         a[:, rng.uniform(size=2 * n) < 0.2] = 0.0
-        gram = np.empty((3, 3))
-        scale, clearly = k["gram_kernel"](a, gram)
+        b = rng.normal(0.0, 10.0, 3)
+        out = np.full(2 * n, np.nan)
+        if 3 > 2 * n:
+            continue  # the kernel is for k <= m
+        clearly = k["minimum_norm_kernel"](a, b, out)
         exact = np.array([[math.fsum(a[i] * a[j]) for j in range(3)] for i in range(3)])
-        magnitude = np.abs(a) @ np.abs(a).T
-        assert np.all(np.abs(gram - exact) <= REL * magnitude + 1e-300)
-        assert scale == pytest.approx(float(np.diagonal(exact).max()), rel=REL, abs=1e-300)
-        if clearly:  # then a Cholesky factorisation passes with a wide margin
+        scale = float(np.diagonal(exact).max())
+        if clearly:  # then a Cholesky factorisation passes with a wide margin, and out is a^+ b
+            answered += 1
             factor = np.linalg.cholesky(exact)
             assert float(np.min(np.diagonal(factor))) ** 2 > 1e-7 * scale
-    gram = np.empty((3, 3))
-    assert k["gram_kernel"](np.zeros((3, 4)), gram) == (0.0, False)
-    assert k["gram_kernel"](np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), gram)[1] is False  # rank 2
-    scale, clearly = k["gram_kernel"](np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.0, 3.0]]),
-                                      gram)
-    assert clearly and scale == 9.0 and np.array_equal(gram, np.diag([1.0, 4.0, 9.0]))
+            pinv = np.linalg.pinv(a)
+            oracle = pinv @ b
+            assert np.max(np.abs(out - oracle)) <= MIN_NORM_TOL * float(np.max(np.abs(pinv)) * np.max(np.abs(b)))
+        else:
+            assert np.all(np.isnan(out))  # untouched: the caller takes the checked path
+            assert scale == 0.0 or np.linalg.svd(exact, compute_uv=False)[-1] <= 1e-5 * scale
+    assert answered > 100
+    out = np.empty(4)
+    assert k["minimum_norm_kernel"](np.zeros((3, 4)), np.ones(3), out) is False
+    assert k["minimum_norm_kernel"](np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.ones(3), np.empty(2)) is False
+    a = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.0, 3.0]])  # by hand: x = [1, 1, 0, 1]
+    assert k["minimum_norm_kernel"](a, np.array([1.0, 2.0, 3.0]), out) is True
+    assert np.array_equal(out, [1.0, 1.0, 0.0, 1.0])
 
 
 def test_sample_bounds_hand_worked(k: dict) -> None:
