@@ -43,6 +43,9 @@ __all__ = ["AllocationResult", "Allocator", "Proposal", "Sample", "Solved", "BOU
 _LOG = logging.getLogger(__name__)
 
 
+ABSOLUTE_ZERO_THRUST_N = 1e-9
+"""Below this thrust a fan of the absolute source ``polar(B^+ tau_c)`` keeps its model tilt."""
+
 _HOLD_PASSES = 4
 """Strict priority: Newton passes on the first level's residual at most (see Allocator._hold_first_level)."""
 
@@ -512,7 +515,7 @@ class Allocator(ABC):
         """
         n = self._n
         cartesian = self._unconstrained_cartesian(tau_c, sample)
-        polar = effectors.cartesian_to_polar_unchecked(cartesian, n, sample.u_model[n:], 1e-9)
+        polar = effectors.cartesian_to_polar_unchecked(cartesian, n, sample.u_model[n:], ABSOLUTE_ZERO_THRUST_N)
         if not sample.any_locked:
             return polar
         tilt_locked = sample.locked[n:] & ~sample.locked[:n]

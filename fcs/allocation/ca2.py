@@ -31,7 +31,7 @@ from abc import abstractmethod
 import numpy as np
 
 from fcs.allocation import effectors
-from fcs.allocation.base import Allocator, Proposal, Sample
+from fcs.allocation.base import ABSOLUTE_ZERO_THRUST_N, Allocator, Proposal, Sample
 
 __all__ = ["Ca2Allocator", "IncrementalAllocator", "LINE_SEARCH_HALVINGS"]
 
@@ -119,17 +119,21 @@ class IncrementalAllocator(Allocator):
             jacobian = np.array(jacobian, dtype=float)
             jacobian[:, sample.locked] = 0.0
         u0 = sample.u_model
-        delta = self._settings.complementary_gain
-        u_abs = self._unconstrained_polar(sample.tau_c, sample)  # §4.6 absolute source
-        u_incremental = u0 + effectors.minimum_norm_solution(jacobian, increment)  # eqs 68-69
+        delta = float(self._settings.complementary_gain)
         after_wls = self._settings.complementary_filter == "after_wls"
-        if after_wls:
-            du_pref = u_incremental - u0
-        else:
-            u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter, before the WLS
-            du_pref = u_cp - u0
-        if sample.any_locked:
-            du_pref = np.where(sample.locked, 0.0, du_pref)
+        du_pref, u_abs = np.empty(len(u0)), np.empty(len(u0))
+        if sample.any_locked or not self._kernels["preference_kernel"](  # the same, in one kernel, without locks
+                self._b_pinv, sample.tau_c, u0, np.ascontiguousarray(jacobian), np.ascontiguousarray(increment), delta,
+                after_wls, ABSOLUTE_ZERO_THRUST_N, du_pref, u_abs):
+            u_abs = self._unconstrained_polar(sample.tau_c, sample)  # §4.6 absolute source
+            u_incremental = u0 + effectors.minimum_norm_solution(jacobian, increment)  # eqs 68-69
+            if after_wls:
+                du_pref = u_incremental - u0
+            else:
+                u_cp = delta * u_incremental + (1.0 - delta) * u_abs  # §4.6 complementary filter, before the WLS
+                du_pref = u_cp - u0
+            if sample.any_locked:
+                du_pref = np.where(sample.locked, 0.0, du_pref)
         rows, targets = (jacobian, increment)
         if self._settings.priority == "strict":
             rows, targets = self._strict_channels(sample, jacobian, increment)

@@ -169,10 +169,10 @@ def cartesian_to_polar_unchecked(
     u_cartesian: np.ndarray, n: int, tilt_if_zero_rad: np.ndarray, zero_thrust_n: float
 ) -> np.ndarray:
     """:func:`cartesian_to_polar` without input checks, for float arrays of the right shapes (``n`` thrusters)."""
-    tx, tz = u_cartesian[:n], u_cartesian[n:]
-    thrust = np.hypot(tx, tz)
-    tilt = np.where(thrust > zero_thrust_n, np.arctan2(tz, tx), tilt_if_zero_rad)
-    return np.concatenate([thrust, tilt])
+    out = np.empty(2 * n)
+    kernels.load()["cartesian_to_polar_kernel"](np.ascontiguousarray(u_cartesian), np.ascontiguousarray(tilt_if_zero_rad),
+                                                float(zero_thrust_n), out)
+    return out
 
 
 def polar_virtual_controls(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:

@@ -91,7 +91,8 @@ def linearise_kernel(u, x, jacobian, tau_out):  # type: ignore[no-untyped-def]
     _tau_into(u, x, n, tau_out)
 
 
-def minimum_norm_kernel(a, b, out):  # type: ignore[no-untyped-def]
+@jitable
+def _minimum_norm_into(a, b, out):  # type: ignore[no-untyped-def]
     """``out = a^T (a a^T)^-1 b`` (eqs 29, 69: the minimum-norm solution of ``a x = b``, ``a`` k x m, k <= m) by a
     plain Cholesky factorisation ``a a^T = L L^T`` and two triangular solves, when every squared pivot of the
     factorisation is above ``1e-6`` times the largest diagonal entry of ``a a^T``; returns whether it was (else
@@ -141,6 +142,57 @@ def minimum_norm_kernel(a, b, out):  # type: ignore[no-untyped-def]
         for i in range(k):
             acc += a[i, p] * y[i]
         out[p] = acc
+    return True
+
+
+@jitable
+def _cartesian_to_polar_into(cartesian, n, tilt_if_zero, first, zero_thrust, out):  # type: ignore[no-untyped-def]
+    """``[Tx, Tz] -> [T, Gamma]`` into ``out`` (eqs 30-31): ``T = hypot(Tx, Tz)``, ``Gamma = atan2(Tz, Tx)``, or
+    ``tilt_if_zero[first + i]`` where ``T <= zero_thrust``."""
+    for i in range(n):
+        tx = cartesian[i]
+        tz = cartesian[n + i]
+        thrust = math.hypot(tx, tz)
+        out[i] = thrust
+        out[n + i] = math.atan2(tz, tx) if thrust > zero_thrust else tilt_if_zero[first + i]
+
+
+def minimum_norm_kernel(a, b, out):  # type: ignore[no-untyped-def]
+    """:func:`_minimum_norm_into` (:func:`fcs.allocation.effectors.minimum_norm_solution`'s clear path)."""
+    return _minimum_norm_into(a, b, out)
+
+
+def cartesian_to_polar_kernel(cartesian, tilt_if_zero, zero_thrust, out):  # type: ignore[no-untyped-def]
+    """:func:`_cartesian_to_polar_into` (:func:`fcs.allocation.effectors.cartesian_to_polar_unchecked`)."""
+    _cartesian_to_polar_into(cartesian, len(tilt_if_zero), tilt_if_zero, 0, zero_thrust, out)
+
+
+def preference_kernel(b_pinv, tau_c, u0, jacobian, increment, delta, after_wls, zero_thrust, du_pref, u_abs):  # type: ignore[no-untyped-def]
+    """CA2's and CA3's preferred increment without locks (:meth:`fcs.allocation.ca2.IncrementalAllocator.propose`).
+
+    ``u_abs = polar(B^+ tau_c)`` (§4.6's absolute source, eqs 28-31, a fan with thrust at most ``zero_thrust`` keeps its tilt in ``u0``),
+    ``u_inc = u0 + jacobian^+ increment`` (eqs 68-69, :func:`_minimum_norm_into`), and ``du_pref = u_inc - u0``
+    (``after_wls``) or ``delta u_inc + (1 - delta) u_abs - u0`` (the complementary filter before the WLS). Returns
+    False, with ``du_pref`` untouched, when ``jacobian`` is not clearly of full row rank (the caller then takes the
+    checked minimum-norm path)."""
+    m = len(u0)
+    n = m // 2
+    step = new_floats(m)
+    if not _minimum_norm_into(jacobian, increment, step):
+        return False
+    cartesian = new_floats(m)
+    for i in range(m):
+        acc = 0.0
+        for j in range(len(tau_c)):
+            acc += b_pinv[i, j] * tau_c[j]
+        cartesian[i] = acc
+    _cartesian_to_polar_into(cartesian, n, u0, n, zero_thrust, u_abs)
+    for j in range(m):
+        u_inc = u0[j] + step[j]
+        if after_wls:
+            du_pref[j] = u_inc - u0[j]
+        else:
+            du_pref[j] = (delta * u_inc + (1.0 - delta) * u_abs[j]) - u0[j]
     return True
 
 
@@ -381,7 +433,8 @@ def polar_damping_kernel(u_model, du, du_pref, wu, x, p_c, wv, gamma, min_force,
 # compiled or interpreted
 # ----------------------------------------------------------------------------------------------------
 
-_KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, minimum_norm_kernel, sample_kernel, project_kernel,
+_KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, minimum_norm_kernel,
+                                            cartesian_to_polar_kernel, preference_kernel, sample_kernel, project_kernel,
                                             finish_kernel, weighted_damping_kernel, cartesian_box_kernel,
                                             polar_sums_kernel, polar_rows_kernel, polar_damping_kernel,
                                             scaling_kernel, direct_kernel)
@@ -407,6 +460,9 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
         "tau_kernel": (v(), v(n), np.empty(3)),
         "linearise_kernel": (v(), v(n), np.empty((3, m)), np.empty(3)),
         "minimum_norm_kernel": (v((3, m)), v(3), np.empty(m)),
+        "cartesian_to_polar_kernel": (v(), v(n), 1e-9, np.empty(m)),
+        "preference_kernel": (v((m, 3)), v(3), v(), v((3, m)), v(3), 0.95, False, 1e-9,
+                              np.empty(m), np.empty(m)),
         "sample_kernel": (v(), v(), v(), v(), v(), np.empty((5, m)), np.empty(m, dtype=bool)),
         "project_kernel": (v(), v(), v(), v(), flags(), np.empty(m)),
         "finish_kernel": (v(), v(), flags(), False, v(), v(), v(), v(), v(n), np.empty(m), np.empty(m, np.int8),
