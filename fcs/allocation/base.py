@@ -56,13 +56,6 @@ def _frozen(array: np.ndarray, dtype: type | None = None) -> np.ndarray:
     return out
 
 
-def _read_only(array: np.ndarray) -> np.ndarray:
-    """``array`` (made by this call, referenced nowhere else) marked read-only, or a read-only view when the
-    allocator keeps the array itself (its kernels take it writeable)."""
-    array.flags.writeable = False
-    return array
-
-
 @dataclass(frozen=True, eq=False)
 class AllocationResult:
     """One allocation (docs/architecture.md §3). Arrays are read-only copies.
@@ -328,17 +321,13 @@ class Allocator(ABC):
         m = 2 * self._n
         bounds = np.empty((5, m))
         locked = np.empty(m, dtype=bool)
-        any_locked = k["sample_kernel"](self._u_cmd, self._lock, self._u_min, self._u_max, self._step, bounds,
-                                        locked)  # eqs 51-54
-        u_model, du_lower, du_upper, lower, upper = bounds
         effectiveness = np.empty((3, m))
-        tau_model = np.empty(3)
-        k["linearise_kernel"](u_model, self._x_m, effectiveness, tau_model)  # eq 67
-        if any_locked:
-            effectiveness[:, locked] = 0.0
-        d_tau = demand - tau_model
+        taus = np.empty((2, 3))
+        any_locked, scaling = k["prepare_kernel"](self._u_cmd, self._lock, self._u_min, self._u_max, self._step,
+                                                  self._x_m, demand, bounds, locked, effectiveness, taus)  # eqs 51-54, 67
+        u_model, du_lower, du_upper, lower, upper = bounds
+        tau_model, d_tau = taus
         sample = Sample(demand, u_model, du_lower, du_upper, locked, lower, upper, any_locked, effectiveness, d_tau)
-        scaling = float(k["scaling_kernel"](effectiveness, du_lower, du_upper, d_tau))  # .attainable
 
         proposal = self.propose(sample)
         proposed = np.asarray(proposal.u, dtype=float)
@@ -356,28 +345,32 @@ class Allocator(ABC):
         if self._settings.priority == "strict" and self.solver_space != "none":  # a solver's priorities
             new_model = np.ascontiguousarray(self._hold_first_level(new_model, sample), dtype=float)
 
-        command = np.empty(m)
-        position_bound = np.empty(m, dtype=np.int8)
-        rate_bound = np.empty(m, dtype=np.int8)
-        tau_achieved = np.empty(3)
-        k["finish_kernel"](new_model, self._u_cmd, locked, any_locked, self._lock_command, self._u_min, self._u_max,
-                           self._step, self._x_m, command, position_bound, rate_bound, tau_achieved)
+        floats = np.empty(m + 6)  # the command, tau_achieved, tau_linearised
+        flags = np.empty((2, m), dtype=np.int8)  # position_bound, rate_bound
+        k["settle_kernel"](new_model, self._u_cmd, locked, any_locked, self._lock_command, self._u_min, self._u_max,
+                           self._step, self._x_m, u_model, effectiveness, tau_model, floats, flags)
+        floats.flags.writeable = False  # before the views: each view of a read-only array is read-only
+        flags.flags.writeable = False
+        demand.flags.writeable = False
+        command = floats[:m]
         self._u_cmd = command
+        position_bound, rate_bound = flags
+        levels = proposal.level_iterations
         return AllocationResult(
-            u=_read_only(command.view()),
+            u=command,
             iterations=int(proposal.iterations),
             converged=bool(proposal.converged),
             solver_working_set=_frozen(proposal.solver_working_set, np.int8),
-            position_bound=_read_only(position_bound),
-            rate_bound=_read_only(rate_bound),
-            tau_c=_read_only(demand),
-            tau_achieved=_read_only(tau_achieved),
+            position_bound=position_bound,
+            rate_bound=rate_bound,
+            tau_c=demand,
+            tau_achieved=floats[m:m + 3],
             projected=projected,
             solver_space=self.solver_space,
-            level_iterations=tuple(int(i) for i in proposal.level_iterations),
+            level_iterations=tuple(int(i) for i in levels) if levels else (),
             proposal_valid=code != 2,
-            attainable_scaling=scaling,
-            tau_linearised=_read_only(tau_model + effectiveness @ (new_model - u_model)),
+            attainable_scaling=float(scaling),
+            tau_linearised=floats[m + 3:],
         )
 
     # ------------------------------------------------------------------ for the transformations

@@ -22,6 +22,8 @@ from plumbing import compiled
 from plumbing.compiled import jitable, new_floats
 from fcs.allocation.zonotope_kernels import direct_kernel, scaling_kernel
 
+jitable(scaling_kernel)  # prepare_kernel calls it
+
 __all__ = ["BOUND_TOL", "load", "warm_up", "wrap_angle"]
 
 BOUND_TOL = 1e-9
@@ -74,6 +76,7 @@ def tau_kernel(u, x, out):  # type: ignore[no-untyped-def]
     _tau_into(u, x, len(x), out)
 
 
+@jitable
 def linearise_kernel(u, x, jacobian, tau_out):  # type: ignore[no-untyped-def]
     """``jacobian = G_u(u)`` (3 x 2n, :func:`fcs.allocation.effectors.tau_jacobian`, eq 67) and ``tau_out = g(u)``."""
     n = len(x)
@@ -196,6 +199,7 @@ def preference_kernel(b_pinv, tau_c, u0, jacobian, increment, delta, after_wls, 
     return True
 
 
+@jitable
 def sample_kernel(u_cmd, lock, u_min, u_max, step, bounds, locked):  # type: ignore[no-untyped-def]
     """One sample's model position and bounds (eqs 51-54, :class:`fcs.allocation.base.Sample`).
 
@@ -250,6 +254,7 @@ def project_kernel(proposed, u_model, lower, upper, locked, out):  # type: ignor
     return 1 if moved else 0
 
 
+@jitable
 def finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, u_max, step, x, command,
                   position_bound, rate_bound, tau_out):  # type: ignore[no-untyped-def]
     """The command, its flags and ``tau_achieved`` (:meth:`fcs.allocation.base.Allocator.allocate` steps 4-5).
@@ -284,6 +289,40 @@ def finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, 
         position_bound[j] = p
         rate_bound[j] = r
     _tau_into(new_model, x, len(x), tau_out)
+
+
+def prepare_kernel(u_cmd, lock, u_min, u_max, step, x, demand, bounds, locked, effectiveness, taus):  # type: ignore[no-untyped-def]
+    """One sample in one call (:meth:`fcs.allocation.base.Allocator.allocate` steps 1-2 and 6): ``bounds`` and
+    ``locked`` as :func:`sample_kernel` makes them, ``effectiveness = G_u(u_model)`` with locked columns zero and
+    ``taus[0] = g(u_model)`` (:func:`linearise_kernel`), ``taus[1] = d_tau = demand - g(u_model)``. Returns whether any
+    actuator is locked and the attainable scaling of ``d_tau`` (:func:`fcs.allocation.zonotope_kernels.scaling_kernel`
+    over the box ``[du_lower, du_upper]``)."""
+    any_locked = sample_kernel(u_cmd, lock, u_min, u_max, step, bounds, locked)
+    linearise_kernel(bounds[0], x, effectiveness, taus[0])
+    if any_locked:
+        for j in range(len(u_cmd)):
+            if locked[j]:
+                for r in range(3):
+                    effectiveness[r, j] = 0.0
+    for r in range(3):
+        taus[1, r] = demand[r] - taus[0, r]
+    return any_locked, scaling_kernel(effectiveness, bounds[1], bounds[2], taus[1])
+
+
+def settle_kernel(new_model, previous, locked, any_locked, lock_command, u_min, u_max, step, x, u_model,
+                  effectiveness, tau_model, floats, flags):  # type: ignore[no-untyped-def]
+    """The command, its flags and the wrenches in one call (:meth:`fcs.allocation.base.Allocator.allocate` steps 4-5):
+    :func:`finish_kernel` into ``floats[:m]`` (the command), ``flags[0]`` / ``flags[1]`` (position / rate bounds) and
+    ``floats[m:m+3]`` (``tau_achieved``), and ``floats[m+3:m+6] = tau_model + effectiveness (new_model - u_model)``
+    (``tau_linearised``)."""
+    m = len(new_model)
+    finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, u_max, step, x, floats[:m], flags[0],
+                  flags[1], floats[m:m + 3])
+    for r in range(3):
+        acc = 0.0
+        for j in range(m):
+            acc += effectiveness[r, j] * (new_model[j] - u_model[j])
+        floats[m + 3 + r] = tau_model[r] + acc
 
 
 @jitable
@@ -435,7 +474,7 @@ def polar_damping_kernel(u_model, du, du_pref, wu, x, p_c, wv, gamma, min_force,
 
 _KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, minimum_norm_kernel,
                                             cartesian_to_polar_kernel, preference_kernel, sample_kernel, project_kernel,
-                                            finish_kernel, weighted_damping_kernel, cartesian_box_kernel,
+                                            finish_kernel, prepare_kernel, settle_kernel, weighted_damping_kernel, cartesian_box_kernel,
                                             polar_sums_kernel, polar_rows_kernel, polar_damping_kernel,
                                             scaling_kernel, direct_kernel)
 _loaded: dict[str, Any] = {}
@@ -467,6 +506,10 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
         "project_kernel": (v(), v(), v(), v(), flags(), np.empty(m)),
         "finish_kernel": (v(), v(), flags(), False, v(), v(), v(), v(), v(n), np.empty(m), np.empty(m, np.int8),
                           np.empty(m, np.int8), np.empty(3)),
+        "prepare_kernel": (v(), v(), v(), v(), v(), v(n), v(3), np.empty((5, m)), np.empty(m, dtype=bool),
+                           np.empty((3, m)), np.empty((2, 3))),
+        "settle_kernel": (v(), v(), flags(), False, v(), v(), v(), v(), v(n), v(), v((3, m)), v(3), np.empty(m + 6),
+                          np.empty((2, m), np.int8)),
         "weighted_damping_kernel": (v(), v(), v(), v(3), v(3), v(), 1e6, v(n), 8),
         "cartesian_box_kernel": (v(n), v(n), v(n), v(n), v(n), v(n), np.empty(m), np.empty(m)),
         "polar_sums_kernel": (v(), v(n), np.empty(4)),

@@ -490,3 +490,46 @@ def test_allocators_fly_alike_on_both_paths(method: str, monkeypatch: pytest.Mon
     for c, p in zip(compiled_rows, interpreted_rows):
         assert np.max(np.abs(c[0] - p[0])) <= 1e-9 and np.max(np.abs(c[6] - p[6])) <= 1e-9
         assert c[1:6] == p[1:6] and c[7] == p[7]
+
+
+def test_prepare_and_settle_are_their_parts(k: dict) -> None:
+    """The fused sample kernels against their parts called one by one, with numpy for the rest: the bounds, flags
+    and the command are selections and sums the parts make alike (equal); ``d_tau`` is one subtraction (equal);
+    ``tau_linearised`` against numpy's ``tau_model + G (new - u_model)`` within ``REL`` of its terms' magnitudes;
+    the attainable scaling within 1e-12 relative (the same kernel, inlined)."""
+    for n, u, x, rng in cases(200, seed=8):
+        m = 2 * n
+        u_min, u_max = -rng.uniform(0.0, 2.0, m), rng.uniform(0.0, 2.0, m)
+        step = rng.uniform(0.01, 0.5, m)
+        u_cmd = np.clip(u + rng.normal(0.0, 0.1, m), u_min - 0.3, u_max + 0.3)
+        lock = np.where(rng.uniform(size=m) < 0.2, rng.normal(size=m), np.nan)
+        lock_command = np.where(np.isnan(lock), np.nan, rng.normal(size=m))
+        demand = rng.normal(0.0, 5.0, 3)
+        bounds, locked = np.empty((5, m)), np.empty(m, dtype=bool)
+        effectiveness, taus = np.empty((3, m)), np.empty((2, 3))
+        any_locked, scaling = k["prepare_kernel"](u_cmd, lock, u_min, u_max, step, x, demand, bounds, locked,
+                                                  effectiveness, taus)
+        want_bounds, want_locked = np.empty((5, m)), np.empty(m, dtype=bool)
+        assert any_locked == k["sample_kernel"](u_cmd, lock, u_min, u_max, step, want_bounds, want_locked)
+        assert np.array_equal(bounds, want_bounds) and np.array_equal(locked, want_locked)
+        jacobian, tau_model = np.empty((3, m)), np.empty(3)
+        k["linearise_kernel"](bounds[0], x, jacobian, tau_model)
+        jacobian[:, locked] = 0.0
+        assert np.array_equal(effectiveness, jacobian) and np.array_equal(taus[0], tau_model)
+        assert np.array_equal(taus[1], demand - tau_model)
+        want_scaling = k["scaling_kernel"](jacobian, bounds[1], bounds[2], demand - tau_model)
+        assert scaling == pytest.approx(want_scaling, rel=1e-12, abs=0.0) or scaling == want_scaling
+
+        new_model = np.clip(bounds[0] + rng.normal(0.0, 0.2, m), bounds[3], bounds[4])
+        floats, flags = np.empty(m + 6), np.empty((2, m), np.int8)
+        k["settle_kernel"](new_model, u_cmd, locked, any_locked, lock_command, u_min, u_max, step, x, bounds[0],
+                           effectiveness, tau_model, floats, flags)
+        command, pos, rate, tau_out = np.empty(m), np.empty(m, np.int8), np.empty(m, np.int8), np.empty(3)
+        k["finish_kernel"](new_model, u_cmd, locked, any_locked, lock_command, u_min, u_max, step, x, command, pos,
+                           rate, tau_out)
+        assert np.array_equal(floats[:m], command) and np.array_equal(floats[m:m + 3], tau_out)
+        assert np.array_equal(flags[0], pos) and np.array_equal(flags[1], rate)
+        delta = new_model - bounds[0]
+        lin = tau_model + effectiveness @ delta
+        size = np.abs(tau_model) + np.abs(effectiveness) @ np.abs(delta)
+        assert np.all(np.abs(floats[m + 3:] - lin) <= REL * size + 1e-300)
