@@ -22,11 +22,9 @@ undefined: the Gamma_tau row and its demand increment are set to zero for that s
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from fcs.allocation import effectors
+from fcs.allocation import effectors, kernels
 from fcs.allocation.base import Sample
 from fcs.allocation.ca2 import LINE_SEARCH_HALVINGS, IncrementalAllocator
 from fcs.allocation.kernels import wrap_angle
@@ -37,11 +35,16 @@ DIRECTION_MIN_FORCE_N = 1e-3
 """Below this resultant force (demanded or current) Gamma_tau is not controlled."""
 
 
+_IDENTITY = np.eye(3)
+_IDENTITY.flags.writeable = False
+
+
 def _polar_to_cartesian(point: np.ndarray) -> np.ndarray:
-    """``J_h = d tau / d p`` at ``p = [F_tau, Gamma_tau, M]``: the polar rows' first-order effect on [F_X, F_Z, M]."""
-    force_n, direction_rad = float(point[0]), float(point[1])
-    c, s = math.cos(direction_rad), math.sin(direction_rad)
-    return np.array([[c, -force_n * s, 0.0], [-s, -force_n * c, 0.0], [0.0, 0.0, 1.0]])
+    """``J_h = d tau / d p`` at ``p = [F_tau, Gamma_tau, M]``: the polar rows' first-order effect on [F_X, F_Z, M]
+    (:func:`fcs.allocation.kernels.polar_weights_kernel` with ``Wv = I``)."""
+    out = np.empty((3, 3))
+    kernels.load()["polar_weights_kernel"](_IDENTITY, np.ascontiguousarray(point, dtype=float), True, out)
+    return out
 
 
 class Ca3Allocator(IncrementalAllocator):
@@ -50,20 +53,20 @@ class Ca3Allocator(IncrementalAllocator):
     method = "ca3"
     _demand_polar: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
     """The last sample's ``(tau_c, p_c)`` (see :meth:`_polar_demand`)."""
+    _sample_weights: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+    """The last linearised sample's ``(tau_c, Wv)`` (see :meth:`_weights`)."""
 
     def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
-        """``dp/du`` at the model position (eqs 77-81, derived) and ``d = p_c - p(u_model)``, angle wrapped."""
-        u0 = sample.u_model
-        p_c = self._polar_demand(sample)
-        p_0, jacobian = effectors.polar_virtual_point_and_jacobian(
-            u0, self._x_m, min_force_n=DIRECTION_MIN_FORCE_N, direction_if_zero_rad=float(p_c[1])
-        )
-        increment = p_c - p_0
-        if p_c[0] > DIRECTION_MIN_FORCE_N and p_0[0] > DIRECTION_MIN_FORCE_N:
-            increment[1] = wrap_angle(float(increment[1]))
-        else:
-            increment[1] = 0.0
-            jacobian[1, :] = 0.0
+        """``dp/du`` at the model position (eqs 77-81, derived) and ``d = p_c - p(u_model)``, angle wrapped (zero, and
+        the Gamma_tau row zero, when a force is at most :data:`DIRECTION_MIN_FORCE_N`); with ``p_c`` and the sample's
+        :meth:`_weights`, kept for the rest of the sample (:func:`fcs.allocation.kernels.ca3_linearise_kernel`)."""
+        p_c, increment, weights = np.empty(3), np.empty(3), np.empty((3, 3))
+        jacobian = np.empty((3, 2 * self._n))
+        self._kernels["ca3_linearise_kernel"](sample.u_model, self._x_m, sample.tau_c, self._wv,
+                                              self._settings.ca3_weighting != "paper", DIRECTION_MIN_FORCE_N, p_c,
+                                              jacobian, increment, weights)
+        self._demand_polar = (sample.tau_c, p_c)
+        self._sample_weights = (sample.tau_c, weights)
         return jacobian, increment
 
     def _polar_demand(self, sample: Sample) -> np.ndarray:
@@ -76,9 +79,12 @@ class Ca3Allocator(IncrementalAllocator):
 
     def _weights(self, sample: Sample) -> np.ndarray:
         """``Wv J_h(p_c)`` (``ca3_weighting = "cartesian"``) or ``diag(wv)`` on the polar rows (``"paper"``)."""
-        if self._settings.ca3_weighting == "paper":
-            return self._wv
-        return self._wv @ _polar_to_cartesian(self._polar_demand(sample))
+        cached_tau, weights = self._sample_weights
+        if cached_tau is not sample.tau_c:  # not linearised at this sample (a subclass's order): computed here
+            weights = np.empty((3, 3))
+            self._kernels["polar_weights_kernel"](self._wv, self._polar_demand(sample),
+                                                  self._settings.ca3_weighting != "paper", weights)
+        return weights
 
     def _strict_channels(self, sample: Sample, jacobian: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Strict priority's levels are on ``[F_X, F_Z, M]``: the polar rows taken back to them through

@@ -253,7 +253,9 @@ def cartesian_demand_to_polar(tau_c: np.ndarray) -> np.ndarray:
     t = np.asarray(tau_c, dtype=float)
     if t.shape != (3,):
         raise ValueError(f"tau_c must have shape (3,) (got {t.shape})")
-    return np.array([np.hypot(t[0], -t[1]), np.arctan2(-t[1], t[0]), t[2]])
+    out = np.empty(3)
+    kernels.load()["demand_polar_kernel"](np.ascontiguousarray(t), out)
+    return out
 
 
 def minimum_norm_solution(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -413,6 +413,7 @@ def polar_sums_kernel(u, x, out):  # type: ignore[no-untyped-def]
     _polar_into(u, x, out)
 
 
+@jitable
 def polar_rows_kernel(u, x, direction, force, defined, jacobian):  # type: ignore[no-untyped-def]
     """``dp/du`` (3 x 2n, :func:`fcs.allocation.effectors.polar_virtual_jacobian`) given the resultant's direction
     and size; the Gamma_tau row is zero unless ``defined``."""
@@ -433,6 +434,70 @@ def polar_rows_kernel(u, x, direction, force, defined, jacobian):  # type: ignor
             jacobian[1, n + i] = 0.0
         jacobian[2, i] = x[i] * math.sin(tilt)
         jacobian[2, n + i] = x[i] * thrust * math.cos(tilt)
+
+
+@jitable
+def _demand_polar_into(tau_c, out):  # type: ignore[no-untyped-def]
+    """``out = [hypot(F_X, -F_Z), atan2(-F_Z, F_X), M]``: a demand in polar form (section 5.4)."""
+    up = -tau_c[1]
+    out[0] = math.hypot(tau_c[0], up)
+    out[1] = math.atan2(up, tau_c[0])
+    out[2] = tau_c[2]
+
+
+@jitable
+def _polar_weights_into(wv, point, cartesian, out):  # type: ignore[no-untyped-def]
+    """``out = wv J_h(point)`` (``cartesian``) or ``wv``, with ``J_h = d tau / d p`` at ``p = [F, G, M]``:
+    ``[[cos G, -F sin G, 0], [-sin G, -F cos G, 0], [0, 0, 1]]``, the polar rows' first-order effect on tau."""
+    c = math.cos(point[1])
+    s = math.sin(point[1])
+    force = point[0]
+    jh = new_floats(9)
+    jh[0] = c
+    jh[1] = -force * s
+    jh[3] = -s
+    jh[4] = -force * c
+    jh[8] = 1.0
+    for i in range(3):
+        for j in range(3):
+            if cartesian:
+                out[i, j] = wv[i, 0] * jh[j] + wv[i, 1] * jh[3 + j] + wv[i, 2] * jh[6 + j]
+            else:
+                out[i, j] = wv[i, j]
+
+
+def demand_polar_kernel(tau_c, out):  # type: ignore[no-untyped-def]
+    """:func:`_demand_polar_into` (:func:`fcs.allocation.effectors.cartesian_demand_to_polar`)."""
+    _demand_polar_into(tau_c, out)
+
+
+def polar_weights_kernel(wv, point, cartesian, out):  # type: ignore[no-untyped-def]
+    """:func:`_polar_weights_into` (CA3's ``Wv`` and, with ``wv = I``, ``J_h``: :mod:`fcs.allocation.ca3`)."""
+    _polar_weights_into(wv, point, cartesian, out)
+
+
+def ca3_linearise_kernel(u, x, tau_c, wv, cartesian, min_force, p_c, jacobian, increment, weights):  # type: ignore[no-untyped-def]
+    """CA3's linearisation in one call (:meth:`fcs.allocation.ca3.Ca3Allocator._linearise` and ``_weights``):
+    ``p_c`` the demand in polar form, ``jacobian = dp/du`` at ``u`` (:func:`polar_rows_kernel`, the resultant's
+    direction that of ``p(u)``, or of ``p_c`` where ``|F| <= min_force``), ``increment = p_c - p(u)`` with the
+    direction's entry wrapped, or that entry and the jacobian's direction row zero when either force is at most
+    ``min_force``; ``weights`` by :func:`_polar_weights_into` at ``p_c``."""
+    _demand_polar_into(tau_c, p_c)
+    point = new_floats(3)
+    _polar_into(u, x, point)
+    force = point[0]
+    defined = force > min_force
+    direction = point[1] if defined else p_c[1]
+    polar_rows_kernel(u, x, direction, force, defined, jacobian)
+    for r in range(3):
+        increment[r] = p_c[r] - point[r]
+    if p_c[0] > min_force and point[0] > min_force:
+        increment[1] = wrap_angle(increment[1])
+    else:
+        increment[1] = 0.0
+        for j in range(len(u)):
+            jacobian[1, j] = 0.0
+    _polar_weights_into(wv, p_c, cartesian, weights)
 
 
 @jitable
@@ -476,6 +541,7 @@ _KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, minimu
                                             cartesian_to_polar_kernel, preference_kernel, sample_kernel, project_kernel,
                                             finish_kernel, prepare_kernel, settle_kernel, weighted_damping_kernel, cartesian_box_kernel,
                                             polar_sums_kernel, polar_rows_kernel, polar_damping_kernel,
+                                            demand_polar_kernel, polar_weights_kernel, ca3_linearise_kernel,
                                             scaling_kernel, direct_kernel)
 _loaded: dict[str, Any] = {}
 
@@ -514,6 +580,10 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
         "cartesian_box_kernel": (v(n), v(n), v(n), v(n), v(n), v(n), np.empty(m), np.empty(m)),
         "polar_sums_kernel": (v(), v(n), np.empty(4)),
         "polar_rows_kernel": (v(), v(n), 0.5, 2.0, True, np.empty((3, m))),
+        "demand_polar_kernel": (v(3), np.empty(3)),
+        "polar_weights_kernel": (v((3, 3)), v(3), True, np.empty((3, 3))),
+        "ca3_linearise_kernel": (v(), v(n), v(3), v((3, 3)), True, 1e-3, np.empty(3), np.empty((3, m)), np.empty(3),
+                                 np.empty((3, 3))),
         "polar_damping_kernel": (v(), v(), v(), v(), v(n), v(3), v((3, 3)), 1e6, 1e-3, 8),
         "scaling_kernel": (v((3, m)), v(), v(), v(3)),
         "direct_kernel": (v((3, m)), v(), v(), v(3), np.empty(m)),

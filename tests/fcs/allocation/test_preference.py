@@ -113,3 +113,43 @@ def test_allocations_with_the_kernel_are_the_python_path(vehicle_file: str, meth
         assert np.max(np.abs(a.u - b.u)) <= 1e-7, (step, a.u - b.u)
         assert a.iterations == b.iterations or np.max(np.abs(a.u - b.u)) <= 1e-9
         u = a.u
+
+
+def _oracle_ca3(u: np.ndarray, x: np.ndarray, tau_c: np.ndarray, wv: np.ndarray, cartesian: bool, min_force: float):
+    """CA3's linearisation as it was written in numpy (the Python path the kernel replaces)."""
+    p_c = np.array([np.hypot(tau_c[0], -tau_c[1]), np.arctan2(-tau_c[1], tau_c[0]), tau_c[2]])
+    p_0, jacobian = effectors.polar_virtual_point_and_jacobian(u, x, min_force_n=min_force,
+                                                               direction_if_zero_rad=float(p_c[1]))
+    increment = p_c - p_0
+    if p_c[0] > min_force and p_0[0] > min_force:
+        increment[1] = (increment[1] + math.pi) % (2.0 * math.pi) - math.pi
+    else:
+        increment[1] = 0.0
+        jacobian[1, :] = 0.0
+    c, s = math.cos(p_c[1]), math.sin(p_c[1])
+    j_h = np.array([[c, -p_c[0] * s, 0.0], [-s, -p_c[0] * c, 0.0], [0.0, 0.0, 1.0]])
+    return p_c, jacobian, increment, (wv @ j_h if cartesian else wv)
+
+
+@pytest.mark.parametrize("vehicle_file", VEHICLES)
+def test_ca3_linearise_kernel_is_the_python_path(k: dict, vehicle_file: str) -> None:
+    """Against numpy's polar demand, the polar Jacobian of :mod:`fcs.allocation.effectors`, a wrap by ``%`` and
+    ``Wv J_h(p_c)`` by numpy: within 1e-12 of the entries' size (one rounding apart: a wrapped angle near +-pi may
+    land on the other end, compared modulo 2 pi); Gamma_tau's row and entry exactly zero where a force is small."""
+    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / vehicle_file)
+    x = np.array(vehicle.position_x_m, dtype=float)
+    wv = np.diag([1.0, 2.0, 10.0])
+    for _, tau_c, u0, _, _, rng in problems(vehicle_file, 300, seed=3):
+        if rng.uniform() < 0.1:
+            u0[: len(x)] = 0.0  # no resultant: the direction undefined
+        cartesian = bool(rng.uniform() < 0.7)
+        p_c, jacobian, increment, weights = np.empty(3), np.empty((3, len(u0))), np.empty(3), np.empty((3, 3))
+        k["ca3_linearise_kernel"](u0, x, tau_c, wv, cartesian, 1e-3, p_c, jacobian, increment, weights)
+        want = _oracle_ca3(u0, x, tau_c, wv, cartesian, 1e-3)
+        for got, expected in zip((p_c, jacobian, weights), (want[0], want[1], want[3])):
+            assert np.max(np.abs(got - expected)) <= 1e-12 * (1.0 + float(np.max(np.abs(expected))))
+        assert abs(increment[0] - want[2][0]) <= 1e-12 * (1.0 + abs(p_c[0]))
+        assert abs(increment[2] - want[2][2]) <= 1e-12 * (1.0 + abs(p_c[2]))
+        assert abs(np.angle(np.exp(1j * (increment[1] - want[2][1])))) <= 1e-12
+        if want[2][1] == 0.0 and not np.any(want[1][1]):
+            assert increment[1] == 0.0 and not np.any(jacobian[1])
