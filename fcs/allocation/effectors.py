@@ -169,10 +169,10 @@ def cartesian_to_polar_unchecked(
     u_cartesian: np.ndarray, n: int, tilt_if_zero_rad: np.ndarray, zero_thrust_n: float
 ) -> np.ndarray:
     """:func:`cartesian_to_polar` without input checks, for float arrays of the right shapes (``n`` thrusters)."""
-    tx, tz = u_cartesian[:n], u_cartesian[n:]
-    thrust = np.hypot(tx, tz)
-    tilt = np.where(thrust > zero_thrust_n, np.arctan2(tz, tx), tilt_if_zero_rad)
-    return np.concatenate([thrust, tilt])
+    out = np.empty(2 * n)
+    kernels.load()["cartesian_to_polar_kernel"](np.ascontiguousarray(u_cartesian), np.ascontiguousarray(tilt_if_zero_rad),
+                                                float(zero_thrust_n), out)
+    return out
 
 
 def polar_virtual_controls(u: np.ndarray, position_x_m: np.ndarray) -> np.ndarray:
@@ -253,19 +253,20 @@ def cartesian_demand_to_polar(tau_c: np.ndarray) -> np.ndarray:
     t = np.asarray(tau_c, dtype=float)
     if t.shape != (3,):
         raise ValueError(f"tau_c must have shape (3,) (got {t.shape})")
-    return np.array([np.hypot(t[0], -t[1]), np.arctan2(-t[1], t[0]), t[2]])
+    out = np.empty(3)
+    kernels.load()["demand_polar_kernel"](np.ascontiguousarray(t), out)
+    return out
 
 
 def minimum_norm_solution(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """``A^+ b``: ``A^T (A A^T)^{-1} b`` when ``A`` (k x m, k <= m) has well-conditioned full row rank (eqs 29, 69),
     the SVD pseudo-inverse otherwise (rank-deficient rows, e.g. all thrusts zero)."""
     a = np.asarray(matrix, dtype=float)
-    if a.ndim == 2 and 0 < a.shape[0] <= a.shape[1]:
-        gram = np.empty((a.shape[0], a.shape[0]))
-        _, clearly_full_rank = kernels.load()["gram_kernel"](np.ascontiguousarray(a), gram)
-        b = np.asarray(rhs, dtype=float)
-        if clearly_full_rank and b.shape == (a.shape[0],):  # the Cholesky test below passes by a wide margin
-            return a.T @ np.linalg.solve(gram, b)
+    b = np.asarray(rhs, dtype=float)
+    if a.ndim == 2 and 0 < a.shape[0] <= a.shape[1] and b.shape == (a.shape[0],):
+        out = np.empty(a.shape[1])
+        if kernels.load()["minimum_norm_kernel"](np.ascontiguousarray(a), np.ascontiguousarray(b), out):
+            return out  # full row rank by a wide margin (the Cholesky test below would pass)
     gram = a @ a.T
     diagonal = np.diagonal(gram)
     scale = float(diagonal.max()) if diagonal.size else 0.0

@@ -20,7 +20,10 @@ import numpy as np
 
 from plumbing import compiled
 from plumbing.compiled import jitable, new_floats
+from fcs.allocation.solution_kernels import cartesian_to_polar_kernel, minimum_norm_kernel, preference_kernel
 from fcs.allocation.zonotope_kernels import direct_kernel, scaling_kernel
+
+jitable(scaling_kernel)  # prepare_kernel calls it
 
 __all__ = ["BOUND_TOL", "load", "warm_up", "wrap_angle"]
 
@@ -74,6 +77,7 @@ def tau_kernel(u, x, out):  # type: ignore[no-untyped-def]
     _tau_into(u, x, len(x), out)
 
 
+@jitable
 def linearise_kernel(u, x, jacobian, tau_out):  # type: ignore[no-untyped-def]
     """``jacobian = G_u(u)`` (3 x 2n, :func:`fcs.allocation.effectors.tau_jacobian`, eq 67) and ``tau_out = g(u)``."""
     n = len(x)
@@ -91,41 +95,7 @@ def linearise_kernel(u, x, jacobian, tau_out):  # type: ignore[no-untyped-def]
     _tau_into(u, x, n, tau_out)
 
 
-def gram_kernel(a, gram):  # type: ignore[no-untyped-def]
-    """``gram = a @ a.T`` (k x k) and a pivot check: returns the largest diagonal entry (``scale``) and whether a
-    plain Cholesky factorisation of ``gram`` has every squared pivot above ``1e-6 scale`` (then the caller solves
-    with ``gram`` directly; near the decision threshold of :func:`fcs.allocation.effectors.minimum_norm_solution`
-    it takes the checked path)."""
-    k = a.shape[0]
-    m = a.shape[1]
-    scale = 0.0
-    for i in range(k):
-        for j in range(k):
-            acc = 0.0
-            for p in range(m):
-                acc += a[i, p] * a[j, p]
-            gram[i, j] = acc
-        if gram[i, i] > scale:
-            scale = gram[i, i]
-    if not scale > 0.0:
-        return scale, False
-    factor = new_floats(k * k)
-    for p in range(k):
-        d = gram[p, p]
-        for q in range(p):
-            d -= factor[p * k + q] * factor[p * k + q]
-        if not d > 1e-6 * scale:
-            return scale, False
-        root = math.sqrt(d)
-        factor[p * k + p] = root
-        for i in range(p + 1, k):
-            s = gram[i, p]
-            for q in range(p):
-                s -= factor[i * k + q] * factor[p * k + q]
-            factor[i * k + p] = s / root
-    return scale, True
-
-
+@jitable
 def sample_kernel(u_cmd, lock, u_min, u_max, step, bounds, locked):  # type: ignore[no-untyped-def]
     """One sample's model position and bounds (eqs 51-54, :class:`fcs.allocation.base.Sample`).
 
@@ -180,6 +150,7 @@ def project_kernel(proposed, u_model, lower, upper, locked, out):  # type: ignor
     return 1 if moved else 0
 
 
+@jitable
 def finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, u_max, step, x, command,
                   position_bound, rate_bound, tau_out):  # type: ignore[no-untyped-def]
     """The command, its flags and ``tau_achieved`` (:meth:`fcs.allocation.base.Allocator.allocate` steps 4-5).
@@ -214,6 +185,40 @@ def finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, 
         position_bound[j] = p
         rate_bound[j] = r
     _tau_into(new_model, x, len(x), tau_out)
+
+
+def prepare_kernel(u_cmd, lock, u_min, u_max, step, x, demand, bounds, locked, effectiveness, taus):  # type: ignore[no-untyped-def]
+    """One sample in one call (:meth:`fcs.allocation.base.Allocator.allocate` steps 1-2 and 6): ``bounds`` and
+    ``locked`` as :func:`sample_kernel` makes them, ``effectiveness = G_u(u_model)`` with locked columns zero and
+    ``taus[0] = g(u_model)`` (:func:`linearise_kernel`), ``taus[1] = d_tau = demand - g(u_model)``. Returns whether any
+    actuator is locked and the attainable scaling of ``d_tau`` (:func:`fcs.allocation.zonotope_kernels.scaling_kernel`
+    over the box ``[du_lower, du_upper]``)."""
+    any_locked = sample_kernel(u_cmd, lock, u_min, u_max, step, bounds, locked)
+    linearise_kernel(bounds[0], x, effectiveness, taus[0])
+    if any_locked:
+        for j in range(len(u_cmd)):
+            if locked[j]:
+                for r in range(3):
+                    effectiveness[r, j] = 0.0
+    for r in range(3):
+        taus[1, r] = demand[r] - taus[0, r]
+    return any_locked, scaling_kernel(effectiveness, bounds[1], bounds[2], taus[1])
+
+
+def settle_kernel(new_model, previous, locked, any_locked, lock_command, u_min, u_max, step, x, u_model,
+                  effectiveness, tau_model, floats, flags):  # type: ignore[no-untyped-def]
+    """The command, its flags and the wrenches in one call (:meth:`fcs.allocation.base.Allocator.allocate` steps 4-5):
+    :func:`finish_kernel` into ``floats[:m]`` (the command), ``flags[0]`` / ``flags[1]`` (position / rate bounds) and
+    ``floats[m:m+3]`` (``tau_achieved``), and ``floats[m+3:m+6] = tau_model + effectiveness (new_model - u_model)``
+    (``tau_linearised``)."""
+    m = len(new_model)
+    finish_kernel(new_model, previous, locked, any_locked, lock_command, u_min, u_max, step, x, floats[:m], flags[0],
+                  flags[1], floats[m:m + 3])
+    for r in range(3):
+        acc = 0.0
+        for j in range(m):
+            acc += effectiveness[r, j] * (new_model[j] - u_model[j])
+        floats[m + 3 + r] = tau_model[r] + acc
 
 
 @jitable
@@ -304,6 +309,7 @@ def polar_sums_kernel(u, x, out):  # type: ignore[no-untyped-def]
     _polar_into(u, x, out)
 
 
+@jitable
 def polar_rows_kernel(u, x, direction, force, defined, jacobian):  # type: ignore[no-untyped-def]
     """``dp/du`` (3 x 2n, :func:`fcs.allocation.effectors.polar_virtual_jacobian`) given the resultant's direction
     and size; the Gamma_tau row is zero unless ``defined``."""
@@ -324,6 +330,70 @@ def polar_rows_kernel(u, x, direction, force, defined, jacobian):  # type: ignor
             jacobian[1, n + i] = 0.0
         jacobian[2, i] = x[i] * math.sin(tilt)
         jacobian[2, n + i] = x[i] * thrust * math.cos(tilt)
+
+
+@jitable
+def _demand_polar_into(tau_c, out):  # type: ignore[no-untyped-def]
+    """``out = [hypot(F_X, -F_Z), atan2(-F_Z, F_X), M]``: a demand in polar form (section 5.4)."""
+    up = -tau_c[1]
+    out[0] = math.hypot(tau_c[0], up)
+    out[1] = math.atan2(up, tau_c[0])
+    out[2] = tau_c[2]
+
+
+@jitable
+def _polar_weights_into(wv, point, cartesian, out):  # type: ignore[no-untyped-def]
+    """``out = wv J_h(point)`` (``cartesian``) or ``wv``, with ``J_h = d tau / d p`` at ``p = [F, G, M]``:
+    ``[[cos G, -F sin G, 0], [-sin G, -F cos G, 0], [0, 0, 1]]``, the polar rows' first-order effect on tau."""
+    c = math.cos(point[1])
+    s = math.sin(point[1])
+    force = point[0]
+    jh = new_floats(9)
+    jh[0] = c
+    jh[1] = -force * s
+    jh[3] = -s
+    jh[4] = -force * c
+    jh[8] = 1.0
+    for i in range(3):
+        for j in range(3):
+            if cartesian:
+                out[i, j] = wv[i, 0] * jh[j] + wv[i, 1] * jh[3 + j] + wv[i, 2] * jh[6 + j]
+            else:
+                out[i, j] = wv[i, j]
+
+
+def demand_polar_kernel(tau_c, out):  # type: ignore[no-untyped-def]
+    """:func:`_demand_polar_into` (:func:`fcs.allocation.effectors.cartesian_demand_to_polar`)."""
+    _demand_polar_into(tau_c, out)
+
+
+def polar_weights_kernel(wv, point, cartesian, out):  # type: ignore[no-untyped-def]
+    """:func:`_polar_weights_into` (CA3's ``Wv`` and, with ``wv = I``, ``J_h``: :mod:`fcs.allocation.ca3`)."""
+    _polar_weights_into(wv, point, cartesian, out)
+
+
+def ca3_linearise_kernel(u, x, tau_c, wv, cartesian, min_force, p_c, jacobian, increment, weights):  # type: ignore[no-untyped-def]
+    """CA3's linearisation in one call (:meth:`fcs.allocation.ca3.Ca3Allocator._linearise` and ``_weights``):
+    ``p_c`` the demand in polar form, ``jacobian = dp/du`` at ``u`` (:func:`polar_rows_kernel`, the resultant's
+    direction that of ``p(u)``, or of ``p_c`` where ``|F| <= min_force``), ``increment = p_c - p(u)`` with the
+    direction's entry wrapped, or that entry and the jacobian's direction row zero when either force is at most
+    ``min_force``; ``weights`` by :func:`_polar_weights_into` at ``p_c``."""
+    _demand_polar_into(tau_c, p_c)
+    point = new_floats(3)
+    _polar_into(u, x, point)
+    force = point[0]
+    defined = force > min_force
+    direction = point[1] if defined else p_c[1]
+    polar_rows_kernel(u, x, direction, force, defined, jacobian)
+    for r in range(3):
+        increment[r] = p_c[r] - point[r]
+    if p_c[0] > min_force and point[0] > min_force:
+        increment[1] = wrap_angle(increment[1])
+    else:
+        increment[1] = 0.0
+        for j in range(len(u)):
+            jacobian[1, j] = 0.0
+    _polar_weights_into(wv, p_c, cartesian, weights)
 
 
 @jitable
@@ -363,9 +433,11 @@ def polar_damping_kernel(u_model, du, du_pref, wu, x, p_c, wv, gamma, min_force,
 # compiled or interpreted
 # ----------------------------------------------------------------------------------------------------
 
-_KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, gram_kernel, sample_kernel, project_kernel,
-                                            finish_kernel, weighted_damping_kernel, cartesian_box_kernel,
+_KERNELS: tuple[Callable[..., Any], ...] = (tau_kernel, linearise_kernel, minimum_norm_kernel,
+                                            cartesian_to_polar_kernel, preference_kernel, sample_kernel, project_kernel,
+                                            finish_kernel, prepare_kernel, settle_kernel, weighted_damping_kernel, cartesian_box_kernel,
                                             polar_sums_kernel, polar_rows_kernel, polar_damping_kernel,
+                                            demand_polar_kernel, polar_weights_kernel, ca3_linearise_kernel,
                                             scaling_kernel, direct_kernel)
 _loaded: dict[str, Any] = {}
 
@@ -388,15 +460,26 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
     return {
         "tau_kernel": (v(), v(n), np.empty(3)),
         "linearise_kernel": (v(), v(n), np.empty((3, m)), np.empty(3)),
-        "gram_kernel": (v((3, m)), np.empty((3, 3))),
+        "minimum_norm_kernel": (v((3, m)), v(3), np.empty(m)),
+        "cartesian_to_polar_kernel": (v(), v(n), 1e-9, np.empty(m)),
+        "preference_kernel": (v((m, 3)), v(3), v(), v((3, m)), v(3), 0.95, False, 1e-9,
+                              np.empty(m), np.empty(m)),
         "sample_kernel": (v(), v(), v(), v(), v(), np.empty((5, m)), np.empty(m, dtype=bool)),
         "project_kernel": (v(), v(), v(), v(), flags(), np.empty(m)),
         "finish_kernel": (v(), v(), flags(), False, v(), v(), v(), v(), v(n), np.empty(m), np.empty(m, np.int8),
                           np.empty(m, np.int8), np.empty(3)),
+        "prepare_kernel": (v(), v(), v(), v(), v(), v(n), v(3), np.empty((5, m)), np.empty(m, dtype=bool),
+                           np.empty((3, m)), np.empty((2, 3))),
+        "settle_kernel": (v(), v(), flags(), False, v(), v(), v(), v(), v(n), v(), v((3, m)), v(3), np.empty(m + 6),
+                          np.empty((2, m), np.int8)),
         "weighted_damping_kernel": (v(), v(), v(), v(3), v(3), v(), 1e6, v(n), 8),
         "cartesian_box_kernel": (v(n), v(n), v(n), v(n), v(n), v(n), np.empty(m), np.empty(m)),
         "polar_sums_kernel": (v(), v(n), np.empty(4)),
         "polar_rows_kernel": (v(), v(n), 0.5, 2.0, True, np.empty((3, m))),
+        "demand_polar_kernel": (v(3), np.empty(3)),
+        "polar_weights_kernel": (v((3, 3)), v(3), True, np.empty((3, 3))),
+        "ca3_linearise_kernel": (v(), v(n), v(3), v((3, 3)), True, 1e-3, np.empty(3), np.empty((3, m)), np.empty(3),
+                                 np.empty((3, 3))),
         "polar_damping_kernel": (v(), v(), v(), v(), v(n), v(3), v((3, 3)), 1e6, 1e-3, 8),
         "scaling_kernel": (v((3, m)), v(), v(), v(3)),
         "direct_kernel": (v((3, m)), v(), v(), v(3), np.empty(m)),
