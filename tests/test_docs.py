@@ -12,7 +12,8 @@ from tests.paths import REPO as ROOT
 
 DECISIONS = ROOT / "docs" / "decisions"
 PREFIXES = {"errata": "ERR", "solver": "SOL", "allocators": "ALL", "plant": "PLT", "fcs-loop": "FCS", "wire": "WIR",
-            "ground": "GND", "build": "BLD", "guidance": "GDN", "campaigns": "CMP"}
+            "ground": "GND", "build": "BLD", "guidance": "GDN", "campaigns": "CMP",
+            "timing": "TIM"}
 MAX_LINES = 450
 HEADING = re.compile(r"^### (?P<id>[A-Z]{3}-[0-9]+) \S", re.M)
 STATUS = re.compile(r"^Status: (?P<status>.*)$", re.M)
