@@ -9,7 +9,7 @@ tick it arrived (a state already there when the wait began arrived during the ti
 and moves its tick grid (:meth:`fcs.scheduler.RealTimeScheduler.shift`) so that the median arrival is
 :data:`LEAD_S` before the tick, unless the arrivals scatter wider than :data:`MAX_SPREAD_S`. The indices
 (FCS time) and the period never change; one clock serves both processes, so the phase holds until the plant
-restarts or stalls.
+restarts or stalls (docs/decisions/timing.md TIM-2).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Lockstep CPU affinity: the FCS and the plant of one run on different cores (docs/decisions/wire.md).
+"""Lockstep CPU affinity: the FCS and the plant of one run on different cores (docs/decisions/timing.md TIM-4).
 
 In lockstep the two processes hand each step to one another; when the kernel puts both on one core, each
 hand-over waits for a context switch and the busy-poll window (WIR-15) of the one spins on the core the other

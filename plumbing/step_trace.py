@@ -1,4 +1,4 @@
-"""Lockstep timeline stamps of the FCS and the plant (measurement only; tools/lockstep_timeline.py reads them).
+"""Lockstep timeline stamps of the FCS and the plant (measurement only; docs/decisions/timing.md TIM-6).
 
 Off unless the environment names a folder (``VTOL_STEP_TRACE=/path/dir``): then each process's lockstep loop calls
 :meth:`StepTrace.mark` with a point's index at fixed points of every step (the FCS: state in, stepped, answered,

@@ -1,7 +1,8 @@
 """The calling thread's timer slack (Linux): how late the kernel may wake a sleeping thread to merge wake-ups.
 
 Linux's default is 50 us, added to every sleep of a 10 ms real-time loop; both processes' real-time clocks
-(fcs/clock.py, sitl/clock.py) set :data:`TIMER_SLACK_NS` on their first sleep instead.
+(fcs/clock.py, sitl/clock.py) set :data:`TIMER_SLACK_NS` on their first sleep instead (docs/decisions/timing.md
+TIM-1).
 """
 
 from __future__ import annotations

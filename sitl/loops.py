@@ -235,7 +235,7 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
         if trace is not None:
             trace.mark(STATE_SENT)
         sent_s = clock.now_s()
-        _record(recorder, row)  # while the FCS computes: off the lockstep's critical path
+        _record(recorder, row)  # while the FCS computes (docs/decisions/timing.md TIM-5)
         row = None
         attempt = 0
         deadline_s = sent_s + timer.timeout_s(attempt)

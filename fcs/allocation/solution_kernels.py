@@ -3,7 +3,7 @@ interpreted, :mod:`plumbing.compiled`), and CA2's and CA3's preferred increment 
 
 Loaded with the other allocation kernels by :func:`fcs.allocation.kernels.load` (listed there); the tests hold them to
 numpy's pseudo-inverse and to the Python path the preference kernel replaces (tests/fcs/allocation/test_kernels.py,
-test_preference.py).
+test_preference.py; docs/decisions/solver.md SOL-16).
 """
 
 from __future__ import annotations

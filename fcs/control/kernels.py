@@ -9,7 +9,7 @@ step on. The rare events (reset, a setpoint, a mode switch, the position hold, a
 The scalar laws below are the only implementation of what they compute: :mod:`fcs.control.outer`,
 :mod:`fcs.control.shaping` and :mod:`fcs.control.ndi` call them (their module docstrings give the maths). They live
 in this file because numba's disk cache notices a change only in the file of the kernel it compiled
-(docs/decisions/solver.md SOL-10 for the kernels' one-source rule). Every operation is the plain scalar formula
+(docs/decisions/solver.md SOL-10 for the kernels' one-source rule, SOL-15 for this kernel). Every operation is the plain scalar formula
 in the order written, so the compiled and the interpreted paths compute the same IEEE operations.
 
 Layouts (the indices below): the memory ``mem`` (:data:`MEMORY_SIZE`: time, five ramps as value / target / rate,

@@ -44,9 +44,9 @@ LOGGER = logging.getLogger(__name__)
 REALTIME_JUMP_USEC = 1_000_000  # real time: a state more than 1 s ahead of the newest is a jump
 REALTIME_SIM_BUDGET = 512  # real time: messages per tick from the (pinned) plant: a stall's backlog drains in one tick
 WAIT_SLICE_S = 0.05
-REALTIME_HOUSEKEEPING_TICKS = 10  # real time: the wall-time duties (heartbeat, ground watchdog, reports) at 10 Hz
+REALTIME_HOUSEKEEPING_TICKS = 10  # real time: the wall-time duties at 10 Hz (docs/decisions/timing.md TIM-3)
 TICK_PARTS = ("wait", "poll ground", "poll sim", "step", "answer", "telemetry", "housekeeping", "finish")
-HOUSEKEEPING_PERIOD_S = 0.005  # lockstep: links.housekeeping at most this often (its duties are on a 1 s scale)
+HOUSEKEEPING_PERIOD_S = 0.005  # lockstep: links.housekeeping at most this often (docs/decisions/timing.md TIM-3)
 TRACE_POINTS = ("state in", "stepped", "answered", "telemetry sent", "waiting")  # lockstep (plumbing/step_trace.py)
 STATE_IN, STEPPED, ANSWERED, TELEMETRY_SENT, WAITING = range(len(TRACE_POINTS))
 

@@ -73,7 +73,8 @@ def main(args: argparse.Namespace, stderr: TextIO | None = None) -> int:
     finally:
         # What is left of a campaign is its process's end: Python's finalization would run its garbage collections
         # over the ~180 000 objects dask, pandas, matplotlib and scipy hold (3.2-4.0 s on the shared 2-core
-        # machine, 0.4 s frozen). They are alive until the end anyway; frozen, the system takes them back.
+        # machine, 0.4 s frozen). They are alive until the end anyway; frozen, the system takes them back
+        # (docs/decisions/campaigns.md CMP-5).
         gc.freeze()
 
 

@@ -243,7 +243,7 @@ def connect(options: ExecuteOptions, stderr: TextIO) -> Iterator["distributed.Cl
             # no worker process has to start and import dask and the task's modules again.
             accept_runs()
             cluster = stack.enter_context(LocalCluster(
-                n_workers=options.workers or local_workers(), threads_per_worker=1, processes=False,
+                n_workers=options.workers or local_workers(), threads_per_worker=1, processes=False,  # campaigns.md CMP-4
                 dashboard_address=":0" if options.dashboard else None, silence_logs=logging.ERROR))
             client = stack.enter_context(Client(cluster, set_as_default=False))
             stack.callback(stop_runs)  # first on the way out: a stopped campaign's runs stop with it
