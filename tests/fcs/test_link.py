@@ -306,9 +306,11 @@ def test_lockstep_housekeeping_runs_on_its_wall_period_not_once_per_state(rig: R
 
     calls: list[float] = []
     housekeeping = rig.links.housekeeping
+    called = threading.Event()
 
     def counted() -> None:
         calls.append(time.perf_counter())
+        called.set()
         housekeeping()
 
     rig.links.housekeeping = counted  # type: ignore[method-assign]
@@ -320,5 +322,5 @@ def test_lockstep_housekeeping_runs_on_its_wall_period_not_once_per_state(rig: R
     elapsed = time.perf_counter() - start
     during = len(calls)
     assert during <= elapsed / HOUSEKEEPING_PERIOD_S + 2 and during < steps
-    time.sleep(0.2)  # idle: the loop wakes on its wait slice and keeps its wall-time duties
-    assert len(calls) > during
+    called.clear()  # idle: the loop wakes on its wait slice and keeps its wall-time duties
+    assert called.wait(timeout=10.0) and len(calls) > during

@@ -23,7 +23,7 @@ def test_stop_runs_ends_the_running_runs_and_refuses_new_ones(tmp_path: Path) ->
     try:
         while not task._runs:
             assert time.monotonic() - start < 30.0 and runner.is_alive(), "the run did not start"
-            time.sleep(0.01)
+            runner.join(timeout=0.01)  # a short wait on the runner, which never ends before stop_runs
         task.stop_runs()
         runner.join(timeout=30.0)
         assert not runner.is_alive() and results == [(-signal.SIGTERM, False)]  # stopped, not timed out
