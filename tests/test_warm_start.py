@@ -4,10 +4,12 @@ a ``subprocess.Popen``, and a child that is killed leaves the server serving fre
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -51,6 +53,20 @@ def _launch(server: warm_start.WarmServer, tmp_path: Path, *args: str, **options
     return child, log
 
 
+@contextlib.contextmanager
+def _blocked(server: warm_start.WarmServer, tmp_path: Path, **options: object) -> Iterator[warm_start.WarmChild]:
+    """A child of ``server`` blocked reading its stdin, a pipe whose writer stays open until the block ends."""
+    read, write = os.pipe()
+    try:
+        with open(tmp_path / "block.log", "wb") as handle:
+            child = server.launch([sys.executable, "-m", "warm_probe", "block"], cwd=tmp_path, stdin=read,
+                                  stdout=handle.fileno(), **options)
+        yield child
+    finally:
+        os.close(read)
+        os.close(write)
+
+
 def test_exit_code_argv_env_cwd_and_output(server: warm_start.WarmServer, tmp_path: Path) -> None:
     child, log = _launch(server, tmp_path, "exit", "7")
     assert child.wait(timeout=30) == 7 and child.returncode == 7 and child.poll() == 7
@@ -81,11 +97,7 @@ def test_passed_descriptor_keeps_its_number(server: warm_start.WarmServer, tmp_p
 
 
 def test_signals_and_timeouts_as_popen(server: warm_start.WarmServer, tmp_path: Path) -> None:
-    read, write = os.pipe()
-    try:
-        with open(tmp_path / "block.log", "wb") as handle:
-            child = server.launch([sys.executable, "-m", "warm_probe", "block"], cwd=tmp_path,
-                                  stdin=read, stdout=handle.fileno())
+    with _blocked(server, tmp_path) as child:
         with pytest.raises(subprocess.TimeoutExpired):
             child.wait(timeout=0.2)
         assert child.poll() is None
@@ -94,37 +106,20 @@ def test_signals_and_timeouts_as_popen(server: warm_start.WarmServer, tmp_path: 
         assert child.wait(timeout=30) == -signal.SIGTERM
         child.kill()  # after the exit: nothing happens, as Popen
         assert child.returncode == -signal.SIGTERM
-    finally:
-        os.close(read)
-        os.close(write)
 
 
 def test_sigint_ends_the_child_by_sigint(server: warm_start.WarmServer, tmp_path: Path) -> None:
-    read, write = os.pipe()
-    try:
-        with open(tmp_path / "block.log", "wb") as handle:
-            child = server.launch([sys.executable, "-m", "warm_probe", "block"], cwd=tmp_path, stdin=read,
-                                  stdout=handle.fileno(), stderr=subprocess.STDOUT)
+    with _blocked(server, tmp_path, stderr=subprocess.STDOUT) as child:
         # SIGINT before the program's own handlers would be a race; the interpreter's default raises
         # KeyboardInterrupt in the read, which the child turns into death by SIGINT, as python does.
         child.send_signal(signal.SIGINT)
         assert child.wait(timeout=30) == -signal.SIGINT
-    finally:
-        os.close(read)
-        os.close(write)
 
 
 def test_a_killed_child_does_not_touch_the_next(server: warm_start.WarmServer, tmp_path: Path) -> None:
-    read, write = os.pipe()
-    try:
-        with open(tmp_path / "block.log", "wb") as handle:
-            victim = server.launch([sys.executable, "-m", "warm_probe", "block"], cwd=tmp_path, stdin=read,
-                                   stdout=handle.fileno())
+    with _blocked(server, tmp_path) as victim:
         victim.kill()
         assert victim.wait(timeout=30) == -signal.SIGKILL
-    finally:
-        os.close(read)
-        os.close(write)
     assert server.alive()
     child, log = _launch(server, tmp_path, "exit", "0")
     assert child.wait(timeout=30) == 0 and "env seen" in log.read_text()
@@ -141,30 +136,29 @@ def test_children_stop_when_the_server_ends(tmp_path: Path) -> None:
     (tmp_path / "warm_probe.py").write_text(PROGRAM)
     (tmp_path / "warm_probe_preloaded.py").write_text("")
     env = dict(os.environ, PYTHONPATH=str(tmp_path))
-    read, write = os.pipe()
-    try:
-        srv = warm_start.WarmServer([], env=env, cwd=tmp_path, ready_timeout_s=60.0)
-        with open(tmp_path / "block.log", "wb") as handle:
-            child = srv.launch([sys.executable, "-m", "warm_probe", "block"], cwd=tmp_path, stdin=read,
-                               stdout=handle.fileno())
+    srv = warm_start.WarmServer([], env=env, cwd=tmp_path, ready_timeout_s=60.0)
+    with _blocked(srv, tmp_path) as child:
         srv.close()
         assert not srv.alive() and not Path(srv.socket_path).parent.exists()
         assert child.wait(timeout=30) == -signal.SIGTERM
-    finally:
-        os.close(read)
-        os.close(write)
 
 
 def test_a_server_not_waited_for_is_ready_at_its_first_launch(tmp_path: Path) -> None:
     """``wait=False``: the constructor returns at once, the server imports meanwhile, ``launch`` waits for it."""
     (tmp_path / "warm_probe.py").write_text(PROGRAM)
-    (tmp_path / "warm_probe_preloaded.py").write_text("import time\ntime.sleep(1.0)\n")
+    gate = tmp_path / "gate"
+    os.mkfifo(gate)  # the preload's import blocks reading it until the test has opened and closed its write end
+    (tmp_path / "warm_probe_preloaded.py").write_text(f"open({str(gate)!r}).read()\n")
     env = dict(os.environ, PYTHONPATH=str(tmp_path))
     with warm_start.WarmServer(["warm_probe_preloaded"], env=env, cwd=tmp_path, ready_timeout_s=60.0,
-                               wait=False) as srv:
+                               wait=False) as srv:  # returns with the preload still blocked on the gate
+        opener = threading.Thread(target=lambda: open(gate, "w").close(), daemon=True)
+        opener.start()  # the open returns once the preload reads the gate; its close lets the import end
         child, log = _launch(srv, tmp_path, "exit", "3")
         assert child.wait(timeout=30) == 3 and "preloaded True" in log.read_text()
         srv.wait_ready()  # ready once: a second wait returns at once
+        opener.join(timeout=30)
+        assert not opener.is_alive()
 
 
 def test_a_server_that_cannot_preload_is_refused_when_waited_for(tmp_path: Path) -> None:

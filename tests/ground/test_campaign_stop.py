@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ground.campaign import task
 
-SLEEPER = [sys.executable, "-c", "import time; time.sleep(120)"]
+SLEEPER = [sys.executable, "-c", "import signal; signal.pause()"]  # a run that ends only when signalled
 
 
 def test_stop_runs_ends_the_running_runs_and_refuses_new_ones(tmp_path: Path) -> None:
