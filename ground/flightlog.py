@@ -9,14 +9,14 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from ground.acm import Acm, ModeEvent, PositionEvent, VelocityEvent
-from ground.decode import PacketDecoder
 from ground.link_messages import StatusTextAssembler
 from plumbing.dialect import mavlink2
-from ground.tlog import SequenceTracker, iter_tlog
+from ground.tlog_columns import payload_dtype, read_source
 
 CONTROL_PERIOD_S = 0.01          # docs/architecture.md §0: 100 Hz; one telemetry sample per control step
 FCS_SYSID = 1
@@ -123,123 +123,88 @@ class FlightLog:
 def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
     """Decode the FCS telemetry of a tlog into per-step arrays.
 
-    Only packets from the FCS (sysid 1, compid 1) are used; lost packets are counted from their sequence gaps.
-    A step seen twice (a resent state answered again) keeps its first sample and counts a duplicate.
+    Only packets from the FCS (sysid 1, compid 1) are used, decoded by message id at once
+    (:mod:`ground.tlog_columns`; a packet with a bad CRC is left out); lost packets are counted from their
+    sequence gaps. A step seen twice (a resent state answered again) keeps its first sample and counts a
+    duplicate; so does every other message per step (and per name).
 
     Raises
     ------
     AnalysisError
         When the tlog has no ACTUATOR_OUTPUT_STATUS from the FCS.
     """
-    decoder = PacketDecoder()  # fields as named tuples: no pymavlink message object per packet
-    seq = SequenceTracker()
-    u_cmd: dict[int, np.ndarray] = {}
-    tau: dict[str, dict[int, tuple[float, float, float]]] = {"TAU_C": {}, "TAU_A": {}, "TAU_U": {}, "TAU_L": {}}
-    scale: dict[int, float] = {}
-    ints: dict[str, dict[int, int]] = {name: {} for name in _INT_NAMES}
-    att: dict[int, tuple[float, float]] = {}
-    pos: dict[int, tuple[float, float, float, float]] = {}
-    pos_ref: dict[int, tuple[float, float, float, float]] = {}
-    att_ref: dict[int, tuple[float, float]] = {}
-    texts: list[str] = []
-    odometry: dict[int, tuple[float, ...]] = {}
-    ekf_cov: dict[int, tuple[float, ...]] = {}
-    assembler = StatusTextAssembler()
-    duplicates = 0
-    for record in iter_tlog(path):
-        header = record.header
-        if header.sysid != FCS_SYSID or header.compid != FCS_COMPID:
-            continue
-        seq.observe(header.sysid, header.compid, header.seq)
-        if header.msgid not in _WANTED_IDS:
-            continue
-        msg = decoder.decode(record.packet)
-        if msg is None:  # a corrupt packet (bad CRC) is skipped
-            continue
-        kind = msg.get_type()
-        if kind == "ACTUATOR_OUTPUT_STATUS":
-            k = _step_us(msg.time_usec)
-            if k in u_cmd:
-                duplicates += 1
-                continue
-            u_cmd[k] = np.array(msg.actuator[:n_actuators], dtype=float)
-        elif kind == "DEBUG_VECT":
-            name = _text(msg.name)
-            if name in tau:
-                tau[name].setdefault(_step_us(msg.time_usec), (msg.x, msg.y, msg.z))
-        elif kind == "NAMED_VALUE_INT":
-            name = _text(msg.name)
-            if name in ints:
-                ints[name].setdefault(_step_ms(msg.time_boot_ms), int(msg.value))
-        elif kind == "NAMED_VALUE_FLOAT":
-            if _text(msg.name) == "CA_SCALE":
-                scale.setdefault(_step_ms(msg.time_boot_ms), float(msg.value))
-        elif kind == "ATTITUDE":
-            att.setdefault(_step_ms(msg.time_boot_ms), (msg.pitch, msg.pitchspeed))
-        elif kind == "LOCAL_POSITION_NED":
-            pos.setdefault(_step_ms(msg.time_boot_ms), (msg.x, msg.z, msg.vx, msg.vz))
-        elif kind == "POSITION_TARGET_LOCAL_NED":
-            mask = int(msg.type_mask)
-            pos_ref.setdefault(
-                _step_ms(msg.time_boot_ms),
-                (
-                    math.nan if mask & mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE else msg.x,
-                    math.nan if mask & mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE else msg.z,
-                    math.nan if mask & mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE else msg.vx,
-                    math.nan if mask & mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE else msg.vz,
-                ),
-            )
-        elif kind == "ATTITUDE_TARGET":
-            q = msg.q
-            theta_ref = 2.0 * math.atan2(q[2], q[0])
-            mask = int(msg.type_mask)
-            rate_ignored = mask & mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-            att_ref.setdefault(_step_ms(msg.time_boot_ms),
-                               (theta_ref, math.nan if rate_ignored else msg.body_pitch_rate))
-        elif kind == "ODOMETRY":
-            q = msg.q
-            odometry.setdefault(_step_us(msg.time_usec), (msg.x, -msg.z, msg.vx, msg.vz,
-                                                         2.0 * math.atan2(q[2], q[0]), msg.pitchspeed))
-        elif kind == "DEBUG_FLOAT_ARRAY":
-            if _text(msg.name) == "EKF_COV":
-                ekf_cov.setdefault(_step_us(msg.time_usec), tuple(msg.data[:21]))
-        elif kind == "STATUSTEXT":
-            whole = assembler.add((header.sysid, header.compid), msg)
-            if whole is not None:
-                texts.append(whole)
-    if not u_cmd:
+    source = read_source(path, FCS_SYSID, FCS_COMPID, _WANTED_IDS)
+    columns = source.columns
+    status = columns.get(_ID["ACTUATOR_OUTPUT_STATUS"])
+    if status is None or status.size == 0:
         raise AnalysisError(f"{path}: no ACTUATOR_OUTPUT_STATUS from the FCS (sysid 1, compid 1) in the tlog")
-    steps = np.array(sorted(u_cmd), dtype=np.int64)
-    k_index = {int(k): i for i, k in enumerate(steps)}
+    keys = _steps_us(status["time_usec"])
+    steps, first = np.unique(keys, return_index=True)  # sorted steps, each one's first sample
+    duplicates = int(keys.size - steps.size)
     size = steps.size
 
-    def floats(source: dict[int, tuple], width: int) -> np.ndarray:
-        out = np.full((size, width), np.nan)
-        for k, value in source.items():
-            if k in k_index:
-                out[k_index[k]] = value
+    def place(keys: np.ndarray, values: np.ndarray, fill: float | int) -> np.ndarray:
+        """``values`` (one row per sample) on the steps: the first sample of each step, ``fill`` where none."""
+        out = np.full((size, *values.shape[1:]), fill, dtype=values.dtype if values.dtype.kind == "i" else float)
+        unique, at = np.unique(keys, return_index=True)
+        row = np.searchsorted(steps, unique)
+        known = row < size
+        known[known] = steps[row[known]] == unique[known]
+        out[row[known]] = values[at[known]]
         return out
 
-    def integers(source: dict[int, int]) -> np.ndarray:
-        out = np.full(size, -1, dtype=np.int64)
-        for k, value in source.items():
-            if k in k_index:
-                out[k_index[k]] = value
-        return out
+    def of(kind: str) -> np.ndarray:
+        return columns.get(_ID[kind], np.zeros(0, dtype=payload_dtype(_ID[kind])))
 
+    def named(kind: str, name: str) -> np.ndarray:
+        rows = of(kind)
+        return rows[rows["name"] == name.encode("ascii")]
+
+    def vector(name: str) -> np.ndarray:
+        rows = named("DEBUG_VECT", name)
+        return place(_steps_us(rows["time_usec"]), np.stack([rows["x"], rows["y"], rows["z"]], axis=1), math.nan)
+
+    def integers(name: str) -> np.ndarray:
+        rows = named("NAMED_VALUE_INT", name)
+        return place(_steps_ms(rows["time_boot_ms"]), rows["value"].astype(np.int64), -1)
+
+    att = of("ATTITUDE")
+    att_a = place(_steps_ms(att["time_boot_ms"]), np.stack([att["pitch"], att["pitchspeed"]], axis=1), math.nan)
+    pos = of("LOCAL_POSITION_NED")
+    pos_a = place(_steps_ms(pos["time_boot_ms"]), np.stack([pos["x"], pos["z"], pos["vx"], pos["vz"]], axis=1),
+                  math.nan)
+    target = of("POSITION_TARGET_LOCAL_NED")
+    mask = target["type_mask"]
+    ignored = [mask & bit != 0 for bit in (mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE,
+                                             mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE,
+                                             mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE,
+                                             mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE)]
+    pos_r = place(_steps_ms(target["time_boot_ms"]),
+                  np.stack([np.where(skip, math.nan, target[name].astype(float))
+                            for skip, name in zip(ignored, ("x", "z", "vx", "vz"))], axis=1), math.nan)
+    att_target = of("ATTITUDE_TARGET")
+    rate_ignored = att_target["type_mask"] & mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE != 0
+    att_r = place(_steps_ms(att_target["time_boot_ms"]),
+                  np.stack([_pitch_of(att_target["q"]),
+                            np.where(rate_ignored, math.nan, att_target["body_pitch_rate"].astype(float))], axis=1),
+                  math.nan)
+    scale = named("NAMED_VALUE_FLOAT", "CA_SCALE")
     estimate = None
-    if odometry and ekf_cov:
-        value = floats(odometry, 6)
-        upper = floats(ekf_cov, 21)
+    odometry = of("ODOMETRY")
+    ekf_cov = named("DEBUG_FLOAT_ARRAY", "EKF_COV")
+    if odometry.size and ekf_cov.size:
+        value = place(_steps_us(odometry["time_usec"]),
+                      np.stack([odometry["x"], -odometry["z"].astype(float), odometry["vx"], odometry["vz"],
+                                _pitch_of(odometry["q"]), odometry["pitchspeed"]], axis=1), math.nan)
+        upper = place(_steps_us(ekf_cov["time_usec"]), ekf_cov["data"][:, :21], math.nan)
         rows, cols = np.triu_indices(6)
         cov = np.full((size, 6, 6), np.nan)
         cov[:, rows, cols] = upper
         cov[:, cols, rows] = upper
-        estimate = EstimateLog(value=value, covariance=cov, rejected=integers(ints["EKF_REJ"]))
-    att_a = floats(att, 2)
-    pos_a = floats(pos, 4)
-    pos_r = floats(pos_ref, 4)
-    att_r = floats(att_ref, 2)
+        estimate = EstimateLog(value=value, covariance=cov, rejected=integers("EKF_REJ"))
+    assembler = StatusTextAssembler()
+    texts = [whole for whole in (assembler.add((FCS_SYSID, FCS_COMPID), row) for row in _statustexts(of("STATUSTEXT")))
+             if whole is not None]
     actual = Channels(x=pos_a[:, 0], h=-pos_a[:, 1], vx=pos_a[:, 2], vz=pos_a[:, 3],
                       theta=att_a[:, 0], q=att_a[:, 1])
     reference = Channels(x=pos_r[:, 0], h=-pos_r[:, 1], vx=pos_r[:, 2], vz=pos_r[:, 3],
@@ -247,25 +212,25 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
     return FlightLog(
         step=steps,
         t_s=steps * CONTROL_PERIOD_S,
-        u_cmd=np.vstack([u_cmd[int(k)] for k in steps]),
-        tau_c=floats(tau["TAU_C"], 3),
-        tau_a=floats(tau["TAU_A"], 3),
-        ca_iter=integers(ints["CA_ITER"]),
-        ca_iterl=integers(ints["CA_ITERL"]),
-        ca_wset=integers(ints["CA_WSET"]),
-        ca_wrate=integers(ints["CA_WRATE"]),
-        ca_wsetc=integers(ints["CA_WSETC"]),
-        ca_conv=integers(ints["CA_CONV"]),
-        faults=integers(ints["FAULTS"]),
-        tau_u=floats(tau["TAU_U"], 3),
-        tau_l=floats(tau["TAU_L"], 3),
-        ca_scale=floats({k: (v,) for k, v in scale.items()}, 1)[:, 0],
-        ca_attn=integers(ints["CA_ATTN"]),
+        u_cmd=status["actuator"][first, :n_actuators].astype(float),
+        tau_c=vector("TAU_C"),
+        tau_a=vector("TAU_A"),
+        ca_iter=integers("CA_ITER"),
+        ca_iterl=integers("CA_ITERL"),
+        ca_wset=integers("CA_WSET"),
+        ca_wrate=integers("CA_WRATE"),
+        ca_wsetc=integers("CA_WSETC"),
+        ca_conv=integers("CA_CONV"),
+        faults=integers("FAULTS"),
+        tau_u=vector("TAU_U"),
+        tau_l=vector("TAU_L"),
+        ca_scale=place(_steps_ms(scale["time_boot_ms"]), scale["value"].astype(float), math.nan),
+        ca_attn=integers("CA_ATTN"),
         actual=actual,
         reference=reference,
         statustexts=tuple(texts),
-        lost_packets=seq.lost,
-        out_of_order_packets=seq.out_of_order,
+        lost_packets=source.lost,
+        out_of_order_packets=source.out_of_order,
         duplicate_steps=duplicates,
         estimate=estimate,
     )
@@ -294,15 +259,20 @@ def mask_untracked_references(flight: FlightLog, acm: Acm) -> FlightLog:
     return dataclasses.replace(flight, reference=reference)
 
 
-def _step_us(time_usec: int) -> int:
-    return int(round(time_usec / (CONTROL_PERIOD_S * 1e6)))
+def _steps_us(time_usec: np.ndarray) -> np.ndarray:
+    """Control steps of microsecond stamps, rounded to the nearest (half to even, as Python's round)."""
+    return np.rint(time_usec.astype(float) / (CONTROL_PERIOD_S * 1e6)).astype(np.int64)
 
 
-def _step_ms(time_boot_ms: int) -> int:
-    return int(round(time_boot_ms / (CONTROL_PERIOD_S * 1e3)))
+def _steps_ms(time_boot_ms: np.ndarray) -> np.ndarray:
+    return np.rint(time_boot_ms.astype(float) / (CONTROL_PERIOD_S * 1e3)).astype(np.int64)
 
 
-def _text(value: object) -> str:
-    if isinstance(value, bytes):
-        return value.decode("ascii", errors="replace").rstrip("\x00")
-    return str(value).rstrip("\x00")
+def _pitch_of(q: np.ndarray) -> np.ndarray:
+    """Pitch of (w, x, y, z) quaternions about the body y axis only: 2 atan2(q_y, q_w) (math.atan2 per row)."""
+    return np.array([2.0 * math.atan2(y, w) for w, y in zip(q[:, 0].tolist(), q[:, 2].tolist())], dtype=float)
+
+
+def _statustexts(rows: np.ndarray) -> list[SimpleNamespace]:
+    return [SimpleNamespace(text=bytes(row["text"]), id=int(row["id"]), chunk_seq=int(row["chunk_seq"]))
+            for row in rows]

@@ -260,18 +260,21 @@ def iter_tlog(path: str | Path) -> Iterator[TlogRecord]:
         file and the byte offset).
     """
     path = Path(path)
-    data = path.read_bytes()
-    offset = 0
+    yield from iter_records(path.read_bytes(), str(path))
+
+
+def iter_records(data: bytes, where: str, offset: int = 0) -> Iterator[TlogRecord]:
+    """The records of a tlog's bytes from ``offset`` on (:func:`iter_tlog`; an error names ``where``)."""
     size = len(data)
     while offset < size:
         if size - offset < TIMESTAMP.size + 1:
-            raise TlogFormatError(str(path), offset, "truncated record")
+            raise TlogFormatError(where, offset, "truncated record")
         (timestamp_us,) = TIMESTAMP.unpack_from(data, offset)
         start = offset + TIMESTAMP.size
         try:
             header = parse_header(data, start, start)  # payload offset from the packet's own first byte
         except TlogFormatError as exc:
-            raise TlogFormatError(str(path), start, exc.reason) from None
+            raise TlogFormatError(where, start, exc.reason) from None
         packet = data[start:start + header.length]
         yield TlogRecord(timestamp_us, packet, header)
         offset = start + header.length
