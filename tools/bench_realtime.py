@@ -22,7 +22,8 @@ wall time; issue target FCS <= 10 % of a core), and the FCS's tick split by part
 :mod:`fcs.tick_parts`): wall and thread CPU time per part (the wait, both polls, the step, the answer, the step
 telemetry, housekeeping, the scheduler's finish), whole run, with the ticks that found no new state and the
 phase lock's shifts (:mod:`fcs.phase`). The parts after the wait add up to the compute figure (and the few
-operations after finish_tick).
+operations after finish_tick). ``--count-calls`` also counts the Python and C function calls per part
+(``VTOL_TICK_CALLS``): a hook on every call, so that run's times are not the FCS's; its counts are.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from fcs.tick_parts import ENV_VAR  # noqa: E402
+from fcs.tick_parts import CALLS_VAR, ENV_VAR  # noqa: E402
 from ground.launch import find_free_instance  # noqa: E402
 from plumbing.methods import METHOD_NAMES  # noqa: E402
 from plumbing.ports import MAX_INSTANCE  # noqa: E402
@@ -110,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
                                "realtime", "--speed", "1", "--log", str(work / "truth.npy")])
         fcs = start("fcs", ["-m", "fcs", "--instance", str(instance), "--vehicle", str(PAPER), "--mode", "realtime",
                             "--method", args.method, "--stats", str(work / "fcs_stats.json")],
-                    env={**os.environ, ENV_VAR: str(work / "tick_parts.json")})
+                    env={**os.environ, ENV_VAR: str(work / "tick_parts.json"),
+                         **({CALLS_VAR: "1"} if args.count_calls else {})})
         for _ in range(STATUS_TRIES):  # the FCS answers and the plant's states show (both may still be starting)
             code, text = gcs("status", "--once")
             if code == 0 and "actuators: T [N]" in text:
@@ -160,11 +162,15 @@ def run(args: argparse.Namespace) -> int:
     parts = json.loads((work / "tick_parts.json").read_text())
     print(f"FCS tick by part, whole run ({parts['ticks']} ticks), us; the FCS's own CPU over its loop: "
           f"{parts['process_cpu_share']:.1%}")
+    calls = parts.get("calls_per_tick")
+    if calls is not None:
+        calls["tick (all but the wait)"] = sum(n for name, n in calls.items() if name != "wait")
+        print("(--count-calls: every call hooked, the times are not the FCS's; the calls per tick are)")
     print(f"{'part':24s} {'wall p50':>9s} {'wall p99':>9s} {'wall mean':>9s} {'cpu p50':>9s} {'cpu p99':>9s} "
-          f"{'cpu mean':>9s}")
+          f"{'cpu mean':>9s}" + (f" {'calls':>7s}" if calls else ""))
     for name, v in parts["parts_us"].items():
         print(f"{name:24s} {v['wall_p50']:9.1f} {v['wall_p99']:9.1f} {v['wall_mean']:9.1f} {v['cpu_p50']:9.1f} "
-              f"{v['cpu_p99']:9.1f} {v['cpu_mean']:9.1f}")
+              f"{v['cpu_p99']:9.1f} {v['cpu_mean']:9.1f}" + (f" {calls[name]:7.0f}" if calls else ""))
     print("counts: " + ", ".join(f"{k} {v}" for k, v in parts["counts"].items()))
     print(f"logs: {work}")
     return 0
@@ -175,6 +181,7 @@ def main() -> int:
     p.add_argument("--acm", type=Path, default=REPO / "configs" / "acm" / "acm1.toml")
     p.add_argument("--method", default="ca2", choices=METHOD_NAMES)
     p.add_argument("--acm-timeout-s", type=float, default=300.0, help="bound on each ground-station command")
+    p.add_argument("--count-calls", action="store_true", help="count the FCS's calls per tick part (times invalid)")
     p.add_argument("--role", default="bench", choices=("bench", "sleeper"), help=argparse.SUPPRESS)
     p.add_argument("--peer-out", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--stop-file", type=Path, help=argparse.SUPPRESS)

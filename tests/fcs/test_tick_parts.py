@@ -1,6 +1,7 @@
 """The real-time tick's part recorder (fcs/tick_parts.py): per part wall and CPU time, by hand."""
 
 import json
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -38,3 +39,29 @@ def test_parts_by_hand(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     work = p["tick (all but the wait)"]
     assert work["wall_p50"] == pytest.approx((1.0 + 1.0) / 2) and work["cpu_mean"] == pytest.approx((0.9 + 0.9) / 2)
     assert out["process_cpu_share"] == pytest.approx(4_000 / 40_000)
+
+
+def test_calls_are_counted_per_part(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """With VTOL_TICK_CALLS the calls of each part are counted: 3 in part a, 1 in part b, per tick; then off."""
+    monkeypatch.setenv(ENV_VAR, str(tmp_path / "parts.json"))
+    monkeypatch.setenv(tick_parts.CALLS_VAR, "1")
+
+    def leaf() -> None:
+        pass
+
+    parts = TickParts.from_environment(("wait", "a", "b"))
+    assert parts is not None
+    try:
+        for _ in range(4):
+            parts.mark()  # wake-up: part a starts
+            leaf(), leaf(), abs(-1)
+            parts.mark()  # part b
+            leaf()
+            parts.mark()  # the tick's end: the wait starts
+    finally:
+        parts.write()
+    assert sys.getprofile() is None
+    calls = json.loads((tmp_path / "parts.json").read_text())["calls_per_tick"]
+    # each part also holds the calls of the mark() that ends it (the mark, its clocks and appends: the same in every
+    # part), and the first wait the range() of the loop
+    assert calls["a"] - calls["b"] == 2 and calls["b"] - calls["wait"] == 0.5, calls
