@@ -22,7 +22,13 @@ wall time; issue target FCS <= 10 % of a core), and the FCS's tick split by part
 :mod:`fcs.tick_parts`): wall and thread CPU time per part (the wait, both polls, the step, the answer, the step
 telemetry, housekeeping, the scheduler's finish), whole run, with the ticks that found no new state and the
 phase lock's shifts (:mod:`fcs.phase`). The parts after the wait add up to the compute figure (and the few
-operations after finish_tick). ``--count-calls`` also counts the Python and C function calls per part
+operations after finish_tick).
+
+The second peer, right after the flight: a bare pymavlink tick (:func:`bare_tick`): the FCS's end of a lockstep
+step as a user would write it with pymavlink (the plant's signed ACTUATOR_OUTPUT_STATUS + ODOMETRY datagram parsed,
+a signed HIL_ACTUATOR_CONTROLS answer encoded; no control law, no telemetry, no socket), timed in thread CPU back
+to back and after each wait for an absolute 10 ms deadline on the FCS's clock: what the machine charges any
+Python tick for starting after a sleep (docs/decisions/timing.md TIM-8). ``--count-calls`` also counts the Python and C function calls per part
 (``VTOL_TICK_CALLS``): a hook on every call, so that run's times are not the FCS's; its counts are.
 """
 
@@ -75,10 +81,54 @@ def sleeper(out: Path, stop_file: Path) -> None:
     out.write_text(json.dumps({"errors_s": errors_s}))
 
 
+def bare_tick(ticks: int = 500) -> tuple[list[float], list[float]]:
+    """Thread CPU (s) of ``ticks`` bare pymavlink FCS ticks back to back, then of as many after each 10 ms wait."""
+    import math
+    import secrets
+
+    from fcs.clock import MonotonicClock
+    from plumbing.dialect import mavlink2
+
+    def endpoint(key: bytes, system: int, component: int):  # type: ignore[no-untyped-def]
+        mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
+        mav.robust_parsing = True
+        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.link_id = key, True, 0
+        mav.signing.timestamp = int((time.time() - 1420070400.0) * 1e5)
+        return mav
+
+    key = secrets.token_bytes(32)
+    plant, fcs = endpoint(key, 1, 25), endpoint(key, 1, 1)
+    positions, controls = [4.9, 4.9, 1.5, 1.5] + [0.0] * 28, [0.5] * 4 + [0.0] * 12
+    attitude, unknown = [math.cos(0.01), 0.0, math.sin(0.01), 0.0], [math.nan] * 21
+    datagrams = [plant.actuator_output_status_encode(k * 10_000, 4, positions).pack(plant)
+                 + plant.odometry_encode(k * 10_000, 1, 12, 1.0, 0.0, -100.0, attitude, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                         0.0, unknown, unknown, 0, 0, 0).pack(plant) for k in range(2 * ticks)]
+
+    def one(data: bytes) -> float:
+        start = time.thread_time_ns()
+        messages = fcs.parse_buffer(data)
+        fcs.hil_actuator_controls_encode(messages[0].time_usec, controls, 128, 1).pack(fcs)
+        return (time.thread_time_ns() - start) * 1e-9
+
+    warm = [one(data) for data in datagrams[:ticks]]
+    clock, after = MonotonicClock(), []
+    t0 = clock.now_s() + PERIOD_S
+    for k, data in enumerate(datagrams[ticks:]):
+        clock.sleep_until(t0 + k * PERIOD_S)
+        after.append(one(data))
+    return warm, after
+
+
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of process ``pid`` so far (/proc/PID/stat)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def parts_cpu(work: Path, *names: str) -> float:
+    """The sum of these tick parts' CPU medians (us) from the run's tick-parts file."""
+    parts = json.loads((work / "tick_parts.json").read_text())["parts_us"]
+    return sum(parts[name]["cpu_p50"] for name in names)
 
 
 def quantile(values: list[float], q: float) -> float:
@@ -142,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
                 proc.kill()
                 proc.wait()
 
+    warm, after = bare_tick()
     loop = json.loads((work / "fcs_stats.json").read_text())["loop"]
     errors = json.loads((work / "sleeper.json").read_text())["errors_s"]
     peer_p50, peer_p99, peer_max = (statistics.median(errors), quantile(errors, 0.99), max(errors))
@@ -157,6 +208,10 @@ def run(args: argparse.Namespace) -> int:
           f"{peer_max * 1e6:10.0f}")
     ratio = loop["period_error_p99_s"] / peer_p99 if peer_p99 > 0 else float("inf")
     print(f"period error p99 FCS / sleeper: {ratio:.2f}   (target: FCS p99 <= 500 us, 0 overruns)")
+    print(f"bare pymavlink tick (the FCS's end of a step: 2 signed messages parsed, 1 signed answer encoded), thread "
+          f"CPU: back to back p50 {statistics.median(warm) * 1e6:.0f} us; after a 10 ms sleep p50 "
+          f"{statistics.median(after) * 1e6:.0f} / p99 {quantile(after, 0.99) * 1e6:.0f} us "
+          f"(FCS's poll sim + answer: {parts_cpu(work, 'poll sim', 'answer'):.0f} us)")
     print(f"CPU share during the flight ({flight[2]:.1f} s wall, /proc): FCS {flight[0] / flight[2]:.1%} of a core, "
           f"plant {flight[1] / flight[2]:.1%}   (target: FCS <= 10 %)")
     parts = json.loads((work / "tick_parts.json").read_text())
