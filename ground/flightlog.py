@@ -41,7 +41,6 @@ _ID = {
     "DEBUG_FLOAT_ARRAY": mavlink2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY,
 }
 _WANTED_IDS = frozenset(_ID.values())
-_INT_NAMES = ("CA_ITER", "CA_ITERL", "CA_WSET", "CA_WRATE", "CA_WSETC", "CA_CONV", "CA_ATTN", "FAULTS", "EKF_REJ")
 #: The estimator's states as the analysis compares them (the FCS's EKF_COV covers these, in this order).
 ESTIMATION_STATES = ("x", "h", "u", "w", "theta", "q")
 
@@ -125,8 +124,8 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
 
     Only packets from the FCS (sysid 1, compid 1) are used, decoded by message id at once
     (:mod:`ground.tlog_columns`; a packet with a bad CRC is left out); lost packets are counted from their
-    sequence gaps. A step seen twice (a resent state answered again) keeps its first sample and counts a
-    duplicate; so does every other message per step (and per name).
+    sequence gaps. A step seen twice (a resent state answered again) keeps its first sample of every message
+    (per name), and its second ACTUATOR_OUTPUT_STATUS counts a duplicate.
 
     Raises
     ------
@@ -203,8 +202,8 @@ def read_flight_log(path: str | Path, n_actuators: int) -> FlightLog:
         cov[:, cols, rows] = upper
         estimate = EstimateLog(value=value, covariance=cov, rejected=integers("EKF_REJ"))
     assembler = StatusTextAssembler()
-    texts = [whole for whole in (assembler.add((FCS_SYSID, FCS_COMPID), row) for row in _statustexts(of("STATUSTEXT")))
-             if whole is not None]
+    texts = [whole for row in _statustexts(of("STATUSTEXT"))
+             if (whole := assembler.add((FCS_SYSID, FCS_COMPID), row)) is not None]
     actual = Channels(x=pos_a[:, 0], h=-pos_a[:, 1], vx=pos_a[:, 2], vz=pos_a[:, 3],
                       theta=att_a[:, 0], q=att_a[:, 1])
     reference = Channels(x=pos_r[:, 0], h=-pos_r[:, 1], vx=pos_r[:, 2], vz=pos_r[:, 3],

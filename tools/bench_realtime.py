@@ -28,8 +28,10 @@ The second peer, right after the flight: a bare pymavlink tick (:func:`bare_tick
 step as a user would write it with pymavlink (the plant's signed ACTUATOR_OUTPUT_STATUS + ODOMETRY datagram parsed,
 a signed HIL_ACTUATOR_CONTROLS answer encoded; no control law, no telemetry, no socket), timed in thread CPU back
 to back and after each wait for an absolute 10 ms deadline on the FCS's clock: what the machine charges any
-Python tick for starting after a sleep (docs/decisions/timing.md TIM-8). ``--count-calls`` also counts the Python and C function calls per part
-(``VTOL_TICK_CALLS``): a hook on every call, so that run's times are not the FCS's; its counts are.
+Python tick for starting after a sleep (docs/decisions/timing.md TIM-8).
+
+``--count-calls`` also counts the Python and C function calls per part (``VTOL_TICK_CALLS``): a hook on every
+call, so that run's times are not the FCS's; its counts are.
 """
 
 from __future__ import annotations
