@@ -188,6 +188,8 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
             result: RunResult | None
             try:
                 result, error = future.result(), None
+            except Interrupted:  # the signal landed while this thread waited on the result: not the run's failure
+                raise
             except Exception as exc:  # noqa: BLE001 - a lost worker or a task error is this run's failure
                 result, error = None, f"the task failed on its worker: {type(exc).__name__}: {exc}"
             row = make_row(run, result, error=error)

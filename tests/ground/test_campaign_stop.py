@@ -9,6 +9,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from ground.campaign import task
 
 SLEEPER = [sys.executable, "-c", "import signal; signal.pause()"]  # a run that ends only when signalled
@@ -35,3 +37,54 @@ def test_stop_runs_ends_the_running_runs_and_refuses_new_ones(tmp_path: Path) ->
         runner.join(timeout=30.0)
         task.accept_runs()
     assert task._run([sys.executable, "-c", "raise SystemExit(5)"], tmp_path / "c.log", 60.0) == (5, False)
+
+
+def test_a_signal_while_waiting_on_a_result_stops_the_campaign_and_blames_no_run(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """SIGINT's Interrupted raised inside ``future.result()`` (the main thread waits there while a run flies) stops
+    the campaign; it is not that run's failure: no row is stored for it (a row "failed: Interrupted: SIGINT" made
+    --resume fly a finished run again, and tests/e2e/test_campaign.py's resume test flaky under load)."""
+    import distributed
+
+    from ground.campaign import execute
+    from ground.campaign.plan import plan_runs
+    from ground.campaign.spec import load_campaign
+    from ground.cli import InterruptFlag, Interrupted
+
+    spec = tmp_path / "c.toml"
+    spec.write_text('[campaign]\nname = "s"\nacms = ["climb_step"]\nallocators = ["ca2"]\nseeds = 2\n')
+    runs = plan_runs(load_campaign(spec))
+
+    class Future:
+        def __init__(self, key: str) -> None:
+            self.key = key
+
+        def result(self) -> None:
+            raise Interrupted("SIGINT")  # what the handler does when the signal lands in this wait
+
+        def done(self) -> bool:
+            return False
+
+    class Client:
+        loop = None
+
+        def submit(self, fn: object, task: object, key: str, pure: bool) -> Future:
+            return Future(key)
+
+        def cancel(self, futures: list) -> None:
+            pass
+
+    class Bar:
+        def set_postfix(self, *args: object, **kwargs: object) -> None:
+            pass
+
+        def update(self, n: int) -> None:
+            pass
+
+    monkeypatch.setattr(distributed, "as_completed", lambda futures, loop=None: iter(futures))
+    rows: dict[str, dict[str, object]] = {}
+    execute.prepare_run_dirs(runs, tmp_path / "out")
+    with pytest.raises(Interrupted):
+        execute._fly(Client(), runs, tmp_path / "out", execute.ExecuteOptions(), rows, lambda: None, Bar(),
+                     InterruptFlag())
+    assert rows == {} and not list((tmp_path / "out" / "runs").glob("*/row.json"))
