@@ -9,7 +9,6 @@ solver kernel's compilation)::
     .venv/bin/python tools/bench_fcs.py --vehicle configs/vehicles/six_fan.toml --method ca2
     .venv/bin/python tools/bench_fcs.py --split    # also the allocate() median and the rest of the step
     .venv/bin/python tools/bench_fcs.py --profile --steps 1000  # cProfile: each stage's share of the step
-    .venv/bin/python tools/bench_fcs.py --case truth --gap-ms 10 [--gap spin]  # each step after a 10 ms wait
 
 Three cases per allocator, each flown from its own fresh FCS and plant:
 
@@ -116,25 +115,11 @@ class AllocationTimer:
         self._wrapped = allocator
 
 
-def gap(gap_s: float, kind: str) -> None:
-    """Wait ``gap_s`` before a step (``--gap-ms``): asleep, or spinning on the clock (a loop of a few bytes)."""
-    if gap_s <= 0.0:
-        return
-    if kind == "sleep":
-        time.sleep(gap_s)
-        return
-    end = time.perf_counter() + gap_s
-    while time.perf_counter() < end:
-        pass
-
-
 def bench(vehicle_path: Path, config_path: Path, method: str, steps: int, case: str = "truth",
-          seed: int | None = None, split: bool = False, gap_s: float = 0.0, gap_kind: str = "sleep",
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+          seed: int | None = None, split: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Fly ``steps`` timed closed-loop steps with ``method`` in ``case`` (module docstring); per-step app times,
     interleaved solve_wls times, (``split``) the allocate() times inside the steps (zeros without) and the steps'
-    CPU times (``time.thread_time_ns``: this thread's CPU, without the time it was preempted), all in s. With
-    ``gap_s`` > 0 each timed step follows a wait of that long (:func:`gap`), as a real-time tick follows its sleep."""
+    CPU times (``time.thread_time_ns``: this thread's CPU, without the time it was preempted), all in s."""
     vehicle = load_vehicle(vehicle_path)
     config = load_fcs(config_path)
     if case == "strict":
@@ -182,7 +167,6 @@ def bench(vehicle_path: Path, config_path: Path, method: str, steps: int, case: 
         state = state_of_step()
         if timer is not None:
             timer.arm()
-        gap(gap_s, gap_kind)
         c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         out = app.step(state, k * 0.01)
@@ -278,10 +262,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=None, help="sensor seed of the ekf case (default: the file's)")
     parser.add_argument("--quick", action="store_true", help="500 steps")
     parser.add_argument("--split", action="store_true", help="also time allocate() inside the step")
-    parser.add_argument("--gap-ms", type=float, default=0.0,
-                        help="also fly each case with this wait before every step (a real-time tick's sleep)")
-    parser.add_argument("--gap", choices=("sleep", "spin"), default="sleep",
-                        help="how --gap-ms waits: asleep, or spinning on the clock")
     parser.add_argument("--profile", action="store_true",
                         help="cProfile the truth case instead: stage shares and call counts (3 rounds)")
     args = parser.parse_args(argv)
@@ -303,23 +283,13 @@ def main(argv: list[str] | None = None) -> int:
             if case == "strict" and method == "pinv":
                 print(f"{method:6s} {case:6s} {'(pinv has no priority: not flown)':>40s}")
                 continue
-            back_to_back = None
-            for gap_ms in (0.0, args.gap_ms) if args.gap_ms > 0 else (0.0,):
-                app_s, wls_s, alloc_s, cpu_s = bench(args.vehicle, args.config, method, steps, case, args.seed,
-                                                     args.split, gap_ms * 1e-3, args.gap)
-                a, w, al, c = app_s[warmup:] * 1e6, wls_s[warmup:] * 1e6, alloc_s[warmup:] * 1e6, cpu_s[warmup:] * 1e6
-                a_med, w_med = float(np.median(a)), float(np.median(w))
-                split = f" {np.median(al):12.1f} {np.median(a - al):11.1f}" if args.split else ""
-                label = case if gap_ms == 0.0 else f"+{gap_ms:g}ms"
-                after = ""
-                if back_to_back is None:
-                    back_to_back = (a_med, w_med)
-                else:
-                    after = (f"   after a {gap_ms:g} ms {args.gap}: step x{a_med / back_to_back[0]:.1f}, "
-                             f"solve x{w_med / back_to_back[1]:.1f}")
-                print(f"{method:6s} {label:6s} {a_med:11.1f} {np.percentile(a, 99):11.1f} "
-                      f"{100 * a_med * 1e-6 / BUDGET_S:7.2f}% {w_med:10.1f} {np.percentile(w, 99):10.1f} "
-                      f"{a_med / w_med:8.1f} {np.median(c):10.1f} {np.percentile(c, 99):10.1f}{split}{after}")
+            app_s, wls_s, alloc_s, cpu_s = bench(args.vehicle, args.config, method, steps, case, args.seed, args.split)
+            a, w, al, c = app_s[warmup:] * 1e6, wls_s[warmup:] * 1e6, alloc_s[warmup:] * 1e6, cpu_s[warmup:] * 1e6
+            a_med, w_med = float(np.median(a)), float(np.median(w))
+            split = f" {np.median(al):12.1f} {np.median(a - al):11.1f}" if args.split else ""
+            print(f"{method:6s} {case:6s} {a_med:11.1f} {np.percentile(a, 99):11.1f} "
+                  f"{100 * a_med * 1e-6 / BUDGET_S:7.2f}% {w_med:10.1f} {np.percentile(w, 99):10.1f} "
+                  f"{a_med / w_med:8.1f} {np.median(c):10.1f} {np.percentile(c, 99):10.1f}{split}")
     return 0
 
 
