@@ -1,11 +1,11 @@
 """A tlog's packets of one source decoded at once into columns: one numpy record array per message id.
 
-Reading a flight's tlog is the analysis's largest cost (13 600 packets for the 8 s climb step; 75-110 ms when
-each packet was decoded by itself in Python, the most of a campaign run's analysis). Here the records are framed
-in one pass over their lengths (:func:`packet_starts`), the headers of all of them are read as arrays, and the
-packets of each wanted message id and length are gathered into one byte matrix, checked against their CRCs and
-viewed as a structured array whose fields are the message's, in wire order, built from pymavlink's own tables
-(the payload's struct format and field names): ``columns[msgid]["time_usec"]``. The checks and conversions are
+Reading a flight's tlog is the analysis's largest cost, and it was mostly Python per packet (docs/performance.md,
+"Campaigns"). Here the records are framed in one pass over their lengths (:func:`packet_starts`), the headers of
+all of them are read as arrays, and the packets of each wanted message id are gathered into one zero-padded byte
+matrix, checked against their CRCs and viewed as a structured array whose fields are the message's, in wire
+order, built from pymavlink's own tables (the payload's struct format and field names):
+``columns[msgid]["time_usec"]``. The checks and conversions are
 those of pymavlink's ``MAVLink.decode``: the CRC with the message's CRC extra (a packet that fails it is left
 out), a trimmed MAVLink 2 payload zero-padded, a longer one cut to the fields this dialect knows; char arrays
 are numpy bytes (``S10``), whose trailing NULs numpy drops. The signature is not checked: a tlog holds only what
