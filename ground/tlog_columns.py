@@ -1,16 +1,15 @@
 """A tlog's packets of one source decoded at once into columns: one numpy record array per message id.
 
 Reading a flight's tlog is the analysis's largest cost, and it was mostly Python per packet (docs/performance.md,
-"Campaigns"). Here the records are framed in one pass over their lengths (:func:`packet_starts`), the headers of
-all of them are read as arrays, and the packets of each wanted message id are gathered into one zero-padded byte
-matrix, checked against their CRCs and viewed as a structured array whose fields are the message's, in wire
-order, built from pymavlink's own tables (the payload's struct format and field names):
-``columns[msgid]["time_usec"]``. The checks and conversions are
-those of pymavlink's ``MAVLink.decode``: the CRC with the message's CRC extra (a packet that fails it is left
-out), a trimmed MAVLink 2 payload zero-padded, a longer one cut to the fields this dialect knows; char arrays
-are numpy bytes (``S10``), whose trailing NULs numpy drops. The signature is not checked: a tlog holds only what
-the ground link accepted (``ground.link``). tests/ground/test_tlog_columns.py holds every message of the dialect
-to pymavlink's decode, MAVLink 1 and 2, signed or not.
+"Campaigns"). Here the records are framed in one pass over their lengths (:func:`packet_starts`), the headers of all
+of them are read as arrays, and the packets of each wanted message id are gathered into one zero-padded byte matrix,
+checked against their CRCs and viewed as a structured array whose fields are the message's, in wire order, built
+from pymavlink's own tables (the payload's struct format and field names): ``columns[msgid]["time_usec"]``. The
+checks and conversions are those of pymavlink's ``MAVLink.decode``: the CRC with the message's CRC extra (a packet
+that fails it is left out), a trimmed MAVLink 2 payload zero-padded, a longer one cut to the fields this dialect
+knows; char arrays are numpy bytes (``S10``), whose trailing NULs numpy drops. The signature is not checked: a tlog
+holds only what the ground link accepted (``ground.link``). tests/ground/test_tlog_columns.py holds every message of
+the dialect to pymavlink's decode, MAVLink 1 and 2, signed or not.
 
 Sequence numbers are counted as :class:`ground.tlog.SequenceTracker` counts them, over every packet of the source
 (whatever its id or CRC).
