@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from ground.cli import Interrupted
 from ground.closing import Closing
 from plumbing import warm_start
 
@@ -182,19 +183,32 @@ class Supervisor(Closing):
         return ProcessExit(name=name, returncode=int(popen.returncode), stopped_by_us=child.stopped_by_us)
 
     def stop_all(self) -> list[ProcessExit]:
-        """Stop every process, the most recently started first."""
+        """Stop every process, the most recently started first.
+
+        A SIGINT or SIGTERM that lands meanwhile (:class:`ground.cli.Interrupted`, raised while a stop waits) does
+        not abandon the stops: the interrupted one is done again and the others follow, then it is raised."""
         exits = []
+        interrupted: Interrupted | None = None
         for name in reversed(self._order):
-            try:
-                exits.append(self.stop(name))
-            except Exception:  # noqa: BLE001 - keep stopping the others whatever happens
-                LOG.exception("could not stop %s", name)
+            for _ in range(2):  # a second attempt only after an interruption
+                try:
+                    exits.append(self.stop(name))
+                except Interrupted as exc:
+                    interrupted = interrupted or exc
+                    continue
+                except Exception:  # noqa: BLE001 - keep stopping the others whatever happens
+                    LOG.exception("could not stop %s", name)
+                break
+        if interrupted is not None:
+            raise interrupted
         return exits
 
     def close(self) -> None:
         """Stop every process (:meth:`stop_all`) and close the lifeline: what leaving the ``with`` block does."""
-        self.stop_all()
-        self.close_lifeline()
+        try:
+            self.stop_all()
+        finally:
+            self.close_lifeline()
 
     def close_lifeline(self) -> None:
         """Close both ends of the lifeline (after :meth:`stop_all`; a process still running then stops)."""

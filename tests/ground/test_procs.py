@@ -99,3 +99,35 @@ def test_udp_ports_of_a_process(tmp_path: Path) -> None:
         assert port in ports
     assert port not in (udp_ports_of_pid(os.getpid()) or set())
     assert udp_ports_of_pid(2 ** 22 + 12345) is None  # no such process
+
+
+def test_a_signal_during_the_stops_stops_every_process_then_is_raised(tmp_path: Path,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """SIGINT landing while stop_all waits on a process (Interrupted raised in that wait): every process is still
+    stopped and the lifeline closed, and the interruption reaches the caller (it was logged as 'could not stop'
+    and lost, the interrupted process's stop abandoned)."""
+    import subprocess
+
+    from ground.cli import Interrupted
+
+    procs = Supervisor(tmp_path, stop_timeout_s=5.0)
+    procs.start("plant", [sys.executable, "-c", SLEEPER])
+    procs.start("fcs", [sys.executable, "-c", SLEEPER])
+    pids = [procs.pid("plant"), procs.pid("fcs")]
+    assert wait_for(lambda: "ready" in procs.tail("plant") and "ready" in procs.tail("fcs"), 20.0)
+    wait = subprocess.Popen.wait
+    raised = []
+
+    def interrupted_once(self: subprocess.Popen, timeout: float | None = None) -> int:
+        if not raised:
+            raised.append(self.pid)
+            raise Interrupted("SIGINT")
+        return wait(self, timeout=timeout)
+
+    monkeypatch.setattr(subprocess.Popen, "wait", interrupted_once)
+    with pytest.raises(Interrupted):
+        procs.close()
+    monkeypatch.undo()
+    assert raised == [pids[1]]  # the FCS, stopped first, was the one interrupted
+    assert not any(alive(pid) for pid in pids)
+    assert procs.lifeline_fd < 0
