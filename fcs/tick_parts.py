@@ -20,6 +20,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -59,8 +60,12 @@ class TickParts:
             self._calls = [0] * len(names)
             sys.setprofile(self._profile)
 
-    def _profile(self, frame: object, event: str, arg: object) -> None:
-        if event == "call" or event == "c_call":
+    def _profile(self, frame: Any, event: str, arg: object) -> None:
+        """Count a call of the loop's code, not the recorder's own (its marks and counts, and what they call)."""
+        if event == "call":
+            if frame.f_code not in _OWN_CODE:
+                self._calls[self._part] += 1  # type: ignore[index]
+        elif event == "c_call" and frame.f_code not in _OWN_CODE:
             self._calls[self._part] += 1  # type: ignore[index]
 
     def count(self, name: str) -> None:
@@ -107,6 +112,9 @@ class TickParts:
             sys.setprofile(None)
         if len(self._wall) > len(self.names):
             self.out.write_text(json.dumps(self.summary(), indent=1) + "\n")
+
+
+_OWN_CODE = frozenset({TickParts.mark.__code__, TickParts.count.__code__})  # what the call count leaves out
 
 
 def _stats(wall_us: np.ndarray, cpu_us: np.ndarray) -> dict[str, float]:

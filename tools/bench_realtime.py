@@ -84,27 +84,28 @@ def sleeper(out: Path, stop_file: Path) -> None:
 
 
 def bare_tick(ticks: int = 500) -> tuple[list[float], list[float]]:
-    """Thread CPU (s) of ``ticks`` bare pymavlink FCS ticks back to back, then of as many after each 10 ms wait."""
-    import math
+    """Thread CPU (s) of ``ticks`` bare pymavlink FCS ticks back to back, then of as many after each 10 ms wait: the
+    plant's step datagram (sitl.step_messages, pymavlink's encoders) parsed, a HIL_ACTUATOR_CONTROLS answer encoded,
+    both ends signed (plumbing.signing.setup_signing)."""
     import secrets
+
+    import numpy as np
 
     from fcs.clock import MonotonicClock
     from plumbing.dialect import mavlink2
-
-    def endpoint(key: bytes, system: int, component: int):  # type: ignore[no-untyped-def]
-        mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
-        mav.robust_parsing = True
-        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.link_id = key, True, 0
-        mav.signing.timestamp = int((time.time() - 1420070400.0) * 1e5)
-        return mav
+    from plumbing.signing import setup_signing
+    from sitl.step_messages import step_messages
 
     key = secrets.token_bytes(32)
-    plant, fcs = endpoint(key, 1, 25), endpoint(key, 1, 1)
-    positions, controls = [4.9, 4.9, 1.5, 1.5] + [0.0] * 28, [0.5] * 4 + [0.0] * 12
-    attitude, unknown = [math.cos(0.01), 0.0, math.sin(0.01), 0.0], [math.nan] * 21
-    datagrams = [plant.actuator_output_status_encode(k * 10_000, 4, positions).pack(plant)
-                 + plant.odometry_encode(k * 10_000, 1, 12, 1.0, 0.0, -100.0, attitude, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                         0.0, unknown, unknown, 0, 0, 0).pack(plant) for k in range(2 * ticks)]
+    plant = mavlink2.MAVLink(None, srcSystem=1, srcComponent=25)
+    fcs = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    fcs.robust_parsing = True
+    setup_signing(plant, key)
+    setup_signing(fcs, key)
+    state, positions = np.array([0.0, 0.0, 0.0, 0.02, 1.0, -100.0]), np.array([4.9, 4.9, 1.5, 1.5])
+    controls = [0.5] * 4 + [0.0] * 12
+    datagrams = [b"".join(m.pack(plant) for m in step_messages(plant, 2, k * 10_000, state, positions, None))
+                 for k in range(2 * ticks)]
 
     def one(data: bytes) -> float:
         start = time.thread_time_ns()
@@ -210,10 +211,11 @@ def run(args: argparse.Namespace) -> int:
           f"{peer_max * 1e6:10.0f}")
     ratio = loop["period_error_p99_s"] / peer_p99 if peer_p99 > 0 else float("inf")
     print(f"period error p99 FCS / sleeper: {ratio:.2f}   (target: FCS p99 <= 500 us, 0 overruns)")
+    beside = "" if args.count_calls else (f" (the FCS's poll sim + answer, the sum of their medians: "
+                                          f"{parts_cpu(work, 'poll sim', 'answer'):.0f} us)")
     print(f"bare pymavlink tick (the FCS's end of a step: 2 signed messages parsed, 1 signed answer encoded), thread "
           f"CPU: back to back p50 {statistics.median(warm) * 1e6:.0f} us; after a 10 ms sleep p50 "
-          f"{statistics.median(after) * 1e6:.0f} / p99 {quantile(after, 0.99) * 1e6:.0f} us "
-          f"(FCS's poll sim + answer: {parts_cpu(work, 'poll sim', 'answer'):.0f} us)")
+          f"{statistics.median(after) * 1e6:.0f} / p99 {quantile(after, 0.99) * 1e6:.0f} us{beside}")
     print(f"CPU share during the flight ({flight[2]:.1f} s wall, /proc): FCS {flight[0] / flight[2]:.1%} of a core, "
           f"plant {flight[1] / flight[2]:.1%}   (target: FCS <= 10 %)")
     parts = json.loads((work / "tick_parts.json").read_text())

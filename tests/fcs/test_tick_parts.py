@@ -62,6 +62,6 @@ def test_calls_are_counted_per_part(monkeypatch: pytest.MonkeyPatch, tmp_path: P
         parts.write()
     assert sys.getprofile() is None
     calls = json.loads((tmp_path / "parts.json").read_text())["calls_per_tick"]
-    # each part also holds the calls of the mark() that ends it (the mark, its clocks and appends: the same in every
-    # part), and the first wait the range() of the loop
-    assert calls["a"] - calls["b"] == 2 and calls["b"] - calls["wait"] == 0.5, calls
+    # the recorder's own marks (and what they call) are not counted; the first wait holds the few calls between the
+    # recorder's start and the first mark (the loop's range() among them), a fraction of one per tick
+    assert (calls["a"], calls["b"]) == (3.0, 1.0) and calls["wait"] < 1.0, calls
