@@ -43,7 +43,8 @@ def _name(rng: random.Random, ours: tuple[str, ...]) -> bytes:
 
 
 def _message(rng: random.Random) -> object:
-    kind = rng.choice(["status"] * 3 + ["vect", "int", "float", "att", "pos", "pt", "at", "text", "odo", "dfa", "hb"])
+    kinds = ["status"] * 3 + ["vect", "int", "float", "att", "pos", "pt", "at", "text", "odo", "dfa", "hb"]
+    kind = rng.choice(kinds)
     f = (lambda: _value(rng))
     if kind == "status":
         return m.MAVLink_actuator_output_status_message(_t_us(rng), 8, [f() for _ in range(32)])
