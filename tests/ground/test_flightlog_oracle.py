@@ -51,7 +51,8 @@ def _message(rng: random.Random) -> object:
     if kind == "vect":
         return m.MAVLink_debug_vect_message(_name(rng, VECTORS), _t_us(rng), f(), f(), f())
     if kind == "int":
-        return m.MAVLink_named_value_int_message(_t_ms(rng), _name(rng, INTS), rng.choice([0, -1, 5, 2**31 - 1, -2**31]))
+        value = rng.choice([0, -1, 5, 2**31 - 1, -2**31])
+        return m.MAVLink_named_value_int_message(_t_ms(rng), _name(rng, INTS), value)
     if kind == "float":
         return m.MAVLink_named_value_float_message(_t_ms(rng), _name(rng, ("CA_SCALE",)), f())
     if kind == "att":
