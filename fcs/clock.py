@@ -87,7 +87,7 @@ class MonotonicClock:
         ``sleep_until`` sleeps (OS timer) until ``spin_s`` before the target, then busy-waits for the rest.
         0 (the default): it only sleeps, the sleeping thread's timer slack set to
         :data:`plumbing.timer_slack.TIMER_SLACK_NS` (Linux's default 50 us is added to every wake-up), so a 10 ms
-        loop spends no CPU time waiting (a 0.8 ms spin was 8 % of a core) and wakes ~0.07 ms late, unloaded.
+        loop spends no CPU time waiting and wakes a little late (docs/decisions/timing.md TIM-1 has the figures).
     """
 
     def __init__(self, spin_s: float = 0.0) -> None:

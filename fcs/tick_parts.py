@@ -5,7 +5,7 @@ then :func:`fcs.mavlink.runtime.FcsRuntime.run_realtime` calls :meth:`TickParts.
 tick and writes, when the loop ends, per part the median / p99 / mean of its wall time (``perf_counter_ns``) and of
 this thread's CPU time (``thread_time_ns``: time the thread was preempted is not in it), and the process's CPU time
 over the loop's wall time. Part 0 is the wait before the tick (sleep, and any spin: its CPU time is the spin's).
-A mark costs two clock reads (~0.1 us); the loop without the variable runs no mark at all.
+A mark costs two clock reads and two appends; the loop without the variable runs no mark at all.
 
 With ``VTOL_TICK_CALLS=1`` as well, every Python and C function call of the loop's thread is counted per part
 (``sys.setprofile``; the summary's ``calls_per_tick``): the hook slows every call, so such a run gives the counts,

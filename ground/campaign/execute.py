@@ -12,7 +12,8 @@ a run that fails or times out is a row with its error, and a task lost with its 
 ``DIR/runs/RUN_ID/`` always holds ``command.txt`` (the ``vtol-sim run`` command that reproduces the run) and
 ``truth.toml`` (its truth override), written before anything flies, and ``row.json`` once it has ended, with the
 files kept per ``--keep``; the table (results.csv, results.parquet) follows at most every ``TABLE_EVERY_S`` while
-runs end (rewriting it after every run cost the main process 0.2 s of CPU a run) and always at the end. ``--resume`` keeps the rows whose status is ``ok`` or ``check_failed`` and flies the
+runs end (rewriting it after every run took CPU from the runs: docs/performance.md, "Campaigns") and always at the
+end. ``--resume`` keeps the rows whose status is ``ok`` or ``check_failed`` and flies the
 others again (``failed``, ``timeout``, and the runs that never ended).
 """
 
