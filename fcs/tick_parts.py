@@ -61,11 +61,9 @@ class TickParts:
             sys.setprofile(self._profile)
 
     def _profile(self, frame: Any, event: str, arg: object) -> None:
-        """Count a call of the loop's code, not the recorder's own (its marks and counts, and what they call)."""
-        if event == "call":
-            if frame.f_code not in _OWN_CODE:
-                self._calls[self._part] += 1  # type: ignore[index]
-        elif event == "c_call" and frame.f_code not in _OWN_CODE:
+        """Count a call of the loop's code, not the recorder's own: a "call" event's frame is the callee (a mark or a
+        count), a "c_call" event's the caller (what a mark or a count calls)."""
+        if (event == "call" or event == "c_call") and frame.f_code not in _OWN_CODE:
             self._calls[self._part] += 1  # type: ignore[index]
 
     def count(self, name: str) -> None:
