@@ -35,6 +35,7 @@ from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.lifeline import watch_lifeline
 from plumbing.methods import METHOD_NAMES
 from plumbing.ports import MAX_INSTANCE
+from plumbing.stop_event import StopEvent
 from plumbing.tables import ConfigError
 
 __all__ = ["main", "build_parser"]
@@ -209,7 +210,7 @@ def _error(exc: BaseException, code: int) -> int:
 
 
 def _main(argv: list[str] | None, boot: BootHeartbeat | None) -> int:
-    stop = threading.Event()
+    stop = StopEvent()  # a signal's stop wakes the lockstep loop's wait at once (plumbing/stop_event.py)
     _install_stop_handlers(stop)  # first: a signal during start-up then ends the process cleanly, no traceback
     try:
         args = build_parser().parse_args(argv)

@@ -47,6 +47,7 @@ from plumbing.affinity import pin_lockstep
 from plumbing.exits import EXIT_FAILED, EXIT_OK, EXIT_OUTPUT, EXIT_PORT_BUSY, EXIT_USAGE
 from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.ports import MAX_INSTANCE
+from plumbing.stop_event import StopEvent
 from plumbing.tables import ConfigError
 from sitl.truthlog import TruthLog, TruthLogError
 
@@ -335,7 +336,8 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
     queue = FailureQueue()
     if key is None:
         LOGGER.warning("no --key: the simulation link is not signed (any local process can talk to the plant)")
-    udp = UdpTransport(url, spin_s=args.spin_us * 1e-6 if args.mode == "lockstep" else 0.0)
+    udp = UdpTransport(url, spin_s=args.spin_us * 1e-6 if args.mode == "lockstep" else 0.0,
+                       wake=stop if isinstance(stop, StopEvent) else None)  # a stop ends a wait on the socket
     transport: UdpTransport | LossyTransport = udp
     if args.sim_loss > 0.0:
         transport = LossyTransport(udp, args.sim_loss, args.loss_seed)
@@ -445,7 +447,7 @@ def _main(argv: list[str] | None) -> int:
         except ValueError as exc:
             print(f"{PROG}: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
-    stop = threading.Event()
+    stop = StopEvent()
     try:
         with stop_on_signals(stop):  # from here on a signal only ends the loop (no traceback during start-up)
             run(args, stop)

@@ -15,6 +15,12 @@ from typing import Protocol
 MAX_DATAGRAM = 65535
 
 
+class SupportsFileno(Protocol):
+    """Anything ``select`` can wait on."""
+
+    def fileno(self) -> int: ...
+
+
 class Transport(Protocol):
     """One datagram socket of the simulation link (:class:`UdpTransport`; tests plug in their own).
 
@@ -45,8 +51,9 @@ class UdpTransport:
         A URL that is not ``udpout:``, ``udpin:`` or ``udp:`` HOST:PORT.
     """
 
-    def __init__(self, url: str, spin_s: float = 0.0) -> None:
+    def __init__(self, url: str, spin_s: float = 0.0, wake: SupportsFileno | None = None) -> None:
         self._spin_s = spin_s  # lockstep: busy-poll this long in wait() before blocking (docs/decisions/wire.md WIR-15)
+        self._wake = wake  # wait() also ends when this is readable (a stop request: plumbing/stop_event.py)
         parts = url.split(":")
         if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp") or not parts[2].isdigit():
             raise ValueError(f"connection URL must be udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
@@ -105,8 +112,9 @@ class UdpTransport:
                     break
                 os.sched_yield()  # a runnable process on this core (the FCS, another run) goes first
             timeout_s = max(0.0, timeout_s - (now_s - start_s))
-        readable, _, _ = select.select([self._sock], [], [], timeout_s)
-        return bool(readable)
+        waited = [self._sock] if self._wake is None else [self._sock, self._wake]
+        readable, _, _ = select.select(waited, [], [], timeout_s)
+        return self._sock in readable
 
     def close(self) -> None:
         """Close the socket."""

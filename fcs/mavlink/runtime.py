@@ -36,6 +36,7 @@ from fcs.phase import LEAD_S, SAMPLES, PhaseLock
 from fcs.tick_parts import TickParts
 from plumbing.affinity import pin_lockstep
 from plumbing.step_trace import StepTrace
+from plumbing.stop_event import StopEvent
 
 __all__ = ["FcsRuntime", "NewestState", "spin_select"]
 
@@ -174,6 +175,7 @@ class FcsRuntime:
             pin_lockstep("fcs", links.sim.spec.port)
         LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
         readers = [links.sim, links.gcs]
+        waited = [*readers, self.stop] if isinstance(self.stop, StopEvent) else readers  # a stop wakes the wait
         housekeeping_due_s = 0.0
         while not self.stop.is_set():
             now_s = time.perf_counter()
@@ -186,7 +188,7 @@ class FcsRuntime:
             if not readable and self.spin_s > 0.0:
                 readable = spin_select(readers, self.spin_s)
             if not readable:
-                readable, _, _ = select.select(readers, [], [], WAIT_SLICE_S)
+                readable, _, _ = select.select(waited, [], [], WAIT_SLICE_S)
             if links.gcs in readable:
                 links.poll(links.gcs)
             if links.sim in readable:

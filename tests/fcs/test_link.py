@@ -18,8 +18,10 @@ from fcs.app import FlightControlApp
 from fcs.config import load_fcs, load_vehicle
 from fcs.mavlink.endpoint import PLANT_COMPID, PLANT_SYSID, MavSocket
 from fcs.mavlink.link import FcsLinks
+from fcs.mavlink import runtime
 from fcs.mavlink.runtime import FcsRuntime
 from plumbing.dialect import mavlink2
+from plumbing.stop_event import StopEvent
 from plumbing.wire import Codec
 
 PAPER = "configs/vehicles/paper.toml"
@@ -73,7 +75,7 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
     sim = MavSocket(f"udpin:127.0.0.1:{sim_port}", key=key, accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
     gcs = MavSocket(f"udpout:127.0.0.1:{ground.getsockname()[1]}", key=key)
     links = FcsLinks(app, sim, gcs)
-    stop = threading.Event()
+    stop = StopEvent()
     thread = threading.Thread(target=FcsRuntime(links, stop).run_lockstep, daemon=True)
     thread.start()
     plant = _socket()
@@ -86,7 +88,34 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
         gcs.close()
         plant.close()
         ground.close()
+        stop.close()
     assert not thread.is_alive()
+
+
+def test_a_stop_ends_the_lockstep_wait_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The loop waits on its sockets in slices (WAIT_SLICE_S) and checks the stop between them; a StopEvent wakes
+    the slice in progress (plumbing/stop_event.py). With a slice longer than the join below, only the wake can end
+    the loop in time."""
+    monkeypatch.setattr(runtime, "WAIT_SLICE_S", 120.0)
+    ground = _socket()
+    app = FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"), armed=True)
+    sim = MavSocket(f"udpin:127.0.0.1:{_free_port()}", accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
+    gcs = MavSocket(f"udpout:127.0.0.1:{ground.getsockname()[1]}")
+    stop = StopEvent()
+    thread = threading.Thread(target=FcsRuntime(FcsLinks(app, sim, gcs), stop).run_lockstep, daemon=True)
+    try:
+        thread.start()
+        ground.recvfrom(65535)  # its first housekeeping sent the idle heartbeat: the loop is in its wait now
+        stop.set()
+        thread.join(timeout=10.0)
+        assert not thread.is_alive()
+    finally:
+        stop.set()
+        thread.join(timeout=1.0)  # a daemon thread: a failed wake leaves it behind, not the test waiting on it
+        sim.close()
+        gcs.close()
+        ground.close()
+        stop.close()
 
 
 def _time(messages: list[object]) -> int:
