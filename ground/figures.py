@@ -120,12 +120,11 @@ _POOL: contextvars.ContextVar[FigurePool | None] = contextvars.ContextVar("figur
 """The pool of the :func:`write_figures` call in progress (None: every figure new)."""
 
 
-def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str,
-            squeeze: bool = True) -> tuple[Figure, Any]:
-    """A Figure of its own on an Agg canvas at :data:`DPI` (no pyplot: no global figure registry, no backend
-    selection) and its grid of Axes sharing the time axis, as ``pyplot.subplots`` returns them; one of the
-    current :class:`FigurePool`'s figures of this ``kind`` (the drawing function, or :data:`TIME_SERIES`) and
-    geometry when it has one.
+def grid_figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str, squeeze: bool = True,
+                pool: FigurePool | None = None, dpi: float = DPI) -> tuple[Figure, Any]:
+    """A Figure of its own on an Agg canvas at ``dpi`` (no pyplot: no global figure registry, no backend
+    selection) and its grid of Axes sharing the x axis, as ``pyplot.subplots`` returns them; one of ``pool``'s
+    figures of this ``kind`` and geometry when it has one (give it back once written: :meth:`FigurePool.give_back`).
 
     matplotlib is imported here, when the first figure is drawn, not with this module: ``vtol-sim run
     --no-figures`` and the campaign runs never pay its import.
@@ -135,12 +134,18 @@ def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str,
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
-        fig = Figure(figsize=figsize, dpi=DPI)
+        fig = Figure(figsize=figsize, dpi=dpi)
         FigureCanvasAgg(fig)
         return fig, fig.subplots(nrows, ncols, sharex=True, squeeze=squeeze)
 
-    pool = _POOL.get()
-    return pool.figure((kind, nrows, ncols, tuple(figsize), squeeze), make) if pool is not None else make()
+    return pool.figure((kind, nrows, ncols, tuple(figsize), squeeze, dpi), make) if pool is not None else make()
+
+
+def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str,
+            squeeze: bool = True) -> tuple[Figure, Any]:
+    """:func:`grid_figure` at :data:`DPI` on the current :class:`FigurePool` (the drawing function, or
+    :data:`TIME_SERIES`, as the kind)."""
+    return grid_figure(nrows, ncols, figsize, kind=kind, squeeze=squeeze, pool=_POOL.get())
 
 
 def _reset(fig: Figure) -> None:
@@ -304,9 +309,8 @@ def _finish(fig: Figure, legend_ax: Axes, bottom_axes: Sequence[Axes], suptitle:
     for ax in bottom_axes:
         ax.set_xlabel("time [s]")
     width_in, height_in = fig.get_size_inches()
-    title = fig.suptitle(suptitle, y=1.0 - TITLE_TOP_IN / height_in, va="top")
+    top_in = _title(fig, suptitle)
     renderer = fig.canvas.get_renderer()
-    top_in = TITLE_TOP_IN + title.get_window_extent(renderer).height / fig.dpi
     if events:
         listed = fig.text(0.5, 1.0 - (top_in + TITLE_GAP_IN) / height_in, _event_list(events, width_in), ha="center",
                           va="top", fontsize=EVENT_FONT_PT, color=EVENT_COLOUR, gid=EVENTS_GID)
@@ -327,21 +331,56 @@ def _finish(fig: Figure, legend_ax: Axes, bottom_axes: Sequence[Axes], suptitle:
     return path
 
 
-def _layout(fig: Figure, top_in: float) -> None:
-    """The fixed layout: the margins and gaps of :data:`LEFT_IN` ... in inches, ``top_in`` above the top row."""
+@dataclass(frozen=True)
+class Margins:
+    """A fixed layout in inches: the room left of every column, right of the last, under the bottom row, between
+    columns and rows, and between the title and the top row (:func:`write_titled`)."""
+
+    left_in: float
+    right_in: float
+    bottom_in: float
+    column_gap_in: float
+    row_gap_in: float
+    top_gap_in: float
+
+
+def time_series_margins() -> Margins:
+    """The run figures' layout (:data:`LEFT_IN` ... :data:`TOP_GAP_IN`, read now: the tests squeeze them)."""
+    return Margins(LEFT_IN, RIGHT_IN, BOTTOM_IN, COLUMN_GAP_IN, ROW_GAP_IN, TOP_GAP_IN)
+
+
+def _layout(fig: Figure, top_in: float, margins: Margins | None = None) -> None:
+    """The fixed layout (default :func:`time_series_margins`) with ``top_in`` above the top row."""
+    m = margins if margins is not None else time_series_margins()
     width_in, height_in = fig.get_size_inches()
     nrows, ncols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
-    axes_width_in = (width_in - LEFT_IN - RIGHT_IN - (ncols - 1) * COLUMN_GAP_IN) / ncols
-    axes_height_in = (height_in - top_in - BOTTOM_IN - (nrows - 1) * ROW_GAP_IN) / nrows
-    fig.subplots_adjust(left=LEFT_IN / width_in, right=1.0 - RIGHT_IN / width_in, bottom=BOTTOM_IN / height_in,
-                        top=1.0 - top_in / height_in, wspace=COLUMN_GAP_IN / axes_width_in,
-                        hspace=ROW_GAP_IN / axes_height_in)
+    axes_width_in = (width_in - m.left_in - m.right_in - (ncols - 1) * m.column_gap_in) / ncols
+    axes_height_in = (height_in - top_in - m.bottom_in - (nrows - 1) * m.row_gap_in) / nrows
+    fig.subplots_adjust(left=m.left_in / width_in, right=1.0 - m.right_in / width_in, bottom=m.bottom_in / height_in,
+                        top=1.0 - top_in / height_in, wspace=m.column_gap_in / axes_width_in,
+                        hspace=m.row_gap_in / axes_height_in)
+
+
+def _title(fig: Figure, text: str) -> float:
+    """``text`` as the figure's title, :data:`TITLE_TOP_IN` under the top edge; inches from the top edge to its
+    bottom (measured: one artist)."""
+    height_in = fig.get_size_inches()[1]
+    title = fig.suptitle(text, y=1.0 - TITLE_TOP_IN / height_in, va="top")
+    return TITLE_TOP_IN + title.get_window_extent(fig.canvas.get_renderer()).height / fig.dpi
+
+
+def write_titled(fig: Figure, title: str, path: Path, margins: Margins) -> Path:
+    """A figure of :func:`grid_figure` with its panels drawn: the title on top, the panels on the fixed layout
+    ``margins`` under it, one draw written as the PNG (:func:`misfits` checked; tight_layout if it does not fit)."""
+    _layout(fig, _title(fig, title) + margins.top_gap_in, margins)
+    return _save(fig, path)
 
 
 def misfits(fig: Figure) -> list[str]:
-    """What of a drawn figure does not fit its layout: a label, tick label, offset text, the title or the legend
-    outside the figure; a y label over the panel on its left; an offset text, the title or the legend over a
-    panel (the panel taken half a tick label higher, where its top y tick label reaches) or over each other.
+    """What of a drawn figure does not fit its layout: a label, tick label, offset text, panel title, the title or
+    the legend outside the figure; a y label over the panel on its left; an offset text, a panel title, the title
+    or the legend over a panel (the panel taken half a tick label higher, where its top y tick label reaches) or
+    over each other.
 
     Read from the positions of the last draw (its text extents are cached), so it costs little next to the draw.
     """
@@ -362,8 +401,13 @@ def misfits(fig: Figure) -> list[str]:
     grid = {(ax.get_subplotspec().rowspan.start, ax.get_subplotspec().colspan.start): ax for ax in fig.axes}
     offsets: list[tuple[Axes, str, Bbox]] = []
     panels: list[tuple[Axes, str, Bbox]] = []
+    titles: list[tuple[Axes, str, Bbox]] = []
     for (row, col), ax in grid.items():
-        name = repr(ax.get_ylabel() or f"panel {row},{col}")
+        name = repr(ax.get_ylabel() or ax.get_title() or f"panel {row},{col}")
+        if ax.title.get_visible() and ax.get_title():
+            box = ax.title.get_window_extent(renderer)
+            inside(box, f"title of {name}")
+            titles.append((ax, name, box))
         label = ax.yaxis.label
         if label.get_visible() and label.get_text():
             box = label.get_window_extent(renderer)
@@ -396,6 +440,12 @@ def misfits(fig: Figure) -> list[str]:
         problems += [f"offset text of {name} over the panel {other}" for other_ax, other, panel in panels
                      if other_ax is not ax and overlap(box, panel)]
         problems += [f"offset text of {name} over the {what}" for what, top in tops if overlap(box, top)]
+    for k, (ax, name, box) in enumerate(titles):
+        problems += [f"title of {name} over the panel {other}" for other_ax, other, panel in panels
+                     if other_ax is not ax and overlap(box, panel)]
+        problems += [f"title of {name} over the {what}" for what, top in tops if overlap(box, top)]
+        problems += [f"title of {name} over the title of {other}" for _, other, other_box in titles[k + 1:]
+                     if overlap(box, other_box)]
     return problems
 
 
@@ -417,7 +467,7 @@ def _save(fig: Figure, path: Path) -> Path:
         fig.canvas.draw()
     width_px, height_px = fig.canvas.get_width_height()
     image = Image.frombuffer("RGBA", (width_px, height_px), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
-    image.convert("RGB").save(path, format="png", compress_level=PNG_COMPRESS_LEVEL, dpi=(DPI, DPI))
+    image.convert("RGB").save(path, format="png", compress_level=PNG_COMPRESS_LEVEL, dpi=(fig.dpi, fig.dpi))
     return path
 
 

@@ -33,6 +33,7 @@ from ground.campaign.plan import PlannedRun
 from ground.campaign.results import CSV_NAME, PARQUET_NAME, table
 from ground.campaign.spec import Campaign
 from ground.campaign.verdict import DEFAULT_METRICS, VERDICT_NAME, verdict, write_verdict
+from ground.figures import Margins
 from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS
 
 if TYPE_CHECKING:
@@ -40,12 +41,21 @@ if TYPE_CHECKING:
     import matplotlib.figure
     import pandas
 
+    from ground.figures import FigurePool
+
 __all__ = ["write_report", "worst_runs", "REPORT_NAME", "FIGURES"]
 
 REPORT_NAME = "report.md"
 FIGURES = ("tracking_rms.png", "tracking_peak.png", "ca_iterations.png")
 N_WORST = 10
 DPI = 100
+BOX_MARGINS = Margins(left_in=0.75, right_in=0.15, bottom_in=0.5, column_gap_in=0.75, row_gap_in=0.5, top_gap_in=0.45)
+"""The box figures' fixed layout (docs/decisions/ground.md GND-8): y tick labels of up to 6 characters left of
+each panel, two lines of 7 pt group names under the bottom row, a panel title and the top y tick label's upper
+half over each panel."""
+ITERATION_MARGINS = Margins(left_in=0.8, right_in=0.2, bottom_in=0.6, column_gap_in=0.0, row_gap_in=0.0,
+                            top_gap_in=0.2)
+"""The iteration histogram's: the y label and integer ticks on the left, the x label under it."""
 STATUS_RANK = {"failed": 0, "timeout": 0, "check_failed": 1, "ok": 2}
 
 
@@ -60,25 +70,22 @@ def _preload_imports() -> None:
     import pandas.io.formats.csvs  # noqa: F401 - what to_csv and to_parquet import on their first call
     import pandas.io.parquet  # noqa: F401
     import pyarrow.parquet  # noqa: F401
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401 - what the figures below import
     import matplotlib.ticker  # noqa: F401
     import scipy.stats  # noqa: F401 - the verdict's norm, wilcoxon and rankdata
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from PIL import Image
 
     import ground.styles  # noqa: F401
+    from ground.figures import grid_figure, misfits
 
-    fig = Figure(figsize=(2.0, 2.0))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
+    fig, ax = grid_figure(1, 1, (2.0, 2.0), kind="warm-up", dpi=DPI)  # what the figures below import and draw
     ax.boxplot([[0.0, 1.0, 2.0]], tick_labels=["x\ny"], patch_artist=True)
     ax.set_title("warm [m]")
     fig.suptitle("warm")
-    fig.tight_layout()
-    fig.savefig(io.BytesIO(), dpi=DPI, format="png")
+    fig.canvas.draw()
+    misfits(fig)
+    width_px, height_px = fig.canvas.get_width_height()
+    image = Image.frombuffer("RGBA", (width_px, height_px), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+    image.convert("RGB").save(io.BytesIO(), format="png")
 
 
 def _preload_quietly() -> None:
@@ -137,19 +144,6 @@ def _groups(frame: "pandas.DataFrame") -> list[tuple[str, str]]:
     return seen
 
 
-def _write_png(fig: "matplotlib.figure.Figure", path: Path) -> None:
-    """The PNG ``fig.savefig(path, dpi=DPI, format="png")`` writes, byte for byte, in one draw instead of two: after
-    ``tight_layout`` the figure holds a placeholder layout engine, for which ``savefig`` draws the whole figure
-    once more before the draw it writes (0.6 s of a box figure's 1.9 s). The Agg canvas's ``print_png`` is the
-    writer ``savefig`` calls; at the figure's own dpi and face colour it gets the same figure."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    if fig.dpi == DPI and isinstance(fig.canvas, FigureCanvasAgg):
-        fig.canvas.print_png(path)
-    else:
-        fig.savefig(path, dpi=DPI, format="png")
-
-
 def _box_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame", column: str, scale: float) -> None:
     """One box per ACM and allocator, each in its allocator's colour (ground.styles.allocator_colour)."""
     from ground.styles import allocator_colour
@@ -161,31 +155,45 @@ def _box_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame", column: str
         data.append(list(values))
         labels.append(f"{Path(acm).stem}\n{allocator}")
         colours.append(allocator_colour(allocator))
-    boxes = ax.boxplot([d if d else [math.nan] for d in data], tick_labels=labels, patch_artist=True)
+    # The ticks set here, not by boxplot: it appends its positions to the axis's ticks, and the panels share the
+    # axis (each panel's call would add the groups once more, and a kept figure's once again).
+    positions = range(1, len(data) + 1)
+    boxes = ax.boxplot([d if d else [math.nan] for d in data], positions=positions, patch_artist=True,
+                       manage_ticks=False)
+    ax.set_xticks(positions, labels)
+    ax.set_xlim(0.5, len(data) + 0.5)
     for box, colour in zip(boxes["boxes"], colours):
         box.set_facecolor(colour)
         box.set_alpha(0.6)
 
 
-def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str, pool: "FigurePool | None" = None) -> None:
+    """The six channels' box plots of ``stat``, one panel each, the groups named under the bottom row only (every
+    panel has the same groups): on ``pool``'s kept figure of this size when it has one."""
+    from ground.figures import grid_figure
 
     groups = _groups(frame)
-    fig, axes = plt.subplots(2, 3, figsize=(4.0 + 1.2 * len(groups), 7.0), squeeze=False)
+    fig, axes = grid_figure(2, 3, (4.0 + 1.2 * len(groups), 7.0), kind="campaign box plots", squeeze=False,
+                            pool=pool, dpi=DPI)
     for ax, channel in zip(axes.flat, CHANNELS):
         _box_axes(ax, frame, _error_column(channel, stat), CHANNEL_SCALE[channel])
         ax.set_title(f"{channel} {stat} [{CHANNEL_UNITS[channel]}]")
         ax.tick_params(axis="x", labelsize=7)
         ax.grid(True, axis="y", alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
+    _write(fig, title, path, BOX_MARGINS, pool)
+
+
+def _write(fig: "matplotlib.figure.Figure", title: str, path: Path, margins: Margins,
+           pool: "FigurePool | None") -> None:
+    """Title, fixed layout and one draw (ground.figures.write_titled, docs/decisions/ground.md GND-8), written
+    atomically; the figure back to ``pool``."""
+    from ground.figures import write_titled
+
     try:
-        atomic_write(path, lambda tmp: _write_png(fig, tmp))
+        atomic_write(path, lambda tmp: write_titled(fig, title, tmp, margins))
     finally:
-        plt.close(fig)
+        if pool is not None:
+            pool.give_back(fig)
 
 
 def _iteration_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame") -> None:
@@ -211,23 +219,15 @@ def _iteration_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame") -> No
 
 
 def _iteration_figure(frame: "pandas.DataFrame", path: Path, title: str) -> None:
-    import matplotlib
+    from ground.figures import grid_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    fig, ax = grid_figure(1, 1, (7.0, 4.0), kind="campaign iterations", dpi=DPI)
     _iteration_axes(ax, frame)
     ax.set_xlabel("largest CA iterations in one 10 ms step (per run)")
     ax.set_ylabel("runs")
     ax.legend()
     ax.grid(True, axis="y", alpha=0.3)
-    ax.set_title(title)
-    fig.tight_layout()
-    try:
-        atomic_write(path, lambda tmp: _write_png(fig, tmp))
-    finally:
-        plt.close(fig)
+    _write(fig, title, path, ITERATION_MARGINS, None)
 
 
 def _success_table(frame: "pandas.DataFrame") -> list[str]:
@@ -302,8 +302,12 @@ def write_report(campaign: Campaign, runs: Sequence[PlannedRun], rows: list[dict
               "actual positions).", ""]
     lines += _success_table(frame) + [""]
     if len(flown):
-        _box_figure(flown, "rms", figures / FIGURES[0], f"{campaign.name}: RMS tracking error (reference - actual)")
-        _box_figure(flown, "peak", figures / FIGURES[1], f"{campaign.name}: peak tracking error")
+        from ground.figures import FigurePool
+
+        pool = FigurePool()  # the second box figure is drawn on the first's Axes
+        _box_figure(flown, "rms", figures / FIGURES[0], f"{campaign.name}: RMS tracking error (reference - actual)",
+                    pool)
+        _box_figure(flown, "peak", figures / FIGURES[1], f"{campaign.name}: peak tracking error", pool)
         _iteration_figure(flown, figures / FIGURES[2], f"{campaign.name}: CA iterations (i_max = 10)")
         lines += ["## Tracking errors", "",
                   "Each box holds the runs of one ACM and allocator (all seeds and failures); the medians:", ""]
