@@ -6,8 +6,10 @@ garbage collector waits until the loop starts (:mod:`plumbing.startup`).
 
 import signal
 import sys
+from typing import NoReturn
 
 from plumbing import startup
+from plumbing.fast_exit import exit_without_teardown
 
 
 def main() -> int:
@@ -24,5 +26,11 @@ def main() -> int:
         return cli_main(boot=boot)
 
 
+def console() -> NoReturn:
+    """The ``vtol-fcs`` command: :func:`main`, then the process ends without the interpreter's teardown (its files
+    and sockets are closed by then: plumbing/fast_exit.py)."""
+    exit_without_teardown(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

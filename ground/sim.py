@@ -51,7 +51,7 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import NoReturn, Sequence
 
 from ground.acm import ACM_DIR, AcmError, FAILURE_TYPES, FAILURE_UNITS, load_vehicle_limits, with_events
 from ground.acm_file import failure_event, load_acm, resolve_acm, resolve_vehicle
@@ -67,6 +67,7 @@ from ground.cli import (
     signals_interrupt,
 )
 from plumbing.exits import EXIT_CHECK, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_OUTPUT, EXIT_USAGE
+from plumbing.fast_exit import exit_without_teardown
 from plumbing.methods import METHOD_CODES, REGISTRY, format_registry
 from ground.launch import (
     DEFAULT_SENSORS,
@@ -313,5 +314,11 @@ def _report(args: argparse.Namespace, acm_name: str, summaries: Sequence[RunSumm
     return EXIT_OK
 
 
+def console() -> NoReturn:
+    """The ``vtol-sim`` command: :func:`main`, then the process ends without the interpreter's teardown (its files
+    are closed by then: plumbing/fast_exit.py)."""
+    exit_without_teardown(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

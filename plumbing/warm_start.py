@@ -30,7 +30,6 @@ own launches go through (``ground.procs.Supervisor``); without it every launch i
 from __future__ import annotations
 
 import argparse
-import atexit
 import ctypes
 import ctypes.util
 import fcntl
@@ -52,6 +51,8 @@ import time
 import traceback
 from pathlib import Path
 from typing import Sequence
+
+from plumbing.fast_exit import finish_interpreter
 
 __all__ = ["COLD_ENV", "ENV", "WarmChild", "WarmServer", "cold_start_requested", "launch", "module_of", "serve"]
 
@@ -468,14 +469,14 @@ def _run_module(module: str) -> int:
         code = _exit_code(exc.code)
     except KeyboardInterrupt:
         traceback.print_exc()
-        _finish()
+        finish_interpreter()
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         os.kill(os.getpid(), signal.SIGINT)  # as the interpreter: an uncaught SIGINT ends the process by SIGINT
         code = 128 + signal.SIGINT
     except BaseException:  # noqa: BLE001 - the interpreter's report of an uncaught exception
         traceback.print_exc()
         code = 1
-    _finish()
+    finish_interpreter()
     return code
 
 
@@ -487,18 +488,6 @@ def _exit_code(value: object) -> int:
     print(value, file=sys.stderr)
     return 1
 
-
-def _finish() -> None:
-    """The interpreter's own end: non-daemon threads joined, ``atexit`` functions run, output flushed."""
-    shutdown = getattr(threading, "_shutdown", None)
-    if shutdown is not None:
-        shutdown()
-    atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,9 +1,10 @@
 """``python -m sitl``: the same as ``vtol-sitl`` (``sitl.cli.main``)."""
 
 import signal
-import sys
+from typing import NoReturn
 
 from plumbing import startup
+from plumbing.fast_exit import exit_without_teardown
 
 
 def _main() -> int:
@@ -13,8 +14,14 @@ def _main() -> int:
         return main()
 
 
-if __name__ == "__main__":
+def console() -> NoReturn:
+    """The ``vtol-sitl`` command, as ``python -m sitl``: ``sitl.cli.main``, then the process ends without the
+    interpreter's teardown (its files and sockets are closed by then: plumbing/fast_exit.py)."""
     # Until the CLI has installed its stop handlers, SIGINT ends the process quietly (as SIGTERM does), instead of a
     # KeyboardInterrupt traceback from whatever module was importing (vtol-sim stopping a process still starting).
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-    sys.exit(_main())
+    exit_without_teardown(_main())
+
+
+if __name__ == "__main__":
+    console()

@@ -1,0 +1,39 @@
+"""The end of a process without the interpreter's teardown (docs/decisions/timing.md TIM-10).
+
+After ``main`` returns, CPython joins the non-daemon threads, runs the ``atexit`` functions and flushes the
+standard streams, then tears every module down and frees every object. In a process that has loaded compiled
+kernels (numba, LLVM) the teardown is the slow part: a cold plant or FCS took 80-120 ms from its last line to its
+exit, and `vtol-sim run` waits for both. :func:`finish_interpreter` does what the interpreter's end does that a
+caller can see; :func:`exit_without_teardown` then ends the process at once with the exit code. For a ``main``
+that has closed its files and sockets (the plant's and the FCS's do, in ``finally`` and ``with`` blocks).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import sys
+import threading
+from typing import NoReturn
+
+__all__ = ["exit_without_teardown", "finish_interpreter"]
+
+
+def finish_interpreter() -> None:
+    """The interpreter's own end as a caller sees it: non-daemon threads joined, ``atexit`` functions run (logging's
+    flush among them), ``stdout`` and ``stderr`` flushed."""
+    shutdown = getattr(threading, "_shutdown", None)
+    if shutdown is not None:
+        shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or a reader gone: as the interpreter, nothing more to do
+            pass
+
+
+def exit_without_teardown(code: int) -> NoReturn:
+    """:func:`finish_interpreter`, then end the process with ``code`` (0-255, as ``sys.exit`` takes an int)."""
+    finish_interpreter()
+    os._exit(code & 0xFF)
