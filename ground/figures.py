@@ -22,11 +22,10 @@ chatter cannot paint over another's status.
 from __future__ import annotations
 
 import contextvars
-import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -44,6 +43,7 @@ from ground.acm import (
 )
 from ground.attainable_figure import draw_attainable
 from ground.constraints import working_set_status
+from ground.figure_layout import DPI, TRANSIENT_GID, FigurePool, Margins, grid_figure, layout, put_title, save_png
 from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS, ESTIMATION_STATES, FlightLog
 from ground.metrics import ESTIMATION_UNITS
 from ground.styles import method_style
@@ -54,13 +54,6 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-LOG = logging.getLogger(__name__)
-
-DPI = 110
-"""The figures' resolution: the Figure is made at it, so the one draw is the PNG's."""
-PNG_COMPRESS_LEVEL = 3
-"""zlib level of the PNG (lossless at any level): 3 encodes in about 3/4 of the default 6's time. The PNG is RGB:
-the figures are opaque (white face), and without the alpha channel it encodes in 5/6 of the time, ~10 % smaller."""
 CHANNEL_TITLES = {"x": "x", "h": "altitude h", "vx": "v_x (NED)", "vz": "v_z (NED, down)", "theta": "pitch theta",
                   "q": "pitch rate q"}
 
@@ -73,44 +66,9 @@ RIGHT_IN = 0.2
 BOTTOM_IN = 0.62
 COLUMN_GAP_IN = 1.0
 ROW_GAP_IN = 0.24
-TITLE_TOP_IN = 0.08
 TITLE_GAP_IN = 0.06
 TOP_GAP_IN = 0.2
 """Between the title (or the legend under it) and the top row: the top y tick label's upper half, an offset text."""
-FALLBACK_TOP_GAP_IN = 0.2
-"""With tight_layout: between the lowest of the title and the figure legend and the top row."""
-FIT_PAD_PX = 1.0
-"""Extents closer than this (pixels) count as touching, not overlapping."""
-
-
-class FigurePool:
-    """Figures kept after their PNG is written, each to draw the next figure of its kind on: its Axes, their ticks
-    and its canvas are built once (about a third of a figure's first draw), the artists of the last figure are
-    removed and the data limits reset (:func:`_reset`). ``vtol-sim compare`` passes one pool to its five
-    :func:`write_figures` calls (each run's set and the compare set). Figures drawn on a kept figure are the same
-    pixels as on a new one (tests/ground/test_figures.py)."""
-
-    def __init__(self) -> None:
-        self._free: dict[tuple[Any, ...], list[tuple[Figure, Any]]] = {}
-        self._lent: dict[int, tuple[tuple[Any, ...], Figure, Any]] = {}
-
-    def figure(self, kind: tuple[Any, ...], make: Callable[[], tuple[Figure, Any]]) -> tuple[Figure, Any]:
-        """A kept figure of ``kind``, reset, or a new one from ``make``; lent until :meth:`give_back`."""
-        free = self._free.get(kind)
-        if free:
-            fig, axes = free.pop()
-            _reset(fig)
-        else:
-            fig, axes = make()
-        self._lent[id(fig)] = (kind, fig, axes)
-        return fig, axes
-
-    def give_back(self, fig: Figure) -> None:
-        """Keep ``fig`` (its PNG written) for the next figure of its kind; a figure not lent by the pool is ignored."""
-        lent = self._lent.pop(id(fig), None)
-        if lent is not None:
-            kind, fig, axes = lent
-            self._free.setdefault(kind, []).append((fig, axes))
 
 
 TIME_SERIES = "3x2 time series"
@@ -120,54 +78,11 @@ _POOL: contextvars.ContextVar[FigurePool | None] = contextvars.ContextVar("figur
 """The pool of the :func:`write_figures` call in progress (None: every figure new)."""
 
 
-def grid_figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str, squeeze: bool = True,
-                pool: FigurePool | None = None, dpi: float = DPI) -> tuple[Figure, Any]:
-    """A Figure of its own on an Agg canvas at ``dpi`` (no pyplot: no global figure registry, no backend
-    selection) and its grid of Axes sharing the x axis, as ``pyplot.subplots`` returns them; one of ``pool``'s
-    figures of this ``kind`` and geometry when it has one (give it back once written: :meth:`FigurePool.give_back`).
-
-    matplotlib is imported here, when the first figure is drawn, not with this module: ``vtol-sim run
-    --no-figures`` and the campaign runs never pay its import.
-    """
-
-    def make() -> tuple[Figure, Any]:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
-        fig = Figure(figsize=figsize, dpi=dpi)
-        FigureCanvasAgg(fig)
-        return fig, fig.subplots(nrows, ncols, sharex=True, squeeze=squeeze)
-
-    return pool.figure((kind, nrows, ncols, tuple(figsize), squeeze, dpi), make) if pool is not None else make()
-
-
 def _figure(nrows: int, ncols: int, figsize: tuple[float, float], *, kind: str,
             squeeze: bool = True) -> tuple[Figure, Any]:
     """:func:`grid_figure` at :data:`DPI` on the current :class:`FigurePool` (the drawing function, or
     :data:`TIME_SERIES`, as the kind)."""
     return grid_figure(nrows, ncols, figsize, kind=kind, squeeze=squeeze, pool=_POOL.get())
-
-
-def _reset(fig: Figure) -> None:
-    """Back to the figure its drawing function starts from: no artists of the last figure, no legends, data
-    limits empty and autoscaled, default y locator and formatter, no labels. The Axes and their ticks stay."""
-    from matplotlib.ticker import AutoLocator, ScalarFormatter
-
-    for legend in list(fig.legends):
-        legend.remove()
-    for text in [t for t in fig.texts if t.get_gid() == EVENTS_GID]:
-        text.remove()
-    for ax in fig.axes:
-        for artist in [*ax.lines, *ax.collections, *ax.texts, *ax.patches]:
-            artist.remove()
-        if ax.get_legend() is not None:
-            ax.get_legend().remove()
-        ax.set_ylabel("")
-        ax.set_xlabel("")
-        ax.relim()
-        ax.set_autoscale_on(True)
-        ax.yaxis.set_major_locator(AutoLocator())
-        ax.yaxis.set_major_formatter(ScalarFormatter())
 
 
 EVENT_COLOUR = "0.35"
@@ -208,7 +123,7 @@ EVENT_FONT_PT = 8.0
 """The event labels' size (the tags above the top panels and the list under the title)."""
 EVENT_TAG_IN = 0.2
 """Room above the top row for the event tags (an 8 pt number and its offset)."""
-EVENTS_GID = "events"
+EVENTS_GID = TRANSIENT_GID
 """The gid of the figure text listing the events (removed when a kept figure is reset)."""
 
 
@@ -297,7 +212,7 @@ def _write_all(runs: Sequence[RunData], vehicle: VehicleFile, out_dir: Path, tit
         paths.append(_estimation(estimated, out_dir / f"{prefix}estimation.png", title, events))
     if len(runs) == 1 and np.isfinite(runs[0].flight.ca_scale).any():  # the FCS sent its attainable set
         paths.append(draw_attainable(runs[0].flight, vehicle, out_dir / f"{prefix}attainable.png", title, events,
-                                     dpi=DPI, save=_save))
+                                     dpi=DPI, save=save_png))
     return paths
 
 
@@ -309,7 +224,7 @@ def _finish(fig: Figure, legend_ax: Axes, bottom_axes: Sequence[Axes], suptitle:
     for ax in bottom_axes:
         ax.set_xlabel("time [s]")
     width_in, height_in = fig.get_size_inches()
-    top_in = _title(fig, suptitle)
+    top_in = put_title(fig, suptitle)
     renderer = fig.canvas.get_renderer()
     if events:
         listed = fig.text(0.5, 1.0 - (top_in + TITLE_GAP_IN) / height_in, _event_list(events, width_in), ha="center",
@@ -323,152 +238,17 @@ def _finish(fig: Figure, legend_ax: Axes, bottom_axes: Sequence[Axes], suptitle:
         top_in += TITLE_GAP_IN + legend.get_window_extent(renderer).height / fig.dpi
     else:
         legend_ax.legend(fontsize=7, loc="best")
-    _layout(fig, top_in + TOP_GAP_IN + (EVENT_TAG_IN if events else 0.0))
-    _save(fig, path)
+    layout(fig, top_in + TOP_GAP_IN + (EVENT_TAG_IN if events else 0.0), time_series_margins())
+    save_png(fig, path)
     pool = _POOL.get()
     if pool is not None:
         pool.give_back(fig)
     return path
 
 
-@dataclass(frozen=True)
-class Margins:
-    """A fixed layout in inches: the room left of every column, right of the last, under the bottom row, between
-    columns and rows, and between the title and the top row (:func:`write_titled`)."""
-
-    left_in: float
-    right_in: float
-    bottom_in: float
-    column_gap_in: float
-    row_gap_in: float
-    top_gap_in: float
-
-
 def time_series_margins() -> Margins:
     """The run figures' layout (:data:`LEFT_IN` ... :data:`TOP_GAP_IN`, read now: the tests squeeze them)."""
     return Margins(LEFT_IN, RIGHT_IN, BOTTOM_IN, COLUMN_GAP_IN, ROW_GAP_IN, TOP_GAP_IN)
-
-
-def _layout(fig: Figure, top_in: float, margins: Margins | None = None) -> None:
-    """The fixed layout (default :func:`time_series_margins`) with ``top_in`` above the top row."""
-    m = margins if margins is not None else time_series_margins()
-    width_in, height_in = fig.get_size_inches()
-    nrows, ncols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
-    axes_width_in = (width_in - m.left_in - m.right_in - (ncols - 1) * m.column_gap_in) / ncols
-    axes_height_in = (height_in - top_in - m.bottom_in - (nrows - 1) * m.row_gap_in) / nrows
-    fig.subplots_adjust(left=m.left_in / width_in, right=1.0 - m.right_in / width_in, bottom=m.bottom_in / height_in,
-                        top=1.0 - top_in / height_in, wspace=m.column_gap_in / axes_width_in,
-                        hspace=m.row_gap_in / axes_height_in)
-
-
-def _title(fig: Figure, text: str) -> float:
-    """``text`` as the figure's title, :data:`TITLE_TOP_IN` under the top edge; inches from the top edge to its
-    bottom (measured: one artist)."""
-    height_in = fig.get_size_inches()[1]
-    title = fig.suptitle(text, y=1.0 - TITLE_TOP_IN / height_in, va="top")
-    return TITLE_TOP_IN + title.get_window_extent(fig.canvas.get_renderer()).height / fig.dpi
-
-
-def write_titled(fig: Figure, title: str, path: Path, margins: Margins) -> Path:
-    """A figure of :func:`grid_figure` with its panels drawn: the title on top, the panels on the fixed layout
-    ``margins`` under it, one draw written as the PNG (:func:`misfits` checked; tight_layout if it does not fit)."""
-    _layout(fig, _title(fig, title) + margins.top_gap_in, margins)
-    return _save(fig, path)
-
-
-def misfits(fig: Figure) -> list[str]:
-    """What of a drawn figure does not fit its layout: a label, tick label, offset text, panel title, the title or
-    the legend outside the figure; a y label over the panel on its left; an offset text, a panel title, the title
-    or the legend over a panel (the panel taken half a tick label higher, where its top y tick label reaches) or
-    over each other.
-
-    Read from the positions of the last draw (its text extents are cached), so it costs little next to the draw.
-    """
-    from matplotlib.transforms import Bbox
-
-    renderer = fig.canvas.get_renderer()
-    frame = fig.bbox.padded(FIT_PAD_PX)
-    problems: list[str] = []
-
-    def inside(box: Bbox, what: str) -> None:
-        if not (frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1):
-            problems.append(f"{what} outside the figure")
-
-    def overlap(a: Bbox, b: Bbox) -> bool:
-        return (a.x0 < b.x1 - FIT_PAD_PX and b.x0 < a.x1 - FIT_PAD_PX and a.y0 < b.y1 - FIT_PAD_PX
-                and b.y0 < a.y1 - FIT_PAD_PX)
-
-    grid = {(ax.get_subplotspec().rowspan.start, ax.get_subplotspec().colspan.start): ax for ax in fig.axes}
-    offsets: list[tuple[Axes, str, Bbox]] = []
-    panels: list[tuple[Axes, str, Bbox]] = []
-    titles: list[tuple[Axes, str, Bbox]] = []
-    for (row, col), ax in grid.items():
-        name = repr(ax.get_ylabel() or ax.get_title() or f"panel {row},{col}")
-        if ax.title.get_visible() and ax.get_title():
-            box = ax.title.get_window_extent(renderer)
-            inside(box, f"title of {name}")
-            titles.append((ax, name, box))
-        label = ax.yaxis.label
-        if label.get_visible() and label.get_text():
-            box = label.get_window_extent(renderer)
-            inside(box, f"y label {name}")
-            left = grid.get((row, col - 1))
-            if left is not None and box.x0 < left.bbox.x1 - FIT_PAD_PX:
-                problems.append(f"y label {name} over the panel on its left")
-        for axis in (ax.xaxis, ax.yaxis):
-            if axis.offsetText.get_visible() and axis.offsetText.get_text():
-                box = axis.offsetText.get_window_extent(renderer)
-                inside(box, f"offset text of {name}")
-                offsets.append((ax, name, box))
-        if ax.get_subplotspec().is_last_row():
-            if ax.xaxis.label.get_text():
-                inside(ax.xaxis.label.get_window_extent(renderer), f"x label of {name}")
-            low, high = sorted(ax.get_xlim())
-            for tick in ax.xaxis.get_major_ticks():
-                if low <= tick.get_loc() <= high and tick.label1.get_visible() and tick.label1.get_text():
-                    inside(tick.label1.get_window_extent(renderer), f"x tick label of {name}")
-        ticks = ax.yaxis.get_major_ticks()
-        reach_px = 0.5 * ticks[0].label1.get_fontsize() * fig.dpi / 72.0 if ticks else 0.0
-        panels.append((ax, name, Bbox.from_extents(ax.bbox.x0, ax.bbox.y0, ax.bbox.x1, ax.bbox.y1 + reach_px)))
-    tops = [(f"title {t.get_text()[:40]!r}", t.get_window_extent(renderer)) for t in fig.texts if t.get_text()]
-    tops += [("figure legend", legend.get_window_extent(renderer)) for legend in fig.legends]
-    for k, (what, box) in enumerate(tops):
-        inside(box, what)
-        problems += [f"{what} over the {other}" for other, other_box in tops[k + 1:] if overlap(box, other_box)]
-        problems += [f"{what} over the panel {name}" for _, name, panel in panels if overlap(box, panel)]
-    for ax, name, box in offsets:
-        problems += [f"offset text of {name} over the panel {other}" for other_ax, other, panel in panels
-                     if other_ax is not ax and overlap(box, panel)]
-        problems += [f"offset text of {name} over the {what}" for what, top in tops if overlap(box, top)]
-    for k, (ax, name, box) in enumerate(titles):
-        problems += [f"title of {name} over the panel {other}" for other_ax, other, panel in panels
-                     if other_ax is not ax and overlap(box, panel)]
-        problems += [f"title of {name} over the {what}" for what, top in tops if overlap(box, top)]
-        problems += [f"title of {name} over the title of {other}" for _, other, other_box in titles[k + 1:]
-                     if overlap(box, other_box)]
-    return problems
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    """Draw ``fig`` once on its fixed layout and write the pixels of that draw as the PNG (``savefig`` would draw
-    again); a figure whose labels do not fit (:func:`misfits`) is laid out by ``tight_layout`` and drawn again."""
-    from PIL import Image
-
-    fig.canvas.draw()
-    problems = misfits(fig)
-    if problems:
-        LOG.info("%s: %s; laid out by tight_layout", path.name, problems[0])
-        fig.tight_layout()  # it leaves room for the title, not for a figure legend under it
-        renderer = fig.canvas.get_renderer()
-        above_px = [artist.get_window_extent(renderer).y0 for artist in [*fig.texts, *fig.legends]]
-        if above_px:
-            top_px = min(above_px) - FALLBACK_TOP_GAP_IN * fig.dpi
-            fig.subplots_adjust(top=min(fig.subplotpars.top, top_px / fig.bbox.height))
-        fig.canvas.draw()
-    width_px, height_px = fig.canvas.get_width_height()
-    image = Image.frombuffer("RGBA", (width_px, height_px), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
-    image.convert("RGB").save(path, format="png", compress_level=PNG_COMPRESS_LEVEL, dpi=(fig.dpi, fig.dpi))
-    return path
 
 
 def _states(runs: Sequence[RunData], path: Path, title: str, events: Events = ()) -> Path:

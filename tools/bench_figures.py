@@ -88,14 +88,14 @@ class Peer:
             pyplot.close(fig)
             return path
 
-        self._saved = (figures._figure, figures._save)
-        figures._figure, figures._save = figure, save
+        self._saved = (figures._figure, figures.save_png)
+        figures._figure, figures.save_png = figure, save
         return self
 
     def __exit__(self, *exc: object) -> None:
         import ground.figures as figures
 
-        figures._figure, figures._save = self._saved
+        figures._figure, figures.save_png = self._saved
 
 
 def figure_sets(acm: Any, vehicle: Any, runs: Sequence[Any], out: Path, *,

@@ -33,7 +33,7 @@ from ground.campaign.plan import PlannedRun
 from ground.campaign.results import CSV_NAME, PARQUET_NAME, table
 from ground.campaign.spec import Campaign
 from ground.campaign.verdict import DEFAULT_METRICS, VERDICT_NAME, verdict, write_verdict
-from ground.figures import Margins
+from ground.figure_layout import Margins
 from ground.flightlog import CHANNELS, CHANNEL_SCALE, CHANNEL_UNITS
 
 if TYPE_CHECKING:
@@ -41,7 +41,7 @@ if TYPE_CHECKING:
     import matplotlib.figure
     import pandas
 
-    from ground.figures import FigurePool
+    from ground.figure_layout import FigurePool
 
 __all__ = ["write_report", "worst_runs", "REPORT_NAME", "FIGURES"]
 
@@ -75,7 +75,7 @@ def _preload_imports() -> None:
     from PIL import Image
 
     import ground.styles  # noqa: F401
-    from ground.figures import grid_figure, misfits
+    from ground.figure_layout import grid_figure, misfits
 
     fig, ax = grid_figure(1, 1, (2.0, 2.0), kind="warm-up", dpi=DPI)  # what the figures below import and draw
     ax.boxplot([[0.0, 1.0, 2.0]], tick_labels=["x\ny"], patch_artist=True)
@@ -170,7 +170,7 @@ def _box_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame", column: str
 def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str, pool: "FigurePool | None" = None) -> None:
     """The six channels' box plots of ``stat``, one panel each, the groups named under the bottom row only (every
     panel has the same groups): on ``pool``'s kept figure of this size when it has one."""
-    from ground.figures import grid_figure
+    from ground.figure_layout import grid_figure
 
     groups = _groups(frame)
     fig, axes = grid_figure(2, 3, (4.0 + 1.2 * len(groups), 7.0), kind="campaign box plots", squeeze=False,
@@ -185,9 +185,9 @@ def _box_figure(frame: "pandas.DataFrame", stat: str, path: Path, title: str, po
 
 def _write(fig: "matplotlib.figure.Figure", title: str, path: Path, margins: Margins,
            pool: "FigurePool | None") -> None:
-    """Title, fixed layout and one draw (ground.figures.write_titled, docs/decisions/ground.md GND-8), written
+    """Title, fixed layout and one draw (ground.figure_layout.write_titled, docs/decisions/ground.md GND-8), written
     atomically; the figure back to ``pool``."""
-    from ground.figures import write_titled
+    from ground.figure_layout import write_titled
 
     try:
         atomic_write(path, lambda tmp: write_titled(fig, title, tmp, margins))
@@ -219,7 +219,7 @@ def _iteration_axes(ax: "matplotlib.axes.Axes", frame: "pandas.DataFrame") -> No
 
 
 def _iteration_figure(frame: "pandas.DataFrame", path: Path, title: str) -> None:
-    from ground.figures import grid_figure
+    from ground.figure_layout import grid_figure
 
     fig, ax = grid_figure(1, 1, (7.0, 4.0), kind="campaign iterations", dpi=DPI)
     _iteration_axes(ax, frame)
@@ -302,7 +302,7 @@ def write_report(campaign: Campaign, runs: Sequence[PlannedRun], rows: list[dict
               "actual positions).", ""]
     lines += _success_table(frame) + [""]
     if len(flown):
-        from ground.figures import FigurePool
+        from ground.figure_layout import FigurePool
 
         pool = FigurePool()  # the second box figure is drawn on the first's Axes
         _box_figure(flown, "rms", figures / FIGURES[0], f"{campaign.name}: RMS tracking error (reference - actual)",

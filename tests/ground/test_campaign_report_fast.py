@@ -1,4 +1,4 @@
-"""The campaign report's figures: one draw on a fixed layout that fits (by ground.figures.misfits and by
+"""The campaign report's figures: one draw on a fixed layout that fits (by ground.figure_layout.misfits and by
 matplotlib's own bounding boxes), the box figures' ticks set once on their shared axis, a kept figure giving the
 same pixels as a new one, a layout that does not fit laid out by tight_layout; the imports ahead."""
 
@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from ground.campaign import report
-from ground.figures import FigurePool, Margins, misfits
+from ground.figure_layout import FigurePool, Margins, misfits
 from tests.ground.test_figures import assert_nothing_clipped_or_overlapping
 
 
@@ -34,16 +34,16 @@ def _frame(acms: tuple[str, ...] = ("climb_step",), allocators: tuple[str, ...] 
 
 def _drawn(monkeypatch: pytest.MonkeyPatch) -> list:
     """The figures the report writes, kept after their draw (text positions as in the PNG)."""
-    import ground.figures as figures
+    import ground.figure_layout as layout
 
     kept = []
-    real = figures.write_titled
+    real = layout.write_titled
 
     def keep(fig, title, path, margins):  # noqa: ANN001, ANN202
         kept.append(fig)
         return real(fig, title, path, margins)
 
-    monkeypatch.setattr(figures, "write_titled", keep)
+    monkeypatch.setattr(layout, "write_titled", keep)
     return kept
 
 
@@ -51,7 +51,7 @@ def _drawn(monkeypatch: pytest.MonkeyPatch) -> list:
                          ids=["2_groups", "6_groups_large_values"])
 def test_the_report_figures_fit_their_fixed_layout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                    caplog: pytest.LogCaptureFixture, frame: pd.DataFrame) -> None:
-    caplog.set_level(logging.INFO, logger="ground.figures")
+    caplog.set_level(logging.INFO, logger="ground.figure_layout")
     drawn = _drawn(monkeypatch)
     report._box_figure(frame, "rms", tmp_path / "box.png", "a campaign: RMS tracking error (reference - actual)")
     report._iteration_figure(frame, tmp_path / "it.png", "a campaign: CA iterations (i_max = 10)")
@@ -83,7 +83,7 @@ def test_a_box_layout_that_does_not_fit_is_laid_out_tightly(tmp_path: Path, monk
                                                             caplog: pytest.LogCaptureFixture) -> None:
     """Margins too small for the tick labels and the panel titles: misfits names it, and tight_layout lays the
     figure out instead, which then fits."""
-    caplog.set_level(logging.INFO, logger="ground.figures")
+    caplog.set_level(logging.INFO, logger="ground.figure_layout")
     monkeypatch.setattr(report, "BOX_MARGINS", Margins(0.05, 0.05, 0.05, 0.05, 0.0, 0.0))
     drawn = _drawn(monkeypatch)
     report._box_figure(_frame(), "rms", tmp_path / "box.png", "t: RMS")

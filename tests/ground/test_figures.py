@@ -8,7 +8,8 @@ import logging
 
 import pytest
 
-from ground.figures import FigurePool, RunData, misfits, write_figures
+from ground.figure_layout import misfits
+from ground.figures import FigurePool, RunData, write_figures
 from ground.flightlog import read_flight_log
 from ground.truthlog import load_truth
 from tests.ground.test_analysis import (
@@ -40,13 +41,13 @@ def _captured(monkeypatch, tmp_path: Path, runs, events, prefix: str = "") -> di
     import ground.figures as figures
 
     kept: dict[str, object] = {}
-    real_save = figures._save
+    real_save = figures.save_png
 
     def save(fig, path):  # noqa: ANN001, ANN202
         kept[path.name] = fig
         return real_save(fig, path)  # drawn there: text positions as in the PNG
 
-    monkeypatch.setattr(figures, "_save", save)
+    monkeypatch.setattr(figures, "save_png", save)
     write_figures(runs, PAPER, tmp_path, title="syn", prefix=prefix, events=events)
     return kept
 
@@ -183,7 +184,7 @@ def test_the_fixed_layout_fits_every_figure(tmp_path: Path, monkeypatch, caplog)
     import ground.figures as figures
 
     one, four = _synthetic(tmp_path)
-    caplog.set_level(logging.INFO, logger="ground.figures")
+    caplog.set_level(logging.INFO, logger="ground.figure_layout")
     figs = _captured(monkeypatch, tmp_path / "one", one, EVENTS)
     figs |= _captured(monkeypatch, tmp_path / "four", four, EVENTS, "compare_")
     assert len(figs) == 10 and not caplog.records, [r.getMessage() for r in caplog.records]
@@ -208,7 +209,7 @@ def test_a_layout_that_does_not_fit_is_found_and_laid_out_tightly(tmp_path: Path
     one, four = _synthetic(tmp_path)
     for key, value in squeeze.items():
         monkeypatch.setattr(figures, key, value)
-    caplog.set_level(logging.INFO, logger="ground.figures")
+    caplog.set_level(logging.INFO, logger="ground.figure_layout")
     prefix = "compare_" if compare else ""
     figs = _captured(monkeypatch, tmp_path, four if compare else one, EVENTS, prefix)
     fallen_back = {r.getMessage().split(":")[0] for r in caplog.records if "laid out by tight_layout" in r.getMessage()}
