@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -54,6 +55,25 @@ class ProcessExit:
     name: str
     returncode: int
     stopped_by_us: bool
+
+
+def wait_exit(popen: "subprocess.Popen | warm_start.WarmChild", timeout_s: float) -> int:
+    """``popen.wait(timeout=timeout_s)`` that returns as soon as the process has exited: ``subprocess`` looks with
+    sleeps of up to 50 ms between them, while a Linux pidfd is readable from the exit on (a warm start child reports
+    its exit on its own socket already). Raises ``subprocess.TimeoutExpired`` as ``wait`` does."""
+    if isinstance(popen, subprocess.Popen) and popen.returncode is None:
+        try:
+            pidfd = os.pidfd_open(popen.pid)
+        except (AttributeError, OSError):  # no pidfd here (not Linux 5.3+), or the process already reaped
+            pidfd = None
+        if pidfd is not None:
+            try:
+                ready, _, _ = select.select([pidfd], [], [], timeout_s)
+            finally:
+                os.close(pidfd)
+            if not ready:
+                raise subprocess.TimeoutExpired(popen.args, timeout_s)
+    return popen.wait(timeout=timeout_s)
 
 
 class _Child:
@@ -158,7 +178,7 @@ class Supervisor(Closing):
     def wait(self, name: str, timeout_s: float) -> int | None:
         """Wait up to ``timeout_s`` for ``name`` to exit; its exit code, or None if it still runs."""
         try:
-            return self._child(name).popen.wait(timeout=timeout_s)
+            return wait_exit(self._child(name).popen, timeout_s)
         except subprocess.TimeoutExpired:
             return None
 
@@ -174,7 +194,7 @@ class Supervisor(Closing):
                 except ProcessLookupError:
                     break
                 try:
-                    popen.wait(timeout=self._stop_timeout_s)
+                    wait_exit(popen, self._stop_timeout_s)
                     break
                 except subprocess.TimeoutExpired:
                     LOG.warning("%s (pid %d) still running after %s", name, popen.pid, sig.name)

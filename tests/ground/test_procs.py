@@ -131,3 +131,37 @@ def test_a_signal_during_the_stops_stops_every_process_then_is_raised(tmp_path: 
     assert raised == [pids[1]]  # the FCS, stopped first, was the one interrupted
     assert not any(alive(pid) for pid in pids)
     assert procs.lifeline_fd < 0
+
+
+def test_wait_exit_waits_on_the_pidfd_and_times_out_as_wait_does(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A running process: TimeoutExpired after the timeout; once it has exited: its code, from a select on its
+    pidfd (no polling sleeps), then reaped."""
+    import select
+    import subprocess
+
+    import ground.procs as procs_module
+    from ground.procs import wait_exit
+
+    waited: list[list[int]] = []
+    real_select = select.select
+
+    def recording(readers, writers, errors, timeout):  # noqa: ANN001, ANN202
+        waited.append(list(readers))
+        return real_select(readers, writers, errors, timeout)
+
+    monkeypatch.setattr(procs_module.select, "select", recording)
+    child = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read(); sys.exit(5)"],
+                             stdin=subprocess.PIPE)
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            wait_exit(child, 0.05)
+        assert child.returncode is None and len(waited) == 1 and len(waited[0]) == 1
+        child.stdin.close()
+        assert wait_exit(child, 60.0) == 5 and child.returncode == 5
+        assert len(waited) == 2 and not alive(child.pid)
+        assert wait_exit(child, 0.0) == 5  # reaped already: wait's answer, no pidfd
+        assert len(waited) == 2
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
