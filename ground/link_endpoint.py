@@ -15,13 +15,16 @@ decoded on request (:meth:`LinkEndpoint.latest`). Lost packets are counted from 
 
 from __future__ import annotations
 
-import logging
+import contextlib
 import errno
+import logging
+import select
 import socket
 import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Callable, Self
 
@@ -31,6 +34,7 @@ from plumbing.dialect import mavlink2
 from ground.ports import ground_port
 from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_packets
 from plumbing.signing import Verifier, refresh_timestamp, setup_signing
+from plumbing.stop_event import StopEvent
 
 LOG = logging.getLogger(__name__)
 
@@ -146,7 +150,9 @@ class LinkEndpoint(Closing):
         self._text_assembler = StatusTextAssembler()
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._stop = StopEvent()  # readable once set: ends the receiver's wait on the socket too
+        self._wake = threading.Event()  # ends the receiver's sleep: a waiter came, or close()
+        self._waiters = 0  # threads waiting for what the receiver hands over (under _cond): it then waits on the socket
         self._tlog: TlogWriter | None = None
         self._seq = SequenceTracker()
         self._peer: tuple[str, int] | None = None
@@ -193,6 +199,7 @@ class LinkEndpoint(Closing):
         """Stop the receiver thread once it has recorded what is queued in the socket (at most CLOSE_DRAIN_S), close
         the socket and flush the tlog (idempotent)."""
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
@@ -326,8 +333,14 @@ class LinkEndpoint(Closing):
                 except BlockingIOError:
                     if drain_until_s is not None:
                         return
-                    # empty: sleep rather than wait on the socket, so the FCS's sends never have a waiter to wake
-                    self._stop.wait(DRAIN_PERIOD_S)
+                    if self._waiters:  # someone waits on what arrives (GND-10): hand it over as it comes
+                        with self._cond:
+                            self._cond.notify_all()
+                        select.select([sock, self._stop], [], [], DRAIN_PERIOD_S)
+                    else:
+                        # empty: sleep rather than wait on the socket, so the FCS's sends never have a waiter to wake
+                        self._wake.wait(DRAIN_PERIOD_S)
+                        self._wake.clear()
                     continue
                 except OSError:
                     if self._stop.is_set():
@@ -481,7 +494,7 @@ class LinkEndpoint(Closing):
     def _wait_control(self, predicate: Callable[[object], bool], since: int, timeout_s: float) -> object | None:
         """The first control message received at or after mark ``since`` that satisfies ``predicate``."""
         deadline = time.monotonic() + timeout_s
-        with self._cond:
+        with self._waiting():
             while True:
                 self.raise_if_failed()
                 for index, msg in self._control:
@@ -492,6 +505,32 @@ class LinkEndpoint(Closing):
                 if remaining <= 0.0 or self._sock is None:
                     return None
                 self._cond.wait(remaining)
+
+    @contextlib.contextmanager
+    def _waiting(self) -> Iterator[None]:
+        """Hold ``_cond`` as a waiter: meanwhile the receiver waits on the socket instead of sleeping, and notifies
+        after each burst it has handled (GND-10)."""
+        with self._cond:
+            self._waiters += 1
+            self._wake.set()
+            try:
+                yield
+            finally:
+                self._waiters -= 1
+
+    def wait_for(self, condition: Callable[[], bool], timeout_s: float) -> bool:
+        """Until ``condition`` (of what the receiver has handled) is true or ``timeout_s`` passes; its last value.
+        Unlike :meth:`wait_until` it looks again as each datagram is handled, not every 20 ms."""
+        deadline = time.monotonic() + timeout_s
+        with self._waiting():
+            while True:
+                self.raise_if_failed()
+                if condition():
+                    return True
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or self._sock is None:
+                    return False
+                self._cond.wait(min(remaining, DRAIN_PERIOD_S))
 
     def wait_fcs(self, timeout_s: float = 5.0) -> object:
         """Wait for a HEARTBEAT of the FCS (sysid 1, compid 1) that says it is ready: any system_status but

@@ -62,3 +62,20 @@ def test_the_plants_socket_wait_ends_on_a_stop_and_reports_no_datagram() -> None
     finally:
         transport.close()
         stop.close()
+
+
+def test_clear_drains_it_and_a_collected_event_closes_its_pipe() -> None:
+    import gc
+
+    stop = StopEvent()
+    stop.set()
+    stop.clear()
+    assert not stop.is_set() and select.select([stop], [], [], 0.0)[0] == []
+    stop.set()
+    assert select.select([stop], [], [], 0.0)[0] == [stop]
+    fds = (stop._read_fd, stop._write_fd)
+    del stop
+    gc.collect()
+    for fd in fds:
+        with pytest.raises(OSError):
+            os.fstat(fd)

@@ -434,3 +434,19 @@ def _packets(datagram: bytes) -> list[bytes]:
     from ground.tlog import split_packets
 
     return split_packets(datagram)
+
+
+def test_a_waiter_is_handed_what_arrives_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """GND-10: the receiver sleeps between drains, but while a command's reply or the flight's last step is awaited
+    it waits on the socket: with a drain period far longer than the test, the FCS's heartbeat, a parameter's value
+    and a step's telemetry still reach their waiters."""
+    import ground.link_endpoint as endpoint
+
+    monkeypatch.setattr(endpoint, "DRAIN_PERIOD_S", 60.0)
+    port = free_udp_port()
+    with GroundLink(port=port, heartbeat_period_s=0.05) as link, FakeFcs(port) as fake:
+        assert link.wait_fcs(10.0).type == mavlink2.MAV_TYPE_VTOL_TILTROTOR
+        assert link.param_read("CA_IMAX").value == 10.0
+        fake.telemetry(7)
+        assert link.wait_for(lambda: link.fcs_time_s >= 0.07 - 1e-9, 10.0)
+        assert not link.wait_for(lambda: False, 0.05)
