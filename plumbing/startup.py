@@ -31,8 +31,9 @@ __all__ = ["StartUp", "finish", "paused"]
 @dataclass(frozen=True)
 class StartUp:
     """What :func:`finish` measured: the process's CPU seconds (user + system) from launch to the end of its
-    start-up, how many objects the collector then froze (``gc.get_freeze_count()``), and how many collections
-    (all generations) ran since :func:`paused` was entered (since the process started when it was not)."""
+    start-up, how many objects the collector then froze (all it tracked; in a child of a warm start server, the
+    ones made since the server's own freeze), and how many collections (all generations) ran since :func:`paused`
+    was entered (since the process started when it was not)."""
 
     cpu_s: float
     frozen_objects: int
@@ -75,9 +76,11 @@ def finish() -> StartUp:
     program that runs without it) and read the start-up CPU. The freeze is not undone: it is meant to happen once
     per process (a command line run inside another program leaves that program's objects of the moment frozen)."""
     collections = _collections() - _collections_before
+    # What the freeze moves, counted before it: gc.get_freeze_count() walks the whole permanent generation, a warm
+    # start server's ~130 000 objects in a child forked from it (6-9 ms of cache misses), to count them.
+    frozen = len(gc.get_objects(0)) + len(gc.get_objects(1)) + len(gc.get_objects(2))  # one list at a time
     gc.freeze()
     if _enabled_before:
         gc.enable()
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    return StartUp(cpu_s=usage.ru_utime + usage.ru_stime, frozen_objects=gc.get_freeze_count(),
-                   collections=collections)
+    return StartUp(cpu_s=usage.ru_utime + usage.ru_stime, frozen_objects=frozen, collections=collections)
