@@ -234,8 +234,10 @@ def exit_code_of(exc: Exception) -> int:
 
 #: What a warm start server (plumbing/warm_start.py) imports and loads before its first fork: ``vtol-sim`` itself,
 #: the plant and the FCS with every compiled kernel (each module's ``warm_up``: a kernel left out is loaded again
-#: by every forked FCS, in every run; docs/performance.md, "Campaigns"), by name (ground imports neither fcs nor sitl).
+#: by every forked FCS, in every run; docs/performance.md, "Campaigns") and the links' codecs, by name (ground imports
+#: neither fcs nor sitl).
 WARM_PRELOAD = ("ground.sim", "ground.flight", "ground.analysis", "sitl.cli", "sitl.rigid_body:warm_up",
                 "sitl.step_kernel:warm_up", "fcs.mavlink.heartbeat", "fcs.cli", "fcs.allocation.kernels:warm_up",
                 "fcs.allocation.wls:warm_up", "fcs.control.kernels:warm_up", "fcs.estimation:warm_up",
-                "fcs.allocation.linearised:warm_up", "fcs.allocation.seqdesat:warm_up")
+                "fcs.allocation.linearised:warm_up", "fcs.allocation.seqdesat:warm_up", "fcs.mavlink.endpoint:warm_up",
+                "sitl.link:warm_up")

@@ -38,7 +38,7 @@ from plumbing.dialect import mavlink2
 from plumbing.keys import SIGNING_EPOCH_UNIX_S, mavutil_timestamp
 from plumbing.signing import SigningTally, fresh_timestamp
 
-__all__ = ["RxCounters", "Frame", "Codec", "MessageCodec", "crc16"]
+__all__ = ["RxCounters", "Frame", "Codec", "MessageCodec", "crc16", "message_codec"]
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -213,6 +213,22 @@ class MessageCodec:
         return namespace["from_wire"]  # type: ignore[no-any-return]
 
 
+_MESSAGE_CODECS: dict[int, MessageCodec] = {}
+
+
+def message_codec(msgid: int) -> MessageCodec | None:
+    """The process's one :class:`MessageCodec` of ``msgid``, built on first use and shared by every :class:`Codec`
+    (a codec holds no per-link state; a warm start server builds the hot ones, so its children do not: the FCS built
+    34 at each start, ~10 ms of CPU); None for an id the dialect lacks."""
+    c = _MESSAGE_CODECS.get(msgid)
+    if c is None:
+        cls = mavlink2.mavlink_map.get(msgid)
+        if cls is None:
+            return None
+        c = _MESSAGE_CODECS[msgid] = MessageCodec(cls)
+    return c
+
+
 class Codec:
     """Frames, signs and parses MAVLink 2 for one endpoint (source ``sysid``/``compid``).
 
@@ -251,13 +267,13 @@ class Codec:
         self._keyed = sha256(key) if key is not None else None  # copied per frame signed: the key hashed in once
 
     def codec(self, msgid: int) -> MessageCodec | None:
-        """The :class:`MessageCodec` of ``msgid`` (built on first use), None for an id the dialect lacks."""
+        """The :class:`MessageCodec` of ``msgid`` (:func:`message_codec`), None for an id the dialect lacks."""
         c = self._codecs.get(msgid)
         if c is None:
-            cls = mavlink2.mavlink_map.get(msgid)
-            if cls is None:
+            c = message_codec(msgid)
+            if c is None:
                 return None
-            c = self._codecs[msgid] = MessageCodec(cls)
+            self._codecs[msgid] = c
         return c
 
     def prepare(self, *classes: type) -> None:

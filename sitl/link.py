@@ -33,7 +33,7 @@ from sitl.sensors import SensorFrame
 from sitl.step_messages import step_values
 from sitl.transport import LossyTransport, Transport, UdpTransport
 from plumbing.ports import instance_ports
-from plumbing.wire import Codec, Frame
+from plumbing.wire import Codec, Frame, message_codec
 
 LOGGER = logging.getLogger(__name__)
 
@@ -51,6 +51,14 @@ STEP_S = STEP_USEC * 1e-6
 MAX_ACTUATORS = 16  # HIL_ACTUATOR_CONTROLS.controls has 16 channels
 ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 CONTROL_CLIP_TOLERANCE = 1e-6
+
+
+def warm_up() -> int:
+    """Build the simulation link's codecs now (:func:`plumbing.wire.message_codec`, one per process): a warm start
+    server's children share them instead of building them at each start. Returns how many."""
+    for cls in SIM_LINK_MESSAGES:
+        message_codec(cls.id)
+    return len(SIM_LINK_MESSAGES)
 
 
 def sim_url_for_instance(instance: int) -> str:

@@ -222,3 +222,20 @@ def test_key_file_rules(tmp_path: Path) -> None:
             keys.load_key(bad)
     with pytest.raises(keys.KeyFileError, match="missing"):
         keys.load_key(tmp_path / "missing")
+
+
+def test_every_codec_of_a_process_shares_one_message_codec_per_message() -> None:
+    """plumbing.wire.message_codec: built once per process (a warm start server builds the links' hot ones for its
+    children: fcs.mavlink.endpoint.warm_up, sitl.link.warm_up), None for an id the dialect lacks."""
+    from fcs.mavlink.endpoint import HOT_MESSAGES
+    from fcs.mavlink.endpoint import warm_up as fcs_warm_up
+    from plumbing.wire import message_codec
+    from sitl.link import SIM_LINK_MESSAGES
+    from sitl.link import warm_up as sitl_warm_up
+
+    assert fcs_warm_up() == len(HOT_MESSAGES) and sitl_warm_up() == len(SIM_LINK_MESSAGES)
+    for cls in (*HOT_MESSAGES, *SIM_LINK_MESSAGES):
+        shared = message_codec(cls.id)
+        assert shared is not None and shared.cls is cls
+        assert wire.Codec(1, 1).codec(cls.id) is shared is wire.Codec(2, 3, key=bytes(32)).codec(cls.id)
+    assert message_codec(65_000) is None and wire.Codec(1, 1).codec(65_000) is None

@@ -16,9 +16,9 @@ from plumbing.dialect import mavlink2
 from fcs.mavlink.addresses import open_udp, parse_url
 from fcs.mavlink.heartbeat import FCS_COMPID, FCS_SYSID, OpenedLink
 from fcs.mavlink.telemetry import Outgoing
-from plumbing.wire import Codec
+from plumbing.wire import Codec, message_codec
 
-__all__ = ["MavSocket", "PLANT_SYSID", "PLANT_COMPID", "MAX_PACKED_BYTES"]
+__all__ = ["MavSocket", "PLANT_SYSID", "PLANT_COMPID", "MAX_PACKED_BYTES", "warm_up"]
 
 LOGGER = logging.getLogger(__name__)
 
@@ -41,6 +41,14 @@ RECORD_IDS = frozenset({  # read by field only (no header methods): received as 
     mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, mavlink2.MAVLINK_MSG_ID_ODOMETRY,
     mavlink2.MAVLINK_MSG_ID_HIL_SENSOR, mavlink2.MAVLINK_MSG_ID_HIL_GPS})
 MAX_PACKED_BYTES = 1400  # several frames per datagram up to this (one step's telemetry fits)
+
+
+def warm_up() -> int:
+    """Build the hot messages' codecs now (:func:`plumbing.wire.message_codec`, one per process): a warm start
+    server's children share them instead of building them at each start. Returns how many."""
+    for cls in HOT_MESSAGES:
+        message_codec(cls.id)
+    return len(HOT_MESSAGES)
 
 
 class MavSocket:
