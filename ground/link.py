@@ -12,7 +12,8 @@ import struct
 import time
 from typing import Sequence
 
-from ground.link_endpoint import FCS_COMPID, FCS_SYSID, LinkEndpoint, _msgid_of
+from ground.link_endpoint import FCS_COMPID, FCS_SYSID, LinkEndpoint
+from ground.link_packets import msgid_of
 from ground.link_messages import CommandAck, LinkError, command_name
 from plumbing.dialect import ParamValue, mavlink2
 
@@ -94,7 +95,7 @@ class GroundLink(LinkEndpoint):
             No COMMAND_ACK, a refusal (e.g. UNSUPPORTED from an FCS that does not answer this request), or an
             ACCEPTED without the message.
         """
-        ack = self.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, (float(_msgid_of(msg_type)),),
+        ack = self.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, (float(msgid_of(msg_type)),),
                                 timeout_s=timeout_s, retries=retries)
         self.require_accepted(ack, f"REQUEST_MESSAGE {msg_type}")
         msg = self.latest(msg_type)

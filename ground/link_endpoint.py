@@ -20,7 +20,6 @@ import errno
 import logging
 import select
 import socket
-import struct
 import threading
 import time
 from collections import deque
@@ -30,6 +29,7 @@ from typing import Callable, Self
 
 from ground.closing import Closing
 from ground.link_messages import LinkError, LinkStats, StatusText, StatusTextAssembler
+from ground.link_packets import CONTROL_IDS, NAME_SLICES, TIME_BOOT_MS_IDS, U32, is_ready, msgid_of
 from plumbing.dialect import mavlink2
 from ground.ports import ground_port
 from ground.tlog import SequenceTracker, TlogFormatError, TlogWriter, split_packets
@@ -56,26 +56,6 @@ heartbeats at 1 Hz: a wrong key is diagnosed within 2 s)."""
 WRONG_KEY = "heartbeats arrive but fail the signature check: wrong key?"
 UNSIGNED = "heartbeats arrive unsigned: the FCS runs without --key? (this ground link signs and takes signed ones only)"
 
-# Message ids decoded as they arrive (everything else is recorded raw and decoded on request).
-_CONTROL_IDS = frozenset(
-    {
-        mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
-        mavlink2.MAVLINK_MSG_ID_COMMAND_ACK,
-        mavlink2.MAVLINK_MSG_ID_PARAM_VALUE,
-        mavlink2.MAVLINK_MSG_ID_STATUSTEXT,
-    }
-)
-# Named messages: the newest one is kept per (msgid, name). Name field byte offsets in the payload.
-_NAME_SLICES = {
-    mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT: (8, 18),      # time_boot_ms u32, value i32, name char[10]
-    mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (8, 18),    # time_boot_ms u32, value f32, name char[10]
-    mavlink2.MAVLINK_MSG_ID_DEBUG_VECT: (20, 30),          # time_usec u64, x, y, z f32, name char[10]
-}
-# FCS-clock stamps (time_boot_ms, the payload's first field): the FCS's time, the one timed setpoints are due on.
-# In lockstep it equals the plant's time_usec; in real time the FCS's own tick clock (started with the FCS).
-_TIME_BOOT_MS_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
-                               mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
-_U32 = struct.Struct("<I")
 
 
 class LinkEndpoint(Closing):
@@ -271,9 +251,9 @@ class LinkEndpoint(Closing):
     def latest(self, msg_type: str, name: str | None = None) -> object | None:
         """Decode the newest message of ``msg_type`` (e.g. "ATTITUDE"; with ``name`` for NAMED_VALUE_INT and
         DEBUG_VECT, e.g. ("NAMED_VALUE_INT", "CA_ITER")); None if none arrived yet."""
-        msgid = _msgid_of(msg_type)
+        msgid = msgid_of(msg_type)
         key_name = name.encode("ascii") if name is not None else b""
-        if (msgid in _NAME_SLICES) != (name is not None):
+        if (msgid in NAME_SLICES) != (name is not None):
             raise ValueError(f"{msg_type}: a name is required exactly for NAMED_VALUE_* and DEBUG_VECT")
         key = (msgid, key_name)
         packet = self._latest[key] if key in self._latest else None
@@ -358,7 +338,7 @@ class LinkEndpoint(Closing):
 
         Per packet: the signature (with a key) before anything else, then the source ids and the pinned address;
         what passes is recorded (one tlog write per datagram), sequence-counted and kept raw (decoded on request),
-        or decoded at once for the few messages the link itself needs (:data:`_CONTROL_IDS`).
+        or decoded at once for the few messages the link itself needs (:data:`CONTROL_IDS`).
         """
         self._datagrams += 1
         timestamp_us = self._wall_clock_us()
@@ -413,18 +393,18 @@ class LinkEndpoint(Closing):
                 msgid = packet[5]
                 seqs.append(packet[2])
                 payload_offset = 6
-            if msgid in _TIME_BOOT_MS_IDS:
+            if msgid in TIME_BOOT_MS_IDS:
                 # MAVLink 2 trims trailing zero bytes: pad before reading time_boot_ms (the first 4 bytes)
                 stamp = packet[payload_offset:payload_offset + min(packet[1], 4)]
-                time_us = _U32.unpack(stamp + bytes(4 - len(stamp)))[0] * 1000
+                time_us = U32.unpack(stamp + bytes(4 - len(stamp)))[0] * 1000
                 if time_us > self._fcs_time_us:
                     self._fcs_time_us = time_us
-            if msgid in _CONTROL_IDS:
+            if msgid in CONTROL_IDS:
                 self._seq.observe_all(FCS_SYSID, FCS_COMPID, seqs)  # counted before a waiter is woken
                 seqs = []
                 self._handle_control(packet, FCS_SYSID, FCS_COMPID)
-            elif msgid in _NAME_SLICES:
-                lo, hi = _NAME_SLICES[msgid]
+            elif msgid in NAME_SLICES:
+                lo, hi = NAME_SLICES[msgid]
                 name = packet[payload_offset + lo:payload_offset + min(hi, packet[1])].rstrip(b"\x00")
                 latest[(msgid, name)] = packet
             else:
@@ -545,7 +525,7 @@ class LinkEndpoint(Closing):
             "no FCS heartbeat on 127.0.0.1:PORT within T s" (or "... the FCS is still starting" after BOOT ones),
             or "heartbeats arrive but fail the signature check: wrong key? (...)".
         """
-        if _ready(self._fcs_heartbeat):
+        if is_ready(self._fcs_heartbeat):
             return self._fcs_heartbeat
         start = time.monotonic()
         deadline = start + timeout_s
@@ -554,7 +534,7 @@ class LinkEndpoint(Closing):
                 lambda m: m.get_type() == "HEARTBEAT"
                 and m.get_srcSystem() == FCS_SYSID
                 and m.get_srcComponent() == FCS_COMPID
-                and _ready(m),
+                and is_ready(m),
                 0,
                 min(0.1, max(deadline - time.monotonic(), 0.0)),
             )
@@ -607,14 +587,3 @@ class LinkEndpoint(Closing):
                 for tap in self._taps:
                     tap.write(stamp_us, packet)
 
-
-def _ready(heartbeat: object | None) -> bool:
-    """A HEARTBEAT of a system that has started (not MAV_STATE_BOOT)."""
-    return heartbeat is not None and heartbeat.system_status != mavlink2.MAV_STATE_BOOT
-
-
-def _msgid_of(msg_type: str) -> int:
-    attr = f"MAVLINK_MSG_ID_{msg_type}"
-    if not hasattr(mavlink2, attr):
-        raise ValueError(f"unknown MAVLink message type {msg_type!r}")
-    return int(getattr(mavlink2, attr))
