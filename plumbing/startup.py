@@ -47,7 +47,8 @@ class StartUp:
 
 
 _collections_before = 0  # collections run when paused() was last entered
-_enabled_before = True  # the collector's state when paused() was last entered (on, when it never was)
+_enabled_before = True  # the collector's state when the outermost paused() was entered (on, when it never was)
+_depth = 0  # paused() blocks entered and not yet left
 
 
 def _collections() -> int:
@@ -57,17 +58,26 @@ def _collections() -> int:
 @contextlib.contextmanager
 def paused() -> Iterator[None]:
     """No cyclic garbage collection until :func:`finish` (``gc.disable()``); on leaving, the collector is enabled
-    again if it was when entered (a start-up that failed, or a command line run inside another program)."""
-    global _collections_before, _enabled_before
-    enabled = _enabled_before = gc.isenabled()
-    gc.disable()
-    _collections_before = _collections()
+    again if it was when entered (a start-up that failed, or a command line run inside another program). Nested
+    pauses (``python -m sitl`` pauses, then ``sitl.cli.main`` does) are one: the outermost's state counts, so the
+    :func:`finish` inside them enables the collector (an inner pause saw it off and kept the plant's loop without
+    it)."""
+    global _collections_before, _enabled_before, _depth
+    outermost = _depth == 0
+    enabled = gc.isenabled()
+    if outermost:
+        _enabled_before = enabled
+        gc.disable()
+        _collections_before = _collections()
+    _depth += 1
     try:
         yield
     finally:
-        _enabled_before = True  # a finish() outside a pause enables the collector
-        if enabled:
-            gc.enable()
+        _depth -= 1
+        if outermost:
+            _enabled_before = True  # a finish() outside a pause enables the collector
+            if enabled:
+                gc.enable()
 
 
 def finish() -> StartUp:

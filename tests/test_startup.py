@@ -96,3 +96,15 @@ def test_a_failed_start_up_leaves_the_collector_as_it_was(frozen_world: None) ->
     assert not gc.isenabled()
     startup.finish()  # outside any pause (that one has ended): the collector is enabled for the loop
     assert gc.isenabled()
+
+
+def test_nested_pauses_are_one_and_the_loop_has_the_collector(frozen_world: None) -> None:
+    """python -m sitl pauses the collector, then sitl.cli.main pauses it again: the finish() inside both enables it
+    for the loop (the inner pause used to see it off and keep it off), and leaving them keeps it on."""
+    with startup.paused():
+        with startup.paused():
+            assert not gc.isenabled()
+            started = startup.finish()
+            assert gc.isenabled()
+        assert gc.isenabled()
+    assert gc.isenabled() and started.collections == 0
