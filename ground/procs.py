@@ -67,12 +67,17 @@ def wait_exit(popen: "subprocess.Popen | warm_start.WarmChild", timeout_s: float
         except (AttributeError, OSError):  # no pidfd here (not Linux 5.3+), or the process already reaped
             pidfd = None
         if pidfd is not None:
+            poller = select.poll()  # not select(): a descriptor past 1023 is fine
+            poller.register(pidfd, select.POLLIN)
             try:
-                ready, _, _ = select.select([pidfd], [], [], timeout_s)
+                ready = poller.poll(max(timeout_s, 0.0) * 1000.0)
             finally:
                 os.close(pidfd)
             if not ready:
-                raise subprocess.TimeoutExpired(popen.args, timeout_s)
+                try:  # it may have ended meanwhile, unseen by a pidfd of a recycled pid: wait's own answer
+                    return popen.wait(timeout=0)
+                except subprocess.TimeoutExpired:
+                    raise subprocess.TimeoutExpired(popen.args, timeout_s) from None
     return popen.wait(timeout=timeout_s)
 
 

@@ -19,21 +19,32 @@ from typing import NoReturn
 __all__ = ["exit_without_teardown", "finish_interpreter"]
 
 
-def finish_interpreter() -> None:
+STDOUT_LOST = 120
+"""The interpreter's exit status when it cannot flush stdout at its end (and nothing else failed)."""
+
+
+def finish_interpreter() -> bool:
     """The interpreter's own end as a caller sees it: non-daemon threads joined, ``atexit`` functions run (logging's
-    flush among them), ``stdout`` and ``stderr`` flushed."""
+    flush among them), ``stdout`` and ``stderr`` flushed; whether stdout could be flushed (a reader gone: as the
+    interpreter, nothing more is done about it)."""
     shutdown = getattr(threading, "_shutdown", None)
     if shutdown is not None:
         shutdown()
     atexit._run_exitfuncs()
+    flushed = True
     for stream in (sys.stdout, sys.stderr):
+        if stream is None:  # started without that descriptor
+            continue
         try:
             stream.flush()
-        except (OSError, ValueError):  # closed, or a reader gone: as the interpreter, nothing more to do
-            pass
+        except (OSError, ValueError):  # closed, or a reader gone
+            flushed = flushed and stream is not sys.stdout
+    return flushed
 
 
 def exit_without_teardown(code: int) -> NoReturn:
-    """:func:`finish_interpreter`, then end the process with ``code`` (0-255, as ``sys.exit`` takes an int)."""
-    finish_interpreter()
-    os._exit(code & 0xFF)
+    """:func:`finish_interpreter`, then end the process with ``code`` (0-255, as ``sys.exit`` takes an int), or
+    :data:`STDOUT_LOST` for a success whose output could not be written, as the interpreter would."""
+    flushed = finish_interpreter()
+    code &= 0xFF
+    os._exit(STDOUT_LOST if code == 0 and not flushed else code)

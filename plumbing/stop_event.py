@@ -26,6 +26,7 @@ class StopEvent(threading.Event):
         super().__init__()
         self._read_fd, self._write_fd = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self._close_fds = weakref.finalize(self, _close_all, self._read_fd, self._write_fd)  # also when collected
+        self._close_fds.atexit = False  # not at exit: a daemon thread may still wait on it then
 
     def fileno(self) -> int:
         """The pipe's read end: readable from :meth:`set` on, until :meth:`clear`."""
@@ -39,8 +40,9 @@ class StopEvent(threading.Event):
             pass
 
     def clear(self) -> None:
-        """Unset the flag and drain the pipe (not readable again until the next :meth:`set`); for the owner, before
-        the loops that wait on it start again."""
+        """Unset the flag and drain the pipe (not readable again until the next :meth:`set`). For the owner only,
+        while nothing can set it (before the loops that wait on it start again): a set racing the drain could leave
+        the pipe readable with the flag unset."""
         super().clear()
         while True:
             try:

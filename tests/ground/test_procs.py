@@ -143,13 +143,21 @@ def test_wait_exit_waits_on_the_pidfd_and_times_out_as_wait_does(monkeypatch: py
     from ground.procs import wait_exit
 
     waited: list[list[int]] = []
-    real_select = select.select
+    real_poll = select.poll
 
-    def recording(readers, writers, errors, timeout):  # noqa: ANN001, ANN202
-        waited.append(list(readers))
-        return real_select(readers, writers, errors, timeout)
+    class Recording:
+        def __init__(self) -> None:
+            self.poller, self.fds = real_poll(), []
 
-    monkeypatch.setattr(procs_module.select, "select", recording)
+        def register(self, fd: int, events: int) -> None:
+            self.fds.append(fd)
+            self.poller.register(fd, events)
+
+        def poll(self, timeout_ms: float) -> list:
+            waited.append(self.fds)
+            return self.poller.poll(timeout_ms)
+
+    monkeypatch.setattr(procs_module.select, "poll", Recording)
     child = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read(); sys.exit(5)"],
                              stdin=subprocess.PIPE)
     try:
