@@ -13,8 +13,11 @@ Each process runs alone, lockstep, on a free instance, with nothing to talk to: 
 only. ``--cold N``: N more starts of each with ``NUMBA_CACHE_DIR`` an empty directory (every kernel compiled).
 
 ``--sim N``: ``python -m ground.sim run`` of a 0.5 s hover, ca2 (``tools/short_acm.py``), no figures; reports its
-"launch to arm" (wall) and the CPU of the whole run (vtol-sim and every process it started, from
-``RUSAGE_CHILDREN``), and vtol-sim's own CPU (read from ``/proc`` as it exits).
+"launch to arm" (wall), its whole wall time (start to exit), what of it came after the flight (the wall time less
+the launch to arm and the flight from arm to the last step, both from its log line: stopping the FCS and the plant,
+the analysis, the exits; docs/decisions/timing.md TIM-9..TIM-12), the CPU of the whole run (vtol-sim and every
+process it started, from ``RUSAGE_CHILDREN``), and vtol-sim's own CPU (read from ``/proc`` as it exits). Run it in
+two checkouts, interleaved, for a before/after.
 
 The peer, in the same run: ``python -c "import numpy"`` (the floor of any process here); every figure is also
 printed as a multiple of the peer's median. Medians throughout; CPU seconds, not wall clock, since the machine is
@@ -106,13 +109,15 @@ def peer() -> float:
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def sim_run(work: Path, acm: Path) -> tuple[float, float, float]:
-    """One ``vtol-sim run`` of ``acm``: (launch to arm wall s, CPU s of the whole run, vtol-sim's own CPU s)."""
+def sim_run(work: Path, acm: Path) -> tuple[float, float, float, float, float]:
+    """One ``vtol-sim run`` of ``acm``: (launch to arm wall s, CPU s of the whole run, vtol-sim's own CPU s, its wall
+    s from start to exit, the wall s of it after the flight)."""
     out = work / "run"
     argv = [sys.executable, "-m", "ground.sim", "run", str(acm), "--allocator", "ca2", "--no-figures",
             "--no-progress", "--out", str(out), "--log-level", "info"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with tempfile.TemporaryFile() as log:  # a file, not a pipe: a chatty run can never block on a full pipe
+        started_s = time.monotonic()
         proc = subprocess.Popen(argv, cwd=REPO, env=_env(None), stdout=log, stderr=subprocess.STDOUT)
         own = 0.0
         try:
@@ -124,17 +129,20 @@ def sim_run(work: Path, acm: Path) -> tuple[float, float, float]:
                     own = _cpu_s(proc.pid)
                 except (OSError, IndexError):
                     pass
-                time.sleep(0.02)  # polling the CPU counter of a running process (a benchmark, not a test)
+                time.sleep(0.002)  # polling the CPU counter of a running process (a benchmark, not a test)
+            wall_s = time.monotonic() - started_s
         finally:
             if proc.poll() is None:  # an error or Ctrl-C here: vtol-sim stops the plant and the FCS it started
                 _stop(proc, signal.SIGINT)
         log.seek(0)
         text = log.read().decode(errors="replace")
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    m = re.search(r"launch to arm ([0-9.]+) s", text)
+    m = re.search(r"launch to arm ([0-9.]+) s; \d+ steps in ([0-9.]+) s from arm", text)
     if proc.returncode != 0 or m is None:
         raise RuntimeError(f"vtol-sim run failed ({proc.returncode}):\n{text[-2000:]}")
-    return float(m.group(1)), (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), own
+    arm_s, flight_s = float(m.group(1)), float(m.group(2))
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return arm_s, cpu_s, own, wall_s, wall_s - arm_s - flight_s
 
 
 def _line(name: str, values: list[float], floor: float) -> str:
@@ -172,8 +180,10 @@ def main(argv: list[str] | None = None) -> int:
             acm = work / "hover.toml"
             acm.write_text(hover_acm("hover", duration_s=0.5))
             for _ in range(args.sim):
-                arm_s, cpu_s, own_s = sim_run(work, acm)
+                arm_s, cpu_s, own_s, wall_s, after_s = sim_run(work, acm)
                 results.setdefault("vtol-sim run: launch to arm (wall)", []).append(arm_s)
+                results.setdefault("vtol-sim run: start to exit (wall)", []).append(wall_s)
+                results.setdefault("vtol-sim run: after the flight (wall)", []).append(after_s)
                 results.setdefault("vtol-sim run: CPU, all processes", []).append(cpu_s)
                 results.setdefault("vtol-sim run: CPU, vtol-sim itself", []).append(own_s)
     floor = statistics.median(results["peer (python -c 'import numpy')"])
