@@ -7,7 +7,7 @@ its own errors), so the processes must agree on them.
 from __future__ import annotations
 
 __all__ = ["EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_CHECK", "EXIT_OUTPUT", "EXIT_LOCKED", "EXIT_PORT_BUSY",
-           "EXIT_INTERRUPTED", "EXIT_ORPHANED"]
+           "EXIT_INTERRUPTED", "EXIT_ORPHANED", "EXIT_STDOUT_LOST"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1        # anything else that went wrong (the message says what)
@@ -16,5 +16,6 @@ EXIT_CHECK = 3         # vtol-sim --check: a violation, a missed final target or
 EXIT_OUTPUT = 4        # an output cannot be written (bad --out, disk full); the message names the path
 EXIT_LOCKED = 5        # vtol-sim: another run holds --out
 EXIT_PORT_BUSY = 6     # a port of the instance is in use; the message names the port
+EXIT_STDOUT_LOST = 120  # done, but stdout could not be flushed at the end (its reader gone): the interpreter's code
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_ORPHANED = EXIT_FAILED  # a child still running GRACE_S after its supervisor died (plumbing.lifeline)

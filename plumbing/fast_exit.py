@@ -16,11 +16,9 @@ import sys
 import threading
 from typing import NoReturn
 
+from plumbing.exits import EXIT_STDOUT_LOST
+
 __all__ = ["exit_without_teardown", "finish_interpreter"]
-
-
-STDOUT_LOST = 120
-"""The interpreter's exit status when it cannot flush stdout at its end (and nothing else failed)."""
 
 
 def finish_interpreter() -> bool:
@@ -44,7 +42,8 @@ def finish_interpreter() -> bool:
 
 def exit_without_teardown(code: int) -> NoReturn:
     """:func:`finish_interpreter`, then end the process with ``code`` (0-255, as ``sys.exit`` takes an int), or
-    :data:`STDOUT_LOST` for a success whose output could not be written, as the interpreter would."""
+    ``EXIT_STDOUT_LOST`` (plumbing/exits.py) for a success whose output could not be written, as the interpreter
+    would."""
     flushed = finish_interpreter()
     code &= 0xFF
-    os._exit(STDOUT_LOST if code == 0 and not flushed else code)
+    os._exit(EXIT_STDOUT_LOST if code == 0 and not flushed else code)
