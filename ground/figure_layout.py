@@ -1,6 +1,6 @@
 """The figures' fixed layout and their one draw (docs/decisions/ground.md GND-8): a Figure of its own on an Agg canvas
 (:func:`grid_figure`), kept for the next figure of its kind (:class:`FigurePool`), laid out by fixed margins in
-inches (:class:`Margins`, :func:`layout`, the title measured: :func:`title`), drawn once and written as the PNG
+inches (:class:`Margins`, :func:`layout`, the title measured: :func:`put_title`), drawn once and written as the PNG
 (:func:`save_png`), which first reads from that draw what does not fit (:func:`misfits`) and falls back to
 ``tight_layout``. The run figures (:mod:`ground.figures`) and the campaign report's
 (:mod:`ground.campaign.report`) are drawn so.

@@ -2,7 +2,7 @@
 
 After ``main`` returns, CPython joins the non-daemon threads, runs the ``atexit`` functions and flushes the
 standard streams, then tears every module down and frees every object. In a process that has loaded compiled
-kernels (numba, LLVM) the teardown is the slow part: a cold plant or FCS took 80-120 ms from its last line to its
+kernels (numba, LLVM) the teardown is the slow part: a cold plant or FCS took 60-160 ms from its last line to its
 exit, and `vtol-sim run` waits for both. :func:`finish_interpreter` does what the interpreter's end does that a
 caller can see; :func:`exit_without_teardown` then ends the process at once with the exit code. For a ``main``
 that has closed its files and sockets (the plant's and the FCS's do, in ``finally`` and ``with`` blocks).

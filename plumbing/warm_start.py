@@ -489,7 +489,6 @@ def _exit_code(value: object) -> int:
     return 1
 
 
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m plumbing.warm_start", description=__doc__.split("\n\n")[0])
     parser.add_argument("--socket", required=True, help="path of the Unix socket to serve on (must not exist)")
