@@ -314,17 +314,10 @@ def run(args: argparse.Namespace, stop: threading.Event) -> LinkCounters:
     url = args.connect if args.connect is not None else sim_url_for_instance(args.instance)
     if args.log is not None and not args.log.parent.is_dir():
         raise OutputError(f"cannot write the truth log {args.log}: no such directory {args.log.parent}")
-    with instance_claim(url):
-        return _run(args, stop, url)
-
-
-def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCounters:
     if args.resend_min > args.resend_timeout:
         raise UsageError(f"--resend-min {args.resend_min:g} exceeds --resend-timeout {args.resend_timeout:g}")
     key = load_key(args.key) if args.key is not None else None
-    if key is not None:
-        private_outputs()  # a signed run's truth log and stats are the owner's only
-    vehicle = load_vehicle(args.vehicle, args.truth)
+    vehicle = load_vehicle(args.vehicle, args.truth)  # a bad file is reported whether the instance is free or not
     sensor_config = None
     if args.sensors is not None:
         sensor_config = load_sensors(args.sensors)
@@ -332,6 +325,14 @@ def _run(args: argparse.Namespace, stop: threading.Event, url: str) -> LinkCount
             sensor_config = sensor_config.with_seed(args.seed)
     elif args.seed is not None:
         raise UsageError("--seed needs --sensors (it seeds the sensor noise)")
+    with instance_claim(url):
+        return _run(args, stop, url, key, vehicle, sensor_config)
+
+
+def _run(args: argparse.Namespace, stop: threading.Event, url: str, key: bytes | None, vehicle: PlantVehicle,
+         sensor_config: SensorConfig | None) -> LinkCounters:
+    if key is not None:
+        private_outputs()  # a signed run's truth log and stats are the owner's only
     counters = LinkCounters()
     queue = FailureQueue()
     if key is None:

@@ -188,11 +188,17 @@ def test_sigterm_and_sigint_give_a_clean_exit_with_the_truth_log(
 
 
 def test_bad_vehicle_file_exits_non_zero_naming_the_key(tmp_path: Path) -> None:
+    """Also while another plant holds the instance (as one in another test may): the file's error is the one told."""
+    from sitl.cli import instance_claim
+    from sitl.link import sim_url_for_instance
+
     text = PAPER_TOML.read_text().replace("thrust_zeta = 1.0", "thrust_zeta = -1.0", 1)
     bad = tmp_path / "bad.toml"
     bad.write_text(text)
-    done = subprocess.run([sys.executable, "-m", "sitl", "--vehicle", str(bad)], cwd=REPO, capture_output=True,
-                          text=True, timeout=60)
+    instance = 997
+    with instance_claim(sim_url_for_instance(instance)):
+        done = subprocess.run([sys.executable, "-m", "sitl", "--vehicle", str(bad), "--instance", str(instance)],
+                              cwd=REPO, capture_output=True, text=True, timeout=60)
     assert done.returncode != 0
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
