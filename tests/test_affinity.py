@@ -28,8 +28,10 @@ def test_nothing_is_pinned_on_one_core_or_when_affinity_was_already_restricted()
     assert affinity.lockstep_core("plant", port, {3}, 4) is None  # taskset, a cgroup: someone chose
     assert affinity.lockstep_core("fcs", port, {0, 1}, None) is None
     assert affinity.lockstep_core("fcs", port, {0, 1}, 2, load=0.5) is not None
-    assert affinity.lockstep_core("fcs", port, {0, 1}, 2, load=1.0) is None  # busy: the kernel places better
-    assert affinity.lockstep_core("fcs", port, {0, 1, 2, 3}, 4, load=2.5) is not None
+    assert affinity.lockstep_core("fcs", port, {0, 1}, 2, load=1.6) is not None  # the last runs' own load
+    assert affinity.lockstep_core("fcs", port, {0, 1}, 2, load=2.0) is None  # busy: the kernel places better
+    assert affinity.lockstep_core("fcs", port, {0, 1, 2, 3}, 4, load=3.5) is not None
+    assert affinity.lockstep_core("fcs", port, {0, 1, 2, 3}, 4, load=4.0) is None
 
 
 def test_the_opt_out_and_a_restricted_process_leave_affinity_as_it_is(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -57,3 +59,16 @@ def test_a_refused_pin_runs_unpinned(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.2, 0.2))
     monkeypatch.delenv(affinity.ENV, raising=False)
     assert affinity.pin_lockstep("fcs", instance_ports(0).sim) is None
+
+
+def test_pin_lockstep_pins_the_thread_it_is_given(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[tuple[int, set[int]]] = []
+    monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cores: calls.append((tid, set(cores))), raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.2, 0.2))
+    monkeypatch.delenv(affinity.ENV, raising=False)
+    port = instance_ports(3).sim
+    core = affinity.pin_lockstep("ground", port, 4242)
+    assert calls == [(4242, {core})] and core == affinity.lockstep_core("plant", port, {0, 1}, 2)
+
