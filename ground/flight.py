@@ -33,6 +33,7 @@ from ground.launch import (
 from ground.link import GroundLink
 from ground.link_messages import LinkError, LinkStats
 from ground.outdir import OutDirLock
+from ground.ports import sim_port
 from ground.procs import ProcessCrashed, Supervisor, child_env
 from plumbing.keys import load_key
 
@@ -190,6 +191,8 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             if plant_failures(acm):
                 _wait_plant(link, procs, settings.startup_timeout_s)
             upload_timeline(link, acm, say=LOG.info)
+            if settings.spin_us > 0:  # busy-polling: the plant has pinned itself by now (TIM-4), the receiver joins it
+                link.drain_beside_plant(sim_port(instance))
             arm(link)
             armed_wall = time.monotonic()
             progress.restart()

@@ -15,6 +15,7 @@ from typing import Sequence
 from ground.link_endpoint import FCS_COMPID, FCS_SYSID, LinkEndpoint
 from ground.link_packets import msgid_of
 from ground.link_messages import CommandAck, LinkError, command_name
+from plumbing.affinity import pin_lockstep
 from plumbing.dialect import ParamValue, mavlink2
 
 LOG = logging.getLogger(__name__)
@@ -22,7 +23,20 @@ LOG = logging.getLogger(__name__)
 
 class GroundLink(LinkEndpoint):
     """MAVLink ground-link client recording a tlog (:class:`LinkEndpoint`, whose parameters it takes), with its
-    requests: commands answered by COMMAND_ACK, messages requested, parameters read, set and listed."""
+    requests: commands answered by COMMAND_ACK, messages requested, parameters read, set and listed; and where its
+    receiver runs in a busy-polling lockstep run."""
+
+    def drain_beside_plant(self, sim_port: int) -> int | None:
+        """A busy-polling lockstep run (docs/decisions/timing.md TIM-13): the receiver thread moves to the core the
+        plant of ``sim_port`` pins itself to (plumbing/affinity.py, the same rule) and yields it after each datagram,
+        so that it drains while the plant waits for the FCS's answer and gives the core back within one datagram.
+        The core, or None: not pinned (a busy machine, an opt-out, a restricted affinity), and nothing changes."""
+        thread = self._thread
+        if thread is None or thread.native_id is None:
+            return None
+        core = pin_lockstep("ground", sim_port, thread.native_id)
+        self._yield_per_datagram = core is not None
+        return core
 
     def command_long(
         self,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import os
 import select
 import socket
 import threading
@@ -145,6 +146,7 @@ class LinkEndpoint(Closing):
         self._sent = 0
         self._next_heartbeat_s = 0.0
         self._rx_error: BaseException | None = None
+        self._yield_per_datagram = False  # GroundLink.drain_beside_plant: give the core back after each datagram
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> Self:
@@ -327,6 +329,8 @@ class LinkEndpoint(Closing):
                         return
                     raise
                 self._handle_datagram(data, addr)
+                if self._yield_per_datagram:
+                    os.sched_yield()
         except BaseException as exc:  # noqa: BLE001 - reported to the caller by raise_if_failed
             LOG.debug("ground-link receiver failed", exc_info=True)  # raise_if_failed reports it
             self._rx_error = exc

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import os
+import socket
+import threading
 
 import pytest
 
+from ground.link import GroundLink
 from plumbing import affinity
 from plumbing.ports import instance_ports
+from tests.ground.test_fake_fcs import free_udp_port, wait_for
 
 
 @pytest.mark.parametrize("instance", [0, 1, 7, 42])
@@ -72,3 +76,37 @@ def test_pin_lockstep_pins_the_thread_it_is_given(monkeypatch: pytest.MonkeyPatc
     core = affinity.pin_lockstep("ground", port, 4242)
     assert calls == [(4242, {core})] and core == affinity.lockstep_core("plant", port, {0, 1}, 2)
 
+
+def _send_garbage(port: int, count: int) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+        for i in range(count):
+            sender.sendto(b"not mavlink %d" % i, ("127.0.0.1", port))
+
+
+@pytest.mark.parametrize("opt_out", [False, True])
+def test_the_ground_receiver_of_a_busy_polling_run_drains_beside_the_plant_and_yields_per_datagram(
+        monkeypatch: pytest.MonkeyPatch, opt_out: bool) -> None:
+    pins: list[tuple[int, set[int]]] = []
+    yields: list[int] = []
+    monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cores: pins.append((tid, set(cores))), raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.2, 0.2))
+    monkeypatch.setattr(os, "sched_yield", lambda: yields.append(1))
+    if opt_out:
+        monkeypatch.setenv(affinity.ENV, "1")
+    else:
+        monkeypatch.delenv(affinity.ENV, raising=False)
+    port = free_udp_port()
+    sim = instance_ports(5).sim
+    with GroundLink(port=port) as link:
+        receiver = next(t for t in threading.enumerate() if t.name == f"ground-link-{port}")
+        core = link.drain_beside_plant(sim)
+        _send_garbage(port, 25)
+        assert wait_for(lambda: link.stats.bad_datagrams == 25)
+        if opt_out:
+            assert core is None and not pins and not yields  # not pinned: nothing changes
+        else:
+            assert core == affinity.lockstep_core("plant", sim, {0, 1}, 2)
+            assert pins == [(receiver.native_id, {core})]
+            assert wait_for(lambda: len(yields) == 25)  # once per datagram, also for the dropped ones
