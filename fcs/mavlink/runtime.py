@@ -134,12 +134,14 @@ class FcsRuntime:
 
         period_usec = int(round(self.app.config.control_period_s * 1e6))
         trace = StepTrace.from_environment("fcs", TRACE_POINTS)
+        gated: list[PlantState | SensorState] = []  # the newest state before the first arm, answered at the arm
 
         def on_state(state: PlantState | SensorState) -> None:
             if trace is not None:
                 trace.mark(STATE_IN)
             if not self.app.armed_once:
                 links.counters.gated_states += 1
+                gated[:] = [state]
                 return
             last = sched.cached_time_usec
             if last is not None and state.time_usec != last and state.time_usec != last + period_usec:
@@ -191,6 +193,8 @@ class FcsRuntime:
                 readable, _, _ = select.select(waited, [], [], WAIT_SLICE_S)
             if links.gcs in readable:
                 links.poll(links.gcs)
+                if gated and self.app.armed_once:  # not at the plant's next re-send, up to 0.2 s later (WIR-1)
+                    on_state(gated.pop())
             if links.sim in readable:
                 links.poll(links.sim)
         if trace is not None:

@@ -9,7 +9,7 @@ import select
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import pytest
@@ -353,3 +353,50 @@ def test_lockstep_housekeeping_runs_on_its_wall_period_not_once_per_state(rig: R
     assert during <= elapsed / HOUSEKEEPING_PERIOD_S + 2 and during < steps
     called.clear()  # idle: the loop wakes on its wait slice and keeps its wall-time duties
     assert called.wait(timeout=10.0) and len(calls) > during
+
+
+def _wait(condition: Callable[[], bool], timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not met within the timeout"
+        select.select([], [], [], 0.005)
+
+
+def test_a_state_gated_before_the_first_arm_is_answered_at_the_arm_not_at_its_re_send() -> None:
+    """The plant re-sends its first state with a backoff of up to 0.2 s while the FCS is disarmed; the FCS keeps
+    the newest gated state and answers it as soon as it is armed, without waiting for the next re-send."""
+    ground = _socket()
+    sim_port = _free_port()
+    app = FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"), armed=False)
+    sim = MavSocket(f"udpin:127.0.0.1:{sim_port}", accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
+    gcs = MavSocket(f"udpout:127.0.0.1:{ground.getsockname()[1]}")
+    links = FcsLinks(app, sim, gcs)
+    stop = StopEvent()
+    thread = threading.Thread(target=FcsRuntime(links, stop).run_lockstep, daemon=True)
+    plant = _socket()
+    rig = Rig(links, plant, ground, ("127.0.0.1", sim_port), Codec(PLANT_SYSID, PLANT_COMPID))
+    try:
+        thread.start()
+        _, fcs_address = ground.recvfrom(65535)  # the idle heartbeat: the loop runs
+        plant.sendto(rig.state(0), rig.sim_address)
+        plant.sendto(rig.state(0), rig.sim_address)  # a re-send, still disarmed
+        _wait(lambda: links.counters.gated_states == 2)
+        assert links.counters.answers == 0
+        arm = Codec(255, 190).encode(mavlink2.MAVLink_command_long_message, 1, 1,
+                                     mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0)
+        ground.sendto(arm, fcs_address)
+        first = rig.answer()  # no further state sent: only the gated one can be answered
+        assert _time(first) == 0 and app.armed
+        _wait(lambda: links.counters.answers == 1)
+        plant.sendto(rig.state(0), rig.sim_address)  # the plant's re-send, in flight meanwhile: the cached answer
+        assert _time(rig.answer()) == 0
+        _wait(lambda: links.counters.duplicates == 1)
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+        sim.close()
+        gcs.close()
+        plant.close()
+        ground.close()
+        stop.close()
+    assert not thread.is_alive()
