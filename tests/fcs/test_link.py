@@ -4,6 +4,7 @@ socket with a timeout."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import select
 import socket
@@ -66,12 +67,11 @@ class Rig:
         return mavlink2.MAVLink(None).parse_buffer(data) or []
 
 
-@pytest.fixture(params=[None, KEY], ids=["unsigned", "signed"])
-def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
-    key = request.param
+@contextlib.contextmanager
+def running(app: FlightControlApp, key: bytes | None = None) -> Iterator[Rig]:
+    """``app`` as a lockstep FCS in a thread, its plant and ground sockets; all closed and the thread ended after."""
     ground = _socket()
     sim_port = _free_port()
-    app = FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"), armed=True)
     sim = MavSocket(f"udpin:127.0.0.1:{sim_port}", key=key, accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
     gcs = MavSocket(f"udpout:127.0.0.1:{ground.getsockname()[1]}", key=key)
     links = FcsLinks(app, sim, gcs)
@@ -90,6 +90,12 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
         ground.close()
         stop.close()
     assert not thread.is_alive()
+
+
+@pytest.fixture(params=[None, KEY], ids=["unsigned", "signed"])
+def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    with running(FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"), armed=True), request.param) as r:
+        yield r
 
 
 def test_a_stop_ends_the_lockstep_wait_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -365,38 +371,20 @@ def _wait(condition: Callable[[], bool], timeout_s: float = 5.0) -> None:
 def test_a_state_gated_before_the_first_arm_is_answered_at_the_arm_not_at_its_re_send() -> None:
     """The plant re-sends its first state with a backoff of up to 0.2 s while the FCS is disarmed; the FCS keeps
     the newest gated state and answers it as soon as it is armed, without waiting for the next re-send."""
-    ground = _socket()
-    sim_port = _free_port()
     app = FlightControlApp(load_vehicle(PAPER), load_fcs("configs/fcs.toml"), armed=False)
-    sim = MavSocket(f"udpin:127.0.0.1:{sim_port}", accept_ids=frozenset({(PLANT_SYSID, PLANT_COMPID)}))
-    gcs = MavSocket(f"udpout:127.0.0.1:{ground.getsockname()[1]}")
-    links = FcsLinks(app, sim, gcs)
-    stop = StopEvent()
-    thread = threading.Thread(target=FcsRuntime(links, stop).run_lockstep, daemon=True)
-    plant = _socket()
-    rig = Rig(links, plant, ground, ("127.0.0.1", sim_port), Codec(PLANT_SYSID, PLANT_COMPID))
-    try:
-        thread.start()
-        _, fcs_address = ground.recvfrom(65535)  # the idle heartbeat: the loop runs
-        plant.sendto(rig.state(0), rig.sim_address)
-        plant.sendto(rig.state(0), rig.sim_address)  # a re-send, still disarmed
+    with running(app) as rig:
+        links = rig.links
+        _, fcs_address = rig.ground.recvfrom(65535)  # the idle heartbeat: the loop runs
+        rig.plant.sendto(rig.state(0), rig.sim_address)
+        rig.plant.sendto(rig.state(0), rig.sim_address)  # a re-send, still disarmed
         _wait(lambda: links.counters.gated_states == 2)
         assert links.counters.answers == 0
         arm = Codec(255, 190).encode(mavlink2.MAVLink_command_long_message, 1, 1,
                                      mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0)
-        ground.sendto(arm, fcs_address)
+        rig.ground.sendto(arm, fcs_address)
         first = rig.answer()  # no further state sent: only the gated one can be answered
         assert _time(first) == 0 and app.armed
         _wait(lambda: links.counters.answers == 1)
-        plant.sendto(rig.state(0), rig.sim_address)  # the plant's re-send, in flight meanwhile: the cached answer
+        rig.plant.sendto(rig.state(0), rig.sim_address)  # the plant's re-send, in flight meanwhile: the cached answer
         assert _time(rig.answer()) == 0
         _wait(lambda: links.counters.duplicates == 1)
-    finally:
-        stop.set()
-        thread.join(timeout=5.0)
-        sim.close()
-        gcs.close()
-        plant.close()
-        ground.close()
-        stop.close()
-    assert not thread.is_alive()
