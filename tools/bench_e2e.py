@@ -5,6 +5,7 @@ Run from the repository root::
     python tools/bench_e2e.py                    # floor, then vtol-sim run acm1 per allocator, 1 round
     python tools/bench_e2e.py --rounds 3         # three rounds (medians quoted)
     python tools/bench_e2e.py --allocators ca2   # one allocator
+    python tools/bench_e2e.py --base ../old      # and another checkout's stack, interleaved (before / after)
 
 The floor: two processes (this script with ``--role plant`` / ``--role fcs``) exchange, through pymavlink on
 127.0.0.1 UDP, the message set the stack sends per lockstep step on the simulation link: the plant's
@@ -22,6 +23,10 @@ is that run's floor), so load hits both alike; the table gives medians over roun
 (target for ca2: >= 0.8), plus launch-to-arm. The stack runs with vtol-sim's default lockstep busy-poll
 window (``--spin-us``, docs/decisions/wire.md WIR-15); the floor blocks in pymavlink's receive, as a bare
 ping-pong does. ``--spin-us 0`` measures the stack blocking the same way.
+
+``--base DIR``: another checkout of this repository (``git worktree add DIR REV``) flies too, right after this
+tree's run of each allocator in each round and with its own floor before and after, through this interpreter from
+DIR (``python -m ground.sim`` there, so its own code): a before / after measured in the same run, interleaved.
 """
 
 from __future__ import annotations
@@ -164,18 +169,20 @@ class StackRun:
     wall_s: float
 
 
-def measure_stack(allocator: str, acm: str, extra: list[str]) -> StackRun:
-    """One ``vtol-sim run ACM --allocator A --no-figures [EXTRA]`` (its own output directory, removed afterwards)."""
+def measure_stack(allocator: str, acm: str, extra: list[str], repo: Path = REPO) -> StackRun:
+    """One ``vtol-sim run ACM --allocator A --no-figures [EXTRA]`` of the checkout ``repo`` (its own output
+    directory, removed afterwards)."""
     with tempfile.TemporaryDirectory(prefix="bench_e2e_") as out:
         argv = [sys.executable, "-m", "ground.sim", "run", acm, "--allocator", allocator, "--no-figures",
                 "--no-progress", "--log-level", "info", *extra, "--out", out]
         t0 = time.monotonic()
-        proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=1800)
+        proc = subprocess.run(argv, cwd=repo, capture_output=True, text=True, timeout=1800)
         wall = time.monotonic() - t0
     match = STACK_LINE.search(proc.stderr)
     if proc.returncode != 0 or match is None:
         tail = "\n".join(proc.stderr.splitlines()[-15:])
-        raise SystemExit(f"bench_e2e: vtol-sim run {acm} --allocator {allocator} failed (exit {proc.returncode}):\n{tail}")
+        raise SystemExit(f"bench_e2e: vtol-sim run {acm} --allocator {allocator} in {repo} failed "
+                         f"(exit {proc.returncode}):\n{tail}")
     arm_s, steps, flight_s = float(match.group(1)), int(match.group(2)), float(match.group(3))
     return StackRun(steps / flight_s, arm_s, wall)
 
@@ -190,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="sign the floor's packets (auto: when the stack signs its links)")
     parser.add_argument("--spin-us", type=int, default=None,
                         help="pass --spin-us to vtol-sim run (default: vtol-sim's own; 0: the stack blocks at once)")
+    parser.add_argument("--base", type=Path, default=None,
+                        help="another checkout whose stack flies too, interleaved (module docstring)")
     parser.add_argument("--role", choices=("plant", "fcs"), help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--steps", type=int, default=FLOOR_STEPS, help=argparse.SUPPRESS)
@@ -213,24 +222,34 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.acm} --no-figures{' --spin-us ' + str(args.spin_us) if args.spin_us is not None else ''}; "
           f"{args.rounds} round(s)")
     extra = [] if args.spin_us is None else ["--spin-us", str(args.spin_us)]
-    floors: dict[str, list[float]] = {a: [] for a in allocators}
-    runs: dict[str, list[StackRun]] = {a: [] for a in allocators}
+    trees = {"": REPO}
+    if args.base is not None:
+        base = args.base.resolve()
+        if not (base / "ground" / "sim.py").is_file():
+            parser.error(f"--base {args.base}: no checkout of this repository there (ground/sim.py missing)")
+        trees["base "] = base
+    floors: dict[str, list[float]] = {t + a: [] for t in trees for a in allocators}
+    runs: dict[str, list[StackRun]] = {t + a: [] for t in trees for a in allocators}
     for r in range(args.rounds):
         for allocator in allocators:
-            before = measure_floor(args.floor_steps, signed)
-            runs[allocator].append(measure_stack(allocator, args.acm, extra))
-            floors[allocator].append(math.sqrt(before * measure_floor(args.floor_steps, signed)))
-            f, s = floors[allocator][-1], runs[allocator][-1]
-            print(f"  round {r + 1} {allocator:5s} floor {f:8.0f} steps/s   stack {s.steps_per_s:7.0f} steps/s   "
-                  f"ratio {s.steps_per_s / f:.3f}   launch to arm {s.launch_to_arm_s:.2f} s", flush=True)
-    print(f"{'allocator':9s} {'floor st/s':>11s} {'stack st/s':>11s} {'x real time':>11s} {'stack/floor':>11s} "
+            for tag, repo in trees.items():
+                name = tag + allocator
+                before = measure_floor(args.floor_steps, signed)
+                runs[name].append(measure_stack(allocator, args.acm, extra, repo))
+                floors[name].append(math.sqrt(before * measure_floor(args.floor_steps, signed)))
+                f, s = floors[name][-1], runs[name][-1]
+                print(f"  round {r + 1} {name:10s} floor {f:8.0f} steps/s   stack {s.steps_per_s:7.0f} steps/s   "
+                      f"ratio {s.steps_per_s / f:.3f}   launch to arm {s.launch_to_arm_s:.2f} s", flush=True)
+    if args.base is not None:
+        print(f"base: {args.base.resolve()}")
+    print(f"{'allocator':14s} {'floor st/s':>11s} {'stack st/s':>11s} {'x real time':>11s} {'stack/floor':>11s} "
           f"{'launch-arm s':>12s}   (medians over rounds)")
-    for allocator in allocators:
-        floor = statistics.median(floors[allocator])
-        stack = statistics.median(s.steps_per_s for s in runs[allocator])
-        ratio = statistics.median(s.steps_per_s / f for s, f in zip(runs[allocator], floors[allocator]))
-        arm = statistics.median(s.launch_to_arm_s for s in runs[allocator])
-        print(f"{allocator:9s} {floor:11.0f} {stack:11.0f} {stack / 100.0:11.1f} {ratio:11.3f} {arm:12.2f}")
+    for name in runs:
+        floor = statistics.median(floors[name])
+        stack = statistics.median(s.steps_per_s for s in runs[name])
+        ratio = statistics.median(s.steps_per_s / f for s, f in zip(runs[name], floors[name]))
+        arm = statistics.median(s.launch_to_arm_s for s in runs[name])
+        print(f"{name:14s} {floor:11.0f} {stack:11.0f} {stack / 100.0:11.1f} {ratio:11.3f} {arm:12.2f}")
     all_floors = [f for fs in floors.values() for f in fs]
     print(f"floor over the run: median {statistics.median(all_floors):.0f}, min {min(all_floors):.0f}, "
           f"max {max(all_floors):.0f} steps/s")
