@@ -13,7 +13,9 @@ needs no codec: :mod:`plumbing.signing`):
 
 - ``Codec(sysid, compid, key=None, link_id=0)``: ``encode(cls, *values)`` / ``encode_values(cls, values)`` /
   ``pack(message)`` -> one frame (``bytes``; sequence number and signing timestamp advance by one);
-  ``encode_all([(cls, values), ...])`` -> the frames of several; ``parse(datagram) -> list[Frame]``, everything
+  ``encode_all([(cls, values), ...])`` -> the frames of several (the signing clock read once, WIR-24);
+  ``encode_packed(...)`` -> the same joined, with each frame's end (batches of 4 or more framed by one compiled
+  call: :mod:`plumbing.frame_batch`); ``parse(datagram) -> list[Frame]``, everything
   rejected is counted in ``codec.rx`` (:class:`RxCounters`). Replay rules as MAVLink's signing specification
   gives them: a stream's timestamp advances only for a frame that passed every check, so an endpoint that also
   judges the sender's address and ids parses with ``commit=False`` and calls ``commit(frame)`` for each frame it
@@ -31,10 +33,13 @@ import operator
 import struct
 import time
 from collections import namedtuple
+from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 from typing import Any, Callable, Iterable
 
 from plumbing.dialect import mavlink2
+from plumbing.frame_batch import BatchFramer
 from plumbing.keys import SIGNING_EPOCH_UNIX_S, mavutil_timestamp
 from plumbing.signing import SigningTally, fresh_timestamp
 
@@ -50,6 +55,7 @@ _HEADER_V2_CORE = struct.Struct("<BBBB")  # length, incompat flags, compat flags
 _MAGIC_V2_BYTE = bytes((MAGIC_V2,))
 _CRC = struct.Struct("<H")
 _STAMP_MASK = (1 << 48) - 1  # the signing timestamp's 6 bytes on the wire
+PACKED_MIN_FRAMES = 4  # encode_packed: smaller batches are framed by encode_all (faster for them, WIR-24)
 
 try:  # fastcrc (a declared dependency) is the C CRC pymavlink also uses when present
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -265,6 +271,7 @@ class Codec:
         self._ids = bytes((sysid, compid))
         self._incompat_flags = IFLAG_SIGNED if key is not None else 0
         self._keyed = sha256(key) if key is not None else None  # copied per frame signed: the key hashed in once
+        self._batch: BatchFramer | bool | None = None  # encode_packed's compiled framer (False: none here)
 
     def codec(self, msgid: int) -> MessageCodec | None:
         """The :class:`MessageCodec` of ``msgid`` (:func:`message_codec`), None for an id the dialect lacks."""
@@ -306,10 +313,9 @@ class Codec:
         crc_pack = _CRC.pack
         flags = self._incompat_flags
         keyed = self._keyed
-        wall = self._wall_s
         link = bytes((self.link_id,))
         seq = self.seq
-        timestamp = self.timestamp
+        timestamp = self.local_timestamp() if keyed is not None else self.timestamp  # read once a batch (WIR-24)
         for cls, values in messages:
             pack_values, ids, crc_extra = senders.get(cls) or self._sender(cls)
             payload = pack_values(values)
@@ -318,12 +324,8 @@ class Codec:
             seq = (seq + 1) & 0xFF
             frame = _MAGIC_V2_BYTE + core + crc_pack(_crc(core + crc_extra, 0xFFFF))
             if keyed is not None:
-                now = wall()  # mavutil_timestamp(now), inline: 10 us units since 2015-01-01, never before it
-                stamp = int((now - SIGNING_EPOCH_UNIX_S) * 100_000) if now > SIGNING_EPOCH_UNIX_S else 0
-                if stamp < timestamp:
-                    stamp = timestamp
-                frame += link + (stamp & _STAMP_MASK).to_bytes(6, "little")
-                timestamp = stamp + 1
+                frame += link + (timestamp & _STAMP_MASK).to_bytes(6, "little")
+                timestamp += 1
                 signature = keyed.copy()  # sha256(key + frame)
                 signature.update(frame)
                 frame += signature.digest()[:6]
@@ -331,6 +333,25 @@ class Codec:
         self.seq = seq
         self.timestamp = timestamp
         return out
+
+    def prepare_packed(self) -> None:
+        """Load :meth:`encode_packed`'s compiled framer now (numba's cache: a few ms), not in the first step's send."""
+        if self._batch is None:
+            self._batch = BatchFramer.for_codec(self)
+
+    def encode_packed(self, messages: list[tuple[type, tuple[Any, ...]]]) -> tuple[bytes, Sequence[int]]:
+        """The frames of several messages as one byte string (one datagram's worth) and where each frame ends in
+        it: the bytes of ``b"".join(encode_all(messages))``, framed in one compiled call when numba is there and
+        the batch has at least PACKED_MIN_FRAMES messages (:mod:`plumbing.frame_kernel`,
+        :class:`plumbing.frame_batch.BatchFramer`)."""
+        if len(messages) >= PACKED_MIN_FRAMES:  # fewer: the interpreted path is the faster (WIR-24)
+            if self._batch is None:
+                self.prepare_packed()
+            packed = self._batch.encode(messages) if self._batch is not False else None
+            if packed is not None:
+                return packed
+        frames = self.encode_all(messages)
+        return b"".join(frames), list(accumulate(map(len, frames)))
 
     def _sender(self, cls: type) -> tuple[Callable[[tuple[Any, ...]], bytes], bytes, bytes]:
         """What :meth:`encode_all` needs of ``cls``: its packer, the frame's ids and message id, its CRC extra byte."""
@@ -362,7 +383,8 @@ class Codec:
 
     def local_timestamp(self) -> int:
         """The local signing clock: 10 us units since 2015-01-01 from the wall clock, never behind the last
-        timestamp used (MAVLink's signing specification)."""
+        timestamp used (MAVLink's signing specification); a batch's first frame takes it, the next ones + 1 each
+        (docs/decisions/wire.md WIR-24)."""
         return max(self.timestamp, mavutil_timestamp(self._wall_s()))
 
     # ------------------------------------------------------------------ receiving

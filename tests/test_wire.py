@@ -111,7 +111,8 @@ def test_encode_from_values_equals_pack_and_pymavlink() -> None:
 def test_encode_all_is_byte_identical_to_pymavlink_and_to_one_frame_at_a_time(key: bytes | None) -> None:
     """The batch path (one loop, lookups hoisted: every per-step datagram) gives pymavlink's bytes for every message
     of the dialect, 300 sequence numbers on (the 8-bit wrap included), and the bytes, sequence numbers and
-    timestamps of encode_values called frame by frame, also on a wall clock that moves between frames."""
+    timestamps of encode_values called frame by frame while the clock stands still, which is what a batch sees: it
+    reads the clock once, at its start (WIR-24); between datagrams the clock moves."""
     rng = random.Random(22)
     batch = [(cls, wire.Codec(1, 25).codec(cls.id).values_of(random_message(cls, rng))) for cls in CLASSES for _ in (0, 1)]
     batch = (batch * 2)[:300]
@@ -122,11 +123,12 @@ def test_encode_all_is_byte_identical_to_pymavlink_and_to_one_frame_at_a_time(ke
         assert frame == cls(*values).pack(mav), cls.msgname
         mav.seq = (mav.seq + 1) % 256
     assert (codec.seq, codec.timestamp) == (300 % 256, mav.signing.timestamp if key is not None else codec.timestamp)
-    clocks = [iter(FROZEN_S + 3e-5 * k for k in range(10_000)) for _ in (0, 1)]  # the same moving clock, twice
-    one_by_one = wire.Codec(1, 25, key=key, link_id=3, wall_s=lambda: next(clocks[0]))
-    batched = wire.Codec(1, 25, key=key, link_id=3, wall_s=lambda: next(clocks[1]))
+    now = [FROZEN_S]  # one wall clock for both, moved between datagrams (a batch reads it once)
+    one_by_one = wire.Codec(1, 25, key=key, link_id=3, wall_s=lambda: now[0])
+    batched = wire.Codec(1, 25, key=key, link_id=3, wall_s=lambda: now[0])
     for start in range(0, 300, 17):  # datagrams of 17 messages (a telemetry step), then one frame, interleaved
         chunk = batch[start:start + 17]
+        now[0] += 3e-5 * (start % 5)  # sometimes not at all: the timestamps then run on from the last one
         assert batched.encode_all(chunk) == [one_by_one.encode_values(cls, values) for cls, values in chunk]
         assert batched.encode_values(*batch[start]) == one_by_one.encode_values(*batch[start])
         assert (batched.seq, batched.timestamp) == (one_by_one.seq, one_by_one.timestamp)

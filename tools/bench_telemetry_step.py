@@ -61,12 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     def frame() -> bytes:
         return b"".join(codec.encode_all(messages))
 
+    def packed() -> bytes:
+        return codec.encode_packed(messages)[0]
+
     def both() -> bytes:
-        return b"".join(codec.encode_all(encode()))
+        return codec.encode_packed(encode())[0]
 
     print(f"FCS step telemetry, {len(messages)} messages, signed: us CPU per step (median of {args.repeats} x "
           f"{args.number})")
-    for name, fn in (("TelemetryEncoder.step", encode), ("Codec.encode_all", frame), ("both", both)):
+    codec.prepare_packed()
+    for name, fn in (("TelemetryEncoder.step", encode), ("Codec.encode_all", frame), ("Codec.encode_packed", packed),
+                     ("encoder + packed", both)):
         times = timeit.repeat(fn, number=args.number, repeat=args.repeats, timer=time.process_time)
         print(f"  {name:22s} {statistics.median(times) / args.number * 1e6:7.1f}")
     return 0

@@ -86,6 +86,7 @@ class MavSocket:
             self._sock, self.peer = opened.sock, opened.peer
             self.codec = opened.codec
         self.codec.prepare(*HOT_MESSAGES)
+        self.codec.prepare_packed()  # the framing kernel loaded now, not in a step's send
         self.accept_ids = accept_ids
         self.received = 0
         self.sent = 0
@@ -141,18 +142,17 @@ class MavSocket:
         """Encode several messages and send them packed into as few datagrams as fit (usually one)."""
         if not messages:
             return
-        frames = self.codec.encode_all(messages)
-        data = b"".join(frames)
+        data, ends = self.codec.encode_packed(messages)
         if len(data) <= MAX_PACKED_BYTES:
             self.send_bytes(data)
             return
-        chunk = b""
-        for frame in frames:
-            if chunk and len(chunk) + len(frame) > MAX_PACKED_BYTES:
-                self.send_bytes(chunk)
-                chunk = b""
-            chunk += frame
-        self.send_bytes(chunk)
+        start = end = 0
+        for frame_end in list(ends):
+            if end > start and frame_end - start > MAX_PACKED_BYTES:
+                self.send_bytes(data[start:end])
+                start = end
+            end = frame_end
+        self.send_bytes(data[start:end])
 
     def send_bytes(self, data: bytes) -> None:
         """Send one datagram to the peer (dropped and counted when there is no peer yet)."""
