@@ -24,14 +24,14 @@ $(STAMP): pyproject.toml | $(BIN)/python
 # process would compile its sources again at start-up (docs/decisions/build.md BLD-2).
 kernels: $(STAMP)
 	$(BIN)/python -m compileall -q plumbing fcs sitl ground tools
-	$(BIN)/python -c 'from fcs.allocation import wls, kernels, linearised, seqdesat; from fcs import estimation; \
+	$(BIN)/python -c 'from fcs.allocation import wls, kernels, linearised, seqdesat; from fcs import estimation, detection_kernel; \
 		from fcs.control import kernels as control_kernels; \
 		from sitl import rigid_body, step_kernel; from plumbing import frame_kernel; \
 		print("WLS solver kernel:", wls.warm_up()); print("allocation kernels:", kernels.warm_up()); \
 		print("baselines pseudo-inverse kernel:", linearised.warm_up()); print("sequential desaturation kernel:", seqdesat.warm_up()); \
 		print("EKF propagation kernel:", estimation.warm_up()); print("control step kernel:", control_kernels.warm_up()); \
 		print("plant RK4 kernel:", rigid_body.warm_up()); print("plant period kernel:", step_kernel.warm_up()); \
-		print("MAVLink framing kernel:", frame_kernel.warm_up())'
+		print("MAVLink framing kernel:", frame_kernel.warm_up()); print("failure detection kernels:", detection_kernel.warm_up())'
 
 # `make demo INSTANCES=40-49` keeps the demo's runs inside those instance numbers (their ports).
 demo: kernels

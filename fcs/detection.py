@@ -61,6 +61,8 @@ from typing import Protocol
 import numpy as np
 import scipy.linalg
 
+from fcs import detection_kernel
+
 __all__ = [
     "ActuatorStatus",
     "DetectionEvent",
@@ -140,23 +142,21 @@ class OnboardActuatorModel:
             a[j], b[j] = discretise_second_order_zoh(
                 float(vehicle.omega_n_rad_per_s[j]), float(vehicle.zeta[j]), self._dt_s
             )
-        # Per actuator, as Python floats: the step runs on 2n scalars, where numpy's per-call cost is most of the
-        # work (each element sees the same IEEE operations in the same order as the array form would)
-        self._coefficients = tuple(zip(
-            a[:, 0, 0].tolist(), a[:, 0, 1].tolist(), a[:, 1, 0].tolist(), a[:, 1, 1].tolist(),
-            b[:, 0].tolist(), b[:, 1].tolist(), self._rate.tolist(), (-self._rate).tolist(),
-            (self._rate * self._dt_s).tolist(), (-(self._rate * self._dt_s)).tolist(),
-            self._u_min.tolist(), self._u_max.tolist(),
-        ))
-        self._position = np.clip(np.zeros(m), self._u_min, self._u_max).tolist()
-        self._velocity = [0.0] * m
+        rate, move = self._rate, self._rate * self._dt_s
+        self._coefficients = np.ascontiguousarray(np.stack([  # fcs/detection_kernel.py's layout
+            a[:, 0, 0], a[:, 0, 1], a[:, 1, 0], a[:, 1, 1], b[:, 0], b[:, 1], rate, -rate, move, -move,
+            self._u_min, self._u_max]))
+        self._coefficient_values = self._coefficients.tolist()  # the interpreted path's form, made once
+        self._state = np.zeros((2, m))  # predicted position, predicted rate
+        self._state[0] = np.clip(np.zeros(m), self._u_min, self._u_max)
+        self._command = np.zeros(m)  # the step's command, copied here: one array type for the kernel
 
-    position = property(lambda model: np.array(model._position), doc="(2n,) predicted positions (a copy).")
-    velocity = property(lambda model: np.array(model._velocity), doc="(2n,) predicted rates (a copy).")
+    position = property(lambda model: model._state[0].copy(), doc="(2n,) predicted positions (a copy).")
+    velocity = property(lambda model: model._state[1].copy(), doc="(2n,) predicted rates (a copy).")
 
-    def position_values(self) -> list[float]:
-        """The predicted positions as floats (the model's own list: read, do not change)."""
-        return self._position
+    def state_array(self) -> np.ndarray:
+        """The (2, 2n) predicted positions and rates (the model's own array: read, do not change)."""
+        return self._state
 
     def seed(self, position: np.ndarray, velocity: np.ndarray | None = None, mask: np.ndarray | None = None) -> None:
         """Set the model state (all actuators, or those in ``mask``) from readings."""
@@ -164,50 +164,17 @@ class OnboardActuatorModel:
         vel = np.zeros_like(pos) if velocity is None else np.clip(np.asarray(velocity, dtype=float),
                                                                   -self._rate, self._rate)
         if mask is None:
-            self._position = pos.tolist()
-            self._velocity = vel.tolist()
+            self._state[0] = pos
+            self._state[1] = vel
         else:
-            for j in np.flatnonzero(mask).tolist():
-                self._position[j] = float(pos[j])
-                self._velocity[j] = float(vel[j])
+            self._state[0, mask] = pos[mask]
+            self._state[1, mask] = vel[mask]
 
     def step(self, command: np.ndarray | list[float]) -> None:
-        """Advance one control period with ``command`` held (ZOH), then the rate and position limits.
-
-        Per actuator: ``x+ = a11 x + a12 v + b1 u``, ``v+ = a21 x + a22 v + b2 u``, v+ clipped to the rate, the
-        position change to rate * dt; when any position leaves its limits, every position is clipped into them
-        and the rate of each one that left is zeroed (as numpy's clip: a value on a bound stays as it is).
-        """
-        values = np.asarray(command, dtype=float).tolist() if isinstance(command, np.ndarray) else command
-        positions: list[float] = []
-        velocities: list[float] = []
-        clamped = False
-        for (a11, a12, a21, a22, b1, b2, rate, rate_neg, move, move_neg, low, high), x, v, u in zip(
-                self._coefficients, self._position, self._velocity, values):
-            x_new = a11 * x + a12 * v + b1 * u
-            v_new = a21 * x + a22 * v + b2 * u
-            if v_new < rate_neg:
-                v_new = rate_neg
-            elif v_new > rate:
-                v_new = rate
-            change = x_new - x
-            if change < move_neg:
-                change = move_neg
-            elif change > move:
-                change = move
-            x_new = x + change
-            if x_new < low or x_new > high:
-                clamped = True
-            positions.append(x_new)
-            velocities.append(v_new)
-        if clamped:
-            for j, (*_, low, high) in enumerate(self._coefficients):
-                if positions[j] < low:
-                    positions[j], velocities[j] = low, 0.0
-                elif positions[j] > high:
-                    positions[j], velocities[j] = high, 0.0
-        self._position = positions
-        self._velocity = velocities
+        """Advance one control period with ``command`` held (ZOH), then the rate and position limits
+        (:func:`fcs.detection_kernel.model_step`)."""
+        self._command[:] = command
+        detection_kernel.run_model_step(self._coefficients, self._coefficient_values, self._state, self._command)
 
 
 @dataclass(frozen=True)
@@ -313,27 +280,30 @@ class FailureDetector:
         self._off_meas_max = self._u_min[: self._n] + s.off_measured_max_frac * thrust_range
         self._off_pred_min = self._u_min[: self._n] + s.off_predicted_min_frac * thrust_range
         self._slow_res = s.slow_residual_factor * self._stuck_res
-        # the per-step comparison runs on Python floats (2n scalars: numpy's per-call cost would be most of it)
-        self._off_thresholds = tuple(zip(self._off_meas_max.tolist(), self._off_pred_min.tolist()))
-        self._thresholds = tuple(zip(self._still.tolist(), self._stuck_res.tolist(), self._slow_res.tolist()))
+        thresholds = np.zeros((detection_kernel.THRESHOLD_ROWS, m))  # fcs/detection_kernel.py's layout
+        thresholds[detection_kernel.STILL] = self._still
+        thresholds[detection_kernel.STUCK_RESIDUAL] = self._stuck_res
+        thresholds[detection_kernel.SLOW_RESIDUAL] = self._slow_res
+        thresholds[detection_kernel.OFF_MEASURED_MAX, : self._n] = self._off_meas_max
+        thresholds[detection_kernel.OFF_PREDICTED_MIN, : self._n] = self._off_pred_min
+        self._thresholds = thresholds
+        self._samples = np.array([s.off_samples, s.stuck_samples, s.slow_samples], dtype=np.int64)
         self.model = OnboardActuatorModel(vehicle, dt_s)
         self._failures: dict[int, _Failure] = {}
-        self._healthy = [1.0] * m  # 1.0 where not declared failed (diagnostics mask)
-        self._off_count = [0] * self._n
-        self._stuck_count = [0] * m
-        self._slow_count = [0] * m
-        self._last_measured: list[float] | None = None
+        self._memory = np.zeros((detection_kernel.MEMORY_ROWS, m))  # last reading, residual, peak, healthy
+        self._memory[detection_kernel.HEALTHY] = 1.0  # 0.0 where declared failed (the peaks' mask)
+        self._counts = np.zeros((detection_kernel.COUNT_ROWS, m), dtype=np.int64)  # OFF (first n), STUCK, SLOW
+        self._readings = np.zeros(m)  # this sample's readings, copied here: one array type for the kernel
+        self._measured = False  # a reading has been seen (the memory's last reading is one)
         self._armed_samples = 0
         self._seeded = False
-        self._last_residual = [0.0] * m
-        self._max_abs_residual = [0.0] * m  # over healthy, armed, settled samples (diagnostics)
 
     # ------------------------------------------------------------------ queries
 
     size = property(attrgetter("_m"), doc="Number of actuators 2n.")
-    last_residual = property(lambda detector: np.array(detector._last_residual),
+    last_residual = property(lambda detector: detector._memory[detection_kernel.RESIDUAL].copy(),
                              doc="(2n,) reading minus prediction of the last armed sample (a copy).")
-    max_abs_residual = property(lambda detector: np.array(detector._max_abs_residual),
+    max_abs_residual = property(lambda detector: detector._memory[detection_kernel.PEAK].copy(),
                                 doc="(2n,) largest |residual| over the healthy, armed, settled samples so far (a "
                                     "copy; diagnostics).")
 
@@ -385,7 +355,7 @@ class FailureDetector:
     def advance(self, command: np.ndarray) -> None:
         """Propagate the model with the command sent this step (it predicts the next readings)."""
         if self._seeded:
-            self.model.step(np.asarray(command, dtype=float).tolist())
+            self.model.step(command)
 
     def observe(self, measured: np.ndarray, t_s: float, armed: bool) -> list[DetectionEvent]:
         """Compare the readings of this step with the prediction; return declarations and clearings.
@@ -400,71 +370,56 @@ class FailureDetector:
             Whether the commands reach the actuators (disarmed: suspended, model re-seeded).
         """
         meas = np.asarray(measured, dtype=float)
-        values = meas.tolist() if meas.shape == (self._m,) else None
-        if values is None or not all(map(math.isfinite, values)):
+        memory = self._memory
+        if meas.shape != (self._m,) or ((not armed or not self._seeded) and not np.isfinite(meas).all()):
             LOGGER.debug("actuator readings unusable (shape %s): detection skipped", meas.shape)
             return []
-        prev = self._last_measured
-        self._last_measured = values
         if not armed or not self._seeded:
-            velocity = None if prev is None else (meas - np.array(prev)) / self._dt_s
+            velocity = None if not self._measured else (meas - memory[detection_kernel.MEASURED]) / self._dt_s
+            memory[detection_kernel.MEASURED] = meas
+            self._measured = True
             self.model.seed(meas, velocity)
             self._seeded = True
             self._armed_samples = 0 if not armed else 1
             self._reset_counts()
             return []
+        s = self.settings
+        self._readings[:] = meas
+        due = detection_kernel.run_observe(self._readings, self._armed_samples + 1 > s.settle_samples, self._n,
+                                           self._samples, self.model.state_array(), self._thresholds, memory,
+                                           self._counts)
+        if due < 0:
+            LOGGER.debug("actuator readings not finite: detection skipped")
+            return []
         self._armed_samples += 1
         events: list[DetectionEvent] = []
-        predicted = self.model.position_values()
-        residual = [a - b for a, b in zip(values, predicted)]
-        self._last_residual = residual
-        step = [a - b for a, b in zip(values, prev)] if prev is not None else [0.0] * self._m
-        s = self.settings
-        settled = self._armed_samples > s.settle_samples
-        if settled:
-            peak = self._max_abs_residual
-            for j, (r, healthy) in enumerate(zip(residual, self._healthy)):
-                r = abs(r) * healthy
-                if r > peak[j]:
-                    peak[j] = r
-        # --- counters: +1 while the condition holds, 0 when it does not ---
-        off_count = self._off_count
-        for j, (off_max, predicted_min) in enumerate(self._off_thresholds):
-            off_count[j] = off_count[j] + 1 if values[j] <= off_max and predicted[j] >= predicted_min else 0
-        stuck_count, slow_count = self._stuck_count, self._slow_count
-        for j, (still_max, stuck_res, slow_res) in enumerate(self._thresholds):
-            r, change = residual[j], step[j]
-            abs_r = abs(r)
-            still = abs(change) <= still_max
-            stuck_count[j] = stuck_count[j] + 1 if abs_r > stuck_res and still else 0
-            chasing = not still and (change > 0.0) == (r < 0.0)
-            slow_count[j] = slow_count[j] + 1 if abs_r > slow_res and chasing else 0
-        if settled and (max(off_count) >= s.off_samples or max(stuck_count) >= s.stuck_samples
-                        or max(slow_count) >= s.slow_samples):
+        if due:
             events += self._declare_from_counts(meas, t_s)
         if self._failures:
-            events += self._supervise_failures(meas, residual, t_s)
+            events += self._supervise_failures(meas, memory[detection_kernel.RESIDUAL], t_s)
         return events
 
     def _reset_counts(self) -> None:
-        self._off_count = [0] * self._n
-        self._stuck_count = [0] * self._m
-        self._slow_count = [0] * self._m
+        self._counts[:] = 0
+
+    def _last_measured(self) -> np.ndarray | None:
+        """The last readings seen (a copy), None before the first."""
+        return self._memory[detection_kernel.MEASURED].copy() if self._measured else None
 
     def _declare_from_counts(self, meas: np.ndarray, t_s: float) -> list[DetectionEvent]:
         s = self.settings
         events: list[DetectionEvent] = []
-        for j in [t for t, count in enumerate(self._off_count) if count >= s.off_samples]:
+        for j in np.flatnonzero(self._counts[detection_kernel.OFF, : self._n] >= s.off_samples).tolist():
             if j in self._failures and self._failures[j].status is not ActuatorStatus.SLOW:
                 continue
             events.append(self._declare(j, ActuatorStatus.OFF, "detection", t_s, meas,
                                         f"reads {meas[j]:.3f} N, predicted {self.model.position[j]:.3f} N"))
-        for j in [t for t, count in enumerate(self._stuck_count) if count >= s.stuck_samples]:
+        for j in np.flatnonzero(self._counts[detection_kernel.STUCK] >= s.stuck_samples).tolist():
             if j in self._failures and self._failures[j].status is not ActuatorStatus.SLOW:
                 continue
             events.append(self._declare(j, ActuatorStatus.STUCK, "detection", t_s, meas,
                                         f"reads {meas[j]:.4f}, predicted {self.model.position[j]:.4f}, not moving"))
-        for j in [t for t, count in enumerate(self._slow_count) if count >= s.slow_samples]:
+        for j in np.flatnonzero(self._counts[detection_kernel.SLOW] >= s.slow_samples).tolist():
             if j in self._failures:
                 continue
             events.append(self._declare(j, ActuatorStatus.SLOW, "detection", t_s, meas,
@@ -534,28 +489,24 @@ class FailureDetector:
             f.probe_origin = lock
             f.probe_value = self._probe_target(j, f)
         self._failures[j] = f
-        self._healthy[j] = 0.0
-        self._stuck_count[j] = 0
-        self._slow_count[j] = 0
-        if j < self._n:
-            self._off_count[j] = 0
+        self._memory[detection_kernel.HEALTHY, j] = 0.0
+        self._counts[:, j] = 0  # OFF's row is zero beyond the thrusts anyway
         LOGGER.warning("actuator %d declared %s by %s at t=%.2f s: %s", j, status.name, source, t_s, reason)
         return DetectionEvent(j, status, True, source, t_s, reason)
 
     def _clear(self, j: int, source: str, t_s: float, meas: np.ndarray | list[float] | None, reason: str) -> DetectionEvent:
         f = self._failures.pop(j)
-        self._healthy[j] = 1.0
+        self._memory[detection_kernel.HEALTHY, j] = 1.0
         reseed = np.zeros(self._m, dtype=bool)
         reseed[j] = True
         if f.status is ActuatorStatus.OFF:
             reseed[self._n + j] = True
         if meas is not None:
             self.model.seed(meas, np.zeros(self._m), mask=reseed)
-        for k in np.flatnonzero(reseed).tolist():
-            self._stuck_count[k] = 0
-            self._slow_count[k] = 0
+        self._counts[detection_kernel.STUCK, reseed] = 0
+        self._counts[detection_kernel.SLOW, reseed] = 0
         if j < self._n:
-            self._off_count[j] = 0
+            self._counts[detection_kernel.OFF, j] = 0
         LOGGER.warning("actuator %d cleared (%s) by %s at t=%.2f s: %s", j, f.status.name, source, t_s, reason)
         return DetectionEvent(j, f.status, False, source, t_s, reason)
 
@@ -571,8 +522,7 @@ class FailureDetector:
             raise ValueError(f"actuator index must be in 0..{self._m - 1} (got {index})")
         if status is ActuatorStatus.HEALTHY:
             raise ValueError("declare a failure status, not HEALTHY (use clear)")
-        meas = self._last_measured
-        return self._declare(index, status, "ground", t_s, meas, "declared by the ground")
+        return self._declare(index, status, "ground", t_s, self._last_measured(), "declared by the ground")
 
     def clear(self, index: int, t_s: float) -> DetectionEvent | None:
         """Ground clearing of actuator ``index`` (None when it was not declared failed)."""
@@ -580,4 +530,4 @@ class FailureDetector:
             raise ValueError(f"actuator index must be in 0..{self._m - 1} (got {index})")
         if index not in self._failures:
             return None
-        return self._clear(index, "ground", t_s, self._last_measured, "cleared by the ground")
+        return self._clear(index, "ground", t_s, self._last_measured(), "cleared by the ground")

@@ -240,4 +240,5 @@ WARM_PRELOAD = ("ground.sim", "ground.flight", "ground.analysis", "sitl.cli", "s
                 "sitl.step_kernel:warm_up", "fcs.mavlink.heartbeat", "fcs.cli", "fcs.allocation.kernels:warm_up",
                 "fcs.allocation.wls:warm_up", "fcs.control.kernels:warm_up", "fcs.estimation:warm_up",
                 "fcs.allocation.linearised:warm_up", "fcs.allocation.seqdesat:warm_up", "fcs.mavlink.endpoint:warm_up",
-                "sitl.link:warm_up", "plumbing.frame_kernel:warm_up")
+                "sitl.link:warm_up", "plumbing.frame_kernel:warm_up",
+                "fcs.detection_kernel:warm_up")
