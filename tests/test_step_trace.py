@@ -54,4 +54,14 @@ def test_two_processes_merge_into_segments(tmp_path):
     np.testing.assert_allclose(segments["plant round trip"], [200.0] * 3)
     np.testing.assert_allclose(segments["FCS step telemetry (off the path)"], [70.0] * 3)
     np.testing.assert_allclose(segments["plant integrate"], [70.0] * 2)  # answer in -> the next state ready
-    np.testing.assert_allclose(lt.periods_us(events), [300.0, 300.0])
+    np.testing.assert_allclose(lt.periods_us(events), [300.0])  # states 1 -> 2 (state 0 was sent before any answer)
+
+
+def test_the_wait_for_the_arm_is_not_a_step_period():
+    """State 0 sent 50 ms before its answer (the plant re-sends it until the FCS is armed): the periods start at the
+    first answer, so the flight's tail of long steps is not the wait before it."""
+    events = [(0, ("plant", "state sent")), (20_000_000, ("plant", "re-sent")), (50_000_000, ("plant", "answer in")),
+              (50_100_000, ("plant", "state sent")), (50_300_000, ("plant", "answer in")),
+              (50_400_000, ("plant", "state sent")), (50_600_000, ("plant", "answer in")),
+              (50_800_000, ("plant", "state sent"))]
+    np.testing.assert_allclose(lt.periods_us(events), [300.0, 400.0])

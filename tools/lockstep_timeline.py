@@ -72,8 +72,10 @@ def segments_us(events: list[tuple[int, tuple[str, str]]]) -> dict[str, np.ndarr
 
 
 def periods_us(events: list[tuple[int, tuple[str, str]]]) -> np.ndarray:
-    """The plant's step periods: first sends of consecutive states (a re-send is not a new state)."""
-    sent = [ns for ns, key in events if key == ("plant", "state sent")]
+    """The plant's step periods from the first answer on (the wait for the arm before it is not a step of the
+    flight): first sends of consecutive states (a re-send is not a new state)."""
+    first = next((ns for ns, key in events if key == ("plant", "answer in")), None)
+    sent = [ns for ns, key in events if key == ("plant", "state sent") and first is not None and ns > first]
     return np.diff(np.asarray(sent, dtype=np.int64)) / 1e3
 
 
