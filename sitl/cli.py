@@ -407,16 +407,20 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
         finally:
             LOGGER.info("counters: %s", counters.summary())
             if args.stats is not None:
-                write_stats(args.stats, counters, started)
+                busy = getattr(endpoint.transport, "busy", None)  # a UDP transport's busy-poll window
+                write_stats(args.stats, counters, started, None if busy is None else busy.report())
     return counters
 
 
-def write_stats(path: Path, counters: LinkCounters, started: startup.StartUp | None = None) -> None:
-    """The link counters, and what the start-up cost (:mod:`plumbing.startup`), as JSON (``--stats``); a write error is
-    logged, never fatal at exit."""
+def write_stats(path: Path, counters: LinkCounters, started: startup.StartUp | None = None,
+                busy_poll: dict[str, float] | None = None) -> None:
+    """The link counters, what the start-up cost (:mod:`plumbing.startup`) and the busy-poll counters
+    (:mod:`plumbing.busy_poll`), as JSON (``--stats``); a write error is logged, never fatal at exit."""
     report: dict[str, object] = {"sim_link": counters.as_dict()}
     if started is not None:
         report["start_up"] = started.as_dict()
+    if busy_poll is not None:
+        report["busy_poll"] = busy_poll
     try:
         path.write_text(json.dumps(report, indent=1) + "\n")
     except OSError as exc:

@@ -5,12 +5,13 @@
 from __future__ import annotations
 
 import errno
-import os
 import random
 import select
 import socket
 import time
 from typing import Protocol
+
+from plumbing.busy_poll import BusyPoll
 
 MAX_DATAGRAM = 65535
 
@@ -52,7 +53,7 @@ class UdpTransport:
     """
 
     def __init__(self, url: str, spin_s: float = 0.0, wake: SupportsFileno | None = None) -> None:
-        self._spin_s = spin_s  # lockstep: busy-poll this long in wait() before blocking (docs/decisions/wire.md WIR-15)
+        self.busy = BusyPoll(spin_s)  # lockstep: busy-poll this long in wait() before blocking (WIR-15, WIR-25)
         self._wake = wake  # wait() also ends when this is readable (a stop request: plumbing/stop_event.py)
         parts = url.split(":")
         if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp") or not parts[2].isdigit():
@@ -71,6 +72,9 @@ class UdpTransport:
             self._sock.close()
             raise OSError(f"cannot open {url}: {exc.strerror or exc}") from exc
         self.send_errors = 0
+
+    def _readable(self) -> list[socket.socket]:
+        return select.select([self._sock], [], [], 0.0)[0]
 
     def fileno(self) -> int:
         """The socket's descriptor."""
@@ -101,17 +105,11 @@ class UdpTransport:
         """Wait up to ``timeout_s`` for a datagram; whether one is waiting. With a busy-poll window, poll
         without blocking for up to that long first (a blocked process costs its peer a wake-up per datagram)."""
         timeout_s = max(timeout_s, 0.0)
-        if self._spin_s > 0.0:
+        if self.busy.window_s > 0.0:
             start_s = time.perf_counter()
-            end_s = start_s + min(self._spin_s, timeout_s)
-            while True:
-                if select.select([self._sock], [], [], 0.0)[0]:
-                    return True
-                now_s = time.perf_counter()
-                if now_s >= end_s:
-                    break
-                os.sched_yield()  # a runnable process on this core (the FCS, another run) goes first
-            timeout_s = max(0.0, timeout_s - (now_s - start_s))
+            if self.busy.spin(self._readable, timeout_s):
+                return True
+            timeout_s = max(0.0, timeout_s - (time.perf_counter() - start_s))
         waited = [self._sock] if self._wake is None else [self._sock, self._wake]
         readable, _, _ = select.select(waited, [], [], timeout_s)
         return self._sock in readable
@@ -145,6 +143,11 @@ class LossyTransport:
     @peer.setter
     def peer(self, value: tuple[str, int] | None) -> None:
         self._inner.peer = value
+
+    @property
+    def busy(self) -> BusyPoll | None:
+        """The wrapped transport's busy-poll window (its counters go to ``--stats``)."""
+        return getattr(self._inner, "busy", None)
 
     def send(self, data: bytes) -> None:
         """Send, unless this datagram is drawn lost."""

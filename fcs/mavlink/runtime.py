@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import logging
-import os
 import select
 import threading
 import time
@@ -35,10 +34,11 @@ from fcs.step.state_source import PlantState, SensorState
 from fcs.phase import LEAD_S, SAMPLES, PhaseLock
 from fcs.tick_parts import TickParts
 from plumbing.affinity import pin_lockstep
+from plumbing.busy_poll import BusyPoll
 from plumbing.step_trace import StepTrace
 from plumbing.stop_event import StopEvent
 
-__all__ = ["FcsRuntime", "NewestState", "spin_select"]
+__all__ = ["FcsRuntime", "NewestState"]
 
 LOGGER = logging.getLogger(__name__)
 
@@ -50,18 +50,6 @@ TICK_PARTS = ("wait", "poll ground", "poll sim", "step", "answer", "telemetry", 
 HOUSEKEEPING_PERIOD_S = 0.005  # lockstep: links.housekeeping at most this often (docs/decisions/timing.md TIM-3)
 TRACE_POINTS = ("state in", "stepped", "answered", "telemetry sent", "waiting")  # lockstep (plumbing/step_trace.py)
 STATE_IN, STEPPED, ANSWERED, TELEMETRY_SENT, WAITING = range(len(TRACE_POINTS))
-
-
-def spin_select(readers: list[Any], spin_s: float) -> list[Any]:
-    """Poll ``readers`` without blocking for up to ``spin_s`` (lockstep's busy-poll window, docs/decisions/wire.md
-    WIR-15); the readable ones, or [] once the window has passed with none."""
-    end_s = time.perf_counter() + spin_s
-    while True:
-        readable, _, _ = select.select(readers, [], [], 0.0)
-        if readable or time.perf_counter() >= end_s:
-            return readable
-        os.sched_yield()  # a runnable process on this core (the plant, another run) goes first
-
 
 
 class NewestState:
@@ -123,7 +111,7 @@ class FcsRuntime:
         self.app = links.app
         self.stop = stop
         self.stats = LoopStats()
-        self.spin_s = spin_s  # lockstep: busy-poll this long before blocking (0: block at once)
+        self.busy = BusyPoll(spin_s)  # lockstep: busy-poll this long before blocking (0: block at once)
 
     def run_lockstep(self) -> None:
         """Lockstep: answer each state once (after the first arm), serve the ground link meanwhile."""
@@ -173,10 +161,14 @@ class FcsRuntime:
                 links.counters.duplicates += 1
 
         links.on_state = on_state
-        if self.spin_s > 0.0:  # busy-polling: one run on the machine, the plant on another core (plumbing/affinity.py)
+        if self.busy.window_s > 0.0:  # busy-polling: one run on the machine, the plant on another core (affinity.py)
             pin_lockstep("fcs", links.sim.spec.port)
         LOGGER.info("lockstep: simulation %s, ground %s (states answered once armed)", links.sim.url, links.gcs.url)
         readers = [links.sim, links.gcs]
+
+        def poll_readers() -> list[Any]:
+            return select.select(readers, [], [], 0.0)[0]
+
         waited = [*readers, self.stop] if isinstance(self.stop, StopEvent) else readers  # a stop wakes the wait
         housekeeping_due_s = 0.0
         while not self.stop.is_set():
@@ -187,8 +179,8 @@ class FcsRuntime:
             if trace is not None:
                 trace.mark(WAITING)
             readable = [r for r in readers if r.pending]  # a poll's budget left these: no select would tell
-            if not readable and self.spin_s > 0.0:
-                readable = spin_select(readers, self.spin_s)
+            if not readable:
+                readable = self.busy.spin(poll_readers) or []
             if not readable:
                 readable, _, _ = select.select(waited, [], [], WAIT_SLICE_S)
             if links.gcs in readable:
