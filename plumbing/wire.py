@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable
 
 from plumbing.dialect import mavlink2
 from plumbing.frame_batch import BatchFramer
-from plumbing.keys import SIGNING_EPOCH_UNIX_S, mavutil_timestamp
+from plumbing.keys import mavutil_timestamp
 from plumbing.signing import SigningTally, fresh_timestamp
 
 __all__ = ["RxCounters", "Frame", "Codec", "MessageCodec", "crc16", "message_codec"]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from plumbing import compiled, frame_batch, frame_kernel, wire
+from plumbing.keys import SIGNING_EPOCH_UNIX_S
 from tests.test_wire import CLASSES, FROZEN_S, KEY, _frozen, _pymavlink, random_message
 
 needs_numba = pytest.mark.skipif(not compiled.enabled(), reason="kernels are not compiled here")
@@ -92,7 +93,7 @@ def test_packed_frames_pass_a_receiver_and_timestamps_follow_the_wall_clock() ->
         frames = rx.parse(data)
         assert [f.msgid for f in frames] == [cls.id for cls, _ in batch]
         stamps = [int.from_bytes(data[end - 12:end - 6], "little") for end in _ends(data)]
-        wall = int((FROZEN_S + 1e-3 * (k + 1) - wire.SIGNING_EPOCH_UNIX_S) * 100_000)  # read 0: the codec's start
+        wall = int((FROZEN_S + 1e-3 * (k + 1) - SIGNING_EPOCH_UNIX_S) * 100_000)  # read 0: the codec's start
         assert stamps == [max(wall, before) + i for i in range(17)]
     assert rx.rx.rejected_signing == 0 and rx.rx.malformed == 0
 
