@@ -184,7 +184,7 @@ def run(args: argparse.Namespace, stop: threading.Event, boot: BootHeartbeat | N
                     " ".join(f"{k}={v}" for k, v in report["ground_link"].items()), report["rejected"])
         if args.stats is not None:
             report["loop"] = dataclasses.asdict(s)  # the whole-run scheduler statistics (seconds)
-            report["busy_poll"] = runtime.busy.report()  # lockstep's spins and back-offs (docs/decisions/wire.md WIR-25)
+            report["busy_poll"] = runtime.busy.report()  # lockstep's spins, the time others took (WIR-25)
             report["start_up"] = started.as_dict()
             try:
                 args.stats.write_text(json.dumps(report, indent=1) + "\n")

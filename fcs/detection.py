@@ -167,6 +167,7 @@ class OnboardActuatorModel:
             self._state[0] = pos
             self._state[1] = vel
         else:
+            mask = np.asarray(mask, dtype=bool)
             self._state[0, mask] = pos[mask]
             self._state[1, mask] = vel[mask]
 
@@ -289,6 +290,7 @@ class FailureDetector:
         self._thresholds = thresholds
         self._samples = np.array([s.off_samples, s.stuck_samples, s.slow_samples], dtype=np.int64)
         self.model = OnboardActuatorModel(vehicle, dt_s)
+        detection_kernel.warm_up()  # the kernels are loaded here, never in a control step
         self._failures: dict[int, _Failure] = {}
         self._memory = np.zeros((detection_kernel.MEMORY_ROWS, m))  # last reading, residual, peak, healthy
         self._memory[detection_kernel.HEALTHY] = 1.0  # 0.0 where declared failed (the peaks' mask)

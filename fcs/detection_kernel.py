@@ -125,10 +125,20 @@ _kernels: dict[str, Any] = {}
 
 
 def _load() -> dict[str, Any]:
-    """The compiled kernels (loaded from numba's cache, or compiled), or an empty dict on the interpreted path."""
+    """The compiled kernels (loaded from numba's cache, or compiled, on the first call; specialised once for the
+    argument types the detector passes, writable C float64 / int64 arrays, then closed to compilation), or an empty
+    dict on the interpreted path."""
     if not _kernels and compiled.enabled():
-        _kernels["model_step"] = compiled.compile_kernel(model_step)
-        _kernels["observe"] = compiled.compile_kernel(observe)
+        m = 4
+        state = np.zeros((2, m))
+        model = compiled.compile_kernel(model_step)
+        model(np.zeros((COEFFICIENT_ROWS, m)), state, np.zeros(m))
+        sample = compiled.compile_kernel(observe)
+        sample(np.zeros(m), True, 2, np.ones(COUNT_ROWS, dtype=np.int64), state, np.zeros((THRESHOLD_ROWS, m)),
+               np.zeros((MEMORY_ROWS, m)), np.zeros((COUNT_ROWS, m), dtype=np.int64))
+        for kernel in (model, sample):
+            kernel.disable_compile()  # another argument type would be a compile in a step: a TypeError instead
+        _kernels.update(model_step=model, observe=sample)
     return _kernels
 
 
@@ -161,11 +171,6 @@ def run_observe(values: np.ndarray, settled: bool, n: int, samples: np.ndarray, 
 
 
 def warm_up() -> str:
-    """Load the kernels now, so no control step pays for it; returns ``"compiled"`` or ``"python"``."""
-    m = 4
-    coefficients = np.zeros((COEFFICIENT_ROWS, m))
-    state = np.zeros((2, m))
-    run_model_step(coefficients, coefficients.tolist(), state, np.zeros(m))
-    run_observe(np.zeros(m), True, 2, np.ones(COUNT_ROWS, dtype=np.int64), state, np.zeros((THRESHOLD_ROWS, m)),
-                np.zeros((MEMORY_ROWS, m)), np.zeros((COUNT_ROWS, m), dtype=np.int64))
+    """Load the kernels now (:func:`_load`), so no control step pays for it; returns ``"compiled"`` or
+    ``"python"``."""
     return "compiled" if _load() else "python"

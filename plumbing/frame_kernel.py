@@ -197,12 +197,21 @@ def framer() -> Any:
     return compiled.compiled(frame_all, *_HELPERS)
 
 
+_loaded = False
+
+
 def warm_up() -> str:
-    """Load (or compile) the kernel now, so no frame pays for it; returns ``"compiled"`` or ``"python"``."""
+    """Load (or compile) the kernel now for the one argument type it is called with (writable C arrays: uint8
+    payloads, int64 table, int64 ids, uint8 output, int64 work), then close it to compilation, so no frame pays for
+    it; returns ``"compiled"`` or ``"python"``."""
+    global _loaded
     kernel = framer()
     if kernel is None:
         return "python"
-    meta = np.array([[0, 4, 0, 50, 0]], dtype=np.int64)
-    kernel(np.zeros(4, np.uint8), meta, np.array([0, 1, 1, 1, 0, 0], dtype=np.int64), np.zeros(64, np.uint8),
-           new_work(bytes(KEY_BYTES)))
+    if not _loaded:
+        meta = np.array([[0, 4, 0, 50, 0]], dtype=np.int64)
+        kernel(np.zeros(4, np.uint8), meta, np.array([0, 1, 1, 1, 0, 0], dtype=np.int64), np.zeros(64, np.uint8),
+               new_work(bytes(KEY_BYTES)))
+        kernel.disable_compile()  # another argument type would be a compile in a step: a TypeError instead
+        _loaded = True
     return "compiled"

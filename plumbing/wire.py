@@ -303,9 +303,10 @@ class Codec:
         return self.frame(c, payload.rstrip(b"\x00") or payload[:1])
 
     def encode_all(self, messages: Iterable[tuple[type, tuple[Any, ...]]]) -> list[bytes]:
-        """The frames of several ``(cls, values)`` messages, in order: the bytes, sequence numbers and signing
-        timestamps of :meth:`encode_values` called on each in turn (one loop, the per-frame lookups hoisted: per
-        class, its packer and the frame's constant bytes are looked up once, :meth:`_sender`)."""
+        """The frames of several ``(cls, values)`` messages, in order: the bytes and sequence numbers of
+        :meth:`encode_values` called on each in turn, and its signing timestamps while the clock stands still (a
+        batch reads the clock once, then + 1 a frame: docs/decisions/wire.md WIR-24). One loop, the per-frame
+        lookups hoisted: per class, its packer and the frame's constant bytes are looked up once (:meth:`_sender`)."""
         out: list[bytes] = []
         append = out.append
         senders = self._senders
@@ -335,7 +336,8 @@ class Codec:
         return out
 
     def prepare_packed(self) -> None:
-        """Load :meth:`encode_packed`'s compiled framer now (numba's cache: a few ms), not in the first step's send."""
+        """Load :meth:`encode_packed`'s compiled framer now (numba's cache: a few ms; a compile when it is not
+        there), not in the first step's send."""
         if self._batch is None:
             self._batch = BatchFramer.for_codec(self)
 

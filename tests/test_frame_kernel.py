@@ -112,10 +112,58 @@ def test_sequences_beyond_the_plans_go_the_interpreted_way_with_the_same_bytes(m
     rng = random.Random(9)
     tx = wire.Codec(1, 25, key=KEY, wall_s=_frozen)
     reference = wire.Codec(1, 25, key=KEY, wall_s=_frozen)
+    tx.prepare_packed()
+    kernel, framed = tx._batch._kernel, []
+    monkeypatch.setattr(tx._batch, "_kernel", lambda *args: framed.append(1) or kernel(*args))
     for _ in range(6):
         batch = _batch(rng, 5)  # >= PACKED_MIN_FRAMES: the kernel's unless beyond the plans
         assert tx.encode_packed(batch)[0] == b"".join(reference.encode_all(batch))
-    assert len(tx._batch._plans) == 2
+    long_batch = _batch(rng, frame_batch.MAX_PLANNED_MESSAGES + 1)  # not planned: a one-off
+    assert tx.encode_packed(long_batch)[0] == b"".join(reference.encode_all(long_batch))
+    assert len(tx._batch._plans) == 2 and len(framed) == 2
+
+
+@needs_numba
+def test_the_longest_payloads_and_a_clock_standing_still() -> None:
+    """Every message whose payload is 200 bytes or more, all bytes set (nothing trimmed), signed: the kernel's frames
+    are the interpreted path's; with the clock standing still, each batch's timestamps run on from the last one."""
+    longest = [cls for cls in CLASSES if cls.unpacker.size >= 200]
+    assert any(cls.unpacker.size == 255 for cls in longest)
+    full = wire.Codec(1, 25)
+    batch = [(cls, full.codec(cls.id).decode(b"\xff" * cls.unpacker.size)) for cls in longest]
+    tx = wire.Codec(1, 25, key=KEY, wall_s=_frozen)
+    reference = wire.Codec(1, 25, key=KEY, wall_s=_frozen)
+    framer = frame_batch.BatchFramer(tx, frame_kernel.framer())
+    for k in range(3):
+        before = tx.timestamp
+        data, ends = framer.encode(batch)
+        assert data == b"".join(reference.encode_all(batch))
+        assert int.from_bytes(data[ends[0] - 12:ends[0] - 6], "little") == before  # not the frozen wall: behind it
+        assert tx.timestamp == before + len(batch)
+
+
+@needs_numba
+def test_one_specialisation_of_each_kernel_whatever_is_sent() -> None:
+    """The kernels are compiled for one argument type and closed (a second one would be a compile in a step): a
+    planned batch of real values and a detector's flight add none."""
+    from fcs import detection_kernel
+    from fcs.config import load_vehicle
+    from fcs.detection import FailureDetector
+    from tests.paths import REPO
+
+    tx = wire.Codec(1, 25, key=KEY)
+    tx.prepare_packed()
+    for count in (4, 9, 18):
+        tx.encode_packed(_batch(random.Random(count), count))
+    vehicle = load_vehicle(REPO / "configs" / "vehicles" / "paper.toml")
+    detector = FailureDetector(vehicle, 0.01)
+    command = vehicle.hover_trim()
+    command.flags.writeable = False  # an allocation's command is read-only
+    for k in range(50):
+        detector.observe(command, 0.01 * k, armed=True)
+        detector.advance(command)
+    kernels = [frame_kernel.framer(), *detection_kernel._load().values()]
+    assert [len(kernel.signatures) for kernel in kernels] == [1, 1, 1]
 
 
 def test_without_numba_the_packed_path_is_the_interpreted_one(monkeypatch) -> None:

@@ -101,6 +101,9 @@ def report(allocator: str, run: dict[str, object], folder: Path) -> None:
         if values.size:
             print(f"  {name:36s} {np.median(values):8.1f} {values.mean():8.1f} {np.percentile(values, 90):8.1f}")
     period = periods_us(events)
+    if not period.size:
+        print("  no step periods: the plant never had an answer")
+        return
     print(f"  {'plant step period':36s} {np.median(period):8.1f} {period.mean():8.1f} "
           f"{np.percentile(period, 90):8.1f}")
     total = period.sum()
