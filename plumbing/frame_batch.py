@@ -58,7 +58,8 @@ class BatchFramer:
     """The compiled :meth:`plumbing.wire.Codec.encode_packed` of one codec (its ids, key, sequence and timestamp).
 
     Build with :meth:`for_codec`; :meth:`encode` returns ``(datagram bytes, frame ends)``, or None when the batch is
-    left to the interpreted path (an unknown message class, or MAX_PLANS sequences already planned).
+    left to the interpreted path (an unknown message class, more than MAX_PLANNED_MESSAGES messages, or MAX_PLANS
+    sequences already planned).
     """
 
     def __init__(self, codec: Any, kernel: Any) -> None:
