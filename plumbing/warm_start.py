@@ -49,6 +49,7 @@ import tempfile
 import threading
 import time
 import traceback
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -464,7 +465,12 @@ def _run_module(module: str) -> int:
     code = 0
     try:
         signal.pthread_sigmask(signal.SIG_SETMASK, [])  # a signal that came meanwhile is delivered here
-        runpy.run_module(module, run_name="__main__", alter_sys=True)
+        with warnings.catch_warnings():
+            # runpy warns when the module is in sys.modules already: here it is because the server preloaded it
+            # (ground.sim, for a campaign's runs), and it runs as __main__ all the same, as `python -m` runs it
+            warnings.filterwarnings("ignore", message=r".*found in sys\.modules after import of package",
+                                    category=RuntimeWarning)
+            runpy.run_module(module, run_name="__main__", alter_sys=True)
     except SystemExit as exc:
         code = _exit_code(exc.code)
     except KeyboardInterrupt:

@@ -38,8 +38,13 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[warm_start.Warm
     root = tmp_path_factory.mktemp("warm")
     (root / "warm_probe.py").write_text(PROGRAM)
     (root / "warm_probe_preloaded.py").write_text("LOADED = True\n")
+    (root / "warm_probe_pkg").mkdir()
+    (root / "warm_probe_pkg" / "__init__.py").write_text("")
+    (root / "warm_probe_pkg" / "tool.py").write_text(
+        "import sys\nif __name__ == '__main__':\n    print('tool ran as main', flush=True)\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), str(Path(__file__).resolve().parents[1])]))
-    with warm_start.WarmServer(["warm_probe_preloaded"], env=env, cwd=root, ready_timeout_s=60.0) as srv:
+    with warm_start.WarmServer(["warm_probe_preloaded", "warm_probe_pkg.tool"], env=env, cwd=root,
+                               ready_timeout_s=60.0) as srv:
         yield srv
 
 
@@ -74,6 +79,20 @@ def test_exit_code_argv_env_cwd_and_output(server: warm_start.WarmServer, tmp_pa
     assert f"argv ['exit', '7'] cwd {tmp_path} env seen" in text
     assert "preloaded True" in text  # imported by the server, not by the child
     assert child.pid != server.pid
+
+
+def test_a_preloaded_submodule_runs_as_main_without_runpys_warning(server: warm_start.WarmServer,
+                                                                   tmp_path: Path) -> None:
+    """``-m package.module`` of a module the server preloaded (ground.sim in a campaign's server): it runs as
+    ``__main__`` as ``python -m`` would, and runpy's "found in sys.modules" warning, which says only that the server
+    imported it, is not printed into every run's log."""
+    log = tmp_path / "tool.log"
+    with open(log, "wb") as handle:
+        child = server.launch([sys.executable, "-m", "warm_probe_pkg.tool"], cwd=tmp_path, stdout=handle.fileno(),
+                              stderr=subprocess.STDOUT)
+    assert child.wait(timeout=30) == 0
+    text = log.read_text()
+    assert "tool ran as main" in text and "RuntimeWarning" not in text, text
 
 
 def test_uncaught_exception_is_exit_1_with_its_traceback(server: warm_start.WarmServer, tmp_path: Path) -> None:
