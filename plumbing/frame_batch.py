@@ -87,7 +87,7 @@ class BatchFramer:
         self._plans[classes] = plan
         return plan
 
-    def encode(self, messages: list[tuple[type, tuple[Any, ...]]]) -> tuple[bytes, Any] | None:
+    def encode(self, messages: list[tuple[type, tuple[Any, ...]]]) -> tuple[bytes, list[int]] | None:
         """``(bytes, ends)`` of ``messages`` framed (the codec's sequence number and timestamp advanced), or None."""
         classes = tuple([cls for cls, _ in messages])
         plan = self._plans.get(classes) if classes in self._plans else self._plan(classes)

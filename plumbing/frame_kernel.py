@@ -27,7 +27,7 @@ import numpy as np
 from plumbing import compiled
 
 __all__ = ["SHA256_K", "SHA256_H0", "frame_all", "framer", "new_work", "sha256_into", "warm_up", "KEY_BYTES",
-           "META_COLUMNS", "IDS", "scratch_bytes"]
+           "scratch_bytes"]
 
 KEY_BYTES = 32
 MAX_PAYLOAD = 255
@@ -52,10 +52,9 @@ SHA256_H0 = np.array([0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f
 
 _MASK32 = 0xFFFFFFFF
 
-# the kernel's one work array (int64): SHA-256 state, message schedule, constants, the key, the message buffer
-STATE, SCHEDULE, K_AT, H0_AT, KEY_AT, SCRATCH_AT = 0, 8, 72, 136, 144, 176
-META_COLUMNS = 5  # per message: payload offset, payload size, message id, CRC extra; out: where its frame ends
-IDS = 6           # sequence number of the first frame, system id, component id, signed (1/0), link id, timestamp
+# the kernel's one work array (int64): SHA-256 state, message schedule, constants, the message buffer (whose first
+# KEY_BYTES hold the signing key, put there once: a signature is SHA-256(key + frame))
+STATE, SCHEDULE, K_AT, H0_AT, SCRATCH_AT = 0, 8, 72, 136, 144
 
 
 def scratch_bytes() -> int:
@@ -69,7 +68,7 @@ def new_work(key: bytes | None) -> np.ndarray:
     work[K_AT:K_AT + 64] = SHA256_K
     work[H0_AT:H0_AT + 8] = SHA256_H0
     if key is not None:
-        work[KEY_AT:KEY_AT + KEY_BYTES] = np.frombuffer(key, dtype=np.uint8)
+        work[SCRATCH_AT:SCRATCH_AT + KEY_BYTES] = np.frombuffer(key, dtype=np.uint8)
     return work
 
 
@@ -141,7 +140,8 @@ def frame_all(payloads: Any, meta: Any, ids: Any, out: Any, work: Any) -> int:
     ``payloads``: the untrimmed payloads one after another (bytes). ``meta[i]``: offset, size, message id and CRC
     extra of message ``i``; its last column is set to where frame ``i`` ends in ``out``. ``ids``: sequence number
     of the first frame, system id, component id, signed (1 or 0), link id, signing timestamp of the first frame;
-    the sequence numbers and timestamps advance by one per frame. ``work``: :func:`new_work` (the key in it).
+    the sequence numbers and timestamps advance by one per frame. ``work``: :func:`new_work` (the key in its message
+    buffer).
     """
     seq, sysid, compid, signed, link_id, stamp = ids[0], ids[1], ids[2], ids[3], ids[4], ids[5]
     pos = 0
@@ -177,9 +177,7 @@ def frame_all(payloads: Any, meta: Any, ids: Any, out: Any, work: Any) -> int:
             for j in range(6):
                 out[pos + 1 + j] = (value >> (8 * j)) & 0xFF
             pos += 7
-            for j in range(KEY_BYTES):
-                work[SCRATCH_AT + j] = work[KEY_AT + j]
-            for j in range(start, pos):
+            for j in range(start, pos):  # after the key (new_work): padding never reaches back over it
                 work[SCRATCH_AT + KEY_BYTES + j - start] = out[j]
             sha256_into(work, KEY_BYTES + pos - start)
             for j in range(6):

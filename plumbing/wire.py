@@ -33,7 +33,6 @@ import operator
 import struct
 import time
 from collections import namedtuple
-from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import accumulate
 from typing import Any, Callable, Iterable
@@ -341,15 +340,14 @@ class Codec:
         if self._batch is None:
             self._batch = BatchFramer.for_codec(self)
 
-    def encode_packed(self, messages: list[tuple[type, tuple[Any, ...]]]) -> tuple[bytes, Sequence[int]]:
+    def encode_packed(self, messages: list[tuple[type, tuple[Any, ...]]]) -> tuple[bytes, list[int]]:
         """The frames of several messages as one byte string (one datagram's worth) and where each frame ends in
         it: the bytes of ``b"".join(encode_all(messages))``, framed in one compiled call when numba is there and
         the batch has at least PACKED_MIN_FRAMES messages (:mod:`plumbing.frame_kernel`,
         :class:`plumbing.frame_batch.BatchFramer`)."""
         if len(messages) >= PACKED_MIN_FRAMES:  # fewer: the interpreted path is the faster (WIR-24)
-            if self._batch is None:
-                self.prepare_packed()
-            packed = self._batch.encode(messages) if self._batch is not False else None
+            self.prepare_packed()
+            packed = self._batch.encode(messages) if self._batch else None  # False: no kernels here
             if packed is not None:
                 return packed
         frames = self.encode_all(messages)

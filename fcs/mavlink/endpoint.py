@@ -147,7 +147,7 @@ class MavSocket:
             self.send_bytes(data)
             return
         start = end = 0
-        for frame_end in list(ends):
+        for frame_end in ends:
             if end > start and frame_end - start > MAX_PACKED_BYTES:
                 self.send_bytes(data[start:end])
                 start = end
