@@ -175,3 +175,36 @@ def test_without_numba_the_packed_path_is_the_interpreted_one(monkeypatch) -> No
     frames = reference.encode_all(batch)
     assert data == b"".join(frames) and list(ends) == list(np.cumsum([len(f) for f in frames]))
     assert tx._batch is False
+
+
+@pytest.mark.parametrize("count", [3, 40, 90])  # below the kernel's threshold, one plan, over MAX_PLANNED_MESSAGES
+def test_a_batch_longer_than_a_datagram_is_split_at_frame_ends_greedily(count: int) -> None:
+    """fcs/mavlink/endpoint.py MavSocket.send_all on encode_packed's frame ends: every datagram at most
+    MAX_PACKED_BYTES, whole frames only, in order, and a datagram is cut only where the next frame would not fit."""
+    import socket
+
+    from fcs.mavlink.endpoint import MAX_PACKED_BYTES, MavSocket
+
+    rng = random.Random(count)
+    params = [(wire.mavlink2.MAVLink_param_value_message,
+               (f"P{k:03d}".encode(), rng.uniform(-1, 1), 9, count, k)) for k in range(count)]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as ground:
+        ground.bind(("127.0.0.1", 0))
+        ground.settimeout(5.0)
+        sender = MavSocket(f"udpout:127.0.0.1:{ground.getsockname()[1]}", key=KEY)
+        try:
+            sender.send_all(params)
+            datagrams, frames = [], []
+            rx = wire.Codec(255, 190, key=KEY)
+            while sum(len(f) for f in frames) < count:
+                data = ground.recv(65535)
+                datagrams.append(data)
+                frames.append(rx.parse(data))
+        finally:
+            sender.close()
+    assert [f.fields()[4] for chunk in frames for f in chunk] == list(range(count))  # every frame, in order
+    sizes = [len(d) for d in datagrams]
+    assert max(sizes) <= MAX_PACKED_BYTES
+    first_frames = [len(rx_frames[0].raw) for rx_frames in frames[1:]]
+    assert all(size + nxt > MAX_PACKED_BYTES for size, nxt in zip(sizes, first_frames))  # greedy: cut only when full
+    assert rx.rx.malformed == 0 and rx.rx.rejected_signing == 0
