@@ -199,7 +199,7 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             _watch(link, procs, acm, progress, settings.stall_timeout_s)
             # The plant ended after --duration: collect the telemetry of the last steps, then stop the FCS.
             last_step_s = acm.duration_s - STEP_S
-            link.wait_for(lambda: link.fcs_time_s >= last_step_s - 1e-6, 3.0)
+            link.wait_until(lambda: link.fcs_time_s >= last_step_s - 1e-6, 3.0)
             flight_wall_s = time.monotonic() - armed_wall
             LOG.info("launch to arm %.3f s; %d steps in %.3f s from arm (%.0f steps/s)", armed_wall - start_wall,
                      round(link.fcs_time_s / STEP_S) + 1, flight_wall_s,

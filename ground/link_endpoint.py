@@ -502,20 +502,6 @@ class LinkEndpoint(Closing):
             finally:
                 self._waiters -= 1
 
-    def wait_for(self, condition: Callable[[], bool], timeout_s: float) -> bool:
-        """Until ``condition`` (of what the receiver has handled) is true or ``timeout_s`` passes; its last value.
-        Unlike :meth:`wait_until` it looks again as each datagram is handled, not every 20 ms."""
-        deadline = time.monotonic() + timeout_s
-        with self._waiting():
-            while True:
-                self.raise_if_failed()
-                if condition():
-                    return True
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0 or self._sock is None:
-                    return False
-                self._cond.wait(min(remaining, DRAIN_PERIOD_S))
-
     def wait_fcs(self, timeout_s: float = 5.0) -> object:
         """Wait for a HEARTBEAT of the FCS (sysid 1, compid 1) that says it is ready: any system_status but
         MAV_STATE_BOOT (the FCS announces itself with BOOT while it starts, :mod:`fcs.heartbeat`).
@@ -554,15 +540,19 @@ class LinkEndpoint(Closing):
         raise LinkError(f"no FCS heartbeat on {self.address} within {timeout_s:g} s{booting}")
 
     def wait_until(self, condition: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
-        """Poll ``condition`` until true or ``timeout_s`` passes; return its last value."""
+        """Until ``condition`` (of what the receiver has handled) is true or ``timeout_s`` passes; its last value. It
+        is looked at again as the receiver hands each burst over (a waiter makes it wait on the socket, GND-10), and
+        at least every ``poll_s``; False at once once the link is closed."""
         deadline = time.monotonic() + timeout_s
-        while True:
-            self.raise_if_failed()
-            if condition():
-                return True
-            if time.monotonic() >= deadline:
-                return False
-            self._stop.wait(poll_s)
+        with self._waiting():
+            while True:
+                self.raise_if_failed()
+                if condition():
+                    return True
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or self._sock is None:
+                    return False
+                self._cond.wait(min(remaining, poll_s))
 
     # ------------------------------------------------------------------ sending
     def send(self, msg: object) -> None:

@@ -448,5 +448,5 @@ def test_a_waiter_is_handed_what_arrives_at_once(monkeypatch: pytest.MonkeyPatch
         assert link.wait_fcs(10.0).type == mavlink2.MAV_TYPE_VTOL_TILTROTOR
         assert link.param_read("CA_IMAX").value == 10.0
         fake.telemetry(7)
-        assert link.wait_for(lambda: link.fcs_time_s >= 0.07 - 1e-9, 10.0)
-        assert not link.wait_for(lambda: False, 0.05)
+        assert link.wait_until(lambda: link.fcs_time_s >= 0.07 - 1e-9, 10.0)
+        assert not link.wait_until(lambda: False, 0.05)
