@@ -26,6 +26,7 @@ __all__ = ["BatchFramer", "MAX_PLANNED_MESSAGES", "MAX_PLANS"]
 
 MAX_PLANS = 64
 MAX_PLANNED_MESSAGES = 32  # longer batches (a parameter list's answer: one-offs) are not planned
+_UNPLANNED = object()  # a sequence not seen yet (None in the cache: seen, left to the interpreted path)
 
 
 class _Plan:
@@ -90,7 +91,9 @@ class BatchFramer:
     def encode(self, messages: list[tuple[type, tuple[Any, ...]]]) -> tuple[bytes, list[int]] | None:
         """``(bytes, ends)`` of ``messages`` framed (the codec's sequence number and timestamp advanced), or None."""
         classes = tuple([cls for cls, _ in messages])
-        plan = self._plans.get(classes) if classes in self._plans else self._plan(classes)
+        plan = self._plans.get(classes, _UNPLANNED)
+        if plan is _UNPLANNED:
+            plan = self._plan(classes)
         if plan is None:
             return None
         plan.pack_all(messages)
