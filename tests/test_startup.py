@@ -4,6 +4,8 @@ collector's reach, what the loop makes afterwards is still collected, and the st
 from __future__ import annotations
 
 import gc
+import subprocess
+import sys
 import time
 import weakref
 from collections.abc import Iterator
@@ -11,6 +13,7 @@ from collections.abc import Iterator
 import pytest
 
 from plumbing import startup
+from tests.paths import REPO
 
 
 class _Node:
@@ -42,10 +45,12 @@ def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected
     tracked_before = len(gc.get_objects())
     started = startup.finish()
     assert gc.isenabled()
-    # Everything tracked then is frozen: the count within 1 % of the one just before (another thread of the process,
-    # e.g. a pytest-xdist worker's channel, may free or make a few objects in between), and every long-lived one
-    assert started.frozen_objects == gc.get_freeze_count() >= len(long_lived)
+    # Everything tracked then is frozen, every long-lived one among them; the count within 1 % of the one just
+    # before and of the freeze's own (another thread of this process, a pytest-xdist worker's channel, may free or
+    # make a few objects in between: the exact count is held in a process of one thread, the test below)
+    assert started.frozen_objects >= len(long_lived) and gc.get_freeze_count() >= len(long_lived)
     assert abs(started.frozen_objects - tracked_before) <= tracked_before // 100
+    assert abs(started.frozen_objects - gc.get_freeze_count()) <= tracked_before // 100
     # A full collection now traverses none of them: the collector's generations hold only what came after.
     reachable = {id(o) for o in gc.get_objects()}
     assert not any(id(node) in reachable for node in long_lived)
@@ -62,6 +67,26 @@ def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected
     assert report["frozen_objects"] == started.frozen_objects and report["cpu_s"] == started.cpu_s
     # At exit the collector tracks only the few objects made since the freeze (this test's), not the start-up's.
     assert 0 < report["tracked_objects_at_exit"] < started.frozen_objects / 100
+
+
+def test_the_frozen_count_is_the_freezes_own_in_a_process_of_one_thread() -> None:
+    """finish() counts what it freezes before the freeze (the count after walks a warm start server's whole permanent
+    generation): with no other thread to make or free objects in between, it is gc.get_freeze_count() exactly, and
+    exactly what was tracked just before."""
+
+    script = (
+        "import gc\n"
+        "from plumbing import startup\n"
+        "keep = [[k] for k in range(5000)]\n"
+        "gc.collect(); gc.disable()\n"
+        "tracked = len(gc.get_objects())\n"
+        "started = startup.finish()\n"
+        "print(started.frozen_objects, gc.get_freeze_count(), tracked)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    frozen, freeze_count, tracked = map(int, done.stdout.split())
+    assert frozen == freeze_count == tracked >= 5000
 
 
 def test_no_collection_runs_while_the_start_up_is_paused_and_the_loop_has_the_collector(frozen_world: None) -> None:
