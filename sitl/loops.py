@@ -207,7 +207,7 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
 
     Each step k: apply failures due at t_k; send the state of step k; wait for the answer, re-sending the
     same state after the :class:`ResendTimer`'s timeout (a few ms on loopback, backing off up to
-    ``resend_timeout_s``); apply failures that arrived meanwhile with an effect
+    ``resend_timeout_s``; the first state, until the arm's answer, every initial timeout); apply failures that arrived meanwhile with an effect
     time <= t_k (NaN or past: at once); integrate one 10 ms step with the command held. Simulation time
     starts with the first answer (the FCS answers only once armed). Ends after ``duration_s`` of simulated
     time or when ``stop`` is set (between steps or while waiting). Step k's truth-log row is written right after
@@ -247,7 +247,9 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
                 if trace is not None:
                     trace.mark(RESENT)
                 attempt += 1
-                deadline_s = now_s + timer.timeout_s(attempt)
+                # before the first answer (the FCS answers once armed) no back-off: an FCS that starts after the
+                # plant hears it within the initial RTO, and its arm gate opens (docs/decisions/wire.md WIR-16)
+                deadline_s = now_s + timer.timeout_s(attempt if step > 0 else 0)
                 continue
             endpoint.poll(min(deadline_s - now_s, WAIT_SLICE_S))
         if trace is not None:

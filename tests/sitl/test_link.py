@@ -564,6 +564,42 @@ def test_resend_timer_follows_the_round_trip_and_backs_off() -> None:
     assert timer.timeout_s(10) == 0.2  # a silent FCS is asked every 0.2 s at most
 
 
+class _SilentAtOneStep(ScriptedTransport):
+    """The scripted FCS, silent at the first send of one step's state until the clock reaches ``until_s``."""
+
+    def __init__(self, clock: FakeClock, controls: list[float], time_usec: int, silent_s: float) -> None:
+        super().__init__(clock, controls, rtt_s=0.0004)
+        self._peek = mavlink2.MAVLink(None)
+        self.time_usec, self.silent_s, self.until_s = time_usec, silent_s, None
+
+    def send(self, data: bytes) -> None:
+        if self.until_s is None and any(m.get_type() == "ODOMETRY" and m.time_usec == self.time_usec
+                                        for m in self._peek.parse_buffer(data) or []):
+            self.until_s = self._clock.t_s + self.silent_s
+            self.silent_until_s = self.until_s
+        super().send(data)
+
+
+@pytest.mark.parametrize("silent_step", [0, 5])
+def test_lockstep_resends_without_back_off_only_before_the_first_answer(
+        paper_vehicle: PlantVehicle, trim_u: np.ndarray, silent_step: int) -> None:
+    """Before the first answer (the FCS answers once armed) the state is re-sent every initial RTO (20 ms): an FCS
+    started after the plant hears it that soon. A silence in flight still backs off (1 ms doubling)."""
+    u_min, u_max = np.array(paper_vehicle.u_min), np.array(paper_vehicle.u_max)
+    clock = FakeClock()
+    connection = _SilentAtOneStep(clock, list(normalise(trim_u, u_min, u_max)), silent_step * STEP_USEC, 0.15)
+    counters = run_in_process(paper_vehicle, connection, clock, LoopSettings(u_min, u_max, trim_u.copy(),
+                                                                             duration_s=0.1))
+    assert counters.steps == 10
+    gaps = np.diff(connection.resend_clock_s)
+    if silent_step == 0:
+        assert counters.resends == 8  # at 20, 40, ..., 160 ms, the last one after the silence: answered
+        np.testing.assert_allclose(gaps, 0.02)
+    else:
+        assert counters.resends >= 5
+        np.testing.assert_allclose(gaps[1:] / gaps[:-1], 2.0)  # 1, 2, 4, ... ms
+
+
 def _lossy_run(vehicle: PlantVehicle, trim_u: np.ndarray, seed: int) -> tuple[LinkCounters, float]:
     from sitl.transport import LossyTransport
 
