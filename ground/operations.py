@@ -162,7 +162,7 @@ FORCE_DISARM_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 forcing a di
 
 
 def arm(link: GroundLink, armed: bool = True, *, force: bool = False, busy_timeout_s: float = 5.0,
-        busy_retry_s: float = 0.1) -> None:
+        busy_retry_s: float = 0.02) -> None:
     """MAV_CMD_COMPONENT_ARM_DISARM, acknowledged (in lockstep, simulation time starts at arm).
 
     The FCS refuses a disarm while armed (the vehicle is airborne) unless ``force``: it then ramps the thrusts to

@@ -37,6 +37,7 @@ class Script:
     initial_queued: int = 0
     hold_immediate: bool = False   # queue at-once setpoints for the next control step (a lockstep FCS not armed)
     plant_after_requests: int | None = 0  # SYS_STATUS requests answered "no plant" before it is heard (None: all)
+    arm_rejections: int = 0  # arms answered TEMPORARILY_REJECTED first (the FCS has not heard the plant yet)
 
 
 class FakeFcs:
@@ -63,6 +64,7 @@ class FakeFcs:
         self._k = 0
         self._drop_setpoints = self.script.drop_setpoints
         self._drop_acks = self.script.drop_acks
+        self._arm_rejections = self.script.arm_rejections
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
         self._lock = threading.Lock()
@@ -191,6 +193,9 @@ class FakeFcs:
                 return
             results = self.script.results
             result = results[msg.command] if msg.command in results else mavlink2.MAV_RESULT_ACCEPTED
+            if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 1.0 and self._arm_rejections:
+                self._arm_rejections -= 1
+                result = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
             if (msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0.0 and self.armed
                     and msg.param2 != 21196.0):  # as the FCS: no disarm in flight unless forced
                 self.send(mavlink2.MAVLink_statustext_message(4, b"disarm refused: armed in flight"))

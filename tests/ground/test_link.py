@@ -89,6 +89,21 @@ def test_command_retries_until_acknowledged() -> None:
         assert [m.confirmation for m in arms] == [0, 1, 2]  # two lost acks, answered on the third attempt
 
 
+def test_arm_asks_again_while_the_fcs_has_not_heard_the_plant() -> None:
+    port = free_udp_port()
+    with GroundLink(port=port) as link, FakeFcs(port, Script(arm_rejections=3)) as fake:
+        link.wait_fcs(2.0)
+        arm(link)
+        assert fake.armed
+        arms = [m for m in fake.commands if m.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert len(arms) == 4  # three TEMPORARILY_REJECTED, then accepted
+    with GroundLink(port=port) as link, FakeFcs(port, Script(arm_rejections=1000)) as fake:
+        link.wait_fcs(2.0)
+        with pytest.raises(LinkError, match="arm"):
+            arm(link, busy_timeout_s=0.2, busy_retry_s=0.05)
+        assert not fake.armed and any(m.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM for m in fake.commands)
+
+
 def test_command_without_ack_and_refused_command() -> None:
     port = free_udp_port()
     script = Script(drop_acks=100, results={mavlink2.MAV_CMD_INJECT_FAILURE: mavlink2.MAV_RESULT_UNSUPPORTED})
