@@ -41,9 +41,11 @@ class StartUp:
 
     def as_dict(self) -> dict[str, float | int]:
         """The ``start_up`` entry of the ``--stats`` file, written at exit: also how many objects the collector
-        tracks then (what a full collection at the end of the run traverses, the frozen ones not counted)."""
+        tracks then (what a full collection at the end of the run traverses, the frozen ones not counted) and the
+        process's CPU seconds so far (``cpu_at_exit_s``: the start-up's, the loop's and its end's)."""
+        usage = resource.getrusage(resource.RUSAGE_SELF)
         return {"cpu_s": self.cpu_s, "frozen_objects": self.frozen_objects, "collections": self.collections,
-                "tracked_objects_at_exit": len(gc.get_objects())}
+                "tracked_objects_at_exit": len(gc.get_objects()), "cpu_at_exit_s": usage.ru_utime + usage.ru_stime}
 
 
 _collections_before = 0  # collections run when paused() was last entered

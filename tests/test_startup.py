@@ -65,6 +65,7 @@ def test_finish_freezes_what_lives_then_and_the_loops_cycles_are_still_collected
     assert 0.0 < started.cpu_s <= time.process_time() + 0.02  # rusage and process_time tick differently
     report = started.as_dict()
     assert report["frozen_objects"] == started.frozen_objects and report["cpu_s"] == started.cpu_s
+    assert started.cpu_s <= report["cpu_at_exit_s"] <= time.process_time() + 0.02  # the whole run's, so far
     # At exit the collector tracks only the few objects made since the freeze (this test's), not the start-up's.
     assert 0 < report["tracked_objects_at_exit"] < started.frozen_objects / 100
 

@@ -10,6 +10,11 @@ started cold (fresh processes) or forked by a warm start server (plumbing/warm_s
 "launch to arm" (wall, from the start of the launch to the arm command's answer) and its flight time (wall, from
 arm to the last step's telemetry) are ``FlightRecord.arm_wall_s`` and ``flight_wall_s``.
 
+Printed per campaign: its wall time, the CPU seconds of every process it started (``RUSAGE_CHILDREN``: the
+campaign, its warm start server, the runs and their plants and FCSs) and their share of the machine's cores
+(near 100 %: the campaign is bound by CPU, and its wall by what all its processes spend, not by waiting), and a
+run's median FCS and plant CPU (``cpu_at_exit_s`` of their ``--stats``).
+
 Printed: the overhead ratio = campaign wall x workers / (runs x one run's median flight time), warm and cold, and
 their ratio (target <= 3; 7.7 on 89cef61, quiet machine); launch to arm, cold and warm (target <= 0.3 s warm).
 Medians throughout. On a loaded machine the absolute figures move with the load; the warm/cold ratio measured
@@ -23,11 +28,13 @@ from __future__ import annotations
 import argparse
 import io
 import os
+import resource
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -53,15 +60,33 @@ N_RUNS = 16
 WORKERS = 2
 
 
-def fly_campaign(campaign: Path, out: Path, warm: bool) -> float:
-    """Wall seconds of the whole campaign (every run must fly to its end)."""
+@dataclass(frozen=True)
+class CampaignCost:
+    """One campaign: its wall seconds, the CPU seconds of it and every process it started (reaped: the runs and
+    their plants and FCSs too), and per run the median CPU of its FCS and its plant (their ``--stats``)."""
+
+    wall_s: float
+    cpu_s: float
+    fcs_cpu_s: float
+    plant_cpu_s: float
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def fly_campaign(campaign: Path, out: Path, warm: bool) -> CampaignCost:
+    """What the whole campaign cost (every run must fly to its end)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
     argv = [sys.executable, "-m", "ground.sim", "campaign", str(campaign), "--out", str(out), "--workers",
             str(WORKERS), "--keep", "none", "--no-progress"] + ([] if warm else ["--cold-start"])
+    cpu_before_s = _children_cpu_s()
     start = time.monotonic()
     result = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True)
     wall_s = time.monotonic() - start
+    cpu_s = _children_cpu_s() - cpu_before_s
     table = out / "results.parquet"
     frame = pd.read_parquet(table) if table.is_file() else pd.DataFrame({"status": []})
     # A missed final target under mismatch (check_failed, exit 3) is a result; every run must have flown.
@@ -69,7 +94,8 @@ def fly_campaign(campaign: Path, out: Path, warm: bool) -> float:
     if result.returncode not in (0, 3) or len(frame) != N_RUNS or not flown.all():
         raise SystemExit(f"campaign ({'warm' if warm else 'cold'}) did not fly {N_RUNS} runs to their end "
                          f"(exit {result.returncode}):\n{result.stderr[-3000:]}")
-    return wall_s
+    fcs, plant = (f"summary.run.{name}.start_up.cpu_at_exit_s" for name in ("fcs_links", "plant_link"))
+    return CampaignCost(wall_s, cpu_s, float(frame[fcs].median()), float(frame[plant].median()))
 
 
 def fly_single(out: Path, server: object | None) -> tuple[float, float]:
@@ -116,11 +142,14 @@ def main() -> int:
                 flight[warm].append(f)
                 print(f"  one run, {'warm' if warm else 'cold'}: launch to arm {a:.3f} s, flight {f:.3f} s")
     walls: dict[bool, list[float]] = {True: [], False: []}
+    cores = os.cpu_count() or 1
     for k in range(args.repeats):
         for warm in ((True, False) if k % 2 == 0 else (False, True)):
-            wall_s = fly_campaign(campaign, base / f"campaign_{k}_{'warm' if warm else 'cold'}", warm)
-            walls[warm].append(wall_s)
-            print(f"  {N_RUNS}-run campaign, {WORKERS} workers, {'warm' if warm else 'cold'}: {wall_s:.1f} s")
+            cost = fly_campaign(campaign, base / f"campaign_{k}_{'warm' if warm else 'cold'}", warm)
+            walls[warm].append(cost.wall_s)
+            print(f"  {N_RUNS}-run campaign, {WORKERS} workers, {'warm' if warm else 'cold'}: {cost.wall_s:.1f} s; "
+                  f"CPU of all its processes {cost.cpu_s:.1f} s ({cost.cpu_s / (cores * cost.wall_s):.0%} of "
+                  f"{cores} cores), a run's FCS {cost.fcs_cpu_s:.3f} s and plant {cost.plant_cpu_s:.3f} s (median)")
     one_flight = statistics.median(flight[True] + flight[False])
     print(f"one run's flight (arm to last step), median of {len(flight[True]) + len(flight[False])}: "
           f"{one_flight:.3f} s (warm {statistics.median(flight[True]):.3f}, "

@@ -105,6 +105,7 @@ def test_both_processes_froze_their_start_up_before_the_loop(lossless: FlightRec
         started = lossless.process_links[name]["start_up"]
         assert started["cpu_s"] > 0.0 and started["collections"] == 0, (name, started)
         assert 0 < started["tracked_objects_at_exit"] * 20 < started["frozen_objects"], (name, started)
+        assert started["cpu_at_exit_s"] > started["cpu_s"], (name, started)  # the flight's CPU on top
 
 
 def test_two_speeds_identical_commands_on_the_interpreted_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
