@@ -21,7 +21,10 @@ through:
     a 9 ms ``time.sleep`` (a real-time FCS between ticks: the machine runs other work meanwhile);
 ``spin 9 ms``
     9 ms of busy-waiting on ``perf_counter`` (nothing else of this process runs); the steps whose spin ran on a
-    CPU for at least 95 % of its wall time (the thread not preempted while it waited) are also shown apart.
+    CPU for at least 95 % of its wall time (the thread not preempted while it waited) are also shown apart;
+``compiled spin 9 ms``
+    a numba loop of integer arithmetic calibrated to 9 ms: no interpreter code and no memory touched while it
+    waits, so what the step then pays is not what the wait itself ran over the step's code and data.
 
 Each step is timed in wall time (``perf_counter_ns``) and in this thread's CPU time (``thread_time_ns``: the time
 it was preempted is not in it). The table gives, per wait, the median and p99 of both and the medians as multiples
@@ -33,6 +36,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -57,16 +61,41 @@ def _spin(seconds: float) -> None:
         pass
 
 
+def _compiled_spinner(seconds: float) -> Callable[[], None] | None:
+    """A compiled busy loop of about ``seconds`` (calibrated here), or None without numba."""
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    @numba.njit(cache=False)
+    def busy(n):  # type: ignore[no-untyped-def]
+        s = 0
+        for i in range(n):
+            s = (s * 31 + i) % 1000003  # a dependency chain: no closed form, nothing in memory
+        return s
+
+    busy(10)
+    calibration = 2_000_000
+    start = time.perf_counter()
+    busy(calibration)
+    n = max(1, int(calibration * seconds / (time.perf_counter() - start)))
+    return lambda: None if busy(n) < 0 else None
+
+
 BLOCK, SETTLE = 20, 4  # steps per block of one wait; the first steps of a block not counted (the wait before changed)
 WAITS = (("none", lambda: None), ("sleep 0.2 ms", lambda: time.sleep(0.0002)),
          ("sleep 1 ms", lambda: time.sleep(0.001)), ("sleep 3 ms", lambda: time.sleep(0.003)),
          ("sleep 9 ms", lambda: time.sleep(0.009)), ("spin 9 ms", lambda: _spin(0.009)))
+SPIN = len(WAITS) - 1  # the perf_counter spin's index (its steps kept on the CPU are shown apart)
 
 
 def fly(method: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Fly ``steps`` closed-loop steps, the wait before each step cycling through :data:`WAITS` block by block
-    (:data:`BLOCK` steps each); wait name -> (wall us, CPU us) of its steps (the first 100 steps dropped, and the
-    first :data:`SETTLE` of each block)."""
+    """Fly ``steps`` closed-loop steps, the wait before each step cycling through :data:`WAITS` (and the compiled
+    spin, with numba) block by block (:data:`BLOCK` steps each); wait name -> (wall us, CPU us) of its steps (the
+    first 100 steps dropped, and the first :data:`SETTLE` of each block)."""
+    spinner = _compiled_spinner(0.009)
+    waits = WAITS + ((("compiled spin 9 ms", spinner),) if spinner is not None else ())
     app = FlightControlApp(load_vehicle(PAPER), load_fcs(REPO / "configs" / "fcs.toml"), method=method, armed=True,
                            estimator="truth")
     plant = Plant(load_plant_vehicle(PAPER))
@@ -74,11 +103,11 @@ def fly(method: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     wall = np.empty(steps)
     cpu = np.empty(steps)
     on_cpu = np.empty(steps)  # the share of the wait this thread spent on a CPU
-    mode = (np.arange(steps) // BLOCK) % len(WAITS)
+    mode = (np.arange(steps) // BLOCK) % len(waits)
     for k in range(steps):
         state = PlantState(k * 10_000, plant.state.copy(), plant.actuator_position.copy())
         w_c0, w_t0 = time.thread_time_ns(), time.perf_counter_ns()
-        WAITS[mode[k]][1]()
+        waits[mode[k]][1]()
         c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         on_cpu[k] = (c0 - w_c0) / max(t0 - w_t0, 1)
         out = app.step(state, k * 0.01)
@@ -90,8 +119,8 @@ def fly(method: str, steps: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         plant.step(np.array(out.command_u), 0.01)
     kept = np.arange(steps)
     kept = kept[(kept >= 100) & (kept % BLOCK >= SETTLE)]
-    out = {name: (wall[kept[mode[kept] == i]], cpu[kept[mode[kept] == i]]) for i, (name, _) in enumerate(WAITS)}
-    spun = kept[(mode[kept] == len(WAITS) - 1) & (on_cpu[kept] >= 0.95)]
+    out = {name: (wall[kept[mode[kept] == i]], cpu[kept[mode[kept] == i]]) for i, (name, _) in enumerate(waits)}
+    spun = kept[(mode[kept] == SPIN) & (on_cpu[kept] >= 0.95)]
     out[f"spin 9 ms, kept on CPU ({len(spun)})"] = (wall[spun], cpu[spun])
     return out
 
