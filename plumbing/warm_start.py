@@ -167,7 +167,7 @@ def launch(socket_path: str | Path, argv: Sequence[str], *, cwd: str | Path | No
     stderr = stdout if stderr == subprocess.STDOUT else (2 if stderr is None else stderr)
     request = {"module": module, "argv": list(argv[3:]), "cwd": str(cwd) if cwd is not None else os.getcwd(),
                "env": dict(os.environ if env is None else env), "targets": [0, 1, 2, *pass_fds],
-               "die_with_server": die_with_server}
+               "die_with_server": die_with_server, "affinity": sorted(os.sched_getaffinity(0))}
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     try:
         try:
@@ -413,6 +413,7 @@ def _child(request: dict, fds: list[int], targets: list[int], server_pid: int) -
             if os.getppid() != server_pid:  # the server died before the prctl
                 os._exit(128 + signal.SIGTERM)
         _take_descriptors(fds, targets)
+        _inherit_affinity(request.get("affinity"))
         _fresh_interpreter_state()
         os.chdir(request["cwd"])
         os.environ.clear()
@@ -425,6 +426,17 @@ def _child(request: dict, fds: list[int], targets: list[int], server_pid: int) -
         finally:
             os._exit(1)
     os._exit(code)
+
+
+def _inherit_affinity(cores: list[int] | None) -> None:
+    """The launcher's CPU affinity (the calling thread's, as a fork and exec of it would have), not the server's;
+    a mask the kernel refuses (cores gone since) leaves the server's."""
+    if cores is None or set(cores) == os.sched_getaffinity(0):
+        return
+    try:
+        os.sched_setaffinity(0, [int(c) for c in cores])
+    except (OSError, ValueError):
+        pass
 
 
 def _take_descriptors(fds: list[int], targets: list[int]) -> None:

@@ -30,6 +30,8 @@ if what == "fd":
     os.write(int(sys.argv[2]), b"through the passed descriptor")
 if what == "block":
     os.read(0, 1)  # until stdin's writer is gone, or a signal
+if what == "affinity":
+    print("affinity", sorted(os.sched_getaffinity(0)), flush=True)
 '''
 
 
@@ -93,6 +95,29 @@ def test_a_preloaded_submodule_runs_as_main_without_runpys_warning(server: warm_
     assert child.wait(timeout=30) == 0
     text = log.read_text()
     assert "tool ran as main" in text and "RuntimeWarning" not in text, text
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
+def test_a_child_runs_on_its_launchers_cores_as_a_fresh_process_would(server: warm_start.WarmServer,
+                                                                       tmp_path: Path) -> None:
+    """The child's CPU affinity is the launching thread's (a fork and exec of it inherits that), not the server's:
+    the lockstep pinning rule reads it (docs/decisions/timing.md TIM-4), so a warm and a cold run decide alike."""
+    one = min(os.sched_getaffinity(0))
+    found: dict[str, str] = {}
+
+    def launch_pinned() -> None:  # a thread of its own: the pin is the thread's, this process keeps its cores
+        os.sched_setaffinity(0, {one})
+        child, log = _launch(server, tmp_path, "affinity")
+        child.wait(timeout=30)
+        found["pinned"] = log.read_text()
+
+    thread = threading.Thread(target=launch_pinned)
+    thread.start()
+    thread.join(60)
+    assert f"affinity [{one}]" in found["pinned"], found
+    child, log = _launch(server, tmp_path, "affinity")
+    assert child.wait(timeout=30) == 0
+    assert f"affinity {sorted(os.sched_getaffinity(0))}" in log.read_text()
 
 
 def test_uncaught_exception_is_exit_1_with_its_traceback(server: warm_start.WarmServer, tmp_path: Path) -> None:
