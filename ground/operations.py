@@ -167,7 +167,8 @@ def arm(link: GroundLink, armed: bool = True, *, force: bool = False, busy_timeo
 
     The FCS refuses a disarm while armed (the vehicle is airborne) unless ``force``: it then ramps the thrusts to
     0 at their rate limits before it disarms. It refuses an arm for now (TEMPORARILY_REJECTED) while it has heard no
-    plant (just after start-up, or a plant with another key): that is retried every ``busy_retry_s`` for up to
+    plant (just after start-up, or a plant with another key): that is retried every ``busy_retry_s`` (as often as a
+    waiting lockstep plant re-sends its first state, docs/decisions/wire.md WIR-26) for up to
     ``busy_timeout_s``, then raised with the FCS's reason.
     """
     params = (1.0,) if armed else (0.0, FORCE_DISARM_MAGIC if force else 0.0)

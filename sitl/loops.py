@@ -248,7 +248,7 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
                     trace.mark(RESENT)
                 attempt += 1
                 # before the first answer (the FCS answers once armed) no back-off: an FCS that starts after the
-                # plant hears it within the initial RTO, and its arm gate opens (docs/decisions/wire.md WIR-16)
+                # plant hears it within the initial RTO, and its arm gate opens (docs/decisions/wire.md WIR-26)
                 deadline_s = now_s + timer.timeout_s(attempt if step > 0 else 0)
                 continue
             endpoint.poll(min(deadline_s - now_s, WAIT_SLICE_S))
