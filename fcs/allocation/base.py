@@ -27,7 +27,6 @@ from __future__ import annotations
 import logging
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -37,6 +36,7 @@ from fcs.allocation.kernels import BOUND_TOL
 from fcs.allocation.priority import channel_order, solve_strict
 from fcs.allocation.wls import solve_wls
 from fcs.config import AllocationSettings, FcsConfig, VehicleConfig
+from fcs.records import record
 
 __all__ = ["AllocationResult", "Allocator", "Proposal", "Sample", "Solved", "BOUND_TOL"]
 
@@ -56,7 +56,7 @@ def _frozen(array: np.ndarray, dtype: type | None = None) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True, eq=False)
+@record
 class AllocationResult:
     """One allocation (docs/architecture.md §3). Arrays are read-only copies.
 

@@ -27,7 +27,6 @@ import enum
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from types import MappingProxyType
 from typing import NamedTuple
 
@@ -61,6 +60,7 @@ from fcs.control.shaping import (
     velocity_targets,
     x_ramp,
 )
+from fcs.records import record
 
 __all__ = ["ControlMode", "ControlOutput", "FlightController", "GAIN_NAMES"]
 
@@ -92,7 +92,7 @@ class ControlMode(enum.IntEnum):
     VELOCITY = 1
 
 
-@dataclass(frozen=True, eq=False)
+@record
 class ControlOutput:
     """One control step's result. Arrays are read-only.
 

@@ -22,6 +22,7 @@ from fcs.faults import to_int32
 from fcs.mavlink.heartbeat import heartbeat_values
 from plumbing.dialect import ParamValue, mavlink2
 from fcs.mavlink.services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
+from fcs.records import record
 
 if TYPE_CHECKING:
     from fcs.allocation import AllocationResult
@@ -109,7 +110,7 @@ class PlantCommand:
 GroundMessage = Union[StatusText, CommandAck, ParamValue]
 
 
-@dataclass(frozen=True, eq=False)
+@record
 class StepRecord:
     """Everything telemetry needs about one control step (arrays read-only or copies).
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -11,12 +10,13 @@ from fcs.allocation import AllocationResult
 from fcs.control import ControlMode, ControlOutput
 from fcs.estimation import Estimate
 from fcs.mavlink.telemetry import StepRecord
+from fcs.records import record
 from fcs.step.context import StepContext
 
 __all__ = ["StepOutput", "Recorder", "frozen"]
 
 
-@dataclass(frozen=True, eq=False)
+@record
 class StepOutput:
     """The answer of one control step."""
 
