@@ -27,13 +27,9 @@ class _Probe:
     e: tuple[int, ...] = ()
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class _Oracle:
-    a: np.ndarray
-    b: int
-    c: str = "c"
-    d: float = math.inf
-    e: tuple[int, ...] = ()
+_Oracle = dataclasses.make_dataclass(  # the plain frozen dataclass of the same fields: what a record must equal
+    "_Oracle", [(f.name, f.type, f.default) if f.default is not dataclasses.MISSING else (f.name, f.type)
+                for f in dataclasses.fields(_Probe)], frozen=True, eq=False)
 
 
 @pytest.mark.parametrize("args, kwargs", [

@@ -79,24 +79,24 @@ def test_refused_param_set_names_the_kept_value_and_reason() -> None:
             link.param_set("CA_GAMMA", math.nan)
 
 
-def test_command_retries_until_acknowledged() -> None:
+def _arm_commands(script: Script) -> list[object]:
+    """Arm a fake FCS that follows ``script`` (armed at the end); the ARM_DISARM commands it received."""
     port = free_udp_port()
-    with GroundLink(port=port) as link, FakeFcs(port, Script(drop_acks=2)) as fake:
+    with GroundLink(port=port) as link, FakeFcs(port, script) as fake:
         link.wait_fcs(2.0)
         arm(link)
         assert fake.armed
-        arms = [m for m in fake.commands if m.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM]
-        assert [m.confirmation for m in arms] == [0, 1, 2]  # two lost acks, answered on the third attempt
+        return [m for m in fake.commands if m.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM]
+
+
+def test_command_retries_until_acknowledged() -> None:
+    arms = _arm_commands(Script(drop_acks=2))
+    assert [m.confirmation for m in arms] == [0, 1, 2]  # two lost acks, answered on the third attempt
 
 
 def test_arm_asks_again_while_the_fcs_has_not_heard_the_plant() -> None:
+    assert len(_arm_commands(Script(arm_rejections=3))) == 4  # three TEMPORARILY_REJECTED, then accepted
     port = free_udp_port()
-    with GroundLink(port=port) as link, FakeFcs(port, Script(arm_rejections=3)) as fake:
-        link.wait_fcs(2.0)
-        arm(link)
-        assert fake.armed
-        arms = [m for m in fake.commands if m.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM]
-        assert len(arms) == 4  # three TEMPORARILY_REJECTED, then accepted
     with GroundLink(port=port) as link, FakeFcs(port, Script(arm_rejections=1000)) as fake:
         link.wait_fcs(2.0)
         with pytest.raises(LinkError, match="arm"):
