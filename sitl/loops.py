@@ -207,11 +207,12 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
 
     Each step k: apply failures due at t_k; send the state of step k; wait for the answer, re-sending the
     same state after the :class:`ResendTimer`'s timeout (a few ms on loopback, backing off up to
-    ``resend_timeout_s``; the first state, until the arm's answer, every initial timeout); apply failures that arrived meanwhile with an effect
-    time <= t_k (NaN or past: at once); integrate one 10 ms step with the command held. Simulation time
-    starts with the first answer (the FCS answers only once armed). Ends after ``duration_s`` of simulated
-    time or when ``stop`` is set (between steps or while waiting). Step k's truth-log row is written right after
-    the state of step k + 1 has been sent (while the FCS computes; at the end for the last step).
+    ``resend_timeout_s``; the first state, until the arm's answer, every initial timeout); apply failures that
+    arrived meanwhile with an effect time <= t_k (NaN or past: at once); integrate one 10 ms step with the command
+    held. Simulation time starts with the first answer (the FCS answers only once armed). Ends after
+    ``duration_s`` of simulated time or when ``stop`` is set (between steps or while waiting). Step k's truth-log
+    row is written right after the state of step k + 1 has been sent (while the FCS computes; at the end for the
+    last step).
     """
     counters = endpoint.counters
     total_steps = settings.total_steps
