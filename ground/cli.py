@@ -58,11 +58,23 @@ class InterruptFlag:
 
     def __init__(self) -> None:
         self.name: str | None = None
+        self.deferring = False
 
     def check(self) -> None:
         """Raise :class:`Interrupted` if a signal was received (whether or not its own raise got through)."""
         if self.name is not None:
             raise Interrupted(self.name)
+
+    @contextlib.contextmanager
+    def deferred(self) -> Iterator[None]:
+        """A block that a signal does not cut short: one received inside it is raised when the block ends (what
+        must be done whole, or not at all, such as a campaign's row with its files)."""
+        self.deferring = True
+        try:
+            yield
+        finally:
+            self.deferring = False
+        self.check()
 
 
 @contextlib.contextmanager
@@ -76,7 +88,8 @@ def signals_interrupt() -> Iterator[InterruptFlag]:
 
     def handler(signum: int, frame: FrameType | None) -> None:
         received.name = signal.Signals(signum).name
-        raise Interrupted(received.name)
+        if not received.deferring:
+            raise Interrupted(received.name)
 
     previous = {}
     if threading.current_thread() is threading.main_thread():

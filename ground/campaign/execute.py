@@ -194,8 +194,9 @@ def _fly(client: "distributed.Client", to_fly: list[PlannedRun], out_dir: Path, 
             except Exception as exc:  # noqa: BLE001 - a lost worker or a task error is this run's failure
                 result, error = None, f"the task failed on its worker: {type(exc).__name__}: {exc}"
             row = make_row(run, result, error=error)
-            rows[run.run_id] = row
-            _store(out_dir, run, row, result)
+            with received.deferred():  # the table never holds a row whose runs/RUN_ID/ files are not all written
+                rows[run.run_id] = row
+                _store(out_dir, run, row, result)
             if time.monotonic() - flushed >= TABLE_EVERY_S:  # the rows are on disk already; the table follows
                 flush()
                 flushed = time.monotonic()
