@@ -21,17 +21,13 @@ $(STAMP): pyproject.toml | $(BIN)/python
 # The compiled kernels are loaded (compiled, when a source changed since the last build) before the processes
 # start: a cold numba cache costs the first FCS many seconds of CPU (docs/performance.md, "Start-up").
 # The packages' bytecode is written here too: where PYTHONDONTWRITEBYTECODE is set, Python never writes it, and every
-# process would compile its sources again at start-up (docs/decisions/build.md BLD-2).
+# process would compile its sources again at start-up (docs/decisions/build.md BLD-2). What is loaded is the warm
+# start server's list (ground/launch.py WARM_PRELOAD), so a kernel is named in one place.
 kernels: $(STAMP)
 	$(BIN)/python -m compileall -q plumbing fcs sitl ground tools
-	$(BIN)/python -c 'from fcs.allocation import wls, kernels, linearised, seqdesat; from fcs import estimation, detection_kernel; \
-		from fcs.control import kernels as control_kernels; \
-		from sitl import rigid_body, step_kernel; from plumbing import frame_kernel; \
-		print("WLS solver kernel:", wls.warm_up()); print("allocation kernels:", kernels.warm_up()); \
-		print("baselines pseudo-inverse kernel:", linearised.warm_up()); print("sequential desaturation kernel:", seqdesat.warm_up()); \
-		print("EKF propagation kernel:", estimation.warm_up()); print("control step kernel:", control_kernels.warm_up()); \
-		print("plant RK4 kernel:", rigid_body.warm_up()); print("plant period kernel:", step_kernel.warm_up()); \
-		print("MAVLink framing kernel:", frame_kernel.warm_up()); print("failure detection kernels:", detection_kernel.warm_up())'
+	$(BIN)/python -c 'import importlib; from ground.launch import WARM_PRELOAD; \
+		[print(f"{name}:", getattr(importlib.import_module(name.partition(":")[0]), name.partition(":")[2])()) \
+		 for name in WARM_PRELOAD if ":" in name]'
 
 # `make demo INSTANCES=40-49` keeps the demo's runs inside those instance numbers (their ports).
 demo: kernels
