@@ -43,9 +43,8 @@ class StartUp:
         """The ``start_up`` entry of the ``--stats`` file, written at exit: also how many objects the collector
         tracks then (what a full collection at the end of the run traverses, the frozen ones not counted) and the
         process's CPU seconds so far (``cpu_at_exit_s``: the start-up's, the loop's and its end's)."""
-        usage = resource.getrusage(resource.RUSAGE_SELF)
         return {"cpu_s": self.cpu_s, "frozen_objects": self.frozen_objects, "collections": self.collections,
-                "tracked_objects_at_exit": len(gc.get_objects()), "cpu_at_exit_s": usage.ru_utime + usage.ru_stime}
+                "tracked_objects_at_exit": len(gc.get_objects()), "cpu_at_exit_s": _process_cpu_s()}
 
 
 _collections_before = 0  # collections run when paused() was last entered
@@ -94,5 +93,10 @@ def finish() -> StartUp:
     gc.freeze()
     if _enabled_before:
         gc.enable()
+    return StartUp(cpu_s=_process_cpu_s(), frozen_objects=frozen, collections=collections)
+
+
+def _process_cpu_s() -> float:
+    """This process's user + system CPU seconds so far."""
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    return StartUp(cpu_s=usage.ru_utime + usage.ru_stime, frozen_objects=frozen, collections=collections)
+    return usage.ru_utime + usage.ru_stime
