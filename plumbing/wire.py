@@ -346,7 +346,8 @@ class Codec:
         the batch has at least PACKED_MIN_FRAMES messages (:mod:`plumbing.frame_kernel`,
         :class:`plumbing.frame_batch.BatchFramer`)."""
         if len(messages) >= PACKED_MIN_FRAMES:  # fewer: the interpreted path is the faster (WIR-24)
-            self.prepare_packed()
+            if self._batch is None:  # not prepared ahead (MavSocket prepares it when it opens)
+                self.prepare_packed()
             packed = self._batch.encode(messages) if self._batch else None  # False: no kernels here
             if packed is not None:
                 return packed

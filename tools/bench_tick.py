@@ -85,7 +85,11 @@ def _compiled_spinner(seconds: float) -> Callable[[], None] | None:
     start = time.perf_counter()
     busy(calibration)
     n = max(1, int(calibration * seconds / (time.perf_counter() - start)))
-    return lambda: None if busy(n) < 0 else None
+
+    def spin() -> None:
+        busy(n)
+
+    return spin
 
 
 BLOCK, SETTLE = 20, 4  # steps per block of one wait; the first steps of a block not counted (the wait before changed)

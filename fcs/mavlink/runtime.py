@@ -179,7 +179,7 @@ class FcsRuntime:
             if trace is not None:
                 trace.mark(WAITING)
             readable = [r for r in readers if r.pending]  # a poll's budget left these: no select would tell
-            if not readable:
+            if not readable and self.busy.window_s > 0.0:  # no call at all when it blocks at once (campaigns)
                 readable = self.busy.spin(poll_readers) or []
             if not readable:
                 readable, _, _ = select.select(waited, [], [], WAIT_SLICE_S)
