@@ -130,9 +130,12 @@ class ResendTimer:
         self._rtts: collections.deque[float] = collections.deque(maxlen=window)
         self.rto_s = min(max(initial_s, min_s), max_s)
 
-    def timeout_s(self, attempt: int) -> float:
-        """How long to wait after the ``attempt``-th send of a state (0 = the first)."""
-        return min(self.rto_s * (1 << min(attempt, 16)), self.max_s)
+    def timeout_s(self, attempt: int, waiting_for_arm: bool = False) -> float:
+        """How long to wait after the ``attempt``-th send of a state (0 = the first). ``waiting_for_arm``: no answer
+        has come yet (the FCS answers once armed), so the silence is not a slow FCS: no back-off, the state is
+        re-sent every RTO, and an FCS that starts after the plant hears it that soon (docs/decisions/wire.md
+        WIR-26)."""
+        return min(self.rto_s * (1 << min(0 if waiting_for_arm else attempt, 16)), self.max_s)
 
     def sample(self, rtt_s: float) -> None:
         """A round trip of a state answered at its first send."""
@@ -248,9 +251,7 @@ def run_lockstep(plant: PlantLike, endpoint: PlantEndpoint, queue: FailureQueue,
                 if trace is not None:
                     trace.mark(RESENT)
                 attempt += 1
-                # before the first answer (the FCS answers once armed) no back-off: an FCS that starts after the
-                # plant hears it within the initial RTO, and its arm gate opens (docs/decisions/wire.md WIR-26)
-                deadline_s = now_s + timer.timeout_s(attempt if step > 0 else 0)
+                deadline_s = now_s + timer.timeout_s(attempt, waiting_for_arm=step == 0)
                 continue
             endpoint.poll(min(deadline_s - now_s, WAIT_SLICE_S))
         if trace is not None:

@@ -562,6 +562,7 @@ def test_resend_timer_follows_the_round_trip_and_backs_off() -> None:
     assert timer.timeout_s(0) == pytest.approx(0.006)
     assert [timer.timeout_s(n) for n in range(1, 4)] == pytest.approx([0.012, 0.024, 0.048])
     assert timer.timeout_s(10) == 0.2  # a silent FCS is asked every 0.2 s at most
+    assert timer.timeout_s(10, waiting_for_arm=True) == pytest.approx(0.006)  # before any answer: no back-off
 
 
 class _SilentAtOneStep(ScriptedTransport):
