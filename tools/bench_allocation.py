@@ -360,10 +360,15 @@ def solve_sequence_of(recording: dict[str, np.ndarray], method: str = "ca2") -> 
                          np.array([c[11].iterations for c in calls]), commands)
 
 
-def compiled_loop():  # type: ignore[no-untyped-def]
+def compiled_loop(views: bool = False):  # type: ignore[no-untyped-def]
     """A numba-jitted loop that calls the solver's compiled kernel back to back over a :class:`SolveSequence`'s
     stacked inputs (``loop(*sequence.inputs(), u, W, iterations)`` fills the (N, m), (N, m) int8 and (N,)
-    outputs and returns how many calls were invalid), or None when the kernel is not compiled."""
+    outputs and returns how many calls were invalid), or None when the kernel is not compiled.
+
+    The loop holds one set of the kernel's arrays, as a compiled flight loop holds its step's: each sample is
+    copied into them, the kernel fills the loop's ``u`` and ``W``, which are copied out. ``views=True``: the
+    kernel is handed views of the stacked arrays instead (``B[i]``, ``v[i]``, ...), each a new array object
+    whose reference count numba moves before and after the call, about an eighth of a warm solve's time."""
     _import_repo()
     from fcs.allocation.wls import compiled_kernel
 
@@ -373,7 +378,7 @@ def compiled_loop():  # type: ignore[no-untyped-def]
     import numba
 
     @numba.njit(nogil=True)
-    def loop(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W, iterations):  # type: ignore[no-untyped-def]
+    def loop_views(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W, iterations):  # type: ignore[no-untyped-def]
         invalid = 0
         for i in range(len(v)):
             its, _, valid = kernel(B[i], v[i], umin[i], umax[i], Wv, Wu, u_pref[i], u0[i], W0[i], gamma, i_max, u[i],
@@ -382,18 +387,41 @@ def compiled_loop():  # type: ignore[no-untyped-def]
             invalid += 0 if valid else 1
         return invalid
 
-    return loop
+    @numba.njit(nogil=True)
+    def loop_held(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W, iterations):  # type: ignore[no-untyped-def]
+        k, m = B.shape[1], B.shape[2]
+        B_i, v_i, umin_i, umax_i = np.empty((k, m)), np.empty(k), np.empty(m), np.empty(m)
+        u_pref_i, u0_i, W0_i, u_i, W_i = np.empty(m), np.empty(m), np.empty(m, np.int8), np.empty(m), \
+            np.empty(m, np.int8)
+        invalid = 0
+        for i in range(len(v)):
+            for a in range(k):
+                v_i[a] = v[i, a]
+                for j in range(m):
+                    B_i[a, j] = B[i, a, j]
+            for j in range(m):
+                umin_i[j], umax_i[j], u_pref_i[j], u0_i[j], W0_i[j] = umin[i, j], umax[i, j], u_pref[i, j], \
+                    u0[i, j], W0[i, j]
+            its, _, valid = kernel(B_i, v_i, umin_i, umax_i, Wv, Wu, u_pref_i, u0_i, W0_i, gamma, i_max, u_i, W_i)
+            for j in range(m):
+                u[i, j], W[i, j] = u_i[j], W_i[j]
+            iterations[i] = its
+            invalid += 0 if valid else 1
+        return invalid
+
+    return loop_views if views else loop_held
 
 
-def bench_compiled_loop(sequence: SolveSequence, rounds: int) -> tuple[list[float], list[float], list[float]]:
+def bench_compiled_loop(sequence: SolveSequence, rounds: int) -> dict[str, list[float]]:
     """Per-call mean (us) of the whole sequence solved back to back, per round, interleaved: the compiled loop
-    calling the kernel, solve_wls called from Python, scipy's bvls on the stacked problems (A and b built
-    beforehand). Returns the three lists of round means."""
+    calling the kernel on the arrays it holds, the same loop handing it views, solve_wls called from Python, scipy's
+    bvls on the stacked problems (A and b built beforehand). Returns each one's round means by name (the two
+    compiled loops empty when the kernel is not compiled)."""
     from scipy.optimize import lsq_linear
 
     from fcs.allocation.wls import solve_wls
 
-    loop = compiled_loop()
+    loops = {name: compiled_loop(views) for name, views in (("compiled loop", False), ("compiled loop, views", True))}
     n, m = sequence.v.shape[0], sequence.umin.shape[1]
     u, W, its = np.empty((n, m)), np.empty((n, m), np.int8), np.empty(n, np.int64)
     sqrt_gamma = math.sqrt(sequence.gamma)
@@ -401,28 +429,28 @@ def bench_compiled_loop(sequence: SolveSequence, rounds: int) -> tuple[list[floa
                 np.concatenate((sqrt_gamma * sequence.Wv @ v, sequence.Wu @ p)))
                for B, v, p in zip(sequence.B, sequence.v, sequence.u_pref)]
     inputs = sequence.inputs()
-    if loop is not None:
-        loop(*inputs, u, W, its)  # compiles the loop (not timed)
-    clock = time.perf_counter_ns
-    compiled_us: list[float] = []
-    python_us: list[float] = []
-    bvls_us: list[float] = []
-    for _ in range(rounds):
+    for loop in loops.values():
         if loop is not None:
-            t0 = clock()
-            loop(*inputs, u, W, its)
-            compiled_us.append((clock() - t0) / n / 1e3)
+            loop(*inputs, u, W, its)  # compiles the loop (not timed)
+    clock = time.perf_counter_ns
+    times_us: dict[str, list[float]] = {name: [] for name in (*loops, "solve_wls (Python)", "scipy bvls")}
+    for _ in range(rounds):
+        for name, loop in loops.items():
+            if loop is not None:
+                t0 = clock()
+                loop(*inputs, u, W, its)
+                times_us[name].append((clock() - t0) / n / 1e3)
         t0 = clock()
         for i in range(n):
             solve_wls(sequence.B[i], sequence.v[i], sequence.umin[i], sequence.umax[i], Wv=sequence.Wv,
                       Wu=sequence.Wu, u_pref=sequence.u_pref[i], gamma=sequence.gamma, u0=sequence.u0[i],
                       W0=sequence.W0[i], i_max=sequence.i_max)
-        python_us.append((clock() - t0) / n / 1e3)
+        times_us["solve_wls (Python)"].append((clock() - t0) / n / 1e3)
         t0 = clock()
         for (A, b), lo, hi in zip(stacked, sequence.umin, sequence.umax):
             lsq_linear(A, b, bounds=(lo, hi), method="bvls", max_iter=200)
-        bvls_us.append((clock() - t0) / n / 1e3)
-    return compiled_us, python_us, bvls_us
+        times_us["scipy bvls"].append((clock() - t0) / n / 1e3)
+    return times_us
 
 
 def _numpy_add_us() -> float:
@@ -442,20 +470,24 @@ def print_compiled_loop(rounds: int) -> None:
     """The solver inside the loop (issue 22 item 5): ACM 1's ca2 solves, compiled back to back, against bvls."""
     with np.load(ACM1_DEMANDS) as recording:
         sequence = solve_sequence_of(dict(recording))
-    compiled_us, python_us, bvls_us = bench_compiled_loop(sequence, rounds)
+    times_us = bench_compiled_loop(sequence, rounds)
     iterations = np.bincount(sequence.iterations)
     print(f"solver inside the loop: ACM 1's first {ACM1_RECORD_S:g} s with ca2 (truth-fed, paper vehicle, "
           f"{ACM1_DEMANDS.relative_to(REPO)}): {len(sequence.v)} warm 3x4 solves as ca2 made them "
           f"(iterations 1..{len(iterations) - 1}: {iterations[1:].tolist()}), {rounds} interleaved rounds of the whole "
-          "sequence back to back, mean us per solve")
-    if not compiled_us:
-        print("  compiled loop: skipped (the kernel is not compiled in this process)")
-        compiled_us = [math.nan] * rounds
-    ratios = np.asarray(bvls_us) / np.asarray(compiled_us)
-    for name, values in (("compiled loop", compiled_us), ("solve_wls (Python)", python_us), ("scipy bvls", bvls_us)):
+          "sequence back to back, mean us per solve; the compiled loop copies each sample into the arrays it hands "
+          "the kernel, as a flight loop holds its step's (', views': it hands over views of the stacked arrays)")
+    if not times_us["compiled loop"]:
+        print("  compiled loops: skipped (the kernel is not compiled in this process)")
+        for name in ("compiled loop", "compiled loop, views"):
+            times_us[name] = [math.nan] * rounds
+    for name, values in times_us.items():
         print(f"  {name:20s} median {np.median(values):7.2f} us  (rounds {min(values):.2f}..{max(values):.2f})")
-    print(f"  bvls / compiled loop: median {np.median(ratios):.1f}x over rounds ({np.min(ratios):.1f}..{np.max(ratios):.1f})"
-          "  (targets: compiled <= 1.5 us, >= 50x bvls)")
+    bvls_us = np.asarray(times_us["scipy bvls"])
+    for name in ("compiled loop", "compiled loop, views"):
+        ratios = bvls_us / np.asarray(times_us[name])
+        print(f"  bvls / {name}: median {np.median(ratios):.1f}x over rounds ({np.min(ratios):.1f}.."
+              f"{np.max(ratios):.1f})" + ("  (targets: compiled <= 1.5 us, >= 50x bvls)" if name == "compiled loop" else ""))
     print()
 
 

@@ -1,8 +1,9 @@
 """fcs.allocation.wls.compiled_kernel: the solver called from compiled code (a numba-jitted loop), issue 22 item 5.
 
-The loop of tools/bench_allocation.py calls the kernel back to back over every solve ca2 made along ACM 1's first
-25 s (tests/data/acm1_ca2_demands.npz, replayed through ca2's allocator): it must give solve_wls's answers bit for
-bit (the same arithmetic, only without the Python call), and the replay must give the recorded flight's commands.
+The loops of tools/bench_allocation.py (one copies each sample into the arrays it holds, one hands over views) call
+the kernel back to back over every solve ca2 made along ACM 1's first 25 s (tests/data/acm1_ca2_demands.npz,
+replayed through ca2's allocator): each must give solve_wls's answers bit for bit (the same arithmetic, only without
+the Python call), and the replay must give the recorded flight's commands.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ def test_the_recording_is_a_saturating_flight(sequence: bench.SolveSequence) -> 
     assert np.any(sequence.W != 0)
 
 
-def test_compiled_loop_is_bit_identical_to_solve_wls(sequence: bench.SolveSequence) -> None:
-    loop = bench.compiled_loop()
+@pytest.mark.parametrize("views", [False, True], ids=["held arrays", "views"])
+def test_compiled_loop_is_bit_identical_to_solve_wls(sequence: bench.SolveSequence, views: bool) -> None:
+    loop = bench.compiled_loop(views)
     if loop is None:
         pytest.skip("the solver kernel is not compiled in this process (numba missing or disabled)")
     n, m = sequence.umin.shape
