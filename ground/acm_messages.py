@@ -118,6 +118,9 @@ def _check_ms(time_boot_ms: int) -> int:
     return time_boot_ms
 
 
+MAX_EFFECT_TIME_S = 0xFFFFFFFF // 1000  # the latest effect time a time_boot_ms (uint32, ms) carries: ~49.7 days
+
+
 def effect_time_ms(t_s: float) -> int:
     """The time_boot_ms of an event at ``t_s`` (0 = at once)."""
     return int(round(t_s * 1000.0))

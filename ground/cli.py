@@ -6,11 +6,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import re
 import signal
 import sys
 import threading
 from types import FrameType
-from typing import Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from plumbing.exits import EXIT_USAGE
 
@@ -21,8 +22,17 @@ class UsageError(ValueError):
     """Bad command-line arguments or input files (exit 2)."""
 
 
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
 class Parser(argparse.ArgumentParser):
-    """An ArgumentParser that raises :class:`UsageError` instead of exiting, so ``main`` returns the code."""
+    """An ArgumentParser that raises :class:`UsageError` instead of exiting, so ``main`` returns the code, and
+    that takes a negative number in exponent form (``--h-m -1e3``) as a value: argparse's own test for a negative
+    number knows only ``-12`` and ``-1.5``, and took ``-1e3`` for an option."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER  # argparse's attribute (3.8-3.13), a regular expression
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise UsageError(f"{self.prog}: {message}")

@@ -53,7 +53,7 @@ from ground.acm import (
     VelocityEvent,
 )
 from ground.acm_file import load_acm, resolve_acm, velocity_from_polar
-from ground.acm_messages import effect_time_ms, pitch_target_message, position_target_message, velocity_target_message
+from ground.acm_messages import MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message, position_target_message, velocity_target_message
 from ground.cli import (
     Parser,
     UsageError,
@@ -61,7 +61,7 @@ from ground.cli import (
     parse_args,
 )
 from ground.limits import first_problem, setpoint_problem
-from ground.link import GroundLink
+from ground.link import FLOAT32_MAX, GroundLink
 from ground.link_messages import LinkError, command_name
 from ground.ports import ground_port
 from ground.station import run_station
@@ -132,6 +132,24 @@ def _nonnegative(text: str) -> float:
     return value
 
 
+def _effect_time(text: str) -> float:
+    """An effect time in FCS seconds: 0 (at once) up to what a time_boot_ms carries."""
+    value = _nonnegative(text)
+    if value > MAX_EFFECT_TIME_S:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_EFFECT_TIME_S} s (a 32-bit count of milliseconds "
+                                         f"carries it; got {text!r})")
+    return value
+
+
+def _param_value(text: str) -> float:
+    """A parameter value: PARAM_SET carries it as a 32-bit float."""
+    value = _finite(text)
+    if abs(value) > FLOAT32_MAX:
+        raise argparse.ArgumentTypeError(f"expected a number within +-{FLOAT32_MAX:.7g} (PARAM_SET carries a 32-bit "
+                                         f"float; got {text!r})")
+    return value
+
+
 _port = integer_option("--port", 1, 65535)
 
 
@@ -184,17 +202,17 @@ def build_parser() -> argparse.ArgumentParser:
     pos.add_argument("--x-m", type=_finite, default=None)
     pos.add_argument("--h-m", type=_finite, default=None)
     pos.add_argument("--rate", type=_positive, default=None, help="ramp rate, m/s (each given axis)")
-    pos.add_argument("--at-s", type=_nonnegative, default=0.0, help="effect time in FCS time (0 = at once)")
+    pos.add_argument("--at-s", type=_effect_time, default=0.0, help="effect time in FCS time (0 = at once)")
     vel = sp.add_parser("velocity", parents=[common])
     vel.add_argument("--v", type=_finite, default=None, help="airspeed V, m/s (signed)")
     vel.add_argument("--lambda-deg", type=_finite, default=None, help="flight-path angle, deg")
     vel.add_argument("--vx", type=_finite, default=None, help="inertial NED vx, m/s")
     vel.add_argument("--vz", type=_finite, default=None, help="inertial NED vz, m/s (down positive)")
-    vel.add_argument("--at-s", type=_nonnegative, default=0.0)
+    vel.add_argument("--at-s", type=_effect_time, default=0.0)
     pitch = sp.add_parser("pitch", parents=[common])
     pitch.add_argument("--theta-deg", type=_finite, required=True)
     pitch.add_argument("--rate-deg-s", type=_positive, default=None)
-    pitch.add_argument("--at-s", type=_nonnegative, default=0.0)
+    pitch.add_argument("--at-s", type=_effect_time, default=0.0)
 
     acm = sub.add_parser("acm", parents=[common], help="aircraft control manoeuvres")
     acm_sub = acm.add_subparsers(dest="acm_command", required=True, parser_class=Parser)
@@ -213,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="wrong: effectiveness factor in [0, 2]; slow: rate-limit factor in (0, 1] (required for both)")
         p.add_argument("--instance", dest="failure_instance", type=int, required=True,
                        help="1-based thruster number, 0 = all")
-        p.add_argument("--at-s", type=_nonnegative, default=0.0, help="effect time in simulation seconds (0 = now)")
+        p.add_argument("--at-s", type=_effect_time, default=0.0, help="effect time in simulation seconds (0 = now)")
         p.add_argument("--fcs-only", action="store_true", help="declare/clear in the FCS only (param6 = 1)")
 
     param = sub.add_parser("param", parents=[common], help="parameters")
@@ -223,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     get.add_argument("name")
     pset = param_sub.add_parser("set", parents=[common])
     pset.add_argument("name")
-    pset.add_argument("value", type=_finite)
+    pset.add_argument("value", type=_param_value)
 
     record = sub.add_parser("record", parents=[common], help="record the ground link to a tlog")
     record.add_argument("file", type=Path)

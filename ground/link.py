@@ -19,6 +19,7 @@ from plumbing.affinity import pin_lockstep
 from plumbing.dialect import ParamValue, mavlink2
 
 LOG = logging.getLogger(__name__)
+FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]  # the largest finite 32-bit float: PARAM_SET's value
 
 
 class GroundLink(LinkEndpoint):
@@ -161,8 +162,9 @@ class GroundLink(LinkEndpoint):
             When no answer arrives, or the FCS answers with a different value (it refused the change; the
             message carries the FCS's STATUSTEXT reason when one arrived).
         """
-        if not math.isfinite(value):
-            raise ValueError(f"{name}: value must be finite (got {value})")
+        if not (math.isfinite(value) and abs(value) <= FLOAT32_MAX):
+            raise ValueError(f"{name}: value must be finite and within +-{FLOAT32_MAX:.7g}, a 32-bit float's range "
+                             f"(got {value})")
         param_id = _param_id(name)
         wanted = struct.unpack("<f", struct.pack("<f", value))[0]
         for attempt in range(retries + 1):

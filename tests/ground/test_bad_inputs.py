@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fcs.config import load_fcs
@@ -140,6 +141,41 @@ def test_fail_inject_factor_checked_before_sending(capsys: pytest.CaptureFixture
     code, _, err = gcs(capsys, "--port", str(free_udp_port()), "fail", "inject", "--unit", "tilt", "--instance", "1",
                        *argv)
     assert code == 2 and one_line(err) == message
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["setpoint", "pitch", "--theta-deg", "2", "--at-s", "1e308"],
+     "error: vtol-gcs setpoint pitch: argument --at-s: expected at most 4294967 s (a 32-bit count of milliseconds "
+     "carries it; got '1e308')"),
+    (["setpoint", "position", "--h-m", "1020", "--at-s", "4294967.5"],
+     "error: vtol-gcs setpoint position: argument --at-s: expected at most 4294967 s (a 32-bit count of "
+     "milliseconds carries it; got '4294967.5')"),
+    (["setpoint", "position", "--x-m", "-1e3", "--at-s", "1e308"],  # -1e3 a value, not an option
+     "error: vtol-gcs setpoint position: argument --at-s: expected at most 4294967 s (a 32-bit count of milliseconds "
+     "carries it; got '1e308')"),
+    (["fail", "inject", "--unit", "tilt", "--type", "stuck", "--instance", "2", "--at-s", "1e308"],
+     "error: vtol-gcs fail inject: argument --at-s: expected at most 4294967 s (a 32-bit count of milliseconds "
+     "carries it; got '1e308')"),
+    (["param", "set", "FS_GCS_TIMEOUT_S", "-1e39"],
+     "error: vtol-gcs param set: argument value: expected a number within +-3.402823e+38 (PARAM_SET carries a "
+     "32-bit float; got '-1e39')"),
+])
+def test_values_the_wire_cannot_carry_exit_2_before_sending(capsys: pytest.CaptureFixture[str], argv: list[str],
+                                                            message: str) -> None:
+    """An effect time beyond a time_boot_ms, a parameter beyond a float32: the argument named, nothing sent (there
+    is no FCS: a send would time out and exit 1)."""
+    code, _, err = gcs(capsys, "--port", str(free_udp_port()), "--timeout", "0.2", *argv)
+    assert code == 2 and one_line(err) == message
+
+
+def test_param_set_refuses_a_value_beyond_float32_in_the_library() -> None:
+    from ground.link import FLOAT32_MAX
+
+    assert FLOAT32_MAX == float(np.finfo(np.float32).max)
+    with GroundLink(port=free_udp_port()) as link:
+        with pytest.raises(ValueError, match="within \\+-3.402823e\\+38"):
+            link.param_set("FS_GCS_TIMEOUT_S", 1e39, timeout_s=0.01, retries=0)
+        assert link.stats.packets_sent == 0
 
 
 def test_param_get_unknown_names_the_fcs_address_and_its_reason(capsys: pytest.CaptureFixture[str],
