@@ -30,6 +30,8 @@ from ground.cli import integer_option
 from ground.launch import MAX_INSTANCE, instances_argument
 from plumbing.exits import EXIT_CHECK
 
+STARTED_NAME = "campaign.toml"  # in --out: a copy of the campaign file that started it
+
 __all__ = ["add_parser", "main", "EXIT_CHECK"]
 
 
@@ -98,6 +100,8 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
         if not args.resume and ((out_dir / PARQUET_NAME).exists() or any((out_dir / "runs").glob(f"*/{ROW_NAME}"))):
             raise CampaignError(out_dir, "--out", "holds a campaign's results: give --resume to go on with it, "
                                                   "or choose another directory")
+        if args.resume:
+            _check_same_campaign(out_dir, args.file)
     except (CampaignError, AcmError) as exc:
         print(f"error: {exc}", file=stderr)
         return EXIT_USAGE
@@ -111,7 +115,7 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
         return EXIT_OUTPUT if isinstance(exc, OutDirError) else EXIT_LOCKED
     try:
         with lock:
-            atomic_write(out_dir / "campaign.toml", lambda tmp: shutil.copyfile(args.file, tmp))
+            atomic_write(out_dir / STARTED_NAME, lambda tmp: shutil.copyfile(args.file, tmp))
             options = ExecuteOptions(scheduler=args.scheduler, workers=args.workers, keep=args.keep,
                                      resume=args.resume, dashboard=args.dashboard, progress=not args.no_progress,
                                      instances=args.instances,
@@ -138,3 +142,24 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
     if counts["check_failed"]:
         return EXIT_CHECK
     return EXIT_OK
+
+
+def _check_same_campaign(out_dir: Path, campaign_file: Path) -> None:
+    """``--resume`` goes on only with the campaign that started ``out_dir``: its copy of that file must be the
+    given file byte for byte (another campaign's, or an edited one, would replace its table and report with rows
+    of two specifications). Raises CampaignError naming the two files; nothing is written."""
+    from ground.campaign.spec import CampaignError
+
+    started = out_dir / STARTED_NAME
+    try:
+        same = started.read_bytes() == campaign_file.read_bytes()
+    except FileNotFoundError:
+        return  # nothing started there yet (no copy written before a first run): --resume flies it all
+    except OSError as exc:
+        raise CampaignError(started, "--resume", f"cannot be read to compare with {campaign_file}: "
+                                                 f"{exc.strerror or exc}") from None
+    if not same:
+        raise CampaignError(out_dir, "--resume", f"holds the results of the campaign in {started}, which differs "
+                                                 f"from {campaign_file}: resume with that file, or choose another "
+                                                 "--out for this one")
+

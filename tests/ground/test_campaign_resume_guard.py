@@ -1,0 +1,49 @@
+"""``vtol-sim campaign --resume`` goes on only with the campaign that started its --out (ground/campaign/cli.py):
+another campaign's file, or an edited one, is refused with exit 2 and nothing in --out changes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from plumbing.exits import EXIT_USAGE
+from tests.ground.test_campaign_disk_full import CAMPAIGN, run_main, snapshot
+
+
+def test_resume_with_another_campaign_is_refused_and_changes_nothing(tmp_path: Path) -> None:
+    first, out = tmp_path / "first.toml", tmp_path / "out"
+    first.write_text(CAMPAIGN)
+    code, _ = run_main(first, out)  # its ACM cannot be read: every run a failed row, nothing flies
+    assert code == 1 and (out / "results.parquet").is_file() and (out / "campaign.toml").read_text() == CAMPAIGN
+    before = snapshot(out)
+
+    other = tmp_path / "other.toml"
+    other.write_text(CAMPAIGN.replace('name = "unflown"', 'name = "another"'))
+    code, lines = run_main(other, out, "--resume")
+    assert code == EXIT_USAGE
+    assert lines == [f"error: {out}: --resume: holds the results of the campaign in {out / 'campaign.toml'}, which "
+                     f"differs from {other}: resume with that file, or choose another --out for this one"]
+    assert snapshot(out) == before
+
+    first.write_text(CAMPAIGN + "# edited\n")  # the same name, an edited file: two specifications all the same
+    assert run_main(first, out, "--resume")[0] == EXIT_USAGE
+    assert snapshot(out) == before
+
+
+def test_resume_with_the_same_file_goes_on(tmp_path: Path) -> None:
+    first, out = tmp_path / "first.toml", tmp_path / "out"
+    first.write_text(CAMPAIGN)
+    assert run_main(first, out)[0] == 1
+    code, lines = run_main(first, out, "--resume")
+    assert code == 1 and not any("--resume" in line for line in lines)
+    assert (out / "campaign.toml").read_text() == CAMPAIGN
+
+
+def test_without_resume_a_used_out_is_refused(tmp_path: Path) -> None:
+    first, out = tmp_path / "first.toml", tmp_path / "out"
+    first.write_text(CAMPAIGN)
+    assert run_main(first, out)[0] == 1
+    before = snapshot(out)
+    code, lines = run_main(first, out)
+    assert code == EXIT_USAGE and lines == [f"error: {out}: --out: holds a campaign's results: give --resume to go on "
+                                            "with it, or choose another directory"]
+    assert snapshot(out) == before
