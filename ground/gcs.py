@@ -293,6 +293,12 @@ def _run(args: argparse.Namespace, *, argv: list[str] | None = None, link: Groun
         if argv is not None and args.command != "station":
             conn = connect(socket_path(args.port if args.port is not None else ground_port(args.sitl_instance)))
             if conn is not None:
+                if args.key is not None:  # the station's key signs the link; a bad --key is still named
+                    try:
+                        load_key(args.key)
+                    except KeyFileError as exc:
+                        conn.close()
+                        raise UsageError(str(exc)) from None
                 return forward(conn, argv, Path.cwd())
         if args.command == "station":
             return run_station(args, key=_key(args), parse=parse_command, run_command=run_on_link)

@@ -188,6 +188,16 @@ def test_status_runs_beside_another_command_and_a_client_interrupt_ends_it(
         assert {"stream": "err", "text": "interrupted"} in messages
 
 
+def test_a_bad_key_file_is_named_also_when_a_station_serves(capsys: pytest.CaptureFixture[str], station: Station,
+                                                             instance: int, tmp_path: Path) -> None:
+    """The station's key signs the link, so a one-shot's --key is not used there; a file that cannot serve as a key
+    is still a usage error, not silently passed over."""
+    missing = tmp_path / "nokey"
+    code, out, err = run(capsys, "--key", str(missing), "status", "--once", "--instance", str(instance))
+    assert code == 2 and out == "" and err.strip() == f"error: {missing}: cannot read key file: No such file or directory"
+    assert station.served == 0
+
+
 def test_a_bad_request_gets_exit_2(station: Station, instance: int) -> None:
     conn = connect(socket_path(ground_port(instance)))
     conn.sendall(b'{"argv": 1}\n')
