@@ -53,7 +53,8 @@ from ground.acm import (
     VelocityEvent,
 )
 from ground.acm_file import load_acm, resolve_acm, velocity_from_polar
-from ground.acm_messages import MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message, position_target_message, velocity_target_message
+from ground.acm_messages import (MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message, position_target_message,
+                                 velocity_target_message)
 from ground.cli import (
     Parser,
     UsageError,

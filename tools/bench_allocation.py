@@ -378,7 +378,8 @@ def compiled_loop(views: bool = False):  # type: ignore[no-untyped-def]
     import numba
 
     @numba.njit(nogil=True)
-    def loop_views(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W, iterations):  # type: ignore[no-untyped-def]
+    def loop_views(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W,  # type: ignore[no-untyped-def]
+                   iterations):
         invalid = 0
         for i in range(len(v)):
             its, _, valid = kernel(B[i], v[i], umin[i], umax[i], Wv, Wu, u_pref[i], u0[i], W0[i], gamma, i_max, u[i],
@@ -388,7 +389,8 @@ def compiled_loop(views: bool = False):  # type: ignore[no-untyped-def]
         return invalid
 
     @numba.njit(nogil=True)
-    def loop_held(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W, iterations):  # type: ignore[no-untyped-def]
+    def loop_held(B, v, umin, umax, Wv, Wu, u_pref, u0, W0, gamma, i_max, u, W,  # type: ignore[no-untyped-def]
+                  iterations):
         k, m = B.shape[1], B.shape[2]
         B_i, v_i, umin_i, umax_i = np.empty((k, m)), np.empty(k), np.empty(m), np.empty(m)
         u_pref_i, u0_i, W0_i, u_i, W_i = np.empty(m), np.empty(m), np.empty(m, np.int8), np.empty(m), \
@@ -486,8 +488,9 @@ def print_compiled_loop(rounds: int) -> None:
     bvls_us = np.asarray(times_us["scipy bvls"])
     for name in ("compiled loop", "compiled loop, views"):
         ratios = bvls_us / np.asarray(times_us[name])
+        target = "  (targets: compiled <= 1.5 us, >= 50x bvls)" if name == "compiled loop" else ""
         print(f"  bvls / {name}: median {np.median(ratios):.1f}x over rounds ({np.min(ratios):.1f}.."
-              f"{np.max(ratios):.1f})" + ("  (targets: compiled <= 1.5 us, >= 50x bvls)" if name == "compiled loop" else ""))
+              f"{np.max(ratios):.1f}){target}")
     print()
 
 

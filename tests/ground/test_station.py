@@ -194,7 +194,8 @@ def test_a_bad_key_file_is_named_also_when_a_station_serves(capsys: pytest.Captu
     is still a usage error, not silently passed over."""
     missing = tmp_path / "nokey"
     code, out, err = run(capsys, "--key", str(missing), "status", "--once", "--instance", str(instance))
-    assert code == 2 and out == "" and err.strip() == f"error: {missing}: cannot read key file: No such file or directory"
+    assert code == 2 and out == ""
+    assert err.strip() == f"error: {missing}: cannot read key file: No such file or directory"
     assert station.served == 0
 
 
