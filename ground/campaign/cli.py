@@ -102,6 +102,9 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
                                                   "or choose another directory")
         if args.resume:
             _check_same_campaign(out_dir, args.file)
+        for error, n in _unreadable_acms(runs).items():  # not a campaign-file error (GND-19), but said at once
+            runs_fail = "its run is a failed row" if n == 1 else f"its {n} runs are failed rows"
+            print(f"vtol-sim campaign: warning: {error}: {runs_fail}, the others fly", file=stderr)
     except (CampaignError, AcmError) as exc:
         print(f"error: {exc}", file=stderr)
         return EXIT_USAGE
@@ -142,6 +145,15 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
     if counts["check_failed"]:
         return EXIT_CHECK
     return EXIT_OK
+
+
+def _unreadable_acms(runs: list) -> dict[str, int]:
+    """Each unreadable ACM's reason (PlannedRun.error) and how many runs it fails, in the campaign's order."""
+    counts: dict[str, int] = {}
+    for run in runs:
+        if run.error is not None:
+            counts[run.error] = counts.get(run.error, 0) + 1
+    return counts
 
 
 def _check_same_campaign(out_dir: Path, campaign_file: Path) -> None:

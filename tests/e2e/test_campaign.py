@@ -148,6 +148,7 @@ def test_local_campaign_writes_every_row_and_the_report(local_campaign: Flown) -
     result, out, frame = local_campaign.result, local_campaign.out, local_campaign.frame
     assert result.returncode == EXIT_FAILED, result.stderr  # the missing ACM's runs failed; the others flew
     assert "12 of 12 runs ended (0 kept from before, 6 flown now): ok 6, check_failed 0, failed 6" in result.stderr
+    assert "warning: ACM 'no_such_acm.toml' cannot be read: " in result.stderr.splitlines()[0]
     runs = plan_runs(load_campaign(CAMPAIGN))
     assert list(frame["run_id"]) == [r.run_id for r in runs] and len(frame) == 12
     columns = {"run_id", "acm", "allocator", "seed", "failure", "failure.t_s", "draw_seed", "mismatch.mass_scale",

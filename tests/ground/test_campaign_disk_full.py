@@ -35,11 +35,14 @@ def campaign_file(tmp_path: Path) -> Path:
     return path
 
 
-def run_main(campaign: Path, out: Path, *extra: str) -> tuple[int, list[str]]:
+def run_main(campaign: Path, out: Path, *extra: str, warnings: bool = False) -> tuple[int, list[str]]:
+    """The exit code and stderr lines of ``vtol-sim campaign``; without the warning line that names the unreadable
+    ACM (every run of :data:`CAMPAIGN`'s), unless ``warnings``."""
     args = build_parser().parse_args(["campaign", str(campaign), "--out", str(out), "--no-progress", *extra])
     err = io.StringIO()
     code = campaign_cli.main(args, stderr=err)
-    return code, err.getvalue().strip().splitlines()
+    lines = err.getvalue().strip().splitlines()
+    return code, [line for line in lines if warnings or not line.startswith("vtol-sim campaign: warning: ACM ")]
 
 
 def snapshot(out: Path) -> dict[str, bytes]:
@@ -127,6 +130,7 @@ def test_disk_full_on_a_real_small_tmpfs(tmp_path: Path) -> None:
     facts = dict(line.split("=", 1) for line in done.stdout.split() if "=" in line)
     assert facts == {"first": str(EXIT_FAILED), "second": str(EXIT_OUTPUT), "tmp_files": "0", "same": "1"}, \
         (done.stdout, done.stderr)
-    lines = (tmp_path / "stderr").read_text().strip().splitlines()
+    lines = [line for line in (tmp_path / "stderr").read_text().strip().splitlines()
+             if not line.startswith("vtol-sim campaign: warning: ACM ")]  # its ACM cannot be read (CAMPAIGN)
     assert len(lines) == 1 and lines[0].startswith(f"vtol-sim campaign: error: cannot write {out}/"), lines
     assert lines[0].endswith("No space left on device"), lines

@@ -1,5 +1,6 @@
-"""``vtol-sim campaign --resume`` goes on only with the campaign that started its --out (ground/campaign/cli.py):
-another campaign's file, or an edited one, is refused with exit 2 and nothing in --out changes."""
+"""What ``vtol-sim campaign`` checks before it flies (ground/campaign/cli.py): ``--resume`` goes on only with the
+campaign that started its --out (another campaign's file, or an edited one, is refused with exit 2 and nothing in
+--out changes), and an ACM that cannot be read is named at once, not only in the table."""
 
 from __future__ import annotations
 
@@ -47,3 +48,13 @@ def test_without_resume_a_used_out_is_refused(tmp_path: Path) -> None:
     assert code == EXIT_USAGE and lines == [f"error: {out}: --out: holds a campaign's results: give --resume to go on "
                                             "with it, or choose another directory"]
     assert snapshot(out) == before
+
+
+def test_an_unreadable_acm_is_named_before_anything_flies(tmp_path: Path) -> None:
+    campaign, out = tmp_path / "typo.toml", tmp_path / "out"
+    campaign.write_text(CAMPAIGN)
+    code, lines = run_main(campaign, out, warnings=True)
+    missing = tmp_path / "no_such_acm.toml"
+    assert code == 1
+    assert lines[0] == (f"vtol-sim campaign: warning: ACM 'no_such_acm.toml' cannot be read: {missing}: no such file: "
+                        "its 2 runs are failed rows, the others fly")
