@@ -254,8 +254,16 @@ def failure_requests(specs: list[FailureSpec], vehicle: PlantVehicle,
                 )
             )
         except FailureRequestError as exc:
-            raise UsageError(f"--fail {spec.time_s:g}:{spec.unit}:{spec.failure_type}:{spec.instance}: {exc}") from exc
+            raise UsageError(f"--fail {_spec_label(spec)}: {exc}") from exc
     return requests
+
+
+def _spec_label(spec: FailureSpec) -> str:
+    """``T:UNIT:TYPE:INSTANCE`` with the unit's and the type's names where they have one (as the user writes them)."""
+    units = {int(code): name for name, code in UNIT_NAMES.items() if not name.isdigit()}
+    kinds = {int(kind): name.lower() for name, kind in FailureKind.__members__.items()}
+    return (f"{spec.time_s:g}:{units.get(spec.unit, spec.unit)}:{kinds.get(spec.failure_type, spec.failure_type)}:"
+            f"{spec.instance}")
 
 
 @contextlib.contextmanager

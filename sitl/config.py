@@ -53,8 +53,8 @@ def truth_override_keys() -> dict[str, tuple[str, ...]]:
 
 class PlantConfigError(ConfigError):
     """A plant-only file (truth override, sensor config) is unreadable or invalid: file, key and reason as
-    :class:`~plumbing.tables.ConfigError` words them; the key is dotted (``truth.thrust_scale[0]``), or ``<file>`` /
-    ``<toml>`` when the file as a whole is at fault."""
+    :class:`~plumbing.tables.ConfigError` words them; the key is dotted (``truth.thrust_scale[0]``), or empty
+    when the file as a whole is at fault (unreadable, not TOML)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,9 +101,9 @@ def _read_toml(path: Path) -> dict[str, object]:
         with path.open("rb") as handle:
             return tomllib.load(handle)
     except OSError as error:
-        raise PlantConfigError(path, "<file>", f"cannot read: {error.strerror or error}") from error
+        raise PlantConfigError(path, "", f"cannot read: {error.strerror or error}") from error
     except tomllib.TOMLDecodeError as error:
-        raise PlantConfigError(path, "<toml>", f"not valid TOML: {error}") from error
+        raise PlantConfigError(path, "", f"not valid TOML: {error}") from error
 
 
 def _check_keys(path: Path, where: str, table: dict[str, object], allowed: tuple[str, ...],

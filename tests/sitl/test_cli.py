@@ -68,6 +68,24 @@ def test_failure_specs_are_checked_against_the_vehicle(paper_vehicle: PlantVehic
                  FailureSpec(0.5, 102, 5, 1, 1.5)):
         with pytest.raises(ValueError):
             failure_requests([spec], paper_vehicle)
+    with pytest.raises(ValueError) as refused:  # the spec named as the user writes it, not by its wire codes
+        failure_requests([FailureSpec(20.0, 102, 2, 7, 0.0)], paper_vehicle)
+    assert str(refused.value) == "--fail 20:tilt:stuck:7: instance must be 0 (all) or 1..2 (got 7)"
+    with pytest.raises(ValueError) as refused:
+        failure_requests([FailureSpec(0.5, 103, 3, 1, 0.0)], paper_vehicle)
+    assert str(refused.value).startswith("--fail 0.5:103:3:1: ")
+
+
+def test_an_unreadable_truth_or_sensor_file_is_named_without_a_placeholder(tmp_path: Path) -> None:
+    from sitl.config import PlantConfigError, _read_toml
+
+    with pytest.raises(PlantConfigError) as refused:
+        _read_toml(tmp_path / "missing.toml")
+    assert str(refused.value) == f"{tmp_path / 'missing.toml'}: cannot read: No such file or directory"
+    (tmp_path / "bad.toml").write_text("x =\n")
+    with pytest.raises(PlantConfigError) as refused:
+        _read_toml(tmp_path / "bad.toml")
+    assert str(refused.value).startswith(f"{tmp_path / 'bad.toml'}: not valid TOML: ")
 
 
 def test_defaults() -> None:
