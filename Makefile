@@ -6,6 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test bench clean kernels
+# Plain `make`: everything installed into .venv, the bytecode written, the kernels loaded.
+.DEFAULT_GOAL := kernels
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
