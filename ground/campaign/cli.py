@@ -52,7 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler", type=_scheduler, default=None,
                    help="an existing dask scheduler, tcp://HOST:PORT (default: a local cluster)")
     p.add_argument("--workers", type=_workers, default=None,
-                   help="local cluster: worker processes, one thread each (default: one per core)")
+                   help="local cluster: single-threaded workers, threads of this process (default: one per core)")
     p.add_argument("--resume", action="store_true",
                    help="keep the runs of DIR whose status is ok or check_failed; fly the others")
     p.add_argument("--keep", choices=KEEP_CHOICES, default="failed",
