@@ -125,11 +125,15 @@ class GroundLink(LinkEndpoint):
                     return index + 1
             return self._control_count
 
-    def _recent_reason(self) -> str:
-        texts = self.statustexts()
-        if not texts or time.time() - texts[-1].wall_time_s > 2.0:
-            return ""
-        return f" ({texts[-1].text})"
+    def _recent_reason(self, prefix: str = "") -> str:
+        """`` (TEXT)``: the newest STATUSTEXT of the last 2 s that starts with ``prefix`` (the FCS's reason), or ""."""
+        now = time.time()
+        for text in reversed(self.statustexts()):
+            if now - text.wall_time_s > 2.0:
+                break
+            if text.text.startswith(prefix):
+                return f" ({text.text})"
+        return ""
 
     # ------------------------------------------------------------------ parameters
     def param_read(self, name: str, *, timeout_s: float = 1.0, retries: int = 3) -> ParamValue:
@@ -150,7 +154,7 @@ class GroundLink(LinkEndpoint):
             LOG.debug("no PARAM_VALUE for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
             f"no PARAM_VALUE for {name} (unknown parameter?) from {self._fcs_where()} after {retries + 1} attempts "
-            f"of {timeout_s:g} s{self._recent_reason()}"
+            f"of {timeout_s:g} s{self._recent_reason('PARAM_REQUEST_READ')}"
         )
 
     def param_set(self, name: str, value: float, *, timeout_s: float = 1.0, retries: int = 3) -> ParamValue:
@@ -179,13 +183,14 @@ class GroundLink(LinkEndpoint):
                 answer = _param_value(msg)
                 if answer.value != wanted:
                     raise LinkError(
-                        f"PARAM_SET {name} = {value:g} refused: the FCS kept {answer.value:g}{self._recent_reason()}"
+                        f"PARAM_SET {name} = {value:g} refused: the FCS kept {answer.value:g}"
+                        f"{self._recent_reason('PARAM_SET')}"
                     )
                 return answer
             LOG.debug("no PARAM_VALUE echo for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
             f"no PARAM_VALUE for {name} (unknown parameter?) from {self._fcs_where()} after {retries + 1} attempts "
-            f"of {timeout_s:g} s{self._recent_reason()}"
+            f"of {timeout_s:g} s{self._recent_reason('PARAM_SET')}"
         )
 
     def param_list(self, *, timeout_s: float = 2.0, retries: int = 3) -> list[ParamValue]:

@@ -190,6 +190,25 @@ def test_param_get_unknown_names_the_fcs_address_and_its_reason(capsys: pytest.C
     assert line.endswith("(PARAM_REQUEST_READ refused: unknown parameter 'NOPE')")
 
 
+def test_a_refused_parameter_is_explained_by_its_refusal_not_by_the_newest_text(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The FCS's PARAM_SET refusal, then an unrelated fault text before the retries run out: the error quotes the
+    refusal (it quoted whichever STATUSTEXT came last)."""
+    import time
+
+    from ground.link_messages import StatusText
+
+    with GroundLink(port=free_udp_port()) as link:
+        now = time.time()
+        texts = [StatusText(now - 3.0, 4, "PARAM_SET refused: unknown parameter 'OLD'"),  # too old to be the reason
+                 StatusText(now, 4, "PARAM_SET refused: unknown parameter 'NO_SUCH_PARAM'"),
+                 StatusText(now, 6, "FAULT CLEARED CA_SATURATED (allocator): no bound active")]
+        monkeypatch.setattr(link, "statustexts", lambda: texts)
+        assert link._recent_reason("PARAM_SET") == " (PARAM_SET refused: unknown parameter 'NO_SUCH_PARAM')"
+        assert link._recent_reason("PARAM_REQUEST_READ") == ""
+        assert link._recent_reason() == " (FAULT CLEARED CA_SATURATED (allocator): no bound active)"
+
+
 def test_status_marks_a_silent_fcs_as_link_lost(instance: int) -> None:
     with GroundLink(instance=instance) as link:
         with FakeFcs(ground_port(instance)) as fake:
