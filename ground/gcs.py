@@ -142,6 +142,15 @@ def _effect_time(text: str) -> float:
     return value
 
 
+def _flight_path_deg(text: str) -> float:
+    """A flight-path angle in degrees, in [-90, 90] as in an ACM file (beyond it: the same path with a negative V)."""
+    value = _finite(text)
+    if not -90.0 <= value <= 90.0:
+        raise argparse.ArgumentTypeError(f"expected an angle in [-90, 90] deg (to fly backwards give a negative --v; "
+                                         f"got {text!r})")
+    return value
+
+
 def _param_value(text: str) -> float:
     """A parameter value: PARAM_SET carries it as a 32-bit float."""
     value = _finite(text)
@@ -206,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     pos.add_argument("--at-s", type=_effect_time, default=0.0, help="effect time in FCS time (0 = at once)")
     vel = sp.add_parser("velocity", parents=[common])
     vel.add_argument("--v", type=_finite, default=None, help="airspeed V, m/s (signed)")
-    vel.add_argument("--lambda-deg", type=_finite, default=None, help="flight-path angle, deg")
+    vel.add_argument("--lambda-deg", type=_flight_path_deg, default=None, help="flight-path angle, deg, in [-90, 90]")
     vel.add_argument("--vx", type=_finite, default=None, help="inertial NED vx, m/s")
     vel.add_argument("--vz", type=_finite, default=None, help="inertial NED vz, m/s (down positive)")
     vel.add_argument("--at-s", type=_effect_time, default=0.0)

@@ -156,6 +156,9 @@ def test_fail_inject_factor_checked_before_sending(capsys: pytest.CaptureFixture
     (["fail", "inject", "--unit", "tilt", "--type", "stuck", "--instance", "2", "--at-s", "1e308"],
      "error: vtol-gcs fail inject: argument --at-s: expected at most 4294967 s (a 32-bit count of milliseconds "
      "carries it; got '1e308')"),
+    (["setpoint", "velocity", "--v", "5", "--lambda-deg", "400"],  # not wrapped to 40 deg behind the user's back
+     "error: vtol-gcs setpoint velocity: argument --lambda-deg: expected an angle in [-90, 90] deg (to fly backwards "
+     "give a negative --v; got '400')"),
     (["param", "set", "FS_GCS_TIMEOUT_S", "-1e39"],
      "error: vtol-gcs param set: argument value: expected a number within +-3.402823e+38 (PARAM_SET carries a "
      "32-bit float; got '-1e39')"),
