@@ -371,7 +371,10 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
 
     trim_state, trim_u = hover_trim(vehicle)
     initial_state = trim_state if args.initial is None else args.initial
-    plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
+    try:
+        plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
+    except ValueError as exc:  # a physics step that does not divide the control period: the argument's fault
+        raise UsageError(f"--physics-dt-ms {args.physics_dt_ms:g}: {exc}") from None
     for request in failure_requests(args.fail, vehicle, sensor_config is not None):
         queue.push(request)
     sensors = None if sensor_config is None else SensorSuite(sensor_config, vehicle.gravity_m_per_s2)

@@ -101,7 +101,7 @@ def test_bad_arguments_exit_2_with_one_line(capsys: pytest.CaptureFixture[str]) 
                  ["--spin-us", "10001"], ["--spin-us", "fast"]):
         code = main(argv)
         err = capsys.readouterr().err.strip().splitlines()
-        assert code != 0, argv
+        assert code == 2, argv  # a bad argument, as documented (docs/operations.md, exit codes)
         assert len(err) == 1 and err[0].startswith("vtol-sitl: error: "), (argv, err)
 
 
