@@ -266,10 +266,10 @@ class Station:
                 raise
             conn.settimeout(None)
             thread = threading.Thread(target=self._handle, args=(conn,), name="station-client", daemon=True)
-            with self._clients_lock:
+            with self._clients_lock:  # started before it is listed: _stop_clients joins only started threads
                 self._threads = [t for t in self._threads if t.is_alive()]
+                thread.start()
                 self._threads.append(thread)
-            thread.start()
 
     def _stop_clients(self) -> None:
         with self._clients_lock:
