@@ -96,7 +96,10 @@ class FakeFcs:
             for msg in messages:
                 data += bytes(msg.pack(self.mav))
                 self.mav.seq = (self.mav.seq + 1) % 256
-            self.sock.sendto(data, self.ground)
+            try:
+                self.sock.sendto(data, self.ground)
+            except OSError:
+                pass
 
     def sys_status(self) -> object:
         """SYS_STATUS as the FCS fills it: every bit healthy, the motor outputs once the plant is heard."""
@@ -113,21 +116,24 @@ class FakeFcs:
                                                      base, self.mode, mavlink2.MAV_STATE_ACTIVE, 3))
 
     def telemetry(self, k: int, *, skip_seq: int = 0) -> None:
-        """One control step's telemetry (time k * 10 ms), plausible values."""
+        """One control step's telemetry (time k * 10 ms), plausible values, in one datagram as the FCS sends a step's
+        (a reader that has the step's first message has all of it); ``skip_seq`` sequence numbers skipped before it."""
         usec, ms = k * 10_000, k * 10
-        self.send(mavlink2.MAVLink_actuator_output_status_message(usec, 4, [4.9, 4.9, 1.5708, 1.5708] + [0.0] * 28),
-                  skip_seq=skip_seq)
-        self.send(mavlink2.MAVLink_debug_vect_message(b"TAU_C", usec, 0.0, -9.81, 0.0))
-        self.send(mavlink2.MAVLink_debug_vect_message(b"TAU_A", usec, 0.0, -9.8, 0.0))
-        self.send(mavlink2.MAVLink_named_value_int_message(ms, b"CA_ITER", 2))
-        self.send(mavlink2.MAVLink_named_value_int_message(ms, b"CA_WSET", 0b01))
-        self.send(mavlink2.MAVLink_named_value_int_message(ms, b"CA_WRATE", 0b01))
-        self.send(mavlink2.MAVLink_named_value_int_message(ms, b"FAULTS", (1 << 2) | (1 << 17)))
-        self.send(mavlink2.MAVLink_attitude_message(ms, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0))
-        self.send(mavlink2.MAVLink_local_position_ned_message(ms, 1.5, 0.0, -1000.0, 0.2, 0.0, -0.1))
-        self.send(mavlink2.MAVLink_position_target_local_ned_message(ms, 1, 0, 0.0, 0.0, -1050.0, 0.0, 0.0, -4.0,
-                                                                     0, 0, 0, 0, 0))
-        self.send(mavlink2.MAVLink_attitude_target_message(ms, 0, [1.0, 0.0, 0.0, 0.0], 0, 0.007, 0, 0))
+        with self._lock:
+            self.mav.seq = (self.mav.seq + skip_seq) % 256
+        self.send_together(
+            mavlink2.MAVLink_actuator_output_status_message(usec, 4, [4.9, 4.9, 1.5708, 1.5708] + [0.0] * 28),
+            mavlink2.MAVLink_debug_vect_message(b"TAU_C", usec, 0.0, -9.81, 0.0),
+            mavlink2.MAVLink_debug_vect_message(b"TAU_A", usec, 0.0, -9.8, 0.0),
+            mavlink2.MAVLink_named_value_int_message(ms, b"CA_ITER", 2),
+            mavlink2.MAVLink_named_value_int_message(ms, b"CA_WSET", 0b01),
+            mavlink2.MAVLink_named_value_int_message(ms, b"CA_WRATE", 0b01),
+            mavlink2.MAVLink_named_value_int_message(ms, b"FAULTS", (1 << 2) | (1 << 17)),
+            mavlink2.MAVLink_attitude_message(ms, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0),
+            mavlink2.MAVLink_local_position_ned_message(ms, 1.5, 0.0, -1000.0, 0.2, 0.0, -0.1),
+            mavlink2.MAVLink_position_target_local_ned_message(ms, 1, 0, 0.0, 0.0, -1050.0, 0.0, 0.0, -4.0,
+                                                               0, 0, 0, 0, 0),
+            mavlink2.MAVLink_attitude_target_message(ms, 0, [1.0, 0.0, 0.0, 0.0], 0, 0.007, 0, 0))
 
     # -------------------------------------------------------------- receiving
     def _loop(self) -> None:
