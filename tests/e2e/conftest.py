@@ -358,11 +358,12 @@ class Run:
 def fly(launcher: Launcher, instance: int, vehicle: Path, duration_s: float, *, fcs_args: tuple[str, ...] = (),
         sitl_args: tuple[str, ...] = (), before_arm: Callable[[GroundClient], None] | None = None,
         during: Callable[[GroundClient], None] | None = None, n_actuators: int = 4,
-        quiet: bool = True) -> Run:
+        quiet: bool = True, speed: str = "max") -> Run:
     """FCS up (disarmed) -> ground configures -> plant up -> arm -> ``during`` -> plant ends -> truth log.
 
     Simulation time starts at arming (the FCS gates its answers), so timed setpoints and plant-side failures
-    (``--fail``) happen at exact simulation times whatever the speed.
+    (``--fail``) happen at exact simulation times whatever the speed; what ``during`` sends untimed lands at a
+    simulation time that its wall time sets (``speed``: the plant's lockstep pacing, ``max`` or a factor).
     """
     ground = launcher.ground(instance, n_actuators)
     fcs = launcher.fcs(instance, vehicle, *fcs_args)
@@ -371,7 +372,7 @@ def fly(launcher: Launcher, instance: int, vehicle: Path, duration_s: float, *, 
         ground.quiet()
     if before_arm is not None:
         before_arm(ground)
-    plant, truth_path = launcher.sitl(instance, vehicle, duration_s, *sitl_args)
+    plant, truth_path = launcher.sitl(instance, vehicle, duration_s, *sitl_args, speed=speed)
     ground.arm()
     if during is not None:
         during(ground)

@@ -25,7 +25,9 @@ def test_forced_disarm_in_flight_ramps_thrust_to_zero_without_a_rate_violation(l
         results["plain"] = ground.command(DISARM, 0.0)
         results["forced"] = ground.command(DISARM, 0.0, 21196.0)
 
-    run = fly(launcher, instance, PAPER, 4.0, during=disarm)
+    # The two disarms are untimed commands: they land at a simulation time set by their wall time. At twice real
+    # time the forced one lands before 6 s of the 8 s flight unless the two round trips take 2.5 s of wall time.
+    run = fly(launcher, instance, PAPER, 8.0, during=disarm, speed="2")
     assert results == {"plain": mavlink2.MAV_RESULT_DENIED, "forced": mavlink2.MAV_RESULT_ACCEPTED}
     truth = run.truth
     thrust = truth["actuator_command"][:, :2]
@@ -33,7 +35,7 @@ def test_forced_disarm_in_flight_ramps_thrust_to_zero_without_a_rate_violation(l
     viol = count_violations(truth["actuator_command"], steps, truth["u_min"], truth["u_max"], truth["rate_limit"],
                             float32_tolerance(truth["u_min"], truth["u_max"]))
     assert viol.total == 0, viol
-    # The ramp: from hover thrust (4.9 N) to 0 at 4 N/s takes 1.23 s; it ends inside the 4 s flight.
+    # The ramp: from hover thrust (4.9 N) to 0 at 4 N/s takes 1.23 s; it ends inside the 8 s flight.
     assert np.all(thrust[-50:] == 0.0) and np.all(thrust[:100] > 4.0)
     falling = np.flatnonzero(np.any(np.diff(thrust, axis=0) < -1e-6, axis=1))
     assert falling.size >= 110                                   # a ramp, not a step
