@@ -102,9 +102,6 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
                                                   "or choose another directory")
         if args.resume:
             _check_same_campaign(out_dir, args.file)
-        for error, n in _unreadable_acms(runs).items():  # not a campaign-file error (GND-19), but said at once
-            runs_fail = "its run is a failed row" if n == 1 else f"its {n} runs are failed rows"
-            print(f"vtol-sim campaign: warning: {error}: {runs_fail}, the others fly", file=stderr)
     except (CampaignError, AcmError) as exc:
         print(f"error: {exc}", file=stderr)
         return EXIT_USAGE
@@ -118,6 +115,9 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
         return EXIT_OUTPUT if isinstance(exc, OutDirError) else EXIT_LOCKED
     try:
         with lock:
+            for error, n in _unreadable_acms(runs).items():  # not a campaign-file error (GND-19), but said at once
+                runs_fail = "its run is a failed row" if n == 1 else f"its {n} runs are failed rows"
+                print(f"vtol-sim campaign: warning: {error}: {runs_fail}, the others fly", file=stderr)
             atomic_write(out_dir / STARTED_NAME, lambda tmp: shutil.copyfile(args.file, tmp))
             options = ExecuteOptions(scheduler=args.scheduler, workers=args.workers, keep=args.keep,
                                      resume=args.resume, dashboard=args.dashboard, progress=not args.no_progress,
