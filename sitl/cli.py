@@ -39,6 +39,7 @@ from plumbing import startup
 from plumbing.lifeline import watch_lifeline
 from plumbing.dialect import mavlink2
 from sitl.sensors import SensorConfig, SensorSuite, load_sensors
+from sitl.steps import CONTROL_PERIOD_S, step_count
 from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestError, make_failure_request
 from sitl.link import LinkCounters, PlantEndpoint, sim_url_for_instance
 from sitl.loops import DEFAULT_RESEND_MIN_S, DEFAULT_RESEND_TIMEOUT_S, LoopSettings, run_lockstep, run_realtime
@@ -153,6 +154,16 @@ def parse_initial(text: str) -> np.ndarray:
     return state
 
 
+def _physics_dt_ms(text: str) -> float:
+    """A physics step in ms that divides the control period (checked before anything starts)."""
+    value = _positive(text)
+    try:
+        step_count(CONTROL_PERIOD_S, value * 1e-3, "the control period")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{exc} (got {text!r})") from None
+    return value
+
+
 def parse_failure(text: str) -> FailureSpec:
     """``T:UNIT:TYPE:INSTANCE[:FACTOR]``: T sim seconds >= 0, UNIT thrust|tilt|101|102,
     TYPE ok|off|stuck|wrong|slow or its MAVLink number, INSTANCE 1-based (0 = all), FACTOR for WRONG/SLOW."""
@@ -208,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="truth log to stream (.npy, plus its .json of constants; see sitl.truthlog)")
     parser.add_argument("--fail", type=parse_failure, action="append", default=[],
                         help="T:UNIT:TYPE:INSTANCE[:FACTOR], repeatable (T in sim seconds)")
-    parser.add_argument("--physics-dt-ms", type=_positive, default=1.0, help="physics step in ms (divides 10 ms)")
+    parser.add_argument("--physics-dt-ms", type=_physics_dt_ms, default=1.0, help="physics step in ms (divides 10 ms)")
     parser.add_argument("--resend-timeout", type=_positive, default=DEFAULT_RESEND_TIMEOUT_S,
                         help="lockstep: the longest wait in seconds before the state is re-sent (the timeout "
                              "follows the measured round trip, doubling per re-send up to this)")
@@ -371,10 +382,7 @@ def _fly(args: argparse.Namespace, stop: threading.Event, url: str, vehicle: Pla
 
     trim_state, trim_u = hover_trim(vehicle)
     initial_state = trim_state if args.initial is None else args.initial
-    try:
-        plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
-    except ValueError as exc:  # a physics step that does not divide the control period: the argument's fault
-        raise UsageError(f"--physics-dt-ms {args.physics_dt_ms:g}: {exc}") from None
+    plant = Plant(vehicle, physics_dt_s=args.physics_dt_ms * 1e-3, initial_state=initial_state, initial_u=trim_u)
     for request in failure_requests(args.fail, vehicle, sensor_config is not None):
         queue.push(request)
     sensors = None if sensor_config is None else SensorSuite(sensor_config, vehicle.gravity_m_per_s2)

@@ -22,26 +22,14 @@ from sitl.actuators import ActuatorBank
 from sitl.config import PlantVehicle
 from sitl.failures import FailureTable, inject
 from sitl.rigid_body import STATE_SIZE, RigidBody, integrator, warm_up
+from sitl.steps import CONTROL_PERIOD_S, step_count
 
 __all__ = ["Plant", "hover_trim", "CONTROL_PERIOD_S", "HOVER_ALTITUDE_M"]
 
 _LOG = logging.getLogger(__name__)
 
-#: The FCS's control period (docs/architecture.md §0); the physics step must divide it.
-CONTROL_PERIOD_S = 0.01
 #: Altitude of the trimmed hover of :func:`hover_trim`.
 HOVER_ALTITUDE_M = 1000.0
-_STEP_TOLERANCE = 1e-9
-
-
-def _step_count(period_s: float, step_s: float, what: str) -> int:
-    """Number of physics steps in ``period_s``; ValueError unless it is a positive integer."""
-    if not (math.isfinite(period_s) and period_s > 0.0):
-        raise ValueError(f"{what} must be finite and > 0 (got {period_s})")
-    count = round(period_s / step_s)
-    if count < 1 or abs(count * step_s - period_s) > _STEP_TOLERANCE * max(1.0, period_s):
-        raise ValueError(f"{what} = {period_s} s is not an integer multiple of the physics step {step_s} s")
-    return int(count)
 
 
 def hover_trim(vehicle: PlantVehicle) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +94,7 @@ class Plant:
                  initial_state: np.ndarray | None = None, initial_u: np.ndarray | None = None) -> None:
         if not (isinstance(physics_dt_s, (int, float)) and math.isfinite(physics_dt_s) and physics_dt_s > 0.0):
             raise ValueError(f"physics_dt_s must be finite and > 0 (got {physics_dt_s!r})")
-        _step_count(CONTROL_PERIOD_S, float(physics_dt_s), "the control period")
+        step_count(CONTROL_PERIOD_S, float(physics_dt_s), "the control period")
         self._vehicle = vehicle
         self._physics_dt_s = float(physics_dt_s)
         m = vehicle.n_actuators
@@ -238,7 +226,7 @@ class Plant:
         m = command.shape[0]
         period = self._period
         if dt_s != period.dt_s:
-            count = _step_count(float(dt_s), self._physics_dt_s, "dt_s")
+            count = step_count(float(dt_s), self._physics_dt_s, "dt_s")
             period = self._period = _PeriodBuffers(m, self._vehicle.n_thrusters, count, dt_s)
         count = period.count
         bounds, coeffs, powers, position, velocity = self._bank.period_arrays(count)

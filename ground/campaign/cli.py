@@ -86,7 +86,7 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
     from ground.campaign.output import CampaignOutputError, atomic_write
     from ground.campaign.plan import plan_runs
     from ground.campaign.report import preload, write_report
-    from ground.campaign.results import CSV_NAME, PARQUET_NAME, ROW_NAME
+    from ground.campaign.results import CSV_NAME, PARQUET_NAME
     from ground.campaign.spec import CampaignError, load_campaign
     from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_OK, EXIT_OUTPUT, EXIT_USAGE
     from ground.outdir import OutDirError, OutDirLock, OutDirLocked
@@ -97,11 +97,6 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
             raise CampaignError("vtol-sim campaign", "--workers", "applies to the local cluster, not to --scheduler")
         campaign = load_campaign(args.file)
         runs = plan_runs(campaign)
-        if not args.resume and ((out_dir / PARQUET_NAME).exists() or any((out_dir / "runs").glob(f"*/{ROW_NAME}"))):
-            raise CampaignError(out_dir, "--out", "holds a campaign's results: give --resume to go on with it, "
-                                                  "or choose another directory")
-        if args.resume:
-            _check_same_campaign(out_dir, args.file)
     except (CampaignError, AcmError) as exc:
         print(f"error: {exc}", file=stderr)
         return EXIT_USAGE
@@ -115,9 +110,16 @@ def _main(args: argparse.Namespace, stderr: TextIO) -> int:
         return EXIT_OUTPUT if isinstance(exc, OutDirError) else EXIT_LOCKED
     try:
         with lock:
-            for error, n in _unreadable_acms(runs).items():  # not a campaign-file error (GND-19), but said at once
+            try:  # under the lock: no other campaign writes there between this check and the flights
+                _check_out(out_dir, args.file, args.resume)
+            except CampaignError as exc:
+                print(f"error: {exc}", file=stderr)
+                return EXIT_USAGE
+            unreadable = _unreadable_acms(runs)  # not a campaign-file error (GND-19), but said at once
+            rest = "the others fly" if sum(unreadable.values()) < len(runs) else "no run can fly"
+            for error, n in unreadable.items():
                 runs_fail = "its run is a failed row" if n == 1 else f"its {n} runs are failed rows"
-                print(f"vtol-sim campaign: warning: {error}: {runs_fail}, the others fly", file=stderr)
+                print(f"vtol-sim campaign: warning: {error}: {runs_fail}, {rest}", file=stderr)
             atomic_write(out_dir / STARTED_NAME, lambda tmp: shutil.copyfile(args.file, tmp))
             options = ExecuteOptions(scheduler=args.scheduler, workers=args.workers, keep=args.keep,
                                      resume=args.resume, dashboard=args.dashboard, progress=not args.no_progress,
@@ -156,17 +158,26 @@ def _unreadable_acms(runs: list) -> dict[str, int]:
     return counts
 
 
-def _check_same_campaign(out_dir: Path, campaign_file: Path) -> None:
-    """``--resume`` goes on only with the campaign that started ``out_dir``: its copy of that file must be the
-    given file byte for byte (another campaign's, or an edited one, would replace its table and report with rows
-    of two specifications). Raises CampaignError naming the two files; nothing is written."""
+def _check_out(out_dir: Path, campaign_file: Path, resume: bool) -> None:
+    """What ``out_dir`` may be flown into: anything without results; with results, only ``--resume`` with the
+    campaign that started it, whose copy there must be the given file byte for byte (another campaign's, or an
+    edited one, would replace its table and report with rows of two specifications). Raises CampaignError; nothing
+    is written."""
+    from ground.campaign.results import PARQUET_NAME, ROW_NAME
     from ground.campaign.spec import CampaignError
 
+    if not ((out_dir / PARQUET_NAME).exists() or any((out_dir / "runs").glob(f"*/{ROW_NAME}"))):
+        return  # nothing to keep (a first attempt that ended before any row is flown afresh)
+    if not resume:
+        raise CampaignError(out_dir, "--out", "holds a campaign's results: give --resume to go on with it, "
+                                              "or choose another directory")
     started = out_dir / STARTED_NAME
     try:
         same = started.read_bytes() == campaign_file.read_bytes()
     except FileNotFoundError:
-        return  # nothing started there yet (no copy written before a first run): --resume flies it all
+        raise CampaignError(out_dir, "--resume", f"holds a campaign's results without {started}, the copy of the "
+                                                 "file that started it, so which campaign they are cannot be told: "
+                                                 "choose another --out") from None
     except OSError as exc:
         raise CampaignError(started, "--resume", f"cannot be read to compare with {campaign_file}: "
                                                  f"{exc.strerror or exc}") from None
@@ -174,4 +185,3 @@ def _check_same_campaign(out_dir: Path, campaign_file: Path) -> None:
         raise CampaignError(out_dir, "--resume", f"holds the results of the campaign in {started}, which differs "
                                                  f"from {campaign_file}: resume with that file, or choose another "
                                                  "--out for this one")
-
