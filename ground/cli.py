@@ -22,7 +22,7 @@ class UsageError(ValueError):
     """Bad command-line arguments or input files (exit 2)."""
 
 
-_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+_NEGATIVE_NUMBER = re.compile(r"^-(\d[\d_]*\.?[\d_]*|\.\d[\d_]*)([eE][-+]?\d[\d_]*)?$")
 
 
 class Parser(argparse.ArgumentParser):
@@ -32,7 +32,9 @@ class Parser(argparse.ArgumentParser):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self._negative_number_matcher = _NEGATIVE_NUMBER  # argparse's attribute (3.8-3.13), a regular expression
+        matcher = getattr(self, "_negative_number_matcher", None)  # argparse's own (CPython 3.11, 3.12; wider later)
+        if matcher is not None and not matcher.match("-1e3"):
+            self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise UsageError(f"{self.prog}: {message}")

@@ -137,8 +137,8 @@ def _effect_time(text: str) -> float:
     """An effect time in FCS seconds: 0 (at once) up to what a time_boot_ms carries."""
     value = _nonnegative(text)
     if value > MAX_EFFECT_TIME_S:
-        raise argparse.ArgumentTypeError(f"expected at most {MAX_EFFECT_TIME_S} s (a 32-bit count of milliseconds "
-                                         f"carries it; got {text!r})")
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_EFFECT_TIME_S} s (the FCS's time since boot is a "
+                                         f"32-bit count of milliseconds; got {text!r})")
     return value
 
 
@@ -151,7 +151,7 @@ def _flight_path_deg(text: str) -> float:
     return value
 
 
-def _param_value(text: str) -> float:
+def _param_set_value(text: str) -> float:
     """A parameter value: PARAM_SET carries it as a 32-bit float."""
     value = _finite(text)
     if abs(value) > FLOAT32_MAX:
@@ -251,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     get.add_argument("name")
     pset = param_sub.add_parser("set", parents=[common])
     pset.add_argument("name")
-    pset.add_argument("value", type=_param_value)
+    pset.add_argument("value", type=_param_set_value)
 
     record = sub.add_parser("record", parents=[common], help="record the ground link to a tlog")
     record.add_argument("file", type=Path)

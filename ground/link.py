@@ -125,13 +125,14 @@ class GroundLink(LinkEndpoint):
                     return index + 1
             return self._control_count
 
-    def _recent_reason(self, prefix: str = "") -> str:
-        """`` (TEXT)``: the newest STATUSTEXT of the last 2 s that starts with ``prefix`` (the FCS's reason), or ""."""
+    def _recent_reason(self, prefix: str = "", name: str = "") -> str:
+        """`` (TEXT)``: the newest STATUSTEXT of the last 2 s that starts with ``prefix`` and names ``name`` (the
+        FCS's reason for refusing that request), or ""."""
         now = time.time()
         for text in reversed(self.statustexts()):
             if now - text.wall_time_s > 2.0:
                 break
-            if text.text.startswith(prefix):
+            if text.text.startswith(prefix) and name in text.text:
                 return f" ({text.text})"
         return ""
 
@@ -154,7 +155,7 @@ class GroundLink(LinkEndpoint):
             LOG.debug("no PARAM_VALUE for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
             f"no PARAM_VALUE for {name} (unknown parameter?) from {self._fcs_where()} after {retries + 1} attempts "
-            f"of {timeout_s:g} s{self._recent_reason('PARAM_REQUEST_READ')}"
+            f"of {timeout_s:g} s{self._recent_reason('PARAM_REQUEST_READ', name)}"
         )
 
     def param_set(self, name: str, value: float, *, timeout_s: float = 1.0, retries: int = 3) -> ParamValue:
@@ -184,13 +185,13 @@ class GroundLink(LinkEndpoint):
                 if answer.value != wanted:
                     raise LinkError(
                         f"PARAM_SET {name} = {value:g} refused: the FCS kept {answer.value:g}"
-                        f"{self._recent_reason('PARAM_SET')}"
+                        f"{self._recent_reason('PARAM_SET', name)}"
                     )
                 return answer
             LOG.debug("no PARAM_VALUE echo for %s (attempt %d)", name, attempt + 1)
         raise LinkError(
             f"no PARAM_VALUE for {name} (unknown parameter?) from {self._fcs_where()} after {retries + 1} attempts "
-            f"of {timeout_s:g} s{self._recent_reason('PARAM_SET')}"
+            f"of {timeout_s:g} s{self._recent_reason('PARAM_SET', name)}"
         )
 
     def param_list(self, *, timeout_s: float = 2.0, retries: int = 3) -> list[ParamValue]:

@@ -267,6 +267,9 @@ class Station:
             conn.settimeout(None)
             thread = threading.Thread(target=self._handle, args=(conn,), name="station-client", daemon=True)
             with self._clients_lock:  # started before it is listed: _stop_clients joins only started threads
+                if self._stopping.is_set():  # accepted after _stop_clients took its list: not served, not left
+                    conn.close()
+                    return
                 self._threads = [t for t in self._threads if t.is_alive()]
                 thread.start()
                 self._threads.append(thread)

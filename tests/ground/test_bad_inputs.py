@@ -145,17 +145,17 @@ def test_fail_inject_factor_checked_before_sending(capsys: pytest.CaptureFixture
 
 @pytest.mark.parametrize("argv, message", [
     (["setpoint", "pitch", "--theta-deg", "2", "--at-s", "1e308"],
-     "error: vtol-gcs setpoint pitch: argument --at-s: expected at most 4294967 s (a 32-bit count of milliseconds "
-     "carries it; got '1e308')"),
+     "error: vtol-gcs setpoint pitch: argument --at-s: expected at most 4294967 s (the FCS's time since boot is a "
+     "32-bit count of milliseconds; got '1e308')"),
     (["setpoint", "position", "--h-m", "1020", "--at-s", "4294967.5"],
-     "error: vtol-gcs setpoint position: argument --at-s: expected at most 4294967 s (a 32-bit count of "
-     "milliseconds carries it; got '4294967.5')"),
+     "error: vtol-gcs setpoint position: argument --at-s: expected at most 4294967 s (the FCS's time since boot is "
+     "a 32-bit count of milliseconds; got '4294967.5')"),
     (["setpoint", "position", "--x-m", "-1e3", "--at-s", "1e308"],  # -1e3 a value, not an option
-     "error: vtol-gcs setpoint position: argument --at-s: expected at most 4294967 s (a 32-bit count of milliseconds "
-     "carries it; got '1e308')"),
+     "error: vtol-gcs setpoint position: argument --at-s: expected at most 4294967 s (the FCS's time since boot is a "
+     "32-bit count of milliseconds; got '1e308')"),
     (["fail", "inject", "--unit", "tilt", "--type", "stuck", "--instance", "2", "--at-s", "1e308"],
-     "error: vtol-gcs fail inject: argument --at-s: expected at most 4294967 s (a 32-bit count of milliseconds "
-     "carries it; got '1e308')"),
+     "error: vtol-gcs fail inject: argument --at-s: expected at most 4294967 s (the FCS's time since boot is a "
+     "32-bit count of milliseconds; got '1e308')"),
     (["setpoint", "velocity", "--v", "5", "--lambda-deg", "400"],  # not wrapped to 40 deg behind the user's back
      "error: vtol-gcs setpoint velocity: argument --lambda-deg: expected an angle in [-90, 90] deg (to fly backwards "
      "give a negative --v; got '400')"),
@@ -169,6 +169,20 @@ def test_values_the_wire_cannot_carry_exit_2_before_sending(capsys: pytest.Captu
     is no FCS: a send would time out and exit 1)."""
     code, _, err = gcs(capsys, "--port", str(free_udp_port()), "--timeout", "0.2", *argv)
     assert code == 2 and one_line(err) == message
+
+
+@pytest.mark.parametrize("argv", [
+    ["setpoint", "pitch", "--theta-deg", "2", "--at-s", "4294967"],
+    ["fail", "clear", "--unit", "tilt", "--instance", "2", "--at-s", "4294967"],
+    ["setpoint", "velocity", "--v", "-5", "--lambda-deg", "-90"],
+    ["setpoint", "velocity", "--v", "5", "--lambda-deg", "90"],
+    ["param", "set", "CA_GAMMA", "3.4028234663852886e38"],
+    ["setpoint", "position", "--h-m", "-1e-3", "--x-m", "-2.5E2"],
+])
+def test_the_limits_themselves_are_accepted(argv: list[str]) -> None:
+    from ground.gcs import parse_command
+
+    assert not isinstance(parse_command(argv), int), argv
 
 
 def test_param_set_refuses_a_value_beyond_float32_in_the_library() -> None:
@@ -195,20 +209,24 @@ def test_param_get_unknown_names_the_fcs_address_and_its_reason(capsys: pytest.C
 
 def test_a_refused_parameter_is_explained_by_its_refusal_not_by_the_newest_text(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """The FCS's PARAM_SET refusal, then an unrelated fault text before the retries run out: the error quotes the
-    refusal (it quoted whichever STATUSTEXT came last)."""
-    import time
-
+    """The FCS's PARAM_SET refusal, then an unrelated fault text and another parameter's refusal before the retries
+    run out: the error quotes this parameter's refusal (it quoted whichever STATUSTEXT came last), if it is at most
+    2 s old."""
+    import ground.link
     from ground.link_messages import StatusText
 
+    now = 1000.0
+    monkeypatch.setattr(ground.link.time, "time", lambda: now)
     with GroundLink(port=free_udp_port()) as link:
-        now = time.time()
-        texts = [StatusText(now - 3.0, 4, "PARAM_SET refused: unknown parameter 'OLD'"),  # too old to be the reason
-                 StatusText(now, 4, "PARAM_SET refused: unknown parameter 'NO_SUCH_PARAM'"),
+        texts = [StatusText(now - 2.5, 4, "PARAM_SET refused: unknown parameter 'OLD'"),
+                 StatusText(now - 1.0, 4, "PARAM_SET refused: unknown parameter 'NO_SUCH_PARAM'"),
+                 StatusText(now - 0.5, 4, "PARAM_SET CA_IMAX refused: out of range"),
                  StatusText(now, 6, "FAULT CLEARED CA_SATURATED (allocator): no bound active")]
         monkeypatch.setattr(link, "statustexts", lambda: texts)
-        assert link._recent_reason("PARAM_SET") == " (PARAM_SET refused: unknown parameter 'NO_SUCH_PARAM')"
-        assert link._recent_reason("PARAM_REQUEST_READ") == ""
+        assert link._recent_reason("PARAM_SET", "NO_SUCH_PARAM") == \
+            " (PARAM_SET refused: unknown parameter 'NO_SUCH_PARAM')"
+        assert link._recent_reason("PARAM_SET", "OLD") == ""  # 2.5 s old: not this request's answer
+        assert link._recent_reason("PARAM_REQUEST_READ", "NO_SUCH_PARAM") == ""
         assert link._recent_reason() == " (FAULT CLEARED CA_SATURATED (allocator): no bound active)"
 
 
