@@ -24,6 +24,10 @@ LOCK_NAME = ".vtol-sim.lock"
 class OutDirError(OSError):
     """The output directory cannot be created or written (the message names it and says why)."""
 
+    def __str__(self) -> str:
+        """The message alone (OSError's own string puts ``[Errno N]`` before it, a code no user needs)."""
+        return self.strerror if self.strerror else super().__str__()
+
 
 class OutDirLocked(RuntimeError):
     """Another live run holds the output directory."""

@@ -28,8 +28,9 @@ def test_lock_is_exclusive_and_released(tmp_path: Path) -> None:
 def test_bad_out_names_the_path_and_changes_nothing(tmp_path: Path) -> None:
     afile = tmp_path / "file"
     afile.write_text("keep")
-    with pytest.raises(OutDirError, match=f"--out {afile}: exists and is not a directory"):
+    with pytest.raises(OutDirError) as refused:
         OutDirLock(afile).acquire()
+    assert str(refused.value) == f"--out {afile}: exists and is not a directory"  # no "[Errno 20]" before it
     with pytest.raises(OutDirError, match=f"--out {afile / 'sub'}: cannot write there"):
         OutDirLock(afile / "sub").acquire()
     assert afile.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
