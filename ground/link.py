@@ -95,7 +95,7 @@ class GroundLink(LinkEndpoint):
     def require_accepted(self, ack: CommandAck, what: str) -> None:
         """Raise LinkError naming ``what`` and the result unless ``ack`` is ACCEPTED."""
         if not ack.accepted:
-            reason = self._recent_reason()
+            reason = self._recent_reason(containing="refused")  # not a fault text that came meanwhile
             raise LinkError(f"{what}: FCS answered {ack.result_name}{reason}")
 
     def request_message(self, msg_type: str, *, timeout_s: float = 1.0, retries: int = 3) -> object:
@@ -125,14 +125,14 @@ class GroundLink(LinkEndpoint):
                     return index + 1
             return self._control_count
 
-    def _recent_reason(self, prefix: str = "", name: str = "") -> str:
-        """`` (TEXT)``: the newest STATUSTEXT of the last 2 s that starts with ``prefix`` and names ``name`` (the
-        FCS's reason for refusing that request), or ""."""
+    def _recent_reason(self, prefix: str = "", containing: str = "") -> str:
+        """`` (TEXT)``: the newest STATUSTEXT of the last 2 s that starts with ``prefix`` and contains ``containing``
+        (the FCS's reason for refusing a request: a parameter's names it, every refusal says "refused"), or ""."""
         now = time.time()
         for text in reversed(self.statustexts()):
             if now - text.wall_time_s > 2.0:
                 break
-            if text.text.startswith(prefix) and name in text.text:
+            if text.text.startswith(prefix) and containing in text.text:
                 return f" ({text.text})"
         return ""
 

@@ -228,6 +228,7 @@ def test_a_refused_parameter_is_explained_by_its_refusal_not_by_the_newest_text(
         assert link._recent_reason("PARAM_SET", "OLD") == ""  # 2.5 s old: not this request's answer
         assert link._recent_reason("PARAM_REQUEST_READ", "NO_SUCH_PARAM") == ""
         assert link._recent_reason() == " (FAULT CLEARED CA_SATURATED (allocator): no bound active)"
+        assert link._recent_reason(containing="refused") == " (PARAM_SET CA_IMAX refused: out of range)"
 
 
 def test_status_marks_a_silent_fcs_as_link_lost(instance: int) -> None:
