@@ -7,7 +7,15 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-__all__ = ["FileKeyError", "FileKeys"]
+__all__ = ["FileKeyError", "FileKeys", "not_a_file"]
+
+
+def not_a_file(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a file, as a message names it (``no such file PATH``, ``PATH is a directory,
+    not a file``), or None when it is a file."""
+    if path.is_file():
+        return None
+    return f"{path} is a directory, not a file" if path.is_dir() else f"no such file {path}"
 
 
 class FileKeyError(ValueError):
@@ -48,6 +56,10 @@ class FileKeys:
                 return tomllib.load(handle)
         except FileNotFoundError:
             raise self.fail("", "no such file") from None
+        except IsADirectoryError:
+            raise self.fail("", "is a directory, not a file") from None
+        except OSError as exc:
+            raise self.fail("", f"cannot read: {exc.strerror or exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise self.fail("", f"invalid TOML: {exc}") from None
 

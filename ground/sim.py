@@ -56,6 +56,7 @@ from typing import NoReturn, Sequence
 from ground.acm import ACM_DIR, AcmError, FAILURE_TYPES, FAILURE_UNITS, load_vehicle_limits, with_events
 from ground.acm_file import failure_event, load_acm, resolve_acm, resolve_vehicle
 from ground.analysis import RunSummary
+from ground.filekeys import not_a_file
 from ground.campaign import cli as campaign_cli
 from ground.flightlog import AnalysisError
 from ground.cli import (
@@ -161,8 +162,9 @@ DEFAULT_SPIN_US = 1000  # vtol-sim run / compare: one run on the machine (campai
 
 def _sensors(text: str) -> Path:
     path = DEFAULT_SENSORS if text == "default" else Path(text)
-    if not path.is_file():
-        raise argparse.ArgumentTypeError(f"--sensors: no such file {text!r} (or 'default')")
+    problem = not_a_file(path)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"{problem} (a sensor file, or 'default')")
     return path.resolve()
 
 
@@ -235,13 +237,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         acm = load_acm(resolve_acm(args.acm, ACM_DIR))
         vehicle_file = acm.vehicle_file if args.vehicle is None else _vehicle_option(args.vehicle)
         vehicle = load_vehicle_limits(vehicle_file)
-        if not args.fcs_config.is_file():
-            raise UsageError(f"--fcs-config: no such file {args.fcs_config}")
+        if (problem := not_a_file(args.fcs_config)) is not None:
+            raise UsageError(f"--fcs-config: {problem}")
         # --fcs-config's pilot limits (read as the FCS reads them) judge the ACM before any process starts.
         limits = from_fcs_config(args.fcs_config)
         truth_override = getattr(args, "truth", None)
-        if truth_override is not None and not truth_override.is_file():
-            raise UsageError(f"--truth: no such file {truth_override}")
+        if truth_override is not None and (problem := not_a_file(truth_override)) is not None:
+            raise UsageError(f"--truth: {problem}")
         fails = getattr(args, "fail", [])
         acm = with_events(acm, [failure_event(f"--fail #{i + 1}", "fail", keys, acm, vehicle)
                                 for i, keys in enumerate(fails)])

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ground.acm import ACM_DIR
-from ground.filekeys import FileKeyError, FileKeys
+from ground.filekeys import FileKeyError, FileKeys, not_a_file
 from ground.launch import DEFAULT_SENSORS, FCS_CONFIG, METHODS
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS",
@@ -188,14 +188,13 @@ def load_campaign(path: str | Path) -> Campaign:
     sensors_file = None
     if sensors != "none":
         sensors_file = DEFAULT_SENSORS if sensors == "default" else _relative(path.parent, sensors)
-        if not sensors_file.is_file():
-            raise CampaignError(path, "campaign.sensors", f"must be 'none', 'default' or a sensor file (no such file "
-                                                          f"{sensors_file})")
+        if (problem := not_a_file(sensors_file)) is not None:
+            raise CampaignError(path, "campaign.sensors", f"must be 'none', 'default' or a sensor file ({problem})")
     fcs_config = FCS_CONFIG
     if "fcs_config" in head:
         fcs_config = _relative(path.parent, check.typed(head, "campaign", "fcs_config", str))
-        if not fcs_config.is_file():
-            raise CampaignError(path, "campaign.fcs_config", f"no such file {fcs_config}")
+        if (problem := not_a_file(fcs_config)) is not None:
+            raise CampaignError(path, "campaign.fcs_config", problem)
     timeout_s = None
     if "timeout_s" in head:
         timeout_s = check.number(head, "campaign", "timeout_s", 0.0, MAX_TIMEOUT_S, low_open=True)
