@@ -10,7 +10,8 @@ plant's form of the same: the dispatcher of a kernel and the helpers it calls, b
 interpreted path (the caller then runs the function itself).
 
 numba is imported lazily, on the first :func:`compile_kernel` call, and compiled code is cached on disk
-(``cache=True``: numba's own cache next to the module, or ``NUMBA_CACHE_DIR``). Set ``VTOL_NO_NUMBA=1``
+(``cache=True``: numba's own cache next to the module, or ``NUMBA_CACHE_DIR``), stamped with every project file the
+kernel's code reaches (:mod:`plumbing.kernel_cache`). Set ``VTOL_NO_NUMBA=1``
 (or numba's own ``NUMBA_DISABLE_JIT=1``) to run the pure-Python path; it also runs when numba is missing.
 See docs/decisions/solver.md SOL-10.
 """
@@ -68,11 +69,15 @@ def jitable(func: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def _register() -> None:
-    """Teach numba the work-array constructors (once) and every :func:`jitable` helper (each once)."""
+    """Teach numba the work-array constructors (once) and every :func:`jitable` helper (each once); key its disk
+    cache on every project file a kernel reaches (:mod:`plumbing.kernel_cache`)."""
     global _registered
     from numba.extending import register_jitable
 
     if not _registered:
+        from plumbing import kernel_cache
+
+        kernel_cache.install()
         _register_overloads()
         _registered = True
     while _HELPERS:
