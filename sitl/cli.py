@@ -34,7 +34,7 @@ import numpy as np
 
 from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
 from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
-from sitl.failures import FailureKind, FailureUnit
+from sitl.failures import KIND_NAMES, UNIT_NAMES, failure_label
 from plumbing import startup
 from plumbing.lifeline import watch_lifeline
 from plumbing.dialect import mavlink2
@@ -59,7 +59,6 @@ simulator, not an autopilot, booting."""
 LOGGER = logging.getLogger("sitl.cli")
 PROG = "vtol-sitl"
 DEFAULT_VEHICLE = Path(__file__).resolve().parent.parent / "configs" / "vehicles" / "paper.toml"
-UNIT_NAMES = {"thrust": FailureUnit.THRUST, "tilt": FailureUnit.TILT}
 
 
 class UsageError(ValueError):
@@ -186,8 +185,8 @@ def parse_failure(text: str) -> FailureSpec:
     type_text = parts[2].strip()
     if type_text.isdigit():
         failure_type = int(type_text)
-    elif type_text.upper() in FailureKind.__members__:
-        failure_type = int(FailureKind[type_text.upper()])
+    elif type_text.lower() in KIND_NAMES:
+        failure_type = int(KIND_NAMES[type_text.lower()])
     else:
         raise argparse.ArgumentTypeError(f"--fail type must be ok, off, stuck, wrong, slow or a number (got {parts[2]!r})")
     try:
@@ -265,16 +264,9 @@ def failure_requests(specs: list[FailureSpec], vehicle: PlantVehicle,
                 )
             )
         except FailureRequestError as exc:
-            raise UsageError(f"--fail {_spec_label(spec)}: {exc}") from exc
+            raise UsageError(f"--fail {spec.time_s:g}:{failure_label(spec.unit, spec.failure_type)}:{spec.instance}: "
+                             f"{exc}") from exc
     return requests
-
-
-def _spec_label(spec: FailureSpec) -> str:
-    """``T:UNIT:TYPE:INSTANCE`` with the unit's and the type's names where they have one (as the user writes them)."""
-    units = {int(code): name for name, code in UNIT_NAMES.items() if not name.isdigit()}
-    kinds = {int(kind): name.lower() for name, kind in FailureKind.__members__.items()}
-    return (f"{spec.time_s:g}:{units.get(spec.unit, spec.unit)}:{kinds.get(spec.failure_type, spec.failure_type)}:"
-            f"{spec.instance}")
 
 
 @contextlib.contextmanager

@@ -10,10 +10,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl import failures
-from sitl.failures import FailureKind, FailureUnit
+from sitl.failures import FailureKind
 from plumbing.dialect import mavlink2
 
-FAILURE_UNIT_NAMES: dict[FailureUnit, str] = {FailureUnit.THRUST: "thrust", FailureUnit.TILT: "tilt"}
 GPS_UNIT = mavlink2.FAILURE_UNIT_SENSOR_GPS  # 4
 GPS_KINDS = (FailureKind.OK, FailureKind.OFF, FailureKind.WRONG)
 GPS_OFFSET_MAX_M = 1e5
@@ -121,7 +120,7 @@ def make_failure_request(
     except failures.FailureError as exc:
         raise FailureRequestError(mavlink2.MAV_RESULT_DENIED, str(exc)) from exc
     factor_value = float(factor) if kind in (FailureKind.WRONG, FailureKind.SLOW) else 0.0
-    return FailureRequest(FAILURE_UNIT_NAMES[unit], kind, instance_int, factor_value, effect_usec)
+    return FailureRequest(unit.name.lower(), kind, instance_int, factor_value, effect_usec)
 
 
 def _gps_request(type_int: int, instance: int, offset_m: float, effect_usec: int | None,

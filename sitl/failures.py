@@ -99,15 +99,23 @@ class FailureFactorError(FailureError):
     """WRONG / SLOW factor out of range or not finite (MAV_RESULT_DENIED)."""
 
 
-_UNIT_NAMES = {"thrust": FailureUnit.THRUST, "tilt": FailureUnit.TILT}
+UNIT_NAMES = {unit.name.lower(): unit for unit in FailureUnit}  # "thrust", "tilt"
+KIND_NAMES = {kind.name.lower(): kind for kind in FailureKind}  # "ok", "off", "stuck", "wrong", "slow"
+
+
+def failure_label(unit: int, kind: int) -> str:
+    """``UNIT:TYPE`` as a user writes it (``tilt:stuck``), a number where the code has no name."""
+    unit_name = next((name for name, code in UNIT_NAMES.items() if code == unit), str(unit))
+    kind_name = next((name for name, code in KIND_NAMES.items() if code == kind), str(kind))
+    return f"{unit_name}:{kind_name}"
 
 
 def parse_unit(unit: str | int) -> FailureUnit:
     """``"thrust"`` / ``"tilt"`` (any case) or 101 / 102 -> :class:`FailureUnit`."""
     if isinstance(unit, str):
         key = unit.strip().lower()
-        if key in _UNIT_NAMES:
-            return _UNIT_NAMES[key]
+        if key in UNIT_NAMES:
+            return UNIT_NAMES[key]
         raise UnsupportedFailureError(f"unknown failure unit {unit!r} (thrust, tilt, 101 or 102)")
     if isinstance(unit, bool) or not isinstance(unit, (int, np.integer)):
         raise UnsupportedFailureError(f"failure unit must be a name or an integer (got {unit!r})")
