@@ -380,6 +380,7 @@ def _build_clear(r: _EventReader, v: dict[str, object]) -> AcmEvent:
 
 
 _DEG = math.pi / 180.0
+FLIGHT_PATH_LIMIT_DEG = 90.0  # |lambda_deg| of a velocity event (vtol-gcs setpoint velocity --lambda-deg too)
 _RATE = _Num(0.0, MAX_RATE_M_PER_S, low_open=True)
 _SPEED = _Num(-MAX_SPEED_M_PER_S, MAX_SPEED_M_PER_S)
 _FAILURE_KEYS: dict[str, _Spec] = {"unit": FAILURE_UNITS, "instance": int, "target": FAILURE_TARGETS}
@@ -387,7 +388,8 @@ _EVENT_KINDS: dict[str, _EventKind] = {
     "position": _EventKind({"x_m": _Num(-MAX_ABS_X_M, MAX_ABS_X_M), "h_m": _Num(-MAX_ABS_H_M, MAX_ABS_H_M),
                             "x_rate_m_per_s": _RATE, "h_rate_m_per_s": _RATE}, (), _build_position),
     "velocity": _EventKind({"vx_m_per_s": _SPEED, "vz_m_per_s": _SPEED, "v_m_per_s": _SPEED,
-                            "lambda_deg": _Num(-90.0, 90.0, to_si=_DEG)}, (), _build_velocity),
+                            "lambda_deg": _Num(-FLIGHT_PATH_LIMIT_DEG, FLIGHT_PATH_LIMIT_DEG, to_si=_DEG)},
+                           (), _build_velocity),
     "pitch": _EventKind({"theta_deg": _Num(-90.0, 90.0, to_si=_DEG),
                          "rate_rad_per_s": _Num(0.0, MAX_PITCH_RATE_RAD_PER_S, low_open=True),
                          "rate_deg_per_s": _Num(0.0, math.degrees(MAX_PITCH_RATE_RAD_PER_S), low_open=True,

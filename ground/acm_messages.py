@@ -112,13 +112,14 @@ def failure_params(event: FailureEvent) -> tuple[float, ...]:
             float(event.t_s), float(event.target), 0.0)
 
 
+MAX_TIME_BOOT_MS = 0xFFFFFFFF  # time_boot_ms is a uint32
+MAX_EFFECT_TIME_S = MAX_TIME_BOOT_MS // 1000  # the latest effect time a time_boot_ms carries, in whole s: ~49.7 days
+
+
 def _check_ms(time_boot_ms: int) -> int:
-    if not isinstance(time_boot_ms, int) or not 0 <= time_boot_ms <= 0xFFFFFFFF:
+    if not isinstance(time_boot_ms, int) or not 0 <= time_boot_ms <= MAX_TIME_BOOT_MS:
         raise ValueError(f"time_boot_ms must be an integer in 0..2^32-1 (got {time_boot_ms!r})")
     return time_boot_ms
-
-
-MAX_EFFECT_TIME_S = 0xFFFFFFFF // 1000  # the latest effect time a time_boot_ms (uint32, ms) carries: ~49.7 days
 
 
 def effect_time_ms(t_s: float) -> int:

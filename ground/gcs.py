@@ -52,7 +52,7 @@ from ground.acm import (
     PositionEvent,
     VelocityEvent,
 )
-from ground.acm_file import load_acm, resolve_acm, velocity_from_polar
+from ground.acm_file import FLIGHT_PATH_LIMIT_DEG, load_acm, resolve_acm, velocity_from_polar
 from ground.acm_messages import (MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message, position_target_message,
                                  velocity_target_message)
 from ground.cli import (
@@ -143,11 +143,11 @@ def _effect_time(text: str) -> float:
 
 
 def _flight_path_deg(text: str) -> float:
-    """A flight-path angle in degrees, in [-90, 90] as in an ACM file (beyond it: the same path with a negative V)."""
+    """A flight-path angle in degrees, within an ACM file's limit (beyond it: the same path with a negative V)."""
     value = _finite(text)
-    if not -90.0 <= value <= 90.0:
-        raise argparse.ArgumentTypeError(f"expected an angle in [-90, 90] deg (to fly backwards give a negative --v; "
-                                         f"got {text!r})")
+    if not abs(value) <= FLIGHT_PATH_LIMIT_DEG:
+        raise argparse.ArgumentTypeError(f"expected an angle in [-{FLIGHT_PATH_LIMIT_DEG:g}, {FLIGHT_PATH_LIMIT_DEG:g}]"
+                                         f" deg (to fly backwards give a negative --v; got {text!r})")
     return value
 
 
@@ -305,10 +305,10 @@ def _run(args: argparse.Namespace, *, argv: list[str] | None = None, link: Groun
             if conn is not None:
                 if args.key is not None:  # the station's key signs the link; a bad --key is still named
                     try:
-                        load_key(args.key)
-                    except KeyFileError as exc:
+                        _read_key(args.key)
+                    except UsageError:
                         conn.close()
-                        raise UsageError(str(exc)) from None
+                        raise
                 return forward(conn, argv, Path.cwd())
         if args.command == "station":
             return run_station(args, key=_key(args), parse=parse_command, run_command=run_on_link)
@@ -329,12 +329,17 @@ def _key(args: argparse.Namespace) -> bytes | None:
     if args.key is None:
         LOG.warning("no --key: the ground link is not signed")
         return None
-    try:
-        key = load_key(args.key)
-    except KeyFileError as exc:
-        raise UsageError(str(exc)) from None
+    key = _read_key(args.key)
     private_outputs()  # a signed station's tlog is the owner's only
     return key
+
+
+def _read_key(path: Path) -> bytes:
+    """The key in ``path``; a file that cannot serve as one is a usage error naming it."""
+    try:
+        return load_key(path)
+    except KeyFileError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _dispatch(args: argparse.Namespace, station_link: GroundLink | None = None) -> int:
