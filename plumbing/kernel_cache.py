@@ -108,11 +108,10 @@ class DependentInTreeLocator(_DependencyStamp, InTreeCacheLocator):
     """numba's ``__pycache__`` locator, stamped with the kernel's dependencies."""
 
 
-def install() -> bool:
+def install() -> None:
     """Make the dispatchers created from now on use these locators (numba's ``CACHE_LOCATOR_CLASSES``), unless the
-    user has set that (``NUMBA_CACHE_LOCATOR_CLASSES``); True when they are in use."""
-    ours = ",".join(f"{__name__}.{cls.__name__}" for cls in (DependentUserProvidedLocator, DependentInTreeLocator))
-    if config.CACHE_LOCATOR_CLASSES and config.CACHE_LOCATOR_CLASSES != ",".join((ours, *_FALLBACK)):
-        return False
-    config.CACHE_LOCATOR_CLASSES = ",".join((ours, *_FALLBACK))
-    return True
+    user has chosen locators of their own (``NUMBA_CACHE_LOCATOR_CLASSES``)."""
+    ours = ",".join((*(f"{__name__}.{cls.__name__}" for cls in (DependentUserProvidedLocator, DependentInTreeLocator)),
+                     *_FALLBACK))
+    if not config.CACHE_LOCATOR_CLASSES:
+        config.CACHE_LOCATOR_CLASSES = ours

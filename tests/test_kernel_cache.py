@@ -75,3 +75,14 @@ def test_the_dependencies_of_the_flight_kernels_are_found() -> None:
     assert names(kernels.prepare_kernel) == ["fcs/allocation/kernels.py", "fcs/allocation/zonotope_kernels.py",
                                              "plumbing/compiled.py"]  # scaling_kernel, new_floats
     assert names(wls._wls_kernel) == ["fcs/allocation/wls.py", "plumbing/compiled.py"]
+
+
+@pytest.mark.skipif(not compiled.enabled(), reason="numba is not installed or is disabled")
+def test_the_flight_kernels_are_cached_through_the_project_locators() -> None:
+    from fcs.allocation import kernels
+    from plumbing.kernel_cache import DependentInTreeLocator, DependentUserProvidedLocator
+
+    locator = kernels.load()["prepare_kernel"]._cache._impl.locator  # numba's: the locator the dispatcher chose
+    assert isinstance(locator, (DependentInTreeLocator, DependentUserProvidedLocator))
+    own, dependencies = locator.get_source_stamp()
+    assert [name for name, _ in dependencies] == ["fcs/allocation/zonotope_kernels.py", "plumbing/compiled.py"]
