@@ -28,7 +28,10 @@ The second peer, right after the flight: a bare pymavlink tick (:func:`bare_tick
 step as a user would write it with pymavlink (the plant's signed ACTUATOR_OUTPUT_STATUS + ODOMETRY datagram parsed,
 a signed HIL_ACTUATOR_CONTROLS answer encoded; no control law, no telemetry, no socket), timed in thread CPU back
 to back and after each wait for an absolute 10 ms deadline on the FCS's clock: what the machine charges any
-Python tick for starting after a sleep (docs/decisions/timing.md TIM-8).
+Python tick for starting after a sleep (docs/decisions/timing.md TIM-8). The third, after it: a bare socket tick
+(:func:`bare_socket_tick`): the same tick's socket calls alone (a select, the state's recv, the answer's and the
+telemetry's sends), nothing parsed or computed, timed the same way: what the kernel's UDP path costs a tick after
+a sleep (TIM-15).
 
 ``--count-calls`` also counts the Python and C function calls per part (``VTOL_TICK_CALLS``): a hook on every
 call, so that run's times are not the FCS's; its counts are.
@@ -60,6 +63,7 @@ PERIOD_S = 0.01
 STATUS_TRIES = 20
 COMMAND_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 15.0
+TELEMETRY_BYTES = 830    # a step's telemetry datagram: ~17 signed frames of ~49 bytes (a flight's tlog, ACM 1)
 
 
 def sleeper(out: Path, stop_file: Path) -> None:
@@ -83,10 +87,10 @@ def sleeper(out: Path, stop_file: Path) -> None:
     out.write_text(json.dumps({"errors_s": errors_s}))
 
 
-def bare_tick(ticks: int = 500) -> tuple[list[float], list[float]]:
+def bare_tick(ticks: int = 500) -> tuple[list[float], list[float], int, int]:
     """Thread CPU (s) of ``ticks`` bare pymavlink FCS ticks back to back, then of as many after each 10 ms wait: the
     plant's step datagram (sitl.step_messages, pymavlink's encoders) parsed, a HIL_ACTUATOR_CONTROLS answer encoded,
-    both ends signed (plumbing.signing.setup_signing)."""
+    both ends signed (plumbing.signing.setup_signing); and the sizes of the step datagram and the answer in bytes."""
     import secrets
 
     import numpy as np
@@ -107,11 +111,15 @@ def bare_tick(ticks: int = 500) -> tuple[list[float], list[float]]:
     datagrams = [b"".join(m.pack(plant) for m in step_messages(plant, 2, k * 10_000, state, positions, None))
                  for k in range(2 * ticks)]
 
+    answers: list[bytes] = []
+
     def one(data: bytes) -> float:
         start = time.thread_time_ns()
         messages = fcs.parse_buffer(data)
-        fcs.hil_actuator_controls_encode(messages[0].time_usec, controls, 128, 1).pack(fcs)
-        return (time.thread_time_ns() - start) * 1e-9
+        answer = fcs.hil_actuator_controls_encode(messages[0].time_usec, controls, 128, 1).pack(fcs)
+        spent = (time.thread_time_ns() - start) * 1e-9
+        answers.append(answer)
+        return spent
 
     warm = [one(data) for data in datagrams[:ticks]]
     clock, after = MonotonicClock(), []
@@ -119,7 +127,67 @@ def bare_tick(ticks: int = 500) -> tuple[list[float], list[float]]:
     for k, data in enumerate(datagrams[ticks:]):
         clock.sleep_until(t0 + k * PERIOD_S)
         after.append(one(data))
-    return warm, after
+    return warm, after, len(datagrams[0]), len(answers[0])
+
+
+def bare_socket_tick(state_bytes: int, answer_bytes: int, ticks: int = 500) -> tuple[list[float], list[float]]:
+    """Thread CPU (s) of ``ticks`` ticks of the FCS's socket calls alone, back to back, then of as many after each
+    wait for an absolute 10 ms deadline: a zero-timeout select on the simulation and the ground sockets (the
+    FCS's two polls), one recv of the state datagram (``state_bytes``, the plant's step; sent to it before the
+    wait, as the plant's state arrives while the FCS sleeps), one send of the answer (``answer_bytes``) and one of a
+    step's telemetry datagram (TELEMETRY_BYTES). Every socket is this process's, on 127.0.0.1, and the answer and the
+    telemetry are drained after the timed part: no other process is woken, so this is what the kernel's UDP
+    path costs a tick by itself, nothing parsed or computed (docs/decisions/timing.md TIM-15)."""
+    import select
+    import socket
+
+    from fcs.clock import MonotonicClock
+
+    def bound() -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.setblocking(False)
+        return s
+
+    sim, ground, plant_end, ground_end, feeder = bound(), bound(), bound(), bound(), bound()
+    state, answer, telemetry = b"s" * state_bytes, b"a" * answer_bytes, b"t" * TELEMETRY_BYTES
+    plant_address, ground_address, sim_address = plant_end.getsockname(), ground_end.getsockname(), sim.getsockname()
+    readers = [sim, ground]
+
+    def drain(sock: socket.socket) -> None:
+        try:
+            while True:
+                sock.recv(65536)
+        except BlockingIOError:
+            pass
+
+    def one() -> float:
+        start = time.thread_time_ns()
+        readable = select.select(readers, [], [], 0.0)[0]
+        if sim in readable:
+            sim.recv(65536)
+        sim.sendto(answer, plant_address)
+        ground.sendto(telemetry, ground_address)
+        spent = (time.thread_time_ns() - start) * 1e-9
+        drain(plant_end)
+        drain(ground_end)
+        return spent
+
+    try:
+        warm = []
+        for _ in range(ticks):
+            feeder.sendto(state, sim_address)
+            warm.append(one())
+        clock, after = MonotonicClock(), []
+        t0 = clock.now_s() + PERIOD_S
+        for k in range(ticks):
+            feeder.sendto(state, sim_address)
+            clock.sleep_until(t0 + k * PERIOD_S)
+            after.append(one())
+        return warm, after
+    finally:
+        for sock in (sim, ground, plant_end, ground_end, feeder):
+            sock.close()
 
 
 def cpu_s(pid: int) -> float:
@@ -195,7 +263,8 @@ def run(args: argparse.Namespace) -> int:
                 proc.kill()
                 proc.wait()
 
-    warm, after = bare_tick()
+    warm, after, state_bytes, answer_bytes = bare_tick()
+    socket_warm, socket_after = bare_socket_tick(state_bytes, answer_bytes)
     loop = json.loads((work / "fcs_stats.json").read_text())["loop"]
     errors = json.loads((work / "sleeper.json").read_text())["errors_s"]
     peer_p50, peer_p99, peer_max = (statistics.median(errors), quantile(errors, 0.99), max(errors))
@@ -216,6 +285,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"bare pymavlink tick (the FCS's end of a step: 2 signed messages parsed, 1 signed answer encoded), thread "
           f"CPU: back to back p50 {statistics.median(warm) * 1e6:.0f} us; after a 10 ms sleep p50 "
           f"{statistics.median(after) * 1e6:.0f} / p99 {quantile(after, 0.99) * 1e6:.0f} us{beside}")
+    print(f"bare socket tick (the FCS's socket calls alone: a select on 2 sockets, 1 recv of {state_bytes} bytes, "
+          f"2 sends of {answer_bytes} and {TELEMETRY_BYTES} bytes; nobody woken), thread CPU: back to back p50 "
+          f"{statistics.median(socket_warm) * 1e6:.0f} us; after a 10 ms sleep p50 "
+          f"{statistics.median(socket_after) * 1e6:.0f} / p99 {quantile(socket_after, 0.99) * 1e6:.0f} us")
     print(f"CPU share during the flight ({flight[2]:.1f} s wall, /proc): FCS {flight[0] / flight[2]:.1%} of a core, "
           f"plant {flight[1] / flight[2]:.1%}   (target: FCS <= 10 %)")
     parts = json.loads((work / "tick_parts.json").read_text())
