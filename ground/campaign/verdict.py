@@ -199,7 +199,8 @@ def verdict(frame: "pandas.DataFrame", *, campaign: str, allocators: Sequence[st
 
     # The selections every metric reads, made once: the rows of all ACMs (None) and of each, the flown rows of
     # each allocator there, and the pairs of each allocator with the reference (one merge for all the metrics).
-    subsets = {None: frame, **{acm: frame[frame["acm"] == acm] for acm in acms}}
+    # With one ACM its rows are all the rows: the pooled figures are that ACM's, computed once (below).
+    subsets = {**({None: frame} if len(acms) != 1 else {}), **{acm: frame[frame["acm"] == acm] for acm in acms}}
     columns = [m.column for m in chosen]
     mine = {(acm, a): rows[(rows["allocator"] == a) & rows["status"].isin(FLOWN)]
             for acm, rows in subsets.items() for a in allocators}
@@ -218,8 +219,8 @@ def verdict(frame: "pandas.DataFrame", *, campaign: str, allocators: Sequence[st
     for m in chosen:
         per_allocator = {}
         for allocator in allocators:
-            pooled = figures(None, m, allocator)
             per_acm = {acm: figures(acm, m, allocator) for acm in acms}
+            pooled = figures(None, m, allocator) if len(acms) != 1 else dict(per_acm[acms[0]])
             pooled["per_acm"] = per_acm
             per_allocator[allocator] = pooled
             if allocator != reference:

@@ -158,6 +158,26 @@ def test_holm_over_every_comparison_with_a_p_value_pooled_and_per_acm() -> None:
     assert pooled["significant"] is True and "| significant |" in text
 
 
+def test_one_acm_pools_its_own_figures_and_holm_counts_both_entries() -> None:
+    """With one ACM the pooled figures are that ACM's (computed once) and both entries stay in Holm's family."""
+    tree = compute(table())
+    entries = []
+    for name in ("theta.rms", "ca_iterations"):
+        for allocator in ("ca2", "ca3", "pinv"):
+            pooled = tree["results"][name][allocator]
+            (only,) = pooled["per_acm"].values()
+            assert {k: v for k, v in pooled.items() if k != "per_acm"} == only
+            entries += [pooled, only]
+    ca2 = tree["results"]["theta.rms"]["ca2"]
+    paired = DIFF  # seed 3's ca2 run is check_failed: flown, so it pairs too
+    assert ca2["n_pairs"] == 10 and ca2["paired_median_difference"] == pytest.approx(np.median(paired))
+    p = stats.wilcoxon(paired, zero_method="wilcox", correction=False, method="approx").pvalue
+    assert ca2["wilcoxon_p"] == pytest.approx(p, rel=1e-12)
+    tested = [e for e in entries if e["wilcoxon_p"] is not None]
+    assert len(tested) == 2  # ca2 on theta.rms, pooled and per ACM; pinv's differences are all zero
+    assert all(e["holm_p"] == pytest.approx(min(1.0, 2 * p), rel=1e-12) for e in tested)
+
+
 def test_too_few_pairs_get_no_verdict_in_the_report() -> None:
     frame = table()
     frame = frame[frame["seed"] < 5]
