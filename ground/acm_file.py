@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Union
@@ -355,6 +356,27 @@ _FACTORS = {"wrong": _Num(0.0, 2.0), "slow": _Num(0.0, 1.0, low_open=True)}
 _GPS_FACTORS = {"wrong": _Num(-GPS_OFFSET_MAX_M, GPS_OFFSET_MAX_M)}
 
 
+def _as_float32(value: float) -> float:
+    """``value`` as a 32-bit float carries it (a COMMAND_LONG parameter): rounded, +-inf beyond its range."""
+    try:
+        return struct.unpack("<f", struct.pack("<f", value))[0]
+    except OverflowError:
+        return math.copysign(math.inf, value)
+
+
+def factor_problem(kind: str, factor: float, *, gps: bool = False) -> str | None:
+    """Why ``factor`` cannot be the factor of a ``kind`` failure ("wrong" or "slow"; ``gps``: the GPS's north
+    offset), or None: its range, checked on the value MAV_CMD_INJECT_FAILURE's 32-bit parameter carries (1e-50
+    travels as 0, outside a slow failure's (0, 1])."""
+    spec = (_GPS_FACTORS if gps else _FACTORS)[kind]
+    sent = _as_float32(factor)
+    above_low = sent > spec.low if spec.low_open else sent >= spec.low
+    if above_low and sent <= spec.high:
+        return None
+    got = f"{factor:g}" if sent == factor or math.isnan(factor) else f"{factor:g}, {sent:g} as the command's 32-bit float"
+    return f"must be in {'(' if spec.low_open else '['}{spec.low:g}, {spec.high:g}] (got {got})"
+
+
 def _build_fail(r: _EventReader, v: dict[str, object]) -> AcmEvent:
     unit, instance, target = _failure_target(r, v)
     kind = {code: name for name, code in FAILURE_TYPES.items()}[v["type"]]
@@ -366,6 +388,9 @@ def _build_fail(r: _EventReader, v: dict[str, object]) -> AcmEvent:
         if "factor" not in r.raw:
             raise r.error("factor", f"missing key (required for type {kind})")
         factor = r.num("factor", factors[kind])
+        problem = factor_problem(kind, factor, gps=gps)  # in range as read; also as the command carries it
+        if problem is not None:
+            raise r.error("factor", problem)
     elif "factor" in r.raw:
         raise r.error("factor", "only meaningful for type wrong or slow")
     else:

@@ -52,7 +52,7 @@ from ground.acm import (
     PositionEvent,
     VelocityEvent,
 )
-from ground.acm_file import FLIGHT_PATH_LIMIT_DEG, load_acm, resolve_acm, velocity_from_polar
+from ground.acm_file import FLIGHT_PATH_LIMIT_DEG, factor_problem, load_acm, resolve_acm, velocity_from_polar
 from ground.acm_messages import (MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message, position_target_message,
                                  velocity_target_message)
 from ground.cli import (
@@ -354,14 +354,15 @@ def _dispatch(args: argparse.Namespace, station_link: GroundLink | None = None) 
     if args.command == "fail" and args.failure_instance < 0:
         raise UsageError("fail: --instance (the thruster) must be >= 0")
     if args.command == "fail" and args.fail_command == "inject":
+        if args.unit == "gps" and args.type not in ("off", "wrong"):
+            raise UsageError("fail inject --unit gps: a GPS failure is off or wrong (--factor = north offset in m)")
         if args.type in ("wrong", "slow") and args.factor is None:
             raise UsageError(f"fail inject --type {args.type} needs --factor (the plant has no default for it)")
         if args.type not in ("wrong", "slow") and args.factor is not None:
             raise UsageError(f"fail inject --type {args.type} takes no --factor")
-        if args.type == "wrong" and args.unit != "gps" and not 0.0 <= args.factor <= 2.0:
-            raise UsageError(f"fail inject --type wrong: --factor must be in [0, 2] (got {args.factor:g})")
-        if args.type == "slow" and not 0.0 < args.factor <= 1.0:
-            raise UsageError(f"fail inject --type slow: --factor must be in (0, 1] (got {args.factor:g})")
+        problem = None if args.factor is None else factor_problem(args.type, args.factor, gps=args.unit == "gps")
+        if problem is not None:
+            raise UsageError(f"fail inject --type {args.type}: --factor {problem}")
     if station_link is not None:
         station_link.wait_fcs(args.timeout)
         return _on_link(args, station_link, acm, setpoint)

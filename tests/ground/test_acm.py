@@ -156,6 +156,8 @@ BAD_CASES = [
      "required for type slow"),
     ("[[event]]\nt_s = 1.0\nkind = \"fail\"\nunit = \"thrust\"\ntype = \"slow\"\ninstance = 1\nfactor = 1.5\n",
      "event[0].factor", "must be in (0, 1]"),
+    ("[[event]]\nt_s = 1.0\nkind = \"fail\"\nunit = \"thrust\"\ntype = \"slow\"\ninstance = 1\nfactor = 1e-50\n",
+     "event[0].factor", "must be in (0, 1] (got 1e-50, 0 as the command's 32-bit float)"),
     ("[[event]]\nt_s = 1.0\nkind = \"fail\"\nunit = \"thrust\"\ntype = \"off\"\ninstance = 1\nfactor = 0.5\n",
      "event[0].factor", "only meaningful"),
     ("[[event]]\nt_s = 1.0\nkind = \"clear\"\nunit = \"tilt\"\ninstance = 1\ntarget = \"moon\"\n", "event[0].target",

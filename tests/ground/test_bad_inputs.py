@@ -135,11 +135,18 @@ def test_sim_acm_path_with_a_wrong_suffix(capsys: pytest.CaptureFixture[str], tm
     (["--type", "slow"], "error: fail inject --type slow needs --factor (the plant has no default for it)"),
     (["--type", "off", "--factor", "0.5"], "error: fail inject --type off takes no --factor"),
     (["--type", "wrong", "--factor", "3"], "error: fail inject --type wrong: --factor must be in [0, 2] (got 3)"),
+    # the factor travels as a 32-bit float (COMMAND_LONG): 1e-50 would reach the plant as 0
+    (["--type", "slow", "--factor", "1e-50"],
+     "error: fail inject --type slow: --factor must be in (0, 1] (got 1e-50, 0 as the command's 32-bit float)"),
+    (["--unit", "gps", "--type", "stuck"],
+     "error: fail inject --unit gps: a GPS failure is off or wrong (--factor = north offset in m)"),
+    (["--unit", "gps", "--type", "wrong", "--factor", "2e4"],
+     "error: fail inject --type wrong: --factor must be in [-10000, 10000] (got 20000)"),
 ])
 def test_fail_inject_factor_checked_before_sending(capsys: pytest.CaptureFixture[str], argv: list[str],
                                                    message: str) -> None:
-    code, _, err = gcs(capsys, "--port", str(free_udp_port()), "fail", "inject", "--unit", "tilt", "--instance", "1",
-                       *argv)
+    unit = [] if "--unit" in argv else ["--unit", "tilt"]
+    code, _, err = gcs(capsys, "--port", str(free_udp_port()), "fail", "inject", *unit, "--instance", "1", *argv)
     assert code == 2 and one_line(err) == message
 
 
