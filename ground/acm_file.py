@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Union
 
+from plumbing.failure_factors import SLOW_FACTOR_MAX, WRONG_FACTOR_MAX
 from plumbing.vehicle import VehicleFile
 from ground.acm import (
     Acm,
@@ -352,7 +353,7 @@ def _failure_target(r: _EventReader, v: dict[str, object]) -> tuple[int, int, in
 
 
 # The factor each failure type needs (none: the key is refused); the GPS's WRONG factor is an offset in m.
-_FACTORS = {"wrong": _Num(0.0, 2.0), "slow": _Num(0.0, 1.0, low_open=True)}
+_FACTORS = {"wrong": _Num(0.0, WRONG_FACTOR_MAX), "slow": _Num(0.0, SLOW_FACTOR_MAX, low_open=True)}  # the plant's
 _GPS_FACTORS = {"wrong": _Num(-GPS_OFFSET_MAX_M, GPS_OFFSET_MAX_M)}
 
 

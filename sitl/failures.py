@@ -41,6 +41,7 @@ from functools import cached_property
 import numpy as np
 
 from plumbing.arrays import readonly
+from plumbing.failure_factors import SLOW_FACTOR_MAX, WRONG_FACTOR_MAX
 
 __all__ = [
     "FailureKind",
@@ -56,10 +57,6 @@ __all__ = [
     "target_indices",
     "inject",
 ]
-
-#: Largest accepted WRONG effectiveness factor.
-WRONG_FACTOR_MAX = 2.0
-
 
 class FailureKind(IntEnum):
     """MAVLink FAILURE_TYPE values the plant supports."""
@@ -163,8 +160,8 @@ def _check_factor(kind: FailureKind, factor: float) -> float:
         raise FailureFactorError(f"factor must be finite (got {value})")
     if kind is FailureKind.WRONG and not 0.0 <= value <= WRONG_FACTOR_MAX:
         raise FailureFactorError(f"WRONG factor must be in [0, {WRONG_FACTOR_MAX:g}] (got {value})")
-    if kind is FailureKind.SLOW and not 0.0 < value <= 1.0:
-        raise FailureFactorError(f"SLOW factor must be in (0, 1] (got {value})")
+    if kind is FailureKind.SLOW and not 0.0 < value <= SLOW_FACTOR_MAX:
+        raise FailureFactorError(f"SLOW factor must be in (0, {SLOW_FACTOR_MAX:g}] (got {value})")
     return value
 
 
