@@ -327,6 +327,8 @@ def solve_sequence_of(recording: dict[str, np.ndarray], method: str = "ca2") -> 
     allocator = make_allocator(method, load_vehicle(REPO / "configs" / "vehicles" / "paper.toml"),
                                load_fcs(REPO / "configs" / "fcs.toml"))
     allocator.reset(recording["u_start"])
+    allocator._one_call = None  # the steps, whose solve_wls calls are recorded (the one call makes the same solves
+    # inside one kernel, bit for bit: tests/fcs/allocation/test_fused.py)
     calls: list[tuple] = []
     solve = base.solve_wls
 

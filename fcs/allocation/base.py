@@ -27,11 +27,11 @@ from __future__ import annotations
 import logging
 import math
 from abc import ABC, abstractmethod
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from fcs.allocation import effectors, kernels
+from fcs.allocation import effectors, fused, kernels
 from fcs.allocation.kernels import BOUND_TOL
 from fcs.allocation.priority import channel_order, solve_strict
 from fcs.allocation.wls import solve_wls
@@ -231,6 +231,8 @@ class Allocator(ABC):
         self._u_cmd = np.clip(idle, self._u_min, self._u_max)
         self._strict_starts: dict[str, tuple[tuple[tuple[np.ndarray, np.ndarray], ...], bool]] = {}
         self._reset_warm_start()
+        self._one_call = self._one_call_kernel()
+        """The built-in's whole allocation in one compiled call (:mod:`.fused`), or None: the steps below."""
 
     # ------------------------------------------------------------------ public API
 
@@ -317,6 +319,10 @@ class Allocator(ABC):
         if not (math.isfinite(f_x) and math.isfinite(f_z) and math.isfinite(moment)):
             raise ValueError(f"allocate: tau_c must be finite (got {demand.tolist()})")
 
+        if self._one_call is not None:
+            result = self._allocate_in_one_call(demand)
+            if result is not None:
+                return result
         k = self._kernels
         m = 2 * self._n
         bounds = np.empty((5, m))
@@ -339,9 +345,6 @@ class Allocator(ABC):
             k["project_kernel"](u_model, u_model, lower, upper, locked, new_model)
         if code == 2:
             _LOG.warning("%s: non-finite or misshapen proposal %s; holding the model position", self.method, proposed)
-        projected = code != 0  # a locked actuator is not the transformation's to move
-        if projected:
-            self.projections += 1
         if self._settings.priority == "strict" and self.solver_space != "none":  # a solver's priorities
             new_model = np.ascontiguousarray(self._hold_first_level(new_model, sample), dtype=float)
 
@@ -349,29 +352,54 @@ class Allocator(ABC):
         flags = np.empty((2, m), dtype=np.int8)  # position_bound, rate_bound
         k["settle_kernel"](new_model, self._u_cmd, locked, any_locked, self._lock_command, self._u_min, self._u_max,
                            self._step, self._x_m, u_model, effectiveness, tau_model, floats, flags)
+        levels = proposal.level_iterations
+        return self._settled(demand, floats, flags, code, scaling, int(proposal.iterations), bool(proposal.converged),
+                             _frozen(proposal.solver_working_set, np.int8),
+                             tuple(int(i) for i in levels) if levels else ())
+
+    def _settled(self, demand: np.ndarray, floats: np.ndarray, flags: np.ndarray, code: int, scaling: float,
+                 iterations: int, converged: bool, working_set: np.ndarray,
+                 level_iterations: tuple[int, ...]) -> AllocationResult:
+        """The allocation from settle's arrays (the command, tau_achieved, tau_linearised; the bound flags) and the
+        projection's code (0 inside, 1 moved, 2 not finite: the model position held); the command becomes the
+        previous one. Both paths end here (``working_set`` read-only)."""
+        m = 2 * self._n
+        if code != 0:  # a locked actuator is not the transformation's to move
+            self.projections += 1
         floats.flags.writeable = False  # before the views: each view of a read-only array is read-only
         flags.flags.writeable = False
         demand.flags.writeable = False
         command = floats[:m]
         self._u_cmd = command
         position_bound, rate_bound = flags
-        levels = proposal.level_iterations
         return AllocationResult(
             u=command,
-            iterations=int(proposal.iterations),
-            converged=bool(proposal.converged),
-            solver_working_set=_frozen(proposal.solver_working_set, np.int8),
+            iterations=iterations,
+            converged=converged,
+            solver_working_set=working_set,
             position_bound=position_bound,
             rate_bound=rate_bound,
             tau_c=demand,
             tau_achieved=floats[m:m + 3],
-            projected=projected,
+            projected=code != 0,
             solver_space=self.solver_space,
-            level_iterations=tuple(int(i) for i in levels) if levels else (),
+            level_iterations=level_iterations,
             proposal_valid=code != 2,
             attainable_scaling=float(scaling),
             tau_linearised=floats[m + 3:],
         )
+
+    # ------------------------------------------------------------------ one compiled call (the built-ins)
+
+    def _one_call_kernel(self) -> Any:
+        """The compiled kernel that runs this allocator's whole allocation in one call (:mod:`.fused`), or None (the
+        default: a plug-in, a setting the kernel does not cover, interpreted kernels)."""
+        return None
+
+    def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
+        """:meth:`allocate` by :attr:`_one_call`, or None when this sample needs the steps of :meth:`allocate`
+        (nothing changed then)."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ for the transformations
 

@@ -27,11 +27,12 @@ model does not exceed its value at ``du = 0``. Why, and where it is on: docs/dec
 from __future__ import annotations
 
 from abc import abstractmethod
+from typing import Any
 
 import numpy as np
 
-from fcs.allocation import effectors
-from fcs.allocation.base import ABSOLUTE_ZERO_THRUST_N, Allocator, Proposal, Sample
+from fcs.allocation import effectors, fused
+from fcs.allocation.base import ABSOLUTE_ZERO_THRUST_N, AllocationResult, Allocator, Proposal, Sample
 
 __all__ = ["Ca2Allocator", "IncrementalAllocator", "LINE_SEARCH_HALVINGS"]
 
@@ -58,6 +59,44 @@ class IncrementalAllocator(Allocator):
     @abstractmethod
     def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
         """Return ``(G, d)``: the effectiveness at ``u_model`` and the demand increment."""
+
+    def _one_call_polar(self) -> tuple[bool, bool, float]:
+        """What the one-call kernel linearises (:func:`fcs.allocation.fused.incremental_allocate_kernel`): CA3's
+        polar rows (``polar``, their cartesian weighting, the smallest force with a direction) or CA2's ``G_u``."""
+        return False, False, 0.0
+
+    def _one_call_kernel(self) -> Any:
+        """CA2's and CA3's own classes (a subclass may change any step: it takes the steps), weighted priority, CA2's
+        analytic Jacobian: :func:`fcs.allocation.fused.incremental_allocate_kernel`."""
+        s = self._settings
+        polar, cartesian, min_force = self._one_call_polar()
+        loaded = fused.load()
+        if (not type(self).__dict__.get("_ONE_CALL") or s.priority != "weighted"
+                or (not polar and s.ca2_jacobian != "analytic") or loaded is None):
+            return None
+        m = 2 * self._n
+        self._one_call_settings = (
+            self._b_pinv, float(s.complementary_gain), s.complementary_filter == "after_wls", ABSOLUTE_ZERO_THRUST_N,
+            polar, cartesian, min_force, self._wv, self._wv_diagonal, self._wu, self._wu_diagonal, float(s.gamma),
+            int(s.i_max), bool(s.incremental_line_search), LINE_SEARCH_HALVINGS)
+        # scratch the kernel writes and nothing keeps (bounds, locked, G_u, taus, the solve's rows, d, p_c, Wv)
+        self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)),
+                                  np.empty((3, m)), np.empty(3), np.empty(3), np.empty((3, 3)))
+        return loaded["incremental_allocate_kernel"]
+
+    def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
+        m = 2 * self._n
+        du, working_set = np.empty(m), np.empty(m, dtype=np.int8)
+        floats, flags = np.empty(m + 6), np.empty((2, m), dtype=np.int8)
+        status, iterations, converged, scaling, code = self._one_call(
+            self._u_cmd, self._lock, self._lock_command, self._u_min, self._u_max, self._step, self._x_m, demand,
+            *self._one_call_settings, self._warm_du, self._warm_w, *self._one_call_scratch, du, working_set, floats,
+            flags)
+        if status != fused.ALLOCATED:
+            return None
+        working_set.flags.writeable = False  # the next warm start's, and the result's
+        self._warm_du, self._warm_w = du, working_set
+        return self._settled(demand, floats, flags, code, scaling, iterations, converged, working_set, ())
 
     def _strict_channels(self, sample: Sample, jacobian: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Strict priority's rows and targets on the channels ``[F_X, F_Z, M]`` (CA2: ``G_u`` and ``d_tau``)."""
@@ -162,6 +201,7 @@ class Ca2Allocator(IncrementalAllocator):
     """Incremental allocation on ``G_u = dg/du`` (eq 67) with the §4.6 drift correction."""
 
     method = "ca2"
+    _ONE_CALL = True
 
     def _linearise(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
         """``G_u`` at the model position (eq 67) and ``d_tau = tau_c - g(u_model)``: the sample's own (the base class

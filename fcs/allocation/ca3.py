@@ -51,6 +51,7 @@ class Ca3Allocator(IncrementalAllocator):
     """Incremental allocation on the polar virtual controls (eqs 72-81) with the §4.6 drift correction."""
 
     method = "ca3"
+    _ONE_CALL = True
     _demand_polar: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
     """The last sample's ``(tau_c, p_c)`` (see :meth:`_polar_demand`)."""
     _sample_weights: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
@@ -68,6 +69,9 @@ class Ca3Allocator(IncrementalAllocator):
         self._demand_polar = (sample.tau_c, p_c)
         self._sample_weights = (sample.tau_c, weights)
         return jacobian, increment
+
+    def _one_call_polar(self) -> tuple[bool, bool, float]:
+        return True, self._settings.ca3_weighting != "paper", DIRECTION_MIN_FORCE_N
 
     def _polar_demand(self, sample: Sample) -> np.ndarray:
         """``p_c``, the demand in polar form (section 5.4), computed once per sample (read, never changed)."""

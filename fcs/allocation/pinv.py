@@ -6,10 +6,12 @@ clips the answer into the position and rate bounds. No solver, no weights.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from fcs.allocation import effectors
-from fcs.allocation.base import Allocator, Proposal, Sample
+from fcs.allocation import effectors, fused
+from fcs.allocation.base import AllocationResult, Allocator, Proposal, Sample
 
 __all__ = ["PinvAllocator"]
 
@@ -19,6 +21,29 @@ class PinvAllocator(Allocator):
 
     method = "pinv"
     solver_space = "none"
+    _ONE_CALL = True
+
+    def _one_call_kernel(self) -> Any:
+        """pinv's own class (a subclass may change the step: it takes the steps):
+        :func:`fcs.allocation.fused.pinv_allocate_kernel`."""
+        loaded = fused.load()
+        if not type(self).__dict__.get("_ONE_CALL") or loaded is None:
+            return None
+        m = 2 * self._n
+        self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))
+        self._no_working_set = np.zeros(m, dtype=np.int8)  # no solver: every result's, read-only
+        self._no_working_set.flags.writeable = False
+        return loaded["pinv_allocate_kernel"]
+
+    def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
+        m = 2 * self._n
+        floats, flags = np.empty(m + 6), np.empty((2, m), dtype=np.int8)
+        status, iterations, converged, scaling, code = self._one_call(
+            self._u_cmd, self._lock, self._lock_command, self._u_min, self._u_max, self._step, self._x_m, demand,
+            *self._one_call_scratch, floats, flags)
+        if status != fused.ALLOCATED:
+            return None
+        return self._settled(demand, floats, flags, code, scaling, iterations, converged, self._no_working_set, ())
 
     def propose(self, sample: Sample) -> Proposal:
         """``u_model + pinv(G_u) (tau_c - g(u_model))``, locked columns removed (eqs 67-69)."""

@@ -1,0 +1,175 @@
+"""One compiled call per allocation for pinv, CA2 and CA3 (docs/decisions/solver.md SOL-19).
+
+:meth:`fcs.allocation.base.Allocator.allocate` runs an allocation as a sequence of kernels (:mod:`.kernels`: prepare,
+then the transformation's own, the solver, the projection, settle) with Python between them; after the real-time
+loop's 10 ms sleep that Python costs more than the kernels (docs/decisions/timing.md TIM-8). The two kernels here
+run the same kernels in the same order, for the cases where the Python between them only passes arrays on:
+
+- :func:`incremental_allocate_kernel`: CA2 (``polar`` false) and CA3 (true) with weighted priority, the analytic
+  Jacobian and no actuator locked: prepare, CA3's linearisation, the preferred increment, the WLS on the increment,
+  the optional line search, ``u = u0 + du`` (the complementary filter after the WLS when ``after_wls``), the
+  projection, settle;
+- :func:`pinv_allocate_kernel`: prepare, the minimum-norm step, the projection, settle.
+
+Each returns 0 when it allocated, or 1 when the case needs the Python path (an actuator locked, a Jacobian not
+clearly of full row rank, a solve refused, a proposal not finite): it has then changed nothing the allocator keeps,
+and the allocator runs the whole Python path instead. The numbers are those of the Python path bit for bit
+(tests/fcs/allocation/test_fused.py): the same kernels on the same inputs, the glue's arithmetic (``u0 + du``,
+the filter) written as the Python path's numpy does it, element by element. Compiled only: on the interpreted
+path (``VTOL_NO_NUMBA``) the allocators take the Python path, whose kernels are these kernels.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from plumbing import compiled
+from plumbing.compiled import jitable, new_floats
+from fcs.allocation.kernels import (ca3_linearise_kernel, polar_damping_kernel, prepare_kernel, project_kernel,
+                                    settle_kernel, weighted_damping_kernel)
+from fcs.allocation.solution_kernels import minimum_norm_kernel, preference_kernel
+from fcs.allocation.wls import _wls_kernel
+
+__all__ = ["ALLOCATED", "PYTHON_PATH", "incremental_allocate_kernel", "pinv_allocate_kernel", "load"]
+
+ALLOCATED = 0
+PYTHON_PATH = 1
+
+for _helper in (prepare_kernel, project_kernel, settle_kernel, weighted_damping_kernel, polar_damping_kernel,
+                ca3_linearise_kernel, minimum_norm_kernel, preference_kernel, _wls_kernel):
+    jitable(_helper)  # the kernels below call them: compiled into them
+
+
+def incremental_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, demand, b_pinv, delta, after_wls,
+                                zero_thrust, polar, ca3_cartesian, min_force, wv, wv_diagonal, wu, wu_diagonal, gamma,
+                                i_max, line_search, halvings, warm_du, warm_w, bounds, locked, effectiveness, taus,
+                                jacobian, increment, p_c, weights, du, working_set, floats, flags):  # type: ignore[no-untyped-def]
+    """CA2 / CA3 (:meth:`fcs.allocation.ca2.IncrementalAllocator.propose` and the base class's steps around it) in one
+    call: ``du`` and ``working_set`` the solve's (``du`` damped), ``floats`` and ``flags`` as :func:`settle_kernel`
+    writes them. Returns ``(status, iterations, converged, attainable scaling, projection code)``."""
+    m = len(u_cmd)
+    any_locked, scaling = prepare_kernel(u_cmd, lock, u_min, u_max, step, x, demand, bounds, locked, effectiveness,
+                                         taus)
+    if any_locked:
+        return PYTHON_PATH, 0, False, scaling, 0
+    u0 = bounds[0]
+    if polar:  # CA3: dp/du, the polar increment and the polar rows' weights
+        ca3_linearise_kernel(u0, x, demand, wv, ca3_cartesian, min_force, p_c, jacobian, increment, weights)
+    else:  # CA2: the sample's own G_u and d_tau, weighted by diag(wv)
+        for r in range(3):
+            increment[r] = taus[1, r]
+            for c in range(3):
+                weights[r, c] = wv[r, c]
+            for j in range(m):
+                jacobian[r, j] = effectiveness[r, j]
+    du_pref = new_floats(m)
+    u_abs = new_floats(m)
+    if not preference_kernel(b_pinv, demand, u0, jacobian, increment, delta, after_wls, zero_thrust, du_pref, u_abs):
+        return PYTHON_PATH, 0, False, scaling, 0
+    iterations, converged, valid = _wls_kernel(jacobian, increment, bounds[1], bounds[2], weights, wu, du_pref,
+                                               warm_du, warm_w, gamma, i_max, du, working_set)
+    if not valid:
+        return PYTHON_PATH, 0, False, scaling, 0
+    if line_search:
+        if polar:
+            alpha = polar_damping_kernel(u0, du, du_pref, wu_diagonal, x, p_c, weights, gamma, min_force, halvings)
+        else:
+            alpha = weighted_damping_kernel(u0, du, du_pref, demand, wv_diagonal, wu_diagonal, gamma, x, halvings)
+        for j in range(m):
+            du[j] = alpha * du[j]
+    proposed = new_floats(m)
+    for j in range(m):
+        u = u0[j] + du[j]
+        if after_wls:
+            u = delta * u + (1.0 - delta) * u_abs[j]
+        proposed[j] = u
+    return _finish(proposed, u_cmd, lock_command, u_min, u_max, step, x, bounds, locked, effectiveness, taus, floats,
+                   flags, iterations, converged, scaling)
+
+
+def pinv_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, demand, bounds, locked, effectiveness,
+                         taus, floats, flags):  # type: ignore[no-untyped-def]
+    """pinv (:meth:`fcs.allocation.pinv.PinvAllocator.propose` and the base class's steps around it) in one call.
+    Returns ``(status, iterations, converged, attainable scaling, projection code)``."""
+    m = len(u_cmd)
+    any_locked, scaling = prepare_kernel(u_cmd, lock, u_min, u_max, step, x, demand, bounds, locked, effectiveness,
+                                         taus)
+    if any_locked:
+        return PYTHON_PATH, 0, True, scaling, 0
+    du = new_floats(m)
+    if not minimum_norm_kernel(effectiveness, taus[1], du):
+        return PYTHON_PATH, 0, True, scaling, 0
+    proposed = new_floats(m)
+    for j in range(m):
+        proposed[j] = bounds[0, j] + du[j]
+    return _finish(proposed, u_cmd, lock_command, u_min, u_max, step, x, bounds, locked, effectiveness, taus, floats,
+                   flags, 0, True, scaling)
+
+
+@jitable
+def _finish(proposed, u_cmd, lock_command, u_min, u_max, step, x, bounds, locked, effectiveness, taus, floats, flags,
+            iterations, converged, scaling):  # type: ignore[no-untyped-def]
+    """The projection and settle (the base class's steps 3-5); a proposal that is not finite goes to the Python
+    path, which holds the model position and says so."""
+    new_model = new_floats(len(u_cmd))
+    code = project_kernel(proposed, bounds[0], bounds[3], bounds[4], locked, new_model)
+    if code == 2:
+        return PYTHON_PATH, iterations, converged, scaling, code
+    settle_kernel(new_model, u_cmd, locked, False, lock_command, u_min, u_max, step, x, bounds[0], effectiveness,
+                  taus[0], floats, flags)
+    return ALLOCATED, iterations, converged, scaling, code
+
+
+_KERNELS = (incremental_allocate_kernel, pinv_allocate_kernel)
+_loaded: dict[str, Any] = {}
+
+
+def _examples(m: int) -> dict[str, tuple[Any, ...]]:
+    """One call of each kernel with the argument types the allocators pass, inputs read-only (the one
+    specialisation; writeable inputs convert to it, as in :func:`fcs.allocation.kernels.load`)."""
+    n = m // 2
+
+    def v(size: int | tuple[int, int] = m) -> np.ndarray:
+        a = np.ones(size)
+        a.flags.writeable = False
+        return a
+
+    lock = np.full(m, np.nan)
+    lock.flags.writeable = False
+    u_min, u_max = np.zeros(m), np.full(m, 2.0)
+    for a in (u_min, u_max):
+        a.flags.writeable = False
+    base = (v(), lock, lock, u_min, u_max, v(), v(n), v(3))
+    scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))
+    settled = (np.empty(m + 6), np.empty((2, m), np.int8))
+    warm_w = np.zeros(m, np.int8)
+    warm_w.flags.writeable = False
+    incremental = (*base, v((m, 3)), 0.95, False, 1e-9, True, True, 1e-3, v((3, 3)), v(3), v((m, m)), v(), 1e6, 10,
+                   True, 8, v(), warm_w, *scratch, np.empty((3, m)), np.empty(3), np.empty(3), np.empty((3, 3)),
+                   np.empty(m), np.empty(m, np.int8), *settled)
+    return {"incremental_allocate_kernel": incremental, "pinv_allocate_kernel": (*base, *scratch, *settled)}
+
+
+def load() -> dict[str, Any] | None:
+    """Name -> compiled kernel (loaded from numba's disk cache or compiled, specialised once, closed), or None when
+    kernels are interpreted (the allocators then take the Python path)."""
+    if not compiled.enabled():
+        return None
+    if not _loaded:
+        kernels = {f.__name__: compiled.compile_kernel(f) for f in _KERNELS}
+        examples = _examples(4)
+        for name, args in examples.items():
+            kernels[name](*args)
+        for kernel in kernels.values():
+            kernel.disable_compile()
+        for name, args in examples.items():  # the writeable -> read-only conversions registered now, not in a step
+            kernels[name](*(np.array(a) if isinstance(a, np.ndarray) else a for a in args))
+        _loaded.update(kernels)
+    return _loaded
+
+
+def warm_up() -> str:
+    """Load the kernels (see :func:`load`) so that no control step pays for it; ``"compiled"`` or ``"python"``."""
+    return "compiled" if load() is not None else "python"
