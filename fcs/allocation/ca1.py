@@ -24,10 +24,12 @@ The base class's final projection stays as the guarantee (it moves nothing but r
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from fcs.allocation import effectors
-from fcs.allocation.base import BOUND_TOL, Allocator, Proposal, Sample, Solved
+from fcs.allocation import effectors, fused
+from fcs.allocation.base import BOUND_TOL, AllocationResult, Allocator, Proposal, Sample, Solved
 
 __all__ = ["Ca1Allocator"]
 
@@ -40,6 +42,38 @@ class Ca1Allocator(Allocator):
 
     method = "ca1"
     solver_space = "cartesian"
+    _ONE_CALL = True
+
+    def _one_call_kernel(self) -> Any:
+        """CA1's own class (a subclass may change any step: it takes the steps) with weighted priority:
+        :func:`fcs.allocation.fused.ca1_allocate_kernel`."""
+        loaded = fused.load()
+        if not type(self).__dict__.get("_ONE_CALL") or self._settings.priority != "weighted" or loaded is None:
+            return None
+        m = 2 * self._n
+        self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))
+        return loaded["ca1_allocate_kernel"]
+
+    def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
+        m = 2 * self._n
+        # What the steps compute in numpy, computed the same way (no actuator locked, so u_model is the command):
+        # eq 28's preference and, after a reset, the warm start
+        u_pref = self._b_pinv @ demand
+        warm = effectors.polar_to_cartesian(self._u_cmd) if self._warm_u is None else self._warm_u
+        u_cartesian, working_set = np.empty(m), np.empty(m, dtype=np.int8)
+        floats, flags = np.empty(m + 6), np.empty((2, m), dtype=np.int8)
+        status, iterations, converged, scaling, code, corrected = self._one_call(
+            self._u_cmd, self._lock, self._lock_command, self._u_min, self._u_max, self._step, self._x_m, demand,
+            self._b, u_pref, warm, self._warm_w, self._wv, self._wu_cartesian, self._wu, float(self._settings.gamma),
+            int(self._settings.i_max), _ZERO_THRUST_N, BOUND_TOL, *self._one_call_scratch, u_cartesian, working_set,
+            floats, flags)
+        if status != fused.ALLOCATED:
+            return None
+        working_set.flags.writeable = False  # the next warm start's, and the result's
+        self._warm_u, self._warm_w = u_cartesian, working_set
+        if corrected:
+            self.polar_corrections += 1
+        return self._settled(demand, floats, flags, code, scaling, iterations, converged, working_set, ())
 
     def _reset_warm_start(self) -> None:
         self._wu_cartesian = self._settings.wu_thrust * np.eye(2 * self._n)

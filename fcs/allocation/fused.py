@@ -1,4 +1,4 @@
-"""One compiled call per allocation for pinv, CA2 and CA3 (docs/decisions/solver.md SOL-19).
+"""One compiled call per allocation for pinv and CA1-CA3 (docs/decisions/solver.md SOL-19).
 
 :meth:`fcs.allocation.base.Allocator.allocate` runs an allocation as a sequence of kernels (:mod:`.kernels`: prepare,
 then the transformation's own, the solver, the projection, settle) with Python between them; after the real-time
@@ -9,13 +9,17 @@ run the same kernels in the same order, for the cases where the Python between t
   Jacobian and no actuator locked: prepare, CA3's linearisation, the preferred increment, the WLS on the increment,
   the optional line search, ``u = u0 + du`` (the complementary filter after the WLS when ``after_wls``), the
   projection, settle;
+- :func:`ca1_allocate_kernel`: CA1 with weighted priority and no actuator locked: prepare, the cartesian box, the
+  WLS, the answer in polar form, the return to the polar box when it left it, the projection, settle;
 - :func:`pinv_allocate_kernel`: prepare, the minimum-norm step, the projection, settle.
 
 Each returns 0 when it allocated, or 1 when the case needs the Python path (an actuator locked, a Jacobian not
 clearly of full row rank, a solve refused, a proposal not finite): it has then changed nothing the allocator keeps,
 and the allocator runs the whole Python path instead. The numbers are those of the Python path bit for bit
 (tests/fcs/allocation/test_fused.py): the same kernels on the same inputs, the glue's arithmetic (``u0 + du``,
-the filter) written as the Python path's numpy does it, element by element. Compiled only: on the interpreted
+the filter) written as the Python path's numpy does it, element by element; what the steps compute in numpy
+beyond that (CA1's ``B^+ tau_c`` and its first warm start after a reset) the caller computes the same way and
+passes in. Compiled only: on the interpreted
 path (``VTOL_NO_NUMBA``) the allocators take the Python path, whose kernels are these kernels.
 """
 
@@ -27,18 +31,20 @@ import numpy as np
 
 from plumbing import compiled
 from plumbing.compiled import jitable, new_floats
-from fcs.allocation.kernels import (ca3_linearise_kernel, polar_damping_kernel, prepare_kernel, project_kernel,
-                                    settle_kernel, weighted_damping_kernel)
-from fcs.allocation.solution_kernels import minimum_norm_kernel, preference_kernel
+from fcs.allocation.kernels import (ca3_linearise_kernel, cartesian_box_kernel, linearise_kernel, polar_damping_kernel,
+                                    prepare_kernel, project_kernel, settle_kernel, weighted_damping_kernel)
+from fcs.allocation.solution_kernels import cartesian_to_polar_kernel, minimum_norm_kernel, preference_kernel
 from fcs.allocation.wls import _wls_kernel
 
-__all__ = ["ALLOCATED", "PYTHON_PATH", "incremental_allocate_kernel", "pinv_allocate_kernel", "load"]
+__all__ = ["ALLOCATED", "PYTHON_PATH", "ca1_allocate_kernel", "incremental_allocate_kernel", "pinv_allocate_kernel",
+           "load"]
 
 ALLOCATED = 0
 PYTHON_PATH = 1
 
 for _helper in (prepare_kernel, project_kernel, settle_kernel, weighted_damping_kernel, polar_damping_kernel,
-                ca3_linearise_kernel, minimum_norm_kernel, preference_kernel, _wls_kernel):
+                ca3_linearise_kernel, minimum_norm_kernel, preference_kernel, _wls_kernel, cartesian_box_kernel,
+                cartesian_to_polar_kernel):
     jitable(_helper)  # the kernels below call them: compiled into them
 
 
@@ -108,6 +114,82 @@ def pinv_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, deman
                    flags, 0, True, scaling)
 
 
+def ca1_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, demand, b, u_pref, warm, warm_w, wv,
+                        wu_cartesian, wu, gamma, i_max, zero_thrust, bound_tol, bounds, locked, effectiveness, taus,
+                        u_cartesian, working_set, floats, flags):  # type: ignore[no-untyped-def]
+    """CA1 (:meth:`fcs.allocation.ca1.Ca1Allocator.propose`, steps 3-6, and the base class's steps around it) in one
+    call, with weighted priority: the cartesian box, the WLS on it from ``warm`` (``u_pref = B^+ tau_c`` and, after a
+    reset, ``warm`` computed by the caller as the steps compute them), the answer in polar form, and the return to
+    the polar box when it left it (a second WLS on the polar increment with what the first left of ``i_max``).
+    ``u_cartesian`` and ``working_set`` are the first solve's. Returns ``(status, iterations, converged, attainable
+    scaling, projection code, whether the polar box was left)``."""
+    m = len(u_cmd)
+    n = m // 2
+    any_locked, scaling = prepare_kernel(u_cmd, lock, u_min, u_max, step, x, demand, bounds, locked, effectiveness,
+                                         taus)
+    if any_locked:
+        return PYTHON_PATH, 0, False, scaling, 0, False
+    u0 = bounds[0]
+    cartesian_lower = new_floats(m)
+    cartesian_upper = new_floats(m)
+    cartesian_box_kernel(u0[:n], u0[n:], bounds[1][:n], bounds[2][:n], bounds[1][n:], bounds[2][n:], cartesian_lower,
+                         cartesian_upper)
+    iterations, converged, valid = _wls_kernel(b, demand, cartesian_lower, cartesian_upper, wv, wu_cartesian, u_pref,
+                                               warm, warm_w, gamma, i_max, u_cartesian, working_set)
+    if not valid:
+        return PYTHON_PATH, 0, False, scaling, 0, False
+    polar = new_floats(m)
+    cartesian_to_polar_kernel(u_cartesian, u0[n:], zero_thrust, polar)
+    clipped = new_floats(m)
+    left = 0.0
+    for j in range(m):
+        c = min(max(polar[j], bounds[3, j]), bounds[4, j])
+        clipped[j] = c
+        left = max(left, abs(c - polar[j]))
+    corrected = left > bound_tol
+    proposed = polar
+    if corrected:
+        budget = i_max - iterations
+        proposed = clipped
+        if budget <= 0:
+            converged = False
+        else:
+            jacobian = np.empty((3, m))
+            tau_clipped = new_floats(3)
+            linearise_kernel(clipped, x, jacobian, tau_clipped)
+            target = new_floats(3)
+            for r in range(3):
+                target[r] = demand[r] - tau_clipped[r]
+            du_lower = new_floats(m)
+            du_upper = new_floats(m)
+            preference = new_floats(m)
+            start = new_floats(m)
+            start_w = np.zeros(m, np.int8)
+            for j in range(m):
+                du_lower[j] = bounds[3, j] - clipped[j]
+                du_upper[j] = bounds[4, j] - clipped[j]
+                preference[j] = polar[j] - clipped[j]
+                if clipped[j] > polar[j]:
+                    start_w[j] = -1  # clipped up onto its lower bound
+                elif clipped[j] < polar[j]:
+                    start_w[j] = 1
+            du = new_floats(m)
+            du_w = np.zeros(m, np.int8)
+            more, met, valid = _wls_kernel(jacobian, target, du_lower, du_upper, wv, wu, preference, start, start_w,
+                                           gamma, budget, du, du_w)
+            if not valid:
+                return PYTHON_PATH, 0, False, scaling, 0, False
+            proposed = new_floats(m)
+            for j in range(m):
+                proposed[j] = clipped[j] + du[j]
+            iterations += more
+            converged = converged and met
+    status, iterations, converged, scaling, code = _finish(proposed, u_cmd, lock_command, u_min, u_max, step, x,
+                                                           bounds, locked, effectiveness, taus, floats, flags,
+                                                           iterations, converged, scaling)
+    return status, iterations, converged, scaling, code, corrected
+
+
 @jitable
 def _finish(proposed, u_cmd, lock_command, u_min, u_max, step, x, bounds, locked, effectiveness, taus, floats, flags,
             iterations, converged, scaling):  # type: ignore[no-untyped-def]
@@ -122,7 +204,7 @@ def _finish(proposed, u_cmd, lock_command, u_min, u_max, step, x, bounds, locked
     return ALLOCATED, iterations, converged, scaling, code
 
 
-_KERNELS = (incremental_allocate_kernel, pinv_allocate_kernel)
+_KERNELS = (incremental_allocate_kernel, pinv_allocate_kernel, ca1_allocate_kernel)
 _loaded: dict[str, Any] = {}
 
 
@@ -149,7 +231,10 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
     incremental = (*base, v((m, 3)), 0.95, False, 1e-9, True, True, 1e-3, v((3, 3)), v(3), v((m, m)), v(), 1e6, 10,
                    True, 8, v(), warm_w, *scratch, np.empty((3, m)), np.empty(3), np.empty(3), np.empty((3, 3)),
                    np.empty(m), np.empty(m, np.int8), *settled)
-    return {"incremental_allocate_kernel": incremental, "pinv_allocate_kernel": (*base, *scratch, *settled)}
+    ca1 = (*base, v((3, m)), v(), v(), warm_w, v((3, 3)), v((m, m)), v((m, m)), 1e6, 10, 1e-6, 1e-9, *scratch,
+           np.empty(m), np.empty(m, np.int8), *settled)
+    return {"incremental_allocate_kernel": incremental, "pinv_allocate_kernel": (*base, *scratch, *settled),
+            "ca1_allocate_kernel": ca1}
 
 
 def load() -> dict[str, Any] | None:

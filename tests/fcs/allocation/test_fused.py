@@ -76,13 +76,15 @@ def _fly_both(one: Allocator, steps: Allocator, demands: np.ndarray, lock_at: tu
                 a.set_locked(1, None)
         _same(one.allocate(tau_c), steps.allocate(tau_c))
     assert one.projections == steps.projections
-    if hasattr(one, "_warm_du"):
-        assert one._warm_du.tobytes() == steps._warm_du.tobytes()
-        assert one._warm_w.tobytes() == steps._warm_w.tobytes()
+    assert getattr(one, "polar_corrections", 0) == getattr(steps, "polar_corrections", 0)
+    for warm in ("_warm_du", "_warm_u", "_warm_w"):  # CA2/CA3's, CA1's, every solver's
+        if hasattr(one, warm):
+            assert getattr(one, warm).tobytes() == getattr(steps, warm).tobytes(), warm
 
 
 CASES = [
     ("pinv", {}),
+    ("ca1", {}),
     ("ca2", {}),
     ("ca2", {"complementary_filter": "after_wls"}),
     ("ca2", {"incremental_line_search": False}),
@@ -129,7 +131,7 @@ def test_the_one_call_is_taken_and_a_locked_sample_takes_the_steps(monkeypatch: 
     ("ca2", {"priority": "strict"}),
     ("ca3", {"priority": "strict"}),
     ("ca2", {"ca2_jacobian": "finite_difference"}),
-    ("ca1", {}),
+    ("ca1", {"priority": "strict"}),
 ])
 def test_settings_the_one_call_does_not_cover_take_the_steps(method: str, changes: dict) -> None:
     assert make_allocator(method, PAPER, _settings(**changes))._one_call is None
