@@ -70,9 +70,8 @@ class IncrementalAllocator(Allocator):
         analytic Jacobian: :func:`fcs.allocation.fused.incremental_allocate_kernel`."""
         s = self._settings
         polar, cartesian, min_force = self._one_call_polar()
-        loaded = fused.load()
         if (not type(self).__dict__.get("_ONE_CALL") or s.priority != "weighted"
-                or (not polar and s.ca2_jacobian != "analytic") or loaded is None):
+                or (not polar and s.ca2_jacobian != "analytic")):
             return None
         m = 2 * self._n
         self._one_call_settings = (
@@ -82,7 +81,7 @@ class IncrementalAllocator(Allocator):
         # scratch the kernel writes and nothing keeps (bounds, locked, G_u, taus, the solve's rows, d, p_c, Wv)
         self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)),
                                   np.empty((3, m)), np.empty(3), np.empty(3), np.empty((3, 3)))
-        return loaded["incremental_allocate_kernel"]
+        return fused.load("incremental_allocate_kernel")
 
     def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
         m = 2 * self._n

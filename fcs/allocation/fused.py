@@ -237,24 +237,24 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
             "ca1_allocate_kernel": ca1}
 
 
-def load() -> dict[str, Any] | None:
-    """Name -> compiled kernel (loaded from numba's disk cache or compiled, specialised once, closed), or None when
-    kernels are interpreted (the allocators then take the Python path)."""
+def load(name: str) -> Any:
+    """The compiled kernel ``name`` (loaded from numba's disk cache or compiled, specialised once, closed), or None
+    when kernels are interpreted (the allocators then take the Python path). Each loads on its first request only:
+    a cold FCS loads the one its allocator runs (each is tens of milliseconds from the cache)."""
     if not compiled.enabled():
         return None
-    if not _loaded:
-        kernels = {f.__name__: compiled.compile_kernel(f) for f in _KERNELS}
-        examples = _examples(4)
-        for name, args in examples.items():
-            kernels[name](*args)
-        for kernel in kernels.values():
-            kernel.disable_compile()
-        for name, args in examples.items():  # the writeable -> read-only conversions registered now, not in a step
-            kernels[name](*(np.array(a) if isinstance(a, np.ndarray) else a for a in args))
-        _loaded.update(kernels)
-    return _loaded
+    if name not in _loaded:
+        kernel = compiled.compile_kernel(next(f for f in _KERNELS if f.__name__ == name))
+        example = _examples(4)[name]
+        kernel(*example)
+        kernel.disable_compile()
+        kernel(*(np.array(a) if isinstance(a, np.ndarray) else a for a in example))  # the writeable -> read-only
+        _loaded[name] = kernel  # conversions registered now, not in a step
+    return _loaded[name]
 
 
 def warm_up() -> str:
-    """Load the kernels (see :func:`load`) so that no control step pays for it; ``"compiled"`` or ``"python"``."""
-    return "compiled" if load() is not None else "python"
+    """Load every kernel (see :func:`load`: a warm start server's children then load none); ``"compiled"`` or
+    ``"python"``."""
+    loaded = [load(f.__name__) for f in _KERNELS]
+    return "python" if loaded[0] is None else "compiled"

@@ -26,14 +26,13 @@ class PinvAllocator(Allocator):
     def _one_call_kernel(self) -> Any:
         """pinv's own class (a subclass may change the step: it takes the steps):
         :func:`fcs.allocation.fused.pinv_allocate_kernel`."""
-        loaded = fused.load()
-        if not type(self).__dict__.get("_ONE_CALL") or loaded is None:
+        if not type(self).__dict__.get("_ONE_CALL"):
             return None
         m = 2 * self._n
         self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))
         self._no_working_set = np.zeros(m, dtype=np.int8)  # no solver: every result's, read-only
         self._no_working_set.flags.writeable = False
-        return loaded["pinv_allocate_kernel"]
+        return fused.load("pinv_allocate_kernel")
 
     def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
         m = 2 * self._n

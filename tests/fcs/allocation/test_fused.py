@@ -142,4 +142,4 @@ def test_a_subclass_takes_the_steps() -> None:
         pass
 
     assert Mine(PAPER, FCS)._one_call is None
-    assert Ca2Allocator(PAPER, FCS)._one_call is fused.load()["incremental_allocate_kernel"]
+    assert Ca2Allocator(PAPER, FCS)._one_call is fused.load("incremental_allocate_kernel")
