@@ -2,7 +2,7 @@
 
 :meth:`fcs.allocation.base.Allocator.allocate` runs an allocation as a sequence of kernels (:mod:`.kernels`: prepare,
 then the transformation's own, the solver, the projection, settle) with Python between them; after the real-time
-loop's 10 ms sleep that Python costs more than the kernels (docs/decisions/timing.md TIM-8). The two kernels here
+loop's 10 ms sleep that Python costs more than the kernels (docs/decisions/timing.md TIM-8). The three kernels here
 run the same kernels in the same order, for the cases where the Python between them only passes arrays on:
 
 - :func:`incremental_allocate_kernel`: CA2 (``polar`` false) and CA3 (true) with weighted priority, the analytic
@@ -19,8 +19,8 @@ and the allocator runs the whole Python path instead. The numbers are those of t
 (tests/fcs/allocation/test_fused.py): the same kernels on the same inputs, the glue's arithmetic (``u0 + du``,
 the filter) written as the Python path's numpy does it, element by element; what the steps compute in numpy
 beyond that (CA1's ``B^+ tau_c`` and its first warm start after a reset) the caller computes the same way and
-passes in. Compiled only: on the interpreted
-path (``VTOL_NO_NUMBA``) the allocators take the Python path, whose kernels are these kernels.
+passes in. Compiled only: on the interpreted path (``VTOL_NO_NUMBA``) the allocators take the Python path, whose
+kernels are these kernels.
 """
 
 from __future__ import annotations
