@@ -31,7 +31,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from fcs.allocation import effectors, fused, kernels
+from fcs.allocation import effectors, kernels
 from fcs.allocation.kernels import BOUND_TOL
 from fcs.allocation.priority import channel_order, solve_strict
 from fcs.allocation.wls import solve_wls

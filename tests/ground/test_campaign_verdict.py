@@ -152,7 +152,7 @@ def test_holm_over_every_comparison_with_a_p_value_pooled_and_per_acm() -> None:
     assert tree["results"]["theta.rms"]["ca2"]["n_pairs"] == 20
     text = "\n".join(ranking_lines(tree))  # pooled rows, then the same per ACM
     pooled = tree["results"]["theta.rms"]["ca2"]
-    assert f"| ca2 | 1 | 5.73 | -1.15 [" in text and "| 20 (0) | " in text
+    assert "| ca2 | 1 | 5.73 | -1.15 [" in text and "| 20 (0) | " in text
     assert "| ca2 on acm2 |  | 5.73 | -1.15 [" in text and "| 10 (0) | " in text
     assert "| ca1 on acm1 |  | 6.59 | reference" in text and "| ca3 on acm2 |  | - | - | 0 (0) | - | no pairs |" in text
     assert pooled["significant"] is True and "| significant |" in text
