@@ -211,11 +211,16 @@ def _output_errors(path: Path) -> Iterator[None]:
 
 
 def as_run_error(exc: Exception) -> Exception:
-    """A crash whose exit code means "output not writable" (4) or "port busy" (6) in the child (sitl/cli.py,
-    fcs/cli.py) as our OutputError / PortBusy carrying the child's one error line; anything else unchanged."""
+    """A crash whose exit code means "output not writable" (4), "port busy" (6) or "configuration refused" (2) in
+    the child (sitl/cli.py, fcs/cli.py) as our OutputError / PortBusy / ChildUsageError carrying the child's one
+    error line, led by the child's program (``vtol-sitl: error: X`` becomes ``vtol-sitl: X``, so that ``vtol-sim:
+    error:`` is said once); anything else unchanged."""
     if isinstance(exc, ProcessCrashed) and exc.returncode in CHILD_EXIT_CODES:
         lines = [line for line in exc.tail.splitlines() if "error:" in line] or [f"exit code {exc.returncode}"]
-        return CHILD_EXIT_CODES[exc.returncode](f"{exc.name}: {lines[-1].strip()}")
+        line = lines[-1].strip()
+        program, said, reason = line.partition(": error: ")
+        text = f"{program}: {reason}" if said and program and " " not in program else f"{exc.name}: {line}"
+        return CHILD_EXIT_CODES[exc.returncode](text)
     return exc
 
 

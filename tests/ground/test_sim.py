@@ -206,14 +206,16 @@ def test_child_exit_codes_map_to_ours_with_the_childs_one_line() -> None:
     tail = "2026 sitl.cli INFO: counters: steps=9\nvtol-sitl: error: cannot write the truth log /o/truth.npy: No space"
     error = launch.as_run_error(ProcessCrashed("sitl", 4, tail))
     assert isinstance(error, launch.OutputError) and launch.exit_code_of(error) == 4
-    assert str(error) == "sitl: vtol-sitl: error: cannot write the truth log /o/truth.npy: No space"
+    assert str(error) == "vtol-sitl: cannot write the truth log /o/truth.npy: No space"  # "error:" said once, by us
     busy = launch.as_run_error(ProcessCrashed("fcs", 6, "vtol-fcs: error: simulation link udpin:127.0.0.1:14570: "
                                                      "port 14570 is in use"))
     assert isinstance(busy, launch.PortBusy) and launch.exit_code_of(busy) == 6 and "port 14570" in str(busy)
     refused = launch.as_run_error(ProcessCrashed("fcs", 2, "vtol-fcs: error: allocator mine (my-dist 1.0, m:A): "
                                                           "import failed: ImportError: no numpy"))
     assert isinstance(refused, launch.ChildUsageError) and launch.exit_code_of(refused) == 2
-    assert str(refused) == "fcs: vtol-fcs: error: allocator mine (my-dist 1.0, m:A): import failed: ImportError: no numpy"
+    assert str(refused) == "vtol-fcs: allocator mine (my-dist 1.0, m:A): import failed: ImportError: no numpy"
+    unframed = launch.as_run_error(ProcessCrashed("sitl", 2, "sitl.cli ERROR: bad file: error: here"))
+    assert str(unframed) == "sitl: sitl.cli ERROR: bad file: error: here"  # not a program's error line: kept whole
     crash = ProcessCrashed("fcs", 1, "Traceback ...")
     assert launch.as_run_error(crash) is crash and launch.exit_code_of(crash) == 1
     from ground.outdir import OutDirError, OutDirLocked
