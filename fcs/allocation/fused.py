@@ -142,10 +142,13 @@ def ca1_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, demand
     cartesian_to_polar_kernel(u_cartesian, u0[n:], zero_thrust, polar)
     clipped = new_floats(m)
     left = 0.0
-    for j in range(m):
-        c = min(max(polar[j], bounds[3, j]), bounds[4, j])
+    for j in range(m):  # np.minimum(np.maximum(polar, lower), upper) and np.max(np.abs(clipped - polar)) as numpy
+        p = polar[j]    # does them: a NaN propagates, and of two equal values the bound is taken (a signed zero)
+        c = p if p != p else min(bounds[4, j], max(bounds[3, j], p))
         clipped[j] = c
-        left = max(left, abs(c - polar[j]))
+        d = abs(c - p)
+        if d > left or d != d:
+            left = d
     corrected = left > bound_tol
     proposed = polar
     if corrected:

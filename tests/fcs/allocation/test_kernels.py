@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from plumbing import compiled
-from fcs.allocation import kernels
+from fcs.allocation import fused, kernels
 
 ROOT = Path(__file__).resolve().parents[3]
 TOL = kernels.BOUND_TOL
@@ -457,8 +457,8 @@ def test_polar_damping(k: dict) -> None:
 @pytest.mark.skipif(not compiled.enabled(), reason="numba not available")
 @pytest.mark.parametrize("method", ["pinv", "ca1", "ca2", "ca3"])
 def test_allocators_fly_alike_on_both_paths(method: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A saturating sequence with a stuck tilt from sample 60, the interpreted kernels (what VTOL_NO_NUMBA=1 runs)
-    against the compiled ones: the two paths are not held bit for bit (their libm calls may round apart), but every
+    """A saturating sequence with a stuck tilt from sample 60, the interpreted kernels (what VTOL_NO_NUMBA=1 runs:
+    the steps) against the compiled ones (the one call, fcs/allocation/fused.py, until the lock): the two paths are not held bit for bit (their libm calls may round apart), but every
     command within 1e-9 (N, rad) of the other, tau_achieved within 1e-9, and the iterations and working sets equal.
     Each path on its own is bit-identical from run to run (same build, same inputs)."""
     from fcs.allocation import make_allocator
@@ -486,6 +486,7 @@ def test_allocators_fly_alike_on_both_paths(method: str, monkeypatch: pytest.Mon
     assert [(r[0].tobytes(), r[6].tobytes()) for r in fly()] == [(r[0].tobytes(), r[6].tobytes())
                                                                   for r in compiled_rows]  # determinism
     monkeypatch.setattr(kernels, "_loaded", {f.__name__: f for f in kernels._KERNELS})
+    monkeypatch.setattr(fused, "load", lambda name: None)  # interpreted: the steps, never the one call
     interpreted_rows = fly()
     for c, p in zip(compiled_rows, interpreted_rows):
         assert np.max(np.abs(c[0] - p[0])) <= 1e-9 and np.max(np.abs(c[6] - p[6])) <= 1e-9
