@@ -396,6 +396,12 @@ class Allocator(ABC):
         default: a plug-in, a setting the kernel does not cover, interpreted kernels)."""
         return None
 
+    def _own_built_in_class(self) -> bool:
+        """Whether this allocator is an instance of a built-in's own class (``_ONE_CALL`` set in that class, in this
+        package): a subclass, a plug-in's above all, may change any step, so it takes the steps, flag or not."""
+        cls = type(self)
+        return bool(cls.__dict__.get("_ONE_CALL")) and cls.__module__.startswith("fcs.allocation.")
+
     def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
         """:meth:`allocate` by :attr:`_one_call`, or None when this sample needs the steps of :meth:`allocate`
         (nothing changed then)."""

@@ -47,7 +47,7 @@ class Ca1Allocator(Allocator):
     def _one_call_kernel(self) -> Any:
         """CA1's own class (a subclass may change any step: it takes the steps) with weighted priority:
         :func:`fcs.allocation.fused.ca1_allocate_kernel`."""
-        if not type(self).__dict__.get("_ONE_CALL") or self._settings.priority != "weighted":
+        if not self._own_built_in_class() or self._settings.priority != "weighted":
             return None
         m = 2 * self._n
         self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))

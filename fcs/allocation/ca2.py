@@ -70,7 +70,7 @@ class IncrementalAllocator(Allocator):
         analytic Jacobian: :func:`fcs.allocation.fused.incremental_allocate_kernel`."""
         s = self._settings
         polar, cartesian, min_force = self._one_call_polar()
-        if (not type(self).__dict__.get("_ONE_CALL") or s.priority != "weighted"
+        if (not self._own_built_in_class() or s.priority != "weighted"
                 or (not polar and s.ca2_jacobian != "analytic")):
             return None
         m = 2 * self._n

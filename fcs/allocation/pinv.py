@@ -26,7 +26,7 @@ class PinvAllocator(Allocator):
     def _one_call_kernel(self) -> Any:
         """pinv's own class (a subclass may change the step: it takes the steps):
         :func:`fcs.allocation.fused.pinv_allocate_kernel`."""
-        if not type(self).__dict__.get("_ONE_CALL"):
+        if not self._own_built_in_class():
             return None
         m = 2 * self._n
         self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))

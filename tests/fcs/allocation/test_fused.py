@@ -141,5 +141,16 @@ def test_a_subclass_takes_the_steps() -> None:
     class Mine(Ca2Allocator):  # a plug-in built on CA2 may change any step
         pass
 
+    class Flagged(Ca2Allocator):  # even one that sets the built-ins' private flag: its override must run
+        _ONE_CALL = True
+
+        def _linearise(self, sample):
+            raise RuntimeError("my linearisation ran")
+
     assert Mine(PAPER, FCS)._one_call is None
+    flagged = Flagged(PAPER, FCS)
+    assert flagged._one_call is None
+    flagged.reset(PAPER.hover_trim())
+    with pytest.raises(RuntimeError, match="my linearisation ran"):
+        flagged.allocate(np.array([0.0, -9.81, 0.0]))
     assert Ca2Allocator(PAPER, FCS)._one_call is fused.load("incremental_allocate_kernel")
