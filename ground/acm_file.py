@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Union
@@ -87,6 +86,7 @@ from ground.acm import (
     _typed,
     load_vehicle_limits,
 )
+from ground.acm_messages import as_float32
 
 
 # ---------------------------------------------------------------------------------------------- parsing
@@ -357,20 +357,12 @@ _FACTORS = {"wrong": _Num(0.0, WRONG_FACTOR_MAX), "slow": _Num(0.0, SLOW_FACTOR_
 _GPS_FACTORS = {"wrong": _Num(-GPS_OFFSET_MAX_M, GPS_OFFSET_MAX_M)}
 
 
-def _as_float32(value: float) -> float:
-    """``value`` as a 32-bit float carries it (a COMMAND_LONG parameter): rounded, +-inf beyond its range."""
-    try:
-        return struct.unpack("<f", struct.pack("<f", value))[0]
-    except OverflowError:
-        return math.copysign(math.inf, value)
-
-
 def factor_problem(kind: str, factor: float, *, gps: bool = False) -> str | None:
     """Why ``factor`` cannot be the factor of a ``kind`` failure ("wrong" or "slow"; ``gps``: the GPS's north
     offset), or None: its range, checked on the value MAV_CMD_INJECT_FAILURE's 32-bit parameter carries (1e-50
     travels as 0, outside a slow failure's (0, 1])."""
     spec = (_GPS_FACTORS if gps else _FACTORS)[kind]
-    sent = _as_float32(factor)
+    sent = as_float32(factor)
     above_low = sent > spec.low if spec.low_open else sent >= spec.low
     if above_low and sent <= spec.high:
         return None

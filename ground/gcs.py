@@ -53,8 +53,8 @@ from ground.acm import (
     VelocityEvent,
 )
 from ground.acm_file import FLIGHT_PATH_LIMIT_DEG, factor_problem, load_acm, resolve_acm, velocity_from_polar
-from ground.acm_messages import (MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message, position_target_message,
-                                 velocity_target_message)
+from ground.acm_messages import (FLOAT32_MAX, MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message,
+                                 position_target_message, velocity_target_message)
 from ground.cli import (
     Parser,
     UsageError,
@@ -62,7 +62,7 @@ from ground.cli import (
     parse_args,
 )
 from ground.limits import first_problem, setpoint_problem
-from ground.link import FLOAT32_MAX, GroundLink
+from ground.link import GroundLink
 from ground.link_messages import LinkError, command_name
 from ground.ports import ground_port
 from ground.station import run_station

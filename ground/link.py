@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 import time
 from typing import Sequence
 
+from ground.acm_messages import FLOAT32_MAX, as_float32
 from ground.link_endpoint import FCS_COMPID, FCS_SYSID, LinkEndpoint
 from ground.link_packets import msgid_of
 from ground.link_messages import CommandAck, LinkError, command_name
@@ -19,7 +19,6 @@ from plumbing.affinity import pin_lockstep
 from plumbing.dialect import ParamValue, mavlink2
 
 LOG = logging.getLogger(__name__)
-FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]  # the largest finite 32-bit float: PARAM_SET's value
 
 
 class GroundLink(LinkEndpoint):
@@ -171,7 +170,7 @@ class GroundLink(LinkEndpoint):
             raise ValueError(f"{name}: value must be finite and within +-{FLOAT32_MAX:.7g}, a 32-bit float's range "
                              f"(got {value})")
         param_id = _param_id(name)
-        wanted = struct.unpack("<f", struct.pack("<f", value))[0]
+        wanted = as_float32(value)
         for attempt in range(retries + 1):
             mark = self._mark()
             self.send(
