@@ -102,9 +102,14 @@ KIND_NAMES = {kind.name.lower(): kind for kind in FailureKind}  # "ok", "off", "
 
 def failure_label(unit: int, kind: int) -> str:
     """``UNIT:TYPE`` as a user writes it (``tilt:stuck``), a number where the code has no name."""
-    unit_name = next((name for name, code in UNIT_NAMES.items() if code == unit), str(unit))
-    kind_name = next((name for name, code in KIND_NAMES.items() if code == kind), str(kind))
-    return f"{unit_name}:{kind_name}"
+
+    def name(enum: type[IntEnum], code: int) -> str:
+        try:
+            return enum(code).name.lower()
+        except ValueError:
+            return str(code)
+
+    return f"{name(FailureUnit, unit)}:{name(FailureKind, kind)}"
 
 
 def parse_unit(unit: str | int) -> FailureUnit:

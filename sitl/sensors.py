@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from plumbing.sensor_values import GpsFix, ImuSample
+from sitl.steps import CONTROL_PERIOD_S
 from sitl.config import PlantConfigError, _check_keys, _number, _read_toml, _table
 
 __all__ = [
@@ -53,8 +54,8 @@ __all__ = [
     "BaroSample", "SensorFrame", "SensorSuite", "specific_force", "isa_pressure_pa", "STEP_S", "sensor_file_keys",
 ]
 
-STEP_S = 0.01
-STEPS_PER_S = 100
+STEP_S = CONTROL_PERIOD_S  # a sensor sample every control period
+STEPS_PER_S = round(1.0 / STEP_S)
 #: ISA sea-level pressure, temperature, lapse rate and the barometric exponent g M / (R L).
 ISA_P0_PA = 101325.0
 ISA_T0_K = 288.15
