@@ -325,10 +325,7 @@ class Allocator(ABC):
                 return result
         k = self._kernels
         m = 2 * self._n
-        bounds = np.empty((5, m))
-        locked = np.empty(m, dtype=bool)
-        effectiveness = np.empty((3, m))
-        taus = np.empty((2, 3))
+        bounds, locked, effectiveness, taus = self._sample_arrays()
         any_locked, scaling = k["prepare_kernel"](self._u_cmd, self._lock, self._u_min, self._u_max, self._step,
                                                   self._x_m, demand, bounds, locked, effectiveness, taus)  # eqs 51-54, 67
         u_model, du_lower, du_upper, lower, upper = bounds
@@ -390,6 +387,13 @@ class Allocator(ABC):
         )
 
     # ------------------------------------------------------------------ one compiled call (the built-ins)
+
+    def _sample_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the prepare kernel fills: the bounds ``(5, 2n)``, ``locked``, ``G_u`` ``(3, 2n)`` and the wrenches
+        ``(2, 3)`` (new arrays: the steps hand them to the transformation in its :class:`Sample`; the one call keeps
+        a set as its scratch)."""
+        m = 2 * self._n
+        return np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3))
 
     def _one_call_kernel(self) -> Any:
         """The compiled kernel that runs this allocator's whole allocation in one call (:mod:`.fused`), or None (the

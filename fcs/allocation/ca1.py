@@ -49,8 +49,9 @@ class Ca1Allocator(Allocator):
         :func:`fcs.allocation.fused.ca1_allocate_kernel`."""
         if not self._own_built_in_class() or self._settings.priority != "weighted":
             return None
-        m = 2 * self._n
-        self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))
+        self._one_call_settings = (self._b, self._wv, self._wu_cartesian, self._wu, float(self._settings.gamma),
+                                   int(self._settings.i_max), _ZERO_THRUST_N, BOUND_TOL)
+        self._one_call_scratch = self._sample_arrays()
         return fused.load("ca1_allocate_kernel")
 
     def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
@@ -63,8 +64,7 @@ class Ca1Allocator(Allocator):
         floats, flags = np.empty(m + 6), np.empty((2, m), dtype=np.int8)
         status, iterations, converged, scaling, code, corrected = self._one_call(
             self._u_cmd, self._lock, self._lock_command, self._u_min, self._u_max, self._step, self._x_m, demand,
-            self._b, u_pref, warm, self._warm_w, self._wv, self._wu_cartesian, self._wu, float(self._settings.gamma),
-            int(self._settings.i_max), _ZERO_THRUST_N, BOUND_TOL, *self._one_call_scratch, u_cartesian, working_set,
+            u_pref, warm, self._warm_w, *self._one_call_settings, *self._one_call_scratch, u_cartesian, working_set,
             floats, flags)
         if status != fused.ALLOCATED:
             return None

@@ -79,8 +79,7 @@ class IncrementalAllocator(Allocator):
             polar, cartesian, min_force, self._wv, self._wv_diagonal, self._wu, self._wu_diagonal, float(s.gamma),
             int(s.i_max), bool(s.incremental_line_search), LINE_SEARCH_HALVINGS)
         # scratch the kernel writes and nothing keeps (bounds, locked, G_u, taus, the solve's rows, d, p_c, Wv)
-        self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)),
-                                  np.empty((3, m)), np.empty(3), np.empty(3), np.empty((3, 3)))
+        self._one_call_scratch = (*self._sample_arrays(), np.empty((3, m)), np.empty(3), np.empty(3), np.empty((3, 3)))
         return fused.load("incremental_allocate_kernel")
 
     def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:

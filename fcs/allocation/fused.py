@@ -114,7 +114,7 @@ def pinv_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, deman
                    flags, 0, True, scaling)
 
 
-def ca1_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, demand, b, u_pref, warm, warm_w, wv,
+def ca1_allocate_kernel(u_cmd, lock, lock_command, u_min, u_max, step, x, demand, u_pref, warm, warm_w, b, wv,
                         wu_cartesian, wu, gamma, i_max, zero_thrust, bound_tol, bounds, locked, effectiveness, taus,
                         u_cartesian, working_set, floats, flags):  # type: ignore[no-untyped-def]
     """CA1 (:meth:`fcs.allocation.ca1.Ca1Allocator.propose`, steps 3-6, and the base class's steps around it) in one
@@ -234,7 +234,7 @@ def _examples(m: int) -> dict[str, tuple[Any, ...]]:
     incremental = (*base, v((m, 3)), 0.95, False, 1e-9, True, True, 1e-3, v((3, 3)), v(3), v((m, m)), v(), 1e6, 10,
                    True, 8, v(), warm_w, *scratch, np.empty((3, m)), np.empty(3), np.empty(3), np.empty((3, 3)),
                    np.empty(m), np.empty(m, np.int8), *settled)
-    ca1 = (*base, v((3, m)), v(), v(), warm_w, v((3, 3)), v((m, m)), v((m, m)), 1e6, 10, 1e-6, 1e-9, *scratch,
+    ca1 = (*base, v(), v(), warm_w, v((3, m)), v((3, 3)), v((m, m)), v((m, m)), 1e6, 10, 1e-6, 1e-9, *scratch,
            np.empty(m), np.empty(m, np.int8), *settled)
     return {"incremental_allocate_kernel": incremental, "pinv_allocate_kernel": (*base, *scratch, *settled),
             "ca1_allocate_kernel": ca1}

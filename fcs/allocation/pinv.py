@@ -29,7 +29,7 @@ class PinvAllocator(Allocator):
         if not self._own_built_in_class():
             return None
         m = 2 * self._n
-        self._one_call_scratch = (np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3)))
+        self._one_call_scratch = self._sample_arrays()
         self._no_working_set = np.zeros(m, dtype=np.int8)  # no solver: every result's, read-only
         self._no_working_set.flags.writeable = False
         return fused.load("pinv_allocate_kernel")
