@@ -243,7 +243,7 @@ def exit_code_of(exc: Exception) -> int:
 #: neither fcs nor sitl).
 WARM_PRELOAD = ("ground.sim", "ground.flight", "ground.analysis", "sitl.cli", "sitl.rigid_body:warm_up",
                 "sitl.step_kernel:warm_up", "fcs.mavlink.heartbeat", "fcs.cli", "fcs.allocation.kernels:warm_up",
-                "fcs.allocation.wls:warm_up", "fcs.allocation.fused:warm_up", "fcs.control.kernels:warm_up", "fcs.estimation:warm_up",
-                "fcs.allocation.linearised:warm_up", "fcs.allocation.seqdesat:warm_up", "fcs.mavlink.endpoint:warm_up",
-                "sitl.link:warm_up", "plumbing.frame_kernel:warm_up",
+                "fcs.allocation.wls:warm_up", "fcs.allocation.fused:warm_up", "fcs.control.kernels:warm_up",
+                "fcs.estimation:warm_up", "fcs.allocation.linearised:warm_up", "fcs.allocation.seqdesat:warm_up",
+                "fcs.mavlink.endpoint:warm_up", "sitl.link:warm_up", "plumbing.frame_kernel:warm_up",
                 "fcs.detection_kernel:warm_up")

@@ -2,7 +2,7 @@
 
 numba stamps a cached kernel with its own source file only: a kernel that calls a helper from another file (say
 ``fcs/allocation/kernels.py``'s ``prepare_kernel`` calling ``zonotope_kernels.scaling_kernel``) was loaded from the
-cache unchanged after an edit of the helper's file alone, and ran the old helper (docs/decisions/solver.md SOL-17).
+cache unchanged after an edit of the helper's file alone, and ran the old helper (docs/decisions/solver.md SOL-18).
 The locators here stamp a kernel with its own file's and with the contents of every file of this repository whose
 functions its code names, followed transitively through the globals and closure cells of those functions; an edit
 of any of them misses the cache and compiles afresh. They are numba's own two source-file locators

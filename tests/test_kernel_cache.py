@@ -1,5 +1,5 @@
 """plumbing/kernel_cache.py: numba's disk cache keyed on every project file a kernel's code reaches
-(docs/decisions/solver.md SOL-17).
+(docs/decisions/solver.md SOL-18).
 
 numba stamps a cached kernel with its own file only, so a kernel that calls a helper from another file ran the
 helper's old code from the cache after an edit of the helper alone. Here a kernel and its helper live in two files

@@ -111,15 +111,13 @@ def bare_tick(ticks: int = 500) -> tuple[list[float], list[float], int, int]:
     datagrams = [b"".join(m.pack(plant) for m in step_messages(plant, 2, k * 10_000, state, positions, None))
                  for k in range(2 * ticks)]
 
-    answers: list[bytes] = []
+    answer_bytes = len(fcs.hil_actuator_controls_encode(0, controls, 128, 1).pack(fcs))  # the size, untimed
 
     def one(data: bytes) -> float:
         start = time.thread_time_ns()
         messages = fcs.parse_buffer(data)
-        answer = fcs.hil_actuator_controls_encode(messages[0].time_usec, controls, 128, 1).pack(fcs)
-        spent = (time.thread_time_ns() - start) * 1e-9
-        answers.append(answer)
-        return spent
+        fcs.hil_actuator_controls_encode(messages[0].time_usec, controls, 128, 1).pack(fcs)
+        return (time.thread_time_ns() - start) * 1e-9
 
     warm = [one(data) for data in datagrams[:ticks]]
     clock, after = MonotonicClock(), []
@@ -127,7 +125,7 @@ def bare_tick(ticks: int = 500) -> tuple[list[float], list[float], int, int]:
     for k, data in enumerate(datagrams[ticks:]):
         clock.sleep_until(t0 + k * PERIOD_S)
         after.append(one(data))
-    return warm, after, len(datagrams[0]), len(answers[0])
+    return warm, after, len(datagrams[0]), answer_bytes
 
 
 def bare_socket_tick(state_bytes: int, answer_bytes: int, ticks: int = 500) -> tuple[list[float], list[float]]:
