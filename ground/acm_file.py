@@ -380,8 +380,8 @@ def _build_fail(r: _EventReader, v: dict[str, object]) -> AcmEvent:
     if kind in factors:
         if "factor" not in r.raw:
             raise r.error("factor", f"missing key (required for type {kind})")
-        factor = r.num("factor", factors[kind])
-        problem = factor_problem(kind, factor, gps=gps)  # in range as read; also as the command carries it
+        factor = r.read("factor", float)
+        problem = factor_problem(kind, factor, gps=gps)  # the range, on the value the command carries
         if problem is not None:
             raise r.error("factor", problem)
     elif "factor" in r.raw:
