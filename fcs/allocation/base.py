@@ -345,8 +345,7 @@ class Allocator(ABC):
         if self._settings.priority == "strict" and self.solver_space != "none":  # a solver's priorities
             new_model = np.ascontiguousarray(self._hold_first_level(new_model, sample), dtype=float)
 
-        floats = np.empty(m + 6)  # the command, tau_achieved, tau_linearised
-        flags = np.empty((2, m), dtype=np.int8)  # position_bound, rate_bound
+        floats, flags = self._result_arrays()
         k["settle_kernel"](new_model, self._u_cmd, locked, any_locked, self._lock_command, self._u_min, self._u_max,
                            self._step, self._x_m, u_model, effectiveness, tau_model, floats, flags)
         levels = proposal.level_iterations
@@ -363,9 +362,9 @@ class Allocator(ABC):
         m = 2 * self._n
         if code != 0:  # a locked actuator is not the transformation's to move
             self.projections += 1
-        floats.flags.writeable = False  # before the views: each view of a read-only array is read-only
-        flags.flags.writeable = False
-        demand.flags.writeable = False
+        floats.setflags(write=False)  # before the views: each view of a read-only array is read-only
+        flags.setflags(write=False)
+        demand.setflags(write=False)
         command = floats[:m]
         self._u_cmd = command
         position_bound, rate_bound = flags
@@ -394,6 +393,12 @@ class Allocator(ABC):
         a set as its scratch)."""
         m = 2 * self._n
         return np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3))
+
+    def _result_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the settle kernel fills: the command, ``tau_achieved`` and ``tau_linearised`` ``(2n + 6,)``, and the
+        bound flags ``(2, 2n)`` (position, rate): new arrays each allocation, the result's own (:meth:`_settled`)."""
+        m = 2 * self._n
+        return np.empty(m + 6), np.empty((2, m), dtype=np.int8)
 
     def _one_call_kernel(self) -> Any:
         """The compiled kernel that runs this allocator's whole allocation in one call (:mod:`.fused`), or None (the

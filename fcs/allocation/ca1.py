@@ -61,14 +61,14 @@ class Ca1Allocator(Allocator):
         u_pref = self._b_pinv @ demand
         warm = effectors.polar_to_cartesian(self._u_cmd) if self._warm_u is None else self._warm_u
         u_cartesian, working_set = np.empty(m), np.empty(m, dtype=np.int8)
-        floats, flags = np.empty(m + 6), np.empty((2, m), dtype=np.int8)
+        floats, flags = self._result_arrays()
         status, iterations, converged, scaling, code, corrected = self._one_call(
             self._u_cmd, self._lock, self._lock_command, self._u_min, self._u_max, self._step, self._x_m, demand,
             u_pref, warm, self._warm_w, *self._one_call_settings, *self._one_call_scratch, u_cartesian, working_set,
             floats, flags)
         if status != fused.ALLOCATED:
             return None
-        working_set.flags.writeable = False  # the next warm start's, and the result's
+        working_set.setflags(write=False)  # the next warm start's, and the result's
         self._warm_u, self._warm_w = u_cartesian, working_set
         if corrected:
             self.polar_corrections += 1

@@ -85,14 +85,14 @@ class IncrementalAllocator(Allocator):
     def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
         m = 2 * self._n
         du, working_set = np.empty(m), np.empty(m, dtype=np.int8)
-        floats, flags = np.empty(m + 6), np.empty((2, m), dtype=np.int8)
+        floats, flags = self._result_arrays()
         status, iterations, converged, scaling, code = self._one_call(
             self._u_cmd, self._lock, self._lock_command, self._u_min, self._u_max, self._step, self._x_m, demand,
             *self._one_call_settings, self._warm_du, self._warm_w, *self._one_call_scratch, du, working_set, floats,
             flags)
         if status != fused.ALLOCATED:
             return None
-        working_set.flags.writeable = False  # the next warm start's, and the result's
+        working_set.setflags(write=False)  # the next warm start's, and the result's
         self._warm_du, self._warm_w = du, working_set
         return self._settled(demand, floats, flags, code, scaling, iterations, converged, working_set, ())
 

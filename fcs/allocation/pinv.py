@@ -35,8 +35,7 @@ class PinvAllocator(Allocator):
         return fused.load("pinv_allocate_kernel")
 
     def _allocate_in_one_call(self, demand: np.ndarray) -> AllocationResult | None:
-        m = 2 * self._n
-        floats, flags = np.empty(m + 6), np.empty((2, m), dtype=np.int8)
+        floats, flags = self._result_arrays()
         status, iterations, converged, scaling, code = self._one_call(
             self._u_cmd, self._lock, self._lock_command, self._u_min, self._u_max, self._step, self._x_m, demand,
             *self._one_call_scratch, floats, flags)
