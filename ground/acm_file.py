@@ -366,7 +366,8 @@ def factor_problem(kind: str, factor: float, *, gps: bool = False) -> str | None
     above_low = sent > spec.low if spec.low_open else sent >= spec.low
     if above_low and sent <= spec.high:
         return None
-    got = f"{factor:g}" if sent == factor or math.isnan(factor) else f"{factor:g}, {sent:g} as the command's 32-bit float"
+    as_sent = f"{factor:g}, {sent:g} as the command's 32-bit float"
+    got = f"{factor:g}" if sent == factor or math.isnan(factor) else as_sent
     return f"must be in {'(' if spec.low_open else '['}{spec.low:g}, {spec.high:g}] (got {got})"
 
 

@@ -114,6 +114,7 @@ def failure_params(event: FailureEvent) -> tuple[float, ...]:
 
 
 MAX_TIME_BOOT_MS = 0xFFFFFFFF  # time_boot_ms is a uint32
+MAX_EFFECT_TIME_S = MAX_TIME_BOOT_MS // 1000  # the latest effect time a time_boot_ms carries, in whole s: ~49.7 days
 FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]  # the largest finite 32-bit float (a float field's)
 
 
@@ -124,7 +125,6 @@ def as_float32(value: float) -> float:
         return struct.unpack("<f", struct.pack("<f", value))[0]
     except OverflowError:
         return math.copysign(math.inf, value)
-MAX_EFFECT_TIME_S = MAX_TIME_BOOT_MS // 1000  # the latest effect time a time_boot_ms carries, in whole s: ~49.7 days
 
 
 def _check_ms(time_boot_ms: int) -> int:

@@ -458,8 +458,9 @@ def test_polar_damping(k: dict) -> None:
 @pytest.mark.parametrize("method", ["pinv", "ca1", "ca2", "ca3"])
 def test_allocators_fly_alike_on_both_paths(method: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """A saturating sequence with a stuck tilt from sample 60, the interpreted kernels (what VTOL_NO_NUMBA=1 runs:
-    the steps) against the compiled ones (the one call, fcs/allocation/fused.py, until the lock): the two paths are not held bit for bit (their libm calls may round apart), but every
-    command within 1e-9 (N, rad) of the other, tau_achieved within 1e-9, and the iterations and working sets equal.
+    the steps) against the compiled ones (the one call, fcs/allocation/fused.py, until the lock): the two paths are
+    not held bit for bit (their libm calls may round apart), but every command within 1e-9 (N, rad) of the other,
+    tau_achieved within 1e-9, and the iterations and working sets equal.
     Each path on its own is bit-identical from run to run (same build, same inputs)."""
     from fcs.allocation import make_allocator
     from fcs.config import load_fcs, load_vehicle
