@@ -157,7 +157,7 @@ class FcsLinks:
     def send_answer(self, out: StepOutput) -> None:
         """HIL_ACTUATOR_CONTROLS for a step and anything to forward to the plant, in one datagram (encoded
         and signed afresh each time, a re-sent answer too)."""
-        answer = self.sim_encoder.actuator_controls(out.record.state_time_usec, np.asarray(out.command_u), out.armed)
+        answer = self.sim_encoder.actuator_controls(out.record.state_time_usec, out.command_u, out.armed)
         self.sim.send_all([answer] + self._plant_commands())
         self.counters.answers += 1
 

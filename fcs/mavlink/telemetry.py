@@ -129,39 +129,63 @@ class StepRecord:
     estimate: Estimate | None = None  # the EKF's estimate behind ``state`` (None: the plant's truth)
 
 
-def _upper_triangle(matrix: np.ndarray) -> list[float]:
-    """The 21 upper-triangular entries of a 6 x 6 matrix, row-major (MAVLink covariance layout)."""
-    rows, cols = np.triu_indices(6)
-    return [float(v) for v in matrix[rows, cols]]
+_TRIANGLE = [(row, col) for row in range(6) for col in range(row, 6)]  # row-major upper triangle of a 6 x 6
+_POSE_AXES = ((0, 0, 1.0), (2, 1, -1.0), (4, 4, 1.0))  # ODOMETRY axis, estimate index, sign: x, z = -h, pitch
+_VELOCITY_AXES = ((0, 2), (2, 3), (4, 5))  # ODOMETRY axis, estimate index: vx = u, vz = w, q
 
 
-def odometry_covariances(covariance: np.ndarray) -> tuple[list[float], list[float]]:
+def _as_list(values: Any) -> list[Any]:
+    """``values`` as a list of Python numbers: an array's ``tolist`` (one call, no numpy conversion first)."""
+    return values.tolist() if type(values) is np.ndarray else np.asarray(values).tolist()
+
+
+def _float_list(values: Any) -> list[float]:
+    """``values`` as a list of Python floats (``np.asarray(values, dtype=float).tolist()`` without the conversion
+    when they already are a float64 array)."""
+    if type(values) is np.ndarray and values.dtype == np.float64:
+        return values.tolist()
+    return np.asarray(values, dtype=float).tolist()
+
+
+def _upper_triangle(matrix: list[list[float]]) -> list[float]:
+    """The 21 upper-triangular entries of a 6 x 6 matrix (nested lists of floats), row-major (MAVLink covariance
+    layout)."""
+    return [matrix[row][col] for row, col in _TRIANGLE]
+
+
+def odometry_covariances(cov: list[list[float]]) -> tuple[list[float], list[float]]:
     """ODOMETRY pose [x, y, z, roll, pitch, yaw] and velocity [vx, vy, vz, p, q, r] covariances (21 each) from
-    the estimate's covariance over [x, h, u, w, theta, q] (z = -h; the out-of-plane axes are 0 by construction)."""
-    pose = np.zeros((6, 6))
-    sign = np.array([1.0, -1.0, 1.0])   # x, z = -h, pitch
-    index = [0, 1, 4]                   # x, h, theta in the estimate's order
-    for a, (ia, sa) in enumerate(zip(index, sign)):
-        for b, (ib, sb) in enumerate(zip(index, sign)):
-            pose[(0, 2, 4)[a], (0, 2, 4)[b]] = sa * sb * covariance[ia, ib]
-    velocity = np.zeros((6, 6))
-    vindex = [2, 3, 5]                  # u, w, q
-    for a, ia in enumerate(vindex):
-        for b, ib in enumerate(vindex):
-            velocity[(0, 2, 4)[a], (0, 2, 4)[b]] = covariance[ia, ib]
+    the estimate's covariance over [x, h, u, w, theta, q] (nested lists; z = -h; the out-of-plane axes are 0 by
+    construction)."""
+    pose = [[0.0] * 6 for _ in range(6)]
+    for axis_a, ia, sa in _POSE_AXES:
+        for axis_b, ib, sb in _POSE_AXES:
+            pose[axis_a][axis_b] = sa * sb * cov[ia][ib]
+    velocity = [[0.0] * 6 for _ in range(6)]
+    for axis_a, ia in _VELOCITY_AXES:
+        for axis_b, ib in _VELOCITY_AXES:
+            velocity[axis_a][axis_b] = cov[ia][ib]
     return _upper_triangle(pose), _upper_triangle(velocity)
 
 
-def pack_working_set(position_bound: np.ndarray, rate_bound: np.ndarray) -> tuple[int, int]:
-    """CA_WSET and CA_WRATE (architecture §5): 2 bits per actuator i (01 upper, 10 lower), rate bit i."""
-    wset = 0
-    wrate = 0
-    for i, (p, r) in enumerate(zip(np.asarray(position_bound).tolist(), np.asarray(rate_bound).tolist())):
-        bound = int(p) if p != 0 else int(r)
+def _position_set(bounds: list[int]) -> int:
+    """2 bits per actuator i of a working set: 01 at its upper bound, 10 at its lower bound."""
+    word = 0
+    for i, bound in enumerate(bounds):
         if bound > 0:
-            wset |= 1 << (2 * i)
+            word |= 1 << (2 * i)
         elif bound < 0:
-            wset |= 2 << (2 * i)
+            word |= 2 << (2 * i)
+    return word
+
+
+def pack_working_set(position_bound: np.ndarray, rate_bound: np.ndarray) -> tuple[int, int]:
+    """CA_WSET and CA_WRATE (architecture §5): 2 bits per actuator i (01 upper, 10 lower; its position bound, else
+    its rate bound), rate bit i (at a rate bound only)."""
+    positions, rates = _as_list(position_bound), _as_list(rate_bound)
+    wset = _position_set([int(p) if p != 0 else int(r) for p, r in zip(positions, rates)])
+    wrate = 0
+    for i, (p, r) in enumerate(zip(positions, rates)):
         if p == 0 and r != 0:
             wrate |= 1 << i
     return wset, wrate
@@ -327,7 +351,7 @@ class TelemetryEncoder:
         # c = 2 (u - u_min) / (u_max - u_min) - 1 clipped into [-1, 1] (architecture §5), -1 and 1 exact at the limits, a NaN
         # passed through; on Python floats, without four small numpy calls per step
         controls = []
-        for u, u_min, span in zip(np.asarray(command_u, dtype=float).tolist(), self._u_min_list, self._span_list):
+        for u, u_min, span in zip(_float_list(command_u), self._u_min_list, self._span_list):
             c = 2.0 * (u - u_min) / span - 1.0
             controls.append(-1.0 if c < -1.0 else 1.0 if c > 1.0 else c)
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
@@ -405,8 +429,9 @@ class TelemetryEncoder:
                                        errors_comm=errors_comm, drop_rate_comm=drop_rate_comm,
                                        plant_reachable=plant_reachable))
         x = record.state
-        if x is not None:
-            u, w, q, theta, xn, zn = x.tolist()
+        values = None if x is None else x.tolist()  # [u, w, q, theta, x, z], once for every stream that reads it
+        if values is not None:
+            u, w, q, theta, xn, zn = values
             if due(MSG_ATTITUDE, t):
                 out.append((_ATTITUDE, (ms, 0.0, theta, 0.0, 0.0, q, 0.0)))
             if due(MSG_LOCAL_POSITION_NED, t):
@@ -425,15 +450,14 @@ class TelemetryEncoder:
                                                0.0, float(ctl.q_ref_rad_per_s), 0.0, 0.0)))
         time_usec = int(record.state_time_usec)
         if due(MSG_ACTUATOR_OUTPUT_STATUS, t):
-            out.append((_ACTUATOR_OUTPUT_STATUS, (time_usec, self._m,
-                                                  np.asarray(record.command_u, dtype=float).tolist() + self._zeros32)))
+            out.append((_ACTUATOR_OUTPUT_STATUS, (time_usec, self._m, _float_list(record.command_u) + self._zeros32)))
         alloc = record.allocation
         if alloc is not None and due(MSG_DEBUG_VECT, t):
-            tc, ta = alloc.tau_c.tolist(), alloc.tau_achieved.tolist()
-            out.append((_DEBUG_VECT, (_TAU_C, time_usec, tc[0], tc[1], tc[2])))
-            out.append((_DEBUG_VECT, (_TAU_A, time_usec, ta[0], ta[1], ta[2])))
-            tu = alloc.unallocated.tolist()
-            out.append((_DEBUG_VECT, (_TAU_U, time_usec, tu[0], tu[1], tu[2])))
+            (tc0, tc1, tc2), (ta0, ta1, ta2) = alloc.tau_c.tolist(), alloc.tau_achieved.tolist()
+            out.append((_DEBUG_VECT, (_TAU_C, time_usec, tc0, tc1, tc2)))
+            out.append((_DEBUG_VECT, (_TAU_A, time_usec, ta0, ta1, ta2)))
+            # AllocationResult.unallocated (tau_c - tau_achieved) on the floats at hand: the same IEEE differences
+            out.append((_DEBUG_VECT, (_TAU_U, time_usec, tc0 - ta0, tc1 - ta1, tc2 - ta2)))
             if alloc.tau_linearised is not None:
                 tl = alloc.tau_linearised.tolist()
                 out.append((_DEBUG_VECT, (_TAU_L, time_usec, tl[0], tl[1], tl[2])))
@@ -447,28 +471,27 @@ class TelemetryEncoder:
                 if alloc.level_iterations:  # strict priority: 8 bits per level, first level lowest
                     out.append((_NAMED_VALUE_INT, (ms, _CA_ITERL, pack_level_iterations(alloc.level_iterations))))
                 if alloc.solver_space == "cartesian":  # CA1's own W over [Tx_1..Tx_n, Tz_1..Tz_n], CA_WSET's layout
-                    wsetc, _ = pack_working_set(alloc.solver_working_set, np.zeros_like(alloc.solver_working_set))
-                    out.append((_NAMED_VALUE_INT, (ms, _CA_WSETC, wsetc)))
+                    out.append((_NAMED_VALUE_INT, (ms, _CA_WSETC, _position_set(_as_list(alloc.solver_working_set)))))
                 out.append((_NAMED_VALUE_INT, (ms, _CA_CONV, 1 if alloc.converged else 0)))
                 out.append((_NAMED_VALUE_INT, (ms, _CA_ATTN, 1 if alloc.attainable else 0)))
             out.append((_NAMED_VALUE_INT, (ms, _FAULTS, to_int32(record.faults))))
             if record.estimate is not None:
                 rejected = min(int(record.estimate.innovations_rejected), 0x7FFFFFFF)
                 out.append((_NAMED_VALUE_INT, (ms, _EKF_REJ, rejected)))
-        if record.estimate is not None and x is not None:
-            out.extend(self._estimate(record, rates, x))
+        if record.estimate is not None and values is not None:
+            out.extend(self._estimate(record, rates, values))
         return out
 
-    def _estimate(self, record: StepRecord, rates: TelemetryRates, x: np.ndarray) -> list[Outgoing]:
+    def _estimate(self, record: StepRecord, rates: TelemetryRates, x: list[float]) -> list[Outgoing]:
         """ODOMETRY (estimate + covariances), DEBUG_FLOAT_ARRAY EKF_COV (the full 6 x 6 over [x, h, u, w, theta,
         q], 21 upper-triangular values, for the NEES), ESTIMATOR_STATUS (flags, test ratios, accuracies)."""
         estimate = record.estimate
         assert estimate is not None
         t, out = record.t_s, []
         time_usec = int(record.state_time_usec)
-        cov = np.asarray(estimate.covariance, dtype=float)
+        cov = _float_list(estimate.covariance)  # nested lists: no numpy scalar per entry read
         if rates.due(MSG_ODOMETRY, t):
-            u, w, q, theta, xn, zn = (float(v) for v in x)
+            u, w, q, theta, xn, zn = x
             pose, velocity = odometry_covariances(cov)
             out.append((_ODOMETRY, (
                 time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, xn, 0.0, zn,
@@ -481,5 +504,5 @@ class TelemetryEncoder:
             ratio = float(min(estimate.gps_test_ratio, 1e6))
             out.append((_ESTIMATOR_STATUS, (
                 time_usec, flags, ratio, ratio, float(min(estimate.baro_test_ratio, 1e6)), 0.0, 0.0, 0.0,
-                math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0)))))
+                math.sqrt(max(cov[0][0], 0.0)), math.sqrt(max(cov[1][1], 0.0)))))
         return out

@@ -27,6 +27,7 @@ from fcs.mavlink.telemetry import (
     StepRecord,
     TelemetryEncoder,
     TelemetryRates,
+    odometry_covariances,
     pack_level_iterations,
     pack_working_set,
 )
@@ -236,3 +237,36 @@ def test_heartbeat_says_an_arm_and_a_mode_switch_in_the_step_they_happen() -> No
     assert len(beat(1.60, armed=not armed, mode=1 - mode)) == 1  # a mode switch: at once
     rates.set_interval_us(MSG_HEARTBEAT, -1)
     assert beat(1.70, armed=armed, mode=mode) == []              # disabled stays disabled
+
+
+def test_odometry_covariances_are_the_estimate_covariance_rotated_into_odometry_axes() -> None:
+    """Oracle: T C T^T with T mapping the estimate's [x, h, u, w, theta, q] onto ODOMETRY's pose [x, y, z, roll,
+    pitch, yaw] (z = -h) and velocity [vx, vy, vz, p, q, r] axes, its upper triangle row-major (numpy)."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a = rng.normal(size=(6, 6))
+        cov = a @ a.T
+        to_pose = np.zeros((6, 6))
+        to_pose[0, 0], to_pose[2, 1], to_pose[4, 4] = 1.0, -1.0, 1.0
+        to_velocity = np.zeros((6, 6))
+        to_velocity[0, 2], to_velocity[2, 3], to_velocity[4, 5] = 1.0, 1.0, 1.0
+        rows, cols = np.triu_indices(6)
+        pose, velocity = odometry_covariances(cov.tolist())
+        assert pose == (to_pose @ cov @ to_pose.T)[rows, cols].tolist()
+        assert velocity == (to_velocity @ cov @ to_velocity.T)[rows, cols].tolist()
+
+
+def test_the_estimate_streams_carry_the_covariance_as_it_is() -> None:
+    """ODOMETRY's covariances, EKF_COV's 21 upper-triangle values and ESTIMATOR_STATUS's accuracies from the
+    record's 6 x 6 covariance (a float64 array)."""
+    vehicle = load_vehicle(ROOT / "configs" / "vehicles" / "paper.toml")
+    record = _flown_records("ca2")[-1]
+    cov = np.asarray(record.estimate.covariance)
+    messages = TelemetryEncoder(vehicle.u_min, vehicle.u_max, has_sensors=True).step(
+        record, TelemetryRates(), 0, 0, plant_reachable=True)
+    by_name = {cls.msgname: values for cls, values in messages}
+    rows, cols = np.triu_indices(6)
+    assert by_name["DEBUG_FLOAT_ARRAY"][3][:21] == cov[rows, cols].tolist()
+    assert by_name["DEBUG_FLOAT_ARRAY"][3][21:] == [0.0] * 37
+    assert tuple(by_name["ODOMETRY"][13:15]) == odometry_covariances(cov.tolist())
+    assert by_name["ESTIMATOR_STATUS"][8:10] == (np.sqrt(cov[0, 0]), np.sqrt(cov[1, 1]))
