@@ -49,6 +49,15 @@ TRUTH_NAME = "truth.toml"
 ALWAYS_KEPT = (COMMAND_NAME, TRUTH_NAME, ROW_NAME)
 WORKER_WAIT_S = 60.0
 TABLE_EVERY_S = 5.0  # while runs end: the table rewritten at most this often (each run's row.json at once)
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,  # a task only waits on its `vtol-sim run`: nothing to profile
+    "distributed.admin.tick.interval": "1s",  # the event loop's blocked-loop watch (20 ms by default)
+    "distributed.worker.memory.monitor-interval": "1s",  # 100 ms by default; a task's result is one summary
+}
+"""dask's settings for the local cluster of a campaign (docs/decisions/campaigns.md CMP-10): its periodic work
+spends the CPU the runs fly on."""
+LOCAL_MONITOR_CONFIG = {"distributed.admin.system-monitor.interval": "5s"}
+"""... and without a dashboard, which plots what the system monitor samples every 0.5 s by default."""
 
 
 @dataclass(frozen=True)
@@ -230,6 +239,7 @@ def advance(bar: "tqdm.tqdm", rows: Iterable[dict[str, object]]) -> None:
 @contextlib.contextmanager
 def connect(options: ExecuteOptions, stderr: TextIO) -> Iterator["distributed.Client"]:
     """A dask Client on ``options.scheduler``, or on a LocalCluster started here; both always closed."""
+    import dask
     from distributed import Client, LocalCluster
 
     # dask logs every connection and worker at INFO: keep the campaign's stderr for the progress bar.
@@ -246,6 +256,8 @@ def connect(options: ExecuteOptions, stderr: TextIO) -> Iterator["distributed.Cl
             # The workers are threads of this process: a task only waits on its `vtol-sim run` (task.py), and
             # no worker process has to start and import dask and the task's modules again.
             accept_runs()
+            stack.enter_context(dask.config.set(
+                {**LOCAL_CLUSTER_CONFIG, **({} if options.dashboard else LOCAL_MONITOR_CONFIG)}))
             cluster = stack.enter_context(LocalCluster(
                 n_workers=options.workers or local_workers(), threads_per_worker=1, processes=False,  # campaigns.md CMP-4
                 dashboard_address=":0" if options.dashboard else None, silence_logs=logging.ERROR))

@@ -88,3 +88,25 @@ def test_a_signal_while_waiting_on_a_result_stops_the_campaign_and_blames_no_run
         execute._fly(Client(), runs, tmp_path / "out", execute.ExecuteOptions(), rows, lambda: None, Bar(),
                      InterruptFlag())
     assert rows == {} and not list((tmp_path / "out" / "runs").glob("*/row.json"))
+
+
+@pytest.mark.parametrize("dashboard", [False, True])
+def test_the_local_cluster_spends_no_cpu_on_profiling_or_fast_ticks(dashboard: bool) -> None:
+    """CMP-10: the campaign's own workers neither profile their tasks nor tick every 20 ms, and sample the system
+    every 0.5 s only for a dashboard; the settings hold for the cluster's life and are dask's own afterwards."""
+    import io
+
+    import dask
+    import distributed  # noqa: F401 - dask's config holds distributed's defaults once it is imported
+
+    from ground.campaign import execute
+
+    before = dask.config.get("distributed.admin.tick.interval")
+    options = execute.ExecuteOptions(workers=1, dashboard=dashboard)
+    with execute.connect(options, io.StringIO()) as client:
+        worker = next(iter(client.cluster.workers.values()))
+        callbacks = {name: cb.callback_time for name, cb in worker.periodic_callbacks.items()}
+        assert "profile" not in callbacks and "profile-cycle" not in callbacks, callbacks
+        assert callbacks["tick"] == 1000 and callbacks["memory_monitor"] == 1000, callbacks
+        assert callbacks["monitor"] == (500 if dashboard else 5000), callbacks
+    assert dask.config.get("distributed.admin.tick.interval") == before
