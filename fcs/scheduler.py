@@ -26,6 +26,7 @@ from typing import Callable, Generic, TypeVar
 import numpy as np
 
 from fcs.clock import Clock, LockstepClock
+from plumbing.control_period import CONTROL_PERIOD_S
 
 __all__ = ["LoopStats", "LoopStatsSummary", "LockstepScheduler", "RealTimeScheduler", "RunHistogram", "Tick"]
 
@@ -249,7 +250,7 @@ class RealTimeScheduler:
         Where the per-tick numbers go (a new one when omitted).
     """
 
-    def __init__(self, clock: Clock, *, period_s: float = 0.01, stats: LoopStats | None = None) -> None:
+    def __init__(self, clock: Clock, *, period_s: float = CONTROL_PERIOD_S, stats: LoopStats | None = None) -> None:
         if not (math.isfinite(period_s) and period_s > 0.0):
             raise ValueError(f"period_s must be finite and > 0 (got {period_s})")
         self._clock = clock

@@ -20,6 +20,8 @@ from typing import Sequence
 
 import numpy as np
 
+from plumbing.control_period import CONTROL_PERIOD_S  # one telemetry sample per control step
+
 __all__ = [
     "MERGE_GAP_S",
     "ConstraintActivation",
@@ -34,7 +36,6 @@ __all__ = [
 MERGE_GAP_S = 0.1
 """Activations of one bound separated by less than this are one interval."""
 
-_SAMPLE_S = 0.01  # one control step (docs/architecture.md §0)
 
 _LATEX_ACCENT = {"upper": "\\bar", "lower": "\\underline"}
 _TEXT_ACCENT = {"upper": "\u0304", "lower": "\u0332"}  # combining macron / low line
@@ -124,7 +125,7 @@ def active_intervals(t_s: np.ndarray, hit: np.ndarray, merge_gap_s: float = MERG
     times = np.asarray(t_s, dtype=float)[np.asarray(hit, dtype=bool)]
     if times.size == 0:
         return ()
-    breaks = np.flatnonzero(np.diff(times) > merge_gap_s + 0.5 * _SAMPLE_S)
+    breaks = np.flatnonzero(np.diff(times) > merge_gap_s + 0.5 * CONTROL_PERIOD_S)
     starts = np.concatenate([[0], breaks + 1])
     ends = np.concatenate([breaks, [times.size - 1]])
     return tuple((float(times[a]), float(times[b])) for a, b in zip(starts, ends))

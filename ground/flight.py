@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from plumbing.control_period import CONTROL_PERIOD_S
 from ground.acm import Acm, REPO_ROOT, plant_failures
 from ground.gcs import METHOD_CODES, check_method
 from ground.operations import FlightWatch, arm, state_stale, upload_timeline, wait_plant
@@ -38,7 +39,6 @@ from ground.procs import ProcessCrashed, Supervisor, child_env
 from plumbing.keys import load_key
 
 LOG = logging.getLogger(__name__)
-STEP_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -198,12 +198,12 @@ def _fly_locked(acm: Acm, method: str, out_dir: Path, vehicle_file: Path, settin
             progress.restart()
             _watch(link, procs, acm, progress, settings.stall_timeout_s)
             # The plant ended after --duration: collect the telemetry of the last steps, then stop the FCS.
-            last_step_s = acm.duration_s - STEP_S
+            last_step_s = acm.duration_s - CONTROL_PERIOD_S
             link.wait_until(lambda: link.fcs_time_s >= last_step_s - 1e-6, 3.0)
             flight_wall_s = time.monotonic() - armed_wall
             LOG.info("launch to arm %.3f s; %d steps in %.3f s from arm (%.0f steps/s)", armed_wall - start_wall,
-                     round(link.fcs_time_s / STEP_S) + 1, flight_wall_s,
-                     (round(link.fcs_time_s / STEP_S) + 1) / max(flight_wall_s, 1e-9))
+                     round(link.fcs_time_s / CONTROL_PERIOD_S) + 1, flight_wall_s,
+                     (round(link.fcs_time_s / CONTROL_PERIOD_S) + 1) / max(flight_wall_s, 1e-9))
             procs.check_running("fcs")
             progress.finish(link.fcs_time_s)
             exit_fcs = procs.stop("fcs")

@@ -15,10 +15,10 @@ import numpy as np
 
 from ground.acm import Acm, ModeEvent, PositionEvent, VelocityEvent
 from ground.link_messages import StatusTextAssembler
+from plumbing.control_period import CONTROL_PERIOD_S  # one telemetry sample per control step
 from plumbing.dialect import mavlink2
 from ground.tlog_columns import payload_dtype, read_source
 
-CONTROL_PERIOD_S = 0.01          # docs/architecture.md §0: 100 Hz; one telemetry sample per control step
 FCS_SYSID = 1
 FCS_COMPID = 1
 

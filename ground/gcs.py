@@ -68,7 +68,6 @@ from ground.ports import ground_port
 from ground.station import run_station
 from ground.station_socket import StationError, connect, forward, socket_path
 from ground.operations import (
-    STEP_S,
     FlightWatch,
     _rejection,
     arm,
@@ -82,6 +81,7 @@ from ground.operations import (
     timeline_offset,
     upload_timeline,
 )
+from plumbing.control_period import CONTROL_PERIOD_S
 from plumbing.dialect import mavlink2
 from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from plumbing.keys import KeyFileError, load_key, private_outputs
@@ -539,7 +539,7 @@ def _acm_run(link: GroundLink, acm: Acm, args: argparse.Namespace) -> int:
         return EXIT_OK
     end_s = offset + acm.duration_s
     watch = FlightWatch(args.timeout, time.monotonic())
-    while link.fcs_time_s < end_s - STEP_S:
+    while link.fcs_time_s < end_s - CONTROL_PERIOD_S:
         sys.stderr.write(f"\r{acm.name}: FCS time {link.fcs_time_s:7.2f} / {end_s:.2f} s")
         sys.stderr.flush()
         link.wait_until(lambda: False, 0.25)

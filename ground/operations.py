@@ -12,6 +12,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from plumbing.control_period import CONTROL_PERIOD_S
 from ground.acm import (
     Acm,
     CUSTOM_MODES,
@@ -36,7 +37,6 @@ SP_QUEUED = "SP_QUEUED"
 TIMELINE_LEAD_S = 1.0
 LINK_LOST_S = 2.0
 """`status` marks the view stale after this long without a packet from the FCS (it heartbeats at 1 Hz at least)."""
-STEP_S = 0.01
 
 
 # ---------------------------------------------------------------------------------------------- operations
@@ -275,7 +275,7 @@ def timeline_offset(link: GroundLink) -> float:
     now_s = link.fcs_time_s
     if now_s <= 0.0:
         return 0.0
-    return math.ceil((now_s + TIMELINE_LEAD_S) / STEP_S) * STEP_S
+    return math.ceil((now_s + TIMELINE_LEAD_S) / CONTROL_PERIOD_S) * CONTROL_PERIOD_S
 
 
 # ---------------------------------------------------------------------------------------------- status view

@@ -16,7 +16,8 @@ from plumbing import warm_start
 from plumbing.vehicle import VehicleFile
 from ground.analysis import RunSummary, summarise, write_summary_json
 from ground.figures import FigurePool, RunData, event_markers, write_figures
-from ground.flight import STEP_S, FlightRecord, fly
+from plumbing.control_period import CONTROL_PERIOD_S
+from ground.flight import FlightRecord, fly
 from ground.flightlog import AnalysisError, mask_untracked_references, read_flight_log
 from ground.launch import WARM_PRELOAD, OutputError, PortBusy, SimError, SimSettings, _output_errors, as_run_error
 from ground.link_messages import LinkError
@@ -74,7 +75,7 @@ def run_timing(record: FlightRecord) -> dict[str, float | int | None]:
     """summary.json's timing of a run, the flight measured from arm (the launch, i.e. process start-ups and the
     FCS's handshake, is ``launch_to_arm_s`` alone): ``steps`` the FCS flew (first step at t = 0),
     ``steps_per_s`` and ``real_time_factor`` (simulated over wall seconds) over ``flight_wall_s``."""
-    steps = round(record.sim_s / STEP_S) + 1
+    steps = round(record.sim_s / CONTROL_PERIOD_S) + 1
     flying = record.flight_wall_s > 0
     return {"launch_to_arm_s": record.arm_wall_s, "flight_wall_s": record.flight_wall_s, "steps": steps,
             "steps_per_s": steps / record.flight_wall_s if flying else None,

@@ -13,6 +13,7 @@ import math
 import time
 from typing import Protocol
 
+from plumbing.control_period import CONTROL_PERIOD_S
 from plumbing.timer_slack import TIMER_SLACK_NS, set_timer_slack
 
 
@@ -64,12 +65,13 @@ class LockstepPacer:
     clock : Clock
         Monotonic clock; the only object that sleeps.
     period_s : float
-        Simulation step (0.01 s).
+        Simulation step (the control period).
     max_lag_s : float
         Lag beyond which the schedule is re-anchored.
     """
 
-    def __init__(self, speed: float | None, clock: Clock, period_s: float = 0.01, max_lag_s: float = 0.1) -> None:
+    def __init__(self, speed: float | None, clock: Clock, period_s: float = CONTROL_PERIOD_S,
+                 max_lag_s: float = 0.1) -> None:
         if speed is not None and not (math.isfinite(speed) and speed > 0.0):
             raise ValueError(f"speed must be a finite number > 0 or None (max), got {speed!r}")
         if not (math.isfinite(period_s) and period_s > 0.0):
@@ -116,10 +118,10 @@ class RealTimeTicker:
     clock : Clock
         Monotonic clock; sleeps until each deadline.
     period_s : float
-        Tick period (0.01 s).
+        Tick period (the control period).
     """
 
-    def __init__(self, clock: Clock, period_s: float = 0.01) -> None:
+    def __init__(self, clock: Clock, period_s: float = CONTROL_PERIOD_S) -> None:
         if not (math.isfinite(period_s) and period_s > 0.0):
             raise ValueError(f"period_s must be > 0, got {period_s!r}")
         self._clock = clock

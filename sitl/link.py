@@ -31,7 +31,7 @@ from plumbing.dialect import mavlink2
 from plumbing.wrong_key import WrongKeyWatch
 from sitl.sensors import SensorFrame
 from sitl.step_messages import step_values
-from sitl.steps import CONTROL_PERIOD_S
+from plumbing.control_period import CONTROL_PERIOD_S, CONTROL_PERIOD_US
 from sitl.transport import LossyTransport, Transport, UdpTransport
 from plumbing.ports import instance_ports
 from plumbing.wire import Codec, Frame, message_codec
@@ -48,7 +48,7 @@ SIM_LINK_MESSAGES = (  # the codec's hot set on the simulation link, both direct
     mavlink2.MAVLink_hil_actuator_controls_message, mavlink2.MAVLink_command_long_message,
     mavlink2.MAVLink_command_ack_message)
 STEP_S = CONTROL_PERIOD_S  # one lockstep step: the control period
-STEP_USEC = round(STEP_S * 1e6)
+STEP_USEC = CONTROL_PERIOD_US
 MAX_ACTUATORS = 16  # HIL_ACTUATOR_CONTROLS.controls has 16 channels
 ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 CONTROL_CLIP_TOLERANCE = 1e-6

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from plumbing.control_period import CONTROL_PERIOD_US
 from plumbing.sensor_values import GpsFix, ImuSample
 from sitl.steps import CONTROL_PERIOD_S
 from sitl.config import PlantConfigError, _check_keys, _number, _read_toml, _table
@@ -273,7 +274,7 @@ class SensorSuite:
         Call once per step, in order: the biases walk, the baro lag and the GPS buffer advance.
         """
         cfg, rng = self.config, self._rng
-        time_usec = step * 10_000
+        time_usec = step * CONTROL_PERIOD_US
         # draws in a fixed order every step: accel (2), accel walk (2), gyro, gyro walk, baro: one call of 7 (the
         # generator gives the same numbers as five calls of 2, 2, 1, 1, 1), then on Python floats
         accel, gyro = cfg.accelerometer, cfg.gyro
@@ -315,7 +316,7 @@ class SensorSuite:
             self._gps_buffer.append(GpsFix(time_usec, x + float(noise[0]), -z + float(noise[1]),
                                            v_n + float(noise[2]), v_d + float(noise[3])))
         fix = None
-        if self._gps_buffer and self._gps_buffer[0].time_usec <= time_usec - gps.latency_steps * 10_000:
+        if self._gps_buffer and self._gps_buffer[0].time_usec <= time_usec - gps.latency_steps * CONTROL_PERIOD_US:
             fix = self._gps_buffer.popleft()
             if self.gps_off:
                 fix = None

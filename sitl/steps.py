@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import math
 
+from plumbing.control_period import CONTROL_PERIOD_S  # the physics step must divide it
+
 __all__ = ["CONTROL_PERIOD_S", "step_count"]
 
-#: The FCS's control period (docs/architecture.md §0); the physics step must divide it.
-CONTROL_PERIOD_S = 0.01
 _STEP_TOLERANCE = 1e-9
 
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from fcs.faults import to_int32
 from fcs.mavlink.heartbeat import heartbeat_values
+from plumbing.control_period import CONTROL_PERIOD_S
 from plumbing.dialect import ParamValue, mavlink2
 from fcs.mavlink.services import CAPABILITIES, FLIGHT_SW_VERSION, ftp_nak_payload, sensor_bits
 from fcs.records import record
@@ -211,7 +212,7 @@ class TelemetryRates:
         HEARTBEAT: 1 s.
     """
 
-    def __init__(self, default_interval_s: float = 0.01, heartbeat_interval_s: float = 1.0) -> None:
+    def __init__(self, default_interval_s: float = CONTROL_PERIOD_S, heartbeat_interval_s: float = 1.0) -> None:
         self._defaults = {i: (heartbeat_interval_s if i == MSG_HEARTBEAT else default_interval_s) for i in STREAM_IDS}
         self._interval_s: dict[int, float | None] = dict(self._defaults)
         self._last_s: dict[int, float] = {}
