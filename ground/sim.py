@@ -89,6 +89,8 @@ from ground.procs import ProcessCrashed
 from ground.runs import compare, run_one
 from ground.table import DETAILS_FILE, check_reasons, format_table
 from plumbing.keys import KeyFileError, load_key, private_outputs
+from plumbing.plant_files import PlantConfigError, check_truth_override, load_sensors, load_truth_override
+from plumbing.vehicle import VehicleFile
 
 PROG = "vtol-sim"
 
@@ -168,6 +170,22 @@ def _sensors(text: str) -> Path:
     return path.resolve()
 
 
+def _check_plant_files(truth: Path | None, sensors: Path | None, vehicle: VehicleFile) -> None:
+    """Read ``--truth`` and ``--sensors`` as the plant will (plumbing/plant_files.py), the override against the
+    vehicle it is flown on, so that a bad file is refused before any process starts (docs/decisions/build.md
+    BLD-17); UsageError naming the option, the file, the key and the reason."""
+    for option, path in (("--truth", truth), ("--sensors", sensors)):
+        if path is None:
+            continue
+        try:
+            if option == "--truth":
+                check_truth_override(load_truth_override(path), vehicle)
+            else:
+                load_sensors(path)
+        except PlantConfigError as exc:
+            raise UsageError(f"{option}: {exc}") from None
+
+
 def _vehicle_option(text: str) -> Path:
     """``--vehicle NAME|FILE`` -> the vehicle file (a relative path from the current directory)."""
     try:
@@ -244,6 +262,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         truth_override = getattr(args, "truth", None)
         if truth_override is not None and (problem := not_a_file(truth_override)) is not None:
             raise UsageError(f"--truth: {problem}")
+        _check_plant_files(truth_override, getattr(args, "sensors", None), vehicle)
         fails = getattr(args, "fail", [])
         acm = with_events(acm, [failure_event(f"--fail #{i + 1}", "fail", keys, acm, vehicle)
                                 for i, keys in enumerate(fails)])

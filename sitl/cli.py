@@ -33,12 +33,13 @@ from types import FrameType
 import numpy as np
 
 from sitl.clock import LockstepPacer, MonotonicClock, RealTimeTicker
-from sitl.config import PlantConfigError, PlantVehicle, load_vehicle
+from sitl.config import PlantVehicle, load_vehicle
 from sitl.failures import KIND_NAMES, UNIT_NAMES, failure_label
 from plumbing import startup
+from plumbing.plant_files import PlantConfigError, SensorConfig, load_sensors
 from plumbing.lifeline import watch_lifeline
 from plumbing.dialect import mavlink2
-from sitl.sensors import SensorConfig, SensorSuite, load_sensors
+from sitl.sensors import SensorSuite
 from sitl.steps import CONTROL_PERIOD_S, step_count
 from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestError, make_failure_request
 from sitl.link import LinkCounters, PlantEndpoint, sim_url_for_instance

@@ -1,19 +1,7 @@
 """The plant's sensor models: accelerometer and gyro every step, barometer, GPS with latency (docs/architecture.md §5).
 
-Configured by a plant-only file (``configs/plant/sensors_default.toml``; the FCS never reads it)::
-
-    [sensors]        seed                                   integer >= 0 (``vtol-sitl --seed`` overrides it)
-    [accelerometer]  noise_m_per_s2                         1-sigma white noise per 10 ms sample, each axis
-                     initial_bias_max_m_per_s2              initial bias drawn uniformly in +-this, each axis
-                     bias_random_walk_m_per_s2_per_sqrt_s   bias random walk density
-    [gyro]           noise_deg_per_s, initial_bias_max_deg_per_s, bias_random_walk_deg_per_s_per_sqrt_s
-    [barometer]      noise_m                                1-sigma white noise on the pressure altitude
-                     lag_s                                  first-order lag time constant (0 = none)
-    [gps]            rate_hz                                fix rate; must divide 100 Hz
-                     latency_steps                          10 ms steps between a fix's validity and its sending
-                     position_noise_horizontal_m, position_noise_vertical_m, velocity_noise_m_per_s
-
-Every key is required (defaults live in the file, not in the code). The IMU sits at the centre of gravity.
+Configured by a plant-only file (``configs/plant/sensors_default.toml``; the FCS never reads it), read by
+:mod:`plumbing.plant_files`, which also gives its format. The IMU sits at the centre of gravity.
 
 Specific force (what an accelerometer measures), body FRD, from the rigid body's own accelerations:
 
@@ -41,22 +29,17 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from plumbing.control_period import CONTROL_PERIOD_US
+from plumbing.plant_files import SensorConfig
 from plumbing.sensor_values import GpsFix, ImuSample
 from sitl.steps import CONTROL_PERIOD_S
-from sitl.config import PlantConfigError, _check_keys, _number, _read_toml, _table
 
-__all__ = [
-    "AccelerometerConfig", "GyroConfig", "BarometerConfig", "GpsConfig", "SensorConfig", "load_sensors",
-    "BaroSample", "SensorFrame", "SensorSuite", "specific_force", "isa_pressure_pa", "STEP_S", "sensor_file_keys",
-]
+__all__ = ["BaroSample", "SensorFrame", "SensorSuite", "specific_force", "isa_pressure_pa", "STEP_S"]
 
 STEP_S = CONTROL_PERIOD_S  # a sensor sample every control period
-STEPS_PER_S = round(1.0 / STEP_S)
 #: ISA sea-level pressure, temperature, lapse rate and the barometric exponent g M / (R L).
 ISA_P0_PA = 101325.0
 ISA_T0_K = 288.15
@@ -93,123 +76,6 @@ def specific_force(state: np.ndarray, derivative: np.ndarray, gravity_m_per_s2: 
 
 
 # ------------------------------------------------------------------------------------------------ config
-
-
-@dataclass(frozen=True)
-class AccelerometerConfig:
-    noise_m_per_s2: float
-    initial_bias_max_m_per_s2: float
-    bias_random_walk_m_per_s2_per_sqrt_s: float
-
-
-@dataclass(frozen=True)
-class GyroConfig:
-    noise_rad_per_s: float
-    initial_bias_max_rad_per_s: float
-    bias_random_walk_rad_per_s_per_sqrt_s: float
-
-
-@dataclass(frozen=True)
-class BarometerConfig:
-    noise_m: float
-    lag_s: float
-
-
-@dataclass(frozen=True)
-class GpsConfig:
-    rate_hz: float
-    latency_steps: int
-    position_noise_horizontal_m: float
-    position_noise_vertical_m: float
-    velocity_noise_m_per_s: float
-
-    @property
-    def period_steps(self) -> int:
-        """Steps between fixes."""
-        return round(STEPS_PER_S / self.rate_hz)
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """A parsed sensor file (SI units: degrees converted here)."""
-
-    path: str
-    seed: int
-    accelerometer: AccelerometerConfig
-    gyro: GyroConfig
-    barometer: BarometerConfig
-    gps: GpsConfig
-
-    def with_seed(self, seed: int) -> SensorConfig:
-        """The same sensors with another seed."""
-        return SensorConfig(self.path, int(seed), self.accelerometer, self.gyro, self.barometer, self.gps)
-
-
-_TABLES = {
-    "sensors": ("seed",),
-    "accelerometer": ("noise_m_per_s2", "initial_bias_max_m_per_s2", "bias_random_walk_m_per_s2_per_sqrt_s"),
-    "gyro": ("noise_deg_per_s", "initial_bias_max_deg_per_s", "bias_random_walk_deg_per_s_per_sqrt_s"),
-    "barometer": ("noise_m", "lag_s"),
-    "gps": ("rate_hz", "latency_steps", "position_noise_horizontal_m", "position_noise_vertical_m",
-            "velocity_noise_m_per_s"),
-}
-
-
-
-def sensor_file_keys() -> dict[str, tuple[str, ...]]:
-    """Every key a sensor file holds (all required), per table; docs/formats.md is checked against it."""
-    return dict(_TABLES)
-
-def _nonnegative(path: Path, key: str, value: object) -> float:
-    number = _number(path, key, value)
-    if number < 0.0:
-        raise PlantConfigError(path, key, f"must be >= 0 (got {number})")
-    return number
-
-
-def _integer(path: Path, key: str, value: object, low: int, high: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise PlantConfigError(path, key, f"must be an integer (got {type(value).__name__} {value!r})")
-    if not low <= value <= high:
-        raise PlantConfigError(path, key, f"must be in {low}..{high} (got {value})")
-    return int(value)
-
-
-def load_sensors(path: str | Path) -> SensorConfig:
-    """Read a sensor file (format in the module docstring).
-
-    Raises
-    ------
-    PlantConfigError
-        Unreadable file, a missing or unknown table or key, a wrong type, or an out-of-range value.
-    """
-    file_path = Path(path)
-    document = _read_toml(file_path)
-    _check_keys(file_path, "", document, tuple(_TABLES), tuple(_TABLES))
-    tables = {}
-    for name, keys in _TABLES.items():
-        table = _table(file_path, name, document[name])
-        _check_keys(file_path, f"{name}.", table, keys, keys)
-        tables[name] = table
-    seed = _integer(file_path, "sensors.seed", tables["sensors"]["seed"], 0, 2**63 - 1)
-
-    def nonneg(table: str, key: str) -> float:
-        return _nonnegative(file_path, f"{table}.{key}", tables[table][key])
-
-    accel = AccelerometerConfig(nonneg("accelerometer", "noise_m_per_s2"),
-                                nonneg("accelerometer", "initial_bias_max_m_per_s2"),
-                                nonneg("accelerometer", "bias_random_walk_m_per_s2_per_sqrt_s"))
-    gyro = GyroConfig(math.radians(nonneg("gyro", "noise_deg_per_s")),
-                      math.radians(nonneg("gyro", "initial_bias_max_deg_per_s")),
-                      math.radians(nonneg("gyro", "bias_random_walk_deg_per_s_per_sqrt_s")))
-    baro = BarometerConfig(nonneg("barometer", "noise_m"), nonneg("barometer", "lag_s"))
-    rate = _number(file_path, "gps.rate_hz", tables["gps"]["rate_hz"])
-    if not (rate > 0.0 and abs(STEPS_PER_S / rate - round(STEPS_PER_S / rate)) < 1e-9):
-        raise PlantConfigError(file_path, "gps.rate_hz", f"must divide {STEPS_PER_S} Hz (got {rate:g})")
-    gps = GpsConfig(rate, _integer(file_path, "gps.latency_steps", tables["gps"]["latency_steps"], 0, 1000),
-                    nonneg("gps", "position_noise_horizontal_m"), nonneg("gps", "position_noise_vertical_m"),
-                    nonneg("gps", "velocity_noise_m_per_s"))
-    return SensorConfig(str(file_path), seed, accel, gyro, baro, gps)
 
 
 # ------------------------------------------------------------------------------------------------ samples

@@ -17,8 +17,7 @@ from ground.campaign.spec import accepted_keys as campaign_keys
 from plumbing import tables
 from plumbing.fcs_settings import load_fcs_settings
 from plumbing.vehicle import load_vehicle_file
-from sitl.config import truth_override_keys
-from sitl.sensors import sensor_file_keys
+from plumbing.plant_files import sensor_file_keys, truth_override_keys
 from tests.paths import REPO
 
 PAGE = REPO / "docs" / "formats.md"

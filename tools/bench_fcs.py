@@ -64,7 +64,8 @@ from plumbing.methods import BUILT_IN_NAMES, METHOD_NAMES  # noqa: E402
 from fcs.setpoints import PitchSetpoint, VelocitySetpoint  # noqa: E402
 from sitl.config import load_vehicle as load_plant_vehicle  # noqa: E402
 from sitl.plant import Plant  # noqa: E402
-from sitl.sensors import SensorFrame, SensorSuite, load_sensors  # noqa: E402
+from plumbing.plant_files import load_sensors  # noqa: E402
+from sitl.sensors import SensorFrame, SensorSuite  # noqa: E402
 
 BUDGET_S = 0.01
 CASES = ("truth", "ekf", "strict")

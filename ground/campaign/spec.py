@@ -45,13 +45,13 @@ from pathlib import Path
 from ground.acm import ACM_DIR
 from ground.filekeys import FileKeyError, FileKeys, not_a_file
 from ground.launch import DEFAULT_SENSORS, FCS_CONFIG, METHODS
+from plumbing.plant_files import THRUST_SCALE_MAX, PlantConfigError, load_sensors
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS",
            "accepted_keys"]
 
-#: Largest accepted thrust scale (as the plant's truth override: (0, 2]).
-THRUST_SCALE_MAX = 2.0
-#: The other scales: a factor of 10 either way is not mismatch any more.
+#: The scales but the thrust scale (whose bound is the plant's, THRUST_SCALE_MAX): a factor of 10 either way is
+#: not mismatch any more.
 SCALE_MAX = 10.0
 MAX_SEEDS = 10_000
 MAX_TIMEOUT_S = 86_400.0
@@ -190,6 +190,10 @@ def load_campaign(path: str | Path) -> Campaign:
         sensors_file = DEFAULT_SENSORS if sensors == "default" else _relative(path.parent, sensors)
         if (problem := not_a_file(sensors_file)) is not None:
             raise CampaignError(path, "campaign.sensors", f"must be 'none', 'default' or a sensor file ({problem})")
+        try:  # read as the plant reads it: a bad file fails here, not in every run
+            load_sensors(sensors_file)
+        except PlantConfigError as exc:
+            raise CampaignError(path, "campaign.sensors", f"the sensor file cannot be used: {exc}") from None
     fcs_config = FCS_CONFIG
     if "fcs_config" in head:
         fcs_config = _relative(path.parent, check.typed(head, "campaign", "fcs_config", str))

@@ -80,7 +80,8 @@ def _fly_hover(estimation: EstimationSettings, seconds: float, seed: int,
     """Paper vehicle hovering under a PD loop on the truth; the estimator fed from the plant's sensors."""
     from sitl.config import load_vehicle
     from sitl.plant import Plant, hover_trim
-    from sitl.sensors import SensorSuite, load_sensors
+    from plumbing.plant_files import load_sensors
+    from sitl.sensors import SensorSuite
 
     vehicle = load_vehicle(REPO / "configs" / "vehicles" / "paper.toml")
     _, trim = hover_trim(vehicle)

@@ -14,6 +14,7 @@ from ground.sim import build_parser, parse_fail
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "vehicles" / "paper.toml"
+SENSORS_DEFAULT = ROOT / "configs" / "plant" / "sensors_default.toml"
 GOOD = """
 [campaign]
 name = "demo"
@@ -216,3 +217,17 @@ def test_sensors_file_travels_with_the_run_and_its_command(tmp_path: Path) -> No
     none = plan_runs(load_campaign(write(tmp_path, GOOD, "none.toml")))
     assert all("sensors.toml" not in dict(r.files) and r.sensors_file is None for r in none)
     assert not {r.run_id for r in none} & {r.run_id for r in runs}  # the sensors are part of a run's identity
+
+
+def test_a_campaign_sensor_file_is_read_as_the_plant_reads_it(tmp_path: Path) -> None:
+    """A sensor file the plant would refuse fails the campaign file at once, with the sensor file's key and reason,
+    not in each of its runs after their processes started."""
+    sensors = tmp_path / "gps.toml"
+    sensors.write_text((SENSORS_DEFAULT.read_text()).replace("rate_hz = 10.0", "rate_hz = 7.0"))
+    path = write(tmp_path, GOOD.replace('seeds = 3', 'seeds = 3\nsensors = "gps.toml"', 1))
+    with pytest.raises(CampaignError) as info:
+        load_campaign(path)
+    assert info.value.key == "campaign.sensors", str(info.value)
+    assert f"{sensors}: gps.rate_hz: must divide 100 Hz (got 7)" in info.value.reason, str(info.value)
+    sensors.write_text(SENSORS_DEFAULT.read_text())
+    assert load_campaign(path).sensors_file == sensors

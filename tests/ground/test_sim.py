@@ -228,3 +228,34 @@ def test_busy_ports_are_named() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", ground_port(n)))
         assert launch.busy_ports(n) == [f"port {ground_port(n)} (ground link of instance {n})"]
+
+
+_BAD_PLANT_FILES = [
+    ("--truth", "[truth]\nthrust_scale = [1.0, 2.5]\n", "truth.thrust_scale[1]: must be in (0, 2] (got 2.5)"),
+    ("--truth", "[truth]\nposition_x_m = [1.0, -1.0, 0.5]\n",
+     "truth.position_x_m: has 3 values but vehicle 'paper' has 2 thrusters"),
+    ("--truth", '[truth]\nvehicle = "six_fan"\n', "truth.vehicle: is 'six_fan' but the vehicle file"),
+    ("--truth", "[truth]\nmass = 1.0\n", "truth.mass: unknown key"),
+    ("--sensors", "[sensors]\nseed = 1\n", ": accelerometer: missing"),
+]
+
+
+@pytest.mark.parametrize(
+    "command,option,text,fragment",
+    [("run", *bad) for bad in _BAD_PLANT_FILES]
+    + [("compare", *bad) for bad in _BAD_PLANT_FILES if bad[0] == "--sensors"],
+)
+def test_a_bad_truth_or_sensor_file_exits_2_before_anything_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, option: str, text: str,
+        fragment: str) -> None:
+    """The plant's own reader judges --truth (against the vehicle flown) and --sensors in vtol-sim itself: exit 2
+    naming the option, the file, the key and the reason, and no process started, no output folder made
+    (``compare`` has no --truth)."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    argv = [command, "acm1", "--out", str(tmp_path / "out"), option, str(bad)]
+    argv += ["--allocator", "ca2"] if command == "run" else []
+    assert sim.main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"error: {option}: {bad}: " in err and fragment in err, err
+    assert not (tmp_path / "out").exists()

@@ -77,7 +77,7 @@ def test_failure_specs_are_checked_against_the_vehicle(paper_vehicle: PlantVehic
 
 
 def test_an_unreadable_truth_or_sensor_file_is_named_without_a_placeholder(tmp_path: Path) -> None:
-    from sitl.config import PlantConfigError, _read_toml
+    from plumbing.plant_files import PlantConfigError, _read_toml
 
     with pytest.raises(PlantConfigError) as refused:
         _read_toml(tmp_path / "missing.toml")

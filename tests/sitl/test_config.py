@@ -9,12 +9,8 @@ import numpy as np
 import pytest
 
 from plumbing.vehicle import VehicleFile
-from sitl.config import (
-    PlantConfigError,
-    apply_truth_override,
-    load_truth_override,
-    load_vehicle,
-)
+from plumbing.plant_files import PlantConfigError, load_truth_override
+from sitl.config import apply_truth_override, load_vehicle
 from tests.paths import CONFIGS
 from tests.paths import PAPER_TOML as PAPER
 from tests.paths import SIX_FAN_TOML as SIX_FAN

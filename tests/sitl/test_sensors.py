@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.config import PlantConfigError, PlantVehicle
+from plumbing.plant_files import PlantConfigError, SensorConfig, load_sensors
+from sitl.config import PlantVehicle
 from sitl.failure_requests import FailureQueue, FailureRequest, FailureRequestError, make_failure_request
 from sitl.failures import FailureKind
 from sitl.loops import LoopSettings
@@ -16,13 +17,7 @@ from plumbing.dialect import mavlink2
 from sitl.plant import Plant
 from sitl.step_messages import step_messages
 from plumbing.sensor_values import EARTH_RADIUS_M, GPS_ORIGIN_LAT_DEG
-from sitl.sensors import (
-    SensorConfig,
-    SensorSuite,
-    isa_pressure_pa,
-    load_sensors,
-    specific_force,
-)
+from sitl.sensors import SensorSuite, isa_pressure_pa, specific_force
 from tests.sitl.peer import normalise
 from tests.sitl.inprocess import FakeClock, ScriptedTransport, run_in_process
 
