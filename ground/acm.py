@@ -14,7 +14,7 @@ from typing import Sequence, Union
 
 from ground.filekeys import FileKeyError, FileKeys
 from plumbing.dialect import mavlink2
-from plumbing.tables import ConfigError
+from plumbing.tables import ConfigError, toml_float
 from plumbing.vehicle import VehicleFile, load_vehicle_file
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -183,9 +183,10 @@ def _typed(path: Path, full_key: str, table: dict, key: str, kind: type) -> obje
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise AcmError(path, full_key, f"must be a number (got {value!r})")
-        if not math.isfinite(value):
+        number = toml_float(value)
+        if not math.isfinite(number):
             raise AcmError(path, full_key, f"must be finite (got {value!r})")
-        return float(value)
+        return number
     if kind is int:
         return keys.integer(full_key, value)
     if not isinstance(value, kind):

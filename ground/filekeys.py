@@ -60,7 +60,9 @@ class FileKeys:
             raise self.fail("", "is a directory, not a file") from None
         except OSError as exc:
             raise self.fail("", f"cannot read: {exc.strerror or exc}") from None
-        except tomllib.TOMLDecodeError as exc:
+        except UnicodeDecodeError as exc:  # TOML is UTF-8 text (tomllib raises this one before parsing)
+            raise self.fail("", f"not UTF-8 text: {exc}") from None
+        except ValueError as exc:  # TOMLDecodeError, or a value tomllib cannot convert (an integer of > 4 300 digits)
             raise self.fail("", f"invalid TOML: {exc}") from None
 
     def document(self, top_keys: set[str], head: str, head_keys: set[str]) -> tuple[dict, dict]:

@@ -42,7 +42,7 @@ import numpy as np
 
 from plumbing.arrays import readonly
 from plumbing.control_period import STEPS_PER_S
-from plumbing.tables import ConfigError
+from plumbing.tables import ConfigError, toml_float
 from plumbing.vehicle import VehicleFile
 
 __all__ = [
@@ -98,7 +98,9 @@ def _read_toml(path: Path) -> dict[str, object]:
             return tomllib.load(handle)
     except OSError as error:
         raise PlantConfigError(path, "", f"cannot read: {error.strerror or error}") from error
-    except tomllib.TOMLDecodeError as error:
+    except UnicodeDecodeError as error:  # TOML is UTF-8 text (tomllib raises this one before parsing)
+        raise PlantConfigError(path, "", f"not UTF-8 text: {error}") from error
+    except ValueError as error:  # TOMLDecodeError, or a value tomllib cannot convert (an integer of > 4 300 digits)
         raise PlantConfigError(path, "", f"not valid TOML: {error}") from error
 
 
@@ -116,9 +118,9 @@ def _number(path: Path, key: str, value: object) -> float:
     # bool is an int subclass in Python: a bool is never a number here.
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise PlantConfigError(path, key, f"must be a number (got {type(value).__name__} {value!r})")
-    number = float(value)
+    number = toml_float(value)
     if not math.isfinite(number):
-        raise PlantConfigError(path, key, f"must be finite (got {number})")
+        raise PlantConfigError(path, key, f"must be finite (got {value!r})")
     return number
 
 
@@ -154,7 +156,7 @@ def _number_list(path: Path, key: str, value: object) -> np.ndarray:
 def load_truth_override(path: str | Path) -> TruthOverride:
     """Parse a plant-only truth override file (format in the module docstring).
 
-    Shapes are checked against a vehicle by :func:`apply_truth_override`.
+    Shapes and the vehicle's name are checked against a vehicle by :func:`check_truth_override`.
 
     Raises
     ------
@@ -261,10 +263,10 @@ _TABLES = {
 }
 
 
-
 def sensor_file_keys() -> dict[str, tuple[str, ...]]:
     """Every key a sensor file holds (all required), per table; docs/formats.md is checked against it."""
     return dict(_TABLES)
+
 
 def _nonnegative(path: Path, key: str, value: object) -> float:
     number = _number(path, key, value)

@@ -13,7 +13,17 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "Table", "read_toml"]
+__all__ = ["ConfigError", "Table", "read_toml", "toml_float"]
+
+
+def toml_float(value: int | float) -> float:
+    """A TOML number as a float. A TOML integer may be too large for any float (``mass_kg = 1000...0``, 400
+    digits), where ``float`` raises OverflowError: it is infinite here, and so refused as not finite by every
+    reader that checks (the readers of the vehicle, FCS, plant, ACM and campaign files all call this)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
 
 
 class ConfigError(ValueError):
@@ -83,7 +93,7 @@ class Table:
         value = self.raw(name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(name, f"must be a number (got {type(value).__name__} {value!r})")
-        value = float(value)
+        value = toml_float(value)
         if not math.isfinite(value):
             raise self.error(name, f"must be finite (got {value})")
         if gt is not None and not value > gt:
@@ -128,7 +138,7 @@ class Table:
         for i, item in enumerate(value):
             if isinstance(item, bool) or not isinstance(item, (int, float)):
                 raise self.error(name, f"element {i} must be a number (got {type(item).__name__} {item!r})")
-            item = float(item)
+            item = toml_float(item)
             if not math.isfinite(item) or not item > gt:
                 raise self.error(name, f"element {i} must be finite and > {gt} (got {item})")
             out.append(item)
@@ -160,5 +170,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(stream)
     except OSError as exc:
         raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
+    except UnicodeDecodeError as exc:  # TOML is UTF-8 text (tomllib raises this one before parsing)
+        raise ConfigError(path, "", f"not UTF-8 text ({exc})") from exc
+    except ValueError as exc:  # TOMLDecodeError, or a value tomllib cannot convert (an integer of > 4 300 digits)
         raise ConfigError(path, "", f"invalid TOML ({exc})") from exc

@@ -46,6 +46,7 @@ from ground.acm import ACM_DIR
 from ground.filekeys import FileKeyError, FileKeys, not_a_file
 from ground.launch import DEFAULT_SENSORS, FCS_CONFIG, METHODS
 from plumbing.plant_files import THRUST_SCALE_MAX, PlantConfigError, load_sensors
+from plumbing.tables import toml_float
 
 __all__ = ["CampaignError", "Range", "Mismatch", "FailureScenario", "Campaign", "load_campaign", "MISMATCH_KEYS",
            "accepted_keys"]
@@ -298,7 +299,7 @@ class _Checker(FileKeys):
     def number(self, table: dict, where: str, key: str, low: float, high: float, *, low_open: bool = False) -> float:
         full = f"{where}.{key}"
         value = self.present(table, full, key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(toml_float(value)):
             raise CampaignError(self.path, full, f"must be a finite number (got {value!r})")
         return float(self.in_range(full, value, low, high, low_open=low_open))
 

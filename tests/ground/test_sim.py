@@ -236,7 +236,11 @@ _BAD_PLANT_FILES = [
      "truth.position_x_m: has 3 values but vehicle 'paper' has 2 thrusters"),
     ("--truth", '[truth]\nvehicle = "six_fan"\n', "truth.vehicle: is 'six_fan' but the vehicle file"),
     ("--truth", "[truth]\nmass = 1.0\n", "truth.mass: unknown key"),
+    ("--truth", "[truth\nmass_kg = 1.0\n", "not valid TOML"),
+    ("--truth", b"[truth]\n# caf\xe9\nmass_kg = 1.0\n", "not UTF-8 text"),
+    ("--truth", "[truth]\nmass_kg = 1" + "0" * 400 + "\n", "truth.mass_kg: must be finite"),
     ("--sensors", "[sensors]\nseed = 1\n", ": accelerometer: missing"),
+    ("--sensors", b"[sensors]\nseed = 1 # \xff\n", "not UTF-8 text"),
 ]
 
 
@@ -246,13 +250,13 @@ _BAD_PLANT_FILES = [
     + [("compare", *bad) for bad in _BAD_PLANT_FILES if bad[0] == "--sensors"],
 )
 def test_a_bad_truth_or_sensor_file_exits_2_before_anything_starts(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, option: str, text: str,
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, option: str, text: str | bytes,
         fragment: str) -> None:
     """The plant's own reader judges --truth (against the vehicle flown) and --sensors in vtol-sim itself: exit 2
     naming the option, the file, the key and the reason, and no process started, no output folder made
     (``compare`` has no --truth)."""
     bad = tmp_path / "bad.toml"
-    bad.write_text(text)
+    bad.write_bytes(text if isinstance(text, bytes) else text.encode())
     argv = [command, "acm1", "--out", str(tmp_path / "out"), option, str(bad)]
     argv += ["--allocator", "ca2"] if command == "run" else []
     assert sim.main(argv) == 2
