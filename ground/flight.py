@@ -141,6 +141,7 @@ def fly(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None = Non
     if method not in METHOD_CODES:
         raise ValueError(f"unknown allocator {method!r} (known: {', '.join(METHODS)})")
     vehicle_file = Path(vehicle_file) if vehicle_file is not None else acm.vehicle_file
+    out_dir = Path(out_dir).resolve()  # the plant and the FCS run from the repository root, not from our directory
     with OutDirLock(out_dir):
         try:
             return _fly_locked(acm, method, out_dir, vehicle_file, settings, sys.stderr if stderr is None else stderr)

@@ -32,8 +32,8 @@ def short_acm(tmp_path: Path) -> Path:
     return path
 
 
-def sim(*args: str, timeout_s: float = 400.0, **kwargs: object) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ground.sim", *args], cwd=ROOT, capture_output=True, text=True,
+def sim(*args: str, timeout_s: float = 400.0, cwd: Path = ROOT, **kwargs: object) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ground.sim", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout_s, **kwargs)
 
 
@@ -101,8 +101,10 @@ def check_figures(directory: Path, prefix: str = "") -> None:
 
 
 def test_run_writes_everything(tmp_path: Path) -> None:
+    """Run from a directory of the user's, outside the repository, with a relative ``--out`` (the plant and the FCS
+    run from the repository's root: they get the folder's absolute path)."""
     out = tmp_path / "out"
-    result = sim("run", str(short_acm(tmp_path)), "--allocator", "ca1", "--out", str(out))
+    result = sim("run", str(short_acm(tmp_path)), "--allocator", "ca1", "--out", "out", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "Table 5" in result.stdout and "ca1" in result.stdout
     assert "acm1_short/ca1 [" in result.stderr and "x real time" in result.stderr  # the progress bar
