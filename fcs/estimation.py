@@ -45,6 +45,7 @@ import numpy as np
 from fcs.config import EstimationSettings
 from plumbing import compiled
 from plumbing.compiled import new_floats
+from plumbing.control_period import CONTROL_PERIOD_S
 from plumbing.sensor_values import GpsFix, ImuSample
 
 __all__ = [
@@ -275,9 +276,13 @@ class StateEstimator:
         The ``[estimation]`` table of configs/fcs.toml (noise model, gates, buffer length).
     gravity_m_per_s2
         g of the onboard model.
+    period_s
+        The control period the FCS steps by (its config's ``[timing] control_period_s``): one buffered step each,
+        so the replay buffer holds ``gps_max_latency_s`` of them.
     """
 
-    def __init__(self, settings: EstimationSettings, gravity_m_per_s2: float) -> None:
+    def __init__(self, settings: EstimationSettings, gravity_m_per_s2: float,
+                 period_s: float = CONTROL_PERIOD_S) -> None:
         self.settings = settings
         self._g = float(gravity_m_per_s2)
         self._kf = _filter_class()(dim_x=8, dim_z=1)
@@ -290,7 +295,7 @@ class StateEstimator:
                                settings.gps_position_noise_vertical_m ** 2, velocity_var, velocity_var])
         self._r_baro.setflags(write=False)
         self._r_gps.setflags(write=False)
-        self._buffer: deque[_Entry] = deque(maxlen=int(math.ceil(settings.gps_max_latency_s / 0.01)) + 2)
+        self._buffer: deque[_Entry] = deque(maxlen=int(math.ceil(settings.gps_max_latency_s / period_s)) + 2)
         self._initialised = False
         self.counters = EstimatorCounters()
         self._gps_glitch = False

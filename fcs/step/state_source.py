@@ -68,7 +68,8 @@ class StateSource:
         self.kind = "truth" if config.estimation is None else config.estimation.estimator
         self.estimator: StateEstimator | None = None
         if config.estimation is not None and self.kind == "ekf":
-            self.estimator = StateEstimator(config.estimation, context.vehicle.gravity_m_per_s2)
+            self.estimator = StateEstimator(config.estimation, context.vehicle.gravity_m_per_s2,
+                                            period_s=context.dt_s)
         self._refused_kind: str | None = None
 
     def refuses(self, state: PlantState | SensorState) -> bool:

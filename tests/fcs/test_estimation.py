@@ -220,3 +220,29 @@ def test_the_filter_starts_at_a_fix_that_comes_after_earlier_sensor_steps(estima
         estimate = estimator.step(SensorStep(k * 10_000, imu, 100.0, fixes))
     assert estimate is not None and estimate.time_usec == 110_000 and estimate.x[4] == pytest.approx(3.0, abs=0.01)
     assert estimator.counters.replayed_steps == 9  # from the fix's step (20 ms) to the present (110 ms)
+
+
+@pytest.mark.parametrize("period_s", [0.01, 0.005, 0.02])
+def test_a_fix_as_late_as_the_latency_allows_is_fused_at_any_control_period(
+        estimation: EstimationSettings, period_s: float) -> None:
+    """The replay buffer holds ``gps_max_latency_s`` of the FCS's own steps (its period, not 10 ms): a fix valid
+    that long ago is fused at its step and the steps after it replayed; one a step older than the buffer is
+    counted too old."""
+    latency_steps = round(estimation.gps_max_latency_s / period_s)
+    step_usec = round(period_s * 1e6)
+    imu = ImuSample(0.0, -G, 0.0)
+    s0 = np.array([0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    p0 = np.diag([0.25, 0.04, 0.01, 0.01, 1e-4, 1e-4, 1e-4, 1e-6])
+    estimator = StateEstimator(estimation, G, period_s=period_s)
+    estimator.initialise(0, imu, 100.0, s0, p0)
+    last = 3 * latency_steps
+    for k in range(1, last):
+        estimator.step(SensorStep(k * step_usec, imu, 100.0))
+    valid_k = last - latency_steps
+    fix = GpsFix(valid_k * step_usec, 0.0, 100.0, 0.0, 0.0)
+    estimator.step(SensorStep(last * step_usec, imu, 100.0, (fix,)))
+    assert (estimator.counters.gps_accepted, estimator.counters.gps_too_old) == (1, 0)
+    assert estimator.counters.replayed_steps == latency_steps
+    old = GpsFix((valid_k - 3) * step_usec, 0.0, 100.0, 0.0, 0.0)  # past the buffer's 2 spare steps
+    estimator.step(SensorStep((last + 1) * step_usec, imu, 100.0, (old,)))
+    assert estimator.counters.gps_too_old == 1
