@@ -36,7 +36,8 @@ import numpy as np
 from ground.acm import FAILURE_TYPES, Acm, FailureEvent
 from ground.attainability import Attainability, attainability
 from ground.constraints import ConstraintActivation, constraints_activated
-from ground.flightlog import AnalysisError, CONTROL_PERIOD_S, FlightLog
+from ground.flightlog import AnalysisError, FlightLog
+from plumbing.control_period import CONTROL_PERIOD_S
 from ground.metrics import (
     EstimationSummary,
     FinalCheck,

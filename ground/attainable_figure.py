@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from ground.flightlog import CONTROL_PERIOD_S, FlightLog
+from ground.flightlog import FlightLog
+from plumbing.control_period import CONTROL_PERIOD_S
 from plumbing.vehicle import VehicleFile
 
 if TYPE_CHECKING:

@@ -20,7 +20,8 @@ import numpy as np
 from ground.acm import FinalTarget
 from plumbing.vehicle import VehicleFile
 from ground.faults import ACTUATOR_FAILED_BIT0
-from ground.flightlog import CHANNELS, CONTROL_PERIOD_S, Channels, ESTIMATION_STATES, FlightLog
+from ground.flightlog import CHANNELS, Channels, ESTIMATION_STATES, FlightLog
+from plumbing.control_period import CONTROL_PERIOD_S
 from ground.truthlog import TruthLog, truth_on_steps
 
 

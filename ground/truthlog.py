@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.flightlog import AnalysisError, CONTROL_PERIOD_S, Channels
+from ground.flightlog import AnalysisError, Channels
+from plumbing.control_period import CONTROL_PERIOD_S
 
 
 @dataclass(frozen=True, eq=False)

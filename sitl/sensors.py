@@ -32,10 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plumbing.control_period import CONTROL_PERIOD_US
+from plumbing.control_period import CONTROL_PERIOD_S, CONTROL_PERIOD_US
 from plumbing.plant_files import SensorConfig
 from plumbing.sensor_values import GpsFix, ImuSample
-from sitl.steps import CONTROL_PERIOD_S
 
 __all__ = ["BaroSample", "SensorFrame", "SensorSuite", "specific_force", "isa_pressure_pa", "STEP_S"]
 
@@ -73,9 +72,6 @@ def specific_force(state: np.ndarray, derivative: np.ndarray, gravity_m_per_s2: 
     a_x = float(derivative[0]) + q * w
     a_z = float(derivative[1]) - q * u
     return a_x + gravity_m_per_s2 * math.sin(theta), a_z - gravity_m_per_s2 * math.cos(theta)
-
-
-# ------------------------------------------------------------------------------------------------ config
 
 
 # ------------------------------------------------------------------------------------------------ samples
