@@ -239,21 +239,24 @@ def test_heartbeat_says_an_arm_and_a_mode_switch_in_the_step_they_happen() -> No
     assert beat(1.70, armed=armed, mode=mode) == []              # disabled stays disabled
 
 
+def _odometry_oracle(cov: np.ndarray) -> tuple[list[float], list[float]]:
+    """T C T^T with T mapping the estimate's [x, h, u, w, theta, q] onto ODOMETRY's pose [x, y, z, roll, pitch,
+    yaw] (z = -h) and velocity [vx, vy, vz, p, q, r] axes, each upper triangle row-major (numpy)."""
+    to_pose = np.zeros((6, 6))
+    to_pose[0, 0], to_pose[2, 1], to_pose[4, 4] = 1.0, -1.0, 1.0
+    to_velocity = np.zeros((6, 6))
+    to_velocity[0, 2], to_velocity[2, 3], to_velocity[4, 5] = 1.0, 1.0, 1.0
+    rows, cols = np.triu_indices(6)
+    return ((to_pose @ cov @ to_pose.T)[rows, cols].tolist(),
+            (to_velocity @ cov @ to_velocity.T)[rows, cols].tolist())
+
+
 def test_odometry_covariances_are_the_estimate_covariance_rotated_into_odometry_axes() -> None:
-    """Oracle: T C T^T with T mapping the estimate's [x, h, u, w, theta, q] onto ODOMETRY's pose [x, y, z, roll,
-    pitch, yaw] (z = -h) and velocity [vx, vy, vz, p, q, r] axes, its upper triangle row-major (numpy)."""
     rng = np.random.default_rng(3)
     for _ in range(20):
         a = rng.normal(size=(6, 6))
         cov = a @ a.T
-        to_pose = np.zeros((6, 6))
-        to_pose[0, 0], to_pose[2, 1], to_pose[4, 4] = 1.0, -1.0, 1.0
-        to_velocity = np.zeros((6, 6))
-        to_velocity[0, 2], to_velocity[2, 3], to_velocity[4, 5] = 1.0, 1.0, 1.0
-        rows, cols = np.triu_indices(6)
-        pose, velocity = odometry_covariances(cov.tolist())
-        assert pose == (to_pose @ cov @ to_pose.T)[rows, cols].tolist()
-        assert velocity == (to_velocity @ cov @ to_velocity.T)[rows, cols].tolist()
+        assert odometry_covariances(cov.tolist()) == _odometry_oracle(cov)
 
 
 def test_the_estimate_streams_carry_the_covariance_as_it_is() -> None:
@@ -268,5 +271,5 @@ def test_the_estimate_streams_carry_the_covariance_as_it_is() -> None:
     rows, cols = np.triu_indices(6)
     assert by_name["DEBUG_FLOAT_ARRAY"][3][:21] == cov[rows, cols].tolist()
     assert by_name["DEBUG_FLOAT_ARRAY"][3][21:] == [0.0] * 37
-    assert tuple(by_name["ODOMETRY"][13:15]) == odometry_covariances(cov.tolist())
+    assert tuple(by_name["ODOMETRY"][13:15]) == _odometry_oracle(cov)
     assert by_name["ESTIMATOR_STATUS"][8:10] == (np.sqrt(cov[0, 0]), np.sqrt(cov[1, 1]))
