@@ -202,14 +202,14 @@ class Commander:
         if unit == FAILURE_UNIT_SENSOR_GPS:
             return self._inject_gps_failure(cmd, plant_reachable)
         if unit not in (FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_UNIT_SYSTEM_SERVO) or kind not in FAILURE_TYPES_FORWARDED:
-            text(Severity.WARNING, f"INJECT_FAILURE unit {unit:g} type {kind:g} unsupported")
+            text(Severity.WARNING, f"INJECT_FAILURE refused: unit {unit:g} type {kind:g} unsupported")
             return MAV_RESULT_UNSUPPORTED
         if not (math.isfinite(instance) and float(instance).is_integer() and 0 <= instance <= self._n):
-            text(Severity.WARNING, f"INJECT_FAILURE instance must be 0..{self._n} (got {instance:g})")
+            text(Severity.WARNING, f"INJECT_FAILURE refused: instance must be 0..{self._n} (got {instance:g})")
             return MAV_RESULT_DENIED
         fcs_only = target == 1.0
         if not fcs_only and not (math.isnan(target) or target == 0.0):
-            text(Severity.WARNING, f"INJECT_FAILURE param6 must be 0 or 1 (got {target:g})")
+            text(Severity.WARNING, f"INJECT_FAILURE refused: param6 must be 0 or 1 (got {target:g})")
             return MAV_RESULT_DENIED
         if not fcs_only:
             return self._forward_to_plant(cmd, plant_reachable)
@@ -218,7 +218,7 @@ class Commander:
         elif int(kind) in FAILURE_TYPES_DECLARED:
             status = FAILURE_TYPES_DECLARED[int(kind)]
         else:
-            text(Severity.WARNING, f"INJECT_FAILURE type {kind:g} cannot be declared in the FCS")
+            text(Severity.WARNING, f"INJECT_FAILURE refused: type {kind:g} cannot be declared in the FCS")
             return MAV_RESULT_UNSUPPORTED
         offset = 0 if unit == FAILURE_UNIT_SYSTEM_MOTOR else self._n
         thrusters = range(self._n) if instance == 0 else [int(instance) - 1]
@@ -245,11 +245,13 @@ class Commander:
         text = self._outbox.text
         kind, instance, target = cmd.params[1], cmd.params[2], cmd.params[5]
         if self._step.estimator is None or kind not in GPS_TYPES_FORWARDED:
-            text(Severity.WARNING, f"INJECT_FAILURE GPS type {kind:g} unsupported"
-                 + (" (the FCS flies on the true state)" if self._step.estimator is None else ""))
+            text(Severity.WARNING, f"INJECT_FAILURE refused: GPS type {kind:g} unsupported"
+                 + (" (the FCS flies on the plant's true state, without sensors)" if self._step.estimator is None
+                    else ""))
             return MAV_RESULT_UNSUPPORTED
         if instance not in (0.0, 1.0) or not (math.isnan(target) or target == 0.0):
-            text(Severity.WARNING, f"INJECT_FAILURE GPS needs instance 0/1 and param6 0 (got {instance:g}, {target:g})")
+            text(Severity.WARNING,
+                 f"INJECT_FAILURE refused: GPS needs instance 0/1 and param6 0 (got {instance:g}, {target:g})")
             return MAV_RESULT_DENIED
         return self._forward_to_plant(cmd, plant_reachable)
 

@@ -349,6 +349,25 @@ def test_forwarded_injections_are_answered_from_the_plant_and_bounded() -> None:
     assert acks(app.command(cmd(MAV_CMD_INJECT_FAILURE, 101, 4, 1, 5.0, 2.0), plant_reachable=True)) == [5]
 
 
+@pytest.mark.parametrize("params,result,reason", [
+    ((7, 1, 1), 3, "unit 7 type 1 unsupported"),
+    ((101, 3, 1), 3, "unit 101 type 3 unsupported"),
+    ((101, 4, 9), 2, "instance must be 0..2 (got 9)"),
+    ((102, 2, 1, 0.0, 0.0, 2.0), 2, "param6 must be 0 or 1 (got 2)"),
+    ((101, 4, 1, 0.5, 0.0, 1.0), 3, "type 4 cannot be declared in the FCS"),
+    ((4, 1, 0), 3, "GPS type 1 unsupported (the FCS flies on the plant's true state, without sensors)"),
+])
+def test_every_refused_injection_says_refused_and_why(params: tuple[float, ...], result: int, reason: str) -> None:
+    """The ground station relays the STATUSTEXT that says "refused" with a refused command's answer
+    (ground/link.py require_accepted): each of the FCS's own refusals of an injection says it, with the reason."""
+    loop = Loop()
+    loop.run(0.1)
+    answer = loop.app.command(cmd(MAV_CMD_INJECT_FAILURE, *params), plant_reachable=True)
+    assert acks(answer) == [result]
+    assert texts(answer) == f"INJECT_FAILURE refused: {reason}"
+    assert loop.app.drain_plant_commands() == []  # nothing forwarded
+
+
 @pytest.mark.parametrize("t_s", [math.inf, -math.inf])
 def test_a_non_finite_failure_time_is_refused(t_s: float) -> None:
     loop = Loop(SIX_FAN)
