@@ -167,6 +167,16 @@ def plant_failures(acm: Acm) -> tuple[FailureEvent, ...]:
     return tuple(e for e in acm.events if isinstance(e, FailureEvent) and e.target == FAILURE_TARGETS["physical"])
 
 
+GPS_NEEDS_SENSORS = ("needs the plant's sensors (without them the FCS flies on the plant's true state and refuses "
+                     "a GPS failure)")
+"""Why a GPS failure cannot fly without a sensor file: said by ``vtol-sim`` and a campaign before anything starts."""
+
+
+def first_gps_failure(acm: Acm) -> FailureEvent | None:
+    """The ACM's first GPS ``fail`` / ``clear`` event, or None."""
+    return next((e for e in acm.events if isinstance(e, FailureEvent) and e.unit == FAILURE_UNITS["gps"]), None)
+
+
 def with_events(acm: Acm, extra: Sequence[AcmEvent]) -> Acm:
     """``acm`` with ``extra`` merged into its timeline in time order (at equal times the file's events first)."""
     return replace(acm, events=tuple(sorted(acm.events + tuple(extra), key=lambda event: event.t_s)))

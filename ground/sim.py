@@ -53,7 +53,8 @@ import sys
 from pathlib import Path
 from typing import NoReturn, Sequence
 
-from ground.acm import ACM_DIR, AcmError, FAILURE_TYPES, FAILURE_UNITS, load_vehicle_limits, with_events
+from ground.acm import (ACM_DIR, AcmError, FAILURE_TYPES, FAILURE_UNITS, GPS_NEEDS_SENSORS, first_gps_failure,
+                        load_vehicle_limits, with_events)
 from ground.acm_file import failure_event, load_acm, resolve_acm, resolve_vehicle
 from ground.analysis import RunSummary
 from ground.filekeys import not_a_file
@@ -269,6 +270,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         problem = first_problem(acm, limits)
         if problem is not None:
             raise UsageError(f"{problem}: the FCS would refuse it")
+        if args.sensors is None and (gps := first_gps_failure(acm)) is not None:
+            raise UsageError(f"the GPS failure at t = {gps.t_s:g} s {GPS_NEEDS_SENSORS}: give --sensors default "
+                             f"or a sensor file")
         key_file = getattr(args, "key", None)
         if key_file is not None:
             load_key(key_file)

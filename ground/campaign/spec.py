@@ -42,7 +42,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ground.acm import ACM_DIR
+from ground.acm import ACM_DIR, GPS_NEEDS_SENSORS
 from ground.filekeys import FileKeyError, FileKeys, not_a_file
 from ground.launch import DEFAULT_SENSORS, FCS_CONFIG, METHODS
 from plumbing.plant_files import THRUST_SCALE_MAX, PlantConfigError, load_sensors
@@ -205,6 +205,10 @@ def load_campaign(path: str | Path) -> Campaign:
         timeout_s = check.number(head, "campaign", "timeout_s", 0.0, MAX_TIMEOUT_S, low_open=True)
     mismatch = _mismatch(check, doc["mismatch"]) if "mismatch" in doc else Mismatch()
     failures = _failures(check, doc["failure"]) if "failure" in doc else ()
+    for failure in failures:
+        if failure.unit == "gps" and sensors_file is None:
+            raise CampaignError(path, f"failure[{failure.index}].unit", f"a GPS failure {GPS_NEEDS_SENSORS}: set "
+                                "campaign.sensors to 'default' or a sensor file")
     reference, metrics = _report(check, doc["report"] if "report" in doc else {}, allocators)
     return Campaign(name=name, path=path, acms=acms, acm_paths=acm_paths, allocators=allocators, seeds=seeds,
                     sensors=sensors, sensors_file=sensors_file, fcs_config=fcs_config, timeout_s=timeout_s,

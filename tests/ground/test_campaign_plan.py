@@ -231,3 +231,28 @@ def test_a_campaign_sensor_file_is_read_as_the_plant_reads_it(tmp_path: Path) ->
     assert f"{sensors}: gps.rate_hz: must divide 100 Hz (got 7)" in info.value.reason, str(info.value)
     sensors.write_text(SENSORS_DEFAULT.read_text())
     assert load_campaign(path).sensors_file == sensors
+
+
+def test_a_gps_failure_without_sensors_is_refused_before_anything_flies(tmp_path: Path) -> None:
+    """Without sensors the FCS flies on the true state and refuses a GPS failure: a campaign [[failure]] of the GPS
+    fails the file (its key), and an ACM whose timeline fails the GPS makes that ACM's runs failed rows with the
+    reason; with sensors both plan."""
+    gps = '[[failure]]\nunit = "gps"\ntype = "off"\ninstance = 0\nt_s = 2.0\n'
+    text = GOOD.replace('acms = ["acm1", "paper_tilt_stuck_acm2"]', 'acms = ["acm1"]') + "\n" + gps
+    with pytest.raises(CampaignError) as info:
+        load_campaign(write(tmp_path, text))
+    assert info.value.key == "failure[2].unit" and "needs the plant's sensors" in info.value.reason, str(info.value)
+    sensed = text.replace("seeds = 3", 'seeds = 3\nsensors = "default"', 1)
+    assert all(r.error is None for r in plan_runs(load_campaign(write(tmp_path, sensed))))
+
+    acm = tmp_path / "gps_acm.toml"
+    acm.write_text((ROOT / "configs" / "acm" / "climb_step.toml").read_text().replace(
+        '"../vehicles/paper.toml"', f'"{PAPER}"') + '\n[[event]]\nt_s = 3.0\nkind = "fail"\nunit = "gps"\n'
+                                                    'type = "off"\ninstance = 0\n')
+    own = f'[campaign]\nname = "gps"\nacms = ["acm1", "{acm}"]\nallocators = ["ca2"]\nseeds = 2\n'
+    runs = plan_runs(load_campaign(write(tmp_path, own)))
+    broken = [r for r in runs if r.acm == str(acm)]
+    assert broken and all(r.error and "GPS failure at t = 3 s needs the plant's sensors" in r.error for r in broken)
+    assert all(r.error is None for r in runs if r.acm == "acm1")
+    sensed = own + 'sensors = "default"\n'
+    assert all(r.error is None for r in plan_runs(load_campaign(write(tmp_path, sensed))))

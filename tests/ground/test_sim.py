@@ -263,3 +263,13 @@ def test_a_bad_truth_or_sensor_file_exits_2_before_anything_starts(
     err = capsys.readouterr().err
     assert f"error: {option}: {bad}: " in err and fragment in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_gps_failure_without_sensors_exits_2_before_anything_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The FCS flies on the true state without --sensors and would refuse the GPS failure mid-flight."""
+    argv = ["run", "climb_step", "--allocator", "ca2", "--out", str(tmp_path / "out"), "--fail", "3:gps:off:0"]
+    assert sim.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "the GPS failure at t = 3 s needs the plant's sensors" in err and "--sensors default" in err, err
+    assert not (tmp_path / "out").exists()
