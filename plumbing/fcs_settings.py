@@ -32,6 +32,7 @@ import numpy as np
 from plumbing.methods import BUILT_IN_NAMES, METHOD_NAMES
 from plumbing.pilot_limits import PILOT_LIMIT_KEYS, PilotLimits, read_pilot_limits
 from plumbing.arrays import readonly_floats
+from plumbing.control_period import CONTROL_PERIOD_S
 from plumbing.tables import Table, read_toml
 
 __all__ = [
@@ -234,6 +235,9 @@ def load_fcs_settings(path: str | Path) -> FcsConfig:
     root = Table(path, "", read_toml(path), ("timing", "allocation", "ndi", "outer", "pilot_limits", "estimation"))
     timing = Table(path, "timing", root.raw("timing"), ("control_period_s",))
     control_period_s = timing.number("control_period_s", gt=0.0)
+    if control_period_s != CONTROL_PERIOD_S:  # the plant, its sensors and the wire step by the one period
+        raise timing.error("control_period_s", f"must be {CONTROL_PERIOD_S:g} (the stack's 100 Hz: the plant steps "
+                                               f"and stamps its states by it; got {control_period_s:g})")
     timing.finish()
     allocation = _load_allocation(Table(path, "allocation", root.raw("allocation"), None))
 
