@@ -378,11 +378,11 @@ def _say_hold_once(link: GroundLink) -> None:
     """The one line a command without a station says once it has done its work (a failed one says only why): the
     FCS holds position after the command's last heartbeat."""
     try:
-        timeout = f"{link.param_read('FS_GCS_TIMEOUT_S', timeout_s=0.5, retries=1).value:g} s"
-    except LinkError:
-        timeout = "its FS_GCS_TIMEOUT_S"
+        timeout = f"{link.param_read('FS_GCS_TIMEOUT_S', timeout_s=0.5, retries=1).value:g} s (FS_GCS_TIMEOUT_S)"
+    except LinkError:  # the value unread (e.g. an unsigned command to a signed FCS): its name alone
+        timeout = "for its FS_GCS_TIMEOUT_S"
     print(f"note: no vtol-gcs station for {link.address}: an FCS in real time holds position {timeout} "
-          "(FS_GCS_TIMEOUT_S) after this command's last heartbeat; `vtol-gcs station` keeps the link", file=sys.stderr)
+          "after this command's last heartbeat; `vtol-gcs station` keeps the link", file=sys.stderr)
 
 
 DISARM_REFUSED = ("disarm refused: armed in flight (the FCS answered MAV_RESULT_DENIED); `vtol-gcs disarm --force` forces it "
@@ -500,7 +500,10 @@ def _setpoint(link: GroundLink, args: argparse.Namespace, message: object, what:
     if rejected:
         print(f"error: setpoint {what} rejected by the FCS: {rejected}", file=sys.stderr)
         return EXIT_FAILED
-    if ms > 0:
+    if ms > 0 and args.at_s <= (now_s := link.fcs_time_s):  # past due when it arrived: the FCS takes it at once
+        print(f"setpoint {what}: t = {args.at_s:g} s is already past (FCS time {now_s:.2f} s): the FCS applies it "
+              f"at its next control step (SP_QUEUED = {queued}; its range is judged then)")
+    elif ms > 0:
         print(f"setpoint {what}: queued by the FCS for t = {args.at_s:g} s (SP_QUEUED = {queued}; its range is "
               "judged when it falls due)")
     elif applied:

@@ -91,6 +91,19 @@ def test_setpoints(capsys: pytest.CaptureFixture[str], instance: int) -> None:
         assert code == 1 and "rejected by the FCS: setpoint rejected: altitude out of range" in err
 
 
+def test_a_setpoint_timed_in_the_past_is_said_to_apply_at_once(capsys: pytest.CaptureFixture[str],
+                                                                instance: int) -> None:
+    """``--at-s`` behind the FCS's clock: the FCS takes it at its next step, and the command says so instead of
+    "queued for t = 1 s"."""
+    with FakeFcs(ground_port(instance)) as fake:
+        fake._k = 6000  # the FCS's telemetry says t = 60 s
+        fake.streaming = True
+        code, out, _ = run(capsys, "setpoint", "position", "--h-m", "1010", "--at-s", "1", "--instance", str(instance))
+    assert code == 0, out
+    assert "setpoint position h 1010 m: t = 1 s is already past (FCS time 60." in out, out
+    assert "the FCS applies it at its next control step" in out and "queued by the FCS" not in out, out
+
+
 def test_fail_inject_and_clear(capsys: pytest.CaptureFixture[str], instance: int) -> None:
     with FakeFcs(ground_port(instance)) as fake:
         code, out, _ = run(capsys, "--instance", str(instance), "fail", "inject", "--unit", "thrust", "--type", "off",

@@ -350,3 +350,22 @@ def test_ctrl_c_on_a_client_reaches_the_command_as_on_a_one_shot(station: Statio
     assert out.startswith(f"{tlog}: ") and "note: no vtol-gcs station" not in err
     records = int(out.removeprefix(f"{tlog}: ").split()[0])
     assert records >= 3 and tlog.stat().st_size > 0  # in the client's directory, not the station's
+
+
+def test_the_hold_note_names_the_parameter_once_when_its_value_cannot_be_read(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """An FCS that does not answer PARAM_REQUEST_READ (an unsigned command to a signed FCS): the note names the
+    parameter once, without a value."""
+    from ground.gcs import _say_hold_once
+    from ground.link_messages import LinkError
+
+    class Unreadable:
+        address = "127.0.0.1:14550"
+
+        def param_read(self, name: str, **_: float) -> None:
+            raise LinkError(f"no PARAM_VALUE for {name}")
+
+    _say_hold_once(Unreadable())  # type: ignore[arg-type]
+    err = capsys.readouterr().err
+    assert "holds position for its FS_GCS_TIMEOUT_S after this command's last heartbeat" in err, err
+    assert err.count("FS_GCS_TIMEOUT_S") == 1, err
