@@ -31,18 +31,20 @@ LOG = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """One run: its record and its summary."""
+    """One run: its record, its summary, and its summary.json as written (the summary with the run's ``run``
+    block: its timing, seed, files and links)."""
 
     method: str
     record: FlightRecord
     summary: RunSummary
     data: RunData
+    summary_json: dict[str, object]
 
 
 # ---------------------------------------------------------------------------------------------- analysis
 def analyse(acm: Acm, method: str, vehicle: VehicleFile, record: FlightRecord,
-            settings: SimSettings = SimSettings()) -> tuple[RunSummary, RunData]:
-    """Summary and figure data of one recorded flight (summary.json written into its directory)."""
+            settings: SimSettings = SimSettings()) -> tuple[RunSummary, RunData, dict[str, object]]:
+    """Summary, figure data and summary.json (written into its directory) of one recorded flight."""
     flight = mask_untracked_references(read_flight_log(record.tlog, 2 * vehicle.n_thrusters), acm)
     truth = load_truth(record.truth)
     summary = summarise(acm=acm, method=method, vehicle=vehicle, flight=flight, truth=truth,
@@ -68,7 +70,7 @@ def analyse(acm: Acm, method: str, vehicle: VehicleFile, record: FlightRecord,
                       "plant_link": record.process_links.get("sitl", {})}
     write_summary_json(record.out_dir / "summary.json", payload)
     (record.out_dir / DETAILS_FILE).write_text(format_details([summary]))
-    return summary, RunData(label=method, flight=flight, truth=truth)
+    return summary, RunData(label=method, flight=flight, truth=truth), payload
 
 
 def run_timing(record: FlightRecord) -> dict[str, float | int | None]:
@@ -91,11 +93,11 @@ def run_one(acm: Acm, method: str, out_dir: Path, *, vehicle_file: Path | None =
     vehicle = load_vehicle_limits(vehicle_path)
     record = fly(acm, method, out_dir, vehicle_file=vehicle_path, settings=settings, stderr=stderr)
     with _output_errors(out_dir / "summary.json"):
-        summary, data = analyse(acm, method, vehicle, record, settings)
+        summary, data, summary_json = analyse(acm, method, vehicle, record, settings)
         if figures:
             write_figures([data], vehicle, out_dir, title=f"{acm.name} {method}", events=event_markers(acm),
                           pool=figure_pool if figure_pool is not None else FigurePool())
-    return RunOutcome(method=method, record=record, summary=summary, data=data)
+    return RunOutcome(method=method, record=record, summary=summary, data=data, summary_json=summary_json)
 
 
 @contextlib.contextmanager
@@ -152,7 +154,7 @@ def compare(acm: Acm, methods: Sequence[str], out_dir: Path, *, vehicle_file: Pa
                 "acm": acm.name,
                 "vehicle": vehicle.name,
                 "methods": list(methods),
-                "runs": {o.method: o.summary.to_json() for o in outcomes},
+                "runs": {o.method: o.summary_json for o in outcomes},  # each run's summary.json
                 "failed": failures,
             }
             write_summary_json(out_dir / "summary.json", payload)

@@ -151,7 +151,7 @@ def test_compare_every_method(tmp_path: Path) -> None:
     check_figures(out, "compare_")
     for method in METHOD_NAMES:
         run = json.loads((out / method / "summary.json").read_text())
-        assert run["method"] == method == summary["runs"][method]["method"]
+        assert run == summary["runs"][method]  # each run's summary.json, its ``run`` block included
         assert run["violations"]["total"] == 0, (method, run["violations"])
         steps, max_iter = tlog_facts(out / method / "flight.tlog")
         assert run["samples"] == steps and run["max_ca_iterations"] == max_iter
