@@ -52,10 +52,15 @@ def ranking_lines(tree: dict) -> list[str]:
     """The "Ranking" section: the overall ranking, then per metric a table against the reference, then success."""
     reference = tree["reference"]
     overall = tree["ranking"]["overall"]
-    lines = ["## Ranking", "",
-             f"Overall (mean rank over the {len(tree['metrics'])} metrics below, by each allocator's median, ties "
-             f"shared): " + ", ".join(f"{_g(r['rank'])}. {r['allocator']} ({r['mean_rank']:.2f})" for r in overall)
-             + ".", "",
+    measured = any(tree["results"][m["name"]][a]["median"] is not None for m in tree["metrics"]
+                   for a in tree["allocators"])
+    if measured:
+        head = (f"Overall (mean rank over the {len(tree['metrics'])} metrics below, by each allocator's median, ties "
+                f"shared): " + ", ".join(f"{_g(r['rank'])}. {r['allocator']} ({r['mean_rank']:.2f})" for r in overall)
+                + ".")
+    else:  # the ranks' shared places would read as a tie between allocators that were never measured
+        head = "Overall: no ranking: no allocator has a value in any metric (no run flew to its end)."
+    lines = ["## Ranking", "", head, "",
              f"Each table compares an allocator with the reference, {reference}, over the draws both flew (same ACM, "
              f"seed and failure): the median of the paired differences (allocator - {reference}; negative is lower), "
              f"its 95 % bootstrap interval, the two-sided Wilcoxon signed-rank p and whether it is significant at "

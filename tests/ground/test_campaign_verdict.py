@@ -334,3 +334,17 @@ def test_a_value_missing_in_one_metric_leaves_the_pairs_of_the_others() -> None:
     assert (iterations["n_pairs"], iterations["n_missing"]) == (9, 0)
     assert iterations["paired_median_difference"] == 0.0 and iterations["wilcoxon_p"] is None
     assert theta["per_acm"]["acm1"]["n_pairs"] == 8 and iterations["per_acm"]["acm1"]["n_pairs"] == 9
+
+
+def test_a_campaign_where_no_run_flew_ranks_nobody_in_the_report() -> None:
+    """Every run failed (a mistyped ACM): the allocators share every place in verdict.json (docs/campaign-verdict.md),
+    which the report must not print as a ranking; one measured allocator brings the ranking back."""
+    frame = table()
+    failed = frame.assign(status="failed", **{COLUMN: math.nan, ITER: math.nan})
+    text = "\n".join(ranking_lines(compute(failed)))
+    assert "Overall: no ranking: no allocator has a value in any metric (no run flew to its end)." in text, text
+    assert "Overall (mean rank" not in text
+    one = failed.copy()
+    one.loc[one["allocator"] == "pinv", ["status", COLUMN, ITER]] = ["ok", 0.1, 4]
+    text = "\n".join(ranking_lines(compute(one)))
+    assert "Overall (mean rank over the 2 metrics below" in text and "1. pinv (1.00)" in text, text
