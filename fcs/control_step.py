@@ -113,7 +113,7 @@ class ControlStep:
         self._detection = DetectionStage(self._ctx, self._allocation, detection_settings)
         self._guidance = Guidance(self._ctx, queue, self._detection)
         self._recorder = Recorder(self._ctx, lambda: self._guidance.mode)
-        self._guards = Guards(self._ctx, self._detection, self._recorder)
+        self._guards = Guards(self._ctx, self._detection, self._recorder, queue)
         self.last_control: ControlOutput | None = None
         self.last_allocation: AllocationResult | None = None
 

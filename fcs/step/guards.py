@@ -21,6 +21,8 @@ from fcs.step.context import StepContext
 from fcs.step.detection import DetectionStage
 from fcs.step.output import Recorder, StepOutput, frozen
 from fcs.step.state_source import PlantState, SensorState, finite_values
+from fcs.setpoints import TimedQueue
+from fcs.step.guidance import TimedItem
 
 __all__ = ["Guards", "STALE_PERIODS"]
 
@@ -38,11 +40,15 @@ class Guards:
         The detector the commands go to (and, in a hold after a non-finite tau_c, the readings).
     recorder
         Builds the records.
+    queue
+        The timed items waiting for their effect time (shared with guidance and the commander): a disarm empties it.
     """
 
-    def __init__(self, context: StepContext, detection: DetectionStage, recorder: Recorder) -> None:
+    def __init__(self, context: StepContext, detection: DetectionStage, recorder: Recorder,
+                 queue: TimedQueue[TimedItem]) -> None:
         vehicle = context.vehicle
         self._ctx = context
+        self._queue = queue
         self._detection = detection
         self._recorder = recorder
         self._rate_step = np.asarray(vehicle.rate_limit, dtype=float) * context.dt_s
@@ -70,7 +76,15 @@ class Guards:
         if armed:
             ctx.armed_once = True
         ctx.started = False
-        ctx.outbox.text(Severity.NOTICE, "armed" if armed else "disarmed: thrust 0")
+        if armed:
+            ctx.outbox.text(Severity.NOTICE, "armed")
+            return
+        # The flight is over: what it had queued (an ACM's timeline, its failures) is not the next flight's
+        # (docs/decisions/guidance.md GDN-5).
+        dropped = len(self._queue)
+        self._queue.clear()
+        ctx.outbox.text(Severity.NOTICE, "disarmed: thrust 0" + (
+            f"; the flight's {dropped} queued setpoint(s)/mode(s)/failure(s) dropped" if dropped else ""))
 
     def begin_disarm(self) -> None:
         """Forced disarm: ramp every thrust to 0 at its rate limit, then disarm (module docstring).

@@ -23,7 +23,7 @@ from fcs.control import ControlMode
 from fcs.faults import Fault, actuator_fault
 from fcs.mavlink.commander import MAX_AWAITING_PLANT
 from plumbing.dialect import ParamValue
-from fcs.setpoints import PitchSetpoint, PositionSetpoint, VelocitySetpoint
+from fcs.setpoints import ModeRequest, PitchSetpoint, PositionSetpoint, VelocitySetpoint
 from fcs.mavlink.telemetry import CommandAck, StatusText
 from sitl.config import load_vehicle as load_plant_vehicle
 from sitl.plant import Plant
@@ -332,6 +332,30 @@ def test_disarmed_commands_zero_thrust_and_arm_by_command() -> None:
     assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
     loop.step()
     assert np.all(loop.commands[-1][:2] <= rate_step[:2] + 1e-12)
+
+
+def test_a_disarm_drops_the_flights_queue_so_a_re_arm_flies_nothing_of_it() -> None:
+    """GDN-5: a timeline uploaded for a flight (here a climb at 30 s and a mode at 40 s) is dropped when a forced
+    disarm ends that flight; the next arm starts from the state with nothing of it queued. A timeline uploaded
+    while disarmed, before the first arm, is kept (GDN-1)."""
+    loop = Loop(armed=False)
+    assert loop.app.submit(30.0, PositionSetpoint(h_m=1010.0, h_rate_m_per_s=1.0)) == []
+    assert loop.app.submit(40.0, ModeRequest(ControlMode.VELOCITY)) == []
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
+    loop.run(0.5)
+    assert len(loop.app.queue) == 2  # kept through the arm: the flight's timeline
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0), plant_reachable=True)) == [0]
+    while loop.app.armed:
+        loop.step()
+    assert len(loop.app.queue) == 0
+    assert "disarmed: thrust 0; the flight's 2 queued setpoint(s)/mode(s)/failure(s) dropped" in loop.texts
+    assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
+    loop.run(0.2)
+    assert not any(text.startswith("at arm:") for text in loop.texts), loop.texts
+    loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0), plant_reachable=True)
+    while loop.app.armed:
+        loop.step()
+    assert loop.texts[-1] == "disarmed: thrust 0"  # nothing queued: nothing said dropped
 
 
 def test_forwarded_injections_are_answered_from_the_plant_and_bounded() -> None:
