@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Callable, Union
 
 from plumbing.failure_factors import SLOW_FACTOR_MAX, WRONG_FACTOR_MAX
+from plumbing.param_specs import PARAM_BY_NAME, ParamError, check_set
 from plumbing.vehicle import VehicleFile
 from ground.acm import (
     Acm,
@@ -338,6 +339,10 @@ def _build_param(r: _EventReader, v: dict[str, object]) -> AcmEvent:
     name = v["name"]
     if not 0 < len(name) <= 16 or not name.isascii():
         raise r.error("name", f"must be 1..16 ASCII characters (got {name!r})")
+    try:  # the FCS's own table (plumbing/param_specs.py): refused here, not by the FCS after the launch
+        check_set(name, v["value"])
+    except ParamError as exc:
+        raise r.error("name" if name not in PARAM_BY_NAME else "value", f"{exc}: the FCS would refuse it") from None
     return ParamEvent(t_s=r.t_s, name=name, value=v["value"])
 
 

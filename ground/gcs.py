@@ -52,13 +52,12 @@ from ground.acm import (
     PositionEvent,
     VelocityEvent,
 )
-from ground.acm_file import FLIGHT_PATH_LIMIT_DEG, factor_problem, load_acm, resolve_acm, velocity_from_polar
-from ground.acm_messages import (FLOAT32_MAX, MAX_EFFECT_TIME_S, effect_time_ms, pitch_target_message,
-                                 position_target_message, velocity_target_message)
+from ground.acm_file import factor_problem, load_acm, resolve_acm, velocity_from_polar
+from ground.acm_messages import effect_time_ms, pitch_target_message, position_target_message, velocity_target_message
+from ground import gcs_options as options
 from ground.cli import (
     Parser,
     UsageError,
-    integer_option,
     parse_args,
 )
 from ground.limits import first_problem, setpoint_problem
@@ -86,7 +85,7 @@ from plumbing.dialect import mavlink2
 from plumbing.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from plumbing.keys import KeyFileError, load_key, private_outputs
 from plumbing.methods import METHOD_BY_CODE, METHOD_CODES
-from plumbing.ports import MAX_INSTANCE
+from plumbing.param_specs import ParamError, check_set
 
 LOG = logging.getLogger(__name__)
 PROG = "vtol-gcs"
@@ -109,61 +108,6 @@ def check_method(link: GroundLink, method: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- CLI
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number (got {text!r})") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number (got {text!r})")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _finite(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0 (got {text!r})")
-    return value
-
-
-def _nonnegative(text: str) -> float:
-    value = _finite(text)
-    if value < 0.0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0 (got {text!r})")
-    return value
-
-
-def _effect_time(text: str) -> float:
-    """An effect time in FCS seconds: 0 (at once) up to what a time_boot_ms carries."""
-    value = _nonnegative(text)
-    if value > MAX_EFFECT_TIME_S:
-        raise argparse.ArgumentTypeError(f"expected at most {MAX_EFFECT_TIME_S} s (the FCS's time since boot is a "
-                                         f"32-bit count of milliseconds; got {text!r})")
-    return value
-
-
-def _flight_path_deg(text: str) -> float:
-    """A flight-path angle in degrees, within an ACM file's limit (beyond it: the same path with a negative V)."""
-    value = _finite(text)
-    if not abs(value) <= FLIGHT_PATH_LIMIT_DEG:
-        raise argparse.ArgumentTypeError(f"expected an angle in [-{FLIGHT_PATH_LIMIT_DEG:g}, {FLIGHT_PATH_LIMIT_DEG:g}]"
-                                         f" deg (to fly backwards give a negative --v; got {text!r})")
-    return value
-
-
-def _param_set_value(text: str) -> float:
-    """A parameter value: PARAM_SET carries it as a 32-bit float."""
-    value = _finite(text)
-    if abs(value) > FLOAT32_MAX:
-        raise argparse.ArgumentTypeError(f"expected a number within +-{FLOAT32_MAX:.7g} (PARAM_SET carries a 32-bit "
-                                         f"float; got {text!r})")
-    return value
-
-
-_port = integer_option("--port", 1, 65535)
-
-
-_instance = integer_option("--instance", 0, MAX_INSTANCE)
 
 
 def _common_options(*, with_instance: bool, top: bool) -> argparse.ArgumentParser:
@@ -172,11 +116,11 @@ def _common_options(*, with_instance: bool, top: bool) -> argparse.ArgumentParse
     common = argparse.ArgumentParser(add_help=False)
     default = (lambda value: value) if top else (lambda value: argparse.SUPPRESS)
     flags = ("--instance", "--sitl-instance") if with_instance else ("--sitl-instance",)
-    common.add_argument(*flags, dest="sitl_instance", type=_instance, default=default(0),
+    common.add_argument(*flags, dest="sitl_instance", type=options.instance, default=default(0),
                         help="SITL instance N (ground port 14550 + 20 N)")
-    common.add_argument("--port", type=_port, default=default(None),
+    common.add_argument("--port", type=options.port, default=default(None),
                         help="listen on this UDP port instead of the instance's (e.g. behind a MAVProxy --out)")
-    common.add_argument("--timeout", type=_positive, default=default(5.0),
+    common.add_argument("--timeout", type=options.positive, default=default(5.0),
                         help="seconds to wait for the FCS heartbeat")
     common.add_argument("--key", "--key-file", dest="key", type=Path, default=default(None),
                         help="MAVLink 2 signing key file of the FCS (passphrase line, mode 0600)")
@@ -198,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     status = sub.add_parser("status", parents=[common], help="live one-screen view")
     status.add_argument("--once", action="store_true", help="print one snapshot and exit")
-    status.add_argument("--period", type=_positive, default=0.5, help="refresh period, s")
+    status.add_argument("--period", type=options.positive, default=0.5, help="refresh period, s")
     sub.add_parser("arm", parents=[common], help="arm (lockstep: simulation time starts)")
     disarm = sub.add_parser("disarm", parents=[common], help="disarm (refused in flight unless --force)")
     disarm.add_argument("--force", action="store_true",
@@ -209,20 +153,20 @@ def build_parser() -> argparse.ArgumentParser:
     setpoint = sub.add_parser("setpoint", parents=[common], help="send a setpoint")
     sp = setpoint.add_subparsers(dest="kind", required=True, parser_class=Parser)
     pos = sp.add_parser("position", parents=[common])
-    pos.add_argument("--x-m", type=_finite, default=None)
-    pos.add_argument("--h-m", type=_finite, default=None)
-    pos.add_argument("--rate", type=_positive, default=None, help="ramp rate, m/s (each given axis)")
-    pos.add_argument("--at-s", type=_effect_time, default=0.0, help="effect time in FCS time (0 = at once)")
+    pos.add_argument("--x-m", type=options.finite, default=None)
+    pos.add_argument("--h-m", type=options.finite, default=None)
+    pos.add_argument("--rate", type=options.positive, default=None, help="ramp rate, m/s (each given axis)")
+    pos.add_argument("--at-s", type=options.effect_time, default=0.0, help="effect time in FCS time (0 = at once)")
     vel = sp.add_parser("velocity", parents=[common])
-    vel.add_argument("--v", type=_finite, default=None, help="airspeed V, m/s (signed)")
-    vel.add_argument("--lambda-deg", type=_flight_path_deg, default=None, help="flight-path angle, deg, in [-90, 90]")
-    vel.add_argument("--vx", type=_finite, default=None, help="inertial NED vx, m/s")
-    vel.add_argument("--vz", type=_finite, default=None, help="inertial NED vz, m/s (down positive)")
-    vel.add_argument("--at-s", type=_effect_time, default=0.0)
+    vel.add_argument("--v", type=options.finite, default=None, help="airspeed V, m/s (signed)")
+    vel.add_argument("--lambda-deg", type=options.flight_path_deg, default=None, help="flight-path angle, deg, in [-90, 90]")
+    vel.add_argument("--vx", type=options.finite, default=None, help="inertial NED vx, m/s")
+    vel.add_argument("--vz", type=options.finite, default=None, help="inertial NED vz, m/s (down positive)")
+    vel.add_argument("--at-s", type=options.effect_time, default=0.0)
     pitch = sp.add_parser("pitch", parents=[common])
-    pitch.add_argument("--theta-deg", type=_finite, required=True)
-    pitch.add_argument("--rate-deg-s", type=_positive, default=None)
-    pitch.add_argument("--at-s", type=_effect_time, default=0.0)
+    pitch.add_argument("--theta-deg", type=options.finite, required=True)
+    pitch.add_argument("--rate-deg-s", type=options.positive, default=None)
+    pitch.add_argument("--at-s", type=options.effect_time, default=0.0)
 
     acm = sub.add_parser("acm", parents=[common], help="aircraft control manoeuvres")
     acm_sub = acm.add_subparsers(dest="acm_command", required=True, parser_class=Parser)
@@ -237,25 +181,25 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--unit", choices=tuple(FAILURE_UNITS), required=True)
         if name == "inject":
             p.add_argument("--type", choices=tuple(k for k in FAILURE_TYPES if k != "ok"), required=True)
-            p.add_argument("--factor", type=_finite, default=None,
+            p.add_argument("--factor", type=options.finite, default=None,
                            help="wrong: effectiveness factor in [0, 2]; slow: rate-limit factor in (0, 1] (required for both)")
         p.add_argument("--instance", dest="failure_instance", type=int, required=True,
                        help="1-based thruster number, 0 = all")
-        p.add_argument("--at-s", type=_effect_time, default=0.0, help="effect time in simulation seconds (0 = now)")
+        p.add_argument("--at-s", type=options.effect_time, default=0.0, help="effect time in simulation seconds (0 = now)")
         p.add_argument("--fcs-only", action="store_true", help="declare/clear in the FCS only (param6 = 1)")
 
     param = sub.add_parser("param", parents=[common], help="parameters")
     param_sub = param.add_subparsers(dest="param_command", required=True, parser_class=Parser)
     param_sub.add_parser("list", parents=[common])
     get = param_sub.add_parser("get", parents=[common])
-    get.add_argument("name")
+    get.add_argument("name", type=options.param_name)
     pset = param_sub.add_parser("set", parents=[common])
-    pset.add_argument("name")
-    pset.add_argument("value", type=_param_set_value)
+    pset.add_argument("name", type=options.param_name)
+    pset.add_argument("value", type=options.param_set_value)
 
     record = sub.add_parser("record", parents=[common], help="record the ground link to a tlog")
     record.add_argument("file", type=Path)
-    record.add_argument("--duration-s", type=_positive, default=None, help="stop after this many wall seconds")
+    record.add_argument("--duration-s", type=options.positive, default=None, help="stop after this many wall seconds")
 
     station = sub.add_parser("station", parents=[common],
                              help="long-lived ground station: holds the link, serves the other commands")
@@ -363,6 +307,12 @@ def _dispatch(args: argparse.Namespace, station_link: GroundLink | None = None) 
         problem = None if args.factor is None else factor_problem(args.type, args.factor, gps=args.unit == "gps")
         if problem is not None:
             raise UsageError(f"fail inject --type {args.type}: --factor {problem}")
+    if args.command == "param" and args.param_command == "set":
+        try:  # judged by the FCS's own table (plumbing/param_specs.py) before anything is sent
+            check_set(args.name, args.value)
+        except ParamError as exc:
+            raise UsageError(f"param set {args.name} {args.value:g}: {exc}: the FCS would refuse it; nothing sent") \
+                from None
     if station_link is not None:
         station_link.wait_fcs(args.timeout)
         return _on_link(args, station_link, acm, setpoint)

@@ -55,8 +55,13 @@ def test_arm_mode_params_and_status(capsys: pytest.CaptureFixture[str], instance
         assert code == 0 and "CA_IMAX = 6: accepted" in out and fake.params["CA_IMAX"] == 6.0
         code, out, _ = run(capsys, "param", "list", "--instance", n)
         assert code == 0 and out.splitlines()[0].split() == ["CA_METHOD", "2"] and len(out.splitlines()) == 12
-        code, _, err = run(capsys, "param", "set", "SP_QUEUED", "3", "--instance", n)
-        assert code == 1 and "refused" in err
+        code, _, err = run(capsys, "param", "set", "SP_QUEUED", "3", "--instance", n)  # judged before sending
+        assert code == 2 and "SP_QUEUED: read-only: the FCS would refuse it; nothing sent" in err, err
+        code, _, err = run(capsys, "param", "set", "CA_IMAX", "101", "--instance", n)
+        assert code == 2 and "CA_IMAX: must be in [1, 100] (got 101)" in err, err
+        code, _, err = run(capsys, "param", "get", "A_NAME_OF_17_CHAR", "--instance", n)
+        assert code == 2 and "1..16 ASCII characters" in err, err
+        assert [m.param_id for m in fake.received if m.get_type() == "PARAM_SET"] == ["CA_IMAX"]  # the 6 alone
         fake.streaming = True
         code, out, _ = run(capsys, "status", "--once", "--instance", n)
         assert code == 0

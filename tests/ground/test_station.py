@@ -143,7 +143,7 @@ def test_commands_through_a_station_behave_as_one_shots(capsys: pytest.CaptureFi
         code, out, err = run(capsys, "param", "get", "CA_METHOD", "--instance", n)
         assert (code, out) == (0, "CA_METHOD = 2\n")
         code, out, err = run(capsys, "param", "set", "SP_QUEUED", "3", "--instance", n)
-        assert code == 1 and "refused" in err and out == ""
+        assert code == 2 and "SP_QUEUED: read-only" in err and out == ""
         code, out, err = run(capsys, "disarm", "--instance", n)
         assert code == 1 and fake.armed and "`vtol-gcs disarm --force` forces it" in err
         code, out, err = run(capsys, "status", "--once", "--instance", n)
