@@ -394,6 +394,18 @@ class Allocator(ABC):
         m = 2 * self._n
         return np.empty((5, m)), np.empty(m, dtype=bool), np.empty((3, m)), np.empty((2, 3))
 
+    def own_state_problem(self, vehicle: VehicleConfig) -> str | None:
+        """What a subclass broke of this class's state for ``vehicle`` (a plug-in's own attribute named like one
+        of ours, e.g. ``self._n``), or None: checked once by :func:`fcs.allocation.make_allocator` after a build."""
+        n = vehicle.n_thrusters
+        if not (isinstance(self._n, int) and self._n == n):
+            return f"_n is {self._n!r} where the vehicle has {n} thrusters"
+        for name in ("_u_min", "_u_max", "_step", "_u_cmd", "_lock", "_lock_command"):
+            value = getattr(self, name, None)
+            if not (isinstance(value, np.ndarray) and value.shape == (2 * n,)):
+                return f"{name} is not this class's {2 * n}-vector ({type(value).__name__})"
+        return None
+
     def _result_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """What the settle kernel fills: the command, ``tau_achieved`` and ``tau_linearised`` ``(2n + 6,)``, and the
         bound flags ``(2, 2n)`` (position, rate): new arrays each allocation, the result's own (:meth:`_settled`)."""
