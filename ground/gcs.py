@@ -53,7 +53,8 @@ from ground.acm import (
     VelocityEvent,
 )
 from ground.acm_file import factor_problem, load_acm, resolve_acm, velocity_from_polar
-from ground.acm_messages import effect_time_ms, pitch_target_message, position_target_message, velocity_target_message
+from ground.acm_messages import (as_float32, effect_time_ms, pitch_target_message, position_target_message,
+                                 velocity_target_message)
 from ground import gcs_options as options
 from ground.cli import (
     Parser,
@@ -159,7 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     pos.add_argument("--at-s", type=options.effect_time, default=0.0, help="effect time in FCS time (0 = at once)")
     vel = sp.add_parser("velocity", parents=[common])
     vel.add_argument("--v", type=options.finite, default=None, help="airspeed V, m/s (signed)")
-    vel.add_argument("--lambda-deg", type=options.flight_path_deg, default=None, help="flight-path angle, deg, in [-90, 90]")
+    vel.add_argument("--lambda-deg", type=options.flight_path_deg, default=None,
+                     help="flight-path angle, deg, in [-90, 90]")
     vel.add_argument("--vx", type=options.finite, default=None, help="inertial NED vx, m/s")
     vel.add_argument("--vz", type=options.finite, default=None, help="inertial NED vz, m/s (down positive)")
     vel.add_argument("--at-s", type=options.effect_time, default=0.0)
@@ -185,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="wrong: effectiveness factor in [0, 2]; slow: rate-limit factor in (0, 1] (required for both)")
         p.add_argument("--instance", dest="failure_instance", type=int, required=True,
                        help="1-based thruster number, 0 = all")
-        p.add_argument("--at-s", type=options.effect_time, default=0.0, help="effect time in simulation seconds (0 = now)")
+        p.add_argument("--at-s", type=options.effect_time, default=0.0,
+                       help="effect time in simulation seconds (0 = now)")
         p.add_argument("--fcs-only", action="store_true", help="declare/clear in the FCS only (param6 = 1)")
 
     param = sub.add_parser("param", parents=[common], help="parameters")
@@ -308,8 +311,9 @@ def _dispatch(args: argparse.Namespace, station_link: GroundLink | None = None) 
         if problem is not None:
             raise UsageError(f"fail inject --type {args.type}: --factor {problem}")
     if args.command == "param" and args.param_command == "set":
-        try:  # judged by the FCS's own table (plumbing/param_specs.py) before anything is sent
-            check_set(args.name, args.value)
+        try:  # judged by the FCS's own table (plumbing/param_specs.py) on the float32 it receives; the FCS may
+            # be another machine's, with plug-ins of its own: CA_METHOD's code is its to judge
+            check_set(args.name, as_float32(args.value), registered_methods=False)
         except ParamError as exc:
             raise UsageError(f"param set {args.name} {args.value:g}: {exc}: the FCS would refuse it; nothing sent") \
                 from None
@@ -330,7 +334,7 @@ def _say_hold_once(link: GroundLink) -> None:
     try:
         timeout = f"{link.param_read('FS_GCS_TIMEOUT_S', timeout_s=0.5, retries=1).value:g} s (FS_GCS_TIMEOUT_S)"
     except LinkError:  # the value unread (e.g. an unsigned command to a signed FCS): its name alone
-        timeout = "for its FS_GCS_TIMEOUT_S"
+        timeout = "FS_GCS_TIMEOUT_S (its value unread)"
     print(f"note: no vtol-gcs station for {link.address}: an FCS in real time holds position {timeout} "
           "after this command's last heartbeat; `vtol-gcs station` keeps the link", file=sys.stderr)
 
@@ -450,17 +454,19 @@ def _setpoint(link: GroundLink, args: argparse.Namespace, message: object, what:
     if rejected:
         print(f"error: setpoint {what} rejected by the FCS: {rejected}", file=sys.stderr)
         return EXIT_FAILED
-    if ms > 0 and args.at_s <= (now_s := link.fcs_time_s):  # past due when it arrived: the FCS takes it at once
+    hb = link.fcs_heartbeat
+    disarmed = hb is not None and not hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    if ms > 0 and args.at_s <= (now_s := link.fcs_time_s):  # past due when it arrived
+        when = "at the arm (only the last per channel and mode count then)" if disarmed else "at its next control step"
         print(f"setpoint {what}: t = {args.at_s:g} s is already past (FCS time {now_s:.2f} s): the FCS applies it "
-              f"at its next control step (SP_QUEUED = {queued}; its range is judged then)")
+              f"{when} (SP_QUEUED = {queued}; its range is judged then)")
     elif ms > 0:
         print(f"setpoint {what}: queued by the FCS for t = {args.at_s:g} s (SP_QUEUED = {queued}; its range is "
               "judged when it falls due)")
     elif applied:
         print(f"setpoint {what}: applied by the FCS")
     else:
-        hb = link.fcs_heartbeat
-        if hb is not None and not hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED:
+        if disarmed:
             print(f"setpoint {what}: held by the FCS until it is armed (SP_QUEUED = {queued}; only the last per "
                   "channel and the last mode count at arm)")
         else:

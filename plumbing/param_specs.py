@@ -80,10 +80,11 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
 PARAM_BY_NAME: dict[str, ParamSpec] = {spec.name: spec for spec in PARAM_SPECS}
 
 
-def checked_value(spec: ParamSpec, value: float) -> float:
+def checked_value(spec: ParamSpec, value: float, *, registered_methods: bool = True) -> float:
     """``value`` for ``spec`` as it would be stored: finite, an integer where one is needed, inside the range (a
     value that rounds to a bound in float32, as the wire carries it, is the bound), CA_METHOD a registered
-    allocator's code. Raises :class:`ParamError` with the reason."""
+    allocator's code (of this process's registry; not checked without ``registered_methods``). Raises
+    :class:`ParamError` with the reason."""
     v = float(value)
     if not math.isfinite(v):
         raise ParamError(f"{spec.name}: must be finite (got {value})")
@@ -96,13 +97,16 @@ def checked_value(spec: ParamSpec, value: float) -> float:
     hi = float(np.float32(spec.max_value))
     if not (min(lo, spec.min_value) <= v <= max(hi, spec.max_value)):
         raise ParamError(f"{spec.name}: must be in [{spec.min_value:g}, {spec.max_value:g}] (got {value:g})")
-    if spec.name == "CA_METHOD":
+    if spec.name == "CA_METHOD" and registered_methods:
         method_name(v)  # a registered allocator's code (plumbing.methods), not any integer of the range
     return min(max(v, spec.min_value), spec.max_value)
 
 
-def check_set(name: str, value: float, specs: dict[str, ParamSpec] = PARAM_BY_NAME) -> float:
-    """Validate a PARAM_SET of ``name`` to ``value``; the value that would be stored.
+def check_set(name: str, value: float, specs: dict[str, ParamSpec] = PARAM_BY_NAME, *,
+              registered_methods: bool = True) -> float:
+    """Validate a PARAM_SET of ``name`` to ``value`` (as the FCS receives it: a ground rounds it to float32 first);
+    the value that would be stored. ``registered_methods=False`` leaves CA_METHOD's code to the FCS (its
+    plug-ins may not be this process's).
 
     Raises
     ------
@@ -114,7 +118,7 @@ def check_set(name: str, value: float, specs: dict[str, ParamSpec] = PARAM_BY_NA
         raise ParamError(f"unknown parameter {name!r}")
     if spec.read_only:
         raise ParamError(f"{name}: read-only")
-    checked = checked_value(spec, value)
-    if name == "CA_METHOD":
+    checked = checked_value(spec, value, registered_methods=registered_methods)
+    if name == "CA_METHOD" and registered_methods:
         method_name(checked)  # a code inside the range that names no method is refused too
     return checked

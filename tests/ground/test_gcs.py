@@ -98,15 +98,22 @@ def test_setpoints(capsys: pytest.CaptureFixture[str], instance: int) -> None:
 
 def test_a_setpoint_timed_in_the_past_is_said_to_apply_at_once(capsys: pytest.CaptureFixture[str],
                                                                 instance: int) -> None:
-    """``--at-s`` behind the FCS's clock: the FCS takes it at its next step, and the command says so instead of
-    "queued for t = 1 s"."""
+    """``--at-s`` behind the FCS's clock: an armed FCS takes it at its next step, a disarmed one at the arm, and the
+    command says which instead of "queued for t = 1 s"."""
+    argv = ("setpoint", "position", "--h-m", "1010", "--at-s", "1", "--instance", str(instance))
     with FakeFcs(ground_port(instance)) as fake:
         fake._k = 6000  # the FCS's telemetry says t = 60 s
         fake.streaming = True
-        code, out, _ = run(capsys, "setpoint", "position", "--h-m", "1010", "--at-s", "1", "--instance", str(instance))
-    assert code == 0, out
-    assert "setpoint position h 1010 m: t = 1 s is already past (FCS time 60." in out, out
-    assert "the FCS applies it at its next control step" in out and "queued by the FCS" not in out, out
+        code, disarmed, _ = run(capsys, *argv)
+        fake.armed = True
+        fake.heartbeat()
+        code_armed, armed, _ = run(capsys, *argv)
+    assert code == code_armed == 0, (disarmed, armed)
+    for out in (disarmed, armed):
+        assert "setpoint position h 1010 m: t = 1 s is already past (FCS time 60." in out, out
+        assert "queued by the FCS" not in out, out
+    assert "the FCS applies it at the arm (only the last per channel and mode count then)" in disarmed, disarmed
+    assert "the FCS applies it at its next control step" in armed, armed
 
 
 def test_fail_inject_and_clear(capsys: pytest.CaptureFixture[str], instance: int) -> None:

@@ -367,5 +367,5 @@ def test_the_hold_note_names_the_parameter_once_when_its_value_cannot_be_read(
 
     _say_hold_once(Unreadable())  # type: ignore[arg-type]
     err = capsys.readouterr().err
-    assert "holds position for its FS_GCS_TIMEOUT_S after this command's last heartbeat" in err, err
+    assert "holds position FS_GCS_TIMEOUT_S (its value unread) after this command's last heartbeat" in err, err
     assert err.count("FS_GCS_TIMEOUT_S") == 1, err
