@@ -179,3 +179,11 @@ class TimedQueue(Generic[T]):
     def clear(self) -> None:
         """Drop everything waiting."""
         self._heap.clear()
+
+    def drop(self, predicate: Callable[[T], bool]) -> int:
+        """Drop the waiting items that satisfy ``predicate``; how many went (the others keep their order)."""
+        kept = [entry for entry in self._heap if not predicate(entry.item)]
+        dropped = len(self._heap) - len(kept)
+        heapq.heapify(kept)
+        self._heap = kept
+        return dropped

@@ -22,7 +22,7 @@ from fcs.step.detection import DetectionStage
 from fcs.step.output import Recorder, StepOutput, frozen
 from fcs.step.state_source import PlantState, SensorState, finite_values
 from fcs.setpoints import TimedQueue
-from fcs.step.guidance import TimedItem
+from fcs.step.guidance import PositionHold, TimedItem
 
 __all__ = ["Guards", "STALE_PERIODS"]
 
@@ -79,10 +79,9 @@ class Guards:
         if armed:
             ctx.outbox.text(Severity.NOTICE, "armed")
             return
-        # The flight is over: what it had queued (an ACM's timeline, its failures) is not the next flight's
-        # (docs/decisions/guidance.md GDN-5).
-        dropped = len(self._queue)
-        self._queue.clear()
+        # The flight is over: what the ground had queued for it (an ACM's timeline, its failures) is not the next
+        # flight's (docs/decisions/guidance.md GDN-5); the failsafe's own hold stays with its fault bit.
+        dropped = self._queue.drop(lambda item: not isinstance(item, PositionHold))
         ctx.outbox.text(Severity.NOTICE, "disarmed: thrust 0" + (
             f"; the flight's {dropped} queued setpoint(s)/mode(s)/failure(s) dropped" if dropped else ""))
 

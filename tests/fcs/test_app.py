@@ -24,6 +24,7 @@ from fcs.faults import Fault, actuator_fault
 from fcs.mavlink.commander import MAX_AWAITING_PLANT
 from plumbing.dialect import ParamValue
 from fcs.setpoints import ModeRequest, PitchSetpoint, PositionSetpoint, VelocitySetpoint
+from fcs.step.guidance import PositionHold
 from fcs.mavlink.telemetry import CommandAck, StatusText
 from sitl.config import load_vehicle as load_plant_vehicle
 from sitl.plant import Plant
@@ -344,10 +345,11 @@ def test_a_disarm_drops_the_flights_queue_so_a_re_arm_flies_nothing_of_it() -> N
     assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
     loop.run(0.5)
     assert len(loop.app.queue) == 2  # kept through the arm: the flight's timeline
+    hold = loop.app.queue.push(100.0, PositionHold("test"), own=True)  # the failsafe's own item: it stays
     assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0), plant_reachable=True)) == [0]
     while loop.app.armed:
         loop.step()
-    assert len(loop.app.queue) == 0
+    assert loop.app.queue.pop_due(math.inf) == [hold]
     assert "disarmed: thrust 0; the flight's 2 queued setpoint(s)/mode(s)/failure(s) dropped" in loop.texts
     assert acks(loop.app.command(cmd(MAV_CMD_COMPONENT_ARM_DISARM, 1.0), plant_reachable=True)) == [0]
     loop.run(0.2)

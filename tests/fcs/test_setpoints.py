@@ -144,3 +144,19 @@ def test_odometry_decoding_pairs_actuator_readings_by_time() -> None:
                               0, 0, 0, 0, 0, 0, [math.nan] * 21, [math.nan] * 21, 0, 0, 100)
     with pytest.raises(ValueError):
         decode_odometry(bad, None)
+
+
+def test_drop_removes_what_the_predicate_picks_and_keeps_the_release_order() -> None:
+    """Oracle: the kept items in (effect time, arrival) order, as pop_due releases them without the drop."""
+    import random
+
+    rng = random.Random(7)
+    queue: TimedQueue[int] = TimedQueue()
+    pushed = [(rng.choice([0.0, 1.0, 2.5, 2.5, 7.0]), k) for k in range(200)]
+    for t_s, k in pushed:
+        queue.push(t_s, k)
+    expected = [k for _, k in sorted(pushed, key=lambda p: (p[0], p[1])) if k % 3]
+    assert queue.drop(lambda k: k % 3 == 0) == 200 - len(expected)
+    assert len(queue) == len(expected)
+    assert [entry.item for entry in queue.pop_due(10.0)] == expected
+    assert queue.drop(lambda k: True) == 0
