@@ -397,9 +397,9 @@ class Allocator(ABC):
     def own_state_problem(self, vehicle: VehicleConfig) -> str | None:
         """What a subclass broke of this class's state for ``vehicle`` (a plug-in's own attribute named like one
         of ours, e.g. ``self._n``), or None: checked once by :func:`fcs.allocation.make_allocator` after a build."""
-        n = vehicle.n_thrusters
-        if not (isinstance(self._n, int) and self._n == n):
-            return f"_n is {self._n!r} where the vehicle has {n} thrusters"
+        n, own_n = vehicle.n_thrusters, getattr(self, "_n", None)  # None: a subclass that skipped our __init__
+        if not (isinstance(own_n, int) and own_n == n):
+            return f"_n is {own_n!r} where the vehicle has {n} thrusters"
         for name in ("_u_min", "_u_max", "_step", "_u_cmd", "_lock", "_lock_command"):
             value = getattr(self, name, None)
             if not (isinstance(value, np.ndarray) and value.shape == (2 * n,)):

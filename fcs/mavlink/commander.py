@@ -260,7 +260,7 @@ class Commander:
         own verdict later (:meth:`plant_verdict`), as MAVLink answers its long-running commands."""
         text = self._outbox.text
         if not plant_reachable:
-            text(Severity.WARNING, "INJECT_FAILURE: no plant on the simulation link yet")
+            text(Severity.WARNING, "INJECT_FAILURE refused for now: no plant on the simulation link yet")
             return MAV_RESULT_TEMPORARILY_REJECTED
         if len(self._awaiting_plant) >= MAX_AWAITING_PLANT:
             text(Severity.WARNING, f"INJECT_FAILURE refused: {len(self._awaiting_plant)} injections still wait "

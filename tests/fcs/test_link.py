@@ -241,7 +241,7 @@ def test_sys_status_on_request_says_whether_a_plant_is_heard_as_the_failure_prot
     refused = command(mavlink2.MAV_CMD_INJECT_FAILURE, *stuck)
     assert [m.result for m in refused if m.get_type() == "COMMAND_ACK"] == [mavlink2.MAV_RESULT_TEMPORARILY_REJECTED]
     text = "".join(m.text for m in refused if m.get_type() == "STATUSTEXT")  # 50-character chunks
-    assert text == "INJECT_FAILURE: no plant on the simulation link yet"
+    assert text == "INJECT_FAILURE refused for now: no plant on the simulation link yet"
     rig.plant.sendto(rig.state(0), rig.sim_address)
     assert _time(rig.answer()) == 0  # the plant is heard (and answered): its address is pinned
     assert status().onboard_control_sensors_health & motors
