@@ -70,12 +70,13 @@ def ranking_lines(tree: dict) -> list[str]:
     for m in tree["metrics"]:
         direction = "lower is better" if m["lower_is_better"] else "higher is better"
         per = tree["results"][m["name"]]
-        ranks = {r["allocator"]: r["rank"] for r in tree["ranking"]["per_metric"][m["name"]]}
+        ranked = any(per[a]["median"] is not None for a in tree["allocators"])  # else no place means anything
+        ranks = {r["allocator"]: _g(r["rank"]) if ranked else "-" for r in tree["ranking"]["per_metric"][m["name"]]}
         lines += [f"### {m['name']}{_unit(m)} ({direction}; `{m['column']}`)", "",
                   f"| allocator | rank | median | vs {reference}: paired median difference [95 % CI] | pairs "
                   f"(missing) | p | Holm 5 % |", "|---|---|---|---|---|---|---|"]
         for allocator in tree["allocators"]:
-            lines.append(_row(allocator, _g(ranks[allocator]), per[allocator], allocator == reference, m["scale"]))
+            lines.append(_row(allocator, ranks[allocator], per[allocator], allocator == reference, m["scale"]))
         if len(tree["acms"]) > 1:  # the same figures per ACM
             for acm in tree["acms"]:
                 lines += [_row(f"{allocator} on {acm}", "", per[allocator]["per_acm"][acm], allocator == reference,
@@ -138,6 +139,6 @@ def failure_lines(frame: "pandas.DataFrame") -> list[str]:
             flown = rows["status"].isin(FLOWN).any()
             everyone.append(f"{acm} / seed {seed} / {failure}" + ("" if flown else " (nothing flew)"))
     if everyone:
-        lines += [f"Failed by every allocator, so a problem of the draw or the ACM (its tolerances, its file), not of "
-                  f"an allocator: " + "; ".join(everyone) + ".", ""]
+        lines += ["Failed by every allocator, so a problem of the draw or the ACM (its tolerances, its file), not of "
+                  "an allocator: " + "; ".join(everyone) + ".", ""]
     return lines

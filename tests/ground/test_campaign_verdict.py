@@ -343,7 +343,7 @@ def test_a_campaign_where_no_run_flew_ranks_nobody_in_the_report() -> None:
     failed = frame.assign(status="failed", **{COLUMN: math.nan, ITER: math.nan})
     text = "\n".join(ranking_lines(compute(failed)))
     assert "Overall: no ranking: no allocator has a value in any metric (no run flew to its end)." in text, text
-    assert "Overall (mean rank" not in text
+    assert "Overall (mean rank" not in text and "| ca1 | - | - | reference |" in text and "| 1.5 |" not in text, text
     one = failed.copy()
     one.loc[one["allocator"] == "pinv", ["status", COLUMN, ITER]] = ["ok", 0.1, 4]
     text = "\n".join(ranking_lines(compute(one)))
