@@ -66,8 +66,9 @@ def make_allocator(name: str, vehicle: VehicleConfig, fcs_settings: FcsConfig) -
         raise AllocatorError(f"{where}: build failed: the factory returned {type(allocator).__name__}, "
                              "not an fcs.allocation.Allocator")
     if (problem := allocator.own_state_problem(vehicle)) is not None:
-        raise AllocatorError(f"{where}: build failed: the allocator overwrote fcs.allocation.Allocator's own state "
-                             f"({problem}): give a plug-in's attributes names of its own (docs/allocators.md)")
+        raise AllocatorError(f"{where}: build failed: fcs.allocation.Allocator's own state is not as its __init__ "
+                             f"left it ({problem}): call super().__init__ and give a plug-in's attributes names of "
+                             f"its own (docs/allocators.md)")
     allocator.method = name
     if allocator.solver_space != "none":
         warm_up()

@@ -79,6 +79,11 @@ class OwnStep(Escapes):
         self._step = 0.1  # a scalar step size of its own
 
 
+class NoInit(Escapes):
+    def __init__(self, vehicle, fcs_settings):
+        self.gain = 1.0  # Allocator.__init__ never called
+
+
 def no_licence(vehicle, fcs_settings):
     raise RuntimeError("no licence for this vehicle")
 
@@ -87,7 +92,8 @@ def not_an_allocator(vehicle, fcs_settings):
     return object()
 '''
 TEST_PLUGINS = {"t_nan": "NanAt", "t_raises": "RaisesAt", "t_escapes": "Escapes", "t_no_licence": "no_licence",
-                "t_not_allocator": "not_an_allocator", "t_missing": None, "t_own_n": "OwnN", "t_own_step": "OwnStep"}
+                "t_not_allocator": "not_an_allocator", "t_missing": None, "t_own_n": "OwnN", "t_own_step": "OwnStep",
+                "t_no_init": "NoInit"}
 
 
 @pytest.fixture()
@@ -127,12 +133,15 @@ def test_make_allocator_builds_every_built_in_from_its_entry_point(paper) -> Non
                      "RuntimeError: no licence for this vehicle"),
     ("t_not_allocator", "allocator t_not_allocator (test-plugins 9.9, registry_test_plugins:not_an_allocator): "
                         "build failed: the factory returned object, not an fcs.allocation.Allocator"),
-    ("t_own_n", "allocator t_own_n (test-plugins 9.9, registry_test_plugins:OwnN): build failed: the allocator "
-                "overwrote fcs.allocation.Allocator's own state (_n is 0 where the vehicle has 2 thrusters): give a "
-                "plug-in's attributes names of its own (docs/allocators.md)"),
-    ("t_own_step", "allocator t_own_step (test-plugins 9.9, registry_test_plugins:OwnStep): build failed: the "
-                   "allocator overwrote fcs.allocation.Allocator's own state (_step is not this class's 4-vector "
-                   "(float))"),
+    ("t_own_n", "allocator t_own_n (test-plugins 9.9, registry_test_plugins:OwnN): build failed: "
+                "fcs.allocation.Allocator's own state is not as its __init__ left it (_n is 0 where the vehicle has 2 "
+                "thrusters): call super().__init__ and give a plug-in's attributes names of its own"),
+    ("t_own_step", "allocator t_own_step (test-plugins 9.9, registry_test_plugins:OwnStep): build failed: "
+                   "fcs.allocation.Allocator's own state is not as its __init__ left it (_step is not this class's "
+                   "4-vector (float))"),
+    ("t_no_init", "allocator t_no_init (test-plugins 9.9, registry_test_plugins:NoInit): build failed: "
+                  "fcs.allocation.Allocator's own state is not as its __init__ left it (_n is None where the vehicle "
+                  "has 2 thrusters)"),
     ("nope", "unknown allocation method 'nope' (expected one of pinv, ca1, ca2, ca3"),
 ])
 def test_an_allocator_that_cannot_be_built_is_one_line_naming_its_distribution(registry, paper, name: str,
