@@ -34,7 +34,6 @@ half-built. A truth override's shapes and vehicle name are checked against a veh
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,7 +41,7 @@ import numpy as np
 
 from plumbing.arrays import readonly
 from plumbing.control_period import STEPS_PER_S
-from plumbing.tables import ConfigError, toml_float
+from plumbing.tables import ConfigError, read_toml, toml_float
 from plumbing.vehicle import VehicleFile
 
 __all__ = [
@@ -93,15 +92,7 @@ class TruthOverride:
 
 
 def _read_toml(path: Path) -> dict[str, object]:
-    try:
-        with path.open("rb") as handle:
-            return tomllib.load(handle)
-    except OSError as error:
-        raise PlantConfigError(path, "", f"cannot read: {error.strerror or error}") from error
-    except UnicodeDecodeError as error:  # TOML is UTF-8 text (tomllib raises this one before parsing)
-        raise PlantConfigError(path, "", f"not UTF-8 text: {error}") from error
-    except ValueError as error:  # TOMLDecodeError, or a value tomllib cannot convert (an integer of > 4 300 digits)
-        raise PlantConfigError(path, "", f"not valid TOML: {error}") from error
+    return read_toml(path, PlantConfigError)
 
 
 def _check_keys(path: Path, where: str, table: dict[str, object], allowed: tuple[str, ...],

@@ -164,13 +164,15 @@ class Table:
             raise AssertionError(f"{self.path}: {self.key(unknown[0])} allowed but never read")
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
+def read_toml(path: str | Path, error: type[ConfigError] = ConfigError) -> dict[str, Any]:
+    """The TOML document of ``path``; ``error`` (a :class:`ConfigError` class) naming the file when it cannot be
+    read, is not UTF-8 text or is not TOML."""
     try:
         with open(path, "rb") as stream:
             return tomllib.load(stream)
     except OSError as exc:
-        raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from exc
+        raise error(path, "", f"cannot read file ({exc.strerror or exc})") from exc
     except UnicodeDecodeError as exc:  # TOML is UTF-8 text (tomllib raises this one before parsing)
-        raise ConfigError(path, "", f"not UTF-8 text ({exc})") from exc
+        raise error(path, "", f"not UTF-8 text ({exc})") from exc
     except ValueError as exc:  # TOMLDecodeError, or a value tomllib cannot convert (an integer of > 4 300 digits)
-        raise ConfigError(path, "", f"invalid TOML ({exc})") from exc
+        raise error(path, "", f"invalid TOML ({exc})") from exc

@@ -236,7 +236,7 @@ _BAD_PLANT_FILES = [
      "truth.position_x_m: has 3 values but vehicle 'paper' has 2 thrusters"),
     ("--truth", '[truth]\nvehicle = "six_fan"\n', "truth.vehicle: is 'six_fan' but the vehicle file"),
     ("--truth", "[truth]\nmass = 1.0\n", "truth.mass: unknown key"),
-    ("--truth", "[truth\nmass_kg = 1.0\n", "not valid TOML"),
+    ("--truth", "[truth\nmass_kg = 1.0\n", "invalid TOML"),
     ("--truth", b"[truth]\n# caf\xe9\nmass_kg = 1.0\n", "not UTF-8 text"),
     ("--truth", "[truth]\nmass_kg = 1" + "0" * 400 + "\n", "truth.mass_kg: must be finite"),
     ("--sensors", "[sensors]\nseed = 1\n", ": accelerometer: missing"),

@@ -81,11 +81,11 @@ def test_an_unreadable_truth_or_sensor_file_is_named_without_a_placeholder(tmp_p
 
     with pytest.raises(PlantConfigError) as refused:
         _read_toml(tmp_path / "missing.toml")
-    assert str(refused.value) == f"{tmp_path / 'missing.toml'}: cannot read: No such file or directory"
+    assert str(refused.value) == f"{tmp_path / 'missing.toml'}: cannot read file (No such file or directory)"
     (tmp_path / "bad.toml").write_text("x =\n")
     with pytest.raises(PlantConfigError) as refused:
         _read_toml(tmp_path / "bad.toml")
-    assert str(refused.value).startswith(f"{tmp_path / 'bad.toml'}: not valid TOML: ")
+    assert str(refused.value).startswith(f"{tmp_path / 'bad.toml'}: invalid TOML (")
 
 
 def test_defaults() -> None:
