@@ -41,7 +41,8 @@ class Guards:
     recorder
         Builds the records.
     queue
-        The timed items waiting for their effect time (shared with guidance and the commander): a disarm empties it.
+        The timed items waiting for their effect time (shared with guidance and the commander): a disarm drops
+        what the ground queued in it.
     """
 
     def __init__(self, context: StepContext, detection: DetectionStage, recorder: Recorder,
