@@ -193,3 +193,42 @@ def test_nothing_points_at_the_design_file_a_clone_does_not_have() -> None:
     left = [f"{p.relative_to(ROOT)}:{p.read_text().count(chr(10), 0, m.start()) + 1}"
             for p in citing_files() + [ROOT / "pyproject.toml"] for m in mention.finditer(p.read_text())]
     assert not left
+
+
+def _module_tree() -> tuple[set[str], set[str]]:
+    """docs/architecture.md's module tree (§1, its first code block): the modules it names (``pkg/mod.py``) and the
+    packages it describes as a whole (a ``dir/`` line with a description, e.g. ``control/``)."""
+    lines = (ROOT / "docs" / "architecture.md").read_text().split("\n")
+    start = next(i for i, line in enumerate(lines) if line.startswith("plumbing/")) - 1
+    end = lines.index("```", start + 1)
+    named: set[str] = set()
+    whole: set[str] = set()
+    stack: list[str] = []
+    for line in lines[start + 1:end]:
+        indent = len(line) - len(line.lstrip())
+        words = line.split()
+        if not words or indent >= 20:  # a description's continuation line
+            continue
+        level = indent // 2
+        if re.fullmatch(r"[a-z_]+/", words[0]):
+            stack = stack[:level] + [words[0][:-1]]
+            if len(words) > 1 and level > 0:
+                whole.add("/".join(stack))
+            continue
+        for word in words:
+            if not word.endswith(".py"):
+                break
+            named.add("/".join(stack[:level] + [word]))
+    return named, whole
+
+
+def test_the_module_tree_names_every_module_and_only_modules_that_exist() -> None:
+    """Every module of plumbing/, fcs/, sitl/ and ground/ is in docs/architecture.md's tree (or in a package the
+    tree describes as a whole), and every module the tree names exists."""
+    named, whole = _module_tree()
+    modules = {str(p.relative_to(ROOT)) for package in ("plumbing", "fcs", "sitl", "ground")
+               for p in (ROOT / package).rglob("*.py") if "__pycache__" not in p.parts}
+    assert not sorted(named - modules), "named in the tree, not in the code"
+    unnamed = {m for m in modules - named
+               if not m.endswith("/__init__.py") and not any(m.startswith(f"{w}/") for w in whole)}
+    assert not sorted(unnamed), "in the code, not in docs/architecture.md's tree"
