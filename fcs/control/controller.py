@@ -7,13 +7,16 @@ produces at that state is exactly what the new mode produces:
 
 - position -> velocity: V and lambda stand at the position loops' demand (clamped into Table 2, with a
   note; lambda = 0 below 0.05 m/s, where a hover's demand points anywhere).
-- velocity -> position: x_r, h_r := the measured x, h (no ramp), and the integral terms I_x, I_h take the
-  velocity-mode demand (vx, -vz), since with zero error and no ramp the PI output is the integral term.
+- velocity -> position: x_r, h_r := the measured x, h (no ramp), the integral terms I_x, I_h := 0 and the
+  transfer terms T_x, T_h := the velocity-mode demand (vx, -vz), which with zero error and no ramp is what the
+  loops then produce; the transfer terms decay at each loop's proportional gain, T <- T exp(-k_p dt), so the
+  carried-over velocity fades in a few seconds (docs/decisions/guidance.md GDN-6; it sat in the integrators before,
+  where k_xi = 0.005 /s^2 held a cruise speed for minutes).
 
 The pitch reference (and any pitch ramp in progress) is common to both modes and survives a switch.
 At a steady state (no ramp running) the switch changes tau_c by floating-point rounding only.
 
-The controller's memory is its mode and one flat float array (time, ramps, integral terms: the layout of
+The controller's memory is its mode and one flat float array (time, ramps, integral and transfer terms: the layout of
 :mod:`fcs.control.kernels`), which the control step's kernel moves on in place; the rare events (reset, commands,
 mode switches, the hold) read it as a :class:`_Memory` of :class:`~fcs.control.shaping.Ramp` and store a new one.
 Either way it changes only at the end of a call, after every check, so a call that raises
@@ -40,12 +43,14 @@ from fcs.control.kernels import (
     FLIGHT_PATH_RAMP,
     H_INTEGRAL,
     H_RAMP,
+    H_TRANSFER,
     MEMORY_SIZE,
     OUT_SIZE,
     THETA_RAMP,
     TIME,
     X_INTEGRAL,
     X_RAMP,
+    X_TRANSFER,
     inertial_velocity_ned,
 )
 from fcs.control.ndi import I_THETA, I_X, I_Z, STATE_SIZE, NdiInnerLoop, check_state, state_values
@@ -138,6 +143,8 @@ class _Memory(NamedTuple):
     flight_path: Ramp
     x_integral_m_per_s: float
     h_integral_m_per_s: float
+    x_transfer_m_per_s: float = 0.0  # the velocity demand a switch to POSITION carried over, decaying (GDN-6)
+    h_transfer_m_per_s: float = 0.0  # the same for the climb rate (h_dot, up)
 
 
 class _Demand(NamedTuple):
@@ -164,6 +171,8 @@ def _packed(memory: _Memory) -> np.ndarray:
         flat[index:index + 3] = (ramp.value, ramp.target, ramp.rate_per_s)
     flat[X_INTEGRAL] = memory.x_integral_m_per_s
     flat[H_INTEGRAL] = memory.h_integral_m_per_s
+    flat[X_TRANSFER] = memory.x_transfer_m_per_s
+    flat[H_TRANSFER] = memory.h_transfer_m_per_s
     return flat
 
 
@@ -173,7 +182,8 @@ def _unpacked(mode: ControlMode, flat: np.ndarray) -> _Memory:
     ramps = {name: Ramp(value=values[index], target=values[index + 1], rate_per_s=values[index + 2])
              for name, index in _RAMPS}
     return _Memory(mode=mode, time_s=values[TIME], x_integral_m_per_s=values[X_INTEGRAL],
-                   h_integral_m_per_s=values[H_INTEGRAL], **ramps)
+                   h_integral_m_per_s=values[H_INTEGRAL], x_transfer_m_per_s=values[X_TRANSFER],
+                   h_transfer_m_per_s=values[H_TRANSFER], **ramps)
 
 
 def _params(inner: NdiInnerLoop, outer: OuterGains, limits: PilotLimits) -> np.ndarray:
@@ -374,6 +384,8 @@ class FlightController:
             h=Ramp.hold(h_m, limits.climb_rate_max_m_per_s),
             x_integral_m_per_s=0.0,
             h_integral_m_per_s=memory.h_integral_m_per_s if memory.mode == ControlMode.POSITION else 0.0,
+            x_transfer_m_per_s=0.0,
+            h_transfer_m_per_s=0.0,
         ))
         return notes
 
@@ -395,8 +407,12 @@ class FlightController:
                 mode=new_mode,
                 x=Ramp.hold(float(x[I_X]), limits.x_rate_limit_m_per_s),
                 h=Ramp.hold(h_m, limits.climb_rate_max_m_per_s),
-                x_integral_m_per_s=demand.vx_m_per_s,
-                h_integral_m_per_s=-demand.vz_m_per_s,
+                # Bumpless (FCS-2) through terms that decay at the loops' own pace, not through the integrators,
+                # which would hold a cruise speed for minutes at k_xi = 0.005 /s^2 (GDN-6).
+                x_integral_m_per_s=0.0,
+                h_integral_m_per_s=0.0,
+                x_transfer_m_per_s=demand.vx_m_per_s,
+                h_transfer_m_per_s=-demand.vz_m_per_s,
             )
         _LOG.info("mode %s -> %s", memory.mode.name, new_mode.name)
         for note in notes:

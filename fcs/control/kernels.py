@@ -13,8 +13,9 @@ in this file because numba's disk cache notices a change only in the file of the
 in the order written, so the compiled and the interpreted paths compute the same IEEE operations.
 
 Layouts (the indices below): the memory ``mem`` (:data:`MEMORY_SIZE`: time, five ramps as value / target / rate,
-the two integral terms), the constants ``params`` (:data:`PARAMS_SIZE`: gains, model, the demand's clips) and the
-output ``out`` (:data:`OUT_SIZE`: tau_c, y_ref, y_ref_dot, then the :class:`~fcs.control.ControlOutput` scalars).
+the two integral terms, the two transfer terms), the constants ``params`` (:data:`PARAMS_SIZE`: gains, model, the
+demand's clips) and the output ``out`` (:data:`OUT_SIZE`: tau_c, y_ref, y_ref_dot, then the
+:class:`~fcs.control.ControlOutput` scalars).
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ __all__ = [
     "warm_up",
 ]
 
-# the memory: time, then each ramp as (value, target, rate), then the integral terms I_x, I_h (velocity units)
+# the memory: time, then each ramp as (value, target, rate), then the integral terms I_x, I_h and the transfer terms
+# T_x, T_h of a switch to position mode (velocity units; docs/decisions/guidance.md GDN-6)
 TIME = 0
 X_RAMP = 1
 H_RAMP = 4
@@ -58,7 +60,9 @@ AIRSPEED_RAMP = 10
 FLIGHT_PATH_RAMP = 13
 X_INTEGRAL = 16
 H_INTEGRAL = 17
-MEMORY_SIZE = 18
+X_TRANSFER = 18
+H_TRANSFER = 19
+MEMORY_SIZE = 20
 
 # the constants: NDI gains, outer gains, the onboard model, the demand's Table 2 clips
 K_U, K_W, K_Q, K_HP, K_HI, K_THP, K_XP, K_XI = range(8)
@@ -184,16 +188,21 @@ def demand_values(position, mem, params, x_m, z_m):  # type: ignore[no-untyped-d
     """The mode's inertial velocity demand at the position ``x_m``, ``z_m``:
     ``(vx, vz, vx_rate, vz_rate, I_x rate, I_h rate)``.
 
-    Position mode: the PI loops, the vertical speed demand clipped into ``[-descent max, climb max]`` and vx into
-    ``[airspeed min, airspeed max]``, each integrator's rate 0 while its demand is clipped (anti-windup); the rates of
-    the demand are 0 (constant ramp rates). Velocity mode: the shaped airspeed and flight path, no integration."""
+    Position mode: the PI loops plus the transfer terms of a switch (GDN-6; added only while not 0), the vertical
+    speed demand clipped into ``[-descent max, climb max]`` and vx into ``[airspeed min, airspeed max]``, each
+    integrator's rate 0 while its demand is clipped (anti-windup); the rates of the demand are 0 (constant ramp
+    rates). Velocity mode: the shaped airspeed and flight path, no integration."""
     if position:
         vx, vz, x_i_rate, h_i_rate = position_loop_values(
             params[K_XP], params[K_XI], params[K_HP], params[K_HI],
             mem[X_RAMP], ramp_rate_now(mem[X_RAMP], mem[X_RAMP + 1], mem[X_RAMP + 2]),
             mem[H_RAMP], ramp_rate_now(mem[H_RAMP], mem[H_RAMP + 1], mem[H_RAMP + 2]),
             mem[X_INTEGRAL], mem[H_INTEGRAL], x_m, z_m)
+        if mem[X_TRANSFER] != 0.0:
+            vx = vx + mem[X_TRANSFER]
         h_dot = -vz
+        if mem[H_TRANSFER] != 0.0:
+            h_dot = h_dot + mem[H_TRANSFER]
         h_dot_clipped = min(max(h_dot, -params[DESCENT_MAX]), params[CLIMB_MAX])
         vx_clipped = min(max(vx, params[AIRSPEED_MIN]), params[AIRSPEED_MAX])
         if vx_clipped != vx:
@@ -227,8 +236,9 @@ def update_kernel(x, position, hold, dt, mem, params, out):  # type: ignore[no-u
 
     Returns False, changing nothing, when an entry of ``x`` is not finite. Otherwise writes ``out`` from the
     references as they are now (position mode: x_ref, h_ref are the ramps'; velocity mode: the measured x, h), then
-    moves ``mem`` on by ``dt``: in position mode the integral terms by forward Euler (unless ``hold``) and the x and
-    h ramps, in velocity mode the airspeed and flight-path ramps; the pitch ramp and the time in both."""
+    moves ``mem`` on by ``dt``: in position mode the integral terms by forward Euler (unless ``hold``), the transfer
+    terms decayed at their loop's proportional gain (``T <- T exp(-k_p dt)``) and the x and h ramps, in velocity
+    mode the airspeed and flight-path ramps; the pitch ramp and the time in both."""
     for i in range(6):
         if not math.isfinite(x[i]):
             return False
@@ -269,6 +279,10 @@ def update_kernel(x, position, hold, dt, mem, params, out):  # type: ignore[no-u
         if not hold:
             mem[X_INTEGRAL] += x_i_rate * dt
             mem[H_INTEGRAL] += h_i_rate * dt
+        if mem[X_TRANSFER] != 0.0:
+            mem[X_TRANSFER] *= math.exp(-params[K_XP] * dt)
+        if mem[H_TRANSFER] != 0.0:
+            mem[H_TRANSFER] *= math.exp(-params[K_HP] * dt)
         _advance(mem, X_RAMP, dt)
         _advance(mem, H_RAMP, dt)
     else:

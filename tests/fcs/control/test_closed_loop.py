@@ -271,6 +271,29 @@ def test_bumpless_switch_velocity_to_position_in_cruise(
     assert abs(float(plant.x[4]) - x_switch) < 10.0
 
 
+@pytest.mark.parametrize("plant_mass_kg", [1.0, 1.2])
+def test_a_position_command_after_a_cruise_is_met_within_seconds(
+    vehicle: VehicleConfig, fcs_settings: FcsConfig, plant_mass_kg: float
+) -> None:
+    """GDN-6: cruise at 3 m/s, then a position command 5 m ahead at 1 m/s (the switch it makes is bumpless). The
+    velocity carried over decays at the x loop's own gain instead of sitting in the x integrator (k_xi = 0.005
+    /s^2: ~200 s), so the vehicle stops at the target: within 0.5 m and 0.1 m/s 15 s after the command (it stood
+    ~2.5 m past it for minutes before), overshooting it by less than 2 m on the way."""
+    plant = hover_plant(vehicle, mass_kg=plant_mass_kg)
+    fc = FlightController(vehicle, fcs_settings)
+    fc.reset(plant.x, 0.0)
+    log = Log()
+    fly(fc, plant, 10.0, {0: lambda fc, x: fc.command_velocity(vx_m_per_s=3.0, vz_m_per_s=0.0, state=x)}, log)
+    target_m = float(plant.x[4]) + 5.0
+    start = len(log.x)
+    fly(fc, plant, 15.0, {0: lambda fc, x: fc.command_position(x_m=target_m, x_rate_m_per_s=1.0, state=x)}, log)
+    after = np.array(log.x[start:])
+    assert fc.mode == ControlMode.POSITION
+    assert np.max(after[:, 4]) - target_m < 2.0, np.max(after[:, 4]) - target_m
+    assert abs(float(plant.x[4]) - target_m) < 0.5, float(plant.x[4]) - target_m
+    assert abs(plant.velocity_ned[0]) < 0.1
+
+
 def test_switch_during_a_ramp_jumps_only_by_the_lost_feedforward(
     vehicle: VehicleConfig, fcs_settings: FcsConfig
 ) -> None:

@@ -72,6 +72,7 @@ class Clips:
     h_dot: int = 0
     held: int = 0
     velocity_mode: int = 0
+    transfer: int = 0  # position-mode steps with a switch's transfer term still decaying
 
 
 def oracle(fc: FlightController, limits, state: np.ndarray, dt: float, hold: bool,  # type: ignore[no-untyped-def]
@@ -84,8 +85,9 @@ def oracle(fc: FlightController, limits, state: np.ndarray, dt: float, hold: boo
     if memory.mode == ControlMode.POSITION:
         e_x = memory.x.value - x_m
         e_h = memory.h.value - (-z_m)
-        vx = _rate_now(memory.x) + gains["OUT_K_XP"] * e_x + memory.x_integral_m_per_s
-        h_dot = _rate_now(memory.h) + gains["OUT_K_HP"] * e_h + memory.h_integral_m_per_s
+        # the PI loops, then the transfer terms a switch to position mode left (GDN-6)
+        vx = _rate_now(memory.x) + gains["OUT_K_XP"] * e_x + memory.x_integral_m_per_s + memory.x_transfer_m_per_s
+        h_dot = _rate_now(memory.h) + gains["OUT_K_HP"] * e_h + memory.h_integral_m_per_s + memory.h_transfer_m_per_s
         h_dot_clipped = min(max(h_dot, -limits.descent_rate_max_m_per_s), limits.climb_rate_max_m_per_s)
         vx_clipped = min(max(vx, limits.airspeed_min_m_per_s), limits.airspeed_max_m_per_s)
         clips.vx += vx_clipped != vx
@@ -124,6 +126,11 @@ def oracle(fc: FlightController, limits, state: np.ndarray, dt: float, hold: boo
         x_integral += x_i_rate * dt
         h_integral += h_i_rate * dt
     clips.held += position and hold
+    x_transfer, h_transfer = memory.x_transfer_m_per_s, memory.h_transfer_m_per_s
+    if position:  # each decays at its loop's proportional gain
+        x_transfer *= math.exp(-gains["OUT_K_XP"] * dt)
+        h_transfer *= math.exp(-gains["OUT_K_HP"] * dt)
+    clips.transfer += position and x_transfer != 0.0
     next_memory = memory._replace(
         time_s=memory.time_s + dt,
         x=_advanced(memory.x, dt) if position else memory.x,
@@ -133,6 +140,8 @@ def oracle(fc: FlightController, limits, state: np.ndarray, dt: float, hold: boo
         flight_path=memory.flight_path if position else _advanced(memory.flight_path, dt),
         x_integral_m_per_s=x_integral,
         h_integral_m_per_s=h_integral,
+        x_transfer_m_per_s=x_transfer,
+        h_transfer_m_per_s=h_transfer,
     )
     return expected, next_memory
 
@@ -197,7 +206,8 @@ def _compare(out: ControlOutput, expected: dict[str, float], step: int) -> float
 def _memory_error(got, want) -> float:  # type: ignore[no-untyped-def]
     assert got.mode == want.mode
     pairs = [(got.time_s, want.time_s), (got.x_integral_m_per_s, want.x_integral_m_per_s),
-             (got.h_integral_m_per_s, want.h_integral_m_per_s)]
+             (got.h_integral_m_per_s, want.h_integral_m_per_s), (got.x_transfer_m_per_s, want.x_transfer_m_per_s),
+             (got.h_transfer_m_per_s, want.h_transfer_m_per_s)]
     for name in ("x", "h", "theta", "airspeed", "flight_path"):
         a, b = getattr(got, name), getattr(want, name)
         pairs += [(a.value, b.value), (a.target, b.target), (a.rate_per_s, b.rate_per_s)]
@@ -237,6 +247,7 @@ def test_update_matches_the_python_oracle_in_a_saturating_closed_loop(
     _, clips = _fly(vehicle, fcs_settings, seed=22, steps=6000)
     # every branch flown: both clips of the demand, held integrators, velocity mode
     assert clips.vx >= 20 and clips.h_dot >= 20 and clips.held >= 20 and clips.velocity_mode >= 200, clips
+    assert clips.transfer >= 200, clips
 
 
 def test_compiled_and_interpreted_agree(vehicle: VehicleConfig, fcs_settings: FcsConfig,
