@@ -524,17 +524,26 @@ def _fail(link: GroundLink, args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _param_text(name: str, value: float) -> str:
+    """A parameter's value as printed: an integer in full (a plug-in's CA_METHOD code has 7 digits, which ``:g``
+    rounds), anything else as ``:g``; CA_METHOD with the allocator it names."""
+    text = str(int(value)) if value.is_integer() and abs(value) < 2 ** 53 else f"{value:g}"
+    if name == "CA_METHOD":
+        text += f" ({METHOD_BY_CODE.get(int(value), 'no registered allocator here')})" if value.is_integer() else ""
+    return text
+
+
 def _param(link: GroundLink, args: argparse.Namespace) -> int:
     if args.param_command == "list":
         for value in link.param_list():
-            print(f"{value.name:<16} {value.value:g}")
+            print(f"{value.name:<16} {_param_text(value.name, value.value)}")
         return EXIT_OK
     if args.param_command == "get":
         value = link.param_read(args.name)
-        print(f"{value.name} = {value.value:g}")
+        print(f"{value.name} = {_param_text(value.name, value.value)}")
         return EXIT_OK
     value = link.param_set(args.name, args.value)
-    print(f"{value.name} = {value.value:g}: accepted")
+    print(f"{value.name} = {_param_text(value.name, value.value)}: accepted")
     return EXIT_OK
 
 

@@ -58,8 +58,8 @@ def _tracking(channel: str, stat: str) -> Metric:
                   CHANNEL_SCALE[channel])
 
 
-#: The known metrics by name. ``attainable.missed_steps`` is not among them yet (it needs the open-allocation
-#: issue's summary field).
+#: The known metrics by name. ``summary.attainable.missed_steps`` is not among them: named in ``[report] metrics``
+#: it is read as any other ``summary.*`` column.
 METRICS: dict[str, Metric] = {m.name: m for m in (
     *(_tracking(c, s) for c in CHANNELS for s in ("rms", "peak")),
     Metric("moment_error_saturated", "summary.moment_priority.max_error_saturated_nm", True, "N m"),

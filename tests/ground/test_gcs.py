@@ -50,11 +50,11 @@ def test_arm_mode_params_and_status(capsys: pytest.CaptureFixture[str], instance
         code, out, _ = run(capsys, "--instance", n, "mode", "velocity")
         assert code == 0 and fake.mode == 1
         code, out, _ = run(capsys, "param", "get", "CA_METHOD", "--instance", n)
-        assert code == 0 and out.strip() == "CA_METHOD = 2"
+        assert code == 0 and out.strip() == "CA_METHOD = 2 (ca2)"
         code, out, _ = run(capsys, "param", "set", "CA_IMAX", "6", "--instance", n)
         assert code == 0 and "CA_IMAX = 6: accepted" in out and fake.params["CA_IMAX"] == 6.0
         code, out, _ = run(capsys, "param", "list", "--instance", n)
-        assert code == 0 and out.splitlines()[0].split() == ["CA_METHOD", "2"] and len(out.splitlines()) == 12
+        assert code == 0 and out.splitlines()[0].split() == ["CA_METHOD", "2", "(ca2)"] and len(out.splitlines()) == 12
         code, _, err = run(capsys, "param", "set", "SP_QUEUED", "3", "--instance", n)  # judged before sending
         assert code == 2 and "SP_QUEUED: read-only: the FCS would refuse it; nothing sent" in err, err
         code, _, err = run(capsys, "param", "set", "CA_IMAX", "101", "--instance", n)
@@ -162,3 +162,15 @@ def test_record(capsys: pytest.CaptureFixture[str], instance: int, tmp_path: Pat
     conn.close()
     assert beats >= 2
     assert wait_for(lambda: any(m.get_type() == "HEARTBEAT" for m in fake.received), 0.1)
+
+
+def test_a_parameter_is_printed_whole_and_ca_method_with_its_allocator() -> None:
+    """A plug-in's 7-digit CA_METHOD code in full (``:g`` printed 6.24437e+06) and the allocator it names; other
+    values as ``:g`` (a float32's 0.949999988 as 0.95)."""
+    from ground.gcs import _param_text
+    from plumbing.methods import METHOD_CODES
+
+    assert _param_text("CA_METHOD", float(METHOD_CODES["ca3"])) == f"{METHOD_CODES['ca3']} (ca3)"
+    assert _param_text("CA_METHOD", 6244371.0) == "6244371 (no registered allocator here)"
+    assert _param_text("CA_CF_GAIN", 0.949999988079071) == "0.95"
+    assert _param_text("CA_IMAX", 6.0) == "6" and _param_text("CA_GAMMA", 1.0e6) == "1000000"

@@ -141,7 +141,7 @@ def test_commands_through_a_station_behave_as_one_shots(capsys: pytest.CaptureFi
         code, out, err = run(capsys, "arm", "--instance", n)
         assert (code, out) == (0, "arm: accepted\n") and fake.armed and NOTE not in err
         code, out, err = run(capsys, "param", "get", "CA_METHOD", "--instance", n)
-        assert (code, out) == (0, "CA_METHOD = 2\n")
+        assert (code, out) == (0, "CA_METHOD = 2 (ca2)\n")
         code, out, err = run(capsys, "param", "set", "SP_QUEUED", "3", "--instance", n)
         assert code == 2 and "SP_QUEUED: read-only" in err and out == ""
         code, out, err = run(capsys, "disarm", "--instance", n)
