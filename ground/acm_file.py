@@ -87,7 +87,7 @@ from ground.acm import (
     _typed,
     load_vehicle_limits,
 )
-from ground.acm_messages import as_float32
+from plumbing.float32 import as_float32
 
 
 # ---------------------------------------------------------------------------------------------- parsing
@@ -340,7 +340,7 @@ def _build_param(r: _EventReader, v: dict[str, object]) -> AcmEvent:
     if not 0 < len(name) <= 16 or not name.isascii():
         raise r.error("name", f"must be 1..16 ASCII characters (got {name!r})")
     try:  # the FCS's own table (plumbing/param_specs.py): refused here, not by the FCS after the launch
-        check_set(name, as_float32(v["value"]))  # the value PARAM_SET carries
+        check_set(name, v["value"])
     except ParamError as exc:
         raise r.error("name" if name not in PARAM_BY_NAME else "value", f"{exc}: the FCS would refuse it") from None
     return ParamEvent(t_s=r.t_s, name=name, value=v["value"])

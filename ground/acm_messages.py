@@ -5,7 +5,6 @@ uploaded before arming and two runs are identical."""
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 
 from ground.acm import Acm, FCS_COMPID, FCS_SYSID, FailureEvent, PitchEvent, PositionEvent, VelocityEvent
@@ -115,16 +114,6 @@ def failure_params(event: FailureEvent) -> tuple[float, ...]:
 
 MAX_TIME_BOOT_MS = 0xFFFFFFFF  # time_boot_ms is a uint32
 MAX_EFFECT_TIME_S = MAX_TIME_BOOT_MS // 1000  # the latest effect time a time_boot_ms carries, in whole s: ~49.7 days
-FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]  # the largest finite 32-bit float (a float field's)
-
-
-def as_float32(value: float) -> float:
-    """``value`` as a message's 32-bit float field carries it (a COMMAND_LONG parameter, PARAM_SET's value):
-    rounded, +-inf beyond :data:`FLOAT32_MAX`."""
-    try:
-        return struct.unpack("<f", struct.pack("<f", value))[0]
-    except OverflowError:
-        return math.copysign(math.inf, value)
 
 
 def _check_ms(time_boot_ms: int) -> int:

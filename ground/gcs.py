@@ -53,8 +53,7 @@ from ground.acm import (
     VelocityEvent,
 )
 from ground.acm_file import factor_problem, load_acm, resolve_acm, velocity_from_polar
-from ground.acm_messages import (as_float32, effect_time_ms, pitch_target_message, position_target_message,
-                                 velocity_target_message)
+from ground.acm_messages import effect_time_ms, pitch_target_message, position_target_message, velocity_target_message
 from ground import gcs_options as options
 from ground.cli import (
     Parser,
@@ -311,9 +310,9 @@ def _dispatch(args: argparse.Namespace, station_link: GroundLink | None = None) 
         if problem is not None:
             raise UsageError(f"fail inject --type {args.type}: --factor {problem}")
     if args.command == "param" and args.param_command == "set":
-        try:  # judged by the FCS's own table (plumbing/param_specs.py) on the float32 it receives; the FCS may
-            # be another machine's, with plug-ins of its own: CA_METHOD's code is its to judge
-            check_set(args.name, as_float32(args.value), registered_methods=False)
+        try:  # judged by the FCS's own table (plumbing/param_specs.py); the FCS may be another machine's, with
+            # plug-ins of its own: CA_METHOD's code is its to judge
+            check_set(args.name, args.value, registered_methods=False)
         except ParamError as exc:
             raise UsageError(f"param set {args.name} {args.value:g}: {exc}: the FCS would refuse it; nothing sent") \
                 from None

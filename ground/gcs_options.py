@@ -7,7 +7,8 @@ import argparse
 import math
 
 from ground.acm_file import FLIGHT_PATH_LIMIT_DEG
-from ground.acm_messages import FLOAT32_MAX, MAX_EFFECT_TIME_S
+from ground.acm_messages import MAX_EFFECT_TIME_S
+from plumbing.float32 import FLOAT32_MAX
 from ground.cli import integer_option
 from plumbing.ports import MAX_INSTANCE
 

@@ -11,7 +11,7 @@ import math
 import time
 from typing import Sequence
 
-from ground.acm_messages import FLOAT32_MAX, as_float32
+from plumbing.float32 import FLOAT32_MAX, as_float32
 from ground.link_endpoint import FCS_COMPID, FCS_SYSID, LinkEndpoint
 from ground.link_packets import msgid_of
 from ground.link_messages import CommandAck, LinkError, command_name

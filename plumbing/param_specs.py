@@ -10,8 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
+from plumbing.float32 import as_float32
 from plumbing.methods import CODE_LIMIT, METHOD_BY_CODE, METHOD_CODES, METHOD_NAMES
 from plumbing.pilot_limits import LIMIT_PARAMS
 
@@ -93,8 +92,8 @@ def checked_value(spec: ParamSpec, value: float, *, registered_methods: bool = T
             raise ParamError(f"{spec.name}: must be an integer (got {value})")
         v = float(round(v))
     # The wire carries REAL32: accept a value that rounds to a bound in float32.
-    lo = float(np.float32(spec.min_value))
-    hi = float(np.float32(spec.max_value))
+    lo = as_float32(spec.min_value)
+    hi = as_float32(spec.max_value)
     if not (min(lo, spec.min_value) <= v <= max(hi, spec.max_value)):
         raise ParamError(f"{spec.name}: must be in [{spec.min_value:g}, {spec.max_value:g}] (got {value:g})")
     if spec.name == "CA_METHOD" and registered_methods:
@@ -104,8 +103,8 @@ def checked_value(spec: ParamSpec, value: float, *, registered_methods: bool = T
 
 def check_set(name: str, value: float, specs: dict[str, ParamSpec] = PARAM_BY_NAME, *,
               registered_methods: bool = True) -> float:
-    """Validate a PARAM_SET of ``name`` to ``value`` (as the FCS receives it: a ground rounds it to float32 first);
-    the value that would be stored. ``registered_methods=False`` leaves CA_METHOD's code to the FCS (its
+    """Validate a PARAM_SET of ``name`` to ``value``, judged as the wire carries it (:func:`as_float32`: what the
+    FCS receives, so a received value is judged as it is); the value that would be stored. ``registered_methods=False`` leaves CA_METHOD's code to the FCS (its
     plug-ins may not be this process's).
 
     Raises
@@ -118,7 +117,7 @@ def check_set(name: str, value: float, specs: dict[str, ParamSpec] = PARAM_BY_NA
         raise ParamError(f"unknown parameter {name!r}")
     if spec.read_only:
         raise ParamError(f"{name}: read-only")
-    checked = checked_value(spec, value, registered_methods=registered_methods)
+    checked = checked_value(spec, as_float32(value), registered_methods=registered_methods)
     if name == "CA_METHOD" and registered_methods:
         method_name(checked)  # a code inside the range that names no method is refused too
     return checked

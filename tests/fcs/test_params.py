@@ -104,9 +104,10 @@ def test_a_ca_method_code_inside_the_range_that_names_no_method_is_refused() -> 
 
 
 def test_the_ground_check_judges_the_value_the_wire_carries() -> None:
-    """plumbing.param_specs.check_set on the float32 PARAM_SET carries (as vtol-gcs and the ACM reader call it):
-    a value just past a bound that rounds onto it in float32 is the bound, as the FCS stores it; without
-    ``registered_methods`` CA_METHOD's code is left to the FCS (its plug-ins may not be this process's)."""
+    """plumbing.param_specs.check_set judges a value as PARAM_SET carries it, a 32-bit float: a value just past a
+    bound that rounds onto it is the bound, as the FCS stores it when it arrives (oracle: ParamTable.set of the
+    float32, struct-rounded here); without ``registered_methods`` CA_METHOD's code is left to the FCS (its plug-ins
+    may not be this process's)."""
     import struct
 
     from plumbing.param_specs import check_set
@@ -117,9 +118,9 @@ def test_the_ground_check_judges_the_value_the_wire_carries() -> None:
     accepted = [("CA_CF_GAIN", 1.00000001, 1.0), ("CA_GAMMA", 1.00000001e9, 1.0e9), ("CA_IMAX", 100.000001, 100.0),
                 ("CA_IMAX", 6.0, 6.0), ("CA_METHOD", 2.0000001, 2.0)]
     for name, value, stored in accepted:
-        assert check_set(name, f32(value)) == stored == table().set(name, f32(value)).value, name
+        assert check_set(name, value) == check_set(name, f32(value)) == stored == table().set(name, f32(value)).value
     with pytest.raises(ParamError, match=r"CA_CF_GAIN: must be in \[0, 1\]"):
-        check_set("CA_CF_GAIN", 1.00000001)  # the float64 as typed: why the ground rounds first
+        check_set("CA_CF_GAIN", 1.0000001)  # past the bound in float32 too
     refused = [("CA_IMAX", 100.5, "CA_IMAX: must be an integer"), ("CA_METHOD", 999.0, "registered allocator"),
                ("SP_QUEUED", 1.0, "SP_QUEUED: read-only"), ("NDI_K_Q", 0.0, "NDI_K_Q: must be in [0.01, 20]"),
                ("NOSUCH", 1.0, "unknown parameter 'NOSUCH'"), ("FS_GCS_TIMEOUT_S", math.nan, "must be finite")]

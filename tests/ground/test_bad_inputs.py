@@ -193,7 +193,7 @@ def test_the_limits_themselves_are_accepted(argv: list[str]) -> None:
 
 
 def test_param_set_refuses_a_value_beyond_float32_in_the_library() -> None:
-    from ground.acm_messages import FLOAT32_MAX
+    from plumbing.float32 import FLOAT32_MAX
 
     assert FLOAT32_MAX == float(np.finfo(np.float32).max)
     with GroundLink(port=free_udp_port()) as link:
