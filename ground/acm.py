@@ -172,9 +172,11 @@ GPS_NEEDS_SENSORS = ("needs the plant's sensors (without them the FCS flies on t
 """Why a GPS failure cannot fly without a sensor file: said by ``vtol-sim`` and a campaign before anything starts."""
 
 
-def first_gps_failure(acm: Acm) -> FailureEvent | None:
-    """The ACM's first GPS ``fail`` / ``clear`` event, or None."""
-    return next((e for e in acm.events if isinstance(e, FailureEvent) and e.unit == FAILURE_UNITS["gps"]), None)
+def gps_without_sensors(acm: Acm) -> str | None:
+    """Why ``acm`` cannot fly without the plant's sensors (its first GPS ``fail`` / ``clear`` event, named by its
+    time), or None."""
+    gps = next((e for e in acm.events if isinstance(e, FailureEvent) and e.unit == FAILURE_UNITS["gps"]), None)
+    return None if gps is None else f"the GPS failure at t = {gps.t_s:g} s {GPS_NEEDS_SENSORS}"
 
 
 def with_events(acm: Acm, extra: Sequence[AcmEvent]) -> Acm:

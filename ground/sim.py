@@ -53,7 +53,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn, Sequence
 
-from ground.acm import (ACM_DIR, AcmError, FAILURE_TYPES, FAILURE_UNITS, GPS_NEEDS_SENSORS, first_gps_failure,
+from ground.acm import (ACM_DIR, AcmError, FAILURE_TYPES, FAILURE_UNITS, gps_without_sensors,
                         load_vehicle_limits, with_events)
 from ground.acm_file import failure_event, load_acm, resolve_acm, resolve_vehicle
 from ground.analysis import RunSummary
@@ -175,16 +175,16 @@ def _check_plant_files(truth: Path | None, sensors: Path | None, vehicle: Vehicl
     """Read ``--truth`` and ``--sensors`` as the plant will (plumbing/plant_files.py), the override against the
     vehicle it is flown on, so that a bad file is refused before any process starts (docs/decisions/build.md
     BLD-17); UsageError naming the option, the file, the key and the reason."""
-    for option, path in (("--truth", truth), ("--sensors", sensors)):
-        if path is None:
-            continue
-        try:
-            if option == "--truth":
-                check_truth_override(load_truth_override(path), vehicle)
-            else:
-                load_sensors(path)
-        except PlantConfigError as exc:
-            raise UsageError(f"{option}: {exc}") from None
+    try:
+        if truth is not None:
+            check_truth_override(load_truth_override(truth), vehicle)
+    except PlantConfigError as exc:
+        raise UsageError(f"--truth: {exc}") from None
+    try:
+        if sensors is not None:
+            load_sensors(sensors)
+    except PlantConfigError as exc:
+        raise UsageError(f"--sensors: {exc}") from None
 
 
 def _vehicle_option(text: str) -> Path:
@@ -270,9 +270,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         problem = first_problem(acm, limits)
         if problem is not None:
             raise UsageError(f"{problem}: the FCS would refuse it")
-        if args.sensors is None and (gps := first_gps_failure(acm)) is not None:
-            raise UsageError(f"the GPS failure at t = {gps.t_s:g} s {GPS_NEEDS_SENSORS}: give --sensors default "
-                             f"or a sensor file")
+        if args.sensors is None and (problem := gps_without_sensors(acm)) is not None:
+            raise UsageError(f"{problem}: give --sensors default or a sensor file")
         key_file = getattr(args, "key", None)
         if key_file is not None:
             load_key(key_file)

@@ -27,7 +27,7 @@ import numpy as np
 
 import tomli_w
 
-from ground.acm import GPS_NEEDS_SENSORS, AcmError, first_gps_failure, load_vehicle_limits
+from ground.acm import AcmError, gps_without_sensors, load_vehicle_limits
 from ground.acm_file import failure_event, load_acm
 from ground.campaign.spec import Campaign, CampaignError, FailureScenario, Range
 
@@ -127,9 +127,8 @@ def _read_acm(campaign: Campaign, path: Path) -> _AcmInputs:
         The ACM or its vehicle file is unreadable or invalid.
     """
     acm = load_acm(path)
-    if campaign.sensors_file is None and (gps := first_gps_failure(acm)) is not None:
-        raise AcmError(path, "event", f"the GPS failure at t = {gps.t_s:g} s {GPS_NEEDS_SENSORS}: the campaign "
-                                      f"flies without sensors (campaign.sensors = 'none')")
+    if campaign.sensors_file is None and (problem := gps_without_sensors(acm)) is not None:
+        raise AcmError(path, "event", f"{problem}: the campaign flies without sensors (campaign.sensors = 'none')")
     vehicle = load_vehicle_limits(acm.vehicle_file)
     acm_bytes = path.read_bytes()
     vehicle_bytes = acm.vehicle_file.read_bytes()
