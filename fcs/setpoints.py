@@ -176,10 +176,6 @@ class TimedQueue(Generic[T]):
         """Effect times of the waiting items, in release order."""
         return [e.effect_time_s for e in sorted(self._heap)]
 
-    def clear(self) -> None:
-        """Drop everything waiting."""
-        self._heap.clear()
-
     def drop(self, predicate: Callable[[T], bool]) -> int:
         """Drop the waiting items that satisfy ``predicate``; how many went (the others keep their order)."""
         kept = [entry for entry in self._heap if not predicate(entry.item)]
